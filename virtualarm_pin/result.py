@@ -1,0 +1,150 @@
+"""Results of a run: the arrays of the result-file contract, save/load as .npz, a summary.
+
+The summary is the run's stability certificate: the energy function H = V + E + n lambda Q
+(eq. (11)) must not rise beyond integration error when the potential is minimised.
+"""
+
+from __future__ import annotations
+
+import json
+import zipfile
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+from virtualarm_pin.exceptions import VirtualArmError
+
+#: Arrays of the contract (interface §2), in the order they are written.
+ARRAYS = ("t", "q", "v", "tau", "X", "X_target", "H", "V", "E", "lam", "Q", "manipulability")
+
+
+class ResultFileError(VirtualArmError):
+    """A result file that is missing, not an .npz, or lacks a contract array."""
+
+
+@dataclass(frozen=True)
+class Summary:
+    """The numbers a run is judged by.
+
+    Attributes:
+        final_error: distance of each arm to its target at the end, over its axes [m].
+        H_start, H_end: the energy function at t = 0 and at the end [J].
+        H_max_rise: largest single-step rise of H, relative to H(0) [-].
+        certified: False where the potential is maximised (the proof does not cover it).
+        wall_s: wall time of the run [s] (0 when unknown).
+    """
+
+    arm_names: tuple[str, ...]
+    final_error: tuple[float, ...]
+    H_start: float
+    H_end: float
+    H_max_rise: float
+    certified: bool
+    wall_s: float
+
+    def lines(self) -> list[str]:
+        """Human-readable lines of the summary."""
+        out = [f"  {name:<24s} final error {err * 1000:10.3f} mm"
+               for name, err in zip(self.arm_names, self.final_error)]
+        out.append(f"  H: start {self.H_start:.6g} J, end {self.H_end:.6g} J, "
+                   f"largest single-step rise {self.H_max_rise:.3g} x H(0)")
+        if not self.certified:
+            out.append("  (the potential is maximised: H is monitored but the paper's stability "
+                       "proof does not cover it)")
+        out.append(f"  wall time {self.wall_s:.2f} s")
+        return out
+
+
+@dataclass(frozen=True)
+class Result:
+    """A closed-loop run: T samples, m chain joints, n arms (arrays read-only).
+
+    Arrays (interface §2): t (T,) [s]; q, v, tau (T, m); X, X_target (T, n, 3) [m];
+    H, V, E (T,) [J]; lam, Q, manipulability (T,); arm_names (n,); joint_names (m,).
+    ``axes`` holds each arm's controlled axes ("xy"...), ``meta`` what rebuilds the run
+    (robot source, tip, URDF text, the scenario as JSON, dt...).
+    """
+
+    arrays: dict[str, np.ndarray]
+    arm_names: tuple[str, ...]
+    joint_names: tuple[str, ...]
+    axes: tuple[str, ...]
+    meta: dict[str, object] = field(default_factory=dict)
+
+    def __post_init__(self) -> None:
+        for array in self.arrays.values():
+            array.setflags(write=False)
+
+    def __getattr__(self, name: str) -> np.ndarray:
+        arrays = self.__dict__.get("arrays", {})
+        if name in arrays:
+            return arrays[name]
+        raise AttributeError(name)
+
+    def final_errors(self) -> np.ndarray:
+        """Distance of each arm to its target at the last sample, over its axes [m]."""
+        errors = []
+        for i, axes in enumerate(self.axes):
+            idx = ["xyz".index(a) for a in axes]
+            errors.append(float(np.linalg.norm(self.X[-1, i, idx] - self.X_target[-1, i, idx])))
+        return np.array(errors)
+
+    def summary(self) -> Summary:
+        """Final errors, H at start and end, largest single-step rise of H relative to H(0)."""
+        H = self.H
+        rise = float(np.max(np.diff(H), initial=0.0))
+        scale = abs(H[0]) if H[0] != 0 else 1.0
+        return Summary(
+            arm_names=self.arm_names,
+            final_error=tuple(self.final_errors().tolist()),
+            H_start=float(H[0]),
+            H_end=float(H[-1]),
+            H_max_rise=max(rise, 0.0) / scale,
+            certified=not bool(self.meta.get("maximize", False)),
+            wall_s=float(self.meta.get("wall_s", 0.0)),
+        )
+
+    def save(self, path: str | Path) -> Path:
+        """Write the result as a NumPy .npz (contract arrays plus ``axes`` and ``meta``)."""
+        path = Path(path)
+        if path.parent and not path.parent.exists():
+            path.parent.mkdir(parents=True)
+        np.savez_compressed(
+            path,
+            **self.arrays,
+            arm_names=np.array(self.arm_names),
+            joint_names=np.array(self.joint_names),
+            axes=np.array(self.axes),
+            meta=np.array(json.dumps(self.meta)),
+        )
+        return path
+
+    @classmethod
+    def load(cls, path: str | Path) -> Result:
+        """Read a result file written by :meth:`save`.
+
+        Raises:
+            ResultFileError: the file is missing, corrupt or lacks a contract array.
+        """
+        path = Path(path)
+        if not path.is_file():
+            raise ResultFileError(f"result file {str(path)!r} does not exist")
+        try:
+            with np.load(path, allow_pickle=False) as npz:
+                content = {k: npz[k] for k in npz.files}
+        except (OSError, ValueError, zipfile.BadZipFile, EOFError) as exc:
+            raise ResultFileError(f"{path}: not a readable .npz result file ({exc})") from None
+        missing = [k for k in (*ARRAYS, "arm_names", "joint_names") if k not in content]
+        if missing:
+            raise ResultFileError(f"{path}: not a virtualarm result, missing {', '.join(missing)}")
+        meta = json.loads(str(content["meta"])) if "meta" in content else {}
+        n = content["X"].shape[1]
+        axes = tuple(str(a) for a in content["axes"]) if "axes" in content else ("xyz",) * n
+        return cls(
+            arrays={k: content[k] for k in ARRAYS},
+            arm_names=tuple(str(a) for a in content["arm_names"]),
+            joint_names=tuple(str(j) for j in content["joint_names"]),
+            axes=axes,
+            meta=meta,
+        )

@@ -1,0 +1,379 @@
+"""Robot loading: any URDF serial chain as a Pinocchio model plus its geometry.
+
+A robot comes from a URDF file path, a URDF string, a bundled name (``planar3``, ``planar5``)
+or ``erd:<name>`` (example-robot-data). Real URDFs are trees: the chain is the path from the
+base to the ``tip`` frame, and every joint off that path (a gripper's fingers) is locked with
+``pinocchio.buildReducedModel`` over the model and its geometry, which keeps the locked
+bodies' inertia in their parents. Fixed joints are frames.
+
+Users see one number per chain joint: an angle [rad] for revolute and continuous joints, a
+displacement [m] for prismatic ones. Continuous joints are stored by Pinocchio as (cos, sin)
+(nq = 2, nv = 1); :meth:`Robot.to_q` and :meth:`Robot.to_angles` convert.
+"""
+
+from __future__ import annotations
+
+import importlib.resources
+import io
+import logging
+import re
+import warnings
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+import pinocchio as pin
+from lxml import etree
+
+from virtualarm_pin.exceptions import ChainError, NameNotFound, RobotLoadError
+
+BUNDLED = ("planar3", "planar5")
+
+_REVOLUTE = re.compile(r"JointModel(R[XYZ]|RevoluteUnaligned)$")
+_CONTINUOUS = re.compile(r"JointModel(RUB[XYZ]|RevoluteUnboundedUnaligned)$")
+_PRISMATIC = re.compile(r"JointModel(P[XYZ]|PrismaticUnaligned)$")
+
+
+def joint_kind(joint: pin.JointModel) -> str | None:
+    """Return "revolute", "continuous" or "prismatic" for a 1-DoF joint, else None."""
+    name = joint.shortname()
+    for kind, pattern in (
+        ("revolute", _REVOLUTE),
+        ("continuous", _CONTINUOUS),
+        ("prismatic", _PRISMATIC),
+    ):
+        if pattern.match(name):
+            return kind
+    return None
+
+
+@dataclass(frozen=True)
+class Robot:
+    """A fixed-base serial chain: the reduced Pinocchio model and its geometry.
+
+    Attributes:
+        model: the chain alone (joints 1..m in chain order); frames of virtual arms are added
+            to it by :mod:`virtualarm_pin.placement`.
+        visual_model, collision_model: geometry, reduced with the model (may be empty).
+        joint_names: the m chain joints, base to tip.
+        joint_kinds: "revolute", "continuous" or "prismatic" for each chain joint.
+        tip: the frame that ends the chain.
+        source: what the robot was loaded from (a name, a path, or "<string>").
+        urdf_text: the URDF text, so that a result file can rebuild the robot.
+        locked: the joints locked away and their positions (user units).
+    """
+
+    model: pin.Model
+    visual_model: pin.GeometryModel
+    collision_model: pin.GeometryModel
+    joint_names: tuple[str, ...]
+    joint_kinds: tuple[str, ...]
+    tip: str
+    source: str
+    urdf_text: str
+    locked: dict[str, float] = field(default_factory=dict)
+
+    @property
+    def dof(self) -> int:
+        """Number m of chain joints."""
+        return self.model.nv
+
+    @property
+    def continuous(self) -> np.ndarray:
+        """Boolean mask of the continuous joints (stored as cos, sin)."""
+        return np.array([k == "continuous" for k in self.joint_kinds])
+
+    def to_q(self, angles: np.ndarray) -> np.ndarray:
+        """Pinocchio configuration (nq,) from one angle [rad] or displacement [m] per joint."""
+        q = np.empty(self.model.nq)
+        for j, value in enumerate(np.asarray(angles, dtype=float)):
+            iq = self.model.joints[j + 1].idx_q
+            if self.joint_kinds[j] == "continuous":
+                q[iq : iq + 2] = np.cos(value), np.sin(value)
+            else:
+                q[iq] = value
+        return q
+
+    def to_angles(self, q: np.ndarray) -> np.ndarray:
+        """One angle [rad] (in (-pi, pi] for continuous joints) or displacement per joint."""
+        out = np.empty(self.model.nv)
+        for j in range(self.model.nv):
+            iq = self.model.joints[j + 1].idx_q
+            if self.joint_kinds[j] == "continuous":
+                out[j] = np.arctan2(q[iq + 1], q[iq])
+            else:
+                out[j] = q[iq]
+        return out
+
+    def limits(self) -> tuple[np.ndarray, np.ndarray]:
+        """Lower and upper joint limits in user units (-inf, inf for continuous joints)."""
+        lower, upper = np.full(self.dof, -np.inf), np.full(self.dof, np.inf)
+        for j, kind in enumerate(self.joint_kinds):
+            if kind != "continuous":
+                iq = self.model.joints[j + 1].idx_q
+                lower[j] = self.model.lowerPositionLimit[iq]
+                upper[j] = self.model.upperPositionLimit[iq]
+        return lower, upper
+
+
+def bundled_urdf_dir() -> Path:
+    """Folder of the bundled URDF files (inside the installed package, or the clone's urdf/)."""
+    packaged = Path(str(importlib.resources.files("virtualarm_pin"))) / "urdf"
+    if packaged.is_dir():
+        return packaged
+    return Path(__file__).resolve().parent.parent / "urdf"
+
+
+def erd_names() -> list[str]:
+    """Names of the example-robot-data models."""
+    from example_robot_data.robots_loader import ROBOTS
+
+    return sorted(ROBOTS)
+
+
+def _erd_urdf(name: str) -> tuple[Path, list[Path]]:
+    """URDF path and package folder of ``erd:<name>``."""
+    try:
+        from example_robot_data.robots_loader import ROBOTS, getModelPath
+    except ImportError as exc:  # pragma: no cover - a base dependency
+        raise RobotLoadError(
+            "erd: models need example-robot-data-loaders (pip install example-robot-data-loaders)"
+        ) from exc
+    if name not in ROBOTS:
+        raise NameNotFound("example-robot-data model", name, ROBOTS, where=f"erd:{name}")
+    loader = ROBOTS[name]
+    if not loader.urdf_filename:
+        raise RobotLoadError(f"erd:{name} is described by SDF, not URDF; it cannot be loaded")
+    if loader.free_flyer:
+        raise ChainError(
+            f"erd:{name} has a floating base (example-robot-data gives it a free-flyer root "
+            "joint); only fixed-base serial chains are supported"
+        )
+    relative = Path(loader.path) / loader.urdf_subpath / loader.urdf_filename
+    root = Path(getModelPath(str(relative)))
+    return root / relative, [(root / "../..").resolve(), root.resolve()]
+
+
+def _resolve_mesh(filename: str, base_dir: Path | None, package_dirs: list[Path]) -> Path | None:
+    """Absolute path of a URDF mesh file name, or None when no such file exists."""
+    if filename.startswith("package://"):
+        rest = filename[len("package://") :]
+        candidates = [d / rest for d in package_dirs]
+        package, _, inner = rest.partition("/")
+        candidates += [d / package / inner for d in package_dirs]
+    elif filename.startswith("file://"):
+        candidates = [Path(filename[len("file://") :])]
+    else:
+        path = Path(filename)
+        candidates = [path] if path.is_absolute() else [(base_dir or Path.cwd()) / path]
+    for candidate in candidates:
+        if candidate.is_file():
+            return candidate.resolve()
+    return None
+
+
+def _geometry_xml(root: etree._Element, base_dir: Path | None, package_dirs: list[Path], source: str) -> str:
+    """URDF text for Pinocchio's geometry parser: mesh paths made absolute, missing meshes
+    dropped with a warning (a missing mesh must not stop the dynamics)."""
+    root = etree.fromstring(etree.tostring(root))
+    for mesh in root.iter("mesh"):
+        filename = mesh.get("filename", "")
+        resolved = _resolve_mesh(filename, base_dir, package_dirs)
+        if resolved is None:
+            element = mesh.getparent().getparent()  # <visual> or <collision>
+            warnings.warn(
+                f"{source}: mesh {filename!r} not found; that geometry is left out", stacklevel=4
+            )
+            element.getparent().remove(element)
+        else:
+            mesh.set("filename", str(resolved))
+    return etree.tostring(root, encoding="unicode")
+
+
+def _validate_urdf(text: str, source: str) -> etree._Element:
+    """Parse the URDF strictly and let yourdfpy check its structure; raise RobotLoadError."""
+    try:
+        root = etree.fromstring(text.encode())
+    except etree.XMLSyntaxError as exc:
+        raise RobotLoadError(f"{source}: malformed URDF XML: {exc}") from None
+    if root.tag != "robot":
+        raise RobotLoadError(f"{source}: not a URDF file (root element <{root.tag}>, not <robot>)")
+    import yourdfpy
+
+    messages: list[str] = []
+
+    class _Collect(logging.Handler):
+        def emit(self, record: logging.LogRecord) -> None:
+            messages.append(record.getMessage())
+
+    logger = logging.getLogger("yourdfpy")
+    handler = _Collect(level=logging.WARNING)
+    logger.addHandler(handler)
+    propagate, logger.propagate = logger.propagate, False
+    try:
+        urdf = yourdfpy.URDF.load(
+            io.BytesIO(text.encode()), build_scene_graph=False, load_meshes=False
+        )
+        valid = urdf.validate()
+    except Exception as exc:  # yourdfpy raises many kinds on broken files
+        raise RobotLoadError(f"{source}: invalid URDF: {exc}") from None
+    finally:
+        logger.removeHandler(handler)
+        logger.propagate = propagate
+    if not valid:
+        raise RobotLoadError(f"{source}: invalid URDF: {'; '.join(messages) or 'yourdfpy refused it'}")
+    return root
+
+
+def _read_source(source: str) -> tuple[str, Path | None, list[Path], str]:
+    """URDF text, its folder, package folders and a display name for a robot source."""
+    if source.lstrip().startswith("<"):
+        return source, None, [], "<urdf string>"
+    if source.startswith("erd:"):
+        path, package_dirs = _erd_urdf(source[4:])
+        return path.read_text(), path.parent, package_dirs, source
+    if source in BUNDLED:
+        path = bundled_urdf_dir() / f"{source}.urdf"
+    else:
+        path = Path(source).expanduser()
+        if not path.is_file():
+            hint = f" (bundled models: {', '.join(BUNDLED)}; or erd:<name>)" if "/" not in source and not path.suffix else ""
+            raise RobotLoadError(f"URDF file {source!r} does not exist{hint}")
+    try:
+        text = path.read_text()
+    except (OSError, UnicodeDecodeError) as exc:
+        raise RobotLoadError(f"{source}: cannot read URDF file: {exc}") from None
+    parents = [path.parent.resolve(), *path.parent.resolve().parents]
+    return text, path.parent.resolve(), parents, source
+
+
+def _leaf_frames(model: pin.Model) -> list[str]:
+    """Body frames (links) that no other frame hangs from."""
+    parents = {f.parentFrame for f in model.frames}
+    return [
+        f.name
+        for i, f in enumerate(model.frames)
+        if i > 0 and f.type == pin.FrameType.BODY and i not in parents
+    ]
+
+
+def _frame_depth(model: pin.Model, frame_id: int) -> int:
+    depth = 0
+    while frame_id > 0:
+        frame_id = model.frames[frame_id].parentFrame
+        depth += 1
+    return depth
+
+
+def _pick_tip(model: pin.Model, tip: str | None, source: str) -> int:
+    """Frame id of the tip: the named frame, or the chain's end when the tree does not branch."""
+    if tip is not None:
+        if not model.existFrame(tip):
+            raise NameNotFound("frame", tip, [f.name for f in model.frames], where=f"{source}: tip")
+        return model.getFrameId(tip)
+    leaves = _leaf_frames(model)
+    children = np.bincount(np.array(model.parents[1:], dtype=int), minlength=model.njoints)
+    if np.any(children > 1):
+        raise ChainError(
+            f"{source}: the robot branches (leaf links: {', '.join(leaves)}); name the end of "
+            "the chain with tip = \"<frame>\""
+        )
+    if not leaves:
+        raise ChainError(f"{source}: the robot has no link to end a chain")
+    deepest = max(leaves, key=lambda name: _frame_depth(model, model.getFrameId(name)))
+    return model.getFrameId(deepest)
+
+
+def load_robot(
+    source: str,
+    *,
+    tip: str | None = None,
+    lock: dict[str, float] | None = None,
+    gravity: np.ndarray | None = None,
+) -> Robot:
+    """Load a fixed-base serial chain.
+
+    Args:
+        source: a URDF file path, a URDF string, a bundled name (``planar3``, ``planar5``) or
+            ``erd:<name>`` for a model of example-robot-data.
+        tip: the frame that ends the chain; needed only where the tree branches. Joints off
+            the base-to-tip chain are locked at their neutral position.
+        lock: joint name -> position [rad or m]: more joints to lock (in the chain or not).
+        gravity: world gravity [m/s^2]; default the model's own (0, 0, -9.81).
+
+    Raises:
+        RobotLoadError: missing file, malformed or invalid URDF, unknown model.
+        NameNotFound: a ``tip`` or ``lock`` name the robot does not have.
+        ChainError: branching without ``tip``, a floating base or a multi-DoF joint in the chain.
+    """
+    text, base_dir, package_dirs, name = _read_source(source)
+    root = _validate_urdf(text, name)
+    try:
+        full = pin.buildModelFromXML(text)
+    except (ValueError, RuntimeError) as exc:
+        raise RobotLoadError(f"{name}: Pinocchio cannot build the model: {exc}") from None
+    geometry_xml = _geometry_xml(root, base_dir, package_dirs, name)
+    geometries = []
+    for kind in (pin.GeometryType.VISUAL, pin.GeometryType.COLLISION):
+        try:
+            geometries.append(pin.buildGeomFromUrdfString(full, geometry_xml, kind, package_dirs=[]))
+        except (ValueError, RuntimeError) as exc:
+            warnings.warn(f"{name}: geometry left out: {exc}", stacklevel=2)
+            geometries.append(pin.GeometryModel())
+
+    tip_id = _pick_tip(full, tip, name)
+    chain = set()
+    joint = full.frames[tip_id].parentJoint
+    while joint > 0:
+        chain.add(joint)
+        joint = full.parents[joint]
+    lock = dict(lock or {})
+    joint_names = list(full.names)
+    for joint_name in lock:
+        if joint_name not in joint_names[1:]:
+            raise NameNotFound("joint", joint_name, joint_names[1:], where=f"{name}: lock")
+    to_lock = [j for j in range(1, full.njoints) if j not in chain or full.names[j] in lock]
+    q_ref = pin.neutral(full)
+    locked: dict[str, float] = {}
+    for j in to_lock:
+        joint_model = full.joints[j]
+        value = float(lock.get(full.names[j], 0.0))
+        kind = joint_kind(joint_model)
+        if kind == "continuous":
+            q_ref[joint_model.idx_q : joint_model.idx_q + 2] = np.cos(value), np.sin(value)
+        elif kind is not None:
+            q_ref[joint_model.idx_q] = value
+        locked[full.names[j]] = value
+    if to_lock:
+        model, reduced = pin.buildReducedModel(full, geometries, to_lock, q_ref)
+        visual, collision = reduced
+    else:
+        model, (visual, collision) = full, geometries
+    if model.nv == 0:
+        raise ChainError(f"{name}: no movable joint is left in the chain")
+
+    kinds = []
+    for j in range(1, model.njoints):
+        kind = joint_kind(model.joints[j])
+        if kind is None:
+            what = "a floating base" if "FreeFlyer" in model.joints[j].shortname() else "a multi-DoF joint"
+            raise ChainError(
+                f"{name}: joint {model.names[j]!r} is {what} ({model.joints[j].shortname()}); "
+                "only revolute, continuous and prismatic joints are supported"
+            )
+        if model.parents[j] != j - 1:
+            raise ChainError(f"{name}: joints do not form a serial chain at {model.names[j]!r}")
+        kinds.append(kind)
+    if gravity is not None:
+        model.gravity.linear = np.asarray(gravity, dtype=float)
+    return Robot(
+        model=model,
+        visual_model=visual,
+        collision_model=collision,
+        joint_names=tuple(model.names[1:]),
+        joint_kinds=tuple(kinds),
+        tip=full.frames[tip_id].name,
+        source=source if name != "<urdf string>" else name,
+        urdf_text=text,
+        locked=locked,
+    )

@@ -1,0 +1,199 @@
+"""A system: a robot, its virtual arms, the potential and the multiplier, checked and resolved.
+
+:class:`VirtualArmSystem` is what :func:`virtualarm_pin.simulation.simulate` runs. Building it
+adds one frame per arm to a copy of the robot's model, resolves every target to a world
+position at the start posture, and validates every gain, with errors that name the arm.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from dataclasses import dataclass
+
+import numpy as np
+import pinocchio as pin
+
+from virtualarm_pin.arms import AXES, VirtualArm, as_vector
+from virtualarm_pin.controller import ArmGains, Controller
+from virtualarm_pin.exceptions import ParameterError
+from virtualarm_pin.multiplier import Multiplier
+from virtualarm_pin.placement import add_arm_frame, point_on_chain
+from virtualarm_pin.potentials import Potential, make_potential
+from virtualarm_pin.robot import Robot
+
+POTENTIALS = ("none", "joint_displacement", "manipulability")
+
+
+def _positive(values: np.ndarray, size: int, where: str, what: str, unit: str) -> np.ndarray:
+    if values.size != size:
+        raise ParameterError(where, f"{what} has {values.size} values, expected 1 or {size}")
+    if not np.all(np.isfinite(values)) or np.any(values <= 0):
+        raise ParameterError(where, f"{what} must be positive and finite [{unit}], got {values.tolist()}")
+    return values
+
+
+def _shares(arms: Sequence[VirtualArm], where: Sequence[str]) -> list[float]:
+    """Gravity shares: given ones kept, the rest split equally; they must sum to 1."""
+    given = [a.gravity_share for a in arms]
+    for share, place in zip(given, where):
+        if share is not None and (not np.isfinite(share) or share < 0):
+            raise ParameterError(f"{place}.gravity_share", f"must be finite and >= 0, got {share}")
+    known = sum(s for s in given if s is not None)
+    free = [i for i, s in enumerate(given) if s is None]
+    rest = (1.0 - known) / len(free) if free else 0.0
+    shares = [rest if s is None else float(s) for s in given]
+    if abs(sum(shares) - 1.0) > 1e-9 or rest < -1e-12:
+        listing = ", ".join(f"{a.name}={s:g}" for a, s in zip(arms, shares))
+        raise ParameterError("gravity_share", f"the shares must sum to 1, got {sum(shares):g} ({listing})")
+    return shares
+
+
+@dataclass(frozen=True)
+class VirtualArmSystem:
+    """A robot with virtual arms, ready to simulate.
+
+    Attributes:
+        robot: the loaded chain.
+        model: a copy of the robot's model with one frame per arm.
+        arms: the arms as given; ``gains``: as resolved (targets in world coordinates).
+        potential: the common potential Q; multiplier: the lambda dynamics.
+        q0: start configuration (nq,).
+        actual: index of the actual arm (the arm whose point is the tip; else the last).
+    """
+
+    robot: Robot
+    model: pin.Model
+    arms: tuple[VirtualArm, ...]
+    gains: tuple[ArmGains, ...]
+    potential: Potential
+    multiplier: Multiplier
+    q0: np.ndarray
+    actual: int
+
+    @classmethod
+    def build(
+        cls,
+        robot: Robot,
+        arms: Sequence[VirtualArm],
+        *,
+        q0: Sequence[float] | None = None,
+        potential: str = "none",
+        epsilon: float = 1.0,
+        maximize: bool | None = None,
+        multiplier: Multiplier | None = None,
+        where: Sequence[str] | None = None,
+    ) -> VirtualArmSystem:
+        """Resolve and check ``arms`` on ``robot``.
+
+        Args:
+            robot: the chain.
+            arms: the virtual arms (the actual arm among them).
+            q0: start posture, one angle [rad] or displacement [m] per chain joint; default 0.
+            potential: "none" (Q1), "joint_displacement" (Q2) or "manipulability" (Q3).
+            epsilon: the constant of Q; maximize: maximise Q (default: only manipulability).
+            multiplier: the lambda dynamics; default the paper's 5-joint values.
+            where: per arm, where it was given (for messages); default ``arms[i]``.
+
+        Raises:
+            ParameterError: a value of the wrong size or out of range.
+            NameNotFound, PlacementError: an ``at`` or target that does not resolve.
+        """
+        m = robot.dof
+        places = list(where) if where is not None else [f"arms[{i}]" for i in range(len(arms))]
+        if not arms:
+            raise ParameterError("arms", "a system needs at least one virtual arm")
+        names = [a.name for a in arms]
+        duplicates = sorted({n for n in names if names.count(n) > 1})
+        if duplicates:
+            raise ParameterError("arms", f"arm names must be unique, repeated: {', '.join(duplicates)}")
+        if potential not in POTENTIALS:
+            raise ParameterError("potential.kind", f"unknown potential {potential!r}; valid: {', '.join(POTENTIALS)}")
+        if not np.isfinite(epsilon) or epsilon <= 0:
+            raise ParameterError("potential.epsilon", f"must be positive and finite, got {epsilon}")
+        multiplier = multiplier or Multiplier()
+        for key in ("gmax", "alpha"):
+            value = getattr(multiplier, key)
+            if not np.isfinite(value) or value <= 0:
+                raise ParameterError(f"multiplier.{key}", f"must be positive and finite, got {value}")
+        if not np.isfinite(multiplier.s0):
+            raise ParameterError("multiplier.s0", f"must be finite, got {multiplier.s0}")
+
+        angles = np.zeros(m) if q0 is None else np.asarray(q0, dtype=float)
+        if angles.shape != (m,):
+            raise ParameterError("initial.q", f"has {angles.size} values, the chain has {m} joints "
+                                 f"({', '.join(robot.joint_names)})")
+        lower, upper = robot.limits()
+        for j, (value, lo, hi) in enumerate(zip(angles, lower, upper)):
+            if not np.isfinite(value):
+                raise ParameterError("initial.q", f"value {j} ({robot.joint_names[j]}) is not finite")
+            if value < lo - 1e-12 or value > hi + 1e-12:
+                raise ParameterError("initial.q", f"{robot.joint_names[j]} = {value:g} is outside "
+                                     f"its limits [{lo:g}, {hi:g}]")
+        q_start = robot.to_q(angles)
+
+        model = pin.Model(robot.model)
+        frame_ids = []
+        for arm, place in zip(arms, places):
+            axes = arm.axes
+            if not axes or any(a not in AXES for a in axes) or "".join(sorted(set(axes))) != axes:
+                raise ParameterError(f"{place}.axes", f"{axes!r} is not a subset of \"xyz\" in that order")
+            frame_ids.append(add_arm_frame(model, arm.name, arm.at, tip=robot.tip, where=f"{place}.at"))
+        data = model.createData()
+        pin.framesForwardKinematics(model, data, q_start)
+
+        gains = []
+        for arm, place, frame_id, share in zip(arms, places, frame_ids, _shares(arms, places)):
+            start = data.oMf[frame_id].translation.copy()
+            gains.append(ArmGains(
+                name=arm.name,
+                frame_id=frame_id,
+                axes=arm.axis_indices,
+                target=cls._target(model, data, robot, arm, start, f"{place}.target"),
+                stiffness=_positive(as_vector(arm.stiffness, len(arm.axes)), len(arm.axes),
+                                    f"{place}.stiffness", "stiffness", "N/m"),
+                damping=_positive(as_vector(arm.damping, m), m, f"{place}.damping",
+                                  "damping", "N m s/rad"),
+                gravity_share=share,
+            ))
+        tip_id = model.getFrameId(robot.tip)
+        tip_point = (model.frames[tip_id].parentJoint, model.frames[tip_id].placement.translation)
+        actual = len(arms) - 1
+        for i, frame_id in enumerate(frame_ids):
+            frame = model.frames[frame_id]
+            if frame.parentJoint == tip_point[0] and np.allclose(frame.placement.translation, tip_point[1], atol=1e-12):
+                actual = i
+        q_potential = make_potential(
+            potential, epsilon=epsilon, maximize=maximize, q_start=q_start,
+            frame_id=gains[actual].frame_id, axes=gains[actual].axes,
+        )
+        return cls(robot=robot, model=model, arms=tuple(arms), gains=tuple(gains),
+                   potential=q_potential, multiplier=multiplier, q0=q_start, actual=actual)
+
+    @staticmethod
+    def _target(model: pin.Model, data: pin.Data, robot: Robot, arm: VirtualArm,
+                start: np.ndarray, where: str) -> np.ndarray:
+        """World target (3,) [m] of an arm: a position, "initial", or an ``at`` form."""
+        if isinstance(arm.target, str):
+            if arm.target == "initial":
+                return start
+            joint, _, placement = point_on_chain(model, arm.target, tip=robot.tip, where=where)
+            return (data.oMi[joint] * placement).translation.copy()
+        target = np.asarray(arm.target, dtype=float).ravel()
+        if target.size == len(arm.axes) and target.size != 3:
+            full = start.copy()
+            full[list(arm.axis_indices)] = target
+            target = full
+        if target.size != 3:
+            raise ParameterError(where, f"has {target.size} values, expected 3 (x, y, z) or one per axis ({arm.axes})")
+        if not np.all(np.isfinite(target)):
+            raise ParameterError(where, f"is not finite: {target.tolist()}")
+        return target
+
+    def controller(self) -> Controller:
+        """The in-process controller of this system."""
+        return Controller(self.model, self.gains, self.potential, self.actual)
+
+    @property
+    def n_arms(self) -> int:
+        """Number n of arms."""
+        return len(self.gains)
