@@ -1,0 +1,255 @@
+"""Scenario files (TOML, interface §1): parse, check every key and type, build the system.
+
+``Scenario.load(path)`` accepts a file path or ``paper:<name>`` for the bundled scenarios of
+the paper's experiments. Every problem is a :class:`ScenarioError` whose message names the file
+and the key, e.g. ``fig.toml: arms[0].stiffness: must be positive and finite [N/m]``.
+"""
+
+from __future__ import annotations
+
+import importlib.resources
+import json
+import sys
+from collections.abc import Callable, Mapping
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from virtualarm_pin.arms import VirtualArm
+from virtualarm_pin.exceptions import ParameterError, ScenarioError
+from virtualarm_pin.multiplier import Multiplier
+from virtualarm_pin.result import Result
+from virtualarm_pin.robot import load_robot
+from virtualarm_pin.simulation import Progress, simulate
+from virtualarm_pin.system import VirtualArmSystem
+
+if sys.version_info >= (3, 11):
+    import tomllib
+else:  # pragma: no cover
+    import tomli as tomllib
+
+PAPER_PREFIX = "paper:"
+
+
+def _is_number(value: Any) -> bool:
+    return isinstance(value, (int, float)) and not isinstance(value, bool)
+
+
+def _number(value: Any) -> bool:
+    return _is_number(value)
+
+
+def _numbers(value: Any) -> bool:
+    return isinstance(value, list) and all(_is_number(v) for v in value)
+
+
+def _number_or_numbers(value: Any) -> bool:
+    return _is_number(value) or _numbers(value)
+
+
+def _string(value: Any) -> bool:
+    return isinstance(value, str)
+
+
+def _boolean(value: Any) -> bool:
+    return isinstance(value, bool)
+
+
+def _integer(value: Any) -> bool:
+    return isinstance(value, int) and not isinstance(value, bool)
+
+
+def _target(value: Any) -> bool:
+    return isinstance(value, str) or _numbers(value)
+
+
+def _lock(value: Any) -> bool:
+    return isinstance(value, dict) and all(_is_number(v) for v in value.values())
+
+
+Check = tuple[Callable[[Any], bool], str]
+
+#: Every key a scenario may have, with its type check and the type's name for messages.
+SCHEMA: dict[str, dict[str, Check]] = {
+    "robot": {
+        "urdf": (_string, "a string"),
+        "tip": (_string, "a string"),
+        "lock": (_lock, "a table of joint name = position"),
+        "gravity": (_numbers, "a list of 3 numbers"),
+    },
+    "initial": {"q": (_numbers, "a list of numbers")},
+    "arms": {
+        "name": (_string, "a string"),
+        "at": (_string, "a string"),
+        "target": (_target, "a list of numbers or a string"),
+        "axes": (_string, "a string"),
+        "stiffness": (_number_or_numbers, "a number or a list of numbers"),
+        "damping": (_number_or_numbers, "a number or a list of numbers"),
+        "gravity_share": (_number, "a number"),
+    },
+    "potential": {
+        "kind": (_string, "a string"),
+        "epsilon": (_number, "a number"),
+        "maximize": (_boolean, "true or false"),
+    },
+    "multiplier": {
+        "gmax": (_number, "a number"),
+        "s0": (_number, "a number"),
+        "alpha": (_number, "a number"),
+        "alpha_times_gprime": (_boolean, "true or false"),
+    },
+    "sim": {
+        "duration": (_number, "a number"),
+        "dt": (_number, "a number"),
+        "integrator": (_string, "a string"),
+        "record_every": (_integer, "a whole number"),
+    },
+}
+REQUIRED = {"robot": ("urdf",), "arms": ("at", "target", "stiffness", "damping")}
+
+
+def paper_names() -> list[str]:
+    """Names of the bundled scenarios (``paper:<name>``)."""
+    folder = importlib.resources.files("virtualarm_pin.scenarios")
+    return sorted(p.name[: -len(".toml")] for p in folder.iterdir() if p.name.endswith(".toml"))
+
+
+def _check_table(table: Any, section: str, where: str) -> dict[str, Any]:
+    if not isinstance(table, dict):
+        raise ScenarioError(where, "must be a table")
+    schema = SCHEMA[section]
+    for key, value in table.items():
+        if key not in schema:
+            raise ScenarioError(f"{where}.{key}", f"unknown key; valid keys of [{section}]: {', '.join(schema)}")
+        check, name = schema[key]
+        if not check(value):
+            raise ScenarioError(f"{where}.{key}", f"must be {name}, got {value!r}")
+    for key in REQUIRED.get(section, ()):
+        if key not in table:
+            raise ScenarioError(where, f"missing required key {key!r}")
+    return table
+
+
+@dataclass(frozen=True)
+class Scenario:
+    """A checked scenario: the data of interface §1 with defaults filled in.
+
+    Attributes:
+        data: the scenario as plain TOML data (what ``to_toml_dict`` returns).
+        source: where it came from (a path or ``paper:<name>``), used in messages.
+        base_dir: folder that relative URDF paths are read from.
+    """
+
+    data: dict[str, Any]
+    source: str = "<scenario>"
+    base_dir: Path = field(default_factory=Path.cwd)
+
+    @classmethod
+    def load(cls, path: str | Path) -> Scenario:
+        """Read a scenario file, or a bundled one given as ``paper:<name>``."""
+        text_path = str(path)
+        if text_path.startswith(PAPER_PREFIX):
+            name = text_path[len(PAPER_PREFIX) :]
+            if name not in paper_names():
+                raise ScenarioError(text_path, f"no such bundled scenario; valid: "
+                                    f"{', '.join(PAPER_PREFIX + n for n in paper_names())}")
+            resource = importlib.resources.files("virtualarm_pin.scenarios") / f"{name}.toml"
+            return cls.from_text(resource.read_text(), source=text_path)
+        file = Path(path)
+        if not file.is_file():
+            raise ScenarioError(str(path), "scenario file does not exist")
+        try:
+            text = file.read_text()
+        except (OSError, UnicodeDecodeError) as exc:
+            raise ScenarioError(str(path), f"cannot read the file: {exc}") from None
+        return cls.from_text(text, source=str(path), base_dir=file.resolve().parent)
+
+    @classmethod
+    def from_text(cls, text: str, *, source: str = "<scenario>", base_dir: Path | None = None) -> Scenario:
+        """Parse TOML text."""
+        try:
+            data = tomllib.loads(text)
+        except tomllib.TOMLDecodeError as exc:
+            raise ScenarioError(source, f"not valid TOML: {exc}") from None
+        return cls.from_dict(data, source=source, base_dir=base_dir)
+
+    @classmethod
+    def from_dict(cls, data: Mapping[str, Any], *, source: str = "<scenario>",
+                  base_dir: Path | None = None) -> Scenario:
+        """Check plain data (as TOML gives it) against the schema."""
+        data = json.loads(json.dumps(data))  # a deep copy of plain data
+        for section in data:
+            if section not in SCHEMA:
+                raise ScenarioError(f"{source}: {section}", f"unknown section; valid: {', '.join(SCHEMA)}")
+        if "robot" not in data:
+            raise ScenarioError(source, "missing section [robot]")
+        arms = data.get("arms")
+        if not isinstance(arms, list) or not arms:
+            raise ScenarioError(source, "needs at least one [[arms]] table")
+        for section in SCHEMA:
+            if section == "arms":
+                for i, arm in enumerate(arms):
+                    _check_table(arm, "arms", f"{source}: arms[{i}]")
+            elif section in data:
+                _check_table(data[section], section, f"{source}: {section}")
+        gravity = data["robot"].get("gravity")
+        if gravity is not None and (len(gravity) != 3 or not np.all(np.isfinite(gravity))):
+            raise ScenarioError(f"{source}: robot.gravity", f"must be 3 finite numbers [m/s^2], got {gravity}")
+        return cls(data=data, source=source, base_dir=base_dir or Path.cwd())
+
+    def _robot_source(self) -> str:
+        urdf = self.data["robot"]["urdf"]
+        is_name = "/" not in urdf and not urdf.endswith(".urdf")
+        if urdf.startswith("erd:") or urdf.lstrip().startswith("<") or is_name:
+            return urdf
+        path = Path(urdf).expanduser()
+        return str(path if path.is_absolute() else self.base_dir / path)
+
+    def build(self) -> VirtualArmSystem:
+        """Load the robot and resolve the arms; errors name this scenario and the key."""
+        robot_table = self.data["robot"]
+        robot = load_robot(
+            self._robot_source(), tip=robot_table.get("tip"), lock=robot_table.get("lock"),
+            gravity=robot_table.get("gravity"),
+        )
+        arms = [
+            VirtualArm(
+                name=arm.get("name", f"arm{i}"), at=arm["at"], target=arm["target"],
+                axes=arm.get("axes", "xyz"), stiffness=arm["stiffness"], damping=arm["damping"],
+                gravity_share=arm.get("gravity_share"),
+            )
+            for i, arm in enumerate(self.data["arms"])
+        ]
+        potential = self.data.get("potential", {})
+        multiplier = Multiplier(**self.data.get("multiplier", {}))
+        try:
+            return VirtualArmSystem.build(
+                robot, arms, q0=self.data.get("initial", {}).get("q"),
+                potential=potential.get("kind", "none"), epsilon=potential.get("epsilon", 1.0),
+                maximize=potential.get("maximize"), multiplier=multiplier,
+                where=[f"{self.source}: arms[{i}]" for i in range(len(arms))],
+            )
+        except ParameterError as exc:
+            if exc.where.startswith(self.source):
+                raise
+            raise ParameterError(f"{self.source}: {exc.where}", exc.message) from None
+
+    @property
+    def sim(self) -> dict[str, Any]:
+        """The [sim] table with defaults: duration 20 s, dt 1 ms, semi-implicit Euler."""
+        return {"duration": 20.0, "dt": 0.001, "integrator": "semi_implicit_euler",
+                "record_every": 1, **self.data.get("sim", {})}
+
+    def run(self, *, progress: Progress | None = None, system: VirtualArmSystem | None = None) -> Result:
+        """Build (unless ``system`` is given) and simulate this scenario."""
+        system = system or self.build()
+        sim = self.sim
+        try:
+            return simulate(system, duration=float(sim["duration"]), dt=float(sim["dt"]),
+                            integrator=sim["integrator"], record_every=sim["record_every"],
+                            progress=progress,
+                            meta={"scenario": self.data, "scenario_source": self.source})
+        except ParameterError as exc:
+            raise ParameterError(f"{self.source}: {exc.where}", exc.message) from None
