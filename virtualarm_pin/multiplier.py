@@ -34,8 +34,11 @@ class Multiplier:
     alpha_times_gprime: bool = True
 
     def value(self, s: float) -> float:
-        """lambda = g(s), eq. (18)."""
-        return self.gmax / (1.0 + np.exp(-s))
+        """lambda = g(s), eq. (18) (written so that no exponential overflows)."""
+        if s >= 0:
+            return self.gmax / (1.0 + np.exp(-s))
+        e = np.exp(s)
+        return self.gmax * e / (1.0 + e)
 
     def slope(self, s: float) -> float:
         """g'(s) = lambda (1 - lambda / gmax)."""

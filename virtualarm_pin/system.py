@@ -127,8 +127,9 @@ class VirtualArmSystem:
             if not np.isfinite(value):
                 raise ParameterError("initial.q", f"value {j} ({robot.joint_names[j]}) is not finite")
             if value < lo - 1e-12 or value > hi + 1e-12:
+                hint = " (the default start posture is zero: set [initial] q)" if q0 is None else ""
                 raise ParameterError("initial.q", f"{robot.joint_names[j]} = {value:g} is outside "
-                                     f"its limits [{lo:g}, {hi:g}]")
+                                     f"its limits [{lo:g}, {hi:g}]{hint}")
         q_start = robot.to_q(angles)
 
         model = pin.Model(robot.model)
