@@ -30,11 +30,19 @@ def run(params: dict) -> dict:
     wrapped = (result.q[:, 2] + np.pi) % (2 * np.pi) - np.pi
     error = np.linalg.norm(result.X[:, 0, :2] - result.X_target[:, 0, :2], axis=1)
     outside = np.nonzero(error >= 0.01)[0]
-    settle = float(result.t[outside[-1] + 1]) if outside.size and outside[-1] + 1 < len(error) else (
-        0.0 if not outside.size else float("inf"))
+    settle = (
+        float(result.t[outside[-1] + 1])
+        if outside.size and outside[-1] + 1 < len(error)
+        else (0.0 if not outside.size else float("inf"))
+    )
     at = {f"error_{int(t)}s": float(error[np.searchsorted(result.t, t - 1e-9)]) for t in (20, 40, 60)}
-    return {**params, "fold_margin": float(np.min(np.pi - np.abs(wrapped))), **at,
-            "settle_1cm_s": settle, "lam_end": float(result.lam[-1])}
+    return {
+        **params,
+        "fold_margin": float(np.min(np.pi - np.abs(wrapped))),
+        **at,
+        "settle_1cm_s": settle,
+        "lam_end": float(result.lam[-1]),
+    }
 
 
 def main() -> None:

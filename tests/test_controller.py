@@ -18,15 +18,23 @@ def layout(name: str, rng: np.random.Generator) -> list[VirtualArm]:
     """Arms on every joint and mid-link plus the tip, random gains and targets."""
     rob = robot(name)
     axes = "xy" if name.startswith("planar") else "xyz"
-    arms = [*arms_per_joint(rob, stiffness=1.0, damping=1.0, axes=axes),
-            *arms_mid_link(rob, stiffness=1.0, damping=1.0, axes=axes)]
+    arms = [
+        *arms_per_joint(rob, stiffness=1.0, damping=1.0, axes=axes),
+        *arms_mid_link(rob, stiffness=1.0, damping=1.0, axes=axes),
+    ]
     arms.append(VirtualArm(name="end", at=rob.tip, target="initial", axes=axes, stiffness=1, damping=1))
     out = []
     for arm in arms:
-        out.append(VirtualArm(
-            name=arm.name, at=arm.at, axes=axes, target=list(rng.uniform(-1, 1, 3)),
-            stiffness=list(rng.uniform(1, 300, len(axes))), damping=list(rng.uniform(0.1, 20, rob.dof)),
-        ))
+        out.append(
+            VirtualArm(
+                name=arm.name,
+                at=arm.at,
+                axes=axes,
+                target=list(rng.uniform(-1, 1, 3)),
+                stiffness=list(rng.uniform(1, 300, len(axes))),
+                damping=list(rng.uniform(0.1, 20, rob.dof)),
+            )
+        )
     return out
 
 
@@ -34,24 +42,30 @@ def layout(name: str, rng: np.random.Generator) -> list[VirtualArm]:
 @pytest.mark.parametrize("potential", ["none", "joint_displacement", "manipulability"])
 def test_sum_of_independent_subsystems_equals_the_controller(name, potential, rng):
     rob = robot(name)
-    system = VirtualArmSystem.build(rob, layout(name, rng), potential=potential,
-                                    q0=rob.to_angles(random_q(rob, rng)))
+    system = VirtualArmSystem.build(
+        rob, layout(name, rng), potential=potential, q0=rob.to_angles(random_q(rob, rng))
+    )
     controller = system.controller()
     subsystems = controller.subsystems()
     for _ in range(5):
         q, v, lam = random_q(rob, rng), rng.normal(size=rob.dof), rng.uniform(0, 50)
         outputs = [s.torque(q, v, lam) for s in subsystems]
         total = controller.evaluate(q, v, lam)
-        assert np.max(np.abs(sum(o.tau for o in outputs) - total.tau)) < 1e-12 * max(1, np.abs(total.tau).max())
-        assert np.max(np.abs(sum(o.delta for o in outputs) - total.delta)) < 1e-12 * max(1, np.abs(total.delta).max())
+        assert np.max(np.abs(sum(o.tau for o in outputs) - total.tau)) < 1e-12 * max(
+            1, np.abs(total.tau).max()
+        )
+        assert np.max(np.abs(sum(o.delta for o in outputs) - total.delta)) < 1e-12 * max(
+            1, np.abs(total.delta).max()
+        )
 
 
 @pytest.mark.parametrize("name", ["planar5", "kinova", "panda"])
 def test_each_subsystem_is_eq_9_recomputed_by_hand(name, rng):
     # eq. (9)/(10) written out again from the frame's finite-difference-free pieces
     rob = robot(name)
-    system = VirtualArmSystem.build(rob, layout(name, rng), potential="joint_displacement",
-                                    q0=rob.to_angles(random_q(rob, rng)))
+    system = VirtualArmSystem.build(
+        rob, layout(name, rng), potential="joint_displacement", q0=rob.to_angles(random_q(rob, rng))
+    )
     model, data = system.model, system.model.createData()
     q, v, lam = random_q(rob, rng), rng.normal(size=rob.dof), 3.0
     pin.framesForwardKinematics(model, data, q)
@@ -62,7 +76,9 @@ def test_each_subsystem_is_eq_9_recomputed_by_hand(name, rng):
         axes = list(gains.axes)
         jac = pin.getFrameJacobian(model, data, gains.frame_id, LWA)[axes]
         force = np.diag(gains.stiffness) @ (gains.target[axes] - data.oMf[gains.frame_id].translation[axes])
-        expected = jac.T @ force - lam * (-theta_error) - np.diag(gains.damping) @ v + gains.gravity_share * gravity
+        expected = (
+            jac.T @ force - lam * (-theta_error) - np.diag(gains.damping) @ v + gains.gravity_share * gravity
+        )
         assert np.allclose(subsystem.torque(q, v, lam).tau, expected, atol=1e-12, rtol=0)
 
 
@@ -70,8 +86,18 @@ def test_each_subsystem_is_eq_9_recomputed_by_hand(name, rng):
 def test_at_target_and_rest_tau_is_gravity(name, rng):
     rob = robot(name)
     q0 = rob.to_angles(random_q(rob, rng))
-    arms = [VirtualArm(name=a.name, at=a.at, target="initial", axes=a.axes, stiffness=a.stiffness,
-                       damping=a.damping, gravity_share=None) for a in layout(name, rng)]
+    arms = [
+        VirtualArm(
+            name=a.name,
+            at=a.at,
+            target="initial",
+            axes=a.axes,
+            stiffness=a.stiffness,
+            damping=a.damping,
+            gravity_share=None,
+        )
+        for a in layout(name, rng)
+    ]
     system = VirtualArmSystem.build(rob, arms, q0=q0, potential="joint_displacement")
     model = system.model
     gravity = pin.computeGeneralizedGravity(model, model.createData(), system.q0)
@@ -86,8 +112,9 @@ def test_at_target_and_rest_tau_is_gravity(name, rng):
 def test_given_gravity_shares_are_kept_and_the_rest_split():
     rob = robot("planar5")
     arms = fig5b_layout(rob, goal=[0.5, 1.0, 0.0])
-    arms[-1] = VirtualArm(name="end", at="tip", target=[0.5, 1.0, 0.0], axes="xy", stiffness=40,
-                          damping=1.0, gravity_share=0.55)
+    arms[-1] = VirtualArm(
+        name="end", at="tip", target=[0.5, 1.0, 0.0], axes="xy", stiffness=40, damping=1.0, gravity_share=0.55
+    )
     system = VirtualArmSystem.build(rob, arms, q0=[0.5, 0.3, 0.3, 0.3, 0.3])
     shares = [g.gravity_share for g in system.gains]
     assert shares[-1] == 0.55 and shares[:-1] == pytest.approx([0.05] * 9)

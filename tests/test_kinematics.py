@@ -9,8 +9,8 @@ from conftest import fd_point_jacobian, random_q, robot
 
 from virtualarm_pin.exceptions import NameNotFound, PlacementError
 from virtualarm_pin.placement import add_arm_frame, point_on_chain
-from virtualarm_pin.robot import load_robot
 from virtualarm_pin.potentials import JointDisplacement, Manipulability
+from virtualarm_pin.robot import load_robot
 
 LWA = pin.ReferenceFrame.LOCAL_WORLD_ALIGNED
 
@@ -18,8 +18,12 @@ LWA = pin.ReferenceFrame.LOCAL_WORLD_ALIGNED
 ATTACHMENTS = {
     "planar3": ["joint:joint2", "link:link2@0.5", "link:link3@1.0", "tip"],
     "planar5": ["joint:joint5", "link:link1@0.25", "link:link5@0.5", "tip"],
-    "kinova": ["joint:j2s6s200_joint_4", "link:j2s6s200_link_3@0.5", "link:j2s6s200_link_6@0.7",
-               "j2s6s200_end_effector"],
+    "kinova": [
+        "joint:j2s6s200_joint_4",
+        "link:j2s6s200_link_3@0.5",
+        "link:j2s6s200_link_6@0.7",
+        "j2s6s200_end_effector",
+    ],
     "panda": ["joint:panda_joint4", "link:panda_link3@0.5", "link:panda_link7@1.0", "panda_hand"],
     "ur5": ["joint:elbow_joint", "link:forearm_link@0.5", "ee_link"],
 }
@@ -103,9 +107,8 @@ def test_potential_gradients_match_finite_differences(name, rng):
     for axes in axes_options:
         for _ in range(3):
             q, q_start = random_q(rob, rng), random_q(rob, rng)
-            for potential in (JointDisplacement(q_start=q_start),
-                              Manipulability(frame_id=tip, axes=axes)):
-                value, gradient = analytic(potential, model, q)
+            for potential in (JointDisplacement(q_start=q_start), Manipulability(frame_id=tip, axes=axes)):
+                _, gradient = analytic(potential, model, q)
                 numeric = fd_gradient(potential, model, q)
                 assert np.max(np.abs(gradient - numeric)) < 1e-6 * max(1.0, np.max(np.abs(numeric)))
 

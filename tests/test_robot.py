@@ -56,14 +56,31 @@ def test_bundled_names_resolve_after_a_plain_install(tmp_path):
     # away from the clone: the URDFs and scenarios must ship inside the package.
     target = tmp_path / "site"
     project = Path(__file__).resolve().parent.parent
-    subprocess.run([sys.executable, "-m", "pip", "install", "--no-deps", "--no-build-isolation", "-q",
-                    "--target", str(target), str(project)], check=True, capture_output=True)
-    code = ("import virtualarm_pin.robot as r, virtualarm_pin.scenario as s; "
-            "rob = r.load_robot('planar5'); print(r.bundled_urdf_dir()); print(rob.dof); "
-            "print(s.Scenario.load('paper:fig3a').data['robot']['urdf'])")
+    subprocess.run(
+        [
+            sys.executable,
+            "-m",
+            "pip",
+            "install",
+            "--no-deps",
+            "--no-build-isolation",
+            "-q",
+            "--target",
+            str(target),
+            str(project),
+        ],
+        check=True,
+        capture_output=True,
+    )
+    code = (
+        "import virtualarm_pin.robot as r, virtualarm_pin.scenario as s; "
+        "rob = r.load_robot('planar5'); print(r.bundled_urdf_dir()); print(rob.dof); "
+        "print(s.Scenario.load('paper:fig3a').data['robot']['urdf'])"
+    )
     env = {**os.environ, "PYTHONPATH": str(target)}
-    out = subprocess.run([sys.executable, "-c", code], cwd=tmp_path, env=env, check=True,
-                         capture_output=True, text=True).stdout.split()
+    out = subprocess.run(
+        [sys.executable, "-c", code], cwd=tmp_path, env=env, check=True, capture_output=True, text=True
+    ).stdout.split()
     assert out[0].startswith(str(target)) and out[1:] == ["5", "planar3"]
 
 
@@ -130,7 +147,12 @@ def test_missing_mesh_is_a_warning_not_a_failure():
         ("erd:no_such_robot", {}, NameNotFound, "valid example-robot-data models: a1"),
         ("erd:panda", {}, ChainError, "name the end of the chain with tip"),
         ("erd:panda", {"tip": "nope"}, NameNotFound, "frame 'nope' does not exist; valid frames:"),
-        ("planar3", {"lock": {"jointX": 0.0}}, NameNotFound, "joint 'jointX' does not exist; valid joints: joint1"),
+        (
+            "planar3",
+            {"lock": {"jointX": 0.0}},
+            NameNotFound,
+            "joint 'jointX' does not exist; valid joints: joint1",
+        ),
         ("erd:anymal", {}, ChainError, "floating base"),
         (two_link("floating"), {}, ChainError, "floating base"),
         (two_link("planar"), {}, ChainError, "multi-DoF joint"),

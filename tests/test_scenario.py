@@ -60,8 +60,12 @@ def test_good_scenario_end_to_end(tmp_path, capsys):
 def test_console_script_runs_a_bundled_scenario(tmp_path):
     # the installed `virtualarm` command, as a user types it
     out = tmp_path / "fig3a.npz"
-    proc = subprocess.run(["virtualarm", "simulate", "paper:fig3a", "--out", str(out)],
-                          capture_output=True, text=True, timeout=300)
+    proc = subprocess.run(
+        ["virtualarm", "simulate", "paper:fig3a", "--out", str(out)],
+        capture_output=True,
+        text=True,
+        timeout=300,
+    )
     assert proc.returncode == 0, proc.stderr
     result = Result.load(out)
     assert result.final_errors()[0] < 1e-3
@@ -91,40 +95,105 @@ BAD = [
     (replace('urdf = "planar3"', 'urdf = "bad.urdf"'), RobotLoadError, "malformed URDF XML"),
     (replace('urdf = "planar3"', 'urdf = "erd:pandaa"'), NameNotFound, "valid example-robot-data models"),
     (replace('urdf = "planar3"', 'urdf = "erd:panda"'), ScenarioError, "name the end of the chain"),
-    (replace('urdf = "planar3"', 'urdf = "planar3"\ntip = "hand"'), NameNotFound, "frame 'hand' does not exist; valid frames:"),
-    (replace('at = "tip"', 'at = "joint:joint9"'), NameNotFound, "arms[0].at: joint 'joint9' does not exist; valid joints: joint1"),
-    (replace('at = "tip"', 'at = "link:link9@0.5"'), NameNotFound, "link 'link9' does not exist; valid links:"),
+    (
+        replace('urdf = "planar3"', 'urdf = "planar3"\ntip = "hand"'),
+        NameNotFound,
+        "frame 'hand' does not exist; valid frames:",
+    ),
+    (
+        replace('at = "tip"', 'at = "joint:joint9"'),
+        NameNotFound,
+        "arms[0].at: joint 'joint9' does not exist; valid joints: joint1",
+    ),
+    (
+        replace('at = "tip"', 'at = "link:link9@0.5"'),
+        NameNotFound,
+        "link 'link9' does not exist; valid links:",
+    ),
     (replace('at = "tip"', 'at = "tipp"'), NameNotFound, "frame 'tipp' does not exist; valid frames:"),
     (replace('at = "tip"', 'at = "link:link2@1.2"'), ParameterError, "link fraction 1.2 is outside [0, 1]"),
     (replace('axes = "xy"', 'axes = "xw"'), ParameterError, "arms[0].axes: 'xw' is not a subset of \"xyz\""),
     (replace('axes = "xy"', 'axes = "yx"'), ParameterError, "arms[0].axes: 'yx' is not a subset"),
-    (replace("stiffness = [100.0, 100.0]", "stiffness = [100.0, 100.0, 5.0]"), ParameterError,
-     "arms[0].stiffness: stiffness has 3 values, expected 1 or 2"),
-    (replace("damping = [20.0, 15.0, 2.0]", "damping = [20.0, 15.0]"), ParameterError,
-     "arms[0].damping: damping has 2 values, expected 1 or 3"),
-    (replace("stiffness = [100.0, 100.0]", "stiffness = [100.0, -1.0]"), ParameterError,
-     "stiffness must be positive and finite [N/m]"),
-    (replace("stiffness = [100.0, 100.0]", "stiffness = [100.0, inf]"), ParameterError,
-     "stiffness must be positive and finite [N/m]"),
-    (replace("damping = [20.0, 15.0, 2.0]", "damping = [20.0, 0.0, 2.0]"), ParameterError,
-     "damping must be positive and finite [N m s/rad]"),
-    (replace('axes = "xy"', 'axes = "xy"\ngravity_share = 0.4'), ParameterError, "the shares must sum to 1, got 0.4"),
-    (replace('axes = "xy"', 'axes = "xy"\ngravity_share = [0.4]'), ScenarioError, "gravity_share: must be a number"),
-    (replace("q = [0.3, 0.4, 0.2]", "q = [0.3, 0.4]"), ParameterError, "initial.q: has 2 values, the chain has 3 joints"),
-    (replace("q = [0.3, 0.4, 0.2]", "q = [0.3, 0.4, 40.0]"), ParameterError, "joint3 = 40 is outside its limits"),
-    (replace("target = [0.5, 1.2, 0.0]", "target = [0.5, nan, 0.0]"), ParameterError, "arms[0].target: is not finite"),
-    (replace("target = [0.5, 1.2, 0.0]", "target = [0.5, 1.2, 0.0, 1.0]"), ParameterError, "has 4 values, expected 3"),
+    (
+        replace("stiffness = [100.0, 100.0]", "stiffness = [100.0, 100.0, 5.0]"),
+        ParameterError,
+        "arms[0].stiffness: stiffness has 3 values, expected 1 or 2",
+    ),
+    (
+        replace("damping = [20.0, 15.0, 2.0]", "damping = [20.0, 15.0]"),
+        ParameterError,
+        "arms[0].damping: damping has 2 values, expected 1 or 3",
+    ),
+    (
+        replace("stiffness = [100.0, 100.0]", "stiffness = [100.0, -1.0]"),
+        ParameterError,
+        "stiffness must be positive and finite [N/m]",
+    ),
+    (
+        replace("stiffness = [100.0, 100.0]", "stiffness = [100.0, inf]"),
+        ParameterError,
+        "stiffness must be positive and finite [N/m]",
+    ),
+    (
+        replace("damping = [20.0, 15.0, 2.0]", "damping = [20.0, 0.0, 2.0]"),
+        ParameterError,
+        "damping must be positive and finite [N m s/rad]",
+    ),
+    (
+        replace('axes = "xy"', 'axes = "xy"\ngravity_share = 0.4'),
+        ParameterError,
+        "the shares must sum to 1, got 0.4",
+    ),
+    (
+        replace('axes = "xy"', 'axes = "xy"\ngravity_share = [0.4]'),
+        ScenarioError,
+        "gravity_share: must be a number",
+    ),
+    (
+        replace("q = [0.3, 0.4, 0.2]", "q = [0.3, 0.4]"),
+        ParameterError,
+        "initial.q: has 2 values, the chain has 3 joints",
+    ),
+    (
+        replace("q = [0.3, 0.4, 0.2]", "q = [0.3, 0.4, 40.0]"),
+        ParameterError,
+        "joint3 = 40 is outside its limits",
+    ),
+    (
+        replace("target = [0.5, 1.2, 0.0]", "target = [0.5, nan, 0.0]"),
+        ParameterError,
+        "arms[0].target: is not finite",
+    ),
+    (
+        replace("target = [0.5, 1.2, 0.0]", "target = [0.5, 1.2, 0.0, 1.0]"),
+        ParameterError,
+        "has 4 values, expected 3",
+    ),
     (replace("dt = 0.001", "dt = 0.0"), ParameterError, "sim.dt: must be positive and finite [s]"),
     (replace("dt = 0.001", "dt = -0.1"), ParameterError, "sim.dt: must be positive"),
     (replace("duration = 0.05", "duration = 0.0"), ParameterError, "sim.duration: must be positive"),
     (replace("dt = 0.001", "dt = 0.1"), ParameterError, "is longer than the duration"),
-    (GOOD + '\n[potential]\nkind = "banana"\n', ParameterError, "potential.kind: unknown potential 'banana'; valid: none"),
-    (replace("dt = 0.001", 'dt = 0.001\nintegrator = "euler"'), ParameterError,
-     "sim.integrator: unknown integrator 'euler'; valid: semi_implicit_euler, rk4"),
-    (replace('[[arms]]\nname = "end"\nat = "tip"\n', '[[arms]]\nname = "end"\n'), ScenarioError,
-     "arms[0]: missing required key 'at'"),
+    (
+        GOOD + '\n[potential]\nkind = "banana"\n',
+        ParameterError,
+        "potential.kind: unknown potential 'banana'; valid: none",
+    ),
+    (
+        replace("dt = 0.001", 'dt = 0.001\nintegrator = "euler"'),
+        ParameterError,
+        "sim.integrator: unknown integrator 'euler'; valid: semi_implicit_euler, rk4",
+    ),
+    (
+        replace('[[arms]]\nname = "end"\nat = "tip"\n', '[[arms]]\nname = "end"\n'),
+        ScenarioError,
+        "arms[0]: missing required key 'at'",
+    ),
     (GOOD.split("[[arms]]")[0], ScenarioError, "needs at least one [[arms]] table"),
-    (replace('urdf = "planar3"', 'urdf = "planar3"\ngravity = [0.0, 9.81]'), ScenarioError, "robot.gravity: must be 3"),
+    (
+        replace('urdf = "planar3"', 'urdf = "planar3"\ngravity = [0.0, 9.81]'),
+        ScenarioError,
+        "robot.gravity: must be 3",
+    ),
 ]
 
 
@@ -136,8 +205,12 @@ def test_bad_input_library_and_cli(tmp_path, capsys, text, error, message):
         Scenario.load(path).run()
     assert message in str(info.value)
     if error is not ScenarioError or "name the end" not in message:
-        assert "scenario.toml" in str(info.value) or "does not exist" in str(info.value) or "URDF" in str(info.value)
-    status, stdout, stderr = run_cli(["simulate", str(path), "--out", str(tmp_path / "r.npz")], capsys)
+        assert (
+            "scenario.toml" in str(info.value)
+            or "does not exist" in str(info.value)
+            or "URDF" in str(info.value)
+        )
+    status, _, stderr = run_cli(["simulate", str(path), "--out", str(tmp_path / "r.npz")], capsys)
     assert status == 2
     lines = [line for line in stderr.splitlines() if not line.startswith("virtualarm: warning:")]
     assert len(lines) == 1 and message in lines[0] and "Traceback" not in stderr
@@ -153,5 +226,7 @@ def test_unknown_command_line_option_is_one_line(capsys):
 
 
 def test_python_module_entry_point():
-    proc = subprocess.run([sys.executable, "-m", "virtualarm_pin.cli", "--help"], capture_output=True, text=True)
+    proc = subprocess.run(
+        [sys.executable, "-m", "virtualarm_pin.cli", "--help"], capture_output=True, text=True
+    )
     assert proc.returncode == 0 and "simulate" in proc.stdout

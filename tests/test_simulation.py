@@ -33,8 +33,12 @@ def test_over_constrained_layout_settles_at_the_weighted_least_squares_point():
     # planar3 with arms at joint 2, joint 3 and the tip: l*n = 6 > m = 3
     rob = robot("planar3")
     arms = [
-        VirtualArm(name="j2", at="joint:joint2", target=[0.0, 1.0, 0.0], axes="xy", stiffness=[50, 20], damping=5.0),
-        VirtualArm(name="j3", at="joint:joint3", target=[-1.0, 1.5, 0.0], axes="xy", stiffness=30, damping=5.0),
+        VirtualArm(
+            name="j2", at="joint:joint2", target=[0.0, 1.0, 0.0], axes="xy", stiffness=[50, 20], damping=5.0
+        ),
+        VirtualArm(
+            name="j3", at="joint:joint3", target=[-1.0, 1.5, 0.0], axes="xy", stiffness=30, damping=5.0
+        ),
         VirtualArm(name="end", at="tip", target=[0.5, 0.5, 0.0], axes="xy", stiffness=[80, 60], damping=5.0),
     ]
     system = VirtualArmSystem.build(rob, arms, q0=[0.3, 0.5, 0.4])
@@ -55,8 +59,10 @@ def test_over_constrained_layout_settles_at_the_weighted_least_squares_point():
 
 def test_gravity_is_compensated_the_arm_does_not_sag():
     rob = load_robot("planar3", gravity=[0.0, -9.81, 0.0])  # gravity in the plane of motion
-    arms = [VirtualArm(name=f"a{i}", at=at, target="initial", axes="xy", stiffness=50, damping=3.0)
-            for i, at in enumerate(["joint:joint2", "link:link3@0.5", "tip"])]
+    arms = [
+        VirtualArm(name=f"a{i}", at=at, target="initial", axes="xy", stiffness=50, damping=3.0)
+        for i, at in enumerate(["joint:joint2", "link:link3@0.5", "tip"])
+    ]
     system = VirtualArmSystem.build(rob, arms, q0=[0.4, 0.3, -0.2])
     result = simulate(system, duration=1.0, dt=1e-3)
     assert np.max(np.abs(result.q - result.q[0])) < 1e-10
@@ -70,8 +76,14 @@ def test_continuous_joints_are_recorded_unwrapped():
     data = rob.model.createData()
     pin.framesForwardKinematics(rob.model, data, rob.to_q([3.5, 2.0, 2.0, 0.0, 2.0, 0.0]))
     goal = data.oMf[rob.model.getFrameId(rob.tip)].translation
-    arm = VirtualArm(name="end", at=rob.tip, target=list(goal), axes="xyz", stiffness=200.0,
-                     damping=[2.0, 2.0, 1.0, 0.05, 0.05, 0.05])
+    arm = VirtualArm(
+        name="end",
+        at=rob.tip,
+        target=list(goal),
+        axes="xyz",
+        stiffness=200.0,
+        damping=[2.0, 2.0, 1.0, 0.05, 0.05, 0.05],
+    )
     system = VirtualArmSystem.build(rob, [arm], q0=q0)
     result = simulate(system, duration=3.0, dt=min(1e-3, check_step(system, 1.0).safe_dt))
     assert np.allclose(result.q[0], q0)
@@ -99,7 +111,9 @@ def test_rk4_and_euler_agree_as_dt_shrinks():
 
 def test_divergence_stops_with_the_samples_before_it():
     rob = robot("planar5")
-    arm = VirtualArm(name="end", at="tip", target=[0.5, 1.0, 0.0], axes="xy", stiffness=100, damping=[50, 50, 50, 50, 50])
+    arm = VirtualArm(
+        name="end", at="tip", target=[0.5, 1.0, 0.0], axes="xy", stiffness=100, damping=[50, 50, 50, 50, 50]
+    )
     system = VirtualArmSystem.build(rob, [arm], q0=[0.3] * 5)
     assert check_step(system, 0.01).product > 2
     with warnings.catch_warnings(record=True) as caught, pytest.raises(SimulationDiverged) as info:
@@ -113,7 +127,9 @@ def test_divergence_stops_with_the_samples_before_it():
 
 def test_safe_dt_of_the_check_is_stable():
     rob = robot("planar5")
-    arm = VirtualArm(name="end", at="tip", target=[0.5, 1.0, 0.0], axes="xy", stiffness=100, damping=[50, 50, 50, 50, 50])
+    arm = VirtualArm(
+        name="end", at="tip", target=[0.5, 1.0, 0.0], axes="xy", stiffness=100, damping=[50, 50, 50, 50, 50]
+    )
     system = VirtualArmSystem.build(rob, [arm], q0=[0.3] * 5)
     check = check_step(system, 0.01)
     with warnings.catch_warnings():
@@ -134,11 +150,16 @@ def damped_setups(draw):
         link = draw(st.integers(1, links))
         fraction = draw(st.floats(0.0, 1.0))
         target = draw(st.lists(st.floats(-2.0, 2.0), min_size=2, max_size=2))
-        arms.append(VirtualArm(
-            name=f"a{i}", at=f"link:link{link}@{fraction}", target=[*target, 0.0], axes="xy",
-            stiffness=draw(st.lists(st.floats(1.0, 300.0), min_size=2, max_size=2)),
-            damping=draw(st.lists(st.floats(0.5, 30.0), min_size=links, max_size=links)),
-        ))
+        arms.append(
+            VirtualArm(
+                name=f"a{i}",
+                at=f"link:link{link}@{fraction}",
+                target=[*target, 0.0],
+                axes="xy",
+                stiffness=draw(st.lists(st.floats(1.0, 300.0), min_size=2, max_size=2)),
+                damping=draw(st.lists(st.floats(0.5, 30.0), min_size=links, max_size=links)),
+            )
+        )
     potential = draw(st.sampled_from(["none", "joint_displacement"]))
     gmax = draw(st.floats(1.0, 100.0))
     return planar_urdf("random", lengths=lengths, masses=masses), q0, arms, potential, gmax
@@ -150,8 +171,13 @@ def test_energy_function_never_rises(setup):
     urdf, q0, arms, potential, gmax = setup
     from virtualarm_pin.multiplier import Multiplier
 
-    system = VirtualArmSystem.build(load_robot(urdf), arms, q0=q0, potential=potential,
-                                    multiplier=Multiplier(gmax=gmax, s0=0.0, alpha=0.5, alpha_times_gprime=False))
+    system = VirtualArmSystem.build(
+        load_robot(urdf),
+        arms,
+        q0=q0,
+        potential=potential,
+        multiplier=Multiplier(gmax=gmax, s0=0.0, alpha=0.5, alpha_times_gprime=False),
+    )
     dt = min(1e-3, 0.1 / check_step(system, 1.0).rho)
     result = simulate(system, duration=1.0, dt=dt)
     # eq. (11): H is non-increasing up to the integration error, O(dt) of its scale per step

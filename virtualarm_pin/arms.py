@@ -38,6 +38,7 @@ class VirtualArm:
         stiffness: W^i, one value per axis or one for all [N/m].
         damping: B^i diagonal, one value per chain joint or one for all [N m s/rad].
         gravity_share: share of the gravity compensation; None: equal shares.
+
     """
 
     name: str
@@ -66,8 +67,9 @@ def arms_per_joint(
     """One virtual arm at the origin of each chain joint (``skip_first``: not the first)."""
     names = robot.joint_names[1:] if skip_first else robot.joint_names
     return [
-        VirtualArm(name=f"joint:{j}", at=f"joint:{j}", target=target, axes=axes,
-                   stiffness=stiffness, damping=damping)
+        VirtualArm(
+            name=f"joint:{j}", at=f"joint:{j}", target=target, axes=axes, stiffness=stiffness, damping=damping
+        )
         for j in names
     ]
 
@@ -83,13 +85,19 @@ def arms_mid_link(
     """One virtual arm at the middle of each link moved by a chain joint."""
     model = robot.model
     links = [
-        f.name for f in model.frames
-        if f.type.name == "BODY" and f.parentJoint > 0
-        and model.frames[f.parentFrame].type.name == "JOINT"
+        f.name
+        for f in model.frames
+        if f.type.name == "BODY" and f.parentJoint > 0 and model.frames[f.parentFrame].type.name == "JOINT"
     ]
     return [
-        VirtualArm(name=f"mid:{link}", at=f"link:{link}@0.5", target=target, axes=axes,
-                   stiffness=stiffness, damping=damping)
+        VirtualArm(
+            name=f"mid:{link}",
+            at=f"link:{link}@0.5",
+            target=target,
+            axes=axes,
+            stiffness=stiffness,
+            damping=damping,
+        )
         for link in links
     ]
 
@@ -103,15 +111,20 @@ def fig5b_layout(
     damping: Sequence[float] | float = (5.0, 3.0, 1.4, 0.5, 0.3),
     virtual_target: str = "initial",
 ) -> list[VirtualArm]:
-    """The paper's Fig. 5(b) layout: arms at every mid-link and every joint but the first,
-    each held at ``virtual_target`` (its start by default), and the actual arm at the tip
-    pulled to ``goal``; planar axes "xy"."""
-    mids = arms_mid_link(robot, stiffness=virtual_stiffness, damping=damping,
-                         target=virtual_target, axes="xy")
-    joints = arms_per_joint(robot, stiffness=virtual_stiffness, damping=damping,
-                            target=virtual_target, axes="xy", skip_first=True)
-    tip = VirtualArm(name="end", at=robot.tip, target=list(goal), axes="xy",
-                     stiffness=tip_stiffness, damping=damping)
+    """The paper's Fig. 5(b) layout, planar axes "xy".
+
+    Arms at every mid-link and every joint but the first, each held at ``virtual_target``
+    (its start by default), and the actual arm at the tip pulled to ``goal`` [m].
+    """
+    mids = arms_mid_link(
+        robot, stiffness=virtual_stiffness, damping=damping, target=virtual_target, axes="xy"
+    )
+    joints = arms_per_joint(
+        robot, stiffness=virtual_stiffness, damping=damping, target=virtual_target, axes="xy", skip_first=True
+    )
+    tip = VirtualArm(
+        name="end", at=robot.tip, target=list(goal), axes="xy", stiffness=tip_stiffness, damping=damping
+    )
     return [*mids, *joints, tip]
 
 

@@ -36,8 +36,10 @@ def _progress_printer(label: str):
         elapsed = time.perf_counter() - start
         fraction = t / duration
         eta = elapsed * (1 - fraction) / fraction if fraction > 0 else 0.0
-        sys.stderr.write(f"\r{label}: t = {t:7.3f} / {duration:g} s ({fraction:4.0%}), "
-                         f"{elapsed:5.1f} s elapsed, ~{eta:4.1f} s left ")
+        sys.stderr.write(
+            f"\r{label}: t = {t:7.3f} / {duration:g} s ({fraction:4.0%}), "
+            f"{elapsed:5.1f} s elapsed, ~{eta:4.1f} s left "
+        )
         if fraction >= 1:
             sys.stderr.write("\n")
         sys.stderr.flush()
@@ -57,22 +59,27 @@ def _simulate(args: argparse.Namespace) -> int:
         return 1
     result.save(out)
     summary = result.summary()
-    print(f"{scenario.source}: {len(result.t)} samples, {system.n_arms} arms, {system.robot.dof} joints "
-          f"-> {out}")
+    print(
+        f"{scenario.source}: {len(result.t)} samples, {system.n_arms} arms, {system.robot.dof} joints "
+        f"-> {out}"
+    )
     for line in summary.lines():
         print(line)
     return 0
 
 
-def _show_warning(message, category, filename, lineno, file=None, line=None) -> None:  # noqa: ANN001
+def _show_warning(message, category, filename, lineno, file=None, line=None) -> None:
     """Warnings as one line each, without the source line."""
     print(f"virtualarm: warning: {message}", file=sys.stderr)
 
 
 def build_parser() -> argparse.ArgumentParser:
     """The argument parser of ``virtualarm``."""
-    parser = _Parser(prog="virtualarm", description="Distributed feedback control of redundant "
-                     "arms with virtual arms (Tsuji et al.), on Pinocchio.")
+    parser = _Parser(
+        prog="virtualarm",
+        description="Distributed feedback control of redundant "
+        "arms with virtual arms (Tsuji et al.), on Pinocchio.",
+    )
     commands = parser.add_subparsers(dest="command", required=True, parser_class=_Parser)
     simulate = commands.add_parser("simulate", help="run a scenario in closed loop")
     simulate.add_argument("scenario", help="scenario file (TOML) or paper:<name>")

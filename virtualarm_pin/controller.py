@@ -39,6 +39,7 @@ class ArmGains:
         stiffness: W^i diagonal over the controlled axes [N/m].
         damping: B^i diagonal over the chain joints [N m s/rad].
         gravity_share: this arm's share of g(theta) [-].
+
     """
 
     name: str
@@ -66,14 +67,18 @@ class Subsystem:
         self.data = model.createData()
         self._axes = list(arm.axes)
 
-    def torque(self, q: np.ndarray, v: np.ndarray, lam: float,
-               gravity_share: float | None = None) -> SubsystemOutput:
+    def torque(
+        self, q: np.ndarray, v: np.ndarray, lam: float, gravity_share: float | None = None
+    ) -> SubsystemOutput:
         """tau^i and delta^i at (q, v) for multiplier ``lam``.
 
         Args:
-            q: configuration (nq,); v: joint velocity (nv,) [rad/s or m/s]; lam: lambda.
+            q: configuration (nq,).
+            v: joint velocity (nv,) [rad/s or m/s].
+            lam: the multiplier lambda.
             gravity_share: override of the arm's share (the plant spreads the share of a
                 failed subsystem over the live ones).
+
         """
         model, data, arm = self.model, self.data, self.arm
         pin.computeJointJacobians(model, data, q)
@@ -99,6 +104,7 @@ class ControlOutput:
         E: task-spring energy, eq. (13) [J].
         Q: the potential Q(theta).
         manipulability: sqrt(det(J J^T)) of the actual arm over its axes.
+
     """
 
     tau: np.ndarray
@@ -117,10 +123,10 @@ class Controller:
         arms: the resolved arms, in scenario order.
         potential: the common potential Q.
         actual: index of the actual arm (the one whose point is the tip) in ``arms``.
+
     """
 
-    def __init__(self, model: pin.Model, arms: Sequence[ArmGains], potential: Potential,
-                 actual: int) -> None:
+    def __init__(self, model: pin.Model, arms: Sequence[ArmGains], potential: Potential, actual: int) -> None:
         self.model, self.arms, self.potential, self.actual = model, list(arms), potential, actual
         self.data = model.createData()
         self.damping = np.sum([a.damping for a in self.arms], axis=0)  # B = sum B^i
@@ -154,6 +160,10 @@ class Controller:
         n = len(self.arms)
         tau = delta - n * lam * self.potential.sign * gradient - self.damping * v + gravity  # (8)
         return ControlOutput(
-            tau=tau, delta=delta, X=positions, E=energy, Q=q_value,
+            tau=tau,
+            delta=delta,
+            X=positions,
+            E=energy,
+            Q=q_value,
             manipulability=manipulability(actual_jacobian),
         )

@@ -27,9 +27,7 @@ class NameNotFound(VirtualArmError):
     def __init__(self, kind: str, name: str, valid: Iterable[str], where: str = "") -> None:
         self.kind, self.name, self.valid = kind, name, sorted(valid)
         prefix = f"{where}: " if where else ""
-        super().__init__(
-            f"{prefix}{kind} {name!r} does not exist; valid {kind}s: {', '.join(self.valid)}"
-        )
+        super().__init__(f"{prefix}{kind} {name!r} does not exist; valid {kind}s: {', '.join(self.valid)}")
 
 
 class PlacementError(VirtualArmError):
@@ -42,6 +40,7 @@ class ParameterError(VirtualArmError):
     Attributes:
         where: what the value belongs to, e.g. ``fig.toml: arms[0].stiffness``.
         message: what is wrong with it.
+
     """
 
     def __init__(self, where: str, message: str) -> None:
@@ -50,8 +49,7 @@ class ParameterError(VirtualArmError):
 
 
 class ScenarioError(ParameterError):
-    """A scenario (or sweep) file is missing, not valid TOML, or has an unknown key or a value
-    of the wrong type."""
+    """A scenario (or sweep) file is missing, not valid TOML, or has a bad key or type."""
 
 
 class SimulationDiverged(VirtualArmError):

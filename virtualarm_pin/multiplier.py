@@ -26,6 +26,7 @@ class Multiplier:
         s0: initial value of s [-].
         alpha: the gain alpha of eq. (19) [1/s], or its factor when ``alpha_times_gprime``.
         alpha_times_gprime: alpha is ``alpha * g'(s)`` (the paper's 5-joint runs).
+
     """
 
     gmax: float = 50.0
@@ -34,7 +35,7 @@ class Multiplier:
     alpha_times_gprime: bool = True
 
     def value(self, s: float) -> float:
-        """lambda = g(s), eq. (18) (written so that no exponential overflows)."""
+        """Lambda = g(s), eq. (18) (written so that no exponential overflows)."""
         if s >= 0:
             return self.gmax / (1.0 + np.exp(-s))
         e = np.exp(s)

@@ -28,6 +28,7 @@ def point_on_chain(model: pin.Model, at: str, *, tip: str, where: str = "") -> t
         at: ``"<frame>"``, ``"joint:<name>"`` or ``"link:<name>@<fraction>"``.
         tip: the frame that ends the chain (the far end of the last link).
         where: where ``at`` was given, for messages.
+
     """
     prefix = f"{where}: " if where else ""
     if at.startswith("joint:"):

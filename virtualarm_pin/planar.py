@@ -34,22 +34,20 @@ def planar_urdf(
         inertia: moment of inertia of each link about its centre of mass, z axis [kg m^2];
             default: a thin rod, m L^2 / 12.
         radius: radius of the visual cylinders [m].
+
     """
     n = len(lengths)
     if len(masses) != n:
         raise ValueError(f"{n} lengths but {len(masses)} masses")
     com = [length / 2 for length in lengths] if com is None else list(com)
-    inertia = (
-        [m * length**2 / 12 for m, length in zip(masses, lengths)] if inertia is None else list(inertia)
-    )
+    inertia = [m * length**2 / 12 for m, length in zip(masses, lengths)] if inertia is None else list(inertia)
     lines = [
         '<?xml version="1.0"?>',
         f'<robot name="{name}">',
         '  <material name="base_grey"><color rgba="0.3 0.3 0.3 1"/></material>',
         '  <material name="link_blue"><color rgba="0.2 0.4 0.8 1"/></material>',
         '  <link name="base">',
-        "    <visual><geometry><box size=\"0.1 0.1 0.05\"/></geometry>"
-        '<material name="base_grey"/></visual>',
+        '    <visual><geometry><box size="0.1 0.1 0.05"/></geometry><material name="base_grey"/></visual>',
         "  </link>",
     ]
     parent, offset = "base", 0.0

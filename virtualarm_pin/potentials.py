@@ -33,6 +33,7 @@ class Potential:
     Attributes:
         epsilon: the constant added to Q (keeps Q > 0) [-].
         maximize: flip the sign of the gradient term of eq. (9) (maximise Q instead).
+
     """
 
     epsilon: float = 1.0
@@ -55,6 +56,7 @@ class JointDisplacement(Potential):
 
     Attributes:
         q_start: theta(0) as a Pinocchio configuration (nq,).
+
     """
 
     q_start: np.ndarray = field(default_factory=lambda: np.zeros(0))
@@ -100,8 +102,9 @@ class Manipulability(Potential):
         m = model.nv
         j, k = np.meshgrid(np.arange(m), np.arange(m), indexing="ij")
         # hessian[j, k] = d(column k of the point Jacobian)/d theta_j, world axes (3,)
-        hessian = np.cross(full[3:, np.minimum(j, k)].transpose(1, 2, 0),
-                           full[:3, np.maximum(j, k)].transpose(1, 2, 0))
+        hessian = np.cross(
+            full[3:, np.minimum(j, k)].transpose(1, 2, 0), full[:3, np.maximum(j, k)].transpose(1, 2, 0)
+        )
         weights = np.linalg.solve(gram, jacobian)  # (JJ^T)^-1 J, (l, m)
         gradient = w * np.einsum("ak,jka->j", weights, hessian[:, :, list(self.axes)])
         return w + self.epsilon, gradient
@@ -125,7 +128,9 @@ def make_potential(
         return JointDisplacement(epsilon=epsilon, maximize=bool(maximize), q_start=q_start)
     if kind == "manipulability":
         return Manipulability(
-            epsilon=epsilon, maximize=True if maximize is None else maximize,
-            frame_id=frame_id, axes=axes,
+            epsilon=epsilon,
+            maximize=True if maximize is None else maximize,
+            frame_id=frame_id,
+            axes=axes,
         )
     raise ValueError(f"unknown potential kind {kind!r}")

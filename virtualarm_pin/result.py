@@ -33,6 +33,7 @@ class Summary:
         H_max_rise: largest single-step rise of H, relative to H(0) [-].
         certified: False where the potential is maximised (the proof does not cover it).
         wall_s: wall time of the run [s] (0 when unknown).
+
     """
 
     arm_names: tuple[str, ...]
@@ -45,13 +46,19 @@ class Summary:
 
     def lines(self) -> list[str]:
         """Human-readable lines of the summary."""
-        out = [f"  {name:<24s} final error {err * 1000:10.3f} mm"
-               for name, err in zip(self.arm_names, self.final_error)]
-        out.append(f"  H: start {self.H_start:.6g} J, end {self.H_end:.6g} J, "
-                   f"largest single-step rise {self.H_max_rise:.3g} x H(0)")
+        out = [
+            f"  {name:<24s} final error {err * 1000:10.3f} mm"
+            for name, err in zip(self.arm_names, self.final_error)
+        ]
+        out.append(
+            f"  H: start {self.H_start:.6g} J, end {self.H_end:.6g} J, "
+            f"largest single-step rise {self.H_max_rise:.3g} x H(0)"
+        )
         if not self.certified:
-            out.append("  (the potential is maximised: H is monitored but the paper's stability "
-                       "proof does not cover it)")
+            out.append(
+                "  (the potential is maximised: H is monitored but the paper's stability "
+                "proof does not cover it)"
+            )
         out.append(f"  wall time {self.wall_s:.2f} s")
         return out
 
@@ -126,6 +133,7 @@ class Result:
 
         Raises:
             ResultFileError: the file is missing, corrupt or lacks a contract array.
+
         """
         path = Path(path)
         if not path.is_file():

@@ -61,6 +61,7 @@ class Robot:
         source: what the robot was loaded from (a name, a path, or "<string>").
         urdf_text: the URDF text, so that a result file can rebuild the robot.
         locked: the joints locked away and their positions (user units).
+
     """
 
     model: pin.Model
@@ -173,17 +174,17 @@ def _resolve_mesh(filename: str, base_dir: Path | None, package_dirs: list[Path]
 
 
 def _geometry_xml(root: etree._Element, base_dir: Path | None, package_dirs: list[Path], source: str) -> str:
-    """URDF text for Pinocchio's geometry parser: mesh paths made absolute, missing meshes
-    dropped with a warning (a missing mesh must not stop the dynamics)."""
+    """URDF text for Pinocchio's geometry parser, mesh paths made absolute.
+
+    A missing mesh is dropped with a warning: it must not stop the dynamics.
+    """
     root = etree.fromstring(etree.tostring(root))
     for mesh in root.iter("mesh"):
         filename = mesh.get("filename", "")
         resolved = _resolve_mesh(filename, base_dir, package_dirs)
         if resolved is None:
             element = mesh.getparent().getparent()  # <visual> or <collision>
-            warnings.warn(
-                f"{source}: mesh {filename!r} not found; that geometry is left out", stacklevel=4
-            )
+            warnings.warn(f"{source}: mesh {filename!r} not found; that geometry is left out", stacklevel=4)
             element.getparent().remove(element)
         else:
             mesh.set("filename", str(resolved))
@@ -211,9 +212,7 @@ def _validate_urdf(text: str, source: str) -> etree._Element:
     logger.addHandler(handler)
     propagate, logger.propagate = logger.propagate, False
     try:
-        urdf = yourdfpy.URDF.load(
-            io.BytesIO(text.encode()), build_scene_graph=False, load_meshes=False
-        )
+        urdf = yourdfpy.URDF.load(io.BytesIO(text.encode()), build_scene_graph=False, load_meshes=False)
         valid = urdf.validate()
     except Exception as exc:  # yourdfpy raises many kinds on broken files
         raise RobotLoadError(f"{source}: invalid URDF: {exc}") from None
@@ -237,7 +236,11 @@ def _read_source(source: str) -> tuple[str, Path | None, list[Path], str]:
     else:
         path = Path(source).expanduser()
         if not path.is_file():
-            hint = f" (bundled models: {', '.join(BUNDLED)}; or erd:<name>)" if "/" not in source and not path.suffix else ""
+            hint = (
+                f" (bundled models: {', '.join(BUNDLED)}; or erd:<name>)"
+                if "/" not in source and not path.suffix
+                else ""
+            )
             raise RobotLoadError(f"URDF file {source!r} does not exist{hint}")
     try:
         text = path.read_text()
@@ -276,7 +279,7 @@ def _pick_tip(model: pin.Model, tip: str | None, source: str) -> int:
     if np.any(children > 1):
         raise ChainError(
             f"{source}: the robot branches (leaf links: {', '.join(leaves)}); name the end of "
-            "the chain with tip = \"<frame>\""
+            'the chain with tip = "<frame>"'
         )
     if not leaves:
         raise ChainError(f"{source}: the robot has no link to end a chain")
@@ -305,6 +308,7 @@ def load_robot(
         RobotLoadError: missing file, malformed or invalid URDF, unknown model.
         NameNotFound: a ``tip`` or ``lock`` name the robot does not have.
         ChainError: branching without ``tip``, a floating base or a multi-DoF joint in the chain.
+
     """
     text, base_dir, package_dirs, name = _read_source(source)
     root = _validate_urdf(text, name)

@@ -122,7 +122,9 @@ def _check_table(table: Any, section: str, where: str) -> dict[str, Any]:
     schema = SCHEMA[section]
     for key, value in table.items():
         if key not in schema:
-            raise ScenarioError(f"{where}.{key}", f"unknown key; valid keys of [{section}]: {', '.join(schema)}")
+            raise ScenarioError(
+                f"{where}.{key}", f"unknown key; valid keys of [{section}]: {', '.join(schema)}"
+            )
         check, name = schema[key]
         if not check(value):
             raise ScenarioError(f"{where}.{key}", f"must be {name}, got {value!r}")
@@ -140,6 +142,7 @@ class Scenario:
         data: the scenario as plain TOML data (what ``to_toml_dict`` returns).
         source: where it came from (a path or ``paper:<name>``), used in messages.
         base_dir: folder that relative URDF paths are read from.
+
     """
 
     data: dict[str, Any]
@@ -153,8 +156,10 @@ class Scenario:
         if text_path.startswith(PAPER_PREFIX):
             name = text_path[len(PAPER_PREFIX) :]
             if name not in paper_names():
-                raise ScenarioError(text_path, f"no such bundled scenario; valid: "
-                                    f"{', '.join(PAPER_PREFIX + n for n in paper_names())}")
+                raise ScenarioError(
+                    text_path,
+                    f"no such bundled scenario; valid: {', '.join(PAPER_PREFIX + n for n in paper_names())}",
+                )
             resource = importlib.resources.files("virtualarm_pin.scenarios") / f"{name}.toml"
             return cls.from_text(resource.read_text(), source=text_path)
         file = Path(path)
@@ -176,8 +181,9 @@ class Scenario:
         return cls.from_dict(data, source=source, base_dir=base_dir)
 
     @classmethod
-    def from_dict(cls, data: Mapping[str, Any], *, source: str = "<scenario>",
-                  base_dir: Path | None = None) -> Scenario:
+    def from_dict(
+        cls, data: Mapping[str, Any], *, source: str = "<scenario>", base_dir: Path | None = None
+    ) -> Scenario:
         """Check plain data (as TOML gives it) against the schema."""
         data = json.loads(json.dumps(data))  # a deep copy of plain data
         for section in data:
@@ -196,7 +202,9 @@ class Scenario:
                 _check_table(data[section], section, f"{source}: {section}")
         gravity = data["robot"].get("gravity")
         if gravity is not None and (len(gravity) != 3 or not np.all(np.isfinite(gravity))):
-            raise ScenarioError(f"{source}: robot.gravity", f"must be 3 finite numbers [m/s^2], got {gravity}")
+            raise ScenarioError(
+                f"{source}: robot.gravity", f"must be 3 finite numbers [m/s^2], got {gravity}"
+            )
         return cls(data=data, source=source, base_dir=base_dir or Path.cwd())
 
     def _robot_source(self) -> str:
@@ -211,13 +219,19 @@ class Scenario:
         """Load the robot and resolve the arms; errors name this scenario and the key."""
         robot_table = self.data["robot"]
         robot = load_robot(
-            self._robot_source(), tip=robot_table.get("tip"), lock=robot_table.get("lock"),
+            self._robot_source(),
+            tip=robot_table.get("tip"),
+            lock=robot_table.get("lock"),
             gravity=robot_table.get("gravity"),
         )
         arms = [
             VirtualArm(
-                name=arm.get("name", f"arm{i}"), at=arm["at"], target=arm["target"],
-                axes=arm.get("axes", "xyz"), stiffness=arm["stiffness"], damping=arm["damping"],
+                name=arm.get("name", f"arm{i}"),
+                at=arm["at"],
+                target=arm["target"],
+                axes=arm.get("axes", "xyz"),
+                stiffness=arm["stiffness"],
+                damping=arm["damping"],
                 gravity_share=arm.get("gravity_share"),
             )
             for i, arm in enumerate(self.data["arms"])
@@ -226,9 +240,13 @@ class Scenario:
         multiplier = Multiplier(**self.data.get("multiplier", {}))
         try:
             return VirtualArmSystem.build(
-                robot, arms, q0=self.data.get("initial", {}).get("q"),
-                potential=potential.get("kind", "none"), epsilon=potential.get("epsilon", 1.0),
-                maximize=potential.get("maximize"), multiplier=multiplier,
+                robot,
+                arms,
+                q0=self.data.get("initial", {}).get("q"),
+                potential=potential.get("kind", "none"),
+                epsilon=potential.get("epsilon", 1.0),
+                maximize=potential.get("maximize"),
+                multiplier=multiplier,
                 where=[f"{self.source}: arms[{i}]" for i in range(len(arms))],
             )
         except ParameterError as exc:
@@ -239,17 +257,27 @@ class Scenario:
     @property
     def sim(self) -> dict[str, Any]:
         """The [sim] table with defaults: duration 20 s, dt 1 ms, semi-implicit Euler."""
-        return {"duration": 20.0, "dt": 0.001, "integrator": "semi_implicit_euler",
-                "record_every": 1, **self.data.get("sim", {})}
+        return {
+            "duration": 20.0,
+            "dt": 0.001,
+            "integrator": "semi_implicit_euler",
+            "record_every": 1,
+            **self.data.get("sim", {}),
+        }
 
     def run(self, *, progress: Progress | None = None, system: VirtualArmSystem | None = None) -> Result:
         """Build (unless ``system`` is given) and simulate this scenario."""
         system = system or self.build()
         sim = self.sim
         try:
-            return simulate(system, duration=float(sim["duration"]), dt=float(sim["dt"]),
-                            integrator=sim["integrator"], record_every=sim["record_every"],
-                            progress=progress,
-                            meta={"scenario": self.data, "scenario_source": self.source})
+            return simulate(
+                system,
+                duration=float(sim["duration"]),
+                dt=float(sim["dt"]),
+                integrator=sim["integrator"],
+                record_every=sim["record_every"],
+                progress=progress,
+                meta={"scenario": self.data, "scenario_source": self.source},
+            )
         except ParameterError as exc:
             raise ParameterError(f"{self.source}: {exc.where}", exc.message) from None

@@ -37,6 +37,7 @@ class StepCheck:
         rho: largest eigenvalue of M(theta)^-1 B [1/s].
         product: dt * rho [-] (must stay well below 2).
         safe_dt: the step that gives dt * rho = 0.5 [s].
+
     """
 
     rho: float
@@ -45,7 +46,7 @@ class StepCheck:
 
 
 def check_step(system: VirtualArmSystem, dt: float) -> StepCheck:
-    """dt * rho(M^-1 B) at the start posture, B the summed damping of all arms."""
+    """Dt * rho(M^-1 B) at the start posture, B the summed damping of all arms."""
     model = system.model
     data = model.createData()
     mass = pin.crba(model, data, system.q0)
@@ -69,7 +70,8 @@ def simulate(
 
     Args:
         system: robot, arms, potential and multiplier.
-        duration: simulated time [s]; dt: the fixed step [s].
+        duration: simulated time [s].
+        dt: the fixed step [s].
         integrator: "semi_implicit_euler" or "rk4".
         record_every: keep every k-th step (the last state is always kept); the dynamics
             do not change.
@@ -80,6 +82,7 @@ def simulate(
         ParameterError: dt, duration, record_every or integrator out of range.
         SimulationDiverged: a non-finite value appeared; its ``result`` keeps the samples
             up to the last finite state.
+
     """
     if not np.isfinite(dt) or dt <= 0:
         raise ParameterError("sim.dt", f"must be positive and finite [s], got {dt}")
@@ -88,7 +91,9 @@ def simulate(
     if dt > duration:
         raise ParameterError("sim.dt", f"dt = {dt} s is longer than the duration {duration} s")
     if integrator not in INTEGRATORS:
-        raise ParameterError("sim.integrator", f"unknown integrator {integrator!r}; valid: {', '.join(INTEGRATORS)}")
+        raise ParameterError(
+            "sim.integrator", f"unknown integrator {integrator!r}; valid: {', '.join(INTEGRATORS)}"
+        )
     if int(record_every) != record_every or record_every < 1:
         raise ParameterError("sim.record_every", f"must be a whole number >= 1, got {record_every}")
     check = check_step(system, dt)
@@ -97,7 +102,8 @@ def simulate(
             f"dt = {dt:g} s with this damping gives dt*rho(M^-1 B) = {check.product:.3g} at the "
             f"start posture (rho = {check.rho:.4g} 1/s; explicit integration diverges at 2): "
             f"use dt <= {check.safe_dt:.3g} s",
-            StabilityWarning, stacklevel=2,
+            StabilityWarning,
+            stacklevel=2,
         )
 
     model = system.model
@@ -105,14 +111,21 @@ def simulate(
     controller = system.controller()
     multiplier = system.multiplier
     n = system.n_arms
-    steps = max(1, int(round(duration / dt)))
+    steps = max(1, round(duration / dt))
     samples = steps // record_every + (1 if steps % record_every else 0) + 1
     m = model.nv
     rec = {
-        "t": np.empty(samples), "q": np.empty((samples, m)), "v": np.empty((samples, m)),
-        "tau": np.empty((samples, m)), "X": np.empty((samples, n, 3)),
-        "H": np.empty(samples), "V": np.empty(samples), "E": np.empty(samples),
-        "lam": np.empty(samples), "Q": np.empty(samples), "manipulability": np.empty(samples),
+        "t": np.empty(samples),
+        "q": np.empty((samples, m)),
+        "v": np.empty((samples, m)),
+        "tau": np.empty((samples, m)),
+        "X": np.empty((samples, n, 3)),
+        "H": np.empty(samples),
+        "V": np.empty(samples),
+        "E": np.empty(samples),
+        "lam": np.empty(samples),
+        "Q": np.empty(samples),
+        "manipulability": np.empty(samples),
     }
     targets = np.array([g.target for g in system.gains])
 
@@ -144,16 +157,28 @@ def simulate(
             arrays["q"][:, continuous] = np.unwrap(arrays["q"][:, continuous], axis=0)
         arrays["X_target"] = np.broadcast_to(targets, (count, n, 3)).copy()
         info = {
-            "robot": system.robot.source, "tip": system.robot.tip,
-            "urdf_text": system.robot.urdf_text, "locked": system.robot.locked,
-            "dt": dt, "duration": duration, "integrator": integrator,
-            "record_every": record_every, "potential": system.potential.kind,
-            "maximize": system.potential.maximize, "gravity": model.gravity.linear.tolist(),
-            "status": status, "wall_s": wall, **(meta or {}),
+            "robot": system.robot.source,
+            "tip": system.robot.tip,
+            "urdf_text": system.robot.urdf_text,
+            "locked": system.robot.locked,
+            "dt": dt,
+            "duration": duration,
+            "integrator": integrator,
+            "record_every": record_every,
+            "potential": system.potential.kind,
+            "maximize": system.potential.maximize,
+            "gravity": model.gravity.linear.tolist(),
+            "status": status,
+            "wall_s": wall,
+            **(meta or {}),
         }
-        return Result(arrays=arrays, arm_names=tuple(g.name for g in system.gains),
-                      joint_names=system.robot.joint_names,
-                      axes=tuple(a.axes for a in system.arms), meta=info)
+        return Result(
+            arrays=arrays,
+            arm_names=tuple(g.name for g in system.gains),
+            joint_names=system.robot.joint_names,
+            axes=tuple(a.axes for a in system.arms),
+            meta=info,
+        )
 
     q, v, s = system.q0.copy(), np.zeros(m), float(multiplier.s0)
     start = time.perf_counter()
@@ -183,8 +208,9 @@ def simulate(
     return finish(k + 1, time.perf_counter() - start, "ok")
 
 
-def _rk4(model: pin.Model, dynamics, q: np.ndarray, v: np.ndarray, s: float,
-         a1: np.ndarray, r1: float, dt: float) -> tuple[np.ndarray, np.ndarray, float]:
+def _rk4(
+    model: pin.Model, dynamics, q: np.ndarray, v: np.ndarray, s: float, a1: np.ndarray, r1: float, dt: float
+) -> tuple[np.ndarray, np.ndarray, float]:
     """One classical RK4 step on (q, v, s), with q moved on the joint manifold."""
     v1 = v
     q2 = pin.integrate(model, q, v1 * dt / 2)

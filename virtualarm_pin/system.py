@@ -59,6 +59,7 @@ class VirtualArmSystem:
         potential: the common potential Q; multiplier: the lambda dynamics.
         q0: start configuration (nq,).
         actual: index of the actual arm (the arm whose point is the tip; else the last).
+
     """
 
     robot: Robot
@@ -90,13 +91,15 @@ class VirtualArmSystem:
             arms: the virtual arms (the actual arm among them).
             q0: start posture, one angle [rad] or displacement [m] per chain joint; default 0.
             potential: "none" (Q1), "joint_displacement" (Q2) or "manipulability" (Q3).
-            epsilon: the constant of Q; maximize: maximise Q (default: only manipulability).
+            epsilon: the constant of Q.
+            maximize: maximise Q instead (default: only for manipulability).
             multiplier: the lambda dynamics; default the paper's 5-joint values.
             where: per arm, where it was given (for messages); default ``arms[i]``.
 
         Raises:
             ParameterError: a value of the wrong size or out of range.
             NameNotFound, PlacementError: an ``at`` or target that does not resolve.
+
         """
         m = robot.dof
         places = list(where) if where is not None else [f"arms[{i}]" for i in range(len(arms))]
@@ -107,7 +110,9 @@ class VirtualArmSystem:
         if duplicates:
             raise ParameterError("arms", f"arm names must be unique, repeated: {', '.join(duplicates)}")
         if potential not in POTENTIALS:
-            raise ParameterError("potential.kind", f"unknown potential {potential!r}; valid: {', '.join(POTENTIALS)}")
+            raise ParameterError(
+                "potential.kind", f"unknown potential {potential!r}; valid: {', '.join(POTENTIALS)}"
+            )
         if not np.isfinite(epsilon) or epsilon <= 0:
             raise ParameterError("potential.epsilon", f"must be positive and finite, got {epsilon}")
         multiplier = multiplier or Multiplier()
@@ -120,16 +125,20 @@ class VirtualArmSystem:
 
         angles = np.zeros(m) if q0 is None else np.asarray(q0, dtype=float)
         if angles.shape != (m,):
-            raise ParameterError("initial.q", f"has {angles.size} values, the chain has {m} joints "
-                                 f"({', '.join(robot.joint_names)})")
+            raise ParameterError(
+                "initial.q",
+                f"has {angles.size} values, the chain has {m} joints ({', '.join(robot.joint_names)})",
+            )
         lower, upper = robot.limits()
         for j, (value, lo, hi) in enumerate(zip(angles, lower, upper)):
             if not np.isfinite(value):
                 raise ParameterError("initial.q", f"value {j} ({robot.joint_names[j]}) is not finite")
             if value < lo - 1e-12 or value > hi + 1e-12:
                 hint = " (the default start posture is zero: set [initial] q)" if q0 is None else ""
-                raise ParameterError("initial.q", f"{robot.joint_names[j]} = {value:g} is outside "
-                                     f"its limits [{lo:g}, {hi:g}]{hint}")
+                raise ParameterError(
+                    "initial.q",
+                    f"{robot.joint_names[j]} = {value:g} is outside its limits [{lo:g}, {hi:g}]{hint}",
+                )
         q_start = robot.to_q(angles)
 
         model = pin.Model(robot.model)
@@ -137,7 +146,7 @@ class VirtualArmSystem:
         for arm, place in zip(arms, places):
             axes = arm.axes
             if not axes or any(a not in AXES for a in axes) or "".join(sorted(set(axes))) != axes:
-                raise ParameterError(f"{place}.axes", f"{axes!r} is not a subset of \"xyz\" in that order")
+                raise ParameterError(f"{place}.axes", f'{axes!r} is not a subset of "xyz" in that order')
             frame_ids.append(add_arm_frame(model, arm.name, arm.at, tip=robot.tip, where=f"{place}.at"))
         data = model.createData()
         pin.framesForwardKinematics(model, data, q_start)
@@ -145,34 +154,57 @@ class VirtualArmSystem:
         gains = []
         for arm, place, frame_id, share in zip(arms, places, frame_ids, _shares(arms, places)):
             start = data.oMf[frame_id].translation.copy()
-            gains.append(ArmGains(
-                name=arm.name,
-                frame_id=frame_id,
-                axes=arm.axis_indices,
-                target=cls._target(model, data, robot, arm, start, f"{place}.target"),
-                stiffness=_positive(as_vector(arm.stiffness, len(arm.axes)), len(arm.axes),
-                                    f"{place}.stiffness", "stiffness", "N/m"),
-                damping=_positive(as_vector(arm.damping, m), m, f"{place}.damping",
-                                  "damping", "N m s/rad"),
-                gravity_share=share,
-            ))
+            gains.append(
+                ArmGains(
+                    name=arm.name,
+                    frame_id=frame_id,
+                    axes=arm.axis_indices,
+                    target=cls._target(model, data, robot, arm, start, f"{place}.target"),
+                    stiffness=_positive(
+                        as_vector(arm.stiffness, len(arm.axes)),
+                        len(arm.axes),
+                        f"{place}.stiffness",
+                        "stiffness",
+                        "N/m",
+                    ),
+                    damping=_positive(
+                        as_vector(arm.damping, m), m, f"{place}.damping", "damping", "N m s/rad"
+                    ),
+                    gravity_share=share,
+                )
+            )
         tip_id = model.getFrameId(robot.tip)
         tip_point = (model.frames[tip_id].parentJoint, model.frames[tip_id].placement.translation)
         actual = len(arms) - 1
         for i, frame_id in enumerate(frame_ids):
             frame = model.frames[frame_id]
-            if frame.parentJoint == tip_point[0] and np.allclose(frame.placement.translation, tip_point[1], atol=1e-12):
+            if frame.parentJoint == tip_point[0] and np.allclose(
+                frame.placement.translation, tip_point[1], atol=1e-12
+            ):
                 actual = i
         q_potential = make_potential(
-            potential, epsilon=epsilon, maximize=maximize, q_start=q_start,
-            frame_id=gains[actual].frame_id, axes=gains[actual].axes,
+            potential,
+            epsilon=epsilon,
+            maximize=maximize,
+            q_start=q_start,
+            frame_id=gains[actual].frame_id,
+            axes=gains[actual].axes,
         )
-        return cls(robot=robot, model=model, arms=tuple(arms), gains=tuple(gains),
-                   potential=q_potential, multiplier=multiplier, q0=q_start, actual=actual)
+        return cls(
+            robot=robot,
+            model=model,
+            arms=tuple(arms),
+            gains=tuple(gains),
+            potential=q_potential,
+            multiplier=multiplier,
+            q0=q_start,
+            actual=actual,
+        )
 
     @staticmethod
-    def _target(model: pin.Model, data: pin.Data, robot: Robot, arm: VirtualArm,
-                start: np.ndarray, where: str) -> np.ndarray:
+    def _target(
+        model: pin.Model, data: pin.Data, robot: Robot, arm: VirtualArm, start: np.ndarray, where: str
+    ) -> np.ndarray:
         """World target (3,) [m] of an arm: a position, "initial", or an ``at`` form."""
         if isinstance(arm.target, str):
             if arm.target == "initial":
@@ -185,7 +217,9 @@ class VirtualArmSystem:
             full[list(arm.axis_indices)] = target
             target = full
         if target.size != 3:
-            raise ParameterError(where, f"has {target.size} values, expected 3 (x, y, z) or one per axis ({arm.axes})")
+            raise ParameterError(
+                where, f"has {target.size} values, expected 3 (x, y, z) or one per axis ({arm.axes})"
+            )
         if not np.all(np.isfinite(target)):
             raise ParameterError(where, f"is not finite: {target.tolist()}")
         return target

@@ -1,0 +1,1 @@
+"""Bundled scenarios of the paper's experiments, addressed as ``paper:<name>``."""
