@@ -22,7 +22,7 @@ from dataclasses import dataclass
 import numpy as np
 import pinocchio as pin
 
-from virtualarm_pin.potentials import Potential, manipulability
+from virtualarm_pin.potentials import Potential, cross, manipulability
 
 LWA = pin.ReferenceFrame.LOCAL_WORLD_ALIGNED
 
@@ -116,14 +116,25 @@ class ControlOutput:
 
 
 class Controller:
-    """All subsystems of a system evaluated at once (the in-process closed loop).
+    r"""All subsystems of a system evaluated at once (the in-process closed loop).
+
+    The sum of eq. (10) over the arms is the joint torque of point forces
+    :math:`f_i = W^i (X^{i*} - X^i)` applied at the points :math:`p_i`. With the world-frame
+    joint Jacobian (columns :math:`v_k` at the world origin and :math:`\omega_k`) and
+    :math:`S_{ik} = 1` where joint k carries arm i,
+
+    .. math::
+        \sum_i J_v^{i	op} f_i = \Big[v_k \cdot \sum_i S_{ik} f_i
+            + \omega_k \cdot \sum_i S_{ik}\, p_i 	imes f_i\Big]_k
+
+    a few array products for all arms together, after one ``computeJointJacobians``. It must
+    equal the sum of the independent :class:`Subsystem` torques (the tests check 1e-12).
 
     Args:
         model: the shared model, with the arms' frames.
         arms: the resolved arms, in scenario order.
         potential: the common potential Q.
         actual: index of the actual arm (the one whose point is the tip) in ``arms``.
-
     """
 
     def __init__(self, model: pin.Model, arms: Sequence[ArmGains], potential: Potential, actual: int) -> None:
@@ -131,6 +142,18 @@ class Controller:
         self.data = model.createData()
         self.damping = np.sum([a.damping for a in self.arms], axis=0)  # B = sum B^i
         self.gravity_total = float(sum(a.gravity_share for a in self.arms))
+        self.frame_ids = [a.frame_id for a in self.arms]
+        self.targets = np.array([a.target for a in self.arms])  # (n, 3)
+        self.weights = np.zeros((len(self.arms), 3))  # W^i on its axes, 0 elsewhere
+        for i, arm in enumerate(self.arms):
+            self.weights[i, list(arm.axes)] = arm.stiffness
+        # support[i, k]: joint k (velocity index) moves the point of arm i (serial chain)
+        parents = np.array([model.frames[f].parentJoint for f in self.frame_ids])
+        self.support = (np.arange(model.nv)[None, :] < parents[:, None]).astype(float)
+        # each point in its parent joint's frame: p_i = R_j(i) l_i + o_j(i)
+        self.parents = parents
+        self.local = np.array([model.frames[f].placement.translation for f in self.frame_ids])
+        self.actual_axes = list(self.arms[actual].axes)
 
     def subsystems(self) -> list[Subsystem]:
         """Independent subsystems, one per arm, each with its own data."""
@@ -140,30 +163,31 @@ class Controller:
         """tau, delta and the task quantities at (q, v) for multiplier ``lam``."""
         model, data = self.model, self.data
         pin.computeJointJacobians(model, data, q)
-        pin.updateFramePlacements(model, data)
-        delta = np.zeros(model.nv)
-        positions = np.empty((len(self.arms), 3))
-        energy = 0.0
-        actual_jacobian = None
-        for i, arm in enumerate(self.arms):
-            axes = list(arm.axes)
-            positions[i] = data.oMf[arm.frame_id].translation
-            error = arm.target[axes] - positions[i, axes]
-            jacobian = pin.getFrameJacobian(model, data, arm.frame_id, LWA)[axes]
-            force = arm.stiffness * error
-            delta += jacobian.T @ force  # (10), summed
-            energy += 0.5 * float(error @ force)  # (13)
-            if i == self.actual:
-                actual_jacobian = jacobian
+        if self.potential.kind == "manipulability":
+            pin.updateFramePlacements(model, data)  # the potential reads its frame
+        oMi = data.oMi
+        rotations = np.array([oMi[j].rotation for j in range(model.njoints)])
+        origins = np.array([oMi[j].translation for j in range(model.njoints)])
+        positions = np.einsum("nab,nb->na", rotations[self.parents], self.local) + origins[self.parents]
+        error = self.targets - positions
+        forces = self.weights * error  # f_i, zero on uncontrolled axes
+        jacobian = data.J
+        linear, angular = jacobian[:3], jacobian[3:]  # world frame, at the world origin
+        delta = (linear * (self.support.T @ forces).T).sum(axis=0) + (
+            angular * (self.support.T @ cross(positions, forces)).T
+        ).sum(axis=0)  # (10), summed over the arms
+        energy = 0.5 * float(np.sum(error * forces))  # (13)
         q_value, gradient = self.potential.evaluate(model, data, q)
         gravity = self.gravity_total * pin.computeGeneralizedGravity(model, data, q)
         n = len(self.arms)
         tau = delta - n * lam * self.potential.sign * gradient - self.damping * v + gravity  # (8)
+        tip = positions[self.actual]
+        tip_jacobian = (linear + cross(angular.T, tip).T) * self.support[self.actual]
         return ControlOutput(
             tau=tau,
             delta=delta,
             X=positions,
             E=energy,
             Q=q_value,
-            manipulability=manipulability(actual_jacobian),
+            manipulability=manipulability(tip_jacobian[self.actual_axes]),
         )

@@ -68,9 +68,26 @@ class JointDisplacement(Potential):
         return 0.5 * float(displacement @ displacement) + self.epsilon, -displacement
 
 
+def cross(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """Cross product over the last axis (3,), broadcasting; far cheaper than np.cross."""
+    a0, a1, a2 = a[..., 0], a[..., 1], a[..., 2]
+    b0, b1, b2 = b[..., 0], b[..., 1], b[..., 2]
+    return np.stack((a1 * b2 - a2 * b1, a2 * b0 - a0 * b2, a0 * b1 - a1 * b0), axis=-1)
+
+
+def gram_det(jacobian: np.ndarray) -> float:
+    """det(J J^T) of a task Jacobian (l, m), in closed form for l <= 2."""
+    gram = jacobian @ jacobian.T
+    if gram.shape == (1, 1):
+        return float(gram[0, 0])
+    if gram.shape == (2, 2):
+        return float(gram[0, 0] * gram[1, 1] - gram[0, 1] * gram[1, 0])
+    return float(np.linalg.det(gram))
+
+
 def manipulability(jacobian: np.ndarray) -> float:
     """sqrt(det(J J^T)) of a task Jacobian (l, m); 0 where it is rank deficient."""
-    det = float(np.linalg.det(jacobian @ jacobian.T))
+    det = gram_det(jacobian)
     return float(np.sqrt(det)) if det > 0.0 else 0.0
 
 
@@ -95,14 +112,14 @@ class Manipulability(Potential):
         full = pin.getFrameJacobian(model, data, self.frame_id, LWA)
         jacobian = full[list(self.axes)]
         gram = jacobian @ jacobian.T
-        det = float(np.linalg.det(gram))
+        det = gram_det(jacobian)
         if det <= 1e-24:
             return self.epsilon + (np.sqrt(det) if det > 0 else 0.0), np.zeros(model.nv)
         w = np.sqrt(det)
         m = model.nv
         j, k = np.meshgrid(np.arange(m), np.arange(m), indexing="ij")
         # hessian[j, k] = d(column k of the point Jacobian)/d theta_j, world axes (3,)
-        hessian = np.cross(
+        hessian = cross(
             full[3:, np.minimum(j, k)].transpose(1, 2, 0), full[:3, np.maximum(j, k)].transpose(1, 2, 0)
         )
         weights = np.linalg.solve(gram, jacobian)  # (JJ^T)^-1 J, (l, m)
