@@ -5,8 +5,6 @@ from __future__ import annotations
 import re
 from pathlib import Path
 
-import numpy as np
-
 from virtualarm_pin.scenario import Scenario
 
 README = (Path(__file__).resolve().parent.parent / "README.md").read_text()

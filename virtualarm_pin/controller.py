@@ -135,6 +135,7 @@ class Controller:
         arms: the resolved arms, in scenario order.
         potential: the common potential Q.
         actual: index of the actual arm (the one whose point is the tip) in ``arms``.
+
     """
 
     def __init__(self, model: pin.Model, arms: Sequence[ArmGains], potential: Potential, actual: int) -> None:
