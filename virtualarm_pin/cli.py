@@ -7,6 +7,7 @@ that diverges saves what it has and exits with status 1.
 from __future__ import annotations
 
 import argparse
+import json
 import sys
 import time
 import warnings
@@ -14,6 +15,7 @@ from collections.abc import Sequence
 from pathlib import Path
 from typing import NoReturn
 
+from virtualarm_pin.analysis import describe
 from virtualarm_pin.exceptions import SimulationDiverged, VirtualArmError
 from virtualarm_pin.scenario import Scenario
 
@@ -68,6 +70,42 @@ def _simulate(args: argparse.Namespace) -> int:
     return 0
 
 
+def _info(args: argparse.Namespace) -> int:
+    scenario = Scenario.load(args.scenario)
+    system = scenario.build()
+    info = describe(system)
+    if args.json:
+        print(json.dumps(info, indent=2))
+        return 0
+    robot = system.robot
+    print(f"robot {robot.source}: {robot.dof} chain joints, tip frame {robot.tip!r}")
+    for joint in info["joints"]:
+        limits = (
+            "unbounded" if joint["lower"] is None else f"limits [{joint['lower']:.4g}, {joint['upper']:.4g}]"
+        )
+        print(f"  {joint['name']:<24s} {joint['type']:<10s} axis {_fmt(joint['axis'])}  {limits}")
+    if robot.locked:
+        print("  locked: " + ", ".join(f"{k} = {v:g}" for k, v in robot.locked.items()))
+    print("frames: " + ", ".join(info["frames"]))
+    print(f"{system.n_arms} virtual arms (the actual arm: {info['actual_arm']!r}):")
+    for arm in info["arms"]:
+        print(
+            f"  {arm['name']:<16s} at {arm['at']:<24s} on joint {arm['joint']}, axes {arm['axes']}, "
+            f"start {_fmt(arm['start'])} -> target {_fmt(arm['target'])} m"
+        )
+    print(
+        f"J_v at the start posture: rank {info['rank']} of {info['rows']} rows, {info['dof']} joints: "
+        f"{info['case']}"
+    )
+    print(f"  {info['explanation']}")
+    print("  singular values: " + ", ".join(f"{v:.4g}" for v in info["singular_values"]))
+    return 0
+
+
+def _fmt(values: list[float]) -> str:
+    return "(" + ", ".join(f"{v:.3f}" for v in values) + ")"
+
+
 def _show_warning(message, category, filename, lineno, file=None, line=None) -> None:
     """Warnings as one line each, without the source line."""
     print(f"virtualarm: warning: {message}", file=sys.stderr)
@@ -86,6 +124,10 @@ def build_parser() -> argparse.ArgumentParser:
     simulate.add_argument("--out", required=True, help="result file to write (.npz)")
     simulate.add_argument("--quiet", action="store_true", help="no progress line")
     simulate.set_defaults(run=_simulate)
+    info = commands.add_parser("info", help="the chain, its frames, the arms and the rank of J_v")
+    info.add_argument("scenario", help="scenario file (TOML) or paper:<name>")
+    info.add_argument("--json", action="store_true", help="one JSON object on stdout")
+    info.set_defaults(run=_info)
     return parser
 
 
@@ -101,6 +143,9 @@ def main(argv: Sequence[str] | None = None) -> int:
             message = str(exc).replace("\n", " ")
             print(f"virtualarm: error: {message}", file=sys.stderr)
             return EXIT_USAGE
+        except BrokenPipeError:  # output piped into a command that stopped reading (head)
+            sys.stderr.close()
+            return 0
 
 
 if __name__ == "__main__":  # pragma: no cover
