@@ -16,6 +16,7 @@ equilibrium"):
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import Any
 
 import numpy as np
 import pinocchio as pin
@@ -119,7 +120,7 @@ def _finite_or_none(value: float) -> float | None:
     return float(value) if np.isfinite(value) else None
 
 
-def describe(system: VirtualArmSystem) -> dict[str, object]:
+def describe(system: VirtualArmSystem) -> dict[str, Any]:
     """The chain, its frames, the arms and the rank analysis, as plain data (``info --json``)."""
     model, robot = system.model, system.robot
     data = model.createData()

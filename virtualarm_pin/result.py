@@ -10,6 +10,7 @@ import json
 import zipfile
 from dataclasses import dataclass, field
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 
@@ -77,7 +78,7 @@ class Result:
     arm_names: tuple[str, ...]
     joint_names: tuple[str, ...]
     axes: tuple[str, ...]
-    meta: dict[str, object] = field(default_factory=dict)
+    meta: dict[str, Any] = field(default_factory=dict)
 
     def __post_init__(self) -> None:
         for array in self.arrays.values():
@@ -119,7 +120,7 @@ class Result:
             path.parent.mkdir(parents=True)
         np.savez_compressed(
             path,
-            **self.arrays,
+            **self.arrays,  # type: ignore[arg-type]
             arm_names=np.array(self.arm_names),
             joint_names=np.array(self.joint_names),
             axes=np.array(self.axes),

@@ -185,7 +185,7 @@ class Scenario:
         cls, data: Mapping[str, Any], *, source: str = "<scenario>", base_dir: Path | None = None
     ) -> Scenario:
         """Check plain data (as TOML gives it) against the schema."""
-        data = json.loads(json.dumps(data))  # a deep copy of plain data
+        data = dict(json.loads(json.dumps(data)))  # a deep copy of plain data
         for section in data:
             if section not in SCHEMA:
                 raise ScenarioError(f"{source}: {section}", f"unknown section; valid: {', '.join(SCHEMA)}")
