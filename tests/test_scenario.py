@@ -9,7 +9,14 @@ import numpy as np
 import pytest
 
 from virtualarm_pin.cli import main
-from virtualarm_pin.exceptions import NameNotFound, ParameterError, RobotLoadError, ScenarioError
+from virtualarm_pin.exceptions import (
+    ChainError,
+    NameNotFound,
+    ParameterError,
+    PlacementError,
+    RobotLoadError,
+    ScenarioError,
+)
 from virtualarm_pin.result import Result
 from virtualarm_pin.scenario import Scenario, paper_names
 
@@ -94,7 +101,7 @@ BAD = [
     (replace('urdf = "planar3"', 'urdf = "missing/robot.urdf"'), RobotLoadError, "does not exist"),
     (replace('urdf = "planar3"', 'urdf = "bad.urdf"'), RobotLoadError, "malformed URDF XML"),
     (replace('urdf = "planar3"', 'urdf = "erd:pandaa"'), NameNotFound, "valid example-robot-data models"),
-    (replace('urdf = "planar3"', 'urdf = "erd:panda"'), ScenarioError, "name the end of the chain"),
+    (replace('urdf = "planar3"', 'urdf = "erd:panda"'), ChainError, "name the end of the chain"),
     (
         replace('urdf = "planar3"', 'urdf = "planar3"\ntip = "hand"'),
         NameNotFound,
@@ -111,7 +118,7 @@ BAD = [
         "link 'link9' does not exist; valid links:",
     ),
     (replace('at = "tip"', 'at = "tipp"'), NameNotFound, "frame 'tipp' does not exist; valid frames:"),
-    (replace('at = "tip"', 'at = "link:link2@1.2"'), ParameterError, "link fraction 1.2 is outside [0, 1]"),
+    (replace('at = "tip"', 'at = "link:link2@1.2"'), PlacementError, "link fraction 1.2 is outside [0, 1]"),
     (replace('axes = "xy"', 'axes = "xw"'), ParameterError, "arms[0].axes: 'xw' is not a subset of \"xyz\""),
     (replace('axes = "xy"', 'axes = "yx"'), ParameterError, "arms[0].axes: 'yx' is not a subset"),
     (
@@ -203,13 +210,7 @@ def test_bad_input_library_and_cli(tmp_path, capsys, text, error, message):
     path = tmp_path / "scenario.toml" if text is None else write(tmp_path, text)
     with pytest.raises(error) as info:
         Scenario.load(path).run()
-    assert message in str(info.value)
-    if error is not ScenarioError or "name the end" not in message:
-        assert (
-            "scenario.toml" in str(info.value)
-            or "does not exist" in str(info.value)
-            or "URDF" in str(info.value)
-        )
+    assert message in str(info.value) and "scenario.toml" in str(info.value)
     status, _, stderr = run_cli(["simulate", str(path), "--out", str(tmp_path / "r.npz")], capsys)
     assert status == 2
     lines = [line for line in stderr.splitlines() if not line.startswith("virtualarm: warning:")]

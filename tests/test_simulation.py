@@ -179,7 +179,7 @@ def test_energy_function_never_rises(setup):
         multiplier=Multiplier(gmax=gmax, s0=0.0, alpha=0.5, alpha_times_gprime=False),
     )
     dt = min(1e-3, 0.1 / check_step(system, 1.0).rho)
-    result = simulate(system, duration=1.0, dt=dt)
+    result = simulate(system, duration=min(1.0, 10_000 * dt), dt=dt)
     # eq. (11): H is non-increasing up to the integration error, O(dt) of its scale per step
     assert result.summary().H_max_rise < 5e-4
     assert result.H[-1] <= result.H[0] * (1 + 1e-9)

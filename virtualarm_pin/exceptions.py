@@ -12,6 +12,12 @@ from collections.abc import Iterable
 class VirtualArmError(Exception):
     """Base class of every error raised on purpose by virtualarm_pin."""
 
+    def within(self, context: str) -> VirtualArmError:
+        """Return this error with ``context`` (e.g. the scenario file) put before its message."""
+        if not str(self).startswith(context):
+            self.args = (f"{context}: {self}",)
+        return self
+
 
 class RobotLoadError(VirtualArmError):
     """A robot could not be loaded: missing file, malformed URDF, unknown model name."""

@@ -18,7 +18,7 @@ from typing import Any
 import numpy as np
 
 from virtualarm_pin.arms import VirtualArm
-from virtualarm_pin.exceptions import ParameterError, ScenarioError
+from virtualarm_pin.exceptions import ParameterError, ScenarioError, VirtualArmError
 from virtualarm_pin.multiplier import Multiplier
 from virtualarm_pin.result import Result
 from virtualarm_pin.robot import load_robot
@@ -218,12 +218,15 @@ class Scenario:
     def build(self) -> VirtualArmSystem:
         """Load the robot and resolve the arms; errors name this scenario and the key."""
         robot_table = self.data["robot"]
-        robot = load_robot(
-            self._robot_source(),
-            tip=robot_table.get("tip"),
-            lock=robot_table.get("lock"),
-            gravity=robot_table.get("gravity"),
-        )
+        try:
+            robot = load_robot(
+                self._robot_source(),
+                tip=robot_table.get("tip"),
+                lock=robot_table.get("lock"),
+                gravity=robot_table.get("gravity"),
+            )
+        except VirtualArmError as exc:
+            raise exc.within(f"{self.source}: robot") from None
         arms = [
             VirtualArm(
                 name=arm.get("name", f"arm{i}"),
