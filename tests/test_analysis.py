@@ -33,9 +33,7 @@ LAYOUTS = {
 @pytest.mark.parametrize("case", sorted(LAYOUTS))
 def test_the_three_cases(case):
     name, arms, (rank, rows, dof) = LAYOUTS[case]
-    system = VirtualArmSystem.build(
-        robot(name), arms, q0=[0.3, 0.5, 0.4, 0.2, 0.1][: robot(name).dof]
-    )
+    system = VirtualArmSystem.build(robot(name), arms, q0=[0.3, 0.5, 0.4, 0.2, 0.1][: robot(name).dof])
     analysis = rank_analysis(system)
     assert (analysis.case, analysis.rank, analysis.rows, analysis.dof) == (case, rank, rows, dof)
     jacobian = stacked_jacobian(system)
@@ -73,9 +71,7 @@ def test_info_json(tmp_path, capsys, urdf, arms, q, case):
     info = json.loads(capsys.readouterr().out)
     assert info["case"] == case
     assert info["rows"] == 2 * len(arms) and info["dof"] == len(q)
-    assert isinstance(info["rank"], int) and len(info["singular_values"]) == min(
-        info["rows"], info["dof"]
-    )
+    assert isinstance(info["rank"], int) and len(info["singular_values"]) == min(info["rows"], info["dof"])
     assert [a["name"] for a in info["arms"]] == [a[0] for a in arms]
 
 

@@ -17,6 +17,7 @@ from typing import NoReturn
 
 from virtualarm_pin.analysis import describe
 from virtualarm_pin.exceptions import SimulationDiverged, VirtualArmError
+from virtualarm_pin.result import Result
 from virtualarm_pin.scenario import Scenario
 
 EXIT_USAGE = 2
@@ -102,6 +103,30 @@ def _info(args: argparse.Namespace) -> int:
     return 0
 
 
+def _plot(args: argparse.Namespace) -> int:
+    from virtualarm_pin.plots import plot_result
+
+    result = Result.load(args.run)
+    path = plot_result(result, result.robot(), args.out, title=Path(args.run).stem)
+    print(f"wrote {path}")
+    return 0
+
+
+def _reproduce(args: argparse.Namespace) -> int:
+    from virtualarm_pin.reproduce import reproduce, table
+
+    start = time.perf_counter()
+    summary = reproduce(args.out, workers=args.workers, report=lambda line: print(line, flush=True))
+    for line in table(summary):
+        print(line)
+    failed = sum(not c["passed"] for c in summary["checks"])
+    print(
+        f"figures, runs and summary.json in {args.out} ({time.perf_counter() - start:.0f} s); "
+        f"{len(summary['checks']) - failed} checks passed, {failed} failed"
+    )
+    return 0
+
+
 def _fmt(values: list[float]) -> str:
     return "(" + ", ".join(f"{v:.3f}" for v in values) + ")"
 
@@ -128,6 +153,14 @@ def build_parser() -> argparse.ArgumentParser:
     info.add_argument("scenario", help="scenario file (TOML) or paper:<name>")
     info.add_argument("--json", action="store_true", help="one JSON object on stdout")
     info.set_defaults(run=_info)
+    plot = commands.add_parser("plot", help="draw a result file (stick diagram where planar, histories)")
+    plot.add_argument("run", help="result file (.npz)")
+    plot.add_argument("--out", required=True, help="image to write (.png)")
+    plot.set_defaults(run=_plot)
+    reproduce = commands.add_parser("reproduce", help="re-run the paper's experiments and draw them")
+    reproduce.add_argument("--out", required=True, help="folder for the figures, runs and summary.json")
+    reproduce.add_argument("--workers", type=int, default=2, help="processes to run in (default 2)")
+    reproduce.set_defaults(run=_reproduce)
     return parser
 
 

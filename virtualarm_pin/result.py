@@ -15,6 +15,7 @@ from typing import Any
 import numpy as np
 
 from virtualarm_pin.exceptions import VirtualArmError
+from virtualarm_pin.robot import BUNDLED, Robot, load_robot
 
 #: Arrays of the contract (interface §2), in the order they are written.
 ARRAYS = ("t", "q", "v", "tau", "X", "X_target", "H", "V", "E", "lam", "Q", "manipulability")
@@ -89,6 +90,32 @@ class Result:
         if name in arrays:
             return arrays[name]
         raise AttributeError(name)
+
+    @property
+    def actual(self) -> int:
+        """Index of the actual arm (the one at the tip)."""
+        return int(self.meta.get("actual", len(self.arm_names) - 1))
+
+    def robot(self) -> Robot:
+        """Rebuild the robot of this run from what the file carries (source, tip, URDF text).
+
+        A bundled or example-robot-data name is loaded by name (so meshes resolve); a file is
+        read again when it still holds the same URDF; otherwise the stored URDF text is used.
+        """
+        source = str(self.meta.get("robot", ""))
+        text = str(self.meta.get("urdf_text", ""))
+        options = {
+            "tip": self.meta.get("tip"),
+            "lock": self.meta.get("locked") or None,
+            "gravity": self.meta.get("gravity"),
+        }
+        from_name = source in BUNDLED or source.startswith("erd:")
+        from_file = Path(source).is_file() and Path(source).read_text() == text
+        if from_name or from_file:
+            return load_robot(source, **options)
+        if not text:
+            raise ResultFileError("the result file does not carry the robot (no URDF text)")
+        return load_robot(text, **options)
 
     def final_errors(self) -> np.ndarray:
         """Distance of each arm to its target at the last sample, over its axes [m]."""

@@ -168,6 +168,7 @@ def simulate(
             "potential": system.potential.kind,
             "maximize": system.potential.maximize,
             "gravity": model.gravity.linear.tolist(),
+            "actual": system.actual,
             "status": status,
             "wall_s": wall,
             **(meta or {}),

@@ -1,0 +1,108 @@
+"""`virtualarm reproduce` and `virtualarm plot`: the paper's checks, figures and summary."""
+
+from __future__ import annotations
+
+import json
+
+import matplotlib.image as mpimg
+import numpy as np
+import pytest
+
+from virtualarm_pin.cli import main
+from virtualarm_pin.reproduce import RUNS
+
+FIGURES = [*RUNS, "fig4", *(f"{name}_energy" for name in RUNS)]
+
+
+@pytest.fixture(scope="module")
+def reproduced(tmp_path_factory):
+    out = tmp_path_factory.mktemp("reproduce")
+    assert main(["reproduce", "--out", str(out)]) == 0
+    return out, json.loads((out / "summary.json").read_text())
+
+
+def check(summary: dict, figure: str, part: str) -> dict:
+    (found,) = [c for c in summary["checks"] if c["figure"] == figure and part in c["name"]]
+    return found
+
+
+@pytest.mark.parametrize(
+    ("figure", "part"),
+    [
+        ("fig3a", "tip error"),
+        ("fig3a", "folds"),
+        ("fig3b", "tip error"),
+        ("fig3b", "no fold"),
+        ("fig3c", "tip error"),
+        ("fig3c", "no fold"),
+        ("fig4", "1/2|q0-q|^2"),
+        ("fig4", "manipulability"),
+        ("fig5a", "within 1 cm"),
+        ("fig5b", "tip error"),
+        ("fig5b", "toward the goal"),
+        ("fig5c", "drawn to the base"),
+        *((name, "H never rises") for name in ("fig3a", "fig3b", "fig5a", "fig5b", "fig5c")),
+    ],
+)
+def test_paper_checks_hold(reproduced, figure, part):
+    _, summary = reproduced
+    found = check(summary, figure, part)
+    assert found["passed"], found
+
+
+@pytest.mark.xfail(
+    strict=True,
+    reason="with the paper's weights (5 N/m x 9 against 40 N/m) the tip of "
+    "Fig. 5(c) still lags its goal by ~1.6 cm after 30 s: the body's curling is slow "
+    "(see README); strict, so this test says when it starts to hold",
+)
+def test_fig5c_tip_within_1cm(reproduced):
+    _, summary = reproduced
+    assert check(summary, "fig5c", "tip error")["passed"]
+
+
+def test_summary_has_every_run(reproduced):
+    _, summary = reproduced
+    assert set(summary["runs"]) == set(RUNS)
+    for run in summary["runs"].values():
+        assert {"final_q", "final_error", "H_start", "H_end", "H_max_rise", "checks"} <= set(run)
+        assert run["H_end"] <= run["H_start"]
+
+
+@pytest.mark.parametrize("name", FIGURES)
+def test_every_figure_is_a_drawn_png(reproduced, name):
+    out, _ = reproduced
+    image = mpimg.imread(out / f"{name}.png")
+    assert image.shape[:2] == (480, 640)
+    # not blank: many distinct colours, and the plot area is not all white
+    assert len(np.unique(image.reshape(-1, image.shape[2]), axis=0)) > 50
+    assert np.mean(image[..., :3]) < 0.99
+
+
+def test_plot_command_planar_and_spatial(tmp_path, reproduced, capsys):
+    out, _ = reproduced
+    planar = tmp_path / "fig5b.png"
+    assert main(["plot", str(out / "runs" / "fig5b.npz"), "--out", str(planar)]) == 0
+    assert mpimg.imread(planar).shape[:2] == (480, 1280)  # stick diagram beside the histories
+    # a spatial robot: histories only
+    scenario = tmp_path / "panda.toml"
+    scenario.write_text(
+        '[robot]\nurdf = "erd:panda"\ntip = "panda_hand"\n'
+        "[initial]\nq = [0, -0.5, 0, -2, 0, 1.6, 0.8]\n"
+        '[[arms]]\nat = "panda_hand"\ntarget = [0.4, 0.2, 0.5]\nstiffness = 50\n'
+        "damping = [4, 4, 3, 3, 1, 0.5, 0.2]\n[sim]\nduration = 0.2\n"
+    )
+    run = tmp_path / "panda.npz"
+    assert main(["simulate", str(scenario), "--out", str(run)]) == 0
+    spatial = tmp_path / "panda.png"
+    assert main(["plot", str(run), "--out", str(spatial)]) == 0
+    assert mpimg.imread(spatial).shape[:2] == (480, 640)
+
+
+def test_plot_of_a_missing_or_corrupt_file(tmp_path, capsys):
+    assert main(["plot", str(tmp_path / "nope.npz"), "--out", str(tmp_path / "x.png")]) == 2
+    bad = tmp_path / "bad.npz"
+    bad.write_bytes(b"not a zip")
+    assert main(["plot", str(bad), "--out", str(tmp_path / "x.png")]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 2 and "does not exist" in err[0] and "not a readable .npz" in err[1]
