@@ -40,6 +40,7 @@ def check(summary: dict, figure: str, part: str) -> dict:
         ("fig5a", "within 1 cm"),
         ("fig5b", "tip error"),
         ("fig5b", "toward the goal"),
+        ("fig5c", "tip error"),
         ("fig5c", "drawn to the base"),
         *((name, "H never rises") for name in ("fig3a", "fig3b", "fig5a", "fig5b", "fig5c")),
     ],
@@ -48,17 +49,6 @@ def test_paper_checks_hold(reproduced, figure, part):
     _, summary = reproduced
     found = check(summary, figure, part)
     assert found["passed"], found
-
-
-@pytest.mark.xfail(
-    strict=True,
-    reason="with the paper's weights (5 N/m x 9 against 40 N/m) the tip of "
-    "Fig. 5(c) still lags its goal by ~1.6 cm after 30 s: the body's curling is slow "
-    "(see README); strict, so this test says when it starts to hold",
-)
-def test_fig5c_tip_within_1cm(reproduced):
-    _, summary = reproduced
-    assert check(summary, "fig5c", "tip error")["passed"]
 
 
 def test_summary_has_every_run(reproduced):
