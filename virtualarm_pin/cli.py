@@ -62,12 +62,40 @@ def _simulate(args: argparse.Namespace) -> int:
         return 1
     result.save(out)
     summary = result.summary()
+    html = _export(result, args.html) if args.html else None
     print(
         f"{scenario.source}: {len(result.t)} samples, {system.n_arms} arms, {system.robot.dof} joints "
         f"-> {out}"
     )
     for line in summary.lines():
         print(line)
+    if html is not None:
+        print(f"replay: open {html} in a browser (self-contained, works offline)")
+    return 0
+
+
+def _export(result: Result, path: str) -> Path:
+    from virtualarm_pin.replay import export_html
+
+    start = time.perf_counter()
+    out = export_html(result, path)
+    print(f"wrote {out} ({out.stat().st_size / 1e6:.1f} MB, {time.perf_counter() - start:.1f} s)")
+    return out
+
+
+def _replay(args: argparse.Namespace) -> int:
+    result = Result.load(args.run)
+    if args.html:
+        out = _export(result, args.html)
+        print(f"replay: open {out} in a browser (self-contained, works offline)")
+        return 0
+    from virtualarm_pin.replay import replay
+
+    def announce(url: str) -> None:
+        print(f"replaying {args.run} at {url} (127.0.0.1 only); Ctrl-C to stop", flush=True)
+
+    replay(result, port=args.port, duration=args.seconds, announce=announce)
+    print("replay server stopped")
     return 0
 
 
@@ -147,20 +175,27 @@ def build_parser() -> argparse.ArgumentParser:
     simulate = commands.add_parser("simulate", help="run a scenario in closed loop")
     simulate.add_argument("scenario", help="scenario file (TOML) or paper:<name>")
     simulate.add_argument("--out", required=True, help="result file to write (.npz)")
+    simulate.add_argument("--html", help="also write a self-contained replay (.html)")
     simulate.add_argument("--quiet", action="store_true", help="no progress line")
-    simulate.set_defaults(run=_simulate)
+    simulate.set_defaults(handler=_simulate)
     info = commands.add_parser("info", help="the chain, its frames, the arms and the rank of J_v")
     info.add_argument("scenario", help="scenario file (TOML) or paper:<name>")
     info.add_argument("--json", action="store_true", help="one JSON object on stdout")
-    info.set_defaults(run=_info)
+    info.set_defaults(handler=_info)
+    replay = commands.add_parser("replay", help="replay a result in the browser (Meshcat)")
+    replay.add_argument("run", help="result file (.npz)")
+    replay.add_argument("--html", help="write a self-contained HTML file instead of serving")
+    replay.add_argument("--port", type=int, default=0, help="web port on 127.0.0.1 (default: a free one)")
+    replay.add_argument("--seconds", type=float, default=None, help=argparse.SUPPRESS)  # tests
+    replay.set_defaults(handler=_replay)
     plot = commands.add_parser("plot", help="draw a result file (stick diagram where planar, histories)")
     plot.add_argument("run", help="result file (.npz)")
     plot.add_argument("--out", required=True, help="image to write (.png)")
-    plot.set_defaults(run=_plot)
+    plot.set_defaults(handler=_plot)
     reproduce = commands.add_parser("reproduce", help="re-run the paper's experiments and draw them")
     reproduce.add_argument("--out", required=True, help="folder for the figures, runs and summary.json")
     reproduce.add_argument("--workers", type=int, default=2, help="processes to run in (default 2)")
-    reproduce.set_defaults(run=_reproduce)
+    reproduce.set_defaults(handler=_reproduce)
     return parser
 
 
@@ -168,10 +203,9 @@ def main(argv: Sequence[str] | None = None) -> int:
     """Run the command line; return the exit status."""
     args = build_parser().parse_args(argv)
     with warnings.catch_warnings():
-        warnings.simplefilter("default")
         warnings.showwarning = _show_warning
         try:
-            return int(args.run(args))
+            return int(args.handler(args))
         except VirtualArmError as exc:
             message = str(exc).replace("\n", " ")
             print(f"virtualarm: error: {message}", file=sys.stderr)

@@ -1,0 +1,154 @@
+"""Replay a run in the browser with Meshcat: live from a loopback server, or as one HTML file.
+
+The scene: the robot's visual meshes (Pinocchio's ``MeshcatVisualizer`` over the run's robot),
+every virtual end-effector as a small sphere (one colour per arm), its target as a translucent
+sphere of the same colour, the path of the actual end-effector as a line and the base frame.
+The run plays as a Meshcat animation at 30 frames per second of simulated time (decimated from
+the samples). The camera starts where the whole motion is in view; for planar arms it looks
+down on the x-y plane.
+
+Scene paths (what a test or a notebook can look up in ``viewer.scene_tree``):
+``/meshcat/robot/visuals/<geometry>``, ``/meshcat/markers/<i>``, ``/meshcat/targets/<i>``,
+``/meshcat/path``, ``/meshcat/base_frame``; ``<i>`` is the arm's index in the result.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import io
+import time
+from pathlib import Path
+
+import numpy as np
+
+from virtualarm_pin.exceptions import VirtualArmError
+from virtualarm_pin.result import Result
+
+FPS = 30
+#: Repetitions of the looping animation (meshcat plays it that many times, then stops).
+LOOPS = 100_000
+PALETTE = (0x1F77B4, 0xFF7F0E, 0x2CA02C, 0xD62728, 0x9467BD, 0x8C564B, 0xE377C2, 0x7F7F7F, 0xBCBD22, 0x17BECF)
+
+
+class MeshcatMissing(VirtualArmError):
+    """meshcat is not installed."""
+
+
+def _meshcat():
+    try:
+        import meshcat
+        import meshcat.animation
+        import meshcat.geometry
+        import meshcat.transformations
+    except ImportError as exc:  # pragma: no cover - a base dependency
+        raise MeshcatMissing("replay needs meshcat: pip install meshcat") from exc
+    return meshcat
+
+
+def _connect(zmq_url: str):
+    """A meshcat Visualizer on our server, without its "You can open..." lines."""
+    meshcat = _meshcat()
+    with contextlib.redirect_stdout(io.StringIO()):
+        return meshcat.Visualizer(zmq_url=zmq_url)
+
+
+def frame_samples(t: np.ndarray, fps: int = FPS) -> np.ndarray:
+    """Indices of the samples shown at ``fps`` frames per second of simulated time."""
+    frames = int(np.floor(t[-1] * fps + 1e-9)) + 1
+    return np.minimum(np.searchsorted(t, np.arange(frames) / fps - 1e-12), len(t) - 1)
+
+
+def build_scene(vis, result: Result) -> dict[str, object]:
+    """Draw the run into a Meshcat visualizer and set its animation; return scene facts."""
+    meshcat = _meshcat()
+    g, tf = meshcat.geometry, meshcat.transformations
+    from pinocchio.visualize import MeshcatVisualizer
+
+    robot = result.robot()
+    viz = MeshcatVisualizer(robot.model, robot.collision_model, robot.visual_model)
+    viz.initViewer(viewer=vis)
+    viz.loadViewerModel(rootNodeName="robot")
+
+    X, targets = result.X, result.X_target
+    points = np.concatenate([X.reshape(-1, 3), targets.reshape(-1, 3), np.zeros((1, 3))])
+    low, high = points.min(axis=0), points.max(axis=0)
+    size = float(max(np.max(high - low), 0.2))
+    radius = 0.015 * size
+    for i in range(len(result.arm_names)):
+        colour = PALETTE[i % len(PALETTE)]
+        vis[f"markers/{i}"].set_object(g.Sphere(radius), g.MeshLambertMaterial(color=colour))
+        vis[f"targets/{i}"].set_object(
+            g.Sphere(1.8 * radius),
+            g.MeshLambertMaterial(color=colour, opacity=0.35, transparent=True),
+        )
+    path = X[:, result.actual].T.astype(np.float32)
+    vis["path"].set_object(g.Line(g.PointsGeometry(path), g.LineBasicMaterial(color=0xFF7F0E, linewidth=2)))
+    vis["base_frame"].set_object(g.triad(0.15 * size))
+
+    # camera: the target at the middle of the motion; planar arms seen from above
+    centre = (low + high) / 2
+    planar = bool(np.ptp(points[:, 2]) < 1e-9)
+    distance = 1.6 * size
+    # Meshcat's camera lives in a y-up frame: world (x, y, z) is (x, z, -y) there
+    offset = np.array([0.0, distance, 1e-3]) if planar else np.array([distance, 0.7 * distance, distance])
+    vis["/Cameras/default"].set_transform(tf.translation_matrix(centre))
+    vis["/Cameras/default/rotated/<object>"].set_property("position", offset.tolist())
+
+    samples = frame_samples(result.t)
+    animation = meshcat.animation.Animation(default_framerate=FPS)
+    for frame, i in enumerate(samples):
+        with animation.at_frame(vis, frame) as frame_vis:
+            viz.viewer = frame_vis
+            viz.display(robot.to_q(result.q[i]))
+            for a in range(len(result.arm_names)):
+                frame_vis[f"markers/{a}"].set_transform(tf.translation_matrix(X[i, a]))
+                frame_vis[f"targets/{a}"].set_transform(tf.translation_matrix(targets[i, a]))
+    viz.viewer = vis
+    viz.display(robot.to_q(result.q[0]))
+    for a in range(len(result.arm_names)):
+        vis[f"markers/{a}"].set_transform(tf.translation_matrix(X[0, a]))
+        vis[f"targets/{a}"].set_transform(tf.translation_matrix(targets[0, a]))
+    vis.set_animation(animation, play=True, repetitions=LOOPS)
+    return {"frames": len(samples), "planar": planar, "centre": centre.tolist(), "size": size}
+
+
+def export_html(result: Result, path: str | Path) -> Path:
+    """Write one self-contained HTML file that replays ``result`` offline (no server needed).
+
+    A private Meshcat server on a free loopback port builds the scene; it is stopped after.
+    """
+    from virtualarm_pin.meshcat_server import MeshcatServer
+
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    with MeshcatServer() as server:
+        vis = _connect(server.zmq_url)
+        build_scene(vis, result)
+        path.write_text(vis.static_html())
+    return path
+
+
+def replay(result: Result, *, port: int = 0, duration: float | None = None, announce=print) -> None:
+    """Serve the replay on http://127.0.0.1:<port>/static/ until Ctrl-C (or ``duration`` s).
+
+    Args:
+        result: the run.
+        port: the web port (0: a free one).
+        duration: stop after this many seconds instead of waiting for Ctrl-C.
+        announce: called with the URL once the scene is up.
+
+    """
+    from virtualarm_pin.meshcat_server import MeshcatServer
+
+    with MeshcatServer(web_port=port) as server:
+        vis = _connect(server.zmq_url)
+        build_scene(vis, result)
+        announce(server.web_url)
+        try:
+            if duration is None:
+                while server.process.poll() is None:
+                    time.sleep(0.5)
+            else:
+                time.sleep(duration)
+        except KeyboardInterrupt:
+            pass
