@@ -7,6 +7,7 @@ that diverges saves what it has and exits with status 1.
 from __future__ import annotations
 
 import argparse
+import signal
 import json
 import sys
 import time
@@ -94,6 +95,8 @@ def _replay(args: argparse.Namespace) -> int:
     def announce(url: str) -> None:
         print(f"replaying {args.run} at {url} (127.0.0.1 only); Ctrl-C to stop", flush=True)
 
+    # a terminate (kill PID) stops the server too, like Ctrl-C
+    signal.signal(signal.SIGTERM, lambda *_: (_ for _ in ()).throw(KeyboardInterrupt()))
     replay(result, port=args.port, duration=args.seconds, announce=announce)
     print("replay server stopped")
     return 0

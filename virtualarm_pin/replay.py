@@ -85,14 +85,14 @@ def build_scene(vis, result: Result) -> dict[str, object]:
     vis["path"].set_object(g.Line(g.PointsGeometry(path), g.LineBasicMaterial(color=0xFF7F0E, linewidth=2)))
     vis["base_frame"].set_object(g.triad(0.15 * size))
 
-    # camera: the target at the middle of the motion; planar arms seen from above
-    centre = (low + high) / 2
+    # camera: meshcat 0.3.2 orbits the world origin (the base) and lives in a y-up frame, world
+    # (x, y, z) being (x, z, -y) there; far enough for the whole motion, planar arms from above
     planar = bool(np.ptp(points[:, 2]) < 1e-9)
-    distance = 1.6 * size
-    # Meshcat's camera lives in a y-up frame: world (x, y, z) is (x, z, -y) there
-    offset = np.array([0.0, distance, 1e-3]) if planar else np.array([distance, 0.7 * distance, distance])
-    vis["/Cameras/default"].set_transform(tf.translation_matrix(centre))
-    vis["/Cameras/default/rotated/<object>"].set_property("position", offset.tolist())
+    reach = float(np.max(np.linalg.norm(points, axis=1)))
+    distance = 1.7 * reach + 0.3
+    offset = [0.0, distance, 1e-3] if planar else [0.8 * distance, 0.6 * distance, 0.8 * distance]
+    vis["/Cameras/default/rotated/<object>"].set_property("position", offset)
+    centre = (low + high) / 2
 
     samples = frame_samples(result.t)
     animation = meshcat.animation.Animation(default_framerate=FPS)

@@ -1,0 +1,195 @@
+"""Browser replay: the exported HTML and the live server, opened in headless Chromium."""
+
+from __future__ import annotations
+
+import base64
+import io
+import os
+import shutil
+import signal
+import socket
+import subprocess
+import sys
+import time
+
+import numpy as np
+import pytest
+
+from virtualarm_pin.cli import main
+from virtualarm_pin.replay import FPS, export_html
+from virtualarm_pin.result import Result
+from virtualarm_pin.scenario import Scenario
+
+CHROMIUM = shutil.which("chromium") or shutil.which("chromium-browser")
+ARGS = ["--no-sandbox", "--disable-gpu", "--use-angle=swiftshader", "--enable-unsafe-swiftshader",
+        "--disable-quic", "--no-first-run", "--disable-background-networking",
+        "--disable-component-update", "--disable-sync"]
+
+
+@pytest.fixture(scope="module")
+def browser(tmp_path_factory):
+    if CHROMIUM is None:
+        if os.environ.get("CI"):
+            pytest.fail("CI must install Debian's chromium (apt-get install chromium)")
+        pytest.skip("no chromium on this machine: apt-get install chromium to run the browser tests")
+    sync_api = pytest.importorskip("playwright.sync_api", reason="pip install playwright")
+    with sync_api.sync_playwright() as pw:
+        browser = pw.chromium.launch(executable_path=CHROMIUM, args=ARGS, headless=True)
+        yield browser
+        browser.close()
+
+
+def short_run(name: str, **sim) -> Result:
+    scenario = Scenario.load(f"paper:{name}")
+    data = scenario.data
+    data["sim"] = {**data.get("sim", {}), **sim}
+    return Scenario.from_dict(data, source=name).run()
+
+
+PANDA = {
+    "robot": {"urdf": "erd:panda", "tip": "panda_hand"},
+    "initial": {"q": [0.0, -0.5, 0.0, -2.0, 0.0, 1.6, 0.8]},
+    "arms": [
+        {"name": "elbow", "at": "joint:panda_joint4", "target": "initial", "stiffness": 20.0,
+         "damping": [2.0, 2.0, 1.5, 1.5, 0.5, 0.3, 0.1]},
+        {"name": "hand", "at": "panda_hand", "target": [0.45, 0.25, 0.45], "stiffness": 100.0,
+         "damping": [6.0, 6.0, 4.0, 4.0, 1.5, 0.8, 0.3]},
+    ],
+    "sim": {"duration": 1.0, "dt": 0.001},
+}
+
+
+@pytest.fixture(scope="module")
+def runs(tmp_path_factory):
+    folder = tmp_path_factory.mktemp("replay")
+    out = {}
+    for label, result in (("planar", short_run("fig5b", duration=1.0, record_every=5)),
+                          ("panda", Scenario.from_dict(PANDA, source="panda").run())):
+        npz = result.save(folder / f"{label}.npz")
+        out[label] = (Result.load(npz), export_html(result, folder / f"{label}.html"), npz)
+    return out
+
+
+def open_page(browser, url: str):
+    page = browser.new_page(viewport={"width": 640, "height": 480})
+    errors: list[str] = []
+    page.on("pageerror", lambda e: errors.append(str(e)))
+    page.goto(url)
+    page.wait_for_function("() => typeof viewer !== 'undefined' && viewer.animator.duration > 0")
+    return page, errors
+
+
+SCENE = """() => {
+    const find = (path) => viewer.scene_tree.find(path);
+    const visuals = find(["meshcat", "robot", "visuals"]);
+    const robot = Object.entries(visuals.children).map(([name, node]) => {
+        let meshes = 0;
+        node.object.traverse((o) => { if (o.isMesh) meshes += 1; });
+        return [name, meshes];
+    });
+    return {
+        robot: robot,
+        markers: Object.keys(find(["meshcat", "markers"]).children).length,
+        targets: Object.keys(find(["meshcat", "targets"]).children).length,
+        path: find(["meshcat", "path"]).object !== null,
+        base: find(["meshcat", "base_frame"]).object !== null,
+        duration: viewer.animator.duration,
+    };
+}"""
+
+
+def image(page) -> np.ndarray:
+    import matplotlib.image as mpimg
+
+    data = page.evaluate("() => viewer.capture_image()")
+    return mpimg.imread(io.BytesIO(base64.b64decode(data.split(",", 1)[1])), format="png")
+
+
+@pytest.mark.parametrize("label", ["planar", "panda"])
+def test_exported_html_replays_the_run(browser, runs, label):
+    result, html, _ = runs[label]
+    page, errors = open_page(browser, html.as_uri())
+    scene = page.evaluate(SCENE)
+    n = len(result.arm_names)
+    assert errors == []
+    assert len(scene["robot"]) >= (4 if label == "planar" else 8)
+    assert all(meshes > 0 for _, meshes in scene["robot"]), scene["robot"]
+    assert scene["markers"] == n and scene["targets"] == n and scene["path"] and scene["base"]
+    assert abs(scene["duration"] - result.t[-1]) <= 1.0 / FPS + 1e-9
+    # the robot is really drawn: hiding it changes the rendered image
+    page.evaluate(f"() => {{ viewer.animator.pause(); viewer.animator.seek({result.t[-1] / 2}); }}")
+    with_robot = image(page)
+    page.evaluate("() => viewer.set_property(['meshcat', 'robot'], 'visible', false)")
+    without_robot = image(page)
+    changed = np.any(np.abs(with_robot - without_robot) > 0.05, axis=2)
+    assert changed.mean() > 1e-3, changed.mean()  # a thin planar arm covers about 1 % of it
+    # the end-effector marker ends where the result says the end-effector ends
+    page.evaluate(f"() => viewer.animator.seek({result.t[-1]})")
+    marker = page.evaluate(
+        f"() => viewer.scene_tree.find(['meshcat', 'markers', '{result.actual}']).object.position.toArray()")
+    assert np.linalg.norm(np.array(marker) - result.X[-1, result.actual]) < 1e-3
+    page.close()
+
+
+def test_sizes_and_self_containment(runs):
+    planar, panda = runs["planar"][1], runs["panda"][1]
+    assert planar.stat().st_size < 5e6
+    assert panda.stat().st_size < 40e6
+    text = planar.read_text()
+    assert "http://" not in text.split("<script>", 1)[0] and "src=" not in text.split("<body>", 1)[1][:200]
+
+
+def port_open(port: int) -> bool:
+    with socket.socket() as sock:
+        sock.settimeout(0.5)
+        return sock.connect_ex(("127.0.0.1", port)) == 0
+
+
+def test_live_server_serves_the_same_scene_and_stops(browser, runs):
+    result, _, npz = runs["planar"]
+    from virtualarm_pin.meshcat_server import free_port
+
+    port = free_port()
+    proc = subprocess.Popen([sys.executable, "-m", "virtualarm_pin.cli", "replay", str(npz), "--port", str(port)],
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    try:
+        line = proc.stdout.readline()
+        assert f"http://127.0.0.1:{port}/static/" in line, line + proc.stderr.read()
+        page, errors = open_page(browser, f"http://127.0.0.1:{port}/static/")
+        scene = page.evaluate(SCENE)
+        assert errors == [] and scene["markers"] == len(result.arm_names)
+        assert abs(scene["duration"] - result.t[-1]) <= 1.0 / FPS + 1e-9
+        page.close()
+    finally:
+        proc.send_signal(signal.SIGINT)
+        proc.wait(timeout=20)
+    deadline = time.monotonic() + 10
+    while port_open(port) and time.monotonic() < deadline:
+        time.sleep(0.2)
+    assert not port_open(port)
+    leftover = subprocess.run(["pgrep", "-f", f"meshcat_server --zmq-port [0-9]+ --web-port {port}"],
+                              capture_output=True, text=True).stdout
+    assert leftover.strip() == ""
+
+
+def test_terminate_also_stops_the_server(runs):
+    _, _, npz = runs["planar"]
+    from virtualarm_pin.meshcat_server import free_port
+
+    port = free_port()
+    proc = subprocess.Popen([sys.executable, "-m", "virtualarm_pin.cli", "replay", str(npz), "--port", str(port)],
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    assert "127.0.0.1" in proc.stdout.readline()
+    proc.terminate()
+    proc.wait(timeout=20)
+    time.sleep(0.5)
+    assert not port_open(port)
+
+
+def test_missing_or_corrupt_result(tmp_path, capsys):
+    assert main(["replay", str(tmp_path / "none.npz"), "--html", str(tmp_path / "x.html")]) == 2
+    bad = tmp_path / "bad.npz"
+    bad.write_bytes(b"\x00garbage")
+    assert main(["replay", str(bad)]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 2 and "does not exist" in err[0] and "not a readable .npz" in err[1]
