@@ -21,9 +21,17 @@ from virtualarm_pin.result import Result
 from virtualarm_pin.scenario import Scenario
 
 CHROMIUM = shutil.which("chromium") or shutil.which("chromium-browser")
-ARGS = ["--no-sandbox", "--disable-gpu", "--use-angle=swiftshader", "--enable-unsafe-swiftshader",
-        "--disable-quic", "--no-first-run", "--disable-background-networking",
-        "--disable-component-update", "--disable-sync"]
+ARGS = [
+    "--no-sandbox",
+    "--disable-gpu",
+    "--use-angle=swiftshader",
+    "--enable-unsafe-swiftshader",
+    "--disable-quic",
+    "--no-first-run",
+    "--disable-background-networking",
+    "--disable-component-update",
+    "--disable-sync",
+]
 
 
 @pytest.fixture(scope="module")
@@ -50,10 +58,20 @@ PANDA = {
     "robot": {"urdf": "erd:panda", "tip": "panda_hand"},
     "initial": {"q": [0.0, -0.5, 0.0, -2.0, 0.0, 1.6, 0.8]},
     "arms": [
-        {"name": "elbow", "at": "joint:panda_joint4", "target": "initial", "stiffness": 20.0,
-         "damping": [2.0, 2.0, 1.5, 1.5, 0.5, 0.3, 0.1]},
-        {"name": "hand", "at": "panda_hand", "target": [0.45, 0.25, 0.45], "stiffness": 100.0,
-         "damping": [6.0, 6.0, 4.0, 4.0, 1.5, 0.8, 0.3]},
+        {
+            "name": "elbow",
+            "at": "joint:panda_joint4",
+            "target": "initial",
+            "stiffness": 20.0,
+            "damping": [2.0, 2.0, 1.5, 1.5, 0.5, 0.3, 0.1],
+        },
+        {
+            "name": "hand",
+            "at": "panda_hand",
+            "target": [0.45, 0.25, 0.45],
+            "stiffness": 100.0,
+            "damping": [6.0, 6.0, 4.0, 4.0, 1.5, 0.8, 0.3],
+        },
     ],
     "sim": {"duration": 1.0, "dt": 0.001},
 }
@@ -63,8 +81,10 @@ PANDA = {
 def runs(tmp_path_factory):
     folder = tmp_path_factory.mktemp("replay")
     out = {}
-    for label, result in (("planar", short_run("fig5b", duration=1.0, record_every=5)),
-                          ("panda", Scenario.from_dict(PANDA, source="panda").run())):
+    for label, result in (
+        ("planar", short_run("fig5b", duration=1.0, record_every=5)),
+        ("panda", Scenario.from_dict(PANDA, source="panda").run()),
+    ):
         npz = result.save(folder / f"{label}.npz")
         out[label] = (Result.load(npz), export_html(result, folder / f"{label}.html"), npz)
     return out
@@ -126,7 +146,8 @@ def test_exported_html_replays_the_run(browser, runs, label):
     # the end-effector marker ends where the result says the end-effector ends
     page.evaluate(f"() => viewer.animator.seek({result.t[-1]})")
     marker = page.evaluate(
-        f"() => viewer.scene_tree.find(['meshcat', 'markers', '{result.actual}']).object.position.toArray()")
+        f"() => viewer.scene_tree.find(['meshcat', 'markers', '{result.actual}']).object.position.toArray()"
+    )
     assert np.linalg.norm(np.array(marker) - result.X[-1, result.actual]) < 1e-3
     page.close()
 
@@ -150,8 +171,12 @@ def test_live_server_serves_the_same_scene_and_stops(browser, runs):
     from virtualarm_pin.meshcat_server import free_port
 
     port = free_port()
-    proc = subprocess.Popen([sys.executable, "-m", "virtualarm_pin.cli", "replay", str(npz), "--port", str(port)],
-                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    proc = subprocess.Popen(
+        [sys.executable, "-m", "virtualarm_pin.cli", "replay", str(npz), "--port", str(port)],
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        text=True,
+    )
     try:
         line = proc.stdout.readline()
         assert f"http://127.0.0.1:{port}/static/" in line, line + proc.stderr.read()
@@ -167,8 +192,9 @@ def test_live_server_serves_the_same_scene_and_stops(browser, runs):
     while port_open(port) and time.monotonic() < deadline:
         time.sleep(0.2)
     assert not port_open(port)
-    leftover = subprocess.run(["pgrep", "-f", f"meshcat_server --zmq-port [0-9]+ --web-port {port}"],
-                              capture_output=True, text=True).stdout
+    leftover = subprocess.run(
+        ["pgrep", "-f", f"meshcat_server --zmq-port [0-9]+ --web-port {port}"], capture_output=True, text=True
+    ).stdout
     assert leftover.strip() == ""
 
 
@@ -177,8 +203,12 @@ def test_terminate_also_stops_the_server(runs):
     from virtualarm_pin.meshcat_server import free_port
 
     port = free_port()
-    proc = subprocess.Popen([sys.executable, "-m", "virtualarm_pin.cli", "replay", str(npz), "--port", str(port)],
-                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    proc = subprocess.Popen(
+        [sys.executable, "-m", "virtualarm_pin.cli", "replay", str(npz), "--port", str(port)],
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        text=True,
+    )
     assert "127.0.0.1" in proc.stdout.readline()
     proc.terminate()
     proc.wait(timeout=20)
