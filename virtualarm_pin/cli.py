@@ -7,8 +7,8 @@ that diverges saves what it has and exits with status 1.
 from __future__ import annotations
 
 import argparse
-import signal
 import json
+import signal
 import sys
 import time
 import warnings
