@@ -16,6 +16,7 @@ import numpy as np
 import pytest
 
 from virtualarm_pin.cli import main
+from virtualarm_pin.meshcat_server import free_port
 from virtualarm_pin.replay import FPS, export_html
 from virtualarm_pin.result import Result
 from virtualarm_pin.scenario import Scenario
@@ -166,17 +167,16 @@ def port_open(port: int) -> bool:
         return sock.connect_ex(("127.0.0.1", port)) == 0
 
 
+def start_replay(npz, port: int) -> subprocess.Popen:
+    """`virtualarm replay RUN.npz --port PORT` in the background, as a user starts it."""
+    command = [sys.executable, "-m", "virtualarm_pin.cli", "replay", str(npz), "--port", str(port)]
+    return subprocess.Popen(command, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+
+
 def test_live_server_serves_the_same_scene_and_stops(browser, runs):
     result, _, npz = runs["planar"]
-    from virtualarm_pin.meshcat_server import free_port
-
     port = free_port()
-    proc = subprocess.Popen(
-        [sys.executable, "-m", "virtualarm_pin.cli", "replay", str(npz), "--port", str(port)],
-        stdout=subprocess.PIPE,
-        stderr=subprocess.PIPE,
-        text=True,
-    )
+    proc = start_replay(npz, port)
     try:
         line = proc.stdout.readline()
         assert f"http://127.0.0.1:{port}/static/" in line, line + proc.stderr.read()
@@ -200,15 +200,8 @@ def test_live_server_serves_the_same_scene_and_stops(browser, runs):
 
 def test_terminate_also_stops_the_server(runs):
     _, _, npz = runs["planar"]
-    from virtualarm_pin.meshcat_server import free_port
-
     port = free_port()
-    proc = subprocess.Popen(
-        [sys.executable, "-m", "virtualarm_pin.cli", "replay", str(npz), "--port", str(port)],
-        stdout=subprocess.PIPE,
-        stderr=subprocess.PIPE,
-        text=True,
-    )
+    proc = start_replay(npz, port)
     assert "127.0.0.1" in proc.stdout.readline()
     proc.terminate()
     proc.wait(timeout=20)

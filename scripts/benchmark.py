@@ -1,0 +1,134 @@
+"""Benchmark: the cost of one closed-loop step against Pinocchio's own floor, in one process.
+
+The floor is what Pinocchio's C++ must do anyway for a step, called from Python on the same model
+and state: ``computeJointJacobians + updateFramePlacements + computeGeneralizedGravity + aba``.
+The product's step is one step of ``simulate`` (every subsystem's control law, the lambda
+dynamics, ABA, integration and the recording of every sample), measured as the wall time of a run
+divided by its steps. Both are the best of several warm repeats.
+
+    python scripts/benchmark.py                 # every case
+    python scripts/benchmark.py --case panda    # the cases whose name contains "panda"
+
+Prints a table, then one JSON line per case: robot, dof, arms, floor_us, step_us, ratio.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import time
+import warnings
+
+import numpy as np
+import pinocchio as pin
+
+from virtualarm_pin import VirtualArm, VirtualArmSystem, load_robot, simulate
+from virtualarm_pin.planar import planar_n_urdf
+
+
+def best_of(function, repeats: int) -> float:
+    """Best wall time [s] of ``repeats`` calls (one warm-up call first)."""
+    function()
+    times = []
+    for _ in range(repeats):
+        start = time.perf_counter()
+        function()
+        times.append(time.perf_counter() - start)
+    return min(times)
+
+
+def floor_us(system: VirtualArmSystem, calls: int = 2000, repeats: int = 5) -> float:
+    """Pinocchio's own cost of a step [us]."""
+    model = system.model
+    data = model.createData()
+    q, v, tau = system.q0, np.zeros(model.nv), np.zeros(model.nv)
+
+    def loop() -> None:
+        for _ in range(calls):
+            pin.computeJointJacobians(model, data, q)
+            pin.updateFramePlacements(model, data)
+            pin.computeGeneralizedGravity(model, data, q)
+            pin.aba(model, data, q, v, tau)
+
+    return best_of(loop, repeats) / calls * 1e6
+
+
+def step_us(system: VirtualArmSystem, steps: int = 2000, repeats: int = 5) -> float:
+    """The product's cost of one closed-loop step, recording every sample [us]."""
+    dt = 1e-4
+    return best_of(lambda: simulate(system, duration=steps * dt, dt=dt), repeats) / steps * 1e6
+
+
+def panda_case() -> tuple[str, VirtualArmSystem]:
+    """erd:panda without fingers, 8 arms (every joint and the hand), xyz, Q2."""
+    robot = load_robot("erd:panda", tip="panda_hand")
+    damping = [2.0, 2.0, 1.5, 1.5, 0.5, 0.3, 0.1]
+    arms = [VirtualArm(name=j, at=f"joint:{j}", target="initial", stiffness=5.0, damping=damping)
+            for j in robot.joint_names]
+    arms.append(VirtualArm(name="hand", at="panda_hand", target=[0.4, 0.3, 0.5], stiffness=100.0,
+                           damping=damping))
+    q0 = [0.0, -0.5, 0.0, -2.0, 0.0, 1.6, 0.8]
+    return "erd:panda", VirtualArmSystem.build(robot, arms, q0=q0, potential="joint_displacement")
+
+
+def erd_case(name: str, tip: str | None, q0: list[float]) -> tuple[str, VirtualArmSystem]:
+    """An example-robot-data arm with one arm per joint and one at the tip."""
+    robot = load_robot(f"erd:{name}", tip=tip)
+    arms = [VirtualArm(name=j, at=f"joint:{j}", target="initial", stiffness=5.0, damping=1.0)
+            for j in robot.joint_names]
+    arms.append(VirtualArm(name="tip", at=robot.tip, target="initial", stiffness=100.0, damping=1.0))
+    return f"erd:{name}", VirtualArmSystem.build(robot, arms, q0=q0, potential="joint_displacement")
+
+
+def planar_case(links: int) -> tuple[str, VirtualArmSystem]:
+    """A chain of planar5's links with two arms per link (its joint and its middle)."""
+    robot = load_robot(planar_n_urdf(links))
+    arms = []
+    for i in range(1, links + 1):
+        arms.append(VirtualArm(name=f"j{i}", at=f"joint:joint{i}", target="initial", axes="xy",
+                               stiffness=1.0, damping=0.1))
+        arms.append(VirtualArm(name=f"m{i}", at=f"link:link{i}@0.5", target="initial", axes="xy",
+                               stiffness=1.0, damping=0.1))
+    q0 = np.full(links, 0.1)
+    return f"planar{links}", VirtualArmSystem.build(robot, arms, q0=q0, potential="joint_displacement")
+
+
+CASES = {
+    "panda": panda_case,
+    "ur5": lambda: erd_case("ur5", None, [0.0, -1.0, 1.0, -1.0, 0.5, 0.0]),
+    "kinova": lambda: erd_case("kinova", "j2s6s200_end_effector", [0.0, 2.9, 1.3, -2.07, 1.4, 0.0]),
+    "planar5": lambda: planar_case(5),
+    "planar10": lambda: planar_case(10),
+    "planar20": lambda: planar_case(20),
+    "planar40": lambda: planar_case(40),
+}
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--case", action="append", help="run only cases whose name contains this")
+    parser.add_argument("--steps", type=int, default=2000)
+    parser.add_argument("--repeats", type=int, default=5)
+    args = parser.parse_args()
+    warnings.simplefilter("ignore")
+    rows = []
+    for key, make in CASES.items():
+        if args.case and not any(c in key for c in args.case):
+            continue
+        robot, system = make()
+        floor = floor_us(system, repeats=args.repeats)
+        step = step_us(system, steps=args.steps, repeats=args.repeats)
+        rows.append({"robot": robot, "dof": system.robot.dof, "arms": system.n_arms,
+                     "floor_us": round(floor, 2), "step_us": round(step, 2), "ratio": round(step / floor, 2)})
+    print(f"nproc {os.cpu_count()}, load average {os.getloadavg()[0]:.2f}")
+    print(f"{'robot':<12} {'dof':>4} {'arms':>5} {'floor [us]':>11} {'step [us]':>10} {'ratio':>6}")
+    for r in rows:
+        print(f"{r['robot']:<12} {r['dof']:>4} {r['arms']:>5} {r['floor_us']:>11.2f} {r['step_us']:>10.2f} "
+              f"{r['ratio']:>6.2f}")
+    for r in rows:
+        print(json.dumps(r))
+
+
+if __name__ == "__main__":
+    main()
