@@ -64,10 +64,13 @@ def panda_case() -> tuple[str, VirtualArmSystem]:
     """erd:panda without fingers, 8 arms (every joint and the hand), xyz, Q2."""
     robot = load_robot("erd:panda", tip="panda_hand")
     damping = [2.0, 2.0, 1.5, 1.5, 0.5, 0.3, 0.1]
-    arms = [VirtualArm(name=j, at=f"joint:{j}", target="initial", stiffness=5.0, damping=damping)
-            for j in robot.joint_names]
-    arms.append(VirtualArm(name="hand", at="panda_hand", target=[0.4, 0.3, 0.5], stiffness=100.0,
-                           damping=damping))
+    arms = [
+        VirtualArm(name=j, at=f"joint:{j}", target="initial", stiffness=5.0, damping=damping)
+        for j in robot.joint_names
+    ]
+    arms.append(
+        VirtualArm(name="hand", at="panda_hand", target=[0.4, 0.3, 0.5], stiffness=100.0, damping=damping)
+    )
     q0 = [0.0, -0.5, 0.0, -2.0, 0.0, 1.6, 0.8]
     return "erd:panda", VirtualArmSystem.build(robot, arms, q0=q0, potential="joint_displacement")
 
@@ -75,8 +78,10 @@ def panda_case() -> tuple[str, VirtualArmSystem]:
 def erd_case(name: str, tip: str | None, q0: list[float]) -> tuple[str, VirtualArmSystem]:
     """An example-robot-data arm with one arm per joint and one at the tip."""
     robot = load_robot(f"erd:{name}", tip=tip)
-    arms = [VirtualArm(name=j, at=f"joint:{j}", target="initial", stiffness=5.0, damping=1.0)
-            for j in robot.joint_names]
+    arms = [
+        VirtualArm(name=j, at=f"joint:{j}", target="initial", stiffness=5.0, damping=1.0)
+        for j in robot.joint_names
+    ]
     arms.append(VirtualArm(name="tip", at=robot.tip, target="initial", stiffness=100.0, damping=1.0))
     return f"erd:{name}", VirtualArmSystem.build(robot, arms, q0=q0, potential="joint_displacement")
 
@@ -86,10 +91,16 @@ def planar_case(links: int) -> tuple[str, VirtualArmSystem]:
     robot = load_robot(planar_n_urdf(links))
     arms = []
     for i in range(1, links + 1):
-        arms.append(VirtualArm(name=f"j{i}", at=f"joint:joint{i}", target="initial", axes="xy",
-                               stiffness=1.0, damping=0.1))
-        arms.append(VirtualArm(name=f"m{i}", at=f"link:link{i}@0.5", target="initial", axes="xy",
-                               stiffness=1.0, damping=0.1))
+        arms.append(
+            VirtualArm(
+                name=f"j{i}", at=f"joint:joint{i}", target="initial", axes="xy", stiffness=1.0, damping=0.1
+            )
+        )
+        arms.append(
+            VirtualArm(
+                name=f"m{i}", at=f"link:link{i}@0.5", target="initial", axes="xy", stiffness=1.0, damping=0.1
+            )
+        )
     q0 = np.full(links, 0.1)
     return f"planar{links}", VirtualArmSystem.build(robot, arms, q0=q0, potential="joint_displacement")
 
@@ -119,13 +130,23 @@ def main() -> None:
         robot, system = make()
         floor = floor_us(system, repeats=args.repeats)
         step = step_us(system, steps=args.steps, repeats=args.repeats)
-        rows.append({"robot": robot, "dof": system.robot.dof, "arms": system.n_arms,
-                     "floor_us": round(floor, 2), "step_us": round(step, 2), "ratio": round(step / floor, 2)})
+        rows.append(
+            {
+                "robot": robot,
+                "dof": system.robot.dof,
+                "arms": system.n_arms,
+                "floor_us": round(floor, 2),
+                "step_us": round(step, 2),
+                "ratio": round(step / floor, 2),
+            }
+        )
     print(f"nproc {os.cpu_count()}, load average {os.getloadavg()[0]:.2f}")
     print(f"{'robot':<12} {'dof':>4} {'arms':>5} {'floor [us]':>11} {'step [us]':>10} {'ratio':>6}")
     for r in rows:
-        print(f"{r['robot']:<12} {r['dof']:>4} {r['arms']:>5} {r['floor_us']:>11.2f} {r['step_us']:>10.2f} "
-              f"{r['ratio']:>6.2f}")
+        print(
+            f"{r['robot']:<12} {r['dof']:>4} {r['arms']:>5} {r['floor_us']:>11.2f} {r['step_us']:>10.2f} "
+            f"{r['ratio']:>6.2f}"
+        )
     for r in rows:
         print(json.dumps(r))
 

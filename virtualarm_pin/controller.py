@@ -151,9 +151,12 @@ class Controller:
         # support[i, k]: joint k (velocity index) moves the point of arm i (serial chain)
         parents = np.array([model.frames[f].parentJoint for f in self.frame_ids])
         self.support = (np.arange(model.nv)[None, :] < parents[:, None]).astype(float)
-        # each point in its parent joint's frame: p_i = R_j(i) l_i + o_j(i)
-        self.parents = parents
-        self.local = np.array([model.frames[f].placement.translation for f in self.frame_ids])
+        # each point in its parent joint's frame, homogeneous: p_i = oMi[j(i)] l_i
+        carriers, self.carrier_of = np.unique(parents, return_inverse=True)
+        self.carriers = [int(j) for j in carriers]  # the joints that carry an arm
+        local = np.array([model.frames[f].placement.translation for f in self.frame_ids])
+        self.local = np.hstack([local, np.ones((len(local), 1))])[:, :, None]  # (n, 4, 1)
+        self.wrenches = np.zeros((len(self.arms), 6))  # point force and its moment about 0
         self.actual_axes = list(self.arms[actual].axes)
 
     def subsystems(self) -> list[Subsystem]:
@@ -167,23 +170,21 @@ class Controller:
         if self.potential.kind == "manipulability":
             pin.updateFramePlacements(model, data)  # the potential reads its frame
         oMi = data.oMi
-        rotations = np.array([oMi[j].rotation for j in range(model.njoints)])
-        origins = np.array([oMi[j].translation for j in range(model.njoints)])
-        positions = np.einsum("nab,nb->na", rotations[self.parents], self.local) + origins[self.parents]
+        placements = np.array([oMi[j].homogeneous for j in self.carriers])[self.carrier_of]
+        positions = (placements @ self.local)[:, :3, 0]  # (n, 3)
         error = self.targets - positions
         forces = self.weights * error  # f_i, zero on uncontrolled axes
-        jacobian = data.J
-        linear, angular = jacobian[:3], jacobian[3:]  # world frame, at the world origin
-        delta = (linear * (self.support.T @ forces).T).sum(axis=0) + (
-            angular * (self.support.T @ cross(positions, forces)).T
-        ).sum(axis=0)  # (10), summed over the arms
-        energy = 0.5 * float(np.sum(error * forces))  # (13)
+        wrenches = self.wrenches
+        wrenches[:, :3] = forces
+        wrenches[:, 3:] = cross(positions, forces)
+        # data.J: world frame at the world origin, linear rows first; (10) summed over the arms
+        delta = (data.J * (self.support.T @ wrenches).T).sum(axis=0)
+        energy = 0.5 * float(np.vdot(error, forces))  # (13)
         q_value, gradient = self.potential.evaluate(model, data, q)
         gravity = self.gravity_total * pin.computeGeneralizedGravity(model, data, q)
         n = len(self.arms)
         tau = delta - n * lam * self.potential.sign * gradient - self.damping * v + gravity  # (8)
-        tip = positions[self.actual]
-        tip_jacobian = (linear + cross(angular.T, tip).T) * self.support[self.actual]
+        tip_jacobian = pin.getFrameJacobian(model, data, self.frame_ids[self.actual], LWA)
         return ControlOutput(
             tau=tau,
             delta=delta,

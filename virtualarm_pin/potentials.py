@@ -68,20 +68,24 @@ class JointDisplacement(Potential):
         return 0.5 * float(displacement @ displacement) + self.epsilon, -displacement
 
 
+_NEXT, _AFTER = np.array([1, 2, 0]), np.array([2, 0, 1])
+
+
 def cross(a: np.ndarray, b: np.ndarray) -> np.ndarray:
     """Cross product over the last axis (3,), broadcasting; far cheaper than np.cross."""
-    a0, a1, a2 = a[..., 0], a[..., 1], a[..., 2]
-    b0, b1, b2 = b[..., 0], b[..., 1], b[..., 2]
-    return np.stack((a1 * b2 - a2 * b1, a2 * b0 - a0 * b2, a0 * b1 - a1 * b0), axis=-1)
+    return a[..., _NEXT] * b[..., _AFTER] - a[..., _AFTER] * b[..., _NEXT]
 
 
 def gram_det(jacobian: np.ndarray) -> float:
-    """det(J J^T) of a task Jacobian (l, m), in closed form for l <= 2."""
+    """det(J J^T) of a task Jacobian (l, m), in closed form for l <= 3."""
     gram = jacobian @ jacobian.T
     if gram.shape == (1, 1):
         return float(gram[0, 0])
     if gram.shape == (2, 2):
         return float(gram[0, 0] * gram[1, 1] - gram[0, 1] * gram[1, 0])
+    if gram.shape == (3, 3):
+        (a, b, c), (d, e, f), (g, h, i) = gram.tolist()
+        return a * (e * i - f * h) - b * (d * i - f * g) + c * (d * h - e * g)
     return float(np.linalg.det(gram))
 
 

@@ -13,6 +13,7 @@ displacement [m] for prismatic ones. Continuous joints are stored by Pinocchio a
 
 from __future__ import annotations
 
+import functools
 import importlib.resources
 import io
 import logging
@@ -95,15 +96,18 @@ class Robot:
                 q[iq] = value
         return q
 
+    @functools.cached_property
+    def _q_index(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Index in q of each joint's value (its cos for continuous joints), and the mask."""
+        index = np.array([self.model.joints[j + 1].idx_q for j in range(self.model.nv)])
+        return index, self.continuous, index[self.continuous]
+
     def to_angles(self, q: np.ndarray) -> np.ndarray:
         """One angle [rad] (in (-pi, pi] for continuous joints) or displacement per joint."""
-        out = np.empty(self.model.nv)
-        for j in range(self.model.nv):
-            iq = self.model.joints[j + 1].idx_q
-            if self.joint_kinds[j] == "continuous":
-                out[j] = np.arctan2(q[iq + 1], q[iq])
-            else:
-                out[j] = q[iq]
+        index, continuous, cos_index = self._q_index
+        out = q[index]
+        if cos_index.size:
+            out[continuous] = np.arctan2(q[cos_index + 1], q[cos_index])
         return out
 
     def limits(self) -> tuple[np.ndarray, np.ndarray]:

@@ -9,6 +9,7 @@ V = 1/2 v^T M v (12) and E the task-spring energy (13).
 
 from __future__ import annotations
 
+import math
 import time
 import warnings
 from collections.abc import Callable
@@ -194,7 +195,7 @@ def simulate(
             s = s + s_rate * dt
         else:
             q, v, s = _rk4(model, dynamics, q, v, s, accel, s_rate, dt)
-        if not (np.all(np.isfinite(q)) and np.all(np.isfinite(v)) and np.isfinite(s)):
+        if not math.isfinite(float(v @ v) + float(q @ q) + s):  # any NaN or inf in the state
             raise SimulationDiverged(
                 f"the run diverged at t = {step * dt:.6g} s (step {step}): non-finite state; "
                 f"dt*rho(M^-1 B) at the start was {check.product:.3g}",
