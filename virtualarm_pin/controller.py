@@ -166,9 +166,7 @@ class Controller:
     def evaluate(self, q: np.ndarray, v: np.ndarray, lam: float) -> ControlOutput:
         """tau, delta and the task quantities at (q, v) for multiplier ``lam``."""
         model, data = self.model, self.data
-        pin.computeJointJacobians(model, data, q)
-        if self.potential.kind == "manipulability":
-            pin.updateFramePlacements(model, data)  # the potential reads its frame
+        pin.computeJointJacobians(model, data, q)  # getFrameJacobian places its frame itself
         oMi = data.oMi
         placements = np.array([oMi[j].homogeneous for j in self.carriers])[self.carrier_of]
         positions = (placements @ self.local)[:, :3, 0]  # (n, 3)
