@@ -17,11 +17,12 @@ from pathlib import Path
 from typing import NoReturn
 
 from virtualarm_pin.analysis import describe
-from virtualarm_pin.exceptions import SimulationDiverged, VirtualArmError
+from virtualarm_pin.exceptions import ParameterError, SimulationDiverged, StepFailed, VirtualArmError
 from virtualarm_pin.result import Result
 from virtualarm_pin.scenario import Scenario
 
 EXIT_USAGE = 2
+EXIT_NO_NODES = 3
 
 
 class _Parser(argparse.ArgumentParser):
@@ -55,12 +56,30 @@ def _simulate(args: argparse.Namespace) -> int:
     scenario = Scenario.load(args.scenario)
     system = scenario.build()
     out = Path(args.out)
+    progress = None if args.quiet else _progress_printer("simulate")
     try:
-        result = scenario.run(system=system, progress=None if args.quiet else _progress_printer("simulate"))
+        if args.nodes:
+            from virtualarm_pin.nodes import run_distributed
+
+            result = run_distributed(
+                scenario,
+                system,
+                spawn=args.nodes == "spawn",
+                endpoint=args.bind,
+                kills=_kills(args.kill),
+                deadline=args.deadline,
+                progress=progress,
+            )
+        else:
+            result = scenario.run(system=system, progress=progress)
     except SimulationDiverged as exc:
         exc.result.save(out)  # type: ignore[attr-defined]
         print(f"virtualarm: {exc}; the samples before it are in {out}", file=sys.stderr)
         return 1
+    except StepFailed as exc:
+        exc.result.save(out)  # type: ignore[attr-defined]
+        print(f"virtualarm: {exc}; the run up to then is in {out}", file=sys.stderr)
+        return EXIT_NO_NODES
     result.save(out)
     summary = result.summary()
     html = _export(result, args.html) if args.html else None
@@ -70,8 +89,38 @@ def _simulate(args: argparse.Namespace) -> int:
     )
     for line in summary.lines():
         print(line)
+    if args.nodes:
+        from virtualarm_pin.nodes import faults
+
+        for fault in faults(result):
+            print(
+                f"  fault: {fault.arm} at t = {fault.time:.3f} s; H of the remaining arms rose at most "
+                f"{fault.H_max_rise:.3g} x its value then"
+            )
     if html is not None:
         print(f"replay: open {html} in a browser (self-contained, works offline)")
+    return 0
+
+
+def _kills(items: list[str] | None) -> dict[str, float]:
+    """--kill NAME@SECONDS options as a mapping."""
+    kills = {}
+    for item in items or []:
+        name, sep, seconds = item.rpartition("@")
+        try:
+            kills[name] = float(seconds)
+        except ValueError:
+            sep = ""
+        if not sep or not name:
+            raise ParameterError("--kill", f"{item!r} must be NAME@SECONDS")
+    return kills
+
+
+def _node(args: argparse.Namespace) -> int:
+    from virtualarm_pin.nodes import run_node
+
+    system = Scenario.load(args.scenario).build()
+    run_node(system, args.arm, args.connect)
     return 0
 
 
@@ -180,11 +229,33 @@ def build_parser() -> argparse.ArgumentParser:
     simulate.add_argument("--out", required=True, help="result file to write (.npz)")
     simulate.add_argument("--html", help="also write a self-contained replay (.html)")
     simulate.add_argument("--quiet", action="store_true", help="no progress line")
+    simulate.add_argument(
+        "--nodes",
+        choices=["spawn", "external"],
+        help="every subsystem in its own process: spawned here, or started by hand",
+    )
+    simulate.add_argument(
+        "--bind",
+        help="plant endpoint (default tcp://127.0.0.1:<free port>); binding "
+        "another address exposes the plant to that network",
+    )
+    simulate.add_argument(
+        "--kill",
+        action="append",
+        metavar="NAME@SECONDS",
+        help="kill that node's process at that simulated time (fault injection)",
+    )
+    simulate.add_argument("--deadline", type=float, default=0.1, help="step deadline for nodes [s]")
     simulate.set_defaults(handler=_simulate)
     info = commands.add_parser("info", help="the chain, its frames, the arms and the rank of J_v")
     info.add_argument("scenario", help="scenario file (TOML) or paper:<name>")
     info.add_argument("--json", action="store_true", help="one JSON object on stdout")
     info.set_defaults(handler=_info)
+    node = commands.add_parser("node", help="run one subsystem for a plant (see simulate --nodes)")
+    node.add_argument("scenario", help="scenario file (TOML) or paper:<name>")
+    node.add_argument("--arm", required=True, help="the arm this node computes")
+    node.add_argument("--connect", required=True, help="the plant's endpoint, e.g. tcp://127.0.0.1:5555")
+    node.set_defaults(handler=_node)
     replay = commands.add_parser("replay", help="replay a result in the browser (Meshcat)")
     replay.add_argument("run", help="result file (.npz)")
     replay.add_argument("--html", help="write a self-contained HTML file instead of serving")

@@ -101,7 +101,7 @@ class ControlOutput:
         tau: sum of the tau^i, eq. (8) [N m].
         delta: sum of the delta^i [N m].
         X: world positions of the virtual end-effectors (n, 3) [m].
-        E: task-spring energy, eq. (13) [J].
+        E: task-spring energy, eq. (13) [J]; E_arms: each arm's share of it (n,).
         Q: the potential Q(theta).
         manipulability: sqrt(det(J J^T)) of the actual arm over its axes.
 
@@ -111,6 +111,7 @@ class ControlOutput:
     delta: np.ndarray
     X: np.ndarray
     E: float
+    E_arms: np.ndarray
     Q: float
     manipulability: float
 
@@ -177,7 +178,7 @@ class Controller:
         wrenches[:, 3:] = cross(positions, forces)
         # data.J: world frame at the world origin, linear rows first; (10) summed over the arms
         delta = (data.J * (self.support.T @ wrenches).T).sum(axis=0)
-        energy = 0.5 * float(np.vdot(error, forces))  # (13)
+        arm_energy = 0.5 * np.sum(error * forces, axis=1)  # (13), per arm
         q_value, gradient = self.potential.evaluate(model, data, q)
         gravity = self.gravity_total * pin.computeGeneralizedGravity(model, data, q)
         n = len(self.arms)
@@ -187,7 +188,8 @@ class Controller:
             tau=tau,
             delta=delta,
             X=positions,
-            E=energy,
+            E=float(arm_energy.sum()),
+            E_arms=arm_energy,
             Q=q_value,
             manipulability=manipulability(tip_jacobian[self.actual_axes]),
         )

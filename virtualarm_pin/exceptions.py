@@ -66,5 +66,14 @@ class SimulationDiverged(VirtualArmError):
         super().__init__(message)
 
 
+class StepFailed(VirtualArmError):
+    """A step could not be computed (e.g. no subsystem node is left).
+
+    ``result`` keeps the run up to the step before (set by ``simulate``).
+    """
+
+    result: object = None
+
+
 class StabilityWarning(UserWarning):
     """The time step is too large for explicit integration of the damping (dt * rho(M^-1 B))."""

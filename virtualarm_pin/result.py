@@ -19,6 +19,8 @@ from virtualarm_pin.robot import BUNDLED, Robot, load_robot
 
 #: Arrays of the contract (interface §2), in the order they are written.
 ARRAYS = ("t", "q", "v", "tau", "X", "X_target", "H", "V", "E", "lam", "Q", "manipulability")
+#: Arrays beyond the contract: each arm's spring energy (T, n), which arms contributed (T, n).
+OPTIONAL = ("E_arms", "alive")
 
 
 class ResultFileError(VirtualArmError):
@@ -178,7 +180,7 @@ class Result:
         n = content["X"].shape[1]
         axes = tuple(str(a) for a in content["axes"]) if "axes" in content else ("xyz",) * n
         return cls(
-            arrays={k: content[k] for k in ARRAYS},
+            arrays={k: content[k] for k in (*ARRAYS, *OPTIONAL) if k in content},
             arm_names=tuple(str(a) for a in content["arm_names"]),
             joint_names=tuple(str(j) for j in content["joint_names"]),
             axes=axes,

@@ -22,7 +22,7 @@ from virtualarm_pin.exceptions import ParameterError, ScenarioError, VirtualArmE
 from virtualarm_pin.multiplier import Multiplier
 from virtualarm_pin.result import Result
 from virtualarm_pin.robot import load_robot
-from virtualarm_pin.simulation import Progress, simulate
+from virtualarm_pin.simulation import Progress, TorqueSource, simulate
 from virtualarm_pin.system import VirtualArmSystem
 
 if sys.version_info >= (3, 11):
@@ -268,7 +268,13 @@ class Scenario:
             **self.data.get("sim", {}),
         }
 
-    def run(self, *, progress: Progress | None = None, system: VirtualArmSystem | None = None) -> Result:
+    def run(
+        self,
+        *,
+        progress: Progress | None = None,
+        system: VirtualArmSystem | None = None,
+        torques: TorqueSource | None = None,
+    ) -> Result:
         """Build (unless ``system`` is given) and simulate this scenario."""
         system = system or self.build()
         sim = self.sim
@@ -281,6 +287,7 @@ class Scenario:
                 record_every=sim["record_every"],
                 progress=progress,
                 meta={"scenario": self.data, "scenario_source": self.source},
+                torques=torques,
             )
         except ParameterError as exc:
             raise ParameterError(f"{self.source}: {exc.where}", exc.message) from None

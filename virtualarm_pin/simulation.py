@@ -9,16 +9,18 @@ V = 1/2 v^T M v (12) and E the task-spring energy (13).
 
 from __future__ import annotations
 
+import dataclasses
 import math
 import time
 import warnings
 from collections.abc import Callable
 from dataclasses import dataclass
+from typing import Any
 
 import numpy as np
 import pinocchio as pin
 
-from virtualarm_pin.exceptions import ParameterError, SimulationDiverged, StabilityWarning
+from virtualarm_pin.exceptions import ParameterError, SimulationDiverged, StabilityWarning, StepFailed
 from virtualarm_pin.result import Result
 from virtualarm_pin.system import VirtualArmSystem
 
@@ -28,6 +30,10 @@ INTEGRATORS = ("semi_implicit_euler", "rk4")
 STABILITY_MARGIN = 1.0
 
 Progress = Callable[[float, float], None]
+#: ``source(step, t, q, v, lam) -> (tau, delta, alive)``: torques computed elsewhere (nodes).
+TorqueSource = Callable[
+    [int, float, np.ndarray, np.ndarray, float], tuple[np.ndarray, np.ndarray, np.ndarray]
+]
 
 
 @dataclass(frozen=True)
@@ -66,6 +72,7 @@ def simulate(
     record_every: int = 1,
     progress: Progress | None = None,
     meta: dict[str, object] | None = None,
+    torques: TorqueSource | None = None,
 ) -> Result:
     """Run the closed loop from the system's start posture, at rest.
 
@@ -78,6 +85,8 @@ def simulate(
             do not change.
         progress: called as ``progress(t, duration)`` about a hundred times.
         meta: extra entries for the result's ``meta`` (e.g. the scenario).
+        torques: where tau and delta come from instead of the in-process controller (the
+            subsystem nodes); the result then records which arms contributed (``alive``).
 
     Raises:
         ParameterError: dt, duration, record_every or integrator out of range.
@@ -95,6 +104,8 @@ def simulate(
         raise ParameterError(
             "sim.integrator", f"unknown integrator {integrator!r}; valid: {', '.join(INTEGRATORS)}"
         )
+    if torques is not None and integrator != "semi_implicit_euler":
+        raise ParameterError("sim.integrator", "subsystem nodes run with semi_implicit_euler only")
     if int(record_every) != record_every or record_every < 1:
         raise ParameterError("sim.record_every", f"must be a whole number >= 1, got {record_every}")
     check = check_step(system, dt)
@@ -127,12 +138,18 @@ def simulate(
         "lam": np.empty(samples),
         "Q": np.empty(samples),
         "manipulability": np.empty(samples),
+        "E_arms": np.empty((samples, n)),
+        "alive": np.ones((samples, n), dtype=bool),
     }
+    state: dict[str, Any] = {"step": 0, "alive": np.ones(n, dtype=bool)}
     targets = np.array([g.target for g in system.gains])
 
     def dynamics(q: np.ndarray, v: np.ndarray, s: float):
         lam = multiplier.value(s)
         out = controller.evaluate(q, v, lam)
+        if torques is not None:
+            tau, delta, state["alive"] = torques(state["step"], state["step"] * dt, q, v, lam)
+            out = dataclasses.replace(out, tau=tau, delta=delta)
         accel = pin.aba(model, data, q, v, out.tau)
         s_rate = multiplier.rate(s, float(np.linalg.norm(out.delta)), out.Q)
         return out, accel, s_rate, lam
@@ -146,6 +163,8 @@ def simulate(
         rec["X"][k] = out.X
         rec["V"][k] = kinetic
         rec["E"][k] = out.E
+        rec["E_arms"][k] = out.E_arms
+        rec["alive"][k] = state["alive"]
         rec["lam"][k] = lam
         rec["Q"][k] = out.Q
         rec["manipulability"][k] = out.manipulability
@@ -189,6 +208,7 @@ def simulate(
     out, accel, s_rate, lam = dynamics(q, v, s)
     record(0, 0.0, q, v, out, lam)
     for step in range(1, steps + 1):
+        state["step"] = step
         if integrator == "semi_implicit_euler":
             v = v + accel * dt
             q = pin.integrate(model, q, v * dt)
@@ -201,7 +221,11 @@ def simulate(
                 f"dt*rho(M^-1 B) at the start was {check.product:.3g}",
                 finish(k + 1, time.perf_counter() - start, "diverged"),
             )
-        out, accel, s_rate, lam = dynamics(q, v, s)
+        try:
+            out, accel, s_rate, lam = dynamics(q, v, s)
+        except StepFailed as exc:
+            exc.result = finish(k + 1, time.perf_counter() - start, "stopped")
+            raise
         if step % record_every == 0 or step == steps:
             k += 1
             record(k, step * dt, q, v, out, lam)

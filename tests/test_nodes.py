@@ -1,0 +1,208 @@
+"""Subsystems in their own processes over ZeroMQ (loopback only; every process stopped)."""
+
+from __future__ import annotations
+
+import json
+import threading
+
+import numpy as np
+import pytest
+import zmq
+
+from virtualarm_pin.cli import main
+from virtualarm_pin.meshcat_server import free_port
+from virtualarm_pin.nodes import HELLO, STOP, faults, run_distributed, spawn_nodes, stop_processes
+from virtualarm_pin.result import Result
+from virtualarm_pin.scenario import Scenario
+
+GRAVITY_ARM = """
+[robot]
+urdf = "planar3"
+gravity = [0.0, -9.81, 0.0]     # in the plane of motion: compensation matters
+[initial]
+q = [0.4, 0.3, -0.2]
+[[arms]]
+name = "elbow"
+at = "joint:joint3"
+target = "initial"
+axes = "xy"
+stiffness = 5.0
+damping = [20.0, 15.0, 3.0]
+[[arms]]
+name = "end"
+at = "tip"
+target = {target}
+axes = "xy"
+stiffness = 100.0
+damping = [30.0, 20.0, 2.0]
+[sim]
+duration = {duration}
+dt = 0.001
+"""
+
+
+def scenario(tmp_path, target: str = "[0.5, 1.6, 0.0]", duration: float = 5.0) -> Scenario:
+    path = tmp_path / "arm.toml"
+    path.write_text(GRAVITY_ARM.format(target=target, duration=duration))
+    return Scenario.load(path)
+
+
+def test_spawned_nodes_give_the_in_process_trajectory(tmp_path):
+    data = Scenario.load("paper:fig5b").data
+    data["sim"]["duration"] = 0.4
+    path = tmp_path / "fig5b.toml"
+    path.write_text(_toml(data))
+    s = Scenario.load(path)
+    distributed = run_distributed(s, s.build())
+    local = s.run()
+    assert distributed.alive.all()
+    assert np.max(np.abs(distributed.q - local.q)) <= 1e-12
+
+
+def test_killing_a_virtual_arm_node(tmp_path):
+    s = scenario(tmp_path)
+    result = run_distributed(s, s.build(), kills={"elbow": 2.0})
+    assert all(np.all(np.isfinite(result.arrays[k])) for k in ("q", "v", "tau", "H"))
+    k = int(np.searchsorted(result.t, 2.0 - 1e-9))
+    assert result.alive[:k, 0].all() and not result.alive[k + 1 :, 0].any()
+    assert result.alive[:, 1].all()
+    assert result.final_errors()[1] < 0.01  # the tip still reaches its goal
+    (fault,) = faults(result)
+    assert fault.arm == "elbow" and abs(fault.time - 2.0) <= 0.002
+    assert fault.H_max_rise <= 1e-6  # the rest is the same law with one arm fewer
+
+
+def test_gravity_stays_compensated_after_a_fault(tmp_path):
+    s = scenario(tmp_path, target='"initial"', duration=1.0)
+    result = run_distributed(s, s.build(), kills={"elbow": 0.3})
+    assert not result.alive[-1, 0]
+    assert np.max(np.abs(result.q - result.q[0])) < 1e-9  # the arm does not sag
+
+
+def test_killing_the_actual_arm_node_lets_the_arm_settle(tmp_path):
+    s = scenario(tmp_path, duration=6.0)
+    result = run_distributed(s, s.build(), kills={"end": 0.5})
+    assert not result.alive[-1, 1] and result.alive[-1, 0]
+    speed = np.max(np.abs(result.v), axis=1)
+    assert speed[-1] < 0.05 * speed.max()  # damped out to a few per cent of its peak
+
+
+def test_killing_every_node_exits_3_with_the_partial_result(tmp_path, capsys):
+    s = scenario(tmp_path, duration=2.0)
+    out = tmp_path / "run.npz"
+    status = main(
+        [
+            "simulate",
+            str(s.source),
+            "--out",
+            str(out),
+            "--nodes",
+            "spawn",
+            "--kill",
+            "elbow@0.2",
+            "--kill",
+            "end@0.2",
+            "--quiet",
+        ]
+    )
+    assert status == 3
+    assert "no subsystem answered" in capsys.readouterr().err
+    partial = Result.load(out)
+    assert 0.15 < partial.t[-1] < 0.25
+
+
+class FakeNode(threading.Thread):
+    """A node for arm ``name`` that answers with garbage (or stalls)."""
+
+    def __init__(self, endpoint: str, name: str, mode: str) -> None:
+        super().__init__(daemon=True)
+        self.endpoint, self.name, self.mode, self.steps = endpoint, name, mode, 0
+
+    def run(self) -> None:
+        socket = zmq.Context.instance().socket(zmq.DEALER)
+        socket.setsockopt(zmq.IDENTITY, self.name.encode())
+        socket.setsockopt(zmq.LINGER, 0)
+        socket.connect(self.endpoint)
+        socket.send_multipart([HELLO, self.name.encode()])
+        try:
+            while True:
+                frames = socket.recv_multipart()
+                if frames[0] == STOP:
+                    return
+                self.steps += 1
+                header = json.loads(frames[0])
+                if self.mode == "garbage":
+                    bad = json.dumps({"session": header["session"], "step": header["step"]}).encode()
+                    socket.send_multipart([bad, np.full(3, np.nan).tobytes(), b"xx"])
+                # "stall": never answer
+        finally:
+            socket.close()
+
+
+@pytest.mark.parametrize("mode", ["garbage", "stall"])
+def test_a_node_that_sends_garbage_or_stalls_is_dropped(tmp_path, mode):
+    s = scenario(tmp_path, duration=1.0)
+    endpoint = f"tcp://127.0.0.1:{free_port()}"
+    fake = FakeNode(endpoint, "elbow", mode)
+    real = spawn_nodes(str(s.source), ["end"], endpoint)
+    fake.start()
+    try:
+        result = run_distributed(s, s.build(), spawn=False, endpoint=endpoint, deadline=0.05)
+    finally:
+        stop_processes(real)
+    fake.join(timeout=5)
+    assert not result.alive[1:, 0].any() and result.alive[:, 1].all()
+    assert np.all(np.isfinite(result.tau))
+    assert fake.steps <= 3  # asked once (and re-asked never): not trusted again
+
+
+def test_bad_kill_option(tmp_path, capsys):
+    s = scenario(tmp_path, duration=0.1)
+    assert (
+        main(
+            [
+                "simulate",
+                str(s.source),
+                "--out",
+                str(tmp_path / "r.npz"),
+                "--nodes",
+                "spawn",
+                "--kill",
+                "nobody@1",
+                "--quiet",
+            ]
+        )
+        == 2
+    )
+    assert (
+        main(
+            [
+                "simulate",
+                str(s.source),
+                "--out",
+                str(tmp_path / "r.npz"),
+                "--nodes",
+                "spawn",
+                "--kill",
+                "elbow",
+                "--quiet",
+            ]
+        )
+        == 2
+    )
+    err = capsys.readouterr().err.splitlines()
+    assert "no such arm" in err[0] and "must be NAME@SECONDS" in err[1]
+
+
+def _toml(data: dict) -> str:
+    lines = []
+    for section in ("robot", "initial"):
+        lines.append(f"[{section}]")
+        lines += [f"{k} = {json.dumps(v)}" for k, v in data[section].items()]
+    for arm in data["arms"]:
+        lines.append("[[arms]]")
+        lines += [f"{k} = {json.dumps(v)}" for k, v in arm.items()]
+    for section in ("potential", "multiplier", "sim"):
+        lines.append(f"[{section}]")
+        lines += [f"{k} = {json.dumps(v)}" for k, v in data[section].items()]
+    return "\n".join(lines) + "\n"
