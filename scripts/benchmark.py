@@ -116,12 +116,59 @@ CASES = {
 }
 
 
+def distributed_rows(counts: tuple[int, ...] = (1, 2, 5, 10), steps: int = 1000) -> list[dict]:
+    """Per-step time of the closed loop with every arm in its own node process (loopback)."""
+    import tempfile
+    from pathlib import Path
+
+    from virtualarm_pin.nodes import run_distributed
+    from virtualarm_pin.scenario import Scenario
+
+    rows = []
+    base = Scenario.load("paper:fig5b").data
+    for count in counts:
+        data = json.loads(json.dumps(base))
+        data["arms"] = data["arms"][-count:]  # the actual arm and count - 1 virtual ones
+        data["sim"] = {"duration": steps * 2e-4, "dt": 2e-4}
+        with tempfile.TemporaryDirectory() as folder:
+            path = Path(folder) / "nodes.toml"
+            path.write_text(_toml(data))
+            scenario = Scenario.load(path)
+            system = scenario.build()
+            local = scenario.run(system=system).meta["wall_s"] / steps * 1e6
+            remote = run_distributed(scenario, system).meta["wall_s"] / steps * 1e6
+        rows.append({"robot": "planar5", "dof": 5, "arms": count, "nodes": count,
+                     "in_process_us": round(local, 1), "step_us": round(remote, 1)})
+    return rows
+
+
+def _toml(data: dict) -> str:
+    lines = []
+    for section in ("robot", "initial"):
+        lines += [f"[{section}]", *(f"{k} = {json.dumps(v)}" for k, v in data[section].items())]
+    for arm in data["arms"]:
+        lines += ["[[arms]]", *(f"{k} = {json.dumps(v)}" for k, v in arm.items())]
+    for section in ("potential", "multiplier", "sim"):
+        lines += [f"[{section}]", *(f"{k} = {json.dumps(v)}" for k, v in data[section].items())]
+    return "\n".join(lines) + "\n"
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--case", action="append", help="run only cases whose name contains this")
     parser.add_argument("--steps", type=int, default=2000)
     parser.add_argument("--repeats", type=int, default=5)
+    parser.add_argument("--nodes", action="store_true", help="only the distributed cases (1, 2, 5, 10 nodes)")
     args = parser.parse_args()
+    if args.nodes:
+        rows = distributed_rows()
+        print(f"nproc {os.cpu_count()}, load average {os.getloadavg()[0]:.2f}")
+        print(f"{'nodes':>5} {'in-process [us]':>16} {'distributed [us]':>17}")
+        for r in rows:
+            print(f"{r['nodes']:>5} {r['in_process_us']:>16.1f} {r['step_us']:>17.1f}")
+        for r in rows:
+            print(json.dumps(r))
+        return
     warnings.simplefilter("ignore")
     rows = []
     for key, make in CASES.items():
