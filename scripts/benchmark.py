@@ -137,8 +137,16 @@ def distributed_rows(counts: tuple[int, ...] = (1, 2, 5, 10), steps: int = 1000)
             system = scenario.build()
             local = scenario.run(system=system).meta["wall_s"] / steps * 1e6
             remote = run_distributed(scenario, system).meta["wall_s"] / steps * 1e6
-        rows.append({"robot": "planar5", "dof": 5, "arms": count, "nodes": count,
-                     "in_process_us": round(local, 1), "step_us": round(remote, 1)})
+        rows.append(
+            {
+                "robot": "planar5",
+                "dof": 5,
+                "arms": count,
+                "nodes": count,
+                "in_process_us": round(local, 1),
+                "step_us": round(remote, 1),
+            }
+        )
     return rows
 
 
