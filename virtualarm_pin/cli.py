@@ -124,6 +124,35 @@ def _node(args: argparse.Namespace) -> int:
     return 0
 
 
+def _sweep(args: argparse.Namespace) -> int:
+    from virtualarm_pin.sweep import Sweep, run_sweep
+
+    sweep = Sweep.load(args.sweep)
+    total = len(sweep.variants())
+    where = args.scheduler or "a local cluster on 127.0.0.1"
+    print(f"{args.sweep}: {total} runs of {sweep.base.source} on {where}", flush=True)
+    terminal = sys.stderr.isatty()
+
+    def report(line: str) -> None:
+        if terminal:
+            sys.stderr.write(f"\r{line}   ")
+            sys.stderr.flush()
+
+    rows = run_sweep(
+        sweep, args.out, scheduler=args.scheduler, workers=args.workers, resume=args.resume, report=report
+    )
+    if terminal:
+        sys.stderr.write("\n")
+    ok = [r for r in rows if r["status"] == "ok"]
+    reached = sum(r["final_error_max"] < 0.01 for r in ok)
+    worst = max((r["H_max_rise"] for r in ok), default=float("nan"))
+    print(
+        f"{len(ok)} ok, {len(rows) - len(ok)} failed; {reached} of {len(ok)} within 1 cm at the end; "
+        f"worst single-step rise of H {worst:.3g} x H(0); results in {Path(args.out) / 'results.parquet'}"
+    )
+    return 0
+
+
 def _export(result: Result, path: str) -> Path:
     from virtualarm_pin.replay import export_html
 
@@ -262,6 +291,13 @@ def build_parser() -> argparse.ArgumentParser:
     replay.add_argument("--port", type=int, default=0, help="web port on 127.0.0.1 (default: a free one)")
     replay.add_argument("--seconds", type=float, default=None, help=argparse.SUPPRESS)  # tests
     replay.set_defaults(handler=_replay)
+    sweep = commands.add_parser("sweep", help="many runs of a base scenario on Dask")
+    sweep.add_argument("sweep", help="sweep file (TOML)")
+    sweep.add_argument("--out", required=True, help="folder for results.parquet")
+    sweep.add_argument("--scheduler", help="tcp://HOST:PORT of a running Dask scheduler (default: local)")
+    sweep.add_argument("--workers", type=int, help="local worker processes (default: one per core)")
+    sweep.add_argument("--resume", action="store_true", help="skip the runs already in --out")
+    sweep.set_defaults(handler=_sweep)
     plot = commands.add_parser("plot", help="draw a result file (stick diagram where planar, histories)")
     plot.add_argument("run", help="result file (.npz)")
     plot.add_argument("--out", required=True, help="image to write (.png)")

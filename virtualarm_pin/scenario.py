@@ -21,7 +21,7 @@ from virtualarm_pin.arms import VirtualArm
 from virtualarm_pin.exceptions import ParameterError, ScenarioError, VirtualArmError
 from virtualarm_pin.multiplier import Multiplier
 from virtualarm_pin.result import Result
-from virtualarm_pin.robot import load_robot
+from virtualarm_pin.robot import Robot, load_robot
 from virtualarm_pin.simulation import Progress, TorqueSource, simulate
 from virtualarm_pin.system import VirtualArmSystem
 
@@ -215,11 +215,11 @@ class Scenario:
         path = Path(urdf).expanduser()
         return str(path if path.is_absolute() else self.base_dir / path)
 
-    def build(self) -> VirtualArmSystem:
-        """Load the robot and resolve the arms; errors name this scenario and the key."""
+    def load_robot(self) -> Robot:
+        """Load this scenario's robot; errors name this scenario."""
         robot_table = self.data["robot"]
         try:
-            robot = load_robot(
+            return load_robot(
                 self._robot_source(),
                 tip=robot_table.get("tip"),
                 lock=robot_table.get("lock"),
@@ -227,6 +227,10 @@ class Scenario:
             )
         except VirtualArmError as exc:
             raise exc.within(f"{self.source}: robot") from None
+
+    def build(self, *, robot: Robot | None = None) -> VirtualArmSystem:
+        """Resolve the arms on the robot (loaded unless given); errors name the scenario and key."""
+        robot = robot or self.load_robot()
         arms = [
             VirtualArm(
                 name=arm.get("name", f"arm{i}"),

@@ -1,0 +1,155 @@
+"""Sweeps on Dask (loopback only; every process started here is stopped)."""
+
+from __future__ import annotations
+
+import shutil
+import subprocess
+import time
+
+import numpy as np
+import pandas as pd
+import pytest
+
+from virtualarm_pin.cli import main
+from virtualarm_pin.meshcat_server import free_port
+from virtualarm_pin.scenario import Scenario
+from virtualarm_pin.sweep import RESULTS, Sweep, read_results, run_sweep
+
+GRID = """
+base = "paper:fig3a"
+[grid]
+"arms.0.stiffness" = [[300.0, 100.0], [100.0, 100.0], [200.0, 200.0]]
+"arms.0.target" = [[0.0, 1.5, 0.0], [0.5, 1.2, 0.0]]
+"sim.duration" = [0.3, 0.6]
+"""
+
+
+@pytest.fixture
+def grid(tmp_path) -> Sweep:
+    path = tmp_path / "grid.toml"
+    path.write_text(GRID)
+    return Sweep.load(path)
+
+
+def in_process(sweep: Sweep) -> dict[int, np.ndarray]:
+    return {run: Scenario.from_dict(sweep.scenario_data(o)).run().q[-1] for run, o in sweep.variants()}
+
+
+def test_grid_on_two_local_workers_equals_the_runs_one_by_one(tmp_path, grid):
+    rows = run_sweep(grid, tmp_path / "out", workers=2)
+    assert [r["run"] for r in rows] == list(range(12)) and all(r["status"] == "ok" for r in rows)
+    expected = in_process(grid)
+    for row in rows:
+        assert np.array_equal(row["final_q"], expected[row["run"]])
+    table = pd.read_parquet(tmp_path / "out" / RESULTS)
+    assert {
+        "run",
+        "status",
+        "error",
+        "arms.0.stiffness",
+        "sim.duration",
+        "final_error_max",
+        "H_max_rise",
+        "wall_s",
+        "time_to_1cm_s",
+    } <= set(table.columns)
+    assert list(table.loc[table.run == 3, "arms.0.stiffness"].iloc[0]) == [300.0, 100.0]
+
+
+def test_an_invalid_run_and_a_crashing_run_fail_alone(tmp_path):
+    path = tmp_path / "bad.toml"
+    path.write_text(
+        'base = "paper:fig3a"\n[grid]\n"arms.0.stiffness" = [300.0, -1.0, 100.0, 50.0]\n'
+        '"sim.duration" = [0.2]\n'
+    )
+    rows = run_sweep(Sweep.load(path), tmp_path / "out", workers=2, exit_runs=[2])
+    status = {r["run"]: (r["status"], r["error"]) for r in rows}
+    assert status[1][0] == "failed" and "stiffness must be positive" in status[1][1]
+    assert status[2] == ("failed", "the run killed its worker process")
+    assert status[0][0] == status[3][0] == "ok"
+
+
+def test_resume_runs_only_the_missing_rows(tmp_path, grid):
+    out = tmp_path / "out"
+    run_sweep(grid, out, workers=2)
+    kept = read_results(out)[:5]
+    pd.DataFrame(kept).to_parquet(out / RESULTS, index=False)  # as if interrupted after 5 rows
+    lines: list[str] = []
+    rows = run_sweep(grid, out, workers=2, resume=True, report=lines.append)
+    assert len(lines) == 7 and len(rows) == 12
+    assert [r["wall_s"] for r in rows[:5]] == [r["wall_s"] for r in kept]
+
+
+def test_an_existing_scheduler_gives_the_same_results(tmp_path, grid):
+    dask = shutil.which("dask") or pytest.fail("the dask command line (distributed) is missing")
+    port = free_port()
+    address = f"tcp://127.0.0.1:{port}"
+    scheduler = subprocess.Popen(
+        [dask, "scheduler", "--host", "127.0.0.1", "--port", str(port), "--no-dashboard"],
+        stdout=subprocess.DEVNULL,
+        stderr=subprocess.DEVNULL,
+    )
+    worker = subprocess.Popen(
+        [
+            dask,
+            "worker",
+            address,
+            "--nworkers",
+            "1",
+            "--nthreads",
+            "1",
+            "--host",
+            "127.0.0.1",
+            "--no-dashboard",
+        ],
+        stdout=subprocess.DEVNULL,
+        stderr=subprocess.DEVNULL,
+    )
+    try:
+        time.sleep(1.0)
+        rows = run_sweep(grid, tmp_path / "remote", scheduler=address)
+    finally:
+        for process in (worker, scheduler):
+            process.terminate()
+            process.wait(timeout=20)
+    expected = in_process(grid)
+    assert all(np.array_equal(r["final_q"], expected[r["run"]]) for r in rows)
+
+
+def test_random_draws_are_seeded_and_combined_with_the_grid(tmp_path):
+    path = tmp_path / "random.toml"
+    path.write_text(
+        'base = "paper:fig3a"\n[grid]\n"sim.duration" = [0.1, 0.2]\n[random]\ncount = 3\nseed = 7\n'
+        '"arms.0.target" = { low = [-1.0, 0.5, 0.0], high = [1.0, 1.5, 0.0] }\n'
+    )
+    variants = Sweep.load(path).variants()
+    assert len(variants) == 6 and variants == Sweep.load(path).variants()
+    targets = np.array([o["arms.0.target"] for _, o in variants])
+    assert np.all(targets[:, 0] >= -1) and np.all(targets[:, 1] <= 1.5) and np.all(targets[:, 2] == 0)
+    assert np.array_equal(targets[0], targets[1]) and not np.array_equal(targets[0], targets[2])
+
+
+@pytest.mark.parametrize(
+    ("text", "message"),
+    [
+        ('[grid]\n"sim.dt" = [0.001]\n', "base: must name the base scenario"),
+        ('base = "paper:nope"\n', "no such bundled scenario"),
+        ('base = "paper:fig3a"\n[grid]\n"arms.5.stiffness" = [1.0]\n', "is not an index of a list"),
+        ('base = "paper:fig3a"\n[grid]\n"nothere.x" = [1.0]\n', "does not exist in the base scenario"),
+        ('base = "paper:fig3a"\nextra = 1\n', "unknown key"),
+    ],
+)
+def test_bad_sweep_files(tmp_path, capsys, text, message):
+    path = tmp_path / "s.toml"
+    path.write_text(text)
+    assert main(["sweep", str(path), "--out", str(tmp_path / "out")]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and message in err[0]
+
+
+def test_cli_sweep_prints_the_summary(tmp_path, capsys):
+    path = tmp_path / "grid.toml"
+    path.write_text(GRID.replace('"sim.duration" = [0.3, 0.6]', '"sim.duration" = [0.2]'))
+    assert main(["sweep", str(path), "--out", str(tmp_path / "out"), "--workers", "2"]) == 0
+    out = capsys.readouterr().out
+    assert "6 runs of paper:fig3a" in out and "6 ok, 0 failed" in out

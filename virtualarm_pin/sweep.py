@@ -1,0 +1,311 @@
+"""Sweeps: many runs of one base scenario on Dask (interface §4).
+
+A sweep file names a base scenario and what varies: ``[grid]`` (every combination of lists of
+values) and/or ``[random]`` (``count`` draws, uniform between ``low`` and ``high``, seeded), each
+keyed by a dotted path into the scenario (``"arms.0.stiffness"``, ``"sim.dt"``; list indices count
+from 0). Each random draw is combined with each grid point; run numbers follow that order, so they
+are stable across ``--resume``.
+
+Every variant runs as its own simulation on a Dask cluster: by default a LocalCluster on this
+machine (one single-threaded worker process per core, BLAS threads set to 1, bound to
+127.0.0.1), or an existing scheduler. Workers rebuild the robot from the scenario (its URDF text
+or name) once per process and reuse it. Rows are written to ``DIR/results.parquet`` as they
+arrive; a run that raises, produces non-finite values or kills its worker is recorded as failed
+with its reason, and the others complete.
+"""
+
+from __future__ import annotations
+
+import copy
+import itertools
+import json
+import os
+import time
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from virtualarm_pin.exceptions import ScenarioError, VirtualArmError
+from virtualarm_pin.scenario import Scenario, tomllib
+
+RESULTS = "results.parquet"
+REACHED = 0.01  # [m]: "reached" means within 1 cm
+
+
+def set_path(data: Any, path: str, value: Any, where: str = "") -> None:
+    """Set ``data[a][b]...`` for the dotted ``path`` "a.b..." (list indices as numbers)."""
+    keys = path.split(".")
+    node = data
+    for depth, key in enumerate(keys):
+        last = depth == len(keys) - 1
+        if isinstance(node, list):
+            if not key.isdigit() or int(key) >= len(node):
+                raise ScenarioError(f"{where}{path}", f"{key!r} is not an index of a list of {len(node)}")
+            key_or_index: Any = int(key)
+        elif isinstance(node, dict):
+            if not last and key not in node:
+                raise ScenarioError(f"{where}{path}", f"{key!r} does not exist in the base scenario")
+            key_or_index = key
+        else:
+            raise ScenarioError(f"{where}{path}", f"{'.'.join(keys[:depth])} is not a table or a list")
+        if last:
+            node[key_or_index] = value
+        else:
+            node = node[key_or_index]
+
+
+@dataclass(frozen=True)
+class Sweep:
+    """A parsed sweep file.
+
+    Attributes:
+        base: the base scenario.
+        grid: dotted path -> list of values.
+        random: dotted path -> (low, high) (numbers or lists of numbers).
+        count, seed: number of random draws and their seed.
+
+    """
+
+    base: Scenario
+    grid: dict[str, list[Any]] = field(default_factory=dict)
+    random: dict[str, tuple[Any, Any]] = field(default_factory=dict)
+    count: int = 0
+    seed: int = 0
+    source: str = "<sweep>"
+
+    @classmethod
+    def load(cls, path: str | Path) -> Sweep:
+        """Read and check a sweep file."""
+        path = Path(path)
+        where = f"{path}: "
+        if not path.is_file():
+            raise ScenarioError(str(path), "sweep file does not exist")
+        try:
+            data = tomllib.loads(path.read_text())
+        except tomllib.TOMLDecodeError as exc:
+            raise ScenarioError(str(path), f"not valid TOML: {exc}") from None
+        unknown = set(data) - {"base", "grid", "random"}
+        if unknown:
+            raise ScenarioError(f"{where}{sorted(unknown)[0]}", "unknown key; valid: base, grid, random")
+        if not isinstance(data.get("base"), str):
+            raise ScenarioError(f"{where}base", "must name the base scenario (a path or paper:<name>)")
+        base_name = data["base"]
+        if not base_name.startswith("paper:") and not Path(base_name).is_absolute():
+            base_name = str(path.parent / base_name)
+        base = Scenario.load(base_name)
+        grid = data.get("grid", {})
+        for key, values in grid.items():
+            if not isinstance(values, list) or not values:
+                raise ScenarioError(f"{where}grid.{key}", "must be a non-empty list of values")
+        random = dict(data.get("random", {}))
+        count, seed = random.pop("count", 0), random.pop("seed", 0)
+        if not isinstance(count, int) or count < 0 or (random and count < 1):
+            raise ScenarioError(f"{where}random.count", f"must be a whole number >= 1, got {count!r}")
+        ranges = {}
+        for key, spec in random.items():
+            if not isinstance(spec, dict) or set(spec) != {"low", "high"}:
+                raise ScenarioError(f"{where}random.{key}", "must be { low = ..., high = ... }")
+            ranges[key] = (spec["low"], spec["high"])
+        sweep = cls(
+            base=base, grid=grid, random=ranges, count=count if ranges else 0, seed=seed, source=str(path)
+        )
+        for _, overrides in sweep.variants()[:1]:  # every path must exist in the base
+            sweep.scenario_data(overrides)
+        return sweep
+
+    def variants(self) -> list[tuple[int, dict[str, Any]]]:
+        """(run, overrides) of every run: each random draw with each grid point."""
+        rng = np.random.default_rng(self.seed)
+        draws: list[dict[str, Any]] = [{}]
+        if self.random:
+            draws = []
+            for _ in range(self.count):
+                draw = {}
+                for key, (low, high) in self.random.items():
+                    value = rng.uniform(np.asarray(low, dtype=float), np.asarray(high, dtype=float))
+                    draw[key] = value.tolist()
+                draws.append(draw)
+        keys = list(self.grid)
+        points = [dict(zip(keys, combo)) for combo in itertools.product(*(self.grid[k] for k in keys))]
+        runs = [{**draw, **point} for draw in draws for point in points]
+        return list(enumerate(runs))
+
+    def scenario_data(self, overrides: dict[str, Any]) -> dict[str, Any]:
+        """The base scenario's data with ``overrides`` applied."""
+        data = copy.deepcopy(self.base.data)
+        for key, value in overrides.items():
+            set_path(data, key, value, where=f"{self.source}: ")
+        return data
+
+
+_ROBOTS: dict[str, Any] = {}
+
+
+def time_to_reach(result: Any, tolerance: float = REACHED) -> float:
+    """First time [s] from which the actual arm stays within ``tolerance`` [m]; nan if never."""
+    axes = ["xyz".index(a) for a in result.axes[result.actual]]
+    gap = result.X[:, result.actual, axes] - result.X_target[:, result.actual, axes]
+    outside = np.nonzero(np.linalg.norm(gap, axis=1) >= tolerance)[0]
+    if not outside.size:
+        return 0.0
+    return float(result.t[outside[-1] + 1]) if outside[-1] + 1 < len(result.t) else float("nan")
+
+
+def run_variant(
+    run: int, data: dict[str, Any], base_dir: str, *, exit_process: bool = False
+) -> dict[str, Any]:
+    """Simulate one variant; return its row (never raises for a bad variant).
+
+    Args:
+        run: the run number.
+        data: the scenario data of this variant.
+        base_dir: folder of the base scenario (relative URDF paths).
+        exit_process: end the worker process instead (fault injection for tests).
+
+    """
+    if exit_process:
+        os._exit(17)
+    start = time.perf_counter()
+    row: dict[str, Any] = {"run": run, "status": "ok", "error": ""}
+    try:
+        scenario = Scenario.from_dict(data, source=f"run {run}", base_dir=Path(base_dir))
+        key = json.dumps(scenario.data["robot"], sort_keys=True) + scenario._robot_source()
+        if key not in _ROBOTS:  # once per worker process
+            _ROBOTS[key] = scenario.load_robot()
+        result = scenario.run(system=scenario.build(robot=_ROBOTS[key]))
+        errors = result.final_errors()
+        summary = result.summary()
+        row.update(
+            final_error_max=float(errors.max()),
+            final_error_tip=float(errors[result.actual]),
+            H_max_rise=summary.H_max_rise,
+            time_to_1cm_s=time_to_reach(result),
+            final_q=result.q[-1].tolist(),
+        )
+    except VirtualArmError as exc:
+        row.update(status="failed", error=str(exc))
+    except Exception as exc:
+        row.update(status="failed", error=f"{type(exc).__name__}: {exc}")
+    row["wall_s"] = time.perf_counter() - start
+    return row
+
+
+def _write(rows: list[dict[str, Any]], path: Path) -> None:
+    import pandas as pd
+
+    frame = pd.DataFrame(sorted(rows, key=lambda r: r["run"]))
+    temporary = path.with_suffix(".tmp")
+    frame.to_parquet(temporary, index=False)
+    temporary.replace(path)
+
+
+def read_results(out_dir: str | Path) -> list[dict[str, Any]]:
+    """Rows already in ``DIR/results.parquet`` (none when absent)."""
+    path = Path(out_dir) / RESULTS
+    if not path.is_file():
+        return []
+    import pandas as pd
+
+    return pd.read_parquet(path).to_dict("records")
+
+
+def run_sweep(
+    sweep: Sweep,
+    out_dir: str | Path,
+    *,
+    scheduler: str | None = None,
+    workers: int | None = None,
+    resume: bool = False,
+    report: Callable[[str], None] | None = None,
+    exit_runs: Sequence[int] = (),
+) -> list[dict[str, Any]]:
+    """Run every variant of ``sweep`` on Dask; write and return the rows.
+
+    Args:
+        sweep: the sweep.
+        out_dir: where ``results.parquet`` goes.
+        scheduler: ``tcp://HOST:PORT`` of an existing Dask scheduler; default a LocalCluster.
+        workers: LocalCluster worker processes (default: one per core).
+        resume: skip the runs already in ``out_dir``.
+        report: called with a progress line now and then.
+        exit_runs: runs whose worker process exits (fault injection for tests).
+
+    """
+    os.environ.update(OMP_NUM_THREADS="1", OPENBLAS_NUM_THREADS="1", MKL_NUM_THREADS="1")
+    from dask import config
+    from distributed import Client, LocalCluster, as_completed
+    from distributed.scheduler import KilledWorker
+
+    out = Path(out_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    path = out / RESULTS
+    rows = read_results(out) if resume else []
+    done = {int(r["run"]) for r in rows}
+    todo = [(run, overrides) for run, overrides in sweep.variants() if run not in done]
+    params = dict(sweep.variants())
+    with config.set({"distributed.scheduler.allowed-failures": 0}):
+        cluster = None
+        if scheduler is None:
+            cluster = LocalCluster(
+                n_workers=workers or os.cpu_count() or 1,
+                threads_per_worker=1,
+                processes=True,
+                host="127.0.0.1",
+                dashboard_address=None,
+            )
+        client = Client(scheduler or cluster)
+        try:
+            futures = {}
+            for run, overrides in todo:
+                future = client.submit(
+                    run_variant,
+                    run,
+                    sweep.scenario_data(overrides),
+                    str(sweep.base.base_dir),
+                    exit_process=run in exit_runs,
+                    pure=False,
+                    key=f"run-{run}",
+                )
+                futures[future] = run
+            start, last_write, failed = time.monotonic(), 0.0, 0
+            for count, future in enumerate(as_completed(futures), 1):
+                run = futures[future]
+                try:
+                    row = future.result()
+                except KilledWorker:
+                    row = {
+                        "run": run,
+                        "status": "failed",
+                        "error": "the run killed its worker process",
+                        "wall_s": float("nan"),
+                    }
+                except Exception as exc:
+                    row = {
+                        "run": run,
+                        "status": "failed",
+                        "error": f"{type(exc).__name__}: {exc}",
+                        "wall_s": float("nan"),
+                    }
+                row.update(params[run])
+                rows.append(row)
+                failed += row["status"] != "ok"
+                now = time.monotonic()
+                if now - last_write > 2.0 or count == len(futures):
+                    _write(rows, path)
+                    last_write = now
+                if report is not None:
+                    rate = count / max(now - start, 1e-9)
+                    report(
+                        f"{count - failed} done, {failed} failed, {len(futures) - count} remaining, "
+                        f"{rate:.2f} runs/s"
+                    )
+        finally:
+            if rows:
+                _write(rows, path)
+            client.close()
+            if cluster is not None:
+                cluster.close()
+    return sorted(rows, key=lambda r: r["run"])
