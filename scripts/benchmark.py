@@ -161,13 +161,53 @@ def _toml(data: dict) -> str:
     return "\n".join(lines) + "\n"
 
 
+def sweep_rows(runs: int = 40) -> list[dict]:
+    """Sweep throughput [runs/s] on 1 and 2 local workers: fig3a, random targets, 20,000 steps."""
+    import tempfile
+    from pathlib import Path
+
+    from virtualarm_pin.sweep import Sweep, run_sweep
+
+    rows = []
+    with tempfile.TemporaryDirectory() as folder:
+        path = Path(folder) / "sweep.toml"
+        path.write_text(
+            'base = "paper:fig3a"\n[random]\n'
+            f"count = {runs}\nseed = 1\n"
+            '"arms.0.target" = { low = [-1.0, 0.5, 0.0], high = [1.0, 1.5, 0.0] }\n'
+        )
+        sweep = Sweep.load(path)
+        for workers in (1, 2):
+            start = time.perf_counter()
+            result = run_sweep(sweep, Path(folder) / f"out{workers}", workers=workers)
+            wall = time.perf_counter() - start
+            assert all(r["status"] == "ok" for r in result)
+            rows.append(
+                {
+                    "workers": workers,
+                    "runs": runs,
+                    "steps": 20000,
+                    "wall_s": round(wall, 1),
+                    "runs_per_s": round(runs / wall, 3),
+                }
+            )
+    return rows
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--case", action="append", help="run only cases whose name contains this")
     parser.add_argument("--steps", type=int, default=2000)
     parser.add_argument("--repeats", type=int, default=5)
     parser.add_argument("--nodes", action="store_true", help="only the distributed cases (1, 2, 5, 10 nodes)")
+    parser.add_argument("--sweep", action="store_true", help="only the sweep throughput (1 and 2 workers)")
     args = parser.parse_args()
+    if args.sweep:
+        rows = sweep_rows()
+        for r in rows:
+            print(json.dumps(r))
+        print(f"2 workers / 1 worker: {rows[1]['runs_per_s'] / rows[0]['runs_per_s']:.2f}x")
+        return
     if args.nodes:
         rows = distributed_rows()
         print(f"nproc {os.cpu_count()}, load average {os.getloadavg()[0]:.2f}")
