@@ -246,7 +246,10 @@ def run_sweep(
     done = {int(r["run"]) for r in rows}
     todo = [(run, overrides) for run, overrides in sweep.variants() if run not in done]
     params = dict(sweep.variants())
-    with config.set({"distributed.scheduler.allowed-failures": 0}):
+    # a run that kills its worker is not retried by Dask (we retry it once ourselves), and a
+    # worker holds only the task it runs, so that no innocent task dies with it
+    settings = {"distributed.scheduler.allowed-failures": 0, "distributed.scheduler.worker-saturation": 1.0}
+    with config.set(settings):
         cluster = None
         if scheduler is None:
             cluster = LocalCluster(
@@ -258,49 +261,49 @@ def run_sweep(
             )
         client = Client(scheduler or cluster)
         try:
-            futures = {}
-            for run, overrides in todo:
-                future = client.submit(
+            attempts: dict[int, int] = {}
+
+            def submit(run: int) -> Any:
+                attempts[run] = attempts.get(run, 0) + 1
+                return client.submit(
                     run_variant,
                     run,
-                    sweep.scenario_data(overrides),
+                    sweep.scenario_data(params[run]),
                     str(sweep.base.base_dir),
                     exit_process=run in exit_runs,
                     pure=False,
-                    key=f"run-{run}",
+                    key=f"run-{run}-{attempts[run]}",
                 )
-                futures[future] = run
-            start, last_write, failed = time.monotonic(), 0.0, 0
-            for count, future in enumerate(as_completed(futures), 1):
+
+            futures = {submit(run): run for run, _ in todo}
+            pending = as_completed(futures)
+            start, last_write, failed, count = time.monotonic(), 0.0, 0, 0
+            for future in pending:
                 run = futures[future]
                 try:
                     row = future.result()
                 except KilledWorker:
-                    row = {
-                        "run": run,
-                        "status": "failed",
-                        "error": "the run killed its worker process",
-                        "wall_s": float("nan"),
-                    }
+                    if attempts[run] < 2:  # it may have died with a neighbour: once more, alone
+                        retry = submit(run)
+                        futures[retry] = run
+                        pending.add(retry)
+                        continue
+                    row = {"run": run, "status": "failed", "error": "the run killed its worker process"}
                 except Exception as exc:
-                    row = {
-                        "run": run,
-                        "status": "failed",
-                        "error": f"{type(exc).__name__}: {exc}",
-                        "wall_s": float("nan"),
-                    }
+                    row = {"run": run, "status": "failed", "error": f"{type(exc).__name__}: {exc}"}
+                row.setdefault("wall_s", float("nan"))
                 row.update(params[run])
                 rows.append(row)
+                count += 1
                 failed += row["status"] != "ok"
                 now = time.monotonic()
-                if now - last_write > 2.0 or count == len(futures):
+                if now - last_write > 2.0 or count == len(todo):
                     _write(rows, path)
                     last_write = now
                 if report is not None:
                     rate = count / max(now - start, 1e-9)
                     report(
-                        f"{count - failed} done, {failed} failed, {len(futures) - count} remaining, "
-                        f"{rate:.2f} runs/s"
+                        f"{count - failed} done, {failed} failed, {len(todo) - count} remaining, {rate:.2f} runs/s"
                     )
         finally:
             if rows:
