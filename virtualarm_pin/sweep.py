@@ -302,9 +302,8 @@ def run_sweep(
                     last_write = now
                 if report is not None:
                     rate = count / max(now - start, 1e-9)
-                    report(
-                        f"{count - failed} done, {failed} failed, {len(todo) - count} remaining, {rate:.2f} runs/s"
-                    )
+                    left = len(todo) - count
+                    report(f"{count - failed} done, {failed} failed, {left} remaining, {rate:.2f} runs/s")
         finally:
             if rows:
                 _write(rows, path)
