@@ -153,3 +153,23 @@ def test_cli_sweep_prints_the_summary(tmp_path, capsys):
     assert main(["sweep", str(path), "--out", str(tmp_path / "out"), "--workers", "2"]) == 0
     out = capsys.readouterr().out
     assert "6 runs of paper:fig3a" in out and "6 ok, 0 failed" in out
+
+
+def test_reachable_targets_are_points_of_random_postures():
+    from pathlib import Path
+
+    import pinocchio as pin
+
+    sweep = Sweep.load(Path(__file__).resolve().parent.parent / "examples" / "panda_workspace.toml")
+    variants = sweep.variants()
+    assert len(variants) == 500 and variants[:3] == sweep.variants()[:3]
+    robot = sweep.base.load_robot()
+    lower, upper = robot.limits()
+    rng = np.random.default_rng(2026)  # the file's seed: the same postures, drawn again here
+    data = robot.model.createData()
+    hand = robot.model.getFrameId("panda_hand")
+    for _, overrides in variants[:20]:
+        angles = rng.uniform(lower, upper)
+        assert np.all(angles >= lower) and np.all(angles <= upper)
+        pin.framesForwardKinematics(robot.model, data, robot.to_q(angles))
+        assert np.allclose(overrides["arms.7.target"], data.oMf[hand].translation, atol=1e-12)

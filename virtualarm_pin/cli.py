@@ -144,10 +144,11 @@ def _sweep(args: argparse.Namespace) -> int:
     if terminal:
         sys.stderr.write("\n")
     ok = [r for r in rows if r["status"] == "ok"]
-    reached = sum(r["final_error_max"] < 0.01 for r in ok)
+    reached = sum(r["final_error_tip"] < 0.01 for r in ok)
     worst = max((r["H_max_rise"] for r in ok), default=float("nan"))
     print(
-        f"{len(ok)} ok, {len(rows) - len(ok)} failed; {reached} of {len(ok)} within 1 cm at the end; "
+        f"{len(ok)} ok, {len(rows) - len(ok)} failed; the actual arm within 1 cm of its target at the end in "
+        f"{reached} of {len(ok)} ({reached / max(len(ok), 1):.0%}); "
         f"worst single-step rise of H {worst:.3g} x H(0); results in {Path(args.out) / 'results.parquet'}"
     )
     return 0

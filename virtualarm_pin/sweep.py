@@ -64,7 +64,8 @@ class Sweep:
     Attributes:
         base: the base scenario.
         grid: dotted path -> list of values.
-        random: dotted path -> (low, high) (numbers or lists of numbers).
+        random: dotted path -> (low, high) (numbers or lists of numbers), or an ``at`` form
+            whose position in a random posture within the joint limits is drawn (reachable).
         count, seed: number of random draws and their seed.
 
     """
@@ -75,6 +76,7 @@ class Sweep:
     count: int = 0
     seed: int = 0
     source: str = "<sweep>"
+    _cache: dict[str, Any] = field(default_factory=dict, repr=False, compare=False)
 
     @classmethod
     def load(cls, path: str | Path) -> Sweep:
@@ -104,11 +106,16 @@ class Sweep:
         count, seed = random.pop("count", 0), random.pop("seed", 0)
         if not isinstance(count, int) or count < 0 or (random and count < 1):
             raise ScenarioError(f"{where}random.count", f"must be a whole number >= 1, got {count!r}")
-        ranges = {}
+        ranges: dict[str, Any] = {}
         for key, spec in random.items():
-            if not isinstance(spec, dict) or set(spec) != {"low", "high"}:
-                raise ScenarioError(f"{where}random.{key}", "must be { low = ..., high = ... }")
-            ranges[key] = (spec["low"], spec["high"])
+            if isinstance(spec, dict) and set(spec) == {"low", "high"}:
+                ranges[key] = (spec["low"], spec["high"])
+            elif isinstance(spec, dict) and set(spec) == {"reachable"} and isinstance(spec["reachable"], str):
+                ranges[key] = spec["reachable"]  # an `at` point, placed by a random posture
+            else:
+                raise ScenarioError(
+                    f"{where}random.{key}", 'must be { low = ..., high = ... } or { reachable = "<at form>" }'
+                )
         sweep = cls(
             base=base, grid=grid, random=ranges, count=count if ranges else 0, seed=seed, source=str(path)
         )
@@ -124,14 +131,41 @@ class Sweep:
             draws = []
             for _ in range(self.count):
                 draw = {}
-                for key, (low, high) in self.random.items():
-                    value = rng.uniform(np.asarray(low, dtype=float), np.asarray(high, dtype=float))
-                    draw[key] = value.tolist()
+                for key, spec in self.random.items():
+                    if isinstance(spec, str):
+                        draw[key] = self._reachable(spec, rng)
+                    else:
+                        low, high = (np.asarray(v, dtype=float) for v in spec)
+                        draw[key] = rng.uniform(low, high).tolist()
                 draws.append(draw)
         keys = list(self.grid)
         points = [dict(zip(keys, combo)) for combo in itertools.product(*(self.grid[k] for k in keys))]
         runs = [{**draw, **point} for draw in draws for point in points]
         return list(enumerate(runs))
+
+    def _reachable(self, at: str, rng: np.random.Generator) -> list[float]:
+        """World position [m] of the point ``at`` in a random posture: a target it can reach.
+
+        The posture is drawn uniformly within the joint limits (unlimited joints within +-pi).
+        """
+        import pinocchio as pin
+
+        from virtualarm_pin.placement import point_on_chain
+
+        robot = self._robot()
+        lower, upper = robot.limits()
+        angles = rng.uniform(
+            np.where(np.isfinite(lower), lower, -np.pi), np.where(np.isfinite(upper), upper, np.pi)
+        )
+        data = robot.model.createData()
+        pin.forwardKinematics(robot.model, data, robot.to_q(angles))
+        joint, _, placement = point_on_chain(robot.model, at, tip=robot.tip, where=self.source)
+        return (data.oMi[joint] * placement).translation.tolist()
+
+    def _robot(self) -> Any:
+        if "robot" not in self._cache:
+            self._cache["robot"] = self.base.load_robot()
+        return self._cache["robot"]
 
     def scenario_data(self, overrides: dict[str, Any]) -> dict[str, Any]:
         """The base scenario's data with ``overrides`` applied."""
@@ -257,7 +291,7 @@ def run_sweep(
                 threads_per_worker=1,
                 processes=True,
                 host="127.0.0.1",
-                dashboard_address=None,
+                dashboard_address="127.0.0.1:0",  # its HTTP side on loopback too, a free port
             )
         client = Client(scheduler or cluster)
         try:
