@@ -132,7 +132,7 @@ def distributed_rows(counts: tuple[int, ...] = (1, 2, 5, 10), steps: int = 1000)
         data["sim"] = {"duration": steps * 2e-4, "dt": 2e-4}
         with tempfile.TemporaryDirectory() as folder:
             path = Path(folder) / "nodes.toml"
-            path.write_text(_toml(data))
+            path.write_text(Scenario.from_dict(data).to_toml())
             scenario = Scenario.load(path)
             system = scenario.build()
             local = scenario.run(system=system).meta["wall_s"] / steps * 1e6
@@ -148,17 +148,6 @@ def distributed_rows(counts: tuple[int, ...] = (1, 2, 5, 10), steps: int = 1000)
             }
         )
     return rows
-
-
-def _toml(data: dict) -> str:
-    lines = []
-    for section in ("robot", "initial"):
-        lines += [f"[{section}]", *(f"{k} = {json.dumps(v)}" for k, v in data[section].items())]
-    for arm in data["arms"]:
-        lines += ["[[arms]]", *(f"{k} = {json.dumps(v)}" for k, v in arm.items())]
-    for section in ("potential", "multiplier", "sim"):
-        lines += [f"[{section}]", *(f"{k} = {json.dumps(v)}" for k, v in data[section].items())]
-    return "\n".join(lines) + "\n"
 
 
 def sweep_rows(runs: int = 40) -> list[dict]:

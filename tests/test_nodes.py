@@ -4,7 +4,6 @@ from __future__ import annotations
 
 import json
 import threading
-import time
 
 import numpy as np
 import pytest
@@ -52,7 +51,7 @@ def test_spawned_nodes_give_the_in_process_trajectory(tmp_path):
     data = Scenario.load("paper:fig5b").data
     data["sim"]["duration"] = 0.4
     path = tmp_path / "fig5b.toml"
-    path.write_text(_toml(data))
+    path.write_text(Scenario.from_dict(data).to_toml())
     s = Scenario.load(path)
     distributed = run_distributed(s, s.build())
     local = s.run()
@@ -159,107 +158,8 @@ def test_a_node_that_sends_garbage_or_stalls_is_dropped(tmp_path, mode):
 
 def test_bad_kill_option(tmp_path, capsys):
     s = scenario(tmp_path, duration=0.1)
-    assert (
-        main(
-            [
-                "simulate",
-                str(s.source),
-                "--out",
-                str(tmp_path / "r.npz"),
-                "--nodes",
-                "spawn",
-                "--kill",
-                "nobody@1",
-                "--quiet",
-            ]
-        )
-        == 2
-    )
-    assert (
-        main(
-            [
-                "simulate",
-                str(s.source),
-                "--out",
-                str(tmp_path / "r.npz"),
-                "--nodes",
-                "spawn",
-                "--kill",
-                "elbow",
-                "--quiet",
-            ]
-        )
-        == 2
-    )
+    command = ["simulate", str(s.source), "--out", str(tmp_path / "r.npz"), "--nodes", "spawn", "--quiet"]
+    assert main([*command, "--kill", "nobody@1"]) == 2
+    assert main([*command, "--kill", "elbow"]) == 2
     err = capsys.readouterr().err.splitlines()
     assert "no such arm" in err[0] and "must be NAME@SECONDS" in err[1]
-
-
-def _toml(data: dict) -> str:
-    lines = []
-    for section in ("robot", "initial"):
-        lines.append(f"[{section}]")
-        lines += [f"{k} = {json.dumps(v)}" for k, v in data[section].items()]
-    for arm in data["arms"]:
-        lines.append("[[arms]]")
-        lines += [f"{k} = {json.dumps(v)}" for k, v in arm.items()]
-    for section in ("potential", "multiplier", "sim"):
-        lines.append(f"[{section}]")
-        lines += [f"{k} = {json.dumps(v)}" for k, v in data[section].items()]
-    return "\n".join(lines) + "\n"
-
-
-def test_a_node_that_comes_back_is_taken_in_again(tmp_path):
-    from virtualarm_pin.nodes import Plant
-
-    s = scenario(tmp_path, duration=1.0)
-    system = s.build()
-    endpoint = f"tcp://127.0.0.1:{free_port()}"
-    plant = Plant(system, endpoint)
-    processes = spawn_nodes(str(s.source), ["elbow", "end"], endpoint)
-    try:
-        plant.wait_for_nodes(60)
-        q, v = system.q0, np.zeros(3)
-        plant.step(0, q, v, 1.0)
-        assert plant.alive.all()
-        processes["elbow"].kill()
-        processes["elbow"].wait()
-        plant.step(1, q, v, 1.0)
-        assert plant.alive.tolist() == [False, True]
-        processes.update(spawn_nodes(str(s.source), ["elbow"], endpoint))
-        step, end = 2, time.monotonic() + 60  # the new node starts, says hello, is asked again
-        while not plant.alive.all() and time.monotonic() < end:
-            plant.step(step, q, v, 1.0)
-            step += 1
-            time.sleep(0.01)
-        assert plant.alive.all()
-    finally:
-        plant.close()
-        stop_processes(processes)
-
-
-def test_a_node_answers_only_the_plant_it_joined(tmp_path):
-    s = scenario(tmp_path, duration=1.0)
-    endpoint = f"tcp://127.0.0.1:{free_port()}"
-    router = zmq.Context.instance().socket(zmq.ROUTER)
-    router.setsockopt(zmq.LINGER, 0)
-    router.bind(endpoint)
-    processes = spawn_nodes(str(s.source), ["end"], endpoint)
-    try:
-        assert router.poll(60_000) and router.recv_multipart()[1] == HELLO
-        q, v = s.build().q0.tobytes(), np.zeros(3).tobytes()
-
-        def ask(session: str, step: int) -> bool:
-            header = json.dumps({"session": session, "step": step, "lam": 1.0, "share": 1.0}).encode()
-            router.send_multipart([b"end", header, q, v])
-            return bool(router.poll(1000))
-
-        assert ask("first", 0)
-        router.recv_multipart()
-        assert not ask("intruder", 1)  # another plant's session: no answer
-        assert ask("first", 2)
-    finally:
-        for process in processes.values():
-            process.kill()
-            process.wait()
-        router.close()

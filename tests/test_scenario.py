@@ -231,3 +231,11 @@ def test_python_module_entry_point():
         [sys.executable, "-m", "virtualarm_pin.cli", "--help"], capture_output=True, text=True
     )
     assert proc.returncode == 0 and "simulate" in proc.stdout
+
+
+def test_to_toml_reads_back_to_the_same_data():
+    for name in paper_names():
+        scenario = Scenario.load(f"paper:{name}")
+        assert Scenario.from_text(scenario.to_toml()).data == scenario.data
+    locked = Scenario.from_text(GOOD.replace('urdf = "planar3"', 'urdf = "planar3"\nlock = { joint2 = 0.5 }'))
+    assert Scenario.from_text(locked.to_toml()).data == locked.data

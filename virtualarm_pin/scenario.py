@@ -207,6 +207,27 @@ class Scenario:
             )
         return cls(data=data, source=source, base_dir=base_dir or Path.cwd())
 
+    def to_toml(self) -> str:
+        """The scenario as TOML text (what ``from_text`` reads back to the same data)."""
+
+        def value(item: Any) -> str:
+            if isinstance(item, dict):
+                return "{ " + ", ".join(f"{json.dumps(k)} = {value(v)}" for k, v in item.items()) + " }"
+            if isinstance(item, list):
+                return "[" + ", ".join(value(v) for v in item) + "]"
+            if isinstance(item, bool):
+                return "true" if item else "false"
+            if isinstance(item, float) and not np.isfinite(item):
+                return "nan" if np.isnan(item) else ("inf" if item > 0 else "-inf")
+            return json.dumps(item)
+
+        lines = []
+        for section, table in self.data.items():
+            for entry in table if section == "arms" else [table]:
+                lines.append(f"[[{section}]]" if section == "arms" else f"[{section}]")
+                lines += [f"{key} = {value(item)}" for key, item in entry.items()]
+        return "\n".join(lines) + "\n"
+
     def _robot_source(self) -> str:
         urdf = self.data["robot"]["urdf"]
         is_name = "/" not in urdf and not urdf.endswith(".urdf")
