@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import json
 import threading
+import time
 
 import numpy as np
 import pytest
@@ -163,3 +164,59 @@ def test_bad_kill_option(tmp_path, capsys):
     assert main([*command, "--kill", "elbow"]) == 2
     err = capsys.readouterr().err.splitlines()
     assert "no such arm" in err[0] and "must be NAME@SECONDS" in err[1]
+
+
+def test_a_node_that_comes_back_is_taken_in_again(tmp_path):
+    from virtualarm_pin.nodes import Plant
+
+    s = scenario(tmp_path, duration=1.0)
+    system = s.build()
+    endpoint = f"tcp://127.0.0.1:{free_port()}"
+    plant = Plant(system, endpoint)
+    processes = spawn_nodes(str(s.source), ["elbow", "end"], endpoint)
+    try:
+        plant.wait_for_nodes(60)
+        q, v = system.q0, np.zeros(3)
+        plant.step(0, q, v, 1.0)
+        assert plant.alive.all()
+        processes["elbow"].kill()
+        processes["elbow"].wait()
+        plant.step(1, q, v, 1.0)
+        assert plant.alive.tolist() == [False, True]
+        processes.update(spawn_nodes(str(s.source), ["elbow"], endpoint))
+        step, end = 2, time.monotonic() + 60  # the new node starts, says hello, is asked again
+        while not plant.alive.all() and time.monotonic() < end:
+            plant.step(step, q, v, 1.0)
+            step += 1
+            time.sleep(0.01)
+        assert plant.alive.all()
+    finally:
+        plant.close()
+        stop_processes(processes)
+
+
+def test_a_node_answers_only_the_plant_it_joined(tmp_path):
+    s = scenario(tmp_path, duration=1.0)
+    endpoint = f"tcp://127.0.0.1:{free_port()}"
+    router = zmq.Context.instance().socket(zmq.ROUTER)
+    router.setsockopt(zmq.LINGER, 0)
+    router.bind(endpoint)
+    processes = spawn_nodes(str(s.source), ["end"], endpoint)
+    try:
+        assert router.poll(60_000) and router.recv_multipart()[1] == HELLO
+        q, v = s.build().q0.tobytes(), np.zeros(3).tobytes()
+
+        def ask(session: str, step: int) -> bool:
+            header = json.dumps({"session": session, "step": step, "lam": 1.0, "share": 1.0}).encode()
+            router.send_multipart([b"end", header, q, v])
+            return bool(router.poll(1000))
+
+        assert ask("first", 0)
+        router.recv_multipart()
+        assert not ask("intruder", 1)  # another plant's session: no answer
+        assert ask("first", 2)
+    finally:
+        for process in processes.values():
+            process.kill()
+            process.wait()
+        router.close()
