@@ -56,8 +56,7 @@ class MeshcatServer:
             text=True,
         )
         deadline = time.monotonic() + timeout
-        assert self.process.stdout is not None
-        while time.monotonic() < deadline:
+        while self.process.stdout is not None and time.monotonic() < deadline:
             line = self.process.stdout.readline()
             if line.startswith("ready"):
                 return

@@ -33,20 +33,16 @@ else:  # pragma: no cover
 PAPER_PREFIX = "paper:"
 
 
-def _is_number(value: Any) -> bool:
+def _number(value: Any) -> bool:
     return isinstance(value, (int, float)) and not isinstance(value, bool)
 
 
-def _number(value: Any) -> bool:
-    return _is_number(value)
-
-
 def _numbers(value: Any) -> bool:
-    return isinstance(value, list) and all(_is_number(v) for v in value)
+    return isinstance(value, list) and all(_number(v) for v in value)
 
 
 def _number_or_numbers(value: Any) -> bool:
-    return _is_number(value) or _numbers(value)
+    return _number(value) or _numbers(value)
 
 
 def _string(value: Any) -> bool:
@@ -66,7 +62,7 @@ def _target(value: Any) -> bool:
 
 
 def _lock(value: Any) -> bool:
-    return isinstance(value, dict) and all(_is_number(v) for v in value.values())
+    return isinstance(value, dict) and all(_number(v) for v in value.values())
 
 
 Check = tuple[Callable[[Any], bool], str]

@@ -119,8 +119,7 @@ class Sweep:
         sweep = cls(
             base=base, grid=grid, random=ranges, count=count if ranges else 0, seed=seed, source=str(path)
         )
-        for _, overrides in sweep.variants()[:1]:  # every path must exist in the base
-            sweep.scenario_data(overrides)
+        sweep.scenario_data(dict.fromkeys([*grid, *ranges]))  # every path must exist in the base
         return sweep
 
     def variants(self) -> list[tuple[int, dict[str, Any]]]:
@@ -278,8 +277,8 @@ def run_sweep(
     path = out / RESULTS
     rows = read_results(out) if resume else []
     done = {int(r["run"]) for r in rows}
-    todo = [(run, overrides) for run, overrides in sweep.variants() if run not in done]
     params = dict(sweep.variants())
+    todo = [run for run in params if run not in done]
     # a run that kills its worker is not retried by Dask (we retry it once ourselves), and a
     # worker holds only the task it runs, so that no innocent task dies with it
     settings = {"distributed.scheduler.allowed-failures": 0, "distributed.scheduler.worker-saturation": 1.0}
@@ -309,7 +308,7 @@ def run_sweep(
                     key=f"run-{run}-{attempts[run]}",
                 )
 
-            futures = {submit(run): run for run, _ in todo}
+            futures = {submit(run): run for run in todo}
             pending = as_completed(futures)
             start, last_write, failed, count = time.monotonic(), 0.0, 0, 0
             for future in pending:
