@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import os
+import shutil
 import subprocess
 import sys
 import warnings
@@ -55,7 +56,12 @@ def test_bundled_names_resolve_after_a_plain_install(tmp_path):
     # Install the package (not editable) into a folder and load the bundled names from there,
     # away from the clone: the URDFs and scenarios must ship inside the package.
     target = tmp_path / "site"
-    project = Path(__file__).resolve().parent.parent
+    project = tmp_path / "source"  # the sources alone: no build products of an editable install
+    shutil.copytree(
+        Path(__file__).resolve().parent.parent,
+        project,
+        ignore=shutil.ignore_patterns(".*", "build", "*.egg-info", "*.so", "runs", "__pycache__"),
+    )
     subprocess.run(
         [
             sys.executable,
@@ -71,17 +77,19 @@ def test_bundled_names_resolve_after_a_plain_install(tmp_path):
         ],
         check=True,
         capture_output=True,
+        env={**os.environ, "VIRTUALARM_NO_NATIVE": "1"},  # no second compile: a Python-only install
     )
     code = (
         "import virtualarm_pin.robot as r, virtualarm_pin.scenario as s; "
         "rob = r.load_robot('planar5'); print(r.bundled_urdf_dir()); print(rob.dof); "
-        "print(s.Scenario.load('paper:fig3a').data['robot']['urdf'])"
+        "sc = s.Scenario.load('paper:fig3a'); print(sc.data['robot']['urdf']); "
+        "sc.data['sim'].update(duration=0.01); print(sc.run().meta['status'])"
     )
     env = {**os.environ, "PYTHONPATH": str(target)}
     out = subprocess.run(
         [sys.executable, "-c", code], cwd=tmp_path, env=env, check=True, capture_output=True, text=True
     ).stdout.split()
-    assert out[0].startswith(str(target)) and out[1:] == ["5", "planar3"]
+    assert out[0].startswith(str(target)) and out[1:] == ["5", "planar3", "ok"]
 
 
 def test_urdf_string_and_path_give_the_same_model(tmp_path):

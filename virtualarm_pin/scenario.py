@@ -101,6 +101,7 @@ SCHEMA: dict[str, dict[str, Check]] = {
         "dt": (_number, "a number"),
         "integrator": (_string, "a string"),
         "record_every": (_integer, "a whole number"),
+        "backend": (_string, "a string"),
     },
 }
 REQUIRED = {"robot": ("urdf",), "arms": ("at", "target", "stiffness", "damping")}
@@ -286,6 +287,7 @@ class Scenario:
             "dt": 0.001,
             "integrator": "semi_implicit_euler",
             "record_every": 1,
+            "backend": "auto",
             **self.data.get("sim", {}),
         }
 
@@ -306,6 +308,7 @@ class Scenario:
                 dt=float(sim["dt"]),
                 integrator=sim["integrator"],
                 record_every=sim["record_every"],
+                backend=sim["backend"],
                 progress=progress,
                 meta={"scenario": self.data, "scenario_source": self.source},
                 torques=torques,

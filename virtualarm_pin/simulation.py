@@ -20,11 +20,14 @@ from typing import Any
 import numpy as np
 import pinocchio as pin
 
+from virtualarm_pin import native
 from virtualarm_pin.exceptions import ParameterError, SimulationDiverged, StabilityWarning, StepFailed
 from virtualarm_pin.result import Result
 from virtualarm_pin.system import VirtualArmSystem
 
 INTEGRATORS = ("semi_implicit_euler", "rk4")
+#: "auto": the compiled loop where it can run (native.py), else Python; or force one of them.
+BACKENDS = ("auto", "native", "python")
 
 #: Warn when dt * rho(M^-1 B) exceeds this (explicit integration diverges at 2).
 STABILITY_MARGIN = 1.0
@@ -70,6 +73,7 @@ def simulate(
     dt: float = 1e-3,
     integrator: str = "semi_implicit_euler",
     record_every: int = 1,
+    backend: str = "auto",
     progress: Progress | None = None,
     meta: dict[str, object] | None = None,
     torques: TorqueSource | None = None,
@@ -83,13 +87,17 @@ def simulate(
         integrator: "semi_implicit_euler" or "rk4".
         record_every: keep every k-th step (the last state is always kept); the dynamics
             do not change.
+        backend: "auto" (the compiled loop of :mod:`virtualarm_pin.native` where it can run,
+            else Python), "native" (fail if it cannot) or "python" (the reference path). The
+            result's meta says which ran.
         progress: called as ``progress(t, duration)`` about a hundred times.
         meta: extra entries for the result's ``meta`` (e.g. the scenario).
         torques: where tau and delta come from instead of the in-process controller (the
             subsystem nodes); the result then records which arms contributed (``alive``).
 
     Raises:
-        ParameterError: dt, duration, record_every or integrator out of range.
+        ParameterError: dt, duration, record_every, integrator or backend out of range, or
+            "native" asked for where it cannot run.
         SimulationDiverged: a non-finite value appeared; its ``result`` keeps the samples
             up to the last finite state.
 
@@ -108,6 +116,7 @@ def simulate(
         raise ParameterError("sim.integrator", "subsystem nodes run with semi_implicit_euler only")
     if int(record_every) != record_every or record_every < 1:
         raise ParameterError("sim.record_every", f"must be a whole number >= 1, got {record_every}")
+    loop = _native_loop(system, backend, torques)
     check = check_step(system, dt)
     if check.product > STABILITY_MARGIN:
         warnings.warn(
@@ -190,6 +199,7 @@ def simulate(
             "gravity": model.gravity.linear.tolist(),
             "actual": system.actual,
             "status": status,
+            "backend": "python" if loop is None else "native",
             "wall_s": wall,
             **(meta or {}),
         }
@@ -204,6 +214,14 @@ def simulate(
     q, v, s = system.q0.copy(), np.zeros(m), float(multiplier.s0)
     start = time.perf_counter()
     report_every = max(1, steps // 100)
+    if loop is not None:
+        count, bad_step = loop.run(
+            q, s, steps, dt, integrator == "rk4", record_every, rec, progress, report_every, duration
+        )
+        result = finish(count, time.perf_counter() - start, "ok" if bad_step < 0 else "diverged")
+        if bad_step >= 0:
+            raise SimulationDiverged(_diverged(bad_step, dt, check), result)
+        return result
     k = 0
     out, accel, s_rate, lam = dynamics(q, v, s)
     record(0, 0.0, q, v, out, lam)
@@ -217,9 +235,7 @@ def simulate(
             q, v, s = _rk4(model, dynamics, q, v, s, accel, s_rate, dt)
         if not math.isfinite(float(v @ v) + float(q @ q) + s):  # any NaN or inf in the state
             raise SimulationDiverged(
-                f"the run diverged at t = {step * dt:.6g} s (step {step}): non-finite state; "
-                f"dt*rho(M^-1 B) at the start was {check.product:.3g}",
-                finish(k + 1, time.perf_counter() - start, "diverged"),
+                _diverged(step, dt, check), finish(k + 1, time.perf_counter() - start, "diverged")
             )
         try:
             out, accel, s_rate, lam = dynamics(q, v, s)
@@ -232,6 +248,28 @@ def simulate(
         if progress is not None and step % report_every == 0:
             progress(step * dt, duration)
     return finish(k + 1, time.perf_counter() - start, "ok")
+
+
+def _diverged(step: int, dt: float, check: StepCheck) -> str:
+    return (
+        f"the run diverged at t = {step * dt:.6g} s (step {step}): non-finite state; "
+        f"dt*rho(M^-1 B) at the start was {check.product:.3g}"
+    )
+
+
+def _native_loop(system: VirtualArmSystem, backend: str, torques: TorqueSource | None) -> Any | None:
+    """The compiled loop to run, or None for the Python path."""
+    if backend not in BACKENDS:
+        raise ParameterError("sim.backend", f"unknown backend {backend!r}; valid: {', '.join(BACKENDS)}")
+    if backend == "python":
+        return None
+    reason = (
+        "the torques come from subsystem nodes" if torques is not None else native.why_unsupported(system)
+    )
+    loop = native.compile_loop(system) if reason is None else None
+    if loop is None and backend == "native":
+        raise ParameterError("sim.backend", f"the compiled loop cannot run: {reason or 'its check failed'}")
+    return loop
 
 
 def _rk4(

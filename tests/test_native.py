@@ -1,0 +1,150 @@
+"""The compiled closed loop against the Python reference: same law, same trajectories."""
+
+from __future__ import annotations
+
+import os
+import warnings
+
+import numpy as np
+import pytest
+from conftest import random_q, robot
+from test_controller import layout
+
+from virtualarm_pin import native
+from virtualarm_pin.arms import VirtualArm
+from virtualarm_pin.exceptions import ParameterError, SimulationDiverged
+from virtualarm_pin.multiplier import Multiplier
+from virtualarm_pin.planar import planar_n_urdf
+from virtualarm_pin.robot import load_robot
+from virtualarm_pin.simulation import check_step, simulate
+from virtualarm_pin.system import VirtualArmSystem
+
+if not native.available():
+    if os.environ.get("CI") == "true":
+        raise RuntimeError(f"CI must build the compiled loop: {native.IMPORT_ERROR}")
+    pytest.skip(f"compiled loop not built ({native.IMPORT_ERROR})", allow_module_level=True)
+
+ROBOTS = ["planar3", "planar5", "kinova", "panda", "ur5"]
+POTENTIALS = ["none", "joint_displacement", "manipulability"]
+
+
+def system_for(name: str, potential: str, rng: np.random.Generator, **multiplier) -> VirtualArmSystem:
+    rob = robot(name)
+    return VirtualArmSystem.build(
+        rob,
+        layout(name, rng),
+        potential=potential,
+        q0=rob.to_angles(random_q(rob, rng)),
+        multiplier=Multiplier(**multiplier) if multiplier else None,
+    )
+
+
+def simple_system() -> VirtualArmSystem:
+    """planar3 with its tip pulled to a point in reach."""
+    rob = robot("planar3")
+    arm = VirtualArm(name="tip", at=rob.tip, target=[0.3, 0.4, 0.0], stiffness=100.0, damping=5.0)
+    return VirtualArmSystem.build(rob, [arm], q0=[0.3, 0.3, 0.3])
+
+
+def close(a, b, tol: float = 1e-12) -> bool:
+    a, b = np.asarray(a, dtype=float), np.asarray(b, dtype=float)
+    return bool(np.max(np.abs(a - b), initial=0.0) <= tol * max(1.0, np.abs(b).max(initial=0.0)))
+
+
+@pytest.mark.parametrize("name", ROBOTS)
+@pytest.mark.parametrize("potential", POTENTIALS)
+def test_compiled_law_equals_the_independent_subsystems(name, potential, rng):
+    system = system_for(name, potential, rng)
+    loop = native.compile_loop(system)
+    assert loop is not None, native.why_unsupported(system)
+    controller = system.controller()
+    subsystems = controller.subsystems()
+    for _ in range(5):
+        q, v, lam = random_q(system.robot, rng), rng.normal(size=system.robot.dof), rng.uniform(0, 50)
+        tau, delta, X, E, E_arms, Q, w = loop.evaluate(q, v, lam, controller.gravity_total)
+        outputs = [s.torque(q, v, lam) for s in subsystems]
+        assert close(tau, sum(o.tau for o in outputs))
+        assert close(delta, sum(o.delta for o in outputs))
+        reference = controller.evaluate(q, v, lam)
+        for got, want in zip((X, E, E_arms, Q, w), native.as_tuple(reference)[2:]):
+            assert close(got, want)
+
+
+@pytest.mark.parametrize("name", ["planar5", "kinova", "panda"])
+def test_one_arm_loop_is_that_subsystem(name, rng):
+    """What a node evaluates: one arm, its own damping and gravity share (or an override)."""
+    system = system_for(name, "joint_displacement", rng)
+    for i, subsystem in enumerate(system.controller().subsystems()):
+        loop = native.compile_loop(system, arms=[i])
+        q, v, lam = random_q(system.robot, rng), rng.normal(size=system.robot.dof), rng.uniform(0, 50)
+        for share in (subsystem.arm.gravity_share, 0.7):
+            tau, delta, *_ = loop.evaluate(q, v, lam, share)
+            want = subsystem.torque(q, v, lam, gravity_share=share)
+            assert close(tau, want.tau) and close(delta, want.delta)
+
+
+@pytest.mark.parametrize("name", ROBOTS)
+@pytest.mark.parametrize("integrator", ["semi_implicit_euler", "rk4"])
+def test_compiled_run_equals_the_python_run(name, integrator, rng):
+    system = system_for(name, POTENTIALS[rng.integers(3)], rng, gmax=20.0, s0=1.0, alpha=1.0)
+    dt = min(2e-4, 0.5 * check_step(system, 1.0).safe_dt)  # random gains can be stiff
+    runs = {
+        backend: simulate(
+            system, duration=250 * dt, dt=dt, integrator=integrator, record_every=7, backend=backend
+        )
+        for backend in ("python", "native")
+    }
+    python, compiled = runs["python"], runs["native"]
+    assert compiled.meta["backend"] == "native" and python.meta["backend"] == "python"
+    assert set(python.arrays) == set(compiled.arrays)
+    for key, want in python.arrays.items():
+        got = compiled.arrays[key]
+        assert got.shape == want.shape, key
+        assert close(got, want, 1e-9), f"{key}: {np.max(np.abs(got - want))}"
+    assert np.ptp(python.arrays["q"], axis=0).max() > 1e-6  # the arm did move
+
+
+def test_compiled_run_reports_divergence_with_the_samples_before_it():
+    robot5 = load_robot(planar_n_urdf(5))
+    arm = VirtualArm(name="tip", at=robot5.tip, target=[0.5, 0.5, 0.0], stiffness=1e4, damping=5e3)
+    system = VirtualArmSystem.build(robot5, [arm], q0=[0.3] * 5)
+    caught = {}
+    for backend in ("python", "native"):
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore")
+            with pytest.raises(SimulationDiverged) as info:
+                simulate(system, duration=1.0, dt=0.05, backend=backend)
+        caught[backend] = info.value
+    assert str(caught["native"]) == str(caught["python"])
+    python, compiled = caught["python"].result.arrays, caught["native"].result.arrays
+    assert len(compiled["t"]) == len(python["t"]) > 1
+    assert np.all(np.isfinite(compiled["q"]))
+    assert close(compiled["q"][:3], python["q"][:3], 1e-9)  # before the blow-up amplifies rounding
+
+
+def test_backend_errors_and_the_fallback(monkeypatch):
+    system = simple_system()
+    with pytest.raises(ParameterError, match=r"sim\.backend.*unknown backend 'gpu'"):
+        simulate(system, duration=0.01, backend="gpu")
+    monkeypatch.setattr(native, "_check", lambda *args: "its tau differs from the Python controller's")
+    with pytest.warns(native.NativeMismatch, match="tau differs"):
+        result = simulate(system, duration=0.01)
+    assert result.meta["backend"] == "python"
+    with pytest.warns(native.NativeMismatch), pytest.raises(ParameterError, match="cannot run"):
+        simulate(system, duration=0.01, backend="native")
+
+
+def test_without_the_extension_the_python_path_runs(monkeypatch):
+    monkeypatch.setattr(native, "_native", None)
+    system = simple_system()
+    assert "not installed" in (native.why_unsupported(system) or "")
+    assert simulate(system, duration=0.01).meta["backend"] == "python"
+    with pytest.raises(ParameterError, match="cannot run: the compiled extension is not installed"):
+        simulate(system, duration=0.01, backend="native")
+
+
+def test_progress_is_reported_from_the_compiled_loop():
+    system = simple_system()
+    calls = []
+    simulate(system, duration=0.1, dt=1e-3, progress=lambda t, total: calls.append((t, total)))
+    assert len(calls) == 100 and calls[-1] == pytest.approx((0.1, 0.1))
