@@ -4,12 +4,14 @@ The floor is what Pinocchio's C++ must do anyway for a step, called from Python 
 and state: ``computeJointJacobians + updateFramePlacements + computeGeneralizedGravity + aba``.
 The product's step is one step of ``simulate`` (every subsystem's control law, the lambda
 dynamics, ABA, integration and the recording of every sample), measured as the wall time of a run
-divided by its steps. Both are the best of several warm repeats.
+divided by its steps: with the compiled loop (the default backend) and, for comparison, with the
+Python reference path. All are the best of several warm repeats.
 
     python scripts/benchmark.py                 # every case
     python scripts/benchmark.py --case panda    # the cases whose name contains "panda"
 
-Prints a table, then one JSON line per case: robot, dof, arms, floor_us, step_us, ratio.
+Prints a table, then one JSON line per case: robot, dof, arms, floor_us, step_us, ratio,
+python_step_us.
 """
 
 from __future__ import annotations
@@ -54,10 +56,11 @@ def floor_us(system: VirtualArmSystem, calls: int = 2000, repeats: int = 5) -> f
     return best_of(loop, repeats) / calls * 1e6
 
 
-def step_us(system: VirtualArmSystem, steps: int = 2000, repeats: int = 5) -> float:
+def step_us(system: VirtualArmSystem, steps: int = 2000, repeats: int = 5, backend: str = "native") -> float:
     """The product's cost of one closed-loop step, recording every sample [us]."""
     dt = 1e-4
-    return best_of(lambda: simulate(system, duration=steps * dt, dt=dt), repeats) / steps * 1e6
+    run = lambda: simulate(system, duration=steps * dt, dt=dt, backend=backend)  # noqa: E731
+    return best_of(run, repeats) / steps * 1e6
 
 
 def panda_case() -> tuple[str, VirtualArmSystem]:
@@ -214,6 +217,7 @@ def main() -> None:
         robot, system = make()
         floor = floor_us(system, repeats=args.repeats)
         step = step_us(system, steps=args.steps, repeats=args.repeats)
+        python = step_us(system, steps=args.steps // 4, repeats=3, backend="python")
         rows.append(
             {
                 "robot": robot,
@@ -222,14 +226,18 @@ def main() -> None:
                 "floor_us": round(floor, 2),
                 "step_us": round(step, 2),
                 "ratio": round(step / floor, 2),
+                "python_step_us": round(python, 1),
             }
         )
     print(f"nproc {os.cpu_count()}, load average {os.getloadavg()[0]:.2f}")
-    print(f"{'robot':<12} {'dof':>4} {'arms':>5} {'floor [us]':>11} {'step [us]':>10} {'ratio':>6}")
+    print(
+        f"{'robot':<12} {'dof':>4} {'arms':>5} {'floor [us]':>11} {'step [us]':>10} {'ratio':>6} "
+        f"{'python [us]':>12}"
+    )
     for r in rows:
         print(
             f"{r['robot']:<12} {r['dof']:>4} {r['arms']:>5} {r['floor_us']:>11.2f} {r['step_us']:>10.2f} "
-            f"{r['ratio']:>6.2f}"
+            f"{r['ratio']:>6.2f} {r['python_step_us']:>12.1f}"
         )
     for r in rows:
         print(json.dumps(r))

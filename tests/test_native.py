@@ -83,6 +83,19 @@ def test_one_arm_loop_is_that_subsystem(name, rng):
             assert close(tau, want.tau) and close(delta, want.delta)
 
 
+def test_a_nodes_compiled_answer_equals_its_python_answer(rng, monkeypatch):
+    from virtualarm_pin import nodes
+
+    system = system_for("kinova", "manipulability", rng)
+    q, v = random_q(system.robot, rng), rng.normal(size=system.robot.dof)
+    state = q.tobytes() + v.tobytes()
+    compiled = [nodes._subsystem_answer(system, i)(state, 3.0, 0.2) for i in range(system.n_arms)]
+    monkeypatch.setattr(native, "_native", None)
+    for i, got in enumerate(compiled):
+        want = nodes._subsystem_answer(system, i)(state, 3.0, 0.2)
+        assert close(np.frombuffer(got), np.frombuffer(want))
+
+
 @pytest.mark.parametrize("name", ROBOTS)
 @pytest.mark.parametrize("integrator", ["semi_implicit_euler", "rk4"])
 def test_compiled_run_equals_the_python_run(name, integrator, rng):

@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import json
 import threading
 import time
 
@@ -12,7 +11,16 @@ import zmq
 
 from virtualarm_pin.cli import main
 from virtualarm_pin.meshcat_server import free_port
-from virtualarm_pin.nodes import HELLO, STOP, faults, run_distributed, spawn_nodes, stop_processes
+from virtualarm_pin.nodes import (
+    ANSWER,
+    ASK,
+    HELLO,
+    STOP,
+    faults,
+    run_distributed,
+    spawn_nodes,
+    stop_processes,
+)
 from virtualarm_pin.result import Result
 from virtualarm_pin.scenario import Scenario
 
@@ -131,10 +139,9 @@ class FakeNode(threading.Thread):
                 if frames[0] == STOP:
                     return
                 self.steps += 1
-                header = json.loads(frames[0])
-                if self.mode == "garbage":
-                    bad = json.dumps({"session": header["session"], "step": header["step"]}).encode()
-                    socket.send_multipart([bad, np.full(3, np.nan).tobytes(), b"xx"])
+                session, step, _, _ = ASK.unpack_from(frames[0])
+                if self.mode == "garbage":  # the right header, then NaNs and a short delta
+                    socket.send(ANSWER.pack(session, step) + np.full(3, np.nan).tobytes() + b"xx")
                 # "stall": never answer
         finally:
             socket.close()
@@ -206,15 +213,14 @@ def test_a_node_answers_only_the_plant_it_joined(tmp_path):
         assert router.poll(60_000) and router.recv_multipart()[1] == HELLO
         q, v = s.build().q0.tobytes(), np.zeros(3).tobytes()
 
-        def ask(session: str, step: int) -> bool:
-            header = json.dumps({"session": session, "step": step, "lam": 1.0, "share": 1.0}).encode()
-            router.send_multipart([b"end", header, q, v])
+        def ask(session: bytes, step: int) -> bool:
+            router.send_multipart([b"end", ASK.pack(session, step, 1.0, 1.0) + q + v])
             return bool(router.poll(1000))
 
-        assert ask("first", 0)
-        router.recv_multipart()
-        assert not ask("intruder", 1)  # another plant's session: no answer
-        assert ask("first", 2)
+        assert ask(b"first-->", 0)
+        assert ANSWER.unpack_from(router.recv_multipart()[1]) == (b"first-->", 0)
+        assert not ask(b"intruder", 1)  # another plant's session: no answer
+        assert ask(b"first-->", 2)
     finally:
         for process in processes.values():
             process.kill()

@@ -26,6 +26,8 @@
 #include <pinocchio/algorithm/rnea.hpp>
 
 #include <cmath>
+#include <cstring>
+#include <string_view>
 #include <stdexcept>
 #include <string>
 #include <tuple>
@@ -164,6 +166,7 @@ class Loop {
   }
 
   int nq() const { return model_.nq; }
+  long samples() const { return samples_; }
   int nv() const { return model_.nv; }
 
   // Forward dynamics alone (the self-check against pin.aba).
@@ -180,17 +183,48 @@ class Loop {
                           out.manipulability);
   }
 
+  // A node's answer: tau|delta as raw float64 bytes for state = q|v as raw float64 bytes.
+  py::bytes answer(py::bytes state, double lam, double gravity_total) {
+    const std::string_view raw(state);
+    const int nq = model_.nq, nv = model_.nv;
+    if (raw.size() != sizeof(double) * (nq + nv)) throw std::invalid_argument("state has the wrong size");
+    std::vector<double> buffer(nq + nv);
+    std::memcpy(buffer.data(), raw.data(), raw.size());
+    const VectorXd q = Eigen::Map<const VectorXd>(buffer.data(), nq);
+    const VectorXd v = Eigen::Map<const VectorXd>(buffer.data() + nq, nv);
+    Eval out;
+    control(q, v, lam, gravity_total, out, false);
+    std::string reply(2 * nv * sizeof(double), '\0');
+    std::memcpy(reply.data(), out.tau.data(), nv * sizeof(double));
+    std::memcpy(reply.data() + nv * sizeof(double), out.delta.data(), nv * sizeof(double));
+    return py::bytes(reply);
+  }
+
   // Whole simulation from (q0, v = 0, s0), as simulation.simulate; rows of the record arrays.
-  // Returns (samples written, step at which the state became non-finite or -1).
+  // With ``torques`` (the subsystem nodes), tau and delta of each step come from
+  // torques(step, t, q, v, lam) -> (tau, delta, alive) instead, and alive is recorded.
+  // Returns (samples written, step at which the state became non-finite or -1); if torques
+  // raises, the exception passes through and ``samples`` tells how many rows are written.
   std::pair<int, long> run(const VectorXd &q0, double s0, long steps, double dt, bool rk4, long record_every,
-                           py::dict rec, py::object progress, long report_every, double duration) {
+                           py::dict rec, py::object progress, long report_every, double duration,
+                           py::object torques) {
     const int n = static_cast<int>(carriers_.size()), m = model_.nv;
     check_state(q0, VectorXd::Zero(m));
+    samples_ = 0;
+    torques_ = torques;
+    dt_ = dt;
+    step_ = 0;
+    alive_.assign(n, 1);
+    py::object alive_rec = rec["alive"];
+    if (!py::isinstance<py::array_t<bool, py::array::c_style>>(alive_rec) || py::array(alive_rec).size() != capacity_of(rec) * n)
+      throw std::invalid_argument("alive must be a C-contiguous bool array (T, n)");
+    auto alive_array = alive_rec.cast<py::array_t<bool, py::array::c_style>>();  // rec's own array
+    bool *alive = alive_array.mutable_data();
     double *t = column(rec, "t", 1), *H = column(rec, "H", 1), *V = column(rec, "V", 1), *E = column(rec, "E", 1),
            *lam_rec = column(rec, "lam", 1), *Q = column(rec, "Q", 1), *w = column(rec, "manipulability", 1),
            *q_rec = column(rec, "q", m), *v_rec = column(rec, "v", m), *tau_rec = column(rec, "tau", m),
            *E_arms = column(rec, "E_arms", n), *X = column(rec, "X", 3 * n);
-    const long capacity = py::array(rec["t"]).shape(0);
+    const long capacity = capacity_of(rec);
 
     VectorXd q = q0, v = VectorXd::Zero(m), q_next(model_.nq);
     double s = s0;
@@ -212,6 +246,8 @@ class Loop {
       Q[row] = out.Q;
       w[row] = out.manipulability;
       H[row] = kinetic + out.E + n * lam * out.Q;  // (11)
+      for (int i = 0; i < n; ++i) alive[row * n + i] = alive_[i] != 0;
+      samples_ = row + 1;
     };
     record(0, 0.0);
     for (long step = 1; step <= steps; ++step) {
@@ -224,6 +260,7 @@ class Loop {
         rk4_step(q, v, s, out, dt);
       }
       if (!std::isfinite(v.squaredNorm() + q.squaredNorm() + s)) return {static_cast<int>(k + 1), step};
+      step_ = step;
       lam = dynamics(q, v, s, out);
       if (step % record_every == 0 || step == steps) record(++k, step * dt);
       if (step % report_every == 0) {
@@ -231,6 +268,7 @@ class Loop {
         if (!progress.is_none()) progress(step * dt, duration);
       }
     }
+    torques_ = py::none();
     return {static_cast<int>(k + 1), -1};
   }
 
@@ -250,6 +288,8 @@ class Loop {
       throw std::invalid_argument(std::string(key) + " has the wrong shape");
     return a.mutable_data();
   }
+
+  static long capacity_of(py::dict rec) { return py::array(rec["t"]).shape(0); }
 
   void check_state(const VectorXd &q, const VectorXd &v) const {
     if (q.size() != model_.nq || v.size() != model_.nv) throw std::invalid_argument("q or v has the wrong size");
@@ -331,7 +371,8 @@ class Loop {
   // Eqs. (8)-(10) and (13) for all arms at once: each point force f_i = W^i (X*_i - X_i) as a
   // world wrench (f_i, p_i x f_i), summed from the tip down the chain, dotted with the
   // world joint Jacobian columns.
-  void control(const VectorXd &q, const VectorXd &v, double lam, double gravity_total, Eval &out) {
+  void control(const VectorXd &q, const VectorXd &v, double lam, double gravity_total, Eval &out,
+               bool manipulability = true) {
     const int n = static_cast<int>(carriers_.size()), m = model_.nv;
     pinocchio::computeJointJacobians(model_, data_, q);
     wrench_.setZero();
@@ -354,10 +395,12 @@ class Loop {
     }
     VectorXd gradient;
     out.Q = potential(q, gradient);
-    const Vector3d tip = positions_.row(actual_).transpose();
-    const MatrixXd J = rows(point_jacobian(carriers_[actual_], tip), actual_axes_);
-    const double det = gram_det(J * J.transpose());
-    out.manipulability = det > 0.0 ? std::sqrt(det) : 0.0;
+    if (manipulability) {  // of the actual arm, recorded
+      const Vector3d tip = positions_.row(actual_).transpose();
+      const MatrixXd J = rows(point_jacobian(carriers_[actual_], tip), actual_axes_);
+      const double det = gram_det(J * J.transpose());
+      out.manipulability = det > 0.0 ? std::sqrt(det) : 0.0;
+    }
     const VectorXd &g = pinocchio::computeGeneralizedGravity(model_, data_, q);
     out.tau = out.delta - (n * lam * sign_) * gradient - damping_.cwiseProduct(v) + gravity_total * g;  // (8), (9)
   }
@@ -366,6 +409,15 @@ class Loop {
   double dynamics(const VectorXd &q, const VectorXd &v, double s, Eval &out) {
     const double lam = lambda(s);
     control(q, v, lam, gravity_total_, out);
+    if (!torques_.is_none()) {  // the nodes' sum replaces the in-process law
+      const py::tuple answer = torques_(step_, step_ * dt_, q, v, lam);
+      out.tau = answer[0].cast<VectorXd>();
+      out.delta = answer[1].cast<VectorXd>();
+      const auto alive = answer[2].cast<py::array_t<bool, py::array::c_style | py::array::forcecast>>();
+      if (out.tau.size() != model_.nv || out.delta.size() != model_.nv || alive.size() != alive_.size())
+        throw std::invalid_argument("torques returned arrays of the wrong size");
+      for (size_t i = 0; i < alive_.size(); ++i) alive_[i] = alive.data()[i];
+    }
     out.accel = pinocchio::aba(model_, data_, q, v, out.tau);
     out.s_rate = s_rate(s, out.delta.norm(), out.Q);
     return lam;
@@ -416,6 +468,10 @@ class Loop {
   Eigen::Matrix<double, Eigen::Dynamic, 6, Eigen::RowMajor> wrench_;  // per joint, world frame
   RowsX3 positions_;
   VectorXd arm_energy_;
+  py::object torques_ = py::none();  // of the run going on
+  double dt_ = 0;
+  long step_ = 0, samples_ = 0;
+  std::vector<char> alive_;
 };
 
 }  // namespace
@@ -429,7 +485,9 @@ PYBIND11_MODULE(_native, mod) {
                     const std::vector<int> &, double, double, bool>())
       .def_property_readonly("nq", &Loop::nq)
       .def_property_readonly("nv", &Loop::nv)
+      .def_property_readonly("samples", &Loop::samples)
       .def("aba", &Loop::aba)
       .def("evaluate", &Loop::evaluate)
+      .def("answer", &Loop::answer)
       .def("run", &Loop::run);
 }

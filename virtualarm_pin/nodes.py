@@ -5,11 +5,18 @@ the scenario itself, with its own Pinocchio data, and answers the plant's joint 
 step with its tau^i and delta^i (eqs. (9), (10)). The plant binds a ROUTER socket; each node
 connects a DEALER socket named after its arm.
 
-Messages (multipart, float64 arrays as raw bytes, so the numbers cross exactly):
+Messages (one frame per step and direction, which is what keeps ten nodes within a millisecond;
+headers little-endian, float64 arrays as raw bytes in the machine's order, so the numbers cross
+exactly; that is little-endian on every platform Pinocchio is built for):
 - node -> plant ``[b"hello", arm]``: the node is up (sent again when it comes back).
-- plant -> node ``[header, q, v]`` with header JSON ``{"session", "step", "lam", "share"}``.
-- node -> plant ``[header, tau, delta]`` with header JSON ``{"session", "step"}``.
+- plant -> node ``[ask]``, ask = session (8 bytes), step (int64), lambda and the node's gravity
+  share (float64), then q (nq) and v (nv).
+- node -> plant ``[answer]``, answer = session (8 bytes), step (int64), then tau^i and delta^i
+  (nv each).
 - plant -> node ``[b"stop"]``: the run is over.
+
+A node evaluates its subsystem with the compiled law (:mod:`virtualarm_pin.native`, one arm)
+where it can, else with :class:`~virtualarm_pin.controller.Subsystem`; both give eq. (9).
 
 A node answers only the session of the plant it joined (the first session it hears); anything
 else is ignored. The plant drops, for that step on, a node that is dead, misses the deadline or
@@ -20,20 +27,26 @@ hello again is taken in at the next step.
 
 from __future__ import annotations
 
-import json
 import secrets
+import struct
 import subprocess
 import sys
 import time
+from collections.abc import Callable
 from dataclasses import dataclass, field
 
 import numpy as np
 
+from virtualarm_pin import native
 from virtualarm_pin.exceptions import StepFailed, VirtualArmError
 from virtualarm_pin.system import VirtualArmSystem
 
 HELLO, STOP = b"hello", b"stop"
 DEADLINE = 0.1  # [s]
+ASK = struct.Struct("<8sqdd")  # session, step, lambda, gravity share
+#: Plain-int socket flags and options: pyzmq's enum arithmetic costs microseconds per call.
+NOBLOCK, SNDMORE, RCVMORE = 1, 2, 13
+ANSWER = struct.Struct("<8sq")  # session, step
 
 
 class NodesLost(StepFailed):
@@ -55,8 +68,10 @@ def run_node(system: VirtualArmSystem, arm: str, connect: str, *, linger_s: floa
     names = [g.name for g in system.gains]
     if arm not in names:
         raise VirtualArmError(f"arm {arm!r} is not in the scenario; arms: {', '.join(names)}")
-    subsystem = system.controller().subsystems()[names.index(arm)]
-    nv = system.model.nv
+    index = names.index(arm)
+    answer = _subsystem_answer(system, index)
+    nq, nv = system.model.nq, system.model.nv
+    size = ASK.size + 8 * (nq + nv)
     socket: zmq.Socket = zmq.Context.instance().socket(zmq.DEALER)
     socket.setsockopt(zmq.IDENTITY, arm.encode())
     socket.setsockopt(zmq.LINGER, int(linger_s * 1000))
@@ -66,27 +81,42 @@ def run_node(system: VirtualArmSystem, arm: str, connect: str, *, linger_s: floa
     answered = 0
     try:
         while True:
-            frames = socket.recv_multipart()
-            if frames[0] == STOP:
+            message = socket.recv()  # one frame (a frame of a longer message would be dropped)
+            if message == STOP:
                 return answered
-            if len(frames) != 3:
+            if socket.get(RCVMORE):  # not one frame: drop the whole message
+                while socket.get(RCVMORE):
+                    socket.recv()
                 continue
-            try:
-                header = json.loads(frames[0])
-                q = np.frombuffer(frames[1], dtype=np.float64)
-                v = np.frombuffer(frames[2], dtype=np.float64)
-            except ValueError:
+            if len(message) != size:
                 continue
-            if session is None:
-                session = header.get("session")
-            if header.get("session") != session or v.size != nv:
+            asker, step, lam, share = ASK.unpack_from(message)
+            session = session or asker
+            if asker != session:
                 continue  # only ever answer the plant this node joined
-            out = subsystem.torque(q, v, float(header["lam"]), gravity_share=float(header["share"]))
-            reply = json.dumps({"session": session, "step": header["step"]}).encode()
-            socket.send_multipart([reply, out.tau.tobytes(), out.delta.tobytes()])
+            socket.send(ANSWER.pack(session, step) + answer(message[ASK.size :], lam, share))
             answered += 1
     finally:
         socket.close()
+
+
+def _subsystem_answer(system: VirtualArmSystem, index: int) -> Callable[[bytes, float, float], bytes]:
+    """``answer(q|v bytes, lam, share) -> tau^i|delta^i bytes`` of arm ``index`` (float64, native order).
+
+    The compiled law where it can run, else :class:`~virtualarm_pin.controller.Subsystem`.
+    """
+    loop = native.compile_loop(system, arms=[index])
+    if loop is not None:
+        return loop.answer
+    subsystem = system.controller().subsystems()[index]
+    nq = system.model.nq
+
+    def answer(state: bytes, lam: float, share: float) -> bytes:
+        qv = np.frombuffer(state, dtype=np.float64)
+        out = subsystem.torque(qv[:nq], qv[nq:], lam, gravity_share=share)
+        return out.tau.tobytes() + out.delta.tobytes()
+
+    return answer
 
 
 @dataclass
@@ -104,15 +134,18 @@ class Plant:
     system: VirtualArmSystem
     endpoint: str
     deadline: float = DEADLINE
-    session: str = field(default_factory=lambda: secrets.token_hex(8))
+    session: bytes = field(default_factory=lambda: secrets.token_bytes(8))
     alive: np.ndarray = field(init=False)
 
     def __post_init__(self) -> None:
         import zmq
 
         self.names = [g.name for g in self.system.gains]
-        self.shares = np.array([g.gravity_share for g in self.system.gains])
-        self.joined = np.zeros(len(self.names), dtype=bool)
+        self.identities = [name.encode() for name in self.names]
+        self.index = {identity: i for i, identity in enumerate(self.identities)}
+        self.shares = [float(g.gravity_share) for g in self.system.gains]
+        self.joined = [False] * len(self.names)
+        self.hellos: set[int] = set()  # arms that said hello during the step going on
         self.alive = np.zeros(len(self.names), dtype=bool)
         self.socket: zmq.Socket = zmq.Context.instance().socket(zmq.ROUTER)
         self.socket.setsockopt(zmq.LINGER, 0)
@@ -121,66 +154,84 @@ class Plant:
         self.poller = zmq.Poller()
         self.poller.register(self.socket, zmq.POLLIN)
 
-    def _take(self, frames: list[bytes]) -> tuple[int, list[bytes]] | None:
-        """(arm index, payload) of a message, after handling hellos; None when not an answer."""
-        identity, payload = frames[0].decode(errors="replace"), frames[1:]
-        if identity not in self.names:
+    def _take(self, frames: list[bytes]) -> tuple[int, bytes] | None:
+        """(arm index, answer) of a message, after handling hellos; None when not an answer."""
+        index = self.index.get(frames[0])
+        if index is None:
             return None
-        index = self.names.index(identity)
-        if payload and payload[0] == HELLO:
+        if frames[1] == HELLO:
             self.joined[index] = True
+            self.hellos.add(index)
             return None
-        return index, payload
+        return index, frames[1] if len(frames) == 2 else b""
 
     def wait_for_nodes(self, timeout: float) -> None:
         """Block until every arm has a node, or raise NodesLost after ``timeout`` [s]."""
         end = time.monotonic() + timeout
-        while not self.joined.all():
+        while not all(self.joined):
             left = end - time.monotonic()
             if left <= 0:
                 missing = [n for n, j in zip(self.names, self.joined) if not j]
                 raise NodesLost(f"no node joined for arm(s) {', '.join(missing)} within {timeout:g} s")
             if self.poller.poll(int(left * 1000)):
-                self._take(self.socket.recv_multipart())
+                self._take(self._receive())
+
+    def _receive(self, flags: int = 0) -> list[bytes]:
+        """One whole message, frame by frame (cheaper than recv_multipart)."""
+        socket = self.socket
+        frames = [socket.recv(flags)]
+        while socket.get(RCVMORE):
+            frames.append(socket.recv())
+        return frames
 
     def step(self, step: int, q: np.ndarray, v: np.ndarray, lam: float) -> tuple[np.ndarray, np.ndarray]:
         """Tau and delta summed over the nodes that answer in time (in arm order)."""
-        live = self.joined.copy()
-        shares = np.where(live, self.shares, 0.0)
-        total = shares.sum()
-        shares = shares / total if total > 0 else shares
-        header = {"session": self.session, "step": step, "lam": lam}
-        for index in [int(i) for i in np.nonzero(live)[0]]:
-            message = json.dumps({**header, "share": float(shares[index])}).encode()
-            self.socket.send_multipart([self.names[index].encode(), message, q.tobytes(), v.tobytes()])
-        answers: dict[int, tuple[np.ndarray, np.ndarray]] = {}
+        import zmq
+
+        live = [i for i, joined in enumerate(self.joined) if joined]
+        self.hellos.clear()
+        total = sum(self.shares[i] for i in live)
+        state = q.tobytes() + v.tobytes()
+        for i in live:
+            share = self.shares[i] / total if total > 0 else 0.0
+            self.socket.send(self.identities[i], SNDMORE)
+            self.socket.send(ASK.pack(self.session, step, lam, share) + state)
+        answers: dict[int, np.ndarray] = {}
         end = time.monotonic() + self.deadline
         nv = self.system.model.nv
-        while len(answers) < live.sum():
-            left = end - time.monotonic()
-            if left <= 0 or not self.poller.poll(max(1, int(left * 1000))):
-                break
-            taken = self._take(self.socket.recv_multipart())
-            if taken is None:
+        waiting = set(live)
+        while waiting:
+            try:
+                frames = self._receive(NOBLOCK)
+            except zmq.Again:
+                left = end - time.monotonic()
+                if left <= 0 or not self.poller.poll(max(1, int(left * 1000))):
+                    break
                 continue
-            arm, payload = taken
-            answer = _parse(payload, self.session, step, nv)
-            if live[arm] and answer is not None:
+            taken = self._take(frames)
+            if taken is None or taken[0] not in waiting:
+                continue
+            arm, message = taken
+            waiting.discard(arm)
+            answer = _parse(message, self.session, step, nv)
+            if answer is not None:
                 answers[arm] = answer
-            elif live[arm]:
+            else:
                 self.joined[arm] = False  # malformed: not trusted until it says hello again
+        for arm in waiting - self.hellos:
+            self.joined[arm] = False  # silent (and not restarted meanwhile): it must say hello again
         self.alive = np.zeros(len(self.names), dtype=bool)
         self.alive[list(answers)] = True
-        self.joined &= self.alive | ~live  # a silent node must say hello again
         if not answers:
             raise NodesLost(f"no subsystem answered step {step}")
-        if not np.all(self.alive == live):
+        if len(answers) < len(live):
             # the shares sent assumed every joined node: re-ask the live ones with their shares
             return self.step(step, q, v, lam)
         order = sorted(answers)
-        tau = np.sum([answers[i][0] for i in order], axis=0)
-        delta = np.sum([answers[i][1] for i in order], axis=0)
-        return tau, delta
+        both = answers[order[0]].copy()
+        for i in order[1:]:
+            both += answers[i]  # a fixed order: the same sums every run
+        return both[:nv], both[nv:]
 
     def close(self) -> None:
         """Tell the nodes to stop and close the socket."""
@@ -189,25 +240,12 @@ class Plant:
         self.socket.close()
 
 
-def _parse(payload: list[bytes], session: str, step: int, nv: int) -> tuple[np.ndarray, np.ndarray] | None:
-    """tau, delta of a well-formed answer to this step, or None."""
-    if len(payload) != 3:
+def _parse(message: bytes, session: bytes, step: int, nv: int) -> np.ndarray | None:
+    """(tau^i, delta^i) stacked (2 nv,) of a well-formed answer to this step, or None."""
+    if len(message) != ANSWER.size + 16 * nv or ANSWER.unpack_from(message) != (session, step):
         return None
-    try:
-        header = json.loads(payload[0])
-        tau = np.frombuffer(payload[1], dtype=np.float64)
-        delta = np.frombuffer(payload[2], dtype=np.float64)
-    except ValueError:
-        return None
-    if header.get("session") != session or header.get("step") != step:
-        return None
-    if (
-        tau.shape != (nv,)
-        or delta.shape != (nv,)
-        or not (np.all(np.isfinite(tau)) and np.all(np.isfinite(delta)))
-    ):
-        return None
-    return tau, delta
+    both = np.frombuffer(message, dtype=np.float64, offset=ANSWER.size)
+    return both if np.isfinite(both).all() else None
 
 
 @dataclass(frozen=True)

@@ -116,7 +116,7 @@ def simulate(
         raise ParameterError("sim.integrator", "subsystem nodes run with semi_implicit_euler only")
     if int(record_every) != record_every or record_every < 1:
         raise ParameterError("sim.record_every", f"must be a whole number >= 1, got {record_every}")
-    loop = _native_loop(system, backend, torques)
+    loop = _native_loop(system, backend)
     check = check_step(system, dt)
     if check.product > STABILITY_MARGIN:
         warnings.warn(
@@ -214,10 +214,24 @@ def simulate(
     q, v, s = system.q0.copy(), np.zeros(m), float(multiplier.s0)
     start = time.perf_counter()
     report_every = max(1, steps // 100)
-    if loop is not None:
-        count, bad_step = loop.run(
-            q, s, steps, dt, integrator == "rk4", record_every, rec, progress, report_every, duration
-        )
+    if loop is not None:  # the whole run in compiled code (with nodes: all but their torques)
+        try:
+            count, bad_step = loop.run(
+                q,
+                s,
+                steps,
+                dt,
+                integrator == "rk4",
+                record_every,
+                rec,
+                progress,
+                report_every,
+                duration,
+                torques,
+            )
+        except StepFailed as exc:
+            exc.result = finish(loop.samples, time.perf_counter() - start, "stopped")
+            raise
         result = finish(count, time.perf_counter() - start, "ok" if bad_step < 0 else "diverged")
         if bad_step >= 0:
             raise SimulationDiverged(_diverged(bad_step, dt, check), result)
@@ -257,15 +271,13 @@ def _diverged(step: int, dt: float, check: StepCheck) -> str:
     )
 
 
-def _native_loop(system: VirtualArmSystem, backend: str, torques: TorqueSource | None) -> Any | None:
+def _native_loop(system: VirtualArmSystem, backend: str) -> Any | None:
     """The compiled loop to run, or None for the Python path."""
     if backend not in BACKENDS:
         raise ParameterError("sim.backend", f"unknown backend {backend!r}; valid: {', '.join(BACKENDS)}")
     if backend == "python":
         return None
-    reason = (
-        "the torques come from subsystem nodes" if torques is not None else native.why_unsupported(system)
-    )
+    reason = native.why_unsupported(system)
     loop = native.compile_loop(system) if reason is None else None
     if loop is None and backend == "native":
         raise ParameterError("sim.backend", f"the compiled loop cannot run: {reason or 'its check failed'}")
