@@ -161,3 +161,59 @@ def test_progress_is_reported_from_the_compiled_loop():
     calls = []
     simulate(system, duration=0.1, dt=1e-3, progress=lambda t, total: calls.append((t, total)))
     assert len(calls) == 100 and calls[-1] == pytest.approx((0.1, 0.1))
+
+
+MIXED_URDF = """<robot name="mixed">
+  <link name="base"/>
+  {links}
+</robot>"""
+
+
+def mixed_chain_urdf() -> str:
+    """Every joint type the compiled model knows: unaligned revolute and continuous, prismatic."""
+    joints = [
+        ("revolute", "0 0.6 0.8"),
+        ("prismatic", "1 0 0"),
+        ("continuous", "0.6 0 0.8"),
+        ("prismatic", "0 0.6 0.8"),
+        ("revolute", "0 1 0"),
+        ("continuous", "0 0 1"),
+    ]
+    parts, parent = [], "base"
+    for i, (kind, axis) in enumerate(joints, start=1):
+        limit = '<limit lower="-1" upper="1" effort="10" velocity="1"/>' if kind != "continuous" else ""
+        parts.append(
+            f'<link name="l{i}"><inertial><origin xyz="0.1 0.02 0"/><mass value="{0.5 + 0.1 * i}"/>'
+            '<inertia ixx="0.01" ixy="0.001" ixz="0" iyy="0.02" iyz="0" izz="0.015"/></inertial></link>'
+            f'<joint name="j{i}" type="{kind}"><parent link="{parent}"/><child link="l{i}"/>'
+            f'<origin xyz="0.2 0 0.05" rpy="0.1 0 0.2"/><axis xyz="{axis}"/>{limit}</joint>'
+        )
+        parent = f"l{i}"
+    return MIXED_URDF.format(links="\n  ".join(parts))
+
+
+@pytest.mark.parametrize("potential", POTENTIALS)
+def test_every_joint_type_runs_compiled(potential, rng):
+    rob = load_robot(mixed_chain_urdf())
+    kinds = {rob.model.joints[j].shortname() for j in range(1, rob.model.njoints)}
+    assert {"JointModelRevoluteUnaligned", "JointModelPX", "JointModelRevoluteUnboundedUnaligned"} <= kinds
+    arms = [
+        VirtualArm(
+            name=f"a{i}",
+            at=f"joint:j{i}",
+            target=list(rng.uniform(-0.5, 0.5, 3)),
+            stiffness=20.0,
+            damping=0.5,
+        )
+        for i in range(2, 7)
+    ]
+    system = VirtualArmSystem.build(rob, arms, q0=[0.1, 0.05, 0.3, -0.05, 0.2, 1.0], potential=potential)
+    loop = native.compile_loop(system)
+    assert loop is not None
+    q, v = random_q(rob, rng), rng.normal(size=rob.dof)
+    controller = system.controller()
+    tau, *_ = loop.evaluate(q, v, 2.0, controller.gravity_total)
+    assert close(tau, sum(s.torque(q, v, 2.0).tau for s in controller.subsystems()))
+    dt = min(1e-3, 0.5 * check_step(system, 1.0).safe_dt)
+    python, compiled = (simulate(system, duration=200 * dt, dt=dt, backend=b) for b in ("python", "native"))
+    assert close(compiled.q, python.q, 1e-9) and np.ptp(python.q, axis=0).max() > 1e-6

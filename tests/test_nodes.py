@@ -56,16 +56,16 @@ def scenario(tmp_path, target: str = "[0.5, 1.6, 0.0]", duration: float = 5.0) -
     return Scenario.load(path)
 
 
-def test_spawned_nodes_give_the_in_process_trajectory(tmp_path):
-    data = Scenario.load("paper:fig5b").data
-    data["sim"]["duration"] = 0.4
-    path = tmp_path / "fig5b.toml"
-    path.write_text(Scenario.from_dict(data).to_toml())
-    s = Scenario.load(path)
+def test_spawned_nodes_give_the_in_process_trajectory():
+    """The whole of Fig. 5(b): 15 s, 75,000 steps, one node per arm (about a minute)."""
+    s = Scenario.load("paper:fig5b")
     distributed = run_distributed(s, s.build())
     local = s.run()
-    assert distributed.alive.all()
+    assert distributed.alive.all() and len(distributed.t) == len(local.t)
+    assert distributed.t[-1] == local.t[-1] == pytest.approx(15.0)
     assert np.max(np.abs(distributed.q - local.q)) <= 1e-12
+    assert np.max(np.abs(distributed.tau - local.tau)) <= 1e-9
+    assert np.max(np.abs(distributed.H - local.H)) <= 1e-9 * local.H[0]
 
 
 def test_killing_a_virtual_arm_node(tmp_path):

@@ -61,9 +61,13 @@ def why_unsupported(system: VirtualArmSystem) -> str | None:
     return None
 
 
-def _joint_spec(model: pin.Model, j: int) -> tuple[Any, ...]:
+def _joint_spec(model: pin.Model, j: int, neutral: np.ndarray) -> tuple[Any, ...]:
+    """Joint j as the compiled model's constructor takes it (type, axis, placement, inertia)."""
     joint = model.joints[j]
-    axis = np.asarray(getattr(joint.extract(), "axis", np.zeros(3)), dtype=float)
+    data = joint.createData()
+    joint.calc(data, neutral)
+    subspace = np.array(data.S).ravel()  # (linear, angular): the axis of a 1-dof joint
+    axis = subspace[:3] + subspace[3:]
     inertia = model.inertias[j]
     return (
         joint.shortname().removeprefix("JointModel"),
@@ -105,7 +109,7 @@ def compile_loop(system: VirtualArmSystem, *, arms: list[int] | None = None) -> 
         potential_point, potential_axes = _point(model, gains[actual].frame_id), gains[actual].axes
     multiplier = system.multiplier
     loop = _native.Loop(
-        [_joint_spec(model, j) for j in range(1, model.njoints)],
+        [_joint_spec(model, j, pin.neutral(model)) for j in range(1, model.njoints)],
         np.array(model.armature),
         np.array(model.gravity.linear),
         list(carriers),

@@ -37,6 +37,7 @@ class Summary:
         H_max_rise: largest single-step rise of H, relative to H(0) [-].
         certified: False where the potential is maximised (the proof does not cover it).
         wall_s: wall time of the run [s] (0 when unknown).
+        backend: "native" (the compiled loop) or "python" ("" when unknown).
 
     """
 
@@ -47,6 +48,7 @@ class Summary:
     H_max_rise: float
     certified: bool
     wall_s: float
+    backend: str = ""
 
     def lines(self) -> list[str]:
         """Human-readable lines of the summary."""
@@ -63,7 +65,7 @@ class Summary:
                 "  (the potential is maximised: H is monitored but the paper's stability "
                 "proof does not cover it)"
             )
-        out.append(f"  wall time {self.wall_s:.2f} s")
+        out.append(f"  wall time {self.wall_s:.2f} s" + (f" ({self.backend} loop)" if self.backend else ""))
         return out
 
 
@@ -140,6 +142,7 @@ class Result:
             H_max_rise=max(rise, 0.0) / scale,
             certified=not bool(self.meta.get("maximize", False)),
             wall_s=float(self.meta.get("wall_s", 0.0)),
+            backend=str(self.meta.get("backend", "")),
         )
 
     def save(self, path: str | Path) -> Path:
