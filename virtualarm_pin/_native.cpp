@@ -116,6 +116,9 @@ double gram_det(const MatrixXd &gram) {
   return a * (e * i - f * h) - b * (d * i - f * g) + c * (d * h - e * g);
 }
 
+// The whole closed loop of one system (or of one subsystem, for a node). potential_kind:
+// 0 = Q1 (none), 1 = Q2 (joint displacement from q_start), 2 = Q3 (manipulability of the point
+// potential_local on joint potential_carrier over potential_axes); sign = -1 maximises.
 class Loop {
  public:
   Loop(const std::vector<JointSpec> &joints, const VectorXd &armature, const Vector3d &gravity,
@@ -166,8 +169,8 @@ class Loop {
   }
 
   int nq() const { return model_.nq; }
-  long samples() const { return samples_; }
   int nv() const { return model_.nv; }
+  long samples() const { return samples_; }
 
   // Forward dynamics alone (the self-check against pin.aba).
   VectorXd aba(const VectorXd &q, const VectorXd &v, const VectorXd &tau) {
