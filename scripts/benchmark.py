@@ -154,7 +154,11 @@ def distributed_rows(counts: tuple[int, ...] = (1, 2, 5, 10), steps: int = 1000)
 
 
 def sweep_rows(runs: int = 40) -> list[dict]:
-    """Sweep throughput [runs/s] on 1 and 2 local workers: fig3a, random targets, 20,000 steps."""
+    """Sweep throughput [runs/s] on 1 and 2 local workers: fig3a, random targets, 200,000 steps.
+
+    Each run is about half a second of compiled simulation (20 s at dt = 0.1 ms), so that the
+    throughput measures the workers and not the cluster's start-up.
+    """
     import tempfile
     from pathlib import Path
 
@@ -167,6 +171,7 @@ def sweep_rows(runs: int = 40) -> list[dict]:
             'base = "paper:fig3a"\n[random]\n'
             f"count = {runs}\nseed = 1\n"
             '"arms.0.target" = { low = [-1.0, 0.5, 0.0], high = [1.0, 1.5, 0.0] }\n'
+            '[grid]\n"sim.dt" = [1e-4]\n"sim.record_every" = [10]\n'
         )
         sweep = Sweep.load(path)
         for workers in (1, 2):
@@ -178,7 +183,7 @@ def sweep_rows(runs: int = 40) -> list[dict]:
                 {
                     "workers": workers,
                     "runs": runs,
-                    "steps": 20000,
+                    "steps": 200000,
                     "wall_s": round(wall, 1),
                     "runs_per_s": round(runs / wall, 3),
                 }

@@ -217,3 +217,19 @@ def test_every_joint_type_runs_compiled(potential, rng):
     dt = min(1e-3, 0.5 * check_step(system, 1.0).safe_dt)
     python, compiled = (simulate(system, duration=200 * dt, dt=dt, backend=b) for b in ("python", "native"))
     assert close(compiled.q, python.q, 1e-9) and np.ptp(python.q, axis=0).max() > 1e-6
+
+
+def test_cli_backend_option_and_info(tmp_path, capsys):
+    from virtualarm_pin.cli import main
+    from virtualarm_pin.result import Result
+
+    runs = {}
+    for backend in ("python", "native"):
+        out = tmp_path / f"{backend}.npz"
+        assert main(["simulate", "paper:fig3a", "--out", str(out), "--quiet", "--backend", backend]) == 0
+        assert f"({backend} loop)" in capsys.readouterr().out
+        runs[backend] = Result.load(out)
+        assert runs[backend].meta["backend"] == backend
+    assert close(runs["native"].q, runs["python"].q, 1e-9)
+    assert main(["info", "paper:fig3a"]) == 0
+    assert "closed loop: compiled (native)" in capsys.readouterr().out

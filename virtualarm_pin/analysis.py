@@ -21,6 +21,7 @@ from typing import Any
 import numpy as np
 import pinocchio as pin
 
+from virtualarm_pin import native
 from virtualarm_pin.system import VirtualArmSystem
 
 LWA = pin.ReferenceFrame.LOCAL_WORLD_ALIGNED
@@ -155,6 +156,7 @@ def describe(system: VirtualArmSystem) -> dict[str, Any]:
             }
         )
     frames = [f.name for f in robot.model.frames if f.name != "universe"]
+    reason = native.why_unsupported(system)
     return {
         "robot": robot.source,
         "tip": robot.tip,
@@ -163,5 +165,7 @@ def describe(system: VirtualArmSystem) -> dict[str, Any]:
         "frames": frames,
         "arms": arms,
         "actual_arm": system.gains[system.actual].name,
+        "loop": "python" if reason else "native",
+        "loop_reason": reason or "",
         **rank_analysis(system).to_json(),
     }

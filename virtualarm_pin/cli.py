@@ -54,6 +54,8 @@ def _progress_printer(label: str):
 
 def _simulate(args: argparse.Namespace) -> int:
     scenario = Scenario.load(args.scenario)
+    if args.backend:
+        scenario.data.setdefault("sim", {})["backend"] = args.backend
     system = scenario.build()
     out = Path(args.out)
     progress = None if args.quiet else _progress_printer("simulate")
@@ -210,6 +212,10 @@ def _info(args: argparse.Namespace) -> int:
     )
     print(f"  {info['explanation']}")
     print("  singular values: " + ", ".join(f"{v:.4g}" for v in info["singular_values"]))
+    if info["loop"] == "native":
+        print("closed loop: compiled (native)")
+    else:
+        print(f"closed loop: Python ({info['loop_reason']})")
     return 0
 
 
@@ -259,6 +265,11 @@ def build_parser() -> argparse.ArgumentParser:
     simulate.add_argument("--out", required=True, help="result file to write (.npz)")
     simulate.add_argument("--html", help="also write a self-contained replay (.html)")
     simulate.add_argument("--quiet", action="store_true", help="no progress line")
+    simulate.add_argument(
+        "--backend",
+        choices=["auto", "native", "python"],
+        help="the compiled loop or the Python reference (default: the scenario's [sim] backend, auto)",
+    )
     simulate.add_argument(
         "--nodes",
         choices=["spawn", "external"],

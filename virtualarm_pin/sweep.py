@@ -19,6 +19,7 @@ from __future__ import annotations
 import copy
 import itertools
 import json
+import logging
 import os
 import time
 from collections.abc import Callable, Sequence
@@ -291,6 +292,8 @@ def run_sweep(
                 processes=True,
                 host="127.0.0.1",
                 dashboard_address="127.0.0.1:0",  # its HTTP side on loopback too, a free port
+                silence_logs=logging.CRITICAL,  # Dask's own tracebacks (e.g. a late heartbeat at
+                # shutdown) stay out of the user's terminal; every failed run is a row with its reason
             )
         client = Client(scheduler or cluster)
         try:
