@@ -44,9 +44,9 @@ from virtualarm_pin.system import VirtualArmSystem
 HELLO, STOP = b"hello", b"stop"
 DEADLINE = 0.1  # [s]
 ASK = struct.Struct("<8sqdd")  # session, step, lambda, gravity share
+ANSWER = struct.Struct("<8sq")  # session, step
 #: Plain-int socket flags and options: pyzmq's enum arithmetic costs microseconds per call.
 NOBLOCK, SNDMORE, RCVMORE = 1, 2, 13
-ANSWER = struct.Struct("<8sq")  # session, step
 
 
 class NodesLost(StepFailed):

@@ -5,6 +5,9 @@ a fixed step dt, by semi-implicit Euler (default: ``v += a dt; q = integrate(q, 
 on the joint manifold. Every recorded sample holds the state, the torque applied from it, the
 virtual end-effectors, and the energy function H = V + E + n lambda Q, eq. (11), with
 V = 1/2 v^T M v (12) and E the task-spring energy (13).
+
+Where it can, the whole loop runs compiled (:mod:`virtualarm_pin.native`, the same steps in
+C++, writing into the same arrays); the Python loop below is the reference it is tested against.
 """
 
 from __future__ import annotations
