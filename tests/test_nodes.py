@@ -15,6 +15,9 @@ from virtualarm_pin.nodes import (
     ANSWER,
     ASK,
     HELLO,
+    NOBLOCK,
+    RCVMORE,
+    SNDMORE,
     STOP,
     faults,
     run_distributed,
@@ -226,3 +229,7 @@ def test_a_node_answers_only_the_plant_it_joined(tmp_path):
             process.kill()
             process.wait()
         router.close()
+
+
+def test_the_plain_socket_constants_are_zmqs():
+    assert (NOBLOCK, SNDMORE, RCVMORE) == (zmq.NOBLOCK, zmq.SNDMORE, zmq.RCVMORE)
