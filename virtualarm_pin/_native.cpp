@@ -232,7 +232,7 @@ class Loop {
     VectorXd q = q0, v = VectorXd::Zero(m), q_next(model_.nq);
     double s = s0;
     Eval out;
-    double lam = dynamics(q, v, s, out);
+    double lam = dynamics(q, v, s, out, true);
     long k = 0;
     auto record = [&](long row, double time) {
       if (row >= capacity) throw std::out_of_range("record arrays are too short");
@@ -264,8 +264,9 @@ class Loop {
       }
       if (!std::isfinite(v.squaredNorm() + q.squaredNorm() + s)) return {static_cast<int>(k + 1), step};
       step_ = step;
-      lam = dynamics(q, v, s, out);
-      if (step % record_every == 0 || step == steps) record(++k, step * dt);
+      const bool keep = step % record_every == 0 || step == steps;
+      lam = dynamics(q, v, s, out, keep);
+      if (keep) record(++k, step * dt);
       if (step % report_every == 0) {
         if (PyErr_CheckSignals() != 0) throw py::error_already_set();
         if (!progress.is_none()) progress(step * dt, duration);
@@ -408,10 +409,11 @@ class Loop {
     out.tau = out.delta - (n * lam * sign_) * gradient - damping_.cwiseProduct(v) + gravity_total * g;  // (8), (9)
   }
 
-  // Control law, ABA and the lambda dynamics at (q, v, s); returns lambda.
-  double dynamics(const VectorXd &q, const VectorXd &v, double s, Eval &out) {
+  // Control law, ABA and the lambda dynamics at (q, v, s); returns lambda. The manipulability
+  // is only recorded, so only computed where the sample is kept.
+  double dynamics(const VectorXd &q, const VectorXd &v, double s, Eval &out, bool recorded = false) {
     const double lam = lambda(s);
-    control(q, v, lam, gravity_total_, out);
+    control(q, v, lam, gravity_total_, out, recorded);
     if (!torques_.is_none()) {  // the nodes' sum replaces the in-process law
       const py::tuple answer = torques_(step_, step_ * dt_, q, v, lam);
       out.tau = answer[0].cast<VectorXd>();

@@ -280,10 +280,10 @@ def _native_loop(system: VirtualArmSystem, backend: str) -> Any | None:
         raise ParameterError("sim.backend", f"unknown backend {backend!r}; valid: {', '.join(BACKENDS)}")
     if backend == "python":
         return None
-    reason = native.why_unsupported(system)
-    loop = native.compile_loop(system) if reason is None else None
+    loop = native.compile_loop(system)
     if loop is None and backend == "native":
-        raise ParameterError("sim.backend", f"the compiled loop cannot run: {reason or 'its check failed'}")
+        reason = native.why_unsupported(system) or "its check failed"
+        raise ParameterError("sim.backend", f"the compiled loop cannot run: {reason}")
     return loop
 
 
