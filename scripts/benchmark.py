@@ -124,7 +124,7 @@ def distributed_rows(counts: tuple[int, ...] = (1, 2, 5, 10), steps: int = 1000)
     import tempfile
     from pathlib import Path
 
-    from virtualarm_pin.nodes import run_distributed
+    from virtualarm_pin.distributed import run_distributed
     from virtualarm_pin.scenario import Scenario
 
     rows = []

@@ -1,4 +1,4 @@
-"""Shared fixtures: robots are loaded once per session (loading meshes takes time)."""
+"""Shared fixtures and helpers: robots are loaded once per session (loading meshes takes time)."""
 
 from __future__ import annotations
 
@@ -8,6 +8,7 @@ import numpy as np
 import pinocchio as pin
 import pytest
 
+from virtualarm_pin.arms import VirtualArm, arms_mid_link, arms_per_joint
 from virtualarm_pin.robot import Robot, load_robot
 
 #: (source, tip) of the robots the physics tests run on.
@@ -46,6 +47,34 @@ def fd_point_jacobian(model: pin.Model, frame_id: int, q: np.ndarray, h: float =
             positions.append(data.oMf[frame_id].translation.copy())
         columns.append((positions[0] - positions[1]) / (2 * h))
     return np.array(columns).T
+
+
+def layout(name: str, rng: np.random.Generator) -> list[VirtualArm]:
+    """Arms on every joint and mid-link plus the tip, random gains and targets."""
+    rob = robot(name)
+    axes = "xy" if name.startswith("planar") else "xyz"
+    arms = [
+        *arms_per_joint(rob, stiffness=1.0, damping=1.0, axes=axes),
+        *arms_mid_link(rob, stiffness=1.0, damping=1.0, axes=axes),
+        VirtualArm(name="end", at=rob.tip, target="initial", axes=axes, stiffness=1, damping=1),
+    ]
+    return [
+        VirtualArm(
+            name=arm.name,
+            at=arm.at,
+            axes=axes,
+            target=list(rng.uniform(-1, 1, 3)),
+            stiffness=list(rng.uniform(1, 300, len(axes))),
+            damping=list(rng.uniform(0.1, 20, rob.dof)),
+        )
+        for arm in arms
+    ]
+
+
+def close(a, b, tol: float = 1e-12) -> bool:
+    """Equal to ``tol`` relative to the largest value of ``b`` (absolute below 1)."""
+    a, b = np.asarray(a, dtype=float), np.asarray(b, dtype=float)
+    return bool(np.max(np.abs(a - b), initial=0.0) <= tol * max(1.0, np.abs(b).max(initial=0.0)))
 
 
 @pytest.fixture

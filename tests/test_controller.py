@@ -5,37 +5,13 @@ from __future__ import annotations
 import numpy as np
 import pinocchio as pin
 import pytest
-from conftest import random_q, robot
+from conftest import layout, random_q, robot
 
-from virtualarm_pin.arms import VirtualArm, arms_mid_link, arms_per_joint, fig5b_layout
+from virtualarm_pin.arms import VirtualArm, fig5b_layout
 from virtualarm_pin.multiplier import Multiplier
 from virtualarm_pin.system import VirtualArmSystem
 
 LWA = pin.ReferenceFrame.LOCAL_WORLD_ALIGNED
-
-
-def layout(name: str, rng: np.random.Generator) -> list[VirtualArm]:
-    """Arms on every joint and mid-link plus the tip, random gains and targets."""
-    rob = robot(name)
-    axes = "xy" if name.startswith("planar") else "xyz"
-    arms = [
-        *arms_per_joint(rob, stiffness=1.0, damping=1.0, axes=axes),
-        *arms_mid_link(rob, stiffness=1.0, damping=1.0, axes=axes),
-    ]
-    arms.append(VirtualArm(name="end", at=rob.tip, target="initial", axes=axes, stiffness=1, damping=1))
-    out = []
-    for arm in arms:
-        out.append(
-            VirtualArm(
-                name=arm.name,
-                at=arm.at,
-                axes=axes,
-                target=list(rng.uniform(-1, 1, 3)),
-                stiffness=list(rng.uniform(1, 300, len(axes))),
-                damping=list(rng.uniform(0.1, 20, rob.dof)),
-            )
-        )
-    return out
 
 
 @pytest.mark.parametrize("name", ["planar3", "planar5", "kinova", "panda", "ur5"])
@@ -72,12 +48,13 @@ def test_each_subsystem_is_eq_9_recomputed_by_hand(name, rng):
     pin.computeJointJacobians(model, data, q)
     gravity = pin.computeGeneralizedGravity(model, data, q)
     theta_error = pin.difference(model, q, system.q0)
-    for subsystem, gains in zip(system.controller().subsystems(), system.gains):
-        axes = list(gains.axes)
-        jac = pin.getFrameJacobian(model, data, gains.frame_id, LWA)[axes]
-        force = np.diag(gains.stiffness) @ (gains.target[axes] - data.oMf[gains.frame_id].translation[axes])
+    for subsystem, arm in zip(system.controller().subsystems(), system.resolved):
+        point = arm.point
+        axes = list(point.axes)
+        jac = pin.getFrameJacobian(model, data, arm.frame_id, LWA)[axes]
+        force = np.diag(point.weight) @ (point.target[axes] - data.oMf[arm.frame_id].translation[axes])
         expected = (
-            jac.T @ force - lam * (-theta_error) - np.diag(gains.damping) @ v + gains.gravity_share * gravity
+            jac.T @ force - lam * (-theta_error) - np.diag(arm.damping) @ v + arm.gravity_share * gravity
         )
         assert np.allclose(subsystem.torque(q, v, lam).tau, expected, atol=1e-12, rtol=0)
 
@@ -106,7 +83,7 @@ def test_at_target_and_rest_tau_is_gravity(name, rng):
     assert out.E == pytest.approx(0.0, abs=1e-20)
     shares = [s.torque(system.q0, np.zeros(rob.dof), 10.0).tau for s in system.controller().subsystems()]
     assert np.allclose(sum(shares), gravity, atol=1e-10)
-    assert sum(g.gravity_share for g in system.gains) == pytest.approx(1.0, abs=1e-12)
+    assert sum(g.gravity_share for g in system.resolved) == pytest.approx(1.0, abs=1e-12)
 
 
 def test_given_gravity_shares_are_kept_and_the_rest_split():
@@ -116,7 +93,7 @@ def test_given_gravity_shares_are_kept_and_the_rest_split():
         name="end", at="tip", target=[0.5, 1.0, 0.0], axes="xy", stiffness=40, damping=1.0, gravity_share=0.55
     )
     system = VirtualArmSystem.build(rob, arms, q0=[0.5, 0.3, 0.3, 0.3, 0.3])
-    shares = [g.gravity_share for g in system.gains]
+    shares = [g.gravity_share for g in system.resolved]
     assert shares[-1] == 0.55 and shares[:-1] == pytest.approx([0.05] * 9)
 
 

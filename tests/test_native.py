@@ -1,23 +1,35 @@
-"""The compiled closed loop against the Python reference: same law, same trajectories."""
+"""The compiled closed loop against the Python reference: same law, same trajectories.
+
+The parity cases are generated from the registries (every potential x every integrator x both
+multiplier forms x record_every 1 and 7), so a kind added on the Python side is compared, or
+refused by name on the compiled side, without a new test.
+"""
 
 from __future__ import annotations
 
+import dataclasses
+import itertools
 import os
 import warnings
+import zlib
+from typing import ClassVar
 
 import numpy as np
 import pytest
-from conftest import random_q, robot
-from test_controller import layout
+from conftest import close, layout, random_q, robot
 
 from virtualarm_pin import native
 from virtualarm_pin.arms import VirtualArm
 from virtualarm_pin.exceptions import ParameterError, SimulationDiverged
+from virtualarm_pin.integrators import INTEGRATORS
 from virtualarm_pin.multiplier import Multiplier
 from virtualarm_pin.planar import planar_n_urdf
-from virtualarm_pin.robot import load_robot
+from virtualarm_pin.potentials import POTENTIALS, Potential
+from virtualarm_pin.record import FIELDS
+from virtualarm_pin.robot import JOINT_KINDS, load_robot
 from virtualarm_pin.simulation import check_step, simulate
 from virtualarm_pin.system import VirtualArmSystem
+from virtualarm_pin.tasks import TASKS
 
 if not native.available():
     if os.environ.get("CI") == "true":
@@ -25,7 +37,11 @@ if not native.available():
     pytest.skip(f"compiled loop not built ({native.IMPORT_ERROR})", allow_module_level=True)
 
 ROBOTS = ["planar3", "planar5", "kinova", "panda", "ur5"]
-POTENTIALS = ["none", "joint_displacement", "manipulability"]
+
+
+def seeded(*key: object) -> np.random.Generator:
+    """A generator of its own for each test case, so that no case depends on another's draws."""
+    return np.random.default_rng(zlib.crc32(repr(key).encode()))
 
 
 def system_for(name: str, potential: str, rng: np.random.Generator, **multiplier) -> VirtualArmSystem:
@@ -39,6 +55,22 @@ def system_for(name: str, potential: str, rng: np.random.Generator, **multiplier
     )
 
 
+def one_axis_system(potential: str, rng: np.random.Generator, **multiplier) -> VirtualArmSystem:
+    """Planar3 whose actual arm controls x alone: the one-row manipulability."""
+    rob = robot("planar3")
+    arms = [
+        VirtualArm(name="mid", at="link:link2@0.5", target="initial", axes="xy", stiffness=5.0, damping=2.0),
+        VirtualArm(name="end", at="tip", target=[0.2, 0.0, 0.0], axes="x", stiffness=50.0, damping=[8, 6, 1]),
+    ]
+    return VirtualArmSystem.build(
+        rob,
+        arms,
+        potential=potential,
+        q0=rob.to_angles(random_q(rob, rng)),
+        multiplier=Multiplier(**multiplier),
+    )
+
+
 def simple_system() -> VirtualArmSystem:
     """planar3 with its tip pulled to a point in reach."""
     rob = robot("planar3")
@@ -46,75 +78,144 @@ def simple_system() -> VirtualArmSystem:
     return VirtualArmSystem.build(rob, [arm], q0=[0.3, 0.3, 0.3])
 
 
-def close(a, b, tol: float = 1e-12) -> bool:
-    a, b = np.asarray(a, dtype=float), np.asarray(b, dtype=float)
-    return bool(np.max(np.abs(a - b), initial=0.0) <= tol * max(1.0, np.abs(b).max(initial=0.0)))
+def test_every_registered_kind_is_compiled():
+    """The registries and the compiled side name the same kinds (a new one must be added to both)."""
+    names = native.compiled_names()
+    assert set(names["task"]) == set(TASKS)
+    assert set(names["potential"]) == set(POTENTIALS)
+    assert set(names["integrator"]) == set(INTEGRATORS)
+    assert set(names["joint"]) == set(JOINT_KINDS)
+    from virtualarm_pin import _native  # type: ignore[attr-defined]
+
+    assert list(_native.RECORDED) == [f.name for f in FIELDS]
 
 
 @pytest.mark.parametrize("name", ROBOTS)
-@pytest.mark.parametrize("potential", POTENTIALS)
-def test_compiled_law_equals_the_independent_subsystems(name, potential, rng):
+@pytest.mark.parametrize("potential", sorted(POTENTIALS))
+def test_compiled_law_equals_the_independent_subsystems(name, potential):
+    rng = seeded(name, potential)
     system = system_for(name, potential, rng)
-    loop = native.compile_loop(system)
-    assert loop is not None, native.why_unsupported(system)
+    loop, reason = native.compile_loop(system)
+    assert loop is not None, reason
     controller = system.controller()
     subsystems = controller.subsystems()
     for _ in range(5):
         q, v, lam = random_q(system.robot, rng), rng.normal(size=system.robot.dof), rng.uniform(0, 50)
-        tau, delta, X, E, E_arms, Q, w = loop.evaluate(q, v, lam, controller.gravity_total)
+        got = loop.evaluate(q, v, lam, controller.gravity_total)
         outputs = [s.torque(q, v, lam) for s in subsystems]
-        assert close(tau, sum(o.tau for o in outputs))
-        assert close(delta, sum(o.delta for o in outputs))
+        assert close(got["tau"], sum(o.tau for o in outputs))
+        assert close(got["delta"], sum(o.delta for o in outputs))
+        assert close(got["E_arms"], [o.energy for o in outputs])
         reference = controller.evaluate(q, v, lam)
-        for got, want in zip((X, E, E_arms, Q, w), native.as_tuple(reference)[2:]):
-            assert close(got, want)
+        for key in native.CHECKED:
+            assert close(got[key], getattr(reference, key)), key
 
 
 @pytest.mark.parametrize("name", ["planar5", "kinova", "panda"])
-def test_one_arm_loop_is_that_subsystem(name, rng):
+def test_one_arm_loop_is_that_subsystem(name):
     """What a node evaluates: one arm, its own damping and gravity share (or an override)."""
+    rng = seeded(name)
     system = system_for(name, "joint_displacement", rng)
     for i, subsystem in enumerate(system.controller().subsystems()):
-        loop = native.compile_loop(system, arms=[i])
+        loop, _ = native.compile_loop(system, arms=[i])
         q, v, lam = random_q(system.robot, rng), rng.normal(size=system.robot.dof), rng.uniform(0, 50)
         for share in (subsystem.arm.gravity_share, 0.7):
-            tau, delta, *_ = loop.evaluate(q, v, lam, share)
+            got = loop.evaluate(q, v, lam, share)
             want = subsystem.torque(q, v, lam, gravity_share=share)
-            assert close(tau, want.tau) and close(delta, want.delta)
+            assert close(got["tau"], want.tau) and close(got["delta"], want.delta)
 
 
-def test_a_nodes_compiled_answer_equals_its_python_answer(rng, monkeypatch):
-    from virtualarm_pin import nodes
+def test_a_nodes_compiled_answer_equals_its_python_answer(monkeypatch):
+    from virtualarm_pin.distributed import node
 
+    rng = seeded("node")
     system = system_for("kinova", "manipulability", rng)
     q, v = random_q(system.robot, rng), rng.normal(size=system.robot.dof)
     state = q.tobytes() + v.tobytes()
-    compiled = [nodes._subsystem_answer(system, i)(state, 3.0, 0.2) for i in range(system.n_arms)]
+    compiled = [node._subsystem_answer(system, i)(state, 3.0, 0.2) for i in range(system.n_arms)]
     monkeypatch.setattr(native, "_native", None)
     for i, got in enumerate(compiled):
-        want = nodes._subsystem_answer(system, i)(state, 3.0, 0.2)
+        want = node._subsystem_answer(system, i)(state, 3.0, 0.2)
         assert close(np.frombuffer(got), np.frombuffer(want))
 
 
-@pytest.mark.parametrize("name", ROBOTS)
-@pytest.mark.parametrize("integrator", ["semi_implicit_euler", "rk4"])
-def test_compiled_run_equals_the_python_run(name, integrator, rng):
-    system = system_for(name, POTENTIALS[rng.integers(3)], rng, gmax=20.0, s0=1.0, alpha=1.0)
+PARITY = list(
+    itertools.product(
+        ["planar3", "planar5", "panda", "planar3-x"],
+        sorted(POTENTIALS),
+        sorted(INTEGRATORS),
+        [True, False],
+        [1, 7],
+    )
+)
+
+
+@pytest.mark.parametrize(("name", "potential", "integrator", "times_gprime", "record_every"), PARITY)
+def test_compiled_run_equals_the_python_run(name, potential, integrator, times_gprime, record_every):
+    rng = seeded(name, potential)
+    multiplier = {"gmax": 20.0, "s0": 1.0, "alpha": 1.0, "alpha_times_gprime": times_gprime}
+    if name == "planar3-x":
+        system = one_axis_system(potential, rng, **multiplier)
+    else:
+        system = system_for(name, potential, rng, **multiplier)
     dt = min(2e-4, 0.5 * check_step(system, 1.0).safe_dt)  # random gains can be stiff
     runs = {
         backend: simulate(
-            system, duration=250 * dt, dt=dt, integrator=integrator, record_every=7, backend=backend
+            system,
+            duration=120 * dt,
+            dt=dt,
+            integrator=integrator,
+            record_every=record_every,
+            backend=backend,
         )
         for backend in ("python", "native")
     }
     python, compiled = runs["python"], runs["native"]
     assert compiled.meta["backend"] == "native" and python.meta["backend"] == "python"
-    assert set(python.arrays) == set(compiled.arrays)
+    assert set(python.arrays) == set(compiled.arrays) == {f.name for f in FIELDS}
     for key, want in python.arrays.items():
         got = compiled.arrays[key]
         assert got.shape == want.shape, key
         assert close(got, want, 1e-9), f"{key}: {np.max(np.abs(got - want))}"
-    assert np.ptp(python.arrays["q"], axis=0).max() > 1e-6  # the arm did move
+    assert np.ptp(python.q, axis=0).max() > 1e-6  # the arm did move
+    assert np.ptp(python.lam) > 1e-9  # and so did the multiplier
+
+
+@dataclasses.dataclass(frozen=True)
+class PythonOnly(Potential):
+    """A potential the compiled side does not know."""
+
+    kind: ClassVar[str] = "python_only"
+
+
+def test_a_kind_the_compiled_loop_lacks_is_refused_by_name(monkeypatch, tmp_path, capsys):
+    from virtualarm_pin.cli import main
+
+    monkeypatch.setitem(POTENTIALS, "python_only", PythonOnly)
+    rob = robot("planar3")
+    arm = VirtualArm(name="tip", at=rob.tip, target=[0.3, 0.4, 0.0], stiffness=100.0, damping=5.0)
+    system = VirtualArmSystem.build(rob, [arm], q0=[0.3, 0.3, 0.3], potential="python_only")
+    assert native.compile_loop(system) == (None, "potential 'python_only' is not compiled")
+    result = simulate(system, duration=0.01)
+    assert result.meta["backend"] == "python"
+    assert "(python loop: potential 'python_only' is not compiled)" in result.summary().lines()[-1]
+    with pytest.raises(ParameterError, match="cannot run: potential 'python_only' is not compiled"):
+        simulate(system, duration=0.01, backend="native")
+    scenario = tmp_path / "s.toml"
+    scenario.write_text(
+        '[robot]\nurdf = "planar3"\n[[arms]]\nat = "tip"\ntarget = [0.3, 0.4, 0.0]\nstiffness = 10.0\n'
+        'damping = 1.0\n[potential]\nkind = "python_only"\n[sim]\nduration = 0.01\n'
+    )
+    assert main(["info", str(scenario)]) == 0
+    assert "python loop: potential 'python_only' is not compiled" in capsys.readouterr().out
+    assert main(["simulate", str(scenario), "--out", str(tmp_path / "r.npz"), "--quiet"]) == 0
+    assert "(python loop: potential 'python_only' is not compiled)" in capsys.readouterr().out
+
+
+def test_an_integrator_the_compiled_loop_lacks_is_refused_by_name(monkeypatch):
+    monkeypatch.setitem(INTEGRATORS, "euler_twice", INTEGRATORS["semi_implicit_euler"])
+    result = simulate(simple_system(), duration=0.01, integrator="euler_twice")
+    assert result.meta["backend_reason"] == "integrator 'euler_twice' is not compiled"
 
 
 def test_compiled_run_reports_divergence_with_the_samples_before_it():
@@ -192,8 +293,9 @@ def mixed_chain_urdf() -> str:
     return MIXED_URDF.format(links="\n  ".join(parts))
 
 
-@pytest.mark.parametrize("potential", POTENTIALS)
-def test_every_joint_type_runs_compiled(potential, rng):
+@pytest.mark.parametrize("potential", sorted(POTENTIALS))
+def test_every_joint_type_runs_compiled(potential):
+    rng = seeded("mixed", potential)
     rob = load_robot(mixed_chain_urdf())
     kinds = {rob.model.joints[j].shortname() for j in range(1, rob.model.njoints)}
     assert {"JointModelRevoluteUnaligned", "JointModelPX", "JointModelRevoluteUnboundedUnaligned"} <= kinds
@@ -208,12 +310,12 @@ def test_every_joint_type_runs_compiled(potential, rng):
         for i in range(2, 7)
     ]
     system = VirtualArmSystem.build(rob, arms, q0=[0.1, 0.05, 0.3, -0.05, 0.2, 1.0], potential=potential)
-    loop = native.compile_loop(system)
-    assert loop is not None
+    loop, reason = native.compile_loop(system)
+    assert loop is not None, reason
     q, v = random_q(rob, rng), rng.normal(size=rob.dof)
     controller = system.controller()
-    tau, *_ = loop.evaluate(q, v, 2.0, controller.gravity_total)
-    assert close(tau, sum(s.torque(q, v, 2.0).tau for s in controller.subsystems()))
+    got = loop.evaluate(q, v, 2.0, controller.gravity_total)
+    assert close(got["tau"], sum(s.torque(q, v, 2.0).tau for s in controller.subsystems()))
     dt = min(1e-3, 0.5 * check_step(system, 1.0).safe_dt)
     python, compiled = (simulate(system, duration=200 * dt, dt=dt, backend=b) for b in ("python", "native"))
     assert close(compiled.q, python.q, 1e-9) and np.ptp(python.q, axis=0).max() > 1e-6
@@ -227,7 +329,7 @@ def test_cli_backend_option_and_info(tmp_path, capsys):
     for backend in ("python", "native"):
         out = tmp_path / f"{backend}.npz"
         assert main(["simulate", "paper:fig3a", "--out", str(out), "--quiet", "--backend", backend]) == 0
-        assert f"({backend} loop)" in capsys.readouterr().out
+        assert f"({backend} loop" in capsys.readouterr().out
         runs[backend] = Result.load(out)
         assert runs[backend].meta["backend"] == backend
     assert close(runs["native"].q, runs["python"].q, 1e-9)

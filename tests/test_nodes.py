@@ -9,21 +9,11 @@ import numpy as np
 import pytest
 import zmq
 
+from virtualarm_pin.analysis import faults
 from virtualarm_pin.cli import main
-from virtualarm_pin.meshcat_server import free_port
-from virtualarm_pin.nodes import (
-    ANSWER,
-    ASK,
-    HELLO,
-    NOBLOCK,
-    RCVMORE,
-    SNDMORE,
-    STOP,
-    faults,
-    run_distributed,
-    spawn_nodes,
-    stop_processes,
-)
+from virtualarm_pin.distributed import run_distributed, spawn_nodes, stop_processes
+from virtualarm_pin.distributed.protocol import ANSWER, ASK, HELLO, NOBLOCK, RCVMORE, SNDMORE, STOP
+from virtualarm_pin.net import free_port
 from virtualarm_pin.result import Result
 from virtualarm_pin.scenario import Scenario
 
@@ -173,11 +163,12 @@ def test_bad_kill_option(tmp_path, capsys):
     assert main([*command, "--kill", "nobody@1"]) == 2
     assert main([*command, "--kill", "elbow"]) == 2
     err = capsys.readouterr().err.splitlines()
-    assert "no such arm" in err[0] and "must be NAME@SECONDS" in err[1]
+    assert "--kill: arm 'nobody' does not exist; valid arms: elbow, end" in err[0]
+    assert "must be NAME@SECONDS" in err[1]
 
 
 def test_a_node_that_comes_back_is_taken_in_again(tmp_path):
-    from virtualarm_pin.nodes import Plant
+    from virtualarm_pin.distributed import Plant
 
     s = scenario(tmp_path, duration=1.0)
     system = s.build()

@@ -16,7 +16,7 @@ import numpy as np
 import pytest
 
 from virtualarm_pin.cli import main
-from virtualarm_pin.meshcat_server import free_port
+from virtualarm_pin.net import free_port
 from virtualarm_pin.replay import FPS, export_html
 from virtualarm_pin.result import Result
 from virtualarm_pin.scenario import Scenario

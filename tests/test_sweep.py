@@ -11,7 +11,7 @@ import pandas as pd
 import pytest
 
 from virtualarm_pin.cli import main
-from virtualarm_pin.meshcat_server import free_port
+from virtualarm_pin.net import free_port
 from virtualarm_pin.scenario import Scenario
 from virtualarm_pin.sweep import RESULTS, Sweep, read_results, run_sweep
 

@@ -15,7 +15,8 @@ subsystems' torques add up at the joints (eqs. (8)-(10)).
 """
 
 from virtualarm_pin.arms import VirtualArm, arms_mid_link, arms_per_joint, fig5b_layout
-from virtualarm_pin.controller import Controller, Subsystem
+from virtualarm_pin.config import SimConfig
+from virtualarm_pin.controller import Controller, ResolvedArm, Subsystem
 from virtualarm_pin.exceptions import (
     ChainError,
     NameNotFound,
@@ -43,11 +44,13 @@ __all__ = [
     "NameNotFound",
     "ParameterError",
     "PlacementError",
+    "ResolvedArm",
     "Result",
     "Robot",
     "RobotLoadError",
     "Scenario",
     "ScenarioError",
+    "SimConfig",
     "SimulationDiverged",
     "StabilityWarning",
     "Subsystem",

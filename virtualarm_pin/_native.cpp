@@ -1,10 +1,14 @@
-// The closed loop of virtual arms in compiled code: the same law as controller.py and
-// simulation.py (eqs. (8)-(13), (17)-(19)), on Pinocchio's header-only algorithms.
+// The closed loop of virtual arms in compiled code: the law of controller.py, tasks.py,
+// potentials.py, multiplier.py and integrators.py (eqs. (8)-(13), (17)-(19)), on Pinocchio's
+// header-only algorithms. This is the law's second implementation; the Python one is the
+// reference, and the parity tests compare the two over every registered kind.
 //
-// The Python side (native.py) describes the reduced serial chain joint by joint, the arms and
-// the potential; this module rebuilds the Pinocchio model from that description (no shared
-// library of Pinocchio is linked, so no ABI has to match) and runs whole simulations, writing
-// every recorded sample straight into the result's preallocated NumPy arrays.
+// native.py fills one LoopSpec (named fields) from a system; this module rebuilds the Pinocchio
+// model from its joints (no shared library of Pinocchio is linked, so no ABI has to match) and
+// runs whole simulations, writing every recorded sample straight into the arrays of
+// record.py's FIELDS. A new task, potential or integrator is one class (or case) here, with its
+// name in the enum that native.py maps the Python registries onto: a name missing here is
+// refused there by name, and the Python loop runs.
 //
 // Units: SI throughout (m, rad, kg, N, N m, s).
 
@@ -25,21 +29,24 @@
 #include <pinocchio/algorithm/joint-configuration.hpp>
 #include <pinocchio/algorithm/rnea.hpp>
 
+#include <Eigen/SVD>
 #include <cmath>
 #include <cstring>
-#include <string_view>
+#include <memory>
 #include <stdexcept>
 #include <string>
-#include <tuple>
+#include <string_view>
 #include <vector>
 
 namespace py = pybind11;
 using Eigen::Matrix3d;
+using Eigen::Matrix4d;
 using Eigen::MatrixXd;
 using Eigen::Vector3d;
 using Eigen::VectorXd;
 
 using RowsX3 = Eigen::Matrix<double, Eigen::Dynamic, 3, Eigen::RowMajor>;
+using Wrenches = Eigen::Matrix<double, Eigen::Dynamic, 6, Eigen::RowMajor>;  // per joint, world frame
 
 namespace {
 
@@ -85,87 +92,326 @@ using Data = pinocchio::DataTpl<double, 0, ChainJointsTpl>;
 using Joints = ChainJointsTpl<double, 0>;
 using JointModel = pinocchio::JointModelTpl<double, 0, ChainJointsTpl>;
 
-// One joint of the chain as native.py describes it.
-using JointSpec = std::tuple<std::string, Vector3d, Eigen::Matrix4d, double, Vector3d, Matrix3d>;
 
-JointModel make_joint(const std::string &kind, const Vector3d &axis) {
+
+// ---------------------------------------------------------------------------------------------
+// The spec: what native.py fills in, field by field.
+
+// The kinds the compiled loop knows; their names are the Python registries' keys.
+enum class TaskKind { point };
+enum class PotentialKind { none, joint_displacement, manipulability };
+enum class Integrator { semi_implicit_euler, rk4 };
+
+// Joint types of a chain, by Pinocchio's short name (robot.py's JOINT_KINDS must be among them).
+const std::vector<std::string> JOINTS = {"RX",   "RY",   "RZ", "RevoluteUnaligned", "RUBX", "RUBY", "RUBZ",
+                                         "RevoluteUnboundedUnaligned", "PX", "PY", "PZ", "PrismaticUnaligned"};
+
+// The arrays of record.py's FIELDS that run() writes.
+const std::vector<std::string> RECORDED = {"t", "q", "v", "tau", "X", "X_target", "H", "V",
+                                           "E", "lam", "Q", "manipulability", "E_arms", "alive"};
+
+struct JointSpec {  // one chain joint: its type, axis, placement in its parent, its body's inertia
+  std::string kind;
+  Vector3d axis = Vector3d::Zero();
+  Matrix4d placement = Matrix4d::Identity();
+  double mass = 0;
+  Vector3d com = Vector3d::Zero();
+  Matrix3d inertia = Matrix3d::Zero();
+};
+
+struct PointSpec {  // a point on joint `carrier`, at `local` in that joint's frame
+  int carrier = 0;
+  Vector3d local = Vector3d::Zero();
+  std::vector<int> axes;  // controlled world axes
+};
+
+struct TaskSpec {
+  TaskKind kind = TaskKind::point;
+  int arm = 0;  // the arm whose spring it is (E_arms, X_target)
+  PointSpec point;
+  Vector3d target = Vector3d::Zero();  // [m], world
+  VectorXd weight;                     // W, one per controlled axis [N/m]
+};
+
+struct PotentialSpec {
+  PotentialKind kind = PotentialKind::none;
+  double epsilon = 1, sign = 1;  // sign -1: maximised
+  VectorXd q_start;              // Q2: theta(0)
+  PointSpec point;               // Q3: the actual arm's point and axes
+};
+
+struct MultiplierSpec {  // eqs. (17)-(19)
+  double gmax = 50, s0 = 0.1, alpha = 1e-7;
+  bool alpha_times_gprime = true;
+};
+
+struct SimSpec {
+  Integrator integrator = Integrator::semi_implicit_euler;
+  double dt = 1e-3, duration = 1;
+  long steps = 1, record_every = 1;
+};
+
+struct LoopSpec {
+  std::vector<JointSpec> joints;
+  VectorXd armature;
+  Vector3d gravity = Vector3d(0, 0, -9.81);
+  std::vector<PointSpec> arms;  // each arm's virtual end-effector (X)
+  std::vector<TaskSpec> tasks;
+  VectorXd damping;              // B = sum of the arms' B^i [N m s/rad]
+  double gravity_total = 1;      // sum of the arms' gravity shares
+  int actual = 0;                // the arm whose manipulability is recorded
+  PotentialSpec potential;
+  MultiplierSpec multiplier;
+  SimSpec sim;
+};
+
+// ---------------------------------------------------------------------------------------------
+// Kinematic helpers
+
+JointModel make_joint(const JointSpec &spec) {
+  const std::string &kind = spec.kind;
   if (kind == "RX") return Joints::JointModelRX();
   if (kind == "RY") return Joints::JointModelRY();
   if (kind == "RZ") return Joints::JointModelRZ();
-  if (kind == "RevoluteUnaligned") return Joints::JointModelRevoluteUnaligned(axis);
+  if (kind == "RevoluteUnaligned") return Joints::JointModelRevoluteUnaligned(spec.axis);
   if (kind == "RUBX") return Joints::JointModelRUBX();
   if (kind == "RUBY") return Joints::JointModelRUBY();
   if (kind == "RUBZ") return Joints::JointModelRUBZ();
-  if (kind == "RevoluteUnboundedUnaligned") return Joints::JointModelRevoluteUnboundedUnaligned(axis);
+  if (kind == "RevoluteUnboundedUnaligned") return Joints::JointModelRevoluteUnboundedUnaligned(spec.axis);
   if (kind == "PX") return Joints::JointModelPX();
   if (kind == "PY") return Joints::JointModelPY();
   if (kind == "PZ") return Joints::JointModelPZ();
-  if (kind == "PrismaticUnaligned") return Joints::JointModelPrismaticUnaligned(axis);
-  throw std::invalid_argument("unsupported joint type " + kind);
+  if (kind == "PrismaticUnaligned") return Joints::JointModelPrismaticUnaligned(spec.axis);
+  throw std::invalid_argument("joint type " + kind + " is not compiled");
 }
 
-inline Vector3d cross(const Vector3d &a, const Vector3d &b) { return a.cross(b); }
+Vector3d world_point(const Data &data, const PointSpec &point) { return data.oMi[point.carrier].act(point.local); }
 
-// det(A A^T) in closed form for 1 to 3 rows, as potentials.gram_det.
-double gram_det(const MatrixXd &gram) {
-  const auto l = gram.rows();
-  if (l == 1) return gram(0, 0);
-  if (l == 2) return gram(0, 0) * gram(1, 1) - gram(0, 1) * gram(1, 0);
-  const double a = gram(0, 0), b = gram(0, 1), c = gram(0, 2), d = gram(1, 0), e = gram(1, 1),
-               f = gram(1, 2), g = gram(2, 0), h = gram(2, 1), i = gram(2, 2);
-  return a * (e * i - f * h) - b * (d * i - f * g) + c * (d * h - e * g);
+// Linear (rows 0-2) and angular (rows 3-5) world-aligned Jacobian of the world point p on joint c.
+MatrixXd point_jacobian(const Model &model, const Data &data, int c, const Vector3d &p) {
+  const int cols = model.idx_vs[c] + model.nvs[c];
+  MatrixXd J = MatrixXd::Zero(6, model.nv);
+  for (int k = 0; k < cols; ++k) {
+    const Vector3d lin = data.J.col(k).head<3>(), ang = data.J.col(k).tail<3>();
+    J.col(k).head<3>() = lin + ang.cross(p);
+    J.col(k).tail<3>() = ang;
+  }
+  return J;
 }
 
-// The whole closed loop of one system (or of one subsystem, for a node). potential_kind:
-// 0 = Q1 (none), 1 = Q2 (joint displacement from q_start), 2 = Q3 (manipulability of the point
-// potential_local on joint potential_carrier over potential_axes); sign = -1 maximises.
+MatrixXd rows(const MatrixXd &J, const std::vector<int> &axes) {
+  MatrixXd out(axes.size(), J.cols());
+  for (size_t a = 0; a < axes.size(); ++a) out.row(a) = J.row(axes[a]);
+  return out;
+}
+
+// w = sqrt(det(J J^T)) = the product of the singular values of J (l x m), and, if asked,
+// w (J J^T)^-1 J = U diag(c) V^T with c_a the product of the other singular values: exact where
+// one vanishes (potentials.manipulability_weights). w = 0 where l > m.
+double manipulability(const MatrixXd &J, MatrixXd *weights = nullptr) {
+  const auto l = J.rows();
+  if (l > J.cols()) {
+    if (weights) weights->setZero(l, J.cols());
+    return 0.0;
+  }
+  if (!weights) return Eigen::JacobiSVD<MatrixXd>(J).singularValues().prod();
+  const Eigen::JacobiSVD<MatrixXd> svd(J, Eigen::ComputeThinU | Eigen::ComputeThinV);
+  const VectorXd &sigma = svd.singularValues();
+  VectorXd cofactor = VectorXd::Ones(l);
+  for (int a = 0; a < l; ++a)
+    for (int b = 0; b < l; ++b)
+      if (b != a) cofactor[a] *= sigma[b];
+  *weights = svd.matrixU() * cofactor.asDiagonal() * svd.matrixV().transpose();
+  return sigma.prod();
+}
+
+// ---------------------------------------------------------------------------------------------
+// Tasks (tasks.py): each adds its world wrench (force at the world origin, moment about it) to
+// its carrier joint; summed from the tip down and dotted with the joint Jacobian, the wrenches
+// give sum_t J_t^T W_t e_t, eq. (10), for every arm at once.
+
+class Task {
+ public:
+  explicit Task(const TaskSpec &spec) : arm(spec.arm), carrier(spec.point.carrier) {}
+  virtual ~Task() = default;
+  // Add this task's wrench to wrench.row(carrier); return its energy 1/2 e^T W e [J].
+  virtual double apply(const Data &data, const RowsX3 &positions, Wrenches &wrench) const = 0;
+  // What the record shows of the target (X_target of its arm).
+  virtual void target(RowsX3 &X_target) const = 0;
+  const int arm, carrier;
+};
+
+class PointTask : public Task {  // e = X* - X over the controlled axes
+ public:
+  explicit PointTask(const TaskSpec &spec) : Task(spec), target_(spec.target), weight_(Vector3d::Zero()) {
+    if (spec.weight.size() != static_cast<long>(spec.point.axes.size()))
+      throw std::invalid_argument("a point task needs one weight per axis");
+    for (size_t a = 0; a < spec.point.axes.size(); ++a) weight_[spec.point.axes[a]] = spec.weight[a];
+  }
+  double apply(const Data &, const RowsX3 &positions, Wrenches &wrench) const override {
+    const Vector3d p = positions.row(arm).transpose();
+    const Vector3d error = target_ - p;
+    const Vector3d f = weight_.cwiseProduct(error);  // zero on uncontrolled axes
+    wrench.row(carrier).head<3>() += f.transpose();
+    wrench.row(carrier).tail<3>() += p.cross(f).transpose();
+    return 0.5 * error.dot(f);
+  }
+  void target(RowsX3 &X_target) const override { X_target.row(arm) = target_.transpose(); }
+
+ private:
+  Vector3d target_, weight_;
+};
+
+std::unique_ptr<Task> make_task(const TaskSpec &spec) {
+  switch (spec.kind) {
+    case TaskKind::point:
+      return std::make_unique<PointTask>(spec);
+  }
+  throw std::invalid_argument("task kind is not compiled");
+}
+
+// ---------------------------------------------------------------------------------------------
+// Potentials (potentials.py): Q and dQ/dtheta from the kinematics in data.
+
+class Potential {
+ public:
+  explicit Potential(const PotentialSpec &spec) : epsilon(spec.epsilon), sign(spec.sign) {}
+  virtual ~Potential() = default;
+  virtual double evaluate(const Model &, const Data &, const VectorXd &, VectorXd &gradient) const {
+    gradient.setZero();  // Q1: a constant
+    return epsilon;
+  }
+  const double epsilon, sign;
+};
+
+class JointDisplacement : public Potential {  // Q2 = 1/2 |theta(0) - theta|^2 + epsilon
+ public:
+  explicit JointDisplacement(const PotentialSpec &spec) : Potential(spec), q_start_(spec.q_start) {}
+  double evaluate(const Model &model, const Data &, const VectorXd &q, VectorXd &gradient) const override {
+    VectorXd d(model.nv);
+    pinocchio::difference(model, q, q_start_, d);
+    gradient = -d;
+    return 0.5 * d.squaredNorm() + epsilon;
+  }
+
+ private:
+  VectorXd q_start_;
+};
+
+class Manipulability : public Potential {  // Q3 = sqrt(det(J J^T)) + epsilon
+ public:
+  explicit Manipulability(const PotentialSpec &spec) : Potential(spec), point_(spec.point) {}
+  // Gradient through the point Hessian dJ_k/dtheta_j = omega_min(j,k) x v_max(j,k).
+  double evaluate(const Model &model, const Data &data, const VectorXd &, VectorXd &gradient) const override {
+    const MatrixXd full = point_jacobian(model, data, point_.carrier, world_point(data, point_));
+    MatrixXd weights;
+    const double w = manipulability(rows(full, point_.axes), &weights);
+    const int m = model.nv, l = static_cast<int>(point_.axes.size());
+    for (int j = 0; j < m; ++j) {
+      double sum = 0;
+      for (int k = 0; k < m; ++k) {
+        const int lo = std::min(j, k), hi = std::max(j, k);
+        const Vector3d h = full.col(lo).tail<3>().cross(full.col(hi).head<3>());
+        for (int a = 0; a < l; ++a) sum += weights(a, k) * h[point_.axes[a]];
+      }
+      gradient[j] = sum;
+    }
+    return w + epsilon;
+  }
+
+ private:
+  PointSpec point_;
+};
+
+std::unique_ptr<Potential> make_potential(const PotentialSpec &spec) {
+  switch (spec.kind) {
+    case PotentialKind::none:
+      return std::make_unique<Potential>(spec);
+    case PotentialKind::joint_displacement:
+      return std::make_unique<JointDisplacement>(spec);
+    case PotentialKind::manipulability:
+      return std::make_unique<Manipulability>(spec);
+  }
+  throw std::invalid_argument("potential kind is not compiled");
+}
+
+// ---------------------------------------------------------------------------------------------
+// The multiplier lambda (multiplier.py)
+
+class Multiplier {
+ public:
+  explicit Multiplier(const MultiplierSpec &spec) : spec_(spec) {}
+  double s0() const { return spec_.s0; }
+  // lambda = g(s), eq. (18), written so that no exponential overflows.
+  double value(double s) const {
+    if (s >= 0) return spec_.gmax / (1.0 + std::exp(-s));
+    const double e = std::exp(s);
+    return spec_.gmax * e / (1.0 + e);
+  }
+  // g'(s) = gmax e^-|s| / (1 + e^-|s|)^2 (= lambda (1 - lambda/gmax) without its cancellation).
+  double slope(double s) const {
+    const double e = std::exp(-std::abs(s));
+    return spec_.gmax * e / ((1.0 + e) * (1.0 + e));
+  }
+  // ds/dt, eq. (19); s stops where g'(s) has underflowed.
+  double rate(double s, double delta_norm, double q_value) const {
+    if (spec_.alpha_times_gprime) return -spec_.alpha * delta_norm / q_value;
+    const double g = slope(s);
+    if (g <= 1e-300) return 0.0;
+    return -spec_.alpha * delta_norm / (q_value * g);
+  }
+
+ private:
+  MultiplierSpec spec_;
+};
+
+// ---------------------------------------------------------------------------------------------
+// The closed loop
+
 class Loop {
  public:
-  Loop(const std::vector<JointSpec> &joints, const VectorXd &armature, const Vector3d &gravity,
-       const std::vector<int> &carriers, const RowsX3 &local, const RowsX3 &targets, const RowsX3 &weights,
-       const VectorXd &damping, double gravity_total, int potential_kind, double epsilon, double sign,
-       const VectorXd &q_start, int potential_carrier, const Vector3d &potential_local,
-       const std::vector<int> &potential_axes, int actual, const std::vector<int> &actual_axes, double gmax,
-       double alpha, bool alpha_times_gprime)
-      : carriers_(carriers),
-        local_(local),
-        targets_(targets),
-        weights_(weights),
-        damping_(damping),
-        gravity_total_(gravity_total),
-        potential_kind_(potential_kind),
-        epsilon_(epsilon),
-        sign_(sign),
-        q_start_(q_start),
-        potential_carrier_(potential_carrier),
-        potential_local_(potential_local),
-        potential_axes_(potential_axes),
-        actual_(actual),
-        actual_axes_(actual_axes),
-        gmax_(gmax),
-        alpha_(alpha),
-        alpha_times_gprime_(alpha_times_gprime) {
+  explicit Loop(const LoopSpec &spec)
+      : arms_(spec.arms),
+        damping_(spec.damping),
+        gravity_total_(spec.gravity_total),
+        actual_(spec.actual),
+        potential_(make_potential(spec.potential)),
+        multiplier_(spec.multiplier),
+        sim_(spec.sim) {
     int parent = 0;
-    for (const auto &[kind, axis, placement, mass, com, inertia] : joints) {
-      const pinocchio::SE3 M(Matrix3d(placement.topLeftCorner<3, 3>()), Vector3d(placement.topRightCorner<3, 1>()));
-      const auto id = model_.addJoint(parent, make_joint(kind, axis), M, "joint" + std::to_string(parent + 1));
-      model_.inertias[id] = pinocchio::Inertia(mass, com, pinocchio::Symmetric3(inertia));
+    for (const JointSpec &joint : spec.joints) {
+      const pinocchio::SE3 M(Matrix3d(joint.placement.topLeftCorner<3, 3>()),
+                             Vector3d(joint.placement.topRightCorner<3, 1>()));
+      const auto id = model_.addJoint(parent, make_joint(joint), M, "joint" + std::to_string(parent + 1));
+      model_.inertias[id] = pinocchio::Inertia(joint.mass, joint.com, pinocchio::Symmetric3(joint.inertia));
       parent = static_cast<int>(id);
     }
-    const int n = static_cast<int>(carriers_.size());
-    if (armature.size() != model_.nv || damping_.size() != model_.nv || q_start_.size() != model_.nq)
+    const int n = static_cast<int>(arms_.size());
+    if (spec.armature.size() != model_.nv || damping_.size() != model_.nv ||
+        (spec.potential.kind == PotentialKind::joint_displacement && spec.potential.q_start.size() != model_.nq))
       throw std::invalid_argument("armature, damping or q_start do not match the chain");
-    if (local_.rows() != n || targets_.rows() != n || weights_.rows() != n)
-      throw std::invalid_argument("local, targets and weights need one row per arm");
     if (actual_ < 0 || actual_ >= n) throw std::invalid_argument("actual arm out of range");
-    for (const int c : carriers_)
-      if (c < 1 || c >= model_.njoints) throw std::invalid_argument("carrier joint out of range");
-    model_.armature = armature;
-    model_.gravity.linear(gravity);
+    auto check_point = [&](const PointSpec &p) {
+      if (p.carrier < 1 || p.carrier >= model_.njoints) throw std::invalid_argument("carrier joint out of range");
+      for (const int a : p.axes)
+        if (a < 0 || a > 2) throw std::invalid_argument("axis out of range");
+    };
+    for (const PointSpec &arm : arms_) check_point(arm);
+    check_point(spec.potential.point.carrier ? spec.potential.point : arms_[actual_]);
+    for (const TaskSpec &task : spec.tasks) {
+      check_point(task.point);
+      if (task.arm < 0 || task.arm >= n) throw std::invalid_argument("task of an arm out of range");
+      tasks_.push_back(make_task(task));
+    }
+    model_.armature = spec.armature;
+    model_.gravity.linear(spec.gravity);
     data_ = Data(model_);
     wrench_.resize(model_.njoints, 6);
     positions_.resize(n, 3);
+    targets_.setZero(n, 3);
+    for (const auto &task : tasks_) task->target(targets_);
     arm_energy_.resize(n);
+    gradient_.resize(model_.nv);
   }
 
   int nq() const { return model_.nq; }
@@ -174,16 +420,24 @@ class Loop {
 
   // Forward dynamics alone (the self-check against pin.aba).
   VectorXd aba(const VectorXd &q, const VectorXd &v, const VectorXd &tau) {
+    check_state(q, v);
     return pinocchio::aba(model_, data_, q, v, tau);
   }
 
   // The controller at (q, v) for multiplier lam, as Controller.evaluate.
-  py::tuple evaluate(const VectorXd &q, const VectorXd &v, double lam, double gravity_total) {
+  py::dict evaluate(const VectorXd &q, const VectorXd &v, double lam, double gravity_total) {
     check_state(q, v);
     Eval out;
-    control(q, v, lam, gravity_total, out);
-    return py::make_tuple(out.tau, out.delta, RowsX3(positions_), out.E, VectorXd(arm_energy_), out.Q,
-                          out.manipulability);
+    control(q, v, lam, gravity_total, out, true);
+    py::dict d;
+    d["tau"] = out.tau;
+    d["delta"] = out.delta;
+    d["X"] = RowsX3(positions_);
+    d["E"] = out.E;
+    d["E_arms"] = VectorXd(arm_energy_);
+    d["Q"] = out.Q;
+    d["manipulability"] = out.manipulability;
+    return d;
   }
 
   // A node's answer: tau|delta as raw float64 bytes for state = q|v as raw float64 bytes.
@@ -203,34 +457,31 @@ class Loop {
     return py::bytes(reply);
   }
 
-  // Whole simulation from (q0, v = 0, s0), as simulation.simulate; rows of the record arrays.
-  // With ``torques`` (the subsystem nodes), tau and delta of each step come from
+  // Whole simulation from (q0, v = 0, s0), as simulation._python_loop, into rec (record.py's
+  // arrays). With ``torques`` (the subsystem nodes), tau and delta of each step come from
   // torques(step, t, q, v, lam) -> (tau, delta, alive) instead, and alive is recorded.
   // Returns (samples written, step at which the state became non-finite or -1); if torques
   // raises, the exception passes through and ``samples`` tells how many rows are written.
-  std::pair<int, long> run(const VectorXd &q0, double s0, long steps, double dt, bool rk4, long record_every,
-                           py::dict rec, py::object progress, long report_every, double duration,
-                           py::object torques) {
-    const int n = static_cast<int>(carriers_.size()), m = model_.nv;
+  std::pair<long, long> run(const VectorXd &q0, py::dict rec, py::object progress, long report_every,
+                            py::object torques) {
+    const int n = static_cast<int>(arms_.size()), m = model_.nv, nq = model_.nq;
     check_state(q0, VectorXd::Zero(m));
+    check_record(rec);
     samples_ = 0;
     torques_ = torques;
-    dt_ = dt;
     step_ = 0;
     alive_.assign(n, 1);
-    py::object alive_rec = rec["alive"];
-    if (!py::isinstance<py::array_t<bool, py::array::c_style>>(alive_rec) || py::array(alive_rec).size() != capacity_of(rec) * n)
-      throw std::invalid_argument("alive must be a C-contiguous bool array (T, n)");
-    auto alive_array = alive_rec.cast<py::array_t<bool, py::array::c_style>>();  // rec's own array
-    bool *alive = alive_array.mutable_data();
+    bool *alive = rec["alive"].cast<py::array_t<bool, py::array::c_style>>().mutable_data();
     double *t = column(rec, "t", 1), *H = column(rec, "H", 1), *V = column(rec, "V", 1), *E = column(rec, "E", 1),
            *lam_rec = column(rec, "lam", 1), *Q = column(rec, "Q", 1), *w = column(rec, "manipulability", 1),
-           *q_rec = column(rec, "q", m), *v_rec = column(rec, "v", m), *tau_rec = column(rec, "tau", m),
-           *E_arms = column(rec, "E_arms", n), *X = column(rec, "X", 3 * n);
-    const long capacity = capacity_of(rec);
+           *q_rec = column(rec, "q", nq), *v_rec = column(rec, "v", m), *tau_rec = column(rec, "tau", m),
+           *E_arms = column(rec, "E_arms", n), *X = column(rec, "X", 3 * n),
+           *X_target = column(rec, "X_target", 3 * n);
+    const long capacity = py::array(rec["t"]).shape(0);
+    const double dt = sim_.dt;
 
-    VectorXd q = q0, v = VectorXd::Zero(m), q_next(model_.nq);
-    double s = s0;
+    VectorXd q = q0, v = VectorXd::Zero(m), q_next(nq);
+    double s = multiplier_.s0();
     Eval out;
     double lam = dynamics(q, v, s, out, true);
     long k = 0;
@@ -238,11 +489,12 @@ class Loop {
       if (row >= capacity) throw std::out_of_range("record arrays are too short");
       const double kinetic = pinocchio::computeKineticEnergy(model_, data_, q, v);  // (12)
       t[row] = time;
-      store_angles(q, q_rec + row * m);
+      Eigen::Map<VectorXd>(q_rec + row * nq, nq) = q;
       Eigen::Map<VectorXd>(v_rec + row * m, m) = v;
       Eigen::Map<VectorXd>(tau_rec + row * m, m) = out.tau;
       Eigen::Map<VectorXd>(E_arms + row * n, n) = arm_energy_;
       Eigen::Map<RowsX3>(X + row * 3 * n, n, 3) = positions_;
+      Eigen::Map<RowsX3>(X_target + row * 3 * n, n, 3) = targets_;
       V[row] = kinetic;
       E[row] = out.E;
       lam_rec[row] = lam;
@@ -253,27 +505,30 @@ class Loop {
       samples_ = row + 1;
     };
     record(0, 0.0);
-    for (long step = 1; step <= steps; ++step) {
-      if (!rk4) {  // semi-implicit Euler
-        v += out.accel * dt;
-        pinocchio::integrate(model_, q, v * dt, q_next);
-        q = q_next;
-        s += out.s_rate * dt;
-      } else {
-        rk4_step(q, v, s, out, dt);
+    for (long step = 1; step <= sim_.steps; ++step) {
+      step_ = step;  // what the nodes are asked (the stages of RK4 are not run with nodes)
+      switch (sim_.integrator) {
+        case Integrator::semi_implicit_euler:  // integrators.semi_implicit_euler
+          v += out.accel * dt;
+          pinocchio::integrate(model_, q, v * dt, q_next);
+          q = q_next;
+          s += out.s_rate * dt;
+          break;
+        case Integrator::rk4:
+          rk4_step(q, v, s, out, dt);
+          break;
       }
-      if (!std::isfinite(v.squaredNorm() + q.squaredNorm() + s)) return {static_cast<int>(k + 1), step};
-      step_ = step;
-      const bool keep = step % record_every == 0 || step == steps;
+      if (!std::isfinite(v.squaredNorm() + q.squaredNorm() + s)) return {k + 1, step};
+      const bool keep = step % sim_.record_every == 0 || step == sim_.steps;
       lam = dynamics(q, v, s, out, keep);
       if (keep) record(++k, step * dt);
       if (step % report_every == 0) {
         if (PyErr_CheckSignals() != 0) throw py::error_already_set();
-        if (!progress.is_none()) progress(step * dt, duration);
+        if (!progress.is_none()) progress(step * dt, sim_.duration);
       }
     }
     torques_ = py::none();
-    return {static_cast<int>(k + 1), -1};
+    return {k + 1, -1};
   }
 
  private:
@@ -281,6 +536,17 @@ class Loop {
     VectorXd tau, delta, accel;
     double E = 0, Q = 0, manipulability = 0, s_rate = 0;
   };
+
+  // rec must hold exactly the arrays this loop writes (record.py's FIELDS).
+  static void check_record(py::dict rec) {
+    for (const std::string &key : RECORDED)
+      if (!rec.contains(key)) throw std::invalid_argument("the record has no " + key);
+    if (rec.size() != RECORDED.size()) throw std::invalid_argument("the record has arrays this loop does not write");
+    py::object alive = rec["alive"];
+    if (!py::isinstance<py::array_t<bool, py::array::c_style>>(alive) ||
+        py::array(alive).size() != py::array(rec["t"]).shape(0) * py::array(rec["E_arms"]).shape(1))
+      throw std::invalid_argument("alive must be a C-contiguous bool array (T, n)");
+  }
 
   // The writable float64 C-contiguous buffer rec[key] of shape (T, cols...), checked.
   static double *column(py::dict rec, const char *key, long cols) {
@@ -293,142 +559,57 @@ class Loop {
     return a.mutable_data();
   }
 
-  static long capacity_of(py::dict rec) { return py::array(rec["t"]).shape(0); }
-
   void check_state(const VectorXd &q, const VectorXd &v) const {
     if (q.size() != model_.nq || v.size() != model_.nv) throw std::invalid_argument("q or v has the wrong size");
   }
 
-  // One angle per joint: atan2(sin, cos) for a continuous joint, as Robot.to_angles.
-  void store_angles(const VectorXd &q, double *out) const {
-    for (int j = 1; j < model_.njoints; ++j) {
-      const int iq = model_.idx_qs[j];
-      out[j - 1] = model_.nqs[j] == 2 ? std::atan2(q[iq + 1], q[iq]) : q[iq];
-    }
-  }
-
-  // lambda = g(s), eq. (18), written so that no exponential overflows.
-  double lambda(double s) const {
-    if (s >= 0) return gmax_ / (1.0 + std::exp(-s));
-    const double e = std::exp(s);
-    return gmax_ * e / (1.0 + e);
-  }
-
-  // ds/dt, eq. (19); s stops where g'(s) has underflowed.
-  double s_rate(double s, double delta_norm, double q_value) const {
-    if (alpha_times_gprime_) return -alpha_ * delta_norm / q_value;
-    const double lam = lambda(s), slope = lam * (1.0 - lam / gmax_);
-    if (slope <= 1e-300) return 0.0;
-    return -alpha_ * delta_norm / (q_value * slope);
-  }
-
-  // Linear (rows 0-2) and angular (rows 3-5) world-aligned Jacobian of a point on joint c.
-  MatrixXd point_jacobian(int c, const Vector3d &p) const {
-    const int m = model_.nv, cols = model_.idx_vs[c] + model_.nvs[c];
-    MatrixXd J = MatrixXd::Zero(6, m);
-    for (int k = 0; k < cols; ++k) {
-      const Vector3d lin = data_.J.col(k).head<3>(), ang = data_.J.col(k).tail<3>();
-      J.col(k).head<3>() = lin + cross(ang, p);
-      J.col(k).tail<3>() = ang;
-    }
-    return J;
-  }
-
-  static MatrixXd rows(const MatrixXd &J, const std::vector<int> &axes) {
-    MatrixXd out(axes.size(), J.cols());
-    for (size_t a = 0; a < axes.size(); ++a) out.row(a) = J.row(axes[a]);
-    return out;
-  }
-
-  // Q and dQ/dtheta of the potential (potentials.py), from the kinematics in data_.
-  double potential(const VectorXd &q, VectorXd &gradient) {
-    gradient.setZero(model_.nv);
-    if (potential_kind_ == 0) return epsilon_;
-    if (potential_kind_ == 1) {  // Q2
-      VectorXd d(model_.nv);
-      pinocchio::difference(model_, q, q_start_, d);
-      gradient = -d;
-      return 0.5 * d.squaredNorm() + epsilon_;
-    }
-    // Q3 = sqrt(det(J J^T)) + epsilon, gradient through the point Hessian
-    // dJ_k/dtheta_j = omega_min(j,k) x v_max(j,k)
-    const Vector3d p = data_.oMi[potential_carrier_].act(potential_local_);
-    const MatrixXd full = point_jacobian(potential_carrier_, p), J = rows(full, potential_axes_);
-    const MatrixXd gram = J * J.transpose();
-    const double det = gram_det(gram);
-    if (det <= 1e-24) return epsilon_ + (det > 0 ? std::sqrt(det) : 0.0);
-    const double w = std::sqrt(det);
-    const MatrixXd weights = gram.partialPivLu().solve(J);  // (J J^T)^-1 J
-    const int m = model_.nv, l = static_cast<int>(potential_axes_.size());
-    for (int j = 0; j < m; ++j) {
-      double sum = 0;
-      for (int k = 0; k < m; ++k) {
-        const int lo = std::min(j, k), hi = std::max(j, k);
-        const Vector3d h = cross(full.col(lo).tail<3>(), full.col(hi).head<3>());
-        for (int a = 0; a < l; ++a) sum += weights(a, k) * h[potential_axes_[a]];
-      }
-      gradient[j] = w * sum;
-    }
-    return w + epsilon_;
-  }
-
-  // Eqs. (8)-(10) and (13) for all arms at once: each point force f_i = W^i (X*_i - X_i) as a
-  // world wrench (f_i, p_i x f_i), summed from the tip down the chain, dotted with the
-  // world joint Jacobian columns.
+  // Eqs. (8)-(10) and (13) for all arms at once: every task's world wrench, summed from the tip
+  // down the chain, dotted with the world joint Jacobian's columns.
   void control(const VectorXd &q, const VectorXd &v, double lam, double gravity_total, Eval &out,
-               bool manipulability = true) {
-    const int n = static_cast<int>(carriers_.size()), m = model_.nv;
+               bool manipulability_too) {
+    const int n = static_cast<int>(arms_.size()), m = model_.nv;
     pinocchio::computeJointJacobians(model_, data_, q);
+    for (int i = 0; i < n; ++i) positions_.row(i) = world_point(data_, arms_[i]).transpose();
     wrench_.setZero();
-    out.E = 0;
-    for (int i = 0; i < n; ++i) {
-      const Vector3d p = data_.oMi[carriers_[i]].act(Vector3d(local_.row(i).transpose()));
-      const Vector3d error = targets_.row(i).transpose() - p;
-      const Vector3d f = weights_.row(i).transpose().cwiseProduct(error);
-      positions_.row(i) = p.transpose();
-      arm_energy_[i] = 0.5 * error.dot(f);  // (13), per arm
-      out.E += arm_energy_[i];
-      wrench_.row(carriers_[i]).head<3>() += f.transpose();
-      wrench_.row(carriers_[i]).tail<3>() += cross(p, f).transpose();
-    }
+    arm_energy_.setZero();
+    for (const auto &task : tasks_) arm_energy_[task->arm] += task->apply(data_, positions_, wrench_);
+    out.E = arm_energy_.sum();  // (13)
     for (int j = model_.njoints - 2; j >= 1; --j) wrench_.row(j) += wrench_.row(j + 1);
     out.delta.resize(m);
     for (int j = 1; j < model_.njoints; ++j) {
       const int iv = model_.idx_vs[j];
       out.delta[iv] = data_.J.col(iv).dot(wrench_.row(j).transpose());  // (10), summed
     }
-    VectorXd gradient;
-    out.Q = potential(q, gradient);
-    if (manipulability) {  // of the actual arm, recorded
-      const Vector3d tip = positions_.row(actual_).transpose();
-      const MatrixXd J = rows(point_jacobian(carriers_[actual_], tip), actual_axes_);
-      const double det = gram_det(J * J.transpose());
-      out.manipulability = det > 0.0 ? std::sqrt(det) : 0.0;
+    out.Q = potential_->evaluate(model_, data_, q, gradient_);
+    if (manipulability_too) {  // of the actual arm, recorded
+      const PointSpec &tip = arms_[actual_];
+      const Vector3d p = positions_.row(actual_).transpose();
+      out.manipulability = manipulability(rows(point_jacobian(model_, data_, tip.carrier, p), tip.axes));
     }
     const VectorXd &g = pinocchio::computeGeneralizedGravity(model_, data_, q);
-    out.tau = out.delta - (n * lam * sign_) * gradient - damping_.cwiseProduct(v) + gravity_total * g;  // (8), (9)
+    out.tau = out.delta - (n * lam * potential_->sign) * gradient_ - damping_.cwiseProduct(v) + gravity_total * g;  // (8), (9)
   }
 
   // Control law, ABA and the lambda dynamics at (q, v, s); returns lambda. The manipulability
   // is only recorded, so only computed where the sample is kept.
   double dynamics(const VectorXd &q, const VectorXd &v, double s, Eval &out, bool recorded = false) {
-    const double lam = lambda(s);
+    const double lam = multiplier_.value(s);
     control(q, v, lam, gravity_total_, out, recorded);
     if (!torques_.is_none()) {  // the nodes' sum replaces the in-process law
-      const py::tuple answer = torques_(step_, step_ * dt_, q, v, lam);
+      const py::tuple answer = torques_(step_, step_ * sim_.dt, q, v, lam);
       out.tau = answer[0].cast<VectorXd>();
       out.delta = answer[1].cast<VectorXd>();
       const auto alive = answer[2].cast<py::array_t<bool, py::array::c_style | py::array::forcecast>>();
-      if (out.tau.size() != model_.nv || out.delta.size() != model_.nv || alive.size() != alive_.size())
+      if (out.tau.size() != model_.nv || out.delta.size() != model_.nv || alive.size() != static_cast<long>(alive_.size()))
         throw std::invalid_argument("torques returned arrays of the wrong size");
       for (size_t i = 0; i < alive_.size(); ++i) alive_[i] = alive.data()[i];
     }
     out.accel = pinocchio::aba(model_, data_, q, v, out.tau);
-    out.s_rate = s_rate(s, out.delta.norm(), out.Q);
+    out.s_rate = multiplier_.rate(s, out.delta.norm(), out.Q);
     return lam;
   }
 
-  // One classical RK4 step on (q, v, s), q moved on the joint manifold (simulation._rk4).
+  // One classical RK4 step on (q, v, s), q moved on the joint manifold (integrators.rk4).
   void rk4_step(VectorXd &q, VectorXd &v, double &s, Eval &out, double dt) {
     const VectorXd a1 = out.accel, v1 = v;
     const double r1 = out.s_rate;
@@ -456,25 +637,18 @@ class Loop {
 
   Model model_;
   Data data_;
-  std::vector<int> carriers_;
-  RowsX3 local_, targets_, weights_;
+  std::vector<PointSpec> arms_;
+  std::vector<std::unique_ptr<Task>> tasks_;
   VectorXd damping_;
   double gravity_total_;
-  int potential_kind_;
-  double epsilon_, sign_;
-  VectorXd q_start_;
-  int potential_carrier_;
-  Vector3d potential_local_;
-  std::vector<int> potential_axes_;
   int actual_;
-  std::vector<int> actual_axes_;
-  double gmax_, alpha_;
-  bool alpha_times_gprime_;
-  Eigen::Matrix<double, Eigen::Dynamic, 6, Eigen::RowMajor> wrench_;  // per joint, world frame
-  RowsX3 positions_;
-  VectorXd arm_energy_;
+  std::unique_ptr<Potential> potential_;
+  Multiplier multiplier_;
+  SimSpec sim_;
+  Wrenches wrench_;
+  RowsX3 positions_, targets_;
+  VectorXd arm_energy_, gradient_;
   py::object torques_ = py::none();  // of the run going on
-  double dt_ = 0;
   long step_ = 0, samples_ = 0;
   std::vector<char> alive_;
 };
@@ -483,11 +657,43 @@ class Loop {
 
 PYBIND11_MODULE(_native, mod) {
   mod.doc() = "Compiled closed loop of virtual arms (see virtualarm_pin.native).";
+  py::enum_<TaskKind>(mod, "TaskKind").value("point", TaskKind::point);
+  py::enum_<PotentialKind>(mod, "PotentialKind")
+      .value("none", PotentialKind::none)
+      .value("joint_displacement", PotentialKind::joint_displacement)
+      .value("manipulability", PotentialKind::manipulability);
+  py::enum_<Integrator>(mod, "Integrator")
+      .value("semi_implicit_euler", Integrator::semi_implicit_euler)
+      .value("rk4", Integrator::rk4);
+  mod.attr("JOINTS") = JOINTS;
+  mod.attr("RECORDED") = RECORDED;
+
+#define FIELD(Class, name) .def_readwrite(#name, &Class::name)
+  py::class_<JointSpec>(mod, "JointSpec")
+      .def(py::init<>()) FIELD(JointSpec, kind) FIELD(JointSpec, axis) FIELD(JointSpec, placement)
+          FIELD(JointSpec, mass) FIELD(JointSpec, com) FIELD(JointSpec, inertia);
+  py::class_<PointSpec>(mod, "PointSpec")
+      .def(py::init<>()) FIELD(PointSpec, carrier) FIELD(PointSpec, local) FIELD(PointSpec, axes);
+  py::class_<TaskSpec>(mod, "TaskSpec")
+      .def(py::init<>()) FIELD(TaskSpec, kind) FIELD(TaskSpec, arm) FIELD(TaskSpec, point) FIELD(TaskSpec, target)
+          FIELD(TaskSpec, weight);
+  py::class_<PotentialSpec>(mod, "PotentialSpec")
+      .def(py::init<>()) FIELD(PotentialSpec, kind) FIELD(PotentialSpec, epsilon) FIELD(PotentialSpec, sign)
+          FIELD(PotentialSpec, q_start) FIELD(PotentialSpec, point);
+  py::class_<MultiplierSpec>(mod, "MultiplierSpec")
+      .def(py::init<>()) FIELD(MultiplierSpec, gmax) FIELD(MultiplierSpec, s0) FIELD(MultiplierSpec, alpha)
+          FIELD(MultiplierSpec, alpha_times_gprime);
+  py::class_<SimSpec>(mod, "SimSpec")
+      .def(py::init<>()) FIELD(SimSpec, integrator) FIELD(SimSpec, dt) FIELD(SimSpec, duration)
+          FIELD(SimSpec, steps) FIELD(SimSpec, record_every);
+  py::class_<LoopSpec>(mod, "LoopSpec")
+      .def(py::init<>()) FIELD(LoopSpec, joints) FIELD(LoopSpec, armature) FIELD(LoopSpec, gravity)
+          FIELD(LoopSpec, arms) FIELD(LoopSpec, tasks) FIELD(LoopSpec, damping) FIELD(LoopSpec, gravity_total)
+              FIELD(LoopSpec, actual) FIELD(LoopSpec, potential) FIELD(LoopSpec, multiplier) FIELD(LoopSpec, sim);
+#undef FIELD
+
   py::class_<Loop>(mod, "Loop")
-      .def(py::init<const std::vector<JointSpec> &, const VectorXd &, const Vector3d &, const std::vector<int> &,
-                    const RowsX3 &, const RowsX3 &, const RowsX3 &, const VectorXd &, double, int, double, double,
-                    const VectorXd &, int, const Vector3d &, const std::vector<int> &, int,
-                    const std::vector<int> &, double, double, bool>())
+      .def(py::init<const LoopSpec &>(), py::arg("spec"))
       .def_property_readonly("nq", &Loop::nq)
       .def_property_readonly("nv", &Loop::nv)
       .def_property_readonly("samples", &Loop::samples)

@@ -1,4 +1,4 @@
-"""Rank analysis of a layout of virtual arms: which of the paper's three cases it falls into.
+"""What a layout and a run tell: the rank analysis of J_v (the paper's three cases), the faults.
 
 The stacked Jacobian J_v (rows: every arm's controlled axes, l n in the paper; columns: the m
 chain joints) at a posture decides what the equilibrium means (method page, "Meaning of the
@@ -11,6 +11,9 @@ equilibrium"):
 - "singular": rows <= m but rank J_v < rows, because of where the end-effectors sit (e.g. no
   joint between two of them). Some target coordinates cannot be moved independently; the arms
   settle at the weighted least-squares point.
+
+:func:`faults` reads a distributed run (with ``alive``): which subsystem dropped out when, and
+how the energy function of the remaining arms behaved after it.
 """
 
 from __future__ import annotations
@@ -22,9 +25,8 @@ import numpy as np
 import pinocchio as pin
 
 from virtualarm_pin import native
+from virtualarm_pin.config import SimConfig
 from virtualarm_pin.system import VirtualArmSystem
-
-LWA = pin.ReferenceFrame.LOCAL_WORLD_ALIGNED
 
 CONSEQUENCE = {
     "redundant": "every target can be reached; the {free} degree(s) of freedom left over lower Q.",
@@ -74,14 +76,11 @@ class RankAnalysis:
 
 
 def stacked_jacobian(system: VirtualArmSystem, q: np.ndarray | None = None) -> np.ndarray:
-    """J_v (rows, m): every arm's point Jacobian over its axes, in arm order, at ``q``."""
+    """J_v (rows, m): every task's Jacobian, in arm order, at ``q`` (rows = the sum of k_i)."""
     model = system.model
     data = model.createData()
-    q = system.q0 if q is None else q
-    pin.computeJointJacobians(model, data, q)
-    pin.updateFramePlacements(model, data)
-    blocks = [pin.getFrameJacobian(model, data, g.frame_id, LWA)[list(g.axes)] for g in system.gains]
-    return np.vstack(blocks)
+    pin.computeJointJacobians(model, data, system.q0 if q is None else q)
+    return np.vstack([task.jacobian(model, data) for arm in system.resolved for task in arm.tasks])
 
 
 def rank_analysis(
@@ -121,8 +120,8 @@ def _finite_or_none(value: float) -> float | None:
     return float(value) if np.isfinite(value) else None
 
 
-def describe(system: VirtualArmSystem) -> dict[str, Any]:
-    """The chain, its frames, the arms and the rank analysis, as plain data (``info --json``)."""
+def describe(system: VirtualArmSystem, config: SimConfig | None = None) -> dict[str, Any]:
+    """The chain, its frames, the arms, the loop that runs and the rank analysis (``info --json``)."""
     model, robot = system.model, system.robot
     data = model.createData()
     pin.framesForwardKinematics(model, data, system.q0)
@@ -141,22 +140,22 @@ def describe(system: VirtualArmSystem) -> dict[str, Any]:
             }
         )
     arms = []
-    for arm, gains in zip(system.arms, system.gains):
-        frame = model.frames[gains.frame_id]
+    for arm, resolved in zip(system.arms, system.resolved):
+        frame = model.frames[resolved.frame_id]
         arms.append(
             {
                 "name": arm.name,
                 "at": arm.at,
                 "joint": model.names[frame.parentJoint],
                 "axes": arm.axes,
-                "start": data.oMf[gains.frame_id].translation.tolist(),
-                "target": gains.target.tolist(),
-                "stiffness": gains.stiffness.tolist(),
-                "gravity_share": gains.gravity_share,
+                "start": data.oMf[resolved.frame_id].translation.tolist(),
+                "target": resolved.point.target.tolist(),
+                "stiffness": resolved.point.weight.tolist(),
+                "gravity_share": resolved.gravity_share,
             }
         )
     frames = [f.name for f in robot.model.frames if f.name != "universe"]
-    reason = native.why_unsupported(system)
+    reason = native.why_unsupported(system, config)
     return {
         "robot": robot.source,
         "tip": robot.tip,
@@ -164,8 +163,48 @@ def describe(system: VirtualArmSystem) -> dict[str, Any]:
         "locked": robot.locked,
         "frames": frames,
         "arms": arms,
-        "actual_arm": system.gains[system.actual].name,
+        "actual_arm": system.resolved[system.actual].name,
         "loop": "python" if reason else "native",
         "loop_reason": reason or "",
         **rank_analysis(system).to_json(),
     }
+
+
+@dataclass(frozen=True)
+class Fault:
+    """A subsystem that stopped contributing during a run.
+
+    Attributes:
+        arm: its name; time: the first sample without it [s].
+        H_max_rise: largest single-step rise, relative to its value at the fault, of the energy
+            function of the remaining arms, V + sum of their E^i + n_live lambda Q.
+
+    """
+
+    arm: str
+    time: float
+    H_max_rise: float
+
+
+def faults(result) -> list[Fault]:
+    """Every arm that dropped out of ``result`` (which has ``alive``), with the H of the rest."""
+    if "alive" not in result.arrays:
+        return []
+    alive = result.alive
+    out = []
+    for i, name in enumerate(result.arm_names):
+        dropped = np.nonzero(alive[:-1, i] & ~alive[1:, i])[0]
+        for k in dropped + 1:
+            live = alive[k]
+            rest = (
+                result.V[k:]
+                + result.E_arms[k:, live].sum(axis=1)
+                + live.sum() * result.lam[k:] * result.Q[k:]
+            )
+            rise = float(np.max(np.diff(rest), initial=0.0))
+            out.append(
+                Fault(
+                    arm=name, time=float(result.t[k]), H_max_rise=max(rise, 0.0) / max(abs(rest[0]), 1e-300)
+                )
+            )
+    return out

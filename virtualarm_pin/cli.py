@@ -61,7 +61,7 @@ def _simulate(args: argparse.Namespace) -> int:
     progress = None if args.quiet else _progress_printer("simulate")
     try:
         if args.nodes:
-            from virtualarm_pin.nodes import run_distributed
+            from virtualarm_pin.distributed import run_distributed
 
             result = run_distributed(
                 scenario,
@@ -92,7 +92,7 @@ def _simulate(args: argparse.Namespace) -> int:
     for line in summary.lines():
         print(line)
     if args.nodes:
-        from virtualarm_pin.nodes import faults
+        from virtualarm_pin.analysis import faults
 
         for fault in faults(result):
             print(
@@ -119,7 +119,7 @@ def _kills(items: list[str] | None) -> dict[str, float]:
 
 
 def _node(args: argparse.Namespace) -> int:
-    from virtualarm_pin.nodes import run_node
+    from virtualarm_pin.distributed import run_node
 
     system = Scenario.load(args.scenario).build()
     run_node(system, args.arm, args.connect)
@@ -186,7 +186,7 @@ def _replay(args: argparse.Namespace) -> int:
 def _info(args: argparse.Namespace) -> int:
     scenario = Scenario.load(args.scenario)
     system = scenario.build()
-    info = describe(system)
+    info = describe(system, scenario.sim)
     if args.json:
         print(json.dumps(info, indent=2))
         return 0
@@ -215,7 +215,7 @@ def _info(args: argparse.Namespace) -> int:
     if info["loop"] == "native":
         print("closed loop: compiled (native)")
     else:
-        print(f"closed loop: Python ({info['loop_reason']})")
+        print(f"closed loop: python loop: {info['loop_reason']}")
     return 0
 
 
@@ -240,7 +240,7 @@ def _reproduce(args: argparse.Namespace) -> int:
         f"figures, runs and summary.json in {args.out} ({time.perf_counter() - start:.0f} s); "
         f"{len(summary['checks']) - failed} checks passed, {failed} failed"
     )
-    return 0
+    return 1 if failed else 0
 
 
 def _fmt(values: list[float]) -> str:

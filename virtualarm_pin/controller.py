@@ -3,15 +3,13 @@ r"""The control law: one subsystem per virtual arm, and their sum at the joints.
 .. math::
     \tau = \sum_i \tau^i \quad (8) \qquad
     \tau^i = \delta^i - \lambda\, \partial Q/\partial\theta - B^i \dot\theta + g^i(\theta) \quad (9)
-    \qquad \delta^i = J_v^{i\top} W^i (X_v^{i*} - X_v^i) \quad (10)
+    \qquad \delta^i = \sum_{t \in \text{tasks of } i} J_t^\top W_t e_t \quad (10)
 
 :class:`Subsystem` computes its own tau^i from (theta, theta_dot, lambda) with its own
-``pinocchio.Data`` over the shared model and needs nothing of the other subsystems: it is the
-reference, and the unit that runs in its own process. :class:`Controller` evaluates all of them
-at once for the in-process loop (one ``computeJointJacobians``, one gravity, one potential) and
-must agree with the sum of the subsystems (tests check it to 1e-12).
-J_v^i is the linear part of the frame's ``LOCAL_WORLD_ALIGNED`` Jacobian, rows of the controlled
-axes: world-axis velocity of the point.
+``pinocchio.Data`` and needs nothing of the other subsystems: it is the reference, the unit that
+runs in its own process, and, summed by :class:`Controller`, the Python path of the closed loop.
+The compiled loop (``_native.cpp``) is the law's only other implementation; the tests check the
+two against each other.
 """
 
 from __future__ import annotations
@@ -22,21 +20,18 @@ from dataclasses import dataclass
 import numpy as np
 import pinocchio as pin
 
-from virtualarm_pin.potentials import Potential, cross, manipulability
-
-LWA = pin.ReferenceFrame.LOCAL_WORLD_ALIGNED
+from virtualarm_pin.potentials import Potential, manipulability
+from virtualarm_pin.tasks import LWA, PointTask, Task
 
 
 @dataclass(frozen=True)
-class ArmGains:
+class ResolvedArm:
     """A virtual arm resolved on the model: what its subsystem needs and nothing more.
 
     Attributes:
         name: the arm's name.
-        frame_id: its frame in the shared model.
-        axes: controlled world axes (0 = x, 1 = y, 2 = z).
-        target: X^{i*}, world position (3,) [m]; only the controlled axes are used.
-        stiffness: W^i diagonal over the controlled axes [N/m].
+        frame_id: the frame of its virtual end-effector in the shared model.
+        tasks: what its spring pulls on (today one :class:`~virtualarm_pin.tasks.PointTask`).
         damping: B^i diagonal over the chain joints [N m s/rad].
         gravity_share: this arm's share of g(theta) [-].
 
@@ -44,28 +39,64 @@ class ArmGains:
 
     name: str
     frame_id: int
-    axes: tuple[int, ...]
-    target: np.ndarray
-    stiffness: np.ndarray
+    tasks: tuple[Task, ...]
     damping: np.ndarray
     gravity_share: float
+
+    @property
+    def point(self) -> PointTask:
+        """The arm's point task (its target and axes)."""
+        return next(t for t in self.tasks if isinstance(t, PointTask))
+
+
+class Kinematics:
+    """The kinematics at q in one ``pinocchio.Data``, with g(theta) and Q computed once.
+
+    Every subsystem evaluated at the same state reads it: alone, a subsystem builds its own.
+    """
+
+    def __init__(self, model: pin.Model, data: pin.Data, q: np.ndarray) -> None:
+        pin.computeJointJacobians(model, data, q)  # getFrameJacobian places its frame itself
+        self.model, self.data, self.q = model, data, q
+        self._gravity: np.ndarray | None = None
+        self._potential: tuple[Potential, float, np.ndarray] | None = None
+
+    def gravity(self) -> np.ndarray:
+        """G(theta) (nv,) [N m]."""
+        if self._gravity is None:
+            self._gravity = pin.computeGeneralizedGravity(self.model, self.data, self.q).copy()
+        return self._gravity
+
+    def potential(self, potential: Potential) -> tuple[float, np.ndarray]:
+        """Q(theta) and dQ/dtheta (nv,) of ``potential``."""
+        if self._potential is None or self._potential[0] is not potential:
+            value, gradient = potential.evaluate(self.model, self.data, self.q)
+            self._potential = (potential, value, gradient)
+        return self._potential[1], self._potential[2]
 
 
 @dataclass(frozen=True)
 class SubsystemOutput:
-    """What a subsystem sends back: tau^i [N m] (eq. (9)) and delta^i [N m] (eq. (10))."""
+    """What a subsystem sends back.
+
+    Attributes:
+        tau: tau^i (nv,) [N m], eq. (9).
+        delta: delta^i (nv,) [N m], eq. (10).
+        energy: its task-spring energy E^i [J], its term of eq. (13).
+
+    """
 
     tau: np.ndarray
     delta: np.ndarray
+    energy: float
 
 
 class Subsystem:
     """One virtual arm's controller, eq. (9), with its own Pinocchio data."""
 
-    def __init__(self, model: pin.Model, arm: ArmGains, potential: Potential) -> None:
+    def __init__(self, model: pin.Model, arm: ResolvedArm, potential: Potential) -> None:
         self.model, self.arm, self.potential = model, arm, potential
         self.data = model.createData()
-        self._axes = list(arm.axes)
 
     def torque(
         self, q: np.ndarray, v: np.ndarray, lam: float, gravity_share: float | None = None
@@ -80,17 +111,24 @@ class Subsystem:
                 failed subsystem over the live ones).
 
         """
-        model, data, arm = self.model, self.data, self.arm
-        pin.computeJointJacobians(model, data, q)
-        pin.updateFramePlacements(model, data)
-        error = arm.target[self._axes] - data.oMf[arm.frame_id].translation[self._axes]
-        jacobian = pin.getFrameJacobian(model, data, arm.frame_id, LWA)[self._axes]
-        delta = jacobian.T @ (arm.stiffness * error)  # (10)
-        _, gradient = self.potential.evaluate(model, data, q)
+        return self.law(Kinematics(self.model, self.data, q), v, lam, gravity_share)
+
+    def law(
+        self, kinematics: Kinematics, v: np.ndarray, lam: float, gravity_share: float | None = None
+    ) -> SubsystemOutput:
+        """Eq. (9) from kinematics already computed at the state (see :meth:`torque`)."""
+        arm, data = self.arm, kinematics.data
+        delta, energy = np.zeros(self.model.nv), 0.0
+        for task in arm.tasks:
+            force, task_energy = task.force(self.model, data)  # (10)
+            delta += force
+            energy += task_energy
+        _, gradient = kinematics.potential(self.potential)
         share = arm.gravity_share if gravity_share is None else gravity_share
-        gravity = share * pin.computeGeneralizedGravity(model, data, q)
-        tau = delta - lam * self.potential.sign * gradient - arm.damping * v + gravity  # (9)
-        return SubsystemOutput(tau=tau, delta=delta)
+        tau = (
+            delta - lam * self.potential.sign * gradient - arm.damping * v + share * kinematics.gravity()
+        )  # (9)
+        return SubsystemOutput(tau=tau, delta=delta, energy=energy)
 
 
 @dataclass(frozen=True)
@@ -117,19 +155,10 @@ class ControlOutput:
 
 
 class Controller:
-    r"""All subsystems of a system evaluated at once (the in-process closed loop).
+    """Every subsystem of a system at one state, summed at the joints (eq. (8)): the Python path.
 
-    The sum of eq. (10) over the arms is the joint torque of point forces
-    :math:`f_i = W^i (X^{i*} - X^i)` applied at the points :math:`p_i`. With the world-frame
-    joint Jacobian (columns :math:`v_k` at the world origin and :math:`\omega_k`) and
-    :math:`S_{ik} = 1` where joint k carries arm i,
-
-    .. math::
-        \sum_i J_v^{i	op} f_i = \Big[v_k \cdot \sum_i S_{ik} f_i
-            + \omega_k \cdot \sum_i S_{ik}\, p_i 	imes f_i\Big]_k
-
-    a few array products for all arms together, after one ``computeJointJacobians``. It must
-    equal the sum of the independent :class:`Subsystem` torques (the tests check 1e-12).
+    The subsystems share one :class:`Kinematics` (one ``computeJointJacobians``, one g, one Q);
+    each evaluates its own eq. (9) on it, exactly as it does alone.
 
     Args:
         model: the shared model, with the arms' frames.
@@ -139,26 +168,13 @@ class Controller:
 
     """
 
-    def __init__(self, model: pin.Model, arms: Sequence[ArmGains], potential: Potential, actual: int) -> None:
+    def __init__(
+        self, model: pin.Model, arms: Sequence[ResolvedArm], potential: Potential, actual: int
+    ) -> None:
         self.model, self.arms, self.potential, self.actual = model, list(arms), potential, actual
         self.data = model.createData()
-        self.damping = np.sum([a.damping for a in self.arms], axis=0)  # B = sum B^i
+        self._subsystems = [Subsystem(model, arm, potential) for arm in self.arms]
         self.gravity_total = float(sum(a.gravity_share for a in self.arms))
-        self.frame_ids = [a.frame_id for a in self.arms]
-        self.targets = np.array([a.target for a in self.arms])  # (n, 3)
-        self.weights = np.zeros((len(self.arms), 3))  # W^i on its axes, 0 elsewhere
-        for i, arm in enumerate(self.arms):
-            self.weights[i, list(arm.axes)] = arm.stiffness
-        # support[i, k]: joint k (velocity index) moves the point of arm i (serial chain)
-        parents = np.array([model.frames[f].parentJoint for f in self.frame_ids])
-        self.support = (np.arange(model.nv)[None, :] < parents[:, None]).astype(float)
-        # each point in its parent joint's frame, homogeneous: p_i = oMi[j(i)] l_i
-        carriers, self.carrier_of = np.unique(parents, return_inverse=True)
-        self.carriers = [int(j) for j in carriers]  # the joints that carry an arm
-        local = np.array([model.frames[f].placement.translation for f in self.frame_ids])
-        self.local = np.hstack([local, np.ones((len(local), 1))])[:, :, None]  # (n, 4, 1)
-        self.wrenches = np.zeros((len(self.arms), 6))  # point force and its moment about 0
-        self.actual_axes = list(self.arms[actual].axes)
 
     def subsystems(self) -> list[Subsystem]:
         """Independent subsystems, one per arm, each with its own data."""
@@ -167,29 +183,20 @@ class Controller:
     def evaluate(self, q: np.ndarray, v: np.ndarray, lam: float) -> ControlOutput:
         """tau, delta and the task quantities at (q, v) for multiplier ``lam``."""
         model, data = self.model, self.data
-        pin.computeJointJacobians(model, data, q)  # getFrameJacobian places its frame itself
-        oMi = data.oMi
-        placements = np.array([oMi[j].homogeneous for j in self.carriers])[self.carrier_of]
-        positions = (placements @ self.local)[:, :3, 0]  # (n, 3)
-        error = self.targets - positions
-        forces = self.weights * error  # f_i, zero on uncontrolled axes
-        wrenches = self.wrenches
-        wrenches[:, :3] = forces
-        wrenches[:, 3:] = cross(positions, forces)
-        # data.J: world frame at the world origin, linear rows first; (10) summed over the arms
-        delta = (data.J * (self.support.T @ wrenches).T).sum(axis=0)
-        arm_energy = 0.5 * np.sum(error * forces, axis=1)  # (13), per arm
-        q_value, gradient = self.potential.evaluate(model, data, q)
-        gravity = self.gravity_total * pin.computeGeneralizedGravity(model, data, q)
-        n = len(self.arms)
-        tau = delta - n * lam * self.potential.sign * gradient - self.damping * v + gravity  # (8)
-        tip_jacobian = pin.getFrameJacobian(model, data, self.frame_ids[self.actual], LWA)
+        kinematics = Kinematics(model, data, q)
+        outputs = [s.law(kinematics, v, lam) for s in self._subsystems]
+        positions = np.array(
+            [pin.updateFramePlacement(model, data, a.frame_id).translation for a in self.arms]
+        )
+        actual = self.arms[self.actual]
+        tip_jacobian = pin.getFrameJacobian(model, data, actual.frame_id, LWA)[list(actual.point.axes)]
+        arm_energy = np.array([o.energy for o in outputs])
         return ControlOutput(
-            tau=tau,
-            delta=delta,
+            tau=np.sum([o.tau for o in outputs], axis=0),  # (8)
+            delta=np.sum([o.delta for o in outputs], axis=0),
             X=positions,
-            E=float(arm_energy.sum()),
+            E=float(arm_energy.sum()),  # (13)
             E_arms=arm_energy,
-            Q=q_value,
-            manipulability=manipulability(tip_jacobian[self.actual_axes]),
+            Q=kinematics.potential(self.potential)[0],
+            manipulability=manipulability(tip_jacobian),
         )

@@ -11,20 +11,12 @@ on ports chosen free by the OS, and ``stop()`` (or leaving the ``with`` block) e
 from __future__ import annotations
 
 import argparse
-import socket
 import subprocess
 import sys
 import time
 from types import TracebackType
 
-HOST = "127.0.0.1"
-
-
-def free_port(host: str = HOST) -> int:
-    """A TCP port that is free on ``host`` now."""
-    with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as sock:
-        sock.bind((host, 0))
-        return int(sock.getsockname()[1])
+from virtualarm_pin.net import HOST, free_port
 
 
 class MeshcatServer:

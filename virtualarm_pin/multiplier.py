@@ -4,7 +4,9 @@ r"""The multiplier lambda common to all subsystems, eqs. (17)-(19).
     \lambda = g(s) = \frac{g_{max}}{1 + e^{-s}} \quad (17), (18) \qquad
     \dot s = -\frac{\alpha \lVert \delta \rVert}{Q(\theta)\, g'(s)} \quad (19)
 
-with :math:`g'(s) = \lambda (1 - \lambda / g_{max})` and :math:`\delta = \sum_i \delta^i`.
+with :math:`g'(s) = \lambda (1 - \lambda / g_{max}) = g_{max} e^{-|s|} / (1 + e^{-|s|})^2` (the
+second form: the first cancels to 0 once lambda rounds to g_max, s >~ 37) and
+:math:`\delta = \sum_i \delta^i`.
 In the paper's five-joint runs :math:`\alpha = 10^{-7} g'(s)`, which cancels g'(s):
 ``alpha_times_gprime=True`` reads ``alpha`` that way. s only decreases, so lambda falls from
 g(s0) toward 0 while the arms are away from their targets.
@@ -42,9 +44,9 @@ class Multiplier:
         return self.gmax * e / (1.0 + e)
 
     def slope(self, s: float) -> float:
-        """g'(s) = lambda (1 - lambda / gmax)."""
-        lam = self.value(s)
-        return lam * (1.0 - lam / self.gmax)
+        """g'(s) = gmax e^-|s| / (1 + e^-|s|)^2: lambda (1 - lambda / gmax) without its cancellation."""
+        e = np.exp(-abs(s))
+        return self.gmax * e / (1.0 + e) ** 2
 
     def rate(self, s: float, delta_norm: float, q_value: float) -> float:
         """ds/dt of eq. (19) [1/s] from |delta| [N m] and Q(theta) > 0.

@@ -1,11 +1,14 @@
-"""The compiled closed loop: the same control law and simulation as controller.py and simulation.py.
+"""The compiled closed loop: the law's second implementation, filled from a system by name.
 
 The extension ``virtualarm_pin._native`` (``_native.cpp``, built on Pinocchio's header-only
 algorithms when the package is installed) runs whole simulations in C++. :func:`compile_loop`
-describes a system's reduced serial chain to it joint by joint, rebuilds the model there, and
-checks the copy against this process's Pinocchio and :class:`~virtualarm_pin.controller.Controller`
-at two states before it is used; where the extension is missing, the chain holds a joint it does
-not know, or the check fails, it returns None and the Python path runs (nothing else changes).
+fills its one ``LoopSpec`` (named fields) from a system: the reduced serial chain joint by
+joint, the arms' points, their tasks, the potential, the multiplier and the run's settings.
+Every kind (task, potential, integrator, joint) is mapped onto the compiled side by its
+registry name; a name the compiled side does not have is refused by name ("potential 'x' is
+not compiled"), and the Python loop runs, saying so. Before use, the copy is checked against
+this process's Pinocchio and the Python :class:`~virtualarm_pin.controller.Controller` at two
+states.
 """
 
 from __future__ import annotations
@@ -16,8 +19,8 @@ from typing import Any
 import numpy as np
 import pinocchio as pin
 
-from virtualarm_pin.controller import Controller, ControlOutput
-from virtualarm_pin.potentials import JointDisplacement, Manipulability
+from virtualarm_pin.config import SimConfig
+from virtualarm_pin.controller import Controller, ResolvedArm
 from virtualarm_pin.system import VirtualArmSystem
 
 try:
@@ -28,14 +31,10 @@ except ImportError as exc:  # the extension did not build (no compiler at instal
 else:
     IMPORT_ERROR = None
 
-#: Joint types of a loaded chain that the compiled model knows (Pinocchio short names).
-JOINTS = (
-    "RX", "RY", "RZ", "RevoluteUnaligned", "RUBX", "RUBY", "RUBZ", "RevoluteUnboundedUnaligned",
-    "PX", "PY", "PZ", "PrismaticUnaligned",
-)  # fmt: skip
-
 #: Largest difference allowed between the compiled and the Python evaluation at the check.
 CHECK_TOLERANCE = 1e-9
+#: What the check compares (the compiled ``evaluate`` returns these keys).
+CHECKED = ("tau", "delta", "X", "E", "E_arms", "Q", "manipulability")
 
 
 class NativeMismatch(RuntimeWarning):
@@ -47,95 +46,147 @@ def available() -> bool:
     return _native is not None
 
 
-def why_unsupported(system: VirtualArmSystem) -> str | None:
-    """Why this system cannot run compiled (None when it can)."""
+def compiled_names() -> dict[str, tuple[str, ...]]:
+    """The names the compiled side knows, per registry: task, potential, integrator, joint."""
+    if _native is None:
+        return {}
+    return {
+        "task": tuple(_native.TaskKind.__members__),
+        "potential": tuple(_native.PotentialKind.__members__),
+        "integrator": tuple(_native.Integrator.__members__),
+        "joint": tuple(_native.JOINTS),
+    }
+
+
+def why_unsupported(system: VirtualArmSystem, config: SimConfig | None = None) -> str | None:
+    """Why this system (run with ``config``) cannot run compiled, naming what; None when it can."""
     if _native is None:
         return f"the compiled extension is not installed ({IMPORT_ERROR})"
-    model = system.model
+    names, model = compiled_names(), system.model
     for j in range(1, model.njoints):
         kind = model.joints[j].shortname().removeprefix("JointModel")
-        if kind not in JOINTS:
-            return f"joint {model.names[j]!r} is a {kind} joint"
+        if kind not in names["joint"]:
+            return f"joint {model.names[j]!r} ({kind}) is not compiled"
         if model.parents[j] != j - 1:
             return f"joint {model.names[j]!r} does not continue a serial chain"
+    for arm in system.resolved:
+        for task in arm.tasks:
+            if task.kind not in names["task"]:
+                return f"task {task.kind!r} (arm {arm.name!r}) is not compiled"
+    if system.potential.kind not in names["potential"]:
+        return f"potential {system.potential.kind!r} is not compiled"
+    integrator = (config or SimConfig()).integrator
+    if integrator not in names["integrator"]:
+        return f"integrator {integrator!r} is not compiled"
     return None
 
 
-def _joint_spec(model: pin.Model, j: int, neutral: np.ndarray) -> tuple[Any, ...]:
-    """Joint j as the compiled model's constructor takes it (type, axis, placement, inertia)."""
+def _joint_spec(model: pin.Model, j: int, neutral: np.ndarray) -> Any:
+    """Joint j as the compiled model rebuilds it (type, axis, placement, inertia)."""
     joint = model.joints[j]
     data = joint.createData()
     joint.calc(data, neutral)
     subspace = np.array(data.S).ravel()  # (linear, angular): the axis of a 1-dof joint
-    axis = subspace[:3] + subspace[3:]
     inertia = model.inertias[j]
-    return (
-        joint.shortname().removeprefix("JointModel"),
-        axis,
-        model.jointPlacements[j].homogeneous,
-        float(inertia.mass),
-        np.array(inertia.lever),
-        np.array(inertia.inertia),
-    )
+    spec = _native.JointSpec()
+    spec.kind = joint.shortname().removeprefix("JointModel")
+    spec.axis = subspace[:3] + subspace[3:]
+    spec.placement = model.jointPlacements[j].homogeneous
+    spec.mass = float(inertia.mass)
+    spec.com = np.array(inertia.lever)
+    spec.inertia = np.array(inertia.inertia)
+    return spec
 
 
-def _point(model: pin.Model, frame_id: int) -> tuple[int, np.ndarray]:
+def _point_spec(model: pin.Model, frame_id: int, axes: tuple[int, ...]) -> Any:
+    """A frame's point as the compiled loop takes it: carrier joint, place in it, axes."""
     frame = model.frames[frame_id]
-    return int(frame.parentJoint), np.array(frame.placement.translation)
+    spec = _native.PointSpec()
+    spec.carrier = int(frame.parentJoint)
+    spec.local = np.array(frame.placement.translation)
+    spec.axes = list(axes)
+    return spec
 
 
-def compile_loop(system: VirtualArmSystem, *, arms: list[int] | None = None) -> Any | None:
+def _fill(spec: Any, model: pin.Model, fields: dict[str, Any]) -> Any:
+    """Set named fields on a compiled spec; a ``point`` given as (frame id, axes) is converted."""
+    for name, value in fields.items():
+        setattr(spec, name, _point_spec(model, *value) if name == "point" else value)
+    return spec
+
+
+def loop_spec(system: VirtualArmSystem, config: SimConfig, arms: list[ResolvedArm], actual: int) -> Any:
+    """The compiled ``LoopSpec`` of ``arms`` of ``system`` run with ``config``."""
+    model, potential, multiplier = system.model, system.potential, system.multiplier
+    spec = _native.LoopSpec()
+    spec.joints = [_joint_spec(model, j, pin.neutral(model)) for j in range(1, model.njoints)]
+    spec.armature = np.array(model.armature)
+    spec.gravity = np.array(model.gravity.linear)
+    spec.arms = [_point_spec(model, a.frame_id, a.point.axes) for a in arms]
+    spec.tasks = [
+        _fill(
+            _native.TaskSpec(),
+            model,
+            {"kind": _native.TaskKind.__members__[task.kind], "arm": i, "point": (task.frame_id, task.axes)}
+            | task.compiled(),
+        )
+        for i, arm in enumerate(arms)
+        for task in arm.tasks
+    ]
+    spec.damping = np.sum([a.damping for a in arms], axis=0)
+    spec.gravity_total = float(sum(a.gravity_share for a in arms))
+    spec.actual = actual
+    spec.potential = _fill(
+        _native.PotentialSpec(),
+        model,
+        {
+            "kind": _native.PotentialKind.__members__[potential.kind],
+            "epsilon": float(potential.epsilon),
+            "sign": float(potential.sign),
+        }
+        | potential.compiled(),
+    )
+    spec.multiplier = _fill(
+        _native.MultiplierSpec(),
+        model,
+        {k: getattr(multiplier, k) for k in ("gmax", "s0", "alpha", "alpha_times_gprime")},
+    )
+    spec.sim = _fill(
+        _native.SimSpec(),
+        model,
+        {
+            "integrator": _native.Integrator.__members__[config.integrator],
+            "dt": config.dt,
+            "duration": config.duration,
+            "steps": config.steps,
+            "record_every": config.record_every,
+        },
+    )
+    return spec
+
+
+def compile_loop(
+    system: VirtualArmSystem, config: SimConfig | None = None, *, arms: list[int] | None = None
+) -> tuple[Any | None, str]:
     """The compiled loop of ``system`` (or of the subset ``arms``, as one subsystem node needs).
 
-    Returns None (and warns with :class:`NativeMismatch` if the check failed) where the Python
-    path must run instead.
+    Returns:
+        (the loop, "") or, where the Python path must run instead, (None, why). A failed check
+        also warns with :class:`NativeMismatch`.
+
     """
-    if why_unsupported(system) is not None:
-        return None
-    model, potential = system.model, system.potential
-    gains = [system.gains[i] for i in arms] if arms is not None else list(system.gains)
-    carriers, local = zip(*(_point(model, g.frame_id) for g in gains))
-    weights = np.zeros((len(gains), 3))
-    for i, g in enumerate(gains):
-        weights[i, list(g.axes)] = g.stiffness
-    if isinstance(potential, JointDisplacement):
-        kind, q_start = 1, potential.q_start
-    else:
-        kind, q_start = (2 if isinstance(potential, Manipulability) else 0), system.q0
+    config = config or SimConfig()
+    reason = why_unsupported(system, config)
+    if reason is not None:
+        return None, reason
+    chosen = [system.resolved[i] for i in arms] if arms is not None else list(system.resolved)
     actual = system.actual if arms is None else 0  # a node records nothing of the tip
-    if isinstance(potential, Manipulability):
-        potential_point, potential_axes = _point(model, potential.frame_id), potential.axes
-    else:
-        potential_point, potential_axes = _point(model, gains[actual].frame_id), gains[actual].axes
-    multiplier = system.multiplier
-    loop = _native.Loop(
-        [_joint_spec(model, j, pin.neutral(model)) for j in range(1, model.njoints)],
-        np.array(model.armature),
-        np.array(model.gravity.linear),
-        list(carriers),
-        np.array(local),
-        np.array([g.target for g in gains]),
-        weights,
-        np.sum([g.damping for g in gains], axis=0),
-        float(sum(g.gravity_share for g in gains)),
-        kind,
-        float(potential.epsilon),
-        float(potential.sign),
-        np.array(q_start, dtype=float),
-        potential_point[0],
-        potential_point[1],
-        list(potential_axes),
-        actual,
-        list(gains[actual].axes),
-        float(multiplier.gmax),
-        float(multiplier.alpha),
-        bool(multiplier.alpha_times_gprime),
-    )
-    mismatch = _check(system, loop, Controller(model, gains, potential, actual))
+    loop = _native.Loop(loop_spec(system, config, chosen, actual))
+    mismatch = _check(system, loop, Controller(system.model, chosen, system.potential, actual))
     if mismatch is not None:
         warnings.warn(f"compiled loop not used: {mismatch}", NativeMismatch, stacklevel=2)
-        return None
-    return loop
+        return None, f"its check failed ({mismatch})"
+    return loop, ""
 
 
 def _check(system: VirtualArmSystem, loop: Any, reference: Controller) -> str | None:
@@ -153,14 +204,7 @@ def _check(system: VirtualArmSystem, loop: Any, reference: Controller) -> str | 
             return "its forward dynamics differ from Pinocchio's (a model feature it does not copy)"
         want = reference.evaluate(q, v, lam)
         got = loop.evaluate(q, v, lam, reference.gravity_total)
-        for name, a, b in zip(
-            ("tau", "delta", "X", "E", "E_arms", "Q", "manipulability"), got, as_tuple(want)
-        ):
-            if not np.allclose(a, b, rtol=CHECK_TOLERANCE, atol=CHECK_TOLERANCE):
+        for name in CHECKED:
+            if not np.allclose(got[name], getattr(want, name), rtol=CHECK_TOLERANCE, atol=CHECK_TOLERANCE):
                 return f"its {name} differs from the Python controller's"
     return None
-
-
-def as_tuple(out: ControlOutput) -> tuple[Any, ...]:
-    """A controller output in the order the compiled ``evaluate`` returns it."""
-    return (out.tau, out.delta, out.X, out.E, out.E_arms, out.Q, out.manipulability)

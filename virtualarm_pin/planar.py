@@ -10,6 +10,8 @@ from __future__ import annotations
 
 from collections.abc import Sequence
 
+from virtualarm_pin.exceptions import ParameterError
+
 #: Joint range [rad] wide enough never to bind in a goal-reaching run (the paper's runs turn
 #: joint 3 past -pi); Pinocchio's ABA does not enforce limits, they only validate inputs.
 JOINT_RANGE = 31.4159
@@ -38,7 +40,7 @@ def planar_urdf(
     """
     n = len(lengths)
     if len(masses) != n:
-        raise ValueError(f"{n} lengths but {len(masses)} masses")
+        raise ParameterError("masses", f"{n} lengths but {len(masses)} masses")
     com = [length / 2 for length in lengths] if com is None else list(com)
     inertia = [m * length**2 / 12 for m, length in zip(masses, lengths)] if inertia is None else list(inertia)
     lines = [

@@ -12,18 +12,37 @@ The paper's three (method page, "Potentials used in the paper"), each with its g
 the paper maximises it (``maximize=True``: the sign of the gradient term in eq. (9) flips).
 
 Every potential reads the kinematics already in a subsystem's own ``data``
-(``computeJointJacobians`` and ``updateFramePlacements`` done), so each subsystem evaluates it
-alone.
+(``computeJointJacobians`` done), so each subsystem evaluates it alone. A new potential is one
+class here, registered in :data:`POTENTIALS`, and one class in ``_native.cpp`` (or it is refused
+there by name).
 """
 
 from __future__ import annotations
 
 from dataclasses import dataclass, field
+from typing import Any, ClassVar
 
 import numpy as np
 import pinocchio as pin
 
+from virtualarm_pin.exceptions import ParameterError
+
 LWA = pin.ReferenceFrame.LOCAL_WORLD_ALIGNED
+
+
+@dataclass(frozen=True)
+class PotentialContext:
+    """What a potential may be built from: the start posture and the actual arm's point.
+
+    Attributes:
+        q_start: theta(0) as a Pinocchio configuration (nq,).
+        frame_id: the actual arm's frame; axes: its controlled world axes.
+
+    """
+
+    q_start: np.ndarray
+    frame_id: int
+    axes: tuple[int, ...]
 
 
 @dataclass(frozen=True)
@@ -36,13 +55,28 @@ class Potential:
 
     """
 
+    kind: ClassVar[str] = "none"
+    #: whether ``maximize`` defaults to True for this kind (the paper maximises Q3)
+    maximized_by_default: ClassVar[bool] = False
+
     epsilon: float = 1.0
     maximize: bool = False
-    kind: str = field(default="none", init=False)
+
+    @classmethod
+    def create(cls, context: PotentialContext, *, epsilon: float, maximize: bool) -> Potential:
+        """A potential of this kind for a system (``context``)."""
+        return cls(epsilon=epsilon, maximize=maximize)
 
     def evaluate(self, model: pin.Model, data: pin.Data, q: np.ndarray) -> tuple[float, np.ndarray]:
         """Return Q(q) and dQ/dtheta (nv,) from the kinematics in ``data``."""
         return self.epsilon, np.zeros(model.nv)
+
+    def compiled(self) -> dict[str, Any]:
+        """The fields of the compiled ``PotentialSpec`` it fills besides kind, epsilon and sign.
+
+        ``point`` is given as (frame id, axes) and becomes the compiled point spec.
+        """
+        return {}
 
     @property
     def sign(self) -> float:
@@ -52,20 +86,29 @@ class Potential:
 
 @dataclass(frozen=True)
 class JointDisplacement(Potential):
-    """Q2 = 1/2 |theta(0) - theta|^2 + epsilon: stay near the start posture.
+    """Q2 = 1/2 |theta(0) - theta|^2 + epsilon [rad^2]: stay near the start posture.
 
     Attributes:
         q_start: theta(0) as a Pinocchio configuration (nq,).
 
     """
 
+    kind: ClassVar[str] = "joint_displacement"
     q_start: np.ndarray = field(default_factory=lambda: np.zeros(0))
-    kind: str = field(default="joint_displacement", init=False)
+
+    @classmethod
+    def create(cls, context: PotentialContext, *, epsilon: float, maximize: bool) -> Potential:
+        """Q2 about the system's start posture."""
+        return cls(epsilon=epsilon, maximize=maximize, q_start=context.q_start)
 
     def evaluate(self, model: pin.Model, data: pin.Data, q: np.ndarray) -> tuple[float, np.ndarray]:
         """Q2 and its gradient -(theta(0) - theta), on the joint manifold."""
         displacement = pin.difference(model, q, self.q_start)
         return 0.5 * float(displacement @ displacement) + self.epsilon, -displacement
+
+    def compiled(self) -> dict[str, Any]:
+        """theta(0)."""
+        return {"q_start": self.q_start}
 
 
 _NEXT, _AFTER = np.array([1, 2, 0]), np.array([2, 0, 1])
@@ -76,23 +119,25 @@ def cross(a: np.ndarray, b: np.ndarray) -> np.ndarray:
     return a[..., _NEXT] * b[..., _AFTER] - a[..., _AFTER] * b[..., _NEXT]
 
 
-def gram_det(jacobian: np.ndarray) -> float:
-    """det(J J^T) of a task Jacobian (l, m), in closed form for l <= 3."""
-    gram = jacobian @ jacobian.T
-    if gram.shape == (1, 1):
-        return float(gram[0, 0])
-    if gram.shape == (2, 2):
-        return float(gram[0, 0] * gram[1, 1] - gram[0, 1] * gram[1, 0])
-    if gram.shape == (3, 3):
-        (a, b, c), (d, e, f), (g, h, i) = gram.tolist()
-        return a * (e * i - f * h) - b * (d * i - f * g) + c * (d * h - e * g)
-    return float(np.linalg.det(gram))
-
-
 def manipulability(jacobian: np.ndarray) -> float:
-    """sqrt(det(J J^T)) of a task Jacobian (l, m); 0 where it is rank deficient."""
-    det = gram_det(jacobian)
-    return float(np.sqrt(det)) if det > 0.0 else 0.0
+    """sqrt(det(J J^T)) of a task Jacobian (l, m), l <= m: the product of its singular values.
+
+    From the singular values, not the Gram determinant: near a singular posture det(J J^T) is
+    the difference of two numbers of the size of |J|^4 and loses every digit.
+    """
+    return float(np.prod(np.linalg.svd(jacobian, compute_uv=False)))
+
+
+def manipulability_weights(jacobian: np.ndarray) -> tuple[float, np.ndarray]:
+    r"""W = sqrt(det(J J^T)) and :math:`w (J J^\top)^{-1} J` (l, m), both from the SVD of J.
+
+    With :math:`J = U \Sigma V_1^\top`: :math:`w (J J^\top)^{-1} J = U\, \mathrm{diag}(c)\, V_1^\top`,
+    :math:`c_a = \prod_{b \ne a} \sigma_b`, which stays exact where a singular value vanishes.
+    """
+    u, sigma, vt = np.linalg.svd(jacobian, full_matrices=False)
+    l = sigma.size  # noqa: E741
+    cofactors = np.array([np.prod(np.delete(sigma, a)) for a in range(l)])
+    return float(np.prod(sigma)), (u * cofactors) @ vt
 
 
 @dataclass(frozen=True)
@@ -102,56 +147,60 @@ class Manipulability(Potential):
     The gradient is analytic: for a serial chain the point Hessian is
     :math:`\partial J_k / \partial \theta_j = \omega_{\min(j,k)} \times v_{\max(j,k)}` with
     :math:`\omega`, :math:`v` the angular and linear columns of the frame's world-aligned 6-D
-    Jacobian, and :math:`\partial w / \partial \theta_j = w\,\mathrm{tr}((JJ^\top)^{-1}
-    J\, \partial J^\top/\partial\theta_j)`.
+    Jacobian, and :math:`\partial w / \partial \theta_j = \mathrm{tr}(w (JJ^\top)^{-1}
+    J\, \partial J^\top/\partial\theta_j)` (:func:`manipulability_weights`).
     """
 
+    kind: ClassVar[str] = "manipulability"
+    maximized_by_default: ClassVar[bool] = True
     maximize: bool = True
     frame_id: int = 0
     axes: tuple[int, ...] = (0, 1, 2)
-    kind: str = field(default="manipulability", init=False)
+
+    @classmethod
+    def create(cls, context: PotentialContext, *, epsilon: float, maximize: bool) -> Potential:
+        """Q3 of the actual arm's point over its axes."""
+        return cls(epsilon=epsilon, maximize=maximize, frame_id=context.frame_id, axes=context.axes)
 
     def evaluate(self, model: pin.Model, data: pin.Data, q: np.ndarray) -> tuple[float, np.ndarray]:
         """Q3 and its gradient."""
         full = pin.getFrameJacobian(model, data, self.frame_id, LWA)
-        jacobian = full[list(self.axes)]
-        gram = jacobian @ jacobian.T
-        det = gram_det(jacobian)
-        if det <= 1e-24:
-            return self.epsilon + (np.sqrt(det) if det > 0 else 0.0), np.zeros(model.nv)
-        w = np.sqrt(det)
+        axes = list(self.axes)
+        w, weights = manipulability_weights(full[axes])
         m = model.nv
         j, k = np.meshgrid(np.arange(m), np.arange(m), indexing="ij")
         # hessian[j, k] = d(column k of the point Jacobian)/d theta_j, world axes (3,)
         hessian = cross(
             full[3:, np.minimum(j, k)].transpose(1, 2, 0), full[:3, np.maximum(j, k)].transpose(1, 2, 0)
         )
-        weights = np.linalg.solve(gram, jacobian)  # (JJ^T)^-1 J, (l, m)
-        gradient = w * np.einsum("ak,jka->j", weights, hessian[:, :, list(self.axes)])
+        gradient = np.einsum("ak,jka->j", weights, hessian[:, :, axes])
         return w + self.epsilon, gradient
+
+    def compiled(self) -> dict[str, Any]:
+        """The actual arm's point and axes."""
+        return {"point": (self.frame_id, self.axes)}
+
+
+#: Every potential by its scenario name (the compiled side must know the same names or refuse them).
+POTENTIALS: dict[str, type[Potential]] = {
+    cls.kind: cls for cls in (Potential, JointDisplacement, Manipulability)
+}
 
 
 def make_potential(
-    kind: str,
-    *,
-    epsilon: float = 1.0,
-    maximize: bool | None = None,
-    q_start: np.ndarray | None = None,
-    frame_id: int = 0,
-    axes: tuple[int, ...] = (0, 1, 2),
+    kind: str, context: PotentialContext, *, epsilon: float = 1.0, maximize: bool | None = None
 ) -> Potential:
-    """Build a potential by its scenario name: "none", "joint_displacement", "manipulability"."""
-    if kind == "none":
-        return Potential(epsilon=epsilon, maximize=bool(maximize))
-    if kind == "joint_displacement":
-        if q_start is None:
-            raise ValueError("joint_displacement needs q_start")
-        return JointDisplacement(epsilon=epsilon, maximize=bool(maximize), q_start=q_start)
-    if kind == "manipulability":
-        return Manipulability(
-            epsilon=epsilon,
-            maximize=True if maximize is None else maximize,
-            frame_id=frame_id,
-            axes=axes,
-        )
-    raise ValueError(f"unknown potential kind {kind!r}")
+    """Build a potential by its scenario name (a key of :data:`POTENTIALS`).
+
+    Raises:
+        ParameterError: an unknown kind, or an epsilon that is not positive and finite.
+
+    """
+    if kind not in POTENTIALS:
+        raise ParameterError("potential.kind", f"unknown potential {kind!r}; valid: {', '.join(POTENTIALS)}")
+    if not np.isfinite(epsilon) or epsilon <= 0:
+        raise ParameterError("potential.epsilon", f"must be positive and finite, got {epsilon}")
+    cls = POTENTIALS[kind]
+    return cls.create(
+        context, epsilon=epsilon, maximize=cls.maximized_by_default if maximize is None else maximize
+    )

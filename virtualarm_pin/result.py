@@ -15,12 +15,9 @@ from typing import Any
 import numpy as np
 
 from virtualarm_pin.exceptions import VirtualArmError
+from virtualarm_pin.record import CONTRACT as ARRAYS
+from virtualarm_pin.record import OPTIONAL
 from virtualarm_pin.robot import BUNDLED, Robot, load_robot
-
-#: Arrays of the contract (interface §2), in the order they are written.
-ARRAYS = ("t", "q", "v", "tau", "X", "X_target", "H", "V", "E", "lam", "Q", "manipulability")
-#: Arrays beyond the contract: each arm's spring energy (T, n), which arms contributed (T, n).
-OPTIONAL = ("E_arms", "alive")
 
 
 class ResultFileError(VirtualArmError):
@@ -38,6 +35,7 @@ class Summary:
         certified: False where the potential is maximised (the proof does not cover it).
         wall_s: wall time of the run [s] (0 when unknown).
         backend: "native" (the compiled loop) or "python" ("" when unknown).
+        backend_reason: why the Python loop ran ("" for the compiled one).
 
     """
 
@@ -49,6 +47,7 @@ class Summary:
     certified: bool
     wall_s: float
     backend: str = ""
+    backend_reason: str = ""
 
     def lines(self) -> list[str]:
         """Human-readable lines of the summary."""
@@ -65,7 +64,10 @@ class Summary:
                 "  (the potential is maximised: H is monitored but the paper's stability "
                 "proof does not cover it)"
             )
-        out.append(f"  wall time {self.wall_s:.2f} s" + (f" ({self.backend} loop)" if self.backend else ""))
+        loop = f" ({self.backend} loop)" if self.backend else ""
+        if self.backend == "python" and self.backend_reason:
+            loop = f" (python loop: {self.backend_reason})"
+        out.append(f"  wall time {self.wall_s:.2f} s{loop}")
         return out
 
 
@@ -143,6 +145,7 @@ class Result:
             certified=not bool(self.meta.get("maximize", False)),
             wall_s=float(self.meta.get("wall_s", 0.0)),
             backend=str(self.meta.get("backend", "")),
+            backend_reason=str(self.meta.get("backend_reason", "")),
         )
 
     def save(self, path: str | Path) -> Path:

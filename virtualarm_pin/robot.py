@@ -17,7 +17,6 @@ import functools
 import importlib.resources
 import io
 import logging
-import re
 import warnings
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -30,22 +29,18 @@ from virtualarm_pin.exceptions import ChainError, NameNotFound, RobotLoadError
 
 BUNDLED = ("planar3", "planar5")
 
-_REVOLUTE = re.compile(r"JointModel(R[XYZ]|RevoluteUnaligned)$")
-_CONTINUOUS = re.compile(r"JointModel(RUB[XYZ]|RevoluteUnboundedUnaligned)$")
-_PRISMATIC = re.compile(r"JointModel(P[XYZ]|PrismaticUnaligned)$")
+#: The 1-DoF joint types a chain may hold (Pinocchio's short names, less "JointModel"), with what
+#: users call them. The compiled loop knows the same names (``_native.JOINTS``; a test checks).
+JOINT_KINDS = {
+    **dict.fromkeys(("RX", "RY", "RZ", "RevoluteUnaligned"), "revolute"),
+    **dict.fromkeys(("RUBX", "RUBY", "RUBZ", "RevoluteUnboundedUnaligned"), "continuous"),
+    **dict.fromkeys(("PX", "PY", "PZ", "PrismaticUnaligned"), "prismatic"),
+}
 
 
 def joint_kind(joint: pin.JointModel) -> str | None:
     """Return "revolute", "continuous" or "prismatic" for a 1-DoF joint, else None."""
-    name = joint.shortname()
-    for kind, pattern in (
-        ("revolute", _REVOLUTE),
-        ("continuous", _CONTINUOUS),
-        ("prismatic", _PRISMATIC),
-    ):
-        if pattern.match(name):
-            return kind
-    return None
+    return JOINT_KINDS.get(joint.shortname().removeprefix("JointModel"))
 
 
 @dataclass(frozen=True)
@@ -103,11 +98,14 @@ class Robot:
         return index, self.continuous, index[self.continuous]
 
     def to_angles(self, q: np.ndarray) -> np.ndarray:
-        """One angle [rad] (in (-pi, pi] for continuous joints) or displacement per joint."""
+        """One angle [rad] (in (-pi, pi] for continuous joints) or displacement per joint.
+
+        ``q`` may be one configuration (nq,) or a stack of them (..., nq).
+        """
         index, continuous, cos_index = self._q_index
-        out = q[index]
+        out = q[..., index]
         if cos_index.size:
-            out[continuous] = np.arctan2(q[cos_index + 1], q[cos_index])
+            out[..., continuous] = np.arctan2(q[..., cos_index + 1], q[..., cos_index])
         return out
 
     def limits(self) -> tuple[np.ndarray, np.ndarray]:

@@ -18,6 +18,7 @@ from typing import Any
 import numpy as np
 
 from virtualarm_pin.arms import VirtualArm
+from virtualarm_pin.config import SimConfig
 from virtualarm_pin.exceptions import ParameterError, ScenarioError, VirtualArmError
 from virtualarm_pin.multiplier import Multiplier
 from virtualarm_pin.result import Result
@@ -280,16 +281,12 @@ class Scenario:
             raise ParameterError(f"{self.source}: {exc.where}", exc.message) from None
 
     @property
-    def sim(self) -> dict[str, Any]:
-        """The [sim] table with defaults: duration 20 s, dt 1 ms, semi-implicit Euler."""
-        return {
-            "duration": 20.0,
-            "dt": 0.001,
-            "integrator": "semi_implicit_euler",
-            "record_every": 1,
-            "backend": "auto",
-            **self.data.get("sim", {}),
-        }
+    def sim(self) -> SimConfig:
+        """The [sim] table with its defaults (20 s at 1 ms, semi-implicit Euler), checked."""
+        try:
+            return SimConfig.from_table(self.data.get("sim", {}))
+        except ParameterError as exc:
+            raise ParameterError(f"{self.source}: {exc.where}", exc.message) from None
 
     def run(
         self,
@@ -300,15 +297,11 @@ class Scenario:
     ) -> Result:
         """Build (unless ``system`` is given) and simulate this scenario."""
         system = system or self.build()
-        sim = self.sim
+        config = self.sim
         try:
             return simulate(
                 system,
-                duration=float(sim["duration"]),
-                dt=float(sim["dt"]),
-                integrator=sim["integrator"],
-                record_every=sim["record_every"],
-                backend=sim["backend"],
+                config=config,
                 progress=progress,
                 meta={"scenario": self.data, "scenario_source": self.source},
                 torques=torques,

@@ -1,13 +1,13 @@
 """Closed-loop simulation with Pinocchio's forward dynamics (ABA), headless.
 
 State: configuration q, velocity v and the multiplier's s (eq. (19)), integrated together at
-a fixed step dt, by semi-implicit Euler (default: ``v += a dt; q = integrate(q, v dt)``) or RK4
-on the joint manifold. Every recorded sample holds the state, the torque applied from it, the
-virtual end-effectors, and the energy function H = V + E + n lambda Q, eq. (11), with
-V = 1/2 v^T M v (12) and E the task-spring energy (13).
+a fixed step dt by an integrator of :mod:`virtualarm_pin.integrators`. Every recorded sample
+(:mod:`virtualarm_pin.record`) holds the state, the torque applied from it, the virtual
+end-effectors, and the energy function H = V + E + n lambda Q, eq. (11), with V = 1/2 v^T M v
+(12) and E the task-spring energy (13).
 
-Where it can, the whole loop runs compiled (:mod:`virtualarm_pin.native`, the same steps in
-C++, writing into the same arrays); the Python loop below is the reference it is tested against.
+Where it can, the whole loop runs compiled (:mod:`virtualarm_pin.native`: the same steps in
+C++, writing into the same arrays); the Python loop here is the reference it is tested against.
 """
 
 from __future__ import annotations
@@ -24,13 +24,13 @@ import numpy as np
 import pinocchio as pin
 
 from virtualarm_pin import native
+from virtualarm_pin.config import SimConfig
+from virtualarm_pin.controller import ControlOutput
 from virtualarm_pin.exceptions import ParameterError, SimulationDiverged, StabilityWarning, StepFailed
+from virtualarm_pin.integrators import INTEGRATORS
+from virtualarm_pin.record import Recorder
 from virtualarm_pin.result import Result
 from virtualarm_pin.system import VirtualArmSystem
-
-INTEGRATORS = ("semi_implicit_euler", "rk4")
-#: "auto": the compiled loop where it can run (native.py), else Python; or force one of them.
-BACKENDS = ("auto", "native", "python")
 
 #: Warn when dt * rho(M^-1 B) exceeds this (explicit integration diverges at 2).
 STABILITY_MARGIN = 1.0
@@ -64,7 +64,7 @@ def check_step(system: VirtualArmSystem, dt: float) -> StepCheck:
     data = model.createData()
     mass = pin.crba(model, data, system.q0)
     mass = np.triu(mass) + np.triu(mass, 1).T
-    damping = np.sum([g.damping for g in system.gains], axis=0)
+    damping = np.sum([a.damping for a in system.resolved], axis=0)
     rho = float(np.max(np.abs(np.linalg.eigvals(np.linalg.solve(mass, np.diag(damping))))))
     return StepCheck(rho=rho, product=dt * rho, safe_dt=0.5 / rho if rho > 0 else np.inf)
 
@@ -72,11 +72,12 @@ def check_step(system: VirtualArmSystem, dt: float) -> StepCheck:
 def simulate(
     system: VirtualArmSystem,
     *,
-    duration: float,
-    dt: float = 1e-3,
-    integrator: str = "semi_implicit_euler",
-    record_every: int = 1,
-    backend: str = "auto",
+    config: SimConfig | None = None,
+    duration: float | None = None,
+    dt: float | None = None,
+    integrator: str | None = None,
+    record_every: int | None = None,
+    backend: str | None = None,
     progress: Progress | None = None,
     meta: dict[str, object] | None = None,
     torques: TorqueSource | None = None,
@@ -85,6 +86,8 @@ def simulate(
 
     Args:
         system: robot, arms, potential and multiplier.
+        config: how to simulate (:class:`~virtualarm_pin.config.SimConfig`); the keywords
+            below override its fields.
         duration: simulated time [s].
         dt: the fixed step [s].
         integrator: "semi_implicit_euler" or "rk4".
@@ -92,179 +95,143 @@ def simulate(
             do not change.
         backend: "auto" (the compiled loop of :mod:`virtualarm_pin.native` where it can run,
             else Python), "native" (fail if it cannot) or "python" (the reference path). The
-            result's meta says which ran.
+            result's meta says which ran, and why.
         progress: called as ``progress(t, duration)`` about a hundred times.
         meta: extra entries for the result's ``meta`` (e.g. the scenario).
         torques: where tau and delta come from instead of the in-process controller (the
             subsystem nodes); the result then records which arms contributed (``alive``).
 
     Raises:
-        ParameterError: dt, duration, record_every, integrator or backend out of range, or
-            "native" asked for where it cannot run.
+        ParameterError: a setting out of range, or "native" asked for where it cannot run.
         SimulationDiverged: a non-finite value appeared; its ``result`` keeps the samples
             up to the last finite state.
 
     """
-    if not np.isfinite(dt) or dt <= 0:
-        raise ParameterError("sim.dt", f"must be positive and finite [s], got {dt}")
-    if not np.isfinite(duration) or duration <= 0:
-        raise ParameterError("sim.duration", f"must be positive and finite [s], got {duration}")
-    if dt > duration:
-        raise ParameterError("sim.dt", f"dt = {dt} s is longer than the duration {duration} s")
-    if integrator not in INTEGRATORS:
-        raise ParameterError(
-            "sim.integrator", f"unknown integrator {integrator!r}; valid: {', '.join(INTEGRATORS)}"
-        )
-    if torques is not None and integrator != "semi_implicit_euler":
+    config = (config or SimConfig()).replace(
+        duration=duration, dt=dt, integrator=integrator, record_every=record_every, backend=backend
+    )
+    if torques is not None and config.integrator != "semi_implicit_euler":
         raise ParameterError("sim.integrator", "subsystem nodes run with semi_implicit_euler only")
-    if int(record_every) != record_every or record_every < 1:
-        raise ParameterError("sim.record_every", f"must be a whole number >= 1, got {record_every}")
-    loop = _native_loop(system, backend)
-    check = check_step(system, dt)
+    loop, why_python = _native_loop(system, config)
+    check = check_step(system, config.dt)
     if check.product > STABILITY_MARGIN:
         warnings.warn(
-            f"dt = {dt:g} s with this damping gives dt*rho(M^-1 B) = {check.product:.3g} at the "
+            f"dt = {config.dt:g} s with this damping gives dt*rho(M^-1 B) = {check.product:.3g} at the "
             f"start posture (rho = {check.rho:.4g} 1/s; explicit integration diverges at 2): "
             f"use dt <= {check.safe_dt:.3g} s",
             StabilityWarning,
             stacklevel=2,
         )
-
     model = system.model
-    data = model.createData()
-    controller = system.controller()
-    multiplier = system.multiplier
-    n = system.n_arms
-    steps = max(1, round(duration / dt))
-    samples = steps // record_every + (1 if steps % record_every else 0) + 1
-    m = model.nv
-    rec = {
-        "t": np.empty(samples),
-        "q": np.empty((samples, m)),
-        "v": np.empty((samples, m)),
-        "tau": np.empty((samples, m)),
-        "X": np.empty((samples, n, 3)),
-        "H": np.empty(samples),
-        "V": np.empty(samples),
-        "E": np.empty(samples),
-        "lam": np.empty(samples),
-        "Q": np.empty(samples),
-        "manipulability": np.empty(samples),
-        "E_arms": np.empty((samples, n)),
-        "alive": np.ones((samples, n), dtype=bool),
-    }
-    state: dict[str, Any] = {"step": 0, "alive": np.ones(n, dtype=bool)}
-    targets = np.array([g.target for g in system.gains])
-
-    def dynamics(q: np.ndarray, v: np.ndarray, s: float):
-        lam = multiplier.value(s)
-        out = controller.evaluate(q, v, lam)
-        if torques is not None:
-            tau, delta, state["alive"] = torques(state["step"], state["step"] * dt, q, v, lam)
-            out = dataclasses.replace(out, tau=tau, delta=delta)
-        accel = pin.aba(model, data, q, v, out.tau)
-        s_rate = multiplier.rate(s, float(np.linalg.norm(out.delta)), out.Q)
-        return out, accel, s_rate, lam
-
-    def record(k: int, t: float, q: np.ndarray, v: np.ndarray, out, lam: float) -> None:
-        kinetic = pin.computeKineticEnergy(model, data, q, v)  # (12)
-        rec["t"][k] = t
-        rec["q"][k] = system.robot.to_angles(q)
-        rec["v"][k] = v
-        rec["tau"][k] = out.tau
-        rec["X"][k] = out.X
-        rec["V"][k] = kinetic
-        rec["E"][k] = out.E
-        rec["E_arms"][k] = out.E_arms
-        rec["alive"][k] = state["alive"]
-        rec["lam"][k] = lam
-        rec["Q"][k] = out.Q
-        rec["manipulability"][k] = out.manipulability
-        rec["H"][k] = kinetic + out.E + n * lam * out.Q  # (11)
+    recorder = Recorder(config.samples, nq=model.nq, m=model.nv, n=system.n_arms)
 
     def finish(count: int, wall: float, status: str) -> Result:
-        arrays = {key: value[:count].copy() for key, value in rec.items()}
-        continuous = system.robot.continuous
-        if continuous.any():
-            arrays["q"][:, continuous] = np.unwrap(arrays["q"][:, continuous], axis=0)
-        arrays["X_target"] = np.broadcast_to(targets, (count, n, 3)).copy()
         info = {
             "robot": system.robot.source,
             "tip": system.robot.tip,
             "urdf_text": system.robot.urdf_text,
             "locked": system.robot.locked,
-            "dt": dt,
-            "duration": duration,
-            "integrator": integrator,
-            "record_every": record_every,
+            **dataclasses.asdict(config),
             "potential": system.potential.kind,
             "maximize": system.potential.maximize,
             "gravity": model.gravity.linear.tolist(),
             "actual": system.actual,
             "status": status,
             "backend": "python" if loop is None else "native",
+            "backend_reason": why_python,
             "wall_s": wall,
             **(meta or {}),
         }
         return Result(
-            arrays=arrays,
-            arm_names=tuple(g.name for g in system.gains),
+            arrays=recorder.finish(count, system.robot),
+            arm_names=tuple(a.name for a in system.resolved),
             joint_names=system.robot.joint_names,
             axes=tuple(a.axes for a in system.arms),
             meta=info,
         )
 
-    q, v, s = system.q0.copy(), np.zeros(m), float(multiplier.s0)
     start = time.perf_counter()
-    report_every = max(1, steps // 100)
-    if loop is not None:  # the whole run in compiled code (with nodes: all but their torques)
-        try:
-            count, bad_step = loop.run(
-                q,
-                s,
-                steps,
-                dt,
-                integrator == "rk4",
-                record_every,
-                rec,
-                progress,
-                report_every,
-                duration,
-                torques,
-            )
-        except StepFailed as exc:
-            exc.result = finish(loop.samples, time.perf_counter() - start, "stopped")
-            raise
-        result = finish(count, time.perf_counter() - start, "ok" if bad_step < 0 else "diverged")
-        if bad_step >= 0:
-            raise SimulationDiverged(_diverged(bad_step, dt, check), result)
-        return result
-    k = 0
-    out, accel, s_rate, lam = dynamics(q, v, s)
-    record(0, 0.0, q, v, out, lam)
-    for step in range(1, steps + 1):
-        state["step"] = step
-        if integrator == "semi_implicit_euler":
-            v = v + accel * dt
-            q = pin.integrate(model, q, v * dt)
-            s = s + s_rate * dt
+    report_every = max(1, config.steps // 100)
+    try:
+        if loop is not None:  # the whole run in compiled code (with nodes: all but their torques)
+            count, bad_step = loop.run(system.q0, recorder.arrays, progress, report_every, torques)
         else:
-            q, v, s = _rk4(model, dynamics, q, v, s, accel, s_rate, dt)
+            count, bad_step = _python_loop(system, config, recorder, progress, report_every, torques)
+    except StepFailed as exc:
+        samples = loop.samples if loop is not None else recorder.count
+        exc.result = finish(samples, time.perf_counter() - start, "stopped")
+        raise
+    result = finish(count, time.perf_counter() - start, "ok" if bad_step < 0 else "diverged")
+    if bad_step >= 0:
+        raise SimulationDiverged(_diverged(bad_step, config.dt, check), result)
+    return result
+
+
+def _python_loop(
+    system: VirtualArmSystem,
+    config: SimConfig,
+    recorder: Recorder,
+    progress: Progress | None,
+    report_every: int,
+    torques: TorqueSource | None,
+) -> tuple[int, int]:
+    """The reference loop; returns (samples written, step at which the state became non-finite or -1)."""
+    model, multiplier, n = system.model, system.multiplier, system.n_arms
+    data = model.createData()
+    controller = system.controller()
+    step_of = INTEGRATORS[config.integrator]
+    targets = np.array([a.point.target for a in system.resolved])
+    alive = np.ones(n, dtype=bool)
+    step = 0
+    last: dict[str, Any] = {}
+
+    def dynamics(q: np.ndarray, v: np.ndarray, s: float) -> tuple[np.ndarray, float]:
+        nonlocal alive
+        lam = multiplier.value(s)
+        out = controller.evaluate(q, v, lam)
+        if torques is not None:
+            tau, delta, alive = torques(step, step * config.dt, q, v, lam)
+            out = dataclasses.replace(out, tau=tau, delta=delta)
+        last.update(out=out, lam=lam)
+        return pin.aba(model, data, q, v, out.tau), multiplier.rate(
+            s, float(np.linalg.norm(out.delta)), out.Q
+        )
+
+    def record(k: int, q: np.ndarray, v: np.ndarray, out: ControlOutput, lam: float) -> None:
+        kinetic = pin.computeKineticEnergy(model, data, q, v)  # (12)
+        recorder.write(
+            k,
+            t=step * config.dt,
+            q=q,
+            v=v,
+            tau=out.tau,
+            X=out.X,
+            X_target=targets,
+            H=kinetic + out.E + n * lam * out.Q,  # (11)
+            V=kinetic,
+            E=out.E,
+            lam=lam,
+            Q=out.Q,
+            manipulability=out.manipulability,
+            E_arms=out.E_arms,
+            alive=alive,
+        )
+
+    q, v, s = system.q0.copy(), np.zeros(model.nv), float(multiplier.s0)
+    accel, s_rate = dynamics(q, v, s)
+    record(0, q, v, last["out"], last["lam"])
+    k = 0
+    for step in range(1, config.steps + 1):
+        q, v, s = step_of(model, dynamics, q, v, s, accel, s_rate, config.dt)
         if not math.isfinite(float(v @ v) + float(q @ q) + s):  # any NaN or inf in the state
-            raise SimulationDiverged(
-                _diverged(step, dt, check), finish(k + 1, time.perf_counter() - start, "diverged")
-            )
-        try:
-            out, accel, s_rate, lam = dynamics(q, v, s)
-        except StepFailed as exc:
-            exc.result = finish(k + 1, time.perf_counter() - start, "stopped")
-            raise
-        if step % record_every == 0 or step == steps:
+            return k + 1, step
+        accel, s_rate = dynamics(q, v, s)
+        if step % config.record_every == 0 or step == config.steps:
             k += 1
-            record(k, step * dt, q, v, out, lam)
+            record(k, q, v, last["out"], last["lam"])
         if progress is not None and step % report_every == 0:
-            progress(step * dt, duration)
-    return finish(k + 1, time.perf_counter() - start, "ok")
+            progress(step * config.dt, config.duration)
+    return k + 1, -1
 
 
 def _diverged(step: int, dt: float, check: StepCheck) -> str:
@@ -274,34 +241,11 @@ def _diverged(step: int, dt: float, check: StepCheck) -> str:
     )
 
 
-def _native_loop(system: VirtualArmSystem, backend: str) -> Any | None:
-    """The compiled loop to run, or None for the Python path."""
-    if backend not in BACKENDS:
-        raise ParameterError("sim.backend", f"unknown backend {backend!r}; valid: {', '.join(BACKENDS)}")
-    if backend == "python":
-        return None
-    loop = native.compile_loop(system)
-    if loop is None and backend == "native":
-        reason = native.why_unsupported(system) or "its check failed"
+def _native_loop(system: VirtualArmSystem, config: SimConfig) -> tuple[Any | None, str]:
+    """The compiled loop to run and "", or None and why the Python path runs."""
+    if config.backend == "python":
+        return None, "asked for (backend = python)"
+    loop, reason = native.compile_loop(system, config)
+    if loop is None and config.backend == "native":
         raise ParameterError("sim.backend", f"the compiled loop cannot run: {reason}")
-    return loop
-
-
-def _rk4(
-    model: pin.Model, dynamics, q: np.ndarray, v: np.ndarray, s: float, a1: np.ndarray, r1: float, dt: float
-) -> tuple[np.ndarray, np.ndarray, float]:
-    """One classical RK4 step on (q, v, s), with q moved on the joint manifold."""
-    v1 = v
-    q2 = pin.integrate(model, q, v1 * dt / 2)
-    v2 = v + a1 * dt / 2
-    _, a2, r2, _ = dynamics(q2, v2, s + r1 * dt / 2)
-    q3 = pin.integrate(model, q, v2 * dt / 2)
-    v3 = v + a2 * dt / 2
-    _, a3, r3, _ = dynamics(q3, v3, s + r2 * dt / 2)
-    q4 = pin.integrate(model, q, v3 * dt)
-    v4 = v + a3 * dt
-    _, a4, r4, _ = dynamics(q4, v4, s + r3 * dt)
-    q_next = pin.integrate(model, q, (v1 + 2 * v2 + 2 * v3 + v4) * dt / 6)
-    v_next = v + (a1 + 2 * a2 + 2 * a3 + a4) * dt / 6
-    s_next = s + (r1 + 2 * r2 + 2 * r3 + r4) * dt / 6
-    return q_next, v_next, s_next
+    return loop, reason

@@ -14,14 +14,13 @@ import numpy as np
 import pinocchio as pin
 
 from virtualarm_pin.arms import AXES, VirtualArm, as_vector
-from virtualarm_pin.controller import ArmGains, Controller
+from virtualarm_pin.controller import Controller, ResolvedArm
 from virtualarm_pin.exceptions import ParameterError
 from virtualarm_pin.multiplier import Multiplier
 from virtualarm_pin.placement import add_arm_frame, point_on_chain
-from virtualarm_pin.potentials import Potential, make_potential
+from virtualarm_pin.potentials import Potential, PotentialContext, make_potential
 from virtualarm_pin.robot import Robot
-
-POTENTIALS = ("none", "joint_displacement", "manipulability")
+from virtualarm_pin.tasks import PointTask
 
 
 def _positive(values: np.ndarray, size: int, where: str, what: str, unit: str) -> np.ndarray:
@@ -55,7 +54,8 @@ class VirtualArmSystem:
     Attributes:
         robot: the loaded chain.
         model: a copy of the robot's model with one frame per arm.
-        arms: the arms as given; ``gains``: as resolved (targets in world coordinates).
+        arms: the arms as given; ``resolved``: as resolved on the model (frames, tasks with
+            world targets, gains).
         potential: the common potential Q; multiplier: the lambda dynamics.
         q0: start configuration (nq,).
         actual: index of the actual arm (the arm whose point is the tip; else the last).
@@ -65,7 +65,7 @@ class VirtualArmSystem:
     robot: Robot
     model: pin.Model
     arms: tuple[VirtualArm, ...]
-    gains: tuple[ArmGains, ...]
+    resolved: tuple[ResolvedArm, ...]
     potential: Potential
     multiplier: Multiplier
     q0: np.ndarray
@@ -109,12 +109,6 @@ class VirtualArmSystem:
         duplicates = sorted({n for n in names if names.count(n) > 1})
         if duplicates:
             raise ParameterError("arms", f"arm names must be unique, repeated: {', '.join(duplicates)}")
-        if potential not in POTENTIALS:
-            raise ParameterError(
-                "potential.kind", f"unknown potential {potential!r}; valid: {', '.join(POTENTIALS)}"
-            )
-        if not np.isfinite(epsilon) or epsilon <= 0:
-            raise ParameterError("potential.epsilon", f"must be positive and finite, got {epsilon}")
         multiplier = multiplier or Multiplier()
         for key in ("gmax", "alpha"):
             value = getattr(multiplier, key)
@@ -151,26 +145,25 @@ class VirtualArmSystem:
         data = model.createData()
         pin.framesForwardKinematics(model, data, q_start)
 
-        gains = []
+        resolved = []
         for arm, place, frame_id, share in zip(arms, places, frame_ids, _shares(arms, places)):
             start = data.oMf[frame_id].translation.copy()
-            gains.append(
-                ArmGains(
-                    name=arm.name,
-                    frame_id=frame_id,
-                    axes=arm.axis_indices,
-                    target=cls._target(model, data, robot, arm, start, f"{place}.target"),
-                    stiffness=_positive(
-                        as_vector(arm.stiffness, len(arm.axes)),
-                        len(arm.axes),
-                        f"{place}.stiffness",
-                        "stiffness",
-                        "N/m",
-                    ),
-                    damping=_positive(
-                        as_vector(arm.damping, m), m, f"{place}.damping", "damping", "N m s/rad"
-                    ),
-                    gravity_share=share,
+            point = PointTask(
+                frame_id=frame_id,
+                axes=arm.axis_indices,
+                target=cls._target(model, data, robot, arm, start, f"{place}.target"),
+                weight=_positive(
+                    as_vector(arm.stiffness, len(arm.axes)),
+                    len(arm.axes),
+                    f"{place}.stiffness",
+                    "stiffness",
+                    "N/m",
+                ),
+            )
+            damping = _positive(as_vector(arm.damping, m), m, f"{place}.damping", "damping", "N m s/rad")
+            resolved.append(
+                ResolvedArm(
+                    name=arm.name, frame_id=frame_id, tasks=(point,), damping=damping, gravity_share=share
                 )
             )
         tip_id = model.getFrameId(robot.tip)
@@ -182,19 +175,15 @@ class VirtualArmSystem:
                 frame.placement.translation, tip_point[1], atol=1e-12
             ):
                 actual = i
-        q_potential = make_potential(
-            potential,
-            epsilon=epsilon,
-            maximize=maximize,
-            q_start=q_start,
-            frame_id=gains[actual].frame_id,
-            axes=gains[actual].axes,
+        context = PotentialContext(
+            q_start=q_start, frame_id=frame_ids[actual], axes=arms[actual].axis_indices
         )
+        q_potential = make_potential(potential, context, epsilon=epsilon, maximize=maximize)
         return cls(
             robot=robot,
             model=model,
             arms=tuple(arms),
-            gains=tuple(gains),
+            resolved=tuple(resolved),
             potential=q_potential,
             multiplier=multiplier,
             q0=q_start,
@@ -226,9 +215,9 @@ class VirtualArmSystem:
 
     def controller(self) -> Controller:
         """The in-process controller of this system."""
-        return Controller(self.model, self.gains, self.potential, self.actual)
+        return Controller(self.model, self.resolved, self.potential, self.actual)
 
     @property
     def n_arms(self) -> int:
         """Number n of arms."""
-        return len(self.gains)
+        return len(self.resolved)

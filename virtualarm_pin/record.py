@@ -1,0 +1,93 @@
+"""The record of a run: one definition of its arrays, shared by both loops and the result file.
+
+:data:`FIELDS` lists every array a closed loop writes, sample by sample, with its shape per
+sample (``nq`` configuration size, ``m`` chain joints, ``n`` arms). The Python loop writes them
+through :meth:`Recorder.write`; the compiled loop (``_native.cpp``) writes the same arrays by
+name into the same buffers and refuses a record whose fields differ from its own list. During
+the run ``q`` holds Pinocchio configurations (nq); :meth:`Recorder.finish` turns them into one
+angle or displacement per joint (continuous joints unwrapped along time), as result files have
+them (interface §2).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from virtualarm_pin.robot import Robot
+
+
+@dataclass(frozen=True)
+class Field:
+    """One recorded array.
+
+    Attributes:
+        name: its key in the result file.
+        shape: per-sample shape, in ``nq``, ``m``, ``n`` and numbers.
+        meaning: what it holds, with its unit.
+        contract: whether the interface contract (§2) names it.
+
+    """
+
+    name: str
+    shape: tuple[str | int, ...]
+    meaning: str
+    contract: bool = True
+    dtype: type = float
+
+
+FIELDS: tuple[Field, ...] = (
+    Field("t", (), "time [s]"),
+    Field("q", ("nq",), "joint positions [rad or m] (configurations during the run)"),
+    Field("v", ("m",), "joint velocities [rad/s or m/s]"),
+    Field("tau", ("m",), "applied joint torques [N m or N]"),
+    Field("X", ("n", 3), "world positions of the virtual end-effectors [m]"),
+    Field("X_target", ("n", 3), "their targets [m]"),
+    Field("H", (), "energy function, eq. (11) [J]"),
+    Field("V", (), "kinetic energy, eq. (12) [J]"),
+    Field("E", (), "task-spring energy, eq. (13) [J]"),
+    Field("lam", (), "the multiplier lambda"),
+    Field("Q", (), "the potential Q(theta)"),
+    Field("manipulability", (), "sqrt(det(J J^T)) of the actual arm over its axes"),
+    Field("E_arms", ("n",), "each arm's term of E [J]", contract=False),
+    Field("alive", ("n",), "which arms contributed to tau", contract=False, dtype=bool),
+)
+#: Arrays the interface contract names, in file order; and the others a result may hold.
+CONTRACT = tuple(f.name for f in FIELDS if f.contract)
+OPTIONAL = tuple(f.name for f in FIELDS if not f.contract)
+
+
+class Recorder:
+    """Preallocated arrays of :data:`FIELDS` for ``samples`` samples.
+
+    Args:
+        samples: how many samples the run keeps.
+        nq, m, n: configuration size, chain joints, arms.
+
+    """
+
+    def __init__(self, samples: int, *, nq: int, m: int, n: int) -> None:
+        sizes: dict[str | int, int] = {"nq": nq, "m": m, "n": n}
+        self.arrays: dict[str, np.ndarray] = {}
+        for f in FIELDS:
+            shape = [samples, *(sizes[d] if isinstance(d, str) else d for d in f.shape)]
+            self.arrays[f.name] = np.empty(shape, dtype=f.dtype)
+        self.arrays["alive"][:] = True
+        self.count = 0
+
+    def write(self, k: int, **values: object) -> None:
+        """Sample ``k``: one value per field (the Python loop)."""
+        for name, array in self.arrays.items():
+            array[k] = values[name]
+        self.count = k + 1
+
+    def finish(self, count: int, robot: Robot) -> dict[str, np.ndarray]:
+        """The first ``count`` samples, ``q`` as one value per joint (continuous joints unwrapped)."""
+        arrays = {name: array[:count].copy() for name, array in self.arrays.items()}
+        angles = robot.to_angles(arrays["q"])
+        continuous = robot.continuous
+        if continuous.any():
+            angles[:, continuous] = np.unwrap(angles[:, continuous], axis=0)
+        arrays["q"] = angles
+        return arrays
