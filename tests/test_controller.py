@@ -118,3 +118,12 @@ def test_multiplier_law():
     plain = Multiplier(gmax=50.0, alpha=0.5, alpha_times_gprime=False)
     assert plain.rate(0.1, 2.0, 4.0) == pytest.approx(-0.5 * 2.0 / (4.0 * plain.slope(0.1)))
     assert plain.rate(-800.0, 2.0, 4.0) == 0.0  # lambda has underflowed: s stops
+
+
+@pytest.mark.parametrize("s", [-50.0, -5.0, 0.0, 0.3, 5.0, 36.0, 40.0, 200.0])
+def test_the_slope_of_the_sigmoid_keeps_its_digits(s):
+    # g'(s) = gmax e^-s / (1 + e^-s)^2, even where lambda (1 - lambda/gmax) cancels to 0
+    mult = Multiplier(gmax=50.0, alpha=0.5, alpha_times_gprime=False)
+    exact = 50.0 * np.exp(-abs(s)) / (1.0 + np.exp(-abs(s))) ** 2
+    assert mult.slope(s) == pytest.approx(exact, rel=1e-12) and mult.slope(s) > 0
+    assert mult.rate(s, 2.0, 4.0) < 0  # s still moves: lambda does not stick at gmax

@@ -132,3 +132,31 @@ def test_manipulability_of_a_two_link_arm_is_l1_l2_sin_q2():
     q2 = 0.7
     value, _ = analytic(potential, rob.model, rob.to_q([0.3, q2]))
     assert value == pytest.approx(0.8 * 2.0 * np.sin(q2), rel=1e-12)
+
+
+@pytest.mark.parametrize("q2", [0.7, 1e-4, 1e-8, 1e-10, -1e-9])
+def test_manipulability_near_the_singular_posture_keeps_its_digits(q2):
+    # two-link arm (planar3 with joint 3 locked straight): w = l1 l2 |sin q2|,
+    # dw/dq = (0, l1 l2 cos q2 sign(q2)); the Gram determinant loses every digit at q2 ~ 1e-8
+    rob = load_robot("planar3", lock={"joint3": 0.0})
+    potential = Manipulability(epsilon=0.0, frame_id=rob.model.getFrameId("tip"), axes=(0, 1))
+    q = rob.to_q([0.3, q2])
+    value, gradient = analytic(potential, rob.model, q)
+    assert value == pytest.approx(1.6 * abs(np.sin(q2)), rel=1e-6)
+    assert gradient == pytest.approx([0.0, 1.6 * np.cos(q2) * np.sign(q2)], rel=1e-6, abs=1e-9)
+
+
+def test_manipulability_of_one_axis_and_of_more_axes_than_joints():
+    rob = load_robot("planar3", lock={"joint3": 0.0})
+    model, tip = rob.model, rob.model.getFrameId("tip")
+    q = rob.to_q([0.3, 0.5])
+    data = model.createData()
+    pin.computeJointJacobians(model, data, q)
+    row = pin.getFrameJacobian(model, data, tip, LWA)[0]
+    value, gradient = analytic(Manipulability(epsilon=0.0, frame_id=tip, axes=(0,)), model, q)
+    assert value == pytest.approx(np.linalg.norm(row), rel=1e-12)  # one row: its length
+    assert gradient == pytest.approx(
+        fd_gradient(Manipulability(epsilon=0.0, frame_id=tip, axes=(0,)), model, q), abs=1e-6
+    )
+    three = Manipulability(epsilon=0.0, frame_id=tip, axes=(0, 1, 2))  # 3 rows, 2 joints: rank 2
+    assert analytic(three, model, q)[0] == pytest.approx(0.0, abs=1e-12)

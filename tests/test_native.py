@@ -335,3 +335,31 @@ def test_cli_backend_option_and_info(tmp_path, capsys):
     assert close(runs["native"].q, runs["python"].q, 1e-9)
     assert main(["info", "paper:fig3a"]) == 0
     assert "closed loop: compiled (native)" in capsys.readouterr().out
+
+
+@pytest.mark.parametrize("q2", [1e-8, 1e-10])
+def test_compiled_manipulability_near_the_singular_posture(q2):
+    """The compiled Q3 and its push where the closed-form Gram determinant gave 0 (exact: 1.6 q2, 1.6)."""
+    rob = load_robot("planar3", lock={"joint3": 0.0})
+    arm = VirtualArm(name="end", at="tip", target="initial", axes="xy", stiffness=1.0, damping=1.0)
+    system = VirtualArmSystem.build(rob, [arm], q0=[0.3, q2], potential="manipulability", epsilon=1.0)
+    loop, reason = native.compile_loop(system)
+    assert loop is not None, reason
+    zero = np.zeros(2)
+    with_lam, without = (loop.evaluate(system.q0, zero, lam, 1.0) for lam in (1.0, 0.0))
+    assert with_lam["Q"] - 1.0 == pytest.approx(1.6 * np.sin(q2), rel=1e-6)
+    assert with_lam["manipulability"] == pytest.approx(1.6 * np.sin(q2), rel=1e-6)
+    push = with_lam["tau"] - without["tau"]  # -lambda * sign * dQ/dq, maximised: +dQ/dq
+    assert push == pytest.approx([0.0, 1.6 * np.cos(q2)], rel=1e-6, abs=1e-9)
+
+
+def test_a_plain_alpha_moves_lambda_even_from_a_large_s():
+    """G'(s) without cancellation: from s0 = 40, lambda (gmax to 1e-15) no longer sticks there."""
+    system = simple_system()
+    system = dataclasses.replace(
+        system, multiplier=Multiplier(gmax=50.0, s0=40.0, alpha=1e-15, alpha_times_gprime=False)
+    )
+    runs = [simulate(system, duration=0.05, backend=b) for b in ("python", "native")]
+    for run in runs:  # lambda (1 - lambda/gmax) was 0 here: a zero rate, lambda fixed for ever
+        assert run.lam[0] == 50.0 and run.lam[-1] < run.lam[0]
+    assert close(runs[1].lam, runs[0].lam, 1e-9)

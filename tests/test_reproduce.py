@@ -96,3 +96,20 @@ def test_plot_of_a_missing_or_corrupt_file(tmp_path, capsys):
     assert main(["plot", str(bad), "--out", str(tmp_path / "x.png")]) == 2
     err = capsys.readouterr().err.strip().splitlines()
     assert len(err) == 2 and "does not exist" in err[0] and "not a readable .npz" in err[1]
+
+
+def test_reproduce_exits_1_when_a_check_fails(tmp_path, monkeypatch, capsys):
+    from virtualarm_pin import reproduce
+
+    failing = {
+        "name": "tip error [m] < 1 mm",
+        "figure": "fig3a",
+        "value": 0.5,
+        "limit": 1e-3,
+        "passed": False,
+    }
+    summary = {"runs": {}, "checks": [failing]}
+    monkeypatch.setattr(reproduce, "reproduce", lambda *args, **kwargs: summary)
+    assert main(["reproduce", "--out", str(tmp_path)]) == 1
+    out = capsys.readouterr().out
+    assert "FAIL fig3a  tip error" in out and "0 checks passed, 1 failed" in out

@@ -123,9 +123,11 @@ def manipulability(jacobian: np.ndarray) -> float:
     """sqrt(det(J J^T)) of a task Jacobian (l, m), l <= m: the product of its singular values.
 
     From the singular values, not the Gram determinant: near a singular posture det(J J^T) is
-    the difference of two numbers of the size of |J|^4 and loses every digit.
+    the difference of two numbers of the size of |J|^4 and loses every digit. Zero where l > m
+    (J J^T is then singular).
     """
-    return float(np.prod(np.linalg.svd(jacobian, compute_uv=False)))
+    l, m = jacobian.shape  # noqa: E741
+    return 0.0 if l > m else float(np.prod(np.linalg.svd(jacobian, compute_uv=False)))
 
 
 def manipulability_weights(jacobian: np.ndarray) -> tuple[float, np.ndarray]:
@@ -134,8 +136,10 @@ def manipulability_weights(jacobian: np.ndarray) -> tuple[float, np.ndarray]:
     With :math:`J = U \Sigma V_1^\top`: :math:`w (J J^\top)^{-1} J = U\, \mathrm{diag}(c)\, V_1^\top`,
     :math:`c_a = \prod_{b \ne a} \sigma_b`, which stays exact where a singular value vanishes.
     """
+    l, m = jacobian.shape  # noqa: E741
+    if l > m:
+        return 0.0, np.zeros((l, m))
     u, sigma, vt = np.linalg.svd(jacobian, full_matrices=False)
-    l = sigma.size  # noqa: E741
     cofactors = np.array([np.prod(np.delete(sigma, a)) for a in range(l)])
     return float(np.prod(sigma)), (u * cofactors) @ vt
 
