@@ -39,7 +39,7 @@ def native_extension() -> Extension:
             ("BOOST_FUSION_INVOKE_MAX_ARITY", "12"),
             ("NDEBUG", None),
         ],
-        extra_compile_args=["-O2", "-g0"],
+        extra_compile_args=["-O3", "-g0"],
         cxx_std=17,
     )
     extension.optional = True  # a failed build leaves the Python path

@@ -29,6 +29,7 @@
 #include <pinocchio/algorithm/joint-configuration.hpp>
 #include <pinocchio/algorithm/rnea.hpp>
 
+#include <Eigen/QR>
 #include <Eigen/SVD>
 #include <cmath>
 #include <cstring>
@@ -205,7 +206,8 @@ MatrixXd rows(const MatrixXd &J, const std::vector<int> &axes) {
   return out;
 }
 
-// w = sqrt(det(J J^T)) = the product of the singular values of J (l x m), and, if asked,
+// w = sqrt(det(J J^T)) = |det R| of the QR of J^T (l x m: a cheap, backward-stable product of
+// the singular values, as potentials.manipulability), and, if asked, from the SVD J = U S V^T,
 // w (J J^T)^-1 J = U diag(c) V^T with c_a the product of the other singular values: exact where
 // one vanishes (potentials.manipulability_weights). w = 0 where l > m.
 double manipulability(const MatrixXd &J, MatrixXd *weights = nullptr) {
@@ -214,7 +216,7 @@ double manipulability(const MatrixXd &J, MatrixXd *weights = nullptr) {
     if (weights) weights->setZero(l, J.cols());
     return 0.0;
   }
-  if (!weights) return Eigen::JacobiSVD<MatrixXd>(J).singularValues().prod();
+  if (!weights) return std::abs(Eigen::HouseholderQR<MatrixXd>(J.transpose()).matrixQR().diagonal().prod());
   const Eigen::JacobiSVD<MatrixXd> svd(J, Eigen::ComputeThinU | Eigen::ComputeThinV);
   const VectorXd &sigma = svd.singularValues();
   VectorXd cofactor = VectorXd::Ones(l);

@@ -16,12 +16,13 @@ from __future__ import annotations
 
 from collections.abc import Sequence
 from dataclasses import dataclass
+from typing import NamedTuple
 
 import numpy as np
 import pinocchio as pin
 
 from virtualarm_pin.potentials import Potential, manipulability
-from virtualarm_pin.tasks import LWA, PointTask, Task
+from virtualarm_pin.tasks import PointTask, Task
 
 
 @dataclass(frozen=True)
@@ -68,15 +69,14 @@ class Kinematics:
         return self._gravity
 
     def potential(self, potential: Potential) -> tuple[float, np.ndarray]:
-        """Q(theta) and dQ/dtheta (nv,) of ``potential``."""
+        """Q(theta) and its term of eq. (9) per unit lambda, -sign dQ/dtheta (nv,)."""
         if self._potential is None or self._potential[0] is not potential:
             value, gradient = potential.evaluate(self.model, self.data, self.q)
-            self._potential = (potential, value, gradient)
+            self._potential = (potential, value, -potential.sign * gradient)
         return self._potential[1], self._potential[2]
 
 
-@dataclass(frozen=True)
-class SubsystemOutput:
+class SubsystemOutput(NamedTuple):
     """What a subsystem sends back.
 
     Attributes:
@@ -96,7 +96,14 @@ class Subsystem:
 
     def __init__(self, model: pin.Model, arm: ResolvedArm, potential: Potential) -> None:
         self.model, self.arm, self.potential = model, arm, potential
-        self.data = model.createData()
+        self._data: pin.Data | None = None
+
+    @property
+    def data(self) -> pin.Data:
+        """Its own Pinocchio data, made on first use (summed subsystems share one instead)."""
+        if self._data is None:
+            self._data = self.model.createData()
+        return self._data
 
     def torque(
         self, q: np.ndarray, v: np.ndarray, lam: float, gravity_share: float | None = None
@@ -117,17 +124,14 @@ class Subsystem:
         self, kinematics: Kinematics, v: np.ndarray, lam: float, gravity_share: float | None = None
     ) -> SubsystemOutput:
         """Eq. (9) from kinematics already computed at the state (see :meth:`torque`)."""
-        arm, data = self.arm, kinematics.data
-        delta, energy = np.zeros(self.model.nv), 0.0
-        for task in arm.tasks:
-            force, task_energy = task.force(self.model, data)  # (10)
-            delta += force
-            energy += task_energy
-        _, gradient = kinematics.potential(self.potential)
+        arm, model, data = self.arm, self.model, kinematics.data
+        delta, energy = arm.tasks[0].force(model, data)  # (10)
+        for task in arm.tasks[1:]:
+            force, task_energy = task.force(model, data)
+            delta, energy = delta + force, energy + task_energy
+        _, push = kinematics.potential(self.potential)  # -sign dQ/dtheta
         share = arm.gravity_share if gravity_share is None else gravity_share
-        tau = (
-            delta - lam * self.potential.sign * gradient - arm.damping * v + share * kinematics.gravity()
-        )  # (9)
+        tau = delta + lam * push - arm.damping * v + share * kinematics.gravity()  # (9)
         return SubsystemOutput(tau=tau, delta=delta, energy=energy)
 
 
@@ -185,18 +189,18 @@ class Controller:
         model, data = self.model, self.data
         kinematics = Kinematics(model, data, q)
         outputs = [s.law(kinematics, v, lam) for s in self._subsystems]
-        positions = np.array(
-            [pin.updateFramePlacement(model, data, a.frame_id).translation for a in self.arms]
-        )
-        actual = self.arms[self.actual]
-        tip_jacobian = pin.getFrameJacobian(model, data, actual.frame_id, LWA)[list(actual.point.axes)]
+        oMf = data.oMf  # every arm's point task has placed its frame
+        positions = np.array([oMf[a.frame_id].translation for a in self.arms])
         arm_energy = np.array([o.energy for o in outputs])
+        tau, delta = outputs[0].tau, outputs[0].delta
+        for o in outputs[1:]:  # (8), in arm order
+            tau, delta = tau + o.tau, delta + o.delta
         return ControlOutput(
-            tau=np.sum([o.tau for o in outputs], axis=0),  # (8)
-            delta=np.sum([o.delta for o in outputs], axis=0),
+            tau=tau,
+            delta=delta,
             X=positions,
             E=float(arm_energy.sum()),  # (13)
             E_arms=arm_energy,
             Q=kinematics.potential(self.potential)[0],
-            manipulability=manipulability(tip_jacobian),
+            manipulability=manipulability(self.arms[self.actual].point.jacobian(model, data)),
         )

@@ -79,14 +79,17 @@ class PointTask(Task):
     kind: ClassVar[str] = "point"
     target: np.ndarray
 
+    def __post_init__(self) -> None:
+        object.__setattr__(self, "_rows", np.array(self.axes, dtype=int))
+
     def error(self, model: pin.Model, data: pin.Data) -> np.ndarray:
-        """X* - X over the controlled axes [m]."""
-        position = pin.updateFramePlacement(model, data, self.frame_id).translation
-        return self.target[list(self.axes)] - position[list(self.axes)]
+        """X* - X over the controlled axes [m] (places the arm's frame in ``data.oMf``)."""
+        rows = self._rows  # type: ignore[attr-defined]
+        return self.target[rows] - pin.updateFramePlacement(model, data, self.frame_id).translation[rows]
 
     def jacobian(self, model: pin.Model, data: pin.Data) -> np.ndarray:
         """The point's world-axis Jacobian over the controlled axes [m/rad or -]."""
-        return pin.getFrameJacobian(model, data, self.frame_id, LWA)[list(self.axes)]
+        return pin.getFrameJacobian(model, data, self.frame_id, LWA)[self._rows]  # type: ignore[attr-defined]
 
     def compiled(self) -> dict[str, Any]:
         """Its target [m] and weights [N/m]."""
