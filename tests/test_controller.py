@@ -21,7 +21,7 @@ def test_sum_of_independent_subsystems_equals_the_controller(name, potential, rn
     system = VirtualArmSystem.build(
         rob, layout(name, rng), potential=potential, q0=rob.to_angles(random_q(rob, rng))
     )
-    controller = system.controller()
+    controller = system.subsystem_sum()
     subsystems = controller.subsystems()
     for _ in range(5):
         q, v, lam = random_q(rob, rng), rng.normal(size=rob.dof), rng.uniform(0, 50)
@@ -48,7 +48,7 @@ def test_each_subsystem_is_eq_9_recomputed_by_hand(name, rng):
     pin.computeJointJacobians(model, data, q)
     gravity = pin.computeGeneralizedGravity(model, data, q)
     theta_error = pin.difference(model, q, system.q0)
-    for subsystem, arm in zip(system.controller().subsystems(), system.resolved):
+    for subsystem, arm in zip(system.subsystem_sum().subsystems(), system.resolved):
         point = arm.point
         axes = list(point.axes)
         jac = pin.getFrameJacobian(model, data, arm.frame_id, LWA)[axes]
@@ -78,10 +78,10 @@ def test_at_target_and_rest_tau_is_gravity(name, rng):
     system = VirtualArmSystem.build(rob, arms, q0=q0, potential="joint_displacement")
     model = system.model
     gravity = pin.computeGeneralizedGravity(model, model.createData(), system.q0)
-    out = system.controller().evaluate(system.q0, np.zeros(rob.dof), lam=10.0)
+    out = system.subsystem_sum().evaluate(system.q0, np.zeros(rob.dof), lam=10.0)
     assert np.max(np.abs(out.tau - gravity)) < 1e-10
     assert out.E == pytest.approx(0.0, abs=1e-20)
-    shares = [s.torque(system.q0, np.zeros(rob.dof), 10.0).tau for s in system.controller().subsystems()]
+    shares = [s.torque(system.q0, np.zeros(rob.dof), 10.0).tau for s in system.subsystem_sum().subsystems()]
     assert np.allclose(sum(shares), gravity, atol=1e-10)
     assert sum(g.gravity_share for g in system.resolved) == pytest.approx(1.0, abs=1e-12)
 
@@ -103,8 +103,8 @@ def test_maximised_potential_flips_the_gradient_term(rng):
     up = VirtualArmSystem.build(rob, [arm], potential="manipulability", q0=[0.3, 0.5, 0.2])
     down = VirtualArmSystem.build(rob, [arm], potential="manipulability", maximize=False, q0=[0.3, 0.5, 0.2])
     zero = np.zeros(3)
-    tau_up = up.controller().evaluate(up.q0, zero, 5.0).tau
-    tau_down = down.controller().evaluate(down.q0, zero, 5.0).tau
+    tau_up = up.subsystem_sum().evaluate(up.q0, zero, 5.0).tau
+    tau_down = down.subsystem_sum().evaluate(down.q0, zero, 5.0).tau
     assert np.linalg.norm(tau_up) > 0.1 and np.allclose(tau_up, -tau_down)
 
 

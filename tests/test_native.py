@@ -97,7 +97,7 @@ def test_compiled_law_equals_the_independent_subsystems(name, potential):
     system = system_for(name, potential, rng)
     loop, reason = native.compile_loop(system)
     assert loop is not None, reason
-    controller = system.controller()
+    controller = system.subsystem_sum()
     subsystems = controller.subsystems()
     for _ in range(5):
         q, v, lam = random_q(system.robot, rng), rng.normal(size=system.robot.dof), rng.uniform(0, 50)
@@ -116,7 +116,7 @@ def test_one_arm_loop_is_that_subsystem(name):
     """What a node evaluates: one arm, its own damping and gravity share (or an override)."""
     rng = seeded(name)
     system = system_for(name, "joint_displacement", rng)
-    for i, subsystem in enumerate(system.controller().subsystems()):
+    for i, subsystem in enumerate(system.subsystem_sum().subsystems()):
         loop, _ = native.compile_loop(system, arms=[i])
         q, v, lam = random_q(system.robot, rng), rng.normal(size=system.robot.dof), rng.uniform(0, 50)
         for share in (subsystem.arm.gravity_share, 0.7):
@@ -313,7 +313,7 @@ def test_every_joint_type_runs_compiled(potential):
     loop, reason = native.compile_loop(system)
     assert loop is not None, reason
     q, v = random_q(rob, rng), rng.normal(size=rob.dof)
-    controller = system.controller()
+    controller = system.subsystem_sum()
     got = loop.evaluate(q, v, 2.0, controller.gravity_total)
     assert close(got["tau"], sum(s.torque(q, v, 2.0).tau for s in controller.subsystems()))
     dt = min(1e-3, 0.5 * check_step(system, 1.0).safe_dt)

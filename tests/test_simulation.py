@@ -44,8 +44,8 @@ def test_over_constrained_layout_settles_at_the_weighted_least_squares_point():
     system = VirtualArmSystem.build(rob, arms, q0=[0.3, 0.5, 0.4])
     result = simulate(system, duration=30.0, dt=1e-3)
     q_end = rob.to_q(result.q[-1])
-    out = system.controller().evaluate(q_end, np.zeros(3), 0.0)
-    start = system.controller().evaluate(system.q0, np.zeros(3), 0.0)
+    out = system.subsystem_sum().evaluate(q_end, np.zeros(3), 0.0)
+    start = system.subsystem_sum().evaluate(system.q0, np.zeros(3), 0.0)
     assert np.max(np.abs(result.v[-1])) < 1e-6
     # at the least-squares point the gradient of E, -sum J^T W e = -delta, vanishes ...
     assert np.linalg.norm(out.delta) < 1e-6 * np.linalg.norm(start.delta)
@@ -54,7 +54,7 @@ def test_over_constrained_layout_settles_at_the_weighted_least_squares_point():
     rng = np.random.default_rng(3)
     for _ in range(20):
         q = pin.integrate(system.model, q_end, rng.normal(scale=1e-3, size=3))
-        assert system.controller().evaluate(q, np.zeros(3), 0.0).E >= out.E
+        assert system.subsystem_sum().evaluate(q, np.zeros(3), 0.0).E >= out.E
 
 
 def test_gravity_is_compensated_the_arm_does_not_sag():

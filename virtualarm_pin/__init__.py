@@ -16,7 +16,7 @@ subsystems' torques add up at the joints (eqs. (8)-(10)).
 
 from virtualarm_pin.arms import VirtualArm, arms_mid_link, arms_per_joint, fig5b_layout
 from virtualarm_pin.config import SimConfig
-from virtualarm_pin.controller import Controller, ResolvedArm, Subsystem
+from virtualarm_pin.controller import ResolvedArm, Subsystem, SubsystemSum
 from virtualarm_pin.exceptions import (
     ChainError,
     NameNotFound,
@@ -33,6 +33,7 @@ from virtualarm_pin.result import Result, Summary
 from virtualarm_pin.robot import Robot, load_robot
 from virtualarm_pin.scenario import Scenario
 from virtualarm_pin.simulation import check_step, simulate
+from virtualarm_pin.step import Controller
 from virtualarm_pin.system import VirtualArmSystem
 
 __version__ = "0.1.0"
@@ -54,6 +55,7 @@ __all__ = [
     "SimulationDiverged",
     "StabilityWarning",
     "Subsystem",
+    "SubsystemSum",
     "Summary",
     "VirtualArm",
     "VirtualArmError",

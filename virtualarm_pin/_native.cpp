@@ -150,6 +150,7 @@ struct SimSpec {
   Integrator integrator = Integrator::semi_implicit_euler;
   double dt = 1e-3, duration = 1;
   long steps = 1, record_every = 1;
+  bool plant_gravity = false;  // the plant adds g(theta) to tau ([robot] gravity_compensation = "plant")
 };
 
 struct LoopSpec {
@@ -240,6 +241,8 @@ class Task {
   virtual double apply(const Data &data, const RowsX3 &positions, Wrenches &wrench) const = 0;
   // What the record shows of the target (X_target of its arm).
   virtual void target(RowsX3 &X_target) const = 0;
+  // A new position target (the step API's set_target); a task without one ignores it.
+  virtual void set_target(const Vector3d &) {}
   const int arm, carrier;
 };
 
@@ -259,6 +262,7 @@ class PointTask : public Task {  // e = X* - X over the controlled axes
     return 0.5 * error.dot(f);
   }
   void target(RowsX3 &X_target) const override { X_target.row(arm) = target_.transpose(); }
+  void set_target(const Vector3d &target) override { target_ = target; }
 
  private:
   Vector3d target_, weight_;
@@ -414,6 +418,7 @@ class Loop {
     for (const auto &task : tasks_) task->target(targets_);
     arm_energy_.resize(n);
     gradient_.resize(model_.nv);
+    s_ = multiplier_.s0();
   }
 
   int nq() const { return model_.nq; }
@@ -459,6 +464,33 @@ class Loop {
     return py::bytes(reply);
   }
 
+  // The step API (step.Controller): tau at (q, v, lambda(s)), then s advanced by dt with the
+  // rate of the same state (eq. (19), explicit Euler). The evaluation is kept for X and record().
+  VectorXd step(const VectorXd &q, const VectorXd &v, double dt) {
+    check_state(q, v);
+    step_lam_ = multiplier_.value(s_);
+    control(q, v, step_lam_, gravity_total_, last_, true);
+    s_ += dt * multiplier_.rate(s_, last_.delta.norm(), last_.Q);
+    return last_.tau;
+  }
+  // Write the last step's sample into row ``row`` of rec (record.py's arrays), at time t.
+  void record(py::dict rec, long row, double t, const VectorXd &q, const VectorXd &v) {
+    check_state(q, v);
+    if (last_.tau.size() != model_.nv) throw std::invalid_argument("record before the first step");
+    write_sample(Columns(rec, static_cast<int>(arms_.size()), model_.nv, model_.nq), row, t, q, v, step_lam_, last_);
+  }
+  // A new fixed position target [m] of arm ``arm`` from the next step on.
+  void set_target(int arm, const Vector3d &target) {
+    if (arm < 0 || arm >= static_cast<int>(arms_.size())) throw std::out_of_range("arm out of range");
+    for (auto &task : tasks_)
+      if (task->arm == arm) task->set_target(target);
+    targets_.row(arm) = target.transpose();
+  }
+  double s() const { return s_; }
+  void set_s(double s) { s_ = s; }
+  double lam() const { return multiplier_.value(s_); }
+  RowsX3 X() const { return positions_; }
+
   // Whole simulation from (q0, v = 0, s0), as simulation._python_loop, into rec (record.py's
   // arrays). With ``torques`` (the subsystem nodes), tau and delta of each step come from
   // torques(step, t, q, v, lam) -> (tau, delta, alive) instead, and alive is recorded.
@@ -468,18 +500,11 @@ class Loop {
                             py::object torques) {
     const int n = static_cast<int>(arms_.size()), m = model_.nv, nq = model_.nq;
     check_state(q0, VectorXd::Zero(m));
-    check_record(rec);
+    const Columns columns(rec, n, m, nq);
     samples_ = 0;
     torques_ = torques;
     step_ = 0;
     alive_.assign(n, 1);
-    bool *alive = rec["alive"].cast<py::array_t<bool, py::array::c_style>>().mutable_data();
-    double *t = column(rec, "t", 1), *H = column(rec, "H", 1), *V = column(rec, "V", 1), *E = column(rec, "E", 1),
-           *lam_rec = column(rec, "lam", 1), *Q = column(rec, "Q", 1), *w = column(rec, "manipulability", 1),
-           *q_rec = column(rec, "q", nq), *v_rec = column(rec, "v", m), *tau_rec = column(rec, "tau", m),
-           *E_arms = column(rec, "E_arms", n), *X = column(rec, "X", 3 * n),
-           *X_target = column(rec, "X_target", 3 * n);
-    const long capacity = py::array(rec["t"]).shape(0);
     const double dt = sim_.dt;
 
     VectorXd q = q0, v = VectorXd::Zero(m), q_next(nq);
@@ -487,25 +512,7 @@ class Loop {
     Eval out;
     double lam = dynamics(q, v, s, out, true);
     long k = 0;
-    auto record = [&](long row, double time) {
-      if (row >= capacity) throw std::out_of_range("record arrays are too short");
-      const double kinetic = pinocchio::computeKineticEnergy(model_, data_, q, v);  // (12)
-      t[row] = time;
-      Eigen::Map<VectorXd>(q_rec + row * nq, nq) = q;
-      Eigen::Map<VectorXd>(v_rec + row * m, m) = v;
-      Eigen::Map<VectorXd>(tau_rec + row * m, m) = out.tau;
-      Eigen::Map<VectorXd>(E_arms + row * n, n) = arm_energy_;
-      Eigen::Map<RowsX3>(X + row * 3 * n, n, 3) = positions_;
-      Eigen::Map<RowsX3>(X_target + row * 3 * n, n, 3) = targets_;
-      V[row] = kinetic;
-      E[row] = out.E;
-      lam_rec[row] = lam;
-      Q[row] = out.Q;
-      w[row] = out.manipulability;
-      H[row] = kinetic + out.E + n * lam * out.Q;  // (11)
-      for (int i = 0; i < n; ++i) alive[row * n + i] = alive_[i] != 0;
-      samples_ = row + 1;
-    };
+    auto record = [&](long row, double time) { write_sample(columns, row, time, q, v, lam, out); };
     record(0, 0.0);
     for (long step = 1; step <= sim_.steps; ++step) {
       step_ = step;  // what the nodes are asked (the stages of RK4 are not run with nodes)
@@ -539,15 +546,51 @@ class Loop {
     double E = 0, Q = 0, manipulability = 0, s_rate = 0;
   };
 
-  // rec must hold exactly the arrays this loop writes (record.py's FIELDS).
-  static void check_record(py::dict rec) {
-    for (const std::string &key : RECORDED)
-      if (!rec.contains(key)) throw std::invalid_argument("the record has no " + key);
-    if (rec.size() != RECORDED.size()) throw std::invalid_argument("the record has arrays this loop does not write");
-    py::object alive = rec["alive"];
-    if (!py::isinstance<py::array_t<bool, py::array::c_style>>(alive) ||
-        py::array(alive).size() != py::array(rec["t"]).shape(0) * py::array(rec["E_arms"]).shape(1))
-      throw std::invalid_argument("alive must be a C-contiguous bool array (T, n)");
+  // The arrays of a record (record.py's FIELDS), checked: rec must hold exactly those this loop
+  // writes, each C-contiguous with one row per sample.
+  struct Columns {
+    Columns(py::dict rec, int n, int m, int nq) {
+      for (const std::string &key : RECORDED)
+        if (!rec.contains(key)) throw std::invalid_argument("the record has no " + key);
+      if (rec.size() != RECORDED.size()) throw std::invalid_argument("the record has arrays this loop does not write");
+      capacity = py::array(rec["t"]).shape(0);
+      py::object alive_rec = rec["alive"];
+      if (!py::isinstance<py::array_t<bool, py::array::c_style>>(alive_rec) ||
+          py::array(alive_rec).size() != capacity * n)
+        throw std::invalid_argument("alive must be a C-contiguous bool array (T, n)");
+      alive = alive_rec.cast<py::array_t<bool, py::array::c_style>>().mutable_data();
+      t = column(rec, "t", 1), H = column(rec, "H", 1), V = column(rec, "V", 1), E = column(rec, "E", 1);
+      lam = column(rec, "lam", 1), Q = column(rec, "Q", 1), w = column(rec, "manipulability", 1);
+      q = column(rec, "q", nq), v = column(rec, "v", m), tau = column(rec, "tau", m);
+      E_arms = column(rec, "E_arms", n), X = column(rec, "X", 3 * n), X_target = column(rec, "X_target", 3 * n);
+    }
+    long capacity = 0;
+    bool *alive = nullptr;
+    double *t, *H, *V, *E, *lam, *Q, *w, *q, *v, *tau, *E_arms, *X, *X_target;
+  };
+
+  // Sample ``row`` of the record: the state, what the law gave there (out, with the arms'
+  // positions and energies of the same evaluation) and H, eq. (11).
+  void write_sample(const Columns &c, long row, double time, const VectorXd &q, const VectorXd &v, double lam,
+                    const Eval &out) {
+    const int n = static_cast<int>(arms_.size()), m = model_.nv, nq = model_.nq;
+    if (row < 0 || row >= c.capacity) throw std::out_of_range("record arrays are too short");
+    const double kinetic = pinocchio::computeKineticEnergy(model_, data_, q, v);  // (12)
+    c.t[row] = time;
+    Eigen::Map<VectorXd>(c.q + row * nq, nq) = q;
+    Eigen::Map<VectorXd>(c.v + row * m, m) = v;
+    Eigen::Map<VectorXd>(c.tau + row * m, m) = out.tau;
+    Eigen::Map<VectorXd>(c.E_arms + row * n, n) = arm_energy_;
+    Eigen::Map<RowsX3>(c.X + row * 3 * n, n, 3) = positions_;
+    Eigen::Map<RowsX3>(c.X_target + row * 3 * n, n, 3) = targets_;
+    c.V[row] = kinetic;
+    c.E[row] = out.E;
+    c.lam[row] = lam;
+    c.Q[row] = out.Q;
+    c.w[row] = out.manipulability;
+    c.H[row] = kinetic + out.E + n * lam * out.Q;  // (11)
+    for (int i = 0; i < n; ++i) c.alive[row * n + i] = alive_[i] != 0;
+    samples_ = row + 1;
   }
 
   // The writable float64 C-contiguous buffer rec[key] of shape (T, cols...), checked.
@@ -589,6 +632,7 @@ class Loop {
       out.manipulability = manipulability(rows(point_jacobian(model_, data_, tip.carrier, p), tip.axes));
     }
     const VectorXd &g = pinocchio::computeGeneralizedGravity(model_, data_, q);
+    gravity_ = g;
     out.tau = out.delta - (n * lam * potential_->sign) * gradient_ - damping_.cwiseProduct(v) + gravity_total * g;  // (8), (9)
   }
 
@@ -606,7 +650,7 @@ class Loop {
         throw std::invalid_argument("torques returned arrays of the wrong size");
       for (size_t i = 0; i < alive_.size(); ++i) alive_[i] = alive.data()[i];
     }
-    out.accel = pinocchio::aba(model_, data_, q, v, out.tau);
+    out.accel = pinocchio::aba(model_, data_, q, v, sim_.plant_gravity ? VectorXd(out.tau + gravity_) : out.tau);
     out.s_rate = multiplier_.rate(s, out.delta.norm(), out.Q);
     return lam;
   }
@@ -652,6 +696,9 @@ class Loop {
   VectorXd arm_energy_, gradient_;
   py::object torques_ = py::none();  // of the run going on
   long step_ = 0, samples_ = 0;
+  VectorXd gravity_;                 // g(theta) of the last evaluation
+  double s_ = 0, step_lam_ = 0;      // the step API's multiplier state
+  Eval last_;                        // and its last evaluation
   std::vector<char> alive_;
 };
 
@@ -687,7 +734,7 @@ PYBIND11_MODULE(_native, mod) {
           FIELD(MultiplierSpec, alpha_times_gprime);
   py::class_<SimSpec>(mod, "SimSpec")
       .def(py::init<>()) FIELD(SimSpec, integrator) FIELD(SimSpec, dt) FIELD(SimSpec, duration)
-          FIELD(SimSpec, steps) FIELD(SimSpec, record_every);
+          FIELD(SimSpec, steps) FIELD(SimSpec, record_every) FIELD(SimSpec, plant_gravity);
   py::class_<LoopSpec>(mod, "LoopSpec")
       .def(py::init<>()) FIELD(LoopSpec, joints) FIELD(LoopSpec, armature) FIELD(LoopSpec, gravity)
           FIELD(LoopSpec, arms) FIELD(LoopSpec, tasks) FIELD(LoopSpec, damping) FIELD(LoopSpec, gravity_total)
@@ -702,5 +749,11 @@ PYBIND11_MODULE(_native, mod) {
       .def("aba", &Loop::aba)
       .def("evaluate", &Loop::evaluate)
       .def("answer", &Loop::answer)
-      .def("run", &Loop::run);
+      .def("run", &Loop::run)
+      .def("step", &Loop::step)
+      .def("record", &Loop::record)
+      .def("set_target", &Loop::set_target)
+      .def_property("s", &Loop::s, &Loop::set_s)
+      .def_property_readonly("lam", &Loop::lam)
+      .def_property_readonly("X", &Loop::X);
 }

@@ -7,7 +7,7 @@ r"""The control law: one subsystem per virtual arm, and their sum at the joints.
 
 :class:`Subsystem` computes its own tau^i from (theta, theta_dot, lambda) with its own
 ``pinocchio.Data`` and needs nothing of the other subsystems: it is the reference, the unit that
-runs in its own process, and, summed by :class:`Controller`, the Python path of the closed loop.
+runs in its own process, and, summed by :class:`SubsystemSum`, the Python path of the closed loop.
 The compiled loop (``_native.cpp``) is the law's only other implementation; the tests check the
 two against each other.
 """
@@ -158,7 +158,7 @@ class ControlOutput:
     manipulability: float
 
 
-class Controller:
+class SubsystemSum:
     """Every subsystem of a system at one state, summed at the joints (eq. (8)): the Python path.
 
     The subsystems share one :class:`Kinematics` (one ``computeJointJacobians``, one g, one Q);
@@ -169,26 +169,40 @@ class Controller:
         arms: the resolved arms, in scenario order.
         potential: the common potential Q.
         actual: index of the actual arm (the one whose point is the tip) in ``arms``.
+        gravity: 1 where tau carries the gravity shares, 0 where the plant compensates gravity
+            itself (``[robot] gravity_compensation = "plant"``).
 
     """
 
     def __init__(
-        self, model: pin.Model, arms: Sequence[ResolvedArm], potential: Potential, actual: int
+        self,
+        model: pin.Model,
+        arms: Sequence[ResolvedArm],
+        potential: Potential,
+        actual: int,
+        *,
+        gravity: float = 1.0,
     ) -> None:
         self.model, self.arms, self.potential, self.actual = model, list(arms), potential, actual
         self.data = model.createData()
         self._subsystems = [Subsystem(model, arm, potential) for arm in self.arms]
-        self.gravity_total = float(sum(a.gravity_share for a in self.arms))
+        self._shares = [gravity * a.gravity_share for a in self.arms]
+        self.gravity_total = float(sum(self._shares))
 
     def subsystems(self) -> list[Subsystem]:
         """Independent subsystems, one per arm, each with its own data."""
         return [Subsystem(self.model, arm, self.potential) for arm in self.arms]
 
+    def replace_arm(self, index: int, arm: ResolvedArm) -> None:
+        """Arm ``index`` from now on (a new target, say)."""
+        self.arms[index] = arm
+        self._subsystems[index] = Subsystem(self.model, arm, self.potential)
+
     def evaluate(self, q: np.ndarray, v: np.ndarray, lam: float) -> ControlOutput:
         """tau, delta and the task quantities at (q, v) for multiplier ``lam``."""
         model, data = self.model, self.data
         kinematics = Kinematics(model, data, q)
-        outputs = [s.law(kinematics, v, lam) for s in self._subsystems]
+        outputs = [s.law(kinematics, v, lam, share) for s, share in zip(self._subsystems, self._shares)]
         oMf = data.oMf  # every arm's point task has placed its frame
         positions = np.array([oMf[a.frame_id].translation for a in self.arms])
         arm_energy = np.array([o.energy for o in outputs])

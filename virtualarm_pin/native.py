@@ -7,7 +7,7 @@ joint, the arms' points, their tasks, the potential, the multiplier and the run'
 Every kind (task, potential, integrator, joint) is mapped onto the compiled side by its
 registry name; a name the compiled side does not have is refused by name ("potential 'x' is
 not compiled"), and the Python loop runs, saying so. Before use, the copy is checked against
-this process's Pinocchio and the Python :class:`~virtualarm_pin.controller.Controller` at two
+this process's Pinocchio and the Python :class:`~virtualarm_pin.controller.SubsystemSum` at two
 states.
 """
 
@@ -20,7 +20,7 @@ import numpy as np
 import pinocchio as pin
 
 from virtualarm_pin.config import SimConfig
-from virtualarm_pin.controller import Controller, ResolvedArm
+from virtualarm_pin.controller import ResolvedArm, SubsystemSum
 from virtualarm_pin.system import VirtualArmSystem
 
 try:
@@ -134,7 +134,7 @@ def loop_spec(system: VirtualArmSystem, config: SimConfig, arms: list[ResolvedAr
         for task in arm.tasks
     ]
     spec.damping = np.sum([a.damping for a in arms], axis=0)
-    spec.gravity_total = float(sum(a.gravity_share for a in arms))
+    spec.gravity_total = system.controller_gravity * float(sum(a.gravity_share for a in arms))
     spec.actual = actual
     spec.potential = _fill(
         _native.PotentialSpec(),
@@ -160,6 +160,7 @@ def loop_spec(system: VirtualArmSystem, config: SimConfig, arms: list[ResolvedAr
             "duration": config.duration,
             "steps": config.steps,
             "record_every": config.record_every,
+            "plant_gravity": system.gravity_compensation == "plant",
         },
     )
     return spec
@@ -182,14 +183,14 @@ def compile_loop(
     chosen = [system.resolved[i] for i in arms] if arms is not None else list(system.resolved)
     actual = system.actual if arms is None else 0  # a node records nothing of the tip
     loop = _native.Loop(loop_spec(system, config, chosen, actual))
-    mismatch = _check(system, loop, Controller(system.model, chosen, system.potential, actual))
+    mismatch = _check(system, loop, system.subsystem_sum(chosen, actual))
     if mismatch is not None:
         warnings.warn(f"compiled loop not used: {mismatch}", NativeMismatch, stacklevel=2)
         return None, f"its check failed ({mismatch})"
     return loop, ""
 
 
-def _check(system: VirtualArmSystem, loop: Any, reference: Controller) -> str | None:
+def _check(system: VirtualArmSystem, loop: Any, reference: SubsystemSum) -> str | None:
     """Compare the compiled model and law with Pinocchio and the Python controller at two states."""
     model = system.model
     data = model.createData()

@@ -81,14 +81,17 @@ class Robot:
         return np.array([k == "continuous" for k in self.joint_kinds])
 
     def to_q(self, angles: np.ndarray) -> np.ndarray:
-        """Pinocchio configuration (nq,) from one angle [rad] or displacement [m] per joint."""
-        q = np.empty(self.model.nq)
-        for j, value in enumerate(np.asarray(angles, dtype=float)):
-            iq = self.model.joints[j + 1].idx_q
-            if self.joint_kinds[j] == "continuous":
-                q[iq : iq + 2] = np.cos(value), np.sin(value)
-            else:
-                q[iq] = value
+        """Pinocchio configuration (nq,) from one angle [rad] or displacement [m] per joint.
+
+        ``angles`` may be one posture (m,) or a stack of them (..., m).
+        """
+        angles = np.asarray(angles, dtype=float)
+        index, continuous, cos_index = self._q_index
+        q = np.empty((*angles.shape[:-1], self.model.nq))
+        q[..., index] = angles
+        if cos_index.size:
+            q[..., cos_index] = np.cos(angles[..., continuous])
+            q[..., cos_index + 1] = np.sin(angles[..., continuous])
         return q
 
     @functools.cached_property

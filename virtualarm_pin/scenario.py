@@ -75,6 +75,7 @@ SCHEMA: dict[str, dict[str, Check]] = {
         "tip": (_string, "a string"),
         "lock": (_lock, "a table of joint name = position"),
         "gravity": (_numbers, "a list of 3 numbers"),
+        "gravity_compensation": (_string, 'a string ("controller" or "plant")'),
     },
     "initial": {"q": (_numbers, "a list of numbers")},
     "arms": {
@@ -273,6 +274,7 @@ class Scenario:
                 epsilon=potential.get("epsilon", 1.0),
                 maximize=potential.get("maximize"),
                 multiplier=multiplier,
+                gravity_compensation=self.data["robot"].get("gravity_compensation", "controller"),
                 where=[f"{self.source}: arms[{i}]" for i in range(len(arms))],
             )
         except ParameterError as exc:

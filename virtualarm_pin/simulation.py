@@ -178,10 +178,11 @@ def _python_loop(
     """The reference loop; returns (samples written, step at which the state became non-finite or -1)."""
     model, multiplier, n = system.model, system.multiplier, system.n_arms
     data = model.createData()
-    controller = system.controller()
+    controller = system.subsystem_sum()
     step_of = INTEGRATORS[config.integrator]
     targets = np.array([a.point.target for a in system.resolved])
     alive = np.ones(n, dtype=bool)
+    plant_gravity = system.gravity_compensation == "plant"  # the plant adds g(theta) to tau
     step = 0
     last: dict[str, Any] = {}
 
@@ -193,7 +194,8 @@ def _python_loop(
             tau, delta, alive = torques(step, step * config.dt, q, v, lam)
             out = dataclasses.replace(out, tau=tau, delta=delta)
         last.update(out=out, lam=lam)
-        return pin.aba(model, data, q, v, out.tau), multiplier.rate(
+        applied = out.tau + pin.computeGeneralizedGravity(model, data, q) if plant_gravity else out.tau
+        return pin.aba(model, data, q, v, applied), multiplier.rate(
             s, float(np.linalg.norm(out.delta)), out.Q
         )
 

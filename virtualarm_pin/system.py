@@ -9,18 +9,25 @@ from __future__ import annotations
 
 from collections.abc import Sequence
 from dataclasses import dataclass
+from typing import TYPE_CHECKING
 
 import numpy as np
 import pinocchio as pin
 
 from virtualarm_pin.arms import AXES, VirtualArm, as_vector
-from virtualarm_pin.controller import Controller, ResolvedArm
+from virtualarm_pin.controller import ResolvedArm, SubsystemSum
 from virtualarm_pin.exceptions import ParameterError
 from virtualarm_pin.multiplier import Multiplier
 from virtualarm_pin.placement import add_arm_frame, point_on_chain
 from virtualarm_pin.potentials import Potential, PotentialContext, make_potential
 from virtualarm_pin.robot import Robot
 from virtualarm_pin.tasks import PointTask
+
+if TYPE_CHECKING:
+    from virtualarm_pin.step import Controller
+
+#: Where gravity is compensated: by the controller's shares, or by the plant (as a Franka does).
+GRAVITY_MODES = ("controller", "plant")
 
 
 def _positive(values: np.ndarray, size: int, where: str, what: str, unit: str) -> np.ndarray:
@@ -70,6 +77,7 @@ class VirtualArmSystem:
     multiplier: Multiplier
     q0: np.ndarray
     actual: int
+    gravity_compensation: str = "controller"
 
     @classmethod
     def build(
@@ -82,6 +90,7 @@ class VirtualArmSystem:
         epsilon: float = 1.0,
         maximize: bool | None = None,
         multiplier: Multiplier | None = None,
+        gravity_compensation: str = "controller",
         where: Sequence[str] | None = None,
     ) -> VirtualArmSystem:
         """Resolve and check ``arms`` on ``robot``.
@@ -94,6 +103,9 @@ class VirtualArmSystem:
             epsilon: the constant of Q.
             maximize: maximise Q instead (default: only for manipulability).
             multiplier: the lambda dynamics; default the paper's 5-joint values.
+            gravity_compensation: "controller" (the paper's gravity shares in tau) or "plant" (the
+                robot compensates its own gravity: tau leaves g(theta) out, and the bundled
+                plants add it themselves, so the closed loop is the same).
             where: per arm, where it was given (for messages); default ``arms[i]``.
 
         Raises:
@@ -105,6 +117,11 @@ class VirtualArmSystem:
         places = list(where) if where is not None else [f"arms[{i}]" for i in range(len(arms))]
         if not arms:
             raise ParameterError("arms", "a system needs at least one virtual arm")
+        if gravity_compensation not in GRAVITY_MODES:
+            raise ParameterError(
+                "robot.gravity_compensation",
+                f"unknown mode {gravity_compensation!r}; valid: {', '.join(GRAVITY_MODES)}",
+            )
         names = [a.name for a in arms]
         duplicates = sorted({n for n in names if names.count(n) > 1})
         if duplicates:
@@ -188,6 +205,7 @@ class VirtualArmSystem:
             multiplier=multiplier,
             q0=q_start,
             actual=actual,
+            gravity_compensation=gravity_compensation,
         )
 
     @staticmethod
@@ -213,9 +231,33 @@ class VirtualArmSystem:
             raise ParameterError(where, f"is not finite: {target.tolist()}")
         return target
 
-    def controller(self) -> Controller:
-        """The in-process controller of this system."""
-        return Controller(self.model, self.resolved, self.potential, self.actual)
+    @property
+    def controller_gravity(self) -> float:
+        """1 where tau carries the gravity shares, 0 where the plant compensates gravity itself."""
+        return 1.0 if self.gravity_compensation == "controller" else 0.0
+
+    def subsystem_sum(
+        self, arms: Sequence[ResolvedArm] | None = None, actual: int | None = None
+    ) -> SubsystemSum:
+        """Every subsystem (or those of ``arms``) summed at one state: the Python path of the law."""
+        return SubsystemSum(
+            self.model,
+            self.resolved if arms is None else arms,
+            self.potential,
+            self.actual if actual is None else actual,
+            gravity=self.controller_gravity,
+        )
+
+    def controller(self, *, backend: str = "auto") -> Controller:
+        """The controller for any plant (the step API, interface §5): ``tau = ctrl.step(q, v, dt)``.
+
+        Args:
+            backend: "auto" (compiled where it can run), "native" or "python".
+
+        """
+        from virtualarm_pin.step import Controller
+
+        return Controller(self, backend=backend)
 
     @property
     def n_arms(self) -> int:

@@ -73,7 +73,7 @@ def _subsystem_answer(system: VirtualArmSystem, index: int) -> Callable[[bytes, 
     loop, _ = native.compile_loop(system, arms=[index])
     if loop is not None:
         return loop.answer
-    subsystem = system.controller().subsystems()[index]
+    subsystem = system.subsystem_sum().subsystems()[index]
     nq = system.model.nq
 
     def answer(state: bytes, lam: float, share: float) -> bytes:

@@ -49,7 +49,8 @@ class Plant:
         self.names = [g.name for g in self.system.resolved]
         self.identities = [name.encode() for name in self.names]
         self.index = {identity: i for i, identity in enumerate(self.identities)}
-        self.shares = [float(g.gravity_share) for g in self.system.resolved]
+        scale = self.system.controller_gravity  # 0: the plant compensates gravity itself
+        self.shares = [scale * float(a.gravity_share) for a in self.system.resolved]
         self.joined = [False] * len(self.names)
         self.hellos: set[int] = set()  # arms that said hello during the step going on
         self.alive = np.zeros(len(self.names), dtype=bool)

@@ -1,0 +1,200 @@
+"""The controller for any plant: the step API (interface §5).
+
+A plant (our own loops, MuJoCo, a real arm's 1 kHz torque loop) calls
+
+    ctrl = system.controller()
+    tau = ctrl.step(q, v, dt)
+
+with q and v one value per chain joint, in chain order (an angle [rad] for continuous joints
+too, or a displacement [m]; [rad/s] or [m/s]). ``step`` returns tau [N m] of eq. (8) at
+(q, v, lambda(s)) and then advances the multiplier's s by dt [s] with eq. (19), explicit Euler
+from the same state. A plant that does ``v += dt a(q, v, tau); q = q (+) dt v`` after each call
+is the bundled semi-implicit Euler loop: the same trajectory as ``simulate``. In the "plant"
+gravity mode tau leaves g(theta) out (the robot compensates its own gravity).
+
+The compiled law runs where the extension is built; otherwise (or with ``backend="python"``)
+the sum of the Python subsystems does; the two give the same tau. Bad input raises a
+:class:`~virtualarm_pin.exceptions.ParameterError` (or ``NameNotFound``) and leaves the state
+as it was.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from typing import TYPE_CHECKING, Any
+
+import numpy as np
+import pinocchio as pin
+
+from virtualarm_pin import native
+from virtualarm_pin.config import BACKENDS
+from virtualarm_pin.controller import ControlOutput
+from virtualarm_pin.exceptions import NameNotFound, ParameterError
+from virtualarm_pin.record import Recorder
+
+if TYPE_CHECKING:
+    from virtualarm_pin.system import VirtualArmSystem
+
+
+class Controller:
+    """Every subsystem of a system together, with the multiplier's state s.
+
+    Attributes:
+        system: the system it controls.
+        backend: "native" (the compiled law) or "python"; ``backend_reason``: why Python.
+
+    """
+
+    def __init__(self, system: VirtualArmSystem, *, backend: str = "auto") -> None:
+        if backend not in BACKENDS:
+            raise ParameterError("backend", f"unknown backend {backend!r}; valid: {', '.join(BACKENDS)}")
+        self.system = system
+        self._loop, self.backend_reason = (
+            (None, "asked for") if backend == "python" else native.compile_loop(system)
+        )
+        if self._loop is None and backend == "native":
+            raise ParameterError("backend", f"the compiled loop cannot run: {self.backend_reason}")
+        self.backend = "python" if self._loop is None else "native"
+        self._sum = system.subsystem_sum()
+        self._data = system.model.createData()
+        self._index = {a.name: i for i, a in enumerate(system.resolved)}
+        self._m = system.robot.dof
+        self.reset()
+
+    # -- state --------------------------------------------------------------------------------
+
+    @property
+    def s(self) -> float:
+        """The multiplier's state s (eqs. (17)-(19))."""
+        return float(self._loop.s) if self._loop is not None else self._s
+
+    @property
+    def lam(self) -> float:
+        """Lambda = g(s), the multiplier the next step uses."""
+        return float(self.system.multiplier.value(self.s))
+
+    @property
+    def X(self) -> np.ndarray:
+        """The arms' end-effector positions (n, 3) [m] at the last step (the start before any)."""
+        return np.array(self._loop.X) if self._loop is not None else self._last.X.copy()
+
+    @property
+    def targets(self) -> np.ndarray:
+        """The arms' position targets (n, 3) [m] now."""
+        return np.array([a.point.target for a in self._sum.arms])
+
+    def reset(self) -> None:
+        """S back to s0, targets back to the scenario's, X to the start posture."""
+        self._s = float(self.system.multiplier.s0)
+        for i, arm in enumerate(self.system.resolved):
+            self._set(i, arm.point.target)
+        if self._loop is not None:
+            self._loop.s = self._s
+        zero = np.zeros(self._m)
+        self._last_lam = self.lam
+        self._last = self._sum.evaluate(self.system.q0, zero, self._last_lam)
+        if self._loop is not None:
+            self._loop.evaluate(self.system.q0, zero, self.lam, self._sum.gravity_total)  # places X
+
+    # -- the step -----------------------------------------------------------------------------
+
+    def step(self, q: Any, v: Any, dt: float) -> np.ndarray:
+        """Tau (m,) [N m] at (q, v, lambda(s)); then s advances by dt [s].
+
+        Raises:
+            ParameterError: q or v of the wrong length or not finite, dt not positive.
+
+        """
+        q_config, v = self._state(q, v)
+        if not (isinstance(dt, (int, float)) and np.isfinite(dt) and dt > 0):
+            raise ParameterError("dt", f"must be a positive finite time step [s], got {dt!r}")
+        if self._loop is not None:
+            return np.array(self._loop.step(q_config, v, float(dt)))
+        multiplier = self.system.multiplier
+        self._last_lam = multiplier.value(self._s)
+        out = self._sum.evaluate(q_config, v, self._last_lam)
+        self._s += dt * multiplier.rate(self._s, float(np.linalg.norm(out.delta)), out.Q)  # (19)
+        self._last = out
+        return out.tau.copy()
+
+    def set_target(self, name: str, xyz: Any) -> None:
+        """A new fixed position target [m] (world) for arm ``name``, followed from the next step on.
+
+        Raises:
+            NameNotFound: no arm of that name.
+            ParameterError: not 3 finite numbers.
+
+        """
+        if name not in self._index:
+            raise NameNotFound("arm", name, list(self._index), where="set_target")
+        target = np.asarray(xyz, dtype=float).ravel() if _numbers(xyz) else None
+        if target is None or target.shape != (3,) or not np.all(np.isfinite(target)):
+            raise ParameterError(
+                f"set_target({name!r})", f"needs 3 finite numbers (x, y, z) [m], got {xyz!r}"
+            )
+        self._set(self._index[name], target)
+
+    def record(self, recorder: Recorder, k: int, t: float, q: Any, v: Any) -> None:
+        """Write the last step's sample (at state q, v, time t [s]) into row ``k`` of ``recorder``."""
+        q_config, v = self._state(q, v)
+        if self._loop is not None:
+            self._loop.record(recorder.arrays, k, t, q_config, v)
+            recorder.count = k + 1
+            return
+        out: ControlOutput = self._last
+        kinetic = pin.computeKineticEnergy(self.system.model, self._data, q_config, v)  # (12)
+        lam = self._last_lam  # of the last step (s has moved on since)
+        recorder.write(
+            k,
+            t=t,
+            q=q_config,
+            v=v,
+            tau=out.tau,
+            X=out.X,
+            X_target=self.targets,
+            H=kinetic + out.E + self.system.n_arms * lam * out.Q,  # (11)
+            V=kinetic,
+            E=out.E,
+            lam=lam,
+            Q=out.Q,
+            manipulability=out.manipulability,
+            E_arms=out.E_arms,
+            alive=True,
+        )
+
+    # -- helpers ------------------------------------------------------------------------------
+
+    def _set(self, index: int, target: np.ndarray) -> None:
+        arm = self._sum.arms[index]
+        point = arm.point
+        tasks = tuple(dataclasses.replace(t, target=target.copy()) if t is point else t for t in arm.tasks)
+        self._sum.replace_arm(index, dataclasses.replace(arm, tasks=tasks))
+        if self._loop is not None:
+            self._loop.set_target(index, target)
+
+    def _state(self, q: Any, v: Any) -> tuple[np.ndarray, np.ndarray]:
+        """(Pinocchio configuration, velocity) from one value per joint each, checked."""
+        robot = self.system.robot
+        out = []
+        for name, value in (("q", q), ("v", v)):
+            array = np.asarray(value, dtype=float) if _numbers(value) else None
+            if array is None or array.shape != (self._m,):
+                got = "not numbers" if array is None else f"shape {array.shape}"
+                raise ParameterError(
+                    name,
+                    f"needs one value per chain joint ({self._m}: {', '.join(robot.joint_names)}), got {got}",
+                )
+            if not np.all(np.isfinite(array)):
+                bad = robot.joint_names[int(np.flatnonzero(~np.isfinite(array))[0])]
+                raise ParameterError(name, f"is not finite at joint {bad}: {array.tolist()}")
+            out.append(array)
+        return robot.to_q(out[0]), out[1]
+
+
+def _numbers(value: Any) -> bool:
+    """Whether ``value`` converts to a float array (no strings, no objects)."""
+    try:
+        array = np.asarray(value)
+    except (ValueError, TypeError):
+        return False
+    return array.dtype.kind in "iuf"
