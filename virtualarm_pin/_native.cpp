@@ -419,6 +419,7 @@ class Loop {
     arm_energy_.resize(n);
     gradient_.resize(model_.nv);
     s_ = multiplier_.s0();
+    alive_.assign(n, 1);
   }
 
   int nq() const { return model_.nq; }
@@ -471,13 +472,26 @@ class Loop {
     step_lam_ = multiplier_.value(s_);
     control(q, v, step_lam_, gravity_total_, last_, true);
     s_ += dt * multiplier_.rate(s_, last_.delta.norm(), last_.Q);
+    step_X_ = positions_;
     return last_.tau;
   }
-  // Write the last step's sample into row ``row`` of rec (record.py's arrays), at time t.
-  void record(py::dict rec, long row, double t, const VectorXd &q, const VectorXd &v) {
+  // Tau at (q, v) with the lambda of the last step, nothing advanced (the stages of a plant's RK4).
+  VectorXd torque(const VectorXd &q, const VectorXd &v) {
     check_state(q, v);
-    if (last_.tau.size() != model_.nv) throw std::invalid_argument("record before the first step");
-    write_sample(Columns(rec, static_cast<int>(arms_.size()), model_.nv, model_.nq), row, t, q, v, step_lam_, last_);
+    Eval out;
+    control(q, v, step_lam_, gravity_total_, out, false);
+    return out.tau;
+  }
+  // The record (record.py's arrays) that record() writes into; kept alive here.
+  void bind(py::dict rec) {
+    bound_ = std::make_unique<Columns>(rec, static_cast<int>(arms_.size()), model_.nv, model_.nq);
+    bound_rec_ = rec;
+  }
+  // Write the last step's sample into row ``row`` of the bound record, at state (q, v), time t.
+  void record(long row, double t, const VectorXd &q, const VectorXd &v) {
+    check_state(q, v);
+    if (!bound_) throw std::invalid_argument("no record is bound");
+    write_sample(*bound_, row, t, q, v, step_lam_, last_);
   }
   // A new fixed position target [m] of arm ``arm`` from the next step on.
   void set_target(int arm, const Vector3d &target) {
@@ -489,7 +503,7 @@ class Loop {
   double s() const { return s_; }
   void set_s(double s) { s_ = s; }
   double lam() const { return multiplier_.value(s_); }
-  RowsX3 X() const { return positions_; }
+  RowsX3 X() const { return step_X_; }
 
   // Whole simulation from (q0, v = 0, s0), as simulation._python_loop, into rec (record.py's
   // arrays). With ``torques`` (the subsystem nodes), tau and delta of each step come from
@@ -699,6 +713,9 @@ class Loop {
   VectorXd gravity_;                 // g(theta) of the last evaluation
   double s_ = 0, step_lam_ = 0;      // the step API's multiplier state
   Eval last_;                        // and its last evaluation
+  RowsX3 step_X_;                    // the arms' positions at the last step
+  std::unique_ptr<Columns> bound_;  // the record the step API writes
+  py::dict bound_rec_;
   std::vector<char> alive_;
 };
 
@@ -751,7 +768,9 @@ PYBIND11_MODULE(_native, mod) {
       .def("answer", &Loop::answer)
       .def("run", &Loop::run)
       .def("step", &Loop::step)
+      .def("bind", &Loop::bind)
       .def("record", &Loop::record)
+      .def("torque", &Loop::torque)
       .def("set_target", &Loop::set_target)
       .def_property("s", &Loop::s, &Loop::set_s)
       .def_property_readonly("lam", &Loop::lam)

@@ -54,8 +54,9 @@ def _progress_printer(label: str):
 
 def _simulate(args: argparse.Namespace) -> int:
     scenario = Scenario.load(args.scenario)
-    if args.backend:
-        scenario.data.setdefault("sim", {})["backend"] = args.backend
+    for key in ("backend", "plant"):
+        if getattr(args, key):
+            scenario.data.setdefault("sim", {})[key] = getattr(args, key)
     system = scenario.build()
     out = Path(args.out)
     progress = None if args.quiet else _progress_printer("simulate")
@@ -269,6 +270,11 @@ def build_parser() -> argparse.ArgumentParser:
         "--backend",
         choices=["auto", "native", "python"],
         help="the compiled loop or the Python reference (default: the scenario's [sim] backend, auto)",
+    )
+    simulate.add_argument(
+        "--plant",
+        choices=["pinocchio", "mujoco"],
+        help="what simulates the robot (default: the scenario's [sim] plant, pinocchio)",
     )
     simulate.add_argument(
         "--nodes",

@@ -18,6 +18,8 @@ from virtualarm_pin.integrators import INTEGRATORS
 
 #: "auto": the compiled loop where it can run (native.py), else Python; or force one of them.
 BACKENDS = ("auto", "native", "python")
+#: What simulates the robot: Pinocchio's ABA (ours), or MuJoCo (mujoco_plant.py).
+PLANTS = ("pinocchio", "mujoco")
 
 
 @dataclass(frozen=True)
@@ -30,6 +32,8 @@ class SimConfig:
         integrator: a key of :data:`~virtualarm_pin.integrators.INTEGRATORS`.
         record_every: keep every k-th step (the last state is always kept).
         backend: "auto", "native" or "python".
+        plant: "pinocchio" (ABA, default) or "mujoco".
+        contacts: MuJoCo's collisions on (plant "mujoco" only).
 
     Raises:
         ParameterError: a value out of range, named ``sim.<key>``.
@@ -41,6 +45,8 @@ class SimConfig:
     integrator: str = "semi_implicit_euler"
     record_every: int = 1
     backend: str = "auto"
+    plant: str = "pinocchio"
+    contacts: bool = False
 
     def __post_init__(self) -> None:
         if not np.isfinite(self.dt) or self.dt <= 0:
@@ -55,6 +61,12 @@ class SimConfig:
             )
         if int(self.record_every) != self.record_every or self.record_every < 1:
             raise ParameterError("sim.record_every", f"must be a whole number >= 1, got {self.record_every}")
+        if self.plant not in PLANTS:
+            raise ParameterError("sim.plant", f"unknown plant {self.plant!r}; valid: {', '.join(PLANTS)}")
+        if self.contacts and self.plant != "mujoco":
+            raise ParameterError(
+                "sim.contacts", 'contacts are simulated by MuJoCo only: set plant = "mujoco"'
+            )
         if self.backend not in BACKENDS:
             raise ParameterError(
                 "sim.backend", f"unknown backend {self.backend!r}; valid: {', '.join(BACKENDS)}"

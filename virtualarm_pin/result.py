@@ -36,6 +36,7 @@ class Summary:
         wall_s: wall time of the run [s] (0 when unknown).
         backend: "native" (the compiled loop) or "python" ("" when unknown).
         backend_reason: why the Python loop ran ("" for the compiled one).
+        plant: what simulated the robot ("pinocchio" or "mujoco").
 
     """
 
@@ -48,6 +49,7 @@ class Summary:
     wall_s: float
     backend: str = ""
     backend_reason: str = ""
+    plant: str = "pinocchio"
 
     def lines(self) -> list[str]:
         """Human-readable lines of the summary."""
@@ -67,7 +69,8 @@ class Summary:
         loop = f" ({self.backend} loop)" if self.backend else ""
         if self.backend == "python" and self.backend_reason:
             loop = f" (python loop: {self.backend_reason})"
-        out.append(f"  wall time {self.wall_s:.2f} s{loop}")
+        plant = f" on the {self.plant} plant" if self.plant != "pinocchio" else ""
+        out.append(f"  wall time {self.wall_s:.2f} s{loop}{plant}")
         return out
 
 
@@ -115,6 +118,13 @@ class Result:
             "lock": self.meta.get("locked") or None,
             "gravity": self.meta.get("gravity"),
         }
+        mjcf = self.meta.get("mjcf_path")
+        if mjcf:  # an MJCF robot: its file (meshes and includes are relative to it)
+            from virtualarm_pin.mjcf import load_mjcf
+
+            if not Path(mjcf).is_file():
+                raise ResultFileError(f"the MJCF file of this run, {mjcf}, is not there any more")
+            return load_mjcf(mjcf, **options)
         from_name = source in BUNDLED or source.startswith("erd:")
         from_file = Path(source).is_file() and Path(source).read_text() == text
         if from_name or from_file:
@@ -146,6 +156,7 @@ class Result:
             wall_s=float(self.meta.get("wall_s", 0.0)),
             backend=str(self.meta.get("backend", "")),
             backend_reason=str(self.meta.get("backend_reason", "")),
+            plant=str(self.meta.get("plant", "pinocchio")),
         )
 
     def save(self, path: str | Path) -> Path:

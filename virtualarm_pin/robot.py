@@ -57,6 +57,7 @@ class Robot:
         source: what the robot was loaded from (a name, a path, or "<string>").
         urdf_text: the URDF text, so that a result file can rebuild the robot.
         locked: the joints locked away and their positions (user units).
+        mjcf_path: the MJCF file of a robot loaded from one (the MuJoCo plant simulates it).
 
     """
 
@@ -69,6 +70,7 @@ class Robot:
     source: str
     urdf_text: str
     locked: dict[str, float] = field(default_factory=dict)
+    mjcf_path: str | None = None
 
     @property
     def dof(self) -> int:
@@ -99,6 +101,11 @@ class Robot:
         """Index in q of each joint's value (its cos for continuous joints), and the mask."""
         index = np.array([self.model.joints[j + 1].idx_q for j in range(self.model.nv)])
         return index, self.continuous, index[self.continuous]
+
+    @property
+    def joints_in_q(self) -> np.ndarray:
+        """Index in q of each chain joint's value (its cos for a continuous joint)."""
+        return self._q_index[0]
 
     def to_angles(self, q: np.ndarray) -> np.ndarray:
         """One angle [rad] (in (-pi, pi] for continuous joints) or displacement per joint.
@@ -329,7 +336,37 @@ def load_robot(
         except (ValueError, RuntimeError) as exc:
             warnings.warn(f"{name}: geometry left out: {exc}", stacklevel=2)
             geometries.append(pin.GeometryModel())
+    return reduce_to_chain(
+        full, geometries, tip=tip, lock=lock, gravity=gravity, name=name, source=source, text=text
+    )
 
+
+def reduce_to_chain(
+    full: pin.Model,
+    geometries: list[pin.GeometryModel],
+    *,
+    tip: str | None,
+    lock: dict[str, float] | None,
+    gravity: np.ndarray | None,
+    name: str,
+    source: str,
+    text: str,
+    mjcf_path: str | None = None,
+) -> Robot:
+    """The base-to-tip chain of a full model (URDF or MJCF): the rest locked, the joints checked.
+
+    Args:
+        full: the model as the file describes it.
+        geometries: its visual and collision models.
+        tip: as for :func:`load_robot`.
+        lock: as for :func:`load_robot`.
+        gravity: as for :func:`load_robot`.
+        name: the source's display name (messages).
+        source: what it was loaded from.
+        text: the file's text (result files carry it).
+        mjcf_path: the file of an MJCF robot.
+
+    """
     tip_id = _pick_tip(full, tip, name)
     chain = set()
     joint = full.frames[tip_id].parentJoint
@@ -385,4 +422,5 @@ def load_robot(
         source=source if name != "<urdf string>" else name,
         urdf_text=text,
         locked=locked,
+        mjcf_path=mjcf_path,
     )

@@ -72,6 +72,7 @@ Check = tuple[Callable[[Any], bool], str]
 SCHEMA: dict[str, dict[str, Check]] = {
     "robot": {
         "urdf": (_string, "a string"),
+        "mjcf": (_string, "a string (the path of an MJCF file)"),
         "tip": (_string, "a string"),
         "lock": (_lock, "a table of joint name = position"),
         "gravity": (_numbers, "a list of 3 numbers"),
@@ -104,9 +105,11 @@ SCHEMA: dict[str, dict[str, Check]] = {
         "integrator": (_string, "a string"),
         "record_every": (_integer, "a whole number"),
         "backend": (_string, "a string"),
+        "plant": (_string, 'a string ("pinocchio" or "mujoco")'),
+        "contacts": (_boolean, "true or false"),
     },
 }
-REQUIRED = {"robot": ("urdf",), "arms": ("at", "target", "stiffness", "damping")}
+REQUIRED = {"arms": ("at", "target", "stiffness", "damping")}
 
 
 def paper_names() -> list[str]:
@@ -190,6 +193,8 @@ class Scenario:
                 raise ScenarioError(f"{source}: {section}", f"unknown section; valid: {', '.join(SCHEMA)}")
         if "robot" not in data:
             raise ScenarioError(source, "missing section [robot]")
+        if isinstance(data["robot"], dict) and ("urdf" in data["robot"]) == ("mjcf" in data["robot"]):
+            raise ScenarioError(f"{source}: robot", "needs exactly one of urdf and mjcf")
         arms = data.get("arms")
         if not isinstance(arms, list) or not arms:
             raise ScenarioError(source, "needs at least one [[arms]] table")
@@ -239,6 +244,16 @@ class Scenario:
         """Load this scenario's robot; errors name this scenario."""
         robot_table = self.data["robot"]
         try:
+            if "mjcf" in robot_table:
+                from virtualarm_pin.mjcf import load_mjcf
+
+                path = Path(robot_table["mjcf"]).expanduser()
+                return load_mjcf(
+                    path if path.is_absolute() else self.base_dir / path,
+                    tip=robot_table.get("tip"),
+                    lock=robot_table.get("lock"),
+                    gravity=robot_table.get("gravity"),
+                )
             return load_robot(
                 self._robot_source(),
                 tip=robot_table.get("tip"),

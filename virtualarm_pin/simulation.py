@@ -30,6 +30,7 @@ from virtualarm_pin.exceptions import ParameterError, SimulationDiverged, Stabil
 from virtualarm_pin.integrators import INTEGRATORS
 from virtualarm_pin.record import Recorder
 from virtualarm_pin.result import Result
+from virtualarm_pin.step import Controller
 from virtualarm_pin.system import VirtualArmSystem
 
 #: Warn when dt * rho(M^-1 B) exceeds this (explicit integration diverges at 2).
@@ -112,7 +113,17 @@ def simulate(
     )
     if torques is not None and config.integrator != "semi_implicit_euler":
         raise ParameterError("sim.integrator", "subsystem nodes run with semi_implicit_euler only")
-    loop, why_python = _native_loop(system, config)
+    if torques is not None and config.plant != "pinocchio":
+        raise ParameterError("sim.plant", "subsystem nodes run on the pinocchio plant only")
+    loop, ctrl, why_python = None, None, ""
+    if config.plant == "mujoco":
+        from virtualarm_pin import mujoco_plant
+
+        mujoco_plant.load_mujoco()  # a clear error before anything else when it is missing
+        ctrl = Controller(system, backend=config.backend)
+        why_python = ctrl.backend_reason
+    else:
+        loop, why_python = _native_loop(system, config)
     check = check_step(system, config.dt)
     if check.product > STABILITY_MARGIN:
         warnings.warn(
@@ -130,6 +141,7 @@ def simulate(
             "robot": system.robot.source,
             "tip": system.robot.tip,
             "urdf_text": system.robot.urdf_text,
+            "mjcf_path": system.robot.mjcf_path,
             "locked": system.robot.locked,
             **dataclasses.asdict(config),
             "potential": system.potential.kind,
@@ -137,7 +149,7 @@ def simulate(
             "gravity": model.gravity.linear.tolist(),
             "actual": system.actual,
             "status": status,
-            "backend": "python" if loop is None else "native",
+            "backend": ctrl.backend if ctrl is not None else ("python" if loop is None else "native"),
             "backend_reason": why_python,
             "wall_s": wall,
             **(meta or {}),
@@ -153,7 +165,9 @@ def simulate(
     start = time.perf_counter()
     report_every = max(1, config.steps // 100)
     try:
-        if loop is not None:  # the whole run in compiled code (with nodes: all but their torques)
+        if ctrl is not None:  # MuJoCo steps the robot, the step API controls it
+            count, bad_step = mujoco_plant.run(system, config, ctrl, recorder, progress, report_every)
+        elif loop is not None:  # the whole run in compiled code (with nodes: all but their torques)
             count, bad_step = loop.run(system.q0, recorder.arrays, progress, report_every, torques)
         else:
             count, bad_step = _python_loop(system, config, recorder, progress, report_every, torques)

@@ -21,6 +21,7 @@ as it was.
 from __future__ import annotations
 
 import dataclasses
+import math
 from typing import TYPE_CHECKING, Any
 
 import numpy as np
@@ -59,6 +60,9 @@ class Controller:
         self._data = system.model.createData()
         self._index = {a.name: i for i, a in enumerate(system.resolved)}
         self._m = system.robot.dof
+        index = system.robot.joints_in_q
+        self._plain = system.model.nq == self._m and np.array_equal(index, np.arange(self._m))  # q is angles
+        self._bound: dict[str, np.ndarray] | None = None
         self.reset()
 
     # -- state --------------------------------------------------------------------------------
@@ -94,7 +98,7 @@ class Controller:
         self._last_lam = self.lam
         self._last = self._sum.evaluate(self.system.q0, zero, self._last_lam)
         if self._loop is not None:
-            self._loop.evaluate(self.system.q0, zero, self.lam, self._sum.gravity_total)  # places X
+            self._loop.step(self.system.q0, zero, 0.0)  # places X; s does not move with dt = 0
 
     # -- the step -----------------------------------------------------------------------------
 
@@ -109,13 +113,23 @@ class Controller:
         if not (isinstance(dt, (int, float)) and np.isfinite(dt) and dt > 0):
             raise ParameterError("dt", f"must be a positive finite time step [s], got {dt!r}")
         if self._loop is not None:
-            return np.array(self._loop.step(q_config, v, float(dt)))
+            return self._loop.step(q_config, v, float(dt))
         multiplier = self.system.multiplier
         self._last_lam = multiplier.value(self._s)
         out = self._sum.evaluate(q_config, v, self._last_lam)
         self._s += dt * multiplier.rate(self._s, float(np.linalg.norm(out.delta)), out.Q)  # (19)
         self._last = out
         return out.tau.copy()
+
+    def torque(self, q: Any, v: Any) -> np.ndarray:
+        """Tau (m,) [N m] at (q, v) with the lambda of the last step; nothing advances.
+
+        For a plant that evaluates the law inside its own step (the stages of MuJoCo's RK4).
+        """
+        q_config, v = self._state(q, v)
+        if self._loop is not None:
+            return self._loop.torque(q_config, v)
+        return self._sum.evaluate(q_config, v, self._last_lam).tau
 
     def set_target(self, name: str, xyz: Any) -> None:
         """A new fixed position target [m] (world) for arm ``name``, followed from the next step on.
@@ -138,7 +152,10 @@ class Controller:
         """Write the last step's sample (at state q, v, time t [s]) into row ``k`` of ``recorder``."""
         q_config, v = self._state(q, v)
         if self._loop is not None:
-            self._loop.record(recorder.arrays, k, t, q_config, v)
+            if self._bound is not recorder.arrays:
+                self._loop.bind(recorder.arrays)
+                self._bound = recorder.arrays
+            self._loop.record(k, t, q_config, v)
             recorder.count = k + 1
             return
         out: ControlOutput = self._last
@@ -173,11 +190,20 @@ class Controller:
             self._loop.set_target(index, target)
 
     def _state(self, q: Any, v: Any) -> tuple[np.ndarray, np.ndarray]:
-        """(Pinocchio configuration, velocity) from one value per joint each, checked."""
+        """(Pinocchio configuration, velocity) from one value per joint each, checked.
+
+        The common case costs a few array calls: the detailed checks run only when one fails.
+        """
+        q, v = _floats(q), _floats(v)
+        shape = (self._m,)
+        if q is None or v is None or q.shape != shape or v.shape != shape or not math.isfinite(q @ q + v @ v):
+            self._explain(q, v)  # raises unless only the sum of squares overflowed
+        return (q if self._plain else self.system.robot.to_q(q)), v
+
+    def _explain(self, q: np.ndarray | None, v: np.ndarray | None) -> None:
+        """Raise the ParameterError that names what is wrong with (q, v), if anything is."""
         robot = self.system.robot
-        out = []
-        for name, value in (("q", q), ("v", v)):
-            array = np.asarray(value, dtype=float) if _numbers(value) else None
+        for name, array in (("q", q), ("v", v)):
             if array is None or array.shape != (self._m,):
                 got = "not numbers" if array is None else f"shape {array.shape}"
                 raise ParameterError(
@@ -187,8 +213,14 @@ class Controller:
             if not np.all(np.isfinite(array)):
                 bad = robot.joint_names[int(np.flatnonzero(~np.isfinite(array))[0])]
                 raise ParameterError(name, f"is not finite at joint {bad}: {array.tolist()}")
-            out.append(array)
-        return robot.to_q(out[0]), out[1]
+
+
+def _floats(value: Any) -> np.ndarray | None:
+    """``value`` as a float array, or None where it is not numbers."""
+    try:
+        return np.asarray(value, dtype=float)
+    except (TypeError, ValueError):
+        return None
 
 
 def _numbers(value: Any) -> bool:

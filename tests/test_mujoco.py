@@ -1,0 +1,301 @@
+"""MuJoCo as the second plant, and MJCF robots (MuJoCo is in the test extra, so CI runs these)."""
+
+from __future__ import annotations
+
+import os
+import sys
+
+import numpy as np
+import pinocchio as pin
+import pytest
+from conftest import random_q, robot
+
+from virtualarm_pin.cli import main
+from virtualarm_pin.config import SimConfig
+from virtualarm_pin.exceptions import ChainError, ParameterError
+from virtualarm_pin.result import Result
+from virtualarm_pin.scenario import Scenario
+
+try:
+    import mujoco
+except ImportError:
+    if os.environ.get("CI") == "true":
+        raise RuntimeError("CI must install MuJoCo (the test extra has it)") from None
+    pytest.skip("MuJoCo is not installed: pip install 'virtualarm_pin[mujoco]'", allow_module_level=True)
+
+from virtualarm_pin import mujoco_plant
+from virtualarm_pin.mjcf import compare_with_mujoco, load_mjcf
+
+
+def mujoco_twin(rob, config: SimConfig | None = None):
+    text = mujoco_plant.mjcf(rob, config or SimConfig(plant="mujoco"))
+    return mujoco.MjModel.from_xml_string(text)
+
+
+@pytest.mark.parametrize("name", ["planar3", "planar5", "kinova", "panda", "ur5"])
+def test_the_mujoco_model_has_our_mass_matrix_and_gravity(name, rng):
+    rob = robot(name)
+    assert compare_with_mujoco(rob, mujoco_twin(rob), postures=5) == ""
+    model = mujoco_twin(rob)
+    data, pdata = mujoco.MjData(model), rob.model.createData()
+    for _ in range(3):  # and by hand, at random postures
+        q = random_q(rob, rng)
+        data.qpos[:] = rob.to_angles(q)
+        mujoco.mj_forward(model, data)
+        mass = pin.crba(rob.model, pdata, q)
+        mass = np.triu(mass) + np.triu(mass, 1).T
+        assert np.abs(mujoco_plant.full_mass_matrix(model, data) - mass).max() < 1e-9
+        assert np.abs(data.qfrc_bias - pin.computeGeneralizedGravity(rob.model, pdata, q)).max() < 1e-9
+
+
+def fig3a(integrator: str, plant: str) -> Result:
+    scenario = Scenario.load("paper:fig3a")
+    scenario.data["sim"].update(integrator=integrator, plant=plant)
+    return scenario.run()
+
+
+def test_fig3a_on_both_plants():
+    for integrator, bound in (("rk4", 5e-3), ("semi_implicit_euler", 1e-12)):
+        ours, theirs = fig3a(integrator, "pinocchio"), fig3a(integrator, "mujoco")
+        assert theirs.meta["plant"] == "mujoco" and set(theirs.arrays) == set(ours.arrays)
+        assert np.abs(ours.q - theirs.q).max() <= bound, integrator
+        assert np.abs(ours.H - theirs.H).max() <= max(bound, 1e-9) * abs(ours.H[0])
+        assert theirs.final_errors()[0] < 1e-3
+
+
+def reach_scenario(urdf: str, tip: str | None, q0: list[float], target: list[float]) -> Scenario:
+    from virtualarm_pin.robot import load_robot
+
+    rob = load_robot(urdf, tip=tip)
+    damping = [1.0, 1.0, 0.8, 0.8, 0.3, 0.2, 0.05][: rob.dof]
+    arms = [
+        {"name": j, "at": f"joint:{j}", "target": "initial", "stiffness": 0.2, "damping": damping}
+        for j in rob.joint_names
+    ]
+    hand_damping = [10.0, 10.0, 8.0, 8.0, 2.0, 1.0, 0.3][: rob.dof]
+    arms.append(
+        {"name": "hand", "at": rob.tip, "target": target, "stiffness": 200.0, "damping": hand_damping}
+    )
+    robot_table = {"urdf": urdf, **({"tip": tip} if tip else {})}
+    return Scenario.from_dict(
+        {
+            "robot": robot_table,
+            "initial": {"q": q0},
+            "arms": arms,
+            "sim": {"duration": 10.0, "plant": "mujoco"},
+        }
+    )
+
+
+@pytest.mark.parametrize(
+    ("urdf", "tip", "q0", "target"),
+    [
+        ("erd:panda", "panda_hand", [0.0, -0.5, 0.0, -2.0, 0.0, 1.6, 0.8], [0.4, 0.3, 0.5]),
+        ("erd:ur5", None, [0.0, -1.0, 1.0, -1.0, 0.5, 0.0], [0.35, 0.25, 0.35]),
+    ],
+)
+def test_an_arm_per_joint_and_the_hand_reach_on_mujoco(urdf, tip, q0, target):
+    result = reach_scenario(urdf, tip, q0, target).run()
+    assert result.meta["plant"] == "mujoco"
+    assert result.final_errors()[-1] < 0.01
+    assert np.linalg.norm(result.X[0, -1] - target) > 0.1  # it had somewhere to go
+
+
+def test_without_mujoco_the_plant_is_refused_in_one_line(tmp_path, capsys, monkeypatch):
+    monkeypatch.setitem(sys.modules, "mujoco", None)
+    assert main(["simulate", "paper:fig3a", "--out", str(tmp_path / "r.npz"), "--plant", "mujoco"]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "pip install 'virtualarm_pin[mujoco]'" in err[0] and "sim.plant" in err[0]
+
+
+def test_cli_plant_option_and_summary(tmp_path, capsys):
+    out = tmp_path / "r.npz"
+    scenario = Scenario.load("paper:fig3b")
+    scenario.data["sim"]["duration"] = 0.5
+    path = tmp_path / "s.toml"
+    path.write_text(scenario.to_toml())
+    assert main(["simulate", str(path), "--out", str(out), "--plant", "mujoco", "--quiet"]) == 0
+    assert "on the mujoco plant" in capsys.readouterr().out
+    assert Result.load(out).meta["plant"] == "mujoco"
+
+
+def test_contacts_need_mujoco_and_bring_the_collision_geometry():
+    with pytest.raises(ParameterError, match=r"sim\.contacts: contacts are simulated by MuJoCo only"):
+        SimConfig(contacts=True)
+    rob = robot("panda")
+    with_contacts = mujoco_twin(rob, SimConfig(plant="mujoco", contacts=True))
+    assert with_contacts.ngeom == len(rob.collision_model.geometryObjects) and mujoco_twin(rob).ngeom == 0
+    scenario = reach_scenario(
+        "erd:panda", "panda_hand", [0.0, -0.5, 0.0, -2.0, 0.0, 1.6, 0.8], [0.4, 0.3, 0.5]
+    )
+    scenario.data["sim"].update(contacts=True, duration=0.2)
+    assert np.all(np.isfinite(scenario.run().q))
+
+
+# -- MJCF robots -------------------------------------------------------------------------------
+
+ARM7 = """<mujoco model="arm7">
+  <compiler angle="radian"/>
+  <option gravity="0 0 -9.7"/>
+  <default>
+    <joint damping="0.5" armature="0.05" range="-2.8 2.8"/>
+    <default class="wrist">
+      <joint damping="0.1" armature="0.01" axis="0 1 0"/>
+      <geom type="capsule" size="0.03" density="800"/>
+    </default>
+    <geom type="capsule" size="0.04" density="1000"/>
+  </default>
+  <worldbody>
+    <geom name="floor" type="plane" size="2 2 0.1" pos="0 0 -0.5"/>
+    <body name="link1" pos="0 0 0.1">
+      <joint name="j1" axis="0 0 1"/>
+      {inertial1}
+      <geom fromto="0 0 0 0 0 0.3"/>
+      <body name="link2" pos="0 0 0.3" quat="0.9238795 0 0.3826834 0">
+        <joint name="j2" axis="0 1 0"/>
+        {inertial2}
+        <geom fromto="0 0 0 0 0 0.3"/>
+        <body name="link3" pos="0 0 0.3">
+          <joint name="j3" axis="0 0 1" pos="0 0 0.05"/>
+          <geom fromto="0 0 0 0 0 0.25"/>
+          <body name="link4" pos="0 0 0.25" euler="0.3 0 0">
+            <joint name="j4" axis="1 0 0"/>
+            <geom fromto="0 0 0 0 0.05 0.25"/>
+            <body name="link5" pos="0 0.05 0.25">
+              <joint name="j5" class="wrist"/>
+              <geom class="wrist" fromto="0 0 0 0 0 0.15"/>
+              <body name="link6" pos="0 0 0.15">
+                <joint name="j6" class="wrist" axis="1 0 0"/>
+                <geom class="wrist" fromto="0 0 0 0 0 0.1"/>
+                <body name="link7" pos="0 0 0.1">
+                  <joint name="j7" class="wrist" axis="0 0 1"/>
+                  <geom class="wrist" fromto="0 0 0 0 0 0.05"/>
+                  <site name="tip" pos="0 0 0.08"/>
+                  {extra}
+                  <body name="flange" pos="0 0 0.06"><geom type="box" size="0.03 0.03 0.01"/></body>
+                </body>
+              </body>
+            </body>
+          </body>
+        </body>
+      </body>
+    </body>
+    <body name="ball" pos="0.5 0 0.2"><freejoint/><geom type="sphere" size="0.05"/></body>
+  </worldbody>
+  {tail}
+</mujoco>
+"""
+EXPLICIT = {
+    "inertial1": '<inertial pos="0.01 0 0.15" mass="2.0" fullinertia="0.02 0.021 0.005 0.001 0 0.0005"/>',
+    "inertial2": (
+        '<inertial pos="0 0.01 0.12" quat="0.98 0.1 0.1 0.1" mass="1.5" diaginertia="0.015 0.014 0.004"/>'
+    ),
+}
+
+
+def write_arm(tmp_path, name="arm.xml", *, explicit: bool, extra: str = "", tail: str = "") -> str:
+    fields = EXPLICIT if explicit else {"inertial1": "", "inertial2": ""}
+    path = tmp_path / name
+    path.write_text(ARM7.format(**fields, extra=extra, tail=tail))
+    return str(path)
+
+
+def mjcf_scenario(path: str, **robot_keys) -> Scenario:
+    damping = [3.0, 3.0, 2.0, 2.0, 0.5, 0.3, 0.1]
+    joints = [j for j in ("j1", "j2", "j3", "j4", "j5", "j6", "j7") if j not in robot_keys.get("lock", {})]
+    return Scenario.from_dict(
+        {
+            "robot": {"mjcf": path, "tip": "tip", **robot_keys},
+            "initial": {"q": [0.1, 0.3, 0.2, -0.5, 0.2, 0.3, 0.0][: len(joints)]},
+            "arms": [
+                {"name": "mid", "at": "joint:j5", "target": "initial", "stiffness": 1.0, "damping": 0.1},
+                {
+                    "name": "hand",
+                    "at": "tip",
+                    "target": [0.3, 0.2, 0.9],
+                    "stiffness": 100.0,
+                    "damping": damping[: len(joints)],
+                },
+            ],
+            "sim": {"duration": 3.0},
+        }
+    )
+
+
+@pytest.mark.parametrize("explicit", [True, False], ids=["explicit-inertials", "inertias-from-geoms"])
+def test_an_mjcf_arm_runs_the_same_on_both_plants(tmp_path, explicit):
+    path = write_arm(tmp_path, explicit=explicit)
+    rob = load_mjcf(path, tip="tip")
+    assert rob.joint_names == ("j1", "j2", "j3", "j4", "j5", "j6", "j7")
+    assert np.allclose(rob.model.gravity.linear, [0, 0, -9.7])  # the file's gravity option
+    assert np.allclose(rob.model.armature, [0.05] * 4 + [0.01] * 3)  # default classes
+    plant = mujoco_plant.build(mjcf_scenario(path).build(), SimConfig(plant="mujoco"))
+    assert compare_with_mujoco(rob, plant, postures=5) == ""
+    assert mujoco.mj_name2id(plant, mujoco.mjtObj.mjOBJ_BODY, "ball") > 0  # off the chain: kept there
+    assert not rob.model.existFrame("ball")  # ... and left out of the control model
+    assert np.all(plant.dof_damping[plant.jnt_dofadr[:7]] == 0.0)  # the file's damping: not in ABA
+    scenario = mjcf_scenario(path)
+    ours = scenario.run()
+    scenario.data["sim"]["plant"] = "mujoco"
+    theirs = scenario.run()
+    assert np.abs(ours.q - theirs.q).max() < 1e-9 and theirs.final_errors()[-1] < 0.01
+    assert Result.load(theirs.save(tmp_path / "r.npz")).robot().joint_names == rob.joint_names
+
+
+def test_a_locked_mjcf_joint_is_welded_in_the_plant_too(tmp_path):
+    path = write_arm(tmp_path, explicit=True)
+    scenario = mjcf_scenario(path, lock={"j4": 0.4, "j2": -0.3})
+    ours = scenario.run()
+    scenario.data["sim"]["plant"] = "mujoco"
+    theirs = scenario.run()
+    assert ours.joint_names == ("j1", "j3", "j5", "j6", "j7")
+    assert np.abs(ours.q - theirs.q).max() < 1e-9
+
+
+BALL = (
+    '<body name="ballj" pos="0 0 0.02"><joint name="wrist_ball" type="ball"/><geom size="0.01"/>'
+    '<site name="tip2"/></body>'
+)
+TENDON = (
+    '<tendon><fixed name="couple"><joint joint="j5" coef="1"/><joint joint="j6" coef="-1"/></fixed></tendon>'
+)
+EQUALITY = '<equality><joint joint1="j6" joint2="j7"/></equality>'
+
+
+@pytest.mark.parametrize(
+    ("kwargs", "text"),
+    [
+        ({"extra": BALL}, "joint 'wrist_ball' is a ball joint"),
+        ({"tail": TENDON}, "chain joint 'j5' is driven by tendon 'couple'"),
+        ({"tail": EQUALITY}, "chain joint 'j6' is driven by an equality constraint"),
+    ],
+)
+def test_joints_an_mjcf_chain_cannot_have_are_refused_in_one_line(tmp_path, capsys, kwargs, text):
+    path = write_arm(tmp_path, explicit=True, **kwargs)
+    scenario = tmp_path / "s.toml"
+    tip = "tip2" if "tip2" in kwargs.get("extra", "") else "tip"
+    arm = f'at = "{tip}"\ntarget = "initial"\nstiffness = 1.0\ndamping = 1.0\n'
+    scenario.write_text(f'[robot]\nmjcf = "{path}"\ntip = "{tip}"\n[[arms]]\n{arm}')
+    assert main(["info", str(scenario)]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and text in err[0], err
+
+
+def test_a_floating_base_mjcf_is_refused(tmp_path):
+    path = tmp_path / "floating.xml"
+    path.write_text(
+        '<mujoco><worldbody><body name="base"><freejoint name="root"/><geom size="0.1"/>'
+        '<body name="l1"><joint name="j1"/><geom size="0.05"/><site name="tip"/></body></body>'
+        "</worldbody></mujoco>"
+    )
+    with pytest.raises(ChainError, match="body 'base' has a free joint"):
+        load_mjcf(path, tip="tip")
+
+
+def test_exactly_one_of_urdf_and_mjcf(tmp_path):
+    from virtualarm_pin.exceptions import ScenarioError
+
+    arm = {"at": "tip", "target": "initial", "stiffness": 1.0, "damping": 1.0}
+    for robot_table in ({"urdf": "planar3", "mjcf": "x.xml"}, {"tip": "tip"}):
+        with pytest.raises(ScenarioError, match="robot: needs exactly one of urdf and mjcf"):
+            Scenario.from_dict({"robot": robot_table, "arms": [arm]})

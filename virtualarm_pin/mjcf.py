@@ -1,0 +1,269 @@
+"""MJCF robots: the control model from the file by Pinocchio's parser, the plant from it by MuJoCo.
+
+``[robot] mjcf = "arm.xml"``: :func:`load_mjcf` builds the control model with
+``pin.buildModelFromMJCF`` (and its visual and collision geometry with ``pin.buildGeomFromMJCF``),
+then reduces it to the base-to-tip chain with the same ``tip`` and ``lock`` rules as a URDF. A
+free joint (a floating base) or a ball joint on the chain, and a chain joint driven by a tendon
+or an equality constraint, are refused with one line naming it. Bodies off the chain (objects,
+targets, mocap bodies) are left out of the control model and kept in the plant.
+
+The control model must be the plant's model. MuJoCo computes some things itself (inertias from
+geoms, default classes, armature, the file's gravity option), so where MuJoCo is installed the
+loaded chain is compared with MuJoCo's compiled model of the same file at random postures: M(theta),
+g(theta) and the placement of every body, to 1e-9; a difference is an error that says what
+differs. The file's gravity option is taken unless ``[robot] gravity`` is given.
+
+:func:`plant_model` is the MuJoCo model the plant runs: the file, with the locked joints welded
+at their positions, and, so that both plants simulate the same robot, no joint damping, friction
+loss or joint limits on the chain and contacts only with ``[sim] contacts = true``.
+"""
+
+from __future__ import annotations
+
+import warnings
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import pinocchio as pin
+from lxml import etree
+
+from virtualarm_pin.config import SimConfig
+from virtualarm_pin.exceptions import ChainError, RobotLoadError
+from virtualarm_pin.robot import Robot, reduce_to_chain
+
+#: Largest difference allowed between the control model and MuJoCo's at the load-time check.
+TOLERANCE = 1e-9
+
+
+def _parse(path: Path) -> etree._Element:
+    try:
+        root = etree.fromstring(path.read_bytes())
+    except etree.XMLSyntaxError as exc:
+        raise RobotLoadError(f"{path}: malformed MJCF XML: {exc}") from None
+    if root.tag != "mujoco":
+        raise RobotLoadError(f"{path}: not an MJCF file (root element <{root.tag}>, not <mujoco>)")
+    return root
+
+
+def _coupled_joints(root: etree._Element) -> dict[str, str]:
+    """Joints that a tendon or an equality constraint couples, with what couples them."""
+    coupled = {}
+    for tendon in root.iter("fixed", "spatial"):
+        for joint in tendon.iter("joint"):
+            coupled[joint.get("joint", "")] = f"tendon {tendon.get('name', '(unnamed)')!r}"
+    for equality in root.iter("equality"):
+        for joint in equality.iter("joint"):
+            for key in ("joint1", "joint2"):
+                if joint.get(key):
+                    coupled[joint.get(key, "")] = "an equality constraint"
+    return coupled
+
+
+def _file_gravity(root: etree._Element) -> np.ndarray:
+    option = root.find("option")
+    text = option.get("gravity") if option is not None else None
+    return np.array([0.0, 0.0, -9.81]) if text is None else np.array([float(x) for x in text.split()])
+
+
+def load_mjcf(
+    path: str | Path,
+    *,
+    tip: str | None = None,
+    lock: dict[str, float] | None = None,
+    gravity: np.ndarray | None = None,
+) -> Robot:
+    """Load the serial chain of an MJCF file (see the module docstring).
+
+    Raises:
+        RobotLoadError: missing or malformed file, a model Pinocchio or MuJoCo cannot build, or
+            a control model that differs from MuJoCo's.
+        ChainError: a free or ball joint on the chain, a coupled chain joint, branching without tip.
+        NameNotFound: an unknown ``tip`` or ``lock`` name.
+
+    """
+    file = Path(path).expanduser()
+    if not file.is_file():
+        raise RobotLoadError(f"MJCF file {str(path)!r} does not exist")
+    root = _parse(file)
+    name = str(path)
+    _refuse_floating_chain(root, tip, name)
+    try:
+        full = pin.buildModelFromMJCF(str(file))
+    except (ValueError, RuntimeError) as exc:
+        raise RobotLoadError(f"{name}: Pinocchio cannot build the model: {exc}") from None
+    geometries = []
+    for kind in (pin.GeometryType.VISUAL, pin.GeometryType.COLLISION):
+        try:
+            geometries.append(pin.buildGeomFromMJCF(full, str(file), kind))
+        except (ValueError, RuntimeError) as exc:
+            warnings.warn(f"{name}: geometry left out: {exc}", stacklevel=2)
+            geometries.append(pin.GeometryModel())
+    robot = reduce_to_chain(
+        full,
+        geometries,
+        tip=tip,
+        lock=lock,
+        gravity=_file_gravity(root) if gravity is None else gravity,
+        name=name,
+        source=name,
+        text=file.read_text(),
+        mjcf_path=str(file.resolve()),
+    )
+    coupled = _coupled_joints(root)
+    for joint in robot.joint_names:
+        if joint in coupled:
+            raise ChainError(
+                f"{name}: chain joint {joint!r} is driven by {coupled[joint]}; it cannot be controlled alone"
+            )
+    try:
+        import mujoco  # noqa: F401
+    except ImportError:
+        return robot  # nothing to compare with; the pinocchio plant runs the parsed model
+    difference = compare_with_mujoco(robot, plant_model(robot, SimConfig()))
+    if difference:
+        raise RobotLoadError(f"{name}: Pinocchio's model of the file differs from MuJoCo's: {difference}")
+    return robot
+
+
+def _refuse_floating_chain(root: etree._Element, tip: str | None, name: str) -> None:
+    """A free or ball joint on the bodies that hold the tip (all bodies when tip is not named)."""
+    bodies = list(root.iter("body"))
+    if tip is not None:
+        holder = next((e for e in root.iter("body", "site") if e.get("name") == tip), None)
+        if holder is not None:
+            bodies = [e for e in holder.iterancestors("body")] + ([holder] if holder.tag == "body" else [])
+        else:
+            bodies = []
+    for body in bodies:
+        if body.find("freejoint") is not None and tip is not None:
+            raise ChainError(
+                f"{name}: body {body.get('name')!r} has a free joint (a floating base); "
+                "only fixed-base chains are supported"
+            )
+        for joint in body.findall("joint"):
+            if joint.get("type") in ("free", "ball") and (tip is not None or joint.get("type") == "ball"):
+                kind = "a free joint (a floating base)" if joint.get("type") == "free" else "a ball joint"
+                raise ChainError(
+                    f"{name}: joint {joint.get('name')!r} is {kind}; only 1-DoF chain joints are supported"
+                )
+
+
+def plant_model(robot: Robot, config: SimConfig, *, gravity_compensation: str = "controller") -> Any:
+    """MuJoCo's model of an MJCF robot, as the plant runs it (module docstring)."""
+    import mujoco
+
+    if robot.mjcf_path is None:
+        raise RobotLoadError(f"{robot.source}: not an MJCF robot")
+    try:
+        spec = mujoco.MjSpec.from_file(robot.mjcf_path)
+        compiled = spec.compile() if robot.locked else None
+        for joint_name, value in robot.locked.items():
+            _weld(spec, compiled, joint_name, value)
+        chain = set(robot.joint_names)
+        if gravity_compensation == "plant":
+            for body in spec.bodies:
+                if not _floating(body):
+                    body.gravcomp = 1.0
+        model = spec.compile()
+    except ValueError as exc:
+        raise RobotLoadError(f"{robot.source}: MuJoCo cannot build the model: {exc}") from None
+    for j in range(model.njnt):
+        if mujoco.mj_id2name(model, mujoco.mjtObj.mjOBJ_JOINT, j) in chain:
+            model.dof_damping[model.jnt_dofadr[j]] = 0.0
+            model.dof_frictionloss[model.jnt_dofadr[j]] = 0.0
+    model.opt.disableflags |= int(mujoco.mjtDisableBit.mjDSBL_LIMIT)
+    if not config.contacts:
+        model.opt.disableflags |= int(mujoco.mjtDisableBit.mjDSBL_CONTACT)
+    model.opt.timestep = config.dt
+    model.opt.integrator = int(
+        mujoco.mjtIntegrator.mjINT_RK4 if config.integrator == "rk4" else mujoco.mjtIntegrator.mjINT_EULER
+    )
+    model.opt.gravity[:] = robot.model.gravity.linear
+    return model
+
+
+def _floating(body: Any) -> bool:
+    """Whether a body (of an MjSpec) or one of its ancestors has a free joint."""
+    import mujoco
+
+    while body is not None and body.name != "world":
+        if any(j.type == mujoco.mjtJoint.mjJNT_FREE for j in body.joints):
+            return True
+        body = body.parent
+    return False
+
+
+def _weld(spec: Any, compiled: Any, joint_name: str, value: float) -> None:
+    """Lock a hinge or slide joint of an MjSpec at ``value`` [rad or m]: its body welded there.
+
+    The body's frame and the joint's axis, pivot and reference are read from ``compiled`` (the
+    spec compiled as the file is), where orientations given as Euler angles or axes and the
+    default classes are already resolved.
+    """
+    import mujoco
+
+    joint = spec.joint(joint_name)
+    if joint is None:
+        return
+    j = mujoco.mj_name2id(compiled, mujoco.mjtObj.mjOBJ_JOINT, joint_name)
+    b = compiled.jnt_bodyid[j]
+    axis = np.array(compiled.jnt_axis[j], dtype=float)
+    offset = value - float(compiled.qpos0[compiled.jnt_qposadr[j]])
+    if compiled.jnt_type[j] == mujoco.mjtJoint.mjJNT_HINGE:
+        pivot = np.array(compiled.jnt_pos[j], dtype=float)
+        rotation = pin.exp3(axis * offset)
+        turn = pin.SE3(rotation, pivot - rotation @ pivot)
+    else:
+        turn = pin.SE3(np.eye(3), axis * offset)
+    w, x, y, z = compiled.body_quat[b]
+    frame = pin.SE3(pin.Quaternion(w, x, y, z).normalized().matrix(), np.array(compiled.body_pos[b])) * turn
+    quat = pin.Quaternion(frame.rotation)
+    body = joint.parent
+    body.pos = frame.translation
+    body.alt.type = mujoco.mjtOrientation.mjORIENTATION_QUAT
+    body.quat = [quat.w, quat.x, quat.y, quat.z]
+    spec.delete(joint)
+
+
+def compare_with_mujoco(robot: Robot, model: Any, *, postures: int = 3) -> str:
+    """What differs between the chain's M, g and body placements and MuJoCo's ("" when nothing)."""
+    import mujoco
+
+    from virtualarm_pin.mujoco_plant import chain_addresses_of, full_mass_matrix
+
+    data = mujoco.MjData(model)
+    qpos, dof = chain_addresses_of(robot.joint_names, model)
+    pmodel = robot.model
+    pdata = pmodel.createData()
+    bodies = [
+        (f.name, mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_BODY, f.name))
+        for f in pmodel.frames
+        if f.type == pin.FrameType.BODY
+    ]
+    rng = np.random.default_rng(0)
+    lower, upper = robot.limits()
+    lower, upper = np.maximum(lower, -np.pi), np.minimum(upper, np.pi)
+    for _ in range(postures):
+        angles = rng.uniform(lower, upper)
+        data.qpos[:] = model.qpos0
+        data.qpos[qpos] = angles
+        data.qvel[:] = 0.0
+        mujoco.mj_forward(model, data)
+        q = robot.to_q(angles)
+        mass = pin.crba(pmodel, pdata, q)
+        mass = np.triu(mass) + np.triu(mass, 1).T
+        theirs = full_mass_matrix(model, data)[np.ix_(dof, dof)]
+        scale = max(1.0, float(np.abs(theirs).max()))
+        if np.abs(mass - theirs).max() > TOLERANCE * scale:
+            return f"the mass matrix, by {np.abs(mass - theirs).max():.3g}"
+        gravity = pin.computeGeneralizedGravity(pmodel, pdata, q)
+        if np.abs(gravity - data.qfrc_bias[dof]).max() > TOLERANCE * max(1.0, float(np.abs(gravity).max())):
+            return f"the gravity torques, by {np.abs(gravity - data.qfrc_bias[dof]).max():.3g}"
+        pin.framesForwardKinematics(pmodel, pdata, q)
+        for body_name, body in bodies:
+            if body > 0:
+                gap = np.abs(pdata.oMf[pmodel.getFrameId(body_name)].translation - data.xpos[body]).max()
+                if gap > TOLERANCE:
+                    return f"the placement of body {body_name!r}, by {gap:.3g} m"
+    return ""
