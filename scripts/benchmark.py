@@ -9,6 +9,7 @@ Python reference path. All are the best of several warm repeats.
 
     python scripts/benchmark.py                 # every case
     python scripts/benchmark.py --case panda    # the cases whose name contains "panda"
+    python scripts/benchmark.py --step-api      # one ctrl.step from Python; the MuJoCo 1 kHz loop
 
 Prints a table, then one JSON line per case: robot, dof, arms, floor_us, step_us, ratio,
 python_step_us.
@@ -153,6 +154,39 @@ def distributed_rows(counts: tuple[int, ...] = (1, 2, 5, 10), steps: int = 1000)
     return rows
 
 
+def step_api_rows(steps: int = 5000, repeats: int = 5) -> list[dict]:
+    """One ``ctrl.step(q, v, dt)`` from Python (numpy in and out) against the floor, per backend,
+    and the MuJoCo loop at 1 kHz (step, qfrc_applied, mj_step; Panda, 8 arms, no contacts)."""
+    from virtualarm_pin.scenario import Scenario
+
+    _, system = panda_case()
+    floor = floor_us(system, repeats=repeats)
+    q, v = system.robot.to_angles(system.q0), np.zeros(system.model.nv)
+    rows = []
+    for backend in ("native", "python"):
+        ctrl = system.controller(backend=backend)
+        calls = steps if backend == "native" else steps // 10
+
+        def loop() -> None:
+            for _ in range(calls):
+                ctrl.step(q, v, 1e-3)
+
+        step = best_of(loop, repeats) / calls * 1e6
+        rows.append(
+            {"what": f"ctrl.step ({backend})", "floor_us": round(floor, 2), "us": round(step, 2)}
+            | {"ratio": round(step / floor, 2)}
+        )
+    scenario = Scenario.load("examples/panda8.toml")
+    scenario.data["sim"].update(plant="mujoco", duration=10.0, dt=1e-3)
+    wall = min(scenario.run().meta["wall_s"] for _ in range(3))
+    per_step = wall / 1e4 * 1e6
+    rows.append(
+        {"what": "MuJoCo loop, 10 s at 1 kHz", "floor_us": round(floor, 2), "us": round(per_step, 2)}
+        | {"ratio": round(per_step / floor, 2), "real_time_factor": round(10.0 / wall, 1)}
+    )
+    return rows
+
+
 def sweep_rows(runs: int = 40) -> list[dict]:
     """Sweep throughput [runs/s] on 1 and 2 local workers: fig3a, random targets, 200,000 steps.
 
@@ -198,7 +232,18 @@ def main() -> None:
     parser.add_argument("--repeats", type=int, default=5)
     parser.add_argument("--nodes", action="store_true", help="only the distributed cases (1, 2, 5, 10 nodes)")
     parser.add_argument("--sweep", action="store_true", help="only the sweep throughput (1 and 2 workers)")
+    parser.add_argument("--step-api", action="store_true", help="only the step API and the MuJoCo loop")
     args = parser.parse_args()
+    if args.step_api:
+        warnings.simplefilter("ignore")
+        print(f"nproc {os.cpu_count()}, load average {os.getloadavg()[0]:.2f}")
+        for r in step_api_rows():
+            extra = f"  ({r['real_time_factor']}x real time)" if "real_time_factor" in r else ""
+            print(
+                f"{r['what']:<28s} floor {r['floor_us']:6.2f} us {r['us']:8.2f} us {r['ratio']:6.2f}x{extra}"
+            )
+            print(json.dumps(r))
+        return
     if args.sweep:
         rows = sweep_rows()
         for r in rows:

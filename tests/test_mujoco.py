@@ -299,3 +299,17 @@ def test_exactly_one_of_urdf_and_mjcf(tmp_path):
     for robot_table in ({"urdf": "planar3", "mjcf": "x.xml"}, {"tip": "tip"}):
         with pytest.raises(ScenarioError, match="robot: needs exactly one of urdf and mjcf"):
             Scenario.from_dict({"robot": robot_table, "arms": [arm]})
+
+
+def test_the_mujoco_loop_example_runs():
+    import re
+    import subprocess
+    from pathlib import Path
+
+    example = Path(__file__).resolve().parent.parent / "examples" / "mujoco_loop.py"
+    done = subprocess.run(
+        [sys.executable, str(example), "--seconds", "10"], capture_output=True, text=True, timeout=300
+    )
+    assert done.returncode == 0, done.stderr
+    (hand,) = re.findall(r"hand\s+final error\s+([0-9.]+) mm", done.stdout)
+    assert float(hand) < 10.0  # the hand reaches within 1 cm, as simulate has it
