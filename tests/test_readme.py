@@ -3,6 +3,8 @@
 from __future__ import annotations
 
 import re
+
+import numpy as np
 from pathlib import Path
 
 from virtualarm_pin.scenario import Scenario
@@ -16,7 +18,7 @@ def blocks(language: str) -> list[str]:
 
 def test_tour_runs(tmp_path, monkeypatch):
     monkeypatch.chdir(tmp_path)
-    (code,) = blocks("python")
+    code, _ = blocks("python")
     namespace: dict = {}
     exec(compile(code, "README.md", "exec"), namespace)
     result = namespace["result"]
@@ -38,3 +40,16 @@ def test_the_two_commands_come_first():
     assert "virtualarm simulate" in commands[0] and "pip install" in commands[0]
     assert "pytest" in commands[1] and "pip install" in commands[1]
     assert README.index(commands[0]) < README.index("## ")
+
+
+def test_your_own_loop_runs():
+    from virtualarm_pin.simulation import simulate
+
+    _, code = blocks("python")
+    namespace: dict = {}
+    exec(compile(code, "README.md", "exec"), namespace)
+    ctrl, system, q = namespace["ctrl"], namespace["system"], namespace["q"]
+    result = simulate(system, duration=2.0, dt=1e-3)  # the same 2 s
+    assert np.array_equal(q, result.q[-1])
+    assert np.array_equal(ctrl.X, result.X[-2])  # X at the last step's state
+    assert ctrl.lam == result.lam[-1]
