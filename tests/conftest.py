@@ -72,8 +72,11 @@ def layout(name: str, rng: np.random.Generator) -> list[VirtualArm]:
 
 
 def close(a, b, tol: float = 1e-12) -> bool:
-    """Equal to ``tol`` relative to the largest value of ``b`` (absolute below 1)."""
+    """Equal to ``tol`` relative to the largest value of ``b`` (absolute below 1); NaN where NaN."""
     a, b = np.asarray(a, dtype=float), np.asarray(b, dtype=float)
+    if a.shape != b.shape or not np.array_equal(np.isnan(a), np.isnan(b)):
+        return False
+    a, b = np.nan_to_num(a), np.nan_to_num(b)
     return bool(np.max(np.abs(a - b), initial=0.0) <= tol * max(1.0, np.abs(b).max(initial=0.0)))
 
 

@@ -72,6 +72,8 @@ PANDA = {
             "target": [0.45, 0.25, 0.45],
             "stiffness": 100.0,
             "damping": [6.0, 6.0, 4.0, 4.0, 1.5, 0.8, 0.3],
+            "orientation": [1.0, 0.0, 0.0, 0.0],  # the hand pointing down
+            "rotational_stiffness": 10.0,
         },
     ],
     "sim": {"duration": 1.0, "dt": 0.001},
@@ -114,6 +116,8 @@ SCENE = """() => {
         targets: Object.keys(find(["meshcat", "targets"]).children).length,
         path: find(["meshcat", "path"]).object !== null,
         base: find(["meshcat", "base_frame"]).object !== null,
+        triads: Object.keys(find(["meshcat", "triads"]).children).length,
+        target_triads: Object.keys(find(["meshcat", "target_triads"]).children).length,
         duration: viewer.animator.duration,
     };
 }"""
@@ -137,6 +141,8 @@ def test_exported_html_replays_the_run(browser, runs, label):
     assert all(meshes > 0 for _, meshes in scene["robot"]), scene["robot"]
     assert scene["markers"] == n and scene["targets"] == n and scene["path"] and scene["base"]
     assert abs(scene["duration"] - result.t[-1]) <= 1.0 / FPS + 1e-9
+    oriented = 1 if label == "panda" else 0  # the hand has a target orientation
+    assert scene["triads"] == scene["target_triads"] == oriented
     # the robot is really drawn: hiding it changes the rendered image
     page.evaluate(f"() => {{ viewer.animator.pause(); viewer.animator.seek({result.t[-1] / 2}); }}")
     with_robot = image(page)
@@ -150,6 +156,11 @@ def test_exported_html_replays_the_run(browser, runs, label):
         f"() => viewer.scene_tree.find(['meshcat', 'markers', '{result.actual}']).object.position.toArray()"
     )
     assert np.linalg.norm(np.array(marker) - result.X[-1, result.actual]) < 1e-3
+    if oriented:  # the target triad carries the target orientation
+        quaternion = page.evaluate(
+            "() => viewer.scene_tree.find(['meshcat', 'target_triads', '1']).object.quaternion.toArray()"
+        )
+        assert np.allclose(np.abs(quaternion), np.abs(result.R_target[-1, 1]), atol=1e-6)
     page.close()
 
 

@@ -160,12 +160,27 @@ def damped_setups(draw):
                 damping=draw(st.lists(st.floats(0.5, 30.0), min_size=links, max_size=links)),
             )
         )
+    if draw(st.booleans()):  # an oriented arm: the tip frame turned toward a random angle about z
+        angle = draw(st.floats(-3.1, 3.1))
+        arms.append(
+            VirtualArm(
+                name="oriented",
+                at="tip",
+                target="initial",
+                axes="xy",
+                stiffness=draw(st.floats(1.0, 100.0)),
+                damping=draw(st.lists(st.floats(0.5, 30.0), min_size=links, max_size=links)),
+                orientation=[0.0, 0.0, float(np.sin(angle / 2)), float(np.cos(angle / 2))],
+                rotational_stiffness=draw(st.floats(0.5, 50.0)),
+                rotation_axes=draw(st.sampled_from(["z", "xyz"])),
+            )
+        )
     potential = draw(st.sampled_from(["none", "joint_displacement"]))
     gmax = draw(st.floats(1.0, 100.0))
     return planar_urdf("random", lengths=lengths, masses=masses), q0, arms, potential, gmax
 
 
-@settings(max_examples=12, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+@settings(max_examples=20, deadline=None, suppress_health_check=[HealthCheck.too_slow])
 @given(damped_setups())
 def test_energy_function_never_rises(setup):
     urdf, q0, arms, potential, gmax = setup

@@ -28,11 +28,17 @@
 #include <pinocchio/algorithm/jacobian.hpp>
 #include <pinocchio/algorithm/joint-configuration.hpp>
 #include <pinocchio/algorithm/rnea.hpp>
+#if __has_include(<pinocchio/spatial/explog.hpp>)  // Pinocchio 3
+#include <pinocchio/spatial/explog.hpp>
+#else  // Pinocchio 4
+#include <pinocchio/spatial.hpp>
+#endif
 
 #include <Eigen/QR>
 #include <Eigen/SVD>
 #include <cmath>
 #include <cstring>
+#include <limits>
 #include <memory>
 #include <stdexcept>
 #include <string>
@@ -48,6 +54,7 @@ using Eigen::VectorXd;
 
 using RowsX3 = Eigen::Matrix<double, Eigen::Dynamic, 3, Eigen::RowMajor>;
 using Wrenches = Eigen::Matrix<double, Eigen::Dynamic, 6, Eigen::RowMajor>;  // per joint, world frame
+using Rows4 = Eigen::Matrix<double, Eigen::Dynamic, 4, Eigen::RowMajor>;
 
 namespace {
 
@@ -99,7 +106,7 @@ using JointModel = pinocchio::JointModelTpl<double, 0, ChainJointsTpl>;
 // The spec: what native.py fills in, field by field.
 
 // The kinds the compiled loop knows; their names are the Python registries' keys.
-enum class TaskKind { point };
+enum class TaskKind { point, orientation };
 enum class PotentialKind { none, joint_displacement, manipulability };
 enum class Integrator { semi_implicit_euler, rk4 };
 
@@ -108,7 +115,7 @@ const std::vector<std::string> JOINTS = {"RX",   "RY",   "RZ", "RevoluteUnaligne
                                          "RevoluteUnboundedUnaligned", "PX", "PY", "PZ", "PrismaticUnaligned"};
 
 // The arrays of record.py's FIELDS that run() writes.
-const std::vector<std::string> RECORDED = {"t", "q", "v", "tau", "X", "X_target", "H", "V",
+const std::vector<std::string> RECORDED = {"t", "q", "v", "tau", "X", "X_target", "R_err", "R_target", "H", "V",
                                            "E", "lam", "Q", "manipulability", "E_arms", "alive"};
 
 struct JointSpec {  // one chain joint: its type, axis, placement in its parent, its body's inertia
@@ -123,6 +130,7 @@ struct JointSpec {  // one chain joint: its type, axis, placement in its parent,
 struct PointSpec {  // a point on joint `carrier`, at `local` in that joint's frame
   int carrier = 0;
   Vector3d local = Vector3d::Zero();
+  Matrix3d rotation = Matrix3d::Identity();  // the frame's orientation in that joint's frame
   std::vector<int> axes;  // controlled world axes
 };
 
@@ -131,7 +139,8 @@ struct TaskSpec {
   int arm = 0;  // the arm whose spring it is (E_arms, X_target)
   PointSpec point;
   Vector3d target = Vector3d::Zero();  // [m], world
-  VectorXd weight;                     // W, one per controlled axis [N/m]
+  Matrix3d target_rotation = Matrix3d::Identity();  // R*, world (orientation tasks)
+  VectorXd weight;                     // W, one per controlled axis [N/m or N m/rad]
 };
 
 struct PotentialSpec {
@@ -237,10 +246,11 @@ class Task {
  public:
   explicit Task(const TaskSpec &spec) : arm(spec.arm), carrier(spec.point.carrier) {}
   virtual ~Task() = default;
-  // Add this task's wrench to wrench.row(carrier); return its energy 1/2 e^T W e [J].
-  virtual double apply(const Data &data, const RowsX3 &positions, Wrenches &wrench) const = 0;
-  // What the record shows of the target (X_target of its arm).
-  virtual void target(RowsX3 &X_target) const = 0;
+  // Add this task's wrench to wrench.row(carrier); return its energy 1/2 e^T W e [J]. An
+  // orientation task also writes its arm's rotation error |phi| [rad] into R_err.
+  virtual double apply(const Data &data, const RowsX3 &positions, Wrenches &wrench, VectorXd &R_err) const = 0;
+  // What the record shows of the target (X_target, or R_target as a quaternion x y z w).
+  virtual void target(RowsX3 &X_target, Rows4 &R_target) const = 0;
   // A new position target (the step API's set_target); a task without one ignores it.
   virtual void set_target(const Vector3d &) {}
   const int arm, carrier;
@@ -253,7 +263,7 @@ class PointTask : public Task {  // e = X* - X over the controlled axes
       throw std::invalid_argument("a point task needs one weight per axis");
     for (size_t a = 0; a < spec.point.axes.size(); ++a) weight_[spec.point.axes[a]] = spec.weight[a];
   }
-  double apply(const Data &, const RowsX3 &positions, Wrenches &wrench) const override {
+  double apply(const Data &, const RowsX3 &positions, Wrenches &wrench, VectorXd &) const override {
     const Vector3d p = positions.row(arm).transpose();
     const Vector3d error = target_ - p;
     const Vector3d f = weight_.cwiseProduct(error);  // zero on uncontrolled axes
@@ -261,17 +271,50 @@ class PointTask : public Task {  // e = X* - X over the controlled axes
     wrench.row(carrier).tail<3>() += p.cross(f).transpose();
     return 0.5 * error.dot(f);
   }
-  void target(RowsX3 &X_target) const override { X_target.row(arm) = target_.transpose(); }
+  void target(RowsX3 &X_target, Rows4 &) const override { X_target.row(arm) = target_.transpose(); }
   void set_target(const Vector3d &target) override { target_ = target; }
 
  private:
   Vector3d target_, weight_;
 };
 
+// E_rot = 1/2 phi^T K phi, phi = log3(R R*^T) over the controlled world axes (tasks.OrientationTask):
+// the generalized force -J_omega^T Jlog3 K phi is that of the pure moment m = -Jlog3 K phi.
+class OrientationTask : public Task {
+ public:
+  explicit OrientationTask(const TaskSpec &spec)
+      : Task(spec), local_(spec.point.rotation), target_(spec.target_rotation), weight_(Vector3d::Zero()) {
+    if (spec.weight.size() != static_cast<long>(spec.point.axes.size()))
+      throw std::invalid_argument("an orientation task needs one weight per rotation axis");
+    for (size_t a = 0; a < spec.point.axes.size(); ++a) weight_[spec.point.axes[a]] = spec.weight[a];
+  }
+  double apply(const Data &data, const RowsX3 &, Wrenches &wrench, VectorXd &R_err) const override {
+    const Matrix3d difference = data.oMi[carrier].rotation() * local_ * target_.transpose();
+    double angle;
+    const Vector3d phi = pinocchio::log3(difference, angle);
+    Matrix3d jlog;
+    pinocchio::Jlog3(angle, phi, jlog);
+    const Vector3d k_phi = weight_.cwiseProduct(phi);
+    wrench.row(carrier).tail<3>() -= (jlog * k_phi).transpose();
+    R_err[arm] = angle;
+    return 0.5 * phi.dot(k_phi);
+  }
+  void target(RowsX3 &, Rows4 &R_target) const override {
+    const Eigen::Quaterniond quat(target_);
+    R_target.row(arm) << quat.x(), quat.y(), quat.z(), quat.w();
+  }
+
+ private:
+  Matrix3d local_, target_;
+  Vector3d weight_;
+};
+
 std::unique_ptr<Task> make_task(const TaskSpec &spec) {
   switch (spec.kind) {
     case TaskKind::point:
       return std::make_unique<PointTask>(spec);
+    case TaskKind::orientation:
+      return std::make_unique<OrientationTask>(spec);
   }
   throw std::invalid_argument("task kind is not compiled");
 }
@@ -415,7 +458,9 @@ class Loop {
     wrench_.resize(model_.njoints, 6);
     positions_.resize(n, 3);
     targets_.setZero(n, 3);
-    for (const auto &task : tasks_) task->target(targets_);
+    R_targets_.setConstant(n, 4, std::numeric_limits<double>::quiet_NaN());
+    for (const auto &task : tasks_) task->target(targets_, R_targets_);
+    R_err_.setConstant(n, std::numeric_limits<double>::quiet_NaN());
     arm_energy_.resize(n);
     gradient_.resize(model_.nv);
     s_ = multiplier_.s0();
@@ -445,6 +490,7 @@ class Loop {
     d["E_arms"] = VectorXd(arm_energy_);
     d["Q"] = out.Q;
     d["manipulability"] = out.manipulability;
+    d["R_err"] = VectorXd(R_err_);
     return d;
   }
 
@@ -577,10 +623,11 @@ class Loop {
       lam = column(rec, "lam", 1), Q = column(rec, "Q", 1), w = column(rec, "manipulability", 1);
       q = column(rec, "q", nq), v = column(rec, "v", m), tau = column(rec, "tau", m);
       E_arms = column(rec, "E_arms", n), X = column(rec, "X", 3 * n), X_target = column(rec, "X_target", 3 * n);
+      R_err = column(rec, "R_err", n), R_target = column(rec, "R_target", 4 * n);
     }
     long capacity = 0;
     bool *alive = nullptr;
-    double *t, *H, *V, *E, *lam, *Q, *w, *q, *v, *tau, *E_arms, *X, *X_target;
+    double *t, *H, *V, *E, *lam, *Q, *w, *q, *v, *tau, *E_arms, *X, *X_target, *R_err, *R_target;
   };
 
   // Sample ``row`` of the record: the state, what the law gave there (out, with the arms'
@@ -597,6 +644,8 @@ class Loop {
     Eigen::Map<VectorXd>(c.E_arms + row * n, n) = arm_energy_;
     Eigen::Map<RowsX3>(c.X + row * 3 * n, n, 3) = positions_;
     Eigen::Map<RowsX3>(c.X_target + row * 3 * n, n, 3) = targets_;
+    Eigen::Map<VectorXd>(c.R_err + row * n, n) = R_err_;
+    Eigen::Map<Rows4>(c.R_target + row * 4 * n, n, 4) = R_targets_;
     c.V[row] = kinetic;
     c.E[row] = out.E;
     c.lam[row] = lam;
@@ -631,7 +680,7 @@ class Loop {
     for (int i = 0; i < n; ++i) positions_.row(i) = world_point(data_, arms_[i]).transpose();
     wrench_.setZero();
     arm_energy_.setZero();
-    for (const auto &task : tasks_) arm_energy_[task->arm] += task->apply(data_, positions_, wrench_);
+    for (const auto &task : tasks_) arm_energy_[task->arm] += task->apply(data_, positions_, wrench_, R_err_);
     out.E = arm_energy_.sum();  // (13)
     for (int j = model_.njoints - 2; j >= 1; --j) wrench_.row(j) += wrench_.row(j + 1);
     out.delta.resize(m);
@@ -707,6 +756,8 @@ class Loop {
   SimSpec sim_;
   Wrenches wrench_;
   RowsX3 positions_, targets_;
+  Rows4 R_targets_;  // NaN rows: arms without an orientation task
+  VectorXd R_err_;
   VectorXd arm_energy_, gradient_;
   py::object torques_ = py::none();  // of the run going on
   long step_ = 0, samples_ = 0;
@@ -723,7 +774,9 @@ class Loop {
 
 PYBIND11_MODULE(_native, mod) {
   mod.doc() = "Compiled closed loop of virtual arms (see virtualarm_pin.native).";
-  py::enum_<TaskKind>(mod, "TaskKind").value("point", TaskKind::point);
+  py::enum_<TaskKind>(mod, "TaskKind")
+      .value("point", TaskKind::point)
+      .value("orientation", TaskKind::orientation);
   py::enum_<PotentialKind>(mod, "PotentialKind")
       .value("none", PotentialKind::none)
       .value("joint_displacement", PotentialKind::joint_displacement)
@@ -739,10 +792,11 @@ PYBIND11_MODULE(_native, mod) {
       .def(py::init<>()) FIELD(JointSpec, kind) FIELD(JointSpec, axis) FIELD(JointSpec, placement)
           FIELD(JointSpec, mass) FIELD(JointSpec, com) FIELD(JointSpec, inertia);
   py::class_<PointSpec>(mod, "PointSpec")
-      .def(py::init<>()) FIELD(PointSpec, carrier) FIELD(PointSpec, local) FIELD(PointSpec, axes);
+      .def(py::init<>()) FIELD(PointSpec, carrier) FIELD(PointSpec, local) FIELD(PointSpec, rotation)
+          FIELD(PointSpec, axes);
   py::class_<TaskSpec>(mod, "TaskSpec")
       .def(py::init<>()) FIELD(TaskSpec, kind) FIELD(TaskSpec, arm) FIELD(TaskSpec, point) FIELD(TaskSpec, target)
-          FIELD(TaskSpec, weight);
+          FIELD(TaskSpec, target_rotation) FIELD(TaskSpec, weight);
   py::class_<PotentialSpec>(mod, "PotentialSpec")
       .def(py::init<>()) FIELD(PotentialSpec, kind) FIELD(PotentialSpec, epsilon) FIELD(PotentialSpec, sign)
           FIELD(PotentialSpec, q_start) FIELD(PotentialSpec, point);

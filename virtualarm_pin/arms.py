@@ -38,6 +38,11 @@ class VirtualArm:
         stiffness: W^i, one value per axis or one for all [N/m].
         damping: B^i diagonal, one value per chain joint or one for all [N m s/rad].
         gravity_share: share of the gravity compensation; None: equal shares.
+        orientation: target orientation of the arm's frame in the world, a unit quaternion
+            (x, y, z, w), or "initial" (hold the start orientation); None: position only. Only
+            for an ``at`` that is a frame or a joint.
+        rotational_stiffness: K, one value per rotation axis or one for all [N m/rad].
+        rotation_axes: controlled world rotation axes, a subset of "xyz" in that order.
 
     """
 
@@ -48,6 +53,9 @@ class VirtualArm:
     damping: float | Sequence[float]
     axes: str = "xyz"
     gravity_share: float | None = None
+    orientation: str | Sequence[float] | None = None
+    rotational_stiffness: float | Sequence[float] = 10.0
+    rotation_axes: str = "xyz"
 
     @property
     def axis_indices(self) -> tuple[int, ...]:

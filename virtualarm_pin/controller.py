@@ -22,7 +22,7 @@ import numpy as np
 import pinocchio as pin
 
 from virtualarm_pin.potentials import Potential, manipulability
-from virtualarm_pin.tasks import PointTask, Task
+from virtualarm_pin.tasks import OrientationTask, PointTask, Task
 
 
 @dataclass(frozen=True)
@@ -48,6 +48,16 @@ class ResolvedArm:
     def point(self) -> PointTask:
         """The arm's point task (its target and axes)."""
         return next(t for t in self.tasks if isinstance(t, PointTask))
+
+    @property
+    def orientation(self) -> OrientationTask | None:
+        """The arm's orientation task, if it has one."""
+        return next((t for t in self.tasks if isinstance(t, OrientationTask)), None)
+
+    def target_quaternion(self) -> np.ndarray:
+        """Its target orientation as a quaternion (x, y, z, w); NaN for a position-only arm."""
+        task = self.orientation
+        return np.full(4, np.nan) if task is None else pin.Quaternion(task.target).coeffs().copy()
 
 
 class Kinematics:
@@ -146,6 +156,7 @@ class ControlOutput:
         E: task-spring energy, eq. (13) [J]; E_arms: each arm's share of it (n,).
         Q: the potential Q(theta).
         manipulability: sqrt(det(J J^T)) of the actual arm over its axes.
+        R_err: each arm's orientation error |log3(R R*^T)| (n,) [rad]; NaN for position-only arms.
 
     """
 
@@ -156,6 +167,7 @@ class ControlOutput:
     E_arms: np.ndarray
     Q: float
     manipulability: float
+    R_err: np.ndarray
 
 
 class SubsystemSum:
@@ -217,4 +229,11 @@ class SubsystemSum:
             E_arms=arm_energy,
             Q=kinematics.potential(self.potential)[0],
             manipulability=manipulability(self.arms[self.actual].point.jacobian(model, data)),
+            R_err=np.array([_rotation_error(a, model, data) for a in self.arms]),
         )
+
+
+def _rotation_error(arm: ResolvedArm, model: pin.Model, data: pin.Data) -> float:
+    """|log3(R R*^T)| [rad] of an arm with an orientation task, else NaN."""
+    task = arm.orientation
+    return np.nan if task is None else float(np.linalg.norm(task.rotation_error(model, data)[0]))

@@ -34,7 +34,7 @@ else:
 #: Largest difference allowed between the compiled and the Python evaluation at the check.
 CHECK_TOLERANCE = 1e-9
 #: What the check compares (the compiled ``evaluate`` returns these keys).
-CHECKED = ("tau", "delta", "X", "E", "E_arms", "Q", "manipulability")
+CHECKED = ("tau", "delta", "X", "E", "E_arms", "Q", "manipulability", "R_err")
 
 
 class NativeMismatch(RuntimeWarning):
@@ -104,6 +104,7 @@ def _point_spec(model: pin.Model, frame_id: int, axes: tuple[int, ...]) -> Any:
     spec = _native.PointSpec()
     spec.carrier = int(frame.parentJoint)
     spec.local = np.array(frame.placement.translation)
+    spec.rotation = np.array(frame.placement.rotation)
     spec.axes = list(axes)
     return spec
 
@@ -206,6 +207,8 @@ def _check(system: VirtualArmSystem, loop: Any, reference: SubsystemSum) -> str 
         want = reference.evaluate(q, v, lam)
         got = loop.evaluate(q, v, lam, reference.gravity_total)
         for name in CHECKED:
-            if not np.allclose(got[name], getattr(want, name), rtol=CHECK_TOLERANCE, atol=CHECK_TOLERANCE):
+            if not np.allclose(
+                got[name], getattr(want, name), rtol=CHECK_TOLERANCE, atol=CHECK_TOLERANCE, equal_nan=True
+            ):
                 return f"its {name} differs from the Python controller's"
     return None

@@ -44,6 +44,8 @@ FIELDS: tuple[Field, ...] = (
     Field("tau", ("m",), "applied joint torques [N m or N]"),
     Field("X", ("n", 3), "world positions of the virtual end-effectors [m]"),
     Field("X_target", ("n", 3), "their targets [m]"),
+    Field("R_err", ("n",), "orientation error of each arm |log3(R R*^T)| [rad] (NaN: position only)"),
+    Field("R_target", ("n", 4), "target orientations, quaternions x y z w (NaN: position only)"),
     Field("H", (), "energy function, eq. (11) [J]"),
     Field("V", (), "kinetic energy, eq. (12) [J]"),
     Field("E", (), "task-spring energy, eq. (13) [J]"),

@@ -20,6 +20,7 @@ import time
 from pathlib import Path
 
 import numpy as np
+import pinocchio as pin
 
 from virtualarm_pin.exceptions import VirtualArmError
 from virtualarm_pin.result import Result
@@ -81,6 +82,11 @@ def build_scene(vis, result: Result) -> dict[str, object]:
             g.Sphere(1.8 * radius),
             g.MeshLambertMaterial(color=colour, opacity=0.35, transparent=True),
         )
+    frames = _oriented_frames(result, robot)
+    for i in frames:  # a triad at each oriented arm's frame, a translucent one at its target
+        vis[f"triads/{i}"].set_object(_triad(g, 6 * radius, opacity=1.0))
+        vis[f"target_triads/{i}"].set_object(_triad(g, 6 * radius, opacity=0.35))
+    data = robot.model.createData()
     path = X[:, result.actual].T.astype(np.float32)
     vis["path"].set_object(g.Line(g.PointsGeometry(path), g.LineBasicMaterial(color=0xFF7F0E, linewidth=2)))
     vis["base_frame"].set_object(g.triad(0.15 * size))
@@ -94,22 +100,62 @@ def build_scene(vis, result: Result) -> dict[str, object]:
     vis["/Cameras/default/rotated/<object>"].set_property("position", offset)
     centre = (low + high) / 2
 
+    def place(frame_vis, i: int) -> None:
+        pin.framesForwardKinematics(robot.model, data, robot.to_q(result.q[i]))
+        for a in range(len(result.arm_names)):
+            frame_vis[f"markers/{a}"].set_transform(tf.translation_matrix(X[i, a]))
+            frame_vis[f"targets/{a}"].set_transform(tf.translation_matrix(targets[i, a]))
+        for a, frame_id in frames.items():
+            pose = np.eye(4)
+            pose[:3, :3], pose[:3, 3] = data.oMf[frame_id].rotation, X[i, a]
+            frame_vis[f"triads/{a}"].set_transform(pose)
+            x, y, z, w = result.R_target[i, a]
+            pose = np.eye(4)
+            pose[:3, :3], pose[:3, 3] = pin.Quaternion(w, x, y, z).matrix(), targets[i, a]
+            frame_vis[f"target_triads/{a}"].set_transform(pose)
+
     samples = frame_samples(result.t)
     animation = meshcat.animation.Animation(default_framerate=FPS)
     for frame, i in enumerate(samples):
         with animation.at_frame(vis, frame) as frame_vis:
             viz.viewer = frame_vis
             viz.display(robot.to_q(result.q[i]))
-            for a in range(len(result.arm_names)):
-                frame_vis[f"markers/{a}"].set_transform(tf.translation_matrix(X[i, a]))
-                frame_vis[f"targets/{a}"].set_transform(tf.translation_matrix(targets[i, a]))
+            place(frame_vis, i)
     viz.viewer = vis
     viz.display(robot.to_q(result.q[0]))
-    for a in range(len(result.arm_names)):
-        vis[f"markers/{a}"].set_transform(tf.translation_matrix(X[0, a]))
-        vis[f"targets/{a}"].set_transform(tf.translation_matrix(targets[0, a]))
+    place(vis, 0)
     vis.set_animation(animation, play=True, repetitions=LOOPS)
-    return {"frames": len(samples), "planar": planar, "centre": centre.tolist(), "size": size}
+    return {
+        "frames": len(samples),
+        "planar": planar,
+        "centre": centre.tolist(),
+        "size": size,
+        "oriented": sorted(frames),
+    }
+
+
+def _oriented_frames(result: Result, robot) -> dict[int, int]:
+    """Arm index -> frame id in the robot's model, for each arm with a target orientation."""
+    if "R_target" not in result.arrays:
+        return {}
+    arms = result.meta.get("scenario", {}).get("arms", [])
+    frames = {}
+    for i in np.flatnonzero(np.isfinite(result.R_target[0]).all(axis=1)):
+        at = str(arms[i].get("at", "")) if i < len(arms) else ""
+        name = at.removeprefix("joint:")
+        if name and robot.model.existFrame(name):
+            frames[int(i)] = robot.model.getFrameId(name)
+    return frames
+
+
+def _triad(g, length: float, *, opacity: float):
+    """Three axes (x red, y green, z blue) of ``length`` [m], as line segments."""
+    points = np.array(
+        [[0, 0, 0], [length, 0, 0], [0, 0, 0], [0, length, 0], [0, 0, 0], [0, 0, length]], float
+    )
+    colours = np.array([[1, 0, 0], [1, 0.6, 0], [0, 1, 0], [0.6, 1, 0], [0, 0, 1], [0, 0.6, 1]], float)
+    material = g.LineBasicMaterial(vertexColors=True, linewidth=3, opacity=opacity, transparent=opacity < 1)
+    return g.LineSegments(g.PointsGeometry(points.T, color=colours.T), material)
 
 
 def export_html(result: Result, path: str | Path) -> Path:

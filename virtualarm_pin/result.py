@@ -30,6 +30,7 @@ class Summary:
 
     Attributes:
         final_error: distance of each arm to its target at the end, over its axes [m].
+        final_rotation_error: each arm's orientation error at the end [rad] (NaN: position only).
         H_start, H_end: the energy function at t = 0 and at the end [J].
         H_max_rise: largest single-step rise of H, relative to H(0) [-].
         certified: False where the potential is maximised (the proof does not cover it).
@@ -50,12 +51,15 @@ class Summary:
     backend: str = ""
     backend_reason: str = ""
     plant: str = "pinocchio"
+    final_rotation_error: tuple[float, ...] = ()
 
     def lines(self) -> list[str]:
         """Human-readable lines of the summary."""
+        rotation = self.final_rotation_error or (float("nan"),) * len(self.arm_names)
         out = [
             f"  {name:<24s} final error {err * 1000:10.3f} mm"
-            for name, err in zip(self.arm_names, self.final_error)
+            + (f", {angle:.4f} rad" if angle == angle else "")
+            for name, err, angle in zip(self.arm_names, self.final_error, rotation)
         ]
         out.append(
             f"  H: start {self.H_start:.6g} J, end {self.H_end:.6g} J, "
@@ -157,6 +161,7 @@ class Result:
             backend=str(self.meta.get("backend", "")),
             backend_reason=str(self.meta.get("backend_reason", "")),
             plant=str(self.meta.get("plant", "pinocchio")),
+            final_rotation_error=tuple(self.R_err[-1].tolist()) if "R_err" in self.arrays else (),
         )
 
     def save(self, path: str | Path) -> Path:

@@ -87,6 +87,9 @@ SCHEMA: dict[str, dict[str, Check]] = {
         "stiffness": (_number_or_numbers, "a number or a list of numbers"),
         "damping": (_number_or_numbers, "a number or a list of numbers"),
         "gravity_share": (_number, "a number"),
+        "orientation": (_target, 'a quaternion [x, y, z, w] or "initial"'),
+        "rotational_stiffness": (_number_or_numbers, "a number or a list of numbers"),
+        "rotation_axes": (_string, "a string"),
     },
     "potential": {
         "kind": (_string, "a string"),
@@ -275,6 +278,9 @@ class Scenario:
                 stiffness=arm["stiffness"],
                 damping=arm["damping"],
                 gravity_share=arm.get("gravity_share"),
+                orientation=arm.get("orientation"),
+                rotational_stiffness=arm.get("rotational_stiffness", 10.0),
+                rotation_axes=arm.get("rotation_axes", "xyz"),
             )
             for i, arm in enumerate(self.data["arms"])
         ]

@@ -195,6 +195,7 @@ def _python_loop(
     controller = system.subsystem_sum()
     step_of = INTEGRATORS[config.integrator]
     targets = np.array([a.point.target for a in system.resolved])
+    quaternions = np.array([a.target_quaternion() for a in system.resolved])
     alive = np.ones(n, dtype=bool)
     plant_gravity = system.gravity_compensation == "plant"  # the plant adds g(theta) to tau
     step = 0
@@ -223,6 +224,8 @@ def _python_loop(
             tau=out.tau,
             X=out.X,
             X_target=targets,
+            R_err=out.R_err,
+            R_target=quaternions,
             H=kinetic + out.E + n * lam * out.Q,  # (11)
             V=kinetic,
             E=out.E,

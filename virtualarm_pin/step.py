@@ -169,6 +169,8 @@ class Controller:
             tau=out.tau,
             X=out.X,
             X_target=self.targets,
+            R_err=out.R_err,
+            R_target=np.array([a.target_quaternion() for a in self._sum.arms]),
             H=kinetic + out.E + self.system.n_arms * lam * out.Q,  # (11)
             V=kinetic,
             E=out.E,

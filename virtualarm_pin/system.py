@@ -21,7 +21,7 @@ from virtualarm_pin.multiplier import Multiplier
 from virtualarm_pin.placement import add_arm_frame, point_on_chain
 from virtualarm_pin.potentials import Potential, PotentialContext, make_potential
 from virtualarm_pin.robot import Robot
-from virtualarm_pin.tasks import PointTask
+from virtualarm_pin.tasks import OrientationTask, PointTask, Task
 
 if TYPE_CHECKING:
     from virtualarm_pin.step import Controller
@@ -36,6 +36,21 @@ def _positive(values: np.ndarray, size: int, where: str, what: str, unit: str) -
     if not np.all(np.isfinite(values)) or np.any(values <= 0):
         raise ParameterError(where, f"{what} must be positive and finite [{unit}], got {values.tolist()}")
     return values
+
+
+def rotation_of(quaternion: Sequence[float], where: str) -> np.ndarray:
+    """The rotation matrix of a unit quaternion (x, y, z, w); ParameterError unless it is one."""
+    values = np.asarray(quaternion, dtype=float).ravel()
+    if values.shape != (4,) or not np.all(np.isfinite(values)):
+        raise ParameterError(
+            where, f"must be a quaternion of 4 finite numbers [x, y, z, w], got {values.tolist()}"
+        )
+    if abs(np.linalg.norm(values) - 1.0) > 1e-6:
+        raise ParameterError(
+            where, f"is not a unit quaternion (norm {np.linalg.norm(values):.6g}): {values.tolist()}"
+        )
+    x, y, z, w = values / np.linalg.norm(values)
+    return pin.Quaternion(w, x, y, z).matrix()
 
 
 def _shares(arms: Sequence[VirtualArm], where: Sequence[str]) -> list[float]:
@@ -177,10 +192,13 @@ class VirtualArmSystem:
                     "N/m",
                 ),
             )
+            tasks: tuple[Task, ...] = (point,)
+            if arm.orientation is not None:
+                tasks += (cls._orientation(arm, frame_id, data.oMf[frame_id].rotation, place),)
             damping = _positive(as_vector(arm.damping, m), m, f"{place}.damping", "damping", "N m s/rad")
             resolved.append(
                 ResolvedArm(
-                    name=arm.name, frame_id=frame_id, tasks=(point,), damping=damping, gravity_share=share
+                    name=arm.name, frame_id=frame_id, tasks=tasks, damping=damping, gravity_share=share
                 )
             )
         tip_id = model.getFrameId(robot.tip)
@@ -206,6 +224,37 @@ class VirtualArmSystem:
             q0=q_start,
             actual=actual,
             gravity_compensation=gravity_compensation,
+        )
+
+    @staticmethod
+    def _orientation(arm: VirtualArm, frame_id: int, start: np.ndarray, place: str) -> OrientationTask:
+        """The orientation task of an arm: its target rotation, gain and axes, checked."""
+        if arm.at.startswith("link:"):
+            raise ParameterError(
+                f"{place}.orientation",
+                "a point on a link has its link's orientation: put the arm at a frame or a joint",
+            )
+        axes = arm.rotation_axes
+        if not axes or any(a not in AXES for a in axes) or "".join(sorted(set(axes))) != axes:
+            raise ParameterError(f"{place}.rotation_axes", f'{axes!r} is not a subset of "xyz" in that order')
+        if arm.orientation is None or isinstance(arm.orientation, str):
+            if arm.orientation != "initial":
+                raise ParameterError(
+                    f"{place}.orientation",
+                    f'must be a quaternion [x, y, z, w] or "initial", got {arm.orientation!r}',
+                )
+            target = start.copy()
+        else:
+            target = rotation_of(arm.orientation, f"{place}.orientation")
+        weight = _positive(
+            as_vector(arm.rotational_stiffness, len(axes)),
+            len(axes),
+            f"{place}.rotational_stiffness",
+            "rotational stiffness",
+            "N m/rad",
+        )
+        return OrientationTask(
+            frame_id=frame_id, weight=weight, axes=tuple(AXES.index(a) for a in axes), target=target
         )
 
     @staticmethod

@@ -96,5 +96,54 @@ class PointTask(Task):
         return {"target": self.target, "weight": self.weight}
 
 
+@dataclass(frozen=True)
+class OrientationTask(Task):
+    r"""The frame's orientation pulled toward a fixed world orientation R*.
+
+    With R the frame's world rotation and :math:`\varphi = \log_3(R R^{*\top})` the world-frame
+    rotation error (:math:`|\varphi| \le \pi`), the energy is
+    :math:`E_{rot} = \tfrac12 \sum_{a} k_a \varphi_a^2` over the controlled world axes a, i.e.
+    e = -phi over those axes, W = K, and
+
+    .. math::
+        J = \partial\varphi/\partial\theta = \mathrm{Jlog3}(R R^{*\top})^\top J_\omega,
+        \qquad J^\top W e = -J_\omega^\top \mathrm{Jlog3}\, K \varphi = -\partial E_{rot}/\partial\theta
+
+    with :math:`J_\omega` the angular rows (3-5) of the frame's ``LOCAL_WORLD_ALIGNED`` Jacobian.
+    At :math:`|\varphi| = \pi` there are two shortest rotations and E has a kink: ``log3`` picks
+    one of them and the law turns that way; either way E falls from there.
+
+    Attributes:
+        target: R*, the target world rotation (3, 3).
+        weight: K over the controlled axes [N m/rad].
+
+    """
+
+    kind: ClassVar[str] = "orientation"
+    target: np.ndarray
+
+    def __post_init__(self) -> None:
+        object.__setattr__(self, "_rows", np.array(self.axes, dtype=int))
+
+    def rotation_error(self, model: pin.Model, data: pin.Data) -> tuple[np.ndarray, np.ndarray]:
+        """Phi = log3(R R*^T) (3,) [rad] and R R*^T (places the frame in ``data.oMf``)."""
+        difference = pin.updateFramePlacement(model, data, self.frame_id).rotation @ self.target.T
+        return pin.log3(difference), difference
+
+    def error(self, model: pin.Model, data: pin.Data) -> np.ndarray:
+        """-phi over the controlled axes [rad]."""
+        return -self.rotation_error(model, data)[0][self._rows]  # type: ignore[attr-defined]
+
+    def jacobian(self, model: pin.Model, data: pin.Data) -> np.ndarray:
+        """Jlog3(R R*^T)^T J_omega over the controlled axes [-]."""
+        _, difference = self.rotation_error(model, data)
+        angular = pin.getFrameJacobian(model, data, self.frame_id, LWA)[3:]
+        return (pin.Jlog3(difference).T @ angular)[self._rows]  # type: ignore[attr-defined]
+
+    def compiled(self) -> dict[str, Any]:
+        """Its target rotation and weights [N m/rad]."""
+        return {"target_rotation": self.target, "weight": self.weight}
+
+
 #: Every task kind by its name (the compiled side must know the same names or refuse them).
-TASKS: dict[str, type[Task]] = {cls.kind: cls for cls in (PointTask,)}
+TASKS: dict[str, type[Task]] = {cls.kind: cls for cls in (PointTask, OrientationTask)}
