@@ -23,6 +23,7 @@ from virtualarm_pin.arms import VirtualArm
 from virtualarm_pin.exceptions import ParameterError, SimulationDiverged
 from virtualarm_pin.integrators import INTEGRATORS
 from virtualarm_pin.multiplier import Multiplier
+from virtualarm_pin.paths import PATHS
 from virtualarm_pin.planar import planar_n_urdf
 from virtualarm_pin.potentials import POTENTIALS, Potential
 from virtualarm_pin.record import FIELDS
@@ -85,6 +86,7 @@ def test_every_registered_kind_is_compiled():
     assert set(names["potential"]) == set(POTENTIALS)
     assert set(names["integrator"]) == set(INTEGRATORS)
     assert set(names["joint"]) == set(JOINT_KINDS)
+    assert set(names["path"]) == set(PATHS)
     from virtualarm_pin import _native  # type: ignore[attr-defined]
 
     assert list(_native.RECORDED) == [f.name for f in FIELDS]

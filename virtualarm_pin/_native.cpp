@@ -36,6 +36,7 @@
 
 #include <Eigen/QR>
 #include <Eigen/SVD>
+#include <algorithm>
 #include <cmath>
 #include <cstring>
 #include <limits>
@@ -105,10 +106,14 @@ using JointModel = pinocchio::JointModelTpl<double, 0, ChainJointsTpl>;
 // ---------------------------------------------------------------------------------------------
 // The spec: what native.py fills in, field by field.
 
+// mu of the damped pseudo-inverse of the velocity feedforward (controller.FEEDFORWARD_DAMPING).
+constexpr double FEEDFORWARD_DAMPING = 1e-3;
+
 // The kinds the compiled loop knows; their names are the Python registries' keys.
 enum class TaskKind { point, orientation };
 enum class PotentialKind { none, joint_displacement, manipulability };
 enum class Integrator { semi_implicit_euler, rk4 };
+enum class PathKind { fixed, waypoints, circle };
 
 // Joint types of a chain, by Pinocchio's short name (robot.py's JOINT_KINDS must be among them).
 const std::vector<std::string> JOINTS = {"RX",   "RY",   "RZ", "RevoluteUnaligned", "RUBX", "RUBY", "RUBZ",
@@ -134,6 +139,15 @@ struct PointSpec {  // a point on joint `carrier`, at `local` in that joint's fr
   std::vector<int> axes;  // controlled world axes
 };
 
+struct PathSpec {  // paths.py: where a target is at time t
+  PathKind kind = PathKind::fixed;
+  MatrixXd points;  // waypoints: one row each (a position, or a rotation row-major)
+  VectorXd times;   // [s]
+  bool min_jerk = true;
+  Vector3d center = Vector3d::Zero(), u = Vector3d::UnitX(), w = Vector3d::UnitY();  // circle
+  double radius = 0, frequency = 0, start = 0;  // [m], [Hz], [s]
+};
+
 struct TaskSpec {
   TaskKind kind = TaskKind::point;
   int arm = 0;  // the arm whose spring it is (E_arms, X_target)
@@ -141,6 +155,7 @@ struct TaskSpec {
   Vector3d target = Vector3d::Zero();  // [m], world
   Matrix3d target_rotation = Matrix3d::Identity();  // R*, world (orientation tasks)
   VectorXd weight;                     // W, one per controlled axis [N/m or N m/rad]
+  PathSpec path;                       // a moving target (fixed: target / target_rotation)
 };
 
 struct PotentialSpec {
@@ -169,6 +184,8 @@ struct LoopSpec {
   std::vector<PointSpec> arms;  // each arm's virtual end-effector (X)
   std::vector<TaskSpec> tasks;
   VectorXd damping;              // B = sum of the arms' B^i [N m s/rad]
+  std::vector<VectorXd> arm_damping;  // each arm's B^i (the feedforward of moving targets)
+  std::vector<bool> feedforward;      // per arm: damp theta_dot - theta_dot* when its target moves
   double gravity_total = 1;      // sum of the arms' gravity shares
   int actual = 0;                // the arm whose manipulability is recorded
   PotentialSpec potential;
@@ -242,18 +259,103 @@ double manipulability(const MatrixXd &J, MatrixXd *weights = nullptr) {
 // its carrier joint; summed from the tip down and dotted with the joint Jacobian, the wrenches
 // give sum_t J_t^T W_t e_t, eq. (10), for every arm at once.
 
+// A target's path (paths.py): position or rotation at time t, and its rate.
+class TargetPath {
+ public:
+  explicit TargetPath(const PathSpec &spec) : spec_(spec) {
+    if (spec.kind == PathKind::waypoints && (spec.times.size() < 1 || spec.points.rows() != spec.times.size()))
+      throw std::invalid_argument("waypoints need one time per point");
+  }
+  bool fixed() const { return spec_.kind == PathKind::fixed; }
+  void position(double t, Vector3d &x, Vector3d &rate) const {
+    if (spec_.kind == PathKind::circle) {
+      const double omega = 2 * M_PI * spec_.frequency, angle = omega * std::max(t - spec_.start, 0.0);
+      x = spec_.center + spec_.radius * (std::cos(angle) * spec_.u + std::sin(angle) * spec_.w);
+      rate = (t > spec_.start ? spec_.radius * omega : 0.0) * (-std::sin(angle) * spec_.u + std::cos(angle) * spec_.w);
+      return;
+    }
+    if (spec_.times.size() == 1) {
+      x = spec_.points.row(0).transpose(), rate.setZero();
+      return;
+    }
+    int i;
+    double sigma, sigma_rate;
+    segment(t, i, sigma, sigma_rate);
+    const Vector3d a = spec_.points.row(i).transpose(), b = spec_.points.row(i + 1).transpose();
+    x = a + sigma * (b - a);
+    rate = sigma_rate * (b - a);
+  }
+  void rotation(double t, Matrix3d &R, Vector3d &omega) const {
+    if (spec_.times.size() == 1) {
+      R = row_rotation(0), omega.setZero();
+      return;
+    }
+    int i;
+    double sigma, sigma_rate;
+    segment(t, i, sigma, sigma_rate);
+    const Matrix3d a = row_rotation(i), b = row_rotation(i + 1);
+    const Vector3d arc = pinocchio::log3(Matrix3d(b * a.transpose()));  // world frame
+    R = pinocchio::exp3(Vector3d(sigma * arc)) * a;
+    omega = sigma_rate * arc;
+  }
+
+ private:
+  Matrix3d row_rotation(int i) const {
+    Matrix3d R;
+    for (int r = 0; r < 3; ++r)
+      for (int c = 0; c < 3; ++c) R(r, c) = spec_.points(i, 3 * r + c);
+    return R;
+  }
+  // Segment i (of points i, i+1), sigma and d sigma/dt at t; held before the first time and
+  // after the last (a single waypoint: segment 0 of itself).
+  void segment(double t, int &i, double &sigma, double &rate) const {
+    const VectorXd &times = spec_.times;
+    const long k = times.size();
+    if (t <= times[0]) {
+      i = 0, sigma = 0, rate = 0;
+      return;
+    }
+    if (t >= times[k - 1]) {
+      i = static_cast<int>(k - 2), sigma = 1, rate = 0;
+      return;
+    }
+    i = static_cast<int>(std::upper_bound(times.data(), times.data() + k, t) - times.data()) - 1;
+    const double T = times[i + 1] - times[i], s = (t - times[i]) / T;
+    if (spec_.min_jerk) {
+      sigma = s * s * s * (10 - 15 * s + 6 * s * s);
+      rate = 30 * s * s * (1 - 2 * s + s * s) / T;
+    } else {
+      sigma = s, rate = 1 / T;
+    }
+  }
+  PathSpec spec_;
+};
+
 class Task {
  public:
-  explicit Task(const TaskSpec &spec) : arm(spec.arm), carrier(spec.point.carrier) {}
+  explicit Task(const TaskSpec &spec)
+      : arm(spec.arm), carrier(spec.point.carrier), path_(spec.path), axes_(spec.point.axes) {}
   virtual ~Task() = default;
-  // Add this task's wrench to wrench.row(carrier); return its energy 1/2 e^T W e [J]. An
-  // orientation task also writes its arm's rotation error |phi| [rad] into R_err.
-  virtual double apply(const Data &data, const RowsX3 &positions, Wrenches &wrench, VectorXd &R_err) const = 0;
-  // What the record shows of the target (X_target, or R_target as a quaternion x y z w).
-  virtual void target(RowsX3 &X_target, Rows4 &R_target) const = 0;
-  // A new position target (the step API's set_target); a task without one ignores it.
+  // Add this task's wrench at time t [s] to wrench.row(carrier); return its energy 1/2 e^T W e
+  // [J]. An orientation task also writes its arm's rotation error |phi| [rad] into R_err.
+  virtual double apply(const Data &data, const RowsX3 &positions, Wrenches &wrench, VectorXd &R_err,
+                       double t) const = 0;
+  // What the record shows of the target at t (X_target, or R_target as a quaternion x y z w).
+  virtual void target(RowsX3 &X_target, Rows4 &R_target, double t) const = 0;
+  // Its Jacobian rows J = -de/dtheta and the target's rate r (de/dt = r - J theta_dot) at t,
+  // from row `row` of J and r on (the feedforward of moving targets).
+  virtual void rows(const Model &model, const Data &data, const RowsX3 &positions, double t, MatrixXd &J,
+                    VectorXd &r, int row) const = 0;
+  // A new fixed position or rotation target (the step API's set_target); others ignore it.
   virtual void set_target(const Vector3d &) {}
+  virtual void set_rotation(const Matrix3d &) {}
+  bool moving() const { return !path_.fixed(); }
+  int size() const { return static_cast<int>(axes_.size()); }
   const int arm, carrier;
+
+ protected:
+  TargetPath path_;
+  std::vector<int> axes_;
 };
 
 class PointTask : public Task {  // e = X* - X over the controlled axes
@@ -263,16 +365,29 @@ class PointTask : public Task {  // e = X* - X over the controlled axes
       throw std::invalid_argument("a point task needs one weight per axis");
     for (size_t a = 0; a < spec.point.axes.size(); ++a) weight_[spec.point.axes[a]] = spec.weight[a];
   }
-  double apply(const Data &, const RowsX3 &positions, Wrenches &wrench, VectorXd &) const override {
+  Vector3d target_at(double t) const {
+    if (path_.fixed()) return target_;
+    Vector3d x, rate;
+    path_.position(t, x, rate);
+    return x;
+  }
+  double apply(const Data &, const RowsX3 &positions, Wrenches &wrench, VectorXd &, double t) const override {
     const Vector3d p = positions.row(arm).transpose();
-    const Vector3d error = target_ - p;
+    const Vector3d error = target_at(t) - p;
     const Vector3d f = weight_.cwiseProduct(error);  // zero on uncontrolled axes
     wrench.row(carrier).head<3>() += f.transpose();
     wrench.row(carrier).tail<3>() += p.cross(f).transpose();
     return 0.5 * error.dot(f);
   }
-  void target(RowsX3 &X_target, Rows4 &) const override { X_target.row(arm) = target_.transpose(); }
-  void set_target(const Vector3d &target) override { target_ = target; }
+  void target(RowsX3 &X_target, Rows4 &, double t) const override { X_target.row(arm) = target_at(t).transpose(); }
+  void rows(const Model &model, const Data &data, const RowsX3 &positions, double t, MatrixXd &J, VectorXd &r,
+            int row) const override {
+    const MatrixXd full = point_jacobian(model, data, carrier, positions.row(arm).transpose());
+    Vector3d x, rate = Vector3d::Zero();
+    if (!path_.fixed()) path_.position(t, x, rate);
+    for (int a = 0; a < size(); ++a) J.row(row + a) = full.row(axes_[a]), r[row + a] = rate[axes_[a]];
+  }
+  void set_target(const Vector3d &target) override { target_ = target, path_ = TargetPath(PathSpec()); }
 
  private:
   Vector3d target_, weight_;
@@ -288,8 +403,19 @@ class OrientationTask : public Task {
       throw std::invalid_argument("an orientation task needs one weight per rotation axis");
     for (size_t a = 0; a < spec.point.axes.size(); ++a) weight_[spec.point.axes[a]] = spec.weight[a];
   }
-  double apply(const Data &data, const RowsX3 &, Wrenches &wrench, VectorXd &R_err) const override {
-    const Matrix3d difference = data.oMi[carrier].rotation() * local_ * target_.transpose();
+  Matrix3d target_at(double t, Vector3d *omega = nullptr) const {
+    if (path_.fixed()) {
+      if (omega) omega->setZero();
+      return target_;
+    }
+    Matrix3d R;
+    Vector3d w;
+    path_.rotation(t, R, w);
+    if (omega) *omega = w;
+    return R;
+  }
+  double apply(const Data &data, const RowsX3 &, Wrenches &wrench, VectorXd &R_err, double t) const override {
+    const Matrix3d difference = data.oMi[carrier].rotation() * local_ * target_at(t).transpose();
     double angle;
     const Vector3d phi = pinocchio::log3(difference, angle);
     Matrix3d jlog;
@@ -299,8 +425,22 @@ class OrientationTask : public Task {
     R_err[arm] = angle;
     return 0.5 * phi.dot(k_phi);
   }
-  void target(RowsX3 &, Rows4 &R_target) const override {
-    const Eigen::Quaterniond quat(target_);
+  void rows(const Model &model, const Data &data, const RowsX3 &positions, double t, MatrixXd &J, VectorXd &r,
+            int row) const override {  // J = Jlog3^T J_omega, r = Jlog3 omega*
+    Vector3d omega;
+    const Matrix3d difference = data.oMi[carrier].rotation() * local_ * target_at(t, &omega).transpose();
+    double angle;
+    const Vector3d phi = pinocchio::log3(difference, angle);
+    Matrix3d jlog;
+    pinocchio::Jlog3(angle, phi, jlog);
+    const MatrixXd angular = point_jacobian(model, data, carrier, positions.row(arm).transpose()).bottomRows(3);
+    const MatrixXd full = jlog.transpose() * angular;
+    const Vector3d rate = jlog * omega;
+    for (int a = 0; a < size(); ++a) J.row(row + a) = full.row(axes_[a]), r[row + a] = rate[axes_[a]];
+  }
+  void set_rotation(const Matrix3d &target) override { target_ = target, path_ = TargetPath(PathSpec()); }
+  void target(RowsX3 &, Rows4 &R_target, double t) const override {
+    const Eigen::Quaterniond quat(target_at(t));
     R_target.row(arm) << quat.x(), quat.y(), quat.z(), quat.w();
   }
 
@@ -447,6 +587,7 @@ class Loop {
     };
     for (const PointSpec &arm : arms_) check_point(arm);
     check_point(spec.potential.point.carrier ? spec.potential.point : arms_[actual_]);
+    task_specs_ = spec.tasks;
     for (const TaskSpec &task : spec.tasks) {
       check_point(task.point);
       if (task.arm < 0 || task.arm >= n) throw std::invalid_argument("task of an arm out of range");
@@ -459,7 +600,18 @@ class Loop {
     positions_.resize(n, 3);
     targets_.setZero(n, 3);
     R_targets_.setConstant(n, 4, std::numeric_limits<double>::quiet_NaN());
-    for (const auto &task : tasks_) task->target(targets_, R_targets_);
+    for (const auto &task : tasks_) task->target(targets_, R_targets_, 0.0);
+    arm_damping_ = spec.arm_damping;
+    if (arm_damping_.size() != arms_.size() || spec.feedforward.size() != arms_.size())
+      throw std::invalid_argument("arm_damping and feedforward need one entry per arm");
+    for (int a = 0; a < n; ++a) {
+      if (arm_damping_[a].size() != model_.nv) throw std::invalid_argument("arm_damping does not match the chain");
+      std::vector<int> own;
+      bool moving = false;
+      for (size_t i = 0; i < tasks_.size(); ++i)
+        if (tasks_[i]->arm == a) own.push_back(static_cast<int>(i)), moving = moving || tasks_[i]->moving();
+      if (moving && spec.feedforward[a]) feedforward_arms_.push_back({a, own});
+    }
     R_err_.setConstant(n, std::numeric_limits<double>::quiet_NaN());
     arm_energy_.resize(n);
     gradient_.resize(model_.nv);
@@ -478,8 +630,9 @@ class Loop {
   }
 
   // The controller at (q, v) for multiplier lam, as Controller.evaluate.
-  py::dict evaluate(const VectorXd &q, const VectorXd &v, double lam, double gravity_total) {
+  py::dict evaluate(const VectorXd &q, const VectorXd &v, double lam, double gravity_total, double t) {
     check_state(q, v);
+    time_ = t;
     Eval out;
     control(q, v, lam, gravity_total, out, true);
     py::dict d;
@@ -491,6 +644,8 @@ class Loop {
     d["Q"] = out.Q;
     d["manipulability"] = out.manipulability;
     d["R_err"] = VectorXd(R_err_);
+    d["X_target"] = RowsX3(targets_);
+    d["R_target"] = Rows4(R_targets_);
     return d;
   }
 
@@ -516,7 +671,9 @@ class Loop {
   VectorXd step(const VectorXd &q, const VectorXd &v, double dt) {
     check_state(q, v);
     step_lam_ = multiplier_.value(s_);
+    time_ = step_at_ = step_time_;
     control(q, v, step_lam_, gravity_total_, last_, true);
+    step_time_ += dt;
     s_ += dt * multiplier_.rate(s_, last_.delta.norm(), last_.Q);
     step_X_ = positions_;
     return last_.tau;
@@ -525,6 +682,7 @@ class Loop {
   VectorXd torque(const VectorXd &q, const VectorXd &v) {
     check_state(q, v);
     Eval out;
+    time_ = step_at_;
     control(q, v, step_lam_, gravity_total_, out, false);
     return out.tau;
   }
@@ -544,10 +702,25 @@ class Loop {
     if (arm < 0 || arm >= static_cast<int>(arms_.size())) throw std::out_of_range("arm out of range");
     for (auto &task : tasks_)
       if (task->arm == arm) task->set_target(target);
-    targets_.row(arm) = target.transpose();
+    refresh_targets();
+  }
+  // A new fixed target rotation (world) of arm ``arm`` from the next step on.
+  void set_rotation_target(int arm, const Matrix3d &target) {
+    if (arm < 0 || arm >= static_cast<int>(arms_.size())) throw std::out_of_range("arm out of range");
+    for (auto &task : tasks_)
+      if (task->arm == arm) task->set_rotation(target);
+    refresh_targets();
+  }
+  // The spec's targets and paths again (the step API's reset).
+  void reset_targets() {
+    tasks_.clear();
+    for (const TaskSpec &task : task_specs_) tasks_.push_back(make_task(task));
+    refresh_targets();
   }
   double s() const { return s_; }
   void set_s(double s) { s_ = s; }
+  double time() const { return step_time_; }
+  void set_time(double t) { step_time_ = t; }
   double lam() const { return multiplier_.value(s_); }
   RowsX3 X() const { return step_X_; }
 
@@ -570,6 +743,7 @@ class Loop {
     VectorXd q = q0, v = VectorXd::Zero(m), q_next(nq);
     double s = multiplier_.s0();
     Eval out;
+    time_ = 0;
     double lam = dynamics(q, v, s, out, true);
     long k = 0;
     auto record = [&](long row, double time) { write_sample(columns, row, time, q, v, lam, out); };
@@ -584,9 +758,10 @@ class Loop {
           s += out.s_rate * dt;
           break;
         case Integrator::rk4:
-          rk4_step(q, v, s, out, dt);
+          rk4_step(q, v, s, out, (step - 1) * dt, dt);
           break;
       }
+      time_ = step * dt;
       if (!std::isfinite(v.squaredNorm() + q.squaredNorm() + s)) return {k + 1, step};
       const bool keep = step % sim_.record_every == 0 || step == sim_.steps;
       lam = dynamics(q, v, s, out, keep);
@@ -605,6 +780,10 @@ class Loop {
     VectorXd tau, delta, accel;
     double E = 0, Q = 0, manipulability = 0, s_rate = 0;
   };
+
+  void refresh_targets() {
+    for (const auto &task : tasks_) task->target(targets_, R_targets_, step_time_);
+  }
 
   // The arrays of a record (record.py's FIELDS), checked: rec must hold exactly those this loop
   // writes, each C-contiguous with one row per sample.
@@ -680,7 +859,10 @@ class Loop {
     for (int i = 0; i < n; ++i) positions_.row(i) = world_point(data_, arms_[i]).transpose();
     wrench_.setZero();
     arm_energy_.setZero();
-    for (const auto &task : tasks_) arm_energy_[task->arm] += task->apply(data_, positions_, wrench_, R_err_);
+    for (const auto &task : tasks_) {
+      arm_energy_[task->arm] += task->apply(data_, positions_, wrench_, R_err_, time_);
+      if (task->moving()) task->target(targets_, R_targets_, time_);
+    }
     out.E = arm_energy_.sum();  // (13)
     for (int j = model_.njoints - 2; j >= 1; --j) wrench_.row(j) += wrench_.row(j + 1);
     out.delta.resize(m);
@@ -697,6 +879,17 @@ class Loop {
     const VectorXd &g = pinocchio::computeGeneralizedGravity(model_, data_, q);
     gravity_ = g;
     out.tau = out.delta - (n * lam * potential_->sign) * gradient_ - damping_.cwiseProduct(v) + gravity_total * g;  // (8), (9)
+    for (const auto &[a, own] : feedforward_arms_) {  // -B^i (v - v*_i) = -B^i v + B^i v*_i
+      int k = 0;
+      for (const int i : own) k += tasks_[i]->size();
+      MatrixXd J(k, m);
+      VectorXd r(k);
+      int row = 0;
+      for (const int i : own) tasks_[i]->rows(model_, data_, positions_, time_, J, r, row), row += tasks_[i]->size();
+      const MatrixXd gram = J * J.transpose() + FEEDFORWARD_DAMPING * FEEDFORWARD_DAMPING * MatrixXd::Identity(k, k);
+      const VectorXd v_ref = J.transpose() * gram.ldlt().solve(r);
+      out.tau += arm_damping_[a].cwiseProduct(v_ref);
+    }
   }
 
   // Control law, ABA and the lambda dynamics at (q, v, s); returns lambda. The manipulability
@@ -719,12 +912,13 @@ class Loop {
   }
 
   // One classical RK4 step on (q, v, s), q moved on the joint manifold (integrators.rk4).
-  void rk4_step(VectorXd &q, VectorXd &v, double &s, Eval &out, double dt) {
+  void rk4_step(VectorXd &q, VectorXd &v, double &s, Eval &out, double t, double dt) {
     const VectorXd a1 = out.accel, v1 = v;
     const double r1 = out.s_rate;
     VectorXd q2(model_.nq), q3(model_.nq), q4(model_.nq), q_next(model_.nq);
     pinocchio::integrate(model_, q, v1 * dt / 2, q2);
     const VectorXd v2 = v + a1 * dt / 2;
+    time_ = t + dt / 2;
     dynamics(q2, v2, s + r1 * dt / 2, out);
     const VectorXd a2 = out.accel;
     const double r2 = out.s_rate;
@@ -735,6 +929,7 @@ class Loop {
     const double r3 = out.s_rate;
     pinocchio::integrate(model_, q, v3 * dt, q4);
     const VectorXd v4 = v + a3 * dt;
+    time_ = t + dt;
     dynamics(q4, v4, s + r3 * dt, out);
     const VectorXd a4 = out.accel;
     const double r4 = out.s_rate;
@@ -747,6 +942,11 @@ class Loop {
   Model model_;
   Data data_;
   std::vector<PointSpec> arms_;
+  std::vector<VectorXd> arm_damping_;
+  std::vector<TaskSpec> task_specs_;  // as built (reset_targets)
+  std::vector<std::pair<int, std::vector<int>>> feedforward_arms_;  // (arm, its tasks) of moving arms
+  double time_ = 0;       // of the state being evaluated [s] (moving targets)
+  double step_time_ = 0;  // the step API's clock [s]
   std::vector<std::unique_ptr<Task>> tasks_;
   VectorXd damping_;
   double gravity_total_;
@@ -763,6 +963,7 @@ class Loop {
   long step_ = 0, samples_ = 0;
   VectorXd gravity_;                 // g(theta) of the last evaluation
   double s_ = 0, step_lam_ = 0;      // the step API's multiplier state
+  double step_at_ = 0;               // the time of its last step [s]
   Eval last_;                        // and its last evaluation
   RowsX3 step_X_;                    // the arms' positions at the last step
   std::unique_ptr<Columns> bound_;  // the record the step API writes
@@ -781,6 +982,10 @@ PYBIND11_MODULE(_native, mod) {
       .value("none", PotentialKind::none)
       .value("joint_displacement", PotentialKind::joint_displacement)
       .value("manipulability", PotentialKind::manipulability);
+  py::enum_<PathKind>(mod, "PathKind")
+      .value("fixed", PathKind::fixed)
+      .value("waypoints", PathKind::waypoints)
+      .value("circle", PathKind::circle);
   py::enum_<Integrator>(mod, "Integrator")
       .value("semi_implicit_euler", Integrator::semi_implicit_euler)
       .value("rk4", Integrator::rk4);
@@ -796,7 +1001,11 @@ PYBIND11_MODULE(_native, mod) {
           FIELD(PointSpec, axes);
   py::class_<TaskSpec>(mod, "TaskSpec")
       .def(py::init<>()) FIELD(TaskSpec, kind) FIELD(TaskSpec, arm) FIELD(TaskSpec, point) FIELD(TaskSpec, target)
-          FIELD(TaskSpec, target_rotation) FIELD(TaskSpec, weight);
+          FIELD(TaskSpec, target_rotation) FIELD(TaskSpec, weight) FIELD(TaskSpec, path);
+  py::class_<PathSpec>(mod, "PathSpec")
+      .def(py::init<>()) FIELD(PathSpec, kind) FIELD(PathSpec, points) FIELD(PathSpec, times)
+          FIELD(PathSpec, min_jerk) FIELD(PathSpec, center) FIELD(PathSpec, u) FIELD(PathSpec, w)
+              FIELD(PathSpec, radius) FIELD(PathSpec, frequency) FIELD(PathSpec, start);
   py::class_<PotentialSpec>(mod, "PotentialSpec")
       .def(py::init<>()) FIELD(PotentialSpec, kind) FIELD(PotentialSpec, epsilon) FIELD(PotentialSpec, sign)
           FIELD(PotentialSpec, q_start) FIELD(PotentialSpec, point);
@@ -808,7 +1017,8 @@ PYBIND11_MODULE(_native, mod) {
           FIELD(SimSpec, steps) FIELD(SimSpec, record_every) FIELD(SimSpec, plant_gravity);
   py::class_<LoopSpec>(mod, "LoopSpec")
       .def(py::init<>()) FIELD(LoopSpec, joints) FIELD(LoopSpec, armature) FIELD(LoopSpec, gravity)
-          FIELD(LoopSpec, arms) FIELD(LoopSpec, tasks) FIELD(LoopSpec, damping) FIELD(LoopSpec, gravity_total)
+          FIELD(LoopSpec, arms) FIELD(LoopSpec, tasks) FIELD(LoopSpec, damping) FIELD(LoopSpec, arm_damping)
+              FIELD(LoopSpec, feedforward) FIELD(LoopSpec, gravity_total)
               FIELD(LoopSpec, actual) FIELD(LoopSpec, potential) FIELD(LoopSpec, multiplier) FIELD(LoopSpec, sim);
 #undef FIELD
 
@@ -818,7 +1028,8 @@ PYBIND11_MODULE(_native, mod) {
       .def_property_readonly("nv", &Loop::nv)
       .def_property_readonly("samples", &Loop::samples)
       .def("aba", &Loop::aba)
-      .def("evaluate", &Loop::evaluate)
+      .def("evaluate", &Loop::evaluate, py::arg("q"), py::arg("v"), py::arg("lam"), py::arg("gravity_total"),
+           py::arg("t") = 0.0)
       .def("answer", &Loop::answer)
       .def("run", &Loop::run)
       .def("step", &Loop::step)
@@ -826,7 +1037,10 @@ PYBIND11_MODULE(_native, mod) {
       .def("record", &Loop::record)
       .def("torque", &Loop::torque)
       .def("set_target", &Loop::set_target)
+      .def("set_rotation_target", &Loop::set_rotation_target)
+      .def("reset_targets", &Loop::reset_targets)
       .def_property("s", &Loop::s, &Loop::set_s)
+      .def_property("time", &Loop::time, &Loop::set_time)
       .def_property_readonly("lam", &Loop::lam)
       .def_property_readonly("X", &Loop::X);
 }

@@ -16,8 +16,9 @@ position of that point, held fixed).
 
 from __future__ import annotations
 
-from collections.abc import Sequence
+from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
+from typing import Any
 
 import numpy as np
 
@@ -43,19 +44,24 @@ class VirtualArm:
             for an ``at`` that is a frame or a joint.
         rotational_stiffness: K, one value per rotation axis or one for all [N m/rad].
         rotation_axes: controlled world rotation axes, a subset of "xyz" in that order.
+        feedforward: with a moving target, feed its velocity forward (damp theta_dot - theta_dot*).
+
+    A moving target is a path table (interface §1) as ``target`` (or ``orientation``):
+    ``{"waypoints": [...], "times": [...], "interpolation": "min_jerk"}`` or ``{"circle": {...}}``.
 
     """
 
     name: str
     at: str
-    target: str | Sequence[float]
+    target: str | Sequence[float] | Mapping[str, Any]
     stiffness: float | Sequence[float]
     damping: float | Sequence[float]
     axes: str = "xyz"
     gravity_share: float | None = None
-    orientation: str | Sequence[float] | None = None
+    orientation: str | Sequence[float] | Mapping[str, Any] | None = None
     rotational_stiffness: float | Sequence[float] = 10.0
     rotation_axes: str = "xyz"
+    feedforward: bool = True
 
     @property
     def axis_indices(self) -> tuple[int, ...]:

@@ -24,6 +24,9 @@ import pinocchio as pin
 from virtualarm_pin.potentials import Potential, manipulability
 from virtualarm_pin.tasks import OrientationTask, PointTask, Task
 
+#: mu of the damped pseudo-inverse of the velocity feedforward [m or rad].
+FEEDFORWARD_DAMPING = 1e-3
+
 
 @dataclass(frozen=True)
 class ResolvedArm:
@@ -35,6 +38,8 @@ class ResolvedArm:
         tasks: what its spring pulls on (today one :class:`~virtualarm_pin.tasks.PointTask`).
         damping: B^i diagonal over the chain joints [N m s/rad].
         gravity_share: this arm's share of g(theta) [-].
+        feedforward: with a moving target, damp theta_dot - theta_dot* instead of theta_dot
+            (:meth:`Subsystem.law`).
 
     """
 
@@ -43,6 +48,12 @@ class ResolvedArm:
     tasks: tuple[Task, ...]
     damping: np.ndarray
     gravity_share: float
+    feedforward: bool = True
+
+    @property
+    def moving(self) -> bool:
+        """Whether one of its targets moves."""
+        return any(task.moving for task in self.tasks)
 
     @property
     def point(self) -> PointTask:
@@ -54,10 +65,10 @@ class ResolvedArm:
         """The arm's orientation task, if it has one."""
         return next((t for t in self.tasks if isinstance(t, OrientationTask)), None)
 
-    def target_quaternion(self) -> np.ndarray:
-        """Its target orientation as a quaternion (x, y, z, w); NaN for a position-only arm."""
+    def target_quaternion(self, t: float = 0.0) -> np.ndarray:
+        """Its target orientation at t as a quaternion (x, y, z, w); NaN for a position-only arm."""
         task = self.orientation
-        return np.full(4, np.nan) if task is None else pin.Quaternion(task.target).coeffs().copy()
+        return np.full(4, np.nan) if task is None else pin.Quaternion(task.target_at(t)[0]).coeffs().copy()
 
 
 class Kinematics:
@@ -66,9 +77,9 @@ class Kinematics:
     Every subsystem evaluated at the same state reads it: alone, a subsystem builds its own.
     """
 
-    def __init__(self, model: pin.Model, data: pin.Data, q: np.ndarray) -> None:
+    def __init__(self, model: pin.Model, data: pin.Data, q: np.ndarray, t: float = 0.0) -> None:
         pin.computeJointJacobians(model, data, q)  # getFrameJacobian places its frame itself
-        self.model, self.data, self.q = model, data, q
+        self.model, self.data, self.q, self.t = model, data, q, t
         self._gravity: np.ndarray | None = None
         self._potential: tuple[Potential, float, np.ndarray] | None = None
 
@@ -116,7 +127,7 @@ class Subsystem:
         return self._data
 
     def torque(
-        self, q: np.ndarray, v: np.ndarray, lam: float, gravity_share: float | None = None
+        self, q: np.ndarray, v: np.ndarray, lam: float, gravity_share: float | None = None, t: float = 0.0
     ) -> SubsystemOutput:
         """tau^i and delta^i at (q, v) for multiplier ``lam``.
 
@@ -126,21 +137,35 @@ class Subsystem:
             lam: the multiplier lambda.
             gravity_share: override of the arm's share (the plant spreads the share of a
                 failed subsystem over the live ones).
+            t: time [s], for moving targets.
 
         """
-        return self.law(Kinematics(self.model, self.data, q), v, lam, gravity_share)
+        return self.law(Kinematics(self.model, self.data, q, t), v, lam, gravity_share)
 
     def law(
         self, kinematics: Kinematics, v: np.ndarray, lam: float, gravity_share: float | None = None
     ) -> SubsystemOutput:
-        """Eq. (9) from kinematics already computed at the state (see :meth:`torque`)."""
-        arm, model, data = self.arm, self.model, kinematics.data
-        delta, energy = arm.tasks[0].force(model, data)  # (10)
+        r"""Eq. (9) from kinematics already computed at the state (see :meth:`torque`).
+
+        With a moving target and ``feedforward``, the damping acts on
+        :math:`\dot\theta - \dot\theta^*_i`, :math:`\dot\theta^*_i = J_i^\top (J_i J_i^\top +
+        \mu^2 I)^{-1} r_i` the joint velocity that moves the arm's point (and frame) with its
+        target (J_i its tasks' Jacobians, r_i their targets' rates, mu = FEEDFORWARD_DAMPING): the
+        damping no longer drags the arm behind a moving target. It stays a dissipation about that
+        reference motion, and is the paper's law again where the target stops.
+        """
+        arm, model, data, t = self.arm, self.model, kinematics.data, kinematics.t
+        delta, energy = arm.tasks[0].force(model, data, t)  # (10)
         for task in arm.tasks[1:]:
-            force, task_energy = task.force(model, data)
+            force, task_energy = task.force(model, data, t)
             delta, energy = delta + force, energy + task_energy
         _, push = kinematics.potential(self.potential)  # -sign dQ/dtheta
         share = arm.gravity_share if gravity_share is None else gravity_share
+        if arm.feedforward and arm.moving:
+            jacobian = np.vstack([task.jacobian(model, data, t) for task in arm.tasks])
+            rate = np.concatenate([task.rate(model, data, t) for task in arm.tasks])
+            gram = jacobian @ jacobian.T + FEEDFORWARD_DAMPING**2 * np.eye(len(rate))
+            v = v - jacobian.T @ np.linalg.solve(gram, rate)
         tau = delta + lam * push - arm.damping * v + share * kinematics.gravity()  # (9)
         return SubsystemOutput(tau=tau, delta=delta, energy=energy)
 
@@ -157,6 +182,8 @@ class ControlOutput:
         Q: the potential Q(theta).
         manipulability: sqrt(det(J J^T)) of the actual arm over its axes.
         R_err: each arm's orientation error |log3(R R*^T)| (n,) [rad]; NaN for position-only arms.
+        X_target, R_target: the targets at that time (n, 3) [m] and (n, 4) (quaternions x y z w,
+            NaN for position-only arms).
 
     """
 
@@ -168,6 +195,8 @@ class ControlOutput:
     Q: float
     manipulability: float
     R_err: np.ndarray
+    X_target: np.ndarray
+    R_target: np.ndarray
 
 
 class SubsystemSum:
@@ -210,10 +239,10 @@ class SubsystemSum:
         self.arms[index] = arm
         self._subsystems[index] = Subsystem(self.model, arm, self.potential)
 
-    def evaluate(self, q: np.ndarray, v: np.ndarray, lam: float) -> ControlOutput:
-        """tau, delta and the task quantities at (q, v) for multiplier ``lam``."""
+    def evaluate(self, q: np.ndarray, v: np.ndarray, lam: float, t: float = 0.0) -> ControlOutput:
+        """tau, delta and the task quantities at (q, v), time t [s], for multiplier ``lam``."""
         model, data = self.model, self.data
-        kinematics = Kinematics(model, data, q)
+        kinematics = Kinematics(model, data, q, t)
         outputs = [s.law(kinematics, v, lam, share) for s, share in zip(self._subsystems, self._shares)]
         oMf = data.oMf  # every arm's point task has placed its frame
         positions = np.array([oMf[a.frame_id].translation for a in self.arms])
@@ -229,11 +258,13 @@ class SubsystemSum:
             E_arms=arm_energy,
             Q=kinematics.potential(self.potential)[0],
             manipulability=manipulability(self.arms[self.actual].point.jacobian(model, data)),
-            R_err=np.array([_rotation_error(a, model, data) for a in self.arms]),
+            R_err=np.array([_rotation_error(a, model, data, t) for a in self.arms]),
+            X_target=np.array([a.point.target_at(t)[0] for a in self.arms]),
+            R_target=np.array([a.target_quaternion(t) for a in self.arms]),
         )
 
 
-def _rotation_error(arm: ResolvedArm, model: pin.Model, data: pin.Data) -> float:
+def _rotation_error(arm: ResolvedArm, model: pin.Model, data: pin.Data, t: float) -> float:
     """|log3(R R*^T)| [rad] of an arm with an orientation task, else NaN."""
     task = arm.orientation
-    return np.nan if task is None else float(np.linalg.norm(task.rotation_error(model, data)[0]))
+    return np.nan if task is None else float(np.linalg.norm(task.rotation_error(model, data, t)[0]))

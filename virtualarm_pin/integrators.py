@@ -1,9 +1,9 @@
 """Fixed-step integrators of the closed loop's state (q, v, s), q moved on the joint manifold.
 
-Each takes the model, the closed-loop ``dynamics(q, v, s) -> (a, ds/dt)``, the state, its
-derivatives already evaluated there, and dt [s], and returns the next state. A new integrator is
-one function here, registered in :data:`INTEGRATORS`, and one case in ``_native.cpp`` (or it is
-refused there by name).
+Each takes the model, the closed-loop ``dynamics(t, q, v, s) -> (a, ds/dt)``, the time [s] and
+the state, its derivatives already evaluated there, and dt [s], and returns the next state. A new
+integrator is one function here, registered in :data:`INTEGRATORS`, and one case in
+``_native.cpp`` (or it is refused there by name).
 """
 
 from __future__ import annotations
@@ -13,13 +13,14 @@ from collections.abc import Callable
 import numpy as np
 import pinocchio as pin
 
-Dynamics = Callable[[np.ndarray, np.ndarray, float], tuple[np.ndarray, float]]
+Dynamics = Callable[[float, np.ndarray, np.ndarray, float], tuple[np.ndarray, float]]
 State = tuple[np.ndarray, np.ndarray, float]
 
 
 def semi_implicit_euler(
     model: pin.Model,
     dynamics: Dynamics,
+    t: float,
     q: np.ndarray,
     v: np.ndarray,
     s: float,
@@ -35,6 +36,7 @@ def semi_implicit_euler(
 def rk4(
     model: pin.Model,
     dynamics: Dynamics,
+    t: float,
     q: np.ndarray,
     v: np.ndarray,
     s: float,
@@ -45,11 +47,11 @@ def rk4(
     """One classical Runge-Kutta step of order 4."""
     v1 = v
     v2 = v + a1 * dt / 2
-    a2, r2 = dynamics(pin.integrate(model, q, v1 * dt / 2), v2, s + r1 * dt / 2)
+    a2, r2 = dynamics(t + dt / 2, pin.integrate(model, q, v1 * dt / 2), v2, s + r1 * dt / 2)
     v3 = v + a2 * dt / 2
-    a3, r3 = dynamics(pin.integrate(model, q, v2 * dt / 2), v3, s + r2 * dt / 2)
+    a3, r3 = dynamics(t + dt / 2, pin.integrate(model, q, v2 * dt / 2), v3, s + r2 * dt / 2)
     v4 = v + a3 * dt
-    a4, r4 = dynamics(pin.integrate(model, q, v3 * dt), v4, s + r3 * dt)
+    a4, r4 = dynamics(t + dt, pin.integrate(model, q, v3 * dt), v4, s + r3 * dt)
     q_next = pin.integrate(model, q, (v1 + 2 * v2 + 2 * v3 + v4) * dt / 6)
     v_next = v + (a1 + 2 * a2 + 2 * a3 + a4) * dt / 6
     return q_next, v_next, s + (r1 + 2 * r2 + 2 * r3 + r4) * dt / 6

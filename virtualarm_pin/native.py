@@ -34,7 +34,7 @@ else:
 #: Largest difference allowed between the compiled and the Python evaluation at the check.
 CHECK_TOLERANCE = 1e-9
 #: What the check compares (the compiled ``evaluate`` returns these keys).
-CHECKED = ("tau", "delta", "X", "E", "E_arms", "Q", "manipulability", "R_err")
+CHECKED = ("tau", "delta", "X", "E", "E_arms", "Q", "manipulability", "R_err", "X_target", "R_target")
 
 
 class NativeMismatch(RuntimeWarning):
@@ -55,6 +55,7 @@ def compiled_names() -> dict[str, tuple[str, ...]]:
         "potential": tuple(_native.PotentialKind.__members__),
         "integrator": tuple(_native.Integrator.__members__),
         "joint": tuple(_native.JOINTS),
+        "path": tuple(_native.PathKind.__members__),
     }
 
 
@@ -73,6 +74,9 @@ def why_unsupported(system: VirtualArmSystem, config: SimConfig | None = None) -
         for task in arm.tasks:
             if task.kind not in names["task"]:
                 return f"task {task.kind!r} (arm {arm.name!r}) is not compiled"
+            path = getattr(task, "path", None)
+            if path is not None and path.kind not in names["path"]:
+                return f"path {path.kind!r} (arm {arm.name!r}) is not compiled"
     if system.potential.kind not in names["potential"]:
         return f"potential {system.potential.kind!r} is not compiled"
     integrator = (config or SimConfig()).integrator
@@ -109,10 +113,24 @@ def _point_spec(model: pin.Model, frame_id: int, axes: tuple[int, ...]) -> Any:
     return spec
 
 
+def _path_spec(path: Any) -> Any:
+    """A target path (None: fixed) as the compiled loop takes it."""
+    spec = _native.PathSpec()
+    if path is not None:
+        spec.kind = _native.PathKind.__members__[path.kind]
+        for name, value in path.compiled().items():
+            setattr(spec, name, value)
+    return spec
+
+
 def _fill(spec: Any, model: pin.Model, fields: dict[str, Any]) -> Any:
-    """Set named fields on a compiled spec; a ``point`` given as (frame id, axes) is converted."""
+    """Set named fields on a compiled spec (a ``point`` as (frame id, axes) and a ``path`` converted)."""
     for name, value in fields.items():
-        setattr(spec, name, _point_spec(model, *value) if name == "point" else value)
+        if name == "point":
+            value = _point_spec(model, *value)
+        elif name == "path":
+            value = _path_spec(value)
+        setattr(spec, name, value)
     return spec
 
 
@@ -135,6 +153,8 @@ def loop_spec(system: VirtualArmSystem, config: SimConfig, arms: list[ResolvedAr
         for task in arm.tasks
     ]
     spec.damping = np.sum([a.damping for a in arms], axis=0)
+    spec.arm_damping = [a.damping for a in arms]
+    spec.feedforward = [a.feedforward for a in arms]
     spec.gravity_total = system.controller_gravity * float(sum(a.gravity_share for a in arms))
     spec.actual = actual
     spec.potential = _fill(

@@ -31,6 +31,8 @@ class Summary:
     Attributes:
         final_error: distance of each arm to its target at the end, over its axes [m].
         final_rotation_error: each arm's orientation error at the end [rad] (NaN: position only).
+        tracking: for each arm whose target moves, (RMS, max) of its position error over the
+            samples while it moves [m]. With a moving target H is no certificate.
         H_start, H_end: the energy function at t = 0 and at the end [J].
         H_max_rise: largest single-step rise of H, relative to H(0) [-].
         certified: False where the potential is maximised (the proof does not cover it).
@@ -52,6 +54,7 @@ class Summary:
     backend_reason: str = ""
     plant: str = "pinocchio"
     final_rotation_error: tuple[float, ...] = ()
+    tracking: dict[str, tuple[float, float]] = field(default_factory=dict)
 
     def lines(self) -> list[str]:
         """Human-readable lines of the summary."""
@@ -61,11 +64,19 @@ class Summary:
             + (f", {angle:.4f} rad" if angle == angle else "")
             for name, err, angle in zip(self.arm_names, self.final_error, rotation)
         ]
+        for name, (rms, worst) in self.tracking.items():
+            out.append(
+                f"  {name:<24s} tracking a moving target: RMS {rms * 1000:.3f} mm, max {worst * 1000:.3f} mm"
+            )
         out.append(
             f"  H: start {self.H_start:.6g} J, end {self.H_end:.6g} J, "
             f"largest single-step rise {self.H_max_rise:.3g} x H(0)"
         )
-        if not self.certified:
+        if self.tracking:
+            out.append(
+                "  (a target moves: H is no certificate then, the tracking errors above are the measure)"
+            )
+        elif not self.certified:
             out.append(
                 "  (the potential is maximised: H is monitored but the paper's stability "
                 "proof does not cover it)"
@@ -149,6 +160,7 @@ class Result:
         """Final errors, H at start and end, largest single-step rise of H relative to H(0)."""
         H = self.H
         rise = float(np.max(np.diff(H), initial=0.0))
+        tracking = self.tracking()
         scale = abs(H[0]) if H[0] != 0 else 1.0
         return Summary(
             arm_names=self.arm_names,
@@ -156,13 +168,32 @@ class Result:
             H_start=float(H[0]),
             H_end=float(H[-1]),
             H_max_rise=max(rise, 0.0) / scale,
-            certified=not bool(self.meta.get("maximize", False)),
+            certified=not bool(self.meta.get("maximize", False)) and not tracking,
             wall_s=float(self.meta.get("wall_s", 0.0)),
             backend=str(self.meta.get("backend", "")),
             backend_reason=str(self.meta.get("backend_reason", "")),
             plant=str(self.meta.get("plant", "pinocchio")),
             final_rotation_error=tuple(self.R_err[-1].tolist()) if "R_err" in self.arrays else (),
+            tracking=tracking,
         )
+
+    def tracking(self) -> dict[str, tuple[float, float]]:
+        """For each arm whose target moves: (RMS, max) of its position error while it moves [m].
+
+        "While it moves": from the first sample whose target differs from the one before to the
+        last such sample.
+        """
+        out = {}
+        for i, (name, axes) in enumerate(zip(self.arm_names, self.axes)):
+            idx = ["xyz".index(a) for a in axes]
+            target = self.X_target[:, i, idx]
+            changes = np.flatnonzero(np.any(np.diff(target, axis=0) != 0, axis=1))
+            if changes.size == 0:
+                continue
+            span = slice(changes[0] + 1, changes[-1] + 2)
+            error = np.linalg.norm(self.X[span, i, idx] - target[span], axis=1)
+            out[name] = (float(np.sqrt(np.mean(error**2))), float(error.max()))
+        return out
 
     def save(self, path: str | Path) -> Path:
         """Write the result as a NumPy .npz (contract arrays plus ``axes`` and ``meta``)."""

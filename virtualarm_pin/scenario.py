@@ -59,7 +59,7 @@ def _integer(value: Any) -> bool:
 
 
 def _target(value: Any) -> bool:
-    return isinstance(value, str) or _numbers(value)
+    return isinstance(value, (str, dict)) or _numbers(value)
 
 
 def _lock(value: Any) -> bool:
@@ -82,12 +82,13 @@ SCHEMA: dict[str, dict[str, Check]] = {
     "arms": {
         "name": (_string, "a string"),
         "at": (_string, "a string"),
-        "target": (_target, "a list of numbers or a string"),
+        "target": (_target, "a list of numbers, a string or a path table"),
         "axes": (_string, "a string"),
         "stiffness": (_number_or_numbers, "a number or a list of numbers"),
         "damping": (_number_or_numbers, "a number or a list of numbers"),
         "gravity_share": (_number, "a number"),
-        "orientation": (_target, 'a quaternion [x, y, z, w] or "initial"'),
+        "orientation": (_target, 'a quaternion [x, y, z, w], "initial" or a path table'),
+        "feedforward": (_boolean, "true or false"),
         "rotational_stiffness": (_number_or_numbers, "a number or a list of numbers"),
         "rotation_axes": (_string, "a string"),
     },
@@ -281,6 +282,7 @@ class Scenario:
                 orientation=arm.get("orientation"),
                 rotational_stiffness=arm.get("rotational_stiffness", 10.0),
                 rotation_axes=arm.get("rotation_axes", "xyz"),
+                feedforward=arm.get("feedforward", True),
             )
             for i, arm in enumerate(self.data["arms"])
         ]

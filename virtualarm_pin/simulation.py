@@ -194,17 +194,15 @@ def _python_loop(
     data = model.createData()
     controller = system.subsystem_sum()
     step_of = INTEGRATORS[config.integrator]
-    targets = np.array([a.point.target for a in system.resolved])
-    quaternions = np.array([a.target_quaternion() for a in system.resolved])
     alive = np.ones(n, dtype=bool)
     plant_gravity = system.gravity_compensation == "plant"  # the plant adds g(theta) to tau
     step = 0
     last: dict[str, Any] = {}
 
-    def dynamics(q: np.ndarray, v: np.ndarray, s: float) -> tuple[np.ndarray, float]:
+    def dynamics(t: float, q: np.ndarray, v: np.ndarray, s: float) -> tuple[np.ndarray, float]:
         nonlocal alive
         lam = multiplier.value(s)
-        out = controller.evaluate(q, v, lam)
+        out = controller.evaluate(q, v, lam, t)
         if torques is not None:
             tau, delta, alive = torques(step, step * config.dt, q, v, lam)
             out = dataclasses.replace(out, tau=tau, delta=delta)
@@ -223,9 +221,9 @@ def _python_loop(
             v=v,
             tau=out.tau,
             X=out.X,
-            X_target=targets,
+            X_target=out.X_target,
             R_err=out.R_err,
-            R_target=quaternions,
+            R_target=out.R_target,
             H=kinetic + out.E + n * lam * out.Q,  # (11)
             V=kinetic,
             E=out.E,
@@ -237,14 +235,14 @@ def _python_loop(
         )
 
     q, v, s = system.q0.copy(), np.zeros(model.nv), float(multiplier.s0)
-    accel, s_rate = dynamics(q, v, s)
+    accel, s_rate = dynamics(0.0, q, v, s)
     record(0, q, v, last["out"], last["lam"])
     k = 0
     for step in range(1, config.steps + 1):
-        q, v, s = step_of(model, dynamics, q, v, s, accel, s_rate, config.dt)
+        q, v, s = step_of(model, dynamics, (step - 1) * config.dt, q, v, s, accel, s_rate, config.dt)
         if not math.isfinite(float(v @ v) + float(q @ q) + s):  # any NaN or inf in the state
             return k + 1, step
-        accel, s_rate = dynamics(q, v, s)
+        accel, s_rate = dynamics(step * config.dt, q, v, s)
         if step % config.record_every == 0 or step == config.steps:
             k += 1
             record(k, q, v, last["out"], last["lam"])

@@ -22,7 +22,7 @@ from __future__ import annotations
 
 import dataclasses
 import math
-from typing import TYPE_CHECKING, Any
+from typing import Any
 
 import numpy as np
 import pinocchio as pin
@@ -32,9 +32,7 @@ from virtualarm_pin.config import BACKENDS
 from virtualarm_pin.controller import ControlOutput
 from virtualarm_pin.exceptions import NameNotFound, ParameterError
 from virtualarm_pin.record import Recorder
-
-if TYPE_CHECKING:
-    from virtualarm_pin.system import VirtualArmSystem
+from virtualarm_pin.system import VirtualArmSystem, rotation_of
 
 
 class Controller:
@@ -84,16 +82,19 @@ class Controller:
 
     @property
     def targets(self) -> np.ndarray:
-        """The arms' position targets (n, 3) [m] now."""
-        return np.array([a.point.target for a in self._sum.arms])
+        """The arms' position targets (n, 3) [m] now (on their paths, for moving targets)."""
+        return np.array([a.point.target_at(self._t)[0] for a in self._sum.arms])
 
     def reset(self) -> None:
         """S back to s0, targets back to the scenario's, X to the start posture."""
         self._s = float(self.system.multiplier.s0)
+        self._t = self._last_t = 0.0  # the controller's clock [s]: where moving targets are
         for i, arm in enumerate(self.system.resolved):
-            self._set(i, arm.point.target)
+            self._sum.replace_arm(i, arm)  # the scenario's targets and paths
+            if self._loop is not None:
+                self._loop.reset_targets()
         if self._loop is not None:
-            self._loop.s = self._s
+            self._loop.s, self._loop.time = self._s, 0.0
         zero = np.zeros(self._m)
         self._last_lam = self.lam
         self._last = self._sum.evaluate(self.system.q0, zero, self._last_lam)
@@ -116,7 +117,9 @@ class Controller:
             return self._loop.step(q_config, v, float(dt))
         multiplier = self.system.multiplier
         self._last_lam = multiplier.value(self._s)
-        out = self._sum.evaluate(q_config, v, self._last_lam)
+        self._last_t = self._t
+        out = self._sum.evaluate(q_config, v, self._last_lam, self._t)
+        self._t += dt
         self._s += dt * multiplier.rate(self._s, float(np.linalg.norm(out.delta)), out.Q)  # (19)
         self._last = out
         return out.tau.copy()
@@ -129,24 +132,48 @@ class Controller:
         q_config, v = self._state(q, v)
         if self._loop is not None:
             return self._loop.torque(q_config, v)
-        return self._sum.evaluate(q_config, v, self._last_lam).tau
+        return self._sum.evaluate(q_config, v, self._last_lam, self._last_t).tau
 
-    def set_target(self, name: str, xyz: Any) -> None:
-        """A new fixed position target [m] (world) for arm ``name``, followed from the next step on.
+    def set_target(self, name: str, xyz: Any = None, *, orientation: Any = None) -> None:
+        """New fixed targets for arm ``name``, followed from the next step on.
+
+        Args:
+            name: the arm.
+            xyz: its world position target [m] (None: unchanged).
+            orientation: its target orientation, a unit quaternion (x, y, z, w) (None:
+                unchanged); only for an arm that has an orientation target.
+
+        A target set this way is fixed from then on (a path it followed ends), and its jump
+        gets no velocity feedforward: no impulse.
 
         Raises:
             NameNotFound: no arm of that name.
-            ParameterError: not 3 finite numbers.
+            ParameterError: not 3 finite numbers, not a unit quaternion, or an orientation for
+                an arm without one. Nothing changes then.
 
         """
         if name not in self._index:
             raise NameNotFound("arm", name, list(self._index), where="set_target")
-        target = np.asarray(xyz, dtype=float).ravel() if _numbers(xyz) else None
-        if target is None or target.shape != (3,) or not np.all(np.isfinite(target)):
-            raise ParameterError(
-                f"set_target({name!r})", f"needs 3 finite numbers (x, y, z) [m], got {xyz!r}"
-            )
-        self._set(self._index[name], target)
+        where = f"set_target({name!r})"
+        index = self._index[name]
+        target = None
+        if xyz is not None:
+            target = np.asarray(xyz, dtype=float).ravel() if _numbers(xyz) else None
+            if target is None or target.shape != (3,) or not np.all(np.isfinite(target)):
+                raise ParameterError(where, f"needs 3 finite numbers (x, y, z) [m], got {xyz!r}")
+        rotation = None
+        if orientation is not None:
+            if self._sum.arms[index].orientation is None:
+                raise ParameterError(where, "this arm has no orientation target to change")
+            if not _numbers(orientation):
+                raise ParameterError(
+                    f"{where}.orientation", f"must be a quaternion [x, y, z, w], got {orientation!r}"
+                )
+            rotation = rotation_of(orientation, f"{where}.orientation")
+        if target is not None:
+            self._set(index, target)
+        if rotation is not None:
+            self._set_rotation(index, rotation)
 
     def record(self, recorder: Recorder, k: int, t: float, q: Any, v: Any) -> None:
         """Write the last step's sample (at state q, v, time t [s]) into row ``k`` of ``recorder``."""
@@ -168,9 +195,9 @@ class Controller:
             v=v,
             tau=out.tau,
             X=out.X,
-            X_target=self.targets,
+            X_target=out.X_target,
             R_err=out.R_err,
-            R_target=np.array([a.target_quaternion() for a in self._sum.arms]),
+            R_target=out.R_target,
             H=kinetic + out.E + self.system.n_arms * lam * out.Q,  # (11)
             V=kinetic,
             E=out.E,
@@ -186,10 +213,24 @@ class Controller:
     def _set(self, index: int, target: np.ndarray) -> None:
         arm = self._sum.arms[index]
         point = arm.point
-        tasks = tuple(dataclasses.replace(t, target=target.copy()) if t is point else t for t in arm.tasks)
-        self._sum.replace_arm(index, dataclasses.replace(arm, tasks=tasks))
+        fixed = dataclasses.replace(point, target=target.copy(), path=None)
+        self._sum.replace_arm(
+            index, dataclasses.replace(arm, tasks=tuple(fixed if t is point else t for t in arm.tasks))
+        )
         if self._loop is not None:
             self._loop.set_target(index, target)
+
+    def _set_rotation(self, index: int, rotation: np.ndarray) -> None:
+        arm = self._sum.arms[index]
+        task = arm.orientation
+        if task is None:  # set_target checked that it has one
+            return
+        fixed = dataclasses.replace(task, target=rotation.copy(), path=None)
+        self._sum.replace_arm(
+            index, dataclasses.replace(arm, tasks=tuple(fixed if t is task else t for t in arm.tasks))
+        )
+        if self._loop is not None:
+            self._loop.set_rotation_target(index, rotation)
 
     def _state(self, q: Any, v: Any) -> tuple[np.ndarray, np.ndarray]:
         """(Pinocchio configuration, velocity) from one value per joint each, checked.

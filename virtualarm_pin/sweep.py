@@ -206,7 +206,7 @@ def run_variant(
     row: dict[str, Any] = {"run": run, "status": "ok", "error": ""}
     try:
         scenario = Scenario.from_dict(data, source=f"run {run}", base_dir=Path(base_dir))
-        key = json.dumps(scenario.data["robot"], sort_keys=True) + scenario._robot_source()
+        key = json.dumps(scenario.data["robot"], sort_keys=True) + str(scenario.base_dir)
         if key not in _ROBOTS:  # once per worker process
             _ROBOTS[key] = scenario.load_robot()
         result = scenario.run(system=scenario.build(robot=_ROBOTS[key]))
@@ -216,6 +216,9 @@ def run_variant(
             final_error_max=float(errors.max()),
             final_error_tip=float(errors[result.actual]),
             H_max_rise=summary.H_max_rise,
+            certified=summary.certified,
+            tracking_rms=max((rms for rms, _ in summary.tracking.values()), default=float("nan")),
+            tracking_max=max((worst for _, worst in summary.tracking.values()), default=float("nan")),
             time_to_1cm_s=time_to_reach(result),
             final_q=result.q[-1].tolist(),
         )

@@ -7,7 +7,7 @@ position at the start posture, and validates every gain, with errors that name t
 
 from __future__ import annotations
 
-from collections.abc import Sequence
+from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
 from typing import TYPE_CHECKING
 
@@ -18,6 +18,7 @@ from virtualarm_pin.arms import AXES, VirtualArm, as_vector
 from virtualarm_pin.controller import ResolvedArm, SubsystemSum
 from virtualarm_pin.exceptions import ParameterError
 from virtualarm_pin.multiplier import Multiplier
+from virtualarm_pin.paths import parse_path
 from virtualarm_pin.placement import add_arm_frame, point_on_chain
 from virtualarm_pin.potentials import Potential, PotentialContext, make_potential
 from virtualarm_pin.robot import Robot
@@ -180,10 +181,14 @@ class VirtualArmSystem:
         resolved = []
         for arm, place, frame_id, share in zip(arms, places, frame_ids, _shares(arms, places)):
             start = data.oMf[frame_id].translation.copy()
+            path = parse_path(arm.target, f"{place}.target") if isinstance(arm.target, Mapping) else None
             point = PointTask(
                 frame_id=frame_id,
                 axes=arm.axis_indices,
-                target=cls._target(model, data, robot, arm, start, f"{place}.target"),
+                target=path.position(0.0)[0]
+                if path is not None
+                else cls._target(model, data, robot, arm, start, f"{place}.target"),
+                path=path,
                 weight=_positive(
                     as_vector(arm.stiffness, len(arm.axes)),
                     len(arm.axes),
@@ -198,7 +203,12 @@ class VirtualArmSystem:
             damping = _positive(as_vector(arm.damping, m), m, f"{place}.damping", "damping", "N m s/rad")
             resolved.append(
                 ResolvedArm(
-                    name=arm.name, frame_id=frame_id, tasks=tasks, damping=damping, gravity_share=share
+                    name=arm.name,
+                    frame_id=frame_id,
+                    tasks=tasks,
+                    damping=damping,
+                    gravity_share=share,
+                    feedforward=arm.feedforward,
                 )
             )
         tip_id = model.getFrameId(robot.tip)
@@ -237,7 +247,11 @@ class VirtualArmSystem:
         axes = arm.rotation_axes
         if not axes or any(a not in AXES for a in axes) or "".join(sorted(set(axes))) != axes:
             raise ParameterError(f"{place}.rotation_axes", f'{axes!r} is not a subset of "xyz" in that order')
-        if arm.orientation is None or isinstance(arm.orientation, str):
+        path = None
+        if isinstance(arm.orientation, Mapping):
+            path = parse_path(arm.orientation, f"{place}.orientation", rotation=True)
+            target = path.rotation(0.0)[0]
+        elif arm.orientation is None or isinstance(arm.orientation, str):
             if arm.orientation != "initial":
                 raise ParameterError(
                     f"{place}.orientation",
@@ -254,7 +268,11 @@ class VirtualArmSystem:
             "N m/rad",
         )
         return OrientationTask(
-            frame_id=frame_id, weight=weight, axes=tuple(AXES.index(a) for a in axes), target=target
+            frame_id=frame_id,
+            weight=weight,
+            axes=tuple(AXES.index(a) for a in axes),
+            target=target,
+            path=path,
         )
 
     @staticmethod

@@ -8,7 +8,7 @@ import sys
 import numpy as np
 
 from virtualarm_pin.distributed.plant import DEADLINE, Plant
-from virtualarm_pin.exceptions import NameNotFound
+from virtualarm_pin.exceptions import NameNotFound, ParameterError
 from virtualarm_pin.net import free_port
 from virtualarm_pin.system import VirtualArmSystem
 
@@ -77,6 +77,11 @@ def run_distributed(
     endpoint = endpoint or f"tcp://127.0.0.1:{free_port()}"
     plant = Plant(system, endpoint, deadline=deadline)
     names = [a.name for a in system.resolved]
+    moving = [a.name for a in system.resolved if a.moving]
+    if moving:
+        raise ParameterError(
+            "--nodes", f"subsystem nodes do not follow moving targets yet (arm {moving[0]!r})"
+        )
     kills = dict(kills or {})
     for name in kills:
         if name not in names:
