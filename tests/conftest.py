@@ -71,6 +71,21 @@ def layout(name: str, rng: np.random.Generator) -> list[VirtualArm]:
     ]
 
 
+def system_for(name: str, potential: str, rng: np.random.Generator, *, multiplier=None, **options):
+    """The layout of ``name`` with random gains and targets, from a random start posture."""
+    from virtualarm_pin.system import VirtualArmSystem
+
+    rob = robot(name)
+    return VirtualArmSystem.build(
+        rob,
+        layout(name, rng),
+        potential=potential,
+        q0=rob.to_angles(random_q(rob, rng)),
+        multiplier=multiplier,
+        **options,
+    )
+
+
 def close(a, b, tol: float = 1e-12) -> bool:
     """Equal to ``tol`` relative to the largest value of ``b`` (absolute below 1); NaN where NaN."""
     a, b = np.asarray(a, dtype=float), np.asarray(b, dtype=float)

@@ -16,7 +16,8 @@ from typing import ClassVar
 
 import numpy as np
 import pytest
-from conftest import close, layout, random_q, robot
+from conftest import close, random_q, robot
+from conftest import system_for as shared_system_for
 
 from virtualarm_pin import native
 from virtualarm_pin.arms import VirtualArm
@@ -46,13 +47,8 @@ def seeded(*key: object) -> np.random.Generator:
 
 
 def system_for(name: str, potential: str, rng: np.random.Generator, **multiplier) -> VirtualArmSystem:
-    rob = robot(name)
-    return VirtualArmSystem.build(
-        rob,
-        layout(name, rng),
-        potential=potential,
-        q0=rob.to_angles(random_q(rob, rng)),
-        multiplier=Multiplier(**multiplier) if multiplier else None,
+    return shared_system_for(
+        name, potential, rng, multiplier=Multiplier(**multiplier) if multiplier else None
     )
 
 

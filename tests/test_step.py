@@ -8,7 +8,8 @@ import zlib
 import numpy as np
 import pinocchio as pin
 import pytest
-from conftest import close, layout, random_q, robot
+from conftest import close, layout, random_q
+from conftest import system_for as shared_system_for
 
 from virtualarm_pin import native
 from virtualarm_pin.exceptions import NameNotFound, ParameterError
@@ -23,15 +24,8 @@ BACKENDS = ["native", "python"] if native.available() else ["python"]
 
 def system_for(name: str, potential: str, **options) -> VirtualArmSystem:
     rng = np.random.default_rng(zlib.crc32(f"{name}/{potential}".encode()))
-    rob = robot(name)
-    return VirtualArmSystem.build(
-        rob,
-        layout(name, rng),
-        potential=potential,
-        q0=rob.to_angles(random_q(rob, rng)),
-        multiplier=Multiplier(gmax=20.0, s0=1.0, alpha=1.0, alpha_times_gprime=False),
-        **options,
-    )
+    multiplier = Multiplier(gmax=20.0, s0=1.0, alpha=1.0, alpha_times_gprime=False)
+    return shared_system_for(name, potential, rng, multiplier=multiplier, **options)
 
 
 def hand_loop(system: VirtualArmSystem, steps: int, dt: float, backend: str) -> np.ndarray:

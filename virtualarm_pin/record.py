@@ -12,6 +12,7 @@ them (interface §2).
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import Any
 
 import numpy as np
 
@@ -83,6 +84,40 @@ class Recorder:
         for name, array in self.arrays.items():
             array[k] = values[name]
         self.count = k + 1
+
+    def write_output(
+        self,
+        k: int,
+        *,
+        t: float,
+        q: np.ndarray,
+        v: np.ndarray,
+        out: Any,
+        lam: float,
+        kinetic: float,
+        alive: Any,
+    ) -> None:
+        """Sample ``k`` from the law's output at (q, v) (a ControlOutput), with H of eq. (11)."""
+        n = len(out.E_arms)
+        self.write(
+            k,
+            t=t,
+            q=q,
+            v=v,
+            tau=out.tau,
+            X=out.X,
+            X_target=out.X_target,
+            R_err=out.R_err,
+            R_target=out.R_target,
+            H=kinetic + out.E + n * lam * out.Q,  # (11)
+            V=kinetic,  # (12)
+            E=out.E,  # (13)
+            lam=lam,
+            Q=out.Q,
+            manipulability=out.manipulability,
+            E_arms=out.E_arms,
+            alive=alive,
+        )
 
     def finish(self, count: int, robot: Robot) -> dict[str, np.ndarray]:
         """The first ``count`` samples, ``q`` as one value per joint (continuous joints unwrapped)."""

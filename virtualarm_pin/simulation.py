@@ -214,25 +214,7 @@ def _python_loop(
 
     def record(k: int, q: np.ndarray, v: np.ndarray, out: ControlOutput, lam: float) -> None:
         kinetic = pin.computeKineticEnergy(model, data, q, v)  # (12)
-        recorder.write(
-            k,
-            t=step * config.dt,
-            q=q,
-            v=v,
-            tau=out.tau,
-            X=out.X,
-            X_target=out.X_target,
-            R_err=out.R_err,
-            R_target=out.R_target,
-            H=kinetic + out.E + n * lam * out.Q,  # (11)
-            V=kinetic,
-            E=out.E,
-            lam=lam,
-            Q=out.Q,
-            manipulability=out.manipulability,
-            E_arms=out.E_arms,
-            alive=alive,
-        )
+        recorder.write_output(k, t=step * config.dt, q=q, v=v, out=out, lam=lam, kinetic=kinetic, alive=alive)
 
     q, v, s = system.q0.copy(), np.zeros(model.nv), float(multiplier.s0)
     accel, s_rate = dynamics(0.0, q, v, s)

@@ -29,7 +29,6 @@ import pinocchio as pin
 
 from virtualarm_pin import native
 from virtualarm_pin.config import BACKENDS
-from virtualarm_pin.controller import ControlOutput
 from virtualarm_pin.exceptions import NameNotFound, ParameterError
 from virtualarm_pin.record import Recorder
 from virtualarm_pin.system import VirtualArmSystem, rotation_of
@@ -185,27 +184,9 @@ class Controller:
             self._loop.record(k, t, q_config, v)
             recorder.count = k + 1
             return
-        out: ControlOutput = self._last
         kinetic = pin.computeKineticEnergy(self.system.model, self._data, q_config, v)  # (12)
-        lam = self._last_lam  # of the last step (s has moved on since)
-        recorder.write(
-            k,
-            t=t,
-            q=q_config,
-            v=v,
-            tau=out.tau,
-            X=out.X,
-            X_target=out.X_target,
-            R_err=out.R_err,
-            R_target=out.R_target,
-            H=kinetic + out.E + self.system.n_arms * lam * out.Q,  # (11)
-            V=kinetic,
-            E=out.E,
-            lam=lam,
-            Q=out.Q,
-            manipulability=out.manipulability,
-            E_arms=out.E_arms,
-            alive=True,
+        recorder.write_output(  # lambda of the last step: s has moved on since
+            k, t=t, q=q_config, v=v, out=self._last, lam=self._last_lam, kinetic=kinetic, alive=True
         )
 
     # -- helpers ------------------------------------------------------------------------------
