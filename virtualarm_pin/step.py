@@ -81,7 +81,7 @@ class Controller:
 
     @property
     def targets(self) -> np.ndarray:
-        """The arms' position targets (n, 3) [m] now (on their paths, for moving targets)."""
+        """The arms' position targets (n, 3) [m] at the next step (on their paths, if moving)."""
         return np.array([a.point.target_at(self._t)[0] for a in self._sum.arms])
 
     def reset(self) -> None:
@@ -90,9 +90,8 @@ class Controller:
         self._t = self._last_t = 0.0  # the controller's clock [s]: where moving targets are
         for i, arm in enumerate(self.system.resolved):
             self._sum.replace_arm(i, arm)  # the scenario's targets and paths
-            if self._loop is not None:
-                self._loop.reset_targets()
         if self._loop is not None:
+            self._loop.reset_targets()
             self._loop.s, self._loop.time = self._s, 0.0
         zero = np.zeros(self._m)
         self._last_lam = self.lam
@@ -110,15 +109,16 @@ class Controller:
 
         """
         q_config, v = self._state(q, v)
-        if not (isinstance(dt, (int, float)) and np.isfinite(dt) and dt > 0):
+        step = _floats(dt)
+        if step is None or step.shape != () or not math.isfinite(step) or step <= 0:
             raise ParameterError("dt", f"must be a positive finite time step [s], got {dt!r}")
+        dt = float(step)
+        self._last_t, self._t = self._t, self._t + dt  # the clock that moving targets follow
         if self._loop is not None:
-            return self._loop.step(q_config, v, float(dt))
+            return self._loop.step(q_config, v, dt)
         multiplier = self.system.multiplier
         self._last_lam = multiplier.value(self._s)
-        self._last_t = self._t
-        out = self._sum.evaluate(q_config, v, self._last_lam, self._t)
-        self._t += dt
+        out = self._sum.evaluate(q_config, v, self._last_lam, self._last_t)
         self._s += dt * multiplier.rate(self._s, float(np.linalg.norm(out.delta)), out.Q)  # (19)
         self._last = out
         return out.tau.copy()
