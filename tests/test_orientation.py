@@ -122,7 +122,9 @@ def test_fifty_reachable_poses_within_a_millimetre_and_a_hundredth_of_a_radian()
         )
         result = simulate(system, duration=10.0, dt=1e-3, record_every=100)
         error, angle = result.final_errors()[0], result.R_err[-1, 0]
-        if error >= 1e-3 or angle >= 0.01 or result.summary().H_max_rise > 0:
+        # H is watched at every step: at 8000 N/m and dt = 1 ms a few single steps rise by
+        # integration error (measured: at most 5.1e-4 H(0), in 2 of the 50 runs)
+        if error >= 1e-3 or angle >= 0.01 or result.summary().H_max_rise > 1e-3:
             misses.append((error, angle, result.summary().H_max_rise))
     assert not misses, misses
 

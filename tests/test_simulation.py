@@ -198,3 +198,24 @@ def test_energy_function_never_rises(setup):
     # eq. (11): H is non-increasing up to the integration error, O(dt) of its scale per step
     assert result.summary().H_max_rise < 5e-4
     assert result.H[-1] <= result.H[0] * (1 + 1e-9)
+
+
+@pytest.mark.parametrize("backend", ["native", "python"])
+def test_the_certificate_sees_every_step_not_only_the_recorded_ones(backend):
+    from virtualarm_pin import native
+
+    if backend == "native" and not native.available():
+        pytest.skip("compiled loop not built")
+    scenario = Scenario.load("paper:fig3a")
+    scenario.data["arms"][0]["stiffness"] = 3e4  # too stiff for dt = 1 ms: single steps raise H
+    system = scenario.build()
+    every = simulate(system, duration=0.5, dt=1e-3, backend=backend)
+    sparse = simulate(system, duration=0.5, dt=1e-3, record_every=50, backend=backend)
+    scale = abs(every.H[0])
+    rises = np.diff(every.H)
+    assert rises.max() > 0  # there is something to see
+    assert every.summary().H_max_rise == pytest.approx(rises.max() / scale, rel=1e-9)
+    assert every.summary().H_cumulative_rise == pytest.approx(np.maximum(rises, 0).sum() / scale, rel=1e-6)
+    # sampled every 50 steps, the run's own watch still sees every step
+    assert sparse.summary().H_max_rise == pytest.approx(every.summary().H_max_rise, rel=1e-9)
+    assert sparse.summary().H_cumulative_rise == pytest.approx(every.summary().H_cumulative_rise, rel=1e-9)

@@ -622,6 +622,15 @@ class Loop {
   int nq() const { return model_.nq; }
   int nv() const { return model_.nv; }
   long samples() const { return samples_; }
+  // (H at the start, its largest single-step rise, the sum of its rises) over every step of the
+  // last run [J], recorded or not.
+  py::tuple rises() const { return py::make_tuple(H_start_, H_max_rise_, H_cumulative_rise_); }
+  // H (11) of the step API's last step at (q, v) [J].
+  double step_energy(const VectorXd &q, const VectorXd &v) {
+    check_state(q, v);
+    const double kinetic = pinocchio::computeKineticEnergy(model_, data_, q, v);
+    return kinetic + last_.E + static_cast<double>(arms_.size()) * step_lam_ * last_.Q;
+  }
 
   // Forward dynamics alone (the self-check against pin.aba).
   VectorXd aba(const VectorXd &q, const VectorXd &v, const VectorXd &tau) {
@@ -695,7 +704,7 @@ class Loop {
   void record(long row, double t, const VectorXd &q, const VectorXd &v) {
     check_state(q, v);
     if (!bound_) throw std::invalid_argument("no record is bound");
-    write_sample(*bound_, row, t, q, v, step_lam_, last_);
+    write_sample(*bound_, row, t, q, v, step_lam_, last_, pinocchio::computeKineticEnergy(model_, data_, q, v));
   }
   // A new fixed position target [m] of arm ``arm`` from the next step on.
   void set_target(int arm, const Vector3d &target) {
@@ -746,7 +755,11 @@ class Loop {
     time_ = 0;
     double lam = dynamics(q, v, s, out, true);
     long k = 0;
-    auto record = [&](long row, double time) { write_sample(columns, row, time, q, v, lam, out); };
+    // H (11) at every step, recorded or not: its largest single-step rise and the sum of its rises
+    double kinetic = pinocchio::computeKineticEnergy(model_, data_, q, v);  // (12)
+    double H = kinetic + out.E + n * lam * out.Q;                            // (11)
+    H_start_ = H, H_max_rise_ = 0, H_cumulative_rise_ = 0;
+    auto record = [&](long row, double time) { write_sample(columns, row, time, q, v, lam, out, kinetic); };
     record(0, 0.0);
     for (long step = 1; step <= sim_.steps; ++step) {
       step_ = step;  // what the nodes are asked (the stages of RK4 are not run with nodes)
@@ -765,6 +778,11 @@ class Loop {
       if (!std::isfinite(v.squaredNorm() + q.squaredNorm() + s)) return {k + 1, step};
       const bool keep = step % sim_.record_every == 0 || step == sim_.steps;
       lam = dynamics(q, v, s, out, keep);
+      kinetic = pinocchio::computeKineticEnergy(model_, data_, q, v);
+      const double H_next = kinetic + out.E + n * lam * out.Q;
+      H_max_rise_ = std::max(H_max_rise_, H_next - H);
+      H_cumulative_rise_ += std::max(H_next - H, 0.0);
+      H = H_next;
       if (keep) record(++k, step * dt);
       if (step % report_every == 0) {
         if (PyErr_CheckSignals() != 0) throw py::error_already_set();
@@ -810,12 +828,11 @@ class Loop {
   };
 
   // Sample ``row`` of the record: the state, what the law gave there (out, with the arms'
-  // positions and energies of the same evaluation) and H, eq. (11).
+  // positions and energies of the same evaluation), V = ``kinetic`` (12) and H, eq. (11).
   void write_sample(const Columns &c, long row, double time, const VectorXd &q, const VectorXd &v, double lam,
-                    const Eval &out) {
+                    const Eval &out, double kinetic) {
     const int n = static_cast<int>(arms_.size()), m = model_.nv, nq = model_.nq;
     if (row < 0 || row >= c.capacity) throw std::out_of_range("record arrays are too short");
-    const double kinetic = pinocchio::computeKineticEnergy(model_, data_, q, v);  // (12)
     c.t[row] = time;
     Eigen::Map<VectorXd>(c.q + row * nq, nq) = q;
     Eigen::Map<VectorXd>(c.v + row * m, m) = v;
@@ -961,6 +978,7 @@ class Loop {
   VectorXd arm_energy_, gradient_;
   py::object torques_ = py::none();  // of the run going on
   long step_ = 0, samples_ = 0;
+  double H_start_ = 0, H_max_rise_ = 0, H_cumulative_rise_ = 0;  // of the last run [J]
   VectorXd gravity_;                 // g(theta) of the last evaluation
   double s_ = 0, step_lam_ = 0;      // the step API's multiplier state
   double step_at_ = 0;               // the time of its last step [s]
@@ -1027,6 +1045,8 @@ PYBIND11_MODULE(_native, mod) {
       .def_property_readonly("nq", &Loop::nq)
       .def_property_readonly("nv", &Loop::nv)
       .def_property_readonly("samples", &Loop::samples)
+      .def_property_readonly("rises", &Loop::rises)
+      .def("step_energy", &Loop::step_energy)
       .def("aba", &Loop::aba)
       .def("evaluate", &Loop::evaluate, py::arg("q"), py::arg("v"), py::arg("lam"), py::arg("gravity_total"),
            py::arg("t") = 0.0)

@@ -34,7 +34,7 @@ import pinocchio as pin
 
 from virtualarm_pin.config import SimConfig
 from virtualarm_pin.exceptions import ParameterError
-from virtualarm_pin.record import Recorder
+from virtualarm_pin.record import EnergyWatch, Recorder
 from virtualarm_pin.robot import Robot
 from virtualarm_pin.step import Controller
 from virtualarm_pin.system import VirtualArmSystem
@@ -192,6 +192,7 @@ def run(
     recorder: Recorder,
     progress: Callable[[float, float], None] | None,
     report_every: int,
+    watch: EnergyWatch,
 ) -> tuple[int, int]:
     """The closed loop on MuJoCo; returns (samples written, step at which it diverged or -1)."""
     mujoco = load_mujoco()
@@ -215,6 +216,7 @@ def run(
             if not np.isfinite(q @ q + v @ v) or data.warning[bad].number > 0:  # MuJoCo resets a bad state
                 return k, step
             tau = ctrl.step(q, v, dt)  # the state's tau; lambda held over the step, s advanced (Euler)
+            watch.add(ctrl.energy(q, v))  # H at every step
             if step % every == 0 or step == steps:
                 ctrl.record(recorder, k, step * dt, q, v)
                 k += 1

@@ -128,3 +128,34 @@ class Recorder:
             angles[:, continuous] = np.unwrap(angles[:, continuous], axis=0)
         arrays["q"] = angles
         return arrays
+
+
+@dataclass
+class EnergyWatch:
+    """H (eq. (11)) at every step of a run, recorded or not: what the certificate is made of.
+
+    Attributes:
+        start: H(0) [J]; max_rise: its largest single-step rise [J]; cumulative: the sum of its
+            rises (positive increments) [J], which a slow steady injection cannot hide in.
+
+    """
+
+    start: float = float("nan")
+    max_rise: float = 0.0
+    cumulative: float = 0.0
+    last: float = float("nan")
+
+    def add(self, H: float) -> None:
+        """The next step's H [J]."""
+        if self.last != self.last:  # the first
+            self.start = self.last = H
+            return
+        rise = H - self.last
+        self.max_rise = max(self.max_rise, rise)
+        self.cumulative += max(rise, 0.0)
+        self.last = H
+
+    def meta(self) -> dict[str, float]:
+        """For the result's meta: the rises relative to |H(0)| (H(0) where it is 0: 1)."""
+        scale = abs(self.start) if self.start else 1.0
+        return {"H_step_max_rise": self.max_rise / scale, "H_cumulative_rise": self.cumulative / scale}

@@ -34,7 +34,9 @@ class Summary:
         tracking: for each arm whose target moves, (RMS, max) of its position error over the
             samples while it moves [m]. With a moving target H is no certificate.
         H_start, H_end: the energy function at t = 0 and at the end [J].
-        H_max_rise: largest single-step rise of H, relative to H(0) [-].
+        H_max_rise: largest single-step rise of H over every step of the run (recorded or not),
+            relative to |H(0)| [-].
+        H_cumulative_rise: the sum of all rises of H over every step, relative to |H(0)| [-].
         certified: False where the potential is maximised (the proof does not cover it).
         wall_s: wall time of the run [s] (0 when unknown).
         backend: "native" (the compiled loop) or "python" ("" when unknown).
@@ -54,6 +56,7 @@ class Summary:
     backend_reason: str = ""
     plant: str = "pinocchio"
     final_rotation_error: tuple[float, ...] = ()
+    H_cumulative_rise: float = float("nan")
     tracking: dict[str, tuple[float, float]] = field(default_factory=dict)
 
     def lines(self) -> list[str]:
@@ -70,7 +73,8 @@ class Summary:
             )
         out.append(
             f"  H: start {self.H_start:.6g} J, end {self.H_end:.6g} J, "
-            f"largest single-step rise {self.H_max_rise:.3g} x H(0)"
+            f"largest single-step rise {self.H_max_rise:.3g} x H(0), "
+            f"all rises together {self.H_cumulative_rise:.3g} x H(0)"
         )
         if self.tracking:
             out.append(
@@ -159,15 +163,18 @@ class Result:
     def summary(self) -> Summary:
         """Final errors, H at start and end, largest single-step rise of H relative to H(0)."""
         H = self.H
-        rise = float(np.max(np.diff(H), initial=0.0))
-        tracking = self.tracking()
+        rise = float(np.max(np.diff(H), initial=0.0))  # between samples, for files without the meta
         scale = abs(H[0]) if H[0] != 0 else 1.0
+        tracking = self.tracking()
         return Summary(
             arm_names=self.arm_names,
             final_error=tuple(self.final_errors().tolist()),
             H_start=float(H[0]),
             H_end=float(H[-1]),
-            H_max_rise=max(rise, 0.0) / scale,
+            H_max_rise=float(self.meta.get("H_step_max_rise", max(rise, 0.0) / scale)),
+            H_cumulative_rise=float(
+                self.meta.get("H_cumulative_rise", np.sum(np.maximum(np.diff(H), 0)) / scale)
+            ),
             certified=not bool(self.meta.get("maximize", False)) and not tracking,
             wall_s=float(self.meta.get("wall_s", 0.0)),
             backend=str(self.meta.get("backend", "")),

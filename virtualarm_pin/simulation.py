@@ -28,7 +28,7 @@ from virtualarm_pin.config import SimConfig
 from virtualarm_pin.controller import ControlOutput
 from virtualarm_pin.exceptions import ParameterError, SimulationDiverged, StabilityWarning, StepFailed
 from virtualarm_pin.integrators import INTEGRATORS
-from virtualarm_pin.record import Recorder
+from virtualarm_pin.record import EnergyWatch, Recorder
 from virtualarm_pin.result import Result
 from virtualarm_pin.step import Controller
 from virtualarm_pin.system import VirtualArmSystem
@@ -135,6 +135,7 @@ def simulate(
         )
     model = system.model
     recorder = Recorder(config.samples, nq=model.nq, m=model.nv, n=system.n_arms)
+    watch = EnergyWatch()
 
     def finish(count: int, wall: float, status: str) -> Result:
         info = {
@@ -152,6 +153,7 @@ def simulate(
             "backend": ctrl.backend if ctrl is not None else ("python" if loop is None else "native"),
             "backend_reason": why_python,
             "wall_s": wall,
+            **watch.meta(),
             **(meta or {}),
         }
         return Result(
@@ -166,11 +168,14 @@ def simulate(
     report_every = max(1, config.steps // 100)
     try:
         if ctrl is not None:  # MuJoCo steps the robot, the step API controls it
-            count, bad_step = mujoco_plant.run(system, config, ctrl, recorder, progress, report_every)
+            count, bad_step = mujoco_plant.run(system, config, ctrl, recorder, progress, report_every, watch)
         elif loop is not None:  # the whole run in compiled code (with nodes: all but their torques)
-            count, bad_step = loop.run(system.q0, recorder.arrays, progress, report_every, torques)
+            try:
+                count, bad_step = loop.run(system.q0, recorder.arrays, progress, report_every, torques)
+            finally:
+                watch.start, watch.max_rise, watch.cumulative = loop.rises
         else:
-            count, bad_step = _python_loop(system, config, recorder, progress, report_every, torques)
+            count, bad_step = _python_loop(system, config, recorder, progress, report_every, torques, watch)
     except StepFailed as exc:
         samples = loop.samples if loop is not None else recorder.count
         exc.result = finish(samples, time.perf_counter() - start, "stopped")
@@ -188,6 +193,7 @@ def _python_loop(
     progress: Progress | None,
     report_every: int,
     torques: TorqueSource | None,
+    watch: EnergyWatch,
 ) -> tuple[int, int]:
     """The reference loop; returns (samples written, step at which the state became non-finite or -1)."""
     model, multiplier, n = system.model, system.multiplier, system.n_arms
@@ -212,22 +218,27 @@ def _python_loop(
             s, float(np.linalg.norm(out.delta)), out.Q
         )
 
-    def record(k: int, q: np.ndarray, v: np.ndarray, out: ControlOutput, lam: float) -> None:
+    def watch_step(q: np.ndarray, v: np.ndarray, out: ControlOutput, lam: float) -> float:
         kinetic = pin.computeKineticEnergy(model, data, q, v)  # (12)
+        watch.add(kinetic + out.E + n * lam * out.Q)  # (11), at every step
+        return kinetic
+
+    def record(k: int, q: np.ndarray, v: np.ndarray, out: ControlOutput, lam: float, kinetic: float) -> None:
         recorder.write_output(k, t=step * config.dt, q=q, v=v, out=out, lam=lam, kinetic=kinetic, alive=alive)
 
     q, v, s = system.q0.copy(), np.zeros(model.nv), float(multiplier.s0)
     accel, s_rate = dynamics(0.0, q, v, s)
-    record(0, q, v, last["out"], last["lam"])
+    record(0, q, v, last["out"], last["lam"], watch_step(q, v, last["out"], last["lam"]))
     k = 0
     for step in range(1, config.steps + 1):
         q, v, s = step_of(model, dynamics, (step - 1) * config.dt, q, v, s, accel, s_rate, config.dt)
         if not math.isfinite(float(v @ v) + float(q @ q) + s):  # any NaN or inf in the state
             return k + 1, step
         accel, s_rate = dynamics(step * config.dt, q, v, s)
+        kinetic = watch_step(q, v, last["out"], last["lam"])
         if step % config.record_every == 0 or step == config.steps:
             k += 1
-            record(k, q, v, last["out"], last["lam"])
+            record(k, q, v, last["out"], last["lam"], kinetic)
         if progress is not None and step % report_every == 0:
             progress(step * config.dt, config.duration)
     return k + 1, -1

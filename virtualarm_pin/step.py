@@ -123,6 +123,14 @@ class Controller:
         self._last = out
         return out.tau.copy()
 
+    def energy(self, q: Any, v: Any) -> float:
+        """H of eq. (11) [J] at (q, v) with the last step's evaluation (its E, Q and lambda)."""
+        q_config, v = self._state(q, v)
+        if self._loop is not None:
+            return float(self._loop.step_energy(q_config, v))
+        kinetic = pin.computeKineticEnergy(self.system.model, self._data, q_config, v)  # (12)
+        return float(kinetic + self._last.E + self.system.n_arms * self._last_lam * self._last.Q)
+
     def torque(self, q: Any, v: Any) -> np.ndarray:
         """Tau (m,) [N m] at (q, v) with the lambda of the last step; nothing advances.
 

@@ -216,6 +216,7 @@ def run_variant(
             final_error_max=float(errors.max()),
             final_error_tip=float(errors[result.actual]),
             H_max_rise=summary.H_max_rise,
+            H_cumulative_rise=summary.H_cumulative_rise,
             certified=summary.certified,
             tracking_rms=max((rms for rms, _ in summary.tracking.values()), default=float("nan")),
             tracking_max=max((worst for _, worst in summary.tracking.values()), default=float("nan")),
