@@ -18,6 +18,9 @@ from virtualarm_pin.integrators import INTEGRATORS
 
 #: "auto": the compiled loop where it can run (native.py), else Python; or force one of them.
 BACKENDS = ("auto", "native", "python")
+#: Largest run, and largest record, a configuration accepts (a typo in duration is not a week).
+MAX_STEPS = 1e10
+MAX_SAMPLES = 5e7
 #: What simulates the robot: Pinocchio's ABA (ours), or MuJoCo (mujoco_plant.py).
 PLANTS = ("pinocchio", "mujoco")
 
@@ -55,6 +58,12 @@ class SimConfig:
             raise ParameterError("sim.duration", f"must be positive and finite [s], got {self.duration}")
         if self.dt > self.duration:
             raise ParameterError("sim.dt", f"dt = {self.dt} s is longer than the duration {self.duration} s")
+        if self.duration / self.dt > MAX_STEPS:
+            raise ParameterError(
+                "sim.duration",
+                f"{self.duration:g} s at dt = {self.dt:g} s is {self.duration / self.dt:.3g} steps, "
+                f"more than {MAX_STEPS:.0e}",
+            )
         if self.integrator not in INTEGRATORS:
             raise ParameterError(
                 "sim.integrator", f"unknown integrator {self.integrator!r}; valid: {', '.join(INTEGRATORS)}"
@@ -66,6 +75,12 @@ class SimConfig:
         if self.contacts and self.plant != "mujoco":
             raise ParameterError(
                 "sim.contacts", 'contacts are simulated by MuJoCo only: set plant = "mujoco"'
+            )
+        if self.samples > MAX_SAMPLES:
+            raise ParameterError(
+                "sim.record_every",
+                f"the run would record {self.samples:.3g} samples (more than {MAX_SAMPLES:.0e}): "
+                "raise record_every",
             )
         if self.backend not in BACKENDS:
             raise ParameterError(

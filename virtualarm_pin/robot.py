@@ -341,6 +341,34 @@ def load_robot(
     )
 
 
+def _check_numbers(model: pin.Model, name: str) -> None:
+    """Every placement, inertia and limit of the chain finite and meaningful; RobotLoadError if not."""
+    for j in range(1, model.njoints):
+        joint = model.names[j]
+        inertia = model.inertias[j]
+        values = np.concatenate([[inertia.mass], inertia.lever, np.ravel(inertia.inertia)])
+        if not np.all(np.isfinite(values)) or inertia.mass < 0:
+            raise RobotLoadError(
+                f"{name}: the body moved by joint {joint!r} has a non-finite or negative inertia"
+            )
+        if not np.all(np.isfinite(model.jointPlacements[j].homogeneous)):
+            raise RobotLoadError(f"{name}: joint {joint!r} has a non-finite origin")
+        idx = model.joints[j].idx_q
+        lower, upper = model.lowerPositionLimit[idx], model.upperPositionLimit[idx]
+        if model.joints[j].nq == 1 and not lower <= upper:
+            raise RobotLoadError(
+                f"{name}: joint {joint!r} has its lower limit {lower:g} above its upper {upper:g}"
+            )
+    for frame in model.frames:
+        if not np.all(np.isfinite(frame.placement.homogeneous)):
+            raise RobotLoadError(f"{name}: frame {frame.name!r} has a non-finite placement")
+    mass = pin.crba(model, model.createData(), pin.neutral(model))
+    mass = np.triu(mass) + np.triu(mass, 1).T
+    if np.linalg.eigvalsh(mass).min() <= 1e-12 * max(np.abs(mass).max(), 1e-300):
+        weakest = model.names[int(np.argmin(np.diag(mass))) + 1]
+        raise RobotLoadError(f"{name}: the mass matrix is singular (joint {weakest!r} moves no inertia)")
+
+
 def reduce_to_chain(
     full: pin.Model,
     geometries: list[pin.GeometryModel],
@@ -397,6 +425,7 @@ def reduce_to_chain(
         model, (visual, collision) = full, geometries
     if model.nv == 0:
         raise ChainError(f"{name}: no movable joint is left in the chain")
+    _check_numbers(model, name)
 
     kinds = []
     for j in range(1, model.njoints):
