@@ -70,6 +70,16 @@ def paths(data, prefix=()):
 PATHS = list(paths(BASE))
 
 
+def FUZZ(max_examples: int):
+    """Seeded settings (CI runs the same cases every time), no deadline: a case runs the CLI."""
+    return settings(
+        max_examples=max_examples,
+        derandomize=True,
+        deadline=None,
+        suppress_health_check=[HealthCheck.too_slow, HealthCheck.function_scoped_fixture],
+    )
+
+
 @st.composite
 def mutated(draw):
     data = copy.deepcopy(BASE)
@@ -122,12 +132,7 @@ def toml_of(data) -> str:
     return "\n".join(lines) + "\n"
 
 
-@settings(
-    max_examples=300,
-    derandomize=True,
-    deadline=None,
-    suppress_health_check=[HealthCheck.too_slow, HealthCheck.function_scoped_fixture],
-)
+@FUZZ(max_examples=300)
 @given(mutated())
 def test_a_broken_scenario_ends_in_one_line_or_a_valid_run(tmp_path_factory, capsys, data):
     folder = tmp_path_factory.mktemp("fuzz")
@@ -174,12 +179,7 @@ def broken_urdf(draw):
     return text.replace("<joint ", "<jiont ", 1)
 
 
-@settings(
-    max_examples=150,
-    derandomize=True,
-    deadline=None,
-    suppress_health_check=[HealthCheck.too_slow, HealthCheck.function_scoped_fixture],
-)
+@FUZZ(max_examples=150)
 @given(broken_urdf())
 def test_a_broken_urdf_ends_in_one_line_or_a_valid_run(tmp_path_factory, capsys, text):
     folder = tmp_path_factory.mktemp("fuzz-urdf")

@@ -30,20 +30,10 @@ from lxml import etree
 
 from virtualarm_pin.config import SimConfig
 from virtualarm_pin.exceptions import ChainError, RobotLoadError
-from virtualarm_pin.robot import Robot, reduce_to_chain
+from virtualarm_pin.robot import Robot, parse_xml, reduce_to_chain
 
 #: Largest difference allowed between the control model and MuJoCo's at the load-time check.
 TOLERANCE = 1e-9
-
-
-def _parse(path: Path) -> etree._Element:
-    try:
-        root = etree.fromstring(path.read_bytes())
-    except etree.XMLSyntaxError as exc:
-        raise RobotLoadError(f"{path}: malformed MJCF XML: {exc}") from None
-    if root.tag != "mujoco":
-        raise RobotLoadError(f"{path}: not an MJCF file (root element <{root.tag}>, not <mujoco>)")
-    return root
 
 
 def _coupled_joints(root: etree._Element) -> dict[str, str]:
@@ -85,7 +75,7 @@ def load_mjcf(
     file = Path(path).expanduser()
     if not file.is_file():
         raise RobotLoadError(f"MJCF file {str(path)!r} does not exist")
-    root = _parse(file)
+    root = parse_xml(file.read_bytes(), str(path), kind="MJCF", root_tag="mujoco", article="an")
     name = str(path)
     _refuse_floating_chain(root, tip, name)
     try:

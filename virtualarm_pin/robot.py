@@ -203,14 +203,24 @@ def _geometry_xml(root: etree._Element, base_dir: Path | None, package_dirs: lis
     return etree.tostring(root, encoding="unicode")
 
 
+def parse_xml(
+    text: str | bytes, source: str, *, kind: str, root_tag: str, article: str = "a"
+) -> etree._Element:
+    """The XML root of a robot file of ``kind`` ("URDF", "MJCF"), checked; RobotLoadError if not."""
+    try:
+        root = etree.fromstring(text.encode() if isinstance(text, str) else text)
+    except etree.XMLSyntaxError as exc:
+        raise RobotLoadError(f"{source}: malformed {kind} XML: {exc}") from None
+    if root.tag != root_tag:
+        raise RobotLoadError(
+            f"{source}: not {article} {kind} file (root element <{root.tag}>, not <{root_tag}>)"
+        )
+    return root
+
+
 def _validate_urdf(text: str, source: str) -> etree._Element:
     """Parse the URDF strictly and let yourdfpy check its structure; raise RobotLoadError."""
-    try:
-        root = etree.fromstring(text.encode())
-    except etree.XMLSyntaxError as exc:
-        raise RobotLoadError(f"{source}: malformed URDF XML: {exc}") from None
-    if root.tag != "robot":
-        raise RobotLoadError(f"{source}: not a URDF file (root element <{root.tag}>, not <robot>)")
+    root = parse_xml(text, source, kind="URDF", root_tag="robot")
     import yourdfpy
 
     messages: list[str] = []

@@ -165,14 +165,14 @@ class Controller:
         index = self._index[name]
         target = None
         if xyz is not None:
-            target = np.asarray(xyz, dtype=float).ravel() if _numbers(xyz) else None
+            target = _floats(xyz)
             if target is None or target.shape != (3,) or not np.all(np.isfinite(target)):
                 raise ParameterError(where, f"needs 3 finite numbers (x, y, z) [m], got {xyz!r}")
         rotation = None
         if orientation is not None:
             if self._sum.arms[index].orientation is None:
                 raise ParameterError(where, "this arm has no orientation target to change")
-            if not _numbers(orientation):
+            if _floats(orientation) is None:
                 raise ParameterError(
                     f"{where}.orientation", f"must be a quaternion [x, y, z, w], got {orientation!r}"
                 )
@@ -253,12 +253,3 @@ def _floats(value: Any) -> np.ndarray | None:
         return np.asarray(value, dtype=float)
     except (TypeError, ValueError):
         return None
-
-
-def _numbers(value: Any) -> bool:
-    """Whether ``value`` converts to a float array (no strings, no objects)."""
-    try:
-        array = np.asarray(value)
-    except (ValueError, TypeError):
-        return False
-    return array.dtype.kind in "iuf"
