@@ -63,6 +63,23 @@ def test_fig3a_on_both_plants():
         assert theirs.final_errors()[0] < 1e-3
 
 
+def test_the_mujoco_plant_gets_the_clamped_torques_and_the_barrier():
+    from test_limits import reaching_out
+
+    from virtualarm_pin.limits import LimitsConfig
+    from virtualarm_pin.simulation import simulate
+
+    system = reaching_out(
+        LimitsConfig(joints=True, margin=0.15, stiffness=50.0, effort=True, torque_rate=500.0)
+    )
+    ours = simulate(system, duration=1.0)
+    theirs = simulate(system, config=SimConfig(duration=1.0, plant="mujoco"))
+    assert np.abs(theirs.tau).max() <= 10.0 + 1e-12 and theirs.U.max() > 0
+    assert np.abs(ours.q - theirs.q).max() <= 1e-9
+    for key in ("clamp_effort_steps", "clamp_rate_steps"):
+        assert theirs.meta[key] == ours.meta[key] and sum(ours.meta[key]) > 0, key
+
+
 def reach_scenario(urdf: str, tip: str | None, q0: list[float], target: list[float]) -> Scenario:
     from virtualarm_pin.robot import load_robot
 

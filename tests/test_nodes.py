@@ -61,6 +61,28 @@ def test_spawned_nodes_give_the_in_process_trajectory():
     assert np.max(np.abs(distributed.H - local.H)) <= 1e-9 * local.H[0]
 
 
+def test_nodes_with_limits_give_the_in_process_trajectory(tmp_path):
+    """Each node carries its share of the joint-limit barrier; the plant clamps the sum."""
+    from test_limits import tight_planar3
+
+    data = scenario(tmp_path, duration=1.0).data
+    data["robot"]["urdf"] = tight_planar3().urdf_text  # limits +-0.6 rad, efforts 10 N m
+    data["initial"]["q"] = [0.3, 0.3, -0.2]
+    data["limits"] = {"joints": True, "margin": 0.2, "torque_rate": 1000.0}
+    for arm in data["arms"]:
+        arm.update(damping=2.0, stiffness=min(arm["stiffness"], 20.0))
+    path = tmp_path / "limits.toml"
+    path.write_text(Scenario.from_dict(data).to_toml())
+    s = Scenario.load(path)
+    distributed = run_distributed(s, s.build())
+    local = s.run()
+    assert local.U.max() > 0
+    assert np.max(np.abs(distributed.q - local.q)) <= 1e-12
+    assert np.max(np.abs(distributed.H - local.H)) <= 1e-9 * local.H[0]
+    assert distributed.meta["clamp_rate_steps"] == local.meta["clamp_rate_steps"]
+    assert sum(local.meta["clamp_rate_steps"]) > 0
+
+
 def test_killing_a_virtual_arm_node(tmp_path):
     s = scenario(tmp_path)
     result = run_distributed(s, s.build(), kills={"elbow": 2.0})

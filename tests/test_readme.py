@@ -28,11 +28,14 @@ def test_tour_runs(tmp_path, monkeypatch):
 
 
 def test_scenario_example_is_valid(tmp_path):
-    (text,) = blocks("toml")
+    text, limits = blocks("toml")
     path = tmp_path / "panda.toml"
     path.write_text(text.replace("duration = 5.0", "duration = 0.01"))
     result = Scenario.load(path).run()
     assert result.q.shape == (11, 7)
+    path.write_text(path.read_text() + limits)  # the [limits] table of "Joint and torque limits"
+    limited = Scenario.load(path).run()
+    assert limited.meta["limits"]["joints"] and limited.meta["limits"]["torque_rate"] == 1000.0
 
 
 def test_the_two_commands_come_first():

@@ -120,8 +120,8 @@ const std::vector<std::string> JOINTS = {"RX",   "RY",   "RZ", "RevoluteUnaligne
                                          "RevoluteUnboundedUnaligned", "PX", "PY", "PZ", "PrismaticUnaligned"};
 
 // The arrays of record.py's FIELDS that run() writes.
-const std::vector<std::string> RECORDED = {"t", "q", "v", "tau", "X", "X_target", "R_err", "R_target", "H", "V",
-                                           "E", "lam", "Q", "manipulability", "E_arms", "alive"};
+const std::vector<std::string> RECORDED = {"t",   "q", "v", "tau", "X",   "X_target",       "R_err",  "R_target",
+                                           "H",   "V", "E", "lam", "Q",   "U", "manipulability", "E_arms", "alive"};
 
 struct JointSpec {  // one chain joint: its type, axis, placement in its parent, its body's inertia
   std::string kind;
@@ -165,6 +165,18 @@ struct PotentialSpec {
   PointSpec point;               // Q3: the actual arm's point and axes
 };
 
+struct BarrierSpec {  // limits.py: the joint-limit barrier U (no joints: off)
+  std::vector<int> q_index, v_index;  // each limited joint's place in q and v
+  VectorXd lower, upper;              // [rad or m]
+  double margin = 0.1, stiffness = 100;  // d [rad or m], k [N m/rad or N/m]
+  double share = 1;                      // the arms' summed shares of it (a node: its own)
+};
+
+struct ClampSpec {  // limits.py: the actuators' torque clamp
+  VectorXd effort;  // |tau_j| <= effort_j [N m or N] (empty: no effort clamp; inf: that joint none)
+  double rate = 0;  // |d tau_j / dt| <= rate [N m/s] (0: no rate limit)
+};
+
 struct MultiplierSpec {  // eqs. (17)-(19)
   double gmax = 50, s0 = 0.1, alpha = 1e-7;
   bool alpha_times_gprime = true;
@@ -189,6 +201,8 @@ struct LoopSpec {
   double gravity_total = 1;      // sum of the arms' gravity shares
   int actual = 0;                // the arm whose manipulability is recorded
   PotentialSpec potential;
+  BarrierSpec barrier;
+  ClampSpec clamp;
   MultiplierSpec multiplier;
   SimSpec sim;
 };
@@ -525,6 +539,89 @@ std::unique_ptr<Potential> make_potential(const PotentialSpec &spec) {
 }
 
 // ---------------------------------------------------------------------------------------------
+// Limits (limits.py): the joint-limit barrier U and the actuators' torque clamp
+
+constexpr double CONTINUATION = 0.1;  // x_c = d / 10: below it U continues by its Taylor polynomial
+
+class Barrier {
+ public:
+  explicit Barrier(const BarrierSpec &spec) : spec_(spec) {
+    const size_t n = spec.q_index.size();
+    if (spec.v_index.size() != n || static_cast<size_t>(spec.lower.size()) != n ||
+        static_cast<size_t>(spec.upper.size()) != n)
+      throw std::invalid_argument("barrier: q_index, v_index, lower and upper differ in length");
+  }
+  bool on() const { return !spec_.q_index.empty(); }
+  double share() const { return spec_.share; }
+  // U_j = k/2 d^2 (d/x - 1)^2 for x < d (x: distance to the nearer limit), 0 beyond; adds dU/dtheta.
+  double evaluate(const VectorXd &q, VectorXd &gradient) const {
+    const double d = spec_.margin, k = spec_.stiffness, xc = CONTINUATION * d, rc = 1.0 / CONTINUATION;
+    double U = 0;
+    for (size_t i = 0; i < spec_.q_index.size(); ++i) {
+      const double theta = q[spec_.q_index[i]], below = theta - spec_.lower[i], above = spec_.upper[i] - theta;
+      const bool lower_side = below <= above;
+      const double x = lower_side ? below : above;
+      if (x >= d) continue;
+      const double r = d / std::max(x, xc);
+      double value = 0.5 * k * d * d * (r - 1) * (r - 1), slope = -k * d * r * r * (r - 1);
+      if (x < xc) {  // second-order Taylor continuation at x_c
+        const double curvature = k * rc * rc * rc * (3 * rc - 2), h = x - xc;
+        value += slope * h + 0.5 * curvature * h * h;
+        slope += curvature * h;
+      }
+      U += value;
+      gradient[spec_.v_index[i]] += lower_side ? slope : -slope;
+    }
+    return U;
+  }
+
+ private:
+  BarrierSpec spec_;
+};
+
+// |tau_j| <= effort_j and |tau_j - tau_j(previous step)| <= rate dt; counts the steps each acted on.
+class Clamp {
+ public:
+  Clamp(const ClampSpec &spec, int nv) : spec_(spec), effort_steps_(nv, 0), rate_steps_(nv, 0) {
+    if (spec.effort.size() != 0 && spec.effort.size() != nv) throw std::invalid_argument("effort has the wrong size");
+  }
+  bool on() const { return spec_.effort.size() != 0 || spec_.rate > 0; }
+  void reset() {
+    has_previous_ = has_reference_ = false;
+    std::fill(effort_steps_.begin(), effort_steps_.end(), 0);
+    std::fill(rate_steps_.begin(), rate_steps_.end(), 0);
+  }
+  // The torque the actuators give for the law's tau at a step of dt [s]; a new step moves the
+  // reference of the rate limit, the stages of a step are clamped about their step's reference.
+  void apply(VectorXd &tau, double dt, bool new_step) {
+    if (new_step) reference_ = previous_, has_reference_ = has_previous_;
+    for (int j = 0; j < tau.size(); ++j) {
+      double value = tau[j];
+      if (spec_.rate > 0 && has_reference_) {
+        const double band = spec_.rate * dt;
+        const double clipped = std::clamp(value, reference_[j] - band, reference_[j] + band);
+        if (new_step && clipped != value) ++rate_steps_[j];
+        value = clipped;
+      }
+      if (spec_.effort.size() != 0) {
+        const double clipped = std::clamp(value, -spec_.effort[j], spec_.effort[j]);
+        if (new_step && clipped != value) ++effort_steps_[j];
+        value = clipped;
+      }
+      tau[j] = value;
+    }
+    if (new_step) previous_ = tau, has_previous_ = true;
+  }
+  py::tuple counts() const { return py::make_tuple(effort_steps_, rate_steps_); }
+
+ private:
+  ClampSpec spec_;
+  VectorXd previous_, reference_;
+  bool has_previous_ = false, has_reference_ = false;
+  std::vector<long> effort_steps_, rate_steps_;
+};
+
+// ---------------------------------------------------------------------------------------------
 // The multiplier lambda (multiplier.py)
 
 class Multiplier {
@@ -565,6 +662,7 @@ class Loop {
         gravity_total_(spec.gravity_total),
         actual_(spec.actual),
         potential_(make_potential(spec.potential)),
+        barrier_(spec.barrier),
         multiplier_(spec.multiplier),
         sim_(spec.sim) {
     int parent = 0;
@@ -596,6 +694,11 @@ class Loop {
     model_.armature = spec.armature;
     model_.gravity.linear(spec.gravity);
     data_ = Data(model_);
+    for (size_t i = 0; i < spec.barrier.q_index.size(); ++i)
+      if (spec.barrier.q_index[i] < 0 || spec.barrier.q_index[i] >= model_.nq || spec.barrier.v_index[i] < 0 ||
+          spec.barrier.v_index[i] >= model_.nv)
+        throw std::invalid_argument("barrier joint out of range");
+    clamp_ = std::make_unique<Clamp>(spec.clamp, model_.nv);
     wrench_.resize(model_.njoints, 6);
     positions_.resize(n, 3);
     targets_.setZero(n, 3);
@@ -628,9 +731,12 @@ class Loop {
   // H (11) of the step API's last step at (q, v) [J].
   double step_energy(const VectorXd &q, const VectorXd &v) {
     check_state(q, v);
-    const double kinetic = pinocchio::computeKineticEnergy(model_, data_, q, v);
-    return kinetic + last_.E + static_cast<double>(arms_.size()) * step_lam_ * last_.Q;
+    return energy(last_, pinocchio::computeKineticEnergy(model_, data_, q, v), step_lam_);
   }
+  // Per joint, on how many steps the effort clamp and the rate limit acted (the last run or the
+  // step API since its reset).
+  py::tuple clamp_counts() const { return clamp_->counts(); }
+  void reset_clamp() { clamp_->reset(); }
 
   // Forward dynamics alone (the self-check against pin.aba).
   VectorXd aba(const VectorXd &q, const VectorXd &v, const VectorXd &tau) {
@@ -651,6 +757,7 @@ class Loop {
     d["E"] = out.E;
     d["E_arms"] = VectorXd(arm_energy_);
     d["Q"] = out.Q;
+    d["U"] = out.U;
     d["manipulability"] = out.manipulability;
     d["R_err"] = VectorXd(R_err_);
     d["X_target"] = RowsX3(targets_);
@@ -682,6 +789,8 @@ class Loop {
     step_lam_ = multiplier_.value(s_);
     time_ = step_at_ = step_time_;
     control(q, v, step_lam_, gravity_total_, last_, true);
+    if (clamp_->on()) clamp_->apply(last_.tau, dt, true);
+    step_dt_ = dt;
     step_time_ += dt;
     s_ += dt * multiplier_.rate(s_, last_.delta.norm(), last_.Q);
     step_X_ = positions_;
@@ -693,6 +802,7 @@ class Loop {
     Eval out;
     time_ = step_at_;
     control(q, v, step_lam_, gravity_total_, out, false);
+    if (clamp_->on()) clamp_->apply(out.tau, step_dt_, false);
     return out.tau;
   }
   // The record (record.py's arrays) that record() writes into; kept alive here.
@@ -747,6 +857,7 @@ class Loop {
     torques_ = torques;
     step_ = 0;
     alive_.assign(n, 1);
+    clamp_->reset();
     const double dt = sim_.dt;
 
     VectorXd q = q0, v = VectorXd::Zero(m), q_next(nq);
@@ -757,7 +868,7 @@ class Loop {
     long k = 0;
     // H (11) at every step, recorded or not: its largest single-step rise and the sum of its rises
     double kinetic = pinocchio::computeKineticEnergy(model_, data_, q, v);  // (12)
-    double H = kinetic + out.E + n * lam * out.Q;                            // (11)
+    double H = energy(out, kinetic, lam);                                   // (11) + U
     H_start_ = H, H_max_rise_ = 0, H_cumulative_rise_ = 0;
     auto record = [&](long row, double time) { write_sample(columns, row, time, q, v, lam, out, kinetic); };
     record(0, 0.0);
@@ -779,7 +890,7 @@ class Loop {
       const bool keep = step % sim_.record_every == 0 || step == sim_.steps;
       lam = dynamics(q, v, s, out, keep);
       kinetic = pinocchio::computeKineticEnergy(model_, data_, q, v);
-      const double H_next = kinetic + out.E + n * lam * out.Q;
+      const double H_next = energy(out, kinetic, lam);
       H_max_rise_ = std::max(H_max_rise_, H_next - H);
       H_cumulative_rise_ += std::max(H_next - H, 0.0);
       H = H_next;
@@ -796,8 +907,13 @@ class Loop {
  private:
   struct Eval {
     VectorXd tau, delta, accel;
-    double E = 0, Q = 0, manipulability = 0, s_rate = 0;
+    double E = 0, Q = 0, U = 0, manipulability = 0, s_rate = 0;
   };
+
+  // H of eq. (11) plus the barrier's U [J], V = kinetic (12).
+  double energy(const Eval &out, double kinetic, double lam) const {
+    return kinetic + out.E + static_cast<double>(arms_.size()) * lam * out.Q + out.U;
+  }
 
   void refresh_targets() {
     for (const auto &task : tasks_) task->target(targets_, R_targets_, step_time_);
@@ -817,14 +933,15 @@ class Loop {
         throw std::invalid_argument("alive must be a C-contiguous bool array (T, n)");
       alive = alive_rec.cast<py::array_t<bool, py::array::c_style>>().mutable_data();
       t = column(rec, "t", 1), H = column(rec, "H", 1), V = column(rec, "V", 1), E = column(rec, "E", 1);
-      lam = column(rec, "lam", 1), Q = column(rec, "Q", 1), w = column(rec, "manipulability", 1);
+      lam = column(rec, "lam", 1), Q = column(rec, "Q", 1), U = column(rec, "U", 1);
+      w = column(rec, "manipulability", 1);
       q = column(rec, "q", nq), v = column(rec, "v", m), tau = column(rec, "tau", m);
       E_arms = column(rec, "E_arms", n), X = column(rec, "X", 3 * n), X_target = column(rec, "X_target", 3 * n);
       R_err = column(rec, "R_err", n), R_target = column(rec, "R_target", 4 * n);
     }
     long capacity = 0;
     bool *alive = nullptr;
-    double *t, *H, *V, *E, *lam, *Q, *w, *q, *v, *tau, *E_arms, *X, *X_target, *R_err, *R_target;
+    double *t, *H, *V, *E, *lam, *Q, *U, *w, *q, *v, *tau, *E_arms, *X, *X_target, *R_err, *R_target;
   };
 
   // Sample ``row`` of the record: the state, what the law gave there (out, with the arms'
@@ -846,8 +963,9 @@ class Loop {
     c.E[row] = out.E;
     c.lam[row] = lam;
     c.Q[row] = out.Q;
+    c.U[row] = out.U;
     c.w[row] = out.manipulability;
-    c.H[row] = kinetic + out.E + n * lam * out.Q;  // (11)
+    c.H[row] = energy(out, kinetic, lam);  // (11) + U
     for (int i = 0; i < n; ++i) c.alive[row * n + i] = alive_[i] != 0;
     samples_ = row + 1;
   }
@@ -896,6 +1014,12 @@ class Loop {
     const VectorXd &g = pinocchio::computeGeneralizedGravity(model_, data_, q);
     gravity_ = g;
     out.tau = out.delta - (n * lam * potential_->sign) * gradient_ - damping_.cwiseProduct(v) + gravity_total * g;  // (8), (9)
+    out.U = 0;
+    if (barrier_.on()) {  // each arm's share -(1/n) dU/dtheta, summed
+      gradient_.setZero();
+      out.U = barrier_.share() * barrier_.evaluate(q, gradient_);
+      out.tau -= barrier_.share() * gradient_;
+    }
     for (const auto &[a, own] : feedforward_arms_) {  // -B^i (v - v*_i) = -B^i v + B^i v*_i
       int k = 0;
       for (const int i : own) k += tasks_[i]->size();
@@ -911,7 +1035,9 @@ class Loop {
 
   // Control law, ABA and the lambda dynamics at (q, v, s); returns lambda. The manipulability
   // is only recorded, so only computed where the sample is kept.
-  double dynamics(const VectorXd &q, const VectorXd &v, double s, Eval &out, bool recorded = false) {
+  // ``new_step``: the evaluation at a step's start (not an RK4 stage) moves the torque clamp on.
+  double dynamics(const VectorXd &q, const VectorXd &v, double s, Eval &out, bool recorded = false,
+                  bool new_step = true) {
     const double lam = multiplier_.value(s);
     control(q, v, lam, gravity_total_, out, recorded);
     if (!torques_.is_none()) {  // the nodes' sum replaces the in-process law
@@ -923,6 +1049,7 @@ class Loop {
         throw std::invalid_argument("torques returned arrays of the wrong size");
       for (size_t i = 0; i < alive_.size(); ++i) alive_[i] = alive.data()[i];
     }
+    if (clamp_->on()) clamp_->apply(out.tau, sim_.dt, new_step);
     out.accel = pinocchio::aba(model_, data_, q, v, sim_.plant_gravity ? VectorXd(out.tau + gravity_) : out.tau);
     out.s_rate = multiplier_.rate(s, out.delta.norm(), out.Q);
     return lam;
@@ -936,18 +1063,18 @@ class Loop {
     pinocchio::integrate(model_, q, v1 * dt / 2, q2);
     const VectorXd v2 = v + a1 * dt / 2;
     time_ = t + dt / 2;
-    dynamics(q2, v2, s + r1 * dt / 2, out);
+    dynamics(q2, v2, s + r1 * dt / 2, out, false, false);
     const VectorXd a2 = out.accel;
     const double r2 = out.s_rate;
     pinocchio::integrate(model_, q, v2 * dt / 2, q3);
     const VectorXd v3 = v + a2 * dt / 2;
-    dynamics(q3, v3, s + r2 * dt / 2, out);
+    dynamics(q3, v3, s + r2 * dt / 2, out, false, false);
     const VectorXd a3 = out.accel;
     const double r3 = out.s_rate;
     pinocchio::integrate(model_, q, v3 * dt, q4);
     const VectorXd v4 = v + a3 * dt;
     time_ = t + dt;
-    dynamics(q4, v4, s + r3 * dt, out);
+    dynamics(q4, v4, s + r3 * dt, out, false, false);
     const VectorXd a4 = out.accel;
     const double r4 = out.s_rate;
     pinocchio::integrate(model_, q, (v1 + 2 * v2 + 2 * v3 + v4) * dt / 6, q_next);
@@ -969,6 +1096,8 @@ class Loop {
   double gravity_total_;
   int actual_;
   std::unique_ptr<Potential> potential_;
+  Barrier barrier_;
+  std::unique_ptr<Clamp> clamp_;
   Multiplier multiplier_;
   SimSpec sim_;
   Wrenches wrench_;
@@ -982,6 +1111,7 @@ class Loop {
   VectorXd gravity_;                 // g(theta) of the last evaluation
   double s_ = 0, step_lam_ = 0;      // the step API's multiplier state
   double step_at_ = 0;               // the time of its last step [s]
+  double step_dt_ = 0;               // and its dt [s] (the clamp's rate band of its stages)
   Eval last_;                        // and its last evaluation
   RowsX3 step_X_;                    // the arms' positions at the last step
   std::unique_ptr<Columns> bound_;  // the record the step API writes
@@ -1027,6 +1157,10 @@ PYBIND11_MODULE(_native, mod) {
   py::class_<PotentialSpec>(mod, "PotentialSpec")
       .def(py::init<>()) FIELD(PotentialSpec, kind) FIELD(PotentialSpec, epsilon) FIELD(PotentialSpec, sign)
           FIELD(PotentialSpec, q_start) FIELD(PotentialSpec, point);
+  py::class_<BarrierSpec>(mod, "BarrierSpec")
+      .def(py::init<>()) FIELD(BarrierSpec, q_index) FIELD(BarrierSpec, v_index) FIELD(BarrierSpec, lower)
+          FIELD(BarrierSpec, upper) FIELD(BarrierSpec, margin) FIELD(BarrierSpec, stiffness) FIELD(BarrierSpec, share);
+  py::class_<ClampSpec>(mod, "ClampSpec").def(py::init<>()) FIELD(ClampSpec, effort) FIELD(ClampSpec, rate);
   py::class_<MultiplierSpec>(mod, "MultiplierSpec")
       .def(py::init<>()) FIELD(MultiplierSpec, gmax) FIELD(MultiplierSpec, s0) FIELD(MultiplierSpec, alpha)
           FIELD(MultiplierSpec, alpha_times_gprime);
@@ -1037,7 +1171,8 @@ PYBIND11_MODULE(_native, mod) {
       .def(py::init<>()) FIELD(LoopSpec, joints) FIELD(LoopSpec, armature) FIELD(LoopSpec, gravity)
           FIELD(LoopSpec, arms) FIELD(LoopSpec, tasks) FIELD(LoopSpec, damping) FIELD(LoopSpec, arm_damping)
               FIELD(LoopSpec, feedforward) FIELD(LoopSpec, gravity_total)
-              FIELD(LoopSpec, actual) FIELD(LoopSpec, potential) FIELD(LoopSpec, multiplier) FIELD(LoopSpec, sim);
+              FIELD(LoopSpec, actual) FIELD(LoopSpec, potential) FIELD(LoopSpec, barrier)
+                  FIELD(LoopSpec, clamp) FIELD(LoopSpec, multiplier) FIELD(LoopSpec, sim);
 #undef FIELD
 
   py::class_<Loop>(mod, "Loop")
@@ -1059,6 +1194,8 @@ PYBIND11_MODULE(_native, mod) {
       .def("set_target", &Loop::set_target)
       .def("set_rotation_target", &Loop::set_rotation_target)
       .def("reset_targets", &Loop::reset_targets)
+      .def("clamp_counts", &Loop::clamp_counts)
+      .def("reset_clamp", &Loop::reset_clamp)
       .def_property("s", &Loop::s, &Loop::set_s)
       .def_property("time", &Loop::time, &Loop::set_time)
       .def_property_readonly("lam", &Loop::lam)

@@ -150,11 +150,13 @@ def _sweep(args: argparse.Namespace) -> int:
     reached = sum(r["final_error_tip"] < 0.01 for r in ok)
     certified = [r for r in ok if r.get("certified", True)]  # never mixed with uncertified runs
     worst = max((r["H_max_rise"] for r in certified), default=float("nan"))
+    crossed = sum(r.get("beyond_limits", 0) > 0 for r in ok)
     print(
         f"{len(ok)} ok, {len(rows) - len(ok)} failed; the actual arm within 1 cm of its target at the end in "
         f"{reached} of {len(ok)} ({reached / max(len(ok), 1):.0%}); worst single-step rise of H over the "
         f"{len(certified)} certified runs {worst:.3g} x H(0) ({len(ok) - len(certified)} not certified: a "
-        f"maximised potential or a moving target); results in {Path(args.out) / 'results.parquet'}"
+        f"maximised potential, a moving target or a torque clamp); {crossed} of {len(ok)} passed a joint "
+        f"limit; results in {Path(args.out) / 'results.parquet'}"
     )
     return 0
 

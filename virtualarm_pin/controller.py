@@ -5,6 +5,9 @@ r"""The control law: one subsystem per virtual arm, and their sum at the joints.
     \tau^i = \delta^i - \lambda\, \partial Q/\partial\theta - B^i \dot\theta + g^i(\theta) \quad (9)
     \qquad \delta^i = \sum_{t \in \text{tasks of } i} J_t^\top W_t e_t \quad (10)
 
+With joint limits on, each tau^i also carries its share -(1/n) dU/dtheta of the joint-limit
+barrier U (:mod:`virtualarm_pin.limits`), which does not decay with lambda.
+
 :class:`Subsystem` computes its own tau^i from (theta, theta_dot, lambda) with its own
 ``pinocchio.Data`` and needs nothing of the other subsystems: it is the reference, the unit that
 runs in its own process, and, summed by :class:`SubsystemSum`, the Python path of the closed loop.
@@ -21,6 +24,7 @@ from typing import NamedTuple
 import numpy as np
 import pinocchio as pin
 
+from virtualarm_pin.limits import JointLimitBarrier
 from virtualarm_pin.potentials import Potential, manipulability
 from virtualarm_pin.tasks import OrientationTask, PointTask, Task
 
@@ -40,6 +44,7 @@ class ResolvedArm:
         gravity_share: this arm's share of g(theta) [-].
         feedforward: with a moving target, damp theta_dot - theta_dot* instead of theta_dot
             (:meth:`Subsystem.law`).
+        barrier_share: this arm's share of the joint-limit barrier's gradient (1/n) [-].
 
     """
 
@@ -49,6 +54,7 @@ class ResolvedArm:
     damping: np.ndarray
     gravity_share: float
     feedforward: bool = True
+    barrier_share: float = 0.0
 
     @property
     def moving(self) -> bool:
@@ -82,6 +88,7 @@ class Kinematics:
         self.model, self.data, self.q, self.t = model, data, q, t
         self._gravity: np.ndarray | None = None
         self._potential: tuple[Potential, float, np.ndarray] | None = None
+        self._barrier: tuple[float, np.ndarray] | None = None
 
     def gravity(self) -> np.ndarray:
         """G(theta) (nv,) [N m]."""
@@ -96,6 +103,12 @@ class Kinematics:
             self._potential = (potential, value, -potential.sign * gradient)
         return self._potential[1], self._potential[2]
 
+    def barrier(self, barrier: JointLimitBarrier) -> tuple[float, np.ndarray]:
+        """U(theta) [J] and dU/dtheta (nv,) [N m] of the joint-limit barrier."""
+        if self._barrier is None:
+            self._barrier = barrier.evaluate(self.q, self.model.nv)
+        return self._barrier
+
 
 class SubsystemOutput(NamedTuple):
     """What a subsystem sends back.
@@ -104,19 +117,27 @@ class SubsystemOutput(NamedTuple):
         tau: tau^i (nv,) [N m], eq. (9).
         delta: delta^i (nv,) [N m], eq. (10).
         energy: its task-spring energy E^i [J], its term of eq. (13).
+        barrier: its share of the joint-limit barrier's energy U [J].
 
     """
 
     tau: np.ndarray
     delta: np.ndarray
     energy: float
+    barrier: float = 0.0
 
 
 class Subsystem:
-    """One virtual arm's controller, eq. (9), with its own Pinocchio data."""
+    """One virtual arm's controller, eq. (9), with its own Pinocchio data (and barrier share)."""
 
-    def __init__(self, model: pin.Model, arm: ResolvedArm, potential: Potential) -> None:
-        self.model, self.arm, self.potential = model, arm, potential
+    def __init__(
+        self,
+        model: pin.Model,
+        arm: ResolvedArm,
+        potential: Potential,
+        barrier: JointLimitBarrier | None = None,
+    ) -> None:
+        self.model, self.arm, self.potential, self.barrier = model, arm, potential, barrier
         self._data: pin.Data | None = None
 
     @property
@@ -167,7 +188,13 @@ class Subsystem:
             gram = jacobian @ jacobian.T + FEEDFORWARD_DAMPING**2 * np.eye(len(rate))
             v = v - jacobian.T @ np.linalg.solve(gram, rate)
         tau = delta + lam * push - arm.damping * v + share * kinematics.gravity()  # (9)
-        return SubsystemOutput(tau=tau, delta=delta, energy=energy)
+        if self.barrier is None:
+            return SubsystemOutput(tau=tau, delta=delta, energy=energy)
+        barrier_energy, gradient = kinematics.barrier(self.barrier)
+        tau = tau - arm.barrier_share * gradient
+        return SubsystemOutput(
+            tau=tau, delta=delta, energy=energy, barrier=arm.barrier_share * barrier_energy
+        )
 
 
 @dataclass(frozen=True)
@@ -180,6 +207,7 @@ class ControlOutput:
         X: world positions of the virtual end-effectors (n, 3) [m].
         E: task-spring energy, eq. (13) [J]; E_arms: each arm's share of it (n,).
         Q: the potential Q(theta).
+        U: the joint-limit barrier's energy (the arms' shares of it) [J].
         manipulability: sqrt(det(J J^T)) of the actual arm over its axes.
         R_err: each arm's orientation error |log3(R R*^T)| (n,) [rad]; NaN for position-only arms.
         X_target, R_target: the targets at that time (n, 3) [m] and (n, 4) (quaternions x y z w,
@@ -193,10 +221,15 @@ class ControlOutput:
     E: float
     E_arms: np.ndarray
     Q: float
+    U: float
     manipulability: float
     R_err: np.ndarray
     X_target: np.ndarray
     R_target: np.ndarray
+
+    def energy(self, kinetic: float, lam: float) -> float:
+        """H of eq. (11) plus the barrier's U [J], V = ``kinetic`` (12) at the same state."""
+        return kinetic + self.E + len(self.E_arms) * lam * self.Q + self.U
 
 
 class SubsystemSum:
@@ -209,6 +242,7 @@ class SubsystemSum:
         model: the shared model, with the arms' frames.
         arms: the resolved arms, in scenario order.
         potential: the common potential Q.
+        barrier: the joint-limit barrier U, if on.
         actual: index of the actual arm (the one whose point is the tip) in ``arms``.
         gravity: 1 where tau carries the gravity shares, 0 where the plant compensates gravity
             itself (``[robot] gravity_compensation = "plant"``).
@@ -223,21 +257,23 @@ class SubsystemSum:
         actual: int,
         *,
         gravity: float = 1.0,
+        barrier: JointLimitBarrier | None = None,
     ) -> None:
         self.model, self.arms, self.potential, self.actual = model, list(arms), potential, actual
+        self.barrier = barrier
         self.data = model.createData()
-        self._subsystems = [Subsystem(model, arm, potential) for arm in self.arms]
+        self._subsystems = [Subsystem(model, arm, potential, barrier) for arm in self.arms]
         self._shares = [gravity * a.gravity_share for a in self.arms]
         self.gravity_total = float(sum(self._shares))
 
     def subsystems(self) -> list[Subsystem]:
         """Independent subsystems, one per arm, each with its own data."""
-        return [Subsystem(self.model, arm, self.potential) for arm in self.arms]
+        return [Subsystem(self.model, arm, self.potential, self.barrier) for arm in self.arms]
 
     def replace_arm(self, index: int, arm: ResolvedArm) -> None:
         """Arm ``index`` from now on (a new target, say)."""
         self.arms[index] = arm
-        self._subsystems[index] = Subsystem(self.model, arm, self.potential)
+        self._subsystems[index] = Subsystem(self.model, arm, self.potential, self.barrier)
 
     def evaluate(self, q: np.ndarray, v: np.ndarray, lam: float, t: float = 0.0) -> ControlOutput:
         """tau, delta and the task quantities at (q, v), time t [s], for multiplier ``lam``."""
@@ -257,6 +293,7 @@ class SubsystemSum:
             E=float(arm_energy.sum()),  # (13)
             E_arms=arm_energy,
             Q=kinematics.potential(self.potential)[0],
+            U=float(sum(o.barrier for o in outputs)),
             manipulability=manipulability(self.arms[self.actual].point.jacobian(model, data)),
             R_err=np.array([_rotation_error(a, model, data, t) for a in self.arms]),
             X_target=np.array([a.point.target_at(t)[0] for a in self.arms]),

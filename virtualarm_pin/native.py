@@ -34,7 +34,7 @@ else:
 #: Largest difference allowed between the compiled and the Python evaluation at the check.
 CHECK_TOLERANCE = 1e-9
 #: What the check compares (the compiled ``evaluate`` returns these keys).
-CHECKED = ("tau", "delta", "X", "E", "E_arms", "Q", "manipulability", "R_err", "X_target", "R_target")
+CHECKED = ("tau", "delta", "X", "E", "E_arms", "Q", "U", "manipulability", "R_err", "X_target", "R_target")
 
 
 class NativeMismatch(RuntimeWarning):
@@ -167,6 +167,14 @@ def loop_spec(system: VirtualArmSystem, config: SimConfig, arms: list[ResolvedAr
         }
         | potential.compiled(),
     )
+    spec.barrier = _native.BarrierSpec()
+    if system.barrier is not None:
+        _fill(spec.barrier, model, system.barrier.compiled() | {"share": sum(a.barrier_share for a in arms)})
+    spec.clamp = _native.ClampSpec()
+    if system.effort is not None:
+        spec.clamp.effort = system.effort
+    if system.limits.torque_rate is not None:
+        spec.clamp.rate = system.limits.torque_rate
     spec.multiplier = _fill(
         _native.MultiplierSpec(),
         model,

@@ -71,6 +71,10 @@ class Potential:
         """Return Q(q) and dQ/dtheta (nv,) from the kinematics in ``data``."""
         return self.epsilon, np.zeros(model.nv)
 
+    def curvature(self, model: pin.Model, q: np.ndarray) -> np.ndarray | None:
+        """The Hessian of Q (nv, nv) at q where it is known, else None (the step check's use)."""
+        return np.zeros((model.nv, model.nv))
+
     def compiled(self) -> dict[str, Any]:
         """The fields of the compiled ``PotentialSpec`` it fills besides kind, epsilon and sign.
 
@@ -105,6 +109,10 @@ class JointDisplacement(Potential):
         """Q2 and its gradient -(theta(0) - theta), on the joint manifold."""
         displacement = pin.difference(model, q, self.q_start)
         return 0.5 * float(displacement @ displacement) + self.epsilon, -displacement
+
+    def curvature(self, model: pin.Model, q: np.ndarray) -> np.ndarray | None:
+        """The identity (exact on a chain of 1-dof joints)."""
+        return np.eye(model.nv)
 
     def compiled(self) -> dict[str, Any]:
         """theta(0)."""
@@ -179,6 +187,10 @@ class Manipulability(Potential):
         )
         gradient = np.einsum("ak,jka->j", weights, hessian[:, :, axes])
         return w + self.epsilon, gradient
+
+    def curvature(self, model: pin.Model, q: np.ndarray) -> np.ndarray | None:
+        """Not known in closed form: left out of the step check."""
+        return None
 
     def compiled(self) -> dict[str, Any]:
         """The actual arm's point and axes."""

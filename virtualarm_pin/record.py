@@ -52,6 +52,7 @@ FIELDS: tuple[Field, ...] = (
     Field("E", (), "task-spring energy, eq. (13) [J]"),
     Field("lam", (), "the multiplier lambda"),
     Field("Q", (), "the potential Q(theta)"),
+    Field("U", (), "energy of the joint-limit barrier [J] (0: limits off)", contract=False),
     Field("manipulability", (), "sqrt(det(J J^T)) of the actual arm over its axes"),
     Field("E_arms", ("n",), "each arm's term of E [J]", contract=False),
     Field("alive", ("n",), "which arms contributed to tau", contract=False, dtype=bool),
@@ -98,7 +99,6 @@ class Recorder:
         alive: Any,
     ) -> None:
         """Sample ``k`` from the law's output at (q, v) (a ControlOutput), with H of eq. (11)."""
-        n = len(out.E_arms)
         self.write(
             k,
             t=t,
@@ -109,11 +109,12 @@ class Recorder:
             X_target=out.X_target,
             R_err=out.R_err,
             R_target=out.R_target,
-            H=kinetic + out.E + n * lam * out.Q,  # (11)
+            H=out.energy(kinetic, lam),  # (11) + U
             V=kinetic,  # (12)
             E=out.E,  # (13)
             lam=lam,
             Q=out.Q,
+            U=out.U,
             manipulability=out.manipulability,
             E_arms=out.E_arms,
             alive=alive,

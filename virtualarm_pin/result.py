@@ -37,11 +37,14 @@ class Summary:
         H_max_rise: largest single-step rise of H over every step of the run (recorded or not),
             relative to |H(0)| [-].
         H_cumulative_rise: the sum of all rises of H over every step, relative to |H(0)| [-].
-        certified: False where the potential is maximised (the proof does not cover it).
+        certified: False where the potential is maximised, a target moves or a torque clamp
+            acted (the proof covers none of them).
         wall_s: wall time of the run [s] (0 when unknown).
         backend: "native" (the compiled loop) or "python" ("" when unknown).
         backend_reason: why the Python loop ran ("" for the compiled one).
         plant: what simulated the robot ("pinocchio" or "mujoco").
+        clamped: per joint where a torque clamp acted, (effort steps, rate steps).
+        beyond_limits: per joint that went beyond a position limit, how many samples did.
 
     """
 
@@ -58,6 +61,8 @@ class Summary:
     final_rotation_error: tuple[float, ...] = ()
     H_cumulative_rise: float = float("nan")
     tracking: dict[str, tuple[float, float]] = field(default_factory=dict)
+    clamped: dict[str, tuple[int, int]] = field(default_factory=dict)
+    beyond_limits: dict[str, int] = field(default_factory=dict)
 
     def lines(self) -> list[str]:
         """Human-readable lines of the summary."""
@@ -76,10 +81,18 @@ class Summary:
             f"largest single-step rise {self.H_max_rise:.3g} x H(0), "
             f"all rises together {self.H_cumulative_rise:.3g} x H(0)"
         )
+        if self.beyond_limits:
+            listing = ", ".join(f"{name} {count}" for name, count in self.beyond_limits.items())
+            out.append(f"  samples beyond a joint limit: {listing}")
+        if self.clamped:
+            listing = ", ".join(f"{name} {e}/{r}" for name, (e, r) in self.clamped.items())
+            out.append(f"  torque clamp acted (steps, effort/rate): {listing}")
         if self.tracking:
             out.append(
                 "  (a target moves: H is no certificate then, the tracking errors above are the measure)"
             )
+        elif self.clamped:
+            out.append("  (a torque clamp acted: H is monitored but the energy argument does not cover it)")
         elif not self.certified:
             out.append(
                 "  (the potential is maximised: H is monitored but the paper's stability "
@@ -166,6 +179,7 @@ class Result:
         rise = float(np.max(np.diff(H), initial=0.0))  # between samples, for files without the meta
         scale = abs(H[0]) if H[0] != 0 else 1.0
         tracking = self.tracking()
+        clamped = self.clamped()
         return Summary(
             arm_names=self.arm_names,
             final_error=tuple(self.final_errors().tolist()),
@@ -175,14 +189,37 @@ class Result:
             H_cumulative_rise=float(
                 self.meta.get("H_cumulative_rise", np.sum(np.maximum(np.diff(H), 0)) / scale)
             ),
-            certified=not bool(self.meta.get("maximize", False)) and not tracking,
+            certified=not bool(self.meta.get("maximize", False)) and not tracking and not clamped,
             wall_s=float(self.meta.get("wall_s", 0.0)),
             backend=str(self.meta.get("backend", "")),
             backend_reason=str(self.meta.get("backend_reason", "")),
             plant=str(self.meta.get("plant", "pinocchio")),
             final_rotation_error=tuple(self.R_err[-1].tolist()) if "R_err" in self.arrays else (),
             tracking=tracking,
+            clamped=clamped,
+            beyond_limits=self.beyond_limits(),
         )
+
+    def clamped(self) -> dict[str, tuple[int, int]]:
+        """Per joint where a torque clamp acted: (steps the effort clamp acted, steps the rate did)."""
+        effort = self.meta.get("clamp_effort_steps") or [0] * len(self.joint_names)
+        rate = self.meta.get("clamp_rate_steps") or [0] * len(self.joint_names)
+        return {name: (int(e), int(r)) for name, e, r in zip(self.joint_names, effort, rate) if e or r}
+
+    def beyond_limits(self, tolerance: float = 1e-9) -> dict[str, int]:
+        """Per joint that went beyond its position limits (meta ``joint_limits``): how many samples."""
+        limits = self.meta.get("joint_limits")
+        if not limits:
+            return {}
+        out = {}
+        for j, (name, bounds) in enumerate(zip(self.joint_names, limits)):
+            if bounds is None:
+                continue
+            q = self.q[:, j]
+            count = int(np.count_nonzero((q < bounds[0] - tolerance) | (q > bounds[1] + tolerance)))
+            if count:
+                out[name] = count
+        return out
 
     def tracking(self) -> dict[str, tuple[float, float]]:
         """For each arm whose target moves: (RMS, max) of its position error while it moves [m].

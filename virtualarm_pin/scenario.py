@@ -20,6 +20,7 @@ import numpy as np
 from virtualarm_pin.arms import VirtualArm
 from virtualarm_pin.config import SimConfig
 from virtualarm_pin.exceptions import ParameterError, ScenarioError, VirtualArmError
+from virtualarm_pin.limits import LimitsConfig
 from virtualarm_pin.multiplier import Multiplier
 from virtualarm_pin.result import Result
 from virtualarm_pin.robot import Robot, load_robot
@@ -111,6 +112,13 @@ SCHEMA: dict[str, dict[str, Check]] = {
         "backend": (_string, "a string"),
         "plant": (_string, 'a string ("pinocchio" or "mujoco")'),
         "contacts": (_boolean, "true or false"),
+    },
+    "limits": {
+        "joints": (_boolean, "true or false"),
+        "margin": (_number, "a number [rad or m]"),
+        "stiffness": (_number, "a number [N m/rad or N/m]"),
+        "effort": (_boolean, "true or false"),
+        "torque_rate": (_number, "a number [N m/s]"),
     },
 }
 REQUIRED = {"arms": ("at", "target", "stiffness", "damping")}
@@ -289,6 +297,7 @@ class Scenario:
         potential = self.data.get("potential", {})
         multiplier = Multiplier(**self.data.get("multiplier", {}))
         try:
+            limits = LimitsConfig.from_table(self.data.get("limits", {}))
             return VirtualArmSystem.build(
                 robot,
                 arms,
@@ -298,6 +307,7 @@ class Scenario:
                 maximize=potential.get("maximize"),
                 multiplier=multiplier,
                 gravity_compensation=self.data["robot"].get("gravity_compensation", "controller"),
+                limits=limits,
                 where=[f"{self.source}: arms[{i}]" for i in range(len(arms))],
             )
         except ParameterError as exc:

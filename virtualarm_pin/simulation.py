@@ -17,7 +17,6 @@ import math
 import time
 import warnings
 from collections.abc import Callable
-from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
@@ -28,46 +27,18 @@ from virtualarm_pin.config import SimConfig
 from virtualarm_pin.controller import ControlOutput
 from virtualarm_pin.exceptions import ParameterError, SimulationDiverged, StabilityWarning, StepFailed
 from virtualarm_pin.integrators import INTEGRATORS
+from virtualarm_pin.limits import TorqueLimiter
 from virtualarm_pin.record import EnergyWatch, Recorder
 from virtualarm_pin.result import Result
 from virtualarm_pin.step import Controller
+from virtualarm_pin.stepcheck import check_step
 from virtualarm_pin.system import VirtualArmSystem
-
-#: Warn when dt * rho(M^-1 B) exceeds this (explicit integration diverges at 2).
-STABILITY_MARGIN = 1.0
 
 Progress = Callable[[float, float], None]
 #: ``source(step, t, q, v, lam) -> (tau, delta, alive)``: torques computed elsewhere (nodes).
 TorqueSource = Callable[
     [int, float, np.ndarray, np.ndarray, float], tuple[np.ndarray, np.ndarray, np.ndarray]
 ]
-
-
-@dataclass(frozen=True)
-class StepCheck:
-    """Stability of the explicit damping at the start posture.
-
-    Attributes:
-        rho: largest eigenvalue of M(theta)^-1 B [1/s].
-        product: dt * rho [-] (must stay well below 2).
-        safe_dt: the step that gives dt * rho = 0.5 [s].
-
-    """
-
-    rho: float
-    product: float
-    safe_dt: float
-
-
-def check_step(system: VirtualArmSystem, dt: float) -> StepCheck:
-    """Dt * rho(M^-1 B) at the start posture, B the summed damping of all arms."""
-    model = system.model
-    data = model.createData()
-    mass = pin.crba(model, data, system.q0)
-    mass = np.triu(mass) + np.triu(mass, 1).T
-    damping = np.sum([a.damping for a in system.resolved], axis=0)
-    rho = float(np.max(np.abs(np.linalg.eigvals(np.linalg.solve(mass, np.diag(damping))))))
-    return StepCheck(rho=rho, product=dt * rho, safe_dt=0.5 / rho if rho > 0 else np.inf)
 
 
 def simulate(
@@ -124,11 +95,10 @@ def simulate(
         why_python = ctrl.backend_reason
     else:
         loop, why_python = _native_loop(system, config)
-    check = check_step(system, config.dt)
-    if check.product > STABILITY_MARGIN:
+    check = check_step(system, config.dt, integrator=config.integrator)
+    if not check.ok:
         warnings.warn(
-            f"dt = {config.dt:g} s with this damping gives dt*rho(M^-1 B) = {check.product:.3g} at the "
-            f"start posture (rho = {check.rho:.4g} 1/s; explicit integration diverges at 2): "
+            f"dt = {config.dt:g} s is too long for this loop at the start posture: {check.describe()}; "
             f"use dt <= {check.safe_dt:.3g} s",
             StabilityWarning,
             stacklevel=2,
@@ -136,6 +106,17 @@ def simulate(
     model = system.model
     recorder = Recorder(config.samples, nq=model.nq, m=model.nv, n=system.n_arms)
     watch = EnergyWatch()
+    limiter = system.torque_limiter()  # the Python loop's clamp (the others keep their own)
+
+    def clamp_meta() -> dict[str, Any]:
+        if not system.limits.clamps:
+            return {}
+        if ctrl is not None:
+            return ctrl.clamp_counts()
+        if loop is not None:
+            effort, rate = loop.clamp_counts()
+            return {"clamp_effort_steps": list(effort), "clamp_rate_steps": list(rate)}
+        return limiter.meta() if limiter is not None else {}
 
     def finish(count: int, wall: float, status: str) -> Result:
         info = {
@@ -144,6 +125,11 @@ def simulate(
             "urdf_text": system.robot.urdf_text,
             "mjcf_path": system.robot.mjcf_path,
             "locked": system.robot.locked,
+            "joint_limits": [
+                [float(lo), float(hi)] if np.isfinite(lo) and np.isfinite(hi) else None
+                for lo, hi in zip(*system.robot.limits())
+            ],
+            "limits": dataclasses.asdict(system.limits),
             **dataclasses.asdict(config),
             "potential": system.potential.kind,
             "maximize": system.potential.maximize,
@@ -154,6 +140,7 @@ def simulate(
             "backend_reason": why_python,
             "wall_s": wall,
             **watch.meta(),
+            **clamp_meta(),
             **(meta or {}),
         }
         return Result(
@@ -175,14 +162,16 @@ def simulate(
             finally:
                 watch.start, watch.max_rise, watch.cumulative = loop.rises
         else:
-            count, bad_step = _python_loop(system, config, recorder, progress, report_every, torques, watch)
+            count, bad_step = _python_loop(
+                system, config, recorder, progress, report_every, torques, watch, limiter
+            )
     except StepFailed as exc:
         samples = loop.samples if loop is not None else recorder.count
         exc.result = finish(samples, time.perf_counter() - start, "stopped")
         raise
     result = finish(count, time.perf_counter() - start, "ok" if bad_step < 0 else "diverged")
     if bad_step >= 0:
-        raise SimulationDiverged(_diverged(bad_step, config.dt, check), result)
+        raise SimulationDiverged(_diverged(system, config, bad_step, result), result)
     return result
 
 
@@ -194,6 +183,7 @@ def _python_loop(
     report_every: int,
     torques: TorqueSource | None,
     watch: EnergyWatch,
+    limiter: TorqueLimiter | None = None,
 ) -> tuple[int, int]:
     """The reference loop; returns (samples written, step at which the state became non-finite or -1)."""
     model, multiplier, n = system.model, system.multiplier, system.n_arms
@@ -204,6 +194,7 @@ def _python_loop(
     plant_gravity = system.gravity_compensation == "plant"  # the plant adds g(theta) to tau
     step = 0
     last: dict[str, Any] = {}
+    new_step = True  # the evaluation at a step's start (not an RK4 stage): the clamp moves on
 
     def dynamics(t: float, q: np.ndarray, v: np.ndarray, s: float) -> tuple[np.ndarray, float]:
         nonlocal alive
@@ -212,6 +203,8 @@ def _python_loop(
         if torques is not None:
             tau, delta, alive = torques(step, step * config.dt, q, v, lam)
             out = dataclasses.replace(out, tau=tau, delta=delta)
+        if limiter is not None:
+            out = dataclasses.replace(out, tau=limiter.apply(out.tau, config.dt, new_step))
         last.update(out=out, lam=lam)
         applied = out.tau + pin.computeGeneralizedGravity(model, data, q) if plant_gravity else out.tau
         return pin.aba(model, data, q, v, applied), multiplier.rate(
@@ -220,7 +213,7 @@ def _python_loop(
 
     def watch_step(q: np.ndarray, v: np.ndarray, out: ControlOutput, lam: float) -> float:
         kinetic = pin.computeKineticEnergy(model, data, q, v)  # (12)
-        watch.add(kinetic + out.E + n * lam * out.Q)  # (11), at every step
+        watch.add(out.energy(kinetic, lam))  # (11) + U, at every step
         return kinetic
 
     def record(k: int, q: np.ndarray, v: np.ndarray, out: ControlOutput, lam: float, kinetic: float) -> None:
@@ -231,9 +224,11 @@ def _python_loop(
     record(0, q, v, last["out"], last["lam"], watch_step(q, v, last["out"], last["lam"]))
     k = 0
     for step in range(1, config.steps + 1):
+        new_step = False
         q, v, s = step_of(model, dynamics, (step - 1) * config.dt, q, v, s, accel, s_rate, config.dt)
         if not math.isfinite(float(v @ v) + float(q @ q) + s):  # any NaN or inf in the state
             return k + 1, step
+        new_step = True
         accel, s_rate = dynamics(step * config.dt, q, v, s)
         kinetic = watch_step(q, v, last["out"], last["lam"])
         if step % config.record_every == 0 or step == config.steps:
@@ -244,10 +239,13 @@ def _python_loop(
     return k + 1, -1
 
 
-def _diverged(step: int, dt: float, check: StepCheck) -> str:
+def _diverged(system: VirtualArmSystem, config: SimConfig, step: int, result: Result) -> str:
+    """What went wrong: the step check at the last finite state, naming the springs or the damping."""
+    last = system.robot.to_q(result.q[-1])
+    check = check_step(system, config.dt, q=last, integrator=config.integrator)
     return (
-        f"the run diverged at t = {step * dt:.6g} s (step {step}): non-finite state; "
-        f"dt*rho(M^-1 B) at the start was {check.product:.3g}"
+        f"the run diverged at t = {step * config.dt:.6g} s (step {step}): non-finite state; at the last "
+        f"recorded state {check.describe()}: use dt <= {check.safe_dt:.3g} s"
     )
 
 

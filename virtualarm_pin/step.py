@@ -60,6 +60,8 @@ class Controller:
         index = system.robot.joints_in_q
         self._plain = system.model.nq == self._m and np.array_equal(index, np.arange(self._m))  # q is angles
         self._bound: dict[str, np.ndarray] | None = None
+        self._limiter = system.torque_limiter() if self._loop is None else None
+        self._dt = 0.0  # the last step's [s]: the rate band of the stages evaluated after it
         self.reset()
 
     # -- state --------------------------------------------------------------------------------
@@ -93,16 +95,19 @@ class Controller:
         if self._loop is not None:
             self._loop.reset_targets()
             self._loop.s, self._loop.time = self._s, 0.0
+        if self._limiter is not None:
+            self._limiter.reset()
         zero = np.zeros(self._m)
         self._last_lam = self.lam
         self._last = self._sum.evaluate(self.system.q0, zero, self._last_lam)
         if self._loop is not None:
             self._loop.step(self.system.q0, zero, 0.0)  # places X; s does not move with dt = 0
+            self._loop.reset_clamp()  # that step is no step of the actuators
 
     # -- the step -----------------------------------------------------------------------------
 
     def step(self, q: Any, v: Any, dt: float) -> np.ndarray:
-        """Tau (m,) [N m] at (q, v, lambda(s)); then s advances by dt [s].
+        """Tau (m,) [N m] at (q, v, lambda(s)), clamped as [limits] says; then s advances by dt [s].
 
         Raises:
             ParameterError: q or v of the wrong length or not finite, dt not positive.
@@ -112,7 +117,7 @@ class Controller:
         step = _floats(dt)
         if step is None or step.shape != () or not math.isfinite(step) or step <= 0:
             raise ParameterError("dt", f"must be a positive finite time step [s], got {dt!r}")
-        dt = float(step)
+        dt = self._dt = float(step)
         self._last_t, self._t = self._t, self._t + dt  # the clock that moving targets follow
         if self._loop is not None:
             return self._loop.step(q_config, v, dt)
@@ -120,6 +125,8 @@ class Controller:
         self._last_lam = multiplier.value(self._s)
         out = self._sum.evaluate(q_config, v, self._last_lam, self._last_t)
         self._s += dt * multiplier.rate(self._s, float(np.linalg.norm(out.delta)), out.Q)  # (19)
+        if self._limiter is not None:  # what the actuators give
+            out = dataclasses.replace(out, tau=self._limiter.apply(out.tau, dt, True))
         self._last = out
         return out.tau.copy()
 
@@ -129,7 +136,7 @@ class Controller:
         if self._loop is not None:
             return float(self._loop.step_energy(q_config, v))
         kinetic = pin.computeKineticEnergy(self.system.model, self._data, q_config, v)  # (12)
-        return float(kinetic + self._last.E + self.system.n_arms * self._last_lam * self._last.Q)
+        return float(self._last.energy(kinetic, self._last_lam))
 
     def torque(self, q: Any, v: Any) -> np.ndarray:
         """Tau (m,) [N m] at (q, v) with the lambda of the last step; nothing advances.
@@ -139,7 +146,18 @@ class Controller:
         q_config, v = self._state(q, v)
         if self._loop is not None:
             return self._loop.torque(q_config, v)
-        return self._sum.evaluate(q_config, v, self._last_lam, self._last_t).tau
+        tau = self._sum.evaluate(q_config, v, self._last_lam, self._last_t).tau
+        return tau if self._limiter is None else self._limiter.apply(tau, self._dt, False)
+
+    def clamp_counts(self) -> dict[str, list[int]]:
+        """Per joint, on how many steps since the reset the effort clamp and the rate limit acted."""
+        if self._loop is not None:
+            effort, rate = self._loop.clamp_counts()
+            return {"clamp_effort_steps": list(effort), "clamp_rate_steps": list(rate)}
+        if self._limiter is not None:
+            return self._limiter.meta()
+        zero = [0] * self._m
+        return {"clamp_effort_steps": zero, "clamp_rate_steps": zero}
 
     def set_target(self, name: str, xyz: Any = None, *, orientation: Any = None) -> None:
         """New fixed targets for arm ``name``, followed from the next step on.

@@ -218,6 +218,8 @@ def run_variant(
             H_max_rise=summary.H_max_rise,
             H_cumulative_rise=summary.H_cumulative_rise,
             certified=summary.certified,
+            beyond_limits=sum(summary.beyond_limits.values()),
+            clamped_steps=sum(e + r for e, r in summary.clamped.values()),
             tracking_rms=max((rms for rms, _ in summary.tracking.values()), default=float("nan")),
             tracking_max=max((worst for _, worst in summary.tracking.values()), default=float("nan")),
             time_to_1cm_s=time_to_reach(result),

@@ -8,7 +8,7 @@ position at the start posture, and validates every gain, with errors that name t
 from __future__ import annotations
 
 from collections.abc import Mapping, Sequence
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from typing import TYPE_CHECKING
 
 import numpy as np
@@ -17,6 +17,7 @@ import pinocchio as pin
 from virtualarm_pin.arms import AXES, VirtualArm, as_vector
 from virtualarm_pin.controller import ResolvedArm, SubsystemSum
 from virtualarm_pin.exceptions import ParameterError
+from virtualarm_pin.limits import JointLimitBarrier, LimitsConfig, TorqueLimiter, effort_limits
 from virtualarm_pin.multiplier import Multiplier
 from virtualarm_pin.paths import parse_path
 from virtualarm_pin.placement import add_arm_frame, point_on_chain
@@ -82,6 +83,9 @@ class VirtualArmSystem:
         potential: the common potential Q; multiplier: the lambda dynamics.
         q0: start configuration (nq,).
         actual: index of the actual arm (the arm whose point is the tip; else the last).
+        gravity_compensation: "controller" or "plant".
+        limits: the ``[limits]`` table; barrier: the joint-limit barrier U when it is on;
+            effort: the effort limits (nv,) [N m or N] when their clamp is on.
 
     """
 
@@ -94,6 +98,9 @@ class VirtualArmSystem:
     q0: np.ndarray
     actual: int
     gravity_compensation: str = "controller"
+    limits: LimitsConfig = field(default_factory=LimitsConfig)
+    barrier: JointLimitBarrier | None = None
+    effort: np.ndarray | None = None
 
     @classmethod
     def build(
@@ -107,6 +114,7 @@ class VirtualArmSystem:
         maximize: bool | None = None,
         multiplier: Multiplier | None = None,
         gravity_compensation: str = "controller",
+        limits: LimitsConfig | None = None,
         where: Sequence[str] | None = None,
     ) -> VirtualArmSystem:
         """Resolve and check ``arms`` on ``robot``.
@@ -122,6 +130,7 @@ class VirtualArmSystem:
             gravity_compensation: "controller" (the paper's gravity shares in tau) or "plant" (the
                 robot compensates its own gravity: tau leaves g(theta) out, and the bundled
                 plants add it themselves, so the closed loop is the same).
+            limits: joint and torque limits (:mod:`virtualarm_pin.limits`); default all off.
             where: per arm, where it was given (for messages); default ``arms[i]``.
 
         Raises:
@@ -209,6 +218,7 @@ class VirtualArmSystem:
                     damping=damping,
                     gravity_share=share,
                     feedforward=arm.feedforward,
+                    barrier_share=1.0 / len(arms),
                 )
             )
         tip_id = model.getFrameId(robot.tip)
@@ -224,6 +234,7 @@ class VirtualArmSystem:
             q_start=q_start, frame_id=frame_ids[actual], axes=arms[actual].axis_indices
         )
         q_potential = make_potential(potential, context, epsilon=epsilon, maximize=maximize)
+        limits = limits or LimitsConfig()
         return cls(
             robot=robot,
             model=model,
@@ -234,6 +245,9 @@ class VirtualArmSystem:
             q0=q_start,
             actual=actual,
             gravity_compensation=gravity_compensation,
+            limits=limits,
+            barrier=JointLimitBarrier.of_model(model, limits) if limits.joints else None,
+            effort=effort_limits(model, robot.joint_names) if limits.effort else None,
         )
 
     @staticmethod
@@ -313,7 +327,14 @@ class VirtualArmSystem:
             self.potential,
             self.actual if actual is None else actual,
             gravity=self.controller_gravity,
+            barrier=self.barrier,
         )
+
+    def torque_limiter(self) -> TorqueLimiter | None:
+        """A fresh clamp of the actuators' torques, or None where ``[limits]`` sets none."""
+        if not self.limits.clamps:
+            return None
+        return TorqueLimiter(self.model.nv, self.effort, self.limits.torque_rate)
 
     def controller(self, *, backend: str = "auto") -> Controller:
         """The controller for any plant (the step API, interface §5): ``tau = ctrl.step(q, v, dt)``.

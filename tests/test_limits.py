@@ -1,0 +1,268 @@
+"""Joint and torque limits ([limits]): the barrier potential and the actuators' clamp.
+
+The barrier is tested as physics (its gradient is the derivative of its energy, it keeps the
+joints inside their limits where the same run without it crosses them, H with U never rises);
+both clamps by what the actuators receive; both paths (compiled and Python) and the step API
+against each other.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import pinocchio as pin
+import pytest
+from conftest import close
+
+from virtualarm_pin import native
+from virtualarm_pin.arms import VirtualArm
+from virtualarm_pin.cli import main
+from virtualarm_pin.exceptions import ParameterError
+from virtualarm_pin.limits import CONTINUATION, JointLimitBarrier, LimitsConfig, TorqueLimiter
+from virtualarm_pin.planar import planar_n_urdf
+from virtualarm_pin.robot import load_robot
+from virtualarm_pin.simulation import simulate
+from virtualarm_pin.system import VirtualArmSystem
+
+BACKENDS = ["python", "native"] if native.available() else ["python"]
+LIMIT = 0.6  # [rad]: the tight limits of the test arm
+
+
+def tight_planar3():
+    """The paper's link as a 3-joint arm with limits +-0.6 rad and efforts of 10 N m."""
+    text = planar_n_urdf(3).replace(
+        'lower="-31.4159" upper="31.4159" effort="1000"', f'lower="-{LIMIT}" upper="{LIMIT}" effort="10"'
+    )
+    assert text.count(f'upper="{LIMIT}"') == 3
+    return load_robot(text)
+
+
+def reaching_out(limits: LimitsConfig | None = None) -> VirtualArmSystem:
+    """Tip pulled to a point that needs joint 1 near pi/2, far beyond its limit."""
+    rob = tight_planar3()
+    arms = [VirtualArm(name="tip", at="tip", target=[0.0, 1.0, 0.0], axes="xy", stiffness=20.0, damping=3.0)]
+    return VirtualArmSystem.build(rob, arms, q0=[0.3, 0.3, 0.3], limits=limits)
+
+
+def test_the_barrier_gradient_is_the_derivative_of_its_energy():
+    rob = tight_planar3()
+    barrier = JointLimitBarrier.of_model(rob.model, LimitsConfig(joints=True, margin=0.2, stiffness=40.0))
+    rng = np.random.default_rng(3)
+    for _ in range(30):  # inside the band, in the continuation and beyond the limits
+        q = rng.uniform(-LIMIT - 0.05, LIMIT + 0.05, size=3)
+        value, gradient = barrier.evaluate(q, 3)
+        h = 1e-7
+        numeric = [
+            (barrier.evaluate(q + h * e, 3)[0] - barrier.evaluate(q - h * e, 3)[0]) / (2 * h)
+            for e in np.eye(3)
+        ]
+        assert np.allclose(gradient, numeric, rtol=1e-5, atol=1e-5 * max(1.0, abs(value)))
+        second = [
+            (barrier.evaluate(q + h * e, 3)[1] - barrier.evaluate(q - h * e, 3)[1])[i] / (2 * h)
+            for i, e in enumerate(np.eye(3))
+        ]
+        assert np.allclose(barrier.curvature(q, 3), second, rtol=1e-4, atol=1e-3)
+    free = barrier.evaluate(np.array([0.39, -0.39, 0.0]), 3)  # inside [l + d, u - d]
+    assert free[0] == 0.0 and not free[1].any()
+
+
+def test_the_barrier_profile_joins_smoothly_and_rises_toward_the_limit():
+    barrier = JointLimitBarrier.of_model(
+        tight_planar3().model, LimitsConfig(joints=True, margin=0.1, stiffness=5.0)
+    )
+    d = barrier.margin
+    for x in (d, CONTINUATION * d):  # value and slope continuous at the band's edge and at x_c
+        (left, right), (slope_left, slope_right), _ = barrier.profile(np.array([x - 1e-9, x + 1e-9]))
+        assert abs(left - right) < 1e-6 and abs(slope_left - slope_right) < 1e-4 * max(1, abs(slope_left))
+    values, slopes, _ = barrier.profile(np.linspace(-0.02, d, 200))
+    assert np.all(np.diff(values) < 0) and np.all(slopes[:-1] < 0)  # falls monotonically to 0
+    # at the limit U is 541 times k d^2 / 2 (the Taylor continuation from x_c = d / 10)
+    assert barrier.wall() == barrier.profile(np.zeros(1))[0][0] > 500 * barrier.stiffness * d**2 / 2
+    near = barrier.profile(np.array([0.99 * d]))[0][0]  # k/2 (d - x)^2 at the band's edge
+    assert np.isclose(near, 0.5 * barrier.stiffness * (0.01 * d) ** 2, rtol=0.05)
+
+
+@pytest.mark.parametrize("backend", BACKENDS)
+def test_the_barrier_keeps_the_joints_inside_where_the_same_run_crosses_them(backend):
+    free = simulate(reaching_out(), duration=4.0, dt=1e-3, backend=backend)
+    assert np.max(np.abs(free.q)) > LIMIT + 0.1  # without the barrier it goes through the stop
+    assert free.summary().beyond_limits
+    held = simulate(
+        reaching_out(LimitsConfig(joints=True, margin=0.15, stiffness=50.0)),
+        duration=4.0,
+        dt=1e-3,
+        backend=backend,
+    )
+    assert np.max(np.abs(held.q)) < LIMIT
+    assert not held.summary().beyond_limits
+    assert held.U.max() > 0 and held.U[0] == 0.0  # it acted, and only where the band was entered
+    assert held.meta["H_step_max_rise"] <= 1e-9 and held.summary().certified  # H with U never rises
+    assert np.all(np.diff(held.H) <= 1e-9 * held.H[0])
+
+
+def test_each_subsystem_carries_an_equal_share_of_the_barrier():
+    rob = tight_planar3()
+    arms = [
+        VirtualArm(name="mid", at="link:link2@0.5", target="initial", axes="xy", stiffness=5.0, damping=1.0),
+        VirtualArm(name="tip", at="tip", target=[0.0, 1.0, 0.0], axes="xy", stiffness=60.0, damping=3.0),
+    ]
+    limits = LimitsConfig(joints=True, margin=0.15, stiffness=50.0)
+    with_barrier = VirtualArmSystem.build(rob, arms, q0=[0.5, -0.55, 0.3], limits=limits)
+    without = VirtualArmSystem.build(rob, arms, q0=[0.5, -0.55, 0.3])
+    q, v = with_barrier.q0, np.array([0.1, -0.2, 0.3])
+    U, gradient = with_barrier.barrier.evaluate(q, 3)
+    assert U > 0 and np.count_nonzero(gradient) == 2
+    for a, b in zip(with_barrier.subsystem_sum().subsystems(), without.subsystem_sum().subsystems()):
+        got, plain = a.torque(q, v, 3.0), b.torque(q, v, 3.0)
+        assert close(got.tau, plain.tau - 0.5 * gradient) and np.isclose(got.barrier, 0.5 * U)
+    total = with_barrier.subsystem_sum().evaluate(q, v, 3.0)
+    assert np.isclose(total.U, U)
+
+
+@pytest.mark.parametrize("backend", BACKENDS)
+def test_the_effort_clamp_holds_and_is_counted(backend):
+    limits = LimitsConfig(effort=True)
+    result = simulate(reaching_out(limits), duration=1.0, dt=1e-3, backend=backend)
+    assert np.abs(result.tau).max() <= 10.0 + 1e-12
+    counts = result.meta["clamp_effort_steps"]
+    assert counts[0] > 0 and result.meta["clamp_rate_steps"] == [0, 0, 0]
+    summary = result.summary()
+    assert not summary.certified and summary.clamped["joint1"][0] == counts[0]
+    assert any("torque clamp acted" in line for line in summary.lines())
+    unclamped = simulate(reaching_out(), duration=1.0, dt=1e-3, backend=backend)
+    assert np.abs(unclamped.tau).max() > 10.0  # the clamp had something to do
+    assert unclamped.summary().certified and "clamp_effort_steps" not in unclamped.meta
+
+
+@pytest.mark.parametrize("backend", BACKENDS)
+def test_the_torque_rate_is_limited_per_step(backend):
+    rate, dt = 50.0, 1e-3
+    result = simulate(reaching_out(LimitsConfig(torque_rate=rate)), duration=0.5, dt=dt, backend=backend)
+    steps = np.abs(np.diff(result.tau, axis=0))
+    assert steps.max() <= rate * dt * (1 + 1e-12)
+    assert result.meta["clamp_rate_steps"][0] > 0 and not result.summary().certified
+
+
+@pytest.mark.parametrize("integrator", ["semi_implicit_euler", "rk4"])
+def test_compiled_and_python_runs_agree_with_every_limit_on(integrator):
+    if not native.available():
+        pytest.skip("compiled loop not built")
+    limits = LimitsConfig(joints=True, margin=0.15, stiffness=50.0, effort=True, torque_rate=500.0)
+    system = reaching_out(limits)
+    runs = [
+        simulate(system, duration=1.5, dt=1e-3, integrator=integrator, backend=b)
+        for b in ("python", "native")
+    ]
+    for key, want in runs[0].arrays.items():
+        assert close(runs[1].arrays[key], want, 1e-9), key
+    for key in ("clamp_effort_steps", "clamp_rate_steps", "H_step_max_rise", "H_cumulative_rise"):
+        assert np.allclose(runs[1].meta[key], runs[0].meta[key], rtol=1e-9, atol=1e-12), key
+    assert sum(runs[0].meta["clamp_effort_steps"]) > 0 and sum(runs[0].meta["clamp_rate_steps"]) > 0
+    assert runs[0].U.max() > 0
+
+
+@pytest.mark.parametrize("backend", BACKENDS)
+def test_the_step_api_clamps_and_its_loop_reproduces_simulate(backend):
+    system = reaching_out(
+        LimitsConfig(joints=True, margin=0.15, stiffness=50.0, effort=True, torque_rate=500.0)
+    )
+    want = simulate(system, duration=0.3, dt=1e-3, backend=backend)
+    ctrl = system.controller(backend=backend)
+
+    q, v = system.q0.copy(), np.zeros(3)
+    data = system.model.createData()
+    for k in range(301):  # simulate evaluates the law at the start and after each of its 300 steps
+        tau = ctrl.step(q, v, 1e-3)
+        assert close(tau, want.tau[k], 1e-9), k
+        v = v + 1e-3 * pin.aba(system.model, data, q, v, tau)
+        q = pin.integrate(system.model, q, 1e-3 * v)
+    counts = ctrl.clamp_counts()
+    assert counts == {key: want.meta[key] for key in ("clamp_effort_steps", "clamp_rate_steps")}
+    assert sum(counts["clamp_effort_steps"]) > 0 and sum(counts["clamp_rate_steps"]) > 0
+    ctrl.reset()
+    assert ctrl.clamp_counts() == {"clamp_effort_steps": [0, 0, 0], "clamp_rate_steps": [0, 0, 0]}
+
+
+def test_the_limiter_clamps_stages_about_their_steps_reference():
+    limiter = TorqueLimiter(2, np.array([10.0, 10.0]), 100.0)
+    assert np.array_equal(limiter.apply(np.array([5.0, 50.0]), 0.01), [5.0, 10.0])  # no rate on the first
+    assert np.array_equal(limiter.apply(np.array([9.0, -50.0]), 0.01), [6.0, 9.0])  # +-1 about (5, 10)
+    assert np.array_equal(limiter.apply(np.array([0.0, 0.0]), 0.01, new_step=False), [4.0, 9.0])  # same band
+    assert list(limiter.effort_steps) == [0, 1] and list(limiter.rate_steps) == [1, 1]
+
+
+def write(tmp_path, limits: str) -> str:
+    path = tmp_path / "limits.toml"
+    path.write_text(
+        f"""
+[robot]
+urdf = "erd:panda"
+tip = "panda_hand"
+[initial]
+q = [0.0, -0.5, 0.0, -2.0, 0.0, 1.6, 0.8]
+[[arms]]
+at = "panda_hand"
+target = [0.4, 0.3, 0.5]
+stiffness = 200.0
+damping = 5.0
+[sim]
+duration = 0.05
+[limits]
+{limits}
+"""
+    )
+    return str(path)
+
+
+@pytest.mark.parametrize(
+    ("limits", "message"),
+    [
+        ("joints = true\nmargin = -0.1", "limits.margin: must be positive and finite"),
+        ("joints = true\nmargin = 2.0", "leaves no free band for joint panda_joint"),
+        ("torque_rate = 0.0", "limits.torque_rate: must be positive"),
+        ("stiffness = nan", "limits.stiffness: must be positive and finite"),
+        ("effort = 1", "limits.effort: must be true or false"),
+        ("clamp = true", "limits.clamp: unknown key"),
+    ],
+)
+def test_bad_limits_are_refused_in_one_line(tmp_path, capsys, limits, message):
+    assert main(["simulate", write(tmp_path, limits), "--out", str(tmp_path / "r.npz")]) == 2
+    err = capsys.readouterr().err.strip()
+    assert message in err and len(err.splitlines()) == 1, err
+
+
+def test_a_zero_effort_limit_is_refused_by_joint():
+    text = planar_n_urdf(3).replace('effort="1000"', 'effort="0"', 1)
+    rob = load_robot(text)
+    arm = VirtualArm(name="tip", at="tip", target="initial", axes="xy", stiffness=1.0, damping=1.0)
+    with pytest.raises(ParameterError, match="joint1 has effort limit 0"):
+        VirtualArmSystem.build(rob, [arm], limits=LimitsConfig(effort=True))
+
+
+def test_the_cli_summary_names_the_clamped_joints(tmp_path, capsys):
+    path = write(tmp_path, "effort = true\ntorque_rate = 100.0")
+    assert main(["simulate", path, "--out", str(tmp_path / "r.npz")]) == 0
+    out = capsys.readouterr().out
+    assert "torque clamp acted (steps, effort/rate): panda_joint" in out
+    assert "the energy argument does not cover it" in out
+
+
+def test_the_workspace_sweep_with_limits_never_passes_a_limit():
+    """The first 40 of the 500 runs of examples/panda_workspace_limits.toml, with and without limits."""
+    from pathlib import Path
+
+    from virtualarm_pin.sweep import Sweep, run_variant
+
+    examples = Path(__file__).resolve().parent.parent / "examples"
+    sweep = Sweep.load(examples / "panda_workspace_limits.toml")
+    rows = {True: [], False: []}
+    for run, overrides in sweep.variants()[:40]:
+        data = sweep.scenario_data(overrides)
+        rows[True].append(run_variant(run, data, str(examples)))
+        del data["limits"]
+        rows[False].append(run_variant(run, data, str(examples)))
+    assert all(r["status"] == "ok" for r in rows[True] + rows[False])
+    assert sum(r["beyond_limits"] > 0 for r in rows[False]) >= 3  # without the barrier some cross
+    assert all(r["beyond_limits"] == 0 for r in rows[True])
+    assert all(r["certified"] and r["H_max_rise"] <= 1e-9 for r in rows[True])
+    reached = [sum(r["final_error_tip"] < 0.01 for r in rows[flag]) for flag in (True, False)]
+    assert reached[0] >= reached[1] - 3, reached  # the barrier costs little reach

@@ -1,0 +1,59 @@
+"""The step check: the linearised loop against the stability regions of the integrators."""
+
+from __future__ import annotations
+
+import warnings
+
+import numpy as np
+import pytest
+
+from virtualarm_pin.exceptions import SimulationDiverged, StabilityWarning
+from virtualarm_pin.scenario import Scenario, paper_names
+from virtualarm_pin.stepcheck import check_step, critical_step
+
+
+@pytest.mark.parametrize(("integrator", "limit"), [("semi_implicit_euler", 2.0), ("rk4", 2 * np.sqrt(2))])
+def test_the_critical_step_of_an_oscillator_is_the_integrators_limit(integrator, limit):
+    """x'' = -w^2 x: semi-implicit Euler is stable up to dt w = 2, RK4 up to 2 sqrt(2)."""
+    for omega in (3.0, 400.0):
+        F = np.array([[0.0, 1.0], [-(omega**2), 0.0]])
+        assert critical_step(F, integrator) * omega == pytest.approx(limit, rel=1e-6)
+    damped = np.array([[0.0, 1.0], [0.0, -50.0]])  # v' = -c v: explicit Euler stable up to dt c = 2
+    assert critical_step(damped, "semi_implicit_euler") * 50.0 == pytest.approx(2.0, rel=1e-6)
+
+
+def stiff_fig3a(stiffness: float) -> Scenario:
+    scenario = Scenario.load("paper:fig3a")
+    for arm in scenario.data["arms"]:
+        arm["stiffness"] = stiffness
+    return scenario
+
+
+def test_a_stiff_spring_is_warned_about_with_a_safe_dt():
+    """W = 3e4 N/m at 1 ms: the damping alone looks fine (dt rho = 0.31), the springs do not."""
+    scenario = stiff_fig3a(3e4)
+    scenario.data["sim"]["duration"] = 0.2
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always")
+        scenario.run()
+    messages = [str(w.message) for w in caught if issubclass(w.category, StabilityWarning)]
+    assert len(messages) == 1 and "its stiffness sets the safe step" in messages[0], messages
+    assert "use dt <= 0.000936 s" in messages[0]
+
+
+def test_a_divergence_names_the_springs():
+    scenario = stiff_fig3a(3e5)
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", StabilityWarning)
+        with pytest.raises(SimulationDiverged) as info:
+            scenario.run()
+    message = str(info.value)
+    assert "diverged at t = 0.014 s" in message and "its stiffness sets the safe step" in message
+    assert "dt*omega = " in message
+
+
+def test_the_bundled_scenarios_pass_their_check():
+    for name in paper_names():
+        scenario = Scenario.load(f"paper:{name}")
+        config = scenario.sim
+        assert check_step(scenario.build(), config.dt, integrator=config.integrator).ok, name

@@ -1,0 +1,261 @@
+r"""Joint and torque limits (the ``[limits]`` table): a barrier potential and the actuator's clamp.
+
+**Joint limits** are a potential U(theta) on the joint space, as the paper treats subtasks, but
+one that does not decay with lambda: it adds to the redundancy potential Q instead of replacing
+it. For a joint with limits [l, u], margin d and stiffness k, x the distance to the nearer limit,
+
+.. math::
+    U_j = \tfrac{k}{2}\, d^2 \left(\tfrac{d}{x} - 1\right)^2 \quad (0 < x < d), \qquad
+    U_j = 0 \quad (x \ge d)
+
+zero inside the band [l + d, u - d], with a continuous gradient there, k its curvature at the
+band's edge [N m/rad or N/m], and infinite at the limit. Below x_c = d/10 it continues by its
+second-order Taylor polynomial at x_c, so that a discrete step past the limit still gets a
+finite (and growing) push back instead of a NaN. The gradient enters tau as equal shares over
+the subsystems, -(1/n) dU/dtheta each, and U counts in H (eq. (11) + U), which therefore still
+never rises in continuous time: a run starting with H(0) below :meth:`JointLimitBarrier.wall`
+never reaches a limit. Continuous joints have no limits and no barrier.
+
+**Torque limits** clamp what the actuators receive, not the law: |tau_j| <= effort_j (the
+model's effort limits) and |tau_j(k) - tau_j(k-1)| <= rate * dt. A clamp can inject energy; the
+steps on which it acted are counted per joint, and a run where it acted is not certified.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+import pinocchio as pin
+
+from virtualarm_pin.exceptions import ParameterError
+
+#: Where the barrier's rational branch hands over to its Taylor continuation, as a part of d.
+CONTINUATION = 0.1
+
+
+@dataclass(frozen=True)
+class LimitsConfig:
+    """The ``[limits]`` table (everything off by default).
+
+    Attributes:
+        joints: the joint-limit barrier on.
+        margin: d, the width of the band where the barrier acts [rad or m].
+        stiffness: k, its curvature at the band's edge [N m/rad or N/m].
+        effort: clamp |tau_j| at the model's effort limits.
+        torque_rate: largest |d tau_j/dt| [N m/s]; None: no rate limit.
+
+    """
+
+    joints: bool = False
+    margin: float = 0.1
+    stiffness: float = 100.0
+    effort: bool = False
+    torque_rate: float | None = None
+
+    def __post_init__(self) -> None:
+        for key in ("margin", "stiffness"):
+            value = getattr(self, key)
+            if not np.isfinite(value) or value <= 0:
+                raise ParameterError(f"limits.{key}", f"must be positive and finite, got {value}")
+        if self.torque_rate is not None and (not np.isfinite(self.torque_rate) or self.torque_rate <= 0):
+            raise ParameterError(
+                "limits.torque_rate", f"must be positive and finite [N m/s], got {self.torque_rate}"
+            )
+
+    @classmethod
+    def from_table(cls, table: dict[str, Any]) -> LimitsConfig:
+        """From a ``[limits]`` table (keys already type-checked by the scenario schema)."""
+        return cls(**table)
+
+    @property
+    def clamps(self) -> bool:
+        """Whether any torque clamp is on."""
+        return self.effort or self.torque_rate is not None
+
+
+@dataclass(frozen=True)
+class JointLimitBarrier:
+    """U(theta) over the joints with position limits.
+
+    Attributes:
+        q_index, v_index: each limited joint's place in q and in v.
+        lower, upper: their limits [rad or m].
+        margin: d [rad or m]; stiffness: k [N m/rad or N/m].
+        names: the joints' names (messages).
+
+    """
+
+    q_index: np.ndarray
+    v_index: np.ndarray
+    lower: np.ndarray
+    upper: np.ndarray
+    margin: float
+    stiffness: float
+    names: tuple[str, ...] = field(default=())
+
+    @classmethod
+    def of_model(cls, model: pin.Model, config: LimitsConfig) -> JointLimitBarrier:
+        """The barrier of every 1-dof joint of ``model`` with finite limits.
+
+        Raises:
+            ParameterError: a joint whose range is narrower than two margins (no free band).
+
+        """
+        rows = []
+        for j in range(1, model.njoints):
+            joint = model.joints[j]
+            if joint.nq != 1:  # continuous joints (cos, sin): no limits
+                continue
+            lo, hi = model.lowerPositionLimit[joint.idx_q], model.upperPositionLimit[joint.idx_q]
+            if not (np.isfinite(lo) and np.isfinite(hi)):
+                continue
+            if hi - lo <= 2 * config.margin:
+                raise ParameterError(
+                    "limits.margin",
+                    f"{config.margin:g} leaves no free band for joint {model.names[j]} "
+                    f"(range [{lo:g}, {hi:g}]): use less than half its range",
+                )
+            rows.append((joint.idx_q, joint.idx_v, lo, hi, model.names[j]))
+        q_index, v_index, lower, upper, names = zip(*rows) if rows else ((), (), (), (), ())
+        return cls(
+            q_index=np.array(q_index, dtype=int),
+            v_index=np.array(v_index, dtype=int),
+            lower=np.array(lower, dtype=float),
+            upper=np.array(upper, dtype=float),
+            margin=config.margin,
+            stiffness=config.stiffness,
+            names=tuple(names),
+        )
+
+    def profile(self, x: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """U_j, dU_j/dx and d2U_j/dx2 at distances x (any shape) from the nearer limit.
+
+        Units: [J], [N m/rad], [N m/rad^2] (rad: m for a prismatic joint).
+        """
+        d, k = self.margin, self.stiffness
+        xc = CONTINUATION * d
+        r = d / np.maximum(x, xc)
+        value = 0.5 * k * d * d * (r - 1.0) ** 2
+        slope = -k * d * r * r * (r - 1.0)  # = -k d^3 (d/x - 1) / x^2
+        curvature = k * r**3 * (3.0 * r - 2.0)  # = k d^3 (3 d / x^4 - 2 / x^3)
+        below = x < xc  # second-order Taylor continuation at x_c (curvature constant there)
+        if np.any(below):
+            h = x - xc
+            value = np.where(below, value + slope * h + 0.5 * curvature * h * h, value)
+            slope = np.where(below, slope + curvature * h, slope)
+        inside = x >= d
+        return tuple(np.where(inside, 0.0, a) for a in (value, slope, curvature))  # type: ignore[return-value]
+
+    def evaluate(self, q: np.ndarray, nv: int) -> tuple[float, np.ndarray]:
+        """U(q) [J] and dU/dtheta (nv,) [N m]."""
+        gradient = np.zeros(nv)
+        if not self.q_index.size:
+            return 0.0, gradient
+        theta = q[self.q_index]
+        below = theta - self.lower
+        above = self.upper - theta
+        lower_side = below <= above
+        value, slope, _ = self.profile(np.where(lower_side, below, above))
+        gradient[self.v_index] = np.where(lower_side, slope, -slope)  # dx/dtheta = +1 or -1
+        return float(value.sum()), gradient
+
+    def curvature(self, q: np.ndarray, nv: int) -> np.ndarray:
+        """The diagonal of the Hessian of U (nv,) at q [N m/rad]."""
+        out = np.zeros(nv)
+        if self.q_index.size:
+            theta = q[self.q_index]
+            out[self.v_index] = self.profile(np.minimum(theta - self.lower, self.upper - theta))[2]
+        return out
+
+    def wall(self) -> float:
+        """U at a limit [J]: an H(0) below it keeps every joint inside its limits (continuous time)."""
+        return float(self.profile(np.zeros(1))[0][0])
+
+    def compiled(self) -> dict[str, Any]:
+        """The fields of the compiled ``BarrierSpec``."""
+        return {
+            "q_index": self.q_index.tolist(),
+            "v_index": self.v_index.tolist(),
+            "lower": self.lower,
+            "upper": self.upper,
+            "margin": self.margin,
+            "stiffness": self.stiffness,
+        }
+
+
+def effort_limits(model: pin.Model, names: tuple[str, ...]) -> np.ndarray:
+    """The model's effort limits (nv,) [N m or N]; infinite ones leave a joint unclamped.
+
+    Raises:
+        ParameterError: a joint whose effort limit is zero or negative (it could not move).
+
+    """
+    effort = np.array(model.effortLimit, dtype=float)
+    for j, value in enumerate(effort):
+        if not value > 0:
+            raise ParameterError(
+                "limits.effort",
+                f"joint {names[j]} has effort limit {value:g} in the model: it could not move; "
+                "set its <limit effort> or turn limits.effort off",
+            )
+    return effort
+
+
+class TorqueLimiter:
+    """The actuator's clamp: |tau_j| <= effort_j and |tau_j - tau_j(previous step)| <= rate dt.
+
+    ``apply(tau, dt, new_step)``: a new step's torque moves the reference of the rate limit (the
+    first step has none); the stages of a step (RK4) are clamped about the same reference.
+    ``effort_steps`` and ``rate_steps`` count, per joint, the steps on which each clamp acted.
+
+    Args:
+        nv: number of joint velocities.
+        effort: the limits (nv,) [N m or N] (inf: none), or None for no effort clamp.
+        rate: the largest |d tau_j/dt| [N m/s], or None.
+
+    """
+
+    def __init__(self, nv: int, effort: np.ndarray | None, rate: float | None) -> None:
+        self.effort, self.rate = effort, rate
+        self.effort_steps = np.zeros(nv, dtype=int)
+        self.rate_steps = np.zeros(nv, dtype=int)
+        self.reset()
+
+    def reset(self) -> None:
+        """Forget the previous torque and the counts."""
+        self.previous: np.ndarray | None = None
+        self._reference: np.ndarray | None = None
+        self.effort_steps[:] = 0
+        self.rate_steps[:] = 0
+
+    def apply(self, tau: np.ndarray, dt: float, new_step: bool = True) -> np.ndarray:
+        """The torque the actuators give for the law's ``tau`` (nv,) [N m] at a step of dt [s].
+
+        A new step's torque is limited about the previous step's; the stages of a step
+        (``new_step=False``) about the same torque as their step's first evaluation.
+        """
+        if new_step:
+            self._reference = self.previous
+        out = tau
+        if self.rate is not None and self._reference is not None:
+            band = self.rate * dt
+            out = np.clip(out, self._reference - band, self._reference + band)
+            if new_step:
+                self.rate_steps += out != tau
+        if self.effort is not None:
+            clipped = np.clip(out, -self.effort, self.effort)
+            if new_step:
+                self.effort_steps += clipped != out
+            out = clipped
+        if new_step:
+            self.previous = out.copy()
+        return out
+
+    def meta(self) -> dict[str, list[int]]:
+        """For the result's meta: per joint, on how many steps each clamp acted."""
+        return {
+            "clamp_effort_steps": self.effort_steps.tolist(),
+            "clamp_rate_steps": self.rate_steps.tolist(),
+        }

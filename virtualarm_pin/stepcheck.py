@@ -1,0 +1,157 @@
+r"""The step check: the linearised closed loop against the stability region of the integrator.
+
+About a posture theta the law is, to first order, :math:`M \ddot x = -K x - B \dot x` with
+
+.. math::
+    K = \sum_t J_t^\top W_t J_t \;+\; n \lambda\, \nabla^2 Q \;+\; \nabla^2 U, \qquad
+    B = \sum_i B^i
+
+(the task springs of eq. (10) as they are near their targets, where e -> 0; the potential's
+curvature where it is known — Q2's is the identity, Q3's is left out — taken at lambda = g_max;
+and the joint-limit barrier's). The springs' geometric term, (W e) times the point's Hessian,
+is left out on purpose: it softens a stretched spring at the start, and the step has to hold
+where the spring arrives, not where it starts. Explicit integration of this
+linear system is stable where the spectral radius of its one-step map is at most 1: for
+semi-implicit Euler the map itself, for RK4 its stability polynomial at the eigenvalues of the
+continuous system. :func:`check_step` finds the largest such step (``critical_dt``) at a
+posture. The step it calls safe is the smaller of half of it (the margin the damping has
+always had here: dt rho(M^-1 B) <= 1) and 0.4 / omega, omega the springs' highest natural
+frequency: a stable step near the springs' limit still lets single steps raise H by percents,
+and the stiffness grows along a motion (two to three times from the start posture in the runs
+we measured).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import TYPE_CHECKING
+
+import numpy as np
+import pinocchio as pin
+
+if TYPE_CHECKING:
+    from virtualarm_pin.system import VirtualArmSystem
+
+#: safe_dt = min(DAMPING_SAFETY * critical_dt, SPRING_SAFETY / omega).
+DAMPING_SAFETY = 0.5
+SPRING_SAFETY = 0.4
+
+
+@dataclass(frozen=True)
+class StepCheck:
+    """What the linearised loop says about a step dt at a posture.
+
+    Attributes:
+        dt: the step checked [s].
+        rho: largest eigenvalue of M^-1 B [1/s] (the damping alone).
+        omega: largest natural frequency sqrt(eig(M^-1 K)) [rad/s] (the springs alone).
+        critical_dt: the largest stable step of the linearised loop [s] (inf: no limit).
+        safe_dt: min(DAMPING_SAFETY * critical_dt, SPRING_SAFETY / omega) [s].
+        cause: "stiffness" or "damping": which of the two bounds of safe_dt is the smaller.
+
+    """
+
+    dt: float
+    rho: float
+    omega: float
+    critical_dt: float
+    safe_dt: float
+    cause: str
+
+    @property
+    def product(self) -> float:
+        """Dt * rho(M^-1 B) [-] (explicit damping alone diverges at 2)."""
+        return self.dt * self.rho
+
+    @property
+    def ok(self) -> bool:
+        """Whether dt is within the safe step."""
+        return self.dt <= self.safe_dt
+
+    def describe(self) -> str:
+        """One sentence: the stiffness and damping figures and the critical step."""
+        return (
+            f"dt*omega = {self.dt * self.omega:.3g} (springs, omega = {self.omega:.4g} rad/s) and "
+            f"dt*rho(M^-1 B) = {self.product:.3g} (damping); the linearised loop is unstable "
+            f"beyond dt = {self.critical_dt:.3g} s, and its {self.cause} sets the safe step"
+        )
+
+
+def stiffness(system: VirtualArmSystem, q: np.ndarray) -> np.ndarray:
+    """K (nv, nv) [N m/rad] of the linearised law at configuration q (see the module).
+
+    Its positive part only: a direction of negative stiffness (a maximised Q2) is the motion's
+    own, not a limit on the step.
+    """
+    model = system.model
+    data = model.createData()
+    pin.computeJointJacobians(model, data, q)
+    pin.framesForwardKinematics(model, data, q)
+    K = np.zeros((model.nv, model.nv))
+    for arm in system.resolved:
+        for task in arm.tasks:
+            J = task.jacobian(model, data, 0.0)
+            K += J.T @ (task.weight[:, None] * J)
+    curvature = system.potential.curvature(model, q)
+    if curvature is not None:
+        K += system.n_arms * system.multiplier.gmax * system.potential.sign * curvature
+    if system.barrier is not None:
+        K += np.diag(system.barrier.curvature(q, model.nv))
+    values, vectors = np.linalg.eigh(0.5 * (K + K.T))
+    return (vectors * np.maximum(values, 0.0)) @ vectors.T
+
+
+def _radius(F: np.ndarray, dt: float, integrator: str) -> float:
+    """Spectral radius of one step of dt of x' = F x (F = [[0, I], [-A, -C]])."""
+    n = F.shape[0] // 2
+    if integrator == "rk4":
+        z = dt * np.linalg.eigvals(F)
+        return float(np.max(np.abs(1 + z + z**2 / 2 + z**3 / 6 + z**4 / 24)))
+    A, C = -F[n:, :n], -F[n:, n:]
+    eye = np.eye(n)
+    step = np.block([[eye - dt * dt * A, dt * (eye - dt * C)], [-dt * A, eye - dt * C]])
+    return float(np.max(np.abs(np.linalg.eigvals(step))))
+
+
+def critical_step(F: np.ndarray, integrator: str) -> float:
+    """The largest dt [s] whose step of x' = F x has spectral radius <= 1 (inf: none)."""
+    tolerance = 1e-9
+    lo, hi = 0.0, 1e-6
+    while _radius(F, hi, integrator) <= 1 + tolerance:
+        lo, hi = hi, 2 * hi
+        if hi > 1e3:
+            return np.inf
+    for _ in range(50):
+        mid = 0.5 * (lo + hi)
+        lo, hi = (mid, hi) if _radius(F, mid, integrator) <= 1 + tolerance else (lo, mid)
+    return lo
+
+
+def check_step(
+    system: VirtualArmSystem,
+    dt: float,
+    *,
+    q: np.ndarray | None = None,
+    integrator: str = "semi_implicit_euler",
+) -> StepCheck:
+    """Check dt [s] against the linearised loop at configuration q (default the start posture)."""
+    model = system.model
+    q = system.q0 if q is None else q
+    mass = pin.crba(model, model.createData(), q)
+    mass = np.triu(mass) + np.triu(mass, 1).T
+    A = np.linalg.solve(mass, stiffness(system, q))
+    C = np.linalg.solve(mass, np.diag(np.sum([a.damping for a in system.resolved], axis=0)))
+    n = model.nv
+    F = np.block([[np.zeros((n, n)), np.eye(n)], [-A, -C]])
+    rho = float(np.max(np.abs(np.linalg.eigvals(C))))
+    omega = float(np.sqrt(max(np.max(np.linalg.eigvals(A).real), 0.0)))
+    critical = critical_step(F, integrator)
+    by_damping, by_springs = DAMPING_SAFETY * critical, SPRING_SAFETY / omega if omega > 0 else np.inf
+    return StepCheck(
+        dt=dt,
+        rho=rho,
+        omega=omega,
+        critical_dt=critical,
+        safe_dt=min(by_damping, by_springs),
+        cause="stiffness" if by_springs < by_damping else "damping",
+    )
