@@ -1,9 +1,11 @@
-"""Fuzzing the command line with broken scenario files: exit 2 and one line, or a valid run.
+"""Fuzzing the command line with broken scenario, URDF and MJCF files: exit 2 and one line, or a run.
 
 Hypothesis mutates a small valid scenario (deleted keys, wrong types, NaN, inf, huge, negative and
-empty values, unknown names, duplicate arm names) and runs ``virtualarm simulate`` on it in
-process: every case must end with exit status 2 and one line on stderr, or a run (status 0, or 1
-for a run that diverged, with its message), never a traceback or a NaN result.
+empty values, unknown names, duplicate arm names, the [limits] table too) and small valid URDF
+and MJCF texts (truncated, broken numbers, deleted lines, lower > upper limits, misspelt tags),
+and runs ``virtualarm simulate`` on each in process: every case must end with exit status 2 and
+one line on stderr, or a run (status 0, or 1 for a run that diverged, with its message), never a
+traceback or a NaN result.
 """
 
 from __future__ import annotations
@@ -11,9 +13,11 @@ from __future__ import annotations
 import copy
 import json
 import math
+import os
 import re
 
 import numpy as np
+import pytest
 from hypothesis import HealthCheck, event, given, settings
 from hypothesis import strategies as st
 
@@ -48,6 +52,7 @@ BASE = {
     "potential": {"kind": "joint_displacement", "epsilon": 1.0},
     "multiplier": {"gmax": 10.0, "s0": 0.5, "alpha": 0.1, "alpha_times_gprime": False},
     "sim": {"duration": 0.02, "dt": 0.001},
+    "limits": {"joints": True, "margin": 0.1, "stiffness": 50.0, "effort": True, "torque_rate": 1000.0},
 }
 BAD_VALUES = st.sampled_from(
     [None, math.nan, math.inf, -math.inf, 1e300, -1.0, 0.0, -1e300, "", "nope", "joint:nope", [], [math.nan],
@@ -156,12 +161,32 @@ def test_a_broken_scenario_ends_in_one_line_or_a_valid_run(tmp_path_factory, cap
 
 
 URDF = planar_urdf("fuzz", lengths=[0.5, 0.4], masses=[1.0, 0.8])
-NUMBERS = re.compile(r'(?<=")-?[0-9][0-9.e+-]*(?=["\s])')
+MJCF = """<mujoco model="fuzz">
+  <option gravity="0 0 -9.81"/>
+  <worldbody>
+    <body name="link1" pos="0 0 0">
+      <joint name="j1" type="hinge" axis="0 0 1" range="-170 170"/>
+      <inertial pos="0.25 0 0" mass="1.0" diaginertia="0.01 0.02 0.02"/>
+      <body name="link2" pos="0.5 0 0">
+        <joint name="j2" type="hinge" axis="0 0 1" range="-170 170"/>
+        <inertial pos="0.2 0 0" mass="0.8" diaginertia="0.01 0.01 0.01"/>
+        <body name="tip" pos="0.4 0 0"/>
+      </body>
+    </body>
+  </worldbody>
+</mujoco>
+"""
+NUMBERS = re.compile(r'(?<=[" ])-?[0-9][0-9.e+-]*(?=["\s])')
+#: Per format: the text, its limits as written and reversed, a tag to misspell, the robot key.
+FORMATS = {
+    "urdf": (URDF, ('lower="-31.4159" upper="31.4159"', 'lower="1.0" upper="-1.0"'), "<joint ", "urdf"),
+    "mjcf": (MJCF, ('range="-170 170"', 'range="170 -170"'), "<joint ", "mjcf"),
+}
 
 
 @st.composite
-def broken_urdf(draw):
-    text = URDF
+def broken_text(draw, fmt: str):
+    text, (limits, reversed_limits), tag, _ = FORMATS[fmt]
     kind = draw(st.sampled_from(["truncate", "number", "delete_line", "limits", "tag"]))
     if kind == "truncate":
         return text[: draw(st.integers(0, len(text) - 1))]
@@ -175,17 +200,17 @@ def broken_urdf(draw):
         del lines[draw(st.integers(0, len(lines) - 1))]
         return "\n".join(lines)
     if kind == "limits":  # lower > upper
-        return text.replace('lower="-31.4159" upper="31.4159"', 'lower="1.0" upper="-1.0"', 1)
-    return text.replace("<joint ", "<jiont ", 1)
+        return text.replace(limits, reversed_limits, 1)
+    return text.replace(tag, tag[:2] + tag[3] + tag[2] + tag[4:], 1)
 
 
-@FUZZ(max_examples=150)
-@given(broken_urdf())
-def test_a_broken_urdf_ends_in_one_line_or_a_valid_run(tmp_path_factory, capsys, text):
-    folder = tmp_path_factory.mktemp("fuzz-urdf")
-    (folder / "arm.urdf").write_text(text)
+def run_robot_text(folder, fmt: str, text: str, capsys, *, fuzzing: bool = True) -> None:
+    """Simulate a small reach on the robot of ``text``: exit 2 with one line, or a finite run."""
+    name = "arm.urdf" if fmt == "urdf" else "arm.xml"
+    (folder / name).write_text(text)
+    robot = {FORMATS[fmt][3]: name, **({"tip": "tip"} if fmt == "mjcf" else {})}
     scenario = {
-        "robot": {"urdf": "arm.urdf"},
+        "robot": robot,
         "initial": {"q": [0.3, 0.4]},
         "arms": [
             {
@@ -206,7 +231,10 @@ def test_a_broken_urdf_ends_in_one_line_or_a_valid_run(tmp_path_factory, capsys,
         for line in capsys.readouterr().err.strip().splitlines()
         if not line.startswith("virtualarm: warning:")
     ]
-    event(f"exit {code}")
+    if fuzzing:  # the kinds of message, for the statistics
+        event(f"exit {code}")
+        if code == 2 and len(err) == 1:
+            event(err[0].replace(str(folder), "<dir>").split(", got")[0][:90])
     if code == 2:
         assert len(err) == 1 and err[0].startswith("virtualarm: error: "), err
     else:
@@ -216,3 +244,32 @@ def test_a_broken_urdf_ends_in_one_line_or_a_valid_run(tmp_path_factory, capsys,
             assert all(
                 np.all(np.isfinite(a)) for k, a in result.arrays.items() if k not in ("R_err", "R_target")
             )
+
+
+@FUZZ(max_examples=150)
+@given(broken_text("urdf"))
+def test_a_broken_urdf_ends_in_one_line_or_a_valid_run(tmp_path_factory, capsys, text):
+    run_robot_text(tmp_path_factory.mktemp("fuzz-urdf"), "urdf", text, capsys)
+
+
+def test_the_mjcf_base_text_runs(tmp_path, capsys):
+    """The unbroken MJCF arm runs (so that what the fuzzing breaks is the mutation's doing)."""
+    need_mujoco()
+    run_robot_text(tmp_path, "mjcf", MJCF, capsys, fuzzing=False)
+    assert (tmp_path / "r.npz").exists()
+
+
+def need_mujoco() -> None:
+    try:
+        import mujoco  # noqa: F401
+    except ImportError:
+        if os.environ.get("CI") == "true":
+            raise RuntimeError("CI must install MuJoCo (the test extra has it)") from None
+        pytest.skip("MuJoCo is not installed (MJCF files are checked against it): pip install '.[mujoco]'")
+
+
+@FUZZ(max_examples=150)
+@given(broken_text("mjcf"))
+def test_a_broken_mjcf_ends_in_one_line_or_a_valid_run(tmp_path_factory, capsys, text):
+    need_mujoco()
+    run_robot_text(tmp_path_factory.mktemp("fuzz-mjcf"), "mjcf", text, capsys)

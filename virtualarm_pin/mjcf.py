@@ -50,10 +50,19 @@ def _coupled_joints(root: etree._Element) -> dict[str, str]:
     return coupled
 
 
-def _file_gravity(root: etree._Element) -> np.ndarray:
+def _file_gravity(root: etree._Element, name: str) -> np.ndarray:
+    """The file's <option gravity> [m/s^2] (MuJoCo's default where it has none), checked."""
     option = root.find("option")
     text = option.get("gravity") if option is not None else None
-    return np.array([0.0, 0.0, -9.81]) if text is None else np.array([float(x) for x in text.split()])
+    if text is None:
+        return np.array([0.0, 0.0, -9.81])
+    try:
+        gravity = np.array([float(x) for x in text.split()])
+    except ValueError:
+        gravity = np.array([np.nan])
+    if gravity.shape != (3,) or not np.all(np.isfinite(gravity)):
+        raise RobotLoadError(f"{name}: <option gravity> must be 3 finite numbers [m/s^2], got {text!r}")
+    return gravity
 
 
 def load_mjcf(
@@ -94,7 +103,7 @@ def load_mjcf(
         geometries,
         tip=tip,
         lock=lock,
-        gravity=_file_gravity(root) if gravity is None else gravity,
+        gravity=_file_gravity(root, name) if gravity is None else gravity,
         name=name,
         source=name,
         text=file.read_text(),
