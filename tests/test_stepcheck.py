@@ -38,7 +38,22 @@ def test_a_stiff_spring_is_warned_about_with_a_safe_dt():
         scenario.run()
     messages = [str(w.message) for w in caught if issubclass(w.category, StabilityWarning)]
     assert len(messages) == 1 and "its stiffness sets the safe step" in messages[0], messages
-    assert "use dt <= 0.000936 s" in messages[0]
+    assert "dt*lambda_max(B^-1 K) = 1.59" in messages[0] and "use dt <= 0.00063 s" in messages[0]
+
+
+@pytest.mark.parametrize("stiffness", [3e4, 3e5])
+def test_at_the_safe_step_no_step_raises_H(stiffness):
+    """The springs' bound dt <= 1/lambda_max(B^-1 K): at it H never rises; at twice it, it does."""
+    scenario = stiff_fig3a(stiffness)
+    scenario.data["sim"]["duration"] = 0.05
+    safe = check_step(scenario.build(), 1e-3).safe_dt
+    rises = []
+    for dt in (safe, 2 * safe):
+        scenario.data["sim"]["dt"] = dt
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore", StabilityWarning)
+            rises.append(Scenario.from_dict(scenario.data).run().meta["H_step_max_rise"])
+    assert rises[0] == 0.0 and rises[1] > 1e-2, rises
 
 
 def test_a_divergence_names_the_springs():

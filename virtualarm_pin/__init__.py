@@ -32,8 +32,9 @@ from virtualarm_pin.multiplier import Multiplier
 from virtualarm_pin.result import Result, Summary
 from virtualarm_pin.robot import Robot, load_robot
 from virtualarm_pin.scenario import Scenario
-from virtualarm_pin.simulation import check_step, simulate
+from virtualarm_pin.simulation import simulate
 from virtualarm_pin.step import Controller
+from virtualarm_pin.stepcheck import check_step
 from virtualarm_pin.system import VirtualArmSystem
 
 __version__ = "0.1.0"

@@ -10,15 +10,22 @@ About a posture theta the law is, to first order, :math:`M \ddot x = -K x - B \d
 curvature where it is known — Q2's is the identity, Q3's is left out — taken at lambda = g_max;
 and the joint-limit barrier's). The springs' geometric term, (W e) times the point's Hessian,
 is left out on purpose: it softens a stretched spring at the start, and the step has to hold
-where the spring arrives, not where it starts. Explicit integration of this
-linear system is stable where the spectral radius of its one-step map is at most 1: for
-semi-implicit Euler the map itself, for RK4 its stability polynomial at the eigenvalues of the
-continuous system. :func:`check_step` finds the largest such step (``critical_dt``) at a
-posture. The step it calls safe is the smaller of half of it (the margin the damping has
-always had here: dt rho(M^-1 B) <= 1) and 0.4 / omega, omega the springs' highest natural
-frequency: a stable step near the springs' limit still lets single steps raise H by percents,
-and the stiffness grows along a motion (two to three times from the start posture in the runs
-we measured).
+where the spring arrives, not where it starts.
+
+Two conditions make a step safe:
+
+- *stable*: explicit integration of the linear system is stable where the spectral radius of
+  its one-step map is at most 1 (for semi-implicit Euler the map itself, for RK4 its stability
+  polynomial at the eigenvalues of the continuous system). :func:`check_step` finds the largest
+  such step, ``critical_dt``, and asks for half of it (the margin the damping has always had
+  here: dt rho(M^-1 B) <= 1).
+- *H never rising* (semi-implicit Euler): one step changes the energy by about
+  :math:`\Delta H \approx -dt\, \dot x^\top B \dot x + \tfrac12 dt^2\, \dot x^\top K \dot x`, the
+  damping's dissipation against the step's own error, so H cannot rise while
+  :math:`dt\, \lambda_{\max}(B^{-1} K) < 2`; the check asks for half of that,
+  :math:`dt \le 1/\lambda_{\max}(B^{-1} K)`. A stable step beyond it lets single steps raise H
+  by percents (measured on ``paper:fig3a`` with W = 3e4 and 3e5 N/m: at that step no step
+  raised H, at twice it 7.6 % and 2.0 % of H(0)).
 """
 
 from __future__ import annotations
@@ -32,9 +39,8 @@ import pinocchio as pin
 if TYPE_CHECKING:
     from virtualarm_pin.system import VirtualArmSystem
 
-#: safe_dt = min(DAMPING_SAFETY * critical_dt, SPRING_SAFETY / omega).
+#: safe_dt = min(DAMPING_SAFETY * critical_dt, 1 / lambda_max(B^-1 K)).
 DAMPING_SAFETY = 0.5
-SPRING_SAFETY = 0.4
 
 
 @dataclass(frozen=True)
@@ -45,8 +51,10 @@ class StepCheck:
         dt: the step checked [s].
         rho: largest eigenvalue of M^-1 B [1/s] (the damping alone).
         omega: largest natural frequency sqrt(eig(M^-1 K)) [rad/s] (the springs alone).
+        ratio: lambda_max(B^-1 K) [1/s] (semi-implicit Euler lets H rise where dt * ratio > 2).
         critical_dt: the largest stable step of the linearised loop [s] (inf: no limit).
-        safe_dt: min(DAMPING_SAFETY * critical_dt, SPRING_SAFETY / omega) [s].
+        safe_dt: min(DAMPING_SAFETY * critical_dt, 1 / lambda_max(B^-1 K)) [s] (the second
+            for semi-implicit Euler only).
         cause: "stiffness" or "damping": which of the two bounds of safe_dt is the smaller.
 
     """
@@ -54,6 +62,7 @@ class StepCheck:
     dt: float
     rho: float
     omega: float
+    ratio: float
     critical_dt: float
     safe_dt: float
     cause: str
@@ -71,9 +80,10 @@ class StepCheck:
     def describe(self) -> str:
         """One sentence: the stiffness and damping figures and the critical step."""
         return (
-            f"dt*omega = {self.dt * self.omega:.3g} (springs, omega = {self.omega:.4g} rad/s) and "
-            f"dt*rho(M^-1 B) = {self.product:.3g} (damping); the linearised loop is unstable "
-            f"beyond dt = {self.critical_dt:.3g} s, and its {self.cause} sets the safe step"
+            f"springs dt*omega = {self.dt * self.omega:.3g} (omega = {self.omega:.4g} rad/s) and "
+            f"dt*lambda_max(B^-1 K) = {self.dt * self.ratio:.3g} (H can rise beyond 2), damping "
+            f"dt*rho(M^-1 B) = {self.product:.3g}; the linearised loop is unstable beyond dt = "
+            f"{self.critical_dt:.3g} s, and its {self.cause} sets the safe step"
         )
 
 
@@ -139,18 +149,21 @@ def check_step(
     q = system.q0 if q is None else q
     mass = pin.crba(model, model.createData(), q)
     mass = np.triu(mass) + np.triu(mass, 1).T
-    A = np.linalg.solve(mass, stiffness(system, q))
-    C = np.linalg.solve(mass, np.diag(np.sum([a.damping for a in system.resolved], axis=0)))
+    K = stiffness(system, q)
+    damping = np.sum([a.damping for a in system.resolved], axis=0)  # B, diagonal
+    A, C = np.linalg.solve(mass, K), np.linalg.solve(mass, np.diag(damping))
     n = model.nv
-    F = np.block([[np.zeros((n, n)), np.eye(n)], [-A, -C]])
-    rho = float(np.max(np.abs(np.linalg.eigvals(C))))
-    omega = float(np.sqrt(max(np.max(np.linalg.eigvals(A).real), 0.0)))
-    critical = critical_step(F, integrator)
-    by_damping, by_springs = DAMPING_SAFETY * critical, SPRING_SAFETY / omega if omega > 0 else np.inf
+    critical = critical_step(np.block([[np.zeros((n, n)), np.eye(n)], [-A, -C]]), integrator)
+    scale = 1.0 / np.sqrt(damping)  # B^-1/2 K B^-1/2: symmetric, the eigenvalues of B^-1 K
+    ratio = max(float(np.max(np.linalg.eigvalsh(scale[:, None] * K * scale[None, :]))), 0.0)
+    by_damping, by_springs = DAMPING_SAFETY * critical, np.inf
+    if integrator == "semi_implicit_euler" and ratio > 0:  # H never rising: dt ratio <= 1
+        by_springs = 1.0 / ratio
     return StepCheck(
         dt=dt,
-        rho=rho,
-        omega=omega,
+        rho=float(np.max(np.abs(np.linalg.eigvals(C)))),
+        omega=float(np.sqrt(max(np.max(np.linalg.eigvals(A).real), 0.0))),
+        ratio=ratio,
         critical_dt=critical,
         safe_dt=min(by_damping, by_springs),
         cause="stiffness" if by_springs < by_damping else "damping",
