@@ -10,6 +10,7 @@ Python reference path. All are the best of several warm repeats.
     python scripts/benchmark.py                 # every case
     python scripts/benchmark.py --case panda    # the cases whose name contains "panda"
     python scripts/benchmark.py --step-api      # one ctrl.step from Python; the MuJoCo 1 kHz loop
+    python scripts/benchmark.py --cli           # what a whole `virtualarm` command costs
 
 Prints a table, then one JSON line per case: robot, dof, arms, floor_us, step_us, ratio,
 python_step_us.
@@ -225,6 +226,117 @@ def sweep_rows(runs: int = 40) -> list[dict]:
     return rows
 
 
+PANDA_TOML = """
+[robot]
+urdf = "erd:panda"
+tip = "panda_hand"
+[initial]
+q = [0.0, -0.5, 0.0, -2.0, 0.0, 1.6, 0.8]
+[potential]
+kind = "joint_displacement"
+{arms}
+[[arms]]
+name = "hand"
+at = "panda_hand"
+target = [0.4, 0.3, 0.5]
+stiffness = 100.0
+damping = [2.0, 2.0, 1.5, 1.5, 0.5, 0.3, 0.1]
+[sim]
+duration = {duration}
+dt = 0.001
+"""
+PLANAR_TOML = """
+[robot]
+urdf = "{urdf}"
+[initial]
+q = {q0}
+[potential]
+kind = "joint_displacement"
+{arms}
+[sim]
+duration = {duration}
+dt = 0.001
+"""
+
+
+def command_s(args: list[str], repeats: int = 5) -> float:
+    """Best wall time [s] of a ``virtualarm`` command, as a user runs it (its console script)."""
+    import shutil
+    import subprocess
+    import sys
+
+    script = shutil.which("virtualarm")
+    command = [script] if script else [sys.executable, "-m", "virtualarm_pin.cli"]
+
+    def run() -> None:
+        subprocess.run([*command, *args], check=True, capture_output=True)
+
+    return best_of(run, repeats)
+
+
+def cli_rows(repeats: int = 5) -> list[dict]:
+    """Whole-command figures: fig3b and info wall times, the command's per-step cost, writing."""
+    import tempfile
+    from pathlib import Path
+
+    from virtualarm_pin import Result, Scenario
+
+    rows = []
+    with tempfile.TemporaryDirectory() as folder:
+        out = str(Path(folder) / "f.npz")
+        for what, args in (
+            ("simulate paper:fig3b", ["simulate", "paper:fig3b", "--out", out, "--quiet"]),
+            ("info paper:fig3b", ["info", "paper:fig3b"]),
+        ):
+            rows.append({"what": what, "wall_s": round(command_s(args, repeats), 3)})
+        panda_arms = "".join(
+            f'[[arms]]\nname = "j{j}"\nat = "joint:panda_joint{j}"\ntarget = "initial"\nstiffness = 5.0\n'
+            f"damping = [2.0, 2.0, 1.5, 1.5, 0.5, 0.3, 0.1]\n"
+            for j in range(1, 8)
+        )
+        urdf = Path(folder) / "planar40.urdf"
+        urdf.write_text(planar_n_urdf(40))
+        planar_arms = "".join(
+            f'[[arms]]\nname = "{kind}{i}"\nat = "{at}"\ntarget = "initial"\naxes = "xy"\nstiffness = 1.0\n'
+            f"damping = 0.1\n"
+            for i in range(1, 41)
+            for kind, at in (("j", f"joint:joint{i}"), ("m", f"link:link{i}@0.5"))
+        )
+        cases = {
+            "erd:panda, 8 arms": lambda d: PANDA_TOML.format(arms=panda_arms, duration=d),
+            "planar40, 80 arms": lambda d: PLANAR_TOML.format(
+                urdf=urdf, q0=[0.1] * 40, arms=planar_arms, duration=d
+            ),
+        }
+        for what, text in cases.items():
+            walls = []
+            for duration in (0.2, 20.2):
+                path = Path(folder) / f"s{duration}.toml"
+                path.write_text(text(duration))
+                walls.append(command_s(["simulate", str(path), "--out", out, "--quiet"], repeats))
+            system = Scenario.load(Path(folder) / "s0.2.toml").build()
+            per_step = (walls[1] - walls[0]) / 20000 * 1e6
+            floor = floor_us(system, repeats=repeats)
+            result = Result.load(out)  # the 20.2 s run: 20,201 samples
+            saves = {
+                compress: best_of(lambda c=compress: result.save(Path(folder) / "w.npz", compress=c), 3)
+                / len(result.t)
+                * 1e6
+                for compress in (False, True)
+            }
+            rows.append(
+                {
+                    "what": f"per step of the command, {what}",
+                    "step_us": round(per_step, 2),
+                    "floor_us": round(floor, 2),
+                    "ratio": round(per_step / floor, 2),
+                    "write_sample_us": round(saves[False], 3),
+                    "write_sample_compressed_us": round(saves[True], 3),
+                }
+            )
+    return rows
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--case", action="append", help="run only cases whose name contains this")
@@ -233,7 +345,21 @@ def main() -> None:
     parser.add_argument("--nodes", action="store_true", help="only the distributed cases (1, 2, 5, 10 nodes)")
     parser.add_argument("--sweep", action="store_true", help="only the sweep throughput (1 and 2 workers)")
     parser.add_argument("--step-api", action="store_true", help="only the step API and the MuJoCo loop")
+    parser.add_argument("--cli", action="store_true", help="only the whole-command figures")
     args = parser.parse_args()
+    if args.cli:
+        print(f"nproc {os.cpu_count()}, load average {os.getloadavg()[0]:.2f}")
+        for r in cli_rows(args.repeats):
+            if "wall_s" in r:
+                print(f"{r['what']:<44s} {r['wall_s']:.3f} s wall")
+            else:
+                print(
+                    f"{r['what']:<44s} {r['step_us']:7.2f} us = {r['ratio']:.2f}x the floor "
+                    f"({r['floor_us']:.2f} us); writing a sample {r['write_sample_us']:.3f} us "
+                    f"({r['write_sample_compressed_us']:.2f} us compressed)"
+                )
+            print(json.dumps(r))
+        return
     if args.step_api:
         warnings.simplefilter("ignore")
         print(f"nproc {os.cpu_count()}, load average {os.getloadavg()[0]:.2f}")

@@ -225,7 +225,12 @@ def run_robot_text(folder, fmt: str, text: str, capsys, *, fuzzing: bool = True)
         "sim": {"duration": 0.02, "dt": 0.001},
     }
     (folder / "s.toml").write_text(toml_of(scenario))
-    code = main(["simulate", str(folder / "s.toml"), "--out", str(folder / "r.npz"), "--quiet"])
+    here = os.getcwd()
+    os.chdir(folder)  # MuJoCo writes its MUJOCO_LOG.TXT of a broken file where it runs
+    try:
+        code = main(["simulate", str(folder / "s.toml"), "--out", str(folder / "r.npz"), "--quiet"])
+    finally:
+        os.chdir(here)
     err = [
         line
         for line in capsys.readouterr().err.strip().splitlines()
@@ -273,3 +278,48 @@ def need_mujoco() -> None:
 def test_a_broken_mjcf_ends_in_one_line_or_a_valid_run(tmp_path_factory, capsys, text):
     need_mujoco()
     run_robot_text(tmp_path_factory.mktemp("fuzz-mjcf"), "mjcf", text, capsys)
+
+
+def yourdfpy_refuses(text: str) -> bool:
+    """yourdfpy's verdict on a URDF text (load and validate, no meshes): the reference."""
+    import io
+    import logging
+
+    import yourdfpy
+
+    logging.getLogger("yourdfpy").setLevel(logging.CRITICAL)
+    try:
+        return not yourdfpy.URDF.load(
+            io.BytesIO(text.encode()), build_scene_graph=False, load_meshes=False
+        ).validate()
+    except Exception:
+        return True
+
+
+def ours_refuses(text: str) -> bool:
+    from virtualarm_pin.exceptions import RobotLoadError
+    from virtualarm_pin.robot import _validate_urdf
+
+    try:
+        _validate_urdf(text, "<fuzz>")
+    except RobotLoadError:
+        return True
+    return False
+
+
+@FUZZ(max_examples=300)
+@given(broken_text("urdf"))
+def test_the_urdf_check_refuses_whatever_yourdfpy_refuses(text):
+    """Our check (no mesh library imported) is at least as strict as yourdfpy's validation."""
+    theirs, ours = yourdfpy_refuses(text), ours_refuses(text)
+    event(f"yourdfpy {'refuses' if theirs else 'accepts'}, ours {'refuses' if ours else 'accepts'}")
+    assert ours or not theirs, text
+
+
+def test_the_urdf_check_accepts_what_yourdfpy_accepts_among_the_bundled_models():
+    from virtualarm_pin.robot import _erd_urdf, bundled_urdf_dir
+
+    texts = [p.read_text() for p in sorted(bundled_urdf_dir().glob("*.urdf"))]
+    texts += [_erd_urdf(name)[0].read_text() for name in ("panda", "ur5", "kinova")]
+    for text in [*texts, URDF]:
+        assert not yourdfpy_refuses(text) and not ours_refuses(text)

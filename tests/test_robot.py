@@ -142,7 +142,8 @@ def test_missing_mesh_is_a_warning_not_a_failure():
     with warnings.catch_warnings(record=True) as caught:
         warnings.simplefilter("always")
         rob = load_robot(two_link(visual=visual))
-    assert rob.dof == 2
+        assert rob.dof == 2 and not caught  # meshes are looked for only when the geometry is asked for
+        assert len(rob.visual_model.geometryObjects) == 0
     assert any("missing.stl" in str(w.message) and "not found" in str(w.message) for w in caught)
 
 

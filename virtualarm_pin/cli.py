@@ -76,14 +76,14 @@ def _simulate(args: argparse.Namespace) -> int:
         else:
             result = scenario.run(system=system, progress=progress)
     except SimulationDiverged as exc:
-        exc.result.save(out)  # type: ignore[attr-defined]
+        exc.result.save(out, compress=args.compress)  # type: ignore[attr-defined]
         print(f"virtualarm: {exc}; the samples before it are in {out}", file=sys.stderr)
         return 1
     except StepFailed as exc:
-        exc.result.save(out)  # type: ignore[attr-defined]
+        exc.result.save(out, compress=args.compress)  # type: ignore[attr-defined]
         print(f"virtualarm: {exc}; the run up to then is in {out}", file=sys.stderr)
         return EXIT_NO_NODES
-    result.save(out)
+    result.save(out, compress=args.compress)
     summary = result.summary()
     html = _export(result, args.html) if args.html else None
     print(
@@ -270,6 +270,9 @@ def build_parser() -> argparse.ArgumentParser:
     simulate.add_argument("--out", required=True, help="result file to write (.npz)")
     simulate.add_argument("--html", help="also write a self-contained replay (.html)")
     simulate.add_argument("--quiet", action="store_true", help="no progress line")
+    simulate.add_argument(
+        "--compress", action="store_true", help="compress the result file (smaller, slower to write)"
+    )
     simulate.add_argument(
         "--backend",
         choices=["auto", "native", "python"],

@@ -20,7 +20,6 @@ loss or joint limits on the chain and contacts only with ``[sim] contacts = true
 
 from __future__ import annotations
 
-import warnings
 from pathlib import Path
 from typing import Any
 
@@ -30,7 +29,7 @@ from lxml import etree
 
 from virtualarm_pin.config import SimConfig
 from virtualarm_pin.exceptions import ChainError, RobotLoadError
-from virtualarm_pin.robot import Robot, parse_xml, reduce_to_chain
+from virtualarm_pin.robot import Robot, build_geometries, parse_xml, reduce_to_chain
 
 #: Largest difference allowed between the control model and MuJoCo's at the load-time check.
 TOLERANCE = 1e-9
@@ -91,16 +90,9 @@ def load_mjcf(
         full = pin.buildModelFromMJCF(str(file))
     except (ValueError, RuntimeError) as exc:
         raise RobotLoadError(f"{name}: Pinocchio cannot build the model: {exc}") from None
-    geometries = []
-    for kind in (pin.GeometryType.VISUAL, pin.GeometryType.COLLISION):
-        try:
-            geometries.append(pin.buildGeomFromMJCF(full, str(file), kind))
-        except (ValueError, RuntimeError) as exc:
-            warnings.warn(f"{name}: geometry left out: {exc}", stacklevel=2)
-            geometries.append(pin.GeometryModel())
     robot = reduce_to_chain(
         full,
-        geometries,
+        lambda: build_geometries(lambda kind: pin.buildGeomFromMJCF(full, str(file), kind), name),
         tip=tip,
         lock=lock,
         gravity=_file_gravity(root, name) if gravity is None else gravity,

@@ -121,13 +121,16 @@ class Recorder:
         )
 
     def finish(self, count: int, robot: Robot) -> dict[str, np.ndarray]:
-        """The first ``count`` samples, ``q`` as one value per joint (continuous joints unwrapped)."""
-        arrays = {name: array[:count].copy() for name, array in self.arrays.items()}
-        angles = robot.to_angles(arrays["q"])
+        """The first ``count`` samples, ``q`` as one value per joint (continuous joints unwrapped).
+
+        The arrays are handed over, not copied, where the run filled them (the recorder is done).
+        """
+        arrays = {name: a if count == len(a) else a[:count].copy() for name, a in self.arrays.items()}
         continuous = robot.continuous
-        if continuous.any():
+        if continuous.any():  # (cos, sin) pairs to angles, unwrapped along time
+            angles = robot.to_angles(arrays["q"])
             angles[:, continuous] = np.unwrap(angles[:, continuous], axis=0)
-        arrays["q"] = angles
+            arrays["q"] = angles
         return arrays
 
 

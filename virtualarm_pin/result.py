@@ -239,12 +239,16 @@ class Result:
             out[name] = (float(np.sqrt(np.mean(error**2))), float(error.max()))
         return out
 
-    def save(self, path: str | Path) -> Path:
-        """Write the result as a NumPy .npz (contract arrays plus ``axes`` and ``meta``)."""
+    def save(self, path: str | Path, *, compress: bool = False) -> Path:
+        """Write the result as a NumPy .npz (contract arrays plus ``axes`` and ``meta``).
+
+        Uncompressed by default (about 0.1 µs a sample; compressed about 17 µs, for a file
+        typically a half to a third the size); :meth:`load` reads both.
+        """
         path = Path(path)
         if path.parent and not path.parent.exists():
             path.parent.mkdir(parents=True)
-        np.savez_compressed(
+        (np.savez_compressed if compress else np.savez)(
             path,
             **self.arrays,  # type: ignore[arg-type]
             arm_names=np.array(self.arm_names),

@@ -15,9 +15,8 @@ from __future__ import annotations
 
 import functools
 import importlib.resources
-import io
-import logging
 import warnings
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -26,6 +25,7 @@ import pinocchio as pin
 from lxml import etree
 
 from virtualarm_pin.exceptions import ChainError, NameNotFound, RobotLoadError
+from virtualarm_pin.urdf_check import check_urdf
 
 BUNDLED = ("planar3", "planar5")
 
@@ -41,6 +41,39 @@ JOINT_KINDS = {
 def joint_kind(joint: pin.JointModel) -> str | None:
     """Return "revolute", "continuous" or "prismatic" for a 1-DoF joint, else None."""
     return JOINT_KINDS.get(joint.shortname().removeprefix("JointModel"))
+
+
+class Geometry:
+    """The visual and collision models of a chain, built when first asked for.
+
+    Loading meshes takes most of a robot's load time (0.4 s for erd:panda) and a simulation
+    needs none: only the replay, the MuJoCo plant's contacts and obstacle distances ask.
+
+    Args:
+        build: the full model's (visual, collision) models; called once.
+        full, to_lock, q_ref: how the chain was reduced from the full model (the same reduction
+            is applied to the geometry).
+
+    """
+
+    def __init__(
+        self,
+        build: Callable[[], list[pin.GeometryModel]],
+        full: pin.Model | None = None,
+        to_lock: list[int] | None = None,
+        q_ref: np.ndarray | None = None,
+    ) -> None:
+        self._build, self._full, self._to_lock, self._q_ref = build, full, to_lock or [], q_ref
+        self._models: tuple[pin.GeometryModel, pin.GeometryModel] | None = None
+
+    def __call__(self) -> tuple[pin.GeometryModel, pin.GeometryModel]:
+        """(visual, collision), reduced with the model."""
+        if self._models is None:
+            geometries = self._build()
+            if self._to_lock:
+                _, geometries = pin.buildReducedModel(self._full, geometries, self._to_lock, self._q_ref)
+            self._models = (geometries[0], geometries[1])
+        return self._models
 
 
 @dataclass(frozen=True)
@@ -62,8 +95,7 @@ class Robot:
     """
 
     model: pin.Model
-    visual_model: pin.GeometryModel
-    collision_model: pin.GeometryModel
+    geometry: Geometry
     joint_names: tuple[str, ...]
     joint_kinds: tuple[str, ...]
     tip: str
@@ -71,6 +103,16 @@ class Robot:
     urdf_text: str
     locked: dict[str, float] = field(default_factory=dict)
     mjcf_path: str | None = None
+
+    @property
+    def visual_model(self) -> pin.GeometryModel:
+        """Its visual geometry (meshes loaded on first use)."""
+        return self.geometry()[0]
+
+    @property
+    def collision_model(self) -> pin.GeometryModel:
+        """Its collision geometry (meshes loaded on first use)."""
+        return self.geometry()[1]
 
     @property
     def dof(self) -> int:
@@ -219,30 +261,9 @@ def parse_xml(
 
 
 def _validate_urdf(text: str, source: str) -> etree._Element:
-    """Parse the URDF strictly and let yourdfpy check its structure; raise RobotLoadError."""
+    """Parse the URDF strictly and check its structure (:mod:`virtualarm_pin.urdf_check`)."""
     root = parse_xml(text, source, kind="URDF", root_tag="robot")
-    import yourdfpy
-
-    messages: list[str] = []
-
-    class _Collect(logging.Handler):
-        def emit(self, record: logging.LogRecord) -> None:
-            messages.append(record.getMessage())
-
-    logger = logging.getLogger("yourdfpy")
-    handler = _Collect(level=logging.WARNING)
-    logger.addHandler(handler)
-    propagate, logger.propagate = logger.propagate, False
-    try:
-        urdf = yourdfpy.URDF.load(io.BytesIO(text.encode()), build_scene_graph=False, load_meshes=False)
-        valid = urdf.validate()
-    except Exception as exc:  # yourdfpy raises many kinds on broken files
-        raise RobotLoadError(f"{source}: invalid URDF: {exc}") from None
-    finally:
-        logger.removeHandler(handler)
-        logger.propagate = propagate
-    if not valid:
-        raise RobotLoadError(f"{source}: invalid URDF: {'; '.join(messages) or 'yourdfpy refused it'}")
+    check_urdf(root, source)
     return root
 
 
@@ -338,14 +359,13 @@ def load_robot(
         full = pin.buildModelFromXML(text)
     except (ValueError, RuntimeError) as exc:
         raise RobotLoadError(f"{name}: Pinocchio cannot build the model: {exc}") from None
-    geometry_xml = _geometry_xml(root, base_dir, package_dirs, name)
-    geometries = []
-    for kind in (pin.GeometryType.VISUAL, pin.GeometryType.COLLISION):
-        try:
-            geometries.append(pin.buildGeomFromUrdfString(full, geometry_xml, kind, package_dirs=[]))
-        except (ValueError, RuntimeError) as exc:
-            warnings.warn(f"{name}: geometry left out: {exc}", stacklevel=2)
-            geometries.append(pin.GeometryModel())
+
+    def geometries() -> list[pin.GeometryModel]:
+        xml = _geometry_xml(root, base_dir, package_dirs, name)
+        return build_geometries(
+            lambda kind: pin.buildGeomFromUrdfString(full, xml, kind, package_dirs=[]), name
+        )
+
     return reduce_to_chain(
         full, geometries, tip=tip, lock=lock, gravity=gravity, name=name, source=source, text=text
     )
@@ -379,9 +399,23 @@ def _check_numbers(model: pin.Model, name: str) -> None:
         raise RobotLoadError(f"{name}: the mass matrix is singular (joint {weakest!r} moves no inertia)")
 
 
+def build_geometries(
+    build: Callable[[pin.GeometryType], pin.GeometryModel], name: str
+) -> list[pin.GeometryModel]:
+    """[visual, collision] from ``build(kind)``; one that fails is left out with a warning."""
+    out = []
+    for kind in (pin.GeometryType.VISUAL, pin.GeometryType.COLLISION):
+        try:
+            out.append(build(kind))
+        except (ValueError, RuntimeError) as exc:
+            warnings.warn(f"{name}: geometry left out: {exc}", stacklevel=3)
+            out.append(pin.GeometryModel())
+    return out
+
+
 def reduce_to_chain(
     full: pin.Model,
-    geometries: list[pin.GeometryModel],
+    geometries: Callable[[], list[pin.GeometryModel]],
     *,
     tip: str | None,
     lock: dict[str, float] | None,
@@ -395,7 +429,7 @@ def reduce_to_chain(
 
     Args:
         full: the model as the file describes it.
-        geometries: its visual and collision models.
+        geometries: builds its visual and collision models (called when first asked for).
         tip: as for :func:`load_robot`.
         lock: as for :func:`load_robot`.
         gravity: as for :func:`load_robot`.
@@ -428,11 +462,7 @@ def reduce_to_chain(
         elif kind is not None:
             q_ref[joint_model.idx_q] = value
         locked[full.names[j]] = value
-    if to_lock:
-        model, reduced = pin.buildReducedModel(full, geometries, to_lock, q_ref)
-        visual, collision = reduced
-    else:
-        model, (visual, collision) = full, geometries
+    model = pin.buildReducedModel(full, to_lock, q_ref) if to_lock else full
     if model.nv == 0:
         raise ChainError(f"{name}: no movable joint is left in the chain")
     _check_numbers(model, name)
@@ -453,8 +483,7 @@ def reduce_to_chain(
         model.gravity.linear = np.asarray(gravity, dtype=float)
     return Robot(
         model=model,
-        visual_model=visual,
-        collision_model=collision,
+        geometry=Geometry(geometries, full, to_lock, q_ref),
         joint_names=tuple(model.names[1:]),
         joint_kinds=tuple(kinds),
         tip=full.frames[tip_id].name,
