@@ -12,7 +12,21 @@ import zmq
 from virtualarm_pin.analysis import faults
 from virtualarm_pin.cli import main
 from virtualarm_pin.distributed import run_distributed, spawn_nodes, stop_processes
-from virtualarm_pin.distributed.protocol import ANSWER, ASK, HELLO, NOBLOCK, RCVMORE, SNDMORE, STOP
+from virtualarm_pin.distributed.protocol import (
+    ANSWER,
+    ASK,
+    EVENTS,
+    HELLO,
+    NOBLOCK,
+    POLLIN,
+    RCVMORE,
+    READY,
+    SNDMORE,
+    STOP,
+    SYNC,
+    WELCOME,
+    pub_endpoint,
+)
 from virtualarm_pin.net import free_port
 from virtualarm_pin.result import Result
 from virtualarm_pin.scenario import Scenario
@@ -136,30 +150,40 @@ def test_killing_every_node_exits_3_with_the_partial_result(tmp_path, capsys):
 
 
 class FakeNode(threading.Thread):
-    """A node for arm ``name`` that answers with garbage (or stalls)."""
+    """A node for arm ``name`` that joins as a node does, then answers with garbage (or stalls)."""
 
     def __init__(self, endpoint: str, name: str, mode: str) -> None:
         super().__init__(daemon=True)
         self.endpoint, self.name, self.mode, self.steps = endpoint, name, mode, 0
 
     def run(self) -> None:
-        socket = zmq.Context.instance().socket(zmq.DEALER)
+        context = zmq.Context.instance()
+        socket, broadcast = context.socket(zmq.DEALER), context.socket(zmq.SUB)
         socket.setsockopt(zmq.IDENTITY, self.name.encode())
-        socket.setsockopt(zmq.LINGER, 0)
+        for s in (socket, broadcast):
+            s.setsockopt(zmq.LINGER, 0)
+        broadcast.setsockopt(zmq.SUBSCRIBE, b"")
         socket.connect(self.endpoint)
         socket.send_multipart([HELLO, self.name.encode()])
+        welcome = socket.recv_multipart()
+        assert welcome[0] == WELCOME
+        broadcast.connect(pub_endpoint(self.endpoint, welcome[2].decode()))
         try:
             while True:
-                frames = socket.recv_multipart()
+                frames = broadcast.recv_multipart()
                 if frames[0] == STOP:
                     return
+                if frames[0].startswith(SYNC):
+                    socket.send(READY)
+                    continue
                 self.steps += 1
-                session, step, _, _ = ASK.unpack_from(frames[0])
+                session, step, round_, _ = ASK.unpack_from(frames[0])
                 if self.mode == "garbage":  # the right header, then NaNs and a short delta
-                    socket.send(ANSWER.pack(session, step) + np.full(3, np.nan).tobytes() + b"xx")
+                    socket.send(ANSWER.pack(session, step, round_) + np.full(3, np.nan).tobytes() + b"xx")
                 # "stall": never answer
         finally:
             socket.close()
+            broadcast.close()
 
 
 @pytest.mark.parametrize("mode", ["garbage", "stall"])
@@ -176,7 +200,7 @@ def test_a_node_that_sends_garbage_or_stalls_is_dropped(tmp_path, mode):
     fake.join(timeout=5)
     assert not result.alive[1:, 0].any() and result.alive[:, 1].all()
     assert np.all(np.isfinite(result.tau))
-    assert fake.steps <= 3  # asked once (and re-asked never): not trusted again
+    assert fake.steps >= 1000  # it hears every broadcast, and is never counted in again
 
 
 def test_bad_kill_option(tmp_path, capsys):
@@ -219,22 +243,31 @@ def test_a_node_that_comes_back_is_taken_in_again(tmp_path):
 
 
 def test_a_node_answers_only_the_plant_it_joined(tmp_path):
+    """A hand-made plant: welcome, sync until ready, then asks of its session and of another's."""
     s = scenario(tmp_path, duration=1.0)
     endpoint = f"tcp://127.0.0.1:{free_port()}"
-    router = zmq.Context.instance().socket(zmq.ROUTER)
-    router.setsockopt(zmq.LINGER, 0)
+    context = zmq.Context.instance()
+    router, pub = context.socket(zmq.ROUTER), context.socket(zmq.PUB)
+    for socket in (router, pub):
+        socket.setsockopt(zmq.LINGER, 0)
     router.bind(endpoint)
+    pub.bind("tcp://127.0.0.1:*")
     processes = spawn_nodes(str(s.source), ["end"], endpoint)
     try:
         assert router.poll(60_000) and router.recv_multipart()[1] == HELLO
+        router.send_multipart([b"end", WELCOME, b"first-->", pub.getsockopt(zmq.LAST_ENDPOINT)])
+        while not router.poll(10):
+            pub.send(SYNC + b"first-->")
+        assert router.recv_multipart()[1] == READY
         q, v = s.build().q0.tobytes(), np.zeros(3).tobytes()
+        shares = np.array([0.5, 0.5]).tobytes()
 
         def ask(session: bytes, step: int) -> bool:
-            router.send_multipart([b"end", ASK.pack(session, step, 1.0, 1.0) + q + v])
+            pub.send(ASK.pack(session, step, 0, 1.0) + shares + q + v)
             return bool(router.poll(1000))
 
         assert ask(b"first-->", 0)
-        assert ANSWER.unpack_from(router.recv_multipart()[1]) == (b"first-->", 0)
+        assert ANSWER.unpack_from(router.recv_multipart()[1]) == (b"first-->", 0, 0)
         assert not ask(b"intruder", 1)  # another plant's session: no answer
         assert ask(b"first-->", 2)
     finally:
@@ -242,7 +275,33 @@ def test_a_node_answers_only_the_plant_it_joined(tmp_path):
             process.kill()
             process.wait()
         router.close()
+        pub.close()
+
+
+def test_the_first_steps_are_not_lost_to_the_broadcast(tmp_path):
+    """A PUB drops what it sends before a subscriber is connected: the nodes are counted in only
+    when ready, so every node answers step 0 of a run that starts the moment they are."""
+    from virtualarm_pin.distributed import Plant
+
+    s = scenario(tmp_path, duration=1.0)
+    system = s.build()
+    endpoint = f"tcp://127.0.0.1:{free_port()}"
+    plant = Plant(system, endpoint)
+    processes = spawn_nodes(str(s.source), ["elbow", "end"], endpoint)
+    try:
+        plant.wait_for_nodes(60)
+        plant.step(0, system.q0, np.zeros(3), 1.0)
+        assert plant.alive.all()
+    finally:
+        plant.close()
+        stop_processes(processes)
 
 
 def test_the_plain_socket_constants_are_zmqs():
-    assert (NOBLOCK, SNDMORE, RCVMORE) == (zmq.NOBLOCK, zmq.SNDMORE, zmq.RCVMORE)
+    assert (NOBLOCK, SNDMORE, RCVMORE, EVENTS, POLLIN) == (
+        zmq.NOBLOCK,
+        zmq.SNDMORE,
+        zmq.RCVMORE,
+        zmq.EVENTS,
+        zmq.POLLIN,
+    )

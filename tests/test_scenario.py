@@ -79,6 +79,41 @@ def test_console_script_runs_a_bundled_scenario(tmp_path):
     assert "end" in proc.stdout
 
 
+def test_result_files_are_uncompressed_unless_asked_and_load_either_way(tmp_path, capsys):
+    import zipfile
+
+    path = write(tmp_path, GOOD)
+    files = {flag: tmp_path / f"run{flag}.npz" for flag in ("", "--compress")}
+    for flag, out in files.items():
+        status, _, stderr = run_cli(
+            ["simulate", str(path), "--out", str(out), *([flag] if flag else [])], capsys
+        )
+        assert status == 0, stderr
+    kinds = {flag: {i.compress_type for i in zipfile.ZipFile(out).infolist()} for flag, out in files.items()}
+    assert kinds == {"": {zipfile.ZIP_STORED}, "--compress": {zipfile.ZIP_DEFLATED}}
+    plain, packed = (Result.load(out) for out in files.values())
+    assert plain.arrays.keys() == packed.arrays.keys()
+    for key, array in plain.arrays.items():
+        assert np.array_equal(array, packed.arrays[key], equal_nan=True), key
+    assert files[""].stat().st_size > files["--compress"].stat().st_size
+
+
+def test_simulating_imports_no_mesh_library():
+    """Loading and simulating a URDF robot needs neither yourdfpy nor trimesh (a second to import)."""
+    code = (
+        "import sys\n"
+        "from virtualarm_pin.cli import main\n"
+        "assert main(['info', 'paper:fig3b']) == 0\n"
+        "from virtualarm_pin.robot import load_robot\n"
+        "load_robot('erd:panda', tip='panda_hand')\n"
+        "heavy = ('yourdfpy', 'trimesh', 'meshcat', 'matplotlib', 'dask', 'zmq')\n"
+        "print(sorted(m for m in heavy if m in sys.modules))\n"
+    )
+    proc = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=300)
+    assert proc.returncode == 0, proc.stderr
+    assert proc.stdout.strip().splitlines()[-1] == "[]"
+
+
 def test_every_paper_scenario_parses_and_builds():
     assert {"fig3a", "fig3b", "fig3c", "fig5a", "fig5b", "fig5c"} <= set(paper_names())
     for name in paper_names():

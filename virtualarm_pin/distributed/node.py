@@ -2,18 +2,29 @@
 
 A node evaluates its subsystem with the compiled law (:mod:`virtualarm_pin.native`, one arm)
 where it can, else with :class:`~virtualarm_pin.controller.Subsystem`; both give eq. (9). It
-answers only the session of the plant it joined (the first session it hears); anything else is
-ignored.
+says hello over its DEALER socket, subscribes to the plant's broadcasts where the welcome says,
+answers ready once they reach it, then answers each step's ask. It answers only the session of
+the plant it joined (the first session it hears); anything else is ignored.
 """
 
 from __future__ import annotations
 
+import struct
 from collections.abc import Callable
 
 import numpy as np
 
 from virtualarm_pin import native
-from virtualarm_pin.distributed.protocol import ANSWER, ASK, HELLO, RCVMORE, STOP
+from virtualarm_pin.distributed.protocol import (
+    ANSWER,
+    ASK,
+    HELLO,
+    READY,
+    STOP,
+    SYNC,
+    WELCOME,
+    pub_endpoint,
+)
 from virtualarm_pin.exceptions import NameNotFound
 from virtualarm_pin.system import VirtualArmSystem
 
@@ -35,34 +46,53 @@ def run_node(system: VirtualArmSystem, arm: str, connect: str, *, linger_s: floa
         raise NameNotFound("arm", arm, names, where="--arm")
     index = names.index(arm)
     answer = _subsystem_answer(system, index)
-    nq, nv = system.model.nq, system.model.nv
-    size = ASK.size + 8 * (nq + nv)
-    socket: zmq.Socket = zmq.Context.instance().socket(zmq.DEALER)
+    n, nq, nv = len(names), system.model.nq, system.model.nv
+    size = ASK.size + 8 * (n + nq + nv)
+    share_at = ASK.size + 8 * index
+    context: zmq.Context = zmq.Context.instance()
+    socket: zmq.Socket = context.socket(zmq.DEALER)
     socket.setsockopt(zmq.IDENTITY, arm.encode())
     socket.setsockopt(zmq.LINGER, int(linger_s * 1000))
     socket.connect(connect)
-    socket.send_multipart([HELLO, arm.encode()])
+    broadcast: zmq.Socket = context.socket(zmq.SUB)
+    broadcast.setsockopt(zmq.LINGER, 0)
+    broadcast.setsockopt(zmq.SUBSCRIBE, b"")
     session = None
-    answered = 0
+    socket.send_multipart([HELLO, arm.encode()])
+    ready, answered = False, 0
+    unpack_share = struct.Struct("<d").unpack_from
     try:
+        while session is None:  # the plant's welcome: its session and where it broadcasts
+            frames = socket.recv_multipart()
+            if frames[0] == STOP:
+                return answered
+            if frames[0] == WELCOME and len(frames) == 3:
+                session = frames[1]
+                broadcast.connect(pub_endpoint(connect, frames[2].decode()))
         while True:
-            message = socket.recv()  # one frame (a frame of a longer message would be dropped)
+            message = broadcast.recv()  # the plant's PUB sends single frames only
             if message == STOP:
                 return answered
-            if socket.get(RCVMORE):  # not one frame: drop the whole message
-                while socket.get(RCVMORE):
-                    socket.recv()
+            if len(message) == size:
+                heard = message[:8]
+            elif message[: len(SYNC)] == SYNC:
+                heard = message[len(SYNC) :]
+            else:
                 continue
-            if len(message) != size:
-                continue
-            asker, step, lam, share = ASK.unpack_from(message)
-            session = session or asker
-            if asker != session:
+            if heard != session:
                 continue  # only ever answer the plant this node joined
-            socket.send(ANSWER.pack(session, step) + answer(message[ASK.size :], lam, share))
-            answered += 1
+            if not ready:
+                socket.send(READY)  # the broadcasts reach it: it can be counted in
+                ready = True
+            if len(message) == size:
+                _, step, round_, lam = ASK.unpack_from(message)
+                state = message[ASK.size + 8 * n :]
+                reply = answer(state, lam, unpack_share(message, share_at)[0])
+                socket.send(ANSWER.pack(session, step, round_) + reply)
+                answered += 1
     finally:
         socket.close()
+        broadcast.close()
 
 
 def _subsystem_answer(system: VirtualArmSystem, index: int) -> Callable[[bytes, float, float], bytes]:

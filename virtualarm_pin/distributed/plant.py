@@ -1,9 +1,9 @@
-"""The plant's side of a distributed run: each step's state to the live nodes, their answers summed.
+"""The plant's side of a distributed run: each step's state broadcast once, the answers summed.
 
 The plant drops, for that step on, a node that is dead, misses the deadline or sends a
-malformed answer (wrong session or step, wrong shape, non-finite values); its gravity share is
-spread over the live nodes so that the live shares always sum to 1. A node that says hello again
-is taken in at the next step.
+malformed answer (wrong session, wrong shape, non-finite values); its gravity share is spread
+over the live nodes so that the live shares always sum to 1. A node that says hello again is
+welcomed and taken in at the first step after it is ready (its SUB socket receives).
 """
 
 from __future__ import annotations
@@ -14,24 +14,47 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from virtualarm_pin.distributed.protocol import ASK, HELLO, NOBLOCK, RCVMORE, SNDMORE, STOP, parse_answer
+from virtualarm_pin.distributed.protocol import (
+    ANSWER,
+    ASK,
+    EVENTS,
+    HELLO,
+    NOBLOCK,
+    POLLIN,
+    READY,
+    SNDMORE,
+    STOP,
+    SYNC,
+    WELCOME,
+    is_stale,
+)
 from virtualarm_pin.exceptions import StepFailed
 from virtualarm_pin.system import VirtualArmSystem
 
 DEADLINE = 0.1  # [s]
+#: How often the plant publishes its sync while it waits for nodes [s].
+SYNC_EVERY = 0.01
 
 
 class NodesLost(StepFailed):
     """No subsystem is left to control the arm."""
 
 
+def _pub_bind(endpoint: str) -> str:
+    """Where the PUB socket binds, beside the ROUTER's ``endpoint``: the same host, any port."""
+    if endpoint.startswith("tcp://"):
+        return endpoint.rsplit(":", 1)[0] + ":*"
+    return endpoint + ".pub"  # ipc:// and inproc:// names
+
+
 @dataclass
 class Plant:
-    """The plant's side: sends each step's state to the live nodes and sums their answers.
+    """The plant's side: broadcasts each step's state to the live nodes and sums their answers.
 
     Attributes:
         system: the system being simulated.
-        endpoint: where the ROUTER socket binds (127.0.0.1 unless asked otherwise).
+        endpoint: where the ROUTER socket binds (127.0.0.1 unless asked otherwise); the PUB
+            socket binds on the same host.
         deadline: how long a step waits for the answers [s].
         alive: which arms answered the last step.
 
@@ -50,98 +73,120 @@ class Plant:
         self.identities = [name.encode() for name in self.names]
         self.index = {identity: i for i, identity in enumerate(self.identities)}
         scale = self.system.controller_gravity  # 0: the plant compensates gravity itself
-        self.shares = [scale * float(a.gravity_share) for a in self.system.resolved]
-        self.joined = [False] * len(self.names)
-        self.hellos: set[int] = set()  # arms that said hello during the step going on
+        self.shares = np.array([scale * float(a.gravity_share) for a in self.system.resolved])
+        self.joined = [False] * len(self.names)  # ready: its SUB socket receives the broadcasts
+        self.heard: set[int] = set()  # arms that said hello or ready during the step going on
         self.alive = np.zeros(len(self.names), dtype=bool)
-        self.socket: zmq.Socket = zmq.Context.instance().socket(zmq.ROUTER)
+        context: zmq.Context = zmq.Context.instance()
+        self.socket: zmq.Socket = context.socket(zmq.ROUTER)
         self.socket.setsockopt(zmq.LINGER, 0)
         self.socket.setsockopt(zmq.ROUTER_HANDOVER, 1)  # a node that comes back takes its name again
         self.socket.bind(self.endpoint)
-        self.poller = zmq.Poller()
-        self.poller.register(self.socket, zmq.POLLIN)
+        self.pub: zmq.Socket = context.socket(zmq.PUB)
+        self.pub.setsockopt(zmq.LINGER, 0)
+        self.pub.bind(_pub_bind(self.endpoint))
+        self.published = self.pub.getsockopt_string(zmq.LAST_ENDPOINT)
 
     def _take(self, frames: list[bytes]) -> tuple[int, bytes] | None:
-        """(arm index, answer) of a message, after handling hellos; None when not an answer."""
+        """(arm index, answer) of a message, after handling hellos and readys; else None."""
         index = self.index.get(frames[0])
-        if index is None:
+        if index is None or len(frames) < 2:
             return None
         if frames[1] == HELLO:
+            self.joined[index] = False  # until its SUB socket is ready
+            self.heard.add(index)
+            self.socket.send_multipart([frames[0], WELCOME, self.session, self.published.encode()])
+            return None
+        if frames[1] == READY:
             self.joined[index] = True
-            self.hellos.add(index)
+            self.heard.add(index)
             return None
         return index, frames[1] if len(frames) == 2 else b""
 
     def wait_for_nodes(self, timeout: float) -> None:
-        """Block until every arm has a node, or raise NodesLost after ``timeout`` [s]."""
+        """Block until every arm has a ready node, or raise NodesLost after ``timeout`` [s]."""
         end = time.monotonic() + timeout
         while not all(self.joined):
             left = end - time.monotonic()
             if left <= 0:
                 missing = [n for n, j in zip(self.names, self.joined) if not j]
                 raise NodesLost(f"no node joined for arm(s) {', '.join(missing)} within {timeout:g} s")
-            if self.poller.poll(int(left * 1000)):
-                self._take(self._receive())
+            self.pub.send(SYNC + self.session)  # a welcomed node answers ready once it hears it
+            if self.socket.poll(int(min(left, SYNC_EVERY) * 1000)):
+                while self.socket.poll(0):
+                    self._take(self._receive())
 
     def _receive(self, flags: int = 0) -> list[bytes]:
-        """One whole message, frame by frame (cheaper than recv_multipart)."""
-        socket = self.socket
-        frames = [socket.recv(flags)]
-        while socket.get(RCVMORE):
-            frames.append(socket.recv())
+        """One whole message, frame by frame (a frame's ``more`` is cheaper than asking RCVMORE)."""
+        frame = self.socket.recv(flags, copy=False)
+        frames = [frame.bytes]
+        while frame.more:
+            frame = self.socket.recv(copy=False)
+            frames.append(frame.bytes)
         return frames
 
-    def step(self, step: int, q: np.ndarray, v: np.ndarray, lam: float) -> tuple[np.ndarray, np.ndarray]:
+    def step(
+        self, step: int, q: np.ndarray, v: np.ndarray, lam: float, round_: int = 0
+    ) -> tuple[np.ndarray, np.ndarray]:
         """Tau and delta summed over the nodes that answer in time (in arm order)."""
-        import zmq
-
         live = [i for i, joined in enumerate(self.joined) if joined]
-        self.hellos.clear()
-        total = sum(self.shares[i] for i in live)
-        state = q.tobytes() + v.tobytes()
-        for i in live:
-            share = self.shares[i] / total if total > 0 else 0.0
-            self.socket.send(self.identities[i], SNDMORE)
-            self.socket.send(ASK.pack(self.session, step, lam, share) + state)
-        answers: dict[int, np.ndarray] = {}
+        self.heard.clear()
+        shares = np.zeros(len(self.names))
+        total = float(self.shares[live].sum())
+        if total > 0:
+            shares[live] = self.shares[live] / total
+        self.pub.send(
+            ASK.pack(self.session, step, round_, lam) + shares.tobytes() + q.tobytes() + v.tobytes()
+        )
+        payloads: dict[int, bytes] = {}
         end = time.monotonic() + self.deadline
         nv = self.system.model.nv
+        socket = self.socket
+        expected = ANSWER.pack(self.session, step, round_)
+        size = ANSWER.size + 16 * nv
         waiting = set(live)
         while waiting:
-            try:
-                frames = self._receive(NOBLOCK)
-            except zmq.Again:
+            if not int(socket.get(EVENTS)) & POLLIN:  # nothing queued: wait for it
                 left = end - time.monotonic()
-                if left <= 0 or not self.poller.poll(max(1, int(left * 1000))):
+                if left <= 0 or not socket.poll(max(1, int(left * 1000))):
                     break
-                continue
-            taken = self._take(frames)
+            taken = self._take(self._receive(NOBLOCK))
             if taken is None or taken[0] not in waiting:
                 continue
             arm, message = taken
-            waiting.discard(arm)
-            answer = parse_answer(message, self.session, step, nv)
-            if answer is not None:
-                answers[arm] = answer
-            else:
-                self.joined[arm] = False  # malformed: not trusted until it says hello again
-        for arm in waiting - self.hellos:
+            if len(message) == size and message[: ANSWER.size] == expected:
+                waiting.discard(arm)
+                payloads[arm] = message
+            elif is_stale(message, self.session, step, round_, nv):
+                continue  # an answer to an earlier step or round: this one is still due
+            else:  # malformed: not trusted until it says hello again
+                self.joined[arm] = False
+                waiting.discard(arm)
+        order = sorted(payloads)
+        rows = np.frombuffer(b"".join(payloads[i] for i in order), dtype=np.uint8).reshape(len(order), size)
+        both = rows[:, ANSWER.size :].copy().view(np.float64)  # (answers, 2 nv)
+        finite: list[bool] = np.isfinite(both).all(axis=1).tolist()  # type: ignore[assignment]
+        for arm, ok in zip(order, finite):
+            if not ok:  # non-finite numbers: malformed
+                self.joined[arm] = False
+        for arm in waiting - self.heard:
             self.joined[arm] = False  # silent (and not restarted meanwhile): it must say hello again
+        answered = [arm for arm, ok in zip(order, finite) if ok]
         self.alive = np.zeros(len(self.names), dtype=bool)
-        self.alive[list(answers)] = True
-        if not answers:
+        self.alive[answered] = True
+        if not answered:
             raise NodesLost(f"no subsystem answered step {step}")
-        if len(answers) < len(live):
-            # the shares sent assumed every joined node: re-ask the live ones with their shares
-            return self.step(step, q, v, lam)
-        order = sorted(answers)
-        both = answers[order[0]].copy()
-        for i in order[1:]:
-            both += answers[i]  # a fixed order: the same sums every run
-        return both[:nv], both[nv:]
+        if len(answered) < len(live):
+            # the shares sent assumed every joined node: ask the live ones again with their shares
+            return self.step(step, q, v, lam, round_ + 1)
+        total = np.add.reduce(both, axis=0)  # row by row in arm order: the same sums every run
+        return total[:nv], total[nv:]
 
     def close(self) -> None:
-        """Tell the nodes to stop and close the socket."""
-        for name in self.names:
-            self.socket.send_multipart([name.encode(), STOP])
+        """Tell the nodes to stop and close the sockets."""
+        self.pub.send(STOP)
+        for identity in self.identities:
+            self.socket.send(identity, SNDMORE)
+            self.socket.send(STOP)
         self.socket.close()
+        self.pub.close()

@@ -1,15 +1,22 @@
 """The wire format between the plant and the subsystem nodes.
 
-One frame per step and direction, which is what keeps ten nodes within a millisecond; headers
-little-endian, float64 arrays as raw bytes in the machine's order, so the numbers cross exactly
-(that is little-endian on every platform Pinocchio is built for):
+The plant has two sockets: a ROUTER (one conversation per node) and a PUB that broadcasts each
+step's state once, to every node at the same time (over TCP or IPC: a copy per subscriber, no
+IP multicast). Headers are little-endian, float64 arrays raw bytes in the machine's order, so the
+numbers cross exactly (little-endian on every platform Pinocchio is built for):
 
 - node -> plant ``[b"hello", arm]``: the node is up (sent again when it comes back).
-- plant -> node ``[ask]``, ask = session (8 bytes), step (int64), lambda and the node's gravity
-  share (float64), then q (nq) and v (nv).
-- node -> plant ``[answer]``, answer = session (8 bytes), step (int64), then tau^i and delta^i
-  (nv each).
-- plant -> node ``[b"stop"]``: the run is over.
+- plant -> node ``[b"welcome", session, pub]``: the plant's session (8 bytes) and where its PUB
+  socket is (for TCP the node connects to that port on the host it already reaches).
+- plant -> every node ``[b"sync" + session]``, while the run waits for its nodes; a node answers
+  ``[b"ready"]`` over its DEALER once its SUB socket receives (a PUB drops what it sends before a
+  subscriber is connected: counting a node in only when it is ready loses no step).
+- plant -> every node ``[ask]``, ask = session (8 bytes), step and round (int64), lambda
+  (float64), then each arm's gravity share (n float64), q (nq) and v (nv). A step is asked again
+  (the next round) with the shares of the nodes that answered when one did not.
+- node -> plant ``[answer]``, answer = session (8 bytes), step and round (int64), then tau^i and
+  delta^i (nv each).
+- plant -> every node ``[b"stop"]`` (broadcast and sent to each): the run is over.
 
 The format is internal: nodes and plant must run the same package version.
 """
@@ -18,18 +25,28 @@ from __future__ import annotations
 
 import struct
 
-import numpy as np
-
-HELLO, STOP = b"hello", b"stop"
-ASK = struct.Struct("<8sqdd")  # session, step, lambda, gravity share
-ANSWER = struct.Struct("<8sq")  # session, step
+HELLO, WELCOME, READY, SYNC, STOP = b"hello", b"welcome", b"ready", b"sync", b"stop"
+ASK = struct.Struct("<8sqqd")  # session, step, round, lambda (then shares, q, v)
+ANSWER = struct.Struct("<8sqq")  # session, step, round (then tau, delta)
 #: Plain-int socket flags and options: pyzmq's enum arithmetic costs microseconds per call.
-NOBLOCK, SNDMORE, RCVMORE = 1, 2, 13
+NOBLOCK, SNDMORE, RCVMORE, EVENTS, POLLIN = 1, 2, 13, 15, 1
 
 
-def parse_answer(message: bytes, session: bytes, step: int, nv: int) -> np.ndarray | None:
-    """(tau^i, delta^i) stacked (2 nv,) of a well-formed answer to this step, or None."""
-    if len(message) != ANSWER.size + 16 * nv or ANSWER.unpack_from(message) != (session, step):
-        return None
-    both = np.frombuffer(message, dtype=np.float64, offset=ANSWER.size)
-    return both if np.isfinite(both).all() else None
+def is_stale(message: bytes, session: bytes, step: int, round_: int, nv: int) -> bool:
+    """Whether ``message`` is a well-formed answer of this session to an earlier step or round.
+
+    Such an answer is ignored; any other answer that is not the one expected is malformed (the
+    node is not trusted until it says hello again).
+    """
+    if len(message) != ANSWER.size + 16 * nv:
+        return False
+    asker, asked_step, asked_round = ANSWER.unpack_from(message)
+    return asker == session and (asked_step, asked_round) < (step, round_)
+
+
+def pub_endpoint(connect: str, published: str) -> str:
+    """Where a node connects its SUB socket: the PUB's port on the host of its ``connect``."""
+    if connect.startswith("tcp://") and published.startswith("tcp://"):
+        host = connect[len("tcp://") :].rsplit(":", 1)[0]
+        return f"tcp://{host}:{published.rsplit(':', 1)[1]}"
+    return published
