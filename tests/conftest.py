@@ -98,3 +98,14 @@ def close(a, b, tol: float = 1e-12) -> bool:
 @pytest.fixture
 def rng() -> np.random.Generator:
     return np.random.default_rng(12345)
+
+
+def runs_agree(system, tol: float = 1e-9, **sim):
+    """The Python and the compiled run of ``system`` (``sim``: simulate's keywords), checked equal
+    array by array to ``tol``; returns (python, compiled)."""
+    from virtualarm_pin.simulation import simulate
+
+    python, compiled = (simulate(system, backend=b, **sim) for b in ("python", "native"))
+    for key, want in python.arrays.items():
+        assert close(compiled.arrays[key], want, tol), key
+    return python, compiled

@@ -8,10 +8,12 @@ against each other.
 
 from __future__ import annotations
 
+import json
+
 import numpy as np
 import pinocchio as pin
 import pytest
-from conftest import close
+from conftest import close, runs_agree
 
 from virtualarm_pin import native
 from virtualarm_pin.arms import VirtualArm
@@ -127,10 +129,14 @@ def test_the_effort_clamp_holds_and_is_counted(backend):
     assert counts[0] > 0 and result.meta["clamp_rate_steps"] == [0, 0, 0]
     summary = result.summary()
     assert not summary.certified and summary.clamped["joint1"][0] == counts[0]
+    assert result.meta["certified"] is False and result.meta["not_certified_because"] == [
+        "a torque clamp acted"
+    ]
     assert any("torque clamp acted" in line for line in summary.lines())
     unclamped = simulate(reaching_out(), duration=1.0, dt=1e-3, backend=backend)
     assert np.abs(unclamped.tau).max() > 10.0  # the clamp had something to do
     assert unclamped.summary().certified and "clamp_effort_steps" not in unclamped.meta
+    assert unclamped.meta["certified"] is True and unclamped.meta["not_certified_because"] == []
 
 
 @pytest.mark.parametrize("backend", BACKENDS)
@@ -147,13 +153,7 @@ def test_compiled_and_python_runs_agree_with_every_limit_on(integrator):
     if not native.available():
         pytest.skip("compiled loop not built")
     limits = LimitsConfig(joints=True, margin=0.15, stiffness=50.0, effort=True, torque_rate=500.0)
-    system = reaching_out(limits)
-    runs = [
-        simulate(system, duration=1.5, dt=1e-3, integrator=integrator, backend=b)
-        for b in ("python", "native")
-    ]
-    for key, want in runs[0].arrays.items():
-        assert close(runs[1].arrays[key], want, 1e-9), key
+    runs = runs_agree(reaching_out(limits), duration=1.5, dt=1e-3, integrator=integrator)
     for key in ("clamp_effort_steps", "clamp_rate_steps", "H_step_max_rise", "H_cumulative_rise"):
         assert np.allclose(runs[1].meta[key], runs[0].meta[key], rtol=1e-9, atol=1e-12), key
     assert sum(runs[0].meta["clamp_effort_steps"]) > 0 and sum(runs[0].meta["clamp_rate_steps"]) > 0
@@ -266,3 +266,15 @@ def test_the_workspace_sweep_with_limits_never_passes_a_limit():
     assert all(r["certified"] and r["H_max_rise"] <= 1e-9 for r in rows[True])
     reached = [sum(r["final_error_tip"] < 0.01 for r in rows[flag]) for flag in (True, False)]
     assert reached[0] >= reached[1] - 3, reached  # the barrier costs little reach
+
+
+def test_info_lists_the_limits_and_whether_the_barrier_holds(tmp_path, capsys):
+    path = write(tmp_path, "joints = true\neffort = true\ntorque_rate = 1000.0")
+    assert main(["info", path]) == 0
+    out = capsys.readouterr().out
+    assert "joint-limit barrier on panda_joint1, panda_joint2" in out and "U at a limit 270.5 J" in out
+    assert "while H does not rise, no joint can reach its limit" in out
+    assert "effort clamp: 87, 87, 87, 87, 12, 12, 12 N m" in out and "torque rate limit: 1000 N m/s" in out
+    assert main(["info", path, "--json"]) == 0
+    limits = json.loads(capsys.readouterr().out)["limits"]
+    assert limits["barrier"]["wall_J"] == pytest.approx(270.5) and 0 < limits["barrier"]["H0_J"] < 270.5

@@ -214,6 +214,8 @@ def test_bad_kill_option(tmp_path, capsys):
 
 
 def test_a_node_that_comes_back_is_taken_in_again(tmp_path):
+    """Also: no step is lost to the broadcast (a PUB drops what it sends before a subscriber is
+    connected): nodes are counted in once ready, so both answer the step that follows at once."""
     from virtualarm_pin.distributed import Plant
 
     s = scenario(tmp_path, duration=1.0)
@@ -276,25 +278,6 @@ def test_a_node_answers_only_the_plant_it_joined(tmp_path):
             process.wait()
         router.close()
         pub.close()
-
-
-def test_the_first_steps_are_not_lost_to_the_broadcast(tmp_path):
-    """A PUB drops what it sends before a subscriber is connected: the nodes are counted in only
-    when ready, so every node answers step 0 of a run that starts the moment they are."""
-    from virtualarm_pin.distributed import Plant
-
-    s = scenario(tmp_path, duration=1.0)
-    system = s.build()
-    endpoint = f"tcp://127.0.0.1:{free_port()}"
-    plant = Plant(system, endpoint)
-    processes = spawn_nodes(str(s.source), ["elbow", "end"], endpoint)
-    try:
-        plant.wait_for_nodes(60)
-        plant.step(0, system.q0, np.zeros(3), 1.0)
-        assert plant.alive.all()
-    finally:
-        plant.close()
-        stop_processes(processes)
 
 
 def test_the_plain_socket_constants_are_zmqs():

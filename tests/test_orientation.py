@@ -7,7 +7,7 @@ import warnings
 import numpy as np
 import pinocchio as pin
 import pytest
-from conftest import close, random_q, robot
+from conftest import close, random_q, robot, runs_agree
 
 from virtualarm_pin import native
 from virtualarm_pin.analysis import rank_analysis
@@ -100,13 +100,7 @@ def test_the_compiled_orientation_law_equals_the_subsystems(rng):
 def test_compiled_and_python_runs_with_orientation_agree(integrator, rng):
     if not native.available():
         pytest.skip("compiled loop not built")
-    system = oriented_system(rng)
-    runs = [
-        simulate(system, duration=0.05, dt=2e-4, integrator=integrator, backend=b)
-        for b in ("python", "native")
-    ]
-    for key, want in runs[0].arrays.items():
-        assert close(runs[1].arrays[key], want, 1e-9), key
+    runs = runs_agree(oriented_system(rng), duration=0.05, dt=2e-4, integrator=integrator)
     assert np.isnan(runs[0].R_target).sum() == 0 and runs[0].R_err[-1, 1] < runs[0].R_err[0, 1]
 
 

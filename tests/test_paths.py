@@ -133,6 +133,7 @@ def test_the_result_follows_the_path_and_says_it_is_no_certificate(capsys):
         assert np.allclose(result.X_target[k, 0], path.position(result.t[k])[0], atol=1e-12)
     summary = result.summary()
     assert not summary.certified and set(summary.tracking) == {"hand"}
+    assert result.meta["not_certified_because"] == ["a target moves"]
     lines = "\n".join(summary.lines())
     assert "tracking a moving target: RMS" in lines and "H is no certificate" in lines
 

@@ -166,8 +166,30 @@ def describe(system: VirtualArmSystem, config: SimConfig | None = None) -> dict[
         "actual_arm": system.resolved[system.actual].name,
         "loop": "python" if reason else "native",
         "loop_reason": reason or "",
+        "limits": _limits(system),
         **rank_analysis(system).to_json(),
     }
+
+
+def _limits(system: VirtualArmSystem) -> dict[str, Any]:
+    """What ``[limits]`` turns on: the barrier's joints and its wall, the clamps' limits."""
+    out: dict[str, Any] = {}
+    barrier = system.barrier
+    if barrier is not None:
+        lam = system.multiplier.value(system.multiplier.s0)
+        start = system.subsystem_sum().evaluate(system.q0, np.zeros(system.model.nv), lam)
+        out["barrier"] = {
+            "joints": list(barrier.names),
+            "margin": barrier.margin,
+            "stiffness": barrier.stiffness,
+            "wall_J": barrier.wall(),
+            "H0_J": start.energy(0.0, lam),  # at rest: V = 0
+        }
+    if system.effort is not None:
+        out["effort"] = system.effort.tolist()
+    if system.limits.torque_rate is not None:
+        out["torque_rate"] = system.limits.torque_rate
+    return out
 
 
 @dataclass(frozen=True)

@@ -217,6 +217,20 @@ def _info(args: argparse.Namespace) -> int:
     )
     print(f"  {info['explanation']}")
     print("  singular values: " + ", ".join(f"{v:.4g}" for v in info["singular_values"]))
+    limits = info["limits"]
+    if "barrier" in limits:
+        barrier = limits["barrier"]
+        held = "no joint can" if barrier["H0_J"] < barrier["wall_J"] else "a joint could"
+        print(
+            f"joint-limit barrier on {', '.join(barrier['joints']) or 'no joint'}: margin "
+            f"{barrier['margin']:g}, stiffness {barrier['stiffness']:g}; U at a limit "
+            f"{barrier['wall_J']:.4g} J, H(0) {barrier['H0_J']:.4g} J: while H does not rise, {held} "
+            "reach its limit"
+        )
+    if "effort" in limits:
+        print("effort clamp: " + ", ".join(f"{e:g}" for e in limits["effort"]) + " N m (or N)")
+    if "torque_rate" in limits:
+        print(f"torque rate limit: {limits['torque_rate']:g} N m/s")
     if info["loop"] == "native":
         print("closed loop: compiled (native)")
     else:

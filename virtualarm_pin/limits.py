@@ -132,7 +132,7 @@ class JointLimitBarrier:
     def profile(self, x: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """U_j, dU_j/dx and d2U_j/dx2 at distances x (any shape) from the nearer limit.
 
-        Units: [J], [N m/rad], [N m/rad^2] (rad: m for a prismatic joint).
+        Units: [J], [N m], [N m/rad] (for a prismatic joint: [J], [N], [N/m]).
         """
         d, k = self.margin, self.stiffness
         xc = CONTINUATION * d
@@ -230,6 +230,11 @@ class TorqueLimiter:
         self.effort_steps[:] = 0
         self.rate_steps[:] = 0
 
+    @property
+    def counts(self) -> tuple[np.ndarray, np.ndarray]:
+        """(effort_steps, rate_steps), per joint."""
+        return self.effort_steps, self.rate_steps
+
     def apply(self, tau: np.ndarray, dt: float, new_step: bool = True) -> np.ndarray:
         """The torque the actuators give for the law's ``tau`` (nv,) [N m] at a step of dt [s].
 
@@ -253,9 +258,10 @@ class TorqueLimiter:
             self.previous = out.copy()
         return out
 
-    def meta(self) -> dict[str, list[int]]:
-        """For the result's meta: per joint, on how many steps each clamp acted."""
-        return {
-            "clamp_effort_steps": self.effort_steps.tolist(),
-            "clamp_rate_steps": self.rate_steps.tolist(),
-        }
+
+def counts_meta(effort_steps: Any, rate_steps: Any) -> dict[str, list[int]]:
+    """For a result's meta: per joint, on how many steps each clamp acted."""
+    return {
+        "clamp_effort_steps": [int(c) for c in effort_steps],
+        "clamp_rate_steps": [int(c) for c in rate_steps],
+    }

@@ -189,7 +189,11 @@ class Result:
             H_cumulative_rise=float(
                 self.meta.get("H_cumulative_rise", np.sum(np.maximum(np.diff(H), 0)) / scale)
             ),
-            certified=not bool(self.meta.get("maximize", False)) and not tracking and not clamped,
+            certified=bool(
+                self.meta.get(
+                    "certified", not self.meta.get("maximize", False) and not tracking and not clamped
+                )
+            ),
             wall_s=float(self.meta.get("wall_s", 0.0)),
             backend=str(self.meta.get("backend", "")),
             backend_reason=str(self.meta.get("backend_reason", "")),

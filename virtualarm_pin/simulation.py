@@ -27,7 +27,7 @@ from virtualarm_pin.config import SimConfig
 from virtualarm_pin.controller import ControlOutput
 from virtualarm_pin.exceptions import ParameterError, SimulationDiverged, StabilityWarning, StepFailed
 from virtualarm_pin.integrators import INTEGRATORS
-from virtualarm_pin.limits import TorqueLimiter
+from virtualarm_pin.limits import TorqueLimiter, counts_meta
 from virtualarm_pin.record import EnergyWatch, Recorder
 from virtualarm_pin.result import Result
 from virtualarm_pin.step import Controller
@@ -114,9 +114,8 @@ def simulate(
         if ctrl is not None:
             return ctrl.clamp_counts()
         if loop is not None:
-            effort, rate = loop.clamp_counts()
-            return {"clamp_effort_steps": list(effort), "clamp_rate_steps": list(rate)}
-        return limiter.meta() if limiter is not None else {}
+            return counts_meta(*loop.clamp_counts())
+        return counts_meta(*limiter.counts) if limiter is not None else {}
 
     def finish(count: int, wall: float, status: str) -> Result:
         info = {
@@ -141,8 +140,20 @@ def simulate(
             "wall_s": wall,
             **watch.meta(),
             **clamp_meta(),
-            **(meta or {}),
         }
+        why = [
+            reason
+            for reason, found in (
+                ("the potential is maximised", system.potential.maximize),
+                ("a target moves", any(a.moving for a in system.resolved)),
+                (
+                    "a torque clamp acted",
+                    any(sum(info.get(k, [])) for k in ("clamp_effort_steps", "clamp_rate_steps")),
+                ),
+            )
+            if found
+        ]
+        info |= {"certified": not why, "not_certified_because": why, **(meta or {})}
         return Result(
             arrays=recorder.finish(count, system.robot),
             arm_names=tuple(a.name for a in system.resolved),

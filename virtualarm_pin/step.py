@@ -30,6 +30,7 @@ import pinocchio as pin
 from virtualarm_pin import native
 from virtualarm_pin.config import BACKENDS
 from virtualarm_pin.exceptions import NameNotFound, ParameterError
+from virtualarm_pin.limits import counts_meta
 from virtualarm_pin.record import Recorder
 from virtualarm_pin.system import VirtualArmSystem, rotation_of
 
@@ -152,12 +153,10 @@ class Controller:
     def clamp_counts(self) -> dict[str, list[int]]:
         """Per joint, on how many steps since the reset the effort clamp and the rate limit acted."""
         if self._loop is not None:
-            effort, rate = self._loop.clamp_counts()
-            return {"clamp_effort_steps": list(effort), "clamp_rate_steps": list(rate)}
+            return counts_meta(*self._loop.clamp_counts())
         if self._limiter is not None:
-            return self._limiter.meta()
-        zero = [0] * self._m
-        return {"clamp_effort_steps": zero, "clamp_rate_steps": zero}
+            return counts_meta(*self._limiter.counts)
+        return counts_meta([0] * self._m, [0] * self._m)
 
     def set_target(self, name: str, xyz: Any = None, *, orientation: Any = None) -> None:
         """New fixed targets for arm ``name``, followed from the next step on.
