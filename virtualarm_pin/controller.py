@@ -139,6 +139,7 @@ class Subsystem:
     ) -> None:
         self.model, self.arm, self.potential, self.barrier = model, arm, potential, barrier
         self._data: pin.Data | None = None
+        self._feedforward = arm.feedforward and arm.moving  # fixed for the arm's life
 
     @property
     def data(self) -> pin.Data:
@@ -182,7 +183,7 @@ class Subsystem:
             delta, energy = delta + force, energy + task_energy
         _, push = kinematics.potential(self.potential)  # -sign dQ/dtheta
         share = arm.gravity_share if gravity_share is None else gravity_share
-        if arm.feedforward and arm.moving:
+        if self._feedforward:
             jacobian = np.vstack([task.jacobian(model, data, t) for task in arm.tasks])
             rate = np.concatenate([task.rate(model, data, t) for task in arm.tasks])
             gram = jacobian @ jacobian.T + FEEDFORWARD_DAMPING**2 * np.eye(len(rate))
@@ -265,6 +266,14 @@ class SubsystemSum:
         self._subsystems = [Subsystem(model, arm, potential, barrier) for arm in self.arms]
         self._shares = [gravity * a.gravity_share for a in self.arms]
         self.gravity_total = float(sum(self._shares))
+        self._targets()
+
+    def _targets(self) -> None:
+        """The targets of the arms whose targets stay put, once; which arms move or have a rotation."""
+        self._X_target = np.array([a.point.target_at(0.0)[0] for a in self.arms])
+        self._R_target = np.array([a.target_quaternion(0.0) for a in self.arms])
+        self._moving = [i for i, a in enumerate(self.arms) if a.moving]
+        self._oriented = [i for i, a in enumerate(self.arms) if a.orientation is not None]
 
     def subsystems(self) -> list[Subsystem]:
         """Independent subsystems, one per arm, each with its own data."""
@@ -274,6 +283,7 @@ class SubsystemSum:
         """Arm ``index`` from now on (a new target, say)."""
         self.arms[index] = arm
         self._subsystems[index] = Subsystem(self.model, arm, self.potential, self.barrier)
+        self._targets()
 
     def evaluate(self, q: np.ndarray, v: np.ndarray, lam: float, t: float = 0.0) -> ControlOutput:
         """tau, delta and the task quantities at (q, v), time t [s], for multiplier ``lam``."""
@@ -286,6 +296,17 @@ class SubsystemSum:
         tau, delta = outputs[0].tau, outputs[0].delta
         for o in outputs[1:]:  # (8), in arm order
             tau, delta = tau + o.tau, delta + o.delta
+        X_target, R_target = self._X_target, self._R_target
+        if self._moving:
+            X_target, R_target = X_target.copy(), R_target.copy()
+            for i in self._moving:
+                X_target[i], R_target[i] = (
+                    self.arms[i].point.target_at(t)[0],
+                    self.arms[i].target_quaternion(t),
+                )
+        R_err = np.full(len(self.arms), np.nan)
+        for i in self._oriented:
+            R_err[i] = _rotation_error(self.arms[i], model, data, t)
         return ControlOutput(
             tau=tau,
             delta=delta,
@@ -295,9 +316,9 @@ class SubsystemSum:
             Q=kinematics.potential(self.potential)[0],
             U=float(sum(o.barrier for o in outputs)),
             manipulability=manipulability(self.arms[self.actual].point.jacobian(model, data)),
-            R_err=np.array([_rotation_error(a, model, data, t) for a in self.arms]),
-            X_target=np.array([a.point.target_at(t)[0] for a in self.arms]),
-            R_target=np.array([a.target_quaternion(t) for a in self.arms]),
+            R_err=R_err,
+            X_target=X_target,
+            R_target=R_target,
         )
 
 
