@@ -30,7 +30,8 @@ Two conditions make a step safe:
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+import functools
+from dataclasses import dataclass, field
 from typing import TYPE_CHECKING
 
 import numpy as np
@@ -41,6 +42,8 @@ if TYPE_CHECKING:
 
 #: safe_dt = min(DAMPING_SAFETY * critical_dt, 1 / lambda_max(B^-1 K)).
 DAMPING_SAFETY = 0.5
+#: A step map is stable where its spectral radius is at most 1 + TOLERANCE.
+TOLERANCE = 1e-9
 
 
 @dataclass(frozen=True)
@@ -52,10 +55,10 @@ class StepCheck:
         rho: largest eigenvalue of M^-1 B [1/s] (the damping alone).
         omega: largest natural frequency sqrt(eig(M^-1 K)) [rad/s] (the springs alone).
         ratio: lambda_max(B^-1 K) [1/s] (semi-implicit Euler lets H rise where dt * ratio > 2).
-        critical_dt: the largest stable step of the linearised loop [s] (inf: no limit).
-        safe_dt: min(DAMPING_SAFETY * critical_dt, 1 / lambda_max(B^-1 K)) [s] (the second
-            for semi-implicit Euler only).
-        cause: "stiffness" or "damping": which of the two bounds of safe_dt is the smaller.
+        integrator: the integrator checked.
+        stable_with_margin: whether dt / DAMPING_SAFETY is still a stable step.
+        system_matrix: F = [[0, I], [-M^-1 K, -M^-1 B]] (the critical step is found from it,
+            only when asked for: a bisection costs tens of eigenvalue problems).
 
     """
 
@@ -63,9 +66,9 @@ class StepCheck:
     rho: float
     omega: float
     ratio: float
-    critical_dt: float
-    safe_dt: float
-    cause: str
+    integrator: str
+    stable_with_margin: bool
+    system_matrix: np.ndarray = field(repr=False, compare=False)
 
     @property
     def product(self) -> float:
@@ -73,9 +76,29 @@ class StepCheck:
         return self.dt * self.rho
 
     @property
+    def by_springs(self) -> float:
+        """The springs' bound 1 / lambda_max(B^-1 K) [s] (semi-implicit Euler; else inf)."""
+        return 1.0 / self.ratio if self.integrator == "semi_implicit_euler" and self.ratio > 0 else np.inf
+
+    @property
     def ok(self) -> bool:
-        """Whether dt is within the safe step."""
-        return self.dt <= self.safe_dt
+        """Whether dt is within the safe step (no bisection needed)."""
+        return self.stable_with_margin and self.dt <= self.by_springs
+
+    @functools.cached_property
+    def critical_dt(self) -> float:
+        """The largest stable step of the linearised loop [s] (inf: no limit)."""
+        return critical_step(self.system_matrix, self.integrator)
+
+    @property
+    def safe_dt(self) -> float:
+        """min(DAMPING_SAFETY * critical_dt, the springs' bound) [s]."""
+        return min(DAMPING_SAFETY * self.critical_dt, self.by_springs)
+
+    @property
+    def cause(self) -> str:
+        """Which of the two bounds of safe_dt is the smaller: "stiffness" or "damping"."""
+        return "stiffness" if self.by_springs < DAMPING_SAFETY * self.critical_dt else "damping"
 
     def describe(self) -> str:
         """One sentence: the stiffness and damping figures and the critical step."""
@@ -111,6 +134,12 @@ def stiffness(system: VirtualArmSystem, q: np.ndarray) -> np.ndarray:
     return (vectors * np.maximum(values, 0.0)) @ vectors.T
 
 
+def _largest(S: np.ndarray, lower: np.ndarray) -> float:
+    """The largest eigenvalue of M^-1 S, S symmetric, M = L L^T: that of L^-1 S L^-T (symmetric)."""
+    half = np.linalg.solve(lower, S)
+    return float(np.linalg.eigvalsh(np.linalg.solve(lower, half.T).T)[-1])
+
+
 def _radius(F: np.ndarray, dt: float, integrator: str) -> float:
     """Spectral radius of one step of dt of x' = F x (F = [[0, I], [-A, -C]])."""
     n = F.shape[0] // 2
@@ -125,7 +154,7 @@ def _radius(F: np.ndarray, dt: float, integrator: str) -> float:
 
 def critical_step(F: np.ndarray, integrator: str) -> float:
     """The largest dt [s] whose step of x' = F x has spectral radius <= 1 (inf: none)."""
-    tolerance = 1e-9
+    tolerance = TOLERANCE
     lo, hi = 0.0, 1e-6
     while _radius(F, hi, integrator) <= 1 + tolerance:
         lo, hi = hi, 2 * hi
@@ -151,20 +180,18 @@ def check_step(
     mass = np.triu(mass) + np.triu(mass, 1).T
     K = stiffness(system, q)
     damping = np.sum([a.damping for a in system.resolved], axis=0)  # B, diagonal
-    A, C = np.linalg.solve(mass, K), np.linalg.solve(mass, np.diag(damping))
+    damping_matrix = np.diag(damping)
+    A, C = np.linalg.solve(mass, K), np.linalg.solve(mass, damping_matrix)
+    lower = np.linalg.cholesky(mass)
     n = model.nv
-    critical = critical_step(np.block([[np.zeros((n, n)), np.eye(n)], [-A, -C]]), integrator)
+    F = np.block([[np.zeros((n, n)), np.eye(n)], [-A, -C]])
     scale = 1.0 / np.sqrt(damping)  # B^-1/2 K B^-1/2: symmetric, the eigenvalues of B^-1 K
-    ratio = max(float(np.max(np.linalg.eigvalsh(scale[:, None] * K * scale[None, :]))), 0.0)
-    by_damping, by_springs = DAMPING_SAFETY * critical, np.inf
-    if integrator == "semi_implicit_euler" and ratio > 0:  # H never rising: dt ratio <= 1
-        by_springs = 1.0 / ratio
     return StepCheck(
         dt=dt,
-        rho=float(np.max(np.abs(np.linalg.eigvals(C)))),
-        omega=float(np.sqrt(max(np.max(np.linalg.eigvals(A).real), 0.0))),
-        ratio=ratio,
-        critical_dt=critical,
-        safe_dt=min(by_damping, by_springs),
-        cause="stiffness" if by_springs < by_damping else "damping",
+        rho=_largest(damping_matrix, lower),
+        omega=float(np.sqrt(max(_largest(K, lower), 0.0))),
+        ratio=max(float(np.max(np.linalg.eigvalsh(scale[:, None] * K * scale[None, :]))), 0.0),
+        integrator=integrator,
+        stable_with_margin=_radius(F, dt / DAMPING_SAFETY, integrator) <= 1 + TOLERANCE,
+        system_matrix=F,
     )
