@@ -97,6 +97,33 @@ def test_nodes_with_limits_give_the_in_process_trajectory(tmp_path):
     assert sum(local.meta["clamp_rate_steps"]) > 0
 
 
+def test_a_node_that_cannot_start_ends_the_wait_at_once(tmp_path):
+    from virtualarm_pin.distributed.plant import NodesLost
+
+    s = Scenario.from_dict(scenario(tmp_path).data)  # no file the nodes could read it from
+    start = time.monotonic()
+    with pytest.raises(
+        NodesLost, match=r"node process for arm '(elbow|end)' ended with status 2 before it joined"
+    ):
+        run_distributed(s, s.build())
+    assert time.monotonic() - start < 30  # not the 60 s join timeout
+
+
+def test_a_run_that_cannot_start_is_one_line_and_exit_3(tmp_path, capsys, monkeypatch):
+    import virtualarm_pin.distributed as distributed
+    from virtualarm_pin.distributed.plant import NodesLost
+
+    def no_nodes(*args, **kwargs):
+        raise NodesLost("no node joined for arm(s) end within 60 s")
+
+    monkeypatch.setattr(distributed, "run_distributed", no_nodes)
+    s = scenario(tmp_path, duration=0.1)
+    out = tmp_path / "r.npz"
+    assert main(["simulate", str(s.source), "--out", str(out), "--nodes", "external", "--quiet"]) == 3
+    assert capsys.readouterr().err.strip() == "virtualarm: no node joined for arm(s) end within 60 s"
+    assert not out.exists()
+
+
 def test_killing_a_virtual_arm_node(tmp_path):
     s = scenario(tmp_path)
     result = run_distributed(s, s.build(), kills={"elbow": 2.0})

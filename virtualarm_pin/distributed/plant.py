@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import secrets
 import time
+from collections.abc import Callable
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -103,11 +104,18 @@ class Plant:
             return None
         return index, frames[1] if len(frames) == 2 else b""
 
-    def wait_for_nodes(self, timeout: float) -> None:
-        """Block until every arm has a ready node, or raise NodesLost after ``timeout`` [s]."""
+    def wait_for_nodes(self, timeout: float, give_up: Callable[[], str | None] | None = None) -> None:
+        """Block until every arm has a ready node, or raise NodesLost after ``timeout`` [s].
+
+        ``give_up()``, asked while waiting, returns why waiting is pointless (a node process that
+        ended before it joined), or None.
+        """
         end = time.monotonic() + timeout
         while not all(self.joined):
             left = end - time.monotonic()
+            reason = give_up() if give_up is not None else None
+            if reason is not None:
+                raise NodesLost(reason)
             if left <= 0:
                 missing = [n for n, j in zip(self.names, self.joined) if not j]
                 raise NodesLost(f"no node joined for arm(s) {', '.join(missing)} within {timeout:g} s")

@@ -47,6 +47,19 @@ def stop_processes(processes: dict[str, subprocess.Popen]) -> None:
             process.wait()
 
 
+def _ended(processes: dict[str, subprocess.Popen], plant: Plant) -> str | None:
+    """Why waiting for the nodes is pointless: a spawned node that ended before it joined."""
+    for (name, process), joined in zip(
+        processes.items(), (plant.joined[plant.names.index(n)] for n in processes)
+    ):
+        if not joined and process.poll() is not None:
+            return (
+                f"the node process for arm {name!r} ended with status {process.returncode} before it "
+                "joined (its own error is above)"
+            )
+    return None
+
+
 def run_distributed(
     scenario,
     system: VirtualArmSystem,
@@ -88,7 +101,7 @@ def run_distributed(
             raise NameNotFound("arm", name, names, where="--kill")
     processes = spawn_nodes(scenario.source, names, endpoint) if spawn else {}
     try:
-        plant.wait_for_nodes(join_timeout)
+        plant.wait_for_nodes(join_timeout, give_up=lambda: _ended(processes, plant))
 
         def source(step: int, t: float, q: np.ndarray, v: np.ndarray, lam: float):
             for name in [n for n, at in kills.items() if t >= at - 1e-12]:
