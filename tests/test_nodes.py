@@ -205,15 +205,20 @@ class FakeNode(threading.Thread):
                     continue
                 self.steps += 1
                 session, step, round_, _ = ASK.unpack_from(frames[0])
-                if self.mode == "garbage":  # the right header, then NaNs and a short delta
-                    socket.send(ANSWER.pack(session, step, round_) + np.full(3, np.nan).tobytes() + b"xx")
+                header = ANSWER.pack(session, step, round_)
+                if self.mode == "garbage" or (self.mode == "sneak" and self.steps == 1):
+                    socket.send(header + np.full(3, np.nan).tobytes() + b"xx")  # NaNs, a short delta
+                    if self.mode == "sneak":  # then ready again, without the hello a dropped node owes,
+                        socket.send(READY)  # and well-formed answers from then on
+                elif self.mode == "sneak":
+                    socket.send(header + np.zeros(6).tobytes())
                 # "stall": never answer
         finally:
             socket.close()
             broadcast.close()
 
 
-@pytest.mark.parametrize("mode", ["garbage", "stall"])
+@pytest.mark.parametrize("mode", ["garbage", "stall", "sneak"])
 def test_a_node_that_sends_garbage_or_stalls_is_dropped(tmp_path, mode):
     s = scenario(tmp_path, duration=1.0)
     endpoint = f"tcp://127.0.0.1:{free_port()}"

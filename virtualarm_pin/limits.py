@@ -9,9 +9,10 @@ it. For a joint with limits [l, u], margin d and stiffness k, x the distance to 
     U_j = 0 \quad (x \ge d)
 
 zero inside the band [l + d, u - d], with a continuous gradient there, k its curvature at the
-band's edge [N m/rad or N/m], and infinite at the limit. Below x_c = d/10 it continues by its
-second-order Taylor polynomial at x_c, so that a discrete step past the limit still gets a
-finite (and growing) push back instead of a NaN. The gradient enters tau as equal shares over
+band's edge [N m/rad or N/m]. The rational branch would be infinite at the limit; below
+x_c = d/10 U continues instead by its second-order Taylor polynomial at x_c (541 k d^2 / 2 at the
+limit), so that a discrete step past the limit still gets a finite and growing push back, not a
+NaN. The gradient enters tau as equal shares over
 the subsystems, -(1/n) dU/dtheta each, and U counts in H (eq. (11) + U), which therefore still
 never rises in continuous time: a run starting with H(0) below :meth:`JointLimitBarrier.wall`
 never reaches a limit. Continuous joints have no limits and no barrier.

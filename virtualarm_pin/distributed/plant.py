@@ -77,6 +77,7 @@ class Plant:
         self.shares = np.array([scale * float(a.gravity_share) for a in self.system.resolved])
         self.joined = [False] * len(self.names)  # ready: its SUB socket receives the broadcasts
         self.heard: set[int] = set()  # arms that said hello or ready during the step going on
+        self.welcomed: set[int] = set()  # arms welcomed since they last joined or were dropped
         self.alive = np.zeros(len(self.names), dtype=bool)
         context: zmq.Context = zmq.Context.instance()
         self.socket: zmq.Socket = context.socket(zmq.ROUTER)
@@ -96,11 +97,14 @@ class Plant:
         if frames[1] == HELLO:
             self.joined[index] = False  # until its SUB socket is ready
             self.heard.add(index)
+            self.welcomed.add(index)
             self.socket.send_multipart([frames[0], WELCOME, self.session, self.published.encode()])
             return None
         if frames[1] == READY:
-            self.joined[index] = True
-            self.heard.add(index)
+            if index in self.welcomed:  # a dropped node says hello again first
+                self.welcomed.discard(index)
+                self.joined[index] = True
+                self.heard.add(index)
             return None
         return index, frames[1] if len(frames) == 2 else b""
 
