@@ -19,7 +19,6 @@ from virtualarm_pin.distributed.protocol import (
     HELLO,
     NOBLOCK,
     POLLIN,
-    RCVMORE,
     READY,
     SNDMORE,
     STOP,
@@ -313,10 +312,9 @@ def test_a_node_answers_only_the_plant_it_joined(tmp_path):
 
 
 def test_the_plain_socket_constants_are_zmqs():
-    assert (NOBLOCK, SNDMORE, RCVMORE, EVENTS, POLLIN) == (
+    assert (NOBLOCK, SNDMORE, EVENTS, POLLIN) == (
         zmq.NOBLOCK,
         zmq.SNDMORE,
-        zmq.RCVMORE,
         zmq.EVENTS,
         zmq.POLLIN,
     )

@@ -80,11 +80,11 @@ def _simulate(args: argparse.Namespace) -> int:
         print(f"virtualarm: {exc}; the samples before it are in {out}", file=sys.stderr)
         return 1
     except StepFailed as exc:
-        partial = getattr(exc, "result", None)  # none where the run could not start
+        partial = exc.result  # None where the run could not start
         if partial is None:
             print(f"virtualarm: {exc}", file=sys.stderr)
             return EXIT_NO_NODES
-        partial.save(out, compress=args.compress)
+        partial.save(out, compress=args.compress)  # type: ignore[attr-defined]
         print(f"virtualarm: {exc}; the run up to then is in {out}", file=sys.stderr)
         return EXIT_NO_NODES
     result.save(out, compress=args.compress)

@@ -129,7 +129,7 @@ class Plant:
                     self._take(self._receive())
 
     def _receive(self, flags: int = 0) -> list[bytes]:
-        """One whole message, frame by frame (a frame's ``more`` is cheaper than asking RCVMORE)."""
+        """One whole message, frame by frame (a frame's ``more`` is cheaper than a socket option)."""
         frame = self.socket.recv(flags, copy=False)
         frames = [frame.bytes]
         while frame.more:

@@ -29,7 +29,7 @@ HELLO, WELCOME, READY, SYNC, STOP = b"hello", b"welcome", b"ready", b"sync", b"s
 ASK = struct.Struct("<8sqqd")  # session, step, round, lambda (then shares, q, v)
 ANSWER = struct.Struct("<8sqq")  # session, step, round (then tau, delta)
 #: Plain-int socket flags and options: pyzmq's enum arithmetic costs microseconds per call.
-NOBLOCK, SNDMORE, RCVMORE, EVENTS, POLLIN = 1, 2, 13, 15, 1
+NOBLOCK, SNDMORE, EVENTS, POLLIN = 1, 2, 15, 1
 
 
 def is_stale(message: bytes, session: bytes, step: int, round_: int, nv: int) -> bool:
