@@ -2,8 +2,10 @@
 
 The extension uses Pinocchio's header-only algorithms, with the headers of Pinocchio, Eigen and
 Boost that the cmeel wheels (libpinocchio, cmeel-eigen, cmeel-boost) install under
-``cmeel.prefix/include``. It is optional: if it cannot be built (no C++ compiler, say), the
-package installs without it and runs the Python path. ``VIRTUALARM_NO_NATIVE=1`` skips it.
+``cmeel.prefix/include``, and links coal (the libcoal wheel that comes with Pinocchio: obstacle
+distances); without libcoal it builds without obstacles (refused by name there). It is optional:
+if it cannot be built (no C++ compiler, say), the package installs without it and runs the Python
+path. ``VIRTUALARM_NO_NATIVE=1`` skips it.
 """
 
 from __future__ import annotations
@@ -15,30 +17,40 @@ from pathlib import Path
 from setuptools import Extension, setup
 
 
-def cmeel_include() -> list[str]:
-    """The cmeel include folder (Pinocchio, Boost) and its eigen3 subfolder, from sys.path."""
+def cmeel_prefix() -> Path | None:
+    """The cmeel prefix (Pinocchio's, Boost's, Eigen's and coal's headers; libcoal), from sys.path."""
     for entry in sys.path:
-        include = Path(entry) / "cmeel.prefix" / "include"
-        if (include / "pinocchio").is_dir():
-            return [str(include), str(include / "eigen3")]
-    return []
+        prefix = Path(entry) / "cmeel.prefix"
+        if (prefix / "include" / "pinocchio").is_dir():
+            return prefix
+    return None
 
 
 def native_extension() -> Extension:
     """The extension, built with pybind11's setuptools helper."""
     from pybind11.setup_helpers import Pybind11Extension
 
+    prefix = cmeel_prefix()
+    include = [str(prefix / "include"), str(prefix / "include" / "eigen3")] if prefix else []
+    lib = prefix / "lib" if prefix else None
+    coal = lib is not None and (lib / "libcoal.so").exists() and (prefix / "include" / "coal").is_dir()
+    if not coal:
+        print("libcoal not found: the compiled loop is built without obstacles", file=sys.stderr)
     extension = Pybind11Extension(
         "virtualarm_pin._native",
         ["virtualarm_pin/_native.cpp"],
-        include_dirs=cmeel_include(),
+        include_dirs=include,
         define_macros=[  # as Pinocchio's CMake targets define them, less its explicit instantiations
             ("BOOST_MPL_LIMIT_LIST_SIZE", "30"),
             ("BOOST_MPL_LIMIT_VECTOR_SIZE", "30"),
             ("BOOST_MPL_CFG_NO_PREPROCESSED_HEADERS", None),
             ("BOOST_FUSION_INVOKE_MAX_ARITY", "12"),
             ("NDEBUG", None),
-        ],
+        ]
+        + ([] if coal else [("VIRTUALARM_NO_COAL", None)]),
+        libraries=["coal"] if coal else [],
+        library_dirs=[str(lib)] if coal else [],
+        runtime_library_dirs=[str(lib)] if coal else [],
         extra_compile_args=["-O3", "-g0"],
         cxx_std=17,
     )

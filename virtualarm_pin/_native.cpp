@@ -34,6 +34,12 @@
 #include <pinocchio/spatial.hpp>
 #endif
 
+#ifndef VIRTUALARM_NO_COAL  // obstacles: coal, the collision library that comes with Pinocchio (linked)
+#include <coal/distance.h>
+#include <coal/shape/convex.h>
+#include <coal/shape/geometric_shapes.h>
+#endif
+
 #include <Eigen/QR>
 #include <Eigen/SVD>
 #include <algorithm>
@@ -120,8 +126,8 @@ const std::vector<std::string> JOINTS = {"RX",   "RY",   "RZ", "RevoluteUnaligne
                                          "RevoluteUnboundedUnaligned", "PX", "PY", "PZ", "PrismaticUnaligned"};
 
 // The arrays of record.py's FIELDS that run() writes.
-const std::vector<std::string> RECORDED = {"t",   "q", "v", "tau", "X",   "X_target",       "R_err",  "R_target",
-                                           "H",   "V", "E", "lam", "Q",   "U", "manipulability", "E_arms", "alive"};
+const std::vector<std::string> RECORDED = {"t", "q",   "v", "tau", "X", "X_target",       "R_err",  "R_target", "H",
+                                           "V", "E",   "lam", "Q", "U", "manipulability", "E_arms", "alive",    "clearance"};
 
 struct JointSpec {  // one chain joint: its type, axis, placement in its parent, its body's inertia
   std::string kind;
@@ -177,6 +183,20 @@ struct ClampSpec {  // limits.py: the actuators' torque clamp
   double rate = 0;  // |d tau_j / dt| <= rate [N m/s] (0: no rate limit)
 };
 
+struct ShapeSpec {  // obstacles.py: an obstacle (world pose) or a body of the robot (pose in its joint's frame)
+  std::string shape;               // sphere, box, capsule, cylinder, convex
+  std::vector<double> dimensions;  // radius | full edge lengths | radius, length [m]
+  RowsX3 vertices;                 // a convex: the mesh's vertices (its hull is taken) [m]
+  Matrix3d rotation = Matrix3d::Identity();
+  Vector3d position = Vector3d::Zero();
+  int joint = 0;  // a body's joint (0: the fixed base, counted in the clearance only)
+};
+
+struct AvoidanceSpec {  // obstacles.py: the repulsion of the bodies this loop's arms watch (no obstacles: off)
+  std::vector<ShapeSpec> obstacles, bodies;
+  double distance = 0.1, gain = 1;  // d0 [m], gain [J]
+};
+
 struct MultiplierSpec {  // eqs. (17)-(19)
   double gmax = 50, s0 = 0.1, alpha = 1e-7;
   bool alpha_times_gprime = true;
@@ -202,6 +222,7 @@ struct LoopSpec {
   int actual = 0;                // the arm whose manipulability is recorded
   PotentialSpec potential;
   BarrierSpec barrier;
+  AvoidanceSpec avoidance;
   ClampSpec clamp;
   MultiplierSpec multiplier;
   SimSpec sim;
@@ -543,6 +564,19 @@ std::unique_ptr<Potential> make_potential(const PotentialSpec &spec) {
 
 constexpr double CONTINUATION = 0.1;  // x_c = d / 10: below it U continues by its Taylor polynomial
 
+// limits.barrier_profile: k/2 d^2 (d/x - 1)^2 for x < d, 0 beyond, its slope; returns false beyond d.
+bool barrier_profile(double x, double d, double k, double &value, double &slope) {
+  if (x >= d) return false;
+  const double xc = CONTINUATION * d, rc = 1.0 / CONTINUATION, r = d / std::max(x, xc);
+  value = 0.5 * k * d * d * (r - 1) * (r - 1), slope = -k * d * r * r * (r - 1);
+  if (x < xc) {  // second-order Taylor continuation at x_c
+    const double curvature = k * rc * rc * rc * (3 * rc - 2), h = x - xc;
+    value += slope * h + 0.5 * curvature * h * h;
+    slope += curvature * h;
+  }
+  return true;
+}
+
 class Barrier {
  public:
   explicit Barrier(const BarrierSpec &spec) : spec_(spec) {
@@ -555,20 +589,11 @@ class Barrier {
   double share() const { return spec_.share; }
   // U_j = k/2 d^2 (d/x - 1)^2 for x < d (x: distance to the nearer limit), 0 beyond; adds dU/dtheta.
   double evaluate(const VectorXd &q, VectorXd &gradient) const {
-    const double d = spec_.margin, k = spec_.stiffness, xc = CONTINUATION * d, rc = 1.0 / CONTINUATION;
-    double U = 0;
+    double U = 0, value, slope;
     for (size_t i = 0; i < spec_.q_index.size(); ++i) {
       const double theta = q[spec_.q_index[i]], below = theta - spec_.lower[i], above = spec_.upper[i] - theta;
       const bool lower_side = below <= above;
-      const double x = lower_side ? below : above;
-      if (x >= d) continue;
-      const double r = d / std::max(x, xc);
-      double value = 0.5 * k * d * d * (r - 1) * (r - 1), slope = -k * d * r * r * (r - 1);
-      if (x < xc) {  // second-order Taylor continuation at x_c
-        const double curvature = k * rc * rc * rc * (3 * rc - 2), h = x - xc;
-        value += slope * h + 0.5 * curvature * h * h;
-        slope += curvature * h;
-      }
+      if (!barrier_profile(lower_side ? below : above, spec_.margin, spec_.stiffness, value, slope)) continue;
       U += value;
       gradient[spec_.v_index[i]] += lower_side ? slope : -slope;
     }
@@ -578,6 +603,105 @@ class Barrier {
  private:
   BarrierSpec spec_;
 };
+
+#ifndef VIRTUALARM_NO_COAL
+constexpr bool HAS_COAL = true;
+constexpr double GJK_TOLERANCE = 1e-9;  // obstacles.GJK_TOLERANCE [m]
+
+// obstacles.shape_geometry
+std::shared_ptr<coal::ShapeBase> make_shape(const ShapeSpec &spec) {
+  const auto &d = spec.dimensions;
+  const size_t need = spec.shape == "sphere" ? 1 : spec.shape == "box" ? 3 : spec.shape == "convex" ? 0 : 2;
+  if (d.size() != need) throw std::invalid_argument("shape " + spec.shape + " has the wrong number of dimensions");
+  if (spec.shape == "sphere") return std::make_shared<coal::Sphere>(d[0]);
+  if (spec.shape == "box") return std::make_shared<coal::Box>(d[0], d[1], d[2]);
+  if (spec.shape == "capsule") return std::make_shared<coal::Capsule>(d[0], d[1]);
+  if (spec.shape == "cylinder") return std::make_shared<coal::Cylinder>(d[0], d[1]);
+  if (spec.shape != "convex") throw std::invalid_argument("shape " + spec.shape + " is not compiled");
+  auto points = std::make_shared<std::vector<coal::Vec3s>>();
+  for (Eigen::Index i = 0; i < spec.vertices.rows(); ++i) points->push_back(spec.vertices.row(i).transpose());
+  return std::shared_ptr<coal::ShapeBase>(
+      coal::ConvexBase::convexHull(points, static_cast<unsigned int>(points->size()), true, nullptr));
+}
+
+// obstacles.Avoidance: each watched body's repulsion from each obstacle, U = gain/2 (d0/d - 1)^2 for
+// d < d0 (the barrier profile with k = gain / d0^2), its force -U'(d) J_p^T n at the witness point p.
+class Avoidance {
+ public:
+  explicit Avoidance(const AvoidanceSpec &spec) : spec_(spec) {
+    request_.gjk_tolerance = GJK_TOLERANCE;
+    for (const ShapeSpec &o : spec.obstacles)
+      obstacles_.push_back({make_shape(o), coal::Transform3s(o.rotation, o.position)});
+    for (const ShapeSpec &b : spec.bodies) {
+      auto shape = make_shape(b);
+      if (b.joint == 0) {  // the fixed base: its clearance once
+        for (const auto &[obstacle, pose] : obstacles_)
+          base_clearance_ = std::min(base_clearance_, distance(*shape, coal::Transform3s(b.rotation, b.position),
+                                                                *obstacle, pose));
+      } else {
+        bodies_.push_back({shape, b.joint, pinocchio::SE3(b.rotation, b.position)});
+      }
+    }
+  }
+  bool on() const { return !obstacles_.empty(); }
+  int max_joint() const {
+    int j = 0;
+    for (const auto &b : bodies_) j = std::max(j, b.joint);
+    return j;
+  }
+  // Adds -dU/dtheta of the watched bodies to tau; returns U [J]; ``clearance``: the smallest distance [m].
+  double apply(const Model &model, const Data &data, VectorXd &tau, double &clearance) {
+    const double d0 = spec_.distance, k = spec_.gain / (d0 * d0);
+    double U = 0, value, slope;
+    clearance = base_clearance_;
+    for (const auto &body : bodies_) {
+      const pinocchio::SE3 pose = data.oMi[body.joint] * body.placement;
+      const coal::Transform3s placement(pose.rotation(), pose.translation());
+      for (const auto &[obstacle, obstacle_pose] : obstacles_) {
+        const double d = distance(*body.shape, placement, *obstacle, obstacle_pose);
+        clearance = std::min(clearance, d);
+        if (!barrier_profile(d, d0, k, value, slope)) continue;
+        U += value;
+        const Vector3d p = result_.nearest_points[0], n = -result_.normal;
+        tau -= slope * (point_jacobian(model, data, body.joint, p).topRows<3>().transpose() * n);
+      }
+    }
+    return U;
+  }
+
+ private:
+  struct Body {
+    std::shared_ptr<coal::ShapeBase> shape;
+    int joint;
+    pinocchio::SE3 placement;
+  };
+  double distance(const coal::ShapeBase &a, const coal::Transform3s &pa, const coal::ShapeBase &b,
+                  const coal::Transform3s &pb) {
+    result_.clear();
+    return coal::distance(&a, pa, &b, pb, request_, result_);
+  }
+  AvoidanceSpec spec_;
+  std::vector<std::pair<std::shared_ptr<coal::ShapeBase>, coal::Transform3s>> obstacles_;
+  std::vector<Body> bodies_;
+  double base_clearance_ = std::numeric_limits<double>::infinity();
+  coal::DistanceRequest request_;
+  coal::DistanceResult result_;
+};
+#else
+constexpr bool HAS_COAL = false;
+class Avoidance {  // built without coal: obstacles are refused by name in native.py
+ public:
+  explicit Avoidance(const AvoidanceSpec &spec) {
+    if (!spec.obstacles.empty()) throw std::invalid_argument("obstacles are not compiled (built without coal)");
+  }
+  bool on() const { return false; }
+  int max_joint() const { return 0; }
+  double apply(const Model &, const Data &, VectorXd &, double &clearance) {
+    clearance = std::numeric_limits<double>::infinity();
+    return 0;
+  }
+};
+#endif
 
 // |tau_j| <= effort_j and |tau_j - tau_j(previous step)| <= rate dt; counts the steps each acted on.
 class Clamp {
@@ -663,6 +787,7 @@ class Loop {
         actual_(spec.actual),
         potential_(make_potential(spec.potential)),
         barrier_(spec.barrier),
+        avoidance_(spec.avoidance),
         multiplier_(spec.multiplier),
         sim_(spec.sim) {
     int parent = 0;
@@ -698,6 +823,7 @@ class Loop {
       if (spec.barrier.q_index[i] < 0 || spec.barrier.q_index[i] >= model_.nq || spec.barrier.v_index[i] < 0 ||
           spec.barrier.v_index[i] >= model_.nv)
         throw std::invalid_argument("barrier joint out of range");
+    if (avoidance_.max_joint() >= model_.njoints) throw std::invalid_argument("a body's joint is out of range");
     clamp_ = std::make_unique<Clamp>(spec.clamp, model_.nv);
     wrench_.resize(model_.njoints, 6);
     positions_.resize(n, 3);
@@ -758,6 +884,7 @@ class Loop {
     d["E_arms"] = VectorXd(arm_energy_);
     d["Q"] = out.Q;
     d["U"] = out.U;
+    d["clearance"] = out.clearance;
     d["manipulability"] = out.manipulability;
     d["R_err"] = VectorXd(R_err_);
     d["X_target"] = RowsX3(targets_);
@@ -908,6 +1035,7 @@ class Loop {
   struct Eval {
     VectorXd tau, delta, accel;
     double E = 0, Q = 0, U = 0, manipulability = 0, s_rate = 0;
+    double clearance = std::numeric_limits<double>::infinity();  // to the nearest obstacle [m]
   };
 
   // H of eq. (11) plus the barrier's U [J], V = kinetic (12).
@@ -934,14 +1062,14 @@ class Loop {
       alive = alive_rec.cast<py::array_t<bool, py::array::c_style>>().mutable_data();
       t = column(rec, "t", 1), H = column(rec, "H", 1), V = column(rec, "V", 1), E = column(rec, "E", 1);
       lam = column(rec, "lam", 1), Q = column(rec, "Q", 1), U = column(rec, "U", 1);
-      w = column(rec, "manipulability", 1);
+      w = column(rec, "manipulability", 1), clearance = column(rec, "clearance", 1);
       q = column(rec, "q", nq), v = column(rec, "v", m), tau = column(rec, "tau", m);
       E_arms = column(rec, "E_arms", n), X = column(rec, "X", 3 * n), X_target = column(rec, "X_target", 3 * n);
       R_err = column(rec, "R_err", n), R_target = column(rec, "R_target", 4 * n);
     }
     long capacity = 0;
     bool *alive = nullptr;
-    double *t, *H, *V, *E, *lam, *Q, *U, *w, *q, *v, *tau, *E_arms, *X, *X_target, *R_err, *R_target;
+    double *t, *H, *V, *E, *lam, *Q, *U, *w, *clearance, *q, *v, *tau, *E_arms, *X, *X_target, *R_err, *R_target;
   };
 
   // Sample ``row`` of the record: the state, what the law gave there (out, with the arms'
@@ -964,6 +1092,7 @@ class Loop {
     c.lam[row] = lam;
     c.Q[row] = out.Q;
     c.U[row] = out.U;
+    c.clearance[row] = out.clearance;
     c.w[row] = out.manipulability;
     c.H[row] = energy(out, kinetic, lam);  // (11) + U
     for (int i = 0; i < n; ++i) c.alive[row * n + i] = alive_[i] != 0;
@@ -1020,6 +1149,7 @@ class Loop {
       out.U = barrier_.share() * barrier_.evaluate(q, gradient_);
       out.tau -= barrier_.share() * gradient_;
     }
+    if (avoidance_.on()) out.U += avoidance_.apply(model_, data_, out.tau, out.clearance);  // -U'(d) J_p^T n
     for (const auto &[a, own] : feedforward_arms_) {  // -B^i (v - v*_i) = -B^i v + B^i v*_i
       int k = 0;
       for (const int i : own) k += tasks_[i]->size();
@@ -1097,6 +1227,7 @@ class Loop {
   int actual_;
   std::unique_ptr<Potential> potential_;
   Barrier barrier_;
+  Avoidance avoidance_;
   std::unique_ptr<Clamp> clamp_;
   Multiplier multiplier_;
   SimSpec sim_;
@@ -1139,6 +1270,7 @@ PYBIND11_MODULE(_native, mod) {
       .value("rk4", Integrator::rk4);
   mod.attr("JOINTS") = JOINTS;
   mod.attr("RECORDED") = RECORDED;
+  mod.attr("HAS_COAL") = HAS_COAL;
 
 #define FIELD(Class, name) .def_readwrite(#name, &Class::name)
   py::class_<JointSpec>(mod, "JointSpec")
@@ -1160,6 +1292,12 @@ PYBIND11_MODULE(_native, mod) {
   py::class_<BarrierSpec>(mod, "BarrierSpec")
       .def(py::init<>()) FIELD(BarrierSpec, q_index) FIELD(BarrierSpec, v_index) FIELD(BarrierSpec, lower)
           FIELD(BarrierSpec, upper) FIELD(BarrierSpec, margin) FIELD(BarrierSpec, stiffness) FIELD(BarrierSpec, share);
+  py::class_<ShapeSpec>(mod, "ShapeSpec")
+      .def(py::init<>()) FIELD(ShapeSpec, shape) FIELD(ShapeSpec, dimensions) FIELD(ShapeSpec, vertices)
+          FIELD(ShapeSpec, rotation) FIELD(ShapeSpec, position) FIELD(ShapeSpec, joint);
+  py::class_<AvoidanceSpec>(mod, "AvoidanceSpec")
+      .def(py::init<>()) FIELD(AvoidanceSpec, obstacles) FIELD(AvoidanceSpec, bodies) FIELD(AvoidanceSpec, distance)
+          FIELD(AvoidanceSpec, gain);
   py::class_<ClampSpec>(mod, "ClampSpec").def(py::init<>()) FIELD(ClampSpec, effort) FIELD(ClampSpec, rate);
   py::class_<MultiplierSpec>(mod, "MultiplierSpec")
       .def(py::init<>()) FIELD(MultiplierSpec, gmax) FIELD(MultiplierSpec, s0) FIELD(MultiplierSpec, alpha)
@@ -1172,7 +1310,7 @@ PYBIND11_MODULE(_native, mod) {
           FIELD(LoopSpec, arms) FIELD(LoopSpec, tasks) FIELD(LoopSpec, damping) FIELD(LoopSpec, arm_damping)
               FIELD(LoopSpec, feedforward) FIELD(LoopSpec, gravity_total)
               FIELD(LoopSpec, actual) FIELD(LoopSpec, potential) FIELD(LoopSpec, barrier)
-                  FIELD(LoopSpec, clamp) FIELD(LoopSpec, multiplier) FIELD(LoopSpec, sim);
+                  FIELD(LoopSpec, avoidance) FIELD(LoopSpec, clamp) FIELD(LoopSpec, multiplier) FIELD(LoopSpec, sim);
 #undef FIELD
 
   py::class_<Loop>(mod, "Loop")

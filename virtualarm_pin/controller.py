@@ -6,7 +6,8 @@ r"""The control law: one subsystem per virtual arm, and their sum at the joints.
     \qquad \delta^i = \sum_{t \in \text{tasks of } i} J_t^\top W_t e_t \quad (10)
 
 With joint limits on, each tau^i also carries its share -(1/n) dU/dtheta of the joint-limit
-barrier U (:mod:`virtualarm_pin.limits`), which does not decay with lambda.
+barrier U (:mod:`virtualarm_pin.limits`), which does not decay with lambda; with obstacles, the
+repulsion -dU_bo/dtheta of the bodies its arm watches (:mod:`virtualarm_pin.obstacles`).
 
 :class:`Subsystem` computes its own tau^i from (theta, theta_dot, lambda) with its own
 ``pinocchio.Data`` and needs nothing of the other subsystems: it is the reference, the unit that
@@ -25,6 +26,7 @@ import numpy as np
 import pinocchio as pin
 
 from virtualarm_pin.limits import JointLimitBarrier
+from virtualarm_pin.obstacles import Avoidance
 from virtualarm_pin.potentials import Potential, manipulability
 from virtualarm_pin.tasks import OrientationTask, PointTask, Task
 
@@ -45,6 +47,8 @@ class ResolvedArm:
         feedforward: with a moving target, damp theta_dot - theta_dot* instead of theta_dot
             (:meth:`Subsystem.law`).
         barrier_share: this arm's share of the joint-limit barrier's gradient (1/n) [-].
+        bodies: the robot's bodies (indices into :attr:`Avoidance.bodies`) it keeps clear of
+            the obstacles.
 
     """
 
@@ -55,6 +59,7 @@ class ResolvedArm:
     gravity_share: float
     feedforward: bool = True
     barrier_share: float = 0.0
+    bodies: tuple[int, ...] = ()
 
     @property
     def moving(self) -> bool:
@@ -117,7 +122,8 @@ class SubsystemOutput(NamedTuple):
         tau: tau^i (nv,) [N m], eq. (9).
         delta: delta^i (nv,) [N m], eq. (10).
         energy: its task-spring energy E^i [J], its term of eq. (13).
-        barrier: its share of the joint-limit barrier's energy U [J].
+        barrier: its share of the joint-limit barrier's energy and the repulsion of its bodies [J].
+        clearance: its bodies' smallest distance to an obstacle [m] (inf: none).
 
     """
 
@@ -125,10 +131,11 @@ class SubsystemOutput(NamedTuple):
     delta: np.ndarray
     energy: float
     barrier: float = 0.0
+    clearance: float = np.inf
 
 
 class Subsystem:
-    """One virtual arm's controller, eq. (9), with its own Pinocchio data (and barrier share)."""
+    """One virtual arm's controller, eq. (9), with its own Pinocchio data (barrier share, bodies)."""
 
     def __init__(
         self,
@@ -136,8 +143,10 @@ class Subsystem:
         arm: ResolvedArm,
         potential: Potential,
         barrier: JointLimitBarrier | None = None,
+        avoidance: Avoidance | None = None,
     ) -> None:
         self.model, self.arm, self.potential, self.barrier = model, arm, potential, barrier
+        self.avoidance = avoidance if arm.bodies else None
         self._data: pin.Data | None = None
         self._feedforward = arm.feedforward and arm.moving  # fixed for the arm's life
 
@@ -189,12 +198,17 @@ class Subsystem:
             gram = jacobian @ jacobian.T + FEEDFORWARD_DAMPING**2 * np.eye(len(rate))
             v = v - jacobian.T @ np.linalg.solve(gram, rate)
         tau = delta + lam * push - arm.damping * v + share * kinematics.gravity()  # (9)
-        if self.barrier is None:
-            return SubsystemOutput(tau=tau, delta=delta, energy=energy)
-        barrier_energy, gradient = kinematics.barrier(self.barrier)
-        tau = tau - arm.barrier_share * gradient
+        barrier_energy, clearance = 0.0, np.inf
+        if self.barrier is not None:
+            limits_energy, gradient = kinematics.barrier(self.barrier)
+            tau = tau - arm.barrier_share * gradient
+            barrier_energy = arm.barrier_share * limits_energy
+        if self.avoidance is not None:
+            repulsion, gradient, clearance = self.avoidance.evaluate(model, data, arm.bodies)
+            tau = tau - gradient  # -U'(d) J_p^T n per pair
+            barrier_energy += repulsion
         return SubsystemOutput(
-            tau=tau, delta=delta, energy=energy, barrier=arm.barrier_share * barrier_energy
+            tau=tau, delta=delta, energy=energy, barrier=barrier_energy, clearance=clearance
         )
 
 
@@ -208,11 +222,12 @@ class ControlOutput:
         X: world positions of the virtual end-effectors (n, 3) [m].
         E: task-spring energy, eq. (13) [J]; E_arms: each arm's share of it (n,).
         Q: the potential Q(theta).
-        U: the joint-limit barrier's energy (the arms' shares of it) [J].
+        U: the barriers' energy: the joint-limit barrier and the obstacles' repulsion [J].
         manipulability: sqrt(det(J J^T)) of the actual arm over its axes.
         R_err: each arm's orientation error |log3(R R*^T)| (n,) [rad]; NaN for position-only arms.
         X_target, R_target: the targets at that time (n, 3) [m] and (n, 4) (quaternions x y z w,
             NaN for position-only arms).
+        clearance: the robot's smallest distance to an obstacle [m] (inf: no obstacles).
 
     """
 
@@ -227,6 +242,7 @@ class ControlOutput:
     R_err: np.ndarray
     X_target: np.ndarray
     R_target: np.ndarray
+    clearance: float = np.inf
 
     def energy(self, kinetic: float, lam: float) -> float:
         """H of eq. (11) plus the barrier's U [J], V = ``kinetic`` (12) at the same state."""
@@ -244,6 +260,7 @@ class SubsystemSum:
         arms: the resolved arms, in scenario order.
         potential: the common potential Q.
         barrier: the joint-limit barrier U, if on.
+        avoidance: the obstacles and the robot's bodies, if there are obstacles.
         actual: index of the actual arm (the one whose point is the tip) in ``arms``.
         gravity: 1 where tau carries the gravity shares, 0 where the plant compensates gravity
             itself (``[robot] gravity_compensation = "plant"``).
@@ -259,11 +276,13 @@ class SubsystemSum:
         *,
         gravity: float = 1.0,
         barrier: JointLimitBarrier | None = None,
+        avoidance: Avoidance | None = None,
     ) -> None:
         self.model, self.arms, self.potential, self.actual = model, list(arms), potential, actual
-        self.barrier = barrier
+        self.barrier, self.avoidance = barrier, avoidance
+        self._base_clearance = avoidance.base_clearance() if avoidance is not None else np.inf
         self.data = model.createData()
-        self._subsystems = [Subsystem(model, arm, potential, barrier) for arm in self.arms]
+        self._subsystems = self.subsystems()
         self._shares = [gravity * a.gravity_share for a in self.arms]
         self.gravity_total = float(sum(self._shares))
         self._targets()
@@ -277,12 +296,12 @@ class SubsystemSum:
 
     def subsystems(self) -> list[Subsystem]:
         """Independent subsystems, one per arm, each with its own data."""
-        return [Subsystem(self.model, arm, self.potential, self.barrier) for arm in self.arms]
+        return [Subsystem(self.model, arm, self.potential, self.barrier, self.avoidance) for arm in self.arms]
 
     def replace_arm(self, index: int, arm: ResolvedArm) -> None:
         """Arm ``index`` from now on (a new target, say)."""
         self.arms[index] = arm
-        self._subsystems[index] = Subsystem(self.model, arm, self.potential, self.barrier)
+        self._subsystems[index] = Subsystem(self.model, arm, self.potential, self.barrier, self.avoidance)
         self._targets()
 
     def evaluate(self, q: np.ndarray, v: np.ndarray, lam: float, t: float = 0.0) -> ControlOutput:
@@ -319,6 +338,7 @@ class SubsystemSum:
             R_err=R_err,
             X_target=X_target,
             R_target=R_target,
+            clearance=min(self._base_clearance, min(o.clearance for o in outputs)),
         )
 
 

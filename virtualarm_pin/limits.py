@@ -36,6 +36,33 @@ from virtualarm_pin.exceptions import ParameterError
 CONTINUATION = 0.1
 
 
+def barrier_profile(x: np.ndarray, d: float, k: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    r"""The barrier :math:`\tfrac{k}{2} d^2 (d/x - 1)^2` for x < d (0 beyond), its slope and curvature.
+
+    Below x_c = d/10 it continues by its second-order Taylor polynomial at x_c, so it is finite
+    (541 k d^2 / 2 at x = 0) and keeps rising for x <= 0. Shared by the joint-limit barrier (x the
+    distance to a limit) and the obstacles' repulsion (x a distance to an obstacle).
+
+    Args:
+        x: distances (any shape) [rad or m].
+        d: the band's width [rad or m]: zero value and slope from there on.
+        k: the curvature at x = d [N m/rad or N/m].
+
+    """
+    xc = CONTINUATION * d
+    r = d / np.maximum(x, xc)
+    value = 0.5 * k * d * d * (r - 1.0) ** 2
+    slope = -k * d * r * r * (r - 1.0)  # = -k d^3 (d/x - 1) / x^2
+    curvature = k * r**3 * (3.0 * r - 2.0)  # = k d^3 (3 d / x^4 - 2 / x^3)
+    below = x < xc  # second-order Taylor continuation at x_c (curvature constant there)
+    if np.any(below):
+        h = x - xc
+        value = np.where(below, value + slope * h + 0.5 * curvature * h * h, value)
+        slope = np.where(below, slope + curvature * h, slope)
+    inside = x >= d
+    return tuple(np.where(inside, 0.0, a) for a in (value, slope, curvature))  # type: ignore[return-value]
+
+
 @dataclass(frozen=True)
 class LimitsConfig:
     """The ``[limits]`` table (everything off by default).
@@ -135,19 +162,7 @@ class JointLimitBarrier:
 
         Units: [J], [N m], [N m/rad] (for a prismatic joint: [J], [N], [N/m]).
         """
-        d, k = self.margin, self.stiffness
-        xc = CONTINUATION * d
-        r = d / np.maximum(x, xc)
-        value = 0.5 * k * d * d * (r - 1.0) ** 2
-        slope = -k * d * r * r * (r - 1.0)  # = -k d^3 (d/x - 1) / x^2
-        curvature = k * r**3 * (3.0 * r - 2.0)  # = k d^3 (3 d / x^4 - 2 / x^3)
-        below = x < xc  # second-order Taylor continuation at x_c (curvature constant there)
-        if np.any(below):
-            h = x - xc
-            value = np.where(below, value + slope * h + 0.5 * curvature * h * h, value)
-            slope = np.where(below, slope + curvature * h, slope)
-        inside = x >= d
-        return tuple(np.where(inside, 0.0, a) for a in (value, slope, curvature))  # type: ignore[return-value]
+        return barrier_profile(x, self.margin, self.stiffness)
 
     def evaluate(self, q: np.ndarray, nv: int) -> tuple[float, np.ndarray]:
         """U(q) [J] and dU/dtheta (nv,) [N m]."""

@@ -34,7 +34,20 @@ else:
 #: Largest difference allowed between the compiled and the Python evaluation at the check.
 CHECK_TOLERANCE = 1e-9
 #: What the check compares (the compiled ``evaluate`` returns these keys).
-CHECKED = ("tau", "delta", "X", "E", "E_arms", "Q", "U", "manipulability", "R_err", "X_target", "R_target")
+CHECKED = (
+    "tau",
+    "delta",
+    "X",
+    "E",
+    "E_arms",
+    "Q",
+    "U",
+    "manipulability",
+    "R_err",
+    "X_target",
+    "R_target",
+    "clearance",
+)
 
 
 class NativeMismatch(RuntimeWarning):
@@ -82,6 +95,8 @@ def why_unsupported(system: VirtualArmSystem, config: SimConfig | None = None) -
     integrator = (config or SimConfig()).integrator
     if integrator not in names["integrator"]:
         return f"integrator {integrator!r} is not compiled"
+    if system.avoidance is not None and not _native.HAS_COAL:
+        return "obstacles are not compiled (the extension was built without libcoal)"
     return None
 
 
@@ -170,6 +185,19 @@ def loop_spec(system: VirtualArmSystem, config: SimConfig, arms: list[ResolvedAr
     spec.barrier = _native.BarrierSpec()
     if system.barrier is not None:
         _fill(spec.barrier, model, system.barrier.compiled() | {"share": sum(a.barrier_share for a in arms)})
+    spec.avoidance = _native.AvoidanceSpec()
+    avoidance = system.avoidance
+    if avoidance is not None:  # the bodies these arms watch, and the fixed base's (clearance)
+        watched = sorted({b for a in arms for b in a.bodies})
+        base = [i for i, b in enumerate(avoidance.bodies) if b.joint == 0]
+        spec.avoidance.obstacles = [
+            _fill(_native.ShapeSpec(), model, o.compiled()) for o in avoidance.obstacles
+        ]
+        spec.avoidance.bodies = [
+            _fill(_native.ShapeSpec(), model, avoidance.bodies[i].compiled()) for i in base + watched
+        ]
+        spec.avoidance.distance = avoidance.config.distance
+        spec.avoidance.gain = avoidance.config.gain
     spec.clamp = _native.ClampSpec()
     if system.effort is not None:
         spec.clamp.effort = system.effort

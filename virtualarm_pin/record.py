@@ -52,10 +52,11 @@ FIELDS: tuple[Field, ...] = (
     Field("E", (), "task-spring energy, eq. (13) [J]"),
     Field("lam", (), "the multiplier lambda"),
     Field("Q", (), "the potential Q(theta)"),
-    Field("U", (), "energy of the joint-limit barrier [J] (0: limits off)", contract=False),
+    Field("U", (), "energy of the barriers: joint limits and obstacles [J] (0: none)", contract=False),
     Field("manipulability", (), "sqrt(det(J J^T)) of the actual arm over its axes"),
     Field("E_arms", ("n",), "each arm's term of E [J]", contract=False),
     Field("alive", ("n",), "which arms contributed to tau", contract=False, dtype=bool),
+    Field("clearance", (), "the robot's smallest distance to an obstacle [m] (inf: none)", contract=False),
 )
 #: Arrays the interface contract names, in file order; and the others a result may hold.
 CONTRACT = tuple(f.name for f in FIELDS if f.contract)
@@ -118,6 +119,7 @@ class Recorder:
             manipulability=out.manipulability,
             E_arms=out.E_arms,
             alive=alive,
+            clearance=out.clearance,
         )
 
     def finish(self, count: int, robot: Robot) -> dict[str, np.ndarray]:

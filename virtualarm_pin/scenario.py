@@ -22,6 +22,7 @@ from virtualarm_pin.config import SimConfig
 from virtualarm_pin.exceptions import ParameterError, ScenarioError, VirtualArmError
 from virtualarm_pin.limits import LimitsConfig
 from virtualarm_pin.multiplier import Multiplier
+from virtualarm_pin.obstacles import AvoidanceConfig, Obstacle
 from virtualarm_pin.result import Result
 from virtualarm_pin.robot import Robot, load_robot
 from virtualarm_pin.simulation import Progress, TorqueSource, simulate
@@ -120,8 +121,23 @@ SCHEMA: dict[str, dict[str, Check]] = {
         "effort": (_boolean, "true or false"),
         "torque_rate": (_number, "a number [N m/s]"),
     },
+    "obstacles": {
+        "name": (_string, "a string"),
+        "shape": (_string, 'a string ("sphere", "box", "capsule" or "cylinder")'),
+        "radius": (_number, "a number [m]"),
+        "size": (_numbers, "a list of 3 numbers [m]"),
+        "length": (_number, "a number [m]"),
+        "position": (_numbers, "a list of 3 numbers [m]"),
+        "orientation": (_numbers, "a quaternion [x, y, z, w]"),
+    },
+    "avoidance": {
+        "distance": (_number, "a number [m]"),
+        "gain": (_number, "a number [J]"),
+    },
 }
-REQUIRED = {"arms": ("at", "target", "stiffness", "damping")}
+REQUIRED = {"arms": ("at", "target", "stiffness", "damping"), "obstacles": ("shape", "position")}
+#: The sections that are arrays of tables ([[arms]], [[obstacles]]).
+ARRAYS = ("arms", "obstacles")
 
 
 def paper_names() -> list[str]:
@@ -210,10 +226,12 @@ class Scenario:
         arms = data.get("arms")
         if not isinstance(arms, list) or not arms:
             raise ScenarioError(source, "needs at least one [[arms]] table")
+        if "obstacles" in data and not isinstance(data["obstacles"], list):
+            raise ScenarioError(f"{source}: obstacles", "must be an array of tables ([[obstacles]])")
         for section in SCHEMA:
-            if section == "arms":
-                for i, arm in enumerate(arms):
-                    _check_table(arm, "arms", f"{source}: arms[{i}]")
+            if section in ARRAYS:
+                for i, entry in enumerate(data.get(section, [])):
+                    _check_table(entry, section, f"{source}: {section}[{i}]")
             elif section in data:
                 _check_table(data[section], section, f"{source}: {section}")
         gravity = data["robot"].get("gravity")
@@ -239,8 +257,8 @@ class Scenario:
 
         lines = []
         for section, table in self.data.items():
-            for entry in table if section == "arms" else [table]:
-                lines.append(f"[[{section}]]" if section == "arms" else f"[{section}]")
+            for entry in table if section in ARRAYS else [table]:
+                lines.append(f"[[{section}]]" if section in ARRAYS else f"[{section}]")
                 lines += [f"{key} = {value(item)}" for key, item in entry.items()]
         return "\n".join(lines) + "\n"
 
@@ -298,6 +316,10 @@ class Scenario:
         multiplier = Multiplier(**self.data.get("multiplier", {}))
         try:
             limits = LimitsConfig.from_table(self.data.get("limits", {}))
+            obstacles = [
+                Obstacle.from_table({"name": f"obstacle{i}", **table}, f"{self.source}: obstacles[{i}]")
+                for i, table in enumerate(self.data.get("obstacles", []))
+            ]
             return VirtualArmSystem.build(
                 robot,
                 arms,
@@ -308,6 +330,8 @@ class Scenario:
                 multiplier=multiplier,
                 gravity_compensation=self.data["robot"].get("gravity_compensation", "controller"),
                 limits=limits,
+                obstacles=obstacles,
+                avoidance=AvoidanceConfig(**self.data.get("avoidance", {})),
                 where=[f"{self.source}: arms[{i}]" for i in range(len(arms))],
             )
         except ParameterError as exc:

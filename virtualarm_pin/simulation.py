@@ -28,6 +28,7 @@ from virtualarm_pin.controller import ControlOutput
 from virtualarm_pin.exceptions import ParameterError, SimulationDiverged, StabilityWarning, StepFailed
 from virtualarm_pin.integrators import INTEGRATORS
 from virtualarm_pin.limits import TorqueLimiter, counts_meta
+from virtualarm_pin.obstacles import obstacles_meta
 from virtualarm_pin.record import EnergyWatch, Recorder
 from virtualarm_pin.result import Result
 from virtualarm_pin.step import Controller
@@ -129,6 +130,7 @@ def simulate(
                 for lo, hi in zip(*system.robot.limits())
             ],
             "limits": dataclasses.asdict(system.limits),
+            **obstacles_meta(system),
             **dataclasses.asdict(config),
             "potential": system.potential.kind,
             "maximize": system.potential.maximize,
@@ -154,8 +156,11 @@ def simulate(
             if found
         ]
         info |= {"certified": not why, "not_certified_because": why, **(meta or {})}
+        arrays = recorder.finish(count, system.robot)
+        if system.avoidance is None:
+            del arrays["clearance"]  # interface §2: only with obstacles
         return Result(
-            arrays=recorder.finish(count, system.robot),
+            arrays=arrays,
             arm_names=tuple(a.name for a in system.resolved),
             joint_names=system.robot.joint_names,
             axes=tuple(a.axes for a in system.arms),

@@ -7,6 +7,7 @@ position at the start posture, and validates every gain, with errors that name t
 
 from __future__ import annotations
 
+import dataclasses
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
 from typing import TYPE_CHECKING
@@ -19,6 +20,7 @@ from virtualarm_pin.controller import ResolvedArm, SubsystemSum
 from virtualarm_pin.exceptions import ParameterError
 from virtualarm_pin.limits import JointLimitBarrier, LimitsConfig, TorqueLimiter, effort_limits
 from virtualarm_pin.multiplier import Multiplier
+from virtualarm_pin.obstacles import Avoidance, AvoidanceConfig, Obstacle, watchers
 from virtualarm_pin.paths import parse_path
 from virtualarm_pin.placement import add_arm_frame, point_on_chain
 from virtualarm_pin.potentials import Potential, PotentialContext, make_potential
@@ -86,6 +88,7 @@ class VirtualArmSystem:
         gravity_compensation: "controller" or "plant".
         limits: the ``[limits]`` table; barrier: the joint-limit barrier U when it is on;
             effort: the effort limits (nv,) [N m or N] when their clamp is on.
+        avoidance: the obstacles, the robot's bodies and the repulsion (None: no obstacles).
 
     """
 
@@ -101,6 +104,7 @@ class VirtualArmSystem:
     limits: LimitsConfig = field(default_factory=LimitsConfig)
     barrier: JointLimitBarrier | None = None
     effort: np.ndarray | None = None
+    avoidance: Avoidance | None = None
 
     @classmethod
     def build(
@@ -115,6 +119,8 @@ class VirtualArmSystem:
         multiplier: Multiplier | None = None,
         gravity_compensation: str = "controller",
         limits: LimitsConfig | None = None,
+        obstacles: Sequence[Obstacle] = (),
+        avoidance: AvoidanceConfig | None = None,
         where: Sequence[str] | None = None,
     ) -> VirtualArmSystem:
         """Resolve and check ``arms`` on ``robot``.
@@ -131,6 +137,9 @@ class VirtualArmSystem:
                 robot compensates its own gravity: tau leaves g(theta) out, and the bundled
                 plants add it themselves, so the closed loop is the same).
             limits: joint and torque limits (:mod:`virtualarm_pin.limits`); default all off.
+            obstacles: static obstacles the subsystems keep the robot clear of
+                (:mod:`virtualarm_pin.obstacles`; loads the robot's collision geometry).
+            avoidance: d0 and the gain of their repulsion; default d0 = 0.1 m, gain 1 J.
             where: per arm, where it was given (for messages); default ``arms[i]``.
 
         Raises:
@@ -235,6 +244,17 @@ class VirtualArmSystem:
         )
         q_potential = make_potential(potential, context, epsilon=epsilon, maximize=maximize)
         limits = limits or LimitsConfig()
+        avoid = None
+        if obstacles:
+            names = [o.name for o in obstacles]
+            repeated = sorted({n for n in names if names.count(n) > 1})
+            if repeated:
+                raise ParameterError(
+                    "obstacles", f"obstacle names must be unique, repeated: {', '.join(repeated)}"
+                )
+            bodies, watched = watchers(model, robot.geometry()[1], frame_ids, [a.name for a in arms])
+            avoid = Avoidance(obstacles, bodies, avoidance or AvoidanceConfig())
+            resolved = [dataclasses.replace(r, bodies=w) for r, w in zip(resolved, watched)]
         return cls(
             robot=robot,
             model=model,
@@ -248,6 +268,7 @@ class VirtualArmSystem:
             limits=limits,
             barrier=JointLimitBarrier.of_model(model, limits) if limits.joints else None,
             effort=effort_limits(model, robot.joint_names) if limits.effort else None,
+            avoidance=avoid,
         )
 
     @staticmethod
@@ -328,6 +349,7 @@ class VirtualArmSystem:
             self.actual if actual is None else actual,
             gravity=self.controller_gravity,
             barrier=self.barrier,
+            avoidance=self.avoidance,
         )
 
     def torque_limiter(self) -> TorqueLimiter | None:

@@ -1,0 +1,392 @@
+r"""Obstacles (``[[obstacles]]``) and how the subsystems keep the robot clear of them (``[avoidance]``).
+
+A *body* is one convex piece of the robot's collision geometry (a mesh is taken as its convex
+hull), or an arm's point where its link has no collision geometry at all. For a body b and a
+static obstacle o, :math:`d_{bo}(\theta)` is their signed distance (coal; negative: the depth of
+a penetration). Within the influence distance d0 (``[avoidance] distance``) a repulsive potential
+acts,
+
+.. math::
+    U_{bo} = \tfrac12 \eta \left(\tfrac{1}{d} - \tfrac{1}{d_0}\right)^2 \quad (d < d_0), \qquad
+    U_{bo} = 0 \quad (d \ge d_0), \qquad \eta = \mathrm{gain}\; d_0^2 \;[\mathrm{J\,m^2}]
+
+that is :math:`U = \tfrac{\mathrm{gain}}{2} (d_0/d - 1)^2` with ``gain`` in joules (U = gain/2 at
+d = d0/2), zero with a zero slope at d0, its curvature there gain/d0^2 [N/m]. Below d0/10 it
+continues by its second-order Taylor polynomial (:func:`~virtualarm_pin.limits.barrier_profile`,
+the joint-limit barrier's profile), so a penetration gets a finite, growing push instead of a NaN.
+
+With p the witness point on the body (moving with its link) and n the unit normal from the
+obstacle toward p, :math:`\partial d / \partial\theta = J_p^\top n` (:math:`J_p` the linear
+Jacobian of p), so the subsystem that watches b adds
+
+.. math::
+    \tau^i \mathrel{+}= -\partial U_{bo} / \partial\theta = -U'(d)\, J_p^\top n
+
+where the distance is smooth. Every body is watched by one subsystem only (:func:`watchers`):
+the first arm on its joint, else the first arm on the nearest joint further out, else nearer the
+base; an arm whose joint has no collision geometry watches its own point. Each subsystem needs
+only its own bodies and the obstacles. U counts in H (with the joint-limit barrier, recorded as
+``U``), so with static obstacles H never rises in continuous time, and since every term is
+non-negative, U_bo(d) <= H(0) for every pair: the clearance stays above
+:func:`clearance_bound` (while that is above d0/10).
+"""
+
+from __future__ import annotations
+
+import math
+import warnings
+from collections.abc import Mapping, Sequence
+from dataclasses import dataclass
+from typing import Any
+
+import coal
+import numpy as np
+import pinocchio as pin
+
+from virtualarm_pin.exceptions import ParameterError
+from virtualarm_pin.limits import CONTINUATION, barrier_profile
+
+LWA = pin.ReferenceFrame.LOCAL_WORLD_ALIGNED
+
+#: Obstacle shapes and the keys that size them (interface §1); capsules and cylinders along z.
+SHAPES: dict[str, tuple[str, ...]] = {
+    "sphere": ("radius",),
+    "box": ("size",),
+    "capsule": ("radius", "length"),
+    "cylinder": ("radius", "length"),
+}
+#: GJK's tolerance [m]: tighter than coal's 1e-6, so that distances are smooth to finite differences.
+GJK_TOLERANCE = 1e-9
+
+
+def shape_geometry(shape: str, dimensions: Sequence[float], vertices: np.ndarray | None = None) -> Any:
+    """The coal shape: sphere (radius), box (full sizes), capsule/cylinder (radius, length), convex."""
+    if shape == "sphere":
+        return coal.Sphere(dimensions[0])
+    if shape == "box":
+        return coal.Box(*dimensions)
+    if shape == "capsule":
+        return coal.Capsule(*dimensions)
+    if shape == "cylinder":
+        return coal.Cylinder(*dimensions)
+    points = coal.StdVec_Vec3s()
+    for vertex in np.asarray(vertices, dtype=float):
+        points.append(vertex)
+    return coal.Convex.convexHull(points, True, None)
+
+
+@dataclass(frozen=True)
+class AvoidanceConfig:
+    """The ``[avoidance]`` table.
+
+    Attributes:
+        distance: d0, the influence distance [m]: no effect beyond it.
+        gain: the repulsion's strength [J]: U = gain/2 (d0/d - 1)^2.
+
+    """
+
+    distance: float = 0.1
+    gain: float = 1.0
+
+    def __post_init__(self) -> None:
+        for key in ("distance", "gain"):
+            value = getattr(self, key)
+            if not np.isfinite(value) or value <= 0:
+                raise ParameterError(f"avoidance.{key}", f"must be positive and finite, got {value}")
+
+    def profile(self, d: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """U [J], dU/dd [N] and d2U/dd2 [N/m] at distances d [m]."""
+        d0 = self.distance
+        return barrier_profile(d, d0, self.gain / (d0 * d0))
+
+
+@dataclass(frozen=True)
+class Obstacle:
+    """A static obstacle in the world frame.
+
+    Attributes:
+        name: its name (messages, the replay).
+        shape: one of :data:`SHAPES`.
+        dimensions: radius; or the box's full edge lengths (x, y, z); or radius and length [m].
+        position: its centre (3,) [m]; rotation: its orientation (3, 3).
+
+    """
+
+    name: str
+    shape: str
+    dimensions: tuple[float, ...]
+    position: np.ndarray
+    rotation: np.ndarray
+
+    @classmethod
+    def from_table(cls, table: Mapping[str, Any], where: str) -> Obstacle:
+        """From an ``[[obstacles]]`` table (types already checked by the scenario schema).
+
+        Raises:
+            ParameterError: an unknown shape, a missing or non-positive size, a position that is
+                not 3 finite numbers, an orientation that is not a unit quaternion.
+
+        """
+        from virtualarm_pin.system import rotation_of
+
+        shape = table.get("shape")
+        if shape not in SHAPES:
+            raise ParameterError(f"{where}.shape", f"unknown shape {shape!r}; valid: {', '.join(SHAPES)}")
+        dimensions: list[float] = []
+        for key in SHAPES[shape]:
+            if key not in table:
+                raise ParameterError(
+                    where, f"a {shape} needs {' and '.join(SHAPES[shape])}; {key!r} is missing"
+                )
+            value = np.atleast_1d(np.asarray(table[key], dtype=float))
+            size = 3 if key == "size" else 1
+            if value.shape != (size,) or not np.all(np.isfinite(value)) or np.any(value <= 0):
+                unit = "3 positive finite numbers (full edge lengths)" if size == 3 else "positive and finite"
+                raise ParameterError(f"{where}.{key}", f"must be {unit} [m], got {table[key]!r}")
+            dimensions += value.tolist()
+        extra = sorted(k for k in ("radius", "size", "length") if k in table and k not in SHAPES[shape])
+        if extra:
+            raise ParameterError(
+                f"{where}.{extra[0]}", f"a {shape} has no {extra[0]} (it takes {', '.join(SHAPES[shape])})"
+            )
+        position = np.asarray(table.get("position", [np.nan]), dtype=float).ravel()
+        if position.shape != (3,) or not np.all(np.isfinite(position)):
+            raise ParameterError(
+                f"{where}.position", f"must be 3 finite numbers [m], got {table.get('position')!r}"
+            )
+        rotation = rotation_of(table.get("orientation", [0.0, 0.0, 0.0, 1.0]), f"{where}.orientation")
+        return cls(str(table["name"]), shape, tuple(dimensions), position, rotation)
+
+    @property
+    def placement(self) -> pin.SE3:
+        """Its pose in the world."""
+        return pin.SE3(self.rotation, self.position)
+
+    def geometry(self) -> Any:
+        """Its coal shape."""
+        return shape_geometry(self.shape, self.dimensions)
+
+    def compiled(self) -> dict[str, Any]:
+        """The fields of the compiled ``ShapeSpec``."""
+        return {
+            "shape": self.shape,
+            "dimensions": list(self.dimensions),
+            "rotation": self.rotation,
+            "position": self.position,
+        }  # no vertices, joint 0
+
+
+@dataclass(frozen=True)
+class Body:
+    """A convex piece of the robot that a subsystem keeps clear of the obstacles.
+
+    Attributes:
+        name: the collision geometry's name, or ``point of <arm>``.
+        joint: the joint that carries it (0: the fixed base).
+        placement: its pose in that joint's frame.
+        shape: "sphere", "box", "capsule", "cylinder" or "convex" (a mesh's hull).
+        dimensions: as for :class:`Obstacle` (empty for a convex).
+        vertices: the mesh's vertices in its own frame (k, 3) [m] for a convex, else None.
+
+    """
+
+    name: str
+    joint: int
+    placement: pin.SE3
+    shape: str
+    dimensions: tuple[float, ...] = ()
+    vertices: np.ndarray | None = None
+
+    def geometry(self) -> Any:
+        """Its coal shape."""
+        return shape_geometry(self.shape, self.dimensions, self.vertices)
+
+    def compiled(self) -> dict[str, Any]:
+        """The fields of the compiled ``ShapeSpec`` (and its joint)."""
+        return {
+            "shape": self.shape,
+            "dimensions": list(self.dimensions),
+            "vertices": np.zeros((0, 3)) if self.vertices is None else self.vertices,
+            "rotation": self.placement.rotation,
+            "position": self.placement.translation,
+            "joint": self.joint,
+        }
+
+
+def body_of(geometry: pin.GeometryObject) -> Body | None:
+    """The body of a collision geometry object; None (with a warning) for a shape coal's GJK lacks here."""
+    shape = geometry.geometry
+    kind = type(shape).__name__
+    common = {
+        "name": geometry.name,
+        "joint": int(geometry.parentJoint),
+        "placement": pin.SE3(geometry.placement),
+    }
+    if kind == "Sphere":
+        return Body(shape="sphere", dimensions=(float(shape.radius),), **common)
+    if kind == "Box":
+        return Body(shape="box", dimensions=tuple(float(x) for x in 2.0 * shape.halfSide), **common)
+    if kind in ("Capsule", "Cylinder"):
+        return Body(
+            shape=kind.lower(), dimensions=(float(shape.radius), 2.0 * float(shape.halfLength)), **common
+        )
+    if kind.startswith("BVHModel"):
+        return Body(shape="convex", vertices=np.array(shape.vertices(), dtype=float), **common)
+    if kind.startswith("Convex"):
+        return Body(shape="convex", vertices=np.array(shape.points(), dtype=float), **common)
+    warnings.warn(
+        f"collision geometry {geometry.name}: a {kind} is not kept clear of obstacles", stacklevel=2
+    )
+    return None
+
+
+def watchers(
+    model: pin.Model, collision: pin.GeometryModel, frame_ids: Sequence[int], arm_names: Sequence[str]
+) -> tuple[list[Body], list[tuple[int, ...]]]:
+    """The robot's bodies and, per arm, the indices of those its subsystem watches.
+
+    Every moving body is watched by one arm: the first arm on its joint, else the first arm on
+    the nearest joint further out, else the nearest one toward the base. An arm whose joint has no
+    collision geometry watches its own point (a sphere of radius 0). Bodies on the fixed base
+    (joint 0) are in the list, watched by nobody (they count in the clearance only).
+    """
+    bodies = [b for g in collision.geometryObjects if (b := body_of(g)) is not None]
+    carriers = [int(model.frames[f].parentJoint) for f in frame_ids]
+    with_geometry = {b.joint for b in bodies}
+    watched: list[list[int]] = [[] for _ in frame_ids]
+    for index, body in enumerate(bodies):
+        if body.joint == 0:
+            continue
+        outward = [j for j in carriers if j >= body.joint]
+        joint = min(outward) if outward else max(carriers)
+        watched[carriers.index(joint)].append(index)
+    for i, (frame_id, joint, name) in enumerate(zip(frame_ids, carriers, arm_names)):
+        if joint not in with_geometry:
+            placement = pin.SE3(model.frames[frame_id].placement)
+            bodies.append(Body(f"point of {name}", joint, placement, "sphere", (0.0,)))
+            watched[i].append(len(bodies) - 1)
+    return bodies, [tuple(w) for w in watched]
+
+
+class Avoidance:
+    """The obstacles and the robot's bodies: distances, the repulsion U and its gradient.
+
+    Args:
+        obstacles: the static obstacles.
+        bodies: the robot's bodies (:func:`watchers`).
+        config: d0 and the gain.
+
+    """
+
+    def __init__(
+        self, obstacles: Sequence[Obstacle], bodies: Sequence[Body], config: AvoidanceConfig
+    ) -> None:
+        self.obstacles, self.bodies, self.config = tuple(obstacles), tuple(bodies), config
+        self._obstacle_shapes = [(o.geometry(), coal.Transform3s(o.rotation, o.position)) for o in obstacles]
+        self._body_shapes = [b.geometry() for b in bodies]
+        self._request = coal.DistanceRequest()
+        self._request.gjk_tolerance = GJK_TOLERANCE
+        self._result = coal.DistanceResult()
+        self._base = [i for i, b in enumerate(bodies) if b.joint == 0]
+
+    def pair(self, data: pin.Data, body: int, obstacle: int) -> tuple[float, np.ndarray, np.ndarray]:
+        """Signed distance d [m], witness point p on the body (3,) [m] and normal n (obstacle to p)."""
+        b = self.bodies[body]
+        pose = data.oMi[b.joint] * b.placement
+        shape, placement = self._obstacle_shapes[obstacle]
+        result = self._result
+        result.clear()
+        d = coal.distance(
+            self._body_shapes[body],
+            coal.Transform3s(pose.rotation, pose.translation),
+            shape,
+            placement,
+            self._request,
+            result,
+        )
+        return float(d), result.getNearestPoint1().copy(), -np.asarray(result.normal, dtype=float)
+
+    def body_clearance(self, data: pin.Data, body: int) -> float:
+        """The body's smallest distance to any obstacle [m] (inf without obstacles)."""
+        return min((self.pair(data, body, o)[0] for o in range(len(self.obstacles))), default=math.inf)
+
+    def base_clearance(self) -> float:
+        """The fixed base's smallest distance to any obstacle [m] (static: computed from any data)."""
+        data = pin.Data(pin.Model())
+        return min((self.body_clearance(data, b) for b in self._base), default=math.inf)
+
+    def evaluate(
+        self, model: pin.Model, data: pin.Data, bodies: Sequence[int]
+    ) -> tuple[float, np.ndarray, float]:
+        """U [J] and dU/dtheta (nv,) [N m] of ``bodies``, and their clearance [m].
+
+        ``data`` holds the kinematics (``computeJointJacobians`` done).
+        """
+        gradient = np.zeros(model.nv)
+        energy, clearance = 0.0, math.inf
+        d0 = self.config.distance
+        for body in bodies:
+            joint = self.bodies[body].joint
+            for obstacle in range(len(self.obstacles)):
+                d, p, n = self.pair(data, body, obstacle)
+                clearance = min(clearance, d)
+                if d >= d0:
+                    continue
+                value, slope, _ = self.config.profile(np.array(d))
+                energy += float(value)
+                gradient += float(slope) * (n @ point_jacobian(model, data, joint, p))  # U'(d) J_p^T n
+        return energy, gradient, clearance
+
+    def curvature(self, model: pin.Model, data: pin.Data, bodies: Sequence[int]) -> np.ndarray:
+        """U''(d) J_p^T n n^T J_p summed over the pairs within d0 (nv, nv) [N m/rad]: the step check's."""
+        K = np.zeros((model.nv, model.nv))
+        for body in bodies:
+            for obstacle in range(len(self.obstacles)):
+                d, p, n = self.pair(data, body, obstacle)
+                if d < self.config.distance:
+                    row = n @ point_jacobian(model, data, self.bodies[body].joint, p)
+                    K += float(self.config.profile(np.array(d))[2]) * np.outer(row, row)
+        return K
+
+
+def point_jacobian(model: pin.Model, data: pin.Data, joint: int, p: np.ndarray) -> np.ndarray:
+    """The linear Jacobian (3, nv) of the world point p moving with ``joint`` [m/rad or -]."""
+    J = pin.getJointJacobian(model, data, joint, LWA)
+    r = p - data.oMi[joint].translation
+    return J[:3] - np.cross(r, J[3:].T).T  # v_p = v_o + omega x r
+
+
+def clearance_bound(config: AvoidanceConfig, energy: float) -> float:
+    """The smallest clearance [m] an H(0) = ``energy`` [J] allows (continuous time): U(d) <= H(0).
+
+    U = gain/2 (d0/d - 1)^2 <= H(0) gives d >= d0 / (1 + sqrt(2 H(0) / gain)); below d0/10 the
+    continuation holds (``-inf``: H(0) is above U everywhere it was computed, nothing is kept).
+    """
+    d0 = config.distance
+    bound = d0 / (1.0 + math.sqrt(max(2.0 * energy / config.gain, 0.0)))
+    xc = CONTINUATION * d0
+    if bound >= xc:
+        return bound
+    value, slope, curvature = (float(a) for a in config.profile(np.array(xc)))
+    # U(x_c + h) = value + slope h + curvature h^2 / 2 = energy, the root with h < 0
+    return xc + (-slope - math.sqrt(slope * slope - 2.0 * curvature * (value - energy))) / curvature
+
+
+def obstacles_meta(system: Any) -> dict[str, Any]:
+    """A result's meta entries of a system's obstacles (what the replay draws); {} without any."""
+    avoidance = system.avoidance
+    if avoidance is None:
+        return {}
+    return {
+        "obstacles": [
+            {
+                "name": o.name,
+                "shape": o.shape,
+                "dimensions": list(o.dimensions),
+                "position": o.position.tolist(),
+                "orientation": pin.Quaternion(o.rotation).coeffs().tolist(),
+            }
+            for o in avoidance.obstacles
+        ],
+        "avoidance": {"distance": avoidance.config.distance, "gain": avoidance.config.gain},
+    }
