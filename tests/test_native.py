@@ -170,7 +170,7 @@ def test_compiled_run_equals_the_python_run(name, potential, integrator, times_g
     }
     python, compiled = runs["python"], runs["native"]
     assert compiled.meta["backend"] == "native" and python.meta["backend"] == "python"
-    assert set(python.arrays) == set(compiled.arrays) == {f.name for f in FIELDS}
+    assert set(python.arrays) == set(compiled.arrays) == {f.name for f in FIELDS} - {"clearance"}
     for key, want in python.arrays.items():
         got = compiled.arrays[key]
         assert got.shape == want.shape, key

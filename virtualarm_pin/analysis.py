@@ -26,6 +26,7 @@ import pinocchio as pin
 
 from virtualarm_pin import native
 from virtualarm_pin.config import SimConfig
+from virtualarm_pin.obstacles import clearance_bound, obstacles_meta
 from virtualarm_pin.system import VirtualArmSystem
 
 CONSEQUENCE = {
@@ -167,6 +168,7 @@ def describe(system: VirtualArmSystem, config: SimConfig | None = None) -> dict[
         "loop": "python" if reason else "native",
         "loop_reason": reason or "",
         "limits": _limits(system),
+        "obstacles": _obstacles(system),
         **rank_analysis(system).to_json(),
     }
 
@@ -190,6 +192,35 @@ def _limits(system: VirtualArmSystem) -> dict[str, Any]:
     if system.limits.torque_rate is not None:
         out["torque_rate"] = system.limits.torque_rate
     return out
+
+
+def _obstacles(system: VirtualArmSystem) -> dict[str, Any]:
+    """The obstacles, each body's start clearance and who watches it, and the clearance H(0) keeps."""
+    avoidance = system.avoidance
+    if avoidance is None:
+        return {}
+    model = system.model
+    data = model.createData()
+    pin.forwardKinematics(model, data, system.q0)
+    watcher = {b: arm.name for arm in system.resolved for b in arm.bodies}
+    lam = system.multiplier.value(system.multiplier.s0)
+    H0 = system.subsystem_sum().evaluate(system.q0, np.zeros(model.nv), lam).energy(0.0, lam)
+    return {
+        "list": obstacles_meta(system)["obstacles"],
+        "distance": avoidance.config.distance,
+        "gain": avoidance.config.gain,
+        "bodies": [
+            {
+                "name": body.name,
+                "joint": model.names[body.joint],
+                "watched_by": watcher.get(i),
+                "start_clearance": avoidance.body_clearance(data, i),
+            }
+            for i, body in enumerate(avoidance.bodies)
+        ],
+        "H0_J": H0,
+        "clearance_bound": clearance_bound(avoidance.config, H0),
+    }
 
 
 @dataclass(frozen=True)

@@ -155,6 +155,11 @@ def _sweep(args: argparse.Namespace) -> int:
     certified = [r for r in ok if r.get("certified", True)]  # never mixed with uncertified runs
     worst = max((r["H_max_rise"] for r in certified), default=float("nan"))
     crossed = sum(r.get("beyond_limits", 0) > 0 for r in ok)
+    clearances = [
+        r["clearance_min"] for r in ok if r.get("clearance_min", float("nan")) == r.get("clearance_min")
+    ]
+    if clearances:
+        print(f"smallest clearance to an obstacle over the runs {min(clearances) * 1000:.1f} mm", flush=True)
     print(
         f"{len(ok)} ok, {len(rows) - len(ok)} failed; the actual arm within 1 cm of its target at the end in "
         f"{reached} of {len(ok)} ({reached / max(len(ok), 1):.0%}); worst single-step rise of H over the "
@@ -235,6 +240,23 @@ def _info(args: argparse.Namespace) -> int:
         print("effort clamp: " + ", ".join(f"{e:g}" for e in limits["effort"]) + " N m (or N)")
     if "torque_rate" in limits:
         print(f"torque rate limit: {limits['torque_rate']:g} N m/s")
+    obstacles = info["obstacles"]
+    if obstacles:
+        print(
+            f"{len(obstacles['list'])} obstacles, influence distance d0 = {obstacles['distance']:g} m, "
+            f"gain {obstacles['gain']:g} J:"
+        )
+        for o in obstacles["list"]:
+            size = ", ".join(f"{d:g}" for d in o["dimensions"])
+            print(f"  {o['name']:<16s} {o['shape']} ({size}) m at {_fmt(o['position'])} m")
+        print("start clearance of each body [m] (watched by):")
+        for body in obstacles["bodies"]:
+            who = body["watched_by"] or "nobody: the fixed base"
+            print(f"  {body['name']:<24s} on {body['joint']:<16s} {body['start_clearance']:9.4f}  ({who})")
+        print(
+            f"  H(0) {obstacles['H0_J']:.4g} J: while H does not rise, no body comes closer than "
+            f"{obstacles['clearance_bound']:.4g} m to an obstacle"
+        )
     if info["loop"] == "native":
         print("closed loop: compiled (native)")
     else:

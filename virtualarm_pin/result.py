@@ -45,6 +45,8 @@ class Summary:
         plant: what simulated the robot ("pinocchio" or "mujoco").
         clamped: per joint where a torque clamp acted, (effort steps, rate steps).
         beyond_limits: per joint that went beyond a position limit, how many samples did.
+        clearance: the smallest distance to an obstacle over the run [m] and when [s]
+            (None: no obstacles).
 
     """
 
@@ -63,6 +65,7 @@ class Summary:
     tracking: dict[str, tuple[float, float]] = field(default_factory=dict)
     clamped: dict[str, tuple[int, int]] = field(default_factory=dict)
     beyond_limits: dict[str, int] = field(default_factory=dict)
+    clearance: tuple[float, float] | None = None
 
     def lines(self) -> list[str]:
         """Human-readable lines of the summary."""
@@ -81,6 +84,9 @@ class Summary:
             f"largest single-step rise {self.H_max_rise:.3g} x H(0), "
             f"all rises together {self.H_cumulative_rise:.3g} x H(0)"
         )
+        if self.clearance is not None:
+            smallest, when = self.clearance
+            out.append(f"  clearance to the obstacles: smallest {smallest * 1000:.2f} mm (t = {when:.3f} s)")
         if self.beyond_limits:
             listing = ", ".join(f"{name} {count}" for name, count in self.beyond_limits.items())
             out.append(f"  samples beyond a joint limit: {listing}")
@@ -202,7 +208,15 @@ class Result:
             tracking=tracking,
             clamped=clamped,
             beyond_limits=self.beyond_limits(),
+            clearance=self.smallest_clearance(),
         )
+
+    def smallest_clearance(self) -> tuple[float, float] | None:
+        """The smallest recorded distance to an obstacle [m] and its time [s]; None without obstacles."""
+        if "clearance" not in self.arrays:
+            return None
+        k = int(np.argmin(self.clearance))
+        return float(self.clearance[k]), float(self.t[k])
 
     def clamped(self) -> dict[str, tuple[int, int]]:
         """Per joint where a torque clamp acted: (steps the effort clamp acted, steps the rate did)."""

@@ -8,8 +8,9 @@ About a posture theta the law is, to first order, :math:`M \ddot x = -K x - B \d
 
 (the task springs of eq. (10) as they are near their targets, where e -> 0; the potential's
 curvature where it is known — Q2's is the identity, Q3's is left out — taken at lambda = g_max;
-and the joint-limit barrier's). The springs' geometric term, (W e) times the point's Hessian,
-is left out on purpose: it softens a stretched spring at the start, and the step has to hold
+the joint-limit barrier's; and the obstacles' repulsion U''(d) J_p^T n n^T J_p of each body
+within d0 of an obstacle, at that posture). The springs' geometric term, (W e) times the point's
+Hessian, is left out on purpose: it softens a stretched spring at the start, and the step has to hold
 where the spring arrives, not where it starts.
 
 Two conditions make a step safe:
@@ -130,6 +131,8 @@ def stiffness(system: VirtualArmSystem, q: np.ndarray) -> np.ndarray:
         K += system.n_arms * system.multiplier.gmax * system.potential.sign * curvature
     if system.barrier is not None:
         K += np.diag(system.barrier.curvature(q, model.nv))
+    if system.avoidance is not None:
+        K += system.avoidance.curvature(model, data, range(len(system.avoidance.bodies)))
     values, vectors = np.linalg.eigh(0.5 * (K + K.T))
     return (vectors * np.maximum(values, 0.0)) @ vectors.T
 

@@ -58,6 +58,17 @@ def set_path(data: Any, path: str, value: Any, where: str = "") -> None:
             node = node[key_or_index]
 
 
+def _segment(value: Any, where: str) -> tuple[np.ndarray, np.ndarray]:
+    """The two ends of a ``between`` segment: two lists of the same length of finite numbers."""
+    try:
+        a, b = (np.asarray(v, dtype=float) for v in value)
+    except (TypeError, ValueError):
+        a = b = np.array([np.nan])
+    if a.shape != b.shape or a.ndim != 1 or not (np.isfinite(a).all() and np.isfinite(b).all()):
+        raise ScenarioError(where, f"must be two points [A, B] of the same length, got {value!r}")
+    return a, b
+
+
 @dataclass(frozen=True)
 class Sweep:
     """A parsed sweep file.
@@ -66,7 +77,8 @@ class Sweep:
         base: the base scenario.
         grid: dotted path -> list of values.
         random: dotted path -> (low, high) (numbers or lists of numbers), or an ``at`` form
-            whose position in a random posture within the joint limits is drawn (reachable).
+            whose position in a random posture within the joint limits is drawn (reachable), or
+            ("between", A, B): a point drawn uniformly on the segment from A to B.
         count, seed: number of random draws and their seed.
 
     """
@@ -113,9 +125,12 @@ class Sweep:
                 ranges[key] = (spec["low"], spec["high"])
             elif isinstance(spec, dict) and set(spec) == {"reachable"} and isinstance(spec["reachable"], str):
                 ranges[key] = spec["reachable"]  # an `at` point, placed by a random posture
+            elif isinstance(spec, dict) and set(spec) == {"between"}:
+                ranges[key] = ("between", *_segment(spec["between"], f"{where}random.{key}.between"))
             else:
                 raise ScenarioError(
-                    f"{where}random.{key}", 'must be { low = ..., high = ... } or { reachable = "<at form>" }'
+                    f"{where}random.{key}",
+                    'must be { low = ..., high = ... }, { reachable = "<at form>" } or { between = [A, B] }',
                 )
         sweep = cls(
             base=base, grid=grid, random=ranges, count=count if ranges else 0, seed=seed, source=str(path)
@@ -134,6 +149,9 @@ class Sweep:
                 for key, spec in self.random.items():
                     if isinstance(spec, str):
                         draw[key] = self._reachable(spec, rng)
+                    elif spec[0] == "between":
+                        _, a, b = spec
+                        draw[key] = (a + rng.uniform() * (b - a)).tolist()
                     else:
                         low, high = (np.asarray(v, dtype=float) for v in spec)
                         draw[key] = rng.uniform(low, high).tolist()
@@ -223,6 +241,7 @@ def run_variant(
             tracking_rms=max((rms for rms, _ in summary.tracking.values()), default=float("nan")),
             tracking_max=max((worst for _, worst in summary.tracking.values()), default=float("nan")),
             time_to_1cm_s=time_to_reach(result),
+            clearance_min=summary.clearance[0] if summary.clearance is not None else float("nan"),
             final_q=result.q[-1].tolist(),
         )
     except VirtualArmError as exc:

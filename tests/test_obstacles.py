@@ -1,0 +1,277 @@
+"""Obstacles ([[obstacles]], [avoidance]): the repulsion on coal distances, tested as physics.
+
+Its generalized force is the derivative of its energy (finite differences where the distance is
+smooth), it changes nothing where every body is beyond d0, H with U never rises, the clearance
+H(0) guarantees is where U = H(0); both loops, the step API and the nodes agree; bad obstacles
+are one line and exit 2.
+"""
+
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pinocchio as pin
+import pytest
+from conftest import close, runs_agree
+
+from virtualarm_pin import native
+from virtualarm_pin.cli import main
+from virtualarm_pin.controller import Subsystem
+from virtualarm_pin.exceptions import ParameterError
+from virtualarm_pin.obstacles import SHAPES, Avoidance, AvoidanceConfig, Obstacle, clearance_bound
+from virtualarm_pin.scenario import Scenario
+
+needs_native = pytest.mark.skipif(not native.available(), reason="the compiled extension is not built")
+EXAMPLE = "examples/panda_obstacle.toml"
+#: One obstacle of every shape, near the Panda's links in its start posture.
+EVERY_SHAPE = [
+    {"name": "ball", "shape": "sphere", "radius": 0.05, "position": [0.35, 0.1, 0.6]},
+    {"name": "crate", "shape": "box", "size": [0.1, 0.2, 0.05], "position": [0.2, -0.15, 0.7]},
+    {
+        "name": "pole",
+        "shape": "capsule",
+        "radius": 0.03,
+        "length": 0.3,
+        "position": [0.0, 0.15, 0.5],
+        "orientation": [0.0, 0.7071067811865476, 0.0, 0.7071067811865476],
+    },
+    {"name": "drum", "shape": "cylinder", "radius": 0.04, "length": 0.1, "position": [0.45, 0.0, 0.45]},
+]
+
+
+def example(**changes) -> Scenario:
+    """The example scenario with tables replaced (``obstacles``, ``avoidance``, ``sim``...)."""
+    data = json.loads(json.dumps(Scenario.load(EXAMPLE).data))
+    data.update(changes)
+    return Scenario.from_dict(data, source=EXAMPLE, base_dir=Scenario.load(EXAMPLE).base_dir)
+
+
+@pytest.fixture(scope="module")
+def panda_every_shape():
+    return example(obstacles=EVERY_SHAPE, avoidance={"distance": 0.12, "gain": 2.0}).build()
+
+
+def test_every_shape_is_tested_here():
+    assert {o["shape"] for o in EVERY_SHAPE} == set(SHAPES)
+
+
+def test_the_repulsion_is_minus_the_gradient_of_its_energy(panda_every_shape):
+    system = panda_every_shape
+    avoidance, model = system.avoidance, system.model
+    data = model.createData()
+    bodies = range(len(avoidance.bodies))
+
+    def energy(q):
+        pin.computeJointJacobians(model, data, q)
+        return avoidance.evaluate(model, data, bodies)
+
+    rng = np.random.default_rng(15)
+    acting = 0
+    for _ in range(12):
+        q = pin.integrate(model, system.q0, 0.25 * rng.standard_normal(model.nv))
+        value, gradient, clearance = energy(q)
+        acting += value > 0
+        h = 1e-6
+        numeric = np.array(
+            [(energy(q + h * e)[0] - energy(q - h * e)[0]) / (2 * h) for e in np.eye(model.nv)]
+        )
+        # apart, to GJK's tolerance; in a penetration EPA's (1e-6) leaves 2e-4 of the normal's error
+        tolerance = 1e-6 if clearance > 0 else 1e-3
+        assert np.abs(gradient - numeric).max() <= tolerance * max(1.0, np.abs(numeric).max())
+        energy(q)  # the kinematics at q again
+        assert clearance == min(avoidance.body_clearance(data, b) for b in bodies)
+    assert acting >= 6  # most postures had a body within d0
+
+
+def test_each_subsystem_adds_the_repulsion_of_its_own_bodies(panda_every_shape):
+    system = panda_every_shape
+    model = system.model
+    rng = np.random.default_rng(2)
+    q = pin.integrate(model, system.q0, 0.1 * rng.standard_normal(model.nv))
+    v = rng.standard_normal(model.nv)
+    data = model.createData()
+    pin.computeJointJacobians(model, data, q)
+    total = 0.0
+    for arm in system.resolved:
+        with_it = Subsystem(model, arm, system.potential, avoidance=system.avoidance).torque(q, v, 3.0)
+        without = Subsystem(model, arm, system.potential).torque(q, v, 3.0)
+        energy, gradient, _ = system.avoidance.evaluate(model, data, arm.bodies)
+        assert np.allclose(with_it.tau - without.tau, -gradient, atol=1e-9)
+        assert with_it.barrier == pytest.approx(energy)
+        total += energy
+    out = system.subsystem_sum().evaluate(q, v, 3.0)
+    assert out.U == pytest.approx(total) and total > 0
+
+
+def test_every_moving_body_is_watched_by_one_arm_and_points_stand_in_for_no_geometry(panda_every_shape):
+    watched = [b for arm in panda_every_shape.resolved for b in arm.bodies]
+    bodies = panda_every_shape.avoidance.bodies
+    assert sorted(watched) == [i for i, b in enumerate(bodies) if b.joint > 0]  # each once
+    planar = Scenario.load("paper:fig5b").data
+    planar["obstacles"] = [
+        {"name": "disc", "shape": "cylinder", "radius": 0.1, "length": 0.1, "position": [1, 1, 0]}
+    ]
+    system = Scenario.from_dict(planar, source="fig5b").build()
+    names = [system.avoidance.bodies[b].name for arm in system.resolved for b in arm.bodies]
+    assert names == [f"point of {arm.name}" for arm in system.resolved]  # no collision geometry
+
+
+def test_obstacles_beyond_the_influence_distance_change_nothing():
+    far = [dict(o, position=[o["position"][0] + 3.0, *o["position"][1:]]) for o in EVERY_SHAPE]
+    sim = {"duration": 1.0, "dt": 0.001}
+    with_far = example(obstacles=far, sim=sim).run()
+    data = json.loads(json.dumps(Scenario.load(EXAMPLE).data))
+    del data["obstacles"], data["avoidance"]
+    without = Scenario.from_dict({**data, "sim": sim}, base_dir=Scenario.load(EXAMPLE).base_dir).run()
+    assert with_far.clearance.min() > 2.0 and "clearance" not in without.arrays
+    for key in ("q", "v", "tau", "H"):
+        assert close(with_far.arrays[key], without.arrays[key], 1e-12), key
+    assert not with_far.U.any()
+
+
+@pytest.mark.parametrize("backend", ["python", "native"] if native.available() else ["python"])
+def test_the_hand_goes_around_the_ball_and_H_never_rises(backend):
+    result = example(sim={"duration": 10.0, "dt": 0.001, "backend": backend}).run()
+    assert result.meta["backend"] == backend
+    assert result.clearance[0] > 0.1 and result.clearance.min() > 0.02  # kept clear on the way
+    assert result.U.max() > 0.1  # the repulsion acted
+    assert result.final_errors()[result.actual] < 0.01  # and the hand got there
+    assert result.meta["H_step_max_rise"] <= 1e-12 and np.all(np.diff(result.H) <= 1e-9 * result.H[0])
+    summary = result.summary()
+    assert summary.clearance == (result.clearance.min(), result.t[np.argmin(result.clearance)])
+    assert any("clearance to the obstacles: smallest" in line for line in summary.lines())
+
+
+def test_the_clearance_that_H0_keeps_is_where_U_equals_H0():
+    config = AvoidanceConfig(distance=0.1, gain=2.0)
+    for energy in (0.5, 200.0, 1000.0):  # on the rational branch, below d0/10 (81 J), below 0 (541 J)
+        bound = clearance_bound(config, energy)
+        assert float(config.profile(np.array(bound))[0]) == pytest.approx(energy, rel=1e-9)
+    assert (
+        clearance_bound(config, 1000.0)
+        < 0
+        < clearance_bound(config, 200.0)
+        < 0.01
+        < clearance_bound(config, 0.5)
+    )
+
+
+@needs_native
+def test_compiled_and_python_runs_agree_with_every_shape(panda_every_shape):
+    for integrator in ("semi_implicit_euler", "rk4"):
+        python, compiled = runs_agree(panda_every_shape, 1e-9, duration=0.3, dt=0.001, integrator=integrator)
+        assert compiled.meta["backend"] == "native" and python.meta["backend"] == "python"
+        assert python.U.max() > 0 and np.isfinite(python.clearance).all()
+
+
+@needs_native
+def test_compiled_and_python_agree_on_points_and_penetration():
+    planar = Scenario.load("paper:fig5b").data
+    planar["obstacles"] = [
+        {"name": "disc", "shape": "cylinder", "radius": 0.3, "length": 0.1, "position": [1.2, 1.0, 0.0]}
+    ]
+    planar["sim"] = {"duration": 0.5, "dt": 0.0005}
+    system = Scenario.from_dict(planar, source="fig5b").build()
+    python, _ = runs_agree(system, 1e-9, duration=0.5, dt=0.0005)
+    assert python.U.max() > 0
+
+
+@needs_native
+def test_the_step_api_sees_the_obstacles_on_both_backends():
+    system = example().build()
+    ctrls = [system.controller(backend=b) for b in ("python", "native")]
+    q, v = system.robot.to_angles(system.q0[None])[0], np.zeros(system.model.nv)
+    q = q + 0.05
+    taus = [c.step(q, v, 0.001) for c in ctrls]
+    assert np.allclose(taus[0], taus[1], atol=1e-9)
+
+
+def test_the_nodes_carry_the_repulsion_of_their_bodies(tmp_path):
+    from test_nodes import run_distributed
+
+    scenario = example(sim={"duration": 0.3, "dt": 0.001})
+    path = tmp_path / "obstacle.toml"
+    data = dict(scenario.data, robot=dict(scenario.data["robot"]))
+    path.write_text(Scenario.from_dict(data).to_toml())
+    s = Scenario.load(path)
+    distributed = run_distributed(s, s.build())
+    local = s.run()
+    assert local.U.max() > 0 or local.clearance.min() < 0.07
+    assert np.max(np.abs(distributed.q - local.q)) <= 1e-12
+    assert np.max(np.abs(distributed.clearance - local.clearance)) <= 1e-12
+
+
+BAD = [
+    ({"shape": "sphere", "radius": -0.1, "position": [0, 0, 1]}, "obstacles[0].radius: must be positive"),
+    ({"shape": "cone", "radius": 0.1, "position": [0, 0, 1]}, "obstacles[0].shape: unknown shape 'cone'"),
+    (
+        {"shape": "box", "size": [0.1, 0.1, 0.1], "position": [0, 0, 1], "orientation": [0, 0, 0, 2]},
+        "obstacles[0].orientation: is not a unit quaternion",
+    ),
+    ({"shape": "box", "size": [0.1, 0.1], "position": [0, 0, 1]}, "obstacles[0].size: must be 3 positive"),
+    ({"shape": "capsule", "radius": 0.1, "position": [0, 0, 1]}, "'length' is missing"),
+    ({"shape": "sphere", "radius": 0.1}, "obstacles[0]: missing required key 'position'"),
+    ({"shape": "sphere", "radius": 0.1, "position": [0, 1]}, "obstacles[0].position: must be 3 finite"),
+    ({"shape": "sphere", "radius": 0.1, "size": [1, 1, 1], "position": [0, 0, 1]}, "a sphere has no size"),
+    (
+        {"shape": "sphere", "radius": 0.1, "position": [0, 0, 1], "colour": "red"},
+        "obstacles[0].colour: unknown key",
+    ),
+]
+
+
+@pytest.mark.parametrize(("obstacle", "message"), BAD)
+def test_a_bad_obstacle_is_one_line_and_exit_2(tmp_path, capsys, obstacle, message):
+    data = json.loads(json.dumps(Scenario.load(EXAMPLE).data))
+    data["obstacles"] = [obstacle]
+    path = tmp_path / "bad.toml"
+    path.write_text(Scenario(data=data).to_toml())  # written unchecked: the command checks it
+    assert main(["simulate", str(path), "--out", str(tmp_path / "r.npz")]) == 2
+    err = capsys.readouterr().err.strip()
+    assert len(err.splitlines()) == 1 and message in err, err
+    assert not (tmp_path / "r.npz").exists()
+
+
+@pytest.mark.parametrize(
+    ("avoidance", "message"),
+    [
+        ({"distance": -0.1}, "avoidance.distance: must be positive"),
+        ({"gain": 0.0}, "avoidance.gain: must be positive"),
+    ],
+)
+def test_a_bad_avoidance_value_is_refused_naming_it(avoidance, message):
+    with pytest.raises(ParameterError, match=message):
+        example(avoidance=avoidance).build()
+
+
+def test_repeated_obstacle_names_are_refused():
+    twice = [EVERY_SHAPE[0], dict(EVERY_SHAPE[1], name="ball")]
+    with pytest.raises(ParameterError, match="obstacle names must be unique, repeated: ball"):
+        example(obstacles=twice).build()
+
+
+def test_info_lists_the_obstacles_and_each_bodys_start_clearance(capsys):
+    assert main(["info", EXAMPLE]) == 0
+    out = capsys.readouterr().out
+    assert "1 obstacles, influence distance d0 = 0.07 m, gain 5 J:" in out
+    assert "panda_hand_0" in out and "(nobody: the fixed base)" in out
+    assert main(["info", EXAMPLE, "--json"]) == 0
+    info = json.loads(capsys.readouterr().out)["obstacles"]
+    system = Scenario.load(EXAMPLE).build()
+    data = system.model.createData()
+    pin.forwardKinematics(system.model, data, system.q0)
+    for i, body in enumerate(info["bodies"]):
+        assert body["start_clearance"] == pytest.approx(system.avoidance.body_clearance(data, i), abs=1e-12)
+    assert 0 < info["clearance_bound"] < min(b["start_clearance"] for b in info["bodies"])
+
+
+def test_an_obstacle_from_a_table_keeps_its_pose():
+    table = {"name": "p", "shape": "capsule", "radius": 0.1, "length": 0.4, "position": [1, 2, 3]}
+    obstacle = Obstacle.from_table(
+        {**table, "orientation": [0, 0, 0.7071067811865476, 0.7071067811865476]}, "o"
+    )
+    assert np.allclose(obstacle.placement.translation, [1, 2, 3])
+    assert np.allclose(obstacle.rotation @ [1, 0, 0], [0, 1, 0])
+    avoidance = Avoidance([obstacle], [], AvoidanceConfig())
+    assert avoidance.base_clearance() == np.inf
