@@ -85,7 +85,7 @@ class Sweep:
 
     base: Scenario
     grid: dict[str, list[Any]] = field(default_factory=dict)
-    random: dict[str, tuple[Any, Any]] = field(default_factory=dict)
+    random: dict[str, Any] = field(default_factory=dict)
     count: int = 0
     seed: int = 0
     source: str = "<sweep>"
