@@ -10,11 +10,13 @@ import pinocchio as pin
 import pytest
 from conftest import random_q, robot
 
+from virtualarm_pin.arms import VirtualArm
 from virtualarm_pin.cli import main
 from virtualarm_pin.config import SimConfig
 from virtualarm_pin.exceptions import ChainError, ParameterError
 from virtualarm_pin.result import Result
 from virtualarm_pin.scenario import Scenario
+from virtualarm_pin.system import VirtualArmSystem
 
 try:
     import mujoco
@@ -330,3 +332,40 @@ def test_the_mujoco_loop_example_runs():
     assert done.returncode == 0, done.stderr
     (hand,) = re.findall(r"hand\s+final error\s+([0-9.]+) mm", done.stdout)
     assert float(hand) < 10.0  # the hand reaches within 1 cm, as simulate has it
+
+
+# -- obstacles ---------------------------------------------------------------------------------
+
+
+def test_with_contacts_the_obstacles_are_geoms_of_the_world_and_the_hand_goes_around():
+    from virtualarm_pin.mujoco_plant import build
+
+    data = Scenario.load("examples/panda_obstacle.toml").data
+    data["sim"] = {"duration": 3.0, "dt": 0.001, "plant": "mujoco", "contacts": True}
+    scenario = Scenario.from_dict(data, source="obstacle")
+    system = scenario.build()
+    model = build(system, scenario.sim)
+    ball = mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_GEOM, "ball")
+    assert ball >= 0 and model.geom_bodyid[ball] == 0  # static, in the world
+    assert model.geom_size[ball][0] == 0.05 and np.allclose(model.geom_pos[ball], [0.218, 0.2475, 0.5439])
+    result = scenario.run(system=system)
+    assert result.meta["plant"] == "mujoco"
+    assert result.clearance.min() > 0.02 and result.U.max() > 0.1  # the repulsion kept it clear
+
+
+def test_an_mjcf_robot_gets_the_obstacles_as_geoms(tmp_path):
+    from virtualarm_pin.mujoco_plant import build
+    from virtualarm_pin.obstacles import Obstacle
+
+    rob = load_mjcf(write_arm(tmp_path, explicit=True))
+    arm = VirtualArm(name="tip", at=rob.tip, target=[0.3, 0.2, 0.4], stiffness=50.0, damping=2.0)
+    box = Obstacle.from_table(
+        {"name": "crate", "shape": "box", "size": [0.2, 0.1, 0.4], "position": [1, 0, 0]}, "o"
+    )
+    system = VirtualArmSystem.build(rob, [arm], q0=[0.1] * rob.dof, obstacles=[box])
+    model = build(system, SimConfig(plant="mujoco", contacts=True))
+    crate = mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_GEOM, "crate")
+    assert crate >= 0 and np.allclose(model.geom_size[crate], [0.1, 0.05, 0.2])
+    assert (
+        mujoco.mj_name2id(build(system, SimConfig(plant="mujoco")), mujoco.mjtObj.mjOBJ_GEOM, "crate") == -1
+    )

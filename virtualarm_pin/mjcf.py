@@ -20,6 +20,7 @@ loss or joint limits on the chain and contacts only with ``[sim] contacts = true
 
 from __future__ import annotations
 
+from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
 
@@ -140,9 +141,17 @@ def _refuse_floating_chain(root: etree._Element, tip: str | None, name: str) -> 
                 )
 
 
-def plant_model(robot: Robot, config: SimConfig, *, gravity_compensation: str = "controller") -> Any:
-    """MuJoCo's model of an MJCF robot, as the plant runs it (module docstring)."""
+def plant_model(
+    robot: Robot,
+    config: SimConfig,
+    *,
+    gravity_compensation: str = "controller",
+    obstacles: Sequence[Any] = (),
+) -> Any:
+    """MuJoCo's model of an MJCF robot as the plant runs it (module docstring); with contacts, obstacles."""
     import mujoco
+
+    from virtualarm_pin.mujoco_plant import obstacle_geom
 
     if robot.mjcf_path is None:
         raise RobotLoadError(f"{robot.source}: not an MJCF robot")
@@ -156,6 +165,11 @@ def plant_model(robot: Robot, config: SimConfig, *, gravity_compensation: str = 
             for body in spec.bodies:
                 if not _floating(body):
                     body.gravcomp = 1.0
+        for obstacle in obstacles if config.contacts else ():
+            kind, size, pos, quat = obstacle_geom(obstacle)
+            geom = spec.worldbody.add_geom(name=obstacle.name, pos=pos, quat=quat)
+            geom.type = getattr(mujoco.mjtGeom, f"mjGEOM_{kind.upper()}")
+            geom.size[: len(size)] = size
         model = spec.compile()
     except ValueError as exc:
         raise RobotLoadError(f"{robot.source}: MuJoCo cannot build the model: {exc}") from None

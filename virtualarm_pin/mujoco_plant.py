@@ -7,7 +7,8 @@ locked joints and the inertia fused from fixed links are the loader's, and the t
 the same M(theta) and g(theta) by construction (the tests compare them at random postures).
 What MuJoCo would add and Pinocchio's ABA does not is left out: no joint damping, friction or
 joint limits, and contacts only with ``[sim] contacts = true`` (then the robot's collision
-geometry becomes MuJoCo geoms; meshes MuJoCo cannot read are dropped with a warning). An MJCF
+geometry becomes MuJoCo geoms, meshes MuJoCo cannot read dropped with a warning, and the
+scenario's obstacles static geoms of the world). An MJCF
 robot (``[robot] mjcf``) is simulated from its own file instead (see :mod:`virtualarm_pin.mjcf`).
 
 Every step the controller reads MuJoCo's qpos and qvel (one angle or displacement per joint,
@@ -34,6 +35,7 @@ import pinocchio as pin
 
 from virtualarm_pin.config import SimConfig
 from virtualarm_pin.exceptions import ParameterError
+from virtualarm_pin.obstacles import Obstacle
 from virtualarm_pin.record import EnergyWatch, Recorder
 from virtualarm_pin.robot import Robot
 from virtualarm_pin.step import Controller
@@ -94,8 +96,28 @@ def _geom(geometry: pin.GeometryObject, where: str) -> str | None:
     return None
 
 
-def mjcf(robot: Robot, config: SimConfig, *, gravity_compensation: str = "controller") -> str:
-    """MJCF text of the robot's reduced chain, with the simulation options of ``config``."""
+def obstacle_geom(obstacle: Obstacle) -> tuple[str, list[float], np.ndarray, np.ndarray]:
+    """An obstacle as MuJoCo takes it: geom type, size (half extents), position, quaternion (w x y z)."""
+    d = obstacle.dimensions
+    size = (
+        [d[0]]
+        if obstacle.shape == "sphere"
+        else [x / 2 for x in d]
+        if obstacle.shape == "box"
+        else [d[0], d[1] / 2]
+    )
+    q = pin.Quaternion(obstacle.rotation)
+    return obstacle.shape, size, obstacle.position, np.array([q.w, q.x, q.y, q.z])
+
+
+def mjcf(
+    robot: Robot,
+    config: SimConfig,
+    *,
+    gravity_compensation: str = "controller",
+    obstacles: tuple[Obstacle, ...] = (),
+) -> str:
+    """MJCF text of the robot's reduced chain, options from ``config``; with contacts, the obstacles too."""
     model = robot.model
     contacts = config.contacts
     integrator = "RK4" if config.integrator == "rk4" else "Euler"
@@ -123,6 +145,12 @@ def mjcf(robot: Robot, config: SimConfig, *, gravity_compensation: str = "contro
         "  <worldbody>",
         *(f"    {g}" for g in geoms[0]),
     ]
+    for obstacle in obstacles if contacts else ():
+        kind, size, pos, quat = obstacle_geom(obstacle)
+        lines.append(
+            f'    <geom name="{obstacle.name}" type="{kind}" size="{_numbers(size)}" pos="{_numbers(pos)}" '
+            f'quat="{_numbers(quat)}"/>'
+        )
     depth = 0
     for j in range(1, model.njoints):
         placement, inertia = model.jointPlacements[j], model.inertias[j]
@@ -150,11 +178,14 @@ def build(system: VirtualArmSystem, config: SimConfig) -> Any:
     """The MuJoCo model of the system's robot (from its MJCF file for an MJCF robot)."""
     mujoco = load_mujoco()
     robot = system.robot
+    obstacles = system.avoidance.obstacles if system.avoidance is not None else ()
     if robot.mjcf_path is not None:
         from virtualarm_pin.mjcf import plant_model
 
-        return plant_model(robot, config, gravity_compensation=system.gravity_compensation)
-    text = mjcf(robot, config, gravity_compensation=system.gravity_compensation)
+        return plant_model(
+            robot, config, gravity_compensation=system.gravity_compensation, obstacles=obstacles
+        )
+    text = mjcf(robot, config, gravity_compensation=system.gravity_compensation, obstacles=obstacles)
     try:
         return mujoco.MjModel.from_xml_string(text)
     except ValueError as exc:

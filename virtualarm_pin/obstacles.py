@@ -214,7 +214,7 @@ class Body:
 
 
 def body_of(geometry: pin.GeometryObject) -> Body | None:
-    """The body of a collision geometry object; None (with a warning) for a shape coal's GJK lacks here."""
+    """The body of a collision geometry object; None for another shape (with a warning unless on the base)."""
     shape = geometry.geometry
     kind = type(shape).__name__
     common = {
@@ -234,9 +234,10 @@ def body_of(geometry: pin.GeometryObject) -> Body | None:
         return Body(shape="convex", vertices=np.array(shape.vertices(), dtype=float), **common)
     if kind.startswith("Convex"):
         return Body(shape="convex", vertices=np.array(shape.points(), dtype=float), **common)
-    warnings.warn(
-        f"collision geometry {geometry.name}: a {kind} is not kept clear of obstacles", stacklevel=2
-    )
+    if geometry.parentJoint > 0:  # on the fixed base (a floor plane, say) it cannot move anyway
+        warnings.warn(
+            f"collision geometry {geometry.name}: a {kind} is not kept clear of obstacles", stacklevel=2
+        )
     return None
 
 
