@@ -227,3 +227,44 @@ def test_missing_or_corrupt_result(tmp_path, capsys):
     assert main(["replay", str(bad)]) == 2
     err = capsys.readouterr().err.strip().splitlines()
     assert len(err) == 2 and "does not exist" in err[0] and "not a readable .npz" in err[1]
+
+
+NEAR = """(name) => {
+    const node = viewer.scene_tree.find(["meshcat", "near", name]);
+    return node.object.visible;
+}"""
+
+
+def test_the_replay_draws_the_obstacles_and_tints_the_bodies_near_them(browser, tmp_path):
+    data = Scenario.load("examples/panda_obstacle.toml").data
+    data["sim"] = {"duration": 2.0, "dt": 0.001, "record_every": 5}
+    result = Scenario.from_dict(data, source="obstacle").run()
+    html = export_html(result, tmp_path / "obstacle.html")
+    page, errors = open_page(browser, html.as_uri())
+    assert errors == []
+    ball = "viewer.scene_tree.find(['meshcat', 'obstacles', 'ball', '<object>']).object"
+    radius = page.evaluate(f"() => {ball}.geometry.parameters.radius")
+    assert radius == pytest.approx(0.05)
+    position = page.evaluate(
+        "() => viewer.scene_tree.find(['meshcat', 'obstacles', 'ball']).object.position.toArray()"
+    )
+    assert np.allclose(position, data["obstacles"][0]["position"])
+    # which bodies are tinted, by our own distances at the closest sample and at the end
+    import pinocchio as pin
+
+    from virtualarm_pin.obstacles import Avoidance, AvoidanceConfig, Obstacle, body_of
+
+    robot = result.robot()
+    bodies = [b for g in robot.collision_model.geometryObjects if (b := body_of(g)) is not None and b.joint]
+    table = dict(data["obstacles"][0])
+    avoidance = Avoidance([Obstacle.from_table(table, "ball")], bodies, AvoidanceConfig(**data["avoidance"]))
+    closest = int(np.argmin(result.clearance))
+    model_data = robot.model.createData()
+    for k in (closest, len(result.t) - 1):
+        pin.forwardKinematics(robot.model, model_data, robot.to_q(result.q[k]))
+        near = {b.name for i, b in enumerate(bodies) if avoidance.body_clearance(model_data, i) < 0.07}
+        page.evaluate(f"() => {{ viewer.animator.pause(); viewer.animator.seek({result.t[k]}); }}")
+        shown = {b.name for b in bodies if page.evaluate(NEAR, b.name)}
+        assert shown == near, (result.t[k], shown, near)
+        assert (k == closest) == bool(near)  # something is near at the closest sample, nothing at the end
+    page.close()

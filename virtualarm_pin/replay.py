@@ -2,14 +2,17 @@
 
 The scene: the robot's visual meshes (Pinocchio's ``MeshcatVisualizer`` over the run's robot),
 every virtual end-effector as a small sphere (one colour per arm), its target as a translucent
-sphere of the same colour, the path of the actual end-effector as a line and the base frame.
+sphere of the same colour, the path of the actual end-effector as a line and the base frame;
+with obstacles, each obstacle in grey (its shape and size) and, tinted red while it is closer than
+the influence distance d0 to one, each body of the robot's collision geometry.
 The run plays as a Meshcat animation at 30 frames per second of simulated time (decimated from
 the samples). The camera starts where the whole motion is in view; for planar arms it looks
 down on the x-y plane.
 
 Scene paths (what a test or a notebook can look up in ``viewer.scene_tree``):
 ``/meshcat/robot/visuals/<geometry>``, ``/meshcat/markers/<i>``, ``/meshcat/targets/<i>``,
-``/meshcat/path``, ``/meshcat/base_frame``; ``<i>`` is the arm's index in the result.
+``/meshcat/path``, ``/meshcat/base_frame``, ``/meshcat/obstacles/<name>``, ``/meshcat/near/<body>``;
+``<i>`` is the arm's index in the result.
 """
 
 from __future__ import annotations
@@ -115,15 +118,18 @@ def build_scene(vis, result: Result) -> dict[str, object]:
             frame_vis[f"target_triads/{a}"].set_transform(pose)
 
     samples = frame_samples(result.t)
+    near = _Near(vis, result, robot)
     animation = meshcat.animation.Animation(default_framerate=FPS)
     for frame, i in enumerate(samples):
         with animation.at_frame(vis, frame) as frame_vis:
             viz.viewer = frame_vis
             viz.display(robot.to_q(result.q[i]))
             place(frame_vis, i)
+            near.place(frame_vis, robot.to_q(result.q[i]))
     viz.viewer = vis
     viz.display(robot.to_q(result.q[0]))
     place(vis, 0)
+    near.place(vis, robot.to_q(result.q[0]), animated=False)
     vis.set_animation(animation, play=True, repetitions=LOOPS)
     return {
         "frames": len(samples),
@@ -131,7 +137,85 @@ def build_scene(vis, result: Result) -> dict[str, object]:
         "centre": centre.tolist(),
         "size": size,
         "oriented": sorted(frames),
+        "obstacles": [o.name for o in near.obstacles],
+        "near": sorted(near.ever),
     }
+
+
+class _Near:
+    """The obstacles of a result (grey) and its bodies tinted red while within d0 of one."""
+
+    def __init__(self, vis, result: Result, robot) -> None:
+        from virtualarm_pin.obstacles import Avoidance, AvoidanceConfig, Obstacle, body_of
+
+        self.obstacles = [
+            Obstacle(
+                o["name"],
+                o["shape"],
+                tuple(o["dimensions"]),
+                np.array(o["position"], dtype=float),
+                pin.Quaternion(np.array(o["orientation"], dtype=float)).matrix(),  # x y z w
+            )
+            for o in result.meta.get("obstacles", [])
+        ]
+        self.ever: set[str] = set()
+        if not self.obstacles:
+            return
+        g = _meshcat().geometry
+        grey = g.MeshLambertMaterial(color=0x808080, opacity=0.7, transparent=True)
+        for o in self.obstacles:
+            _shape(vis[f"obstacles/{o.name}"], o.shape, o.dimensions, None, grey, o.placement.homogeneous)
+        geometries = robot.collision_model.geometryObjects
+        self.bodies = [b for g in geometries if (b := body_of(g)) is not None and b.joint > 0]
+        self.avoidance = Avoidance(self.obstacles, self.bodies, AvoidanceConfig(**result.meta["avoidance"]))
+        red = g.MeshLambertMaterial(color=0xFF2020, opacity=0.55, transparent=True)
+        for body in self.bodies:
+            _shape(vis[f"near/{body.name}"], body.shape, body.dimensions, body.geometry(), red, np.eye(4))
+        self.model, self.data = robot.model, robot.model.createData()
+
+    def place(self, vis, q: np.ndarray, *, animated: bool = True) -> None:
+        """Each body's pose at q, shown where it is within d0 of an obstacle (an animation frame or not)."""
+        if not self.obstacles:
+            return
+        pin.forwardKinematics(self.model, self.data, q)
+        for k, body in enumerate(self.bodies):
+            close = bool(self.avoidance.body_clearance(self.data, k) < self.avoidance.config.distance)
+            node = vis[f"near/{body.name}"]
+            node.set_transform((self.data.oMi[body.joint] * body.placement).homogeneous)
+            if animated:
+                node.set_property("visible", "boolean", close)
+            else:
+                node.set_property("visible", close)
+            if close:
+                self.ever.add(body.name)
+
+
+#: Meshcat's cylinders lie along y; ours (coal's, MuJoCo's) along z: a quarter turn about x.
+Y_TO_Z = np.array([[1.0, 0, 0, 0], [0, 0, -1, 0], [0, 1, 0, 0], [0, 0, 0, 1]])
+
+
+def _shape(node, shape: str, dimensions, geometry, material, pose: np.ndarray) -> None:
+    """Draw a sphere, box, capsule, cylinder or convex hull (coal ``geometry``) at ``node``."""
+    g = _meshcat().geometry
+    d = dimensions
+    if shape == "sphere":
+        node.set_object(g.Sphere(d[0]), material)
+    elif shape == "box":
+        node.set_object(g.Box(list(d)), material)
+    elif shape in ("cylinder", "capsule"):
+        node["shaft"].set_object(g.Cylinder(d[1], d[0]), material)
+        node["shaft"].set_transform(Y_TO_Z)
+        if shape == "capsule":
+            for end, z in (("end0", -d[1] / 2), ("end1", d[1] / 2)):
+                node[end].set_object(g.Sphere(d[0]), material)
+                node[end].set_transform(np.array([[1.0, 0, 0, 0], [0, 1, 0, 0], [0, 0, 1, z], [0, 0, 0, 1]]))
+    else:
+        points = np.array(geometry.points(), dtype=float)
+        faces = np.array(
+            [[t[0], t[1], t[2]] for t in (geometry.polygons(k) for k in range(geometry.num_polygons))]
+        )
+        node.set_object(g.TriangularMeshGeometry(points, faces), material)
+    node.set_transform(pose)
 
 
 def _oriented_frames(result: Result, robot) -> dict[int, int]:
