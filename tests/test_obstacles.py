@@ -275,3 +275,17 @@ def test_an_obstacle_from_a_table_keeps_its_pose():
     assert np.allclose(obstacle.rotation @ [1, 0, 0], [0, 1, 0])
     avoidance = Avoidance([obstacle], [], AvoidanceConfig())
     assert avoidance.base_clearance() == np.inf
+
+
+def test_the_hyper_redundant_arm_threads_its_tip_between_the_discs():
+    scenario = Scenario.load("examples/planar5_gap.toml")
+    result = scenario.run()
+    upper, lower = (np.array(o["position"][:2]) for o in scenario.data["obstacles"])
+    tip = result.X[:, result.actual, :2]
+    crossing = np.nonzero(np.diff(np.sign(tip[:, 0] - upper[0])))[0]  # where the tip passes x of the discs
+    assert crossing.size == 1
+    y = tip[crossing[0], 1]
+    radius = scenario.data["obstacles"][0]["radius"]
+    assert lower[1] + radius < y < upper[1] - radius  # between them
+    assert result.clearance.min() > 0.04 and result.final_errors()[result.actual] < 0.02
+    assert result.meta["H_step_max_rise"] <= 1e-12
