@@ -26,7 +26,7 @@ needs_native = pytest.mark.skipif(not native.available(), reason="the compiled e
 EXAMPLE = "examples/panda_obstacle.toml"
 #: One obstacle of every shape, near the Panda's links in its start posture.
 EVERY_SHAPE = [
-    {"name": "ball", "shape": "sphere", "radius": 0.05, "position": [0.35, 0.1, 0.6]},
+    {"name": "ball", "shape": "sphere", "radius": 0.05, "position": [0.5, 0.1, 0.6]},
     {"name": "crate", "shape": "box", "size": [0.1, 0.2, 0.05], "position": [0.2, -0.15, 0.7]},
     {
         "name": "pole",
@@ -166,7 +166,7 @@ def test_compiled_and_python_runs_agree_with_every_shape(panda_every_shape):
 
 
 @needs_native
-def test_compiled_and_python_agree_on_points_and_penetration():
+def test_compiled_and_python_agree_on_points():
     planar = Scenario.load("paper:fig5b").data
     planar["obstacles"] = [
         {"name": "disc", "shape": "cylinder", "radius": 0.3, "length": 0.1, "position": [1.2, 1.0, 0.0]}
@@ -243,6 +243,12 @@ def test_a_bad_obstacle_is_one_line_and_exit_2(tmp_path, capsys, obstacle, messa
 def test_a_bad_avoidance_value_is_refused_naming_it(avoidance, message):
     with pytest.raises(ParameterError, match=message):
         example(avoidance=avoidance).build()
+
+
+def test_a_start_inside_an_obstacle_is_refused_naming_both():
+    inside = [dict(EVERY_SHAPE[0], position=[0.4, 0.0, 0.6])]  # on the hand
+    with pytest.raises(ParameterError, match=r"obstacles\[0\]: 'ball' overlaps panda_hand_0 by [0-9.]+ mm"):
+        example(obstacles=inside).build()
 
 
 def test_repeated_obstacle_names_are_refused():

@@ -316,6 +316,23 @@ class Avoidance:
         data = pin.Data(pin.Model())
         return min((self.body_clearance(data, b) for b in self._base), default=math.inf)
 
+    def check_start(self, data: pin.Data) -> None:
+        """Refuse a start posture (kinematics in ``data``) where a body is inside an obstacle.
+
+        Raises:
+            ParameterError: naming the obstacle, the body and the depth.
+
+        """
+        for o, obstacle in enumerate(self.obstacles):
+            for b, body in enumerate(self.bodies):
+                d = self.pair(data, b, o)[0]
+                if d < 0:
+                    raise ParameterError(
+                        f"obstacles[{o}]",
+                        f"{obstacle.name!r} overlaps {body.name} by {-d * 1000:.1f} mm in the start posture: "
+                        "move it, or start the robot clear of it",
+                    )
+
     def evaluate(
         self, model: pin.Model, data: pin.Data, bodies: Sequence[int]
     ) -> tuple[float, np.ndarray, float]:

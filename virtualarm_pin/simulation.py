@@ -258,10 +258,17 @@ def _python_loop(
 def _diverged(system: VirtualArmSystem, config: SimConfig, step: int, result: Result) -> str:
     """What went wrong: the step check at the last finite state, naming the springs or the damping."""
     last = system.robot.to_q(result.q[-1])
-    check = check_step(system, config.dt, q=last, integrator=config.integrator)
+    check, where = (
+        check_step(system, config.dt, q=last, integrator=config.integrator),
+        "the last recorded state",
+    )
+    if check.ok:  # fine there: the start posture's check may have warned
+        start = check_step(system, config.dt, integrator=config.integrator)
+        if not start.ok:
+            check, where = start, "the start posture"
     return (
-        f"the run diverged at t = {step * config.dt:.6g} s (step {step}): non-finite state; at the last "
-        f"recorded state {check.describe()}: use dt <= {check.safe_dt:.3g} s"
+        f"the run diverged at t = {step * config.dt:.6g} s (step {step}): non-finite state; at {where} "
+        f"{check.describe()}: use dt <= {check.safe_dt:.3g} s"
     )
 
 

@@ -254,6 +254,7 @@ class VirtualArmSystem:
                 )
             bodies, watched = watchers(model, robot.geometry()[1], frame_ids, [a.name for a in arms])
             avoid = Avoidance(obstacles, bodies, avoidance or AvoidanceConfig())
+            avoid.check_start(data)
             resolved = [dataclasses.replace(r, bodies=w) for r, w in zip(resolved, watched)]
         return cls(
             robot=robot,
