@@ -50,6 +50,7 @@
 #include <stdexcept>
 #include <string>
 #include <string_view>
+#include <tuple>
 #include <vector>
 
 namespace py = pybind11;
@@ -190,6 +191,8 @@ struct ShapeSpec {  // obstacles.py: an obstacle (world pose) or a body of the r
   Matrix3d rotation = Matrix3d::Identity();
   Vector3d position = Vector3d::Zero();
   int joint = 0;  // a body's joint (0: the fixed base, counted in the clearance only)
+  Vector3d centre = Vector3d::Zero();  // its bounding sphere: centre (world, or in the joint's frame)
+  double bound = 0;                    // and radius [m] (the broad phase)
 };
 
 struct AvoidanceSpec {  // obstacles.py: the repulsion of the bodies this loop's arms watch (no obstacles: off)
@@ -630,8 +633,10 @@ class Avoidance {
  public:
   explicit Avoidance(const AvoidanceSpec &spec) : spec_(spec) {
     request_.gjk_tolerance = GJK_TOLERANCE;
-    for (const ShapeSpec &o : spec.obstacles)
+    for (const ShapeSpec &o : spec.obstacles) {
       obstacles_.push_back({make_shape(o), coal::Transform3s(o.rotation, o.position)});
+      obstacle_bounds_.push_back({o.centre, o.bound});
+    }
     for (const ShapeSpec &b : spec.bodies) {
       auto shape = make_shape(b);
       if (b.joint == 0) {  // the fixed base: its clearance once
@@ -639,7 +644,7 @@ class Avoidance {
           base_clearance_ = std::min(base_clearance_, distance(*shape, coal::Transform3s(b.rotation, b.position),
                                                                 *obstacle, pose));
       } else {
-        bodies_.push_back({shape, b.joint, pinocchio::SE3(b.rotation, b.position)});
+        bodies_.push_back({shape, b.joint, pinocchio::SE3(b.rotation, b.position), b.centre, b.bound});
       }
     }
   }
@@ -650,22 +655,33 @@ class Avoidance {
     return j;
   }
   // Adds -dU/dtheta of the watched bodies to tau; returns U [J]; ``clearance``: the smallest distance [m].
+  // The broad phase of Avoidance.evaluate: pairs in the order of their bounding spheres' distance,
+  // computed exactly while that bound is below d0 or below the smallest distance found so far.
   double apply(const Model &model, const Data &data, VectorXd &tau, double &clearance) {
     const double d0 = spec_.distance, k = spec_.gain / (d0 * d0);
-    double U = 0, value, slope;
-    clearance = base_clearance_;
-    for (const auto &body : bodies_) {
-      const pinocchio::SE3 pose = data.oMi[body.joint] * body.placement;
-      const coal::Transform3s placement(pose.rotation(), pose.translation());
-      for (const auto &[obstacle, obstacle_pose] : obstacles_) {
-        const double d = distance(*body.shape, placement, *obstacle, obstacle_pose);
-        clearance = std::min(clearance, d);
-        if (!barrier_profile(d, d0, k, value, slope)) continue;
-        U += value;
-        const Vector3d p = result_.nearest_points[0], n = -result_.normal;
-        tau -= slope * (point_jacobian(model, data, body.joint, p).topRows<3>().transpose() * n);
+    double U = 0, value, slope, moving = std::numeric_limits<double>::infinity();
+    candidates_.clear();
+    for (size_t b = 0; b < bodies_.size(); ++b) {
+      const Vector3d centre = data.oMi[bodies_[b].joint].act(bodies_[b].centre);
+      for (size_t o = 0; o < obstacles_.size(); ++o) {
+        const auto &[other, other_bound] = obstacle_bounds_[o];
+        candidates_.emplace_back((centre - other).norm() - bodies_[b].bound - other_bound, b, o);
       }
     }
+    std::sort(candidates_.begin(), candidates_.end());
+    for (const auto &[bound, b, o] : candidates_) {
+      if (bound >= d0 && bound >= moving) break;
+      const Body &body = bodies_[b];
+      const pinocchio::SE3 pose = data.oMi[body.joint] * body.placement;
+      const double d = distance(*body.shape, coal::Transform3s(pose.rotation(), pose.translation()),
+                                *obstacles_[o].first, obstacles_[o].second);
+      moving = std::min(moving, d);
+      if (!barrier_profile(d, d0, k, value, slope)) continue;
+      U += value;
+      const Vector3d p = result_.nearest_points[0], n = -result_.normal;
+      tau -= slope * (point_jacobian(model, data, body.joint, p).topRows<3>().transpose() * n);
+    }
+    clearance = std::min(base_clearance_, moving);
     return U;
   }
 
@@ -674,6 +690,8 @@ class Avoidance {
     std::shared_ptr<coal::ShapeBase> shape;
     int joint;
     pinocchio::SE3 placement;
+    Vector3d centre;  // of its bounding sphere, in the joint's frame
+    double bound;
   };
   double distance(const coal::ShapeBase &a, const coal::Transform3s &pa, const coal::ShapeBase &b,
                   const coal::Transform3s &pb) {
@@ -683,6 +701,8 @@ class Avoidance {
   AvoidanceSpec spec_;
   std::vector<std::pair<std::shared_ptr<coal::ShapeBase>, coal::Transform3s>> obstacles_;
   std::vector<Body> bodies_;
+  std::vector<std::pair<Vector3d, double>> obstacle_bounds_;  // bounding spheres (world)
+  std::vector<std::tuple<double, size_t, size_t>> candidates_;  // (bound, body, obstacle)
   double base_clearance_ = std::numeric_limits<double>::infinity();
   coal::DistanceRequest request_;
   coal::DistanceResult result_;
@@ -1294,7 +1314,8 @@ PYBIND11_MODULE(_native, mod) {
           FIELD(BarrierSpec, upper) FIELD(BarrierSpec, margin) FIELD(BarrierSpec, stiffness) FIELD(BarrierSpec, share);
   py::class_<ShapeSpec>(mod, "ShapeSpec")
       .def(py::init<>()) FIELD(ShapeSpec, shape) FIELD(ShapeSpec, dimensions) FIELD(ShapeSpec, vertices)
-          FIELD(ShapeSpec, rotation) FIELD(ShapeSpec, position) FIELD(ShapeSpec, joint);
+          FIELD(ShapeSpec, rotation) FIELD(ShapeSpec, position) FIELD(ShapeSpec, joint) FIELD(ShapeSpec, centre)
+              FIELD(ShapeSpec, bound);
   py::class_<AvoidanceSpec>(mod, "AvoidanceSpec")
       .def(py::init<>()) FIELD(AvoidanceSpec, obstacles) FIELD(AvoidanceSpec, bodies) FIELD(AvoidanceSpec, distance)
           FIELD(AvoidanceSpec, gain);

@@ -75,6 +75,24 @@ def shape_geometry(shape: str, dimensions: Sequence[float], vertices: np.ndarray
     return coal.Convex.convexHull(points, True, None)
 
 
+def bounding_sphere(
+    shape: str, dimensions: Sequence[float], vertices: np.ndarray | None = None
+) -> tuple[np.ndarray, float]:
+    """A sphere around the shape in its own frame: centre (3,) [m] and radius [m] (the broad phase)."""
+    d = dimensions
+    if shape == "convex":
+        points = np.asarray(vertices, dtype=float)
+        centre = 0.5 * (points.min(axis=0) + points.max(axis=0))
+        return centre, float(np.max(np.linalg.norm(points - centre, axis=1)))
+    radius = {
+        "sphere": lambda: d[0],
+        "box": lambda: 0.5 * math.sqrt(d[0] ** 2 + d[1] ** 2 + d[2] ** 2),
+        "capsule": lambda: d[0] + 0.5 * d[1],
+        "cylinder": lambda: math.hypot(d[0], 0.5 * d[1]),
+    }[shape]()
+    return np.zeros(3), float(radius)
+
+
 @dataclass(frozen=True)
 class AvoidanceConfig:
     """The ``[avoidance]`` table.
@@ -166,14 +184,22 @@ class Obstacle:
         """Its coal shape."""
         return shape_geometry(self.shape, self.dimensions)
 
+    def bound(self) -> tuple[np.ndarray, float]:
+        """Its bounding sphere: centre in the world (3,) [m], radius [m]."""
+        centre, radius = bounding_sphere(self.shape, self.dimensions)
+        return self.placement.act(centre), radius
+
     def compiled(self) -> dict[str, Any]:
-        """The fields of the compiled ``ShapeSpec``."""
+        """The fields of the compiled ``ShapeSpec`` (no vertices, joint 0)."""
+        centre, radius = self.bound()
         return {
             "shape": self.shape,
             "dimensions": list(self.dimensions),
             "rotation": self.rotation,
             "position": self.position,
-        }  # no vertices, joint 0
+            "centre": centre,
+            "bound": radius,
+        }
 
 
 @dataclass(frozen=True)
@@ -201,8 +227,14 @@ class Body:
         """Its coal shape."""
         return shape_geometry(self.shape, self.dimensions, self.vertices)
 
+    def bound(self) -> tuple[np.ndarray, float]:
+        """Its bounding sphere: centre in its joint's frame (3,) [m], radius [m]."""
+        centre, radius = bounding_sphere(self.shape, self.dimensions, self.vertices)
+        return self.placement.act(centre), radius
+
     def compiled(self) -> dict[str, Any]:
         """The fields of the compiled ``ShapeSpec`` (and its joint)."""
+        centre, radius = self.bound()
         return {
             "shape": self.shape,
             "dimensions": list(self.dimensions),
@@ -210,6 +242,8 @@ class Body:
             "rotation": self.placement.rotation,
             "position": self.placement.translation,
             "joint": self.joint,
+            "centre": centre,
+            "bound": radius,
         }
 
 
@@ -289,6 +323,8 @@ class Avoidance:
         self._request.gjk_tolerance = GJK_TOLERANCE
         self._result = coal.DistanceResult()
         self._base = [i for i, b in enumerate(bodies) if b.joint == 0]
+        self._body_bounds = [b.bound() for b in bodies]
+        self._obstacle_bounds = [o.bound() for o in obstacles]
 
     def pair(self, data: pin.Data, body: int, obstacle: int) -> tuple[float, np.ndarray, np.ndarray]:
         """Signed distance d [m], witness point p on the body (3,) [m] and normal n (obstacle to p)."""
@@ -338,21 +374,35 @@ class Avoidance:
     ) -> tuple[float, np.ndarray, float]:
         """U [J] and dU/dtheta (nv,) [N m] of ``bodies``, and their clearance [m].
 
-        ``data`` holds the kinematics (``computeJointJacobians`` done).
+        ``data`` holds the kinematics (``computeJointJacobians`` done). The broad phase: the
+        distance of two bounding spheres is a lower bound of the pair's; pairs are taken in the
+        order of that bound, each computed exactly while its bound is below d0 (it may push) or
+        below the smallest distance found so far (it may be the clearance), so the clearance is
+        exact and most pairs far apart cost no GJK.
         """
         gradient = np.zeros(model.nv)
         energy, clearance = 0.0, math.inf
         d0 = self.config.distance
+        candidates = []
         for body in bodies:
-            joint = self.bodies[body].joint
-            for obstacle in range(len(self.obstacles)):
-                d, p, n = self.pair(data, body, obstacle)
-                clearance = min(clearance, d)
-                if d >= d0:
-                    continue
-                value, slope, _ = self.config.profile(np.array(d))
-                energy += float(value)
-                gradient += float(slope) * (n @ point_jacobian(model, data, joint, p))  # U'(d) J_p^T n
+            centre, radius = self._body_bounds[body]
+            world = data.oMi[self.bodies[body].joint].act(centre)
+            for obstacle, (other, other_radius) in enumerate(self._obstacle_bounds):
+                bound = float(np.linalg.norm(world - other)) - radius - other_radius
+                candidates.append((bound, body, obstacle))
+        near = []
+        for bound, body, obstacle in sorted(candidates):
+            if bound >= d0 and bound >= clearance:
+                break
+            d, p, n = self.pair(data, body, obstacle)
+            clearance = min(clearance, d)
+            if d < d0:
+                near.append((d, p, n, self.bodies[body].joint))
+        if near:
+            values, slopes, _ = self.config.profile(np.array([d for d, *_ in near]))
+            energy = float(values.sum())
+            for slope, (_, p, n, joint) in zip(slopes, near):
+                gradient += slope * (n @ point_jacobian(model, data, joint, p))  # U'(d) J_p^T n
         return energy, gradient, clearance
 
     def curvature(self, model: pin.Model, data: pin.Data, bodies: Sequence[int]) -> np.ndarray:
@@ -370,8 +420,7 @@ class Avoidance:
 def point_jacobian(model: pin.Model, data: pin.Data, joint: int, p: np.ndarray) -> np.ndarray:
     """The linear Jacobian (3, nv) of the world point p moving with ``joint`` [m/rad or -]."""
     J = pin.getJointJacobian(model, data, joint, LWA)
-    r = p - data.oMi[joint].translation
-    return J[:3] - np.cross(r, J[3:].T).T  # v_p = v_o + omega x r
+    return J[:3] - pin.skew(p - data.oMi[joint].translation) @ J[3:]  # v_p = v_o + omega x r
 
 
 def clearance_bound(config: AvoidanceConfig, energy: float) -> float:
