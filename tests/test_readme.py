@@ -28,7 +28,7 @@ def test_tour_runs(tmp_path, monkeypatch):
 
 
 def test_scenario_example_is_valid(tmp_path):
-    text, limits = blocks("toml")
+    text, limits, obstacles = blocks("toml")
     path = tmp_path / "panda.toml"
     path.write_text(text.replace("duration = 5.0", "duration = 0.01"))
     result = Scenario.load(path).run()
@@ -36,6 +36,9 @@ def test_scenario_example_is_valid(tmp_path):
     path.write_text(path.read_text() + limits)  # the [limits] table of "Joint and torque limits"
     limited = Scenario.load(path).run()
     assert limited.meta["limits"]["joints"] and limited.meta["limits"]["torque_rate"] == 1000.0
+    path.write_text(path.read_text() + obstacles)  # and the tables of "Obstacles"
+    avoiding = Scenario.load(path).run()
+    assert avoiding.meta["avoidance"] == {"distance": 0.07, "gain": 5.0} and avoiding.clearance.shape == (11,)
 
 
 def test_the_two_commands_come_first():

@@ -3,7 +3,7 @@
 The scene: the robot's visual meshes (Pinocchio's ``MeshcatVisualizer`` over the run's robot),
 every virtual end-effector as a small sphere (one colour per arm), its target as a translucent
 sphere of the same colour, the path of the actual end-effector as a line and the base frame;
-with obstacles, each obstacle in grey (its shape and size) and, tinted red while it is closer than
+with obstacles, each obstacle in dark grey (its shape and size) and, tinted red while it is closer than
 the influence distance d0 to one, each body of the robot's collision geometry.
 The run plays as a Meshcat animation at 30 frames per second of simulated time (decimated from
 the samples). The camera starts where the whole motion is in view; for planar arms it looks
@@ -162,7 +162,7 @@ class _Near:
         if not self.obstacles:
             return
         g = _meshcat().geometry
-        grey = g.MeshLambertMaterial(color=0x808080, opacity=0.7, transparent=True)
+        grey = g.MeshLambertMaterial(color=0x3A3A3A, opacity=0.8, transparent=True)  # darker than any arm
         for o in self.obstacles:
             _shape(vis[f"obstacles/{o.name}"], o.shape, o.dimensions, None, grey, o.placement.homogeneous)
         geometries = robot.collision_model.geometryObjects
