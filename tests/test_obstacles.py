@@ -295,3 +295,14 @@ def test_the_hyper_redundant_arm_threads_its_tip_between_the_discs():
     assert lower[1] + radius < y < upper[1] - radius  # between them
     assert result.clearance.min() > 0.04 and result.final_errors()[result.actual] < 0.02
     assert result.meta["H_step_max_rise"] <= 1e-12
+
+
+@needs_native
+def test_a_compiled_side_built_against_another_coal_refuses_obstacles_by_name(monkeypatch):
+    import coal
+
+    monkeypatch.setattr(native._native, "COAL_VERSION", "0.0.1")
+    system = example().build()
+    loop, reason = native.compile_loop(system)
+    assert loop is None
+    assert reason == f"obstacles are not compiled for coal {coal.__version__} (the extension has 0.0.1)"

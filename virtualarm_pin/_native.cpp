@@ -1291,6 +1291,11 @@ PYBIND11_MODULE(_native, mod) {
   mod.attr("JOINTS") = JOINTS;
   mod.attr("RECORDED") = RECORDED;
   mod.attr("HAS_COAL") = HAS_COAL;
+#ifndef VIRTUALARM_NO_COAL
+  mod.attr("COAL_VERSION") = COAL_VERSION;  // the headers it was built with (libcoal is linked: must match)
+#else
+  mod.attr("COAL_VERSION") = "";
+#endif
 
 #define FIELD(Class, name) .def_readwrite(#name, &Class::name)
   py::class_<JointSpec>(mod, "JointSpec")

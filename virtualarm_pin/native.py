@@ -95,8 +95,14 @@ def why_unsupported(system: VirtualArmSystem, config: SimConfig | None = None) -
     integrator = (config or SimConfig()).integrator
     if integrator not in names["integrator"]:
         return f"integrator {integrator!r} is not compiled"
-    if system.avoidance is not None and not _native.HAS_COAL:
-        return "obstacles are not compiled (the extension was built without libcoal)"
+    if system.avoidance is not None:
+        if not _native.HAS_COAL:
+            return "obstacles are not compiled (the extension was built without libcoal)"
+        import coal
+
+        if _native.COAL_VERSION != coal.__version__:  # a linked library: its classes must be the headers'
+            built = _native.COAL_VERSION
+            return f"obstacles are not compiled for coal {coal.__version__} (the extension has {built})"
     return None
 
 
