@@ -84,12 +84,14 @@ def bounding_sphere(
         points = np.asarray(vertices, dtype=float)
         centre = 0.5 * (points.min(axis=0) + points.max(axis=0))
         return centre, float(np.max(np.linalg.norm(points - centre, axis=1)))
-    radius = {
-        "sphere": lambda: d[0],
-        "box": lambda: 0.5 * math.sqrt(d[0] ** 2 + d[1] ** 2 + d[2] ** 2),
-        "capsule": lambda: d[0] + 0.5 * d[1],
-        "cylinder": lambda: math.hypot(d[0], 0.5 * d[1]),
-    }[shape]()
+    if shape == "sphere":
+        radius = d[0]
+    elif shape == "box":
+        radius = 0.5 * math.hypot(*d)
+    elif shape == "capsule":
+        radius = d[0] + 0.5 * d[1]
+    else:  # cylinder
+        radius = math.hypot(d[0], 0.5 * d[1])
     return np.zeros(3), float(radius)
 
 
@@ -119,22 +121,54 @@ class AvoidanceConfig:
 
 
 @dataclass(frozen=True)
-class Obstacle:
-    """A static obstacle in the world frame.
+class Solid:
+    """A convex shape placed in a frame: what coal measures distances between.
 
     Attributes:
         name: its name (messages, the replay).
-        shape: one of :data:`SHAPES`.
-        dimensions: radius; or the box's full edge lengths (x, y, z); or radius and length [m].
-        position: its centre (3,) [m]; rotation: its orientation (3, 3).
+        shape: one of :data:`SHAPES`, or "convex" (a mesh's hull).
+        dimensions: radius; or a box's full edge lengths (x, y, z); or radius and length [m]
+            (empty for a convex).
+        placement: its pose in its frame: the world's for an obstacle, its joint's for a body.
+        vertices: a convex's mesh vertices in its own frame (k, 3) [m], else None.
+        joint: the joint whose frame it is in (0: the world, or the robot's fixed base).
 
     """
 
     name: str
     shape: str
     dimensions: tuple[float, ...]
-    position: np.ndarray
-    rotation: np.ndarray
+    placement: pin.SE3
+    vertices: np.ndarray | None = None
+    joint: int = 0
+
+    def geometry(self) -> Any:
+        """Its coal shape."""
+        return shape_geometry(self.shape, self.dimensions, self.vertices)
+
+    def bound(self) -> tuple[np.ndarray, float]:
+        """Its bounding sphere: centre in its frame (3,) [m], radius [m]."""
+        centre, radius = bounding_sphere(self.shape, self.dimensions, self.vertices)
+        return self.placement.act(centre), radius
+
+    def compiled(self) -> dict[str, Any]:
+        """The fields of the compiled ``ShapeSpec``."""
+        centre, radius = self.bound()
+        return {
+            "shape": self.shape,
+            "dimensions": list(self.dimensions),
+            "vertices": np.zeros((0, 3)) if self.vertices is None else self.vertices,
+            "rotation": self.placement.rotation,
+            "position": self.placement.translation,
+            "joint": self.joint,
+            "centre": centre,
+            "bound": radius,
+        }
+
+
+@dataclass(frozen=True)
+class Obstacle(Solid):
+    """A static obstacle, placed in the world."""
 
     @classmethod
     def from_table(cls, table: Mapping[str, Any], where: str) -> Obstacle:
@@ -173,78 +207,25 @@ class Obstacle:
                 f"{where}.position", f"must be 3 finite numbers [m], got {table.get('position')!r}"
             )
         rotation = rotation_of(table.get("orientation", [0.0, 0.0, 0.0, 1.0]), f"{where}.orientation")
-        return cls(str(table["name"]), shape, tuple(dimensions), position, rotation)
+        return cls(str(table["name"]), shape, tuple(dimensions), pin.SE3(rotation, position))
 
     @property
-    def placement(self) -> pin.SE3:
-        """Its pose in the world."""
-        return pin.SE3(self.rotation, self.position)
+    def position(self) -> np.ndarray:
+        """Its centre in the world (3,) [m]."""
+        return self.placement.translation
 
-    def geometry(self) -> Any:
-        """Its coal shape."""
-        return shape_geometry(self.shape, self.dimensions)
-
-    def bound(self) -> tuple[np.ndarray, float]:
-        """Its bounding sphere: centre in the world (3,) [m], radius [m]."""
-        centre, radius = bounding_sphere(self.shape, self.dimensions)
-        return self.placement.act(centre), radius
-
-    def compiled(self) -> dict[str, Any]:
-        """The fields of the compiled ``ShapeSpec`` (no vertices, joint 0)."""
-        centre, radius = self.bound()
-        return {
-            "shape": self.shape,
-            "dimensions": list(self.dimensions),
-            "rotation": self.rotation,
-            "position": self.position,
-            "centre": centre,
-            "bound": radius,
-        }
+    @property
+    def rotation(self) -> np.ndarray:
+        """Its orientation in the world (3, 3)."""
+        return self.placement.rotation
 
 
 @dataclass(frozen=True)
-class Body:
-    """A convex piece of the robot that a subsystem keeps clear of the obstacles.
+class Body(Solid):
+    """A convex piece of the robot that a subsystem keeps clear of the obstacles (on ``joint``).
 
-    Attributes:
-        name: the collision geometry's name, or ``point of <arm>``.
-        joint: the joint that carries it (0: the fixed base).
-        placement: its pose in that joint's frame.
-        shape: "sphere", "box", "capsule", "cylinder" or "convex" (a mesh's hull).
-        dimensions: as for :class:`Obstacle` (empty for a convex).
-        vertices: the mesh's vertices in its own frame (k, 3) [m] for a convex, else None.
-
+    Its name is the collision geometry's, or ``point of <arm>`` for an arm's point.
     """
-
-    name: str
-    joint: int
-    placement: pin.SE3
-    shape: str
-    dimensions: tuple[float, ...] = ()
-    vertices: np.ndarray | None = None
-
-    def geometry(self) -> Any:
-        """Its coal shape."""
-        return shape_geometry(self.shape, self.dimensions, self.vertices)
-
-    def bound(self) -> tuple[np.ndarray, float]:
-        """Its bounding sphere: centre in its joint's frame (3,) [m], radius [m]."""
-        centre, radius = bounding_sphere(self.shape, self.dimensions, self.vertices)
-        return self.placement.act(centre), radius
-
-    def compiled(self) -> dict[str, Any]:
-        """The fields of the compiled ``ShapeSpec`` (and its joint)."""
-        centre, radius = self.bound()
-        return {
-            "shape": self.shape,
-            "dimensions": list(self.dimensions),
-            "vertices": np.zeros((0, 3)) if self.vertices is None else self.vertices,
-            "rotation": self.placement.rotation,
-            "position": self.placement.translation,
-            "joint": self.joint,
-            "centre": centre,
-            "bound": radius,
-        }
 
 
 def body_of(geometry: pin.GeometryObject) -> Body | None:
@@ -265,9 +246,9 @@ def body_of(geometry: pin.GeometryObject) -> Body | None:
             shape=kind.lower(), dimensions=(float(shape.radius), 2.0 * float(shape.halfLength)), **common
         )
     if kind.startswith("BVHModel"):
-        return Body(shape="convex", vertices=np.array(shape.vertices(), dtype=float), **common)
+        return Body(shape="convex", dimensions=(), vertices=np.array(shape.vertices(), dtype=float), **common)
     if kind.startswith("Convex"):
-        return Body(shape="convex", vertices=np.array(shape.points(), dtype=float), **common)
+        return Body(shape="convex", dimensions=(), vertices=np.array(shape.points(), dtype=float), **common)
     if geometry.parentJoint > 0:  # on the fixed base (a floor plane, say) it cannot move anyway
         warnings.warn(
             f"collision geometry {geometry.name}: a {kind} is not kept clear of obstacles", stacklevel=2
@@ -298,7 +279,7 @@ def watchers(
     for i, (frame_id, joint, name) in enumerate(zip(frame_ids, carriers, arm_names)):
         if joint not in with_geometry:
             placement = pin.SE3(model.frames[frame_id].placement)
-            bodies.append(Body(f"point of {name}", joint, placement, "sphere", (0.0,)))
+            bodies.append(Body(f"point of {name}", "sphere", (0.0,), placement, joint=joint))
             watched[i].append(len(bodies) - 1)
     return bodies, [tuple(w) for w in watched]
 

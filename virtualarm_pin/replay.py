@@ -153,8 +153,7 @@ class _Near:
                 o["name"],
                 o["shape"],
                 tuple(o["dimensions"]),
-                np.array(o["position"], dtype=float),
-                pin.Quaternion(np.array(o["orientation"], dtype=float)).matrix(),  # x y z w
+                pin.XYZQUATToSE3(np.r_[o["position"], o["orientation"]]),  # quaternion x y z w
             )
             for o in result.meta.get("obstacles", [])
         ]
