@@ -117,13 +117,15 @@ def test_every_moving_body_is_watched_by_one_arm_and_points_stand_in_for_no_geom
     assert names == [f"point of {arm.name}" for arm in system.resolved]  # no collision geometry
 
 
-def test_obstacles_beyond_the_influence_distance_change_nothing():
+@pytest.mark.parametrize("backend", ["python", "native"] if native.available() else ["python"])
+def test_obstacles_beyond_the_influence_distance_change_nothing(backend):
     far = [dict(o, position=[o["position"][0] + 3.0, *o["position"][1:]]) for o in EVERY_SHAPE]
-    sim = {"duration": 1.0, "dt": 0.001}
+    sim = {"duration": 1.0 if backend == "native" else 0.3, "dt": 0.001, "backend": backend}
     with_far = example(obstacles=far, sim=sim).run()
     data = json.loads(json.dumps(Scenario.load(EXAMPLE).data))
     del data["obstacles"], data["avoidance"]
     without = Scenario.from_dict({**data, "sim": sim}, base_dir=Scenario.load(EXAMPLE).base_dir).run()
+    assert with_far.meta["backend"] == without.meta["backend"] == backend
     assert with_far.clearance.min() > 2.0 and "clearance" not in without.arrays
     for key in ("q", "v", "tau", "H"):
         assert close(with_far.arrays[key], without.arrays[key], 1e-12), key
