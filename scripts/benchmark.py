@@ -122,11 +122,13 @@ CASES = {
 
 
 def distributed_rows(counts: tuple[int, ...] = (1, 2, 5, 10), steps: int = 1000) -> list[dict]:
-    """Per-step time of the closed loop with every arm in its own node process (loopback)."""
+    """Per-step time of the closed loop with every arm in its own node process, over Unix
+    datagrams (the default for spawned nodes) and over ZeroMQ on loopback TCP."""
     import tempfile
     from pathlib import Path
 
     from virtualarm_pin.distributed import run_distributed
+    from virtualarm_pin.net import free_port
     from virtualarm_pin.scenario import Scenario
 
     rows = []
@@ -141,7 +143,9 @@ def distributed_rows(counts: tuple[int, ...] = (1, 2, 5, 10), steps: int = 1000)
             scenario = Scenario.load(path)
             system = scenario.build()
             local = scenario.run(system=system).meta["wall_s"] / steps * 1e6
-            remote = run_distributed(scenario, system).meta["wall_s"] / steps * 1e6
+            datagrams = run_distributed(scenario, system).meta["wall_s"] / steps * 1e6
+            tcp = f"tcp://127.0.0.1:{free_port()}"
+            zeromq = run_distributed(scenario, system, endpoint=tcp).meta["wall_s"] / steps * 1e6
         rows.append(
             {
                 "robot": "planar5",
@@ -149,7 +153,8 @@ def distributed_rows(counts: tuple[int, ...] = (1, 2, 5, 10), steps: int = 1000)
                 "arms": count,
                 "nodes": count,
                 "in_process_us": round(local, 1),
-                "step_us": round(remote, 1),
+                "step_us": round(datagrams, 1),
+                "zeromq_tcp_us": round(zeromq, 1),
             }
         )
     return rows
@@ -379,9 +384,10 @@ def main() -> None:
     if args.nodes:
         rows = distributed_rows()
         print(f"nproc {os.cpu_count()}, load average {os.getloadavg()[0]:.2f}")
-        print(f"{'nodes':>5} {'in-process [us]':>16} {'distributed [us]':>17}")
+        print(f"{'nodes':>5} {'in-process [us]':>16} {'datagrams [us]':>15} {'ZeroMQ TCP [us]':>16}")
         for r in rows:
-            print(f"{r['nodes']:>5} {r['in_process_us']:>16.1f} {r['step_us']:>17.1f}")
+            times = f"{r['in_process_us']:>16.1f} {r['step_us']:>15.1f} {r['zeromq_tcp_us']:>16.1f}"
+            print(f"{r['nodes']:>5} {times}")
         for r in rows:
             print(json.dumps(r))
         return

@@ -74,6 +74,17 @@ def test_spawned_nodes_give_the_in_process_trajectory():
     assert np.max(np.abs(distributed.H - local.H)) <= 1e-9 * local.H[0]
 
 
+def test_nodes_over_zeromq_give_the_in_process_trajectory(tmp_path):
+    """Spawned nodes use Unix datagrams by default; over ZeroMQ (TCP) the run is the same."""
+    s = scenario(tmp_path, duration=0.5)
+    system = s.build()
+    over_tcp = run_distributed(s, system, endpoint=f"tcp://127.0.0.1:{free_port()}")
+    default = run_distributed(s, system)
+    local = s.run(system=system)
+    for result in (over_tcp, default):
+        assert result.alive.all() and np.max(np.abs(result.q - local.q)) <= 1e-12
+
+
 def test_nodes_with_limits_give_the_in_process_trajectory(tmp_path):
     """Each node carries its share of the joint-limit barrier; the plant clamps the sum."""
     from test_limits import tight_planar3
@@ -244,14 +255,18 @@ def test_bad_kill_option(tmp_path, capsys):
     assert "must be NAME@SECONDS" in err[1]
 
 
-def test_a_node_that_comes_back_is_taken_in_again(tmp_path):
+@pytest.mark.parametrize("transport", ["tcp", "unix"])
+def test_a_node_that_comes_back_is_taken_in_again(tmp_path, transport):
     """Also: no step is lost to the broadcast (a PUB drops what it sends before a subscriber is
     connected): nodes are counted in once ready, so both answer the step that follows at once."""
     from virtualarm_pin.distributed import Plant
 
     s = scenario(tmp_path, duration=1.0)
     system = s.build()
-    endpoint = f"tcp://127.0.0.1:{free_port()}"
+    if transport == "tcp":
+        endpoint = f"tcp://127.0.0.1:{free_port()}"
+    else:
+        endpoint = f"unix://{tmp_path}"
     plant = Plant(system, endpoint)
     processes = spawn_nodes(str(s.source), ["elbow", "end"], endpoint)
     try:

@@ -23,8 +23,8 @@ from virtualarm_pin.distributed.protocol import (
     STOP,
     SYNC,
     WELCOME,
-    pub_endpoint,
 )
+from virtualarm_pin.distributed.transport import node_link
 from virtualarm_pin.exceptions import NameNotFound
 from virtualarm_pin.system import VirtualArmSystem
 
@@ -39,8 +39,6 @@ def run_node(system: VirtualArmSystem, arm: str, connect: str, *, linger_s: floa
         linger_s: how long to keep unsent answers when closing [s].
 
     """
-    import zmq
-
     names = [a.name for a in system.resolved]
     if arm not in names:
         raise NameNotFound("arm", arm, names, where="--arm")
@@ -49,28 +47,21 @@ def run_node(system: VirtualArmSystem, arm: str, connect: str, *, linger_s: floa
     n, nq, nv = len(names), system.model.nq, system.model.nv
     size = ASK.size + 8 * (n + nq + nv)
     share_at = ASK.size + 8 * index
-    context: zmq.Context = zmq.Context.instance()
-    socket: zmq.Socket = context.socket(zmq.DEALER)
-    socket.setsockopt(zmq.IDENTITY, arm.encode())
-    socket.setsockopt(zmq.LINGER, int(linger_s * 1000))
-    socket.connect(connect)
-    broadcast: zmq.Socket = context.socket(zmq.SUB)
-    broadcast.setsockopt(zmq.LINGER, 0)
-    broadcast.setsockopt(zmq.SUBSCRIBE, b"")
+    link = node_link(connect, arm, linger_s)  # ZeroMQ, or datagrams (:mod:`.transport`)
     session = None
-    socket.send_multipart([HELLO, arm.encode()])
+    link.send(HELLO, arm.encode())
     ready, answered = False, 0
     unpack_share = struct.Struct("<d").unpack_from
     try:
         while session is None:  # the plant's welcome: its session and where it broadcasts
-            frames = socket.recv_multipart()
-            if frames[0] == STOP:
+            frames = link.receive()
+            if frames[:1] == [STOP]:
                 return answered
-            if frames[0] == WELCOME and len(frames) == 3:
+            if frames[:1] == [WELCOME] and len(frames) == 3:
                 session = frames[1]
-                broadcast.connect(pub_endpoint(connect, frames[2].decode()))
+                link.subscribe(frames[2].decode())
         while True:
-            message = broadcast.recv()  # the plant's PUB sends single frames only
+            message = link.broadcast()
             if message == STOP:
                 return answered
             if len(message) == size:
@@ -82,17 +73,16 @@ def run_node(system: VirtualArmSystem, arm: str, connect: str, *, linger_s: floa
             if heard != session:
                 continue  # only ever answer the plant this node joined
             if not ready:
-                socket.send(READY)  # the broadcasts reach it: it can be counted in
+                link.send(READY)  # the broadcasts reach it: it can be counted in
                 ready = True
             if len(message) == size:
                 _, step, round_, lam = ASK.unpack_from(message)
                 state = message[ASK.size + 8 * n :]
                 reply = answer(state, lam, unpack_share(message, share_at)[0])
-                socket.send(ANSWER.pack(session, step, round_) + reply)
+                link.send(ANSWER.pack(session, step, round_) + reply)
                 answered += 1
     finally:
-        socket.close()
-        broadcast.close()
+        link.close()
 
 
 def _subsystem_answer(system: VirtualArmSystem, index: int) -> Callable[[bytes, float, float], bytes]:

@@ -15,20 +15,8 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from virtualarm_pin.distributed.protocol import (
-    ANSWER,
-    ASK,
-    EVENTS,
-    HELLO,
-    NOBLOCK,
-    POLLIN,
-    READY,
-    SNDMORE,
-    STOP,
-    SYNC,
-    WELCOME,
-    is_stale,
-)
+from virtualarm_pin.distributed.protocol import ANSWER, ASK, HELLO, READY, STOP, SYNC, WELCOME, is_stale
+from virtualarm_pin.distributed.transport import plant_link
 from virtualarm_pin.exceptions import StepFailed
 from virtualarm_pin.system import VirtualArmSystem
 
@@ -39,13 +27,6 @@ SYNC_EVERY = 0.01
 
 class NodesLost(StepFailed):
     """No subsystem is left to control the arm."""
-
-
-def _pub_bind(endpoint: str) -> str:
-    """Where the PUB socket binds, beside the ROUTER's ``endpoint``: the same host, any port."""
-    if endpoint.startswith("tcp://"):
-        return endpoint.rsplit(":", 1)[0] + ":*"
-    return endpoint + ".pub"  # ipc:// and inproc:// names
 
 
 @dataclass
@@ -68,8 +49,6 @@ class Plant:
     alive: np.ndarray = field(init=False)
 
     def __post_init__(self) -> None:
-        import zmq
-
         self.names = [g.name for g in self.system.resolved]
         self.identities = [name.encode() for name in self.names]
         self.index = {identity: i for i, identity in enumerate(self.identities)}
@@ -79,15 +58,8 @@ class Plant:
         self.heard: set[int] = set()  # arms that said hello or ready during the step going on
         self.welcomed: set[int] = set()  # arms welcomed since they last joined or were dropped
         self.alive = np.zeros(len(self.names), dtype=bool)
-        context: zmq.Context = zmq.Context.instance()
-        self.socket: zmq.Socket = context.socket(zmq.ROUTER)
-        self.socket.setsockopt(zmq.LINGER, 0)
-        self.socket.setsockopt(zmq.ROUTER_HANDOVER, 1)  # a node that comes back takes its name again
-        self.socket.bind(self.endpoint)
-        self.pub: zmq.Socket = context.socket(zmq.PUB)
-        self.pub.setsockopt(zmq.LINGER, 0)
-        self.pub.bind(_pub_bind(self.endpoint))
-        self.published = self.pub.getsockopt_string(zmq.LAST_ENDPOINT)
+        self.link = plant_link(self.endpoint)  # ZeroMQ, or datagrams (:mod:`.transport`)
+        self.published = self.link.published
 
     def _take(self, frames: list[bytes]) -> tuple[int, bytes] | None:
         """(arm index, answer) of a message, after handling hellos and readys; else None."""
@@ -98,7 +70,7 @@ class Plant:
             self.joined[index] = False  # until its SUB socket is ready
             self.heard.add(index)
             self.welcomed.add(index)
-            self.socket.send_multipart([frames[0], WELCOME, self.session, self.published.encode()])
+            self.link.send(frames[0], WELCOME, self.session, self.published.encode())
             return None
         if frames[1] == READY:
             if index in self.welcomed:  # a dropped node says hello again first
@@ -123,19 +95,10 @@ class Plant:
             if left <= 0:
                 missing = [n for n, j in zip(self.names, self.joined) if not j]
                 raise NodesLost(f"no node joined for arm(s) {', '.join(missing)} within {timeout:g} s")
-            self.pub.send(SYNC + self.session)  # a welcomed node answers ready once it hears it
-            if self.socket.poll(int(min(left, SYNC_EVERY) * 1000)):
-                while self.socket.poll(0):
-                    self._take(self._receive())
-
-    def _receive(self, flags: int = 0) -> list[bytes]:
-        """One whole message, frame by frame (a frame's ``more`` is cheaper than a socket option)."""
-        frame = self.socket.recv(flags, copy=False)
-        frames = [frame.bytes]
-        while frame.more:
-            frame = self.socket.recv(copy=False)
-            frames.append(frame.bytes)
-        return frames
+            self.link.broadcast(SYNC + self.session)  # a welcomed node answers ready once it hears it
+            if self.link.wait(min(left, SYNC_EVERY)):
+                while self.link.queued():
+                    self._take(self.link.receive())
 
     def step(
         self, step: int, q: np.ndarray, v: np.ndarray, lam: float, round_: int = 0
@@ -147,22 +110,22 @@ class Plant:
         total = float(self.shares[live].sum())
         if total > 0:
             shares[live] = self.shares[live] / total
-        self.pub.send(
+        link = self.link
+        link.broadcast(
             ASK.pack(self.session, step, round_, lam) + shares.tobytes() + q.tobytes() + v.tobytes()
         )
         payloads: dict[int, bytes] = {}
         end = time.monotonic() + self.deadline
         nv = self.system.model.nv
-        socket = self.socket
         expected = ANSWER.pack(self.session, step, round_)
         size = ANSWER.size + 16 * nv
         waiting = set(live)
         while waiting:
-            if not int(socket.get(EVENTS)) & POLLIN:  # nothing queued: wait for it
+            if not link.queued():  # nothing queued: wait for it
                 left = end - time.monotonic()
-                if left <= 0 or not socket.poll(max(1, int(left * 1000))):
+                if left <= 0 or not link.wait(left):
                     break
-            taken = self._take(self._receive(NOBLOCK))
+            taken = self._take(link.receive())
             if taken is None or taken[0] not in waiting:
                 continue
             arm, message = taken
@@ -196,9 +159,7 @@ class Plant:
 
     def close(self) -> None:
         """Tell the nodes to stop and close the sockets."""
-        self.pub.send(STOP)
+        self.link.broadcast(STOP)
         for identity in self.identities:
-            self.socket.send(identity, SNDMORE)
-            self.socket.send(STOP)
-        self.socket.close()
-        self.pub.close()
+            self.link.send(identity, STOP)
+        self.link.close()

@@ -2,12 +2,16 @@
 
 from __future__ import annotations
 
+import shutil
+import socket
 import subprocess
 import sys
+import tempfile
 
 import numpy as np
 
 from virtualarm_pin.distributed.plant import DEADLINE, Plant
+from virtualarm_pin.distributed.transport import UNIX
 from virtualarm_pin.exceptions import NameNotFound, ParameterError
 from virtualarm_pin.net import free_port
 from virtualarm_pin.system import VirtualArmSystem
@@ -77,7 +81,9 @@ def run_distributed(
         scenario: the scenario (nodes load it from ``scenario.source``).
         system: its system, built by the plant.
         spawn: start the nodes here (on 127.0.0.1); otherwise wait for nodes started by hand.
-        endpoint: where the plant binds; default a free port on 127.0.0.1.
+        endpoint: where the plant binds; default, for spawned nodes, Unix datagram sockets in a
+            private folder (``unix://``: the fastest on one machine), else a free TCP port on
+            127.0.0.1.
         kills: arm name -> simulated time [s] at which that node's process is killed.
         deadline: how long a step waits for the nodes [s].
         join_timeout: how long to wait for every arm to have a node [s].
@@ -87,8 +93,6 @@ def run_distributed(
         NodesLost: no node left (its ``result`` keeps the run up to then).
 
     """
-    endpoint = endpoint or f"tcp://127.0.0.1:{free_port()}"
-    plant = Plant(system, endpoint, deadline=deadline)
     names = [a.name for a in system.resolved]
     moving = [a.name for a in system.resolved if a.moving]
     if moving:
@@ -99,7 +103,12 @@ def run_distributed(
     for name in kills:
         if name not in names:
             raise NameNotFound("arm", name, names, where="--kill")
-    processes = spawn_nodes(scenario.source, names, endpoint) if spawn else {}
+    folder = None
+    if endpoint is None and spawn and hasattr(socket, "AF_UNIX"):
+        folder = tempfile.mkdtemp(prefix="virtualarm-nodes-")  # mode 0700: this user's only
+        endpoint = f"{UNIX}{folder}"
+    plant = Plant(system, endpoint or f"tcp://127.0.0.1:{free_port()}", deadline=deadline)
+    processes = spawn_nodes(scenario.source, names, plant.endpoint) if spawn else {}
     try:
         plant.wait_for_nodes(join_timeout, give_up=lambda: _ended(processes, plant))
 
@@ -117,3 +126,5 @@ def run_distributed(
     finally:
         plant.close()
         stop_processes(processes)
+        if folder is not None:
+            shutil.rmtree(folder, ignore_errors=True)
