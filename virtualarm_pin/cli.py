@@ -330,8 +330,8 @@ def build_parser() -> argparse.ArgumentParser:
     )
     simulate.add_argument(
         "--bind",
-        help="plant endpoint (default tcp://127.0.0.1:<free port>); binding "
-        "another address exposes the plant to that network",
+        help="plant endpoint (default: spawned nodes unix:// datagrams in a private folder, external "
+        "ones tcp://127.0.0.1:<free port>); binding another address exposes the plant to that network",
     )
     simulate.add_argument(
         "--kill",
@@ -348,7 +348,9 @@ def build_parser() -> argparse.ArgumentParser:
     node = commands.add_parser("node", help="run one subsystem for a plant (see simulate --nodes)")
     node.add_argument("scenario", help="scenario file (TOML) or paper:<name>")
     node.add_argument("--arm", required=True, help="the arm this node computes")
-    node.add_argument("--connect", required=True, help="the plant's endpoint, e.g. tcp://127.0.0.1:5555")
+    node.add_argument(
+        "--connect", required=True, help="the plant's endpoint: tcp://127.0.0.1:5555 or unix:///FOLDER"
+    )
     node.set_defaults(handler=_node)
     replay = commands.add_parser("replay", help="replay a result in the browser (Meshcat)")
     replay.add_argument("run", help="result file (.npz)")

@@ -1,11 +1,11 @@
-"""Distributed subsystems: each virtual arm in its own process, over ZeroMQ (pyzmq).
+"""Distributed subsystems: each virtual arm in its own process, over datagrams or ZeroMQ.
 
 A node (``virtualarm node SCENARIO --arm NAME --connect ENDPOINT``) builds the shared model from
 the scenario itself, with its own Pinocchio data, and answers the plant's joint state of every
-step with its tau^i and delta^i (eqs. (9), (10)). The plant binds a ROUTER socket; each node
-connects a DEALER socket named after its arm.
+step with its tau^i and delta^i (eqs. (9), (10)).
 
 - :mod:`.protocol`: the messages on the wire.
+- :mod:`.transport`: how they travel (Unix datagrams on one machine, ZeroMQ over TCP).
 - :mod:`.node`: a subsystem serving the plant.
 - :mod:`.plant`: the plant's side of each step (asking, summing, dropping faulty nodes).
 - :mod:`.processes`: starting and stopping node processes, and a whole distributed run.

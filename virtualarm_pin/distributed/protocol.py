@@ -1,9 +1,10 @@
 """The wire format between the plant and the subsystem nodes.
 
-The plant has two sockets: a ROUTER (one conversation per node) and a PUB that broadcasts each
-step's state once, to every node at the same time (over TCP or IPC: a copy per subscriber, no
-IP multicast). Headers are little-endian, float64 arrays raw bytes in the machine's order, so the
-numbers cross exactly (little-endian on every platform Pinocchio is built for):
+The plant talks to each node alone (hello, welcome, ready, answers) and broadcasts each step's
+state once to every node (a copy per node, never IP multicast); :mod:`.transport` carries both,
+over ZeroMQ (a ROUTER and a PUB) or Unix datagrams. Headers are little-endian, float64 arrays
+raw bytes in the machine's order, so the numbers cross exactly (little-endian on every platform
+Pinocchio is built for):
 
 - node -> plant ``[b"hello", arm]``: the node is up (sent again when it comes back).
 - plant -> node ``[b"welcome", session, pub]``: the plant's session (8 bytes) and where its PUB
