@@ -308,3 +308,36 @@ def test_a_compiled_side_built_against_another_coal_refuses_obstacles_by_name(mo
     loop, reason = native.compile_loop(system)
     assert loop is None
     assert reason == f"obstacles are not compiled for coal {coal.__version__} (the extension has 0.0.1)"
+
+
+def test_the_plant_keeps_a_dropped_nodes_bodies_clear(tmp_path, monkeypatch):
+    """Kill the node that watches the hand before it reaches the ball: the plant applies that
+    subsystem's repulsion itself (and its barrier share), so the hand still goes around and the
+    energy of the rest never rises; without it the hand went through the ball."""
+    from virtualarm_pin.analysis import faults
+    from virtualarm_pin.distributed import Plant, run_distributed
+
+    data = Scenario.load(EXAMPLE).data
+    data["sim"] = {"duration": 1.0, "dt": 0.001}
+    path = tmp_path / "obstacle.toml"
+    path.write_text(Scenario.from_dict(data).to_toml())
+    scenario = Scenario.load(path)
+    system = scenario.build()
+    watcher = next(
+        a.name
+        for a in system.resolved
+        if "panda_hand_0" in {system.avoidance.bodies[b].name for b in a.bodies}
+    )
+    result = run_distributed(scenario, system, kills={watcher: 0.03})
+    (fault,) = faults(result)
+    assert fault.arm == watcher and not result.alive[-1, result.arm_names.index(watcher)]
+    assert result.clearance.min() > 0.02 and fault.H_max_rise <= 1e-9
+    plain = Plant.__post_init__
+
+    def without_takeover(self):
+        plain(self)
+        self._safety = []
+
+    monkeypatch.setattr(Plant, "__post_init__", without_takeover)
+    unguarded = run_distributed(scenario, system, kills={watcher: 0.03})
+    assert unguarded.clearance.min() < 0  # through the ball

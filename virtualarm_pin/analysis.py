@@ -230,7 +230,8 @@ class Fault:
     Attributes:
         arm: its name; time: the first sample without it [s].
         H_max_rise: largest single-step rise, relative to its value at the fault, of the energy
-            function of the remaining arms, V + sum of their E^i + n_live lambda Q.
+            function of the remaining arms, V + sum of their E^i + n_live lambda Q + U (the plant
+            applies a dropped arm's share of the barriers itself).
 
     """
 
@@ -253,6 +254,7 @@ def faults(result) -> list[Fault]:
                 result.V[k:]
                 + result.E_arms[k:, live].sum(axis=1)
                 + live.sum() * result.lam[k:] * result.Q[k:]
+                + (result.U[k:] if "U" in result.arrays else 0.0)  # the plant keeps all of U applied
             )
             rise = float(np.max(np.diff(rest), initial=0.0))
             out.append(

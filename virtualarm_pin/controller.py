@@ -198,18 +198,34 @@ class Subsystem:
             gram = jacobian @ jacobian.T + FEEDFORWARD_DAMPING**2 * np.eye(len(rate))
             v = v - jacobian.T @ np.linalg.solve(gram, rate)
         tau = delta + lam * push - arm.damping * v + share * kinematics.gravity()  # (9)
-        barrier_energy, clearance = 0.0, np.inf
+        if self.barrier is None and self.avoidance is None:
+            return SubsystemOutput(tau=tau, delta=delta, energy=energy)
+        force, barrier_energy, clearance = self.barriers(kinematics)
+        return SubsystemOutput(
+            tau=tau + force, delta=delta, energy=energy, barrier=barrier_energy, clearance=clearance
+        )
+
+    def barriers(self, kinematics: Kinematics) -> tuple[np.ndarray, float, float]:
+        """Its terms that keep the robot safe: its barrier share and its bodies' repulsion.
+
+        Its share of the joint-limit barrier and the repulsion of its bodies from the obstacles.
+
+        Returns:
+            -dU/dtheta of them (nv,) [N m], their energy U [J], its bodies' clearance [m] (inf: none).
+
+        """
+        force, energy, clearance = np.zeros(self.model.nv), 0.0, np.inf
         if self.barrier is not None:
             limits_energy, gradient = kinematics.barrier(self.barrier)
-            tau = tau - arm.barrier_share * gradient
-            barrier_energy = arm.barrier_share * limits_energy
+            force -= self.arm.barrier_share * gradient
+            energy = self.arm.barrier_share * limits_energy
         if self.avoidance is not None:
-            repulsion, gradient, clearance = self.avoidance.evaluate(model, data, arm.bodies)
-            tau = tau - gradient  # -U'(d) J_p^T n per pair
-            barrier_energy += repulsion
-        return SubsystemOutput(
-            tau=tau, delta=delta, energy=energy, barrier=barrier_energy, clearance=clearance
-        )
+            repulsion, gradient, clearance = self.avoidance.evaluate(
+                self.model, kinematics.data, self.arm.bodies
+            )
+            force -= gradient  # -U'(d) J_p^T n per pair
+            energy += repulsion
+        return force, energy, clearance
 
 
 @dataclass(frozen=True)

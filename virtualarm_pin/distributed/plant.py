@@ -2,8 +2,11 @@
 
 The plant drops, for that step on, a node that is dead, misses the deadline or sends a
 malformed answer (wrong session, wrong shape, non-finite values); its gravity share is spread
-over the live nodes so that the live shares always sum to 1. A node that says hello again is
-welcomed and taken in at the first step after it is ready (its SUB socket receives).
+over the live nodes so that the live shares always sum to 1, and the plant itself applies what
+the dropped subsystem carried to keep the robot safe (its share of the joint-limit barrier, the
+repulsion of the bodies it watched): tau stays -dU/dtheta of the U that H counts. A node that
+says hello again is welcomed and taken in at the first step after it is ready (it receives the
+broadcasts).
 """
 
 from __future__ import annotations
@@ -15,6 +18,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from virtualarm_pin.controller import Kinematics
 from virtualarm_pin.distributed.protocol import ANSWER, ASK, HELLO, READY, STOP, SYNC, WELCOME, is_stale
 from virtualarm_pin.distributed.transport import plant_link
 from virtualarm_pin.exceptions import StepFailed
@@ -60,6 +64,9 @@ class Plant:
         self.alive = np.zeros(len(self.names), dtype=bool)
         self.link = plant_link(self.endpoint)  # ZeroMQ, or datagrams (:mod:`.transport`)
         self.published = self.link.published
+        guarded = self.system.barrier is not None or self.system.avoidance is not None
+        self._safety = self.system.subsystem_sum().subsystems() if guarded else []
+        self._data = self.system.model.createData()
 
     def _take(self, frames: list[bytes]) -> tuple[int, bytes] | None:
         """(arm index, answer) of a message, after handling hellos and readys; else None."""
@@ -155,7 +162,12 @@ class Plant:
             # the shares sent assumed every joined node: ask the live ones again with their shares
             return self.step(step, q, v, lam, round_ + 1)
         total = np.add.reduce(both, axis=0)  # row by row in arm order: the same sums every run
-        return total[:nv], total[nv:]
+        tau = total[:nv]
+        if self._safety and not self.alive.all():  # a silent node's barrier share and bodies
+            kinematics = Kinematics(self.system.model, self._data, q)
+            for silent in np.flatnonzero(~self.alive).tolist():
+                tau = tau + self._safety[silent].barriers(kinematics)[0]
+        return tau, total[nv:]
 
     def close(self) -> None:
         """Tell the nodes to stop and close the sockets."""
