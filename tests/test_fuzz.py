@@ -1,7 +1,8 @@
 """Fuzzing the command line with broken scenario, URDF and MJCF files: exit 2 and one line, or a run.
 
 Hypothesis mutates a small valid scenario (deleted keys, wrong types, NaN, inf, huge, negative and
-empty values, unknown names, duplicate arm names, the [limits] table too) and small valid URDF
+empty values, unknown names, duplicate arm names, the [limits], [[obstacles]] and [avoidance]
+tables too) and small valid URDF
 and MJCF texts (truncated, broken numbers, deleted lines, lower > upper limits, misspelt tags),
 and runs ``virtualarm simulate`` on each in process: every case must end with exit status 2 and
 one line on stderr, or a run (status 0, or 1 for a run that diverged, with its message), never a
@@ -53,6 +54,11 @@ BASE = {
     "multiplier": {"gmax": 10.0, "s0": 0.5, "alpha": 0.1, "alpha_times_gprime": False},
     "sim": {"duration": 0.02, "dt": 0.001},
     "limits": {"joints": True, "margin": 0.1, "stiffness": 50.0, "effort": True, "torque_rate": 1000.0},
+    "obstacles": [
+        {"name": "disc", "shape": "cylinder", "radius": 0.1, "length": 0.1, "position": [2.5, 2.5, 0.0]},
+        {"shape": "box", "size": [0.1, 0.2, 0.1], "position": [-2.0, -2.0, 0.0], "orientation": [0, 0, 0, 1]},
+    ],
+    "avoidance": {"distance": 0.1, "gain": 1.0},
 }
 BAD_VALUES = st.sampled_from(
     [None, math.nan, math.inf, -math.inf, 1e300, -1.0, 0.0, -1e300, "", "nope", "joint:nope", [], [math.nan],
