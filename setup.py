@@ -50,7 +50,10 @@ def native_extension() -> Extension:
         + ([] if coal else [("VIRTUALARM_NO_COAL", None)]),
         libraries=["coal"] if coal else [],
         library_dirs=[str(lib)] if coal else [],
-        runtime_library_dirs=[str(lib)] if coal else [],
+        # at run time, the libcoal of the environment it is installed in (site-packages/
+        # cmeel.prefix/lib beside the package), not the build's (an isolated build's is deleted);
+        # an editable install finds the one Pinocchio's import has loaded (native.py imports it first)
+        runtime_library_dirs=["$ORIGIN/../cmeel.prefix/lib"] if coal else [],
         extra_compile_args=["-O3", "-g0"],
         cxx_std=17,
     )

@@ -24,6 +24,8 @@ from virtualarm_pin.controller import ResolvedArm, SubsystemSum
 from virtualarm_pin.system import VirtualArmSystem
 
 try:
+    import coal  # noqa: F401  # loads this environment's libcoal, which the extension links to
+
     from virtualarm_pin import _native  # type: ignore[attr-defined]
 except ImportError as exc:  # the extension did not build (no compiler at install time)
     _native = None
