@@ -199,7 +199,7 @@ def test_the_nodes_carry_the_repulsion_of_their_bodies(tmp_path):
     s = Scenario.load(path)
     distributed = run_distributed(s, s.build())
     local = s.run()
-    assert local.U.max() > 0 or local.clearance.min() < 0.07
+    assert local.U.max() > 0  # the repulsion acted
     assert np.max(np.abs(distributed.q - local.q)) <= 1e-12
     assert np.max(np.abs(distributed.clearance - local.clearance)) <= 1e-12
 

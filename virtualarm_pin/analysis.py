@@ -173,19 +173,23 @@ def describe(system: VirtualArmSystem, config: SimConfig | None = None) -> dict[
     }
 
 
+def start_energy(system: VirtualArmSystem) -> float:
+    """H(0) [J]: eq. (11) with the barriers' U at the start posture, at rest (V = 0)."""
+    lam = system.multiplier.value(system.multiplier.s0)
+    return system.subsystem_sum().evaluate(system.q0, np.zeros(system.model.nv), lam).energy(0.0, lam)
+
+
 def _limits(system: VirtualArmSystem) -> dict[str, Any]:
     """What ``[limits]`` turns on: the barrier's joints and its wall, the clamps' limits."""
     out: dict[str, Any] = {}
     barrier = system.barrier
     if barrier is not None:
-        lam = system.multiplier.value(system.multiplier.s0)
-        start = system.subsystem_sum().evaluate(system.q0, np.zeros(system.model.nv), lam)
         out["barrier"] = {
             "joints": list(barrier.names),
             "margin": barrier.margin,
             "stiffness": barrier.stiffness,
             "wall_J": barrier.wall(),
-            "H0_J": start.energy(0.0, lam),  # at rest: V = 0
+            "H0_J": start_energy(system),
         }
     if system.effort is not None:
         out["effort"] = system.effort.tolist()
@@ -203,8 +207,7 @@ def _obstacles(system: VirtualArmSystem) -> dict[str, Any]:
     data = model.createData()
     pin.forwardKinematics(model, data, system.q0)
     watcher = {b: arm.name for arm in system.resolved for b in arm.bodies}
-    lam = system.multiplier.value(system.multiplier.s0)
-    H0 = system.subsystem_sum().evaluate(system.q0, np.zeros(model.nv), lam).energy(0.0, lam)
+    H0 = start_energy(system)
     return {
         "list": obstacles_meta(system)["obstacles"],
         "distance": avoidance.config.distance,

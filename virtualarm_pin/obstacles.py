@@ -256,6 +256,11 @@ def body_of(geometry: pin.GeometryObject) -> Body | None:
     return None
 
 
+def robot_bodies(collision: pin.GeometryModel) -> list[Body]:
+    """The bodies of a collision model, in its order (shapes GJK lacks left out, see :func:`body_of`)."""
+    return [b for g in collision.geometryObjects if (b := body_of(g)) is not None]
+
+
 def watchers(
     model: pin.Model, collision: pin.GeometryModel, frame_ids: Sequence[int], arm_names: Sequence[str]
 ) -> tuple[list[Body], list[tuple[int, ...]]]:
@@ -266,7 +271,7 @@ def watchers(
     collision geometry watches its own point (a sphere of radius 0). Bodies on the fixed base
     (joint 0) are in the list, watched by nobody (they count in the clearance only).
     """
-    bodies = [b for g in collision.geometryObjects if (b := body_of(g)) is not None]
+    bodies = robot_bodies(collision)
     carriers = [int(model.frames[f].parentJoint) for f in frame_ids]
     with_geometry = {b.joint for b in bodies}
     watched: list[list[int]] = [[] for _ in frame_ids]
@@ -407,8 +412,8 @@ def point_jacobian(model: pin.Model, data: pin.Data, joint: int, p: np.ndarray) 
 def clearance_bound(config: AvoidanceConfig, energy: float) -> float:
     """The smallest clearance [m] an H(0) = ``energy`` [J] allows (continuous time): U(d) <= H(0).
 
-    U = gain/2 (d0/d - 1)^2 <= H(0) gives d >= d0 / (1 + sqrt(2 H(0) / gain)); below d0/10 the
-    continuation holds (``-inf``: H(0) is above U everywhere it was computed, nothing is kept).
+    U = gain/2 (d0/d - 1)^2 <= H(0) gives d >= d0 / (1 + sqrt(2 H(0) / gain)); below d0/10, where
+    U is its Taylor continuation, the root of that quadratic (negative: a penetration that deep).
     """
     d0 = config.distance
     bound = d0 / (1.0 + math.sqrt(max(2.0 * energy / config.gain, 0.0)))

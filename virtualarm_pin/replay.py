@@ -146,7 +146,7 @@ class _Near:
     """The obstacles of a result (grey) and its bodies tinted red while within d0 of one."""
 
     def __init__(self, vis, result: Result, robot) -> None:
-        from virtualarm_pin.obstacles import Avoidance, AvoidanceConfig, Obstacle, body_of
+        from virtualarm_pin.obstacles import Avoidance, AvoidanceConfig, Obstacle, robot_bodies
 
         self.obstacles = [
             Obstacle(
@@ -164,8 +164,7 @@ class _Near:
         grey = g.MeshLambertMaterial(color=0x3A3A3A, opacity=0.8, transparent=True)  # darker than any arm
         for o in self.obstacles:
             _shape(vis[f"obstacles/{o.name}"], o.shape, o.dimensions, None, grey, o.placement.homogeneous)
-        geometries = robot.collision_model.geometryObjects
-        self.bodies = [b for g in geometries if (b := body_of(g)) is not None and b.joint > 0]
+        self.bodies = [b for b in robot_bodies(robot.collision_model) if b.joint > 0]
         self.avoidance = Avoidance(self.obstacles, self.bodies, AvoidanceConfig(**result.meta["avoidance"]))
         red = g.MeshLambertMaterial(color=0xFF2020, opacity=0.55, transparent=True)
         for body in self.bodies:

@@ -132,7 +132,7 @@ def stiffness(system: VirtualArmSystem, q: np.ndarray) -> np.ndarray:
     if system.barrier is not None:
         K += np.diag(system.barrier.curvature(q, model.nv))
     if system.avoidance is not None:
-        K += system.avoidance.curvature(model, data, range(len(system.avoidance.bodies)))
+        K += system.avoidance.curvature(model, data, [b for arm in system.resolved for b in arm.bodies])
     values, vectors = np.linalg.eigh(0.5 * (K + K.T))
     return (vectors * np.maximum(values, 0.0)) @ vectors.T
 

@@ -119,6 +119,7 @@ class DatagramPlantLink:
         self.socket.setblocking(False)
         self.published = endpoint
         self.addresses: dict[bytes, str] = {}  # arm -> the node's address, from its hello
+        self.senders: dict[str, bytes] = {}  # and back
         self._next: list[bytes] | None = None
 
     def broadcast(self, message: bytes) -> None:
@@ -175,9 +176,10 @@ class DatagramPlantLink:
     def _frames(self, datagram: bytes, address: str) -> list[bytes]:
         frames = unpack(datagram)
         if len(frames) == 2 and frames[0] == b"hello":  # a node's hello names its arm
+            self.senders.pop(self.addresses.get(frames[1], ""), None)
             self.addresses[frames[1]] = address  # a node that comes back takes its name again
-        sender = next((arm for arm, a in self.addresses.items() if a == address), b"")
-        return [sender, *frames]
+            self.senders[address] = frames[1]
+        return [self.senders.get(address, b""), *frames]
 
     def close(self) -> None:
         """Close the socket and remove its file."""
