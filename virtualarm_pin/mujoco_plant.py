@@ -99,13 +99,12 @@ def _geom(geometry: pin.GeometryObject, where: str) -> str | None:
 def obstacle_geom(obstacle: Obstacle) -> tuple[str, list[float], np.ndarray, np.ndarray]:
     """An obstacle as MuJoCo takes it: geom type, size (half extents), position, quaternion (w x y z)."""
     d = obstacle.dimensions
-    size = (
-        [d[0]]
-        if obstacle.shape == "sphere"
-        else [x / 2 for x in d]
-        if obstacle.shape == "box"
-        else [d[0], d[1] / 2]
-    )
+    if obstacle.shape == "sphere":
+        size = [d[0]]
+    elif obstacle.shape == "box":
+        size = [x / 2 for x in d]
+    else:  # capsule, cylinder: radius and half length
+        size = [d[0], d[1] / 2]
     q = pin.Quaternion(obstacle.rotation)
     return obstacle.shape, size, obstacle.position, np.array([q.w, q.x, q.y, q.z])
 
