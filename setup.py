@@ -1,4 +1,4 @@
-"""Build of the compiled closed loop (virtualarm_pin/_native.cpp); everything else is in pyproject.toml.
+"""Build of the compiled closed loop (virtualarm_pin/native/); everything else is in pyproject.toml.
 
 The extension uses Pinocchio's header-only algorithms, with the headers of Pinocchio, Eigen and
 Boost that the cmeel wheels (libpinocchio, cmeel-eigen, cmeel-boost) install under
@@ -37,8 +37,8 @@ def native_extension() -> Extension:
     if not coal:
         print("libcoal not found: the compiled loop is built without obstacles", file=sys.stderr)
     extension = Pybind11Extension(
-        "virtualarm_pin._native",
-        ["virtualarm_pin/_native.cpp"],
+        "virtualarm_pin.native._native",
+        ["virtualarm_pin/native/_native.cpp"],
         include_dirs=include,
         define_macros=[  # as Pinocchio's CMake targets define them, less its explicit instantiations
             ("BOOST_MPL_LIMIT_LIST_SIZE", "30"),
@@ -51,9 +51,10 @@ def native_extension() -> Extension:
         libraries=["coal"] if coal else [],
         library_dirs=[str(lib)] if coal else [],
         # at run time, the libcoal of the environment it is installed in (site-packages/
-        # cmeel.prefix/lib beside the package), not the build's (an isolated build's is deleted);
-        # an editable install finds the one Pinocchio's import has loaded (native.py imports it first)
-        runtime_library_dirs=["$ORIGIN/../cmeel.prefix/lib"] if coal else [],
+        # cmeel.prefix/lib, two folders up from virtualarm_pin/native), not the build's (an
+        # isolated build's is deleted); an editable install finds the one Pinocchio's import has
+        # loaded (virtualarm_pin.native imports it first)
+        runtime_library_dirs=["$ORIGIN/../../cmeel.prefix/lib"] if coal else [],
         extra_compile_args=["-O3", "-g0"],
         cxx_std=17,
     )

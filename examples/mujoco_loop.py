@@ -19,7 +19,7 @@ import mujoco
 import numpy as np
 
 from virtualarm_pin import Scenario, SimConfig
-from virtualarm_pin.mujoco_plant import build, chain_addresses_of
+from virtualarm_pin.plants.mujoco import build, chain_addresses_of
 
 parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
 parser.add_argument("scenario", nargs="?", default=str(Path(__file__).with_name("panda8.toml")))

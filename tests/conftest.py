@@ -8,8 +8,8 @@ import numpy as np
 import pinocchio as pin
 import pytest
 
-from virtualarm_pin.arms import VirtualArm, arms_mid_link, arms_per_joint
-from virtualarm_pin.robot import Robot, load_robot
+from virtualarm_pin.model.arms import VirtualArm, arms_mid_link, arms_per_joint
+from virtualarm_pin.model.robot import Robot, load_robot
 
 #: (source, tip) of the robots the physics tests run on.
 ROBOTS = {
@@ -103,7 +103,7 @@ def rng() -> np.random.Generator:
 def runs_agree(system, tol: float = 1e-9, **sim):
     """The Python and the compiled run of ``system`` (``sim``: simulate's keywords), checked equal
     array by array to ``tol``; returns (python, compiled)."""
-    from virtualarm_pin.simulation import simulate
+    from virtualarm_pin.sim.simulation import simulate
 
     python, compiled = (simulate(system, backend=b, **sim) for b in ("python", "native"))
     for key, want in python.arrays.items():

@@ -8,10 +8,10 @@ import numpy as np
 import pytest
 from conftest import robot
 
-from virtualarm_pin.analysis import rank_analysis, stacked_jacobian
-from virtualarm_pin.arms import VirtualArm
 from virtualarm_pin.cli import main
+from virtualarm_pin.model.arms import VirtualArm
 from virtualarm_pin.system import VirtualArmSystem
+from virtualarm_pin.tools.analysis import rank_analysis, stacked_jacobian
 
 
 def arm(name: str, at: str) -> VirtualArm:

@@ -7,8 +7,8 @@ import pinocchio as pin
 import pytest
 from conftest import layout, random_q, robot
 
-from virtualarm_pin.arms import VirtualArm, fig5b_layout
-from virtualarm_pin.multiplier import Multiplier
+from virtualarm_pin.law.multiplier import Multiplier
+from virtualarm_pin.model.arms import VirtualArm, fig5b_layout
 from virtualarm_pin.system import VirtualArmSystem
 
 LWA = pin.ReferenceFrame.LOCAL_WORLD_ALIGNED

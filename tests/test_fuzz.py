@@ -23,8 +23,8 @@ from hypothesis import HealthCheck, event, given, settings
 from hypothesis import strategies as st
 
 from virtualarm_pin.cli import main
-from virtualarm_pin.planar import planar_urdf
-from virtualarm_pin.result import Result
+from virtualarm_pin.io.result import Result
+from virtualarm_pin.model.planar import planar_urdf
 
 BASE = {
     "robot": {"urdf": "planar3"},
@@ -304,7 +304,7 @@ def yourdfpy_refuses(text: str) -> bool:
 
 def ours_refuses(text: str) -> bool:
     from virtualarm_pin.exceptions import RobotLoadError
-    from virtualarm_pin.robot import _validate_urdf
+    from virtualarm_pin.model.robot import _validate_urdf
 
     try:
         _validate_urdf(text, "<fuzz>")
@@ -323,7 +323,7 @@ def test_the_urdf_check_refuses_whatever_yourdfpy_refuses(text):
 
 
 def test_the_urdf_check_accepts_what_yourdfpy_accepts_among_the_bundled_models():
-    from virtualarm_pin.robot import _erd_urdf, bundled_urdf_dir
+    from virtualarm_pin.model.robot import _erd_urdf, bundled_urdf_dir
 
     texts = [p.read_text() for p in sorted(bundled_urdf_dir().glob("*.urdf"))]
     texts += [_erd_urdf(name)[0].read_text() for name in ("panda", "ur5", "kinova")]

@@ -8,9 +8,9 @@ import pytest
 from conftest import fd_point_jacobian, random_q, robot
 
 from virtualarm_pin.exceptions import NameNotFound, PlacementError
-from virtualarm_pin.placement import add_arm_frame, point_on_chain
-from virtualarm_pin.potentials import JointDisplacement, Manipulability
-from virtualarm_pin.robot import load_robot
+from virtualarm_pin.law.potentials import JointDisplacement, Manipulability
+from virtualarm_pin.model.placement import add_arm_frame, point_on_chain
+from virtualarm_pin.model.robot import load_robot
 
 LWA = pin.ReferenceFrame.LOCAL_WORLD_ALIGNED
 

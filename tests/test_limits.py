@@ -16,13 +16,13 @@ import pytest
 from conftest import close, runs_agree
 
 from virtualarm_pin import native
-from virtualarm_pin.arms import VirtualArm
 from virtualarm_pin.cli import main
 from virtualarm_pin.exceptions import ParameterError
-from virtualarm_pin.limits import CONTINUATION, JointLimitBarrier, LimitsConfig, TorqueLimiter
-from virtualarm_pin.planar import planar_n_urdf
-from virtualarm_pin.robot import load_robot
-from virtualarm_pin.simulation import simulate
+from virtualarm_pin.law.limits import CONTINUATION, JointLimitBarrier, LimitsConfig, TorqueLimiter
+from virtualarm_pin.model.arms import VirtualArm
+from virtualarm_pin.model.planar import planar_n_urdf
+from virtualarm_pin.model.robot import load_robot
+from virtualarm_pin.sim.simulation import simulate
 from virtualarm_pin.system import VirtualArmSystem
 
 BACKENDS = ["python", "native"] if native.available() else ["python"]
@@ -250,7 +250,7 @@ def test_the_workspace_sweep_with_limits_never_passes_a_limit():
     """The first 40 of the 500 runs of examples/panda_workspace_limits.toml, with and without limits."""
     from pathlib import Path
 
-    from virtualarm_pin.sweep import Sweep, run_variant
+    from virtualarm_pin.tools.sweep import Sweep, run_variant
 
     examples = Path(__file__).resolve().parent.parent / "examples"
     sweep = Sweep.load(examples / "panda_workspace_limits.toml")

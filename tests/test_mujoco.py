@@ -10,12 +10,12 @@ import pinocchio as pin
 import pytest
 from conftest import random_q, robot
 
-from virtualarm_pin.arms import VirtualArm
 from virtualarm_pin.cli import main
-from virtualarm_pin.config import SimConfig
 from virtualarm_pin.exceptions import ChainError, ParameterError
-from virtualarm_pin.result import Result
-from virtualarm_pin.scenario import Scenario
+from virtualarm_pin.io.config import SimConfig
+from virtualarm_pin.io.result import Result
+from virtualarm_pin.io.scenario import Scenario
+from virtualarm_pin.model.arms import VirtualArm
 from virtualarm_pin.system import VirtualArmSystem
 
 try:
@@ -25,8 +25,8 @@ except ImportError:
         raise RuntimeError("CI must install MuJoCo (the test extra has it)") from None
     pytest.skip("MuJoCo is not installed: pip install 'virtualarm_pin[mujoco]'", allow_module_level=True)
 
-from virtualarm_pin import mujoco_plant
-from virtualarm_pin.mjcf import compare_with_mujoco, load_mjcf
+from virtualarm_pin.model.mjcf import compare_with_mujoco, full_mass_matrix, load_mjcf
+from virtualarm_pin.plants import mujoco as mujoco_plant
 
 
 def mujoco_twin(rob, config: SimConfig | None = None):
@@ -46,7 +46,7 @@ def test_the_mujoco_model_has_our_mass_matrix_and_gravity(name, rng):
         mujoco.mj_forward(model, data)
         mass = pin.crba(rob.model, pdata, q)
         mass = np.triu(mass) + np.triu(mass, 1).T
-        assert np.abs(mujoco_plant.full_mass_matrix(model, data) - mass).max() < 1e-9
+        assert np.abs(full_mass_matrix(model, data) - mass).max() < 1e-9
         assert np.abs(data.qfrc_bias - pin.computeGeneralizedGravity(rob.model, pdata, q)).max() < 1e-9
 
 
@@ -68,8 +68,8 @@ def test_fig3a_on_both_plants():
 def test_the_mujoco_plant_gets_the_clamped_torques_and_the_barrier():
     from test_limits import reaching_out
 
-    from virtualarm_pin.limits import LimitsConfig
-    from virtualarm_pin.simulation import simulate
+    from virtualarm_pin.law.limits import LimitsConfig
+    from virtualarm_pin.sim.simulation import simulate
 
     system = reaching_out(
         LimitsConfig(joints=True, margin=0.15, stiffness=50.0, effort=True, torque_rate=500.0)
@@ -83,7 +83,7 @@ def test_the_mujoco_plant_gets_the_clamped_torques_and_the_barrier():
 
 
 def reach_scenario(urdf: str, tip: str | None, q0: list[float], target: list[float]) -> Scenario:
-    from virtualarm_pin.robot import load_robot
+    from virtualarm_pin.model.robot import load_robot
 
     rob = load_robot(urdf, tip=tip)
     damping = [1.0, 1.0, 0.8, 0.8, 0.3, 0.2, 0.05][: rob.dof]
@@ -338,7 +338,7 @@ def test_the_mujoco_loop_example_runs():
 
 
 def test_with_contacts_the_obstacles_are_geoms_of_the_world_and_the_hand_goes_around():
-    from virtualarm_pin.mujoco_plant import build
+    from virtualarm_pin.plants.mujoco import build
 
     data = Scenario.load("examples/panda_obstacle.toml").data
     data["sim"] = {"duration": 3.0, "dt": 0.001, "plant": "mujoco", "contacts": True}
@@ -354,8 +354,8 @@ def test_with_contacts_the_obstacles_are_geoms_of_the_world_and_the_hand_goes_ar
 
 
 def test_an_mjcf_robot_gets_the_obstacles_as_geoms(tmp_path):
-    from virtualarm_pin.mujoco_plant import build
-    from virtualarm_pin.obstacles import Obstacle
+    from virtualarm_pin.law.obstacles import Obstacle
+    from virtualarm_pin.plants.mujoco import build
 
     rob = load_mjcf(write_arm(tmp_path, explicit=True))
     arm = VirtualArm(name="tip", at=rob.tip, target=[0.3, 0.2, 0.4], stiffness=50.0, damping=2.0)

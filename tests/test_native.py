@@ -20,18 +20,18 @@ from conftest import close, random_q, robot
 from conftest import system_for as shared_system_for
 
 from virtualarm_pin import native
-from virtualarm_pin.arms import VirtualArm
 from virtualarm_pin.exceptions import ParameterError, SimulationDiverged
-from virtualarm_pin.integrators import INTEGRATORS
-from virtualarm_pin.multiplier import Multiplier
-from virtualarm_pin.paths import PATHS
-from virtualarm_pin.planar import planar_n_urdf
-from virtualarm_pin.potentials import POTENTIALS, Potential
-from virtualarm_pin.record import FIELDS
-from virtualarm_pin.robot import JOINT_KINDS, load_robot
-from virtualarm_pin.simulation import check_step, simulate
+from virtualarm_pin.law.multiplier import Multiplier
+from virtualarm_pin.law.paths import PATHS
+from virtualarm_pin.law.potentials import POTENTIALS, Potential
+from virtualarm_pin.law.tasks import TASKS
+from virtualarm_pin.model.arms import VirtualArm
+from virtualarm_pin.model.planar import planar_n_urdf
+from virtualarm_pin.model.robot import JOINT_KINDS, load_robot
+from virtualarm_pin.sim.integrators import INTEGRATORS
+from virtualarm_pin.sim.record import FIELDS
+from virtualarm_pin.sim.simulation import check_step, simulate
 from virtualarm_pin.system import VirtualArmSystem
-from virtualarm_pin.tasks import TASKS
 
 if not native.available():
     if os.environ.get("CI") == "true":
@@ -83,7 +83,7 @@ def test_every_registered_kind_is_compiled():
     assert set(names["integrator"]) == set(INTEGRATORS)
     assert set(names["joint"]) == set(JOINT_KINDS)
     assert set(names["path"]) == set(PATHS)
-    from virtualarm_pin import _native  # type: ignore[attr-defined]
+    from virtualarm_pin.native import _native  # type: ignore[attr-defined]
 
     assert list(_native.RECORDED) == [f.name for f in FIELDS]
 
@@ -322,7 +322,7 @@ def test_every_joint_type_runs_compiled(potential):
 
 def test_cli_backend_option_and_info(tmp_path, capsys):
     from virtualarm_pin.cli import main
-    from virtualarm_pin.result import Result
+    from virtualarm_pin.io.result import Result
 
     runs = {}
     for backend in ("python", "native"):

@@ -9,7 +9,6 @@ import numpy as np
 import pytest
 import zmq
 
-from virtualarm_pin.analysis import faults
 from virtualarm_pin.cli import main
 from virtualarm_pin.distributed import run_distributed, spawn_nodes, stop_processes
 from virtualarm_pin.distributed.protocol import (
@@ -26,9 +25,10 @@ from virtualarm_pin.distributed.protocol import (
     WELCOME,
     pub_endpoint,
 )
+from virtualarm_pin.io.result import Result
+from virtualarm_pin.io.scenario import Scenario
 from virtualarm_pin.net import free_port
-from virtualarm_pin.result import Result
-from virtualarm_pin.scenario import Scenario
+from virtualarm_pin.tools.analysis import faults
 
 GRAVITY_ARM = """
 [robot]

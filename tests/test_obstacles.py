@@ -17,10 +17,10 @@ from conftest import close, runs_agree
 
 from virtualarm_pin import native
 from virtualarm_pin.cli import main
-from virtualarm_pin.controller import Subsystem
 from virtualarm_pin.exceptions import ParameterError
-from virtualarm_pin.obstacles import SHAPES, Avoidance, AvoidanceConfig, Obstacle, clearance_bound
-from virtualarm_pin.scenario import Scenario
+from virtualarm_pin.io.scenario import Scenario
+from virtualarm_pin.law.obstacles import SHAPES, Avoidance, AvoidanceConfig, Obstacle, clearance_bound
+from virtualarm_pin.law.subsystem import Subsystem
 
 needs_native = pytest.mark.skipif(not native.available(), reason="the compiled extension is not built")
 EXAMPLE = "examples/panda_obstacle.toml"
@@ -314,8 +314,8 @@ def test_the_plant_keeps_a_dropped_nodes_bodies_clear(tmp_path, monkeypatch):
     """Kill the node that watches the hand before it reaches the ball: the plant applies that
     subsystem's repulsion itself (and its barrier share), so the hand still goes around and the
     energy of the rest never rises; without it the hand went through the ball."""
-    from virtualarm_pin.analysis import faults
     from virtualarm_pin.distributed import Plant, run_distributed
+    from virtualarm_pin.tools.analysis import faults
 
     data = Scenario.load(EXAMPLE).data
     data["sim"] = {"duration": 1.0, "dt": 0.001}

@@ -10,13 +10,13 @@ import pytest
 from conftest import close, random_q, robot, runs_agree
 
 from virtualarm_pin import native
-from virtualarm_pin.analysis import rank_analysis
-from virtualarm_pin.arms import VirtualArm
 from virtualarm_pin.cli import main
 from virtualarm_pin.exceptions import ParameterError
-from virtualarm_pin.simulation import simulate
+from virtualarm_pin.law.tasks import OrientationTask
+from virtualarm_pin.model.arms import VirtualArm
+from virtualarm_pin.sim.simulation import simulate
 from virtualarm_pin.system import VirtualArmSystem
-from virtualarm_pin.tasks import OrientationTask
+from virtualarm_pin.tools.analysis import rank_analysis
 
 Q0 = [0.0, -0.5, 0.0, -2.0, 0.0, 1.6, 0.8]
 HAND_DAMPING = [10.0, 10.0, 8.0, 8.0, 2.5, 2.0, 1.0]
@@ -127,7 +127,7 @@ def test_fifty_reachable_poses_within_a_millimetre_and_a_hundredth_of_a_radian()
 def test_a_pure_quarter_turn_about_the_hands_own_axis_converges(plant):
     if plant == "mujoco":
         pytest.importorskip("mujoco", reason="MuJoCo is not installed: pip install 'virtualarm_pin[mujoco]'")
-    from virtualarm_pin.config import SimConfig
+    from virtualarm_pin.io.config import SimConfig
 
     rob = robot("panda")
     start = pose_of(rob, Q0)

@@ -7,7 +7,7 @@ from pathlib import Path
 
 import numpy as np
 
-from virtualarm_pin.scenario import Scenario
+from virtualarm_pin.io.scenario import Scenario
 
 README = (Path(__file__).resolve().parent.parent / "README.md").read_text()
 
@@ -49,7 +49,7 @@ def test_the_two_commands_come_first():
 
 
 def test_your_own_loop_runs():
-    from virtualarm_pin.simulation import simulate
+    from virtualarm_pin.sim.simulation import simulate
 
     _, code = blocks("python")
     namespace: dict = {}

@@ -16,10 +16,10 @@ import numpy as np
 import pytest
 
 from virtualarm_pin.cli import main
+from virtualarm_pin.io.result import Result
+from virtualarm_pin.io.scenario import Scenario
 from virtualarm_pin.net import free_port
-from virtualarm_pin.replay import FPS, export_html
-from virtualarm_pin.result import Result
-from virtualarm_pin.scenario import Scenario
+from virtualarm_pin.viz.replay import FPS, export_html
 
 CHROMIUM = shutil.which("chromium") or shutil.which("chromium-browser")
 ARGS = [
@@ -252,7 +252,7 @@ def test_the_replay_draws_the_obstacles_and_tints_the_bodies_near_them(browser, 
     # which bodies are tinted, by our own distances at the closest sample and at the end
     import pinocchio as pin
 
-    from virtualarm_pin.obstacles import Avoidance, AvoidanceConfig, Obstacle, body_of
+    from virtualarm_pin.law.obstacles import Avoidance, AvoidanceConfig, Obstacle, body_of
 
     robot = result.robot()
     bodies = [b for g in robot.collision_model.geometryObjects if (b := body_of(g)) is not None and b.joint]

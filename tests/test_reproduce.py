@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 
 from virtualarm_pin.cli import main
-from virtualarm_pin.reproduce import RUNS
+from virtualarm_pin.tools.reproduce import RUNS
 
 FIGURES = [*RUNS, "fig4", *(f"{name}_energy" for name in RUNS)]
 
@@ -99,7 +99,7 @@ def test_plot_of_a_missing_or_corrupt_file(tmp_path, capsys):
 
 
 def test_reproduce_exits_1_when_a_check_fails(tmp_path, monkeypatch, capsys):
-    from virtualarm_pin import reproduce
+    from virtualarm_pin.tools import reproduce
 
     failing = {
         "name": "tip error [m] < 1 mm",

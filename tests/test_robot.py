@@ -15,8 +15,8 @@ import pytest
 from conftest import robot
 
 from virtualarm_pin.exceptions import ChainError, NameNotFound, RobotLoadError
-from virtualarm_pin.planar import planar3_urdf, planar_n_urdf
-from virtualarm_pin.robot import bundled_urdf_dir, load_robot
+from virtualarm_pin.model.planar import planar3_urdf, planar_n_urdf
+from virtualarm_pin.model.robot import bundled_urdf_dir, load_robot
 
 TWO_LINK = """<robot name="two">
   <link name="base"/>
@@ -80,7 +80,7 @@ def test_bundled_names_resolve_after_a_plain_install(tmp_path):
         env={**os.environ, "VIRTUALARM_NO_NATIVE": "1"},  # no second compile: a Python-only install
     )
     code = (
-        "import virtualarm_pin.robot as r, virtualarm_pin.scenario as s; "
+        "import virtualarm_pin.model.robot as r, virtualarm_pin.io.scenario as s; "
         "rob = r.load_robot('planar5'); print(r.bundled_urdf_dir()); print(rob.dof); "
         "sc = s.Scenario.load('paper:fig3a'); print(sc.data['robot']['urdf']); "
         "sc.data['sim'].update(duration=0.01); print(sc.run().meta['status'])"

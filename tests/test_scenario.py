@@ -17,8 +17,8 @@ from virtualarm_pin.exceptions import (
     RobotLoadError,
     ScenarioError,
 )
-from virtualarm_pin.result import Result
-from virtualarm_pin.scenario import Scenario, paper_names
+from virtualarm_pin.io.result import Result
+from virtualarm_pin.io.scenario import Scenario, paper_names
 
 GOOD = """
 [robot]
@@ -104,7 +104,7 @@ def test_simulating_imports_no_mesh_library():
         "import sys\n"
         "from virtualarm_pin.cli import main\n"
         "assert main(['info', 'paper:fig3b']) == 0\n"
-        "from virtualarm_pin.robot import load_robot\n"
+        "from virtualarm_pin.model.robot import load_robot\n"
         "load_robot('erd:panda', tip='panda_hand')\n"
         "heavy = ('yourdfpy', 'trimesh', 'meshcat', 'matplotlib', 'dask', 'zmq')\n"
         "print(sorted(m for m in heavy if m in sys.modules))\n"

@@ -11,12 +11,12 @@ from conftest import robot
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
-from virtualarm_pin.arms import VirtualArm
 from virtualarm_pin.exceptions import SimulationDiverged, StabilityWarning
-from virtualarm_pin.planar import planar_urdf
-from virtualarm_pin.robot import load_robot
-from virtualarm_pin.scenario import Scenario
-from virtualarm_pin.simulation import check_step, simulate
+from virtualarm_pin.io.scenario import Scenario
+from virtualarm_pin.model.arms import VirtualArm
+from virtualarm_pin.model.planar import planar_urdf
+from virtualarm_pin.model.robot import load_robot
+from virtualarm_pin.sim.simulation import check_step, simulate
 from virtualarm_pin.system import VirtualArmSystem
 
 
@@ -184,7 +184,7 @@ def damped_setups(draw):
 @given(damped_setups())
 def test_energy_function_never_rises(setup):
     urdf, q0, arms, potential, gmax = setup
-    from virtualarm_pin.multiplier import Multiplier
+    from virtualarm_pin.law.multiplier import Multiplier
 
     system = VirtualArmSystem.build(
         load_robot(urdf),

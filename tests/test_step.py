@@ -13,10 +13,10 @@ from conftest import system_for as shared_system_for
 
 from virtualarm_pin import native
 from virtualarm_pin.exceptions import NameNotFound, ParameterError
-from virtualarm_pin.multiplier import Multiplier
-from virtualarm_pin.potentials import POTENTIALS
-from virtualarm_pin.scenario import Scenario
-from virtualarm_pin.simulation import check_step, simulate
+from virtualarm_pin.io.scenario import Scenario
+from virtualarm_pin.law.multiplier import Multiplier
+from virtualarm_pin.law.potentials import POTENTIALS
+from virtualarm_pin.sim.simulation import check_step, simulate
 from virtualarm_pin.system import VirtualArmSystem
 
 BACKENDS = ["native", "python"] if native.available() else ["python"]
@@ -123,7 +123,7 @@ def test_set_target_is_followed_from_the_next_step_and_reset_restores(backend):
 @pytest.mark.parametrize("backend", BACKENDS)
 def test_the_plant_gravity_mode_gives_the_same_closed_loop(backend):
     # planar3 with gravity in its plane, so that g(theta) matters
-    from virtualarm_pin.robot import load_robot
+    from virtualarm_pin.model.robot import load_robot
 
     rob = load_robot("planar3", gravity=[0.0, -9.81, 0.0])
     arms = layout("planar3", np.random.default_rng(4))

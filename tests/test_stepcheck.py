@@ -8,8 +8,8 @@ import numpy as np
 import pytest
 
 from virtualarm_pin.exceptions import SimulationDiverged, StabilityWarning
-from virtualarm_pin.scenario import Scenario, paper_names
-from virtualarm_pin.stepcheck import check_step, critical_step
+from virtualarm_pin.io.scenario import Scenario, paper_names
+from virtualarm_pin.sim.stability import check_step, critical_step
 
 
 @pytest.mark.parametrize(("integrator", "limit"), [("semi_implicit_euler", 2.0), ("rk4", 2 * np.sqrt(2))])

@@ -11,9 +11,9 @@ import pandas as pd
 import pytest
 
 from virtualarm_pin.cli import main
+from virtualarm_pin.io.scenario import Scenario
 from virtualarm_pin.net import free_port
-from virtualarm_pin.scenario import Scenario
-from virtualarm_pin.sweep import RESULTS, Sweep, read_results, run_sweep
+from virtualarm_pin.tools.sweep import RESULTS, Sweep, read_results, run_sweep
 
 GRID = """
 base = "paper:fig3a"

@@ -14,12 +14,14 @@ import time
 import warnings
 from collections.abc import Sequence
 from pathlib import Path
-from typing import NoReturn
+from typing import Any, NoReturn
 
-from virtualarm_pin.analysis import describe
 from virtualarm_pin.exceptions import ParameterError, SimulationDiverged, StepFailed, VirtualArmError
-from virtualarm_pin.result import Result
-from virtualarm_pin.scenario import Scenario
+from virtualarm_pin.io.result import Result
+from virtualarm_pin.io.scenario import Scenario
+from virtualarm_pin.law.limits import limits_lines
+from virtualarm_pin.law.obstacles import obstacles_lines
+from virtualarm_pin.tools.analysis import describe
 
 EXIT_USAGE = 2
 EXIT_NO_NODES = 3
@@ -97,7 +99,7 @@ def _simulate(args: argparse.Namespace) -> int:
     for line in summary.lines():
         print(line)
     if args.nodes:
-        from virtualarm_pin.analysis import faults
+        from virtualarm_pin.tools.analysis import faults
 
         for fault in faults(result):
             print(
@@ -132,7 +134,7 @@ def _node(args: argparse.Namespace) -> int:
 
 
 def _sweep(args: argparse.Namespace) -> int:
-    from virtualarm_pin.sweep import Sweep, run_sweep
+    from virtualarm_pin.tools.sweep import Sweep, run_sweep
 
     sweep = Sweep.load(args.sweep)
     total = len(sweep.variants())
@@ -171,7 +173,7 @@ def _sweep(args: argparse.Namespace) -> int:
 
 
 def _export(result: Result, path: str) -> Path:
-    from virtualarm_pin.replay import export_html
+    from virtualarm_pin.viz.replay import export_html
 
     start = time.perf_counter()
     out = export_html(result, path)
@@ -185,7 +187,7 @@ def _replay(args: argparse.Namespace) -> int:
         out = _export(result, args.html)
         print(f"replay: open {out} in a browser (self-contained, works offline)")
         return 0
-    from virtualarm_pin.replay import replay
+    from virtualarm_pin.viz.replay import replay
 
     def announce(url: str) -> None:
         print(f"replaying {args.run} at {url} (127.0.0.1 only); Ctrl-C to stop", flush=True)
@@ -226,37 +228,8 @@ def _info(args: argparse.Namespace) -> int:
     )
     print(f"  {info['explanation']}")
     print("  singular values: " + ", ".join(f"{v:.4g}" for v in info["singular_values"]))
-    limits = info["limits"]
-    if "barrier" in limits:
-        barrier = limits["barrier"]
-        held = "no joint can" if barrier["H0_J"] < barrier["wall_J"] else "a joint could"
-        print(
-            f"joint-limit barrier on {', '.join(barrier['joints']) or 'no joint'}: margin "
-            f"{barrier['margin']:g}, stiffness {barrier['stiffness']:g}; U at a limit "
-            f"{barrier['wall_J']:.4g} J, H(0) {barrier['H0_J']:.4g} J: while H does not rise, {held} "
-            "reach its limit"
-        )
-    if "effort" in limits:
-        print("effort clamp: " + ", ".join(f"{e:g}" for e in limits["effort"]) + " N m (or N)")
-    if "torque_rate" in limits:
-        print(f"torque rate limit: {limits['torque_rate']:g} N m/s")
-    obstacles = info["obstacles"]
-    if obstacles:
-        print(
-            f"{len(obstacles['list'])} obstacles, influence distance d0 = {obstacles['distance']:g} m, "
-            f"gain {obstacles['gain']:g} J:"
-        )
-        for o in obstacles["list"]:
-            size = ", ".join(f"{d:g}" for d in o["dimensions"])
-            print(f"  {o['name']:<16s} {o['shape']} ({size}) m at {_fmt(o['position'])} m")
-        print("start clearance of each body [m] (watched by):")
-        for body in obstacles["bodies"]:
-            who = body["watched_by"] or "nobody: the fixed base"
-            print(f"  {body['name']:<24s} on {body['joint']:<16s} {body['start_clearance']:9.4f}  ({who})")
-        print(
-            f"  H(0) {obstacles['H0_J']:.4g} J: while H does not rise, no body comes closer than "
-            f"{obstacles['clearance_bound']:.4g} m to an obstacle"
-        )
+    for line in limits_lines(info["limits"]) + obstacles_lines(info["obstacles"]):
+        print(line)
     if info["loop"] == "native":
         print("closed loop: compiled (native)")
     else:
@@ -265,7 +238,7 @@ def _info(args: argparse.Namespace) -> int:
 
 
 def _plot(args: argparse.Namespace) -> int:
-    from virtualarm_pin.plots import plot_result
+    from virtualarm_pin.viz.plots import plot_result
 
     result = Result.load(args.run)
     path = plot_result(result, result.robot(), args.out, title=Path(args.run).stem)
@@ -274,7 +247,7 @@ def _plot(args: argparse.Namespace) -> int:
 
 
 def _reproduce(args: argparse.Namespace) -> int:
-    from virtualarm_pin.reproduce import reproduce, table
+    from virtualarm_pin.tools.reproduce import reproduce, table
 
     start = time.perf_counter()
     summary = reproduce(args.out, workers=args.workers, report=lambda line: print(line, flush=True))
@@ -297,14 +270,8 @@ def _show_warning(message, category, filename, lineno, file=None, line=None) -> 
     print(f"virtualarm: warning: {message}", file=sys.stderr)
 
 
-def build_parser() -> argparse.ArgumentParser:
-    """The argument parser of ``virtualarm``."""
-    parser = _Parser(
-        prog="virtualarm",
-        description="Distributed feedback control of redundant "
-        "arms with virtual arms (Tsuji et al.), on Pinocchio.",
-    )
-    commands = parser.add_subparsers(dest="command", required=True, parser_class=_Parser)
+def _add_simulate(commands: Any) -> None:
+    """The ``simulate`` command and its options."""
     simulate = commands.add_parser("simulate", help="run a scenario in closed loop")
     simulate.add_argument("scenario", help="scenario file (TOML) or paper:<name>")
     simulate.add_argument("--out", required=True, help="result file to write (.npz)")
@@ -341,6 +308,17 @@ def build_parser() -> argparse.ArgumentParser:
     )
     simulate.add_argument("--deadline", type=float, default=0.1, help="step deadline for nodes [s]")
     simulate.set_defaults(handler=_simulate)
+
+
+def build_parser() -> argparse.ArgumentParser:
+    """The argument parser of ``virtualarm``."""
+    parser = _Parser(
+        prog="virtualarm",
+        description="Distributed feedback control of redundant "
+        "arms with virtual arms (Tsuji et al.), on Pinocchio.",
+    )
+    commands = parser.add_subparsers(dest="command", required=True, parser_class=_Parser)
+    _add_simulate(commands)
     info = commands.add_parser("info", help="the chain, its frames, the arms and the rank of J_v")
     info.add_argument("scenario", help="scenario file (TOML) or paper:<name>")
     info.add_argument("--json", action="store_true", help="one JSON object on stdout")

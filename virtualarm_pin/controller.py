@@ -1,364 +1,267 @@
-r"""The control law: one subsystem per virtual arm, and their sum at the joints.
+"""The controller for any plant: the step API (interface §5).
 
-.. math::
-    \tau = \sum_i \tau^i \quad (8) \qquad
-    \tau^i = \delta^i - \lambda\, \partial Q/\partial\theta - B^i \dot\theta + g^i(\theta) \quad (9)
-    \qquad \delta^i = \sum_{t \in \text{tasks of } i} J_t^\top W_t e_t \quad (10)
+A plant (our own loops, MuJoCo, a real arm's 1 kHz torque loop) calls
 
-With joint limits on, each tau^i also carries its share -(1/n) dU/dtheta of the joint-limit
-barrier U (:mod:`virtualarm_pin.limits`), which does not decay with lambda; with obstacles, the
-repulsion -dU_bo/dtheta of the bodies its arm watches (:mod:`virtualarm_pin.obstacles`).
+    ctrl = system.controller()
+    tau = ctrl.step(q, v, dt)
 
-:class:`Subsystem` computes its own tau^i from (theta, theta_dot, lambda) with its own
-``pinocchio.Data`` and needs nothing of the other subsystems: it is the reference, the unit that
-runs in its own process, and, summed by :class:`SubsystemSum`, the Python path of the closed loop.
-The compiled loop (``_native.cpp``) is the law's only other implementation; the tests check the
-two against each other.
+with q and v one value per chain joint, in chain order (an angle [rad] for continuous joints
+too, or a displacement [m]; [rad/s] or [m/s]). ``step`` returns tau [N m] of eq. (8) at
+(q, v, lambda(s)) and then advances the multiplier's s by dt [s] with eq. (19), explicit Euler
+from the same state. A plant that does ``v += dt a(q, v, tau); q = q (+) dt v`` after each call
+is the bundled semi-implicit Euler loop: the same trajectory as ``simulate``. In the "plant"
+gravity mode tau leaves g(theta) out (the robot compensates its own gravity).
+
+The compiled law runs where the extension is built; otherwise (or with ``backend="python"``)
+the sum of the Python subsystems does; the two give the same tau. Bad input raises a
+:class:`~virtualarm_pin.exceptions.ParameterError` (or ``NameNotFound``) and leaves the state
+as it was.
 """
 
 from __future__ import annotations
 
-from collections.abc import Sequence
-from dataclasses import dataclass
-from typing import NamedTuple
+import dataclasses
+import math
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 import pinocchio as pin
 
-from virtualarm_pin.limits import JointLimitBarrier
-from virtualarm_pin.obstacles import Avoidance
-from virtualarm_pin.potentials import Potential, manipulability
-from virtualarm_pin.tasks import OrientationTask, PointTask, Task
+from virtualarm_pin import native
+from virtualarm_pin.checks import floats, rotation_of
+from virtualarm_pin.exceptions import NameNotFound, ParameterError
+from virtualarm_pin.io.config import BACKENDS
+from virtualarm_pin.law.limits import counts_meta
+from virtualarm_pin.sim.record import Recorder
 
-#: mu of the damped pseudo-inverse of the velocity feedforward [m or rad].
-FEEDFORWARD_DAMPING = 1e-3
-
-
-@dataclass(frozen=True)
-class ResolvedArm:
-    """A virtual arm resolved on the model: what its subsystem needs and nothing more.
-
-    Attributes:
-        name: the arm's name.
-        frame_id: the frame of its virtual end-effector in the shared model.
-        tasks: what its spring pulls on (today one :class:`~virtualarm_pin.tasks.PointTask`).
-        damping: B^i diagonal over the chain joints [N m s/rad].
-        gravity_share: this arm's share of g(theta) [-].
-        feedforward: with a moving target, damp theta_dot - theta_dot* instead of theta_dot
-            (:meth:`Subsystem.law`).
-        barrier_share: this arm's share of the joint-limit barrier's gradient (1/n) [-].
-        bodies: the robot's bodies (indices into :attr:`Avoidance.bodies`) it keeps clear of
-            the obstacles.
-
-    """
-
-    name: str
-    frame_id: int
-    tasks: tuple[Task, ...]
-    damping: np.ndarray
-    gravity_share: float
-    feedforward: bool = True
-    barrier_share: float = 0.0
-    bodies: tuple[int, ...] = ()
-
-    @property
-    def moving(self) -> bool:
-        """Whether one of its targets moves."""
-        return any(task.moving for task in self.tasks)
-
-    @property
-    def point(self) -> PointTask:
-        """The arm's point task (its target and axes)."""
-        return next(t for t in self.tasks if isinstance(t, PointTask))
-
-    @property
-    def orientation(self) -> OrientationTask | None:
-        """The arm's orientation task, if it has one."""
-        return next((t for t in self.tasks if isinstance(t, OrientationTask)), None)
-
-    def target_quaternion(self, t: float = 0.0) -> np.ndarray:
-        """Its target orientation at t as a quaternion (x, y, z, w); NaN for a position-only arm."""
-        task = self.orientation
-        return np.full(4, np.nan) if task is None else pin.Quaternion(task.target_at(t)[0]).coeffs().copy()
+if TYPE_CHECKING:
+    from virtualarm_pin.system import VirtualArmSystem
 
 
-class Kinematics:
-    """The kinematics at q in one ``pinocchio.Data``, with g(theta) and Q computed once.
-
-    Every subsystem evaluated at the same state reads it: alone, a subsystem builds its own.
-    """
-
-    def __init__(self, model: pin.Model, data: pin.Data, q: np.ndarray, t: float = 0.0) -> None:
-        pin.computeJointJacobians(model, data, q)  # getFrameJacobian places its frame itself
-        self.model, self.data, self.q, self.t = model, data, q, t
-        self._gravity: np.ndarray | None = None
-        self._potential: tuple[Potential, float, np.ndarray] | None = None
-        self._barrier: tuple[float, np.ndarray] | None = None
-
-    def gravity(self) -> np.ndarray:
-        """G(theta) (nv,) [N m]."""
-        if self._gravity is None:
-            self._gravity = pin.computeGeneralizedGravity(self.model, self.data, self.q).copy()
-        return self._gravity
-
-    def potential(self, potential: Potential) -> tuple[float, np.ndarray]:
-        """Q(theta) and its term of eq. (9) per unit lambda, -sign dQ/dtheta (nv,)."""
-        if self._potential is None or self._potential[0] is not potential:
-            value, gradient = potential.evaluate(self.model, self.data, self.q)
-            self._potential = (potential, value, -potential.sign * gradient)
-        return self._potential[1], self._potential[2]
-
-    def barrier(self, barrier: JointLimitBarrier) -> tuple[float, np.ndarray]:
-        """U(theta) [J] and dU/dtheta (nv,) [N m] of the joint-limit barrier."""
-        if self._barrier is None:
-            self._barrier = barrier.evaluate(self.q, self.model.nv)
-        return self._barrier
-
-
-class SubsystemOutput(NamedTuple):
-    """What a subsystem sends back.
+class Controller:
+    """Every subsystem of a system together, with the multiplier's state s.
 
     Attributes:
-        tau: tau^i (nv,) [N m], eq. (9).
-        delta: delta^i (nv,) [N m], eq. (10).
-        energy: its task-spring energy E^i [J], its term of eq. (13).
-        barrier: its share of the joint-limit barrier's energy and the repulsion of its bodies [J].
-        clearance: its bodies' smallest distance to an obstacle [m] (inf: none).
+        system: the system it controls.
+        backend: "native" (the compiled law) or "python"; ``backend_reason``: why Python.
 
     """
 
-    tau: np.ndarray
-    delta: np.ndarray
-    energy: float
-    barrier: float = 0.0
-    clearance: float = np.inf
+    def __init__(self, system: VirtualArmSystem, *, backend: str = "auto") -> None:
+        if backend not in BACKENDS:
+            raise ParameterError("backend", f"unknown backend {backend!r}; valid: {', '.join(BACKENDS)}")
+        self.system = system
+        self._loop, self.backend_reason = (
+            (None, "asked for") if backend == "python" else native.compile_loop(system)
+        )
+        if self._loop is None and backend == "native":
+            raise ParameterError("backend", f"the compiled loop cannot run: {self.backend_reason}")
+        self.backend = "python" if self._loop is None else "native"
+        self._sum = system.subsystem_sum()
+        self._data = system.model.createData()
+        self._index = {a.name: i for i, a in enumerate(system.resolved)}
+        self._m = system.robot.dof
+        index = system.robot.joints_in_q
+        self._plain = system.model.nq == self._m and np.array_equal(index, np.arange(self._m))  # q is angles
+        self._bound: dict[str, np.ndarray] | None = None
+        self._limiter = system.torque_limiter() if self._loop is None else None
+        self._dt = 0.0  # the last step's [s]: the rate band of the stages evaluated after it
+        self.reset()
 
-
-class Subsystem:
-    """One virtual arm's controller, eq. (9), with its own Pinocchio data (barrier share, bodies)."""
-
-    def __init__(
-        self,
-        model: pin.Model,
-        arm: ResolvedArm,
-        potential: Potential,
-        barrier: JointLimitBarrier | None = None,
-        avoidance: Avoidance | None = None,
-    ) -> None:
-        self.model, self.arm, self.potential, self.barrier = model, arm, potential, barrier
-        self.avoidance = avoidance if arm.bodies else None
-        self._data: pin.Data | None = None
-        self._feedforward = arm.feedforward and arm.moving  # fixed for the arm's life
+    # -- state --------------------------------------------------------------------------------
 
     @property
-    def data(self) -> pin.Data:
-        """Its own Pinocchio data, made on first use (summed subsystems share one instead)."""
-        if self._data is None:
-            self._data = self.model.createData()
-        return self._data
+    def s(self) -> float:
+        """The multiplier's state s (eqs. (17)-(19))."""
+        return float(self._loop.s) if self._loop is not None else self._s
 
-    def torque(
-        self, q: np.ndarray, v: np.ndarray, lam: float, gravity_share: float | None = None, t: float = 0.0
-    ) -> SubsystemOutput:
-        """tau^i and delta^i at (q, v) for multiplier ``lam``.
+    @property
+    def lam(self) -> float:
+        """Lambda = g(s), the multiplier the next step uses."""
+        return float(self.system.multiplier.value(self.s))
+
+    @property
+    def X(self) -> np.ndarray:
+        """The arms' end-effector positions (n, 3) [m] at the last step (the start before any)."""
+        return np.array(self._loop.X) if self._loop is not None else self._last.X.copy()
+
+    @property
+    def targets(self) -> np.ndarray:
+        """The arms' position targets (n, 3) [m] at the next step (on their paths, if moving)."""
+        return np.array([a.point.target_at(self._t)[0] for a in self._sum.arms])
+
+    def reset(self) -> None:
+        """S back to s0, targets back to the scenario's, X to the start posture."""
+        self._s = float(self.system.multiplier.s0)
+        self._t = self._last_t = 0.0  # the controller's clock [s]: where moving targets are
+        for i, arm in enumerate(self.system.resolved):
+            self._sum.replace_arm(i, arm)  # the scenario's targets and paths
+        if self._loop is not None:
+            self._loop.reset_targets()
+            self._loop.s, self._loop.time = self._s, 0.0
+        if self._limiter is not None:
+            self._limiter.reset()
+        zero = np.zeros(self._m)
+        self._last_lam = self.lam
+        self._last = self._sum.evaluate(self.system.q0, zero, self._last_lam)
+        if self._loop is not None:
+            self._loop.step(self.system.q0, zero, 0.0)  # places X; s does not move with dt = 0
+            self._loop.reset_clamp()  # that step is no step of the actuators
+
+    # -- the step -----------------------------------------------------------------------------
+
+    def step(self, q: Any, v: Any, dt: float) -> np.ndarray:
+        """Tau (m,) [N m] at (q, v, lambda(s)), clamped as [limits] says; then s advances by dt [s].
+
+        Raises:
+            ParameterError: q or v of the wrong length or not finite, dt not positive.
+
+        """
+        q_config, v = self._state(q, v)
+        step = floats(dt)
+        if step is None or step.shape != () or not math.isfinite(step) or step <= 0:
+            raise ParameterError("dt", f"must be a positive finite time step [s], got {dt!r}")
+        dt = self._dt = float(step)
+        self._last_t, self._t = self._t, self._t + dt  # the clock that moving targets follow
+        if self._loop is not None:
+            return self._loop.step(q_config, v, dt)
+        multiplier = self.system.multiplier
+        self._last_lam = multiplier.value(self._s)
+        out = self._sum.evaluate(q_config, v, self._last_lam, self._last_t)
+        self._s += dt * multiplier.rate(self._s, float(np.linalg.norm(out.delta)), out.Q)  # (19)
+        if self._limiter is not None:  # what the actuators give
+            out = dataclasses.replace(out, tau=self._limiter.apply(out.tau, dt, True))
+        self._last = out
+        return out.tau.copy()
+
+    def energy(self, q: Any, v: Any) -> float:
+        """H of eq. (11) [J] at (q, v) with the last step's evaluation (its E, Q and lambda)."""
+        q_config, v = self._state(q, v)
+        if self._loop is not None:
+            return float(self._loop.step_energy(q_config, v))
+        kinetic = pin.computeKineticEnergy(self.system.model, self._data, q_config, v)  # (12)
+        return float(self._last.energy(kinetic, self._last_lam))
+
+    def torque(self, q: Any, v: Any) -> np.ndarray:
+        """Tau (m,) [N m] at (q, v) with the lambda of the last step; nothing advances.
+
+        For a plant that evaluates the law inside its own step (the stages of MuJoCo's RK4).
+        """
+        q_config, v = self._state(q, v)
+        if self._loop is not None:
+            return self._loop.torque(q_config, v)
+        tau = self._sum.evaluate(q_config, v, self._last_lam, self._last_t).tau
+        return tau if self._limiter is None else self._limiter.apply(tau, self._dt, False)
+
+    def clamp_counts(self) -> dict[str, list[int]]:
+        """Per joint, on how many steps since the reset the effort clamp and the rate limit acted."""
+        if self._loop is not None:
+            return counts_meta(*self._loop.clamp_counts())
+        if self._limiter is not None:
+            return counts_meta(*self._limiter.counts)
+        return counts_meta([0] * self._m, [0] * self._m)
+
+    def set_target(self, name: str, xyz: Any = None, *, orientation: Any = None) -> None:
+        """New fixed targets for arm ``name``, followed from the next step on.
 
         Args:
-            q: configuration (nq,).
-            v: joint velocity (nv,) [rad/s or m/s].
-            lam: the multiplier lambda.
-            gravity_share: override of the arm's share (the plant spreads the share of a
-                failed subsystem over the live ones).
-            t: time [s], for moving targets.
+            name: the arm.
+            xyz: its world position target [m] (None: unchanged).
+            orientation: its target orientation, a unit quaternion (x, y, z, w) (None:
+                unchanged); only for an arm that has an orientation target.
+
+        A target set this way is fixed from then on (a path it followed ends), and its jump
+        gets no velocity feedforward: no impulse.
+
+        Raises:
+            NameNotFound: no arm of that name.
+            ParameterError: not 3 finite numbers, not a unit quaternion, or an orientation for
+                an arm without one. Nothing changes then.
 
         """
-        return self.law(Kinematics(self.model, self.data, q, t), v, lam, gravity_share)
-
-    def law(
-        self, kinematics: Kinematics, v: np.ndarray, lam: float, gravity_share: float | None = None
-    ) -> SubsystemOutput:
-        r"""Eq. (9) from kinematics already computed at the state (see :meth:`torque`).
-
-        With a moving target and ``feedforward``, the damping acts on
-        :math:`\dot\theta - \dot\theta^*_i`, :math:`\dot\theta^*_i = J_i^\top (J_i J_i^\top +
-        \mu^2 I)^{-1} r_i` the joint velocity that moves the arm's point (and frame) with its
-        target (J_i its tasks' Jacobians, r_i their targets' rates, mu = FEEDFORWARD_DAMPING): the
-        damping no longer drags the arm behind a moving target. It stays a dissipation about that
-        reference motion, and is the paper's law again where the target stops.
-        """
-        arm, model, data, t = self.arm, self.model, kinematics.data, kinematics.t
-        delta, energy = arm.tasks[0].force(model, data, t)  # (10)
-        for task in arm.tasks[1:]:
-            force, task_energy = task.force(model, data, t)
-            delta, energy = delta + force, energy + task_energy
-        _, push = kinematics.potential(self.potential)  # -sign dQ/dtheta
-        share = arm.gravity_share if gravity_share is None else gravity_share
-        if self._feedforward:
-            jacobian = np.vstack([task.jacobian(model, data, t) for task in arm.tasks])
-            rate = np.concatenate([task.rate(model, data, t) for task in arm.tasks])
-            gram = jacobian @ jacobian.T + FEEDFORWARD_DAMPING**2 * np.eye(len(rate))
-            v = v - jacobian.T @ np.linalg.solve(gram, rate)
-        tau = delta + lam * push - arm.damping * v + share * kinematics.gravity()  # (9)
-        if self.barrier is None and self.avoidance is None:
-            return SubsystemOutput(tau=tau, delta=delta, energy=energy)
-        force, barrier_energy, clearance = self.barriers(kinematics)
-        return SubsystemOutput(
-            tau=tau + force, delta=delta, energy=energy, barrier=barrier_energy, clearance=clearance
-        )
-
-    def barriers(self, kinematics: Kinematics) -> tuple[np.ndarray, float, float]:
-        """Its terms that keep the robot safe: its barrier share and its bodies' repulsion.
-
-        Its share of the joint-limit barrier and the repulsion of its bodies from the obstacles.
-
-        Returns:
-            -dU/dtheta of them (nv,) [N m], their energy U [J], its bodies' clearance [m] (inf: none).
-
-        """
-        force, energy, clearance = np.zeros(self.model.nv), 0.0, np.inf
-        if self.barrier is not None:
-            limits_energy, gradient = kinematics.barrier(self.barrier)
-            force -= self.arm.barrier_share * gradient
-            energy = self.arm.barrier_share * limits_energy
-        if self.avoidance is not None:
-            repulsion, gradient, clearance = self.avoidance.evaluate(
-                self.model, kinematics.data, self.arm.bodies
-            )
-            force -= gradient  # -U'(d) J_p^T n per pair
-            energy += repulsion
-        return force, energy, clearance
-
-
-@dataclass(frozen=True)
-class ControlOutput:
-    """The whole controller at one state.
-
-    Attributes:
-        tau: sum of the tau^i, eq. (8) [N m].
-        delta: sum of the delta^i [N m].
-        X: world positions of the virtual end-effectors (n, 3) [m].
-        E: task-spring energy, eq. (13) [J]; E_arms: each arm's share of it (n,).
-        Q: the potential Q(theta).
-        U: the barriers' energy: the joint-limit barrier and the obstacles' repulsion [J].
-        manipulability: sqrt(det(J J^T)) of the actual arm over its axes.
-        R_err: each arm's orientation error |log3(R R*^T)| (n,) [rad]; NaN for position-only arms.
-        X_target, R_target: the targets at that time (n, 3) [m] and (n, 4) (quaternions x y z w,
-            NaN for position-only arms).
-        clearance: the robot's smallest distance to an obstacle [m] (inf: no obstacles).
-
-    """
-
-    tau: np.ndarray
-    delta: np.ndarray
-    X: np.ndarray
-    E: float
-    E_arms: np.ndarray
-    Q: float
-    U: float
-    manipulability: float
-    R_err: np.ndarray
-    X_target: np.ndarray
-    R_target: np.ndarray
-    clearance: float = np.inf
-
-    def energy(self, kinetic: float, lam: float) -> float:
-        """H of eq. (11) plus the barrier's U [J], V = ``kinetic`` (12) at the same state."""
-        return kinetic + self.E + len(self.E_arms) * lam * self.Q + self.U
-
-
-class SubsystemSum:
-    """Every subsystem of a system at one state, summed at the joints (eq. (8)): the Python path.
-
-    The subsystems share one :class:`Kinematics` (one ``computeJointJacobians``, one g, one Q);
-    each evaluates its own eq. (9) on it, exactly as it does alone.
-
-    Args:
-        model: the shared model, with the arms' frames.
-        arms: the resolved arms, in scenario order.
-        potential: the common potential Q.
-        barrier: the joint-limit barrier U, if on.
-        avoidance: the obstacles and the robot's bodies, if there are obstacles.
-        actual: index of the actual arm (the one whose point is the tip) in ``arms``.
-        gravity: 1 where tau carries the gravity shares, 0 where the plant compensates gravity
-            itself (``[robot] gravity_compensation = "plant"``).
-
-    """
-
-    def __init__(
-        self,
-        model: pin.Model,
-        arms: Sequence[ResolvedArm],
-        potential: Potential,
-        actual: int,
-        *,
-        gravity: float = 1.0,
-        barrier: JointLimitBarrier | None = None,
-        avoidance: Avoidance | None = None,
-    ) -> None:
-        self.model, self.arms, self.potential, self.actual = model, list(arms), potential, actual
-        self.barrier, self.avoidance = barrier, avoidance
-        self._base_clearance = avoidance.base_clearance() if avoidance is not None else np.inf
-        self.data = model.createData()
-        self._subsystems = self.subsystems()
-        self._shares = [gravity * a.gravity_share for a in self.arms]
-        self.gravity_total = float(sum(self._shares))
-        self._targets()
-
-    def _targets(self) -> None:
-        """The targets of the arms whose targets stay put, once; which arms move or have a rotation."""
-        self._X_target = np.array([a.point.target_at(0.0)[0] for a in self.arms])
-        self._R_target = np.array([a.target_quaternion(0.0) for a in self.arms])
-        self._moving = [i for i, a in enumerate(self.arms) if a.moving]
-        self._oriented = [i for i, a in enumerate(self.arms) if a.orientation is not None]
-
-    def subsystems(self) -> list[Subsystem]:
-        """Independent subsystems, one per arm, each with its own data."""
-        return [Subsystem(self.model, arm, self.potential, self.barrier, self.avoidance) for arm in self.arms]
-
-    def replace_arm(self, index: int, arm: ResolvedArm) -> None:
-        """Arm ``index`` from now on (a new target, say)."""
-        self.arms[index] = arm
-        self._subsystems[index] = Subsystem(self.model, arm, self.potential, self.barrier, self.avoidance)
-        self._targets()
-
-    def evaluate(self, q: np.ndarray, v: np.ndarray, lam: float, t: float = 0.0) -> ControlOutput:
-        """tau, delta and the task quantities at (q, v), time t [s], for multiplier ``lam``."""
-        model, data = self.model, self.data
-        kinematics = Kinematics(model, data, q, t)
-        outputs = [s.law(kinematics, v, lam, share) for s, share in zip(self._subsystems, self._shares)]
-        oMf = data.oMf  # every arm's point task has placed its frame
-        positions = np.array([oMf[a.frame_id].translation for a in self.arms])
-        arm_energy = np.array([o.energy for o in outputs])
-        tau, delta = outputs[0].tau, outputs[0].delta
-        for o in outputs[1:]:  # (8), in arm order
-            tau, delta = tau + o.tau, delta + o.delta
-        X_target, R_target = self._X_target, self._R_target
-        if self._moving:
-            X_target, R_target = X_target.copy(), R_target.copy()
-            for i in self._moving:
-                X_target[i], R_target[i] = (
-                    self.arms[i].point.target_at(t)[0],
-                    self.arms[i].target_quaternion(t),
+        if name not in self._index:
+            raise NameNotFound("arm", name, list(self._index), where="set_target")
+        where = f"set_target({name!r})"
+        index = self._index[name]
+        target = None
+        if xyz is not None:
+            target = floats(xyz)
+            if target is None or target.shape != (3,) or not np.all(np.isfinite(target)):
+                raise ParameterError(where, f"needs 3 finite numbers (x, y, z) [m], got {xyz!r}")
+        rotation = None
+        if orientation is not None:
+            if self._sum.arms[index].orientation is None:
+                raise ParameterError(where, "this arm has no orientation target to change")
+            if floats(orientation) is None:
+                raise ParameterError(
+                    f"{where}.orientation", f"must be a quaternion [x, y, z, w], got {orientation!r}"
                 )
-        R_err = np.full(len(self.arms), np.nan)
-        for i in self._oriented:
-            R_err[i] = _rotation_error(self.arms[i], model, data, t)
-        return ControlOutput(
-            tau=tau,
-            delta=delta,
-            X=positions,
-            E=float(arm_energy.sum()),  # (13)
-            E_arms=arm_energy,
-            Q=kinematics.potential(self.potential)[0],
-            U=float(sum(o.barrier for o in outputs)),
-            manipulability=manipulability(self.arms[self.actual].point.jacobian(model, data)),
-            R_err=R_err,
-            X_target=X_target,
-            R_target=R_target,
-            clearance=min(self._base_clearance, min(o.clearance for o in outputs)),
+            rotation = rotation_of(orientation, f"{where}.orientation")
+        if target is not None:
+            self._set(index, target)
+        if rotation is not None:
+            self._set_rotation(index, rotation)
+
+    def record(self, recorder: Recorder, k: int, t: float, q: Any, v: Any) -> None:
+        """Write the last step's sample (at state q, v, time t [s]) into row ``k`` of ``recorder``."""
+        q_config, v = self._state(q, v)
+        if self._loop is not None:
+            if self._bound is not recorder.arrays:
+                self._loop.bind(recorder.arrays)
+                self._bound = recorder.arrays
+            self._loop.record(k, t, q_config, v)
+            recorder.count = k + 1
+            return
+        kinetic = pin.computeKineticEnergy(self.system.model, self._data, q_config, v)  # (12)
+        recorder.write_output(  # lambda of the last step: s has moved on since
+            k, t=t, q=q_config, v=v, out=self._last, lam=self._last_lam, kinetic=kinetic, alive=True
         )
 
+    # -- helpers ------------------------------------------------------------------------------
 
-def _rotation_error(arm: ResolvedArm, model: pin.Model, data: pin.Data, t: float) -> float:
-    """|log3(R R*^T)| [rad] of an arm with an orientation task, else NaN."""
-    task = arm.orientation
-    return np.nan if task is None else float(np.linalg.norm(task.rotation_error(model, data, t)[0]))
+    def _set(self, index: int, target: np.ndarray) -> None:
+        arm = self._sum.arms[index]
+        point = arm.point
+        fixed = dataclasses.replace(point, target=target.copy(), path=None)
+        self._sum.replace_arm(
+            index, dataclasses.replace(arm, tasks=tuple(fixed if t is point else t for t in arm.tasks))
+        )
+        if self._loop is not None:
+            self._loop.set_target(index, target)
+
+    def _set_rotation(self, index: int, rotation: np.ndarray) -> None:
+        arm = self._sum.arms[index]
+        task = arm.orientation
+        if task is None:  # set_target checked that it has one
+            return
+        fixed = dataclasses.replace(task, target=rotation.copy(), path=None)
+        self._sum.replace_arm(
+            index, dataclasses.replace(arm, tasks=tuple(fixed if t is task else t for t in arm.tasks))
+        )
+        if self._loop is not None:
+            self._loop.set_rotation_target(index, rotation)
+
+    def _state(self, q: Any, v: Any) -> tuple[np.ndarray, np.ndarray]:
+        """(Pinocchio configuration, velocity) from one value per joint each, checked.
+
+        The common case costs a few array calls: the detailed checks run only when one fails.
+        """
+        q, v = floats(q), floats(v)
+        shape = (self._m,)
+        if q is None or v is None or q.shape != shape or v.shape != shape or not math.isfinite(q @ q + v @ v):
+            self._explain(q, v)  # raises unless only the sum of squares overflowed
+        return (q if self._plain else self.system.robot.to_q(q)), v
+
+    def _explain(self, q: np.ndarray | None, v: np.ndarray | None) -> None:
+        """Raise the ParameterError that names what is wrong with (q, v), if anything is."""
+        robot = self.system.robot
+        for name, array in (("q", q), ("v", v)):
+            if array is None or array.shape != (self._m,):
+                got = "not numbers" if array is None else f"shape {array.shape}"
+                raise ParameterError(
+                    name,
+                    f"needs one value per chain joint ({self._m}: {', '.join(robot.joint_names)}), got {got}",
+                )
+            if not np.all(np.isfinite(array)):
+                bad = robot.joint_names[int(np.flatnonzero(~np.isfinite(array))[0])]
+                raise ParameterError(name, f"is not finite at joint {bad}: {array.tolist()}")

@@ -76,4 +76,4 @@ class StepFailed(VirtualArmError):
 
 
 class StabilityWarning(UserWarning):
-    """The time step is too large for the linearised loop (its springs or its damping): see stepcheck."""
+    """The time step is too large for the linearised loop (its springs or damping): see sim.stability."""

@@ -1,6 +1,6 @@
 """A system: a robot, its virtual arms, the potential and the multiplier, checked and resolved.
 
-:class:`VirtualArmSystem` is what :func:`virtualarm_pin.simulation.simulate` runs. Building it
+:class:`VirtualArmSystem` is what :func:`virtualarm_pin.sim.simulation.simulate` runs. Building it
 adds one frame per arm to a copy of the robot's model, resolves every target to a world
 position at the start posture, and validates every gain, with errors that name the arm.
 """
@@ -8,53 +8,30 @@ position at the start posture, and validates every gain, with errors that name t
 from __future__ import annotations
 
 import dataclasses
-from collections.abc import Mapping, Sequence
+from collections.abc import Sequence
 from dataclasses import dataclass, field
 from typing import TYPE_CHECKING
 
 import numpy as np
 import pinocchio as pin
 
-from virtualarm_pin.arms import AXES, VirtualArm, as_vector
-from virtualarm_pin.controller import ResolvedArm, SubsystemSum
+from virtualarm_pin.checks import as_vector, axis_indices, positive, unique
 from virtualarm_pin.exceptions import ParameterError
-from virtualarm_pin.limits import JointLimitBarrier, LimitsConfig, TorqueLimiter, effort_limits
-from virtualarm_pin.multiplier import Multiplier
-from virtualarm_pin.obstacles import Avoidance, AvoidanceConfig, Obstacle, watchers
-from virtualarm_pin.paths import parse_path
-from virtualarm_pin.placement import add_arm_frame, point_on_chain
-from virtualarm_pin.potentials import Potential, PotentialContext, make_potential
-from virtualarm_pin.robot import Robot
-from virtualarm_pin.tasks import OrientationTask, PointTask, Task
+from virtualarm_pin.law.limits import JointLimitBarrier, LimitsConfig, TorqueLimiter, effort_limits
+from virtualarm_pin.law.multiplier import Multiplier
+from virtualarm_pin.law.obstacles import Avoidance, AvoidanceConfig, Obstacle
+from virtualarm_pin.law.potentials import Potential, PotentialContext, make_potential
+from virtualarm_pin.law.subsystem import ResolvedArm, SubsystemSum
+from virtualarm_pin.law.tasks import TASKS, ArmSite
+from virtualarm_pin.model.arms import VirtualArm
+from virtualarm_pin.model.placement import add_arm_frame, point_on_chain
+from virtualarm_pin.model.robot import Robot
 
 if TYPE_CHECKING:
-    from virtualarm_pin.step import Controller
+    from virtualarm_pin.controller import Controller
 
 #: Where gravity is compensated: by the controller's shares, or by the plant (as a Franka does).
 GRAVITY_MODES = ("controller", "plant")
-
-
-def _positive(values: np.ndarray, size: int, where: str, what: str, unit: str) -> np.ndarray:
-    if values.size != size:
-        raise ParameterError(where, f"{what} has {values.size} values, expected 1 or {size}")
-    if not np.all(np.isfinite(values)) or np.any(values <= 0):
-        raise ParameterError(where, f"{what} must be positive and finite [{unit}], got {values.tolist()}")
-    return values
-
-
-def rotation_of(quaternion: Sequence[float], where: str) -> np.ndarray:
-    """The rotation matrix of a unit quaternion (x, y, z, w); ParameterError unless it is one."""
-    values = np.asarray(quaternion, dtype=float).ravel()
-    if values.shape != (4,) or not np.all(np.isfinite(values)):
-        raise ParameterError(
-            where, f"must be a quaternion of 4 finite numbers [x, y, z, w], got {values.tolist()}"
-        )
-    if abs(np.linalg.norm(values) - 1.0) > 1e-6:
-        raise ParameterError(
-            where, f"is not a unit quaternion (norm {np.linalg.norm(values):.6g}): {values.tolist()}"
-        )
-    x, y, z, w = values / np.linalg.norm(values)
-    return pin.Quaternion(w, x, y, z).matrix()
 
 
 def _shares(arms: Sequence[VirtualArm], where: Sequence[str]) -> list[float]:
@@ -71,6 +48,56 @@ def _shares(arms: Sequence[VirtualArm], where: Sequence[str]) -> list[float]:
         listing = ", ".join(f"{a.name}={s:g}" for a, s in zip(arms, shares))
         raise ParameterError("gravity_share", f"the shares must sum to 1, got {sum(shares):g} ({listing})")
     return shares
+
+
+def _start_posture(robot: Robot, q0: Sequence[float] | None) -> np.ndarray:
+    """The start configuration (nq,) from one value per chain joint (default 0), within the limits."""
+    m = robot.dof
+    angles = np.zeros(m) if q0 is None else np.asarray(q0, dtype=float)
+    if angles.shape != (m,):
+        raise ParameterError(
+            "initial.q",
+            f"has {angles.size} values, the chain has {m} joints ({', '.join(robot.joint_names)})",
+        )
+    lower, upper = robot.limits()
+    for j, (value, lo, hi) in enumerate(zip(angles, lower, upper)):
+        if not np.isfinite(value):
+            raise ParameterError("initial.q", f"value {j} ({robot.joint_names[j]}) is not finite")
+        if value < lo - 1e-12 or value > hi + 1e-12:
+            hint = " (the default start posture is zero: set [initial] q)" if q0 is None else ""
+            raise ParameterError(
+                "initial.q",
+                f"{robot.joint_names[j]} = {value:g} is outside its limits [{lo:g}, {hi:g}]{hint}",
+            )
+    return robot.to_q(angles)
+
+
+def _actual(model: pin.Model, tip: str, frame_ids: Sequence[int]) -> int:
+    """The index of the actual arm: the (last) arm whose point is the tip; else the last arm."""
+    tip_frame = model.frames[model.getFrameId(tip)]
+    actual = len(frame_ids) - 1
+    for i, frame_id in enumerate(frame_ids):
+        frame = model.frames[frame_id]
+        if frame.parentJoint == tip_frame.parentJoint and np.allclose(
+            frame.placement.translation, tip_frame.placement.translation, atol=1e-12
+        ):
+            actual = i
+    return actual
+
+
+def _resolve(arm: VirtualArm, site: ArmSite, share: float, dof: int, n: int) -> ResolvedArm:
+    """An arm resolved at its site: one task of every kind it asks for, its damping, its shares."""
+    tasks = tuple(t for kind in TASKS.values() if (t := kind.from_arm(arm, site)) is not None)
+    where = f"{site.place}.damping"
+    return ResolvedArm(
+        name=arm.name,
+        frame_id=site.frame_id,
+        tasks=tasks,
+        damping=positive(as_vector(arm.damping, dof), dof, where, "damping", "N m s/rad"),
+        gravity_share=share,
+        feedforward=arm.feedforward,
+        barrier_share=1.0 / n,
+    )
 
 
 @dataclass(frozen=True)
@@ -136,9 +163,9 @@ class VirtualArmSystem:
             gravity_compensation: "controller" (the paper's gravity shares in tau) or "plant" (the
                 robot compensates its own gravity: tau leaves g(theta) out, and the bundled
                 plants add it themselves, so the closed loop is the same).
-            limits: joint and torque limits (:mod:`virtualarm_pin.limits`); default all off.
+            limits: joint and torque limits (:mod:`virtualarm_pin.law.limits`); default all off.
             obstacles: static obstacles the subsystems keep the robot clear of
-                (:mod:`virtualarm_pin.obstacles`; loads the robot's collision geometry).
+                (:mod:`virtualarm_pin.law.obstacles`; loads the robot's collision geometry).
             avoidance: d0 and the gain of their repulsion; default d0 = 0.1 m, gain 1 J.
             where: per arm, where it was given (for messages); default ``arms[i]``.
 
@@ -147,7 +174,6 @@ class VirtualArmSystem:
             NameNotFound, PlacementError: an ``at`` or target that does not resolve.
 
         """
-        m = robot.dof
         places = list(where) if where is not None else [f"arms[{i}]" for i in range(len(arms))]
         if not arms:
             raise ParameterError("arms", "a system needs at least one virtual arm")
@@ -156,112 +182,42 @@ class VirtualArmSystem:
                 "robot.gravity_compensation",
                 f"unknown mode {gravity_compensation!r}; valid: {', '.join(GRAVITY_MODES)}",
             )
-        names = [a.name for a in arms]
-        duplicates = sorted({n for n in names if names.count(n) > 1})
-        if duplicates:
-            raise ParameterError("arms", f"arm names must be unique, repeated: {', '.join(duplicates)}")
-        multiplier = multiplier or Multiplier()
-        for key in ("gmax", "alpha"):
-            value = getattr(multiplier, key)
-            if not np.isfinite(value) or value <= 0:
-                raise ParameterError(f"multiplier.{key}", f"must be positive and finite, got {value}")
-        if not np.isfinite(multiplier.s0):
-            raise ParameterError("multiplier.s0", f"must be finite, got {multiplier.s0}")
-
-        angles = np.zeros(m) if q0 is None else np.asarray(q0, dtype=float)
-        if angles.shape != (m,):
-            raise ParameterError(
-                "initial.q",
-                f"has {angles.size} values, the chain has {m} joints ({', '.join(robot.joint_names)})",
-            )
-        lower, upper = robot.limits()
-        for j, (value, lo, hi) in enumerate(zip(angles, lower, upper)):
-            if not np.isfinite(value):
-                raise ParameterError("initial.q", f"value {j} ({robot.joint_names[j]}) is not finite")
-            if value < lo - 1e-12 or value > hi + 1e-12:
-                hint = " (the default start posture is zero: set [initial] q)" if q0 is None else ""
-                raise ParameterError(
-                    "initial.q",
-                    f"{robot.joint_names[j]} = {value:g} is outside its limits [{lo:g}, {hi:g}]{hint}",
-                )
-        q_start = robot.to_q(angles)
-
+        unique((a.name for a in arms), "arms", "arm")
+        multiplier = (multiplier or Multiplier()).checked()
+        q_start = _start_posture(robot, q0)
         model = pin.Model(robot.model)
         frame_ids = []
         for arm, place in zip(arms, places):
-            axes = arm.axes
-            if not axes or any(a not in AXES for a in axes) or "".join(sorted(set(axes))) != axes:
-                raise ParameterError(f"{place}.axes", f'{axes!r} is not a subset of "xyz" in that order')
+            axis_indices(arm.axes, f"{place}.axes")
             frame_ids.append(add_arm_frame(model, arm.name, arm.at, tip=robot.tip, where=f"{place}.at"))
         data = model.createData()
         pin.framesForwardKinematics(model, data, q_start)
 
+        def locate(form: str, where: str) -> np.ndarray:
+            joint, _, placement = point_on_chain(model, form, tip=robot.tip, where=where)
+            return (data.oMi[joint] * placement).translation.copy()
+
         resolved = []
         for arm, place, frame_id, share in zip(arms, places, frame_ids, _shares(arms, places)):
-            start = data.oMf[frame_id].translation.copy()
-            path = parse_path(arm.target, f"{place}.target") if isinstance(arm.target, Mapping) else None
-            point = PointTask(
-                frame_id=frame_id,
-                axes=arm.axis_indices,
-                target=path.position(0.0)[0]
-                if path is not None
-                else cls._target(model, data, robot, arm, start, f"{place}.target"),
-                path=path,
-                weight=_positive(
-                    as_vector(arm.stiffness, len(arm.axes)),
-                    len(arm.axes),
-                    f"{place}.stiffness",
-                    "stiffness",
-                    "N/m",
-                ),
-            )
-            tasks: tuple[Task, ...] = (point,)
-            if arm.orientation is not None:
-                tasks += (cls._orientation(arm, frame_id, data.oMf[frame_id].rotation, place),)
-            damping = _positive(as_vector(arm.damping, m), m, f"{place}.damping", "damping", "N m s/rad")
-            resolved.append(
-                ResolvedArm(
-                    name=arm.name,
-                    frame_id=frame_id,
-                    tasks=tasks,
-                    damping=damping,
-                    gravity_share=share,
-                    feedforward=arm.feedforward,
-                    barrier_share=1.0 / len(arms),
-                )
-            )
-        tip_id = model.getFrameId(robot.tip)
-        tip_point = (model.frames[tip_id].parentJoint, model.frames[tip_id].placement.translation)
-        actual = len(arms) - 1
-        for i, frame_id in enumerate(frame_ids):
-            frame = model.frames[frame_id]
-            if frame.parentJoint == tip_point[0] and np.allclose(
-                frame.placement.translation, tip_point[1], atol=1e-12
-            ):
-                actual = i
+            site = ArmSite(frame_id, pin.SE3(data.oMf[frame_id]), locate, place)
+            resolved.append(_resolve(arm, site, share, robot.dof, len(arms)))
+        actual = _actual(model, robot.tip, frame_ids)
         context = PotentialContext(
             q_start=q_start, frame_id=frame_ids[actual], axes=arms[actual].axis_indices
         )
-        q_potential = make_potential(potential, context, epsilon=epsilon, maximize=maximize)
         limits = limits or LimitsConfig()
         avoid = None
         if obstacles:
-            names = [o.name for o in obstacles]
-            repeated = sorted({n for n in names if names.count(n) > 1})
-            if repeated:
-                raise ParameterError(
-                    "obstacles", f"obstacle names must be unique, repeated: {', '.join(repeated)}"
-                )
-            bodies, watched = watchers(model, robot.geometry()[1], frame_ids, [a.name for a in arms])
-            avoid = Avoidance(obstacles, bodies, avoidance or AvoidanceConfig())
-            avoid.check_start(data)
+            avoid, watched = Avoidance.of_robot(
+                model, robot.geometry()[1], frame_ids, [a.name for a in arms], obstacles, avoidance, data
+            )
             resolved = [dataclasses.replace(r, bodies=w) for r, w in zip(resolved, watched)]
         return cls(
             robot=robot,
             model=model,
             arms=tuple(arms),
             resolved=tuple(resolved),
-            potential=q_potential,
+            potential=make_potential(potential, context, epsilon=epsilon, maximize=maximize),
             multiplier=multiplier,
             q0=q_start,
             actual=actual,
@@ -271,68 +227,6 @@ class VirtualArmSystem:
             effort=effort_limits(model, robot.joint_names) if limits.effort else None,
             avoidance=avoid,
         )
-
-    @staticmethod
-    def _orientation(arm: VirtualArm, frame_id: int, start: np.ndarray, place: str) -> OrientationTask:
-        """The orientation task of an arm: its target rotation, gain and axes, checked."""
-        if arm.at.startswith("link:"):
-            raise ParameterError(
-                f"{place}.orientation",
-                "a point on a link has its link's orientation: put the arm at a frame or a joint",
-            )
-        axes = arm.rotation_axes
-        if not axes or any(a not in AXES for a in axes) or "".join(sorted(set(axes))) != axes:
-            raise ParameterError(f"{place}.rotation_axes", f'{axes!r} is not a subset of "xyz" in that order')
-        path = None
-        if isinstance(arm.orientation, Mapping):
-            path = parse_path(arm.orientation, f"{place}.orientation", rotation=True)
-            target = path.rotation(0.0)[0]
-        elif arm.orientation is None or isinstance(arm.orientation, str):
-            if arm.orientation != "initial":
-                raise ParameterError(
-                    f"{place}.orientation",
-                    f'must be a quaternion [x, y, z, w] or "initial", got {arm.orientation!r}',
-                )
-            target = start.copy()
-        else:
-            target = rotation_of(arm.orientation, f"{place}.orientation")
-        weight = _positive(
-            as_vector(arm.rotational_stiffness, len(axes)),
-            len(axes),
-            f"{place}.rotational_stiffness",
-            "rotational stiffness",
-            "N m/rad",
-        )
-        return OrientationTask(
-            frame_id=frame_id,
-            weight=weight,
-            axes=tuple(AXES.index(a) for a in axes),
-            target=target,
-            path=path,
-        )
-
-    @staticmethod
-    def _target(
-        model: pin.Model, data: pin.Data, robot: Robot, arm: VirtualArm, start: np.ndarray, where: str
-    ) -> np.ndarray:
-        """World target (3,) [m] of an arm: a position, "initial", or an ``at`` form."""
-        if isinstance(arm.target, str):
-            if arm.target == "initial":
-                return start
-            joint, _, placement = point_on_chain(model, arm.target, tip=robot.tip, where=where)
-            return (data.oMi[joint] * placement).translation.copy()
-        target = np.asarray(arm.target, dtype=float).ravel()
-        if target.size == len(arm.axes) and target.size != 3:
-            full = start.copy()
-            full[list(arm.axis_indices)] = target
-            target = full
-        if target.size != 3:
-            raise ParameterError(
-                where, f"has {target.size} values, expected 3 (x, y, z) or one per axis ({arm.axes})"
-            )
-        if not np.all(np.isfinite(target)):
-            raise ParameterError(where, f"is not finite: {target.tolist()}")
-        return target
 
     @property
     def controller_gravity(self) -> float:
@@ -366,7 +260,7 @@ class VirtualArmSystem:
             backend: "auto" (compiled where it can run), "native" or "python".
 
         """
-        from virtualarm_pin.step import Controller
+        from virtualarm_pin.controller import Controller
 
         return Controller(self, backend=backend)
 

@@ -10,7 +10,7 @@ step with its tau^i and delta^i (eqs. (9), (10)).
 - :mod:`.plant`: the plant's side of each step (asking, summing, dropping faulty nodes).
 - :mod:`.processes`: starting and stopping node processes, and a whole distributed run.
 
-The faults of a run are analysed in :func:`virtualarm_pin.analysis.faults`.
+The faults of a run are analysed in :func:`virtualarm_pin.tools.analysis.faults`.
 """
 
 from virtualarm_pin.distributed.node import run_node

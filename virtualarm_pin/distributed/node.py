@@ -1,7 +1,7 @@
 """A subsystem node: one virtual arm's eq. (9), answering the plant step by step.
 
 A node evaluates its subsystem with the compiled law (:mod:`virtualarm_pin.native`, one arm)
-where it can, else with :class:`~virtualarm_pin.controller.Subsystem`; both give eq. (9). It
+where it can, else with :class:`~virtualarm_pin.law.subsystem.Subsystem`; both give eq. (9). It
 says hello over its DEALER socket, subscribes to the plant's broadcasts where the welcome says,
 answers ready once they reach it, then answers each step's ask. It answers only the session of
 the plant it joined (the first session it hears); anything else is ignored.
@@ -88,7 +88,7 @@ def run_node(system: VirtualArmSystem, arm: str, connect: str, *, linger_s: floa
 def _subsystem_answer(system: VirtualArmSystem, index: int) -> Callable[[bytes, float, float], bytes]:
     """``answer(q|v bytes, lam, share) -> tau^i|delta^i bytes`` of arm ``index`` (float64, native order).
 
-    The compiled law where it can run, else :class:`~virtualarm_pin.controller.Subsystem`.
+    The compiled law where it can run, else :class:`~virtualarm_pin.law.subsystem.Subsystem`.
     """
     loop, _ = native.compile_loop(system, arms=[index])
     if loop is not None:

@@ -18,10 +18,10 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from virtualarm_pin.controller import Kinematics
 from virtualarm_pin.distributed.protocol import ANSWER, ASK, HELLO, READY, STOP, SYNC, WELCOME, is_stale
 from virtualarm_pin.distributed.transport import plant_link
 from virtualarm_pin.exceptions import StepFailed
+from virtualarm_pin.law.subsystem import Kinematics
 from virtualarm_pin.system import VirtualArmSystem
 
 DEADLINE = 0.1  # [s]

@@ -9,7 +9,7 @@ What MuJoCo would add and Pinocchio's ABA does not is left out: no joint damping
 joint limits, and contacts only with ``[sim] contacts = true`` (then the robot's collision
 geometry becomes MuJoCo geoms, meshes MuJoCo cannot read dropped with a warning, and the
 scenario's obstacles static geoms of the world). An MJCF
-robot (``[robot] mjcf``) is simulated from its own file instead (see :mod:`virtualarm_pin.mjcf`).
+robot (``[robot] mjcf``) is simulated from its own file instead (see :mod:`virtualarm_pin.model.mjcf`).
 
 Every step the controller reads MuJoCo's qpos and qvel (one angle or displacement per joint,
 as the step API takes them), and tau is applied as generalized forces (``qfrc_applied``);
@@ -33,26 +33,17 @@ from typing import Any
 import numpy as np
 import pinocchio as pin
 
-from virtualarm_pin.config import SimConfig
+from virtualarm_pin.controller import Controller
 from virtualarm_pin.exceptions import ParameterError
-from virtualarm_pin.obstacles import Obstacle
-from virtualarm_pin.record import EnergyWatch, Recorder
-from virtualarm_pin.robot import Robot
-from virtualarm_pin.step import Controller
+from virtualarm_pin.io.config import SimConfig
+from virtualarm_pin.law.obstacles import Obstacle
+from virtualarm_pin.model.mjcf import chain_addresses_of, load_mujoco, plant_model
+from virtualarm_pin.model.robot import Robot
+from virtualarm_pin.sim.record import EnergyWatch, Recorder
 from virtualarm_pin.system import VirtualArmSystem
 
-INSTALL_HINT = "MuJoCo is not installed: pip install 'virtualarm_pin[mujoco]' (or pip install mujoco)"
 #: Mesh files MuJoCo reads.
 MESHES = (".stl", ".obj", ".msh")
-
-
-def load_mujoco() -> Any:
-    """The mujoco module, or a ParameterError naming how to install it."""
-    try:
-        import mujoco
-    except ImportError:
-        raise ParameterError("sim.plant", INSTALL_HINT) from None
-    return mujoco
 
 
 def _numbers(values: Any) -> str:
@@ -96,19 +87,6 @@ def _geom(geometry: pin.GeometryObject, where: str) -> str | None:
     return None
 
 
-def obstacle_geom(obstacle: Obstacle) -> tuple[str, list[float], np.ndarray, np.ndarray]:
-    """An obstacle as MuJoCo takes it: geom type, size (half extents), position, quaternion (w x y z)."""
-    d = obstacle.dimensions
-    if obstacle.shape == "sphere":
-        size = [d[0]]
-    elif obstacle.shape == "box":
-        size = [x / 2 for x in d]
-    else:  # capsule, cylinder: radius and half length
-        size = [d[0], d[1] / 2]
-    q = pin.Quaternion(obstacle.rotation)
-    return obstacle.shape, size, obstacle.position, np.array([q.w, q.x, q.y, q.z])
-
-
 def mjcf(
     robot: Robot,
     config: SimConfig,
@@ -145,7 +123,7 @@ def mjcf(
         *(f"    {g}" for g in geoms[0]),
     ]
     for obstacle in obstacles if contacts else ():
-        kind, size, pos, quat = obstacle_geom(obstacle)
+        kind, size, pos, quat = obstacle.mujoco_geom()
         lines.append(
             f'    <geom name="{obstacle.name}" type="{kind}" size="{_numbers(size)}" pos="{_numbers(pos)}" '
             f'quat="{_numbers(quat)}"/>'
@@ -179,8 +157,6 @@ def build(system: VirtualArmSystem, config: SimConfig) -> Any:
     robot = system.robot
     obstacles = system.avoidance.obstacles if system.avoidance is not None else ()
     if robot.mjcf_path is not None:
-        from virtualarm_pin.mjcf import plant_model
-
         return plant_model(
             robot, config, gravity_compensation=system.gravity_compensation, obstacles=obstacles
         )
@@ -189,30 +165,6 @@ def build(system: VirtualArmSystem, config: SimConfig) -> Any:
         return mujoco.MjModel.from_xml_string(text)
     except ValueError as exc:
         raise ParameterError(f"{robot.source}: sim.plant", f"MuJoCo cannot build the robot: {exc}") from None
-
-
-def chain_addresses_of(joint_names: tuple[str, ...], model: Any) -> tuple[np.ndarray, np.ndarray]:
-    """Where each chain joint's position and velocity sit in MuJoCo's qpos and qvel (by name)."""
-    mujoco = load_mujoco()
-    qpos, dof = [], []
-    for name in joint_names:
-        joint = mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_JOINT, name)
-        if joint < 0:
-            raise ParameterError("sim.plant", f"the MuJoCo model has no joint {name!r}")
-        qpos.append(model.jnt_qposadr[joint])
-        dof.append(model.jnt_dofadr[joint])
-    return np.array(qpos), np.array(dof)
-
-
-def full_mass_matrix(model: Any, data: Any) -> np.ndarray:
-    """MuJoCo's dense M(q) at the state in ``data`` (after mj_forward)."""
-    mujoco = load_mujoco()
-    mass = np.zeros((model.nv, model.nv))
-    try:
-        mujoco.mj_fullM(model, data, mass)  # MuJoCo >= 4
-    except TypeError:
-        mujoco.mj_fullM(model, mass, data.qM)
-    return mass
 
 
 def run(

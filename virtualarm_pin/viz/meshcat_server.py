@@ -5,7 +5,7 @@ and silently moves to the next port when one is busy. :class:`MeshcatServer` ins
 module in a child process: both the ZeroMQ socket and the web server listen on 127.0.0.1 only,
 on ports chosen free by the OS, and ``stop()`` (or leaving the ``with`` block) ends it.
 
-    python -m virtualarm_pin.meshcat_server --zmq-port 0 --web-port 0
+    python -m virtualarm_pin.viz.meshcat_server --zmq-port 0 --web-port 0
 """
 
 from __future__ import annotations
@@ -37,7 +37,7 @@ class MeshcatServer:
             [
                 sys.executable,
                 "-m",
-                "virtualarm_pin.meshcat_server",
+                "virtualarm_pin.viz.meshcat_server",
                 "--zmq-port",
                 str(zmq_port),
                 "--web-port",

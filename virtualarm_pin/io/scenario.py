@@ -17,15 +17,15 @@ from typing import Any
 
 import numpy as np
 
-from virtualarm_pin.arms import VirtualArm
-from virtualarm_pin.config import SimConfig
 from virtualarm_pin.exceptions import ParameterError, ScenarioError, VirtualArmError
-from virtualarm_pin.limits import LimitsConfig
-from virtualarm_pin.multiplier import Multiplier
-from virtualarm_pin.obstacles import AvoidanceConfig, Obstacle
-from virtualarm_pin.result import Result
-from virtualarm_pin.robot import Robot, load_robot
-from virtualarm_pin.simulation import Progress, TorqueSource, simulate
+from virtualarm_pin.io.config import SimConfig
+from virtualarm_pin.io.result import Result
+from virtualarm_pin.law.limits import LimitsConfig
+from virtualarm_pin.law.multiplier import Multiplier
+from virtualarm_pin.law.obstacles import AvoidanceConfig, Obstacle
+from virtualarm_pin.model.arms import VirtualArm
+from virtualarm_pin.model.robot import Robot, load_robot
+from virtualarm_pin.sim.simulation import Progress, TorqueSource, simulate
 from virtualarm_pin.system import VirtualArmSystem
 
 if sys.version_info >= (3, 11):
@@ -275,7 +275,7 @@ class Scenario:
         robot_table = self.data["robot"]
         try:
             if "mjcf" in robot_table:
-                from virtualarm_pin.mjcf import load_mjcf
+                from virtualarm_pin.model.mjcf import load_mjcf
 
                 path = Path(robot_table["mjcf"]).expanduser()
                 return load_mjcf(

@@ -7,26 +7,28 @@ joint, the arms' points, their tasks, the potential, the multiplier and the run'
 Every kind (task, potential, integrator, joint) is mapped onto the compiled side by its
 registry name; a name the compiled side does not have is refused by name ("potential 'x' is
 not compiled"), and the Python loop runs, saying so. Before use, the copy is checked against
-this process's Pinocchio and the Python :class:`~virtualarm_pin.controller.SubsystemSum` at two
+this process's Pinocchio and the Python :class:`~virtualarm_pin.law.subsystem.SubsystemSum` at two
 states.
 """
 
 from __future__ import annotations
 
 import warnings
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 import pinocchio as pin
 
-from virtualarm_pin.config import SimConfig
-from virtualarm_pin.controller import ResolvedArm, SubsystemSum
-from virtualarm_pin.system import VirtualArmSystem
+from virtualarm_pin.io.config import SimConfig
+from virtualarm_pin.law.subsystem import ResolvedArm, SubsystemSum
+
+if TYPE_CHECKING:
+    from virtualarm_pin.system import VirtualArmSystem
 
 try:
     import coal  # noqa: F401  # loads this environment's libcoal, which the extension links to
 
-    from virtualarm_pin import _native  # type: ignore[attr-defined]
+    from virtualarm_pin.native import _native  # type: ignore[attr-defined]
 except ImportError as exc:  # the extension did not build (no compiler at install time)
     _native = None
     IMPORT_ERROR: str | None = str(exc)
@@ -193,19 +195,7 @@ def loop_spec(system: VirtualArmSystem, config: SimConfig, arms: list[ResolvedAr
     spec.barrier = _native.BarrierSpec()
     if system.barrier is not None:
         _fill(spec.barrier, model, system.barrier.compiled() | {"share": sum(a.barrier_share for a in arms)})
-    spec.avoidance = _native.AvoidanceSpec()
-    avoidance = system.avoidance
-    if avoidance is not None:  # the bodies these arms watch, and the fixed base's (clearance)
-        watched = sorted({b for a in arms for b in a.bodies})
-        base = [i for i, b in enumerate(avoidance.bodies) if b.joint == 0]
-        spec.avoidance.obstacles = [
-            _fill(_native.ShapeSpec(), model, o.compiled()) for o in avoidance.obstacles
-        ]
-        spec.avoidance.bodies = [
-            _fill(_native.ShapeSpec(), model, avoidance.bodies[i].compiled()) for i in base + watched
-        ]
-        spec.avoidance.distance = avoidance.config.distance
-        spec.avoidance.gain = avoidance.config.gain
+    spec.avoidance = _avoidance_spec(system, arms)
     spec.clamp = _native.ClampSpec()
     if system.effort is not None:
         spec.clamp.effort = system.effort
@@ -216,18 +206,34 @@ def loop_spec(system: VirtualArmSystem, config: SimConfig, arms: list[ResolvedAr
         model,
         {k: getattr(multiplier, k) for k in ("gmax", "s0", "alpha", "alpha_times_gprime")},
     )
-    spec.sim = _fill(
-        _native.SimSpec(),
-        model,
-        {
-            "integrator": _native.Integrator.__members__[config.integrator],
-            "dt": config.dt,
-            "duration": config.duration,
-            "steps": config.steps,
-            "record_every": config.record_every,
-            "plant_gravity": system.gravity_compensation == "plant",
-        },
-    )
+    spec.sim = _sim_spec(system, config)
+    return spec
+
+
+def _avoidance_spec(system: VirtualArmSystem, arms: list[ResolvedArm]) -> Any:
+    """The compiled ``AvoidanceSpec``: the bodies ``arms`` watch and the fixed base's (clearance)."""
+    spec = _native.AvoidanceSpec()
+    avoidance = system.avoidance
+    if avoidance is None:
+        return spec
+    watched = sorted({b for a in arms for b in a.bodies})
+    base = [i for i, b in enumerate(avoidance.bodies) if b.joint == 0]
+    spec.obstacles = [_fill(_native.ShapeSpec(), system.model, o.compiled()) for o in avoidance.obstacles]
+    spec.bodies = [
+        _fill(_native.ShapeSpec(), system.model, avoidance.bodies[i].compiled()) for i in base + watched
+    ]
+    spec.distance = avoidance.config.distance
+    spec.gain = avoidance.config.gain
+    return spec
+
+
+def _sim_spec(system: VirtualArmSystem, config: SimConfig) -> Any:
+    """The compiled ``SimSpec``: integrator, dt [s], duration [s], steps, recording, gravity mode."""
+    spec = _native.SimSpec()
+    spec.integrator = _native.Integrator.__members__[config.integrator]
+    spec.dt, spec.duration, spec.steps = config.dt, config.duration, config.steps
+    spec.record_every = config.record_every
+    spec.plant_gravity = system.gravity_compensation == "plant"
     return spec
 
 

@@ -20,11 +20,8 @@ from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
 from typing import Any
 
-import numpy as np
-
-from virtualarm_pin.robot import Robot
-
-AXES = "xyz"
+from virtualarm_pin.checks import AXES
+from virtualarm_pin.model.robot import Robot
 
 
 @dataclass(frozen=True)
@@ -140,9 +137,3 @@ def fig5b_layout(
         name="end", at=robot.tip, target=list(goal), axes="xy", stiffness=tip_stiffness, damping=damping
     )
     return [*mids, *joints, tip]
-
-
-def as_vector(value: float | Sequence[float], size: int) -> np.ndarray:
-    """A scalar broadcast to ``size`` values, or the given values as an array."""
-    array = np.atleast_1d(np.asarray(value, dtype=float))
-    return np.full(size, array[0]) if array.size == 1 else array

@@ -21,8 +21,8 @@ import pinocchio as pin
 from matplotlib.axes import Axes
 from matplotlib.figure import Figure
 
-from virtualarm_pin.result import Result
-from virtualarm_pin.robot import Robot
+from virtualarm_pin.io.result import Result
+from virtualarm_pin.model.robot import Robot
 
 #: size of every figure [inch] and its resolution [dpi]: 6.4 x 4.8 in at 100 dpi = 640 x 480 px
 FIGSIZE, DPI = (6.4, 4.8), 100

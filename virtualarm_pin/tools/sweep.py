@@ -30,7 +30,7 @@ from typing import Any
 import numpy as np
 
 from virtualarm_pin.exceptions import ScenarioError, VirtualArmError
-from virtualarm_pin.scenario import Scenario, tomllib
+from virtualarm_pin.io.scenario import Scenario, tomllib
 
 RESULTS = "results.parquet"
 REACHED = 0.01  # [m]: "reached" means within 1 cm
@@ -168,7 +168,7 @@ class Sweep:
         """
         import pinocchio as pin
 
-        from virtualarm_pin.placement import point_on_chain
+        from virtualarm_pin.model.placement import point_on_chain
 
         robot = self._robot()
         lower, upper = robot.limits()
@@ -295,8 +295,7 @@ def run_sweep(
     """
     os.environ.update(OMP_NUM_THREADS="1", OPENBLAS_NUM_THREADS="1", MKL_NUM_THREADS="1")
     from dask import config
-    from distributed import Client, LocalCluster, as_completed
-    from distributed.scheduler import KilledWorker
+    from distributed import Client
 
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
@@ -309,62 +308,10 @@ def run_sweep(
     # worker holds only the task it runs, so that no innocent task dies with it
     settings = {"distributed.scheduler.allowed-failures": 0, "distributed.scheduler.worker-saturation": 1.0}
     with config.set(settings):
-        cluster = None
-        if scheduler is None:
-            cluster = LocalCluster(
-                n_workers=workers or os.cpu_count() or 1,
-                threads_per_worker=1,
-                processes=True,
-                host="127.0.0.1",
-                dashboard_address="127.0.0.1:0",  # its HTTP side on loopback too, a free port
-                silence_logs=logging.CRITICAL,  # Dask's own tracebacks (e.g. a late heartbeat at
-                # shutdown) stay out of the user's terminal; every failed run is a row with its reason
-            )
+        cluster = _local_cluster(workers) if scheduler is None else None
         client = Client(scheduler or cluster)
         try:
-            attempts: dict[int, int] = {}
-
-            def submit(run: int) -> Any:
-                attempts[run] = attempts.get(run, 0) + 1
-                return client.submit(
-                    run_variant,
-                    run,
-                    sweep.scenario_data(params[run]),
-                    str(sweep.base.base_dir),
-                    exit_process=run in exit_runs,
-                    pure=False,
-                    key=f"run-{run}-{attempts[run]}",
-                )
-
-            futures = {submit(run): run for run in todo}
-            pending = as_completed(futures)
-            start, last_write, failed, count = time.monotonic(), 0.0, 0, 0
-            for future in pending:
-                run = futures[future]
-                try:
-                    row = future.result()
-                except KilledWorker:
-                    if attempts[run] < 2:  # it may have died with a neighbour: once more, alone
-                        retry = submit(run)
-                        futures[retry] = run
-                        pending.add(retry)
-                        continue
-                    row = {"run": run, "status": "failed", "error": "the run killed its worker process"}
-                except Exception as exc:
-                    row = {"run": run, "status": "failed", "error": f"{type(exc).__name__}: {exc}"}
-                row.setdefault("wall_s", float("nan"))
-                row.update(params[run])
-                rows.append(row)
-                count += 1
-                failed += row["status"] != "ok"
-                now = time.monotonic()
-                if now - last_write > 2.0 or count == len(todo):
-                    _write(rows, path)
-                    last_write = now
-                if report is not None:
-                    rate = count / max(now - start, 1e-9)
-                    left = len(todo) - count
-                    report(f"{count - failed} done, {failed} failed, {left} remaining, {rate:.2f} runs/s")
+            _gather(client, sweep, params, todo, rows, path, exit_runs, report)
         finally:
             if rows:
                 _write(rows, path)
@@ -372,3 +319,82 @@ def run_sweep(
             if cluster is not None:
                 cluster.close()
     return sorted(rows, key=lambda r: r["run"])
+
+
+def _local_cluster(workers: int | None) -> Any:
+    """A Dask LocalCluster on loopback: one single-threaded worker process per core by default."""
+    from distributed import LocalCluster
+
+    return LocalCluster(
+        n_workers=workers or os.cpu_count() or 1,
+        threads_per_worker=1,
+        processes=True,
+        host="127.0.0.1",
+        dashboard_address="127.0.0.1:0",  # its HTTP side on loopback too, a free port
+        silence_logs=logging.CRITICAL,  # Dask's own tracebacks (e.g. a late heartbeat at
+        # shutdown) stay out of the user's terminal; every failed run is a row with its reason
+    )
+
+
+def _gather(
+    client: Any,
+    sweep: Sweep,
+    params: dict[int, dict[str, Any]],
+    todo: list[int],
+    rows: list[dict[str, Any]],
+    path: Path,
+    exit_runs: Sequence[int],
+    report: Callable[[str], None] | None,
+) -> None:
+    """Submit the runs ``todo``, append a row per run to ``rows`` as each ends, write them now and then.
+
+    A run that kills its worker is not retried by Dask (allowed-failures 0): it is submitted once
+    more, alone, since it may have died with a neighbour; a second death is its row's error.
+    """
+    from distributed import as_completed
+    from distributed.scheduler import KilledWorker
+
+    attempts: dict[int, int] = {}
+
+    def submit(run: int) -> Any:
+        attempts[run] = attempts.get(run, 0) + 1
+        return client.submit(
+            run_variant,
+            run,
+            sweep.scenario_data(params[run]),
+            str(sweep.base.base_dir),
+            exit_process=run in exit_runs,
+            pure=False,
+            key=f"run-{run}-{attempts[run]}",
+        )
+
+    futures = {submit(run): run for run in todo}
+    pending = as_completed(futures)
+    start, last_write, failed, count = time.monotonic(), 0.0, 0, 0
+    for future in pending:
+        run = futures[future]
+        try:
+            row = future.result()
+        except KilledWorker:
+            if attempts[run] < 2:  # it may have died with a neighbour: once more, alone
+                retry = submit(run)
+                futures[retry] = run
+                pending.add(retry)
+                continue
+            row = {"run": run, "status": "failed", "error": "the run killed its worker process"}
+        except Exception as exc:
+            row = {"run": run, "status": "failed", "error": f"{type(exc).__name__}: {exc}"}
+        row.setdefault("wall_s", float("nan"))
+        row.update(params[run])
+        rows.append(row)
+        count += 1
+        failed += row["status"] != "ok"
+        now = time.monotonic()
+        if now - last_write > 2.0 or count == len(todo):
+            _write(rows, path)
+            last_write = now
+        if report is not None:
+            rate = count / max(now - start, 1e-9)
+            report(
+                f"{count - failed} done, {failed} failed, {len(todo) - count} remaining, {rate:.2f} runs/s"
+            )

@@ -18,6 +18,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from virtualarm_pin.exceptions import ParameterError
+
 
 @dataclass(frozen=True)
 class Multiplier:
@@ -35,6 +37,16 @@ class Multiplier:
     s0: float = 0.1
     alpha: float = 1.0e-7
     alpha_times_gprime: bool = True
+
+    def checked(self) -> Multiplier:
+        """Itself, if g_max and alpha are positive and finite and s0 finite; else ParameterError."""
+        for key in ("gmax", "alpha"):
+            value = getattr(self, key)
+            if not np.isfinite(value) or value <= 0:
+                raise ParameterError(f"multiplier.{key}", f"must be positive and finite, got {value}")
+        if not np.isfinite(self.s0):
+            raise ParameterError("multiplier.s0", f"must be finite, got {self.s0}")
+        return self
 
     def value(self, s: float) -> float:
         """Lambda = g(s), eq. (18) (written so that no exponential overflows)."""

@@ -1,6 +1,6 @@
 """How a run is simulated (the ``[sim]`` table): defaults and validation in one place.
 
-:class:`SimConfig` is what :func:`virtualarm_pin.simulation.simulate` runs with and what
+:class:`SimConfig` is what :func:`virtualarm_pin.sim.simulation.simulate` runs with and what
 ``Scenario.sim`` returns; every value is checked when it is made, with errors that name the key.
 """
 
@@ -14,14 +14,14 @@ from typing import Any
 import numpy as np
 
 from virtualarm_pin.exceptions import ParameterError
-from virtualarm_pin.integrators import INTEGRATORS
+from virtualarm_pin.sim.integrators import INTEGRATORS
 
-#: "auto": the compiled loop where it can run (native.py), else Python; or force one of them.
+#: "auto": the compiled loop where it can run (virtualarm_pin.native), else Python; or force one of them.
 BACKENDS = ("auto", "native", "python")
 #: Largest run, and largest record, a configuration accepts (a typo in duration is not a week).
 MAX_STEPS = 1e10
 MAX_SAMPLES = 5e7
-#: What simulates the robot: Pinocchio's ABA (ours), or MuJoCo (mujoco_plant.py).
+#: What simulates the robot: Pinocchio's ABA (ours), or MuJoCo (virtualarm_pin.plants.mujoco).
 PLANTS = ("pinocchio", "mujoco")
 
 
@@ -32,7 +32,7 @@ class SimConfig:
     Attributes:
         duration: simulated time [s] (default 20).
         dt: the fixed step [s] (default 1 ms).
-        integrator: a key of :data:`~virtualarm_pin.integrators.INTEGRATORS`.
+        integrator: a key of :data:`~virtualarm_pin.sim.integrators.INTEGRATORS`.
         record_every: keep every k-th step (the last state is always kept).
         backend: "auto", "native" or "python".
         plant: "pinocchio" (ABA, default) or "mujoco".

@@ -23,6 +23,9 @@ from typing import Any, ClassVar
 import numpy as np
 import pinocchio as pin
 
+from virtualarm_pin.checks import rotation_of
+from virtualarm_pin.exceptions import ParameterError
+
 INTERPOLATIONS = ("linear", "min_jerk")
 
 
@@ -181,8 +184,6 @@ def parse_path(table: Any, where: str, *, rotation: bool = False) -> Path:
     or ``{ circle = { center, radius, normal, frequency, start } }``. Rotation paths (an
     arm's orientation): waypoints of unit quaternions [x, y, z, w].
     """
-    from virtualarm_pin.exceptions import ParameterError
-
     if not isinstance(table, dict):
         raise ParameterError(where, f"must be a path table, got {table!r}")
     if "circle" in table and not rotation:
@@ -211,14 +212,11 @@ def parse_path(table: Any, where: str, *, rotation: bool = False) -> Path:
             f"({times.size}), got shape {points.shape}",
         )
     if rotation:
-        from virtualarm_pin.system import rotation_of
-
         points = np.array([rotation_of(p, f"{where}.waypoints[{i}]") for i, p in enumerate(points)])
     return Waypoints(points=points, times=times, interpolation=interpolation)
 
 
 def _floats(value: Any, where: str, *, ndim: int) -> np.ndarray:
-    from virtualarm_pin.exceptions import ParameterError
 
     try:
         array = np.asarray(value, dtype=float)
@@ -232,7 +230,6 @@ def _floats(value: Any, where: str, *, ndim: int) -> np.ndarray:
 
 
 def _circle(table: Any, where: str) -> Circle:
-    from virtualarm_pin.exceptions import ParameterError
 
     keys = {"center", "radius", "normal", "frequency", "start"}
     if (

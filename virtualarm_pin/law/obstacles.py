@@ -12,7 +12,7 @@ acts,
 
 that is :math:`U = \tfrac{\mathrm{gain}}{2} (d_0/d - 1)^2` with ``gain`` in joules (U = gain/2 at
 d = d0/2), zero with a zero slope at d0, its curvature there gain/d0^2 [N/m]. Below d0/10 it
-continues by its second-order Taylor polynomial (:func:`~virtualarm_pin.limits.barrier_profile`,
+continues by its second-order Taylor polynomial (:func:`~virtualarm_pin.law.limits.barrier_profile`,
 the joint-limit barrier's profile), so a penetration gets a finite, growing push instead of a NaN.
 
 With p the witness point on the body (moving with its link) and n the unit normal from the
@@ -43,8 +43,9 @@ import coal
 import numpy as np
 import pinocchio as pin
 
+from virtualarm_pin.checks import rotation_of, unique
 from virtualarm_pin.exceptions import ParameterError
-from virtualarm_pin.limits import CONTINUATION, barrier_profile
+from virtualarm_pin.law.limits import CONTINUATION, barrier_profile
 
 LWA = pin.ReferenceFrame.LOCAL_WORLD_ALIGNED
 
@@ -179,8 +180,6 @@ class Obstacle(Solid):
                 not 3 finite numbers, an orientation that is not a unit quaternion.
 
         """
-        from virtualarm_pin.system import rotation_of
-
         shape = table.get("shape")
         if shape not in SHAPES:
             raise ParameterError(f"{where}.shape", f"unknown shape {shape!r}; valid: {', '.join(SHAPES)}")
@@ -208,6 +207,18 @@ class Obstacle(Solid):
             )
         rotation = rotation_of(table.get("orientation", [0.0, 0.0, 0.0, 1.0]), f"{where}.orientation")
         return cls(str(table["name"]), shape, tuple(dimensions), pin.SE3(rotation, position))
+
+    def mujoco_geom(self) -> tuple[str, list[float], np.ndarray, np.ndarray]:
+        """As MuJoCo takes it: geom type, size (half extents), position, quaternion (w x y z)."""
+        d = self.dimensions
+        if self.shape == "sphere":
+            size = [d[0]]
+        elif self.shape == "box":
+            size = [x / 2 for x in d]
+        else:  # capsule, cylinder: radius and half length
+            size = [d[0], d[1] / 2]
+        q = pin.Quaternion(self.rotation)
+        return self.shape, size, self.position, np.array([q.w, q.x, q.y, q.z])
 
     @property
     def position(self) -> np.ndarray:
@@ -311,6 +322,30 @@ class Avoidance:
         self._base = [i for i, b in enumerate(bodies) if b.joint == 0]
         self._body_bounds = [b.bound() for b in bodies]
         self._obstacle_bounds = [o.bound() for o in obstacles]
+
+    @classmethod
+    def of_robot(
+        cls,
+        model: pin.Model,
+        collision: pin.GeometryModel,
+        frame_ids: Sequence[int],
+        arm_names: Sequence[str],
+        obstacles: Sequence[Obstacle],
+        config: AvoidanceConfig | None,
+        data: pin.Data,
+    ) -> tuple[Avoidance, list[tuple[int, ...]]]:
+        """The avoidance of a robot with arms at ``frame_ids``, and which bodies each arm watches.
+
+        Raises:
+            ParameterError: repeated obstacle names; a body inside an obstacle in the start
+                posture (kinematics in ``data``).
+
+        """
+        unique((o.name for o in obstacles), "obstacles", "obstacle")
+        bodies, watched = watchers(model, collision, frame_ids, arm_names)
+        avoidance = cls(obstacles, bodies, config or AvoidanceConfig())
+        avoidance.check_start(data)
+        return avoidance, watched
 
     def pair(self, data: pin.Data, body: int, obstacle: int) -> tuple[float, np.ndarray, np.ndarray]:
         """Signed distance d [m], witness point p on the body (3,) [m] and normal n (obstacle to p)."""
@@ -443,3 +478,24 @@ def obstacles_meta(system: Any) -> dict[str, Any]:
         ],
         "avoidance": {"distance": avoidance.config.distance, "gain": avoidance.config.gain},
     }
+
+
+def obstacles_lines(info: dict[str, Any]) -> list[str]:
+    """What ``virtualarm info`` prints of the obstacles (the ``obstacles`` entry of its JSON)."""
+    if not info:
+        return []
+    d0, gain = info["distance"], info["gain"]
+    lines = [f"{len(info['list'])} obstacles, influence distance d0 = {d0:g} m, gain {gain:g} J:"]
+    for o in info["list"]:
+        size = ", ".join(f"{d:g}" for d in o["dimensions"])
+        position = ", ".join(f"{v:.3f}" for v in o["position"])
+        lines.append(f"  {o['name']:<16s} {o['shape']} ({size}) m at ({position}) m")
+    lines.append("start clearance of each body [m] (watched by):")
+    for body in info["bodies"]:
+        who = body["watched_by"] or "nobody: the fixed base"
+        lines.append(f"  {body['name']:<24s} on {body['joint']:<16s} {body['start_clearance']:9.4f}  ({who})")
+    lines.append(
+        f"  H(0) {info['H0_J']:.4g} J: while H does not rise, no body comes closer than "
+        f"{info['clearance_bound']:.4g} m to an obstacle"
+    )
+    return lines

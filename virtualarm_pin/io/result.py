@@ -15,9 +15,9 @@ from typing import Any
 import numpy as np
 
 from virtualarm_pin.exceptions import VirtualArmError
-from virtualarm_pin.record import CONTRACT as ARRAYS
-from virtualarm_pin.record import OPTIONAL
-from virtualarm_pin.robot import BUNDLED, Robot, load_robot
+from virtualarm_pin.model.robot import BUNDLED, Robot, load_robot
+from virtualarm_pin.sim.record import CONTRACT as ARRAYS
+from virtualarm_pin.sim.record import OPTIONAL
 
 
 class ResultFileError(VirtualArmError):
@@ -158,7 +158,7 @@ class Result:
         }
         mjcf = self.meta.get("mjcf_path")
         if mjcf:  # an MJCF robot: its file (meshes and includes are relative to it)
-            from virtualarm_pin.mjcf import load_mjcf
+            from virtualarm_pin.model.mjcf import load_mjcf
 
             if not Path(mjcf).is_file():
                 raise ResultFileError(f"the MJCF file of this run, {mjcf}, is not there any more")

@@ -281,3 +281,22 @@ def counts_meta(effort_steps: Any, rate_steps: Any) -> dict[str, list[int]]:
         "clamp_effort_steps": [int(c) for c in effort_steps],
         "clamp_rate_steps": [int(c) for c in rate_steps],
     }
+
+
+def limits_lines(info: dict[str, Any]) -> list[str]:
+    """What ``virtualarm info`` prints of the limits (the ``limits`` entry of its JSON)."""
+    lines = []
+    if "barrier" in info:
+        barrier = info["barrier"]
+        held = "no joint can" if barrier["H0_J"] < barrier["wall_J"] else "a joint could"
+        lines.append(
+            f"joint-limit barrier on {', '.join(barrier['joints']) or 'no joint'}: margin "
+            f"{barrier['margin']:g}, stiffness {barrier['stiffness']:g}; U at a limit "
+            f"{barrier['wall_J']:.4g} J, H(0) {barrier['H0_J']:.4g} J: while H does not rise, {held} "
+            "reach its limit"
+        )
+    if "effort" in info:
+        lines.append("effort clamp: " + ", ".join(f"{e:g}" for e in info["effort"]) + " N m (or N)")
+    if "torque_rate" in info:
+        lines.append(f"torque rate limit: {info['torque_rate']:g} N m/s")
+    return lines

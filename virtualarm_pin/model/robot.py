@@ -25,7 +25,7 @@ import pinocchio as pin
 from lxml import etree
 
 from virtualarm_pin.exceptions import ChainError, NameNotFound, RobotLoadError
-from virtualarm_pin.urdf_check import check_urdf
+from virtualarm_pin.model.urdf_check import check_urdf
 
 BUNDLED = ("planar3", "planar5")
 
@@ -82,7 +82,7 @@ class Robot:
 
     Attributes:
         model: the chain alone (joints 1..m in chain order); frames of virtual arms are added
-            to it by :mod:`virtualarm_pin.placement`.
+            to it by :mod:`virtualarm_pin.model.placement`.
         visual_model, collision_model: geometry, reduced with the model (may be empty).
         joint_names: the m chain joints, base to tip.
         joint_kinds: "revolute", "continuous" or "prismatic" for each chain joint.
@@ -176,7 +176,7 @@ def bundled_urdf_dir() -> Path:
     packaged = Path(str(importlib.resources.files("virtualarm_pin"))) / "urdf"
     if packaged.is_dir():
         return packaged
-    return Path(__file__).resolve().parent.parent / "urdf"
+    return Path(__file__).resolve().parents[2] / "urdf"  # virtualarm_pin/model/robot.py -> the clone
 
 
 def erd_names() -> list[str]:
@@ -261,7 +261,7 @@ def parse_xml(
 
 
 def _validate_urdf(text: str, source: str) -> etree._Element:
-    """Parse the URDF strictly and check its structure (:mod:`virtualarm_pin.urdf_check`)."""
+    """Parse the URDF strictly and check its structure (:mod:`virtualarm_pin.model.urdf_check`)."""
     root = parse_xml(text, source, kind="URDF", root_tag="robot")
     check_urdf(root, source)
     return root

@@ -1,8 +1,8 @@
 """Closed-loop simulation with Pinocchio's forward dynamics (ABA), headless.
 
 State: configuration q, velocity v and the multiplier's s (eq. (19)), integrated together at
-a fixed step dt by an integrator of :mod:`virtualarm_pin.integrators`. Every recorded sample
-(:mod:`virtualarm_pin.record`) holds the state, the torque applied from it, the virtual
+a fixed step dt by an integrator of :mod:`virtualarm_pin.sim.integrators`. Every recorded sample
+(:mod:`virtualarm_pin.sim.record`) holds the state, the torque applied from it, the virtual
 end-effectors, and the energy function H = V + E + n lambda Q, eq. (11), with V = 1/2 v^T M v
 (12) and E the task-spring energy (13).
 
@@ -23,16 +23,16 @@ import numpy as np
 import pinocchio as pin
 
 from virtualarm_pin import native
-from virtualarm_pin.config import SimConfig
-from virtualarm_pin.controller import ControlOutput
+from virtualarm_pin.controller import Controller
 from virtualarm_pin.exceptions import ParameterError, SimulationDiverged, StabilityWarning, StepFailed
-from virtualarm_pin.integrators import INTEGRATORS
-from virtualarm_pin.limits import TorqueLimiter, counts_meta
-from virtualarm_pin.obstacles import obstacles_meta
-from virtualarm_pin.record import EnergyWatch, Recorder
-from virtualarm_pin.result import Result
-from virtualarm_pin.step import Controller
-from virtualarm_pin.stepcheck import check_step
+from virtualarm_pin.io.config import SimConfig
+from virtualarm_pin.io.result import Result
+from virtualarm_pin.law.limits import TorqueLimiter, counts_meta
+from virtualarm_pin.law.obstacles import obstacles_meta
+from virtualarm_pin.law.subsystem import ControlOutput
+from virtualarm_pin.sim.integrators import INTEGRATORS
+from virtualarm_pin.sim.record import EnergyWatch, Recorder
+from virtualarm_pin.sim.stability import check_step
 from virtualarm_pin.system import VirtualArmSystem
 
 Progress = Callable[[float, float], None]
@@ -59,7 +59,7 @@ def simulate(
 
     Args:
         system: robot, arms, potential and multiplier.
-        config: how to simulate (:class:`~virtualarm_pin.config.SimConfig`); the keywords
+        config: how to simulate (:class:`~virtualarm_pin.io.config.SimConfig`); the keywords
             below override its fields.
         duration: simulated time [s].
         dt: the fixed step [s].
@@ -89,21 +89,14 @@ def simulate(
         raise ParameterError("sim.plant", "subsystem nodes run on the pinocchio plant only")
     loop, ctrl, why_python = None, None, ""
     if config.plant == "mujoco":
-        from virtualarm_pin import mujoco_plant
+        from virtualarm_pin.plants import mujoco as mujoco_plant
 
         mujoco_plant.load_mujoco()  # a clear error before anything else when it is missing
         ctrl = Controller(system, backend=config.backend)
         why_python = ctrl.backend_reason
     else:
         loop, why_python = _native_loop(system, config)
-    check = check_step(system, config.dt, integrator=config.integrator)
-    if not check.ok:
-        warnings.warn(
-            f"dt = {config.dt:g} s is too long for this loop at the start posture: {check.describe()}; "
-            f"use dt <= {check.safe_dt:.3g} s",
-            StabilityWarning,
-            stacklevel=2,
-        )
+    _warn_if_unstable(system, config)
     model = system.model
     recorder = Recorder(config.samples, nq=model.nq, m=model.nv, n=system.n_arms)
     watch = EnergyWatch()
@@ -119,53 +112,11 @@ def simulate(
         return counts_meta(*limiter.counts) if limiter is not None else {}
 
     def finish(count: int, wall: float, status: str) -> Result:
-        info = {
-            "robot": system.robot.source,
-            "tip": system.robot.tip,
-            "urdf_text": system.robot.urdf_text,
-            "mjcf_path": system.robot.mjcf_path,
-            "locked": system.robot.locked,
-            "joint_limits": [
-                [float(lo), float(hi)] if np.isfinite(lo) and np.isfinite(hi) else None
-                for lo, hi in zip(*system.robot.limits())
-            ],
-            "limits": dataclasses.asdict(system.limits),
-            **obstacles_meta(system),
-            **dataclasses.asdict(config),
-            "potential": system.potential.kind,
-            "maximize": system.potential.maximize,
-            "gravity": model.gravity.linear.tolist(),
-            "actual": system.actual,
-            "status": status,
-            "backend": ctrl.backend if ctrl is not None else ("python" if loop is None else "native"),
-            "backend_reason": why_python,
-            "wall_s": wall,
-            **watch.meta(),
-            **clamp_meta(),
-        }
-        why = [
-            reason
-            for reason, found in (
-                ("the potential is maximised", system.potential.maximize),
-                ("a target moves", any(a.moving for a in system.resolved)),
-                (
-                    "a torque clamp acted",
-                    any(sum(info.get(k, [])) for k in ("clamp_effort_steps", "clamp_rate_steps")),
-                ),
-            )
-            if found
-        ]
-        info |= {"certified": not why, "not_certified_because": why, **(meta or {})}
-        arrays = recorder.finish(count, system.robot)
-        if system.avoidance is None:
-            del arrays["clearance"]  # interface §2: only with obstacles
-        return Result(
-            arrays=arrays,
-            arm_names=tuple(a.name for a in system.resolved),
-            joint_names=system.robot.joint_names,
-            axes=tuple(a.axes for a in system.arms),
-            meta=info,
-        )
+        backend = ctrl.backend if ctrl is not None else ("python" if loop is None else "native")
+        info = _run_meta(system, config, status=status, backend=backend, why_python=why_python, wall=wall)
+        info |= watch.meta() | clamp_meta()
+        info |= _certificate(system, info) | (meta or {})
+        return _result(system, recorder.finish(count, system.robot), info)
 
     start = time.perf_counter()
     report_every = max(1, config.steps // 100)
@@ -189,6 +140,75 @@ def simulate(
     if bad_step >= 0:
         raise SimulationDiverged(_diverged(system, config, bad_step, result), result)
     return result
+
+
+def _warn_if_unstable(system: VirtualArmSystem, config: SimConfig) -> None:
+    """A StabilityWarning where dt is too long for the linearised loop at the start posture."""
+    check = check_step(system, config.dt, integrator=config.integrator)
+    if not check.ok:
+        warnings.warn(
+            f"dt = {config.dt:g} s is too long for this loop at the start posture: {check.describe()}; "
+            f"use dt <= {check.safe_dt:.3g} s",
+            StabilityWarning,
+            stacklevel=3,
+        )
+
+
+def _run_meta(
+    system: VirtualArmSystem, config: SimConfig, *, status: str, backend: str, why_python: str, wall: float
+) -> dict[str, Any]:
+    """The result's meta (interface §2): the robot, the settings, how the run went [s]."""
+    robot = system.robot
+    return {
+        "robot": robot.source,
+        "tip": robot.tip,
+        "urdf_text": robot.urdf_text,
+        "mjcf_path": robot.mjcf_path,
+        "locked": robot.locked,
+        "joint_limits": [
+            [float(lo), float(hi)] if np.isfinite(lo) and np.isfinite(hi) else None
+            for lo, hi in zip(*robot.limits())
+        ],
+        "limits": dataclasses.asdict(system.limits),
+        **obstacles_meta(system),
+        **dataclasses.asdict(config),
+        "potential": system.potential.kind,
+        "maximize": system.potential.maximize,
+        "gravity": system.model.gravity.linear.tolist(),
+        "actual": system.actual,
+        "status": status,
+        "backend": backend,
+        "backend_reason": why_python,
+        "wall_s": wall,
+    }
+
+
+def _certificate(system: VirtualArmSystem, info: dict[str, Any]) -> dict[str, Any]:
+    """Whether H is a certificate of the run, and if not, why (a maximised Q, a moving target, a clamp)."""
+    clamped = any(sum(info.get(k, [])) for k in ("clamp_effort_steps", "clamp_rate_steps"))
+    why = [
+        reason
+        for reason, found in (
+            ("the potential is maximised", system.potential.maximize),
+            ("a target moves", any(a.moving for a in system.resolved)),
+            ("a torque clamp acted", clamped),
+        )
+        if found
+    ]
+    return {"certified": not why, "not_certified_because": why}
+
+
+def _result(system: VirtualArmSystem, arrays: dict[str, np.ndarray], info: dict[str, Any]) -> Result:
+    """The result of a run from its recorded arrays and meta."""
+    if system.avoidance is None:
+        del arrays["clearance"]  # interface §2: only with obstacles
+    return Result(
+        arrays=arrays,
+        arm_names=tuple(a.name for a in system.resolved),
+        joint_names=system.robot.joint_names,
+        axes=tuple(a.axes for a in system.arms),
+        meta=info,
+    )
 
 
 def _python_loop(

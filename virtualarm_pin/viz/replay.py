@@ -26,7 +26,7 @@ import numpy as np
 import pinocchio as pin
 
 from virtualarm_pin.exceptions import VirtualArmError
-from virtualarm_pin.result import Result
+from virtualarm_pin.io.result import Result
 
 FPS = 30
 #: Repetitions of the looping animation (meshcat plays it that many times, then stops).
@@ -62,6 +62,35 @@ def frame_samples(t: np.ndarray, fps: int = FPS) -> np.ndarray:
     return np.minimum(np.searchsorted(t, np.arange(frames) / fps - 1e-12), len(t) - 1)
 
 
+def _draw_markers(vis, n: int, frames: dict[int, int], radius: float) -> None:
+    """Each arm's point and target as spheres (radius [m]); triads at the oriented arms' frames."""
+    g = _meshcat().geometry
+    for i in range(n):
+        colour = PALETTE[i % len(PALETTE)]
+        vis[f"markers/{i}"].set_object(g.Sphere(radius), g.MeshLambertMaterial(color=colour))
+        vis[f"targets/{i}"].set_object(
+            g.Sphere(1.8 * radius),
+            g.MeshLambertMaterial(color=colour, opacity=0.35, transparent=True),
+        )
+    for i in frames:  # a triad at each oriented arm's frame, a translucent one at its target
+        vis[f"triads/{i}"].set_object(_triad(g, 6 * radius, opacity=1.0))
+        vis[f"target_triads/{i}"].set_object(_triad(g, 6 * radius, opacity=0.35))
+
+
+def _set_camera(vis, points: np.ndarray) -> bool:
+    """Place the camera to see every point (k, 3) [m]; return whether the motion is planar.
+
+    Meshcat 0.3.2 orbits the world origin (the base) and lives in a y-up frame, world (x, y, z)
+    being (x, z, -y) there: far enough for the whole motion, planar arms from above.
+    """
+    planar = bool(np.ptp(points[:, 2]) < 1e-9)
+    reach = float(np.max(np.linalg.norm(points, axis=1)))
+    distance = 1.7 * reach + 0.3
+    offset = [0.0, distance, 1e-3] if planar else [0.8 * distance, 0.6 * distance, 0.8 * distance]
+    vis["/Cameras/default/rotated/<object>"].set_property("position", offset)
+    return planar
+
+
 def build_scene(vis, result: Result) -> dict[str, object]:
     """Draw the run into a Meshcat visualizer and set its animation; return scene facts."""
     meshcat = _meshcat()
@@ -77,30 +106,14 @@ def build_scene(vis, result: Result) -> dict[str, object]:
     points = np.concatenate([X.reshape(-1, 3), targets.reshape(-1, 3), np.zeros((1, 3))])
     low, high = points.min(axis=0), points.max(axis=0)
     size = float(max(np.max(high - low), 0.2))
-    radius = 0.015 * size
-    for i in range(len(result.arm_names)):
-        colour = PALETTE[i % len(PALETTE)]
-        vis[f"markers/{i}"].set_object(g.Sphere(radius), g.MeshLambertMaterial(color=colour))
-        vis[f"targets/{i}"].set_object(
-            g.Sphere(1.8 * radius),
-            g.MeshLambertMaterial(color=colour, opacity=0.35, transparent=True),
-        )
     frames = _oriented_frames(result, robot)
-    for i in frames:  # a triad at each oriented arm's frame, a translucent one at its target
-        vis[f"triads/{i}"].set_object(_triad(g, 6 * radius, opacity=1.0))
-        vis[f"target_triads/{i}"].set_object(_triad(g, 6 * radius, opacity=0.35))
+    _draw_markers(vis, len(result.arm_names), frames, 0.015 * size)
     data = robot.model.createData()
     path = X[:, result.actual].T.astype(np.float32)
     vis["path"].set_object(g.Line(g.PointsGeometry(path), g.LineBasicMaterial(color=0xFF7F0E, linewidth=2)))
     vis["base_frame"].set_object(g.triad(0.15 * size))
 
-    # camera: meshcat 0.3.2 orbits the world origin (the base) and lives in a y-up frame, world
-    # (x, y, z) being (x, z, -y) there; far enough for the whole motion, planar arms from above
-    planar = bool(np.ptp(points[:, 2]) < 1e-9)
-    reach = float(np.max(np.linalg.norm(points, axis=1)))
-    distance = 1.7 * reach + 0.3
-    offset = [0.0, distance, 1e-3] if planar else [0.8 * distance, 0.6 * distance, 0.8 * distance]
-    vis["/Cameras/default/rotated/<object>"].set_property("position", offset)
+    planar = _set_camera(vis, points)
     centre = (low + high) / 2
 
     def place(frame_vis, i: int) -> None:
@@ -146,7 +159,7 @@ class _Near:
     """The obstacles of a result (grey) and its bodies tinted red while within d0 of one."""
 
     def __init__(self, vis, result: Result, robot) -> None:
-        from virtualarm_pin.obstacles import Avoidance, AvoidanceConfig, Obstacle, robot_bodies
+        from virtualarm_pin.law.obstacles import Avoidance, AvoidanceConfig, Obstacle, robot_bodies
 
         self.obstacles = [
             Obstacle(
@@ -245,7 +258,7 @@ def export_html(result: Result, path: str | Path) -> Path:
 
     A private Meshcat server on a free loopback port builds the scene; it is stopped after.
     """
-    from virtualarm_pin.meshcat_server import MeshcatServer
+    from virtualarm_pin.viz.meshcat_server import MeshcatServer
 
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
@@ -266,7 +279,7 @@ def replay(result: Result, *, port: int = 0, duration: float | None = None, anno
         announce: called with the URL once the scene is up.
 
     """
-    from virtualarm_pin.meshcat_server import MeshcatServer
+    from virtualarm_pin.viz.meshcat_server import MeshcatServer
 
     with MeshcatServer(web_port=port) as server:
         vis = _connect(server.zmq_url)

@@ -25,8 +25,8 @@ import numpy as np
 import pinocchio as pin
 
 from virtualarm_pin import native
-from virtualarm_pin.config import SimConfig
-from virtualarm_pin.obstacles import clearance_bound, obstacles_meta
+from virtualarm_pin.io.config import SimConfig
+from virtualarm_pin.law.obstacles import clearance_bound, obstacles_meta
 from virtualarm_pin.system import VirtualArmSystem
 
 CONSEQUENCE = {

@@ -16,7 +16,7 @@ from typing import Any
 
 import numpy as np
 
-from virtualarm_pin.robot import Robot
+from virtualarm_pin.model.robot import Robot
 
 
 @dataclass(frozen=True)

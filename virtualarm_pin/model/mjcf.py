@@ -28,9 +28,9 @@ import numpy as np
 import pinocchio as pin
 from lxml import etree
 
-from virtualarm_pin.config import SimConfig
-from virtualarm_pin.exceptions import ChainError, RobotLoadError
-from virtualarm_pin.robot import Robot, build_geometries, parse_xml, reduce_to_chain
+from virtualarm_pin.exceptions import ChainError, ParameterError, RobotLoadError
+from virtualarm_pin.io.config import SimConfig
+from virtualarm_pin.model.robot import Robot, build_geometries, parse_xml, reduce_to_chain
 
 #: Largest difference allowed between the control model and MuJoCo's at the load-time check.
 TOLERANCE = 1e-9
@@ -151,8 +151,6 @@ def plant_model(
     """MuJoCo's model of an MJCF robot as the plant runs it (module docstring); with contacts, obstacles."""
     import mujoco
 
-    from virtualarm_pin.mujoco_plant import obstacle_geom
-
     if robot.mjcf_path is None:
         raise RobotLoadError(f"{robot.source}: not an MJCF robot")
     try:
@@ -166,7 +164,7 @@ def plant_model(
                 if not _floating(body):
                     body.gravcomp = 1.0
         for obstacle in obstacles if config.contacts else ():
-            kind, size, pos, quat = obstacle_geom(obstacle)
+            kind, size, pos, quat = obstacle.mujoco_geom()
             geom = spec.worldbody.add_geom(name=obstacle.name, pos=pos, quat=quat)
             geom.type = getattr(mujoco.mjtGeom, f"mjGEOM_{kind.upper()}")
             geom.size[: len(size)] = size
@@ -235,8 +233,6 @@ def compare_with_mujoco(robot: Robot, model: Any, *, postures: int = 3) -> str:
     """What differs between the chain's M, g and body placements and MuJoCo's ("" when nothing)."""
     import mujoco
 
-    from virtualarm_pin.mujoco_plant import chain_addresses_of, full_mass_matrix
-
     data = mujoco.MjData(model)
     qpos, dof = chain_addresses_of(robot.joint_names, model)
     pmodel = robot.model
@@ -272,3 +268,39 @@ def compare_with_mujoco(robot: Robot, model: Any, *, postures: int = 3) -> str:
                 if gap > TOLERANCE:
                     return f"the placement of body {body_name!r}, by {gap:.3g} m"
     return ""
+
+
+INSTALL_HINT = "MuJoCo is not installed: pip install 'virtualarm_pin[mujoco]' (or pip install mujoco)"
+
+
+def load_mujoco() -> Any:
+    """The mujoco module, or a ParameterError naming how to install it."""
+    try:
+        import mujoco
+    except ImportError:
+        raise ParameterError("sim.plant", INSTALL_HINT) from None
+    return mujoco
+
+
+def chain_addresses_of(joint_names: tuple[str, ...], model: Any) -> tuple[np.ndarray, np.ndarray]:
+    """Where each chain joint's position and velocity sit in MuJoCo's qpos and qvel (by name)."""
+    mujoco = load_mujoco()
+    qpos, dof = [], []
+    for name in joint_names:
+        joint = mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_JOINT, name)
+        if joint < 0:
+            raise ParameterError("sim.plant", f"the MuJoCo model has no joint {name!r}")
+        qpos.append(model.jnt_qposadr[joint])
+        dof.append(model.jnt_dofadr[joint])
+    return np.array(qpos), np.array(dof)
+
+
+def full_mass_matrix(model: Any, data: Any) -> np.ndarray:
+    """MuJoCo's dense M(q) at the state in ``data`` (after mj_forward)."""
+    mujoco = load_mujoco()
+    mass = np.zeros((model.nv, model.nv))
+    try:
+        mujoco.mj_fullM(model, data, mass)  # MuJoCo >= 4
+    except TypeError:
+        mujoco.mj_fullM(model, mass, data.qM)
+    return mass

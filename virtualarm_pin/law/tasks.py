@@ -22,15 +22,40 @@ done): a subsystem evaluates its task alone.
 from __future__ import annotations
 
 from abc import ABC, abstractmethod
+from collections.abc import Callable, Mapping
 from dataclasses import dataclass
-from typing import Any, ClassVar
+from typing import TYPE_CHECKING, Any, ClassVar
 
 import numpy as np
 import pinocchio as pin
 
-from virtualarm_pin.paths import Path
+from virtualarm_pin.checks import as_vector, axis_indices, positive, rotation_of
+from virtualarm_pin.exceptions import ParameterError
+from virtualarm_pin.law.paths import Path, parse_path
+
+if TYPE_CHECKING:
+    from virtualarm_pin.model.arms import VirtualArm
 
 LWA = pin.ReferenceFrame.LOCAL_WORLD_ALIGNED
+
+
+@dataclass(frozen=True)
+class ArmSite:
+    """Where an arm's tasks are built: its frame, and where things are at the start posture.
+
+    Attributes:
+        frame_id: the arm's frame in the shared model.
+        start: the frame's world pose at the start posture.
+        locate: the world position [m] of an ``at`` form (a target given as a point of the
+            robot) at the start posture; called with (form, where).
+        place: where the arm was given (``arms[2]``), for messages.
+
+    """
+
+    frame_id: int
+    start: pin.SE3
+    locate: Callable[[str, str], np.ndarray]
+    place: str
 
 
 @dataclass(frozen=True)
@@ -69,6 +94,16 @@ class Task(ABC):
     def compiled(self) -> dict[str, Any]:
         """The fields of the compiled ``TaskSpec`` this task fills (besides kind, arm and point)."""
 
+    @classmethod
+    @abstractmethod
+    def from_arm(cls, arm: VirtualArm, site: ArmSite) -> Task | None:
+        """The task of this kind of ``arm`` from its keys, checked; None where the arm asks for none.
+
+        Raises:
+            ParameterError: a key of this kind out of range, naming ``site.place`` and the key.
+
+        """
+
     @property
     def moving(self) -> bool:
         """Whether the target moves."""
@@ -90,7 +125,7 @@ class PointTask(Task):
         target: X^{i*}, world position (3,) [m] (where a path starts); only the controlled
             axes are used.
         weight: W^i over the controlled axes [N/m].
-        path: a moving target (:mod:`virtualarm_pin.paths`); None: ``target``, fixed.
+        path: a moving target (:mod:`virtualarm_pin.law.paths`); None: ``target``, fixed.
 
     """
 
@@ -119,6 +154,34 @@ class PointTask(Task):
     def compiled(self) -> dict[str, Any]:
         """Its target [m], weights [N/m] and path."""
         return {"target": self.target, "weight": self.weight, "path": self.path}
+
+    @classmethod
+    def from_arm(cls, arm: VirtualArm, site: ArmSite) -> PointTask:
+        """Every arm's: ``target`` (a position, "initial", a point of the robot, a path), ``stiffness``."""
+        place = site.place
+        path = parse_path(arm.target, f"{place}.target") if isinstance(arm.target, Mapping) else None
+        target = path.position(0.0)[0] if path is not None else _position(arm, site, f"{place}.target")
+        size = len(arm.axes)
+        weight = positive(as_vector(arm.stiffness, size), size, f"{place}.stiffness", "stiffness", "N/m")
+        return cls(frame_id=site.frame_id, axes=arm.axis_indices, target=target, path=path, weight=weight)
+
+
+def _position(arm: VirtualArm, site: ArmSite, where: str) -> np.ndarray:
+    """World target (3,) [m] of an arm: a position, "initial", or an ``at`` form."""
+    start = site.start.translation.copy()
+    if isinstance(arm.target, str):
+        return start if arm.target == "initial" else site.locate(arm.target, where)
+    target = np.asarray(arm.target, dtype=float).ravel()
+    if target.size == len(arm.axes) and target.size != 3:
+        start[list(arm.axis_indices)] = target
+        target = start
+    if target.size != 3:
+        raise ParameterError(
+            where, f"has {target.size} values, expected 3 (x, y, z) or one per axis ({arm.axes})"
+        )
+    if not np.all(np.isfinite(target)):
+        raise ParameterError(where, f"is not finite: {target.tolist()}")
+    return target
 
 
 @dataclass(frozen=True)
@@ -182,6 +245,40 @@ class OrientationTask(Task):
     def compiled(self) -> dict[str, Any]:
         """Its target rotation, weights [N m/rad] and path."""
         return {"target_rotation": self.target, "weight": self.weight, "path": self.path}
+
+    @classmethod
+    def from_arm(cls, arm: VirtualArm, site: ArmSite) -> OrientationTask | None:
+        """From ``orientation`` (quaternion, "initial", path), ``rotational_stiffness``, ``rotation_axes``."""
+        if arm.orientation is None:
+            return None
+        place = site.place
+        if arm.at.startswith("link:"):
+            raise ParameterError(
+                f"{place}.orientation",
+                "a point on a link has its link's orientation: put the arm at a frame or a joint",
+            )
+        axes = axis_indices(arm.rotation_axes, f"{place}.rotation_axes")
+        path = None
+        if isinstance(arm.orientation, Mapping):
+            path = parse_path(arm.orientation, f"{place}.orientation", rotation=True)
+            target = path.rotation(0.0)[0]
+        elif isinstance(arm.orientation, str):
+            if arm.orientation != "initial":
+                raise ParameterError(
+                    f"{place}.orientation",
+                    f'must be a quaternion [x, y, z, w] or "initial", got {arm.orientation!r}',
+                )
+            target = site.start.rotation.copy()
+        else:
+            target = rotation_of(arm.orientation, f"{place}.orientation")
+        weight = positive(
+            as_vector(arm.rotational_stiffness, len(axes)),
+            len(axes),
+            f"{place}.rotational_stiffness",
+            "rotational stiffness",
+            "N m/rad",
+        )
+        return cls(frame_id=site.frame_id, weight=weight, axes=axes, target=target, path=path)
 
 
 #: Every task kind by its name (the compiled side must know the same names or refuse them).

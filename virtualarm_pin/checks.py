@@ -1,0 +1,72 @@
+"""Small checked conversions of what a user wrote, shared by every kind: a leaf module.
+
+Each raises :class:`~virtualarm_pin.exceptions.ParameterError` naming where the value came from
+(``where``, a scenario key such as ``arms[2].stiffness``), so that every kind's message has the
+same shape. Nothing here imports another module of the package but the exceptions.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Iterable, Sequence
+from typing import Any
+
+import numpy as np
+import pinocchio as pin
+
+from virtualarm_pin.exceptions import ParameterError
+
+#: The world axes by name, in the order a subset of them must keep ("xy", "xz", "xyz", ...).
+AXES = "xyz"
+
+
+def as_vector(value: float | Sequence[float], size: int) -> np.ndarray:
+    """A scalar broadcast to ``size`` values, or the given values as an array."""
+    array = np.atleast_1d(np.asarray(value, dtype=float))
+    return np.full(size, array[0]) if array.size == 1 else array
+
+
+def positive(values: np.ndarray, size: int, where: str, what: str, unit: str) -> np.ndarray:
+    """``values`` if it holds ``size`` positive finite numbers [``unit``]; else ParameterError."""
+    if values.size != size:
+        raise ParameterError(where, f"{what} has {values.size} values, expected 1 or {size}")
+    if not np.all(np.isfinite(values)) or np.any(values <= 0):
+        raise ParameterError(where, f"{what} must be positive and finite [{unit}], got {values.tolist()}")
+    return values
+
+
+def axis_indices(axes: str, where: str) -> tuple[int, ...]:
+    """The indices (0 = x, 1 = y, 2 = z) of a subset of "xyz" given in that order."""
+    if not axes or any(a not in AXES for a in axes) or "".join(sorted(set(axes))) != axes:
+        raise ParameterError(where, f'{axes!r} is not a subset of "xyz" in that order')
+    return tuple(AXES.index(a) for a in axes)
+
+
+def unique(names: Iterable[str], where: str, what: str) -> None:
+    """Refuse repeated names, listing them: ``{what} names must be unique``."""
+    names = list(names)
+    repeated = sorted({n for n in names if names.count(n) > 1})
+    if repeated:
+        raise ParameterError(where, f"{what} names must be unique, repeated: {', '.join(repeated)}")
+
+
+def floats(value: Any) -> np.ndarray | None:
+    """``value`` as a float array, or None where it is not numbers."""
+    try:
+        return np.asarray(value, dtype=float)
+    except (TypeError, ValueError):
+        return None
+
+
+def rotation_of(quaternion: Sequence[float], where: str) -> np.ndarray:
+    """The rotation matrix of a unit quaternion (x, y, z, w); ParameterError unless it is one."""
+    values = np.asarray(quaternion, dtype=float).ravel()
+    if values.shape != (4,) or not np.all(np.isfinite(values)):
+        raise ParameterError(
+            where, f"must be a quaternion of 4 finite numbers [x, y, z, w], got {values.tolist()}"
+        )
+    if abs(np.linalg.norm(values) - 1.0) > 1e-6:
+        raise ParameterError(
+            where, f"is not a unit quaternion (norm {np.linalg.norm(values):.6g}): {values.tolist()}"
+        )
+    x, y, z, w = values / np.linalg.norm(values)
+    return pin.Quaternion(w, x, y, z).matrix()

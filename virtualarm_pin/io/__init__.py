@@ -1,0 +1,1 @@
+"""What users write and read: scenario files, [sim] settings, result files and summaries."""

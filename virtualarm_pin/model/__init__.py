@@ -1,0 +1,1 @@
+"""Robot models: loading URDF and MJCF, the chain, virtual end-effector frames, arm descriptions."""

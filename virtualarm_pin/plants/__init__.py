@@ -1,0 +1,1 @@
+"""Plants other than Pinocchio's ABA, driven through the step API (MuJoCo)."""

@@ -1,0 +1,1 @@
+"""The closed loop: integrators, the record, simulate(), the step-size (stability) check."""

@@ -1,0 +1,1 @@
+"""Viewing: Meshcat replays and server, matplotlib figures."""
