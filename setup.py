@@ -38,7 +38,8 @@ def native_extension() -> Extension:
         print("libcoal not found: the compiled loop is built without obstacles", file=sys.stderr)
     extension = Pybind11Extension(
         "virtualarm_pin.native._native",
-        ["virtualarm_pin/native/_native.cpp"],
+        ["virtualarm_pin/native/bindings.cpp"],  # includes the headers beside it: one unit
+        depends=[str(p) for p in sorted(Path("virtualarm_pin/native").glob("*.hpp"))],
         include_dirs=include,
         define_macros=[  # as Pinocchio's CMake targets define them, less its explicit instantiations
             ("BOOST_MPL_LIMIT_LIST_SIZE", "30"),

@@ -1,0 +1,209 @@
+// The Python side of the compiled loop: every conversion between Python and the C++ core
+// (spec fields, the record's arrays, dicts, bytes, callbacks) is here, and nowhere else.
+//
+// The core (the headers beside this file, one per kind) is the law's second implementation, on
+// Pinocchio's header-only algorithms; the Python one (law/subsystem.py) is the reference, and the
+// parity tests compare the two over every registered kind. virtualarm_pin.native fills one
+// LoopSpec (named fields) from a system; the loop rebuilds the Pinocchio model from its joints
+// (no shared library of Pinocchio is linked, so no ABI has to match) and runs whole simulations,
+// writing every recorded sample straight into the arrays of sim/record.py's FIELDS. A new kind is
+// one class in its header, with its name in the enum that virtualarm_pin.native maps the Python
+// registries onto: a name missing here is refused there by name, and the Python loop runs.
+// Still one translation unit (this file includes the rest), so the build time stays.
+//
+// Units: SI throughout (m, rad, kg, N, N m, s).
+
+#include <pybind11/eigen.h>
+#include <pybind11/functional.h>
+#include <pybind11/numpy.h>
+#include <pybind11/pybind11.h>
+#include <pybind11/stl.h>
+
+#include <cstring>
+#include <string>
+#include <string_view>
+
+#include "loop.hpp"
+
+namespace py = pybind11;
+using namespace virtualarm;
+
+namespace {
+
+// The writable float64 C-contiguous buffer rec[key] of shape (T, cols...), checked.
+double *column(py::dict rec, const char *key, long cols) {
+  py::object value = rec[key];
+  if (!py::isinstance<py::array_t<double, py::array::c_style>>(value))
+    throw std::invalid_argument(std::string(key) + " must be a C-contiguous float64 array");
+  auto a = value.cast<py::array_t<double, py::array::c_style>>();
+  if (a.ndim() < 1 || a.size() != a.shape(0) * cols || a.shape(0) != py::array(rec["t"]).shape(0))
+    throw std::invalid_argument(std::string(key) + " has the wrong shape");
+  return a.mutable_data();
+}
+
+// The record's arrays (a dict of record.py's FIELDS), checked: exactly those the loop writes.
+Record record_of(py::dict rec, const Loop &loop) {
+  Record c;
+  c.n = loop.arms(), c.m = loop.nv(), c.nq = loop.nq();
+  for (const std::string &key : RECORDED)
+    if (!rec.contains(key)) throw std::invalid_argument("the record has no " + key);
+  if (rec.size() != RECORDED.size()) throw std::invalid_argument("the record has arrays this loop does not write");
+  c.capacity = py::array(rec["t"]).shape(0);
+  py::object alive = rec["alive"];
+  if (!py::isinstance<py::array_t<bool, py::array::c_style>>(alive) || py::array(alive).size() != c.capacity * c.n)
+    throw std::invalid_argument("alive must be a C-contiguous bool array (T, n)");
+  c.alive = alive.cast<py::array_t<bool, py::array::c_style>>().mutable_data();
+  c.t = column(rec, "t", 1), c.H = column(rec, "H", 1), c.V = column(rec, "V", 1), c.E = column(rec, "E", 1);
+  c.lam = column(rec, "lam", 1), c.Q = column(rec, "Q", 1), c.U = column(rec, "U", 1);
+  c.w = column(rec, "manipulability", 1), c.clearance = column(rec, "clearance", 1);
+  c.q = column(rec, "q", c.nq), c.v = column(rec, "v", c.m), c.tau = column(rec, "tau", c.m);
+  c.E_arms = column(rec, "E_arms", c.n), c.X = column(rec, "X", 3 * c.n), c.X_target = column(rec, "X_target", 3 * c.n);
+  c.R_err = column(rec, "R_err", c.n), c.R_target = column(rec, "R_target", 4 * c.n);
+  return c;
+}
+
+py::dict evaluate(Loop &loop, const VectorXd &q, const VectorXd &v, double lam, double gravity_total, double t) {
+  const Evaluation out = loop.evaluate(q, v, lam, gravity_total, t);
+  py::dict d;
+  d["tau"] = out.tau, d["delta"] = out.delta, d["X"] = out.X, d["E"] = out.E, d["E_arms"] = out.E_arms;
+  d["Q"] = out.Q, d["U"] = out.U, d["clearance"] = out.clearance, d["manipulability"] = out.manipulability;
+  d["R_err"] = out.R_err, d["X_target"] = out.X_target, d["R_target"] = out.R_target;
+  return d;
+}
+
+// A node's answer: tau|delta as raw float64 bytes for state = q|v as raw float64 bytes.
+py::bytes answer(Loop &loop, py::bytes state, double lam, double gravity_total) {
+  const std::string_view raw(state);
+  const int nq = loop.nq(), nv = loop.nv();
+  if (raw.size() != sizeof(double) * (nq + nv)) throw std::invalid_argument("state has the wrong size");
+  std::vector<double> buffer(nq + nv);
+  std::memcpy(buffer.data(), raw.data(), raw.size());
+  const auto [tau, delta] = loop.answer(Eigen::Map<const VectorXd>(buffer.data(), nq),
+                                        Eigen::Map<const VectorXd>(buffer.data() + nq, nv), lam, gravity_total);
+  std::string reply(2 * nv * sizeof(double), '\0');
+  std::memcpy(reply.data(), tau.data(), nv * sizeof(double));
+  std::memcpy(reply.data() + nv * sizeof(double), delta.data(), nv * sizeof(double));
+  return py::bytes(reply);
+}
+
+// A whole run into rec; progress(t, duration) and torques(step, t, q, v, lam) -> (tau, delta,
+// alive) are Python callables or None; Ctrl-C stops it (checked with the progress).
+std::pair<long, long> run(Loop &loop, const VectorXd &q0, py::dict rec, py::object progress, long report_every,
+                          py::object torques) {
+  const Record columns = record_of(rec, loop);
+  RunHooks hooks;
+  hooks.report_every = report_every;
+  hooks.interrupted = [] {
+    if (PyErr_CheckSignals() != 0) throw py::error_already_set();
+  };
+  if (!progress.is_none()) hooks.progress = [&](double t, double duration) { progress(t, duration); };
+  if (!torques.is_none())
+    hooks.torques = [&](long step, double t, const VectorXd &q, const VectorXd &v, double lam, VectorXd &tau,
+                        VectorXd &delta, std::vector<char> &alive) {
+      const py::tuple out = torques(step, t, q, v, lam);
+      tau = out[0].cast<VectorXd>();
+      delta = out[1].cast<VectorXd>();
+      const auto flags = out[2].cast<py::array_t<bool, py::array::c_style | py::array::forcecast>>();
+      if (flags.size() != static_cast<long>(alive.size()))
+        throw std::invalid_argument("torques returned arrays of the wrong size");
+      for (size_t i = 0; i < alive.size(); ++i) alive[i] = flags.data()[i];
+    };
+  return loop.run(q0, columns, hooks);
+}
+
+}  // namespace
+
+PYBIND11_MODULE(_native, mod) {
+  mod.doc() = "Compiled closed loop of virtual arms (see virtualarm_pin.native).";
+  py::enum_<TaskKind>(mod, "TaskKind")
+      .value("point", TaskKind::point)
+      .value("orientation", TaskKind::orientation);
+  py::enum_<PotentialKind>(mod, "PotentialKind")
+      .value("none", PotentialKind::none)
+      .value("joint_displacement", PotentialKind::joint_displacement)
+      .value("manipulability", PotentialKind::manipulability);
+  py::enum_<PathKind>(mod, "PathKind")
+      .value("fixed", PathKind::fixed)
+      .value("waypoints", PathKind::waypoints)
+      .value("circle", PathKind::circle);
+  py::enum_<Integrator>(mod, "Integrator")
+      .value("semi_implicit_euler", Integrator::semi_implicit_euler)
+      .value("rk4", Integrator::rk4);
+  mod.attr("JOINTS") = JOINTS;
+  mod.attr("RECORDED") = RECORDED;
+  mod.attr("HAS_COAL") = HAS_COAL;
+#ifndef VIRTUALARM_NO_COAL
+  mod.attr("COAL_VERSION") = COAL_VERSION;  // the headers it was built with (libcoal is linked: must match)
+#else
+  mod.attr("COAL_VERSION") = "";
+#endif
+
+#define FIELD(Class, name) .def_readwrite(#name, &Class::name)
+  py::class_<JointSpec>(mod, "JointSpec")
+      .def(py::init<>()) FIELD(JointSpec, kind) FIELD(JointSpec, axis) FIELD(JointSpec, placement)
+          FIELD(JointSpec, mass) FIELD(JointSpec, com) FIELD(JointSpec, inertia);
+  py::class_<PointSpec>(mod, "PointSpec")
+      .def(py::init<>()) FIELD(PointSpec, carrier) FIELD(PointSpec, local) FIELD(PointSpec, rotation)
+          FIELD(PointSpec, axes);
+  py::class_<TaskSpec>(mod, "TaskSpec")
+      .def(py::init<>()) FIELD(TaskSpec, kind) FIELD(TaskSpec, arm) FIELD(TaskSpec, point) FIELD(TaskSpec, target)
+          FIELD(TaskSpec, target_rotation) FIELD(TaskSpec, weight) FIELD(TaskSpec, path);
+  py::class_<PathSpec>(mod, "PathSpec")
+      .def(py::init<>()) FIELD(PathSpec, kind) FIELD(PathSpec, points) FIELD(PathSpec, times)
+          FIELD(PathSpec, min_jerk) FIELD(PathSpec, center) FIELD(PathSpec, u) FIELD(PathSpec, w)
+              FIELD(PathSpec, radius) FIELD(PathSpec, frequency) FIELD(PathSpec, start);
+  py::class_<PotentialSpec>(mod, "PotentialSpec")
+      .def(py::init<>()) FIELD(PotentialSpec, kind) FIELD(PotentialSpec, epsilon) FIELD(PotentialSpec, sign)
+          FIELD(PotentialSpec, q_start) FIELD(PotentialSpec, point);
+  py::class_<BarrierSpec>(mod, "BarrierSpec")
+      .def(py::init<>()) FIELD(BarrierSpec, q_index) FIELD(BarrierSpec, v_index) FIELD(BarrierSpec, lower)
+          FIELD(BarrierSpec, upper) FIELD(BarrierSpec, margin) FIELD(BarrierSpec, stiffness) FIELD(BarrierSpec, share);
+  py::class_<ShapeSpec>(mod, "ShapeSpec")
+      .def(py::init<>()) FIELD(ShapeSpec, shape) FIELD(ShapeSpec, dimensions) FIELD(ShapeSpec, vertices)
+          FIELD(ShapeSpec, rotation) FIELD(ShapeSpec, position) FIELD(ShapeSpec, joint) FIELD(ShapeSpec, centre)
+              FIELD(ShapeSpec, bound);
+  py::class_<AvoidanceSpec>(mod, "AvoidanceSpec")
+      .def(py::init<>()) FIELD(AvoidanceSpec, obstacles) FIELD(AvoidanceSpec, bodies) FIELD(AvoidanceSpec, distance)
+          FIELD(AvoidanceSpec, gain);
+  py::class_<ClampSpec>(mod, "ClampSpec").def(py::init<>()) FIELD(ClampSpec, effort) FIELD(ClampSpec, rate);
+  py::class_<MultiplierSpec>(mod, "MultiplierSpec")
+      .def(py::init<>()) FIELD(MultiplierSpec, gmax) FIELD(MultiplierSpec, s0) FIELD(MultiplierSpec, alpha)
+          FIELD(MultiplierSpec, alpha_times_gprime);
+  py::class_<SimSpec>(mod, "SimSpec")
+      .def(py::init<>()) FIELD(SimSpec, integrator) FIELD(SimSpec, dt) FIELD(SimSpec, duration)
+          FIELD(SimSpec, steps) FIELD(SimSpec, record_every) FIELD(SimSpec, plant_gravity);
+  py::class_<LoopSpec>(mod, "LoopSpec")
+      .def(py::init<>()) FIELD(LoopSpec, joints) FIELD(LoopSpec, armature) FIELD(LoopSpec, gravity)
+          FIELD(LoopSpec, arms) FIELD(LoopSpec, tasks) FIELD(LoopSpec, damping) FIELD(LoopSpec, arm_damping)
+              FIELD(LoopSpec, feedforward) FIELD(LoopSpec, gravity_total)
+              FIELD(LoopSpec, actual) FIELD(LoopSpec, potential) FIELD(LoopSpec, barrier)
+                  FIELD(LoopSpec, avoidance) FIELD(LoopSpec, clamp) FIELD(LoopSpec, multiplier) FIELD(LoopSpec, sim);
+#undef FIELD
+
+  py::class_<Loop>(mod, "Loop")
+      .def(py::init<const LoopSpec &>(), py::arg("spec"))
+      .def_property_readonly("nq", &Loop::nq)
+      .def_property_readonly("nv", &Loop::nv)
+      .def_property_readonly("samples", &Loop::samples)
+      .def_property_readonly("rises", &Loop::rises)
+      .def("step_energy", &Loop::step_energy)
+      .def("aba", &Loop::aba)
+      .def("evaluate", &evaluate, py::arg("q"), py::arg("v"), py::arg("lam"), py::arg("gravity_total"),
+           py::arg("t") = 0.0)
+      .def("answer", &answer)
+      .def("run", &run)
+      .def("step", &Loop::step)
+      .def(
+          "bind", [](Loop &loop, py::dict rec) { loop.bind(record_of(rec, loop)); }, py::keep_alive<1, 2>())
+      .def("record", &Loop::record)
+      .def("torque", &Loop::torque)
+      .def("set_target", &Loop::set_target)
+      .def("set_rotation_target", &Loop::set_rotation_target)
+      .def("reset_targets", &Loop::reset_targets)
+      .def("clamp_counts", &Loop::clamp_counts)
+      .def("reset_clamp", &Loop::reset_clamp)
+      .def_property("s", &Loop::s, &Loop::set_s)
+      .def_property("time", &Loop::time, &Loop::set_time)
+      .def_property_readonly("lam", &Loop::lam)
+      .def_property_readonly("X", &Loop::X);
+}

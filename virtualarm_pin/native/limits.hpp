@@ -1,0 +1,106 @@
+// Limits (law/limits.py): the joint-limit barrier U and the actuators' torque clamp.
+#pragma once
+
+#include "chain.hpp"
+
+namespace virtualarm {
+
+struct BarrierSpec {  // limits.py: the joint-limit barrier U (no joints: off)
+  std::vector<int> q_index, v_index;  // each limited joint's place in q and v
+  VectorXd lower, upper;              // [rad or m]
+  double margin = 0.1, stiffness = 100;  // d [rad or m], k [N m/rad or N/m]
+  double share = 1;                      // the arms' summed shares of it (a node: its own)
+};
+
+struct ClampSpec {  // limits.py: the actuators' torque clamp
+  VectorXd effort;  // |tau_j| <= effort_j [N m or N] (empty: no effort clamp; inf: that joint none)
+  double rate = 0;  // |d tau_j / dt| <= rate [N m/s] (0: no rate limit)
+};
+
+
+constexpr double CONTINUATION = 0.1;  // x_c = d / 10: below it U continues by its Taylor polynomial
+
+// limits.barrier_profile: k/2 d^2 (d/x - 1)^2 for x < d, 0 beyond, its slope; returns false beyond d.
+bool barrier_profile(double x, double d, double k, double &value, double &slope) {
+  if (x >= d) return false;
+  const double xc = CONTINUATION * d, rc = 1.0 / CONTINUATION, r = d / std::max(x, xc);
+  value = 0.5 * k * d * d * (r - 1) * (r - 1), slope = -k * d * r * r * (r - 1);
+  if (x < xc) {  // second-order Taylor continuation at x_c
+    const double curvature = k * rc * rc * rc * (3 * rc - 2), h = x - xc;
+    value += slope * h + 0.5 * curvature * h * h;
+    slope += curvature * h;
+  }
+  return true;
+}
+
+class Barrier {
+ public:
+  explicit Barrier(const BarrierSpec &spec) : spec_(spec) {
+    const size_t n = spec.q_index.size();
+    if (spec.v_index.size() != n || static_cast<size_t>(spec.lower.size()) != n ||
+        static_cast<size_t>(spec.upper.size()) != n)
+      throw std::invalid_argument("barrier: q_index, v_index, lower and upper differ in length");
+  }
+  bool on() const { return !spec_.q_index.empty(); }
+  double share() const { return spec_.share; }
+  // U_j = k/2 d^2 (d/x - 1)^2 for x < d (x: distance to the nearer limit), 0 beyond; adds dU/dtheta.
+  double evaluate(const VectorXd &q, VectorXd &gradient) const {
+    double U = 0, value, slope;
+    for (size_t i = 0; i < spec_.q_index.size(); ++i) {
+      const double theta = q[spec_.q_index[i]], below = theta - spec_.lower[i], above = spec_.upper[i] - theta;
+      const bool lower_side = below <= above;
+      if (!barrier_profile(lower_side ? below : above, spec_.margin, spec_.stiffness, value, slope)) continue;
+      U += value;
+      gradient[spec_.v_index[i]] += lower_side ? slope : -slope;
+    }
+    return U;
+  }
+
+ private:
+  BarrierSpec spec_;
+};
+
+
+// |tau_j| <= effort_j and |tau_j - tau_j(previous step)| <= rate dt; counts the steps each acted on.
+class Clamp {
+ public:
+  Clamp(const ClampSpec &spec, int nv) : spec_(spec), effort_steps_(nv, 0), rate_steps_(nv, 0) {
+    if (spec.effort.size() != 0 && spec.effort.size() != nv) throw std::invalid_argument("effort has the wrong size");
+  }
+  bool on() const { return spec_.effort.size() != 0 || spec_.rate > 0; }
+  void reset() {
+    has_previous_ = has_reference_ = false;
+    std::fill(effort_steps_.begin(), effort_steps_.end(), 0);
+    std::fill(rate_steps_.begin(), rate_steps_.end(), 0);
+  }
+  // The torque the actuators give for the law's tau at a step of dt [s]; a new step moves the
+  // reference of the rate limit, the stages of a step are clamped about their step's reference.
+  void apply(VectorXd &tau, double dt, bool new_step) {
+    if (new_step) reference_ = previous_, has_reference_ = has_previous_;
+    for (int j = 0; j < tau.size(); ++j) {
+      double value = tau[j];
+      if (spec_.rate > 0 && has_reference_) {
+        const double band = spec_.rate * dt;
+        const double clipped = std::clamp(value, reference_[j] - band, reference_[j] + band);
+        if (new_step && clipped != value) ++rate_steps_[j];
+        value = clipped;
+      }
+      if (spec_.effort.size() != 0) {
+        const double clipped = std::clamp(value, -spec_.effort[j], spec_.effort[j]);
+        if (new_step && clipped != value) ++effort_steps_[j];
+        value = clipped;
+      }
+      tau[j] = value;
+    }
+    if (new_step) previous_ = tau, has_previous_ = true;
+  }
+  std::pair<std::vector<long>, std::vector<long>> counts() const { return {effort_steps_, rate_steps_}; }
+
+ private:
+  ClampSpec spec_;
+  VectorXd previous_, reference_;
+  bool has_previous_ = false, has_reference_ = false;
+  std::vector<long> effort_steps_, rate_steps_;
+};
+
+}  // namespace virtualarm

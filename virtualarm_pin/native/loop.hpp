@@ -1,0 +1,492 @@
+// The closed loop (sim/simulation.py's, law/subsystem.py's sum): eqs. (8)-(13), (17)-(19) for
+// all arms at once, ABA, the integrators, the record. It never sees a Python type: the bindings
+// (bindings.cpp) convert.
+#pragma once
+
+#include <functional>
+#include <tuple>
+#include <utility>
+
+#include "limits.hpp"
+#include "multiplier.hpp"
+#include "obstacles.hpp"
+#include "potentials.hpp"
+#include "tasks.hpp"
+
+namespace virtualarm {
+
+// mu of the damped pseudo-inverse of the velocity feedforward (controller.FEEDFORWARD_DAMPING).
+constexpr double FEEDFORWARD_DAMPING = 1e-3;
+
+enum class Integrator { semi_implicit_euler, rk4 };  // sim/integrators.py's INTEGRATORS
+
+// The arrays of record.py's FIELDS that run() writes.
+const std::vector<std::string> RECORDED = {"t", "q",   "v", "tau", "X", "X_target",       "R_err",  "R_target", "H",
+                                           "V", "E",   "lam", "Q", "U", "manipulability", "E_arms", "alive",    "clearance"};
+
+struct SimSpec {
+  Integrator integrator = Integrator::semi_implicit_euler;
+  double dt = 1e-3, duration = 1;
+  long steps = 1, record_every = 1;
+  bool plant_gravity = false;  // the plant adds g(theta) to tau ([robot] gravity_compensation = "plant")
+};
+
+struct LoopSpec {
+  std::vector<JointSpec> joints;
+  VectorXd armature;
+  Vector3d gravity = Vector3d(0, 0, -9.81);
+  std::vector<PointSpec> arms;  // each arm's virtual end-effector (X)
+  std::vector<TaskSpec> tasks;
+  VectorXd damping;              // B = sum of the arms' B^i [N m s/rad]
+  std::vector<VectorXd> arm_damping;  // each arm's B^i (the feedforward of moving targets)
+  std::vector<bool> feedforward;      // per arm: damp theta_dot - theta_dot* when its target moves
+  double gravity_total = 1;      // sum of the arms' gravity shares
+  int actual = 0;                // the arm whose manipulability is recorded
+  PotentialSpec potential;
+  BarrierSpec barrier;
+  AvoidanceSpec avoidance;
+  ClampSpec clamp;
+  MultiplierSpec multiplier;
+  SimSpec sim;
+};
+
+// The arrays of a record (sim/record.py's FIELDS): one writable C-contiguous buffer per name,
+// one row per sample, ``capacity`` rows; the bindings fill it from the Python arrays, checked.
+struct Record {
+  long capacity = 0;
+  int n = 0, m = 0, nq = 0;  // arms, joints, configuration size
+  bool *alive = nullptr;
+  double *t = nullptr, *H, *V, *E, *lam, *Q, *U, *w, *clearance, *q, *v, *tau, *E_arms, *X, *X_target, *R_err,
+         *R_target;
+};
+
+// What a run asks of its caller: progress, interruption (throws to stop) and, for the subsystem
+// nodes, the torques: (step, t, q, v, lam) -> tau, delta and which arms answered (alive).
+struct RunHooks {
+  long report_every = 1;
+  std::function<void(double t, double duration)> progress;
+  std::function<void()> interrupted;
+  std::function<void(long, double, const VectorXd &, const VectorXd &, double, VectorXd &, VectorXd &,
+                     std::vector<char> &)>
+      torques;
+};
+
+// The law at one state, as law/subsystem.py's ControlOutput.
+struct Evaluation {
+  VectorXd tau, delta;
+  RowsX3 X, X_target;
+  Rows4 R_target;
+  VectorXd E_arms, R_err;
+  double E, Q, U, manipulability, clearance;
+};
+
+class Loop {
+ public:
+  explicit Loop(const LoopSpec &spec)
+      : arms_(spec.arms),
+        damping_(spec.damping),
+        gravity_total_(spec.gravity_total),
+        actual_(spec.actual),
+        potential_(make_potential(spec.potential)),
+        barrier_(spec.barrier),
+        avoidance_(spec.avoidance),
+        multiplier_(spec.multiplier),
+        sim_(spec.sim) {
+    int parent = 0;
+    for (const JointSpec &joint : spec.joints) {
+      const pinocchio::SE3 M(Matrix3d(joint.placement.topLeftCorner<3, 3>()),
+                             Vector3d(joint.placement.topRightCorner<3, 1>()));
+      const auto id = model_.addJoint(parent, make_joint(joint), M, "joint" + std::to_string(parent + 1));
+      model_.inertias[id] = pinocchio::Inertia(joint.mass, joint.com, pinocchio::Symmetric3(joint.inertia));
+      parent = static_cast<int>(id);
+    }
+    const int n = static_cast<int>(arms_.size());
+    if (spec.armature.size() != model_.nv || damping_.size() != model_.nv ||
+        (spec.potential.kind == PotentialKind::joint_displacement && spec.potential.q_start.size() != model_.nq))
+      throw std::invalid_argument("armature, damping or q_start do not match the chain");
+    if (actual_ < 0 || actual_ >= n) throw std::invalid_argument("actual arm out of range");
+    auto check_point = [&](const PointSpec &p) {
+      if (p.carrier < 1 || p.carrier >= model_.njoints) throw std::invalid_argument("carrier joint out of range");
+      for (const int a : p.axes)
+        if (a < 0 || a > 2) throw std::invalid_argument("axis out of range");
+    };
+    for (const PointSpec &arm : arms_) check_point(arm);
+    check_point(spec.potential.point.carrier ? spec.potential.point : arms_[actual_]);
+    task_specs_ = spec.tasks;
+    for (const TaskSpec &task : spec.tasks) {
+      check_point(task.point);
+      if (task.arm < 0 || task.arm >= n) throw std::invalid_argument("task of an arm out of range");
+      tasks_.push_back(make_task(task));
+    }
+    model_.armature = spec.armature;
+    model_.gravity.linear(spec.gravity);
+    data_ = Data(model_);
+    for (size_t i = 0; i < spec.barrier.q_index.size(); ++i)
+      if (spec.barrier.q_index[i] < 0 || spec.barrier.q_index[i] >= model_.nq || spec.barrier.v_index[i] < 0 ||
+          spec.barrier.v_index[i] >= model_.nv)
+        throw std::invalid_argument("barrier joint out of range");
+    if (avoidance_.max_joint() >= model_.njoints) throw std::invalid_argument("a body's joint is out of range");
+    clamp_ = std::make_unique<Clamp>(spec.clamp, model_.nv);
+    wrench_.resize(model_.njoints, 6);
+    positions_.resize(n, 3);
+    targets_.setZero(n, 3);
+    R_targets_.setConstant(n, 4, std::numeric_limits<double>::quiet_NaN());
+    for (const auto &task : tasks_) task->target(targets_, R_targets_, 0.0);
+    arm_damping_ = spec.arm_damping;
+    if (arm_damping_.size() != arms_.size() || spec.feedforward.size() != arms_.size())
+      throw std::invalid_argument("arm_damping and feedforward need one entry per arm");
+    for (int a = 0; a < n; ++a) {
+      if (arm_damping_[a].size() != model_.nv) throw std::invalid_argument("arm_damping does not match the chain");
+      std::vector<int> own;
+      bool moving = false;
+      for (size_t i = 0; i < tasks_.size(); ++i)
+        if (tasks_[i]->arm == a) own.push_back(static_cast<int>(i)), moving = moving || tasks_[i]->moving();
+      if (moving && spec.feedforward[a]) feedforward_arms_.push_back({a, own});
+    }
+    R_err_.setConstant(n, std::numeric_limits<double>::quiet_NaN());
+    arm_energy_.resize(n);
+    gradient_.resize(model_.nv);
+    s_ = multiplier_.s0();
+    alive_.assign(n, 1);
+  }
+
+  int arms() const { return static_cast<int>(arms_.size()); }
+  int nq() const { return model_.nq; }
+  int nv() const { return model_.nv; }
+  long samples() const { return samples_; }
+  // (H at the start, its largest single-step rise, the sum of its rises) over every step of the
+  // last run [J], recorded or not.
+  std::tuple<double, double, double> rises() const { return {H_start_, H_max_rise_, H_cumulative_rise_}; }
+  // H (11) of the step API's last step at (q, v) [J].
+  double step_energy(const VectorXd &q, const VectorXd &v) {
+    check_state(q, v);
+    return energy(last_, pinocchio::computeKineticEnergy(model_, data_, q, v), step_lam_);
+  }
+  // Per joint, on how many steps the effort clamp and the rate limit acted (the last run or the
+  // step API since its reset).
+  std::pair<std::vector<long>, std::vector<long>> clamp_counts() const { return clamp_->counts(); }
+  void reset_clamp() { clamp_->reset(); }
+
+  // Forward dynamics alone (the self-check against pin.aba).
+  VectorXd aba(const VectorXd &q, const VectorXd &v, const VectorXd &tau) {
+    check_state(q, v);
+    return pinocchio::aba(model_, data_, q, v, tau);
+  }
+
+  // The controller at (q, v) for multiplier lam, as SubsystemSum.evaluate (the arrays of its
+  // ControlOutput, by the same names in the bindings).
+  Evaluation evaluate(const VectorXd &q, const VectorXd &v, double lam, double gravity_total, double t) {
+    check_state(q, v);
+    time_ = t;
+    Eval out;
+    control(q, v, lam, gravity_total, out, true);
+    return {out.tau, out.delta, positions_, targets_, R_targets_, arm_energy_, R_err_,
+            out.E, out.Q, out.U, out.manipulability, out.clearance};
+  }
+
+  // A node's answer: (tau, delta) at (q, v) for multiplier lam.
+  std::pair<VectorXd, VectorXd> answer(const VectorXd &q, const VectorXd &v, double lam, double gravity_total) {
+    check_state(q, v);
+    Eval out;
+    control(q, v, lam, gravity_total, out, false);
+    return {out.tau, out.delta};
+  }
+
+  // The step API (controller.Controller): tau at (q, v, lambda(s)), then s advanced by dt with the
+  // rate of the same state (eq. (19), explicit Euler). The evaluation is kept for X and record().
+  VectorXd step(const VectorXd &q, const VectorXd &v, double dt) {
+    check_state(q, v);
+    step_lam_ = multiplier_.value(s_);
+    time_ = step_at_ = step_time_;
+    control(q, v, step_lam_, gravity_total_, last_, true);
+    if (clamp_->on()) clamp_->apply(last_.tau, dt, true);
+    step_dt_ = dt;
+    step_time_ += dt;
+    s_ += dt * multiplier_.rate(s_, last_.delta.norm(), last_.Q);
+    step_X_ = positions_;
+    return last_.tau;
+  }
+  // Tau at (q, v) with the lambda of the last step, nothing advanced (the stages of a plant's RK4).
+  VectorXd torque(const VectorXd &q, const VectorXd &v) {
+    check_state(q, v);
+    Eval out;
+    time_ = step_at_;
+    control(q, v, step_lam_, gravity_total_, out, false);
+    if (clamp_->on()) clamp_->apply(out.tau, step_dt_, false);
+    return out.tau;
+  }
+  // The record (sim/record.py's arrays) that record() writes into (the bindings keep it alive).
+  void bind(const Record &rec) { bound_ = rec; }
+  // Write the last step's sample into row ``row`` of the bound record, at state (q, v), time t.
+  void record(long row, double t, const VectorXd &q, const VectorXd &v) {
+    check_state(q, v);
+    if (bound_.t == nullptr) throw std::invalid_argument("no record is bound");
+    write_sample(bound_, row, t, q, v, step_lam_, last_, pinocchio::computeKineticEnergy(model_, data_, q, v));
+  }
+  // A new fixed position target [m] of arm ``arm`` from the next step on.
+  void set_target(int arm, const Vector3d &target) {
+    if (arm < 0 || arm >= static_cast<int>(arms_.size())) throw std::out_of_range("arm out of range");
+    for (auto &task : tasks_)
+      if (task->arm == arm) task->set_target(target);
+    refresh_targets();
+  }
+  // A new fixed target rotation (world) of arm ``arm`` from the next step on.
+  void set_rotation_target(int arm, const Matrix3d &target) {
+    if (arm < 0 || arm >= static_cast<int>(arms_.size())) throw std::out_of_range("arm out of range");
+    for (auto &task : tasks_)
+      if (task->arm == arm) task->set_rotation(target);
+    refresh_targets();
+  }
+  // The spec's targets and paths again (the step API's reset).
+  void reset_targets() {
+    tasks_.clear();
+    for (const TaskSpec &task : task_specs_) tasks_.push_back(make_task(task));
+    refresh_targets();
+  }
+  double s() const { return s_; }
+  void set_s(double s) { s_ = s; }
+  double time() const { return step_time_; }
+  void set_time(double t) { step_time_ = t; }
+  double lam() const { return multiplier_.value(s_); }
+  RowsX3 X() const { return step_X_; }
+
+  // Whole simulation from (q0, v = 0, s0), as simulation._python_loop, into rec (record.py's
+  // arrays). With ``hooks.torques`` (the subsystem nodes), tau and delta of each step come from
+  // there instead, and alive is recorded. Returns (samples written, step at which the state
+  // became non-finite or -1); if a hook throws, the exception passes through and ``samples``
+  // tells how many rows are written.
+  std::pair<long, long> run(const VectorXd &q0, const Record &columns, const RunHooks &hooks) {
+    const int n = static_cast<int>(arms_.size()), m = model_.nv, nq = model_.nq;
+    check_state(q0, VectorXd::Zero(m));
+    if (columns.n != n || columns.m != m || columns.nq != nq)
+      throw std::invalid_argument("the record's shapes do not match the loop");
+    samples_ = 0;
+    hooks_ = &hooks;
+    step_ = 0;
+    alive_.assign(n, 1);
+    clamp_->reset();
+    const double dt = sim_.dt;
+
+    VectorXd q = q0, v = VectorXd::Zero(m), q_next(nq);
+    double s = multiplier_.s0();
+    Eval out;
+    time_ = 0;
+    double lam = dynamics(q, v, s, out, true);
+    long k = 0;
+    // H (11) at every step, recorded or not: its largest single-step rise and the sum of its rises
+    double kinetic = pinocchio::computeKineticEnergy(model_, data_, q, v);  // (12)
+    double H = energy(out, kinetic, lam);                                   // (11) + U
+    H_start_ = H, H_max_rise_ = 0, H_cumulative_rise_ = 0;
+    auto record = [&](long row, double time) { write_sample(columns, row, time, q, v, lam, out, kinetic); };
+    record(0, 0.0);
+    for (long step = 1; step <= sim_.steps; ++step) {
+      step_ = step;  // what the nodes are asked (the stages of RK4 are not run with nodes)
+      switch (sim_.integrator) {
+        case Integrator::semi_implicit_euler:  // integrators.semi_implicit_euler
+          v += out.accel * dt;
+          pinocchio::integrate(model_, q, v * dt, q_next);
+          q = q_next;
+          s += out.s_rate * dt;
+          break;
+        case Integrator::rk4:
+          rk4_step(q, v, s, out, (step - 1) * dt, dt);
+          break;
+      }
+      time_ = step * dt;
+      if (!std::isfinite(v.squaredNorm() + q.squaredNorm() + s)) return {k + 1, step};
+      const bool keep = step % sim_.record_every == 0 || step == sim_.steps;
+      lam = dynamics(q, v, s, out, keep);
+      kinetic = pinocchio::computeKineticEnergy(model_, data_, q, v);
+      const double H_next = energy(out, kinetic, lam);
+      H_max_rise_ = std::max(H_max_rise_, H_next - H);
+      H_cumulative_rise_ += std::max(H_next - H, 0.0);
+      H = H_next;
+      if (keep) record(++k, step * dt);
+      if (step % hooks.report_every == 0) {
+        if (hooks.interrupted) hooks.interrupted();
+        if (hooks.progress) hooks.progress(step * dt, sim_.duration);
+      }
+    }
+    hooks_ = nullptr;
+    return {k + 1, -1};
+  }
+
+ private:
+  struct Eval {
+    VectorXd tau, delta, accel;
+    double E = 0, Q = 0, U = 0, manipulability = 0, s_rate = 0;
+    double clearance = std::numeric_limits<double>::infinity();  // to the nearest obstacle [m]
+  };
+
+  // H of eq. (11) plus the barrier's U [J], V = kinetic (12).
+  double energy(const Eval &out, double kinetic, double lam) const {
+    return kinetic + out.E + static_cast<double>(arms_.size()) * lam * out.Q + out.U;
+  }
+
+  void refresh_targets() {
+    for (const auto &task : tasks_) task->target(targets_, R_targets_, step_time_);
+  }
+
+  // Sample ``row`` of the record: the state, what the law gave there (out, with the arms'
+  // positions and energies of the same evaluation), V = ``kinetic`` (12) and H, eq. (11).
+  void write_sample(const Record &c, long row, double time, const VectorXd &q, const VectorXd &v, double lam,
+                    const Eval &out, double kinetic) {
+    const int n = static_cast<int>(arms_.size()), m = model_.nv, nq = model_.nq;
+    if (row < 0 || row >= c.capacity) throw std::out_of_range("record arrays are too short");
+    c.t[row] = time;
+    Eigen::Map<VectorXd>(c.q + row * nq, nq) = q;
+    Eigen::Map<VectorXd>(c.v + row * m, m) = v;
+    Eigen::Map<VectorXd>(c.tau + row * m, m) = out.tau;
+    Eigen::Map<VectorXd>(c.E_arms + row * n, n) = arm_energy_;
+    Eigen::Map<RowsX3>(c.X + row * 3 * n, n, 3) = positions_;
+    Eigen::Map<RowsX3>(c.X_target + row * 3 * n, n, 3) = targets_;
+    Eigen::Map<VectorXd>(c.R_err + row * n, n) = R_err_;
+    Eigen::Map<Rows4>(c.R_target + row * 4 * n, n, 4) = R_targets_;
+    c.V[row] = kinetic;
+    c.E[row] = out.E;
+    c.lam[row] = lam;
+    c.Q[row] = out.Q;
+    c.U[row] = out.U;
+    c.clearance[row] = out.clearance;
+    c.w[row] = out.manipulability;
+    c.H[row] = energy(out, kinetic, lam);  // (11) + U
+    for (int i = 0; i < n; ++i) c.alive[row * n + i] = alive_[i] != 0;
+    samples_ = row + 1;
+  }
+
+  void check_state(const VectorXd &q, const VectorXd &v) const {
+    if (q.size() != model_.nq || v.size() != model_.nv) throw std::invalid_argument("q or v has the wrong size");
+  }
+
+  // Eqs. (8)-(10) and (13) for all arms at once: every task's world wrench, summed from the tip
+  // down the chain, dotted with the world joint Jacobian's columns.
+  void control(const VectorXd &q, const VectorXd &v, double lam, double gravity_total, Eval &out,
+               bool manipulability_too) {
+    const int n = static_cast<int>(arms_.size()), m = model_.nv;
+    pinocchio::computeJointJacobians(model_, data_, q);
+    for (int i = 0; i < n; ++i) positions_.row(i) = world_point(data_, arms_[i]).transpose();
+    wrench_.setZero();
+    arm_energy_.setZero();
+    for (const auto &task : tasks_) {
+      arm_energy_[task->arm] += task->apply(data_, positions_, wrench_, R_err_, time_);
+      if (task->moving()) task->target(targets_, R_targets_, time_);
+    }
+    out.E = arm_energy_.sum();  // (13)
+    for (int j = model_.njoints - 2; j >= 1; --j) wrench_.row(j) += wrench_.row(j + 1);
+    out.delta.resize(m);
+    for (int j = 1; j < model_.njoints; ++j) {
+      const int iv = model_.idx_vs[j];
+      out.delta[iv] = data_.J.col(iv).dot(wrench_.row(j).transpose());  // (10), summed
+    }
+    out.Q = potential_->evaluate(model_, data_, q, gradient_);
+    if (manipulability_too) {  // of the actual arm, recorded
+      const PointSpec &tip = arms_[actual_];
+      const Vector3d p = positions_.row(actual_).transpose();
+      out.manipulability = manipulability(rows(point_jacobian(model_, data_, tip.carrier, p), tip.axes));
+    }
+    const VectorXd &g = pinocchio::computeGeneralizedGravity(model_, data_, q);
+    gravity_ = g;
+    out.tau = out.delta - (n * lam * potential_->sign) * gradient_ - damping_.cwiseProduct(v) + gravity_total * g;  // (8), (9)
+    out.U = 0;
+    if (barrier_.on()) {  // each arm's share -(1/n) dU/dtheta, summed
+      gradient_.setZero();
+      out.U = barrier_.share() * barrier_.evaluate(q, gradient_);
+      out.tau -= barrier_.share() * gradient_;
+    }
+    if (avoidance_.on()) out.U += avoidance_.apply(model_, data_, out.tau, out.clearance);  // -U'(d) J_p^T n
+    for (const auto &[a, own] : feedforward_arms_) {  // -B^i (v - v*_i) = -B^i v + B^i v*_i
+      int k = 0;
+      for (const int i : own) k += tasks_[i]->size();
+      MatrixXd J(k, m);
+      VectorXd r(k);
+      int row = 0;
+      for (const int i : own) tasks_[i]->rows(model_, data_, positions_, time_, J, r, row), row += tasks_[i]->size();
+      const MatrixXd gram = J * J.transpose() + FEEDFORWARD_DAMPING * FEEDFORWARD_DAMPING * MatrixXd::Identity(k, k);
+      const VectorXd v_ref = J.transpose() * gram.ldlt().solve(r);
+      out.tau += arm_damping_[a].cwiseProduct(v_ref);
+    }
+  }
+
+  // Control law, ABA and the lambda dynamics at (q, v, s); returns lambda. The manipulability
+  // is only recorded, so only computed where the sample is kept.
+  // ``new_step``: the evaluation at a step's start (not an RK4 stage) moves the torque clamp on.
+  double dynamics(const VectorXd &q, const VectorXd &v, double s, Eval &out, bool recorded = false,
+                  bool new_step = true) {
+    const double lam = multiplier_.value(s);
+    control(q, v, lam, gravity_total_, out, recorded);
+    if (hooks_ != nullptr && hooks_->torques) {  // the nodes' sum replaces the in-process law
+      hooks_->torques(step_, step_ * sim_.dt, q, v, lam, out.tau, out.delta, alive_);
+      if (out.tau.size() != model_.nv || out.delta.size() != model_.nv)
+        throw std::invalid_argument("torques returned arrays of the wrong size");
+    }
+    if (clamp_->on()) clamp_->apply(out.tau, sim_.dt, new_step);
+    out.accel = pinocchio::aba(model_, data_, q, v, sim_.plant_gravity ? VectorXd(out.tau + gravity_) : out.tau);
+    out.s_rate = multiplier_.rate(s, out.delta.norm(), out.Q);
+    return lam;
+  }
+
+  // One classical RK4 step on (q, v, s), q moved on the joint manifold (integrators.rk4).
+  void rk4_step(VectorXd &q, VectorXd &v, double &s, Eval &out, double t, double dt) {
+    const VectorXd a1 = out.accel, v1 = v;
+    const double r1 = out.s_rate;
+    VectorXd q2(model_.nq), q3(model_.nq), q4(model_.nq), q_next(model_.nq);
+    pinocchio::integrate(model_, q, v1 * dt / 2, q2);
+    const VectorXd v2 = v + a1 * dt / 2;
+    time_ = t + dt / 2;
+    dynamics(q2, v2, s + r1 * dt / 2, out, false, false);
+    const VectorXd a2 = out.accel;
+    const double r2 = out.s_rate;
+    pinocchio::integrate(model_, q, v2 * dt / 2, q3);
+    const VectorXd v3 = v + a2 * dt / 2;
+    dynamics(q3, v3, s + r2 * dt / 2, out, false, false);
+    const VectorXd a3 = out.accel;
+    const double r3 = out.s_rate;
+    pinocchio::integrate(model_, q, v3 * dt, q4);
+    const VectorXd v4 = v + a3 * dt;
+    time_ = t + dt;
+    dynamics(q4, v4, s + r3 * dt, out, false, false);
+    const VectorXd a4 = out.accel;
+    const double r4 = out.s_rate;
+    pinocchio::integrate(model_, q, (v1 + 2 * v2 + 2 * v3 + v4) * dt / 6, q_next);
+    q = q_next;
+    v = v + (a1 + 2 * a2 + 2 * a3 + a4) * dt / 6;
+    s = s + (r1 + 2 * r2 + 2 * r3 + r4) * dt / 6;
+  }
+
+  Model model_;
+  Data data_;
+  std::vector<PointSpec> arms_;
+  std::vector<VectorXd> arm_damping_;
+  std::vector<TaskSpec> task_specs_;  // as built (reset_targets)
+  std::vector<std::pair<int, std::vector<int>>> feedforward_arms_;  // (arm, its tasks) of moving arms
+  double time_ = 0;       // of the state being evaluated [s] (moving targets)
+  double step_time_ = 0;  // the step API's clock [s]
+  std::vector<std::unique_ptr<Task>> tasks_;
+  VectorXd damping_;
+  double gravity_total_;
+  int actual_;
+  std::unique_ptr<Potential> potential_;
+  Barrier barrier_;
+  Avoidance avoidance_;
+  std::unique_ptr<Clamp> clamp_;
+  Multiplier multiplier_;
+  SimSpec sim_;
+  Wrenches wrench_;
+  RowsX3 positions_, targets_;
+  Rows4 R_targets_;  // NaN rows: arms without an orientation task
+  VectorXd R_err_;
+  VectorXd arm_energy_, gradient_;
+  const RunHooks *hooks_ = nullptr;  // of the run going on
+  long step_ = 0, samples_ = 0;
+  double H_start_ = 0, H_max_rise_ = 0, H_cumulative_rise_ = 0;  // of the last run [J]
+  VectorXd gravity_;                 // g(theta) of the last evaluation
+  double s_ = 0, step_lam_ = 0;      // the step API's multiplier state
+  double step_at_ = 0;               // the time of its last step [s]
+  double step_dt_ = 0;               // and its dt [s] (the clamp's rate band of its stages)
+  Eval last_;                        // and its last evaluation
+  RowsX3 step_X_;                    // the arms' positions at the last step
+  Record bound_;                     // the record the step API writes
+  std::vector<char> alive_;
+};
+
+}  // namespace virtualarm

@@ -1,0 +1,149 @@
+// Obstacles (law/obstacles.py): the repulsion of the watched bodies, on coal's distances.
+#pragma once
+
+#ifndef VIRTUALARM_NO_COAL  // obstacles: coal, the collision library that comes with Pinocchio (linked)
+#include <coal/distance.h>
+#include <coal/shape/convex.h>
+#include <coal/shape/geometric_shapes.h>
+#endif
+
+#include <tuple>
+
+#include "limits.hpp"
+
+namespace virtualarm {
+
+struct ShapeSpec {  // obstacles.py: an obstacle (world pose) or a body of the robot (pose in its joint's frame)
+  std::string shape;               // sphere, box, capsule, cylinder, convex
+  std::vector<double> dimensions;  // radius | full edge lengths | radius, length [m]
+  RowsX3 vertices;                 // a convex: the mesh's vertices (its hull is taken) [m]
+  Matrix3d rotation = Matrix3d::Identity();
+  Vector3d position = Vector3d::Zero();
+  int joint = 0;  // a body's joint (0: the fixed base, counted in the clearance only)
+  Vector3d centre = Vector3d::Zero();  // its bounding sphere: centre (world, or in the joint's frame)
+  double bound = 0;                    // and radius [m] (the broad phase)
+};
+
+struct AvoidanceSpec {  // obstacles.py: the repulsion of the bodies this loop's arms watch (no obstacles: off)
+  std::vector<ShapeSpec> obstacles, bodies;
+  double distance = 0.1, gain = 1;  // d0 [m], gain [J]
+};
+
+
+#ifndef VIRTUALARM_NO_COAL
+constexpr bool HAS_COAL = true;
+constexpr double GJK_TOLERANCE = 1e-9;  // obstacles.GJK_TOLERANCE [m]
+
+// obstacles.shape_geometry
+std::shared_ptr<coal::ShapeBase> make_shape(const ShapeSpec &spec) {
+  const auto &d = spec.dimensions;
+  const size_t need = spec.shape == "sphere" ? 1 : spec.shape == "box" ? 3 : spec.shape == "convex" ? 0 : 2;
+  if (d.size() != need) throw std::invalid_argument("shape " + spec.shape + " has the wrong number of dimensions");
+  if (spec.shape == "sphere") return std::make_shared<coal::Sphere>(d[0]);
+  if (spec.shape == "box") return std::make_shared<coal::Box>(d[0], d[1], d[2]);
+  if (spec.shape == "capsule") return std::make_shared<coal::Capsule>(d[0], d[1]);
+  if (spec.shape == "cylinder") return std::make_shared<coal::Cylinder>(d[0], d[1]);
+  if (spec.shape != "convex") throw std::invalid_argument("shape " + spec.shape + " is not compiled");
+  auto points = std::make_shared<std::vector<coal::Vec3s>>();
+  for (Eigen::Index i = 0; i < spec.vertices.rows(); ++i) points->push_back(spec.vertices.row(i).transpose());
+  return std::shared_ptr<coal::ShapeBase>(
+      coal::ConvexBase::convexHull(points, static_cast<unsigned int>(points->size()), true, nullptr));
+}
+
+// obstacles.Avoidance: each watched body's repulsion from each obstacle, U = gain/2 (d0/d - 1)^2 for
+// d < d0 (the barrier profile with k = gain / d0^2), its force -U'(d) J_p^T n at the witness point p.
+class Avoidance {
+ public:
+  explicit Avoidance(const AvoidanceSpec &spec) : spec_(spec) {
+    request_.gjk_tolerance = GJK_TOLERANCE;
+    for (const ShapeSpec &o : spec.obstacles) {
+      obstacles_.push_back({make_shape(o), coal::Transform3s(o.rotation, o.position)});
+      obstacle_bounds_.push_back({o.centre, o.bound});
+    }
+    for (const ShapeSpec &b : spec.bodies) {
+      auto shape = make_shape(b);
+      if (b.joint == 0) {  // the fixed base: its clearance once
+        for (const auto &[obstacle, pose] : obstacles_)
+          base_clearance_ = std::min(base_clearance_, distance(*shape, coal::Transform3s(b.rotation, b.position),
+                                                                *obstacle, pose));
+      } else {
+        bodies_.push_back({shape, b.joint, pinocchio::SE3(b.rotation, b.position), b.centre, b.bound});
+      }
+    }
+  }
+  bool on() const { return !obstacles_.empty(); }
+  int max_joint() const {
+    int j = 0;
+    for (const auto &b : bodies_) j = std::max(j, b.joint);
+    return j;
+  }
+  // Adds -dU/dtheta of the watched bodies to tau; returns U [J]; ``clearance``: the smallest distance [m].
+  // The broad phase of Avoidance.evaluate: pairs in the order of their bounding spheres' distance,
+  // computed exactly while that bound is below d0 or below the smallest distance found so far.
+  double apply(const Model &model, const Data &data, VectorXd &tau, double &clearance) {
+    const double d0 = spec_.distance, k = spec_.gain / (d0 * d0);
+    double U = 0, value, slope, moving = std::numeric_limits<double>::infinity();
+    candidates_.clear();
+    for (size_t b = 0; b < bodies_.size(); ++b) {
+      const Vector3d centre = data.oMi[bodies_[b].joint].act(bodies_[b].centre);
+      for (size_t o = 0; o < obstacles_.size(); ++o) {
+        const auto &[other, other_bound] = obstacle_bounds_[o];
+        candidates_.emplace_back((centre - other).norm() - bodies_[b].bound - other_bound, b, o);
+      }
+    }
+    std::sort(candidates_.begin(), candidates_.end());
+    for (const auto &[bound, b, o] : candidates_) {
+      if (bound >= d0 && bound >= moving) break;
+      const Body &body = bodies_[b];
+      const pinocchio::SE3 pose = data.oMi[body.joint] * body.placement;
+      const double d = distance(*body.shape, coal::Transform3s(pose.rotation(), pose.translation()),
+                                *obstacles_[o].first, obstacles_[o].second);
+      moving = std::min(moving, d);
+      if (!barrier_profile(d, d0, k, value, slope)) continue;
+      U += value;
+      const Vector3d p = result_.nearest_points[0], n = -result_.normal;
+      tau -= slope * (point_jacobian(model, data, body.joint, p).topRows<3>().transpose() * n);
+    }
+    clearance = std::min(base_clearance_, moving);
+    return U;
+  }
+
+ private:
+  struct Body {
+    std::shared_ptr<coal::ShapeBase> shape;
+    int joint;
+    pinocchio::SE3 placement;
+    Vector3d centre;  // of its bounding sphere, in the joint's frame
+    double bound;
+  };
+  double distance(const coal::ShapeBase &a, const coal::Transform3s &pa, const coal::ShapeBase &b,
+                  const coal::Transform3s &pb) {
+    result_.clear();
+    return coal::distance(&a, pa, &b, pb, request_, result_);
+  }
+  AvoidanceSpec spec_;
+  std::vector<std::pair<std::shared_ptr<coal::ShapeBase>, coal::Transform3s>> obstacles_;
+  std::vector<Body> bodies_;
+  std::vector<std::pair<Vector3d, double>> obstacle_bounds_;  // bounding spheres (world)
+  std::vector<std::tuple<double, size_t, size_t>> candidates_;  // (bound, body, obstacle)
+  double base_clearance_ = std::numeric_limits<double>::infinity();
+  coal::DistanceRequest request_;
+  coal::DistanceResult result_;
+};
+#else
+constexpr bool HAS_COAL = false;
+class Avoidance {  // built without coal: obstacles are refused by name in native.py
+ public:
+  explicit Avoidance(const AvoidanceSpec &spec) {
+    if (!spec.obstacles.empty()) throw std::invalid_argument("obstacles are not compiled (built without coal)");
+  }
+  bool on() const { return false; }
+  int max_joint() const { return 0; }
+  double apply(const Model &, const Data &, VectorXd &, double &clearance) {
+    clearance = std::numeric_limits<double>::infinity();
+    return 0;
+  }
+};
+#endif
+
+}  // namespace virtualarm

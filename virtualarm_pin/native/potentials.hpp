@@ -1,0 +1,80 @@
+// Potentials (law/potentials.py): Q and dQ/dtheta from the kinematics in data.
+#pragma once
+
+#include "chain.hpp"
+
+namespace virtualarm {
+
+enum class PotentialKind { none, joint_displacement, manipulability };  // law/potentials.py's POTENTIALS
+
+struct PotentialSpec {
+  PotentialKind kind = PotentialKind::none;
+  double epsilon = 1, sign = 1;  // sign -1: maximised
+  VectorXd q_start;              // Q2: theta(0)
+  PointSpec point;               // Q3: the actual arm's point and axes
+};
+
+
+class Potential {
+ public:
+  explicit Potential(const PotentialSpec &spec) : epsilon(spec.epsilon), sign(spec.sign) {}
+  virtual ~Potential() = default;
+  virtual double evaluate(const Model &, const Data &, const VectorXd &, VectorXd &gradient) const {
+    gradient.setZero();  // Q1: a constant
+    return epsilon;
+  }
+  const double epsilon, sign;
+};
+
+class JointDisplacement : public Potential {  // Q2 = 1/2 |theta(0) - theta|^2 + epsilon
+ public:
+  explicit JointDisplacement(const PotentialSpec &spec) : Potential(spec), q_start_(spec.q_start) {}
+  double evaluate(const Model &model, const Data &, const VectorXd &q, VectorXd &gradient) const override {
+    VectorXd d(model.nv);
+    pinocchio::difference(model, q, q_start_, d);
+    gradient = -d;
+    return 0.5 * d.squaredNorm() + epsilon;
+  }
+
+ private:
+  VectorXd q_start_;
+};
+
+class Manipulability : public Potential {  // Q3 = sqrt(det(J J^T)) + epsilon
+ public:
+  explicit Manipulability(const PotentialSpec &spec) : Potential(spec), point_(spec.point) {}
+  // Gradient through the point Hessian dJ_k/dtheta_j = omega_min(j,k) x v_max(j,k).
+  double evaluate(const Model &model, const Data &data, const VectorXd &, VectorXd &gradient) const override {
+    const MatrixXd full = point_jacobian(model, data, point_.carrier, world_point(data, point_));
+    MatrixXd weights;
+    const double w = manipulability(rows(full, point_.axes), &weights);
+    const int m = model.nv, l = static_cast<int>(point_.axes.size());
+    for (int j = 0; j < m; ++j) {
+      double sum = 0;
+      for (int k = 0; k < m; ++k) {
+        const int lo = std::min(j, k), hi = std::max(j, k);
+        const Vector3d h = full.col(lo).tail<3>().cross(full.col(hi).head<3>());
+        for (int a = 0; a < l; ++a) sum += weights(a, k) * h[point_.axes[a]];
+      }
+      gradient[j] = sum;
+    }
+    return w + epsilon;
+  }
+
+ private:
+  PointSpec point_;
+};
+
+std::unique_ptr<Potential> make_potential(const PotentialSpec &spec) {
+  switch (spec.kind) {
+    case PotentialKind::none:
+      return std::make_unique<Potential>(spec);
+    case PotentialKind::joint_displacement:
+      return std::make_unique<JointDisplacement>(spec);
+    case PotentialKind::manipulability:
+      return std::make_unique<Manipulability>(spec);
+  }
+  throw std::invalid_argument("potential kind is not compiled");
+}
+
+}  // namespace virtualarm
