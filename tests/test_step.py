@@ -1,4 +1,4 @@
-"""The step API (interface §5): the controller in a loop written by hand, bad input, gravity modes."""
+"""The step API (docs/python.md): the controller in a loop written by hand, bad input, gravity modes."""
 
 from __future__ import annotations
 

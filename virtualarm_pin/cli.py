@@ -1,4 +1,4 @@
-"""The ``virtualarm`` command line (interface §3).
+"""The ``virtualarm`` command line (docs/cli.md).
 
 Errors in what the user gave end the command with exit status 2 and one line on stderr; a run
 that diverges saves what it has and exits with status 1.

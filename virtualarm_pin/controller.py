@@ -1,4 +1,4 @@
-"""The controller for any plant: the step API (interface §5).
+"""The controller for any plant: the step API (docs/python.md).
 
 A plant (our own loops, MuJoCo, a real arm's 1 kHz torque loop) calls
 

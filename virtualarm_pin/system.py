@@ -254,7 +254,7 @@ class VirtualArmSystem:
         return TorqueLimiter(self.model.nv, self.effort, self.limits.torque_rate)
 
     def controller(self, *, backend: str = "auto") -> Controller:
-        """The controller for any plant (the step API, interface §5): ``tau = ctrl.step(q, v, dt)``.
+        """The controller for any plant (the step API, docs/python.md): ``tau = ctrl.step(q, v, dt)``.
 
         Args:
             backend: "auto" (compiled where it can run), "native" or "python".

@@ -116,7 +116,7 @@ class Summary:
 class Result:
     """A closed-loop run: T samples, m chain joints, n arms (arrays read-only).
 
-    Arrays (interface §2): t (T,) [s]; q, v, tau (T, m); X, X_target (T, n, 3) [m];
+    Arrays (docs/results.md): t (T,) [s]; q, v, tau (T, m); X, X_target (T, n, 3) [m];
     H, V, E (T,) [J]; lam, Q, manipulability (T,); arm_names (n,); joint_names (m,).
     ``axes`` holds each arm's controlled axes ("xy"...), ``meta`` what rebuilds the run
     (robot source, tip, URDF text, the scenario as JSON, dt...).

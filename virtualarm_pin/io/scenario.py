@@ -1,4 +1,4 @@
-"""Scenario files (TOML, interface §1): parse, check every key and type, build the system.
+"""Scenario files (TOML, docs/scenarios.md): parse, check every key and type, build the system.
 
 ``Scenario.load(path)`` accepts a file path or ``paper:<name>`` for the bundled scenarios of
 the paper's experiments. Every problem is a :class:`ScenarioError` whose message names the file
@@ -166,7 +166,7 @@ def _check_table(table: Any, section: str, where: str) -> dict[str, Any]:
 
 @dataclass(frozen=True)
 class Scenario:
-    """A checked scenario: the data of interface §1 with defaults filled in.
+    """A checked scenario: the data of docs/scenarios.md with defaults filled in.
 
     Attributes:
         data: the scenario as plain TOML data (what ``to_toml_dict`` returns).

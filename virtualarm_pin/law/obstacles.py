@@ -49,7 +49,7 @@ from virtualarm_pin.law.limits import CONTINUATION, barrier_profile
 
 LWA = pin.ReferenceFrame.LOCAL_WORLD_ALIGNED
 
-#: Obstacle shapes and the keys that size them (interface §1); capsules and cylinders along z.
+#: Obstacle shapes and the keys that size them (docs/scenarios.md); capsules and cylinders along z.
 SHAPES: dict[str, tuple[str, ...]] = {
     "sphere": ("radius",),
     "box": ("size",),

@@ -178,7 +178,7 @@ PATHS: dict[str, type[Path]] = {cls.kind: cls for cls in (Fixed, Waypoints, Circ
 
 
 def parse_path(table: Any, where: str, *, rotation: bool = False) -> Path:
-    """A path from its scenario table (interface §1); ParameterError naming the key otherwise.
+    """A path from its scenario table (docs/scenarios.md); ParameterError naming the key otherwise.
 
     Position paths: ``{ waypoints = [[x, y, z], ...], times = [...], interpolation = "min_jerk" }``
     or ``{ circle = { center, radius, normal, frequency, start } }``. Rotation paths (an

@@ -43,7 +43,7 @@ class VirtualArm:
         rotation_axes: controlled world rotation axes, a subset of "xyz" in that order.
         feedforward: with a moving target, feed its velocity forward (damp theta_dot - theta_dot*).
 
-    A moving target is a path table (interface §1) as ``target`` (or ``orientation``):
+    A moving target is a path table (docs/scenarios.md) as ``target`` (or ``orientation``):
     ``{"waypoints": [...], "times": [...], "interpolation": "min_jerk"}`` or ``{"circle": {...}}``.
 
     """

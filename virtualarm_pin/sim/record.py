@@ -6,7 +6,7 @@ through :meth:`Recorder.write`; the compiled loop (``_native.cpp``) writes the s
 name into the same buffers and refuses a record whose fields differ from its own list. During
 the run ``q`` holds Pinocchio configurations (nq); :meth:`Recorder.finish` turns them into one
 angle or displacement per joint (continuous joints unwrapped along time), as result files have
-them (interface §2).
+them (docs/results.md).
 """
 
 from __future__ import annotations

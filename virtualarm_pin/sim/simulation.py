@@ -157,7 +157,7 @@ def _warn_if_unstable(system: VirtualArmSystem, config: SimConfig) -> None:
 def _run_meta(
     system: VirtualArmSystem, config: SimConfig, *, status: str, backend: str, why_python: str, wall: float
 ) -> dict[str, Any]:
-    """The result's meta (interface §2): the robot, the settings, how the run went [s]."""
+    """The result's meta (docs/results.md): the robot, the settings, how the run went [s]."""
     robot = system.robot
     return {
         "robot": robot.source,
@@ -201,7 +201,7 @@ def _certificate(system: VirtualArmSystem, info: dict[str, Any]) -> dict[str, An
 def _result(system: VirtualArmSystem, arrays: dict[str, np.ndarray], info: dict[str, Any]) -> Result:
     """The result of a run from its recorded arrays and meta."""
     if system.avoidance is None:
-        del arrays["clearance"]  # interface §2: only with obstacles
+        del arrays["clearance"]  # docs/results.md: only with obstacles
     return Result(
         arrays=arrays,
         arm_names=tuple(a.name for a in system.resolved),

@@ -1,4 +1,4 @@
-"""Sweeps: many runs of one base scenario on Dask (interface §4).
+"""Sweeps: many runs of one base scenario on Dask (docs/sweeps.md).
 
 A sweep file names a base scenario and what varies: ``[grid]`` (every combination of lists of
 values) and/or ``[random]`` (``count`` draws, uniform between ``low`` and ``high``, seeded), each
