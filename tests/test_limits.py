@@ -115,7 +115,7 @@ def test_each_subsystem_carries_an_equal_share_of_the_barrier():
     assert U > 0 and np.count_nonzero(gradient) == 2
     for a, b in zip(with_barrier.subsystem_sum().subsystems(), without.subsystem_sum().subsystems()):
         got, plain = a.torque(q, v, 3.0), b.torque(q, v, 3.0)
-        assert close(got.tau, plain.tau - 0.5 * gradient) and np.isclose(got.barrier, 0.5 * U)
+        assert close(got.tau, plain.tau - 0.5 * gradient) and np.isclose(got.U, 0.5 * U)
     total = with_barrier.subsystem_sum().evaluate(q, v, 3.0)
     assert np.isclose(total.U, U)
 

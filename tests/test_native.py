@@ -103,10 +103,10 @@ def test_compiled_law_equals_the_independent_subsystems(name, potential):
         outputs = [s.torque(q, v, lam) for s in subsystems]
         assert close(got["tau"], sum(o.tau for o in outputs))
         assert close(got["delta"], sum(o.delta for o in outputs))
-        assert close(got["E_arms"], [o.energy for o in outputs])
+        assert close(got["E_arms"], [o.E for o in outputs])
         reference = controller.evaluate(q, v, lam)
         for key in native.CHECKED:
-            assert close(got[key], getattr(reference, key)), key
+            assert close(got[key], reference.value(key)), key
 
 
 @pytest.mark.parametrize("name", ["planar5", "kinova", "panda"])

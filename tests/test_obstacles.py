@@ -8,6 +8,7 @@ are one line and exit 2.
 
 from __future__ import annotations
 
+import dataclasses
 import json
 
 import numpy as np
@@ -19,7 +20,15 @@ from virtualarm_pin import native
 from virtualarm_pin.cli import main
 from virtualarm_pin.exceptions import ParameterError
 from virtualarm_pin.io.scenario import Scenario
-from virtualarm_pin.law.obstacles import SHAPES, Avoidance, AvoidanceConfig, Obstacle, clearance_bound
+from virtualarm_pin.law.obstacles import (
+    SHAPES,
+    Avoidance,
+    AvoidanceConfig,
+    Obstacle,
+    Repulsion,
+    clearance_bound,
+    watched_bodies,
+)
 from virtualarm_pin.law.subsystem import Subsystem
 
 needs_native = pytest.mark.skipif(not native.available(), reason="the compiled extension is not built")
@@ -94,18 +103,19 @@ def test_each_subsystem_adds_the_repulsion_of_its_own_bodies(panda_every_shape):
     pin.computeJointJacobians(model, data, q)
     total = 0.0
     for arm in system.resolved:
-        with_it = Subsystem(model, arm, system.potential, avoidance=system.avoidance).torque(q, v, 3.0)
-        without = Subsystem(model, arm, system.potential).torque(q, v, 3.0)
-        energy, gradient, _ = system.avoidance.evaluate(model, data, arm.bodies)
+        plain = dataclasses.replace(arm, terms=tuple(t for t in arm.terms if not isinstance(t, Repulsion)))
+        with_it = Subsystem(model, arm).torque(q, v, 3.0)
+        without = Subsystem(model, plain).torque(q, v, 3.0)
+        energy, gradient, _ = system.avoidance.evaluate(model, data, watched_bodies(arm.terms))
         assert np.allclose(with_it.tau - without.tau, -gradient, atol=1e-9)
-        assert with_it.barrier == pytest.approx(energy)
+        assert with_it.U == pytest.approx(energy)
         total += energy
     out = system.subsystem_sum().evaluate(q, v, 3.0)
     assert out.U == pytest.approx(total) and total > 0
 
 
 def test_every_moving_body_is_watched_by_one_arm_and_points_stand_in_for_no_geometry(panda_every_shape):
-    watched = [b for arm in panda_every_shape.resolved for b in arm.bodies]
+    watched = [b for arm in panda_every_shape.resolved for b in watched_bodies(arm.terms)]
     bodies = panda_every_shape.avoidance.bodies
     assert sorted(watched) == [i for i, b in enumerate(bodies) if b.joint > 0]  # each once
     planar = Scenario.load("paper:fig5b").data
@@ -113,7 +123,7 @@ def test_every_moving_body_is_watched_by_one_arm_and_points_stand_in_for_no_geom
         {"name": "disc", "shape": "cylinder", "radius": 0.1, "length": 0.1, "position": [1, 1, 0]}
     ]
     system = Scenario.from_dict(planar, source="fig5b").build()
-    names = [system.avoidance.bodies[b].name for arm in system.resolved for b in arm.bodies]
+    names = [system.avoidance.bodies[b].name for arm in system.resolved for b in watched_bodies(arm.terms)]
     assert names == [f"point of {arm.name}" for arm in system.resolved]  # no collision geometry
 
 
@@ -282,7 +292,7 @@ def test_an_obstacle_from_a_table_keeps_its_pose():
     assert np.allclose(obstacle.placement.translation, [1, 2, 3])
     assert np.allclose(obstacle.rotation @ [1, 0, 0], [0, 1, 0])
     avoidance = Avoidance([obstacle], [], AvoidanceConfig())
-    assert avoidance.base_clearance() == np.inf
+    assert avoidance.base_clearance == np.inf
 
 
 def test_the_hyper_redundant_arm_threads_its_tip_between_the_discs():
@@ -326,7 +336,7 @@ def test_the_plant_keeps_a_dropped_nodes_bodies_clear(tmp_path, monkeypatch):
     watcher = next(
         a.name
         for a in system.resolved
-        if "panda_hand_0" in {system.avoidance.bodies[b].name for b in a.bodies}
+        if "panda_hand_0" in {system.avoidance.bodies[b].name for b in watched_bodies(a.terms)}
     )
     result = run_distributed(scenario, system, kills={watcher: 0.03})
     (fault,) = faults(result)

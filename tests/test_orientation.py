@@ -92,8 +92,9 @@ def test_the_compiled_orientation_law_equals_the_subsystems(rng):
         q, v = random_q(system.robot, rng), rng.normal(size=7)
         got, want = loop.evaluate(q, v, 2.0, reference.gravity_total), reference.evaluate(q, v, 2.0)
         for key in native.CHECKED:
-            assert close(got[key], getattr(want, key)), key
-        assert np.all(np.isfinite(want.R_err)) and 0 < want.R_err.min() <= np.pi
+            assert close(got[key], want.value(key)), key
+        R_err = want.value("R_err")
+        assert np.all(np.isfinite(R_err)) and 0 < R_err.min() <= np.pi
 
 
 @pytest.mark.parametrize("integrator", ["semi_implicit_euler", "rk4"])

@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import dataclasses
 import zlib
 
 import numpy as np
@@ -110,8 +109,7 @@ def test_set_target_is_followed_from_the_next_step_and_reset_restores(backend):
     before = ctrl.step(q, v, 1e-3)
     ctrl.set_target("end", [1.0, 1.0, 0.0])
     after = ctrl.step(q, v, 1e-3)
-    moved = dataclasses.replace(system.resolved[0].point, target=np.array([1.0, 1.0, 0.0]))
-    arm = dataclasses.replace(system.resolved[0], tasks=(moved,))
+    arm = system.resolved[0].retargeted("position", np.array([1.0, 1.0, 0.0]))
     expected = system.subsystem_sum([arm], 0).evaluate(system.q0, v, ctrl.system.multiplier.value(ctrl.s))
     assert not close(before, after) and np.allclose(ctrl.targets[0], [1.0, 1.0, 0.0])
     assert np.allclose(after[:2], expected.tau[:2], rtol=1e-3)  # lambda moved by one step only

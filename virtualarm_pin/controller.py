@@ -190,7 +190,7 @@ class Controller:
                 raise ParameterError(where, f"needs 3 finite numbers (x, y, z) [m], got {xyz!r}")
         rotation = None
         if orientation is not None:
-            if self._sum.arms[index].orientation is None:
+            if self._sum.arms[index].task_for("rotation") is None:
                 raise ParameterError(where, "this arm has no orientation target to change")
             if floats(orientation) is None:
                 raise ParameterError(
@@ -198,9 +198,9 @@ class Controller:
                 )
             rotation = rotation_of(orientation, f"{where}.orientation")
         if target is not None:
-            self._set(index, target)
+            self._retarget(index, "position", target)
         if rotation is not None:
-            self._set_rotation(index, rotation)
+            self._retarget(index, "rotation", rotation)
 
     def record(self, recorder: Recorder, k: int, t: float, q: Any, v: Any) -> None:
         """Write the last step's sample (at state q, v, time t [s]) into row ``k`` of ``recorder``."""
@@ -219,27 +219,11 @@ class Controller:
 
     # -- helpers ------------------------------------------------------------------------------
 
-    def _set(self, index: int, target: np.ndarray) -> None:
-        arm = self._sum.arms[index]
-        point = arm.point
-        fixed = dataclasses.replace(point, target=target.copy(), path=None)
-        self._sum.replace_arm(
-            index, dataclasses.replace(arm, tasks=tuple(fixed if t is point else t for t in arm.tasks))
-        )
+    def _retarget(self, index: int, key: str, target: np.ndarray) -> None:
+        """A new fixed target of kind ``key`` ("position" [m] or "rotation") for arm ``index``."""
+        self._sum.replace_arm(index, self._sum.arms[index].retargeted(key, target))
         if self._loop is not None:
-            self._loop.set_target(index, target)
-
-    def _set_rotation(self, index: int, rotation: np.ndarray) -> None:
-        arm = self._sum.arms[index]
-        task = arm.orientation
-        if task is None:  # set_target checked that it has one
-            return
-        fixed = dataclasses.replace(task, target=rotation.copy(), path=None)
-        self._sum.replace_arm(
-            index, dataclasses.replace(arm, tasks=tuple(fixed if t is task else t for t in arm.tasks))
-        )
-        if self._loop is not None:
-            self._loop.set_rotation_target(index, rotation)
+            (self._loop.set_target if key == "position" else self._loop.set_rotation_target)(index, target)
 
     def _state(self, q: Any, v: Any) -> tuple[np.ndarray, np.ndarray]:
         """(Pinocchio configuration, velocity) from one value per joint each, checked.

@@ -17,12 +17,19 @@ import pinocchio as pin
 
 from virtualarm_pin.checks import as_vector, axis_indices, positive, unique
 from virtualarm_pin.exceptions import ParameterError
-from virtualarm_pin.law.limits import JointLimitBarrier, LimitsConfig, TorqueLimiter, effort_limits
+from virtualarm_pin.law.limits import (
+    JointLimitBarrier,
+    LimitsConfig,
+    LimitShare,
+    TorqueLimiter,
+    effort_limits,
+)
 from virtualarm_pin.law.multiplier import Multiplier
-from virtualarm_pin.law.obstacles import Avoidance, AvoidanceConfig, Obstacle
-from virtualarm_pin.law.potentials import Potential, PotentialContext, make_potential
+from virtualarm_pin.law.obstacles import Avoidance, AvoidanceConfig, Obstacle, Repulsion
+from virtualarm_pin.law.potentials import Potential, PotentialContext, PotentialTerm, make_potential
 from virtualarm_pin.law.subsystem import ResolvedArm, SubsystemSum
 from virtualarm_pin.law.tasks import TASKS, ArmSite
+from virtualarm_pin.law.terms import Term
 from virtualarm_pin.model.arms import VirtualArm
 from virtualarm_pin.model.placement import add_arm_frame, point_on_chain
 from virtualarm_pin.model.robot import Robot
@@ -85,19 +92,35 @@ def _actual(model: pin.Model, tip: str, frame_ids: Sequence[int]) -> int:
     return actual
 
 
-def _resolve(arm: VirtualArm, site: ArmSite, share: float, dof: int, n: int) -> ResolvedArm:
+def _resolve(arm: VirtualArm, site: ArmSite, share: float, dof: int) -> ResolvedArm:
     """An arm resolved at its site: one task of every kind it asks for, its damping, its shares."""
     tasks = tuple(t for kind in TASKS.values() if (t := kind.from_arm(arm, site)) is not None)
     where = f"{site.place}.damping"
     return ResolvedArm(
         name=arm.name,
         frame_id=site.frame_id,
-        tasks=tasks,
+        axes=arm.axis_indices,
+        terms=tasks,
         damping=positive(as_vector(arm.damping, dof), dof, where, "damping", "N m s/rad"),
         gravity_share=share,
         feedforward=arm.feedforward,
-        barrier_share=1.0 / n,
     )
+
+
+def _guarded(
+    potential: Potential,
+    barrier: JointLimitBarrier | None,
+    avoidance: Avoidance | None,
+    bodies: tuple[int, ...],
+    n: int,
+) -> tuple[Term, ...]:
+    """An arm's terms after its tasks: its use of Q, its share of the barrier, its bodies' repulsion."""
+    terms: tuple[Term, ...] = (PotentialTerm(potential),)
+    if barrier is not None:
+        terms += (LimitShare(barrier, 1.0 / n),)
+    if avoidance is not None and bodies:
+        terms += (Repulsion(avoidance, bodies),)
+    return terms
 
 
 @dataclass(frozen=True)
@@ -200,30 +223,36 @@ class VirtualArmSystem:
         resolved = []
         for arm, place, frame_id, share in zip(arms, places, frame_ids, _shares(arms, places)):
             site = ArmSite(frame_id, pin.SE3(data.oMf[frame_id]), locate, place)
-            resolved.append(_resolve(arm, site, share, robot.dof, len(arms)))
+            resolved.append(_resolve(arm, site, share, robot.dof))
         actual = _actual(model, robot.tip, frame_ids)
         context = PotentialContext(
             q_start=q_start, frame_id=frame_ids[actual], axes=arms[actual].axis_indices
         )
+        q_potential = make_potential(potential, context, epsilon=epsilon, maximize=maximize)
         limits = limits or LimitsConfig()
-        avoid = None
+        barrier = JointLimitBarrier.of_model(model, limits) if limits.joints else None
+        avoid: Avoidance | None = None
+        watched: list[tuple[int, ...]] = [()] * len(arms)
         if obstacles:
             avoid, watched = Avoidance.of_robot(
                 model, robot.geometry()[1], frame_ids, [a.name for a in arms], obstacles, avoidance, data
             )
-            resolved = [dataclasses.replace(r, bodies=w) for r, w in zip(resolved, watched)]
+        resolved = [
+            dataclasses.replace(r, terms=r.terms + _guarded(q_potential, barrier, avoid, bodies, len(arms)))
+            for r, bodies in zip(resolved, watched)
+        ]
         return cls(
             robot=robot,
             model=model,
             arms=tuple(arms),
             resolved=tuple(resolved),
-            potential=make_potential(potential, context, epsilon=epsilon, maximize=maximize),
+            potential=q_potential,
             multiplier=multiplier,
             q0=q_start,
             actual=actual,
             gravity_compensation=gravity_compensation,
             limits=limits,
-            barrier=JointLimitBarrier.of_model(model, limits) if limits.joints else None,
+            barrier=barrier,
             effort=effort_limits(model, robot.joint_names) if limits.effort else None,
             avoidance=avoid,
         )
@@ -243,8 +272,6 @@ class VirtualArmSystem:
             self.potential,
             self.actual if actual is None else actual,
             gravity=self.controller_gravity,
-            barrier=self.barrier,
-            avoidance=self.avoidance,
         )
 
     def torque_limiter(self) -> TorqueLimiter | None:

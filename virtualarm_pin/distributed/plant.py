@@ -21,7 +21,7 @@ import numpy as np
 from virtualarm_pin.distributed.protocol import ANSWER, ASK, HELLO, READY, STOP, SYNC, WELCOME, is_stale
 from virtualarm_pin.distributed.transport import plant_link
 from virtualarm_pin.exceptions import StepFailed
-from virtualarm_pin.law.subsystem import Kinematics
+from virtualarm_pin.law.terms import Kinematics
 from virtualarm_pin.system import VirtualArmSystem
 
 DEADLINE = 0.1  # [s]
@@ -166,7 +166,7 @@ class Plant:
         if self._safety and not self.alive.all():  # a silent node's barrier share and bodies
             kinematics = Kinematics(self.system.model, self._data, q)
             for silent in np.flatnonzero(~self.alive).tolist():
-                tau = tau + self._safety[silent].barriers(kinematics)[0]
+                tau = tau + self._safety[silent].guards(kinematics)[0]
         return tau, total[nv:]
 
     def close(self) -> None:

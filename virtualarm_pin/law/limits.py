@@ -25,12 +25,13 @@ steps on which it acted are counted per joint, and a run where it acted is not c
 from __future__ import annotations
 
 from dataclasses import dataclass, field
-from typing import Any
+from typing import Any, ClassVar
 
 import numpy as np
 import pinocchio as pin
 
 from virtualarm_pin.exceptions import ParameterError
+from virtualarm_pin.law.terms import Kinematics, Term, TermOutput
 
 #: Where the barrier's rational branch hands over to its Taylor continuation, as a part of d.
 CONTINUATION = 0.1
@@ -199,6 +200,34 @@ class JointLimitBarrier:
             "margin": self.margin,
             "stiffness": self.stiffness,
         }
+
+
+@dataclass(frozen=True)
+class LimitShare(Term):
+    """A subsystem's share of the joint-limit barrier: -share dU/dtheta, energy share U (channel "barrier").
+
+    Attributes:
+        barrier: the system's barrier U (evaluated once where the subsystems are summed).
+        share: this subsystem's part of it, 1/n [-].
+
+    """
+
+    kind: ClassVar[str] = "joint_limits"
+    channel: ClassVar[str] = "barrier"
+    barrier: JointLimitBarrier
+    share: float
+
+    def evaluate(self, kinematics: Kinematics, lam: float) -> TermOutput:
+        """-share dU/dtheta [N m] and share U [J]."""
+        q, nv = kinematics.q, kinematics.model.nv
+        energy, gradient = kinematics.once(
+            ("barrier", id(self.barrier)), lambda: self.barrier.evaluate(q, nv)
+        )
+        return TermOutput(-self.share * gradient, self.share * energy, {})
+
+    def curvature(self, kinematics: Kinematics, lam: float) -> np.ndarray:
+        """Share times the (diagonal) Hessian of U [N m/rad]."""
+        return self.share * np.diag(self.barrier.curvature(kinematics.q, kinematics.model.nv))
 
 
 def effort_limits(model: pin.Model, names: tuple[str, ...]) -> np.ndarray:

@@ -33,11 +33,12 @@ non-negative, U_bo(d) <= H(0) for every pair: the clearance stays above
 
 from __future__ import annotations
 
+import functools
 import math
 import warnings
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
-from typing import Any
+from typing import Any, ClassVar
 
 import coal
 import numpy as np
@@ -46,6 +47,7 @@ import pinocchio as pin
 from virtualarm_pin.checks import rotation_of, unique
 from virtualarm_pin.exceptions import ParameterError
 from virtualarm_pin.law.limits import CONTINUATION, barrier_profile
+from virtualarm_pin.law.terms import Field, Kinematics, Term, TermOutput
 
 LWA = pin.ReferenceFrame.LOCAL_WORLD_ALIGNED
 
@@ -368,6 +370,7 @@ class Avoidance:
         """The body's smallest distance to any obstacle [m] (inf without obstacles)."""
         return min((self.pair(data, body, o)[0] for o in range(len(self.obstacles))), default=math.inf)
 
+    @functools.cached_property
     def base_clearance(self) -> float:
         """The fixed base's smallest distance to any obstacle [m] (static: computed from any data)."""
         data = pin.Data(pin.Model())
@@ -436,6 +439,49 @@ class Avoidance:
                     row = n @ point_jacobian(model, data, self.bodies[body].joint, p)
                     K += float(self.config.profile(np.array(d))[2]) * np.outer(row, row)
         return K
+
+
+@dataclass(frozen=True)
+class Repulsion(Term):
+    """The repulsion of the bodies a subsystem watches, -U'(d) J_p^T n per pair within d0 (channel "barrier").
+
+    It records ``clearance``: its bodies' and the fixed base's smallest distance to an obstacle [m].
+
+    Attributes:
+        avoidance: the obstacles and the robot's bodies.
+        bodies: the indices (into ``avoidance.bodies``) of the bodies this subsystem watches.
+
+    """
+
+    kind: ClassVar[str] = "obstacles"
+    channel: ClassVar[str] = "barrier"
+    fields: ClassVar[tuple[Field, ...]] = (
+        Field(
+            "clearance",
+            (),
+            "the robot's smallest distance to an obstacle [m] (inf: none)",
+            contract=False,
+            fill=math.inf,
+            combine="min",
+            always=False,
+        ),
+    )
+    avoidance: Avoidance
+    bodies: tuple[int, ...]
+
+    def evaluate(self, kinematics: Kinematics, lam: float) -> TermOutput:
+        """-dU/dtheta of its bodies [N m], their U [J] and their clearance [m]."""
+        energy, gradient, clearance = self.avoidance.evaluate(kinematics.model, kinematics.data, self.bodies)
+        return TermOutput(-gradient, energy, {"clearance": min(clearance, self.avoidance.base_clearance)})
+
+    def curvature(self, kinematics: Kinematics, lam: float) -> np.ndarray:
+        """U''(d) J_p^T n n^T J_p of its pairs within d0 [N m/rad]."""
+        return self.avoidance.curvature(kinematics.model, kinematics.data, self.bodies)
+
+
+def watched_bodies(terms: Sequence[Term]) -> tuple[int, ...]:
+    """The bodies (indices into the avoidance's bodies) that the repulsion terms among ``terms`` watch."""
+    return tuple(b for t in terms if isinstance(t, Repulsion) for b in t.bodies)
 
 
 def point_jacobian(model: pin.Model, data: pin.Data, joint: int, p: np.ndarray) -> np.ndarray:

@@ -26,6 +26,7 @@ import numpy as np
 import pinocchio as pin
 
 from virtualarm_pin.exceptions import ParameterError
+from virtualarm_pin.law.terms import Kinematics, Term, TermOutput
 
 LWA = pin.ReferenceFrame.LOCAL_WORLD_ALIGNED
 
@@ -195,6 +196,43 @@ class Manipulability(Potential):
     def compiled(self) -> dict[str, Any]:
         """The actual arm's point and axes."""
         return {"point": (self.frame_id, self.axes)}
+
+
+def potential_at(kinematics: Kinematics, potential: Potential) -> tuple[float, np.ndarray]:
+    """Q(theta) and its term of eq. (9) per unit lambda, -sign dQ/dtheta (nv,): once per state."""
+
+    def compute() -> tuple[float, np.ndarray]:
+        value, gradient = potential.evaluate(kinematics.model, kinematics.data, kinematics.q)
+        return value, -potential.sign * gradient
+
+    return kinematics.once(("potential", id(potential)), compute)
+
+
+@dataclass(frozen=True)
+class PotentialTerm(Term):
+    r"""A subsystem's use of the redundancy, :math:`-\lambda\, \mathrm{sign}\, \partial Q/\partial\theta` (9).
+
+    Every subsystem carries one, on the same Q (computed once where they are summed); its energy
+    is lambda Q, n of them in H's n lambda Q, eq. (11).
+
+    Attributes:
+        potential: the system's Q.
+
+    """
+
+    kind: ClassVar[str] = "potential"
+    channel: ClassVar[str] = "potential"
+    potential: Potential
+
+    def evaluate(self, kinematics: Kinematics, lam: float) -> TermOutput:
+        """Lambda times -sign dQ/dtheta [N m], and lambda Q."""
+        value, push = potential_at(kinematics, self.potential)
+        return TermOutput(lam * push, lam * value, {})
+
+    def curvature(self, kinematics: Kinematics, lam: float) -> np.ndarray | None:
+        """Lambda sign times the Hessian of Q, where it is known."""
+        hessian = self.potential.curvature(kinematics.model, kinematics.q)
+        return None if hessian is None else lam * self.potential.sign * hessian
 
 
 #: Every potential by its scenario name (the compiled side must know the same names or refuse them).

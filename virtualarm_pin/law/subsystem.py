@@ -5,33 +5,42 @@ r"""The control law: one subsystem per virtual arm, and their sum at the joints.
     \tau^i = \delta^i - \lambda\, \partial Q/\partial\theta - B^i \dot\theta + g^i(\theta) \quad (9)
     \qquad \delta^i = \sum_{t \in \text{tasks of } i} J_t^\top W_t e_t \quad (10)
 
-With joint limits on, each tau^i also carries its share -(1/n) dU/dtheta of the joint-limit
-barrier U (:mod:`virtualarm_pin.law.limits`), which does not decay with lambda; with obstacles, the
-repulsion -dU_bo/dtheta of the bodies its arm watches (:mod:`virtualarm_pin.law.obstacles`).
+A subsystem is a list of terms (:mod:`virtualarm_pin.law.terms`) plus its damping B^i and its
+gravity share: its tasks (:mod:`~virtualarm_pin.law.tasks`, whose forces make delta^i), its use
+of the potential Q (:mod:`~virtualarm_pin.law.potentials`) and, where they are on, its share of
+the joint-limit barrier (:mod:`~virtualarm_pin.law.limits`) and the repulsion of the bodies it
+watches (:mod:`~virtualarm_pin.law.obstacles`), which do not decay with lambda. The sum over the
+subsystems never names a kind.
 
 :class:`Subsystem` computes its own tau^i from (theta, theta_dot, lambda) with its own
 ``pinocchio.Data`` and needs nothing of the other subsystems: it is the reference, the unit that
 runs in its own process, and, summed by :class:`SubsystemSum`, the Python path of the closed loop.
-The compiled loop (``_native.cpp``) is the law's only other implementation; the tests check the
-two against each other.
+The compiled loop (:mod:`virtualarm_pin.native`) is the law's only other implementation; the
+tests check the two against each other.
 """
 
 from __future__ import annotations
 
 from collections.abc import Sequence
 from dataclasses import dataclass
-from typing import NamedTuple
+from typing import Any, NamedTuple
 
 import numpy as np
 import pinocchio as pin
 
-from virtualarm_pin.law.limits import JointLimitBarrier
-from virtualarm_pin.law.obstacles import Avoidance
-from virtualarm_pin.law.potentials import Potential, manipulability
+from virtualarm_pin.law.limits import LimitShare
+from virtualarm_pin.law.obstacles import Repulsion
+from virtualarm_pin.law.potentials import Potential, PotentialTerm, manipulability, potential_at
 from virtualarm_pin.law.tasks import OrientationTask, PointTask, Task
+from virtualarm_pin.law.terms import Field, Kinematics, Term, combine, term_fields
 
 #: mu of the damped pseudo-inverse of the velocity feedforward [m or rad].
 FEEDFORWARD_DAMPING = 1e-3
+#: Every kind of term, in the order their fields stand in the record (the compiled side has the same).
+TERM_KINDS: tuple[type[Term], ...] = (PointTask, OrientationTask, PotentialTerm, LimitShare, Repulsion)
+#: The fields the kinds record, by name.
+KIND_FIELDS: dict[str, Field] = term_fields(TERM_KINDS)
+LWA = pin.ReferenceFrame.LOCAL_WORLD_ALIGNED
 
 
 @dataclass(frozen=True)
@@ -41,78 +50,49 @@ class ResolvedArm:
     Attributes:
         name: the arm's name.
         frame_id: the frame of its virtual end-effector in the shared model.
-        tasks: what its spring pulls on (today one :class:`~virtualarm_pin.law.tasks.PointTask`).
+        axes: the world axes its point controls (0 = x, 1 = y, 2 = z).
+        terms: its terms: its tasks first (a point task, always), then the others.
         damping: B^i diagonal over the chain joints [N m s/rad].
         gravity_share: this arm's share of g(theta) [-].
         feedforward: with a moving target, damp theta_dot - theta_dot* instead of theta_dot
             (:meth:`Subsystem.law`).
-        barrier_share: this arm's share of the joint-limit barrier's gradient (1/n) [-].
-        bodies: the robot's bodies (indices into :attr:`Avoidance.bodies`) it keeps clear of
-            the obstacles.
 
     """
 
     name: str
     frame_id: int
-    tasks: tuple[Task, ...]
+    axes: tuple[int, ...]
+    terms: tuple[Term, ...]
     damping: np.ndarray
     gravity_share: float
     feedforward: bool = True
-    barrier_share: float = 0.0
-    bodies: tuple[int, ...] = ()
+
+    @property
+    def tasks(self) -> tuple[Task, ...]:
+        """Its tasks: the terms whose forces make delta^i."""
+        return tuple(t for t in self.terms if isinstance(t, Task))
+
+    @property
+    def point(self) -> PointTask:
+        """The arm's point task (every arm has one: its target and axes)."""
+        return next(t for t in self.terms if isinstance(t, PointTask))
 
     @property
     def moving(self) -> bool:
         """Whether one of its targets moves."""
-        return any(task.moving for task in self.tasks)
+        return any(t.moving for t in self.terms)
 
-    @property
-    def point(self) -> PointTask:
-        """The arm's point task (its target and axes)."""
-        return next(t for t in self.tasks if isinstance(t, PointTask))
+    def task_for(self, target_key: str) -> Task | None:
+        """Its task that takes targets of that kind ("position", "rotation"), if it has one."""
+        return next((t for t in self.tasks if t.target_key == target_key), None)
 
-    @property
-    def orientation(self) -> OrientationTask | None:
-        """The arm's orientation task, if it has one."""
-        return next((t for t in self.tasks if isinstance(t, OrientationTask)), None)
-
-    def target_quaternion(self, t: float = 0.0) -> np.ndarray:
-        """Its target orientation at t as a quaternion (x, y, z, w); NaN for a position-only arm."""
-        task = self.orientation
-        return np.full(4, np.nan) if task is None else pin.Quaternion(task.target_at(t)[0]).coeffs().copy()
-
-
-class Kinematics:
-    """The kinematics at q in one ``pinocchio.Data``, with g(theta) and Q computed once.
-
-    Every subsystem evaluated at the same state reads it: alone, a subsystem builds its own.
-    """
-
-    def __init__(self, model: pin.Model, data: pin.Data, q: np.ndarray, t: float = 0.0) -> None:
-        pin.computeJointJacobians(model, data, q)  # getFrameJacobian places its frame itself
-        self.model, self.data, self.q, self.t = model, data, q, t
-        self._gravity: np.ndarray | None = None
-        self._potential: tuple[Potential, float, np.ndarray] | None = None
-        self._barrier: tuple[float, np.ndarray] | None = None
-
-    def gravity(self) -> np.ndarray:
-        """G(theta) (nv,) [N m]."""
-        if self._gravity is None:
-            self._gravity = pin.computeGeneralizedGravity(self.model, self.data, self.q).copy()
-        return self._gravity
-
-    def potential(self, potential: Potential) -> tuple[float, np.ndarray]:
-        """Q(theta) and its term of eq. (9) per unit lambda, -sign dQ/dtheta (nv,)."""
-        if self._potential is None or self._potential[0] is not potential:
-            value, gradient = potential.evaluate(self.model, self.data, self.q)
-            self._potential = (potential, value, -potential.sign * gradient)
-        return self._potential[1], self._potential[2]
-
-    def barrier(self, barrier: JointLimitBarrier) -> tuple[float, np.ndarray]:
-        """U(theta) [J] and dU/dtheta (nv,) [N m] of the joint-limit barrier."""
-        if self._barrier is None:
-            self._barrier = barrier.evaluate(self.q, self.model.nv)
-        return self._barrier
+    def retargeted(self, target_key: str, target: np.ndarray) -> ResolvedArm:
+        """The arm with a new fixed target for its task of that kind (see :meth:`task_for`)."""
+        task = self.task_for(target_key)
+        terms = tuple(t.retarget(target) if t is task else t for t in self.terms)  # type: ignore[union-attr]
+        return ResolvedArm(
+            self.name, self.frame_id, self.axes, terms, self.damping, self.gravity_share, self.feedforward
+        )
 
 
 class SubsystemOutput(NamedTuple):
@@ -121,34 +101,31 @@ class SubsystemOutput(NamedTuple):
     Attributes:
         tau: tau^i (nv,) [N m], eq. (9).
         delta: delta^i (nv,) [N m], eq. (10).
-        energy: its task-spring energy E^i [J], its term of eq. (13).
-        barrier: its share of the joint-limit barrier's energy and the repulsion of its bodies [J].
-        clearance: its bodies' smallest distance to an obstacle [m] (inf: none).
+        E: its task-spring energy E^i [J], its term of eq. (13).
+        U: the energy of its barrier terms [J] (its share of the joint-limit barrier, the
+            repulsion of its bodies).
+        records: its arm's values of the kinds' fields.
 
     """
 
     tau: np.ndarray
     delta: np.ndarray
-    energy: float
-    barrier: float = 0.0
-    clearance: float = np.inf
+    E: float
+    U: float = 0.0
+    records: dict[str, Any] = {}  # noqa: RUF012  # a NamedTuple default, never mutated
 
 
 class Subsystem:
-    """One virtual arm's controller, eq. (9), with its own Pinocchio data (barrier share, bodies)."""
+    """One virtual arm's controller, eq. (9), with its own Pinocchio data."""
 
-    def __init__(
-        self,
-        model: pin.Model,
-        arm: ResolvedArm,
-        potential: Potential,
-        barrier: JointLimitBarrier | None = None,
-        avoidance: Avoidance | None = None,
-    ) -> None:
-        self.model, self.arm, self.potential, self.barrier = model, arm, potential, barrier
-        self.avoidance = avoidance if arm.bodies else None
+    def __init__(self, model: pin.Model, arm: ResolvedArm) -> None:
+        self.model, self.arm = model, arm
         self._data: pin.Data | None = None
         self._feedforward = arm.feedforward and arm.moving  # fixed for the arm's life
+        self._tasks = arm.tasks
+        if not self._tasks:
+            raise ValueError(f"arm {arm.name!r} has no task (every arm has its point task)")
+        self._guards = tuple(t for t in arm.terms if t.channel == "barrier")
 
     @property
     def data(self) -> pin.Data:
@@ -185,47 +162,45 @@ class Subsystem:
         damping no longer drags the arm behind a moving target. It stays a dissipation about that
         reference motion, and is the paper's law again where the target stops.
         """
-        arm, model, data, t = self.arm, self.model, kinematics.data, kinematics.t
-        delta, energy = arm.tasks[0].force(model, data, t)  # (10)
-        for task in arm.tasks[1:]:
-            force, task_energy = task.force(model, data, t)
-            delta, energy = delta + force, energy + task_energy
-        _, push = kinematics.potential(self.potential)  # -sign dQ/dtheta
+        arm = self.arm
+        delta: np.ndarray = None  # type: ignore[assignment]  # the first task's force: there is one
+        joint: np.ndarray | None = None
+        E, U = 0.0, 0.0
+        records: dict[str, Any] = {}
+        for term in arm.terms:
+            out = term.evaluate(kinematics, lam)
+            if term.channel == "task":  # (10)
+                delta = out.force if delta is None else delta + out.force
+                E += out.energy
+            else:
+                joint = out.force if joint is None else joint + out.force
+                U += out.energy if term.channel == "barrier" else 0.0
+            records.update(out.records)
         share = arm.gravity_share if gravity_share is None else gravity_share
         if self._feedforward:
-            jacobian = np.vstack([task.jacobian(model, data, t) for task in arm.tasks])
-            rate = np.concatenate([task.rate(model, data, t) for task in arm.tasks])
-            gram = jacobian @ jacobian.T + FEEDFORWARD_DAMPING**2 * np.eye(len(rate))
-            v = v - jacobian.T @ np.linalg.solve(gram, rate)
-        tau = delta + lam * push - arm.damping * v + share * kinematics.gravity()  # (9)
-        if self.barrier is None and self.avoidance is None:
-            return SubsystemOutput(tau=tau, delta=delta, energy=energy)
-        force, barrier_energy, clearance = self.barriers(kinematics)
-        return SubsystemOutput(
-            tau=tau + force, delta=delta, energy=energy, barrier=barrier_energy, clearance=clearance
-        )
+            v = v - self._reference_velocity(kinematics)
+        tau = delta if joint is None else delta + joint
+        tau = tau - arm.damping * v + share * kinematics.gravity()  # (9)
+        return SubsystemOutput(tau=tau, delta=delta, E=E, U=U, records=records)
 
-    def barriers(self, kinematics: Kinematics) -> tuple[np.ndarray, float, float]:
-        """Its terms that keep the robot safe: its barrier share and its bodies' repulsion.
+    def _reference_velocity(self, kinematics: Kinematics) -> np.ndarray:
+        """Theta_dot*_i: the damped least-squares joint velocity that follows its moving targets."""
+        model, data, t = self.model, kinematics.data, kinematics.t
+        jacobian = np.vstack([task.jacobian(model, data, t) for task in self._tasks])
+        rate = np.concatenate([task.rate(model, data, t) for task in self._tasks])
+        gram = jacobian @ jacobian.T + FEEDFORWARD_DAMPING**2 * np.eye(len(rate))
+        return jacobian.T @ np.linalg.solve(gram, rate)
 
-        Its share of the joint-limit barrier and the repulsion of its bodies from the obstacles.
+    def guards(self, kinematics: Kinematics) -> tuple[np.ndarray, float]:
+        """Its terms that keep the robot safe (channel "barrier"): their force (nv,) [N m], energy [J].
 
-        Returns:
-            -dU/dtheta of them (nv,) [N m], their energy U [J], its bodies' clearance [m] (inf: none).
-
+        What the plant applies itself for a subsystem whose node was dropped.
         """
-        force, energy, clearance = np.zeros(self.model.nv), 0.0, np.inf
-        if self.barrier is not None:
-            limits_energy, gradient = kinematics.barrier(self.barrier)
-            force -= self.arm.barrier_share * gradient
-            energy = self.arm.barrier_share * limits_energy
-        if self.avoidance is not None:
-            repulsion, gradient, clearance = self.avoidance.evaluate(
-                self.model, kinematics.data, self.arm.bodies
-            )
-            force -= gradient  # -U'(d) J_p^T n per pair
-            energy += repulsion
-        return force, energy, clearance
+        force, energy = np.zeros(self.model.nv), 0.0
+        for term in self._guards:
+            out = term.evaluate(kinematics, 0.0)
+            force, energy = force + out.force, energy + out.energy
+        return force, energy
 
 
 @dataclass(frozen=True)
@@ -240,10 +215,7 @@ class ControlOutput:
         Q: the potential Q(theta).
         U: the barriers' energy: the joint-limit barrier and the obstacles' repulsion [J].
         manipulability: sqrt(det(J J^T)) of the actual arm over its axes.
-        R_err: each arm's orientation error |log3(R R*^T)| (n,) [rad]; NaN for position-only arms.
-        X_target, R_target: the targets at that time (n, 3) [m] and (n, 4) (quaternions x y z w,
-            NaN for position-only arms).
-        clearance: the robot's smallest distance to an obstacle [m] (inf: no obstacles).
+        records: the kinds' fields (:data:`KIND_FIELDS`) at that state, by name.
 
     """
 
@@ -255,28 +227,28 @@ class ControlOutput:
     Q: float
     U: float
     manipulability: float
-    R_err: np.ndarray
-    X_target: np.ndarray
-    R_target: np.ndarray
-    clearance: float = np.inf
+    records: dict[str, Any]
 
     def energy(self, kinetic: float, lam: float) -> float:
         """H of eq. (11) plus the barrier's U [J], V = ``kinetic`` (12) at the same state."""
         return kinetic + self.E + len(self.E_arms) * lam * self.Q + self.U
 
+    def value(self, name: str) -> Any:
+        """A recorded value by its name (a field of the record or of a kind)."""
+        return self.records[name] if name in self.records else getattr(self, name)
+
 
 class SubsystemSum:
     """Every subsystem of a system at one state, summed at the joints (eq. (8)): the Python path.
 
-    The subsystems share one :class:`Kinematics` (one ``computeJointJacobians``, one g, one Q);
-    each evaluates its own eq. (9) on it, exactly as it does alone.
+    The subsystems share one :class:`~virtualarm_pin.law.terms.Kinematics` (one
+    ``computeJointJacobians``, one g, one Q, one U); each evaluates its own eq. (9) on it, exactly
+    as it does alone.
 
     Args:
         model: the shared model, with the arms' frames.
         arms: the resolved arms, in scenario order.
         potential: the common potential Q.
-        barrier: the joint-limit barrier U, if on.
-        avoidance: the obstacles and the robot's bodies, if there are obstacles.
         actual: index of the actual arm (the one whose point is the tip) in ``arms``.
         gravity: 1 where tau carries the gravity shares, 0 where the plant compensates gravity
             itself (``[robot] gravity_compensation = "plant"``).
@@ -291,74 +263,43 @@ class SubsystemSum:
         actual: int,
         *,
         gravity: float = 1.0,
-        barrier: JointLimitBarrier | None = None,
-        avoidance: Avoidance | None = None,
     ) -> None:
         self.model, self.arms, self.potential, self.actual = model, list(arms), potential, actual
-        self.barrier, self.avoidance = barrier, avoidance
-        self._base_clearance = avoidance.base_clearance() if avoidance is not None else np.inf
         self.data = model.createData()
         self._subsystems = self.subsystems()
         self._shares = [gravity * a.gravity_share for a in self.arms]
         self.gravity_total = float(sum(self._shares))
-        self._targets()
-
-    def _targets(self) -> None:
-        """The targets of the arms whose targets stay put, once; which arms move or have a rotation."""
-        self._X_target = np.array([a.point.target_at(0.0)[0] for a in self.arms])
-        self._R_target = np.array([a.target_quaternion(0.0) for a in self.arms])
-        self._moving = [i for i, a in enumerate(self.arms) if a.moving]
-        self._oriented = [i for i, a in enumerate(self.arms) if a.orientation is not None]
 
     def subsystems(self) -> list[Subsystem]:
         """Independent subsystems, one per arm, each with its own data."""
-        return [Subsystem(self.model, arm, self.potential, self.barrier, self.avoidance) for arm in self.arms]
+        return [Subsystem(self.model, arm) for arm in self.arms]
 
     def replace_arm(self, index: int, arm: ResolvedArm) -> None:
         """Arm ``index`` from now on (a new target, say)."""
         self.arms[index] = arm
-        self._subsystems[index] = Subsystem(self.model, arm, self.potential, self.barrier, self.avoidance)
-        self._targets()
+        self._subsystems[index] = Subsystem(self.model, arm)
 
     def evaluate(self, q: np.ndarray, v: np.ndarray, lam: float, t: float = 0.0) -> ControlOutput:
-        """tau, delta and the task quantities at (q, v), time t [s], for multiplier ``lam``."""
+        """tau, delta and the recorded quantities at (q, v), time t [s], for multiplier ``lam``."""
         model, data = self.model, self.data
         kinematics = Kinematics(model, data, q, t)
         outputs = [s.law(kinematics, v, lam, share) for s, share in zip(self._subsystems, self._shares)]
         oMf = data.oMf  # every arm's point task has placed its frame
         positions = np.array([oMf[a.frame_id].translation for a in self.arms])
-        arm_energy = np.array([o.energy for o in outputs])
+        arm_energy = np.array([o.E for o in outputs])
         tau, delta = outputs[0].tau, outputs[0].delta
         for o in outputs[1:]:  # (8), in arm order
             tau, delta = tau + o.tau, delta + o.delta
-        X_target, R_target = self._X_target, self._R_target
-        if self._moving:
-            X_target, R_target = X_target.copy(), R_target.copy()
-            for i in self._moving:
-                X_target[i], R_target[i] = (
-                    self.arms[i].point.target_at(t)[0],
-                    self.arms[i].target_quaternion(t),
-                )
-        R_err = np.full(len(self.arms), np.nan)
-        for i in self._oriented:
-            R_err[i] = _rotation_error(self.arms[i], model, data, t)
+        actual = self.arms[self.actual]
+        jacobian = pin.getFrameJacobian(model, data, actual.frame_id, LWA)[list(actual.axes)]
         return ControlOutput(
             tau=tau,
             delta=delta,
             X=positions,
             E=float(arm_energy.sum()),  # (13)
             E_arms=arm_energy,
-            Q=kinematics.potential(self.potential)[0],
-            U=float(sum(o.barrier for o in outputs)),
-            manipulability=manipulability(self.arms[self.actual].point.jacobian(model, data)),
-            R_err=R_err,
-            X_target=X_target,
-            R_target=R_target,
-            clearance=min(self._base_clearance, min(o.clearance for o in outputs)),
+            Q=potential_at(kinematics, self.potential)[0],
+            U=float(sum(o.U for o in outputs)),
+            manipulability=manipulability(jacobian),
+            records=combine(KIND_FIELDS, [o.records for o in outputs], len(self.arms)),
         )
-
-
-def _rotation_error(arm: ResolvedArm, model: pin.Model, data: pin.Data, t: float) -> float:
-    """|log3(R R*^T)| [rad] of an arm with an orientation task, else NaN."""
-    task = arm.orientation
-    return np.nan if task is None else float(np.linalg.norm(task.rotation_error(model, data, t)[0]))

@@ -21,6 +21,7 @@ done): a subsystem evaluates its task alone.
 
 from __future__ import annotations
 
+import dataclasses
 from abc import ABC, abstractmethod
 from collections.abc import Callable, Mapping
 from dataclasses import dataclass
@@ -32,6 +33,7 @@ import pinocchio as pin
 from virtualarm_pin.checks import as_vector, axis_indices, positive, rotation_of
 from virtualarm_pin.exceptions import ParameterError
 from virtualarm_pin.law.paths import Path, parse_path
+from virtualarm_pin.law.terms import Field, Kinematics, Term, TermOutput
 
 if TYPE_CHECKING:
     from virtualarm_pin.model.arms import VirtualArm
@@ -59,8 +61,8 @@ class ArmSite:
 
 
 @dataclass(frozen=True)
-class Task(ABC):
-    """Base class: an error, its Jacobian, a weight and the energy 1/2 e^T W e.
+class Task(Term, ABC):
+    """Base class: an error, its Jacobian, a weight and the energy 1/2 e^T W e (channel "task").
 
     Attributes:
         frame_id: the arm's frame in the shared model (its virtual end-effector).
@@ -71,6 +73,9 @@ class Task(ABC):
     """
 
     kind: ClassVar[str]
+    channel: ClassVar[str] = "task"
+    #: the kind of target ``retarget`` takes ("position" [m] or "rotation"), as the step API names it
+    target_key: ClassVar[str]
     frame_id: int
     weight: np.ndarray
     axes: tuple[int, ...]
@@ -94,6 +99,14 @@ class Task(ABC):
     def compiled(self) -> dict[str, Any]:
         """The fields of the compiled ``TaskSpec`` this task fills (besides kind, arm and point)."""
 
+    @abstractmethod
+    def records(self, model: pin.Model, data: pin.Data, t: float) -> dict[str, Any]:
+        """Its arm's row of its kind's fields at time t [s] (the frame placed in ``data``)."""
+
+    @abstractmethod
+    def retarget(self, target: np.ndarray) -> Task:
+        """The same task with a new fixed target (a path it followed ends)."""
+
     @classmethod
     @abstractmethod
     def from_arm(cls, arm: VirtualArm, site: ArmSite) -> Task | None:
@@ -116,6 +129,17 @@ class Task(ABC):
         weighted = self.weight * error
         return self.jacobian(model, data, t).T @ weighted, 0.5 * float(error @ weighted)
 
+    def evaluate(self, kinematics: Kinematics, lam: float) -> TermOutput:
+        """J^T W e, eq. (10), its energy and its records (lambda plays no part)."""
+        model, data, t = kinematics.model, kinematics.data, kinematics.t
+        force, energy = self.force(model, data, t)
+        return TermOutput(force, energy, self.records(model, data, t))
+
+    def curvature(self, kinematics: Kinematics, lam: float) -> np.ndarray:
+        """J^T W J: the spring near its target (the geometric term left out, see the step check)."""
+        J = self.jacobian(kinematics.model, kinematics.data, kinematics.t)
+        return J.T @ (self.weight[:, None] * J)
+
 
 @dataclass(frozen=True)
 class PointTask(Task):
@@ -130,6 +154,8 @@ class PointTask(Task):
     """
 
     kind: ClassVar[str] = "point"
+    target_key: ClassVar[str] = "position"
+    fields: ClassVar[tuple[Field, ...]] = (Field("X_target", ("n", 3), "their targets [m]"),)
     target: np.ndarray
     path: Path | None = None
 
@@ -154,6 +180,14 @@ class PointTask(Task):
     def compiled(self) -> dict[str, Any]:
         """Its target [m], weights [N/m] and path."""
         return {"target": self.target, "weight": self.weight, "path": self.path}
+
+    def records(self, model: pin.Model, data: pin.Data, t: float) -> dict[str, Any]:
+        """X_target: X*(t) [m]."""
+        return {"X_target": self.target if self.path is None else self.target_at(t)[0]}
+
+    def retarget(self, target: np.ndarray) -> PointTask:
+        """Pulled toward the world position ``target`` (3,) [m] from now on."""
+        return dataclasses.replace(self, target=np.array(target, dtype=float), path=None)
 
     @classmethod
     def from_arm(cls, arm: VirtualArm, site: ArmSite) -> PointTask:
@@ -211,8 +245,17 @@ class OrientationTask(Task):
     """
 
     kind: ClassVar[str] = "orientation"
+    target_key: ClassVar[str] = "rotation"
+    fields: ClassVar[tuple[Field, ...]] = (
+        Field("R_err", ("n",), "orientation error of each arm |log3(R R*^T)| [rad] (NaN: position only)"),
+        Field("R_target", ("n", 4), "target orientations, quaternions x y z w (NaN: position only)"),
+    )
     target: np.ndarray
     path: Path | None = None
+
+    def __post_init__(self) -> None:
+        super().__post_init__()
+        object.__setattr__(self, "_quaternion", pin.Quaternion(self.target).coeffs().copy())
 
     def target_at(self, t: float) -> tuple[np.ndarray, np.ndarray]:
         """R*(t) and its world angular velocity [rad/s]."""
@@ -245,6 +288,17 @@ class OrientationTask(Task):
     def compiled(self) -> dict[str, Any]:
         """Its target rotation, weights [N m/rad] and path."""
         return {"target_rotation": self.target, "weight": self.weight, "path": self.path}
+
+    def records(self, model: pin.Model, data: pin.Data, t: float) -> dict[str, Any]:
+        """R_err: |log3(R R*^T)| [rad]; R_target: R*(t) as a quaternion (x, y, z, w)."""
+        angle = float(np.linalg.norm(self.rotation_error(model, data, t)[0]))
+        if self.path is None:
+            return {"R_err": angle, "R_target": self._quaternion}  # type: ignore[attr-defined]
+        return {"R_err": angle, "R_target": pin.Quaternion(self.target_at(t)[0]).coeffs()}
+
+    def retarget(self, target: np.ndarray) -> OrientationTask:
+        """Turned toward the world rotation ``target`` (3, 3) from now on."""
+        return dataclasses.replace(self, target=np.array(target, dtype=float), path=None)
 
     @classmethod
     def from_arm(cls, arm: VirtualArm, site: ArmSite) -> OrientationTask | None:

@@ -20,7 +20,9 @@ import numpy as np
 import pinocchio as pin
 
 from virtualarm_pin.io.config import SimConfig
-from virtualarm_pin.law.subsystem import ResolvedArm, SubsystemSum
+from virtualarm_pin.law.limits import LimitShare
+from virtualarm_pin.law.obstacles import watched_bodies
+from virtualarm_pin.law.subsystem import KIND_FIELDS, ResolvedArm, SubsystemSum
 
 if TYPE_CHECKING:
     from virtualarm_pin.system import VirtualArmSystem
@@ -37,21 +39,8 @@ else:
 
 #: Largest difference allowed between the compiled and the Python evaluation at the check.
 CHECK_TOLERANCE = 1e-9
-#: What the check compares (the compiled ``evaluate`` returns these keys).
-CHECKED = (
-    "tau",
-    "delta",
-    "X",
-    "E",
-    "E_arms",
-    "Q",
-    "U",
-    "manipulability",
-    "R_err",
-    "X_target",
-    "R_target",
-    "clearance",
-)
+#: What the check compares (the keys of the compiled ``evaluate``): the sum's and every kind's fields.
+CHECKED = ("tau", "delta", "X", "E", "E_arms", "Q", "U", "manipulability", *KIND_FIELDS)
 
 
 class NativeMismatch(RuntimeWarning):
@@ -166,7 +155,7 @@ def loop_spec(system: VirtualArmSystem, config: SimConfig, arms: list[ResolvedAr
     spec.joints = [_joint_spec(model, j, pin.neutral(model)) for j in range(1, model.njoints)]
     spec.armature = np.array(model.armature)
     spec.gravity = np.array(model.gravity.linear)
-    spec.arms = [_point_spec(model, a.frame_id, a.point.axes) for a in arms]
+    spec.arms = [_point_spec(model, a.frame_id, a.axes) for a in arms]
     spec.tasks = [
         _fill(
             _native.TaskSpec(),
@@ -194,7 +183,8 @@ def loop_spec(system: VirtualArmSystem, config: SimConfig, arms: list[ResolvedAr
     )
     spec.barrier = _native.BarrierSpec()
     if system.barrier is not None:
-        _fill(spec.barrier, model, system.barrier.compiled() | {"share": sum(a.barrier_share for a in arms)})
+        share = sum(t.share for a in arms for t in a.terms if isinstance(t, LimitShare))
+        _fill(spec.barrier, model, system.barrier.compiled() | {"share": share})
     spec.avoidance = _avoidance_spec(system, arms)
     spec.clamp = _native.ClampSpec()
     if system.effort is not None:
@@ -216,7 +206,7 @@ def _avoidance_spec(system: VirtualArmSystem, arms: list[ResolvedArm]) -> Any:
     avoidance = system.avoidance
     if avoidance is None:
         return spec
-    watched = sorted({b for a in arms for b in a.bodies})
+    watched = sorted({b for a in arms for b in watched_bodies(a.terms)})
     base = [i for i, b in enumerate(avoidance.bodies) if b.joint == 0]
     spec.obstacles = [_fill(_native.ShapeSpec(), system.model, o.compiled()) for o in avoidance.obstacles]
     spec.bodies = [
@@ -278,7 +268,7 @@ def _check(system: VirtualArmSystem, loop: Any, reference: SubsystemSum) -> str 
         got = loop.evaluate(q, v, lam, reference.gravity_total)
         for name in CHECKED:
             if not np.allclose(
-                got[name], getattr(want, name), rtol=CHECK_TOLERANCE, atol=CHECK_TOLERANCE, equal_nan=True
+                got[name], want.value(name), rtol=CHECK_TOLERANCE, atol=CHECK_TOLERANCE, equal_nan=True
             ):
                 return f"its {name} differs from the Python controller's"
     return None

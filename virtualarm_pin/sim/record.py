@@ -1,9 +1,11 @@
 """The record of a run: one definition of its arrays, shared by both loops and the result file.
 
 :data:`FIELDS` lists every array a closed loop writes, sample by sample, with its shape per
-sample (``nq`` configuration size, ``m`` chain joints, ``n`` arms). The Python loop writes them
-through :meth:`Recorder.write`; the compiled loop (``_native.cpp``) writes the same arrays by
-name into the same buffers and refuses a record whose fields differ from its own list. During
+sample (``nq`` configuration size, ``m`` chain joints, ``n`` arms): the state, then the fields
+each kind of term declares (:data:`~virtualarm_pin.law.subsystem.TERM_KINDS`), put together here.
+The Python loop writes them through :meth:`Recorder.write`; the compiled loop
+(:mod:`virtualarm_pin.native`) writes the same arrays by name into the same buffers and refuses a
+record whose fields differ from its own list, which it puts together from its kinds the same way. During
 the run ``q`` holds Pinocchio configurations (nq); :meth:`Recorder.finish` turns them into one
 angle or displacement per joint (continuous joints unwrapped along time), as result files have
 them (docs/results.md).
@@ -16,37 +18,20 @@ from typing import Any
 
 import numpy as np
 
+from virtualarm_pin.law.subsystem import TERM_KINDS
+from virtualarm_pin.law.terms import Field
 from virtualarm_pin.model.robot import Robot
 
-
-@dataclass(frozen=True)
-class Field:
-    """One recorded array.
-
-    Attributes:
-        name: its key in the result file.
-        shape: per-sample shape, in ``nq``, ``m``, ``n`` and numbers.
-        meaning: what it holds, with its unit.
-        contract: whether the interface contract (§2) names it.
-
-    """
-
-    name: str
-    shape: tuple[str | int, ...]
-    meaning: str
-    contract: bool = True
-    dtype: type = float
-
-
-FIELDS: tuple[Field, ...] = (
+#: The state and the arms' points: the first arrays of every record.
+STATE: tuple[Field, ...] = (
     Field("t", (), "time [s]"),
     Field("q", ("nq",), "joint positions [rad or m] (configurations during the run)"),
     Field("v", ("m",), "joint velocities [rad/s or m/s]"),
     Field("tau", ("m",), "applied joint torques [N m or N]"),
     Field("X", ("n", 3), "world positions of the virtual end-effectors [m]"),
-    Field("X_target", ("n", 3), "their targets [m]"),
-    Field("R_err", ("n",), "orientation error of each arm |log3(R R*^T)| [rad] (NaN: position only)"),
-    Field("R_target", ("n", 4), "target orientations, quaternions x y z w (NaN: position only)"),
+)
+#: The energy function and what the law is made of, after the tasks' fields.
+ENERGY: tuple[Field, ...] = (
     Field("H", (), "energy function, eq. (11) [J]"),
     Field("V", (), "kinetic energy, eq. (12) [J]"),
     Field("E", (), "task-spring energy, eq. (13) [J]"),
@@ -56,7 +41,13 @@ FIELDS: tuple[Field, ...] = (
     Field("manipulability", (), "sqrt(det(J J^T)) of the actual arm over its axes"),
     Field("E_arms", ("n",), "each arm's term of E [J]", contract=False),
     Field("alive", ("n",), "which arms contributed to tau", contract=False, dtype=bool),
-    Field("clearance", (), "the robot's smallest distance to an obstacle [m] (inf: none)", contract=False),
+)
+#: Every recorded array: the state, the tasks' fields, the energies, the other kinds' fields.
+FIELDS: tuple[Field, ...] = (
+    *STATE,
+    *(f for kind in TERM_KINDS if kind.channel == "task" for f in kind.fields),
+    *ENERGY,
+    *(f for kind in TERM_KINDS if kind.channel != "task" for f in kind.fields),
 )
 #: Arrays the interface contract names, in file order; and the others a result may hold.
 CONTRACT = tuple(f.name for f in FIELDS if f.contract)
@@ -107,9 +98,6 @@ class Recorder:
             v=v,
             tau=out.tau,
             X=out.X,
-            X_target=out.X_target,
-            R_err=out.R_err,
-            R_target=out.R_target,
             H=out.energy(kinetic, lam),  # (11) + U
             V=kinetic,  # (12)
             E=out.E,  # (13)
@@ -119,7 +107,7 @@ class Recorder:
             manipulability=out.manipulability,
             E_arms=out.E_arms,
             alive=alive,
-            clearance=out.clearance,
+            **out.records,  # the kinds' fields
         )
 
     def finish(self, count: int, robot: Robot) -> dict[str, np.ndarray]:

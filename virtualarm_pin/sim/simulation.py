@@ -29,7 +29,7 @@ from virtualarm_pin.io.config import SimConfig
 from virtualarm_pin.io.result import Result
 from virtualarm_pin.law.limits import TorqueLimiter, counts_meta
 from virtualarm_pin.law.obstacles import obstacles_meta
-from virtualarm_pin.law.subsystem import ControlOutput
+from virtualarm_pin.law.subsystem import TERM_KINDS, ControlOutput
 from virtualarm_pin.sim.integrators import INTEGRATORS
 from virtualarm_pin.sim.record import EnergyWatch, Recorder
 from virtualarm_pin.sim.stability import check_step
@@ -200,8 +200,11 @@ def _certificate(system: VirtualArmSystem, info: dict[str, Any]) -> dict[str, An
 
 def _result(system: VirtualArmSystem, arrays: dict[str, np.ndarray], info: dict[str, Any]) -> Result:
     """The result of a run from its recorded arrays and meta."""
-    if system.avoidance is None:
-        del arrays["clearance"]  # docs/results.md: only with obstacles
+    present = {type(term) for arm in system.resolved for term in arm.terms}
+    for kind in TERM_KINDS:  # a kind's field that only its terms give (clearance: with obstacles)
+        for f in kind.fields:
+            if not f.always and kind not in present:
+                del arrays[f.name]
     return Result(
         arrays=arrays,
         arm_names=tuple(a.name for a in system.resolved),

@@ -38,6 +38,8 @@ from typing import TYPE_CHECKING
 import numpy as np
 import pinocchio as pin
 
+from virtualarm_pin.law.terms import Kinematics
+
 if TYPE_CHECKING:
     from virtualarm_pin.system import VirtualArmSystem
 
@@ -118,21 +120,14 @@ def stiffness(system: VirtualArmSystem, q: np.ndarray) -> np.ndarray:
     own, not a limit on the step.
     """
     model = system.model
-    data = model.createData()
-    pin.computeJointJacobians(model, data, q)
-    pin.framesForwardKinematics(model, data, q)
+    kinematics = Kinematics(model, model.createData(), q)
+    lam = system.multiplier.gmax  # the potential's curvature at its largest
     K = np.zeros((model.nv, model.nv))
-    for arm in system.resolved:
-        for task in arm.tasks:
-            J = task.jacobian(model, data, 0.0)
-            K += J.T @ (task.weight[:, None] * J)
-    curvature = system.potential.curvature(model, q)
-    if curvature is not None:
-        K += system.n_arms * system.multiplier.gmax * system.potential.sign * curvature
-    if system.barrier is not None:
-        K += np.diag(system.barrier.curvature(q, model.nv))
-    if system.avoidance is not None:
-        K += system.avoidance.curvature(model, data, [b for arm in system.resolved for b in arm.bodies])
+    for arm in system.resolved:  # every term's curvature (the tasks' J^T W J, n lambda Q'', U'')
+        for term in arm.terms:
+            curvature = term.curvature(kinematics, lam)
+            if curvature is not None:
+                K += curvature
     values, vectors = np.linalg.eigh(0.5 * (K + K.T))
     return (vectors * np.maximum(values, 0.0)) @ vectors.T
 

@@ -26,7 +26,7 @@ import pinocchio as pin
 
 from virtualarm_pin import native
 from virtualarm_pin.io.config import SimConfig
-from virtualarm_pin.law.obstacles import clearance_bound, obstacles_meta
+from virtualarm_pin.law.obstacles import clearance_bound, obstacles_meta, watched_bodies
 from virtualarm_pin.system import VirtualArmSystem
 
 CONSEQUENCE = {
@@ -206,7 +206,7 @@ def _obstacles(system: VirtualArmSystem) -> dict[str, Any]:
     model = system.model
     data = model.createData()
     pin.forwardKinematics(model, data, system.q0)
-    watcher = {b: arm.name for arm in system.resolved for b in arm.bodies}
+    watcher = {b: arm.name for arm in system.resolved for b in watched_bodies(arm.terms)}
     H0 = start_energy(system)
     return {
         "list": obstacles_meta(system)["obstacles"],

@@ -1,0 +1,160 @@
+r"""The term interface: everything that adds torque and energy to a subsystem.
+
+A subsystem's torque, eq. (9), is a sum of terms plus its own damping and gravity share,
+
+.. math::
+    \tau^i = \sum_{k \in \text{terms of } i} f_k(\theta, t) \;-\; B^i \dot\theta \;+\; g^i(\theta)
+
+and every term is a generalized force :math:`f_k = -\partial W_k / \partial \theta` with an energy
+:math:`W_k \ge 0` that counts in H. A term's *channel* says where its energy counts:
+
+- ``"task"``: a spring of eq. (10) (:mod:`~virtualarm_pin.law.tasks`); its force is part of
+  :math:`\delta^i` (which drives the multiplier, eq. (19)) and its energy of E, eq. (13);
+- ``"potential"``: the redundancy potential, :math:`f = -\lambda\, \mathrm{sign}\, \partial Q/\partial\theta`;
+  its energy is the :math:`\lambda Q` of each subsystem, n of them in H's :math:`n\lambda Q` (11);
+- ``"barrier"``: a term that keeps the robot safe (joint limits, obstacles); its energy is in U.
+
+A term kind also declares the arrays it records (:class:`Field`, put together into the record
+schema by :mod:`virtualarm_pin.sim.record`), gives its curvature for the step check
+(:mod:`virtualarm_pin.sim.stability`) and may be re-targeted (the step API's ``set_target``).
+Every term reads the kinematics in a :class:`Kinematics` (one ``pinocchio.Data``, ``computeJointJacobians``
+done): alone, a subsystem builds its own; summed, they share one.
+"""
+
+from __future__ import annotations
+
+from abc import ABC, abstractmethod
+from collections.abc import Callable, Mapping
+from dataclasses import dataclass
+from typing import Any, ClassVar, NamedTuple
+
+import numpy as np
+import pinocchio as pin
+
+#: Where a term's energy counts in H (see the module docstring).
+CHANNELS = ("task", "potential", "barrier")
+
+
+@dataclass(frozen=True)
+class Field:
+    """One recorded array.
+
+    Attributes:
+        name: its key in the result file.
+        shape: per-sample shape, in ``nq``, ``m``, ``n`` and numbers; a field of a term kind
+            whose shape starts with ``n`` has one row per arm.
+        meaning: what it holds, with its unit.
+        contract: whether the result contract (docs/results.md) names it.
+        dtype: its type.
+        fill: a term kind's field where no term of the kind writes (an arm without one).
+        combine: a term kind's per-sample field ("min": the smallest of its terms' values).
+        always: a term kind's field kept in the result even where no term of its kind is in
+            the system (else left out, as ``clearance`` without obstacles).
+
+    """
+
+    name: str
+    shape: tuple[str | int, ...]
+    meaning: str
+    contract: bool = True
+    dtype: type = float
+    fill: float = float("nan")
+    combine: str = "arm"
+    always: bool = True
+
+
+class Kinematics:
+    """The kinematics at q in one ``pinocchio.Data``, with g(theta) and shared values computed once.
+
+    Args:
+        model, data: the model and the data the kinematics are computed in.
+        q: configuration (nq,); t: time [s] (moving targets).
+
+    """
+
+    def __init__(self, model: pin.Model, data: pin.Data, q: np.ndarray, t: float = 0.0) -> None:
+        pin.computeJointJacobians(model, data, q)  # getFrameJacobian places its frame itself
+        self.model, self.data, self.q, self.t = model, data, q, t
+        self._gravity: np.ndarray | None = None
+        self._cache: dict[Any, Any] = {}
+
+    def gravity(self) -> np.ndarray:
+        """G(theta) (nv,) [N m]."""
+        if self._gravity is None:
+            self._gravity = pin.computeGeneralizedGravity(self.model, self.data, self.q).copy()
+        return self._gravity
+
+    def once(self, key: Any, compute: Callable[[], Any]) -> Any:
+        """``compute()`` the first time ``key`` is asked for at this state, its value after that.
+
+        What several subsystems share at one state (the potential Q, the joint-limit barrier U)
+        is computed once when they are summed, and by each alone.
+        """
+        if key not in self._cache:
+            self._cache[key] = compute()
+        return self._cache[key]
+
+
+class TermOutput(NamedTuple):
+    """What a term gives at one state.
+
+    Attributes:
+        force: its generalized force (nv,) [N m or N].
+        energy: its energy [J] (for a potential: lambda Q).
+        records: values of its kind's fields (one arm's row, or a per-sample value).
+
+    """
+
+    force: np.ndarray
+    energy: float
+    records: Mapping[str, Any]
+
+
+class Term(ABC):
+    """Base class of every term (see the module docstring)."""
+
+    #: the name of its kind (the compiled side knows the same names, or refuses them)
+    kind: ClassVar[str]
+    #: where its energy counts: one of CHANNELS
+    channel: ClassVar[str]
+    #: the recorded arrays a term of this kind writes
+    fields: ClassVar[tuple[Field, ...]] = ()
+
+    @abstractmethod
+    def evaluate(self, kinematics: Kinematics, lam: float) -> TermOutput:
+        """Its force, energy and records at the state of ``kinematics``, multiplier ``lam``."""
+
+    def curvature(self, kinematics: Kinematics, lam: float) -> np.ndarray | None:
+        """The Hessian of its energy (nv, nv) [N m/rad] where known, else None (the step check's)."""
+        return None
+
+    @property
+    def moving(self) -> bool:
+        """Whether it changes with time by itself (a moving target): H is then no certificate."""
+        return False
+
+
+def term_fields(kinds: tuple[type[Term], ...]) -> dict[str, Field]:
+    """The fields of ``kinds`` by name, each once (kinds may share a field, in the same shape)."""
+    fields: dict[str, Field] = {}
+    for kind in kinds:
+        for f in kind.fields:
+            if fields.setdefault(f.name, f) != f:
+                raise ValueError(f"term kinds declare field {f.name!r} differently")
+    return fields
+
+
+def combine(fields: Mapping[str, Field], rows: list[Mapping[str, Any]], n: int) -> dict[str, np.ndarray]:
+    """The kinds' fields of one state from each subsystem's records (``rows``, in arm order)."""
+    out: dict[str, Any] = {}
+    for name, f in fields.items():
+        if f.combine == "arm":
+            shape = (n, *(d for d in f.shape[1:] if isinstance(d, int)))
+            array = np.full(shape, f.fill)
+            for i, records in enumerate(rows):
+                if name in records:
+                    array[i] = records[name]
+            out[name] = array
+        else:  # "min" over the subsystems that write it
+            out[name] = min((r[name] for r in rows if name in r), default=f.fill)
+    return out
