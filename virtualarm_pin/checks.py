@@ -7,7 +7,7 @@ same shape. Nothing here imports another module of the package but the exception
 
 from __future__ import annotations
 
-from collections.abc import Iterable, Sequence
+from collections.abc import Callable, Iterable, Sequence
 from typing import Any
 
 import numpy as np
@@ -55,6 +55,30 @@ def floats(value: Any) -> np.ndarray | None:
         return np.asarray(value, dtype=float)
     except (TypeError, ValueError):
         return None
+
+
+#: A scenario key's type check and the type's name for messages ("must be <name>, got ...").
+Check = tuple[Callable[[Any], bool], str]
+
+
+def is_number(value: Any) -> bool:
+    """A TOML integer or float (not a boolean)."""
+    return isinstance(value, (int, float)) and not isinstance(value, bool)
+
+
+def is_numbers(value: Any) -> bool:
+    """A TOML list of numbers."""
+    return isinstance(value, list) and all(is_number(v) for v in value)
+
+
+def is_number_or_numbers(value: Any) -> bool:
+    """A number, or a list of numbers."""
+    return is_number(value) or is_numbers(value)
+
+
+def is_target(value: Any) -> bool:
+    """A target: a list of numbers, a string (a name or a form) or a table (a path)."""
+    return isinstance(value, (str, dict)) or is_numbers(value)
 
 
 def rotation_of(quaternion: Sequence[float], where: str) -> np.ndarray:

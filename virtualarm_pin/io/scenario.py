@@ -10,19 +10,21 @@ from __future__ import annotations
 import importlib.resources
 import json
 import sys
-from collections.abc import Callable, Mapping
+from collections.abc import Mapping
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 
+from virtualarm_pin.checks import Check, is_number, is_number_or_numbers, is_numbers, is_target
 from virtualarm_pin.exceptions import ParameterError, ScenarioError, VirtualArmError
 from virtualarm_pin.io.config import SimConfig
 from virtualarm_pin.io.result import Result
 from virtualarm_pin.law.limits import LimitsConfig
 from virtualarm_pin.law.multiplier import Multiplier
 from virtualarm_pin.law.obstacles import AvoidanceConfig, Obstacle
+from virtualarm_pin.law.tasks import TASKS
 from virtualarm_pin.model.arms import VirtualArm
 from virtualarm_pin.model.robot import Robot, load_robot
 from virtualarm_pin.sim.simulation import Progress, TorqueSource, simulate
@@ -34,18 +36,6 @@ else:  # pragma: no cover
     import tomli as tomllib
 
 PAPER_PREFIX = "paper:"
-
-
-def _number(value: Any) -> bool:
-    return isinstance(value, (int, float)) and not isinstance(value, bool)
-
-
-def _numbers(value: Any) -> bool:
-    return isinstance(value, list) and all(_number(v) for v in value)
-
-
-def _number_or_numbers(value: Any) -> bool:
-    return _number(value) or _numbers(value)
 
 
 def _string(value: Any) -> bool:
@@ -60,15 +50,9 @@ def _integer(value: Any) -> bool:
     return isinstance(value, int) and not isinstance(value, bool)
 
 
-def _target(value: Any) -> bool:
-    return isinstance(value, (str, dict)) or _numbers(value)
-
-
 def _lock(value: Any) -> bool:
-    return isinstance(value, dict) and all(_number(v) for v in value.values())
+    return isinstance(value, dict) and all(is_number(v) for v in value.values())
 
-
-Check = tuple[Callable[[Any], bool], str]
 
 #: Every key a scenario may have, with its type check and the type's name for messages.
 SCHEMA: dict[str, dict[str, Check]] = {
@@ -77,37 +61,35 @@ SCHEMA: dict[str, dict[str, Check]] = {
         "mjcf": (_string, "a string (the path of an MJCF file)"),
         "tip": (_string, "a string"),
         "lock": (_lock, "a table of joint name = position"),
-        "gravity": (_numbers, "a list of 3 numbers"),
+        "gravity": (is_numbers, "a list of 3 numbers"),
         "gravity_compensation": (_string, 'a string ("controller" or "plant")'),
     },
-    "initial": {"q": (_numbers, "a list of numbers")},
+    "initial": {"q": (is_numbers, "a list of numbers")},
     "arms": {
         "name": (_string, "a string"),
         "at": (_string, "a string"),
-        "target": (_target, "a list of numbers, a string or a path table"),
+        "target": (is_target, "a list of numbers, a string or a path table"),
         "axes": (_string, "a string"),
-        "stiffness": (_number_or_numbers, "a number or a list of numbers"),
-        "damping": (_number_or_numbers, "a number or a list of numbers"),
-        "gravity_share": (_number, "a number"),
-        "orientation": (_target, 'a quaternion [x, y, z, w], "initial" or a path table'),
+        "stiffness": (is_number_or_numbers, "a number or a list of numbers"),
+        "damping": (is_number_or_numbers, "a number or a list of numbers"),
+        "gravity_share": (is_number, "a number"),
         "feedforward": (_boolean, "true or false"),
-        "rotational_stiffness": (_number_or_numbers, "a number or a list of numbers"),
-        "rotation_axes": (_string, "a string"),
-    },
+    }
+    | {key: check for kind in TASKS.values() for key, check in kind.keys.items()},  # the tasks' own keys
     "potential": {
         "kind": (_string, "a string"),
-        "epsilon": (_number, "a number"),
+        "epsilon": (is_number, "a number"),
         "maximize": (_boolean, "true or false"),
     },
     "multiplier": {
-        "gmax": (_number, "a number"),
-        "s0": (_number, "a number"),
-        "alpha": (_number, "a number"),
+        "gmax": (is_number, "a number"),
+        "s0": (is_number, "a number"),
+        "alpha": (is_number, "a number"),
         "alpha_times_gprime": (_boolean, "true or false"),
     },
     "sim": {
-        "duration": (_number, "a number"),
-        "dt": (_number, "a number"),
+        "duration": (is_number, "a number"),
+        "dt": (is_number, "a number"),
         "integrator": (_string, "a string"),
         "record_every": (_integer, "a whole number"),
         "backend": (_string, "a string"),
@@ -116,23 +98,23 @@ SCHEMA: dict[str, dict[str, Check]] = {
     },
     "limits": {
         "joints": (_boolean, "true or false"),
-        "margin": (_number, "a number [rad or m]"),
-        "stiffness": (_number, "a number [N m/rad or N/m]"),
+        "margin": (is_number, "a number [rad or m]"),
+        "stiffness": (is_number, "a number [N m/rad or N/m]"),
         "effort": (_boolean, "true or false"),
-        "torque_rate": (_number, "a number [N m/s]"),
+        "torque_rate": (is_number, "a number [N m/s]"),
     },
     "obstacles": {
         "name": (_string, "a string"),
         "shape": (_string, 'a string ("sphere", "box", "capsule" or "cylinder")'),
-        "radius": (_number, "a number [m]"),
-        "size": (_numbers, "a list of 3 numbers [m]"),
-        "length": (_number, "a number [m]"),
-        "position": (_numbers, "a list of 3 numbers [m]"),
-        "orientation": (_numbers, "a quaternion [x, y, z, w]"),
+        "radius": (is_number, "a number [m]"),
+        "size": (is_numbers, "a list of 3 numbers [m]"),
+        "length": (is_number, "a number [m]"),
+        "position": (is_numbers, "a list of 3 numbers [m]"),
+        "orientation": (is_numbers, "a quaternion [x, y, z, w]"),
     },
     "avoidance": {
-        "distance": (_number, "a number [m]"),
-        "gain": (_number, "a number [J]"),
+        "distance": (is_number, "a number [m]"),
+        "gain": (is_number, "a number [J]"),
     },
 }
 REQUIRED = {"arms": ("at", "target", "stiffness", "damping"), "obstacles": ("shape", "position")}
@@ -305,10 +287,8 @@ class Scenario:
                 stiffness=arm["stiffness"],
                 damping=arm["damping"],
                 gravity_share=arm.get("gravity_share"),
-                orientation=arm.get("orientation"),
-                rotational_stiffness=arm.get("rotational_stiffness", 10.0),
-                rotation_axes=arm.get("rotation_axes", "xyz"),
                 feedforward=arm.get("feedforward", True),
+                **{key: arm[key] for kind in TASKS.values() for key in kind.keys if key in arm},
             )
             for i, arm in enumerate(self.data["arms"])
         ]

@@ -30,7 +30,15 @@ from typing import TYPE_CHECKING, Any, ClassVar
 import numpy as np
 import pinocchio as pin
 
-from virtualarm_pin.checks import as_vector, axis_indices, positive, rotation_of
+from virtualarm_pin.checks import (
+    Check,
+    as_vector,
+    axis_indices,
+    is_number_or_numbers,
+    is_target,
+    positive,
+    rotation_of,
+)
 from virtualarm_pin.exceptions import ParameterError
 from virtualarm_pin.law.paths import Path, parse_path
 from virtualarm_pin.law.terms import Field, Kinematics, Term, TermOutput
@@ -76,6 +84,8 @@ class Task(Term, ABC):
     channel: ClassVar[str] = "task"
     #: the kind of target ``retarget`` takes ("position" [m] or "rotation"), as the step API names it
     target_key: ClassVar[str]
+    #: the [[arms]] keys of this kind beyond every arm's, with their type checks (io/scenario.py)
+    keys: ClassVar[dict[str, Check]] = {}
     frame_id: int
     weight: np.ndarray
     axes: tuple[int, ...]
@@ -246,6 +256,11 @@ class OrientationTask(Task):
 
     kind: ClassVar[str] = "orientation"
     target_key: ClassVar[str] = "rotation"
+    keys: ClassVar[dict[str, Check]] = {
+        "orientation": (is_target, 'a quaternion [x, y, z, w], "initial" or a path table'),
+        "rotational_stiffness": (is_number_or_numbers, "a number or a list of numbers"),
+        "rotation_axes": (lambda value: isinstance(value, str), "a string"),
+    }
     fields: ClassVar[tuple[Field, ...]] = (
         Field("R_err", ("n",), "orientation error of each arm |log3(R R*^T)| [rad] (NaN: position only)"),
         Field("R_target", ("n", 4), "target orientations, quaternions x y z w (NaN: position only)"),

@@ -55,19 +55,31 @@ Record record_of(py::dict rec, const Loop &loop) {
   c.alive = alive.cast<py::array_t<bool, py::array::c_style>>().mutable_data();
   c.t = column(rec, "t", 1), c.H = column(rec, "H", 1), c.V = column(rec, "V", 1), c.E = column(rec, "E", 1);
   c.lam = column(rec, "lam", 1), c.Q = column(rec, "Q", 1), c.U = column(rec, "U", 1);
-  c.w = column(rec, "manipulability", 1), c.clearance = column(rec, "clearance", 1);
+  c.w = column(rec, "manipulability", 1);
   c.q = column(rec, "q", c.nq), c.v = column(rec, "v", c.m), c.tau = column(rec, "tau", c.m);
-  c.E_arms = column(rec, "E_arms", c.n), c.X = column(rec, "X", 3 * c.n), c.X_target = column(rec, "X_target", 3 * c.n);
-  c.R_err = column(rec, "R_err", c.n), c.R_target = column(rec, "R_target", 4 * c.n);
+  c.E_arms = column(rec, "E_arms", c.n), c.X = column(rec, "X", 3 * c.n);
+  for (const FieldSpec &f : record_kind_fields())  // the kinds' fields, by name
+    c.kinds.push_back(column(rec, f.name.c_str(), (f.per_arm ? c.n : 1) * f.width));
   return c;
 }
 
+// The law at one state as a dict: the sum's arrays and every kind's fields (per arm: one row each).
 py::dict evaluate(Loop &loop, const VectorXd &q, const VectorXd &v, double lam, double gravity_total, double t) {
   const Evaluation out = loop.evaluate(q, v, lam, gravity_total, t);
   py::dict d;
   d["tau"] = out.tau, d["delta"] = out.delta, d["X"] = out.X, d["E"] = out.E, d["E_arms"] = out.E_arms;
-  d["Q"] = out.Q, d["U"] = out.U, d["clearance"] = out.clearance, d["manipulability"] = out.manipulability;
-  d["R_err"] = out.R_err, d["X_target"] = out.X_target, d["R_target"] = out.R_target;
+  d["Q"] = out.Q, d["U"] = out.U, d["manipulability"] = out.manipulability;
+  const auto &fields = out.outputs.fields();
+  for (size_t k = 0; k < fields.size(); ++k) {
+    const FieldSpec &f = fields[k];
+    const VectorXd &values = out.outputs.values(static_cast<int>(k));
+    if (!f.per_arm && f.width == 1)
+      d[f.name.c_str()] = values[0];
+    else if (f.per_arm && f.width > 1)
+      d[f.name.c_str()] = py::array_t<double>(std::vector<py::ssize_t>{values.size() / f.width, f.width}, values.data());
+    else
+      d[f.name.c_str()] = values;
+  }
   return d;
 }
 

@@ -1,7 +1,7 @@
 // Limits (law/limits.py): the joint-limit barrier U and the actuators' torque clamp.
 #pragma once
 
-#include "chain.hpp"
+#include "term.hpp"
 
 namespace virtualarm {
 
@@ -33,16 +33,27 @@ bool barrier_profile(double x, double d, double k, double &value, double &slope)
   return true;
 }
 
-class Barrier {
+// The arms' shares of the joint-limit barrier (law/limits.py's LimitShare), all at once:
+// -share dU/dtheta, energy share U.
+class Barrier : public Term {
  public:
-  explicit Barrier(const BarrierSpec &spec) : spec_(spec) {
+  Barrier(const BarrierSpec &spec, int nv) : spec_(spec), gradient_(nv) {
     const size_t n = spec.q_index.size();
     if (spec.v_index.size() != n || static_cast<size_t>(spec.lower.size()) != n ||
         static_cast<size_t>(spec.upper.size()) != n)
       throw std::invalid_argument("barrier: q_index, v_index, lower and upper differ in length");
   }
   bool on() const { return !spec_.q_index.empty(); }
-  double share() const { return spec_.share; }
+  void check(const Model &model, int) const override {
+    for (size_t i = 0; i < spec_.q_index.size(); ++i)
+      if (spec_.q_index[i] < 0 || spec_.q_index[i] >= model.nq || spec_.v_index[i] < 0 || spec_.v_index[i] >= model.nv)
+        throw std::invalid_argument("barrier joint out of range");
+  }
+  void apply(const State &state, Forces &forces, Outputs &) override {  // each arm's share -(1/n) dU/dtheta, summed
+    gradient_.setZero();
+    forces.U += spec_.share * evaluate(state.q, gradient_);
+    forces.joint -= spec_.share * gradient_;
+  }
   // U_j = k/2 d^2 (d/x - 1)^2 for x < d (x: distance to the nearer limit), 0 beyond; adds dU/dtheta.
   double evaluate(const VectorXd &q, VectorXd &gradient) const {
     double U = 0, value, slope;
@@ -58,6 +69,7 @@ class Barrier {
 
  private:
   BarrierSpec spec_;
+  VectorXd gradient_;
 };
 
 

@@ -7,11 +7,9 @@
 #include <tuple>
 #include <utility>
 
+#include "kinds.hpp"
 #include "limits.hpp"
 #include "multiplier.hpp"
-#include "obstacles.hpp"
-#include "potentials.hpp"
-#include "tasks.hpp"
 
 namespace virtualarm {
 
@@ -20,9 +18,22 @@ constexpr double FEEDFORWARD_DAMPING = 1e-3;
 
 enum class Integrator { semi_implicit_euler, rk4 };  // sim/integrators.py's INTEGRATORS
 
-// The arrays of record.py's FIELDS that run() writes.
-const std::vector<std::string> RECORDED = {"t", "q",   "v", "tau", "X", "X_target",       "R_err",  "R_target", "H",
-                                           "V", "E",   "lam", "Q", "U", "manipulability", "E_arms", "alive",    "clearance"};
+// The arrays of sim/record.py's FIELDS that run() writes: the state, the task kinds' fields, the
+// energies, the other kinds' fields (put together as record.py puts them).
+inline std::vector<std::string> recorded() {
+  std::vector<std::string> names = {"t", "q", "v", "tau", "X"};
+  for (const FieldSpec &f : kind_fields(true)) names.push_back(f.name);
+  for (const char *name : {"H", "V", "E", "lam", "Q", "U", "manipulability", "E_arms", "alive"}) names.push_back(name);
+  for (const FieldSpec &f : kind_fields(false)) names.push_back(f.name);
+  return names;
+}
+inline const std::vector<std::string> RECORDED = recorded();
+// The kinds' fields in the record's order (the Outputs of the loop hold them so).
+inline std::vector<FieldSpec> record_kind_fields() {
+  std::vector<FieldSpec> fields = kind_fields(true), others = kind_fields(false);
+  fields.insert(fields.end(), others.begin(), others.end());
+  return fields;
+}
 
 struct SimSpec {
   Integrator integrator = Integrator::semi_implicit_euler;
@@ -31,20 +42,16 @@ struct SimSpec {
   bool plant_gravity = false;  // the plant adds g(theta) to tau ([robot] gravity_compensation = "plant")
 };
 
-struct LoopSpec {
+struct LoopSpec : TermSpecs {  // the terms' specs, kind by kind (kinds.hpp), and the rest:
   std::vector<JointSpec> joints;
   VectorXd armature;
   Vector3d gravity = Vector3d(0, 0, -9.81);
   std::vector<PointSpec> arms;  // each arm's virtual end-effector (X)
-  std::vector<TaskSpec> tasks;
   VectorXd damping;              // B = sum of the arms' B^i [N m s/rad]
   std::vector<VectorXd> arm_damping;  // each arm's B^i (the feedforward of moving targets)
   std::vector<bool> feedforward;      // per arm: damp theta_dot - theta_dot* when its target moves
   double gravity_total = 1;      // sum of the arms' gravity shares
   int actual = 0;                // the arm whose manipulability is recorded
-  PotentialSpec potential;
-  BarrierSpec barrier;
-  AvoidanceSpec avoidance;
   ClampSpec clamp;
   MultiplierSpec multiplier;
   SimSpec sim;
@@ -56,8 +63,8 @@ struct Record {
   long capacity = 0;
   int n = 0, m = 0, nq = 0;  // arms, joints, configuration size
   bool *alive = nullptr;
-  double *t = nullptr, *H, *V, *E, *lam, *Q, *U, *w, *clearance, *q, *v, *tau, *E_arms, *X, *X_target, *R_err,
-         *R_target;
+  double *t = nullptr, *H, *V, *E, *lam, *Q, *U, *w, *q, *v, *tau, *E_arms, *X;
+  std::vector<double *> kinds;  // the kinds' fields, in the order of record_kind_fields()
 };
 
 // What a run asks of its caller: progress, interruption (throws to stop) and, for the subsystem
@@ -71,13 +78,13 @@ struct RunHooks {
       torques;
 };
 
-// The law at one state, as law/subsystem.py's ControlOutput.
+// The law at one state, as law/subsystem.py's ControlOutput (the kinds' fields in `outputs`).
 struct Evaluation {
   VectorXd tau, delta;
-  RowsX3 X, X_target;
-  Rows4 R_target;
-  VectorXd E_arms, R_err;
-  double E, Q, U, manipulability, clearance;
+  RowsX3 X;
+  VectorXd E_arms;
+  double E, Q, U, manipulability;
+  Outputs outputs;
 };
 
 class Loop {
@@ -87,9 +94,6 @@ class Loop {
         damping_(spec.damping),
         gravity_total_(spec.gravity_total),
         actual_(spec.actual),
-        potential_(make_potential(spec.potential)),
-        barrier_(spec.barrier),
-        avoidance_(spec.avoidance),
         multiplier_(spec.multiplier),
         sim_(spec.sim) {
     int parent = 0;
@@ -101,37 +105,25 @@ class Loop {
       parent = static_cast<int>(id);
     }
     const int n = static_cast<int>(arms_.size());
-    if (spec.armature.size() != model_.nv || damping_.size() != model_.nv ||
-        (spec.potential.kind == PotentialKind::joint_displacement && spec.potential.q_start.size() != model_.nq))
-      throw std::invalid_argument("armature, damping or q_start do not match the chain");
+    if (spec.armature.size() != model_.nv || damping_.size() != model_.nv)
+      throw std::invalid_argument("armature or damping do not match the chain");
     if (actual_ < 0 || actual_ >= n) throw std::invalid_argument("actual arm out of range");
-    auto check_point = [&](const PointSpec &p) {
-      if (p.carrier < 1 || p.carrier >= model_.njoints) throw std::invalid_argument("carrier joint out of range");
-      for (const int a : p.axes)
+    for (const PointSpec &arm : arms_) {
+      if (arm.carrier < 1 || arm.carrier >= model_.njoints) throw std::invalid_argument("carrier joint out of range");
+      for (const int a : arm.axes)
         if (a < 0 || a > 2) throw std::invalid_argument("axis out of range");
-    };
-    for (const PointSpec &arm : arms_) check_point(arm);
-    check_point(spec.potential.point.carrier ? spec.potential.point : arms_[actual_]);
-    task_specs_ = spec.tasks;
-    for (const TaskSpec &task : spec.tasks) {
-      check_point(task.point);
-      if (task.arm < 0 || task.arm >= n) throw std::invalid_argument("task of an arm out of range");
-      tasks_.push_back(make_task(task));
     }
     model_.armature = spec.armature;
     model_.gravity.linear(spec.gravity);
     data_ = Data(model_);
-    for (size_t i = 0; i < spec.barrier.q_index.size(); ++i)
-      if (spec.barrier.q_index[i] < 0 || spec.barrier.q_index[i] >= model_.nq || spec.barrier.v_index[i] < 0 ||
-          spec.barrier.v_index[i] >= model_.nv)
-        throw std::invalid_argument("barrier joint out of range");
-    if (avoidance_.max_joint() >= model_.njoints) throw std::invalid_argument("a body's joint is out of range");
+    outputs_ = Outputs(record_kind_fields(), n);
+    terms_ = make_terms(spec, n, model_.nv, outputs_);
+    for (const auto &term : terms_) term->check(model_, n);
     clamp_ = std::make_unique<Clamp>(spec.clamp, model_.nv);
-    wrench_.resize(model_.njoints, 6);
+    forces_.wrench.resize(model_.njoints, 6);
+    forces_.joint.resize(model_.nv);
+    forces_.arm_energy.resize(n);
     positions_.resize(n, 3);
-    targets_.setZero(n, 3);
-    R_targets_.setConstant(n, 4, std::numeric_limits<double>::quiet_NaN());
-    for (const auto &task : tasks_) task->target(targets_, R_targets_, 0.0);
     arm_damping_ = spec.arm_damping;
     if (arm_damping_.size() != arms_.size() || spec.feedforward.size() != arms_.size())
       throw std::invalid_argument("arm_damping and feedforward need one entry per arm");
@@ -139,13 +131,11 @@ class Loop {
       if (arm_damping_[a].size() != model_.nv) throw std::invalid_argument("arm_damping does not match the chain");
       std::vector<int> own;
       bool moving = false;
-      for (size_t i = 0; i < tasks_.size(); ++i)
-        if (tasks_[i]->arm == a) own.push_back(static_cast<int>(i)), moving = moving || tasks_[i]->moving();
+      for (size_t i = 0; i < terms_.size(); ++i)
+        if (terms_[i]->arm() == a && terms_[i]->size() > 0)
+          own.push_back(static_cast<int>(i)), moving = moving || terms_[i]->moving();
       if (moving && spec.feedforward[a]) feedforward_arms_.push_back({a, own});
     }
-    R_err_.setConstant(n, std::numeric_limits<double>::quiet_NaN());
-    arm_energy_.resize(n);
-    gradient_.resize(model_.nv);
     s_ = multiplier_.s0();
     alive_.assign(n, 1);
   }
@@ -180,8 +170,7 @@ class Loop {
     time_ = t;
     Eval out;
     control(q, v, lam, gravity_total, out, true);
-    return {out.tau, out.delta, positions_, targets_, R_targets_, arm_energy_, R_err_,
-            out.E, out.Q, out.U, out.manipulability, out.clearance};
+    return {out.tau, out.delta, positions_, forces_.arm_energy, out.E, out.Q, out.U, out.manipulability, outputs_};
   }
 
   // A node's answer: (tau, delta) at (q, v) for multiplier lam.
@@ -226,22 +215,18 @@ class Loop {
   // A new fixed position target [m] of arm ``arm`` from the next step on.
   void set_target(int arm, const Vector3d &target) {
     if (arm < 0 || arm >= static_cast<int>(arms_.size())) throw std::out_of_range("arm out of range");
-    for (auto &task : tasks_)
-      if (task->arm == arm) task->set_target(target);
-    refresh_targets();
+    for (auto &term : terms_)
+      if (term->arm() == arm) term->set_target(target);
   }
   // A new fixed target rotation (world) of arm ``arm`` from the next step on.
   void set_rotation_target(int arm, const Matrix3d &target) {
     if (arm < 0 || arm >= static_cast<int>(arms_.size())) throw std::out_of_range("arm out of range");
-    for (auto &task : tasks_)
-      if (task->arm == arm) task->set_rotation(target);
-    refresh_targets();
+    for (auto &term : terms_)
+      if (term->arm() == arm) term->set_rotation(target);
   }
   // The spec's targets and paths again (the step API's reset).
   void reset_targets() {
-    tasks_.clear();
-    for (const TaskSpec &task : task_specs_) tasks_.push_back(make_task(task));
-    refresh_targets();
+    for (auto &term : terms_) term->reset();
   }
   double s() const { return s_; }
   void set_s(double s) { s_ = s; }
@@ -315,16 +300,11 @@ class Loop {
   struct Eval {
     VectorXd tau, delta, accel;
     double E = 0, Q = 0, U = 0, manipulability = 0, s_rate = 0;
-    double clearance = std::numeric_limits<double>::infinity();  // to the nearest obstacle [m]
   };
 
   // H of eq. (11) plus the barrier's U [J], V = kinetic (12).
   double energy(const Eval &out, double kinetic, double lam) const {
     return kinetic + out.E + static_cast<double>(arms_.size()) * lam * out.Q + out.U;
-  }
-
-  void refresh_targets() {
-    for (const auto &task : tasks_) task->target(targets_, R_targets_, step_time_);
   }
 
   // Sample ``row`` of the record: the state, what the law gave there (out, with the arms'
@@ -337,17 +317,17 @@ class Loop {
     Eigen::Map<VectorXd>(c.q + row * nq, nq) = q;
     Eigen::Map<VectorXd>(c.v + row * m, m) = v;
     Eigen::Map<VectorXd>(c.tau + row * m, m) = out.tau;
-    Eigen::Map<VectorXd>(c.E_arms + row * n, n) = arm_energy_;
+    Eigen::Map<VectorXd>(c.E_arms + row * n, n) = forces_.arm_energy;
     Eigen::Map<RowsX3>(c.X + row * 3 * n, n, 3) = positions_;
-    Eigen::Map<RowsX3>(c.X_target + row * 3 * n, n, 3) = targets_;
-    Eigen::Map<VectorXd>(c.R_err + row * n, n) = R_err_;
-    Eigen::Map<Rows4>(c.R_target + row * 4 * n, n, 4) = R_targets_;
+    for (size_t k = 0; k < c.kinds.size(); ++k) {  // the kinds' fields, by the same names
+      const VectorXd &values = outputs_.values(static_cast<int>(k));
+      Eigen::Map<VectorXd>(c.kinds[k] + row * values.size(), values.size()) = values;
+    }
     c.V[row] = kinetic;
     c.E[row] = out.E;
     c.lam[row] = lam;
     c.Q[row] = out.Q;
     c.U[row] = out.U;
-    c.clearance[row] = out.clearance;
     c.w[row] = out.manipulability;
     c.H[row] = energy(out, kinetic, lam);  // (11) + U
     for (int i = 0; i < n; ++i) c.alive[row * n + i] = alive_[i] != 0;
@@ -358,27 +338,32 @@ class Loop {
     if (q.size() != model_.nq || v.size() != model_.nv) throw std::invalid_argument("q or v has the wrong size");
   }
 
-  // Eqs. (8)-(10) and (13) for all arms at once: every task's world wrench, summed from the tip
-  // down the chain, dotted with the world joint Jacobian's columns.
+  // Eqs. (8)-(10) and (13) for all arms at once: every term in order (the tasks' world wrenches,
+  // summed from the tip down the chain and dotted with the world joint Jacobian's columns, make
+  // delta; the others add joint-space forces), then the damping, the gravity shares and the
+  // feedforward of moving targets.
   void control(const VectorXd &q, const VectorXd &v, double lam, double gravity_total, Eval &out,
                bool manipulability_too) {
     const int n = static_cast<int>(arms_.size()), m = model_.nv;
     pinocchio::computeJointJacobians(model_, data_, q);
     for (int i = 0; i < n; ++i) positions_.row(i) = world_point(data_, arms_[i]).transpose();
-    wrench_.setZero();
-    arm_energy_.setZero();
-    for (const auto &task : tasks_) {
-      arm_energy_[task->arm] += task->apply(data_, positions_, wrench_, R_err_, time_);
-      if (task->moving()) task->target(targets_, R_targets_, time_);
-    }
-    out.E = arm_energy_.sum();  // (13)
-    for (int j = model_.njoints - 2; j >= 1; --j) wrench_.row(j) += wrench_.row(j + 1);
+    forces_.wrench.setZero();
+    forces_.joint.setZero();
+    forces_.arm_energy.setZero();
+    forces_.Q = forces_.U = 0;
+    outputs_.start();
+    const State state{model_, data_, q, positions_, time_, lam};
+    for (const auto &term : terms_) term->apply(state, forces_, outputs_);
+    out.E = forces_.arm_energy.sum();  // (13)
+    Wrenches &wrench = forces_.wrench;
+    for (int j = model_.njoints - 2; j >= 1; --j) wrench.row(j) += wrench.row(j + 1);
     out.delta.resize(m);
     for (int j = 1; j < model_.njoints; ++j) {
       const int iv = model_.idx_vs[j];
-      out.delta[iv] = data_.J.col(iv).dot(wrench_.row(j).transpose());  // (10), summed
+      out.delta[iv] = data_.J.col(iv).dot(wrench.row(j).transpose());  // (10), summed
     }
-    out.Q = potential_->evaluate(model_, data_, q, gradient_);
+    out.Q = forces_.Q;
+    out.U = forces_.U;
     if (manipulability_too) {  // of the actual arm, recorded
       const PointSpec &tip = arms_[actual_];
       const Vector3d p = positions_.row(actual_).transpose();
@@ -386,21 +371,14 @@ class Loop {
     }
     const VectorXd &g = pinocchio::computeGeneralizedGravity(model_, data_, q);
     gravity_ = g;
-    out.tau = out.delta - (n * lam * potential_->sign) * gradient_ - damping_.cwiseProduct(v) + gravity_total * g;  // (8), (9)
-    out.U = 0;
-    if (barrier_.on()) {  // each arm's share -(1/n) dU/dtheta, summed
-      gradient_.setZero();
-      out.U = barrier_.share() * barrier_.evaluate(q, gradient_);
-      out.tau -= barrier_.share() * gradient_;
-    }
-    if (avoidance_.on()) out.U += avoidance_.apply(model_, data_, out.tau, out.clearance);  // -U'(d) J_p^T n
+    out.tau = out.delta + forces_.joint - damping_.cwiseProduct(v) + gravity_total * g;  // (8), (9)
     for (const auto &[a, own] : feedforward_arms_) {  // -B^i (v - v*_i) = -B^i v + B^i v*_i
       int k = 0;
-      for (const int i : own) k += tasks_[i]->size();
+      for (const int i : own) k += terms_[i]->size();
       MatrixXd J(k, m);
       VectorXd r(k);
       int row = 0;
-      for (const int i : own) tasks_[i]->rows(model_, data_, positions_, time_, J, r, row), row += tasks_[i]->size();
+      for (const int i : own) terms_[i]->rows(state, J, r, row), row += terms_[i]->size();
       const MatrixXd gram = J * J.transpose() + FEEDFORWARD_DAMPING * FEEDFORWARD_DAMPING * MatrixXd::Identity(k, k);
       const VectorXd v_ref = J.transpose() * gram.ldlt().solve(r);
       out.tau += arm_damping_[a].cwiseProduct(v_ref);
@@ -457,25 +435,19 @@ class Loop {
   Data data_;
   std::vector<PointSpec> arms_;
   std::vector<VectorXd> arm_damping_;
-  std::vector<TaskSpec> task_specs_;  // as built (reset_targets)
   std::vector<std::pair<int, std::vector<int>>> feedforward_arms_;  // (arm, its tasks) of moving arms
   double time_ = 0;       // of the state being evaluated [s] (moving targets)
   double step_time_ = 0;  // the step API's clock [s]
-  std::vector<std::unique_ptr<Task>> tasks_;
+  std::vector<std::unique_ptr<Term>> terms_;  // the tasks first, then the others (kinds.hpp)
+  Outputs outputs_;                           // the kinds' recorded fields of the last evaluation
+  Forces forces_;                             // what the terms add to
   VectorXd damping_;
   double gravity_total_;
   int actual_;
-  std::unique_ptr<Potential> potential_;
-  Barrier barrier_;
-  Avoidance avoidance_;
   std::unique_ptr<Clamp> clamp_;
   Multiplier multiplier_;
   SimSpec sim_;
-  Wrenches wrench_;
-  RowsX3 positions_, targets_;
-  Rows4 R_targets_;  // NaN rows: arms without an orientation task
-  VectorXd R_err_;
-  VectorXd arm_energy_, gradient_;
+  RowsX3 positions_;
   const RunHooks *hooks_ = nullptr;  // of the run going on
   long step_ = 0, samples_ = 0;
   double H_start_ = 0, H_max_rise_ = 0, H_cumulative_rise_ = 0;  // of the last run [J]

@@ -52,9 +52,13 @@ std::shared_ptr<coal::ShapeBase> make_shape(const ShapeSpec &spec) {
 
 // obstacles.Avoidance: each watched body's repulsion from each obstacle, U = gain/2 (d0/d - 1)^2 for
 // d < d0 (the barrier profile with k = gain / d0^2), its force -U'(d) J_p^T n at the witness point p.
-class Avoidance {
+// It records ``clearance``, the smallest distance of its bodies and the fixed base's [m].
+class Avoidance : public Term {
  public:
-  explicit Avoidance(const AvoidanceSpec &spec) : spec_(spec) {
+  static inline const std::vector<FieldSpec> FIELDS = {
+      {"clearance", 1, false, std::numeric_limits<double>::infinity(), true}};
+
+  Avoidance(const AvoidanceSpec &spec, Outputs &outputs) : spec_(spec), slot_(outputs.index("clearance")) {
     request_.gjk_tolerance = GJK_TOLERANCE;
     for (const ShapeSpec &o : spec.obstacles) {
       obstacles_.push_back({make_shape(o), coal::Transform3s(o.rotation, o.position)});
@@ -72,15 +76,17 @@ class Avoidance {
     }
   }
   bool on() const { return !obstacles_.empty(); }
-  int max_joint() const {
-    int j = 0;
-    for (const auto &b : bodies_) j = std::max(j, b.joint);
-    return j;
+  void check(const Model &model, int) const override {
+    for (const auto &b : bodies_)
+      if (b.joint >= model.njoints) throw std::invalid_argument("a body's joint is out of range");
   }
-  // Adds -dU/dtheta of the watched bodies to tau; returns U [J]; ``clearance``: the smallest distance [m].
+  // Adds -dU/dtheta of the watched bodies and their U [J]; records the smallest distance [m].
   // The broad phase of Avoidance.evaluate: pairs in the order of their bounding spheres' distance,
   // computed exactly while that bound is below d0 or below the smallest distance found so far.
-  double apply(const Model &model, const Data &data, VectorXd &tau, double &clearance) {
+  void apply(const State &state, Forces &forces, Outputs &outputs) override {
+    const Model &model = state.model;
+    const Data &data = state.data;
+    VectorXd &tau = forces.joint;
     const double d0 = spec_.distance, k = spec_.gain / (d0 * d0);
     double U = 0, value, slope, moving = std::numeric_limits<double>::infinity();
     candidates_.clear();
@@ -104,8 +110,9 @@ class Avoidance {
       const Vector3d p = result_.nearest_points[0], n = -result_.normal;
       tau -= slope * (point_jacobian(model, data, body.joint, p).topRows<3>().transpose() * n);
     }
-    clearance = std::min(base_clearance_, moving);
-    return U;
+    double &clearance = *outputs.row(slot_, 0);
+    clearance = std::min(clearance, std::min(base_clearance_, moving));
+    forces.U += U;
   }
 
  private:
@@ -122,6 +129,7 @@ class Avoidance {
     return coal::distance(&a, pa, &b, pb, request_, result_);
   }
   AvoidanceSpec spec_;
+  int slot_;
   std::vector<std::pair<std::shared_ptr<coal::ShapeBase>, coal::Transform3s>> obstacles_;
   std::vector<Body> bodies_;
   std::vector<std::pair<Vector3d, double>> obstacle_bounds_;  // bounding spheres (world)
@@ -132,17 +140,16 @@ class Avoidance {
 };
 #else
 constexpr bool HAS_COAL = false;
-class Avoidance {  // built without coal: obstacles are refused by name in native.py
+class Avoidance : public Term {  // built without coal: obstacles are refused by name in virtualarm_pin.native
  public:
-  explicit Avoidance(const AvoidanceSpec &spec) {
+  static inline const std::vector<FieldSpec> FIELDS = {
+      {"clearance", 1, false, std::numeric_limits<double>::infinity(), true}};
+
+  Avoidance(const AvoidanceSpec &spec, Outputs &) {
     if (!spec.obstacles.empty()) throw std::invalid_argument("obstacles are not compiled (built without coal)");
   }
   bool on() const { return false; }
-  int max_joint() const { return 0; }
-  double apply(const Model &, const Data &, VectorXd &, double &clearance) {
-    clearance = std::numeric_limits<double>::infinity();
-    return 0;
-  }
+  void apply(const State &, Forces &, Outputs &) override {}
 };
 #endif
 

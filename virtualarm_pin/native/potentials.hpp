@@ -1,7 +1,9 @@
 // Potentials (law/potentials.py): Q and dQ/dtheta from the kinematics in data.
 #pragma once
 
-#include "chain.hpp"
+#include <memory>
+
+#include "term.hpp"
 
 namespace virtualarm {
 
@@ -76,5 +78,30 @@ std::unique_ptr<Potential> make_potential(const PotentialSpec &spec) {
   }
   throw std::invalid_argument("potential kind is not compiled");
 }
+
+// Every arm's use of Q (law/potentials.py's PotentialTerm), all n at once: -n lambda sign dQ/dtheta.
+class PotentialTerm : public Term {
+ public:
+  PotentialTerm(const PotentialSpec &spec, int arms, int nv)
+      : spec_(spec), potential_(make_potential(spec)), arms_(arms), gradient_(nv) {}
+  void check(const Model &model, int) const override {
+    if (spec_.kind == PotentialKind::joint_displacement && spec_.q_start.size() != model.nq)
+      throw std::invalid_argument("q_start does not match the chain");
+    if (spec_.kind == PotentialKind::manipulability && (spec_.point.carrier < 1 || spec_.point.carrier >= model.njoints))
+      throw std::invalid_argument("carrier joint out of range");
+    for (const int a : spec_.point.axes)
+      if (a < 0 || a > 2) throw std::invalid_argument("axis out of range");
+  }
+  void apply(const State &state, Forces &forces, Outputs &) override {
+    forces.Q = potential_->evaluate(state.model, state.data, state.q, gradient_);
+    forces.joint -= (arms_ * state.lam * potential_->sign) * gradient_;  // (9), summed over the arms
+  }
+
+ private:
+  PotentialSpec spec_;
+  std::unique_ptr<Potential> potential_;
+  int arms_;
+  VectorXd gradient_;
+};
 
 }  // namespace virtualarm

@@ -3,7 +3,10 @@
 // give sum_t J_t^T W_t e_t, eq. (10), for every arm at once.
 #pragma once
 
+#include <memory>
+
 #include "paths.hpp"
+#include "term.hpp"
 
 namespace virtualarm {
 
@@ -19,37 +22,33 @@ struct TaskSpec {
   PathSpec path;                       // a moving target (fixed: target / target_rotation)
 };
 
-
-class Task {
+class Task : public Term {
  public:
   explicit Task(const TaskSpec &spec)
-      : arm(spec.arm), carrier(spec.point.carrier), path_(spec.path), axes_(spec.point.axes) {}
-  virtual ~Task() = default;
-  // Add this task's wrench at time t [s] to wrench.row(carrier); return its energy 1/2 e^T W e
-  // [J]. An orientation task also writes its arm's rotation error |phi| [rad] into R_err.
-  virtual double apply(const Data &data, const RowsX3 &positions, Wrenches &wrench, VectorXd &R_err,
-                       double t) const = 0;
-  // What the record shows of the target at t (X_target, or R_target as a quaternion x y z w).
-  virtual void target(RowsX3 &X_target, Rows4 &R_target, double t) const = 0;
-  // Its Jacobian rows J = -de/dtheta and the target's rate r (de/dt = r - J theta_dot) at t,
-  // from row `row` of J and r on (the feedforward of moving targets).
-  virtual void rows(const Model &model, const Data &data, const RowsX3 &positions, double t, MatrixXd &J,
-                    VectorXd &r, int row) const = 0;
-  // A new fixed position or rotation target (the step API's set_target); others ignore it.
-  virtual void set_target(const Vector3d &) {}
-  virtual void set_rotation(const Matrix3d &) {}
-  bool moving() const { return !path_.fixed(); }
-  int size() const { return static_cast<int>(axes_.size()); }
-  const int arm, carrier;
+      : spec_(spec), arm_(spec.arm), carrier_(spec.point.carrier), path_(spec.path), axes_(spec.point.axes) {}
+  void check(const Model &model, int arms) const override {
+    if (carrier_ < 1 || carrier_ >= model.njoints) throw std::invalid_argument("carrier joint out of range");
+    for (const int a : axes_)
+      if (a < 0 || a > 2) throw std::invalid_argument("axis out of range");
+    if (arm_ < 0 || arm_ >= arms) throw std::invalid_argument("task of an arm out of range");
+  }
+  int arm() const override { return arm_; }
+  int size() const override { return static_cast<int>(axes_.size()); }
+  bool moving() const override { return !path_.fixed(); }
 
  protected:
+  TaskSpec spec_;  // as built (reset)
+  const int arm_, carrier_;
   TargetPath path_;
   std::vector<int> axes_;
 };
 
 class PointTask : public Task {  // e = X* - X over the controlled axes
  public:
-  explicit PointTask(const TaskSpec &spec) : Task(spec), target_(spec.target), weight_(Vector3d::Zero()) {
+  static inline const std::vector<FieldSpec> FIELDS = {{"X_target", 3}};
+
+  PointTask(const TaskSpec &spec, Outputs &outputs)
+      : Task(spec), target_(spec.target), weight_(Vector3d::Zero()), slot_(outputs.index("X_target")) {
     if (spec.weight.size() != static_cast<long>(spec.point.axes.size()))
       throw std::invalid_argument("a point task needs one weight per axis");
     for (size_t a = 0; a < spec.point.axes.size(); ++a) weight_[spec.point.axes[a]] = spec.weight[a];
@@ -60,34 +59,43 @@ class PointTask : public Task {  // e = X* - X over the controlled axes
     path_.position(t, x, rate);
     return x;
   }
-  double apply(const Data &, const RowsX3 &positions, Wrenches &wrench, VectorXd &, double t) const override {
-    const Vector3d p = positions.row(arm).transpose();
-    const Vector3d error = target_at(t) - p;
+  void apply(const State &state, Forces &forces, Outputs &outputs) override {
+    const Vector3d p = state.positions.row(arm_).transpose();
+    const Vector3d target = target_at(state.t);
+    const Vector3d error = target - p;
     const Vector3d f = weight_.cwiseProduct(error);  // zero on uncontrolled axes
-    wrench.row(carrier).head<3>() += f.transpose();
-    wrench.row(carrier).tail<3>() += p.cross(f).transpose();
-    return 0.5 * error.dot(f);
+    forces.wrench.row(carrier_).head<3>() += f.transpose();
+    forces.wrench.row(carrier_).tail<3>() += p.cross(f).transpose();
+    forces.arm_energy[arm_] += 0.5 * error.dot(f);
+    Eigen::Map<Vector3d>(outputs.row(slot_, arm_)) = target;
   }
-  void target(RowsX3 &X_target, Rows4 &, double t) const override { X_target.row(arm) = target_at(t).transpose(); }
-  void rows(const Model &model, const Data &data, const RowsX3 &positions, double t, MatrixXd &J, VectorXd &r,
-            int row) const override {
-    const MatrixXd full = point_jacobian(model, data, carrier, positions.row(arm).transpose());
+  void rows(const State &state, MatrixXd &J, VectorXd &r, int row) const override {
+    const MatrixXd full = point_jacobian(state.model, state.data, carrier_, state.positions.row(arm_).transpose());
     Vector3d x, rate = Vector3d::Zero();
-    if (!path_.fixed()) path_.position(t, x, rate);
+    if (!path_.fixed()) path_.position(state.t, x, rate);
     for (int a = 0; a < size(); ++a) J.row(row + a) = full.row(axes_[a]), r[row + a] = rate[axes_[a]];
   }
   void set_target(const Vector3d &target) override { target_ = target, path_ = TargetPath(PathSpec()); }
+  void reset() override { target_ = spec_.target, path_ = TargetPath(spec_.path); }
 
  private:
   Vector3d target_, weight_;
+  int slot_;
 };
 
 // E_rot = 1/2 phi^T K phi, phi = log3(R R*^T) over the controlled world axes (tasks.OrientationTask):
 // the generalized force -J_omega^T Jlog3 K phi is that of the pure moment m = -Jlog3 K phi.
 class OrientationTask : public Task {
  public:
-  explicit OrientationTask(const TaskSpec &spec)
-      : Task(spec), local_(spec.point.rotation), target_(spec.target_rotation), weight_(Vector3d::Zero()) {
+  static inline const std::vector<FieldSpec> FIELDS = {{"R_err", 1}, {"R_target", 4}};
+
+  OrientationTask(const TaskSpec &spec, Outputs &outputs)
+      : Task(spec),
+        local_(spec.point.rotation),
+        target_(spec.target_rotation),
+        weight_(Vector3d::Zero()),
+        error_slot_(outputs.index("R_err")),
+        target_slot_(outputs.index("R_target")) {
     if (spec.weight.size() != static_cast<long>(spec.point.axes.size()))
       throw std::invalid_argument("an orientation task needs one weight per rotation axis");
     for (size_t a = 0; a < spec.point.axes.size(); ++a) weight_[spec.point.axes[a]] = spec.weight[a];
@@ -103,47 +111,49 @@ class OrientationTask : public Task {
     if (omega) *omega = w;
     return R;
   }
-  double apply(const Data &data, const RowsX3 &, Wrenches &wrench, VectorXd &R_err, double t) const override {
-    const Matrix3d difference = data.oMi[carrier].rotation() * local_ * target_at(t).transpose();
+  void apply(const State &state, Forces &forces, Outputs &outputs) override {
+    const Matrix3d target = target_at(state.t);
+    const Matrix3d difference = state.data.oMi[carrier_].rotation() * local_ * target.transpose();
     double angle;
     const Vector3d phi = pinocchio::log3(difference, angle);
     Matrix3d jlog;
     pinocchio::Jlog3(angle, phi, jlog);
     const Vector3d k_phi = weight_.cwiseProduct(phi);
-    wrench.row(carrier).tail<3>() -= (jlog * k_phi).transpose();
-    R_err[arm] = angle;
-    return 0.5 * phi.dot(k_phi);
+    forces.wrench.row(carrier_).tail<3>() -= (jlog * k_phi).transpose();
+    forces.arm_energy[arm_] += 0.5 * phi.dot(k_phi);
+    *outputs.row(error_slot_, arm_) = angle;
+    const Eigen::Quaterniond quat(target);
+    double *q = outputs.row(target_slot_, arm_);
+    q[0] = quat.x(), q[1] = quat.y(), q[2] = quat.z(), q[3] = quat.w();
   }
-  void rows(const Model &model, const Data &data, const RowsX3 &positions, double t, MatrixXd &J, VectorXd &r,
-            int row) const override {  // J = Jlog3^T J_omega, r = Jlog3 omega*
+  void rows(const State &state, MatrixXd &J, VectorXd &r, int row) const override {  // J = Jlog3^T J_omega, r = Jlog3 omega*
     Vector3d omega;
-    const Matrix3d difference = data.oMi[carrier].rotation() * local_ * target_at(t, &omega).transpose();
+    const Matrix3d difference = state.data.oMi[carrier_].rotation() * local_ * target_at(state.t, &omega).transpose();
     double angle;
     const Vector3d phi = pinocchio::log3(difference, angle);
     Matrix3d jlog;
     pinocchio::Jlog3(angle, phi, jlog);
-    const MatrixXd angular = point_jacobian(model, data, carrier, positions.row(arm).transpose()).bottomRows(3);
+    const MatrixXd angular =
+        point_jacobian(state.model, state.data, carrier_, state.positions.row(arm_).transpose()).bottomRows(3);
     const MatrixXd full = jlog.transpose() * angular;
     const Vector3d rate = jlog * omega;
     for (int a = 0; a < size(); ++a) J.row(row + a) = full.row(axes_[a]), r[row + a] = rate[axes_[a]];
   }
   void set_rotation(const Matrix3d &target) override { target_ = target, path_ = TargetPath(PathSpec()); }
-  void target(RowsX3 &, Rows4 &R_target, double t) const override {
-    const Eigen::Quaterniond quat(target_at(t));
-    R_target.row(arm) << quat.x(), quat.y(), quat.z(), quat.w();
-  }
+  void reset() override { target_ = spec_.target_rotation, path_ = TargetPath(spec_.path); }
 
  private:
   Matrix3d local_, target_;
   Vector3d weight_;
+  int error_slot_, target_slot_;
 };
 
-std::unique_ptr<Task> make_task(const TaskSpec &spec) {
+inline std::unique_ptr<Term> make_task(const TaskSpec &spec, Outputs &outputs) {
   switch (spec.kind) {
     case TaskKind::point:
-      return std::make_unique<PointTask>(spec);
+      return std::make_unique<PointTask>(spec, outputs);
     case TaskKind::orientation:
-      return std::make_unique<OrientationTask>(spec);
+      return std::make_unique<OrientationTask>(spec, outputs);
   }
   throw std::invalid_argument("task kind is not compiled");
 }

@@ -1,0 +1,92 @@
+// The term interface (law/terms.py): everything that adds torque and energy to the law is a
+// term. The loop evaluates its terms in order and never names a kind; each kind is one class
+// behind this interface, and declares the arrays it records.
+#pragma once
+
+#include <limits>
+#include <string>
+#include <vector>
+
+#include "chain.hpp"
+
+namespace virtualarm {
+
+// Where a term's energy counts (law/terms.py's CHANNELS): a task spring (delta, E), the
+// potential (n lambda Q), a barrier (U).
+enum class Channel { task, potential, barrier };
+
+// A recorded array a kind writes (law/terms.py's Field): per arm `width` values, or `width`
+// values per sample; `fill` where no term writes; `min`: the smallest of the terms' values.
+struct FieldSpec {
+  std::string name;
+  int width = 1;
+  bool per_arm = true;
+  double fill = std::numeric_limits<double>::quiet_NaN();
+  bool min = false;
+};
+
+// The kinds' recorded values at one state: one flat buffer per field, in the order of `fields`.
+class Outputs {
+ public:
+  Outputs() = default;
+  Outputs(const std::vector<FieldSpec> &fields, int n) : fields_(fields) {
+    for (const FieldSpec &f : fields) values_.push_back(VectorXd::Constant((f.per_arm ? n : 1) * f.width, f.fill));
+  }
+  int index(const std::string &name) const {
+    for (size_t i = 0; i < fields_.size(); ++i)
+      if (fields_[i].name == name) return static_cast<int>(i);
+    throw std::invalid_argument("no recorded field " + name);
+  }
+  double *row(int field, int arm) { return values_[field].data() + arm * fields_[field].width; }
+  // The "min" fields back to their fill (before each evaluation).
+  void start() {
+    for (size_t i = 0; i < fields_.size(); ++i)
+      if (fields_[i].min) values_[i].setConstant(fields_[i].fill);
+  }
+  const std::vector<FieldSpec> &fields() const { return fields_; }
+  const VectorXd &values(int field) const { return values_[field]; }
+
+ private:
+  std::vector<FieldSpec> fields_;
+  std::vector<VectorXd> values_;
+};
+
+// What a term reads: the kinematics in `data` (computeJointJacobians done), the arms' points
+// (world, n x 3), the time of the state [s], the multiplier lambda.
+struct State {
+  const Model &model;
+  const Data &data;
+  const VectorXd &q;
+  const RowsX3 &positions;
+  double t, lam;
+};
+
+// What the terms add to.
+struct Forces {
+  Wrenches wrench;      // world wrenches (force at the world origin, moment about it) per joint: the tasks'
+  VectorXd joint;       // joint-space generalized forces of the other terms [N m]
+  VectorXd arm_energy;  // each arm's task-spring energy E^i [J]
+  double Q = 0, U = 0;  // the potential Q(theta), the barriers' energy [J]
+};
+
+class Term {
+ public:
+  virtual ~Term() = default;
+  // Add its force and energy at `state` (a task: to forces.wrench and its arm's energy), and
+  // write its kind's fields into `outputs`.
+  virtual void apply(const State &state, Forces &forces, Outputs &outputs) = 0;
+  // Refuse a spec that does not fit the chain (indices out of range), by throwing.
+  virtual void check(const Model &, int /*arms*/) const {}
+  // A task of arm `arm()` with `size()` error rows: its Jacobian rows J = -de/dtheta and its
+  // target's rate r (de/dt = r - J theta_dot) from row `row` on (the feedforward of moving targets).
+  virtual int arm() const { return -1; }
+  virtual int size() const { return 0; }
+  virtual bool moving() const { return false; }
+  virtual void rows(const State &, MatrixXd &, VectorXd &, int) const {}
+  // A new fixed target of its kind (the step API), and back to the spec's (its reset).
+  virtual void set_target(const Vector3d &) {}
+  virtual void set_rotation(const Matrix3d &) {}
+  virtual void reset() {}
+};
+
+}  // namespace virtualarm
