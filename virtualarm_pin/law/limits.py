@@ -219,10 +219,8 @@ class LimitShare(Term):
 
     def evaluate(self, kinematics: Kinematics, lam: float) -> TermOutput:
         """-share dU/dtheta [N m] and share U [J]."""
-        q, nv = kinematics.q, kinematics.model.nv
-        energy, gradient = kinematics.once(
-            ("barrier", id(self.barrier)), lambda: self.barrier.evaluate(q, nv)
-        )
+        barrier = self.barrier
+        energy, gradient = kinematics.once(id(barrier), barrier.evaluate, kinematics.q, kinematics.model.nv)
         return TermOutput(-self.share * gradient, self.share * energy, {})
 
     def curvature(self, kinematics: Kinematics, lam: float) -> np.ndarray:

@@ -200,12 +200,12 @@ class Manipulability(Potential):
 
 def potential_at(kinematics: Kinematics, potential: Potential) -> tuple[float, np.ndarray]:
     """Q(theta) and its term of eq. (9) per unit lambda, -sign dQ/dtheta (nv,): once per state."""
+    return kinematics.once(id(potential), _push, potential, kinematics)
 
-    def compute() -> tuple[float, np.ndarray]:
-        value, gradient = potential.evaluate(kinematics.model, kinematics.data, kinematics.q)
-        return value, -potential.sign * gradient
 
-    return kinematics.once(("potential", id(potential)), compute)
+def _push(potential: Potential, kinematics: Kinematics) -> tuple[float, np.ndarray]:
+    value, gradient = potential.evaluate(kinematics.model, kinematics.data, kinematics.q)
+    return value, -potential.sign * gradient
 
 
 @dataclass(frozen=True)
@@ -225,14 +225,18 @@ class PotentialTerm(Term):
     potential: Potential
 
     def evaluate(self, kinematics: Kinematics, lam: float) -> TermOutput:
-        """Lambda times -sign dQ/dtheta [N m], and lambda Q."""
-        value, push = potential_at(kinematics, self.potential)
-        return TermOutput(lam * push, lam * value, {})
+        """Lambda times -sign dQ/dtheta [N m], and lambda Q (the same for every arm: once a state)."""
+        return kinematics.once((id(self.potential), lam), _use, self.potential, kinematics, lam)
 
     def curvature(self, kinematics: Kinematics, lam: float) -> np.ndarray | None:
         """Lambda sign times the Hessian of Q, where it is known."""
         hessian = self.potential.curvature(kinematics.model, kinematics.q)
         return None if hessian is None else lam * self.potential.sign * hessian
+
+
+def _use(potential: Potential, kinematics: Kinematics, lam: float) -> TermOutput:
+    value, push = potential_at(kinematics, potential)
+    return TermOutput(lam * push, lam * value, {})
 
 
 #: Every potential by its scenario name (the compiled side must know the same names or refuse them).

@@ -21,7 +21,7 @@ tests check the two against each other.
 
 from __future__ import annotations
 
-from collections.abc import Sequence
+from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
 from typing import Any, NamedTuple
 
@@ -32,7 +32,7 @@ from virtualarm_pin.law.limits import LimitShare
 from virtualarm_pin.law.obstacles import Repulsion
 from virtualarm_pin.law.potentials import Potential, PotentialTerm, manipulability, potential_at
 from virtualarm_pin.law.tasks import OrientationTask, PointTask, Task
-from virtualarm_pin.law.terms import Field, Kinematics, Term, combine, term_fields
+from virtualarm_pin.law.terms import Combiner, Field, Kinematics, Term, term_fields
 
 #: mu of the damped pseudo-inverse of the velocity feedforward [m or rad].
 FEEDFORWARD_DAMPING = 1e-3
@@ -112,7 +112,7 @@ class SubsystemOutput(NamedTuple):
     delta: np.ndarray
     E: float
     U: float = 0.0
-    records: dict[str, Any] = {}  # noqa: RUF012  # a NamedTuple default, never mutated
+    records: Mapping[str, Any] = {}  # a NamedTuple default, never mutated
 
 
 class Subsystem:
@@ -125,7 +125,10 @@ class Subsystem:
         self._tasks = arm.tasks
         if not self._tasks:
             raise ValueError(f"arm {arm.name!r} has no task (every arm has its point task)")
+        self._others = tuple(t for t in arm.terms if t.channel != "task")  # after the tasks, in order
         self._guards = tuple(t for t in arm.terms if t.channel == "barrier")
+        #: the names of the fields its terms write
+        self.writes = {f.name for t in arm.terms for f in t.fields}
 
     @property
     def data(self) -> pin.Data:
@@ -162,26 +165,25 @@ class Subsystem:
         damping no longer drags the arm behind a moving target. It stays a dissipation about that
         reference motion, and is the paper's law again where the target stops.
         """
-        arm = self.arm
-        delta: np.ndarray = None  # type: ignore[assignment]  # the first task's force: there is one
-        joint: np.ndarray | None = None
-        E, U = 0.0, 0.0
-        records: dict[str, Any] = {}
-        for term in arm.terms:
+        arm, tasks = self.arm, self._tasks
+        delta, E, records = tasks[0].evaluate(kinematics, lam)
+        for task in tasks[1:]:  # (10)
+            out = task.evaluate(kinematics, lam)
+            delta, E, records = delta + out.force, E + out.energy, {**records, **out.records}
+        joint, U = None, 0.0
+        for term in self._others:
             out = term.evaluate(kinematics, lam)
-            if term.channel == "task":  # (10)
-                delta = out.force if delta is None else delta + out.force
-                E += out.energy
-            else:
-                joint = out.force if joint is None else joint + out.force
-                U += out.energy if term.channel == "barrier" else 0.0
-            records.update(out.records)
+            joint = out.force if joint is None else joint + out.force
+            if term.channel == "barrier":
+                U += out.energy
+            if out.records:
+                records = {**records, **out.records}
         share = arm.gravity_share if gravity_share is None else gravity_share
         if self._feedforward:
             v = v - self._reference_velocity(kinematics)
         tau = delta if joint is None else delta + joint
         tau = tau - arm.damping * v + share * kinematics.gravity()  # (9)
-        return SubsystemOutput(tau=tau, delta=delta, E=E, U=U, records=records)
+        return SubsystemOutput(tau, delta, E, U, records)
 
     def _reference_velocity(self, kinematics: Kinematics) -> np.ndarray:
         """Theta_dot*_i: the damped least-squares joint velocity that follows its moving targets."""
@@ -267,6 +269,7 @@ class SubsystemSum:
         self.model, self.arms, self.potential, self.actual = model, list(arms), potential, actual
         self.data = model.createData()
         self._subsystems = self.subsystems()
+        self._combine = Combiner(KIND_FIELDS, [s.writes for s in self._subsystems])
         self._shares = [gravity * a.gravity_share for a in self.arms]
         self.gravity_total = float(sum(self._shares))
 
@@ -278,6 +281,7 @@ class SubsystemSum:
         """Arm ``index`` from now on (a new target, say)."""
         self.arms[index] = arm
         self._subsystems[index] = Subsystem(self.model, arm)
+        self._combine = Combiner(KIND_FIELDS, [s.writes for s in self._subsystems])
 
     def evaluate(self, q: np.ndarray, v: np.ndarray, lam: float, t: float = 0.0) -> ControlOutput:
         """tau, delta and the recorded quantities at (q, v), time t [s], for multiplier ``lam``."""
@@ -301,5 +305,5 @@ class SubsystemSum:
             Q=potential_at(kinematics, self.potential)[0],
             U=float(sum(o.U for o in outputs)),
             manipulability=manipulability(jacobian),
-            records=combine(KIND_FIELDS, [o.records for o in outputs], len(self.arms)),
+            records=self._combine([o.records for o in outputs]),
         )

@@ -84,15 +84,16 @@ class Kinematics:
             self._gravity = pin.computeGeneralizedGravity(self.model, self.data, self.q).copy()
         return self._gravity
 
-    def once(self, key: Any, compute: Callable[[], Any]) -> Any:
-        """``compute()`` the first time ``key`` is asked for at this state, its value after that.
+    def once(self, key: Any, compute: Callable[..., Any], *args: Any) -> Any:
+        """``compute(*args)`` the first time ``key`` is asked for at this state, its value after that.
 
         What several subsystems share at one state (the potential Q, the joint-limit barrier U)
         is computed once when they are summed, and by each alone.
         """
-        if key not in self._cache:
-            self._cache[key] = compute()
-        return self._cache[key]
+        cache = self._cache
+        if key not in cache:
+            cache[key] = compute(*args)
+        return cache[key]
 
 
 class TermOutput(NamedTuple):
@@ -144,17 +145,47 @@ def term_fields(kinds: tuple[type[Term], ...]) -> dict[str, Field]:
     return fields
 
 
-def combine(fields: Mapping[str, Field], rows: list[Mapping[str, Any]], n: int) -> dict[str, np.ndarray]:
-    """The kinds' fields of one state from each subsystem's records (``rows``, in arm order)."""
-    out: dict[str, Any] = {}
-    for name, f in fields.items():
-        if f.combine == "arm":
-            shape = (n, *(d for d in f.shape[1:] if isinstance(d, int)))
-            array = np.full(shape, f.fill)
-            for i, records in enumerate(rows):
-                if name in records:
-                    array[i] = records[name]
+class Combiner:
+    """Puts the kinds' fields of one state together from each subsystem's records.
+
+    A field that no subsystem writes is its fill (one read-only array, reused); a field whose
+    writers give the same objects as at the last state (fixed targets) reuses the last array.
+
+    Args:
+        fields: the kinds' fields by name.
+        writers: per subsystem (in arm order), the names of the fields its terms write.
+
+    """
+
+    def __init__(self, fields: Mapping[str, Field], writers: list[set[str]]) -> None:
+        self.fields, self.n = fields, len(writers)
+        self._writers = {name: [i for i, w in enumerate(writers) if name in w] for name in fields}
+        self._last: dict[str, tuple[list[Any], np.ndarray]] = {}
+        self._fills: dict[str, np.ndarray] = {}
+        for name, f in fields.items():
+            fill = np.full((self.n, *(d for d in f.shape[1:] if isinstance(d, int))), f.fill)
+            fill.setflags(write=False)
+            self._fills[name] = fill
+
+    def __call__(self, rows: list[Mapping[str, Any]]) -> dict[str, Any]:
+        """The fields at one state from the subsystems' records (``rows``, in arm order)."""
+        out: dict[str, Any] = {}
+        for name, f in self.fields.items():
+            writers = self._writers[name]
+            if f.combine != "arm":  # "min" over the subsystems that write it
+                out[name] = min((rows[i][name] for i in writers), default=f.fill)
+                continue
+            if not writers:
+                out[name] = self._fills[name]
+                continue
+            values = [rows[i][name] for i in writers]
+            last = self._last.get(name)
+            if last is not None and all(a is b for a, b in zip(values, last[0])):
+                out[name] = last[1]
+                continue
+            array = self._fills[name].copy()
+            array[writers] = values
+            array.setflags(write=False)
+            self._last[name] = (values, array)
             out[name] = array
-        else:  # "min" over the subsystems that write it
-            out[name] = min((r[name] for r in rows if name in r), default=f.fill)
-    return out
+        return out
