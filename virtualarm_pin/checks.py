@@ -76,6 +76,16 @@ def is_number_or_numbers(value: Any) -> bool:
     return is_number(value) or is_numbers(value)
 
 
+def is_string(value: Any) -> bool:
+    """A TOML string."""
+    return isinstance(value, str)
+
+
+def is_boolean(value: Any) -> bool:
+    """A TOML boolean."""
+    return isinstance(value, bool)
+
+
 def is_target(value: Any) -> bool:
     """A target: a list of numbers, a string (a name or a form) or a table (a path)."""
     return isinstance(value, (str, dict)) or is_numbers(value)

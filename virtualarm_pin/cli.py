@@ -19,8 +19,7 @@ from typing import Any, NoReturn
 from virtualarm_pin.exceptions import ParameterError, SimulationDiverged, StepFailed, VirtualArmError
 from virtualarm_pin.io.result import Result
 from virtualarm_pin.io.scenario import Scenario
-from virtualarm_pin.law.limits import limits_lines
-from virtualarm_pin.law.obstacles import obstacles_lines
+from virtualarm_pin.law.subsystem import TERM_KINDS
 from virtualarm_pin.tools.analysis import describe
 
 EXIT_USAGE = 2
@@ -228,8 +227,9 @@ def _info(args: argparse.Namespace) -> int:
     )
     print(f"  {info['explanation']}")
     print("  singular values: " + ", ".join(f"{v:.4g}" for v in info["singular_values"]))
-    for line in limits_lines(info["limits"]) + obstacles_lines(info["obstacles"]):
-        print(line)
+    for kind in TERM_KINDS:  # each kind's own section
+        for line in kind.info_lines(info[kind.info_key]) if kind.info_key else ():
+            print(line)
     if info["loop"] == "native":
         print("closed loop: compiled (native)")
     else:

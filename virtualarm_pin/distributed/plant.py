@@ -3,8 +3,8 @@
 The plant drops, for that step on, a node that is dead, misses the deadline or sends a
 malformed answer (wrong session, wrong shape, non-finite values); its gravity share is spread
 over the live nodes so that the live shares always sum to 1, and the plant itself applies what
-the dropped subsystem carried to keep the robot safe (its share of the joint-limit barrier, the
-repulsion of the bodies it watched): tau stays -dU/dtheta of the U that H counts. A node that
+the dropped subsystem carried to keep the robot safe (its guard terms: its share of the joint
+limits, the repulsion of the bodies it watched): tau stays -dU/dtheta of the U that H counts. A node that
 says hello again is welcomed and taken in at the first step after it is ready (it receives the
 broadcasts).
 """
@@ -64,7 +64,7 @@ class Plant:
         self.alive = np.zeros(len(self.names), dtype=bool)
         self.link = plant_link(self.endpoint)  # ZeroMQ, or datagrams (:mod:`.transport`)
         self.published = self.link.published
-        guarded = self.system.barrier is not None or self.system.avoidance is not None
+        guarded = any(t.channel == "guard" for a in self.system.resolved for t in a.terms)
         self._safety = self.system.subsystem_sum().subsystems() if guarded else []
         self._data = self.system.model.createData()
 
@@ -163,7 +163,7 @@ class Plant:
             return self.step(step, q, v, lam, round_ + 1)
         total = np.add.reduce(both, axis=0)  # row by row in arm order: the same sums every run
         tau = total[:nv]
-        if self._safety and not self.alive.all():  # a silent node's barrier share and bodies
+        if self._safety and not self.alive.all():  # a silent node's guard terms
             kinematics = Kinematics(self.system.model, self._data, q)
             for silent in np.flatnonzero(~self.alive).tolist():
                 tau = tau + self._safety[silent].guards(kinematics)[0]

@@ -21,9 +21,8 @@ from virtualarm_pin.checks import Check, is_number, is_number_or_numbers, is_num
 from virtualarm_pin.exceptions import ParameterError, ScenarioError, VirtualArmError
 from virtualarm_pin.io.config import SimConfig
 from virtualarm_pin.io.result import Result
-from virtualarm_pin.law.limits import LimitsConfig
 from virtualarm_pin.law.multiplier import Multiplier
-from virtualarm_pin.law.obstacles import AvoidanceConfig, Obstacle
+from virtualarm_pin.law.subsystem import TERM_KINDS
 from virtualarm_pin.law.tasks import TASKS
 from virtualarm_pin.model.arms import VirtualArm
 from virtualarm_pin.model.robot import Robot, load_robot
@@ -96,30 +95,13 @@ SCHEMA: dict[str, dict[str, Check]] = {
         "plant": (_string, 'a string ("pinocchio" or "mujoco")'),
         "contacts": (_boolean, "true or false"),
     },
-    "limits": {
-        "joints": (_boolean, "true or false"),
-        "margin": (is_number, "a number [rad or m]"),
-        "stiffness": (is_number, "a number [N m/rad or N/m]"),
-        "effort": (_boolean, "true or false"),
-        "torque_rate": (is_number, "a number [N m/s]"),
-    },
-    "obstacles": {
-        "name": (_string, "a string"),
-        "shape": (_string, 'a string ("sphere", "box", "capsule" or "cylinder")'),
-        "radius": (is_number, "a number [m]"),
-        "size": (is_numbers, "a list of 3 numbers [m]"),
-        "length": (is_number, "a number [m]"),
-        "position": (is_numbers, "a list of 3 numbers [m]"),
-        "orientation": (is_numbers, "a quaternion [x, y, z, w]"),
-    },
-    "avoidance": {
-        "distance": (is_number, "a number [m]"),
-        "gain": (is_number, "a number [J]"),
-    },
 }
-REQUIRED = {"arms": ("at", "target", "stiffness", "damping"), "obstacles": ("shape", "position")}
-#: The sections that are arrays of tables ([[arms]], [[obstacles]]).
-ARRAYS = ("arms", "obstacles")
+SCHEMA |= {section: keys for kind in TERM_KINDS for section, keys in kind.sections.items()}  # the kinds' own
+REQUIRED = {"arms": ("at", "target", "stiffness", "damping")} | {
+    section: keys for kind in TERM_KINDS for section, keys in kind.arrays.items()
+}
+#: The sections that are arrays of tables ([[arms]] and the kinds' own).
+ARRAYS = ("arms", *(section for kind in TERM_KINDS for section in kind.arrays))
 
 
 def paper_names() -> list[str]:
@@ -208,8 +190,9 @@ class Scenario:
         arms = data.get("arms")
         if not isinstance(arms, list) or not arms:
             raise ScenarioError(source, "needs at least one [[arms]] table")
-        if "obstacles" in data and not isinstance(data["obstacles"], list):
-            raise ScenarioError(f"{source}: obstacles", "must be an array of tables ([[obstacles]])")
+        for section in ARRAYS[1:]:
+            if section in data and not isinstance(data[section], list):
+                raise ScenarioError(f"{source}: {section}", f"must be an array of tables ([[{section}]])")
         for section in SCHEMA:
             if section in ARRAYS:
                 for i, entry in enumerate(data.get(section, [])):
@@ -295,11 +278,9 @@ class Scenario:
         potential = self.data.get("potential", {})
         multiplier = Multiplier(**self.data.get("multiplier", {}))
         try:
-            limits = LimitsConfig.from_table(self.data.get("limits", {}))
-            obstacles = [
-                Obstacle.from_table({"name": f"obstacle{i}", **table}, f"{self.source}: obstacles[{i}]")
-                for i, table in enumerate(self.data.get("obstacles", []))
-            ]
+            options: dict[str, Any] = {}
+            for kind in TERM_KINDS:  # what the kinds' own sections give
+                options |= kind.options(self.data, self.source)
             return VirtualArmSystem.build(
                 robot,
                 arms,
@@ -309,10 +290,8 @@ class Scenario:
                 maximize=potential.get("maximize"),
                 multiplier=multiplier,
                 gravity_compensation=self.data["robot"].get("gravity_compensation", "controller"),
-                limits=limits,
-                obstacles=obstacles,
-                avoidance=AvoidanceConfig(**self.data.get("avoidance", {})),
                 where=[f"{self.source}: arms[{i}]" for i in range(len(arms))],
+                **options,
             )
         except ParameterError as exc:
             if exc.where.startswith(self.source):

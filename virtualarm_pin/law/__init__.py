@@ -1,1 +1,1 @@
-"""The control law's pieces: tasks, potentials, limits, obstacles, paths, the multiplier, the subsystem."""
+"""The control law: the term interface, one module per kind of term, paths, the multiplier, the subsystem."""

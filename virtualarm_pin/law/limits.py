@@ -24,12 +24,14 @@ steps on which it acted are counted per joint, and a run where it acted is not c
 
 from __future__ import annotations
 
+from collections.abc import Mapping
 from dataclasses import dataclass, field
 from typing import Any, ClassVar
 
 import numpy as np
 import pinocchio as pin
 
+from virtualarm_pin.checks import Check, is_boolean, is_number
 from virtualarm_pin.exceptions import ParameterError
 from virtualarm_pin.law.terms import Kinematics, Term, TermOutput
 
@@ -37,12 +39,12 @@ from virtualarm_pin.law.terms import Kinematics, Term, TermOutput
 CONTINUATION = 0.1
 
 
-def barrier_profile(x: np.ndarray, d: float, k: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+def band_profile(x: np.ndarray, d: float, k: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     r"""The barrier :math:`\tfrac{k}{2} d^2 (d/x - 1)^2` for x < d (0 beyond), its slope and curvature.
 
     Below x_c = d/10 it continues by its second-order Taylor polynomial at x_c, so it is finite
     (541 k d^2 / 2 at x = 0) and keeps rising for x <= 0. Shared by the joint-limit barrier (x the
-    distance to a limit) and the obstacles' repulsion (x a distance to an obstacle).
+    distance to a limit) and the repulsion between two shapes (x their distance).
 
     Args:
         x: distances (any shape) [rad or m].
@@ -163,7 +165,7 @@ class JointLimitBarrier:
 
         Units: [J], [N m], [N m/rad] (for a prismatic joint: [J], [N], [N/m]).
         """
-        return barrier_profile(x, self.margin, self.stiffness)
+        return band_profile(x, self.margin, self.stiffness)
 
     def evaluate(self, q: np.ndarray, nv: int) -> tuple[float, np.ndarray]:
         """U(q) [J] and dU/dtheta (nv,) [N m]."""
@@ -204,7 +206,7 @@ class JointLimitBarrier:
 
 @dataclass(frozen=True)
 class LimitShare(Term):
-    """A subsystem's share of the joint-limit barrier: -share dU/dtheta, energy share U (channel "barrier").
+    """A subsystem's share of the joint-limit barrier: -share dU/dtheta, energy share U (channel "guard").
 
     Attributes:
         barrier: the system's barrier U (evaluated once where the subsystems are summed).
@@ -213,7 +215,7 @@ class LimitShare(Term):
     """
 
     kind: ClassVar[str] = "joint_limits"
-    channel: ClassVar[str] = "barrier"
+    channel: ClassVar[str] = "guard"
     barrier: JointLimitBarrier
     share: float
 
@@ -222,6 +224,67 @@ class LimitShare(Term):
         barrier = self.barrier
         energy, gradient = kinematics.once(id(barrier), barrier.evaluate, kinematics.q, kinematics.model.nv)
         return TermOutput(-self.share * gradient, self.share * energy, {})
+
+    @classmethod
+    def compiled_spec(cls, terms: list[Term]) -> tuple[str, dict[str, Any]] | None:
+        """The compiled ``JointLimitsSpec``: the barrier and the loop's arms' summed shares."""
+        shares = [t for t in terms if isinstance(t, LimitShare)]
+        fields = shares[0].barrier.compiled() | {"share": sum(t.share for t in shares)}
+        return "joint_limits", fields
+
+    info_key: ClassVar[str] = "limits"
+    sections: ClassVar[dict[str, dict[str, Check]]] = {
+        "limits": {
+            "joints": (is_boolean, "true or false"),
+            "margin": (is_number, "a number [rad or m]"),
+            "stiffness": (is_number, "a number [N m/rad or N/m]"),
+            "effort": (is_boolean, "true or false"),
+            "torque_rate": (is_number, "a number [N m/s]"),
+        }
+    }
+
+    @classmethod
+    def options(cls, data: Mapping[str, Any], source: str) -> dict[str, Any]:
+        """``limits``: the [limits] table (everything off without it)."""
+        return {"limits": LimitsConfig.from_table(dict(data.get("limits", {})))}
+
+    @classmethod
+    def info(cls, system: Any, start_energy: float) -> dict[str, Any]:
+        """What ``[limits]`` turns on: the barrier's joints and its wall, the clamps' limits."""
+        out: dict[str, Any] = {}
+        barrier = system.barrier
+        if barrier is not None:
+            out["barrier"] = {
+                "joints": list(barrier.names),
+                "margin": barrier.margin,
+                "stiffness": barrier.stiffness,
+                "wall_J": barrier.wall(),
+                "H0_J": start_energy,
+            }
+        if system.effort is not None:
+            out["effort"] = system.effort.tolist()
+        if system.limits.torque_rate is not None:
+            out["torque_rate"] = system.limits.torque_rate
+        return out
+
+    @classmethod
+    def info_lines(cls, section: dict[str, Any]) -> list[str]:
+        """The barrier's joints, margin, stiffness and wall against H(0); the clamps' limits."""
+        lines = []
+        if "barrier" in section:
+            barrier = section["barrier"]
+            held = "no joint can" if barrier["H0_J"] < barrier["wall_J"] else "a joint could"
+            lines.append(
+                f"joint-limit barrier on {', '.join(barrier['joints']) or 'no joint'}: margin "
+                f"{barrier['margin']:g}, stiffness {barrier['stiffness']:g}; U at a limit "
+                f"{barrier['wall_J']:.4g} J, H(0) {barrier['H0_J']:.4g} J: while H does not rise, {held} "
+                "reach its limit"
+            )
+        if "effort" in section:
+            lines.append("effort clamp: " + ", ".join(f"{e:g}" for e in section["effort"]) + " N m (or N)")
+        if "torque_rate" in section:
+            lines.append(f"torque rate limit: {section['torque_rate']:g} N m/s")
+        return lines
 
     def curvature(self, kinematics: Kinematics, lam: float) -> np.ndarray:
         """Share times the (diagonal) Hessian of U [N m/rad]."""
@@ -302,28 +365,19 @@ class TorqueLimiter:
         return out
 
 
+def clamp_fields(effort: np.ndarray | None, config: LimitsConfig) -> dict[str, Any]:
+    """The fields of the compiled ``ClampSpec``: the effort limits (nv,) [N m] and the rate [N m/s]."""
+    fields: dict[str, Any] = {}
+    if effort is not None:
+        fields["effort"] = effort
+    if config.torque_rate is not None:
+        fields["rate"] = config.torque_rate
+    return fields
+
+
 def counts_meta(effort_steps: Any, rate_steps: Any) -> dict[str, list[int]]:
     """For a result's meta: per joint, on how many steps each clamp acted."""
     return {
         "clamp_effort_steps": [int(c) for c in effort_steps],
         "clamp_rate_steps": [int(c) for c in rate_steps],
     }
-
-
-def limits_lines(info: dict[str, Any]) -> list[str]:
-    """What ``virtualarm info`` prints of the limits (the ``limits`` entry of its JSON)."""
-    lines = []
-    if "barrier" in info:
-        barrier = info["barrier"]
-        held = "no joint can" if barrier["H0_J"] < barrier["wall_J"] else "a joint could"
-        lines.append(
-            f"joint-limit barrier on {', '.join(barrier['joints']) or 'no joint'}: margin "
-            f"{barrier['margin']:g}, stiffness {barrier['stiffness']:g}; U at a limit "
-            f"{barrier['wall_J']:.4g} J, H(0) {barrier['H0_J']:.4g} J: while H does not rise, {held} "
-            "reach its limit"
-        )
-    if "effort" in info:
-        lines.append("effort clamp: " + ", ".join(f"{e:g}" for e in info["effort"]) + " N m (or N)")
-    if "torque_rate" in info:
-        lines.append(f"torque rate limit: {info['torque_rate']:g} N m/s")
-    return lines

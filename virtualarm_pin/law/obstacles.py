@@ -12,7 +12,7 @@ acts,
 
 that is :math:`U = \tfrac{\mathrm{gain}}{2} (d_0/d - 1)^2` with ``gain`` in joules (U = gain/2 at
 d = d0/2), zero with a zero slope at d0, its curvature there gain/d0^2 [N/m]. Below d0/10 it
-continues by its second-order Taylor polynomial (:func:`~virtualarm_pin.law.limits.barrier_profile`,
+continues by its second-order Taylor polynomial (:func:`~virtualarm_pin.law.limits.band_profile`,
 the joint-limit barrier's profile), so a penetration gets a finite, growing push instead of a NaN.
 
 With p the witness point on the body (moving with its link) and n the unit normal from the
@@ -44,10 +44,10 @@ import coal
 import numpy as np
 import pinocchio as pin
 
-from virtualarm_pin.checks import rotation_of, unique
+from virtualarm_pin.checks import Check, is_number, is_numbers, is_string, rotation_of, unique
 from virtualarm_pin.exceptions import ParameterError
-from virtualarm_pin.law.limits import CONTINUATION, barrier_profile
-from virtualarm_pin.law.terms import Field, Kinematics, Term, TermOutput
+from virtualarm_pin.law.limits import CONTINUATION, band_profile
+from virtualarm_pin.law.terms import Field, Kinematics, Term, TermOutput, WorldGeom
 
 LWA = pin.ReferenceFrame.LOCAL_WORLD_ALIGNED
 
@@ -120,7 +120,7 @@ class AvoidanceConfig:
     def profile(self, d: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """U [J], dU/dd [N] and d2U/dd2 [N/m] at distances d [m]."""
         d0 = self.distance
-        return barrier_profile(d, d0, self.gain / (d0 * d0))
+        return band_profile(d, d0, self.gain / (d0 * d0))
 
 
 @dataclass(frozen=True)
@@ -158,6 +158,7 @@ class Solid:
         """The fields of the compiled ``ShapeSpec``."""
         centre, radius = self.bound()
         return {
+            "spec": "ShapeSpec",
             "shape": self.shape,
             "dimensions": list(self.dimensions),
             "vertices": np.zeros((0, 3)) if self.vertices is None else self.vertices,
@@ -443,7 +444,7 @@ class Avoidance:
 
 @dataclass(frozen=True)
 class Repulsion(Term):
-    """The repulsion of the bodies a subsystem watches, -U'(d) J_p^T n per pair within d0 (channel "barrier").
+    """The repulsion of the bodies a subsystem watches, -U'(d) J_p^T n per pair within d0 (channel "guard").
 
     It records ``clearance``: its bodies' and the fixed base's smallest distance to an obstacle [m].
 
@@ -454,7 +455,7 @@ class Repulsion(Term):
     """
 
     kind: ClassVar[str] = "obstacles"
-    channel: ClassVar[str] = "barrier"
+    channel: ClassVar[str] = "guard"
     fields: ClassVar[tuple[Field, ...]] = (
         Field(
             "clearance",
@@ -473,6 +474,119 @@ class Repulsion(Term):
         """-dU/dtheta of its bodies [N m], their U [J] and their clearance [m]."""
         energy, gradient, clearance = self.avoidance.evaluate(kinematics.model, kinematics.data, self.bodies)
         return TermOutput(-gradient, energy, {"clearance": min(clearance, self.avoidance.base_clearance)})
+
+    @classmethod
+    def compiled_spec(cls, terms: list[Term]) -> tuple[str, dict[str, Any]] | None:
+        """The compiled ``AvoidanceSpec``: the obstacles, the fixed base's bodies and those the arms watch."""
+        repulsions = [t for t in terms if isinstance(t, Repulsion)]
+        avoidance = repulsions[0].avoidance
+        watched = sorted({b for t in repulsions for b in t.bodies})
+        base = [i for i, b in enumerate(avoidance.bodies) if b.joint == 0]  # the clearance counts them
+        return "avoidance", {
+            "obstacles": [o.compiled() for o in avoidance.obstacles],
+            "bodies": [avoidance.bodies[i].compiled() for i in base + watched],
+            "distance": avoidance.config.distance,
+            "gain": avoidance.config.gain,
+        }
+
+    @classmethod
+    def compiled_refusal(cls, extension: Any) -> str | None:
+        """Built without libcoal, or against another coal than the one loaded (a linked library)."""
+        if not extension.HAS_COAL:
+            return "obstacles are not compiled (the extension was built without libcoal)"
+        if extension.COAL_VERSION != coal.__version__:  # its classes must be the headers'
+            built = extension.COAL_VERSION
+            return f"obstacles are not compiled for coal {coal.__version__} (the extension has {built})"
+        return None
+
+    info_key: ClassVar[str] = "obstacles"
+
+    @classmethod
+    def world_geoms(cls, system: Any) -> list[WorldGeom]:
+        """Every obstacle as a static geom of the plant's world."""
+        obstacles = system.avoidance.obstacles if system.avoidance is not None else ()
+        return [(o.name, *o.mujoco_geom()) for o in obstacles]
+
+    @classmethod
+    def meta(cls, system: Any) -> dict[str, Any]:
+        """The obstacles and the avoidance's settings (what the replay draws)."""
+        return obstacles_meta(system)
+
+    sections: ClassVar[dict[str, dict[str, Check]]] = {
+        "obstacles": {
+            "name": (is_string, "a string"),
+            "shape": (
+                is_string,
+                'a string ("sphere", "box", "capsule" or "cylinder")',
+            ),
+            "radius": (is_number, "a number [m]"),
+            "size": (is_numbers, "a list of 3 numbers [m]"),
+            "length": (is_number, "a number [m]"),
+            "position": (is_numbers, "a list of 3 numbers [m]"),
+            "orientation": (is_numbers, "a quaternion [x, y, z, w]"),
+        },
+        "avoidance": {"distance": (is_number, "a number [m]"), "gain": (is_number, "a number [J]")},
+    }
+    arrays: ClassVar[dict[str, tuple[str, ...]]] = {"obstacles": ("shape", "position")}
+
+    @classmethod
+    def options(cls, data: Mapping[str, Any], source: str) -> dict[str, Any]:
+        """``obstacles`` (each [[obstacles]] table; unnamed ones obstacle0, ...) and ``avoidance``."""
+        obstacles = [
+            Obstacle.from_table({"name": f"obstacle{i}", **table}, f"{source}: obstacles[{i}]")
+            for i, table in enumerate(data.get("obstacles", []))
+        ]
+        return {"obstacles": obstacles, "avoidance": AvoidanceConfig(**data.get("avoidance", {}))}
+
+    @classmethod
+    def info(cls, system: Any, start_energy: float) -> dict[str, Any]:
+        """The obstacles, each body's start clearance and who watches it, the clearance H(0) keeps."""
+        avoidance = system.avoidance
+        if avoidance is None:
+            return {}
+        model = system.model
+        data = model.createData()
+        pin.forwardKinematics(model, data, system.q0)
+        watcher = {b: arm.name for arm in system.resolved for b in watched_bodies(arm.terms)}
+        return {
+            "list": obstacles_meta(system)["obstacles"],
+            "distance": avoidance.config.distance,
+            "gain": avoidance.config.gain,
+            "bodies": [
+                {
+                    "name": body.name,
+                    "joint": model.names[body.joint],
+                    "watched_by": watcher.get(i),
+                    "start_clearance": avoidance.body_clearance(data, i),
+                }
+                for i, body in enumerate(avoidance.bodies)
+            ],
+            "H0_J": start_energy,
+            "clearance_bound": clearance_bound(avoidance.config, start_energy),
+        }
+
+    @classmethod
+    def info_lines(cls, section: dict[str, Any]) -> list[str]:
+        """The obstacles, each body's start clearance and watcher, the clearance bound."""
+        if not section:
+            return []
+        d0, gain = section["distance"], section["gain"]
+        lines = [f"{len(section['list'])} obstacles, influence distance d0 = {d0:g} m, gain {gain:g} J:"]
+        for o in section["list"]:
+            size = ", ".join(f"{d:g}" for d in o["dimensions"])
+            position = ", ".join(f"{v:.3f}" for v in o["position"])
+            lines.append(f"  {o['name']:<16s} {o['shape']} ({size}) m at ({position}) m")
+        lines.append("start clearance of each body [m] (watched by):")
+        for body in section["bodies"]:
+            who = body["watched_by"] or "nobody: the fixed base"
+            lines.append(
+                f"  {body['name']:<24s} on {body['joint']:<16s} {body['start_clearance']:9.4f}  ({who})"
+            )
+        lines.append(
+            f"  H(0) {section['H0_J']:.4g} J: while H does not rise, no body comes closer than "
+            f"{section['clearance_bound']:.4g} m to an obstacle"
+        )
+        return lines
 
     def curvature(self, kinematics: Kinematics, lam: float) -> np.ndarray:
         """U''(d) J_p^T n n^T J_p of its pairs within d0 [N m/rad]."""
@@ -524,24 +638,3 @@ def obstacles_meta(system: Any) -> dict[str, Any]:
         ],
         "avoidance": {"distance": avoidance.config.distance, "gain": avoidance.config.gain},
     }
-
-
-def obstacles_lines(info: dict[str, Any]) -> list[str]:
-    """What ``virtualarm info`` prints of the obstacles (the ``obstacles`` entry of its JSON)."""
-    if not info:
-        return []
-    d0, gain = info["distance"], info["gain"]
-    lines = [f"{len(info['list'])} obstacles, influence distance d0 = {d0:g} m, gain {gain:g} J:"]
-    for o in info["list"]:
-        size = ", ".join(f"{d:g}" for d in o["dimensions"])
-        position = ", ".join(f"{v:.3f}" for v in o["position"])
-        lines.append(f"  {o['name']:<16s} {o['shape']} ({size}) m at ({position}) m")
-    lines.append("start clearance of each body [m] (watched by):")
-    for body in info["bodies"]:
-        who = body["watched_by"] or "nobody: the fixed base"
-        lines.append(f"  {body['name']:<24s} on {body['joint']:<16s} {body['start_clearance']:9.4f}  ({who})")
-    lines.append(
-        f"  H(0) {info['H0_J']:.4g} J: while H does not rise, no body comes closer than "
-        f"{info['clearance_bound']:.4g} m to an obstacle"
-    )
-    return lines

@@ -8,8 +8,8 @@ r"""The control law: one subsystem per virtual arm, and their sum at the joints.
 A subsystem is a list of terms (:mod:`virtualarm_pin.law.terms`) plus its damping B^i and its
 gravity share: its tasks (:mod:`~virtualarm_pin.law.tasks`, whose forces make delta^i), its use
 of the potential Q (:mod:`~virtualarm_pin.law.potentials`) and, where they are on, its share of
-the joint-limit barrier (:mod:`~virtualarm_pin.law.limits`) and the repulsion of the bodies it
-watches (:mod:`~virtualarm_pin.law.obstacles`), which do not decay with lambda. The sum over the
+the joint limits (:mod:`~virtualarm_pin.law.limits`) and the repulsion of the bodies it
+watches, which do not decay with lambda. The sum over the
 subsystems never names a kind.
 
 :class:`Subsystem` computes its own tau^i from (theta, theta_dot, lambda) with its own
@@ -102,7 +102,7 @@ class SubsystemOutput(NamedTuple):
         tau: tau^i (nv,) [N m], eq. (9).
         delta: delta^i (nv,) [N m], eq. (10).
         E: its task-spring energy E^i [J], its term of eq. (13).
-        U: the energy of its barrier terms [J] (its share of the joint-limit barrier, the
+        U: the energy of its guard terms [J] (its share of the joint-limit potential, the
             repulsion of its bodies).
         records: its arm's values of the kinds' fields.
 
@@ -126,7 +126,7 @@ class Subsystem:
         if not self._tasks:
             raise ValueError(f"arm {arm.name!r} has no task (every arm has its point task)")
         self._others = tuple(t for t in arm.terms if t.channel != "task")  # after the tasks, in order
-        self._guards = tuple(t for t in arm.terms if t.channel == "barrier")
+        self._guards = tuple(t for t in arm.terms if t.channel == "guard")
         #: the names of the fields its terms write
         self.writes = {f.name for t in arm.terms for f in t.fields}
 
@@ -174,7 +174,7 @@ class Subsystem:
         for term in self._others:
             out = term.evaluate(kinematics, lam)
             joint = out.force if joint is None else joint + out.force
-            if term.channel == "barrier":
+            if term.channel == "guard":
                 U += out.energy
             if out.records:
                 records = {**records, **out.records}
@@ -194,7 +194,7 @@ class Subsystem:
         return jacobian.T @ np.linalg.solve(gram, rate)
 
     def guards(self, kinematics: Kinematics) -> tuple[np.ndarray, float]:
-        """Its terms that keep the robot safe (channel "barrier"): their force (nv,) [N m], energy [J].
+        """Its terms that keep the robot safe (channel "guard"): their force (nv,) [N m], energy [J].
 
         What the plant applies itself for a subsystem whose node was dropped.
         """
@@ -215,7 +215,7 @@ class ControlOutput:
         X: world positions of the virtual end-effectors (n, 3) [m].
         E: task-spring energy, eq. (13) [J]; E_arms: each arm's share of it (n,).
         Q: the potential Q(theta).
-        U: the barriers' energy: the joint-limit barrier and the obstacles' repulsion [J].
+        U: the guard terms' energy [J].
         manipulability: sqrt(det(J J^T)) of the actual arm over its axes.
         records: the kinds' fields (:data:`KIND_FIELDS`) at that state, by name.
 
@@ -232,7 +232,7 @@ class ControlOutput:
     records: dict[str, Any]
 
     def energy(self, kinetic: float, lam: float) -> float:
-        """H of eq. (11) plus the barrier's U [J], V = ``kinetic`` (12) at the same state."""
+        """H of eq. (11) plus the guards' U [J], V = ``kinetic`` (12) at the same state."""
         return kinetic + self.E + len(self.E_arms) * lam * self.Q + self.U
 
     def value(self, name: str) -> Any:

@@ -35,6 +35,7 @@ from virtualarm_pin.checks import (
     as_vector,
     axis_indices,
     is_number_or_numbers,
+    is_string,
     is_target,
     positive,
     rotation_of,
@@ -259,7 +260,7 @@ class OrientationTask(Task):
     keys: ClassVar[dict[str, Check]] = {
         "orientation": (is_target, 'a quaternion [x, y, z, w], "initial" or a path table'),
         "rotational_stiffness": (is_number_or_numbers, "a number or a list of numbers"),
-        "rotation_axes": (lambda value: isinstance(value, str), "a string"),
+        "rotation_axes": (is_string, "a string"),
     }
     fields: ClassVar[tuple[Field, ...]] = (
         Field("R_err", ("n",), "orientation error of each arm |log3(R R*^T)| [rad] (NaN: position only)"),

@@ -12,7 +12,7 @@ and every term is a generalized force :math:`f_k = -\partial W_k / \partial \the
   :math:`\delta^i` (which drives the multiplier, eq. (19)) and its energy of E, eq. (13);
 - ``"potential"``: the redundancy potential, :math:`f = -\lambda\, \mathrm{sign}\, \partial Q/\partial\theta`;
   its energy is the :math:`\lambda Q` of each subsystem, n of them in H's :math:`n\lambda Q` (11);
-- ``"barrier"``: a term that keeps the robot safe (joint limits, obstacles); its energy is in U.
+- ``"guard"``: a term that keeps the robot safe (a limit, a repulsion); its energy is in U.
 
 A term kind also declares the arrays it records (:class:`Field`, put together into the record
 schema by :mod:`virtualarm_pin.sim.record`), gives its curvature for the step check
@@ -31,8 +31,13 @@ from typing import Any, ClassVar, NamedTuple
 import numpy as np
 import pinocchio as pin
 
+from virtualarm_pin.checks import Check
+
+#: A static geom of a plant's world: name, MuJoCo geom type, size (half extents) [m], position
+#: [m], quaternion (w, x, y, z).
+WorldGeom = tuple[str, str, list[float], np.ndarray, np.ndarray]
 #: Where a term's energy counts in H (see the module docstring).
-CHANNELS = ("task", "potential", "barrier")
+CHANNELS = ("task", "potential", "guard")
 
 
 @dataclass(frozen=True)
@@ -49,7 +54,7 @@ class Field:
         fill: a term kind's field where no term of the kind writes (an arm without one).
         combine: a term kind's per-sample field ("min": the smallest of its terms' values).
         always: a term kind's field kept in the result even where no term of its kind is in
-            the system (else left out, as ``clearance`` without obstacles).
+            the system (else left out of the result).
 
     """
 
@@ -87,7 +92,7 @@ class Kinematics:
     def once(self, key: Any, compute: Callable[..., Any], *args: Any) -> Any:
         """``compute(*args)`` the first time ``key`` is asked for at this state, its value after that.
 
-        What several subsystems share at one state (the potential Q, the joint-limit barrier U)
+        What several subsystems share at one state (the potential Q, the joint limits' U)
         is computed once when they are summed, and by each alone.
         """
         cache = self._cache
@@ -133,6 +138,59 @@ class Term(ABC):
     def moving(self) -> bool:
         """Whether it changes with time by itself (a moving target): H is then no certificate."""
         return False
+
+    @classmethod
+    def compiled_spec(cls, terms: list[Term]) -> tuple[str, dict[str, Any]] | None:
+        """The ``LoopSpec`` field and its fields, for a kind compiled as one spec for all arms.
+
+        From the terms of this kind of the loop's arms; None where each term is compiled apart
+        (the tasks) or elsewhere (the potential). A list of tables with a ``spec`` key (the
+        compiled class's name) becomes a list of those specs.
+        """
+        return None
+
+    #: the scenario sections this kind reads, each with its keys' type checks (io/scenario.py)
+    sections: ClassVar[dict[str, dict[str, Check]]] = {}
+    #: which of them are arrays of tables ([[name]]), and their required keys
+    arrays: ClassVar[dict[str, tuple[str, ...]]] = {}
+
+    @classmethod
+    def options(cls, data: Mapping[str, Any], source: str) -> dict[str, Any]:
+        """The keywords of ``VirtualArmSystem.build`` its sections of a scenario give (``data``).
+
+        Raises:
+            ParameterError: a value out of range, naming ``source`` and the key.
+
+        """
+        return {}
+
+    @classmethod
+    def world_geoms(cls, system: Any) -> list[WorldGeom]:
+        """What a plant with contacts adds to its world for this kind: static geoms."""
+        return []
+
+    @classmethod
+    def meta(cls, system: Any) -> dict[str, Any]:
+        """Its entries of a run's meta (what the replay needs of it); {} where it has none."""
+        return {}
+
+    #: the section of ``virtualarm info`` this kind fills ("" for none)
+    info_key: ClassVar[str] = ""
+
+    @classmethod
+    def info(cls, system: Any, start_energy: float) -> dict[str, Any]:
+        """Its section of ``virtualarm info --json`` for ``system`` (H(0) = ``start_energy`` [J])."""
+        return {}
+
+    @classmethod
+    def info_lines(cls, section: dict[str, Any]) -> list[str]:
+        """What ``virtualarm info`` prints of its section."""
+        return []
+
+    @classmethod
+    def compiled_refusal(cls, extension: Any) -> str | None:
+        """Why the compiled ``extension`` cannot run terms of this kind (None: it can)."""
+        return None
 
 
 def term_fields(kinds: tuple[type[Term], ...]) -> dict[str, Field]:

@@ -22,7 +22,7 @@ from __future__ import annotations
 
 from collections.abc import Sequence
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 import pinocchio as pin
@@ -31,6 +31,9 @@ from lxml import etree
 from virtualarm_pin.exceptions import ChainError, ParameterError, RobotLoadError
 from virtualarm_pin.io.config import SimConfig
 from virtualarm_pin.model.robot import Robot, build_geometries, parse_xml, reduce_to_chain
+
+if TYPE_CHECKING:
+    from virtualarm_pin.law.terms import WorldGeom
 
 #: Largest difference allowed between the control model and MuJoCo's at the load-time check.
 TOLERANCE = 1e-9
@@ -146,9 +149,9 @@ def plant_model(
     config: SimConfig,
     *,
     gravity_compensation: str = "controller",
-    obstacles: Sequence[Any] = (),
+    world: Sequence[WorldGeom] = (),
 ) -> Any:
-    """MuJoCo's model of an MJCF robot as the plant runs it (module docstring); with contacts, obstacles."""
+    """MuJoCo's model of an MJCF robot as the plant runs it (module docstring); with contacts, ``world``."""
     import mujoco
 
     if robot.mjcf_path is None:
@@ -163,9 +166,8 @@ def plant_model(
             for body in spec.bodies:
                 if not _floating(body):
                     body.gravcomp = 1.0
-        for obstacle in obstacles if config.contacts else ():
-            kind, size, pos, quat = obstacle.mujoco_geom()
-            geom = spec.worldbody.add_geom(name=obstacle.name, pos=pos, quat=quat)
+        for name, kind, size, pos, quat in world if config.contacts else ():  # static, in the world
+            geom = spec.worldbody.add_geom(name=name, pos=pos, quat=quat)
             geom.type = getattr(mujoco.mjtGeom, f"mjGEOM_{kind.upper()}")
             geom.size[: len(size)] = size
         model = spec.compile()

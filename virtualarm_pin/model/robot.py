@@ -47,7 +47,7 @@ class Geometry:
     """The visual and collision models of a chain, built when first asked for.
 
     Loading meshes takes most of a robot's load time (0.4 s for erd:panda) and a simulation
-    needs none: only the replay, the MuJoCo plant's contacts and obstacle distances ask.
+    needs none: only the replay, the MuJoCo plant's contacts and distances to other shapes ask.
 
     Args:
         build: the full model's (visual, collision) models; called once.

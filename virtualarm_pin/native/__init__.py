@@ -20,9 +20,8 @@ import numpy as np
 import pinocchio as pin
 
 from virtualarm_pin.io.config import SimConfig
-from virtualarm_pin.law.limits import LimitShare
-from virtualarm_pin.law.obstacles import watched_bodies
-from virtualarm_pin.law.subsystem import KIND_FIELDS, ResolvedArm, SubsystemSum
+from virtualarm_pin.law.limits import clamp_fields
+from virtualarm_pin.law.subsystem import KIND_FIELDS, TERM_KINDS, ResolvedArm, SubsystemSum
 
 if TYPE_CHECKING:
     from virtualarm_pin.system import VirtualArmSystem
@@ -88,14 +87,11 @@ def why_unsupported(system: VirtualArmSystem, config: SimConfig | None = None) -
     integrator = (config or SimConfig()).integrator
     if integrator not in names["integrator"]:
         return f"integrator {integrator!r} is not compiled"
-    if system.avoidance is not None:
-        if not _native.HAS_COAL:
-            return "obstacles are not compiled (the extension was built without libcoal)"
-        import coal
-
-        if _native.COAL_VERSION != coal.__version__:  # a linked library: its classes must be the headers'
-            built = _native.COAL_VERSION
-            return f"obstacles are not compiled for coal {coal.__version__} (the extension has {built})"
+    present = {type(t) for arm in system.resolved for t in arm.terms}
+    for kind in TERM_KINDS:
+        reason = kind.compiled_refusal(_native) if kind in present else None
+        if reason is not None:
+            return reason
     return None
 
 
@@ -138,14 +134,24 @@ def _path_spec(path: Any) -> Any:
 
 
 def _fill(spec: Any, model: pin.Model, fields: dict[str, Any]) -> Any:
-    """Set named fields on a compiled spec (a ``point`` as (frame id, axes) and a ``path`` converted)."""
+    """Set named fields on a compiled spec, converting what the compiled side takes otherwise.
+
+    A ``point`` given as (frame id, axes), a ``path``, and a list of tables with a ``spec`` key
+    (a compiled class's name) are made into those specs.
+    """
     for name, value in fields.items():
         if name == "point":
             value = _point_spec(model, *value)
         elif name == "path":
             value = _path_spec(value)
+        elif isinstance(value, list) and value and isinstance(value[0], dict):
+            value = [_fill(getattr(_native, item["spec"])(), model, _without(item, "spec")) for item in value]
         setattr(spec, name, value)
     return spec
+
+
+def _without(table: dict[str, Any], key: str) -> dict[str, Any]:
+    return {k: v for k, v in table.items() if k != key}
 
 
 def loop_spec(system: VirtualArmSystem, config: SimConfig, arms: list[ResolvedArm], actual: int) -> Any:
@@ -181,39 +187,19 @@ def loop_spec(system: VirtualArmSystem, config: SimConfig, arms: list[ResolvedAr
         }
         | potential.compiled(),
     )
-    spec.barrier = _native.BarrierSpec()
-    if system.barrier is not None:
-        share = sum(t.share for a in arms for t in a.terms if isinstance(t, LimitShare))
-        _fill(spec.barrier, model, system.barrier.compiled() | {"share": share})
-    spec.avoidance = _avoidance_spec(system, arms)
-    spec.clamp = _native.ClampSpec()
-    if system.effort is not None:
-        spec.clamp.effort = system.effort
-    if system.limits.torque_rate is not None:
-        spec.clamp.rate = system.limits.torque_rate
+    for kind in TERM_KINDS:  # the kinds compiled as one spec for all arms
+        terms = [t for a in arms for t in a.terms if isinstance(t, kind)]
+        part = kind.compiled_spec(terms) if terms else None
+        if part is not None:
+            name, fields = part
+            setattr(spec, name, _fill(type(getattr(spec, name))(), model, fields))
+    spec.clamp = _fill(_native.ClampSpec(), model, clamp_fields(system.effort, system.limits))
     spec.multiplier = _fill(
         _native.MultiplierSpec(),
         model,
         {k: getattr(multiplier, k) for k in ("gmax", "s0", "alpha", "alpha_times_gprime")},
     )
     spec.sim = _sim_spec(system, config)
-    return spec
-
-
-def _avoidance_spec(system: VirtualArmSystem, arms: list[ResolvedArm]) -> Any:
-    """The compiled ``AvoidanceSpec``: the bodies ``arms`` watch and the fixed base's (clearance)."""
-    spec = _native.AvoidanceSpec()
-    avoidance = system.avoidance
-    if avoidance is None:
-        return spec
-    watched = sorted({b for a in arms for b in watched_bodies(a.terms)})
-    base = [i for i, b in enumerate(avoidance.bodies) if b.joint == 0]
-    spec.obstacles = [_fill(_native.ShapeSpec(), system.model, o.compiled()) for o in avoidance.obstacles]
-    spec.bodies = [
-        _fill(_native.ShapeSpec(), system.model, avoidance.bodies[i].compiled()) for i in base + watched
-    ]
-    spec.distance = avoidance.config.distance
-    spec.gain = avoidance.config.gain
     return spec
 
 

@@ -167,9 +167,9 @@ PYBIND11_MODULE(_native, mod) {
   py::class_<PotentialSpec>(mod, "PotentialSpec")
       .def(py::init<>()) FIELD(PotentialSpec, kind) FIELD(PotentialSpec, epsilon) FIELD(PotentialSpec, sign)
           FIELD(PotentialSpec, q_start) FIELD(PotentialSpec, point);
-  py::class_<BarrierSpec>(mod, "BarrierSpec")
-      .def(py::init<>()) FIELD(BarrierSpec, q_index) FIELD(BarrierSpec, v_index) FIELD(BarrierSpec, lower)
-          FIELD(BarrierSpec, upper) FIELD(BarrierSpec, margin) FIELD(BarrierSpec, stiffness) FIELD(BarrierSpec, share);
+  py::class_<JointLimitsSpec>(mod, "JointLimitsSpec")
+      .def(py::init<>()) FIELD(JointLimitsSpec, q_index) FIELD(JointLimitsSpec, v_index) FIELD(JointLimitsSpec, lower)
+          FIELD(JointLimitsSpec, upper) FIELD(JointLimitsSpec, margin) FIELD(JointLimitsSpec, stiffness) FIELD(JointLimitsSpec, share);
   py::class_<ShapeSpec>(mod, "ShapeSpec")
       .def(py::init<>()) FIELD(ShapeSpec, shape) FIELD(ShapeSpec, dimensions) FIELD(ShapeSpec, vertices)
           FIELD(ShapeSpec, rotation) FIELD(ShapeSpec, position) FIELD(ShapeSpec, joint) FIELD(ShapeSpec, centre)
@@ -188,7 +188,7 @@ PYBIND11_MODULE(_native, mod) {
       .def(py::init<>()) FIELD(LoopSpec, joints) FIELD(LoopSpec, armature) FIELD(LoopSpec, gravity)
           FIELD(LoopSpec, arms) FIELD(LoopSpec, tasks) FIELD(LoopSpec, damping) FIELD(LoopSpec, arm_damping)
               FIELD(LoopSpec, feedforward) FIELD(LoopSpec, gravity_total)
-              FIELD(LoopSpec, actual) FIELD(LoopSpec, potential) FIELD(LoopSpec, barrier)
+              FIELD(LoopSpec, actual) FIELD(LoopSpec, potential) FIELD(LoopSpec, joint_limits)
                   FIELD(LoopSpec, avoidance) FIELD(LoopSpec, clamp) FIELD(LoopSpec, multiplier) FIELD(LoopSpec, sim);
 #undef FIELD
 

@@ -17,8 +17,8 @@ namespace virtualarm {
 struct TermSpecs {
   std::vector<TaskSpec> tasks;  // every arm's tasks
   PotentialSpec potential;      // the common Q (every arm uses it)
-  BarrierSpec barrier;          // the arms' share of the joint-limit barrier (no joints: off)
-  AvoidanceSpec avoidance;      // the bodies the arms watch (no obstacles: off)
+  JointLimitsSpec joint_limits;          // the arms' share of the joint limits' U (no joints: off)
+  AvoidanceSpec avoidance;      // the bodies the arms watch (nothing to avoid: off)
 };
 
 // Each kind's channel and recorded fields, in the order of TERM_KINDS.
@@ -29,8 +29,8 @@ struct Kind {
 inline const std::vector<FieldSpec> NO_FIELDS = {};
 inline const std::vector<Kind> KINDS = {
     {Channel::task, PointTask::FIELDS},    {Channel::task, OrientationTask::FIELDS},
-    {Channel::potential, NO_FIELDS},       {Channel::barrier, NO_FIELDS},
-    {Channel::barrier, Avoidance::FIELDS},
+    {Channel::potential, NO_FIELDS},       {Channel::guard, NO_FIELDS},
+    {Channel::guard, Avoidance::FIELDS},
 };
 
 // The kinds' fields: those of the task kinds (`tasks`) or of the others, in KINDS order.
@@ -42,13 +42,13 @@ inline std::vector<FieldSpec> kind_fields(bool tasks) {
 }
 
 // The terms of `arms` arms on a chain of `nv` velocities, each bound to its fields in `outputs`:
-// the tasks first, then the potential, the barrier and the avoidance where they are on.
+// the tasks first, then the potential, the joint limits and the avoidance where they are on.
 inline std::vector<std::unique_ptr<Term>> make_terms(const TermSpecs &spec, int arms, int nv, Outputs &outputs) {
   std::vector<std::unique_ptr<Term>> terms;
   for (const TaskSpec &task : spec.tasks) terms.push_back(make_task(task, outputs));
   terms.push_back(std::make_unique<PotentialTerm>(spec.potential, arms, nv));
-  auto barrier = std::make_unique<Barrier>(spec.barrier, nv);
-  if (barrier->on()) terms.push_back(std::move(barrier));
+  auto limits = std::make_unique<JointLimits>(spec.joint_limits, nv);
+  if (limits->on()) terms.push_back(std::move(limits));
   auto avoidance = std::make_unique<Avoidance>(spec.avoidance, outputs);
   if (avoidance->on()) terms.push_back(std::move(avoidance));
   return terms;

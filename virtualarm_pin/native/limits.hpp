@@ -5,7 +5,7 @@
 
 namespace virtualarm {
 
-struct BarrierSpec {  // limits.py: the joint-limit barrier U (no joints: off)
+struct JointLimitsSpec {  // limits.py: the joint-limit barrier U (no joints: off)
   std::vector<int> q_index, v_index;  // each limited joint's place in q and v
   VectorXd lower, upper;              // [rad or m]
   double margin = 0.1, stiffness = 100;  // d [rad or m], k [N m/rad or N/m]
@@ -20,8 +20,8 @@ struct ClampSpec {  // limits.py: the actuators' torque clamp
 
 constexpr double CONTINUATION = 0.1;  // x_c = d / 10: below it U continues by its Taylor polynomial
 
-// limits.barrier_profile: k/2 d^2 (d/x - 1)^2 for x < d, 0 beyond, its slope; returns false beyond d.
-bool barrier_profile(double x, double d, double k, double &value, double &slope) {
+// limits.band_profile: k/2 d^2 (d/x - 1)^2 for x < d, 0 beyond, its slope; returns false beyond d.
+bool band_profile(double x, double d, double k, double &value, double &slope) {
   if (x >= d) return false;
   const double xc = CONTINUATION * d, rc = 1.0 / CONTINUATION, r = d / std::max(x, xc);
   value = 0.5 * k * d * d * (r - 1) * (r - 1), slope = -k * d * r * r * (r - 1);
@@ -35,9 +35,9 @@ bool barrier_profile(double x, double d, double k, double &value, double &slope)
 
 // The arms' shares of the joint-limit barrier (law/limits.py's LimitShare), all at once:
 // -share dU/dtheta, energy share U.
-class Barrier : public Term {
+class JointLimits : public Term {
  public:
-  Barrier(const BarrierSpec &spec, int nv) : spec_(spec), gradient_(nv) {
+  JointLimits(const JointLimitsSpec &spec, int nv) : spec_(spec), gradient_(nv) {
     const size_t n = spec.q_index.size();
     if (spec.v_index.size() != n || static_cast<size_t>(spec.lower.size()) != n ||
         static_cast<size_t>(spec.upper.size()) != n)
@@ -60,7 +60,7 @@ class Barrier : public Term {
     for (size_t i = 0; i < spec_.q_index.size(); ++i) {
       const double theta = q[spec_.q_index[i]], below = theta - spec_.lower[i], above = spec_.upper[i] - theta;
       const bool lower_side = below <= above;
-      if (!barrier_profile(lower_side ? below : above, spec_.margin, spec_.stiffness, value, slope)) continue;
+      if (!band_profile(lower_side ? below : above, spec_.margin, spec_.stiffness, value, slope)) continue;
       U += value;
       gradient[spec_.v_index[i]] += lower_side ? slope : -slope;
     }
@@ -68,7 +68,7 @@ class Barrier : public Term {
   }
 
  private:
-  BarrierSpec spec_;
+  JointLimitsSpec spec_;
   VectorXd gradient_;
 };
 

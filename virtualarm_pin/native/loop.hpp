@@ -302,7 +302,7 @@ class Loop {
     double E = 0, Q = 0, U = 0, manipulability = 0, s_rate = 0;
   };
 
-  // H of eq. (11) plus the barrier's U [J], V = kinetic (12).
+  // H of eq. (11) plus the guards' U [J], V = kinetic (12).
   double energy(const Eval &out, double kinetic, double lam) const {
     return kinetic + out.E + static_cast<double>(arms_.size()) * lam * out.Q + out.U;
   }

@@ -51,7 +51,7 @@ std::shared_ptr<coal::ShapeBase> make_shape(const ShapeSpec &spec) {
 }
 
 // obstacles.Avoidance: each watched body's repulsion from each obstacle, U = gain/2 (d0/d - 1)^2 for
-// d < d0 (the barrier profile with k = gain / d0^2), its force -U'(d) J_p^T n at the witness point p.
+// d < d0 (the joint limits' band profile with k = gain / d0^2), its force -U'(d) J_p^T n at the witness point p.
 // It records ``clearance``, the smallest distance of its bodies and the fixed base's [m].
 class Avoidance : public Term {
  public:
@@ -105,7 +105,7 @@ class Avoidance : public Term {
       const double d = distance(*body.shape, coal::Transform3s(pose.rotation(), pose.translation()),
                                 *obstacles_[o].first, obstacles_[o].second);
       moving = std::min(moving, d);
-      if (!barrier_profile(d, d0, k, value, slope)) continue;
+      if (!band_profile(d, d0, k, value, slope)) continue;
       U += value;
       const Vector3d p = result_.nearest_points[0], n = -result_.normal;
       tau -= slope * (point_jacobian(model, data, body.joint, p).topRows<3>().transpose() * n);

@@ -12,8 +12,8 @@
 namespace virtualarm {
 
 // Where a term's energy counts (law/terms.py's CHANNELS): a task spring (delta, E), the
-// potential (n lambda Q), a barrier (U).
-enum class Channel { task, potential, barrier };
+// potential (n lambda Q), a guard (U: a limit, a repulsion).
+enum class Channel { task, potential, guard };
 
 // A recorded array a kind writes (law/terms.py's Field): per arm `width` values, or `width`
 // values per sample; `fill` where no term writes; `min`: the smallest of the terms' values.
@@ -66,7 +66,7 @@ struct Forces {
   Wrenches wrench;      // world wrenches (force at the world origin, moment about it) per joint: the tasks'
   VectorXd joint;       // joint-space generalized forces of the other terms [N m]
   VectorXd arm_energy;  // each arm's task-spring energy E^i [J]
-  double Q = 0, U = 0;  // the potential Q(theta), the barriers' energy [J]
+  double Q = 0, U = 0;  // the potential Q(theta), the guards' energy [J]
 };
 
 class Term {

@@ -8,7 +8,7 @@ the same M(theta) and g(theta) by construction (the tests compare them at random
 What MuJoCo would add and Pinocchio's ABA does not is left out: no joint damping, friction or
 joint limits, and contacts only with ``[sim] contacts = true`` (then the robot's collision
 geometry becomes MuJoCo geoms, meshes MuJoCo cannot read dropped with a warning, and the
-scenario's obstacles static geoms of the world). An MJCF
+static geoms the kinds add to the world, :meth:`Term.world_geoms`). An MJCF
 robot (``[robot] mjcf``) is simulated from its own file instead (see :mod:`virtualarm_pin.model.mjcf`).
 
 Every step the controller reads MuJoCo's qpos and qvel (one angle or displacement per joint,
@@ -26,7 +26,7 @@ states.
 from __future__ import annotations
 
 import warnings
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 from pathlib import Path
 from typing import Any
 
@@ -36,7 +36,8 @@ import pinocchio as pin
 from virtualarm_pin.controller import Controller
 from virtualarm_pin.exceptions import ParameterError
 from virtualarm_pin.io.config import SimConfig
-from virtualarm_pin.law.obstacles import Obstacle
+from virtualarm_pin.law.subsystem import TERM_KINDS
+from virtualarm_pin.law.terms import WorldGeom
 from virtualarm_pin.model.mjcf import chain_addresses_of, load_mujoco, plant_model
 from virtualarm_pin.model.robot import Robot
 from virtualarm_pin.sim.record import EnergyWatch, Recorder
@@ -92,9 +93,9 @@ def mjcf(
     config: SimConfig,
     *,
     gravity_compensation: str = "controller",
-    obstacles: tuple[Obstacle, ...] = (),
+    world: Sequence[WorldGeom] = (),
 ) -> str:
-    """MJCF text of the robot's reduced chain, options from ``config``; with contacts, the obstacles too."""
+    """MJCF text of the robot's reduced chain, options from ``config``; with contacts, ``world`` too."""
     model = robot.model
     contacts = config.contacts
     integrator = "RK4" if config.integrator == "rk4" else "Euler"
@@ -122,10 +123,9 @@ def mjcf(
         "  <worldbody>",
         *(f"    {g}" for g in geoms[0]),
     ]
-    for obstacle in obstacles if contacts else ():
-        kind, size, pos, quat = obstacle.mujoco_geom()
+    for name, kind, size, pos, quat in world if contacts else ():
         lines.append(
-            f'    <geom name="{obstacle.name}" type="{kind}" size="{_numbers(size)}" pos="{_numbers(pos)}" '
+            f'    <geom name="{name}" type="{kind}" size="{_numbers(size)}" pos="{_numbers(pos)}" '
             f'quat="{_numbers(quat)}"/>'
         )
     depth = 0
@@ -155,12 +155,10 @@ def build(system: VirtualArmSystem, config: SimConfig) -> Any:
     """The MuJoCo model of the system's robot (from its MJCF file for an MJCF robot)."""
     mujoco = load_mujoco()
     robot = system.robot
-    obstacles = system.avoidance.obstacles if system.avoidance is not None else ()
+    world = [geom for kind in TERM_KINDS for geom in kind.world_geoms(system)]
     if robot.mjcf_path is not None:
-        return plant_model(
-            robot, config, gravity_compensation=system.gravity_compensation, obstacles=obstacles
-        )
-    text = mjcf(robot, config, gravity_compensation=system.gravity_compensation, obstacles=obstacles)
+        return plant_model(robot, config, gravity_compensation=system.gravity_compensation, world=world)
+    text = mjcf(robot, config, gravity_compensation=system.gravity_compensation, world=world)
     try:
         return mujoco.MjModel.from_xml_string(text)
     except ValueError as exc:

@@ -37,7 +37,7 @@ ENERGY: tuple[Field, ...] = (
     Field("E", (), "task-spring energy, eq. (13) [J]"),
     Field("lam", (), "the multiplier lambda"),
     Field("Q", (), "the potential Q(theta)"),
-    Field("U", (), "energy of the barriers: joint limits and obstacles [J] (0: none)", contract=False),
+    Field("U", (), "energy of the guard terms [J] (0: none)", contract=False),
     Field("manipulability", (), "sqrt(det(J J^T)) of the actual arm over its axes"),
     Field("E_arms", ("n",), "each arm's term of E [J]", contract=False),
     Field("alive", ("n",), "which arms contributed to tau", contract=False, dtype=bool),

@@ -28,7 +28,6 @@ from virtualarm_pin.exceptions import ParameterError, SimulationDiverged, Stabil
 from virtualarm_pin.io.config import SimConfig
 from virtualarm_pin.io.result import Result
 from virtualarm_pin.law.limits import TorqueLimiter, counts_meta
-from virtualarm_pin.law.obstacles import obstacles_meta
 from virtualarm_pin.law.subsystem import TERM_KINDS, ControlOutput
 from virtualarm_pin.sim.integrators import INTEGRATORS
 from virtualarm_pin.sim.record import EnergyWatch, Recorder
@@ -170,7 +169,7 @@ def _run_meta(
             for lo, hi in zip(*robot.limits())
         ],
         "limits": dataclasses.asdict(system.limits),
-        **obstacles_meta(system),
+        **{key: value for kind in TERM_KINDS for key, value in kind.meta(system).items()},
         **dataclasses.asdict(config),
         "potential": system.potential.kind,
         "maximize": system.potential.maximize,
@@ -201,7 +200,7 @@ def _certificate(system: VirtualArmSystem, info: dict[str, Any]) -> dict[str, An
 def _result(system: VirtualArmSystem, arrays: dict[str, np.ndarray], info: dict[str, Any]) -> Result:
     """The result of a run from its recorded arrays and meta."""
     present = {type(term) for arm in system.resolved for term in arm.terms}
-    for kind in TERM_KINDS:  # a kind's field that only its terms give (clearance: with obstacles)
+    for kind in TERM_KINDS:  # a kind's field that only its terms give
         for f in kind.fields:
             if not f.always and kind not in present:
                 del arrays[f.name]

@@ -8,10 +8,10 @@ About a posture theta the law is, to first order, :math:`M \ddot x = -K x - B \d
 
 (the task springs of eq. (10) as they are near their targets, where e -> 0; the potential's
 curvature where it is known — Q2's is the identity, Q3's is left out — taken at lambda = g_max;
-the joint-limit barrier's; and the obstacles' repulsion U''(d) J_p^T n n^T J_p of each body
-within d0 of an obstacle, at that posture). The springs' geometric term, (W e) times the point's
-Hessian, is left out on purpose: it softens a stretched spring at the start, and the step has to hold
-where the spring arrives, not where it starts.
+and every guard term's, at that posture: each term gives its own, :meth:`Term.curvature`). The
+springs' geometric term, (W e) times the point's Hessian, is left out on purpose: it softens a
+stretched spring at the start, and the step has to hold where the spring arrives, not where it
+starts.
 
 Two conditions make a step safe:
 

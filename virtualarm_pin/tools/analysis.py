@@ -26,7 +26,7 @@ import pinocchio as pin
 
 from virtualarm_pin import native
 from virtualarm_pin.io.config import SimConfig
-from virtualarm_pin.law.obstacles import clearance_bound, obstacles_meta, watched_bodies
+from virtualarm_pin.law.subsystem import TERM_KINDS
 from virtualarm_pin.system import VirtualArmSystem
 
 CONSEQUENCE = {
@@ -157,6 +157,7 @@ def describe(system: VirtualArmSystem, config: SimConfig | None = None) -> dict[
         )
     frames = [f.name for f in robot.model.frames if f.name != "universe"]
     reason = native.why_unsupported(system, config)
+    H0 = start_energy(system)
     return {
         "robot": robot.source,
         "tip": robot.tip,
@@ -167,63 +168,15 @@ def describe(system: VirtualArmSystem, config: SimConfig | None = None) -> dict[
         "actual_arm": system.resolved[system.actual].name,
         "loop": "python" if reason else "native",
         "loop_reason": reason or "",
-        "limits": _limits(system),
-        "obstacles": _obstacles(system),
+        **{kind.info_key: kind.info(system, H0) for kind in TERM_KINDS if kind.info_key},
         **rank_analysis(system).to_json(),
     }
 
 
 def start_energy(system: VirtualArmSystem) -> float:
-    """H(0) [J]: eq. (11) with the barriers' U at the start posture, at rest (V = 0)."""
+    """H(0) [J]: eq. (11) with the guards' U at the start posture, at rest (V = 0)."""
     lam = system.multiplier.value(system.multiplier.s0)
     return system.subsystem_sum().evaluate(system.q0, np.zeros(system.model.nv), lam).energy(0.0, lam)
-
-
-def _limits(system: VirtualArmSystem) -> dict[str, Any]:
-    """What ``[limits]`` turns on: the barrier's joints and its wall, the clamps' limits."""
-    out: dict[str, Any] = {}
-    barrier = system.barrier
-    if barrier is not None:
-        out["barrier"] = {
-            "joints": list(barrier.names),
-            "margin": barrier.margin,
-            "stiffness": barrier.stiffness,
-            "wall_J": barrier.wall(),
-            "H0_J": start_energy(system),
-        }
-    if system.effort is not None:
-        out["effort"] = system.effort.tolist()
-    if system.limits.torque_rate is not None:
-        out["torque_rate"] = system.limits.torque_rate
-    return out
-
-
-def _obstacles(system: VirtualArmSystem) -> dict[str, Any]:
-    """The obstacles, each body's start clearance and who watches it, and the clearance H(0) keeps."""
-    avoidance = system.avoidance
-    if avoidance is None:
-        return {}
-    model = system.model
-    data = model.createData()
-    pin.forwardKinematics(model, data, system.q0)
-    watcher = {b: arm.name for arm in system.resolved for b in watched_bodies(arm.terms)}
-    H0 = start_energy(system)
-    return {
-        "list": obstacles_meta(system)["obstacles"],
-        "distance": avoidance.config.distance,
-        "gain": avoidance.config.gain,
-        "bodies": [
-            {
-                "name": body.name,
-                "joint": model.names[body.joint],
-                "watched_by": watcher.get(i),
-                "start_clearance": avoidance.body_clearance(data, i),
-            }
-            for i, body in enumerate(avoidance.bodies)
-        ],
-        "H0_J": H0,
-        "clearance_bound": clearance_bound(avoidance.config, H0),
-    }
 
 
 @dataclass(frozen=True)
@@ -234,7 +187,7 @@ class Fault:
         arm: its name; time: the first sample without it [s].
         H_max_rise: largest single-step rise, relative to its value at the fault, of the energy
             function of the remaining arms, V + sum of their E^i + n_live lambda Q + U (the plant
-            applies a dropped arm's share of the barriers itself).
+            applies a dropped arm's guard terms itself).
 
     """
 
