@@ -10,7 +10,7 @@ from __future__ import annotations
 import dataclasses
 from collections.abc import Sequence
 from dataclasses import dataclass, field
-from typing import TYPE_CHECKING
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 import pinocchio as pin
@@ -20,16 +20,14 @@ from virtualarm_pin.exceptions import ParameterError
 from virtualarm_pin.law.limits import (
     JointLimitBarrier,
     LimitsConfig,
-    LimitShare,
     TorqueLimiter,
-    effort_limits,
 )
 from virtualarm_pin.law.multiplier import Multiplier
-from virtualarm_pin.law.obstacles import Avoidance, AvoidanceConfig, Obstacle, Repulsion
+from virtualarm_pin.law.obstacles import Avoidance, AvoidanceConfig, Obstacle
 from virtualarm_pin.law.potentials import Potential, PotentialContext, PotentialTerm, make_potential
-from virtualarm_pin.law.subsystem import ResolvedArm, SubsystemSum
+from virtualarm_pin.law.subsystem import TERM_KINDS, ResolvedArm, SubsystemSum
 from virtualarm_pin.law.tasks import TASKS, ArmSite
-from virtualarm_pin.law.terms import Term
+from virtualarm_pin.law.terms import Build, Term
 from virtualarm_pin.model.arms import VirtualArm
 from virtualarm_pin.model.placement import add_arm_frame, point_on_chain
 from virtualarm_pin.model.robot import Robot
@@ -105,22 +103,6 @@ def _resolve(arm: VirtualArm, site: ArmSite, share: float, dof: int) -> Resolved
         gravity_share=share,
         feedforward=arm.feedforward,
     )
-
-
-def _guarded(
-    potential: Potential,
-    barrier: JointLimitBarrier | None,
-    avoidance: Avoidance | None,
-    bodies: tuple[int, ...],
-    n: int,
-) -> tuple[Term, ...]:
-    """An arm's terms after its tasks: its use of Q, its share of the barrier, its bodies' repulsion."""
-    terms: tuple[Term, ...] = (PotentialTerm(potential),)
-    if barrier is not None:
-        terms += (LimitShare(barrier, 1.0 / n),)
-    if avoidance is not None and bodies:
-        terms += (Repulsion(avoidance, bodies),)
-    return terms
 
 
 @dataclass(frozen=True)
@@ -229,18 +211,18 @@ class VirtualArmSystem:
             q_start=q_start, frame_id=frame_ids[actual], axes=arms[actual].axis_indices
         )
         q_potential = make_potential(potential, context, epsilon=epsilon, maximize=maximize)
-        limits = limits or LimitsConfig()
-        barrier = JointLimitBarrier.of_model(model, limits) if limits.joints else None
-        avoid: Avoidance | None = None
-        watched: list[tuple[int, ...]] = [()] * len(arms)
-        if obstacles:
-            avoid, watched = Avoidance.of_robot(
-                model, robot.geometry()[1], frame_ids, [a.name for a in arms], obstacles, avoidance, data
-            )
-        resolved = [
-            dataclasses.replace(r, terms=r.terms + _guarded(q_potential, barrier, avoid, bodies, len(arms)))
-            for r, bodies in zip(resolved, watched)
-        ]
+        names = tuple(a.name for a in arms)
+        options = {"limits": limits, "obstacles": obstacles, "avoidance": avoidance}
+        build = Build(model, robot, data, tuple(frame_ids), names, options)
+        parts: dict[str, Any] = {}
+        extra: list[tuple[Term, ...]] = [(PotentialTerm(q_potential),) for _ in arms]  # every arm uses Q
+        for kind in TERM_KINDS:  # the kinds that build their own terms (limits, ...)
+            built = kind.build(build)
+            if built is not None:
+                part, terms = built
+                parts |= part
+                extra = [mine + theirs for mine, theirs in zip(extra, terms)]
+        resolved = [dataclasses.replace(r, terms=r.terms + e) for r, e in zip(resolved, extra)]
         return cls(
             robot=robot,
             model=model,
@@ -251,10 +233,7 @@ class VirtualArmSystem:
             q0=q_start,
             actual=actual,
             gravity_compensation=gravity_compensation,
-            limits=limits,
-            barrier=barrier,
-            effort=effort_limits(model, robot.joint_names) if limits.effort else None,
-            avoidance=avoid,
+            **parts,
         )
 
     @property

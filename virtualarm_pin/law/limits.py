@@ -33,7 +33,7 @@ import pinocchio as pin
 
 from virtualarm_pin.checks import Check, is_boolean, is_number
 from virtualarm_pin.exceptions import ParameterError
-from virtualarm_pin.law.terms import Kinematics, Term, TermOutput
+from virtualarm_pin.law.terms import Build, Kinematics, Term, TermOutput
 
 #: Where the barrier's rational branch hands over to its Taylor continuation, as a part of d.
 CONTINUATION = 0.1
@@ -226,6 +226,21 @@ class LimitShare(Term):
         return TermOutput(-self.share * gradient, self.share * energy, {})
 
     @classmethod
+    def build(cls, build: Build) -> tuple[dict[str, Any], list[tuple[Term, ...]]]:
+        """``limits``, the barrier of the limited joints and the effort limits where they are on.
+
+        Each of the n arms carries 1/n of the barrier.
+        """
+        limits = build.options.get("limits") or LimitsConfig()
+        barrier = JointLimitBarrier.of_model(build.model, limits) if limits.joints else None
+        effort = effort_limits(build.model, build.robot.joint_names) if limits.effort else None
+        n = len(build.frame_ids)
+        terms: list[tuple[Term, ...]] = [
+            (cls(barrier, 1.0 / n),) if barrier is not None else () for _ in range(n)
+        ]
+        return {"limits": limits, "barrier": barrier, "effort": effort}, terms
+
+    @classmethod
     def compiled_spec(cls, terms: list[Term]) -> tuple[str, dict[str, Any]] | None:
         """The compiled ``JointLimitsSpec``: the barrier and the loop's arms' summed shares."""
         shares = [t for t in terms if isinstance(t, LimitShare)]
@@ -381,3 +396,7 @@ def counts_meta(effort_steps: Any, rate_steps: Any) -> dict[str, list[int]]:
         "clamp_effort_steps": [int(c) for c in effort_steps],
         "clamp_rate_steps": [int(c) for c in rate_steps],
     }
+
+
+#: This module's kinds of term (law/subsystem.py's TERM_KINDS takes them in this order).
+KINDS: tuple[type[Term], ...] = (LimitShare,)

@@ -47,7 +47,7 @@ import pinocchio as pin
 from virtualarm_pin.checks import Check, is_number, is_numbers, is_string, rotation_of, unique
 from virtualarm_pin.exceptions import ParameterError
 from virtualarm_pin.law.limits import CONTINUATION, band_profile
-from virtualarm_pin.law.terms import Field, Kinematics, Term, TermOutput, WorldGeom
+from virtualarm_pin.law.terms import Build, Field, Kinematics, Term, TermOutput, WorldGeom
 
 LWA = pin.ReferenceFrame.LOCAL_WORLD_ALIGNED
 
@@ -476,6 +476,29 @@ class Repulsion(Term):
         return TermOutput(-gradient, energy, {"clearance": min(clearance, self.avoidance.base_clearance)})
 
     @classmethod
+    def build(cls, build: Build) -> tuple[dict[str, Any], list[tuple[Term, ...]]]:
+        """``avoidance`` (the obstacles, the robot's bodies) and each arm's repulsion of its bodies.
+
+        Raises:
+            ParameterError: repeated obstacle names, a body inside an obstacle at the start.
+
+        """
+        obstacles = build.options.get("obstacles") or ()
+        if not obstacles:
+            return {"avoidance": None}, [() for _ in build.frame_ids]
+        collision = build.robot.geometry()[1]
+        avoidance, watched = Avoidance.of_robot(
+            build.model,
+            collision,
+            build.frame_ids,
+            build.names,
+            obstacles,
+            build.options.get("avoidance"),
+            build.data,
+        )
+        return {"avoidance": avoidance}, [(cls(avoidance, bodies),) if bodies else () for bodies in watched]
+
+    @classmethod
     def compiled_spec(cls, terms: list[Term]) -> tuple[str, dict[str, Any]] | None:
         """The compiled ``AvoidanceSpec``: the obstacles, the fixed base's bodies and those the arms watch."""
         repulsions = [t for t in terms if isinstance(t, Repulsion)]
@@ -638,3 +661,7 @@ def obstacles_meta(system: Any) -> dict[str, Any]:
         ],
         "avoidance": {"distance": avoidance.config.distance, "gain": avoidance.config.gain},
     }
+
+
+#: This module's kinds of term (law/subsystem.py's TERM_KINDS takes them in this order).
+KINDS: tuple[type[Term], ...] = (Repulsion,)

@@ -12,7 +12,7 @@ world frame). Min-jerk time scaling on each segment of duration T, s = (t - t_i)
     \sigma(s) = 10 s^3 - 15 s^4 + 6 s^5, \qquad \dot\sigma = (30 s^2 - 60 s^3 + 30 s^4) / T
 
 A new kind of path is one class here, registered in :data:`PATHS`, and one case in
-``_native.cpp`` (or the compiled loop refuses it by name).
+``native/paths.hpp`` (or the compiled loop refuses it by name).
 """
 
 from __future__ import annotations

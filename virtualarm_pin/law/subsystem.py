@@ -28,16 +28,15 @@ from typing import Any, NamedTuple
 import numpy as np
 import pinocchio as pin
 
-from virtualarm_pin.law.limits import LimitShare
-from virtualarm_pin.law.obstacles import Repulsion
+from virtualarm_pin.law import limits, obstacles
 from virtualarm_pin.law.potentials import Potential, PotentialTerm, manipulability, potential_at
-from virtualarm_pin.law.tasks import OrientationTask, PointTask, Task
+from virtualarm_pin.law.tasks import TASKS, PointTask, Task
 from virtualarm_pin.law.terms import Combiner, Field, Kinematics, Term, term_fields
 
 #: mu of the damped pseudo-inverse of the velocity feedforward [m or rad].
 FEEDFORWARD_DAMPING = 1e-3
 #: Every kind of term, in the order their fields stand in the record (the compiled side has the same).
-TERM_KINDS: tuple[type[Term], ...] = (PointTask, OrientationTask, PotentialTerm, LimitShare, Repulsion)
+TERM_KINDS: tuple[type[Term], ...] = (*TASKS.values(), PotentialTerm, *limits.KINDS, *obstacles.KINDS)
 #: The fields the kinds record, by name.
 KIND_FIELDS: dict[str, Field] = term_fields(TERM_KINDS)
 LWA = pin.ReferenceFrame.LOCAL_WORLD_ALIGNED

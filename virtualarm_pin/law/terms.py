@@ -101,6 +101,26 @@ class Kinematics:
         return cache[key]
 
 
+@dataclass(frozen=True)
+class Build:
+    """What a kind builds its terms from: the system being built.
+
+    Attributes:
+        model: the shared model, with the arms' frames; robot: the loaded chain.
+        data: the kinematics at the start posture (``framesForwardKinematics`` done).
+        frame_ids, names: the arms' frames and names, in scenario order.
+        options: the keywords of ``VirtualArmSystem.build`` that the kinds take (``limits``, ...).
+
+    """
+
+    model: pin.Model
+    robot: Any
+    data: pin.Data
+    frame_ids: tuple[int, ...]
+    names: tuple[str, ...]
+    options: Mapping[str, Any]
+
+
 class TermOutput(NamedTuple):
     """What a term gives at one state.
 
@@ -138,6 +158,18 @@ class Term(ABC):
     def moving(self) -> bool:
         """Whether it changes with time by itself (a moving target): H is then no certificate."""
         return False
+
+    @classmethod
+    def build(cls, build: Build) -> tuple[dict[str, Any], list[tuple[Term, ...]]] | None:
+        """The system's parts of this kind (fields of ``VirtualArmSystem``) and each arm's terms of it.
+
+        None for the kinds built elsewhere (the tasks, from each arm's keys; the potential).
+
+        Raises:
+            ParameterError: an option out of range for this robot, naming it.
+
+        """
+        return None
 
     @classmethod
     def compiled_spec(cls, terms: list[Term]) -> tuple[str, dict[str, Any]] | None:

@@ -1,14 +1,15 @@
 """The compiled closed loop: the law's second implementation, filled from a system by name.
 
-The extension ``virtualarm_pin._native`` (``_native.cpp``, built on Pinocchio's header-only
-algorithms when the package is installed) runs whole simulations in C++. :func:`compile_loop`
-fills its one ``LoopSpec`` (named fields) from a system: the reduced serial chain joint by
-joint, the arms' points, their tasks, the potential, the multiplier and the run's settings.
-Every kind (task, potential, integrator, joint) is mapped onto the compiled side by its
-registry name; a name the compiled side does not have is refused by name ("potential 'x' is
-not compiled"), and the Python loop runs, saying so. Before use, the copy is checked against
-this process's Pinocchio and the Python :class:`~virtualarm_pin.law.subsystem.SubsystemSum` at two
-states.
+The extension ``virtualarm_pin.native._native`` (``bindings.cpp`` and the headers beside it,
+on Pinocchio's header-only algorithms, built when the package is installed) runs whole
+simulations in C++. :func:`compile_loop` fills its one ``LoopSpec`` (named fields) from a
+system: the reduced serial chain joint by joint, the arms' points, their tasks, the potential,
+each kind's own part (:meth:`~virtualarm_pin.law.terms.Term.compiled_spec`), the multiplier and
+the run's settings. Every kind (task, potential, path, integrator, joint) is mapped onto the
+compiled side by its registry name; a name the compiled side does not have is refused by name
+("potential 'x' is not compiled"), and the Python loop runs, saying so. Before use, the copy is
+checked against this process's Pinocchio and the Python
+:class:`~virtualarm_pin.law.subsystem.SubsystemSum` at two states.
 """
 
 from __future__ import annotations

@@ -123,24 +123,21 @@ std::pair<long, long> run(Loop &loop, const VectorXd &q0, py::dict rec, py::obje
   return loop.run(q0, columns, hooks);
 }
 
+// A kind enum in Python, its values named (in order) as the Python registry names them.
+template <typename Enum>
+void names(py::module_ &mod, const char *name, const std::vector<const char *> &values) {
+  py::enum_<Enum> kinds(mod, name);
+  for (size_t i = 0; i < values.size(); ++i) kinds.value(values[i], static_cast<Enum>(i));
+}
+
 }  // namespace
 
 PYBIND11_MODULE(_native, mod) {
   mod.doc() = "Compiled closed loop of virtual arms (see virtualarm_pin.native).";
-  py::enum_<TaskKind>(mod, "TaskKind")
-      .value("point", TaskKind::point)
-      .value("orientation", TaskKind::orientation);
-  py::enum_<PotentialKind>(mod, "PotentialKind")
-      .value("none", PotentialKind::none)
-      .value("joint_displacement", PotentialKind::joint_displacement)
-      .value("manipulability", PotentialKind::manipulability);
-  py::enum_<PathKind>(mod, "PathKind")
-      .value("fixed", PathKind::fixed)
-      .value("waypoints", PathKind::waypoints)
-      .value("circle", PathKind::circle);
-  py::enum_<Integrator>(mod, "Integrator")
-      .value("semi_implicit_euler", Integrator::semi_implicit_euler)
-      .value("rk4", Integrator::rk4);
+  names<TaskKind>(mod, "TaskKind", TASK_NAMES);  // the enums by the registries' names, in order
+  names<PotentialKind>(mod, "PotentialKind", POTENTIAL_NAMES);
+  names<PathKind>(mod, "PathKind", PATH_NAMES);
+  names<Integrator>(mod, "Integrator", INTEGRATOR_NAMES);
   mod.attr("JOINTS") = JOINTS;
   mod.attr("RECORDED") = RECORDED;
   mod.attr("HAS_COAL") = HAS_COAL;

@@ -1,6 +1,8 @@
 // Limits (law/limits.py): the joint-limit barrier U and the actuators' torque clamp.
 #pragma once
 
+#include <memory>
+
 #include "term.hpp"
 
 namespace virtualarm {
@@ -72,6 +74,16 @@ class JointLimits : public Term {
   VectorXd gradient_;
 };
 
+
+// What virtualarm_pin.native fills in for the limits' terms (LoopSpec has it), and the terms it makes.
+struct LimitSpecs {
+  JointLimitsSpec joint_limits;  // the arms' share of the joint limits' U (no joints: off)
+};
+inline const std::vector<const std::vector<FieldSpec> *> LIMIT_FIELDS = {};  // they record none
+inline void make_limit_terms(const LimitSpecs &spec, int nv, Outputs &, std::vector<std::unique_ptr<Term>> &terms) {
+  auto limits = std::make_unique<JointLimits>(spec.joint_limits, nv);
+  if (limits->on()) terms.push_back(std::move(limits));
+}
 
 // |tau_j| <= effort_j and |tau_j - tau_j(previous step)| <= rate dt; counts the steps each acted on.
 class Clamp {

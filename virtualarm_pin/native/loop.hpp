@@ -16,7 +16,8 @@ namespace virtualarm {
 // mu of the damped pseudo-inverse of the velocity feedforward (controller.FEEDFORWARD_DAMPING).
 constexpr double FEEDFORWARD_DAMPING = 1e-3;
 
-enum class Integrator { semi_implicit_euler, rk4 };  // sim/integrators.py's INTEGRATORS
+enum class Integrator { semi_implicit_euler, rk4 };  // sim/integrators.py's INTEGRATORS:
+inline const std::vector<const char *> INTEGRATOR_NAMES = {"semi_implicit_euler", "rk4"};
 
 // The arrays of sim/record.py's FIELDS that run() writes: the state, the task kinds' fields, the
 // energies, the other kinds' fields (put together as record.py puts them).

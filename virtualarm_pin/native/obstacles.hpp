@@ -7,6 +7,7 @@
 #include <coal/shape/geometric_shapes.h>
 #endif
 
+#include <memory>
 #include <tuple>
 
 #include "limits.hpp"
@@ -152,5 +153,15 @@ class Avoidance : public Term {  // built without coal: obstacles are refused by
   void apply(const State &, Forces &, Outputs &) override {}
 };
 #endif
+
+// What virtualarm_pin.native fills in for the obstacles' terms (LoopSpec has it), and the terms it makes.
+struct ObstacleSpecs {
+  AvoidanceSpec avoidance;  // the bodies the arms watch (nothing to avoid: off)
+};
+inline const std::vector<const std::vector<FieldSpec> *> OBSTACLE_FIELDS = {&Avoidance::FIELDS};
+inline void make_obstacle_terms(const ObstacleSpecs &spec, Outputs &outputs, std::vector<std::unique_ptr<Term>> &terms) {
+  auto avoidance = std::make_unique<Avoidance>(spec.avoidance, outputs);
+  if (avoidance->on()) terms.push_back(std::move(avoidance));
+}
 
 }  // namespace virtualarm

@@ -5,7 +5,8 @@
 
 namespace virtualarm {
 
-enum class PathKind { fixed, waypoints, circle };  // law/paths.py's PATHS
+enum class PathKind { fixed, waypoints, circle };  // law/paths.py's PATHS:
+inline const std::vector<const char *> PATH_NAMES = {"fixed", "waypoints", "circle"};
 
 struct PathSpec {  // paths.py: where a target is at time t
   PathKind kind = PathKind::fixed;

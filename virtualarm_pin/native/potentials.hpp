@@ -7,7 +7,8 @@
 
 namespace virtualarm {
 
-enum class PotentialKind { none, joint_displacement, manipulability };  // law/potentials.py's POTENTIALS
+enum class PotentialKind { none, joint_displacement, manipulability };  // law/potentials.py's POTENTIALS:
+inline const std::vector<const char *> POTENTIAL_NAMES = {"none", "joint_displacement", "manipulability"};
 
 struct PotentialSpec {
   PotentialKind kind = PotentialKind::none;

@@ -10,7 +10,8 @@
 
 namespace virtualarm {
 
-enum class TaskKind { point, orientation };  // law/tasks.py's TASKS
+enum class TaskKind { point, orientation };  // law/tasks.py's TASKS, by the names of:
+inline const std::vector<const char *> TASK_NAMES = {"point", "orientation"};
 
 struct TaskSpec {
   TaskKind kind = TaskKind::point;
@@ -147,6 +148,9 @@ class OrientationTask : public Task {
   Vector3d weight_;
   int error_slot_, target_slot_;
 };
+
+// Each task kind's recorded fields, in TaskKind order (kinds.hpp puts the record together from them).
+inline const std::vector<const std::vector<FieldSpec> *> TASK_FIELDS = {&PointTask::FIELDS, &OrientationTask::FIELDS};
 
 inline std::unique_ptr<Term> make_task(const TaskSpec &spec, Outputs &outputs) {
   switch (spec.kind) {

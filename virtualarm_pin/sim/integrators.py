@@ -3,7 +3,7 @@
 Each takes the model, the closed-loop ``dynamics(t, q, v, s) -> (a, ds/dt)``, the time [s] and
 the state, its derivatives already evaluated there, and dt [s], and returns the next state. A new
 integrator is one function here, registered in :data:`INTEGRATORS`, and one case in
-``_native.cpp`` (or it is refused there by name).
+``native/loop.hpp`` (or it is refused there by name).
 """
 
 from __future__ import annotations
