@@ -268,7 +268,7 @@ class SubsystemSum:
         self.model, self.arms, self.potential, self.actual = model, list(arms), potential, actual
         self.data = model.createData()
         self._subsystems = self.subsystems()
-        self._combine = Combiner(KIND_FIELDS, [s.writes for s in self._subsystems])
+        self._combine = self._combiner()
         self._shares = [gravity * a.gravity_share for a in self.arms]
         self.gravity_total = float(sum(self._shares))
 
@@ -280,7 +280,10 @@ class SubsystemSum:
         """Arm ``index`` from now on (a new target, say)."""
         self.arms[index] = arm
         self._subsystems[index] = Subsystem(self.model, arm)
-        self._combine = Combiner(KIND_FIELDS, [s.writes for s in self._subsystems])
+        self._combine = self._combiner()
+
+    def _combiner(self) -> Combiner:
+        return Combiner(KIND_FIELDS, [s.writes for s in self._subsystems], [a.moving for a in self.arms])
 
     def evaluate(self, q: np.ndarray, v: np.ndarray, lam: float, t: float = 0.0) -> ControlOutput:
         """tau, delta and the recorded quantities at (q, v), time t [s], for multiplier ``lam``."""

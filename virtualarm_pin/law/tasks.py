@@ -166,7 +166,7 @@ class PointTask(Task):
 
     kind: ClassVar[str] = "point"
     target_key: ClassVar[str] = "position"
-    fields: ClassVar[tuple[Field, ...]] = (Field("X_target", ("n", 3), "their targets [m]"),)
+    fields: ClassVar[tuple[Field, ...]] = (Field("X_target", ("n", 3), "their targets [m]", target=True),)
     target: np.ndarray
     path: Path | None = None
 
@@ -264,7 +264,9 @@ class OrientationTask(Task):
     }
     fields: ClassVar[tuple[Field, ...]] = (
         Field("R_err", ("n",), "orientation error of each arm |log3(R R*^T)| [rad] (NaN: position only)"),
-        Field("R_target", ("n", 4), "target orientations, quaternions x y z w (NaN: position only)"),
+        Field(
+            "R_target", ("n", 4), "target orientations, quaternions x y z w (NaN: position only)", target=True
+        ),
     )
     target: np.ndarray
     path: Path | None = None

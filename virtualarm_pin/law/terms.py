@@ -55,6 +55,7 @@ class Field:
         combine: a term kind's per-sample field ("min": the smallest of its terms' values).
         always: a term kind's field kept in the result even where no term of its kind is in
             the system (else left out of the result).
+        target: a target's value: it stays the same while the term that writes it does not move.
 
     """
 
@@ -66,6 +67,7 @@ class Field:
     fill: float = float("nan")
     combine: str = "arm"
     always: bool = True
+    target: bool = False
 
 
 class Kinematics:
@@ -238,19 +240,23 @@ def term_fields(kinds: tuple[type[Term], ...]) -> dict[str, Field]:
 class Combiner:
     """Puts the kinds' fields of one state together from each subsystem's records.
 
-    A field that no subsystem writes is its fill (one read-only array, reused); a field whose
-    writers give the same objects as at the last state (fixed targets) reuses the last array.
+    A field that no subsystem writes is its fill, and a target field whose writers do not move
+    is the same at every state: each is one read-only array, made once.
 
     Args:
         fields: the kinds' fields by name.
         writers: per subsystem (in arm order), the names of the fields its terms write.
+        moving: per subsystem, whether one of its terms moves.
 
     """
 
-    def __init__(self, fields: Mapping[str, Field], writers: list[set[str]]) -> None:
+    def __init__(self, fields: Mapping[str, Field], writers: list[set[str]], moving: list[bool]) -> None:
         self.fields, self.n = fields, len(writers)
         self._writers = {name: [i for i, w in enumerate(writers) if name in w] for name in fields}
-        self._last: dict[str, tuple[list[Any], np.ndarray]] = {}
+        self._fixed = {
+            name for name, f in fields.items() if f.target and not any(moving[i] for i in self._writers[name])
+        }
+        self._last: dict[str, np.ndarray] = {}
         self._fills: dict[str, np.ndarray] = {}
         for name, f in fields.items():
             fill = np.full((self.n, *(d for d in f.shape[1:] if isinstance(d, int))), f.fill)
@@ -268,14 +274,13 @@ class Combiner:
             if not writers:
                 out[name] = self._fills[name]
                 continue
-            values = [rows[i][name] for i in writers]
-            last = self._last.get(name)
-            if last is not None and all(a is b for a, b in zip(values, last[0])):
-                out[name] = last[1]
+            if name in self._last:  # a fixed target's, made once
+                out[name] = self._last[name]
                 continue
             array = self._fills[name].copy()
-            array[writers] = values
+            array[writers] = [rows[i][name] for i in writers]
             array.setflags(write=False)
-            self._last[name] = (values, array)
+            if name in self._fixed:
+                self._last[name] = array
             out[name] = array
         return out

@@ -38,7 +38,14 @@ class Task : public Term {
   bool moving() const override { return !path_.fixed(); }
 
  protected:
+  // Whether its target's record is to be written (a moving target: always; a fixed one: once).
+  bool record_target() {
+    const bool write = stale_ || moving();
+    stale_ = false;
+    return write;
+  }
   TaskSpec spec_;  // as built (reset)
+  bool stale_ = true;
   const int arm_, carrier_;
   TargetPath path_;
   std::vector<int> axes_;
@@ -68,7 +75,7 @@ class PointTask : public Task {  // e = X* - X over the controlled axes
     forces.wrench.row(carrier_).head<3>() += f.transpose();
     forces.wrench.row(carrier_).tail<3>() += p.cross(f).transpose();
     forces.arm_energy[arm_] += 0.5 * error.dot(f);
-    Eigen::Map<Vector3d>(outputs.row(slot_, arm_)) = target;
+    if (record_target()) Eigen::Map<Vector3d>(outputs.row(slot_, arm_)) = target;
   }
   void rows(const State &state, MatrixXd &J, VectorXd &r, int row) const override {
     const MatrixXd full = point_jacobian(state.model, state.data, carrier_, state.positions.row(arm_).transpose());
@@ -76,8 +83,10 @@ class PointTask : public Task {  // e = X* - X over the controlled axes
     if (!path_.fixed()) path_.position(state.t, x, rate);
     for (int a = 0; a < size(); ++a) J.row(row + a) = full.row(axes_[a]), r[row + a] = rate[axes_[a]];
   }
-  void set_target(const Vector3d &target) override { target_ = target, path_ = TargetPath(PathSpec()); }
-  void reset() override { target_ = spec_.target, path_ = TargetPath(spec_.path); }
+  void set_target(const Vector3d &target) override {
+    target_ = target, path_ = TargetPath(PathSpec()), stale_ = true;
+  }
+  void reset() override { target_ = spec_.target, path_ = TargetPath(spec_.path), stale_ = true; }
 
  private:
   Vector3d target_, weight_;
@@ -123,9 +132,11 @@ class OrientationTask : public Task {
     forces.wrench.row(carrier_).tail<3>() -= (jlog * k_phi).transpose();
     forces.arm_energy[arm_] += 0.5 * phi.dot(k_phi);
     *outputs.row(error_slot_, arm_) = angle;
-    const Eigen::Quaterniond quat(target);
-    double *q = outputs.row(target_slot_, arm_);
-    q[0] = quat.x(), q[1] = quat.y(), q[2] = quat.z(), q[3] = quat.w();
+    if (record_target()) {
+      const Eigen::Quaterniond quat(target);
+      double *q = outputs.row(target_slot_, arm_);
+      q[0] = quat.x(), q[1] = quat.y(), q[2] = quat.z(), q[3] = quat.w();
+    }
   }
   void rows(const State &state, MatrixXd &J, VectorXd &r, int row) const override {  // J = Jlog3^T J_omega, r = Jlog3 omega*
     Vector3d omega;
@@ -140,8 +151,10 @@ class OrientationTask : public Task {
     const Vector3d rate = jlog * omega;
     for (int a = 0; a < size(); ++a) J.row(row + a) = full.row(axes_[a]), r[row + a] = rate[axes_[a]];
   }
-  void set_rotation(const Matrix3d &target) override { target_ = target, path_ = TargetPath(PathSpec()); }
-  void reset() override { target_ = spec_.target_rotation, path_ = TargetPath(spec_.path); }
+  void set_rotation(const Matrix3d &target) override {
+    target_ = target, path_ = TargetPath(PathSpec()), stale_ = true;
+  }
+  void reset() override { target_ = spec_.target_rotation, path_ = TargetPath(spec_.path), stale_ = true; }
 
  private:
   Matrix3d local_, target_;
