@@ -151,7 +151,7 @@ def test_the_hand_goes_around_the_ball_and_H_never_rises(backend):
     assert result.final_errors()[result.actual] < 0.01  # and the hand got there
     assert result.meta["H_step_max_rise"] <= 1e-12 and np.all(np.diff(result.H) <= 1e-9 * result.H[0])
     summary = result.summary()
-    assert summary.clearance == (result.clearance.min(), result.t[np.argmin(result.clearance)])
+    assert summary.kinds["clearance"] == (result.clearance.min(), result.t[np.argmin(result.clearance)])
     assert any("clearance to the obstacles: smallest" in line for line in summary.lines())
 
 

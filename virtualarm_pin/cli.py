@@ -156,11 +156,9 @@ def _sweep(args: argparse.Namespace) -> int:
     certified = [r for r in ok if r.get("certified", True)]  # never mixed with uncertified runs
     worst = max((r["H_max_rise"] for r in certified), default=float("nan"))
     crossed = sum(r.get("beyond_limits", 0) > 0 for r in ok)
-    clearances = [
-        r["clearance_min"] for r in ok if r.get("clearance_min", float("nan")) == r.get("clearance_min")
-    ]
-    if clearances:
-        print(f"smallest clearance to an obstacle over the runs {min(clearances) * 1000:.1f} mm", flush=True)
+    for kind in TERM_KINDS:
+        for line in kind.sweep_lines(ok):
+            print(line, flush=True)
     print(
         f"{len(ok)} ok, {len(rows) - len(ok)} failed; the actual arm within 1 cm of its target at the end in "
         f"{reached} of {len(ok)} ({reached / max(len(ok), 1):.0%}); worst single-step rise of H over the "

@@ -15,6 +15,7 @@ from typing import Any
 import numpy as np
 
 from virtualarm_pin.exceptions import VirtualArmError
+from virtualarm_pin.law.subsystem import TERM_KINDS
 from virtualarm_pin.model.robot import BUNDLED, Robot, load_robot
 from virtualarm_pin.sim.record import CONTRACT as ARRAYS
 from virtualarm_pin.sim.record import OPTIONAL
@@ -45,8 +46,7 @@ class Summary:
         plant: what simulated the robot ("pinocchio" or "mujoco").
         clamped: per joint where a torque clamp acted, (effort steps, rate steps).
         beyond_limits: per joint that went beyond a position limit, how many samples did.
-        clearance: the smallest distance to an obstacle over the run [m] and when [s]
-            (None: no obstacles).
+        kinds: each kind's values (:meth:`~virtualarm_pin.law.terms.Term.summarize`), by name.
 
     """
 
@@ -65,7 +65,7 @@ class Summary:
     tracking: dict[str, tuple[float, float]] = field(default_factory=dict)
     clamped: dict[str, tuple[int, int]] = field(default_factory=dict)
     beyond_limits: dict[str, int] = field(default_factory=dict)
-    clearance: tuple[float, float] | None = None
+    kinds: dict[str, Any] = field(default_factory=dict)
 
     def lines(self) -> list[str]:
         """Human-readable lines of the summary."""
@@ -84,9 +84,8 @@ class Summary:
             f"largest single-step rise {self.H_max_rise:.3g} x H(0), "
             f"all rises together {self.H_cumulative_rise:.3g} x H(0)"
         )
-        if self.clearance is not None:
-            smallest, when = self.clearance
-            out.append(f"  clearance to the obstacles: smallest {smallest * 1000:.2f} mm (t = {when:.3f} s)")
+        for kind in TERM_KINDS:
+            out += kind.summary_lines(self.kinds)
         if self.beyond_limits:
             listing = ", ".join(f"{name} {count}" for name, count in self.beyond_limits.items())
             out.append(f"  samples beyond a joint limit: {listing}")
@@ -208,15 +207,8 @@ class Result:
             tracking=tracking,
             clamped=clamped,
             beyond_limits=self.beyond_limits(),
-            clearance=self.smallest_clearance(),
+            kinds={key: value for kind in TERM_KINDS for key, value in kind.summarize(self).items()},
         )
-
-    def smallest_clearance(self) -> tuple[float, float] | None:
-        """The smallest recorded distance to an obstacle [m] and its time [s]; None without obstacles."""
-        if "clearance" not in self.arrays:
-            return None
-        k = int(np.argmin(self.clearance))
-        return float(self.clearance[k]), float(self.t[k])
 
     def clamped(self) -> dict[str, tuple[int, int]]:
         """Per joint where a torque clamp acted: (steps the effort clamp acted, steps the rate did)."""

@@ -525,6 +525,37 @@ class Repulsion(Term):
     info_key: ClassVar[str] = "obstacles"
 
     @classmethod
+    def summarize(cls, result: Any) -> dict[str, Any]:
+        """``clearance``: the smallest recorded distance to an obstacle [m] and its time [s]."""
+        if "clearance" not in result.arrays:
+            return {}
+        k = int(np.argmin(result.clearance))
+        return {"clearance": (float(result.clearance[k]), float(result.t[k]))}
+
+    @classmethod
+    def summary_lines(cls, values: Mapping[str, Any]) -> list[str]:
+        """The smallest clearance and when."""
+        if "clearance" not in values:
+            return []
+        smallest, when = values["clearance"]
+        return [f"  clearance to the obstacles: smallest {smallest * 1000:.2f} mm (t = {when:.3f} s)"]
+
+    @classmethod
+    def sweep_columns(cls, values: Mapping[str, Any]) -> dict[str, Any]:
+        """``clearance_min`` [m] (NaN without obstacles)."""
+        return {"clearance_min": values["clearance"][0] if "clearance" in values else float("nan")}
+
+    @classmethod
+    def sweep_lines(cls, rows: list[dict[str, Any]]) -> list[str]:
+        """The smallest clearance over the runs."""
+        clearances = [
+            r["clearance_min"] for r in rows if r.get("clearance_min", math.nan) == r.get("clearance_min")
+        ]
+        if not clearances:
+            return []
+        return [f"smallest clearance to an obstacle over the runs {min(clearances) * 1000:.1f} mm"]
+
+    @classmethod
     def world_geoms(cls, system: Any) -> list[WorldGeom]:
         """Every obstacle as a static geom of the plant's world."""
         obstacles = system.avoidance.obstacles if system.avoidance is not None else ()

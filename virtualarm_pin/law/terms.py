@@ -204,6 +204,26 @@ class Term(ABC):
         return []
 
     @classmethod
+    def summarize(cls, result: Any) -> dict[str, Any]:
+        """Its values of a run's summary, from the result (``Summary.kinds``); {} for none."""
+        return {}
+
+    @classmethod
+    def summary_lines(cls, values: Mapping[str, Any]) -> list[str]:
+        """What ``virtualarm simulate`` prints of its values of the summary."""
+        return []
+
+    @classmethod
+    def sweep_columns(cls, values: Mapping[str, Any]) -> dict[str, Any]:
+        """Its columns of a sweep's row, from its values of the run's summary."""
+        return {}
+
+    @classmethod
+    def sweep_lines(cls, rows: list[dict[str, Any]]) -> list[str]:
+        """What ``virtualarm sweep`` prints of its columns over the runs that went well."""
+        return []
+
+    @classmethod
     def meta(cls, system: Any) -> dict[str, Any]:
         """Its entries of a run's meta (what the replay needs of it); {} where it has none."""
         return {}

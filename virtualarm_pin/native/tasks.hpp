@@ -40,7 +40,7 @@ class Task : public Term {
  protected:
   // Whether its target's record is to be written (a moving target: always; a fixed one: once).
   bool record_target() {
-    const bool write = stale_ || moving();
+    const bool write = stale_ || !path_.fixed();
     stale_ = false;
     return write;
   }

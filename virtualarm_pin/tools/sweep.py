@@ -31,6 +31,7 @@ import numpy as np
 
 from virtualarm_pin.exceptions import ScenarioError, VirtualArmError
 from virtualarm_pin.io.scenario import Scenario, tomllib
+from virtualarm_pin.law.subsystem import TERM_KINDS
 
 RESULTS = "results.parquet"
 REACHED = 0.01  # [m]: "reached" means within 1 cm
@@ -241,7 +242,7 @@ def run_variant(
             tracking_rms=max((rms for rms, _ in summary.tracking.values()), default=float("nan")),
             tracking_max=max((worst for _, worst in summary.tracking.values()), default=float("nan")),
             time_to_1cm_s=time_to_reach(result),
-            clearance_min=summary.clearance[0] if summary.clearance is not None else float("nan"),
+            **{key: value for kind in TERM_KINDS for key, value in kind.sweep_columns(summary.kinds).items()},
             final_q=result.q[-1].tolist(),
         )
     except VirtualArmError as exc:
