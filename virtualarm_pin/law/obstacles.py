@@ -47,7 +47,7 @@ import pinocchio as pin
 from virtualarm_pin.checks import Check, is_number, is_numbers, is_string, rotation_of, unique
 from virtualarm_pin.exceptions import ParameterError
 from virtualarm_pin.law.limits import CONTINUATION, band_profile
-from virtualarm_pin.law.terms import Build, Field, Kinematics, Term, TermOutput, WorldGeom
+from virtualarm_pin.law.terms import Build, Field, Kinematics, Scene, Term, TermOutput, WorldGeom
 
 LWA = pin.ReferenceFrame.LOCAL_WORLD_ALIGNED
 
@@ -523,6 +523,42 @@ class Repulsion(Term):
         return None
 
     info_key: ClassVar[str] = "obstacles"
+
+    @classmethod
+    def scene(cls, result: Any, robot: Any) -> Scene:
+        """The obstacles in dark grey, and each body of the robot tinted red while within d0 of one."""
+        obstacles = [
+            Obstacle(
+                o["name"],
+                o["shape"],
+                tuple(o["dimensions"]),
+                pin.XYZQUATToSE3(np.r_[o["position"], o["orientation"]]),  # quaternion x y z w
+            )
+            for o in result.meta.get("obstacles", [])
+        ]
+        ever: set[str] = set()
+        bodies = [b for b in robot_bodies(robot.collision_model) if b.joint > 0] if obstacles else []
+        config = AvoidanceConfig(**result.meta.get("avoidance", {}))
+        avoidance = Avoidance(obstacles, bodies, config)
+        model, data = robot.model, robot.model.createData()
+
+        def show(q: np.ndarray) -> list[tuple[str, np.ndarray, bool]]:
+            pin.forwardKinematics(model, data, q)
+            shown = []
+            for k, body in enumerate(bodies):
+                close = bool(avoidance.body_clearance(data, k) < config.distance)
+                ever.update([body.name] if close else [])
+                shown.append(
+                    (f"near/{body.name}", (data.oMi[body.joint] * body.placement).homogeneous, close)
+                )
+            return shown
+
+        return Scene(
+            fixed=[(f"obstacles/{o.name}", o, 0x3A3A3A, 0.8) for o in obstacles],  # darker than any arm
+            moving=[(f"near/{b.name}", b, 0xFF2020, 0.55) for b in bodies],
+            show=show,
+            facts=lambda: {"obstacles": [o.name for o in obstacles], "near": sorted(ever)},
+        )
 
     @classmethod
     def summarize(cls, result: Any) -> dict[str, Any]:

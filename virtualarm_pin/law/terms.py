@@ -123,6 +123,27 @@ class Build:
     options: Mapping[str, Any]
 
 
+@dataclass
+class Scene:
+    """What a kind shows in a replay: shapes fixed in the world, shapes on the robot's bodies.
+
+    A shape is (scene path, solid, colour 0xRRGGBB, opacity), a solid being anything with
+    ``shape``, ``dimensions``, ``placement`` and ``geometry()`` (a convex shape placed in a frame).
+
+    Attributes:
+        fixed: shapes at their own placement in the world.
+        moving: shapes drawn on the robot, posed and shown by ``show``.
+        show: for a configuration q (nq,), each moving shape's (path, world pose (4, 4), shown).
+        facts: what the replay reports of it when it is built (for tests and notebooks).
+
+    """
+
+    fixed: list[tuple[str, Any, int, float]]
+    moving: list[tuple[str, Any, int, float]]
+    show: Callable[[np.ndarray], list[tuple[str, np.ndarray, bool]]]
+    facts: Callable[[], dict[str, Any]]
+
+
 class TermOutput(NamedTuple):
     """What a term gives at one state.
 
@@ -202,6 +223,11 @@ class Term(ABC):
     def world_geoms(cls, system: Any) -> list[WorldGeom]:
         """What a plant with contacts adds to its world for this kind: static geoms."""
         return []
+
+    @classmethod
+    def scene(cls, result: Any, robot: Any) -> Scene | None:
+        """What the replay of ``result`` (on its ``robot``) draws of this kind; None for nothing."""
+        return None
 
     @classmethod
     def summarize(cls, result: Any) -> dict[str, Any]:

@@ -3,15 +3,15 @@
 The scene: the robot's visual meshes (Pinocchio's ``MeshcatVisualizer`` over the run's robot),
 every virtual end-effector as a small sphere (one colour per arm), its target as a translucent
 sphere of the same colour, the path of the actual end-effector as a line and the base frame;
-with obstacles, each obstacle in dark grey (its shape and size) and, tinted red while it is closer than
-the influence distance d0 to one, each body of the robot's collision geometry.
+and what each kind of term shows of itself (:meth:`~virtualarm_pin.law.terms.Term.scene`: the
+shapes it keeps the robot clear of, the bodies near them).
 The run plays as a Meshcat animation at 30 frames per second of simulated time (decimated from
 the samples). The camera starts where the whole motion is in view; for planar arms it looks
 down on the x-y plane.
 
 Scene paths (what a test or a notebook can look up in ``viewer.scene_tree``):
 ``/meshcat/robot/visuals/<geometry>``, ``/meshcat/markers/<i>``, ``/meshcat/targets/<i>``,
-``/meshcat/path``, ``/meshcat/base_frame``, ``/meshcat/obstacles/<name>``, ``/meshcat/near/<body>``;
+``/meshcat/path``, ``/meshcat/base_frame``, and each kind's own paths (docs/cli.md);
 ``<i>`` is the arm's index in the result.
 """
 
@@ -27,6 +27,7 @@ import pinocchio as pin
 
 from virtualarm_pin.exceptions import VirtualArmError
 from virtualarm_pin.io.result import Result
+from virtualarm_pin.law.subsystem import TERM_KINDS
 
 FPS = 30
 #: Repetitions of the looping animation (meshcat plays it that many times, then stops).
@@ -131,18 +132,18 @@ def build_scene(vis, result: Result) -> dict[str, object]:
             frame_vis[f"target_triads/{a}"].set_transform(pose)
 
     samples = frame_samples(result.t)
-    near = _Near(vis, result, robot)
+    scenes = _Scenes(vis, result, robot)
     animation = meshcat.animation.Animation(default_framerate=FPS)
     for frame, i in enumerate(samples):
         with animation.at_frame(vis, frame) as frame_vis:
             viz.viewer = frame_vis
             viz.display(robot.to_q(result.q[i]))
             place(frame_vis, i)
-            near.place(frame_vis, robot.to_q(result.q[i]))
+            scenes.place(frame_vis, robot.to_q(result.q[i]))
     viz.viewer = vis
     viz.display(robot.to_q(result.q[0]))
     place(vis, 0)
-    near.place(vis, robot.to_q(result.q[0]), animated=False)
+    scenes.place(vis, robot.to_q(result.q[0]), animated=False)
     vis.set_animation(animation, play=True, repetitions=LOOPS)
     return {
         "frames": len(samples),
@@ -150,65 +151,48 @@ def build_scene(vis, result: Result) -> dict[str, object]:
         "centre": centre.tolist(),
         "size": size,
         "oriented": sorted(frames),
-        "obstacles": [o.name for o in near.obstacles],
-        "near": sorted(near.ever),
+        **scenes.facts(),
     }
 
 
-class _Near:
-    """The obstacles of a result (grey) and its bodies tinted red while within d0 of one."""
+class _Scenes:
+    """Every kind's scene of a result (:meth:`~virtualarm_pin.law.terms.Term.scene`), drawn."""
 
     def __init__(self, vis, result: Result, robot) -> None:
-        from virtualarm_pin.law.obstacles import Avoidance, AvoidanceConfig, Obstacle, robot_bodies
-
-        self.obstacles = [
-            Obstacle(
-                o["name"],
-                o["shape"],
-                tuple(o["dimensions"]),
-                pin.XYZQUATToSE3(np.r_[o["position"], o["orientation"]]),  # quaternion x y z w
-            )
-            for o in result.meta.get("obstacles", [])
-        ]
-        self.ever: set[str] = set()
-        if not self.obstacles:
-            return
         g = _meshcat().geometry
-        grey = g.MeshLambertMaterial(color=0x3A3A3A, opacity=0.8, transparent=True)  # darker than any arm
-        for o in self.obstacles:
-            _shape(vis[f"obstacles/{o.name}"], o.shape, o.dimensions, None, grey, o.placement.homogeneous)
-        self.bodies = [b for b in robot_bodies(robot.collision_model) if b.joint > 0]
-        self.avoidance = Avoidance(self.obstacles, self.bodies, AvoidanceConfig(**result.meta["avoidance"]))
-        red = g.MeshLambertMaterial(color=0xFF2020, opacity=0.55, transparent=True)
-        for body in self.bodies:
-            _shape(vis[f"near/{body.name}"], body.shape, body.dimensions, body.geometry(), red, np.eye(4))
-        self.model, self.data = robot.model, robot.model.createData()
+        self.scenes = [scene for kind in TERM_KINDS if (scene := kind.scene(result, robot)) is not None]
+        for scene in self.scenes:
+            for path, solid, colour, opacity in scene.fixed:
+                material = g.MeshLambertMaterial(color=colour, opacity=opacity, transparent=True)
+                _shape(vis[path], solid, material, solid.placement.homogeneous)
+            for path, solid, colour, opacity in scene.moving:
+                material = g.MeshLambertMaterial(color=colour, opacity=opacity, transparent=True)
+                _shape(vis[path], solid, material, np.eye(4))
 
     def place(self, vis, q: np.ndarray, *, animated: bool = True) -> None:
-        """Each body's pose at q, shown where it is within d0 of an obstacle (an animation frame or not)."""
-        if not self.obstacles:
-            return
-        pin.forwardKinematics(self.model, self.data, q)
-        for k, body in enumerate(self.bodies):
-            close = bool(self.avoidance.body_clearance(self.data, k) < self.avoidance.config.distance)
-            node = vis[f"near/{body.name}"]
-            node.set_transform((self.data.oMi[body.joint] * body.placement).homogeneous)
-            if animated:
-                node.set_property("visible", "boolean", close)
-            else:
-                node.set_property("visible", close)
-            if close:
-                self.ever.add(body.name)
+        """Each moving shape's pose at q, shown or not (an animation frame, or the scene itself)."""
+        for scene in self.scenes:
+            for path, pose, shown in scene.show(q):
+                node = vis[path]
+                node.set_transform(pose)
+                if animated:
+                    node.set_property("visible", "boolean", shown)
+                else:
+                    node.set_property("visible", shown)
+
+    def facts(self) -> dict[str, object]:
+        """What the kinds report of their scenes."""
+        return {key: value for scene in self.scenes for key, value in scene.facts().items()}
 
 
 #: Meshcat's cylinders lie along y; ours (coal's, MuJoCo's) along z: a quarter turn about x.
 Y_TO_Z = np.array([[1.0, 0, 0, 0], [0, 0, -1, 0], [0, 1, 0, 0], [0, 0, 0, 1]])
 
 
-def _shape(node, shape: str, dimensions, geometry, material, pose: np.ndarray) -> None:
-    """Draw a sphere, box, capsule, cylinder or convex hull (coal ``geometry``) at ``node``."""
+def _shape(node, solid, material, pose: np.ndarray) -> None:
+    """Draw a solid (a sphere, box, capsule, cylinder or convex hull) at ``node``, at ``pose``."""
     g = _meshcat().geometry
-    d = dimensions
+    shape, d = solid.shape, solid.dimensions
     if shape == "sphere":
         node.set_object(g.Sphere(d[0]), material)
     elif shape == "box":
@@ -221,6 +205,7 @@ def _shape(node, shape: str, dimensions, geometry, material, pose: np.ndarray) -
                 node[end].set_object(g.Sphere(d[0]), material)
                 node[end].set_transform(np.array([[1.0, 0, 0, 0], [0, 1, 0, 0], [0, 0, 1, z], [0, 0, 0, 1]]))
     else:
+        geometry = solid.geometry()  # the hull, as coal makes it
         points = np.array(geometry.points(), dtype=float)
         faces = np.array(
             [[t[0], t[1], t[2]] for t in (geometry.polygons(k) for k in range(geometry.num_polygons))]
