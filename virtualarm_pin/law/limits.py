@@ -223,7 +223,7 @@ class LimitShare(Term):
         """-share dU/dtheta [N m] and share U [J]."""
         barrier = self.barrier
         energy, gradient = kinematics.once(id(barrier), barrier.evaluate, kinematics.q, kinematics.model.nv)
-        return TermOutput(-self.share * gradient, self.share * energy, {})
+        return -self.share * gradient, self.share * energy, {}
 
     @classmethod
     def build(cls, build: Build) -> tuple[dict[str, Any], list[tuple[Term, ...]]]:

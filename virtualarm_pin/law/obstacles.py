@@ -473,7 +473,7 @@ class Repulsion(Term):
     def evaluate(self, kinematics: Kinematics, lam: float) -> TermOutput:
         """-dU/dtheta of its bodies [N m], their U [J] and their clearance [m]."""
         energy, gradient, clearance = self.avoidance.evaluate(kinematics.model, kinematics.data, self.bodies)
-        return TermOutput(-gradient, energy, {"clearance": min(clearance, self.avoidance.base_clearance)})
+        return -gradient, energy, {"clearance": min(clearance, self.avoidance.base_clearance)}
 
     @classmethod
     def build(cls, build: Build) -> tuple[dict[str, Any], list[tuple[Term, ...]]]:

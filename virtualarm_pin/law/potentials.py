@@ -236,7 +236,7 @@ class PotentialTerm(Term):
 
 def _use(potential: Potential, kinematics: Kinematics, lam: float) -> TermOutput:
     value, push = potential_at(kinematics, potential)
-    return TermOutput(lam * push, lam * value, {})
+    return lam * push, lam * value, {}
 
 
 #: Every potential by its scenario name (the compiled side must know the same names or refuse them).

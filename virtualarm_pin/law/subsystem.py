@@ -167,16 +167,16 @@ class Subsystem:
         arm, tasks = self.arm, self._tasks
         delta, E, records = tasks[0].evaluate(kinematics, lam)
         for task in tasks[1:]:  # (10)
-            out = task.evaluate(kinematics, lam)
-            delta, E, records = delta + out.force, E + out.energy, {**records, **out.records}
+            force, energy, more = task.evaluate(kinematics, lam)
+            delta, E, records = delta + force, E + energy, {**records, **more}
         joint, U = None, 0.0
         for term in self._others:
-            out = term.evaluate(kinematics, lam)
-            joint = out.force if joint is None else joint + out.force
+            force, energy, more = term.evaluate(kinematics, lam)
+            joint = force if joint is None else joint + force
             if term.channel == "guard":
-                U += out.energy
-            if out.records:
-                records = {**records, **out.records}
+                U += energy
+            if more:
+                records = {**records, **more}
         share = arm.gravity_share if gravity_share is None else gravity_share
         if self._feedforward:
             v = v - self._reference_velocity(kinematics)
@@ -199,8 +199,8 @@ class Subsystem:
         """
         force, energy = np.zeros(self.model.nv), 0.0
         for term in self._guards:
-            out = term.evaluate(kinematics, 0.0)
-            force, energy = force + out.force, energy + out.energy
+            more_force, more_energy, _ = term.evaluate(kinematics, 0.0)
+            force, energy = force + more_force, energy + more_energy
         return force, energy
 
 

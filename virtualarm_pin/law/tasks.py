@@ -144,7 +144,7 @@ class Task(Term, ABC):
         """J^T W e, eq. (10), its energy and its records (lambda plays no part)."""
         model, data, t = kinematics.model, kinematics.data, kinematics.t
         force, energy = self.force(model, data, t)
-        return TermOutput(force, energy, self.records(model, data, t))
+        return force, energy, self.records(model, data, t)
 
     def curvature(self, kinematics: Kinematics, lam: float) -> np.ndarray:
         """J^T W J: the spring near its target (the geometric term left out, see the step check)."""

@@ -26,7 +26,7 @@ from __future__ import annotations
 from abc import ABC, abstractmethod
 from collections.abc import Callable, Mapping
 from dataclasses import dataclass
-from typing import Any, ClassVar, NamedTuple
+from typing import Any, ClassVar
 
 import numpy as np
 import pinocchio as pin
@@ -144,19 +144,10 @@ class Scene:
     facts: Callable[[], dict[str, Any]]
 
 
-class TermOutput(NamedTuple):
-    """What a term gives at one state.
-
-    Attributes:
-        force: its generalized force (nv,) [N m or N].
-        energy: its energy [J] (for a potential: lambda Q).
-        records: values of its kind's fields (one arm's row, or a per-sample value).
-
-    """
-
-    force: np.ndarray
-    energy: float
-    records: Mapping[str, Any]
+#: What a term gives at one state: its generalized force (nv,) [N m or N], its energy [J] (for
+#: a potential: lambda Q) and its records, the values of its kind's fields (one arm's row, or a
+#: per-sample value). A plain tuple: the Python path makes one per term and arm at every state.
+TermOutput = tuple[np.ndarray, float, Mapping[str, Any]]
 
 
 class Term(ABC):
