@@ -193,7 +193,7 @@ class JointLimitBarrier:
         return float(self.profile(np.zeros(1))[0][0])
 
     def compiled(self) -> dict[str, Any]:
-        """The fields of the compiled ``BarrierSpec``."""
+        """The fields of the compiled ``JointLimitsSpec`` (besides the arms' share)."""
         return {
             "q_index": self.q_index.tolist(),
             "v_index": self.v_index.tolist(),
@@ -216,6 +216,16 @@ class LimitShare(Term):
 
     kind: ClassVar[str] = "joint_limits"
     channel: ClassVar[str] = "guard"
+    info_key: ClassVar[str] = "limits"
+    sections: ClassVar[dict[str, dict[str, Check]]] = {
+        "limits": {
+            "joints": (is_boolean, "true or false"),
+            "margin": (is_number, "a number [rad or m]"),
+            "stiffness": (is_number, "a number [N m/rad or N/m]"),
+            "effort": (is_boolean, "true or false"),
+            "torque_rate": (is_number, "a number [N m/s]"),
+        }
+    }
     barrier: JointLimitBarrier
     share: float
 
@@ -246,17 +256,6 @@ class LimitShare(Term):
         shares = [t for t in terms if isinstance(t, LimitShare)]
         fields = shares[0].barrier.compiled() | {"share": sum(t.share for t in shares)}
         return "joint_limits", fields
-
-    info_key: ClassVar[str] = "limits"
-    sections: ClassVar[dict[str, dict[str, Check]]] = {
-        "limits": {
-            "joints": (is_boolean, "true or false"),
-            "margin": (is_number, "a number [rad or m]"),
-            "stiffness": (is_number, "a number [N m/rad or N/m]"),
-            "effort": (is_boolean, "true or false"),
-            "torque_rate": (is_number, "a number [N m/s]"),
-        }
-    }
 
     @classmethod
     def options(cls, data: Mapping[str, Any], source: str) -> dict[str, Any]:

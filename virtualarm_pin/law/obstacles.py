@@ -467,6 +467,23 @@ class Repulsion(Term):
             always=False,
         ),
     )
+    info_key: ClassVar[str] = "obstacles"
+    sections: ClassVar[dict[str, dict[str, Check]]] = {
+        "obstacles": {
+            "name": (is_string, "a string"),
+            "shape": (
+                is_string,
+                'a string ("sphere", "box", "capsule" or "cylinder")',
+            ),
+            "radius": (is_number, "a number [m]"),
+            "size": (is_numbers, "a list of 3 numbers [m]"),
+            "length": (is_number, "a number [m]"),
+            "position": (is_numbers, "a list of 3 numbers [m]"),
+            "orientation": (is_numbers, "a quaternion [x, y, z, w]"),
+        },
+        "avoidance": {"distance": (is_number, "a number [m]"), "gain": (is_number, "a number [J]")},
+    }
+    arrays: ClassVar[dict[str, tuple[str, ...]]] = {"obstacles": ("shape", "position")}
     avoidance: Avoidance
     bodies: tuple[int, ...]
 
@@ -522,8 +539,6 @@ class Repulsion(Term):
             return f"obstacles are not compiled for coal {coal.__version__} (the extension has {built})"
         return None
 
-    info_key: ClassVar[str] = "obstacles"
-
     @classmethod
     def scene(cls, result: Any, robot: Any) -> Scene:
         """The obstacles in dark grey, and each body of the robot tinted red while within d0 of one."""
@@ -547,7 +562,8 @@ class Repulsion(Term):
             shown = []
             for k, body in enumerate(bodies):
                 close = bool(avoidance.body_clearance(data, k) < config.distance)
-                ever.update([body.name] if close else [])
+                if close:
+                    ever.add(body.name)
                 shown.append(
                     (f"near/{body.name}", (data.oMi[body.joint] * body.placement).homogeneous, close)
                 )
@@ -601,23 +617,6 @@ class Repulsion(Term):
     def meta(cls, system: Any) -> dict[str, Any]:
         """The obstacles and the avoidance's settings (what the replay draws)."""
         return obstacles_meta(system)
-
-    sections: ClassVar[dict[str, dict[str, Check]]] = {
-        "obstacles": {
-            "name": (is_string, "a string"),
-            "shape": (
-                is_string,
-                'a string ("sphere", "box", "capsule" or "cylinder")',
-            ),
-            "radius": (is_number, "a number [m]"),
-            "size": (is_numbers, "a list of 3 numbers [m]"),
-            "length": (is_number, "a number [m]"),
-            "position": (is_numbers, "a list of 3 numbers [m]"),
-            "orientation": (is_numbers, "a quaternion [x, y, z, w]"),
-        },
-        "avoidance": {"distance": (is_number, "a number [m]"), "gain": (is_number, "a number [J]")},
-    }
-    arrays: ClassVar[dict[str, tuple[str, ...]]] = {"obstacles": ("shape", "position")}
 
     @classmethod
     def options(cls, data: Mapping[str, Any], source: str) -> dict[str, Any]:

@@ -21,6 +21,7 @@ tests check the two against each other.
 
 from __future__ import annotations
 
+import dataclasses
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
 from typing import Any, NamedTuple
@@ -89,9 +90,7 @@ class ResolvedArm:
         """The arm with a new fixed target for its task of that kind (see :meth:`task_for`)."""
         task = self.task_for(target_key)
         terms = tuple(t.retarget(target) if t is task else t for t in self.terms)  # type: ignore[union-attr]
-        return ResolvedArm(
-            self.name, self.frame_id, self.axes, terms, self.damping, self.gravity_share, self.feedforward
-        )
+        return dataclasses.replace(self, terms=terms)
 
 
 class SubsystemOutput(NamedTuple):

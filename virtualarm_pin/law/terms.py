@@ -159,6 +159,12 @@ class Term(ABC):
     channel: ClassVar[str]
     #: the recorded arrays a term of this kind writes
     fields: ClassVar[tuple[Field, ...]] = ()
+    #: the scenario sections this kind reads, each with its keys' type checks (io/scenario.py)
+    sections: ClassVar[dict[str, dict[str, Check]]] = {}
+    #: which of them are arrays of tables ([[name]]), and their required keys
+    arrays: ClassVar[dict[str, tuple[str, ...]]] = {}
+    #: the section of ``virtualarm info`` this kind fills ("" for none)
+    info_key: ClassVar[str] = ""
 
     @abstractmethod
     def evaluate(self, kinematics: Kinematics, lam: float) -> TermOutput:
@@ -194,11 +200,6 @@ class Term(ABC):
         compiled class's name) becomes a list of those specs.
         """
         return None
-
-    #: the scenario sections this kind reads, each with its keys' type checks (io/scenario.py)
-    sections: ClassVar[dict[str, dict[str, Check]]] = {}
-    #: which of them are arrays of tables ([[name]]), and their required keys
-    arrays: ClassVar[dict[str, tuple[str, ...]]] = {}
 
     @classmethod
     def options(cls, data: Mapping[str, Any], source: str) -> dict[str, Any]:
@@ -244,9 +245,6 @@ class Term(ABC):
     def meta(cls, system: Any) -> dict[str, Any]:
         """Its entries of a run's meta (what the replay needs of it); {} where it has none."""
         return {}
-
-    #: the section of ``virtualarm info`` this kind fills ("" for none)
-    info_key: ClassVar[str] = ""
 
     @classmethod
     def info(cls, system: Any, start_energy: float) -> dict[str, Any]:

@@ -4,6 +4,7 @@
 #pragma once
 
 #include <memory>
+#include <string>
 
 #include "paths.hpp"
 #include "term.hpp"
@@ -38,6 +39,14 @@ class Task : public Term {
   bool moving() const override { return !path_.fixed(); }
 
  protected:
+  // Its weights scattered onto the world axes it controls (zero on the others) [N/m or N m/rad].
+  static Vector3d axis_weights(const TaskSpec &spec, const char *what) {
+    if (spec.weight.size() != static_cast<long>(spec.point.axes.size()))
+      throw std::invalid_argument(std::string(what) + " needs one weight per axis");
+    Vector3d weight = Vector3d::Zero();
+    for (size_t a = 0; a < spec.point.axes.size(); ++a) weight[spec.point.axes[a]] = spec.weight[a];
+    return weight;
+  }
   // Whether its target's record is to be written (a moving target: always; a fixed one: once).
   bool record_target() {
     const bool write = stale_ || !path_.fixed();
@@ -56,11 +65,7 @@ class PointTask : public Task {  // e = X* - X over the controlled axes
   static inline const std::vector<FieldSpec> FIELDS = {{"X_target", 3}};
 
   PointTask(const TaskSpec &spec, Outputs &outputs)
-      : Task(spec), target_(spec.target), weight_(Vector3d::Zero()), slot_(outputs.index("X_target")) {
-    if (spec.weight.size() != static_cast<long>(spec.point.axes.size()))
-      throw std::invalid_argument("a point task needs one weight per axis");
-    for (size_t a = 0; a < spec.point.axes.size(); ++a) weight_[spec.point.axes[a]] = spec.weight[a];
-  }
+      : Task(spec), target_(spec.target), weight_(axis_weights(spec, "a point task")), slot_(outputs.index("X_target")) {}
   Vector3d target_at(double t) const {
     if (path_.fixed()) return target_;
     Vector3d x, rate;
@@ -103,13 +108,9 @@ class OrientationTask : public Task {
       : Task(spec),
         local_(spec.point.rotation),
         target_(spec.target_rotation),
-        weight_(Vector3d::Zero()),
+        weight_(axis_weights(spec, "an orientation task")),
         error_slot_(outputs.index("R_err")),
-        target_slot_(outputs.index("R_target")) {
-    if (spec.weight.size() != static_cast<long>(spec.point.axes.size()))
-      throw std::invalid_argument("an orientation task needs one weight per rotation axis");
-    for (size_t a = 0; a < spec.point.axes.size(); ++a) weight_[spec.point.axes[a]] = spec.weight[a];
-  }
+        target_slot_(outputs.index("R_target")) {}
   Matrix3d target_at(double t, Vector3d *omega = nullptr) const {
     if (path_.fixed()) {
       if (omega) omega->setZero();
