@@ -269,6 +269,25 @@ def test_repeated_obstacle_names_are_refused():
         example(obstacles=twice).build()
 
 
+def test_build_takes_the_kinds_keywords_and_refuses_others():
+    """``obstacles=`` and ``avoidance=`` reach the kind through ``build``; a misspelt one: TypeError."""
+    from virtualarm_pin import VirtualArm, VirtualArmSystem, load_robot
+
+    robot = load_robot("planar3")
+    arm = VirtualArm("tip", at="tip", target=[0.5, 0.5, 0.0], stiffness=100.0, damping=5.0, axes="xy")
+    plain = VirtualArmSystem.build(robot, [arm], q0=[0.3, 0.3, 0.3])
+    assert plain.avoidance is None and plain.barrier is None
+    ball = Obstacle.from_table(EVERY_SHAPE[0] | {"position": [2.0, 2.0, 0.0]}, "test")
+    config = AvoidanceConfig(distance=0.2, gain=3.0)
+    system = VirtualArmSystem.build(robot, [arm], q0=[0.3, 0.3, 0.3], obstacles=[ball], avoidance=config)
+    assert [o.name for o in system.avoidance.obstacles] == ["ball"]
+    assert system.avoidance.config == config
+    with pytest.raises(TypeError, match="unexpected keyword argument 'obstacle'"):
+        VirtualArmSystem.build(robot, [arm], obstacle=[ball])
+    with pytest.raises(AttributeError, match="no attribute 'avoidence'"):
+        _ = system.avoidence
+
+
 def test_info_lists_the_obstacles_and_each_bodys_start_clearance(capsys):
     assert main(["info", EXAMPLE]) == 0
     out = capsys.readouterr().out

@@ -8,7 +8,7 @@ position at the start posture, and validates every gain, with errors that name t
 from __future__ import annotations
 
 import dataclasses
-from collections.abc import Sequence
+from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
 from typing import TYPE_CHECKING, Any
 
@@ -17,13 +17,8 @@ import pinocchio as pin
 
 from virtualarm_pin.checks import as_vector, axis_indices, positive, unique
 from virtualarm_pin.exceptions import ParameterError
-from virtualarm_pin.law.limits import (
-    JointLimitBarrier,
-    LimitsConfig,
-    TorqueLimiter,
-)
+from virtualarm_pin.law.limits import LimitsConfig, TorqueLimiter
 from virtualarm_pin.law.multiplier import Multiplier
-from virtualarm_pin.law.obstacles import Avoidance, AvoidanceConfig, Obstacle
 from virtualarm_pin.law.potentials import Potential, PotentialContext, PotentialTerm, make_potential
 from virtualarm_pin.law.subsystem import TERM_KINDS, ResolvedArm, SubsystemSum
 from virtualarm_pin.law.tasks import TASKS, ArmSite
@@ -37,6 +32,9 @@ if TYPE_CHECKING:
 
 #: Where gravity is compensated: by the controller's shares, or by the plant (as a Franka does).
 GRAVITY_MODES = ("controller", "plant")
+#: The keywords of ``VirtualArmSystem.build`` the term kinds take, and the parts they build.
+KIND_KEYWORDS = frozenset(word for kind in TERM_KINDS for word in kind.keywords)
+KIND_PARTS = frozenset(part for kind in TERM_KINDS for part in kind.parts)
 
 
 def _shares(arms: Sequence[VirtualArm], where: Sequence[str]) -> list[float]:
@@ -118,9 +116,10 @@ class VirtualArmSystem:
         q0: start configuration (nq,).
         actual: index of the actual arm (the arm whose point is the tip; else the last).
         gravity_compensation: "controller" or "plant".
-        limits: the ``[limits]`` table; barrier: the joint-limit barrier U when it is on;
-            effort: the effort limits (nv,) [N m or N] when their clamp is on.
-        avoidance: the obstacles, the robot's bodies and the repulsion (None: no obstacles).
+        limits: the ``[limits]`` table.
+        parts: what the term kinds build for the whole system, read as attributes by the names
+            the kinds give them (``system.barrier``: the joint-limit barrier U, ``system.effort``:
+            the effort limits (nv,) [N m or N], ...; None while that kind is off; docs/python.md).
 
     """
 
@@ -134,9 +133,13 @@ class VirtualArmSystem:
     actual: int
     gravity_compensation: str = "controller"
     limits: LimitsConfig = field(default_factory=LimitsConfig)
-    barrier: JointLimitBarrier | None = None
-    effort: np.ndarray | None = None
-    avoidance: Avoidance | None = None
+    parts: Mapping[str, Any] = field(default_factory=dict)
+
+    def __getattr__(self, name: str) -> Any:
+        """A kind's part of the system by its name (see ``parts``); None while that kind is off."""
+        if name in KIND_PARTS:
+            return self.__dict__.get("parts", {}).get(name)
+        raise AttributeError(f"{type(self).__name__!r} object has no attribute {name!r}")
 
     @classmethod
     def build(
@@ -151,9 +154,8 @@ class VirtualArmSystem:
         multiplier: Multiplier | None = None,
         gravity_compensation: str = "controller",
         limits: LimitsConfig | None = None,
-        obstacles: Sequence[Obstacle] = (),
-        avoidance: AvoidanceConfig | None = None,
         where: Sequence[str] | None = None,
+        **kind_options: Any,
     ) -> VirtualArmSystem:
         """Resolve and check ``arms`` on ``robot``.
 
@@ -169,16 +171,18 @@ class VirtualArmSystem:
                 robot compensates its own gravity: tau leaves g(theta) out, and the bundled
                 plants add it themselves, so the closed loop is the same).
             limits: joint and torque limits (:mod:`virtualarm_pin.law.limits`); default all off.
-            obstacles: static obstacles the subsystems keep the robot clear of
-                (:mod:`virtualarm_pin.law.obstacles`; loads the robot's collision geometry).
-            avoidance: d0 and the gain of their repulsion; default d0 = 0.1 m, gain 1 J.
             where: per arm, where it was given (for messages); default ``arms[i]``.
+            kind_options: the keywords the term kinds take (``Term.keywords``, listed on
+                docs/python.md with their defaults).
 
         Raises:
             ParameterError: a value of the wrong size or out of range.
             NameNotFound, PlacementError: an ``at`` or target that does not resolve.
+            TypeError: a keyword no kind takes.
 
         """
+        for word in kind_options.keys() - KIND_KEYWORDS:
+            raise TypeError(f"VirtualArmSystem.build() got an unexpected keyword argument {word!r}")
         places = list(where) if where is not None else [f"arms[{i}]" for i in range(len(arms))]
         if not arms:
             raise ParameterError("arms", "a system needs at least one virtual arm")
@@ -212,8 +216,7 @@ class VirtualArmSystem:
         )
         q_potential = make_potential(potential, context, epsilon=epsilon, maximize=maximize)
         names = tuple(a.name for a in arms)
-        options = {"limits": limits, "obstacles": obstacles, "avoidance": avoidance}
-        build = Build(model, robot, data, tuple(frame_ids), names, options)
+        build = Build(model, robot, data, tuple(frame_ids), names, {"limits": limits, **kind_options})
         parts: dict[str, Any] = {}
         extra: list[tuple[Term, ...]] = [(PotentialTerm(q_potential),) for _ in arms]  # every arm uses Q
         for kind in TERM_KINDS:  # the kinds that build their own terms (limits, ...)
@@ -233,7 +236,8 @@ class VirtualArmSystem:
             q0=q_start,
             actual=actual,
             gravity_compensation=gravity_compensation,
-            **parts,
+            limits=parts.pop("limits"),
+            parts=parts,
         )
 
     @property

@@ -217,6 +217,7 @@ class LimitShare(Term):
     kind: ClassVar[str] = "joint_limits"
     channel: ClassVar[str] = "guard"
     info_key: ClassVar[str] = "limits"
+    parts: ClassVar[tuple[str, ...]] = ("barrier", "effort")
     sections: ClassVar[dict[str, dict[str, Check]]] = {
         "limits": {
             "joints": (is_boolean, "true or false"),

@@ -468,6 +468,8 @@ class Repulsion(Term):
         ),
     )
     info_key: ClassVar[str] = "obstacles"
+    keywords: ClassVar[tuple[str, ...]] = ("obstacles", "avoidance")
+    parts: ClassVar[tuple[str, ...]] = ("avoidance",)
     sections: ClassVar[dict[str, dict[str, Check]]] = {
         "obstacles": {
             "name": (is_string, "a string"),

@@ -165,6 +165,10 @@ class Term(ABC):
     arrays: ClassVar[dict[str, tuple[str, ...]]] = {}
     #: the section of ``virtualarm info`` this kind fills ("" for none)
     info_key: ClassVar[str] = ""
+    #: the keywords of ``VirtualArmSystem.build`` it takes, beyond the system's own
+    keywords: ClassVar[tuple[str, ...]] = ()
+    #: the system's parts its ``build`` makes, read as attributes of the system (None while off)
+    parts: ClassVar[tuple[str, ...]] = ()
 
     @abstractmethod
     def evaluate(self, kinematics: Kinematics, lam: float) -> TermOutput:
@@ -181,7 +185,7 @@ class Term(ABC):
 
     @classmethod
     def build(cls, build: Build) -> tuple[dict[str, Any], list[tuple[Term, ...]]] | None:
-        """The system's parts of this kind (fields of ``VirtualArmSystem``) and each arm's terms of it.
+        """The system's parts of this kind (named in ``parts``) and each arm's terms of it.
 
         None for the kinds built elsewhere (the tasks, from each arm's keys; the potential).
 
