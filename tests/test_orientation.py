@@ -13,6 +13,7 @@ from virtualarm_pin import native
 from virtualarm_pin.cli import main
 from virtualarm_pin.exceptions import ParameterError
 from virtualarm_pin.law.tasks import OrientationTask
+from virtualarm_pin.law.terms import Kinematics
 from virtualarm_pin.model.arms import VirtualArm
 from virtualarm_pin.sim.simulation import simulate
 from virtualarm_pin.system import VirtualArmSystem
@@ -51,8 +52,7 @@ def test_the_torque_is_minus_the_gradient_of_the_rotation_energy(angle, rng):
         axis = rng.normal(size=3)
         target = pin.exp3(angle * axis / np.linalg.norm(axis)) @ data.oMf[frame_id].rotation  # |phi| = angle
         task = OrientationTask(frame_id=frame_id, weight=k, axes=(0, 1, 2), target=target)
-        pin.computeJointJacobians(model, data, q)
-        force, energy = task.force(model, data)
+        force, energy, _ = task.evaluate(Kinematics(model, data, q), 0.0)
         # h = 1e-5: near pi, log3 (and so E) carries rounding noise of ~1e-11, which 1/h amplifies
         h, numeric = 1e-5, np.zeros(model.nv)
         for j in range(model.nv):

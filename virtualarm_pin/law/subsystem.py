@@ -123,7 +123,9 @@ class Subsystem:
         self._tasks = arm.tasks
         if not self._tasks:
             raise ValueError(f"arm {arm.name!r} has no task (every arm has its point task)")
-        self._others = tuple(t for t in arm.terms if t.channel != "task")  # after the tasks, in order
+        self._first, self._rest = self._tasks[0], self._tasks[1:]
+        # the other terms, after the tasks, in order, each with whether it is a guard (in U)
+        self._others = tuple((t, t.channel == "guard") for t in arm.terms if t.channel != "task")
         self._guards = tuple(t for t in arm.terms if t.channel == "guard")
         #: the names of the fields its terms write
         self.writes = {f.name for t in arm.terms for f in t.fields}
@@ -163,16 +165,16 @@ class Subsystem:
         damping no longer drags the arm behind a moving target. It stays a dissipation about that
         reference motion, and is the paper's law again where the target stops.
         """
-        arm, tasks = self.arm, self._tasks
-        delta, E, records = tasks[0].evaluate(kinematics, lam)
-        for task in tasks[1:]:  # (10)
+        arm = self.arm
+        delta, E, records = self._first.evaluate(kinematics, lam)
+        for task in self._rest:  # (10)
             force, energy, more = task.evaluate(kinematics, lam)
             delta, E, records = delta + force, E + energy, {**records, **more}
         joint, U = None, 0.0
-        for term in self._others:
+        for term, guard in self._others:
             force, energy, more = term.evaluate(kinematics, lam)
             joint = force if joint is None else joint + force
-            if term.channel == "guard":
+            if guard:
                 U += energy
             if more:
                 records = {**records, **more}

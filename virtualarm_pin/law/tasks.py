@@ -134,17 +134,13 @@ class Task(Term, ABC):
         path = getattr(self, "path", None)
         return path is not None and path.moving
 
-    def force(self, model: pin.Model, data: pin.Data, t: float = 0.0) -> tuple[np.ndarray, float]:
-        """Delta = J^T W e (nv,), eq. (10), and the energy 1/2 e^T W e [J]."""
+    def evaluate(self, kinematics: Kinematics, lam: float) -> TermOutput:
+        """Delta = J^T W e (nv,), eq. (10), the energy 1/2 e^T W e [J] and its records (no lambda)."""
+        model, data, t = kinematics.model, kinematics.data, kinematics.t
         error = self.error(model, data, t)
         weighted = self.weight * error
-        return self.jacobian(model, data, t).T @ weighted, 0.5 * float(error @ weighted)
-
-    def evaluate(self, kinematics: Kinematics, lam: float) -> TermOutput:
-        """J^T W e, eq. (10), its energy and its records (lambda plays no part)."""
-        model, data, t = kinematics.model, kinematics.data, kinematics.t
-        force, energy = self.force(model, data, t)
-        return force, energy, self.records(model, data, t)
+        force = self.jacobian(model, data, t).T @ weighted
+        return force, 0.5 * float(error @ weighted), self.records(model, data, t)
 
     def curvature(self, kinematics: Kinematics, lam: float) -> np.ndarray:
         """J^T W J: the spring near its target (the geometric term left out, see the step check)."""

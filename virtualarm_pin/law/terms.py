@@ -97,10 +97,11 @@ class Kinematics:
         What several subsystems share at one state (the potential Q, the joint limits' U)
         is computed once when they are summed, and by each alone.
         """
-        cache = self._cache
-        if key not in cache:
-            cache[key] = compute(*args)
-        return cache[key]
+        try:
+            return self._cache[key]
+        except KeyError:
+            value = self._cache[key] = compute(*args)
+            return value
 
 
 @dataclass(frozen=True)

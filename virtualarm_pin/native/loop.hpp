@@ -260,8 +260,10 @@ class Loop {
     double lam = dynamics(q, v, s, out, true);
     long k = 0;
     // H (11) at every step, recorded or not: its largest single-step rise and the sum of its rises
-    double kinetic = pinocchio::computeKineticEnergy(model_, data_, q, v);  // (12)
-    double H = energy(out, kinetic, lam);                                   // (11) + U
+    // (12); ABA in dynamics(q, v) left the bodies' velocities at (q, v) in data_, as the
+    // forward kinematics of computeKineticEnergy(model, data, q, v) would
+    double kinetic = pinocchio::computeKineticEnergy(model_, data_);
+    double H = energy(out, kinetic, lam);  // (11) + U
     H_start_ = H, H_max_rise_ = 0, H_cumulative_rise_ = 0;
     auto record = [&](long row, double time) { write_sample(columns, row, time, q, v, lam, out, kinetic); };
     record(0, 0.0);
@@ -282,7 +284,7 @@ class Loop {
       if (!std::isfinite(v.squaredNorm() + q.squaredNorm() + s)) return {k + 1, step};
       const bool keep = step % sim_.record_every == 0 || step == sim_.steps;
       lam = dynamics(q, v, s, out, keep);
-      kinetic = pinocchio::computeKineticEnergy(model_, data_, q, v);
+      kinetic = pinocchio::computeKineticEnergy(model_, data_);  // at (q, v), as above
       const double H_next = energy(out, kinetic, lam);
       H_max_rise_ = std::max(H_max_rise_, H_next - H);
       H_cumulative_rise_ += std::max(H_next - H, 0.0);

@@ -49,9 +49,9 @@ class Task : public Term {
   }
   // Whether its target's record is to be written (a moving target: always; a fixed one: once).
   bool record_target() {
-    const bool write = stale_ || !path_.fixed();
+    if (!stale_ && path_.fixed()) return false;
     stale_ = false;
-    return write;
+    return true;
   }
   TaskSpec spec_;  // as built (reset)
   bool stale_ = true;

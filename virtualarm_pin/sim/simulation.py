@@ -249,8 +249,10 @@ def _python_loop(
             s, float(np.linalg.norm(out.delta)), out.Q
         )
 
-    def watch_step(q: np.ndarray, v: np.ndarray, out: ControlOutput, lam: float) -> float:
-        kinetic = pin.computeKineticEnergy(model, data, q, v)  # (12)
+    def watch_step(out: ControlOutput, lam: float) -> float:
+        # (12) at the state dynamics() was just evaluated at: its ABA left the bodies' velocities
+        # in data, as the forward kinematics of computeKineticEnergy(model, data, q, v) would
+        kinetic = pin.computeKineticEnergy(model, data)
         watch.add(out.energy(kinetic, lam))  # (11) + U, at every step
         return kinetic
 
@@ -259,7 +261,7 @@ def _python_loop(
 
     q, v, s = system.q0.copy(), np.zeros(model.nv), float(multiplier.s0)
     accel, s_rate = dynamics(0.0, q, v, s)
-    record(0, q, v, last["out"], last["lam"], watch_step(q, v, last["out"], last["lam"]))
+    record(0, q, v, last["out"], last["lam"], watch_step(last["out"], last["lam"]))
     k = 0
     for step in range(1, config.steps + 1):
         new_step = False
@@ -268,7 +270,7 @@ def _python_loop(
             return k + 1, step
         new_step = True
         accel, s_rate = dynamics(step * config.dt, q, v, s)
-        kinetic = watch_step(q, v, last["out"], last["lam"])
+        kinetic = watch_step(last["out"], last["lam"])
         if step % config.record_every == 0 or step == config.steps:
             k += 1
             record(k, q, v, last["out"], last["lam"], kinetic)
