@@ -369,3 +369,139 @@ def test_an_mjcf_robot_gets_the_obstacles_as_geoms(tmp_path):
     assert (
         mujoco.mj_name2id(build(system, SimConfig(plant="mujoco")), mujoco.mjtObj.mjOBJ_GEOM, "crate") == -1
     )
+
+
+# -- MJCF files as published: servos, springs, gravcomp, inertias left to the geoms ---------------
+
+HOLD = {"name": "hand", "at": "tip", "target": "initial", "stiffness": 1.0, "damping": 1.0}
+SERVO2 = """<mujoco model="servo2">
+  <option gravity="0 0 -9.81"/>
+  <worldbody>
+    <body name="a" pos="0 0 0.1">
+      <joint name="s1" axis="0 1 0" stiffness="5"/>
+      <inertial pos="0 0 0.15" mass="1.0" diaginertia="0.01 0.01 0.002"/>
+      <geom type="capsule" fromto="0 0 0 0 0 0.3" size="0.03"/>
+      <body name="b" pos="0 0 0.3" gravcomp="1">
+        <joint name="s2" axis="0 1 0"/>
+        <inertial pos="0 0 0.1" mass="0.5" diaginertia="0.004 0.004 0.001"/>
+        <geom type="capsule" fromto="0 0 0 0 0 0.2" size="0.02"/>
+        <site name="tip" pos="0 0 0.2"/>
+      </body>
+    </body>
+  </worldbody>
+  <actuator>
+    <position joint="s2" kp="50" kv="2"/>
+    <motor joint="s1" gear="10"/>
+  </actuator>
+</mujoco>
+"""
+
+
+def two_plants(path: str, q0: list[float], target: list[float], **robot_keys):
+    """The same scenario run on Pinocchio's ABA and on MuJoCo."""
+    data = {
+        "robot": {"mjcf": path, "tip": "tip", **robot_keys},
+        "initial": {"q": q0},
+        "arms": [{"name": "hand", "at": "tip", "target": target, "stiffness": 100.0, "damping": 1.0}],
+        "sim": {"duration": 2.0},
+    }
+    ours = Scenario.from_dict(data).run()
+    data["sim"]["plant"] = "mujoco"
+    return ours, Scenario.from_dict(data).run()
+
+
+def test_the_files_servos_springs_and_gravcomp_stay_out_of_the_plant(tmp_path):
+    """A position servo (kp 50, kv 2), a motor, a joint spring and gravcomp: the plant drives the
+    chain by our torques alone, so both plants give the same run."""
+    path = tmp_path / "servo2.xml"
+    path.write_text(SERVO2)
+    plant = mujoco_plant.build(
+        Scenario.from_dict(
+            {
+                "robot": {"mjcf": str(path), "tip": "tip"},
+                "initial": {"q": [0.2, 0.5]},
+                "arms": [HOLD],
+            }
+        ).build(),
+        SimConfig(plant="mujoco"),
+    )
+    data = mujoco.MjData(plant)
+    data.qpos[:], data.qvel[:], data.ctrl[:] = [0.2, 0.5], [0.3, -0.4], [0.7, 0.4]
+    mujoco.mj_forward(plant, data)
+    assert np.abs(data.qfrc_passive).max() == 0.0 and np.abs(data.qfrc_actuator).max() == 0.0
+    ours, theirs = two_plants(str(path), [0.2, 0.5], [0.25, 0.0, 0.45])
+    assert np.abs(ours.q - theirs.q).max() < 1e-9
+    assert np.linalg.norm(theirs.X[-1, 0] - theirs.X_target[-1, 0]) < 0.01
+
+
+HOLDOUT = """<mujoco model="geoms">
+  <compiler angle="radian"/>
+  <option gravity="0 0 0"/>
+  <asset><mesh name="prism" file="prism.stl"/></asset>
+  <default>
+    <joint armature="0.1" damping="2"/>
+    <default class="light"><joint armature="0.02" damping="0.5"/><geom density="500"/></default>
+  </default>
+  <worldbody>
+    <body name="base"><geom type="box" size="0.1 0.1 0.02"/>
+      <body name="l1" pos="0 0 0.05">
+        <joint name="a1" axis="0 0 1"/>
+        <geom type="capsule" fromto="0 0 0 0 0 0.3" size="0.04"/>
+        <geom type="box" pos="0.05 0 0.15" size="0.02 0.03 0.05"/>
+        <body name="l2" pos="0 0 0.3" euler="0 0.3 0">
+          <joint name="a2" axis="0 1 0"/>
+          <geom type="cylinder" fromto="0 0 0 0.25 0 0" size="0.03"/>
+          <body name="l3" pos="0.25 0 0" childclass="light">
+            <joint name="a3" axis="0 1 0" pos="0.01 0 0"/>
+            <geom type="mesh" mesh="prism"/>
+            <geom type="sphere" pos="0.2 0 0" size="0.03" mass="0.3"/>
+            <site name="tip" pos="0.22 0 0"/>
+          </body>
+        </body>
+      </body>
+    </body>
+  </worldbody>
+</mujoco>
+"""
+
+
+def write_prism(path) -> None:
+    """A binary STL prism (8 faces) MuJoCo takes the inertia of."""
+    import struct
+
+    verts = 0.01 * np.array([[0, 0, 0], [4, 0, 0], [0, 4, 0], [0, 0, 10], [4, 0, 10], [0, 4, 10]], float)
+    faces = [(0, 2, 1), (3, 4, 5), (0, 1, 4), (0, 4, 3), (1, 2, 5), (1, 5, 4), (2, 0, 3), (2, 3, 5)]
+    with open(path, "wb") as f:
+        f.write(b"\0" * 80 + struct.pack("<I", len(faces)))
+        for a, b, c in faces:
+            normal = np.cross(verts[b] - verts[a], verts[c] - verts[a])
+            normal /= np.linalg.norm(normal)
+            f.write(struct.pack("<12fH", *normal, *verts[a], *verts[b], *verts[c], 0))
+
+
+def test_an_arm_whose_inertias_mujoco_computes_from_its_geoms_takes_them(tmp_path):
+    """Boxes, capsules, a cylinder, a mesh, a geom with a mass; armature and damping in default
+    classes; zero gravity: Pinocchio's parser gets other inertias, the chain takes MuJoCo's."""
+    write_prism(tmp_path / "prism.stl")
+    path = tmp_path / "geoms.xml"
+    path.write_text(HOLDOUT)
+    parsed = pin.buildModelFromMJCF(str(path))
+    rob = load_mjcf(path, tip="tip")
+    assert np.allclose(rob.model.armature, [0.1, 0.1, 0.02]) and np.allclose(rob.model.gravity.linear, 0.0)
+    assert any(  # the parser's inertias are not MuJoCo's: taken, not compared equal by luck
+        not np.allclose(parsed.inertias[parsed.getJointId(n)].mass, rob.model.inertias[i + 1].mass)
+        or not np.allclose(parsed.inertias[parsed.getJointId(n)].inertia, rob.model.inertias[i + 1].inertia)
+        for i, n in enumerate(rob.joint_names)
+    )
+    plant = mujoco_plant.build(
+        Scenario.from_dict(
+            {
+                "robot": {"mjcf": str(path), "tip": "tip"},
+                "arms": [HOLD],
+            }
+        ).build(),
+        SimConfig(plant="mujoco"),
+    )
+    assert compare_with_mujoco(rob, plant, postures=6) == ""
+    ours, theirs = two_plants(str(path), [0.3, -0.4, 0.6], [0.3, 0.2, 0.4])
+    assert np.abs(ours.q - theirs.q).max() < 1e-9

@@ -370,3 +370,57 @@ def test_the_plant_keeps_a_dropped_nodes_bodies_clear(tmp_path, monkeypatch):
     monkeypatch.setattr(Plant, "__post_init__", without_takeover)
     unguarded = run_distributed(scenario, system, kills={watcher: 0.03})
     assert unguarded.clearance.min() < 0  # through the ball
+
+
+def hard_pull(**avoidance) -> Scenario:
+    """The example with the hand pulled at 1000 N/m across the ball, d0 = 10 cm."""
+    data = json.loads(json.dumps(Scenario.load(EXAMPLE).data))
+    data["arms"][-1]["stiffness"] = 1000.0
+    data["avoidance"] = {"distance": 0.1, **avoidance}
+    data["sim"] = {"duration": 3.0, "dt": 2e-4}
+    return Scenario.from_dict(data, source=EXAMPLE, base_dir=Scenario.load(EXAMPLE).base_dir)
+
+
+@pytest.mark.parametrize(("asked", "kept"), [({"clearance": 0.02}, 0.02), ({}, 0.025)], ids=["asked", "d0/4"])
+def test_the_clearance_asked_for_is_guaranteed_by_the_gain_chosen(asked, kept):
+    """The gain chosen puts U of a pair at the clearance exactly at H(0); the run keeps it, says so."""
+    scenario = hard_pull(**asked)
+    system = scenario.build()
+    config = system.avoidance.config
+    result = scenario.run(system=system)
+    assert config.clearance == pytest.approx(kept)
+    assert float(config.profile(np.array(kept))[0]) == pytest.approx(result.H[0], rel=1e-9)
+    assert clearance_bound(config, result.H[0]) == pytest.approx(kept, rel=1e-9)
+    assert result.clearance.min() >= kept and result.H.max() <= result.H[0]
+    assert result.meta["avoidance"]["clearance"] == pytest.approx(kept)
+    lines = result.summary().lines()
+    guarantee = f"clearance guaranteed by the energy: >= {kept * 1000:.2f} mm (H never rose above H(0))"
+    assert guarantee in "\n".join(lines)
+    gain_one = hard_pull(gain=1.0).run()  # the old default gain: no guarantee, and it says so
+    assert "clearance guaranteed by the energy: none" in "\n".join(gain_one.summary().lines())
+
+
+def test_a_gain_too_small_for_the_clearance_asked_warns_naming_the_gain_that_would():
+    scenario = hard_pull(gain=1.0, clearance=0.02)
+    message = r"avoidance.gain = 1 J cannot guarantee the clearance 0.02 m"
+    with pytest.warns(UserWarning, match=message) as caught:
+        system = scenario.build()
+    would = float(str(caught[0].message).split("a gain of ")[1].split(" J")[0])
+    assert would == pytest.approx(hard_pull(clearance=0.02).build().avoidance.config.gain, rel=1e-3)
+    assert system.avoidance.config.gain == 1.0  # the user's gain is kept
+
+
+@pytest.mark.parametrize(
+    ("avoidance", "message"),
+    [
+        ({"clearance": 0.1}, "avoidance.clearance: must be below the influence distance 0.1 m"),
+        ({"clearance": -0.01}, "avoidance.clearance: must be positive and finite"),
+        ({"clearance": 0.099}, "avoidance.clearance: 0.099 m cannot be guaranteed from this start"),
+    ],
+)
+def test_a_clearance_that_cannot_be_had_is_refused_naming_it(avoidance, message):
+    data = json.loads(json.dumps(Scenario.load(EXAMPLE).data))
+    data["obstacles"] = [{"name": "near", "shape": "sphere", "radius": 0.05, "position": [0.5, 0.0, 0.62]}]
+    data["avoidance"] = {"distance": 0.1, **avoidance}
+    with pytest.raises(ParameterError, match=message):
+        Scenario.from_dict(data, source=EXAMPLE, base_dir=Scenario.load(EXAMPLE).base_dir).build()

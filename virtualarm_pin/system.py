@@ -216,11 +216,14 @@ class VirtualArmSystem:
         )
         q_potential = make_potential(potential, context, epsilon=epsilon, maximize=maximize)
         names = tuple(a.name for a in arms)
-        build = Build(model, robot, data, tuple(frame_ids), names, {"limits": limits, **kind_options})
+        options = {"limits": limits, **kind_options}
+        lam0 = multiplier.value(multiplier.s0)
+        build = Build(model, robot, data, tuple(frame_ids), names, options, q_start, lam0)
         parts: dict[str, Any] = {}
         extra: list[tuple[Term, ...]] = [(PotentialTerm(q_potential),) for _ in arms]  # every arm uses Q
         for kind in TERM_KINDS:  # the kinds that build their own terms (limits, ...)
-            built = kind.build(build)
+            so_far = tuple(r.terms + e for r, e in zip(resolved, extra))
+            built = kind.build(dataclasses.replace(build, terms=so_far))
             if built is not None:
                 part, terms = built
                 parts |= part

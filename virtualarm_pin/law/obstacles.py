@@ -33,6 +33,7 @@ non-negative, U_bo(d) <= H(0) for every pair: the clearance stays above
 
 from __future__ import annotations
 
+import dataclasses
 import functools
 import math
 import warnings
@@ -60,6 +61,12 @@ SHAPES: dict[str, tuple[str, ...]] = {
 }
 #: GJK's tolerance [m]: tighter than coal's 1e-6, so that distances are smooth to finite differences.
 GJK_TOLERANCE = 1e-9
+#: The clearance guaranteed where ``[avoidance]`` sets neither clearance nor gain, as a part of d0.
+DEFAULT_CLEARANCE = 0.25
+#: The gain [J] the bodies' repulsion at the start is measured with, where the gain is to be chosen.
+PROVISIONAL_GAIN = 1.0
+#: The smallest gain chosen [J] (where the start holds almost no energy, any gain guarantees it).
+MIN_GAIN = 1e-3
 
 
 def shape_geometry(shape: str, dimensions: Sequence[float], vertices: np.ndarray | None = None) -> Any:
@@ -104,22 +111,41 @@ class AvoidanceConfig:
 
     Attributes:
         distance: d0, the influence distance [m]: no effect beyond it.
-        gain: the repulsion's strength [J]: U = gain/2 (d0/d - 1)^2.
+        gain: the repulsion's strength [J]: U = gain/2 (d0/d - 1)^2. None: chosen when the
+            system is built, the smallest that guarantees ``clearance`` (:func:`certifying_gain`).
+        clearance: the distance to every obstacle [m] the energy bound must guarantee (below d0).
+            None: d0/4 where ``gain`` is not given either; else only what ``gain`` gives.
 
     """
 
     distance: float = 0.1
-    gain: float = 1.0
+    gain: float | None = None
+    clearance: float | None = None
 
     def __post_init__(self) -> None:
-        for key in ("distance", "gain"):
+        for key in ("distance", "gain", "clearance"):
             value = getattr(self, key)
-            if not np.isfinite(value) or value <= 0:
+            if value is not None and (not np.isfinite(value) or value <= 0):
                 raise ParameterError(f"avoidance.{key}", f"must be positive and finite, got {value}")
+        if self.clearance is not None and self.clearance >= self.distance:
+            raise ParameterError(
+                "avoidance.clearance",
+                f"must be below the influence distance {self.distance:g} m (no repulsion beyond it), "
+                f"got {self.clearance:g} m",
+            )
+
+    @property
+    def wanted(self) -> float | None:
+        """The clearance to guarantee [m]: ``clearance``, d0/4 where neither it nor the gain is given."""
+        if self.clearance is None and self.gain is None:
+            return DEFAULT_CLEARANCE * self.distance
+        return self.clearance
 
     def profile(self, d: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        """U [J], dU/dd [N] and d2U/dd2 [N/m] at distances d [m]."""
+        """U [J], dU/dd [N] and d2U/dd2 [N/m] at distances d [m] (a gain must be set by then)."""
         d0 = self.distance
+        if self.gain is None:
+            raise ValueError("the avoidance's gain is chosen when the system is built")
         return band_profile(d, d0, self.gain / (d0 * d0))
 
 
@@ -483,7 +509,11 @@ class Repulsion(Term):
             "position": (is_numbers, "a list of 3 numbers [m]"),
             "orientation": (is_numbers, "a quaternion [x, y, z, w]"),
         },
-        "avoidance": {"distance": (is_number, "a number [m]"), "gain": (is_number, "a number [J]")},
+        "avoidance": {
+            "distance": (is_number, "a number [m]"),
+            "gain": (is_number, "a number [J]"),
+            "clearance": (is_number, "a number [m]"),
+        },
     }
     arrays: ClassVar[dict[str, tuple[str, ...]]] = {"obstacles": ("shape", "position")}
     avoidance: Avoidance
@@ -505,6 +535,7 @@ class Repulsion(Term):
         obstacles = build.options.get("obstacles") or ()
         if not obstacles:
             return {"avoidance": None}, [() for _ in build.frame_ids]
+        config = build.options.get("avoidance") or AvoidanceConfig()
         collision = build.robot.geometry()[1]
         avoidance, watched = Avoidance.of_robot(
             build.model,
@@ -512,10 +543,13 @@ class Repulsion(Term):
             build.frame_ids,
             build.names,
             obstacles,
-            build.options.get("avoidance"),
+            config if config.gain is not None else dataclasses.replace(config, gain=PROVISIONAL_GAIN),
             build.data,
         )
-        return {"avoidance": avoidance}, [(cls(avoidance, bodies),) if bodies else () for bodies in watched]
+        terms: list[tuple[Term, ...]] = [(cls(avoidance, bodies),) if bodies else () for bodies in watched]
+        if config.wanted is not None:
+            _certify(avoidance, config, build, terms)
+        return {"avoidance": avoidance}, terms
 
     @classmethod
     def compiled_spec(cls, terms: list[Term]) -> tuple[str, dict[str, Any]] | None:
@@ -584,7 +618,16 @@ class Repulsion(Term):
         if "clearance" not in result.arrays:
             return {}
         k = int(np.argmin(result.clearance))
-        return {"clearance": (float(result.clearance[k]), float(result.t[k]))}
+        values: dict[str, Any] = {"clearance": (float(result.clearance[k]), float(result.t[k]))}
+        config = AvoidanceConfig(**result.meta.get("avoidance", {}))
+        if config.gain is not None and result.meta.get("certified") is not None:
+            highest = float(np.max(result.H))  # U <= H(t) <= max H: the bound of the run as it went
+            values["clearance_guarantee"] = (
+                clearance_bound(config, highest),
+                highest > float(result.H[0]),
+                bool(result.meta["certified"]),
+            )
+        return values
 
     @classmethod
     def summary_lines(cls, values: Mapping[str, Any]) -> list[str]:
@@ -592,7 +635,23 @@ class Repulsion(Term):
         if "clearance" not in values:
             return []
         smallest, when = values["clearance"]
-        return [f"  clearance to the obstacles: smallest {smallest * 1000:.2f} mm (t = {when:.3f} s)"]
+        lines = [f"  clearance to the obstacles: smallest {smallest * 1000:.2f} mm (t = {when:.3f} s)"]
+        if "clearance_guarantee" in values:
+            bound, rose, certified = values["clearance_guarantee"]
+            if not certified:
+                why = "H is no certificate of this run (see below)"
+            elif rose:
+                why = "H rose above H(0) in this run (discrete steps); the bound is that of its largest H"
+            else:
+                why = "H never rose above H(0)"
+            if bound > 0:
+                lines.append(f"  clearance guaranteed by the energy: >= {bound * 1000:.2f} mm ({why})")
+            else:
+                lines.append(
+                    f"  clearance guaranteed by the energy: none (its H allows {-bound * 1000:.2f} mm of "
+                    "penetration; [avoidance] clearance chooses a gain that guarantees one)"
+                )
+        return lines
 
     @classmethod
     def sweep_columns(cls, values: Mapping[str, Any]) -> dict[str, Any]:
@@ -643,6 +702,7 @@ class Repulsion(Term):
             "list": obstacles_meta(system)["obstacles"],
             "distance": avoidance.config.distance,
             "gain": avoidance.config.gain,
+            "clearance": avoidance.config.clearance,
             "bodies": [
                 {
                     "name": body.name,
@@ -661,8 +721,10 @@ class Repulsion(Term):
         """The obstacles, each body's start clearance and watcher, the clearance bound."""
         if not section:
             return []
-        d0, gain = section["distance"], section["gain"]
-        lines = [f"{len(section['list'])} obstacles, influence distance d0 = {d0:g} m, gain {gain:g} J:"]
+        d0, gain, asked = section["distance"], section["gain"], section.get("clearance")
+        chosen = f" (for a guaranteed clearance of {asked:g} m)" if asked is not None else ""
+        count = len(section["list"])
+        lines = [f"{count} obstacles, influence distance d0 = {d0:g} m, gain {gain:.4g} J{chosen}:"]
         for o in section["list"]:
             size = ", ".join(f"{d:g}" for d in o["dimensions"])
             position = ", ".join(f"{v:.3f}" for v in o["position"])
@@ -701,14 +763,68 @@ def clearance_bound(config: AvoidanceConfig, energy: float) -> float:
     U = gain/2 (d0/d - 1)^2 <= H(0) gives d >= d0 / (1 + sqrt(2 H(0) / gain)); below d0/10, where
     U is its Taylor continuation, the root of that quadratic (negative: a penetration that deep).
     """
-    d0 = config.distance
-    bound = d0 / (1.0 + math.sqrt(max(2.0 * energy / config.gain, 0.0)))
+    d0, gain = config.distance, config.gain
+    if gain is None:
+        raise ValueError("the avoidance's gain is chosen when the system is built")
+    bound = d0 / (1.0 + math.sqrt(max(2.0 * energy / gain, 0.0)))
     xc = CONTINUATION * d0
     if bound >= xc:
         return bound
     value, slope, curvature = (float(a) for a in config.profile(np.array(xc)))
     # U(x_c + h) = value + slope h + curvature h^2 / 2 = energy, the root with h < 0
     return xc + (-slope - math.sqrt(slope * slope - 2.0 * curvature * (value - energy))) / curvature
+
+
+def _certify(
+    avoidance: Avoidance, config: AvoidanceConfig, build: Build, terms: Sequence[Sequence[Term]]
+) -> None:
+    """Choose the gain that guarantees ``config.wanted`` (none given), or warn that the given one cannot.
+
+    Where neither gain nor clearance is given and the start is too close for d0/4, the clearance
+    asked is halved until it can be guaranteed (to d0/1000; then the gain is PROVISIONAL_GAIN).
+
+    Raises:
+        ParameterError: a clearance asked for that the bodies' start already breaks.
+
+    """
+    kinematics = Kinematics(build.model, build.model.createData(), build.q0)
+    rest = float(sum(t.evaluate(kinematics, build.lam)[1] for arm in build.terms for t in arm))
+    measured = avoidance.config.gain  # the gain the terms were built with
+    assert measured is not None
+    unit = float(sum(t.evaluate(kinematics, build.lam)[1] for arm in terms for t in arm)) / measured
+    wanted = config.wanted
+    assert wanted is not None
+    needed = certifying_gain(config, wanted, rest, unit)
+    while needed is None and config.clearance is None and wanted > 1e-3 * config.distance:
+        wanted /= 2  # the default's clearance, from a start nearer than d0/4
+        needed = certifying_gain(config, wanted, rest, unit)
+    if needed is None and config.clearance is not None:
+        raise ParameterError(
+            "avoidance.clearance",
+            f"{wanted:g} m cannot be guaranteed from this start: the robot's bodies start closer to "
+            "the obstacles than that; ask for a smaller clearance, or set the gain",
+        )
+    if config.gain is None:
+        gain, clearance = (PROVISIONAL_GAIN, None) if needed is None else (max(needed, MIN_GAIN), wanted)
+        avoidance.config = dataclasses.replace(config, gain=gain, clearance=clearance)
+    elif needed is not None and config.gain < needed:
+        warnings.warn(
+            f"avoidance.gain = {config.gain:g} J cannot guarantee the clearance {wanted:g} m from "
+            f"this start (H(0) = {rest + unit * config.gain:.4g} J): a gain of {needed:.4g} J would",
+            stacklevel=3,
+        )
+
+
+def certifying_gain(config: AvoidanceConfig, clearance: float, rest: float, unit: float) -> float | None:
+    """The smallest gain [J] whose energy bound keeps every body ``clearance`` [m] clear, or None.
+
+    H(0) = ``rest`` (every other term's energy at the start [J]) + gain ``unit`` (the repulsion's
+    energy at the start per unit gain [-]), and a pair's U = gain phi(d) never exceeds H(0) while H
+    does not rise: phi(clearance) gain >= rest + unit gain is the condition. None where no gain
+    meets it (the bodies start as close as that already).
+    """
+    phi = float(dataclasses.replace(config, gain=1.0).profile(np.array(clearance))[0])  # U per unit gain
+    return rest / (phi - unit) if phi > unit else None
 
 
 def obstacles_meta(system: Any) -> dict[str, Any]:
@@ -727,7 +843,11 @@ def obstacles_meta(system: Any) -> dict[str, Any]:
             }
             for o in avoidance.obstacles
         ],
-        "avoidance": {"distance": avoidance.config.distance, "gain": avoidance.config.gain},
+        "avoidance": {
+            "distance": avoidance.config.distance,
+            "gain": avoidance.config.gain,
+            **({"clearance": avoidance.config.wanted} if avoidance.config.wanted is not None else {}),
+        },
     }
 
 

@@ -113,6 +113,8 @@ class Build:
         data: the kinematics at the start posture (``framesForwardKinematics`` done).
         frame_ids, names: the arms' frames and names, in scenario order.
         options: the keywords of ``VirtualArmSystem.build`` that the kinds take (``limits``, ...).
+        q0: the start configuration (nq,); lam: the multiplier there.
+        terms: each arm's terms built so far (its tasks, its use of Q, the kinds built before).
 
     """
 
@@ -122,6 +124,9 @@ class Build:
     frame_ids: tuple[int, ...]
     names: tuple[str, ...]
     options: Mapping[str, Any]
+    q0: np.ndarray
+    lam: float
+    terms: tuple[tuple[Term, ...], ...] = ()
 
 
 @dataclass

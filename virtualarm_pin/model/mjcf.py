@@ -14,8 +14,14 @@ g(theta) and the placement of every body, to 1e-9; a difference is an error that
 differs. The file's gravity option is taken unless ``[robot] gravity`` is given.
 
 :func:`plant_model` is the MuJoCo model the plant runs: the file, with the locked joints welded
-at their positions, and, so that both plants simulate the same robot, no joint damping, friction
-loss or joint limits on the chain and contacts only with ``[sim] contacts = true``.
+at their positions, and, so that both plants simulate the same robot, the chain driven by the
+controller's torques alone: the file's actuators off (position servos and motors alike), no joint
+springs, damping, friction loss, joint limits, fluid forces or ``gravcomp`` on the chain (MuJoCo's
+gravity compensation only in the "plant" gravity mode), and contacts only with ``[sim] contacts =
+true``. The load-time comparison checks that MuJoCo's passive and actuator forces on the chain
+are then zero at random states. Where Pinocchio's parser computes other inertias than MuJoCo's
+(MuJoCo's from geoms it does not take, say), the chain takes MuJoCo's compiled inertias and
+armature (:func:`adopt_mujoco_inertias`) and is compared again.
 """
 
 from __future__ import annotations
@@ -115,10 +121,56 @@ def load_mjcf(
         import mujoco  # noqa: F401
     except ImportError:
         return robot  # nothing to compare with; the pinocchio plant runs the parsed model
-    difference = compare_with_mujoco(robot, plant_model(robot, SimConfig()))
+    plant = plant_model(robot, SimConfig())
+    difference = compare_with_mujoco(robot, plant)
+    if difference:  # Pinocchio's parser computes no inertia from some geoms: take MuJoCo's
+        adopt_mujoco_inertias(robot, plant)
+        difference = compare_with_mujoco(robot, plant)
     if difference:
-        raise RobotLoadError(f"{name}: Pinocchio's model of the file differs from MuJoCo's: {difference}")
+        raise RobotLoadError(
+            f"{name}: Pinocchio's model of the file differs from MuJoCo's (its inertias taken): {difference}"
+        )
     return robot
+
+
+def adopt_mujoco_inertias(robot: Robot, model: Any) -> None:
+    """Give the chain MuJoCo's compiled inertias and armature (``model``: the plant's model).
+
+    Each chain joint gets the summed mass, centre of mass and rotational inertia of the MuJoCo
+    bodies it moves (its body, and the bodies welded to it), carried from the world frame into the
+    joint's frame at one posture; each chain joint's armature is MuJoCo's ``dof_armature``.
+    """
+    import mujoco
+
+    data = mujoco.MjData(model)
+    qpos, dof = chain_addresses_of(robot.joint_names, model)
+    lower, upper = robot.limits()
+    angles = np.clip(np.zeros(robot.dof), lower, upper)
+    data.qpos[:] = model.qpos0
+    data.qpos[qpos] = angles
+    mujoco.mj_kinematics(model, data)
+    pmodel, pdata = robot.model, robot.model.createData()
+    pin.forwardKinematics(pmodel, pdata, robot.to_q(angles))
+    carrier = {
+        int(model.jnt_bodyid[mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_JOINT, n)]): n
+        for n in robot.joint_names
+    }
+    world = {n: pin.Inertia.Zero() for n in robot.joint_names}
+    for body in range(1, model.nbody):
+        holder = body
+        while holder > 0 and holder not in carrier and model.body_jntnum[holder] == 0:
+            holder = int(model.body_parentid[holder])
+        if holder not in carrier:  # fixed to the world, or on a body of its own (a free object)
+            continue
+        rotation = np.array(data.ximat[body]).reshape(3, 3)
+        inertia = rotation @ np.diag(model.body_inertia[body]) @ rotation.T  # about its COM, world axes
+        world[carrier[holder]] += pin.Inertia(
+            float(model.body_mass[body]), np.array(data.xipos[body]), inertia
+        )
+    for name, address in zip(robot.joint_names, dof):
+        joint = pmodel.getJointId(name)
+        pmodel.inertias[joint] = pdata.oMi[joint].actInv(world[name])
+        pmodel.armature[pmodel.joints[joint].idx_v] = float(model.dof_armature[address])
 
 
 def _refuse_floating_chain(root: etree._Element, tip: str | None, name: str) -> None:
@@ -162,10 +214,9 @@ def plant_model(
         for joint_name, value in robot.locked.items():
             _weld(spec, compiled, joint_name, value)
         chain = set(robot.joint_names)
-        if gravity_compensation == "plant":
-            for body in spec.bodies:
-                if not _floating(body):
-                    body.gravcomp = 1.0
+        for body in spec.bodies:  # MuJoCo's own gravity compensation only in the "plant" mode
+            if not _floating(body):
+                body.gravcomp = 1.0 if gravity_compensation == "plant" else 0.0
         for name, kind, size, pos, quat in world if config.contacts else ():  # static, in the world
             geom = spec.worldbody.add_geom(name=name, pos=pos, quat=quat)
             geom.type = getattr(mujoco.mjtGeom, f"mjGEOM_{kind.upper()}")
@@ -177,7 +228,10 @@ def plant_model(
         if mujoco.mj_id2name(model, mujoco.mjtObj.mjOBJ_JOINT, j) in chain:
             model.dof_damping[model.jnt_dofadr[j]] = 0.0
             model.dof_frictionloss[model.jnt_dofadr[j]] = 0.0
+            model.jnt_stiffness[j] = 0.0  # the file's joint springs
     model.opt.disableflags |= int(mujoco.mjtDisableBit.mjDSBL_LIMIT)
+    model.opt.disableflags |= int(mujoco.mjtDisableBit.mjDSBL_ACTUATION)  # our torques drive the chain
+    model.opt.density = model.opt.viscosity = 0.0  # no fluid forces
     if not config.contacts:
         model.opt.disableflags |= int(mujoco.mjtDisableBit.mjDSBL_CONTACT)
     model.opt.timestep = config.dt
@@ -263,6 +317,12 @@ def compare_with_mujoco(robot: Robot, model: Any, *, postures: int = 3) -> str:
         gravity = pin.computeGeneralizedGravity(pmodel, pdata, q)
         if np.abs(gravity - data.qfrc_bias[dof]).max() > TOLERANCE * max(1.0, float(np.abs(gravity).max())):
             return f"the gravity torques, by {np.abs(gravity - data.qfrc_bias[dof]).max():.3g}"
+        data.qvel[dof] = rng.uniform(-1.0, 1.0, len(dof))  # [rad/s or m/s]
+        data.ctrl[:] = rng.uniform(-1.0, 1.0, model.nu)
+        mujoco.mj_forward(model, data)
+        extra = np.abs(data.qfrc_passive[dof] + data.qfrc_actuator[dof]).max()
+        if extra > TOLERANCE * max(1.0, float(np.abs(gravity).max())):
+            return f"forces of the file's own on the chain (passive and actuator), by {extra:.3g}"
         pin.framesForwardKinematics(pmodel, pdata, q)
         for body_name, body in bodies:
             if body > 0:
