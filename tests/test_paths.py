@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 import json
 
 import numpy as np
@@ -11,6 +12,7 @@ from conftest import close
 
 from virtualarm_pin import native
 from virtualarm_pin.cli import main
+from virtualarm_pin.io.result import Result
 from virtualarm_pin.io.scenario import Scenario
 from virtualarm_pin.law.paths import PATHS, Circle, Waypoints
 
@@ -232,3 +234,28 @@ def test_the_circle_sweep_example_is_valid():
     variants = sweep.variants()
     assert len(variants) == 18
     assert {json.dumps(v[1]["arms.0.target.circle.radius"]) for v in variants} == {"0.05", "0.1", "0.15"}
+
+
+def test_a_moving_orientation_alone_gets_a_tracking_figure_and_the_reasons_as_found():
+    """Q2 and a moving orientation only: the summary says "a target moves", not "maximised"."""
+    scenario = moving_arm_scenario("fixed")
+    scenario.data["potential"] = {"kind": "joint_displacement"}
+    result = scenario.run()
+    summary = result.summary()
+    assert summary.not_certified_because == ("a target moves",) and not summary.tracking
+    rms, worst = summary.tracking_rotation["wrist"]
+    moving = result.R_err[1 : round(0.05 / 2e-4) + 2, 1]
+    assert worst == pytest.approx(moving.max()) and 0 < rms <= worst
+    lines = "\n".join(summary.lines())
+    assert "wrist" in lines and "tracking a moving orientation: RMS" in lines
+    assert "(H is no certificate of this run: a target moves: the tracking errors above" in lines
+    assert "maximised" not in lines
+
+
+def test_a_result_file_that_does_not_say_whether_it_is_certified_reads_as_unknown(tmp_path):
+    result = moving_arm_scenario("fixed").run()
+    meta = {k: v for k, v in result.meta.items() if k not in ("certified", "not_certified_because")}
+    loaded = Result.load(dataclasses.replace(result, meta=meta).save(tmp_path / "old.npz"))
+    summary = loaded.summary()
+    assert summary.certified is None
+    assert "whether H certifies this run is unknown" in "\n".join(summary.lines())

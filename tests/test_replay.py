@@ -178,10 +178,10 @@ def port_open(port: int) -> bool:
         return sock.connect_ex(("127.0.0.1", port)) == 0
 
 
-def start_replay(npz, port: int) -> subprocess.Popen:
+def start_replay(npz, port: int, **popen) -> subprocess.Popen:
     """`virtualarm replay RUN.npz --port PORT` in the background, as a user starts it."""
     command = [sys.executable, "-m", "virtualarm_pin.cli", "replay", str(npz), "--port", str(port)]
-    return subprocess.Popen(command, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    return subprocess.Popen(command, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, **popen)
 
 
 def test_live_server_serves_the_same_scene_and_stops(browser, runs):
@@ -207,6 +207,23 @@ def test_live_server_serves_the_same_scene_and_stops(browser, runs):
         ["pgrep", "-f", f"meshcat_server --zmq-port [0-9]+ --web-port {port}"], capture_output=True, text=True
     ).stdout
     assert leftover.strip() == ""
+
+
+def test_ctrl_c_stops_a_replay_started_with_sigint_ignored(runs):
+    """As a background job of a script or under nohup: SIGINT ignored when it starts."""
+    _, _, npz = runs["planar"]
+    port = free_port()
+    proc = start_replay(npz, port, preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_IGN))
+    try:
+        assert "127.0.0.1" in proc.stdout.readline()
+        proc.send_signal(signal.SIGINT)
+        assert proc.wait(timeout=20) == 0
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+            proc.wait()
+    time.sleep(0.5)
+    assert not port_open(port)
 
 
 def test_terminate_also_stops_the_server(runs):

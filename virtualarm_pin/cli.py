@@ -189,7 +189,9 @@ def _replay(args: argparse.Namespace) -> int:
     def announce(url: str) -> None:
         print(f"replaying {args.run} at {url} (127.0.0.1 only); Ctrl-C to stop", flush=True)
 
-    # a terminate (kill PID) stops the server too, like Ctrl-C
+    # Ctrl-C stops the server even where it was started with SIGINT ignored (a background job of
+    # a script, nohup), and a terminate (kill PID) stops it too
+    signal.signal(signal.SIGINT, signal.default_int_handler)
     signal.signal(signal.SIGTERM, lambda *_: (_ for _ in ()).throw(KeyboardInterrupt()))
     replay(result, port=args.port, duration=args.seconds, announce=announce)
     print("replay server stopped")

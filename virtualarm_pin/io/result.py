@@ -39,7 +39,10 @@ class Summary:
             relative to |H(0)| [-].
         H_cumulative_rise: the sum of all rises of H over every step, relative to |H(0)| [-].
         certified: False where the potential is maximised, a target moves or a torque clamp
-            acted (the proof covers none of them).
+            acted (the proof covers none of them); None where the result file does not say.
+        not_certified_because: why not, as the run found it.
+        tracking_rotation: for each arm whose target orientation moves, (RMS, max) of its
+            rotation error R_err while it moves [rad].
         wall_s: wall time of the run [s] (0 when unknown).
         backend: "native" (the compiled loop) or "python" ("" when unknown).
         backend_reason: why the Python loop ran ("" for the compiled one).
@@ -55,7 +58,7 @@ class Summary:
     H_start: float
     H_end: float
     H_max_rise: float
-    certified: bool
+    certified: bool | None
     wall_s: float
     backend: str = ""
     backend_reason: str = ""
@@ -66,6 +69,22 @@ class Summary:
     clamped: dict[str, tuple[int, int]] = field(default_factory=dict)
     beyond_limits: dict[str, int] = field(default_factory=dict)
     kinds: dict[str, Any] = field(default_factory=dict)
+    not_certified_because: tuple[str, ...] = ()
+    tracking_rotation: dict[str, tuple[float, float]] = field(default_factory=dict)
+
+    def _certificate_lines(self) -> list[str]:
+        """Why H is no certificate of the run, with the reasons as the run found them."""
+        if self.certified is None:
+            return ["  (whether H certifies this run is unknown: its result file does not say)"]
+        if self.certified:
+            return []
+        reasons = "; ".join(self.not_certified_because) or "the reason is not recorded"
+        measure = (
+            ": the tracking errors above are the measure"
+            if self.tracking or self.tracking_rotation
+            else ": H is monitored, the energy argument does not cover it"
+        )
+        return [f"  (H is no certificate of this run: {reasons}{measure})"]
 
     def lines(self) -> list[str]:
         """Human-readable lines of the summary."""
@@ -79,6 +98,8 @@ class Summary:
             out.append(
                 f"  {name:<24s} tracking a moving target: RMS {rms * 1000:.3f} mm, max {worst * 1000:.3f} mm"
             )
+        for name, (rms, worst) in self.tracking_rotation.items():
+            out.append(f"  {name:<24s} tracking a moving orientation: RMS {rms:.4f} rad, max {worst:.4f} rad")
         out.append(
             f"  H: start {self.H_start:.6g} J, end {self.H_end:.6g} J, "
             f"largest single-step rise {self.H_max_rise:.3g} x H(0), "
@@ -92,17 +113,7 @@ class Summary:
         if self.clamped:
             listing = ", ".join(f"{name} {e}/{r}" for name, (e, r) in self.clamped.items())
             out.append(f"  torque clamp acted (steps, effort/rate): {listing}")
-        if self.tracking:
-            out.append(
-                "  (a target moves: H is no certificate then, the tracking errors above are the measure)"
-            )
-        elif self.clamped:
-            out.append("  (a torque clamp acted: H is monitored but the energy argument does not cover it)")
-        elif not self.certified:
-            out.append(
-                "  (the potential is maximised: H is monitored but the paper's stability "
-                "proof does not cover it)"
-            )
+        out += self._certificate_lines()
         loop = f" ({self.backend} loop)" if self.backend else ""
         if self.backend == "python" and self.backend_reason:
             loop = f" (python loop: {self.backend_reason})"
@@ -194,11 +205,9 @@ class Result:
             H_cumulative_rise=float(
                 self.meta.get("H_cumulative_rise", np.sum(np.maximum(np.diff(H), 0)) / scale)
             ),
-            certified=bool(
-                self.meta.get(
-                    "certified", not self.meta.get("maximize", False) and not tracking and not clamped
-                )
-            ),
+            certified=bool(self.meta["certified"]) if "certified" in self.meta else None,
+            not_certified_because=tuple(self.meta.get("not_certified_because", ())),
+            tracking_rotation=self.tracking_rotation(),
             wall_s=float(self.meta.get("wall_s", 0.0)),
             backend=str(self.meta.get("backend", "")),
             backend_reason=str(self.meta.get("backend_reason", "")),
@@ -246,6 +255,20 @@ class Result:
                 continue
             span = slice(changes[0] + 1, changes[-1] + 2)
             error = np.linalg.norm(self.X[span, i, idx] - target[span], axis=1)
+            out[name] = (float(np.sqrt(np.mean(error**2))), float(error.max()))
+        return out
+
+    def tracking_rotation(self) -> dict[str, tuple[float, float]]:
+        """For each arm whose target orientation moves: (RMS, max) of R_err while it moves [rad]."""
+        if "R_target" not in self.arrays:
+            return {}
+        out = {}
+        for i, name in enumerate(self.arm_names):
+            target = self.R_target[:, i]
+            changes = np.flatnonzero(np.any(np.diff(target, axis=0) != 0, axis=1))
+            if changes.size == 0 or np.isnan(self.R_err[:, i]).all():
+                continue
+            error = self.R_err[changes[0] + 1 : changes[-1] + 2, i]
             out[name] = (float(np.sqrt(np.mean(error**2))), float(error.max()))
         return out
 
