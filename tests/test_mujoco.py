@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import json
 import os
 import sys
 
@@ -505,3 +506,17 @@ def test_an_arm_whose_inertias_mujoco_computes_from_its_geoms_takes_them(tmp_pat
     assert compare_with_mujoco(rob, plant, postures=6) == ""
     ours, theirs = two_plants(str(path), [0.3, -0.4, 0.6], [0.3, 0.2, 0.4])
     assert np.abs(ours.q - theirs.q).max() < 1e-9
+
+
+def test_info_names_the_plant(tmp_path, capsys):
+    path = tmp_path / "servo2.xml"
+    path.write_text(SERVO2)
+    scenario = tmp_path / "s.toml"
+    scenario.write_text(
+        f'[robot]\nmjcf = "{path}"\ntip = "tip"\n[[arms]]\nat = "tip"\ntarget = "initial"\nstiffness = 1.0\n'
+        'damping = 1.0\n[sim]\nplant = "mujoco"\n'
+    )
+    assert main(["info", str(scenario)]) == 0
+    assert "plant: mujoco (gravity compensated by the controller)" in capsys.readouterr().out
+    assert main(["info", str(scenario), "--json"]) == 0
+    assert json.loads(capsys.readouterr().out)["plant"] == "mujoco"

@@ -219,9 +219,9 @@ def test_ctrl_c_stops_a_replay_started_with_sigint_ignored(runs):
         proc.send_signal(signal.SIGINT)
         assert proc.wait(timeout=20) == 0
     finally:
-        if proc.poll() is None:
-            proc.kill()
-            proc.wait()
+        if proc.poll() is None:  # SIGTERM: the replay stops its Meshcat server too
+            proc.terminate()
+            proc.wait(timeout=20)
     time.sleep(0.5)
     assert not port_open(port)
 

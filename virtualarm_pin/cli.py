@@ -230,10 +230,9 @@ def _info(args: argparse.Namespace) -> int:
     for kind in TERM_KINDS:  # each kind's own section
         for line in kind.info_lines(info[kind.info_key]) if kind.info_key else ():
             print(line)
-    if info["loop"] == "native":
-        print("closed loop: compiled (native)")
-    else:
-        print(f"closed loop: python loop: {info['loop_reason']}")
+    loop = "compiled (native)" if info["loop"] == "native" else f"python loop: {info['loop_reason']}"
+    print(f"plant: {info['plant']} (gravity compensated by the {info['gravity_compensation']})")
+    print(f"closed loop: {loop}")
     return 0
 
 
