@@ -168,7 +168,7 @@ def describe(system: VirtualArmSystem, config: SimConfig | None = None) -> dict[
         "actual_arm": system.resolved[system.actual].name,
         "loop": "python" if reason else "native",
         "loop_reason": reason or "",
-        "plant": config.plant,
+        "plant": (config or SimConfig()).plant,
         "gravity_compensation": system.gravity_compensation,
         **{kind.info_key: kind.info(system, H0) for kind in TERM_KINDS if kind.info_key},
         **rank_analysis(system).to_json(),
