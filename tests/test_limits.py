@@ -9,6 +9,7 @@ against each other.
 from __future__ import annotations
 
 import json
+import warnings
 
 import numpy as np
 import pinocchio as pin
@@ -141,8 +142,8 @@ def test_the_effort_clamp_holds_and_is_counted(backend):
 
 @pytest.mark.parametrize("backend", BACKENDS)
 def test_the_torque_rate_is_limited_per_step(backend):
-    rate, dt = 50.0, 1e-3
-    result = simulate(reaching_out(LimitsConfig(torque_rate=rate)), duration=0.5, dt=dt, backend=backend)
+    rate, dt = 50.0, 1e-3  # 0.3 s: at 0.369 s the clamp has fed more than H(0), and the run stops
+    result = simulate(reaching_out(LimitsConfig(torque_rate=rate)), duration=0.3, dt=dt, backend=backend)
     steps = np.abs(np.diff(result.tau, axis=0))
     assert steps.max() <= rate * dt * (1 + 1e-12)
     assert result.meta["clamp_rate_steps"][0] > 0 and not result.summary().certified
@@ -153,8 +154,14 @@ def test_compiled_and_python_runs_agree_with_every_limit_on(integrator):
     if not native.available():
         pytest.skip("compiled loop not built")
     limits = LimitsConfig(joints=True, margin=0.15, stiffness=50.0, effort=True, torque_rate=500.0)
-    runs = runs_agree(reaching_out(limits), duration=1.5, dt=1e-3, integrator=integrator)
-    for key in ("clamp_effort_steps", "clamp_rate_steps", "H_step_max_rise", "H_cumulative_rise"):
+    runs = runs_agree(reaching_out(limits), duration=0.3, dt=1e-3, integrator=integrator)  # stops at 0.341 s
+    for key in (
+        "clamp_effort_steps",
+        "clamp_rate_steps",
+        "H_step_max_rise",
+        "H_cumulative_rise",
+        "clamp_rate_work_J",
+    ):
         assert np.allclose(runs[1].meta[key], runs[0].meta[key], rtol=1e-9, atol=1e-12), key
     assert sum(runs[0].meta["clamp_effort_steps"]) > 0 and sum(runs[0].meta["clamp_rate_steps"]) > 0
     assert runs[0].U.max() > 0
@@ -278,3 +285,98 @@ def test_info_lists_the_limits_and_whether_the_barrier_holds(tmp_path, capsys):
     assert main(["info", path, "--json"]) == 0
     limits = json.loads(capsys.readouterr().out)["limits"]
     assert limits["barrier"]["wall_J"] == pytest.approx(270.5) and 0 < limits["barrier"]["H0_J"] < 270.5
+
+
+# -- the torque-rate limit and stability ---------------------------------------------------------
+
+
+def panda_pulled(target, damping: float = 1.0, **limits) -> VirtualArmSystem:
+    """The Panda's hand pulled at 300 N/m from the workspace example's start."""
+    rob = load_robot("erd:panda", tip="panda_hand")
+    arms = [VirtualArm(name="hand", at="panda_hand", target=list(target), stiffness=300.0, damping=damping)]
+    q0 = [0.0, -0.5, 0.0, -2.0, 0.0, 1.6, 0.8]
+    return VirtualArmSystem.build(rob, arms, q0=q0, limits=LimitsConfig(**limits))
+
+
+@pytest.mark.parametrize("damping", [1.0, 5.0])
+def test_the_start_need_is_the_peak_torque_rate_of_the_unclamped_run(damping):
+    """The linearised start response against the run: the law's own |dtau/dt|, joint by joint."""
+    from virtualarm_pin.sim.torque_rate import torque_rate_need
+
+    system = panda_pulled([0.4, 0.3, 0.5], damping, joints=True)
+    result = simulate(system, duration=3.0, dt=2e-4)
+    measured = np.abs(np.diff(result.tau, axis=0)).max(axis=0) / 2e-4
+    need = torque_rate_need(system, 2e-4, 3.0)
+    assert need.start.max() == pytest.approx(measured.max(), rel=0.1)
+    assert np.argmax(need.start) == np.argmax(measured)
+
+
+UNREACHABLE = [1.5, 0.0, 0.5]
+
+
+@pytest.mark.parametrize("backend", BACKENDS)
+@pytest.mark.parametrize(
+    ("barrier", "when"), [(True, 0.2262), (False, 0.6378)], ids=["barrier", "no-barrier"]
+)
+def test_a_rate_clamp_that_feeds_the_loop_stops_the_run_naming_torque_rate(backend, barrier, when):
+    """An unreachable target at torque_rate 1000: once the clamp has fed more than H(0), stop."""
+    from virtualarm_pin.exceptions import ClampFedEnergy
+
+    system = panda_pulled(UNREACHABLE, joints=barrier, torque_rate=1000.0)
+    with pytest.raises(
+        ClampFedEnergy, match=r"the torque-rate clamp fed .* limits.torque_rate = 1000"
+    ) as caught:
+        simulate(system, duration=3.0, dt=2e-4, backend=backend)
+    result = caught.value.result
+    assert result.meta["status"] == "stopped" and result.t[-1] == pytest.approx(when, abs=1e-9)
+    H0, fed = result.H[0], result.meta["clamp_rate_work_J"]
+    assert fed > H0 and np.all(np.isfinite(result.q))  # stopped before it ran away: H <= H(0) + what was fed
+    assert result.H.max() <= H0 + fed + 1e-6 * H0
+    calm = simulate(panda_pulled(UNREACHABLE, 5.0, joints=barrier, torque_rate=1000.0), duration=3.0, dt=2e-4)
+    assert calm.meta["status"] == "ok"  # damped enough: the clamp acts, feeds little, the run goes on
+
+
+def test_a_rate_below_the_need_warns_naming_the_rate_that_would_do(tmp_path, capsys):
+    from virtualarm_pin.exceptions import ClampFedEnergy, StabilityWarning
+
+    with pytest.warns(
+        StabilityWarning, match=r"limits.torque_rate = 1000 N m/s is below .* use torque_rate >= "
+    ):
+        with pytest.raises(ClampFedEnergy):
+            simulate(panda_pulled(UNREACHABLE, joints=True, torque_rate=1000.0), duration=3.0, dt=2e-4)
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")  # a rate above the need: no word
+        simulate(panda_pulled([0.4, 0.3, 0.5], 5.0, joints=True, torque_rate=5000.0), duration=0.5, dt=2e-4)
+    path = write(tmp_path, "joints = true\ntorque_rate = 50.0")
+    text = (
+        open(path)
+        .read()
+        .replace("[0.4, 0.3, 0.5]", str(UNREACHABLE))
+        .replace("damping = 5.0", "damping = 1.0")
+    )
+    open(path, "w").write(text.replace("duration = 0.05", "duration = 3.0\ndt = 2e-4"))
+    assert main(["simulate", path, "--out", str(tmp_path / "r.npz")]) == 1
+    err = capsys.readouterr().err.strip().splitlines()
+    assert any("limits.torque_rate = 50 N m/s is below" in line for line in err)
+    assert "torque_rate" in err[-1] and "stopped at t =" in err[-1]
+
+
+@pytest.mark.parametrize("backend", BACKENDS)
+def test_in_plant_gravity_mode_the_effort_clamp_holds_what_the_motors_give(backend):
+    """The robot adds g(theta): the motors give tau + g, and that is what stays within the effort."""
+    rob = load_robot("erd:panda", tip="panda_hand")
+    arms = [VirtualArm(name="hand", at="panda_hand", target=UNREACHABLE, stiffness=300.0, damping=5.0)]
+    q0 = [0.0, -0.5, 0.0, -2.0, 0.0, 1.6, 0.8]
+    system = VirtualArmSystem.build(
+        rob, arms, q0=q0, limits=LimitsConfig(effort=True), gravity_compensation="plant"
+    )
+    result = simulate(system, duration=1.0, dt=1e-3, backend=backend)
+    model, data = system.model, system.model.createData()
+    motors = np.array(
+        [
+            tau + pin.computeGeneralizedGravity(model, data, rob.to_q(q))
+            for tau, q in zip(result.tau, result.q)
+        ]
+    )
+    assert np.all(np.abs(motors) <= system.effort * (1 + 1e-9))
+    assert max(result.meta["clamp_effort_steps"]) > 0  # the clamp had something to do

@@ -75,12 +75,23 @@ def test_the_mujoco_plant_gets_the_clamped_torques_and_the_barrier():
     system = reaching_out(
         LimitsConfig(joints=True, margin=0.15, stiffness=50.0, effort=True, torque_rate=500.0)
     )
-    ours = simulate(system, duration=1.0)
-    theirs = simulate(system, config=SimConfig(duration=1.0, plant="mujoco"))
+    from virtualarm_pin.exceptions import ClampFedEnergy
+
+    def caught(settings):  # the rate clamp feeds this loop more than H(0) by 0.341 s
+        try:
+            simulate(system, **settings)
+        except ClampFedEnergy as exc:
+            return exc.result
+        raise AssertionError("the run did not stop")
+
+    ours = caught({"duration": 1.0})
+    theirs = caught({"config": SimConfig(duration=1.0, plant="mujoco")})
     assert np.abs(theirs.tau).max() <= 10.0 + 1e-12 and theirs.U.max() > 0
+    assert ours.t[-1] == theirs.t[-1] == pytest.approx(0.341)  # both stop at the same step
     assert np.abs(ours.q - theirs.q).max() <= 1e-9
     for key in ("clamp_effort_steps", "clamp_rate_steps"):
         assert theirs.meta[key] == ours.meta[key] and sum(ours.meta[key]) > 0, key
+    assert theirs.meta["clamp_rate_work_J"] == pytest.approx(ours.meta["clamp_rate_work_J"], rel=1e-9)
 
 
 def reach_scenario(urdf: str, tip: str | None, q0: list[float], target: list[float]) -> Scenario:

@@ -125,16 +125,28 @@ def test_one_arm_loop_is_that_subsystem(name):
 
 def test_a_nodes_compiled_answer_equals_its_python_answer(monkeypatch):
     from virtualarm_pin.distributed import node
+    from virtualarm_pin.law.limits import LimitsConfig
 
     rng = seeded("node")
-    system = system_for("kinova", "manipulability", rng)
+    plain = system_for("kinova", "manipulability", rng)
+    angles = plain.robot.to_angles(plain.q0)
+    limits = LimitsConfig(joints=True, margin=1.5)  # wide: the barrier acts at the random state
+    system = VirtualArmSystem.build(
+        plain.robot, plain.arms, q0=angles, potential="manipulability", limits=limits
+    )
     q, v = random_q(system.robot, rng), rng.normal(size=system.robot.dof)
     state = q.tobytes() + v.tobytes()
-    compiled = [node._subsystem_answer(system, i)(state, 3.0, 0.2) for i in range(system.n_arms)]
+    asks = [(1.0,), (2.5,)]  # the spread scale: as sent without faults, and after some
+    compiled = [
+        [node._subsystem_answer(system, i)(state, 3.0, 0.2, *ask) for ask in asks]
+        for i in range(system.n_arms)
+    ]
     monkeypatch.setattr(native, "_native", None)
-    for i, got in enumerate(compiled):
-        want = node._subsystem_answer(system, i)(state, 3.0, 0.2)
-        assert close(np.frombuffer(got), np.frombuffer(want))
+    for i, answers in enumerate(compiled):
+        for ask, got in zip(asks, answers):
+            want = node._subsystem_answer(system, i)(state, 3.0, 0.2, *ask)
+            assert close(np.frombuffer(got), np.frombuffer(want)), (i, ask)
+        assert not close(np.frombuffer(answers[0]), np.frombuffer(answers[1]))  # the barrier acts
 
 
 PARITY = list(

@@ -92,7 +92,7 @@ def test_nodes_with_limits_give_the_in_process_trajectory(tmp_path):
     data = scenario(tmp_path, duration=1.0).data
     data["robot"]["urdf"] = tight_planar3().urdf_text  # limits +-0.6 rad, efforts 10 N m
     data["initial"]["q"] = [0.3, 0.3, -0.2]
-    data["limits"] = {"joints": True, "margin": 0.2, "torque_rate": 1000.0}
+    data["limits"] = {"joints": True, "margin": 0.2, "torque_rate": 2000.0}
     for arm in data["arms"]:
         arm.update(damping=2.0, stiffness=min(arm["stiffness"], 20.0))
     path = tmp_path / "limits.toml"
@@ -214,7 +214,7 @@ class FakeNode(threading.Thread):
                     socket.send(READY)
                     continue
                 self.steps += 1
-                session, step, round_, _ = ASK.unpack_from(frames[0])
+                session, step, round_, _, _ = ASK.unpack_from(frames[0])
                 header = ANSWER.pack(session, step, round_)
                 if self.mode == "garbage" or (self.mode == "sneak" and self.steps == 1):
                     socket.send(header + np.full(3, np.nan).tobytes() + b"xx")  # NaNs, a short delta
@@ -311,7 +311,7 @@ def test_a_node_answers_only_the_plant_it_joined(tmp_path):
         shares = np.array([0.5, 0.5]).tobytes()
 
         def ask(session: bytes, step: int) -> bool:
-            pub.send(ASK.pack(session, step, 0, 1.0) + shares + q + v)
+            pub.send(ASK.pack(session, step, 0, 1.0, 1.0) + shares + q + v)
             return bool(router.poll(1000))
 
         assert ask(b"first-->", 0)
@@ -333,3 +333,37 @@ def test_the_plain_socket_constants_are_zmqs():
         zmq.EVENTS,
         zmq.POLLIN,
     )
+
+
+def test_after_a_fault_the_live_nodes_carry_the_whole_barrier(tmp_path):
+    """The dropped node's share of the joint-limit barrier is spread over the live ones (as its
+    gravity share is); the plant itself carries none of it. Each sample after the fault is the
+    sum of the live subsystems recomputed independently, each with the shares it was sent."""
+    from test_limits import tight_planar3
+
+    from virtualarm_pin.law.terms import Kinematics
+
+    data = scenario(tmp_path, duration=1.0).data
+    data["robot"]["urdf"] = tight_planar3().urdf_text  # limits +-0.6 rad
+    data["initial"]["q"] = [0.3, 0.3, -0.2]
+    data["limits"] = {"joints": True, "margin": 0.3}
+    for arm in data["arms"]:
+        arm.update(damping=2.0, stiffness=min(arm["stiffness"], 20.0))
+    path = tmp_path / "limits.toml"
+    path.write_text(Scenario.from_dict(data).to_toml())
+    s = Scenario.load(path)
+    system = s.build()
+    result = run_distributed(s, system, kills={"elbow": 0.2})
+    after = np.flatnonzero(~result.alive[:, 0])
+    assert after.size > 100 and result.U[after].max() > 0  # the barrier acts after the fault
+    elbow, end = system.subsystem_sum().subsystems()
+    inside = after[np.argmax(result.U[after])]  # a state in the barrier's band
+    kinematics = Kinematics(system.model, system.model.createData(), system.robot.to_q(result.q[inside]))
+    assert np.array_equal(elbow.guards(kinematics)[0], [0, 0, 0])  # the plant applies none of it
+    gravity = system.controller_gravity
+    for k in after[::50]:
+        q, v = system.robot.to_q(result.q[k]), result.v[k]
+        alone = end.torque(q, v, result.lam[k], gravity_share=gravity * 1.0, scale=2.0).tau
+        assert np.allclose(result.tau[k], alone, rtol=1e-9, atol=1e-9), k
+        both = end.torque(q, v, result.lam[k], gravity_share=gravity * 1.0).tau
+        assert not np.allclose(both, alone, atol=1e-6) or result.U[k] == 0  # the scale carries weight

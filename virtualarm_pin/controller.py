@@ -130,7 +130,7 @@ class Controller:
         out = self._sum.evaluate(q_config, v, self._last_lam, self._last_t)
         self._s += dt * multiplier.rate(self._s, float(np.linalg.norm(out.delta)), out.Q)  # (19)
         if self._limiter is not None:  # what the actuators give
-            out = dataclasses.replace(out, tau=self._limiter.apply(out.tau, dt, True))
+            out = dataclasses.replace(out, tau=self._clamped(out.tau, q_config, dt, True, v))
         self._last = out
         return out.tau.copy()
 
@@ -151,7 +151,24 @@ class Controller:
         if self._loop is not None:
             return self._loop.torque(q_config, v)
         tau = self._sum.evaluate(q_config, v, self._last_lam, self._last_t).tau
-        return tau if self._limiter is None else self._limiter.apply(tau, self._dt, False)
+        return tau if self._limiter is None else self._clamped(tau, q_config, self._dt, False)
+
+    def _clamped(
+        self, tau: np.ndarray, q: np.ndarray, dt: float, new_step: bool, v: np.ndarray | None = None
+    ) -> np.ndarray:
+        """What the actuators give for tau (the clamps act on tau plus any gravity the plant adds)."""
+        assert self._limiter is not None
+        if self.system.gravity_compensation != "plant":
+            return self._limiter.apply(tau, dt, new_step, v)
+        gravity = pin.computeGeneralizedGravity(self.system.model, self._data, q)
+        return self._limiter.apply(tau + gravity, dt, new_step, v) - gravity
+
+    @property
+    def clamp_work(self) -> float:
+        """The energy the torque-rate clamp has fed into the loop since the reset [J]."""
+        if self._loop is not None:
+            return float(self._loop.clamp_work)
+        return self._limiter.rate_work if self._limiter is not None else 0.0
 
     def clamp_counts(self) -> dict[str, list[int]]:
         """Per joint, on how many steps since the reset the effort clamp and the rate limit acted."""

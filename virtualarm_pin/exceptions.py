@@ -66,6 +66,13 @@ class SimulationDiverged(VirtualArmError):
         super().__init__(message)
 
 
+class ClampFedEnergy(SimulationDiverged):
+    """The torque-rate clamp fed the loop more energy than H(0): the run was stopped there.
+
+    ``result`` keeps the samples up to then (its status "stopped").
+    """
+
+
 class StepFailed(VirtualArmError):
     """A step could not be computed (e.g. no subsystem node is left).
 

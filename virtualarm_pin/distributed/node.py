@@ -76,17 +76,19 @@ def run_node(system: VirtualArmSystem, arm: str, connect: str, *, linger_s: floa
                 link.send(READY)  # the broadcasts reach it: it can be counted in
                 ready = True
             if len(message) == size:
-                _, step, round_, lam = ASK.unpack_from(message)
+                _, step, round_, lam, scale = ASK.unpack_from(message)
                 state = message[ASK.size + 8 * n :]
-                reply = answer(state, lam, unpack_share(message, share_at)[0])
+                reply = answer(state, lam, unpack_share(message, share_at)[0], scale)
                 link.send(ANSWER.pack(session, step, round_) + reply)
                 answered += 1
     finally:
         link.close()
 
 
-def _subsystem_answer(system: VirtualArmSystem, index: int) -> Callable[[bytes, float, float], bytes]:
-    """``answer(q|v bytes, lam, share) -> tau^i|delta^i bytes`` of arm ``index`` (float64, native order).
+def _subsystem_answer(system: VirtualArmSystem, index: int) -> Callable[[bytes, float, float, float], bytes]:
+    """``answer(q|v bytes, lam, share, scale) -> tau^i|delta^i bytes`` of arm ``index`` (float64).
+
+    ``scale``: what its spread guards are multiplied by (:meth:`Subsystem.torque`).
 
     The compiled law where it can run, else :class:`~virtualarm_pin.law.subsystem.Subsystem`.
     """
@@ -96,9 +98,9 @@ def _subsystem_answer(system: VirtualArmSystem, index: int) -> Callable[[bytes, 
     subsystem = system.subsystem_sum().subsystems()[index]
     nq = system.model.nq
 
-    def answer(state: bytes, lam: float, share: float) -> bytes:
+    def answer(state: bytes, lam: float, share: float, scale: float) -> bytes:
         qv = np.frombuffer(state, dtype=np.float64)
-        out = subsystem.torque(qv[:nq], qv[nq:], lam, gravity_share=share)
+        out = subsystem.torque(qv[:nq], qv[nq:], lam, gravity_share=share, scale=scale)
         return out.tau.tobytes() + out.delta.tobytes()
 
     return answer

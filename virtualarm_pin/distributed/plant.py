@@ -2,9 +2,10 @@
 
 The plant drops, for that step on, a node that is dead, misses the deadline or sends a
 malformed answer (wrong session, wrong shape, non-finite values); its gravity share is spread
-over the live nodes so that the live shares always sum to 1, and the plant itself applies what
-the dropped subsystem carried to keep the robot safe (its guard terms: its share of the joint
-limits, the repulsion of the bodies it watched): tau stays -dU/dtheta of the U that H counts. A node that
+over the live nodes so that the live shares always sum to 1, and so is its share of the
+joint-limit barrier (its spread guards: each live node scales its own by n / live); the plant
+itself applies what no other node can carry for it (the repulsion of the bodies it watched):
+tau stays -dU/dtheta of the U that H counts. A node that
 says hello again is welcomed and taken in at the first step after it is ready (it receives the
 broadcasts).
 """
@@ -118,8 +119,9 @@ class Plant:
         if total > 0:
             shares[live] = self.shares[live] / total
         link = self.link
+        scale = len(self.names) / max(len(live), 1)  # the live nodes take over the spread guards
         link.broadcast(
-            ASK.pack(self.session, step, round_, lam) + shares.tobytes() + q.tobytes() + v.tobytes()
+            ASK.pack(self.session, step, round_, lam, scale) + shares.tobytes() + q.tobytes() + v.tobytes()
         )
         payloads: dict[int, bytes] = {}
         end = time.monotonic() + self.deadline

@@ -12,9 +12,11 @@ Pinocchio is built for):
 - plant -> every node ``[b"sync" + session]``, while the run waits for its nodes; a node answers
   ``[b"ready"]`` over its DEALER once its SUB socket receives (a PUB drops what it sends before a
   subscriber is connected: counting a node in only when it is ready loses no step).
-- plant -> every node ``[ask]``, ask = session (8 bytes), step and round (int64), lambda
-  (float64), then each arm's gravity share (n float64), q (nq) and v (nv). A step is asked again
-  (the next round) with the shares of the nodes that answered when one did not.
+- plant -> every node ``[ask]``, ask = session (8 bytes), step and round (int64), lambda and
+  the spread scale (float64: n over the live nodes, what each live node multiplies its spread
+  guards by, so that they take over a dropped node's share of the joint-limit barrier), then each
+  arm's gravity share (n float64), q (nq) and v (nv). A step is asked again (the next round) with
+  the shares and scale of the nodes that answered when one did not.
 - node -> plant ``[answer]``, answer = session (8 bytes), step and round (int64), then tau^i and
   delta^i (nv each).
 - plant -> every node ``[b"stop"]`` (broadcast and sent to each): the run is over.
@@ -27,7 +29,7 @@ from __future__ import annotations
 import struct
 
 HELLO, WELCOME, READY, SYNC, STOP = b"hello", b"welcome", b"ready", b"sync", b"stop"
-ASK = struct.Struct("<8sqqd")  # session, step, round, lambda (then shares, q, v)
+ASK = struct.Struct("<8sqqdd")  # session, step, round, lambda, spread scale (then shares, q, v)
 ANSWER = struct.Struct("<8sqq")  # session, step, round (then tau, delta)
 #: Plain-int socket flags and options: pyzmq's enum arithmetic costs microseconds per call.
 NOBLOCK, SNDMORE, EVENTS, POLLIN = 1, 2, 15, 1

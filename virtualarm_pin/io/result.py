@@ -48,6 +48,7 @@ class Summary:
         backend_reason: why the Python loop ran ("" for the compiled one).
         plant: what simulated the robot ("pinocchio" or "mujoco").
         clamped: per joint where a torque clamp acted, (effort steps, rate steps).
+        clamp_rate_work: the energy the rate clamp fed into the loop [J] (NaN: no rate limit).
         beyond_limits: per joint that went beyond a position limit, how many samples did.
         kinds: each kind's values (:meth:`~virtualarm_pin.law.terms.Term.summarize`), by name.
 
@@ -70,6 +71,7 @@ class Summary:
     beyond_limits: dict[str, int] = field(default_factory=dict)
     kinds: dict[str, Any] = field(default_factory=dict)
     not_certified_because: tuple[str, ...] = ()
+    clamp_rate_work: float = float("nan")
     tracking_rotation: dict[str, tuple[float, float]] = field(default_factory=dict)
 
     def _certificate_lines(self) -> list[str]:
@@ -113,6 +115,11 @@ class Summary:
         if self.clamped:
             listing = ", ".join(f"{name} {e}/{r}" for name, (e, r) in self.clamped.items())
             out.append(f"  torque clamp acted (steps, effort/rate): {listing}")
+            if self.clamp_rate_work == self.clamp_rate_work:
+                out.append(
+                    f"  the rate clamp fed {self.clamp_rate_work:.4g} J into the loop "
+                    f"(H(0) {self.H_start:.4g} J)"
+                )
         out += self._certificate_lines()
         loop = f" ({self.backend} loop)" if self.backend else ""
         if self.backend == "python" and self.backend_reason:
@@ -207,6 +214,7 @@ class Result:
             ),
             certified=bool(self.meta["certified"]) if "certified" in self.meta else None,
             not_certified_because=tuple(self.meta.get("not_certified_because", ())),
+            clamp_rate_work=float(self.meta.get("clamp_rate_work_J", float("nan"))),
             tracking_rotation=self.tracking_rotation(),
             wall_s=float(self.meta.get("wall_s", 0.0)),
             backend=str(self.meta.get("backend", "")),

@@ -218,6 +218,7 @@ class LimitShare(Term):
     channel: ClassVar[str] = "guard"
     info_key: ClassVar[str] = "limits"
     parts: ClassVar[tuple[str, ...]] = ("barrier", "effort")
+    spread: ClassVar[bool] = True
     sections: ClassVar[dict[str, dict[str, Check]]] = {
         "limits": {
             "joints": (is_boolean, "true or false"),
@@ -305,6 +306,12 @@ class LimitShare(Term):
         """Share times the (diagonal) Hessian of U [N m/rad]."""
         return self.share * np.diag(self.barrier.curvature(kinematics.q, kinematics.model.nv))
 
+    def wall_stiffness(self, kinematics: Kinematics) -> np.ndarray:
+        """Share times k on each limited joint: the barrier at the edge of its band [N m/rad]."""
+        diagonal = np.zeros(kinematics.model.nv)
+        diagonal[self.barrier.v_index] = self.share * self.barrier.stiffness
+        return np.diag(diagonal)
+
 
 def effort_limits(model: pin.Model, names: tuple[str, ...]) -> np.ndarray:
     """The model's effort limits (nv,) [N m or N]; infinite ones leave a joint unclamped.
@@ -327,9 +334,11 @@ def effort_limits(model: pin.Model, names: tuple[str, ...]) -> np.ndarray:
 class TorqueLimiter:
     """The actuator's clamp: |tau_j| <= effort_j and |tau_j - tau_j(previous step)| <= rate dt.
 
-    ``apply(tau, dt, new_step)``: a new step's torque moves the reference of the rate limit (the
-    first step has none); the stages of a step (RK4) are clamped about the same reference.
-    ``effort_steps`` and ``rate_steps`` count, per joint, the steps on which each clamp acted.
+    ``apply(tau, dt, new_step, v)``: a new step's torque moves the reference of the rate limit
+    (the first step has none); the stages of a step (RK4) are clamped about the same reference.
+    ``effort_steps`` and ``rate_steps`` count, per joint, the steps on which each clamp acted;
+    ``rate_work`` sums the energy the rate clamp fed into the loop, (tau_clamped - tau) . v dt
+    over the steps [J]: what H gains from the clamp alone (docs/limits.md).
 
     Args:
         nv: number of joint velocities.
@@ -350,17 +359,21 @@ class TorqueLimiter:
         self._reference: np.ndarray | None = None
         self.effort_steps[:] = 0
         self.rate_steps[:] = 0
+        self.rate_work = 0.0
 
     @property
     def counts(self) -> tuple[np.ndarray, np.ndarray]:
         """(effort_steps, rate_steps), per joint."""
         return self.effort_steps, self.rate_steps
 
-    def apply(self, tau: np.ndarray, dt: float, new_step: bool = True) -> np.ndarray:
+    def apply(
+        self, tau: np.ndarray, dt: float, new_step: bool = True, v: np.ndarray | None = None
+    ) -> np.ndarray:
         """The torque the actuators give for the law's ``tau`` (nv,) [N m] at a step of dt [s].
 
         A new step's torque is limited about the previous step's; the stages of a step
-        (``new_step=False``) about the same torque as their step's first evaluation.
+        (``new_step=False``) about the same torque as their step's first evaluation. ``v``, the
+        joint velocity of the state [rad/s or m/s], counts the rate clamp's work.
         """
         if new_step:
             self._reference = self.previous
@@ -370,6 +383,8 @@ class TorqueLimiter:
             out = np.clip(out, self._reference - band, self._reference + band)
             if new_step:
                 self.rate_steps += out != tau
+                if v is not None:
+                    self.rate_work += float((out - tau) @ v) * dt
         if self.effort is not None:
             clipped = np.clip(out, -self.effort, self.effort)
             if new_step:

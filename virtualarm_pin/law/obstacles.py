@@ -745,6 +745,19 @@ class Repulsion(Term):
         """U''(d) J_p^T n n^T J_p of its pairs within d0 [N m/rad]."""
         return self.avoidance.curvature(kinematics.model, kinematics.data, self.bodies)
 
+    def wall_stiffness(self, kinematics: Kinematics) -> np.ndarray:
+        """gain/d0^2 J_p^T J_p summed over its bodies (at their origins, every direction) [N m/rad]."""
+        model, data = kinematics.model, kinematics.data
+        config = self.avoidance.config
+        assert config.gain is not None
+        out = np.zeros((model.nv, model.nv))
+        for b in self.bodies:
+            body = self.avoidance.bodies[b]
+            point = (data.oMi[body.joint] * body.placement).translation
+            jacobian = point_jacobian(model, data, body.joint, point)
+            out += jacobian.T @ jacobian
+        return config.gain / config.distance**2 * out
+
 
 def watched_bodies(terms: Sequence[Term]) -> tuple[int, ...]:
     """The bodies (indices into the avoidance's bodies) that the repulsion terms among ``terms`` watch."""

@@ -124,9 +124,9 @@ class Subsystem:
         if not self._tasks:
             raise ValueError(f"arm {arm.name!r} has no task (every arm has its point task)")
         self._first, self._rest = self._tasks[0], self._tasks[1:]
-        # the other terms, after the tasks, in order, each with whether it is a guard (in U)
-        self._others = tuple((t, t.channel == "guard") for t in arm.terms if t.channel != "task")
-        self._guards = tuple(t for t in arm.terms if t.channel == "guard")
+        # the other terms, after the tasks, in order, each with whether it is a guard (in U) and spread
+        self._others = tuple((t, t.channel == "guard", t.spread) for t in arm.terms if t.channel != "task")
+        self._kept_guards = tuple(t for t in arm.terms if t.channel == "guard" and not t.spread)
         #: the names of the fields its terms write
         self.writes = {f.name for t in arm.terms for f in t.fields}
 
@@ -138,7 +138,13 @@ class Subsystem:
         return self._data
 
     def torque(
-        self, q: np.ndarray, v: np.ndarray, lam: float, gravity_share: float | None = None, t: float = 0.0
+        self,
+        q: np.ndarray,
+        v: np.ndarray,
+        lam: float,
+        gravity_share: float | None = None,
+        t: float = 0.0,
+        scale: float = 1.0,
     ) -> SubsystemOutput:
         """tau^i and delta^i at (q, v) for multiplier ``lam``.
 
@@ -149,12 +155,19 @@ class Subsystem:
             gravity_share: override of the arm's share (the plant spreads the share of a
                 failed subsystem over the live ones).
             t: time [s], for moving targets.
+            scale: what its spread guards are multiplied by (n / live subsystems: the live ones
+                take over a dropped one's share of the joint-limit barrier).
 
         """
-        return self.law(Kinematics(self.model, self.data, q, t), v, lam, gravity_share)
+        return self.law(Kinematics(self.model, self.data, q, t), v, lam, gravity_share, scale)
 
     def law(
-        self, kinematics: Kinematics, v: np.ndarray, lam: float, gravity_share: float | None = None
+        self,
+        kinematics: Kinematics,
+        v: np.ndarray,
+        lam: float,
+        gravity_share: float | None = None,
+        scale: float = 1.0,
     ) -> SubsystemOutput:
         r"""Eq. (9) from kinematics already computed at the state (see :meth:`torque`).
 
@@ -171,8 +184,10 @@ class Subsystem:
             force, energy, more = task.evaluate(kinematics, lam)
             delta, E, records = delta + force, E + energy, {**records, **more}
         joint, U = None, 0.0
-        for term, guard in self._others:
+        for term, guard, spread in self._others:
             force, energy, more = term.evaluate(kinematics, lam)
+            if spread and scale != 1.0:  # taking over a dropped subsystem's share
+                force, energy = scale * force, scale * energy
             joint = force if joint is None else joint + force
             if guard:
                 U += energy
@@ -194,12 +209,14 @@ class Subsystem:
         return jacobian.T @ np.linalg.solve(gram, rate)
 
     def guards(self, kinematics: Kinematics) -> tuple[np.ndarray, float]:
-        """Its terms that keep the robot safe (channel "guard"): their force (nv,) [N m], energy [J].
+        """Its guard terms that no other subsystem can take over: their force (nv,) [N m], energy [J].
 
-        What the plant applies itself for a subsystem whose node was dropped.
+        What the plant applies itself for a subsystem whose node was dropped (the repulsion of the
+        bodies it watched); its spread guards (its share of the joint-limit barrier) the live
+        subsystems take over instead.
         """
         force, energy = np.zeros(self.model.nv), 0.0
-        for term in self._guards:
+        for term in self._kept_guards:
             more_force, more_energy, _ = term.evaluate(kinematics, 0.0)
             force, energy = force + more_force, energy + more_energy
         return force, energy

@@ -171,6 +171,10 @@ class Term(ABC):
     arrays: ClassVar[dict[str, tuple[str, ...]]] = {}
     #: the section of ``virtualarm info`` this kind fills ("" for none)
     info_key: ClassVar[str] = ""
+    #: a guard that the live subsystems take over from a dropped one, each its share scaled up
+    #: (the joint-limit barrier: every subsystem carries 1/n of one U); else the plant applies a
+    #: dropped subsystem's guard itself (the repulsion of the bodies it watched)
+    spread: ClassVar[bool] = False
     #: the keywords of ``VirtualArmSystem.build`` it takes, beyond the system's own
     keywords: ClassVar[tuple[str, ...]] = ()
     #: the system's parts its ``build`` makes, read as attributes of the system (None while off)
@@ -182,6 +186,15 @@ class Term(ABC):
 
     def curvature(self, kinematics: Kinematics, lam: float) -> np.ndarray | None:
         """The Hessian of its energy (nv, nv) [N m/rad] where known, else None (the step check's)."""
+        return None
+
+    def wall_stiffness(self, kinematics: Kinematics) -> np.ndarray | None:
+        """The joint-space stiffness (nv, nv) [N m/rad] of the walls it can put up, None for none.
+
+        A guard's nominal stiffness where it starts to act (the barrier's k at its band's edge,
+        the repulsion's gain/d0^2 along its bodies' Jacobians): what the torque-rate limit must
+        let the torque follow (:mod:`virtualarm_pin.sim.torque_rate`).
+        """
         return None
 
     @property

@@ -84,14 +84,15 @@ py::dict evaluate(Loop &loop, const VectorXd &q, const VectorXd &v, double lam, 
 }
 
 // A node's answer: tau|delta as raw float64 bytes for state = q|v as raw float64 bytes.
-py::bytes answer(Loop &loop, py::bytes state, double lam, double gravity_total) {
+py::bytes answer(Loop &loop, py::bytes state, double lam, double gravity_total, double scale) {
   const std::string_view raw(state);
   const int nq = loop.nq(), nv = loop.nv();
   if (raw.size() != sizeof(double) * (nq + nv)) throw std::invalid_argument("state has the wrong size");
   std::vector<double> buffer(nq + nv);
   std::memcpy(buffer.data(), raw.data(), raw.size());
   const auto [tau, delta] = loop.answer(Eigen::Map<const VectorXd>(buffer.data(), nq),
-                                        Eigen::Map<const VectorXd>(buffer.data() + nq, nv), lam, gravity_total);
+                                        Eigen::Map<const VectorXd>(buffer.data() + nq, nv), lam, gravity_total,
+                                        scale);
   std::string reply(2 * nv * sizeof(double), '\0');
   std::memcpy(reply.data(), tau.data(), nv * sizeof(double));
   std::memcpy(reply.data() + nv * sizeof(double), delta.data(), nv * sizeof(double));
@@ -199,7 +200,7 @@ PYBIND11_MODULE(_native, mod) {
       .def("aba", &Loop::aba)
       .def("evaluate", &evaluate, py::arg("q"), py::arg("v"), py::arg("lam"), py::arg("gravity_total"),
            py::arg("t") = 0.0)
-      .def("answer", &answer)
+      .def("answer", &answer, py::arg("state"), py::arg("lam"), py::arg("gravity_total"), py::arg("scale") = 1.0)
       .def("run", &run)
       .def("step", &Loop::step)
       .def(
@@ -210,6 +211,7 @@ PYBIND11_MODULE(_native, mod) {
       .def("set_rotation_target", &Loop::set_rotation_target)
       .def("reset_targets", &Loop::reset_targets)
       .def("clamp_counts", &Loop::clamp_counts)
+      .def_property_readonly("clamp_work", &Loop::clamp_work)
       .def("reset_clamp", &Loop::reset_clamp)
       .def_property("s", &Loop::s, &Loop::set_s)
       .def_property("time", &Loop::time, &Loop::set_time)

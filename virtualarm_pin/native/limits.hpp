@@ -53,9 +53,12 @@ class JointLimits : public Term {
   }
   void apply(const State &state, Forces &forces, Outputs &) override {  // each arm's share -(1/n) dU/dtheta, summed
     gradient_.setZero();
-    forces.U += spec_.share * evaluate(state.q, gradient_);
-    forces.joint -= spec_.share * gradient_;
+    const double share = spec_.share * scale_;
+    forces.U += share * evaluate(state.q, gradient_);
+    forces.joint -= share * gradient_;
   }
+  bool spread() const override { return true; }
+  void set_scale(double scale) override { scale_ = scale; }
   // U_j = k/2 d^2 (d/x - 1)^2 for x < d (x: distance to the nearer limit), 0 beyond; adds dU/dtheta.
   double evaluate(const VectorXd &q, VectorXd &gradient) const {
     double U = 0, value, slope;
@@ -72,6 +75,7 @@ class JointLimits : public Term {
  private:
   JointLimitsSpec spec_;
   VectorXd gradient_;
+  double scale_ = 1;
 };
 
 
@@ -96,17 +100,24 @@ class Clamp {
     has_previous_ = has_reference_ = false;
     std::fill(effort_steps_.begin(), effort_steps_.end(), 0);
     std::fill(rate_steps_.begin(), rate_steps_.end(), 0);
+    rate_work_ = 0;
   }
   // The torque the actuators give for the law's tau at a step of dt [s]; a new step moves the
   // reference of the rate limit, the stages of a step are clamped about their step's reference.
-  void apply(VectorXd &tau, double dt, bool new_step) {
+  // `motor` (the plant's gravity, where it adds it): the clamps act on tau + motor, what the
+  // motors give. A new step with `v` adds the rate clamp's work (clamped - tau) . v dt [J].
+  void apply(VectorXd &tau, double dt, bool new_step, const VectorXd *v = nullptr, const VectorXd *motor = nullptr) {
     if (new_step) reference_ = previous_, has_reference_ = has_previous_;
+    if (motor != nullptr) tau += *motor;
     for (int j = 0; j < tau.size(); ++j) {
       double value = tau[j];
       if (spec_.rate > 0 && has_reference_) {
         const double band = spec_.rate * dt;
         const double clipped = std::clamp(value, reference_[j] - band, reference_[j] + band);
-        if (new_step && clipped != value) ++rate_steps_[j];
+        if (new_step && clipped != value) {
+          ++rate_steps_[j];
+          if (v != nullptr) rate_work_ += (clipped - value) * (*v)[j] * dt;
+        }
         value = clipped;
       }
       if (spec_.effort.size() != 0) {
@@ -117,7 +128,10 @@ class Clamp {
       tau[j] = value;
     }
     if (new_step) previous_ = tau, has_previous_ = true;
+    if (motor != nullptr) tau -= *motor;
   }
+  // The energy the rate clamp has fed into the loop since the reset [J] (limits.TorqueLimiter).
+  double rate_work() const { return rate_work_; }
   std::pair<std::vector<long>, std::vector<long>> counts() const { return {effort_steps_, rate_steps_}; }
 
  private:
@@ -125,6 +139,7 @@ class Clamp {
   VectorXd previous_, reference_;
   bool has_previous_ = false, has_reference_ = false;
   std::vector<long> effort_steps_, rate_steps_;
+  double rate_work_ = 0;
 };
 
 }  // namespace virtualarm

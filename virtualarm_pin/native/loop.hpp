@@ -156,6 +156,8 @@ class Loop {
   // Per joint, on how many steps the effort clamp and the rate limit acted (the last run or the
   // step API since its reset).
   std::pair<std::vector<long>, std::vector<long>> clamp_counts() const { return clamp_->counts(); }
+  // The energy the rate clamp has fed into the loop [J] (the last run, or the step API's).
+  double clamp_work() const { return clamp_->rate_work(); }
   void reset_clamp() { clamp_->reset(); }
 
   // Forward dynamics alone (the self-check against pin.aba).
@@ -174,11 +176,16 @@ class Loop {
     return {out.tau, out.delta, positions_, forces_.arm_energy, out.E, out.Q, out.U, out.manipulability, outputs_};
   }
 
-  // A node's answer: (tau, delta) at (q, v) for multiplier lam.
-  std::pair<VectorXd, VectorXd> answer(const VectorXd &q, const VectorXd &v, double lam, double gravity_total) {
+  // A node's answer: (tau, delta) at (q, v) for multiplier lam, its spread guards times `scale`.
+  std::pair<VectorXd, VectorXd> answer(const VectorXd &q, const VectorXd &v, double lam, double gravity_total,
+                                       double scale = 1) {
     check_state(q, v);
     Eval out;
+    for (const auto &term : terms_)
+      if (term->spread()) term->set_scale(scale);
     control(q, v, lam, gravity_total, out, false);
+    for (const auto &term : terms_)
+      if (term->spread()) term->set_scale(1);
     return {out.tau, out.delta};
   }
 
@@ -189,7 +196,7 @@ class Loop {
     step_lam_ = multiplier_.value(s_);
     time_ = step_at_ = step_time_;
     control(q, v, step_lam_, gravity_total_, last_, true);
-    if (clamp_->on()) clamp_->apply(last_.tau, dt, true);
+    if (clamp_->on()) clamp_->apply(last_.tau, dt, true, &v, motor());
     step_dt_ = dt;
     step_time_ += dt;
     s_ += dt * multiplier_.rate(s_, last_.delta.norm(), last_.Q);
@@ -202,7 +209,7 @@ class Loop {
     Eval out;
     time_ = step_at_;
     control(q, v, step_lam_, gravity_total_, out, false);
-    if (clamp_->on()) clamp_->apply(out.tau, step_dt_, false);
+    if (clamp_->on()) clamp_->apply(out.tau, step_dt_, false, nullptr, motor());
     return out.tau;
   }
   // The record (sim/record.py's arrays) that record() writes into (the bindings keep it alive).
@@ -290,6 +297,10 @@ class Loop {
       H_cumulative_rise_ += std::max(H_next - H, 0.0);
       H = H_next;
       if (keep) record(++k, step * dt);
+      if (clamp_->rate_work() > std::abs(H_start_)) {  // the clamp fed the loop more than H(0)
+        if (!keep) record(++k, step * dt);
+        return {k + 1, step};
+      }
       if (step % hooks.report_every == 0) {
         if (hooks.interrupted) hooks.interrupted();
         if (hooks.progress) hooks.progress(step * dt, sim_.duration);
@@ -304,6 +315,9 @@ class Loop {
     VectorXd tau, delta, accel;
     double E = 0, Q = 0, U = 0, manipulability = 0, s_rate = 0;
   };
+
+  // What the clamps add the law's torque to: the gravity a plant compensating it adds, else none.
+  const VectorXd *motor() const { return sim_.plant_gravity ? &gravity_ : nullptr; }
 
   // H of eq. (11) plus the guards' U [J], V = kinetic (12).
   double energy(const Eval &out, double kinetic, double lam) const {
@@ -400,7 +414,7 @@ class Loop {
       if (out.tau.size() != model_.nv || out.delta.size() != model_.nv)
         throw std::invalid_argument("torques returned arrays of the wrong size");
     }
-    if (clamp_->on()) clamp_->apply(out.tau, sim_.dt, new_step);
+    if (clamp_->on()) clamp_->apply(out.tau, sim_.dt, new_step, &v, motor());
     out.accel = pinocchio::aba(model_, data_, q, v, sim_.plant_gravity ? VectorXd(out.tau + gravity_) : out.tau);
     out.s_rate = multiplier_.rate(s, out.delta.norm(), out.Q);
     return lam;

@@ -83,6 +83,10 @@ class Term {
   virtual int size() const { return 0; }
   virtual bool moving() const { return false; }
   virtual void rows(const State &, MatrixXd &, VectorXd &, int) const {}
+  // A guard the live subsystems take over from a dropped one (law/terms.py's Term.spread), and
+  // the factor its share is multiplied by meanwhile (n / live nodes; 1 otherwise).
+  virtual bool spread() const { return false; }
+  virtual void set_scale(double) {}
   // A new fixed target of its kind (the step API), and back to the spec's (its reset).
   virtual void set_target(const Vector3d &) {}
   virtual void set_rotation(const Matrix3d &) {}

@@ -197,9 +197,11 @@ def run(
                 return k, step
             tau = ctrl.step(q, v, dt)  # the state's tau; lambda held over the step, s advanced (Euler)
             watch.add(ctrl.energy(q, v))  # H at every step
-            if step % every == 0 or step == steps:
+            if step % every == 0 or step == steps or ctrl.clamp_work > abs(watch.start):
                 ctrl.record(recorder, k, step * dt, q, v)
                 k += 1
+            if ctrl.clamp_work > abs(watch.start):  # the rate clamp fed the loop more than H(0)
+                return k, step
             if step == steps:
                 break
             data.qfrc_applied[dof] = tau  # semi-implicit Euler: held over the step (the stages replace it)

@@ -24,7 +24,13 @@ import pinocchio as pin
 
 from virtualarm_pin import native
 from virtualarm_pin.controller import Controller
-from virtualarm_pin.exceptions import ParameterError, SimulationDiverged, StabilityWarning, StepFailed
+from virtualarm_pin.exceptions import (
+    ClampFedEnergy,
+    ParameterError,
+    SimulationDiverged,
+    StabilityWarning,
+    StepFailed,
+)
 from virtualarm_pin.io.config import SimConfig
 from virtualarm_pin.io.result import Result
 from virtualarm_pin.law.limits import TorqueLimiter, counts_meta
@@ -32,6 +38,7 @@ from virtualarm_pin.law.subsystem import TERM_KINDS, ControlOutput
 from virtualarm_pin.sim.integrators import INTEGRATORS
 from virtualarm_pin.sim.record import EnergyWatch, Recorder
 from virtualarm_pin.sim.stability import check_step
+from virtualarm_pin.sim.torque_rate import torque_rate_need
 from virtualarm_pin.system import VirtualArmSystem
 
 Progress = Callable[[float, float], None]
@@ -77,6 +84,8 @@ def simulate(
         ParameterError: a setting out of range, or "native" asked for where it cannot run.
         SimulationDiverged: a non-finite value appeared; its ``result`` keeps the samples
             up to the last finite state.
+        ClampFedEnergy: the torque-rate clamp fed the loop more than H(0) (docs/limits.md);
+            its ``result`` keeps the samples up to then.
 
     """
     config = (config or SimConfig()).replace(
@@ -100,20 +109,12 @@ def simulate(
     recorder = Recorder(config.samples, nq=model.nq, m=model.nv, n=system.n_arms)
     watch = EnergyWatch()
     limiter = system.torque_limiter()  # the Python loop's clamp (the others keep their own)
-
-    def clamp_meta() -> dict[str, Any]:
-        if not system.limits.clamps:
-            return {}
-        if ctrl is not None:
-            return ctrl.clamp_counts()
-        if loop is not None:
-            return counts_meta(*loop.clamp_counts())
-        return counts_meta(*limiter.counts) if limiter is not None else {}
+    clamp = _Clamp(system, ctrl, loop, limiter)
 
     def finish(count: int, wall: float, status: str) -> Result:
         backend = ctrl.backend if ctrl is not None else ("python" if loop is None else "native")
         info = _run_meta(system, config, status=status, backend=backend, why_python=why_python, wall=wall)
-        info |= watch.meta() | clamp_meta()
+        info |= watch.meta() | clamp.meta()
         info |= _certificate(system, info) | (meta or {})
         return _result(system, recorder.finish(count, system.robot), info)
 
@@ -135,14 +136,51 @@ def simulate(
         samples = loop.samples if loop is not None else recorder.count
         exc.result = finish(samples, time.perf_counter() - start, "stopped")
         raise
-    result = finish(count, time.perf_counter() - start, "ok" if bad_step < 0 else "diverged")
+    work = clamp.work()
+    fed = bad_step >= 0 and work > abs(watch.start)
+    status = "ok" if bad_step < 0 else "stopped" if fed else "diverged"
+    result = finish(count, time.perf_counter() - start, status)
+    if fed:
+        raise ClampFedEnergy(_fed(system, config, bad_step, work, watch.start), result)
     if bad_step >= 0:
         raise SimulationDiverged(_diverged(system, config, bad_step, result), result)
     return result
 
 
+@dataclasses.dataclass(frozen=True)
+class _Clamp:
+    """The torque clamp of whichever loop runs (MuJoCo's controller, the compiled loop, the Python one)."""
+
+    system: VirtualArmSystem
+    ctrl: Controller | None
+    loop: Any
+    limiter: TorqueLimiter | None
+
+    def meta(self) -> dict[str, Any]:
+        """Per joint, on how many steps each clamp acted, and the rate clamp's work [J]."""
+        if not self.system.limits.clamps:
+            return {}
+        if self.ctrl is not None:
+            out: dict[str, Any] = self.ctrl.clamp_counts()
+        elif self.loop is not None:
+            out = counts_meta(*self.loop.clamp_counts())
+        else:
+            out = counts_meta(*self.limiter.counts) if self.limiter is not None else {}
+        if self.system.limits.torque_rate is not None:
+            out["clamp_rate_work_J"] = self.work()
+        return out
+
+    def work(self) -> float:
+        """The energy the rate clamp has fed into the loop [J]."""
+        if self.ctrl is not None:
+            return self.ctrl.clamp_work
+        if self.loop is not None:
+            return float(self.loop.clamp_work)
+        return self.limiter.rate_work if self.limiter is not None else 0.0
+
+
 def _warn_if_unstable(system: VirtualArmSystem, config: SimConfig) -> None:
-    """A StabilityWarning where dt is too long for the linearised loop at the start posture."""
+    """A StabilityWarning where dt or the torque-rate limit do not suit the loop at the start posture."""
     check = check_step(system, config.dt, integrator=config.integrator)
     if not check.ok:
         warnings.warn(
@@ -151,6 +189,16 @@ def _warn_if_unstable(system: VirtualArmSystem, config: SimConfig) -> None:
             StabilityWarning,
             stacklevel=3,
         )
+    rate = system.limits.torque_rate
+    if rate is not None:
+        need = torque_rate_need(system, config.dt, config.duration)
+        if rate < need.rate:
+            warnings.warn(
+                f"limits.torque_rate = {rate:g} N m/s is below what this loop needs ({need.describe()}): "
+                f"use torque_rate >= {need.rate:.3g} N m/s, or the clamp can feed energy into the loop",
+                StabilityWarning,
+                stacklevel=3,
+            )
 
 
 def _run_meta(
@@ -241,13 +289,13 @@ def _python_loop(
         if torques is not None:
             tau, delta, alive = torques(step, step * config.dt, q, v, lam)
             out = dataclasses.replace(out, tau=tau, delta=delta)
-        if limiter is not None:
-            out = dataclasses.replace(out, tau=limiter.apply(out.tau, config.dt, new_step))
+        gravity = pin.computeGeneralizedGravity(model, data, q) if plant_gravity else None
+        motor = out.tau if gravity is None else out.tau + gravity  # what the motors give
+        if limiter is not None:  # the clamps act on it
+            motor = limiter.apply(motor, config.dt, new_step, v)
+            out = dataclasses.replace(out, tau=motor if gravity is None else motor - gravity)
         last.update(out=out, lam=lam)
-        applied = out.tau + pin.computeGeneralizedGravity(model, data, q) if plant_gravity else out.tau
-        return pin.aba(model, data, q, v, applied), multiplier.rate(
-            s, float(np.linalg.norm(out.delta)), out.Q
-        )
+        return pin.aba(model, data, q, v, motor), multiplier.rate(s, float(np.linalg.norm(out.delta)), out.Q)
 
     def watch_step(out: ControlOutput, lam: float) -> float:
         # (12) at the state dynamics() was just evaluated at: its ABA left the bodies' velocities
@@ -271,12 +319,25 @@ def _python_loop(
         new_step = True
         accel, s_rate = dynamics(step * config.dt, q, v, s)
         kinetic = watch_step(last["out"], last["lam"])
-        if step % config.record_every == 0 or step == config.steps:
+        fed = limiter is not None and limiter.rate_work > abs(watch.start)  # more than H(0): stop
+        if step % config.record_every == 0 or step == config.steps or fed:
             k += 1
             record(k, q, v, last["out"], last["lam"], kinetic)
+        if fed:
+            return k + 1, step
         if progress is not None and step % report_every == 0:
             progress(step * config.dt, config.duration)
     return k + 1, -1
+
+
+def _fed(system: VirtualArmSystem, config: SimConfig, step: int, work: float, start: float) -> str:
+    """Why a run stopped where the rate clamp fed the loop more than H(0)."""
+    need = torque_rate_need(system, config.dt, config.duration)
+    return (
+        f"stopped at t = {step * config.dt:.6g} s (step {step}): the torque-rate clamp fed {work:.4g} J "
+        f"into the loop, more than H(0) = {start:.4g} J; limits.torque_rate = {system.limits.torque_rate:g} "
+        f"N m/s is too low for it ({need.describe()}; docs/limits.md)"
+    )
 
 
 def _diverged(system: VirtualArmSystem, config: SimConfig, step: int, result: Result) -> str:
