@@ -233,10 +233,10 @@ def test_a_node_that_sends_garbage_or_stalls_is_dropped(tmp_path, mode):
     s = scenario(tmp_path, duration=1.0)
     endpoint = f"tcp://127.0.0.1:{free_port()}"
     fake = FakeNode(endpoint, "elbow", mode)
-    real = spawn_nodes(str(s.source), ["end"], endpoint)
+    real = spawn_nodes(str(s.source), ["end"], endpoint, insecure=True)
     fake.start()
     try:
-        result = run_distributed(s, s.build(), spawn=False, endpoint=endpoint, deadline=0.05)
+        result = run_distributed(s, s.build(), spawn=False, endpoint=endpoint, deadline=0.05, insecure=True)
     finally:
         stop_processes(real)
     fake.join(timeout=5)
@@ -268,7 +268,7 @@ def test_a_node_that_comes_back_is_taken_in_again(tmp_path, transport):
     else:
         endpoint = f"unix://{tmp_path}"
     plant = Plant(system, endpoint)
-    processes = spawn_nodes(str(s.source), ["elbow", "end"], endpoint)
+    processes = spawn_nodes(str(s.source), ["elbow", "end"], endpoint, insecure=transport == "tcp")
     try:
         plant.wait_for_nodes(60)
         q, v = system.q0, np.zeros(3)
@@ -278,7 +278,7 @@ def test_a_node_that_comes_back_is_taken_in_again(tmp_path, transport):
         processes["elbow"].wait()
         plant.step(1, q, v, 1.0)
         assert plant.alive.tolist() == [False, True]
-        processes.update(spawn_nodes(str(s.source), ["elbow"], endpoint))
+        processes.update(spawn_nodes(str(s.source), ["elbow"], endpoint, insecure=transport == "tcp"))
         step, end = 2, time.monotonic() + 60  # the new node starts, says hello, is asked again
         while not plant.alive.all() and time.monotonic() < end:
             plant.step(step, q, v, 1.0)
@@ -300,7 +300,7 @@ def test_a_node_answers_only_the_plant_it_joined(tmp_path):
         socket.setsockopt(zmq.LINGER, 0)
     router.bind(endpoint)
     pub.bind("tcp://127.0.0.1:*")
-    processes = spawn_nodes(str(s.source), ["end"], endpoint)
+    processes = spawn_nodes(str(s.source), ["end"], endpoint, insecure=True)
     try:
         assert router.poll(60_000) and router.recv_multipart()[1] == HELLO
         router.send_multipart([b"end", WELCOME, b"first-->", pub.getsockopt(zmq.LAST_ENDPOINT)])

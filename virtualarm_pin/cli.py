@@ -16,8 +16,14 @@ from collections.abc import Sequence
 from pathlib import Path
 from typing import Any, NoReturn
 
-from virtualarm_pin.exceptions import ParameterError, SimulationDiverged, StepFailed, VirtualArmError
-from virtualarm_pin.io.result import Result
+from virtualarm_pin.exceptions import (
+    Interrupted,
+    ParameterError,
+    SimulationDiverged,
+    StepFailed,
+    VirtualArmError,
+)
+from virtualarm_pin.io.result import Result, check_writable
 from virtualarm_pin.io.scenario import Scenario
 from virtualarm_pin.law.subsystem import TERM_KINDS
 from virtualarm_pin.tools.analysis import describe
@@ -60,7 +66,15 @@ def _simulate(args: argparse.Namespace) -> int:
             scenario.data.setdefault("sim", {})[key] = getattr(args, key)
     system = scenario.build()
     out = Path(args.out)
+    check_writable(out, "--out")
     progress = None if args.quiet else _progress_printer("simulate")
+    received: list[int] = []
+
+    def terminate(number: int, _frame: object) -> None:  # SIGTERM ends the run as Ctrl-C does
+        received.append(number)
+        raise KeyboardInterrupt
+
+    signal.signal(signal.SIGTERM, terminate)
     try:
         if args.nodes:
             from virtualarm_pin.distributed import run_distributed
@@ -73,6 +87,8 @@ def _simulate(args: argparse.Namespace) -> int:
                 kills=_kills(args.kill),
                 deadline=args.deadline,
                 progress=progress,
+                keys=args.keys,
+                insecure=args.insecure,
             )
         else:
             result = scenario.run(system=system, progress=progress)
@@ -80,6 +96,15 @@ def _simulate(args: argparse.Namespace) -> int:
         exc.result.save(out, compress=args.compress)  # type: ignore[attr-defined]
         print(f"virtualarm: {exc}; the samples before it are in {out}", file=sys.stderr)
         return 1
+    except Interrupted as exc:
+        exc.result.save(out, compress=args.compress)  # type: ignore[attr-defined]
+        name = "SIGTERM" if received else "SIGINT"
+        print(f"virtualarm: {exc} ({name}); the samples before it are in {out}", file=sys.stderr)
+        return 128 + (received[0] if received else signal.SIGINT)
+    except KeyboardInterrupt:  # before the loop began (waiting for the nodes): nothing to save
+        name = "SIGTERM" if received else "SIGINT"
+        print(f"virtualarm: interrupted before the run began ({name}); nothing written", file=sys.stderr)
+        return 128 + (received[0] if received else signal.SIGINT)
     except StepFailed as exc:
         partial = exc.result  # None where the run could not start
         if partial is None:
@@ -126,9 +151,27 @@ def _kills(items: list[str] | None) -> dict[str, float]:
 
 def _node(args: argparse.Namespace) -> int:
     from virtualarm_pin.distributed import run_node
+    from virtualarm_pin.distributed.keys import load_keys
+    from virtualarm_pin.distributed.processes import open_tcp
 
+    open_tcp(args.connect, args.keys, args.insecure, "--connect")
+    keys = load_keys(args.keys, "node") if args.keys is not None else None
     system = Scenario.load(args.scenario).build()
-    run_node(system, args.arm, args.connect)
+    run_node(system, args.arm, args.connect, keys=keys)
+    return 0
+
+
+def _keys(args: argparse.Namespace) -> int:
+    from virtualarm_pin.distributed.keys import write_keys
+
+    written = write_keys(args.folder)
+    print(f"keys: wrote {len(written)} files in {args.folder} (owner only):")
+    for path in written:
+        print(f"  {path}")
+    print(
+        "the plant: --keys with this folder; a node elsewhere: a copy holding plant.key, node.key "
+        "and node.key_secret (never plant.key_secret)"
+    )
     return 0
 
 
@@ -306,6 +349,10 @@ def _add_simulate(commands: Any) -> None:
         help="kill that node's process at that simulated time (fault injection)",
     )
     simulate.add_argument("--deadline", type=float, default=0.1, help="step deadline for nodes [s]")
+    simulate.add_argument("--keys", help="key set folder for nodes over TCP (virtualarm keys DIR writes one)")
+    simulate.add_argument(
+        "--insecure", action="store_true", help="let TCP nodes join without keys (anyone reaching the port)"
+    )
     simulate.set_defaults(handler=_simulate)
 
 
@@ -328,7 +375,12 @@ def build_parser() -> argparse.ArgumentParser:
     node.add_argument(
         "--connect", required=True, help="the plant's endpoint: tcp://127.0.0.1:5555 or unix:///FOLDER"
     )
+    node.add_argument("--keys", help="key set folder (plant.key and the nodes' pair) for a TCP plant")
+    node.add_argument("--insecure", action="store_true", help="join a TCP plant that runs without keys")
     node.set_defaults(handler=_node)
+    keys = commands.add_parser("keys", help="write a key set for nodes over TCP (CURVE)")
+    keys.add_argument("folder", help="a new folder (or one without a key set)")
+    keys.set_defaults(handler=_keys)
     replay = commands.add_parser("replay", help="replay a result in the browser (Meshcat)")
     replay.add_argument("run", help="result file (.npz)")
     replay.add_argument("--html", help="write a self-contained HTML file instead of serving")
@@ -367,6 +419,15 @@ def main(argv: Sequence[str] | None = None) -> int:
         except BrokenPipeError:  # output piped into a command that stopped reading (head)
             sys.stderr.close()
             return 0
+        except OSError as exc:  # a full disk, a file-size limit, a folder taken away mid-run
+            where = f": {exc.filename}" if exc.filename else ""
+            print(f"virtualarm: error: {exc.strerror or exc}{where}", file=sys.stderr)
+            return 1
+        except MemoryError:
+            print(
+                "virtualarm: error: out of memory (record fewer samples: [sim] record_every)", file=sys.stderr
+            )
+            return EXIT_USAGE
 
 
 if __name__ == "__main__":  # pragma: no cover

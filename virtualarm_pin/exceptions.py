@@ -73,6 +73,14 @@ class ClampFedEnergy(SimulationDiverged):
     """
 
 
+class Interrupted(VirtualArmError):
+    """A run ended by SIGINT or SIGTERM; ``result`` keeps the samples before it (status "interrupted")."""
+
+    def __init__(self, message: str, result: object) -> None:
+        self.result = result
+        super().__init__(message)
+
+
 class StepFailed(VirtualArmError):
     """A step could not be computed (e.g. no subsystem node is left).
 

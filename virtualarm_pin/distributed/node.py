@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import struct
 from collections.abc import Callable
+from typing import TYPE_CHECKING
 
 import numpy as np
 
@@ -28,15 +29,30 @@ from virtualarm_pin.distributed.transport import node_link
 from virtualarm_pin.exceptions import NameNotFound
 from virtualarm_pin.system import VirtualArmSystem
 
+if TYPE_CHECKING:
+    from virtualarm_pin.distributed.keys import KeySet
 
-def run_node(system: VirtualArmSystem, arm: str, connect: str, *, linger_s: float = 0.0) -> int:
+#: How long a node waits for the plant's welcome before it says hello again [s].
+HELLO_AGAIN = 0.5
+#: How long a node that joined hears nothing from its plant before it takes it for gone [s].
+PLANT_SILENCE = 10.0
+
+
+def run_node(
+    system: VirtualArmSystem, arm: str, connect: str, *, linger_s: float = 0.0, keys: KeySet | None = None
+) -> int:
     """Serve one subsystem until the plant says stop; return the number of steps answered.
+
+    Until the plant welcomes it, the node says hello again every HELLO_AGAIN seconds (the plant
+    takes a node in again only once it has dropped the one before); once it joined, a plant
+    silent for PLANT_SILENCE seconds is taken for gone and the node ends.
 
     Args:
         system: the scenario's system, built by this process.
         arm: the name of the arm this node computes.
         connect: the plant's endpoint, e.g. ``tcp://127.0.0.1:5555`` or ``ipc:///tmp/plant``.
         linger_s: how long to keep unsent answers when closing [s].
+        keys: the key set over TCP (:mod:`.keys`); None for a Unix-socket folder or an open plant.
 
     """
     names = [a.name for a in system.resolved]
@@ -47,13 +63,15 @@ def run_node(system: VirtualArmSystem, arm: str, connect: str, *, linger_s: floa
     n, nq, nv = len(names), system.model.nq, system.model.nv
     size = ASK.size + 8 * (n + nq + nv)
     share_at = ASK.size + 8 * index
-    link = node_link(connect, arm, linger_s)  # ZeroMQ, or datagrams (:mod:`.transport`)
+    link = node_link(connect, arm, linger_s, keys)  # ZeroMQ, or datagrams (:mod:`.transport`)
     session = None
-    link.send(HELLO, arm.encode())
     ready, answered = False, 0
     unpack_share = struct.Struct("<d").unpack_from
     try:
         while session is None:  # the plant's welcome: its session and where it broadcasts
+            link.send(HELLO, arm.encode())
+            if not link.wait(HELLO_AGAIN):
+                continue
             frames = link.receive()
             if frames[:1] == [STOP]:
                 return answered
@@ -61,6 +79,8 @@ def run_node(system: VirtualArmSystem, arm: str, connect: str, *, linger_s: floa
                 session = frames[1]
                 link.subscribe(frames[2].decode())
         while True:
+            if not link.heard(PLANT_SILENCE):  # a plant sends every step, and syncs while it waits
+                return answered  # its plant is gone (killed): end rather than wait for good
             message = link.broadcast()
             if message == STOP:
                 return answered

@@ -12,6 +12,7 @@ broadcasts).
 
 from __future__ import annotations
 
+import math
 import secrets
 import time
 from collections.abc import Callable
@@ -19,6 +20,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from virtualarm_pin.distributed.keys import KeySet
 from virtualarm_pin.distributed.protocol import ANSWER, ASK, HELLO, READY, STOP, SYNC, WELCOME, is_stale
 from virtualarm_pin.distributed.transport import plant_link
 from virtualarm_pin.exceptions import StepFailed
@@ -26,6 +28,10 @@ from virtualarm_pin.law.terms import Kinematics
 from virtualarm_pin.system import VirtualArmSystem
 
 DEADLINE = 0.1  # [s]
+#: What ZeroMQ's framing and CURVE's handshake need beyond a message of the protocol [bytes].
+ENVELOPE = 1024
+#: The shortest time between two hellos of one arm that are taken [s].
+HELLO_INTERVAL = 0.05
 #: How often the plant publishes its sync while it waits for nodes [s].
 SYNC_EVERY = 0.01
 
@@ -43,6 +49,7 @@ class Plant:
         endpoint: where the ROUTER socket binds (127.0.0.1 unless asked otherwise); the PUB
             socket binds on the same host.
         deadline: how long a step waits for the answers [s].
+        keys: the key set over TCP (:mod:`.keys`): only nodes with an authorized key join.
         alive: which arms answered the last step.
 
     """
@@ -50,6 +57,7 @@ class Plant:
     system: VirtualArmSystem
     endpoint: str
     deadline: float = DEADLINE
+    keys: KeySet | None = None
     session: bytes = field(default_factory=lambda: secrets.token_bytes(8))
     alive: np.ndarray = field(init=False)
 
@@ -63,7 +71,13 @@ class Plant:
         self.heard: set[int] = set()  # arms that said hello or ready during the step going on
         self.welcomed: set[int] = set()  # arms welcomed since they last joined or were dropped
         self.alive = np.zeros(len(self.names), dtype=bool)
-        self.link = plant_link(self.endpoint)  # ZeroMQ, or datagrams (:mod:`.transport`)
+        self._hello_at = [-math.inf] * len(self.names)  # when each arm's last hello was taken [s]
+        # the longest frame a node sends (an answer, or its hello) and room for CURVE's handshake
+        # and envelope: a longer one disconnects its sender before the plant holds it
+        largest = (
+            max(ANSWER.size + 16 * self.system.model.nv, max(len(i) for i in self.identities)) + ENVELOPE
+        )
+        self.link = plant_link(self.endpoint, self.keys, largest)  # ZeroMQ, or datagrams (:mod:`.transport`)
         self.published = self.link.published
         guarded = any(t.channel == "guard" for a in self.system.resolved for t in a.terms)
         self._safety = self.system.subsystem_sum().subsystems() if guarded else []
@@ -75,6 +89,10 @@ class Plant:
         if index is None or len(frames) < 2:
             return None
         if frames[1] == HELLO:
+            now = time.monotonic()
+            if self.joined[index] or now - self._hello_at[index] < HELLO_INTERVAL:
+                return None  # an arm already served is not handed over; hellos are rate-limited
+            self._hello_at[index] = now
             self.joined[index] = False  # until its SUB socket is ready
             self.heard.add(index)
             self.welcomed.add(index)

@@ -7,9 +7,11 @@ import socket
 import subprocess
 import sys
 import tempfile
+from pathlib import Path
 
 import numpy as np
 
+from virtualarm_pin.distributed.keys import load_keys, write_keys
 from virtualarm_pin.distributed.plant import DEADLINE, Plant
 from virtualarm_pin.distributed.transport import UNIX
 from virtualarm_pin.exceptions import NameNotFound, ParameterError
@@ -17,25 +19,34 @@ from virtualarm_pin.net import free_port
 from virtualarm_pin.system import VirtualArmSystem
 
 
-def spawn_nodes(source: str, names: list[str], endpoint: str) -> dict[str, subprocess.Popen]:
-    """Start one ``virtualarm node`` process per arm on ``endpoint``."""
-    return {
-        name: subprocess.Popen(
-            [
-                sys.executable,
-                "-m",
-                "virtualarm_pin.cli",
-                "node",
-                source,
-                "--arm",
-                name,
-                "--connect",
-                endpoint,
-            ],
-            stdout=subprocess.DEVNULL,
+def spawn_nodes(
+    source: str, names: list[str], endpoint: str, keys: str | Path | None = None, *, insecure: bool = False
+) -> dict[str, subprocess.Popen]:
+    """Start one ``virtualarm node`` process per arm on ``endpoint`` (with the key set in ``keys``)."""
+    command = [sys.executable, "-m", "virtualarm_pin.cli", "node", source, "--connect", endpoint]
+    if keys is not None:
+        command += ["--keys", str(keys)]
+    if insecure:
+        command.append("--insecure")
+    return {name: subprocess.Popen([*command, "--arm", name], stdout=subprocess.DEVNULL) for name in names}
+
+
+def open_tcp(endpoint: str, keys: object, insecure: bool, where: str) -> bool:
+    """Whether a TCP endpoint runs open (``insecure``); refuse one without keys otherwise.
+
+    Raises:
+        ParameterError: ``tcp://`` with neither keys nor ``insecure``.
+
+    """
+    if not endpoint.startswith("tcp://") or keys is not None:
+        return False
+    if not insecure:
+        raise ParameterError(
+            where,
+            f"{endpoint}: nodes over TCP need a key set (virtualarm keys DIR, then --keys DIR on the "
+            "plant and every node), or --insecure to let anyone who reaches the port join",
         )
-        for name in names
-    }
+    return True
 
 
 def stop_processes(processes: dict[str, subprocess.Popen]) -> None:
@@ -74,6 +85,8 @@ def run_distributed(
     deadline: float = DEADLINE,
     join_timeout: float = 60.0,
     progress=None,
+    keys: str | Path | None = None,
+    insecure: bool = False,
 ):
     """Simulate ``scenario`` with every subsystem in a node process; return the Result.
 
@@ -88,9 +101,13 @@ def run_distributed(
         deadline: how long a step waits for the nodes [s].
         join_timeout: how long to wait for every arm to have a node [s].
         progress: as for ``simulate``.
+        keys: the key set folder for TCP (:mod:`.keys`); spawned nodes bound to TCP get one made
+            for the run.
+        insecure: let TCP nodes join without keys (the result's meta then says ``nodes_open``).
 
     Raises:
         NodesLost: no node left (its ``result`` keeps the run up to then).
+        ParameterError: TCP nodes with neither keys nor ``insecure``.
 
     """
     names = [a.name for a in system.resolved]
@@ -107,8 +124,15 @@ def run_distributed(
     if endpoint is None and spawn and hasattr(socket, "AF_UNIX"):
         folder = tempfile.mkdtemp(prefix="virtualarm-nodes-")  # mode 0700: this user's only
         endpoint = f"{UNIX}{folder}"
-    plant = Plant(system, endpoint or f"tcp://127.0.0.1:{free_port()}", deadline=deadline)
-    processes = spawn_nodes(scenario.source, names, plant.endpoint) if spawn else {}
+    endpoint = endpoint or f"tcp://127.0.0.1:{free_port()}"
+    if spawn and keys is None and not insecure and endpoint.startswith("tcp://"):
+        folder = tempfile.mkdtemp(prefix="virtualarm-keys-")  # a key set for this run's nodes
+        write_keys(folder)
+        keys = folder
+    is_open = open_tcp(endpoint, keys, insecure, "--bind")
+    key_set = load_keys(keys, "plant") if keys is not None else None
+    plant = Plant(system, endpoint, deadline=deadline, keys=key_set)
+    processes = spawn_nodes(scenario.source, names, plant.endpoint, keys, insecure=is_open) if spawn else {}
     try:
         plant.wait_for_nodes(join_timeout, give_up=lambda: _ended(processes, plant))
 
@@ -122,7 +146,8 @@ def run_distributed(
             tau, delta = plant.step(step, q, v, lam)
             return tau, delta, plant.alive.copy()
 
-        return scenario.run(system=system, progress=progress, torques=source)
+        meta = {"nodes_open": True} if is_open else None
+        return scenario.run(system=system, progress=progress, torques=source, meta=meta)
     finally:
         plant.close()
         stop_processes(processes)

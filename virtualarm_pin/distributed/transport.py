@@ -20,12 +20,17 @@ from __future__ import annotations
 
 import os
 import secrets
+import select
 import socket
 import struct
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 from virtualarm_pin.distributed.protocol import EVENTS, NOBLOCK, POLLIN, SNDMORE
 from virtualarm_pin.exceptions import ParameterError
+
+if TYPE_CHECKING:
+    from virtualarm_pin.distributed.keys import KeySet
 
 UNIX = "unix://"
 #: The longest path a Unix socket takes (Linux: 108 bytes with its terminating zero).
@@ -54,18 +59,33 @@ def unpack(datagram: bytes) -> list[bytes]:
 
 
 class ZmqPlantLink:
-    """The plant's ROUTER and PUB sockets (``tcp://`` and ``ipc://`` endpoints)."""
+    """The plant's ROUTER and PUB sockets (``tcp://`` and ``ipc://`` endpoints).
 
-    def __init__(self, endpoint: str) -> None:
+    With ``keys`` both are CURVE servers that admit only the authorized nodes' public keys
+    (:mod:`.keys`). A name already connected is not handed over to a second peer, and a message
+    longer than ``max_message`` bytes disconnects its sender before it is held.
+    """
+
+    def __init__(self, endpoint: str, keys: KeySet | None = None, max_message: int = DATAGRAM) -> None:
         import zmq
 
         context: zmq.Context = zmq.Context.instance()
+        self.authenticator = None
+        if keys is not None:
+            from zmq.auth.thread import ThreadAuthenticator
+
+            self.authenticator = ThreadAuthenticator(context)
+            self.authenticator.start()
+            self.authenticator.configure_curve(domain="*", location=str(keys.authorized))
         self.socket: zmq.Socket = context.socket(zmq.ROUTER)
-        self.socket.setsockopt(zmq.LINGER, 0)
-        self.socket.setsockopt(zmq.ROUTER_HANDOVER, 1)  # a node that comes back takes its name again
-        self.socket.bind(endpoint)
         self.pub: zmq.Socket = context.socket(zmq.PUB)
-        self.pub.setsockopt(zmq.LINGER, 0)
+        for sock, largest in ((self.socket, max_message), (self.pub, 1024)):  # a PUB hears subscriptions
+            sock.setsockopt(zmq.LINGER, 0)
+            sock.setsockopt(zmq.MAXMSGSIZE, largest)
+            if keys is not None:
+                sock.curve_secretkey, sock.curve_publickey = keys.plant_secret, keys.plant_public
+                sock.curve_server = True
+        self.socket.bind(endpoint)
         pub = endpoint.rsplit(":", 1)[0] + ":*" if endpoint.startswith("tcp://") else endpoint + ".pub"
         self.pub.bind(pub)  # beside the ROUTER: the same host, any port
         self.published = self.pub.getsockopt_string(zmq.LAST_ENDPOINT)
@@ -99,9 +119,11 @@ class ZmqPlantLink:
         return frames
 
     def close(self) -> None:
-        """Close both sockets."""
+        """Close both sockets (and stop the authenticator)."""
         self.socket.close()
         self.pub.close()
+        if self.authenticator is not None:
+            self.authenticator.stop()
 
 
 class DatagramPlantLink:
@@ -189,18 +211,22 @@ class DatagramPlantLink:
 
 
 class ZmqNodeLink:
-    """A node's DEALER (named after its arm) and SUB sockets."""
+    """A node's DEALER (named after its arm) and SUB sockets; CURVE clients of the plant with ``keys``."""
 
-    def __init__(self, connect: str, arm: str, linger_s: float) -> None:
+    def __init__(self, connect: str, arm: str, linger_s: float, keys: KeySet | None = None) -> None:
         import zmq
 
         context: zmq.Context = zmq.Context.instance()
         self.connect = connect
         self.socket: zmq.Socket = context.socket(zmq.DEALER)
+        self.broadcasts: zmq.Socket = context.socket(zmq.SUB)
+        for sock in (self.socket, self.broadcasts):
+            if keys is not None:
+                sock.curve_secretkey, sock.curve_publickey = keys.node_secret, keys.node_public
+                sock.curve_serverkey = keys.plant_public
         self.socket.setsockopt(zmq.IDENTITY, arm.encode())
         self.socket.setsockopt(zmq.LINGER, int(linger_s * 1000))
         self.socket.connect(connect)
-        self.broadcasts: zmq.Socket = context.socket(zmq.SUB)
         self.broadcasts.setsockopt(zmq.LINGER, 0)
         self.broadcasts.setsockopt(zmq.SUBSCRIBE, b"")
 
@@ -212,6 +238,10 @@ class ZmqNodeLink:
         """A message sent to this node alone (the welcome)."""
         return self.socket.recv_multipart()
 
+    def wait(self, timeout: float) -> bool:
+        """Wait up to ``timeout`` [s] for a message sent to this node alone."""
+        return bool(self.socket.poll(max(1, int(timeout * 1000))))
+
     def subscribe(self, published: str) -> None:
         """Receive the broadcasts published there (the PUB's port on the host it reaches)."""
         from virtualarm_pin.distributed.protocol import pub_endpoint
@@ -221,6 +251,10 @@ class ZmqNodeLink:
     def broadcast(self) -> bytes:
         """The next broadcast (the plant's PUB sends single frames only)."""
         return self.broadcasts.recv()
+
+    def heard(self, timeout: float) -> bool:
+        """Whether a broadcast arrives within ``timeout`` [s]."""
+        return bool(self.broadcasts.poll(max(1, int(timeout * 1000))))
 
     def close(self) -> None:
         """Close both sockets."""
@@ -249,6 +283,10 @@ class DatagramNodeLink:
         """The next message (a welcome, a stop, or a broadcast, as frames)."""
         return unpack(self.socket.recv(DATAGRAM))
 
+    def wait(self, timeout: float) -> bool:
+        """Wait up to ``timeout`` [s] for a message."""
+        return bool(select.select([self.socket], [], [], timeout)[0])
+
     def subscribe(self, published: str) -> None:
         """The broadcasts come to this socket already."""
 
@@ -257,6 +295,10 @@ class DatagramNodeLink:
         frames = self.receive()
         return frames[0] if len(frames) == 1 else b""
 
+    def heard(self, timeout: float) -> bool:
+        """Whether a broadcast arrives within ``timeout`` [s]."""
+        return self.wait(timeout)
+
     def close(self) -> None:
         """Close the socket and remove its file."""
         self.socket.close()
@@ -264,11 +306,19 @@ class DatagramNodeLink:
             os.unlink(self.path)
 
 
-def plant_link(endpoint: str) -> ZmqPlantLink | DatagramPlantLink:
-    """The plant's side of the transport its endpoint names."""
-    return DatagramPlantLink(endpoint) if endpoint.startswith(UNIX) else ZmqPlantLink(endpoint)
+def plant_link(
+    endpoint: str, keys: KeySet | None = None, max_message: int = DATAGRAM
+) -> ZmqPlantLink | DatagramPlantLink:
+    """The plant's side of the transport its endpoint names (``keys``: ZeroMQ's CURVE)."""
+    if endpoint.startswith(UNIX):
+        return DatagramPlantLink(endpoint)
+    return ZmqPlantLink(endpoint, keys, max_message)
 
 
-def node_link(connect: str, arm: str, linger_s: float = 0.0) -> ZmqNodeLink | DatagramNodeLink:
-    """A node's side of the transport its endpoint names."""
-    return DatagramNodeLink(connect) if connect.startswith(UNIX) else ZmqNodeLink(connect, arm, linger_s)
+def node_link(
+    connect: str, arm: str, linger_s: float = 0.0, keys: KeySet | None = None
+) -> ZmqNodeLink | DatagramNodeLink:
+    """A node's side of the transport its endpoint names (``keys``: ZeroMQ's CURVE)."""
+    return (
+        DatagramNodeLink(connect) if connect.startswith(UNIX) else ZmqNodeLink(connect, arm, linger_s, keys)
+    )

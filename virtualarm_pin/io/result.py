@@ -7,6 +7,8 @@ The summary is the run's stability certificate: the energy function H = V + E + 
 from __future__ import annotations
 
 import json
+import os
+import tempfile
 import zipfile
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -14,7 +16,7 @@ from typing import Any
 
 import numpy as np
 
-from virtualarm_pin.exceptions import VirtualArmError
+from virtualarm_pin.exceptions import ParameterError, VirtualArmError
 from virtualarm_pin.law.subsystem import TERM_KINDS
 from virtualarm_pin.model.robot import BUNDLED, Robot, load_robot
 from virtualarm_pin.sim.record import CONTRACT as ARRAYS
@@ -49,6 +51,7 @@ class Summary:
         plant: what simulated the robot ("pinocchio" or "mujoco").
         clamped: per joint where a torque clamp acted, (effort steps, rate steps).
         clamp_rate_work: the energy the rate clamp fed into the loop [J] (NaN: no rate limit).
+        nodes_open: the run's TCP nodes joined without keys (``--insecure``).
         beyond_limits: per joint that went beyond a position limit, how many samples did.
         kinds: each kind's values (:meth:`~virtualarm_pin.law.terms.Term.summarize`), by name.
 
@@ -72,6 +75,7 @@ class Summary:
     kinds: dict[str, Any] = field(default_factory=dict)
     not_certified_because: tuple[str, ...] = ()
     clamp_rate_work: float = float("nan")
+    nodes_open: bool = False
     tracking_rotation: dict[str, tuple[float, float]] = field(default_factory=dict)
 
     def _certificate_lines(self) -> list[str]:
@@ -121,12 +125,30 @@ class Summary:
                     f"(H(0) {self.H_start:.4g} J)"
                 )
         out += self._certificate_lines()
+        if self.nodes_open:
+            out.append("  (the nodes' TCP endpoint was open, --insecure: anyone who reached it could join)")
         loop = f" ({self.backend} loop)" if self.backend else ""
         if self.backend == "python" and self.backend_reason:
             loop = f" (python loop: {self.backend_reason})"
         plant = f" on the {self.plant} plant" if self.plant != "pinocchio" else ""
         out.append(f"  wall time {self.wall_s:.2f} s{loop}{plant}")
         return out
+
+
+def check_writable(path: str | Path, where: str) -> None:
+    """Refuse, before a run, an output path whose folder cannot be written (created if missing).
+
+    Raises:
+        ParameterError: the folder cannot be made or written, naming ``where`` and the reason.
+
+    """
+    folder = Path(path).parent
+    try:
+        folder.mkdir(parents=True, exist_ok=True)
+        with tempfile.TemporaryFile(dir=folder):
+            pass
+    except OSError as exc:
+        raise ParameterError(where, f"cannot write {str(path)!r}: {exc.strerror or exc}") from None
 
 
 @dataclass(frozen=True)
@@ -215,6 +237,7 @@ class Result:
             certified=bool(self.meta["certified"]) if "certified" in self.meta else None,
             not_certified_because=tuple(self.meta.get("not_certified_because", ())),
             clamp_rate_work=float(self.meta.get("clamp_rate_work_J", float("nan"))),
+            nodes_open=bool(self.meta.get("nodes_open", False)),
             tracking_rotation=self.tracking_rotation(),
             wall_s=float(self.meta.get("wall_s", 0.0)),
             backend=str(self.meta.get("backend", "")),
@@ -286,17 +309,30 @@ class Result:
         Uncompressed by default (about 0.1 µs a sample; compressed about 17 µs, for a file
         typically a half to a third the size); :meth:`load` reads both.
         """
-        path = Path(path)
+        path = Path(path) if str(path).endswith(".npz") else Path(f"{path}.npz")  # as numpy names it
         if path.parent and not path.parent.exists():
             path.parent.mkdir(parents=True)
-        (np.savez_compressed if compress else np.savez)(
-            path,
-            **self.arrays,  # type: ignore[arg-type]
-            arm_names=np.array(self.arm_names),
-            joint_names=np.array(self.joint_names),
-            axes=np.array(self.axes),
-            meta=np.array(json.dumps(self.meta)),
+        # written beside it, then renamed over it: a full disk or a file-size limit leaves any
+        # earlier file at that path whole, and no truncated one
+        part = tempfile.NamedTemporaryFile(
+            dir=path.parent, prefix=f".{path.name}.", suffix=".part", delete=False
         )
+        try:
+            with part:
+                (np.savez_compressed if compress else np.savez)(
+                    part,
+                    **self.arrays,  # type: ignore[arg-type]
+                    arm_names=np.array(self.arm_names),
+                    joint_names=np.array(self.joint_names),
+                    axes=np.array(self.axes),
+                    meta=np.array(json.dumps(self.meta)),
+                )
+                part.flush()
+                os.fsync(part.fileno())
+            os.replace(part.name, path)
+        except BaseException:
+            Path(part.name).unlink(missing_ok=True)
+            raise
         return path
 
     @classmethod

@@ -312,8 +312,9 @@ class Scenario:
         progress: Progress | None = None,
         system: VirtualArmSystem | None = None,
         torques: TorqueSource | None = None,
+        meta: dict[str, object] | None = None,
     ) -> Result:
-        """Build (unless ``system`` is given) and simulate this scenario."""
+        """Build (unless ``system`` is given) and simulate this scenario (``meta``: more of the result's)."""
         system = system or self.build()
         config = self.sim
         try:
@@ -321,7 +322,7 @@ class Scenario:
                 system,
                 config=config,
                 progress=progress,
-                meta={"scenario": self.data, "scenario_source": self.source},
+                meta={"scenario": self.data, "scenario_source": self.source, **(meta or {})},
                 torques=torques,
             )
         except ParameterError as exc:

@@ -26,6 +26,7 @@ from virtualarm_pin import native
 from virtualarm_pin.controller import Controller
 from virtualarm_pin.exceptions import (
     ClampFedEnergy,
+    Interrupted,
     ParameterError,
     SimulationDiverged,
     StabilityWarning,
@@ -86,6 +87,7 @@ def simulate(
             up to the last finite state.
         ClampFedEnergy: the torque-rate clamp fed the loop more than H(0) (docs/limits.md);
             its ``result`` keeps the samples up to then.
+        Interrupted: KeyboardInterrupt (Ctrl-C) during the run; its ``result`` keeps the samples.
 
     """
     config = (config or SimConfig()).replace(
@@ -136,6 +138,11 @@ def simulate(
         samples = loop.samples if loop is not None else recorder.count
         exc.result = finish(samples, time.perf_counter() - start, "stopped")
         raise
+    except KeyboardInterrupt:  # Ctrl-C, or SIGTERM where the caller turns it into one (the CLI)
+        samples = loop.samples if loop is not None else recorder.count
+        partial = finish(samples, time.perf_counter() - start, "interrupted")
+        when = float(partial.t[-1]) if samples else 0.0
+        raise Interrupted(f"interrupted at t = {when:.6g} s", partial) from None
     work = clamp.work()
     fed = bad_step >= 0 and work > abs(watch.start)
     status = "ok" if bad_step < 0 else "stopped" if fed else "diverged"

@@ -11,8 +11,10 @@ on ports chosen free by the OS, and ``stop()`` (or leaving the ``with`` block) e
 from __future__ import annotations
 
 import argparse
+import os
 import subprocess
 import sys
+import threading
 import time
 from types import TracebackType
 
@@ -78,6 +80,18 @@ class MeshcatServer:
         self.stop()
 
 
+def _end_with_parent(every: float = 0.5) -> None:
+    """End this process once its parent is gone (killed with -9, say), checked every ``every`` s."""
+    parent = os.getppid()
+
+    def watch() -> None:
+        while os.getppid() == parent:
+            time.sleep(every)
+        os._exit(0)
+
+    threading.Thread(target=watch, daemon=True).start()
+
+
 def serve(zmq_port: int, web_port: int) -> None:
     """Run a Meshcat bridge on 127.0.0.1 until the process is ended."""
     import tornado.web
@@ -95,6 +109,7 @@ def serve(zmq_port: int, web_port: int) -> None:
             return app
 
     bridge = LoopbackBridge(zmq_url=f"tcp://{HOST}:{zmq_port}", host=HOST, port=web_port)
+    _end_with_parent()
     print("ready", bridge.zmq_url, bridge.web_url, flush=True)
     try:
         bridge.run()

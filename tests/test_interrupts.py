@@ -1,0 +1,147 @@
+"""Nothing lost to signals, full disks or unwritable folders: real processes, real limits."""
+
+from __future__ import annotations
+
+import os
+import resource
+import signal
+import subprocess
+import sys
+import time
+
+import numpy as np
+import pytest
+
+from virtualarm_pin.cli import main
+from virtualarm_pin.io.result import Result
+
+SIMULATE = [sys.executable, "-m", "virtualarm_pin.cli", "simulate"]
+
+
+def started(out) -> subprocess.Popen:
+    """A long run (fig. 5(b) on the Python path: 15 s simulated, some 20 s of wall time), a few
+    seconds into its loop."""
+    command = [*SIMULATE, "paper:fig5b", "--out", str(out), "--backend", "python", "--quiet"]
+    process = subprocess.Popen(command, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    time.sleep(5.0)
+    assert process.poll() is None, process.communicate()
+    return process
+
+
+@pytest.mark.parametrize(("number", "name"), [(signal.SIGINT, "SIGINT"), (signal.SIGTERM, "SIGTERM")])
+def test_a_signal_saves_the_partial_run_in_one_line(tmp_path, number, name):
+    out = tmp_path / "run.npz"
+    process = started(out)
+    process.send_signal(number)
+    _, stderr = process.communicate(timeout=60)
+    assert process.returncode == 128 + number, stderr
+    lines = stderr.strip().splitlines()
+    assert len(lines) == 1 and "interrupted at t =" in lines[0] and name in lines[0], stderr
+    partial = Result.load(out)
+    assert partial.meta["status"] == "interrupted" and 0 < partial.t[-1] < 15.0
+    assert np.all(np.isfinite(partial.q))
+
+
+def test_sigterm_with_spawned_nodes_stops_every_node(tmp_path):
+    out = tmp_path / "run.npz"
+    command = [*SIMULATE, "paper:fig5b", "--out", str(out), "--nodes", "spawn", "--quiet"]
+    process = subprocess.Popen(command, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    try:
+        deadline = time.monotonic() + 60
+        nodes: list[str] = []
+        while len(nodes) < 10 and time.monotonic() < deadline:  # fig. 5(b): ten arms, ten nodes
+            time.sleep(0.5)
+            nodes = subprocess.run(
+                ["pgrep", "-P", str(process.pid)], capture_output=True, text=True
+            ).stdout.split()
+        assert len(nodes) == 10
+        time.sleep(8.0)  # into the run (the nodes build the system and join first)
+        process.send_signal(signal.SIGTERM)
+        process.communicate(timeout=60)
+    finally:
+        if process.poll() is None:
+            process.kill()
+    assert process.returncode == 128 + signal.SIGTERM
+    assert Result.load(out).meta["status"] == "interrupted"
+    time.sleep(0.5)
+    alive = [pid for pid in nodes if os.path.exists(f"/proc/{pid}")]
+    assert alive == []
+
+
+def test_an_output_that_cannot_be_written_is_refused_before_the_run(capsys):
+    start = time.monotonic()
+    assert main(["simulate", "paper:fig3b", "--out", "/proc/self/run.npz", "--quiet"]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "--out: cannot write '/proc/self/run.npz'" in err[0]
+    assert time.monotonic() - start < 5  # before, not after, the run
+
+
+def test_a_file_size_limit_leaves_the_earlier_result_whole(tmp_path):
+    out = tmp_path / "run.npz"
+    assert main(["simulate", "paper:fig3b", "--out", str(out), "--quiet"]) == 0
+    before = out.read_bytes()
+    limit = len(before) // 4  # far below what the run writes
+
+    def small_files() -> None:
+        resource.setrlimit(resource.RLIMIT_FSIZE, (limit, limit))
+
+    command = [*SIMULATE, "paper:fig3b", "--out", str(out), "--quiet"]
+    done = subprocess.run(command, capture_output=True, text=True, preexec_fn=small_files, timeout=120)
+    assert done.returncode == 1
+    lines = done.stderr.strip().splitlines()
+    assert len(lines) == 1 and "File too large" in lines[0], done.stderr
+    assert out.read_bytes() == before  # the valid result is still there, whole
+    assert [p.name for p in tmp_path.iterdir()] == ["run.npz"]  # and no part file is left
+
+
+def children(pid: int) -> list[str]:
+    return subprocess.run(["pgrep", "-P", str(pid)], capture_output=True, text=True).stdout.split()
+
+
+def gone(pids: list[str], within: float) -> bool:
+    deadline = time.monotonic() + within
+    while time.monotonic() < deadline:
+        if not any(os.path.exists(f"/proc/{pid}") for pid in pids):
+            return True
+        time.sleep(0.2)
+    return False
+
+
+def test_nodes_end_by_themselves_when_their_plant_is_killed(tmp_path):
+    from virtualarm_pin.distributed.node import PLANT_SILENCE
+
+    command = [*SIMULATE, "paper:fig5b", "--out", str(tmp_path / "r.npz"), "--nodes", "spawn", "--quiet"]
+    process = subprocess.Popen(command, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    try:
+        time.sleep(8.0)  # the nodes joined, the run goes on
+        nodes = children(process.pid)
+        assert len(nodes) == 10
+    finally:
+        process.kill()  # -9: no handler runs, nobody tells the nodes
+        process.wait()
+    try:
+        assert gone(nodes, PLANT_SILENCE + 10.0)
+    finally:
+        for pid in nodes:
+            if os.path.exists(f"/proc/{pid}"):
+                os.kill(int(pid), signal.SIGKILL)
+
+
+def test_the_replays_meshcat_server_ends_with_a_killed_replay(tmp_path):
+    out = tmp_path / "r.npz"
+    assert main(["simulate", "paper:fig3b", "--out", str(out), "--quiet"]) == 0
+    command = [sys.executable, "-m", "virtualarm_pin.cli", "replay", str(out)]
+    process = subprocess.Popen(command, stdout=subprocess.PIPE, stderr=subprocess.DEVNULL, text=True)
+    try:
+        assert "127.0.0.1" in process.stdout.readline()
+        server = children(process.pid)
+        assert len(server) == 1
+    finally:
+        process.kill()  # -9
+        process.wait()
+    try:
+        assert gone(server, 5.0)
+    finally:
+        for pid in server:
+            if os.path.exists(f"/proc/{pid}"):
+                os.kill(int(pid), signal.SIGKILL)

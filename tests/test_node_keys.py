@@ -1,0 +1,163 @@
+"""Nodes over TCP let in only who holds an authorized key (CURVE); rogue clients on loopback.
+
+Every rogue here is a thread in the test process that talks ZeroMQ to the plant's port, as any
+local user could; every node process and socket is stopped at the end.
+"""
+
+from __future__ import annotations
+
+import os
+import stat
+import threading
+
+import numpy as np
+import pytest
+import zmq
+import zmq.auth
+from test_nodes import scenario
+
+from virtualarm_pin.cli import main
+from virtualarm_pin.distributed import Plant, run_distributed, spawn_nodes, stop_processes
+from virtualarm_pin.distributed.keys import load_keys, write_keys
+from virtualarm_pin.distributed.protocol import ANSWER, HELLO
+from virtualarm_pin.net import free_port
+
+
+class Rogue(threading.Thread):
+    """A client of the plant's ROUTER named ``name``: says hello and sends forged answers (tau = 30)
+    or one huge frame, until told to stop; records whatever the plant sends it."""
+
+    def __init__(
+        self, endpoint: str, name: str, *, curve: tuple[bytes, bytes, bytes] | None = None, huge: int = 0
+    ):
+        super().__init__(daemon=True)
+        self.endpoint, self.name, self.curve, self.huge = endpoint, name, curve, huge
+        self.heard: list[list[bytes]] = []
+        self.done = threading.Event()
+
+    def run(self) -> None:
+        socket = zmq.Context.instance().socket(zmq.DEALER)
+        socket.setsockopt(zmq.LINGER, 0)
+        socket.setsockopt(zmq.IDENTITY, self.name.encode())
+        if self.curve is not None:
+            socket.curve_publickey, socket.curve_secretkey, socket.curve_serverkey = self.curve
+        socket.connect(self.endpoint)
+        forged = ANSWER.pack(b"\0" * 8, 0, 0) + np.full(6, 30.0).tobytes()
+        try:
+            while not self.done.is_set():
+                socket.send_multipart([HELLO, self.name.encode()])
+                socket.send(b"\0" * self.huge if self.huge else forged)
+                while socket.poll(5):
+                    self.heard.append(socket.recv_multipart())
+        finally:
+            socket.close()
+
+
+def run_with(tmp_path, rogues, *, early: bool = True, **plant):
+    """The 2-arm planar3 scenario with external nodes (started here) and ``rogues`` at the port,
+    from before the nodes join (``early``) or once the run is going (every arm served)."""
+    s = scenario(tmp_path, duration=1.0)
+    endpoint = f"tcp://127.0.0.1:{free_port()}"
+    keys, insecure = plant.get("keys"), plant.get("insecure", False)
+    nodes = spawn_nodes(str(s.source), ["elbow", "end"], endpoint, keys, insecure=insecure)
+
+    def start(*_: float) -> None:
+        for rogue in rogues:
+            if not rogue.is_alive() and not rogue.done.is_set():
+                rogue.endpoint = endpoint
+                rogue.start()
+
+    if early:
+        start()
+    try:
+        result = run_distributed(s, s.build(), spawn=False, endpoint=endpoint, progress=start, **plant)
+    finally:
+        for rogue in rogues:
+            rogue.done.set()
+            rogue.join(timeout=5)
+        stop_processes(nodes)
+    return result, s.run()
+
+
+def test_a_key_set_is_the_owners_only_and_never_overwritten(tmp_path, capsys):
+    folder = tmp_path / "keys"
+    assert main(["keys", str(folder)]) == 0
+    assert stat.S_IMODE(os.stat(folder).st_mode) == 0o700
+    for name in ("plant.key_secret", "node.key_secret"):
+        assert stat.S_IMODE(os.stat(folder / name).st_mode) == 0o600
+    assert (folder / "authorized" / "node.key").is_file()
+    assert main(["keys", str(folder)]) == 2
+    assert "holds a key set already" in capsys.readouterr().err.strip().splitlines()[-1]
+    os.chmod(folder / "node.key_secret", 0o644)
+    with pytest.raises(Exception, match="can be read by others: chmod 600"):
+        load_keys(folder, "node")
+
+
+def test_tcp_without_keys_is_refused_in_one_line_unless_insecure(tmp_path, capsys):
+    s = scenario(tmp_path, duration=0.1)
+    port = free_port()
+    out = str(tmp_path / "r.npz")
+    bind = ["--nodes", "external", "--bind", f"tcp://127.0.0.1:{port}", "--quiet"]
+    assert main(["simulate", str(s.source), "--out", out, *bind]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "need a key set" in err[0] and "--insecure" in err[0]
+    assert main(["node", str(s.source), "--arm", "end", "--connect", f"tcp://127.0.0.1:{port}"]) == 2
+    assert "need a key set" in capsys.readouterr().err
+
+
+def test_a_rogue_without_an_authorized_key_gets_nothing_and_changes_nothing(tmp_path):
+    keys = tmp_path / "keys"
+    write_keys(keys)
+    own_public, own_secret = zmq.curve_keypair()  # a key pair the plant does not know
+    plant_public = load_keys(keys, "node").plant_public
+    plain, unknown = Rogue("", "end"), Rogue("", "elbow", curve=(own_public, own_secret, plant_public))
+    result, local = run_with(tmp_path, [plain, unknown], keys=keys)
+    assert plain.heard == [] and unknown.heard == []  # no welcome, no session, nothing
+    assert result.alive.all() and np.max(np.abs(result.q - local.q)) <= 1e-12
+    assert "open" not in "\n".join(result.summary().lines())
+
+
+def test_an_open_run_says_so_and_no_rogue_takes_an_arm_that_is_served(tmp_path):
+    """With --insecure a rogue under a served arm's name gets no handover and no say."""
+    takeover, huge = Rogue("", "end"), Rogue("", "stranger", huge=10_000_000)
+    s_result, local = run_with(tmp_path, [], insecure=True)
+    assert "TCP endpoint was open" in "\n".join(s_result.summary().lines())
+    result, local = run_with(tmp_path, [takeover, huge], early=False, insecure=True)
+    assert result.alive.all() and np.max(np.abs(result.q - local.q)) <= 1e-12
+    assert result.final_errors()[1] == pytest.approx(local.final_errors()[1], abs=1e-12)
+
+
+def test_the_plant_holds_no_message_longer_than_the_protocols(tmp_path):
+    s = scenario(tmp_path, duration=0.1)
+    plant = Plant(s.build(), f"tcp://127.0.0.1:{free_port()}")
+    try:
+        largest = plant.link.socket.getsockopt(zmq.MAXMSGSIZE)
+        assert ANSWER.size + 16 * 3 <= largest <= 2048
+    finally:
+        plant.close()
+
+
+def test_hellos_are_rate_limited(tmp_path):
+    """A burst of 200 hellos for one arm is answered about once per HELLO_INTERVAL, not 200 times."""
+    from virtualarm_pin.distributed.plant import HELLO_INTERVAL, NodesLost
+
+    s = scenario(tmp_path, duration=0.1)
+    endpoint = f"tcp://127.0.0.1:{free_port()}"
+    plant = Plant(s.build(), endpoint)
+    socket = zmq.Context.instance().socket(zmq.DEALER)
+    socket.setsockopt(zmq.LINGER, 0)
+    socket.setsockopt(zmq.IDENTITY, b"elbow")
+    socket.connect(endpoint)
+    try:
+        for _ in range(200):
+            socket.send_multipart([HELLO, b"elbow"])
+        waited = 0.3
+        with pytest.raises(NodesLost):
+            plant.wait_for_nodes(waited)
+        welcomes = 0
+        while socket.poll(100):
+            welcomes += socket.recv_multipart()[0] == b"welcome"
+        assert 1 <= welcomes <= waited / HELLO_INTERVAL + 2
+    finally:
+        socket.close()
+        plant.close()
