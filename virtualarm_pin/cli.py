@@ -76,35 +76,23 @@ def _simulate(args: argparse.Namespace) -> int:
 
     signal.signal(signal.SIGTERM, terminate)
     try:
-        if args.nodes:
-            from virtualarm_pin.distributed import run_distributed
-
-            result = run_distributed(
-                scenario,
-                system,
-                spawn=args.nodes == "spawn",
-                endpoint=args.bind,
-                kills=_kills(args.kill),
-                deadline=args.deadline,
-                progress=progress,
-                keys=args.keys,
-                insecure=args.insecure,
-            )
-        else:
-            result = scenario.run(system=system, progress=progress)
+        result = _run(args, scenario, system, progress)
     except SimulationDiverged as exc:
         exc.result.save(out, compress=args.compress)  # type: ignore[attr-defined]
         print(f"virtualarm: {exc}; the samples before it are in {out}", file=sys.stderr)
         return 1
-    except Interrupted as exc:
-        exc.result.save(out, compress=args.compress)  # type: ignore[attr-defined]
-        name = "SIGTERM" if received else "SIGINT"
-        print(f"virtualarm: {exc} ({name}); the samples before it are in {out}", file=sys.stderr)
-        return 128 + (received[0] if received else signal.SIGINT)
-    except KeyboardInterrupt:  # before the loop began (waiting for the nodes): nothing to save
-        name = "SIGTERM" if received else "SIGINT"
-        print(f"virtualarm: interrupted before the run began ({name}); nothing written", file=sys.stderr)
-        return 128 + (received[0] if received else signal.SIGINT)
+    except (Interrupted, KeyboardInterrupt) as exc:  # a KeyboardInterrupt: before the loop began
+        number = received[0] if received else signal.SIGINT
+        partial = getattr(exc, "result", None)
+        if partial is not None:
+            partial.save(out, compress=args.compress)
+        said = (
+            f"{exc}; the samples before it are in {out}"
+            if partial is not None
+            else "interrupted before the run"
+        )
+        print(f"virtualarm: {said} ({signal.Signals(number).name})", file=sys.stderr)
+        return 128 + number
     except StepFailed as exc:
         partial = exc.result  # None where the run could not start
         if partial is None:
@@ -133,6 +121,25 @@ def _simulate(args: argparse.Namespace) -> int:
     if html is not None:
         print(f"replay: open {html} in a browser (self-contained, works offline)")
     return 0
+
+
+def _run(args: argparse.Namespace, scenario: Scenario, system: Any, progress: Any) -> Result:
+    """The run ``simulate`` asks for: in this process, or with every subsystem in a node."""
+    if not args.nodes:
+        return scenario.run(system=system, progress=progress)
+    from virtualarm_pin.distributed import run_distributed
+
+    return run_distributed(
+        scenario,
+        system,
+        spawn=args.nodes == "spawn",
+        endpoint=args.bind,
+        kills=_kills(args.kill),
+        deadline=args.deadline,
+        progress=progress,
+        keys=args.keys,
+        insecure=args.insecure,
+    )
 
 
 def _kills(items: list[str] | None) -> dict[str, float]:
