@@ -145,3 +145,44 @@ def test_the_replays_meshcat_server_ends_with_a_killed_replay(tmp_path):
         for pid in server:
             if os.path.exists(f"/proc/{pid}"):
                 os.kill(int(pid), signal.SIGKILL)
+
+
+def test_a_record_larger_than_the_machines_memory_is_refused_in_one_line(tmp_path, capsys):
+    from virtualarm_pin.io.scenario import Scenario
+
+    scenario = tmp_path / "long.toml"
+    data = Scenario.load("paper:fig5b").data
+    data["sim"] = {"duration": 400.0, "dt": 1e-5}  # 4e7 samples of ten arms: tens of GB
+    scenario.write_text(Scenario.from_dict(data).to_toml())
+    start = time.monotonic()
+    assert main(["simulate", str(scenario), "--out", str(tmp_path / "r.npz"), "--quiet"]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "the record would take" in err[0] and "raise record_every" in err[0]
+    assert time.monotonic() - start < 30
+
+
+def test_a_damaged_result_file_is_one_line(tmp_path, capsys, monkeypatch):
+    import json
+
+    import virtualarm_pin.io.result as result_module
+
+    good = tmp_path / "good.npz"
+    assert main(["simulate", "paper:fig3b", "--out", str(good), "--quiet"]) == 0
+    content = dict(np.load(good))
+    cases = {
+        "meta.npz": {**content, "meta": np.array("{not json")},
+        "shape.npz": {**content, "q": content["q"][:-3]},
+    }
+    for name, arrays in cases.items():
+        np.savez(tmp_path / name, **arrays)
+        assert main(["replay", str(tmp_path / name), "--html", str(tmp_path / "x.html")]) == 2
+        err = capsys.readouterr().err.strip().splitlines()
+        assert len(err) == 1 and name in err[0], err
+    np.savez(tmp_path / "junk.npz", **content, junk=np.zeros(2_000_000))  # 16 MB nobody reads
+    assert "junk" not in Result.load(tmp_path / "junk.npz").arrays
+    monkeypatch.setattr(result_module, "MAX_MEMBER", 1000)
+    with pytest.raises(
+        result_module.ResultFileError, match=r"member '[a-zA-Z_]+' holds .* GB, more than can be read"
+    ):
+        Result.load(good)
+    assert json.loads(str(content["meta"]))["status"] == "ok"

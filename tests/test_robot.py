@@ -178,3 +178,39 @@ def test_user_lock_and_gravity():
     rob = load_robot("planar3", lock={"joint2": 0.5}, gravity=[0.0, -9.81, 0.0])
     assert rob.joint_names == ("joint1", "joint3") and rob.locked == {"joint2": 0.5}
     assert np.allclose(rob.model.gravity.linear, [0.0, -9.81, 0.0])
+
+
+@pytest.mark.parametrize(
+    "prologue",
+    [
+        '<!DOCTYPE robot [<!ENTITY x SYSTEM "file:///etc/passwd">]>',  # an external entity
+        '<!DOCTYPE robot [<!ENTITY a "aaaaaaaaaa"><!ENTITY b "&a;&a;&a;&a;&a;&a;&a;&a;&a;&a;">]>',  # a bomb
+        "<!DOCTYPE robot>",  # none at all: a robot file needs no DOCTYPE
+    ],
+)
+def test_a_robot_file_with_a_doctype_is_refused_in_one_line(tmp_path, prologue):
+    path = tmp_path / "arm.urdf"
+    path.write_text(
+        prologue
+        + "\n"
+        + two_link().replace('name="two"', 'name="&b;"' if "&a;" in prologue else 'name="two"')
+    )
+    with pytest.raises(RobotLoadError, match="files with a DOCTYPE are refused"):
+        load_robot(str(path))
+
+
+def test_a_mesh_outside_the_robots_folder_is_loaded_with_a_warning_naming_it(tmp_path):
+    outside = tmp_path / "elsewhere"
+    outside.mkdir()
+    box = outside / "part.stl"
+    box.write_bytes(b"\0" * 80 + (0).to_bytes(4, "little"))  # an STL with no faces
+    folder = tmp_path / "robot"
+    folder.mkdir()
+    for filename in ("../elsewhere/part.stl", str(box), f"file://{box}"):
+        visual = f'<visual><geometry><mesh filename="{filename}"/></geometry></visual>'
+        (folder / "arm.urdf").write_text(two_link(visual=visual))
+        with warnings.catch_warnings(record=True) as caught:
+            warnings.simplefilter("always")
+            _ = load_robot(str(folder / "arm.urdf")).visual_model  # the meshes load here
+        named = [str(w.message) for w in caught if "outside the robot's folder" in str(w.message)]
+        assert named and str(box) in named[0], (filename, [str(w.message) for w in caught])

@@ -13,7 +13,8 @@ import pytest
 from virtualarm_pin.cli import main
 from virtualarm_pin.io.scenario import Scenario
 from virtualarm_pin.net import free_port
-from virtualarm_pin.tools.sweep import RESULTS, Sweep, read_results, run_sweep
+from virtualarm_pin.tools.sweep import Sweep, run_sweep
+from virtualarm_pin.tools.sweep_store import RESULTS, read_results
 
 GRID = """
 base = "paper:fig3a"
@@ -173,3 +174,73 @@ def test_reachable_targets_are_points_of_random_postures():
         assert np.all(angles >= lower) and np.all(angles <= upper)
         pin.framesForwardKinematics(robot.model, data, robot.to_q(angles))
         assert np.allclose(overrides["arms.7.target"], data.oMf[hand].translation, atol=1e-12)
+
+
+def test_the_core_install_needs_no_sweep_extra(tmp_path, capsys, monkeypatch):
+    """Dask, pandas and pyarrow are the [sweep] extra: nothing else imports them, and without them
+    `virtualarm sweep` says in one line how to install them."""
+    import sys as system
+
+    probe = "import sys, virtualarm_pin, virtualarm_pin.cli, virtualarm_pin.distributed; "
+    probe += "print(sorted(m for m in ('dask', 'distributed', 'pandas', 'pyarrow') if m in sys.modules))"
+    loaded = subprocess.run([system.executable, "-c", probe], capture_output=True, text=True, check=True)
+    assert loaded.stdout.strip() == "[]"
+    for name in ("dask", "distributed", "pandas", "pyarrow"):
+        monkeypatch.setitem(system.modules, name, None)  # as if not installed
+    path = tmp_path / "s.toml"
+    path.write_text('base = "paper:fig3a"\n[grid]\n"sim.duration" = [0.1]\n')
+    assert main(["sweep", str(path), "--out", str(tmp_path / "out")]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "pip install 'virtualarm_pin[sweep]'" in err[0]
+
+
+SMALL = """
+base = "paper:fig3a"
+[random]
+count = 3
+seed = {seed}
+"arms.0.target" = {{ low = [-1.0, 0.5, 0.0], high = [1.0, 1.5, 0.0] }}
+[grid]
+"sim.duration" = [0.1]
+"""
+
+
+def test_a_resume_of_a_changed_sweep_is_refused_naming_the_first_difference(tmp_path, capsys):
+    """Seed 1 -> 2 between a run and its resume: the old rows would have sat under the new
+    run numbers, silently. Now: one line naming the run and the key, exit 2."""
+    path, out = tmp_path / "s.toml", tmp_path / "out"
+    path.write_text(SMALL.format(seed=1))
+    assert main(["sweep", str(path), "--out", str(out), "--workers", "1"]) == 0
+    rows = read_results(out)
+    assert all(isinstance(r["params"], str) for r in rows)
+    before = (out / RESULTS).read_bytes()
+    path.write_text(SMALL.format(seed=2))
+    capsys.readouterr()
+    assert main(["sweep", str(path), "--out", str(out), "--workers", "1", "--resume"]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "the sweep file changed: run 0's arms.0.target was [" in err[0]
+    path.write_text(SMALL.format(seed=1).replace("paper:fig3a", "paper:fig3b"))  # the base changes
+    assert main(["sweep", str(path), "--out", str(out), "--workers", "1", "--resume"]) == 2
+    assert "its base scenario or settings" in capsys.readouterr().err
+    assert (out / RESULTS).read_bytes() == before  # nothing touched
+
+
+def test_a_folder_that_holds_anything_needs_resume_or_overwrite(tmp_path, capsys):
+    path, out = tmp_path / "s.toml", tmp_path / "out"
+    path.write_text(SMALL.format(seed=1))
+    out.mkdir()
+    (out / "notes.txt").write_text("mine")
+    assert main(["sweep", str(path), "--out", str(out), "--workers", "1"]) == 2
+    assert "is not empty: --resume to go on with its runs, --overwrite" in capsys.readouterr().err
+    assert main(["sweep", str(path), "--out", str(out), "--workers", "1", "--overwrite"]) == 0
+    assert len(read_results(out)) == 3 and (out / "notes.txt").read_text() == "mine"
+
+
+def test_a_damaged_results_file_is_one_line(tmp_path, capsys):
+    path, out = tmp_path / "s.toml", tmp_path / "out"
+    path.write_text(SMALL.format(seed=1))
+    out.mkdir()
+    (out / RESULTS).write_bytes(b"PAR1" + b"\x00" * 100)
+    assert main(["sweep", str(path), "--out", str(out), "--workers", "1", "--resume"]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and f"{out / RESULTS} is damaged" in err[0]

@@ -7,7 +7,9 @@ same shape. Nothing here imports another module of the package but the exception
 
 from __future__ import annotations
 
+import os
 from collections.abc import Callable, Iterable, Sequence
+from pathlib import Path
 from typing import Any
 
 import numpy as np
@@ -104,3 +106,17 @@ def rotation_of(quaternion: Sequence[float], where: str) -> np.ndarray:
         )
     x, y, z, w = values / np.linalg.norm(values)
     return pin.Quaternion(w, x, y, z).matrix()
+
+
+def available_memory() -> int:
+    """The machine's memory available now [bytes] (its physical memory where that is not known)."""
+    try:
+        for line in Path("/proc/meminfo").read_text().splitlines():
+            if line.startswith("MemAvailable:"):
+                return int(line.split()[1]) * 1024
+    except (OSError, ValueError, IndexError):
+        pass
+    try:
+        return int(os.sysconf("SC_PAGE_SIZE") * os.sysconf("SC_PHYS_PAGES"))
+    except (OSError, ValueError, AttributeError):
+        return 1 << 34

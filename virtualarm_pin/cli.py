@@ -183,8 +183,9 @@ def _keys(args: argparse.Namespace) -> int:
 
 
 def _sweep(args: argparse.Namespace) -> int:
-    from virtualarm_pin.tools.sweep import Sweep, run_sweep
+    from virtualarm_pin.tools.sweep import Sweep, require_sweep_extra, run_sweep
 
+    require_sweep_extra()
     sweep = Sweep.load(args.sweep)
     total = len(sweep.variants())
     where = args.scheduler or "a local cluster on 127.0.0.1"
@@ -197,7 +198,13 @@ def _sweep(args: argparse.Namespace) -> int:
             sys.stderr.flush()
 
     rows = run_sweep(
-        sweep, args.out, scheduler=args.scheduler, workers=args.workers, resume=args.resume, report=report
+        sweep,
+        args.out,
+        scheduler=args.scheduler,
+        workers=args.workers,
+        resume=args.resume,
+        report=report,
+        overwrite=args.overwrite,
     )
     if terminal:
         sys.stderr.write("\n")
@@ -400,6 +407,7 @@ def build_parser() -> argparse.ArgumentParser:
     sweep.add_argument("--scheduler", help="tcp://HOST:PORT of a running Dask scheduler (default: local)")
     sweep.add_argument("--workers", type=int, help="local worker processes (default: one per core)")
     sweep.add_argument("--resume", action="store_true", help="skip the runs already in --out")
+    sweep.add_argument("--overwrite", action="store_true", help="replace what --out holds")
     sweep.set_defaults(handler=_sweep)
     plot = commands.add_parser("plot", help="draw a result file (stick diagram where planar, histories)")
     plot.add_argument("run", help="result file (.npz)")

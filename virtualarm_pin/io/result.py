@@ -16,6 +16,7 @@ from typing import Any
 
 import numpy as np
 
+from virtualarm_pin.checks import available_memory
 from virtualarm_pin.exceptions import ParameterError, VirtualArmError
 from virtualarm_pin.law.subsystem import TERM_KINDS
 from virtualarm_pin.model.robot import BUNDLED, Robot, load_robot
@@ -133,6 +134,38 @@ class Summary:
         plant = f" on the {self.plant} plant" if self.plant != "pinocchio" else ""
         out.append(f"  wall time {self.wall_s:.2f} s{loop}{plant}")
         return out
+
+
+#: The largest member of a result file read [bytes]: 16 GB of samples is not a result of this machine.
+MAX_MEMBER = 1 << 34
+
+
+def _check_members(npz: Any, wanted: set[str], path: Path) -> None:
+    """Refuse, before reading, a contract member larger than MAX_MEMBER or than the machine's memory."""
+    limit = min(MAX_MEMBER, available_memory())
+    for info in npz.zip.infolist():
+        name = info.filename.removesuffix(".npy")
+        if name in wanted and info.file_size > limit:
+            raise ResultFileError(
+                f"{path}: member {name!r} holds {info.file_size / 1e9:.3g} GB, more than can be read"
+            )
+
+
+def _check_shapes(content: dict[str, np.ndarray], n: int, m: int, path: Path) -> None:
+    """Refuse arrays whose shapes do not fit T samples, n arms and m joints (docs/results.md)."""
+    T = len(content["t"]) if content["t"].ndim == 1 else -1
+    for key, array in content.items():
+        if key in ("arm_names", "joint_names", "axes", "meta"):
+            continue
+        shape = array.shape
+        per_arm = key in ("X", "X_target", "E_arms", "alive", "R_err", "R_target")
+        fits = T >= 1 and shape[:1] == (T,)
+        if fits and key in ("q", "v", "tau"):
+            fits = len(shape) == 2 and shape[1] == m
+        if fits and per_arm:
+            fits = len(shape) >= 2 and shape[1] == n
+        if not fits:
+            raise ResultFileError(f"{path}: array {key!r} has shape {shape}, which does not fit {T} samples")
 
 
 def check_writable(path: str | Path, where: str) -> None:
@@ -346,21 +379,30 @@ class Result:
         path = Path(path)
         if not path.is_file():
             raise ResultFileError(f"result file {str(path)!r} does not exist")
+        wanted = {*ARRAYS, *OPTIONAL, "arm_names", "joint_names", "axes", "meta"}
         try:
             with np.load(path, allow_pickle=False) as npz:
-                content = {k: npz[k] for k in npz.files}
+                _check_members(npz, wanted, path)
+                content = {k: npz[k] for k in npz.files if k in wanted}  # the contract's keys only
         except (OSError, ValueError, zipfile.BadZipFile, EOFError) as exc:
             raise ResultFileError(f"{path}: not a readable .npz result file ({exc})") from None
         missing = [k for k in (*ARRAYS, "arm_names", "joint_names") if k not in content]
         if missing:
             raise ResultFileError(f"{path}: not a virtualarm result, missing {', '.join(missing)}")
-        meta = json.loads(str(content["meta"])) if "meta" in content else {}
-        n = content["X"].shape[1]
+        try:
+            meta = json.loads(str(content["meta"])) if "meta" in content else {}
+        except ValueError as exc:
+            raise ResultFileError(f"{path}: its meta is not JSON ({exc})") from None
+        if not isinstance(meta, dict):
+            raise ResultFileError(f"{path}: its meta is not a JSON object")
+        arm_names, joint_names = (tuple(str(a) for a in content[k]) for k in ("arm_names", "joint_names"))
+        _check_shapes(content, len(arm_names), len(joint_names), path)
+        n = len(arm_names)
         axes = tuple(str(a) for a in content["axes"]) if "axes" in content else ("xyz",) * n
         return cls(
             arrays={k: content[k] for k in (*ARRAYS, *OPTIONAL) if k in content},
-            arm_names=tuple(str(a) for a in content["arm_names"]),
-            joint_names=tuple(str(j) for j in content["joint_names"]),
+            arm_names=arm_names,
+            joint_names=joint_names,
             axes=axes,
             meta=meta,
         )

@@ -241,6 +241,13 @@ def _geometry_xml(root: etree._Element, base_dir: Path | None, package_dirs: lis
             warnings.warn(f"{source}: mesh {filename!r} not found; that geometry is left out", stacklevel=4)
             element.getparent().remove(element)
         else:
+            outside = base_dir is not None and not resolved.is_relative_to(base_dir.resolve())
+            if outside and not filename.startswith("package://"):  # a package:// name is a package's
+                warnings.warn(
+                    f"{source}: mesh {filename!r} lies outside the robot's folder: "
+                    f"{resolved} (loaded, and embedded in --html replays)",
+                    stacklevel=4,
+                )
             mesh.set("filename", str(resolved))
     return etree.tostring(root, encoding="unicode")
 
@@ -248,11 +255,18 @@ def _geometry_xml(root: etree._Element, base_dir: Path | None, package_dirs: lis
 def parse_xml(
     text: str | bytes, source: str, *, kind: str, root_tag: str, article: str = "a"
 ) -> etree._Element:
-    """The XML root of a robot file of ``kind`` ("URDF", "MJCF"), checked; RobotLoadError if not."""
+    """The XML root of a robot file of ``kind`` ("URDF", "MJCF"), checked; RobotLoadError if not.
+
+    Parsed with entity resolution, DTD loading and network access off (lxml's own defaults since
+    version 5, set here explicitly), and a file with a DOCTYPE is refused: a robot file needs none.
+    """
+    parser = etree.XMLParser(resolve_entities=False, load_dtd=False, no_network=True, huge_tree=False)
     try:
-        root = etree.fromstring(text.encode() if isinstance(text, str) else text)
+        root = etree.fromstring(text.encode() if isinstance(text, str) else text, parser)
     except etree.XMLSyntaxError as exc:
         raise RobotLoadError(f"{source}: malformed {kind} XML: {exc}") from None
+    if root.getroottree().docinfo.doctype:
+        raise RobotLoadError(f"{source}: {kind} files with a DOCTYPE are refused (a robot file needs none)")
     if root.tag != root_tag:
         raise RobotLoadError(
             f"{source}: not {article} {kind} file (root element <{root.tag}>, not <{root_tag}>)"

@@ -18,6 +18,8 @@ from typing import Any
 
 import numpy as np
 
+from virtualarm_pin.checks import available_memory
+from virtualarm_pin.exceptions import ParameterError
 from virtualarm_pin.law.subsystem import TERM_KINDS
 from virtualarm_pin.law.terms import Field
 from virtualarm_pin.model.robot import Robot
@@ -51,6 +53,8 @@ FIELDS: tuple[Field, ...] = (
 )
 #: Arrays the interface contract names, in file order; and the others a result may hold.
 CONTRACT = tuple(f.name for f in FIELDS if f.contract)
+#: The part of the machine's free memory a run's record may take.
+MEMORY_SHARE = 0.5
 OPTIONAL = tuple(f.name for f in FIELDS if not f.contract)
 
 
@@ -65,10 +69,19 @@ class Recorder:
 
     def __init__(self, samples: int, *, nq: int, m: int, n: int) -> None:
         sizes: dict[str | int, int] = {"nq": nq, "m": m, "n": n}
-        self.arrays: dict[str, np.ndarray] = {}
-        for f in FIELDS:
-            shape = [samples, *(sizes[d] if isinstance(d, str) else d for d in f.shape)]
-            self.arrays[f.name] = np.empty(shape, dtype=f.dtype)
+        shapes = {
+            f.name: (samples, *(sizes[d] if isinstance(d, str) else d for d in f.shape)) for f in FIELDS
+        }
+        dtypes = {f.name: np.dtype(f.dtype) for f in FIELDS}
+        size = sum(int(np.prod(shapes[k])) * dtypes[k].itemsize for k in shapes)
+        room = MEMORY_SHARE * available_memory()
+        if size > room:
+            raise ParameterError(
+                "sim.record_every",
+                f"the record would take {size / 1e9:.3g} GB ({samples} samples), more than half the "
+                f"memory this machine has free ({room / MEMORY_SHARE / 1e9:.3g} GB): raise record_every",
+            )
+        self.arrays: dict[str, np.ndarray] = {k: np.empty(shapes[k], dtype=dtypes[k]) for k in shapes}
         self.arrays["alive"][:] = True
         self.count = 0
 

@@ -29,11 +29,11 @@ from typing import Any
 
 import numpy as np
 
-from virtualarm_pin.exceptions import ScenarioError, VirtualArmError
+from virtualarm_pin.exceptions import ParameterError, ScenarioError, VirtualArmError
 from virtualarm_pin.io.scenario import Scenario, tomllib
 from virtualarm_pin.law.subsystem import TERM_KINDS
+from virtualarm_pin.tools.sweep_store import RESULTS, fingerprint, open_folder, write_results
 
-RESULTS = "results.parquet"
 REACHED = 0.01  # [m]: "reached" means within 1 cm
 
 
@@ -138,6 +138,11 @@ class Sweep:
         )
         sweep.scenario_data(dict.fromkeys([*grid, *ranges]))  # every path must exist in the base
         return sweep
+
+    def fingerprint(self) -> str:
+        """A hash of what makes its runs: the base scenario, the grid, the draws and their seed."""
+        spec = {"base": self.base.data, "grid": self.grid, "random": self.random, "count": self.count}
+        return fingerprint(spec | {"seed": self.seed})
 
     def variants(self) -> list[tuple[int, dict[str, Any]]]:
         """(run, overrides) of every run: each random draw with each grid point."""
@@ -253,23 +258,23 @@ def run_variant(
     return row
 
 
-def _write(rows: list[dict[str, Any]], path: Path) -> None:
-    import pandas as pd
-
-    frame = pd.DataFrame(sorted(rows, key=lambda r: r["run"]))
-    temporary = path.with_suffix(".tmp")
-    frame.to_parquet(temporary, index=False)
-    temporary.replace(path)
+SWEEP_HINT = "sweeps need Dask, pandas and pyarrow: pip install 'virtualarm_pin[sweep]'"
 
 
-def read_results(out_dir: str | Path) -> list[dict[str, Any]]:
-    """Rows already in ``DIR/results.parquet`` (none when absent)."""
-    path = Path(out_dir) / RESULTS
-    if not path.is_file():
-        return []
-    import pandas as pd
+def require_sweep_extra() -> None:
+    """Refuse in one line where the ``[sweep]`` extra is not installed.
 
-    return pd.read_parquet(path).to_dict("records")
+    Raises:
+        ParameterError: Dask, pandas or pyarrow cannot be imported, with how to install them.
+
+    """
+    try:
+        import dask  # noqa: F401
+        import distributed  # noqa: F401
+        import pandas  # noqa: F401
+        import pyarrow  # noqa: F401
+    except ImportError:
+        raise ParameterError("sweep", SWEEP_HINT) from None
 
 
 def run_sweep(
@@ -281,6 +286,7 @@ def run_sweep(
     resume: bool = False,
     report: Callable[[str], None] | None = None,
     exit_runs: Sequence[int] = (),
+    overwrite: bool = False,
 ) -> list[dict[str, Any]]:
     """Run every variant of ``sweep`` on Dask; write and return the rows.
 
@@ -289,21 +295,22 @@ def run_sweep(
         out_dir: where ``results.parquet`` goes.
         scheduler: ``tcp://HOST:PORT`` of an existing Dask scheduler; default a LocalCluster.
         workers: LocalCluster worker processes (default: one per core).
-        resume: skip the runs already in ``out_dir``.
+        resume: skip the runs already in ``out_dir`` (refused where the sweep changed since).
+        overwrite: replace what ``out_dir`` holds (a folder that holds anything needs it, or resume).
         report: called with a progress line now and then.
         exit_runs: runs whose worker process exits (fault injection for tests).
 
     """
+    require_sweep_extra()
     os.environ.update(OMP_NUM_THREADS="1", OPENBLAS_NUM_THREADS="1", MKL_NUM_THREADS="1")
     from dask import config
     from distributed import Client
 
     out = Path(out_dir)
-    out.mkdir(parents=True, exist_ok=True)
     path = out / RESULTS
-    rows = read_results(out) if resume else []
-    done = {int(r["run"]) for r in rows}
     params = dict(sweep.variants())
+    rows = open_folder(out, sweep.fingerprint(), params, resume=resume, overwrite=overwrite)
+    done = {int(r["run"]) for r in rows}
     todo = [run for run in params if run not in done]
     # a run that kills its worker is not retried by Dask (we retry it once ourselves), and a
     # worker holds only the task it runs, so that no innocent task dies with it
@@ -315,7 +322,7 @@ def run_sweep(
             _gather(client, sweep, params, todo, rows, path, exit_runs, report)
         finally:
             if rows:
-                _write(rows, path)
+                write_results(rows, path)
             client.close()
             if cluster is not None:
                 cluster.close()
@@ -387,12 +394,13 @@ def _gather(
             row = {"run": run, "status": "failed", "error": f"{type(exc).__name__}: {exc}"}
         row.setdefault("wall_s", float("nan"))
         row.update(params[run])
+        row["params"] = json.dumps(params[run], sort_keys=True)  # what a resume checks
         rows.append(row)
         count += 1
         failed += row["status"] != "ok"
         now = time.monotonic()
         if now - last_write > 2.0 or count == len(todo):
-            _write(rows, path)
+            write_results(rows, path)
             last_write = now
         if report is not None:
             rate = count / max(now - start, 1e-9)
