@@ -186,3 +186,15 @@ def test_a_damaged_result_file_is_one_line(tmp_path, capsys, monkeypatch):
     ):
         Result.load(good)
     assert json.loads(str(content["meta"]))["status"] == "ok"
+
+
+def test_running_out_of_memory_is_one_line_and_exit_2(tmp_path, capsys, monkeypatch):
+    import virtualarm_pin.sim.simulation as simulation
+
+    def no_memory(*args, **kwargs):
+        raise MemoryError
+
+    monkeypatch.setattr(simulation, "Recorder", no_memory)
+    assert main(["simulate", "paper:fig3b", "--out", str(tmp_path / "r.npz"), "--quiet"]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "out of memory" in err[0]
