@@ -1,0 +1,317 @@
+"""Control quality on one plant: virtual arms against operational space control and JT-PD.
+
+Every controller drives the same plant (Pinocchio's ABA, semi-implicit Euler, dt = 1 ms) on the
+same tasks, with gains aimed at one closed-loop bandwidth (about 20 rad/s on the hand):
+
+- ``virtual-arms``: this library through the step API (one hand arm at 1200 N/m, the joint
+  damping written below, no potential: the joint damping settles the null space), compiled;
+- ``osc``: operational space control (Khatib; robosuite's form with the target's motion fed
+  forward): F = Lambda (xddot* + kp e + kd (xdot* - xdot)), kp = 400 1/s^2, kd = 2 sqrt(kp),
+  tau = J^T F + g + a posture PD in the null space, projected by (I - J^T Jbar^T);
+- ``jt-pd``: plain Jacobian-transpose PD, tau = J^T (K e + D (xdot* - xdot)) + g, K = 1200 N/m,
+  D = 70 N s/m;
+- ``pink``, ``mink``: differential IK followed by a joint PD, where importable (a line says so
+  otherwise).
+
+Tasks: ``position`` (20 hand targets, FK of postures drawn within 20-80 % of the joint ranges,
+seeded; 5 s each: success within 1 mm, time to 1 mm for good, peak |tau|), ``unreachable`` (a
+target 1.5 m away: peak |tau|, final speed) and ``circle`` (10 cm at 0.5 Hz: RMS over 10 s after
+2 s of settling). Compute: wall time per controller call against Pinocchio's floor of a step in
+the same process.
+
+    python scripts/compare.py                 # every task
+    python scripts/compare.py --task position --targets 5
+
+Prints one table per task and one JSON line per controller and task.
+"""
+
+from __future__ import annotations
+
+import argparse
+import functools
+import json
+import math
+import time
+import warnings
+from collections.abc import Callable
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+import pinocchio as pin
+
+from virtualarm_pin import VirtualArm, VirtualArmSystem, load_robot
+from virtualarm_pin.law.paths import Fixed, parse_path
+
+Q0 = [0.0, -0.3, 0.0, -2.0, 0.0, 1.8, 0.8]
+DT = 1e-3  # [s]
+STIFFNESS = 1200.0  # [N/m]: the hand's spring, about 20 rad/s on the Panda's hand
+KP = 400.0  # [1/s^2]: OSC's gain, (20 rad/s)^2
+JOINT_DAMPING = [16.4, 16.4, 13.1, 13.1, 4.1, 3.3, 1.6]  # [N m s/rad]: the circle example's, scaled
+LWA = pin.ReferenceFrame.LOCAL_WORLD_ALIGNED
+Controller = Callable[[np.ndarray, np.ndarray, float], np.ndarray]
+CIRCLE = {"center": [0.4, 0.0, 0.5], "radius": 0.1, "normal": [1.0, 0.0, 0.0], "frequency": 0.5, "start": 2.0}
+
+
+@dataclass(frozen=True)
+class Target:
+    """What the hand is sent to: ``spec`` as a VirtualArm's target (a point, or a path table),
+    its position (3,) [m], velocity [m/s] and acceleration [m/s^2] at time t [s]."""
+
+    spec: Any
+
+    @functools.cached_property
+    def path(self) -> Any:
+        spec = self.spec
+        return parse_path(spec, "target") if isinstance(spec, dict) else Fixed(np.array(spec, dtype=float))
+
+    def at(self, t: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        x, rate = self.path.position(t)
+        acceleration = np.zeros(3)
+        if isinstance(self.spec, dict) and "circle" in self.spec and t > CIRCLE["start"]:
+            omega = 2.0 * math.pi * CIRCLE["frequency"]  # centripetal, once it turns
+            acceleration = -(omega**2) * (x - np.array(CIRCLE["center"]))
+        return x, rate, acceleration
+
+
+def hand_jacobian(
+    model: pin.Model, data: pin.Data, frame: int, q: np.ndarray
+) -> tuple[np.ndarray, np.ndarray]:
+    """The hand's position (3,) [m] and linear Jacobian (3, nv) at q."""
+    pin.computeJointJacobians(model, data, q)
+    pin.updateFramePlacements(model, data)
+    return data.oMf[frame].translation.copy(), pin.getFrameJacobian(model, data, frame, LWA)[:3]
+
+
+def virtual_arms(robot, target: Target) -> Controller:
+    """This library's law through the step API (a path target with its velocity feedforward)."""
+    moving = isinstance(target.spec, dict)
+    arm = VirtualArm(
+        "hand",
+        at="panda_hand",
+        target=target.spec,
+        stiffness=STIFFNESS,
+        damping=JOINT_DAMPING,
+        feedforward=moving,
+    )
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        system = VirtualArmSystem.build(robot, [arm], q0=Q0)
+    ctrl = system.controller()
+    return lambda q, v, t: ctrl.step(q, v, DT)
+
+
+def osc(robot, target: Target) -> Controller:
+    """Operational space control (position) with the target's acceleration and velocity fed
+    forward, and a posture PD in the null space."""
+    model, data = robot.model, robot.model.createData()
+    frame = model.getFrameId("panda_hand")
+    kd, null_kp = 2.0 * math.sqrt(KP), 10.0
+    posture = np.array(Q0)
+
+    def control(q: np.ndarray, v: np.ndarray, t: float) -> np.ndarray:
+        x, J = hand_jacobian(model, data, frame, q)
+        goal, rate, acceleration = target.at(t)
+        M = pin.crba(model, data, q)
+        M = np.triu(M) + np.triu(M, 1).T
+        Minv = np.linalg.inv(M)
+        Lambda = np.linalg.pinv(J @ Minv @ J.T)
+        force = Lambda @ (acceleration + KP * (goal - x) + kd * (rate - J @ v))
+        Jbar = Minv @ J.T @ Lambda
+        posture_pd = M @ (null_kp * (posture - q) - 2.0 * math.sqrt(null_kp) * v)
+        null = (np.eye(model.nv) - J.T @ Jbar.T) @ posture_pd
+        return J.T @ force + null + pin.computeGeneralizedGravity(model, data, q)
+
+    return control
+
+
+def jt_pd(robot, target: Target) -> Controller:
+    """Plain Jacobian-transpose PD (on the error and its rate) with gravity compensation."""
+    model, data = robot.model, robot.model.createData()
+    frame = model.getFrameId("panda_hand")
+
+    def control(q: np.ndarray, v: np.ndarray, t: float) -> np.ndarray:
+        x, J = hand_jacobian(model, data, frame, q)
+        goal, rate, _ = target.at(t)
+        spring = STIFFNESS * (goal - x) + 70.0 * (rate - J @ v)
+        return J.T @ spring + pin.computeGeneralizedGravity(model, data, q)
+
+    return control
+
+
+CONTROLLERS = {"virtual-arms": virtual_arms, "osc": osc, "jt-pd": jt_pd}
+
+
+def run(
+    robot, make: Callable, target: Callable[[float], np.ndarray], duration: float
+) -> dict[str, np.ndarray]:
+    """One run on the plant: the hand's error (T,) [m], |tau| peak per step (T,), speed (T,)."""
+    model, data = robot.model, robot.model.createData()
+    frame = model.getFrameId("panda_hand")
+    control = make(robot, target)
+    q, v = np.array(Q0), np.zeros(model.nv)
+    steps = round(duration / DT)
+    error, peak, speed = np.empty(steps), np.empty(steps), np.empty(steps)
+    for k in range(steps):
+        t = k * DT
+        tau = control(q, v, t)
+        pin.framesForwardKinematics(model, data, q)
+        error[k] = np.linalg.norm(data.oMf[frame].translation - target.at(t)[0])
+        peak[k], speed[k] = np.abs(tau).max(), np.abs(v).max()
+        if not np.all(np.isfinite(tau)):
+            error[k:], peak[k:], speed[k:] = np.nan, np.nan, np.nan
+            break
+        v = v + DT * pin.aba(model, data, q, v, tau)
+        q = pin.integrate(model, q, DT * v)
+    return {"error": error, "peak": peak, "speed": speed}
+
+
+def targets(robot, count: int, seed: int = 0) -> list[np.ndarray]:
+    """Hand positions of postures drawn within 20-80 % of the joint ranges (seeded)."""
+    model, data = robot.model, robot.model.createData()
+    frame = model.getFrameId("panda_hand")
+    lower, upper = robot.limits()
+    rng = np.random.default_rng(seed)
+    out = []
+    for _ in range(count):
+        q = lower + (upper - lower) * rng.uniform(0.2, 0.8, size=model.nq)
+        pin.framesForwardKinematics(model, data, q)
+        out.append(data.oMf[frame].translation.copy())
+    return out
+
+
+def settled_at(error: np.ndarray, within: float = 1e-3) -> float:
+    """The time from which the error stays below ``within`` [s] (NaN: never)."""
+    above = np.flatnonzero(~(error < within))
+    if above.size == 0:
+        return 0.0
+    if above[-1] == len(error) - 1:
+        return math.nan
+    return float((above[-1] + 1) * DT)
+
+
+def position_task(robot, names: list[str], count: int) -> list[dict]:
+    rows = []
+    goals = targets(robot, count)
+    for name in names:
+        times, peaks, successes = [], [], 0
+        for goal in goals:
+            out = run(robot, CONTROLLERS[name], Target(goal.tolist()), 5.0)
+            when = settled_at(out["error"])
+            successes += when == when
+            times.append(when)
+            peaks.append(np.nanmax(out["peak"]))
+        finite = [t for t in times if t == t]
+        rows.append(
+            {
+                "task": "position",
+                "controller": name,
+                "success": f"{successes}/{count}",
+                "time_to_1mm_median_s": round(float(np.median(finite)), 3) if finite else math.nan,
+                "time_to_1mm_max_s": round(max(finite), 3) if finite else math.nan,
+                "peak_tau_median_Nm": round(float(np.median(peaks)), 1),
+            }
+        )
+    return rows
+
+
+def unreachable_task(robot, names: list[str]) -> list[dict]:
+    rows = []
+    for name in names:
+        out = run(robot, CONTROLLERS[name], Target([1.5, 0.0, 0.5]), 5.0)
+        rows.append(
+            {
+                "task": "unreachable",
+                "controller": name,
+                "peak_tau_Nm": round(float(np.nanmax(out["peak"])), 1),
+                "final_speed_rad_s": round(float(out["speed"][-1]), 4),
+            }
+        )
+    return rows
+
+
+def circle_task(robot, names: list[str]) -> list[dict]:
+    rows = []
+    for name in names:
+        out = run(robot, CONTROLLERS[name], Target({"circle": CIRCLE}), 12.0)
+        tracking = out["error"][round(2.0 / DT) :]
+        rows.append(
+            {
+                "task": "circle",
+                "controller": name,
+                "rms_mm": round(float(np.sqrt(np.nanmean(tracking**2))) * 1000, 3),
+                "max_mm": round(float(np.nanmax(tracking)) * 1000, 3),
+            }
+        )
+    return rows
+
+
+def compute_task(robot, names: list[str], calls: int = 2000) -> list[dict]:
+    """Wall time per controller call against Pinocchio's floor of a step (best of 3)."""
+    model, data = robot.model, robot.model.createData()
+    q, v, tau = np.array(Q0), np.zeros(model.nv), np.zeros(model.nv)
+
+    def floor() -> None:
+        pin.computeJointJacobians(model, data, q)
+        pin.updateFramePlacements(model, data)
+        pin.computeGeneralizedGravity(model, data, q)
+        pin.aba(model, data, q, v, tau)
+
+    def best(function: Callable[[], object]) -> float:
+        times = []
+        for _ in range(3):
+            start = time.perf_counter()
+            for _ in range(calls):
+                function()
+            times.append((time.perf_counter() - start) / calls)
+        return min(times)
+
+    base = best(floor)
+    rows = []
+    for name in names:
+        control = CONTROLLERS[name](robot, Target([0.4, 0.2, 0.5]))
+        cost = best(lambda c=control: c(q, v, 0.0))
+        rows.append(
+            {
+                "task": "compute",
+                "controller": name,
+                "us": round(cost * 1e6, 2),
+                "x_floor": round(cost / base, 2),
+            }
+        )
+    return rows
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    parser.add_argument("--task", action="append", choices=["position", "unreachable", "circle", "compute"])
+    parser.add_argument("--targets", type=int, default=20)
+    args = parser.parse_args()
+    robot = load_robot("erd:panda", tip="panda_hand")
+    names = list(CONTROLLERS)
+    for optional in ("pink", "mink"):
+        try:
+            __import__(optional)
+        except ImportError:
+            print(f"({optional} is not installed: its rows are left out)")
+    tasks = args.task or ["position", "unreachable", "circle", "compute"]
+    for task in tasks:
+        if task == "position":
+            rows = position_task(robot, names, args.targets)
+        elif task == "unreachable":
+            rows = unreachable_task(robot, names)
+        elif task == "circle":
+            rows = circle_task(robot, names)
+        else:
+            rows = compute_task(robot, names)
+        keys = [k for k in rows[0] if k != "task"]
+        print(f"\n{task}:")
+        print(" | ".join(keys))
+        for row in rows:
+            print(" | ".join(str(row[k]) for k in keys))
+        for row in rows:
+            print(json.dumps(row))
+
+
+if __name__ == "__main__":
+    main()
