@@ -5,6 +5,8 @@ same tasks, with gains aimed at one closed-loop bandwidth (about 20 rad/s on the
 
 - ``virtual-arms``: this library through the step API (one hand arm at 1200 N/m, the joint
   damping written below, no potential: the joint damping settles the null space), compiled;
+  ``virtual-arms-approach`` the same with the target reached along a min-jerk approach at
+  0.5 m/s peak (given 6 s on the position task);
 - ``osc``: operational space control (Khatib; robosuite's form with the target's motion fed
   forward): F = Lambda (xddot* + kp e + kd (xdot* - xdot)), kp = 400 1/s^2, kd = 2 sqrt(kp),
   tau = J^T F + g + a posture PD in the null space, projected by (I - J^T Jbar^T);
@@ -83,7 +85,7 @@ def hand_jacobian(
     return data.oMf[frame].translation.copy(), pin.getFrameJacobian(model, data, frame, LWA)[:3]
 
 
-def virtual_arms(robot, target: Target) -> Controller:
+def virtual_arms(robot, target: Target, approach: dict[str, float] | None = None) -> Controller:
     """This library's law through the step API (a path target with its velocity feedforward)."""
     moving = isinstance(target.spec, dict)
     arm = VirtualArm(
@@ -93,6 +95,7 @@ def virtual_arms(robot, target: Target) -> Controller:
         stiffness=STIFFNESS,
         damping=JOINT_DAMPING,
         feedforward=moving,
+        approach=None if moving else approach,
     )
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")
@@ -139,7 +142,19 @@ def jt_pd(robot, target: Target) -> Controller:
     return control
 
 
-CONTROLLERS = {"virtual-arms": virtual_arms, "osc": osc, "jt-pd": jt_pd}
+def virtual_arms_approaching(robot, target: Target) -> Controller:
+    """The same, a fixed target reached along a min-jerk approach at 0.5 m/s peak (a planned target)."""
+    return virtual_arms(robot, target, {"speed": 0.5})
+
+
+CONTROLLERS = {
+    "virtual-arms": virtual_arms,
+    "virtual-arms-approach": virtual_arms_approaching,
+    "osc": osc,
+    "jt-pd": jt_pd,
+}
+#: How long each position run lasts [s]: an approach spends its first second or so on the way.
+POSITION_S = {"virtual-arms-approach": 6.0}
 
 
 def run(
@@ -196,7 +211,7 @@ def position_task(robot, names: list[str], count: int) -> list[dict]:
     for name in names:
         times, peaks, successes = [], [], 0
         for goal in goals:
-            out = run(robot, CONTROLLERS[name], Target(goal.tolist()), 5.0)
+            out = run(robot, CONTROLLERS[name], Target(goal.tolist()), POSITION_S.get(name, 5.0))
             when = settled_at(out["error"])
             successes += when == when
             times.append(when)

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import dataclasses
+import itertools
 import json
 
 import numpy as np
@@ -259,3 +260,81 @@ def test_a_result_file_that_does_not_say_whether_it_is_certified_reads_as_unknow
     summary = loaded.summary()
     assert summary.certified is None
     assert "whether H certifies this run is unknown" in "\n".join(summary.lines())
+
+
+def approaching(backend: str = "native", **approach) -> Scenario:
+    arm = {
+        "name": "hand",
+        "at": "panda_hand",
+        "target": [0.4, 0.3, 0.5],
+        "stiffness": 1200.0,
+        "damping": 10.0,
+    }
+    arm |= (
+        {"orientation": [1.0, 0.0, 0.0, 0.0], "rotational_stiffness": 20.0}
+        if "angular_speed" in approach
+        else {}
+    )
+    return Scenario.from_dict(
+        {
+            "robot": {"urdf": "erd:panda", "tip": "panda_hand"},
+            "initial": {"q": [0.0, -0.3, 0.0, -2.0, 0.0, 1.8, 0.8]},
+            "arms": [arm | {"approach": approach}],
+            "sim": {"duration": 4.0, "backend": backend},
+        }
+    )
+
+
+def test_an_approach_moves_the_target_at_its_peak_speed_and_certifies_from_its_arrival():
+    if not native.available():
+        pytest.skip("compiled loop not built")
+    compiled, python = (approaching(b, speed=0.5).run() for b in ("native", "python"))
+    for key, want in python.arrays.items():
+        assert close(compiled.arrays[key], want, 1e-9), key
+    start, goal = compiled.X_target[0, 0], compiled.X_target[-1, 0]
+    speed = np.linalg.norm(np.diff(compiled.X_target[:, 0], axis=0), axis=1) / np.diff(compiled.t)
+    assert speed.max() == pytest.approx(0.5, rel=1e-3)  # min-jerk: 15/8 of the mean speed at the middle
+    arrival = 1.875 * np.linalg.norm(goal - start) / 0.5
+    assert compiled.meta["certified_from_s"] == pytest.approx(arrival)
+    assert np.allclose(goal, [0.4, 0.3, 0.5]) and compiled.final_errors()[0] < 1e-4
+    jumped = Scenario.from_dict(
+        {**approaching().data, "arms": [approaching().data["arms"][0] | {"approach": {}}]}
+    ).run()
+    assert np.abs(compiled.tau).max() < 0.25 * np.abs(jumped.tau).max()  # no step of the target, no kick
+    lines = "\n".join(compiled.summary().lines())
+    assert f"H certifies the run from t = {arrival:.4g} s on, once the approach arrived" in lines
+
+
+def test_an_angular_approach_turns_the_target_at_its_peak_rate():
+    result = approaching(angular_speed=1.0).run()
+    quaternions = result.R_target[:, 0]
+    rotations = [pin.Quaternion(np.array(x)).matrix() for x in quaternions]
+    rates = [np.linalg.norm(pin.log3(b @ a.T)) for a, b in itertools.pairwise(rotations)] / np.diff(result.t)
+    assert max(rates) == pytest.approx(1.0, rel=1e-3)
+    assert result.R_err[-1, 0] < 0.01 < result.R_err[:, 0].max()  # it turned, and follows
+
+
+@pytest.mark.parametrize(
+    ("approach", "message"),
+    [
+        ({"speeed": 0.5}, "arms[0].approach: unknown key 'speeed'; valid: speed, angular_speed"),
+        ({"speed": -1.0}, "arms[0].approach.speed: must be a positive number [m/s], got -1.0"),
+    ],
+)
+def test_a_bad_approach_is_refused_in_one_line(tmp_path, capsys, approach, message):
+    path = tmp_path / "a.toml"
+    path.write_text(
+        Scenario.from_dict(
+            {**approaching().data, "arms": [approaching().data["arms"][0] | {"approach": approach}]}
+        ).to_toml()
+    )
+    assert main(["info", str(path)]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and message in err[0], err
+
+
+def test_an_approach_to_a_moving_target_is_refused():
+    data = circle_scenario().data
+    data["arms"][0]["approach"] = {"speed": 0.5}
+    with pytest.raises(Exception, match="approach: is for a fixed target"):
+        Scenario.from_dict(data).build()

@@ -88,6 +88,11 @@ def is_boolean(value: Any) -> bool:
     return isinstance(value, bool)
 
 
+def is_table(value: Any) -> bool:
+    """A TOML table."""
+    return isinstance(value, dict)
+
+
 def is_target(value: Any) -> bool:
     """A target: a list of numbers, a string (a name or a form) or a table (a path)."""
     return isinstance(value, (str, dict)) or is_numbers(value)

@@ -53,6 +53,8 @@ class Summary:
         clamped: per joint where a torque clamp acted, (effort steps, rate steps).
         clamp_rate_work: the energy the rate clamp fed into the loop [J] (NaN: no rate limit).
         nodes_open: the run's TCP nodes joined without keys (``--insecure``).
+        certified_from: where H certifies the run from a time on (its approaches arrived): that
+            time [s] and the largest single-step rise of H since, relative to |H| then [-].
         beyond_limits: per joint that went beyond a position limit, how many samples did.
         kinds: each kind's values (:meth:`~virtualarm_pin.law.terms.Term.summarize`), by name.
 
@@ -77,6 +79,7 @@ class Summary:
     not_certified_because: tuple[str, ...] = ()
     clamp_rate_work: float = float("nan")
     nodes_open: bool = False
+    certified_from: tuple[float, float] | None = None
     tracking_rotation: dict[str, tuple[float, float]] = field(default_factory=dict)
 
     def _certificate_lines(self) -> list[str]:
@@ -86,6 +89,12 @@ class Summary:
         if self.certified:
             return []
         reasons = "; ".join(self.not_certified_because) or "the reason is not recorded"
+        if self.certified_from is not None:
+            when, rise = self.certified_from
+            return [
+                f"  (H certifies the run from t = {when:.4g} s on, once the approach arrived "
+                f"({reasons}): its largest single-step rise since then {rise:.3g} x H then)"
+            ]
         measure = (
             ": the tracking errors above are the measure"
             if self.tracking or self.tracking_rotation
@@ -271,6 +280,7 @@ class Result:
             not_certified_because=tuple(self.meta.get("not_certified_because", ())),
             clamp_rate_work=float(self.meta.get("clamp_rate_work_J", float("nan"))),
             nodes_open=bool(self.meta.get("nodes_open", False)),
+            certified_from=self._certified_from(),
             tracking_rotation=self.tracking_rotation(),
             wall_s=float(self.meta.get("wall_s", 0.0)),
             backend=str(self.meta.get("backend", "")),
@@ -321,6 +331,17 @@ class Result:
             error = np.linalg.norm(self.X[span, i, idx] - target[span], axis=1)
             out[name] = (float(np.sqrt(np.mean(error**2))), float(error.max()))
         return out
+
+    def _certified_from(self) -> tuple[float, float] | None:
+        """(arrival [s], largest single-step rise of H since, relative to |H| then) where the meta says."""
+        when = self.meta.get("certified_from_s")
+        if when is None:
+            return None
+        after = self.H[self.t >= when]
+        if after.size < 2:
+            return float(when), 0.0
+        scale = abs(after[0]) if after[0] != 0 else 1.0
+        return float(when), max(float(np.max(np.diff(after))), 0.0) / scale
 
     def tracking_rotation(self) -> dict[str, tuple[float, float]]:
         """For each arm whose target orientation moves: (RMS, max) of R_err while it moves [rad]."""

@@ -36,12 +36,13 @@ from virtualarm_pin.checks import (
     axis_indices,
     is_number_or_numbers,
     is_string,
+    is_table,
     is_target,
     positive,
     rotation_of,
 )
 from virtualarm_pin.exceptions import ParameterError
-from virtualarm_pin.law.paths import Path, parse_path
+from virtualarm_pin.law.paths import Path, Waypoints, parse_path
 from virtualarm_pin.law.terms import Field, Kinematics, Term, TermOutput
 
 if TYPE_CHECKING:
@@ -157,14 +158,19 @@ class PointTask(Task):
             axes are used.
         weight: W^i over the controlled axes [N/m].
         path: a moving target (:mod:`virtualarm_pin.law.paths`); None: ``target``, fixed.
+        arrival: where the path is an ``approach``, when it reaches ``target`` [s].
 
     """
 
     kind: ClassVar[str] = "point"
     target_key: ClassVar[str] = "position"
+    keys: ClassVar[dict[str, Check]] = {
+        "approach": (is_table, "a table: { speed = … } [m/s] and/or { angular_speed = … } [rad/s]"),
+    }
     fields: ClassVar[tuple[Field, ...]] = (Field("X_target", ("n", 3), "their targets [m]", target=True),)
     target: np.ndarray
     path: Path | None = None
+    arrival: float | None = None
 
     def target_at(self, t: float) -> tuple[np.ndarray, np.ndarray]:
         """X*(t) [m] and dX*/dt [m/s]."""
@@ -202,9 +208,67 @@ class PointTask(Task):
         place = site.place
         path = parse_path(arm.target, f"{place}.target") if isinstance(arm.target, Mapping) else None
         target = path.position(0.0)[0] if path is not None else _position(arm, site, f"{place}.target")
+        speed = approach_speed(arm, "speed", place, path is not None)
+        arrival = None
+        if speed is not None:  # a min-jerk path from where the point starts, at that peak speed
+            start = site.start.translation.copy()
+            gap = float(np.linalg.norm((target - start)[list(arm.axis_indices)]))
+            path, arrival = approach_path(start, target, gap, speed)
         size = len(arm.axes)
         weight = positive(as_vector(arm.stiffness, size), size, f"{place}.stiffness", "stiffness", "N/m")
-        return cls(frame_id=site.frame_id, axes=arm.axis_indices, target=target, path=path, weight=weight)
+        return cls(
+            frame_id=site.frame_id,
+            axes=arm.axis_indices,
+            target=target,
+            path=path,
+            weight=weight,
+            arrival=arrival,
+        )
+
+
+#: The keys of an arm's ``approach`` table, with their units.
+APPROACH_KEYS = {"speed": "m/s", "angular_speed": "rad/s"}
+#: A min-jerk path's peak speed over its mean speed: 15/8.
+MIN_JERK_PEAK = 1.875
+
+
+def approach_speed(arm: VirtualArm, key: str, place: str, moving: bool) -> float | None:
+    """The peak speed ``key`` of the arm's ``approach`` table [m/s or rad/s], or None.
+
+    Raises:
+        ParameterError: an unknown key, a speed not positive, or an approach to a moving target.
+
+    """
+    table = arm.approach or {}
+    unknown = sorted(set(table) - set(APPROACH_KEYS))
+    if unknown:
+        raise ParameterError(
+            f"{place}.approach", f"unknown key {unknown[0]!r}; valid: {', '.join(APPROACH_KEYS)}"
+        )
+    if key not in table:
+        return None
+    speed = table[key]
+    if not isinstance(speed, (int, float)) or isinstance(speed, bool) or not np.isfinite(speed) or speed <= 0:
+        raise ParameterError(
+            f"{place}.approach.{key}", f"must be a positive number [{APPROACH_KEYS[key]}], got {speed!r}"
+        )
+    if moving:
+        raise ParameterError(f"{place}.approach", "is for a fixed target: this one is a path already")
+    return float(speed)
+
+
+def approach_path(
+    start: np.ndarray, goal: np.ndarray, distance: float, speed: float
+) -> tuple[Waypoints | None, float | None]:
+    """A min-jerk path from ``start`` to ``goal`` (positions, or rotations) at peak ``speed``.
+
+    Returns it and when it arrives [s], 15/8 ``distance`` / ``speed``; (None, None) where there is
+    no way to go.
+    """
+    if distance <= 0:
+        return None, None
+    arrival = MIN_JERK_PEAK * distance / speed
+    return Waypoints(points=np.stack([start, goal]), times=np.array([0.0, arrival])), arrival
 
 
 def _position(arm: VirtualArm, site: ArmSite, where: str) -> np.ndarray:
@@ -266,6 +330,7 @@ class OrientationTask(Task):
     )
     target: np.ndarray
     path: Path | None = None
+    arrival: float | None = None
 
     def __post_init__(self) -> None:
         super().__post_init__()
@@ -339,6 +404,13 @@ class OrientationTask(Task):
             target = site.start.rotation.copy()
         else:
             target = rotation_of(arm.orientation, f"{place}.orientation")
+        speed = approach_speed(arm, "angular_speed", place, path is not None)
+        arrival = None
+        if speed is not None:  # a min-jerk turn from the start orientation, at that peak rate
+            start = site.start.rotation.copy()
+            path, arrival = approach_path(
+                start, target, float(np.linalg.norm(pin.log3(target @ start.T))), speed
+            )
         weight = positive(
             as_vector(arm.rotational_stiffness, len(axes)),
             len(axes),
@@ -346,7 +418,9 @@ class OrientationTask(Task):
             "rotational stiffness",
             "N m/rad",
         )
-        return cls(frame_id=site.frame_id, weight=weight, axes=axes, target=target, path=path)
+        return cls(
+            frame_id=site.frame_id, weight=weight, axes=axes, target=target, path=path, arrival=arrival
+        )
 
 
 #: Every task kind by its name (the compiled side must know the same names or refuse them).

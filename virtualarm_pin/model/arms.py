@@ -42,6 +42,9 @@ class VirtualArm:
         rotational_stiffness: K, one value per rotation axis or one for all [N m/rad].
         rotation_axes: controlled world rotation axes, a subset of "xyz" in that order.
         feedforward: with a moving target, feed its velocity forward (damp theta_dot - theta_dot*).
+        approach: ``{"speed": v}`` [m/s] and/or ``{"angular_speed": w}`` [rad/s]: the target is
+            reached along a min-jerk path from the start at that peak speed instead of at once
+            (a planned target; H certifies the run from its arrival on).
 
     A moving target is a path table (docs/scenarios.md) as ``target`` (or ``orientation``):
     ``{"waypoints": [...], "times": [...], "interpolation": "min_jerk"}`` or ``{"circle": {...}}``.
@@ -59,6 +62,7 @@ class VirtualArm:
     rotational_stiffness: float | Sequence[float] = 10.0
     rotation_axes: str = "xyz"
     feedforward: bool = True
+    approach: Mapping[str, float] | None = None
 
     @property
     def axis_indices(self) -> tuple[int, ...]:

@@ -240,16 +240,23 @@ def _run_meta(
 def _certificate(system: VirtualArmSystem, info: dict[str, Any]) -> dict[str, Any]:
     """Whether H is a certificate of the run, and if not, why (a maximised Q, a moving target, a clamp)."""
     clamped = any(sum(info.get(k, [])) for k in ("clamp_effort_steps", "clamp_rate_steps"))
+    moving = [t for a in system.resolved for t in a.tasks if t.moving]
+    arrivals = [getattr(t, "arrival", None) for t in moving]
+    approach = bool(moving) and all(a is not None for a in arrivals)  # planned targets only
+    moves = f"an approach moves a target until t = {max(arrivals):.4g} s" if approach else "a target moves"  # type: ignore[type-var]
     why = [
         reason
         for reason, found in (
             ("the potential is maximised", system.potential.maximize),
-            ("a target moves", any(a.moving for a in system.resolved)),
+            (moves, bool(moving)),
             ("a torque clamp acted", clamped),
         )
         if found
     ]
-    return {"certified": not why, "not_certified_because": why}
+    out: dict[str, Any] = {"certified": not why, "not_certified_because": why}
+    if approach and len(why) == 1:  # certified from the arrival on
+        out["certified_from_s"] = max(arrivals)  # type: ignore[type-var]
+    return out
 
 
 def _result(system: VirtualArmSystem, arrays: dict[str, np.ndarray], info: dict[str, Any]) -> Result:
