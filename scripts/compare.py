@@ -6,7 +6,8 @@ same tasks, with gains aimed at one closed-loop bandwidth (about 20 rad/s on the
 - ``virtual-arms``: this library through the step API (one hand arm at 1200 N/m, the joint
   damping written below, no potential: the joint damping settles the null space), compiled;
   ``virtual-arms-approach`` the same with the target reached along a min-jerk approach at
-  0.5 m/s peak (given 6 s on the position task);
+  0.5 m/s peak (given 6 s on the position task); ``virtual-arms-ratio`` with its joint damping
+  from a damping ratio of 1 (``damping = { ratio = 1.0 }``);
 - ``osc``: operational space control (Khatib; robosuite's form with the target's motion fed
   forward): F = Lambda (xddot* + kp e + kd (xdot* - xdot)), kp = 400 1/s^2, kd = 2 sqrt(kp),
   tau = J^T F + g + a posture PD in the null space, projected by (I - J^T Jbar^T);
@@ -85,7 +86,9 @@ def hand_jacobian(
     return data.oMf[frame].translation.copy(), pin.getFrameJacobian(model, data, frame, LWA)[:3]
 
 
-def virtual_arms(robot, target: Target, approach: dict[str, float] | None = None) -> Controller:
+def virtual_arms(
+    robot, target: Target, approach: dict[str, float] | None = None, damping: Any = None
+) -> Controller:
     """This library's law through the step API (a path target with its velocity feedforward)."""
     moving = isinstance(target.spec, dict)
     arm = VirtualArm(
@@ -93,7 +96,7 @@ def virtual_arms(robot, target: Target, approach: dict[str, float] | None = None
         at="panda_hand",
         target=target.spec,
         stiffness=STIFFNESS,
-        damping=JOINT_DAMPING,
+        damping=JOINT_DAMPING if damping is None else damping,
         feedforward=moving,
         approach=None if moving else approach,
     )
@@ -147,9 +150,15 @@ def virtual_arms_approaching(robot, target: Target) -> Controller:
     return virtual_arms(robot, target, {"speed": 0.5})
 
 
+def virtual_arms_ratio(robot, target: Target) -> Controller:
+    """The same with its joint damping from a damping ratio of 1 (the Python loop: not compiled yet)."""
+    return virtual_arms(robot, target, damping={"ratio": 1.0})
+
+
 CONTROLLERS = {
     "virtual-arms": virtual_arms,
     "virtual-arms-approach": virtual_arms_approaching,
+    "virtual-arms-ratio": virtual_arms_ratio,
     "osc": osc,
     "jt-pd": jt_pd,
 }

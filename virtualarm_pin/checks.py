@@ -88,6 +88,11 @@ def is_boolean(value: Any) -> bool:
     return isinstance(value, bool)
 
 
+def is_damping(value: Any) -> bool:
+    """An arm's damping: a number, a list of numbers, or a table (a damping ratio)."""
+    return is_number_or_numbers(value) or isinstance(value, dict)
+
+
 def is_table(value: Any) -> bool:
     """A TOML table."""
     return isinstance(value, dict)

@@ -278,6 +278,11 @@ def _info(args: argparse.Namespace) -> int:
             f"  {arm['name']:<16s} at {arm['at']:<24s} on joint {arm['joint']}, axes {arm['axes']}, "
             f"start {_fmt(arm['start'])} -> target {_fmt(arm['target'])} m"
         )
+        if arm["damping_ratio"] is not None:
+            print(
+                f"    damping ratio {arm['damping_ratio']:g}: B^i at the start, diagonal "
+                f"{_fmt(arm['damping'])} N m s/rad"
+            )
     print(
         f"J_v at the start posture: rank {info['rank']} of {info['rows']} rows, {info['dof']} joints: "
         f"{info['case']}"

@@ -17,6 +17,7 @@ import pinocchio as pin
 
 from virtualarm_pin.checks import as_vector, axis_indices, positive, unique
 from virtualarm_pin.exceptions import ParameterError
+from virtualarm_pin.law.damping import DampingRatio
 from virtualarm_pin.law.limits import LimitsConfig, TorqueLimiter
 from virtualarm_pin.law.multiplier import Multiplier
 from virtualarm_pin.law.potentials import Potential, PotentialContext, PotentialTerm, make_potential
@@ -92,14 +93,20 @@ def _resolve(arm: VirtualArm, site: ArmSite, share: float, dof: int) -> Resolved
     """An arm resolved at its site: one task of every kind it asks for, its damping, its shares."""
     tasks = tuple(t for kind in TASKS.values() if (t := kind.from_arm(arm, site)) is not None)
     where = f"{site.place}.damping"
+    ratio, damping = None, np.zeros(dof)
+    if isinstance(arm.damping, Mapping):
+        ratio = DampingRatio.from_table(arm.damping, where)
+    else:
+        damping = positive(as_vector(arm.damping, dof), dof, where, "damping", "N m s/rad")
     return ResolvedArm(
         name=arm.name,
         frame_id=site.frame_id,
         axes=arm.axis_indices,
         terms=tasks,
-        damping=positive(as_vector(arm.damping, dof), dof, where, "damping", "N m s/rad"),
+        damping=damping,
         gravity_share=share,
         feedforward=arm.feedforward,
+        ratio=ratio,
     )
 
 

@@ -17,7 +17,7 @@ from typing import Any
 
 import numpy as np
 
-from virtualarm_pin.checks import Check, is_number, is_number_or_numbers, is_numbers, is_target
+from virtualarm_pin.checks import Check, is_damping, is_number, is_number_or_numbers, is_numbers, is_target
 from virtualarm_pin.exceptions import ParameterError, ScenarioError, VirtualArmError
 from virtualarm_pin.io.config import SimConfig
 from virtualarm_pin.io.result import Result
@@ -70,7 +70,7 @@ SCHEMA: dict[str, dict[str, Check]] = {
         "target": (is_target, "a list of numbers, a string or a path table"),
         "axes": (_string, "a string"),
         "stiffness": (is_number_or_numbers, "a number or a list of numbers"),
-        "damping": (is_number_or_numbers, "a number or a list of numbers"),
+        "damping": (is_damping, "a number, a list of numbers or a table { ratio = … }"),
         "gravity_share": (is_number, "a number"),
         "feedforward": (_boolean, "true or false"),
     }

@@ -30,6 +30,7 @@ import numpy as np
 import pinocchio as pin
 
 from virtualarm_pin.law import limits, obstacles
+from virtualarm_pin.law.damping import DampingRatio
 from virtualarm_pin.law.potentials import Potential, PotentialTerm, manipulability, potential_at
 from virtualarm_pin.law.tasks import TASKS, PointTask, Task
 from virtualarm_pin.law.terms import Combiner, Field, Kinematics, Term, term_fields
@@ -52,7 +53,8 @@ class ResolvedArm:
         frame_id: the frame of its virtual end-effector in the shared model.
         axes: the world axes its point controls (0 = x, 1 = y, 2 = z).
         terms: its terms: its tasks first (a point task, always), then the others.
-        damping: B^i diagonal over the chain joints [N m s/rad].
+        damping: B^i diagonal over the chain joints [N m s/rad] (unused with ``ratio``).
+        ratio: where set, B^i(theta) from a damping ratio instead (:mod:`.damping`).
         gravity_share: this arm's share of g(theta) [-].
         feedforward: with a moving target, damp theta_dot - theta_dot* instead of theta_dot
             (:meth:`Subsystem.law`).
@@ -66,6 +68,16 @@ class ResolvedArm:
     damping: np.ndarray
     gravity_share: float
     feedforward: bool = True
+    ratio: DampingRatio | None = None
+
+    def damping_at(self, kinematics: Kinematics) -> np.ndarray:
+        """B^i (nv, nv) [N m s/rad] at the state of ``kinematics``: its diagonal, or from its ratio."""
+        if self.ratio is None:
+            return np.diag(self.damping)
+        model, q = kinematics.model, kinematics.q
+        mass = kinematics.once("mass", _mass, model, q)
+        stiffness = sum((t.curvature(kinematics, 0.0) for t in self.tasks), np.zeros((model.nv, model.nv)))
+        return self.ratio.matrix(mass, stiffness)
 
     @property
     def tasks(self) -> tuple[Task, ...]:
@@ -91,6 +103,12 @@ class ResolvedArm:
         task = self.task_for(target_key)
         terms = tuple(t.retarget(target) if t is task else t for t in self.terms)  # type: ignore[union-attr]
         return dataclasses.replace(self, terms=terms)
+
+
+def _mass(model: pin.Model, q: np.ndarray) -> np.ndarray:
+    """M(theta) (nv, nv), symmetric (its own data: the kinematics' are left as they are)."""
+    mass = pin.crba(model, model.createData(), q)
+    return np.triu(mass) + np.triu(mass, 1).T
 
 
 class SubsystemOutput(NamedTuple):
@@ -197,7 +215,8 @@ class Subsystem:
         if self._feedforward:
             v = v - self._reference_velocity(kinematics)
         tau = delta if joint is None else delta + joint
-        tau = tau - arm.damping * v + share * kinematics.gravity()  # (9)
+        damped = arm.damping * v if arm.ratio is None else arm.damping_at(kinematics) @ v
+        tau = tau - damped + share * kinematics.gravity()  # (9)
         return SubsystemOutput(tau, delta, E, U, records)
 
     def _reference_velocity(self, kinematics: Kinematics) -> np.ndarray:

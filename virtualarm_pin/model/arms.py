@@ -34,7 +34,9 @@ class VirtualArm:
         target: world position [m], ``"initial"``, or an ``at`` form.
         axes: controlled world coordinates, a subset of "xyz" in that order.
         stiffness: W^i, one value per axis or one for all [N/m].
-        damping: B^i diagonal, one value per chain joint or one for all [N m s/rad].
+        damping: B^i diagonal, one value per chain joint or one for all [N m s/rad]; or a table
+            ``{"ratio": zeta, "floor": f}``: B^i(theta) from that damping ratio
+            (:mod:`virtualarm_pin.law.damping`).
         gravity_share: share of the gravity compensation; None: equal shares.
         orientation: target orientation of the arm's frame in the world, a unit quaternion
             (x, y, z, w), or "initial" (hold the start orientation); None: position only. Only
@@ -55,7 +57,7 @@ class VirtualArm:
     at: str
     target: str | Sequence[float] | Mapping[str, Any]
     stiffness: float | Sequence[float]
-    damping: float | Sequence[float]
+    damping: float | Sequence[float] | Mapping[str, float]
     axes: str = "xyz"
     gravity_share: float | None = None
     orientation: str | Sequence[float] | Mapping[str, Any] | None = None

@@ -77,6 +77,8 @@ def why_unsupported(system: VirtualArmSystem, config: SimConfig | None = None) -
         if model.parents[j] != j - 1:
             return f"joint {model.names[j]!r} does not continue a serial chain"
     for arm in system.resolved:
+        if arm.ratio is not None:
+            return f"damping = {{ ratio }} (arm {arm.name!r}) is not compiled"
         for task in arm.tasks:
             if task.kind not in names["task"]:
                 return f"task {task.kind!r} (arm {arm.name!r}) is not compiled"

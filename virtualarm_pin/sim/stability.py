@@ -132,6 +132,13 @@ def stiffness(system: VirtualArmSystem, q: np.ndarray) -> np.ndarray:
     return (vectors * np.maximum(values, 0.0)) @ vectors.T
 
 
+def total_damping(system: VirtualArmSystem, q: np.ndarray) -> np.ndarray:
+    """B = sum of the arms' B^i (nv, nv) [N m s/rad] at configuration q."""
+    model = system.model
+    kinematics = Kinematics(model, model.createData(), q)
+    return sum((arm.damping_at(kinematics) for arm in system.resolved), np.zeros((model.nv, model.nv)))
+
+
 def _largest(S: np.ndarray, lower: np.ndarray) -> float:
     """The largest eigenvalue of M^-1 S, S symmetric, M = L L^T: that of L^-1 S L^-T (symmetric)."""
     half = np.linalg.solve(lower, S)
@@ -177,18 +184,16 @@ def check_step(
     mass = pin.crba(model, model.createData(), q)
     mass = np.triu(mass) + np.triu(mass, 1).T
     K = stiffness(system, q)
-    damping = np.sum([a.damping for a in system.resolved], axis=0)  # B, diagonal
-    damping_matrix = np.diag(damping)
+    damping_matrix = total_damping(system, q)  # B (a matrix where an arm has a damping ratio)
     A, C = np.linalg.solve(mass, K), np.linalg.solve(mass, damping_matrix)
     lower = np.linalg.cholesky(mass)
     n = model.nv
     F = np.block([[np.zeros((n, n)), np.eye(n)], [-A, -C]])
-    scale = 1.0 / np.sqrt(damping)  # B^-1/2 K B^-1/2: symmetric, the eigenvalues of B^-1 K
     return StepCheck(
         dt=dt,
         rho=_largest(damping_matrix, lower),
         omega=float(np.sqrt(max(_largest(K, lower), 0.0))),
-        ratio=max(float(np.max(np.linalg.eigvalsh(scale[:, None] * K * scale[None, :]))), 0.0),
+        ratio=max(_largest(K, np.linalg.cholesky(damping_matrix)), 0.0),  # lambda_max(B^-1 K)
         integrator=integrator,
         stable_with_margin=_radius(F, dt / DAMPING_SAFETY, integrator) <= 1 + TOLERANCE,
         system_matrix=F,

@@ -26,7 +26,7 @@ import numpy as np
 import pinocchio as pin
 
 from virtualarm_pin.law.terms import Kinematics
-from virtualarm_pin.sim.stability import stiffness
+from virtualarm_pin.sim.stability import stiffness, total_damping
 
 if TYPE_CHECKING:
     from virtualarm_pin.system import VirtualArmSystem
@@ -71,7 +71,7 @@ def torque_rate_need(system: VirtualArmSystem, dt: float, duration: float) -> To
     lam = system.multiplier.value(system.multiplier.s0)
     out = system.subsystem_sum().evaluate(q, np.zeros(model.nv), lam)
     push = out.tau - system.controller_gravity * pin.computeGeneralizedGravity(model, data, q)
-    damping = np.diag(np.sum([a.damping for a in system.resolved], axis=0))
+    damping = total_damping(system, q)
     kinematics = Kinematics(model, model.createData(), q)
     walls = np.zeros((model.nv, model.nv))
     for arm in system.resolved:

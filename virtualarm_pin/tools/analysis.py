@@ -27,6 +27,7 @@ import pinocchio as pin
 from virtualarm_pin import native
 from virtualarm_pin.io.config import SimConfig
 from virtualarm_pin.law.subsystem import TERM_KINDS
+from virtualarm_pin.law.terms import Kinematics
 from virtualarm_pin.system import VirtualArmSystem
 
 CONSEQUENCE = {
@@ -141,8 +142,10 @@ def describe(system: VirtualArmSystem, config: SimConfig | None = None) -> dict[
             }
         )
     arms = []
+    kinematics = Kinematics(model, model.createData(), system.q0)
     for arm, resolved in zip(system.arms, system.resolved):
         frame = model.frames[resolved.frame_id]
+        damping = resolved.damping_at(kinematics)  # B^i at the start posture [N m s/rad]
         arms.append(
             {
                 "name": arm.name,
@@ -153,6 +156,8 @@ def describe(system: VirtualArmSystem, config: SimConfig | None = None) -> dict[
                 "target": resolved.point.target.tolist(),
                 "stiffness": resolved.point.weight.tolist(),
                 "gravity_share": resolved.gravity_share,
+                "damping": np.diag(damping).tolist(),  # its diagonal; with a ratio, B^i(q0) is full
+                "damping_ratio": resolved.ratio.ratio if resolved.ratio is not None else None,
             }
         )
     frames = [f.name for f in robot.model.frames if f.name != "universe"]

@@ -1,0 +1,109 @@
+"""Joint damping from a damping ratio (``damping = { ratio }``): modes, the certificate, refusals."""
+
+from __future__ import annotations
+
+import numpy as np
+import pinocchio as pin
+import pytest
+
+from virtualarm_pin.cli import main
+from virtualarm_pin.exceptions import ParameterError
+from virtualarm_pin.io.scenario import Scenario
+from virtualarm_pin.law.terms import Kinematics
+from virtualarm_pin.sim.stability import check_step
+
+Q0 = [0.0, -0.3, 0.0, -2.0, 0.0, 1.8, 0.8]
+
+
+def hand(damping, duration: float = 3.0, backend: str = "auto") -> Scenario:
+    arm = {
+        "name": "hand",
+        "at": "panda_hand",
+        "target": [0.4, 0.3, 0.5],
+        "stiffness": 1200.0,
+        "damping": damping,
+    }
+    return Scenario.from_dict(
+        {
+            "robot": {"urdf": "erd:panda", "tip": "panda_hand"},
+            "initial": {"q": Q0},
+            "arms": [arm],
+            "sim": {"duration": duration, "backend": backend},
+        }
+    )
+
+
+def mass_and_stiffness(system, q):
+    model = system.model
+    mass = pin.crba(model, model.createData(), q)
+    mass = np.triu(mass) + np.triu(mass, 1).T
+    kinematics = Kinematics(model, model.createData(), q)
+    K = sum(t.curvature(kinematics, 0.0) for t in system.resolved[0].tasks)
+    return mass, K, kinematics
+
+
+@pytest.mark.parametrize(("ratio", "floor"), [(1.0, 0.1), (0.5, 0.3)])
+def test_every_mode_of_the_arms_springs_is_damped_at_the_ratio(ratio, floor):
+    """An independent recomputation: the modes of K against M (M-orthonormal), and B in them."""
+    system = hand({"ratio": ratio, "floor": floor}).build()
+    for q in [system.q0, pin.randomConfiguration(system.model, -np.ones(7), np.ones(7))]:
+        mass, K, kinematics = mass_and_stiffness(system, q)
+        B = system.resolved[0].damping_at(kinematics)
+        assert np.allclose(B, B.T, atol=1e-9) and np.linalg.eigvalsh(B).min() > 0  # dissipative
+        inverse = np.linalg.inv(np.linalg.cholesky(mass))  # L^-1, M = L L^T
+        values, vectors = np.linalg.eigh(inverse @ K @ inverse.T)
+        phi = inverse.T @ vectors  # K phi = omega^2 M phi, phi^T M phi = I
+        omega = np.sqrt(np.maximum(values, 0.0))
+        want = 2.0 * ratio * np.maximum(omega, floor * omega.max())
+        assert np.allclose(phi.T @ B @ phi, np.diag(want), rtol=1e-8, atol=1e-8 * want.max())
+
+
+def test_with_a_ratio_H_never_rises_and_the_run_is_certified():
+    result = hand({"ratio": 1.0}).run()
+    assert result.meta["certified"] is True and result.meta["H_step_max_rise"] <= 1e-12
+    error = np.linalg.norm(result.X[:, 0] - result.X_target[:, 0], axis=1)
+    settled = result.t[np.flatnonzero(error >= 1e-3)[-1] + 1]
+    diagonal = hand([16.4, 16.4, 13.1, 13.1, 4.1, 3.3, 1.6]).run()
+    error_d = np.linalg.norm(diagonal.X[:, 0] - diagonal.X_target[:, 0], axis=1)
+    assert settled < 0.5 * diagonal.t[np.flatnonzero(error_d >= 1e-3)[-1] + 1]  # 0.61 s against 1.42 s
+
+
+def test_the_step_check_and_the_python_loop_take_the_ratio_and_say_why():
+    system = hand({"ratio": 1.0}).build()
+    mass, _, kinematics = mass_and_stiffness(system, system.q0)
+    B = system.resolved[0].damping_at(kinematics)
+    check = check_step(system, 1e-3)
+    assert check.rho == pytest.approx(np.max(np.linalg.eigvals(np.linalg.solve(mass, B)).real), rel=1e-9)
+    result = hand({"ratio": 1.0}, duration=0.05).run()
+    assert result.meta["backend"] == "python"
+    assert result.meta["backend_reason"] == "damping = { ratio } (arm 'hand') is not compiled"
+    with pytest.raises(ParameterError, match=r"damping = \{ ratio \} .* is not compiled"):
+        hand({"ratio": 1.0}, duration=0.05, backend="native").run()
+
+
+@pytest.mark.parametrize(
+    ("damping", "message"),
+    [
+        ({"ratoi": 1.0}, "arms[0].damping: unknown key 'ratoi'; valid: ratio, floor"),
+        ({"ratio": 0.0}, "arms[0].damping.ratio: must be positive, got 0.0"),
+        ({"ratio": 1.0, "floor": 2.0}, "arms[0].damping.floor: must be in (0, 1]"),
+    ],
+)
+def test_a_bad_damping_table_is_refused_in_one_line(tmp_path, capsys, damping, message):
+    path = tmp_path / "d.toml"
+    path.write_text(hand(damping).to_toml())
+    assert main(["info", str(path)]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and message in err[0], err
+
+
+def test_info_prints_the_damping_at_the_start_posture(tmp_path, capsys):
+    path = tmp_path / "d.toml"
+    path.write_text(hand({"ratio": 0.8}).to_toml())
+    assert main(["info", str(path)]) == 0
+    assert "damping ratio 0.8: B^i at the start, diagonal (" in capsys.readouterr().out
+    assert main(["info", str(path), "--json"]) == 0
+    import json
+
+    arm = json.loads(capsys.readouterr().out)["arms"][0]
+    assert arm["damping_ratio"] == 0.8 and len(arm["damping"]) == 7 and min(arm["damping"]) > 0
