@@ -301,12 +301,12 @@ def panda_pulled(target, damping: float = 1.0, **limits) -> VirtualArmSystem:
 @pytest.mark.parametrize("damping", [1.0, 5.0])
 def test_the_start_need_is_the_peak_torque_rate_of_the_unclamped_run(damping):
     """The linearised start response against the run: the law's own |dtau/dt|, joint by joint."""
-    from virtualarm_pin.sim.torque_rate import torque_rate_need
+    from virtualarm_pin.sim.rate_limit import rate_need
 
     system = panda_pulled([0.4, 0.3, 0.5], damping, joints=True)
     result = simulate(system, duration=3.0, dt=2e-4)
     measured = np.abs(np.diff(result.tau, axis=0)).max(axis=0) / 2e-4
-    need = torque_rate_need(system, 2e-4, 3.0)
+    need = rate_need(system, 2e-4, 3.0)
     assert need.start.max() == pytest.approx(measured.max(), rel=0.1)
     assert np.argmax(need.start) == np.argmax(measured)
 

@@ -125,8 +125,8 @@ class VirtualArmSystem:
         gravity_compensation: "controller" or "plant".
         limits: the ``[limits]`` table.
         parts: what the term kinds build for the whole system, read as attributes by the names
-            the kinds give them (``system.barrier``: the joint-limit barrier U, ``system.effort``:
-            the effort limits (nv,) [N m or N], ...; None while that kind is off; docs/python.md).
+            the kinds give them (``system.effort``: the effort limits (nv,) [N m or N], ...; None
+            while that kind is off; docs/python.md).
 
     """
 
@@ -271,7 +271,7 @@ class VirtualArmSystem:
         """A fresh clamp of the actuators' torques, or None where ``[limits]`` sets none."""
         if not self.limits.clamps:
             return None
-        return TorqueLimiter(self.model.nv, self.effort, self.limits.torque_rate)
+        return TorqueLimiter.of_system(self)
 
     def controller(self, *, backend: str = "auto") -> Controller:
         """The controller for any plant (the step API, docs/python.md): ``tau = ctrl.step(q, v, dt)``.

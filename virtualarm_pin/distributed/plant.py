@@ -2,8 +2,8 @@
 
 The plant drops, for that step on, a node that is dead, misses the deadline or sends a
 malformed answer (wrong session, wrong shape, non-finite values); its gravity share is spread
-over the live nodes so that the live shares always sum to 1, and so is its share of the
-joint-limit barrier (its spread guards: each live node scales its own by n / live); the plant
+over the live nodes so that the live shares always sum to 1, and so is its share of its spread
+guards (Term.spread: each live node scales its own by n / live); the plant
 itself applies what no other node can carry for it (the repulsion of the bodies it watched):
 tau stays -dU/dtheta of the U that H counts. A node that
 says hello again is welcomed and taken in at the first step after it is ready (it receives the

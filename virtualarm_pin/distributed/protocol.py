@@ -14,7 +14,7 @@ Pinocchio is built for):
   subscriber is connected: counting a node in only when it is ready loses no step).
 - plant -> every node ``[ask]``, ask = session (8 bytes), step and round (int64), lambda and
   the spread scale (float64: n over the live nodes, what each live node multiplies its spread
-  guards by, so that they take over a dropped node's share of the joint-limit barrier), then each
+  guards by, so that they take over a dropped node's share of them, Term.spread), then each
   arm's gravity share (n float64), q (nq) and v (nv). A step is asked again (the next round) with
   the shares and scale of the nodes that answered when one did not.
 - node -> plant ``[answer]``, answer = session (8 bytes), step and round (int64), then tau^i and

@@ -353,6 +353,11 @@ class TorqueLimiter:
         self.rate_steps = np.zeros(nv, dtype=int)
         self.reset()
 
+    @classmethod
+    def of_system(cls, system: Any) -> TorqueLimiter:
+        """The clamp ``[limits]`` asks of a system: its effort limits and its rate limit."""
+        return cls(system.model.nv, system.effort, system.limits.torque_rate)
+
     def reset(self) -> None:
         """Forget the previous torque and the counts."""
         self.previous: np.ndarray | None = None

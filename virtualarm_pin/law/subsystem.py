@@ -174,7 +174,7 @@ class Subsystem:
                 failed subsystem over the live ones).
             t: time [s], for moving targets.
             scale: what its spread guards are multiplied by (n / live subsystems: the live ones
-                take over a dropped one's share of the joint-limit barrier).
+                take over a dropped one's share of them).
 
         """
         return self.law(Kinematics(self.model, self.data, q, t), v, lam, gravity_share, scale)
@@ -231,7 +231,7 @@ class Subsystem:
         """Its guard terms that no other subsystem can take over: their force (nv,) [N m], energy [J].
 
         What the plant applies itself for a subsystem whose node was dropped (the repulsion of the
-        bodies it watched); its spread guards (its share of the joint-limit barrier) the live
+        bodies it watched); its spread guards (its share of the joint limits) the live
         subsystems take over instead.
         """
         force, energy = np.zeros(self.model.nv), 0.0

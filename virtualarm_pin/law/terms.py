@@ -172,7 +172,7 @@ class Term(ABC):
     #: the section of ``virtualarm info`` this kind fills ("" for none)
     info_key: ClassVar[str] = ""
     #: a guard that the live subsystems take over from a dropped one, each its share scaled up
-    #: (the joint-limit barrier: every subsystem carries 1/n of one U); else the plant applies a
+    #: (a joint limit: every subsystem carries 1/n of one U); else the plant applies a
     #: dropped subsystem's guard itself (the repulsion of the bodies it watched)
     spread: ClassVar[bool] = False
     #: the keywords of ``VirtualArmSystem.build`` it takes, beyond the system's own
@@ -191,9 +191,9 @@ class Term(ABC):
     def wall_stiffness(self, kinematics: Kinematics) -> np.ndarray | None:
         """The joint-space stiffness (nv, nv) [N m/rad] of the walls it can put up, None for none.
 
-        A guard's nominal stiffness where it starts to act (the barrier's k at its band's edge,
+        A guard's nominal stiffness where it starts to act (a joint limit's k at its band's edge,
         the repulsion's gain/d0^2 along its bodies' Jacobians): what the torque-rate limit must
-        let the torque follow (:mod:`virtualarm_pin.sim.torque_rate`).
+        let the torque follow (:mod:`virtualarm_pin.sim.rate_limit`).
         """
         return None
 

@@ -37,9 +37,9 @@ from virtualarm_pin.io.result import Result
 from virtualarm_pin.law.limits import TorqueLimiter, counts_meta
 from virtualarm_pin.law.subsystem import TERM_KINDS, ControlOutput
 from virtualarm_pin.sim.integrators import INTEGRATORS
+from virtualarm_pin.sim.rate_limit import fed_message, limit_of, warn_if_below
 from virtualarm_pin.sim.record import EnergyWatch, Recorder
 from virtualarm_pin.sim.stability import check_step
-from virtualarm_pin.sim.torque_rate import torque_rate_need
 from virtualarm_pin.system import VirtualArmSystem
 
 Progress = Callable[[float, float], None]
@@ -148,7 +148,9 @@ def simulate(
     status = "ok" if bad_step < 0 else "stopped" if fed else "diverged"
     result = finish(count, time.perf_counter() - start, status)
     if fed:
-        raise ClampFedEnergy(_fed(system, config, bad_step, work, watch.start), result)
+        raise ClampFedEnergy(
+            fed_message(system, config.dt, config.duration, bad_step, work, watch.start), result
+        )
     if bad_step >= 0:
         raise SimulationDiverged(_diverged(system, config, bad_step, result), result)
     return result
@@ -173,7 +175,7 @@ class _Clamp:
             out = counts_meta(*self.loop.clamp_counts())
         else:
             out = counts_meta(*self.limiter.counts) if self.limiter is not None else {}
-        if self.system.limits.torque_rate is not None:
+        if limit_of(self.system) is not None:
             out["clamp_rate_work_J"] = self.work()
         return out
 
@@ -196,16 +198,7 @@ def _warn_if_unstable(system: VirtualArmSystem, config: SimConfig) -> None:
             StabilityWarning,
             stacklevel=3,
         )
-    rate = system.limits.torque_rate
-    if rate is not None:
-        need = torque_rate_need(system, config.dt, config.duration)
-        if rate < need.rate:
-            warnings.warn(
-                f"limits.torque_rate = {rate:g} N m/s is below what this loop needs ({need.describe()}): "
-                f"use torque_rate >= {need.rate:.3g} N m/s, or the clamp can feed energy into the loop",
-                StabilityWarning,
-                stacklevel=3,
-            )
+    warn_if_below(system, config.dt, config.duration)
 
 
 def _run_meta(
@@ -342,16 +335,6 @@ def _python_loop(
         if progress is not None and step % report_every == 0:
             progress(step * config.dt, config.duration)
     return k + 1, -1
-
-
-def _fed(system: VirtualArmSystem, config: SimConfig, step: int, work: float, start: float) -> str:
-    """Why a run stopped where the rate clamp fed the loop more than H(0)."""
-    need = torque_rate_need(system, config.dt, config.duration)
-    return (
-        f"stopped at t = {step * config.dt:.6g} s (step {step}): the torque-rate clamp fed {work:.4g} J "
-        f"into the loop, more than H(0) = {start:.4g} J; limits.torque_rate = {system.limits.torque_rate:g} "
-        f"N m/s is too low for it ({need.describe()}; docs/limits.md)"
-    )
 
 
 def _diverged(system: VirtualArmSystem, config: SimConfig, step: int, result: Result) -> str:

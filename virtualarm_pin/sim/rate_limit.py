@@ -3,7 +3,7 @@ r"""What the torque-rate limit must allow: the law's torque rate at the start an
 A rate limit ([limits] ``torque_rate``) that the law's torque cannot follow makes the applied
 torque lag the law's; the lag feeds energy into the loop (the clamp's work
 :math:`\sum (\tau_{clamped} - \tau) \cdot \dot\theta\, dt`, which the loops sum and stop on once it
-exceeds H(0)). :func:`torque_rate_need` gives two figures per joint [N m/s] (docs/limits.md):
+exceeds H(0)). :func:`rate_need` gives two figures per joint [N m/s] (docs/limits.md):
 
 - *start*: the peak :math:`|d\tau/dt|` of the linearised loop let go from the start posture at
   rest, :math:`M \ddot x + B \dot x + K x = f_0` (K and B as in the step check, f0 the start's
@@ -19,12 +19,14 @@ exceeds H(0)). :func:`torque_rate_need` gives two figures per joint [N m/s] (doc
 from __future__ import annotations
 
 import math
+import warnings
 from dataclasses import dataclass
 from typing import TYPE_CHECKING
 
 import numpy as np
 import pinocchio as pin
 
+from virtualarm_pin.exceptions import StabilityWarning
 from virtualarm_pin.law.terms import Kinematics
 from virtualarm_pin.sim.stability import stiffness, total_damping
 
@@ -38,7 +40,7 @@ SAMPLES_PER_PERIOD = 60
 
 
 @dataclass(frozen=True)
-class TorqueRateNeed:
+class RateNeed:
     """The torque rates [N m/s] per joint the law needs: ``start`` and ``walls`` (module docstring)."""
 
     start: np.ndarray
@@ -62,7 +64,7 @@ class TorqueRateNeed:
         return "; ".join(parts) or "none"
 
 
-def torque_rate_need(system: VirtualArmSystem, dt: float, duration: float) -> TorqueRateNeed:
+def rate_need(system: VirtualArmSystem, dt: float, duration: float) -> RateNeed:
     """The torque rates the law needs from the start posture of ``system`` (module docstring)."""
     model, q = system.model, system.q0
     data = model.createData()
@@ -82,7 +84,7 @@ def torque_rate_need(system: VirtualArmSystem, dt: float, duration: float) -> To
     start, at_walls = _start_peak(
         mass, stiffness(system, q), damping, walls, push, dt, min(duration, HORIZON)
     )
-    return TorqueRateNeed(start=start, walls=at_walls, joint_names=system.robot.joint_names)
+    return RateNeed(start=start, walls=at_walls, joint_names=system.robot.joint_names)
 
 
 def _start_peak(
@@ -122,3 +124,35 @@ def _expm(A: np.ndarray) -> np.ndarray:
     for _ in range(halvings):
         out = out @ out
     return out
+
+
+def limit_of(system: VirtualArmSystem) -> float | None:
+    """The system's torque-rate limit [N m/s], or None where it has none."""
+    return system.limits.torque_rate
+
+
+def warn_if_below(system: VirtualArmSystem, dt: float, duration: float) -> None:
+    """A StabilityWarning where the rate limit is below what the law needs from the start."""
+    rate = limit_of(system)
+    if rate is None:
+        return
+    need = rate_need(system, dt, duration)
+    if rate < need.rate:
+        warnings.warn(
+            f"limits.torque_rate = {rate:g} N m/s is below what this loop needs ({need.describe()}): "
+            f"use torque_rate >= {need.rate:.3g} N m/s, or the clamp can feed energy into the loop",
+            StabilityWarning,
+            stacklevel=4,
+        )
+
+
+def fed_message(
+    system: VirtualArmSystem, dt: float, duration: float, step: int, work: float, start: float
+) -> str:
+    """Why a run stopped where the rate clamp fed the loop more than H(0)."""
+    need = rate_need(system, dt, duration)
+    return (
+        f"stopped at t = {step * dt:.6g} s (step {step}): the torque-rate clamp fed {work:.4g} J "
+        f"into the loop, more than H(0) = {start:.4g} J; limits.torque_rate = {limit_of(system):g} "
+        f"N m/s is too low for it ({need.describe()}; docs/limits.md)"
+    )
