@@ -143,17 +143,23 @@ def simulate(
         partial = finish(samples, time.perf_counter() - start, "interrupted")
         when = float(partial.t[-1]) if samples else 0.0
         raise Interrupted(f"interrupted at t = {when:.6g} s", partial) from None
-    work = clamp.work()
-    fed = bad_step >= 0 and work > abs(watch.start)
-    status = "ok" if bad_step < 0 else "stopped" if fed else "diverged"
-    result = finish(count, time.perf_counter() - start, status)
-    if fed:
-        raise ClampFedEnergy(
-            fed_message(system, config.dt, config.duration, bad_step, work, watch.start), result
-        )
-    if bad_step >= 0:
-        raise SimulationDiverged(_diverged(system, config, bad_step, result), result)
+    fed = bad_step >= 0 and clamp.work() > abs(watch.start)
+    result = finish(
+        count, time.perf_counter() - start, "ok" if bad_step < 0 else "stopped" if fed else "diverged"
+    )
+    _raise_if_stopped(system, config, bad_step, clamp.work(), watch.start, result)
     return result
+
+
+def _raise_if_stopped(
+    system: VirtualArmSystem, config: SimConfig, bad_step: int, work: float, start: float, result: Result
+) -> None:
+    """The run's end where it did not end well: the rate clamp fed it more than H(0), or it diverged."""
+    if bad_step < 0:
+        return
+    if work > abs(start):
+        raise ClampFedEnergy(fed_message(system, config.dt, config.duration, bad_step, work, start), result)
+    raise SimulationDiverged(_diverged(system, config, bad_step, result), result)
 
 
 @dataclasses.dataclass(frozen=True)
