@@ -7,7 +7,7 @@ same tasks, with gains aimed at one closed-loop bandwidth (about 20 rad/s on the
   damping written below, no potential: the joint damping settles the null space), compiled;
   ``virtual-arms-approach`` the same with the target reached along a min-jerk approach at
   0.5 m/s peak (given 6 s on the position task); ``virtual-arms-ratio`` with its joint damping
-  from a damping ratio of 1 (``damping = { ratio = 1.0 }``);
+  from a damping ratio of 1 (``damping = { ratio = 1.0 }``); ``virtual-arms-ratio-approach`` both;
 - ``osc``: operational space control (Khatib; robosuite's form with the target's motion fed
   forward): F = Lambda (xddot* + kp e + kd (xdot* - xdot)), kp = 400 1/s^2, kd = 2 sqrt(kp),
   tau = J^T F + g + a posture PD in the null space, projected by (I - J^T Jbar^T);
@@ -155,15 +155,21 @@ def virtual_arms_ratio(robot, target: Target) -> Controller:
     return virtual_arms(robot, target, damping={"ratio": 1.0})
 
 
+def virtual_arms_ratio_approaching(robot, target: Target) -> Controller:
+    """Both: the damping ratio of 1 and the approach at 0.5 m/s peak."""
+    return virtual_arms(robot, target, {"speed": 0.5}, damping={"ratio": 1.0})
+
+
 CONTROLLERS = {
     "virtual-arms": virtual_arms,
     "virtual-arms-approach": virtual_arms_approaching,
     "virtual-arms-ratio": virtual_arms_ratio,
+    "virtual-arms-ratio-approach": virtual_arms_ratio_approaching,
     "osc": osc,
     "jt-pd": jt_pd,
 }
 #: How long each position run lasts [s]: an approach spends its first second or so on the way.
-POSITION_S = {"virtual-arms-approach": 6.0}
+POSITION_S = {"virtual-arms-approach": 6.0, "virtual-arms-ratio-approach": 6.0}
 
 
 def run(
