@@ -197,10 +197,11 @@ def run(
                 return k, step
             tau = ctrl.step(q, v, dt)  # the state's tau; lambda held over the step, s advanced (Euler)
             watch.add(ctrl.energy(q, v))  # H at every step
-            if step % every == 0 or step == steps or ctrl.clamp_work > abs(watch.start):
+            fed = ctrl.clamp_work > abs(watch.start)  # the rate clamp fed the loop more than H(0)
+            if step % every == 0 or step == steps or fed:
                 ctrl.record(recorder, k, step * dt, q, v)
                 k += 1
-            if ctrl.clamp_work > abs(watch.start):  # the rate clamp fed the loop more than H(0)
+            if fed:
                 return k, step
             if step == steps:
                 break

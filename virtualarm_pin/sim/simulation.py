@@ -143,11 +143,12 @@ def simulate(
         partial = finish(samples, time.perf_counter() - start, "interrupted")
         when = float(partial.t[-1]) if samples else 0.0
         raise Interrupted(f"interrupted at t = {when:.6g} s", partial) from None
-    fed = bad_step >= 0 and clamp.work() > abs(watch.start)
+    work = clamp.work()
+    fed = bad_step >= 0 and work > abs(watch.start)
     result = finish(
         count, time.perf_counter() - start, "ok" if bad_step < 0 else "stopped" if fed else "diverged"
     )
-    _raise_if_stopped(system, config, bad_step, clamp.work(), watch.start, result)
+    _raise_if_stopped(system, config, bad_step, work, watch.start, result)
     return result
 
 
