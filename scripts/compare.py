@@ -44,6 +44,7 @@ import numpy as np
 import pinocchio as pin
 
 from virtualarm_pin import VirtualArm, VirtualArmSystem, load_robot
+from virtualarm_pin.law.limits import LimitsConfig
 from virtualarm_pin.law.paths import Fixed, parse_path
 
 Q0 = [0.0, -0.3, 0.0, -2.0, 0.0, 1.8, 0.8]
@@ -53,7 +54,18 @@ KP = 400.0  # [1/s^2]: OSC's gain, (20 rad/s)^2
 JOINT_DAMPING = [16.4, 16.4, 13.1, 13.1, 4.1, 3.3, 1.6]  # [N m s/rad]: the circle example's, scaled
 LWA = pin.ReferenceFrame.LOCAL_WORLD_ALIGNED
 Controller = Callable[[np.ndarray, np.ndarray, float], np.ndarray]
+BACKEND = "auto"  # the step API's backend (--backend)
+LIMITS = False  # the joint limits (position and velocity) on our law (--limits)
+ROTATIONAL_STIFFNESS = 60.0  # [N m/rad]: the hand's rotational spring on the pose task
 CIRCLE = {"center": [0.4, 0.0, 0.5], "radius": 0.1, "normal": [1.0, 0.0, 0.0], "frequency": 0.5, "start": 2.0}
+#: A 25 cm circle whose far side ([0.95, 0, 0.4]) is out of the hand's reach.
+FAR_CIRCLE = {
+    "center": [0.7, 0.0, 0.4],
+    "radius": 0.25,
+    "normal": [0.0, 0.0, 1.0],
+    "frequency": 0.5,
+    "start": 2.0,
+}
 
 
 @dataclass(frozen=True)
@@ -62,6 +74,7 @@ class Target:
     its position (3,) [m], velocity [m/s] and acceleration [m/s^2] at time t [s]."""
 
     spec: Any
+    rotation: Any = None  # a fixed target orientation (3, 3), or None: position only
 
     @functools.cached_property
     def path(self) -> Any:
@@ -71,9 +84,10 @@ class Target:
     def at(self, t: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         x, rate = self.path.position(t)
         acceleration = np.zeros(3)
-        if isinstance(self.spec, dict) and "circle" in self.spec and t > CIRCLE["start"]:
-            omega = 2.0 * math.pi * CIRCLE["frequency"]  # centripetal, once it turns
-            acceleration = -(omega**2) * (x - np.array(CIRCLE["center"]))
+        circle = self.spec.get("circle") if isinstance(self.spec, dict) else None
+        if circle is not None and t > circle["start"]:
+            omega = 2.0 * math.pi * circle["frequency"]  # centripetal, once it turns
+            acceleration = -(omega**2) * (x - np.array(circle["center"]))
         return x, rate, acceleration
 
 
@@ -87,10 +101,19 @@ def hand_jacobian(
 
 
 def virtual_arms(
-    robot, target: Target, approach: dict[str, float] | None = None, damping: Any = None
+    robot,
+    target: Target,
+    approach: dict[str, float] | None = None,
+    damping: Any = None,
+    feedforward: bool = True,
 ) -> Controller:
-    """This library's law through the step API (a path target with its velocity feedforward)."""
-    moving = isinstance(target.spec, dict)
+    """This library's law through the step API (a path target with its feedforward)."""
+    moving = isinstance(target.spec, dict) and feedforward
+    orientation = None
+    if target.rotation is not None:
+        orientation = pin.Quaternion(target.rotation).coeffs().tolist()
+    if approach is not None and orientation is not None:
+        approach = {**approach, "angular_speed": 1.0}
     arm = VirtualArm(
         "hand",
         at="panda_hand",
@@ -99,11 +122,14 @@ def virtual_arms(
         damping=JOINT_DAMPING if damping is None else damping,
         feedforward=moving,
         approach=None if moving else approach,
+        orientation=orientation,
+        rotational_stiffness=ROTATIONAL_STIFFNESS,
     )
+    limits = LimitsConfig(joints=True, velocity=True) if LIMITS else None
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")
-        system = VirtualArmSystem.build(robot, [arm], q0=Q0)
-    ctrl = system.controller()
+        system = VirtualArmSystem.build(robot, [arm], q0=Q0, limits=limits)
+    ctrl = system.controller(backend=BACKEND)
     return lambda q, v, t: ctrl.step(q, v, DT)
 
 
@@ -121,8 +147,14 @@ def osc(robot, target: Target) -> Controller:
         M = pin.crba(model, data, q)
         M = np.triu(M) + np.triu(M, 1).T
         Minv = np.linalg.inv(M)
+        wanted = acceleration + KP * (goal - x) + kd * (rate - J @ v)
+        if target.rotation is not None:  # the pose: the hand's angular rows too
+            angular = pin.getFrameJacobian(model, data, frame, LWA)[3:]
+            error = -pin.log3(data.oMf[frame].rotation @ target.rotation.T)
+            wanted = np.concatenate([wanted, KP * error - kd * angular @ v])
+            J = np.vstack([J, angular])
         Lambda = np.linalg.pinv(J @ Minv @ J.T)
-        force = Lambda @ (acceleration + KP * (goal - x) + kd * (rate - J @ v))
+        force = Lambda @ wanted
         Jbar = Minv @ J.T @ Lambda
         posture_pd = M @ (null_kp * (posture - q) - 2.0 * math.sqrt(null_kp) * v)
         null = (np.eye(model.nv) - J.T @ Jbar.T) @ posture_pd
@@ -181,23 +213,30 @@ def run(
     control = make(robot, target)
     q, v = np.array(Q0), np.zeros(model.nv)
     steps = round(duration / DT)
-    error, peak, speed = np.empty(steps), np.empty(steps), np.empty(steps)
+    lower, upper = robot.limits()
+    error, angle, peak, speed = (np.empty(steps) for _ in range(4))
+    past = 0.0  # the farthest any joint went past a position limit [rad]
     for k in range(steps):
         t = k * DT
         tau = control(q, v, t)
         pin.framesForwardKinematics(model, data, q)
         error[k] = np.linalg.norm(data.oMf[frame].translation - target.at(t)[0])
+        if target.rotation is not None:
+            angle[k] = np.linalg.norm(pin.log3(data.oMf[frame].rotation @ target.rotation.T))
         peak[k], speed[k] = np.abs(tau).max(), np.abs(v).max()
-        if not np.all(np.isfinite(tau)):
-            error[k:], peak[k:], speed[k:] = np.nan, np.nan, np.nan
+        if not np.all(np.isfinite(tau)) or not np.all(np.isfinite(q)) or speed[k] > 1e3:
+            error[k:], angle[k:], peak[k:], speed[k:] = np.nan, np.nan, np.nan, np.nan
             break
+        past = max(past, float(np.max(np.maximum(lower - q, q - upper))))
         v = v + DT * pin.aba(model, data, q, v, tau)
         q = pin.integrate(model, q, DT * v)
-    return {"error": error, "peak": peak, "speed": speed}
+    if target.rotation is None:
+        angle[:] = 0.0
+    return {"error": error, "angle": angle, "peak": peak, "speed": speed, "past": past}
 
 
-def targets(robot, count: int, seed: int = 0) -> list[np.ndarray]:
-    """Hand positions of postures drawn within 20-80 % of the joint ranges (seeded)."""
+def targets(robot, count: int, seed: int = 0, rotations: bool = False) -> list[Any]:
+    """Hand positions (or poses) of postures drawn within 20-80 % of the joint ranges (seeded)."""
     model, data = robot.model, robot.model.createData()
     frame = model.getFrameId("panda_hand")
     lower, upper = robot.limits()
@@ -206,13 +245,22 @@ def targets(robot, count: int, seed: int = 0) -> list[np.ndarray]:
     for _ in range(count):
         q = lower + (upper - lower) * rng.uniform(0.2, 0.8, size=model.nq)
         pin.framesForwardKinematics(model, data, q)
-        out.append(data.oMf[frame].translation.copy())
+        placement = data.oMf[frame]
+        out.append(
+            (placement.translation.copy(), placement.rotation.copy())
+            if rotations
+            else placement.translation.copy()
+        )
     return out
 
 
-def settled_at(error: np.ndarray, within: float = 1e-3) -> float:
-    """The time from which the error stays below ``within`` [s] (NaN: never)."""
-    above = np.flatnonzero(~(error < within))
+def settled_at(error: np.ndarray, within: float = 1e-3, angle=None, within_angle: float = 0.01) -> float:
+    """The time from which the error stays below ``within`` [m] (and the angle below
+    ``within_angle`` [rad]) [s] (NaN: never)."""
+    inside = error < within
+    if angle is not None:
+        inside &= angle < within_angle
+    above = np.flatnonzero(~inside)
     if above.size == 0:
         return 0.0
     if above[-1] == len(error) - 1:
@@ -220,26 +268,34 @@ def settled_at(error: np.ndarray, within: float = 1e-3) -> float:
     return float((above[-1] + 1) * DT)
 
 
-def position_task(robot, names: list[str], count: int) -> list[dict]:
+def position_task(robot, names: list[str], count: int, pose: bool = False) -> list[dict]:
+    """Step targets (positions, or poses within 1 mm and 0.01 rad): success, time, peak |tau|."""
     rows = []
-    goals = targets(robot, count)
+    goals = targets(robot, count, rotations=pose)
     for name in names:
-        times, peaks, successes = [], [], 0
+        times, peaks, successes, past, diverged = [], [], 0, 0, 0
         for goal in goals:
-            out = run(robot, CONTROLLERS[name], Target(goal.tolist()), POSITION_S.get(name, 5.0))
-            when = settled_at(out["error"])
+            target = Target(goal[0].tolist(), goal[1]) if pose else Target(goal.tolist())
+            duration = POSITION_S.get(name, 5.0) + (3.0 if pose else 0.0)
+            out = run(robot, CONTROLLERS[name], target, duration)
+            when = settled_at(out["error"], angle=out["angle"] if pose else None)
             successes += when == when
             times.append(when)
             peaks.append(np.nanmax(out["peak"]))
+            past += out["past"] > 1e-6
+            diverged += bool(np.isnan(out["error"][-1]))
         finite = [t for t in times if t == t]
         rows.append(
             {
-                "task": "position",
+                "task": "pose" if pose else "position",
                 "controller": name,
                 "success": f"{successes}/{count}",
-                "time_to_1mm_median_s": round(float(np.median(finite)), 3) if finite else math.nan,
-                "time_to_1mm_max_s": round(max(finite), 3) if finite else math.nan,
+                "time_median_s": round(float(np.median(finite)), 3) if finite else math.nan,
+                "time_max_s": round(max(finite), 3) if finite else math.nan,
                 "peak_tau_median_Nm": round(float(np.median(peaks)), 1),
+                "peak_tau_max_Nm": round(float(np.max(peaks)), 1),
+                "past_a_limit": past,
+                "diverged": diverged,
             }
         )
     return rows
@@ -271,6 +327,33 @@ def circle_task(robot, names: list[str]) -> list[dict]:
                 "controller": name,
                 "rms_mm": round(float(np.sqrt(np.nanmean(tracking**2))) * 1000, 3),
                 "max_mm": round(float(np.nanmax(tracking)) * 1000, 3),
+            }
+        )
+    return rows
+
+
+def far_circle_task(robot, names: list[str]) -> list[dict]:
+    """The circle passing out of reach: peak |tau| once it turns, with the feedforward and without."""
+    rows = []
+    for name in names:
+        if not name.startswith("virtual-arms") or "approach" in name:
+            continue
+        damping = {"ratio": 1.0} if "ratio" in name else None
+        peaks = {}
+        for feedforward in (True, False):
+
+            def make(robot, target, feedforward=feedforward):
+                return virtual_arms(robot, target, damping=damping, feedforward=feedforward)
+
+            out = run(robot, make, Target({"circle": FAR_CIRCLE}), 8.0)
+            peaks[feedforward] = float(np.nanmax(out["peak"][round(FAR_CIRCLE["start"] / DT) :]))
+        rows.append(
+            {
+                "task": "far-circle",
+                "controller": name,
+                "peak_tau_feedforward_Nm": round(peaks[True], 1),
+                "peak_tau_without_Nm": round(peaks[False], 1),
+                "ratio": round(peaks[True] / peaks[False], 2),
             }
         )
     return rows
@@ -314,24 +397,35 @@ def compute_task(robot, names: list[str], calls: int = 2000) -> list[dict]:
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
-    parser.add_argument("--task", action="append", choices=["position", "unreachable", "circle", "compute"])
+    parser.add_argument(
+        "--task",
+        action="append",
+        choices=["position", "pose", "unreachable", "circle", "far-circle", "compute"],
+    )
+    parser.add_argument("--limits", action="store_true", help="our law with [limits] joints and velocity on")
     parser.add_argument("--targets", type=int, default=20)
+    parser.add_argument("--backend", choices=["auto", "native", "python"], default="auto")
+    parser.add_argument("--controller", action="append", choices=list(CONTROLLERS))
     args = parser.parse_args()
+    global BACKEND, LIMITS
+    BACKEND, LIMITS = args.backend, args.limits
     robot = load_robot("erd:panda", tip="panda_hand")
-    names = list(CONTROLLERS)
+    names = args.controller or list(CONTROLLERS)
     for optional in ("pink", "mink"):
         try:
             __import__(optional)
         except ImportError:
             print(f"({optional} is not installed: its rows are left out)")
-    tasks = args.task or ["position", "unreachable", "circle", "compute"]
+    tasks = args.task or ["position", "pose", "unreachable", "circle", "far-circle", "compute"]
     for task in tasks:
-        if task == "position":
-            rows = position_task(robot, names, args.targets)
+        if task in ("position", "pose"):
+            rows = position_task(robot, names, args.targets, pose=task == "pose")
         elif task == "unreachable":
             rows = unreachable_task(robot, names)
         elif task == "circle":
             rows = circle_task(robot, names)
+        elif task == "far-circle":
+            rows = far_circle_task(robot, names)
         else:
             rows = compute_task(robot, names)
         keys = [k for k in rows[0] if k != "task"]

@@ -5,9 +5,10 @@ from __future__ import annotations
 import numpy as np
 import pinocchio as pin
 import pytest
+from conftest import runs_agree
 
+from virtualarm_pin import native
 from virtualarm_pin.cli import main
-from virtualarm_pin.exceptions import ParameterError
 from virtualarm_pin.io.scenario import Scenario
 from virtualarm_pin.law.terms import Kinematics
 from virtualarm_pin.sim.stability import check_step
@@ -68,17 +69,24 @@ def test_with_a_ratio_H_never_rises_and_the_run_is_certified():
     assert settled < 0.5 * diagonal.t[np.flatnonzero(error_d >= 1e-3)[-1] + 1]  # 0.61 s against 1.42 s
 
 
-def test_the_step_check_and_the_python_loop_take_the_ratio_and_say_why():
+def test_the_step_check_takes_the_ratio():
     system = hand({"ratio": 1.0}).build()
     mass, _, kinematics = mass_and_stiffness(system, system.q0)
     B = system.resolved[0].damping_at(kinematics)
     check = check_step(system, 1e-3)
     assert check.rho == pytest.approx(np.max(np.linalg.eigvals(np.linalg.solve(mass, B)).real), rel=1e-9)
-    result = hand({"ratio": 1.0}, duration=0.05).run()
-    assert result.meta["backend"] == "python"
-    assert result.meta["backend_reason"] == "damping = { ratio } (arm 'hand') is not compiled"
-    with pytest.raises(ParameterError, match=r"damping = \{ ratio \} .* is not compiled"):
-        hand({"ratio": 1.0}, duration=0.05, backend="native").run()
+
+
+@pytest.mark.parametrize("integrator", ["semi_implicit_euler", "rk4"])
+def test_the_compiled_loop_runs_the_ratio_as_the_python_loop(integrator):
+    if not native.available():
+        pytest.skip(f"compiled loop not built ({native.IMPORT_ERROR})")
+    scenario = hand({"ratio": 0.8, "floor": 0.2}, duration=0.3)
+    scenario.data["sim"]["integrator"] = integrator
+    system = scenario.build()
+    python, compiled = runs_agree(system, duration=0.3, dt=1e-3, integrator=integrator)
+    assert compiled.meta["backend"] == "native" and python.meta["backend"] == "python"
+    assert np.ptp(python.q, axis=0).max() > 1e-2  # it moved
 
 
 @pytest.mark.parametrize(

@@ -31,9 +31,10 @@ LIMIT = 0.6  # [rad]: the tight limits of the test arm
 
 
 def tight_planar3():
-    """The paper's link as a 3-joint arm with limits +-0.6 rad and efforts of 10 N m."""
+    """The paper's link as a 3-joint arm with limits +-0.6 rad, efforts of 10 N m, 1.5 rad/s."""
     text = planar_n_urdf(3).replace(
-        'lower="-31.4159" upper="31.4159" effort="1000"', f'lower="-{LIMIT}" upper="{LIMIT}" effort="10"'
+        'lower="-31.4159" upper="31.4159" effort="1000" velocity="100"',
+        f'lower="-{LIMIT}" upper="{LIMIT}" effort="10" velocity="1.5"',
     )
     assert text.count(f'upper="{LIMIT}"') == 3
     return load_robot(text)
@@ -116,9 +117,40 @@ def test_each_subsystem_carries_an_equal_share_of_the_barrier():
     assert U > 0 and np.count_nonzero(gradient) == 2
     for a, b in zip(with_barrier.subsystem_sum().subsystems(), without.subsystem_sum().subsystems()):
         got, plain = a.torque(q, v, 3.0), b.torque(q, v, 3.0)
-        assert close(got.tau, plain.tau - 0.5 * gradient) and np.isclose(got.U, 0.5 * U)
+        drag = with_barrier.barrier.drag(q, v)  # braking toward the limits it nears
+        assert np.any(drag != 0.0)
+        assert close(got.tau, plain.tau + 0.5 * (drag - gradient)) and np.isclose(got.U, 0.5 * U)
     total = with_barrier.subsystem_sum().evaluate(q, v, 3.0)
     assert np.isclose(total.U, U)
+
+
+def test_the_drags_only_take_energy_and_act_where_they_say():
+    """Braking toward a limit inside the band, drag past a velocity limit: f . v <= 0, else zero."""
+    rob = tight_planar3()
+    barrier = JointLimitBarrier.of_model(rob.model, LimitsConfig(joints=True, velocity=True, braking=3.0))
+    speed = barrier.speed
+    rng = np.random.default_rng(7)
+    for _ in range(200):
+        q = rng.uniform(-LIMIT, LIMIT, 3)
+        v = rng.normal(scale=2.0 * speed[0], size=3)
+        force = barrier.drag(q, v)
+        assert force @ v <= 0.0
+        x = np.minimum(q + LIMIT, LIMIT - q)
+        away = np.where(q + LIMIT <= LIMIT - q, v > 0, v < 0)
+        quiet = (x >= barrier.margin / 2 * 2) | away
+        assert np.all(force[quiet & (np.abs(v) <= speed)] == 0.0)
+    q = np.array([LIMIT - 0.02, 0.0, 0.0])  # deep in the band, moving toward the limit: braked
+    assert (
+        barrier.drag(q, np.array([0.5, 0.0, 0.0]))[0] < 0.0 == barrier.drag(q, np.array([-0.5, 0.0, 0.0]))[0]
+    )
+
+
+@pytest.mark.parametrize("backend", BACKENDS)
+def test_with_the_drags_on_H_never_rises(backend):
+    limits = LimitsConfig(joints=True, margin=0.15, stiffness=50.0, braking=5.0, velocity=True)
+    result = simulate(reaching_out(limits), duration=2.0, dt=1e-3, backend=backend)
+    assert result.meta["H_step_max_rise"] <= 1e-12 and result.meta["certified"] is True
+    assert np.all(np.abs(result.q) < LIMIT)
 
 
 @pytest.mark.parametrize("backend", BACKENDS)
@@ -153,7 +185,9 @@ def test_the_torque_rate_is_limited_per_step(backend):
 def test_compiled_and_python_runs_agree_with_every_limit_on(integrator):
     if not native.available():
         pytest.skip("compiled loop not built")
-    limits = LimitsConfig(joints=True, margin=0.15, stiffness=50.0, effort=True, torque_rate=500.0)
+    limits = LimitsConfig(
+        joints=True, margin=0.15, stiffness=50.0, effort=True, torque_rate=500.0, braking=5.0, velocity=True
+    )
     runs = runs_agree(reaching_out(limits), duration=0.3, dt=1e-3, integrator=integrator)  # stops at 0.341 s
     for key in (
         "clamp_effort_steps",
@@ -315,9 +349,7 @@ UNREACHABLE = [1.5, 0.0, 0.5]
 
 
 @pytest.mark.parametrize("backend", BACKENDS)
-@pytest.mark.parametrize(
-    ("barrier", "when"), [(True, 0.2262), (False, 0.6378)], ids=["barrier", "no-barrier"]
-)
+@pytest.mark.parametrize(("barrier", "when"), [(True, 0.226), (False, 0.6378)], ids=["barrier", "no-barrier"])
 def test_a_rate_clamp_that_feeds_the_loop_stops_the_run_naming_torque_rate(backend, barrier, when):
     """An unreachable target at torque_rate 1000: once the clamp has fed more than H(0), stop."""
     from virtualarm_pin.exceptions import ClampFedEnergy

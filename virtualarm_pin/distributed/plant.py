@@ -184,7 +184,7 @@ class Plant:
         total = np.add.reduce(both, axis=0)  # row by row in arm order: the same sums every run
         tau = total[:nv]
         if self._safety and not self.alive.all():  # a silent node's guard terms
-            kinematics = Kinematics(self.system.model, self._data, q)
+            kinematics = Kinematics(self.system.model, self._data, q, v=v)
             for silent in np.flatnonzero(~self.alive).tolist():
                 tau = tau + self._safety[silent].guards(kinematics)[0]
         return tau, total[nv:]

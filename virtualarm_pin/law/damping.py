@@ -10,11 +10,20 @@ its springs (M-orthonormal :math:`\Phi`), and
 
 damps every mode at the ratio :math:`\zeta` (the linearised loop of that arm alone has it exactly),
 the modes the springs leave free (the null space, :math:`\omega = 0`) at the floor f of the
-largest frequency. B^i is symmetric positive definite, so the damping only dissipates:
+largest frequency. With :math:`K_i = J^\top W J` (J the k stacked rows of its tasks, W their
+weights) only k modes are springs: the eigenpairs :math:`(\omega_k^2, v_k)` of the k x k matrix
+:math:`W^{1/2} J M^{-1} J^\top W^{1/2}` give them (:math:`M\phi_k = J^\top W^{1/2} v_k/\omega_k`),
+so, with :math:`c = f\,\omega_{\max}`,
+
+.. math::
+    B^i = 2\zeta \Big(c\, M + \sum_{\omega_k > c} \frac{\omega_k - c}{\omega_k^2}
+          (J^\top W^{1/2} v_k)(J^\top W^{1/2} v_k)^\top\Big)
+
+(no eigenproblem of size nv; the compiled loop computes the same, ``native/damping.hpp``).
+B^i is symmetric positive definite, so the damping only dissipates:
 :math:`\dot H = -\dot\theta^\top B \dot\theta \le 0` holds as with a constant B, and H still
-certifies the run. It is recomputed at every evaluation of the law (every step, and every stage
-of RK4): a function of the state alone, as the rest of the law. The compiled loop does not have
-it yet (refused by name; the Python loop runs).
+certifies the run. It is recomputed at every evaluation of the law (every step and every stage
+of RK4: 1 kHz at dt = 1 ms), a function of the state alone, as the rest of the law.
 """
 
 from __future__ import annotations
@@ -62,12 +71,17 @@ class DampingRatio:
             )
         return cls(float(values["ratio"]), float(values["floor"]))
 
-    def matrix(self, mass: np.ndarray, stiffness: np.ndarray) -> np.ndarray:
-        """B (nv, nv) [N m s/rad] for the mass matrix M and the arm's stiffness K (both (nv, nv))."""
-        lower = np.linalg.cholesky(mass)
-        half = np.linalg.solve(lower, stiffness)
-        values, vectors = np.linalg.eigh(np.linalg.solve(lower, half.T).T)  # L^-1 K L^-T
+    def matrix(self, mass: np.ndarray, jacobian: np.ndarray, weights: np.ndarray) -> np.ndarray:
+        """B (nv, nv) [N m s/rad] for the mass matrix M (nv, nv) and the arm's tasks.
+
+        ``jacobian`` J (k, nv) and ``weights`` W (k,) are its tasks' stacked rows, K = J^T W J
+        (the module's text).
+        """
+        root = np.sqrt(weights)[:, None] * jacobian  # W^1/2 J
+        values, vectors = np.linalg.eigh(root @ np.linalg.solve(mass, root.T))  # omega^2, v_k
         omega = np.sqrt(np.maximum(values, 0.0))
-        omega = np.maximum(omega, self.floor * max(float(omega.max()), 0.0))
-        modes = lower @ vectors  # M Phi, Phi = L^-T U
-        return modes @ np.diag(2.0 * self.ratio * omega) @ modes.T
+        low = self.floor * float(omega.max(initial=0.0))  # f omega_max
+        spring = omega > low
+        modes = root.T @ vectors[:, spring]  # M phi_k omega_k = J^T W^1/2 v_k
+        weight = (omega[spring] - low) / omega[spring] ** 2
+        return 2.0 * self.ratio * (low * mass + (modes * weight) @ modes.T)

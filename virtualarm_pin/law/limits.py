@@ -17,6 +17,21 @@ the subsystems, -(1/n) dU/dtheta each, and U counts in H (eq. (11) + U), which t
 never rises in continuous time: a run starting with H(0) below :meth:`JointLimitBarrier.wall`
 never reaches a limit. Continuous joints have no limits and no barrier.
 
+**Near a limit the barrier also brakes**: a joint moving toward its nearer limit inside the band
+meets a drag :math:`f_j = -b\, m_j\, |\dot\theta_j|\, \dot\theta_j / d \cdot s(x)` (m_j =
+1/(M^-1)_jj, its effective inertia at the start posture, b the ``braking`` [-], s a smoothstep
+from 0 at the band's edge to 1 at half its width), and nothing when it moves away: its kinetic
+energy toward the limit falls by about :math:`e^{-b}` across the outer half of the band whatever
+its speed was, so it does not reach the barrier's stiff part fast (the spike and the divergence
+at 1 ms a fast entry gave). A drag only takes energy: :math:`\dot H` gains
+:math:`f\cdot\dot\theta \le 0`, and H still certifies the run.
+
+**Velocity limits** (``velocity = true``, the model's, the URDF's ``<limit velocity>``): past its
+limit a joint meets
+:math:`f_j = -(m_j / T)(|\dot\theta_j| - \dot\theta_{j,\max})\,\mathrm{sign}\,\dot\theta_j`,
+T = ``SPEED_TIME`` (5 ms), also a pure dissipation; and the feedforward of moving targets keeps its
+reference motion within them (:mod:`virtualarm_pin.law.feedforward`).
+
 **Torque limits** clamp what the actuators receive, not the law: |tau_j| <= effort_j (the
 model's effort limits) and |tau_j(k) - tau_j(k-1)| <= rate * dt. A clamp can inject energy; the
 steps on which it acted are counted per joint, and a run where it acted is not certified.
@@ -37,6 +52,14 @@ from virtualarm_pin.law.terms import Build, Kinematics, Term, TermOutput
 
 #: Where the barrier's rational branch hands over to its Taylor continuation, as a part of d.
 CONTINUATION = 0.1
+#: T [s]: the time constant of the drag past a velocity limit, m_j / T its gain.
+SPEED_TIME = 5e-3
+
+
+def smoothstep(u: np.ndarray) -> np.ndarray:
+    """3u^2 - 2u^3 on [0, 1], 0 below, 1 above."""
+    u = np.clip(u, 0.0, 1.0)
+    return u * u * (3.0 - 2.0 * u)
 
 
 def band_profile(x: np.ndarray, d: float, k: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -74,6 +97,8 @@ class LimitsConfig:
         joints: the joint-limit barrier on.
         margin: d, the width of the band where the barrier acts [rad or m].
         stiffness: k, its curvature at the band's edge [N m/rad or N/m].
+        braking: b, the drag toward a limit inside the band [-] (0: none).
+        velocity: the drag past the model's velocity limits on.
         effort: clamp |tau_j| at the model's effort limits.
         torque_rate: largest |d tau_j/dt| [N m/s]; None: no rate limit.
 
@@ -82,6 +107,8 @@ class LimitsConfig:
     joints: bool = False
     margin: float = 0.1
     stiffness: float = 100.0
+    braking: float = 3.0
+    velocity: bool = False
     effort: bool = False
     torque_rate: float | None = None
 
@@ -90,6 +117,8 @@ class LimitsConfig:
             value = getattr(self, key)
             if not np.isfinite(value) or value <= 0:
                 raise ParameterError(f"limits.{key}", f"must be positive and finite, got {value}")
+        if not np.isfinite(self.braking) or self.braking < 0:
+            raise ParameterError("limits.braking", f"must be zero or positive and finite, got {self.braking}")
         if self.torque_rate is not None and (not np.isfinite(self.torque_rate) or self.torque_rate <= 0):
             raise ParameterError(
                 "limits.torque_rate", f"must be positive and finite [N m/s], got {self.torque_rate}"
@@ -114,6 +143,9 @@ class JointLimitBarrier:
         q_index, v_index: each limited joint's place in q and in v.
         lower, upper: their limits [rad or m].
         margin: d [rad or m]; stiffness: k [N m/rad or N/m].
+        inertia: m_j = 1/(M^-1)_jj at the start posture, every joint (nv,) [kg m^2 or kg].
+        braking: b, the drag toward a limit in the band [-].
+        speed: each joint's velocity limit (nv,) [rad/s or m/s] (inf: none), or None: off.
         names: the joints' names (messages).
 
     """
@@ -124,18 +156,26 @@ class JointLimitBarrier:
     upper: np.ndarray
     margin: float
     stiffness: float
+    inertia: np.ndarray
+    braking: float = 0.0
+    speed: np.ndarray | None = None
     names: tuple[str, ...] = field(default=())
 
     @classmethod
-    def of_model(cls, model: pin.Model, config: LimitsConfig) -> JointLimitBarrier:
-        """The barrier of every 1-dof joint of ``model`` with finite limits.
+    def of_model(
+        cls, model: pin.Model, config: LimitsConfig, q0: np.ndarray | None = None
+    ) -> JointLimitBarrier:
+        """The barrier of ``config``: every 1-dof joint with finite limits, the velocity limits.
+
+        Joints only where ``config.joints``, velocity limits where ``config.velocity``; the
+        inertias m_j are taken at q0 (default: the neutral configuration).
 
         Raises:
             ParameterError: a joint whose range is narrower than two margins (no free band).
 
         """
         rows = []
-        for j in range(1, model.njoints):
+        for j in range(1, model.njoints if config.joints else 1):
             joint = model.joints[j]
             if joint.nq != 1:  # continuous joints (cos, sin): no limits
                 continue
@@ -150,6 +190,11 @@ class JointLimitBarrier:
                 )
             rows.append((joint.idx_q, joint.idx_v, lo, hi, model.names[j]))
         q_index, v_index, lower, upper, names = zip(*rows) if rows else ((), (), (), (), ())
+        mass = pin.crba(model, model.createData(), pin.neutral(model) if q0 is None else q0)
+        speed = None
+        if config.velocity:
+            limit = np.array(model.velocityLimit, dtype=float)
+            speed = np.where(np.isfinite(limit) & (limit > 0), limit, np.inf)
         return cls(
             q_index=np.array(q_index, dtype=int),
             v_index=np.array(v_index, dtype=int),
@@ -157,6 +202,9 @@ class JointLimitBarrier:
             upper=np.array(upper, dtype=float),
             margin=config.margin,
             stiffness=config.stiffness,
+            inertia=1.0 / np.diag(np.linalg.inv(np.triu(mass) + np.triu(mass, 1).T)),
+            braking=config.braking,
+            speed=speed,
             names=tuple(names),
         )
 
@@ -180,6 +228,25 @@ class JointLimitBarrier:
         gradient[self.v_index] = np.where(lower_side, slope, -slope)  # dx/dtheta = +1 or -1
         return float(value.sum()), gradient
 
+    def drag(self, q: np.ndarray, v: np.ndarray) -> np.ndarray:
+        """The braking toward a limit in the band and the drag past the velocity limits (nv,) [N m]."""
+        force = np.zeros(len(v))
+        if self.braking > 0 and self.q_index.size:
+            theta, speed = q[self.q_index], v[self.v_index]
+            below, above = theta - self.lower, self.upper - theta
+            lower_side = below <= above
+            toward = np.where(lower_side, speed < 0, speed > 0)
+            x = np.where(lower_side, below, above)
+            s = smoothstep(2.0 * (1.0 - x / self.margin))
+            m = self.inertia[self.v_index]
+            force[self.v_index] = np.where(
+                toward, -self.braking * m * np.abs(speed) * speed / self.margin * s, 0.0
+            )
+        if self.speed is not None:
+            over = np.maximum(np.abs(v) - self.speed, 0.0)
+            force -= self.inertia / SPEED_TIME * over * np.sign(v)
+        return force
+
     def curvature(self, q: np.ndarray, nv: int) -> np.ndarray:
         """The diagonal of the Hessian of U (nv,) at q [N m/rad]."""
         out = np.zeros(nv)
@@ -201,6 +268,9 @@ class JointLimitBarrier:
             "upper": self.upper,
             "margin": self.margin,
             "stiffness": self.stiffness,
+            "inertia": self.inertia,
+            "braking": self.braking,
+            "speed": self.speed if self.speed is not None else np.zeros(0),
         }
 
 
@@ -224,6 +294,8 @@ class LimitShare(Term):
             "joints": (is_boolean, "true or false"),
             "margin": (is_number, "a number [rad or m]"),
             "stiffness": (is_number, "a number [N m/rad or N/m]"),
+            "braking": (is_number, "a number [-] (0: no braking)"),
+            "velocity": (is_boolean, "true or false"),
             "effort": (is_boolean, "true or false"),
             "torque_rate": (is_number, "a number [N m/s]"),
         }
@@ -232,10 +304,11 @@ class LimitShare(Term):
     share: float
 
     def evaluate(self, kinematics: Kinematics, lam: float) -> TermOutput:
-        """-share dU/dtheta [N m] and share U [J]."""
-        barrier = self.barrier
-        energy, gradient = kinematics.once(id(barrier), barrier.evaluate, kinematics.q, kinematics.model.nv)
-        return -self.share * gradient, self.share * energy, {}
+        """-share (dU/dtheta - the drags) [N m] and share U [J]."""
+        barrier, q = self.barrier, kinematics.q
+        energy, gradient = kinematics.once(id(barrier), barrier.evaluate, q, kinematics.model.nv)
+        drag = kinematics.once((id(barrier), "drag"), barrier.drag, q, kinematics.v)
+        return self.share * (drag - gradient), self.share * energy, {}
 
     @classmethod
     def build(cls, build: Build) -> tuple[dict[str, Any], list[tuple[Term, ...]]]:
@@ -244,7 +317,8 @@ class LimitShare(Term):
         Each of the n arms carries 1/n of the barrier.
         """
         limits = build.options.get("limits") or LimitsConfig()
-        barrier = JointLimitBarrier.of_model(build.model, limits) if limits.joints else None
+        on = limits.joints or limits.velocity
+        barrier = JointLimitBarrier.of_model(build.model, limits, build.q0) if on else None
         effort = effort_limits(build.model, build.robot.joint_names) if limits.effort else None
         n = len(build.frame_ids)
         terms: list[tuple[Term, ...]] = [
@@ -269,14 +343,17 @@ class LimitShare(Term):
         """What ``[limits]`` turns on: the barrier's joints and its wall, the clamps' limits."""
         out: dict[str, Any] = {}
         barrier = system.barrier
-        if barrier is not None:
+        if barrier is not None and barrier.q_index.size:
             out["barrier"] = {
                 "joints": list(barrier.names),
                 "margin": barrier.margin,
                 "stiffness": barrier.stiffness,
+                "braking": barrier.braking,
                 "wall_J": barrier.wall(),
                 "H0_J": start_energy,
             }
+        if barrier is not None and barrier.speed is not None:
+            out["velocity"] = [float(x) if np.isfinite(x) else None for x in barrier.speed]
         if system.effort is not None:
             out["effort"] = system.effort.tolist()
         if system.limits.torque_rate is not None:
@@ -292,10 +369,14 @@ class LimitShare(Term):
             held = "no joint can" if barrier["H0_J"] < barrier["wall_J"] else "a joint could"
             lines.append(
                 f"joint-limit barrier on {', '.join(barrier['joints']) or 'no joint'}: margin "
-                f"{barrier['margin']:g}, stiffness {barrier['stiffness']:g}; U at a limit "
+                f"{barrier['margin']:g}, stiffness {barrier['stiffness']:g}, braking "
+                f"{barrier.get('braking', 0.0):g}; U at a limit "
                 f"{barrier['wall_J']:.4g} J, H(0) {barrier['H0_J']:.4g} J: while H does not rise, {held} "
                 "reach its limit"
             )
+        if "velocity" in section:
+            limits = ", ".join("none" if x is None else f"{x:g}" for x in section["velocity"])
+            lines.append(f"velocity limits (a drag past them): {limits} rad/s (or m/s)")
         if "effort" in section:
             lines.append("effort clamp: " + ", ".join(f"{e:g}" for e in section["effort"]) + " N m (or N)")
         if "torque_rate" in section:

@@ -6,10 +6,16 @@ rotations along the shortest arc, as slerp) or :class:`Circle`. Every path holds
 point before its first time and its last point after its last time.
 
 ``position(t)`` gives (X*(t) [m], dX*/dt [m/s]); ``rotation(t)`` gives (R*(t), omega*(t) [rad/s],
-world frame). Min-jerk time scaling on each segment of duration T, s = (t - t_i) / T:
+world frame); ``acceleration(t)`` the second derivative (d2X*/dt2 [m/s^2], or d omega*/dt
+[rad/s^2]: the feedforward's, :mod:`virtualarm_pin.law.feedforward`). Min-jerk time scaling on
+each segment of duration T, s = (t - t_i) / T:
 
 .. math::
-    \sigma(s) = 10 s^3 - 15 s^4 + 6 s^5, \qquad \dot\sigma = (30 s^2 - 60 s^3 + 30 s^4) / T
+    \sigma(s) = 10 s^3 - 15 s^4 + 6 s^5, \quad \dot\sigma = (30 s^2 - 60 s^3 + 30 s^4) / T,
+    \quad \ddot\sigma = (60 s - 180 s^2 + 120 s^3) / T^2
+
+(linear segments: no acceleration inside a segment; the jumps of velocity at their waypoints
+are not fed forward).
 
 A new kind of path is one class here, registered in :data:`PATHS`, and one case in
 ``native/paths.hpp`` (or the compiled loop refuses it by name).
@@ -29,11 +35,15 @@ from virtualarm_pin.exceptions import ParameterError
 INTERPOLATIONS = ("linear", "min_jerk")
 
 
-def _scaling(interpolation: str, s: float, duration: float) -> tuple[float, float]:
-    """(sigma(s), d sigma/dt) of a segment [-, 1/s]."""
+def _scaling(interpolation: str, s: float, duration: float) -> tuple[float, float, float]:
+    """(sigma(s), d sigma/dt, d2 sigma/dt2) of a segment [-, 1/s, 1/s^2]."""
     if interpolation == "linear":
-        return s, 1.0 / duration
-    return 10 * s**3 - 15 * s**4 + 6 * s**5, (30 * s**2 - 60 * s**3 + 30 * s**4) / duration
+        return s, 1.0 / duration, 0.0
+    return (
+        10 * s**3 - 15 * s**4 + 6 * s**5,
+        (30 * s**2 - 60 * s**3 + 30 * s**4) / duration,
+        (60 * s - 180 * s**2 + 120 * s**3) / duration**2,
+    )
 
 
 @dataclass(frozen=True)
@@ -54,6 +64,10 @@ class Path:
     def rotation(self, t: float) -> tuple[np.ndarray, np.ndarray]:
         """(R*(t), omega*(t) [rad/s]) of a rotation path."""
         raise TypeError(f"a {self.kind} path has no rotations")
+
+    def acceleration(self, t: float) -> np.ndarray:
+        """d2X*/dt2 [m/s^2] of a position path, d omega*/dt [rad/s^2] of a rotation path (3,)."""
+        return np.zeros(3)
 
     def compiled(self) -> dict[str, Any]:
         """The fields of the compiled ``PathSpec`` this path fills (besides its kind)."""
@@ -93,33 +107,45 @@ class Waypoints(Path):
         """True when two waypoints differ."""
         return bool(np.ptp(self.points, axis=0).max() > 0)
 
-    def _segment(self, t: float) -> tuple[int, float, float]:
-        """(segment i, sigma, d sigma/dt) at t; i = -1 before the start, k-1 after the end."""
+    def _segment(self, t: float) -> tuple[int, float, float, float]:
+        """(segment i, sigma, d sigma/dt, d2 sigma/dt2) at t, held before the start and after the end."""
         times = self.times
         if t <= times[0]:
-            return 0, 0.0, 0.0
+            return 0, 0.0, 0.0, 0.0
         if t >= times[-1]:
-            return len(times) - 2, 1.0, 0.0
+            return len(times) - 2, 1.0, 0.0, 0.0
         i = int(np.searchsorted(times, t, side="right")) - 1
         duration = float(times[i + 1] - times[i])
-        sigma, rate = _scaling(self.interpolation, (t - times[i]) / duration, duration)
-        return i, sigma, rate
+        return i, *_scaling(self.interpolation, (t - times[i]) / duration, duration)
+
+    def _step(self, i: int) -> np.ndarray:
+        """Segment i's displacement: a position difference [m], or the world arc [rad] of a rotation."""
+        if self.points.ndim == 3:
+            return pin.log3(self.points[i + 1] @ self.points[i].T)
+        return self.points[i + 1] - self.points[i]
 
     def position(self, t: float) -> tuple[np.ndarray, np.ndarray]:
         """X*(t) and its velocity."""
         if len(self.times) == 1:
             return self.points[0], np.zeros(3)
-        i, sigma, rate = self._segment(t)
-        step = self.points[i + 1] - self.points[i]
+        i, sigma, rate, _ = self._segment(t)
+        step = self._step(i)
         return self.points[i] + sigma * step, rate * step
 
     def rotation(self, t: float) -> tuple[np.ndarray, np.ndarray]:
         """R*(t) along the shortest arc between waypoints, and its world angular velocity."""
         if len(self.times) == 1:
             return self.points[0], np.zeros(3)
-        i, sigma, rate = self._segment(t)
-        arc = pin.log3(self.points[i + 1] @ self.points[i].T)  # world frame
+        i, sigma, rate, _ = self._segment(t)
+        arc = self._step(i)  # world frame
         return pin.exp3(sigma * arc) @ self.points[i], rate * arc
+
+    def acceleration(self, t: float) -> np.ndarray:
+        """Sigma's second derivative times the segment's step (the arc of a rotation)."""
+        if len(self.times) == 1:
+            return np.zeros(3)
+        i, _, _, second = self._segment(t)
+        return second * self._step(i)
 
     def compiled(self) -> dict[str, Any]:
         """Waypoints (as rows), times and the interpolation."""
@@ -165,6 +191,12 @@ class Circle(Path):
         moving = 1.0 if t > self.start else 0.0
         point = self.center + self.radius * (np.cos(angle) * u + np.sin(angle) * w)
         return point, moving * self.radius * omega * (-np.sin(angle) * u + np.cos(angle) * w)
+
+    def acceleration(self, t: float) -> np.ndarray:
+        """The centripetal acceleration -omega^2 (X* - center) once it turns [m/s^2]."""
+        if t <= self.start:
+            return np.zeros(3)
+        return -((2 * np.pi * self.frequency) ** 2) * (self.position(t)[0] - self.center)
 
     def compiled(self) -> dict[str, Any]:
         """Center, radius, in-plane axes, frequency, start."""

@@ -31,12 +31,11 @@ import pinocchio as pin
 
 from virtualarm_pin.law import limits, obstacles
 from virtualarm_pin.law.damping import DampingRatio
+from virtualarm_pin.law.feedforward import velocity_limits, velocity_scale, weighted_inverse
 from virtualarm_pin.law.potentials import Potential, PotentialTerm, manipulability, potential_at
 from virtualarm_pin.law.tasks import TASKS, PointTask, Task
 from virtualarm_pin.law.terms import Combiner, Field, Kinematics, Term, term_fields
 
-#: mu of the damped pseudo-inverse of the velocity feedforward [m or rad].
-FEEDFORWARD_DAMPING = 1e-3
 #: Every kind of term, in the order their fields stand in the record (the compiled side has the same).
 TERM_KINDS: tuple[type[Term], ...] = (*TASKS.values(), PotentialTerm, *limits.KINDS, *obstacles.KINDS)
 #: The fields the kinds record, by name.
@@ -74,10 +73,11 @@ class ResolvedArm:
         """B^i (nv, nv) [N m s/rad] at the state of ``kinematics``: its diagonal, or from its ratio."""
         if self.ratio is None:
             return np.diag(self.damping)
-        model, q = kinematics.model, kinematics.q
-        mass = kinematics.once("mass", _mass, model, q)
-        stiffness = sum((t.curvature(kinematics, 0.0) for t in self.tasks), np.zeros((model.nv, model.nv)))
-        return self.ratio.matrix(mass, stiffness)
+        model, data, t = kinematics.model, kinematics.data, kinematics.t
+        mass = kinematics.once("mass", _mass, model, kinematics.q)
+        jacobian = np.vstack([task.jacobian(model, data, t) for task in self.tasks])
+        weights = np.concatenate([task.weight for task in self.tasks])
+        return self.ratio.matrix(mass, jacobian, weights)
 
     @property
     def tasks(self) -> tuple[Task, ...]:
@@ -138,6 +138,8 @@ class Subsystem:
         self.model, self.arm = model, arm
         self._data: pin.Data | None = None
         self._feedforward = arm.feedforward and arm.moving  # fixed for the arm's life
+        self._velocity_limit = velocity_limits(model)
+        self._motion: pin.Data | None = None  # the reference motion's kinematics (feedforward)
         self._tasks = arm.tasks
         if not self._tasks:
             raise ValueError(f"arm {arm.name!r} has no task (every arm has its point task)")
@@ -177,7 +179,7 @@ class Subsystem:
                 take over a dropped one's share of them).
 
         """
-        return self.law(Kinematics(self.model, self.data, q, t), v, lam, gravity_share, scale)
+        return self.law(Kinematics(self.model, self.data, q, t, v), v, lam, gravity_share, scale)
 
     def law(
         self,
@@ -189,10 +191,8 @@ class Subsystem:
     ) -> SubsystemOutput:
         r"""Eq. (9) from kinematics already computed at the state (see :meth:`torque`).
 
-        With a moving target and ``feedforward``, the damping acts on
-        :math:`\dot\theta - \dot\theta^*_i`, :math:`\dot\theta^*_i = J_i^\top (J_i J_i^\top +
-        \mu^2 I)^{-1} r_i` the joint velocity that moves the arm's point (and frame) with its
-        target (J_i its tasks' Jacobians, r_i their targets' rates, mu = FEEDFORWARD_DAMPING): the
+        With a moving target and ``feedforward``, the damping acts about the target's reference
+        motion and its inertia is fed forward (:mod:`virtualarm_pin.law.feedforward`): the
         damping no longer drags the arm behind a moving target. It stays a dissipation about that
         reference motion, and is the paper's law again where the target stops.
         """
@@ -212,20 +212,32 @@ class Subsystem:
             if more:
                 records = {**records, **more}
         share = arm.gravity_share if gravity_share is None else gravity_share
-        if self._feedforward:
-            v = v - self._reference_velocity(kinematics)
         tau = delta if joint is None else delta + joint
-        damped = arm.damping * v if arm.ratio is None else arm.damping_at(kinematics) @ v
-        tau = tau - damped + share * kinematics.gravity()  # (9)
+        if self._feedforward:
+            damping = arm.damping_at(kinematics)
+            tau = tau - damping @ v + self._reference_torque(kinematics, damping)
+        else:
+            tau = tau - (arm.damping * v if arm.ratio is None else arm.damping_at(kinematics) @ v)
+        tau = tau + share * kinematics.gravity()  # (9)
         return SubsystemOutput(tau, delta, E, U, records)
 
-    def _reference_velocity(self, kinematics: Kinematics) -> np.ndarray:
-        """Theta_dot*_i: the damped least-squares joint velocity that follows its moving targets."""
-        model, data, t = self.model, kinematics.data, kinematics.t
+    def _reference_torque(self, kinematics: Kinematics, damping: np.ndarray) -> np.ndarray:
+        """B theta_dot* + rnea(theta, theta_dot*, theta_ddot*) - g: what its moving targets feed forward."""
+        model, data, q, t = self.model, kinematics.data, kinematics.q, kinematics.t
         jacobian = np.vstack([task.jacobian(model, data, t) for task in self._tasks])
         rate = np.concatenate([task.rate(model, data, t) for task in self._tasks])
-        gram = jacobian @ jacobian.T + FEEDFORWARD_DAMPING**2 * np.eye(len(rate))
-        return jacobian.T @ np.linalg.solve(gram, rate)
+        velocity, push = weighted_inverse(jacobian, damping, rate)
+        c = velocity_scale(velocity, self._velocity_limit)
+        velocity, push = c * velocity, c * push
+        if self._motion is None:
+            self._motion = model.createData()
+        pin.forwardKinematics(model, self._motion, q, velocity, np.zeros(model.nv))
+        drift = np.concatenate(
+            [task.acceleration(model, data, t, self._motion, c * c) for task in self._tasks]
+        )
+        mass = kinematics.once("mass", _mass, model, q)
+        acceleration, _ = weighted_inverse(jacobian, mass, drift)
+        return push + pin.rnea(model, self._motion, q, velocity, acceleration) - kinematics.gravity()
 
     def guards(self, kinematics: Kinematics) -> tuple[np.ndarray, float]:
         """Its guard terms that no other subsystem can take over: their force (nv,) [N m], energy [J].
@@ -325,7 +337,7 @@ class SubsystemSum:
     def evaluate(self, q: np.ndarray, v: np.ndarray, lam: float, t: float = 0.0) -> ControlOutput:
         """tau, delta and the recorded quantities at (q, v), time t [s], for multiplier ``lam``."""
         model, data = self.model, self.data
-        kinematics = Kinematics(model, data, q, t)
+        kinematics = Kinematics(model, data, q, t, v)
         outputs = [s.law(kinematics, v, lam, share) for s, share in zip(self._subsystems, self._shares)]
         oMf = data.oMf  # every arm's point task has placed its frame
         positions = np.array([oMf[a.frame_id].translation for a in self.arms])

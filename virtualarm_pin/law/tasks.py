@@ -108,6 +108,17 @@ class Task(Term, ABC):
         """The target's part r of de/dt = r - J theta_dot (k,): zero for a fixed target."""
 
     @abstractmethod
+    def acceleration(
+        self, model: pin.Model, data: pin.Data, t: float, motion: pin.Data, scale: float = 1.0
+    ) -> np.ndarray:
+        """The rows a (k,) of J theta_ddot* = a, the reference motion's acceleration.
+
+        ``scale`` times the target's part of d2e/dt2, less the drift Jdot theta_dot*
+        (``motion``: the forward kinematics of the reference motion (q, theta_dot*, 0),
+        :mod:`virtualarm_pin.law.feedforward`).
+        """
+
+    @abstractmethod
     def compiled(self) -> dict[str, Any]:
         """The fields of the compiled ``TaskSpec`` this task fills (besides kind, arm and point)."""
 
@@ -189,6 +200,14 @@ class PointTask(Task):
     def rate(self, model: pin.Model, data: pin.Data, t: float) -> np.ndarray:
         """DX*/dt over the controlled axes [m/s]."""
         return self.target_at(t)[1][self._rows]  # type: ignore[attr-defined]
+
+    def acceleration(
+        self, model: pin.Model, data: pin.Data, t: float, motion: pin.Data, scale: float = 1.0
+    ) -> np.ndarray:
+        """Scale times d2X*/dt2 less the point's drift acceleration, over the controlled axes [m/s^2]."""
+        target = self.path.acceleration(t) if self.path is not None else np.zeros(3)
+        drift = pin.getFrameClassicalAcceleration(model, motion, self.frame_id, LWA).linear
+        return (scale * target - drift)[self._rows]  # type: ignore[attr-defined]
 
     def compiled(self) -> dict[str, Any]:
         """Its target [m], weights [N/m] and path."""
@@ -363,6 +382,20 @@ class OrientationTask(Task):
         _, omega = self.target_at(t)
         _, difference = self.rotation_error(model, data, t)
         return (pin.Jlog3(difference) @ omega)[self._rows]  # type: ignore[attr-defined]
+
+    def acceleration(
+        self, model: pin.Model, data: pin.Data, t: float, motion: pin.Data, scale: float = 1.0
+    ) -> np.ndarray:
+        """Jlog3 d omega*/dt (times ``scale``) less Jlog3^T times the drift [rad/s^2].
+
+        The drift is the frame's angular acceleration in ``motion``; the rate of Jlog3 itself is
+        left out.
+        """
+        target = self.path.acceleration(t) if self.path is not None else np.zeros(3)
+        _, difference = self.rotation_error(model, data, t)
+        drift = pin.getFrameClassicalAcceleration(model, motion, self.frame_id, LWA).angular
+        jlog = pin.Jlog3(difference)
+        return (jlog @ (scale * target) - jlog.T @ drift)[self._rows]  # type: ignore[attr-defined]
 
     def compiled(self) -> dict[str, Any]:
         """Its target rotation, weights [N m/rad] and path."""

@@ -76,12 +76,16 @@ class Kinematics:
     Args:
         model, data: the model and the data the kinematics are computed in.
         q: configuration (nq,); t: time [s] (moving targets).
+        v: joint velocity (nv,) [rad/s or m/s] (the guards that damp; None: at rest).
 
     """
 
-    def __init__(self, model: pin.Model, data: pin.Data, q: np.ndarray, t: float = 0.0) -> None:
+    def __init__(
+        self, model: pin.Model, data: pin.Data, q: np.ndarray, t: float = 0.0, v: np.ndarray | None = None
+    ) -> None:
         pin.computeJointJacobians(model, data, q)  # getFrameJacobian places its frame itself
         self.model, self.data, self.q, self.t = model, data, q, t
+        self.v = np.zeros(model.nv) if v is None else v
         self._gravity: np.ndarray | None = None
         self._cache: dict[Any, Any] = {}
 

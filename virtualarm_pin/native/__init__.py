@@ -21,6 +21,8 @@ import numpy as np
 import pinocchio as pin
 
 from virtualarm_pin.io.config import SimConfig
+from virtualarm_pin.law.damping import DampingRatio
+from virtualarm_pin.law.feedforward import velocity_limits
 from virtualarm_pin.law.limits import clamp_fields
 from virtualarm_pin.law.subsystem import KIND_FIELDS, TERM_KINDS, ResolvedArm, SubsystemSum
 
@@ -77,8 +79,6 @@ def why_unsupported(system: VirtualArmSystem, config: SimConfig | None = None) -
         if model.parents[j] != j - 1:
             return f"joint {model.names[j]!r} does not continue a serial chain"
     for arm in system.resolved:
-        if arm.ratio is not None:
-            return f"damping = {{ ratio }} (arm {arm.name!r}) is not compiled"
         for task in arm.tasks:
             if task.kind not in names["task"]:
                 return f"task {task.kind!r} (arm {arm.name!r}) is not compiled"
@@ -153,6 +153,14 @@ def _fill(spec: Any, model: pin.Model, fields: dict[str, Any]) -> Any:
     return spec
 
 
+def _ratio_spec(ratio: DampingRatio | None) -> Any:
+    """An arm's damping ratio as the compiled loop takes it (ratio 0: its diagonal damping)."""
+    spec = _native.RatioSpec()
+    if ratio is not None:
+        spec.ratio, spec.floor = ratio.ratio, ratio.floor
+    return spec
+
+
 def _without(table: dict[str, Any], key: str) -> dict[str, Any]:
     return {k: v for k, v in table.items() if k != key}
 
@@ -177,6 +185,8 @@ def loop_spec(system: VirtualArmSystem, config: SimConfig, arms: list[ResolvedAr
     ]
     spec.damping = np.sum([a.damping for a in arms], axis=0)
     spec.arm_damping = [a.damping for a in arms]
+    spec.arm_ratio = [_ratio_spec(a.ratio) for a in arms]
+    spec.velocity_limit = velocity_limits(model)
     spec.feedforward = [a.feedforward for a in arms]
     spec.gravity_total = system.controller_gravity * float(sum(a.gravity_share for a in arms))
     spec.actual = actual

@@ -167,7 +167,8 @@ PYBIND11_MODULE(_native, mod) {
           FIELD(PotentialSpec, q_start) FIELD(PotentialSpec, point);
   py::class_<JointLimitsSpec>(mod, "JointLimitsSpec")
       .def(py::init<>()) FIELD(JointLimitsSpec, q_index) FIELD(JointLimitsSpec, v_index) FIELD(JointLimitsSpec, lower)
-          FIELD(JointLimitsSpec, upper) FIELD(JointLimitsSpec, margin) FIELD(JointLimitsSpec, stiffness) FIELD(JointLimitsSpec, share);
+          FIELD(JointLimitsSpec, upper) FIELD(JointLimitsSpec, margin) FIELD(JointLimitsSpec, stiffness) FIELD(JointLimitsSpec, share)
+              FIELD(JointLimitsSpec, inertia) FIELD(JointLimitsSpec, braking) FIELD(JointLimitsSpec, speed);
   py::class_<ShapeSpec>(mod, "ShapeSpec")
       .def(py::init<>()) FIELD(ShapeSpec, shape) FIELD(ShapeSpec, dimensions) FIELD(ShapeSpec, vertices)
           FIELD(ShapeSpec, rotation) FIELD(ShapeSpec, position) FIELD(ShapeSpec, joint) FIELD(ShapeSpec, centre)
@@ -175,6 +176,7 @@ PYBIND11_MODULE(_native, mod) {
   py::class_<AvoidanceSpec>(mod, "AvoidanceSpec")
       .def(py::init<>()) FIELD(AvoidanceSpec, obstacles) FIELD(AvoidanceSpec, bodies) FIELD(AvoidanceSpec, distance)
           FIELD(AvoidanceSpec, gain);
+  py::class_<RatioSpec>(mod, "RatioSpec").def(py::init<>()) FIELD(RatioSpec, ratio) FIELD(RatioSpec, floor);
   py::class_<ClampSpec>(mod, "ClampSpec").def(py::init<>()) FIELD(ClampSpec, effort) FIELD(ClampSpec, rate);
   py::class_<MultiplierSpec>(mod, "MultiplierSpec")
       .def(py::init<>()) FIELD(MultiplierSpec, gmax) FIELD(MultiplierSpec, s0) FIELD(MultiplierSpec, alpha)
@@ -185,7 +187,7 @@ PYBIND11_MODULE(_native, mod) {
   py::class_<LoopSpec>(mod, "LoopSpec")
       .def(py::init<>()) FIELD(LoopSpec, joints) FIELD(LoopSpec, armature) FIELD(LoopSpec, gravity)
           FIELD(LoopSpec, arms) FIELD(LoopSpec, tasks) FIELD(LoopSpec, damping) FIELD(LoopSpec, arm_damping)
-              FIELD(LoopSpec, feedforward) FIELD(LoopSpec, gravity_total)
+              FIELD(LoopSpec, arm_ratio) FIELD(LoopSpec, feedforward) FIELD(LoopSpec, velocity_limit) FIELD(LoopSpec, gravity_total)
               FIELD(LoopSpec, actual) FIELD(LoopSpec, potential) FIELD(LoopSpec, joint_limits)
                   FIELD(LoopSpec, avoidance) FIELD(LoopSpec, clamp) FIELD(LoopSpec, multiplier) FIELD(LoopSpec, sim);
 #undef FIELD

@@ -137,6 +137,15 @@ MatrixXd point_jacobian(const Model &model, const Data &data, int c, const Vecto
   return J;
 }
 
+// The classical linear acceleration and the angular acceleration (world axes) of the point at
+// `local` on joint c, from forwardKinematics(q, v, a) in `data` (Pinocchio's
+// getFrameClassicalAcceleration, LOCAL_WORLD_ALIGNED).
+std::pair<Vector3d, Vector3d> point_acceleration(const Data &data, int c, const Vector3d &local) {
+  const Vector3d w = data.v[c].angular(), velocity = data.v[c].linear() + w.cross(local);
+  const Matrix3d &R = data.oMi[c].rotation();
+  return {R * (data.a[c].linear() + data.a[c].angular().cross(local) + w.cross(velocity)), R * data.a[c].angular()};
+}
+
 MatrixXd rows(const MatrixXd &J, const std::vector<int> &axes) {
   MatrixXd out(axes.size(), J.cols());
   for (size_t a = 0; a < axes.size(); ++a) out.row(a) = J.row(axes[a]);

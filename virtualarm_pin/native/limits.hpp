@@ -12,6 +12,9 @@ struct JointLimitsSpec {  // limits.py: the joint-limit barrier U (no joints: of
   VectorXd lower, upper;              // [rad or m]
   double margin = 0.1, stiffness = 100;  // d [rad or m], k [N m/rad or N/m]
   double share = 1;                      // the arms' summed shares of it (a node: its own)
+  VectorXd inertia;                      // m_j = 1/(M^-1)_jj at the start posture, every joint [kg m^2 or kg]
+  double braking = 0;                    // b: the drag toward a limit in the band [-]
+  VectorXd speed;                        // the velocity limits [rad/s or m/s] (inf: none; empty: off)
 };
 
 struct ClampSpec {  // limits.py: the actuators' torque clamp
@@ -21,6 +24,7 @@ struct ClampSpec {  // limits.py: the actuators' torque clamp
 
 
 constexpr double CONTINUATION = 0.1;  // x_c = d / 10: below it U continues by its Taylor polynomial
+constexpr double SPEED_TIME = 5e-3;   // T [s]: the drag past a velocity limit has gain m_j / T
 
 // limits.band_profile: k/2 d^2 (d/x - 1)^2 for x < d, 0 beyond, its slope; returns false beyond d.
 bool band_profile(double x, double d, double k, double &value, double &slope) {
@@ -44,8 +48,10 @@ class JointLimits : public Term {
     if (spec.v_index.size() != n || static_cast<size_t>(spec.lower.size()) != n ||
         static_cast<size_t>(spec.upper.size()) != n)
       throw std::invalid_argument("barrier: q_index, v_index, lower and upper differ in length");
+    if (on() && (spec.inertia.size() != nv || (spec.speed.size() != 0 && spec.speed.size() != nv)))
+      throw std::invalid_argument("barrier: inertia or speed do not match the chain");
   }
-  bool on() const { return !spec_.q_index.empty(); }
+  bool on() const { return !spec_.q_index.empty() || spec_.speed.size() != 0; }
   void check(const Model &model, int) const override {
     for (size_t i = 0; i < spec_.q_index.size(); ++i)
       if (spec_.q_index[i] < 0 || spec_.q_index[i] >= model.nq || spec_.v_index[i] < 0 || spec_.v_index[i] >= model.nv)
@@ -55,6 +61,7 @@ class JointLimits : public Term {
     gradient_.setZero();
     const double share = spec_.share * scale_;
     forces.U += share * evaluate(state.q, gradient_);
+    drag(state.q, state.v, gradient_);
     forces.joint -= share * gradient_;
   }
   bool spread() const override { return true; }
@@ -70,6 +77,23 @@ class JointLimits : public Term {
       gradient[spec_.v_index[i]] += lower_side ? slope : -slope;
     }
     return U;
+  }
+  // Subtracts the drags (limits.JointLimitBarrier.drag): toward a limit in the band
+  // -b m_j |v_j| v_j / d s(x), past a velocity limit -(m_j / T)(|v_j| - limit_j) sign(v_j).
+  void drag(const VectorXd &q, const VectorXd &v, VectorXd &gradient) const {
+    if (spec_.braking > 0)
+      for (size_t i = 0; i < spec_.q_index.size(); ++i) {
+        const int iv = spec_.v_index[i];
+        const double theta = q[spec_.q_index[i]], below = theta - spec_.lower[i], above = spec_.upper[i] - theta;
+        const bool lower_side = below <= above;
+        if (!(lower_side ? v[iv] < 0 : v[iv] > 0)) continue;
+        const double u = std::clamp(2.0 * (1.0 - (lower_side ? below : above) / spec_.margin), 0.0, 1.0);
+        gradient[iv] += spec_.braking * spec_.inertia[iv] * std::abs(v[iv]) * v[iv] / spec_.margin * (u * u * (3 - 2 * u));
+      }
+    for (int j = 0; j < spec_.speed.size(); ++j) {
+      const double over = std::max(std::abs(v[j]) - spec_.speed[j], 0.0);
+      if (over > 0) gradient[j] += spec_.inertia[j] / SPEED_TIME * over * (v[j] > 0 ? 1.0 : -1.0);
+    }
   }
 
  private:

@@ -7,14 +7,12 @@
 #include <tuple>
 #include <utility>
 
+#include "damping.hpp"
 #include "kinds.hpp"
 #include "limits.hpp"
 #include "multiplier.hpp"
 
 namespace virtualarm {
-
-// mu of the damped pseudo-inverse of the velocity feedforward (controller.FEEDFORWARD_DAMPING).
-constexpr double FEEDFORWARD_DAMPING = 1e-3;
 
 enum class Integrator { semi_implicit_euler, rk4 };  // sim/integrators.py's INTEGRATORS:
 inline const std::vector<const char *> INTEGRATOR_NAMES = {"semi_implicit_euler", "rk4"};
@@ -48,9 +46,11 @@ struct LoopSpec : TermSpecs {  // the terms' specs, kind by kind (kinds.hpp), an
   VectorXd armature;
   Vector3d gravity = Vector3d(0, 0, -9.81);
   std::vector<PointSpec> arms;  // each arm's virtual end-effector (X)
-  VectorXd damping;              // B = sum of the arms' B^i [N m s/rad]
-  std::vector<VectorXd> arm_damping;  // each arm's B^i (the feedforward of moving targets)
-  std::vector<bool> feedforward;      // per arm: damp theta_dot - theta_dot* when its target moves
+  VectorXd damping;              // B = sum of the arms' diagonal B^i [N m s/rad]
+  std::vector<VectorXd> arm_damping;  // each arm's diagonal B^i (the feedforward of moving targets)
+  std::vector<RatioSpec> arm_ratio;   // per arm: B^i from a damping ratio instead (ratio 0: diagonal)
+  std::vector<bool> feedforward;      // per arm: damp about its moving targets' reference motion
+  VectorXd velocity_limit;            // the model's joint velocity limits (inf: none) [rad/s or m/s]
   double gravity_total = 1;      // sum of the arms' gravity shares
   int actual = 0;                // the arm whose manipulability is recorded
   ClampSpec clamp;
@@ -126,17 +126,22 @@ class Loop {
     forces_.arm_energy.resize(n);
     positions_.resize(n, 3);
     arm_damping_ = spec.arm_damping;
-    if (arm_damping_.size() != arms_.size() || spec.feedforward.size() != arms_.size())
-      throw std::invalid_argument("arm_damping and feedforward need one entry per arm");
+    velocity_limit_ = spec.velocity_limit;
+    if (arm_damping_.size() != arms_.size() || spec.feedforward.size() != arms_.size() ||
+        spec.arm_ratio.size() != arms_.size())
+      throw std::invalid_argument("arm_damping, arm_ratio and feedforward need one entry per arm");
+    if (velocity_limit_.size() != model_.nv) throw std::invalid_argument("velocity_limit does not match the chain");
     for (int a = 0; a < n; ++a) {
       if (arm_damping_[a].size() != model_.nv) throw std::invalid_argument("arm_damping does not match the chain");
-      std::vector<int> own;
-      bool moving = false;
+      ArmWork work{a, {}, 0, spec.arm_ratio[a], false};
       for (size_t i = 0; i < terms_.size(); ++i)
-        if (terms_[i]->arm() == a && terms_[i]->size() > 0)
-          own.push_back(static_cast<int>(i)), moving = moving || terms_[i]->moving();
-      if (moving && spec.feedforward[a]) feedforward_arms_.push_back({a, own});
+        if (terms_[i]->arm() == a && terms_[i]->size() > 0) {
+          work.tasks.push_back(static_cast<int>(i)), work.rows += terms_[i]->size();
+          work.feedforward = work.feedforward || (terms_[i]->moving() && spec.feedforward[a]);
+        }
+      if (work.ratio.ratio > 0 || work.feedforward) arm_work_.push_back(work);
     }
+    mass_data_ = Data(model_), motion_ = Data(model_);
     s_ = multiplier_.s0();
     alive_.assign(n, 1);
   }
@@ -311,6 +316,13 @@ class Loop {
   }
 
  private:
+  struct ArmWork {        // an arm whose damping is not a constant diagonal
+    int arm;
+    std::vector<int> tasks;  // its tasks' places in terms_
+    int rows;                // their error rows
+    RatioSpec ratio;         // its damping ratio (0: its diagonal)
+    bool feedforward;        // a moving target it follows
+  };
   struct Eval {
     VectorXd tau, delta, accel;
     double E = 0, Q = 0, U = 0, manipulability = 0, s_rate = 0;
@@ -369,7 +381,7 @@ class Loop {
     forces_.arm_energy.setZero();
     forces_.Q = forces_.U = 0;
     outputs_.start();
-    const State state{model_, data_, q, positions_, time_, lam};
+    const State state{model_, data_, q, v, positions_, time_, lam};
     for (const auto &term : terms_) term->apply(state, forces_, outputs_);
     out.E = forces_.arm_energy.sum();  // (13)
     Wrenches &wrench = forces_.wrench;
@@ -389,17 +401,49 @@ class Loop {
     const VectorXd &g = pinocchio::computeGeneralizedGravity(model_, data_, q);
     gravity_ = g;
     out.tau = out.delta + forces_.joint - damping_.cwiseProduct(v) + gravity_total * g;  // (8), (9)
-    for (const auto &[a, own] : feedforward_arms_) {  // -B^i (v - v*_i) = -B^i v + B^i v*_i
-      int k = 0;
-      for (const int i : own) k += terms_[i]->size();
-      MatrixXd J(k, m);
-      VectorXd r(k);
+    if (!arm_work_.empty()) damp_arms(state, v, out.tau);
+  }
+
+  // The arms whose damping is not a constant diagonal: -B^i(theta) v from a damping ratio
+  // (damping.hpp), and about a moving target the reference motion's B^i theta_dot* + rnea(theta,
+  // theta_dot*, theta_ddot*) - g (law/feedforward.py).
+  void damp_arms(const State &state, const VectorXd &v, VectorXd &tau) {
+    const int m = model_.nv;
+    pinocchio::crba(model_, mass_data_, state.q);
+    MatrixXd &M = mass_data_.M;
+    M.triangularView<Eigen::StrictlyLower>() = M.transpose().triangularView<Eigen::StrictlyLower>();
+    const Eigen::LLT<MatrixXd> mass(M);
+    for (const ArmWork &work : arm_work_) {
+      MatrixXd J(work.rows, m);
+      VectorXd r(work.rows), weights(work.rows);
       int row = 0;
-      for (const int i : own) terms_[i]->rows(state, J, r, row), row += terms_[i]->size();
-      const MatrixXd gram = J * J.transpose() + FEEDFORWARD_DAMPING * FEEDFORWARD_DAMPING * MatrixXd::Identity(k, k);
-      const VectorXd v_ref = J.transpose() * gram.ldlt().solve(r);
-      out.tau += arm_damping_[a].cwiseProduct(v_ref);
+      for (const int i : work.tasks) {
+        terms_[i]->rows(state, J, r, row), terms_[i]->weights(weights, row);
+        row += terms_[i]->size();
+      }
+      MatrixXd B;
+      if (work.ratio.ratio > 0) {
+        B = ratio_damping(work.ratio, M, mass, J, weights);
+        tau.noalias() -= B * v;
+      } else {
+        B = arm_damping_[work.arm].asDiagonal();
+      }
+      if (work.feedforward) tau += reference_torque(state, mass, B, J, r, work);
     }
+  }
+
+  // B theta_dot* + rnea(theta, theta_dot*, theta_ddot*) - g of an arm's moving targets (feedforward.py).
+  VectorXd reference_torque(const State &state, const Eigen::LLT<MatrixXd> &mass, const MatrixXd &B,
+                            const MatrixXd &J, const VectorXd &r, const ArmWork &work) {
+    auto [velocity, push] = weighted_inverse(J, Eigen::LLT<MatrixXd>(B), r);
+    const double c = velocity_scale(velocity, velocity_limit_);
+    velocity *= c, push *= c;
+    pinocchio::forwardKinematics(model_, motion_, state.q, velocity, VectorXd::Zero(model_.nv));
+    VectorXd a(work.rows);
+    int row = 0;
+    for (const int i : work.tasks) terms_[i]->accelerations(state, motion_, c * c, a, row), row += terms_[i]->size();
+    const VectorXd acceleration = weighted_inverse(J, mass, a).first;
+    return push + pinocchio::rnea(model_, motion_, state.q, velocity, acceleration) - gravity_;
   }
 
   // Control law, ABA and the lambda dynamics at (q, v, s); returns lambda. The manipulability
@@ -452,7 +496,9 @@ class Loop {
   Data data_;
   std::vector<PointSpec> arms_;
   std::vector<VectorXd> arm_damping_;
-  std::vector<std::pair<int, std::vector<int>>> feedforward_arms_;  // (arm, its tasks) of moving arms
+  std::vector<ArmWork> arm_work_;
+  VectorXd velocity_limit_;
+  Data mass_data_, motion_;  // M(theta) (crba), the reference motion's kinematics
   double time_ = 0;       // of the state being evaluated [s] (moving targets)
   double step_time_ = 0;  // the step API's clock [s]
   std::vector<std::unique_ptr<Term>> terms_;  // the tasks first, then the others (kinds.hpp)

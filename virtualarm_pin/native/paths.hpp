@@ -1,4 +1,4 @@
-// Moving targets (law/paths.py): where a target is at time t, and its rate.
+// Moving targets (law/paths.py): where a target is at time t, its rate and its acceleration.
 #pragma once
 
 #include "chain.hpp"
@@ -56,6 +56,23 @@ class TargetPath {
     R = pinocchio::exp3(Vector3d(sigma * arc)) * a;
     omega = sigma_rate * arc;
   }
+  // d2X*/dt2 [m/s^2] of a position path, d omega*/dt [rad/s^2] of a rotation path (paths.py's acceleration).
+  Vector3d acceleration(double t) const {
+    if (spec_.kind == PathKind::circle) {
+      if (t <= spec_.start) return Vector3d::Zero();
+      Vector3d x, rate;
+      position(t, x, rate);
+      const double omega = 2 * M_PI * spec_.frequency;
+      return -omega * omega * (x - spec_.center);
+    }
+    if (spec_.kind == PathKind::fixed || spec_.times.size() == 1) return Vector3d::Zero();
+    int i;
+    double sigma, sigma_rate, second;
+    segment(t, i, sigma, sigma_rate, &second);
+    if (spec_.points.cols() == 9)
+      return second * pinocchio::log3(Matrix3d(row_rotation(i + 1) * row_rotation(i).transpose()));
+    return second * (spec_.points.row(i + 1) - spec_.points.row(i)).transpose();
+  }
 
  private:
   Matrix3d row_rotation(int i) const {
@@ -64,11 +81,12 @@ class TargetPath {
       for (int c = 0; c < 3; ++c) R(r, c) = spec_.points(i, 3 * r + c);
     return R;
   }
-  // Segment i (of points i, i+1), sigma and d sigma/dt at t; held before the first time and
-  // after the last (a single waypoint: segment 0 of itself).
-  void segment(double t, int &i, double &sigma, double &rate) const {
+  // Segment i (of points i, i+1), sigma, d sigma/dt (and d2 sigma/dt2) at t; held before the
+  // first time and after the last (a single waypoint: segment 0 of itself).
+  void segment(double t, int &i, double &sigma, double &rate, double *second = nullptr) const {
     const VectorXd &times = spec_.times;
     const long k = times.size();
+    if (second) *second = 0;
     if (t <= times[0]) {
       i = 0, sigma = 0, rate = 0;
       return;
@@ -82,6 +100,7 @@ class TargetPath {
     if (spec_.min_jerk) {
       sigma = s * s * s * (10 - 15 * s + 6 * s * s);
       rate = 30 * s * s * (1 - 2 * s + s * s) / T;
+      if (second) *second = (60 * s - 180 * s * s + 120 * s * s * s) / (T * T);
     } else {
       sigma = s, rate = 1 / T;
     }

@@ -37,8 +37,11 @@ class Task : public Term {
   int arm() const override { return arm_; }
   int size() const override { return static_cast<int>(axes_.size()); }
   bool moving() const override { return !path_.fixed(); }
+  void weights(VectorXd &w, int row) const override { w.segment(row, size()) = spec_.weight; }
 
  protected:
+  // Its target's acceleration at t (zero for a fixed target).
+  Vector3d target_acceleration(double t) const { return path_.fixed() ? Vector3d::Zero() : path_.acceleration(t); }
   // Its weights scattered onto the world axes it controls (zero on the others) [N/m or N m/rad].
   static Vector3d axis_weights(const TaskSpec &spec, const char *what) {
     if (spec.weight.size() != static_cast<long>(spec.point.axes.size()))
@@ -87,6 +90,10 @@ class PointTask : public Task {  // e = X* - X over the controlled axes
     Vector3d x, rate = Vector3d::Zero();
     if (!path_.fixed()) path_.position(state.t, x, rate);
     for (int a = 0; a < size(); ++a) J.row(row + a) = full.row(axes_[a]), r[row + a] = rate[axes_[a]];
+  }
+  void accelerations(const State &state, const Data &motion, double scale, VectorXd &out, int row) const override {
+    const Vector3d a = scale * target_acceleration(state.t) - point_acceleration(motion, carrier_, spec_.point.local).first;
+    for (int k = 0; k < size(); ++k) out[row + k] = a[axes_[k]];
   }
   void set_target(const Vector3d &target) override {
     target_ = target, path_ = TargetPath(PathSpec()), stale_ = true;
@@ -151,6 +158,17 @@ class OrientationTask : public Task {
     const MatrixXd full = jlog.transpose() * angular;
     const Vector3d rate = jlog * omega;
     for (int a = 0; a < size(); ++a) J.row(row + a) = full.row(axes_[a]), r[row + a] = rate[axes_[a]];
+  }
+  // Jlog3 d omega*/dt (times scale) less Jlog3^T times the frame's drift (the rate of Jlog3 left out).
+  void accelerations(const State &state, const Data &motion, double scale, VectorXd &out, int row) const override {
+    const Matrix3d difference = state.data.oMi[carrier_].rotation() * local_ * target_at(state.t).transpose();
+    double angle;
+    const Vector3d phi = pinocchio::log3(difference, angle);
+    Matrix3d jlog;
+    pinocchio::Jlog3(angle, phi, jlog);
+    const Vector3d drift = point_acceleration(motion, carrier_, spec_.point.local).second;
+    const Vector3d a = jlog * (scale * target_acceleration(state.t)) - jlog.transpose() * drift;
+    for (int k = 0; k < size(); ++k) out[row + k] = a[axes_[k]];
   }
   void set_rotation(const Matrix3d &target) override {
     target_ = target, path_ = TargetPath(PathSpec()), stale_ = true;

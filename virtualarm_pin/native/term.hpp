@@ -56,7 +56,7 @@ class Outputs {
 struct State {
   const Model &model;
   const Data &data;
-  const VectorXd &q;
+  const VectorXd &q, &v;
   const RowsX3 &positions;
   double t, lam;
 };
@@ -83,6 +83,11 @@ class Term {
   virtual int size() const { return 0; }
   virtual bool moving() const { return false; }
   virtual void rows(const State &, MatrixXd &, VectorXd &, int) const {}
+  // Its weights W from row `row` on (the damping ratio's K = J^T W J), and the rows a of
+  // J theta_ddot* = a (law/tasks.py's Task.acceleration): `scale` times its target's part of
+  // d2e/dt2 less the drift Jdot theta_dot*, `motion` holding forwardKinematics(q, theta_dot*, 0).
+  virtual void weights(VectorXd &, int) const {}
+  virtual void accelerations(const State &, const Data &, double, VectorXd &, int) const {}
   // A guard the live subsystems take over from a dropped one (law/terms.py's Term.spread), and
   // the factor its share is multiplied by meanwhile (n / live nodes; 1 otherwise).
   virtual bool spread() const { return false; }

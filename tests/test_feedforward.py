@@ -1,0 +1,111 @@
+"""The feedforward of moving targets: the reference motion, recomputed independently, and tracking."""
+
+from __future__ import annotations
+
+import numpy as np
+import pinocchio as pin
+import pytest
+from conftest import runs_agree
+
+from virtualarm_pin import native
+from virtualarm_pin.io.scenario import Scenario
+from virtualarm_pin.law import feedforward
+from virtualarm_pin.law.paths import Circle, Waypoints
+
+Q0 = [0.0, -0.3, 0.0, -2.0, 0.0, 1.8, 0.8]
+CIRCLE = {"center": [0.4, 0.0, 0.5], "radius": 0.1, "normal": [1.0, 0.0, 0.0], "frequency": 0.5, "start": 2.0}
+
+
+def circling(damping, duration: float = 6.0, backend: str = "auto", orientation=None) -> Scenario:
+    arm = {
+        "name": "hand",
+        "at": "panda_hand",
+        "target": {"circle": CIRCLE},
+        "stiffness": 1200.0,
+        "damping": damping,
+    }
+    if orientation is not None:
+        arm |= {"orientation": orientation, "rotational_stiffness": 60.0}
+    return Scenario.from_dict(
+        {
+            "robot": {"urdf": "erd:panda", "tip": "panda_hand"},
+            "initial": {"q": Q0},
+            "arms": [arm],
+            "sim": {"duration": duration, "backend": backend},
+        }
+    )
+
+
+def test_path_accelerations_are_the_derivatives_of_their_rates():
+    circle = Circle(center=np.array([0.4, 0.0, 0.5]), radius=0.1, normal=np.array([1.0, 0, 0]), frequency=0.5)
+    line = Waypoints(points=np.array([[0.0, 0, 0], [0.3, -0.1, 0.2]]), times=np.array([0.0, 1.5]))
+    quarter = pin.exp3(np.array([0.0, 0.0, np.pi / 2]))
+    turn = Waypoints(points=np.array([np.eye(3), quarter]), times=np.array([0.0, 2.0]))
+    h = 1e-6
+    for t in (0.3, 0.7, 1.1):
+        for path, rate in ((circle, circle.position), (line, line.position), (turn, turn.rotation)):
+            numeric = (rate(t + h)[1] - rate(t - h)[1]) / (2 * h)
+            assert np.allclose(path.acceleration(t), numeric, atol=1e-6), path.kind
+
+
+def test_the_reference_motion_moves_the_point_with_its_target_and_spares_the_null_space():
+    """Independent recomputation at one state: J theta_dot* = r, B theta_dot* in range(J^T),
+    J theta_ddot* + Jdot theta_dot* = the target's acceleration, M theta_ddot* in range(J^T)."""
+    system = circling({"ratio": 1.0}).build()
+    model, data = system.model, system.model.createData()
+    arm = system.resolved[0]
+    q = np.array(Q0) + 0.1
+    t = 2.4
+    from virtualarm_pin.law.terms import Kinematics
+
+    kinematics = Kinematics(model, data, q, t)
+    task = arm.point
+    J, r = task.jacobian(model, data, t), task.rate(model, data, t)
+    B = arm.damping_at(kinematics)
+    velocity, push = feedforward.weighted_inverse(J, B, r)
+    assert np.allclose(J @ velocity, r, rtol=1e-4, atol=1e-6)
+    assert np.allclose(B @ velocity, push) and np.allclose(
+        push, J.T @ np.linalg.lstsq(J.T, push, rcond=None)[0]
+    )
+    motion = model.createData()
+    pin.forwardKinematics(model, motion, q, velocity, np.zeros(model.nv))
+    rows = task.acceleration(model, data, t, motion)
+    mass = pin.crba(model, model.createData(), q)
+    mass = np.triu(mass) + np.triu(mass, 1).T
+    acceleration, _ = feedforward.weighted_inverse(J, mass, rows)
+    pin.forwardKinematics(model, motion, q, velocity, acceleration)  # the point's acceleration, all of it
+    achieved = pin.getFrameClassicalAcceleration(model, motion, arm.frame_id, pin.LOCAL_WORLD_ALIGNED).linear
+    assert np.allclose(achieved, task.path.acceleration(t), rtol=1e-4, atol=1e-5)
+    projected = mass @ acceleration
+    assert np.allclose(projected, J.T @ np.linalg.lstsq(J.T, projected, rcond=None)[0], atol=1e-9)
+
+
+def test_the_reference_velocity_keeps_within_the_velocity_limits_and_is_bounded_when_singular():
+    velocity = np.array([1.0, -6.0, 2.0])
+    c = feedforward.velocity_scale(velocity, np.array([2.0, 3.0, np.inf]))
+    assert c == pytest.approx(0.5) and np.all(np.abs(c * velocity) <= [2.0, 3.0, np.inf])
+    # a rank-1 Jacobian: the damped inverse stays bounded however fast the target asks to move
+    J = np.array([[1.0, 0.0], [1.0, 1e-9]])
+    out, _ = feedforward.weighted_inverse(J, np.eye(2), np.array([0.0, 1.0]))
+    assert np.all(np.isfinite(out)) and np.linalg.norm(out) < 10.0
+
+
+@pytest.mark.parametrize("backend", ["native", "python"])
+def test_the_circle_is_tracked_within_a_millimetre_with_a_damping_ratio(backend):
+    """Issue 24's figure (0.53 mm on this machine; OSC 0.66 in scripts/compare.py)."""
+    if backend == "native" and not native.available():
+        pytest.skip(f"compiled loop not built ({native.IMPORT_ERROR})")
+    duration = 6.0 if backend == "native" else 3.5
+    result = circling({"ratio": 1.0}, duration=duration, backend=backend).run()
+    after = result.t >= 3.0
+    error = np.linalg.norm(result.X[after, 0] - result.X_target[after, 0], axis=1)
+    assert np.sqrt(np.mean(error**2)) < 0.8e-3
+
+
+def test_the_compiled_feedforward_equals_the_python_one_with_orientation_paths():
+    if not native.available():
+        pytest.skip(f"compiled loop not built ({native.IMPORT_ERROR})")
+    turn = {"waypoints": [[1.0, 0.0, 0.0, 0.0], [0.9238795, 0.3826834, 0.0, 0.0]], "times": [0.0, 0.3]}
+    for damping in ({"ratio": 1.0}, 8.0):
+        system = circling(damping, orientation=turn).build()
+        runs_agree(system, duration=0.3, dt=1e-3)

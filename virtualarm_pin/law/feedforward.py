@@ -1,0 +1,73 @@
+r"""The feedforward of a moving target: the reference motion an arm's damping and inertia follow.
+
+Where an arm's target moves (and its ``feedforward`` is on), its subsystem damps the velocity
+about a reference motion instead of about rest, and feeds that motion's inertia forward:
+
+.. math::
+    \tau^i \mathrel{+}= B^i \dot\theta^*_i + M\ddot\theta^*_i + C(\theta, \dot\theta^*_i)\,\dot\theta^*_i
+
+with J_i the stacked rows of its tasks, r_i their targets' rates (de/dt = r - J theta_dot):
+
+- **velocity**, the B-weighted inverse :math:`\dot\theta^* = B^{-1}J^\top(JB^{-1}J^\top + \mu_B^2)^{-1} r`,
+  so that :math:`B\dot\theta^* = J^\top(\dots)^{-1} r` lies in the range of :math:`J^\top` and pushes
+  nothing in the null space; scaled down as a whole (by c <= 1) where a joint would pass its
+  velocity limit (the model's, where it has one);
+- **acceleration**, the M-weighted (dynamically consistent) inverse
+  :math:`\ddot\theta^* = M^{-1}J^\top(JM^{-1}J^\top + \mu_M^2)^{-1}(c^2 \dot r - \dot J\dot\theta^*)`
+  (the target's acceleration as OSC feeds a*, less the drift of the reference motion), so
+  :math:`M\ddot\theta^*` lies in the range of :math:`J^\top` too; the torque of both terms with the
+  Coriolis one is the inverse dynamics of the reference motion at the actual posture,
+  rnea(theta, theta_dot*, theta_ddot*) - g(theta).
+
+Both inverses are damped more as the posture nears a singularity: with
+:math:`\lambda_{\min}, \lambda_{\max}` the extreme eigenvalues of the Gram matrix G and
+:math:`\kappa^2 = \lambda_{\min}/\lambda_{\max}`,
+:math:`\mu^2 = \lambda_{\max}\,(\nu_0^2 + \nu^2 \max(0, 1 - \kappa^2/\kappa_0^2))` (``FLOOR``,
+``GROWTH``, ``ONSET`` below): no unit to choose, a bounded gain at a singular stretch. Where the
+target stops, theta_dot* = theta_ddot* = 0 and the law is the paper's again. A run with a moving
+target is not certified (H is no certificate while the target moves), as before. Each arm feeds
+forward the inertia of its own reference motion: two arms whose moving targets pull on the same
+joints both feed it (turn ``feedforward`` off on one of them).
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import pinocchio as pin
+
+#: nu_0: the inverses' damping relative to the largest eigenvalue, away from singularities.
+FLOOR = 1e-3
+#: nu: how much more damping at a singularity.
+GROWTH = 0.1
+#: kappa_0: the inverse condition number of G below which the damping grows.
+ONSET = 0.1
+
+
+def damped_solve(gram: np.ndarray, rhs: np.ndarray) -> np.ndarray:
+    """(G + mu^2 I)^-1 rhs, mu^2 growing as G's smallest eigenvalue falls (see the module's text)."""
+    values = np.linalg.eigvalsh(gram)
+    top = max(float(values[-1]), np.finfo(float).tiny)
+    kappa2 = max(float(values[0]), 0.0) / top
+    mu2 = top * (FLOOR**2 + GROWTH**2 * max(0.0, 1.0 - kappa2 / ONSET**2))
+    return np.linalg.solve(gram + mu2 * np.eye(len(gram)), rhs)
+
+
+def weighted_inverse(
+    jacobian: np.ndarray, weight: np.ndarray, rhs: np.ndarray
+) -> tuple[np.ndarray, np.ndarray]:
+    """(A^-1 J^T u, J^T u) with u = (J A^-1 J^T + mu^2)^-1 rhs, for A the weight (nv, nv) SPD."""
+    spread = np.linalg.solve(weight, jacobian.T)  # A^-1 J^T (nv, k)
+    u = damped_solve(jacobian @ spread, rhs)
+    return spread @ u, jacobian.T @ u
+
+
+def velocity_scale(velocity: np.ndarray, limit: np.ndarray) -> float:
+    """The largest c <= 1 with |c theta_dot*_j| <= limit_j on every joint (limit inf: none)."""
+    over = np.abs(velocity) > limit
+    return float(np.min(limit[over] / np.abs(velocity[over]))) if np.any(over) else 1.0
+
+
+def velocity_limits(model: pin.Model) -> np.ndarray:
+    """The model's joint velocity limits (nv,) [rad/s or m/s]; inf where it has none (zero or not finite)."""
+    limit = np.array(model.velocityLimit, dtype=float)
+    return np.where(np.isfinite(limit) & (limit > 0), limit, np.inf)
