@@ -80,6 +80,27 @@ def panda_case() -> tuple[str, VirtualArmSystem]:
     return "erd:panda", VirtualArmSystem.build(robot, arms, q0=q0, potential="joint_displacement")
 
 
+def panda_hand_case(everything: bool) -> tuple[str, VirtualArmSystem]:
+    """erd:panda's hand alone at 1200 N/m (scripts/compare.py's arm); ``everything``: with issue
+    24's terms on (its damping from a ratio of 1, a circle with its feedforward, the joint
+    limits with braking and the velocity limits)."""
+    from virtualarm_pin.law.limits import LimitsConfig
+
+    robot = load_robot("erd:panda", tip="panda_hand")
+    circle = {"center": [0.4, 0.0, 0.5], "radius": 0.1, "normal": [1.0, 0.0, 0.0], "frequency": 0.5}
+    arm = VirtualArm(
+        name="hand",
+        at="panda_hand",
+        target={"circle": circle} if everything else [0.4, 0.1, 0.5],
+        stiffness=1200.0,
+        damping={"ratio": 1.0} if everything else [16.4, 16.4, 13.1, 13.1, 4.1, 3.3, 1.6],
+    )
+    limits = LimitsConfig(joints=True, velocity=True) if everything else None
+    q0 = [0.0, -0.3, 0.0, -2.0, 0.0, 1.8, 0.8]
+    name = "erd:panda hand, ratio+feedforward+limits" if everything else "erd:panda hand"
+    return name, VirtualArmSystem.build(robot, [arm], q0=q0, limits=limits)
+
+
 def erd_case(name: str, tip: str | None, q0: list[float]) -> tuple[str, VirtualArmSystem]:
     """An example-robot-data arm with one arm per joint and one at the tip."""
     robot = load_robot(f"erd:{name}", tip=tip)
@@ -112,6 +133,8 @@ def planar_case(links: int) -> tuple[str, VirtualArmSystem]:
 
 CASES = {
     "panda": panda_case,
+    "panda-hand": lambda: panda_hand_case(False),
+    "panda-hand-all": lambda: panda_hand_case(True),
     "ur5": lambda: erd_case("ur5", None, [0.0, -1.0, 1.0, -1.0, 0.5, 0.0]),
     "kinova": lambda: erd_case("kinova", "j2s6s200_end_effector", [0.0, 2.9, 1.3, -2.07, 1.4, 0.0]),
     "planar5": lambda: planar_case(5),

@@ -20,6 +20,10 @@ so, with :math:`c = f\,\omega_{\max}`,
           (J^\top W^{1/2} v_k)(J^\top W^{1/2} v_k)^\top\Big)
 
 (no eigenproblem of size nv; the compiled loop computes the same, ``native/damping.hpp``).
+The floor f = 0.3 by default: the springs hold nothing in the null space, only this damping
+slows its drift. On scripts/compare.py's 20 Panda targets, f = 0.1 let 15 runs drift past a joint
+limit, 0.3 seven (time to 1 mm median 0.70 s, max 1.00 s), 1.0 four but slower (2.0 s, 4.0 s);
+a posture of its own (joint arms, the potential Q2) or ``[limits] joints`` holds it.
 B^i is symmetric positive definite, so the damping only dissipates:
 :math:`\dot H = -\dot\theta^\top B \dot\theta \le 0` holds as with a constant B, and H still
 certifies the run. It is recomputed at every evaluation of the law (every step and every stage
@@ -37,7 +41,7 @@ import numpy as np
 from virtualarm_pin.exceptions import ParameterError
 
 #: The keys of a damping table, with their defaults.
-KEYS = {"ratio": 1.0, "floor": 0.1}
+KEYS = {"ratio": 1.0, "floor": 0.3}
 
 
 @dataclass(frozen=True)
@@ -45,7 +49,7 @@ class DampingRatio:
     """``damping = { ratio, floor }``: the ratio zeta [-] and the null space's floor f [-]."""
 
     ratio: float = 1.0
-    floor: float = 0.1
+    floor: float = 0.3
 
     @classmethod
     def from_table(cls, table: Mapping[str, Any], where: str) -> DampingRatio:

@@ -18,12 +18,13 @@ never rises in continuous time: a run starting with H(0) below :meth:`JointLimit
 never reaches a limit. Continuous joints have no limits and no barrier.
 
 **Near a limit the barrier also brakes**: a joint moving toward its nearer limit inside the band
-meets a drag :math:`f_j = -b\, m_j\, |\dot\theta_j|\, \dot\theta_j / d \cdot s(x)` (m_j =
+meets a drag :math:`f_j = -m_j \min(b |\dot\theta_j| / d, 1/T)\, \dot\theta_j\, s(x)` (m_j =
 1/(M^-1)_jj, its effective inertia at the start posture, b the ``braking`` [-], s a smoothstep
 from 0 at the band's edge to 1 at half its width), and nothing when it moves away: its kinetic
 energy toward the limit falls by about :math:`e^{-b}` across the outer half of the band whatever
 its speed was, so it does not reach the barrier's stiff part fast (the spike and the divergence
-at 1 ms a fast entry gave). A drag only takes energy: :math:`\dot H` gains
+at 1 ms a fast entry gave); its rate is capped at 1/T (T = ``SPEED_TIME``) so that it integrates
+at 1 ms however fast the joint. A drag only takes energy: :math:`\dot H` gains
 :math:`f\cdot\dot\theta \le 0`, and H still certifies the run.
 
 **Velocity limits** (``velocity = true``, the model's, the URDF's ``<limit velocity>``): past its
@@ -239,9 +240,8 @@ class JointLimitBarrier:
             x = np.where(lower_side, below, above)
             s = smoothstep(2.0 * (1.0 - x / self.margin))
             m = self.inertia[self.v_index]
-            force[self.v_index] = np.where(
-                toward, -self.braking * m * np.abs(speed) * speed / self.margin * s, 0.0
-            )
+            rate = np.minimum(self.braking * np.abs(speed) / self.margin, 1.0 / SPEED_TIME)  # [1/s]
+            force[self.v_index] = np.where(toward, -m * rate * speed * s, 0.0)
         if self.speed is not None:
             over = np.maximum(np.abs(v) - self.speed, 0.0)
             force -= self.inertia / SPEED_TIME * over * np.sign(v)

@@ -222,7 +222,7 @@ class Subsystem:
         return SubsystemOutput(tau, delta, E, U, records)
 
     def _reference_torque(self, kinematics: Kinematics, damping: np.ndarray) -> np.ndarray:
-        """B theta_dot* + rnea(theta, theta_dot*, theta_ddot*) - g: what its moving targets feed forward."""
+        """B theta_dot* + M theta_ddot* + C(theta, theta_dot*) theta_dot*: its moving targets' feedforward."""
         model, data, q, t = self.model, kinematics.data, kinematics.q, kinematics.t
         jacobian = np.vstack([task.jacobian(model, data, t) for task in self._tasks])
         rate = np.concatenate([task.rate(model, data, t) for task in self._tasks])
@@ -237,7 +237,8 @@ class Subsystem:
         )
         mass = kinematics.once("mass", _mass, model, q)
         acceleration, _ = weighted_inverse(jacobian, mass, drift)
-        return push + pin.rnea(model, self._motion, q, velocity, acceleration) - kinematics.gravity()
+        coriolis = pin.rnea(model, self._motion, q, velocity, np.zeros(model.nv)) - kinematics.gravity()
+        return push + mass @ acceleration + coriolis
 
     def guards(self, kinematics: Kinematics) -> tuple[np.ndarray, float]:
         """Its guard terms that no other subsystem can take over: their force (nv,) [N m], energy [J].

@@ -79,7 +79,7 @@ class JointLimits : public Term {
     return U;
   }
   // Subtracts the drags (limits.JointLimitBarrier.drag): toward a limit in the band
-  // -b m_j |v_j| v_j / d s(x), past a velocity limit -(m_j / T)(|v_j| - limit_j) sign(v_j).
+  // -m_j min(b |v_j| / d, 1/T) v_j s(x), past a velocity limit -(m_j / T)(|v_j| - limit_j) sign(v_j).
   void drag(const VectorXd &q, const VectorXd &v, VectorXd &gradient) const {
     if (spec_.braking > 0)
       for (size_t i = 0; i < spec_.q_index.size(); ++i) {
@@ -88,7 +88,8 @@ class JointLimits : public Term {
         const bool lower_side = below <= above;
         if (!(lower_side ? v[iv] < 0 : v[iv] > 0)) continue;
         const double u = std::clamp(2.0 * (1.0 - (lower_side ? below : above) / spec_.margin), 0.0, 1.0);
-        gradient[iv] += spec_.braking * spec_.inertia[iv] * std::abs(v[iv]) * v[iv] / spec_.margin * (u * u * (3 - 2 * u));
+        const double rate = std::min(spec_.braking * std::abs(v[iv]) / spec_.margin, 1.0 / SPEED_TIME);
+        gradient[iv] += spec_.inertia[iv] * rate * v[iv] * (u * u * (3 - 2 * u));
       }
     for (int j = 0; j < spec_.speed.size(); ++j) {
       const double over = std::max(std::abs(v[j]) - spec_.speed[j], 0.0);

@@ -432,18 +432,24 @@ class Loop {
     }
   }
 
-  // B theta_dot* + rnea(theta, theta_dot*, theta_ddot*) - g of an arm's moving targets (feedforward.py).
+  // B theta_dot* + M theta_ddot* + C(theta, theta_dot*) theta_dot* of an arm's moving targets
+  // (feedforward.py): one rnea(theta, theta_dot*, 0) gives C theta_dot* + g and, in its forward
+  // pass, the drift accelerations of the reference motion (with gravity, taken out below).
   VectorXd reference_torque(const State &state, const Eigen::LLT<MatrixXd> &mass, const MatrixXd &B,
                             const MatrixXd &J, const VectorXd &r, const ArmWork &work) {
     auto [velocity, push] = weighted_inverse(J, Eigen::LLT<MatrixXd>(B), r);
     const double c = velocity_scale(velocity, velocity_limit_);
     velocity *= c, push *= c;
-    pinocchio::forwardKinematics(model_, motion_, state.q, velocity, VectorXd::Zero(model_.nv));
+    const VectorXd coriolis = pinocchio::rnea(model_, motion_, state.q, velocity, VectorXd::Zero(model_.nv)) - gravity_;
+    for (int j = 1; j < model_.njoints; ++j) {  // a = a_gf + R^T g: the drift, as forwardKinematics(q, v, 0)
+      motion_.oMi[j] = data_.oMi[j];
+      motion_.a[j] = motion_.a_gf[j];
+      motion_.a[j].linear() += data_.oMi[j].rotation().transpose() * model_.gravity.linear();
+    }
     VectorXd a(work.rows);
     int row = 0;
     for (const int i : work.tasks) terms_[i]->accelerations(state, motion_, c * c, a, row), row += terms_[i]->size();
-    const VectorXd acceleration = weighted_inverse(J, mass, a).first;
-    return push + pinocchio::rnea(model_, motion_, state.q, velocity, acceleration) - gravity_;
+    return push + mass_data_.M * weighted_inverse(J, mass, a).first + coriolis;
   }
 
   // Control law, ABA and the lambda dynamics at (q, v, s); returns lambda. The manipulability
