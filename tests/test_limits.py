@@ -349,7 +349,9 @@ UNREACHABLE = [1.5, 0.0, 0.5]
 
 
 @pytest.mark.parametrize("backend", BACKENDS)
-@pytest.mark.parametrize(("barrier", "when"), [(True, 0.2262), (False, 0.6378)], ids=["barrier", "no-barrier"])
+@pytest.mark.parametrize(
+    ("barrier", "when"), [(True, 0.2262), (False, 0.6378)], ids=["barrier", "no-barrier"]
+)
 def test_a_rate_clamp_that_feeds_the_loop_stops_the_run_naming_torque_rate(backend, barrier, when):
     """An unreachable target at torque_rate 1000: once the clamp has fed more than H(0), stop
     (at the step measured on the Python loop: every loop stops at the same one)."""
