@@ -10,6 +10,7 @@ from conftest import runs_agree
 from virtualarm_pin import native
 from virtualarm_pin.cli import main
 from virtualarm_pin.io.scenario import Scenario
+from virtualarm_pin.law.damping import SPRING_FLOOR
 from virtualarm_pin.law.terms import Kinematics
 from virtualarm_pin.sim.stability import check_step
 
@@ -43,9 +44,10 @@ def mass_and_stiffness(system, q):
     return mass, K, kinematics
 
 
-@pytest.mark.parametrize(("ratio", "floor"), [(1.0, 0.1), (0.5, 0.3)])
+@pytest.mark.parametrize(("ratio", "floor"), [(1.0, 0.3), (0.5, 0.05), (2.0, 1.0)])
 def test_every_mode_of_the_arms_springs_is_damped_at_the_ratio(ratio, floor):
-    """An independent recomputation: the modes of K against M (M-orthonormal), and B in them."""
+    """An independent recomputation: the modes of K against M (M-orthonormal), and B in them:
+    a spring mode at 2 zeta max(omega, 0.1 omega_max), a free one at 2 zeta f omega_max."""
     system = hand({"ratio": ratio, "floor": floor}).build()
     for q in [system.q0, pin.randomConfiguration(system.model, -np.ones(7), np.ones(7))]:
         mass, K, kinematics = mass_and_stiffness(system, q)
@@ -55,7 +57,11 @@ def test_every_mode_of_the_arms_springs_is_damped_at_the_ratio(ratio, floor):
         values, vectors = np.linalg.eigh(inverse @ K @ inverse.T)
         phi = inverse.T @ vectors  # K phi = omega^2 M phi, phi^T M phi = I
         omega = np.sqrt(np.maximum(values, 0.0))
-        want = 2.0 * ratio * np.maximum(omega, floor * omega.max())
+        spring = omega > 1e-6 * omega.max()  # the task's 3 modes; the other 4 are free
+        assert spring.sum() == 3
+        want = (
+            2.0 * ratio * np.where(spring, np.maximum(omega, SPRING_FLOOR * omega.max()), floor * omega.max())
+        )
         assert np.allclose(phi.T @ B @ phi, np.diag(want), rtol=1e-8, atol=1e-8 * want.max())
 
 

@@ -86,15 +86,17 @@ def test_nodes_over_zeromq_give_the_in_process_trajectory(tmp_path):
 
 
 def test_nodes_with_limits_give_the_in_process_trajectory(tmp_path):
-    """Each node carries its share of the joint-limit barrier; the plant clamps the sum."""
+    """Each node carries its share of the joint-limit barrier and its drags, an arm its damping
+    from a ratio; the plant clamps the sum."""
     from test_limits import tight_planar3
 
     data = scenario(tmp_path, duration=1.0).data
     data["robot"]["urdf"] = tight_planar3().urdf_text  # limits +-0.6 rad, efforts 10 N m
     data["initial"]["q"] = [0.3, 0.3, -0.2]
-    data["limits"] = {"joints": True, "margin": 0.2, "torque_rate": 2000.0}
+    data["limits"] = {"joints": True, "margin": 0.2, "torque_rate": 300.0, "braking": 5.0, "velocity": True}
     for arm in data["arms"]:
         arm.update(damping=2.0, stiffness=min(arm["stiffness"], 20.0))
+    data["arms"][1]["damping"] = {"ratio": 1.0}  # B(theta) computed on its node
     path = tmp_path / "limits.toml"
     path.write_text(Scenario.from_dict(data).to_toml())
     s = Scenario.load(path)

@@ -1,29 +1,26 @@
 r"""Joint damping from a damping ratio: ``damping = { ratio = 1.0 }`` on an arm.
 
 OSC users write kd = 2 sqrt(kp). Here the arm's joint damping B^i becomes a matrix of the
-posture: with :math:`K_i = \sum_t J_t^\top W_t J_t` the stiffness of its tasks and M(theta) the
-mass matrix, the generalized eigenproblem :math:`K_i \phi = \omega^2 M \phi` gives the modes of
-its springs (M-orthonormal :math:`\Phi`), and
+posture: with :math:`K_i = J^\top W J` the stiffness of its tasks (J the k stacked rows of its
+tasks, W their weights) and M(theta) the mass matrix, the generalized eigenproblem
+:math:`K_i \phi = \omega^2 M \phi` gives the modes of its springs (M-orthonormal), and B^i damps
+each at the ratio :math:`\zeta`: a spring mode at :math:`2\zeta\max(\omega_k, c_s)`, a mode the
+springs leave free (the null space, :math:`\omega = 0`) at :math:`2\zeta c_n`, with
+:math:`c_s = 0.1\,\omega_{\max}` (``SPRING_FLOOR``: a mode near a singularity stays damped) and
+:math:`c_n = f\,\omega_{\max}` (f the ``floor``). The linearised loop of that arm alone has the
+ratio exactly. Only k modes are springs: the eigenpairs :math:`(\omega_k^2, v_k)` of the k x k
+matrix :math:`W^{1/2} J M^{-1} J^\top W^{1/2}` give them (:math:`M\phi_k = J^\top W^{1/2} v_k/\omega_k`),
+so
 
 .. math::
-    B^i(\theta) = M \Phi \,\mathrm{diag}(2 \zeta \max(\omega_k, f\, \omega_{\max}))\, \Phi^\top M
-
-damps every mode at the ratio :math:`\zeta` (the linearised loop of that arm alone has it exactly),
-the modes the springs leave free (the null space, :math:`\omega = 0`) at the floor f of the
-largest frequency. With :math:`K_i = J^\top W J` (J the k stacked rows of its tasks, W their
-weights) only k modes are springs: the eigenpairs :math:`(\omega_k^2, v_k)` of the k x k matrix
-:math:`W^{1/2} J M^{-1} J^\top W^{1/2}` give them (:math:`M\phi_k = J^\top W^{1/2} v_k/\omega_k`),
-so, with :math:`c = f\,\omega_{\max}`,
-
-.. math::
-    B^i = 2\zeta \Big(c\, M + \sum_{\omega_k > c} \frac{\omega_k - c}{\omega_k^2}
+    B^i = 2\zeta \Big(c_n M + \sum_{\omega_k > 0} \frac{\max(\omega_k, c_s) - c_n}{\omega_k^2}
           (J^\top W^{1/2} v_k)(J^\top W^{1/2} v_k)^\top\Big)
 
 (no eigenproblem of size nv; the compiled loop computes the same, ``native/damping.hpp``).
-The floor f = 0.3 by default: the springs hold nothing in the null space, only this damping
+The floor f = 0.5 by default: the springs hold nothing in the null space, only this damping
 slows its drift. On scripts/compare.py's 20 Panda targets, f = 0.1 let 15 runs drift past a joint
-limit, 0.3 seven (time to 1 mm median 0.70 s, max 1.00 s), 1.0 four but slower (2.0 s, 4.0 s);
-a posture of its own (joint arms, the potential Q2) or ``[limits] joints`` holds it.
+limit, 0.3 seven, 0.5 and 1.0 four (time to 1 mm: median 0.73 s, max 0.97 s, either); a posture
+of its own (joint arms, the potential Q2) or ``[limits] joints`` holds it.
 B^i is symmetric positive definite, so the damping only dissipates:
 :math:`\dot H = -\dot\theta^\top B \dot\theta \le 0` holds as with a constant B, and H still
 certifies the run. It is recomputed at every evaluation of the law (every step and every stage
@@ -40,8 +37,12 @@ import numpy as np
 
 from virtualarm_pin.exceptions import ParameterError
 
+#: c_s / omega_max: the least damping of a spring mode, relative to the fastest one.
+SPRING_FLOOR = 0.1
+#: A spring mode slower than this part of omega_max counts as free (the null space's damping).
+FREE = 1e-6
 #: The keys of a damping table, with their defaults.
-KEYS = {"ratio": 1.0, "floor": 0.3}
+KEYS = {"ratio": 1.0, "floor": 0.5}
 
 
 @dataclass(frozen=True)
@@ -49,7 +50,7 @@ class DampingRatio:
     """``damping = { ratio, floor }``: the ratio zeta [-] and the null space's floor f [-]."""
 
     ratio: float = 1.0
-    floor: float = 0.3
+    floor: float = 0.5
 
     @classmethod
     def from_table(cls, table: Mapping[str, Any], where: str) -> DampingRatio:
@@ -84,8 +85,9 @@ class DampingRatio:
         root = np.sqrt(weights)[:, None] * jacobian  # W^1/2 J
         values, vectors = np.linalg.eigh(root @ np.linalg.solve(mass, root.T))  # omega^2, v_k
         omega = np.sqrt(np.maximum(values, 0.0))
-        low = self.floor * float(omega.max(initial=0.0))  # f omega_max
-        spring = omega > low
+        top = float(omega.max(initial=0.0))
+        free, least = self.floor * top, SPRING_FLOOR * top  # c_n, c_s
+        spring = omega > FREE * top
         modes = root.T @ vectors[:, spring]  # M phi_k omega_k = J^T W^1/2 v_k
-        weight = (omega[spring] - low) / omega[spring] ** 2
-        return 2.0 * self.ratio * (low * mass + (modes * weight) @ modes.T)
+        weight = (np.maximum(omega[spring], least) - free) / omega[spring] ** 2
+        return 2.0 * self.ratio * (free * mass + (modes * weight) @ modes.T)

@@ -19,12 +19,13 @@ with J_i the stacked rows of its tasks, r_i their targets' rates (de/dt = r - J 
   Coriolis one is the inverse dynamics of the reference motion at the actual posture,
   rnea(theta, theta_dot*, theta_ddot*) - g(theta).
 
-Both inverses are damped more as the posture nears a singularity: with :math:`\bar g = \mathrm{tr}\,G/k`
-the mean eigenvalue of the k x k Gram matrix G and :math:`\kappa^2 = \det G / \bar g^k` (1 where
-G is isotropic, falling with its smallest singular value, 0 at a singularity),
-:math:`\mu^2 = \bar g\,(\nu_0^2 + \nu^2 \max(0, 1 - \kappa^2/\kappa_0^2))` (``FLOOR``,
-``GROWTH``, ``ONSET`` below): no unit to choose, a bounded gain at a singular stretch, and no
-eigenproblem (the determinant comes from G's factorisation). Where the
+Both inverses are damped more as the posture nears a singularity: with
+:math:`\lambda_{\min}, \lambda_{\max}` the extreme eigenvalues of the Gram matrix G and
+:math:`\kappa^2 = \lambda_{\min}/\lambda_{\max}`,
+:math:`\mu^2 = \lambda_{\max}\,(\nu_0^2 + \nu^2 \max(0, 1 - \kappa^2/\kappa_0^2))` (``FLOOR``,
+``GROWTH``, ``ONSET`` below): no unit to choose, a bounded gain at a singular stretch. (A
+determinant in place of the eigenvalues, tried, damped too late: the out-of-reach circle's peak
+torque rose from 1.26 to 1.72 times that without the feedforward.) Where the
 target stops, theta_dot* = theta_ddot* = 0 and the law is the paper's again. A run with a moving
 target is not certified (H is no certificate while the target moves), as before. Each arm feeds
 forward the inertia of its own reference motion: two arms whose moving targets pull on the same
@@ -40,17 +41,17 @@ import pinocchio as pin
 FLOOR = 1e-3
 #: nu: how much more damping at a singularity.
 GROWTH = 0.1
-#: kappa_0: the normalised determinant of G (its isotropy) below which the damping grows.
+#: kappa_0: the inverse condition number of G below which the damping grows.
 ONSET = 0.1
 
 
 def damped_solve(gram: np.ndarray, rhs: np.ndarray) -> np.ndarray:
-    """(G + mu^2 I)^-1 rhs, mu^2 growing as G's smallest singular value falls (the module's text)."""
-    k = len(gram)
-    mean = max(float(np.trace(gram)) / k, np.finfo(float).tiny)
-    kappa2 = max(float(np.linalg.det(gram)), 0.0) / mean**k
-    mu2 = mean * (FLOOR**2 + GROWTH**2 * max(0.0, 1.0 - kappa2 / ONSET**2))
-    return np.linalg.solve(gram + mu2 * np.eye(k), rhs)
+    """(G + mu^2 I)^-1 rhs, mu^2 growing as G's smallest eigenvalue falls (see the module's text)."""
+    values = np.linalg.eigvalsh(gram)
+    top = max(float(values[-1]), np.finfo(float).tiny)
+    kappa2 = max(float(values[0]), 0.0) / top
+    mu2 = top * (FLOOR**2 + GROWTH**2 * max(0.0, 1.0 - kappa2 / ONSET**2))
+    return np.linalg.solve(gram + mu2 * np.eye(len(gram)), rhs)
 
 
 def weighted_inverse(
