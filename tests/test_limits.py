@@ -310,10 +310,12 @@ def test_the_workspace_sweep_with_limits_never_passes_a_limit():
 
 
 def test_info_lists_the_limits_and_whether_the_barrier_holds(tmp_path, capsys):
-    path = write(tmp_path, "joints = true\neffort = true\ntorque_rate = 1000.0")
+    path = write(tmp_path, "joints = true\neffort = true\ntorque_rate = 1000.0\nvelocity = true")
     assert main(["info", path]) == 0
     out = capsys.readouterr().out
     assert "joint-limit barrier on panda_joint1, panda_joint2" in out and "U at a limit 270.5 J" in out
+    assert "braking 3;" in out
+    assert "velocity limits (a drag past them): 2.175, 2.175, 2.175, 2.175, 2.61, 2.61, 2.61 rad/s" in out
     assert "while H does not rise, no joint can reach its limit" in out
     assert "effort clamp: 87, 87, 87, 87, 12, 12, 12 N m" in out and "torque rate limit: 1000 N m/s" in out
     assert main(["info", path, "--json"]) == 0

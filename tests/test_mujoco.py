@@ -531,3 +531,22 @@ def test_info_names_the_plant(tmp_path, capsys):
     assert "plant: mujoco (gravity compensated by the controller)" in capsys.readouterr().out
     assert main(["info", str(scenario), "--json"]) == 0
     assert json.loads(capsys.readouterr().out)["plant"] == "mujoco"
+
+
+def test_the_damping_ratio_the_feedforward_and_the_drags_run_the_same_on_both_plants():
+    """Issue 24's terms (a ratio, a circle with its feedforward, limits with braking and velocity
+    drags) on MuJoCo: the trajectory of the Pinocchio plant."""
+    from test_feedforward import circling
+
+    runs = {}
+    for plant in ("pinocchio", "mujoco"):
+        scenario = circling({"ratio": 1.0}, duration=3.0)
+        scenario.data["sim"]["plant"] = plant
+        scenario.data["limits"] = {"joints": True, "velocity": True}
+        runs[plant] = scenario.run()
+    ours, theirs = runs["pinocchio"], runs["mujoco"]
+    assert theirs.meta["plant"] == "mujoco"
+    assert np.abs(ours.q - theirs.q).max() <= 1e-9
+    after = ours.t >= 2.5
+    error = np.linalg.norm(theirs.X[after, 0] - theirs.X_target[after, 0], axis=1)
+    assert error.max() < 5e-3  # it follows the circle there too
