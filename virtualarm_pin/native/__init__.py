@@ -107,6 +107,7 @@ def _joint_spec(model: pin.Model, j: int, neutral: np.ndarray) -> Any:
     inertia = model.inertias[j]
     spec = _native.JointSpec()
     spec.kind = joint.shortname().removeprefix("JointModel")
+    spec.parent = int(model.parents[j])
     spec.axis = subspace[:3] + subspace[3:]
     spec.placement = model.jointPlacements[j].homogeneous
     spec.mass = float(inertia.mass)

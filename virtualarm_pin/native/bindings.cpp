@@ -150,7 +150,7 @@ PYBIND11_MODULE(_native, mod) {
 
 #define FIELD(Class, name) .def_readwrite(#name, &Class::name)
   py::class_<JointSpec>(mod, "JointSpec")
-      .def(py::init<>()) FIELD(JointSpec, kind) FIELD(JointSpec, axis) FIELD(JointSpec, placement)
+      .def(py::init<>()) FIELD(JointSpec, kind) FIELD(JointSpec, parent) FIELD(JointSpec, axis) FIELD(JointSpec, placement)
           FIELD(JointSpec, mass) FIELD(JointSpec, com) FIELD(JointSpec, inertia);
   py::class_<PointSpec>(mod, "PointSpec")
       .def(py::init<>()) FIELD(PointSpec, carrier) FIELD(PointSpec, local) FIELD(PointSpec, rotation)

@@ -89,8 +89,9 @@ using JointModel = pinocchio::JointModelTpl<double, 0, ChainJointsTpl>;
 const std::vector<std::string> JOINTS = {"RX",   "RY",   "RZ", "RevoluteUnaligned", "RUBX", "RUBY", "RUBZ",
                                          "RevoluteUnboundedUnaligned", "PX", "PY", "PZ", "PrismaticUnaligned"};
 
-struct JointSpec {  // one chain joint: its type, axis, placement in its parent, its body's inertia
+struct JointSpec {  // one joint: its type, axis, parent, placement in its parent, its body's inertia
   std::string kind;
+  int parent = -1;  // its parent joint (0: the base; -1: the joint before it, a serial chain)
   Vector3d axis = Vector3d::Zero();
   Matrix4d placement = Matrix4d::Identity();
   double mass = 0;
@@ -125,14 +126,17 @@ JointModel make_joint(const JointSpec &spec) {
 
 Vector3d world_point(const Data &data, const PointSpec &point) { return data.oMi[point.carrier].act(point.local); }
 
-// Linear (rows 0-2) and angular (rows 3-5) world-aligned Jacobian of the world point p on joint c.
+// Linear (rows 0-2) and angular (rows 3-5) world-aligned Jacobian of the world point p on joint c:
+// the columns of the joints on its path to the base (its support), zero elsewhere.
 MatrixXd point_jacobian(const Model &model, const Data &data, int c, const Vector3d &p) {
-  const int cols = model.idx_vs[c] + model.nvs[c];
   MatrixXd J = MatrixXd::Zero(6, model.nv);
-  for (int k = 0; k < cols; ++k) {
-    const Vector3d lin = data.J.col(k).head<3>(), ang = data.J.col(k).tail<3>();
-    J.col(k).head<3>() = lin + ang.cross(p);
-    J.col(k).tail<3>() = ang;
+  for (const auto j : model.supports[c]) {
+    if (j == 0) continue;
+    for (int k = model.idx_vs[j]; k < model.idx_vs[j] + model.nvs[j]; ++k) {
+      const Vector3d lin = data.J.col(k).head<3>(), ang = data.J.col(k).tail<3>();
+      J.col(k).head<3>() = lin + ang.cross(p);
+      J.col(k).tail<3>() = ang;
+    }
   }
   return J;
 }

@@ -97,13 +97,15 @@ class Loop {
         actual_(spec.actual),
         multiplier_(spec.multiplier),
         sim_(spec.sim) {
-    int parent = 0;
-    for (const JointSpec &joint : spec.joints) {
+    int previous = 0;
+    for (const JointSpec &joint : spec.joints) {  // in Pinocchio's order: every parent before its children
+      const int parent = joint.parent >= 0 ? joint.parent : previous;
+      if (parent > previous) throw std::invalid_argument("a joint's parent must come before it");
       const pinocchio::SE3 M(Matrix3d(joint.placement.topLeftCorner<3, 3>()),
                              Vector3d(joint.placement.topRightCorner<3, 1>()));
-      const auto id = model_.addJoint(parent, make_joint(joint), M, "joint" + std::to_string(parent + 1));
+      const auto id = model_.addJoint(parent, make_joint(joint), M, "joint" + std::to_string(previous + 1));
       model_.inertias[id] = pinocchio::Inertia(joint.mass, joint.com, pinocchio::Symmetric3(joint.inertia));
-      parent = static_cast<int>(id);
+      previous = static_cast<int>(id);
     }
     const int n = static_cast<int>(arms_.size());
     if (spec.armature.size() != model_.nv || damping_.size() != model_.nv)
@@ -368,7 +370,7 @@ class Loop {
   }
 
   // Eqs. (8)-(10) and (13) for all arms at once: every term in order (the tasks' world wrenches,
-  // summed from the tip down the chain and dotted with the world joint Jacobian's columns, make
+  // summed from the leaves toward the base and dotted with the world joint Jacobian's columns, make
   // delta; the others add joint-space forces), then the damping, the gravity shares and the
   // feedforward of moving targets.
   void control(const VectorXd &q, const VectorXd &v, double lam, double gravity_total, Eval &out,
@@ -385,7 +387,8 @@ class Loop {
     for (const auto &term : terms_) term->apply(state, forces_, outputs_);
     out.E = forces_.arm_energy.sum();  // (13)
     Wrenches &wrench = forces_.wrench;
-    for (int j = model_.njoints - 2; j >= 1; --j) wrench.row(j) += wrench.row(j + 1);
+    for (int j = model_.njoints - 1; j >= 2; --j)  // from the leaves toward the base
+      if (model_.parents[j] > 0) wrench.row(model_.parents[j]) += wrench.row(j);
     out.delta.resize(m);
     for (int j = 1; j < model_.njoints; ++j) {
       const int iv = model_.idx_vs[j];
@@ -405,8 +408,7 @@ class Loop {
   }
 
   // The arms whose damping is not a constant diagonal: -B^i(theta) v from a damping ratio
-  // (damping.hpp), and about a moving target the reference motion's B^i theta_dot* + rnea(theta,
-  // theta_dot*, theta_ddot*) - g (law/feedforward.py).
+  // (damping.hpp), and about a moving target the reference motion's feedforward (reference_torque).
   void damp_arms(const State &state, const VectorXd &v, VectorXd &tau) {
     const int m = model_.nv;
     pinocchio::crba(model_, mass_data_, state.q);
