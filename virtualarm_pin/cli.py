@@ -263,7 +263,10 @@ def _info(args: argparse.Namespace) -> int:
         print(json.dumps(info, indent=2))
         return 0
     robot = system.robot
-    print(f"robot {robot.source}: {robot.dof} chain joints, tip frame {robot.tip!r}")
+    if robot.is_tree:
+        print(f"robot {robot.source}: {robot.dof} joints in a tree, tip frames {', '.join(robot.tips)}")
+    else:
+        print(f"robot {robot.source}: {robot.dof} chain joints, tip frame {robot.tip!r}")
     for joint in info["joints"]:
         limits = (
             "unbounded" if joint["lower"] is None else f"limits [{joint['lower']:.4g}, {joint['upper']:.4g}]"

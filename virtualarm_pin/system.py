@@ -205,12 +205,12 @@ class VirtualArmSystem:
         frame_ids = []
         for arm, place in zip(arms, places):
             axis_indices(arm.axes, f"{place}.axes")
-            frame_ids.append(add_arm_frame(model, arm.name, arm.at, tip=robot.tip, where=f"{place}.at"))
+            frame_ids.append(add_arm_frame(model, arm.name, arm.at, tip=robot.tips, where=f"{place}.at"))
         data = model.createData()
         pin.framesForwardKinematics(model, data, q_start)
 
         def locate(form: str, where: str) -> np.ndarray:
-            joint, _, placement = point_on_chain(model, form, tip=robot.tip, where=where)
+            joint, _, placement = point_on_chain(model, form, tip=robot.tips, where=where)
             return (data.oMi[joint] * placement).translation.copy()
 
         resolved = []

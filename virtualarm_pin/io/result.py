@@ -232,8 +232,9 @@ class Result:
         """
         source = str(self.meta.get("robot", ""))
         text = str(self.meta.get("urdf_text", ""))
+        tips = self.meta.get("tips")
         options = {
-            "tip": self.meta.get("tip"),
+            "tip": None if tips else self.meta.get("tip"),
             "lock": self.meta.get("locked") or None,
             "gravity": self.meta.get("gravity"),
         }
@@ -244,6 +245,8 @@ class Result:
             if not Path(mjcf).is_file():
                 raise ResultFileError(f"the MJCF file of this run, {mjcf}, is not there any more")
             return load_mjcf(mjcf, **options)
+        if tips:
+            options["tips"] = list(tips)
         from_name = source in BUNDLED or source.startswith("erd:")
         from_file = Path(source).is_file() and Path(source).read_text() == text
         if from_name or from_file:

@@ -49,6 +49,10 @@ def _integer(value: Any) -> bool:
     return isinstance(value, int) and not isinstance(value, bool)
 
 
+def _strings(value: Any) -> bool:
+    return isinstance(value, list) and all(isinstance(v, str) for v in value)
+
+
 def _lock(value: Any) -> bool:
     return isinstance(value, dict) and all(is_number(v) for v in value.values())
 
@@ -59,6 +63,7 @@ SCHEMA: dict[str, dict[str, Check]] = {
         "urdf": (_string, "a string"),
         "mjcf": (_string, "a string (the path of an MJCF file)"),
         "tip": (_string, "a string"),
+        "tips": (_strings, "a list of frame names"),
         "lock": (_lock, "a table of joint name = position"),
         "gravity": (is_numbers, "a list of 3 numbers"),
         "gravity_compensation": (_string, 'a string ("controller" or "plant")'),
@@ -242,6 +247,8 @@ class Scenario:
             if "mjcf" in robot_table:
                 from virtualarm_pin.model.mjcf import load_mjcf
 
+                if "tips" in robot_table:
+                    raise ParameterError("robot.tips", "an MJCF robot is one chain for now: give its tip")
                 path = Path(robot_table["mjcf"]).expanduser()
                 return load_mjcf(
                     path if path.is_absolute() else self.base_dir / path,
@@ -252,6 +259,7 @@ class Scenario:
             return load_robot(
                 self._robot_source(),
                 tip=robot_table.get("tip"),
+                tips=robot_table.get("tips"),
                 lock=robot_table.get("lock"),
                 gravity=robot_table.get("gravity"),
             )

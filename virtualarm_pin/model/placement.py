@@ -20,13 +20,16 @@ def _body_frames(model: pin.Model) -> list[str]:
     return [f.name for f in model.frames if f.type == pin.FrameType.BODY]
 
 
-def point_on_chain(model: pin.Model, at: str, *, tip: str, where: str = "") -> tuple[int, int, pin.SE3]:
+def point_on_chain(
+    model: pin.Model, at: str, *, tip: str | tuple[str, ...], where: str = ""
+) -> tuple[int, int, pin.SE3]:
     """Resolve an ``at`` string to (parent joint, parent frame, placement in that joint).
 
     Args:
-        model: the chain model.
+        model: the chain (or tree) model.
         at: ``"<frame>"``, ``"joint:<name>"`` or ``"link:<name>@<fraction>"``.
-        tip: the frame that ends the chain (the far end of the last link).
+        tip: the frame that ends the chain (the far end of the last link), or the frames that
+            end a tree's chains.
         where: where ``at`` was given, for messages.
 
     """
@@ -53,18 +56,39 @@ def point_on_chain(model: pin.Model, at: str, *, tip: str, where: str = "") -> t
         joint = model.frames[body].parentJoint
         if joint == 0:
             raise PlacementError(f"{prefix}link {name!r} is not moved by any chain joint")
-        if joint + 1 < model.njoints:
-            end = model.jointPlacements[joint + 1].translation
-        else:
-            end = model.frames[model.getFrameId(tip)].placement.translation
-        return joint, body, pin.SE3(np.eye(3), fraction * np.asarray(end))
+        end = _link_end(model, joint, (tip,) if isinstance(tip, str) else tip, prefix, name)
+        return joint, body, pin.SE3(np.eye(3), fraction * end)
     if not model.existFrame(at):
         raise NameNotFound("frame", at, [f.name for f in model.frames], where=where)
     frame = model.frames[model.getFrameId(at)]
     return frame.parentJoint, model.getFrameId(at), frame.placement
 
 
-def add_arm_frame(model: pin.Model, name: str, at: str, *, tip: str, where: str = "") -> int:
+def _link_end(model: pin.Model, joint: int, tips: tuple[str, ...], prefix: str, link: str) -> np.ndarray:
+    """The far end of the link moved by ``joint``, in that joint's frame.
+
+    Its child joint's origin, or the tip that ends it; a link that branches has none
+    (PlacementError).
+    """
+    children = [k for k in range(joint + 1, model.njoints) if model.parents[k] == joint]
+    if len(children) == 1:
+        return np.asarray(model.jointPlacements[children[0]].translation)
+    if len(children) > 1:
+        names = ", ".join(model.names[k] for k in children)
+        raise PlacementError(
+            f"{prefix}link {link!r} branches (joints {names}): place the point with a frame or "
+            "joint form instead"
+        )
+    for tip in tips:
+        frame = model.frames[model.getFrameId(tip)]
+        if frame.parentJoint == joint:
+            return np.asarray(frame.placement.translation)
+    return np.asarray(model.frames[model.getFrameId(tips[0])].placement.translation)
+
+
+def add_arm_frame(
+    model: pin.Model, name: str, at: str, *, tip: str | tuple[str, ...], where: str = ""
+) -> int:
     """Add the frame of virtual arm ``name`` at ``at`` to ``model``; return its frame id."""
     joint, parent_frame, placement = point_on_chain(model, at, tip=tip, where=where)
     frame = pin.Frame(FRAME_PREFIX + name, joint, parent_frame, placement, pin.FrameType.OP_FRAME)

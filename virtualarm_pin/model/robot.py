@@ -16,7 +16,7 @@ from __future__ import annotations
 import functools
 import importlib.resources
 import warnings
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -86,7 +86,9 @@ class Robot:
         visual_model, collision_model: geometry, reduced with the model (may be empty).
         joint_names: the m chain joints, base to tip.
         joint_kinds: "revolute", "continuous" or "prismatic" for each chain joint.
-        tip: the frame that ends the chain.
+        tip: the frame that ends the chain (the first of ``tips``).
+        tips: the frames that end its chains: one for a serial chain, more for a tree (two arms
+            on a torso), whose kept joints are the union of their base-to-tip chains.
         source: what the robot was loaded from (a name, a path, or "<string>").
         urdf_text: the URDF text, so that a result file can rebuild the robot.
         locked: the joints locked away and their positions (user units).
@@ -103,6 +105,16 @@ class Robot:
     urdf_text: str
     locked: dict[str, float] = field(default_factory=dict)
     mjcf_path: str | None = None
+    tips: tuple[str, ...] = ()
+
+    def __post_init__(self) -> None:
+        if not self.tips:
+            object.__setattr__(self, "tips", (self.tip,))
+
+    @property
+    def is_tree(self) -> bool:
+        """Whether its kept joints branch (several tips)."""
+        return any(self.model.parents[j] != j - 1 for j in range(1, self.model.njoints))
 
     @property
     def visual_model(self) -> pin.GeometryModel:
@@ -325,6 +337,17 @@ def _frame_depth(model: pin.Model, frame_id: int) -> int:
     return depth
 
 
+def _pick_tips(model: pin.Model, tip: str | None, tips: Sequence[str] | None, source: str) -> list[int]:
+    """Frame ids of the tips: ``tips`` (several chains) or the one of :func:`_pick_tip`."""
+    if tips is None:
+        return [_pick_tip(model, tip, source)]
+    if tip is not None:
+        raise ChainError(f"{source}: give tip or tips, not both")
+    if isinstance(tips, str) or not tips or len(set(tips)) != len(tips):
+        raise ChainError(f"{source}: tips must be a list of distinct frame names, got {tips!r}")
+    return [_pick_tip(model, name, f"{source}: tips") for name in tips]
+
+
 def _pick_tip(model: pin.Model, tip: str | None, source: str) -> int:
     """Frame id of the tip: the named frame, or the chain's end when the tree does not branch."""
     if tip is not None:
@@ -348,16 +371,19 @@ def load_robot(
     source: str,
     *,
     tip: str | None = None,
+    tips: Sequence[str] | None = None,
     lock: dict[str, float] | None = None,
     gravity: np.ndarray | None = None,
 ) -> Robot:
-    """Load a fixed-base serial chain.
+    """Load a fixed-base serial chain, or a tree of chains.
 
     Args:
         source: a URDF file path, a URDF string, a bundled name (``planar3``, ``planar5``) or
             ``erd:<name>`` for a model of example-robot-data.
         tip: the frame that ends the chain; needed only where the tree branches. Joints off
             the base-to-tip chain are locked at their neutral position.
+        tips: instead of ``tip``, the frames that end several chains (two hands): the union
+            of their base-to-tip chains is kept, the rest locked.
         lock: joint name -> position [rad or m]: more joints to lock (in the chain or not).
         gravity: world gravity [m/s^2]; default the model's own (0, 0, -9.81).
 
@@ -381,7 +407,7 @@ def load_robot(
         )
 
     return reduce_to_chain(
-        full, geometries, tip=tip, lock=lock, gravity=gravity, name=name, source=source, text=text
+        full, geometries, tip=tip, tips=tips, lock=lock, gravity=gravity, name=name, source=source, text=text
     )
 
 
@@ -438,13 +464,15 @@ def reduce_to_chain(
     source: str,
     text: str,
     mjcf_path: str | None = None,
+    tips: Sequence[str] | None = None,
 ) -> Robot:
-    """The base-to-tip chain of a full model (URDF or MJCF): the rest locked, the joints checked.
+    """The base-to-tip chain(s) of a full model (URDF or MJCF): the rest locked, the joints checked.
 
     Args:
         full: the model as the file describes it.
         geometries: builds its visual and collision models (called when first asked for).
         tip: as for :func:`load_robot`.
+        tips: as for :func:`load_robot`.
         lock: as for :func:`load_robot`.
         gravity: as for :func:`load_robot`.
         name: the source's display name (messages).
@@ -453,12 +481,13 @@ def reduce_to_chain(
         mjcf_path: the file of an MJCF robot.
 
     """
-    tip_id = _pick_tip(full, tip, name)
+    tip_ids = _pick_tips(full, tip, tips, name)
     chain = set()
-    joint = full.frames[tip_id].parentJoint
-    while joint > 0:
-        chain.add(joint)
-        joint = full.parents[joint]
+    for tip_id in tip_ids:
+        joint = full.frames[tip_id].parentJoint
+        while joint > 0:
+            chain.add(joint)
+            joint = full.parents[joint]
     lock = dict(lock or {})
     joint_names = list(full.names)
     for joint_name in lock:
@@ -476,7 +505,10 @@ def reduce_to_chain(
         elif kind is not None:
             q_ref[joint_model.idx_q] = value
         locked[full.names[j]] = value
-    model = pin.buildReducedModel(full, to_lock, q_ref) if to_lock else full
+    try:
+        model = pin.buildReducedModel(full, to_lock, q_ref) if to_lock else full
+    except ValueError as exc:  # e.g. a joint and a link of the same name (Pinocchio's lookup)
+        raise RobotLoadError(f"{name}: Pinocchio cannot lock the joints off the chain: {exc}") from None
     if model.nv == 0:
         raise ChainError(f"{name}: no movable joint is left in the chain")
     _check_numbers(model, name)
@@ -490,7 +522,7 @@ def reduce_to_chain(
                 f"{name}: joint {model.names[j]!r} is {what} ({model.joints[j].shortname()}); "
                 "only revolute, continuous and prismatic joints are supported"
             )
-        if model.parents[j] != j - 1:
+        if model.parents[j] != j - 1 and len(tip_ids) == 1:
             raise ChainError(f"{name}: joints do not form a serial chain at {model.names[j]!r}")
         kinds.append(kind)
     if gravity is not None:
@@ -500,7 +532,8 @@ def reduce_to_chain(
         geometry=Geometry(geometries, full, to_lock, q_ref),
         joint_names=tuple(model.names[1:]),
         joint_kinds=tuple(kinds),
-        tip=full.frames[tip_id].name,
+        tip=full.frames[tip_ids[0]].name,
+        tips=tuple(full.frames[t].name for t in tip_ids),
         source=source if name != "<urdf string>" else name,
         urdf_text=text,
         locked=locked,

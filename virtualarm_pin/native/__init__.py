@@ -76,8 +76,6 @@ def why_unsupported(system: VirtualArmSystem, config: SimConfig | None = None) -
         kind = model.joints[j].shortname().removeprefix("JointModel")
         if kind not in names["joint"]:
             return f"joint {model.names[j]!r} ({kind}) is not compiled"
-        if model.parents[j] != j - 1:
-            return f"joint {model.names[j]!r} does not continue a serial chain"
     for arm in system.resolved:
         for task in arm.tasks:
             if task.kind not in names["task"]:

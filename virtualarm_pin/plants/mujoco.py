@@ -155,6 +155,12 @@ def build(system: VirtualArmSystem, config: SimConfig) -> Any:
     """The MuJoCo model of the system's robot (from its MJCF file for an MJCF robot)."""
     mujoco = load_mujoco()
     robot = system.robot
+    if robot.is_tree:
+        raise ParameterError(
+            f"{robot.source}: sim.plant",
+            f"the MuJoCo twin is built for one chain; this robot branches (tips {', '.join(robot.tips)}): "
+            'use plant = "pinocchio"',
+        )
     world = [geom for kind in TERM_KINDS for geom in kind.world_geoms(system)]
     if robot.mjcf_path is not None:
         return plant_model(robot, config, gravity_compensation=system.gravity_compensation, world=world)

@@ -216,6 +216,7 @@ def _run_meta(
     return {
         "robot": robot.source,
         "tip": robot.tip,
+        **({"tips": list(robot.tips)} if len(robot.tips) > 1 else {}),
         "urdf_text": robot.urdf_text,
         "mjcf_path": robot.mjcf_path,
         "locked": robot.locked,

@@ -166,6 +166,7 @@ def describe(system: VirtualArmSystem, config: SimConfig | None = None) -> dict[
     return {
         "robot": robot.source,
         "tip": robot.tip,
+        "tips": list(robot.tips),
         "joints": joints,
         "locked": robot.locked,
         "frames": frames,

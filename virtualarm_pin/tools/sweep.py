@@ -183,7 +183,7 @@ class Sweep:
         )
         data = robot.model.createData()
         pin.forwardKinematics(robot.model, data, robot.to_q(angles))
-        joint, _, placement = point_on_chain(robot.model, at, tip=robot.tip, where=self.source)
+        joint, _, placement = point_on_chain(robot.model, at, tip=robot.tips, where=self.source)
         return (data.oMi[joint] * placement).translation.tolist()
 
     def _robot(self) -> Any:

@@ -269,8 +269,8 @@ def replay(result: Result, *, port: int = 0, duration: float | None = None, anno
     with MeshcatServer(web_port=port) as server:
         vis = _connect(server.zmq_url)
         build_scene(vis, result)
-        announce(server.web_url)
-        try:
+        try:  # from the announcement on, Ctrl-C stops it (a signal may come as soon as it is read)
+            announce(server.web_url)
             if duration is None:
                 while server.process.poll() is None:
                     time.sleep(0.5)
