@@ -164,3 +164,105 @@ def test_a_scenario_names_its_tips_and_info_shows_them(tmp_path, capsys):
     assert main(["info", str(bad)]) == 2
     err = capsys.readouterr().err.strip().splitlines()
     assert len(err) == 1 and "nowhere" in err[0], err
+
+
+# -- relative tasks (issue 25, section 2) ----------------------------------------------------------
+
+
+def holding(offset="initial", right_target=None, damping=4.0, stiffness=300.0) -> VirtualArmSystem:
+    """The left hand held at an offset from the right hand, which is pulled (or follows a path)."""
+    robot = load_robot(two_arms(), tips=["left_hand", "right_hand"])
+    _, right = hands_at([0.3, 0.6, -0.5, 0.2, 0.7])
+    arms = [
+        VirtualArm("right", at="right_hand", target=right_target or right, stiffness=500.0, damping=damping),
+        VirtualArm(
+            "left",
+            at="left_hand",
+            target={"relative_to": "right", "offset": offset},
+            stiffness=stiffness,
+            damping=damping,
+        ),
+    ]
+    return VirtualArmSystem.build(robot, arms, q0=[0.1, 0.3, 0.4, -0.2, 0.5])
+
+
+def test_a_relative_tasks_force_is_the_gradient_of_its_energy():
+    """-dE/dtheta by finite differences: it lands on both arms' joints."""
+    system = holding(offset=[0.0, 0.3, 0.1])
+    subsystem = system.subsystem_sum().subsystems()[1]
+    rng = np.random.default_rng(3)
+    for _ in range(5):
+        q = rng.uniform(-1, 1, 5)
+        out = subsystem.torque(q, np.zeros(5), 0.0)
+        h = 1e-6
+        numeric = [
+            -(
+                subsystem.torque(q + h * e, np.zeros(5), 0.0).E
+                - subsystem.torque(q - h * e, np.zeros(5), 0.0).E
+            )
+            / (2 * h)
+            for e in np.eye(5)
+        ]
+        assert np.allclose(out.delta, numeric, atol=1e-5)
+        assert np.any(out.delta[[1, 2]] != 0) and np.any(out.delta[[3, 4]] != 0)
+
+
+def test_the_hands_keep_their_start_offset_while_one_follows_a_path():
+    """Issue 25's relative figure on the tree (the dual Panda is not composed yet): the distance
+    between the hands stays within 2 mm of its start value while the right hand moves 20 cm in 3 s
+    (the follower's damping drags it behind: the softer its spring, the farther)."""
+    _, right = hands_at([0.1, 0.3, 0.4, -0.2, 0.5])  # where the right hand starts
+    _, turned = hands_at([1.1, 0.3, 0.4, -0.2, 0.5])  # and where the torso turned 1 rad takes it
+    path = {"waypoints": [right, turned], "times": [1.0, 4.0]}
+    start = holding(right_target=right)
+    result = simulate(
+        holding(right_target=path, damping={"ratio": 1.0}, stiffness=5000.0), duration=6.0, dt=1e-3
+    )
+    gap = np.linalg.norm(result.X[:, 0] - result.X[:, 1], axis=1)
+    assert np.abs(gap - gap[0]).max() < 2e-3
+    assert np.linalg.norm(result.X[-1, 0] - result.X[0, 0]) > 0.18  # it did move, some 20 cm
+    fixed = simulate(start, duration=3.0, dt=1e-3)
+    assert fixed.meta["certified"] is True and fixed.meta["H_step_max_rise"] <= 1e-12
+
+
+def test_the_compiled_loop_runs_a_relative_task_as_the_python_loop():
+    if not native.available():
+        pytest.skip(f"compiled loop not built ({native.IMPORT_ERROR})")
+    for damping in (4.0, {"ratio": 1.0}):
+        _, compiled = runs_agree(holding(offset=[0.0, 0.35, 0.0], damping=damping), duration=0.4, dt=1e-3)
+        assert compiled.meta["backend"] == "native"
+
+
+@pytest.mark.parametrize(
+    ("target", "message"),
+    [
+        (
+            {"relative_to": "nobody"},
+            "arms[1].target.relative_to: must name another arm (right), got 'nobody'",
+        ),
+        ({"relative_to": "left"}, "arms[1].target.relative_to: must name another arm (right), got 'left'"),
+        (
+            {"relative_to": "right", "offset": [1, 2]},
+            'arms[1].target.offset: must be [x, y, z] [m] or "initial"',
+        ),
+        ({"relative_to": "right", "ofset": [0, 0, 0]}, "arms[1].target: unknown key 'ofset'"),
+    ],
+)
+def test_a_bad_relative_target_is_one_line(tmp_path, capsys, target, message):
+    from virtualarm_pin.cli import main
+    from virtualarm_pin.io.scenario import Scenario
+
+    urdf = tmp_path / "two_arms.urdf"
+    urdf.write_text(two_arms())
+    data = {
+        "robot": {"urdf": str(urdf), "tips": ["left_hand", "right_hand"]},
+        "arms": [
+            {"name": "right", "at": "right_hand", "target": "initial", "stiffness": 80.0, "damping": 4.0},
+            {"name": "left", "at": "left_hand", "target": target, "stiffness": 80.0, "damping": 4.0},
+        ],
+    }
+    path = tmp_path / "bad.toml"
+    path.write_text(Scenario.from_dict(data).to_toml())
+    assert main(["info", str(path)]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and message in err[0], err

@@ -213,9 +213,9 @@ class VirtualArmSystem:
             joint, _, placement = point_on_chain(model, form, tip=robot.tips, where=where)
             return (data.oMi[joint] * placement).translation.copy()
 
-        resolved = []
+        resolved, starts = [], {a.name: (f, pin.SE3(data.oMf[f])) for a, f in zip(arms, frame_ids)}
         for arm, place, frame_id, share in zip(arms, places, frame_ids, _shares(arms, places)):
-            site = ArmSite(frame_id, pin.SE3(data.oMf[frame_id]), locate, place)
+            site = ArmSite(frame_id, pin.SE3(data.oMf[frame_id]), locate, place, starts)
             resolved.append(_resolve(arm, site, share, robot.dof))
         actual = _actual(model, robot.tip, frame_ids)
         context = PotentialContext(

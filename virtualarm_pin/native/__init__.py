@@ -142,7 +142,7 @@ def _fill(spec: Any, model: pin.Model, fields: dict[str, Any]) -> Any:
     (a compiled class's name) are made into those specs.
     """
     for name, value in fields.items():
-        if name == "point":
+        if name in ("point", "other"):
             value = _point_spec(model, *value)
         elif name == "path":
             value = _path_spec(value)

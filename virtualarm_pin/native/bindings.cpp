@@ -157,7 +157,8 @@ PYBIND11_MODULE(_native, mod) {
           FIELD(PointSpec, axes);
   py::class_<TaskSpec>(mod, "TaskSpec")
       .def(py::init<>()) FIELD(TaskSpec, kind) FIELD(TaskSpec, arm) FIELD(TaskSpec, point) FIELD(TaskSpec, target)
-          FIELD(TaskSpec, target_rotation) FIELD(TaskSpec, weight) FIELD(TaskSpec, path);
+          FIELD(TaskSpec, target_rotation) FIELD(TaskSpec, weight) FIELD(TaskSpec, path)
+              FIELD(TaskSpec, other) FIELD(TaskSpec, offset);
   py::class_<PathSpec>(mod, "PathSpec")
       .def(py::init<>()) FIELD(PathSpec, kind) FIELD(PathSpec, points) FIELD(PathSpec, times)
           FIELD(PathSpec, min_jerk) FIELD(PathSpec, center) FIELD(PathSpec, u) FIELD(PathSpec, w)

@@ -20,11 +20,15 @@ struct TermSpecs : LimitSpecs, ObstacleSpecs {
   PotentialSpec potential;      // the common Q (every arm uses it)
 };
 
-// The kinds' fields: those of the task kinds (`tasks`) or of the others, in TERM_KINDS order.
+// The kinds' fields: those of the task kinds (`tasks`) or of the others, in TERM_KINDS order, each
+// once (kinds may share a field: the relative task writes the point task's X_target).
 inline std::vector<FieldSpec> kind_fields(bool tasks) {
   std::vector<FieldSpec> out;
   const auto add = [&](const std::vector<const std::vector<FieldSpec> *> &kinds) {
-    for (const auto *fields : kinds) out.insert(out.end(), fields->begin(), fields->end());
+    for (const auto *fields : kinds)
+      for (const FieldSpec &f : *fields)
+        if (std::none_of(out.begin(), out.end(), [&](const FieldSpec &g) { return g.name == f.name; }))
+          out.push_back(f);
   };
   if (tasks) {
     add(TASK_FIELDS);

@@ -11,8 +11,8 @@
 
 namespace virtualarm {
 
-enum class TaskKind { point, orientation };  // law/tasks.py's TASKS, by the names of:
-inline const std::vector<const char *> TASK_NAMES = {"point", "orientation"};
+enum class TaskKind { point, orientation, relative };  // law/tasks.py's TASKS, by the names of:
+inline const std::vector<const char *> TASK_NAMES = {"point", "orientation", "relative"};
 
 struct TaskSpec {
   TaskKind kind = TaskKind::point;
@@ -22,6 +22,8 @@ struct TaskSpec {
   Matrix3d target_rotation = Matrix3d::Identity();  // R*, world (orientation tasks)
   VectorXd weight;                     // W, one per controlled axis [N/m or N m/rad]
   PathSpec path;                       // a moving target (fixed: target / target_rotation)
+  PointSpec other;                     // relative tasks: the other arm's frame (b)
+  Vector3d offset = Vector3d::Zero();  // relative tasks: d in b's frame [m]
 };
 
 class Task : public Term {
@@ -181,8 +183,59 @@ class OrientationTask : public Task {
   int error_slot_, target_slot_;
 };
 
+// e = (X_b + R_b d) - X_a (tasks.RelativeTask): the force W e pulls a toward b' = X_b + R_b d and b'
+// toward a, one world wrench on each carrier; its target b' is recorded as X_target. A target set
+// live makes it a point task on that target (the arm leaves the relation).
+class RelativeTask : public Task {
+ public:
+  RelativeTask(const TaskSpec &spec, Outputs &outputs)
+      : Task(spec), weight_(axis_weights(spec, "a relative task")), slot_(outputs.index("X_target")) {}
+  void check(const Model &model, int arms) const override {
+    Task::check(model, arms);
+    if (spec_.other.carrier < 1 || spec_.other.carrier >= model.njoints)
+      throw std::invalid_argument("relative task: the other carrier joint is out of range");
+  }
+  Vector3d anchor(const Data &data) const {  // b', world
+    return data.oMi[spec_.other.carrier].act(Vector3d(spec_.other.local + spec_.other.rotation * spec_.offset));
+  }
+  Vector3d target(const State &state) const { return fixed_ ? target_ : anchor(state.data); }
+  void apply(const State &state, Forces &forces, Outputs &outputs) override {
+    const Vector3d p = state.positions.row(arm_).transpose(), goal = target(state);
+    const Vector3d f = weight_.cwiseProduct(goal - p);  // zero on uncontrolled axes
+    forces.wrench.row(carrier_).head<3>() += f.transpose();
+    forces.wrench.row(carrier_).tail<3>() += p.cross(f).transpose();
+    if (!fixed_) {
+      forces.wrench.row(spec_.other.carrier).head<3>() -= f.transpose();
+      forces.wrench.row(spec_.other.carrier).tail<3>() -= goal.cross(f).transpose();
+    }
+    forces.arm_energy[arm_] += 0.5 * (goal - p).dot(f);
+    Eigen::Map<Vector3d>(outputs.row(slot_, arm_)) = goal;
+  }
+  void rows(const State &state, MatrixXd &J, VectorXd &r, int row) const override {  // J_a - J_b', r = 0
+    MatrixXd full = point_jacobian(state.model, state.data, carrier_, state.positions.row(arm_).transpose());
+    if (!fixed_) full -= point_jacobian(state.model, state.data, spec_.other.carrier, anchor(state.data));
+    for (int a = 0; a < size(); ++a) J.row(row + a) = full.row(axes_[a]), r[row + a] = 0;
+  }
+  void accelerations(const State &state, const Data &motion, double, VectorXd &out, int row) const override {
+    Vector3d a = -point_acceleration(motion, carrier_, spec_.point.local).first;
+    if (!fixed_) {
+      const Vector3d local = spec_.other.local + spec_.other.rotation * spec_.offset;
+      a += point_acceleration(motion, spec_.other.carrier, local).first;
+    }
+    for (int k = 0; k < size(); ++k) out[row + k] = a[axes_[k]];
+  }
+  void set_target(const Vector3d &target) override { target_ = target, fixed_ = true; }
+  void reset() override { fixed_ = false; }
+
+ private:
+  Vector3d weight_, target_ = Vector3d::Zero();
+  bool fixed_ = false;
+  int slot_;
+};
+
 // Each task kind's recorded fields, in TaskKind order (kinds.hpp puts the record together from them).
-inline const std::vector<const std::vector<FieldSpec> *> TASK_FIELDS = {&PointTask::FIELDS, &OrientationTask::FIELDS};
+inline const std::vector<const std::vector<FieldSpec> *> TASK_FIELDS = {&PointTask::FIELDS, &OrientationTask::FIELDS,
+                                                                        &PointTask::FIELDS};
 
 inline std::unique_ptr<Term> make_task(const TaskSpec &spec, Outputs &outputs) {
   switch (spec.kind) {
@@ -190,6 +243,8 @@ inline std::unique_ptr<Term> make_task(const TaskSpec &spec, Outputs &outputs) {
       return std::make_unique<PointTask>(spec, outputs);
     case TaskKind::orientation:
       return std::make_unique<OrientationTask>(spec, outputs);
+    case TaskKind::relative:
+      return std::make_unique<RelativeTask>(spec, outputs);
   }
   throw std::invalid_argument("task kind is not compiled");
 }

@@ -44,12 +44,13 @@ ENERGY: tuple[Field, ...] = (
     Field("E_arms", ("n",), "each arm's term of E [J]", contract=False),
     Field("alive", ("n",), "which arms contributed to tau", contract=False, dtype=bool),
 )
-#: Every recorded array: the state, the tasks' fields, the energies, the other kinds' fields.
+#: Every recorded array: the state, the tasks' fields, the energies, the other kinds' fields
+#: (each once: kinds may share a field, as the relative task the point task's X_target).
 FIELDS: tuple[Field, ...] = (
     *STATE,
-    *(f for kind in TERM_KINDS if kind.channel == "task" for f in kind.fields),
+    *dict.fromkeys(f for kind in TERM_KINDS if kind.channel == "task" for f in kind.fields),
     *ENERGY,
-    *(f for kind in TERM_KINDS if kind.channel != "task" for f in kind.fields),
+    *dict.fromkeys(f for kind in TERM_KINDS if kind.channel != "task" for f in kind.fields),
 )
 #: Arrays the interface contract names, in file order; and the others a result may hold.
 CONTRACT = tuple(f.name for f in FIELDS if f.contract)
