@@ -4,7 +4,6 @@ from __future__ import annotations
 
 import shutil
 import subprocess
-import time
 
 import numpy as np
 import pandas as pd
@@ -107,7 +106,11 @@ def test_an_existing_scheduler_gives_the_same_results(tmp_path, grid):
         stderr=subprocess.DEVNULL,
     )
     try:
-        time.sleep(1.0)
+        from distributed import Client
+
+        client = Client(address, timeout=60)  # waits for the scheduler
+        client.wait_for_workers(1, timeout=60)  # and its worker: a busy machine starts them slowly
+        client.close()
         rows = run_sweep(grid, tmp_path / "remote", scheduler=address)
     finally:
         for process in (worker, scheduler):

@@ -266,3 +266,32 @@ def test_a_bad_relative_target_is_one_line(tmp_path, capsys, target, message):
     assert main(["info", str(path)]) == 2
     err = capsys.readouterr().err.strip().splitlines()
     assert len(err) == 1 and message in err[0], err
+
+
+def test_info_shows_where_a_relative_target_is_at_the_start(tmp_path, capsys):
+    from virtualarm_pin.cli import main
+    from virtualarm_pin.io.scenario import Scenario
+
+    urdf = tmp_path / "two_arms.urdf"
+    urdf.write_text(two_arms())
+    data = {
+        "robot": {"urdf": str(urdf), "tips": ["left_hand", "right_hand"]},
+        "initial": {"q": [0.1, 0.3, 0.4, -0.2, 0.5]},
+        "arms": [
+            {"name": "right", "at": "right_hand", "target": "initial", "stiffness": 80.0, "damping": 4.0},
+            {
+                "name": "left",
+                "at": "left_hand",
+                "target": {"relative_to": "right"},
+                "stiffness": 80.0,
+                "damping": 4.0,
+            },
+        ],
+    }
+    path = tmp_path / "relative.toml"
+    path.write_text(Scenario.from_dict(data).to_toml())
+    assert main(["info", str(path), "--json"]) == 0
+    import json
+
+    left = json.loads(capsys.readouterr().out)["arms"][1]
+    assert np.allclose(left["target"], left["start"])  # offset "initial": where the hand starts

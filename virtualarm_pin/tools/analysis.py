@@ -153,7 +153,7 @@ def describe(system: VirtualArmSystem, config: SimConfig | None = None) -> dict[
                 "joint": model.names[frame.parentJoint],
                 "axes": arm.axes,
                 "start": data.oMf[resolved.frame_id].translation.tolist(),
-                "target": resolved.point.target.tolist(),
+                "target": _target(resolved.point, model, data),
                 "stiffness": resolved.point.weight.tolist(),
                 "gravity_share": resolved.gravity_share,
                 "damping": np.diag(damping).tolist(),  # its diagonal; with a ratio, B^i(q0) is full
@@ -227,3 +227,10 @@ def faults(result) -> list[Fault]:
                 )
             )
     return out
+
+
+def _target(task: Any, model: pin.Model, data: pin.Data) -> list[float]:
+    """An arm's target [m]: its goal, or where a target that follows the state is at the start."""
+    if getattr(task, "follows_state", False):
+        return np.asarray(task.records(model, data, 0.0)["X_target"]).tolist()
+    return task.target.tolist()
