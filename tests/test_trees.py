@@ -295,3 +295,58 @@ def test_info_shows_where_a_relative_target_is_at_the_start(tmp_path, capsys):
 
     left = json.loads(capsys.readouterr().out)["arms"][1]
     assert np.allclose(left["target"], left["start"])  # offset "initial": where the hand starts
+
+
+def test_nodes_run_a_tree_with_a_relative_task_as_in_process(tmp_path):
+    """One node per arm (spawned): the same trajectory as the in-process loop."""
+    from virtualarm_pin.distributed import run_distributed
+    from virtualarm_pin.io.scenario import Scenario
+
+    urdf = tmp_path / "two_arms.urdf"
+    urdf.write_text(two_arms())
+    _, right = hands_at([0.3, 0.6, -0.5, 0.2, 0.7])
+    data = {
+        "robot": {"urdf": str(urdf), "tips": ["left_hand", "right_hand"]},
+        "initial": {"q": [0.1, 0.3, 0.4, -0.2, 0.5]},
+        "arms": [
+            {"name": "right", "at": "right_hand", "target": right, "stiffness": 80.0, "damping": 4.0},
+            {
+                "name": "left",
+                "at": "left_hand",
+                "target": {"relative_to": "right"},
+                "stiffness": 300.0,
+                "damping": 4.0,
+            },
+            {
+                "name": "elbow",
+                "at": "link:left_upper@0.5",
+                "target": "initial",
+                "stiffness": 5.0,
+                "damping": 1.0,
+            },
+        ],
+        "sim": {"duration": 0.5},
+    }
+    path = tmp_path / "tree.toml"
+    path.write_text(Scenario.from_dict(data).to_toml())
+    scenario = Scenario.load(path)
+    distributed = run_distributed(scenario, scenario.build())
+    local = scenario.run()
+    assert distributed.alive.all() and np.max(np.abs(distributed.q - local.q)) <= 1e-12
+    assert np.ptp(local.q, axis=0).max() > 1e-2
+
+
+def test_a_floating_base_is_fixed_where_the_user_says_so():
+    from test_robot import two_link
+
+    with pytest.raises(ChainError, match="fixed_base = true fixes it at the origin"):
+        load_robot(two_link("floating"))
+    fixed = load_robot(two_link("floating"), fixed_base=True)
+    assert fixed.joint_names == ("b",) and fixed.fixed_base and fixed.locked == {}
+    with pytest.raises(ChainError, match="fixed_base = true loads it with its base fixed"):
+        load_robot("erd:anymal", tips=["LF_FOOT", "RH_FOOT"])
+    legs = load_robot("erd:anymal", fixed_base=True, tips=["LF_FOOT", "RH_FOOT"])
+    assert legs.is_tree and legs.joint_names == ("LF_HAA", "LF_HFE", "LF_KFE", "RH_HAA", "RH_HFE", "RH_KFE")
+    arms = [VirtualArm(f"{t}", at=t, target="initial", stiffness=50.0, damping=2.0) for t in legs.tips]
+    result = simulate(VirtualArmSystem.build(legs, arms), duration=0.5, dt=1e-3)
+    assert result.meta["fixed_base"] is True and result.meta["certified"] is True

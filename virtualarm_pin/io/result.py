@@ -233,7 +233,7 @@ class Result:
         source = str(self.meta.get("robot", ""))
         text = str(self.meta.get("urdf_text", ""))
         tips = self.meta.get("tips")
-        options = {
+        options: dict[str, Any] = {
             "tip": None if tips else self.meta.get("tip"),
             "lock": self.meta.get("locked") or None,
             "gravity": self.meta.get("gravity"),
@@ -247,6 +247,8 @@ class Result:
             return load_mjcf(mjcf, **options)
         if tips:
             options["tips"] = list(tips)
+        if self.meta.get("fixed_base"):
+            options["fixed_base"] = True
         from_name = source in BUNDLED or source.startswith("erd:")
         from_file = Path(source).is_file() and Path(source).read_text() == text
         if from_name or from_file:

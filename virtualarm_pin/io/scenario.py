@@ -41,12 +41,12 @@ def _string(value: Any) -> bool:
     return isinstance(value, str)
 
 
-def _boolean(value: Any) -> bool:
-    return isinstance(value, bool)
-
-
 def _integer(value: Any) -> bool:
     return isinstance(value, int) and not isinstance(value, bool)
+
+
+def _boolean(value: Any) -> bool:
+    return isinstance(value, bool)
 
 
 def _strings(value: Any) -> bool:
@@ -64,6 +64,7 @@ SCHEMA: dict[str, dict[str, Check]] = {
         "mjcf": (_string, "a string (the path of an MJCF file)"),
         "tip": (_string, "a string"),
         "tips": (_strings, "a list of frame names"),
+        "fixed_base": (_boolean, "true or false"),
         "lock": (_lock, "a table of joint name = position"),
         "gravity": (is_numbers, "a list of 3 numbers"),
         "gravity_compensation": (_string, 'a string ("controller" or "plant")'),
@@ -261,6 +262,7 @@ class Scenario:
                 tip=robot_table.get("tip"),
                 tips=robot_table.get("tips"),
                 lock=robot_table.get("lock"),
+                fixed_base=robot_table.get("fixed_base", False),
                 gravity=robot_table.get("gravity"),
             )
         except VirtualArmError as exc:

@@ -89,6 +89,7 @@ class Robot:
         tip: the frame that ends the chain (the first of ``tips``).
         tips: the frames that end its chains: one for a serial chain, more for a tree (two arms
             on a torso), whose kept joints are the union of their base-to-tip chains.
+        fixed_base: a floating base was fixed at the origin (``load_robot(fixed_base=True)``).
         source: what the robot was loaded from (a name, a path, or "<string>").
         urdf_text: the URDF text, so that a result file can rebuild the robot.
         locked: the joints locked away and their positions (user units).
@@ -106,6 +107,7 @@ class Robot:
     locked: dict[str, float] = field(default_factory=dict)
     mjcf_path: str | None = None
     tips: tuple[str, ...] = ()
+    fixed_base: bool = False
 
     def __post_init__(self) -> None:
         if not self.tips:
@@ -198,7 +200,7 @@ def erd_names() -> list[str]:
     return sorted(ROBOTS)
 
 
-def _erd_urdf(name: str) -> tuple[Path, list[Path]]:
+def _erd_urdf(name: str, fixed_base: bool = False) -> tuple[Path, list[Path]]:
     """URDF path and package folder of ``erd:<name>``."""
     try:
         from example_robot_data.robots_loader import ROBOTS, getModelPath
@@ -211,10 +213,11 @@ def _erd_urdf(name: str) -> tuple[Path, list[Path]]:
     loader = ROBOTS[name]
     if not loader.urdf_filename:
         raise RobotLoadError(f"erd:{name} is described by SDF, not URDF; it cannot be loaded")
-    if loader.free_flyer:
+    if loader.free_flyer and not fixed_base:
         raise ChainError(
             f"erd:{name} has a floating base (example-robot-data gives it a free-flyer root "
-            "joint); only fixed-base serial chains are supported"
+            "joint); only fixed-base robots are supported: fixed_base = true loads it with its "
+            "base fixed"
         )
     relative = Path(loader.path) / loader.urdf_subpath / loader.urdf_filename
     root = Path(getModelPath(str(relative)))
@@ -293,12 +296,12 @@ def _validate_urdf(text: str, source: str) -> etree._Element:
     return root
 
 
-def _read_source(source: str) -> tuple[str, Path | None, list[Path], str]:
+def _read_source(source: str, fixed_base: bool = False) -> tuple[str, Path | None, list[Path], str]:
     """URDF text, its folder, package folders and a display name for a robot source."""
     if source.lstrip().startswith("<"):
         return source, None, [], "<urdf string>"
     if source.startswith("erd:"):
-        path, package_dirs = _erd_urdf(source[4:])
+        path, package_dirs = _erd_urdf(source[4:], fixed_base)
         return path.read_text(), path.parent, package_dirs, source
     if source in BUNDLED:
         path = bundled_urdf_dir() / f"{source}.urdf"
@@ -374,6 +377,7 @@ def load_robot(
     tips: Sequence[str] | None = None,
     lock: dict[str, float] | None = None,
     gravity: np.ndarray | None = None,
+    fixed_base: bool = False,
 ) -> Robot:
     """Load a fixed-base serial chain, or a tree of chains.
 
@@ -386,6 +390,8 @@ def load_robot(
             of their base-to-tip chains is kept, the rest locked.
         lock: joint name -> position [rad or m]: more joints to lock (in the chain or not).
         gravity: world gravity [m/s^2]; default the model's own (0, 0, -9.81).
+        fixed_base: load a robot with a floating base (a ``floating`` root joint, an
+            example-robot-data model with a free flyer) with its base fixed at the origin.
 
     Raises:
         RobotLoadError: missing file, malformed or invalid URDF, unknown model.
@@ -393,7 +399,7 @@ def load_robot(
         ChainError: branching without ``tip``, a floating base or a multi-DoF joint in the chain.
 
     """
-    text, base_dir, package_dirs, name = _read_source(source)
+    text, base_dir, package_dirs, name = _read_source(source, fixed_base)
     root = _validate_urdf(text, name)
     try:
         full = pin.buildModelFromXML(text)
@@ -407,7 +413,16 @@ def load_robot(
         )
 
     return reduce_to_chain(
-        full, geometries, tip=tip, tips=tips, lock=lock, gravity=gravity, name=name, source=source, text=text
+        full,
+        geometries,
+        tip=tip,
+        tips=tips,
+        lock=lock,
+        gravity=gravity,
+        name=name,
+        source=source,
+        text=text,
+        fixed_base=fixed_base,
     )
 
 
@@ -465,6 +480,7 @@ def reduce_to_chain(
     text: str,
     mjcf_path: str | None = None,
     tips: Sequence[str] | None = None,
+    fixed_base: bool = False,
 ) -> Robot:
     """The base-to-tip chain(s) of a full model (URDF or MJCF): the rest locked, the joints checked.
 
@@ -474,6 +490,7 @@ def reduce_to_chain(
         tip: as for :func:`load_robot`.
         tips: as for :func:`load_robot`.
         lock: as for :func:`load_robot`.
+        fixed_base: as for :func:`load_robot`: a floating joint is locked at the origin.
         gravity: as for :func:`load_robot`.
         name: the source's display name (messages).
         source: what it was loaded from.
@@ -493,7 +510,9 @@ def reduce_to_chain(
     for joint_name in lock:
         if joint_name not in joint_names[1:]:
             raise NameNotFound("joint", joint_name, joint_names[1:], where=f"{name}: lock")
-    to_lock = [j for j in range(1, full.njoints) if j not in chain or full.names[j] in lock]
+    floating = [j for j in range(1, full.njoints) if "FreeFlyer" in full.joints[j].shortname()]
+    fixed = set(floating) if fixed_base else set()
+    to_lock = [j for j in range(1, full.njoints) if j not in chain or full.names[j] in lock or j in fixed]
     q_ref = pin.neutral(full)
     locked: dict[str, float] = {}
     for j in to_lock:
@@ -504,7 +523,8 @@ def reduce_to_chain(
             q_ref[joint_model.idx_q : joint_model.idx_q + 2] = np.cos(value), np.sin(value)
         elif kind is not None:
             q_ref[joint_model.idx_q] = value
-        locked[full.names[j]] = value
+        if j not in fixed:
+            locked[full.names[j]] = value
     try:
         model = pin.buildReducedModel(full, to_lock, q_ref) if to_lock else full
     except ValueError as exc:  # e.g. a joint and a link of the same name (Pinocchio's lookup)
@@ -517,10 +537,12 @@ def reduce_to_chain(
     for j in range(1, model.njoints):
         kind = joint_kind(model.joints[j])
         if kind is None:
-            what = "a floating base" if "FreeFlyer" in model.joints[j].shortname() else "a multi-DoF joint"
+            floats = "FreeFlyer" in model.joints[j].shortname()
+            what = "a floating base" if floats else "a multi-DoF joint"
             raise ChainError(
                 f"{name}: joint {model.names[j]!r} is {what} ({model.joints[j].shortname()}); "
                 "only revolute, continuous and prismatic joints are supported"
+                + ("; fixed_base = true fixes it at the origin" if floats else "")
             )
         if model.parents[j] != j - 1 and len(tip_ids) == 1:
             raise ChainError(f"{name}: joints do not form a serial chain at {model.names[j]!r}")
@@ -538,4 +560,5 @@ def reduce_to_chain(
         urdf_text=text,
         locked=locked,
         mjcf_path=mjcf_path,
+        fixed_base=fixed_base,
     )

@@ -217,6 +217,7 @@ def _run_meta(
         "robot": robot.source,
         "tip": robot.tip,
         **({"tips": list(robot.tips)} if len(robot.tips) > 1 else {}),
+        **({"fixed_base": True} if robot.fixed_base else {}),
         "urdf_text": robot.urdf_text,
         "mjcf_path": robot.mjcf_path,
         "locked": robot.locked,
