@@ -340,6 +340,36 @@ def _frame_depth(model: pin.Model, frame_id: int) -> int:
     return depth
 
 
+def _locking(
+    full: pin.Model, chain: set[int], lock: dict[str, float], fixed_base: bool, name: str
+) -> tuple[list[int], np.ndarray, dict[str, float]]:
+    """What to lock: the joint ids, the configuration they are locked at, and the locked joints.
+
+    Locked: the joints off the kept chains, those named in ``lock`` and, with ``fixed_base``, a
+    floating base (at the origin; it is not listed among the locked joints).
+    """
+    joint_names = list(full.names)
+    for joint_name in lock:
+        if joint_name not in joint_names[1:]:
+            raise NameNotFound("joint", joint_name, joint_names[1:], where=f"{name}: lock")
+    floating = [j for j in range(1, full.njoints) if "FreeFlyer" in full.joints[j].shortname()]
+    fixed = set(floating) if fixed_base else set()
+    to_lock = [j for j in range(1, full.njoints) if j not in chain or full.names[j] in lock or j in fixed]
+    q_ref = pin.neutral(full)  # a free flyer's neutral: the origin
+    locked: dict[str, float] = {}
+    for j in to_lock:
+        joint_model = full.joints[j]
+        value = float(lock.get(full.names[j], 0.0))
+        kind = joint_kind(joint_model)
+        if kind == "continuous":
+            q_ref[joint_model.idx_q : joint_model.idx_q + 2] = np.cos(value), np.sin(value)
+        elif kind is not None:
+            q_ref[joint_model.idx_q] = value
+        if j not in fixed:
+            locked[full.names[j]] = value
+    return to_lock, q_ref, locked
+
+
 def _pick_tips(model: pin.Model, tip: str | None, tips: Sequence[str] | None, source: str) -> list[int]:
     """Frame ids of the tips: ``tips`` (several chains) or the one of :func:`_pick_tip`."""
     if tips is None:
@@ -505,26 +535,7 @@ def reduce_to_chain(
         while joint > 0:
             chain.add(joint)
             joint = full.parents[joint]
-    lock = dict(lock or {})
-    joint_names = list(full.names)
-    for joint_name in lock:
-        if joint_name not in joint_names[1:]:
-            raise NameNotFound("joint", joint_name, joint_names[1:], where=f"{name}: lock")
-    floating = [j for j in range(1, full.njoints) if "FreeFlyer" in full.joints[j].shortname()]
-    fixed = set(floating) if fixed_base else set()
-    to_lock = [j for j in range(1, full.njoints) if j not in chain or full.names[j] in lock or j in fixed]
-    q_ref = pin.neutral(full)
-    locked: dict[str, float] = {}
-    for j in to_lock:
-        joint_model = full.joints[j]
-        value = float(lock.get(full.names[j], 0.0))
-        kind = joint_kind(joint_model)
-        if kind == "continuous":
-            q_ref[joint_model.idx_q : joint_model.idx_q + 2] = np.cos(value), np.sin(value)
-        elif kind is not None:
-            q_ref[joint_model.idx_q] = value
-        if j not in fixed:
-            locked[full.names[j]] = value
+    to_lock, q_ref, locked = _locking(full, chain, dict(lock or {}), fixed_base, name)
     try:
         model = pin.buildReducedModel(full, to_lock, q_ref) if to_lock else full
     except ValueError as exc:  # e.g. a joint and a link of the same name (Pinocchio's lookup)
