@@ -137,7 +137,7 @@ def test_the_drags_only_take_energy_and_act_where_they_say():
         assert force @ v <= 0.0
         x = np.minimum(q + LIMIT, LIMIT - q)
         away = np.where(q + LIMIT <= LIMIT - q, v > 0, v < 0)
-        quiet = (x >= barrier.margin / 2 * 2) | away
+        quiet = (x >= barrier.margin) | away  # outside the band, or moving away from the limit
         assert np.all(force[quiet & (np.abs(v) <= speed)] == 0.0)
     q = np.array([LIMIT - 0.02, 0.0, 0.0])  # deep in the band, moving toward the limit: braked
     assert (

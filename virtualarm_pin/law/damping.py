@@ -19,7 +19,7 @@ so
 (no eigenproblem of size nv; the compiled loop computes the same, ``native/damping.hpp``).
 The floor f = 0.5 by default: the springs hold nothing in the null space, only this damping
 slows its drift. On scripts/compare.py's 20 Panda targets, f = 0.1 let 15 runs drift past a joint
-limit, 0.3 seven, 0.5 and 1.0 four (time to 1 mm: median 0.73 s, max 0.97 s, either); a posture
+limit, 0.3 seven, 0.5 and 1.0 four (time to 1 mm: median 0.73 and 0.74 s, max 0.97 and 0.96 s); a posture
 of its own (joint arms, the potential Q2) or ``[limits] joints`` holds it.
 B^i is symmetric positive definite, so the damping only dissipates:
 :math:`\dot H = -\dot\theta^\top B \dot\theta \le 0` holds as with a constant B, and H still

@@ -333,7 +333,7 @@ class SubsystemSum:
         self._combine = self._combiner()
 
     def _combiner(self) -> Combiner:
-        varying = [a.moving or any(getattr(t, "follows_state", False) for t in a.tasks) for a in self.arms]
+        varying = [a.moving or any(t.follows_state for t in a.tasks) for a in self.arms]
         return Combiner(KIND_FIELDS, [s.writes for s in self._subsystems], varying)
 
     def evaluate(self, q: np.ndarray, v: np.ndarray, lam: float, t: float = 0.0) -> ControlOutput:

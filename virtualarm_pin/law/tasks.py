@@ -142,6 +142,9 @@ class Task(Term, ABC):
 
         """
 
+    #: whether its target moves with the state (another arm's point): recorded at every sample
+    follows_state: ClassVar[bool] = False
+
     @property
     def moving(self) -> bool:
         """Whether the target moves."""
@@ -480,7 +483,6 @@ class RelativeTask(PointTask):
 
     kind: ClassVar[str] = "relative"
     keys: ClassVar[dict[str, Check]] = {}
-    #: its target moves with the state (not with time): recorded at every sample
     follows_state: ClassVar[bool] = True
     other: int = 0
     offset: np.ndarray = dataclasses.field(default_factory=lambda: np.zeros(3))

@@ -231,6 +231,6 @@ def faults(result) -> list[Fault]:
 
 def _target(task: Any, model: pin.Model, data: pin.Data) -> list[float]:
     """An arm's target [m]: its goal, or where a target that follows the state is at the start."""
-    if getattr(task, "follows_state", False):
+    if task.follows_state:
         return np.asarray(task.records(model, data, 0.0)["X_target"]).tolist()
     return task.target.tolist()
