@@ -65,6 +65,7 @@ SCHEMA: dict[str, dict[str, Check]] = {
         "tip": (_string, "a string"),
         "tips": (_strings, "a list of frame names"),
         "fixed_base": (_boolean, "true or false"),
+        "srdf": (_string, 'a string (an SRDF file, or "erd")'),
         "lock": (_lock, "a table of joint name = position"),
         "gravity": (is_numbers, "a list of 3 numbers"),
         "gravity_compensation": (_string, 'a string ("controller" or "plant")'),
@@ -241,6 +242,11 @@ class Scenario:
         path = Path(urdf).expanduser()
         return str(path if path.is_absolute() else self.base_dir / path)
 
+    def _path(self, name: str) -> str:
+        """A file named in the scenario, relative to its folder ("erd" as it is)."""
+        path = Path(name).expanduser()
+        return name if name == "erd" or path.is_absolute() else str(self.base_dir / path)
+
     def load_robot(self) -> Robot:
         """Load this scenario's robot; errors name this scenario."""
         robot_table = self.data["robot"]
@@ -264,6 +270,7 @@ class Scenario:
                 lock=robot_table.get("lock"),
                 fixed_base=robot_table.get("fixed_base", False),
                 gravity=robot_table.get("gravity"),
+                srdf=self._path(robot_table["srdf"]) if "srdf" in robot_table else None,
             )
         except VirtualArmError as exc:
             raise exc.within(f"{self.source}: robot") from None

@@ -45,7 +45,7 @@ import coal
 import numpy as np
 import pinocchio as pin
 
-from virtualarm_pin.checks import Check, is_number, is_numbers, is_string, rotation_of, unique
+from virtualarm_pin.checks import Check, is_boolean, is_number, is_numbers, is_string, rotation_of, unique
 from virtualarm_pin.exceptions import ParameterError
 from virtualarm_pin.law.limits import CONTINUATION, band_profile
 from virtualarm_pin.law.terms import Build, Field, Kinematics, Scene, Term, TermOutput, WorldGeom
@@ -115,14 +115,19 @@ class AvoidanceConfig:
             system is built, the smallest that guarantees ``clearance`` (:func:`certifying_gain`).
         clearance: the distance to every obstacle [m] the energy bound must guarantee (below d0).
             None: d0/4 where ``gain`` is not given either; else only what ``gain`` gives.
+        self_collision: the robot's own bodies kept apart too, with the same d0 and gain
+            (``[avoidance] self``, :mod:`~virtualarm_pin.law.self_collision`).
 
     """
 
     distance: float = 0.1
     gain: float | None = None
     clearance: float | None = None
+    self_collision: bool = False
 
     def __post_init__(self) -> None:
+        if not isinstance(self.self_collision, bool):
+            raise ParameterError("avoidance.self", f"must be true or false, got {self.self_collision!r}")
         for key in ("distance", "gain", "clearance"):
             value = getattr(self, key)
             if value is not None and (not np.isfinite(value) or value <= 0):
@@ -307,7 +312,8 @@ def watchers(
     """The robot's bodies and, per arm, the indices of those its subsystem watches.
 
     Every moving body is watched by one arm: the first arm on its joint, else the first arm on
-    the nearest joint further out, else the nearest one toward the base. An arm whose joint has no
+    the nearest joint further out on its branch, else the nearest one toward the base (else, on
+    a branch without arms, the last arm). An arm whose joint has no
     collision geometry watches its own point (a sphere of radius 0). Bodies on the fixed base
     (joint 0) are in the list, watched by nobody (they count in the clearance only).
     """
@@ -318,8 +324,9 @@ def watchers(
     for index, body in enumerate(bodies):
         if body.joint == 0:
             continue
-        outward = [j for j in carriers if j >= body.joint]
-        joint = min(outward) if outward else max(carriers)
+        outward = [j for j in carriers if body.joint in model.supports[j]]  # on its branch, further out
+        inward = [j for j in carriers if j in model.supports[body.joint]]
+        joint = min(outward) if outward else max(inward) if inward else max(carriers)
         watched[carriers.index(joint)].append(index)
     for i, (frame_id, joint, name) in enumerate(zip(frame_ids, carriers, arm_names)):
         if joint not in with_geometry:
@@ -513,6 +520,7 @@ class Repulsion(Term):
             "distance": (is_number, "a number [m]"),
             "gain": (is_number, "a number [J]"),
             "clearance": (is_number, "a number [m]"),
+            "self": (is_boolean, "true or false"),
         },
     }
     arrays: ClassVar[dict[str, tuple[str, ...]]] = {"obstacles": ("shape", "position")}
@@ -547,8 +555,8 @@ class Repulsion(Term):
             build.data,
         )
         terms: list[tuple[Term, ...]] = [(cls(avoidance, bodies),) if bodies else () for bodies in watched]
-        if config.wanted is not None:
-            _certify(avoidance, config, build, terms)
+        if config.wanted is not None and not config.self_collision:  # else the self pairs' build does
+            certify(avoidance, config, build, terms)
         return {"avoidance": avoidance}, terms
 
     @classmethod
@@ -637,20 +645,7 @@ class Repulsion(Term):
         smallest, when = values["clearance"]
         lines = [f"  clearance to the obstacles: smallest {smallest * 1000:.2f} mm (t = {when:.3f} s)"]
         if "clearance_guarantee" in values:
-            bound, rose, certified = values["clearance_guarantee"]
-            if not certified:
-                why = "H is no certificate of this run (see below)"
-            elif rose:
-                why = "H rose above H(0) in this run (discrete steps); the bound is that of its largest H"
-            else:
-                why = "H never rose above H(0)"
-            if bound > 0:
-                lines.append(f"  clearance guaranteed by the energy: >= {bound * 1000:.2f} mm ({why})")
-            else:
-                lines.append(
-                    f"  clearance guaranteed by the energy: none (its H allows {-bound * 1000:.2f} mm of "
-                    "penetration; [avoidance] clearance chooses a gain that guarantees one)"
-                )
+            lines.append(guarantee_line(*values["clearance_guarantee"]))
         return lines
 
     @classmethod
@@ -686,7 +681,10 @@ class Repulsion(Term):
             Obstacle.from_table({"name": f"obstacle{i}", **table}, f"{source}: obstacles[{i}]")
             for i, table in enumerate(data.get("obstacles", []))
         ]
-        return {"obstacles": obstacles, "avoidance": AvoidanceConfig(**data.get("avoidance", {}))}
+        table = dict(data.get("avoidance", {}))
+        if "self" in table:
+            table["self_collision"] = table.pop("self")
+        return {"obstacles": obstacles, "avoidance": AvoidanceConfig(**table)}
 
     @classmethod
     def info(cls, system: Any, start_energy: float) -> dict[str, Any]:
@@ -788,10 +786,13 @@ def clearance_bound(config: AvoidanceConfig, energy: float) -> float:
     return xc + (-slope - math.sqrt(slope * slope - 2.0 * curvature * (value - energy))) / curvature
 
 
-def _certify(
+def certify(
     avoidance: Avoidance, config: AvoidanceConfig, build: Build, terms: Sequence[Sequence[Term]]
 ) -> None:
     """Choose the gain that guarantees ``config.wanted`` (none given), or warn that the given one cannot.
+
+    ``terms`` are the terms (per arm) whose energy scales with the gain (read from ``avoidance``);
+    every other term of ``build`` counts as the rest of H(0).
 
     Where neither gain nor clearance is given and the start is too close for d0/4, the clearance
     asked is halved until it can be guaranteed (to d0/1000; then the gain is PROVISIONAL_GAIN).
@@ -801,7 +802,10 @@ def _certify(
 
     """
     kinematics = Kinematics(build.model, build.model.createData(), build.q0)
-    rest = float(sum(t.evaluate(kinematics, build.lam)[1] for arm in build.terms for t in arm))
+    mine = {id(t) for arm in terms for t in arm}
+    rest = float(
+        sum(t.evaluate(kinematics, build.lam)[1] for arm in build.terms for t in arm if id(t) not in mine)
+    )
     measured = avoidance.config.gain  # the gain the terms were built with
     assert measured is not None
     unit = float(sum(t.evaluate(kinematics, build.lam)[1] for arm in terms for t in arm)) / measured
@@ -826,6 +830,22 @@ def _certify(
             f"this start (H(0) = {rest + unit * config.gain:.4g} J): a gain of {needed:.4g} J would",
             stacklevel=3,
         )
+
+
+def guarantee_line(bound: float, rose: bool, certified: bool) -> str:
+    """The summary's line of what the energy guarantees: the bound [m], whether H rose, whether certified."""
+    if not certified:
+        why = "H is no certificate of this run (see below)"
+    elif rose:
+        why = "H rose above H(0) in this run (discrete steps); the bound is that of its largest H"
+    else:
+        why = "H never rose above H(0)"
+    if bound > 0:
+        return f"  clearance guaranteed by the energy: >= {bound * 1000:.2f} mm ({why})"
+    return (
+        f"  clearance guaranteed by the energy: none (its H allows {-bound * 1000:.2f} mm of "
+        "penetration; [avoidance] clearance chooses a gain that guarantees one)"
+    )
 
 
 def certifying_gain(config: AvoidanceConfig, clearance: float, rest: float, unit: float) -> float | None:
@@ -860,6 +880,7 @@ def obstacles_meta(system: Any) -> dict[str, Any]:
             "distance": avoidance.config.distance,
             "gain": avoidance.config.gain,
             **({"clearance": avoidance.config.wanted} if avoidance.config.wanted is not None else {}),
+            **({"self_collision": True} if avoidance.config.self_collision else {}),
         },
     }
 

@@ -29,7 +29,7 @@ from typing import Any, NamedTuple
 import numpy as np
 import pinocchio as pin
 
-from virtualarm_pin.law import limits, obstacles
+from virtualarm_pin.law import limits, obstacles, self_collision
 from virtualarm_pin.law.damping import DampingRatio
 from virtualarm_pin.law.feedforward import velocity_limits, velocity_scale, weighted_inverse
 from virtualarm_pin.law.potentials import Potential, PotentialTerm, manipulability, potential_at
@@ -37,7 +37,13 @@ from virtualarm_pin.law.tasks import TASKS, PointTask, Task
 from virtualarm_pin.law.terms import Combiner, Field, Kinematics, Term, term_fields
 
 #: Every kind of term, in the order their fields stand in the record (the compiled side has the same).
-TERM_KINDS: tuple[type[Term], ...] = (*TASKS.values(), PotentialTerm, *limits.KINDS, *obstacles.KINDS)
+TERM_KINDS: tuple[type[Term], ...] = (
+    *TASKS.values(),
+    PotentialTerm,
+    *limits.KINDS,
+    *obstacles.KINDS,
+    *self_collision.KINDS,
+)
 #: The fields the kinds record, by name.
 KIND_FIELDS: dict[str, Field] = term_fields(TERM_KINDS)
 LWA = pin.ReferenceFrame.LOCAL_WORLD_ALIGNED

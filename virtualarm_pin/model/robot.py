@@ -13,6 +13,7 @@ displacement [m] for prismatic ones. Continuous joints are stored by Pinocchio a
 
 from __future__ import annotations
 
+import dataclasses
 import functools
 import importlib.resources
 import warnings
@@ -94,6 +95,7 @@ class Robot:
         urdf_text: the URDF text, so that a result file can rebuild the robot.
         locked: the joints locked away and their positions (user units).
         mjcf_path: the MJCF file of a robot loaded from one (the MuJoCo plant simulates it).
+        srdf: an SRDF file whose ``disable_collisions`` the self-collision avoidance leaves out.
 
     """
 
@@ -108,6 +110,7 @@ class Robot:
     mjcf_path: str | None = None
     tips: tuple[str, ...] = ()
     fixed_base: bool = False
+    srdf: str | None = None
 
     def __post_init__(self) -> None:
         if not self.tips:
@@ -408,6 +411,7 @@ def load_robot(
     lock: dict[str, float] | None = None,
     gravity: np.ndarray | None = None,
     fixed_base: bool = False,
+    srdf: str | None = None,
 ) -> Robot:
     """Load a fixed-base serial chain, or a tree of chains.
 
@@ -422,6 +426,8 @@ def load_robot(
         gravity: world gravity [m/s^2]; default the model's own (0, 0, -9.81).
         fixed_base: load a robot with a floating base (a ``floating`` root joint, an
             example-robot-data model with a free flyer) with its base fixed at the origin.
+        srdf: an SRDF file (its ``disable_collisions`` are the pairs self-collision avoidance
+            leaves out); ``"erd"``: an example-robot-data model's own.
 
     Raises:
         RobotLoadError: missing file, malformed or invalid URDF, unknown model.
@@ -442,7 +448,7 @@ def load_robot(
             lambda kind: pin.buildGeomFromUrdfString(full, xml, kind, package_dirs=[]), name
         )
 
-    return reduce_to_chain(
+    robot = reduce_to_chain(
         full,
         geometries,
         tip=tip,
@@ -454,6 +460,31 @@ def load_robot(
         text=text,
         fixed_base=fixed_base,
     )
+    return robot if srdf is None else dataclasses.replace(robot, srdf=_srdf_path(srdf, source))
+
+
+def _srdf_path(srdf: str, source: str) -> str:
+    """The SRDF file ``srdf`` names ("erd": that of ``source``, an example-robot-data model).
+
+    Raises:
+        RobotLoadError: no such file; "erd" for another robot or a model without an SRDF.
+
+    """
+    if srdf == "erd":
+        if not source.startswith("erd:"):
+            raise RobotLoadError(
+                f'srdf = "erd" names an example-robot-data model\'s SRDF; {source} is not one'
+            )
+        from example_robot_data.robots_loader import ROBOTS
+
+        loader = ROBOTS[source[4:]]()
+        path = getattr(loader, "srdf_path", None)
+        if not path:
+            raise RobotLoadError(f"{source} comes without an SRDF")
+        return str(Path(path).resolve())
+    if not Path(srdf).is_file():
+        raise RobotLoadError(f"SRDF file {srdf!r} does not exist")
+    return srdf
 
 
 def _check_numbers(model: pin.Model, name: str) -> None:

@@ -177,6 +177,9 @@ PYBIND11_MODULE(_native, mod) {
   py::class_<AvoidanceSpec>(mod, "AvoidanceSpec")
       .def(py::init<>()) FIELD(AvoidanceSpec, obstacles) FIELD(AvoidanceSpec, bodies) FIELD(AvoidanceSpec, distance)
           FIELD(AvoidanceSpec, gain);
+  py::class_<SelfCollisionSpec>(mod, "SelfCollisionSpec")
+      .def(py::init<>()) FIELD(SelfCollisionSpec, bodies) FIELD(SelfCollisionSpec, pairs)
+          FIELD(SelfCollisionSpec, distance) FIELD(SelfCollisionSpec, gain);
   py::class_<RatioSpec>(mod, "RatioSpec").def(py::init<>()) FIELD(RatioSpec, ratio) FIELD(RatioSpec, floor);
   py::class_<ClampSpec>(mod, "ClampSpec").def(py::init<>()) FIELD(ClampSpec, effort) FIELD(ClampSpec, rate);
   py::class_<MultiplierSpec>(mod, "MultiplierSpec")
@@ -190,7 +193,7 @@ PYBIND11_MODULE(_native, mod) {
           FIELD(LoopSpec, arms) FIELD(LoopSpec, tasks) FIELD(LoopSpec, damping) FIELD(LoopSpec, arm_damping)
               FIELD(LoopSpec, arm_ratio) FIELD(LoopSpec, feedforward) FIELD(LoopSpec, velocity_limit) FIELD(LoopSpec, gravity_total)
               FIELD(LoopSpec, actual) FIELD(LoopSpec, potential) FIELD(LoopSpec, joint_limits)
-                  FIELD(LoopSpec, avoidance) FIELD(LoopSpec, clamp) FIELD(LoopSpec, multiplier) FIELD(LoopSpec, sim);
+                  FIELD(LoopSpec, avoidance) FIELD(LoopSpec, self_collision) FIELD(LoopSpec, clamp) FIELD(LoopSpec, multiplier) FIELD(LoopSpec, sim);
 #undef FIELD
 
   py::class_<Loop>(mod, "Loop")

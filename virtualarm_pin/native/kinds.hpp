@@ -10,12 +10,13 @@
 #include "limits.hpp"
 #include "obstacles.hpp"
 #include "potentials.hpp"
+#include "self_collision.hpp"
 #include "tasks.hpp"
 
 namespace virtualarm {
 
 // What virtualarm_pin.native fills in for the terms, kind by kind (each module's own part).
-struct TermSpecs : LimitSpecs, ObstacleSpecs {
+struct TermSpecs : LimitSpecs, ObstacleSpecs, SelfCollisionSpecs {
   std::vector<TaskSpec> tasks;  // every arm's tasks
   PotentialSpec potential;      // the common Q (every arm uses it)
 };
@@ -33,19 +34,20 @@ inline std::vector<FieldSpec> kind_fields(bool tasks) {
   if (tasks) {
     add(TASK_FIELDS);
   } else {
-    add(LIMIT_FIELDS), add(OBSTACLE_FIELDS);
+    add(LIMIT_FIELDS), add(OBSTACLE_FIELDS), add(SELF_COLLISION_FIELDS);
   }
   return out;
 }
 
 // The terms of `arms` arms on a chain of `nv` velocities, each bound to its fields in `outputs`:
-// the tasks first, then the potential, the joint limits and the avoidance where they are on.
+// the tasks first, then the potential, the joint limits, the avoidance and the self pairs where they are on.
 inline std::vector<std::unique_ptr<Term>> make_terms(const TermSpecs &spec, int arms, int nv, Outputs &outputs) {
   std::vector<std::unique_ptr<Term>> terms;
   for (const TaskSpec &task : spec.tasks) terms.push_back(make_task(task, outputs));
   terms.push_back(std::make_unique<PotentialTerm>(spec.potential, arms, nv));
   make_limit_terms(spec, nv, outputs, terms);
   make_obstacle_terms(spec, outputs, terms);
+  make_self_collision_terms(spec, outputs, terms);
   return terms;
 }
 
