@@ -818,8 +818,9 @@ def certify(
     if needed is None and config.clearance is not None:
         raise ParameterError(
             "avoidance.clearance",
-            f"{wanted:g} m cannot be guaranteed from this start: the robot's bodies start closer to "
-            "the obstacles than that; ask for a smaller clearance, or set the gain",
+            f"{wanted:g} m cannot be guaranteed from this start: the robot's bodies start too close to "
+            "the obstacles (or, with self = true, to each other); ask for a smaller clearance, or set "
+            "the gain",
         )
     if config.gain is None:
         gain, clearance = (PROVISIONAL_GAIN, None) if needed is None else (max(needed, MIN_GAIN), wanted)
