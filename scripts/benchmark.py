@@ -131,12 +131,39 @@ def planar_case(links: int) -> tuple[str, VirtualArmSystem]:
     return f"planar{links}", VirtualArmSystem.build(robot, arms, q0=q0, potential="joint_displacement")
 
 
+def baxter_case(self_collision: bool, crossed: bool = False) -> tuple[str, VirtualArmSystem]:
+    """erd:baxter's two arms (a tree, 14 joints), 16 arms: one per joint and one per gripper, both
+    hands pulled toward a point in front; ``self_collision``: its SRDF's 509 pairs kept apart;
+    ``crossed``: from the shoulders turned inward (the wrists 5.6 cm apart: pairs within d0)."""
+    from virtualarm_pin.law.obstacles import AvoidanceConfig
+
+    tips = ["left_gripper", "right_gripper"]
+    robot = load_robot("erd:baxter", tips=tips, srdf="erd")
+    arms = [
+        VirtualArm(name=j, at=f"joint:{j}", target="initial", stiffness=5.0, damping={"ratio": 1.0})
+        for j in robot.joint_names
+    ]
+    arms += [
+        VirtualArm(name=t, at=t, target=[0.75, 0.0, 0.15], stiffness=300.0, damping={"ratio": 1.0})
+        for t in tips
+    ]
+    untucked = [0.0, -0.55, 0.0, 0.75, 0.0, 1.26, 0.0]
+    q0 = [-1.0, *untucked[1:], 1.0, *untucked[1:]] if crossed else untucked * 2
+    name = "erd:baxter" + (", self-collision" if self_collision else "") + (", crossed" if crossed else "")
+    avoidance = AvoidanceConfig(self_collision=self_collision)
+    return name, VirtualArmSystem.build(robot, arms, q0=q0, avoidance=avoidance)
+
+
 CASES = {
     "panda": panda_case,
     "panda-hand": lambda: panda_hand_case(False),
     "panda-hand-all": lambda: panda_hand_case(True),
     "ur5": lambda: erd_case("ur5", None, [0.0, -1.0, 1.0, -1.0, 0.5, 0.0]),
     "kinova": lambda: erd_case("kinova", "j2s6s200_end_effector", [0.0, 2.9, 1.3, -2.07, 1.4, 0.0]),
+    "baxter": lambda: baxter_case(False),
+    "baxter-self": lambda: baxter_case(True),
+    "baxter-crossed": lambda: baxter_case(False, crossed=True),
+    "baxter-crossed-self": lambda: baxter_case(True, crossed=True),
     "planar5": lambda: planar_case(5),
     "planar10": lambda: planar_case(10),
     "planar20": lambda: planar_case(20),

@@ -89,11 +89,13 @@ def system(baxter: object, goal: tuple[np.ndarray, np.ndarray], on: bool) -> Vir
 
 
 def contact(pairs: SelfCollision, model: pin.Model, q: np.ndarray) -> bool:
-    """Whether two bodies of a self pair touch anywhere along ``q`` (every 10th sample)."""
+    """Whether two bodies of a self pair touch anywhere along ``q`` (every 10th sample; coal, exact
+    through the broad phase)."""
     data = model.createData()
+    every = range(len(pairs.pairs))
     for qk in q[::10]:
-        pin.forwardKinematics(model, data, qk)
-        if pairs.start_distances(data).min() <= 0:
+        pin.computeJointJacobians(model, data, qk)
+        if pairs.evaluate(model, data, every)[2] <= 0:
             return True
     return False
 

@@ -169,6 +169,17 @@ def test_the_python_and_compiled_loops_agree_on_baxter(baxter):
     assert np.allclose(taus[0], taus[1], atol=1e-9)
 
 
+def test_baxter_runs_the_same_on_its_mujoco_twin(baxter):
+    pytest.importorskip("mujoco", reason="MuJoCo is not installed (pip install 'virtualarm_pin[mujoco]')")
+    from virtualarm_pin.io.config import SimConfig
+
+    system = baxter_system(baxter, q0=CROSSED)
+    runs = [simulate(system, config=SimConfig(duration=0.3, plant=p)) for p in ("pinocchio", "mujoco")]
+    assert runs[1].meta["plant"] == "mujoco" and runs[0].U.max() > 0
+    assert np.abs(runs[0].q - runs[1].q).max() <= 1e-9
+    assert np.abs(runs[0].self_clearance - runs[1].self_clearance).max() <= 1e-9
+
+
 def test_with_obstacles_one_gain_guarantees_the_clearance_for_both(baxter):
     """The gain chosen puts U at the clearance asked exactly at H(0), the self pairs' start energy counted."""
     ball = Obstacle.from_table(

@@ -134,12 +134,20 @@ def test_a_tree_run_is_certified_reaches_and_replays_its_robot(tmp_path):
     assert Result.load(path).robot().tips == ("left_hand", "right_hand")
 
 
-def test_the_mujoco_plant_refuses_a_tree_in_one_line():
-    pytest.importorskip("mujoco", reason="MuJoCo is not installed")
-    from virtualarm_pin.exceptions import ParameterError
+def test_a_tree_runs_the_same_on_the_mujoco_twin():
+    """The twin nests each branch in its parent body: its mass matrix is the tree's, and a run with
+    a relative task on MuJoCo is the Pinocchio plant's trajectory."""
+    mujoco = pytest.importorskip("mujoco", reason="MuJoCo is not installed")
+    from virtualarm_pin.model.mjcf import compare_with_mujoco
+    from virtualarm_pin.plants import mujoco as plant
 
-    with pytest.raises(ParameterError, match="the MuJoCo twin is built for one chain"):
-        simulate(tree_system(), config=SimConfig(duration=0.1, plant="mujoco"))
+    robot = load_robot(two_arms(), tips=["left_hand", "right_hand"])
+    twin = mujoco.MjModel.from_xml_string(plant.mjcf(robot, SimConfig(plant="mujoco")))
+    assert compare_with_mujoco(robot, twin, postures=5) == ""
+    system = holding()
+    runs = [simulate(system, config=SimConfig(duration=1.0, plant=p)) for p in ("pinocchio", "mujoco")]
+    assert runs[1].meta["plant"] == "mujoco"
+    assert np.abs(runs[0].q - runs[1].q).max() <= 1e-9
 
 
 def test_a_scenario_names_its_tips_and_info_shows_them(tmp_path, capsys):
@@ -156,7 +164,10 @@ def test_a_scenario_names_its_tips_and_info_shows_them(tmp_path, capsys):
         "[sim]\nduration = 0.2\n"
     )
     assert main(["info", str(scenario)]) == 0
-    assert "5 joints in a tree, tip frames left_hand, right_hand" in capsys.readouterr().out
+    out = capsys.readouterr().out
+    assert "5 joints in a tree, tip frames left_hand, right_hand" in out
+    assert "the chain of left_hand (3 joints): rank 1 of 3 rows, singular" in out
+    assert "on the chain of right_hand" in out
     assert main(["simulate", str(scenario), "--out", str(tmp_path / "r.npz")]) == 0
     capsys.readouterr()
     bad = tmp_path / "bad.toml"
@@ -164,6 +175,36 @@ def test_a_scenario_names_its_tips_and_info_shows_them(tmp_path, capsys):
     assert main(["info", str(bad)]) == 2
     err = capsys.readouterr().err.strip().splitlines()
     assert len(err) == 1 and "nowhere" in err[0], err
+
+
+def test_info_ranks_each_tips_chain_and_names_each_arms_chains():
+    """Per tip: the arms on its chain over its joints (recomputed from Pinocchio's frame Jacobians)."""
+    from virtualarm_pin.tools.analysis import describe
+
+    system = tree_system()  # left hand, right hand, the right elbow's middle
+    info = describe(system)
+    model = system.model
+    data = model.createData()
+    pin.computeJointJacobians(model, data, system.q0)
+    pin.updateFramePlacements(model, data)
+    LWA = pin.ReferenceFrame.LOCAL_WORLD_ALIGNED
+    expected = {"left_hand": (["left"], [0, 1, 2]), "right_hand": (["right", "elbow"], [0, 3, 4])}
+    for part in info["tip_ranks"]:
+        names, columns = expected[part["tip"]]
+        rows = [
+            pin.getFrameJacobian(model, data, a.frame_id, LWA)[:3, columns]
+            for a in system.resolved
+            if a.name in names
+        ]
+        J = np.vstack(rows)
+        assert (part["rows"], part["dof"]) == J.shape
+        assert part["rank"] == np.linalg.matrix_rank(J, tol=1e-9 * np.linalg.norm(J, 2))
+        assert np.allclose(part["singular_values"], np.linalg.svd(J, compute_uv=False))
+    assert [a["chains"] for a in info["arms"]] == [["left_hand"], ["right_hand"], ["right_hand"]]
+    assert {p["case"] for p in info["tip_ranks"]} == {
+        "redundant",
+        "over-constrained",
+    }  # 3 rows on 3 joints; 6 on 3
 
 
 # -- relative tasks (issue 25, section 2) ----------------------------------------------------------
@@ -350,3 +391,54 @@ def test_a_floating_base_is_fixed_where_the_user_says_so():
     arms = [VirtualArm(f"{t}", at=t, target="initial", stiffness=50.0, damping=2.0) for t in legs.tips]
     result = simulate(VirtualArmSystem.build(legs, arms), duration=0.5, dt=1e-3)
     assert result.meta["fixed_base"] is True and result.meta["certified"] is True
+
+
+TWO_ARMS_MJCF = """
+<mujoco model="two_arms">
+  <compiler angle="radian"/>
+  <worldbody>
+    <body name="torso">
+      <joint name="torso_yaw" type="hinge" axis="0 0 1"/>
+      <inertial pos="0 0 0.25" mass="5" diaginertia="0.1 0.1 0.01"/>
+      {arms}
+    </body>
+  </worldbody>
+</mujoco>
+"""
+ARM_MJCF = """
+      <body name="{side}_upper" pos="0 {y} 0.5">
+        <joint name="{side}_shoulder" type="hinge" axis="0 1 0" range="-2.5 2.5"/>
+        <inertial pos="0 0 0.15" mass="1.5" diaginertia="0.011 0.011 0.001"/>
+        <body name="{side}_fore" pos="0 0 0.3">
+          <joint name="{side}_elbow" type="hinge" axis="0 1 0" range="-2.5 2.5"/>
+          <inertial pos="0 0 0.15" mass="1.0" diaginertia="0.0075 0.0075 0.001"/>
+          <site name="{side}_hand" pos="0 0 0.3"/>
+        </body>
+      </body>
+"""
+
+
+def test_an_mjcf_tree_loads_with_tips_and_runs_the_same_on_both_plants(tmp_path):
+    pytest.importorskip("mujoco", reason="MuJoCo is not installed")
+    arms = "".join(ARM_MJCF.format(side=s, y=y) for s, y in (("left", 0.2), ("right", -0.2)))
+    path = tmp_path / "two_arms.xml"
+    path.write_text(TWO_ARMS_MJCF.format(arms=arms))
+    scenario = tmp_path / "tree.toml"
+    scenario.write_text(
+        '[robot]\nmjcf = "two_arms.xml"\ntips = ["left_hand", "right_hand"]\n'
+        "[initial]\nq = [0.1, 0.3, 0.4, -0.2, 0.5]\n"
+        '[[arms]]\nname = "right"\nat = "right_hand"\ntarget = [0.3, -0.2, 0.7]\nstiffness = 200.0\n'
+        "damping = 3.0\n"
+        '[[arms]]\nname = "left"\nat = "left_hand"\ntarget = { relative_to = "right" }\n'
+        "stiffness = 200.0\ndamping = 3.0\n[sim]\nduration = 1.0\n"
+    )
+    from virtualarm_pin.io.scenario import Scenario
+
+    s = Scenario.load(scenario)
+    robot = s.load_robot()
+    assert robot.is_tree and robot.tips == ("left_hand", "right_hand") and robot.dof == 5
+    ours = s.run()
+    s.data["sim"]["plant"] = "mujoco"
+    theirs = s.run()
+    assert theirs.meta["plant"] == "mujoco"
+    assert np.abs(ours.q - theirs.q).max() <= 1e-9

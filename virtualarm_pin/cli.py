@@ -281,6 +281,8 @@ def _info(args: argparse.Namespace) -> int:
             f"  {arm['name']:<16s} at {arm['at']:<24s} on joint {arm['joint']}, axes {arm['axes']}, "
             f"start {_fmt(arm['start'])} -> target {_fmt(arm['target'])} m"
         )
+        if robot.is_tree:
+            print(f"    on the chain of {', '.join(arm['chains']) or 'no tip (the base)'}")
         if arm["damping_ratio"] is not None:
             print(
                 f"    damping ratio {arm['damping_ratio']:g}: B^i at the start, diagonal "
@@ -292,6 +294,11 @@ def _info(args: argparse.Namespace) -> int:
     )
     print(f"  {info['explanation']}")
     print("  singular values: " + ", ".join(f"{v:.4g}" for v in info["singular_values"]))
+    for part in info["tip_ranks"]:
+        print(
+            f"  the chain of {part['tip']} ({part['dof']} joints): rank {part['rank']} of {part['rows']} "
+            f"rows, {part['case']}"
+        )
     for kind in TERM_KINDS:  # each kind's own section
         for line in kind.info_lines(info[kind.info_key]) if kind.info_key else ():
             print(line)

@@ -254,12 +254,11 @@ class Scenario:
             if "mjcf" in robot_table:
                 from virtualarm_pin.model.mjcf import load_mjcf
 
-                if "tips" in robot_table:
-                    raise ParameterError("robot.tips", "an MJCF robot is one chain for now: give its tip")
                 path = Path(robot_table["mjcf"]).expanduser()
                 return load_mjcf(
                     path if path.is_absolute() else self.base_dir / path,
                     tip=robot_table.get("tip"),
+                    tips=robot_table.get("tips"),
                     lock=robot_table.get("lock"),
                     gravity=robot_table.get("gravity"),
                 )

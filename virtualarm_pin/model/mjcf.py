@@ -78,10 +78,11 @@ def load_mjcf(
     path: str | Path,
     *,
     tip: str | None = None,
+    tips: Sequence[str] | None = None,
     lock: dict[str, float] | None = None,
     gravity: np.ndarray | None = None,
 ) -> Robot:
-    """Load the serial chain of an MJCF file (see the module docstring).
+    """Load the serial chain of an MJCF file, or the tree of several (``tips``, as :func:`load_robot`).
 
     Raises:
         RobotLoadError: missing or malformed file, a model Pinocchio or MuJoCo cannot build, or
@@ -95,7 +96,9 @@ def load_mjcf(
         raise RobotLoadError(f"MJCF file {str(path)!r} does not exist")
     root = parse_xml(file.read_bytes(), str(path), kind="MJCF", root_tag="mujoco", article="an")
     name = str(path)
-    _refuse_floating_chain(root, tip, name)
+    ends: list[str | None] = list(tips) if tips else [tip]
+    for end in ends:
+        _refuse_floating_chain(root, end, name)
     try:
         full = pin.buildModelFromMJCF(str(file))
     except (ValueError, RuntimeError) as exc:
@@ -104,6 +107,7 @@ def load_mjcf(
         full,
         lambda: build_geometries(lambda kind: pin.buildGeomFromMJCF(full, str(file), kind), name),
         tip=tip,
+        tips=tips,
         lock=lock,
         gravity=_file_gravity(root, name) if gravity is None else gravity,
         name=name,

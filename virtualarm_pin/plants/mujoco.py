@@ -128,11 +128,24 @@ def mjcf(
             f'    <geom name="{name}" type="{kind}" size="{_numbers(size)}" pos="{_numbers(pos)}" '
             f'quat="{_numbers(quat)}"/>'
         )
-    depth = 0
-    for j in range(1, model.njoints):
+    lines += _bodies(model, 0, geoms, gravcomp, 2)
+    lines += ["  </worldbody>", "</mujoco>"]
+    return "\n".join(lines)
+
+
+def _bodies(
+    model: pin.Model, parent: int, geoms: dict[int, list[str]], gravcomp: str, depth: int
+) -> list[str]:
+    """The MJCF bodies of the joints hanging from ``parent``, each with its subtree nested in it.
+
+    Children in index order: Pinocchio numbers a tree depth first, as MuJoCo orders its bodies, so
+    that qpos is the model's q (checked in :func:`build`).
+    """
+    lines = []
+    for j in (c for c in range(parent + 1, model.njoints) if model.parents[c] == parent):
         placement, inertia = model.jointPlacements[j], model.inertias[j]
         kind, axis = _joint_axis(model, j)
-        indent = "    " + "  " * depth
+        indent = "  " * depth
         full = np.array(inertia.inertia)
         tensor = _numbers([full[0, 0], full[1, 1], full[2, 2], full[0, 1], full[0, 2], full[1, 2]])
         lines += [
@@ -143,32 +156,28 @@ def mjcf(
             f'{indent}  <inertial pos="{_numbers(inertia.lever)}" mass="{inertia.mass:.17g}" '
             f'fullinertia="{tensor}"/>',
             *(f"{indent}  {g}" for g in geoms[j]),
+            *_bodies(model, j, geoms, gravcomp, depth + 1),
+            f"{indent}</body>",
         ]
-        depth += 1
-    for d in reversed(range(depth)):
-        lines.append("    " + "  " * d + "</body>")
-    lines += ["  </worldbody>", "</mujoco>"]
-    return "\n".join(lines)
+    return lines
 
 
 def build(system: VirtualArmSystem, config: SimConfig) -> Any:
     """The MuJoCo model of the system's robot (from its MJCF file for an MJCF robot)."""
     mujoco = load_mujoco()
     robot = system.robot
-    if robot.is_tree:
-        raise ParameterError(
-            f"{robot.source}: sim.plant",
-            f"the MuJoCo twin is built for one chain; this robot branches (tips {', '.join(robot.tips)}): "
-            'use plant = "pinocchio"',
-        )
     world = [geom for kind in TERM_KINDS for geom in kind.world_geoms(system)]
     if robot.mjcf_path is not None:
         return plant_model(robot, config, gravity_compensation=system.gravity_compensation, world=world)
     text = mjcf(robot, config, gravity_compensation=system.gravity_compensation, world=world)
     try:
-        return mujoco.MjModel.from_xml_string(text)
+        model = mujoco.MjModel.from_xml_string(text)
     except ValueError as exc:
         raise ParameterError(f"{robot.source}: sim.plant", f"MuJoCo cannot build the robot: {exc}") from None
+    order = [mujoco.mj_id2name(model, mujoco.mjtObj.mjOBJ_JOINT, j) for j in range(model.njnt)]
+    if order != list(robot.model.names[1:]):  # qpos must be the model's q
+        raise ParameterError(f"{robot.source}: sim.plant", "the MuJoCo twin orders the joints otherwise")
+    return model
 
 
 def run(

@@ -96,7 +96,11 @@ def rank_analysis(
         tol: singular values below ``tol`` times the largest count as zero.
 
     """
-    jacobian = stacked_jacobian(system, q)
+    return classify(stacked_jacobian(system, q), tol)
+
+
+def classify(jacobian: np.ndarray, tol: float = 1e-9) -> RankAnalysis:
+    """The case of a stacked Jacobian (rows: task coordinates, columns: joints)."""
     rows, dof = jacobian.shape
     values = np.linalg.svd(jacobian, compute_uv=False)
     rank = int(np.sum(values > tol * max(values[0], 1e-300))) if values.size else 0
@@ -115,6 +119,37 @@ def rank_analysis(
         singular_values=tuple(float(v) for v in values),
         explanation=sentence[0].upper() + sentence[1:],
     )
+
+
+def chains(system: VirtualArmSystem) -> dict[str, list[int]]:
+    """Each tip's chain: the joints (indices 1..) from the base to it."""
+    model = system.model
+    return {
+        tip: [j for j in model.supports[model.frames[model.getFrameId(tip)].parentJoint] if j > 0]
+        for tip in system.robot.tips
+    }
+
+
+def tip_analyses(system: VirtualArmSystem, q: np.ndarray | None = None) -> list[dict[str, object]]:
+    """The rank analysis per tip of a tree: the arms on its chain, over that chain's joints.
+
+    An arm counts for every tip whose chain holds its point's joint (an arm on a torso, for both).
+    """
+    model = system.model
+    data = model.createData()
+    pin.computeJointJacobians(model, data, system.q0 if q is None else q)
+    out = []
+    for tip, joints in chains(system).items():
+        columns = [model.joints[j].idx_v for j in joints]
+        rows = [
+            task.jacobian(model, data)[:, columns]
+            for arm in system.resolved
+            if model.frames[arm.frame_id].parentJoint in joints
+            for task in arm.tasks
+        ]
+        analysis = classify(np.vstack(rows) if rows else np.zeros((0, len(columns))))
+        out.append({"tip": tip, "joints": [model.names[j] for j in joints], **analysis.to_json()})
+    return out
 
 
 def _finite_or_none(value: float) -> float | None:
@@ -143,6 +178,7 @@ def describe(system: VirtualArmSystem, config: SimConfig | None = None) -> dict[
         )
     arms = []
     kinematics = Kinematics(model, model.createData(), system.q0)
+    tip_chains = chains(system)
     for arm, resolved in zip(system.arms, system.resolved):
         frame = model.frames[resolved.frame_id]
         damping = resolved.damping_at(kinematics)  # B^i at the start posture [N m s/rad]
@@ -151,6 +187,7 @@ def describe(system: VirtualArmSystem, config: SimConfig | None = None) -> dict[
                 "name": arm.name,
                 "at": arm.at,
                 "joint": model.names[frame.parentJoint],
+                "chains": [tip for tip, joints in tip_chains.items() if frame.parentJoint in joints],
                 "axes": arm.axes,
                 "start": data.oMf[resolved.frame_id].translation.tolist(),
                 "target": _target(resolved.point, model, data),
@@ -178,6 +215,7 @@ def describe(system: VirtualArmSystem, config: SimConfig | None = None) -> dict[
         "gravity_compensation": system.gravity_compensation,
         **{kind.info_key: kind.info(system, H0) for kind in TERM_KINDS if kind.info_key},
         **rank_analysis(system).to_json(),
+        "tip_ranks": tip_analyses(system) if robot.is_tree else [],
     }
 
 
