@@ -304,10 +304,10 @@ def yourdfpy_refuses(text: str) -> bool:
 
 def ours_refuses(text: str) -> bool:
     from virtualarm_pin.exceptions import RobotLoadError
-    from virtualarm_pin.model.robot import _validate_urdf
+    from virtualarm_pin.model.robot import validate_urdf
 
     try:
-        _validate_urdf(text, "<fuzz>")
+        validate_urdf(text, "<fuzz>")
     except RobotLoadError:
         return True
     return False

@@ -328,7 +328,7 @@ def test_exactly_one_of_urdf_and_mjcf(tmp_path):
 
     arm = {"at": "tip", "target": "initial", "stiffness": 1.0, "damping": 1.0}
     for robot_table in ({"urdf": "planar3", "mjcf": "x.xml"}, {"tip": "tip"}):
-        with pytest.raises(ScenarioError, match="robot: needs exactly one of urdf and mjcf"):
+        with pytest.raises(ScenarioError, match="robot: needs exactly one of urdf, mjcf and compose"):
             Scenario.from_dict({"robot": robot_table, "arms": [arm]})
 
 

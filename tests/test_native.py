@@ -24,6 +24,7 @@ from virtualarm_pin.exceptions import ParameterError, SimulationDiverged
 from virtualarm_pin.law.multiplier import Multiplier
 from virtualarm_pin.law.paths import PATHS
 from virtualarm_pin.law.potentials import POTENTIALS, Potential
+from virtualarm_pin.law.subsystem import KIND_FIELDS
 from virtualarm_pin.law.tasks import TASKS
 from virtualarm_pin.model.arms import VirtualArm
 from virtualarm_pin.model.planar import planar_n_urdf
@@ -182,7 +183,8 @@ def test_compiled_run_equals_the_python_run(name, potential, integrator, times_g
     }
     python, compiled = runs["python"], runs["native"]
     assert compiled.meta["backend"] == "native" and python.meta["backend"] == "python"
-    assert set(python.arrays) == set(compiled.arrays) == {f.name for f in FIELDS} - {"clearance"}
+    optional = {f.name for f in KIND_FIELDS.values() if not f.always}  # only where their kind is on
+    assert set(python.arrays) == set(compiled.arrays) == {f.name for f in FIELDS} - optional
     for key, want in python.arrays.items():
         got = compiled.arrays[key]
         assert got.shape == want.shape, key

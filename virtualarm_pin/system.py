@@ -22,7 +22,7 @@ from virtualarm_pin.law.limits import LimitsConfig, TorqueLimiter
 from virtualarm_pin.law.multiplier import Multiplier
 from virtualarm_pin.law.potentials import Potential, PotentialContext, PotentialTerm, make_potential
 from virtualarm_pin.law.subsystem import TERM_KINDS, ResolvedArm, SubsystemSum
-from virtualarm_pin.law.tasks import TASKS, ArmSite
+from virtualarm_pin.law.tasks import TASKS, ArmSite, RelativeTask
 from virtualarm_pin.law.terms import Build, Term
 from virtualarm_pin.model.arms import VirtualArm
 from virtualarm_pin.model.placement import add_arm_frame, point_on_chain
@@ -87,6 +87,32 @@ def _actual(model: pin.Model, tip: str, frame_ids: Sequence[int]) -> int:
         ):
             actual = i
     return actual
+
+
+def _with_branches(model: pin.Model, arm: ResolvedArm) -> ResolvedArm:
+    """A ratio arm with its ``branch`` and ``own`` (:class:`~virtualarm_pin.law.subsystem.ResolvedArm`)."""
+    if arm.ratio is None:
+        return arm
+    others = [t.other for t in arm.tasks if isinstance(t, RelativeTask)]
+    branch = _branch(model, [t.frame_id for t in arm.tasks] + others)
+    return dataclasses.replace(
+        arm,
+        branch=branch if len(branch) < model.nv else None,
+        own=_branch(model, [arm.frame_id]) if others else None,
+    )
+
+
+def _branch(model: pin.Model, frames: list[int]) -> tuple[int, ...]:
+    """The velocity indices of the joints from the base to the frames' joints and further out."""
+    carriers = {model.frames[f].parentJoint for f in frames}
+    joints = [
+        j
+        for j in range(1, model.njoints)
+        if any(j in model.supports[c] or c in model.supports[j] for c in carriers)
+    ]
+    return tuple(
+        k for j in joints for k in range(model.joints[j].idx_v, model.joints[j].idx_v + model.joints[j].nv)
+    )
 
 
 def _resolve(arm: VirtualArm, site: ArmSite, share: float, dof: int) -> ResolvedArm:
@@ -235,7 +261,9 @@ class VirtualArmSystem:
                 part, terms = built
                 parts |= part
                 extra = [mine + theirs for mine, theirs in zip(extra, terms)]
-        resolved = [dataclasses.replace(r, terms=r.terms + e) for r, e in zip(resolved, extra)]
+        resolved = [
+            _with_branches(model, dataclasses.replace(r, terms=r.terms + e)) for r, e in zip(resolved, extra)
+        ]
         return cls(
             robot=robot,
             model=model,

@@ -7,6 +7,7 @@ and the key, e.g. ``fig.toml: arms[0].stiffness: must be positive and finite [N/
 
 from __future__ import annotations
 
+import dataclasses
 import importlib.resources
 import json
 import sys
@@ -53,6 +54,10 @@ def _strings(value: Any) -> bool:
     return isinstance(value, list) and all(isinstance(v, str) for v in value)
 
 
+def _tables(value: Any) -> bool:
+    return isinstance(value, list) and all(isinstance(v, dict) for v in value)
+
+
 def _lock(value: Any) -> bool:
     return isinstance(value, dict) and all(is_number(v) for v in value.values())
 
@@ -62,6 +67,7 @@ SCHEMA: dict[str, dict[str, Check]] = {
     "robot": {
         "urdf": (_string, "a string"),
         "mjcf": (_string, "a string (the path of an MJCF file)"),
+        "compose": (_tables, "a list of tables ([[robot.compose]]: urdf, prefix, position, orientation)"),
         "tip": (_string, "a string"),
         "tips": (_strings, "a list of frame names"),
         "fixed_base": (_boolean, "true or false"),
@@ -192,8 +198,11 @@ class Scenario:
                 raise ScenarioError(f"{source}: {section}", f"unknown section; valid: {', '.join(SCHEMA)}")
         if "robot" not in data:
             raise ScenarioError(source, "missing section [robot]")
-        if isinstance(data["robot"], dict) and ("urdf" in data["robot"]) == ("mjcf" in data["robot"]):
-            raise ScenarioError(f"{source}: robot", "needs exactly one of urdf and mjcf")
+        if (
+            isinstance(data["robot"], dict)
+            and sum(k in data["robot"] for k in ("urdf", "mjcf", "compose")) != 1
+        ):
+            raise ScenarioError(f"{source}: robot", "needs exactly one of urdf, mjcf and compose")
         arms = data.get("arms")
         if not isinstance(arms, list) or not arms:
             raise ScenarioError(source, "needs at least one [[arms]] table")
@@ -235,12 +244,25 @@ class Scenario:
         return "\n".join(lines) + "\n"
 
     def _robot_source(self) -> str:
-        urdf = self.data["robot"]["urdf"]
+        return self._source_of(self.data["robot"]["urdf"])
+
+    def _source_of(self, urdf: str) -> str:
+        """A robot source as load_robot takes it: a name or text as it is, a path from this file's folder."""
         is_name = "/" not in urdf and not urdf.endswith(".urdf")
         if urdf.startswith("erd:") or urdf.lstrip().startswith("<") or is_name:
             return urdf
         path = Path(urdf).expanduser()
         return str(path if path.is_absolute() else self.base_dir / path)
+
+    def _composed(self) -> str:
+        """The URDF text of the ``[[robot.compose]]`` parts (paths relative to this file)."""
+        from virtualarm_pin.model.compose import Part, compose_urdf
+
+        parts = []
+        for i, table in enumerate(self.data["robot"]["compose"]):
+            part = Part.from_table(table, f"robot.compose[{i}]")
+            parts.append(dataclasses.replace(part, source=self._source_of(part.source)))
+        return compose_urdf(parts)
 
     def _path(self, name: str) -> str:
         """A file named in the scenario, relative to its folder ("erd" as it is)."""
@@ -263,7 +285,7 @@ class Scenario:
                     gravity=robot_table.get("gravity"),
                 )
             return load_robot(
-                self._robot_source(),
+                self._composed() if "compose" in robot_table else self._robot_source(),
                 tip=robot_table.get("tip"),
                 tips=robot_table.get("tips"),
                 lock=robot_table.get("lock"),

@@ -17,11 +17,19 @@ so
           (J^\top W^{1/2} v_k)(J^\top W^{1/2} v_k)^\top\Big)
 
 (no eigenproblem of size nv; the compiled loop computes the same, ``native/damping.hpp``).
+On a tree (two arms on a torso), B^i lands on the arm's own branch only (the joints from the base
+to its tasks' points and those further out from them; ``branch``): an arm on the right hand does
+not damp the left arm. An arm whose target is relative to another arm's point (a relative task)
+damps its relation's spring modes at the ratio and leaves the relation's free modes (the motion
+of both points together, which it follows) undamped; its floor damps the self-motion of its own
+branch instead, c_n N with N = M - J_a^T Lambda J_a (:func:`self_motion`: zero on every motion
+of its point). With the floor on the relation's free modes, the follower's damping held the
+leader back: the distance between two Pandas' hands changed by 19.6 mm on a 20 cm path.
 The floor f = 0.5 by default: the springs hold nothing in the null space, only this damping
 slows its drift. On scripts/compare.py's 20 Panda targets, f = 0.1 let 15 runs drift past a joint
 limit, 0.3 seven, 0.5 and 1.0 four (time to 1 mm: median 0.73 and 0.74 s, max 0.97 and 0.96 s); a posture
 of its own (joint arms, the potential Q2) or ``[limits] joints`` holds it.
-B^i is symmetric positive definite, so the damping only dissipates:
+B^i is symmetric positive semi-definite (definite on its branch where f > 0), so the damping only dissipates:
 :math:`\dot H = -\dot\theta^\top B \dot\theta \le 0` holds as with a constant B, and H still
 certifies the run. It is recomputed at every evaluation of the law (every step and every stage
 of RK4: 1 kHz at dt = 1 ms), a function of the state alone, as the rest of the law.
@@ -36,6 +44,7 @@ from typing import Any
 import numpy as np
 
 from virtualarm_pin.exceptions import ParameterError
+from virtualarm_pin.law.feedforward import damped_solve
 
 #: c_s / omega_max: the least damping of a spring mode, relative to the fastest one.
 SPRING_FLOOR = 0.1
@@ -76,18 +85,55 @@ class DampingRatio:
             )
         return cls(float(values["ratio"]), float(values["floor"]))
 
-    def matrix(self, mass: np.ndarray, jacobian: np.ndarray, weights: np.ndarray) -> np.ndarray:
+    def matrix(
+        self,
+        mass: np.ndarray,
+        jacobian: np.ndarray,
+        weights: np.ndarray,
+        branch: tuple[int, ...] | None = None,
+        own: tuple[np.ndarray, tuple[int, ...]] | None = None,
+    ) -> np.ndarray:
         """B (nv, nv) [N m s/rad] for the mass matrix M (nv, nv) and the arm's tasks.
 
         ``jacobian`` J (k, nv) and ``weights`` W (k,) are its tasks' stacked rows, K = J^T W J
-        (the module's text).
+        (the module's text); ``branch``: the velocity indices B lands on (None: all), M and J
+        taken there. ``own``: for a relative task, its own point's Jacobian J_a (3, nv) and the
+        velocity indices of its point's branch: the relation's free modes are left undamped and
+        the floor damps that branch's self-motion instead (:func:`self_motion`).
         """
+        every = tuple(range(len(mass))) if branch is None else branch
+        at = np.ix_(every, every)
+        out = np.zeros_like(mass)
+        out[at], top = self._springs(
+            mass[at], jacobian[:, every], weights, self.floor if own is None else 0.0
+        )
+        if own is not None:
+            point, chain = own
+            near = np.ix_(chain, chain)
+            out[near] += 2.0 * self.ratio * self.floor * top * self_motion(mass[near], point[:, chain])
+        return out
+
+    def _springs(
+        self, mass: np.ndarray, jacobian: np.ndarray, weights: np.ndarray, floor: float
+    ) -> tuple[np.ndarray, float]:
+        """B with the free modes at ``floor`` omega_max (the module's formula), and omega_max [rad/s]."""
         root = np.sqrt(weights)[:, None] * jacobian  # W^1/2 J
         values, vectors = np.linalg.eigh(root @ np.linalg.solve(mass, root.T))  # omega^2, v_k
         omega = np.sqrt(np.maximum(values, 0.0))
         top = float(omega.max(initial=0.0))
-        free, least = self.floor * top, SPRING_FLOOR * top  # c_n, c_s
+        free, least = floor * top, SPRING_FLOOR * top  # c_n, c_s
         spring = omega > FREE * top
         modes = root.T @ vectors[:, spring]  # M phi_k omega_k = J^T W^1/2 v_k
         weight = (np.maximum(omega[spring], least) - free) / omega[spring] ** 2
-        return 2.0 * self.ratio * (free * mass + (modes * weight) @ modes.T)
+        return 2.0 * self.ratio * (free * mass + (modes * weight) @ modes.T), top
+
+
+def self_motion(mass: np.ndarray, jacobian: np.ndarray) -> np.ndarray:
+    """N = M - J^T (J M^-1 J^T + mu^2)^-1 J [kg m^2]: the inertia of the motions that leave the point still.
+
+    N v = 0 for every dynamically consistent motion of the point, v = M^-1 J^T f, so a damping
+    proportional to N resists a chain's self-motion and not the point's following; N is positive
+    semi-definite (mu^2 from :func:`~virtualarm_pin.law.feedforward.damped_solve`).
+    """
+    spread = np.linalg.solve(mass, jacobian.T)
+    return mass - jacobian.T @ damped_solve(jacobian @ spread, jacobian)

@@ -55,10 +55,18 @@ def damped_solve(gram: np.ndarray, rhs: np.ndarray) -> np.ndarray:
 
 
 def weighted_inverse(
-    jacobian: np.ndarray, weight: np.ndarray, rhs: np.ndarray
+    jacobian: np.ndarray, weight: np.ndarray, rhs: np.ndarray, branch: tuple[int, ...] | None = None
 ) -> tuple[np.ndarray, np.ndarray]:
-    """(A^-1 J^T u, J^T u) with u = (J A^-1 J^T + mu^2)^-1 rhs, for A the weight (nv, nv) SPD."""
-    spread = np.linalg.solve(weight, jacobian.T)  # A^-1 J^T (nv, k)
+    """(A^-1 J^T u, J^T u) with u = (J A^-1 J^T + mu^2)^-1 rhs, for A the weight (nv, nv) SPD.
+
+    ``branch``: A^-1 taken on those velocity indices alone, zero elsewhere (an arm's damping on a
+    tree lands on its branch only, :mod:`~virtualarm_pin.law.damping`).
+    """
+    if branch is None:
+        spread = np.linalg.solve(weight, jacobian.T)  # A^-1 J^T (nv, k)
+    else:
+        spread = np.zeros(jacobian.T.shape)
+        spread[list(branch)] = np.linalg.solve(weight[np.ix_(branch, branch)], jacobian[:, branch].T)
     u = damped_solve(jacobian @ spread, rhs)
     return spread @ u, jacobian.T @ u
 

@@ -60,6 +60,9 @@ class ResolvedArm:
         terms: its terms: its tasks first (a point task, always), then the others.
         damping: B^i diagonal over the chain joints [N m s/rad] (unused with ``ratio``).
         ratio: where set, B^i(theta) from a damping ratio instead (:mod:`.damping`).
+        branch: the velocity indices a ratio's B^i lands on (a tree: the arm's branch); None: all.
+        own: with a relative task, the velocity indices of its own point's branch (its floor damps
+            that branch's self-motion, :meth:`.damping.DampingRatio.matrix`); None otherwise.
         gravity_share: this arm's share of g(theta) [-].
         feedforward: with a moving target, damp theta_dot - theta_dot* instead of theta_dot
             (:meth:`Subsystem.law`).
@@ -74,6 +77,8 @@ class ResolvedArm:
     gravity_share: float
     feedforward: bool = True
     ratio: DampingRatio | None = None
+    branch: tuple[int, ...] | None = None
+    own: tuple[int, ...] | None = None
 
     def damping_at(self, kinematics: Kinematics) -> np.ndarray:
         """B^i (nv, nv) [N m s/rad] at the state of ``kinematics``: its diagonal, or from its ratio."""
@@ -83,7 +88,11 @@ class ResolvedArm:
         mass = kinematics.once("mass", _mass, model, kinematics.q)
         jacobian = np.vstack([task.jacobian(model, data, t) for task in self.tasks])
         weights = np.concatenate([task.weight for task in self.tasks])
-        return self.ratio.matrix(mass, jacobian, weights)
+        own = None
+        if self.own is not None:
+            point = pin.getFrameJacobian(model, data, self.frame_id, LWA)[:3]
+            own = (point, self.own)
+        return self.ratio.matrix(mass, jacobian, weights, self.branch, own)
 
     @property
     def tasks(self) -> tuple[Task, ...]:
@@ -232,7 +241,7 @@ class Subsystem:
         model, data, q, t = self.model, kinematics.data, kinematics.q, kinematics.t
         jacobian = np.vstack([task.jacobian(model, data, t) for task in self._tasks])
         rate = np.concatenate([task.rate(model, data, t) for task in self._tasks])
-        velocity, push = weighted_inverse(jacobian, damping, rate)
+        velocity, push = weighted_inverse(jacobian, damping, rate, self.arm.branch)
         c = velocity_scale(velocity, self._velocity_limit)
         velocity, push = c * velocity, c * push
         if self._motion is None:

@@ -245,7 +245,9 @@ def _resolve_mesh(filename: str, base_dir: Path | None, package_dirs: list[Path]
     return None
 
 
-def _geometry_xml(root: etree._Element, base_dir: Path | None, package_dirs: list[Path], source: str) -> str:
+def absolute_meshes(
+    root: etree._Element, base_dir: Path | None, package_dirs: list[Path], source: str
+) -> str:
     """URDF text for Pinocchio's geometry parser, mesh paths made absolute.
 
     A missing mesh is dropped with a warning: it must not stop the dynamics.
@@ -292,14 +294,14 @@ def parse_xml(
     return root
 
 
-def _validate_urdf(text: str, source: str) -> etree._Element:
+def validate_urdf(text: str, source: str) -> etree._Element:
     """Parse the URDF strictly and check its structure (:mod:`virtualarm_pin.model.urdf_check`)."""
     root = parse_xml(text, source, kind="URDF", root_tag="robot")
     check_urdf(root, source)
     return root
 
 
-def _read_source(source: str, fixed_base: bool = False) -> tuple[str, Path | None, list[Path], str]:
+def read_source(source: str, fixed_base: bool = False) -> tuple[str, Path | None, list[Path], str]:
     """URDF text, its folder, package folders and a display name for a robot source."""
     if source.lstrip().startswith("<"):
         return source, None, [], "<urdf string>"
@@ -435,15 +437,15 @@ def load_robot(
         ChainError: branching without ``tip``, a floating base or a multi-DoF joint in the chain.
 
     """
-    text, base_dir, package_dirs, name = _read_source(source, fixed_base)
-    root = _validate_urdf(text, name)
+    text, base_dir, package_dirs, name = read_source(source, fixed_base)
+    root = validate_urdf(text, name)
     try:
         full = pin.buildModelFromXML(text)
     except (ValueError, RuntimeError) as exc:
         raise RobotLoadError(f"{name}: Pinocchio cannot build the model: {exc}") from None
 
     def geometries() -> list[pin.GeometryModel]:
-        xml = _geometry_xml(root, base_dir, package_dirs, name)
+        xml = absolute_meshes(root, base_dir, package_dirs, name)
         return build_geometries(
             lambda kind: pin.buildGeomFromUrdfString(full, xml, kind, package_dirs=[]), name
         )

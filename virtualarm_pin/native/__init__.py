@@ -21,7 +21,6 @@ import numpy as np
 import pinocchio as pin
 
 from virtualarm_pin.io.config import SimConfig
-from virtualarm_pin.law.damping import DampingRatio
 from virtualarm_pin.law.feedforward import velocity_limits
 from virtualarm_pin.law.limits import clamp_fields
 from virtualarm_pin.law.subsystem import KIND_FIELDS, TERM_KINDS, ResolvedArm, SubsystemSum
@@ -152,11 +151,12 @@ def _fill(spec: Any, model: pin.Model, fields: dict[str, Any]) -> Any:
     return spec
 
 
-def _ratio_spec(ratio: DampingRatio | None) -> Any:
+def _ratio_spec(arm: ResolvedArm) -> Any:
     """An arm's damping ratio as the compiled loop takes it (ratio 0: its diagonal damping)."""
     spec = _native.RatioSpec()
-    if ratio is not None:
-        spec.ratio, spec.floor = ratio.ratio, ratio.floor
+    if arm.ratio is not None:
+        spec.ratio, spec.floor = arm.ratio.ratio, arm.ratio.floor
+        spec.branch, spec.own = list(arm.branch or ()), list(arm.own or ())
     return spec
 
 
@@ -184,7 +184,7 @@ def loop_spec(system: VirtualArmSystem, config: SimConfig, arms: list[ResolvedAr
     ]
     spec.damping = np.sum([a.damping for a in arms], axis=0)
     spec.arm_damping = [a.damping for a in arms]
-    spec.arm_ratio = [_ratio_spec(a.ratio) for a in arms]
+    spec.arm_ratio = [_ratio_spec(a) for a in arms]
     spec.velocity_limit = velocity_limits(model)
     spec.feedforward = [a.feedforward for a in arms]
     spec.gravity_total = system.controller_gravity * float(sum(a.gravity_share for a in arms))

@@ -180,7 +180,9 @@ PYBIND11_MODULE(_native, mod) {
   py::class_<SelfCollisionSpec>(mod, "SelfCollisionSpec")
       .def(py::init<>()) FIELD(SelfCollisionSpec, bodies) FIELD(SelfCollisionSpec, pairs)
           FIELD(SelfCollisionSpec, distance) FIELD(SelfCollisionSpec, gain);
-  py::class_<RatioSpec>(mod, "RatioSpec").def(py::init<>()) FIELD(RatioSpec, ratio) FIELD(RatioSpec, floor);
+  py::class_<RatioSpec>(mod, "RatioSpec")
+      .def(py::init<>()) FIELD(RatioSpec, ratio) FIELD(RatioSpec, floor) FIELD(RatioSpec, branch)
+          FIELD(RatioSpec, own);
   py::class_<ClampSpec>(mod, "ClampSpec").def(py::init<>()) FIELD(ClampSpec, effort) FIELD(ClampSpec, rate);
   py::class_<MultiplierSpec>(mod, "MultiplierSpec")
       .def(py::init<>()) FIELD(MultiplierSpec, gmax) FIELD(MultiplierSpec, s0) FIELD(MultiplierSpec, alpha)

@@ -18,6 +18,8 @@ constexpr double FEEDFORWARD_FLOOR = 1e-3, FEEDFORWARD_GROWTH = 0.1, FEEDFORWARD
 
 struct RatioSpec {  // damping.py's DampingRatio (ratio 0: the arm's damping is its diagonal)
   double ratio = 0, floor = 0.5;
+  std::vector<int> branch;  // the velocity indices B lands on (ResolvedArm.branch; empty: all)
+  std::vector<int> own;     // a relative task's: its own point's branch (ResolvedArm.own; empty: none)
 };
 
 // damping.py's SPRING_FLOOR and FREE: the least damping of a spring mode, and the slowest spring
@@ -25,26 +27,28 @@ struct RatioSpec {  // damping.py's DampingRatio (ratio 0: the arm's damping is 
 constexpr double SPRING_FLOOR = 0.1, FREE_MODE = 1e-6;
 
 // B = 2 zeta (c_n M + sum_k (max(omega_k, c_s) - c_n) / omega_k^2 m_k m_k^T), m_k = J^T W^1/2 v_k,
-// (omega_k^2, v_k) the eigenpairs of W^1/2 J M^-1 J^T W^1/2, c_n = f omega_max, c_s = 0.1
-// omega_max (damping.py).
-inline MatrixXd ratio_damping(const RatioSpec &spec, const MatrixXd &M, const Eigen::LLT<MatrixXd> &mass,
-                              const MatrixXd &J, const VectorXd &weights) {
+// (omega_k^2, v_k) the eigenpairs of W^1/2 J M^-1 J^T W^1/2, c_n = floor omega_max, c_s = 0.1
+// omega_max (damping.py's DampingRatio._springs); `top` gets omega_max.
+inline MatrixXd ratio_damping(double ratio, double floor, const MatrixXd &M, const Eigen::LLT<MatrixXd> &mass,
+                              const MatrixXd &J, const VectorXd &weights, double &top) {
   const MatrixXd root = weights.cwiseSqrt().asDiagonal() * J;  // W^1/2 J
   const Eigen::SelfAdjointEigenSolver<MatrixXd> modes(root * mass.solve(root.transpose()));
   const VectorXd omega = modes.eigenvalues().cwiseMax(0.0).cwiseSqrt();
-  const double top = omega.maxCoeff(), free = spec.floor * top, least = SPRING_FLOOR * top;
+  top = omega.maxCoeff();
+  const double free = floor * top, least = SPRING_FLOOR * top;
   MatrixXd B = free * M;
   for (int k = 0; k < omega.size(); ++k) {
     if (!(omega[k] > FREE_MODE * top)) continue;
     const VectorXd m = root.transpose() * modes.eigenvectors().col(k);
     B.noalias() += ((std::max(omega[k], least) - free) / (omega[k] * omega[k])) * m * m.transpose();
   }
-  return 2.0 * spec.ratio * B;
+  return 2.0 * ratio * B;
 }
 
 // (G + mu^2 I)^-1 rhs, mu^2 = lambda_max (nu_0^2 + nu^2 max(0, 1 - kappa^2 / kappa_0^2)),
 // kappa^2 = lambda_min / lambda_max (feedforward.damped_solve).
-inline VectorXd damped_solve(const MatrixXd &G, const VectorXd &rhs) {
+template <typename Rhs>
+inline Rhs damped_solve(const MatrixXd &G, const Rhs &rhs) {
   const VectorXd values = Eigen::SelfAdjointEigenSolver<MatrixXd>(G, Eigen::EigenvaluesOnly).eigenvalues();
   const double top = std::max(values[values.size() - 1], std::numeric_limits<double>::min());
   const double kappa2 = std::max(values[0], 0.0) / top;
@@ -61,6 +65,49 @@ inline std::pair<VectorXd, VectorXd> weighted_inverse(const MatrixXd &J, const E
   const MatrixXd spread = weight.solve(J.transpose());
   const VectorXd u = damped_solve(J * spread, rhs);
   return {spread * u, J.transpose() * u};
+}
+
+// The same with A^-1 taken on the arm's branch alone (zero elsewhere: its damping lands there only).
+inline std::pair<VectorXd, VectorXd> branch_inverse(const MatrixXd &J, const MatrixXd &A, const VectorXd &rhs,
+                                                    const std::vector<int> &branch) {
+  if (branch.empty()) return weighted_inverse(J, Eigen::LLT<MatrixXd>(A), rhs);
+  const auto all = Eigen::placeholders::all;
+  MatrixXd spread = MatrixXd::Zero(J.cols(), J.rows());
+  const MatrixXd A_S = A(branch, branch), Jt_S = J(all, branch).transpose();
+  const MatrixXd solved = Eigen::LLT<MatrixXd>(A_S).solve(Jt_S);
+  spread(branch, all) = solved;
+  const VectorXd u = damped_solve(J * spread, rhs);
+  return {spread * u, J.transpose() * u};
+}
+
+// damping.self_motion: N = M - J^T (J M^-1 J^T + mu^2)^-1 J, zero on every motion of the point.
+inline MatrixXd self_motion(const MatrixXd &M, const MatrixXd &J) {
+  const MatrixXd spread = Eigen::LLT<MatrixXd>(M).solve(J.transpose());
+  return M - J.transpose() * damped_solve<MatrixXd>(J * spread, J);
+}
+
+// An arm's B from its ratio (DampingRatio.matrix): on its branch alone (M and J taken there, B
+// zero elsewhere) where it has one; with a relative task (`own` given, `point` its point's
+// Jacobian), the relation's free modes undamped and its own branch's self-motion at the floor.
+inline MatrixXd branch_damping(const RatioSpec &spec, const MatrixXd &M, const Eigen::LLT<MatrixXd> &mass,
+                               const MatrixXd &J, const VectorXd &weights, const MatrixXd &point) {
+  const auto all = Eigen::placeholders::all;
+  const double floor = spec.own.empty() ? spec.floor : 0.0;
+  double top = 0;
+  MatrixXd B;
+  if (spec.branch.empty()) {
+    B = ratio_damping(spec.ratio, floor, M, mass, J, weights, top);
+  } else {
+    const MatrixXd M_S = M(spec.branch, spec.branch), J_S = J(all, spec.branch);
+    B = MatrixXd::Zero(M.rows(), M.cols());
+    B(spec.branch, spec.branch) = ratio_damping(spec.ratio, floor, M_S, Eigen::LLT<MatrixXd>(M_S), J_S, weights, top);
+  }
+  if (!spec.own.empty()) {
+    const MatrixXd M_A = M(spec.own, spec.own), J_A = point(all, spec.own);
+    const MatrixXd N = self_motion(M_A, J_A);
+    B(spec.own, spec.own) += (2.0 * spec.ratio * spec.floor * top) * N;
+  }
+  return B;
 }
 
 // The largest c <= 1 with |c v_j| <= limit_j on every joint (feedforward.velocity_scale).

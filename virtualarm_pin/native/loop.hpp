@@ -425,7 +425,10 @@ class Loop {
       }
       MatrixXd B;
       if (work.ratio.ratio > 0) {
-        B = ratio_damping(work.ratio, M, mass, J, weights);
+        MatrixXd point;  // a relative task's own point's Jacobian (its floor damps that branch's self-motion)
+        if (!work.ratio.own.empty())
+          point = point_jacobian(model_, data_, arms_[work.arm].carrier, positions_.row(work.arm).transpose()).topRows(3);
+        B = branch_damping(work.ratio, M, mass, J, weights, point);
         tau.noalias() -= B * v;
       } else {
         B = arm_damping_[work.arm].asDiagonal();
@@ -439,7 +442,7 @@ class Loop {
   // pass, the drift accelerations of the reference motion (with gravity, taken out below).
   VectorXd reference_torque(const State &state, const Eigen::LLT<MatrixXd> &mass, const MatrixXd &B,
                             const MatrixXd &J, const VectorXd &r, const ArmWork &work) {
-    auto [velocity, push] = weighted_inverse(J, Eigen::LLT<MatrixXd>(B), r);
+    auto [velocity, push] = branch_inverse(J, B, r, work.ratio.branch);
     const double c = velocity_scale(velocity, velocity_limit_);
     velocity *= c, push *= c;
     const VectorXd coriolis = pinocchio::rnea(model_, motion_, state.q, velocity, VectorXd::Zero(model_.nv)) - gravity_;
