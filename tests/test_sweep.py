@@ -247,3 +247,22 @@ def test_a_damaged_results_file_is_one_line(tmp_path, capsys):
     assert main(["sweep", str(path), "--out", str(out), "--workers", "1", "--resume"]) == 2
     err = capsys.readouterr().err.strip().splitlines()
     assert len(err) == 1 and f"{out / RESULTS} is damaged" in err[0]
+
+
+def test_a_tree_scenario_sweeps_unchanged_with_its_self_pairs(tmp_path):
+    """The dual Panda (a composed tree, a relative task) with self-collision avoidance, on Dask."""
+    from pathlib import Path
+
+    example = Path(__file__).resolve().parent.parent / "examples" / "dual_panda.toml"
+    base = tmp_path / "dual_panda.toml"
+    base.write_text(example.read_text() + "\n[avoidance]\nself = true\n")
+    path = tmp_path / "tree.toml"
+    grid = '[grid]\n"arms.1.stiffness" = [600.0, 1200.0]\n"sim.duration" = [0.3]\n'
+    path.write_text(f'base = "{base}"\n{grid}')
+    sweep = Sweep.load(path)
+    rows = run_sweep(sweep, tmp_path / "out", workers=2)
+    assert [r["status"] for r in rows] == ["ok", "ok"], rows
+    expected = in_process(sweep)
+    for row in rows:
+        assert np.array_equal(row["final_q"], expected[row["run"]])
+        assert 0 < row["self_clearance_min"] < np.inf

@@ -89,8 +89,9 @@ def _actual(model: pin.Model, tip: str, frame_ids: Sequence[int]) -> int:
     return actual
 
 
-def _with_branches(model: pin.Model, arm: ResolvedArm) -> ResolvedArm:
-    """A ratio arm with its ``branch`` and ``own`` (:class:`~virtualarm_pin.law.subsystem.ResolvedArm`)."""
+def _finished(model: pin.Model, arm: ResolvedArm, extra: tuple[Term, ...]) -> ResolvedArm:
+    """The arm with the kinds' terms and, with a ratio, its ``branch`` and ``own`` (``ResolvedArm``)."""
+    arm = dataclasses.replace(arm, terms=arm.terms + extra)
     if arm.ratio is None:
         return arm
     others = [t.other for t in arm.tasks if isinstance(t, RelativeTask)]
@@ -261,9 +262,7 @@ class VirtualArmSystem:
                 part, terms = built
                 parts |= part
                 extra = [mine + theirs for mine, theirs in zip(extra, terms)]
-        resolved = [
-            _with_branches(model, dataclasses.replace(r, terms=r.terms + e)) for r, e in zip(resolved, extra)
-        ]
+        resolved = [_finished(model, r, e) for r, e in zip(resolved, extra)]
         return cls(
             robot=robot,
             model=model,
