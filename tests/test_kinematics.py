@@ -107,7 +107,7 @@ def test_potential_gradients_match_finite_differences(name, rng):
     for axes in axes_options:
         for _ in range(3):
             q, q_start = random_q(rob, rng), random_q(rob, rng)
-            for potential in (JointDisplacement(q_start=q_start), Manipulability(frame_id=tip, axes=axes)):
+            for potential in (JointDisplacement(q_start=q_start), Manipulability(points=((tip, axes),))):
                 _, gradient = analytic(potential, model, q)
                 numeric = fd_gradient(potential, model, q)
                 assert np.max(np.abs(gradient - numeric)) < 1e-6 * max(1.0, np.max(np.abs(numeric)))
@@ -128,7 +128,7 @@ def test_manipulability_of_a_two_link_arm_is_l1_l2_sin_q2():
     # the textbook value for a two-link planar arm: w = l1 l2 |sin q2|; with joint 3 locked
     # straight, planar3 is a two-link arm of 0.8 and 1.5 + 0.5 m
     rob = load_robot("planar3", lock={"joint3": 0.0})
-    potential = Manipulability(epsilon=0.0, frame_id=rob.model.getFrameId("tip"), axes=(0, 1))
+    potential = Manipulability(epsilon=0.0, points=((rob.model.getFrameId("tip"), (0, 1)),))
     q2 = 0.7
     value, _ = analytic(potential, rob.model, rob.to_q([0.3, q2]))
     assert value == pytest.approx(0.8 * 2.0 * np.sin(q2), rel=1e-12)
@@ -139,7 +139,7 @@ def test_manipulability_near_the_singular_posture_keeps_its_digits(q2):
     # two-link arm (planar3 with joint 3 locked straight): w = l1 l2 |sin q2|,
     # dw/dq = (0, l1 l2 cos q2 sign(q2)); the Gram determinant loses every digit at q2 ~ 1e-8
     rob = load_robot("planar3", lock={"joint3": 0.0})
-    potential = Manipulability(epsilon=0.0, frame_id=rob.model.getFrameId("tip"), axes=(0, 1))
+    potential = Manipulability(epsilon=0.0, points=((rob.model.getFrameId("tip"), (0, 1)),))
     q = rob.to_q([0.3, q2])
     value, gradient = analytic(potential, rob.model, q)
     assert value == pytest.approx(1.6 * abs(np.sin(q2)), rel=1e-6)
@@ -153,10 +153,10 @@ def test_manipulability_of_one_axis_and_of_more_axes_than_joints():
     data = model.createData()
     pin.computeJointJacobians(model, data, q)
     row = pin.getFrameJacobian(model, data, tip, LWA)[0]
-    value, gradient = analytic(Manipulability(epsilon=0.0, frame_id=tip, axes=(0,)), model, q)
+    value, gradient = analytic(Manipulability(epsilon=0.0, points=((tip, (0,)),)), model, q)
     assert value == pytest.approx(np.linalg.norm(row), rel=1e-12)  # one row: its length
     assert gradient == pytest.approx(
-        fd_gradient(Manipulability(epsilon=0.0, frame_id=tip, axes=(0,)), model, q), abs=1e-6
+        fd_gradient(Manipulability(epsilon=0.0, points=((tip, (0,)),)), model, q), abs=1e-6
     )
-    three = Manipulability(epsilon=0.0, frame_id=tip, axes=(0, 1, 2))  # 3 rows, 2 joints: rank 2
+    three = Manipulability(epsilon=0.0, points=((tip, (0, 1, 2)),))  # 3 rows, 2 joints: rank 2
     assert analytic(three, model, q)[0] == pytest.approx(0.0, abs=1e-12)

@@ -207,6 +207,34 @@ def test_info_ranks_each_tips_chain_and_names_each_arms_chains():
     }  # 3 rows on 3 joints; 6 on 3
 
 
+def test_q3_on_a_tree_is_the_sum_over_the_tips_and_both_loops_run_it():
+    """Q3 = eps + w(left hand) + w(right hand), its gradient by finite differences, on both loops."""
+    from test_kinematics import analytic, fd_gradient
+
+    from virtualarm_pin.law.potentials import manipulability
+
+    system = tree_system(potential="manipulability")
+    potential, model = system.potential, system.model
+    assert [f for f, _ in potential.points] == [system.resolved[0].frame_id, system.resolved[1].frame_id]
+    rng = np.random.default_rng(6)
+    for _ in range(3):
+        q = system.q0 + 0.3 * rng.standard_normal(model.nv)
+        value, gradient = analytic(potential, model, q)
+        data = model.createData()
+        pin.computeJointJacobians(model, data, q)
+        each = [
+            manipulability(pin.getFrameJacobian(model, data, f, pin.ReferenceFrame.LOCAL_WORLD_ALIGNED)[:3])
+            for f, _ in potential.points
+        ]
+        assert value == pytest.approx(potential.epsilon + sum(each), rel=1e-12)
+        assert np.allclose(gradient, fd_gradient(potential, model, q), atol=1e-6)
+    if native.available():
+        python = simulate(system, config=SimConfig(duration=0.5, backend="python"))
+        compiled = simulate(system, config=SimConfig(duration=0.5, backend="native"))
+        assert compiled.meta["backend"] == "native"
+        assert np.abs(python.q - compiled.q).max() <= 1e-9 and np.abs(python.Q - compiled.Q).max() <= 1e-9
+
+
 # -- relative tasks (issue 25, section 2) ----------------------------------------------------------
 
 

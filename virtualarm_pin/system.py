@@ -76,17 +76,23 @@ def _start_posture(robot: Robot, q0: Sequence[float] | None) -> np.ndarray:
     return robot.to_q(angles)
 
 
-def _actual(model: pin.Model, tip: str, frame_ids: Sequence[int]) -> int:
-    """The index of the actual arm: the (last) arm whose point is the tip; else the last arm."""
+def _at_tip(model: pin.Model, tip: str, frame_ids: Sequence[int]) -> int | None:
+    """The index of the (last) arm whose point is the frame ``tip``; None where no arm is there."""
     tip_frame = model.frames[model.getFrameId(tip)]
-    actual = len(frame_ids) - 1
+    found = None
     for i, frame_id in enumerate(frame_ids):
         frame = model.frames[frame_id]
         if frame.parentJoint == tip_frame.parentJoint and np.allclose(
             frame.placement.translation, tip_frame.placement.translation, atol=1e-12
         ):
-            actual = i
-    return actual
+            found = i
+    return found
+
+
+def _actual(model: pin.Model, tip: str, frame_ids: Sequence[int]) -> int:
+    """The index of the actual arm: the (last) arm whose point is the tip; else the last arm."""
+    found = _at_tip(model, tip, frame_ids)
+    return len(frame_ids) - 1 if found is None else found
 
 
 def _finished(model: pin.Model, arm: ResolvedArm, extra: tuple[Term, ...]) -> ResolvedArm:
@@ -245,9 +251,8 @@ class VirtualArmSystem:
             site = ArmSite(frame_id, pin.SE3(data.oMf[frame_id]), locate, place, starts)
             resolved.append(_resolve(arm, site, share, robot.dof))
         actual = _actual(model, robot.tip, frame_ids)
-        context = PotentialContext(
-            q_start=q_start, frame_id=frame_ids[actual], axes=arms[actual].axis_indices
-        )
+        at_tips = [i for t in robot.tips if (i := _at_tip(model, t, frame_ids)) is not None] or [actual]
+        context = PotentialContext(q_start, tuple((frame_ids[i], arms[i].axis_indices) for i in at_tips))
         q_potential = make_potential(potential, context, epsilon=epsilon, maximize=maximize)
         names = tuple(a.name for a in arms)
         options = {"limits": limits, **kind_options}

@@ -33,17 +33,17 @@ LWA = pin.ReferenceFrame.LOCAL_WORLD_ALIGNED
 
 @dataclass(frozen=True)
 class PotentialContext:
-    """What a potential may be built from: the start posture and the actual arm's point.
+    """What a potential may be built from: the start posture and the arms at the tips.
 
     Attributes:
         q_start: theta(0) as a Pinocchio configuration (nq,).
-        frame_id: the actual arm's frame; axes: its controlled world axes.
+        points: per tip with an arm on it, that arm's frame and controlled world axes (a chain:
+            the actual arm's; no arm at any tip: the actual arm's).
 
     """
 
     q_start: np.ndarray
-    frame_id: int
-    axes: tuple[int, ...]
+    points: tuple[tuple[int, tuple[int, ...]], ...]
 
 
 @dataclass(frozen=True)
@@ -155,30 +155,42 @@ def manipulability_weights(jacobian: np.ndarray) -> tuple[float, np.ndarray]:
 
 @dataclass(frozen=True)
 class Manipulability(Potential):
-    r"""Q3 = sqrt(det(J J^T)) + epsilon of the actual arm's point (frame ``frame_id``, axes).
+    r"""Q3 = the sum over ``points`` of sqrt(det(J J^T)), + epsilon: the actual arm's, or each tip's.
 
     The gradient is analytic: for a serial chain the point Hessian is
     :math:`\partial J_k / \partial \theta_j = \omega_{\min(j,k)} \times v_{\max(j,k)}` with
     :math:`\omega`, :math:`v` the angular and linear columns of the frame's world-aligned 6-D
     Jacobian, and :math:`\partial w / \partial \theta_j = \mathrm{tr}(w (JJ^\top)^{-1}
-    J\, \partial J^\top/\partial\theta_j)` (:func:`manipulability_weights`).
+    J\, \partial J^\top/\partial\theta_j)` (:func:`manipulability_weights`). On a tree the
+    formula holds for each tip's point: its Jacobian's columns are zero off its support, and on
+    the support the smaller index is the ancestor.
     """
 
     kind: ClassVar[str] = "manipulability"
     maximized_by_default: ClassVar[bool] = True
     maximize: bool = True
-    frame_id: int = 0
-    axes: tuple[int, ...] = (0, 1, 2)
+    points: tuple[tuple[int, tuple[int, ...]], ...] = ()
 
     @classmethod
     def create(cls, context: PotentialContext, *, epsilon: float, maximize: bool) -> Potential:
-        """Q3 of the actual arm's point over its axes."""
-        return cls(epsilon=epsilon, maximize=maximize, frame_id=context.frame_id, axes=context.axes)
+        """Q3 of the points at the tips (each a frame and its axes)."""
+        return cls(epsilon=epsilon, maximize=maximize, points=context.points)
 
     def evaluate(self, model: pin.Model, data: pin.Data, q: np.ndarray) -> tuple[float, np.ndarray]:
         """Q3 and its gradient."""
-        full = pin.getFrameJacobian(model, data, self.frame_id, LWA)
-        axes = list(self.axes)
+        value, gradient = self.epsilon, np.zeros(model.nv)
+        for frame_id, axes in self.points:
+            w, dw = self._point(model, data, frame_id, axes)
+            value, gradient = value + w, gradient + dw
+        return value, gradient
+
+    @staticmethod
+    def _point(
+        model: pin.Model, data: pin.Data, frame_id: int, axes_: tuple[int, ...]
+    ) -> tuple[float, np.ndarray]:
+        """One point's sqrt(det(J J^T)) over its axes and its gradient."""
+        full = pin.getFrameJacobian(model, data, frame_id, LWA)
+        axes = list(axes_)
         w, weights = manipulability_weights(full[axes])
         m = model.nv
         j, k = np.meshgrid(np.arange(m), np.arange(m), indexing="ij")
@@ -186,16 +198,15 @@ class Manipulability(Potential):
         hessian = cross(
             full[3:, np.minimum(j, k)].transpose(1, 2, 0), full[:3, np.maximum(j, k)].transpose(1, 2, 0)
         )
-        gradient = np.einsum("ak,jka->j", weights, hessian[:, :, axes])
-        return w + self.epsilon, gradient
+        return w, np.einsum("ak,jka->j", weights, hessian[:, :, axes])
 
     def curvature(self, model: pin.Model, q: np.ndarray) -> np.ndarray | None:
         """Not known in closed form: left out of the step check."""
         return None
 
     def compiled(self) -> dict[str, Any]:
-        """The actual arm's point and axes."""
-        return {"point": (self.frame_id, self.axes)}
+        """The points and their axes."""
+        return {"points": list(self.points)}
 
 
 def potential_at(kinematics: Kinematics, potential: Potential) -> tuple[float, np.ndarray]:

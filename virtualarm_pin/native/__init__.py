@@ -143,6 +143,8 @@ def _fill(spec: Any, model: pin.Model, fields: dict[str, Any]) -> Any:
     for name, value in fields.items():
         if name in ("point", "other"):
             value = _point_spec(model, *value)
+        elif name == "points":
+            value = [_point_spec(model, *point) for point in value]
         elif name == "path":
             value = _path_spec(value)
         elif isinstance(value, list) and value and isinstance(value[0], dict):

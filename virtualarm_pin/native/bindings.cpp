@@ -165,7 +165,7 @@ PYBIND11_MODULE(_native, mod) {
               FIELD(PathSpec, radius) FIELD(PathSpec, frequency) FIELD(PathSpec, start);
   py::class_<PotentialSpec>(mod, "PotentialSpec")
       .def(py::init<>()) FIELD(PotentialSpec, kind) FIELD(PotentialSpec, epsilon) FIELD(PotentialSpec, sign)
-          FIELD(PotentialSpec, q_start) FIELD(PotentialSpec, point);
+          FIELD(PotentialSpec, q_start) FIELD(PotentialSpec, points);
   py::class_<JointLimitsSpec>(mod, "JointLimitsSpec")
       .def(py::init<>()) FIELD(JointLimitsSpec, q_index) FIELD(JointLimitsSpec, v_index) FIELD(JointLimitsSpec, lower)
           FIELD(JointLimitsSpec, upper) FIELD(JointLimitsSpec, margin) FIELD(JointLimitsSpec, stiffness) FIELD(JointLimitsSpec, share)

@@ -14,7 +14,7 @@ struct PotentialSpec {
   PotentialKind kind = PotentialKind::none;
   double epsilon = 1, sign = 1;  // sign -1: maximised
   VectorXd q_start;              // Q2: theta(0)
-  PointSpec point;               // Q3: the actual arm's point and axes
+  std::vector<PointSpec> points;  // Q3: one point and its axes per tip (a chain: the actual arm's)
 };
 
 
@@ -43,29 +43,37 @@ class JointDisplacement : public Potential {  // Q2 = 1/2 |theta(0) - theta|^2 +
   VectorXd q_start_;
 };
 
-class Manipulability : public Potential {  // Q3 = sqrt(det(J J^T)) + epsilon
+class Manipulability : public Potential {  // Q3 = sum over the tips' points of sqrt(det(J J^T)) + epsilon
  public:
-  explicit Manipulability(const PotentialSpec &spec) : Potential(spec), point_(spec.point) {}
-  // Gradient through the point Hessian dJ_k/dtheta_j = omega_min(j,k) x v_max(j,k).
+  explicit Manipulability(const PotentialSpec &spec) : Potential(spec), points_(spec.points) {}
   double evaluate(const Model &model, const Data &data, const VectorXd &, VectorXd &gradient) const override {
-    const MatrixXd full = point_jacobian(model, data, point_.carrier, world_point(data, point_));
+    gradient.setZero(model.nv);
+    double w = 0;
+    for (const PointSpec &point : points_) w += add(model, data, point, gradient);
+    return w + epsilon;
+  }
+
+ private:
+  // One point's w, its gradient added, through the point Hessian dJ_k/dtheta_j = omega_min(j,k) x
+  // v_max(j,k) (on a tree too: the point Jacobian's columns are zero off its support, where the
+  // smaller index is the ancestor).
+  static double add(const Model &model, const Data &data, const PointSpec &point, VectorXd &gradient) {
+    const MatrixXd full = point_jacobian(model, data, point.carrier, world_point(data, point));
     MatrixXd weights;
-    const double w = manipulability(rows(full, point_.axes), &weights);
-    const int m = model.nv, l = static_cast<int>(point_.axes.size());
+    const double w = manipulability(rows(full, point.axes), &weights);
+    const int m = model.nv, l = static_cast<int>(point.axes.size());
     for (int j = 0; j < m; ++j) {
       double sum = 0;
       for (int k = 0; k < m; ++k) {
         const int lo = std::min(j, k), hi = std::max(j, k);
         const Vector3d h = full.col(lo).tail<3>().cross(full.col(hi).head<3>());
-        for (int a = 0; a < l; ++a) sum += weights(a, k) * h[point_.axes[a]];
+        for (int a = 0; a < l; ++a) sum += weights(a, k) * h[point.axes[a]];
       }
-      gradient[j] = sum;
+      gradient[j] += sum;
     }
-    return w + epsilon;
+    return w;
   }
-
- private:
-  PointSpec point_;
+  std::vector<PointSpec> points_;
 };
 
 std::unique_ptr<Potential> make_potential(const PotentialSpec &spec) {
@@ -88,10 +96,12 @@ class PotentialTerm : public Term {
   void check(const Model &model, int) const override {
     if (spec_.kind == PotentialKind::joint_displacement && spec_.q_start.size() != model.nq)
       throw std::invalid_argument("q_start does not match the chain");
-    if (spec_.kind == PotentialKind::manipulability && (spec_.point.carrier < 1 || spec_.point.carrier >= model.njoints))
-      throw std::invalid_argument("carrier joint out of range");
-    for (const int a : spec_.point.axes)
-      if (a < 0 || a > 2) throw std::invalid_argument("axis out of range");
+    for (const PointSpec &point : spec_.points) {
+      if (spec_.kind == PotentialKind::manipulability && (point.carrier < 1 || point.carrier >= model.njoints))
+        throw std::invalid_argument("carrier joint out of range");
+      for (const int a : point.axes)
+        if (a < 0 || a > 2) throw std::invalid_argument("axis out of range");
+    }
   }
   void apply(const State &state, Forces &forces, Outputs &) override {
     forces.Q = potential_->evaluate(state.model, state.data, state.q, gradient_);
