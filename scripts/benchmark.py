@@ -11,6 +11,7 @@ Python reference path. All are the best of several warm repeats.
     python scripts/benchmark.py --case panda    # the cases whose name contains "panda"
     python scripts/benchmark.py --step-api      # one ctrl.step from Python; the MuJoCo 1 kHz loop
     python scripts/benchmark.py --cli           # what a whole `virtualarm` command costs
+    python scripts/benchmark.py --realtime      # a paced 1 kHz loop for 60 s (scripts/realtime.py)
 
 Prints a table, then one JSON line per case: robot, dof, arms, floor_us, step_us, ratio,
 python_step_us.
@@ -401,7 +402,13 @@ def main() -> None:
     parser.add_argument("--sweep", action="store_true", help="only the sweep throughput (1 and 2 workers)")
     parser.add_argument("--step-api", action="store_true", help="only the step API and the MuJoCo loop")
     parser.add_argument("--cli", action="store_true", help="only the whole-command figures")
+    parser.add_argument("--realtime", action="store_true", help="only the paced 1 kHz loop (realtime.py)")
     args = parser.parse_args()
+    if args.realtime:
+        from realtime import print_rows, realtime_rows  # scripts/realtime.py, beside this file
+
+        print_rows(realtime_rows(60.0))
+        return
     if args.cli:
         print(f"nproc {os.cpu_count()}, load average {os.getloadavg()[0]:.2f}")
         for r in cli_rows(args.repeats):
