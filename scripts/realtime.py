@@ -3,9 +3,10 @@
 The loop: erd:panda with 8 arms (one per joint, one on the hand pulled toward a target, the
 benchmark's layout) and a ball obstacle off the hand's way (the avoidance's broad phase runs
 every step), the compiled controller through the step API (``ctrl.step(q, v, dt)``), the plant
-Pinocchio's ABA with semi-implicit Euler in the same Python loop. Each tick has a deadline k * period from the start; the loop sleeps until shortly before it
-and spins the rest. Measured per tick: the step's latency (the wall time of ``ctrl.step``), the
-tick's lateness (how late it started) and whether it ended after the next deadline (a miss).
+Pinocchio's ABA with semi-implicit Euler in the same Python loop. Each tick has a deadline
+k * period from the start; the loop sleeps until shortly before it and spins the rest. Measured
+per tick: the step's latency (the wall time of ``ctrl.step``), the tick's lateness (how late it
+started) and whether it ended after the next deadline (a miss).
 Run twice: garbage collection as Python leaves it, and with ``gc.freeze()`` after the warm-up
 (what ``virtualarm live`` will use). A third, short run under tracemalloc says whether the step
 allocates.
