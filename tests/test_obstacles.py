@@ -424,3 +424,41 @@ def test_a_clearance_that_cannot_be_had_is_refused_naming_it(avoidance, message)
     data["avoidance"] = {"distance": 0.1, **avoidance}
     with pytest.raises(ParameterError, match=message):
         Scenario.from_dict(data, source=EXAMPLE, base_dir=Scenario.load(EXAMPLE).base_dir).build()
+
+
+@pytest.mark.parametrize("backend", ["python", "native"] if native.available() else ["python"])
+def test_the_step_api_moves_an_obstacle_as_a_system_built_with_it_there(backend):
+    """set_obstacle: the torque of a system whose obstacle was built at the new place; reset undoes it."""
+    moved = [dict(o) for o in EVERY_SHAPE]
+    moved[0]["position"] = [0.5, 0.05, 0.62]  # the ball nearer the arm
+    moved[1]["orientation"] = [0.0, 0.0, 0.3826834323650898, 0.9238795325112867]
+    avoidance = {"distance": 0.12, "gain": 2.0}
+    system = example(obstacles=EVERY_SHAPE, avoidance=avoidance).build()
+    there = example(obstacles=moved, avoidance=avoidance).build()
+    ctrl, reference = system.controller(backend=backend), there.controller(backend=backend)
+    q = system.robot.to_angles(system.q0[None])[0] + 0.05
+    v = np.zeros(system.model.nv)
+    before = ctrl.step(q, v, 0.001)
+    ctrl.reset()
+    ctrl.set_obstacle("ball", moved[0]["position"])
+    ctrl.set_obstacle("crate", moved[1]["position"], moved[1]["orientation"])
+    assert ctrl.moved == {"ball", "crate"}
+    after = ctrl.step(q, v, 0.001)
+    assert np.allclose(after, reference.step(q, v, 0.001), atol=1e-9)
+    assert np.abs(after - before).max() > 1e-3  # the move changed the push
+    ctrl.reset()
+    assert ctrl.moved == set()
+    assert np.allclose(ctrl.step(q, v, 0.001), before, atol=1e-12)
+
+
+def test_a_bad_set_obstacle_is_refused_naming_it():
+    from virtualarm_pin.exceptions import NameNotFound
+
+    ctrl = example(obstacles=EVERY_SHAPE, avoidance={"distance": 0.12, "gain": 2.0}).build().controller()
+    with pytest.raises(NameNotFound, match="obstacle 'rock'"):
+        ctrl.set_obstacle("rock", [0.0, 0.0, 1.0])
+    with pytest.raises(ParameterError, match=r"set_obstacle\('ball'\): needs 3 finite numbers"):
+        ctrl.set_obstacle("ball", [0.0, np.nan, 1.0])
+    with pytest.raises(ParameterError, match="is not a unit quaternion"):
+        ctrl.set_obstacle("ball", [0.0, 0.0, 1.0], [0.0, 0.0, 0.0, 2.0])
+    assert ctrl.moved == set()

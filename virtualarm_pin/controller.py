@@ -66,6 +66,11 @@ class Controller:
         self._bound: dict[str, np.ndarray] | None = None
         self._limiter = system.torque_limiter() if self._loop is None else None
         self._dt = 0.0  # the last step's [s]: the rate band of the stages evaluated after it
+        avoidance = system.avoidance
+        self._obstacles = {o.name: i for i, o in enumerate(avoidance.obstacles)} if avoidance else {}
+        self._placements = [pin.SE3(o.placement) for o in avoidance.obstacles] if avoidance else []
+        #: the obstacles moved since the last reset (set_obstacle): H is no certificate then
+        self.moved: set[str] = set()
         self.reset()
 
     # -- state --------------------------------------------------------------------------------
@@ -101,6 +106,9 @@ class Controller:
             self._loop.s, self._loop.time = self._s, 0.0
         if self._limiter is not None:
             self._limiter.reset()
+        for index, placement in enumerate(self._placements):  # the scenario's obstacles
+            self.system.avoidance.move(index, placement)
+        self.moved = set()
         zero = np.zeros(self._m)
         self._last_lam = self.lam
         self._last = self._sum.evaluate(self.system.q0, zero, self._last_lam)
@@ -218,6 +226,40 @@ class Controller:
             self._retarget(index, "position", target)
         if rotation is not None:
             self._retarget(index, "rotation", rotation)
+
+    def set_obstacle(self, name: str, position: Any, orientation: Any = None) -> None:
+        """Move obstacle ``name`` from the next step on (both backends).
+
+        ``position`` [m] in the world; ``orientation`` a unit quaternion (x, y, z, w), None:
+        unchanged. The system's obstacle moves: every controller of the system sees it, and
+        :meth:`reset` puts the scenario's back. A run whose obstacles move is no certificate
+        (``moved`` names them).
+
+        Raises:
+            NameNotFound: no obstacle of that name.
+            ParameterError: not 3 finite numbers, or not a unit quaternion. Nothing changes then.
+
+        """
+        if name not in self._obstacles:
+            raise NameNotFound("obstacle", name, list(self._obstacles), where="set_obstacle")
+        where = f"set_obstacle({name!r})"
+        xyz = floats(position)
+        if xyz is None or xyz.shape != (3,) or not np.all(np.isfinite(xyz)):
+            raise ParameterError(where, f"needs 3 finite numbers (x, y, z) [m], got {position!r}")
+        index = self._obstacles[name]
+        avoidance = self.system.avoidance
+        rotation = avoidance.obstacles[index].rotation if orientation is None else None
+        if rotation is None:
+            if floats(orientation) is None:
+                raise ParameterError(
+                    f"{where}.orientation", f"must be a quaternion [x, y, z, w], got {orientation!r}"
+                )
+            rotation = rotation_of(orientation, f"{where}.orientation")
+        placement = pin.SE3(np.array(rotation), xyz)
+        avoidance.move(index, placement)
+        if self._loop is not None:
+            self._loop.set_obstacle(index, placement.rotation, placement.translation)
+        self.moved.add(name)
 
     def record(self, recorder: Recorder, k: int, t: float, q: Any, v: Any) -> None:
         """Write the last step's sample (at state q, v, time t [s]) into row ``k`` of ``recorder``."""

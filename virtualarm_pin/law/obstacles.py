@@ -383,6 +383,15 @@ class Avoidance:
         avoidance.check_start(data)
         return avoidance, watched
 
+    def move(self, index: int, placement: pin.SE3) -> None:
+        """Obstacle ``index`` at ``placement`` in the world from now on (the step API's set_obstacle)."""
+        obstacle = dataclasses.replace(self.obstacles[index], placement=pin.SE3(placement))
+        self.obstacles = (*self.obstacles[:index], obstacle, *self.obstacles[index + 1 :])
+        geometry = self._obstacle_shapes[index][0]
+        self._obstacle_shapes[index] = (geometry, coal.Transform3s(obstacle.rotation, obstacle.position))
+        self._obstacle_bounds[index] = obstacle.bound()
+        self.__dict__.pop("base_clearance", None)  # the fixed base's, measured again when asked
+
     def pair(self, data: pin.Data, body: int, obstacle: int) -> tuple[float, np.ndarray, np.ndarray]:
         """Signed distance d [m], witness point p on the body (3,) [m] and normal n (obstacle to p)."""
         b = self.bodies[body]

@@ -218,6 +218,7 @@ PYBIND11_MODULE(_native, mod) {
       .def("set_target", &Loop::set_target)
       .def("set_rotation_target", &Loop::set_rotation_target)
       .def("reset_targets", &Loop::reset_targets)
+      .def("set_obstacle", &Loop::set_obstacle)
       .def("clamp_counts", &Loop::clamp_counts)
       .def_property_readonly("clamp_work", &Loop::clamp_work)
       .def("reset_clamp", &Loop::reset_clamp)

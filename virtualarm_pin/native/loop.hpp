@@ -239,6 +239,10 @@ class Loop {
     for (auto &term : terms_)
       if (term->arm() == arm) term->set_rotation(target);
   }
+  // Obstacle ``index`` at (rotation, position) [m] in the world from the next step on.
+  void set_obstacle(int index, const Matrix3d &rotation, const Vector3d &position) {
+    for (auto &term : terms_) term->move_obstacle(index, rotation, position);
+  }
   // The spec's targets and paths again (the step API's reset).
   void reset_targets() {
     for (auto &term : terms_) term->reset();

@@ -61,20 +61,35 @@ class Avoidance : public Term {
 
   Avoidance(const AvoidanceSpec &spec, Outputs &outputs) : spec_(spec), slot_(outputs.index("clearance")) {
     request_.gjk_tolerance = GJK_TOLERANCE;
-    for (const ShapeSpec &o : spec.obstacles) {
-      obstacles_.push_back({make_shape(o), coal::Transform3s(o.rotation, o.position)});
-      obstacle_bounds_.push_back({o.centre, o.bound});
-    }
+    for (const ShapeSpec &o : spec.obstacles) obstacles_.push_back({make_shape(o), {}});
     for (const ShapeSpec &b : spec.bodies) {
       auto shape = make_shape(b);
-      if (b.joint == 0) {  // the fixed base: its clearance once
-        for (const auto &[obstacle, pose] : obstacles_)
-          base_clearance_ = std::min(base_clearance_, distance(*shape, coal::Transform3s(b.rotation, b.position),
-                                                                *obstacle, pose));
+      if (b.joint == 0) {  // the fixed base: its clearance once for each placement of the obstacles
+        base_.push_back({shape, coal::Transform3s(b.rotation, b.position)});
       } else {
         bodies_.push_back({shape, b.joint, pinocchio::SE3(b.rotation, b.position), b.centre, b.bound});
       }
     }
+    reset();
+  }
+  // The spec's placements of the obstacles.
+  void reset() override {
+    obstacle_bounds_.clear();
+    for (size_t o = 0; o < spec_.obstacles.size(); ++o) {
+      const ShapeSpec &s = spec_.obstacles[o];
+      obstacles_[o].second = coal::Transform3s(s.rotation, s.position);
+      obstacle_bounds_.push_back({s.centre, s.bound});
+    }
+    place_base();
+  }
+  // Obstacle ``index`` at (rotation, position) [m] in the world (its bounding sphere moved with it).
+  void move_obstacle(int index, const Matrix3d &rotation, const Vector3d &position) override {
+    if (index < 0 || index >= static_cast<int>(obstacles_.size())) throw std::out_of_range("obstacle out of range");
+    const ShapeSpec &s = spec_.obstacles[index];
+    const Vector3d local = s.rotation.transpose() * (s.centre - s.position);  // the sphere's centre in its frame
+    obstacles_[index].second = coal::Transform3s(rotation, position);
+    obstacle_bounds_[index] = {rotation * local + position, s.bound};
+    place_base();
   }
   bool on() const { return !obstacles_.empty(); }
   void check(const Model &model, int) const override {
@@ -124,6 +139,12 @@ class Avoidance : public Term {
     Vector3d centre;  // of its bounding sphere, in the joint's frame
     double bound;
   };
+  void place_base() {  // the fixed base's smallest distance to the obstacles where they are
+    base_clearance_ = std::numeric_limits<double>::infinity();
+    for (const auto &[shape, pose] : base_)
+      for (const auto &[obstacle, where] : obstacles_)
+        base_clearance_ = std::min(base_clearance_, distance(*shape, pose, *obstacle, where));
+  }
   double distance(const coal::ShapeBase &a, const coal::Transform3s &pa, const coal::ShapeBase &b,
                   const coal::Transform3s &pb) {
     result_.clear();
@@ -133,6 +154,7 @@ class Avoidance : public Term {
   int slot_;
   std::vector<std::pair<std::shared_ptr<coal::ShapeBase>, coal::Transform3s>> obstacles_;
   std::vector<Body> bodies_;
+  std::vector<std::pair<std::shared_ptr<coal::ShapeBase>, coal::Transform3s>> base_;  // the fixed base's bodies
   std::vector<std::pair<Vector3d, double>> obstacle_bounds_;  // bounding spheres (world)
   std::vector<std::tuple<double, size_t, size_t>> candidates_;  // (bound, body, obstacle)
   double base_clearance_ = std::numeric_limits<double>::infinity();

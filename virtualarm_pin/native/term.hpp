@@ -82,6 +82,8 @@ class Term {
   virtual int arm() const { return -1; }
   virtual int size() const { return 0; }
   virtual bool moving() const { return false; }
+  // Obstacle ``index`` moved to (rotation, position) in the world (the step API's set_obstacle).
+  virtual void move_obstacle(int /*index*/, const Matrix3d &, const Vector3d &) {}
   virtual void rows(const State &, MatrixXd &, VectorXd &, int) const {}
   // Its weights W from row `row` on (the damping ratio's K = J^T W J), and the rows a of
   // J theta_ddot* = a (law/tasks.py's Task.acceleration): `scale` times its target's part of
