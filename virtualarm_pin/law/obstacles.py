@@ -636,15 +636,8 @@ class Repulsion(Term):
             return {}
         k = int(np.argmin(result.clearance))
         values: dict[str, Any] = {"clearance": (float(result.clearance[k]), float(result.t[k]))}
-        config = AvoidanceConfig(**result.meta.get("avoidance", {}))
-        if config.gain is not None and result.meta.get("certified") is not None:
-            highest = float(np.max(result.H))  # U <= H(t) <= max H: the bound of the run as it went
-            values["clearance_guarantee"] = (
-                clearance_bound(config, highest),
-                highest > float(result.H[0]),
-                bool(result.meta["certified"]),
-            )
-        return values
+        guarantee = run_guarantee(result)
+        return values | ({"clearance_guarantee": guarantee} if guarantee else {})
 
     @classmethod
     def summary_lines(cls, values: Mapping[str, Any]) -> list[str]:
@@ -840,6 +833,18 @@ def certify(
             f"this start (H(0) = {rest + unit * config.gain:.4g} J): a gain of {needed:.4g} J would",
             stacklevel=3,
         )
+
+
+def run_guarantee(result: Any) -> tuple[float, bool, bool] | None:
+    """The clearance [m] a run's energy guarantees, whether H rose, whether certified; None: no gain.
+
+    U <= H(t) <= max H: the bound of the run as it went.
+    """
+    config = AvoidanceConfig(**result.meta.get("avoidance", {}))
+    if config.gain is None or result.meta.get("certified") is None:
+        return None
+    highest = float(np.max(result.H))
+    return clearance_bound(config, highest), highest > float(result.H[0]), bool(result.meta["certified"])
 
 
 def guarantee_line(bound: float, rose: bool, certified: bool) -> str:

@@ -50,6 +50,7 @@ from virtualarm_pin.law.obstacles import (
     clearance_bound,
     guarantee_line,
     point_jacobian,
+    run_guarantee,
     watchers,
 )
 from virtualarm_pin.law.terms import Build, Field, Kinematics, Term, TermOutput
@@ -349,15 +350,8 @@ class SelfRepulsion(Term):
             return {}
         k = int(np.argmin(result.self_clearance))
         values: dict[str, Any] = {"self_clearance": (float(result.self_clearance[k]), float(result.t[k]))}
-        config = AvoidanceConfig(**result.meta.get("avoidance", {}))
-        if config.gain is not None and result.meta.get("certified") is not None:
-            highest = float(np.max(result.H))
-            values["self_guarantee"] = (
-                clearance_bound(config, highest),
-                highest > float(result.H[0]),
-                bool(result.meta["certified"]),
-            )
-        return values
+        guarantee = run_guarantee(result)
+        return values | ({"self_guarantee": guarantee} if guarantee else {})
 
     @classmethod
     def summary_lines(cls, values: Mapping[str, Any]) -> list[str]:
