@@ -470,3 +470,21 @@ def test_an_mjcf_tree_loads_with_tips_and_runs_the_same_on_both_plants(tmp_path)
     theirs = s.run()
     assert theirs.meta["plant"] == "mujoco"
     assert np.abs(ours.q - theirs.q).max() <= 1e-9
+
+
+def test_one_ratio_arm_on_one_branch_leaves_the_other_undamped_and_runs():
+    """Its B lands on its branch only: the step check takes a B with an undamped branch."""
+    from virtualarm_pin.sim.stability import check_step
+
+    robot = load_robot(two_arms(), tips=["left_hand", "right_hand"])
+    _, right = hands_at([0.3, 0.6, -0.5, 0.2, 0.7])
+    arm = VirtualArm("right", at="right_hand", target=right, stiffness=80.0, damping={"ratio": 1.0})
+    from virtualarm_pin.exceptions import StabilityWarning
+
+    with pytest.warns(StabilityWarning, match="no arm damps left_shoulder, left_elbow"):
+        system = VirtualArmSystem.build(robot, [arm], q0=[0.1, 0.3, 0.4, -0.2, 0.5])
+    check = check_step(system, 1e-3)
+    assert np.isfinite(check.ratio)  # the springs act on the damped branch only
+    result = simulate(system, config=SimConfig(duration=2.0))
+    assert np.linalg.norm(result.X[-1, 0] - right) < 0.01
+    assert np.max(np.diff(result.H)) <= 1e-9  # the undamped branch moves, and nothing adds energy

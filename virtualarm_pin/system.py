@@ -8,6 +8,7 @@ position at the start posture, and validates every gain, with errors that name t
 from __future__ import annotations
 
 import dataclasses
+import warnings
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
 from typing import TYPE_CHECKING, Any
@@ -16,7 +17,7 @@ import numpy as np
 import pinocchio as pin
 
 from virtualarm_pin.checks import as_vector, axis_indices, positive, unique
-from virtualarm_pin.exceptions import ParameterError
+from virtualarm_pin.exceptions import ParameterError, StabilityWarning
 from virtualarm_pin.law.damping import DampingRatio
 from virtualarm_pin.law.limits import LimitsConfig, TorqueLimiter
 from virtualarm_pin.law.multiplier import Multiplier
@@ -107,6 +108,24 @@ def _finished(model: pin.Model, arm: ResolvedArm, extra: tuple[Term, ...]) -> Re
         branch=branch if len(branch) < model.nv else None,
         own=_branch(model, [arm.frame_id]) if others else None,
     )
+
+
+def _warn_undamped(model: pin.Model, arms: Sequence[ResolvedArm]) -> None:
+    """Warn of the joints no arm damps (a tree's branch that only ratio arms elsewhere reach)."""
+    damped = np.zeros(model.nv, dtype=bool)
+    for arm in arms:
+        if arm.ratio is None:
+            damped |= arm.damping > 0
+        else:
+            damped[list(arm.branch or range(model.nv))] = True
+    if not damped.all():
+        names = [model.names[j] for j in range(1, model.njoints) if not damped[model.joints[j].idx_v]]
+        warnings.warn(
+            f"no arm damps {', '.join(names)} (a damping ratio stays on its arm's branch): they move "
+            "freely; put an arm on them, give one arm diagonal damping, or lock them (tip)",
+            StabilityWarning,
+            stacklevel=3,
+        )
 
 
 def _branch(model: pin.Model, frames: list[int]) -> tuple[int, ...]:
@@ -268,6 +287,7 @@ class VirtualArmSystem:
                 parts |= part
                 extra = [mine + theirs for mine, theirs in zip(extra, terms)]
         resolved = [_finished(model, r, e) for r, e in zip(resolved, extra)]
+        _warn_undamped(model, resolved)
         return cls(
             robot=robot,
             model=model,

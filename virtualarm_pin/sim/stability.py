@@ -145,6 +145,24 @@ def _largest(S: np.ndarray, lower: np.ndarray) -> float:
     return float(np.linalg.eigvalsh(np.linalg.solve(lower, half.T).T)[-1])
 
 
+def _damped_stiffness(K: np.ndarray, B: np.ndarray) -> float:
+    """lambda_max(B^-1 K) for B symmetric positive semi-definite: inf where K acts on what B leaves undamped.
+
+    On a tree B may damp no joint of a branch that no damped arm reaches (its arms' damping stays
+    on their own branches); there the springs' stiffness, if any, is undamped.
+    """
+    values, vectors = np.linalg.eigh(B)
+    scale = max(float(values[-1]), np.finfo(float).tiny)
+    kept = values > 1e-12 * scale
+    if kept.all():
+        return _largest(K, np.linalg.cholesky(B))
+    free = vectors[:, ~kept]
+    if np.abs(free.T @ K @ free).max(initial=0.0) > 1e-12 * max(float(np.abs(K).max()), np.finfo(float).tiny):
+        return np.inf
+    half = vectors[:, kept] / np.sqrt(values[kept])
+    return float(np.linalg.eigvalsh(half.T @ K @ half)[-1]) if kept.any() else 0.0
+
+
 def _radius(F: np.ndarray, dt: float, integrator: str) -> float:
     """Spectral radius of one step of dt of x' = F x (F = [[0, I], [-A, -C]])."""
     n = F.shape[0] // 2
@@ -193,7 +211,7 @@ def check_step(
         dt=dt,
         rho=_largest(damping_matrix, lower),
         omega=float(np.sqrt(max(_largest(K, lower), 0.0))),
-        ratio=max(_largest(K, np.linalg.cholesky(damping_matrix)), 0.0),  # lambda_max(B^-1 K)
+        ratio=max(_damped_stiffness(K, damping_matrix), 0.0),  # lambda_max(B^-1 K)
         integrator=integrator,
         stable_with_margin=_radius(F, dt / DAMPING_SAFETY, integrator) <= 1 + TOLERANCE,
         system_matrix=F,
