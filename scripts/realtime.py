@@ -4,12 +4,13 @@ The loop: erd:panda with 8 arms (one per joint, one on the hand pulled toward a 
 benchmark's layout) and a ball obstacle off the hand's way (the avoidance's broad phase runs
 every step), the compiled controller through the step API (``ctrl.step(q, v, dt)``), the plant
 Pinocchio's ABA with semi-implicit Euler in the same Python loop. Each tick has a deadline
-k * period from the start; the loop sleeps until shortly before it and spins the rest. Measured
+k * period from the start; the loop spins until it (or sleeps until shortly before it and spins
+the rest, the third run). Measured
 per tick: the step's latency (the wall time of ``ctrl.step``), the tick's lateness (how late it
 started) and whether it ended after the next deadline (a miss).
-Run twice: garbage collection as Python leaves it, and with ``gc.freeze()`` after the warm-up
-(what ``virtualarm live`` will use). A third, short run under tracemalloc says whether the step
-allocates.
+Run three times: spinning with garbage collection as Python leaves it, spinning with
+``gc.freeze()`` after the warm-up, and sleeping with it frozen. A short run under tracemalloc
+says whether the step allocates.
 
     python scripts/realtime.py                 # 60 s each
     python scripts/realtime.py --duration 10
@@ -68,8 +69,14 @@ def plant_step(
     return step
 
 
-def paced(system: VirtualArmSystem, duration: float, *, frozen: bool, warmup: float = 1.0) -> dict:
-    """A paced loop of ``duration`` s after ``warmup`` s: rate, latencies [us], lateness, misses."""
+def paced(
+    system: VirtualArmSystem, duration: float, *, frozen: bool, sleep: bool = False, warmup: float = 1.0
+) -> dict:
+    """A paced loop of ``duration`` s after ``warmup`` s: rate, latencies [us], lateness, misses.
+
+    ``sleep``: sleep until SPIN before each deadline (else spin the whole wait: on this VM a sleep
+    overshoots by up to 0.6 ms at p99, and a core that slept comes back with cold caches).
+    """
     ctrl = system.controller(backend="native")
     model = system.model
     plant = plant_step(model, model.createData())
@@ -86,7 +93,7 @@ def paced(system: VirtualArmSystem, duration: float, *, frozen: bool, warmup: fl
     for k in range(ticks):
         deadline = start + k * period
         wait = deadline - time.perf_counter() - SPIN
-        if wait > 0:
+        if sleep and wait > 0:
             time.sleep(wait)
         while time.perf_counter() < deadline:
             pass
@@ -108,9 +115,7 @@ def paced(system: VirtualArmSystem, duration: float, *, frozen: bool, warmup: fl
         | {"max": round(float(us.max()), 1)},
         "late_start_us_p99": round(float(np.percentile(lateness * 1e6, 99)), 1),
         "misses": int(np.sum(ends > period)),
-        "hand_error_mm": round(
-            float(np.linalg.norm(ctrl.X[-1] - system.resolved[-1].point.target) * 1000), 2
-        ),
+        "sleep": sleep,
     }
 
 
@@ -141,7 +146,8 @@ def allocation(system: VirtualArmSystem, steps: int = 5000) -> dict:
 def realtime_rows(duration: float) -> list[dict]:
     """Both paced runs and the allocation figures."""
     system = panda_system()
-    rows = [paced(system, duration, frozen=False), paced(system, duration, frozen=True)]
+    rows = [paced(system, duration, frozen=f) for f in (False, True)]
+    rows.append(paced(system, duration, frozen=True, sleep=True))
     rows.append({"allocation": allocation(system)})
     return rows
 
@@ -150,13 +156,15 @@ def print_rows(rows: list[dict]) -> None:
     """A table of the paced runs, the allocation line, then one JSON line each."""
     load = os.getloadavg()[0]
     print(f"nproc {os.cpu_count()}, load average {load:.2f}; 1 kHz paced, erd:panda 8 arms + a ball")
-    print(f"{'gc':<8}{'s':>5}{'rate [Hz]':>11}{'p50':>8}{'p99':>8}{'p99.9':>8}{'max':>9}{'misses':>8}  [us]")
+    head = f"{'gc':<8}{'wait':<7}{'s':>5}{'rate [Hz]':>11}"
+    print(head + f"{'p50':>8}{'p99':>8}{'p99.9':>8}{'max':>9}{'misses':>8}  [us]")
     for row in rows:
         if "gc" in row:
             lat = row["latency_us"]
+            wait = "sleep" if row["sleep"] else "spin"
             print(
-                f"{row['gc']:<8}{row['seconds']:>5g}{row['rate_hz']:>11.1f}{lat[50]:>8.1f}{lat[99]:>8.1f}"
-                f"{lat[99.9]:>8.1f}{lat['max']:>9.1f}{row['misses']:>8d}"
+                f"{row['gc']:<8}{wait:<7}{row['seconds']:>5g}{row['rate_hz']:>11.1f}"
+                f"{lat[50]:>8.1f}{lat[99]:>8.1f}{lat[99.9]:>8.1f}{lat['max']:>9.1f}{row['misses']:>8d}"
             )
         else:
             a = row["allocation"]
