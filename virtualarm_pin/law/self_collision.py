@@ -207,6 +207,12 @@ class SelfCollision:
                 K += float(self.config.profile(np.array(d))[2]) * np.outer(row, row)
         return K
 
+    def leave_out(self, touching: np.ndarray) -> tuple[Pair, ...]:
+        """Leave out the pairs where ``touching`` (per pair) is true; the pairs kept."""
+        self.dropped = tuple(self.name(int(k)) for k in np.flatnonzero(touching))
+        self.pairs = tuple(p for p, out in zip(self.pairs, touching) if not out)
+        return self.pairs
+
     def start_distances(self, data: pin.Data) -> np.ndarray:
         """Every pair's distance [m] in the posture of ``data`` (forward kinematics done)."""
         return np.array([self.distance(data, *pair)[0] for pair in self.pairs])
@@ -223,17 +229,13 @@ def self_collision_of(build: Build, avoidance: Avoidance) -> tuple[SelfCollision
     model, robot = build.model, build.robot
     collision = robot.geometry()[1]
     everything, watched = watchers(model, collision, build.frame_ids, build.names)
-    bodies = [b for b in everything if not b.name.startswith("point of ")]
-    srdf = getattr(robot, "srdf", None)
+    bodies = [b for b in everything if not b.name.startswith("point of ")]  # an arm's point: no geometry
+    srdf = robot.srdf
     disabled = srdf_disabled(srdf) if srdf else None
-    links = _links(model, collision, bodies)
-    pairs = candidate_pairs(model, bodies, links, disabled)
+    pairs = candidate_pairs(model, bodies, _links(model, collision, bodies), disabled)
     source = f"the SRDF {Path(srdf).name}" if srdf else "every pair of bodies on non-adjacent joints"
-    probe = SelfCollision(bodies, pairs, avoidance, source)
-    start = probe.start_distances(build.data)
-    kept = [p for p, d in zip(pairs, start) if d > 0]
-    dropped = [probe.name(k) for k, d in enumerate(start) if d <= 0]
-    pairs_of = SelfCollision(bodies, kept, avoidance, source, dropped)
+    pairs_of = SelfCollision(bodies, pairs, avoidance, source)
+    kept = pairs_of.leave_out(pairs_of.start_distances(build.data) <= 0)
     watcher = {b: i for i, own in enumerate(watched) for b in own}
     mine: list[list[int]] = [[] for _ in build.frame_ids]
     for k, (a, b) in enumerate(kept):
