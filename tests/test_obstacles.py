@@ -462,3 +462,66 @@ def test_a_bad_set_obstacle_is_refused_naming_it():
     with pytest.raises(ParameterError, match="is not a unit quaternion"):
         ctrl.set_obstacle("ball", [0.0, 0.0, 1.0], [0.0, 0.0, 0.0, 2.0])
     assert ctrl.moved == set()
+
+
+MOVING = {
+    "name": "ball",
+    "shape": "sphere",
+    "radius": 0.05,
+    "position": {"waypoints": [[0.4, 0.4, 0.8], [0.1, 0.3, 0.55]], "times": [0.2, 1.2]},  # into the arm's way
+}
+
+
+def test_an_obstacle_on_a_path_pushes_as_one_built_where_it_is_then():
+    """The repulsion at time t is that of the same obstacle built fixed at its path's point at t."""
+    from virtualarm_pin.law.terms import Kinematics
+
+    avoidance = {"distance": 0.12, "gain": 2.0}
+    system = example(obstacles=[MOVING], avoidance=avoidance).build()
+    path = system.avoidance.obstacles[0].path
+    q = example(obstacles=[MOVING], avoidance=avoidance, sim={"duration": 1.5}).run().q[-1]  # near it
+    acting = 0.0
+    for t in (0.0, 0.5, 1.0, 1.5):
+        fixed = dict(MOVING, position=path.position(t)[0].tolist())
+        there = example(obstacles=[fixed], avoidance=avoidance).build()
+        for arm, other in zip(system.resolved, there.resolved):
+            mine = [r for r in arm.terms if isinstance(r, Repulsion)]
+            theirs = [r for r in other.terms if isinstance(r, Repulsion)]
+            for a, b in zip(mine, theirs):
+                got = a.evaluate(Kinematics(system.model, system.model.createData(), q, t), 0.0)
+                want = b.evaluate(Kinematics(there.model, there.model.createData(), q, t), 0.0)
+                assert np.allclose(got[0], want[0], atol=1e-12)
+                assert got[1] == pytest.approx(want[1], abs=1e-12)
+                acting += got[1]
+    assert acting > 0  # it came within d0 of a body on the way
+
+
+def test_a_run_with_an_obstacle_on_a_path_is_the_same_on_both_loops_and_not_certified():
+    scenario = example(obstacles=[MOVING], avoidance={"distance": 0.12, "gain": 2.0}, sim={"duration": 1.5})
+    runs = {}
+    for backend in ["python", "native"] if native.available() else ["python"]:
+        scenario.data["sim"] = {"duration": 1.5, "backend": backend}
+        runs[backend] = scenario.run()
+    python = runs["python"]
+    assert python.meta["certified"] is False and "an obstacle moves" in python.meta["not_certified_because"]
+    assert python.U.max() > 0  # it came within d0 of the arm
+    if "native" in runs:
+        assert runs["native"].meta["backend"] == "native"
+        assert np.abs(runs["native"].q - python.q).max() <= 1e-9
+        assert np.abs(runs["native"].clearance - python.clearance).max() <= 1e-9
+
+
+def test_an_obstacle_on_a_path_is_refused_where_it_cannot_move(tmp_path, capsys):
+    system = example(obstacles=[MOVING], avoidance={"distance": 0.12, "gain": 2.0}).build()
+    with pytest.raises(ParameterError, match="follows a path"):
+        system.controller().set_obstacle("ball", [0.0, 0.0, 1.0])
+    with pytest.raises(ParameterError, match="MuJoCo's contacts take static obstacles"):
+        Repulsion.world_geoms(system)
+    bad = dict(MOVING, position={"waypoints": [[0.7, 0.3, 0.6]]})
+    data = json.loads(json.dumps(Scenario.load(EXAMPLE).data))
+    data["obstacles"] = [bad]
+    path = tmp_path / "bad.toml"
+    path.write_text(Scenario(data=data).to_toml())
+    assert main(["simulate", str(path), "--out", str(tmp_path / "r.npz")]) == 2
+    err = capsys.readouterr().err.strip()
+    assert len(err.splitlines()) == 1 and "obstacles[0].position: a path needs the keys" in err, err

@@ -248,6 +248,10 @@ class Controller:
             raise ParameterError(where, f"needs 3 finite numbers (x, y, z) [m], got {position!r}")
         index = self._obstacles[name]
         avoidance = self.system.avoidance
+        if avoidance.obstacles[index].path is not None:
+            raise ParameterError(
+                where, f"{name!r} follows a path (the scenario moves it): only a fixed obstacle moves here"
+            )
         rotation = avoidance.obstacles[index].rotation if orientation is None else None
         if rotation is None:
             if floats(orientation) is None:

@@ -114,7 +114,7 @@ def run_distributed(
     moving = [a.name for a in system.resolved if a.moving]
     if moving:
         raise ParameterError(
-            "--nodes", f"subsystem nodes do not follow moving targets yet (arm {moving[0]!r})"
+            "--nodes", f"subsystem nodes do not follow moving targets or obstacles yet (arm {moving[0]!r})"
         )
     kills = dict(kills or {})
     for name in kills:

@@ -45,9 +45,18 @@ import coal
 import numpy as np
 import pinocchio as pin
 
-from virtualarm_pin.checks import Check, is_boolean, is_number, is_numbers, is_string, rotation_of, unique
+from virtualarm_pin.checks import (
+    Check,
+    is_boolean,
+    is_number,
+    is_numbers,
+    is_string,
+    rotation_of,
+    unique,
+)
 from virtualarm_pin.exceptions import ParameterError
 from virtualarm_pin.law.limits import CONTINUATION, band_profile
+from virtualarm_pin.law.paths import Path, parse_path
 from virtualarm_pin.law.terms import Build, Field, Kinematics, Scene, Term, TermOutput, WorldGeom
 
 LWA = pin.ReferenceFrame.LOCAL_WORLD_ALIGNED
@@ -67,6 +76,11 @@ DEFAULT_CLEARANCE = 0.25
 PROVISIONAL_GAIN = 1.0
 #: The smallest gain chosen [J] (where the start holds almost no energy, any gain guarantees it).
 MIN_GAIN = 1e-3
+
+
+def is_position(value: Any) -> bool:
+    """An obstacle's position: 3 numbers, or a table (a path of its centre)."""
+    return isinstance(value, dict) or is_numbers(value)
 
 
 def shape_geometry(shape: str, dimensions: Sequence[float], vertices: np.ndarray | None = None) -> Any:
@@ -203,7 +217,9 @@ class Solid:
 
 @dataclass(frozen=True)
 class Obstacle(Solid):
-    """A static obstacle, placed in the world."""
+    """An obstacle placed in the world: static, or its centre on a ``path`` (its placement: at t = 0)."""
+
+    path: Path | None = None
 
     @classmethod
     def from_table(cls, table: Mapping[str, Any], where: str) -> Obstacle:
@@ -234,13 +250,19 @@ class Obstacle(Solid):
             raise ParameterError(
                 f"{where}.{extra[0]}", f"a {shape} has no {extra[0]} (it takes {', '.join(SHAPES[shape])})"
             )
-        position = np.asarray(table.get("position", [np.nan]), dtype=float).ravel()
-        if position.shape != (3,) or not np.all(np.isfinite(position)):
-            raise ParameterError(
-                f"{where}.position", f"must be 3 finite numbers [m], got {table.get('position')!r}"
-            )
+        path = None
+        if isinstance(table.get("position"), dict):  # a path of its centre, as a target's
+            path = parse_path(table["position"], f"{where}.position")
+            position = path.position(0.0)[0]
+        else:
+            position = np.asarray(table.get("position", [np.nan]), dtype=float).ravel()
+            if position.shape != (3,) or not np.all(np.isfinite(position)):
+                raise ParameterError(
+                    f"{where}.position",
+                    f"must be 3 finite numbers [m] or a path, got {table.get('position')!r}",
+                )
         rotation = rotation_of(table.get("orientation", [0.0, 0.0, 0.0, 1.0]), f"{where}.orientation")
-        return cls(str(table["name"]), shape, tuple(dimensions), pin.SE3(rotation, position))
+        return cls(str(table["name"]), shape, tuple(dimensions), pin.SE3(rotation, position), path=path)
 
     def mujoco_geom(self) -> tuple[str, list[float], np.ndarray, np.ndarray]:
         """As MuJoCo takes it: geom type, size (half extents), position, quaternion (w x y z)."""
@@ -358,6 +380,20 @@ class Avoidance:
         self._base = [i for i, b in enumerate(bodies) if b.joint == 0]
         self._body_bounds = [b.bound() for b in bodies]
         self._obstacle_bounds = [o.bound() for o in obstacles]
+        self._paths = [(i, o.path, o.rotation) for i, o in enumerate(obstacles) if o.path is not None]
+        self._time = 0.0  # where the obstacles on paths are
+
+    @property
+    def moving(self) -> bool:
+        """Whether an obstacle follows a path."""
+        return bool(self._paths)
+
+    def at(self, t: float) -> None:
+        """The obstacles on paths where they are at time t [s]."""
+        if t != self._time:
+            for index, path, rotation in self._paths:
+                self.move(index, pin.SE3(rotation, path.position(t)[0]))
+            self._time = t
 
     @classmethod
     def of_robot(
@@ -522,7 +558,7 @@ class Repulsion(Term):
             "radius": (is_number, "a number [m]"),
             "size": (is_numbers, "a list of 3 numbers [m]"),
             "length": (is_number, "a number [m]"),
-            "position": (is_numbers, "a list of 3 numbers [m]"),
+            "position": (is_position, "a list of 3 numbers [m], or a path table"),
             "orientation": (is_numbers, "a quaternion [x, y, z, w]"),
         },
         "avoidance": {
@@ -536,8 +572,16 @@ class Repulsion(Term):
     avoidance: Avoidance
     bodies: tuple[int, ...]
 
+    moving_reason: ClassVar[str] = "an obstacle moves"
+
+    @property
+    def moving(self) -> bool:
+        """Whether an obstacle follows a path (H is then no certificate)."""
+        return self.avoidance.moving
+
     def evaluate(self, kinematics: Kinematics, lam: float) -> TermOutput:
         """-dU/dtheta of its bodies [N m], their U [J] and their clearance [m]."""
+        self.avoidance.at(kinematics.t)
         energy, gradient, clearance = self.avoidance.evaluate(kinematics.model, kinematics.data, self.bodies)
         return -gradient, energy, {"clearance": min(clearance, self.avoidance.base_clearance)}
 
@@ -577,6 +621,7 @@ class Repulsion(Term):
         base = [i for i, b in enumerate(avoidance.bodies) if b.joint == 0]  # the clearance counts them
         return "avoidance", {
             "obstacles": [o.compiled() for o in avoidance.obstacles],
+            "paths": [o.path for o in avoidance.obstacles],
             "bodies": [avoidance.bodies[i].compiled() for i in base + watched],
             "distance": avoidance.config.distance,
             "gain": avoidance.config.gain,
@@ -667,8 +712,19 @@ class Repulsion(Term):
 
     @classmethod
     def world_geoms(cls, system: Any) -> list[WorldGeom]:
-        """Every obstacle as a static geom of the plant's world."""
+        """Every obstacle as a static geom of the plant's world.
+
+        Raises:
+            ParameterError: an obstacle on a path (a static geom cannot follow it).
+
+        """
         obstacles = system.avoidance.obstacles if system.avoidance is not None else ()
+        for i, o in enumerate(obstacles):
+            if o.path is not None:
+                raise ParameterError(
+                    f"obstacles[{i}].position",
+                    f"{o.name!r} follows a path: MuJoCo's contacts take static obstacles (contacts = false)",
+                )
         return [(o.name, *o.mujoco_geom()) for o in obstacles]
 
     @classmethod
@@ -743,6 +799,7 @@ class Repulsion(Term):
 
     def curvature(self, kinematics: Kinematics, lam: float) -> np.ndarray:
         """U''(d) J_p^T n n^T J_p of its pairs within d0 [N m/rad]."""
+        self.avoidance.at(kinematics.t)
         return self.avoidance.curvature(kinematics.model, kinematics.data, self.bodies)
 
     def wall_stiffness(self, kinematics: Kinematics) -> np.ndarray:

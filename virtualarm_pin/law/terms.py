@@ -201,6 +201,9 @@ class Term(ABC):
         """
         return None
 
+    #: what a run's summary says where a term of this kind moves (:attr:`moving`)
+    moving_reason: ClassVar[str] = "a target moves"
+
     @property
     def moving(self) -> bool:
         """Whether it changes with time by itself (a moving target): H is then no certificate."""

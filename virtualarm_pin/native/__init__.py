@@ -147,6 +147,8 @@ def _fill(spec: Any, model: pin.Model, fields: dict[str, Any]) -> Any:
             value = [_point_spec(model, *point) for point in value]
         elif name == "path":
             value = _path_spec(value)
+        elif name == "paths":
+            value = [_path_spec(path) for path in value]
         elif isinstance(value, list) and value and isinstance(value[0], dict):
             value = [_fill(getattr(_native, item["spec"])(), model, _without(item, "spec")) for item in value]
         setattr(spec, name, value)

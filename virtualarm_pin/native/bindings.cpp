@@ -175,7 +175,8 @@ PYBIND11_MODULE(_native, mod) {
           FIELD(ShapeSpec, rotation) FIELD(ShapeSpec, position) FIELD(ShapeSpec, joint) FIELD(ShapeSpec, centre)
               FIELD(ShapeSpec, bound);
   py::class_<AvoidanceSpec>(mod, "AvoidanceSpec")
-      .def(py::init<>()) FIELD(AvoidanceSpec, obstacles) FIELD(AvoidanceSpec, bodies) FIELD(AvoidanceSpec, distance)
+      .def(py::init<>()) FIELD(AvoidanceSpec, obstacles) FIELD(AvoidanceSpec, bodies) FIELD(AvoidanceSpec, paths)
+          FIELD(AvoidanceSpec, distance)
           FIELD(AvoidanceSpec, gain);
   py::class_<SelfCollisionSpec>(mod, "SelfCollisionSpec")
       .def(py::init<>()) FIELD(SelfCollisionSpec, bodies) FIELD(SelfCollisionSpec, pairs)

@@ -11,6 +11,7 @@
 #include <tuple>
 
 #include "limits.hpp"
+#include "paths.hpp"
 
 namespace virtualarm {
 
@@ -27,6 +28,7 @@ struct ShapeSpec {  // obstacles.py: an obstacle (world pose) or a body of the r
 
 struct AvoidanceSpec {  // obstacles.py: the repulsion of the bodies this loop's arms watch (no obstacles: off)
   std::vector<ShapeSpec> obstacles, bodies;
+  std::vector<PathSpec> paths;  // per obstacle: the path of its centre (kind fixed: static)
   double distance = 0.1, gain = 1;  // d0 [m], gain [J]
 };
 
@@ -70,10 +72,13 @@ class Avoidance : public Term {
         bodies_.push_back({shape, b.joint, pinocchio::SE3(b.rotation, b.position), b.centre, b.bound});
       }
     }
+    for (size_t o = 0; o < spec.paths.size(); ++o)
+      if (spec.paths[o].kind != PathKind::fixed) paths_.push_back({static_cast<int>(o), TargetPath(spec.paths[o])});
     reset();
   }
   // The spec's placements of the obstacles.
   void reset() override {
+    time_ = std::numeric_limits<double>::quiet_NaN();  // those on paths placed at the next state's t
     obstacle_bounds_.clear();
     for (size_t o = 0; o < spec_.obstacles.size(); ++o) {
       const ShapeSpec &s = spec_.obstacles[o];
@@ -103,6 +108,14 @@ class Avoidance : public Term {
     const Model &model = state.model;
     const Data &data = state.data;
     VectorXd &tau = forces.joint;
+    if (!paths_.empty() && state.t != time_) {  // the obstacles on paths where they are at t (Avoidance.at)
+      Vector3d x, rate;
+      for (const auto &[index, path] : paths_) {
+        path.position(state.t, x, rate);
+        move_obstacle(index, spec_.obstacles[index].rotation, x);
+      }
+      time_ = state.t;
+    }
     const double d0 = spec_.distance, k = spec_.gain / (d0 * d0);
     double U = 0, value, slope, moving = std::numeric_limits<double>::infinity();
     candidates_.clear();
@@ -156,6 +169,8 @@ class Avoidance : public Term {
   std::vector<Body> bodies_;
   std::vector<std::pair<std::shared_ptr<coal::ShapeBase>, coal::Transform3s>> base_;  // the fixed base's bodies
   std::vector<std::pair<Vector3d, double>> obstacle_bounds_;  // bounding spheres (world)
+  std::vector<std::pair<int, TargetPath>> paths_;               // the obstacles on paths
+  double time_ = std::numeric_limits<double>::quiet_NaN();      // where they are
   std::vector<std::tuple<double, size_t, size_t>> candidates_;  // (bound, body, obstacle)
   double base_clearance_ = std::numeric_limits<double>::infinity();
   coal::DistanceRequest request_;

@@ -166,7 +166,7 @@ def build(system: VirtualArmSystem, config: SimConfig) -> Any:
     """The MuJoCo model of the system's robot (from its MJCF file for an MJCF robot)."""
     mujoco = load_mujoco()
     robot = system.robot
-    world = [geom for kind in TERM_KINDS for geom in kind.world_geoms(system)]
+    world = [geom for kind in TERM_KINDS for geom in kind.world_geoms(system)] if config.contacts else []
     if robot.mjcf_path is not None:
         return plant_model(robot, config, gravity_compensation=system.gravity_compensation, world=world)
     text = mjcf(robot, config, gravity_compensation=system.gravity_compensation, world=world)

@@ -246,11 +246,13 @@ def _certificate(system: VirtualArmSystem, info: dict[str, Any]) -> dict[str, An
     arrivals = [getattr(t, "arrival", None) for t in moving]
     approach = bool(moving) and all(a is not None for a in arrivals)  # planned targets only
     moves = f"an approach moves a target until t = {max(arrivals):.4g} s" if approach else "a target moves"  # type: ignore[type-var]
+    others = {t.moving_reason for a in system.resolved for t in a.terms if t.moving and t not in a.tasks}
     why = [
         reason
         for reason, found in (
             ("the potential is maximised", system.potential.maximize),
             (moves, bool(moving)),
+            *((reason, True) for reason in sorted(others)),  # a guard that moves (an obstacle on a path)
             ("a torque clamp acted", clamped),
         )
         if found
