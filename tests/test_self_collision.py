@@ -88,7 +88,7 @@ def test_without_an_srdf_every_non_adjacent_pair_apart_at_the_start_is_kept():
         expected.add(pair)
     kept = names_of(pairs_of)
     assert kept and kept <= expected
-    assert all(np.all(pairs_of.start_distances(data) > 0) for _ in [0])
+    assert np.all(pairs_of.start_distances(data) > 0)
     for pair in expected - kept:  # left out: touching at the start
         assert " / ".join(sorted(pair)) in {" / ".join(sorted(p.split(" / "))) for p in pairs_of.dropped}
 

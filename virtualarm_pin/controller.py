@@ -106,8 +106,9 @@ class Controller:
             self._loop.s, self._loop.time = self._s, 0.0
         if self._limiter is not None:
             self._limiter.reset()
-        for index, placement in enumerate(self._placements):  # the scenario's obstacles
-            self.system.avoidance.move(index, placement)
+        for index, placement in enumerate(self._placements):  # the scenario's fixed obstacles
+            if self.system.avoidance.obstacles[index].path is None:  # (those on paths: placed at each t)
+                self.system.avoidance.move(index, placement)
         self.moved = set()
         zero = np.zeros(self._m)
         self._last_lam = self.lam

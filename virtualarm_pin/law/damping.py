@@ -101,6 +101,8 @@ class DampingRatio:
         velocity indices of its point's branch: the relation's free modes are left undamped and
         the floor damps that branch's self-motion instead (:func:`self_motion`).
         """
+        if branch is None and own is None:  # a chain's arm: the whole of M (the Python loop's every step)
+            return self._springs(mass, jacobian, weights, self.floor)[0]
         every = tuple(range(len(mass))) if branch is None else branch
         at = np.ix_(every, every)
         out = np.zeros_like(mass)

@@ -19,9 +19,10 @@ are taken out), otherwise every pair of bodies whose joints are not adjacent (ne
 other's parent; a body on the fixed base is adjacent to the joints that hang from the base).
 Either way, pairs on one joint or both on the fixed base (they never move apart) and pairs that
 already touch at the start posture (part of the mechanism: a housing around a joint) are left out.
-Each pair is watched by one subsystem: that of its body on the joint further from the base
-(:func:`~virtualarm_pin.law.obstacles.watchers`). A broad phase (bounding spheres, as for the
-obstacles) keeps GJK to the pairs within d0 and to the nearest one (the clearance is exact).
+Each pair is watched by one subsystem: that of its body on the joint of higher index (on one
+chain, the one further from the base; :func:`~virtualarm_pin.law.obstacles.watchers`). A broad
+phase (bounding spheres, as for the obstacles) keeps GJK to the pairs within d0 and to the
+nearest one (the clearance is exact).
 """
 
 from __future__ import annotations
