@@ -16,7 +16,7 @@ import dataclasses
 import math
 import time
 import warnings
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 from typing import Any
 
 import numpy as np
@@ -150,6 +150,37 @@ def simulate(
     )
     _raise_if_stopped(system, config, bad_step, work, watch.start, result)
     return result
+
+
+def recorded_result(
+    system: VirtualArmSystem,
+    config: SimConfig,
+    arrays: dict[str, np.ndarray],
+    *,
+    backend: str,
+    why_python: str,
+    wall: float,
+    watch: EnergyWatch,
+    ctrl: Controller,
+    not_certified: Sequence[str] = (),
+    meta: dict[str, object] | None = None,
+) -> Result:
+    """The result of samples recorded outside :func:`simulate` (the live session), with its meta.
+
+    ``ctrl`` is the controller that ran (its clamps' counts go into the meta), ``watch`` H over
+    the recorded steps.
+
+    ``not_certified`` adds the reasons H is no certificate that the system does not know (a
+    target or an obstacle moved by hand).
+    """
+    info = _run_meta(system, config, status="ok", backend=backend, why_python=why_python, wall=wall)
+    info |= watch.meta() | _Clamp(system, ctrl, None, None).meta()
+    info |= _certificate(system, info)
+    if not_certified:
+        info["certified"] = False
+        info["not_certified_because"] = [*info["not_certified_because"], *not_certified]
+        info.pop("certified_from_s", None)
+    return _result(system, arrays, info | (meta or {}))
 
 
 def _raise_if_stopped(

@@ -1,0 +1,243 @@
+"""The live session's closed loop: a process of its own, paced to the wall clock (docs/live.md).
+
+It builds the scenario's system, runs ``ctrl.step`` and the plant once per dt at the pace of
+:class:`~virtualarm_pin.live.pacing.Pacer`, and talks to the page's process over a pipe: it takes
+commands between steps and sends a snapshot of the state about 30 times a second. A process of
+its own, so that the page's threads never hold its interpreter lock; garbage collection is
+frozen after the build (``gc.freeze``: what was built is never scanned again).
+
+Commands (tuples): ``("target", arm, xyz, quaternion | None)``, ``("obstacle", name, xyz,
+quaternion | None)``, ``("pause", bool)``, ``("reset",)``, ``("record", path | None)`` (start;
+stop and write the result file to ``path``), ``("stop",)``. Messages back: ``("ready",
+facts)``, ``("state", snapshot)``, ``("recorded", path, line)``, ``("error", line)``.
+"""
+
+from __future__ import annotations
+
+import gc
+import time
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import pinocchio as pin
+
+from virtualarm_pin.exceptions import VirtualArmError
+from virtualarm_pin.io.scenario import Scenario
+from virtualarm_pin.live.pacing import Pacer
+from virtualarm_pin.live.plant import PLANTS
+from virtualarm_pin.sim.record import EnergyWatch, Recorder
+from virtualarm_pin.sim.simulation import recorded_result
+
+#: How often the loop sends a snapshot [s].
+PUBLISH = 1 / 30
+#: Samples per block of a recording (a recording grows by blocks).
+BLOCK = 10000
+
+
+@dataclass
+class Options:
+    """How the live loop runs: ``plant`` "pinocchio" or "mujoco", ``backend`` as for simulate."""
+
+    plant: str = "pinocchio"
+    backend: str = "auto"
+
+
+class Recording:
+    """The samples of a recording, in blocks of :data:`BLOCK`, and H over its steps."""
+
+    def __init__(self, system: Any) -> None:
+        self.system = system
+        self.blocks: list[Recorder] = []
+        self.count = 0  # samples in the last block
+        self.watch = EnergyWatch()
+        self.moved: set[str] = set()  # what was moved by hand while it ran
+        self.started = time.perf_counter()
+
+    def add(self, ctrl: Any, t: float, q: np.ndarray, v: np.ndarray) -> None:
+        """The last step's sample at (q, v), time t [s]."""
+        if not self.blocks or self.count == BLOCK:
+            model = self.system.model
+            self.blocks.append(Recorder(BLOCK, nq=model.nq, m=model.nv, n=self.system.n_arms))
+            self.count = 0
+        ctrl.record(self.blocks[-1], self.count, t, q, v)
+        self.count += 1
+
+    def arrays(self) -> dict[str, np.ndarray]:
+        """Every sample, as a result file has them."""
+        total = BLOCK * (len(self.blocks) - 1) + self.count
+        model = self.system.model
+        whole = Recorder(total, nq=model.nq, m=model.nv, n=self.system.n_arms)
+        for name, array in whole.arrays.items():
+            array[:] = np.concatenate([b.arrays[name] for b in self.blocks])[:total]
+        return whole.finish(total, self.system.robot)
+
+
+class LiveLoop:
+    """The loop's state: the system, its controller, the plant, the pacer, the recording."""
+
+    def __init__(self, scenario: Scenario, options: Options, conn: Any) -> None:
+        self.scenario, self.conn = scenario, conn
+        self.system = scenario.build()
+        self.config = scenario.sim.replace(plant=options.plant)
+        self.ctrl = self.system.controller(backend=options.backend)
+        self.plant = PLANTS[options.plant](self.system, self.config)
+        self.dt = self.config.dt
+        self.pacer = Pacer(self.dt)
+        self.t, self.step_count, self.paused, self.running = 0.0, 0, False, True
+        self.recording: Recording | None = None
+        self.moved_targets: set[str] = set()
+        q, v = self.plant.state()
+        self.H0 = self.ctrl.energy(q, v)
+
+    # -- commands -----------------------------------------------------------------------------
+
+    def command(self, message: tuple) -> None:
+        """Carry out one command of the page (see the module's docstring)."""
+        kind, *args = message
+        try:
+            if kind == "target":
+                name, xyz, quaternion = args
+                self.ctrl.set_target(name, xyz, orientation=quaternion)
+                self.moved_targets.add(name)
+                if self.recording is not None:
+                    self.recording.moved.add(f"the target of {name!r} was moved by hand")
+            elif kind == "obstacle":
+                name, xyz, quaternion = args
+                self.ctrl.set_obstacle(name, xyz, quaternion)
+                if self.recording is not None:
+                    self.recording.moved.add(f"obstacle {name!r} was moved by hand")
+            elif kind == "pause":
+                self.paused = bool(args[0])
+                if not self.paused:
+                    self.pacer.restart()
+            elif kind == "reset":
+                self.reset()
+            elif kind == "record":
+                self.record(args[0])
+            elif kind == "stop":
+                self.running = False
+        except VirtualArmError as exc:
+            self.conn.send(("error", str(exc)))
+
+    def reset(self) -> None:
+        """Start posture, targets and obstacles of the scenario, s0, time 0."""
+        self.ctrl.reset()
+        self.plant.reset()
+        self.t, self.step_count = 0.0, 0
+        self.moved_targets = set()
+        self.pacer.restart()
+        if self.recording is not None:
+            self.recording.moved.add("the session was reset")
+
+    def record(self, path: str | None) -> None:
+        """Start a recording (``path`` None), or stop it and write it to ``path``."""
+        if path is None:
+            self.recording = Recording(self.system)
+            return
+        recording, self.recording = self.recording, None
+        if recording is None or recording.count == 0:
+            self.conn.send(("error", "nothing recorded: press record first"))
+            return
+        result = recorded_result(
+            self.system,
+            self.config,
+            recording.arrays(),
+            backend=self.ctrl.backend,
+            why_python=self.ctrl.backend_reason,
+            wall=time.perf_counter() - recording.started,
+            watch=recording.watch,
+            ctrl=self.ctrl,
+            not_certified=sorted(recording.moved | {f"obstacle {n!r} was moved" for n in self.ctrl.moved}),
+            meta={"scenario": self.scenario.data, "live": True, "realtime": self.pacer.figures()},
+        )
+        written = result.save(Path(path))
+        self.conn.send(("recorded", str(written), f"{len(result.t)} samples, t = {result.t[0]:.3f} … {result.t[-1]:.3f} s"))
+
+    # -- the loop -----------------------------------------------------------------------------
+
+    def facts(self) -> dict[str, Any]:
+        """What the page draws before the first snapshot."""
+        return {
+            "dt": self.dt,
+            "backend": self.ctrl.backend,
+            "plant": self.plant.name,
+            "H0": self.H0,
+        }
+
+    def snapshot(self) -> dict[str, Any]:
+        """The state the page shows."""
+        q, v = self.plant.state()
+        X, targets = self.ctrl.X, self.ctrl.targets
+        return {
+            "t": self.t,
+            "q": q,
+            "X": X,
+            "targets": targets,
+            "errors": np.linalg.norm(X - targets, axis=1),
+            "H": self.ctrl.energy(q, v),
+            "lam": self.ctrl.lam,
+            "paused": self.paused,
+            "recording": None if self.recording is None else self.recording.count + BLOCK * (len(self.recording.blocks) - 1),
+            "figures": self.pacer.figures(),
+            "obstacles": self._obstacles(),
+        }
+
+    def _obstacles(self) -> dict[str, tuple[list[float], tuple[float, ...]]]:
+        """Each obstacle's position [m] and orientation (w, x, y, z) now."""
+        avoidance = self.system.avoidance
+        out = {}
+        for o in avoidance.obstacles if avoidance is not None else ():
+            position = o.path.position(self.t)[0] if o.path is not None else o.position
+            x, y, z, w = pin.Quaternion(o.rotation).coeffs()
+            out[o.name] = (list(position), (w, x, y, z))
+        return out
+
+    def tick(self) -> None:
+        """One step of the closed loop at the pace of the wall clock."""
+        self.pacer.wait()
+        q, v = self.plant.state()
+        began = time.perf_counter()
+        tau = self.ctrl.step(q, v, self.dt)
+        latency = time.perf_counter() - began
+        recording = self.recording
+        if recording is not None:
+            recording.watch.add(self.ctrl.energy(q, v))
+            if self.step_count % self.config.record_every == 0:
+                recording.add(self.ctrl, self.t, q, v)
+        self.plant.step(tau)
+        self.t += self.dt
+        self.step_count += 1
+        self.pacer.done(latency)
+
+    def run(self) -> None:
+        """Until the page says stop (or goes away)."""
+        self.conn.send(("ready", self.facts()))
+        gc.collect()
+        gc.freeze()
+        published = 0.0
+        while self.running:
+            while self.conn.poll():
+                self.command(self.conn.recv())
+            if self.paused:
+                time.sleep(PUBLISH)
+            else:
+                self.tick()
+            now = time.perf_counter()
+            if now - published >= PUBLISH:
+                self.conn.send(("state", self.snapshot()))
+                published = now
+
+
+def main(scenario: Scenario, options: Options, conn: Any) -> None:
+    """The loop process's entry point."""
+    try:
+        loop = LiveLoop(scenario, options, conn)
+    except VirtualArmError as exc:
+        conn.send(("error", str(exc)))
+        return
+    try:
+        loop.run()
+    except (EOFError, BrokenPipeError, KeyboardInterrupt):  # the page's process went away
+        pass

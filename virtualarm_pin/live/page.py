@@ -1,0 +1,297 @@
+"""The live session's page: the robot, handles to drag and the session's figures, in viser.
+
+viser (an optional extra, ``pip install "virtualarm_pin[live]"``) serves the page and its client
+itself, offline, on 127.0.0.1, and sends the browser's events back: a transform handle per arm
+target (rotation rings for arms with an orientation target) and per fixed obstacle. Dropping a
+handle sends its pose to the loop (``set_target`` / ``set_obstacle``); while it is held the
+snapshots do not move it. The robot is drawn from the model's visual geometry by Pinocchio's
+own ``ViserVisualizer``.
+
+Scene paths: ``/robot``, ``/points/<arm>`` (the arms' points), ``/targets/<arm>`` (the handles),
+``/obstacles/<name>`` (a handle, or a frame for an obstacle on a path, with its shape below).
+"""
+
+from __future__ import annotations
+
+import contextlib
+import io
+import threading
+from collections import deque
+from collections.abc import Callable
+from typing import Any
+
+import numpy as np
+import pinocchio as pin
+
+from virtualarm_pin.exceptions import ParameterError
+from virtualarm_pin.system import VirtualArmSystem
+
+#: How many snapshots the plots keep (about 10 s at 30 a second).
+HISTORY = 300
+#: The arms' colours (matplotlib's tab10), as RGB.
+COLOURS = [(31, 119, 180), (255, 127, 14), (44, 160, 44), (214, 39, 40), (148, 103, 189),
+           (140, 86, 75), (227, 119, 194), (127, 127, 127), (188, 189, 34), (23, 190, 207)]  # fmt: skip
+GREY = (170, 170, 170)
+INSTALL = 'the live session needs viser: pip install "virtualarm_pin[live]"'
+
+
+def load_viser() -> Any:
+    """The viser module, or ParameterError saying how to install it."""
+    try:
+        import viser
+    except ImportError:
+        raise ParameterError("live", INSTALL) from None
+    return viser
+
+
+def _xyzw(wxyz: Any) -> list[float]:
+    w, x, y, z = (float(c) for c in wxyz)
+    return [x, y, z, w]
+
+
+def _wxyz(rotation: np.ndarray) -> tuple[float, float, float, float]:
+    x, y, z, w = pin.Quaternion(rotation).coeffs()
+    return (float(w), float(x), float(y), float(z))
+
+
+class LivePage:
+    """The page of a live session.
+
+    Args:
+        system: the session's system (built in this process for the drawing).
+        send: how a command reaches the loop (``send(("target", ...))``).
+        port: the port on 127.0.0.1 (0: a free one).
+        record_path: where the n-th recording is written: ``record_path(n)``.
+
+    """
+
+    def __init__(
+        self, system: VirtualArmSystem, send: Callable[[tuple], None], *, port: int, record_path: Callable[[int], str]
+    ) -> None:
+        viser = load_viser()
+        self.system, self.send, self.record_path = system, send, record_path
+        with contextlib.redirect_stdout(io.StringIO()):  # viser's banner: we print the address
+            self.server = viser.ViserServer(host="127.0.0.1", port=port, verbose=False)
+        self.port = self.server.get_port()
+        self.lock = threading.Lock()
+        self.held: set[str] = set()  # the handles being dragged
+        self.dropped: dict[str, np.ndarray] = {}  # where each handle was last dropped [m]
+        self.recordings = 0
+        self.last: dict[str, Any] = {}
+        self.history: deque = deque(maxlen=HISTORY)
+        self.messages: list[str] = []
+        self._robot()
+        self._camera()
+        self._targets()
+        self._obstacles()
+        self._gui()
+
+    # -- the scene ----------------------------------------------------------------------------
+
+    def _robot(self) -> None:
+        from pinocchio.visualize import ViserVisualizer
+
+        robot = self.system.robot
+        self.viz = ViserVisualizer(robot.model, robot.visual_model, robot.visual_model)
+        self.viz.initViewer(viewer=self.server, loadModel=False)
+        self.viz.loadViewerModel(rootNodeName="/robot")
+        self.viz.display(self.system.q0)
+
+    def _size(self) -> tuple[np.ndarray, float]:
+        """Centre and size [m] of what the page shows: the arms' points and targets, the base."""
+        points = np.concatenate([self._start_points(), np.zeros((1, 3))])
+        low, high = points.min(axis=0), points.max(axis=0)
+        return (low + high) / 2, float(max(np.max(high - low), 0.3))
+
+    def _start_points(self) -> np.ndarray:
+        arms = self.system.resolved
+        targets = np.array([a.point.target_at(0.0)[0] for a in arms])
+        data = self.system.model.createData()
+        pin.framesForwardKinematics(self.system.model, data, self.system.q0)
+        return np.concatenate([targets, [data.oMf[a.frame_id].translation for a in arms]])
+
+    def _camera(self) -> None:
+        centre, size = self._size()
+        camera = self.server.initial_camera
+        camera.look_at = tuple(centre)
+        camera.position = tuple(centre + size * np.array([1.3, 1.0, 0.7]))
+        camera.up = (0.0, 0.0, 1.0)
+
+    def _targets(self) -> None:
+        _, size = self._size()
+        self.scale = 0.12 * size
+        scene = self.server.scene
+        self.points, self.handles = {}, {}
+        for i, arm in enumerate(self.system.resolved):
+            colour = COLOURS[i % len(COLOURS)]
+            self.points[arm.name] = scene.add_icosphere(
+                f"/points/{arm.name}", radius=0.1 * self.scale, color=colour
+            )
+            rotation = arm.task_for("rotation")
+            target, _ = arm.point.target_at(0.0)
+            handle = scene.add_transform_controls(
+                f"/targets/{arm.name}",
+                scale=self.scale,
+                disable_rotations=rotation is None,
+                position=tuple(target),
+                **({"wxyz": _wxyz(rotation.target_at(0.0)[0])} if rotation is not None else {}),
+            )
+            scene.add_icosphere(f"/targets/{arm.name}/ball", radius=0.06 * self.scale, color=colour, opacity=0.5)
+            handle.on_update(self._dropped(arm.name, handle, "target", oriented=rotation is not None))
+            self.handles[arm.name] = handle
+
+    def _obstacles(self) -> None:
+        avoidance = self.system.avoidance
+        self.obstacles: dict[str, Any] = {}
+        for obstacle in avoidance.obstacles if avoidance is not None else ():
+            path = f"/obstacles/{obstacle.name}"
+            pose = {"position": tuple(obstacle.position), "wxyz": _wxyz(obstacle.rotation)}
+            if obstacle.path is None:
+                node = self.server.scene.add_transform_controls(path, scale=self.scale, **pose)
+                node.on_update(self._dropped(obstacle.name, node, "obstacle", oriented=True))
+            else:
+                node = self.server.scene.add_frame(path, show_axes=False, **pose)
+            self._shape(f"{path}/shape", obstacle)
+            self.obstacles[obstacle.name] = node
+
+    def _shape(self, path: str, solid: Any) -> None:
+        """An obstacle's solid, grey and half transparent."""
+        import trimesh
+
+        scene, d = self.server.scene, solid.dimensions
+        style = {"color": (120, 120, 120), "opacity": 0.5}
+        if solid.shape == "sphere":
+            scene.add_icosphere(path, radius=d[0], **style)
+            return
+        if solid.shape == "box":
+            scene.add_box(path, dimensions=tuple(d), **style)
+            return
+        if solid.shape == "cylinder":
+            mesh = trimesh.creation.cylinder(radius=d[0], height=d[1])
+        elif solid.shape == "capsule":
+            mesh = trimesh.creation.capsule(radius=d[0], height=d[1])
+        else:
+            geometry = solid.geometry()
+            vertices = np.array(geometry.points(), dtype=float)
+            faces = [list(geometry.polygons(k))[:3] for k in range(geometry.num_polygons)]
+            mesh = trimesh.Trimesh(vertices, np.array(faces))
+        scene.add_mesh_simple(path, mesh.vertices, mesh.faces, **style)
+
+    def _dropped(self, name: str, handle: Any, kind: str, *, oriented: bool) -> Callable[[Any], None]:
+        """The handle's callback: held while dragged, its pose sent to the loop where it is dropped."""
+        key = f"{kind}:{name}"
+
+        def update(event: Any) -> None:
+            phase = getattr(event, "phase", "end")
+            if phase == "start":
+                self.held.add(key)
+            elif phase == "end":
+                position = np.array(handle.position, dtype=float)
+                self.dropped[key] = position
+                self.send((kind, name, position.tolist(), _xyzw(handle.wxyz) if oriented else None))
+                self.held.discard(key)
+
+        return update
+
+    # -- the panel ----------------------------------------------------------------------------
+
+    def _gui(self) -> None:
+        gui = self.server.gui
+        names = [a.name for a in self.system.resolved]
+        with gui.add_folder("Session"):
+            self.status = gui.add_markdown("starting …")
+            self.pause = gui.add_button("Pause")
+            self.reset = gui.add_button("Reset")
+            self.record = gui.add_button("Record")
+            self.written = gui.add_markdown("")
+        with gui.add_folder("Real time"):
+            self.figures = gui.add_markdown("")
+        uplot = load_viser().uplot
+        empty = (np.zeros(1), np.zeros(1))
+        self.plot_H = gui.add_uplot(
+            data=(*empty, np.zeros(1)),
+            series=(uplot.Series(label="t [s]"), uplot.Series(label="H [J]", stroke="black", width=2),
+                    uplot.Series(label="H(0)", stroke="gray", dash=[4, 4])),  # fmt: skip
+            title="energy H",
+            aspect=2.0,
+        )
+        self.plot_errors = gui.add_uplot(
+            data=(np.zeros(1), *(np.zeros(1) for _ in names)),
+            series=(uplot.Series(label="t [s]"), *(
+                uplot.Series(label=f"{n} [mm]", stroke="#%02x%02x%02x" % COLOURS[i % len(COLOURS)], width=1.5)
+                for i, n in enumerate(names))),  # fmt: skip
+            title="errors |X - X*| [mm]",
+            aspect=2.0,
+        )
+        self.plot_lam = gui.add_uplot(
+            data=empty,
+            series=(uplot.Series(label="t [s]"), uplot.Series(label="λ", stroke="#9467bd", width=2)),
+            title="λ",
+            aspect=2.5,
+        )
+        self.pause.on_click(lambda _: self.send(("pause", not self.last.get("paused", False))))
+        self.reset.on_click(lambda _: self.send(("reset",)))
+        self.record.on_click(lambda _: self._record())
+
+    def _record(self) -> None:
+        if self.last.get("recording") is None:
+            self.send(("record", None))
+        else:
+            self.recordings += 1
+            self.send(("record", self.record_path(self.recordings)))
+
+    # -- snapshots ----------------------------------------------------------------------------
+
+    def show(self, snapshot: dict[str, Any]) -> None:
+        """Draw a snapshot of the loop."""
+        self.last = snapshot
+        self.history.append((snapshot["t"], snapshot["H"], snapshot["lam"], snapshot["errors"] * 1000))
+        with self.server.atomic():
+            self.viz.display(self.system.robot.to_q(snapshot["q"]))
+            for i, name in enumerate(self.handles):
+                self.points[name].position = tuple(snapshot["X"][i])
+                if f"target:{name}" not in self.held:
+                    self.handles[name].position = tuple(snapshot["targets"][i])
+            for name, (position, wxyz) in snapshot.get("obstacles", {}).items():
+                node = self.obstacles[name]
+                if f"obstacle:{name}" not in self.held:
+                    node.position, node.wxyz = tuple(position), wxyz
+        self.pause.label = "Resume" if snapshot["paused"] else "Pause"
+        self.record.label = "Record" if snapshot["recording"] is None else "Stop recording"
+        self.status.content = self._status(snapshot)
+        self.figures.content = self._figures(snapshot["figures"])
+        if len(self.history) % 3 == 0:
+            self._plots()
+
+    def _status(self, snapshot: dict[str, Any]) -> str:
+        recording = snapshot["recording"]
+        state = "paused" if snapshot["paused"] else "running"
+        line = f"t = {snapshot['t']:.2f} s · {state}"
+        if recording is not None:
+            line += f" · recording ({recording} samples)"
+        return line + "".join(f"\n\n{m}" for m in self.messages[-2:])
+
+    @staticmethod
+    def _figures(f: dict[str, Any]) -> str:
+        text = (
+            f"rate {f['rate_hz']:.0f} Hz · step p50 {f['p50_us']:.0f} µs · p99 {f['p99_us']:.0f} µs · "
+            f"p99.9 {f['p999_us']:.0f} µs · max {f['max_us']:.0f} µs · missed {f['misses']}"
+        )
+        if f["speed"] < 0.98 and f["ticks"] > 1000:
+            text += f"\n\n**cannot keep real time: running at {f['speed']:.2f}× (slowed {f['slips']}×)**"
+        return text
+
+    def _plots(self) -> None:
+        t, H, lam, errors = (np.array(c) for c in zip(*self.history))
+        H0 = self.H0 if hasattr(self, "H0") else H[0]
+        self.plot_H.data = (t, H, np.full_like(t, H0))
+        self.plot_errors.data = (t, *errors.T)
+        self.plot_lam.data = (t, lam)
+
+    def note(self, line: str) -> None:
+        """A message for the panel (a recording written, a command refused)."""
+        self.messages.append(line)
+
+    def stop(self) -> None:
+        """Stop serving."""
+        self.server.stop()

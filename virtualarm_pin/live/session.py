@@ -1,0 +1,168 @@
+"""A live session: the loop's process and the page, joined by a pipe (``virtualarm live``).
+
+The loop (:mod:`.loop`) runs in a process of its own, started with "spawn" (the page's process
+has threads); the page (:mod:`.page`) runs in this one, with a thread that draws each snapshot
+the loop sends. Stopping the session stops both and waits for the loop's process.
+"""
+
+from __future__ import annotations
+
+import multiprocessing
+import threading
+import time
+from collections.abc import Callable
+from pathlib import Path
+from typing import Any
+
+from virtualarm_pin.exceptions import ParameterError
+from virtualarm_pin.io.scenario import Scenario
+from virtualarm_pin.live import loop
+from virtualarm_pin.live.page import LivePage, load_viser
+
+#: How long the loop's process may take to build the system [s].
+START_TIMEOUT = 120.0
+
+
+class LiveSession:
+    """A live session of ``scenario`` served on 127.0.0.1.
+
+    Args:
+        scenario: the scenario.
+        port: the page's port (0: a free one).
+        plant: "pinocchio" or "mujoco".
+        backend: "auto", "native" or "python" (as for ``simulate``).
+        record_dir: where recordings are written (``live-<stamp>-<n>.npz``).
+        announce: where the session's lines go (the terminal).
+
+    Attributes:
+        url: the page's address. ``recorded``: the files written so far. ``last``: the last
+        snapshot of the loop.
+
+    Raises:
+        ParameterError: viser or MuJoCo missing, or the scenario cannot be built (in either process).
+
+    """
+
+    def __init__(
+        self,
+        scenario: Scenario,
+        *,
+        port: int = 0,
+        plant: str = "pinocchio",
+        backend: str = "auto",
+        record_dir: str | Path = ".",
+        announce: Callable[[str], None] = print,
+    ) -> None:
+        load_viser()
+        if plant not in loop.PLANTS:
+            raise ParameterError("--plant", f"unknown plant {plant!r}; valid: {', '.join(loop.PLANTS)}")
+        if plant == "mujoco":
+            from virtualarm_pin.model.mjcf import load_mujoco
+
+            load_mujoco()
+        system = scenario.build()
+        self.announce = announce
+        self.recorded: list[Path] = []
+        self.errors: list[str] = []
+        self.changed = threading.Condition()
+        self._lock = threading.Lock()
+        context = multiprocessing.get_context("spawn")
+        self.conn, child = context.Pipe()
+        self.process = context.Process(
+            target=loop.main, args=(scenario, loop.Options(plant=plant, backend=backend), child), daemon=True
+        )
+        self.process.start()
+        child.close()
+        self.facts = self._first()
+        stamp = time.strftime("%Y%m%d-%H%M%S")
+        folder = Path(record_dir)
+        self.page = LivePage(system, self.send, port=port, record_path=lambda n: str(folder / f"live-{stamp}-{n}.npz"))
+        self.page.H0 = self.facts["H0"]
+        self.url = f"http://127.0.0.1:{self.page.port}"
+        self._reader = threading.Thread(target=self._read, name="live-snapshots", daemon=True)
+        self._reader.start()
+
+    def _first(self) -> dict[str, Any]:
+        """The loop's ready message (its facts), or its error."""
+        if not self.conn.poll(START_TIMEOUT):
+            self.process.kill()
+            raise ParameterError("live", f"the loop's process did not start within {START_TIMEOUT:g} s")
+        try:
+            kind, *args = self.conn.recv()
+        except EOFError:
+            self.process.join(5)
+            raise ParameterError(
+                "live", f"the loop's process ended (status {self.process.exitcode}) before it was ready"
+            ) from None
+        if kind != "ready":
+            self.process.join(5)
+            raise ParameterError("live", str(args[0]))
+        return args[0]
+
+    @property
+    def last(self) -> dict[str, Any]:
+        """The last snapshot of the loop."""
+        return self.page.last
+
+    def send(self, message: tuple) -> None:
+        """A command to the loop (see :mod:`.loop`)."""
+        with self._lock:
+            self.conn.send(message)
+
+    def _read(self) -> None:
+        while True:
+            try:
+                kind, *args = self.conn.recv()
+            except (EOFError, OSError):
+                break
+            if kind == "state":
+                self.page.show(args[0])
+            elif kind == "recorded":
+                path, line = args
+                self.recorded.append(Path(path))
+                self.page.note(f"written: {path} ({line})")
+                self.announce(f"recorded {path}: {line}")
+            elif kind == "error":
+                self.errors.append(args[0])
+                self.page.note(f"refused: {args[0]}")
+                self.announce(f"live: {args[0]}")
+            with self.changed:
+                self.changed.notify_all()
+
+    def wait_for(self, check: Callable[[], bool], timeout: float) -> bool:
+        """Wait until ``check()`` holds (asked at each message of the loop), at most ``timeout`` [s]."""
+        end = time.monotonic() + timeout
+        with self.changed:
+            while not check():
+                left = end - time.monotonic()
+                if left <= 0 or not self.process.is_alive():
+                    return check()
+                self.changed.wait(min(left, 0.5))
+        return True
+
+    def serve(self) -> None:
+        """Until Ctrl-C (or the loop's process ends)."""
+        try:
+            while self.process.is_alive():
+                self.process.join(0.5)
+        except KeyboardInterrupt:
+            pass
+
+    def stop(self) -> None:
+        """Stop the loop's process and the page."""
+        try:
+            self.send(("stop",))
+        except (OSError, ValueError):
+            pass
+        self.process.join(5)
+        if self.process.is_alive():
+            self.process.kill()
+            self.process.join()
+        self.conn.close()
+        self.page.stop()
+
+    def __enter__(self) -> LiveSession:
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.stop()
