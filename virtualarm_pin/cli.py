@@ -255,6 +255,33 @@ def _replay(args: argparse.Namespace) -> int:
     return 0
 
 
+def _live(args: argparse.Namespace) -> int:
+    from virtualarm_pin.live.session import LiveSession
+
+    scenario = Scenario.load(args.scenario)
+    # as for replay: Ctrl-C and a terminate (kill PID) end the session, also in a background job
+    signal.signal(signal.SIGINT, signal.default_int_handler)
+    signal.signal(signal.SIGTERM, lambda *_: (_ for _ in ()).throw(KeyboardInterrupt()))
+    session = LiveSession(
+        scenario,
+        port=args.port,
+        plant=args.plant or scenario.sim.plant,
+        backend=args.backend,
+        record_dir=args.record_dir,
+        spin=not args.sleep,
+    )
+    with session:
+        facts = session.facts
+        print(
+            f"live: {args.scenario} at {session.url} (127.0.0.1 only), {facts['plant']} plant, "
+            f"{facts['backend']} law, dt = {facts['dt']:g} s; Ctrl-C to stop",
+            flush=True,
+        )
+        session.serve(args.seconds)
+    print("live session stopped")
+    return 0
+
+
 def _info(args: argparse.Namespace) -> int:
     scenario = Scenario.load(args.scenario)
     system = scenario.build()
@@ -416,6 +443,17 @@ def build_parser() -> argparse.ArgumentParser:
     replay.add_argument("--port", type=int, default=0, help="web port on 127.0.0.1 (default: a free one)")
     replay.add_argument("--seconds", type=float, default=None, help=argparse.SUPPRESS)  # tests
     replay.set_defaults(handler=_replay)
+    live = commands.add_parser("live", help="run a scenario in real time, driven by hand in the browser")
+    live.add_argument("scenario", help="scenario file (TOML) or paper:<name>")
+    live.add_argument("--plant", choices=["pinocchio", "mujoco"], help="the plant (default: the scenario's)")
+    live.add_argument("--backend", choices=["auto", "native", "python"], default="auto", help="the law's code")
+    live.add_argument("--port", type=int, default=0, help="web port on 127.0.0.1 (default: a free one)")
+    live.add_argument("--record-dir", default=".", help="where recordings are written (default: here)")
+    live.add_argument(
+        "--sleep", action="store_true", help="sleep between steps instead of spinning (a core less, more misses)"
+    )
+    live.add_argument("--seconds", type=float, default=None, help=argparse.SUPPRESS)  # tests
+    live.set_defaults(handler=_live)
     sweep = commands.add_parser("sweep", help="many runs of a base scenario on Dask")
     sweep.add_argument("sweep", help="sweep file (TOML)")
     sweep.add_argument("--out", required=True, help="folder for results.parquet")

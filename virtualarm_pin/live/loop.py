@@ -9,7 +9,7 @@ frozen after the build (``gc.freeze``: what was built is never scanned again).
 Commands (tuples): ``("target", arm, xyz, quaternion | None)``, ``("obstacle", name, xyz,
 quaternion | None)``, ``("pause", bool)``, ``("reset",)``, ``("record", path | None)`` (start;
 stop and write the result file to ``path``), ``("stop",)``. Messages back: ``("ready",
-facts)``, ``("state", snapshot)``, ``("recorded", path, line)``, ``("error", line)``.
+facts)`` (then it waits for ``("start",)``), ``("state", snapshot)``, ``("recorded", path, line)``, ``("error", line)``.
 """
 
 from __future__ import annotations
@@ -25,7 +25,7 @@ import pinocchio as pin
 
 from virtualarm_pin.exceptions import VirtualArmError
 from virtualarm_pin.io.scenario import Scenario
-from virtualarm_pin.live.pacing import Pacer
+from virtualarm_pin.live.pacing import SPIN, Pacer
 from virtualarm_pin.live.plant import PLANTS
 from virtualarm_pin.sim.record import EnergyWatch, Recorder
 from virtualarm_pin.sim.simulation import recorded_result
@@ -38,10 +38,14 @@ BLOCK = 10000
 
 @dataclass
 class Options:
-    """How the live loop runs: ``plant`` "pinocchio" or "mujoco", ``backend`` as for simulate."""
+    """How the live loop runs: ``plant`` "pinocchio" or "mujoco", ``backend`` as for simulate.
+
+    ``spin``: spin through the whole wait for each step (else sleep until ``SPIN`` before it).
+    """
 
     plant: str = "pinocchio"
     backend: str = "auto"
+    spin: bool = True
 
 
 class Recording:
@@ -84,7 +88,7 @@ class LiveLoop:
         self.ctrl = self.system.controller(backend=options.backend)
         self.plant = PLANTS[options.plant](self.system, self.config)
         self.dt = self.config.dt
-        self.pacer = Pacer(self.dt)
+        self.pacer = Pacer(self.dt, spin=self.dt if options.spin else SPIN)
         self.t, self.step_count, self.paused, self.running = 0.0, 0, False, True
         self.recording: Recording | None = None
         self.moved_targets: set[str] = set()
@@ -214,8 +218,11 @@ class LiveLoop:
     def run(self) -> None:
         """Until the page says stop (or goes away)."""
         self.conn.send(("ready", self.facts()))
+        while self.conn.recv()[0] != "start":  # the page is up: the clock starts
+            pass
         gc.collect()
         gc.freeze()
+        self.pacer.restart()
         published = 0.0
         while self.running:
             while self.conn.poll():

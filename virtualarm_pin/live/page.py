@@ -3,8 +3,9 @@
 viser (an optional extra, ``pip install "virtualarm_pin[live]"``) serves the page and its client
 itself, offline, on 127.0.0.1, and sends the browser's events back: a transform handle per arm
 target (rotation rings for arms with an orientation target) and per fixed obstacle. Dropping a
-handle sends its pose to the loop (``set_target`` / ``set_obstacle``); while it is held the
-snapshots do not move it. The robot is drawn from the model's visual geometry by Pinocchio's
+target's handle sends its pose to the loop (``set_target``); an obstacle follows its handle
+while it is dragged (``set_obstacle`` at each move: it sweeps through space, it does not jump).
+While a handle is held the snapshots do not move it. The robot is drawn from the model's visual geometry by Pinocchio's
 own ``ViserVisualizer``.
 
 Scene paths: ``/robot``, ``/points/<arm>`` (the arms' points), ``/targets/<arm>`` (the handles),
@@ -32,6 +33,8 @@ HISTORY = 300
 COLOURS = [(31, 119, 180), (255, 127, 14), (44, 160, 44), (214, 39, 40), (148, 103, 189),
            (140, 86, 75), (227, 119, 194), (127, 127, 127), (188, 189, 34), (23, 190, 207)]  # fmt: skip
 GREY = (170, 170, 170)
+#: Every how many snapshots the panel's text and plots are redrawn.
+TEXT_EVERY = 6
 INSTALL = 'the live session needs viser: pip install "virtualarm_pin[live]"'
 
 
@@ -52,6 +55,26 @@ def _xyzw(wxyz: Any) -> list[float]:
 def _wxyz(rotation: np.ndarray) -> tuple[float, float, float, float]:
     x, y, z, w = pin.Quaternion(rotation).coeffs()
     return (float(w), float(x), float(y), float(z))
+
+
+def screen_point(camera: Any, point: Any, width: int, height: int) -> tuple[float, float]:
+    """Where world ``point`` [m] is on a client's page of ``width`` x ``height`` pixels.
+
+    ``camera`` is a viser client's camera (position, wxyz in OpenCV's convention: z forward,
+    y down; vertical field of view ``fov`` [rad]). For scripted drags: the tests, the docs' pictures.
+    """
+    rotation = pin.Quaternion(*camera.wxyz).matrix()  # (w, x, y, z)
+    local = rotation.T @ (np.asarray(point, dtype=float) - np.asarray(camera.position))
+    focal = (height / 2) / np.tan(camera.fov / 2)
+    return width / 2 + focal * local[0] / local[2], height / 2 + focal * local[1] / local[2]
+
+
+def screen_ray(camera: Any, pixel: tuple[float, float], width: int, height: int) -> tuple[np.ndarray, np.ndarray]:
+    """The world ray (origin [m], unit direction) through a pixel of a client's page."""
+    rotation = pin.Quaternion(*camera.wxyz).matrix()
+    focal = (height / 2) / np.tan(camera.fov / 2)
+    direction = rotation @ np.array([(pixel[0] - width / 2) / focal, (pixel[1] - height / 2) / focal, 1.0])
+    return np.asarray(camera.position, dtype=float), direction / np.linalg.norm(direction)
 
 
 class LivePage:
@@ -80,6 +103,7 @@ class LivePage:
         self.last: dict[str, Any] = {}
         self.history: deque = deque(maxlen=HISTORY)
         self.messages: list[str] = []
+        self.server.scene.configure_default_lights(cast_shadow=False)  # a shadow pass per frame: no
         self._robot()
         self._camera()
         self._targets()
@@ -185,10 +209,12 @@ class LivePage:
             phase = getattr(event, "phase", "end")
             if phase == "start":
                 self.held.add(key)
-            elif phase == "end":
+                return
+            if phase == "end" or kind == "obstacle":  # obstacles follow the hand, targets are dropped
                 position = np.array(handle.position, dtype=float)
-                self.dropped[key] = position
                 self.send((kind, name, position.tolist(), _xyzw(handle.wxyz) if oriented else None))
+            if phase == "end":
+                self.dropped[key] = position
                 self.held.discard(key)
 
         return update
@@ -208,11 +234,13 @@ class LivePage:
             self.figures = gui.add_markdown("")
         uplot = load_viser().uplot
         empty = (np.zeros(1), np.zeros(1))
+        seconds = {"x": uplot.Scale(time=False, auto=True)}  # simulated time [s], not dates
         self.plot_H = gui.add_uplot(
             data=(*empty, np.zeros(1)),
             series=(uplot.Series(label="t [s]"), uplot.Series(label="H [J]", stroke="black", width=2),
                     uplot.Series(label="H(0)", stroke="gray", dash=[4, 4])),  # fmt: skip
             title="energy H",
+            scales=seconds,
             aspect=2.0,
         )
         self.plot_errors = gui.add_uplot(
@@ -221,12 +249,14 @@ class LivePage:
                 uplot.Series(label=f"{n} [mm]", stroke="#%02x%02x%02x" % COLOURS[i % len(COLOURS)], width=1.5)
                 for i, n in enumerate(names))),  # fmt: skip
             title="errors |X - X*| [mm]",
+            scales=seconds,
             aspect=2.0,
         )
         self.plot_lam = gui.add_uplot(
             data=empty,
             series=(uplot.Series(label="t [s]"), uplot.Series(label="λ", stroke="#9467bd", width=2)),
             title="λ",
+            scales=seconds,
             aspect=2.5,
         )
         self.pause.on_click(lambda _: self.send(("pause", not self.last.get("paused", False))))
@@ -251,17 +281,30 @@ class LivePage:
             for i, name in enumerate(self.handles):
                 self.points[name].position = tuple(snapshot["X"][i])
                 if f"target:{name}" not in self.held:
-                    self.handles[name].position = tuple(snapshot["targets"][i])
+                    self._place(self.handles[name], snapshot["targets"][i])
             for name, (position, wxyz) in snapshot.get("obstacles", {}).items():
-                node = self.obstacles[name]
                 if f"obstacle:{name}" not in self.held:
-                    node.position, node.wxyz = tuple(position), wxyz
-        self.pause.label = "Resume" if snapshot["paused"] else "Pause"
-        self.record.label = "Record" if snapshot["recording"] is None else "Stop recording"
-        self.status.content = self._status(snapshot)
-        self.figures.content = self._figures(snapshot["figures"])
-        if len(self.history) % 3 == 0:
+                    self._place(self.obstacles[name], position, wxyz)
+        self._set(self.pause, "label", "Resume" if snapshot["paused"] else "Pause")
+        self._set(self.record, "label", "Record" if snapshot["recording"] is None else "Stop recording")
+        if len(self.history) % TEXT_EVERY == 0:  # text and plots a few times a second
+            self._set(self.status, "content", self._status(snapshot))
+            self._set(self.figures, "content", self._figures(snapshot["figures"]))
             self._plots()
+
+    @staticmethod
+    def _place(node: Any, position: Any, wxyz: Any = None) -> None:
+        """Move a handle where it moved (a handle moved is redrawn by the browser: only then)."""
+        if not np.allclose(node.position, position, rtol=0, atol=1e-6):
+            node.position = tuple(float(c) for c in position)
+        if wxyz is not None and not np.allclose(node.wxyz, wxyz, rtol=0, atol=1e-9):
+            node.wxyz = tuple(float(c) for c in wxyz)
+
+    @staticmethod
+    def _set(element: Any, key: str, value: str) -> None:
+        """Change a panel element only where it changes (each change is a message, and a redraw)."""
+        if getattr(element, key) != value:
+            setattr(element, key, value)
 
     def _status(self, snapshot: dict[str, Any]) -> str:
         recording = snapshot["recording"]

@@ -32,6 +32,8 @@ class LiveSession:
         plant: "pinocchio" or "mujoco".
         backend: "auto", "native" or "python" (as for ``simulate``).
         record_dir: where recordings are written (``live-<stamp>-<n>.npz``).
+        spin: spin until each step is due (the fewest missed deadlines; a core busy), else
+            sleep until shortly before.
         announce: where the session's lines go (the terminal).
 
     Attributes:
@@ -51,6 +53,7 @@ class LiveSession:
         plant: str = "pinocchio",
         backend: str = "auto",
         record_dir: str | Path = ".",
+        spin: bool = True,
         announce: Callable[[str], None] = print,
     ) -> None:
         load_viser()
@@ -69,7 +72,7 @@ class LiveSession:
         context = multiprocessing.get_context("spawn")
         self.conn, child = context.Pipe()
         self.process = context.Process(
-            target=loop.main, args=(scenario, loop.Options(plant=plant, backend=backend), child), daemon=True
+            target=loop.main, args=(scenario, loop.Options(plant=plant, backend=backend, spin=spin), child), daemon=True
         )
         self.process.start()
         child.close()
@@ -81,6 +84,7 @@ class LiveSession:
         self.url = f"http://127.0.0.1:{self.page.port}"
         self._reader = threading.Thread(target=self._read, name="live-snapshots", daemon=True)
         self._reader.start()
+        self.send(("start",))
 
     def _first(self) -> dict[str, Any]:
         """The loop's ready message (its facts), or its error."""
@@ -103,6 +107,10 @@ class LiveSession:
     def last(self) -> dict[str, Any]:
         """The last snapshot of the loop."""
         return self.page.last
+
+    def handle(self, name: str) -> Any:
+        """The page's handle of an arm's target or of an obstacle, by name."""
+        return self.page.handles.get(name) or self.page.obstacles[name]
 
     def send(self, message: tuple) -> None:
         """A command to the loop (see :mod:`.loop`)."""
@@ -140,11 +148,12 @@ class LiveSession:
                 self.changed.wait(min(left, 0.5))
         return True
 
-    def serve(self) -> None:
-        """Until Ctrl-C (or the loop's process ends)."""
+    def serve(self, seconds: float | None = None) -> None:
+        """Until Ctrl-C, the loop's process ending, or ``seconds`` [s] of wall time."""
+        end = time.monotonic() + (seconds if seconds is not None else float("inf"))
         try:
-            while self.process.is_alive():
-                self.process.join(0.5)
+            while self.process.is_alive() and time.monotonic() < end:
+                self.process.join(min(0.5, max(end - time.monotonic(), 0.0)))
         except KeyboardInterrupt:
             pass
 

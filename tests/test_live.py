@@ -1,0 +1,223 @@
+"""The live session, driven as a user would: a mouse drag on a handle in headless Chromium.
+
+The session runs for real (the loop's process paced to the wall clock, viser's page on
+127.0.0.1); the checks read the result file the page's Record button writes.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import subprocess
+import sys
+import time
+
+import numpy as np
+import pytest
+
+from virtualarm_pin.cli import main
+from virtualarm_pin.io.result import Result
+from virtualarm_pin.io.scenario import Scenario
+
+if os.environ.get("CI"):  # CI installs the extra: the browser tests must run there
+    import viser  # noqa: F401
+else:
+    pytest.importorskip("viser", reason='the live tests need viser: pip install ".[live]"')
+
+from virtualarm_pin.live.page import screen_point, screen_ray  # noqa: E402
+from virtualarm_pin.live.session import LiveSession  # noqa: E402
+
+WIDTH, HEIGHT = 1000, 700
+PANDA = """
+[robot]
+urdf = "erd:panda"
+tip = "panda_hand"
+
+[initial]
+q = [0.0, -0.5, 0.0, -2.0, 0.0, 1.6, 0.8]
+
+[[arms]]
+name = "elbow"
+at = "joint:panda_joint4"
+target = "initial"
+stiffness = 20.0
+damping = { ratio = 1.0 }
+
+[[arms]]
+name = "hand"
+at = "panda_hand"
+target = "initial"
+stiffness = 300.0
+damping = { ratio = 1.0 }
+"""
+BALL = """
+[[obstacles]]
+name = "ball"
+shape = "sphere"
+radius = 0.05
+position = [0.40, -0.30, 0.66]
+
+[avoidance]
+distance = 0.1
+"""
+
+
+def scenario_file(tmp_path, text: str):
+    path = tmp_path / "live.toml"
+    path.write_text(text)
+    return path
+
+
+def open_session(browser, session: LiveSession):
+    """The page in Chromium, connected, with its camera known to the server."""
+    page = browser.new_page(viewport={"width": WIDTH, "height": HEIGHT})
+    errors: list[str] = []
+    page.on("pageerror", lambda e: errors.append(str(e)))
+    page.goto(session.url)
+    end = time.monotonic() + 60
+    while time.monotonic() < end:
+        clients = list(session.page.server.get_clients().values())
+        if clients:
+            try:
+                clients[0].camera.fov  # noqa: B018 (known once the client sent it)
+                break
+            except Exception:
+                pass
+        time.sleep(0.2)
+    else:
+        pytest.fail("the page did not connect within 60 s")
+    # software WebGL on a shared machine: the page loads its meshes and compiles its shaders for
+    # seconds; a user's pointer would wait as well
+    quick = 0
+    while quick < 3 and time.monotonic() < end + 60:
+        began = time.monotonic()
+        page.evaluate("() => 0")
+        quick = quick + 1 if time.monotonic() - began < 0.3 else 0
+        time.sleep(0.2)
+    return page, clients[0].camera, errors
+
+
+def drag(page, camera, start: np.ndarray, end: np.ndarray, steps: int = 25, pause: float = 0.04):
+    """Press at world point ``start`` [m], move to ``end``, release; the last pixel."""
+    a = np.array(screen_point(camera, start, WIDTH, HEIGHT))
+    b = np.array(screen_point(camera, end, WIDTH, HEIGHT))
+    page.mouse.move(*a)
+    page.mouse.down()
+    for k in range(1, steps + 1):
+        page.mouse.move(*(a + (b - a) * k / steps))
+        time.sleep(pause)
+    page.mouse.up()
+    return b
+
+
+def closest_on_line(origin, direction, point, axis):
+    """The point of the line (point + s axis) closest to the ray (origin + u direction)."""
+    w = point - origin
+    b = direction @ axis
+    d, e = direction @ w, axis @ w
+    s = (b * d - e) / (1 - b * b)
+    return point + s * axis
+
+
+def record(page, session: LiveSession, seconds: float | None = None, until=None):
+    """Press Record, let the session run, press Stop recording; the result file."""
+    page.get_by_role("button", name="Record").click()
+    assert session.wait_for(lambda: session.last.get("recording") is not None, 10), "recording did not start"
+    return lambda: stop_recording(page, session)
+
+
+def stop_recording(page, session: LiveSession) -> Result:
+    page.get_by_role("button", name="Stop recording").click()
+    assert session.wait_for(lambda: bool(session.recorded), 30), f"nothing written: {session.errors}"
+    return Result.load(session.recorded[-1])
+
+
+def test_dragging_a_target_moves_the_controllers_target_and_the_arm_follows(browser, tmp_path):
+    scenario = Scenario.load(scenario_file(tmp_path, PANDA))
+    with LiveSession(scenario, record_dir=tmp_path, spin=False, announce=lambda line: None) as session:
+        page, camera, errors = open_session(browser, session)
+        start = np.array(session.handle("hand").position)
+        stop = record(page, session)
+        axis = np.array([1.0, 0.0, 0.0])  # the handle's x arrow, grabbed at 60 % of its length
+        grab = start + 0.6 * session.page.scale * axis
+        pixel = drag(page, camera, grab, grab + 0.15 * axis)
+        assert session.wait_for(lambda: "target:hand" in session.page.dropped, 10), "no drop reached the page"
+        dropped = session.page.dropped["target:hand"]
+        dropped_at = session.last["t"]
+        assert session.wait_for(lambda: session.last["t"] > dropped_at + 5.5, 30)
+        result = stop()
+    assert not errors, errors
+    # where the pointer let go: the x axis' point nearest the pointer's ray
+    expected = closest_on_line(*screen_ray(camera, pixel, WIDTH, HEIGHT), start, axis) - 0.6 * session.page.scale * axis
+    assert np.linalg.norm(dropped - expected) < 0.01, (dropped, expected)
+    assert dropped[0] - start[0] > 0.08 and np.allclose(dropped[1:], start[1:], atol=1e-9)
+    hand = result.arm_names.index("hand")
+    targets = result.X_target[:, hand]
+    np.testing.assert_allclose(targets[-1], dropped, atol=1e-12)  # the controller's target: the drop
+    moved = np.flatnonzero(np.linalg.norm(targets - targets[0], axis=1) > 0)
+    assert moved.size, "the recorded target never moved"
+    t_drop = result.t[moved[0]]
+    error = np.linalg.norm(result.X[:, hand] - targets, axis=1)
+    near = np.flatnonzero((result.t >= t_drop) & (error < 0.01))
+    assert near.size and result.t[near[0]] - t_drop <= 5.0, f"closest {error[result.t >= t_drop].min():.4f} m"
+    summary = result.summary()
+    assert summary.certified is False and "the target of 'hand' was moved by hand" in summary.not_certified_because
+
+
+def info_bound(path) -> float:
+    """The clearance bound ``virtualarm info`` prints [m]."""
+    import contextlib
+    import io
+
+    out = io.StringIO()
+    with contextlib.redirect_stdout(out):
+        assert main(["info", str(path), "--json"]) == 0
+    return float(json.loads(out.getvalue())["obstacles"]["clearance_bound"])
+
+
+def test_an_obstacle_dragged_into_the_arm_keeps_the_clearance_info_prints(browser, tmp_path):
+    path = scenario_file(tmp_path, PANDA + BALL)
+    bound = info_bound(path)
+    with LiveSession(Scenario.load(path), record_dir=tmp_path, spin=False, announce=lambda line: None) as session:
+        page, camera, errors = open_session(browser, session)
+        ball = np.array(session.handle("ball").position)
+        hand = session.last["X"][1]
+        stop = record(page, session)
+        axis = np.array([0.0, 1.0, 0.0])  # along y, through where the hand is
+        grab = ball + 0.6 * session.page.scale * axis
+        drag(page, camera, grab, grab + (hand[1] - ball[1]) * axis, steps=40, pause=0.05)
+        assert session.wait_for(lambda: "obstacle:ball" in session.page.dropped, 10)
+        dropped_at = session.last["t"]
+        assert session.wait_for(lambda: session.last["t"] > dropped_at + 2.0, 30)
+        result = stop()
+    assert not errors, errors
+    final = np.array(result.meta["scenario"]["obstacles"][0]["position"])  # the scenario's, unchanged
+    moved = session.page.dropped["obstacle:ball"]
+    assert moved[1] - ball[1] > 0.2, "the drag did not carry the ball toward the arm"
+    clearance = result.arrays["clearance"]
+    assert clearance.min() > bound > 0, (clearance.min(), bound)
+    assert clearance.min() < 0.1, "the ball never came near the arm: the test tests nothing"
+    assert "obstacle 'ball' was moved by hand" in result.summary().not_certified_because
+    assert np.allclose(final, [0.40, -0.30, 0.66])
+
+
+def test_the_live_command_serves_and_stops(tmp_path):
+    path = scenario_file(tmp_path, PANDA)
+    process = subprocess.Popen(
+        [sys.executable, "-m", "virtualarm_pin.cli", "live", str(path), "--seconds", "3"],
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        text=True,
+    )
+    try:
+        out, err = process.communicate(timeout=120)
+    finally:
+        process.kill()
+    assert process.returncode == 0, err
+    assert "http://127.0.0.1:" in out and "live session stopped" in out
+
+
+def test_live_refuses_bad_input_in_one_line(tmp_path, capsys):
+    assert main(["live", str(tmp_path / "missing.toml")]) == 2
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1 and "missing.toml" in err
