@@ -24,10 +24,14 @@ if os.environ.get("CI"):  # CI installs the extra: the browser tests must run th
 else:
     pytest.importorskip("viser", reason='the live tests need viser: pip install ".[live]"')
 
-from virtualarm_pin.live.page import screen_point, screen_ray  # noqa: E402
-from virtualarm_pin.live.session import LiveSession  # noqa: E402
+from virtualarm_pin.live.page import screen_point, screen_ray
+from virtualarm_pin.live.session import LiveSession
 
-WIDTH, HEIGHT = 1000, 700
+WIDTH, HEIGHT = 640, 480
+#: This machine has no GPU: Chromium draws in software (~250 ms a frame for the Panda's visual
+#: meshes, ~25 ms for its collision bodies). The loop sleeps between steps (the browser needs
+#: the cores) and the page is redrawn a few times a second.
+LIGHT = {"spin": False, "fps": 5, "geometry": "collision", "announce": lambda line: None}
 PANDA = """
 [robot]
 urdf = "erd:panda"
@@ -79,7 +83,7 @@ def open_session(browser, session: LiveSession):
         clients = list(session.page.server.get_clients().values())
         if clients:
             try:
-                clients[0].camera.fov  # noqa: B018 (known once the client sent it)
+                clients[0].camera.fov
                 break
             except Exception:
                 pass
@@ -87,13 +91,14 @@ def open_session(browser, session: LiveSession):
     else:
         pytest.fail("the page did not connect within 60 s")
     # software WebGL on a shared machine: the page loads its meshes and compiles its shaders for
-    # seconds; a user's pointer would wait as well
-    quick = 0
-    while quick < 3 and time.monotonic() < end + 60:
+    # seconds, and a pointer moved meanwhile waits for it; a user would wait as well
+    quick, k = 0, 0
+    while quick < 5 and time.monotonic() < end + 120:
         began = time.monotonic()
-        page.evaluate("() => 0")
-        quick = quick + 1 if time.monotonic() - began < 0.3 else 0
-        time.sleep(0.2)
+        page.mouse.move(5 + k % 2, HEIGHT - 5)  # a corner with nothing in it
+        quick = quick + 1 if time.monotonic() - began < 0.1 else 0
+        k += 1
+        time.sleep(0.1)
     return page, clients[0].camera, errors
 
 
@@ -134,7 +139,7 @@ def stop_recording(page, session: LiveSession) -> Result:
 
 def test_dragging_a_target_moves_the_controllers_target_and_the_arm_follows(browser, tmp_path):
     scenario = Scenario.load(scenario_file(tmp_path, PANDA))
-    with LiveSession(scenario, record_dir=tmp_path, spin=False, announce=lambda line: None) as session:
+    with LiveSession(scenario, record_dir=tmp_path, **LIGHT) as session:
         page, camera, errors = open_session(browser, session)
         start = np.array(session.handle("hand").position)
         stop = record(page, session)
@@ -148,7 +153,10 @@ def test_dragging_a_target_moves_the_controllers_target_and_the_arm_follows(brow
         result = stop()
     assert not errors, errors
     # where the pointer let go: the x axis' point nearest the pointer's ray
-    expected = closest_on_line(*screen_ray(camera, pixel, WIDTH, HEIGHT), start, axis) - 0.6 * session.page.scale * axis
+    expected = (
+        closest_on_line(*screen_ray(camera, pixel, WIDTH, HEIGHT), start, axis)
+        - 0.6 * session.page.scale * axis
+    )
     assert np.linalg.norm(dropped - expected) < 0.01, (dropped, expected)
     assert dropped[0] - start[0] > 0.08 and np.allclose(dropped[1:], start[1:], atol=1e-9)
     hand = result.arm_names.index("hand")
@@ -159,9 +167,16 @@ def test_dragging_a_target_moves_the_controllers_target_and_the_arm_follows(brow
     t_drop = result.t[moved[0]]
     error = np.linalg.norm(result.X[:, hand] - targets, axis=1)
     near = np.flatnonzero((result.t >= t_drop) & (error < 0.01))
+    away = np.linalg.norm(dropped - start)
+    print(
+        f"drop {away:.3f} m away; within 1 cm {result.t[near[0]] - t_drop:.2f} s later" if near.size else ""
+    )
     assert near.size and result.t[near[0]] - t_drop <= 5.0, f"closest {error[result.t >= t_drop].min():.4f} m"
     summary = result.summary()
-    assert summary.certified is False and "the target of 'hand' was moved by hand" in summary.not_certified_because
+    assert (
+        summary.certified is False
+        and "the target of 'hand' was moved by hand" in summary.not_certified_because
+    )
 
 
 def info_bound(path) -> float:
@@ -178,13 +193,13 @@ def info_bound(path) -> float:
 def test_an_obstacle_dragged_into_the_arm_keeps_the_clearance_info_prints(browser, tmp_path):
     path = scenario_file(tmp_path, PANDA + BALL)
     bound = info_bound(path)
-    with LiveSession(Scenario.load(path), record_dir=tmp_path, spin=False, announce=lambda line: None) as session:
+    with LiveSession(Scenario.load(path), record_dir=tmp_path, **LIGHT) as session:
         page, camera, errors = open_session(browser, session)
         ball = np.array(session.handle("ball").position)
         hand = session.last["X"][1]
         stop = record(page, session)
         axis = np.array([0.0, 1.0, 0.0])  # along y, through where the hand is
-        grab = ball + 0.6 * session.page.scale * axis
+        grab = ball + 0.85 * session.handle("ball").scale * axis  # out of the ball
         drag(page, camera, grab, grab + (hand[1] - ball[1]) * axis, steps=40, pause=0.05)
         assert session.wait_for(lambda: "obstacle:ball" in session.page.dropped, 10)
         dropped_at = session.last["t"]
@@ -195,6 +210,7 @@ def test_an_obstacle_dragged_into_the_arm_keeps_the_clearance_info_prints(browse
     moved = session.page.dropped["obstacle:ball"]
     assert moved[1] - ball[1] > 0.2, "the drag did not carry the ball toward the arm"
     clearance = result.arrays["clearance"]
+    print(f"clearance: smallest {clearance.min():.4f} m, bound {bound:.4f} m")
     assert clearance.min() > bound > 0, (clearance.min(), bound)
     assert clearance.min() < 0.1, "the ball never came near the arm: the test tests nothing"
     assert "obstacle 'ball' was moved by hand" in result.summary().not_certified_because

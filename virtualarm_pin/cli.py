@@ -269,6 +269,8 @@ def _live(args: argparse.Namespace) -> int:
         backend=args.backend,
         record_dir=args.record_dir,
         spin=not args.sleep,
+        fps=args.fps,
+        geometry=args.geometry,
     )
     with session:
         facts = session.facts
@@ -412,6 +414,32 @@ def _add_simulate(commands: Any) -> None:
     simulate.set_defaults(handler=_simulate)
 
 
+def _add_live(commands: Any) -> None:
+    """The ``live`` command's arguments (docs/live.md)."""
+    live = commands.add_parser("live", help="run a scenario in real time, driven by hand in the browser")
+    live.add_argument("scenario", help="scenario file (TOML) or paper:<name>")
+    live.add_argument("--plant", choices=["pinocchio", "mujoco"], help="the plant (default: the scenario's)")
+    live.add_argument(
+        "--backend", choices=["auto", "native", "python"], default="auto", help="the law's code"
+    )
+    live.add_argument("--port", type=int, default=0, help="web port on 127.0.0.1 (default: a free one)")
+    live.add_argument("--record-dir", default=".", help="where recordings are written (default: here)")
+    live.add_argument(
+        "--sleep",
+        action="store_true",
+        help="sleep between steps instead of spinning (a core less, more misses)",
+    )
+    live.add_argument(
+        "--geometry",
+        choices=["visual", "collision"],
+        default="visual",
+        help="draw the robot's visual meshes or its collision bodies (fewer triangles: software WebGL)",
+    )
+    live.add_argument("--fps", type=float, default=30.0, help="page redraws per second (default 30)")
+    live.add_argument("--seconds", type=float, default=None, help=argparse.SUPPRESS)  # tests
+    live.set_defaults(handler=_live)
+
+
 def build_parser() -> argparse.ArgumentParser:
     """The argument parser of ``virtualarm``."""
     parser = _Parser(
@@ -443,17 +471,7 @@ def build_parser() -> argparse.ArgumentParser:
     replay.add_argument("--port", type=int, default=0, help="web port on 127.0.0.1 (default: a free one)")
     replay.add_argument("--seconds", type=float, default=None, help=argparse.SUPPRESS)  # tests
     replay.set_defaults(handler=_replay)
-    live = commands.add_parser("live", help="run a scenario in real time, driven by hand in the browser")
-    live.add_argument("scenario", help="scenario file (TOML) or paper:<name>")
-    live.add_argument("--plant", choices=["pinocchio", "mujoco"], help="the plant (default: the scenario's)")
-    live.add_argument("--backend", choices=["auto", "native", "python"], default="auto", help="the law's code")
-    live.add_argument("--port", type=int, default=0, help="web port on 127.0.0.1 (default: a free one)")
-    live.add_argument("--record-dir", default=".", help="where recordings are written (default: here)")
-    live.add_argument(
-        "--sleep", action="store_true", help="sleep between steps instead of spinning (a core less, more misses)"
-    )
-    live.add_argument("--seconds", type=float, default=None, help=argparse.SUPPRESS)  # tests
-    live.set_defaults(handler=_live)
+    _add_live(commands)
     sweep = commands.add_parser("sweep", help="many runs of a base scenario on Dask")
     sweep.add_argument("sweep", help="sweep file (TOML)")
     sweep.add_argument("--out", required=True, help="folder for results.parquet")

@@ -2,14 +2,15 @@
 
 It builds the scenario's system, runs ``ctrl.step`` and the plant once per dt at the pace of
 :class:`~virtualarm_pin.live.pacing.Pacer`, and talks to the page's process over a pipe: it takes
-commands between steps and sends a snapshot of the state about 30 times a second. A process of
+commands between steps and sends a snapshot of the state ``fps`` times a second (30). A process of
 its own, so that the page's threads never hold its interpreter lock; garbage collection is
 frozen after the build (``gc.freeze``: what was built is never scanned again).
 
 Commands (tuples): ``("target", arm, xyz, quaternion | None)``, ``("obstacle", name, xyz,
 quaternion | None)``, ``("pause", bool)``, ``("reset",)``, ``("record", path | None)`` (start;
-stop and write the result file to ``path``), ``("stop",)``. Messages back: ``("ready",
-facts)`` (then it waits for ``("start",)``), ``("state", snapshot)``, ``("recorded", path, line)``, ``("error", line)``.
+stop and write the result file to ``path``), ``("stop",)``. Messages back: ``("ready", facts)``
+(then it waits for ``("start",)``), ``("state", snapshot)``, ``("recorded", path, line)``,
+``("error", line)``.
 """
 
 from __future__ import annotations
@@ -30,8 +31,8 @@ from virtualarm_pin.live.plant import PLANTS
 from virtualarm_pin.sim.record import EnergyWatch, Recorder
 from virtualarm_pin.sim.simulation import recorded_result
 
-#: How often the loop sends a snapshot [s].
-PUBLISH = 1 / 30
+#: How many snapshots the loop sends a second, by default [Hz].
+FPS = 30.0
 #: Samples per block of a recording (a recording grows by blocks).
 BLOCK = 10000
 
@@ -41,11 +42,13 @@ class Options:
     """How the live loop runs: ``plant`` "pinocchio" or "mujoco", ``backend`` as for simulate.
 
     ``spin``: spin through the whole wait for each step (else sleep until ``SPIN`` before it).
+    ``fps``: snapshots sent to the page per second [Hz] (each one redraws the browser's scene).
     """
 
     plant: str = "pinocchio"
     backend: str = "auto"
     spin: bool = True
+    fps: float = FPS
 
 
 class Recording:
@@ -89,6 +92,7 @@ class LiveLoop:
         self.plant = PLANTS[options.plant](self.system, self.config)
         self.dt = self.config.dt
         self.pacer = Pacer(self.dt, spin=self.dt if options.spin else SPIN)
+        self.publish = 1.0 / options.fps  # [s] between snapshots
         self.t, self.step_count, self.paused, self.running = 0.0, 0, False, True
         self.recording: Recording | None = None
         self.moved_targets: set[str] = set()
@@ -157,7 +161,13 @@ class LiveLoop:
             meta={"scenario": self.scenario.data, "live": True, "realtime": self.pacer.figures()},
         )
         written = result.save(Path(path))
-        self.conn.send(("recorded", str(written), f"{len(result.t)} samples, t = {result.t[0]:.3f} … {result.t[-1]:.3f} s"))
+        self.conn.send(
+            (
+                "recorded",
+                str(written),
+                f"{len(result.t)} samples, t = {result.t[0]:.3f} … {result.t[-1]:.3f} s",
+            )
+        )
 
     # -- the loop -----------------------------------------------------------------------------
 
@@ -183,7 +193,9 @@ class LiveLoop:
             "H": self.ctrl.energy(q, v),
             "lam": self.ctrl.lam,
             "paused": self.paused,
-            "recording": None if self.recording is None else self.recording.count + BLOCK * (len(self.recording.blocks) - 1),
+            "recording": None
+            if self.recording is None
+            else self.recording.count + BLOCK * (len(self.recording.blocks) - 1),
             "figures": self.pacer.figures(),
             "obstacles": self._obstacles(),
         }
@@ -191,11 +203,11 @@ class LiveLoop:
     def _obstacles(self) -> dict[str, tuple[list[float], tuple[float, ...]]]:
         """Each obstacle's position [m] and orientation (w, x, y, z) now."""
         avoidance = self.system.avoidance
-        out = {}
+        out: dict[str, tuple[list[float], tuple[float, ...]]] = {}
         for o in avoidance.obstacles if avoidance is not None else ():
             position = o.path.position(self.t)[0] if o.path is not None else o.position
             x, y, z, w = pin.Quaternion(o.rotation).coeffs()
-            out[o.name] = (list(position), (w, x, y, z))
+            out[o.name] = ([float(c) for c in position], (float(w), float(x), float(y), float(z)))
         return out
 
     def tick(self) -> None:
@@ -228,11 +240,11 @@ class LiveLoop:
             while self.conn.poll():
                 self.command(self.conn.recv())
             if self.paused:
-                time.sleep(PUBLISH)
+                time.sleep(self.publish)
             else:
                 self.tick()
             now = time.perf_counter()
-            if now - published >= PUBLISH:
+            if now - published >= self.publish:
                 self.conn.send(("state", self.snapshot()))
                 published = now
 

@@ -5,8 +5,8 @@ itself, offline, on 127.0.0.1, and sends the browser's events back: a transform 
 target (rotation rings for arms with an orientation target) and per fixed obstacle. Dropping a
 target's handle sends its pose to the loop (``set_target``); an obstacle follows its handle
 while it is dragged (``set_obstacle`` at each move: it sweeps through space, it does not jump).
-While a handle is held the snapshots do not move it. The robot is drawn from the model's visual geometry by Pinocchio's
-own ``ViserVisualizer``.
+While a handle is held the snapshots do not move it. The robot is drawn from the model's
+visual (or collision) geometry by Pinocchio's own ``ViserVisualizer``.
 
 Scene paths: ``/robot``, ``/points/<arm>`` (the arms' points), ``/targets/<arm>`` (the handles),
 ``/obstacles/<name>`` (a handle, or a frame for an obstacle on a path, with its shape below).
@@ -33,6 +33,8 @@ HISTORY = 300
 COLOURS = [(31, 119, 180), (255, 127, 14), (44, 160, 44), (214, 39, 40), (148, 103, 189),
            (140, 86, 75), (227, 119, 194), (127, 127, 127), (188, 189, 34), (23, 190, 207)]  # fmt: skip
 GREY = (170, 170, 170)
+#: A motion the page does not draw [rad or m].
+STILL = 1e-5
 #: Every how many snapshots the panel's text and plots are redrawn.
 TEXT_EVERY = 6
 INSTALL = 'the live session needs viser: pip install "virtualarm_pin[live]"'
@@ -45,6 +47,10 @@ def load_viser() -> Any:
     except ImportError:
         raise ParameterError("live", INSTALL) from None
     return viser
+
+
+def _hex(rgb: tuple[int, int, int]) -> str:
+    return "#" + "".join(f"{c:02x}" for c in rgb)
 
 
 def _xyzw(wxyz: Any) -> list[float]:
@@ -69,7 +75,9 @@ def screen_point(camera: Any, point: Any, width: int, height: int) -> tuple[floa
     return width / 2 + focal * local[0] / local[2], height / 2 + focal * local[1] / local[2]
 
 
-def screen_ray(camera: Any, pixel: tuple[float, float], width: int, height: int) -> tuple[np.ndarray, np.ndarray]:
+def screen_ray(
+    camera: Any, pixel: tuple[float, float], width: int, height: int
+) -> tuple[np.ndarray, np.ndarray]:
     """The world ray (origin [m], unit direction) through a pixel of a client's page."""
     rotation = pin.Quaternion(*camera.wxyz).matrix()
     focal = (height / 2) / np.tan(camera.fov / 2)
@@ -85,11 +93,19 @@ class LivePage:
         send: how a command reaches the loop (``send(("target", ...))``).
         port: the port on 127.0.0.1 (0: a free one).
         record_path: where the n-th recording is written: ``record_path(n)``.
+        geometry: which of the robot's geometries is drawn: "visual" (its meshes) or
+            "collision" (the bodies avoidance measures; far fewer triangles, for software WebGL).
 
     """
 
     def __init__(
-        self, system: VirtualArmSystem, send: Callable[[tuple], None], *, port: int, record_path: Callable[[int], str]
+        self,
+        system: VirtualArmSystem,
+        send: Callable[[tuple], None],
+        *,
+        port: int,
+        record_path: Callable[[int], str],
+        geometry: str = "visual",
     ) -> None:
         viser = load_viser()
         self.system, self.send, self.record_path = system, send, record_path
@@ -101,10 +117,12 @@ class LivePage:
         self.dropped: dict[str, np.ndarray] = {}  # where each handle was last dropped [m]
         self.recordings = 0
         self.last: dict[str, Any] = {}
+        self.shown: np.ndarray | None = None  # the posture drawn last
+        self.H0 = float("nan")  # H at the start [J] (the loop's, set by the session)
         self.history: deque = deque(maxlen=HISTORY)
         self.messages: list[str] = []
         self.server.scene.configure_default_lights(cast_shadow=False)  # a shadow pass per frame: no
-        self._robot()
+        self._robot(geometry)
         self._camera()
         self._targets()
         self._obstacles()
@@ -112,11 +130,12 @@ class LivePage:
 
     # -- the scene ----------------------------------------------------------------------------
 
-    def _robot(self) -> None:
+    def _robot(self, geometry: str) -> None:
         from pinocchio.visualize import ViserVisualizer
 
         robot = self.system.robot
-        self.viz = ViserVisualizer(robot.model, robot.visual_model, robot.visual_model)
+        shapes = robot.visual_model if geometry == "visual" else robot.collision_model
+        self.viz = ViserVisualizer(robot.model, shapes, shapes)
         self.viz.initViewer(viewer=self.server, loadModel=False)
         self.viz.loadViewerModel(rootNodeName="/robot")
         self.viz.display(self.system.q0)
@@ -158,9 +177,11 @@ class LivePage:
                 scale=self.scale,
                 disable_rotations=rotation is None,
                 position=tuple(target),
-                **({"wxyz": _wxyz(rotation.target_at(0.0)[0])} if rotation is not None else {}),
+                **({"wxyz": _wxyz(rotation.target_at(0.0)[0])} if rotation is not None else {}),  # type: ignore[attr-defined]
             )
-            scene.add_icosphere(f"/targets/{arm.name}/ball", radius=0.06 * self.scale, color=colour, opacity=0.5)
+            scene.add_icosphere(
+                f"/targets/{arm.name}/ball", radius=0.06 * self.scale, color=colour, opacity=0.5
+            )
             handle.on_update(self._dropped(arm.name, handle, "target", oriented=rotation is not None))
             self.handles[arm.name] = handle
 
@@ -171,7 +192,10 @@ class LivePage:
             path = f"/obstacles/{obstacle.name}"
             pose = {"position": tuple(obstacle.position), "wxyz": _wxyz(obstacle.rotation)}
             if obstacle.path is None:
-                node = self.server.scene.add_transform_controls(path, scale=self.scale, **pose)
+                _, radius = obstacle.bound()  # the arrows reach out of the shape
+                node = self.server.scene.add_transform_controls(
+                    path, scale=max(self.scale, 2 * radius), **pose
+                )
                 node.on_update(self._dropped(obstacle.name, node, "obstacle", oriented=True))
             else:
                 node = self.server.scene.add_frame(path, show_axes=False, **pose)
@@ -237,17 +261,24 @@ class LivePage:
         seconds = {"x": uplot.Scale(time=False, auto=True)}  # simulated time [s], not dates
         self.plot_H = gui.add_uplot(
             data=(*empty, np.zeros(1)),
-            series=(uplot.Series(label="t [s]"), uplot.Series(label="H [J]", stroke="black", width=2),
-                    uplot.Series(label="H(0)", stroke="gray", dash=[4, 4])),  # fmt: skip
+            series=(
+                uplot.Series(label="t [s]"),
+                uplot.Series(label="H [J]", stroke="black", width=2),
+                uplot.Series(label="H(0)", stroke="gray", dash=[4, 4]),
+            ),
             title="energy H",
             scales=seconds,
             aspect=2.0,
         )
         self.plot_errors = gui.add_uplot(
             data=(np.zeros(1), *(np.zeros(1) for _ in names)),
-            series=(uplot.Series(label="t [s]"), *(
-                uplot.Series(label=f"{n} [mm]", stroke="#%02x%02x%02x" % COLOURS[i % len(COLOURS)], width=1.5)
-                for i, n in enumerate(names))),  # fmt: skip
+            series=(
+                uplot.Series(label="t [s]"),
+                *(
+                    uplot.Series(label=f"{n} [mm]", stroke=_hex(COLOURS[i % len(COLOURS)]), width=1.5)
+                    for i, n in enumerate(names)
+                ),
+            ),
             title="errors |X - X*| [mm]",
             scales=seconds,
             aspect=2.0,
@@ -276,10 +307,13 @@ class LivePage:
         """Draw a snapshot of the loop."""
         self.last = snapshot
         self.history.append((snapshot["t"], snapshot["H"], snapshot["lam"], snapshot["errors"] * 1000))
-        with self.server.atomic():
-            self.viz.display(self.system.robot.to_q(snapshot["q"]))
+        with self.server.atomic():  # only what moved: each change redraws the browser's scene
+            q = snapshot["q"]
+            if self.shown is None or np.max(np.abs(q - self.shown)) > STILL:
+                self.viz.display(self.system.robot.to_q(q))
+                self.shown = q
             for i, name in enumerate(self.handles):
-                self.points[name].position = tuple(snapshot["X"][i])
+                self._place(self.points[name], snapshot["X"][i])
                 if f"target:{name}" not in self.held:
                     self._place(self.handles[name], snapshot["targets"][i])
             for name, (position, wxyz) in snapshot.get("obstacles", {}).items():
@@ -295,7 +329,7 @@ class LivePage:
     @staticmethod
     def _place(node: Any, position: Any, wxyz: Any = None) -> None:
         """Move a handle where it moved (a handle moved is redrawn by the browser: only then)."""
-        if not np.allclose(node.position, position, rtol=0, atol=1e-6):
+        if not np.allclose(node.position, position, rtol=0, atol=STILL):
             node.position = tuple(float(c) for c in position)
         if wxyz is not None and not np.allclose(node.wxyz, wxyz, rtol=0, atol=1e-9):
             node.wxyz = tuple(float(c) for c in wxyz)
@@ -326,8 +360,7 @@ class LivePage:
 
     def _plots(self) -> None:
         t, H, lam, errors = (np.array(c) for c in zip(*self.history))
-        H0 = self.H0 if hasattr(self, "H0") else H[0]
-        self.plot_H.data = (t, H, np.full_like(t, H0))
+        self.plot_H.data = (t, H, np.full_like(t, self.H0))
         self.plot_errors.data = (t, *errors.T)
         self.plot_lam.data = (t, lam)
 

@@ -7,13 +7,24 @@ itself, as the bundled plants do.
 
 from __future__ import annotations
 
-from typing import Any
+from collections.abc import Callable
+from typing import Any, Protocol
 
 import numpy as np
 import pinocchio as pin
 
 from virtualarm_pin.io.config import SimConfig
 from virtualarm_pin.system import VirtualArmSystem
+
+
+class Plant(Protocol):
+    """What the live loop steps: a state, a step under tau, a reset."""
+
+    name: str
+
+    def reset(self) -> None: ...
+    def state(self) -> tuple[np.ndarray, np.ndarray]: ...
+    def step(self, tau: np.ndarray) -> None: ...
 
 
 class PinocchioPlant:
@@ -77,4 +88,7 @@ class MujocoPlant:
         self.mujoco.mj_step(self.model, self.data)
 
 
-PLANTS = {"pinocchio": PinocchioPlant, "mujoco": MujocoPlant}
+PLANTS: dict[str, Callable[[VirtualArmSystem, SimConfig], Plant]] = {
+    "pinocchio": PinocchioPlant,
+    "mujoco": MujocoPlant,
+}

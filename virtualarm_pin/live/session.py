@@ -19,6 +19,8 @@ from virtualarm_pin.io.scenario import Scenario
 from virtualarm_pin.live import loop
 from virtualarm_pin.live.page import LivePage, load_viser
 
+#: What the page can draw of the robot.
+GEOMETRIES = ("visual", "collision")
 #: How long the loop's process may take to build the system [s].
 START_TIMEOUT = 120.0
 
@@ -34,6 +36,8 @@ class LiveSession:
         record_dir: where recordings are written (``live-<stamp>-<n>.npz``).
         spin: spin until each step is due (the fewest missed deadlines; a core busy), else
             sleep until shortly before.
+        fps: how often the page is redrawn [Hz].
+        geometry: "visual" or "collision": what the page draws of the robot.
         announce: where the session's lines go (the terminal).
 
     Attributes:
@@ -54,9 +58,17 @@ class LiveSession:
         backend: str = "auto",
         record_dir: str | Path = ".",
         spin: bool = True,
+        fps: float = loop.FPS,
+        geometry: str = "visual",
         announce: Callable[[str], None] = print,
     ) -> None:
         load_viser()
+        if not 0 < fps <= 120:
+            raise ParameterError("--fps", f"must be in (0, 120] [Hz], got {fps!r}")
+        if geometry not in GEOMETRIES:
+            raise ParameterError(
+                "--geometry", f"unknown geometry {geometry!r}; valid: {', '.join(GEOMETRIES)}"
+            )
         if plant not in loop.PLANTS:
             raise ParameterError("--plant", f"unknown plant {plant!r}; valid: {', '.join(loop.PLANTS)}")
         if plant == "mujoco":
@@ -72,14 +84,22 @@ class LiveSession:
         context = multiprocessing.get_context("spawn")
         self.conn, child = context.Pipe()
         self.process = context.Process(
-            target=loop.main, args=(scenario, loop.Options(plant=plant, backend=backend, spin=spin), child), daemon=True
+            target=loop.main,
+            args=(scenario, loop.Options(plant=plant, backend=backend, spin=spin, fps=fps), child),
+            daemon=True,
         )
         self.process.start()
         child.close()
         self.facts = self._first()
         stamp = time.strftime("%Y%m%d-%H%M%S")
         folder = Path(record_dir)
-        self.page = LivePage(system, self.send, port=port, record_path=lambda n: str(folder / f"live-{stamp}-{n}.npz"))
+        self.page = LivePage(
+            system,
+            self.send,
+            port=port,
+            record_path=lambda n: str(folder / f"live-{stamp}-{n}.npz"),
+            geometry=geometry,
+        )
         self.page.H0 = self.facts["H0"]
         self.url = f"http://127.0.0.1:{self.page.port}"
         self._reader = threading.Thread(target=self._read, name="live-snapshots", daemon=True)
