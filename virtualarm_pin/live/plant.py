@@ -22,9 +22,15 @@ class Plant(Protocol):
 
     name: str
 
-    def reset(self) -> None: ...
-    def state(self) -> tuple[np.ndarray, np.ndarray]: ...
-    def step(self, tau: np.ndarray) -> None: ...
+    def reset(self) -> None:
+        """Back to the start posture, at rest."""
+
+    def state(self) -> tuple[np.ndarray, np.ndarray]:
+        """(one value per joint [rad or m], velocities [rad/s or m/s])."""
+        ...
+
+    def step(self, tau: np.ndarray) -> None:
+        """One step under tau [N m]."""
 
 
 class PinocchioPlant:
