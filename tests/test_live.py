@@ -24,7 +24,7 @@ if os.environ.get("CI"):  # CI installs the extra: the browser tests must run th
 else:
     pytest.importorskip("viser", reason='the live tests need viser: pip install ".[live]"')
 
-from virtualarm_pin.live.page import screen_point, screen_ray
+from virtualarm_pin.live.page import GREY, screen_point, screen_ray
 from virtualarm_pin.live.session import LiveSession
 
 WIDTH, HEIGHT = 640, 480
@@ -237,3 +237,29 @@ def test_live_refuses_bad_input_in_one_line(tmp_path, capsys):
     assert main(["live", str(tmp_path / "missing.toml")]) == 2
     err = capsys.readouterr().err
     assert err.count("\n") == 1 and "missing.toml" in err
+
+
+def test_the_page_kills_and_restarts_a_node_and_the_arm_greys_out_meanwhile(browser, tmp_path):
+    path = scenario_file(tmp_path, PANDA)
+    with LiveSession(Scenario.load(path), record_dir=tmp_path, nodes=True, **LIGHT) as session:
+        page, _, errors = open_session(browser, session)
+        hand = [a.name for a in session.page.system.resolved].index("hand")
+        stop = record(page, session)
+        page.get_by_role("button", name="kill hand").click()
+        assert session.wait_for(lambda: not session.last["alive"][hand], 20), (
+            "the hand's node did not drop out"
+        )
+        assert session.page.points["hand"].color == GREY
+        assert session.last["nodes"]["hand"] is False and session.last["alive"][0]
+        page.get_by_role("button", name="restart hand").click()
+        assert session.wait_for(lambda: session.last["alive"][hand], 60), (
+            "the restarted node was not taken in"
+        )
+        assert session.page.points["hand"].color != GREY
+        result = stop()
+    assert not errors, errors
+    alive = result.arrays["alive"][:, hand]
+    gone = np.flatnonzero(~alive)
+    assert gone.size and alive[gone[-1] + 1 :].any(), "the record shows no gap and return of the hand's node"
+    assert result.arrays["alive"][:, 0].all()
+    assert result.summary().H_end <= result.summary().H_start * 1.01

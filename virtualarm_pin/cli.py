@@ -271,6 +271,7 @@ def _live(args: argparse.Namespace) -> int:
         spin=not args.sleep,
         fps=args.fps,
         geometry=args.geometry,
+        nodes=args.nodes == "spawn",
     )
     with session:
         facts = session.facts
@@ -434,6 +435,11 @@ def _add_live(commands: Any) -> None:
         choices=["visual", "collision"],
         default="visual",
         help="draw the robot's visual meshes or its collision bodies (fewer triangles: software WebGL)",
+    )
+    live.add_argument(
+        "--nodes",
+        choices=["spawn"],
+        help="each arm on a node process of its own (the page kills and restarts them)",
     )
     live.add_argument("--fps", type=float, default=30.0, help="page redraws per second (default 30)")
     live.add_argument("--seconds", type=float, default=None, help=argparse.SUPPRESS)  # tests

@@ -80,6 +80,13 @@ class Controller:
         """The multiplier's state s (eqs. (17)-(19))."""
         return float(self._loop.s) if self._loop is not None else self._s
 
+    @s.setter
+    def s(self, value: float) -> None:
+        """Put the multiplier's state at ``value`` (a loop whose delta comes from elsewhere: nodes)."""
+        if self._loop is not None:
+            self._loop.s = float(value)
+        self._s = float(value)
+
     @property
     def lam(self) -> float:
         """Lambda = g(s), the multiplier the next step uses."""

@@ -62,7 +62,7 @@ def stop_processes(processes: dict[str, subprocess.Popen]) -> None:
             process.wait()
 
 
-def _ended(processes: dict[str, subprocess.Popen], plant: Plant) -> str | None:
+def ended_early(processes: dict[str, subprocess.Popen], plant: Plant) -> str | None:
     """Why waiting for the nodes is pointless: a spawned node that ended before it joined."""
     for (name, process), joined in zip(
         processes.items(), (plant.joined[plant.names.index(n)] for n in processes)
@@ -134,7 +134,7 @@ def run_distributed(
     plant = Plant(system, endpoint, deadline=deadline, keys=key_set)
     processes = spawn_nodes(scenario.source, names, plant.endpoint, keys, insecure=is_open) if spawn else {}
     try:
-        plant.wait_for_nodes(join_timeout, give_up=lambda: _ended(processes, plant))
+        plant.wait_for_nodes(join_timeout, give_up=lambda: ended_early(processes, plant))
 
         def source(step: int, t: float, q: np.ndarray, v: np.ndarray, lam: float):
             for name in [n for n, at in kills.items() if t >= at - 1e-12]:

@@ -24,8 +24,10 @@ from typing import Any
 import numpy as np
 import pinocchio as pin
 
-from virtualarm_pin.exceptions import VirtualArmError
+from virtualarm_pin.exceptions import ParameterError, VirtualArmError
+from virtualarm_pin.distributed.plant import NodesLost
 from virtualarm_pin.io.scenario import Scenario
+from virtualarm_pin.live.nodes import LiveNodes
 from virtualarm_pin.live.pacing import SPIN, Pacer
 from virtualarm_pin.live.plant import PLANTS
 from virtualarm_pin.sim.record import EnergyWatch, Recorder
@@ -43,12 +45,14 @@ class Options:
 
     ``spin``: spin through the whole wait for each step (else sleep until ``SPIN`` before it).
     ``fps``: snapshots sent to the page per second [Hz] (each one redraws the browser's scene).
+    ``nodes``: the arms' torques from a node process each (:mod:`.nodes`).
     """
 
     plant: str = "pinocchio"
     backend: str = "auto"
     spin: bool = True
     fps: float = FPS
+    nodes: bool = False
 
 
 class Recording:
@@ -62,13 +66,17 @@ class Recording:
         self.moved: set[str] = set()  # what was moved by hand while it ran
         self.started = time.perf_counter()
 
-    def add(self, ctrl: Any, t: float, q: np.ndarray, v: np.ndarray) -> None:
-        """The last step's sample at (q, v), time t [s]."""
+    def add(
+        self, ctrl: Any, t: float, q: np.ndarray, v: np.ndarray, *, tau: np.ndarray, alive: np.ndarray
+    ) -> None:
+        """The last step's sample at (q, v), time t [s], with the tau applied and who gave it."""
         if not self.blocks or self.count == BLOCK:
             model = self.system.model
             self.blocks.append(Recorder(BLOCK, nq=model.nq, m=model.nv, n=self.system.n_arms))
             self.count = 0
-        ctrl.record(self.blocks[-1], self.count, t, q, v)
+        block = self.blocks[-1]
+        ctrl.record(block, self.count, t, q, v)
+        block.arrays["tau"][self.count], block.arrays["alive"][self.count] = tau, alive
         self.count += 1
 
     def arrays(self) -> dict[str, np.ndarray]:
@@ -98,6 +106,9 @@ class LiveLoop:
         self.moved_targets: set[str] = set()
         q, v = self.plant.state()
         self.H0 = self.ctrl.energy(q, v)
+        self.nodes = LiveNodes(scenario_file(scenario), self.system) if options.nodes else None
+        self.s = self.ctrl.s  # with nodes: the multiplier's state, from the nodes' delta
+        self._data = self.system.model.createData()
 
     # -- commands -----------------------------------------------------------------------------
 
@@ -105,7 +116,17 @@ class LiveLoop:
         """Carry out one command of the page (see the module's docstring)."""
         kind, *args = message
         try:
-            if kind == "target":
+            if kind in ("target", "obstacle") and self.nodes is not None:
+                raise ParameterError(
+                    kind, "on nodes the scenario's targets and obstacles stay: each node keeps its own"
+                )
+            if kind in ("kill", "restart") and self.nodes is None:
+                raise ParameterError(kind, "this session runs without nodes (virtualarm live --nodes spawn)")
+            if kind == "kill":
+                self.nodes.kill(args[0])  # type: ignore[union-attr]
+            elif kind == "restart":
+                self.nodes.restart(args[0])  # type: ignore[union-attr]
+            elif kind == "target":
                 name, xyz, quaternion = args
                 self.ctrl.set_target(name, xyz, orientation=quaternion)
                 self.moved_targets.add(name)
@@ -132,6 +153,7 @@ class LiveLoop:
     def reset(self) -> None:
         """Start posture, targets and obstacles of the scenario, s0, time 0."""
         self.ctrl.reset()
+        self.s = self.ctrl.s
         self.plant.reset()
         self.t, self.step_count = 0.0, 0
         self.moved_targets = set()
@@ -178,6 +200,7 @@ class LiveLoop:
             "backend": self.ctrl.backend,
             "plant": self.plant.name,
             "H0": self.H0,
+            "nodes": self.nodes is not None,
         }
 
     def snapshot(self) -> dict[str, Any]:
@@ -198,7 +221,15 @@ class LiveLoop:
             else self.recording.count + BLOCK * (len(self.recording.blocks) - 1),
             "figures": self.pacer.figures(),
             "obstacles": self._obstacles(),
+            "alive": self._alive().tolist(),
+            "nodes": None if self.nodes is None else {n: self.nodes.running(n) for n in self.nodes.names},
         }
+
+    def _alive(self) -> np.ndarray:
+        """Which arms' torques the last step applied."""
+        if self.nodes is None:
+            return np.ones(self.system.n_arms, dtype=bool)
+        return self.nodes.alive
 
     def _obstacles(self) -> dict[str, tuple[list[float], tuple[float, ...]]]:
         """Each obstacle's position [m] and orientation (w, x, y, z) now."""
@@ -215,17 +246,37 @@ class LiveLoop:
         self.pacer.wait()
         q, v = self.plant.state()
         began = time.perf_counter()
-        tau = self.ctrl.step(q, v, self.dt)
+        if self.nodes is None:
+            tau = self.ctrl.step(q, v, self.dt)
+        else:
+            tau = self.nodes_step(q, v)
         latency = time.perf_counter() - began
         recording = self.recording
         if recording is not None:
             recording.watch.add(self.ctrl.energy(q, v))
             if self.step_count % self.config.record_every == 0:
-                recording.add(self.ctrl, self.t, q, v)
+                recording.add(self.ctrl, self.t, q, v, tau=tau, alive=self._alive())
         self.plant.step(tau)
         self.t += self.dt
         self.step_count += 1
         self.pacer.done(latency)
+
+    def nodes_step(self, q: np.ndarray, v: np.ndarray) -> np.ndarray:
+        """Tau of the nodes alive at (q, v); s advanced by eq. (19) with their delta.
+
+        The controller of this process evaluates the same step (its lambda put at the nodes'):
+        the arms' points, H and the record are its.
+        """
+        assert self.nodes is not None
+        system = self.system
+        q_config = system.robot.to_q(q)
+        lam = system.multiplier.value(self.s)
+        tau, delta = self.nodes.step(self.step_count, q_config, v, lam)
+        self.ctrl.s = self.s
+        self.ctrl.step(q, v, self.dt)
+        Q = system.potential.evaluate(system.model, self._data, q_config)[0]
+        self.s += self.dt * system.multiplier.rate(self.s, float(np.linalg.norm(delta)), Q)  # (19)
+        return tau
 
     def run(self) -> None:
         """Until the page says stop (or goes away)."""
@@ -241,12 +292,31 @@ class LiveLoop:
                 self.command(self.conn.recv())
             if self.paused:
                 time.sleep(self.publish)
+                if self.nodes is not None:
+                    self.nodes.keep_alive()
             else:
-                self.tick()
+                try:
+                    self.tick()
+                except NodesLost as exc:  # no arm is controlled: hold still until a node is back
+                    self.paused = True
+                    self.conn.send(("error", f"{exc}: paused (restart a node, then resume)"))
             now = time.perf_counter()
             if now - published >= self.publish:
                 self.conn.send(("state", self.snapshot()))
                 published = now
+
+
+def scenario_file(scenario: Scenario) -> str:
+    """What the nodes load: the scenario's file (or ``paper:<name>``).
+
+    Raises:
+        ParameterError: a scenario that exists only in memory.
+
+    """
+    source = scenario.source
+    if source.startswith("paper:") or Path(source).is_file():
+        return source
+    raise ParameterError("--nodes", f"nodes load the scenario from its file; {source!r} is none")
 
 
 def main(scenario: Scenario, options: Options, conn: Any) -> None:
@@ -260,3 +330,8 @@ def main(scenario: Scenario, options: Options, conn: Any) -> None:
         loop.run()
     except (EOFError, BrokenPipeError, KeyboardInterrupt):  # the page's process went away
         pass
+    except VirtualArmError as exc:  # no node left, say
+        conn.send(("error", f"the loop stopped: {exc}"))
+    finally:
+        if loop.nodes is not None:
+            loop.nodes.close()

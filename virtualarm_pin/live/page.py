@@ -95,6 +95,7 @@ class LivePage:
         record_path: where the n-th recording is written: ``record_path(n)``.
         geometry: which of the robot's geometries is drawn: "visual" (its meshes) or
             "collision" (the bodies avoidance measures; far fewer triangles, for software WebGL).
+        nodes: the session runs on nodes: a button per arm kills or restarts its node.
 
     """
 
@@ -106,6 +107,7 @@ class LivePage:
         port: int,
         record_path: Callable[[int], str],
         geometry: str = "visual",
+        nodes: bool = False,
     ) -> None:
         viser = load_viser()
         self.system, self.send, self.record_path = system, send, record_path
@@ -127,6 +129,7 @@ class LivePage:
         self._targets()
         self._obstacles()
         self._gui()
+        self.node_buttons = self._nodes() if nodes else {}
 
     # -- the scene ----------------------------------------------------------------------------
 
@@ -294,6 +297,19 @@ class LivePage:
         self.reset.on_click(lambda _: self.send(("reset",)))
         self.record.on_click(lambda _: self._record())
 
+    def _nodes(self) -> dict[str, Any]:
+        """A button per arm: kill its node, or restart it."""
+        buttons = {}
+        with self.server.gui.add_folder("Nodes"):
+            for arm in self.system.resolved:
+                button = self.server.gui.add_button(f"kill {arm.name}")
+                button.on_click(self._node_click(arm.name, button))
+                buttons[arm.name] = button
+        return buttons
+
+    def _node_click(self, name: str, button: Any) -> Callable[[Any], None]:
+        return lambda _: self.send(("kill" if button.label.startswith("kill") else "restart", name))
+
     def _record(self) -> None:
         if self.last.get("recording") is None:
             self.send(("record", None))
@@ -314,11 +330,15 @@ class LivePage:
                 self.shown = q
             for i, name in enumerate(self.handles):
                 self._place(self.points[name], snapshot["X"][i])
+                colour = COLOURS[i % len(COLOURS)] if snapshot["alive"][i] else GREY  # its node gone: grey
+                self._set(self.points[name], "color", colour)
                 if f"target:{name}" not in self.held:
                     self._place(self.handles[name], snapshot["targets"][i])
             for name, (position, wxyz) in snapshot.get("obstacles", {}).items():
                 if f"obstacle:{name}" not in self.held:
                     self._place(self.obstacles[name], position, wxyz)
+        for name, running in (snapshot["nodes"] or {}).items():
+            self._set(self.node_buttons[name], "label", f"{'kill' if running else 'restart'} {name}")
         self._set(self.pause, "label", "Resume" if snapshot["paused"] else "Pause")
         self._set(self.record, "label", "Record" if snapshot["recording"] is None else "Stop recording")
         if len(self.history) % TEXT_EVERY == 0:  # text and plots a few times a second
@@ -335,7 +355,7 @@ class LivePage:
             node.wxyz = tuple(float(c) for c in wxyz)
 
     @staticmethod
-    def _set(element: Any, key: str, value: str) -> None:
+    def _set(element: Any, key: str, value: Any) -> None:
         """Change a panel element only where it changes (each change is a message, and a redraw)."""
         if getattr(element, key) != value:
             setattr(element, key, value)

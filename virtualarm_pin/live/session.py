@@ -38,6 +38,8 @@ class LiveSession:
             sleep until shortly before.
         fps: how often the page is redrawn [Hz].
         geometry: "visual" or "collision": what the page draws of the robot.
+        nodes: each arm's torque from a node process of its own, which the page can kill and
+            restart (:mod:`.nodes`).
         announce: where the session's lines go (the terminal).
 
     Attributes:
@@ -60,6 +62,7 @@ class LiveSession:
         spin: bool = True,
         fps: float = loop.FPS,
         geometry: str = "visual",
+        nodes: bool = False,
         announce: Callable[[str], None] = print,
     ) -> None:
         load_viser()
@@ -85,7 +88,11 @@ class LiveSession:
         self.conn, child = context.Pipe()
         self.process = context.Process(
             target=loop.main,
-            args=(scenario, loop.Options(plant=plant, backend=backend, spin=spin, fps=fps), child),
+            args=(
+                scenario,
+                loop.Options(plant=plant, backend=backend, spin=spin, fps=fps, nodes=nodes),
+                child,
+            ),
             daemon=True,
         )
         self.process.start()
@@ -99,6 +106,7 @@ class LiveSession:
             port=port,
             record_path=lambda n: str(folder / f"live-{stamp}-{n}.npz"),
             geometry=geometry,
+            nodes=self.facts["nodes"],
         )
         self.page.H0 = self.facts["H0"]
         self.url = f"http://127.0.0.1:{self.page.port}"
