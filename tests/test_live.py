@@ -18,6 +18,7 @@ import pytest
 from virtualarm_pin.cli import main
 from virtualarm_pin.io.result import Result
 from virtualarm_pin.io.scenario import Scenario
+from virtualarm_pin.law.obstacles import Repulsion
 
 if os.environ.get("CI"):  # CI installs the extra: the browser tests must run there
     import viser  # noqa: F401
@@ -215,6 +216,16 @@ def test_an_obstacle_dragged_into_the_arm_keeps_the_clearance_info_prints(browse
     assert clearance.min() < 0.1, "the ball never came near the arm: the test tests nothing"
     assert "obstacle 'ball' was moved by hand" in result.summary().not_certified_because
     assert np.allclose(final, [0.40, -0.30, 0.66])
+    # the replay poses the ball where it was at each sample: at the start, and where it was dropped
+    scene = Repulsion.scene(result, result.robot())
+    q = result.robot().to_q(result.q[-1])
+    at = {
+        t: dict((path, pose) for path, pose, _ in scene.show(q, t))["obstacles/ball"]
+        for t in result.t[[0, -1]]
+    }
+    np.testing.assert_allclose(at[result.t[0]][:3, 3], ball, atol=1e-12)
+    np.testing.assert_allclose(at[result.t[-1]][:3, 3], moved, atol=1e-12)
+    assert "obstacles/ball" not in [path for path, *_ in scene.fixed]
 
 
 def test_the_live_command_serves_and_stops(tmp_path):

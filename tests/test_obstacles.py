@@ -29,6 +29,7 @@ from virtualarm_pin.law.obstacles import (
     clearance_bound,
     watched_bodies,
 )
+from virtualarm_pin.law.paths import parse_path
 from virtualarm_pin.law.subsystem import Subsystem
 
 needs_native = pytest.mark.skipif(not native.available(), reason="the compiled extension is not built")
@@ -509,6 +510,19 @@ def test_a_run_with_an_obstacle_on_a_path_is_the_same_on_both_loops_and_not_cert
         assert runs["native"].meta["backend"] == "native"
         assert np.abs(runs["native"].q - python.q).max() <= 1e-9
         assert np.abs(runs["native"].clearance - python.clearance).max() <= 1e-9
+
+
+def test_the_replay_poses_an_obstacle_on_a_path_where_the_path_is_at_each_sample():
+    result = example(
+        obstacles=[MOVING], avoidance={"distance": 0.12, "gain": 2.0}, sim={"duration": 1.5}
+    ).run()
+    scene = Repulsion.scene(result, result.robot())
+    assert "obstacles/ball" not in [path for path, *_ in scene.fixed]
+    path = parse_path(MOVING["position"], "ball")
+    q = result.robot().to_q(result.q[0])
+    for t in (0.0, 0.7, 1.5):
+        pose = dict((p, pose) for p, pose, _ in scene.show(q, t))["obstacles/ball"]
+        np.testing.assert_allclose(pose[:3, 3], path.position(t)[0], atol=1e-12)
 
 
 def test_an_obstacle_on_a_path_is_refused_where_it_cannot_move(tmp_path, capsys):

@@ -33,11 +33,12 @@ non-negative, U_bo(d) <= H(0) for every pair: the clearance stays above
 
 from __future__ import annotations
 
+import bisect
 import dataclasses
 import functools
 import math
 import warnings
-from collections.abc import Mapping, Sequence
+from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass
 from typing import Any, ClassVar
 
@@ -639,7 +640,11 @@ class Repulsion(Term):
 
     @classmethod
     def scene(cls, result: Any, robot: Any) -> Scene:
-        """The obstacles in dark grey, and each body of the robot tinted red while within d0 of one."""
+        """The obstacles in dark grey, and each body of the robot tinted red while within d0 of one.
+
+        An obstacle on a path (the scenario's) or moved during the run (a live session's
+        ``obstacle_moves`` in the meta) is posed at each sample's time.
+        """
         obstacles = [
             Obstacle(
                 o["name"],
@@ -654,10 +659,15 @@ class Repulsion(Term):
         config = AvoidanceConfig(**result.meta.get("avoidance", {}))
         avoidance = Avoidance(obstacles, bodies, config)
         model, data = robot.model, robot.model.createData()
+        poses = _poses_in_time(result.meta, [o.name for o in obstacles])
 
-        def show(q: np.ndarray) -> list[tuple[str, np.ndarray, bool]]:
+        def show(q: np.ndarray, t: float) -> list[tuple[str, np.ndarray, bool]]:
             pin.forwardKinematics(model, data, q)
             shown = []
+            for index, pose_at in poses.items():
+                placement = pose_at(t)
+                avoidance.move(index, placement)
+                shown.append((f"obstacles/{obstacles[index].name}", placement.homogeneous, True))
             for k, body in enumerate(bodies):
                 close = bool(avoidance.body_clearance(data, k) < config.distance)
                 if close:
@@ -667,9 +677,11 @@ class Repulsion(Term):
                 )
             return shown
 
+        grey = [(f"obstacles/{o.name}", o, 0x3A3A3A, 0.8) for o in obstacles]  # darker than any arm
         return Scene(
-            fixed=[(f"obstacles/{o.name}", o, 0x3A3A3A, 0.8) for o in obstacles],  # darker than any arm
-            moving=[(f"near/{b.name}", b, 0xFF2020, 0.55) for b in bodies],
+            fixed=[shape for index, shape in enumerate(grey) if index not in poses],
+            moving=[shape for index, shape in enumerate(grey) if index in poses]
+            + [(f"near/{b.name}", b, 0xFF2020, 0.55) for b in bodies],
             show=show,
             facts=lambda: {"obstacles": [o.name for o in obstacles], "near": sorted(ever)},
         )
@@ -930,6 +942,40 @@ def certifying_gain(config: AvoidanceConfig, clearance: float, rest: float, unit
     """
     phi = float(dataclasses.replace(config, gain=1.0).profile(np.array(clearance))[0])  # U per unit gain
     return rest / (phi - unit) if phi > unit else None
+
+
+def _poses_in_time(meta: dict[str, Any], names: list[str]) -> dict[int, Callable[[float], pin.SE3]]:
+    """Obstacle index -> its world pose at time t [s], for those that move in a run.
+
+    From the scenario's paths (``position = { waypoints, times }``) and the moves a live
+    session recorded (``obstacle_moves``: [t, name, position, quaternion x y z w], by time).
+    """
+    tables = {o.get("name"): o for o in meta.get("scenario", {}).get("obstacles", []) or []}
+    moves: dict[str, list[tuple[float, pin.SE3]]] = {}
+    for t, name, position, quaternion in meta.get("obstacle_moves", []):
+        moves.setdefault(name, []).append((float(t), pin.XYZQUATToSE3(np.r_[position, quaternion])))
+    out: dict[int, Callable[[float], pin.SE3]] = {}
+    for index, name in enumerate(names):
+        table = tables.get(name, {})
+        if name in moves:
+            times = [t for t, _ in moves[name]]
+            placements = [p for _, p in moves[name]]
+            out[index] = _held(times, placements)
+        elif isinstance(table.get("position"), dict):
+            path = parse_path(table["position"], f"obstacles.{name}.position")
+            rotation = rotation_of(table.get("orientation", [0, 0, 0, 1]), f"obstacles.{name}.orientation")
+            out[index] = _on_path(path, rotation)
+    return out
+
+
+def _held(times: list[float], placements: list[pin.SE3]) -> Callable[[float], pin.SE3]:
+    """The placement of the last move at or before t (the first before any)."""
+    return lambda t: placements[max(bisect.bisect_right(times, t) - 1, 0)]
+
+
+def _on_path(path: Path, rotation: np.ndarray) -> Callable[[float], pin.SE3]:
+    """The placement of a path's centre at t, at a fixed rotation."""
+    return lambda t: pin.SE3(rotation, path.position(t)[0])
 
 
 def obstacles_meta(system: Any) -> dict[str, Any]:

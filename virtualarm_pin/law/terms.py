@@ -143,14 +143,15 @@ class Scene:
     Attributes:
         fixed: shapes at their own placement in the world.
         moving: shapes drawn on the robot, posed and shown by ``show``.
-        show: for a configuration q (nq,), each moving shape's (path, world pose (4, 4), shown).
+        show: for a configuration q (nq,) at time t [s], each moving shape's (path, world pose
+            (4, 4), shown).
         facts: what the replay reports of it when it is built (for tests and notebooks).
 
     """
 
     fixed: list[tuple[str, Any, int, float]]
     moving: list[tuple[str, Any, int, float]]
-    show: Callable[[np.ndarray], list[tuple[str, np.ndarray, bool]]]
+    show: Callable[[np.ndarray, float], list[tuple[str, np.ndarray, bool]]]
     facts: Callable[[], dict[str, Any]]
 
 

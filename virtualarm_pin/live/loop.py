@@ -7,9 +7,10 @@ its own, so that the page's threads never hold its interpreter lock; garbage col
 frozen after the build (``gc.freeze``: what was built is never scanned again).
 
 Commands (tuples): ``("target", arm, xyz, quaternion | None)``, ``("obstacle", name, xyz,
-quaternion | None)``, ``("pause", bool)``, ``("reset",)``, ``("record", path | None)`` (start;
-stop and write the result file to ``path``), ``("stop",)``. Messages back: ``("ready", facts)``
-(then it waits for ``("start",)``), ``("state", snapshot)``, ``("recorded", path, line)``,
+quaternion | None)``, ``("pause", bool)``, ``("reset",)``, ``("record", path | None)`` (start a
+recording into ``path``; None: stop and write it; a reset also ends it), ``("kill", arm)``,
+``("restart", arm)`` (with nodes), ``("stop",)``. Messages back: ``("ready", facts)`` (then it
+waits for ``("start",)``), ``("state", snapshot)``, ``("recorded", path, line)``,
 ``("error", line)``.
 """
 
@@ -24,8 +25,8 @@ from typing import Any
 import numpy as np
 import pinocchio as pin
 
-from virtualarm_pin.exceptions import ParameterError, VirtualArmError
 from virtualarm_pin.distributed.plant import NodesLost
+from virtualarm_pin.exceptions import ParameterError, VirtualArmError
 from virtualarm_pin.io.scenario import Scenario
 from virtualarm_pin.live.nodes import LiveNodes
 from virtualarm_pin.live.pacing import SPIN, Pacer
@@ -58,13 +59,15 @@ class Options:
 class Recording:
     """The samples of a recording, in blocks of :data:`BLOCK`, and H over its steps."""
 
-    def __init__(self, system: Any) -> None:
-        self.system = system
+    def __init__(self, system: Any, path: str) -> None:
+        self.system, self.path = system, path
         self.blocks: list[Recorder] = []
         self.count = 0  # samples in the last block
         self.watch = EnergyWatch()
         self.moved: set[str] = set()  # what was moved by hand while it ran
+        self.obstacle_moves: list[tuple[float, str, list[float], list[float]]] = []  # (t, name, xyz, xyzw)
         self.started = time.perf_counter()
+        self.t0 = float("nan")  # the session's time at the first sample [s]
 
     def add(
         self, ctrl: Any, t: float, q: np.ndarray, v: np.ndarray, *, tau: np.ndarray, alive: np.ndarray
@@ -75,13 +78,26 @@ class Recording:
             self.blocks.append(Recorder(BLOCK, nq=model.nq, m=model.nv, n=self.system.n_arms))
             self.count = 0
         block = self.blocks[-1]
+        if self.samples == 0:
+            self.t0 = t
         ctrl.record(block, self.count, t, q, v)
         block.arrays["tau"][self.count], block.arrays["alive"][self.count] = tau, alive
         self.count += 1
 
+    def move(self, t: float, name: str, before: tuple, after: tuple) -> None:
+        """Obstacle ``name`` moved at t [s] from ``before`` to ``after`` ((xyz, wxyz) each)."""
+        if not any(m[1] == name for m in self.obstacle_moves):  # where it was until then
+            self.obstacle_moves.append((self.t0 if self.samples else t, name, *_xyzw(before)))
+        self.obstacle_moves.append((t, name, *_xyzw(after)))
+
+    @property
+    def samples(self) -> int:
+        """How many samples it holds."""
+        return BLOCK * (len(self.blocks) - 1) + self.count if self.blocks else 0
+
     def arrays(self) -> dict[str, np.ndarray]:
         """Every sample, as a result file has them."""
-        total = BLOCK * (len(self.blocks) - 1) + self.count
+        total = self.samples
         model = self.system.model
         whole = Recorder(total, nq=model.nq, m=model.nv, n=self.system.n_arms)
         for name, array in whole.arrays.items():
@@ -134,9 +150,11 @@ class LiveLoop:
                     self.recording.moved.add(f"the target of {name!r} was moved by hand")
             elif kind == "obstacle":
                 name, xyz, quaternion = args
+                before = self._obstacles()[name]
                 self.ctrl.set_obstacle(name, xyz, quaternion)
                 if self.recording is not None:
                     self.recording.moved.add(f"obstacle {name!r} was moved by hand")
+                    self.recording.move(self.t, name, before, self._obstacles()[name])
             elif kind == "pause":
                 self.paused = bool(args[0])
                 if not self.paused:
@@ -152,22 +170,22 @@ class LiveLoop:
 
     def reset(self) -> None:
         """Start posture, targets and obstacles of the scenario, s0, time 0."""
+        if self.recording is not None:  # time starts again: the recording ends here
+            self.record(None)
         self.ctrl.reset()
         self.s = self.ctrl.s
         self.plant.reset()
         self.t, self.step_count = 0.0, 0
         self.moved_targets = set()
         self.pacer.restart()
-        if self.recording is not None:
-            self.recording.moved.add("the session was reset")
 
     def record(self, path: str | None) -> None:
-        """Start a recording (``path`` None), or stop it and write it to ``path``."""
-        if path is None:
-            self.recording = Recording(self.system)
+        """Start a recording into ``path``, or (None) stop the one running and write it."""
+        if path is not None:
+            self.recording = Recording(self.system, path)
             return
         recording, self.recording = self.recording, None
-        if recording is None or recording.count == 0:
+        if recording is None or recording.samples == 0:
             self.conn.send(("error", "nothing recorded: press record first"))
             return
         result = recorded_result(
@@ -180,9 +198,14 @@ class LiveLoop:
             watch=recording.watch,
             ctrl=self.ctrl,
             not_certified=sorted(recording.moved | {f"obstacle {n!r} was moved" for n in self.ctrl.moved}),
-            meta={"scenario": self.scenario.data, "live": True, "realtime": self.pacer.figures()},
+            meta={
+                "scenario": self.scenario.data,
+                "live": True,
+                "realtime": self.pacer.figures(),
+                "obstacle_moves": recording.obstacle_moves,
+            },
         )
-        written = result.save(Path(path))
+        written = result.save(Path(recording.path))
         self.conn.send(
             (
                 "recorded",
@@ -216,9 +239,7 @@ class LiveLoop:
             "H": self.ctrl.energy(q, v),
             "lam": self.ctrl.lam,
             "paused": self.paused,
-            "recording": None
-            if self.recording is None
-            else self.recording.count + BLOCK * (len(self.recording.blocks) - 1),
+            "recording": None if self.recording is None else self.recording.samples,
             "figures": self.pacer.figures(),
             "obstacles": self._obstacles(),
             "alive": self._alive().tolist(),
@@ -304,6 +325,12 @@ class LiveLoop:
             if now - published >= self.publish:
                 self.conn.send(("state", self.snapshot()))
                 published = now
+
+
+def _xyzw(pose: tuple) -> tuple[list[float], list[float]]:
+    """(position, quaternion x y z w) of a snapshot's (position, (w, x, y, z))."""
+    position, (w, x, y, z) = pose
+    return list(position), [x, y, z, w]
 
 
 def scenario_file(scenario: Scenario) -> str:

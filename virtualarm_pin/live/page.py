@@ -312,10 +312,10 @@ class LivePage:
 
     def _record(self) -> None:
         if self.last.get("recording") is None:
-            self.send(("record", None))
-        else:
             self.recordings += 1
             self.send(("record", self.record_path(self.recordings)))
+        else:
+            self.send(("record", None))
 
     # -- snapshots ----------------------------------------------------------------------------
 

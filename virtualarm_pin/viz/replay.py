@@ -139,11 +139,11 @@ def build_scene(vis, result: Result) -> dict[str, object]:
             viz.viewer = frame_vis
             viz.display(robot.to_q(result.q[i]))
             place(frame_vis, i)
-            scenes.place(frame_vis, robot.to_q(result.q[i]))
+            scenes.place(frame_vis, robot.to_q(result.q[i]), float(result.t[i]))
     viz.viewer = vis
     viz.display(robot.to_q(result.q[0]))
     place(vis, 0)
-    scenes.place(vis, robot.to_q(result.q[0]), animated=False)
+    scenes.place(vis, robot.to_q(result.q[0]), float(result.t[0]), animated=False)
     vis.set_animation(animation, play=True, repetitions=LOOPS)
     return {
         "frames": len(samples),
@@ -169,10 +169,10 @@ class _Scenes:
                 material = g.MeshLambertMaterial(color=colour, opacity=opacity, transparent=True)
                 _shape(vis[path], solid, material, np.eye(4))
 
-    def place(self, vis, q: np.ndarray, *, animated: bool = True) -> None:
-        """Each moving shape's pose at q, shown or not (an animation frame, or the scene itself)."""
+    def place(self, vis, q: np.ndarray, t: float, *, animated: bool = True) -> None:
+        """Each moving shape's pose at q and t [s], shown or not (an animation frame, or the scene)."""
         for scene in self.scenes:
-            for path, pose, shown in scene.show(q):
+            for path, pose, shown in scene.show(q, t):
                 node = vis[path]
                 node.set_transform(pose)
                 if animated:
