@@ -13,6 +13,7 @@ import sys
 import time
 
 import numpy as np
+import pinocchio as pin
 import pytest
 
 from virtualarm_pin.cli import main
@@ -25,6 +26,7 @@ if os.environ.get("CI"):  # CI installs the extra: the browser tests must run th
 else:
     pytest.importorskip("viser", reason='the live tests need viser: pip install ".[live]"')
 
+from virtualarm_pin.live.pacing import Pacer
 from virtualarm_pin.live.page import GREY, screen_point, screen_ray
 from virtualarm_pin.live.session import LiveSession
 
@@ -145,7 +147,8 @@ def test_dragging_a_target_moves_the_controllers_target_and_the_arm_follows(brow
         start = np.array(session.handle("hand").position)
         stop = record(page, session)
         axis = np.array([1.0, 0.0, 0.0])  # the handle's x arrow, grabbed at 60 % of its length
-        grab = start + 0.6 * session.page.scale * axis
+        reach = 0.6 * session.handle("hand").scale  # along its x arrow
+        grab = start + reach * axis
         pixel = drag(page, camera, grab, grab + 0.15 * axis)
         assert session.wait_for(lambda: "target:hand" in session.page.dropped, 10), "no drop reached the page"
         dropped = session.page.dropped["target:hand"]
@@ -154,10 +157,7 @@ def test_dragging_a_target_moves_the_controllers_target_and_the_arm_follows(brow
         result = stop()
     assert not errors, errors
     # where the pointer let go: the x axis' point nearest the pointer's ray
-    expected = (
-        closest_on_line(*screen_ray(camera, pixel, WIDTH, HEIGHT), start, axis)
-        - 0.6 * session.page.scale * axis
-    )
+    expected = closest_on_line(*screen_ray(camera, pixel, WIDTH, HEIGHT), start, axis) - reach * axis
     assert np.linalg.norm(dropped - expected) < 0.01, (dropped, expected)
     assert dropped[0] - start[0] > 0.08 and np.allclose(dropped[1:], start[1:], atol=1e-9)
     hand = result.arm_names.index("hand")
@@ -274,3 +274,83 @@ def test_the_page_kills_and_restarts_a_node_and_the_arm_greys_out_meanwhile(brow
     assert gone.size and alive[gone[-1] + 1 :].any(), "the record shows no gap and return of the hand's node"
     assert result.arrays["alive"][:, 0].all()
     assert result.summary().H_end <= result.summary().H_start * 1.01
+
+
+def test_a_live_session_on_mujoco_follows_a_target_set_between_steps(tmp_path):
+    pytest.importorskip("mujoco", reason='pip install ".[mujoco]"')
+    scenario = Scenario.load(scenario_file(tmp_path, PANDA))
+    with LiveSession(scenario, record_dir=tmp_path, plant="mujoco", **LIGHT) as session:
+        assert session.facts["plant"] == "mujoco"
+        hand = [a.name for a in session.page.system.resolved].index("hand")
+        goal = (np.array(session.handle("hand").position) + np.array([0.0, 0.1, -0.05])).tolist()
+        session.send(("record", str(tmp_path / "mujoco.npz")))
+        session.send(("target", "hand", goal, None))
+        assert session.wait_for(lambda: session.last.get("errors", [1, 1])[hand] < 0.005, 30), session.last
+        session.send(("record", None))
+        assert session.wait_for(lambda: bool(session.recorded), 30), session.errors
+    result = Result.load(session.recorded[-1])
+    assert result.meta["plant"] == "mujoco" and result.meta["live"] is True
+    np.testing.assert_allclose(result.X_target[-1, hand], goal, atol=1e-12)
+
+
+ORIENTED = PANDA.replace(
+    "stiffness = 300.0\ndamping = { ratio = 1.0 }",
+    "stiffness = 300.0\ndamping = { ratio = 1.0 }\n"
+    "orientation = [1.0, 0.0, 0.0, 0.0]\nrotational_stiffness = 10.0",
+)
+
+
+class Dropped:
+    """What viser's handle callback receives where a drag ends."""
+
+    phase = "end"
+
+
+def test_an_oriented_target_dropped_sets_its_orientation_and_reset_puts_the_scenarios_back(tmp_path):
+    scenario = Scenario.load(scenario_file(tmp_path, ORIENTED))
+    with LiveSession(scenario, record_dir=tmp_path, **LIGHT) as session:
+        handle = session.handle("hand")
+        assert handle.disable_rotations is False  # rings to turn it
+        assert session.handle("elbow").disable_rotations is True
+        turned = np.array(
+            [0.0, 0.0, np.sin(0.2), np.cos(0.2)]
+        )  # x y z w: 0.4 rad about z, then the hand down
+        w = pin.Quaternion(*np.roll(turned, 1)) * pin.Quaternion(0.0, 1.0, 0.0, 0.0)
+        handle.wxyz = (w.w, w.x, w.y, w.z)
+        handle.position = tuple(np.array(handle.position) + np.array([0.05, 0.0, 0.0]))
+        session.page._dropped("hand", handle, "target", oriented=True)(Dropped())  # as the page's drop
+        session.send(("record", str(tmp_path / "turned.npz")))
+        assert session.wait_for(lambda: session.last["t"] > 3.0, 30)
+        session.send(("record", None))
+        assert session.wait_for(lambda: bool(session.recorded), 30), session.errors
+        session.send(("reset",))
+        assert session.wait_for(lambda: session.last["t"] < 0.5, 30)
+        hand = [a.name for a in session.page.system.resolved].index("hand")
+        np.testing.assert_allclose(
+            session.last["targets"][hand], session.page.system.resolved[hand].point.target
+        )
+    result = Result.load(session.recorded[-1])
+    got = result.R_target[-1, hand]
+    assert abs(abs(got @ [w.x, w.y, w.z, w.w]) - 1.0) < 1e-9, got  # the dropped orientation
+    assert result.R_err[-1, hand] < 0.05  # [rad]: the hand turned to it
+
+
+def test_the_pacer_slows_down_and_says_so_when_a_step_takes_too_long():
+    pacer = Pacer(0.001)
+    for k in range(200):
+        pacer.wait()
+        began = time.perf_counter()
+        if k == 100:
+            time.sleep(0.08)  # one step of 80 ms: 80 periods behind
+        pacer.done(time.perf_counter() - began)
+    figures = pacer.figures()
+    assert pacer.slips >= 1 and figures["misses"] >= 1
+    assert figures["max_us"] >= 80000
+    assert figures["ticks"] == 200
+
+
+def test_without_viser_the_live_command_says_how_to_install_it(tmp_path, capsys, monkeypatch):
+    monkeypatch.setitem(sys.modules, "viser", None)
+    assert main(["live", str(scenario_file(tmp_path, PANDA))]) == 2
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1 and 'pip install "virtualarm_pin[live]"' in err

@@ -21,6 +21,8 @@ SPIN = 3e-4
 BEHIND = 0.05
 #: How many of the last steps the latency percentiles are of.
 WINDOW = 5000
+#: How often the figures are measured again [s].
+REFRESH = 0.5
 
 
 class Pacer:
@@ -38,6 +40,7 @@ class Pacer:
         self.misses = self.slips = self.ticks = 0
         self._latency = np.zeros(WINDOW)
         self._speed: list[tuple[float, int]] = []  # (wall time [s], ticks) once a second
+        self._figures: tuple[float, dict[str, float | int]] | None = None
         self.restart()
 
     def restart(self) -> None:
@@ -70,7 +73,17 @@ class Pacer:
             self._speed = [*self._speed[-4:], (end, self.ticks)]
 
     def figures(self) -> dict[str, float | int]:
-        """Achieved rate [Hz] and speed over the last seconds, latency percentiles [us], misses."""
+        """Achieved rate [Hz] and speed over the last seconds, latency percentiles [us], misses.
+
+        Measured again at most every :data:`REFRESH` s (the percentiles sort the window).
+        """
+        now = time.perf_counter()
+        if self._figures is not None and now - self._figures[0] < REFRESH:
+            return self._figures[1]
+        self._figures = (now, self._measure())
+        return self._figures[1]
+
+    def _measure(self) -> dict[str, float | int]:
         latency = self._latency[: min(self.ticks, WINDOW)] * 1e6
         (t0, k0), (t1, k1) = self._speed[0], self._speed[-1]
         now = time.perf_counter()

@@ -33,6 +33,8 @@ HISTORY = 300
 COLOURS = [(31, 119, 180), (255, 127, 14), (44, 160, 44), (214, 39, 40), (148, 103, 189),
            (140, 86, 75), (227, 119, 194), (127, 127, 127), (188, 189, 34), (23, 190, 207)]  # fmt: skip
 GREY = (170, 170, 170)
+#: The size of a handle whose arm holds its start, relative to the others.
+HOLD = 0.5
 #: A motion the page does not draw [rad or m].
 STILL = 1e-5
 #: Every how many snapshots the panel's text and plots are redrawn.
@@ -168,6 +170,7 @@ class LivePage:
         self.scale = 0.12 * size
         scene = self.server.scene
         self.points, self.handles = {}, {}
+        starts = self._start_points()[len(self.system.resolved) :]
         for i, arm in enumerate(self.system.resolved):
             colour = COLOURS[i % len(COLOURS)]
             self.points[arm.name] = scene.add_icosphere(
@@ -175,9 +178,10 @@ class LivePage:
             )
             rotation = arm.task_for("rotation")
             target, _ = arm.point.target_at(0.0)
+            holding = bool(np.allclose(target, starts[i], atol=1e-9))  # a hold: a smaller handle
             handle = scene.add_transform_controls(
                 f"/targets/{arm.name}",
-                scale=self.scale,
+                scale=self.scale * (HOLD if holding else 1.0),
                 disable_rotations=rotation is None,
                 position=tuple(target),
                 **({"wxyz": _wxyz(rotation.target_at(0.0)[0])} if rotation is not None else {}),  # type: ignore[attr-defined]

@@ -113,6 +113,7 @@ class LiveSession:
         self._reader = threading.Thread(target=self._read, name="live-snapshots", daemon=True)
         self._reader.start()
         self.send(("start",))
+        self.wait_for(lambda: bool(self.page.last), START_TIMEOUT)  # ``last`` holds a snapshot from here on
 
     def _first(self) -> dict[str, Any]:
         """The loop's ready message (its facts), or its error."""
