@@ -248,6 +248,14 @@ def test_live_refuses_bad_input_in_one_line(tmp_path, capsys):
     assert main(["live", str(tmp_path / "missing.toml")]) == 2
     err = capsys.readouterr().err
     assert err.count("\n") == 1 and "missing.toml" in err
+    path = str(scenario_file(tmp_path, PANDA))
+    for options, where in (
+        (["--record-dir", str(tmp_path / "nowhere")], "--record-dir"),
+        (["--fps", "0"], "--fps"),
+    ):
+        assert main(["live", path, *options]) == 2
+        err = capsys.readouterr().err
+        assert err.count("\n") == 1 and where in err, err
 
 
 def test_the_page_kills_and_restarts_a_node_and_the_arm_greys_out_meanwhile(browser, tmp_path):

@@ -119,7 +119,6 @@ class LiveLoop:
         self.publish = 1.0 / options.fps  # [s] between snapshots
         self.t, self.step_count, self.paused, self.running = 0.0, 0, False, True
         self.recording: Recording | None = None
-        self.moved_targets: set[str] = set()
         q, v = self.plant.state()
         self.H0 = self.ctrl.energy(q, v)
         self.nodes = LiveNodes(scenario_file(scenario), self.system) if options.nodes else None
@@ -145,7 +144,6 @@ class LiveLoop:
             elif kind == "target":
                 name, xyz, quaternion = args
                 self.ctrl.set_target(name, xyz, orientation=quaternion)
-                self.moved_targets.add(name)
                 if self.recording is not None:
                     self.recording.moved.add(f"the target of {name!r} was moved by hand")
             elif kind == "obstacle":
@@ -176,7 +174,6 @@ class LiveLoop:
         self.s = self.ctrl.s
         self.plant.reset()
         self.t, self.step_count = 0.0, 0
-        self.moved_targets = set()
         self.pacer.restart()
 
     def record(self, path: str | None) -> None:
@@ -197,7 +194,7 @@ class LiveLoop:
             wall=time.perf_counter() - recording.started,
             watch=recording.watch,
             ctrl=self.ctrl,
-            not_certified=sorted(recording.moved | {f"obstacle {n!r} was moved" for n in self.ctrl.moved}),
+            not_certified=sorted(recording.moved),  # what moved while it ran (before: its start's H holds)
             meta={
                 "scenario": self.scenario.data,
                 "live": True,
@@ -205,7 +202,11 @@ class LiveLoop:
                 "obstacle_moves": recording.obstacle_moves,
             },
         )
-        written = result.save(Path(recording.path))
+        try:
+            written = result.save(Path(recording.path))
+        except OSError as exc:  # a full disk, a folder taken away: the session goes on
+            self.conn.send(("error", f"could not write {recording.path}: {exc.strerror or exc}"))
+            return
         self.conn.send(
             (
                 "recorded",

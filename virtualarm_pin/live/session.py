@@ -47,7 +47,8 @@ class LiveSession:
         snapshot of the loop.
 
     Raises:
-        ParameterError: viser or MuJoCo missing, or the scenario cannot be built (in either process).
+        ParameterError: viser or MuJoCo missing, a bad option, or the scenario cannot be built
+            (in either process).
 
     """
 
@@ -66,6 +67,8 @@ class LiveSession:
         announce: Callable[[str], None] = print,
     ) -> None:
         load_viser()
+        if not Path(record_dir).is_dir():
+            raise ParameterError("--record-dir", f"{record_dir} is not a folder")
         if not 0 < fps <= 120:
             raise ParameterError("--fps", f"must be in (0, 120] [Hz], got {fps!r}")
         if geometry not in GEOMETRIES:
