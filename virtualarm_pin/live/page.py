@@ -326,6 +326,8 @@ class LivePage:
     def show(self, snapshot: dict[str, Any]) -> None:
         """Draw a snapshot of the loop."""
         self.last = snapshot
+        if self.history and snapshot["t"] < self.history[-1][0]:  # a reset: time starts again
+            self.history.clear()
         self.history.append((snapshot["t"], snapshot["H"], snapshot["lam"], snapshot["errors"] * 1000))
         with self.server.atomic():  # only what moved: each change redraws the browser's scene
             q = snapshot["q"]
