@@ -362,3 +362,16 @@ def test_without_viser_the_live_command_says_how_to_install_it(tmp_path, capsys,
     assert main(["live", str(scenario_file(tmp_path, PANDA))]) == 2
     err = capsys.readouterr().err
     assert err.count("\n") == 1 and 'pip install "virtualarm_pin[live]"' in err
+
+
+def test_a_relative_arm_has_no_handle_and_its_error_is_to_the_point_it_follows(tmp_path):
+    examples = os.path.join(os.path.dirname(__file__), "..", "examples", "dual_panda.toml")
+    with LiveSession(Scenario.load(examples), record_dir=tmp_path, **LIGHT) as session:
+        names = [a.name for a in session.page.system.resolved]
+        relative = [n for n, a in zip(names, session.page.system.resolved) if a.point.kind == "relative"]
+        assert relative and relative[0] not in session.page.handles and relative[0] in session.page.points
+        session.send(("target", relative[0], [0.5, 0.0, 0.5], None))
+        assert session.wait_for(lambda: bool(session.errors), 10)
+        assert "relative task" in session.errors[-1]
+        assert session.wait_for(lambda: session.last["t"] > 1.0, 30)
+        assert session.last["errors"][names.index(relative[0])] < 0.01  # [m]: it holds its relation

@@ -208,8 +208,9 @@ class Controller:
 
         Raises:
             NameNotFound: no arm of that name.
-            ParameterError: not 3 finite numbers, not a unit quaternion, or an orientation for
-                an arm without one. Nothing changes then.
+            ParameterError: not 3 finite numbers, not a unit quaternion, an orientation for an
+                arm without one, or a position for an arm that follows another (a relative
+                task). Nothing changes then.
 
         """
         if name not in self._index:
@@ -217,6 +218,10 @@ class Controller:
         where = f"set_target({name!r})"
         index = self._index[name]
         target = None
+        if xyz is not None and self._sum.arms[index].point.kind == "relative":
+            raise ParameterError(
+                where, "this arm follows another arm's point (a relative task): no target to set"
+            )
         if xyz is not None:
             target = floats(xyz)
             if target is None or target.shape != (3,) or not np.all(np.isfinite(target)):

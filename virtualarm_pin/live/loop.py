@@ -230,7 +230,7 @@ class LiveLoop:
     def snapshot(self) -> dict[str, Any]:
         """The state the page shows."""
         q, v = self.plant.state()
-        X, targets = self.ctrl.X, self.ctrl.targets
+        X, targets = self.ctrl.X, self._targets(q)
         return {
             "t": self.t,
             "q": q,
@@ -246,6 +246,17 @@ class LiveLoop:
             "alive": self._alive().tolist(),
             "nodes": None if self.nodes is None else {n: self.nodes.running(n) for n in self.nodes.names},
         }
+
+    def _targets(self, q: np.ndarray) -> np.ndarray:
+        """The arms' targets (n, 3) [m]: a relative task's is the point it follows, at q."""
+        targets = self.ctrl.targets
+        relative = [i for i, a in enumerate(self.system.resolved) if a.point.kind == "relative"]
+        if relative:
+            model = self.system.model
+            pin.framesForwardKinematics(model, self._data, self.system.robot.to_q(q))
+            for i in relative:
+                targets[i] = self.system.resolved[i].point.anchor(model, self._data)  # type: ignore[attr-defined]
+        return targets
 
     def _alive(self) -> np.ndarray:
         """Which arms' torques the last step applied."""

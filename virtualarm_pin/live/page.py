@@ -176,6 +176,8 @@ class LivePage:
             self.points[arm.name] = scene.add_icosphere(
                 f"/points/{arm.name}", radius=0.1 * self.scale, color=colour
             )
+            if arm.point.kind == "relative":  # it follows another arm's point: nothing to drag
+                continue
             rotation = arm.task_for("rotation")
             target, _ = arm.point.target_at(0.0)
             holding = bool(np.allclose(target, starts[i], atol=1e-9))  # a hold: a smaller handle
@@ -334,11 +336,11 @@ class LivePage:
             if self.shown is None or np.max(np.abs(q - self.shown)) > STILL:
                 self.viz.display(self.system.robot.to_q(q))
                 self.shown = q
-            for i, name in enumerate(self.handles):
+            for i, name in enumerate(self.points):
                 self._place(self.points[name], snapshot["X"][i])
                 colour = COLOURS[i % len(COLOURS)] if snapshot["alive"][i] else GREY  # its node gone: grey
                 self._set(self.points[name], "color", colour)
-                if f"target:{name}" not in self.held:
+                if name in self.handles and f"target:{name}" not in self.held:
                     self._place(self.handles[name], snapshot["targets"][i])
             for name, (position, wxyz) in snapshot.get("obstacles", {}).items():
                 if f"obstacle:{name}" not in self.held:
