@@ -293,7 +293,8 @@ def test_a_live_session_on_mujoco_follows_a_target_set_between_steps(tmp_path):
         goal = (np.array(session.handle("hand").position) + np.array([0.0, 0.1, -0.05])).tolist()
         session.send(("record", str(tmp_path / "mujoco.npz")))
         session.send(("target", "hand", goal, None))
-        assert session.wait_for(lambda: session.last.get("errors", [1, 1])[hand] < 0.005, 30), session.last
+        assert session.wait_for(lambda: np.allclose(session.last["targets"][hand], goal), 10), "not taken"
+        assert session.wait_for(lambda: session.last["errors"][hand] < 0.005, 30), session.last
         session.send(("record", None))
         assert session.wait_for(lambda: bool(session.recorded), 30), session.errors
     result = Result.load(session.recorded[-1])
