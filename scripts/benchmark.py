@@ -67,18 +67,10 @@ def step_us(system: VirtualArmSystem, steps: int = 2000, repeats: int = 5, backe
 
 
 def panda_case() -> tuple[str, VirtualArmSystem]:
-    """erd:panda without fingers, 8 arms (every joint and the hand), xyz, Q2."""
-    robot = load_robot("erd:panda", tip="panda_hand")
-    damping = [2.0, 2.0, 1.5, 1.5, 0.5, 0.3, 0.1]
-    arms = [
-        VirtualArm(name=j, at=f"joint:{j}", target="initial", stiffness=5.0, damping=damping)
-        for j in robot.joint_names
-    ]
-    arms.append(
-        VirtualArm(name="hand", at="panda_hand", target=[0.4, 0.3, 0.5], stiffness=100.0, damping=damping)
-    )
-    q0 = [0.0, -0.5, 0.0, -2.0, 0.0, 1.6, 0.8]
-    return "erd:panda", VirtualArmSystem.build(robot, arms, q0=q0, potential="joint_displacement")
+    """erd:panda without fingers, 8 arms (every joint and the hand), xyz, Q2 (realtime.py's, no ball)."""
+    from realtime import panda_system  # scripts/realtime.py, beside this file
+
+    return "erd:panda", panda_system(ball=False)
 
 
 def panda_hand_case(everything: bool) -> tuple[str, VirtualArmSystem]:

@@ -40,8 +40,8 @@ SPIN = 2e-4  # [s]: the part of a period spun rather than slept
 Q0 = [0.0, -0.5, 0.0, -2.0, 0.0, 1.6, 0.8]
 
 
-def panda_system() -> VirtualArmSystem:
-    """erd:panda, an arm per joint and one on the hand, Q2, a ball off the hand's way."""
+def panda_system(*, ball: bool = True) -> VirtualArmSystem:
+    """erd:panda, an arm per joint and one on the hand, Q2, a ball off the hand's way (``ball``)."""
     robot = load_robot("erd:panda", tip="panda_hand")
     damping = [2.0, 2.0, 1.5, 1.5, 0.5, 0.3, 0.1]
     arms = [
@@ -51,10 +51,14 @@ def panda_system() -> VirtualArmSystem:
     arms.append(
         VirtualArm(name="hand", at="panda_hand", target=[0.4, 0.3, 0.5], stiffness=100.0, damping=damping)
     )
-    ball = Obstacle.from_table(
-        {"name": "ball", "shape": "sphere", "radius": 0.05, "position": [0.55, -0.25, 0.35]}, ""
+    obstacles = [
+        Obstacle.from_table(
+            {"name": "ball", "shape": "sphere", "radius": 0.05, "position": [0.55, -0.25, 0.35]}, ""
+        )
+    ]
+    return VirtualArmSystem.build(
+        robot, arms, q0=Q0, potential="joint_displacement", obstacles=obstacles if ball else []
     )
-    return VirtualArmSystem.build(robot, arms, q0=Q0, potential="joint_displacement", obstacles=[ball])
 
 
 def plant_step(

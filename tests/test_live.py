@@ -31,8 +31,8 @@ from virtualarm_pin.live.page import GREY, screen_point, screen_ray
 from virtualarm_pin.live.session import LiveSession
 
 WIDTH, HEIGHT = 640, 480
-#: This machine has no GPU: Chromium draws in software (~250 ms a frame for the Panda's visual
-#: meshes, ~25 ms for its collision bodies). The loop sleeps between steps (the browser needs
+#: This machine has no GPU: Chromium draws in software (~180 ms a frame, up to 280, for the Panda's
+#: visual meshes; ~25 ms for its collision bodies). The loop sleeps between steps (the browser needs
 #: the cores) and the page is redrawn a few times a second.
 LIGHT = {"spin": False, "fps": 5, "geometry": "collision", "announce": lambda line: None}
 PANDA = """

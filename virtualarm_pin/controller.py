@@ -99,8 +99,26 @@ class Controller:
 
     @property
     def targets(self) -> np.ndarray:
-        """The arms' position targets (n, 3) [m] at the next step (on their paths, if moving)."""
+        """The arms' position targets (n, 3) [m] at the next step (on their paths, if moving).
+
+        An arm on a relative task follows another arm's point: :meth:`targets_at` gives it.
+        """
         return np.array([a.point.target_at(self._t)[0] for a in self._sum.arms])
+
+    def targets_at(self, q: Any) -> np.ndarray:
+        """The arms' position targets (n, 3) [m] with the robot at q (one value per joint).
+
+        :attr:`targets`, except that an arm on a relative task gets the point it follows (the
+        other arm's point plus its offset), which moves with the robot.
+        """
+        targets = self.targets
+        relative = [i for i, a in enumerate(self._sum.arms) if a.point.kind == "relative"]
+        if relative:
+            model = self.system.model
+            pin.framesForwardKinematics(model, self._data, self._state(q, np.zeros(self._m))[0])
+            for i in relative:
+                targets[i] = self._sum.arms[i].point.anchor(model, self._data)  # type: ignore[attr-defined]
+        return targets
 
     def reset(self) -> None:
         """S back to s0, targets back to the scenario's, X to the start posture."""

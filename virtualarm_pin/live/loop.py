@@ -32,7 +32,7 @@ from virtualarm_pin.live.nodes import LiveNodes
 from virtualarm_pin.live.pacing import SPIN, Pacer
 from virtualarm_pin.live.plant import PLANTS
 from virtualarm_pin.live.recording import Recording
-from virtualarm_pin.sim.simulation import recorded_result
+from virtualarm_pin.sim.simulation import clamp_meta, recorded_result
 
 #: How many snapshots the loop sends a second, by default [Hz].
 FPS = 30.0
@@ -142,7 +142,7 @@ class LiveLoop:
             why_python=self.ctrl.backend_reason,
             wall=time.perf_counter() - recording.started,
             watch=recording.watch,
-            ctrl=self.ctrl,
+            clamps=clamp_meta(self.system, self.ctrl),
             not_certified=sorted(recording.moved),  # what moved while it ran (before: its start's H holds)
             meta={
                 "scenario": self.scenario.data,
@@ -179,7 +179,7 @@ class LiveLoop:
     def snapshot(self) -> dict[str, Any]:
         """The state the page shows."""
         q, v = self.plant.state()
-        X, targets = self.ctrl.X, self._targets(q)
+        X, targets = self.ctrl.X, self.ctrl.targets_at(q)
         return {
             "t": self.t,
             "q": q,
@@ -195,17 +195,6 @@ class LiveLoop:
             "alive": self._alive().tolist(),
             "nodes": None if self.nodes is None else {n: self.nodes.running(n) for n in self.nodes.names},
         }
-
-    def _targets(self, q: np.ndarray) -> np.ndarray:
-        """The arms' targets (n, 3) [m]: a relative task's is the point it follows, at q."""
-        targets = self.ctrl.targets
-        relative = [i for i, a in enumerate(self.system.resolved) if a.point.kind == "relative"]
-        if relative:
-            model = self.system.model
-            pin.framesForwardKinematics(model, self._data, self.system.robot.to_q(q))
-            for i in relative:
-                targets[i] = self.system.resolved[i].point.anchor(model, self._data)  # type: ignore[attr-defined]
-        return targets
 
     def _alive(self) -> np.ndarray:
         """Which arms' torques the last step applied."""

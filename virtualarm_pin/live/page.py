@@ -127,6 +127,7 @@ class LivePage:
         self.messages: list[str] = []
         self.server.scene.configure_default_lights(cast_shadow=False)  # a shadow pass per frame: no
         self._robot(geometry)
+        self._start()
         self._camera()
         self._targets()
         self._obstacles()
@@ -145,32 +146,30 @@ class LivePage:
         self.viz.loadViewerModel(rootNodeName="/robot")
         self.viz.display(self.system.q0)
 
-    def _size(self) -> tuple[np.ndarray, float]:
-        """Centre and size [m] of what the page shows: the arms' points and targets, the base."""
-        points = np.concatenate([self._start_points(), np.zeros((1, 3))])
-        low, high = points.min(axis=0), points.max(axis=0)
-        return (low + high) / 2, float(max(np.max(high - low), 0.3))
+    def _start(self) -> None:
+        """The arms' points at the start (n, 3) [m]; centre and size [m] of what the page shows.
 
-    def _start_points(self) -> np.ndarray:
-        arms = self.system.resolved
+        What it shows: those points, their targets, the base.
+        """
+        arms, model = self.system.resolved, self.system.model
+        data = model.createData()
+        pin.framesForwardKinematics(model, data, self.system.q0)
+        self.starts = np.array([data.oMf[a.frame_id].translation for a in arms])
         targets = np.array([a.point.target_at(0.0)[0] for a in arms])
-        data = self.system.model.createData()
-        pin.framesForwardKinematics(self.system.model, data, self.system.q0)
-        return np.concatenate([targets, [data.oMf[a.frame_id].translation for a in arms]])
+        points = np.concatenate([self.starts, targets, np.zeros((1, 3))])
+        low, high = points.min(axis=0), points.max(axis=0)
+        self.centre, self.size = (low + high) / 2, float(max(np.max(high - low), 0.3))
 
     def _camera(self) -> None:
-        centre, size = self._size()
         camera = self.server.initial_camera
-        camera.look_at = tuple(centre)
-        camera.position = tuple(centre + size * np.array([1.3, 1.0, 0.7]))
+        camera.look_at = tuple(self.centre)
+        camera.position = tuple(self.centre + self.size * np.array([1.3, 1.0, 0.7]))
         camera.up = (0.0, 0.0, 1.0)
 
     def _targets(self) -> None:
-        _, size = self._size()
-        self.scale = 0.12 * size
+        self.scale = 0.12 * self.size
         scene = self.server.scene
         self.points, self.handles = {}, {}
-        starts = self._start_points()[len(self.system.resolved) :]
         for i, arm in enumerate(self.system.resolved):
             colour = COLOURS[i % len(COLOURS)]
             self.points[arm.name] = scene.add_icosphere(
@@ -180,7 +179,7 @@ class LivePage:
                 continue
             rotation = arm.task_for("rotation")
             target, _ = arm.point.target_at(0.0)
-            holding = bool(np.allclose(target, starts[i], atol=1e-9))  # a hold: a smaller handle
+            holding = bool(np.allclose(target, self.starts[i], atol=1e-9))  # a hold: a smaller handle
             handle = scene.add_transform_controls(
                 f"/targets/{arm.name}",
                 scale=self.scale * (HOLD if holding else 1.0),

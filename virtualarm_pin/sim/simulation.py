@@ -115,10 +115,19 @@ def simulate(
 
     def finish(count: int, wall: float, status: str) -> Result:
         backend = ctrl.backend if ctrl is not None else ("python" if loop is None else "native")
-        info = _run_meta(system, config, status=status, backend=backend, why_python=why_python, wall=wall)
-        info |= watch.meta() | clamp.meta()
-        info |= _certificate(system, info) | (meta or {})
-        return _result(system, recorder.finish(count, system.robot), info)
+        arrays = recorder.finish(count, system.robot)
+        return recorded_result(
+            system,
+            config,
+            arrays,
+            status=status,
+            backend=backend,
+            why_python=why_python,
+            wall=wall,
+            watch=watch,
+            clamps=clamp.meta(),
+            meta=meta,
+        )
 
     start = time.perf_counter()
     report_every = max(1, config.steps // 100)
@@ -157,30 +166,34 @@ def recorded_result(
     config: SimConfig,
     arrays: dict[str, np.ndarray],
     *,
+    status: str = "ok",
     backend: str,
     why_python: str,
     wall: float,
     watch: EnergyWatch,
-    ctrl: Controller,
+    clamps: dict[str, Any],
     not_certified: Sequence[str] = (),
     meta: dict[str, object] | None = None,
 ) -> Result:
-    """The result of samples recorded outside :func:`simulate` (the live session), with its meta.
+    """The result of a run's recorded arrays, with its meta (``simulate``'s, the live session's).
 
-    ``ctrl`` is the controller that ran (its clamps' counts go into the meta), ``watch`` H over
-    the recorded steps.
-
+    ``watch`` is H over the recorded steps, ``clamps`` the clamps' counts (:func:`clamp_meta`);
     ``not_certified`` adds the reasons H is no certificate that the system does not know (a
     target or an obstacle moved by hand).
     """
-    info = _run_meta(system, config, status="ok", backend=backend, why_python=why_python, wall=wall)
-    info |= watch.meta() | _Clamp(system, ctrl, None, None).meta()
+    info = _run_meta(system, config, status=status, backend=backend, why_python=why_python, wall=wall)
+    info |= watch.meta() | clamps
     info |= _certificate(system, info)
     if not_certified:
         info["certified"] = False
         info["not_certified_because"] = [*info["not_certified_because"], *not_certified]
         info.pop("certified_from_s", None)
     return _result(system, arrays, info | (meta or {}))
+
+
+def clamp_meta(system: VirtualArmSystem, ctrl: Controller) -> dict[str, Any]:
+    """Per joint, on how many steps each clamp of ``ctrl`` acted, and the rate clamp's work [J]."""
+    return _Clamp(system, ctrl, None, None).meta()
 
 
 def _raise_if_stopped(
