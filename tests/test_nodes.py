@@ -224,6 +224,10 @@ class FakeNode(threading.Thread):
                         socket.send(READY)  # and well-formed answers from then on
                 elif self.mode == "sneak":
                     socket.send(header + np.zeros(6).tobytes())
+                elif self.mode == "late":  # one answer three deadlines late, the rest on time
+                    if self.steps == 100:
+                        time.sleep(0.15)
+                    socket.send(header + np.zeros(6).tobytes())
                 # "stall": never answer
         finally:
             socket.close()
@@ -245,6 +249,25 @@ def test_a_node_that_sends_garbage_or_stalls_is_dropped(tmp_path, mode):
     assert not result.alive[1:, 0].any() and result.alive[:, 1].all()
     assert np.all(np.isfinite(result.tau))
     assert fake.steps >= 1000  # it hears every broadcast, and is never counted in again
+
+
+def test_a_node_that_was_only_late_is_taken_in_again(tmp_path):
+    s = scenario(tmp_path, duration=1.0)
+    endpoint = f"tcp://127.0.0.1:{free_port()}"
+    fake = FakeNode(endpoint, "elbow", "late")
+    real = spawn_nodes(str(s.source), ["end"], endpoint, insecure=True)
+    fake.start()
+    try:
+        result = run_distributed(s, s.build(), spawn=False, endpoint=endpoint, deadline=0.05, insecure=True)
+    finally:
+        stop_processes(real)
+    fake.join(timeout=5)
+    out = np.flatnonzero(~result.alive[:, 0])
+    assert out.size > 0, "the late answer was not late"
+    assert np.all(np.diff(out) == 1), f"dropped more than once: at samples {out.tolist()}"
+    # back for good from the step after its late answer came (the plant ran on meanwhile)
+    assert out[-1] < len(result.t) - 100 and result.alive[out[-1] + 1 :, 0].all()
+    assert result.alive[:, 1].all()
 
 
 def test_bad_kill_option(tmp_path, capsys):

@@ -7,7 +7,7 @@ guards (Term.spread: each live node scales its own by n / live); the plant
 itself applies what no other node can carry for it (the repulsion of the bodies it watched):
 tau stays -dU/dtheta of the U that H counts. A node that
 says hello again is welcomed and taken in at the first step after it is ready (it receives the
-broadcasts).
+broadcasts); one that was only late is taken in again at the step after its late answer arrives.
 """
 
 from __future__ import annotations
@@ -32,6 +32,8 @@ DEADLINE = 0.1  # [s]
 ENVELOPE = 1024
 #: The shortest time between two hellos of one arm that are taken [s].
 HELLO_INTERVAL = 0.05
+#: A step after every step a run has (the late answers' test: any earlier step is stale).
+EVER = 2**62
 #: How often the plant publishes its sync while it waits for nodes [s].
 SYNC_EVERY = 0.01
 
@@ -70,6 +72,7 @@ class Plant:
         self.joined = [False] * len(self.names)  # ready: its SUB socket receives the broadcasts
         self.heard: set[int] = set()  # arms that said hello or ready during the step going on
         self.welcomed: set[int] = set()  # arms welcomed since they last joined or were dropped
+        self.late: set[int] = set()  # arms dropped for missing a deadline, still subscribed
         self.alive = np.zeros(len(self.names), dtype=bool)
         self._hello_at = [-math.inf] * len(self.names)  # when each arm's last hello was taken [s]
         # the longest frame a node sends (an answer, or its hello) and room for CURVE's handshake
@@ -94,6 +97,7 @@ class Plant:
                 return None  # an arm already served is not handed over; hellos are rate-limited
             self._hello_at[index] = now
             self.joined[index] = False  # until its SUB socket is ready
+            self.late.discard(index)
             self.heard.add(index)
             self.welcomed.add(index)
             self.link.send(frames[0], WELCOME, self.session, self.published.encode())
@@ -104,7 +108,11 @@ class Plant:
                 self.joined[index] = True
                 self.heard.add(index)
             return None
-        return index, frames[1] if len(frames) == 2 else b""
+        answer = frames[1] if len(frames) == 2 else b""
+        if index in self.late:  # a late answer of this session: it hears the broadcasts
+            self.late.discard(index)  # (anything else: not trusted until it says hello again)
+            self.joined[index] = is_stale(answer, self.session, EVER, 0, self.system.model.nv)
+        return index, answer
 
     def wait_for_nodes(self, timeout: float, give_up: Callable[[], str | None] | None = None) -> None:
         """Block until every arm has a ready node, or raise NodesLost after ``timeout`` [s].
@@ -172,7 +180,8 @@ class Plant:
             if not ok:  # non-finite numbers: malformed
                 self.joined[arm] = False
         for arm in waiting - self.heard:
-            self.joined[arm] = False  # silent (and not restarted meanwhile): it must say hello again
+            self.joined[arm] = False  # silent: taken in again when its late answer comes
+            self.late.add(arm)  # (or, once restarted, its hello)
         answered = [arm for arm, ok in zip(order, finite) if ok]
         self.alive = np.zeros(len(self.names), dtype=bool)
         self.alive[answered] = True

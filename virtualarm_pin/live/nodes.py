@@ -4,7 +4,8 @@ The loop's process is the plant of :mod:`virtualarm_pin.distributed` (Unix datag
 folder, as ``simulate --nodes spawn``): each step it broadcasts the state and sums the answers
 of the nodes that are alive, the shares of gravity and of the spread guards going to them. A
 killed node's arm drops out at the first step it misses (one deadline, :data:`DEADLINE`); a
-restarted node says hello and is taken in at a later step. The nodes keep the scenario's
+restarted node says hello and is taken in at a later step, and one that was only late (a busy
+machine) at the step after its late answer arrives. The nodes keep the scenario's
 targets and obstacles: moving them by hand is refused while the session runs on nodes.
 """
 
@@ -24,7 +25,7 @@ from virtualarm_pin.exceptions import NameNotFound, ParameterError
 from virtualarm_pin.system import VirtualArmSystem
 
 #: How long a live step waits for the nodes' answers [s]: a killed node costs one such wait (the
-#: loop slips, and says so); shorter, a node slowed by a busy machine would be dropped.
+#: loop slips, and says so); shorter, a node slowed by a busy machine would drop out more often.
 DEADLINE = 0.1
 #: How long the nodes may take to join [s].
 JOIN = 120.0
