@@ -192,6 +192,121 @@ def virtual_arms_ratio_approaching(robot, target: Target) -> Controller:
     return virtual_arms(robot, target, {"speed": 0.5}, damping={"ratio": 1.0})
 
 
+#: [rad/s]: the joint PD under pink and mink, robosuite's joint position controller:
+#: tau = M(q) (w^2 e + 2 w e_dot) + g(q), each joint critically damped at w. (A diagonal PD on the
+#: joints' own inertias M_jj diverges at 1 ms at this bandwidth (dt rho(M^-1 K_d) = 1.9), and
+#: libfranka's example gains, tuned for the real arm's rotor inertia, do too on this model.)
+JOINT_BANDWIDTH = 40.0
+#: The IK's task gain at dt = 1 ms: its reference closes 2 % of the error a step, 20 rad/s.
+IK_GAIN = 20.0 * DT
+
+
+def ik_pd(robot, target: Target, ik: Callable[[float], tuple[np.ndarray, np.ndarray]]) -> Controller:
+    """A differential IK's reference (q_ref, v_ref at time t) followed by a joint PD with gravity."""
+    model, data = robot.model, robot.model.createData()
+    kp, kd = JOINT_BANDWIDTH**2, 2.0 * JOINT_BANDWIDTH
+
+    def control(q: np.ndarray, v: np.ndarray, t: float) -> np.ndarray:
+        reference, rate = ik(t)
+        mass = pin.crba(model, data, q)
+        mass = np.triu(mass) + np.triu(mass, 1).T
+        wanted = kp * pin.difference(model, q, reference) + kd * (rate - v)
+        return mass @ wanted + pin.computeGeneralizedGravity(model, data, q)
+
+    return control
+
+
+def hand_goal(target: Target, t: float) -> pin.SE3:
+    """The hand's goal placement at t (the rotation of a pose, else the identity, not weighted)."""
+    rotation = np.eye(3) if target.rotation is None else target.rotation
+    return pin.SE3(rotation, target.at(t)[0])
+
+
+def pink_pd(robot, target: Target) -> Controller:
+    """pink's differential IK (a frame task, a light posture task, its default limits: the
+    model's positions and velocities; QP solver daqp) integrated on its own reference, followed
+    by the joint PD."""
+    import pink
+    from pink.tasks import FrameTask, PostureTask
+
+    model = robot.model
+    configuration = pink.Configuration(model, model.createData(), np.array(Q0))
+    frame = FrameTask(
+        "panda_hand",
+        position_cost=1.0,
+        orientation_cost=0.0 if target.rotation is None else 0.5,
+        gain=IK_GAIN,
+        lm_damping=1e-3,
+    )
+    posture = PostureTask(cost=1e-3, gain=IK_GAIN)
+    posture.set_target(np.array(Q0))
+
+    def ik(t: float) -> tuple[np.ndarray, np.ndarray]:
+        frame.set_target(hand_goal(target, t))
+        rate = pink.solve_ik(configuration, [frame, posture], DT, solver="daqp", safety_break=False)
+        configuration.integrate_inplace(rate, DT)
+        return configuration.q.copy(), rate
+
+    return ik_pd(robot, target, ik)
+
+
+def mujoco_twin(robot) -> Any:
+    """The robot as a MuJoCo model for mink: the plant's MJCF with the joint ranges and a site at the hand."""
+    import mujoco
+
+    from virtualarm_pin.io.config import SimConfig
+    from virtualarm_pin.plants.mujoco import mjcf
+
+    model = robot.model
+    text = mjcf(robot, SimConfig(dt=DT))
+    lower, upper = robot.limits()
+    for j, name in enumerate(model.names[1:]):
+        text = text.replace(f'<joint name="{name}"', f'<joint name="{name}" range="{lower[j]} {upper[j]}"', 1)
+    frame = model.frames[model.getFrameId("panda_hand")]
+    body = f'<body name="{model.names[frame.parentJoint]}"'
+    head, tail = text.split(body, 1)
+    tag_end = tail.index(">") + 1
+    quat = pin.Quaternion(frame.placement.rotation)
+    site = (
+        f'<site name="panda_hand" pos="{" ".join(map(str, frame.placement.translation))}" '
+        f'quat="{quat.w} {quat.x} {quat.y} {quat.z}"/>'
+    )
+    return mujoco.MjModel.from_xml_string(head + body + tail[:tag_end] + site + tail[tag_end:])
+
+
+def mink_pd(robot, target: Target) -> Controller:
+    """mink's differential IK on the robot's MuJoCo twin (a frame task at the hand's site, a light
+    posture task, the model's position and velocity limits; daqp), followed by the joint PD."""
+    import mink
+
+    twin = mujoco_twin(robot)
+    configuration = mink.Configuration(twin)
+    configuration.update(np.array(Q0))
+    frame = mink.FrameTask(
+        "panda_hand",
+        "site",
+        position_cost=1.0,
+        orientation_cost=0.0 if target.rotation is None else 0.5,
+        gain=IK_GAIN,
+        lm_damping=1e-3,
+    )
+    posture = mink.PostureTask(twin, cost=1e-3, gain=IK_GAIN)
+    posture.set_target(np.array(Q0))
+    speeds = dict(zip(robot.model.names[1:], robot.model.velocityLimit))  # the URDF's, as pink takes them
+    limits = [mink.ConfigurationLimit(twin), mink.VelocityLimit(twin, speeds)]
+
+    def ik(t: float) -> tuple[np.ndarray, np.ndarray]:
+        goal = hand_goal(target, t)
+        frame.set_target(
+            mink.SE3.from_rotation_and_translation(mink.SO3.from_matrix(goal.rotation), goal.translation)
+        )
+        rate = mink.solve_ik(configuration, [frame, posture], DT, "daqp", limits=limits)
+        configuration.integrate_inplace(rate, DT)
+        return configuration.q.copy(), rate
+
+    return ik_pd(robot, target, ik)
+
+
 CONTROLLERS = {
     "virtual-arms": virtual_arms,
     "virtual-arms-approach": virtual_arms_approaching,
@@ -199,7 +314,11 @@ CONTROLLERS = {
     "virtual-arms-ratio-approach": virtual_arms_ratio_approaching,
     "osc": osc,
     "jt-pd": jt_pd,
+    "pink": pink_pd,
+    "mink": mink_pd,
 }
+#: The controllers that need a package this project does not depend on.
+OPTIONAL = {"pink": "pink", "mink": "mink"}
 #: How long each position run lasts [s]: an approach spends its first second or so on the way.
 POSITION_S = {"virtual-arms-approach": 6.0, "virtual-arms-ratio-approach": 6.0}
 
@@ -411,11 +530,13 @@ def main() -> None:
     BACKEND, LIMITS = args.backend, args.limits
     robot = load_robot("erd:panda", tip="panda_hand")
     names = args.controller or list(CONTROLLERS)
-    for optional in ("pink", "mink"):
+    for name, package in OPTIONAL.items():
         try:
-            __import__(optional)
+            __import__(package)
         except ImportError:
-            print(f"({optional} is not installed: its rows are left out)")
+            if name in names:
+                names.remove(name)
+                print(f"({package} is not installed: its rows are left out; pip install pin-pink mink daqp)")
     tasks = args.task or ["position", "pose", "unreachable", "circle", "far-circle", "compute"]
     for task in tasks:
         if task in ("position", "pose"):

@@ -121,3 +121,37 @@ def test_info_prints_the_damping_at_the_start_posture(tmp_path, capsys):
 
     arm = json.loads(capsys.readouterr().out)["arms"][0]
     assert arm["damping_ratio"] == 0.8 and len(arm["damping"]) == 7 and min(arm["damping"]) > 0
+
+
+def test_the_ratio_is_held_while_the_posture_stays_within_hold_on_both_loops():
+    """B^i is computed at a posture and kept while every joint stays within HOLD of it (law/hold.py),
+    then computed anew: the same on the Python path and in the compiled loop (its HOLD is ours)."""
+    from virtualarm_pin.law.hold import HOLD
+
+    system = hand({"ratio": 1.0}).build()
+    reference = system.resolved[0]
+    v = np.linspace(-1.0, 1.0, 7)
+
+    def damping_of(evaluate, q):  # B v from tau(q, v) - tau(q, 0): the law is affine in v
+        return evaluate(q, np.zeros(7)) - evaluate(q, v)
+
+    def exact(q):
+        return reference.damping_at(Kinematics(system.model, system.model.createData(), q, v=v)) @ v
+
+    python = system.subsystem_sum()
+    loops = {"python": lambda q, w: python.evaluate(q, w, 0.0).tau}
+    if native.available():
+        assert native._native.HOLD == HOLD
+        loop, _ = native.compile_loop(system)
+        loops["compiled"] = lambda q, w: loop.evaluate(q, w, 0.0, python.gravity_total)["tau"]
+    else:
+        print(f"compiled loop not built ({native.IMPORT_ERROR}): the Python path alone")
+    q0 = np.array(system.q0)
+    near, far = q0.copy(), q0.copy()
+    near[3] += 0.9 * HOLD
+    far[3] += 1.1 * HOLD
+    for name, evaluate in loops.items():
+        assert np.allclose(damping_of(evaluate, q0), exact(q0), rtol=1e-9), name
+        held = damping_of(evaluate, near)
+        assert np.allclose(held, exact(q0), rtol=1e-9) and not np.allclose(held, exact(near), rtol=1e-6), name
+        assert np.allclose(damping_of(evaluate, far), exact(far), rtol=1e-9), name  # computed anew there

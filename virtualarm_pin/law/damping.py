@@ -31,8 +31,9 @@ limit, 0.3 seven, 0.5 and 1.0 four (time to 1 mm: median 0.73 and 0.74 s, max 0.
 of its own (joint arms, the potential Q2) or ``[limits] joints`` holds it.
 B^i is symmetric positive semi-definite (definite on its branch where f > 0), so the damping only dissipates:
 :math:`\dot H = -\dot\theta^\top B \dot\theta \le 0` holds as with a constant B, and H still
-certifies the run. It is recomputed at every evaluation of the law (every step and every stage
-of RK4: 1 kHz at dt = 1 ms), a function of the state alone, as the rest of the law.
+certifies the run. A subsystem computes it at a posture and holds it while every joint stays
+within 0.01 rad of that posture (:mod:`.hold`: a mass matrix and an eigenproblem every few
+milliseconds of motion, not every step); the damping it holds is positive semi-definite as well.
 """
 
 from __future__ import annotations

@@ -27,7 +27,9 @@ Both inverses are damped more as the posture nears a singularity: with
 determinant in place of the eigenvalues, tried, damped too late: the out-of-reach circle's peak
 torque rose from 1.26 to 1.72 times that without the feedforward.) Where the
 target stops, theta_dot* = theta_ddot* = 0 and the law is the paper's again. A run with a moving
-target is not certified (H is no certificate while the target moves), as before. Each arm feeds
+target is not certified (H is no certificate while the target moves), as before. The inverses
+are held as matrices while the posture stays within 0.01 rad of where they were computed
+(:mod:`.hold`); the rates, the drift and the Coriolis terms are computed at every evaluation. Each arm feeds
 forward the inertia of its own reference motion: two arms whose moving targets pull on the same
 joints both feed it (turn ``feedforward`` off on one of them).
 """

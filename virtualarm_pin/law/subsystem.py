@@ -32,6 +32,7 @@ import pinocchio as pin
 from virtualarm_pin.law import limits, obstacles, self_collision
 from virtualarm_pin.law.damping import DampingRatio
 from virtualarm_pin.law.feedforward import velocity_limits, velocity_scale, weighted_inverse
+from virtualarm_pin.law.hold import Held
 from virtualarm_pin.law.potentials import Potential, PotentialTerm, manipulability, potential_at
 from virtualarm_pin.law.tasks import TASKS, PointTask, Task
 from virtualarm_pin.law.terms import Combiner, Field, Kinematics, Term, term_fields
@@ -155,6 +156,7 @@ class Subsystem:
         self._feedforward = arm.feedforward and arm.moving  # fixed for the arm's life
         self._velocity_limit = velocity_limits(model)
         self._motion: pin.Data | None = None  # the reference motion's kinematics (feedforward)
+        self._held: Held | None = None  # its damping and inverses while the posture stays put
         self._tasks = arm.tasks
         if not self._tasks:
             raise ValueError(f"arm {arm.name!r} has no task (every arm has its point task)")
@@ -229,19 +231,45 @@ class Subsystem:
         share = arm.gravity_share if gravity_share is None else gravity_share
         tau = delta if joint is None else delta + joint
         if self._feedforward:
-            damping = arm.damping_at(kinematics)
-            tau = tau - damping @ v + self._reference_torque(kinematics, damping)
+            held = self._held_at(kinematics)
+            tau = tau - held.damping @ v + self._reference_torque(kinematics, held)
+        elif arm.ratio is not None:
+            tau = tau - self._held_at(kinematics).damping @ v
         else:
-            tau = tau - (arm.damping * v if arm.ratio is None else arm.damping_at(kinematics) @ v)
+            tau = tau - arm.damping * v
         tau = tau + share * kinematics.gravity()  # (9)
         return SubsystemOutput(tau, delta, E, U, records)
 
-    def _reference_torque(self, kinematics: Kinematics, damping: np.ndarray) -> np.ndarray:
-        """B theta_dot* + M theta_ddot* + C(theta, theta_dot*) theta_dot*: its moving targets' feedforward."""
+    def _held_at(self, kinematics: Kinematics) -> Held:
+        """Its damping and its feedforward's inverses (:mod:`.hold`).
+
+        Computed anew where the posture has moved more than :data:`~virtualarm_pin.law.hold.HOLD`
+        since they were.
+        """
+        held, model, q = self._held, self.model, kinematics.q
+        if held is not None and held.holds_at(model, q):
+            return held
+        damping = self.arm.damping_at(kinematics)
+        if not self._feedforward:
+            held = Held(q.copy(), damping)
+        else:
+            data, t = kinematics.data, kinematics.t
+            jacobian = np.vstack([task.jacobian(model, data, t) for task in self._tasks])
+            rows = np.eye(len(jacobian))
+            velocity, push = weighted_inverse(jacobian, damping, rows, self.arm.branch)
+            mass = kinematics.once("mass", _mass, model, q)
+            held = Held(q.copy(), damping, velocity, push, weighted_inverse(jacobian, mass, rows)[1])
+        self._held = held
+        return held
+
+    def _reference_torque(self, kinematics: Kinematics, held: Held) -> np.ndarray:
+        """B theta_dot* + M theta_ddot* + C(theta, theta_dot*) theta_dot*: its moving targets' feedforward.
+
+        ``held``: the inverses it holds at this posture.
+        """
         model, data, q, t = self.model, kinematics.data, kinematics.q, kinematics.t
-        jacobian = np.vstack([task.jacobian(model, data, t) for task in self._tasks])
         rate = np.concatenate([task.rate(model, data, t) for task in self._tasks])
-        velocity, push = weighted_inverse(jacobian, damping, rate, self.arm.branch)
+        velocity, push = held.velocity @ rate, held.push @ rate  # type: ignore[operator]
         c = velocity_scale(velocity, self._velocity_limit)
         velocity, push = c * velocity, c * push
         if self._motion is None:
@@ -250,10 +278,8 @@ class Subsystem:
         drift = np.concatenate(
             [task.acceleration(model, data, t, self._motion, c * c) for task in self._tasks]
         )
-        mass = kinematics.once("mass", _mass, model, q)
-        acceleration, _ = weighted_inverse(jacobian, mass, drift)
         coriolis = pin.rnea(model, self._motion, q, velocity, np.zeros(model.nv)) - kinematics.gravity()
-        return push + mass @ acceleration + coriolis
+        return push + held.inertia @ drift + coriolis  # type: ignore[operator]
 
     def guards(self, kinematics: Kinematics) -> tuple[np.ndarray, float]:
         """Its guard terms that no other subsystem can take over: their force (nv,) [N m], energy [J].

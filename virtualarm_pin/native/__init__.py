@@ -250,6 +250,7 @@ def compile_loop(
     if mismatch is not None:
         warnings.warn(f"compiled loop not used: {mismatch}", NativeMismatch, stacklevel=2)
         return None, f"its check failed ({mismatch})"
+    loop.release()  # what the check's states left held (law/hold.py): the run starts afresh
     return loop, ""
 
 

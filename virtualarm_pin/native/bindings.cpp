@@ -142,6 +142,7 @@ PYBIND11_MODULE(_native, mod) {
   mod.attr("JOINTS") = JOINTS;
   mod.attr("RECORDED") = RECORDED;
   mod.attr("HAS_COAL") = HAS_COAL;
+  mod.attr("HOLD") = HOLD;  // law/hold.py's (tests/test_damping.py checks they agree)
 #ifndef VIRTUALARM_NO_COAL
   mod.attr("COAL_VERSION") = COAL_VERSION;  // the headers it was built with (libcoal is linked: must match)
 #else
@@ -219,6 +220,7 @@ PYBIND11_MODULE(_native, mod) {
       .def("set_target", &Loop::set_target)
       .def("set_rotation_target", &Loop::set_rotation_target)
       .def("reset_targets", &Loop::reset_targets)
+      .def("release", &Loop::release, py::arg("arm") = -1)
       .def("set_obstacle", &Loop::set_obstacle)
       .def("clamp_counts", &Loop::clamp_counts)
       .def_property_readonly("clamp_work", &Loop::clamp_work)

@@ -15,6 +15,8 @@ namespace virtualarm {
 // law/feedforward.py's FLOOR, GROWTH, ONSET: the inverses' damping mu^2 relative to G's largest
 // eigenvalue, and the inverse condition number below which it grows.
 constexpr double FEEDFORWARD_FLOOR = 1e-3, FEEDFORWARD_GROWTH = 0.1, FEEDFORWARD_ONSET = 0.1;
+// law/hold.py's HOLD [rad or m]: how far a joint may move before what an arm holds is computed anew.
+constexpr double HOLD = 0.01;
 
 struct RatioSpec {  // damping.py's DampingRatio (ratio 0: the arm's damping is its diagonal)
   double ratio = 0, floor = 0.5;
@@ -32,14 +34,24 @@ constexpr double SPRING_FLOOR = 0.1, FREE_MODE = 1e-6;
 inline MatrixXd ratio_damping(double ratio, double floor, const MatrixXd &M, const Eigen::LLT<MatrixXd> &mass,
                               const MatrixXd &J, const VectorXd &weights, double &top) {
   const MatrixXd root = weights.cwiseSqrt().asDiagonal() * J;  // W^1/2 J
-  const Eigen::SelfAdjointEigenSolver<MatrixXd> modes(root * mass.solve(root.transpose()));
-  const VectorXd omega = modes.eigenvalues().cwiseMax(0.0).cwiseSqrt();
+  const MatrixXd G = root * mass.solve(root.transpose());
+  VectorXd values;
+  MatrixXd vectors;
+  if (G.rows() == 3) {  // a point's: the closed form (6x faster)
+    Eigen::SelfAdjointEigenSolver<Eigen::Matrix3d> direct;
+    direct.computeDirect(Eigen::Matrix3d(G));
+    values = direct.eigenvalues(), vectors = direct.eigenvectors();
+  } else {
+    const Eigen::SelfAdjointEigenSolver<MatrixXd> modes(G);
+    values = modes.eigenvalues(), vectors = modes.eigenvectors();
+  }
+  const VectorXd omega = values.cwiseMax(0.0).cwiseSqrt();
   top = omega.maxCoeff();
   const double free = floor * top, least = SPRING_FLOOR * top;
   MatrixXd B = free * M;
   for (int k = 0; k < omega.size(); ++k) {
     if (!(omega[k] > FREE_MODE * top)) continue;
-    const VectorXd m = root.transpose() * modes.eigenvectors().col(k);
+    const VectorXd m = root.transpose() * vectors.col(k);
     B.noalias() += ((std::max(omega[k], least) - free) / (omega[k] * omega[k])) * m * m.transpose();
   }
   return 2.0 * ratio * B;
@@ -47,9 +59,19 @@ inline MatrixXd ratio_damping(double ratio, double floor, const MatrixXd &M, con
 
 // (G + mu^2 I)^-1 rhs, mu^2 = lambda_max (nu_0^2 + nu^2 max(0, 1 - kappa^2 / kappa_0^2)),
 // kappa^2 = lambda_min / lambda_max (feedforward.damped_solve).
+// G's eigenvalues, ascending (a point's 3 x 3 Gram matrix by the closed form: 6x faster).
+inline VectorXd gram_eigenvalues(const MatrixXd &G) {
+  if (G.rows() == 3) {
+    Eigen::SelfAdjointEigenSolver<Eigen::Matrix3d> direct;
+    direct.computeDirect(Eigen::Matrix3d(G), Eigen::EigenvaluesOnly);
+    return direct.eigenvalues();
+  }
+  return Eigen::SelfAdjointEigenSolver<MatrixXd>(G, Eigen::EigenvaluesOnly).eigenvalues();
+}
+
 template <typename Rhs>
 inline Rhs damped_solve(const MatrixXd &G, const Rhs &rhs) {
-  const VectorXd values = Eigen::SelfAdjointEigenSolver<MatrixXd>(G, Eigen::EigenvaluesOnly).eigenvalues();
+  const VectorXd values = gram_eigenvalues(G);
   const double top = std::max(values[values.size() - 1], std::numeric_limits<double>::min());
   const double kappa2 = std::max(values[0], 0.0) / top;
   const double onset = FEEDFORWARD_ONSET * FEEDFORWARD_ONSET;
@@ -58,26 +80,25 @@ inline Rhs damped_solve(const MatrixXd &G, const Rhs &rhs) {
   return (G + mu2 * MatrixXd::Identity(G.rows(), G.cols())).ldlt().solve(rhs);
 }
 
-// (A^-1 J^T u, J^T u), u = (J A^-1 J^T + mu^2)^-1 rhs, for the weight A given by its Cholesky
-// factor (feedforward.weighted_inverse).
-inline std::pair<VectorXd, VectorXd> weighted_inverse(const MatrixXd &J, const Eigen::LLT<MatrixXd> &weight,
-                                                      const VectorXd &rhs) {
+// (A^-1 J^T U, J^T U), U = (J A^-1 J^T + mu^2)^-1, for the weight A given by its Cholesky factor
+// (feedforward.weighted_inverse with the identity for its right-hand side: the matrices hold.py holds).
+inline std::pair<MatrixXd, MatrixXd> weighted_inverse(const MatrixXd &J, const Eigen::LLT<MatrixXd> &weight) {
   const MatrixXd spread = weight.solve(J.transpose());
-  const VectorXd u = damped_solve(J * spread, rhs);
-  return {spread * u, J.transpose() * u};
+  const MatrixXd U = damped_solve<MatrixXd>(J * spread, MatrixXd::Identity(J.rows(), J.rows()));
+  return {spread * U, J.transpose() * U};
 }
 
 // The same with A^-1 taken on the arm's branch alone (zero elsewhere: its damping lands there only).
-inline std::pair<VectorXd, VectorXd> branch_inverse(const MatrixXd &J, const MatrixXd &A, const VectorXd &rhs,
+inline std::pair<MatrixXd, MatrixXd> branch_inverse(const MatrixXd &J, const MatrixXd &A,
                                                     const std::vector<int> &branch) {
-  if (branch.empty()) return weighted_inverse(J, Eigen::LLT<MatrixXd>(A), rhs);
+  if (branch.empty()) return weighted_inverse(J, Eigen::LLT<MatrixXd>(A));
   const auto all = Eigen::placeholders::all;
   MatrixXd spread = MatrixXd::Zero(J.cols(), J.rows());
   const MatrixXd A_S = A(branch, branch), Jt_S = J(all, branch).transpose();
   const MatrixXd solved = Eigen::LLT<MatrixXd>(A_S).solve(Jt_S);
   spread(branch, all) = solved;
-  const VectorXd u = damped_solve(J * spread, rhs);
-  return {spread * u, J.transpose() * u};
+  const MatrixXd U = damped_solve<MatrixXd>(J * spread, MatrixXd::Identity(J.rows(), J.rows()));
+  return {spread * U, J.transpose() * U};
 }
 
 // damping.self_motion: N = M - J^T (J M^-1 J^T + mu^2)^-1 J, zero on every motion of the point.

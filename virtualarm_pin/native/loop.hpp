@@ -144,6 +144,7 @@ class Loop {
       if (work.ratio.ratio > 0 || work.feedforward) arm_work_.push_back(work);
     }
     mass_data_ = Data(model_), motion_ = Data(model_);
+    zero_ = moved_ = VectorXd::Zero(model_.nv);
     s_ = multiplier_.s0();
     alive_.assign(n, 1);
   }
@@ -232,12 +233,14 @@ class Loop {
     if (arm < 0 || arm >= static_cast<int>(arms_.size())) throw std::out_of_range("arm out of range");
     for (auto &term : terms_)
       if (term->arm() == arm) term->set_target(target);
+    release(arm);
   }
   // A new fixed target rotation (world) of arm ``arm`` from the next step on.
   void set_rotation_target(int arm, const Matrix3d &target) {
     if (arm < 0 || arm >= static_cast<int>(arms_.size())) throw std::out_of_range("arm out of range");
     for (auto &term : terms_)
       if (term->arm() == arm) term->set_rotation(target);
+    release(arm);
   }
   // Obstacle ``index`` at (rotation, position) [m] in the world from the next step on.
   void set_obstacle(int index, const Matrix3d &rotation, const Vector3d &position) {
@@ -246,6 +249,12 @@ class Loop {
   // The spec's targets and paths again (the step API's reset).
   void reset_targets() {
     for (auto &term : terms_) term->reset();
+    release();
+  }
+  // Drop what the arms hold (law/hold.py; -1: every arm), as a new target does.
+  void release(int arm = -1) {
+    for (ArmWork &work : arm_work_)
+      if (arm < 0 || work.arm == arm) work.held = false;
   }
   double s() const { return s_; }
   void set_s(double s) { s_ = s; }
@@ -269,6 +278,7 @@ class Loop {
     step_ = 0;
     alive_.assign(n, 1);
     clamp_->reset();
+    release();
     const double dt = sim_.dt;
 
     VectorXd q = q0, v = VectorXd::Zero(m), q_next(nq);
@@ -328,6 +338,13 @@ class Loop {
     int rows;                // their error rows
     RatioSpec ratio;         // its damping ratio (0: its diagonal)
     bool feedforward;        // a moving target it follows
+    // What it holds while the posture stays within HOLD of q (law/hold.py's Held): B, and the
+    // feedforward's P_B, J^T (J B^-1 J^T + mu^2)^-1 and J^T (J M^-1 J^T + mu^2)^-1.
+    bool held = false;
+    VectorXd q;
+    MatrixXd B, velocity, push, inertia;
+    MatrixXd J;               // scratch of each evaluation: its rows,
+    VectorXd r, a, v_ref, f;  // the targets' rates, the reference acceleration, theta_dot*, B theta_dot*
   };
   struct Eval {
     VectorXd tau, delta, accel;
@@ -412,53 +429,73 @@ class Loop {
   }
 
   // The arms whose damping is not a constant diagonal: -B^i(theta) v from a damping ratio
-  // (damping.hpp), and about a moving target the reference motion's feedforward (reference_torque).
+  // (damping.hpp), and about a moving target the reference motion's feedforward (reference_torque),
+  // with what each holds while the posture stays put (hold).
   void damp_arms(const State &state, const VectorXd &v, VectorXd &tau) {
-    const int m = model_.nv;
-    pinocchio::crba(model_, mass_data_, state.q);
-    MatrixXd &M = mass_data_.M;
-    M.triangularView<Eigen::StrictlyLower>() = M.transpose().triangularView<Eigen::StrictlyLower>();
-    const Eigen::LLT<MatrixXd> mass(M);
-    for (const ArmWork &work : arm_work_) {
-      MatrixXd J(work.rows, m);
-      VectorXd r(work.rows), weights(work.rows);
-      int row = 0;
-      for (const int i : work.tasks) {
-        terms_[i]->rows(state, J, r, row), terms_[i]->weights(weights, row);
-        row += terms_[i]->size();
+    std::unique_ptr<Eigen::LLT<MatrixXd>> mass;  // M(theta), computed where an arm needs it anew
+    for (ArmWork &work : arm_work_) {
+      if (work.held) pinocchio::difference(model_, work.q, state.q, moved_);
+      if (!work.held || moved_.cwiseAbs().maxCoeff() > HOLD) {
+        if (!mass) {
+          pinocchio::crba(model_, mass_data_, state.q);
+          MatrixXd &M = mass_data_.M;
+          M.triangularView<Eigen::StrictlyLower>() = M.transpose().triangularView<Eigen::StrictlyLower>();
+          mass = std::make_unique<Eigen::LLT<MatrixXd>>(M);
+        }
+        hold(state, *mass, work);
       }
-      MatrixXd B;
-      if (work.ratio.ratio > 0) {
-        MatrixXd point;  // a relative task's own point's Jacobian (its floor damps that branch's self-motion)
-        if (!work.ratio.own.empty())
-          point = point_jacobian(model_, data_, arms_[work.arm].carrier, positions_.row(work.arm).transpose()).topRows(3);
-        B = branch_damping(work.ratio, M, mass, J, weights, point);
-        tau.noalias() -= B * v;
-      } else {
-        B = arm_damping_[work.arm].asDiagonal();
-      }
-      if (work.feedforward) tau += reference_torque(state, mass, B, J, r, work);
+      if (work.ratio.ratio > 0) tau.noalias() -= work.B * v;
+      if (work.feedforward) reference_torque(state, work, tau);
     }
   }
 
-  // B theta_dot* + M theta_ddot* + C(theta, theta_dot*) theta_dot* of an arm's moving targets
-  // (feedforward.py): one rnea(theta, theta_dot*, 0) gives C theta_dot* + g and, in its forward
-  // pass, the drift accelerations of the reference motion (with gravity, taken out below).
-  VectorXd reference_torque(const State &state, const Eigen::LLT<MatrixXd> &mass, const MatrixXd &B,
-                            const MatrixXd &J, const VectorXd &r, const ArmWork &work) {
-    auto [velocity, push] = branch_inverse(J, B, r, work.ratio.branch);
-    const double c = velocity_scale(velocity, velocity_limit_);
-    velocity *= c, push *= c;
-    const VectorXd coriolis = pinocchio::rnea(model_, motion_, state.q, velocity, VectorXd::Zero(model_.nv)) - gravity_;
+  // What an arm holds (law/hold.py), computed at the posture of ``state``; M in mass_data_.M.
+  void hold(const State &state, const Eigen::LLT<MatrixXd> &mass, ArmWork &work) {
+    MatrixXd J(work.rows, model_.nv);
+    VectorXd r(work.rows), weights(work.rows);
+    int row = 0;
+    for (const int i : work.tasks) {
+      terms_[i]->rows(state, J, r, row), terms_[i]->weights(weights, row);
+      row += terms_[i]->size();
+    }
+    if (work.ratio.ratio > 0) {
+      MatrixXd point;  // a relative task's own point's Jacobian (its floor damps that branch's self-motion)
+      if (!work.ratio.own.empty())
+        point = point_jacobian(model_, data_, arms_[work.arm].carrier, positions_.row(work.arm).transpose()).topRows(3);
+      work.B = branch_damping(work.ratio, mass_data_.M, mass, J, weights, point);
+    } else {
+      work.B = arm_damping_[work.arm].asDiagonal();
+    }
+    if (work.feedforward) {
+      std::tie(work.velocity, work.push) = branch_inverse(J, work.B, work.ratio.branch);
+      work.inertia = weighted_inverse(J, mass).second;
+    }
+    work.q = state.q, work.held = true;
+  }
+
+
+  // tau += B theta_dot* + M theta_ddot* + C(theta, theta_dot*) theta_dot* of an arm's moving targets
+  // (feedforward.py) from the inverses it holds: one rnea(theta, theta_dot*, 0) gives C theta_dot* + g
+  // and, in its forward pass, the drift accelerations of the reference motion (with gravity, taken out below).
+  void reference_torque(const State &state, ArmWork &work, VectorXd &tau) {
+    work.J.resize(work.rows, model_.nv), work.r.resize(work.rows), work.a.resize(work.rows);
+    int row = 0;
+    for (const int i : work.tasks) terms_[i]->rows(state, work.J, work.r, row), row += terms_[i]->size();
+    work.v_ref.noalias() = work.velocity * work.r;
+    work.f.noalias() = work.push * work.r;
+    const double c = velocity_scale(work.v_ref, velocity_limit_);
+    work.v_ref *= c;
+    pinocchio::rnea(model_, motion_, state.q, work.v_ref, zero_);  // C theta_dot* + g in motion_.tau
     for (int j = 1; j < model_.njoints; ++j) {  // a = a_gf + R^T g: the drift, as forwardKinematics(q, v, 0)
       motion_.oMi[j] = data_.oMi[j];
       motion_.a[j] = motion_.a_gf[j];
       motion_.a[j].linear() += data_.oMi[j].rotation().transpose() * model_.gravity.linear();
     }
-    VectorXd a(work.rows);
-    int row = 0;
-    for (const int i : work.tasks) terms_[i]->accelerations(state, motion_, c * c, a, row), row += terms_[i]->size();
-    return push + mass_data_.M * weighted_inverse(J, mass, a).first + coriolis;
+    row = 0;
+    for (const int i : work.tasks)
+      terms_[i]->accelerations(state, motion_, c * c, work.a, row), row += terms_[i]->size();
+    tau += c * work.f + motion_.tau - gravity_;
+    tau.noalias() += work.inertia * work.a;
   }
 
   // Control law, ABA and the lambda dynamics at (q, v, s); returns lambda. The manipulability
@@ -514,6 +551,7 @@ class Loop {
   std::vector<ArmWork> arm_work_;
   VectorXd velocity_limit_;
   Data mass_data_, motion_;  // M(theta) (crba), the reference motion's kinematics
+  VectorXd zero_, moved_;    // nv zeros (the reference motion's rnea); how far from a held posture
   double time_ = 0;       // of the state being evaluated [s] (moving targets)
   double step_time_ = 0;  // the step API's clock [s]
   std::vector<std::unique_ptr<Term>> terms_;  // the tasks first, then the others (kinds.hpp)
