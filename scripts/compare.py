@@ -392,13 +392,15 @@ def position_task(robot, names: list[str], count: int, pose: bool = False) -> li
     rows = []
     goals = targets(robot, count, rotations=pose)
     for name in names:
-        times, peaks, successes, past, diverged = [], [], 0, 0, 0
-        for goal in goals:
+        times, peaks, successes, past, diverged, missed = [], [], 0, 0, 0, []
+        for index, goal in enumerate(goals):
             target = Target(goal[0].tolist(), goal[1]) if pose else Target(goal.tolist())
             duration = POSITION_S.get(name, 5.0) + (3.0 if pose else 0.0)
             out = run(robot, CONTROLLERS[name], target, duration)
             when = settled_at(out["error"], angle=out["angle"] if pose else None)
             successes += when == when
+            if when != when:
+                missed.append(index)
             times.append(when)
             peaks.append(np.nanmax(out["peak"]))
             past += out["past"] > 1e-6
@@ -415,6 +417,7 @@ def position_task(robot, names: list[str], count: int, pose: bool = False) -> li
                 "peak_tau_max_Nm": round(float(np.max(peaks)), 1),
                 "past_a_limit": past,
                 "diverged": diverged,
+                "missed": missed,  # which targets (their index among the 20)
             }
         )
     return rows

@@ -343,8 +343,8 @@ class Loop {
     bool held = false;
     VectorXd q;
     MatrixXd B, velocity, push, inertia;
-    MatrixXd J;               // scratch of each evaluation: its rows,
-    VectorXd r, a, v_ref, f;  // the targets' rates, the reference acceleration, theta_dot*, B theta_dot*
+    // scratch of each evaluation: the targets' rates, the reference acceleration, theta_dot*, B theta_dot*
+    VectorXd r, a, v_ref, f;
   };
   struct Eval {
     VectorXd tau, delta, accel;
@@ -478,9 +478,9 @@ class Loop {
   // (feedforward.py) from the inverses it holds: one rnea(theta, theta_dot*, 0) gives C theta_dot* + g
   // and, in its forward pass, the drift accelerations of the reference motion (with gravity, taken out below).
   void reference_torque(const State &state, ArmWork &work, VectorXd &tau) {
-    work.J.resize(work.rows, model_.nv), work.r.resize(work.rows), work.a.resize(work.rows);
+    work.r.resize(work.rows), work.a.resize(work.rows);
     int row = 0;
-    for (const int i : work.tasks) terms_[i]->rows(state, work.J, work.r, row), row += terms_[i]->size();
+    for (const int i : work.tasks) terms_[i]->rates(state, work.r, row), row += terms_[i]->size();
     work.v_ref.noalias() = work.velocity * work.r;
     work.f.noalias() = work.push * work.r;
     const double c = velocity_scale(work.v_ref, velocity_limit_);

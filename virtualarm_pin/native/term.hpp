@@ -85,6 +85,11 @@ class Term {
   // Obstacle ``index`` moved to (rotation, position) in the world (the step API's set_obstacle).
   virtual void move_obstacle(int /*index*/, const Matrix3d &, const Vector3d &) {}
   virtual void rows(const State &, MatrixXd &, VectorXd &, int) const {}
+  // Its target's rate r alone (the feedforward's every step, its inverses held): rows() by default.
+  virtual void rates(const State &state, VectorXd &r, int row) const {
+    MatrixXd J(r.size(), state.model.nv);
+    rows(state, J, r, row);
+  }
   // Its weights W from row `row` on (the damping ratio's K = J^T W J), and the rows a of
   // J theta_ddot* = a (law/tasks.py's Task.acceleration): `scale` times its target's part of
   // d2e/dt2 less the drift Jdot theta_dot*, `motion` holding forwardKinematics(q, theta_dot*, 0).

@@ -49,6 +49,26 @@ TorqueSource = Callable[
 ]
 
 
+def _check_nodes_config(config: SimConfig) -> None:
+    """Refuse what subsystem nodes do not run (ParameterError): RK4, the MuJoCo plant."""
+    if config.integrator != "semi_implicit_euler":
+        raise ParameterError("sim.integrator", "subsystem nodes run with semi_implicit_euler only")
+    if config.plant != "pinocchio":
+        raise ParameterError("sim.plant", "subsystem nodes run on the pinocchio plant only")
+
+
+def _loop_or_controller(system: VirtualArmSystem, config: SimConfig) -> tuple[Any, Controller | None, str]:
+    """(the compiled loop or None, the step API's controller for MuJoCo or None, why Python runs)."""
+    if config.plant == "mujoco":
+        from virtualarm_pin.plants import mujoco as mujoco_plant
+
+        mujoco_plant.load_mujoco()  # a clear error before anything else when it is missing
+        ctrl = Controller(system, backend=config.backend)
+        return None, ctrl, ctrl.backend_reason
+    loop, why_python = _native_loop(system, config)
+    return loop, None, why_python
+
+
 def simulate(
     system: VirtualArmSystem,
     *,
@@ -93,19 +113,9 @@ def simulate(
     config = (config or SimConfig()).replace(
         duration=duration, dt=dt, integrator=integrator, record_every=record_every, backend=backend
     )
-    if torques is not None and config.integrator != "semi_implicit_euler":
-        raise ParameterError("sim.integrator", "subsystem nodes run with semi_implicit_euler only")
-    if torques is not None and config.plant != "pinocchio":
-        raise ParameterError("sim.plant", "subsystem nodes run on the pinocchio plant only")
-    loop, ctrl, why_python = None, None, ""
-    if config.plant == "mujoco":
-        from virtualarm_pin.plants import mujoco as mujoco_plant
-
-        mujoco_plant.load_mujoco()  # a clear error before anything else when it is missing
-        ctrl = Controller(system, backend=config.backend)
-        why_python = ctrl.backend_reason
-    else:
-        loop, why_python = _native_loop(system, config)
+    if torques is not None:
+        _check_nodes_config(config)
+    loop, ctrl, why_python = _loop_or_controller(system, config)
     _warn_if_unstable(system, config)
     model = system.model
     recorder = Recorder(config.samples, nq=model.nq, m=model.nv, n=system.n_arms)
@@ -115,7 +125,7 @@ def simulate(
 
     def finish(count: int, wall: float, status: str) -> Result:
         backend = ctrl.backend if ctrl is not None else ("python" if loop is None else "native")
-        arrays = recorder.finish(count, system.robot)
+        arrays, clamps = recorder.finish(count, system.robot), clamp.meta()
         return recorded_result(
             system,
             config,
@@ -125,7 +135,7 @@ def simulate(
             why_python=why_python,
             wall=wall,
             watch=watch,
-            clamps=clamp.meta(),
+            clamps=clamps,
             meta=meta,
         )
 
@@ -133,6 +143,8 @@ def simulate(
     report_every = max(1, config.steps // 100)
     try:
         if ctrl is not None:  # MuJoCo steps the robot, the step API controls it
+            from virtualarm_pin.plants import mujoco as mujoco_plant
+
             count, bad_step = mujoco_plant.run(system, config, ctrl, recorder, progress, report_every, watch)
         elif loop is not None:  # the whole run in compiled code (with nodes: all but their torques)
             try:
