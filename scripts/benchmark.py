@@ -20,6 +20,7 @@ python_step_us.
 from __future__ import annotations
 
 import argparse
+import functools
 import json
 import os
 import time
@@ -73,24 +74,30 @@ def panda_case() -> tuple[str, VirtualArmSystem]:
     return "erd:panda", panda_system(ball=False)
 
 
-def panda_hand_case(everything: bool) -> tuple[str, VirtualArmSystem]:
-    """erd:panda's hand alone at 1200 N/m (scripts/compare.py's arm); ``everything``: with issue
-    24's terms on (its damping from a ratio of 1, a circle with its feedforward, the joint
-    limits with braking and the velocity limits)."""
+#: The variants of the panda-hand case (issue 24's terms one at a time, then all).
+ISSUE_24_TERMS = ("limits", "ratio", "circle", "all")
+
+
+def panda_hand_case(on: str = "") -> tuple[str, VirtualArmSystem]:
+    """erd:panda's hand alone at 1200 N/m (scripts/compare.py's arm), a fixed target, diagonal
+    damping; ``on``: with one of issue 24's terms instead ("limits": the joint limits with braking
+    and the velocity limits; "ratio": its damping from a ratio of 1; "circle": a circle with its
+    feedforward) or all of them ("all")."""
     from virtualarm_pin.law.limits import LimitsConfig
 
     robot = load_robot("erd:panda", tip="panda_hand")
     circle = {"center": [0.4, 0.0, 0.5], "radius": 0.1, "normal": [1.0, 0.0, 0.0], "frequency": 0.5}
+    everything = on == "all"
     arm = VirtualArm(
         name="hand",
         at="panda_hand",
-        target={"circle": circle} if everything else [0.4, 0.1, 0.5],
+        target={"circle": circle} if on in ("circle", "all") else [0.4, 0.1, 0.5],
         stiffness=1200.0,
-        damping={"ratio": 1.0} if everything else [16.4, 16.4, 13.1, 13.1, 4.1, 3.3, 1.6],
+        damping={"ratio": 1.0} if on in ("ratio", "all") else [16.4, 16.4, 13.1, 13.1, 4.1, 3.3, 1.6],
     )
-    limits = LimitsConfig(joints=True, velocity=True) if everything else None
+    limits = LimitsConfig(joints=True, velocity=True) if on in ("limits", "all") else None
     q0 = [0.0, -0.3, 0.0, -2.0, 0.0, 1.8, 0.8]
-    name = "erd:panda hand, ratio+feedforward+limits" if everything else "erd:panda hand"
+    name = "erd:panda hand, ratio+feedforward+limits" if everything else f"erd:panda hand {on}".strip()
     return name, VirtualArmSystem.build(robot, [arm], q0=q0, limits=limits)
 
 
@@ -149,8 +156,8 @@ def baxter_case(self_collision: bool, crossed: bool = False) -> tuple[str, Virtu
 
 CASES = {
     "panda": panda_case,
-    "panda-hand": lambda: panda_hand_case(False),
-    "panda-hand-all": lambda: panda_hand_case(True),
+    "panda-hand": panda_hand_case,
+    **{f"panda-hand-{on}": functools.partial(panda_hand_case, on) for on in ISSUE_24_TERMS},
     "ur5": lambda: erd_case("ur5", None, [0.0, -1.0, 1.0, -1.0, 0.5, 0.0]),
     "kinova": lambda: erd_case("kinova", "j2s6s200_end_effector", [0.0, 2.9, 1.3, -2.07, 1.4, 0.0]),
     "baxter": lambda: baxter_case(False),

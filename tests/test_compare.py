@@ -7,23 +7,37 @@ import subprocess
 import sys
 from pathlib import Path
 
+import pytest
+
 SCRIPT = Path(__file__).resolve().parents[1] / "scripts" / "compare.py"
 
 
-def test_the_comparison_runs_and_its_osc_reaches_and_tracks():
+def rows_of(*args: str) -> dict[tuple[str, str], dict]:
+    """The script's JSON rows by (task, controller)."""
     done = subprocess.run(
-        [sys.executable, str(SCRIPT), "--task", "position", "--task", "circle", "--targets", "2"],
-        capture_output=True,
-        text=True,
-        timeout=600,
-        check=True,
+        [sys.executable, str(SCRIPT), *args], capture_output=True, text=True, timeout=600, check=True
     )
-    rows = {
-        (r["task"], r["controller"]): r
-        for r in map(json.loads, (line for line in done.stdout.splitlines() if line.startswith("{")))
-    }
+    lines = (line for line in done.stdout.splitlines() if line.startswith("{"))
+    return {(r["task"], r["controller"]): r for r in map(json.loads, lines)}
+
+
+def test_the_comparison_runs_and_its_osc_reaches_and_tracks():
+    rows = rows_of("--task", "position", "--task", "circle", "--targets", "2")
     assert {c for _, c in rows} >= {"virtual-arms", "osc", "jt-pd"}
     assert rows["position", "osc"]["success"] == "2/2"  # OSC as written reaches in 5 s
     assert rows["position", "virtual-arms"]["peak_tau_median_Nm"] > 0
     assert rows["circle", "osc"]["rms_mm"] < 2.0  # with its feedforward, OSC tracks the circle
     assert rows["circle", "virtual-arms"]["rms_mm"] < 10.0
+
+
+def test_pink_and_mink_followed_by_the_joint_pd_reach_and_agree():
+    """The differential IKs of pink (on Pinocchio) and mink (on the MuJoCo twin) solve the same
+    problem: the same figures (the extra ``compare``, which CI installs)."""
+    for package in ("pink", "mink"):
+        pytest.importorskip(package, reason=f"{package} is not installed (pip install pin-pink mink daqp)")
+    controllers = ("--controller", "pink", "--controller", "mink")
+    rows = rows_of("--task", "position", "--targets", "2", *controllers)
+    pink, mink = rows["position", "pink"], rows["position", "mink"]
+    assert pink["success"] == "2/2" and pink["past_a_limit"] == 0
+    assert pink["time_median_s"] == pytest.approx(mink["time_median_s"], abs=2e-3)
+    assert pink["peak_tau_max_Nm"] == pytest.approx(mink["peak_tau_max_Nm"], rel=1e-2)
