@@ -307,11 +307,17 @@ def mink_pd(robot, target: Target) -> Controller:
     return ik_pd(robot, target, ik)
 
 
+def virtual_arms_ratio_planned(robot, target: Target) -> Controller:
+    """The ratio with the approach planned through the joints (``plan = "joints"``, law/plan.py)."""
+    return virtual_arms(robot, target, {"speed": 0.5, "plan": "joints"}, damping={"ratio": 1.0})
+
+
 CONTROLLERS = {
     "virtual-arms": virtual_arms,
     "virtual-arms-approach": virtual_arms_approaching,
     "virtual-arms-ratio": virtual_arms_ratio,
     "virtual-arms-ratio-approach": virtual_arms_ratio_approaching,
+    "virtual-arms-ratio-approach-plan": virtual_arms_ratio_planned,
     "osc": osc,
     "jt-pd": jt_pd,
     "pink": pink_pd,
@@ -320,7 +326,7 @@ CONTROLLERS = {
 #: The controllers that need a package this project does not depend on.
 OPTIONAL = {"pink": "pink", "mink": "mink"}
 #: How long each position run lasts [s]: an approach spends its first second or so on the way.
-POSITION_S = {"virtual-arms-approach": 6.0, "virtual-arms-ratio-approach": 6.0}
+POSITION_S = {f"virtual-arms-{v}": 6.0 for v in ("approach", "ratio-approach", "ratio-approach-plan")}
 
 
 def run(
@@ -426,6 +432,8 @@ def position_task(robot, names: list[str], count: int, pose: bool = False) -> li
 def unreachable_task(robot, names: list[str]) -> list[dict]:
     rows = []
     for name in names:
+        if name.endswith("-plan"):  # a plan to where no posture reaches is refused when it is built
+            continue
         out = run(robot, CONTROLLERS[name], Target([1.5, 0.0, 0.5]), 5.0)
         rows.append(
             {

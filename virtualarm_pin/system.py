@@ -21,6 +21,7 @@ from virtualarm_pin.exceptions import ParameterError, StabilityWarning
 from virtualarm_pin.law.damping import DampingRatio
 from virtualarm_pin.law.limits import LimitsConfig, TorqueLimiter
 from virtualarm_pin.law.multiplier import Multiplier
+from virtualarm_pin.law.plan import INSIDE
 from virtualarm_pin.law.potentials import Potential, PotentialContext, PotentialTerm, make_potential
 from virtualarm_pin.law.subsystem import TERM_KINDS, ResolvedArm, SubsystemSum
 from virtualarm_pin.law.tasks import TASKS, ArmSite, RelativeTask
@@ -53,6 +54,15 @@ def _shares(arms: Sequence[VirtualArm], where: Sequence[str]) -> list[float]:
         listing = ", ".join(f"{a.name}={s:g}" for a, s in zip(arms, shares))
         raise ParameterError("gravity_share", f"the shares must sum to 1, got {sum(shares):g} ({listing})")
     return shares
+
+
+def _plan_bounds(model: pin.Model, limits: LimitsConfig | None) -> tuple[np.ndarray, np.ndarray]:
+    """Where a planned approach's postures stay (law/plan.py).
+
+    Inside the position limits, and outside the joint-limit barrier's band where it is on.
+    """
+    inside = limits.margin + INSIDE if limits is not None and limits.joints else INSIDE
+    return model.lowerPositionLimit + inside, model.upperPositionLimit - inside
 
 
 def _start_posture(robot: Robot, q0: Sequence[float] | None) -> np.ndarray:
@@ -266,8 +276,10 @@ class VirtualArmSystem:
             return (data.oMi[joint] * placement).translation.copy()
 
         resolved, starts = [], {a.name: (f, pin.SE3(data.oMf[f])) for a, f in zip(arms, frame_ids)}
+        bounds = _plan_bounds(model, limits)
         for arm, place, frame_id, share in zip(arms, places, frame_ids, _shares(arms, places)):
-            site = ArmSite(frame_id, pin.SE3(data.oMf[frame_id]), locate, place, starts)
+            start = pin.SE3(data.oMf[frame_id])
+            site = ArmSite(frame_id, start, locate, place, starts, model, q_start, bounds)
             resolved.append(_resolve(arm, site, share, robot.dof))
         actual = _actual(model, robot.tip, frame_ids)
         at_tips = [i for t in robot.tips if (i := _at_tip(model, t, frame_ids)) is not None] or [actual]

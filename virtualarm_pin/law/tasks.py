@@ -43,6 +43,7 @@ from virtualarm_pin.checks import (
 )
 from virtualarm_pin.exceptions import ParameterError
 from virtualarm_pin.law.paths import Path, Waypoints, parse_path
+from virtualarm_pin.law.plan import JointPlan, goal_posture, joint_plan
 from virtualarm_pin.law.terms import Field, Kinematics, Term, TermOutput
 
 if TYPE_CHECKING:
@@ -62,6 +63,8 @@ class ArmSite:
             robot) at the start posture; called with (form, where).
         place: where the arm was given (``arms[2]``), for messages.
         arms: every arm's frame and its world pose at the start, by name (relative targets).
+        model, q0, bounds: the shared model, the start posture and the joint bounds a planned
+            approach stays within (:mod:`.plan`); plans: the arm's plan once made.
 
     """
 
@@ -70,6 +73,10 @@ class ArmSite:
     locate: Callable[[str, str], np.ndarray]
     place: str
     arms: Mapping[str, tuple[int, pin.SE3]] = dataclasses.field(default_factory=dict)
+    model: pin.Model | None = None
+    q0: np.ndarray | None = None
+    bounds: tuple[np.ndarray, np.ndarray] | None = None
+    plans: dict[str, JointPlan] = dataclasses.field(default_factory=dict)
 
 
 @dataclass(frozen=True)
@@ -239,7 +246,11 @@ class PointTask(Task):
         target = path.position(0.0)[0] if path is not None else _position(arm, site, f"{place}.target")
         speed = approach_speed(arm, "speed", place, path is not None)
         arrival = None
-        if speed is not None:  # a min-jerk path from where the point starts, at that peak speed
+        plan = planned(arm, site)
+        if plan is not None:  # the forward kinematics of a joint-space path (law/plan.py)
+            points = np.vstack([plan.positions[:-1], target])
+            path, arrival = Waypoints(points, plan.times, "linear"), float(plan.times[-1])
+        elif speed is not None:  # a min-jerk path from where the point starts, at that peak speed
             start = site.start.translation.copy()
             gap = float(np.linalg.norm((target - start)[list(arm.axis_indices)]))
             path, arrival = approach_path(start, target, gap, speed)
@@ -257,6 +268,8 @@ class PointTask(Task):
 
 #: The keys of an arm's ``approach`` table, with their units.
 APPROACH_KEYS = {"speed": "m/s", "angular_speed": "rad/s"}
+#: How an approach may be planned (``approach.plan``): through the joints (:mod:`.plan`).
+PLANS = ("joints",)
 #: A min-jerk path's peak speed over its mean speed: 15/8.
 MIN_JERK_PEAK = 1.875
 
@@ -269,10 +282,10 @@ def approach_speed(arm: VirtualArm, key: str, place: str, moving: bool) -> float
 
     """
     table = arm.approach or {}
-    unknown = sorted(set(table) - set(APPROACH_KEYS))
+    unknown = sorted(set(table) - {*APPROACH_KEYS, "plan"})
     if unknown:
         raise ParameterError(
-            f"{place}.approach", f"unknown key {unknown[0]!r}; valid: {', '.join(APPROACH_KEYS)}"
+            f"{place}.approach", f"unknown key {unknown[0]!r}; valid: {', '.join(APPROACH_KEYS)}, plan"
         )
     if key not in table:
         return None
@@ -284,6 +297,45 @@ def approach_speed(arm: VirtualArm, key: str, place: str, moving: bool) -> float
     if moving:
         raise ParameterError(f"{place}.approach", "is for a fixed target: this one is a path already")
     return float(speed)
+
+
+def planned(arm: VirtualArm, site: ArmSite) -> JointPlan | None:
+    """The arm's approach planned through the joints (``approach.plan = "joints"``), or None.
+
+    Made once per arm (both its tasks follow the same plan); the goal is its point's target and,
+    with an orientation, its rotation (:mod:`.plan`).
+
+    Raises:
+        ParameterError: an unknown plan, no peak speed, continuous joints, or no posture within
+            the limits that reaches the goal.
+
+    """
+    plan = (arm.approach or {}).get("plan")
+    if plan is None:
+        return None
+    where = f"{site.place}.approach"
+    if plan not in PLANS:
+        raise ParameterError(f"{where}.plan", f"must be one of {', '.join(map(repr, PLANS))}, got {plan!r}")
+    if "joints" in site.plans:
+        return site.plans["joints"]
+    model, q0, bounds = site.model, site.q0, site.bounds
+    if model is None or q0 is None or bounds is None:
+        raise ParameterError(f"{where}.plan", "needs the model: build the arm through VirtualArmSystem.build")
+    if model.nq != model.nv:
+        raise ParameterError(f"{where}.plan", "plans revolute and prismatic joints only (this has others)")
+    speed, turn = (approach_speed(arm, key, site.place, False) for key in APPROACH_KEYS)
+    if speed is None and turn is None:
+        raise ParameterError(where, "a plan needs speed [m/s] and/or angular_speed [rad/s]")
+    position = None if isinstance(arm.target, Mapping) else _position(arm, site, f"{site.place}.target")
+    rotation, given = None, arm.orientation  # (a bad one is refused by its task, in one line)
+    if given == "initial":
+        rotation = site.start.rotation
+    elif given is not None and not isinstance(given, (str, Mapping)):
+        rotation = rotation_of(given, f"{site.place}.orientation")
+    rows = list(arm.axis_indices)
+    goal = goal_posture(model, site.frame_id, q0, bounds, position, rotation, rows, where)
+    site.plans["joints"] = made = joint_plan(model, site.frame_id, q0, goal, speed, turn)
+    return made
 
 
 def approach_path(
@@ -449,7 +501,11 @@ class OrientationTask(Task):
             target = rotation_of(arm.orientation, f"{place}.orientation")
         speed = approach_speed(arm, "angular_speed", place, path is not None)
         arrival = None
-        if speed is not None:  # a min-jerk turn from the start orientation, at that peak rate
+        plan = planned(arm, site)
+        if plan is not None:  # the forward kinematics of a joint-space path (law/plan.py)
+            points = np.concatenate([plan.rotations[:-1], target[None]])
+            path, arrival = Waypoints(points, plan.times, "linear"), float(plan.times[-1])
+        elif speed is not None:  # a min-jerk turn from the start orientation, at that peak rate
             start = site.start.rotation.copy()
             path, arrival = approach_path(
                 start, target, float(np.linalg.norm(pin.log3(target @ start.T))), speed

@@ -1,0 +1,132 @@
+"""approach = { plan = "joints" }: an approach planned through the joints (law/plan.py)."""
+
+from __future__ import annotations
+
+import numpy as np
+import pinocchio as pin
+import pytest
+from conftest import runs_agree
+
+from virtualarm_pin import native
+from virtualarm_pin.cli import main
+from virtualarm_pin.exceptions import ParameterError
+from virtualarm_pin.io.scenario import Scenario
+
+Q0 = [0.0, -0.3, 0.0, -2.0, 0.0, 1.8, 0.8]
+#: scripts/compare.py's pose target 2 (as a posture, rounded): from Q0 the wrist must turn the long
+#: way round, and with the limits on a local law comes to rest short of it (docs/comparison.md).
+GOAL = [0.8, -0.69, 1.26, -1.5, -0.7, 1.69, -1.64]
+
+
+def goal_pose() -> tuple[list[float], list[float]]:
+    """The hand's position [m] and orientation (x, y, z, w) at GOAL."""
+    scenario = pose_scenario({"speed": 0.5})
+    robot = scenario.build().robot
+    model, data = robot.model, robot.model.createData()
+    pin.framesForwardKinematics(model, data, np.array(GOAL))
+    placement = data.oMf[model.getFrameId("panda_hand")]
+    return placement.translation.tolist(), pin.Quaternion(placement.rotation).coeffs().tolist()
+
+
+def pose_scenario(approach, target=(0.4, 0.0, 0.5), orientation=(1.0, 0.0, 0.0, 0.0), duration=10.0):
+    arm = {
+        "name": "hand",
+        "at": "panda_hand",
+        "target": list(target),
+        "orientation": list(orientation),
+        "stiffness": 1200.0,
+        "rotational_stiffness": 60.0,
+        "damping": {"ratio": 1.0},
+        "approach": {**approach, "angular_speed": 1.0},
+    }
+    return Scenario.from_dict(
+        {
+            "robot": {"urdf": "erd:panda", "tip": "panda_hand"},
+            "initial": {"q": Q0},
+            "arms": [arm],
+            "limits": {"joints": True, "velocity": True},
+            "sim": {"duration": duration, "record_every": 10},
+        }
+    )
+
+
+def errors(result) -> tuple[float, float]:
+    """The hand's final position error [m] and angle [rad]."""
+    return float(np.linalg.norm(result.X[-1, 0] - result.X_target[-1, 0])), float(
+        result.arrays["R_err"][-1, 0]
+    )
+
+
+def test_the_planned_approach_reaches_the_pose_the_straight_one_cannot_within_the_limits():
+    target, orientation = goal_pose()
+    straight = pose_scenario({"speed": 0.5}, target, orientation).run()
+    planned_scenario = pose_scenario({"speed": 0.5, "plan": "joints"}, target, orientation)
+    planned = planned_scenario.run()
+    assert errors(straight)[0] > 0.01, "the straight approach reached it: the case no longer tests the plan"
+    position, angle = errors(planned)
+    assert position < 1e-3 and angle < 0.01, (position, angle)
+    lower, upper = planned_scenario.build().robot.limits()
+    assert np.all(planned.q >= lower) and np.all(planned.q <= upper)  # never past a limit
+    system = planned_scenario.build()
+    plan = system.resolved[0].point.path  # the waypoints of the plan, inside the barrier's band
+    assert plan is not None and plan.points.shape == (101, 3)
+    arrival = planned.meta["certified_from_s"]
+    assert arrival == pytest.approx(plan.times[-1]) and arrival < 9.0
+
+
+def test_the_plan_runs_the_same_on_both_loops():
+    if not native.available():
+        pytest.skip(f"compiled loop not built ({native.IMPORT_ERROR})")
+    target, orientation = goal_pose()
+    system = pose_scenario({"speed": 0.5, "plan": "joints"}, target, orientation).build()
+    _, compiled = runs_agree(system, duration=0.5, dt=1e-3)
+    assert compiled.meta["backend"] == "native"
+
+
+@pytest.mark.parametrize(
+    ("approach", "target", "message"),
+    [
+        (
+            {"speed": 0.5, "plan": "cartesian"},
+            (0.4, 0.0, 0.5),
+            "arms[0].approach.plan: must be one of 'joints'",
+        ),
+        (
+            {"speed": 0.5, "plan": "joints"},
+            (2.0, 0.0, 0.5),
+            "arms[0].approach: no posture within the joint limits",
+        ),
+    ],
+)
+def test_a_bad_plan_is_refused_in_one_line(tmp_path, capsys, approach, target, message):
+    with pytest.raises(ParameterError, match=message.split(": ", 1)[1].replace("(", r"\(")):
+        pose_scenario(approach, target).build()
+    scenario = pose_scenario(approach, target)
+    path = tmp_path / "s.toml"
+    path.write_text(scenario_toml(scenario.data))
+    assert main(["simulate", str(path), "--out", str(tmp_path / "r.npz"), "--quiet"]) == 2
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1 and message in err, err
+
+
+def scenario_toml(data: dict) -> str:
+    """The scenario as TOML (tables of scalars, lists and inline tables: what these tests use)."""
+
+    def value(v):
+        if isinstance(v, dict):
+            return "{ " + ", ".join(f"{k} = {value(x)}" for k, x in v.items()) + " }"
+        if isinstance(v, str):
+            return f'"{v}"'
+        if isinstance(v, bool):
+            return "true" if v else "false"
+        if isinstance(v, list):
+            return "[" + ", ".join(value(x) for x in v) + "]"
+        return repr(v)
+
+    lines = []
+    for section, body in data.items():
+        tables = body if isinstance(body, list) else [body]
+        for table in tables:
+            lines.append(f"[[{section}]]" if isinstance(body, list) else f"[{section}]")
+            lines += [f"{k} = {value(v)}" for k, v in table.items()]
+    return "\n".join(lines) + "\n"
