@@ -278,8 +278,7 @@ class VirtualArmSystem:
         resolved, starts = [], {a.name: (f, pin.SE3(data.oMf[f])) for a, f in zip(arms, frame_ids)}
         bounds = _plan_bounds(model, limits)
         for arm, place, frame_id, share in zip(arms, places, frame_ids, _shares(arms, places)):
-            start = pin.SE3(data.oMf[frame_id])
-            site = ArmSite(frame_id, start, locate, place, starts, model, q_start, bounds)
+            site = ArmSite(frame_id, starts[arm.name][1], locate, place, starts, model, q_start, bounds)
             resolved.append(_resolve(arm, site, share, robot.dof))
         actual = _actual(model, robot.tip, frame_ids)
         at_tips = [i for t in robot.tips if (i := _at_tip(model, t, frame_ids)) is not None] or [actual]
