@@ -144,7 +144,12 @@ class Loop {
       if (work.ratio.ratio > 0 || work.feedforward) arm_work_.push_back(work);
     }
     mass_data_ = Data(model_), motion_ = Data(model_);
-    zero_ = moved_ = VectorXd::Zero(model_.nv);
+    moved_ = coriolis_ = VectorXd::Zero(model_.nv);
+    motion_.v[0].setZero(), motion_.a[0].setZero();
+    axes_.assign(model_.njoints, pinocchio::Motion::Zero());  // each joint's motion subspace S_j
+    pinocchio::forwardKinematics(model_, motion_, pinocchio::neutral(model_));
+    for (int j = 1; j < model_.njoints; ++j)
+      axes_[j] = pinocchio::Motion(Eigen::Matrix<double, 6, 1>(motion_.joints[j].S().matrix().col(0)));
     s_ = multiplier_.s0();
     alive_.assign(n, 1);
   }
@@ -485,17 +490,34 @@ class Loop {
     work.f.noalias() = work.push * work.r;
     const double c = velocity_scale(work.v_ref, velocity_limit_);
     work.v_ref *= c;
-    pinocchio::rnea(model_, motion_, state.q, work.v_ref, zero_);  // C theta_dot* + g in motion_.tau
-    for (int j = 1; j < model_.njoints; ++j) {  // a = a_gf + R^T g: the drift, as forwardKinematics(q, v, 0)
-      motion_.oMi[j] = data_.oMi[j];
-      motion_.a[j] = motion_.a_gf[j];
-      motion_.a[j].linear() += data_.oMi[j].rotation().transpose() * model_.gravity.linear();
-    }
+    const VectorXd &coriolis = reference_motion(work.v_ref);
     row = 0;
     for (const int i : work.tasks)
       terms_[i]->accelerations(state, motion_, c * c, work.a, row), row += terms_[i]->size();
-    tau += c * work.f + motion_.tau - gravity_;
+    tau += c * work.f + coriolis;
     tau.noalias() += work.inertia * work.a;
+  }
+
+  // C(theta, v) v of the reference motion v = theta_dot*, and in motion_ its kinematics with
+  // theta_ddot = 0 (the bodies' velocities and drift accelerations, without gravity): Pinocchio's
+  // rnea(q, v, 0) - g(q), one pass each way over the placements data_ already holds (every joint
+  // of the chain has one DoF and a constant motion subspace, make_joint: no joint to recompute).
+  const VectorXd &reference_motion(const VectorXd &v) {
+    for (int j = 1; j < model_.njoints; ++j) {  // the forward pass (rnea's, with theta_ddot = 0, no gravity)
+      const int parent = model_.parents[j];
+      const pinocchio::SE3 &X = data_.liMi[j];
+      const pinocchio::Motion joint = axes_[j] * v[model_.idx_vs[j]];
+      motion_.v[j] = X.actInv(motion_.v[parent]) + joint;
+      motion_.a[j] = X.actInv(motion_.a[parent]) + motion_.v[j].cross(joint);
+      motion_.oMi[j] = data_.oMi[j];
+      const pinocchio::Inertia &inertia = model_.inertias[j];
+      motion_.f[j] = inertia * motion_.a[j] + motion_.v[j].cross(inertia * motion_.v[j]);
+    }
+    for (int j = model_.njoints - 1; j >= 1; --j) {  // the backward pass
+      coriolis_[model_.idx_vs[j]] = axes_[j].toVector().dot(motion_.f[j].toVector());
+      if (model_.parents[j] > 0) motion_.f[model_.parents[j]] += data_.liMi[j].act(motion_.f[j]);
+    }
+    return coriolis_;
   }
 
   // Control law, ABA and the lambda dynamics at (q, v, s); returns lambda. The manipulability
@@ -551,7 +573,9 @@ class Loop {
   std::vector<ArmWork> arm_work_;
   VectorXd velocity_limit_;
   Data mass_data_, motion_;  // M(theta) (crba), the reference motion's kinematics
-  VectorXd zero_, moved_;    // nv zeros (the reference motion's rnea); how far from a held posture
+  VectorXd moved_;           // how far the posture is from where an arm's matrices are held
+  VectorXd coriolis_;        // C(theta, theta_dot*) theta_dot* of the last reference motion
+  std::vector<pinocchio::Motion> axes_;  // S_j of each joint (all have one DoF, make_joint)
   double time_ = 0;       // of the state being evaluated [s] (moving targets)
   double step_time_ = 0;  // the step API's clock [s]
   std::vector<std::unique_ptr<Term>> terms_;  // the tasks first, then the others (kinds.hpp)
