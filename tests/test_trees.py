@@ -488,3 +488,26 @@ def test_one_ratio_arm_on_one_branch_leaves_the_other_undamped_and_runs():
     result = simulate(system, config=SimConfig(duration=2.0))
     assert np.linalg.norm(result.X[-1, 0] - right) < 0.01
     assert np.max(np.diff(result.H)) <= 1e-9  # the undamped branch moves, and nothing adds energy
+
+
+def test_the_compiled_feedforward_on_a_tree_equals_the_python_one():
+    """A moving target on one branch (the reference motion's Coriolis and drift, passed over a
+    branching chain): both loops, and at random states the compiled law equals the Python one."""
+    if not native.available():
+        pytest.skip(f"compiled loop not built ({native.IMPORT_ERROR})")
+    robot = load_robot(two_arms(), tips=["left_hand", "right_hand"])
+    left, right = hands_at([0.3, 0.6, -0.5, 0.2, 0.7])
+    circle = {"center": list(left), "radius": 0.05, "normal": [0.0, 0.0, 1.0], "frequency": 1.0}
+    arms = [
+        VirtualArm("left", at="left_hand", target={"circle": circle}, stiffness=80.0, damping={"ratio": 1.0}),
+        VirtualArm("right", at="right_hand", target=right, stiffness=80.0, damping=4.0),
+    ]
+    system = VirtualArmSystem.build(robot, arms, q0=[0.1, 0.3, 0.4, -0.2, 0.5])
+    python, _ = runs_agree(system, duration=0.5, dt=1e-3)
+    assert np.ptp(python.q[:, 1], axis=0) > 1e-2  # the left arm follows its circle
+    loop, _ = native.compile_loop(system)
+    rng = np.random.default_rng(7)
+    for t in (0.1, 0.37):
+        q, v = rng.uniform(-1, 1, 5), rng.normal(size=5)
+        got = loop.evaluate(q, v, 0.0, system.subsystem_sum().gravity_total, t)
+        assert close(got["tau"], system.subsystem_sum().evaluate(q, v, 0.0, t).tau, 1e-10)
