@@ -48,9 +48,11 @@ ONSET = 0.1
 
 
 def damped_solve(gram: np.ndarray, rhs: np.ndarray) -> np.ndarray:
-    """(G + mu^2 I)^-1 rhs, mu^2 growing as G's smallest eigenvalue falls (see the module's text)."""
+    """(G + mu^2 I)^-1 rhs, mu^2 growing as G's smallest eigenvalue falls (the module's text); 0 if G = 0."""
     values = np.linalg.eigvalsh(gram)
-    top = max(float(values[-1]), np.finfo(float).tiny)
+    if not values[-1] > 0:  # J = 0 (a point on the base's axis): no motion to invert
+        return np.zeros(rhs.shape)
+    top = float(values[-1])
     kappa2 = max(float(values[0]), 0.0) / top
     mu2 = top * (FLOOR**2 + GROWTH**2 * max(0.0, 1.0 - kappa2 / ONSET**2))
     return np.linalg.solve(gram + mu2 * np.eye(len(gram)), rhs)

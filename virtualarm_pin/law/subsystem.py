@@ -153,7 +153,8 @@ class Subsystem:
     def __init__(self, model: pin.Model, arm: ResolvedArm) -> None:
         self.model, self.arm = model, arm
         self._data: pin.Data | None = None
-        self._feedforward = arm.feedforward and arm.moving  # fixed for the arm's life
+        # fixed for the arm's life: one of its targets moves (its obstacles' paths need none)
+        self._feedforward = arm.feedforward and any(t.moving for t in arm.tasks)
         self._velocity_limit = velocity_limits(model)
         self._motion: pin.Data | None = None  # the reference motion's kinematics (feedforward)
         self._held: Held | None = None  # its damping and inverses while the posture stays put

@@ -72,7 +72,8 @@ inline VectorXd gram_eigenvalues(const MatrixXd &G) {
 template <typename Rhs>
 inline Rhs damped_solve(const MatrixXd &G, const Rhs &rhs) {
   const VectorXd values = gram_eigenvalues(G);
-  const double top = std::max(values[values.size() - 1], std::numeric_limits<double>::min());
+  if (!(values[values.size() - 1] > 0)) return Rhs::Zero(rhs.rows(), rhs.cols());  // J = 0: nothing to invert
+  const double top = values[values.size() - 1];
   const double kappa2 = std::max(values[0], 0.0) / top;
   const double onset = FEEDFORWARD_ONSET * FEEDFORWARD_ONSET;
   const double mu2 = top * (FEEDFORWARD_FLOOR * FEEDFORWARD_FLOOR +
