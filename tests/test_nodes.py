@@ -234,8 +234,8 @@ class FakeNode(threading.Thread):
             broadcast.close()
 
 
-@pytest.mark.parametrize("mode", ["garbage", "stall", "sneak"])
-def test_a_node_that_sends_garbage_or_stalls_is_dropped(tmp_path, mode):
+def run_with_a_fake_elbow(tmp_path, mode: str):
+    """A 1 s run whose elbow is a FakeNode in ``mode`` and whose end is a real node; (result, fake)."""
     s = scenario(tmp_path, duration=1.0)
     endpoint = f"tcp://127.0.0.1:{free_port()}"
     fake = FakeNode(endpoint, "elbow", mode)
@@ -246,22 +246,19 @@ def test_a_node_that_sends_garbage_or_stalls_is_dropped(tmp_path, mode):
     finally:
         stop_processes(real)
     fake.join(timeout=5)
+    return result, fake
+
+
+@pytest.mark.parametrize("mode", ["garbage", "stall", "sneak"])
+def test_a_node_that_sends_garbage_or_stalls_is_dropped(tmp_path, mode):
+    result, fake = run_with_a_fake_elbow(tmp_path, mode)
     assert not result.alive[1:, 0].any() and result.alive[:, 1].all()
     assert np.all(np.isfinite(result.tau))
     assert fake.steps >= 1000  # it hears every broadcast, and is never counted in again
 
 
 def test_a_node_that_was_only_late_is_taken_in_again(tmp_path):
-    s = scenario(tmp_path, duration=1.0)
-    endpoint = f"tcp://127.0.0.1:{free_port()}"
-    fake = FakeNode(endpoint, "elbow", "late")
-    real = spawn_nodes(str(s.source), ["end"], endpoint, insecure=True)
-    fake.start()
-    try:
-        result = run_distributed(s, s.build(), spawn=False, endpoint=endpoint, deadline=0.05, insecure=True)
-    finally:
-        stop_processes(real)
-    fake.join(timeout=5)
+    result, _ = run_with_a_fake_elbow(tmp_path, "late")
     out = np.flatnonzero(~result.alive[:, 0])
     assert out.size > 0, "the late answer was not late"
     assert np.all(np.diff(out) == 1), f"dropped more than once: at samples {out.tolist()}"
