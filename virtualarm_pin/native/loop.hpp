@@ -146,6 +146,10 @@ class Loop {
     mass_data_ = Data(model_), motion_ = Data(model_);
     moved_ = coriolis_ = VectorXd::Zero(model_.nv);
     motion_.v[0].setZero(), motion_.a[0].setZero();
+    gravity_ = VectorXd::Zero(model_.nv);
+    lift_.assign(model_.njoints, pinocchio::Motion::Zero());
+    lift_[0].linear(-model_.gravity.linear());  // the base accelerates against gravity
+    weight_.assign(model_.njoints, pinocchio::Force::Zero());
     axes_.assign(model_.njoints, pinocchio::Motion::Zero());  // each joint's motion subspace S_j
     pinocchio::forwardKinematics(model_, motion_, pinocchio::neutral(model_));
     for (int j = 1; j < model_.njoints; ++j)
@@ -427,8 +431,7 @@ class Loop {
       const Vector3d p = positions_.row(actual_).transpose();
       out.manipulability = manipulability(rows(point_jacobian(model_, data_, tip.carrier, p), tip.axes));
     }
-    const VectorXd &g = pinocchio::computeGeneralizedGravity(model_, data_, q);
-    gravity_ = g;
+    const VectorXd &g = gravity();
     out.tau = out.delta + forces_.joint - damping_.cwiseProduct(v) + gravity_total * g;  // (8), (9)
     if (!arm_work_.empty()) damp_arms(state, v, out.tau);
   }
@@ -496,6 +499,20 @@ class Loop {
       terms_[i]->accelerations(state, motion_, c * c, work.a, row), row += terms_[i]->size();
     tau += c * work.f + coriolis;
     tau.noalias() += work.inertia * work.a;
+  }
+
+  // g(theta) into gravity_: Pinocchio's computeGeneralizedGravity, rnea(q, 0, 0), over the
+  // placements data_ already holds (computeJointJacobians's), the joints not recomputed.
+  const VectorXd &gravity() {
+    for (int j = 1; j < model_.njoints; ++j) {  // the bodies' accelerations against gravity
+      lift_[j] = data_.liMi[j].actInv(lift_[model_.parents[j]]);
+      weight_[j] = model_.inertias[j] * lift_[j];
+    }
+    for (int j = model_.njoints - 1; j >= 1; --j) {
+      gravity_[model_.idx_vs[j]] = axes_[j].toVector().dot(weight_[j].toVector());
+      if (model_.parents[j] > 0) weight_[model_.parents[j]] += data_.liMi[j].act(weight_[j]);
+    }
+    return gravity_;
   }
 
   // C(theta, v) v of the reference motion v = theta_dot*, and in motion_ its kinematics with
@@ -576,6 +593,8 @@ class Loop {
   VectorXd moved_;           // how far the posture is from where an arm's matrices are held
   VectorXd coriolis_;        // C(theta, theta_dot*) theta_dot* of the last reference motion
   std::vector<pinocchio::Motion> axes_;  // S_j of each joint (all have one DoF, make_joint)
+  std::vector<pinocchio::Motion> lift_;  // the bodies' accelerations of gravity() (base: -g)
+  std::vector<pinocchio::Force> weight_;  // and the forces they take
   double time_ = 0;       // of the state being evaluated [s] (moving targets)
   double step_time_ = 0;  // the step API's clock [s]
   std::vector<std::unique_ptr<Term>> terms_;  // the tasks first, then the others (kinds.hpp)
