@@ -265,11 +265,13 @@ def test_the_page_kills_and_restarts_a_node_and_the_arm_greys_out_meanwhile(brow
         hand = [a.name for a in session.page.system.resolved].index("hand")
         stop = record(page, session)
         page.get_by_role("button", name="kill hand").click()
-        assert session.wait_for(lambda: not session.last["alive"][hand], 20), (
-            "the hand's node did not drop out"
-        )
+
+        # its process killed and its arm out (a busy machine may drop a late node before the kill)
+        def killed() -> bool:
+            return session.last["nodes"]["hand"] is False and not session.last["alive"][hand]
+
+        assert session.wait_for(killed, 20), "the hand's node was not killed and dropped"
         assert session.page.points["hand"].color == GREY
-        assert session.last["nodes"]["hand"] is False
         # the other node runs on (a busy machine may make it late for a step: it is taken in again)
         assert session.wait_for(lambda: session.last["alive"][0], 5), "the other node dropped out"
         page.get_by_role("button", name="restart hand").click()
