@@ -130,3 +130,16 @@ def scenario_toml(data: dict) -> str:
             lines.append(f"[[{section}]]" if isinstance(body, list) else f"[{section}]")
             lines += [f"{k} = {value(v)}" for k, v in table.items()]
     return "\n".join(lines) + "\n"
+
+
+def test_the_planned_approach_reaches_the_pose_on_mujoco_too():
+    pytest.importorskip("mujoco", reason="MuJoCo is not installed: pip install 'virtualarm_pin[mujoco]'")
+    target, orientation = goal_pose()
+    scenario = pose_scenario({"speed": 0.5, "plan": "joints"}, target, orientation)
+    scenario.data["sim"]["plant"] = "mujoco"
+    result = scenario.run()
+    assert result.meta["plant"] == "mujoco"
+    position, angle = errors(result)
+    assert position < 1e-3 and angle < 0.01, (position, angle)
+    lower, upper = scenario.build().robot.limits()
+    assert np.all(result.q >= lower) and np.all(result.q <= upper)
