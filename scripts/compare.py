@@ -56,6 +56,7 @@ LWA = pin.ReferenceFrame.LOCAL_WORLD_ALIGNED
 Controller = Callable[[np.ndarray, np.ndarray, float], np.ndarray]
 BACKEND = "auto"  # the step API's backend (--backend)
 LIMITS = False  # the joint limits (position and velocity) on our law (--limits)
+SEED = 0  # the targets' draw (--seed): another seed, other targets
 ROTATIONAL_STIFFNESS = 60.0  # [N m/rad]: the hand's rotational spring on the pose task
 CIRCLE = {"center": [0.4, 0.0, 0.5], "radius": 0.1, "normal": [1.0, 0.0, 0.0], "frequency": 0.5, "start": 2.0}
 #: A 25 cm circle whose far side ([0.95, 0, 0.4]) is out of the hand's reach.
@@ -396,7 +397,7 @@ def settled_at(error: np.ndarray, within: float = 1e-3, angle=None, within_angle
 def position_task(robot, names: list[str], count: int, pose: bool = False) -> list[dict]:
     """Step targets (positions, or poses within 1 mm and 0.01 rad): success, time, peak |tau|."""
     rows = []
-    goals = targets(robot, count, rotations=pose)
+    goals = targets(robot, count, seed=SEED, rotations=pose)
     for name in names:
         times, peaks, successes, past, diverged, missed = [], [], 0, 0, 0, []
         for index, goal in enumerate(goals):
@@ -534,11 +535,12 @@ def main() -> None:
     )
     parser.add_argument("--limits", action="store_true", help="our law with [limits] joints and velocity on")
     parser.add_argument("--targets", type=int, default=20)
+    parser.add_argument("--seed", type=int, default=0, help="the targets' draw (0: the documented tables)")
     parser.add_argument("--backend", choices=["auto", "native", "python"], default="auto")
     parser.add_argument("--controller", action="append", choices=list(CONTROLLERS))
     args = parser.parse_args()
-    global BACKEND, LIMITS
-    BACKEND, LIMITS = args.backend, args.limits
+    global BACKEND, LIMITS, SEED
+    BACKEND, LIMITS, SEED = args.backend, args.limits, args.seed
     robot = load_robot("erd:panda", tip="panda_hand")
     names = args.controller or list(CONTROLLERS)
     for name, package in OPTIONAL.items():
