@@ -224,9 +224,9 @@ class FakeNode(threading.Thread):
                         socket.send(READY)  # and well-formed answers from then on
                 elif self.mode == "sneak":
                     socket.send(header + np.zeros(6).tobytes())
-                elif self.mode == "late":  # one answer three deadlines late, the rest on time
+                elif self.mode in ("late", "slow"):  # one answer 3 (slow: 1.4) deadlines late
                     if self.steps == 100:
-                        time.sleep(0.15)
+                        time.sleep(0.15 if self.mode == "late" else 0.07)
                     socket.send(header + np.zeros(6).tobytes())
                 # "stall": never answer
         finally:
@@ -265,6 +265,19 @@ def test_a_node_that_was_only_late_is_taken_in_again(tmp_path):
     # back for good from the step after its late answer came (the plant ran on meanwhile)
     assert out[-1] < len(result.t) - 100 and result.alive[out[-1] + 1 :, 0].all()
     assert result.alive[:, 1].all()
+
+
+def test_when_every_node_is_late_once_the_plant_waits_a_deadline_more_and_runs_on(tmp_path):
+    s = scenario(tmp_path, duration=1.0)
+    endpoint = f"tcp://127.0.0.1:{free_port()}"
+    fakes = [FakeNode(endpoint, name, "slow") for name in ("elbow", "end")]
+    for fake in fakes:
+        fake.start()
+    result = run_distributed(s, s.build(), spawn=False, endpoint=endpoint, deadline=0.05, insecure=True)
+    for fake in fakes:
+        fake.join(timeout=5)
+    assert result.t[-1] == pytest.approx(1.0)  # no NodesLost: the late answers came in the second wait
+    assert result.alive[-1].all() and np.all(np.isfinite(result.tau))
 
 
 def test_bad_kill_option(tmp_path, capsys):

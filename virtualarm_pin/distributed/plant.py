@@ -7,7 +7,9 @@ guards (Term.spread: each live node scales its own by n / live); the plant
 itself applies what no other node can carry for it (the repulsion of the bodies it watched):
 tau stays -dU/dtheta of the U that H counts. A node that
 says hello again is welcomed and taken in at the first step after it is ready (it receives the
-broadcasts); one that was only late is taken in again at the step after its late answer arrives.
+broadcasts); one that was only late is taken in again at the step after its late answer arrives,
+and where no node answered a step in time the plant waits one more deadline for a late answer
+before it gives up (NodesLost).
 """
 
 from __future__ import annotations
@@ -186,6 +188,8 @@ class Plant:
         self.alive = np.zeros(len(self.names), dtype=bool)
         self.alive[answered] = True
         if not answered:
+            if self._late_answer_within(self.deadline):  # all were only slow: ask them again
+                return self.step(step, q, v, lam, round_ + 1)
             raise NodesLost(f"no subsystem answered step {step}")
         if len(answered) < len(live):
             # the shares sent assumed every joined node: ask the live ones again with their shares
@@ -197,6 +201,17 @@ class Plant:
             for silent in np.flatnonzero(~self.alive).tolist():
                 tau = tau + self._safety[silent].guards(kinematics)[0]
         return tau, total[nv:]
+
+    def _late_answer_within(self, seconds: float) -> bool:
+        """Wait up to ``seconds`` [s] for a late node's answer (it is taken in again); whether one came."""
+        end = time.monotonic() + seconds
+        while not any(self.joined):
+            if not self.link.queued():
+                left = end - time.monotonic()
+                if left <= 0 or not self.link.wait(left):
+                    return False
+            self._take(self.link.receive())
+        return True
 
     def close(self) -> None:
         """Tell the nodes to stop and close the sockets."""
