@@ -481,10 +481,9 @@ class Loop {
     work.q = state.q, work.held = true;
   }
 
-
   // tau += B theta_dot* + M theta_ddot* + C(theta, theta_dot*) theta_dot* of an arm's moving targets
-  // (feedforward.py) from the inverses it holds: one rnea(theta, theta_dot*, 0) gives C theta_dot* + g
-  // and, in its forward pass, the drift accelerations of the reference motion (with gravity, taken out below).
+  // (feedforward.py) from the inverses it holds; reference_motion gives the Coriolis term and, in
+  // motion_, the drift accelerations the tasks' rows a subtract.
   void reference_torque(const State &state, ArmWork &work, VectorXd &tau) {
     work.r.resize(work.rows), work.a.resize(work.rows);
     int row = 0;
