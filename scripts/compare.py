@@ -202,7 +202,7 @@ JOINT_BANDWIDTH = 40.0
 IK_GAIN = 20.0 * DT
 
 
-def ik_pd(robot, target: Target, ik: Callable[[float], tuple[np.ndarray, np.ndarray]]) -> Controller:
+def ik_pd(robot, ik: Callable[[float], tuple[np.ndarray, np.ndarray]]) -> Controller:
     """A differential IK's reference (q_ref, v_ref at time t) followed by a joint PD with gravity."""
     model, data = robot.model, robot.model.createData()
     kp, kd = JOINT_BANDWIDTH**2, 2.0 * JOINT_BANDWIDTH
@@ -248,7 +248,7 @@ def pink_pd(robot, target: Target) -> Controller:
         configuration.integrate_inplace(rate, DT)
         return configuration.q.copy(), rate
 
-    return ik_pd(robot, target, ik)
+    return ik_pd(robot, ik)
 
 
 def mujoco_twin(robot) -> Any:
@@ -305,7 +305,7 @@ def mink_pd(robot, target: Target) -> Controller:
         configuration.integrate_inplace(rate, DT)
         return configuration.q.copy(), rate
 
-    return ik_pd(robot, target, ik)
+    return ik_pd(robot, ik)
 
 
 def virtual_arms_ratio_planned(robot, target: Target) -> Controller:

@@ -6,8 +6,8 @@ posture (and of the tasks' Jacobians there) that change little from one millisec
 next. A subsystem computes them at a posture theta_h and keeps them while every joint stays within
 :data:`HOLD` of it (``max_j |theta_j - theta_h,j| <= HOLD``, on the joint manifold), then computes
 them anew at the posture it reached: on the Panda's hand following scripts/compare.py's 10 cm
-circle, at one evaluation in nine; reaching a target 0.3 m away, at 78 of the 3,000 steps of
-3 s; at rest, never. What it holds:
+circle, at one evaluation in nine; reaching (0.4, 0.3, 0.5) from that script's start posture, at
+78 of the 3,000 steps of 3 s; at rest, never. What it holds:
 
 - B^i, symmetric positive semi-definite wherever it was computed: the damping still only
   dissipates (:math:`\dot H = -\dot\theta^\top B\dot\theta \le 0` with a B constant between

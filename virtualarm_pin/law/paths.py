@@ -35,8 +35,12 @@ from virtualarm_pin.exceptions import ParameterError
 INTERPOLATIONS = ("linear", "min_jerk")
 
 
-def _scaling(interpolation: str, s: float, duration: float) -> tuple[float, float, float]:
-    """(sigma(s), d sigma/dt, d2 sigma/dt2) of a segment [-, 1/s, 1/s^2]."""
+#: A min-jerk segment's peak speed over its mean speed: 15/8.
+MIN_JERK_PEAK = 1.875
+
+
+def scaling(interpolation: str, s: Any, duration: float) -> tuple[Any, Any, Any]:
+    """(sigma(s), d sigma/dt, d2 sigma/dt2) of a segment [-, 1/s, 1/s^2] (s a number or an array)."""
     if interpolation == "linear":
         return s, 1.0 / duration, 0.0
     return (
@@ -116,7 +120,7 @@ class Waypoints(Path):
             return len(times) - 2, 1.0, 0.0, 0.0
         i = int(np.searchsorted(times, t, side="right")) - 1
         duration = float(times[i + 1] - times[i])
-        return i, *_scaling(self.interpolation, (t - times[i]) / duration, duration)
+        return i, *scaling(self.interpolation, (t - times[i]) / duration, duration)
 
     def _step(self, i: int) -> np.ndarray:
         """Segment i's displacement: a position difference [m], or the world arc [rad] of a rotation."""

@@ -29,6 +29,7 @@ import numpy as np
 import pinocchio as pin
 
 from virtualarm_pin.exceptions import ParameterError
+from virtualarm_pin.law.paths import MIN_JERK_PEAK, scaling
 
 #: The postures the search starts from: the start posture, then seeded random ones in the limits.
 SEEDS = 40
@@ -43,7 +44,7 @@ LWA = pin.ReferenceFrame.LOCAL_WORLD_ALIGNED
 
 @dataclass(frozen=True)
 class JointPlan:
-    """The planned approach, from the start posture to ``goal`` (nq,).
+    """The planned approach from the start posture to the goal posture.
 
     Waypoint ``times`` (k,) [s], the point's ``positions`` (k, 3) [m], its frame's ``rotations`` (k, 3, 3).
     """
@@ -51,7 +52,6 @@ class JointPlan:
     times: np.ndarray
     positions: np.ndarray
     rotations: np.ndarray
-    goal: np.ndarray
 
 
 def _error(model: pin.Model, data: pin.Data, frame: int, q: np.ndarray, position, rotation, rows):
@@ -115,7 +115,7 @@ def joint_plan(
     """The min-jerk joint path from q0 to ``goal`` as the frame's waypoints, timed by the peak speeds."""
     data = model.createData()
     s = np.linspace(0.0, 1.0, SAMPLES + 1)
-    sigma = 10 * s**3 - 15 * s**4 + 6 * s**5
+    sigma = scaling("min_jerk", s, 1.0)[0]
     positions, rotations = [], []
     for q in q0 + sigma[:, None] * (goal - q0):
         pin.framesForwardKinematics(model, data, q)
@@ -125,5 +125,5 @@ def joint_plan(
     length = float(np.linalg.norm(np.diff(positions_, axis=0), axis=1).sum())
     turn = float(sum(np.linalg.norm(pin.log3(b @ a.T)) for a, b in itertools.pairwise(rotations_)))
     mean_speeds = [length / speed if speed else 0.0, turn / angular_speed if angular_speed else 0.0]
-    duration = max(1.875 * max(mean_speeds), 1e-3)  # a min-jerk path peaks at 15/8 of its mean
-    return JointPlan(duration * s, positions_, rotations_, goal)
+    duration = max(MIN_JERK_PEAK * max(mean_speeds), 1e-3)
+    return JointPlan(duration * s, positions_, rotations_)

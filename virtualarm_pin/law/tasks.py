@@ -42,7 +42,7 @@ from virtualarm_pin.checks import (
     rotation_of,
 )
 from virtualarm_pin.exceptions import ParameterError
-from virtualarm_pin.law.paths import Path, Waypoints, parse_path
+from virtualarm_pin.law.paths import MIN_JERK_PEAK, Path, Waypoints, parse_path
 from virtualarm_pin.law.plan import JointPlan, goal_posture, joint_plan
 from virtualarm_pin.law.terms import Field, Kinematics, Term, TermOutput
 
@@ -270,8 +270,6 @@ class PointTask(Task):
 APPROACH_KEYS = {"speed": "m/s", "angular_speed": "rad/s"}
 #: How an approach may be planned (``approach.plan``): through the joints (:mod:`.plan`).
 PLANS = ("joints",)
-#: A min-jerk path's peak speed over its mean speed: 15/8.
-MIN_JERK_PEAK = 1.875
 
 
 def approach_speed(arm: VirtualArm, key: str, place: str, moving: bool) -> float | None:
@@ -333,7 +331,7 @@ def planned(arm: VirtualArm, site: ArmSite) -> JointPlan | None:
     elif given is not None and not isinstance(given, (str, Mapping)):
         rotation = rotation_of(given, f"{site.place}.orientation")
     rows = list(arm.axis_indices)
-    goal = goal_posture(model, site.frame_id, q0, bounds, position, rotation, rows, where)
+    goal = goal_posture(model, site.frame_id, q0, bounds, position, rotation, rows, where)  # theta_g
     site.plans["joints"] = made = joint_plan(model, site.frame_id, q0, goal, speed, turn)
     return made
 

@@ -28,23 +28,26 @@ struct RatioSpec {  // damping.py's DampingRatio (ratio 0: the arm's damping is 
 // mode, as parts of the fastest.
 constexpr double SPRING_FLOOR = 0.1, FREE_MODE = 1e-6;
 
+// A symmetric G's eigenvalues, ascending, and its eigenvectors where ``vectors`` (else empty):
+// a point's 3 x 3 Gram matrix by the closed form (6x faster than the iterative solver).
+inline std::pair<VectorXd, MatrixXd> gram_eigen(const MatrixXd &G, bool vectors) {
+  const int options = vectors ? Eigen::ComputeEigenvectors : Eigen::EigenvaluesOnly;
+  if (G.rows() == 3) {
+    Eigen::SelfAdjointEigenSolver<Eigen::Matrix3d> direct;
+    direct.computeDirect(Eigen::Matrix3d(G), options);
+    return {direct.eigenvalues(), vectors ? MatrixXd(direct.eigenvectors()) : MatrixXd()};
+  }
+  const Eigen::SelfAdjointEigenSolver<MatrixXd> solver(G, options);
+  return {solver.eigenvalues(), vectors ? solver.eigenvectors() : MatrixXd()};
+}
+
 // B = 2 zeta (c_n M + sum_k (max(omega_k, c_s) - c_n) / omega_k^2 m_k m_k^T), m_k = J^T W^1/2 v_k,
 // (omega_k^2, v_k) the eigenpairs of W^1/2 J M^-1 J^T W^1/2, c_n = floor omega_max, c_s = 0.1
 // omega_max (damping.py's DampingRatio._springs); `top` gets omega_max.
 inline MatrixXd ratio_damping(double ratio, double floor, const MatrixXd &M, const Eigen::LLT<MatrixXd> &mass,
                               const MatrixXd &J, const VectorXd &weights, double &top) {
   const MatrixXd root = weights.cwiseSqrt().asDiagonal() * J;  // W^1/2 J
-  const MatrixXd G = root * mass.solve(root.transpose());
-  VectorXd values;
-  MatrixXd vectors;
-  if (G.rows() == 3) {  // a point's: the closed form (6x faster)
-    Eigen::SelfAdjointEigenSolver<Eigen::Matrix3d> direct;
-    direct.computeDirect(Eigen::Matrix3d(G));
-    values = direct.eigenvalues(), vectors = direct.eigenvectors();
-  } else {
-    const Eigen::SelfAdjointEigenSolver<MatrixXd> modes(G);
-    values = modes.eigenvalues(), vectors = modes.eigenvectors();
-  }
+  const auto [values, vectors] = gram_eigen(root * mass.solve(root.transpose()), true);
   const VectorXd omega = values.cwiseMax(0.0).cwiseSqrt();
   top = omega.maxCoeff();
   const double free = floor * top, least = SPRING_FLOOR * top;
@@ -59,19 +62,9 @@ inline MatrixXd ratio_damping(double ratio, double floor, const MatrixXd &M, con
 
 // (G + mu^2 I)^-1 rhs, mu^2 = lambda_max (nu_0^2 + nu^2 max(0, 1 - kappa^2 / kappa_0^2)),
 // kappa^2 = lambda_min / lambda_max (feedforward.damped_solve).
-// G's eigenvalues, ascending (a point's 3 x 3 Gram matrix by the closed form: 6x faster).
-inline VectorXd gram_eigenvalues(const MatrixXd &G) {
-  if (G.rows() == 3) {
-    Eigen::SelfAdjointEigenSolver<Eigen::Matrix3d> direct;
-    direct.computeDirect(Eigen::Matrix3d(G), Eigen::EigenvaluesOnly);
-    return direct.eigenvalues();
-  }
-  return Eigen::SelfAdjointEigenSolver<MatrixXd>(G, Eigen::EigenvaluesOnly).eigenvalues();
-}
-
 template <typename Rhs>
 inline Rhs damped_solve(const MatrixXd &G, const Rhs &rhs) {
-  const VectorXd values = gram_eigenvalues(G);
+  const VectorXd values = gram_eigen(G, false).first;
   if (!(values[values.size() - 1] > 0)) return Rhs::Zero(rhs.rows(), rhs.cols());  // J = 0: nothing to invert
   const double top = values[values.size() - 1];
   const double kappa2 = std::max(values[0], 0.0) / top;
