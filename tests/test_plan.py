@@ -65,10 +65,10 @@ def test_the_planned_approach_reaches_the_pose_the_straight_one_cannot_within_th
     assert errors(straight)[0] > 0.01, "the straight approach reached it: the case no longer tests the plan"
     position, angle = errors(planned)
     assert position < 1e-3 and angle < 0.01, (position, angle)
-    lower, upper = planned_scenario.build().robot.limits()
-    assert np.all(planned.q >= lower) and np.all(planned.q <= upper)  # never past a limit
     system = planned_scenario.build()
-    plan = system.resolved[0].point.path  # the waypoints of the plan, inside the barrier's band
+    lower, upper = system.robot.limits()
+    assert np.all(planned.q >= lower) and np.all(planned.q <= upper)  # never past a limit
+    plan = system.resolved[0].point.path  # the plan's waypoints
     assert plan is not None and plan.points.shape == (101, 3)
     arrival = planned.meta["certified_from_s"]
     assert arrival == pytest.approx(plan.times[-1]) and arrival < 9.0
