@@ -19,7 +19,7 @@ import re
 
 import numpy as np
 import pytest
-from hypothesis import HealthCheck, event, given, settings
+from hypothesis import HealthCheck, event, example, given, settings
 from hypothesis import strategies as st
 
 from virtualarm_pin.cli import main
@@ -81,11 +81,20 @@ def paths(data, prefix=()):
 PATHS = list(paths(BASE))
 
 
+#: scripts/fuzz.py's longer random fuzz: VIRTUALARM_FUZZ=random, VIRTUALARM_FUZZ_SCALE examples times more.
+RANDOM = os.environ.get("VIRTUALARM_FUZZ") == "random"
+SCALE = int(os.environ.get("VIRTUALARM_FUZZ_SCALE", "1")) if RANDOM else 1
+
+
 def FUZZ(max_examples: int):
-    """Seeded settings (CI runs the same cases every time), no deadline: a case runs the CLI."""
+    """Derandomized settings (the suite, CI: the same cases every run), no deadline: a case runs the CLI.
+
+    scripts/fuzz.py runs the same tests on random draws, more of them; what it finds goes into
+    the explicit examples (``MJCF_FOUND``, ...), which run every time.
+    """
     return settings(
-        max_examples=max_examples,
-        derandomize=True,
+        max_examples=max_examples * SCALE,
+        derandomize=not RANDOM,
         deadline=None,
         suppress_health_check=[HealthCheck.too_slow, HealthCheck.function_scoped_fixture],
     )
@@ -279,8 +288,15 @@ def need_mujoco() -> None:
         pytest.skip("MuJoCo is not installed (MJCF files are checked against it): pip install '.[mujoco]'")
 
 
+#: Every broken MJCF the fuzzing ever found a traceback with: run first, every time.
+MJCF_FOUND = [
+    MJCF.replace('<body name="link2" pos="0.5 0 0">', '<body name="link2" pos="0 1e300 0">'),  # LinAlgError
+]
+
+
 @FUZZ(max_examples=150)
 @given(broken_text("mjcf"))
+@example(MJCF_FOUND[0])
 def test_a_broken_mjcf_ends_in_one_line_or_a_valid_run(tmp_path_factory, capsys, text):
     need_mujoco()
     run_robot_text(tmp_path_factory.mktemp("fuzz-mjcf"), "mjcf", text, capsys)

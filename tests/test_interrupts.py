@@ -18,12 +18,39 @@ from virtualarm_pin.io.result import Result
 SIMULATE = [sys.executable, "-m", "virtualarm_pin.cli", "simulate"]
 
 
+def default_signals() -> None:
+    """In the child: SIGINT and SIGTERM as a shell gives them, whatever the test runner inherited
+    (a parent that ignores SIGINT, as nohup or a background job leaves it, passes that on)."""
+    signal.signal(signal.SIGINT, signal.SIG_DFL)
+    signal.signal(signal.SIGTERM, signal.SIG_DFL)
+
+
+def cpu_seconds(pid: int) -> float:
+    """The CPU time [s] process ``pid`` has used (user + system), 0 once it is gone."""
+    try:
+        fields = open(f"/proc/{pid}/stat").read().rsplit(")", 1)[1].split()
+    except OSError:
+        return 0.0
+    return (int(fields[11]) + int(fields[12])) / os.sysconf("SC_CLK_TCK")
+
+
+def wait_for(condition, within: float, what: str) -> None:
+    """Poll ``condition`` until it holds; fail naming ``what`` after ``within`` seconds."""
+    deadline = time.monotonic() + within
+    while not condition():
+        assert time.monotonic() < deadline, f"waited {within:g} s for {what}"
+        time.sleep(0.05)
+
+
 def started(out) -> subprocess.Popen:
-    """A long run (fig. 5(b) on the Python path: 15 s simulated, some 20 s of wall time), a few
-    seconds into its loop."""
+    """A long run (fig. 5(b) on the Python path: 15 s simulated, some 20 s of CPU time), well into
+    its loop: its imports and build take about 2 s of CPU, so 4 s of CPU are inside the loop
+    however loaded the machine is."""
     command = [*SIMULATE, "paper:fig5b", "--out", str(out), "--backend", "python", "--quiet"]
-    process = subprocess.Popen(command, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
-    time.sleep(5.0)
+    process = subprocess.Popen(
+        command, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, preexec_fn=default_signals
+    )
+    wait_for(lambda: cpu_seconds(process.pid) > 4.0 or process.poll() is not None, 120, "the run's loop")
     assert process.poll() is None, process.communicate()
     return process
 
@@ -45,17 +72,18 @@ def test_a_signal_saves_the_partial_run_in_one_line(tmp_path, number, name):
 def test_sigterm_with_spawned_nodes_stops_every_node(tmp_path):
     out = tmp_path / "run.npz"
     command = [*SIMULATE, "paper:fig5b", "--out", str(out), "--nodes", "spawn", "--quiet"]
-    process = subprocess.Popen(command, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    process = subprocess.Popen(
+        command, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, preexec_fn=default_signals
+    )
     try:
-        deadline = time.monotonic() + 60
         nodes: list[str] = []
-        while len(nodes) < 10 and time.monotonic() < deadline:  # fig. 5(b): ten arms, ten nodes
-            time.sleep(0.5)
-            nodes = subprocess.run(
-                ["pgrep", "-P", str(process.pid)], capture_output=True, text=True
-            ).stdout.split()
-        assert len(nodes) == 10
-        time.sleep(8.0)  # into the run (the nodes build the system and join first)
+
+        def ten_nodes() -> bool:  # fig. 5(b): ten arms, ten nodes
+            nodes[:] = children(process.pid)
+            return len(nodes) == 10
+
+        wait_for(ten_nodes, 60, "ten nodes")
+        into_run(process, nodes)
         process.send_signal(signal.SIGTERM)
         process.communicate(timeout=60)
     finally:
@@ -63,9 +91,17 @@ def test_sigterm_with_spawned_nodes_stops_every_node(tmp_path):
             process.kill()
     assert process.returncode == 128 + signal.SIGTERM
     assert Result.load(out).meta["status"] == "interrupted"
-    time.sleep(0.5)
-    alive = [pid for pid in nodes if os.path.exists(f"/proc/{pid}")]
-    assert alive == []
+    assert gone(nodes, 10.0), [pid for pid in nodes if os.path.exists(f"/proc/{pid}")]
+
+
+def into_run(process: subprocess.Popen, nodes: list[str]) -> None:
+    """Wait until the nodes have joined and the run goes on: every node has built its system
+    and answered (1.5 s of CPU each) and the plant has stepped (3 s of CPU)."""
+    wait_for(
+        lambda: all(cpu_seconds(int(pid)) > 1.5 for pid in nodes) and cpu_seconds(process.pid) > 3.0,
+        120,
+        "the nodes to join and the run to go on",
+    )
 
 
 def test_an_output_that_cannot_be_written_is_refused_before_the_run(capsys):
@@ -113,9 +149,14 @@ def test_nodes_end_by_themselves_when_their_plant_is_killed(tmp_path):
     command = [*SIMULATE, "paper:fig5b", "--out", str(tmp_path / "r.npz"), "--nodes", "spawn", "--quiet"]
     process = subprocess.Popen(command, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
     try:
-        time.sleep(8.0)  # the nodes joined, the run goes on
-        nodes = children(process.pid)
-        assert len(nodes) == 10
+        nodes: list[str] = []
+
+        def ten_nodes() -> bool:
+            nodes[:] = children(process.pid)
+            return len(nodes) == 10
+
+        wait_for(ten_nodes, 60, "ten nodes")
+        into_run(process, nodes)
     finally:
         process.kill()  # -9: no handler runs, nobody tells the nodes
         process.wait()

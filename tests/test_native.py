@@ -24,8 +24,7 @@ from virtualarm_pin.exceptions import ParameterError, SimulationDiverged
 from virtualarm_pin.law.multiplier import Multiplier
 from virtualarm_pin.law.paths import PATHS
 from virtualarm_pin.law.potentials import POTENTIALS, Potential
-from virtualarm_pin.law.subsystem import KIND_FIELDS
-from virtualarm_pin.law.tasks import TASKS
+from virtualarm_pin.law.subsystem import KIND_FIELDS, TASKS
 from virtualarm_pin.model.arms import VirtualArm
 from virtualarm_pin.model.planar import planar_n_urdf
 from virtualarm_pin.model.robot import JOINT_KINDS, load_robot

@@ -101,24 +101,23 @@ class Controller:
     def targets(self) -> np.ndarray:
         """The arms' position targets (n, 3) [m] at the next step (on their paths, if moving).
 
-        An arm on a relative task follows another arm's point: :meth:`targets_at` gives it.
+        A target that moves with the robot (a relative task's: the point it follows) is where it
+        was at the last step's posture (the start before any): :meth:`targets_at` gives it at q.
         """
-        return np.array([a.point.target_at(self._t)[0] for a in self._sum.arms])
+        return self._goals(self._q)
 
     def targets_at(self, q: Any) -> np.ndarray:
-        """The arms' position targets (n, 3) [m] with the robot at q (one value per joint).
+        """The arms' position targets (n, 3) [m] with the robot at q (one value per joint)."""
+        return self._goals(self._state(q, np.zeros(self._m))[0])
 
-        :attr:`targets`, except that an arm on a relative task gets the point it follows (the
-        other arm's point plus its offset), which moves with the robot.
-        """
-        targets = self.targets
-        relative = [i for i, a in enumerate(self._sum.arms) if a.point.kind == "relative"]
-        if relative:
-            model = self.system.model
-            pin.framesForwardKinematics(model, self._data, self._state(q, np.zeros(self._m))[0])
-            for i in relative:
-                targets[i] = self._sum.arms[i].point.anchor(model, self._data)  # type: ignore[attr-defined]
-        return targets
+    def _goals(self, q: np.ndarray) -> np.ndarray:
+        """Each arm's position task's goal (n, 3) [m] at posture q (nq,) (NaN: an arm without one)."""
+        model, tasks = self.system.model, [a.task_for("position") for a in self._sum.arms]
+        if any(task is not None and task.follows_state for task in tasks):
+            pin.framesForwardKinematics(model, self._data, q)
+        return np.array(
+            [np.full(3, np.nan) if task is None else task.goal(model, self._data, self._t) for task in tasks]
+        )
 
     def reset(self) -> None:
         """S back to s0, targets back to the scenario's, X to the start posture."""
@@ -138,6 +137,7 @@ class Controller:
         zero = np.zeros(self._m)
         self._last_lam = self.lam
         self._last = self._sum.evaluate(self.system.q0, zero, self._last_lam)
+        self._q = self.system.q0  # the last step's posture (targets that move with the robot)
         if self._loop is not None:
             self._loop.step(self.system.q0, zero, 0.0)  # places X; s does not move with dt = 0
             self._loop.reset_clamp()  # that step is no step of the actuators
@@ -156,6 +156,7 @@ class Controller:
         if step is None or step.shape != () or not math.isfinite(step) or step <= 0:
             raise ParameterError("dt", f"must be a positive finite time step [s], got {dt!r}")
         dt = self._dt = float(step)
+        self._q = q_config
         self._last_t, self._t = self._t, self._t + dt  # the clock that moving targets follow
         if self._loop is not None:
             return self._loop.step(q_config, v, dt)
@@ -236,10 +237,11 @@ class Controller:
         where = f"set_target({name!r})"
         index = self._index[name]
         target = None
-        if xyz is not None and self._sum.arms[index].point.kind == "relative":
-            raise ParameterError(
-                where, "this arm follows another arm's point (a relative task): no target to set"
-            )
+        if xyz is not None:
+            task = self._sum.arms[index].task_for("position")
+            if task is None or not task.settable:
+                kind = "no position task" if task is None else f"a {task.kind} task, whose target is not set"
+                raise ParameterError(where, f"this arm has {kind}: no target to set")
         if xyz is not None:
             target = floats(xyz)
             if target is None or target.shape != (3,) or not np.all(np.isfinite(target)):

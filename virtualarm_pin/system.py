@@ -16,15 +16,15 @@ from typing import TYPE_CHECKING, Any
 import numpy as np
 import pinocchio as pin
 
-from virtualarm_pin.checks import as_vector, axis_indices, positive, unique
+from virtualarm_pin.checks import axis_indices, unique
 from virtualarm_pin.exceptions import ParameterError, StabilityWarning
-from virtualarm_pin.law.damping import DampingRatio
+from virtualarm_pin.law.damping import damping_of
 from virtualarm_pin.law.limits import LimitsConfig, TorqueLimiter
 from virtualarm_pin.law.multiplier import Multiplier
 from virtualarm_pin.law.plan import INSIDE
 from virtualarm_pin.law.potentials import Potential, PotentialContext, PotentialTerm, make_potential
-from virtualarm_pin.law.subsystem import TERM_KINDS, ResolvedArm, SubsystemSum
-from virtualarm_pin.law.tasks import TASKS, ArmSite, RelativeTask
+from virtualarm_pin.law.subsystem import TASKS, TERM_KINDS, ResolvedArm, SubsystemSum
+from virtualarm_pin.law.tasks import ArmSite
 from virtualarm_pin.law.terms import Build, Term
 from virtualarm_pin.model.arms import VirtualArm
 from virtualarm_pin.model.placement import add_arm_frame, point_on_chain
@@ -107,27 +107,16 @@ def _actual(model: pin.Model, tip: str, frame_ids: Sequence[int]) -> int:
 
 
 def _finished(model: pin.Model, arm: ResolvedArm, extra: tuple[Term, ...]) -> ResolvedArm:
-    """The arm with the kinds' terms and, with a ratio, its ``branch`` and ``own`` (``ResolvedArm``)."""
+    """The arm with the kinds' terms, and its damping resolved on the model (its branch)."""
     arm = dataclasses.replace(arm, terms=arm.terms + extra)
-    if arm.ratio is None:
-        return arm
-    others = [t.other for t in arm.tasks if isinstance(t, RelativeTask)]
-    branch = _branch(model, [t.frame_id for t in arm.tasks] + others)
-    return dataclasses.replace(
-        arm,
-        branch=branch if len(branch) < model.nv else None,
-        own=_branch(model, [arm.frame_id]) if others else None,
-    )
+    return dataclasses.replace(arm, damping=arm.damping.resolved(model, arm.frame_id, arm.tasks))
 
 
 def _warn_undamped(model: pin.Model, arms: Sequence[ResolvedArm]) -> None:
     """Warn of the joints no arm damps (a tree's branch that only ratio arms elsewhere reach)."""
     damped = np.zeros(model.nv, dtype=bool)
     for arm in arms:
-        if arm.ratio is None:
-            damped |= arm.damping > 0
-        else:
-            damped[list(arm.branch or range(model.nv))] = True
+        damped |= arm.damping.damped(model.nv)
     if not damped.all():
         names = [model.names[j] for j in range(1, model.njoints) if not damped[model.joints[j].idx_v]]
         warnings.warn(
@@ -138,37 +127,20 @@ def _warn_undamped(model: pin.Model, arms: Sequence[ResolvedArm]) -> None:
         )
 
 
-def _branch(model: pin.Model, frames: list[int]) -> tuple[int, ...]:
-    """The velocity indices of the joints from the base to the frames' joints and further out."""
-    carriers = {model.frames[f].parentJoint for f in frames}
-    joints = [
-        j
-        for j in range(1, model.njoints)
-        if any(j in model.supports[c] or c in model.supports[j] for c in carriers)
-    ]
-    return tuple(
-        k for j in joints for k in range(model.joints[j].idx_v, model.joints[j].idx_v + model.joints[j].nv)
-    )
-
-
 def _resolve(arm: VirtualArm, site: ArmSite, share: float, dof: int) -> ResolvedArm:
     """An arm resolved at its site: one task of every kind it asks for, its damping, its shares."""
     tasks = tuple(t for kind in TASKS.values() if (t := kind.from_arm(arm, site)) is not None)
-    where = f"{site.place}.damping"
-    ratio, damping = None, np.zeros(dof)
-    if isinstance(arm.damping, Mapping):
-        ratio = DampingRatio.from_table(arm.damping, where)
-    else:
-        damping = positive(as_vector(arm.damping, dof), dof, where, "damping", "N m s/rad")
+    if not any(t.target_key == "position" for t in tasks):  # a table no kind takes
+        tables = ", ".join(key for kind in TASKS.values() for key in kind.claims)
+        raise ParameterError(f"{site.place}.target", f"a target table needs one of the keys {tables}")
     return ResolvedArm(
         name=arm.name,
         frame_id=site.frame_id,
         axes=arm.axis_indices,
         terms=tasks,
-        damping=damping,
+        damping=damping_of(arm.damping, dof, f"{site.place}.damping"),
         gravity_share=share,
         feedforward=arm.feedforward,
-        ratio=ratio,
     )
 
 

@@ -23,8 +23,7 @@ from virtualarm_pin.exceptions import ParameterError, ScenarioError, VirtualArmE
 from virtualarm_pin.io.config import SimConfig
 from virtualarm_pin.io.result import Result
 from virtualarm_pin.law.multiplier import Multiplier
-from virtualarm_pin.law.subsystem import TERM_KINDS
-from virtualarm_pin.law.tasks import TASKS
+from virtualarm_pin.law.subsystem import TASKS, TERM_KINDS
 from virtualarm_pin.model.arms import VirtualArm
 from virtualarm_pin.model.robot import Robot, load_robot
 from virtualarm_pin.sim.simulation import Progress, TorqueSource, simulate

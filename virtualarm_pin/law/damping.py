@@ -1,6 +1,13 @@
-r"""Joint damping from a damping ratio: ``damping = { ratio = 1.0 }`` on an arm.
+r"""An arm's joint damping B^i: one piece, whatever its kind.
 
-OSC users write kd = 2 sqrt(kp). Here the arm's joint damping B^i becomes a matrix of the
+:class:`Damping` is what an arm holds: parsed and checked once (:func:`damping_of`), resolved on
+the model once (:meth:`Damping.resolved`: the branch it lands on), and asked for B^i at a state
+(:meth:`Damping.matrix`) by the law, the step check, ``info`` and the feedforward, none of which
+asks which kind it is. Two kinds: :class:`Diagonal` (``damping = [b_1, ..., b_m]`` [N m s/rad],
+the paper's) and :class:`Ratio` (``damping = { ratio = 1.0 }``). The compiled loop has the same
+piece (``native/damping.hpp``, filled from :meth:`Damping.compiled`).
+
+A damping ratio. OSC users write kd = 2 sqrt(kp). Here the arm's joint damping B^i becomes a matrix of the
 posture: with :math:`K_i = J^\top W J` the stiffness of its tasks (J the k stacked rows of its
 tasks, W their weights) and M(theta) the mass matrix, the generalized eigenproblem
 :math:`K_i \phi = \omega^2 M \phi` gives the modes of its springs (M-orthonormal), and B^i damps
@@ -38,14 +45,21 @@ milliseconds of motion, not every step); the damping it holds is positive semi-d
 
 from __future__ import annotations
 
-from collections.abc import Mapping
-from dataclasses import dataclass
-from typing import Any
+from abc import ABC, abstractmethod
+from collections.abc import Mapping, Sequence
+from dataclasses import dataclass, replace
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
+import pinocchio as pin
 
+from virtualarm_pin.checks import as_vector, positive
 from virtualarm_pin.exceptions import ParameterError
 from virtualarm_pin.law.feedforward import damped_solve
+from virtualarm_pin.law.terms import Kinematics
+
+if TYPE_CHECKING:
+    from virtualarm_pin.law.tasks import Task
 
 #: c_s / omega_max: the least damping of a spring mode, relative to the fastest one.
 SPRING_FLOOR = 0.1
@@ -53,17 +67,93 @@ SPRING_FLOOR = 0.1
 FREE = 1e-6
 #: The keys of a damping table, with their defaults.
 KEYS = {"ratio": 1.0, "floor": 0.5}
+LWA = pin.ReferenceFrame.LOCAL_WORLD_ALIGNED
+
+
+class Damping(ABC):
+    """An arm's joint damping B^i (nv, nv) [N m s/rad]: symmetric positive semi-definite."""
+
+    #: the velocity indices B^i lands on (a tree: the arm's branch); None: every joint
+    branch: tuple[int, ...] | None = None
+
+    @abstractmethod
+    def resolved(self, model: pin.Model, frame_id: int, tasks: Sequence[Task]) -> Damping:
+        """The damping of the arm at ``frame_id`` with ``tasks`` on ``model`` (its branch found)."""
+
+    @abstractmethod
+    def matrix(self, kinematics: Kinematics, frame_id: int, tasks: Sequence[Task]) -> np.ndarray:
+        """B^i (nv, nv) [N m s/rad] at the state of ``kinematics`` (the tasks' frames placed there)."""
+
+    def constant(self) -> np.ndarray | None:
+        """B^i where it is the same at every posture; None where it changes with the posture.
+
+        A posture-dependent B^i is computed at a posture and held while the posture stays put
+        (:mod:`.hold`).
+        """
+        return None
+
+    @abstractmethod
+    def damped(self, nv: int) -> np.ndarray:
+        """Which joints it damps (nv,) bool (the build warns of joints no arm damps)."""
+
+    @abstractmethod
+    def compiled(self) -> dict[str, Any]:
+        """The fields of the compiled ``DampingSpec`` (native/damping.hpp)."""
+
+    @abstractmethod
+    def describe(self) -> dict[str, Any]:
+        """What ``virtualarm info`` says of it beyond B^i at the start (JSON values)."""
 
 
 @dataclass(frozen=True)
-class DampingRatio:
-    """``damping = { ratio, floor }``: the ratio zeta [-] and the null space's floor f [-]."""
+class Diagonal(Damping):
+    """``damping = [b_1, ..., b_m]``: the paper's constant diagonal B^i [N m s/rad]."""
+
+    values: np.ndarray
+
+    def resolved(self, model: pin.Model, frame_id: int, tasks: Sequence[Task]) -> Diagonal:
+        """Itself: a diagonal lands on the joints it names."""
+        return self
+
+    def matrix(self, kinematics: Kinematics, frame_id: int, tasks: Sequence[Task]) -> np.ndarray:
+        """Diag(b) [N m s/rad]."""
+        return np.diag(self.values)
+
+    def constant(self) -> np.ndarray:
+        """Diag(b) [N m s/rad]: the same at every posture."""
+        return np.diag(self.values)
+
+    def damped(self, nv: int) -> np.ndarray:
+        """The joints whose b_j > 0."""
+        return self.values > 0
+
+    def compiled(self) -> dict[str, Any]:
+        """Its diagonal [N m s/rad]."""
+        return {"kind": "diagonal", "diagonal": self.values}
+
+    def describe(self) -> dict[str, Any]:
+        """No ratio."""
+        return {"damping_ratio": None}
+
+
+@dataclass(frozen=True)
+class Ratio(Damping):
+    """``damping = { ratio, floor }``: the ratio zeta [-] and the null space's floor f [-].
+
+    Attributes:
+        branch: the velocity indices B lands on (a tree: the arm's branch); None: all.
+        own: where a task follows another arm's point, the velocity indices of its own point's
+            branch (its floor damps that branch's self-motion, :meth:`block`); None otherwise.
+
+    """
 
     ratio: float = 1.0
     floor: float = 0.5
+    branch: tuple[int, ...] | None = None
+    own: tuple[int, ...] | None = None
 
     @classmethod
-    def from_table(cls, table: Mapping[str, Any], where: str) -> DampingRatio:
+    def from_table(cls, table: Mapping[str, Any], where: str) -> Ratio:
         """From an arm's damping table, checked.
 
         Raises:
@@ -86,34 +176,47 @@ class DampingRatio:
             )
         return cls(float(values["ratio"]), float(values["floor"]))
 
-    def matrix(
-        self,
-        mass: np.ndarray,
-        jacobian: np.ndarray,
-        weights: np.ndarray,
-        branch: tuple[int, ...] | None = None,
-        own: tuple[np.ndarray, tuple[int, ...]] | None = None,
+    def resolved(self, model: pin.Model, frame_id: int, tasks: Sequence[Task]) -> Ratio:
+        """On the branch of every point its tasks pull; ``own`` where one of them is another arm's."""
+        points = [f for task in tasks for f in task.frames]
+        branch = branch_of(model, points)
+        follows = any(f != frame_id for f in points)
+        return replace(
+            self,
+            branch=branch if len(branch) < model.nv else None,
+            own=branch_of(model, [frame_id]) if follows else None,
+        )
+
+    def matrix(self, kinematics: Kinematics, frame_id: int, tasks: Sequence[Task]) -> np.ndarray:
+        """B^i from the mass matrix and the stacked rows of its tasks (the module's formula)."""
+        model, data, t = kinematics.model, kinematics.data, kinematics.t
+        mass = kinematics.once("mass", mass_matrix, model, kinematics.q)
+        jacobian = np.vstack([task.jacobian(model, data, t) for task in tasks])
+        weights = np.concatenate([task.weight for task in tasks])
+        point = pin.getFrameJacobian(model, data, frame_id, LWA)[:3] if self.own is not None else None
+        return self.block(mass, jacobian, weights, point)
+
+    def block(
+        self, mass: np.ndarray, jacobian: np.ndarray, weights: np.ndarray, point: np.ndarray | None = None
     ) -> np.ndarray:
         """B (nv, nv) [N m s/rad] for the mass matrix M (nv, nv) and the arm's tasks.
 
         ``jacobian`` J (k, nv) and ``weights`` W (k,) are its tasks' stacked rows, K = J^T W J
-        (the module's text); ``branch``: the velocity indices B lands on (None: all), M and J
-        taken there. ``own``: for a relative task, its own point's Jacobian J_a (3, nv) and the
-        velocity indices of its point's branch: the relation's free modes are left undamped and
-        the floor damps that branch's self-motion instead (:func:`self_motion`).
+        (the module's text), M and J taken on its ``branch``. With ``own``, ``point`` is its own
+        point's Jacobian J_a (3, nv): the relation's free modes are left undamped and the floor
+        damps its own branch's self-motion instead (:func:`self_motion`).
         """
-        if branch is None and own is None:  # a chain's arm: the whole of M (the Python loop's every step)
+        if self.branch is None and self.own is None:  # a chain's arm: the whole of M
             return self._springs(mass, jacobian, weights, self.floor)[0]
-        every = tuple(range(len(mass))) if branch is None else branch
+        every = tuple(range(len(mass))) if self.branch is None else self.branch
         at = np.ix_(every, every)
         out = np.zeros_like(mass)
-        out[at], top = self._springs(
-            mass[at], jacobian[:, every], weights, self.floor if own is None else 0.0
-        )
-        if own is not None:
-            point, chain = own
-            near = np.ix_(chain, chain)
-            out[near] += 2.0 * self.ratio * self.floor * top * self_motion(mass[near], point[:, chain])
+        floor = self.floor if self.own is None else 0.0
+        out[at], top = self._springs(mass[at], jacobian[:, every], weights, floor)
+        if self.own is not None and point is not None:
+            near = np.ix_(self.own, self.own)
+            motion = self_motion(mass[near], point[:, self.own])
+            out[near] += 2.0 * self.ratio * self.floor * top * motion
         return out
 
     def _springs(
@@ -129,6 +232,54 @@ class DampingRatio:
         modes = root.T @ vectors[:, spring]  # M phi_k omega_k = J^T W^1/2 v_k
         weight = (np.maximum(omega[spring], least) - free) / omega[spring] ** 2
         return 2.0 * self.ratio * (free * mass + (modes * weight) @ modes.T), top
+
+    def damped(self, nv: int) -> np.ndarray:
+        """The joints of its branch."""
+        damped = np.zeros(nv, dtype=bool)
+        damped[list(self.branch or range(nv))] = True
+        return damped
+
+    def compiled(self) -> dict[str, Any]:
+        """Its ratio, floor, branch and own branch."""
+        branch, own = list(self.branch or ()), list(self.own or ())
+        return {"kind": "ratio", "ratio": self.ratio, "floor": self.floor, "branch": branch, "own": own}
+
+    def describe(self) -> dict[str, Any]:
+        """Its ratio."""
+        return {"damping_ratio": self.ratio}
+
+
+def damping_of(value: Any, dof: int, where: str) -> Damping:
+    """An arm's ``damping`` as given (a number, one per chain joint, or a ratio's table), checked.
+
+    Raises:
+        ParameterError: a bad table (:meth:`Ratio.from_table`), a wrong size or a negative value.
+
+    """
+    if isinstance(value, Damping):
+        return value
+    if isinstance(value, Mapping):
+        return Ratio.from_table(value, where)
+    return Diagonal(positive(as_vector(value, dof), dof, where, "damping", "N m s/rad"))
+
+
+def branch_of(model: pin.Model, frames: list[int]) -> tuple[int, ...]:
+    """The velocity indices of the joints from the base to the frames' joints and further out."""
+    carriers = {model.frames[f].parentJoint for f in frames}
+    joints = [
+        j
+        for j in range(1, model.njoints)
+        if any(j in model.supports[c] or c in model.supports[j] for c in carriers)
+    ]
+    return tuple(
+        k for j in joints for k in range(model.joints[j].idx_v, model.joints[j].idx_v + model.joints[j].nv)
+    )
+
+
+def mass_matrix(model: pin.Model, q: np.ndarray) -> np.ndarray:
+    """M(theta) (nv, nv), symmetric (its own data: the kinematics' are left as they are)."""
+    mass = pin.crba(model, model.createData(), q)
+    return np.triu(mass) + np.triu(mass, 1).T
 
 
 def self_motion(mass: np.ndarray, jacobian: np.ndarray) -> np.ndarray:

@@ -213,6 +213,15 @@ class Circle(Path):
 PATHS: dict[str, type[Path]] = {cls.kind: cls for cls in (Fixed, Waypoints, Circle)}
 
 
+#: The keys a position path's table may have (its kinds': waypoints, a circle).
+PATH_KEYS = frozenset({"waypoints", "times", "interpolation", "circle"})
+
+
+def is_path_table(table: Any) -> bool:
+    """Whether a target's table is a path's (any of its keys a path's): else another task kind's."""
+    return isinstance(table, dict) and bool(PATH_KEYS & set(table))
+
+
 def parse_path(table: Any, where: str, *, rotation: bool = False) -> Path:
     """A path from its scenario table (docs/scenarios.md); ParameterError naming the key otherwise.
 

@@ -29,14 +29,16 @@ from typing import Any, NamedTuple
 import numpy as np
 import pinocchio as pin
 
-from virtualarm_pin.law import limits, obstacles, self_collision
-from virtualarm_pin.law.damping import DampingRatio
+from virtualarm_pin.law import flats, limits, obstacles, self_collision, tasks
+from virtualarm_pin.law.damping import Damping, mass_matrix
 from virtualarm_pin.law.feedforward import velocity_limits, velocity_scale, weighted_inverse
 from virtualarm_pin.law.hold import Held
 from virtualarm_pin.law.potentials import Potential, PotentialTerm, manipulability, potential_at
-from virtualarm_pin.law.tasks import TASKS, PointTask, Task
+from virtualarm_pin.law.tasks import Task
 from virtualarm_pin.law.terms import Combiner, Field, Kinematics, Term, term_fields
 
+#: Every task kind by its name (the compiled side knows the same names or refuses them).
+TASKS: dict[str, type[Task]] = {cls.kind: cls for cls in (*tasks.KINDS, *flats.KINDS)}
 #: Every kind of term, in the order their fields stand in the record (the compiled side has the same).
 TERM_KINDS: tuple[type[Term], ...] = (
     *TASKS.values(),
@@ -58,12 +60,8 @@ class ResolvedArm:
         name: the arm's name.
         frame_id: the frame of its virtual end-effector in the shared model.
         axes: the world axes its point controls (0 = x, 1 = y, 2 = z).
-        terms: its terms: its tasks first (a point task, always), then the others.
-        damping: B^i diagonal over the chain joints [N m s/rad] (unused with ``ratio``).
-        ratio: where set, B^i(theta) from a damping ratio instead (:mod:`.damping`).
-        branch: the velocity indices a ratio's B^i lands on (a tree: the arm's branch); None: all.
-        own: with a relative task, the velocity indices of its own point's branch (its floor damps
-            that branch's self-motion, :meth:`.damping.DampingRatio.matrix`); None otherwise.
+        terms: its terms: its tasks first, then the others.
+        damping: B^i, resolved on the model (:mod:`.damping`: a diagonal, a ratio, ...).
         gravity_share: this arm's share of g(theta) [-].
         feedforward: with a moving target, damp theta_dot - theta_dot* instead of theta_dot
             (:meth:`Subsystem.law`).
@@ -74,36 +72,18 @@ class ResolvedArm:
     frame_id: int
     axes: tuple[int, ...]
     terms: tuple[Term, ...]
-    damping: np.ndarray
+    damping: Damping
     gravity_share: float
     feedforward: bool = True
-    ratio: DampingRatio | None = None
-    branch: tuple[int, ...] | None = None
-    own: tuple[int, ...] | None = None
 
     def damping_at(self, kinematics: Kinematics) -> np.ndarray:
-        """B^i (nv, nv) [N m s/rad] at the state of ``kinematics``: its diagonal, or from its ratio."""
-        if self.ratio is None:
-            return np.diag(self.damping)
-        model, data, t = kinematics.model, kinematics.data, kinematics.t
-        mass = kinematics.once("mass", _mass, model, kinematics.q)
-        jacobian = np.vstack([task.jacobian(model, data, t) for task in self.tasks])
-        weights = np.concatenate([task.weight for task in self.tasks])
-        own = None
-        if self.own is not None:
-            point = pin.getFrameJacobian(model, data, self.frame_id, LWA)[:3]
-            own = (point, self.own)
-        return self.ratio.matrix(mass, jacobian, weights, self.branch, own)
+        """B^i (nv, nv) [N m s/rad] at the state of ``kinematics``, whatever its kind."""
+        return self.damping.matrix(kinematics, self.frame_id, self.tasks)
 
     @property
     def tasks(self) -> tuple[Task, ...]:
         """Its tasks: the terms whose forces make delta^i."""
         return tuple(t for t in self.terms if isinstance(t, Task))
-
-    @property
-    def point(self) -> PointTask:
-        """The arm's point task (every arm has one: its target and axes)."""
-        return next(t for t in self.terms if isinstance(t, PointTask))
 
     @property
     def moving(self) -> bool:
@@ -119,12 +99,6 @@ class ResolvedArm:
         task = self.task_for(target_key)
         terms = tuple(t.retarget(target) if t is task else t for t in self.terms)  # type: ignore[union-attr]
         return dataclasses.replace(self, terms=terms)
-
-
-def _mass(model: pin.Model, q: np.ndarray) -> np.ndarray:
-    """M(theta) (nv, nv), symmetric (its own data: the kinematics' are left as they are)."""
-    mass = pin.crba(model, model.createData(), q)
-    return np.triu(mass) + np.triu(mass, 1).T
 
 
 class SubsystemOutput(NamedTuple):
@@ -158,6 +132,8 @@ class Subsystem:
         self._velocity_limit = velocity_limits(model)
         self._motion: pin.Data | None = None  # the reference motion's kinematics (feedforward)
         self._held: Held | None = None  # its damping and inverses while the posture stays put
+        # B^i where it is the same at every posture (no mass matrix, nothing to hold)
+        self._constant = arm.damping.constant()
         self._tasks = arm.tasks
         if not self._tasks:
             raise ValueError(f"arm {arm.name!r} has no task (every arm has its point task)")
@@ -234,10 +210,9 @@ class Subsystem:
         if self._feedforward:
             held = self._held_at(kinematics)
             tau = tau - held.damping @ v + self._reference_torque(kinematics, held)
-        elif arm.ratio is not None:
-            tau = tau - self._held_at(kinematics).damping @ v
         else:
-            tau = tau - arm.damping * v
+            damping = self._constant if self._constant is not None else self._held_at(kinematics).damping
+            tau = tau - damping @ v
         tau = tau + share * kinematics.gravity()  # (9)
         return SubsystemOutput(tau, delta, E, U, records)
 
@@ -257,8 +232,8 @@ class Subsystem:
             data, t = kinematics.data, kinematics.t
             jacobian = np.vstack([task.jacobian(model, data, t) for task in self._tasks])
             rows = np.eye(len(jacobian))
-            velocity, push = weighted_inverse(jacobian, damping, rows, self.arm.branch)
-            mass = kinematics.once("mass", _mass, model, q)
+            velocity, push = weighted_inverse(jacobian, damping, rows, self.arm.damping.branch)
+            mass = kinematics.once("mass", mass_matrix, model, q)
             held = Held(q.copy(), damping, velocity, push, weighted_inverse(jacobian, mass, rows)[1])
         self._held = held
         return held

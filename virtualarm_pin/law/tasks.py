@@ -42,7 +42,7 @@ from virtualarm_pin.checks import (
     rotation_of,
 )
 from virtualarm_pin.exceptions import ParameterError
-from virtualarm_pin.law.paths import MIN_JERK_PEAK, Path, Waypoints, parse_path
+from virtualarm_pin.law.paths import MIN_JERK_PEAK, Path, Waypoints, is_path_table, parse_path
 from virtualarm_pin.law.plan import JointPlan, goal_posture, joint_plan
 from virtualarm_pin.law.terms import Field, Kinematics, Term, TermOutput
 
@@ -149,8 +149,25 @@ class Task(Term, ABC):
 
         """
 
+    @abstractmethod
+    def goal(self, model: pin.Model, data: pin.Data, t: float) -> np.ndarray:
+        """Where its target is at time t [s], with the frames placed in ``data``.
+
+        A world position (3,) [m] for a ``position`` task, a world rotation (3, 3) for a
+        ``rotation`` task: what the step API's ``targets``, ``info`` and the live page show.
+        """
+
     #: whether its target moves with the state (another arm's point): recorded at every sample
     follows_state: ClassVar[bool] = False
+    #: whether the step API's ``set_target`` (and a dragged handle) may give it a new target
+    settable: ClassVar[bool] = True
+    #: the keys of an arm's ``target`` table that make the table this kind's
+    claims: ClassVar[tuple[str, ...]] = ()
+
+    @property
+    def frames(self) -> tuple[int, ...]:
+        """The frames whose points it pulls (its arm's; a relation's other arm's too): its branch."""
+        return (self.frame_id,)
 
     @property
     def moving(self) -> bool:
@@ -187,6 +204,7 @@ class PointTask(Task):
 
     kind: ClassVar[str] = "point"
     target_key: ClassVar[str] = "position"
+    claims: ClassVar[tuple[str, ...]] = ("waypoints", "circle")  # a path's
     keys: ClassVar[dict[str, Check]] = {
         "approach": (is_table, "a table: { speed = … } [m/s] and/or { angular_speed = … } [rad/s]"),
     }
@@ -225,6 +243,10 @@ class PointTask(Task):
         """Its target [m], weights [N/m] and path."""
         return {"target": self.target, "weight": self.weight, "path": self.path}
 
+    def goal(self, model: pin.Model, data: pin.Data, t: float) -> np.ndarray:
+        """X*(t) [m]."""
+        return self.target_at(t)[0]
+
     def records(self, model: pin.Model, data: pin.Data, t: float) -> dict[str, Any]:
         """X_target: X*(t) [m]."""
         return {"X_target": self.target if self.path is None else self.target_at(t)[0]}
@@ -237,10 +259,10 @@ class PointTask(Task):
     def from_arm(cls, arm: VirtualArm, site: ArmSite) -> PointTask | None:
         """Every arm's: ``target`` (a position, "initial", a point of the robot, a path), ``stiffness``.
 
-        None for a target relative to another arm (:class:`RelativeTask` takes it).
+        None for a table that is no path (another kind's: :class:`RelativeTask`'s, ...).
         """
-        if isinstance(arm.target, Mapping) and "relative_to" in arm.target:
-            return None
+        if isinstance(arm.target, Mapping) and not is_path_table(arm.target):
+            return None  # another kind's table (relative_to, plane, ...)
         place = site.place
         path = parse_path(arm.target, f"{place}.target") if isinstance(arm.target, Mapping) else None
         target = path.position(0.0)[0] if path is not None else _position(arm, site, f"{place}.target")
@@ -461,6 +483,10 @@ class OrientationTask(Task):
         """Its target rotation, weights [N m/rad] and path."""
         return {"target_rotation": self.target, "weight": self.weight, "path": self.path}
 
+    def goal(self, model: pin.Model, data: pin.Data, t: float) -> np.ndarray:
+        """R*(t) (3, 3)."""
+        return self.target_at(t)[0]
+
     def records(self, model: pin.Model, data: pin.Data, t: float) -> dict[str, Any]:
         """R_err: |log3(R R*^T)| [rad]; R_target: R*(t) as a quaternion (x, y, z, w)."""
         angle = float(np.linalg.norm(self.rotation_error(model, data, t)[0]))
@@ -538,6 +564,8 @@ class RelativeTask(PointTask):
     kind: ClassVar[str] = "relative"
     keys: ClassVar[dict[str, Check]] = {}
     follows_state: ClassVar[bool] = True
+    settable: ClassVar[bool] = False
+    claims: ClassVar[tuple[str, ...]] = ("relative_to",)
     other: int = 0
     offset: np.ndarray = dataclasses.field(default_factory=lambda: np.zeros(3))
 
@@ -579,6 +607,15 @@ class RelativeTask(PointTask):
     def compiled(self) -> dict[str, Any]:
         """Its weights [N/m], the other arm's point and the offset [m]."""
         return {"weight": self.weight, "other": (self.other, (0, 1, 2)), "offset": self.offset}
+
+    @property
+    def frames(self) -> tuple[int, ...]:
+        """Its arm's frame and the other arm's."""
+        return (self.frame_id, self.other)
+
+    def goal(self, model: pin.Model, data: pin.Data, t: float) -> np.ndarray:
+        """B' [m], the point it follows."""
+        return self.anchor(model, data)
 
     def records(self, model: pin.Model, data: pin.Data, t: float) -> dict[str, Any]:
         """X_target: b' [m]."""
@@ -634,5 +671,5 @@ class RelativeTask(PointTask):
         )
 
 
-#: Every task kind by its name (the compiled side must know the same names or refuse them).
-TASKS: dict[str, type[Task]] = {cls.kind: cls for cls in (PointTask, OrientationTask, RelativeTask)}
+#: The task kinds of this module, in the order their fields stand in the record.
+KINDS = (PointTask, OrientationTask, RelativeTask)

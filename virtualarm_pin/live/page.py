@@ -65,6 +65,12 @@ def _wxyz(rotation: np.ndarray) -> tuple[float, float, float, float]:
     return (float(w), float(x), float(y), float(z))
 
 
+def _goal(arm: Any, model: pin.Model, data: pin.Data) -> np.ndarray | None:
+    """Where an arm's position task pulls its point at the start [m] (frames placed in ``data``)."""
+    task = arm.task_for("position")
+    return None if task is None else task.goal(model, data, 0.0)
+
+
 def screen_point(camera: Any, point: Any, width: int, height: int) -> tuple[float, float]:
     """Where world ``point`` [m] is on a client's page of ``width`` x ``height`` pixels.
 
@@ -155,7 +161,9 @@ class LivePage:
         data = model.createData()
         pin.framesForwardKinematics(model, data, self.system.q0)
         self.starts = np.array([data.oMf[a.frame_id].translation for a in arms])
-        targets = np.array([a.point.target_at(0.0)[0] for a in arms])
+        self.start_data = data  # the frames placed at the start posture
+        self.goals = [_goal(a, model, data) for a in arms]
+        targets = np.array([g for g in self.goals if g is not None] or np.zeros((0, 3)))
         points = np.concatenate([self.starts, targets, np.zeros((1, 3))])
         low, high = points.min(axis=0), points.max(axis=0)
         self.centre, self.size = (low + high) / 2, float(max(np.max(high - low), 0.3))
@@ -175,17 +183,21 @@ class LivePage:
             self.points[arm.name] = scene.add_icosphere(
                 f"/points/{arm.name}", radius=0.1 * self.scale, color=colour
             )
-            if arm.point.kind == "relative":  # it follows another arm's point: nothing to drag
+            task, target = arm.task_for("position"), self.goals[i]
+            if task is None or target is None or not task.settable:  # nothing to drag (a relation's)
                 continue
             rotation = arm.task_for("rotation")
-            target, _ = arm.point.target_at(0.0)
             holding = bool(np.allclose(target, self.starts[i], atol=1e-9))  # a hold: a smaller handle
             handle = scene.add_transform_controls(
                 f"/targets/{arm.name}",
                 scale=self.scale * (HOLD if holding else 1.0),
                 disable_rotations=rotation is None,
                 position=tuple(target),
-                **({"wxyz": _wxyz(rotation.target_at(0.0)[0])} if rotation is not None else {}),  # type: ignore[attr-defined]
+                **(
+                    {"wxyz": _wxyz(rotation.goal(self.system.model, self.start_data, 0.0))}
+                    if rotation
+                    else {}
+                ),
             )
             scene.add_icosphere(
                 f"/targets/{arm.name}/ball", radius=0.06 * self.scale, color=colour, opacity=0.5

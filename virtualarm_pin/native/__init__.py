@@ -58,7 +58,8 @@ def compiled_names() -> dict[str, tuple[str, ...]]:
     if _native is None:
         return {}
     return {
-        "task": tuple(_native.TaskKind.__members__),
+        "task": tuple(_native.TASKS),
+        "damping": tuple(_native.DAMPINGS),
         "potential": tuple(_native.PotentialKind.__members__),
         "integrator": tuple(_native.Integrator.__members__),
         "joint": tuple(_native.JOINTS),
@@ -155,15 +156,6 @@ def _fill(spec: Any, model: pin.Model, fields: dict[str, Any]) -> Any:
     return spec
 
 
-def _ratio_spec(arm: ResolvedArm) -> Any:
-    """An arm's damping ratio as the compiled loop takes it (ratio 0: its diagonal damping)."""
-    spec = _native.RatioSpec()
-    if arm.ratio is not None:
-        spec.ratio, spec.floor = arm.ratio.ratio, arm.ratio.floor
-        spec.branch, spec.own = list(arm.branch or ()), list(arm.own or ())
-    return spec
-
-
 def _without(table: dict[str, Any], key: str) -> dict[str, Any]:
     return {k: v for k, v in table.items() if k != key}
 
@@ -180,17 +172,16 @@ def loop_spec(system: VirtualArmSystem, config: SimConfig, arms: list[ResolvedAr
         _fill(
             _native.TaskSpec(),
             model,
-            {"kind": _native.TaskKind.__members__[task.kind], "arm": i, "point": (task.frame_id, task.axes)}
-            | task.compiled(),
+            {"kind": task.kind, "arm": i, "point": (task.frame_id, task.axes)} | task.compiled(),
         )
         for i, arm in enumerate(arms)
         for task in arm.tasks
     ]
-    spec.damping = np.sum([a.damping for a in arms], axis=0)
-    spec.arm_damping = [a.damping for a in arms]
-    spec.arm_ratio = [_ratio_spec(a) for a in arms]
+    spec.damping = [
+        _fill(_native.DampingSpec(), model, {**a.damping.compiled(), "feedforward": a.feedforward})
+        for a in arms
+    ]
     spec.velocity_limit = velocity_limits(model)
-    spec.feedforward = [a.feedforward for a in arms]
     spec.gravity_total = system.controller_gravity * float(sum(a.gravity_share for a in arms))
     spec.actual = actual
     spec.potential = _fill(

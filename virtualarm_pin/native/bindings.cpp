@@ -131,11 +131,12 @@ void names(py::module_ &mod, const char *name, const std::vector<const char *> &
   for (size_t i = 0; i < values.size(); ++i) kinds.value(values[i], static_cast<Enum>(i));
 }
 
-}  // namespace
-
-PYBIND11_MODULE(_native, mod) {
-  mod.doc() = "Compiled closed loop of virtual arms (see virtualarm_pin.native).";
-  names<TaskKind>(mod, "TaskKind", TASK_NAMES);  // the enums by the registries' names, in order
+// The registries' names and the build's constants.
+void bind_constants(py::module_ &mod) {
+  std::vector<std::string> tasks;  // the compiled task kinds, by their names
+  for (const TaskKind &kind : TASKS) tasks.push_back(kind.name);
+  mod.attr("TASKS") = tasks;
+  mod.attr("DAMPINGS") = DAMPING_NAMES;
   names<PotentialKind>(mod, "PotentialKind", POTENTIAL_NAMES);
   names<PathKind>(mod, "PathKind", PATH_NAMES);
   names<Integrator>(mod, "Integrator", INTEGRATOR_NAMES);
@@ -149,7 +150,11 @@ PYBIND11_MODULE(_native, mod) {
   mod.attr("COAL_VERSION") = "";
 #endif
 
+}
+
 #define FIELD(Class, name) .def_readwrite(#name, &Class::name)
+// The specs of the chain, the tasks, the paths and the potential.
+void bind_task_specs(py::module_ &mod) {
   py::class_<JointSpec>(mod, "JointSpec")
       .def(py::init<>()) FIELD(JointSpec, kind) FIELD(JointSpec, parent) FIELD(JointSpec, axis) FIELD(JointSpec, placement)
           FIELD(JointSpec, mass) FIELD(JointSpec, com) FIELD(JointSpec, inertia);
@@ -159,7 +164,7 @@ PYBIND11_MODULE(_native, mod) {
   py::class_<TaskSpec>(mod, "TaskSpec")
       .def(py::init<>()) FIELD(TaskSpec, kind) FIELD(TaskSpec, arm) FIELD(TaskSpec, point) FIELD(TaskSpec, target)
           FIELD(TaskSpec, target_rotation) FIELD(TaskSpec, weight) FIELD(TaskSpec, path)
-              FIELD(TaskSpec, other) FIELD(TaskSpec, offset);
+              FIELD(TaskSpec, other) FIELD(TaskSpec, offset) FIELD(TaskSpec, vectors);
   py::class_<PathSpec>(mod, "PathSpec")
       .def(py::init<>()) FIELD(PathSpec, kind) FIELD(PathSpec, points) FIELD(PathSpec, times)
           FIELD(PathSpec, min_jerk) FIELD(PathSpec, center) FIELD(PathSpec, u) FIELD(PathSpec, w)
@@ -167,6 +172,10 @@ PYBIND11_MODULE(_native, mod) {
   py::class_<PotentialSpec>(mod, "PotentialSpec")
       .def(py::init<>()) FIELD(PotentialSpec, kind) FIELD(PotentialSpec, epsilon) FIELD(PotentialSpec, sign)
           FIELD(PotentialSpec, q_start) FIELD(PotentialSpec, points);
+}
+
+// The specs of the guards, the damping, the clamps, the multiplier, the run and the loop.
+void bind_loop_specs(py::module_ &mod) {
   py::class_<JointLimitsSpec>(mod, "JointLimitsSpec")
       .def(py::init<>()) FIELD(JointLimitsSpec, q_index) FIELD(JointLimitsSpec, v_index) FIELD(JointLimitsSpec, lower)
           FIELD(JointLimitsSpec, upper) FIELD(JointLimitsSpec, margin) FIELD(JointLimitsSpec, stiffness) FIELD(JointLimitsSpec, share)
@@ -182,9 +191,9 @@ PYBIND11_MODULE(_native, mod) {
   py::class_<SelfCollisionSpec>(mod, "SelfCollisionSpec")
       .def(py::init<>()) FIELD(SelfCollisionSpec, bodies) FIELD(SelfCollisionSpec, pairs)
           FIELD(SelfCollisionSpec, distance) FIELD(SelfCollisionSpec, gain);
-  py::class_<RatioSpec>(mod, "RatioSpec")
-      .def(py::init<>()) FIELD(RatioSpec, ratio) FIELD(RatioSpec, floor) FIELD(RatioSpec, branch)
-          FIELD(RatioSpec, own);
+  py::class_<DampingSpec>(mod, "DampingSpec")
+      .def(py::init<>()) FIELD(DampingSpec, kind) FIELD(DampingSpec, diagonal) FIELD(DampingSpec, ratio)
+          FIELD(DampingSpec, floor) FIELD(DampingSpec, branch) FIELD(DampingSpec, own) FIELD(DampingSpec, feedforward);
   py::class_<ClampSpec>(mod, "ClampSpec").def(py::init<>()) FIELD(ClampSpec, effort) FIELD(ClampSpec, rate);
   py::class_<MultiplierSpec>(mod, "MultiplierSpec")
       .def(py::init<>()) FIELD(MultiplierSpec, gmax) FIELD(MultiplierSpec, s0) FIELD(MultiplierSpec, alpha)
@@ -194,12 +203,14 @@ PYBIND11_MODULE(_native, mod) {
           FIELD(SimSpec, steps) FIELD(SimSpec, record_every) FIELD(SimSpec, plant_gravity);
   py::class_<LoopSpec>(mod, "LoopSpec")
       .def(py::init<>()) FIELD(LoopSpec, joints) FIELD(LoopSpec, armature) FIELD(LoopSpec, gravity)
-          FIELD(LoopSpec, arms) FIELD(LoopSpec, tasks) FIELD(LoopSpec, damping) FIELD(LoopSpec, arm_damping)
-              FIELD(LoopSpec, arm_ratio) FIELD(LoopSpec, feedforward) FIELD(LoopSpec, velocity_limit) FIELD(LoopSpec, gravity_total)
+          FIELD(LoopSpec, arms) FIELD(LoopSpec, tasks) FIELD(LoopSpec, damping) FIELD(LoopSpec, velocity_limit)
+              FIELD(LoopSpec, gravity_total)
               FIELD(LoopSpec, actual) FIELD(LoopSpec, potential) FIELD(LoopSpec, joint_limits)
                   FIELD(LoopSpec, avoidance) FIELD(LoopSpec, self_collision) FIELD(LoopSpec, clamp) FIELD(LoopSpec, multiplier) FIELD(LoopSpec, sim);
+}
 #undef FIELD
 
+void bind_loop(py::module_ &mod) {
   py::class_<Loop>(mod, "Loop")
       .def(py::init<const LoopSpec &>(), py::arg("spec"))
       .def_property_readonly("nq", &Loop::nq)
@@ -229,4 +240,14 @@ PYBIND11_MODULE(_native, mod) {
       .def_property("time", &Loop::time, &Loop::set_time)
       .def_property_readonly("lam", &Loop::lam)
       .def_property_readonly("X", &Loop::X);
+}
+
+}  // namespace
+
+PYBIND11_MODULE(_native, mod) {
+  mod.doc() = "Compiled closed loop of virtual arms (see virtualarm_pin.native).";
+  bind_constants(mod);
+  bind_task_specs(mod);
+  bind_loop_specs(mod);
+  bind_loop(mod);
 }

@@ -1,14 +1,17 @@
-// An arm's joint damping (law/damping.py, law/feedforward.py): B^i, diagonal or from a damping
-// ratio, and the reference motion of its moving targets that the damping acts about.
+// An arm's joint damping (law/damping.py, law/feedforward.py): one piece whatever its kind (a
+// diagonal, a damping ratio), and the reference motion of its moving targets that it acts about.
+// The loop holds one ArmDamping per arm and never asks which kind it is.
 #pragma once
 
 #include <pinocchio/algorithm/crba.hpp>
+#include <pinocchio/algorithm/joint-configuration.hpp>
 #include <pinocchio/algorithm/kinematics.hpp>
 
 #include <Eigen/Cholesky>
 #include <Eigen/Eigenvalues>
 
-#include "chain.hpp"
+#include "dynamics.hpp"
+#include "term.hpp"
 
 namespace virtualarm {
 
@@ -18,11 +21,15 @@ constexpr double FEEDFORWARD_FLOOR = 1e-3, FEEDFORWARD_GROWTH = 0.1, FEEDFORWARD
 // law/hold.py's HOLD [rad or m]: how far a joint may move before what an arm holds is computed anew.
 constexpr double HOLD = 0.01;
 
-struct RatioSpec {  // damping.py's DampingRatio (ratio 0: the arm's damping is its diagonal)
-  double ratio = 0, floor = 0.5;
-  std::vector<int> branch;  // the velocity indices B lands on (ResolvedArm.branch; empty: all)
-  std::vector<int> own;     // a relative task's: its own point's branch (ResolvedArm.own; empty: none)
+struct DampingSpec {  // law/damping.py's Damping.compiled()
+  std::string kind = "diagonal";  // "diagonal" or "ratio" (DAMPING_NAMES)
+  VectorXd diagonal;              // a diagonal's b [N m s/rad]
+  double ratio = 0, floor = 0.5;  // a ratio's zeta and floor f
+  std::vector<int> branch;  // the velocity indices B lands on (Ratio.branch; empty: all)
+  std::vector<int> own;     // a relation's: its own point's branch (Ratio.own; empty: none)
+  bool feedforward = true;  // damp about its moving targets' reference motion (VirtualArm.feedforward)
 };
+inline const std::vector<const char *> DAMPING_NAMES = {"diagonal", "ratio"};
 
 // damping.py's SPRING_FLOOR and FREE: the least damping of a spring mode, and the slowest spring
 // mode, as parts of the fastest.
@@ -104,7 +111,7 @@ inline MatrixXd self_motion(const MatrixXd &M, const MatrixXd &J) {
 // An arm's B from its ratio (DampingRatio.matrix): on its branch alone (M and J taken there, B
 // zero elsewhere) where it has one; with a relative task (`own` given, `point` its point's
 // Jacobian), the relation's free modes undamped and its own branch's self-motion at the floor.
-inline MatrixXd branch_damping(const RatioSpec &spec, const MatrixXd &M, const Eigen::LLT<MatrixXd> &mass,
+inline MatrixXd branch_damping(const DampingSpec &spec, const MatrixXd &M, const Eigen::LLT<MatrixXd> &mass,
                                const MatrixXd &J, const VectorXd &weights, const MatrixXd &point) {
   const auto all = Eigen::placeholders::all;
   const double floor = spec.own.empty() ? spec.floor : 0.0;
@@ -132,5 +139,127 @@ inline double velocity_scale(const VectorXd &v, const VectorXd &limit) {
     if (std::abs(v[j]) > limit[j]) c = std::min(c, limit[j] / std::abs(v[j]));
   return c;
 }
+
+// B^i of one kind (law/damping.py's Damping): from the mass matrix M (mass: its factor), its
+// tasks' stacked rows J and weights W, and its point's Jacobian (3 x nv, where needs_point()).
+class Damping {
+ public:
+  virtual ~Damping() = default;
+  virtual MatrixXd matrix(const MatrixXd &M, const Eigen::LLT<MatrixXd> &mass, const MatrixXd &J, const VectorXd &W,
+                          const MatrixXd &point) const = 0;
+  // Where B^i is the same diagonal at every posture: it (the loop sums it once); else nullptr.
+  virtual const VectorXd *constant() const { return nullptr; }
+  virtual bool needs_point() const { return false; }
+  // The velocity indices B^i lands on (empty: all).
+  virtual const std::vector<int> &branch() const = 0;
+};
+
+class DiagonalDamping : public Damping {  // damping.Diagonal
+ public:
+  explicit DiagonalDamping(const DampingSpec &spec) : diagonal_(spec.diagonal) {}
+  MatrixXd matrix(const MatrixXd &, const Eigen::LLT<MatrixXd> &, const MatrixXd &, const VectorXd &,
+                  const MatrixXd &) const override {
+    return diagonal_.asDiagonal();
+  }
+  const VectorXd *constant() const override { return &diagonal_; }
+  const std::vector<int> &branch() const override { return all_; }
+
+ private:
+  VectorXd diagonal_;
+  std::vector<int> all_;
+};
+
+class RatioDamping : public Damping {  // damping.Ratio
+ public:
+  explicit RatioDamping(const DampingSpec &spec) : spec_(spec) {
+    if (!(spec.ratio > 0)) throw std::invalid_argument("a damping ratio must be positive");
+  }
+  MatrixXd matrix(const MatrixXd &M, const Eigen::LLT<MatrixXd> &mass, const MatrixXd &J, const VectorXd &W,
+                  const MatrixXd &point) const override {
+    return branch_damping(spec_, M, mass, J, W, point);
+  }
+  bool needs_point() const override { return !spec_.own.empty(); }
+  const std::vector<int> &branch() const override { return spec_.branch; }
+
+ private:
+  DampingSpec spec_;
+};
+
+inline std::unique_ptr<Damping> make_damping(const DampingSpec &spec, int nv) {
+  for (const int j : spec.branch)
+    if (j < 0 || j >= nv) throw std::invalid_argument("a damping's branch is out of range");
+  for (const int j : spec.own)
+    if (j < 0 || j >= nv) throw std::invalid_argument("a damping's own branch is out of range");
+  if (spec.kind == "diagonal") {
+    if (spec.diagonal.size() != nv) throw std::invalid_argument("a diagonal damping does not match the chain");
+    return std::make_unique<DiagonalDamping>(spec);
+  }
+  if (spec.kind == "ratio") return std::make_unique<RatioDamping>(spec);
+  throw std::invalid_argument("damping kind " + spec.kind + " is not compiled");
+}
+
+// One arm's damping in the loop (law/subsystem.py's Subsystem.law and _held_at): -B^i v and,
+// about its moving targets, their reference motion's torque, from what it holds while the
+// posture stays within HOLD of where it was computed (law/hold.py's Held).
+class ArmDamping {
+ public:
+  ArmDamping(int arm, std::unique_ptr<Damping> damping, std::vector<const Task *> tasks, bool feedforward)
+      : arm_(arm), damping_(std::move(damping)), tasks_(std::move(tasks)) {
+    for (const Task *task : tasks_) rows_ += task->size(), feedforward_ = feedforward_ || task->moving();
+    feedforward_ = feedforward_ && feedforward;
+  }
+  int arm() const { return arm_; }
+  // Its diagonal where it does no work per step (a constant B^i and no moving target), else nullptr.
+  const VectorXd *constant() const { return feedforward_ ? nullptr : damping_->constant(); }
+  bool needs_point() const { return damping_->needs_point(); }
+  void release() { held_ = false; }
+  // Whether what it holds is to be computed anew at posture q (`moved`: scratch, nv).
+  bool stale(const Model &model, const VectorXd &q, VectorXd &moved) const {
+    if (!held_) return true;
+    pinocchio::difference(model, q_, q, moved);
+    return moved.cwiseAbs().maxCoeff() > HOLD;
+  }
+  // What it holds, computed at the posture of `state` (M and its factor there; `point` its
+  // point's Jacobian where needs_point()).
+  void hold(const State &state, const MatrixXd &M, const Eigen::LLT<MatrixXd> &mass, const MatrixXd &point) {
+    MatrixXd J(rows_, state.model.nv);
+    VectorXd r(rows_), weights(rows_);
+    int row = 0;
+    for (const Task *task : tasks_) task->rows(state, J, r, row), task->weights(weights, row), row += task->size();
+    B_ = damping_->matrix(M, mass, J, weights, point);
+    if (feedforward_) {
+      std::tie(velocity_, push_) = branch_inverse(J, B_, damping_->branch());
+      inertia_ = weighted_inverse(J, mass).second;
+    }
+    q_ = state.q, held_ = true;
+  }
+  // tau -= B^i v; about moving targets, tau += B theta_dot* + M theta_ddot* + C(theta, theta_dot*) theta_dot*.
+  void apply(const State &state, const VectorXd &v, VectorXd &tau, Dynamics &dynamics, const VectorXd &limit) {
+    tau.noalias() -= B_ * v;
+    if (!feedforward_) return;
+    r_.resize(rows_), a_.resize(rows_);
+    int row = 0;
+    for (const Task *task : tasks_) task->rates(state, r_, row), row += task->size();
+    v_ref_.noalias() = velocity_ * r_;
+    f_.noalias() = push_ * r_;
+    const double c = velocity_scale(v_ref_, limit);
+    v_ref_ *= c;
+    const VectorXd &coriolis = dynamics.reference_motion(state.model, state.data, v_ref_);
+    row = 0;
+    for (const Task *task : tasks_) task->accelerations(state, dynamics.motion(), c * c, a_, row), row += task->size();
+    tau += c * f_ + coriolis;
+    tau.noalias() += inertia_ * a_;
+  }
+
+ private:
+  int arm_, rows_ = 0;
+  std::unique_ptr<Damping> damping_;
+  std::vector<const Task *> tasks_;  // its tasks, in the loop's order
+  bool feedforward_ = false;          // a moving target it follows
+  bool held_ = false;
+  VectorXd q_;
+  MatrixXd B_, velocity_, push_, inertia_;  // B, P_B, J^T (J B^-1 J^T + mu^2)^-1, J^T (J M^-1 J^T + mu^2)^-1
+  VectorXd r_, a_, v_ref_, f_;              // scratch: rates, reference acceleration, theta_dot*, B theta_dot*
+};
 
 }  // namespace virtualarm

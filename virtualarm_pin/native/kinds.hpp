@@ -1,12 +1,13 @@
 // The kinds of term the compiled loop knows (law/subsystem.py's TERM_KINDS), in one place: their
 // specs, the arrays they record (in the record's order) and the terms a spec makes. Each module's
-// header brings its part (tasks.hpp: TASK_NAMES, TASK_FIELDS, make_task; limits.hpp: LimitSpecs,
-// LIMIT_FIELDS, make_limit_terms; ...): a new kind in one of them changes nothing here.
+// header brings its part (limits.hpp: LimitSpecs, LIMIT_FIELDS, make_limit_terms; ...); a task kind
+// is one line of TASKS.
 #pragma once
 
 #include <memory>
 #include <vector>
 
+#include "flats.hpp"
 #include "limits.hpp"
 #include "obstacles.hpp"
 #include "potentials.hpp"
@@ -14,6 +15,31 @@
 #include "tasks.hpp"
 
 namespace virtualarm {
+
+// A compiled task kind: its name (law/tasks.py's Task.kind), the fields it records, its maker.
+struct TaskKind {
+  const char *name;
+  const std::vector<FieldSpec> *fields;
+  std::unique_ptr<Task> (*make)(const TaskSpec &, Outputs &);
+};
+template <typename Kind>
+std::unique_ptr<Task> make_kind(const TaskSpec &spec, Outputs &outputs) {
+  return std::make_unique<Kind>(spec, outputs);
+}
+// Every compiled task kind, in law/tasks.py's TASKS order (their fields stand so in the record).
+inline const std::vector<TaskKind> TASKS = {
+    {"point", &PointTask::FIELDS, make_kind<PointTask>},
+    {"orientation", &OrientationTask::FIELDS, make_kind<OrientationTask>},
+    {"relative", &PointTask::FIELDS, make_kind<RelativeTask>},
+    {"plane", &PointTask::FIELDS, make_kind<FlatTask>},
+    {"line", &PointTask::FIELDS, make_kind<FlatTask>},
+};
+
+inline std::unique_ptr<Task> make_task(const TaskSpec &spec, Outputs &outputs) {
+  for (const TaskKind &kind : TASKS)
+    if (spec.kind == kind.name) return kind.make(spec, outputs);
+  throw std::invalid_argument("task kind " + spec.kind + " is not compiled");
+}
 
 // What virtualarm_pin.native fills in for the terms, kind by kind (each module's own part).
 struct TermSpecs : LimitSpecs, ObstacleSpecs, SelfCollisionSpecs {
@@ -32,7 +58,7 @@ inline std::vector<FieldSpec> kind_fields(bool tasks) {
           out.push_back(f);
   };
   if (tasks) {
-    add(TASK_FIELDS);
+    for (const TaskKind &kind : TASKS) add({kind.fields});
   } else {
     add(LIMIT_FIELDS), add(OBSTACLE_FIELDS), add(SELF_COLLISION_FIELDS);
   }

@@ -45,11 +45,8 @@ struct LoopSpec : TermSpecs {  // the terms' specs, kind by kind (kinds.hpp), an
   std::vector<JointSpec> joints;
   VectorXd armature;
   Vector3d gravity = Vector3d(0, 0, -9.81);
-  std::vector<PointSpec> arms;  // each arm's virtual end-effector (X)
-  VectorXd damping;              // B = sum of the arms' diagonal B^i [N m s/rad]
-  std::vector<VectorXd> arm_damping;  // each arm's diagonal B^i (the feedforward of moving targets)
-  std::vector<RatioSpec> arm_ratio;   // per arm: B^i from a damping ratio instead (ratio 0: diagonal)
-  std::vector<bool> feedforward;      // per arm: damp about its moving targets' reference motion
+  std::vector<PointSpec> arms;       // each arm's virtual end-effector (X)
+  std::vector<DampingSpec> damping;  // each arm's B^i (damping.hpp)
   VectorXd velocity_limit;            // the model's joint velocity limits (inf: none) [rad/s or m/s]
   double gravity_total = 1;      // sum of the arms' gravity shares
   int actual = 0;                // the arm whose manipulability is recorded
@@ -91,69 +88,34 @@ struct Evaluation {
 class Loop {
  public:
   explicit Loop(const LoopSpec &spec)
-      : arms_(spec.arms),
-        damping_(spec.damping),
-        gravity_total_(spec.gravity_total),
-        actual_(spec.actual),
-        multiplier_(spec.multiplier),
+      : arms_(spec.arms), gravity_total_(spec.gravity_total), actual_(spec.actual), multiplier_(spec.multiplier),
         sim_(spec.sim) {
-    int previous = 0;
-    for (const JointSpec &joint : spec.joints) {  // in Pinocchio's order: every parent before its children
-      const int parent = joint.parent >= 0 ? joint.parent : previous;
-      if (parent > previous) throw std::invalid_argument("a joint's parent must come before it");
-      const pinocchio::SE3 M(Matrix3d(joint.placement.topLeftCorner<3, 3>()),
-                             Vector3d(joint.placement.topRightCorner<3, 1>()));
-      const auto id = model_.addJoint(parent, make_joint(joint), M, "joint" + std::to_string(previous + 1));
-      model_.inertias[id] = pinocchio::Inertia(joint.mass, joint.com, pinocchio::Symmetric3(joint.inertia));
-      previous = static_cast<int>(id);
-    }
+    build_model(spec);
     const int n = static_cast<int>(arms_.size());
-    if (spec.armature.size() != model_.nv || damping_.size() != model_.nv)
-      throw std::invalid_argument("armature or damping do not match the chain");
     if (actual_ < 0 || actual_ >= n) throw std::invalid_argument("actual arm out of range");
     for (const PointSpec &arm : arms_) {
       if (arm.carrier < 1 || arm.carrier >= model_.njoints) throw std::invalid_argument("carrier joint out of range");
       for (const int a : arm.axes)
         if (a < 0 || a > 2) throw std::invalid_argument("axis out of range");
     }
-    model_.armature = spec.armature;
-    model_.gravity.linear(spec.gravity);
     data_ = Data(model_);
     outputs_ = Outputs(record_kind_fields(), n);
     terms_ = make_terms(spec, n, model_.nv, outputs_);
-    for (const auto &term : terms_) term->check(model_, n);
+    for (const auto &term : terms_) {
+      term->check(model_, n);
+      if (Task *task = term->task()) tasks_.push_back(task);
+    }
     clamp_ = std::make_unique<Clamp>(spec.clamp, model_.nv);
     forces_.wrench.resize(model_.njoints, 6);
     forces_.joint.resize(model_.nv);
     forces_.arm_energy.resize(n);
     positions_.resize(n, 3);
-    arm_damping_ = spec.arm_damping;
     velocity_limit_ = spec.velocity_limit;
-    if (arm_damping_.size() != arms_.size() || spec.feedforward.size() != arms_.size() ||
-        spec.arm_ratio.size() != arms_.size())
-      throw std::invalid_argument("arm_damping, arm_ratio and feedforward need one entry per arm");
     if (velocity_limit_.size() != model_.nv) throw std::invalid_argument("velocity_limit does not match the chain");
-    for (int a = 0; a < n; ++a) {
-      if (arm_damping_[a].size() != model_.nv) throw std::invalid_argument("arm_damping does not match the chain");
-      ArmWork work{a, {}, 0, spec.arm_ratio[a], false};
-      for (size_t i = 0; i < terms_.size(); ++i)
-        if (terms_[i]->arm() == a && terms_[i]->size() > 0) {
-          work.tasks.push_back(static_cast<int>(i)), work.rows += terms_[i]->size();
-          work.feedforward = work.feedforward || (terms_[i]->moving() && spec.feedforward[a]);
-        }
-      if (work.ratio.ratio > 0 || work.feedforward) arm_work_.push_back(work);
-    }
-    mass_data_ = Data(model_), motion_ = Data(model_);
-    moved_ = coriolis_ = VectorXd::Zero(model_.nv);
-    motion_.v[0].setZero(), motion_.a[0].setZero();
-    gravity_ = VectorXd::Zero(model_.nv);
-    lift_.assign(model_.njoints, pinocchio::Motion::Zero());
-    lift_[0].linear(-model_.gravity.linear());  // the base accelerates against gravity
-    weight_.assign(model_.njoints, pinocchio::Force::Zero());
-    axes_.assign(model_.njoints, pinocchio::Motion::Zero());  // each joint's motion subspace S_j
-    pinocchio::forwardKinematics(model_, motion_, pinocchio::neutral(model_));
-    for (int j = 1; j < model_.njoints; ++j)
-      axes_[j] = pinocchio::Motion(Eigen::Matrix<double, 6, 1>(motion_.joints[j].S().matrix().col(0)));
+    build_damping(spec);
+    mass_data_ = Data(model_);
+    moved_ = VectorXd::Zero(model_.nv);
+    dynamics_ = Dynamics(model_);
     s_ = multiplier_.s0();
     alive_.assign(n, 1);
   }
@@ -240,15 +202,15 @@ class Loop {
   // A new fixed position target [m] of arm ``arm`` from the next step on.
   void set_target(int arm, const Vector3d &target) {
     if (arm < 0 || arm >= static_cast<int>(arms_.size())) throw std::out_of_range("arm out of range");
-    for (auto &term : terms_)
-      if (term->arm() == arm) term->set_target(target);
+    for (Task *task : tasks_)
+      if (task->arm() == arm) task->set_target(target);
     release(arm);
   }
   // A new fixed target rotation (world) of arm ``arm`` from the next step on.
   void set_rotation_target(int arm, const Matrix3d &target) {
     if (arm < 0 || arm >= static_cast<int>(arms_.size())) throw std::out_of_range("arm out of range");
-    for (auto &term : terms_)
-      if (term->arm() == arm) term->set_rotation(target);
+    for (Task *task : tasks_)
+      if (task->arm() == arm) task->set_rotation(target);
     release(arm);
   }
   // Obstacle ``index`` at (rotation, position) [m] in the world from the next step on.
@@ -262,8 +224,8 @@ class Loop {
   }
   // Drop what the arms hold (law/hold.py; -1: every arm), as a new target does.
   void release(int arm = -1) {
-    for (ArmWork &work : arm_work_)
-      if (arm < 0 || work.arm == arm) work.held = false;
+    for (ArmDamping &work : arm_damping_)
+      if (arm < 0 || work.arm() == arm) work.release();
   }
   double s() const { return s_; }
   void set_s(double s) { s_ = s; }
@@ -341,27 +303,49 @@ class Loop {
   }
 
  private:
-  struct ArmWork {        // an arm whose damping is not a constant diagonal
-    int arm;
-    std::vector<int> tasks;  // its tasks' places in terms_
-    int rows;                // their error rows
-    RatioSpec ratio;         // its damping ratio (0: its diagonal)
-    bool feedforward;        // a moving target it follows
-    // What it holds while the posture stays within HOLD of q (law/hold.py's Held): B, and the
-    // feedforward's P_B, J^T (J B^-1 J^T + mu^2)^-1 and J^T (J M^-1 J^T + mu^2)^-1.
-    bool held = false;
-    VectorXd q;
-    MatrixXd B, velocity, push, inertia;
-    // scratch of each evaluation: the targets' rates, the reference acceleration, theta_dot*, B theta_dot*
-    VectorXd r, a, v_ref, f;
-  };
+  // The chain from its joints, in Pinocchio's order (every parent before its children).
+  void build_model(const LoopSpec &spec) {
+    int previous = 0;
+    for (const JointSpec &joint : spec.joints) {
+      const int parent = joint.parent >= 0 ? joint.parent : previous;
+      if (parent > previous) throw std::invalid_argument("a joint's parent must come before it");
+      const pinocchio::SE3 M(Matrix3d(joint.placement.topLeftCorner<3, 3>()),
+                             Vector3d(joint.placement.topRightCorner<3, 1>()));
+      const auto id = model_.addJoint(parent, make_joint(joint), M, "joint" + std::to_string(previous + 1));
+      model_.inertias[id] = pinocchio::Inertia(joint.mass, joint.com, pinocchio::Symmetric3(joint.inertia));
+      previous = static_cast<int>(id);
+    }
+    if (spec.armature.size() != model_.nv) throw std::invalid_argument("armature does not match the chain");
+    model_.armature = spec.armature;
+    model_.gravity.linear(spec.gravity);
+  }
+
+  // Each arm's damping: a constant diagonal summed once into damping_, the others kept to work
+  // at each evaluation (damping.hpp's ArmDamping).
+  void build_damping(const LoopSpec &spec) {
+    const int n = static_cast<int>(arms_.size());
+    if (static_cast<int>(spec.damping.size()) != n) throw std::invalid_argument("damping needs one entry per arm");
+    damping_ = VectorXd::Zero(model_.nv);
+    for (int a = 0; a < n; ++a) {
+      std::vector<const Task *> mine;
+      for (const Task *task : tasks_)
+        if (task->arm() == a && task->size() > 0) mine.push_back(task);
+      ArmDamping arm(a, make_damping(spec.damping[a], model_.nv), mine, spec.damping[a].feedforward);
+      if (const VectorXd *diagonal = arm.constant()) {
+        damping_ += *diagonal;
+      } else {
+        arm_damping_.push_back(std::move(arm));
+      }
+    }
+  }
+
   struct Eval {
     VectorXd tau, delta, accel;
     double E = 0, Q = 0, U = 0, manipulability = 0, s_rate = 0;
   };
 
   // What the clamps add the law's torque to: the gravity a plant compensating it adds, else none.
-  const VectorXd *motor() const { return sim_.plant_gravity ? &gravity_ : nullptr; }
+  const VectorXd *motor() const { return sim_.plant_gravity ? &dynamics_.last_gravity() : nullptr; }
 
   // H of eq. (11) plus the guards' U [J], V = kinetic (12).
   double energy(const Eval &out, double kinetic, double lam) const {
@@ -431,109 +415,31 @@ class Loop {
       const Vector3d p = positions_.row(actual_).transpose();
       out.manipulability = manipulability(rows(point_jacobian(model_, data_, tip.carrier, p), tip.axes));
     }
-    const VectorXd &g = gravity();
+    const VectorXd &g = dynamics_.gravity(model_, data_);
     out.tau = out.delta + forces_.joint - damping_.cwiseProduct(v) + gravity_total * g;  // (8), (9)
-    if (!arm_work_.empty()) damp_arms(state, v, out.tau);
+    if (!arm_damping_.empty()) damp_arms(state, v, out.tau);
   }
 
-  // The arms whose damping is not a constant diagonal: -B^i(theta) v from a damping ratio
-  // (damping.hpp), and about a moving target the reference motion's feedforward (reference_torque),
-  // with what each holds while the posture stays put (hold).
+  // The arms whose damping does work at each evaluation (a posture-dependent B^i, a moving
+  // target's feedforward): each computes anew what it holds where the posture has moved (M(theta)
+  // computed once for all of them), then adds its torque.
   void damp_arms(const State &state, const VectorXd &v, VectorXd &tau) {
-    std::unique_ptr<Eigen::LLT<MatrixXd>> mass;  // M(theta), computed where an arm needs it anew
-    for (ArmWork &work : arm_work_) {
-      if (work.held) pinocchio::difference(model_, work.q, state.q, moved_);
-      if (!work.held || moved_.cwiseAbs().maxCoeff() > HOLD) {
+    std::unique_ptr<Eigen::LLT<MatrixXd>> mass;
+    for (ArmDamping &arm : arm_damping_) {
+      if (arm.stale(model_, state.q, moved_)) {
         if (!mass) {
           pinocchio::crba(model_, mass_data_, state.q);
           MatrixXd &M = mass_data_.M;
           M.triangularView<Eigen::StrictlyLower>() = M.transpose().triangularView<Eigen::StrictlyLower>();
           mass = std::make_unique<Eigen::LLT<MatrixXd>>(M);
         }
-        hold(state, *mass, work);
+        MatrixXd point;  // its own point's Jacobian (a relation's floor damps that branch's self-motion)
+        if (arm.needs_point())
+          point = point_jacobian(model_, data_, arms_[arm.arm()].carrier, positions_.row(arm.arm()).transpose()).topRows(3);
+        arm.hold(state, mass_data_.M, *mass, point);
       }
-      if (work.ratio.ratio > 0) tau.noalias() -= work.B * v;
-      if (work.feedforward) reference_torque(state, work, tau);
+      arm.apply(state, v, tau, dynamics_, velocity_limit_);
     }
-  }
-
-  // What an arm holds (law/hold.py), computed at the posture of ``state``; M in mass_data_.M.
-  void hold(const State &state, const Eigen::LLT<MatrixXd> &mass, ArmWork &work) {
-    MatrixXd J(work.rows, model_.nv);
-    VectorXd r(work.rows), weights(work.rows);
-    int row = 0;
-    for (const int i : work.tasks) {
-      terms_[i]->rows(state, J, r, row), terms_[i]->weights(weights, row);
-      row += terms_[i]->size();
-    }
-    if (work.ratio.ratio > 0) {
-      MatrixXd point;  // a relative task's own point's Jacobian (its floor damps that branch's self-motion)
-      if (!work.ratio.own.empty())
-        point = point_jacobian(model_, data_, arms_[work.arm].carrier, positions_.row(work.arm).transpose()).topRows(3);
-      work.B = branch_damping(work.ratio, mass_data_.M, mass, J, weights, point);
-    } else {
-      work.B = arm_damping_[work.arm].asDiagonal();
-    }
-    if (work.feedforward) {
-      std::tie(work.velocity, work.push) = branch_inverse(J, work.B, work.ratio.branch);
-      work.inertia = weighted_inverse(J, mass).second;
-    }
-    work.q = state.q, work.held = true;
-  }
-
-  // tau += B theta_dot* + M theta_ddot* + C(theta, theta_dot*) theta_dot* of an arm's moving targets
-  // (feedforward.py) from the inverses it holds; reference_motion gives the Coriolis term and, in
-  // motion_, the drift accelerations the tasks' rows a subtract.
-  void reference_torque(const State &state, ArmWork &work, VectorXd &tau) {
-    work.r.resize(work.rows), work.a.resize(work.rows);
-    int row = 0;
-    for (const int i : work.tasks) terms_[i]->rates(state, work.r, row), row += terms_[i]->size();
-    work.v_ref.noalias() = work.velocity * work.r;
-    work.f.noalias() = work.push * work.r;
-    const double c = velocity_scale(work.v_ref, velocity_limit_);
-    work.v_ref *= c;
-    const VectorXd &coriolis = reference_motion(work.v_ref);
-    row = 0;
-    for (const int i : work.tasks)
-      terms_[i]->accelerations(state, motion_, c * c, work.a, row), row += terms_[i]->size();
-    tau += c * work.f + coriolis;
-    tau.noalias() += work.inertia * work.a;
-  }
-
-  // g(theta) into gravity_: Pinocchio's computeGeneralizedGravity, rnea(q, 0, 0), over the
-  // placements data_ already holds (computeJointJacobians's), the joints not recomputed.
-  const VectorXd &gravity() {
-    for (int j = 1; j < model_.njoints; ++j) {  // the bodies' accelerations against gravity
-      lift_[j] = data_.liMi[j].actInv(lift_[model_.parents[j]]);
-      weight_[j] = model_.inertias[j] * lift_[j];
-    }
-    for (int j = model_.njoints - 1; j >= 1; --j) {
-      gravity_[model_.idx_vs[j]] = axes_[j].toVector().dot(weight_[j].toVector());
-      if (model_.parents[j] > 0) weight_[model_.parents[j]] += data_.liMi[j].act(weight_[j]);
-    }
-    return gravity_;
-  }
-
-  // C(theta, v) v of the reference motion v = theta_dot*, and in motion_ its kinematics with
-  // theta_ddot = 0 (the bodies' velocities and drift accelerations, without gravity): Pinocchio's
-  // rnea(q, v, 0) - g(q), one pass each way over the placements data_ already holds (every joint
-  // of the chain has one DoF and a constant motion subspace, make_joint: no joint to recompute).
-  const VectorXd &reference_motion(const VectorXd &v) {
-    for (int j = 1; j < model_.njoints; ++j) {  // the forward pass (rnea's, with theta_ddot = 0, no gravity)
-      const int parent = model_.parents[j];
-      const pinocchio::SE3 &X = data_.liMi[j];
-      const pinocchio::Motion joint = axes_[j] * v[model_.idx_vs[j]];
-      motion_.v[j] = X.actInv(motion_.v[parent]) + joint;
-      motion_.a[j] = X.actInv(motion_.a[parent]) + motion_.v[j].cross(joint);
-      motion_.oMi[j] = data_.oMi[j];
-      const pinocchio::Inertia &inertia = model_.inertias[j];
-      motion_.f[j] = inertia * motion_.a[j] + motion_.v[j].cross(inertia * motion_.v[j]);
-    }
-    for (int j = model_.njoints - 1; j >= 1; --j) {  // the backward pass
-      coriolis_[model_.idx_vs[j]] = axes_[j].toVector().dot(motion_.f[j].toVector());
-      if (model_.parents[j] > 0) motion_.f[model_.parents[j]] += data_.liMi[j].act(motion_.f[j]);
-    }
-    return coriolis_;
   }
 
   // Control law, ABA and the lambda dynamics at (q, v, s); returns lambda. The manipulability
@@ -549,7 +455,7 @@ class Loop {
         throw std::invalid_argument("torques returned arrays of the wrong size");
     }
     if (clamp_->on()) clamp_->apply(out.tau, sim_.dt, new_step, &v, motor());
-    out.accel = pinocchio::aba(model_, data_, q, v, sim_.plant_gravity ? VectorXd(out.tau + gravity_) : out.tau);
+    out.accel = pinocchio::aba(model_, data_, q, v, sim_.plant_gravity ? VectorXd(out.tau + dynamics_.last_gravity()) : out.tau);
     out.s_rate = multiplier_.rate(s, out.delta.norm(), out.Q);
     return lam;
   }
@@ -585,21 +491,18 @@ class Loop {
   Model model_;
   Data data_;
   std::vector<PointSpec> arms_;
-  std::vector<VectorXd> arm_damping_;
-  std::vector<ArmWork> arm_work_;
+  std::vector<ArmDamping> arm_damping_;  // the arms whose damping works at each evaluation
   VectorXd velocity_limit_;
-  Data mass_data_, motion_;  // M(theta) (crba), the reference motion's kinematics
-  VectorXd moved_;           // how far the posture is from where an arm's matrices are held
-  VectorXd coriolis_;        // C(theta, theta_dot*) theta_dot* of the last reference motion
-  std::vector<pinocchio::Motion> axes_;  // S_j of each joint (all have one DoF, make_joint)
-  std::vector<pinocchio::Motion> lift_;  // the bodies' accelerations of gravity() (base: -g)
-  std::vector<pinocchio::Force> weight_;  // and the forces they take
+  Data mass_data_;   // M(theta) (crba)
+  VectorXd moved_;   // how far the posture is from where an arm's matrices are held
+  Dynamics dynamics_;  // g(theta) and the reference motion's passes
   double time_ = 0;       // of the state being evaluated [s] (moving targets)
   double step_time_ = 0;  // the step API's clock [s]
   std::vector<std::unique_ptr<Term>> terms_;  // the tasks first, then the others (kinds.hpp)
+  std::vector<Task *> tasks_;                 // the tasks among them
   Outputs outputs_;                           // the kinds' recorded fields of the last evaluation
   Forces forces_;                             // what the terms add to
-  VectorXd damping_;
+  VectorXd damping_;  // the sum of the arms' constant diagonal B^i [N m s/rad]
   double gravity_total_;
   int actual_;
   std::unique_ptr<Clamp> clamp_;
@@ -609,7 +512,6 @@ class Loop {
   const RunHooks *hooks_ = nullptr;  // of the run going on
   long step_ = 0, samples_ = 0;
   double H_start_ = 0, H_max_rise_ = 0, H_cumulative_rise_ = 0;  // of the last run [J]
-  VectorXd gravity_;                 // g(theta) of the last evaluation
   double s_ = 0, step_lam_ = 0;      // the step API's multiplier state
   double step_at_ = 0;               // the time of its last step [s]
   double step_dt_ = 0;               // and its dt [s] (the clamp's rate band of its stages)

@@ -3,6 +3,7 @@
 // give sum_t J_t^T W_t e_t, eq. (10), for every arm at once.
 #pragma once
 
+#include <map>
 #include <memory>
 #include <string>
 
@@ -11,11 +12,8 @@
 
 namespace virtualarm {
 
-enum class TaskKind { point, orientation, relative };  // law/tasks.py's TASKS, by the names of:
-inline const std::vector<const char *> TASK_NAMES = {"point", "orientation", "relative"};
-
 struct TaskSpec {
-  TaskKind kind = TaskKind::point;
+  std::string kind = "point";  // its kind's name (law/tasks.py's Task.kind; kinds.hpp's TASKS)
   int arm = 0;  // the arm whose spring it is (E_arms, X_target)
   PointSpec point;
   Vector3d target = Vector3d::Zero();  // [m], world
@@ -24,11 +22,19 @@ struct TaskSpec {
   PathSpec path;                       // a moving target (fixed: target / target_rotation)
   PointSpec other;                     // relative tasks: the other arm's frame (b)
   Vector3d offset = Vector3d::Zero();  // relative tasks: d in b's frame [m]
+  std::map<std::string, Vector3d> vectors;  // a kind's own named vectors (a plane's normal, ...)
+  // One of its own vectors, by name (refused by name where the spec lacks it).
+  const Vector3d &vector(const std::string &name) const {
+    const auto found = vectors.find(name);
+    if (found == vectors.end()) throw std::invalid_argument(kind + " task: its spec has no vector " + name);
+    return found->second;
+  }
 };
 
-class Task : public Term {
+// What every task kind of this header shares: its arm, its point's carrier, its axes, its path.
+class AxisTask : public Task {
  public:
-  explicit Task(const TaskSpec &spec)
+  explicit AxisTask(const TaskSpec &spec)
       : spec_(spec), arm_(spec.arm), carrier_(spec.point.carrier), path_(spec.path), axes_(spec.point.axes) {}
   void check(const Model &model, int arms) const override {
     if (carrier_ < 1 || carrier_ >= model.njoints) throw std::invalid_argument("carrier joint out of range");
@@ -65,12 +71,12 @@ class Task : public Term {
   std::vector<int> axes_;
 };
 
-class PointTask : public Task {  // e = X* - X over the controlled axes
+class PointTask : public AxisTask {  // e = X* - X over the controlled axes
  public:
   static inline const std::vector<FieldSpec> FIELDS = {{"X_target", 3}};
 
   PointTask(const TaskSpec &spec, Outputs &outputs)
-      : Task(spec), target_(spec.target), weight_(axis_weights(spec, "a point task")), slot_(outputs.index("X_target")) {}
+      : AxisTask(spec), target_(spec.target), weight_(axis_weights(spec, "a point task")), slot_(outputs.index("X_target")) {}
   Vector3d target_at(double t) const {
     if (path_.fixed()) return target_;
     Vector3d x, rate;
@@ -114,12 +120,12 @@ class PointTask : public Task {  // e = X* - X over the controlled axes
 
 // E_rot = 1/2 phi^T K phi, phi = log3(R R*^T) over the controlled world axes (tasks.OrientationTask):
 // the generalized force -J_omega^T Jlog3 K phi is that of the pure moment m = -Jlog3 K phi.
-class OrientationTask : public Task {
+class OrientationTask : public AxisTask {
  public:
   static inline const std::vector<FieldSpec> FIELDS = {{"R_err", 1}, {"R_target", 4}};
 
   OrientationTask(const TaskSpec &spec, Outputs &outputs)
-      : Task(spec),
+      : AxisTask(spec),
         local_(spec.point.rotation),
         target_(spec.target_rotation),
         weight_(axis_weights(spec, "an orientation task")),
@@ -191,12 +197,12 @@ class OrientationTask : public Task {
 // e = (X_b + R_b d) - X_a (tasks.RelativeTask): the force W e pulls a toward b' = X_b + R_b d and b'
 // toward a, one world wrench on each carrier; its target b' is recorded as X_target. A target set
 // live makes it a point task on that target (the arm leaves the relation).
-class RelativeTask : public Task {
+class RelativeTask : public AxisTask {
  public:
   RelativeTask(const TaskSpec &spec, Outputs &outputs)
-      : Task(spec), weight_(axis_weights(spec, "a relative task")), slot_(outputs.index("X_target")) {}
+      : AxisTask(spec), weight_(axis_weights(spec, "a relative task")), slot_(outputs.index("X_target")) {}
   void check(const Model &model, int arms) const override {
-    Task::check(model, arms);
+    AxisTask::check(model, arms);
     if (spec_.other.carrier < 1 || spec_.other.carrier >= model.njoints)
       throw std::invalid_argument("relative task: the other carrier joint is out of range");
   }
@@ -238,21 +244,5 @@ class RelativeTask : public Task {
   bool fixed_ = false;
   int slot_;
 };
-
-// Each task kind's recorded fields, in TaskKind order (kinds.hpp puts the record together from them).
-inline const std::vector<const std::vector<FieldSpec> *> TASK_FIELDS = {&PointTask::FIELDS, &OrientationTask::FIELDS,
-                                                                        &PointTask::FIELDS};
-
-inline std::unique_ptr<Term> make_task(const TaskSpec &spec, Outputs &outputs) {
-  switch (spec.kind) {
-    case TaskKind::point:
-      return std::make_unique<PointTask>(spec, outputs);
-    case TaskKind::orientation:
-      return std::make_unique<OrientationTask>(spec, outputs);
-    case TaskKind::relative:
-      return std::make_unique<RelativeTask>(spec, outputs);
-  }
-  throw std::invalid_argument("task kind is not compiled");
-}
 
 }  // namespace virtualarm

@@ -69,6 +69,8 @@ struct Forces {
   double Q = 0, U = 0;  // the potential Q(theta), the guards' energy [J]
 };
 
+class Task;
+
 class Term {
  public:
   virtual ~Term() = default;
@@ -77,32 +79,44 @@ class Term {
   virtual void apply(const State &state, Forces &forces, Outputs &outputs) = 0;
   // Refuse a spec that does not fit the chain (indices out of range), by throwing.
   virtual void check(const Model &, int /*arms*/) const {}
-  // A task of arm `arm()` with `size()` error rows: its Jacobian rows J = -de/dtheta and its
-  // target's rate r (de/dt = r - J theta_dot) from row `row` on (the feedforward of moving targets).
-  virtual int arm() const { return -1; }
-  virtual int size() const { return 0; }
-  virtual bool moving() const { return false; }
+  // The task it is (its spring counts in delta and E), or none.
+  virtual Task *task() { return nullptr; }
   // Obstacle ``index`` moved to (rotation, position) in the world (the step API's set_obstacle).
   virtual void move_obstacle(int /*index*/, const Matrix3d &, const Vector3d &) {}
-  virtual void rows(const State &, MatrixXd &, VectorXd &, int) const {}
+  // A guard the live subsystems take over from a dropped one (law/terms.py's Term.spread), and
+  // the factor its share is multiplied by meanwhile (n / live nodes; 1 otherwise).
+  virtual bool spread() const { return false; }
+  virtual void set_scale(double) {}
+  // Back to the spec's targets (the step API's reset).
+  virtual void reset() {}
+};
+
+// A task of arm `arm()` with `size()` error rows (law/tasks.py's Task). What the damping ratio
+// and the feedforward of moving targets read of it is pure virtual: a task kind that leaves one
+// out does not compile.
+class Task : public Term {
+ public:
+  Task *task() final { return this; }
+  virtual int arm() const = 0;
+  virtual int size() const = 0;
+  virtual bool moving() const = 0;
+  // Its Jacobian rows J = -de/dtheta and its target's rate r (de/dt = r - J theta_dot) from row `row` on.
+  virtual void rows(const State &, MatrixXd &J, VectorXd &r, int row) const = 0;
   // Its target's rate r alone (the feedforward's every step, its inverses held): rows() by default.
   virtual void rates(const State &state, VectorXd &r, int row) const {
     MatrixXd J(r.size(), state.model.nv);
     rows(state, J, r, row);
   }
-  // Its weights W from row `row` on (the damping ratio's K = J^T W J), and the rows a of
-  // J theta_ddot* = a (law/tasks.py's Task.acceleration): `scale` times its target's part of
-  // d2e/dt2 less the drift Jdot theta_dot*, `motion` holding forwardKinematics(q, theta_dot*, 0).
-  virtual void weights(VectorXd &, int) const {}
-  virtual void accelerations(const State &, const Data &, double, VectorXd &, int) const {}
-  // A guard the live subsystems take over from a dropped one (law/terms.py's Term.spread), and
-  // the factor its share is multiplied by meanwhile (n / live nodes; 1 otherwise).
-  virtual bool spread() const { return false; }
-  virtual void set_scale(double) {}
-  // A new fixed target of its kind (the step API), and back to the spec's (its reset).
+  // Its weights W from row `row` on (the damping ratio's K = J^T W J).
+  virtual void weights(VectorXd &, int row) const = 0;
+  // The rows a of J theta_ddot* = a (law/tasks.py's Task.acceleration): `scale` times its
+  // target's part of d2e/dt2 less the drift Jdot theta_dot*, `motion` holding
+  // forwardKinematics(q, theta_dot*, 0).
+  virtual void accelerations(const State &, const Data &motion, double scale, VectorXd &, int row) const = 0;
+  // A new fixed target of its kind (the step API's set_target): a position [m] or a rotation
+  // (world); a task of the other kind leaves it.
   virtual void set_target(const Vector3d &) {}
   virtual void set_rotation(const Matrix3d &) {}
-  virtual void reset() {}
 };
 
 }  // namespace virtualarm

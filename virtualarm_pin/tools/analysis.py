@@ -190,11 +190,11 @@ def describe(system: VirtualArmSystem, config: SimConfig | None = None) -> dict[
                 "chains": [tip for tip, joints in tip_chains.items() if frame.parentJoint in joints],
                 "axes": arm.axes,
                 "start": data.oMf[resolved.frame_id].translation.tolist(),
-                "target": _target(resolved.point, model, data),
-                "stiffness": resolved.point.weight.tolist(),
+                "target": _target(resolved.task_for("position"), model, data),
+                "stiffness": _stiffness(resolved.task_for("position")),
                 "gravity_share": resolved.gravity_share,
                 "damping": np.diag(damping).tolist(),  # its diagonal; with a ratio, B^i(q0) is full
-                "damping_ratio": resolved.ratio.ratio if resolved.ratio is not None else None,
+                **resolved.damping.describe(),
             }
         )
     frames = [f.name for f in robot.model.frames if f.name != "universe"]
@@ -267,8 +267,11 @@ def faults(result) -> list[Fault]:
     return out
 
 
-def _target(task: Any, model: pin.Model, data: pin.Data) -> list[float]:
-    """An arm's target [m]: its goal, or where a target that follows the state is at the start."""
-    if task.follows_state:
-        return np.asarray(task.records(model, data, 0.0)["X_target"]).tolist()
-    return task.target.tolist()
+def _target(task: Any, model: pin.Model, data: pin.Data) -> list[float] | None:
+    """An arm's position target at the start [m] (None: it has no position task)."""
+    return None if task is None else np.asarray(task.goal(model, data, 0.0)).tolist()
+
+
+def _stiffness(task: Any) -> list[float] | None:
+    """Its position task's weights [N/m] (None: it has none)."""
+    return None if task is None else task.weight.tolist()
