@@ -59,7 +59,7 @@ def test_the_reference_motion_moves_the_point_with_its_target_and_spares_the_nul
     from virtualarm_pin.law.terms import Kinematics
 
     kinematics = Kinematics(model, data, q, t)
-    task = arm.point
+    task = arm.task_for("position")
     J, r = task.jacobian(model, data, t), task.rate(model, data, t)
     B = arm.damping_at(kinematics)
     velocity, push = feedforward.weighted_inverse(J, B, r)

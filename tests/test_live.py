@@ -341,7 +341,7 @@ def test_an_oriented_target_dropped_sets_its_orientation_and_reset_puts_the_scen
         assert session.wait_for(lambda: session.last["t"] < 0.5, 30)
         hand = [a.name for a in session.page.system.resolved].index("hand")
         np.testing.assert_allclose(
-            session.last["targets"][hand], session.page.system.resolved[hand].point.target
+            session.last["targets"][hand], session.page.system.resolved[hand].task_for("position").target
         )
     result = Result.load(session.recorded[-1])
     got = result.R_target[-1, hand]
@@ -374,7 +374,7 @@ def test_a_relative_arm_has_no_handle_and_its_error_is_to_the_point_it_follows(t
     examples = os.path.join(os.path.dirname(__file__), "..", "examples", "dual_panda.toml")
     with LiveSession(Scenario.load(examples), record_dir=tmp_path, **LIGHT) as session:
         names = [a.name for a in session.page.system.resolved]
-        relative = [n for n, a in zip(names, session.page.system.resolved) if a.point.kind == "relative"]
+        relative = [n for n, a in zip(names, session.page.system.resolved) if not a.task_for("position").settable]
         assert relative and relative[0] not in session.page.handles and relative[0] in session.page.points
         session.send(("target", relative[0], [0.5, 0.0, 0.5], None))
         assert session.wait_for(lambda: bool(session.errors), 10)

@@ -131,7 +131,7 @@ def test_compiled_and_python_runs_follow_the_same_paths(kind, integrator):
 def test_the_result_follows_the_path_and_says_it_is_no_certificate(capsys):
     scenario = circle_scenario(duration=3.0)
     result = scenario.run()
-    path = scenario.build().resolved[0].point.path
+    path = scenario.build().resolved[0].task_for("position").path
     for k in (0, 1500, 2500, 3000):
         assert np.allclose(result.X_target[k, 0], path.position(result.t[k])[0], atol=1e-12)
     summary = result.summary()

@@ -68,7 +68,7 @@ def test_the_planned_approach_reaches_the_pose_the_straight_one_cannot_within_th
     system = planned_scenario.build()
     lower, upper = system.robot.limits()
     assert np.all(planned.q >= lower) and np.all(planned.q <= upper)  # never past a limit
-    plan = system.resolved[0].point.path  # the plan's waypoints
+    plan = system.resolved[0].task_for("position").path  # the plan's waypoints
     assert plan is not None and plan.points.shape == (101, 3)
     arrival = planned.meta["certified_from_s"]
     assert arrival == pytest.approx(plan.times[-1]) and arrival < 9.0

@@ -101,8 +101,8 @@ def test_each_arms_torque_lands_on_its_own_path_to_the_base():
                 pin.framesForwardKinematics(model, data, dq)
                 jac[:, k] += sign * data.oMf[arm.frame_id].translation / (2 * h)
         pin.framesForwardKinematics(model, data, q)
-        error = arm.point.target - data.oMf[arm.frame_id].translation
-        assert np.allclose(out.delta, jac.T @ (arm.point.weight * error), atol=1e-6)
+        error = arm.task_for("position").target - data.oMf[arm.frame_id].translation
+        assert np.allclose(out.delta, jac.T @ (arm.task_for("position").weight * error), atol=1e-6)
         other = [3, 4] if index == 0 else [1, 2]
         assert np.all(out.delta[other] == 0.0)
 
