@@ -41,5 +41,5 @@ for _ in range(round(args.seconds / dt)):
 
 print(f"{args.scenario}: {args.seconds:g} s on MuJoCo, {ctrl.backend} law")
 for arm, x, target in zip(system.resolved, ctrl.X, ctrl.targets):
-    axes = list(arm.point.axes)
+    axes = list(arm.axes)
     print(f"  {arm.name:<12s} final error {np.linalg.norm(x[axes] - target[axes]) * 1000:8.3f} mm")

@@ -178,8 +178,8 @@ def distributed_rows(counts: tuple[int, ...] = (1, 2, 5, 10), steps: int = 1000)
     from pathlib import Path
 
     from virtualarm_pin.distributed import run_distributed
-    from virtualarm_pin.io.scenario import Scenario
     from virtualarm_pin.net import free_port
+    from virtualarm_pin.scenario import Scenario
 
     rows = []
     base = Scenario.load("paper:fig5b").data
@@ -213,7 +213,7 @@ def distributed_rows(counts: tuple[int, ...] = (1, 2, 5, 10), steps: int = 1000)
 def step_api_rows(steps: int = 5000, repeats: int = 5) -> list[dict]:
     """One ``ctrl.step(q, v, dt)`` from Python (numpy in and out) against the floor, per backend,
     and the MuJoCo loop at 1 kHz (step, qfrc_applied, mj_step; Panda, 8 arms, no contacts)."""
-    from virtualarm_pin.io.scenario import Scenario
+    from virtualarm_pin.scenario import Scenario
 
     _, system = panda_case()
     floor = floor_us(system, repeats=repeats)

@@ -255,7 +255,7 @@ def mujoco_twin(robot) -> Any:
     """The robot as a MuJoCo model for mink: the plant's MJCF with the joint ranges and a site at the hand."""
     import mujoco
 
-    from virtualarm_pin.io.config import SimConfig
+    from virtualarm_pin.config import SimConfig
     from virtualarm_pin.plants.mujoco import mjcf
 
     model = robot.model

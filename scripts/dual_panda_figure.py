@@ -20,7 +20,7 @@ import matplotlib.pyplot as plt
 import numpy as np
 
 from virtualarm_pin.io.result import Result
-from virtualarm_pin.io.scenario import Scenario
+from virtualarm_pin.scenario import Scenario
 
 SCENARIO = Path(__file__).resolve().parent.parent / "examples" / "dual_panda.toml"
 

@@ -18,7 +18,7 @@ from multiprocessing import Pool
 
 import numpy as np
 
-from virtualarm_pin.io.scenario import Scenario
+from virtualarm_pin.scenario import Scenario
 
 
 def run(params: dict) -> dict:

@@ -20,9 +20,9 @@ from pathlib import Path
 
 import numpy as np
 
-from virtualarm_pin.io.scenario import Scenario
 from virtualarm_pin.live.page import screen_point
 from virtualarm_pin.live.session import LiveSession
+from virtualarm_pin.scenario import Scenario
 
 SCENARIO = Path(__file__).resolve().parent.parent / "examples" / "panda_live.toml"
 CHROMIUM_ARGS = [

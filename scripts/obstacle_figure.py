@@ -19,7 +19,7 @@ matplotlib.use("Agg")
 import matplotlib.pyplot as plt
 import numpy as np
 
-from virtualarm_pin.io.scenario import Scenario
+from virtualarm_pin.scenario import Scenario
 
 SCENARIO = Path(__file__).resolve().parent.parent / "examples" / "planar5_gap.toml"
 

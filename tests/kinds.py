@@ -12,7 +12,7 @@ from __future__ import annotations
 import copy
 from typing import Any
 
-from virtualarm_pin.io.scenario import Scenario
+from virtualarm_pin.scenario import Scenario
 
 PANDA = {"urdf": "erd:panda", "tip": "panda_hand"}
 PANDA_Q = [0.0, -0.5, 0.0, -2.0, 0.0, 1.6, 0.8]
@@ -28,10 +28,22 @@ def _planar(potential: str) -> dict[str, Any]:
         "robot": {"urdf": "planar5"},
         "initial": {"q": [0.3, -0.4, 0.5, -0.2, 0.3]},
         "arms": [
-            {"name": "mid", "at": "link:link2@0.5", "target": "initial", "axes": "xy", "stiffness": 2.0,
-             "damping": 1.0},
-            {"name": "end", "at": "tip", "target": [0.5, 1.2, 0.0], "axes": "xy", "stiffness": 60.0,
-             "damping": [6.0, 5.0, 4.0, 2.0, 1.0]},
+            {
+                "name": "mid",
+                "at": "link:link2@0.5",
+                "target": "initial",
+                "axes": "xy",
+                "stiffness": 2.0,
+                "damping": 1.0,
+            },
+            {
+                "name": "end",
+                "at": "tip",
+                "target": [0.5, 1.2, 0.0],
+                "axes": "xy",
+                "stiffness": 60.0,
+                "damping": [6.0, 5.0, 4.0, 2.0, 1.0],
+            },
         ],
         "potential": {"kind": potential},
     }
@@ -45,8 +57,13 @@ CASES: dict[str, dict[str, Any]] = {
     ),
     "relative": _panda(
         {**HAND, "target": [0.45, 0.0, 0.5]},
-        {"name": "elbow", "at": "joint:panda_joint4", "target": {"relative_to": "hand", "offset": "initial"},
-         "stiffness": 80.0, "damping": 2.0},
+        {
+            "name": "elbow",
+            "at": "joint:panda_joint4",
+            "target": {"relative_to": "hand", "offset": "initial"},
+            "stiffness": 80.0,
+            "damping": 2.0,
+        },
     ),
     "plane": _panda(
         {**HAND, "target": {"plane": {"point": [0.0, 0.0, 0.45], "normal": [0.0, 0.2, 1.0]}}},
@@ -63,9 +80,7 @@ CASES: dict[str, dict[str, Any]] = {
         obstacles=[{"name": "ball", "shape": "sphere", "radius": 0.05, "position": [0.4, 0.2, 0.42]}],
         avoidance={"distance": 0.12},
     ),
-    "self_collision": _panda(
-        {**HAND, "target": [0.3, 0.0, 0.3]}, avoidance={"self": True, "distance": 0.03}
-    ),
+    "self_collision": _panda({**HAND, "target": [0.3, 0.0, 0.3]}, avoidance={"self": True, "distance": 0.03}),
     "diagonal": _panda({**HAND, "target": [0.4, 0.3, 0.5]}),
     "ratio": _panda({**HAND, "target": [0.4, 0.3, 0.5], "damping": {"ratio": 1.0}}),
 }

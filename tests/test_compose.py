@@ -15,11 +15,11 @@ import pytest
 from virtualarm_pin import native
 from virtualarm_pin.cli import main
 from virtualarm_pin.exceptions import ParameterError
-from virtualarm_pin.io.scenario import Scenario
 from virtualarm_pin.law.damping import self_motion
 from virtualarm_pin.law.terms import Kinematics
 from virtualarm_pin.model.compose import Part, compose_urdf
 from virtualarm_pin.model.robot import load_robot
+from virtualarm_pin.scenario import Scenario
 from virtualarm_pin.sim.simulation import simulate
 
 EXAMPLE = "examples/dual_panda.toml"

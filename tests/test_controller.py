@@ -54,7 +54,10 @@ def test_each_subsystem_is_eq_9_recomputed_by_hand(name, rng):
         jac = pin.getFrameJacobian(model, data, arm.frame_id, LWA)[axes]
         force = np.diag(point.weight) @ (point.target[axes] - data.oMf[arm.frame_id].translation[axes])
         expected = (
-            jac.T @ force - lam * (-theta_error) - np.diag(arm.damping.values) @ v + arm.gravity_share * gravity
+            jac.T @ force
+            - lam * (-theta_error)
+            - np.diag(arm.damping.values) @ v
+            + arm.gravity_share * gravity
         )
         assert np.allclose(subsystem.torque(q, v, lam).tau, expected, atol=1e-12, rtol=0)
 

@@ -9,9 +9,9 @@ from conftest import runs_agree
 
 from virtualarm_pin import native
 from virtualarm_pin.cli import main
-from virtualarm_pin.io.scenario import Scenario
 from virtualarm_pin.law.damping import SPRING_FLOOR
 from virtualarm_pin.law.terms import Kinematics
+from virtualarm_pin.scenario import Scenario
 from virtualarm_pin.sim.stability import check_step
 
 Q0 = [0.0, -0.3, 0.0, -2.0, 0.0, 1.8, 0.8]

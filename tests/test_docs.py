@@ -13,8 +13,8 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from virtualarm_pin.io.scenario import Scenario
-from virtualarm_pin.sim.record import FIELDS
+from virtualarm_pin.io.record import FIELDS
+from virtualarm_pin.scenario import Scenario
 from virtualarm_pin.sim.simulation import simulate
 from virtualarm_pin.tools.sweep import Sweep
 
@@ -116,7 +116,7 @@ def test_the_fragments_complete_the_panda(tmp_path):
 
 
 def test_the_reference_scenario_sets_every_key_of_the_schema():
-    from virtualarm_pin.io.scenario import SCHEMA
+    from virtualarm_pin.scenario import SCHEMA
 
     text = named("reference", "toml")
     for section, keys in SCHEMA.items():

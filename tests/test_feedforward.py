@@ -8,9 +8,9 @@ import pytest
 from conftest import runs_agree
 
 from virtualarm_pin import native
-from virtualarm_pin.io.scenario import Scenario
 from virtualarm_pin.law import feedforward
 from virtualarm_pin.law.paths import Circle, Waypoints
+from virtualarm_pin.scenario import Scenario
 
 Q0 = [0.0, -0.3, 0.0, -2.0, 0.0, 1.8, 0.8]
 CIRCLE = {"center": [0.4, 0.0, 0.5], "radius": 0.1, "normal": [1.0, 0.0, 0.0], "frequency": 0.5, "start": 2.0}

@@ -189,8 +189,8 @@ def test_the_replays_meshcat_server_ends_with_a_killed_replay(tmp_path):
 
 
 def test_a_record_larger_than_the_machines_memory_is_refused_in_one_line(tmp_path, capsys, monkeypatch):
-    import virtualarm_pin.sim.record as record
-    from virtualarm_pin.io.scenario import Scenario
+    import virtualarm_pin.io.record as record
+    from virtualarm_pin.scenario import Scenario
 
     monkeypatch.setattr(record, "available_memory", lambda: 8 << 30)  # 8 GB free, on any machine
 

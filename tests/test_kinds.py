@@ -110,7 +110,10 @@ def test_each_force_is_minus_the_gradient_of_its_energy(kind):
             acting += bool(np.any(force != 0))
             steps = np.eye(model.nv) * h
             numeric = np.array(
-                [(energy(pin.integrate(model, q, s)) - energy(pin.integrate(model, q, -s))) / (2 * h) for s in steps]
+                [
+                    (energy(pin.integrate(model, q, s)) - energy(pin.integrate(model, q, -s))) / (2 * h)
+                    for s in steps
+                ]
             )
             scale = max(1.0, np.abs(force).max())
             assert np.abs(force + numeric).max() <= 1e-5 * scale, (kind, force, -numeric)

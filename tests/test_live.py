@@ -18,8 +18,8 @@ import pytest
 
 from virtualarm_pin.cli import main
 from virtualarm_pin.io.result import Result
-from virtualarm_pin.io.scenario import Scenario
 from virtualarm_pin.law.obstacles import Repulsion
+from virtualarm_pin.scenario import Scenario
 
 if os.environ.get("CI"):  # CI installs the extra: the browser tests must run there
     import viser  # noqa: F401
@@ -374,7 +374,9 @@ def test_a_relative_arm_has_no_handle_and_its_error_is_to_the_point_it_follows(t
     examples = os.path.join(os.path.dirname(__file__), "..", "examples", "dual_panda.toml")
     with LiveSession(Scenario.load(examples), record_dir=tmp_path, **LIGHT) as session:
         names = [a.name for a in session.page.system.resolved]
-        relative = [n for n, a in zip(names, session.page.system.resolved) if not a.task_for("position").settable]
+        relative = [
+            n for n, a in zip(names, session.page.system.resolved) if not a.task_for("position").settable
+        ]
         assert relative and relative[0] not in session.page.handles and relative[0] in session.page.points
         session.send(("target", relative[0], [0.5, 0.0, 0.5], None))
         assert session.wait_for(lambda: bool(session.errors), 10)

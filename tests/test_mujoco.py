@@ -12,11 +12,11 @@ import pytest
 from conftest import random_q, robot
 
 from virtualarm_pin.cli import main
+from virtualarm_pin.config import SimConfig
 from virtualarm_pin.exceptions import ChainError, ParameterError
-from virtualarm_pin.io.config import SimConfig
 from virtualarm_pin.io.result import Result
-from virtualarm_pin.io.scenario import Scenario
 from virtualarm_pin.model.arms import VirtualArm
+from virtualarm_pin.scenario import Scenario
 from virtualarm_pin.system import VirtualArmSystem
 
 try:

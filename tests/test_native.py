@@ -19,8 +19,9 @@ import pytest
 from conftest import close, random_q, robot
 from conftest import system_for as shared_system_for
 
-from virtualarm_pin import native
+from virtualarm_pin import config, native
 from virtualarm_pin.exceptions import ParameterError, SimulationDiverged
+from virtualarm_pin.io.record import FIELDS
 from virtualarm_pin.law.multiplier import Multiplier
 from virtualarm_pin.law.paths import PATHS
 from virtualarm_pin.law.potentials import POTENTIALS, Potential
@@ -29,7 +30,6 @@ from virtualarm_pin.model.arms import VirtualArm
 from virtualarm_pin.model.planar import planar_n_urdf
 from virtualarm_pin.model.robot import JOINT_KINDS, load_robot
 from virtualarm_pin.sim.integrators import INTEGRATORS
-from virtualarm_pin.sim.record import FIELDS
 from virtualarm_pin.sim.simulation import check_step, simulate
 from virtualarm_pin.system import VirtualArmSystem
 
@@ -80,7 +80,7 @@ def test_every_registered_kind_is_compiled():
     names = native.compiled_names()
     assert set(names["task"]) == set(TASKS)
     assert set(names["potential"]) == set(POTENTIALS)
-    assert set(names["integrator"]) == set(INTEGRATORS)
+    assert set(names["integrator"]) == set(INTEGRATORS) == set(config.INTEGRATORS)
     assert set(names["joint"]) == set(JOINT_KINDS)
     assert set(names["path"]) == set(PATHS)
     from virtualarm_pin.native import _native  # type: ignore[attr-defined]

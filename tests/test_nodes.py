@@ -26,8 +26,8 @@ from virtualarm_pin.distributed.protocol import (
     pub_endpoint,
 )
 from virtualarm_pin.io.result import Result
-from virtualarm_pin.io.scenario import Scenario
 from virtualarm_pin.net import free_port
+from virtualarm_pin.scenario import Scenario
 from virtualarm_pin.tools.analysis import faults
 
 GRAVITY_ARM = """

@@ -19,7 +19,6 @@ from conftest import close, runs_agree
 from virtualarm_pin import native
 from virtualarm_pin.cli import main
 from virtualarm_pin.exceptions import ParameterError
-from virtualarm_pin.io.scenario import Scenario
 from virtualarm_pin.law.obstacles import (
     SHAPES,
     Avoidance,
@@ -31,6 +30,7 @@ from virtualarm_pin.law.obstacles import (
 )
 from virtualarm_pin.law.paths import parse_path
 from virtualarm_pin.law.subsystem import Subsystem
+from virtualarm_pin.scenario import Scenario
 
 needs_native = pytest.mark.skipif(not native.available(), reason="the compiled extension is not built")
 EXAMPLE = "examples/panda_obstacle.toml"

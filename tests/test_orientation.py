@@ -128,7 +128,7 @@ def test_fifty_reachable_poses_within_a_millimetre_and_a_hundredth_of_a_radian()
 def test_a_pure_quarter_turn_about_the_hands_own_axis_converges(plant):
     if plant == "mujoco":
         pytest.importorskip("mujoco", reason="MuJoCo is not installed: pip install 'virtualarm_pin[mujoco]'")
-    from virtualarm_pin.io.config import SimConfig
+    from virtualarm_pin.config import SimConfig
 
     rob = robot("panda")
     start = pose_of(rob, Q0)

@@ -14,8 +14,8 @@ from conftest import close
 from virtualarm_pin import native
 from virtualarm_pin.cli import main
 from virtualarm_pin.io.result import Result
-from virtualarm_pin.io.scenario import Scenario
 from virtualarm_pin.law.paths import PATHS, Circle, Waypoints
+from virtualarm_pin.scenario import Scenario
 
 Q0 = [0.0, -0.5, 0.0, -2.0, 0.0, 1.6, 0.8]
 CIRCLE = {"center": [0.4, 0.0, 0.5], "radius": 0.1, "normal": [1.0, 0.0, 0.0], "frequency": 0.5, "start": 2.0}

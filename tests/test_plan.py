@@ -10,7 +10,7 @@ from conftest import runs_agree
 from virtualarm_pin import native
 from virtualarm_pin.cli import main
 from virtualarm_pin.exceptions import ParameterError
-from virtualarm_pin.io.scenario import Scenario
+from virtualarm_pin.scenario import Scenario
 
 Q0 = [0.0, -0.3, 0.0, -2.0, 0.0, 1.8, 0.8]
 #: scripts/compare.py's pose target 2 (as a posture, rounded): from Q0 the wrist must turn the long

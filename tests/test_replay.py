@@ -15,8 +15,8 @@ import pytest
 
 from virtualarm_pin.cli import main
 from virtualarm_pin.io.result import Result
-from virtualarm_pin.io.scenario import Scenario
 from virtualarm_pin.net import free_port
+from virtualarm_pin.scenario import Scenario
 from virtualarm_pin.viz.replay import FPS, export_html
 
 

@@ -80,7 +80,7 @@ def test_bundled_names_resolve_after_a_plain_install(tmp_path):
         env={**os.environ, "VIRTUALARM_NO_NATIVE": "1"},  # no second compile: a Python-only install
     )
     code = (
-        "import virtualarm_pin.model.robot as r, virtualarm_pin.io.scenario as s; "
+        "import virtualarm_pin.model.robot as r, virtualarm_pin.scenario as s; "
         "rob = r.load_robot('planar5'); print(r.bundled_urdf_dir()); print(rob.dof); "
         "sc = s.Scenario.load('paper:fig3a'); print(sc.data['robot']['urdf']); "
         "sc.data['sim'].update(duration=0.01); print(sc.run().meta['status'])"

@@ -18,7 +18,7 @@ from virtualarm_pin.exceptions import (
     ScenarioError,
 )
 from virtualarm_pin.io.result import Result
-from virtualarm_pin.io.scenario import Scenario, paper_names
+from virtualarm_pin.scenario import Scenario, paper_names
 
 GOOD = """
 [robot]

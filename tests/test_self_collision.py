@@ -17,11 +17,11 @@ import pytest
 from virtualarm_pin import native
 from virtualarm_pin.cli import main
 from virtualarm_pin.exceptions import ParameterError, RobotLoadError
-from virtualarm_pin.io.scenario import Scenario
 from virtualarm_pin.law.obstacles import AvoidanceConfig, Obstacle
 from virtualarm_pin.law.self_collision import SelfRepulsion
 from virtualarm_pin.model.arms import VirtualArm
 from virtualarm_pin.model.robot import load_robot
+from virtualarm_pin.scenario import Scenario
 from virtualarm_pin.sim.simulation import simulate
 from virtualarm_pin.system import VirtualArmSystem
 
@@ -171,7 +171,7 @@ def test_the_python_and_compiled_loops_agree_on_baxter(baxter):
 
 def test_baxter_runs_the_same_on_its_mujoco_twin(baxter):
     pytest.importorskip("mujoco", reason="MuJoCo is not installed (pip install 'virtualarm_pin[mujoco]')")
-    from virtualarm_pin.io.config import SimConfig
+    from virtualarm_pin.config import SimConfig
 
     system = baxter_system(baxter, q0=CROSSED)
     runs = [simulate(system, config=SimConfig(duration=0.3, plant=p)) for p in ("pinocchio", "mujoco")]

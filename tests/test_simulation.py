@@ -12,10 +12,10 @@ from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
 from virtualarm_pin.exceptions import SimulationDiverged, StabilityWarning
-from virtualarm_pin.io.scenario import Scenario
 from virtualarm_pin.model.arms import VirtualArm
 from virtualarm_pin.model.planar import planar_urdf
 from virtualarm_pin.model.robot import load_robot
+from virtualarm_pin.scenario import Scenario
 from virtualarm_pin.sim.simulation import check_step, simulate
 from virtualarm_pin.system import VirtualArmSystem
 

@@ -12,9 +12,9 @@ from conftest import system_for as shared_system_for
 
 from virtualarm_pin import native
 from virtualarm_pin.exceptions import NameNotFound, ParameterError
-from virtualarm_pin.io.scenario import Scenario
 from virtualarm_pin.law.multiplier import Multiplier
 from virtualarm_pin.law.potentials import POTENTIALS
+from virtualarm_pin.scenario import Scenario
 from virtualarm_pin.sim.simulation import check_step, simulate
 from virtualarm_pin.system import VirtualArmSystem
 

@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 
 from virtualarm_pin.exceptions import SimulationDiverged, StabilityWarning
-from virtualarm_pin.io.scenario import Scenario, paper_names
+from virtualarm_pin.scenario import Scenario, paper_names
 from virtualarm_pin.sim.stability import check_step, critical_step
 
 

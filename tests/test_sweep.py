@@ -10,8 +10,8 @@ import pandas as pd
 import pytest
 
 from virtualarm_pin.cli import main
-from virtualarm_pin.io.scenario import Scenario
 from virtualarm_pin.net import free_port
+from virtualarm_pin.scenario import Scenario
 from virtualarm_pin.tools.sweep import Sweep, run_sweep
 from virtualarm_pin.tools.sweep_store import RESULTS, read_results
 

@@ -8,8 +8,8 @@ import pytest
 from conftest import close, runs_agree
 
 from virtualarm_pin import native
+from virtualarm_pin.config import SimConfig
 from virtualarm_pin.exceptions import ChainError, PlacementError
-from virtualarm_pin.io.config import SimConfig
 from virtualarm_pin.model.arms import VirtualArm
 from virtualarm_pin.model.robot import load_robot
 from virtualarm_pin.sim.simulation import simulate
@@ -319,7 +319,7 @@ def test_the_compiled_loop_runs_a_relative_task_as_the_python_loop():
 )
 def test_a_bad_relative_target_is_one_line(tmp_path, capsys, target, message):
     from virtualarm_pin.cli import main
-    from virtualarm_pin.io.scenario import Scenario
+    from virtualarm_pin.scenario import Scenario
 
     urdf = tmp_path / "two_arms.urdf"
     urdf.write_text(two_arms())
@@ -339,7 +339,7 @@ def test_a_bad_relative_target_is_one_line(tmp_path, capsys, target, message):
 
 def test_info_shows_where_a_relative_target_is_at_the_start(tmp_path, capsys):
     from virtualarm_pin.cli import main
-    from virtualarm_pin.io.scenario import Scenario
+    from virtualarm_pin.scenario import Scenario
 
     urdf = tmp_path / "two_arms.urdf"
     urdf.write_text(two_arms())
@@ -369,7 +369,7 @@ def test_info_shows_where_a_relative_target_is_at_the_start(tmp_path, capsys):
 def test_nodes_run_a_tree_with_a_relative_task_as_in_process(tmp_path):
     """One node per arm (spawned): the same trajectory as the in-process loop."""
     from virtualarm_pin.distributed import run_distributed
-    from virtualarm_pin.io.scenario import Scenario
+    from virtualarm_pin.scenario import Scenario
 
     urdf = tmp_path / "two_arms.urdf"
     urdf.write_text(two_arms())
@@ -460,7 +460,7 @@ def test_an_mjcf_tree_loads_with_tips_and_runs_the_same_on_both_plants(tmp_path)
         '[[arms]]\nname = "left"\nat = "left_hand"\ntarget = { relative_to = "right" }\n'
         "stiffness = 200.0\ndamping = 3.0\n[sim]\nduration = 1.0\n"
     )
-    from virtualarm_pin.io.scenario import Scenario
+    from virtualarm_pin.scenario import Scenario
 
     s = Scenario.load(scenario)
     robot = s.load_robot()

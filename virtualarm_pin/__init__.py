@@ -14,6 +14,7 @@ subsystems' torques add up at the joints (eqs. (8)-(10)).
     (11, 3)
 """
 
+from virtualarm_pin.config import SimConfig
 from virtualarm_pin.controller import Controller
 from virtualarm_pin.exceptions import (
     ChainError,
@@ -26,13 +27,12 @@ from virtualarm_pin.exceptions import (
     StabilityWarning,
     VirtualArmError,
 )
-from virtualarm_pin.io.config import SimConfig
 from virtualarm_pin.io.result import Result, Summary
-from virtualarm_pin.io.scenario import Scenario
 from virtualarm_pin.law.multiplier import Multiplier
 from virtualarm_pin.law.subsystem import ResolvedArm, Subsystem, SubsystemSum
 from virtualarm_pin.model.arms import VirtualArm, arms_mid_link, arms_per_joint, fig5b_layout
 from virtualarm_pin.model.robot import Robot, load_robot
+from virtualarm_pin.scenario import Scenario
 from virtualarm_pin.sim.simulation import simulate
 from virtualarm_pin.sim.stability import check_step
 from virtualarm_pin.system import VirtualArmSystem

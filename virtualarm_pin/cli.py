@@ -24,8 +24,8 @@ from virtualarm_pin.exceptions import (
     VirtualArmError,
 )
 from virtualarm_pin.io.result import Result, check_writable
-from virtualarm_pin.io.scenario import Scenario
 from virtualarm_pin.law.subsystem import TERM_KINDS
+from virtualarm_pin.scenario import Scenario
 from virtualarm_pin.tools.analysis import describe
 
 EXIT_USAGE = 2

@@ -22,20 +22,21 @@ from __future__ import annotations
 
 import dataclasses
 import math
-from typing import TYPE_CHECKING, Any
+from typing import Any
 
 import numpy as np
 import pinocchio as pin
 
-from virtualarm_pin import native
+import virtualarm_pin.native as native
 from virtualarm_pin.checks import floats, rotation_of
+from virtualarm_pin.config import BACKENDS
 from virtualarm_pin.exceptions import NameNotFound, ParameterError
-from virtualarm_pin.io.config import BACKENDS
+from virtualarm_pin.io.record import Recorder
 from virtualarm_pin.law.limits import counts_meta
-from virtualarm_pin.sim.record import Recorder
 
-if TYPE_CHECKING:
-    from virtualarm_pin.system import VirtualArmSystem
+#: A :class:`~virtualarm_pin.system.VirtualArmSystem`, read by its attributes: system.py is the layer
+#: above, which makes controllers (docs/architecture.md), so this module does not import it.
+VirtualArmSystem = Any
 
 
 class Controller:

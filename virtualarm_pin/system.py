@@ -11,12 +11,13 @@ import dataclasses
 import warnings
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
-from typing import TYPE_CHECKING, Any
+from typing import Any
 
 import numpy as np
 import pinocchio as pin
 
 from virtualarm_pin.checks import axis_indices, unique
+from virtualarm_pin.controller import Controller
 from virtualarm_pin.exceptions import ParameterError, StabilityWarning
 from virtualarm_pin.law.damping import damping_of
 from virtualarm_pin.law.limits import LimitsConfig, TorqueLimiter
@@ -29,9 +30,6 @@ from virtualarm_pin.law.terms import Build, Term
 from virtualarm_pin.model.arms import VirtualArm
 from virtualarm_pin.model.placement import add_arm_frame, point_on_chain
 from virtualarm_pin.model.robot import Robot
-
-if TYPE_CHECKING:
-    from virtualarm_pin.controller import Controller
 
 #: Where gravity is compensated: by the controller's shares, or by the plant (as a Franka does).
 GRAVITY_MODES = ("controller", "plant")
@@ -315,8 +313,6 @@ class VirtualArmSystem:
             backend: "auto" (compiled where it can run), "native" or "python".
 
         """
-        from virtualarm_pin.controller import Controller
-
         return Controller(self, backend=backend)
 
     @property

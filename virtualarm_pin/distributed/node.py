@@ -15,7 +15,7 @@ from typing import TYPE_CHECKING
 
 import numpy as np
 
-from virtualarm_pin import native
+import virtualarm_pin.native as native
 from virtualarm_pin.distributed.protocol import (
     ANSWER,
     ASK,

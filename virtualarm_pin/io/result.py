@@ -18,10 +18,10 @@ import numpy as np
 
 from virtualarm_pin.checks import available_memory
 from virtualarm_pin.exceptions import ParameterError, VirtualArmError
+from virtualarm_pin.io.record import CONTRACT as ARRAYS
+from virtualarm_pin.io.record import OPTIONAL
 from virtualarm_pin.law.subsystem import TERM_KINDS
 from virtualarm_pin.model.robot import BUNDLED, Robot, load_robot
-from virtualarm_pin.sim.record import CONTRACT as ARRAYS
-from virtualarm_pin.sim.record import OPTIONAL
 
 
 class ResultFileError(VirtualArmError):

@@ -40,7 +40,7 @@ import math
 import warnings
 from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass
-from typing import Any, ClassVar
+from typing import TYPE_CHECKING, Any, ClassVar
 
 import coal
 import numpy as np
@@ -58,7 +58,10 @@ from virtualarm_pin.checks import (
 from virtualarm_pin.exceptions import ParameterError
 from virtualarm_pin.law.limits import CONTINUATION, band_profile
 from virtualarm_pin.law.paths import Path, parse_path
-from virtualarm_pin.law.terms import Build, Field, Kinematics, Scene, Term, TermOutput, WorldGeom
+from virtualarm_pin.law.terms import Build, Field, Kinematics, Scene, Term, TermOutput
+
+if TYPE_CHECKING:
+    from virtualarm_pin.model.mjcf import WorldGeom
 
 LWA = pin.ReferenceFrame.LOCAL_WORLD_ALIGNED
 

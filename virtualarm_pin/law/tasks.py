@@ -95,7 +95,7 @@ class Task(Term, ABC):
     channel: ClassVar[str] = "task"
     #: the kind of target ``retarget`` takes ("position" [m] or "rotation"), as the step API names it
     target_key: ClassVar[str]
-    #: the [[arms]] keys of this kind beyond every arm's, with their type checks (io/scenario.py)
+    #: the [[arms]] keys of this kind beyond every arm's, with their type checks (scenario.py)
     keys: ClassVar[dict[str, Check]] = {}
     frame_id: int
     weight: np.ndarray

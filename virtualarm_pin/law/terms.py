@@ -15,7 +15,7 @@ and every term is a generalized force :math:`f_k = -\partial W_k / \partial \the
 - ``"guard"``: a term that keeps the robot safe (a limit, a repulsion); its energy is in U.
 
 A term kind also declares the arrays it records (:class:`Field`, put together into the record
-schema by :mod:`virtualarm_pin.sim.record`), gives its curvature for the step check
+schema by :mod:`virtualarm_pin.io.record`), gives its curvature for the step check
 (:mod:`virtualarm_pin.sim.stability`) and may be re-targeted (the step API's ``set_target``).
 Every term reads the kinematics in a :class:`Kinematics` (one ``pinocchio.Data``, ``computeJointJacobians``
 done): alone, a subsystem builds its own; summed, they share one.
@@ -26,16 +26,16 @@ from __future__ import annotations
 from abc import ABC, abstractmethod
 from collections.abc import Callable, Mapping
 from dataclasses import dataclass
-from typing import Any, ClassVar
+from typing import TYPE_CHECKING, Any, ClassVar
 
 import numpy as np
 import pinocchio as pin
 
 from virtualarm_pin.checks import Check
 
-#: A static geom of a plant's world: name, MuJoCo geom type, size (half extents) [m], position
-#: [m], quaternion (w, x, y, z).
-WorldGeom = tuple[str, str, list[float], np.ndarray, np.ndarray]
+if TYPE_CHECKING:
+    from virtualarm_pin.model.mjcf import WorldGeom
+
 #: Where a term's energy counts in H (see the module docstring).
 CHANNELS = ("task", "potential", "guard")
 
@@ -170,7 +170,7 @@ class Term(ABC):
     channel: ClassVar[str]
     #: the recorded arrays a term of this kind writes
     fields: ClassVar[tuple[Field, ...]] = ()
-    #: the scenario sections this kind reads, each with its keys' type checks (io/scenario.py)
+    #: the scenario sections this kind reads, each with its keys' type checks (scenario.py)
     sections: ClassVar[dict[str, dict[str, Check]]] = {}
     #: which of them are arrays of tables ([[name]]), and their required keys
     arrays: ClassVar[dict[str, tuple[str, ...]]] = {}

@@ -27,11 +27,11 @@ import pinocchio as pin
 
 from virtualarm_pin.distributed.plant import NodesLost
 from virtualarm_pin.exceptions import ParameterError, VirtualArmError
-from virtualarm_pin.io.scenario import Scenario
 from virtualarm_pin.live.nodes import LiveNodes
 from virtualarm_pin.live.pacing import SPIN, Pacer
 from virtualarm_pin.live.plant import PLANTS
 from virtualarm_pin.live.recording import Recording
+from virtualarm_pin.scenario import Scenario
 from virtualarm_pin.sim.simulation import clamp_meta, recorded_result
 
 #: How many snapshots the loop sends a second, by default [Hz].

@@ -13,7 +13,7 @@ from typing import Any, Protocol
 import numpy as np
 import pinocchio as pin
 
-from virtualarm_pin.io.config import SimConfig
+from virtualarm_pin.config import SimConfig
 from virtualarm_pin.system import VirtualArmSystem
 
 

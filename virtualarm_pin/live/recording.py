@@ -11,7 +11,7 @@ from typing import Any
 
 import numpy as np
 
-from virtualarm_pin.sim.record import EnergyWatch, Recorder
+from virtualarm_pin.io.record import EnergyWatch, Recorder
 
 #: Samples per block of a recording.
 BLOCK = 10000

@@ -15,9 +15,9 @@ from pathlib import Path
 from typing import Any
 
 from virtualarm_pin.exceptions import ParameterError
-from virtualarm_pin.io.scenario import Scenario
 from virtualarm_pin.live import loop
 from virtualarm_pin.live.page import LivePage, load_viser
+from virtualarm_pin.scenario import Scenario
 
 #: What the page can draw of the robot.
 GEOMETRIES = ("visual", "collision")

@@ -28,18 +28,19 @@ from __future__ import annotations
 
 from collections.abc import Sequence
 from pathlib import Path
-from typing import TYPE_CHECKING, Any
+from typing import Any
 
 import numpy as np
 import pinocchio as pin
 from lxml import etree
 
+from virtualarm_pin.config import SimConfig
 from virtualarm_pin.exceptions import ChainError, ParameterError, RobotLoadError
-from virtualarm_pin.io.config import SimConfig
 from virtualarm_pin.model.robot import Robot, build_geometries, parse_xml, reduce_to_chain
 
-if TYPE_CHECKING:
-    from virtualarm_pin.law.terms import WorldGeom
+#: A static geom of a plant's world: name, MuJoCo geom type, size (half extents) [m], position
+#: [m], quaternion (w, x, y, z) (what a term kind adds to the world, ``Term.world_geoms``).
+WorldGeom = tuple[str, str, list[float], np.ndarray, np.ndarray]
 
 #: Largest difference allowed between the control model and MuJoCo's at the load-time check.
 TOLERANCE = 1e-9

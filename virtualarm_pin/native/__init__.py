@@ -15,18 +15,19 @@ checked against this process's Pinocchio and the Python
 from __future__ import annotations
 
 import warnings
-from typing import TYPE_CHECKING, Any
+from typing import Any
 
 import numpy as np
 import pinocchio as pin
 
-from virtualarm_pin.io.config import SimConfig
+from virtualarm_pin.config import SimConfig
 from virtualarm_pin.law.feedforward import velocity_limits
 from virtualarm_pin.law.limits import clamp_fields
 from virtualarm_pin.law.subsystem import KIND_FIELDS, TERM_KINDS, ResolvedArm, SubsystemSum
 
-if TYPE_CHECKING:
-    from virtualarm_pin.system import VirtualArmSystem
+#: A :class:`~virtualarm_pin.system.VirtualArmSystem`, read by its attributes: system.py is the layer
+#: above, which makes controllers (docs/architecture.md), so this module does not import it.
+VirtualArmSystem = Any
 
 try:
     import coal  # noqa: F401  # loads this environment's libcoal, which the extension links to

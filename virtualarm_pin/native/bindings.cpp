@@ -6,7 +6,7 @@
 // parity tests compare the two over every registered kind. virtualarm_pin.native fills one
 // LoopSpec (named fields) from a system; the loop rebuilds the Pinocchio model from its joints
 // (no shared library of Pinocchio is linked, so no ABI has to match) and runs whole simulations,
-// writing every recorded sample straight into the arrays of sim/record.py's FIELDS. A new kind is
+// writing every recorded sample straight into the arrays of io/record.py's FIELDS. A new kind is
 // one class in its header, with its name in the enum that virtualarm_pin.native maps the Python
 // registries onto: a name missing here is refused there by name, and the Python loop runs.
 // Still one translation unit (this file includes the rest), so the build time stays.

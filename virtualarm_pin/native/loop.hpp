@@ -17,7 +17,7 @@ namespace virtualarm {
 enum class Integrator { semi_implicit_euler, rk4 };  // sim/integrators.py's INTEGRATORS:
 inline const std::vector<const char *> INTEGRATOR_NAMES = {"semi_implicit_euler", "rk4"};
 
-// The arrays of sim/record.py's FIELDS that run() writes: the state, the task kinds' fields, the
+// The arrays of io/record.py's FIELDS that run() writes: the state, the task kinds' fields, the
 // energies, the other kinds' fields (put together as record.py puts them).
 inline std::vector<std::string> recorded() {
   std::vector<std::string> names = {"t", "q", "v", "tau", "X"};
@@ -55,7 +55,7 @@ struct LoopSpec : TermSpecs {  // the terms' specs, kind by kind (kinds.hpp), an
   SimSpec sim;
 };
 
-// The arrays of a record (sim/record.py's FIELDS): one writable C-contiguous buffer per name,
+// The arrays of a record (io/record.py's FIELDS): one writable C-contiguous buffer per name,
 // one row per sample, ``capacity`` rows; the bindings fill it from the Python arrays, checked.
 struct Record {
   long capacity = 0;
@@ -191,7 +191,7 @@ class Loop {
     if (clamp_->on()) clamp_->apply(out.tau, step_dt_, false, nullptr, motor());
     return out.tau;
   }
-  // The record (sim/record.py's arrays) that record() writes into (the bindings keep it alive).
+  // The record (io/record.py's arrays) that record() writes into (the bindings keep it alive).
   void bind(const Record &rec) { bound_ = rec; }
   // Write the last step's sample into row ``row`` of the bound record, at state (q, v), time t.
   void record(long row, double t, const VectorXd &q, const VectorXd &v) {

@@ -33,14 +33,13 @@ from typing import Any
 import numpy as np
 import pinocchio as pin
 
+from virtualarm_pin.config import SimConfig
 from virtualarm_pin.controller import Controller
 from virtualarm_pin.exceptions import ParameterError
-from virtualarm_pin.io.config import SimConfig
+from virtualarm_pin.io.record import EnergyWatch, Recorder
 from virtualarm_pin.law.subsystem import TERM_KINDS
-from virtualarm_pin.law.terms import WorldGeom
-from virtualarm_pin.model.mjcf import chain_addresses_of, load_mujoco, plant_model
+from virtualarm_pin.model.mjcf import WorldGeom, chain_addresses_of, load_mujoco, plant_model
 from virtualarm_pin.model.robot import Robot
-from virtualarm_pin.sim.record import EnergyWatch, Recorder
 from virtualarm_pin.system import VirtualArmSystem
 
 #: Mesh files MuJoCo reads.

@@ -2,7 +2,8 @@
 
 Each takes the model, the closed-loop ``dynamics(t, q, v, s) -> (a, ds/dt)``, the time [s] and
 the state, its derivatives already evaluated there, and dt [s], and returns the next state. A new
-integrator is one function here, registered in :data:`INTEGRATORS`, and one case in
+integrator is one function here, registered in :data:`INTEGRATORS` (its name in
+``virtualarm_pin.config.INTEGRATORS``), and one case in
 ``native/loop.hpp`` (or it is refused there by name).
 """
 

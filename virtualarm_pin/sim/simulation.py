@@ -2,7 +2,7 @@
 
 State: configuration q, velocity v and the multiplier's s (eq. (19)), integrated together at
 a fixed step dt by an integrator of :mod:`virtualarm_pin.sim.integrators`. Every recorded sample
-(:mod:`virtualarm_pin.sim.record`) holds the state, the torque applied from it, the virtual
+(:mod:`virtualarm_pin.io.record`) holds the state, the torque applied from it, the virtual
 end-effectors, and the energy function H = V + E + n lambda Q, eq. (11), with V = 1/2 v^T M v
 (12) and E the task-spring energy (13).
 
@@ -22,7 +22,8 @@ from typing import Any
 import numpy as np
 import pinocchio as pin
 
-from virtualarm_pin import native
+import virtualarm_pin.native as native
+from virtualarm_pin.config import SimConfig
 from virtualarm_pin.controller import Controller
 from virtualarm_pin.exceptions import (
     ClampFedEnergy,
@@ -32,13 +33,12 @@ from virtualarm_pin.exceptions import (
     StabilityWarning,
     StepFailed,
 )
-from virtualarm_pin.io.config import SimConfig
+from virtualarm_pin.io.record import EnergyWatch, Recorder
 from virtualarm_pin.io.result import Result
 from virtualarm_pin.law.limits import TorqueLimiter, counts_meta
 from virtualarm_pin.law.subsystem import TERM_KINDS, ControlOutput
 from virtualarm_pin.sim.integrators import INTEGRATORS
 from virtualarm_pin.sim.rate_limit import fed_message, limit_of, warn_if_below
-from virtualarm_pin.sim.record import EnergyWatch, Recorder
 from virtualarm_pin.sim.stability import check_step
 from virtualarm_pin.system import VirtualArmSystem
 
@@ -86,7 +86,7 @@ def simulate(
 
     Args:
         system: robot, arms, potential and multiplier.
-        config: how to simulate (:class:`~virtualarm_pin.io.config.SimConfig`); the keywords
+        config: how to simulate (:class:`~virtualarm_pin.config.SimConfig`); the keywords
             below override its fields.
         duration: simulated time [s].
         dt: the fixed step [s].

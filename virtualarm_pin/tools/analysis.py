@@ -24,8 +24,8 @@ from typing import Any
 import numpy as np
 import pinocchio as pin
 
-from virtualarm_pin import native
-from virtualarm_pin.io.config import SimConfig
+import virtualarm_pin.native as native
+from virtualarm_pin.config import SimConfig
 from virtualarm_pin.law.subsystem import TERM_KINDS
 from virtualarm_pin.law.terms import Kinematics
 from virtualarm_pin.system import VirtualArmSystem

@@ -29,7 +29,7 @@ from typing import Any
 import numpy as np
 
 from virtualarm_pin.io.result import Result
-from virtualarm_pin.io.scenario import Scenario
+from virtualarm_pin.scenario import Scenario
 from virtualarm_pin.viz import plots
 
 RUNS = ("fig3a", "fig3b", "fig3c", "fig5a", "fig5b", "fig5c")

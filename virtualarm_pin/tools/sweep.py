@@ -30,8 +30,8 @@ from typing import Any
 import numpy as np
 
 from virtualarm_pin.exceptions import ParameterError, ScenarioError, VirtualArmError
-from virtualarm_pin.io.scenario import Scenario, tomllib
 from virtualarm_pin.law.subsystem import TERM_KINDS
+from virtualarm_pin.scenario import Scenario, tomllib
 from virtualarm_pin.tools.sweep_store import RESULTS, fingerprint, open_folder, write_results
 
 REACHED = 0.01  # [m]: "reached" means within 1 cm

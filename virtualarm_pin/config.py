@@ -14,8 +14,9 @@ from typing import Any
 import numpy as np
 
 from virtualarm_pin.exceptions import ParameterError
-from virtualarm_pin.sim.integrators import INTEGRATORS
 
+#: The integrators' names (sim/integrators.py's INTEGRATORS has one function for each).
+INTEGRATORS = ("semi_implicit_euler", "rk4")
 #: "auto": the compiled loop where it can run (virtualarm_pin.native), else Python; or force one of them.
 BACKENDS = ("auto", "native", "python")
 #: Largest run, and largest record, a configuration accepts (a typo in duration is not a week).
@@ -32,7 +33,7 @@ class SimConfig:
     Attributes:
         duration: simulated time [s] (default 20).
         dt: the fixed step [s] (default 1 ms).
-        integrator: a key of :data:`~virtualarm_pin.sim.integrators.INTEGRATORS`.
+        integrator: one of :data:`INTEGRATORS` (:mod:`virtualarm_pin.sim.integrators`).
         record_every: keep every k-th step (the last state is always kept).
         backend: "auto", "native" or "python".
         plant: "pinocchio" (ABA, default) or "mujoco".

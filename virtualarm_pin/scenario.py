@@ -19,8 +19,8 @@ from typing import Any
 import numpy as np
 
 from virtualarm_pin.checks import Check, is_damping, is_number, is_number_or_numbers, is_numbers, is_target
+from virtualarm_pin.config import SimConfig
 from virtualarm_pin.exceptions import ParameterError, ScenarioError, VirtualArmError
-from virtualarm_pin.io.config import SimConfig
 from virtualarm_pin.io.result import Result
 from virtualarm_pin.law.multiplier import Multiplier
 from virtualarm_pin.law.subsystem import TASKS, TERM_KINDS
