@@ -102,6 +102,12 @@ def _simulate(args: argparse.Namespace) -> int:
         print(f"virtualarm: {exc}; the run up to then is in {out}", file=sys.stderr)
         return EXIT_NO_NODES
     result.save(out, compress=args.compress)
+    _report(args, scenario, system, result, out)
+    return 0
+
+
+def _report(args: argparse.Namespace, scenario: Scenario, system: Any, result: Result, out: Path) -> None:
+    """What ``virtualarm simulate`` prints of a finished run (and the replay it writes)."""
     summary = result.summary()
     html = _export(result, args.html) if args.html else None
     print(
@@ -120,7 +126,6 @@ def _simulate(args: argparse.Namespace) -> int:
             )
     if html is not None:
         print(f"replay: open {html} in a browser (self-contained, works offline)")
-    return 0
 
 
 def _run(args: argparse.Namespace, scenario: Scenario, system: Any, progress: Any) -> Result:

@@ -142,6 +142,90 @@ def _resolve(arm: VirtualArm, site: ArmSite, share: float, dof: int) -> Resolved
     )
 
 
+def _checked_call(
+    arms: Sequence[VirtualArm], where: Sequence[str] | None, gravity: str, kind_options: Mapping[str, Any]
+) -> list[str]:
+    """Where each arm was given (for messages), the call's arguments checked.
+
+    Raises:
+        TypeError: a keyword no kind takes.
+        ParameterError: no arm, an unknown gravity mode, two arms of one name.
+
+    """
+    for word in kind_options.keys() - KIND_KEYWORDS:
+        raise TypeError(f"VirtualArmSystem.build() got an unexpected keyword argument {word!r}")
+    if not arms:
+        raise ParameterError("arms", "a system needs at least one virtual arm")
+    if gravity not in GRAVITY_MODES:
+        raise ParameterError(
+            "robot.gravity_compensation", f"unknown mode {gravity!r}; valid: {', '.join(GRAVITY_MODES)}"
+        )
+    unique((a.name for a in arms), "arms", "arm")
+    return list(where) if where is not None else [f"arms[{i}]" for i in range(len(arms))]
+
+
+def _framed(
+    robot: Robot, arms: Sequence[VirtualArm], places: Sequence[str], q_start: np.ndarray
+) -> tuple[pin.Model, pin.Data, list[int]]:
+    """A copy of the robot's model with one frame per arm, its kinematics at the start, the frames."""
+    model = pin.Model(robot.model)
+    frame_ids = []
+    for arm, place in zip(arms, places):
+        axis_indices(arm.axes, f"{place}.axes")
+        frame_ids.append(add_arm_frame(model, arm.name, arm.at, tip=robot.tips, where=f"{place}.at"))
+    data = model.createData()
+    pin.framesForwardKinematics(model, data, q_start)
+    return model, data, frame_ids
+
+
+def _sited(
+    robot: Robot,
+    model: pin.Model,
+    data: pin.Data,
+    arms: Sequence[VirtualArm],
+    places: Sequence[str],
+    frame_ids: Sequence[int],
+    q_start: np.ndarray,
+    bounds: tuple[np.ndarray, np.ndarray],
+) -> list[ResolvedArm]:
+    """Each arm resolved at its site (its tasks, its damping, its gravity share), in order.
+
+    ``data`` holds the kinematics at the start posture ``q_start``; ``bounds`` are where a planned
+    approach stays.
+    """
+
+    def locate(form: str, where: str) -> np.ndarray:
+        joint, _, placement = point_on_chain(model, form, tip=robot.tips, where=where)
+        return (data.oMi[joint] * placement).translation.copy()
+
+    starts = {a.name: (f, pin.SE3(data.oMf[f])) for a, f in zip(arms, frame_ids)}
+    resolved = []
+    for arm, place, frame_id, share in zip(arms, places, frame_ids, _shares(arms, places)):
+        site = ArmSite(frame_id, starts[arm.name][1], locate, place, starts, model, q_start, bounds)
+        resolved.append(_resolve(arm, site, share, robot.dof))
+    return resolved
+
+
+def _kinds_built(
+    build: Build, resolved: Sequence[ResolvedArm], potential: Potential
+) -> tuple[dict[str, Any], list[ResolvedArm]]:
+    """The kinds' parts of the system and the arms finished with every kind's terms.
+
+    Every arm uses the potential; then each kind that builds its own terms (limits, ...) builds
+    them, seeing the terms built before it.
+    """
+    parts: dict[str, Any] = {}
+    extra: list[tuple[Term, ...]] = [(PotentialTerm(potential),) for _ in resolved]
+    for kind in TERM_KINDS:
+        so_far = tuple(r.terms + e for r, e in zip(resolved, extra))
+        built = kind.build(dataclasses.replace(build, terms=so_far))
+        if built is not None:
+            part, terms = built
+            parts |= part
+            extra = [mine + theirs for mine, theirs in zip(extra, terms)]
+    return parts, [_finished(build.model, r, e) for r, e in zip(resolved, extra)]
+
+
 @dataclass(frozen=True)
 class VirtualArmSystem:
     """A robot with virtual arms, ready to simulate.
@@ -220,54 +304,21 @@ class VirtualArmSystem:
             TypeError: a keyword no kind takes.
 
         """
-        for word in kind_options.keys() - KIND_KEYWORDS:
-            raise TypeError(f"VirtualArmSystem.build() got an unexpected keyword argument {word!r}")
-        places = list(where) if where is not None else [f"arms[{i}]" for i in range(len(arms))]
-        if not arms:
-            raise ParameterError("arms", "a system needs at least one virtual arm")
-        if gravity_compensation not in GRAVITY_MODES:
-            raise ParameterError(
-                "robot.gravity_compensation",
-                f"unknown mode {gravity_compensation!r}; valid: {', '.join(GRAVITY_MODES)}",
-            )
-        unique((a.name for a in arms), "arms", "arm")
+        places = _checked_call(arms, where, gravity_compensation, kind_options)
         multiplier = (multiplier or Multiplier()).checked()
         q_start = _start_posture(robot, q0)
-        model = pin.Model(robot.model)
-        frame_ids = []
-        for arm, place in zip(arms, places):
-            axis_indices(arm.axes, f"{place}.axes")
-            frame_ids.append(add_arm_frame(model, arm.name, arm.at, tip=robot.tips, where=f"{place}.at"))
-        data = model.createData()
-        pin.framesForwardKinematics(model, data, q_start)
-
-        def locate(form: str, where: str) -> np.ndarray:
-            joint, _, placement = point_on_chain(model, form, tip=robot.tips, where=where)
-            return (data.oMi[joint] * placement).translation.copy()
-
-        resolved, starts = [], {a.name: (f, pin.SE3(data.oMf[f])) for a, f in zip(arms, frame_ids)}
+        model, data, frame_ids = _framed(robot, arms, places, q_start)
         bounds = _plan_bounds(model, limits)
-        for arm, place, frame_id, share in zip(arms, places, frame_ids, _shares(arms, places)):
-            site = ArmSite(frame_id, starts[arm.name][1], locate, place, starts, model, q_start, bounds)
-            resolved.append(_resolve(arm, site, share, robot.dof))
+        resolved = _sited(robot, model, data, arms, places, frame_ids, q_start, bounds)
         actual = _actual(model, robot.tip, frame_ids)
         at_tips = [i for t in robot.tips if (i := _at_tip(model, t, frame_ids)) is not None] or [actual]
         context = PotentialContext(q_start, tuple((frame_ids[i], arms[i].axis_indices) for i in at_tips))
         q_potential = make_potential(potential, context, epsilon=epsilon, maximize=maximize)
-        names = tuple(a.name for a in arms)
-        options = {"limits": limits, **kind_options}
-        lam0 = multiplier.value(multiplier.s0)
-        build = Build(model, robot, data, tuple(frame_ids), names, options, q_start, lam0)
-        parts: dict[str, Any] = {}
-        extra: list[tuple[Term, ...]] = [(PotentialTerm(q_potential),) for _ in arms]  # every arm uses Q
-        for kind in TERM_KINDS:  # the kinds that build their own terms (limits, ...)
-            so_far = tuple(r.terms + e for r, e in zip(resolved, extra))
-            built = kind.build(dataclasses.replace(build, terms=so_far))
-            if built is not None:
-                part, terms = built
-                parts |= part
-                extra = [mine + theirs for mine, theirs in zip(extra, terms)]
-        resolved = [_finished(model, r, e) for r, e in zip(resolved, extra)]
+        names, options = tuple(a.name for a in arms), {"limits": limits, **kind_options}
+        build = Build(
+            model, robot, data, tuple(frame_ids), names, options, q_start, multiplier.value(multiplier.s0)
+        )
+        parts, resolved = _kinds_built(build, resolved, q_potential)
         _warn_undamped(model, resolved)
         return cls(
             robot=robot,

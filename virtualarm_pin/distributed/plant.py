@@ -141,21 +141,46 @@ class Plant:
     ) -> tuple[np.ndarray, np.ndarray]:
         """Tau and delta summed over the nodes that answer in time (in arm order)."""
         live = [i for i, joined in enumerate(self.joined) if joined]
+        self._ask(step, round_, q, v, lam, live)
+        payloads, waiting = self._collect(step, round_, live)
+        answered, both = self._accepted(payloads, waiting)
+        if not answered:
+            if self._late_answer_within(self.deadline):  # all were only slow: ask them again
+                return self.step(step, q, v, lam, round_ + 1)
+            raise NodesLost(f"no subsystem answered step {step}")
+        if len(answered) < len(live):
+            # the shares sent assumed every joined node: ask the live ones again with their shares
+            return self.step(step, q, v, lam, round_ + 1)
+        nv = self.system.model.nv
+        total = np.add.reduce(both, axis=0)  # row by row in arm order: the same sums every run
+        tau = total[:nv]
+        if self._safety and not self.alive.all():  # a silent node's guard terms
+            kinematics = Kinematics(self.system.model, self._data, q, v=v)
+            for silent in np.flatnonzero(~self.alive).tolist():
+                tau = tau + self._safety[silent].guards(kinematics)[0]
+        return tau, total[nv:]
+
+    def _ask(self, step: int, round_: int, q: np.ndarray, v: np.ndarray, lam: float, live: list[int]) -> None:
+        """Send the state to every node, with the live nodes' gravity shares and guard scale."""
         self.heard.clear()
         shares = np.zeros(len(self.names))
         total = float(self.shares[live].sum())
         if total > 0:
             shares[live] = self.shares[live] / total
-        link = self.link
         scale = len(self.names) / max(len(live), 1)  # the live nodes take over the spread guards
-        link.broadcast(
+        self.link.broadcast(
             ASK.pack(self.session, step, round_, lam, scale) + shares.tobytes() + q.tobytes() + v.tobytes()
         )
+
+    def _collect(self, step: int, round_: int, live: list[int]) -> tuple[dict[int, bytes], set[int]]:
+        """The answers to this step and round that come within the deadline, by arm; who is still due.
+
+        A malformed answer drops its node (not trusted until it says hello again).
+        """
+        link, nv = self.link, self.system.model.nv
         payloads: dict[int, bytes] = {}
         end = time.monotonic() + self.deadline
-        nv = self.system.model.nv
-        expected = ANSWER.pack(self.session, step, round_)
-        size = ANSWER.size + 16 * nv
+        expected, size = ANSWER.pack(self.session, step, round_), ANSWER.size + 16 * nv
         waiting = set(live)
         while waiting:
             if not link.queued():  # nothing queued: wait for it
@@ -169,38 +194,32 @@ class Plant:
             if len(message) == size and message[: ANSWER.size] == expected:
                 waiting.discard(arm)
                 payloads[arm] = message
-            elif is_stale(message, self.session, step, round_, nv):
-                continue  # an answer to an earlier step or round: this one is still due
-            else:  # malformed: not trusted until it says hello again
+            elif not is_stale(message, self.session, step, round_, nv):  # stale: this one still due
                 self.joined[arm] = False
                 waiting.discard(arm)
+        return payloads, waiting
+
+    def _accepted(self, payloads: dict[int, bytes], waiting: set[int]) -> tuple[list[int], np.ndarray]:
+        """The arms whose answers are finite, and each answer's (tau, delta) row (answers, 2 nv), by arm.
+
+        A node with non-finite numbers is dropped; a silent one is dropped and taken in again when
+        its late answer comes (or, once restarted, its hello). ``alive`` says who answered.
+        """
         order = sorted(payloads)
+        size = ANSWER.size + 16 * self.system.model.nv
         rows = np.frombuffer(b"".join(payloads[i] for i in order), dtype=np.uint8).reshape(len(order), size)
-        both = rows[:, ANSWER.size :].copy().view(np.float64)  # (answers, 2 nv)
+        both = rows[:, ANSWER.size :].copy().view(np.float64)
         finite: list[bool] = np.isfinite(both).all(axis=1).tolist()  # type: ignore[assignment]
         for arm, ok in zip(order, finite):
-            if not ok:  # non-finite numbers: malformed
+            if not ok:
                 self.joined[arm] = False
         for arm in waiting - self.heard:
-            self.joined[arm] = False  # silent: taken in again when its late answer comes
-            self.late.add(arm)  # (or, once restarted, its hello)
+            self.joined[arm] = False
+            self.late.add(arm)
         answered = [arm for arm, ok in zip(order, finite) if ok]
         self.alive = np.zeros(len(self.names), dtype=bool)
         self.alive[answered] = True
-        if not answered:
-            if self._late_answer_within(self.deadline):  # all were only slow: ask them again
-                return self.step(step, q, v, lam, round_ + 1)
-            raise NodesLost(f"no subsystem answered step {step}")
-        if len(answered) < len(live):
-            # the shares sent assumed every joined node: ask the live ones again with their shares
-            return self.step(step, q, v, lam, round_ + 1)
-        total = np.add.reduce(both, axis=0)  # row by row in arm order: the same sums every run
-        tau = total[:nv]
-        if self._safety and not self.alive.all():  # a silent node's guard terms
-            kinematics = Kinematics(self.system.model, self._data, q, v=v)
-            for silent in np.flatnonzero(~self.alive).tolist():
-                tau = tau + self._safety[silent].guards(kinematics)[0]
-        return tau, total[nv:]
+        return answered, both
 
     def _late_answer_within(self, seconds: float) -> bool:
         """Wait up to ``seconds`` [s] for a late node's answer (it is taken in again); whether one came."""

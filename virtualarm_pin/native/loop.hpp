@@ -268,17 +268,7 @@ class Loop {
     record(0, 0.0);
     for (long step = 1; step <= sim_.steps; ++step) {
       step_ = step;  // what the nodes are asked (the stages of RK4 are not run with nodes)
-      switch (sim_.integrator) {
-        case Integrator::semi_implicit_euler:  // integrators.semi_implicit_euler
-          v += out.accel * dt;
-          pinocchio::integrate(model_, q, v * dt, q_next);
-          q = q_next;
-          s += out.s_rate * dt;
-          break;
-        case Integrator::rk4:
-          rk4_step(q, v, s, out, (step - 1) * dt, dt);
-          break;
-      }
+      advance(q, v, s, out, step, q_next);
       time_ = step * dt;
       if (!std::isfinite(v.squaredNorm() + q.squaredNorm() + s)) return {k + 1, step};
       const bool keep = step % sim_.record_every == 0 || step == sim_.steps;
@@ -458,6 +448,23 @@ class Loop {
     out.accel = pinocchio::aba(model_, data_, q, v, sim_.plant_gravity ? VectorXd(out.tau + dynamics_.last_gravity()) : out.tau);
     out.s_rate = multiplier_.rate(s, out.delta.norm(), out.Q);
     return lam;
+  }
+
+  // The state (q, v, s) one step on by the run's integrator (sim/integrators.py's INTEGRATORS);
+  // `out` holds the derivatives at the step's start. `q_next`: scratch (nq).
+  void advance(VectorXd &q, VectorXd &v, double &s, Eval &out, long step, VectorXd &q_next) {
+    const double dt = sim_.dt;
+    switch (sim_.integrator) {
+      case Integrator::semi_implicit_euler:  // integrators.semi_implicit_euler
+        v += out.accel * dt;
+        pinocchio::integrate(model_, q, v * dt, q_next);
+        q = q_next;
+        s += out.s_rate * dt;
+        break;
+      case Integrator::rk4:
+        rk4_step(q, v, s, out, (step - 1) * dt, dt);
+        break;
+    }
   }
 
   // One classical RK4 step on (q, v, s), q moved on the joint manifold (integrators.rk4).

@@ -140,21 +140,8 @@ def simulate(
         )
 
     start = time.perf_counter()
-    report_every = max(1, config.steps // 100)
     try:
-        if ctrl is not None:  # MuJoCo steps the robot, the step API controls it
-            from virtualarm_pin.plants import mujoco as mujoco_plant
-
-            count, bad_step = mujoco_plant.run(system, config, ctrl, recorder, progress, report_every, watch)
-        elif loop is not None:  # the whole run in compiled code (with nodes: all but their torques)
-            try:
-                count, bad_step = loop.run(system.q0, recorder.arrays, progress, report_every, torques)
-            finally:
-                watch.start, watch.max_rise, watch.cumulative = loop.rises
-        else:
-            count, bad_step = _python_loop(
-                system, config, recorder, progress, report_every, torques, watch, limiter
-            )
+        count, bad_step = _run(system, config, (ctrl, loop, limiter), recorder, progress, torques, watch)
     except StepFailed as exc:
         samples = loop.samples if loop is not None else recorder.count
         exc.result = finish(samples, time.perf_counter() - start, "stopped")
@@ -171,6 +158,35 @@ def simulate(
     )
     _raise_if_stopped(system, config, bad_step, work, watch.start, result)
     return result
+
+
+def _run(
+    system: VirtualArmSystem,
+    config: SimConfig,
+    law: tuple[Controller | None, Any, TorqueLimiter | None],
+    recorder: Recorder,
+    progress: Progress | None,
+    torques: TorqueSource | None,
+    watch: EnergyWatch,
+) -> tuple[int, int]:
+    """The run on whichever loop ``law`` holds: (samples written, the step that failed or -1).
+
+    ``law``: the step API's controller (MuJoCo steps the robot), else the compiled loop (the
+    whole run in compiled code; with nodes, all but their torques), else the Python loop with its
+    torque clamp.
+    """
+    ctrl, loop, limiter = law
+    report_every = max(1, config.steps // 100)
+    if ctrl is not None:
+        from virtualarm_pin.plants import mujoco as mujoco_plant
+
+        return mujoco_plant.run(system, config, ctrl, recorder, progress, report_every, watch)
+    if loop is not None:
+        try:
+            return loop.run(system.q0, recorder.arrays, progress, report_every, torques)
+        finally:
+            watch.start, watch.max_rise, watch.cumulative = loop.rises
+    return _python_loop(system, config, recorder, progress, report_every, torques, watch, limiter)
 
 
 def recorded_result(

@@ -159,9 +159,33 @@ def _finite_or_none(value: float) -> float | None:
 
 def describe(system: VirtualArmSystem, config: SimConfig | None = None) -> dict[str, Any]:
     """The chain, its frames, the arms, the loop that runs and the rank analysis (``info --json``)."""
+    robot = system.robot
+    frames = [f.name for f in robot.model.frames if f.name != "universe"]
+    reason = native.why_unsupported(system, config)
+    H0 = start_energy(system)
+    return {
+        "robot": robot.source,
+        "tip": robot.tip,
+        "tips": list(robot.tips),
+        "joints": _joints(system),
+        "locked": robot.locked,
+        "frames": frames,
+        "arms": _arms(system),
+        "actual_arm": system.resolved[system.actual].name,
+        "loop": "python" if reason else "native",
+        "loop_reason": reason or "",
+        "plant": (config or SimConfig()).plant,
+        "gravity_compensation": system.gravity_compensation,
+        **{kind.info_key: kind.info(system, H0) for kind in TERM_KINDS if kind.info_key},
+        **rank_analysis(system).to_json(),
+        "tip_ranks": tip_analyses(system) if robot.is_tree else [],
+    }
+
+
+def _joints(system: VirtualArmSystem) -> list[dict[str, Any]]:
+    """Each chain joint: name, type, axis (in its own frame), limits [rad or m] (None: unbounded)."""
     model, robot = system.model, system.robot
     data = model.createData()
-    pin.framesForwardKinematics(model, data, system.q0)
     lower, upper = robot.limits()
     joints = []
     for j, (name, kind) in enumerate(zip(robot.joint_names, robot.joint_kinds)):
@@ -176,9 +200,17 @@ def describe(system: VirtualArmSystem, config: SimConfig | None = None) -> dict[
                 "upper": _finite_or_none(upper[j]),
             }
         )
-    arms = []
+    return joints
+
+
+def _arms(system: VirtualArmSystem) -> list[dict[str, Any]]:
+    """Each arm at the start posture: where it is, its target, gains, gravity share and damping."""
+    model = system.model
+    data = model.createData()
+    pin.framesForwardKinematics(model, data, system.q0)
     kinematics = Kinematics(model, model.createData(), system.q0)
     tip_chains = chains(system)
+    arms = []
     for arm, resolved in zip(system.arms, system.resolved):
         frame = model.frames[resolved.frame_id]
         damping = resolved.damping_at(kinematics)  # B^i at the start posture [N m s/rad]
@@ -197,26 +229,7 @@ def describe(system: VirtualArmSystem, config: SimConfig | None = None) -> dict[
                 **resolved.damping.describe(),
             }
         )
-    frames = [f.name for f in robot.model.frames if f.name != "universe"]
-    reason = native.why_unsupported(system, config)
-    H0 = start_energy(system)
-    return {
-        "robot": robot.source,
-        "tip": robot.tip,
-        "tips": list(robot.tips),
-        "joints": joints,
-        "locked": robot.locked,
-        "frames": frames,
-        "arms": arms,
-        "actual_arm": system.resolved[system.actual].name,
-        "loop": "python" if reason else "native",
-        "loop_reason": reason or "",
-        "plant": (config or SimConfig()).plant,
-        "gravity_compensation": system.gravity_compensation,
-        **{kind.info_key: kind.info(system, H0) for kind in TERM_KINDS if kind.info_key},
-        **rank_analysis(system).to_json(),
-        "tip_ranks": tip_analyses(system) if robot.is_tree else [],
-    }
+    return arms
 
 
 def start_energy(system: VirtualArmSystem) -> float:

@@ -56,6 +56,43 @@ def is_planar(points: np.ndarray, tol: float = 1e-9) -> bool:
     return bool(np.ptp(points[..., 2]) < tol)
 
 
+def _virtual_points(ax: Axes, result: Result) -> None:
+    """The virtual end-effectors at the start and the end of the run, and their targets [m]."""
+    virtual = [i for i in range(len(result.arm_names)) if i != result.actual]
+    if not virtual:
+        return
+    ax.plot(
+        result.X[0, virtual, 0],
+        result.X[0, virtual, 1],
+        "o",
+        mfc="none",
+        color="tab:green",
+        ms=6,
+        label="virtual end-effectors (start)",
+        zorder=3,
+    )
+    ax.plot(
+        result.X[-1, virtual, 0],
+        result.X[-1, virtual, 1],
+        "o",
+        color="tab:green",
+        ms=5,
+        label="virtual end-effectors (end)",
+        zorder=4,
+    )
+    targets = result.X_target[-1, virtual]
+    ax.plot(
+        targets[:, 0],
+        targets[:, 1],
+        "x",
+        color="tab:purple",
+        ms=8,
+        mew=2,
+        label="virtual targets",
+        zorder=4,
+    )
+
+
 def stick_diagram(
     ax: Axes, result: Result, points: np.ndarray, *, postures: int = 12, title: str = ""
 ) -> None:
@@ -82,38 +119,7 @@ def stick_diagram(
     ax.plot(*points[0, 0, :2], "ks", ms=8, label="base", zorder=3)
     goal = result.X_target[-1, actual]
     ax.plot(goal[0], goal[1], "*", color="tab:red", ms=14, label="goal", zorder=4)
-    virtual = [i for i in range(len(result.arm_names)) if i != actual]
-    if virtual:
-        ax.plot(
-            result.X[0, virtual, 0],
-            result.X[0, virtual, 1],
-            "o",
-            mfc="none",
-            color="tab:green",
-            ms=6,
-            label="virtual end-effectors (start)",
-            zorder=3,
-        )
-        ax.plot(
-            result.X[-1, virtual, 0],
-            result.X[-1, virtual, 1],
-            "o",
-            color="tab:green",
-            ms=5,
-            label="virtual end-effectors (end)",
-            zorder=4,
-        )
-        targets = result.X_target[-1, virtual]
-        ax.plot(
-            targets[:, 0],
-            targets[:, 1],
-            "x",
-            color="tab:purple",
-            ms=8,
-            mew=2,
-            label="virtual targets",
-            zorder=4,
-        )
+    _virtual_points(ax, result)
     ax.set_aspect("equal", adjustable="datalim")
     ax.set_xlabel("x [m]")
     ax.set_ylabel("y [m]")

@@ -21,6 +21,7 @@ import contextlib
 import io
 import time
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 import pinocchio as pin
@@ -92,10 +93,30 @@ def _set_camera(vis, points: np.ndarray) -> bool:
     return planar
 
 
+def _place_markers(
+    frame_vis, result: Result, robot: Any, data: pin.Data, frames: dict[int, int], i: int
+) -> None:
+    """Sample i's markers: the arms' points and targets, and the oriented arms' triads."""
+    tf = _meshcat().transformations
+    X, targets = result.X, result.X_target
+    pin.framesForwardKinematics(robot.model, data, robot.to_q(result.q[i]))
+    for a in range(len(result.arm_names)):
+        frame_vis[f"markers/{a}"].set_transform(tf.translation_matrix(X[i, a]))
+        frame_vis[f"targets/{a}"].set_transform(tf.translation_matrix(targets[i, a]))
+    for a, frame_id in frames.items():
+        pose = np.eye(4)
+        pose[:3, :3], pose[:3, 3] = data.oMf[frame_id].rotation, X[i, a]
+        frame_vis[f"triads/{a}"].set_transform(pose)
+        x, y, z, w = result.R_target[i, a]
+        pose = np.eye(4)
+        pose[:3, :3], pose[:3, 3] = pin.Quaternion(w, x, y, z).matrix(), targets[i, a]
+        frame_vis[f"target_triads/{a}"].set_transform(pose)
+
+
 def build_scene(vis, result: Result) -> dict[str, object]:
     """Draw the run into a Meshcat visualizer and set its animation; return scene facts."""
     meshcat = _meshcat()
-    g, tf = meshcat.geometry, meshcat.transformations
+    g = meshcat.geometry
     from pinocchio.visualize import MeshcatVisualizer
 
     robot = result.robot()
@@ -118,18 +139,7 @@ def build_scene(vis, result: Result) -> dict[str, object]:
     centre = (low + high) / 2
 
     def place(frame_vis, i: int) -> None:
-        pin.framesForwardKinematics(robot.model, data, robot.to_q(result.q[i]))
-        for a in range(len(result.arm_names)):
-            frame_vis[f"markers/{a}"].set_transform(tf.translation_matrix(X[i, a]))
-            frame_vis[f"targets/{a}"].set_transform(tf.translation_matrix(targets[i, a]))
-        for a, frame_id in frames.items():
-            pose = np.eye(4)
-            pose[:3, :3], pose[:3, 3] = data.oMf[frame_id].rotation, X[i, a]
-            frame_vis[f"triads/{a}"].set_transform(pose)
-            x, y, z, w = result.R_target[i, a]
-            pose = np.eye(4)
-            pose[:3, :3], pose[:3, 3] = pin.Quaternion(w, x, y, z).matrix(), targets[i, a]
-            frame_vis[f"target_triads/{a}"].set_transform(pose)
+        _place_markers(frame_vis, result, robot, data, frames, i)
 
     samples = frame_samples(result.t)
     scenes = _Scenes(vis, result, robot)
