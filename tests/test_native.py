@@ -225,6 +225,7 @@ def test_a_kind_the_compiled_loop_lacks_is_refused_by_name(monkeypatch, tmp_path
 
 def test_an_integrator_the_compiled_loop_lacks_is_refused_by_name(monkeypatch):
     monkeypatch.setitem(INTEGRATORS, "euler_twice", INTEGRATORS["semi_implicit_euler"])
+    monkeypatch.setattr(config, "INTEGRATORS", (*config.INTEGRATORS, "euler_twice"))  # its name
     result = simulate(simple_system(), duration=0.01, integrator="euler_twice")
     assert result.meta["backend_reason"] == "integrator 'euler_twice' is not compiled"
 
