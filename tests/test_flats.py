@@ -59,7 +59,11 @@ def test_the_hand_comes_onto_the_plane_and_slides_on_it_toward_the_reach(backend
 def test_the_hand_comes_onto_the_line(backend):
     sys_ = system("line", stiffness=600.0)
     result = simulate(sys_, duration=6.0, dt=5e-4, backend=backend)
-    hand, point, direction = result.X[-1, 0], np.array([0.4, 0.0, 0.5]), np.array([1.0, 1.0, 0.0]) / np.sqrt(2)
+    hand, point, direction = (
+        result.X[-1, 0],
+        np.array([0.4, 0.0, 0.5]),
+        np.array([1.0, 1.0, 0.0]) / np.sqrt(2),
+    )
     off = (hand - point) - ((hand - point) @ direction) * direction
     reach = np.array([0.5, 0.2, 0.6])
     reach_off = (reach - point) - ((reach - point) @ direction) * direction
@@ -107,10 +111,26 @@ def test_the_tasks_are_the_kinds_they_say():
 @pytest.mark.parametrize(
     ("target", "stiffness", "message"),
     [
-        ({"plane": {"point": [0, 0, 0.4], "normal": [0, 0, 0]}}, 100.0, "target.plane.normal: must not be zero"),
-        ({"plane": {"point": [0, 0, 0.4]}}, 100.0, "target.plane: must be a table { point = [x, y, z], normal"),
-        ({"line": {"point": [0, "x", 0.4], "direction": [1, 0, 0]}}, 100.0, "target.line.point: must be 3 finite"),
-        ({"plane": {"point": [0, 0, 0.4], "normal": [0, 0, 1]}, "line": {}}, 100.0, "has the key plane alone"),
+        (
+            {"plane": {"point": [0, 0, 0.4], "normal": [0, 0, 0]}},
+            100.0,
+            "target.plane.normal: must not be zero",
+        ),
+        (
+            {"plane": {"point": [0, 0, 0.4]}},
+            100.0,
+            "target.plane: must be a table { point = [x, y, z], normal",
+        ),
+        (
+            {"line": {"point": [0, "x", 0.4], "direction": [1, 0, 0]}},
+            100.0,
+            "target.line.point: must be 3 finite",
+        ),
+        (
+            {"plane": {"point": [0, 0, 0.4], "normal": [0, 0, 1]}, "line": {}},
+            100.0,
+            "has the key plane alone",
+        ),
         ({"plane": {"point": [0, 0, 0.4], "normal": [0, 0, 1]}}, [1.0, 2.0, 3.0], "stiffness"),
         ({"wall": {"point": [0, 0, 0.4]}}, 100.0, "a target table needs one of the keys"),
     ],

@@ -23,7 +23,7 @@ from kinds import CASES, scenario
 from virtualarm_pin import native
 from virtualarm_pin.exceptions import StabilityWarning
 from virtualarm_pin.law.damping import Diagonal, Ratio
-from virtualarm_pin.law.subsystem import TERM_KINDS
+from virtualarm_pin.law.subsystem import REPORTS, TERM_KINDS
 from virtualarm_pin.law.terms import Kinematics
 from virtualarm_pin.sim.simulation import simulate
 
@@ -53,6 +53,12 @@ def kind_of(system, kind: str) -> list:
 
 def test_every_kind_has_a_case():
     assert {k.kind for k in TERM_KINDS} | set(DAMPINGS) == set(CASES)
+
+
+def test_every_report_is_of_a_kind_and_in_the_kinds_order():
+    order = [k.kind for k in TERM_KINDS]
+    kinds = [report.kind for report in REPORTS]
+    assert set(kinds) <= set(order) and kinds == sorted(kinds, key=order.index)
 
 
 @pytest.mark.parametrize("kind", KINDS)

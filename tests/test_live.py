@@ -18,7 +18,7 @@ import pytest
 
 from virtualarm_pin.cli import main
 from virtualarm_pin.io.result import Result
-from virtualarm_pin.law.obstacles import Repulsion
+from virtualarm_pin.law.obstacle_report import ObstacleReport
 from virtualarm_pin.scenario import Scenario
 
 if os.environ.get("CI"):  # CI installs the extra: the browser tests must run there
@@ -217,7 +217,7 @@ def test_an_obstacle_dragged_into_the_arm_keeps_the_clearance_info_prints(browse
     assert "obstacle 'ball' was moved by hand" in result.summary().not_certified_because
     assert np.allclose(final, [0.40, -0.30, 0.66])
     # the replay poses the ball where it was at each sample: at the start, and where it was dropped
-    scene = Repulsion.scene(result, result.robot())
+    scene = ObstacleReport.scene(result, result.robot())
     q = result.robot().to_q(result.q[-1])
     at = {
         t: dict((path, pose) for path, pose, _ in scene.show(q, t))["obstacles/ball"]

@@ -19,16 +19,11 @@ from conftest import close, runs_agree
 from virtualarm_pin import native
 from virtualarm_pin.cli import main
 from virtualarm_pin.exceptions import ParameterError
-from virtualarm_pin.law.obstacles import (
-    SHAPES,
-    Avoidance,
-    AvoidanceConfig,
-    Obstacle,
-    Repulsion,
-    clearance_bound,
-    watched_bodies,
-)
+from virtualarm_pin.law.clearance import AvoidanceConfig, clearance_bound
+from virtualarm_pin.law.obstacle_report import ObstacleReport
+from virtualarm_pin.law.obstacles import Avoidance, Repulsion, watched_bodies
 from virtualarm_pin.law.paths import parse_path
+from virtualarm_pin.law.shapes import SHAPES, Obstacle
 from virtualarm_pin.law.subsystem import Subsystem
 from virtualarm_pin.scenario import Scenario
 
@@ -516,7 +511,7 @@ def test_the_replay_poses_an_obstacle_on_a_path_where_the_path_is_at_each_sample
     result = example(
         obstacles=[MOVING], avoidance={"distance": 0.12, "gain": 2.0}, sim={"duration": 1.5}
     ).run()
-    scene = Repulsion.scene(result, result.robot())
+    scene = ObstacleReport.scene(result, result.robot())
     assert "obstacles/ball" not in [path for path, *_ in scene.fixed]
     path = parse_path(MOVING["position"], "ball")
     q = result.robot().to_q(result.q[0])

@@ -241,7 +241,8 @@ def test_the_replay_draws_the_obstacles_and_tints_the_bodies_near_them(browser, 
     # which bodies are tinted, by our own distances at the closest sample and at the end
     import pinocchio as pin
 
-    from virtualarm_pin.law.obstacles import Avoidance, AvoidanceConfig, Obstacle, body_of
+    from virtualarm_pin.law.obstacles import Avoidance, AvoidanceConfig, Obstacle
+    from virtualarm_pin.law.shapes import body_of
 
     robot = result.robot()
     bodies = [b for g in robot.collision_model.geometryObjects if (b := body_of(g)) is not None and b.joint]

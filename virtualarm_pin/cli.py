@@ -24,7 +24,7 @@ from virtualarm_pin.exceptions import (
     VirtualArmError,
 )
 from virtualarm_pin.io.result import Result, check_writable
-from virtualarm_pin.law.subsystem import TERM_KINDS
+from virtualarm_pin.law.subsystem import REPORTS
 from virtualarm_pin.scenario import Scenario
 from virtualarm_pin.tools.analysis import describe
 
@@ -218,7 +218,7 @@ def _sweep(args: argparse.Namespace) -> int:
     certified = [r for r in ok if r.get("certified", True)]  # never mixed with uncertified runs
     worst = max((r["H_max_rise"] for r in certified), default=float("nan"))
     crossed = sum(r.get("beyond_limits", 0) > 0 for r in ok)
-    for kind in TERM_KINDS:
+    for kind in REPORTS:
         for line in kind.sweep_lines(ok):
             print(line, flush=True)
     print(
@@ -334,7 +334,7 @@ def _info(args: argparse.Namespace) -> int:
             f"  the chain of {part['tip']} ({part['dof']} joints): rank {part['rank']} of {part['rows']} "
             f"rows, {part['case']}"
         )
-    for kind in TERM_KINDS:  # each kind's own section
+    for kind in REPORTS:  # each kind's own section
         for line in kind.info_lines(info[kind.info_key]) if kind.info_key else ():
             print(line)
     loop = "compiled (native)" if info["loop"] == "native" else f"python loop: {info['loop_reason']}"

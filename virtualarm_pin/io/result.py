@@ -20,7 +20,7 @@ from virtualarm_pin.checks import available_memory
 from virtualarm_pin.exceptions import ParameterError, VirtualArmError
 from virtualarm_pin.io.record import CONTRACT as ARRAYS
 from virtualarm_pin.io.record import OPTIONAL
-from virtualarm_pin.law.subsystem import TERM_KINDS
+from virtualarm_pin.law.subsystem import REPORTS
 from virtualarm_pin.model.robot import BUNDLED, Robot, load_robot
 
 
@@ -121,7 +121,7 @@ class Summary:
             f"largest single-step rise {self.H_max_rise:.3g} x H(0), "
             f"all rises together {self.H_cumulative_rise:.3g} x H(0)"
         )
-        for kind in TERM_KINDS:
+        for kind in REPORTS:
             out += kind.summary_lines(self.kinds)
         if self.beyond_limits:
             listing = ", ".join(f"{name} {count}" for name, count in self.beyond_limits.items())
@@ -295,7 +295,7 @@ class Result:
             tracking=tracking,
             clamped=clamped,
             beyond_limits=self.beyond_limits(),
-            kinds={key: value for kind in TERM_KINDS for key, value in kind.summarize(self).items()},
+            kinds={key: value for kind in REPORTS for key, value in kind.summarize(self).items()},
         )
 
     def clamped(self) -> dict[str, tuple[int, int]]:

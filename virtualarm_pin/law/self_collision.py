@@ -1,6 +1,6 @@
 r"""Self-collision avoidance (``[avoidance] self = true``): the robot's own bodies kept apart.
 
-A *self pair* is two of the robot's bodies (:class:`~virtualarm_pin.law.obstacles.Body`, convex
+A *self pair* is two of the robot's bodies (:class:`~virtualarm_pin.law.shapes.Body`, convex
 pieces of its collision geometry) on different joints. With :math:`d_{ab}(\theta)` their signed
 distance (coal), :math:`p_a, p_b` the witness points (each moving with its body) and n the unit
 normal from :math:`p_b` toward :math:`p_a`,
@@ -10,7 +10,7 @@ normal from :math:`p_b` toward :math:`p_a`,
     \tau^i \mathrel{+}= -U'(d_{ab})\, (J_{p_a} - J_{p_b})^\top n
 
 with U the obstacles' repulsive profile (the same influence distance d0 and gain,
-:class:`~virtualarm_pin.law.obstacles.AvoidanceConfig`): the force pushes a away from b and b away
+:class:`~virtualarm_pin.law.clearance.AvoidanceConfig`): the force pushes a away from b and b away
 from a, on both bodies' chains. U counts in H like every guard's energy, so the clearance bound
 of the obstacles, U(d) <= H(0), holds for every self pair too, and one gain is chosen for both.
 
@@ -30,7 +30,7 @@ from __future__ import annotations
 import dataclasses
 import math
 import xml.etree.ElementTree as ET
-from collections.abc import Mapping, Sequence
+from collections.abc import Sequence
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, ClassVar
@@ -40,20 +40,9 @@ import numpy as np
 import pinocchio as pin
 
 from virtualarm_pin.exceptions import RobotLoadError
-from virtualarm_pin.law.obstacles import (
-    GJK_TOLERANCE,
-    PROVISIONAL_GAIN,
-    Avoidance,
-    AvoidanceConfig,
-    Body,
-    Repulsion,
-    certify,
-    clearance_bound,
-    guarantee_line,
-    point_jacobian,
-    run_guarantee,
-    watchers,
-)
+from virtualarm_pin.law.clearance import PROVISIONAL_GAIN, AvoidanceConfig, certify
+from virtualarm_pin.law.obstacles import Avoidance, Repulsion, point_jacobian, watchers
+from virtualarm_pin.law.shapes import GJK_TOLERANCE, Body
 from virtualarm_pin.law.terms import Build, Field, Kinematics, Term, TermOutput
 
 #: A pair: the indices of its two bodies in :attr:`SelfCollision.bodies`.
@@ -270,7 +259,6 @@ class SelfRepulsion(Term):
             always=False,
         ),
     )
-    info_key: ClassVar[str] = "self_collision"
     parts: ClassVar[tuple[str, ...]] = ("self_collision",)
     pairs_of: SelfCollision
     pairs: tuple[int, ...]
@@ -303,7 +291,7 @@ class SelfRepulsion(Term):
         """``self_collision`` (the pairs) and each arm's repulsion of its pairs; one gain with the obstacles.
 
         Where the gain is to be chosen, it is chosen here for the obstacles' and the self pairs'
-        energy at once (:func:`~virtualarm_pin.law.obstacles.certify`).
+        energy at once (:func:`~virtualarm_pin.law.clearance.certify`).
 
         Raises:
             RobotLoadError: an SRDF that cannot be read.
@@ -345,96 +333,6 @@ class SelfRepulsion(Term):
     def compiled_refusal(cls, extension: Any) -> str | None:
         """As the obstacles' (coal)."""
         return Repulsion.compiled_refusal(extension)
-
-    @classmethod
-    def summarize(cls, result: Any) -> dict[str, Any]:
-        """``self_clearance``: the smallest recorded distance of a self pair [m] and its time [s]."""
-        if "self_clearance" not in result.arrays:
-            return {}
-        k = int(np.argmin(result.self_clearance))
-        values: dict[str, Any] = {"self_clearance": (float(result.self_clearance[k]), float(result.t[k]))}
-        guarantee = run_guarantee(result)
-        return values | ({"self_guarantee": guarantee} if guarantee else {})
-
-    @classmethod
-    def summary_lines(cls, values: Mapping[str, Any]) -> list[str]:
-        """The smallest distance between two bodies of a self pair, and what the energy guarantees."""
-        if "self_clearance" not in values:
-            return []
-        smallest, when = values["self_clearance"]
-        lines = [
-            f"  clearance between the robot's bodies: smallest {smallest * 1000:.2f} mm (t = {when:.3f} s)"
-        ]
-        if "self_guarantee" in values:
-            lines.append(guarantee_line(*values["self_guarantee"]))
-        return lines
-
-    @classmethod
-    def sweep_columns(cls, values: Mapping[str, Any]) -> dict[str, Any]:
-        """``self_clearance_min`` [m] (NaN without self-collision avoidance)."""
-        return {"self_clearance_min": values["self_clearance"][0] if "self_clearance" in values else math.nan}
-
-    @classmethod
-    def sweep_lines(cls, rows: list[dict[str, Any]]) -> list[str]:
-        """The smallest self clearance over the runs."""
-        values = [
-            r["self_clearance_min"] for r in rows if not math.isnan(r.get("self_clearance_min", math.nan))
-        ]
-        if not values:
-            return []
-        return [f"smallest clearance between the robot's bodies over the runs {min(values) * 1000:.1f} mm"]
-
-    @classmethod
-    def meta(cls, system: Any) -> dict[str, Any]:
-        """The avoidance's settings, where only the self pairs have them (the obstacles write them else)."""
-        pairs_of = system.self_collision
-        if pairs_of is None or system.avoidance is not None:
-            return {}
-        config = pairs_of.config
-        return {"avoidance": {"distance": config.distance, "gain": config.gain, "self_collision": True}}
-
-    @classmethod
-    def info(cls, system: Any, start_energy: float) -> dict[str, Any]:
-        """The pairs' source and count, the nearest at the start, who watches how many, the bound."""
-        pairs_of = system.self_collision
-        if pairs_of is None:
-            return {}
-        data = system.model.createData()
-        pin.forwardKinematics(system.model, data, system.q0)
-        start = pairs_of.start_distances(data)
-        order = np.argsort(start)[:5]
-        watched = {arm.name: len(t.pairs) for arm in system.resolved for t in arm.terms if isinstance(t, cls)}
-        return {
-            "source": pairs_of.source,
-            "pairs": len(pairs_of.pairs),
-            "dropped": list(pairs_of.dropped),
-            "distance": pairs_of.config.distance,
-            "gain": pairs_of.config.gain,
-            "nearest": [{"pair": pairs_of.name(int(k)), "start_clearance": float(start[k])} for k in order],
-            "watched": watched,
-            "H0_J": start_energy,
-            "clearance_bound": clearance_bound(pairs_of.config, start_energy),
-        }
-
-    @classmethod
-    def info_lines(cls, section: dict[str, Any]) -> list[str]:
-        """The pairs, the nearest at the start, the bound."""
-        if not section:
-            return []
-        lines = [
-            f"self-collision avoidance: {section['pairs']} pairs from {section['source']}, "
-            f"d0 = {section['distance']:g} m, gain {section['gain']:.4g} J"
-        ]
-        if section["dropped"]:
-            lines.append(f"  left out, touching at the start: {', '.join(section['dropped'])}")
-        lines.append("  nearest pairs at the start [m]:")
-        lines += [f"    {p['pair']:<48s} {p['start_clearance']:9.4f}" for p in section["nearest"]]
-        lines.append("  watched: " + ", ".join(f"{arm} {n}" for arm, n in section["watched"].items()))
-        lines.append(
-            f"  H(0) {section['H0_J']:.4g} J: while H does not rise, no self pair comes closer than "
-            f"{section['clearance_bound']:.4g} m"
-        )
-        return lines
 
 
 #: This module's kinds of term (law/subsystem.py's TERM_KINDS takes them after the obstacles').

@@ -33,9 +33,12 @@ from virtualarm_pin.law import flats, limits, obstacles, self_collision, tasks
 from virtualarm_pin.law.damping import Damping, mass_matrix
 from virtualarm_pin.law.feedforward import velocity_limits, velocity_scale, weighted_inverse
 from virtualarm_pin.law.hold import Held
+from virtualarm_pin.law.limit_report import LimitsReport
+from virtualarm_pin.law.obstacle_report import ObstacleReport
 from virtualarm_pin.law.potentials import Potential, PotentialTerm, manipulability, potential_at
+from virtualarm_pin.law.self_collision_report import SelfCollisionReport
 from virtualarm_pin.law.tasks import Task
-from virtualarm_pin.law.terms import Combiner, Field, Kinematics, Term, term_fields
+from virtualarm_pin.law.terms import Combiner, Field, Kinematics, Report, Term, term_fields
 
 #: Every task kind by its name (the compiled side knows the same names or refuses them).
 TASKS: dict[str, type[Task]] = {cls.kind: cls for cls in (*tasks.KINDS, *flats.KINDS)}
@@ -47,6 +50,8 @@ TERM_KINDS: tuple[type[Term], ...] = (
     *obstacles.KINDS,
     *self_collision.KINDS,
 )
+#: What the kinds report beside their law (info, meta, replay, summary, sweep), in TERM_KINDS order.
+REPORTS: tuple[type[Report], ...] = (LimitsReport, ObstacleReport, SelfCollisionReport)
 #: The fields the kinds record, by name.
 KIND_FIELDS: dict[str, Field] = term_fields(TERM_KINDS)
 LWA = pin.ReferenceFrame.LOCAL_WORLD_ALIGNED

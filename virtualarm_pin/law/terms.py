@@ -174,8 +174,6 @@ class Term(ABC):
     sections: ClassVar[dict[str, dict[str, Check]]] = {}
     #: which of them are arrays of tables ([[name]]), and their required keys
     arrays: ClassVar[dict[str, tuple[str, ...]]] = {}
-    #: the section of ``virtualarm info`` this kind fills ("" for none)
-    info_key: ClassVar[str] = ""
     #: a guard that the live subsystems take over from a dropped one, each its share scaled up
     #: (a joint limit: every subsystem carries 1/n of one U); else the plant applies a
     #: dropped subsystem's guard itself (the repulsion of the bodies it watched)
@@ -248,46 +246,6 @@ class Term(ABC):
         return []
 
     @classmethod
-    def scene(cls, result: Any, robot: Any) -> Scene | None:
-        """What the replay of ``result`` (on its ``robot``) draws of this kind; None for nothing."""
-        return None
-
-    @classmethod
-    def summarize(cls, result: Any) -> dict[str, Any]:
-        """Its values of a run's summary, from the result (``Summary.kinds``); {} for none."""
-        return {}
-
-    @classmethod
-    def summary_lines(cls, values: Mapping[str, Any]) -> list[str]:
-        """What ``virtualarm simulate`` prints of its values of the summary."""
-        return []
-
-    @classmethod
-    def sweep_columns(cls, values: Mapping[str, Any]) -> dict[str, Any]:
-        """Its columns of a sweep's row, from its values of the run's summary."""
-        return {}
-
-    @classmethod
-    def sweep_lines(cls, rows: list[dict[str, Any]]) -> list[str]:
-        """What ``virtualarm sweep`` prints of its columns over the runs that went well."""
-        return []
-
-    @classmethod
-    def meta(cls, system: Any) -> dict[str, Any]:
-        """Its entries of a run's meta (what the replay needs of it); {} where it has none."""
-        return {}
-
-    @classmethod
-    def info(cls, system: Any, start_energy: float) -> dict[str, Any]:
-        """Its section of ``virtualarm info --json`` for ``system`` (H(0) = ``start_energy`` [J])."""
-        return {}
-
-    @classmethod
-    def info_lines(cls, section: dict[str, Any]) -> list[str]:
-        """What ``virtualarm info`` prints of its section."""
-        return []
-
-    @classmethod
     def compiled_refusal(cls, extension: Any) -> str | None:
         """Why the compiled ``extension`` cannot run terms of this kind (None: it can)."""
         return None
@@ -350,3 +308,58 @@ class Combiner:
                 self._last[name] = array
             out[name] = array
         return out
+
+
+class Report:
+    """What a term kind reports, beside its law (in a ``<kind>_report.py`` of its own).
+
+    Its section of ``virtualarm info``, its entries of a result's meta, what the replay draws of
+    it, its values of a run's summary, its columns and line of a sweep. The registry
+    (law/subsystem.py's ``REPORTS``) lists one per kind that reports anything; every hook's
+    default reports nothing.
+    """
+
+    #: the name of the term kind it reports on
+    kind: ClassVar[str] = ""
+    #: the section of ``virtualarm info`` it fills ("" for none)
+    info_key: ClassVar[str] = ""
+
+    @classmethod
+    def scene(cls, result: Any, robot: Any) -> Scene | None:
+        """What the replay of ``result`` (on its ``robot``) draws of this kind; None for nothing."""
+        return None
+
+    @classmethod
+    def summarize(cls, result: Any) -> dict[str, Any]:
+        """Its values of a run's summary, from the result (``Summary.kinds``); {} for none."""
+        return {}
+
+    @classmethod
+    def summary_lines(cls, values: Mapping[str, Any]) -> list[str]:
+        """What ``virtualarm simulate`` prints of its values of the summary."""
+        return []
+
+    @classmethod
+    def sweep_columns(cls, values: Mapping[str, Any]) -> dict[str, Any]:
+        """Its columns of a sweep's row, from its values of the run's summary."""
+        return {}
+
+    @classmethod
+    def sweep_lines(cls, rows: list[dict[str, Any]]) -> list[str]:
+        """What ``virtualarm sweep`` prints of its columns over the runs that went well."""
+        return []
+
+    @classmethod
+    def meta(cls, system: Any) -> dict[str, Any]:
+        """Its entries of a run's meta (what the replay needs of it); {} where it has none."""
+        return {}
+
+    @classmethod
+    def info(cls, system: Any, start_energy: float) -> dict[str, Any]:
+        """Its section of ``virtualarm info --json`` for ``system`` (H(0) = ``start_energy`` [J])."""
+        return {}
+
+    @classmethod
+    def info_lines(cls, section: dict[str, Any]) -> list[str]:
+        """What ``virtualarm info`` prints of its section."""
+        return []

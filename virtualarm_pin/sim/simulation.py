@@ -36,7 +36,7 @@ from virtualarm_pin.exceptions import (
 from virtualarm_pin.io.record import EnergyWatch, Recorder
 from virtualarm_pin.io.result import Result
 from virtualarm_pin.law.limits import TorqueLimiter, counts_meta
-from virtualarm_pin.law.subsystem import TERM_KINDS, ControlOutput
+from virtualarm_pin.law.subsystem import REPORTS, TERM_KINDS, ControlOutput
 from virtualarm_pin.sim.integrators import INTEGRATORS
 from virtualarm_pin.sim.rate_limit import fed_message, limit_of, warn_if_below
 from virtualarm_pin.sim.stability import check_step
@@ -298,7 +298,7 @@ def _run_meta(
             for lo, hi in zip(*robot.limits())
         ],
         "limits": dataclasses.asdict(system.limits),
-        **{key: value for kind in TERM_KINDS for key, value in kind.meta(system).items()},
+        **{key: value for kind in REPORTS for key, value in kind.meta(system).items()},
         **dataclasses.asdict(config),
         "potential": system.potential.kind,
         "maximize": system.potential.maximize,

@@ -26,7 +26,7 @@ import pinocchio as pin
 
 import virtualarm_pin.native as native
 from virtualarm_pin.config import SimConfig
-from virtualarm_pin.law.subsystem import TERM_KINDS
+from virtualarm_pin.law.subsystem import REPORTS
 from virtualarm_pin.law.terms import Kinematics
 from virtualarm_pin.system import VirtualArmSystem
 
@@ -176,7 +176,7 @@ def describe(system: VirtualArmSystem, config: SimConfig | None = None) -> dict[
         "loop_reason": reason or "",
         "plant": (config or SimConfig()).plant,
         "gravity_compensation": system.gravity_compensation,
-        **{kind.info_key: kind.info(system, H0) for kind in TERM_KINDS if kind.info_key},
+        **{kind.info_key: kind.info(system, H0) for kind in REPORTS if kind.info_key},
         **rank_analysis(system).to_json(),
         "tip_ranks": tip_analyses(system) if robot.is_tree else [],
     }

@@ -30,7 +30,7 @@ from typing import Any
 import numpy as np
 
 from virtualarm_pin.exceptions import ParameterError, ScenarioError, VirtualArmError
-from virtualarm_pin.law.subsystem import TERM_KINDS
+from virtualarm_pin.law.subsystem import REPORTS
 from virtualarm_pin.scenario import Scenario, tomllib
 from virtualarm_pin.tools.sweep_store import RESULTS, fingerprint, open_folder, write_results
 
@@ -247,7 +247,7 @@ def run_variant(
             tracking_rms=max((rms for rms, _ in summary.tracking.values()), default=float("nan")),
             tracking_max=max((worst for _, worst in summary.tracking.values()), default=float("nan")),
             time_to_1cm_s=time_to_reach(result),
-            **{key: value for kind in TERM_KINDS for key, value in kind.sweep_columns(summary.kinds).items()},
+            **{key: value for kind in REPORTS for key, value in kind.sweep_columns(summary.kinds).items()},
             final_q=result.q[-1].tolist(),
         )
     except VirtualArmError as exc:

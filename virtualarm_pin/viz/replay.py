@@ -28,7 +28,7 @@ import pinocchio as pin
 
 from virtualarm_pin.exceptions import VirtualArmError
 from virtualarm_pin.io.result import Result
-from virtualarm_pin.law.subsystem import TERM_KINDS
+from virtualarm_pin.law.subsystem import REPORTS
 
 FPS = 30
 #: Repetitions of the looping animation (meshcat plays it that many times, then stops).
@@ -170,7 +170,7 @@ class _Scenes:
 
     def __init__(self, vis, result: Result, robot) -> None:
         g = _meshcat().geometry
-        self.scenes = [scene for kind in TERM_KINDS if (scene := kind.scene(result, robot)) is not None]
+        self.scenes = [scene for kind in REPORTS if (scene := kind.scene(result, robot)) is not None]
         for scene in self.scenes:
             for path, solid, colour, opacity in scene.fixed:
                 material = g.MeshLambertMaterial(color=colour, opacity=opacity, transparent=True)
