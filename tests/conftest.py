@@ -139,3 +139,53 @@ def browser():
         browser = pw.chromium.launch(executable_path=CHROMIUM, args=ARGS, headless=True)
         yield browser
         browser.close()
+
+
+# -- markers: `pytest -m "not slow and not browser and not nodes"` is the fast part ---------------
+
+#: Modules every test of which is slow (whole runs of the CLI, servers, Dask, the comparison).
+SLOW_MODULES = {"test_compare", "test_interrupts", "test_live", "test_replay", "test_reproduce", "test_sweep"}
+#: Other tests of over about 3 s on 2 cores.
+SLOW_TESTS = {
+    "test_info_and_simulate_name_the_pairs",
+    "test_hands_pulled_onto_one_point_stay_apart_and_H_never_rises",
+    "test_the_srdf_pairs_are_those_pinocchio_keeps",
+    "test_the_repulsion_is_minus_the_gradient_of_its_energy",
+    "test_the_hand_goes_around_the_ball_and_H_never_rises",
+    "test_an_obstacle_on_a_path_pushes_as_one_built_where_it_is_then",
+    "test_the_clearance_asked_for_is_guaranteed_by_the_gain_chosen",
+    "test_a_run_with_an_obstacle_on_a_path_is_the_same_on_both_loops_and_not_certified",
+    "test_compiled_run_equals_the_python_run",
+    "test_cli_backend_option_and_info",
+    "test_the_workspace_sweep_with_limits_never_passes_a_limit",
+    "test_compiled_and_python_runs_follow_the_same_paths",
+    "test_fig3a_on_both_plants",
+    "test_a_run_is_the_same_on_both_loops",
+    "test_the_hand_comes_onto_the_plane_and_slides_on_it_toward_the_reach",
+    "test_the_hand_comes_onto_the_line",
+    "test_set_target_moves_the_plane_through_the_new_point",
+    "test_a_broken_scenario_ends_in_one_line_or_a_valid_run",
+}
+#: Modules about subsystem nodes (processes, sockets, keys).
+NODE_MODULES = {"test_nodes", "test_node_keys", "test_transport"}
+
+
+def pytest_configure(config):
+    for name, meaning in (
+        ("slow", "over about 3 s on 2 cores, or a module of whole CLI runs and servers"),
+        ("browser", "drives headless Chromium (Playwright)"),
+        ("nodes", "starts subsystem nodes in processes of their own"),
+    ):
+        config.addinivalue_line("markers", f"{name}: {meaning}")
+
+
+def pytest_collection_modifyitems(config, items):
+    for item in items:
+        module = item.module.__name__.rsplit(".", 1)[-1]
+        name = getattr(item, "originalname", item.name)
+        if "browser" in getattr(item, "fixturenames", ()):
+            item.add_marker(pytest.mark.browser)
+        if module in NODE_MODULES or "node" in name:
+            item.add_marker(pytest.mark.nodes)
+        if module in SLOW_MODULES or name in SLOW_TESTS:
+            item.add_marker(pytest.mark.slow)

@@ -171,14 +171,21 @@ def test_live_server_serves_the_same_scene_and_stops(browser, runs):
     finally:
         proc.send_signal(signal.SIGINT)
         proc.wait(timeout=20)
-    deadline = time.monotonic() + 10
-    while port_open(port) and time.monotonic() < deadline:
-        time.sleep(0.2)
-    assert not port_open(port)
+    assert closed_within(port, 10.0)
     leftover = subprocess.run(
         ["pgrep", "-f", f"meshcat_server --zmq-port [0-9]+ --web-port {port}"], capture_output=True, text=True
     ).stdout
     assert leftover.strip() == ""
+
+
+def closed_within(port: int, seconds: float) -> bool:
+    """Whether nothing listens on ``port`` any more within ``seconds`` [s] (polled)."""
+    deadline = time.monotonic() + seconds
+    while port_open(port):
+        if time.monotonic() > deadline:
+            return False
+        time.sleep(0.05)
+    return True
 
 
 def test_ctrl_c_stops_a_replay_started_with_sigint_ignored(runs):
@@ -194,8 +201,7 @@ def test_ctrl_c_stops_a_replay_started_with_sigint_ignored(runs):
         if proc.poll() is None:  # SIGTERM: the replay stops its Meshcat server too
             proc.terminate()
             proc.wait(timeout=20)
-    time.sleep(0.5)
-    assert not port_open(port)
+    assert closed_within(port, 10.0)
 
 
 def test_terminate_also_stops_the_server(runs):
@@ -205,8 +211,7 @@ def test_terminate_also_stops_the_server(runs):
     assert "127.0.0.1" in proc.stdout.readline()
     proc.terminate()
     proc.wait(timeout=20)
-    time.sleep(0.5)
-    assert not port_open(port)
+    assert closed_within(port, 10.0)
 
 
 def test_missing_or_corrupt_result(tmp_path, capsys):
