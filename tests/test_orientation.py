@@ -12,7 +12,7 @@ from conftest import close, random_q, robot, runs_agree
 from virtualarm_pin import native
 from virtualarm_pin.cli import main
 from virtualarm_pin.exceptions import ParameterError
-from virtualarm_pin.law.tasks import OrientationTask
+from virtualarm_pin.law.orientation import OrientationTask
 from virtualarm_pin.law.terms import Kinematics
 from virtualarm_pin.model.arms import VirtualArm
 from virtualarm_pin.sim.simulation import simulate

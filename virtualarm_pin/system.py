@@ -24,8 +24,8 @@ from virtualarm_pin.law.limits import LimitsConfig, TorqueLimiter
 from virtualarm_pin.law.multiplier import Multiplier
 from virtualarm_pin.law.plan import INSIDE
 from virtualarm_pin.law.potentials import Potential, PotentialContext, PotentialTerm, make_potential
+from virtualarm_pin.law.site import ArmSite
 from virtualarm_pin.law.subsystem import TASKS, TERM_KINDS, ResolvedArm, SubsystemSum
-from virtualarm_pin.law.tasks import ArmSite
 from virtualarm_pin.law.terms import Build, Term
 from virtualarm_pin.model.arms import VirtualArm
 from virtualarm_pin.model.placement import add_arm_frame, point_on_chain

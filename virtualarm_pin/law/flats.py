@@ -30,7 +30,8 @@ import pinocchio as pin
 
 from virtualarm_pin.checks import Check, as_vector, positive
 from virtualarm_pin.exceptions import ParameterError
-from virtualarm_pin.law.tasks import LWA, ArmSite, Task
+from virtualarm_pin.law.site import ArmSite
+from virtualarm_pin.law.tasks import LWA, Task
 from virtualarm_pin.law.terms import Field
 
 if TYPE_CHECKING:

@@ -29,7 +29,7 @@ from typing import Any, NamedTuple
 import numpy as np
 import pinocchio as pin
 
-from virtualarm_pin.law import flats, limits, obstacles, self_collision, tasks
+from virtualarm_pin.law import flats, limits, obstacles, orientation, relative, self_collision, tasks
 from virtualarm_pin.law.damping import Damping, mass_matrix
 from virtualarm_pin.law.feedforward import velocity_limits, velocity_scale, weighted_inverse
 from virtualarm_pin.law.hold import Held
@@ -41,7 +41,9 @@ from virtualarm_pin.law.tasks import Task
 from virtualarm_pin.law.terms import Combiner, Field, Kinematics, Report, Term, term_fields
 
 #: Every task kind by its name (the compiled side knows the same names or refuses them).
-TASKS: dict[str, type[Task]] = {cls.kind: cls for cls in (*tasks.KINDS, *flats.KINDS)}
+TASKS: dict[str, type[Task]] = {
+    cls.kind: cls for cls in (*tasks.KINDS, *orientation.KINDS, *relative.KINDS, *flats.KINDS)
+}
 #: Every kind of term, in the order their fields stand in the record (the compiled side has the same).
 TERM_KINDS: tuple[type[Term], ...] = (
     *TASKS.values(),
