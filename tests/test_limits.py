@@ -19,7 +19,8 @@ from conftest import close, runs_agree
 from virtualarm_pin import native
 from virtualarm_pin.cli import main
 from virtualarm_pin.exceptions import ParameterError
-from virtualarm_pin.law.limits import CONTINUATION, JointLimitBarrier, LimitsConfig, TorqueLimiter
+from virtualarm_pin.law.clamps import TorqueLimiter
+from virtualarm_pin.law.limits import CONTINUATION, JointLimitBarrier, LimitsConfig
 from virtualarm_pin.model.arms import VirtualArm
 from virtualarm_pin.model.planar import planar_n_urdf
 from virtualarm_pin.model.robot import load_robot

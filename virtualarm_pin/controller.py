@@ -32,7 +32,7 @@ from virtualarm_pin.checks import floats, rotation_of
 from virtualarm_pin.config import BACKENDS
 from virtualarm_pin.exceptions import NameNotFound, ParameterError
 from virtualarm_pin.io.record import Recorder
-from virtualarm_pin.law.limits import counts_meta
+from virtualarm_pin.law.clamps import counts_meta
 
 #: A :class:`~virtualarm_pin.system.VirtualArmSystem`, read by its attributes: system.py is the layer
 #: above, which makes controllers (docs/architecture.md), so this module does not import it.

@@ -19,8 +19,9 @@ import pinocchio as pin
 from virtualarm_pin.checks import axis_indices, unique
 from virtualarm_pin.controller import Controller
 from virtualarm_pin.exceptions import ParameterError, StabilityWarning
+from virtualarm_pin.law.clamps import TorqueLimiter
 from virtualarm_pin.law.damping import damping_of
-from virtualarm_pin.law.limits import LimitsConfig, TorqueLimiter
+from virtualarm_pin.law.limits import LimitsConfig
 from virtualarm_pin.law.multiplier import Multiplier
 from virtualarm_pin.law.plan import INSIDE
 from virtualarm_pin.law.potentials import Potential, PotentialContext, PotentialTerm, make_potential

@@ -12,9 +12,10 @@ so every task counts in E (eq. (13)) and H (eq. (11)) as it is.
 
 :class:`PointTask` is the paper's: :math:`e = X^* - X`, J the world-axis point Jacobian over the
 controlled axes (rows 0-2 of the frame's ``LOCAL_WORLD_ALIGNED`` Jacobian: Pinocchio's twist
-order is linear first). The other kinds stand in modules of their own beside this one. A new kind of task is one module (its :class:`Task` subclasses
-and their ``KINDS``), one entry in law/subsystem.py's ``TASKS``, one header in ``native/`` and
-one line in ``native/kinds.hpp``'s ``TASKS`` (or it is refused there by name).
+order is linear first). The other kinds stand in modules of their own beside this one. A new
+kind of task is one module (its :class:`Task` subclasses and their ``KINDS``), one entry in
+law/subsystem.py's ``TASKS``, one header in ``native/`` and one line in ``native/kinds.hpp``'s
+``TASKS`` (or it is refused there by name).
 
 Every task reads the kinematics already in a ``pinocchio.Data`` (``computeJointJacobians``
 done): a subsystem evaluates its task alone.

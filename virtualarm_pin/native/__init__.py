@@ -21,8 +21,8 @@ import numpy as np
 import pinocchio as pin
 
 from virtualarm_pin.config import SimConfig
+from virtualarm_pin.law.clamps import clamp_fields
 from virtualarm_pin.law.feedforward import velocity_limits
-from virtualarm_pin.law.limits import clamp_fields
 from virtualarm_pin.law.subsystem import KIND_FIELDS, TERM_KINDS, ResolvedArm, SubsystemSum
 
 #: A :class:`~virtualarm_pin.system.VirtualArmSystem`, read by its attributes: system.py is the layer

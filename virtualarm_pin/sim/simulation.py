@@ -35,7 +35,7 @@ from virtualarm_pin.exceptions import (
 )
 from virtualarm_pin.io.record import EnergyWatch, Recorder
 from virtualarm_pin.io.result import Result
-from virtualarm_pin.law.limits import TorqueLimiter, counts_meta
+from virtualarm_pin.law.clamps import TorqueLimiter, counts_meta
 from virtualarm_pin.law.subsystem import REPORTS, TERM_KINDS, ControlOutput
 from virtualarm_pin.sim.integrators import INTEGRATORS
 from virtualarm_pin.sim.rate_limit import fed_message, limit_of, warn_if_below
