@@ -22,12 +22,11 @@ from kinds import CASES, scenario
 
 from virtualarm_pin import native
 from virtualarm_pin.exceptions import StabilityWarning
-from virtualarm_pin.law.damping import Diagonal, Ratio
+from virtualarm_pin.law.damping import DAMPINGS
 from virtualarm_pin.law.subsystem import REPORTS, TERM_KINDS
 from virtualarm_pin.law.terms import Kinematics
 from virtualarm_pin.sim.simulation import simulate
 
-DAMPINGS = {"diagonal": Diagonal, "ratio": Ratio}
 KINDS = sorted(CASES)
 
 

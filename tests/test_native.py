@@ -22,6 +22,7 @@ from conftest import system_for as shared_system_for
 from virtualarm_pin import config, native
 from virtualarm_pin.exceptions import ParameterError, SimulationDiverged
 from virtualarm_pin.io.record import FIELDS
+from virtualarm_pin.law.damping import DAMPINGS
 from virtualarm_pin.law.multiplier import Multiplier
 from virtualarm_pin.law.paths import PATHS
 from virtualarm_pin.law.potentials import POTENTIALS, Potential
@@ -83,6 +84,7 @@ def test_every_registered_kind_is_compiled():
     assert set(names["integrator"]) == set(INTEGRATORS) == set(config.INTEGRATORS)
     assert set(names["joint"]) == set(JOINT_KINDS)
     assert set(names["path"]) == set(PATHS)
+    assert set(names["damping"]) == {"diagonal", "ratio"} == set(DAMPINGS)
     from virtualarm_pin.native import _native  # type: ignore[attr-defined]
 
     assert list(_native.RECORDED) == [f.name for f in FIELDS]

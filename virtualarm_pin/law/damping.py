@@ -48,7 +48,7 @@ from __future__ import annotations
 from abc import ABC, abstractmethod
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, replace
-from typing import TYPE_CHECKING, Any
+from typing import TYPE_CHECKING, Any, ClassVar
 
 import numpy as np
 import pinocchio as pin
@@ -72,6 +72,9 @@ LWA = pin.ReferenceFrame.LOCAL_WORLD_ALIGNED
 
 class Damping(ABC):
     """An arm's joint damping B^i (nv, nv) [N m s/rad]: symmetric positive semi-definite."""
+
+    #: the name of its kind (the compiled side knows the same names, or refuses them)
+    kind: ClassVar[str]
 
     #: the velocity indices B^i lands on (a tree: the arm's branch); None: every joint
     branch: tuple[int, ...] | None = None
@@ -110,6 +113,7 @@ class Diagonal(Damping):
     """``damping = [b_1, ..., b_m]``: the paper's constant diagonal B^i [N m s/rad]."""
 
     values: np.ndarray
+    kind: ClassVar[str] = "diagonal"
 
     def resolved(self, model: pin.Model, frame_id: int, tasks: Sequence[Task]) -> Diagonal:
         """Itself: a diagonal lands on the joints it names."""
@@ -129,7 +133,7 @@ class Diagonal(Damping):
 
     def compiled(self) -> dict[str, Any]:
         """Its diagonal [N m s/rad]."""
-        return {"kind": "diagonal", "diagonal": self.values}
+        return {"kind": self.kind, "diagonal": self.values}
 
     def describe(self) -> dict[str, Any]:
         """No ratio."""
@@ -151,6 +155,7 @@ class Ratio(Damping):
     floor: float = 0.5
     branch: tuple[int, ...] | None = None
     own: tuple[int, ...] | None = None
+    kind: ClassVar[str] = "ratio"
 
     @classmethod
     def from_table(cls, table: Mapping[str, Any], where: str) -> Ratio:
@@ -242,11 +247,15 @@ class Ratio(Damping):
     def compiled(self) -> dict[str, Any]:
         """Its ratio, floor, branch and own branch."""
         branch, own = list(self.branch or ()), list(self.own or ())
-        return {"kind": "ratio", "ratio": self.ratio, "floor": self.floor, "branch": branch, "own": own}
+        return {"kind": self.kind, "ratio": self.ratio, "floor": self.floor, "branch": branch, "own": own}
 
     def describe(self) -> dict[str, Any]:
         """Its ratio."""
         return {"damping_ratio": self.ratio}
+
+
+#: Every damping kind by its name (the compiled side knows the same names or refuses them).
+DAMPINGS: dict[str, type[Damping]] = {cls.kind: cls for cls in (Diagonal, Ratio)}
 
 
 def damping_of(value: Any, dof: int, where: str) -> Damping:

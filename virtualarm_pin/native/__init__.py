@@ -78,6 +78,8 @@ def why_unsupported(system: VirtualArmSystem, config: SimConfig | None = None) -
         if kind not in names["joint"]:
             return f"joint {model.names[j]!r} ({kind}) is not compiled"
     for arm in system.resolved:
+        if arm.damping.kind not in names["damping"]:
+            return f"damping {arm.damping.kind!r} (arm {arm.name!r}) is not compiled"
         for task in arm.tasks:
             if task.kind not in names["task"]:
                 return f"task {task.kind!r} (arm {arm.name!r}) is not compiled"
