@@ -144,3 +144,40 @@ def test_a_bad_flat_is_one_line_and_exit_2(tmp_path, capsys, target, stiffness, 
     assert main(["simulate", str(path), "--out", str(tmp_path / "r.npz"), "--quiet"]) == 2
     err = capsys.readouterr().err.strip().splitlines()
     assert len(err) == 1 and message in err[0], err
+
+
+def test_the_replay_draws_the_plane_through_the_arms_target(tmp_path, capsys):
+    from virtualarm_pin.law.flats import FlatReport
+
+    data = copy.deepcopy(CASES["plane"])
+    data["sim"] = {"duration": 0.05, "dt": 5e-4}
+    path = tmp_path / "plane.toml"
+    path.write_text(Scenario.from_dict(data).to_toml())
+    out, html = tmp_path / "r.npz", tmp_path / "r.html"
+    assert main(["simulate", str(path), "--out", str(out), "--html", str(html), "--quiet"]) == 0
+    from virtualarm_pin.io.result import Result
+
+    result = Result.load(out)
+    (flat,) = result.meta["flats"]
+    assert flat["arm"] == "hand" and flat["kind"] == "plane" and np.allclose(flat["normals"], [NORMAL])
+    scene = FlatReport.scene(result, result.robot())
+    ((name, sheet, _, _),) = scene.fixed
+    assert name == "flats/hand" and np.allclose(sheet.placement.rotation[:, 2], NORMAL)
+    assert abs(distance_to_plane(sheet.placement.translation)) < 1e-12
+    assert html.stat().st_size > 0
+
+
+def test_the_exported_replay_shows_the_plane(browser, tmp_path):
+    from test_replay import open_page
+
+    from virtualarm_pin.viz.replay import export_html
+
+    data = copy.deepcopy(CASES["plane"])
+    data["sim"] = {"duration": 0.05, "dt": 5e-4}
+    result = Scenario.from_dict(data).run()
+    page, errors = open_page(browser, export_html(result, tmp_path / "plane.html").as_uri())
+    assert errors == []
+    node = "viewer.scene_tree.find(['meshcat', 'flats', 'hand'])"
+    width = page.evaluate(f"() => {node}.find(['<object>']).object.geometry.parameters.width")
+    position = page.evaluate(f"() => {node}.object.position.toArray()")
+    assert width == pytest.approx(1.0) and np.allclose(position, result.X_target[0, 0], atol=1e-6)

@@ -32,7 +32,7 @@ from virtualarm_pin.checks import Check, as_vector, positive
 from virtualarm_pin.exceptions import ParameterError
 from virtualarm_pin.law.site import ArmSite
 from virtualarm_pin.law.tasks import LWA, Task
-from virtualarm_pin.law.terms import Field
+from virtualarm_pin.law.terms import Field, Report, Scene
 
 if TYPE_CHECKING:
     from virtualarm_pin.model.arms import VirtualArm
@@ -187,3 +187,49 @@ class LineTask(FlatTask):
 
 #: The task kinds of this module, in the order their fields stand in the record.
 KINDS = (PlaneTask, LineTask)
+#: How the replay draws a flat: a plane as a square of this side, a line as a rod this long [m].
+DRAWN = 1.0
+
+
+@dataclass(frozen=True)
+class Sheet:
+    """A thin box the replay draws a flat as: full sizes [m] and its world placement."""
+
+    dimensions: tuple[float, float, float]
+    placement: pin.SE3
+    shape: ClassVar[str] = "box"
+
+
+class FlatReport(Report):
+    """What the plane and line tasks report: their flats in a result's meta, drawn by the replay."""
+
+    kind: ClassVar[str] = "plane"  # and "line"
+
+    @classmethod
+    def meta(cls, system: Any) -> dict[str, Any]:
+        """Each flat: its arm, kind, point [m] and normals (``flats``); {} where there is none."""
+        flats = [
+            {"arm": arm.name, "kind": t.kind, "point": t.point.tolist(), "normals": t.normals.tolist()}
+            for arm in system.resolved
+            for t in arm.tasks
+            if isinstance(t, FlatTask)
+        ]
+        return {"flats": flats} if flats else {}
+
+    @classmethod
+    def scene(cls, result: Any, robot: Any) -> Scene | None:
+        """Each flat, translucent, centred on its arm's target at the start (the flat's nearest point)."""
+        flats = result.meta.get("flats", [])
+        if not flats:
+            return None
+        shapes = []
+        for flat in flats:
+            normals = np.array(flat["normals"])
+            along = normals[0] if len(normals) == 1 else np.cross(normals[0], normals[1])  # z of the sheet
+            centre = result.X_target[0, result.arm_names.index(flat["arm"])]
+            size = (DRAWN, DRAWN, 0.002) if len(normals) == 1 else (0.006, 0.006, DRAWN)
+            rotation = pin.Quaternion.FromTwoVectors(np.array([0.0, 0.0, 1.0]), along).matrix()
+            sheet = Sheet(size, pin.SE3(rotation, np.asarray(centre, dtype=float)))
+            shapes.append((f"flats/{flat['arm']}", sheet, 0x4C9BE8, 0.3))
+        names = [f["arm"] for f in flats]
+        return Scene(fixed=shapes, moving=[], show=lambda q, t: [], facts=lambda: {"flats": names})

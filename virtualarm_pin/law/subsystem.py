@@ -53,7 +53,7 @@ TERM_KINDS: tuple[type[Term], ...] = (
     *self_collision.KINDS,
 )
 #: What the kinds report beside their law (info, meta, replay, summary, sweep), in TERM_KINDS order.
-REPORTS: tuple[type[Report], ...] = (LimitsReport, ObstacleReport, SelfCollisionReport)
+REPORTS: tuple[type[Report], ...] = (flats.FlatReport, LimitsReport, ObstacleReport, SelfCollisionReport)
 #: The fields the kinds record, by name.
 KIND_FIELDS: dict[str, Field] = term_fields(TERM_KINDS)
 LWA = pin.ReferenceFrame.LOCAL_WORLD_ALIGNED
