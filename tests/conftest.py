@@ -165,6 +165,8 @@ SLOW_TESTS = {
     "test_the_hand_comes_onto_the_line",
     "test_set_target_moves_the_plane_through_the_new_point",
     "test_a_broken_scenario_ends_in_one_line_or_a_valid_run",
+    "test_the_live_page_drags_the_plane_and_the_hand_follows_it",
+    "test_the_replay_draws_the_plane_through_the_arms_target",
 }
 #: Modules about subsystem nodes (processes, sockets, keys).
 NODE_MODULES = {"test_nodes", "test_node_keys", "test_transport"}

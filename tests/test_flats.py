@@ -181,3 +181,23 @@ def test_the_exported_replay_shows_the_plane(browser, tmp_path):
     width = page.evaluate(f"() => {node}.find(['<object>']).object.geometry.parameters.width")
     position = page.evaluate(f"() => {node}.object.position.toArray()")
     assert width == pytest.approx(1.0) and np.allclose(position, result.X_target[0, 0], atol=1e-6)
+
+
+def test_the_live_page_drags_the_plane_and_the_hand_follows_it(tmp_path):
+    pytest.importorskip("viser", reason="the live session's extra: pip install '.[live]'")
+    from virtualarm_pin.live.session import LiveSession
+
+    data = copy.deepcopy(CASES["plane"])
+    light = {"spin": False, "fps": 5, "geometry": "collision", "announce": lambda line: None}
+    with LiveSession(Scenario.from_dict(data), record_dir=tmp_path, **light) as session:
+        assert "hand" in session.page.handles  # a plane's target can be set: it has a handle
+        reach = np.array([0.5, 0.2, 0.6])  # the other spring on the hand pulls it off the plane by
+        off = abs(distance_to_plane(reach)) * 40 / 340  # 40/(300 + 40) of the reach's distance
+        assert session.wait_for(lambda: session.last["t"] > 3.0, 60)
+        assert session.last["errors"][0] < off + 5e-3  # [m]: to the plane's nearest point
+        lower = np.array([0.0, 0.0, 0.35])
+        session.send(("target", "hand", lower.tolist(), None))
+        start = session.last["t"]
+        assert session.wait_for(lambda: session.last["t"] > start + 3.0, 60)
+        hand, off = session.last["X"][0], abs(distance_to_plane(reach, lower)) * 40 / 340
+        assert abs(distance_to_plane(hand, lower)) < off + 5e-3 and session.errors == []
