@@ -224,12 +224,29 @@ class FlatReport(Report):
             return None
         shapes = []
         for flat in flats:
-            normals = np.array(flat["normals"])
-            along = normals[0] if len(normals) == 1 else np.cross(normals[0], normals[1])  # z of the sheet
+            size, rotation = sheet_of(np.array(flat["normals"]))
             centre = result.X_target[0, result.arm_names.index(flat["arm"])]
-            size = (DRAWN, DRAWN, 0.002) if len(normals) == 1 else (0.006, 0.006, DRAWN)
-            rotation = pin.Quaternion.FromTwoVectors(np.array([0.0, 0.0, 1.0]), along).matrix()
             sheet = Sheet(size, pin.SE3(rotation, np.asarray(centre, dtype=float)))
             shapes.append((f"flats/{flat['arm']}", sheet, 0x4C9BE8, 0.3))
         names = [f["arm"] for f in flats]
         return Scene(fixed=shapes, moving=[], show=lambda q, t: [], facts=lambda: {"flats": names})
+
+    @classmethod
+    def attached(cls, system: Any) -> dict[str, list[tuple[str, tuple[float, float, float], np.ndarray]]]:
+        """Each flat as a sheet on its arm's target handle (dragging the handle moves the flat)."""
+        return {
+            arm.name: [("flat", *sheet_of(t.normals))]
+            for arm in system.resolved
+            for t in arm.tasks
+            if isinstance(t, FlatTask)
+        }
+
+
+def sheet_of(normals: np.ndarray) -> tuple[tuple[float, float, float], np.ndarray]:
+    """How a flat is drawn: its full sizes [m] and the rotation of its z onto the flat's axis.
+
+    A plane is a thin square about its normal, a line a thin rod along its direction.
+    """
+    along = normals[0] if len(normals) == 1 else np.cross(normals[0], normals[1])
+    size = (DRAWN, DRAWN, 0.002) if len(normals) == 1 else (0.006, 0.006, DRAWN)
+    return size, pin.Quaternion.FromTwoVectors(np.array([0.0, 0.0, 1.0]), along).matrix()

@@ -143,7 +143,7 @@ class Subsystem:
         self._constant = arm.damping.constant()
         self._tasks = arm.tasks
         if not self._tasks:
-            raise ValueError(f"arm {arm.name!r} has no task (every arm has its point task)")
+            raise ValueError(f"arm {arm.name!r} has no task (every arm has a position task)")
         self._first, self._rest = self._tasks[0], self._tasks[1:]
         # the other terms, after the tasks, in order, each with whether it is a guard (in U) and spread
         self._others = tuple((t, t.channel == "guard", t.spread) for t in arm.terms if t.channel != "task")

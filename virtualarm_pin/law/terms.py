@@ -363,3 +363,11 @@ class Report:
     def info_lines(cls, section: dict[str, Any]) -> list[str]:
         """What ``virtualarm info`` prints of its section."""
         return []
+
+    @classmethod
+    def attached(cls, system: Any) -> dict[str, list[tuple[str, tuple[float, float, float], np.ndarray]]]:
+        """Boxes the live page draws with an arm's target handle, by arm name; {} for none.
+
+        Each is (name, full sizes [m], world rotation (3, 3)), and moves with the handle.
+        """
+        return {}

@@ -25,6 +25,7 @@ import numpy as np
 import pinocchio as pin
 
 from virtualarm_pin.exceptions import ParameterError
+from virtualarm_pin.law.subsystem import REPORTS
 from virtualarm_pin.system import VirtualArmSystem
 
 #: How many snapshots the plots keep (about 10 s at 30 a second).
@@ -204,6 +205,10 @@ class LivePage:
             )
             handle.on_update(self._dropped(arm.name, handle, "target", oriented=rotation is not None))
             self.handles[arm.name] = handle
+            for report in REPORTS:  # what a kind draws with the handle (a plane's sheet)
+                for name, size, turn in report.attached(self.system).get(arm.name, []):
+                    path = f"/targets/{arm.name}/{name}"
+                    scene.add_box(path, color=colour, dimensions=size, opacity=0.3, wxyz=_wxyz(turn))
 
     def _obstacles(self) -> None:
         avoidance = self.system.avoidance
