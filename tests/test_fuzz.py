@@ -320,7 +320,7 @@ def yourdfpy_refuses(text: str) -> bool:
 
 def ours_refuses(text: str) -> bool:
     from virtualarm_pin.exceptions import RobotLoadError
-    from virtualarm_pin.model.robot import validate_urdf
+    from virtualarm_pin.model.sources import validate_urdf
 
     try:
         validate_urdf(text, "<fuzz>")
@@ -339,7 +339,7 @@ def test_the_urdf_check_refuses_whatever_yourdfpy_refuses(text):
 
 
 def test_the_urdf_check_accepts_what_yourdfpy_accepts_among_the_bundled_models():
-    from virtualarm_pin.model.robot import _erd_urdf, bundled_urdf_dir
+    from virtualarm_pin.model.sources import _erd_urdf, bundled_urdf_dir
 
     texts = [p.read_text() for p in sorted(bundled_urdf_dir().glob("*.urdf"))]
     texts += [_erd_urdf(name)[0].read_text() for name in ("panda", "ur5", "kinova")]

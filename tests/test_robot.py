@@ -16,7 +16,8 @@ from conftest import robot
 
 from virtualarm_pin.exceptions import ChainError, NameNotFound, RobotLoadError
 from virtualarm_pin.model.planar import planar3_urdf, planar_n_urdf
-from virtualarm_pin.model.robot import bundled_urdf_dir, load_robot
+from virtualarm_pin.model.robot import load_robot
+from virtualarm_pin.model.sources import bundled_urdf_dir
 
 TWO_LINK = """<robot name="two">
   <link name="base"/>
@@ -80,8 +81,9 @@ def test_bundled_names_resolve_after_a_plain_install(tmp_path):
         env={**os.environ, "VIRTUALARM_NO_NATIVE": "1"},  # no second compile: a Python-only install
     )
     code = (
-        "import virtualarm_pin.model.robot as r, virtualarm_pin.scenario as s; "
-        "rob = r.load_robot('planar5'); print(r.bundled_urdf_dir()); print(rob.dof); "
+        "import virtualarm_pin.model.robot as r, virtualarm_pin.model.sources as f; "
+        "import virtualarm_pin.scenario as s; "
+        "rob = r.load_robot('planar5'); print(f.bundled_urdf_dir()); print(rob.dof); "
         "sc = s.Scenario.load('paper:fig3a'); print(sc.data['robot']['urdf']); "
         "sc.data['sim'].update(duration=0.01); print(sc.run().meta['status'])"
     )

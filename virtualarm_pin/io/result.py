@@ -21,7 +21,8 @@ from virtualarm_pin.exceptions import ParameterError, VirtualArmError
 from virtualarm_pin.io.record import CONTRACT as ARRAYS
 from virtualarm_pin.io.record import OPTIONAL
 from virtualarm_pin.law.subsystem import REPORTS
-from virtualarm_pin.model.robot import BUNDLED, Robot, load_robot
+from virtualarm_pin.model.robot import Robot, load_robot
+from virtualarm_pin.model.sources import BUNDLED
 
 
 class ResultFileError(VirtualArmError):

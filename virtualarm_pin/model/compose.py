@@ -18,7 +18,7 @@ from lxml import etree
 
 from virtualarm_pin.checks import rotation_of
 from virtualarm_pin.exceptions import ParameterError, RobotLoadError
-from virtualarm_pin.model.robot import absolute_meshes, read_source, validate_urdf
+from virtualarm_pin.model.sources import absolute_meshes, read_source, validate_urdf
 
 #: The common link every part is fixed to.
 BASE = "base"

@@ -36,7 +36,8 @@ from lxml import etree
 
 from virtualarm_pin.config import SimConfig
 from virtualarm_pin.exceptions import ChainError, ParameterError, RobotLoadError
-from virtualarm_pin.model.robot import Robot, build_geometries, parse_xml, reduce_to_chain
+from virtualarm_pin.model.robot import Robot, build_geometries, reduce_to_chain
+from virtualarm_pin.model.sources import parse_xml
 
 #: A static geom of a plant's world: name, MuJoCo geom type, size (half extents) [m], position
 #: [m], quaternion (w, x, y, z) (what a term kind adds to the world, ``Term.world_geoms``).

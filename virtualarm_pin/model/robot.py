@@ -15,20 +15,17 @@ from __future__ import annotations
 
 import dataclasses
 import functools
-import importlib.resources
 import warnings
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
-from pathlib import Path
 
 import numpy as np
 import pinocchio as pin
-from lxml import etree
 
 from virtualarm_pin.exceptions import ChainError, NameNotFound, RobotLoadError
-from virtualarm_pin.model.urdf_check import check_urdf
-
-BUNDLED = ("planar3", "planar5")
+from virtualarm_pin.model.numbers import check_numbers
+from virtualarm_pin.model.sources import absolute_meshes, read_source, srdf_path, validate_urdf
+from virtualarm_pin.model.tips import pick_tips
 
 #: The 1-DoF joint types a chain may hold (Pinocchio's short names, less "JointModel"), with what
 #: users call them. The compiled loop knows the same names (``_native.JOINTS``; a test checks).
@@ -188,163 +185,6 @@ class Robot:
         return lower, upper
 
 
-def bundled_urdf_dir() -> Path:
-    """Folder of the bundled URDF files (inside the installed package, or the clone's urdf/)."""
-    packaged = Path(str(importlib.resources.files("virtualarm_pin"))) / "urdf"
-    if packaged.is_dir():
-        return packaged
-    return Path(__file__).resolve().parents[2] / "urdf"  # virtualarm_pin/model/robot.py -> the clone
-
-
-def erd_names() -> list[str]:
-    """Names of the example-robot-data models."""
-    from example_robot_data.robots_loader import ROBOTS
-
-    return sorted(ROBOTS)
-
-
-def _erd_urdf(name: str, fixed_base: bool = False) -> tuple[Path, list[Path]]:
-    """URDF path and package folder of ``erd:<name>``."""
-    try:
-        from example_robot_data.robots_loader import ROBOTS, getModelPath
-    except ImportError as exc:  # pragma: no cover - a base dependency
-        raise RobotLoadError(
-            "erd: models need example-robot-data-loaders (pip install example-robot-data-loaders)"
-        ) from exc
-    if name not in ROBOTS:
-        raise NameNotFound("example-robot-data model", name, ROBOTS, where=f"erd:{name}")
-    loader = ROBOTS[name]
-    if not loader.urdf_filename:
-        raise RobotLoadError(f"erd:{name} is described by SDF, not URDF; it cannot be loaded")
-    if loader.free_flyer and not fixed_base:
-        raise ChainError(
-            f"erd:{name} has a floating base (example-robot-data gives it a free-flyer root "
-            "joint); only fixed-base robots are supported: fixed_base = true loads it with its "
-            "base fixed"
-        )
-    relative = Path(loader.path) / loader.urdf_subpath / loader.urdf_filename
-    root = Path(getModelPath(str(relative)))
-    return root / relative, [(root / "../..").resolve(), root.resolve()]
-
-
-def _resolve_mesh(filename: str, base_dir: Path | None, package_dirs: list[Path]) -> Path | None:
-    """Absolute path of a URDF mesh file name, or None when no such file exists."""
-    if filename.startswith("package://"):
-        rest = filename[len("package://") :]
-        candidates = [d / rest for d in package_dirs]
-        package, _, inner = rest.partition("/")
-        candidates += [d / package / inner for d in package_dirs]
-    elif filename.startswith("file://"):
-        candidates = [Path(filename[len("file://") :])]
-    else:
-        path = Path(filename)
-        candidates = [path] if path.is_absolute() else [(base_dir or Path.cwd()) / path]
-    for candidate in candidates:
-        if candidate.is_file():
-            return candidate.resolve()
-    return None
-
-
-def absolute_meshes(
-    root: etree._Element, base_dir: Path | None, package_dirs: list[Path], source: str
-) -> str:
-    """URDF text for Pinocchio's geometry parser, mesh paths made absolute.
-
-    A missing mesh is dropped with a warning: it must not stop the dynamics.
-    """
-    root = etree.fromstring(etree.tostring(root))
-    for mesh in root.iter("mesh"):
-        filename = mesh.get("filename", "")
-        resolved = _resolve_mesh(filename, base_dir, package_dirs)
-        if resolved is None:
-            element = mesh.getparent().getparent()  # <visual> or <collision>
-            warnings.warn(f"{source}: mesh {filename!r} not found; that geometry is left out", stacklevel=4)
-            element.getparent().remove(element)
-        else:
-            outside = base_dir is not None and not resolved.is_relative_to(base_dir.resolve())
-            if outside and not filename.startswith("package://"):  # a package:// name is a package's
-                warnings.warn(
-                    f"{source}: mesh {filename!r} lies outside the robot's folder: "
-                    f"{resolved} (loaded, and embedded in --html replays)",
-                    stacklevel=4,
-                )
-            mesh.set("filename", str(resolved))
-    return etree.tostring(root, encoding="unicode")
-
-
-def parse_xml(
-    text: str | bytes, source: str, *, kind: str, root_tag: str, article: str = "a"
-) -> etree._Element:
-    """The XML root of a robot file of ``kind`` ("URDF", "MJCF"), checked; RobotLoadError if not.
-
-    Parsed with entity resolution, DTD loading and network access off (lxml's own defaults since
-    version 5, set here explicitly), and a file with a DOCTYPE is refused: a robot file needs none.
-    """
-    parser = etree.XMLParser(resolve_entities=False, load_dtd=False, no_network=True, huge_tree=False)
-    try:
-        root = etree.fromstring(text.encode() if isinstance(text, str) else text, parser)
-    except etree.XMLSyntaxError as exc:
-        raise RobotLoadError(f"{source}: malformed {kind} XML: {exc}") from None
-    if root.getroottree().docinfo.doctype:
-        raise RobotLoadError(f"{source}: {kind} files with a DOCTYPE are refused (a robot file needs none)")
-    if root.tag != root_tag:
-        raise RobotLoadError(
-            f"{source}: not {article} {kind} file (root element <{root.tag}>, not <{root_tag}>)"
-        )
-    return root
-
-
-def validate_urdf(text: str, source: str) -> etree._Element:
-    """Parse the URDF strictly and check its structure (:mod:`virtualarm_pin.model.urdf_check`)."""
-    root = parse_xml(text, source, kind="URDF", root_tag="robot")
-    check_urdf(root, source)
-    return root
-
-
-def read_source(source: str, fixed_base: bool = False) -> tuple[str, Path | None, list[Path], str]:
-    """URDF text, its folder, package folders and a display name for a robot source."""
-    if source.lstrip().startswith("<"):
-        return source, None, [], "<urdf string>"
-    if source.startswith("erd:"):
-        path, package_dirs = _erd_urdf(source[4:], fixed_base)
-        return path.read_text(), path.parent, package_dirs, source
-    if source in BUNDLED:
-        path = bundled_urdf_dir() / f"{source}.urdf"
-    else:
-        path = Path(source).expanduser()
-        if not path.is_file():
-            hint = (
-                f" (bundled models: {', '.join(BUNDLED)}; or erd:<name>)"
-                if "/" not in source and not path.suffix
-                else ""
-            )
-            raise RobotLoadError(f"URDF file {source!r} does not exist{hint}")
-    try:
-        text = path.read_text()
-    except (OSError, UnicodeDecodeError) as exc:
-        raise RobotLoadError(f"{source}: cannot read URDF file: {exc}") from None
-    parents = [path.parent.resolve(), *path.parent.resolve().parents]
-    return text, path.parent.resolve(), parents, source
-
-
-def _leaf_frames(model: pin.Model) -> list[str]:
-    """Body frames (links) that no other frame hangs from."""
-    parents = {f.parentFrame for f in model.frames}
-    return [
-        f.name
-        for i, f in enumerate(model.frames)
-        if i > 0 and f.type == pin.FrameType.BODY and i not in parents
-    ]
-
-
-def _frame_depth(model: pin.Model, frame_id: int) -> int:
-    depth = 0
-    while frame_id > 0:
-        frame_id = model.frames[frame_id].parentFrame
-        depth += 1
-    return depth
-
-
 def _locking(
     full: pin.Model, chain: set[int], lock: dict[str, float], fixed_base: bool, name: str
 ) -> tuple[list[int], np.ndarray, dict[str, float]]:
@@ -373,36 +213,6 @@ def _locking(
         if j not in fixed:
             locked[full.names[j]] = value
     return to_lock, q_ref, locked
-
-
-def _pick_tips(model: pin.Model, tip: str | None, tips: Sequence[str] | None, source: str) -> list[int]:
-    """Frame ids of the tips: ``tips`` (several chains) or the one of :func:`_pick_tip`."""
-    if tips is None:
-        return [_pick_tip(model, tip, source)]
-    if tip is not None:
-        raise ChainError(f"{source}: give tip or tips, not both")
-    if isinstance(tips, str) or not tips or len(set(tips)) != len(tips):
-        raise ChainError(f"{source}: tips must be a list of distinct frame names, got {tips!r}")
-    return [_pick_tip(model, name, f"{source}: tips") for name in tips]
-
-
-def _pick_tip(model: pin.Model, tip: str | None, source: str) -> int:
-    """Frame id of the tip: the named frame, or the chain's end when the tree does not branch."""
-    if tip is not None:
-        if not model.existFrame(tip):
-            raise NameNotFound("frame", tip, [f.name for f in model.frames], where=f"{source}: tip")
-        return model.getFrameId(tip)
-    leaves = _leaf_frames(model)
-    children = np.bincount(np.array(model.parents[1:], dtype=int), minlength=model.njoints)
-    if np.any(children > 1):
-        raise ChainError(
-            f"{source}: the robot branches (leaf links: {', '.join(leaves)}); name the end of "
-            'the chain with tip = "<frame>"'
-        )
-    if not leaves:
-        raise ChainError(f"{source}: the robot has no link to end a chain")
-    deepest = max(leaves, key=lambda name: _frame_depth(model, model.getFrameId(name)))
-    return model.getFrameId(deepest)
 
 
 def load_robot(
@@ -462,72 +272,7 @@ def load_robot(
         text=text,
         fixed_base=fixed_base,
     )
-    return robot if srdf is None else dataclasses.replace(robot, srdf=_srdf_path(srdf, source))
-
-
-def _srdf_path(srdf: str, source: str) -> str:
-    """The SRDF file ``srdf`` names ("erd": that of ``source``, an example-robot-data model).
-
-    Raises:
-        RobotLoadError: no such file; "erd" for another robot or a model without an SRDF.
-
-    """
-    if srdf == "erd":
-        if not source.startswith("erd:"):
-            raise RobotLoadError(
-                f'srdf = "erd" names an example-robot-data model\'s SRDF; {source} is not one'
-            )
-        from example_robot_data.robots_loader import ROBOTS
-
-        loader = ROBOTS[source[4:]]()
-        path = getattr(loader, "srdf_path", None)
-        if not path:
-            raise RobotLoadError(f"{source} comes without an SRDF")
-        return str(Path(path).resolve())
-    if not Path(srdf).is_file():
-        raise RobotLoadError(f"SRDF file {srdf!r} does not exist")
-    return srdf
-
-
-#: [m, kg]: the farthest a joint sits from its parent, and the heaviest body, that a robot file may
-#: give (a body 1e300 m away is a typo, and its mass matrix overflows).
-MAX_REACH = 1e4
-
-
-def _check_numbers(model: pin.Model, name: str) -> None:
-    """Every placement, inertia and limit of the chain finite and meaningful; RobotLoadError if not."""
-    for j in range(1, model.njoints):
-        joint = model.names[j]
-        inertia = model.inertias[j]
-        values = np.concatenate([[inertia.mass], inertia.lever, np.ravel(inertia.inertia)])
-        if not np.all(np.isfinite(values)) or inertia.mass < 0:
-            raise RobotLoadError(
-                f"{name}: the body moved by joint {joint!r} has a non-finite or negative inertia"
-            )
-        if not np.all(np.isfinite(model.jointPlacements[j].homogeneous)):
-            raise RobotLoadError(f"{name}: joint {joint!r} has a non-finite origin")
-        reach = float(np.linalg.norm(model.jointPlacements[j].translation))
-        if reach > MAX_REACH or max(abs(inertia.mass), np.abs(inertia.lever).max()) > MAX_REACH:
-            raise RobotLoadError(
-                f"{name}: joint {joint!r} (its body) sits {max(reach, np.abs(inertia.lever).max()):.3g} m "
-                f"from its parent or carries {inertia.mass:.3g} kg: more than {MAX_REACH:.0e} (a unit slip?)"
-            )
-        idx = model.joints[j].idx_q
-        lower, upper = model.lowerPositionLimit[idx], model.upperPositionLimit[idx]
-        if model.joints[j].nq == 1 and not lower <= upper:
-            raise RobotLoadError(
-                f"{name}: joint {joint!r} has its lower limit {lower:g} above its upper {upper:g}"
-            )
-    for frame in model.frames:
-        if not np.all(np.isfinite(frame.placement.homogeneous)):
-            raise RobotLoadError(f"{name}: frame {frame.name!r} has a non-finite placement")
-    mass = pin.crba(model, model.createData(), pin.neutral(model))
-    mass = np.triu(mass) + np.triu(mass, 1).T
-    if not np.all(np.isfinite(mass)):
-        raise RobotLoadError(f"{name}: the mass matrix is not finite (an inertia or a placement too large)")
-    if np.linalg.eigvalsh(mass).min() <= 1e-12 * max(np.abs(mass).max(), 1e-300):
-        weakest = model.names[int(np.argmin(np.diag(mass))) + 1]
-        raise RobotLoadError(f"{name}: the mass matrix is singular (joint {weakest!r} moves no inertia)")
+    return robot if srdf is None else dataclasses.replace(robot, srdf=srdf_path(srdf, source))
 
 
 def build_geometries(
@@ -574,7 +319,7 @@ def reduce_to_chain(
         mjcf_path: the file of an MJCF robot.
 
     """
-    tip_ids = _pick_tips(full, tip, tips, name)
+    tip_ids = pick_tips(full, tip, tips, name)
     chain = set()
     for tip_id in tip_ids:
         joint = full.frames[tip_id].parentJoint
@@ -588,7 +333,7 @@ def reduce_to_chain(
         raise RobotLoadError(f"{name}: Pinocchio cannot lock the joints off the chain: {exc}") from None
     if model.nv == 0:
         raise ChainError(f"{name}: no movable joint is left in the chain")
-    _check_numbers(model, name)
+    check_numbers(model, name)
 
     kinds = []
     for j in range(1, model.njoints):

@@ -1,0 +1,182 @@
+"""Where a robot's file comes from: a path, a URDF string, a bundled name or ``erd:<name>``.
+
+:func:`read_source` gives the URDF text and where its meshes are found; :func:`parse_xml` and
+:func:`validate_urdf` check it first (one line naming what is wrong); :func:`absolute_meshes`
+makes its mesh paths absolute; an SRDF is found beside an example-robot-data model.
+"""
+
+from __future__ import annotations
+
+import importlib.resources
+import warnings
+from pathlib import Path
+
+from lxml import etree
+
+from virtualarm_pin.exceptions import ChainError, NameNotFound, RobotLoadError
+from virtualarm_pin.model.urdf_check import check_urdf
+
+BUNDLED = ("planar3", "planar5")
+
+
+def bundled_urdf_dir() -> Path:
+    """Folder of the bundled URDF files (inside the installed package, or the clone's urdf/)."""
+    packaged = Path(str(importlib.resources.files("virtualarm_pin"))) / "urdf"
+    if packaged.is_dir():
+        return packaged
+    return Path(__file__).resolve().parents[2] / "urdf"  # virtualarm_pin/model/robot.py -> the clone
+
+
+def erd_names() -> list[str]:
+    """Names of the example-robot-data models."""
+    from example_robot_data.robots_loader import ROBOTS
+
+    return sorted(ROBOTS)
+
+
+def _erd_urdf(name: str, fixed_base: bool = False) -> tuple[Path, list[Path]]:
+    """URDF path and package folder of ``erd:<name>``."""
+    try:
+        from example_robot_data.robots_loader import ROBOTS, getModelPath
+    except ImportError as exc:  # pragma: no cover - a base dependency
+        raise RobotLoadError(
+            "erd: models need example-robot-data-loaders (pip install example-robot-data-loaders)"
+        ) from exc
+    if name not in ROBOTS:
+        raise NameNotFound("example-robot-data model", name, ROBOTS, where=f"erd:{name}")
+    loader = ROBOTS[name]
+    if not loader.urdf_filename:
+        raise RobotLoadError(f"erd:{name} is described by SDF, not URDF; it cannot be loaded")
+    if loader.free_flyer and not fixed_base:
+        raise ChainError(
+            f"erd:{name} has a floating base (example-robot-data gives it a free-flyer root "
+            "joint); only fixed-base robots are supported: fixed_base = true loads it with its "
+            "base fixed"
+        )
+    relative = Path(loader.path) / loader.urdf_subpath / loader.urdf_filename
+    root = Path(getModelPath(str(relative)))
+    return root / relative, [(root / "../..").resolve(), root.resolve()]
+
+
+def _resolve_mesh(filename: str, base_dir: Path | None, package_dirs: list[Path]) -> Path | None:
+    """Absolute path of a URDF mesh file name, or None when no such file exists."""
+    if filename.startswith("package://"):
+        rest = filename[len("package://") :]
+        candidates = [d / rest for d in package_dirs]
+        package, _, inner = rest.partition("/")
+        candidates += [d / package / inner for d in package_dirs]
+    elif filename.startswith("file://"):
+        candidates = [Path(filename[len("file://") :])]
+    else:
+        path = Path(filename)
+        candidates = [path] if path.is_absolute() else [(base_dir or Path.cwd()) / path]
+    for candidate in candidates:
+        if candidate.is_file():
+            return candidate.resolve()
+    return None
+
+
+def absolute_meshes(
+    root: etree._Element, base_dir: Path | None, package_dirs: list[Path], source: str
+) -> str:
+    """URDF text for Pinocchio's geometry parser, mesh paths made absolute.
+
+    A missing mesh is dropped with a warning: it must not stop the dynamics.
+    """
+    root = etree.fromstring(etree.tostring(root))
+    for mesh in root.iter("mesh"):
+        filename = mesh.get("filename", "")
+        resolved = _resolve_mesh(filename, base_dir, package_dirs)
+        if resolved is None:
+            element = mesh.getparent().getparent()  # <visual> or <collision>
+            warnings.warn(f"{source}: mesh {filename!r} not found; that geometry is left out", stacklevel=4)
+            element.getparent().remove(element)
+        else:
+            outside = base_dir is not None and not resolved.is_relative_to(base_dir.resolve())
+            if outside and not filename.startswith("package://"):  # a package:// name is a package's
+                warnings.warn(
+                    f"{source}: mesh {filename!r} lies outside the robot's folder: "
+                    f"{resolved} (loaded, and embedded in --html replays)",
+                    stacklevel=4,
+                )
+            mesh.set("filename", str(resolved))
+    return etree.tostring(root, encoding="unicode")
+
+
+def parse_xml(
+    text: str | bytes, source: str, *, kind: str, root_tag: str, article: str = "a"
+) -> etree._Element:
+    """The XML root of a robot file of ``kind`` ("URDF", "MJCF"), checked; RobotLoadError if not.
+
+    Parsed with entity resolution, DTD loading and network access off (lxml's own defaults since
+    version 5, set here explicitly), and a file with a DOCTYPE is refused: a robot file needs none.
+    """
+    parser = etree.XMLParser(resolve_entities=False, load_dtd=False, no_network=True, huge_tree=False)
+    try:
+        root = etree.fromstring(text.encode() if isinstance(text, str) else text, parser)
+    except etree.XMLSyntaxError as exc:
+        raise RobotLoadError(f"{source}: malformed {kind} XML: {exc}") from None
+    if root.getroottree().docinfo.doctype:
+        raise RobotLoadError(f"{source}: {kind} files with a DOCTYPE are refused (a robot file needs none)")
+    if root.tag != root_tag:
+        raise RobotLoadError(
+            f"{source}: not {article} {kind} file (root element <{root.tag}>, not <{root_tag}>)"
+        )
+    return root
+
+
+def validate_urdf(text: str, source: str) -> etree._Element:
+    """Parse the URDF strictly and check its structure (:mod:`virtualarm_pin.model.urdf_check`)."""
+    root = parse_xml(text, source, kind="URDF", root_tag="robot")
+    check_urdf(root, source)
+    return root
+
+
+def read_source(source: str, fixed_base: bool = False) -> tuple[str, Path | None, list[Path], str]:
+    """URDF text, its folder, package folders and a display name for a robot source."""
+    if source.lstrip().startswith("<"):
+        return source, None, [], "<urdf string>"
+    if source.startswith("erd:"):
+        path, package_dirs = _erd_urdf(source[4:], fixed_base)
+        return path.read_text(), path.parent, package_dirs, source
+    if source in BUNDLED:
+        path = bundled_urdf_dir() / f"{source}.urdf"
+    else:
+        path = Path(source).expanduser()
+        if not path.is_file():
+            hint = (
+                f" (bundled models: {', '.join(BUNDLED)}; or erd:<name>)"
+                if "/" not in source and not path.suffix
+                else ""
+            )
+            raise RobotLoadError(f"URDF file {source!r} does not exist{hint}")
+    try:
+        text = path.read_text()
+    except (OSError, UnicodeDecodeError) as exc:
+        raise RobotLoadError(f"{source}: cannot read URDF file: {exc}") from None
+    parents = [path.parent.resolve(), *path.parent.resolve().parents]
+    return text, path.parent.resolve(), parents, source
+
+
+def srdf_path(srdf: str, source: str) -> str:
+    """The SRDF file ``srdf`` names ("erd": that of ``source``, an example-robot-data model).
+
+    Raises:
+        RobotLoadError: no such file; "erd" for another robot or a model without an SRDF.
+
+    """
+    if srdf == "erd":
+        if not source.startswith("erd:"):
+            raise RobotLoadError(
+                f'srdf = "erd" names an example-robot-data model\'s SRDF; {source} is not one'
+            )
+        from example_robot_data.robots_loader import ROBOTS
+
+        loader = ROBOTS[source[4:]]()
+        path = getattr(loader, "srdf_path", None)
+        if not path:
+            raise RobotLoadError(f"{source} comes without an SRDF")
+        return str(Path(path).resolve())
+    if not Path(srdf).is_file():
+        raise RobotLoadError(f"SRDF file {srdf!r} does not exist")
+    return srdf
