@@ -14,8 +14,9 @@ import time
 import warnings
 from collections.abc import Sequence
 from pathlib import Path
-from typing import Any, NoReturn
+from typing import Any
 
+from virtualarm_pin.cli_args import EXIT_USAGE, build_parser
 from virtualarm_pin.exceptions import (
     Interrupted,
     ParameterError,
@@ -28,14 +29,7 @@ from virtualarm_pin.law.subsystem import REPORTS
 from virtualarm_pin.scenario import Scenario
 from virtualarm_pin.tools.analysis import describe
 
-EXIT_USAGE = 2
 EXIT_NO_NODES = 3
-
-
-class _Parser(argparse.ArgumentParser):
-    def error(self, message: str) -> NoReturn:
-        """One line instead of usage plus message."""
-        self.exit(EXIT_USAGE, f"{self.prog}: error: {message} (see {self.prog} --help)\n")
 
 
 def _progress_printer(label: str):
@@ -376,135 +370,23 @@ def _show_warning(message, category, filename, lineno, file=None, line=None) -> 
     print(f"virtualarm: warning: {message}", file=sys.stderr)
 
 
-def _add_simulate(commands: Any) -> None:
-    """The ``simulate`` command and its options."""
-    simulate = commands.add_parser("simulate", help="run a scenario in closed loop")
-    simulate.add_argument("scenario", help="scenario file (TOML) or paper:<name>")
-    simulate.add_argument("--out", required=True, help="result file to write (.npz)")
-    simulate.add_argument("--html", help="also write a self-contained replay (.html)")
-    simulate.add_argument("--quiet", action="store_true", help="no progress line")
-    simulate.add_argument(
-        "--compress", action="store_true", help="compress the result file (smaller, slower to write)"
-    )
-    simulate.add_argument(
-        "--backend",
-        choices=["auto", "native", "python"],
-        help="the compiled loop or the Python reference (default: the scenario's [sim] backend, auto)",
-    )
-    simulate.add_argument(
-        "--plant",
-        choices=["pinocchio", "mujoco"],
-        help="what simulates the robot (default: the scenario's [sim] plant, pinocchio)",
-    )
-    simulate.add_argument(
-        "--nodes",
-        choices=["spawn", "external"],
-        help="every subsystem in its own process: spawned here, or started by hand",
-    )
-    simulate.add_argument(
-        "--bind",
-        help="plant endpoint (default: spawned nodes unix:// datagrams in a private folder, external "
-        "ones tcp://127.0.0.1:<free port>); binding another address exposes the plant to that network",
-    )
-    simulate.add_argument(
-        "--kill",
-        action="append",
-        metavar="NAME@SECONDS",
-        help="kill that node's process at that simulated time (fault injection)",
-    )
-    simulate.add_argument("--deadline", type=float, default=0.1, help="step deadline for nodes [s]")
-    simulate.add_argument("--keys", help="key set folder for nodes over TCP (virtualarm keys DIR writes one)")
-    simulate.add_argument(
-        "--insecure", action="store_true", help="let TCP nodes join without keys (anyone reaching the port)"
-    )
-    simulate.set_defaults(handler=_simulate)
-
-
-def _add_live(commands: Any) -> None:
-    """The ``live`` command's arguments (docs/live.md)."""
-    live = commands.add_parser("live", help="run a scenario in real time, driven by hand in the browser")
-    live.add_argument("scenario", help="scenario file (TOML) or paper:<name>")
-    live.add_argument("--plant", choices=["pinocchio", "mujoco"], help="the plant (default: the scenario's)")
-    live.add_argument(
-        "--backend", choices=["auto", "native", "python"], default="auto", help="the law's code"
-    )
-    live.add_argument("--port", type=int, default=0, help="web port on 127.0.0.1 (default: a free one)")
-    live.add_argument("--record-dir", default=".", help="where recordings are written (default: here)")
-    live.add_argument(
-        "--sleep",
-        action="store_true",
-        help="sleep between steps instead of spinning (a core less, more misses)",
-    )
-    live.add_argument(
-        "--geometry",
-        choices=["visual", "collision"],
-        default="visual",
-        help="draw the robot's visual meshes or its collision bodies (fewer triangles: software WebGL)",
-    )
-    live.add_argument(
-        "--nodes",
-        choices=["spawn"],
-        help="each arm on a node process of its own (the page kills and restarts them)",
-    )
-    live.add_argument("--fps", type=float, default=30.0, help="page redraws per second (default 30)")
-    live.add_argument("--seconds", type=float, default=None, help=argparse.SUPPRESS)  # tests
-    live.set_defaults(handler=_live)
-
-
-def build_parser() -> argparse.ArgumentParser:
-    """The argument parser of ``virtualarm``."""
-    parser = _Parser(
-        prog="virtualarm",
-        description="Distributed feedback control of redundant "
-        "arms with virtual arms (Tsuji et al.), on Pinocchio.",
-    )
-    commands = parser.add_subparsers(dest="command", required=True, parser_class=_Parser)
-    _add_simulate(commands)
-    info = commands.add_parser("info", help="the chain, its frames, the arms and the rank of J_v")
-    info.add_argument("scenario", help="scenario file (TOML) or paper:<name>")
-    info.add_argument("--json", action="store_true", help="one JSON object on stdout")
-    info.set_defaults(handler=_info)
-    node = commands.add_parser("node", help="run one subsystem for a plant (see simulate --nodes)")
-    node.add_argument("scenario", help="scenario file (TOML) or paper:<name>")
-    node.add_argument("--arm", required=True, help="the arm this node computes")
-    node.add_argument(
-        "--connect", required=True, help="the plant's endpoint: tcp://127.0.0.1:5555 or unix:///FOLDER"
-    )
-    node.add_argument("--keys", help="key set folder (plant.key and the nodes' pair) for a TCP plant")
-    node.add_argument("--insecure", action="store_true", help="join a TCP plant that runs without keys")
-    node.set_defaults(handler=_node)
-    keys = commands.add_parser("keys", help="write a key set for nodes over TCP (CURVE)")
-    keys.add_argument("folder", help="a new folder (or one without a key set)")
-    keys.set_defaults(handler=_keys)
-    replay = commands.add_parser("replay", help="replay a result in the browser (Meshcat)")
-    replay.add_argument("run", help="result file (.npz)")
-    replay.add_argument("--html", help="write a self-contained HTML file instead of serving")
-    replay.add_argument("--port", type=int, default=0, help="web port on 127.0.0.1 (default: a free one)")
-    replay.add_argument("--seconds", type=float, default=None, help=argparse.SUPPRESS)  # tests
-    replay.set_defaults(handler=_replay)
-    _add_live(commands)
-    sweep = commands.add_parser("sweep", help="many runs of a base scenario on Dask")
-    sweep.add_argument("sweep", help="sweep file (TOML)")
-    sweep.add_argument("--out", required=True, help="folder for results.parquet")
-    sweep.add_argument("--scheduler", help="tcp://HOST:PORT of a running Dask scheduler (default: local)")
-    sweep.add_argument("--workers", type=int, help="local worker processes (default: one per core)")
-    sweep.add_argument("--resume", action="store_true", help="skip the runs already in --out")
-    sweep.add_argument("--overwrite", action="store_true", help="replace what --out holds")
-    sweep.set_defaults(handler=_sweep)
-    plot = commands.add_parser("plot", help="draw a result file (stick diagram where planar, histories)")
-    plot.add_argument("run", help="result file (.npz)")
-    plot.add_argument("--out", required=True, help="image to write (.png)")
-    plot.set_defaults(handler=_plot)
-    reproduce = commands.add_parser("reproduce", help="re-run the paper's experiments and draw them")
-    reproduce.add_argument("--out", required=True, help="folder for the figures, runs and summary.json")
-    reproduce.add_argument("--workers", type=int, default=2, help="processes to run in (default 2)")
-    reproduce.set_defaults(handler=_reproduce)
-    return parser
+#: Each command's function (cli_args.py's parser dispatches to them).
+HANDLERS = {
+    "simulate": _simulate,
+    "info": _info,
+    "node": _node,
+    "keys": _keys,
+    "replay": _replay,
+    "live": _live,
+    "sweep": _sweep,
+    "plot": _plot,
+    "reproduce": _reproduce,
+}
 
 
 def main(argv: Sequence[str] | None = None) -> int:
     """Run the command line; return the exit status."""
-    args = build_parser().parse_args(argv)
+    args = build_parser(HANDLERS).parse_args(argv)
     with warnings.catch_warnings():
         warnings.showwarning = _show_warning
         try:
