@@ -133,11 +133,15 @@ def test_the_tasks_are_the_kinds_they_say():
         ),
         ({"plane": {"point": [0, 0, 0.4], "normal": [0, 0, 1]}}, [1.0, 2.0, 3.0], "stiffness"),
         ({"wall": {"point": [0, 0, 0.4]}}, 100.0, "a target table needs one of the keys"),
+        ({"plane": {"point": [0, 0, 0.4], "normal": [0, 0, 1]}}, 100.0, "approach"),
     ],
 )
 def test_a_bad_flat_is_one_line_and_exit_2(tmp_path, capsys, target, stiffness, message):
     data = copy.deepcopy(CASES["plane"])
     data["arms"][0].update(target=target, stiffness=stiffness)
+    if message == "approach":
+        data["arms"][0]["approach"] = {"speed": 0.2}
+        message = "approach: is for a point target: this one is a plane"
     data["sim"] = {"duration": 0.01}
     path = tmp_path / "flat.toml"
     path.write_text(Scenario.from_dict(data).to_toml())

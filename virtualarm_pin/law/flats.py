@@ -53,8 +53,7 @@ class FlatTask(Task):
     target_key: ClassVar[str] = "position"
     follows_state: ClassVar[bool] = True  # its target shown is the nearest point of the flat
     fields: ClassVar[tuple[Field, ...]] = (Field("X_target", ("n", 3), "their targets [m]", target=True),)
-    #: the key of its target table, and the name of the flat's vector in it
-    table: ClassVar[str]
+    #: the name of the flat's vector in its target table (the table's key is its one ``claims``)
     vector: ClassVar[str]
     point: np.ndarray = dataclasses.field(default_factory=lambda: np.zeros(3))
     normals: np.ndarray = dataclasses.field(default_factory=lambda: np.eye(3)[2:])
@@ -109,14 +108,14 @@ class FlatTask(Task):
                 vector, a stiffness not one positive number, an approach.
 
         """
-        table = arm.target
-        if not (isinstance(table, Mapping) and cls.table in table):
+        table, key = arm.target, cls.claims[0]
+        if not (isinstance(table, Mapping) and key in table):
             return None
         where = f"{site.place}.target"
-        if set(table) != {cls.table}:
-            raise ParameterError(where, f"a {cls.table} target has the key {cls.table} alone")
-        flat = table[cls.table]
-        where = f"{where}.{cls.table}"
+        if set(table) != {key}:
+            raise ParameterError(where, f"a {key} target has the key {key} alone")
+        flat = table[key]
+        where = f"{where}.{key}"
         if not isinstance(flat, Mapping) or set(flat) != {"point", cls.vector}:
             raise ParameterError(where, f"must be a table {{ point = [x, y, z], {cls.vector} = [x, y, z] }}")
         point, vector = (_three(flat[key], f"{where}.{key}") for key in ("point", cls.vector))
@@ -125,7 +124,7 @@ class FlatTask(Task):
             raise ParameterError(f"{where}.{cls.vector}", f"must not be zero, got {vector.tolist()}")
         if arm.approach:
             raise ParameterError(
-                f"{site.place}.approach", f"is for a point target: this one is a {cls.table}"
+                f"{site.place}.approach", f"is for a point target: this one is a {key}"
             )
         stiffness = as_vector(arm.stiffness, 1)
         weight = positive(stiffness, 1, f"{site.place}.stiffness", "stiffness", "N/m")
@@ -155,7 +154,6 @@ class PlaneTask(FlatTask):
     """The arm's point kept on a plane: one row, its unit normal."""
 
     kind: ClassVar[str] = "plane"
-    table: ClassVar[str] = "plane"
     claims: ClassVar[tuple[str, ...]] = ("plane",)
     vector: ClassVar[str] = "normal"
     keys: ClassVar[dict[str, Check]] = {}
@@ -171,7 +169,6 @@ class LineTask(FlatTask):
     """The arm's point kept on a line: two rows, unit vectors normal to its direction."""
 
     kind: ClassVar[str] = "line"
-    table: ClassVar[str] = "line"
     claims: ClassVar[tuple[str, ...]] = ("line",)
     vector: ClassVar[str] = "direction"
     keys: ClassVar[dict[str, Check]] = {}
