@@ -20,6 +20,7 @@ from virtualarm_pin.checks import available_memory
 from virtualarm_pin.exceptions import ParameterError, VirtualArmError
 from virtualarm_pin.io.record import CONTRACT as ARRAYS
 from virtualarm_pin.io.record import OPTIONAL
+from virtualarm_pin.io.summary import Summary
 from virtualarm_pin.law.subsystem import REPORTS
 from virtualarm_pin.model.robot import Robot, load_robot
 from virtualarm_pin.model.sources import BUNDLED
@@ -27,123 +28,6 @@ from virtualarm_pin.model.sources import BUNDLED
 
 class ResultFileError(VirtualArmError):
     """A result file that is missing, not an .npz, or lacks a contract array."""
-
-
-@dataclass(frozen=True)
-class Summary:
-    """The numbers a run is judged by.
-
-    Attributes:
-        final_error: distance of each arm to its target at the end, over its axes [m].
-        final_rotation_error: each arm's orientation error at the end [rad] (NaN: position only).
-        tracking: for each arm whose target moves, (RMS, max) of its position error over the
-            samples while it moves [m]. With a moving target H is no certificate.
-        H_start, H_end: the energy function at t = 0 and at the end [J].
-        H_max_rise: largest single-step rise of H over every step of the run (recorded or not),
-            relative to |H(0)| [-].
-        H_cumulative_rise: the sum of all rises of H over every step, relative to |H(0)| [-].
-        certified: False where the potential is maximised, a target moves or a torque clamp
-            acted (the proof covers none of them); None where the result file does not say.
-        not_certified_because: why not, as the run found it.
-        tracking_rotation: for each arm whose target orientation moves, (RMS, max) of its
-            rotation error R_err while it moves [rad].
-        wall_s: wall time of the run [s] (0 when unknown).
-        backend: "native" (the compiled loop) or "python" ("" when unknown).
-        backend_reason: why the Python loop ran ("" for the compiled one).
-        plant: what simulated the robot ("pinocchio" or "mujoco").
-        clamped: per joint where a torque clamp acted, (effort steps, rate steps).
-        clamp_rate_work: the energy the rate clamp fed into the loop [J] (NaN: no rate limit).
-        nodes_open: the run's TCP nodes joined without keys (``--insecure``).
-        certified_from: where H certifies the run from a time on (its approaches arrived): that
-            time [s] and the largest single-step rise of H since, relative to |H| then [-].
-        beyond_limits: per joint that went beyond a position limit, how many samples did.
-        kinds: each kind's values (:meth:`~virtualarm_pin.law.terms.Term.summarize`), by name.
-
-    """
-
-    arm_names: tuple[str, ...]
-    final_error: tuple[float, ...]
-    H_start: float
-    H_end: float
-    H_max_rise: float
-    certified: bool | None
-    wall_s: float
-    backend: str = ""
-    backend_reason: str = ""
-    plant: str = "pinocchio"
-    final_rotation_error: tuple[float, ...] = ()
-    H_cumulative_rise: float = float("nan")
-    tracking: dict[str, tuple[float, float]] = field(default_factory=dict)
-    clamped: dict[str, tuple[int, int]] = field(default_factory=dict)
-    beyond_limits: dict[str, int] = field(default_factory=dict)
-    kinds: dict[str, Any] = field(default_factory=dict)
-    not_certified_because: tuple[str, ...] = ()
-    clamp_rate_work: float = float("nan")
-    nodes_open: bool = False
-    certified_from: tuple[float, float] | None = None
-    tracking_rotation: dict[str, tuple[float, float]] = field(default_factory=dict)
-
-    def _certificate_lines(self) -> list[str]:
-        """Why H is no certificate of the run, with the reasons as the run found them."""
-        if self.certified is None:
-            return ["  (whether H certifies this run is unknown: its result file does not say)"]
-        if self.certified:
-            return []
-        reasons = "; ".join(self.not_certified_because) or "the reason is not recorded"
-        if self.certified_from is not None:
-            when, rise = self.certified_from
-            return [
-                f"  (H certifies the run from t = {when:.4g} s on, once the approach arrived "
-                f"({reasons}): its largest single-step rise since then {rise:.3g} x H then)"
-            ]
-        measure = (
-            ": the tracking errors above are the measure"
-            if self.tracking or self.tracking_rotation
-            else ": H is monitored, the energy argument does not cover it"
-        )
-        return [f"  (H is no certificate of this run: {reasons}{measure})"]
-
-    def lines(self) -> list[str]:
-        """Human-readable lines of the summary."""
-        rotation = self.final_rotation_error or (float("nan"),) * len(self.arm_names)
-        out = [
-            f"  {name:<24s} final error {err * 1000:10.3f} mm"
-            + (f", {angle:.4f} rad" if angle == angle else "")
-            for name, err, angle in zip(self.arm_names, self.final_error, rotation)
-        ]
-        for name, (rms, worst) in self.tracking.items():
-            out.append(
-                f"  {name:<24s} tracking a moving target: RMS {rms * 1000:.3f} mm, max {worst * 1000:.3f} mm"
-            )
-        for name, (rms, worst) in self.tracking_rotation.items():
-            out.append(f"  {name:<24s} tracking a moving orientation: RMS {rms:.4f} rad, max {worst:.4f} rad")
-        out.append(
-            f"  H: start {self.H_start:.6g} J, end {self.H_end:.6g} J, "
-            f"largest single-step rise {self.H_max_rise:.3g} x H(0), "
-            f"all rises together {self.H_cumulative_rise:.3g} x H(0)"
-        )
-        for kind in REPORTS:
-            out += kind.summary_lines(self.kinds)
-        if self.beyond_limits:
-            listing = ", ".join(f"{name} {count}" for name, count in self.beyond_limits.items())
-            out.append(f"  samples beyond a joint limit: {listing}")
-        if self.clamped:
-            listing = ", ".join(f"{name} {e}/{r}" for name, (e, r) in self.clamped.items())
-            out.append(f"  torque clamp acted (steps, effort/rate): {listing}")
-            if self.clamp_rate_work == self.clamp_rate_work:
-                out.append(
-                    f"  the rate clamp fed {self.clamp_rate_work:.4g} J into the loop "
-                    f"(H(0) {self.H_start:.4g} J)"
-                )
-        out += self._certificate_lines()
-        if self.nodes_open:
-            out.append("  (the nodes' TCP endpoint was open, --insecure: anyone who reached it could join)")
-        loop = f" ({self.backend} loop)" if self.backend else ""
-        if self.backend == "python" and self.backend_reason:
-            loop = f" (python loop: {self.backend_reason})"
-        plant = f" on the {self.plant} plant" if self.plant != "pinocchio" else ""
-        out.append(f"  wall time {self.wall_s:.2f} s{loop}{plant}")
-        return out
 
 
 #: The largest member of a result file read [bytes]: 16 GB of samples is not a result of this machine.

@@ -32,7 +32,8 @@ from virtualarm_pin.live.pacing import SPIN, Pacer
 from virtualarm_pin.live.plant import PLANTS
 from virtualarm_pin.live.recording import Recording
 from virtualarm_pin.scenario import Scenario
-from virtualarm_pin.sim.simulation import clamp_meta, recorded_result
+from virtualarm_pin.sim.outcome import recorded_result
+from virtualarm_pin.sim.simulation import clamp_meta
 
 #: How many snapshots the loop sends a second, by default [Hz].
 FPS = 30.0

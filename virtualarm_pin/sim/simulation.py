@@ -16,7 +16,7 @@ import dataclasses
 import math
 import time
 import warnings
-from collections.abc import Callable, Sequence
+from collections.abc import Callable
 from typing import Any
 
 import numpy as np
@@ -36,8 +36,9 @@ from virtualarm_pin.exceptions import (
 from virtualarm_pin.io.record import EnergyWatch, Recorder
 from virtualarm_pin.io.result import Result
 from virtualarm_pin.law.clamps import TorqueLimiter, counts_meta
-from virtualarm_pin.law.subsystem import REPORTS, TERM_KINDS, ControlOutput
+from virtualarm_pin.law.subsystem import ControlOutput
 from virtualarm_pin.sim.integrators import INTEGRATORS
+from virtualarm_pin.sim.outcome import recorded_result
 from virtualarm_pin.sim.rate_limit import fed_message, limit_of, warn_if_below
 from virtualarm_pin.sim.stability import check_step
 from virtualarm_pin.system import VirtualArmSystem
@@ -189,36 +190,6 @@ def _run(
     return _python_loop(system, config, recorder, progress, report_every, torques, watch, limiter)
 
 
-def recorded_result(
-    system: VirtualArmSystem,
-    config: SimConfig,
-    arrays: dict[str, np.ndarray],
-    *,
-    status: str = "ok",
-    backend: str,
-    why_python: str,
-    wall: float,
-    watch: EnergyWatch,
-    clamps: dict[str, Any],
-    not_certified: Sequence[str] = (),
-    meta: dict[str, object] | None = None,
-) -> Result:
-    """The result of a run's recorded arrays, with its meta (``simulate``'s, the live session's).
-
-    ``watch`` is H over the recorded steps, ``clamps`` the clamps' counts (:func:`clamp_meta`);
-    ``not_certified`` adds the reasons H is no certificate that the system does not know (a
-    target or an obstacle moved by hand).
-    """
-    info = _run_meta(system, config, status=status, backend=backend, why_python=why_python, wall=wall)
-    info |= watch.meta() | clamps
-    info |= _certificate(system, info)
-    if not_certified:
-        info["certified"] = False
-        info["not_certified_because"] = [*info["not_certified_because"], *not_certified]
-        info.pop("certified_from_s", None)
-    return _result(system, arrays, info | (meta or {}))
-
-
 def clamp_meta(system: VirtualArmSystem, ctrl: Controller) -> dict[str, Any]:
     """Per joint, on how many steps each clamp of ``ctrl`` acted, and the rate clamp's work [J]."""
     return _Clamp(system, ctrl, None, None).meta()
@@ -278,77 +249,6 @@ def _warn_if_unstable(system: VirtualArmSystem, config: SimConfig) -> None:
             stacklevel=3,
         )
     warn_if_below(system, config.dt, config.duration)
-
-
-def _run_meta(
-    system: VirtualArmSystem, config: SimConfig, *, status: str, backend: str, why_python: str, wall: float
-) -> dict[str, Any]:
-    """The result's meta (docs/results.md): the robot, the settings, how the run went [s]."""
-    robot = system.robot
-    return {
-        "robot": robot.source,
-        "tip": robot.tip,
-        **({"tips": list(robot.tips)} if len(robot.tips) > 1 else {}),
-        **({"fixed_base": True} if robot.fixed_base else {}),
-        "urdf_text": robot.urdf_text,
-        "mjcf_path": robot.mjcf_path,
-        "locked": robot.locked,
-        "joint_limits": [
-            [float(lo), float(hi)] if np.isfinite(lo) and np.isfinite(hi) else None
-            for lo, hi in zip(*robot.limits())
-        ],
-        "limits": dataclasses.asdict(system.limits),
-        **{key: value for kind in REPORTS for key, value in kind.meta(system).items()},
-        **dataclasses.asdict(config),
-        "potential": system.potential.kind,
-        "maximize": system.potential.maximize,
-        "gravity": system.model.gravity.linear.tolist(),
-        "actual": system.actual,
-        "status": status,
-        "backend": backend,
-        "backend_reason": why_python,
-        "wall_s": wall,
-    }
-
-
-def _certificate(system: VirtualArmSystem, info: dict[str, Any]) -> dict[str, Any]:
-    """Whether H is a certificate of the run, and if not, why (a maximised Q, a moving target, a clamp)."""
-    clamped = any(sum(info.get(k, [])) for k in ("clamp_effort_steps", "clamp_rate_steps"))
-    moving = [t for a in system.resolved for t in a.tasks if t.moving]
-    arrivals = [getattr(t, "arrival", None) for t in moving]
-    approach = bool(moving) and all(a is not None for a in arrivals)  # planned targets only
-    moves = f"an approach moves a target until t = {max(arrivals):.4g} s" if approach else "a target moves"  # type: ignore[type-var]
-    others = {t.moving_reason for a in system.resolved for t in a.terms if t.moving and t not in a.tasks}
-    why = [
-        reason
-        for reason, found in (
-            ("the potential is maximised", system.potential.maximize),
-            (moves, bool(moving)),
-            *((reason, True) for reason in sorted(others)),  # a guard that moves (an obstacle on a path)
-            ("a torque clamp acted", clamped),
-        )
-        if found
-    ]
-    out: dict[str, Any] = {"certified": not why, "not_certified_because": why}
-    if approach and len(why) == 1:  # certified from the arrival on
-        out["certified_from_s"] = max(arrivals)  # type: ignore[type-var]
-    return out
-
-
-def _result(system: VirtualArmSystem, arrays: dict[str, np.ndarray], info: dict[str, Any]) -> Result:
-    """The result of a run from its recorded arrays and meta."""
-    present = {type(term) for arm in system.resolved for term in arm.terms}
-    for kind in TERM_KINDS:  # a kind's field that only its terms give
-        for f in kind.fields:
-            if not f.always and kind not in present:
-                del arrays[f.name]
-    return Result(
-        arrays=arrays,
-        arm_names=tuple(a.name for a in system.resolved),
-        joint_names=system.robot.joint_names,
-        axes=tuple(a.axes for a in system.arms),
-        meta=info,
-    )
 
 
 def _python_loop(
