@@ -109,3 +109,69 @@ def test_the_compiled_feedforward_equals_the_python_one_with_orientation_paths()
     for damping in ({"ratio": 1.0}, 8.0):
         system = circling(damping, orientation=turn).build()
         runs_agree(system, duration=0.3, dt=1e-3)
+
+
+#: Arms whose damping ratio leaves B singular, with a moving target (issue 34's crash): a point
+#: on the base's axis (no spring mode at all), and a relation's arm with a moving orientation of its
+#: own (the relation's free modes undamped).
+SINGULAR = {
+    "a point that cannot move": [
+        {
+            "name": "j2",
+            "at": "joint:panda_joint2",
+            "stiffness": 100.0,
+            "damping": {"ratio": 1.0},
+            "target": {
+                "circle": {"center": [0.4, 0.0, 0.5], "radius": 0.05, "normal": [0, 0, 1], "frequency": 0.5}
+            },
+        },
+        {"name": "hand", "at": "panda_hand", "target": [0.4, 0.2, 0.5], "stiffness": 100.0, "damping": 2.0},
+    ],
+    "a relation with a moving orientation": [  # on the dual Panda (examples/dual_panda.toml)
+        {
+            "name": "right",
+            "at": "right_panda_hand_tcp",
+            "target": "initial",
+            "stiffness": 1200.0,
+            "damping": {"ratio": 1.0},
+        },
+        {
+            "name": "left",
+            "at": "left_panda_hand_tcp",
+            "target": {"relative_to": "right"},
+            "stiffness": 1200.0,
+            "damping": {"ratio": 1.0},
+            "rotational_stiffness": 20.0,
+            "orientation": {"waypoints": [[1, 0, 0, 0], [0.9238795, 0.3826834, 0, 0]], "times": [0.0, 0.4]},
+        },
+    ],
+}
+
+
+@pytest.mark.parametrize("case", sorted(SINGULAR))
+def test_a_singular_damping_with_a_moving_target_runs_on_both_loops(case):
+    if not native.available():
+        pytest.skip(f"compiled loop not built ({native.IMPORT_ERROR})")
+    import copy
+    import warnings
+
+    from virtualarm_pin.exceptions import StabilityWarning
+    from virtualarm_pin.law.terms import Kinematics
+
+    data = {
+        "robot": {"urdf": "erd:panda", "tip": "panda_hand"},
+        "initial": {"q": [0.0, -0.5, 0.0, -2.0, 0.0, 1.6, 0.8]},
+        "arms": copy.deepcopy(SINGULAR[case]),
+    }
+    if case.startswith("a relation"):
+        dual = Scenario.load("examples/dual_panda.toml").data
+        data |= {"robot": dual["robot"], "initial": dual["initial"]}
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", StabilityWarning)
+        system = Scenario.from_dict(data).build()
+        kinematics = Kinematics(system.model, system.model.createData(), system.q0)
+        ratio_arm = next(a for a in system.resolved if a.damping.constant() is None)
+        B = ratio_arm.damping_at(kinematics)
+        assert np.linalg.matrix_rank(B) < system.model.nv  # singular, as the case says
+        python, _ = runs_agree(system, 1e-8, duration=0.5, dt=5e-4)
+    assert python.meta["status"] == "ok" and np.all(np.isfinite(python.tau))

@@ -32,6 +32,11 @@ are held as matrices while the posture stays within 0.01 rad of where they were 
 (:mod:`.hold`); the rates, the drift and the Coriolis terms are computed at every evaluation. Each arm feeds
 forward the inertia of its own reference motion: two arms whose moving targets pull on the same
 joints both feed it (turn ``feedforward`` off on one of them).
+
+B may be singular: a damping ratio leaves a relation's free modes undamped, and a point that
+cannot move (a joint on the base's axis) has no spring mode at all. :math:`B^{-1}` is then its
+pseudo-inverse (:func:`psd_solve`): the reference velocity takes no part along what B does not
+damp, and is zero where B is zero.
 """
 
 from __future__ import annotations
@@ -58,19 +63,35 @@ def damped_solve(gram: np.ndarray, rhs: np.ndarray) -> np.ndarray:
     return np.linalg.solve(gram + mu2 * np.eye(len(gram)), rhs)
 
 
+#: Eigenvalues of a damping below this part of its largest count as zero (:func:`psd_solve`).
+PSD_CUTOFF = 1e-12
+
+
+def psd_solve(matrix: np.ndarray, rhs: np.ndarray) -> np.ndarray:
+    """A^+ rhs for a symmetric positive semi-definite A (its pseudo-inverse; A^-1 rhs where A is regular).
+
+    Eigenvalues below ``PSD_CUTOFF`` of the largest count as zero; A = 0 gives zero.
+    """
+    values, vectors = np.linalg.eigh(matrix)
+    top = float(values[-1]) if values.size else 0.0
+    keep = values > PSD_CUTOFF * top if top > 0 else np.zeros(values.shape, dtype=bool)
+    basis = vectors[:, keep]
+    return basis @ ((basis.T @ rhs) / values[keep][:, None])
+
+
 def weighted_inverse(
     jacobian: np.ndarray, weight: np.ndarray, rhs: np.ndarray, branch: tuple[int, ...] | None = None
 ) -> tuple[np.ndarray, np.ndarray]:
-    """(A^-1 J^T u, J^T u) with u = (J A^-1 J^T + mu^2)^-1 rhs, for A the weight (nv, nv) SPD.
+    """(A^-1 J^T u, J^T u) with u = (J A^-1 J^T + mu^2)^-1 rhs, for the weight A (nv, nv), PSD.
 
     ``branch``: A^-1 taken on those velocity indices alone, zero elsewhere (an arm's damping on a
     tree lands on its branch only, :mod:`~virtualarm_pin.law.damping`).
     """
     if branch is None:
-        spread = np.linalg.solve(weight, jacobian.T)  # A^-1 J^T (nv, k)
+        spread = psd_solve(weight, jacobian.T)  # A^-1 J^T (nv, k)
     else:
         spread = np.zeros(jacobian.T.shape)
-        spread[list(branch)] = np.linalg.solve(weight[np.ix_(branch, branch)], jacobian[:, branch].T)
+        spread[list(branch)] = psd_solve(weight[np.ix_(branch, branch)], jacobian[:, branch].T)
     u = damped_solve(jacobian @ spread, rhs)
     return spread @ u, jacobian.T @ u
 

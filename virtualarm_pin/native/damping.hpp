@@ -89,15 +89,33 @@ inline std::pair<MatrixXd, MatrixXd> weighted_inverse(const MatrixXd &J, const E
   return {spread * U, J.transpose() * U};
 }
 
-// The same with A^-1 taken on the arm's branch alone (zero elsewhere: its damping lands there only).
+// A^+ rhs for a symmetric positive semi-definite A (feedforward.psd_solve): its pseudo-inverse,
+// eigenvalues below PSD_CUTOFF of the largest taken as zero (a damping that leaves a relation's
+// free modes, or a point that cannot move, undamped); A = 0 gives zero.
+constexpr double PSD_CUTOFF = 1e-12;
+inline MatrixXd psd_solve(const MatrixXd &A, const MatrixXd &rhs) {
+  const Eigen::SelfAdjointEigenSolver<MatrixXd> eigen(A);
+  const VectorXd &values = eigen.eigenvalues();
+  const double top = values.size() ? values[values.size() - 1] : 0.0;
+  VectorXd inverse = VectorXd::Zero(values.size());
+  for (int k = 0; k < values.size(); ++k)
+    if (top > 0 && values[k] > PSD_CUTOFF * top) inverse[k] = 1.0 / values[k];
+  const MatrixXd &V = eigen.eigenvectors();
+  return V * inverse.asDiagonal() * (V.transpose() * rhs);
+}
+
+// (A^+ J^T U, J^T U), U = (J A^+ J^T + mu^2)^-1, with A^+ taken on the arm's branch alone (zero
+// elsewhere: its damping lands there only; empty branch: every joint): the damping's inverses.
 inline std::pair<MatrixXd, MatrixXd> branch_inverse(const MatrixXd &J, const MatrixXd &A,
                                                     const std::vector<int> &branch) {
-  if (branch.empty()) return weighted_inverse(J, Eigen::LLT<MatrixXd>(A));
   const auto all = Eigen::placeholders::all;
   MatrixXd spread = MatrixXd::Zero(J.cols(), J.rows());
-  const MatrixXd A_S = A(branch, branch), Jt_S = J(all, branch).transpose();
-  const MatrixXd solved = Eigen::LLT<MatrixXd>(A_S).solve(Jt_S);
-  spread(branch, all) = solved;
+  if (branch.empty()) {
+    spread = psd_solve(A, J.transpose());
+  } else {
+    const MatrixXd A_S = A(branch, branch), Jt_S = J(all, branch).transpose();
+    spread(branch, all) = psd_solve(A_S, Jt_S);
+  }
   const MatrixXd U = damped_solve<MatrixXd>(J * spread, MatrixXd::Identity(J.rows(), J.rows()));
   return {spread * U, J.transpose() * U};
 }
