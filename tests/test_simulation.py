@@ -219,3 +219,32 @@ def test_the_certificate_sees_every_step_not_only_the_recorded_ones(backend):
     # sampled every 50 steps, the run's own watch still sees every step
     assert sparse.summary().H_max_rise == pytest.approx(every.summary().H_max_rise, rel=1e-9)
     assert sparse.summary().H_cumulative_rise == pytest.approx(every.summary().H_cumulative_rise, rel=1e-9)
+
+
+def test_the_summary_says_how_much_of_h_is_the_constant_potential():
+    """Issue 34's item 8: a run at rest keeps n lambda Q1 in H; the summary names it."""
+    from virtualarm_pin.scenario import Scenario
+
+    data = {
+        "robot": {"urdf": "planar3"},
+        "initial": {"q": [0.3, 0.4, 0.5]},
+        "arms": [
+            {
+                "name": "end",
+                "at": "tip",
+                "target": [0.5, 1.0, 0.0],
+                "axes": "xy",
+                "stiffness": 50.0,
+                "damping": [5.0, 4.0, 1.0],
+            }
+        ],
+        "sim": {"duration": 2.0},
+    }
+    result = Scenario.from_dict(data).run()
+    summary = result.summary()
+    assert np.isclose(summary.H_constant_end, result.lam[-1] * result.Q[-1])
+    assert summary.H_constant_end > 0.9 * summary.H_end  # at rest, H is almost all of it
+    assert any("n lambda Q1" in line for line in summary.lines())
+    data["potential"] = {"kind": "joint_displacement"}
+    other = Scenario.from_dict(data).run().summary()
+    assert np.isnan(other.H_constant_end) and not any("Q1" in line for line in other.lines())

@@ -150,6 +150,12 @@ class Result:
             errors.append(float(np.linalg.norm(self.X[-1, i, idx] - self.X_target[-1, i, idx])))
         return np.array(errors)
 
+    def _constant_end(self) -> float:
+        """N lambda Q1 at the last sample [J] with the potential "none" (a constant); NaN otherwise."""
+        if self.meta.get("potential") != "none" or "lam" not in self.arrays or "Q" not in self.arrays:
+            return float("nan")
+        return float(len(self.arm_names) * self.lam[-1] * self.Q[-1])
+
     def summary(self) -> Summary:
         """Final errors, H at start and end, largest single-step rise of H relative to H(0)."""
         H = self.H
@@ -181,6 +187,7 @@ class Result:
             clamped=clamped,
             beyond_limits=self.beyond_limits(),
             kinds={key: value for kind in REPORTS for key, value in kind.summarize(self).items()},
+            H_constant_end=self._constant_end(),
         )
 
     def clamped(self) -> dict[str, tuple[int, int]]:

@@ -40,7 +40,10 @@ class Summary:
         certified_from: where H certifies the run from a time on (its approaches arrived): that
             time [s] and the largest single-step rise of H since, relative to |H| then [-].
         beyond_limits: per joint that went beyond a position limit, how many samples did.
-        kinds: each kind's values (:meth:`~virtualarm_pin.law.terms.Term.summarize`), by name.
+        kinds: each kind's values (:meth:`~virtualarm_pin.law.terms.Report.summarize`), by name.
+        H_constant_end: with the potential "none" (Q1 = epsilon, a constant), its part of H at the
+            end, n lambda Q1 [J]: it pushes nothing, and is what stays in H of a run at rest (NaN
+            with another potential, whose n lambda Q is the redundancy's energy).
 
     """
 
@@ -65,6 +68,7 @@ class Summary:
     nodes_open: bool = False
     certified_from: tuple[float, float] | None = None
     tracking_rotation: dict[str, tuple[float, float]] = field(default_factory=dict)
+    H_constant_end: float = float("nan")
 
     def _certificate_lines(self) -> list[str]:
         """Why H is no certificate of the run, with the reasons as the run found them."""
@@ -105,6 +109,11 @@ class Summary:
             f"largest single-step rise {self.H_max_rise:.3g} x H(0), "
             f"all rises together {self.H_cumulative_rise:.3g} x H(0)"
         )
+        if self.H_constant_end == self.H_constant_end:  # Q1 (not NaN)
+            out.append(
+                f"  of H at the end, {self.H_constant_end:.6g} J is n lambda Q1 (eq. (11) with the constant "
+                f"Q1 = epsilon: it pushes nothing), {self.H_end - self.H_constant_end:.3g} J the rest"
+            )
         for kind in REPORTS:
             out += kind.summary_lines(self.kinds)
         if self.beyond_limits:
