@@ -139,6 +139,12 @@ def test_the_two_commands_come_first():
     assert readme.index(commands[1]) < readme.index("## ")
 
 
+def test_ci_runs_the_readmes_test_command_as_written():
+    commands = re.findall(r"```bash\n(.*?)```", TEXT["README.md"], re.S)
+    ci = (ROOT / ".ci" / "run").read_text().splitlines()
+    assert commands[1].strip() in ci  # a line of .ci/run, not a part of one
+
+
 def test_the_readme_is_a_front_page_that_links_every_page():
     readme = TEXT["README.md"]
     assert len(readme.splitlines()) <= 200
