@@ -44,8 +44,8 @@ def wait_for(condition, within: float, what: str) -> None:
 
 def started(out) -> subprocess.Popen:
     """A long run (fig. 5(b) on the Python path: 15 s simulated, some 20 s of CPU time), well into
-    its loop: its imports and build take about 2 s of CPU, so 4 s of CPU are inside the loop
-    however loaded the machine is."""
+    its loop: its imports and build take under 1 s of CPU (0.75 s measured), so past 4 s of CPU it
+    is inside the loop however loaded the machine is."""
     command = [*SIMULATE, "paper:fig5b", "--out", str(out), "--backend", "python", "--quiet"]
     process = subprocess.Popen(
         command, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, preexec_fn=default_signals
@@ -95,8 +95,8 @@ def test_sigterm_with_spawned_nodes_stops_every_node(tmp_path):
 
 
 def into_run(process: subprocess.Popen, nodes: list[str]) -> None:
-    """Wait until the nodes have joined and the run goes on: every node has built its system
-    and answered (1.5 s of CPU each) and the plant has stepped (3 s of CPU)."""
+    """Wait until the nodes have joined and the run goes on: every node past 1.5 s of CPU (its
+    imports and build take under 1 s) and the plant past 3 s."""
     wait_for(
         lambda: all(cpu_seconds(int(pid)) > 1.5 for pid in nodes) and cpu_seconds(process.pid) > 3.0,
         120,

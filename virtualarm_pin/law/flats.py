@@ -77,8 +77,8 @@ class FlatTask(Task):
         return -self.normals @ pin.getFrameClassicalAcceleration(model, motion, self.frame_id, LWA).linear
 
     def goal(self, model: pin.Model, data: pin.Data, t: float) -> np.ndarray:
-        """The flat's point nearest the arm's point, X + N^T N (p_0 - X) [m]."""
-        here = pin.updateFramePlacement(model, data, self.frame_id).translation
+        """The flat's point nearest the arm's point, X + N^T N (p_0 - X) [m] (its frame placed)."""
+        here = data.oMf[self.frame_id].translation  # placed by error() or the caller's kinematics
         return here + self.normals.T @ (self.normals @ (self.point - here))
 
     def records(self, model: pin.Model, data: pin.Data, t: float) -> dict[str, Any]:
