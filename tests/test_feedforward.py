@@ -50,7 +50,8 @@ def test_path_accelerations_are_the_derivatives_of_their_rates():
 
 def test_the_reference_motion_moves_the_point_with_its_target_and_spares_the_null_space():
     """Independent recomputation at one state: J theta_dot* = r, B theta_dot* in range(J^T),
-    J theta_ddot* + Jdot theta_dot* = the target's acceleration, M theta_ddot* in range(J^T)."""
+    J theta_ddot* + Jdot theta_dot* = the target's acceleration, B theta_ddot* in range(J^T)
+    (the acceleration in the velocity's own range: one reference motion)."""
     system = circling({"ratio": 1.0}).build()
     model, data = system.model, system.model.createData()
     arm = system.resolved[0]
@@ -70,13 +71,11 @@ def test_the_reference_motion_moves_the_point_with_its_target_and_spares_the_nul
     motion = model.createData()
     pin.forwardKinematics(model, motion, q, velocity, np.zeros(model.nv))
     rows = task.acceleration(model, data, t, motion)
-    mass = pin.crba(model, model.createData(), q)
-    mass = np.triu(mass) + np.triu(mass, 1).T
-    acceleration, _ = feedforward.weighted_inverse(J, mass, rows)
+    acceleration, _ = feedforward.weighted_inverse(J, B, rows)
     pin.forwardKinematics(model, motion, q, velocity, acceleration)  # the point's acceleration, all of it
     achieved = pin.getFrameClassicalAcceleration(model, motion, arm.frame_id, pin.LOCAL_WORLD_ALIGNED).linear
     assert np.allclose(achieved, task.path.acceleration(t), rtol=1e-4, atol=1e-5)
-    projected = mass @ acceleration
+    projected = B @ acceleration
     assert np.allclose(projected, J.T @ np.linalg.lstsq(J.T, projected, rcond=None)[0], atol=1e-9)
 
 

@@ -27,6 +27,7 @@ from virtualarm_pin.exceptions import (
 from virtualarm_pin.io.result import Result, check_writable
 from virtualarm_pin.law.subsystem import REPORTS
 from virtualarm_pin.scenario import Scenario
+from virtualarm_pin.system import VirtualArmSystem
 from virtualarm_pin.tools.analysis import describe
 
 EXIT_NO_NODES = 3
@@ -304,19 +305,7 @@ def _info(args: argparse.Namespace) -> int:
     if robot.locked:
         print("  locked: " + ", ".join(f"{k} = {v:g}" for k, v in robot.locked.items()))
     print("frames: " + ", ".join(info["frames"]))
-    print(f"{system.n_arms} virtual arms (the actual arm: {info['actual_arm']!r}):")
-    for arm in info["arms"]:
-        print(
-            f"  {arm['name']:<16s} at {arm['at']:<24s} on joint {arm['joint']}, axes {arm['axes']}, "
-            f"start {_fmt(arm['start'])} -> target {_fmt(arm['target'])} m"
-        )
-        if robot.is_tree:
-            print(f"    on the chain of {', '.join(arm['chains']) or 'no tip (the base)'}")
-        if arm["damping_ratio"] is not None:
-            print(
-                f"    damping ratio {arm['damping_ratio']:g}: B^i at the start, diagonal "
-                f"{_fmt(arm['damping'])} N m s/rad"
-            )
+    _print_arms(system, info)
     print(
         f"J_v at the start posture: rank {info['rank']} of {info['rows']} rows, {info['dof']} joints: "
         f"{info['case']}"
@@ -334,7 +323,28 @@ def _info(args: argparse.Namespace) -> int:
     loop = "compiled (native)" if info["loop"] == "native" else f"python loop: {info['loop_reason']}"
     print(f"plant: {info['plant']} (gravity compensated by the {info['gravity_compensation']})")
     print(f"closed loop: {loop}")
+    certificate = info["certificate"]
+    why = "; ".join(certificate["not_certified_because"])
+    print("certificate: expected" if certificate["certified"] else f"certificate: not expected ({why})")
     return 0
+
+
+def _print_arms(system: VirtualArmSystem, info: dict[str, Any]) -> None:
+    """``info``'s lines of the arms: where each is, its target, its damping."""
+    robot = system.robot
+    print(f"{system.n_arms} virtual arms (the actual arm: {info['actual_arm']!r}):")
+    for arm in info["arms"]:
+        print(
+            f"  {arm['name']:<16s} at {arm['at']:<24s} on joint {arm['joint']}, axes {arm['axes']}, "
+            f"start {_fmt(arm['start'])} -> target {_fmt(arm['target'])} m"
+        )
+        if robot.is_tree:
+            print(f"    on the chain of {', '.join(arm['chains']) or 'no tip (the base)'}")
+        if arm["damping_ratio"] is not None:
+            print(
+                f"    damping ratio {arm['damping_ratio']:g}: B^i at the start, diagonal "
+                f"{_fmt(arm['damping'])} N m s/rad"
+            )
 
 
 def _plot(args: argparse.Namespace) -> int:

@@ -145,6 +145,8 @@ class EnergyWatch:
     Attributes:
         start: H(0) [J]; max_rise: its largest single-step rise [J]; cumulative: the sum of its
             rises (positive increments) [J], which a slow steady injection cannot hide in.
+        worst_step: the step that rose most (0: none rose); worst_q: the configuration at its
+            end (None where the loop did not give it), where the stiffest term is looked for.
 
     """
 
@@ -152,14 +154,20 @@ class EnergyWatch:
     max_rise: float = 0.0
     cumulative: float = 0.0
     last: float = float("nan")
+    steps: int = 0
+    worst_step: int = 0
+    worst_q: np.ndarray | None = None
 
-    def add(self, H: float) -> None:
-        """The next step's H [J]."""
+    def add(self, H: float, q: np.ndarray | None = None) -> None:
+        """The next step's H [J], at configuration q."""
         if self.last != self.last:  # the first
             self.start = self.last = H
             return
+        self.steps += 1
         rise = H - self.last
-        self.max_rise = max(self.max_rise, rise)
+        if rise > self.max_rise:
+            self.max_rise, self.worst_step = rise, self.steps
+            self.worst_q = None if q is None else np.array(q, dtype=float)
         self.cumulative += max(rise, 0.0)
         self.last = H
 

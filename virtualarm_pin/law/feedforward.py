@@ -12,15 +12,21 @@ with J_i the stacked rows of its tasks, r_i their targets' rates (de/dt = r - J 
   so that :math:`B\dot\theta^* = J^\top(\dots)^{-1} r` lies in the range of :math:`J^\top` and pushes
   nothing in the null space; scaled down as a whole (by c <= 1) where a joint would pass its
   velocity limit (the model's, where it has one);
-- **acceleration**, the M-weighted (dynamically consistent) inverse
-  :math:`\ddot\theta^* = M^{-1}J^\top(JM^{-1}J^\top + \mu_M^2)^{-1}(c^2 \dot r - \dot J\dot\theta^*)`
-  (the target's acceleration as OSC feeds a*, less the drift of the reference motion), so
-  :math:`M\ddot\theta^*` lies in the range of :math:`J^\top` too; the torque of both terms with the
-  Coriolis one is the inverse dynamics of the reference motion at the actual posture,
-  rnea(theta, theta_dot*, theta_ddot*) - g(theta).
+- **acceleration**, the same inverse
+  :math:`\ddot\theta^* = B^{-1}J^\top(JB^{-1}J^\top + \mu_B^2)^{-1}(c^2 \dot r - \dot J\dot\theta^*)`
+  (the target's acceleration as OSC feeds a*, less the drift of the reference motion), in the
+  same range :math:`B^{-1}\,\mathrm{range}(J^\top)` as the velocity: a reference consistent with
+  its velocity (an M-weighted acceleration, tried, is not: with diagonal damping it tracked a
+  20 cm, 1 s path at 0.98 mm RMS where this one does at 0.16 mm); the
+  torque of both terms with the Coriolis one is the inverse dynamics of the reference motion at
+  the actual posture, rnea(theta, theta_dot*, theta_ddot*) - g(theta).
 
-Both inverses are damped more as the posture nears a singularity: with
-:math:`\lambda_{\min}, \lambda_{\max}` the extreme eigenvalues of the Gram matrix G and
+The inverse is damped more as the posture nears a singularity: with
+:math:`\lambda_{\min}, \lambda_{\max}` the extreme eigenvalues of the Gram matrix
+:math:`G = S J B^{-1} J^\top S` of the rows weighted by their springs (S = diag(sqrt W), so that
+rows in metres and in radians count as the springs feel them: unweighted, an orientation held
+along a 20 cm path switched the extra damping on where nothing is singular and tracked at
+9.3 mm RMS instead of 0.19) and
 :math:`\kappa^2 = \lambda_{\min}/\lambda_{\max}`,
 :math:`\mu^2 = \lambda_{\max}\,(\nu_0^2 + \nu^2 \max(0, 1 - \kappa^2/\kappa_0^2))` (``FLOOR``,
 ``GROWTH``, ``ONSET`` below): no unit to choose, a bounded gain at a singular stretch. (A
@@ -80,19 +86,30 @@ def psd_solve(matrix: np.ndarray, rhs: np.ndarray) -> np.ndarray:
 
 
 def weighted_inverse(
-    jacobian: np.ndarray, weight: np.ndarray, rhs: np.ndarray, branch: tuple[int, ...] | None = None
+    jacobian: np.ndarray,
+    weight: np.ndarray,
+    rhs: np.ndarray,
+    branch: tuple[int, ...] | None = None,
+    stiffness: np.ndarray | None = None,
 ) -> tuple[np.ndarray, np.ndarray]:
-    """(A^-1 J^T u, J^T u) with u = (J A^-1 J^T + mu^2)^-1 rhs, for the weight A (nv, nv), PSD.
+    """(A^-1 J^T u, J^T u) with u = S (S J A^-1 J^T S + mu^2)^-1 S rhs, for the weight A (nv, nv), PSD.
 
-    ``branch``: A^-1 taken on those velocity indices alone, zero elsewhere (an arm's damping on a
-    tree lands on its branch only, :mod:`~virtualarm_pin.law.damping`).
+    S = diag(sqrt(stiffness)): the rows weighted by their springs' stiffness W (one per row, [N/m]
+    or [N m/rad]; None: all 1), so that mu's onset (:func:`damped_solve`) measures the
+    conditioning the springs feel, not that of rows mixing metres and radians. Where mu = 0 the
+    weighting cancels: u = (J A^-1 J^T)^-1 rhs. ``branch``: A^-1 taken on those velocity indices
+    alone, zero elsewhere (an arm's damping on a tree lands on its branch only,
+    :mod:`~virtualarm_pin.law.damping`).
     """
     if branch is None:
         spread = psd_solve(weight, jacobian.T)  # A^-1 J^T (nv, k)
     else:
         spread = np.zeros(jacobian.T.shape)
         spread[list(branch)] = psd_solve(weight[np.ix_(branch, branch)], jacobian[:, branch].T)
-    u = damped_solve(jacobian @ spread, rhs)
+    root = np.ones(len(jacobian)) if stiffness is None else np.sqrt(stiffness)
+    rows = root if rhs.ndim == 1 else root[:, None]  # S on rhs's rows (a vector or a matrix)
+    gram = root[:, None] * (jacobian @ spread) * root[None, :]
+    u = rows * damped_solve(gram, rows * rhs)
     return spread @ u, jacobian.T @ u
 
 

@@ -42,7 +42,7 @@ class Held:
         damping: B^i (nv, nv) [N m s/rad].
         velocity: P_B (nv, k): theta_dot* = P_B r (None without a moving target).
         push: J^T (J B^-1 J^T + mu^2)^-1 (nv, k): B theta_dot* = push r.
-        inertia: J^T (J M^-1 J^T + mu^2)^-1 (nv, k): M theta_ddot* = inertia a.
+        inertia: M P_B (nv, k): M theta_ddot* = inertia a (theta_ddot* = P_B a, the same inverse).
 
     """
 

@@ -238,10 +238,10 @@ class Subsystem:
         else:
             data, t = kinematics.data, kinematics.t
             jacobian = np.vstack([task.jacobian(model, data, t) for task in self._tasks])
-            rows = np.eye(len(jacobian))
-            velocity, push = weighted_inverse(jacobian, damping, rows, self.arm.damping.branch)
-            mass = kinematics.once("mass", mass_matrix, model, q)
-            held = Held(q.copy(), damping, velocity, push, weighted_inverse(jacobian, mass, rows)[1])
+            rows, stiffness = np.eye(len(jacobian)), np.concatenate([task.weight for task in self._tasks])
+            velocity, push = weighted_inverse(jacobian, damping, rows, self.arm.damping.branch, stiffness)
+            mass = kinematics.once("mass", mass_matrix, model, q)  # theta_ddot* = P_B a: M theta_ddot* = M P_B a
+            held = Held(q.copy(), damping, velocity, push, mass @ velocity)
         self._held = held
         return held
 

@@ -225,7 +225,7 @@ class LiveLoop:
         latency = time.perf_counter() - began
         recording = self.recording
         if recording is not None:
-            recording.watch.add(self.ctrl.energy(q, v))
+            recording.watch.add(self.ctrl.energy(q, v), q)
             if self.step_count % self.config.record_every == 0:
                 recording.add(self.ctrl, self.t, q, v, tau=tau, alive=self._alive())
         self.plant.step(tau)

@@ -81,14 +81,6 @@ inline Rhs damped_solve(const MatrixXd &G, const Rhs &rhs) {
   return (G + mu2 * MatrixXd::Identity(G.rows(), G.cols())).ldlt().solve(rhs);
 }
 
-// (A^-1 J^T U, J^T U), U = (J A^-1 J^T + mu^2)^-1, for the weight A given by its Cholesky factor
-// (feedforward.weighted_inverse with the identity for its right-hand side: the matrices hold.py holds).
-inline std::pair<MatrixXd, MatrixXd> weighted_inverse(const MatrixXd &J, const Eigen::LLT<MatrixXd> &weight) {
-  const MatrixXd spread = weight.solve(J.transpose());
-  const MatrixXd U = damped_solve<MatrixXd>(J * spread, MatrixXd::Identity(J.rows(), J.rows()));
-  return {spread * U, J.transpose() * U};
-}
-
 // A^+ rhs for a symmetric positive semi-definite A (feedforward.psd_solve): its pseudo-inverse,
 // eigenvalues below PSD_CUTOFF of the largest taken as zero (a damping that leaves a relation's
 // free modes, or a point that cannot move, undamped); A = 0 gives zero.
@@ -104,10 +96,12 @@ inline MatrixXd psd_solve(const MatrixXd &A, const MatrixXd &rhs) {
   return V * inverse.asDiagonal() * (V.transpose() * rhs);
 }
 
-// (A^+ J^T U, J^T U), U = (J A^+ J^T + mu^2)^-1, with A^+ taken on the arm's branch alone (zero
-// elsewhere: its damping lands there only; empty branch: every joint): the damping's inverses.
+// (A^+ J^T U, J^T U), U = S (S J A^+ J^T S + mu^2)^-1 S with S = diag(sqrt(stiffness)) (the rows
+// weighted by their springs, where mu's onset is measured), A^+ taken on the arm's branch alone
+// (zero elsewhere: its damping lands there only; empty branch: every joint): the damping's
+// inverses (feedforward.weighted_inverse with the identity for its right-hand side).
 inline std::pair<MatrixXd, MatrixXd> branch_inverse(const MatrixXd &J, const MatrixXd &A,
-                                                    const std::vector<int> &branch) {
+                                                    const std::vector<int> &branch, const VectorXd &stiffness) {
   const auto all = Eigen::placeholders::all;
   MatrixXd spread = MatrixXd::Zero(J.cols(), J.rows());
   if (branch.empty()) {
@@ -116,7 +110,9 @@ inline std::pair<MatrixXd, MatrixXd> branch_inverse(const MatrixXd &J, const Mat
     const MatrixXd A_S = A(branch, branch), Jt_S = J(all, branch).transpose();
     spread(branch, all) = psd_solve(A_S, Jt_S);
   }
-  const MatrixXd U = damped_solve<MatrixXd>(J * spread, MatrixXd::Identity(J.rows(), J.rows()));
+  const VectorXd root = stiffness.cwiseSqrt();
+  const MatrixXd G = root.asDiagonal() * (J * spread) * root.asDiagonal();
+  const MatrixXd U = root.asDiagonal() * damped_solve<MatrixXd>(G, MatrixXd(root.asDiagonal()));
   return {spread * U, J.transpose() * U};
 }
 
@@ -246,8 +242,8 @@ class ArmDamping {
     for (const Task *task : tasks_) task->rows(state, J, r, row), task->weights(weights, row), row += task->size();
     B_ = damping_->matrix(M, mass, J, weights, point);
     if (feedforward_) {
-      std::tie(velocity_, push_) = branch_inverse(J, B_, damping_->branch());
-      inertia_ = weighted_inverse(J, mass).second;
+      std::tie(velocity_, push_) = branch_inverse(J, B_, damping_->branch(), weights);
+      inertia_.noalias() = M * velocity_;  // theta_ddot* = P_B a, the same inverse as theta_dot*
     }
     q_ = state.q, held_ = true;
   }
@@ -276,7 +272,7 @@ class ArmDamping {
   bool feedforward_ = false;          // a moving target it follows
   bool held_ = false;
   VectorXd q_;
-  MatrixXd B_, velocity_, push_, inertia_;  // B, P_B, J^T (J B^-1 J^T + mu^2)^-1, J^T (J M^-1 J^T + mu^2)^-1
+  MatrixXd B_, velocity_, push_, inertia_;  // B, P_B, J^T (J B^-1 J^T + mu^2)^-1 (both row-weighted), M P_B
   VectorXd r_, a_, v_ref_, f_;              // scratch: rates, reference acceleration, theta_dot*, B theta_dot*
 };
 

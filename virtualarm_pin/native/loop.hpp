@@ -52,7 +52,11 @@ class Loop {
   long samples() const { return samples_; }
   // (H at the start, its largest single-step rise, the sum of its rises) over every step of the
   // last run [J], recorded or not.
-  std::tuple<double, double, double> rises() const { return {H_start_, H_max_rise_, H_cumulative_rise_}; }
+  /// H(0), its largest single-step rise and the sum of its rises [J], the step that rose most
+  /// (0: none) and the configuration at its end
+  std::tuple<double, double, double, long, VectorXd> rises() const {
+    return {H_start_, H_max_rise_, H_cumulative_rise_, worst_step_, worst_q_};
+  }
   // H (11) of the step API's last step at (q, v) [J].
   double step_energy(const VectorXd &q, const VectorXd &v) {
     check_state(q, v);
@@ -189,7 +193,7 @@ class Loop {
     // forward kinematics of computeKineticEnergy(model, data, q, v) would
     double kinetic = pinocchio::computeKineticEnergy(model_, data_);
     double H = energy(out, kinetic, lam);  // (11) + U
-    H_start_ = H, H_max_rise_ = 0, H_cumulative_rise_ = 0;
+    H_start_ = H, H_max_rise_ = 0, H_cumulative_rise_ = 0, worst_step_ = 0, worst_q_ = q;
     auto record = [&](long row, double time) { write_sample(columns, row, time, q, v, lam, out, kinetic); };
     record(0, 0.0);
     for (long step = 1; step <= sim_.steps; ++step) {
@@ -201,7 +205,11 @@ class Loop {
       lam = dynamics(q, v, s, out, keep);
       kinetic = pinocchio::computeKineticEnergy(model_, data_);  // at (q, v), as above
       const double H_next = energy(out, kinetic, lam);
-      H_max_rise_ = std::max(H_max_rise_, H_next - H);
+      if (H_next - H > H_max_rise_) {
+        H_max_rise_ = H_next - H;
+        worst_step_ = step;
+        worst_q_ = q;
+      }
       H_cumulative_rise_ += std::max(H_next - H, 0.0);
       H = H_next;
       if (keep) record(++k, step * dt);
@@ -445,6 +453,8 @@ class Loop {
   const RunHooks *hooks_ = nullptr;  // of the run going on
   long step_ = 0, samples_ = 0;
   double H_start_ = 0, H_max_rise_ = 0, H_cumulative_rise_ = 0;  // of the last run [J]
+  long worst_step_ = 0;  // the step of the last run whose H rose most (0: none rose)
+  VectorXd worst_q_;     // the configuration at its end
   double s_ = 0, step_lam_ = 0;      // the step API's multiplier state
   double step_at_ = 0;               // the time of its last step [s]
   double step_dt_ = 0;               // and its dt [s] (the clamp's rate band of its stages)

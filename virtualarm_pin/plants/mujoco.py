@@ -210,7 +210,7 @@ def run(
             if not np.isfinite(q @ q + v @ v) or data.warning[bad].number > 0:  # MuJoCo resets a bad state
                 return k, step
             tau = ctrl.step(q, v, dt)  # the state's tau; lambda held over the step, s advanced (Euler)
-            watch.add(ctrl.energy(q, v))  # H at every step
+            watch.add(ctrl.energy(q, v), q)  # H at every step
             fed = ctrl.clamp_work > abs(watch.start)  # the rate clamp fed the loop more than H(0)
             if step % every == 0 or step == steps or fed:
                 ctrl.record(recorder, k, step * dt, q, v)

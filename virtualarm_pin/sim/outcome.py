@@ -18,6 +18,7 @@ from virtualarm_pin.config import SimConfig
 from virtualarm_pin.io.record import EnergyWatch
 from virtualarm_pin.io.result import Result
 from virtualarm_pin.law.subsystem import REPORTS, TERM_KINDS
+from virtualarm_pin.sim.stability import RISE_TOLERANCE, check_step, stiffest_term
 from virtualarm_pin.system import VirtualArmSystem
 
 
@@ -44,6 +45,8 @@ def recorded_result(
     info = _run_meta(system, config, status=status, backend=backend, why_python=why_python, wall=wall)
     info |= watch.meta() | clamps
     info |= _certificate(system, info)
+    info |= _measured(system, config, watch, info["certified"])
+    info |= _measured_since_arrival(config, arrays, info)
     if not_certified:
         info["certified"] = False
         info["not_certified_because"] = [*info["not_certified_because"], *not_certified]
@@ -97,6 +100,7 @@ def _certificate(system: VirtualArmSystem, info: dict[str, Any]) -> dict[str, An
             (moves, bool(moving)),
             *((reason, True) for reason in sorted(others)),  # a guard that moves (an obstacle on a path)
             ("a torque clamp acted", clamped),
+            ("the run diverged", info.get("status") == "diverged"),
         )
         if found
     ]
@@ -104,6 +108,76 @@ def _certificate(system: VirtualArmSystem, info: dict[str, Any]) -> dict[str, An
     if approach and len(why) == 1:  # certified from the arrival on
         out["certified_from_s"] = max(arrivals)  # type: ignore[type-var]
     return out
+
+
+def predicted(system: VirtualArmSystem, config: SimConfig) -> dict[str, Any]:
+    """What a run of ``system`` under ``config`` is expected to say of its certificate (``info``).
+
+    The law's assumptions (a maximised potential, moving targets and guards: a clamp's action is
+    known only once run) and the step check at the start posture: where dt lets H rise there, the
+    run is expected to measure it, and the stiffest term is named.
+    """
+    out = _certificate(system, {})
+    check = check_step(system, config.dt, integrator=config.integrator)
+    if not check.ok:
+        term, ratio = stiffest_term(system, system.q0)
+        out["certified"] = False
+        out["not_certified_because"] = [
+            *out["not_certified_because"],
+            f"dt = {config.dt:g} s is too long at the start posture ({check.describe()}; the stiffest "
+            f"term is {term}, dt * lambda_max(B^-1 K) = {config.dt * ratio:.3g}): use dt <= {check.safe_dt:.3g} s",
+        ]
+        out.pop("certified_from_s", None)
+    return out
+
+
+def _measured(system: VirtualArmSystem, config: SimConfig, watch: EnergyWatch, assumed: bool) -> dict[str, Any]:
+    """What H measured says of the certificate: the worst step's time, and whether it rose too much.
+
+    Where the law's assumptions hold (``assumed``) a single step's rise of H above the
+    tolerance (:data:`RISE_TOLERANCE`), or of all its rises together, voids the certificate; the reason names the
+    step, the rise and the term stiffest there against the damping (the step check's ratio).
+    """
+    tolerance = RISE_TOLERANCE
+    scale = abs(watch.start) if watch.start else 1.0
+    rise, together = watch.max_rise / scale, watch.cumulative / scale
+    when = watch.worst_step * config.dt
+    out: dict[str, Any] = {"H_rise_tolerance": tolerance, "H_worst_step_t": when if watch.worst_step else None}
+    if not assumed or watch.start != watch.start or (rise <= tolerance and together <= tolerance):
+        return out
+    why = (
+        f"H rose {rise:.3g} x H(0) in one step, at t = {when:.6g} s ({together:.3g} x H(0) in all), "
+        f"beyond the tolerance {tolerance:.0e} ({config.integrator} at dt = {config.dt:g} s)"
+    )
+    if watch.worst_q is not None and np.all(np.isfinite(watch.worst_q)):
+        q = watch.worst_q if len(watch.worst_q) == system.model.nq else system.robot.to_q(watch.worst_q)
+        term, ratio = stiffest_term(system, q)
+        out["H_worst_step_term"] = term
+        why += f"; the stiffest term there: {term}, dt * lambda_max(B^-1 K) = {config.dt * ratio:.3g} (H can rise beyond 2)"
+    out |= {"certified": False, "not_certified_because": [why]}
+    return out
+
+
+def _measured_since_arrival(config: SimConfig, arrays: dict[str, np.ndarray], info: dict[str, Any]) -> dict[str, Any]:
+    """Where H certifies the run from an approach's arrival on: not so if it rose too much since.
+
+    Measured on the recorded samples (a sample's rise may be record_every steps' together).
+    """
+    when = info.get("certified_from_s")
+    H, t = arrays["H"], arrays["t"]
+    after = H[t >= when] if when is not None else H[:0]
+    if after.size < 2:
+        return {}
+    rise = max(float(np.max(np.diff(after))), 0.0) / (abs(after[0]) or 1.0)
+    if not rise > RISE_TOLERANCE * config.record_every:
+        return {}
+    info.pop("certified_from_s")
+    return {
+        "not_certified_because": [
+            *info["not_certified_because"],
+            f"H rose {rise:.3g} x H in one sample after the approach arrived (t = {when:.4g} s)",
+        ]
+    }
 
 
 def _result(system: VirtualArmSystem, arrays: dict[str, np.ndarray], info: dict[str, Any]) -> Result:

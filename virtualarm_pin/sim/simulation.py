@@ -186,7 +186,7 @@ def _run(
         try:
             return loop.run(system.q0, recorder.arrays, progress, report_every, torques)
         finally:
-            watch.start, watch.max_rise, watch.cumulative = loop.rises
+            watch.start, watch.max_rise, watch.cumulative, watch.worst_step, watch.worst_q = loop.rises
     return _python_loop(system, config, recorder, progress, report_every, torques, watch, limiter)
 
 
@@ -287,11 +287,11 @@ def _python_loop(
         last.update(out=out, lam=lam)
         return pin.aba(model, data, q, v, motor), multiplier.rate(s, float(np.linalg.norm(out.delta)), out.Q)
 
-    def watch_step(out: ControlOutput, lam: float) -> float:
+    def watch_step(q: np.ndarray, out: ControlOutput, lam: float) -> float:
         # (12) at the state dynamics() was just evaluated at: its ABA left the bodies' velocities
         # in data, as the forward kinematics of computeKineticEnergy(model, data, q, v) would
         kinetic = pin.computeKineticEnergy(model, data)
-        watch.add(out.energy(kinetic, lam))  # (11) + U, at every step
+        watch.add(out.energy(kinetic, lam), q)  # (11) + U, at every step
         return kinetic
 
     def record(k: int, q: np.ndarray, v: np.ndarray, out: ControlOutput, lam: float, kinetic: float) -> None:
@@ -299,7 +299,7 @@ def _python_loop(
 
     q, v, s = system.q0.copy(), np.zeros(model.nv), float(multiplier.s0)
     accel, s_rate = dynamics(0.0, q, v, s)
-    record(0, q, v, last["out"], last["lam"], watch_step(last["out"], last["lam"]))
+    record(0, q, v, last["out"], last["lam"], watch_step(q, last["out"], last["lam"]))
     k = 0
     for step in range(1, config.steps + 1):
         new_step = False
@@ -308,7 +308,7 @@ def _python_loop(
             return k + 1, step
         new_step = True
         accel, s_rate = dynamics(step * config.dt, q, v, s)
-        kinetic = watch_step(last["out"], last["lam"])
+        kinetic = watch_step(q, last["out"], last["lam"])
         fed = limiter is not None and limiter.rate_work > abs(watch.start)  # more than H(0): stop
         if step % config.record_every == 0 or step == config.steps or fed:
             k += 1

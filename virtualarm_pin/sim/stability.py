@@ -45,6 +45,13 @@ if TYPE_CHECKING:
 
 #: safe_dt = min(DAMPING_SAFETY * critical_dt, 1 / lambda_max(B^-1 K)).
 DAMPING_SAFETY = 0.5
+#: The largest rise of H, relative to |H(0)|, a certified run may measure in one step and in all
+#: its steps together, whatever its integrator (docs/stability.md): rounding, not the
+#: integrator's truncation. Within the step check both integrators dissipate at every step (measured over the test suite's 565 runs
+#: certified by their assumptions: 549 had no step that rose at all, one rose 8e-17 x H(0) in a
+#: step, 4e-14 in all; the rest rose by 6e-5 to 0.08 x H(0), each beyond the step check or far
+#: from its targets where the springs' geometric term stiffens them).
+RISE_TOLERANCE = 1e-6
 #: A step map is stable where its spectral radius is at most 1 + TOLERANCE.
 TOLERANCE = 1e-9
 
@@ -187,6 +194,28 @@ def critical_step(F: np.ndarray, integrator: str) -> float:
         mid = 0.5 * (lo + hi)
         lo, hi = (mid, hi) if _radius(F, mid, integrator) <= 1 + tolerance else (lo, mid)
     return lo
+
+
+def stiffest_term(system: VirtualArmSystem, q: np.ndarray) -> tuple[str, float]:
+    """The term stiffest against the damping at configuration q: its name and lambda_max(B^-1 K_t) [1/s].
+
+    Each term's curvature K_t alone against the whole damping B (semi-implicit Euler lets H rise
+    where dt lambda_max(B^-1 K) > 2): which of them sets a step's limit, named "arm 'hand': point".
+    """
+    model = system.model
+    kinematics = Kinematics(model, model.createData(), q)
+    damping = total_damping(system, q)
+    best = ("none", 0.0)
+    for arm in system.resolved:
+        for term in arm.terms:
+            curvature = term.curvature(kinematics, system.multiplier.gmax)
+            if curvature is None:
+                continue
+            values, vectors = np.linalg.eigh(0.5 * (curvature + curvature.T))
+            ratio = _damped_stiffness((vectors * np.maximum(values, 0.0)) @ vectors.T, damping)
+            if ratio > best[1]:
+                best = (f"arm {arm.name!r}: {term.kind}", ratio)
+    return best
 
 
 def check_step(

@@ -28,6 +28,7 @@ import virtualarm_pin.native as native
 from virtualarm_pin.config import SimConfig
 from virtualarm_pin.law.subsystem import REPORTS
 from virtualarm_pin.law.terms import Kinematics
+from virtualarm_pin.sim.outcome import predicted
 from virtualarm_pin.system import VirtualArmSystem
 
 CONSEQUENCE = {
@@ -179,6 +180,7 @@ def describe(system: VirtualArmSystem, config: SimConfig | None = None) -> dict[
         **{kind.info_key: kind.info(system, H0) for kind in REPORTS if kind.info_key},
         **rank_analysis(system).to_json(),
         "tip_ranks": tip_analyses(system) if robot.is_tree else [],
+        "certificate": predicted(system, config or SimConfig()),
     }
 
 

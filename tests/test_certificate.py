@@ -1,0 +1,91 @@
+"""``certified`` is measured and assumed: no run is certified where H rose beyond the tolerance.
+
+Issue 34's cases: erd:panda's hand at 10^6 N/m with damping 5, and a damping ratio of 0.05 at
+20 kN/m, both at 1 ms: H rises in single steps by 1 % (the ratio) to tens of percent of H(0). Each is refused its
+certificate with the worst step named (when, how much, the stiffest term there), on both loops
+and on MuJoCo, and ``info`` expects as much before the run.
+"""
+
+from __future__ import annotations
+
+import subprocess
+import sys
+import warnings
+
+import pytest
+
+from virtualarm_pin.exceptions import StabilityWarning
+from virtualarm_pin.scenario import Scenario
+from virtualarm_pin.sim.outcome import predicted
+from virtualarm_pin.sim.stability import RISE_TOLERANCE
+
+Q0 = [0.0, -0.3, 0.0, -2.0, 0.0, 1.8, 0.8]
+
+
+def panda(
+    stiffness: float, damping, *, plant: str = "pinocchio", backend: str = "auto", target=(0.5, -0.3, 0.3)
+) -> Scenario:
+    return Scenario.from_dict(
+        {
+            "robot": {"urdf": "erd:panda", "tip": "panda_hand"},
+            "initial": {"q": Q0},
+            "arms": [
+                {"name": "hand", "at": "panda_hand", "target": list(target), "stiffness": stiffness, "damping": damping}
+            ],
+            "sim": {"duration": 0.3, "dt": 1e-3, "plant": plant, "backend": backend},
+        }
+    )
+
+
+def quiet_run(scenario: Scenario):
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", StabilityWarning)
+        return scenario.run()
+
+
+STIFF = [(1e6, 5.0, (0.35, 0.2, 0.45)), (2e4, {"ratio": 0.05}, (0.5, -0.3, 0.3))]
+
+
+@pytest.mark.parametrize(("stiffness", "damping", "target"), STIFF)
+@pytest.mark.parametrize("backend", ["python", "native"])
+def test_a_run_whose_H_rises_is_not_certified_and_names_its_worst_step(stiffness, damping, target, backend):
+    result = quiet_run(panda(stiffness, damping, backend=backend, target=target))
+    meta = result.meta
+    assert meta["backend"] == backend and meta["H_step_max_rise"] > 1e-3  # the rise is real
+    assert meta["certified"] is False
+    (why,) = meta["not_certified_because"]
+    assert why.startswith(f"H rose {meta['H_step_max_rise']:.3g} x H(0) in one step, at t = ")
+    assert 0 < meta["H_worst_step_t"] <= 0.3 and meta["H_worst_step_term"] == "arm 'hand': point"
+    assert "the stiffest term there: arm 'hand': point" in why
+    lines = "\n".join(result.summary().lines())
+    assert "H is no certificate of this run: H rose" in lines
+
+
+def test_the_same_on_mujoco():
+    pytest.importorskip("mujoco", reason="MuJoCo is the optional extra virtualarm_pin[mujoco]")
+    result = quiet_run(panda(*STIFF[0][:2], plant="mujoco", target=STIFF[0][2]))
+    assert result.meta["certified"] is False and result.meta["H_worst_step_term"] == "arm 'hand': point"
+
+
+def test_info_expects_the_stiff_run_uncertified():
+    """(The ratio's run it does not: the linearised check finds dt lambda_max(B^-1 K) = 0.88 all
+    along, where the light wrist reaches 268 rad/s, 0.27 rad a step, beyond what linearising at
+    a posture holds.)"""
+    scenario = panda(*STIFF[0][:2], target=STIFF[0][2])
+    expected = predicted(scenario.build(), scenario.sim)
+    assert expected["certified"] is False
+    assert "too long at the start posture" in expected["not_certified_because"][-1]
+    assert "the stiffest term is arm 'hand': point" in expected["not_certified_because"][-1]
+
+
+def test_a_well_damped_run_is_certified_and_info_expects_it(tmp_path):
+    scenario = panda(1200.0, {"ratio": 1.0}, target=STIFF[0][2])
+    assert predicted(scenario.build(), scenario.sim)["certified"] is True
+    result = scenario.run()
+    assert result.meta["certified"] is True and result.meta["H_step_max_rise"] <= RISE_TOLERANCE
+    path = tmp_path / "stiff.toml"
+    path.write_text(panda(*STIFF[0][:2], target=STIFF[0][2]).to_toml())
+    out = subprocess.run(
+        [sys.executable, "-m", "virtualarm_pin.cli", "info", str(path)], capture_output=True, text=True, check=True
+    ).stdout
+    assert "certificate: not expected (dt = 0.001 s is too long at the start posture" in out
