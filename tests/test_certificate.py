@@ -1,9 +1,9 @@
 """``certified`` is measured and assumed: no run is certified where H rose beyond the tolerance.
 
 Issue 34's cases: erd:panda's hand at 10^6 N/m with damping 5, and a damping ratio of 0.05 at
-20 kN/m, both at 1 ms: H rises in single steps by 1 % (the ratio) to tens of percent of H(0). Each is refused its
-certificate with the worst step named (when, how much, the stiffest term there), on both loops
-and on MuJoCo, and ``info`` expects as much before the run.
+20 kN/m, both at 1 ms: H rises in single steps by 1 % (the ratio) to tens of percent of H(0).
+Each is refused its certificate with the worst step named (when, how much, the stiffest term
+there), on both loops and on MuJoCo, and ``info`` expects as much before the run.
 """
 
 from __future__ import annotations
@@ -30,7 +30,13 @@ def panda(
             "robot": {"urdf": "erd:panda", "tip": "panda_hand"},
             "initial": {"q": Q0},
             "arms": [
-                {"name": "hand", "at": "panda_hand", "target": list(target), "stiffness": stiffness, "damping": damping}
+                {
+                    "name": "hand",
+                    "at": "panda_hand",
+                    "target": list(target),
+                    "stiffness": stiffness,
+                    "damping": damping,
+                }
             ],
             "sim": {"duration": 0.3, "dt": 1e-3, "plant": plant, "backend": backend},
         }
@@ -86,6 +92,9 @@ def test_a_well_damped_run_is_certified_and_info_expects_it(tmp_path):
     path = tmp_path / "stiff.toml"
     path.write_text(panda(*STIFF[0][:2], target=STIFF[0][2]).to_toml())
     out = subprocess.run(
-        [sys.executable, "-m", "virtualarm_pin.cli", "info", str(path)], capture_output=True, text=True, check=True
+        [sys.executable, "-m", "virtualarm_pin.cli", "info", str(path)],
+        capture_output=True,
+        text=True,
+        check=True,
     ).stdout
     assert "certificate: not expected (dt = 0.001 s is too long at the start posture" in out

@@ -2,12 +2,15 @@
 
 from __future__ import annotations
 
+import warnings
+
 import numpy as np
 import pinocchio as pin
 import pytest
 from conftest import runs_agree
 
 from virtualarm_pin import native
+from virtualarm_pin.exceptions import StabilityWarning
 from virtualarm_pin.law import feedforward
 from virtualarm_pin.law.paths import Circle, Waypoints
 from virtualarm_pin.scenario import Scenario
@@ -174,3 +177,32 @@ def test_a_singular_damping_with_a_moving_target_runs_on_both_loops(case):
         assert np.linalg.matrix_rank(B) < system.model.nv  # singular, as the case says
         python, _ = runs_agree(system, 1e-8, duration=0.5, dt=5e-4)
     assert python.meta["status"] == "ok" and np.all(np.isfinite(python.tau))
+
+
+def pose_path(damping, backend: str) -> Scenario:
+    """The hand 20 cm along y in 1 s (min-jerk, after 0.2 s), its orientation held (issue 34)."""
+    start = circling(damping).build()
+    data = start.model.createData()
+    pin.framesForwardKinematics(start.model, data, start.q0)
+    begin = data.oMf[start.resolved[0].frame_id].translation
+    end = begin + np.array([0.0, 0.2, 0.0])
+    path = {"waypoints": [begin.tolist(), begin.tolist(), end.tolist()], "times": [0.0, 0.2, 1.2]}
+    scenario = circling(damping, duration=1.5, backend=backend, orientation="initial")
+    scenario.data["arms"][0]["target"] = path | {"interpolation": "min_jerk"}
+    return Scenario.from_dict(scenario.data)
+
+
+@pytest.mark.parametrize(
+    "damping", [{"ratio": 1.0}, [10.0, 10.0, 8.0, 8.0, 2.5, 2.0, 1.0]], ids=["ratio", "diagonal"]
+)
+@pytest.mark.parametrize("backend", ["python", "native"])
+def test_a_pose_path_is_tracked_within_a_fifth_of_a_millimetre(damping, backend):
+    """Mu's onset on the stiffness-weighted rows (an orientation held along the path does not
+    switch the singular damping on) and one reference motion (its acceleration from the
+    velocity's inverse): before, 9.3 mm RMS with the ratio and 5.5 mm with diagonal damping."""
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", StabilityWarning)
+        result = pose_path(damping, backend).run()
+    rms, worst = result.summary().tracking["hand"]
+    assert result.meta["backend"] == backend
+    assert rms <= 2e-4 and worst <= 4e-4, (rms, worst)

@@ -17,7 +17,7 @@ with J_i the stacked rows of its tasks, r_i their targets' rates (de/dt = r - J 
   (the target's acceleration as OSC feeds a*, less the drift of the reference motion), in the
   same range :math:`B^{-1}\,\mathrm{range}(J^\top)` as the velocity: a reference consistent with
   its velocity (an M-weighted acceleration, tried, is not: with diagonal damping it tracked a
-  20 cm, 1 s path at 0.98 mm RMS where this one does at 0.16 mm); the
+  20 cm, 1 s path at 0.98 mm RMS where this one did at 0.16 mm, both with a held Jacobian); the
   torque of both terms with the Coriolis one is the inverse dynamics of the reference motion at
   the actual posture, rnea(theta, theta_dot*, theta_ddot*) - g(theta).
 
@@ -26,16 +26,17 @@ The inverse is damped more as the posture nears a singularity: with
 :math:`G = S J B^{-1} J^\top S` of the rows weighted by their springs (S = diag(sqrt W), so that
 rows in metres and in radians count as the springs feel them: unweighted, an orientation held
 along a 20 cm path switched the extra damping on where nothing is singular and tracked at
-9.3 mm RMS instead of 0.19) and
+9.3 mm RMS instead of 0.19, with a held Jacobian) and
 :math:`\kappa^2 = \lambda_{\min}/\lambda_{\max}`,
 :math:`\mu^2 = \lambda_{\max}\,(\nu_0^2 + \nu^2 \max(0, 1 - \kappa^2/\kappa_0^2))` (``FLOOR``,
 ``GROWTH``, ``ONSET`` below): no unit to choose, a bounded gain at a singular stretch. (A
 determinant in place of the eigenvalues, tried, damped too late: the out-of-reach circle's peak
 torque rose from 1.26 to 1.72 times that without the feedforward.) Where the
 target stops, theta_dot* = theta_ddot* = 0 and the law is the paper's again. A run with a moving
-target is not certified (H is no certificate while the target moves), as before. The inverses
-are held as matrices while the posture stays within 0.01 rad of where they were computed
-(:mod:`.hold`); the rates, the drift and the Coriolis terms are computed at every evaluation. Each arm feeds
+target is not certified (H is no certificate while the target moves), as before. B's inverse and
+M are held while the posture stays within 0.01 rad of where they were computed (:mod:`.hold`);
+the Jacobian, the small inverses, the rates, the drift and the Coriolis terms are computed at
+every evaluation. Each arm feeds
 forward the inertia of its own reference motion: two arms whose moving targets pull on the same
 joints both feed it (turn ``feedforward`` off on one of them).
 
@@ -85,6 +86,36 @@ def psd_solve(matrix: np.ndarray, rhs: np.ndarray) -> np.ndarray:
     return basis @ ((basis.T @ rhs) / values[keep][:, None])
 
 
+def branch_inverse(weight: np.ndarray, branch: tuple[int, ...] | None = None) -> np.ndarray:
+    """A^+ (nv, nv) of the weight A, PSD; on the velocity indices ``branch`` alone, zero elsewhere.
+
+    (An arm's damping on a tree lands on its branch only, :mod:`~virtualarm_pin.law.damping`.)
+    """
+    if branch is None:
+        return psd_solve(weight, np.eye(len(weight)))
+    inverse = np.zeros(weight.shape)
+    inverse[np.ix_(branch, branch)] = psd_solve(weight[np.ix_(branch, branch)], np.eye(len(branch)))
+    return inverse
+
+
+def weighted_solve(
+    jacobian: np.ndarray, inverse: np.ndarray, rhs: np.ndarray, stiffness: np.ndarray | None = None
+) -> tuple[np.ndarray, np.ndarray]:
+    """(A^+ J^T u, J^T u) with u = S (S J A^+ J^T S + mu^2)^-1 S rhs, for ``inverse`` = A^+ (nv, nv).
+
+    S = diag(sqrt(stiffness)): the rows weighted by their springs' stiffness W (one per row, [N/m]
+    or [N m/rad]; None: all 1), so that mu's onset (:func:`damped_solve`) measures the
+    conditioning the springs feel, not that of rows mixing metres and radians. Where mu = 0 the
+    weighting cancels: u = (J A^+ J^T)^-1 rhs. ``rhs``: a vector (k,) or a matrix (k, c).
+    """
+    spread = inverse @ jacobian.T  # A^+ J^T (nv, k)
+    root = np.ones(len(jacobian)) if stiffness is None else np.sqrt(stiffness)
+    rows = root if rhs.ndim == 1 else root[:, None]  # S on rhs's rows
+    gram = root[:, None] * (jacobian @ spread) * root[None, :]
+    u = rows * damped_solve(gram, rows * rhs)
+    return spread @ u, jacobian.T @ u
+
+
 def weighted_inverse(
     jacobian: np.ndarray,
     weight: np.ndarray,
@@ -92,25 +123,8 @@ def weighted_inverse(
     branch: tuple[int, ...] | None = None,
     stiffness: np.ndarray | None = None,
 ) -> tuple[np.ndarray, np.ndarray]:
-    """(A^-1 J^T u, J^T u) with u = S (S J A^-1 J^T S + mu^2)^-1 S rhs, for the weight A (nv, nv), PSD.
-
-    S = diag(sqrt(stiffness)): the rows weighted by their springs' stiffness W (one per row, [N/m]
-    or [N m/rad]; None: all 1), so that mu's onset (:func:`damped_solve`) measures the
-    conditioning the springs feel, not that of rows mixing metres and radians. Where mu = 0 the
-    weighting cancels: u = (J A^-1 J^T)^-1 rhs. ``branch``: A^-1 taken on those velocity indices
-    alone, zero elsewhere (an arm's damping on a tree lands on its branch only,
-    :mod:`~virtualarm_pin.law.damping`).
-    """
-    if branch is None:
-        spread = psd_solve(weight, jacobian.T)  # A^-1 J^T (nv, k)
-    else:
-        spread = np.zeros(jacobian.T.shape)
-        spread[list(branch)] = psd_solve(weight[np.ix_(branch, branch)], jacobian[:, branch].T)
-    root = np.ones(len(jacobian)) if stiffness is None else np.sqrt(stiffness)
-    rows = root if rhs.ndim == 1 else root[:, None]  # S on rhs's rows (a vector or a matrix)
-    gram = root[:, None] * (jacobian @ spread) * root[None, :]
-    u = rows * damped_solve(gram, rows * rhs)
-    return spread @ u, jacobian.T @ u
+    """:func:`weighted_solve` for the weight A (nv, nv) itself (its inverse on ``branch``)."""
+    return weighted_solve(jacobian, branch_inverse(weight, branch), rhs, stiffness)
 
 
 def velocity_scale(velocity: np.ndarray, limit: np.ndarray) -> float:

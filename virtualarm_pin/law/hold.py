@@ -1,22 +1,22 @@
-r"""What an arm's subsystem holds while the posture stays put: its damping and its feedforward's inverses.
+r"""What an arm's subsystem holds while the posture stays put: its damping, and B^+ and M for its feedforward.
 
 A damping ratio's B^i(theta) (:mod:`.damping`) needs the mass matrix and an eigenproblem, the
-feedforward of a moving target (:mod:`.feedforward`) two damped inverses: functions of the
-posture (and of the tasks' Jacobians there) that change little from one millisecond to the
-next. A subsystem computes them at a posture theta_h and keeps them while every joint stays within
-:data:`HOLD` of it (``max_j |theta_j - theta_h,j| <= HOLD``, on the joint manifold), then computes
-them anew at the posture it reached: on the Panda's hand following scripts/compare.py's 10 cm
-circle, at one evaluation in nine; reaching (0.4, 0.3, 0.5) from that script's start posture, at
-78 of the 3,000 steps of 3 s; at rest, never. What it holds:
+feedforward of a moving target (:mod:`.feedforward`) B's inverse and the mass matrix: functions of
+the posture that change little from one millisecond to the next. A subsystem computes them at a
+posture theta_h and keeps them while every joint stays within :data:`HOLD` of it (``max_j |theta_j
+- theta_h,j| <= HOLD``, on the joint manifold), then computes them anew at the posture it reached:
+on the Panda's hand following scripts/compare.py's 10 cm circle, at one evaluation in nine;
+reaching (0.4, 0.3, 0.5) from that script's start posture, at 78 of the 3,000 steps of 3 s; at
+rest, never. What it holds:
 
 - B^i, symmetric positive semi-definite wherever it was computed: the damping still only
   dissipates (:math:`\dot H = -\dot\theta^\top B\dot\theta \le 0` with a B constant between
   recomputations), so H certifies the run as with a B recomputed every step;
-- the feedforward's inverses as matrices: :math:`P_B = B^{-1}J^\top(JB^{-1}J^\top + \mu_B^2)^{-1}`
-  and :math:`J^\top(JB^{-1}J^\top + \mu_B^2)^{-1}` (theta_dot* and B theta_dot* from the target's
-  rate r), and :math:`J^\top(JM^{-1}J^\top + \mu_M^2)^{-1}` (M theta_ddot* from the rows a of the
-  reference acceleration). The rates, accelerations, the drift and the Coriolis terms of the
-  reference motion are computed at every evaluation.
+- for the feedforward, B's pseudo-inverse :math:`B^+` (on the arm's branch) and M. The inverses
+  of the tasks' rows, :math:`B^+J^\top(JB^+J^\top + \mu^2)^{-1}` (k x k, k <= 6 per task), are
+  computed at every evaluation from the Jacobian there, with the rates, accelerations, the
+  drift and the Coriolis terms of the reference motion: held too, a Jacobian 0.01 rad old
+  tracked a 20 cm path at 0.20 mm RMS where a fresh one does at 0.05 mm.
 
 A new target (``set_target``, the step API's reset) or a new run drops what was held. The
 compiled loop holds the same at the same evaluations (``native/loop.hpp``).
@@ -40,17 +40,15 @@ class Held:
     Attributes:
         q: where they were computed.
         damping: B^i (nv, nv) [N m s/rad].
-        velocity: P_B (nv, k): theta_dot* = P_B r (None without a moving target).
-        push: J^T (J B^-1 J^T + mu^2)^-1 (nv, k): B theta_dot* = push r.
-        inertia: M P_B (nv, k): M theta_ddot* = inertia a (theta_ddot* = P_B a, the same inverse).
+        inverse: B^+ (nv, nv), on the arm's branch (None without a moving target).
+        mass: M (nv, nv) [kg m^2] (None without a moving target).
 
     """
 
     q: np.ndarray
     damping: np.ndarray
-    velocity: np.ndarray | None = None
-    push: np.ndarray | None = None
-    inertia: np.ndarray | None = None
+    inverse: np.ndarray | None = None
+    mass: np.ndarray | None = None
 
     def holds_at(self, model: pin.Model, q: np.ndarray) -> bool:
         """Whether every joint of posture ``q`` is within :data:`HOLD` of where they were computed."""

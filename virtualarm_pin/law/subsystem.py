@@ -31,7 +31,7 @@ import pinocchio as pin
 
 from virtualarm_pin.law import flats, limits, obstacles, orientation, relative, self_collision, tasks
 from virtualarm_pin.law.damping import Damping, mass_matrix
-from virtualarm_pin.law.feedforward import velocity_limits, velocity_scale, weighted_inverse
+from virtualarm_pin.law.feedforward import branch_inverse, velocity_limits, velocity_scale, weighted_solve
 from virtualarm_pin.law.hold import Held
 from virtualarm_pin.law.limit_report import LimitsReport
 from virtualarm_pin.law.obstacle_report import ObstacleReport
@@ -236,12 +236,8 @@ class Subsystem:
         if not self._feedforward:
             held = Held(q.copy(), damping)
         else:
-            data, t = kinematics.data, kinematics.t
-            jacobian = np.vstack([task.jacobian(model, data, t) for task in self._tasks])
-            rows, stiffness = np.eye(len(jacobian)), np.concatenate([task.weight for task in self._tasks])
-            velocity, push = weighted_inverse(jacobian, damping, rows, self.arm.damping.branch, stiffness)
-            mass = kinematics.once("mass", mass_matrix, model, q)  # theta_ddot* = P_B a: M theta_ddot* = M P_B a
-            held = Held(q.copy(), damping, velocity, push, mass @ velocity)
+            mass = kinematics.once("mass", mass_matrix, model, q)
+            held = Held(q.copy(), damping, branch_inverse(damping, self.arm.damping.branch), mass)
         self._held = held
         return held
 
@@ -251,8 +247,10 @@ class Subsystem:
         ``held``: the inverses it holds at this posture.
         """
         model, data, q, t = self.model, kinematics.data, kinematics.q, kinematics.t
+        jacobian = np.vstack([task.jacobian(model, data, t) for task in self._tasks])
+        stiffness = np.concatenate([task.weight for task in self._tasks])
         rate = np.concatenate([task.rate(model, data, t) for task in self._tasks])
-        velocity, push = held.velocity @ rate, held.push @ rate  # type: ignore[operator]
+        velocity, push = weighted_solve(jacobian, held.inverse, rate, stiffness)  # type: ignore[arg-type]
         c = velocity_scale(velocity, self._velocity_limit)
         velocity, push = c * velocity, c * push
         if self._motion is None:
@@ -261,8 +259,9 @@ class Subsystem:
         drift = np.concatenate(
             [task.acceleration(model, data, t, self._motion, c * c) for task in self._tasks]
         )
+        acceleration = weighted_solve(jacobian, held.inverse, drift, stiffness)[0]  # type: ignore[arg-type]
         coriolis = pin.rnea(model, self._motion, q, velocity, np.zeros(model.nv)) - kinematics.gravity()
-        return push + held.inertia @ drift + coriolis  # type: ignore[operator]
+        return push + held.mass @ acceleration + coriolis  # type: ignore[operator]
 
     def guards(self, kinematics: Kinematics) -> tuple[np.ndarray, float]:
         """Its guard terms that no other subsystem can take over: their force (nv,) [N m], energy [J].

@@ -96,24 +96,25 @@ inline MatrixXd psd_solve(const MatrixXd &A, const MatrixXd &rhs) {
   return V * inverse.asDiagonal() * (V.transpose() * rhs);
 }
 
-// (A^+ J^T U, J^T U), U = S (S J A^+ J^T S + mu^2)^-1 S with S = diag(sqrt(stiffness)) (the rows
-// weighted by their springs, where mu's onset is measured), A^+ taken on the arm's branch alone
-// (zero elsewhere: its damping lands there only; empty branch: every joint): the damping's
-// inverses (feedforward.weighted_inverse with the identity for its right-hand side).
-inline std::pair<MatrixXd, MatrixXd> branch_inverse(const MatrixXd &J, const MatrixXd &A,
-                                                    const std::vector<int> &branch, const VectorXd &stiffness) {
-  const auto all = Eigen::placeholders::all;
-  MatrixXd spread = MatrixXd::Zero(J.cols(), J.rows());
-  if (branch.empty()) {
-    spread = psd_solve(A, J.transpose());
-  } else {
-    const MatrixXd A_S = A(branch, branch), Jt_S = J(all, branch).transpose();
-    spread(branch, all) = psd_solve(A_S, Jt_S);
-  }
+// A^+ (nv, nv) of a PSD weight A on the arm's branch alone, zero elsewhere (its damping lands
+// there only; empty branch: every joint): feedforward.branch_inverse.
+inline MatrixXd branch_inverse(const MatrixXd &A, const std::vector<int> &branch) {
+  if (branch.empty()) return psd_solve(A, MatrixXd::Identity(A.rows(), A.cols()));
+  const int k = static_cast<int>(branch.size());
+  MatrixXd inverse = MatrixXd::Zero(A.rows(), A.cols());
+  inverse(branch, branch) = psd_solve(A(branch, branch), MatrixXd::Identity(k, k));
+  return inverse;
+}
+
+// (A^+ J^T u, J^T u), u = S (S J A^+ J^T S + mu^2)^-1 S rhs with S = diag(sqrt(stiffness)) (the
+// rows weighted by their springs, where mu's onset is measured): feedforward.weighted_solve.
+inline std::pair<VectorXd, VectorXd> weighted_solve(const MatrixXd &J, const MatrixXd &inverse, const VectorXd &rhs,
+                                                    const VectorXd &stiffness) {
+  const MatrixXd spread = inverse * J.transpose();
   const VectorXd root = stiffness.cwiseSqrt();
   const MatrixXd G = root.asDiagonal() * (J * spread) * root.asDiagonal();
-  const MatrixXd U = root.asDiagonal() * damped_solve<MatrixXd>(G, MatrixXd(root.asDiagonal()));
-  return {spread * U, J.transpose() * U};
+  const VectorXd u = root.asDiagonal() * damped_solve<VectorXd>(G, root.asDiagonal() * rhs);
+  return {spread * u, J.transpose() * u};
 }
 
 // damping.self_motion: N = M - J^T (J M^-1 J^T + mu^2)^-1 J, zero on every motion of the point.
@@ -241,28 +242,24 @@ class ArmDamping {
     int row = 0;
     for (const Task *task : tasks_) task->rows(state, J, r, row), task->weights(weights, row), row += task->size();
     B_ = damping_->matrix(M, mass, J, weights, point);
-    if (feedforward_) {
-      std::tie(velocity_, push_) = branch_inverse(J, B_, damping_->branch(), weights);
-      inertia_.noalias() = M * velocity_;  // theta_ddot* = P_B a, the same inverse as theta_dot*
-    }
+    if (feedforward_) inverse_ = branch_inverse(B_, damping_->branch()), M_ = M;
     q_ = state.q, held_ = true;
   }
   // tau -= B^i v; about moving targets, tau += B theta_dot* + M theta_ddot* + C(theta, theta_dot*) theta_dot*.
   void apply(const State &state, const VectorXd &v, VectorXd &tau, Dynamics &dynamics, const VectorXd &limit) {
     tau.noalias() -= B_ * v;
     if (!feedforward_) return;
-    r_.resize(rows_), a_.resize(rows_);
+    J_.resize(rows_, state.model.nv), r_.resize(rows_), a_.resize(rows_), w_.resize(rows_);
     int row = 0;
-    for (const Task *task : tasks_) task->rates(state, r_, row), row += task->size();
-    v_ref_.noalias() = velocity_ * r_;
-    f_.noalias() = push_ * r_;
+    for (const Task *task : tasks_) task->rows(state, J_, r_, row), task->weights(w_, row), row += task->size();
+    std::tie(v_ref_, f_) = weighted_solve(J_, inverse_, r_, w_);
     const double c = velocity_scale(v_ref_, limit);
     v_ref_ *= c;
     const VectorXd &coriolis = dynamics.reference_motion(state.model, state.data, v_ref_);
     row = 0;
     for (const Task *task : tasks_) task->accelerations(state, dynamics.motion(), c * c, a_, row), row += task->size();
+    tau.noalias() += M_ * weighted_solve(J_, inverse_, a_, w_).first;
     tau += c * f_ + coriolis;
-    tau.noalias() += inertia_ * a_;
   }
 
  private:
@@ -272,8 +269,9 @@ class ArmDamping {
   bool feedforward_ = false;          // a moving target it follows
   bool held_ = false;
   VectorXd q_;
-  MatrixXd B_, velocity_, push_, inertia_;  // B, P_B, J^T (J B^-1 J^T + mu^2)^-1 (both row-weighted), M P_B
-  VectorXd r_, a_, v_ref_, f_;              // scratch: rates, reference acceleration, theta_dot*, B theta_dot*
+  MatrixXd B_, inverse_, M_;  // B, B^+ on its branch and M where it has a moving target (law/hold.py)
+  MatrixXd J_;                // scratch: its tasks' rows
+  VectorXd r_, a_, w_, v_ref_, f_;  // scratch: rates, reference acceleration, weights, theta_dot*, B theta_dot*
 };
 
 }  // namespace virtualarm

@@ -39,7 +39,6 @@ class FlatTask : public AxisTask {
         point_jacobian(state.model, state.data, carrier_, state.positions.row(arm_).transpose()).topRows(3);
     for (int k = 0; k < size(); ++k) J.row(row + k) = normals_[k].transpose() * linear, r[row + k] = 0;
   }
-  void rates(const State &, VectorXd &r, int row) const override { r.segment(row, size()).setZero(); }
   void accelerations(const State &, const Data &motion, double, VectorXd &out, int row) const override {
     const Vector3d drift = point_acceleration(motion, carrier_, spec_.point.local).first;
     for (int k = 0; k < size(); ++k) out[row + k] = -normals_[k].dot(drift);

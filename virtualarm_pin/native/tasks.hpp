@@ -99,11 +99,6 @@ class PointTask : public AxisTask {  // e = X* - X over the controlled axes
     if (!path_.fixed()) path_.position(state.t, x, rate);
     for (int a = 0; a < size(); ++a) J.row(row + a) = full.row(axes_[a]), r[row + a] = rate[axes_[a]];
   }
-  void rates(const State &state, VectorXd &r, int row) const override {
-    Vector3d x, rate = Vector3d::Zero();
-    if (!path_.fixed()) path_.position(state.t, x, rate);
-    for (int a = 0; a < size(); ++a) r[row + a] = rate[axes_[a]];
-  }
   void accelerations(const State &state, const Data &motion, double scale, VectorXd &out, int row) const override {
     const Vector3d a = scale * target_acceleration(state.t) - point_acceleration(motion, carrier_, spec_.point.local).first;
     for (int k = 0; k < size(); ++k) out[row + k] = a[axes_[k]];
@@ -227,7 +222,6 @@ class RelativeTask : public AxisTask {
     if (!fixed_) full -= point_jacobian(state.model, state.data, spec_.other.carrier, anchor(state.data));
     for (int a = 0; a < size(); ++a) J.row(row + a) = full.row(axes_[a]), r[row + a] = 0;
   }
-  void rates(const State &, VectorXd &r, int row) const override { r.segment(row, size()).setZero(); }
   void accelerations(const State &state, const Data &motion, double, VectorXd &out, int row) const override {
     Vector3d a = -point_acceleration(motion, carrier_, spec_.point.local).first;
     if (!fixed_) {

@@ -102,11 +102,6 @@ class Task : public Term {
   virtual bool moving() const = 0;
   // Its Jacobian rows J = -de/dtheta and its target's rate r (de/dt = r - J theta_dot) from row `row` on.
   virtual void rows(const State &, MatrixXd &J, VectorXd &r, int row) const = 0;
-  // Its target's rate r alone (the feedforward's every step, its inverses held): rows() by default.
-  virtual void rates(const State &state, VectorXd &r, int row) const {
-    MatrixXd J(r.size(), state.model.nv);
-    rows(state, J, r, row);
-  }
   // Its weights W from row `row` on (the damping ratio's K = J^T W J).
   virtual void weights(VectorXd &, int row) const = 0;
   // The rows a of J theta_ddot* = a (law/tasks.py's Task.acceleration): `scale` times its

@@ -124,25 +124,32 @@ def predicted(system: VirtualArmSystem, config: SimConfig) -> dict[str, Any]:
         out["certified"] = False
         out["not_certified_because"] = [
             *out["not_certified_because"],
-            f"dt = {config.dt:g} s is too long at the start posture ({check.describe()}; the stiffest "
-            f"term is {term}, dt * lambda_max(B^-1 K) = {config.dt * ratio:.3g}): use dt <= {check.safe_dt:.3g} s",
+            f"dt = {config.dt:g} s is too long at the start posture ({check.describe()}; the "
+            f"stiffest term is {term}, dt * lambda_max(B^-1 K) = {config.dt * ratio:.3g}): "
+            f"use dt <= {check.safe_dt:.3g} s",
         ]
         out.pop("certified_from_s", None)
     return out
 
 
-def _measured(system: VirtualArmSystem, config: SimConfig, watch: EnergyWatch, assumed: bool) -> dict[str, Any]:
+def _measured(
+    system: VirtualArmSystem, config: SimConfig, watch: EnergyWatch, assumed: bool
+) -> dict[str, Any]:
     """What H measured says of the certificate: the worst step's time, and whether it rose too much.
 
-    Where the law's assumptions hold (``assumed``) a single step's rise of H above the
-    tolerance (:data:`RISE_TOLERANCE`), or of all its rises together, voids the certificate; the reason names the
-    step, the rise and the term stiffest there against the damping (the step check's ratio).
+    Where the law's assumptions hold (``assumed``) a single step's rise of H above the tolerance
+    (:data:`RISE_TOLERANCE`), or of all its rises together, voids the certificate; the reason
+    names the step, the rise and the term stiffest there against the damping (the step check's
+    ratio).
     """
     tolerance = RISE_TOLERANCE
     scale = abs(watch.start) if watch.start else 1.0
     rise, together = watch.max_rise / scale, watch.cumulative / scale
     when = watch.worst_step * config.dt
-    out: dict[str, Any] = {"H_rise_tolerance": tolerance, "H_worst_step_t": when if watch.worst_step else None}
+    out: dict[str, Any] = {
+        "H_rise_tolerance": tolerance,
+        "H_worst_step_t": when if watch.worst_step else None,
+    }
     if not assumed or watch.start != watch.start or (rise <= tolerance and together <= tolerance):
         return out
     why = (
@@ -153,12 +160,17 @@ def _measured(system: VirtualArmSystem, config: SimConfig, watch: EnergyWatch, a
         q = watch.worst_q if len(watch.worst_q) == system.model.nq else system.robot.to_q(watch.worst_q)
         term, ratio = stiffest_term(system, q)
         out["H_worst_step_term"] = term
-        why += f"; the stiffest term there: {term}, dt * lambda_max(B^-1 K) = {config.dt * ratio:.3g} (H can rise beyond 2)"
+        why += (
+            f"; the stiffest term there: {term}, dt * lambda_max(B^-1 K) = {config.dt * ratio:.3g} "
+            "(H can rise beyond 2)"
+        )
     out |= {"certified": False, "not_certified_because": [why]}
     return out
 
 
-def _measured_since_arrival(config: SimConfig, arrays: dict[str, np.ndarray], info: dict[str, Any]) -> dict[str, Any]:
+def _measured_since_arrival(
+    config: SimConfig, arrays: dict[str, np.ndarray], info: dict[str, Any]
+) -> dict[str, Any]:
     """Where H certifies the run from an approach's arrival on: not so if it rose too much since.
 
     Measured on the recorded samples (a sample's rise may be record_every steps' together).

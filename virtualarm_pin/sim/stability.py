@@ -47,10 +47,11 @@ if TYPE_CHECKING:
 DAMPING_SAFETY = 0.5
 #: The largest rise of H, relative to |H(0)|, a certified run may measure in one step and in all
 #: its steps together, whatever its integrator (docs/stability.md): rounding, not the
-#: integrator's truncation. Within the step check both integrators dissipate at every step (measured over the test suite's 565 runs
-#: certified by their assumptions: 549 had no step that rose at all, one rose 8e-17 x H(0) in a
-#: step, 4e-14 in all; the rest rose by 6e-5 to 0.08 x H(0), each beyond the step check or far
-#: from its targets where the springs' geometric term stiffens them).
+#: integrator's truncation. Within the step check both integrators dissipate at every step
+#: (measured over the test suite's 565 runs certified by their assumptions: 549 had no step that
+#: rose at all, one rose 8e-17 x H(0) in a step, 4e-14 in all; the rest rose by 6e-5 to 0.08 x
+#: H(0), each beyond the step check or far from its targets, where the springs' geometric term
+#: stiffens them).
 RISE_TOLERANCE = 1e-6
 #: A step map is stable where its spectral radius is at most 1 + TOLERANCE.
 TOLERANCE = 1e-9
