@@ -324,6 +324,8 @@ def test_an_oriented_target_dropped_sets_its_orientation_and_reset_puts_the_scen
     scenario = Scenario.load(scenario_file(tmp_path, ORIENTED))
     with LiveSession(scenario, record_dir=tmp_path, **LIGHT) as session:
         handle = session.handle("hand")
+        certified = "certified so far: H's largest rise in a step"
+        assert session.wait_for(lambda: session.last["certificate"].startswith(certified), 30), session.last
         assert handle.disable_rotations is False  # rings to turn it
         assert session.handle("elbow").disable_rotations is True
         turned = np.array(
@@ -335,10 +337,13 @@ def test_an_oriented_target_dropped_sets_its_orientation_and_reset_puts_the_scen
         session.page._dropped("hand", handle, "target", oriented=True)(Dropped())  # as the page's drop
         session.send(("record", str(tmp_path / "turned.npz")))
         assert session.wait_for(lambda: session.last["t"] > 3.0, 30)
+        moved = "not certified: the target of 'hand' was moved by hand"
+        assert session.last["certificate"] == moved and moved in session.page.status.content
         session.send(("record", None))
         assert session.wait_for(lambda: bool(session.recorded), 30), session.errors
         session.send(("reset",))
         assert session.wait_for(lambda: session.last["t"] < 0.5, 30)
+        assert session.wait_for(lambda: session.last["certificate"].startswith(certified), 30), session.last
         hand = [a.name for a in session.page.system.resolved].index("hand")
         np.testing.assert_allclose(
             session.last["targets"][hand], session.page.system.resolved[hand].task_for("position").target

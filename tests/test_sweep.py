@@ -50,6 +50,9 @@ def test_grid_on_two_local_workers_equals_the_runs_one_by_one(tmp_path, grid):
         "sim.duration",
         "final_error_max",
         "H_max_rise",
+        "certified",
+        "not_certified_because",
+        "H_worst_step_t",
         "wall_s",
         "time_to_1cm_s",
     } <= set(table.columns)

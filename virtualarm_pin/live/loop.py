@@ -27,12 +27,13 @@ import pinocchio as pin
 
 from virtualarm_pin.distributed.plant import NodesLost
 from virtualarm_pin.exceptions import ParameterError, VirtualArmError
+from virtualarm_pin.io.record import EnergyWatch
 from virtualarm_pin.live.nodes import LiveNodes
 from virtualarm_pin.live.pacing import SPIN, Pacer
 from virtualarm_pin.live.plant import PLANTS
 from virtualarm_pin.live.recording import Recording
 from virtualarm_pin.scenario import Scenario
-from virtualarm_pin.sim.outcome import recorded_result
+from virtualarm_pin.sim.outcome import recorded_result, running
 from virtualarm_pin.sim.simulation import clamp_meta
 
 #: How many snapshots the loop sends a second, by default [Hz].
@@ -69,6 +70,7 @@ class LiveLoop:
         self.publish = 1.0 / options.fps  # [s] between snapshots
         self.t, self.step_count, self.paused, self.running = 0.0, 0, False, True
         self.recording: Recording | None = None
+        self.watch, self.moved = EnergyWatch(), set[str]()  # H and what was moved, since the start or reset
         q, v = self.plant.state()
         self.H0 = self.ctrl.energy(q, v)
         self.nodes = LiveNodes(scenario_file(scenario), self.system) if options.nodes else None
@@ -94,14 +96,13 @@ class LiveLoop:
             elif kind == "target":
                 name, xyz, quaternion = args
                 self.ctrl.set_target(name, xyz, orientation=quaternion)
-                if self.recording is not None:
-                    self.recording.moved.add(f"the target of {name!r} was moved by hand")
+                self._moved(f"the target of {name!r} was moved by hand")
             elif kind == "obstacle":
                 name, xyz, quaternion = args
                 before = self._obstacles()[name]
                 self.ctrl.set_obstacle(name, xyz, quaternion)
+                self._moved(f"obstacle {name!r} was moved by hand")
                 if self.recording is not None:
-                    self.recording.moved.add(f"obstacle {name!r} was moved by hand")
                     self.recording.move(self.t, name, before, self._obstacles()[name])
             elif kind == "pause":
                 self.paused = bool(args[0])
@@ -116,6 +117,12 @@ class LiveLoop:
         except VirtualArmError as exc:
             self.conn.send(("error", str(exc)))
 
+    def _moved(self, reason: str) -> None:
+        """Something was moved by hand: neither the session's H nor its recording's is a certificate."""
+        self.moved.add(reason)
+        if self.recording is not None:
+            self.recording.moved.add(reason)
+
     def reset(self) -> None:
         """Start posture, targets and obstacles of the scenario, s0, time 0."""
         if self.recording is not None:  # time starts again: the recording ends here
@@ -124,6 +131,7 @@ class LiveLoop:
         self.s = self.ctrl.s
         self.plant.reset()
         self.t, self.step_count = 0.0, 0
+        self.watch, self.moved = EnergyWatch(), set()
         self.pacer.restart()
 
     def record(self, path: str | None) -> None:
@@ -188,6 +196,7 @@ class LiveLoop:
             "targets": targets,
             "errors": np.linalg.norm(X - targets, axis=1),
             "H": self.ctrl.energy(q, v),
+            "certificate": running(self.system, self.config, self.watch, sorted(self.moved)),
             "lam": self.ctrl.lam,
             "paused": self.paused,
             "recording": None if self.recording is None else self.recording.samples,
@@ -223,9 +232,11 @@ class LiveLoop:
         else:
             tau = self.nodes_step(q, v)
         latency = time.perf_counter() - began
+        H = self.ctrl.energy(q, v)
+        self.watch.add(H, q)
         recording = self.recording
         if recording is not None:
-            recording.watch.add(self.ctrl.energy(q, v), q)
+            recording.watch.add(H, q)
             if self.step_count % self.config.record_every == 0:
                 recording.add(self.ctrl, self.t, q, v, tau=tau, alive=self._alive())
         self.plant.step(tau)

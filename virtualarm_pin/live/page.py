@@ -390,6 +390,7 @@ class LivePage:
         line = f"t = {snapshot['t']:.2f} s · {state}"
         if recording is not None:
             line += f" · recording ({recording} samples)"
+        line += f"\n\n{snapshot['certificate']}"
         return line + "".join(f"\n\n{m}" for m in self.messages[-2:])
 
     @staticmethod

@@ -132,15 +132,28 @@ def predicted(system: VirtualArmSystem, config: SimConfig) -> dict[str, Any]:
     return out
 
 
+def running(system: VirtualArmSystem, config: SimConfig, watch: EnergyWatch, moved: Sequence[str]) -> str:
+    """One line of the certificate so far, for the live page: its assumptions, what was moved, H's rises.
+
+    (The stiffest term is not looked for: the line is made between steps of a paced loop.)
+    """
+    why = [*_certificate(system, {})["not_certified_because"], *moved]
+    why += _measured(system, config, watch, not why, name_term=False).get("not_certified_because", [])
+    if why:
+        return "not certified: " + "; ".join(why)
+    scale = abs(watch.start) if watch.start else 1.0
+    return f"certified so far: H's largest rise in a step {watch.max_rise / scale:.2g} x H(0)"
+
+
 def _measured(
-    system: VirtualArmSystem, config: SimConfig, watch: EnergyWatch, assumed: bool
+    system: VirtualArmSystem, config: SimConfig, watch: EnergyWatch, assumed: bool, *, name_term: bool = True
 ) -> dict[str, Any]:
     """What H measured says of the certificate: the worst step's time, and whether it rose too much.
 
     Where the law's assumptions hold (``assumed``) a single step's rise of H above the tolerance
     (:data:`RISE_TOLERANCE`), or of all its rises together, voids the certificate; the reason
     names the step, the rise and the term stiffest there against the damping (the step check's
-    ratio).
+    ratio; ``name_term`` False: not looked for).
     """
     tolerance = RISE_TOLERANCE
     scale = abs(watch.start) if watch.start else 1.0
@@ -156,7 +169,7 @@ def _measured(
         f"H rose {rise:.3g} x H(0) in one step, at t = {when:.6g} s ({together:.3g} x H(0) in all), "
         f"beyond the tolerance {tolerance:.0e} ({config.integrator} at dt = {config.dt:g} s)"
     )
-    if watch.worst_q is not None and np.all(np.isfinite(watch.worst_q)):
+    if name_term and watch.worst_q is not None and np.all(np.isfinite(watch.worst_q)):
         q = watch.worst_q if len(watch.worst_q) == system.model.nq else system.robot.to_q(watch.worst_q)
         term, ratio = stiffest_term(system, q)
         out["H_worst_step_term"] = term

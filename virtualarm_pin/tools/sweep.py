@@ -242,6 +242,8 @@ def run_variant(
             H_max_rise=summary.H_max_rise,
             H_cumulative_rise=summary.H_cumulative_rise,
             certified=summary.certified,
+            not_certified_because="; ".join(summary.not_certified_because),
+            H_worst_step_t=result.meta.get("H_worst_step_t") or float("nan"),
             beyond_limits=sum(summary.beyond_limits.values()),
             clamped_steps=sum(e + r for e, r in summary.clamped.values()),
             tracking_rms=max((rms for rms, _ in summary.tracking.values()), default=float("nan")),
