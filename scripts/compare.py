@@ -333,7 +333,8 @@ POSITION_S = {f"virtual-arms-{v}": 6.0 for v in ("approach", "ratio-approach", "
 def run(
     robot, make: Callable, target: Callable[[float], np.ndarray], duration: float
 ) -> dict[str, np.ndarray]:
-    """One run on the plant: the hand's error (T,) [m], |tau| peak per step (T,), speed (T,)."""
+    """One run on the plant: the hand's error (T,) [m], |tau| peak per step (T,), speed (T,), and
+    the farthest past a position limit [rad] and the largest |v_j| / its velocity limit [-]."""
     model, data = robot.model, robot.model.createData()
     frame = model.getFrameId("panda_hand")
     control = make(robot, target)
@@ -342,6 +343,7 @@ def run(
     lower, upper = robot.limits()
     error, angle, peak, speed = (np.empty(steps) for _ in range(4))
     past = 0.0  # the farthest any joint went past a position limit [rad]
+    fastest = 0.0  # the largest |v_j| / v_max,j
     for k in range(steps):
         t = k * DT
         tau = control(q, v, t)
@@ -354,11 +356,12 @@ def run(
             error[k:], angle[k:], peak[k:], speed[k:] = np.nan, np.nan, np.nan, np.nan
             break
         past = max(past, float(np.max(np.maximum(lower - q, q - upper))))
+        fastest = max(fastest, float(np.max(np.abs(v) / model.velocityLimit)))
         v = v + DT * pin.aba(model, data, q, v, tau)
         q = pin.integrate(model, q, DT * v)
     if target.rotation is None:
         angle[:] = 0.0
-    return {"error": error, "angle": angle, "peak": peak, "speed": speed, "past": past}
+    return {"error": error, "angle": angle, "peak": peak, "speed": speed, "past": past, "fastest": fastest}
 
 
 def targets(robot, count: int, seed: int = 0, rotations: bool = False) -> list[Any]:
@@ -399,7 +402,7 @@ def position_task(robot, names: list[str], count: int, pose: bool = False) -> li
     rows = []
     goals = targets(robot, count, seed=SEED, rotations=pose)
     for name in names:
-        times, peaks, successes, past, diverged, missed = [], [], 0, 0, 0, []
+        times, peaks, successes, past, diverged, missed, fastest = [], [], 0, 0, 0, [], 0.0
         for index, goal in enumerate(goals):
             target = Target(goal[0].tolist(), goal[1]) if pose else Target(goal.tolist())
             duration = POSITION_S.get(name, 5.0) + (3.0 if pose else 0.0)
@@ -411,6 +414,7 @@ def position_task(robot, names: list[str], count: int, pose: bool = False) -> li
             times.append(when)
             peaks.append(np.nanmax(out["peak"]))
             past += out["past"] > 1e-6
+            fastest = max(fastest, out["fastest"])
             diverged += bool(np.isnan(out["error"][-1]))
         finite = [t for t in times if t == t]
         rows.append(
@@ -423,6 +427,7 @@ def position_task(robot, names: list[str], count: int, pose: bool = False) -> li
                 "peak_tau_median_Nm": round(float(np.median(peaks)), 1),
                 "peak_tau_max_Nm": round(float(np.max(peaks)), 1),
                 "past_a_limit": past,
+                "velocity_over_limit_max": round(fastest, 3),  # the largest |v_j| / v_max,j of all runs
                 "diverged": diverged,
                 "missed": missed,  # which targets (their index among the 20)
             }

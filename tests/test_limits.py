@@ -126,20 +126,19 @@ def test_each_subsystem_carries_an_equal_share_of_the_barrier():
 
 
 def test_the_drags_only_take_energy_and_act_where_they_say():
-    """Braking toward a limit inside the band, drag past a velocity limit: f . v <= 0, else zero."""
+    """Braking toward a limit inside the band: f . v <= 0, else zero (velocity limits: test_brake.py)."""
     rob = tight_planar3()
-    barrier = JointLimitBarrier.of_model(rob.model, LimitsConfig(joints=True, velocity=True, braking=3.0))
-    speed = barrier.speed
+    barrier = JointLimitBarrier.of_model(rob.model, LimitsConfig(joints=True, braking=3.0))
     rng = np.random.default_rng(7)
     for _ in range(200):
         q = rng.uniform(-LIMIT, LIMIT, 3)
-        v = rng.normal(scale=2.0 * speed[0], size=3)
+        v = rng.normal(scale=3.0, size=3)
         force = barrier.drag(q, v)
         assert force @ v <= 0.0
         x = np.minimum(q + LIMIT, LIMIT - q)
         away = np.where(q + LIMIT <= LIMIT - q, v > 0, v < 0)
         quiet = (x >= barrier.margin) | away  # outside the band, or moving away from the limit
-        assert np.all(force[quiet & (np.abs(v) <= speed)] == 0.0)
+        assert np.all(force[quiet] == 0.0)
     q = np.array([LIMIT - 0.02, 0.0, 0.0])  # deep in the band, moving toward the limit: braked
     assert (
         barrier.drag(q, np.array([0.5, 0.0, 0.0]))[0] < 0.0 == barrier.drag(q, np.array([-0.5, 0.0, 0.0]))[0]
@@ -187,7 +186,13 @@ def test_compiled_and_python_runs_agree_with_every_limit_on(integrator):
     if not native.available():
         pytest.skip("compiled loop not built")
     limits = LimitsConfig(
-        joints=True, margin=0.15, stiffness=50.0, effort=True, torque_rate=500.0, braking=5.0, velocity=True
+        joints=True,
+        margin=0.15,
+        stiffness=50.0,
+        effort=True,
+        torque_rate=500.0,
+        braking=5.0,
+        velocity=integrator == "semi_implicit_euler",  # the brake holds an Euler step (RK4 refused)
     )
     runs = runs_agree(reaching_out(limits), duration=0.3, dt=1e-3, integrator=integrator)  # stops at 0.341 s
     for key in (
@@ -316,7 +321,7 @@ def test_info_lists_the_limits_and_whether_the_barrier_holds(tmp_path, capsys):
     out = capsys.readouterr().out
     assert "joint-limit barrier on panda_joint1, panda_joint2" in out and "U at a limit 270.5 J" in out
     assert "braking 3;" in out
-    assert "velocity limits (a drag past them): 2.175, 2.175, 2.175, 2.175, 2.61, 2.61, 2.61 rad/s" in out
+    assert "velocity limits (held by the brake): 2.175, 2.175, 2.175, 2.175, 2.61, 2.61, 2.61 rad/s" in out
     assert "while H does not rise, no joint can reach its limit" in out
     assert "effort clamp: 87, 87, 87, 87, 12, 12, 12 N m" in out and "torque rate limit: 1000 N m/s" in out
     assert main(["info", path, "--json"]) == 0

@@ -66,6 +66,7 @@ class Controller:
         self._plain = system.model.nq == self._m and np.array_equal(index, np.arange(self._m))  # q is angles
         self._bound: dict[str, np.ndarray] | None = None
         self._limiter = system.torque_limiter() if self._loop is None else None
+        self._brake = system.velocity_brake() if self._loop is None else None
         self._dt = 0.0  # the last step's [s]: the rate band of the stages evaluated after it
         avoidance = system.avoidance
         self._obstacles = {o.name: i for i, o in enumerate(avoidance.obstacles)} if avoidance else {}
@@ -167,6 +168,8 @@ class Controller:
         self._s += dt * multiplier.rate(self._s, float(np.linalg.norm(out.delta)), out.Q)  # (19)
         if self._limiter is not None:  # what the actuators give
             out = dataclasses.replace(out, tau=self._clamped(out.tau, q_config, dt, True, v))
+        if self._brake is not None:  # the plant's step foreseen (semi-implicit Euler)
+            out = dataclasses.replace(out, tau=self._braked(out.tau, q_config, v, dt))
         self._last = out
         return out.tau.copy()
 
@@ -198,6 +201,14 @@ class Controller:
             return self._limiter.apply(tau, dt, new_step, v)
         gravity = pin.computeGeneralizedGravity(self.system.model, self._data, q)
         return self._limiter.apply(tau + gravity, dt, new_step, v) - gravity
+
+    def _braked(self, tau: np.ndarray, q: np.ndarray, v: np.ndarray, dt: float) -> np.ndarray:
+        """Tau with the velocity brake for the step of dt from (q, v) (on tau plus any gravity the plant adds)."""
+        assert self._brake is not None
+        if self.system.gravity_compensation != "plant":
+            return self._brake.apply(q, v, tau, dt)
+        gravity = pin.computeGeneralizedGravity(self.system.model, self._data, q)
+        return self._brake.apply(q, v, tau + gravity, dt) - gravity
 
     @property
     def clamp_work(self) -> float:

@@ -19,8 +19,10 @@ import pinocchio as pin
 from virtualarm_pin.checks import axis_indices, unique
 from virtualarm_pin.controller import Controller
 from virtualarm_pin.exceptions import ParameterError, StabilityWarning
+from virtualarm_pin.law.brake import VelocityBrake
 from virtualarm_pin.law.clamps import TorqueLimiter
 from virtualarm_pin.law.damping import damping_of
+from virtualarm_pin.law.feedforward import velocity_limits
 from virtualarm_pin.law.limits import LimitsConfig
 from virtualarm_pin.law.multiplier import Multiplier
 from virtualarm_pin.law.plan import INSIDE
@@ -357,6 +359,10 @@ class VirtualArmSystem:
         if not self.limits.clamps:
             return None
         return TorqueLimiter.of_system(self)
+
+    def velocity_brake(self) -> VelocityBrake | None:
+        """A fresh velocity brake (:mod:`~virtualarm_pin.law.brake`), or None where ``[limits] velocity`` is off."""
+        return VelocityBrake(self.model, velocity_limits(self.model)) if self.limits.velocity else None
 
     def controller(self, *, backend: str = "auto") -> Controller:
         """The controller for any plant (the step API, docs/python.md): ``tau = ctrl.step(q, v, dt)``.

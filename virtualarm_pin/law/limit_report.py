@@ -6,7 +6,12 @@ from typing import Any, ClassVar
 
 import numpy as np
 
+from virtualarm_pin.law.feedforward import velocity_limits
 from virtualarm_pin.law.terms import Report
+
+
+#: A sample counts as beyond a velocity limit where |v_j| passes it by more than this part.
+BEYOND_VELOCITY = 0.01
 
 
 class LimitsReport(Report):
@@ -14,6 +19,40 @@ class LimitsReport(Report):
 
     kind: ClassVar[str] = "joint_limits"
     info_key: ClassVar[str] = "limits"
+
+    @classmethod
+    def meta(cls, system: Any) -> dict[str, Any]:
+        """``velocity_limits`` where the brake holds them: one per joint [rad/s or m/s] (None: none)."""
+        if not system.limits.velocity:
+            return {}
+        return {"velocity_limits": [float(x) if np.isfinite(x) else None for x in velocity_limits(system.model)]}
+
+    @classmethod
+    def summarize(cls, result: Any) -> dict[str, Any]:
+        """``beyond_velocity``: per joint past its velocity limit by more than 1 %, how many samples."""
+        limits = result.meta.get("velocity_limits")
+        if not limits:
+            return {}
+        out = {}
+        for j, (name, limit) in enumerate(zip(result.joint_names, limits)):
+            count = 0 if limit is None else int(np.count_nonzero(np.abs(result.v[:, j]) > (1 + BEYOND_VELOCITY) * limit))
+            if count:
+                out[name] = count
+        return {"beyond_velocity": out}
+
+    @classmethod
+    def summary_lines(cls, values: Any) -> list[str]:
+        """The joints the brake did not hold within 1 % of their velocity limits, if any."""
+        beyond = values.get("beyond_velocity")
+        if not beyond:
+            return []
+        listing = ", ".join(f"{name} {count}" for name, count in beyond.items())
+        return [f"  samples beyond a velocity limit by more than 1 %: {listing}"]
+
+    @classmethod
+    def sweep_columns(cls, values: Any) -> dict[str, Any]:
+        """``beyond_velocity``: the samples past a velocity limit by more than 1 %, all joints together."""
+        return {"beyond_velocity": sum(values.get("beyond_velocity", {}).values())}
 
     @classmethod
     def info(cls, system: Any, start_energy: float) -> dict[str, Any]:
@@ -29,8 +68,8 @@ class LimitsReport(Report):
                 "wall_J": barrier.wall(),
                 "H0_J": start_energy,
             }
-        if barrier is not None and barrier.speed is not None:
-            out["velocity"] = [float(x) if np.isfinite(x) else None for x in barrier.speed]
+        if system.limits.velocity:
+            out["velocity"] = [float(x) if np.isfinite(x) else None for x in velocity_limits(system.model)]
         if system.effort is not None:
             out["effort"] = system.effort.tolist()
         if system.limits.torque_rate is not None:
@@ -53,7 +92,7 @@ class LimitsReport(Report):
             )
         if "velocity" in section:
             limits = ", ".join("none" if x is None else f"{x:g}" for x in section["velocity"])
-            lines.append(f"velocity limits (a drag past them): {limits} rad/s (or m/s)")
+            lines.append(f"velocity limits (held by the brake): {limits} rad/s (or m/s)")
         if "effort" in section:
             lines.append("effort clamp: " + ", ".join(f"{e:g}" for e in section["effort"]) + " N m (or N)")
         if "torque_rate" in section:

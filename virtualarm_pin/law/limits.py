@@ -27,11 +27,10 @@ at 1 ms a fast entry gave); its rate is capped at 1/T (T = ``SPEED_TIME``) so th
 at 1 ms however fast the joint. A drag only takes energy: :math:`\dot H` gains
 :math:`f\cdot\dot\theta \le 0`, and H still certifies the run.
 
-**Velocity limits** (``velocity = true``, the model's, the URDF's ``<limit velocity>``): past its
-limit a joint meets
-:math:`f_j = -(m_j / T)(|\dot\theta_j| - \dot\theta_{j,\max})\,\mathrm{sign}\,\dot\theta_j`,
-T = ``SPEED_TIME`` (5 ms), also a pure dissipation; and the feedforward of moving targets keeps its
-reference motion within them (:mod:`virtualarm_pin.law.feedforward`).
+**Velocity limits** (``velocity = true``, the model's, the URDF's ``<limit velocity>``) are held
+by the velocity brake, an implicit damping of the step that would pass them
+(:mod:`virtualarm_pin.law.brake`), also a pure dissipation; and the feedforward of moving
+targets keeps its reference motion within them (:mod:`virtualarm_pin.law.feedforward`).
 
 **Torque limits** clamp what the actuators receive, not the law: |tau_j| <= effort_j (the
 model's effort limits) and |tau_j(k) - tau_j(k-1)| <= rate * dt. A clamp can inject energy; the
@@ -53,7 +52,7 @@ from virtualarm_pin.law.terms import Build, Kinematics, Term, TermOutput
 
 #: Where the barrier's rational branch hands over to its Taylor continuation, as a part of d.
 CONTINUATION = 0.1
-#: T [s]: the time constant of the drag past a velocity limit, m_j / T its gain.
+#: T [s]: the braking toward a limit has its rate capped at 1/T.
 SPEED_TIME = 5e-3
 
 
@@ -99,7 +98,7 @@ class LimitsConfig:
         margin: d, the width of the band where the barrier acts [rad or m].
         stiffness: k, its curvature at the band's edge [N m/rad or N/m].
         braking: b, the drag toward a limit inside the band [-] (0: none).
-        velocity: the drag past the model's velocity limits on.
+        velocity: the velocity brake on the model's velocity limits (:mod:`.brake`).
         effort: clamp |tau_j| at the model's effort limits.
         torque_rate: largest |d tau_j/dt| [N m/s]; None: no rate limit.
 
@@ -146,7 +145,6 @@ class JointLimitBarrier:
         margin: d [rad or m]; stiffness: k [N m/rad or N/m].
         inertia: m_j = 1/(M^-1)_jj at the start posture, every joint (nv,) [kg m^2 or kg].
         braking: b, the drag toward a limit in the band [-].
-        speed: each joint's velocity limit (nv,) [rad/s or m/s] (inf: none), or None: off.
         names: the joints' names (messages).
 
     """
@@ -159,17 +157,15 @@ class JointLimitBarrier:
     stiffness: float
     inertia: np.ndarray
     braking: float = 0.0
-    speed: np.ndarray | None = None
     names: tuple[str, ...] = field(default=())
 
     @classmethod
     def of_model(
         cls, model: pin.Model, config: LimitsConfig, q0: np.ndarray | None = None
     ) -> JointLimitBarrier:
-        """The barrier of ``config``: every 1-dof joint with finite limits, the velocity limits.
+        """The barrier of ``config``: every 1-dof joint with finite limits (where ``config.joints``).
 
-        Joints only where ``config.joints``, velocity limits where ``config.velocity``; the
-        inertias m_j are taken at q0 (default: the neutral configuration).
+        The inertias m_j are taken at q0 (default: the neutral configuration).
 
         Raises:
             ParameterError: a joint whose range is narrower than two margins (no free band).
@@ -192,10 +188,6 @@ class JointLimitBarrier:
             rows.append((joint.idx_q, joint.idx_v, lo, hi, model.names[j]))
         q_index, v_index, lower, upper, names = zip(*rows) if rows else ((), (), (), (), ())
         mass = pin.crba(model, model.createData(), pin.neutral(model) if q0 is None else q0)
-        speed = None
-        if config.velocity:
-            limit = np.array(model.velocityLimit, dtype=float)
-            speed = np.where(np.isfinite(limit) & (limit > 0), limit, np.inf)
         return cls(
             q_index=np.array(q_index, dtype=int),
             v_index=np.array(v_index, dtype=int),
@@ -205,7 +197,6 @@ class JointLimitBarrier:
             stiffness=config.stiffness,
             inertia=1.0 / np.diag(np.linalg.inv(np.triu(mass) + np.triu(mass, 1).T)),
             braking=config.braking,
-            speed=speed,
             names=tuple(names),
         )
 
@@ -230,7 +221,7 @@ class JointLimitBarrier:
         return float(value.sum()), gradient
 
     def drag(self, q: np.ndarray, v: np.ndarray) -> np.ndarray:
-        """The braking toward a limit in the band and the drag past the velocity limits (nv,) [N m]."""
+        """The braking toward a limit in the band (nv,) [N m]."""
         force = np.zeros(len(v))
         if self.braking > 0 and self.q_index.size:
             theta, speed = q[self.q_index], v[self.v_index]
@@ -242,9 +233,6 @@ class JointLimitBarrier:
             m = self.inertia[self.v_index]
             rate = np.minimum(self.braking * np.abs(speed) / self.margin, 1.0 / SPEED_TIME)  # [1/s]
             force[self.v_index] = np.where(toward, -m * rate * speed * s, 0.0)
-        if self.speed is not None:
-            over = np.maximum(np.abs(v) - self.speed, 0.0)
-            force -= self.inertia / SPEED_TIME * over * np.sign(v)
         return force
 
     def curvature(self, q: np.ndarray, nv: int) -> np.ndarray:
@@ -270,7 +258,6 @@ class JointLimitBarrier:
             "stiffness": self.stiffness,
             "inertia": self.inertia,
             "braking": self.braking,
-            "speed": self.speed if self.speed is not None else np.zeros(0),
         }
 
 
@@ -316,7 +303,7 @@ class LimitShare(Term):
         Each of the n arms carries 1/n of the barrier.
         """
         limits = build.options.get("limits") or LimitsConfig()
-        on = limits.joints or limits.velocity
+        on = limits.joints
         barrier = JointLimitBarrier.of_model(build.model, limits, build.q0) if on else None
         effort = effort_limits(build.model, build.robot.joint_names) if limits.effort else None
         n = len(build.frame_ids)

@@ -185,6 +185,7 @@ def loop_spec(system: VirtualArmSystem, config: SimConfig, arms: list[ResolvedAr
         for a in arms
     ]
     spec.velocity_limit = velocity_limits(model)
+    spec.brake = system.limits.velocity
     spec.gravity_total = system.controller_gravity * float(sum(a.gravity_share for a in arms))
     spec.actual = actual
     spec.potential = _fill(

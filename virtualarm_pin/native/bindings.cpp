@@ -179,7 +179,7 @@ void bind_loop_specs(py::module_ &mod) {
   py::class_<JointLimitsSpec>(mod, "JointLimitsSpec")
       .def(py::init<>()) FIELD(JointLimitsSpec, q_index) FIELD(JointLimitsSpec, v_index) FIELD(JointLimitsSpec, lower)
           FIELD(JointLimitsSpec, upper) FIELD(JointLimitsSpec, margin) FIELD(JointLimitsSpec, stiffness) FIELD(JointLimitsSpec, share)
-              FIELD(JointLimitsSpec, inertia) FIELD(JointLimitsSpec, braking) FIELD(JointLimitsSpec, speed);
+              FIELD(JointLimitsSpec, inertia) FIELD(JointLimitsSpec, braking);
   py::class_<ShapeSpec>(mod, "ShapeSpec")
       .def(py::init<>()) FIELD(ShapeSpec, shape) FIELD(ShapeSpec, dimensions) FIELD(ShapeSpec, vertices)
           FIELD(ShapeSpec, rotation) FIELD(ShapeSpec, position) FIELD(ShapeSpec, joint) FIELD(ShapeSpec, centre)
@@ -203,7 +203,7 @@ void bind_loop_specs(py::module_ &mod) {
           FIELD(SimSpec, steps) FIELD(SimSpec, record_every) FIELD(SimSpec, plant_gravity);
   py::class_<LoopSpec>(mod, "LoopSpec")
       .def(py::init<>()) FIELD(LoopSpec, joints) FIELD(LoopSpec, armature) FIELD(LoopSpec, gravity)
-          FIELD(LoopSpec, arms) FIELD(LoopSpec, tasks) FIELD(LoopSpec, damping) FIELD(LoopSpec, velocity_limit)
+          FIELD(LoopSpec, arms) FIELD(LoopSpec, tasks) FIELD(LoopSpec, damping) FIELD(LoopSpec, velocity_limit) FIELD(LoopSpec, brake)
               FIELD(LoopSpec, gravity_total)
               FIELD(LoopSpec, actual) FIELD(LoopSpec, potential) FIELD(LoopSpec, joint_limits)
                   FIELD(LoopSpec, avoidance) FIELD(LoopSpec, self_collision) FIELD(LoopSpec, clamp) FIELD(LoopSpec, multiplier) FIELD(LoopSpec, sim);

@@ -14,7 +14,6 @@ struct JointLimitsSpec {  // limits.py: the joint-limit barrier U (no joints: of
   double share = 1;                      // the arms' summed shares of it (a node: its own)
   VectorXd inertia;                      // m_j = 1/(M^-1)_jj at the start posture, every joint [kg m^2 or kg]
   double braking = 0;                    // b: the drag toward a limit in the band [-]
-  VectorXd speed;                        // the velocity limits [rad/s or m/s] (inf: none; empty: off)
 };
 
 struct ClampSpec {  // limits.py: the actuators' torque clamp
@@ -24,7 +23,7 @@ struct ClampSpec {  // limits.py: the actuators' torque clamp
 
 
 constexpr double CONTINUATION = 0.1;  // x_c = d / 10: below it U continues by its Taylor polynomial
-constexpr double SPEED_TIME = 5e-3;   // T [s]: the drag past a velocity limit has gain m_j / T
+constexpr double SPEED_TIME = 5e-3;   // T [s]: the braking toward a limit has its rate capped at 1/T
 
 // limits.band_profile: k/2 d^2 (d/x - 1)^2 for x < d, 0 beyond, its slope; returns false beyond d.
 bool band_profile(double x, double d, double k, double &value, double &slope) {
@@ -48,10 +47,9 @@ class JointLimits : public Term {
     if (spec.v_index.size() != n || static_cast<size_t>(spec.lower.size()) != n ||
         static_cast<size_t>(spec.upper.size()) != n)
       throw std::invalid_argument("barrier: q_index, v_index, lower and upper differ in length");
-    if (on() && (spec.inertia.size() != nv || (spec.speed.size() != 0 && spec.speed.size() != nv)))
-      throw std::invalid_argument("barrier: inertia or speed do not match the chain");
+    if (on() && spec.inertia.size() != nv) throw std::invalid_argument("barrier: inertia does not match the chain");
   }
-  bool on() const { return !spec_.q_index.empty() || spec_.speed.size() != 0; }
+  bool on() const { return !spec_.q_index.empty(); }
   void check(const Model &model, int) const override {
     for (size_t i = 0; i < spec_.q_index.size(); ++i)
       if (spec_.q_index[i] < 0 || spec_.q_index[i] >= model.nq || spec_.v_index[i] < 0 || spec_.v_index[i] >= model.nv)
@@ -78,8 +76,8 @@ class JointLimits : public Term {
     }
     return U;
   }
-  // Subtracts the drags (limits.JointLimitBarrier.drag): toward a limit in the band
-  // -m_j min(b |v_j| / d, 1/T) v_j s(x), past a velocity limit -(m_j / T)(|v_j| - limit_j) sign(v_j).
+  // Subtracts the drag toward a limit in the band (limits.JointLimitBarrier.drag):
+  // -m_j min(b |v_j| / d, 1/T) v_j s(x).
   void drag(const VectorXd &q, const VectorXd &v, VectorXd &gradient) const {
     if (spec_.braking > 0)
       for (size_t i = 0; i < spec_.q_index.size(); ++i) {
@@ -91,10 +89,6 @@ class JointLimits : public Term {
         const double rate = std::min(spec_.braking * std::abs(v[iv]) / spec_.margin, 1.0 / SPEED_TIME);
         gradient[iv] += spec_.inertia[iv] * rate * v[iv] * (u * u * (3 - 2 * u));
       }
-    for (int j = 0; j < spec_.speed.size(); ++j) {
-      const double over = std::max(std::abs(v[j]) - spec_.speed[j], 0.0);
-      if (over > 0) gradient[j] += spec_.inertia[j] / SPEED_TIME * over * (v[j] > 0 ? 1.0 : -1.0);
-    }
   }
 
  private:

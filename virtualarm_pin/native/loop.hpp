@@ -7,6 +7,7 @@
 #include <tuple>
 #include <utility>
 
+#include "brake.hpp"
 #include "loop_spec.hpp"
 
 namespace virtualarm {
@@ -38,6 +39,7 @@ class Loop {
     positions_.resize(n, 3);
     velocity_limit_ = spec.velocity_limit;
     if (velocity_limit_.size() != model_.nv) throw std::invalid_argument("velocity_limit does not match the chain");
+    brake_ = VelocityBrake(model_, velocity_limit_, spec.brake);
     build_damping(spec);
     mass_data_ = Data(model_);
     moved_ = VectorXd::Zero(model_.nv);
@@ -50,10 +52,8 @@ class Loop {
   int nq() const { return model_.nq; }
   int nv() const { return model_.nv; }
   long samples() const { return samples_; }
-  // (H at the start, its largest single-step rise, the sum of its rises) over every step of the
-  // last run [J], recorded or not.
-  /// H(0), its largest single-step rise and the sum of its rises [J], the step that rose most
-  /// (0: none) and the configuration at its end
+  // Over every step of the last run, recorded or not: H(0), its largest single-step rise and
+  // the sum of its rises [J], the step that rose most (0: none) and the configuration at its end.
   std::tuple<double, double, double, long, VectorXd> rises() const {
     return {H_start_, H_max_rise_, H_cumulative_rise_, worst_step_, worst_q_};
   }
@@ -106,6 +106,10 @@ class Loop {
     time_ = step_at_ = step_time_;
     control(q, v, step_lam_, gravity_total_, last_, true);
     if (clamp_->on()) clamp_->apply(last_.tau, dt, true, &v, motor());
+    if (brake_.on()) {  // the plant's step, foreseen: ABA's acceleration under the motors' torque
+      VectorXd accel = brake_.free_accel(model_, q, v, plant_torque(last_.tau)), force;
+      if (brake_.apply(model_, q, v, dt, accel, force)) last_.tau -= force;
+    }
     step_dt_ = dt;
     step_time_ += dt;
     s_ += dt * multiplier_.rate(s_, last_.delta.norm(), last_.Q);
@@ -270,6 +274,10 @@ class Loop {
 
   // What the clamps add the law's torque to: the gravity a plant compensating it adds, else none.
   const VectorXd *motor() const { return sim_.plant_gravity ? &dynamics_.last_gravity() : nullptr; }
+  // What the motors give for the law's tau: tau, plus g(theta) where the plant adds it.
+  VectorXd plant_torque(const VectorXd &tau) const {
+    return sim_.plant_gravity ? VectorXd(tau + dynamics_.last_gravity()) : tau;
+  }
 
   // H of eq. (11) plus the guards' U [J], V = kinetic (12).
   double energy(const Eval &out, double kinetic, double lam) const {
@@ -379,7 +387,11 @@ class Loop {
         throw std::invalid_argument("torques returned arrays of the wrong size");
     }
     if (clamp_->on()) clamp_->apply(out.tau, sim_.dt, new_step, &v, motor());
-    out.accel = pinocchio::aba(model_, data_, q, v, sim_.plant_gravity ? VectorXd(out.tau + dynamics_.last_gravity()) : out.tau);
+    out.accel = pinocchio::aba(model_, data_, q, v, plant_torque(out.tau));
+    if (brake_.on() && new_step) {  // a semi-implicit Euler step (RK4 is refused with it)
+      VectorXd force;
+      if (brake_.apply(model_, q, v, sim_.dt, out.accel, force)) out.tau -= force;
+    }
     out.s_rate = multiplier_.rate(s, out.delta.norm(), out.Q);
     return lam;
   }
@@ -447,6 +459,7 @@ class Loop {
   double gravity_total_;
   int actual_;
   std::unique_ptr<Clamp> clamp_;
+  VelocityBrake brake_;
   Multiplier multiplier_;
   SimSpec sim_;
   RowsX3 positions_;

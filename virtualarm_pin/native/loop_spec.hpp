@@ -47,6 +47,7 @@ struct LoopSpec : TermSpecs {  // the terms' specs, kind by kind (kinds.hpp), an
   std::vector<PointSpec> arms;       // each arm's virtual end-effector (X)
   std::vector<DampingSpec> damping;  // each arm's B^i (damping.hpp)
   VectorXd velocity_limit;            // the model's joint velocity limits (inf: none) [rad/s or m/s]
+  bool brake = false;                 // the velocity brake holds them ([limits] velocity, brake.hpp)
   double gravity_total = 1;      // sum of the arms' gravity shares
   int actual = 0;                // the arm whose manipulability is recorded
   ClampSpec clamp;

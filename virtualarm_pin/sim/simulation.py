@@ -116,6 +116,12 @@ def simulate(
     )
     if torques is not None:
         _check_nodes_config(config)
+    if system.limits.velocity and config.integrator != "semi_implicit_euler":
+        raise ParameterError(
+            "limits.velocity",
+            f"the velocity brake holds a semi_implicit_euler step, not {config.integrator}'s: set "
+            'sim.integrator = "semi_implicit_euler", or velocity = false',
+        )
     loop, ctrl, why_python = _loop_or_controller(system, config)
     _warn_if_unstable(system, config)
     model = system.model
@@ -268,6 +274,7 @@ def _python_loop(
     step_of = INTEGRATORS[config.integrator]
     alive = np.ones(n, dtype=bool)
     plant_gravity = system.gravity_compensation == "plant"  # the plant adds g(theta) to tau
+    brake = system.velocity_brake()
     step = 0
     last: dict[str, Any] = {}
     new_step = True  # the evaluation at a step's start (not an RK4 stage): the clamp moves on
@@ -283,6 +290,9 @@ def _python_loop(
         motor = out.tau if gravity is None else out.tau + gravity  # what the motors give
         if limiter is not None:  # the clamps act on it
             motor = limiter.apply(motor, config.dt, new_step, v)
+        if brake is not None and new_step:  # a semi-implicit Euler step (RK4 is refused with it)
+            motor = brake.apply(q, v, motor, config.dt)
+        if limiter is not None or brake is not None:
             out = dataclasses.replace(out, tau=motor if gravity is None else motor - gravity)
         last.update(out=out, lam=lam)
         return pin.aba(model, data, q, v, motor), multiplier.rate(s, float(np.linalg.norm(out.delta)), out.Q)
