@@ -65,8 +65,9 @@ class Controller:
         index = system.robot.joints_in_q
         self._plain = system.model.nq == self._m and np.array_equal(index, np.arange(self._m))  # q is angles
         self._bound: dict[str, np.ndarray] | None = None
-        self._limiter = system.torque_limiter() if self._loop is None else None
-        self._brake = system.velocity_brake() if self._loop is None else None
+        # the Python path's clamp and brake (the compiled loop has its own)
+        self._actuators = system.actuators() if self._loop is None else None
+        self._limiter = self._actuators.limiter if self._actuators is not None else None
         self._dt = 0.0  # the last step's [s]: the rate band of the stages evaluated after it
         avoidance = system.avoidance
         self._obstacles = {o.name: i for i, o in enumerate(avoidance.obstacles)} if avoidance else {}
@@ -166,10 +167,8 @@ class Controller:
         self._last_lam = multiplier.value(self._s)
         out = self._sum.evaluate(q_config, v, self._last_lam, self._last_t)
         self._s += dt * multiplier.rate(self._s, float(np.linalg.norm(out.delta)), out.Q)  # (19)
-        if self._limiter is not None:  # what the actuators give
-            out = dataclasses.replace(out, tau=self._clamped(out.tau, q_config, dt, True, v))
-        if self._brake is not None:  # the plant's step foreseen (semi-implicit Euler)
-            out = dataclasses.replace(out, tau=self._braked(out.tau, q_config, v, dt))
+        if self._actuators is not None and self._actuators.on:  # the clamps; the brake foresees the step
+            out = dataclasses.replace(out, tau=self._actuators.apply(out.tau, q_config, v, dt))
         self._last = out
         return out.tau.copy()
 
@@ -190,25 +189,9 @@ class Controller:
         if self._loop is not None:
             return self._loop.torque(q_config, v)
         tau = self._sum.evaluate(q_config, v, self._last_lam, self._last_t).tau
-        return tau if self._limiter is None else self._clamped(tau, q_config, self._dt, False)
-
-    def _clamped(
-        self, tau: np.ndarray, q: np.ndarray, dt: float, new_step: bool, v: np.ndarray | None = None
-    ) -> np.ndarray:
-        """What the actuators give for tau (the clamps act on tau plus any gravity the plant adds)."""
-        assert self._limiter is not None
-        if self.system.gravity_compensation != "plant":
-            return self._limiter.apply(tau, dt, new_step, v)
-        gravity = pin.computeGeneralizedGravity(self.system.model, self._data, q)
-        return self._limiter.apply(tau + gravity, dt, new_step, v) - gravity
-
-    def _braked(self, tau: np.ndarray, q: np.ndarray, v: np.ndarray, dt: float) -> np.ndarray:
-        """Tau with the velocity brake for the step of dt from (q, v) (on tau plus any gravity the plant adds)."""
-        assert self._brake is not None
-        if self.system.gravity_compensation != "plant":
-            return self._brake.apply(q, v, tau, dt)
-        gravity = pin.computeGeneralizedGravity(self.system.model, self._data, q)
-        return self._brake.apply(q, v, tau + gravity, dt) - gravity
+        if self._actuators is None or not self._actuators.on:
+            return tau
+        return self._actuators.apply(tau, q_config, v, self._dt, False)
 
     @property
     def clamp_work(self) -> float:

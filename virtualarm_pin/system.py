@@ -19,6 +19,7 @@ import pinocchio as pin
 from virtualarm_pin.checks import axis_indices, unique
 from virtualarm_pin.controller import Controller
 from virtualarm_pin.exceptions import ParameterError, StabilityWarning
+from virtualarm_pin.law.actuators import Actuators
 from virtualarm_pin.law.brake import VelocityBrake
 from virtualarm_pin.law.clamps import TorqueLimiter
 from virtualarm_pin.law.damping import damping_of
@@ -360,9 +361,10 @@ class VirtualArmSystem:
             return None
         return TorqueLimiter.of_system(self)
 
-    def velocity_brake(self) -> VelocityBrake | None:
-        """A fresh velocity brake (:mod:`~virtualarm_pin.law.brake`), or None where ``[limits] velocity`` is off."""
-        return VelocityBrake(self.model, velocity_limits(self.model)) if self.limits.velocity else None
+    def actuators(self) -> Actuators:
+        """A fresh torque clamp and velocity brake, as ``[limits]`` asks (:mod:`.law.actuators`)."""
+        brake = VelocityBrake(self.model, velocity_limits(self.model)) if self.limits.velocity else None
+        return Actuators(self.model, self.torque_limiter(), brake, self.gravity_compensation == "plant")
 
     def controller(self, *, backend: str = "auto") -> Controller:
         """The controller for any plant (the step API, docs/python.md): ``tau = ctrl.step(q, v, dt)``.

@@ -9,7 +9,6 @@ import numpy as np
 from virtualarm_pin.law.feedforward import velocity_limits
 from virtualarm_pin.law.terms import Report
 
-
 #: A sample counts as beyond a velocity limit where |v_j| passes it by more than this part.
 BEYOND_VELOCITY = 0.01
 
@@ -25,7 +24,8 @@ class LimitsReport(Report):
         """``velocity_limits`` where the brake holds them: one per joint [rad/s or m/s] (None: none)."""
         if not system.limits.velocity:
             return {}
-        return {"velocity_limits": [float(x) if np.isfinite(x) else None for x in velocity_limits(system.model)]}
+        limits = velocity_limits(system.model)
+        return {"velocity_limits": [float(x) if np.isfinite(x) else None for x in limits]}
 
     @classmethod
     def summarize(cls, result: Any) -> dict[str, Any]:
@@ -35,7 +35,9 @@ class LimitsReport(Report):
             return {}
         out = {}
         for j, (name, limit) in enumerate(zip(result.joint_names, limits)):
-            count = 0 if limit is None else int(np.count_nonzero(np.abs(result.v[:, j]) > (1 + BEYOND_VELOCITY) * limit))
+            if limit is None:
+                continue
+            count = int(np.count_nonzero(np.abs(result.v[:, j]) > (1 + BEYOND_VELOCITY) * limit))
             if count:
                 out[name] = count
         return {"beyond_velocity": out}

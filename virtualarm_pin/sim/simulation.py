@@ -35,6 +35,7 @@ from virtualarm_pin.exceptions import (
 )
 from virtualarm_pin.io.record import EnergyWatch, Recorder
 from virtualarm_pin.io.result import Result
+from virtualarm_pin.law.actuators import Actuators
 from virtualarm_pin.law.clamps import TorqueLimiter, counts_meta
 from virtualarm_pin.law.subsystem import ControlOutput
 from virtualarm_pin.sim.integrators import INTEGRATORS
@@ -48,6 +49,18 @@ Progress = Callable[[float, float], None]
 TorqueSource = Callable[
     [int, float, np.ndarray, np.ndarray, float], tuple[np.ndarray, np.ndarray, np.ndarray]
 ]
+
+
+def _check_config(system: VirtualArmSystem, config: SimConfig, *, nodes: bool) -> None:
+    """Refuse what does not run together (ParameterError): RK4 with the velocity brake or nodes."""
+    if system.limits.velocity and config.integrator != "semi_implicit_euler":
+        raise ParameterError(
+            "limits.velocity",
+            f"the velocity brake holds a semi_implicit_euler step, not {config.integrator}'s: set "
+            'sim.integrator = "semi_implicit_euler", or velocity = false',
+        )
+    if nodes:
+        _check_nodes_config(config)
 
 
 def _check_nodes_config(config: SimConfig) -> None:
@@ -114,21 +127,14 @@ def simulate(
     config = (config or SimConfig()).replace(
         duration=duration, dt=dt, integrator=integrator, record_every=record_every, backend=backend
     )
-    if torques is not None:
-        _check_nodes_config(config)
-    if system.limits.velocity and config.integrator != "semi_implicit_euler":
-        raise ParameterError(
-            "limits.velocity",
-            f"the velocity brake holds a semi_implicit_euler step, not {config.integrator}'s: set "
-            'sim.integrator = "semi_implicit_euler", or velocity = false',
-        )
+    _check_config(system, config, nodes=torques is not None)
     loop, ctrl, why_python = _loop_or_controller(system, config)
     _warn_if_unstable(system, config)
     model = system.model
     recorder = Recorder(config.samples, nq=model.nq, m=model.nv, n=system.n_arms)
     watch = EnergyWatch()
-    limiter = system.torque_limiter()  # the Python loop's clamp (the others keep their own)
-    clamp = _Clamp(system, ctrl, loop, limiter)
+    actuators = system.actuators()  # the Python loop's clamp and brake (the others keep their own)
+    clamp = _Clamp(system, ctrl, loop, actuators.limiter)
 
     def finish(count: int, wall: float, status: str) -> Result:
         backend = ctrl.backend if ctrl is not None else ("python" if loop is None else "native")
@@ -148,7 +154,7 @@ def simulate(
 
     start = time.perf_counter()
     try:
-        count, bad_step = _run(system, config, (ctrl, loop, limiter), recorder, progress, torques, watch)
+        count, bad_step = _run(system, config, (ctrl, loop, actuators), recorder, progress, torques, watch)
     except StepFailed as exc:
         samples = loop.samples if loop is not None else recorder.count
         exc.result = finish(samples, time.perf_counter() - start, "stopped")
@@ -170,7 +176,7 @@ def simulate(
 def _run(
     system: VirtualArmSystem,
     config: SimConfig,
-    law: tuple[Controller | None, Any, TorqueLimiter | None],
+    law: tuple[Controller | None, Any, Actuators],
     recorder: Recorder,
     progress: Progress | None,
     torques: TorqueSource | None,
@@ -182,7 +188,7 @@ def _run(
     whole run in compiled code; with nodes, all but their torques), else the Python loop with its
     torque clamp.
     """
-    ctrl, loop, limiter = law
+    ctrl, loop, actuators = law
     report_every = max(1, config.steps // 100)
     if ctrl is not None:
         from virtualarm_pin.plants import mujoco as mujoco_plant
@@ -193,7 +199,7 @@ def _run(
             return loop.run(system.q0, recorder.arrays, progress, report_every, torques)
         finally:
             watch.start, watch.max_rise, watch.cumulative, watch.worst_step, watch.worst_q = loop.rises
-    return _python_loop(system, config, recorder, progress, report_every, torques, watch, limiter)
+    return _python_loop(system, config, recorder, progress, report_every, torques, watch, actuators)
 
 
 def clamp_meta(system: VirtualArmSystem, ctrl: Controller) -> dict[str, Any]:
@@ -265,7 +271,7 @@ def _python_loop(
     report_every: int,
     torques: TorqueSource | None,
     watch: EnergyWatch,
-    limiter: TorqueLimiter | None = None,
+    actuators: Actuators,
 ) -> tuple[int, int]:
     """The reference loop; returns (samples written, step at which the state became non-finite or -1)."""
     model, multiplier, n = system.model, system.multiplier, system.n_arms
@@ -274,7 +280,6 @@ def _python_loop(
     step_of = INTEGRATORS[config.integrator]
     alive = np.ones(n, dtype=bool)
     plant_gravity = system.gravity_compensation == "plant"  # the plant adds g(theta) to tau
-    brake = system.velocity_brake()
     step = 0
     last: dict[str, Any] = {}
     new_step = True  # the evaluation at a step's start (not an RK4 stage): the clamp moves on
@@ -286,14 +291,9 @@ def _python_loop(
         if torques is not None:
             tau, delta, alive = torques(step, step * config.dt, q, v, lam)
             out = dataclasses.replace(out, tau=tau, delta=delta)
-        gravity = pin.computeGeneralizedGravity(model, data, q) if plant_gravity else None
-        motor = out.tau if gravity is None else out.tau + gravity  # what the motors give
-        if limiter is not None:  # the clamps act on it
-            motor = limiter.apply(motor, config.dt, new_step, v)
-        if brake is not None and new_step:  # a semi-implicit Euler step (RK4 is refused with it)
-            motor = brake.apply(q, v, motor, config.dt)
-        if limiter is not None or brake is not None:
-            out = dataclasses.replace(out, tau=motor if gravity is None else motor - gravity)
+        if actuators.on:  # the clamps and the brake act on what the motors give
+            out = dataclasses.replace(out, tau=actuators.apply(out.tau, q, v, config.dt, new_step))
+        motor = out.tau + pin.computeGeneralizedGravity(model, data, q) if plant_gravity else out.tau
         last.update(out=out, lam=lam)
         return pin.aba(model, data, q, v, motor), multiplier.rate(s, float(np.linalg.norm(out.delta)), out.Q)
 
@@ -319,6 +319,7 @@ def _python_loop(
         new_step = True
         accel, s_rate = dynamics(step * config.dt, q, v, s)
         kinetic = watch_step(q, last["out"], last["lam"])
+        limiter = actuators.limiter
         fed = limiter is not None and limiter.rate_work > abs(watch.start)  # more than H(0): stop
         if step % config.record_every == 0 or step == config.steps or fed:
             k += 1
