@@ -71,8 +71,15 @@ def test_the_srdf_pairs_are_those_pinocchio_keeps(name, tips, q0):
     assert len(pairs_of.pairs) > 40  # erd:panda's SRDF keeps 44, erd:baxter's 509
 
 
-def test_without_an_srdf_every_non_adjacent_pair_apart_at_the_start_is_kept():
+def test_an_example_robot_data_robot_takes_its_own_srdf_by_default():
     robot = load_robot("erd:panda", tip="panda_hand_tcp")
+    assert robot.srdf is not None and robot.srdf.endswith("panda.srdf")
+    assert load_robot("erd:panda", tip="panda_hand_tcp", srdf="none").srdf is None
+    assert load_robot("planar3").srdf is None
+
+
+def test_without_an_srdf_every_non_adjacent_pair_apart_at_the_start_and_not_always_near_is_kept():
+    robot = load_robot("erd:panda", tip="panda_hand_tcp", srdf="none")
     arm = VirtualArm("hand", at="panda_hand_tcp", target="initial", stiffness=10.0, damping={"ratio": 1.0})
     system = VirtualArmSystem.build(robot, [arm], q0=PANDA_Q0, avoidance=AvoidanceConfig(self_collision=True))
     pairs_of, model = system.self_collision, system.model
@@ -89,8 +96,19 @@ def test_without_an_srdf_every_non_adjacent_pair_apart_at_the_start_is_kept():
     kept = names_of(pairs_of)
     assert kept and kept <= expected
     assert np.all(pairs_of.start_distances(data) > 0)
-    for pair in expected - kept:  # left out: touching at the start
-        assert " / ".join(sorted(pair)) in {" / ".join(sorted(p.split(" / "))) for p in pairs_of.dropped}
+    left_out = {" / ".join(sorted(p.split(" / "))) for p in (*pairs_of.dropped, *pairs_of.always)}
+    for pair in expected - kept:  # left out: touching at the start, or within d0 over the range
+        assert " / ".join(sorted(pair)) in left_out
+    assert pairs_of.always  # the Panda's neighbouring housings
+    lower, upper = model.lowerPositionLimit, model.upperPositionLimit
+    body = {b.name: i for i, b in enumerate(pairs_of.bodies)}
+    always = [tuple(body[n] for n in p.split(" / ")) for p in pairs_of.always]
+    rng = np.random.default_rng(11)  # another draw than the library's: those stay near too
+    near = np.zeros(len(always))
+    for _ in range(40):
+        pin.forwardKinematics(model, data, rng.uniform(lower, upper))
+        near += [pairs_of.distance(data, a, b)[0] < pairs_of.config.distance for a, b in always]
+    assert np.all(near >= 0.85 * 40), near
 
 
 def test_the_repulsion_is_minus_the_gradient_of_its_energy(baxter):
@@ -273,3 +291,47 @@ def test_library_errors_are_specific():
         load_robot("planar3", srdf="/nowhere/robot.srdf")
     with pytest.raises(ParameterError, match=r"avoidance\.self"):
         AvoidanceConfig(self_collision="yes")  # type: ignore[arg-type]
+
+
+def baxter_hands(srdf: str, start: str | int) -> Scenario:
+    """Issue 34's Baxter: both hands at 300 N/m, 10 cm forward and 5 cm up, [avoidance] self with
+    d0 = 5 cm; from the middle of the ranges, or from postures drawn within 30-70 % of them."""
+    data = {
+        "robot": {"urdf": "erd:baxter", "tips": ["left_gripper", "right_gripper"], "srdf": srdf},
+        "arms": [
+            {
+                "name": side,
+                "at": f"{side}_gripper",
+                "target": "initial",
+                "stiffness": 300.0,
+                "damping": {"ratio": 1.0},
+            }
+            for side in ("left", "right")
+        ],
+        "avoidance": {"self": True, "distance": 0.05},
+        "sim": {"duration": 10.0, "record_every": 10},
+    }
+    robot = Scenario.from_dict(data).load_robot()
+    lower, upper = robot.limits()
+    q0 = (
+        0.5 * (lower + upper)
+        if start == "middle"
+        else lower + (upper - lower) * np.random.default_rng(start).uniform(0.3, 0.7, len(lower))
+    )
+    model = robot.model
+    frames = pin.Data(model)
+    pin.framesForwardKinematics(model, frames, robot.to_q(q0))
+    for arm in data["arms"]:
+        arm["target"] = (frames.oMf[model.getFrameId(arm["at"])].translation + [0.1, 0.0, 0.05]).tolist()
+    return Scenario.from_dict(data | {"initial": {"q": q0.tolist()}})
+
+
+@pytest.mark.parametrize("srdf, start", [("none", "middle"), ("none", 3), ("erd", "middle")])
+def test_baxters_hands_reach_with_self_collision_on_and_H_never_rises(srdf, start):
+    """Without an SRDF, 667 pairs before issue 34, structural neighbours 1.7 mm apart among them:
+    571 steps raised H and both hands stopped 12-16 mm short. Now those that stay within d0 over
+    the range are left out (the SRDF's own list by default): 0.0 mm, no rise, no pair below d0/2."""
+    result = baxter_hands(srdf, start).run()
+    assert np.all(result.final_errors() < 0.01), result.final_errors()
+    assert result.meta["H_step_max_rise"] == 0.0 and result.meta["certified"] is True
+    assert result.arrays["self_clearance"].min() >= 0.025

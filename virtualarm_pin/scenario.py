@@ -70,7 +70,7 @@ SCHEMA: dict[str, dict[str, Check]] = {
         "tip": (_string, "a string"),
         "tips": (_strings, "a list of frame names"),
         "fixed_base": (_boolean, "true or false"),
-        "srdf": (_string, 'a string (an SRDF file, or "erd")'),
+        "srdf": (_string, 'a string (an SRDF file, "erd" or "none")'),
         "lock": (_lock, "a table of joint name = position"),
         "gravity": (is_numbers, "a list of 3 numbers"),
         "gravity_compensation": (_string, 'a string ("controller" or "plant")'),
@@ -264,9 +264,9 @@ class Scenario:
         return compose_urdf(parts)
 
     def _path(self, name: str) -> str:
-        """A file named in the scenario, relative to its folder ("erd" as it is)."""
+        """A file named in the scenario, relative to its folder ("erd" and "none" as they are)."""
         path = Path(name).expanduser()
-        return name if name == "erd" or path.is_absolute() else str(self.base_dir / path)
+        return name if name in ("erd", "none") or path.is_absolute() else str(self.base_dir / path)
 
     def load_robot(self) -> Robot:
         """Load this scenario's robot; errors name this scenario."""

@@ -15,10 +15,15 @@ from a, on both bodies' chains. U counts in H like every guard's energy, so the 
 of the obstacles, U(d) <= H(0), holds for every self pair too, and one gain is chosen for both.
 
 The pairs: those an SRDF leaves enabled (``[robot] srdf``: its ``disable_collisions`` entries
-are taken out), otherwise every pair of bodies whose joints are not adjacent (neither is the
-other's parent; a body on the fixed base is adjacent to the joints that hang from the base).
-Either way, pairs on one joint or both on the fixed base (they never move apart) and pairs that
-already touch at the start posture (part of the mechanism: a housing around a joint) are left out.
+are taken out; an example-robot-data model's own by default), otherwise every pair of bodies
+whose joints are not adjacent (neither is the other's parent; a body on the fixed base is
+adjacent to the joints that hang from the base) less those that stay within d0 of each other
+over the robot's range: within d0 in at least :data:`ALWAYS` of :data:`SAMPLES` postures drawn
+within the limits (seeded), as MoveIt's setup assistant finds its "always" pairs (structural
+neighbours: a shoulder's housings, millimetres apart wherever the arm is, that the repulsion
+would only fight). Either way, pairs on one joint or both on the fixed base (they never move
+apart) and pairs that already touch at the start posture (part of the mechanism: a housing
+around a joint, MoveIt's "default" pairs) are left out; ``info`` lists both with the reason.
 Each pair is watched by one subsystem: that of its body on the joint of higher index (on one
 chain, the one further from the base; :func:`~virtualarm_pin.law.obstacles.watchers`). A broad
 phase (bounding spheres, as for the obstacles) keeps GJK to the pairs within d0 and to the
@@ -47,6 +52,10 @@ from virtualarm_pin.law.terms import Build, Field, Kinematics, Term, TermOutput
 
 #: A pair: the indices of its two bodies in :attr:`SelfCollision.bodies`.
 Pair = tuple[int, int]
+#: Postures drawn within the limits to find the pairs that stay within d0 (no SRDF).
+SAMPLES = 100
+#: The part of them a pair within d0 in is left out as always near.
+ALWAYS = 0.95
 
 
 def srdf_disabled(path: str) -> set[frozenset[str]]:
@@ -101,6 +110,7 @@ class SelfCollision:
         avoidance: whose ``config`` (d0, the gain) they share with the obstacles.
         source: where the pairs come from (``info``).
         dropped: the names of the pairs left out because they touch at the start posture.
+        always: the names of the pairs left out because they stay within d0 over the range.
 
     """
 
@@ -113,7 +123,7 @@ class SelfCollision:
         dropped: Sequence[str] = (),
     ) -> None:
         self.bodies, self.pairs, self.avoidance = tuple(bodies), tuple(pairs), avoidance
-        self.source, self.dropped = source, tuple(dropped)
+        self.source, self.dropped, self.always = source, tuple(dropped), ()
         self._shapes = [b.geometry() for b in bodies]
         self._bounds = [b.bound() for b in bodies]
         self._request = coal.DistanceRequest()
@@ -197,11 +207,33 @@ class SelfCollision:
                 K += float(self.config.profile(np.array(d))[2]) * np.outer(row, row)
         return K
 
-    def leave_out(self, touching: np.ndarray) -> tuple[Pair, ...]:
-        """Leave out the pairs where ``touching`` (per pair) is true; the pairs kept."""
+    def leave_out(self, touching: np.ndarray, always: np.ndarray | None = None) -> tuple[Pair, ...]:
+        """Leave out the pairs ``touching`` at the start and those ``always`` near (per pair); the pairs kept."""
+        always = np.zeros(len(self.pairs), dtype=bool) if always is None else always & ~touching
         self.dropped = tuple(self.name(int(k)) for k in np.flatnonzero(touching))
-        self.pairs = tuple(p for p, out in zip(self.pairs, touching) if not out)
+        self.always = tuple(self.name(int(k)) for k in np.flatnonzero(always))
+        self.pairs = tuple(p for p, out in zip(self.pairs, touching | always) if not out)
         return self.pairs
+
+    def near_over_the_range(self, model: pin.Model, lower: np.ndarray, upper: np.ndarray) -> np.ndarray:
+        """Per pair, whether it is within d0 in at least :data:`ALWAYS` of :data:`SAMPLES` postures.
+
+        The postures are drawn uniformly within [lower, upper] (nq,) (seed 0; a continuous joint's
+        (cos, sin) drawn in [-1, 1]^2 and normalised); a pair whose
+        bounding spheres are d0 apart is not measured (a lower bound of its distance).
+        """
+        rng, data, d0 = np.random.default_rng(0), model.createData(), self.config.distance
+        pairs = np.array(self.pairs, dtype=int).reshape(-1, 2)
+        radii = np.array([radius for _, radius in self._bounds])
+        reach = radii[pairs[:, 0]] + radii[pairs[:, 1]] + d0
+        near = np.zeros(len(pairs))
+        for _ in range(SAMPLES):
+            pin.forwardKinematics(model, data, pin.normalize(model, rng.uniform(lower, upper)))
+            centres = np.array([data.oMi[b.joint].act(c) for b, (c, _) in zip(self.bodies, self._bounds)])
+            close = np.linalg.norm(centres[pairs[:, 0]] - centres[pairs[:, 1]], axis=1) < reach
+            for k in np.flatnonzero(close):
+                near[k] += self.distance(data, *pairs[k])[0] < d0
+        return near >= ALWAYS * SAMPLES
 
     def start_distances(self, data: pin.Data) -> np.ndarray:
         """Every pair's distance [m] in the posture of ``data`` (forward kinematics done)."""
@@ -212,6 +244,27 @@ def _links(model: pin.Model, collision: pin.GeometryModel, bodies: Sequence[Body
     """Each body's link name (its geometry's parent frame)."""
     frame = {g.name: model.frames[g.parentFrame].name for g in collision.geometryObjects}
     return [frame[b.name] for b in bodies]
+
+
+#: The always-near pairs found, by robot, joints, pairs and d0: a sweep's builds sample once.
+_ALWAYS: dict[tuple[str, tuple[str, ...], tuple[str, ...], float], np.ndarray] = {}
+
+
+def _always_near(pairs_of: SelfCollision, model: pin.Model, source: str) -> np.ndarray:
+    """:meth:`SelfCollision.near_over_the_range` over the model's range, once per robot, pairs and d0."""
+    names = tuple(pairs_of.name(k) for k in range(len(pairs_of.pairs)))
+    key = (source, tuple(model.names), names, pairs_of.config.distance)
+    if key not in _ALWAYS:
+        _ALWAYS[key] = pairs_of.near_over_the_range(model, *_range(model))
+    return _ALWAYS[key]
+
+
+def _range(model: pin.Model) -> tuple[np.ndarray, np.ndarray]:
+    """The configurations' box (nq,) to sample: the model's limits, [-1, 1] where unbounded (cos, sin)."""
+    lower, upper = model.lowerPositionLimit.copy(), model.upperPositionLimit.copy()
+    unbounded = ~(np.isfinite(lower) & np.isfinite(upper))
+    lower[unbounded], upper[unbounded] = -1.0, 1.0
+    return lower, upper
 
 
 def self_collision_of(build: Build, avoidance: Avoidance) -> tuple[SelfCollision, list[tuple[int, ...]]]:
@@ -225,7 +278,8 @@ def self_collision_of(build: Build, avoidance: Avoidance) -> tuple[SelfCollision
     pairs = candidate_pairs(model, bodies, _links(model, collision, bodies), disabled)
     source = f"the SRDF {Path(srdf).name}" if srdf else "every pair of bodies on non-adjacent joints"
     pairs_of = SelfCollision(bodies, pairs, avoidance, source)
-    kept = pairs_of.leave_out(pairs_of.start_distances(build.data) <= 0)
+    always = None if srdf else _always_near(pairs_of, model, robot.source)
+    kept = pairs_of.leave_out(pairs_of.start_distances(build.data) <= 0, always)
     watcher = {b: i for i, own in enumerate(watched) for b in own}
     mine: list[list[int]] = [[] for _ in build.frame_ids]
     for k, (a, b) in enumerate(kept):

@@ -52,6 +52,7 @@ class SelfCollisionReport(ClearanceReport):
             "source": pairs_of.source,
             "pairs": len(pairs_of.pairs),
             "dropped": list(pairs_of.dropped),
+            "always": list(pairs_of.always),
             "distance": pairs_of.config.distance,
             "gain": pairs_of.config.gain,
             "nearest": [{"pair": pairs_of.name(int(k)), "start_clearance": float(start[k])} for k in order],
@@ -71,6 +72,11 @@ class SelfCollisionReport(ClearanceReport):
         ]
         if section["dropped"]:
             lines.append(f"  left out, touching at the start: {', '.join(section['dropped'])}")
+        if section.get("always"):
+            lines.append(
+                f"  left out, within d0 of each other over the range ({len(section['always'])}, sampled): "
+                + ", ".join(section["always"])
+            )
         lines.append("  nearest pairs at the start [m]:")
         lines += [f"    {p['pair']:<48s} {p['start_clearance']:9.4f}" for p in section["nearest"]]
         lines.append("  watched: " + ", ".join(f"{arm} {n}" for arm, n in section["watched"].items()))

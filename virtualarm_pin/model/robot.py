@@ -239,7 +239,8 @@ def load_robot(
         fixed_base: load a robot with a floating base (a ``floating`` root joint, an
             example-robot-data model with a free flyer) with its base fixed at the origin.
         srdf: an SRDF file (its ``disable_collisions`` are the pairs self-collision avoidance
-            leaves out); ``"erd"``: an example-robot-data model's own.
+            leaves out); ``"erd"``: an example-robot-data model's own, which is also the default
+            for such a model; ``"none"``: none.
 
     Raises:
         RobotLoadError: missing file, malformed or invalid URDF, unknown model.
@@ -272,7 +273,8 @@ def load_robot(
         text=text,
         fixed_base=fixed_base,
     )
-    return robot if srdf is None else dataclasses.replace(robot, srdf=srdf_path(srdf, source))
+    chosen = srdf_path(srdf, source)
+    return robot if chosen is None else dataclasses.replace(robot, srdf=chosen)
 
 
 def build_geometries(

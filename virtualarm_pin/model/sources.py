@@ -158,13 +158,22 @@ def read_source(source: str, fixed_base: bool = False) -> tuple[str, Path | None
     return text, path.parent.resolve(), parents, source
 
 
-def srdf_path(srdf: str, source: str) -> str:
+def srdf_path(srdf: str | None, source: str) -> str | None:
     """The SRDF file ``srdf`` names ("erd": that of ``source``, an example-robot-data model).
+
+    None (not given): an example-robot-data model's own where it has one, else none; "none": none.
 
     Raises:
         RobotLoadError: no such file; "erd" for another robot or a model without an SRDF.
 
     """
+    if srdf == "none" or (srdf is None and not source.startswith("erd:")):
+        return None
+    if srdf is None:
+        try:
+            return srdf_path("erd", source)
+        except RobotLoadError:  # a model without one
+            return None
     if srdf == "erd":
         if not source.startswith("erd:"):
             raise RobotLoadError(
