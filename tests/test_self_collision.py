@@ -322,7 +322,9 @@ def baxter_hands(srdf: str, start: str | int) -> Scenario:
     frames = pin.Data(model)
     pin.framesForwardKinematics(model, frames, robot.to_q(q0))
     for arm in data["arms"]:
-        arm["target"] = (frames.oMf[model.getFrameId(arm["at"])].translation + [0.1, 0.0, 0.05]).tolist()
+        arm["target"] = (
+            frames.oMf[model.getFrameId(arm["at"])].translation + np.array([0.1, 0.0, 0.05])
+        ).tolist()
     return Scenario.from_dict(data | {"initial": {"q": q0.tolist()}})
 
 

@@ -208,7 +208,7 @@ class SelfCollision:
         return K
 
     def leave_out(self, touching: np.ndarray, always: np.ndarray | None = None) -> tuple[Pair, ...]:
-        """Leave out the pairs ``touching`` at the start and those ``always`` near (per pair); the pairs kept."""
+        """Leave out the pairs ``touching`` at the start and those ``always`` near (per pair); those kept."""
         always = np.zeros(len(self.pairs), dtype=bool) if always is None else always & ~touching
         self.dropped = tuple(self.name(int(k)) for k in np.flatnonzero(touching))
         self.always = tuple(self.name(int(k)) for k in np.flatnonzero(always))
