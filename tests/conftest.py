@@ -151,6 +151,7 @@ SLOW_TESTS = {
     "test_hands_pulled_onto_one_point_stay_apart_and_H_never_rises",
     "test_the_srdf_pairs_are_those_pinocchio_keeps",
     "test_baxters_hands_reach_with_self_collision_on_and_H_never_rises",
+    "test_a_gain_chosen_by_default_is_fitted_to_the_step_and_says_what_it_guarantees",
     "test_the_repulsion_is_minus_the_gradient_of_its_energy",
     "test_the_hand_goes_around_the_ball_and_H_never_rises",
     "test_an_obstacle_on_a_path_pushes_as_one_built_where_it_is_then",

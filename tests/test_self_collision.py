@@ -9,6 +9,7 @@ rising, and come into contact without it; bad input is one line.
 from __future__ import annotations
 
 import json
+import warnings
 
 import numpy as np
 import pinocchio as pin
@@ -16,13 +17,14 @@ import pytest
 
 from virtualarm_pin import native
 from virtualarm_pin.cli import main
-from virtualarm_pin.exceptions import ParameterError, RobotLoadError
+from virtualarm_pin.exceptions import ParameterError, RobotLoadError, SimulationDiverged, StabilityWarning
 from virtualarm_pin.law.obstacles import AvoidanceConfig, Obstacle
 from virtualarm_pin.law.self_collision import SelfRepulsion
 from virtualarm_pin.model.arms import VirtualArm
 from virtualarm_pin.model.robot import load_robot
 from virtualarm_pin.scenario import Scenario
 from virtualarm_pin.sim.simulation import simulate
+from virtualarm_pin.sim.stability import check_step
 from virtualarm_pin.system import VirtualArmSystem
 
 BACKENDS = ["python", "native"] if native.available() else ["python"]
@@ -337,3 +339,46 @@ def test_baxters_hands_reach_with_self_collision_on_and_H_never_rises(srdf, star
     assert np.all(result.final_errors() < 0.01), result.final_errors()
     assert result.meta["H_step_max_rise"] == 0.0 and result.meta["certified"] is True
     assert result.arrays["self_clearance"].min() >= 0.025
+
+
+#: A start of erd:baxter's whose nearest kept pair (its head and left elbow) is 2.2 mm apart.
+CLOSE = [
+    1.0997,
+    -1.5781,
+    -0.604,
+    1.1909,
+    1.9171,
+    0.0249,
+    -1.1506,
+    -1.3073,
+    -1.0898,
+    1.3718,
+    0.2599,
+    -1.6397,
+    -0.2926,
+    0.1567,
+]
+
+
+def test_a_gain_chosen_by_default_is_fitted_to_the_step_and_says_what_it_guarantees():
+    """At that start the gain chosen for the default clearance made the run diverge at 16 ms (at
+    1 ms); fitted to the step (issue 34's item 2), H never rises and the smaller guarantee is
+    said; a gain given in [avoidance] is left as it is (and diverges: the test's own control)."""
+    scenario = baxter_hands("none", "middle")
+    data = scenario.data | {"initial": {"q": CLOSE}, "sim": {"duration": 0.3, "record_every": 10}}
+    with pytest.warns(
+        StabilityWarning, match=r"avoidance\.gain: the gain chosen for .* is stiffer than dt = 0\.001 s"
+    ):
+        system = Scenario.from_dict(data).build()
+    avoidance = system.self_collision.avoidance
+    chosen, (dt, fitted, bound) = avoidance.chosen[0], avoidance.capped
+    assert dt == 1e-3 and fitted < chosen and avoidance.config.gain == fitted
+    assert check_step(system, 1e-3).ok
+    result = simulate(system, duration=0.3, dt=1e-3)
+    assert result.meta["H_step_max_rise"] <= 1e-6 and result.meta["certified"] is True
+    assert result.arrays["self_clearance"].min() >= bound
+    given = Scenario.from_dict(data | {"avoidance": {"self": True, "distance": 0.05, "gain": chosen}})
+    with warnings.catch_warnings(), pytest.raises(SimulationDiverged) as diverged:  # as issue 34 found
+        warnings.simplefilter("ignore", StabilityWarning)
+        given.run()
+    assert diverged.value.result.meta["certified"] is False

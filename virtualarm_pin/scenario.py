@@ -26,6 +26,7 @@ from virtualarm_pin.law.multiplier import Multiplier
 from virtualarm_pin.law.subsystem import TASKS, TERM_KINDS
 from virtualarm_pin.model.arms import VirtualArm
 from virtualarm_pin.model.robot import Robot, load_robot
+from virtualarm_pin.sim.gain import fit_gain
 from virtualarm_pin.sim.simulation import Progress, TorqueSource, simulate
 from virtualarm_pin.system import VirtualArmSystem
 
@@ -318,7 +319,7 @@ class Scenario:
             options: dict[str, Any] = {}
             for kind in TERM_KINDS:  # what the kinds' own sections give
                 options |= kind.options(self.data, self.source)
-            return VirtualArmSystem.build(
+            system = VirtualArmSystem.build(
                 robot,
                 arms,
                 q0=self.data.get("initial", {}).get("q"),
@@ -334,6 +335,8 @@ class Scenario:
             if exc.where.startswith(self.source):
                 raise
             raise ParameterError(f"{self.source}: {exc.where}", exc.message) from None
+        fit_gain(system, self.sim.dt, self.sim.integrator)  # a chosen gain within what dt allows
+        return system
 
     @property
     def sim(self) -> SimConfig:

@@ -141,6 +141,8 @@ def certify(avoidance: Any, config: AvoidanceConfig, build: Build, terms: Sequen
     if config.gain is None:
         gain, clearance = (PROVISIONAL_GAIN, None) if needed is None else (max(needed, MIN_GAIN), wanted)
         avoidance.config = dataclasses.replace(config, gain=gain, clearance=clearance)
+        if config.clearance is None:  # the default's: sim/gain.py fits it to the step (not one asked for)
+            avoidance.chosen = (gain, clearance)
     elif needed is not None and config.gain < needed:
         warnings.warn(
             f"avoidance.gain = {config.gain:g} J cannot guarantee the clearance {wanted:g} m from "

@@ -17,6 +17,43 @@ from virtualarm_pin.law.clearance import AvoidanceConfig, clearance_bound
 from virtualarm_pin.law.terms import Report
 
 
+def capped_info(avoidance: Any) -> dict[str, Any]:
+    """Where the chosen gain was capped to a step (sim/gain.py): ``capped`` for ``info``, else {}."""
+    if avoidance.capped is None:
+        return {}
+    dt, gain, clearance = avoidance.capped
+    chosen_gain, chosen_clearance = avoidance.chosen
+    return {
+        "capped": {
+            "dt": dt,
+            "gain": gain,
+            "clearance": clearance,
+            "chosen_gain": chosen_gain,
+            "chosen_clearance": chosen_clearance,
+        }
+    }
+
+
+def capped_lines(section: Mapping[str, Any]) -> list[str]:
+    """``info``'s line of a gain capped to the step, if it was."""
+    capped = section.get("capped")
+    if not capped:
+        return []
+    asked = capped["chosen_clearance"]
+    return [
+        f"  the gain chosen for {asked if asked is not None else 'no'} m ({capped['chosen_gain']:.4g} J) is "
+        f"stiffer than dt = {capped['dt']:g} s allows at the start: {capped['gain']:.4g} J, which "
+        f"guarantees {guaranteed(capped['clearance'])}"
+    ]
+
+
+def guaranteed(clearance: float) -> str:
+    """A clearance bound in words: "0.012 m", or no clearance where the bound is a penetration."""
+    if clearance > 0:
+        return f"a clearance of {clearance:.3g} m"
+    return f"no clearance (the bound allows a penetration of {-clearance:.3g} m)"
+
+
 def run_guarantee(result: Any) -> tuple[float, bool, bool] | None:
     """The clearance [m] a run's energy guarantees, whether H rose, whether certified; None: no gain.
 

@@ -11,7 +11,7 @@ import pinocchio as pin
 
 from virtualarm_pin.checks import rotation_of
 from virtualarm_pin.law.clearance import AvoidanceConfig, clearance_bound
-from virtualarm_pin.law.clearance_report import ClearanceReport
+from virtualarm_pin.law.clearance_report import ClearanceReport, capped_info, capped_lines
 from virtualarm_pin.law.obstacles import Avoidance, watched_bodies
 from virtualarm_pin.law.paths import Path, parse_path
 from virtualarm_pin.law.shapes import Obstacle, robot_bodies
@@ -108,6 +108,7 @@ class ObstacleReport(ClearanceReport):
             ],
             "H0_J": start_energy,
             "clearance_bound": clearance_bound(avoidance.config, start_energy),
+            **capped_info(avoidance),
         }
 
     @classmethod
@@ -133,7 +134,7 @@ class ObstacleReport(ClearanceReport):
             f"  H(0) {section['H0_J']:.4g} J: while H does not rise, no body comes closer than "
             f"{section['clearance_bound']:.4g} m to an obstacle"
         )
-        return lines
+        return lines + capped_lines(section)
 
 
 def _poses_in_time(meta: dict[str, Any], names: list[str]) -> dict[int, Callable[[float], pin.SE3]]:

@@ -100,6 +100,10 @@ class Avoidance:
         self, obstacles: Sequence[Obstacle], bodies: Sequence[Body], config: AvoidanceConfig
     ) -> None:
         self.obstacles, self.bodies, self.config = tuple(obstacles), tuple(bodies), config
+        #: (gain [J], clearance [m]) where the gain was chosen (law/clearance.py's certify), else None
+        self.chosen: tuple[float, float | None] | None = None
+        #: where sim/gain.py capped the chosen gain to a step: (dt [s], the gain, the clearance it guarantees)
+        self.capped: tuple[float, float, float] | None = None
         self._obstacle_shapes = [(o.geometry(), coal.Transform3s(o.rotation, o.position)) for o in obstacles]
         self._body_shapes = [b.geometry() for b in bodies]
         self._request = coal.DistanceRequest()

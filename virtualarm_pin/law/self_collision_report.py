@@ -8,7 +8,7 @@ import numpy as np
 import pinocchio as pin
 
 from virtualarm_pin.law.clearance import clearance_bound
-from virtualarm_pin.law.clearance_report import ClearanceReport
+from virtualarm_pin.law.clearance_report import ClearanceReport, capped_info, capped_lines
 from virtualarm_pin.law.self_collision import SelfRepulsion
 
 
@@ -59,6 +59,9 @@ class SelfCollisionReport(ClearanceReport):
             "watched": watched,
             "H0_J": start_energy,
             "clearance_bound": clearance_bound(pairs_of.config, start_energy),
+            **(
+                capped_info(pairs_of.avoidance) if system.avoidance is None else {}
+            ),  # else the obstacles say it
         }
 
     @classmethod
@@ -84,4 +87,4 @@ class SelfCollisionReport(ClearanceReport):
             f"  H(0) {section['H0_J']:.4g} J: while H does not rise, no self pair comes closer than "
             f"{section['clearance_bound']:.4g} m"
         )
-        return lines
+        return lines + capped_lines(section)

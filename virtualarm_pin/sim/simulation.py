@@ -38,6 +38,7 @@ from virtualarm_pin.io.result import Result
 from virtualarm_pin.law.actuators import Actuators
 from virtualarm_pin.law.clamps import TorqueLimiter, counts_meta
 from virtualarm_pin.law.subsystem import ControlOutput
+from virtualarm_pin.sim.gain import fit_gain
 from virtualarm_pin.sim.integrators import INTEGRATORS
 from virtualarm_pin.sim.outcome import recorded_result
 from virtualarm_pin.sim.rate_limit import fed_message, limit_of, warn_if_below
@@ -128,6 +129,7 @@ def simulate(
         duration=duration, dt=dt, integrator=integrator, record_every=record_every, backend=backend
     )
     _check_config(system, config, nodes=torques is not None)
+    fit_gain(system, config.dt, config.integrator)  # a chosen gain within what dt allows
     loop, ctrl, why_python = _loop_or_controller(system, config)
     _warn_if_unstable(system, config)
     model = system.model

@@ -231,11 +231,16 @@ def check_step(
     q = system.q0 if q is None else q
     mass = pin.crba(model, model.createData(), q)
     mass = np.triu(mass) + np.triu(mass, 1).T
-    K = stiffness(system, q)
-    damping_matrix = total_damping(system, q)  # B (a matrix where an arm has a damping ratio)
+    return check_matrices(mass, stiffness(system, q), total_damping(system, q), dt, integrator)
+
+
+def check_matrices(
+    mass: np.ndarray, K: np.ndarray, damping_matrix: np.ndarray, dt: float, integrator: str
+) -> StepCheck:
+    """Check dt [s] against M x'' = -K x - B x' (M, K, B (nv, nv): :func:`check_step`'s matrices)."""
     A, C = np.linalg.solve(mass, K), np.linalg.solve(mass, damping_matrix)
     lower = np.linalg.cholesky(mass)
-    n = model.nv
+    n = len(mass)
     F = np.block([[np.zeros((n, n)), np.eye(n)], [-A, -C]])
     return StepCheck(
         dt=dt,
