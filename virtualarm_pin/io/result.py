@@ -21,6 +21,7 @@ from virtualarm_pin.exceptions import ParameterError, VirtualArmError
 from virtualarm_pin.io.record import CONTRACT as ARRAYS
 from virtualarm_pin.io.record import OPTIONAL
 from virtualarm_pin.io.summary import Summary
+from virtualarm_pin.law.limit_report import samples_beyond
 from virtualarm_pin.law.subsystem import REPORTS
 from virtualarm_pin.model.robot import Robot, load_robot
 from virtualarm_pin.model.sources import BUNDLED
@@ -201,15 +202,8 @@ class Result:
         limits = self.meta.get("joint_limits")
         if not limits:
             return {}
-        out = {}
-        for j, (name, bounds) in enumerate(zip(self.joint_names, limits)):
-            if bounds is None:
-                continue
-            q = self.q[:, j]
-            count = int(np.count_nonzero((q < bounds[0] - tolerance) | (q > bounds[1] + tolerance)))
-            if count:
-                out[name] = count
-        return out
+        widened = [None if b is None else (b[0] - tolerance, b[1] + tolerance) for b in limits]
+        return samples_beyond(self.q, self.joint_names, widened)
 
     def tracking(self) -> dict[str, tuple[float, float]]:
         """For each arm whose target moves: (RMS, max) of its position error while it moves [m].

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+from collections.abc import Sequence
 from typing import Any, ClassVar
 
 import numpy as np
@@ -11,6 +12,20 @@ from virtualarm_pin.law.terms import Report
 
 #: A sample counts as beyond a velocity limit where |v_j| passes it by more than this part.
 BEYOND_VELOCITY = 0.01
+
+
+def samples_beyond(
+    values: np.ndarray, names: Sequence[str], bounds: Sequence[tuple[float, float] | None]
+) -> dict[str, int]:
+    """Per joint whose column of ``values`` (T, m) leaves its (lower, upper) (None: none): the samples."""
+    out = {}
+    for j, (name, bound) in enumerate(zip(names, bounds)):
+        if bound is None:
+            continue
+        count = int(np.count_nonzero((values[:, j] < bound[0]) | (values[:, j] > bound[1])))
+        if count:
+            out[name] = count
+    return out
 
 
 class LimitsReport(Report):
@@ -33,14 +48,9 @@ class LimitsReport(Report):
         limits = result.meta.get("velocity_limits")
         if not limits:
             return {}
-        out = {}
-        for j, (name, limit) in enumerate(zip(result.joint_names, limits)):
-            if limit is None:
-                continue
-            count = int(np.count_nonzero(np.abs(result.v[:, j]) > (1 + BEYOND_VELOCITY) * limit))
-            if count:
-                out[name] = count
-        return {"beyond_velocity": out}
+        scale = 1 + BEYOND_VELOCITY
+        bounds = [None if x is None else (-scale * x, scale * x) for x in limits]
+        return {"beyond_velocity": samples_beyond(result.v, result.joint_names, bounds)}
 
     @classmethod
     def summary_lines(cls, values: Any) -> list[str]:
