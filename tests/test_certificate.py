@@ -12,6 +12,7 @@ import subprocess
 import sys
 import warnings
 
+import numpy as np
 import pytest
 
 from virtualarm_pin.exceptions import StabilityWarning
@@ -98,3 +99,23 @@ def test_a_well_damped_run_is_certified_and_info_expects_it(tmp_path):
         check=True,
     ).stdout
     assert "certificate: not expected (dt = 0.001 s is too long at the start posture" in out
+
+
+def test_a_rise_after_an_approach_arrived_takes_the_certificate_from_then_away():
+    """certified_from_s holds only while no recorded sample after the arrival rose beyond the
+    tolerance (times record_every): a rise of 1e-3 x H there is named, one of 1e-9 is not."""
+    from virtualarm_pin.config import SimConfig
+    from virtualarm_pin.sim.outcome import _rise_since_arrival
+
+    t = np.linspace(0.0, 2.0, 201)
+    H = 10.0 - t  # falling
+    config = SimConfig(record_every=1)
+    assert _rise_since_arrival(config, {"H": H, "t": t}, 1.0) is None
+    named = {}
+    for rise in (1e-3, 1e-9):
+        bumped = H.copy()
+        bumped[150:] = bumped[149] * (1 + rise)  # one sample up after the arrival at t = 1 s, then flat
+        named[rise] = _rise_since_arrival(config, {"H": bumped, "t": t}, 1.0)
+    assert named[1e-9] is None
+    # relative to H at the arrival (9 J): 1e-3 x 8.5 J / 9 J
+    assert named[1e-3] == "H rose 0.000946 x H in one sample after the approach arrived (t = 1 s)"

@@ -46,7 +46,10 @@ def recorded_result(
     info |= watch.meta() | clamps
     info |= _certificate(system, info)
     info |= _measured(system, config, watch, info["certified"])
-    info |= _measured_since_arrival(config, arrays, info)
+    late = _rise_since_arrival(config, arrays, info.get("certified_from_s"))
+    if late is not None:  # not certified from the arrival on either
+        info.pop("certified_from_s")
+        info["not_certified_because"] = [*info["not_certified_because"], late]
     if not_certified:
         info["certified"] = False
         info["not_certified_because"] = [*info["not_certified_because"], *not_certified]
@@ -181,28 +184,19 @@ def _measured(
     return out
 
 
-def _measured_since_arrival(
-    config: SimConfig, arrays: dict[str, np.ndarray], info: dict[str, Any]
-) -> dict[str, Any]:
-    """Where H certifies the run from an approach's arrival on: not so if it rose too much since.
+def _rise_since_arrival(config: SimConfig, arrays: dict[str, np.ndarray], when: float | None) -> str | None:
+    """Why H does not certify the run from an approach's arrival at ``when`` [s] on, or None.
 
     Measured on the recorded samples (a sample's rise may be record_every steps' together).
     """
-    when = info.get("certified_from_s")
     H, t = arrays["H"], arrays["t"]
     after = H[t >= when] if when is not None else H[:0]
     if after.size < 2:
-        return {}
+        return None
     rise = max(float(np.max(np.diff(after))), 0.0) / (abs(after[0]) or 1.0)
     if not rise > RISE_TOLERANCE * config.record_every:
-        return {}
-    info.pop("certified_from_s")
-    return {
-        "not_certified_because": [
-            *info["not_certified_because"],
-            f"H rose {rise:.3g} x H in one sample after the approach arrived (t = {when:.4g} s)",
-        ]
-    }
+        return None
+    return f"H rose {rise:.3g} x H in one sample after the approach arrived (t = {when:.4g} s)"
 
 
 def _result(system: VirtualArmSystem, arrays: dict[str, np.ndarray], info: dict[str, Any]) -> Result:
