@@ -78,7 +78,7 @@ def test_the_brake_is_the_motors_torque_the_plant_steps_within_the_limits(rng):
 
 
 def pose_scenario(
-    goal: pin.SE3, *, plant: str = "pinocchio", backend: str = "auto", approach=None, feedforward: bool = True
+    goal: pin.SE3, *, plant: str = "pinocchio", backend: str = "auto", approach=None
 ) -> Scenario:
     arm = {
         "name": "hand",
@@ -88,7 +88,6 @@ def pose_scenario(
         "stiffness": 1200.0,  # scripts/compare.py's gains
         "rotational_stiffness": 60.0,
         "damping": {"ratio": 1.0},
-        "feedforward": feedforward,
     }
     if approach is not None:
         arm["approach"] = approach
@@ -124,9 +123,8 @@ def fastest(result) -> float:
     return float(np.max(np.abs(result.v) / np.array(result.meta["velocity_limits"])))
 
 
-#: scripts/compare.py's planned approach (its feedforward off, as there: with it on, the reference
-#: velocity of the target's path drifts the null space, and one of the 20 ends with the elbow
-#: stretched, 2.7 mm short after 12 s)
+#: scripts/compare.py's planned approach (with the feedforward on: the acceleration of a ratio's
+#: reference motion in M's metric; in B's, one of the 20 ended 3.5 mm short, its elbow drifted)
 PLANNED = {"speed": 0.5, "angular_speed": 1.0, "plan": "joints"}
 
 
@@ -138,7 +136,7 @@ def test_twenty_poses_keep_within_their_velocity_limits_and_the_planned_reach_al
         with warnings.catch_warnings():
             warnings.simplefilter("ignore", StabilityWarning)
             direct = pose_scenario(goal, backend="native").run()
-            plan = pose_scenario(goal, backend="native", approach=PLANNED, feedforward=False).run()
+            plan = pose_scenario(goal, backend="native", approach=PLANNED).run()
         jumped.append(fastest(direct))
         planned.append(fastest(plan))
         assert direct.meta["certified"] is True, direct.meta["not_certified_because"]

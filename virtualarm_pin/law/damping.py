@@ -79,6 +79,10 @@ class Damping(ABC):
     #: the velocity indices B^i lands on (a tree: the arm's branch); None: every joint
     branch: tuple[int, ...] | None = None
 
+    #: the metric of the feedforward's reference acceleration (law/feedforward.py): "damping", the
+    #: velocity's own B (one reference motion), or "mass", M (M theta_ddot* in the range of J^T)
+    reference_metric: ClassVar[str]
+
     @abstractmethod
     def resolved(self, model: pin.Model, frame_id: int, tasks: Sequence[Task]) -> Damping:
         """The damping of the arm at ``frame_id`` with ``tasks`` on ``model`` (its branch found)."""
@@ -114,6 +118,9 @@ class Diagonal(Damping):
 
     values: np.ndarray
     kind: ClassVar[str] = "diagonal"
+    #: a constant B: the reference acceleration in its metric is its velocity's (0.98 -> 0.025 mm
+    #: RMS on a 20 cm, 1 s path against the mass's)
+    reference_metric: ClassVar[str] = "damping"
 
     def resolved(self, model: pin.Model, frame_id: int, tasks: Sequence[Task]) -> Diagonal:
         """Itself: a diagonal lands on the joints it names."""
@@ -156,6 +163,10 @@ class Ratio(Damping):
     branch: tuple[int, ...] | None = None
     own: tuple[int, ...] | None = None
     kind: ClassVar[str] = "ratio"
+    #: its B follows M on the springs' modes and only floors the self-motion, which B^-1 would
+    #: amplify: the acceleration in M's metric pushes nothing in the null space (in B's, a planned
+    #: pose ended 3.5 mm short, its elbow drifted; the 20 cm path tracks alike in both)
+    reference_metric: ClassVar[str] = "mass"
 
     @classmethod
     def from_table(cls, table: Mapping[str, Any], where: str) -> Ratio:

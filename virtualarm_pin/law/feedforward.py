@@ -12,33 +12,34 @@ with J_i the stacked rows of its tasks, r_i their targets' rates (de/dt = r - J 
   so that :math:`B\dot\theta^* = J^\top(\dots)^{-1} r` lies in the range of :math:`J^\top` and pushes
   nothing in the null space; scaled down as a whole (by c <= 1) where a joint would pass its
   velocity limit (the model's, where it has one);
-- **acceleration**, the same inverse
-  :math:`\ddot\theta^* = B^{-1}J^\top(JB^{-1}J^\top + \mu_B^2)^{-1}(c^2 \dot r - \dot J\dot\theta^*)`
+- **acceleration**,
+  :math:`\ddot\theta^* = A^{-1}J^\top(JA^{-1}J^\top + \mu_A^2)^{-1}(c^2 \dot r - \dot J\dot\theta^*)`
   (the target's acceleration as OSC feeds a*, less the drift of the reference motion), in the
-  same range :math:`B^{-1}\,\mathrm{range}(J^\top)` as the velocity: a reference consistent with
-  its velocity (an M-weighted acceleration, tried, is not: with diagonal damping it tracked a
-  20 cm, 1 s path at 0.98 mm RMS where this one did at 0.16 mm, both with a held Jacobian); the
-  torque of both terms with the Coriolis one is the inverse dynamics of the reference motion at
-  the actual posture, rnea(theta, theta_dot*, theta_ddot*) - g(theta).
+  metric A its damping's kind names (``Damping.reference_metric``): a constant (diagonal) B
+  takes its own, A = B, a reference consistent with its velocity (in M's, with diagonal damping a
+  20 cm, 1 s path tracked at 0.92 mm RMS where B's does at 0.025 mm); a damping ratio takes
+  A = M, the dynamically consistent inverse, so that :math:`M\ddot\theta^*` lies in the range of
+  :math:`J^\top` (its B floors the self-motion, which B^-1 would amplify: in B's metric one of 20
+  planned poses ended 3.5 mm short, its elbow drifted; the path tracks alike in both). The torque
+  of both terms with the Coriolis one is the inverse dynamics of the reference motion at the
+  actual posture, rnea(theta, theta_dot*, theta_ddot*) - g(theta).
 
-The inverse is damped more as the posture nears a singularity: with
-:math:`\lambda_{\min}, \lambda_{\max}` the extreme eigenvalues of the Gram matrix
-:math:`G = S J B^{-1} J^\top S` of the rows weighted by their springs (S = diag(sqrt W), so that
-rows in metres and in radians count as the springs feel them: unweighted, an orientation held
-along a 20 cm path switched the extra damping on where nothing is singular and tracked at
-9.3 mm RMS instead of 0.19, with a held Jacobian) and
-:math:`\kappa^2 = \lambda_{\min}/\lambda_{\max}`,
-:math:`\mu^2 = \lambda_{\max}\,(\nu_0^2 + \nu^2 \max(0, 1 - \kappa^2/\kappa_0^2))` (``FLOOR``,
-``GROWTH``, ``ONSET`` below): no unit to choose, a bounded gain at a singular stretch. (A
-determinant in place of the eigenvalues, tried, damped too late: the out-of-reach circle's peak
-torque rose from 1.26 to 1.72 times that without the feedforward.) Where the
-target stops, theta_dot* = theta_ddot* = 0 and the law is the paper's again. A run with a moving
-target is not certified (H is no certificate while the target moves), as before. B's inverse and
-M are held while the posture stays within 0.01 rad of where they were computed (:mod:`.hold`);
-the Jacobian, the small inverses, the rates, the drift and the Coriolis terms are computed at
-every evaluation. Each arm feeds
-forward the inertia of its own reference motion: two arms whose moving targets pull on the same
-joints both feed it (turn ``feedforward`` off on one of them).
+The inverses are damped more as the posture nears a singularity: with :math:`\lambda_{\min},
+\lambda_{\max}` the extreme eigenvalues of the Gram matrix :math:`G = S J A^{-1} J^\top S` (A = B
+for the velocity) of the rows weighted by their springs (S = diag(sqrt W), so that rows in metres
+and in radians count as the springs feel them: unweighted, an orientation held along a 20 cm path
+switched the extra damping on where nothing is singular and tracked at 9.3 mm RMS instead of 0.19,
+with a held Jacobian) and :math:`\kappa^2 = \lambda_{\min}/\lambda_{\max}`, :math:`\mu^2 =
+\lambda_{\max}\,(\nu_0^2 + \nu^2 \max(0, 1 - \kappa^2/\kappa_0^2))` (``FLOOR``, ``GROWTH``,
+``ONSET`` below): no unit to choose, a bounded gain at a singular stretch. (A determinant in place
+of the eigenvalues, tried, damped too late: the out-of-reach circle's peak torque rose from 1.26
+to 1.72 times that without the feedforward.) Where the target stops, theta_dot* = theta_ddot* = 0
+and the law is the paper's again. A run with a moving target is not certified (H is no certificate
+while the target moves), as before. B's inverse and M are held while the posture stays within 0.01
+rad of where they were computed (:mod:`.hold`); the Jacobian, the small inverses, the rates, the
+drift and the Coriolis terms are computed at every evaluation. Each arm feeds forward the inertia
+of its own reference motion: two arms whose moving targets pull on the same joints both feed it
+(turn ``feedforward`` off on one of them).
 
 B may be singular: a damping ratio leaves a relation's free modes undamped, and a point that
 cannot move (a joint on the base's axis) has no spring mode at all. :math:`B^{-1}` is then its

@@ -12,7 +12,8 @@ rest, never. What it holds:
 - B^i, symmetric positive semi-definite wherever it was computed: the damping still only
   dissipates (:math:`\dot H = -\dot\theta^\top B\dot\theta \le 0` with a B constant between
   recomputations), so H certifies the run as with a B recomputed every step;
-- for the feedforward, B's pseudo-inverse :math:`B^+` (on the arm's branch) and M. The inverses
+- for the feedforward, B's pseudo-inverse :math:`B^+` (on the arm's branch), M and the inverse
+  of the reference acceleration's metric (B^+ or M^-1, as the damping's kind says). The inverses
   of the tasks' rows, :math:`B^+J^\top(JB^+J^\top + \mu^2)^{-1}` (k x k, k <= 6 per task), are
   computed at every evaluation from the Jacobian there, with the rates, accelerations, the
   drift and the Coriolis terms of the reference motion: held too, a Jacobian 0.01 rad old
@@ -42,6 +43,8 @@ class Held:
         damping: B^i (nv, nv) [N m s/rad].
         inverse: B^+ (nv, nv), on the arm's branch (None without a moving target).
         mass: M (nv, nv) [kg m^2] (None without a moving target).
+        metric: the inverse of the reference acceleration's metric (nv, nv): B^+ or M^-1, as its
+            damping's kind says (``Damping.reference_metric``; None without a moving target).
 
     """
 
@@ -49,6 +52,7 @@ class Held:
     damping: np.ndarray
     inverse: np.ndarray | None = None
     mass: np.ndarray | None = None
+    metric: np.ndarray | None = None
 
     def holds_at(self, model: pin.Model, q: np.ndarray) -> bool:
         """Whether every joint of posture ``q`` is within :data:`HOLD` of where they were computed."""

@@ -237,7 +237,9 @@ class Subsystem:
             held = Held(q.copy(), damping)
         else:
             mass = kinematics.once("mass", mass_matrix, model, q)
-            held = Held(q.copy(), damping, branch_inverse(damping, self.arm.damping.branch), mass)
+            inverse = branch_inverse(damping, self.arm.damping.branch)
+            metric = inverse if self.arm.damping.reference_metric == "damping" else np.linalg.inv(mass)
+            held = Held(q.copy(), damping, inverse, mass, metric)
         self._held = held
         return held
 
@@ -259,7 +261,7 @@ class Subsystem:
         drift = np.concatenate(
             [task.acceleration(model, data, t, self._motion, c * c) for task in self._tasks]
         )
-        acceleration = weighted_solve(jacobian, held.inverse, drift, stiffness)[0]  # type: ignore[arg-type]
+        acceleration = weighted_solve(jacobian, held.metric, drift, stiffness)[0]  # type: ignore[arg-type]
         coriolis = pin.rnea(model, self._motion, q, velocity, np.zeros(model.nv)) - kinematics.gravity()
         return push + held.mass @ acceleration + coriolis  # type: ignore[operator]
 

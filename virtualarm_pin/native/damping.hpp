@@ -165,6 +165,9 @@ class Damping {
   // Where B^i is the same diagonal at every posture: it (the loop sums it once); else nullptr.
   virtual const VectorXd *constant() const { return nullptr; }
   virtual bool needs_point() const { return false; }
+  // Whether the feedforward's reference acceleration takes B's metric (Damping.reference_metric
+  // "damping"), else M's ("mass").
+  virtual bool reference_in_damping() const = 0;
   // The velocity indices B^i lands on (empty: all).
   virtual const std::vector<int> &branch() const = 0;
 };
@@ -177,6 +180,7 @@ class DiagonalDamping : public Damping {  // damping.Diagonal
     return diagonal_.asDiagonal();
   }
   const VectorXd *constant() const override { return &diagonal_; }
+  bool reference_in_damping() const override { return true; }
   const std::vector<int> &branch() const override { return all_; }
 
  private:
@@ -194,6 +198,7 @@ class RatioDamping : public Damping {  // damping.Ratio
     return branch_damping(spec_, M, mass, J, W, point);
   }
   bool needs_point() const override { return !spec_.own.empty(); }
+  bool reference_in_damping() const override { return false; }
   const std::vector<int> &branch() const override { return spec_.branch; }
 
  private:
@@ -242,7 +247,10 @@ class ArmDamping {
     int row = 0;
     for (const Task *task : tasks_) task->rows(state, J, r, row), task->weights(weights, row), row += task->size();
     B_ = damping_->matrix(M, mass, J, weights, point);
-    if (feedforward_) inverse_ = branch_inverse(B_, damping_->branch()), M_ = M;
+    if (feedforward_) {
+      inverse_ = branch_inverse(B_, damping_->branch()), M_ = M;
+      metric_ = damping_->reference_in_damping() ? inverse_ : MatrixXd(mass.solve(MatrixXd::Identity(M.rows(), M.cols())));
+    }
     q_ = state.q, held_ = true;
   }
   // tau -= B^i v; about moving targets, tau += B theta_dot* + M theta_ddot* + C(theta, theta_dot*) theta_dot*.
@@ -258,7 +266,7 @@ class ArmDamping {
     const VectorXd &coriolis = dynamics.reference_motion(state.model, state.data, v_ref_);
     row = 0;
     for (const Task *task : tasks_) task->accelerations(state, dynamics.motion(), c * c, a_, row), row += task->size();
-    tau.noalias() += M_ * weighted_solve(J_, inverse_, a_, w_).first;
+    tau.noalias() += M_ * weighted_solve(J_, metric_, a_, w_).first;
     tau += c * f_ + coriolis;
   }
 
@@ -269,7 +277,7 @@ class ArmDamping {
   bool feedforward_ = false;          // a moving target it follows
   bool held_ = false;
   VectorXd q_;
-  MatrixXd B_, inverse_, M_;  // B, B^+ on its branch and M where it has a moving target (law/hold.py)
+  MatrixXd B_, inverse_, M_, metric_;  // B, B^+ on its branch, M, B^+ or M^-1 (law/hold.py)
   MatrixXd J_;                // scratch: its tasks' rows
   VectorXd r_, a_, w_, v_ref_, f_;  // scratch: rates, reference acceleration, weights, theta_dot*, B theta_dot*
 };
