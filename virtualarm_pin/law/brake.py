@@ -9,14 +9,15 @@ taken at the *next* velocity (implicit), D >= 0 diagonal on those joints, so tha
 .. math::
     (M + dt\, D)\, \dot\theta^+ = M\dot\theta + dt\,(\tau - h)
 
-lands every braked joint on its limit. For one joint, with S = (M + dt D)^-1 before it,
-:math:`\dot\theta^+_j` becomes :math:`\dot\theta^+_j / (1 + dt\, d_j S_{jj})`, so
-:math:`d_j = (|\dot\theta^+_j| / \dot\theta_{j,\max} - 1) / (dt\, S_{jj})`; several joints at once
-take a few rounds of it (:data:`ROUNDS`). The torque the motors give is
-:math:`\tau - D\dot\theta^+`, whose power :math:`-\dot\theta^{+\top} D \dot\theta^+ \le 0`: the brake
-only takes energy, at any dt (an implicit damping), and the certificate holds. Where the
-other joints' coupling or a plant other than ABA's leaves a joint past its limit after the
-rounds, the summary names it (``beyond_velocity``).
+lands every braked joint on its limit. With f = D theta_dot+ the brake's forces, the next
+velocity is :math:`\dot\theta^+ = \dot\theta^{free} - dt\, M^{-1} f`, and each joint is braked
+only where it ends on its limit, and only against its motion there (f_j = 0 inside it,
+f_j theta_dot+_j = |f_j| limit_j on it): a linear complementarity problem whose matrix dt M^-1 is
+positive definite, so it has one solution, which projected Gauss-Seidel reaches
+(:func:`brake_forces`, :data:`SWEEPS`; the joints are coupled through M^-1). The torque the motors
+give is :math:`\tau - f`, whose power :math:`-\dot\theta^{+\top} D \dot\theta^+ \le 0`: the brake
+only takes energy, at any dt (an implicit damping), and the certificate holds. Where a plant
+other than ABA's leaves a joint past its limit, the summary names it (``beyond_velocity``).
 
 It brakes a semi-implicit Euler step: RK4 is refused with velocity limits, and a plant of the
 step API's that integrates otherwise gets an approximation of it.
@@ -40,15 +41,11 @@ class VelocityBrake:
         model: the robot.
         limit: each joint's velocity limit (nv,) [rad/s or m/s] (inf: none).
 
-    Attributes:
-        steps: per joint, on how many steps it braked.
-
     """
 
     def __init__(self, model: pin.Model, limit: np.ndarray) -> None:
         self.model, self.data = model, model.createData()
         self.limit = np.asarray(limit, dtype=float)
-        self.steps = np.zeros(model.nv, dtype=int)
 
     def apply(self, q: np.ndarray, v: np.ndarray, motor: np.ndarray, dt: float) -> np.ndarray:
         """The motors' torque (nv,) [N m] with the brake for a step of dt [s] from (q, v)."""
@@ -58,9 +55,7 @@ class VelocityBrake:
             return motor
         inverse = pin.computeMinverse(model, data, q)
         inverse = np.triu(inverse) + np.triu(inverse, 1).T  # M^-1
-        force = brake_forces(free, self.limit, dt * inverse)
-        self.steps += force != 0
-        return motor - force
+        return motor - brake_forces(free, self.limit, dt * inverse)
 
 
 def brake_forces(free: np.ndarray, limit: np.ndarray, response: np.ndarray) -> np.ndarray:

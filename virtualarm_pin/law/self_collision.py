@@ -123,7 +123,8 @@ class SelfCollision:
         dropped: Sequence[str] = (),
     ) -> None:
         self.bodies, self.pairs, self.avoidance = tuple(bodies), tuple(pairs), avoidance
-        self.source, self.dropped, self.always = source, tuple(dropped), ()
+        self.source, self.dropped = source, tuple(dropped)
+        self.always: tuple[str, ...] = ()
         self._shapes = [b.geometry() for b in bodies]
         self._bounds = [b.bound() for b in bodies]
         self._request = coal.DistanceRequest()

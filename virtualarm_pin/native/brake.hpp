@@ -6,7 +6,6 @@
 
 #include <algorithm>
 #include <cmath>
-#include <vector>
 
 #include "chain.hpp"
 
@@ -41,8 +40,7 @@ inline VectorXd brake_forces(const VectorXd &free, const VectorXd &limit, const 
 class VelocityBrake {
  public:
   VelocityBrake() = default;
-  VelocityBrake(const Model &model, const VectorXd &limit, bool on)
-      : data_(model), limit_(limit), on_(on), steps_(model.nv, 0) {}
+  VelocityBrake(const Model &model, const VectorXd &limit, bool on) : data_(model), limit_(limit), on_(on) {}
   bool on() const { return on_; }
   // The brake's force for a step of dt from (q, v) whose acceleration without it is `accel`:
   // subtracted from the motors' torque, and M^-1 force from accel; false where nothing brakes.
@@ -54,7 +52,6 @@ class VelocityBrake {
     data_.Minv.triangularView<Eigen::StrictlyLower>() = data_.Minv.transpose().triangularView<Eigen::StrictlyLower>();
     force = brake_forces(free, limit_, dt * data_.Minv);
     accel.noalias() -= data_.Minv * force;
-    for (int j = 0; j < force.size(); ++j) steps_[j] += force[j] != 0;
     return true;
   }
   // The acceleration without the brake at (q, v) under the motors' torque (the step API's: its
@@ -62,14 +59,11 @@ class VelocityBrake {
   VectorXd free_accel(const Model &model, const VectorXd &q, const VectorXd &v, const VectorXd &motor) {
     return pinocchio::aba(model, data_, q, v, motor);
   }
-  const std::vector<long> &steps() const { return steps_; }
-  void reset() { std::fill(steps_.begin(), steps_.end(), 0); }
 
  private:
   Data data_;
   VectorXd limit_;
   bool on_ = false;
-  std::vector<long> steps_;
 };
 
 }  // namespace virtualarm

@@ -188,7 +188,7 @@ def _run(
 
     ``law``: the step API's controller (MuJoCo steps the robot), else the compiled loop (the
     whole run in compiled code; with nodes, all but their torques), else the Python loop with its
-    torque clamp.
+    torque clamp and velocity brake.
     """
     ctrl, loop, actuators = law
     report_every = max(1, config.steps // 100)
