@@ -16,6 +16,11 @@ The compiled law runs where the extension is built; otherwise (or with ``backend
 the sum of the Python subsystems does; the two give the same tau. Bad input raises a
 :class:`~virtualarm_pin.exceptions.ParameterError` (or ``NameNotFound``) and leaves the state
 as it was.
+
+An energy tank (:mod:`~virtualarm_pin.law.tank`, on by default: sized for targets moved by hand)
+pays at every step for what H rises by; a ``set_target`` or ``set_stiffness`` whose jump costs
+more than it holds goes part of the way, and the rest at the next steps as the tank fills
+(``pending`` names what waits); moving targets slow as it runs low.
 """
 
 from __future__ import annotations
@@ -33,22 +38,33 @@ from virtualarm_pin.config import BACKENDS
 from virtualarm_pin.exceptions import NameNotFound, ParameterError
 from virtualarm_pin.io.record import Recorder
 from virtualarm_pin.law.clamps import counts_meta
+from virtualarm_pin.law.tank import Tank, TankSpec, affordable
+from virtualarm_pin.law.terms import Kinematics
 
 #: A :class:`~virtualarm_pin.system.VirtualArmSystem`, read by its attributes: system.py is the layer
 #: above, which makes controllers (docs/architecture.md), so this module does not import it.
 VirtualArmSystem = Any
+#: How long a step API session's moving targets are sampled for the default tank [s].
+HAND_HORIZON = 60.0
 
 
 class Controller:
     """Every subsystem of a system together, with the multiplier's state s.
 
+    Args:
+        system: the system it controls.
+        backend: "auto", "native" or "python".
+        tank: its energy tank (:mod:`~virtualarm_pin.law.tank`); None: the system's
+            ``[passivity]`` one, else the default rule for targets moved by hand.
+
     Attributes:
         system: the system it controls.
         backend: "native" (the compiled law) or "python"; ``backend_reason``: why Python.
+        tank: the energy tank (its ``level``, ``lowest`` [J]), None where it holds nothing.
 
     """
 
-    def __init__(self, system: VirtualArmSystem, *, backend: str = "auto") -> None:
+    def __init__(self, system: VirtualArmSystem, *, backend: str = "auto", tank: TankSpec | None = None) -> None:
         if backend not in BACKENDS:
             raise ParameterError("backend", f"unknown backend {backend!r}; valid: {', '.join(BACKENDS)}")
         self.system = system
@@ -74,6 +90,10 @@ class Controller:
         self._placements = [pin.SE3(o.placement) for o in avoidance.obstacles] if avoidance else []
         #: the obstacles moved since the last reset (set_obstacle): H is no certificate then
         self.moved: set[str] = set()
+        spec = tank if tank is not None else system.tank_spec(HAND_HORIZON, by_hand=True)
+        self.tank = Tank(spec) if spec.cap > 0 else None
+        #: the jumps that wait for the tank: (arm, "position" | "rotation" | "stiffness") -> the goal
+        self.pending: dict[tuple[int, str], np.ndarray] = {}
         self.reset()
 
     # -- state --------------------------------------------------------------------------------
@@ -126,6 +146,7 @@ class Controller:
         """S back to s0, targets back to the scenario's, X to the start posture."""
         self._s = float(self.system.multiplier.s0)
         self._t = self._last_t = 0.0  # the controller's clock [s]: where moving targets are
+        self._pace = 1.0  # its rate over the last step (the tank's)
         for i, arm in enumerate(self.system.resolved):
             self._sum.replace_arm(i, arm)  # the scenario's targets and paths
         if self._loop is not None:
@@ -137,11 +158,15 @@ class Controller:
             if self.system.avoidance.obstacles[index].path is None:  # (those on paths: placed at each t)
                 self.system.avoidance.move(index, placement)
         self.moved = set()
+        self.pending = {}
+        if self.tank is not None:
+            self.tank.reset()
         zero = np.zeros(self._m)
         self._last_lam = self.lam
         self._last = self._sum.evaluate(self.system.q0, zero, self._last_lam)
         self._q = self.system.q0  # the last step's posture (targets that move with the robot)
         if self._loop is not None:
+            self._loop.pace = 1.0
             self._loop.step(self.system.q0, zero, 0.0)  # places X; s does not move with dt = 0
             self._loop.reset_clamp()  # that step is no step of the actuators
 
@@ -160,24 +185,39 @@ class Controller:
             raise ParameterError("dt", f"must be a positive finite time step [s], got {dt!r}")
         dt = self._dt = float(step)
         self._q = q_config
-        self._last_t, self._t = self._t, self._t + dt  # the clock that moving targets follow
+        if self.pending:
+            self._move_pending(q_config)
+        pace = self._pace = 1.0 if self.tank is None else self.tank.pace
+        self._last_t, self._t = self._t, self._t + pace * dt  # the clock that moving targets follow
         if self._loop is not None:
-            return self._loop.step(q_config, v, dt)
+            self._loop.time, self._loop.pace = self._last_t, pace
+            tau = self._loop.step(q_config, v, dt)
+        else:
+            tau = self._python_step(q_config, v, dt, pace)
+        if self.tank is not None:  # H at this state, its rise paid from the tank
+            self.tank.account(self._energy(q_config, v))
+        return tau
+
+    def _python_step(self, q: np.ndarray, v: np.ndarray, dt: float, pace: float) -> np.ndarray:
+        """Tau of :meth:`step` on the Python path, at the clock's pace ``pace``; s advanced."""
         multiplier = self.system.multiplier
         self._last_lam = multiplier.value(self._s)
-        out = self._sum.evaluate(q_config, v, self._last_lam, self._last_t)
+        out = self._sum.evaluate(q, v, self._last_lam, self._last_t, pace)
         self._s += dt * multiplier.rate(self._s, float(np.linalg.norm(out.delta)), out.Q)  # (19)
         if self._actuators is not None and self._actuators.on:  # the clamps; the brake foresees the step
-            out = dataclasses.replace(out, tau=self._actuators.apply(out.tau, q_config, v, dt))
+            out = dataclasses.replace(out, tau=self._actuators.apply(out.tau, q, v, dt))
         self._last = out
         return out.tau.copy()
 
     def energy(self, q: Any, v: Any) -> float:
         """H of eq. (11) [J] at (q, v) with the last step's evaluation (its E, Q and lambda)."""
-        q_config, v = self._state(q, v)
+        return self._energy(*self._state(q, v))
+
+    def _energy(self, q: np.ndarray, v: np.ndarray) -> float:
+        """H [J] at the configuration q (nq,) and v (nv,), as :meth:`energy`."""
         if self._loop is not None:
-            return float(self._loop.step_energy(q_config, v))
-        kinetic = pin.computeKineticEnergy(self.system.model, self._data, q_config, v)  # (12)
+            return float(self._loop.step_energy(q, v))
+        kinetic = pin.computeKineticEnergy(self.system.model, self._data, q, v)  # (12)
         return float(self._last.energy(kinetic, self._last_lam))
 
     def torque(self, q: Any, v: Any) -> np.ndarray:
@@ -188,7 +228,7 @@ class Controller:
         q_config, v = self._state(q, v)
         if self._loop is not None:
             return self._loop.torque(q_config, v)
-        tau = self._sum.evaluate(q_config, v, self._last_lam, self._last_t).tau
+        tau = self._sum.evaluate(q_config, v, self._last_lam, self._last_t, self._pace).tau
         if self._actuators is None or not self._actuators.on:
             return tau
         return self._actuators.apply(tau, q_config, v, self._dt, False)
@@ -251,9 +291,35 @@ class Controller:
                 )
             rotation = rotation_of(orientation, f"{where}.orientation")
         if target is not None:
-            self._retarget(index, "position", target)
+            self._change(index, "position", target)
         if rotation is not None:
-            self._retarget(index, "rotation", rotation)
+            self._change(index, "rotation", rotation)
+
+    def set_stiffness(self, name: str, stiffness: Any) -> None:
+        """New stiffness W of arm ``name``'s position spring from the next step on [N/m].
+
+        ``stiffness``: one number (every controlled axis) or one per axis, finite and > 0. With
+        the tank, a raise that costs more than it holds goes part of the way (``pending``).
+
+        Raises:
+            NameNotFound: no arm of that name.
+            ParameterError: not positive finite numbers of the right count, or an arm whose
+                position task is not a point's (a relation's, a plane's). Nothing changes then.
+
+        """
+        if name not in self._index:
+            raise NameNotFound("arm", name, list(self._index), where="set_stiffness")
+        where, index = f"set_stiffness({name!r})", self._index[name]
+        task = self._sum.arms[index].task_for("position")
+        if task is None or task.kind != "point":
+            raise ParameterError(where, "only a point's position spring (a point task) takes a new stiffness")
+        values = floats(stiffness)
+        size = len(task.weight)
+        if values is not None and values.shape == ():
+            values = np.full(size, float(values))
+        if values is None or values.shape != (size,) or not np.all(np.isfinite(values)) or np.any(values <= 0):
+            raise ParameterError(where, f"needs 1 or {size} finite numbers > 0 [N/m], got {stiffness!r}")
+        self._change(index, "stiffness", values)
 
     def set_obstacle(self, name: str, position: Any, orientation: Any = None) -> None:
         """Move obstacle ``name`` from the next step on (both backends).
@@ -301,14 +367,76 @@ class Controller:
                 self._loop.bind(recorder.arrays)
                 self._bound = recorder.arrays
             self._loop.record(k, t, q_config, v)
+            recorder.arrays["tank"][k] = float("nan") if self.tank is None else self.tank.level
             recorder.count = k + 1
             return
         kinetic = pin.computeKineticEnergy(self.system.model, self._data, q_config, v)  # (12)
+        level = float("nan") if self.tank is None else self.tank.level
         recorder.write_output(  # lambda of the last step: s has moved on since
-            k, t=t, q=q_config, v=v, out=self._last, lam=self._last_lam, kinetic=kinetic, alive=True
+            k, t=t, q=q_config, v=v, out=self._last, lam=self._last_lam, kinetic=kinetic, alive=True, tank=level
         )
 
     # -- helpers ------------------------------------------------------------------------------
+
+    def _change(self, index: int, key: str, goal: np.ndarray) -> None:
+        """A new target or stiffness of arm ``index``: at once without a tank, else at the next step."""
+        if self.tank is None:
+            self._apply(index, key, goal)
+        else:
+            self.pending[(index, key)] = np.array(goal, dtype=float)
+
+    def _move_pending(self, q: np.ndarray) -> None:
+        """Each waiting jump as far as the tank holds beyond its reserve, at configuration q (nq,)."""
+        model, budget = self.system.model, self.tank.budget  # type: ignore[union-attr]
+        kinematics = Kinematics(model, model.createData(), q, self._t)
+        for (index, key), goal in list(self.pending.items()):
+            alpha, value, cost = self._afford(kinematics, index, key, goal, budget)
+            if alpha > 0:
+                budget -= max(cost, 0.0)
+                self._apply(index, key, value)
+            if alpha == 1.0:
+                del self.pending[(index, key)]
+
+    def _afford(
+        self, kinematics: Kinematics, index: int, key: str, goal: np.ndarray, budget: float
+    ) -> tuple[float, np.ndarray, float]:
+        """(alpha, the value alpha of the way to ``goal``, what it costs [J]) within ``budget`` [J].
+
+        The way: a straight line for a position or a stiffness, the shortest arc for a rotation;
+        its cost: the arm's spring energy there less now, at the kinematics' posture.
+        """
+        model, lam = self.system.model, self._last_lam
+        task: Any = self._sum.arms[index].task_for("rotation" if key == "rotation" else "position")
+        now = float(task.evaluate(kinematics, lam)[1])
+        start = task.weight if key == "stiffness" else task.goal(model, kinematics.data, self._t)
+
+        def part(alpha: float) -> np.ndarray:
+            if key == "rotation":
+                return start @ pin.exp3(alpha * pin.log3(start.T @ goal))
+            return start + alpha * (goal - start)
+
+        def cost(alpha: float) -> float:
+            return float(self._changed(task, key, part(alpha)).evaluate(kinematics, lam)[1]) - now
+
+        alpha = affordable(cost, budget)
+        return alpha, (goal if alpha == 1.0 else part(alpha)), cost(alpha)
+
+    @staticmethod
+    def _changed(task: Any, key: str, value: np.ndarray) -> Any:
+        """The task with a new target (position, rotation) or a new stiffness."""
+        return dataclasses.replace(task, weight=value) if key == "stiffness" else task.retarget(value)
+
+    def _apply(self, index: int, key: str, value: np.ndarray) -> None:
+        """Arm ``index``'s new target or stiffness, in both laws."""
+        if key != "stiffness":
+            self._retarget(index, key, value)
+            return
+        arm = self._sum.arms[index]
+        task = arm.task_for("position")
+        terms = tuple(self._changed(t, key, value) if t is task else t for t in arm.terms)
+        self._sum.replace_arm(index, dataclasses.replace(arm, terms=terms))
+        if self._loop is not None:
+            self._loop.set_weight(index, value)
 
     def _retarget(self, index: int, key: str, target: np.ndarray) -> None:
         """A new fixed target of kind ``key`` ("position" [m] or "rotation") for arm ``index``."""

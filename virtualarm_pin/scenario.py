@@ -58,6 +58,10 @@ def _tables(value: Any) -> bool:
     return isinstance(value, list) and all(isinstance(v, dict) for v in value)
 
 
+def _tank(value: Any) -> bool:
+    return isinstance(value, (bool, dict))
+
+
 def _lock(value: Any) -> bool:
     return isinstance(value, dict) and all(is_number(v) for v in value.values())
 
@@ -108,6 +112,7 @@ SCHEMA: dict[str, dict[str, Check]] = {
         "plant": (_string, 'a string ("pinocchio" or "mujoco")'),
         "contacts": (_boolean, "true or false"),
     },
+    "passivity": {"tank": (_tank, "true, false or a table { initial = J, max = J }")},
 }
 SCHEMA |= {section: keys for kind in TERM_KINDS for section, keys in kind.sections.items()}  # the kinds' own
 REQUIRED = {"arms": ("at", "target", "stiffness", "damping")} | {
@@ -328,6 +333,7 @@ class Scenario:
                 maximize=potential.get("maximize"),
                 multiplier=multiplier,
                 gravity_compensation=self.data["robot"].get("gravity_compensation", "controller"),
+                tank=self.data.get("passivity", {}).get("tank"),
                 where=[f"{self.source}: arms[{i}]" for i in range(len(arms))],
                 **options,
             )

@@ -30,6 +30,7 @@ from virtualarm_pin.law.plan import INSIDE
 from virtualarm_pin.law.potentials import Potential, PotentialContext, PotentialTerm, make_potential
 from virtualarm_pin.law.site import ArmSite
 from virtualarm_pin.law.subsystem import TASKS, TERM_KINDS, ResolvedArm, SubsystemSum
+from virtualarm_pin.law.tank import Tank, TankSpec, checked_spec, default_tank
 from virtualarm_pin.law.terms import Build, Term
 from virtualarm_pin.model.arms import VirtualArm
 from virtualarm_pin.model.placement import add_arm_frame, point_on_chain
@@ -247,6 +248,8 @@ class VirtualArmSystem:
         parts: what the term kinds build for the whole system, read as attributes by the names
             the kinds give them (``system.effort``: the effort limits (nv,) [N m or N], ...; None
             while that kind is off; docs/python.md).
+        passivity: the energy tank ``[passivity] tank`` sets (:mod:`.law.tank`); None: the
+            default rule, sized for each run (:meth:`tank`).
 
     """
 
@@ -261,6 +264,7 @@ class VirtualArmSystem:
     gravity_compensation: str = "controller"
     limits: LimitsConfig = field(default_factory=LimitsConfig)
     parts: Mapping[str, Any] = field(default_factory=dict)
+    passivity: TankSpec | None = None
 
     def __getattr__(self, name: str) -> Any:
         """A kind's part of the system by its name (see ``parts``); None while that kind is off."""
@@ -282,6 +286,7 @@ class VirtualArmSystem:
         gravity_compensation: str = "controller",
         limits: LimitsConfig | None = None,
         where: Sequence[str] | None = None,
+        tank: bool | Mapping[str, float] | None = None,
         **kind_options: Any,
     ) -> VirtualArmSystem:
         """Resolve and check ``arms`` on ``robot``.
@@ -299,6 +304,8 @@ class VirtualArmSystem:
                 plants add it themselves, so the closed loop is the same).
             limits: joint and torque limits (:mod:`virtualarm_pin.law.limits`); default all off.
             where: per arm, where it was given (for messages); default ``arms[i]``.
+            tank: the energy tank (:mod:`.law.tank`): ``{"initial": J, "max": J}``, False for
+                none, None or True for the default rule.
             kind_options: the keywords the term kinds take (``Term.keywords``, listed on
                 docs/python.md with their defaults).
 
@@ -309,6 +316,7 @@ class VirtualArmSystem:
 
         """
         places = _checked_call(arms, where, gravity_compensation, kind_options)
+        passivity = checked_spec(tank)
         multiplier = (multiplier or Multiplier()).checked()
         q_start = _start_posture(robot, q0)
         model, data, frame_ids = _framed(robot, arms, places, q_start)
@@ -336,6 +344,7 @@ class VirtualArmSystem:
             gravity_compensation=gravity_compensation,
             limits=parts.pop("limits"),
             parts=parts,
+            passivity=passivity,
         )
 
     @property
@@ -374,6 +383,20 @@ class VirtualArmSystem:
 
         """
         return Controller(self, backend=backend)
+
+    def tank_spec(self, horizon: float, *, by_hand: bool) -> TankSpec:
+        """The tank a run of ``horizon`` [s] starts with: the scenario's, else the default rule's.
+
+        ``by_hand``: its targets are moved by hand (the step API, the live page).
+        """
+        if self.passivity is not None:
+            return self.passivity
+        return default_tank(self.model, self.q0, self.resolved, horizon, by_hand)
+
+    def tank(self, horizon: float, *, by_hand: bool) -> Tank | None:
+        """A fresh energy tank for a run (:meth:`tank_spec`), or None where it holds nothing."""
+        spec = self.tank_spec(horizon, by_hand=by_hand)
+        return Tank(spec) if spec.cap > 0 else None
 
     @property
     def n_arms(self) -> int:

@@ -43,6 +43,7 @@ ENERGY: tuple[Field, ...] = (
     Field("manipulability", (), "sqrt(det(J J^T)) of the actual arm over its axes"),
     Field("E_arms", ("n",), "each arm's term of E [J]", contract=False),
     Field("alive", ("n",), "which arms contributed to tau", contract=False, dtype=bool),
+    Field("tank", (), "the energy tank's level T [J] (docs/stability.md; only where a tank ran)", contract=False),
 )
 #: Every recorded array: the state, the tasks' fields, the energies, the other kinds' fields
 #: (each once: kinds may share a field, as the relative task the point task's X_target).
@@ -103,8 +104,9 @@ class Recorder:
         lam: float,
         kinetic: float,
         alive: Any,
+        tank: float = float("nan"),
     ) -> None:
-        """Sample ``k`` from the law's output at (q, v) (a ControlOutput), with H of eq. (11)."""
+        """Sample ``k`` from the law's output at (q, v) (a ControlOutput), with H of eq. (11) and T [J]."""
         self.write(
             k,
             t=t,
@@ -121,6 +123,7 @@ class Recorder:
             manipulability=out.manipulability,
             E_arms=out.E_arms,
             alive=alive,
+            tank=tank,
             **out.records,  # the kinds' fields
         )
 
@@ -147,6 +150,8 @@ class EnergyWatch:
             rises (positive increments) [J], which a slow steady injection cannot hide in.
         worst_step: the step that rose most (0: none rose); worst_q: the configuration at its
             end (None where the loop did not give it), where the stiffest term is looked for.
+        tank: the energy tank the run started with (a TankSpec, :mod:`~virtualarm_pin.law.tank`;
+            None: none ran); tank_lowest: its lowest level [J], at step ``tank_lowest_step``.
 
     """
 
@@ -157,6 +162,9 @@ class EnergyWatch:
     steps: int = 0
     worst_step: int = 0
     worst_q: np.ndarray | None = None
+    tank: Any = None
+    tank_lowest: float = float("nan")
+    tank_lowest_step: int = 0
 
     def add(self, H: float, q: np.ndarray | None = None) -> None:
         """The next step's H [J], at configuration q."""
@@ -174,4 +182,13 @@ class EnergyWatch:
     def meta(self) -> dict[str, float]:
         """For the result's meta: the rises relative to |H(0)| (H(0) where it is 0: 1)."""
         scale = abs(self.start) if self.start else 1.0
-        return {"H_step_max_rise": self.max_rise / scale, "H_cumulative_rise": self.cumulative / scale}
+        out = {"H_step_max_rise": self.max_rise / scale, "H_cumulative_rise": self.cumulative / scale}
+        if self.tank is not None:
+            out |= {"tank_initial_J": self.tank.initial, "tank_max_J": self.tank.cap}
+            out |= {"tank_lowest_J": self.tank_lowest}
+        return out
+
+    def took(self, tank: Any) -> None:
+        """What a run's tank (a :class:`~virtualarm_pin.law.tank.Tank`, or None) held at its lowest."""
+        if tank is not None:
+            self.tank, self.tank_lowest, self.tank_lowest_step = tank.spec, tank.lowest, tank.lowest_step

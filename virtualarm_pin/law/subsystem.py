@@ -251,10 +251,11 @@ class Subsystem:
         model, data, q, t = self.model, kinematics.data, kinematics.q, kinematics.t
         jacobian = np.vstack([task.jacobian(model, data, t) for task in self._tasks])
         stiffness = np.concatenate([task.weight for task in self._tasks])
-        rate = np.concatenate([task.rate(model, data, t) for task in self._tasks])
+        rate = kinematics.pace * np.concatenate([task.rate(model, data, t) for task in self._tasks])
         velocity, push = weighted_solve(jacobian, held.inverse, rate, stiffness)  # type: ignore[arg-type]
         c = velocity_scale(velocity, self._velocity_limit)
         velocity, push = c * velocity, c * push
+        c *= kinematics.pace  # the path's acceleration on the tank's clock: times pace^2
         if self._motion is None:
             self._motion = model.createData()
         pin.forwardKinematics(model, self._motion, q, velocity, np.zeros(model.nv))
@@ -361,10 +362,15 @@ class SubsystemSum:
         varying = [a.moving or any(t.follows_state for t in a.tasks) for a in self.arms]
         return Combiner(KIND_FIELDS, [s.writes for s in self._subsystems], varying)
 
-    def evaluate(self, q: np.ndarray, v: np.ndarray, lam: float, t: float = 0.0) -> ControlOutput:
-        """tau, delta and the recorded quantities at (q, v), time t [s], for multiplier ``lam``."""
+    def evaluate(
+        self, q: np.ndarray, v: np.ndarray, lam: float, t: float = 0.0, pace: float = 1.0
+    ) -> ControlOutput:
+        """tau, delta and the recorded quantities at (q, v), time t [s], for multiplier ``lam``.
+
+        ``t`` is the moving targets' clock and ``pace`` its rate (the energy tank's, :class:`Kinematics`).
+        """
         model, data = self.model, self.data
-        kinematics = Kinematics(model, data, q, t, v)
+        kinematics = Kinematics(model, data, q, t, v, pace)
         outputs = [s.law(kinematics, v, lam, share) for s, share in zip(self._subsystems, self._shares)]
         oMf = data.oMf  # every arm's point task has placed its frame
         positions = np.array([oMf[a.frame_id].translation for a in self.arms])

@@ -75,16 +75,25 @@ class Kinematics:
 
     Args:
         model, data: the model and the data the kinematics are computed in.
-        q: configuration (nq,); t: time [s] (moving targets).
+        q: configuration (nq,); t: the moving targets' clock [s] (their time).
         v: joint velocity (nv,) [rad/s or m/s] (the guards that damp; None: at rest).
+        pace: how fast that clock runs against time [-] (the energy tank's sigma,
+            :mod:`~virtualarm_pin.law.tank`: 1 but where the tank runs low): the targets' rates
+            are pace times their paths'.
 
     """
 
     def __init__(
-        self, model: pin.Model, data: pin.Data, q: np.ndarray, t: float = 0.0, v: np.ndarray | None = None
+        self,
+        model: pin.Model,
+        data: pin.Data,
+        q: np.ndarray,
+        t: float = 0.0,
+        v: np.ndarray | None = None,
+        pace: float = 1.0,
     ) -> None:
         pin.computeJointJacobians(model, data, q)  # getFrameJacobian places its frame itself
-        self.model, self.data, self.q, self.t = model, data, q, t
+        self.model, self.data, self.q, self.t, self.pace = model, data, q, t, pace
         self.v = np.zeros(model.nv) if v is None else v
         self._gravity: np.ndarray | None = None
         self._cache: dict[Any, Any] = {}

@@ -215,12 +215,14 @@ def loop_spec(system: VirtualArmSystem, config: SimConfig, arms: list[ResolvedAr
 
 
 def _sim_spec(system: VirtualArmSystem, config: SimConfig) -> Any:
-    """The compiled ``SimSpec``: integrator, dt [s], duration [s], steps, recording, gravity mode."""
+    """The compiled ``SimSpec``: integrator, dt [s], duration [s], steps, recording, gravity mode, tank [J]."""
     spec = _native.SimSpec()
     spec.integrator = _native.Integrator.__members__[config.integrator]
     spec.dt, spec.duration, spec.steps = config.dt, config.duration, config.steps
     spec.record_every = config.record_every
     spec.plant_gravity = system.gravity_compensation == "plant"
+    tank = system.tank_spec(config.duration, by_hand=False)  # the run's energy tank (law/tank.py)
+    spec.tank_initial, spec.tank_cap = tank.initial, tank.cap
     return spec
 
 

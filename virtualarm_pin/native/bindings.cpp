@@ -55,7 +55,7 @@ Record record_of(py::dict rec, const Loop &loop) {
   c.alive = alive.cast<py::array_t<bool, py::array::c_style>>().mutable_data();
   c.t = column(rec, "t", 1), c.H = column(rec, "H", 1), c.V = column(rec, "V", 1), c.E = column(rec, "E", 1);
   c.lam = column(rec, "lam", 1), c.Q = column(rec, "Q", 1), c.U = column(rec, "U", 1);
-  c.w = column(rec, "manipulability", 1);
+  c.w = column(rec, "manipulability", 1), c.tank = column(rec, "tank", 1);
   c.q = column(rec, "q", c.nq), c.v = column(rec, "v", c.m), c.tau = column(rec, "tau", c.m);
   c.E_arms = column(rec, "E_arms", c.n), c.X = column(rec, "X", 3 * c.n);
   for (const FieldSpec &f : record_kind_fields())  // the kinds' fields, by name
@@ -200,7 +200,8 @@ void bind_loop_specs(py::module_ &mod) {
           FIELD(MultiplierSpec, alpha_times_gprime);
   py::class_<SimSpec>(mod, "SimSpec")
       .def(py::init<>()) FIELD(SimSpec, integrator) FIELD(SimSpec, dt) FIELD(SimSpec, duration)
-          FIELD(SimSpec, steps) FIELD(SimSpec, record_every) FIELD(SimSpec, plant_gravity);
+          FIELD(SimSpec, steps) FIELD(SimSpec, record_every) FIELD(SimSpec, plant_gravity)
+              FIELD(SimSpec, tank_initial) FIELD(SimSpec, tank_cap);
   py::class_<LoopSpec>(mod, "LoopSpec")
       .def(py::init<>()) FIELD(LoopSpec, joints) FIELD(LoopSpec, armature) FIELD(LoopSpec, gravity)
           FIELD(LoopSpec, arms) FIELD(LoopSpec, tasks) FIELD(LoopSpec, damping) FIELD(LoopSpec, velocity_limit) FIELD(LoopSpec, brake)
@@ -217,6 +218,7 @@ void bind_loop(py::module_ &mod) {
       .def_property_readonly("nv", &Loop::nv)
       .def_property_readonly("samples", &Loop::samples)
       .def_property_readonly("rises", &Loop::rises)
+      .def_property_readonly("tank_low", &Loop::tank_low)
       .def("step_energy", &Loop::step_energy)
       .def("aba", &Loop::aba)
       .def("evaluate", &evaluate, py::arg("q"), py::arg("v"), py::arg("lam"), py::arg("gravity_total"),
@@ -230,6 +232,7 @@ void bind_loop(py::module_ &mod) {
       .def("torque", &Loop::torque)
       .def("set_target", &Loop::set_target)
       .def("set_rotation_target", &Loop::set_rotation_target)
+      .def("set_weight", &Loop::set_weight)
       .def("reset_targets", &Loop::reset_targets)
       .def("release", &Loop::release, py::arg("arm") = -1)
       .def("set_obstacle", &Loop::set_obstacle)
@@ -238,6 +241,7 @@ void bind_loop(py::module_ &mod) {
       .def("reset_clamp", &Loop::reset_clamp)
       .def_property("s", &Loop::s, &Loop::set_s)
       .def_property("time", &Loop::time, &Loop::set_time)
+      .def_property("pace", &Loop::pace, &Loop::set_pace)
       .def_property_readonly("lam", &Loop::lam)
       .def_property_readonly("X", &Loop::X);
 }

@@ -260,12 +260,14 @@ class ArmDamping {
     J_.resize(rows_, state.model.nv), r_.resize(rows_), a_.resize(rows_), w_.resize(rows_);
     int row = 0;
     for (const Task *task : tasks_) task->rows(state, J_, r_, row), task->weights(w_, row), row += task->size();
+    r_ *= state.pace;  // the target's rate on the tank's clock
     std::tie(v_ref_, f_) = weighted_solve(J_, inverse_, r_, w_);
-    const double c = velocity_scale(v_ref_, limit);
+    const double c = velocity_scale(v_ref_, limit), paced = c * state.pace;
     v_ref_ *= c;
     const VectorXd &coriolis = dynamics.reference_motion(state.model, state.data, v_ref_);
     row = 0;
-    for (const Task *task : tasks_) task->accelerations(state, dynamics.motion(), c * c, a_, row), row += task->size();
+    for (const Task *task : tasks_)
+      task->accelerations(state, dynamics.motion(), paced * paced, a_, row), row += task->size();
     tau.noalias() += M_ * weighted_solve(J_, metric_, a_, w_).first;
     tau += c * f_ + coriolis;
   }

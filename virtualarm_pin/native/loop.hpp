@@ -9,6 +9,7 @@
 
 #include "brake.hpp"
 #include "loop_spec.hpp"
+#include "tank.hpp"
 
 namespace virtualarm {
 
@@ -56,6 +57,10 @@ class Loop {
   // the sum of its rises [J], the step that rose most (0: none) and the configuration at its end.
   std::tuple<double, double, double, long, VectorXd> rises() const {
     return {H_start_, H_max_rise_, H_cumulative_rise_, worst_step_, worst_q_};
+  }
+  // The last run's energy tank at its lowest: (level [J], step); (NaN, 0) where none ran.
+  std::pair<double, long> tank_low() const {
+    return tank_.on() ? std::make_pair(tank_.lowest(), tank_.lowest_step()) : std::make_pair(double(NAN), 0L);
   }
   // H (11) of the step API's last step at (q, v) [J].
   double step_energy(const VectorXd &q, const VectorXd &v) {
@@ -140,6 +145,13 @@ class Loop {
       if (task->arm() == arm) task->set_target(target);
     release(arm);
   }
+  // New position-task weights [N/m] of arm ``arm`` from the next step on (what it holds goes).
+  void set_weight(int arm, const VectorXd &weight) {
+    if (arm < 0 || arm >= static_cast<int>(arms_.size())) throw std::out_of_range("arm out of range");
+    for (Task *task : tasks_)
+      if (task->arm() == arm) task->set_weight(weight);
+    release(arm);
+  }
   // A new fixed target rotation (world) of arm ``arm`` from the next step on.
   void set_rotation_target(int arm, const Matrix3d &target) {
     if (arm < 0 || arm >= static_cast<int>(arms_.size())) throw std::out_of_range("arm out of range");
@@ -165,6 +177,9 @@ class Loop {
   void set_s(double s) { s_ = s; }
   double time() const { return step_time_; }
   void set_time(double t) { step_time_ = t; }
+  // The moving targets' pace (the energy tank's sigma) of the step API's next steps.
+  double pace() const { return pace_; }
+  void set_pace(double pace) { pace_ = pace; }
   double lam() const { return multiplier_.value(s_); }
   RowsX3 X() const { return step_X_; }
 
@@ -189,7 +204,8 @@ class Loop {
     VectorXd q = q0, v = VectorXd::Zero(m), q_next(nq);
     double s = multiplier_.s0();
     Eval out;
-    time_ = 0;
+    tank_ = Tank({sim_.tank_initial, sim_.tank_cap});
+    time_ = 0, pace_ = tank_.pace();  // the moving targets' clock and its pace (tank.hpp)
     double lam = dynamics(q, v, s, out, true);
     long k = 0;
     // H (11) at every step, recorded or not: its largest single-step rise and the sum of its rises
@@ -198,13 +214,20 @@ class Loop {
     double kinetic = pinocchio::computeKineticEnergy(model_, data_);
     double H = energy(out, kinetic, lam);  // (11) + U
     H_start_ = H, H_max_rise_ = 0, H_cumulative_rise_ = 0, worst_step_ = 0, worst_q_ = q;
+    if (tank_.on()) tank_.account(H);
     auto record = [&](long row, double time) { write_sample(columns, row, time, q, v, lam, out, kinetic); };
     record(0, 0.0);
     for (long step = 1; step <= sim_.steps; ++step) {
       step_ = step;  // what the nodes are asked (the stages of RK4 are not run with nodes)
-      advance(q, v, s, out, step, q_next);
-      time_ = step * dt;
+      const double clock = time_;
+      advance(q, v, s, out, q_next);
       if (!std::isfinite(v.squaredNorm() + q.squaredNorm() + s)) return {k + 1, step};
+      if (tank_.on()) {  // the clock moved at the step's pace; the next step's is what the tank holds
+        time_ = clock + pace_ * dt;
+        pace_ = tank_.pace();
+      } else {
+        time_ = step * dt;
+      }
       const bool keep = step % sim_.record_every == 0 || step == sim_.steps;
       lam = dynamics(q, v, s, out, keep);
       kinetic = pinocchio::computeKineticEnergy(model_, data_);  // at (q, v), as above
@@ -216,6 +239,7 @@ class Loop {
       }
       H_cumulative_rise_ += std::max(H_next - H, 0.0);
       H = H_next;
+      if (tank_.on()) tank_.account(H);  // its rise paid from the tank
       if (keep) record(++k, step * dt);
       if (clamp_->rate_work() > std::abs(H_start_)) {  // the clamp fed the loop more than H(0)
         if (!keep) record(++k, step * dt);
@@ -307,6 +331,7 @@ class Loop {
     c.U[row] = out.U;
     c.w[row] = out.manipulability;
     c.H[row] = energy(out, kinetic, lam);  // (11) + U
+    c.tank[row] = tank_.on() ? tank_.level() : NAN;
     for (int i = 0; i < n; ++i) c.alive[row * n + i] = alive_[i] != 0;
     samples_ = row + 1;
   }
@@ -329,7 +354,7 @@ class Loop {
     forces_.arm_energy.setZero();
     forces_.Q = forces_.U = 0;
     outputs_.start();
-    const State state{model_, data_, q, v, positions_, time_, lam};
+    const State state{model_, data_, q, v, positions_, time_, lam, pace_};
     for (const auto &term : terms_) term->apply(state, forces_, outputs_);
     out.E = forces_.arm_energy.sum();  // (13)
     Wrenches &wrench = forces_.wrench;
@@ -382,7 +407,7 @@ class Loop {
     const double lam = multiplier_.value(s);
     control(q, v, lam, gravity_total_, out, recorded);
     if (hooks_ != nullptr && hooks_->torques) {  // the nodes' sum replaces the in-process law
-      hooks_->torques(step_, step_ * sim_.dt, q, v, lam, out.tau, out.delta, alive_);
+      hooks_->torques(step_, time_, q, v, lam, out.tau, out.delta, alive_);
       if (out.tau.size() != model_.nv || out.delta.size() != model_.nv)
         throw std::invalid_argument("torques returned arrays of the wrong size");
     }
@@ -398,7 +423,7 @@ class Loop {
 
   // The state (q, v, s) one step on by the run's integrator (sim/integrators.py's INTEGRATORS);
   // `out` holds the derivatives at the step's start. `q_next`: scratch (nq).
-  void advance(VectorXd &q, VectorXd &v, double &s, Eval &out, long step, VectorXd &q_next) {
+  void advance(VectorXd &q, VectorXd &v, double &s, Eval &out, VectorXd &q_next) {
     const double dt = sim_.dt;
     switch (sim_.integrator) {
       case Integrator::semi_implicit_euler:  // integrators.semi_implicit_euler
@@ -408,19 +433,20 @@ class Loop {
         s += out.s_rate * dt;
         break;
       case Integrator::rk4:
-        rk4_step(q, v, s, out, (step - 1) * dt, dt);
+        rk4_step(q, v, s, out, time_, dt);
         break;
     }
   }
 
-  // One classical RK4 step on (q, v, s), q moved on the joint manifold (integrators.rk4).
+  // One classical RK4 step on (q, v, s), q moved on the joint manifold (integrators.rk4); `t`:
+  // the moving targets' clock at its start, which runs at pace_.
   void rk4_step(VectorXd &q, VectorXd &v, double &s, Eval &out, double t, double dt) {
     const VectorXd a1 = out.accel, v1 = v;
     const double r1 = out.s_rate;
     VectorXd q2(model_.nq), q3(model_.nq), q4(model_.nq), q_next(model_.nq);
     pinocchio::integrate(model_, q, v1 * dt / 2, q2);
     const VectorXd v2 = v + a1 * dt / 2;
-    time_ = t + dt / 2;
+    time_ = t + pace_ * dt / 2;
     dynamics(q2, v2, s + r1 * dt / 2, out, false, false);
     const VectorXd a2 = out.accel;
     const double r2 = out.s_rate;
@@ -431,7 +457,7 @@ class Loop {
     const double r3 = out.s_rate;
     pinocchio::integrate(model_, q, v3 * dt, q4);
     const VectorXd v4 = v + a3 * dt;
-    time_ = t + dt;
+    time_ = t + pace_ * dt;
     dynamics(q4, v4, s + r3 * dt, out, false, false);
     const VectorXd a4 = out.accel;
     const double r4 = out.s_rate;
@@ -449,7 +475,9 @@ class Loop {
   Data mass_data_;   // M(theta) (crba)
   VectorXd moved_;   // how far the posture is from where an arm's matrices are held
   Dynamics dynamics_;  // g(theta) and the reference motion's passes
-  double time_ = 0;       // of the state being evaluated [s] (moving targets)
+  double time_ = 0;       // the moving targets' clock at the state being evaluated [s]
+  double pace_ = 1;       // its rate (the energy tank's sigma, tank.hpp)
+  Tank tank_;             // the last run's
   double step_time_ = 0;  // the step API's clock [s]
   std::vector<std::unique_ptr<Term>> terms_;  // the tasks first, then the others (kinds.hpp)
   std::vector<Task *> tasks_;                 // the tasks among them

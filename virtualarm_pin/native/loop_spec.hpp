@@ -21,7 +21,8 @@ inline const std::vector<const char *> INTEGRATOR_NAMES = {"semi_implicit_euler"
 inline std::vector<std::string> recorded() {
   std::vector<std::string> names = {"t", "q", "v", "tau", "X"};
   for (const FieldSpec &f : kind_fields(true)) names.push_back(f.name);
-  for (const char *name : {"H", "V", "E", "lam", "Q", "U", "manipulability", "E_arms", "alive"}) names.push_back(name);
+  for (const char *name : {"H", "V", "E", "lam", "Q", "U", "manipulability", "E_arms", "alive", "tank"})
+    names.push_back(name);
   for (const FieldSpec &f : kind_fields(false)) names.push_back(f.name);
   return names;
 }
@@ -38,6 +39,7 @@ struct SimSpec {
   double dt = 1e-3, duration = 1;
   long steps = 1, record_every = 1;
   bool plant_gravity = false;  // the plant adds g(theta) to tau ([robot] gravity_compensation = "plant")
+  double tank_initial = 0, tank_cap = 0;  // the run's energy tank [J] (tank.hpp; a cap of 0: none)
 };
 
 struct LoopSpec : TermSpecs {  // the terms' specs, kind by kind (kinds.hpp), and the rest:
@@ -61,7 +63,7 @@ struct Record {
   long capacity = 0;
   int n = 0, m = 0, nq = 0;  // arms, joints, configuration size
   bool *alive = nullptr;
-  double *t = nullptr, *H, *V, *E, *lam, *Q, *U, *w, *q, *v, *tau, *E_arms, *X;
+  double *t = nullptr, *H, *V, *E, *lam, *Q, *U, *w, *q, *v, *tau, *E_arms, *X, *tank;
   std::vector<double *> kinds;  // the kinds' fields, in the order of record_kind_fields()
 };
 

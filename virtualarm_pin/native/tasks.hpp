@@ -106,9 +106,18 @@ class PointTask : public AxisTask {  // e = X* - X over the controlled axes
   void set_target(const Vector3d &target) override {
     target_ = target, path_ = TargetPath(PathSpec()), stale_ = true;
   }
-  void reset() override { target_ = spec_.target, path_ = TargetPath(spec_.path), stale_ = true; }
+  // New weights W [N/m], one per controlled axis (the step API's set_stiffness).
+  void set_weight(const VectorXd &weight) override {
+    spec_.weight = weight;
+    weight_ = axis_weights(spec_, "a point task");
+  }
+  void reset() override {
+    target_ = spec_.target, path_ = TargetPath(spec_.path), stale_ = true;
+    spec_.weight = given_weight_, weight_ = axis_weights(spec_, "a point task");
+  }
 
  private:
+  VectorXd given_weight_ = spec_.weight;  // the spec's, that reset() puts back
   Vector3d target_, weight_;
   int slot_;
 };

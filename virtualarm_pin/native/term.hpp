@@ -52,13 +52,14 @@ class Outputs {
 };
 
 // What a term reads: the kinematics in `data` (computeJointJacobians done), the arms' points
-// (world, n x 3), the time of the state [s], the multiplier lambda.
+// (world, n x 3), the moving targets' clock at the state [s], the multiplier lambda, the clock's
+// pace (the energy tank's sigma, tank.hpp: the targets' rates are pace times their paths').
 struct State {
   const Model &model;
   const Data &data;
   const VectorXd &q, &v;
   const RowsX3 &positions;
-  double t, lam;
+  double t, lam, pace = 1;
 };
 
 // What the terms add to.
@@ -111,6 +112,7 @@ class Task : public Term {
   // A new fixed target of its kind (the step API's set_target): a position [m] or a rotation
   // (world); a task of the other kind leaves it.
   virtual void set_target(const Vector3d &) {}
+  virtual void set_weight(const VectorXd &) {}
   virtual void set_rotation(const Matrix3d &) {}
 };
 

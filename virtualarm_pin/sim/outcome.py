@@ -3,7 +3,8 @@
 :func:`recorded_result` puts a run's recorded arrays and its meta together (``simulate``'s and
 the live session's): the robot, the settings, what the kinds report of the system, how the run
 went, H over the steps and the clamps' counts, and the certificate: H is one where nothing puts
-energy in (no maximised potential, no moving target, no clamp acting), else the reasons why not.
+energy in (no maximised potential, no moving target, no clamp acting), else the reasons why not;
+where an energy tank ran (:mod:`~virtualarm_pin.law.tank`), H + T is, while T stays >= 0.
 """
 
 from __future__ import annotations
@@ -50,7 +51,9 @@ def recorded_result(
     if late is not None:  # not certified from the arrival on either
         info.pop("certified_from_s")
         info["not_certified_because"] = [*info["not_certified_because"], late]
-    if not_certified:
+    if watch.tank is None:  # no tank ran: no level to keep
+        arrays.pop("tank", None)
+    if not_certified and watch.tank is None:  # (with a tank, it paid for what was moved by hand)
         info["certified"] = False
         info["not_certified_because"] = [*info["not_certified_because"], *not_certified]
         info.pop("certified_from_s", None)
@@ -89,13 +92,20 @@ def _run_meta(
 
 
 def _certificate(system: VirtualArmSystem, info: dict[str, Any]) -> dict[str, Any]:
-    """Whether H is a certificate of the run, and if not, why (a maximised Q, a moving target, a clamp)."""
-    clamped = any(sum(info.get(k, [])) for k in ("clamp_effort_steps", "clamp_rate_steps"))
+    """Whether H is a certificate of the run, and if not, why (a maximised Q, a moving target, a clamp).
+
+    Where an energy tank ran (``tank_initial_J`` in ``info``), it pays for the moving targets and
+    guards and the clamps: they are no reason then (whether it held is measured, :func:`_measured`).
+    """
+    tank = info.get("tank_initial_J") is not None
+    clamped = not tank and any(sum(info.get(k, [])) for k in ("clamp_effort_steps", "clamp_rate_steps"))
     moving = [t for a in system.resolved for t in a.tasks if t.moving]
     arrivals = [getattr(t, "arrival", None) for t in moving]
     approach = bool(moving) and all(a is not None for a in arrivals)  # planned targets only
     moves = f"an approach moves a target until t = {max(arrivals):.4g} s" if approach else "a target moves"  # type: ignore[type-var]
     others = {t.moving_reason for a in system.resolved for t in a.terms if t.moving and t not in a.tasks}
+    if tank:
+        moving, others = [], set()
     why = [
         reason
         for reason, found in (
@@ -120,7 +130,10 @@ def predicted(system: VirtualArmSystem, config: SimConfig) -> dict[str, Any]:
     known only once run) and the step check at the start posture: where dt lets H rise there, the
     run is expected to measure it, and the stiffest term is named.
     """
-    out = _certificate(system, {})
+    spec = system.tank_spec(config.duration, by_hand=False)
+    out = _certificate(system, {"tank_initial_J": spec.initial} if spec.cap > 0 else {})
+    if spec.cap > 0:
+        out["tank"] = spec.describe() + (" (the scenario's)" if spec.given else " (the default rule's)")
     check = check_step(system, config.dt, integrator=config.integrator)
     if not check.ok:
         term, ratio = stiffest_term(system, system.q0)
@@ -166,6 +179,8 @@ def _measured(
         "H_rise_tolerance": tolerance,
         "H_worst_step_t": when if watch.worst_step else None,
     }
+    if watch.tank is not None:
+        return out | _tank_held(config, watch, assumed)
     if not assumed or watch.start != watch.start or (rise <= tolerance and together <= tolerance):
         return out
     why = (
@@ -182,6 +197,26 @@ def _measured(
         )
     out |= {"certified": False, "not_certified_because": [why]}
     return out
+
+
+def _tank_held(config: SimConfig, watch: EnergyWatch, assumed: bool) -> dict[str, Any]:
+    """What the tank says of the certificate: H + T never rose, so T >= 0 bounds H by H(0) + T(0).
+
+    T < 0 beyond the rise tolerance (of |H(0)|, or of T(0) where larger) means the tank ran dry:
+    something put in more than it held before the valve closed, and the bound is void.
+    """
+    spec, lowest = watch.tank, watch.tank_lowest
+    floor = -RISE_TOLERANCE * max(abs(watch.start) if watch.start == watch.start else 0.0, spec.initial, 1e-300)
+    out: dict[str, Any] = {"tank_lowest_t": watch.tank_lowest_step * config.dt}
+    if not assumed:
+        return out
+    if lowest == lowest and lowest >= floor:
+        return out | {"certified_with_tank_J": spec.initial}
+    why = (
+        f"the energy tank ran dry: its level fell to {lowest:.3g} J at t = "
+        f"{watch.tank_lowest_step * config.dt:.6g} s ({spec.describe()}): what moved put in more than it held"
+    )
+    return out | {"certified": False, "not_certified_because": [why]}
 
 
 def _rise_since_arrival(config: SimConfig, arrays: dict[str, np.ndarray], when: float | None) -> str | None:

@@ -78,7 +78,7 @@ def _loop_or_controller(system: VirtualArmSystem, config: SimConfig) -> tuple[An
         from virtualarm_pin.plants import mujoco as mujoco_plant
 
         mujoco_plant.load_mujoco()  # a clear error before anything else when it is missing
-        ctrl = Controller(system, backend=config.backend)
+        ctrl = Controller(system, backend=config.backend, tank=system.tank_spec(config.duration, by_hand=False))
         return None, ctrl, ctrl.backend_reason
     loop, why_python = _native_loop(system, config)
     return loop, None, why_python
@@ -201,6 +201,9 @@ def _run(
             return loop.run(system.q0, recorder.arrays, progress, report_every, torques)
         finally:
             watch.start, watch.max_rise, watch.cumulative, watch.worst_step, watch.worst_q = loop.rises
+            tank = system.tank_spec(config.duration, by_hand=False)
+            if tank.cap > 0:
+                watch.tank, (watch.tank_lowest, watch.tank_lowest_step) = tank, loop.tank_low
     return _python_loop(system, config, recorder, progress, report_every, torques, watch, actuators)
 
 
@@ -285,11 +288,14 @@ def _python_loop(
     step = 0
     last: dict[str, Any] = {}
     new_step = True  # the evaluation at a step's start (not an RK4 stage): the clamp moves on
+    tank = system.tank(config.duration, by_hand=False)
+    # the moving targets' clock at the step's start [s], the step's start [s], its pace (law/tank.py)
+    clock, start, pace = 0.0, 0.0, 1.0 if tank is None else tank.pace
 
     def dynamics(t: float, q: np.ndarray, v: np.ndarray, s: float) -> tuple[np.ndarray, float]:
         nonlocal alive
         lam = multiplier.value(s)
-        out = controller.evaluate(q, v, lam, t)
+        out = controller.evaluate(q, v, lam, clock + pace * (t - start), pace)
         if torques is not None:
             tau, delta, alive = torques(step, step * config.dt, q, v, lam)
             out = dataclasses.replace(out, tau=tau, delta=delta)
@@ -303,11 +309,18 @@ def _python_loop(
         # (12) at the state dynamics() was just evaluated at: its ABA left the bodies' velocities
         # in data, as the forward kinematics of computeKineticEnergy(model, data, q, v) would
         kinetic = pin.computeKineticEnergy(model, data)
-        watch.add(out.energy(kinetic, lam), q)  # (11) + U, at every step
+        H = out.energy(kinetic, lam)  # (11) + U, at every step
+        watch.add(H, q)
+        if tank is not None:  # its rise paid from the tank (law/tank.py)
+            tank.account(H)
+            watch.took(tank)
         return kinetic
 
     def record(k: int, q: np.ndarray, v: np.ndarray, out: ControlOutput, lam: float, kinetic: float) -> None:
-        recorder.write_output(k, t=step * config.dt, q=q, v=v, out=out, lam=lam, kinetic=kinetic, alive=alive)
+        level = float("nan") if tank is None else tank.level
+        recorder.write_output(
+            k, t=step * config.dt, q=q, v=v, out=out, lam=lam, kinetic=kinetic, alive=alive, tank=level
+        )
 
     q, v, s = system.q0.copy(), np.zeros(model.nv), float(multiplier.s0)
     accel, s_rate = dynamics(0.0, q, v, s)
@@ -319,6 +332,11 @@ def _python_loop(
         if not math.isfinite(float(v @ v) + float(q @ q) + s):  # any NaN or inf in the state
             return k + 1, step
         new_step = True
+        start = step * config.dt
+        if tank is None:
+            clock = start
+        else:  # the clock moved at the step's pace; the next step's pace is what the tank holds now
+            clock, pace = clock + pace * config.dt, tank.pace
         accel, s_rate = dynamics(step * config.dt, q, v, s)
         kinetic = watch_step(q, last["out"], last["lam"])
         limiter = actuators.limiter

@@ -1,0 +1,205 @@
+r"""The energy tank: passivity where targets move (Ferraguti, Secchi and Fantuzzi's energy tanks).
+
+H of eq. (11) never rises while the targets stand still; a moving target, a ``set_target``, a
+dragged handle, a moved obstacle, a stiffness raised or a torque clamp each put energy in. The
+tank is a store T >= 0 [J] that pays for it, step by step, from what H measures:
+
+.. math::
+    T_k = \min\bigl(T_{\max},\; T_{k-1} - (H_k - H_{k-1})\bigr), \qquad T_0 = T_{\text{initial}}
+
+so that every rise of H is paid from T and every fall of H (the damping's dissipation) fills T
+back, up to its cap: :math:`H_k + T_k \le H_{k-1} + T_{k-1}`, whatever put the energy in (the
+integrator's own error too). The tank then acts on what injects, never on the damping:
+
+- the moving targets (paths, moving obstacles) run on a clock of their own, whose rate, the
+  *pace* :math:`\sigma = \min(1, T / (\rho\, T_{\max}))` (``RESERVE`` rho), falls from 1 to 0 as
+  the tank empties below its reserve; their feedforward follows the slowed motion (its velocity
+  times sigma, its acceleration times sigma^2), so the robot slows instead of gaining energy;
+- a jump of a target or a raise of a stiffness (the step API's ``set_target`` and
+  ``set_stiffness``, the live page's handles) costs :math:`\Delta E` at once: it goes only as far
+  as the tank holds beyond its reserve, and the rest waits for the tank to fill again (the target
+  moves toward the one asked for, :func:`affordable`).
+
+Where T stays >= 0 the run is *certified with a tank*: :math:`H(t) \le H(0) + T(0)` measured, the
+energy bound that stability and the clearance rest on. A tank that runs dry (T < 0 beyond the
+rise tolerance: something put in more than it held faster than the valve closed) voids it.
+
+Sizing (:func:`default_tank`): the initial level and the cap are the larger of the energy the
+moving targets' fastest motion gives the robot (twice the kinetic energy of each moving point at
+its path's peak speed with the arm's own inertia, :math:`\tfrac12\dot x^{*\top}\Lambda\dot x^*`,
+doubled for the spring's lag) and, for a session that moves targets by hand (the step API and the
+live page), the energy of a 10 cm jump of every arm's position target (:data:`DRAG_REACH`). A run
+whose targets stand still needs none: its certificate is H's own.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+import pinocchio as pin
+
+from virtualarm_pin.exceptions import ParameterError
+
+#: The part of the cap below which the pace falls from 1 to 0 and jumps wait.
+RESERVE = 0.1
+#: The jump of every arm's position target a hand-driven session's default tank pays for [m].
+DRAG_REACH = 0.1
+#: The multiple of the moving points' peak kinetic energy a default tank holds (the spring's lag).
+PATH_MARGIN = 2.0
+#: How many times along the run a path's speed is sampled for its peak.
+PATH_SAMPLES = 400
+
+
+@dataclass(frozen=True)
+class TankSpec:
+    """The ``[passivity] tank`` table.
+
+    Attributes:
+        initial: T(0) [J].
+        cap: T_max [J], >= initial (the ``max`` key).
+        given: whether the scenario set them (else :func:`default_tank`'s rule did).
+
+    """
+
+    initial: float
+    cap: float
+    given: bool = False
+
+    def describe(self) -> str:
+        """One phrase: "a tank of 3.2 J" (with its cap where it differs)."""
+        cap = f" (max {self.cap:.3g} J)" if self.cap != self.initial else ""
+        return f"a tank of {self.initial:.3g} J{cap}"
+
+
+def checked_spec(table: object, where: str = "passivity.tank") -> TankSpec | None:
+    """A TankSpec from ``true`` / ``false`` / ``{ initial = J, max = J }`` (None: the default rule; False: off).
+
+    Raises:
+        ParameterError: a key that is not ``initial`` or ``max``, a value not finite or negative,
+            max below initial.
+
+    """
+    if table is True or table is None:
+        return None
+    if table is False:
+        return TankSpec(0.0, 0.0, given=True)
+    if not isinstance(table, dict):
+        raise ParameterError(where, f"must be true, false or a table {{ initial = J, max = J }}, got {table!r}")
+    for key in table.keys() - {"initial", "max"}:
+        raise ParameterError(f"{where}.{key}", "unknown key; valid: initial, max")
+    values = {}
+    for key in ("initial", "max"):
+        value = table.get(key)
+        if value is None:
+            continue
+        if isinstance(value, bool) or not isinstance(value, (int, float)) or not math.isfinite(value) or value < 0:
+            raise ParameterError(f"{where}.{key}", f"must be a finite energy >= 0 [J], got {value!r}")
+        values[key] = float(value)
+    if not values:
+        raise ParameterError(where, "needs initial, max or both [J]")
+    initial = values.get("initial", values.get("max", 0.0))
+    cap = values.get("max", initial)
+    if cap < initial:
+        raise ParameterError(f"{where}.max", f"{cap:g} J is below initial = {initial:g} J")
+    return TankSpec(initial, cap, given=True)
+
+
+class Tank:
+    """The tank's level along a run (see the module): accounted from H, the pace it allows.
+
+    Args:
+        spec: its initial level and cap [J].
+
+    Attributes:
+        level: T [J]; lowest: its lowest level so far [J], at step ``lowest_step`` (0: the
+            start); pace: sigma in [0, 1].
+
+    """
+
+    def __init__(self, spec: TankSpec) -> None:
+        self.spec = spec
+        self.reset()
+
+    @property
+    def on(self) -> bool:
+        """Whether it holds anything (a cap of 0 is no tank)."""
+        return self.spec.cap > 0
+
+    def reset(self) -> None:
+        """Full again at its initial level; no H seen yet."""
+        self.level = self.lowest = self.spec.initial
+        self.pace = self._pace()
+        self.steps = self.lowest_step = 0
+        self._last = float("nan")
+
+    def account(self, H: float) -> float:
+        """The next step's H [J]: its rise paid from T, its fall back into T (up to the cap); returns T."""
+        if self._last == self._last:  # not the first
+            self.steps += 1
+            self.level = min(self.spec.cap, self.level - (H - self._last))
+            if self.level < self.lowest:
+                self.lowest, self.lowest_step = self.level, self.steps
+        self._last = H
+        self.pace = self._pace()
+        return self.level
+
+    @property
+    def budget(self) -> float:
+        """What a jump may take now [J]: the level above the reserve."""
+        return max(0.0, self.level - RESERVE * self.spec.cap)
+
+    def _pace(self) -> float:
+        """Sigma = min(1, T / (RESERVE T_max)), 0 where T <= 0."""
+        reserve = RESERVE * self.spec.cap
+        return float(min(1.0, max(0.0, self.level / reserve))) if reserve > 0 else 1.0
+
+
+def default_tank(model: pin.Model, q0: np.ndarray, arms: Sequence[Any], horizon: float, by_hand: bool) -> TankSpec:
+    """The default rule (the module's text): the moving targets' kinetic energy and, by hand, 10 cm jumps.
+
+    Args:
+        model: the system's model; q0: its start configuration (nq,).
+        arms: the resolved arms (their tasks' ``moving``, ``rate``, ``jacobian``, ``weight``).
+        horizon: how long the paths are sampled for their peak speed [s] (the run's duration).
+        by_hand: a session whose targets are moved by hand (the step API, the live page).
+
+    """
+    data = model.createData()
+    pin.computeJointJacobians(model, data, q0)
+    pin.framesForwardKinematics(model, data, q0)
+    mass = pin.crba(model, data, q0)
+    inverse = np.linalg.inv(np.triu(mass) + np.triu(mass, 1).T)
+    times = np.linspace(0.0, horizon, PATH_SAMPLES)
+    level = 0.0
+    for arm in arms:
+        if by_hand:
+            position = next((t for t in arm.tasks if t.target_key == "position"), None)
+            if position is not None:
+                level += 0.5 * float(np.max(position.weight)) * DRAG_REACH**2
+        moving = [t for t in arm.tasks if t.moving]
+        if not moving:
+            continue
+        jacobian = np.vstack([t.jacobian(model, data) for t in moving])
+        inertia = np.linalg.pinv(jacobian @ inverse @ jacobian.T, rcond=1e-9)  # Lambda of its rows
+        rates = np.array([np.concatenate([t.rate(model, data, float(s)) for t in moving]) for s in times])
+        level += PATH_MARGIN * 0.5 * float(np.max(np.einsum("ki,ij,kj->k", rates, inertia, rates)))
+    return TankSpec(level, level)
+
+
+def affordable(cost: Callable[[float], float], budget: float, iterations: int = 40) -> float:
+    """The largest alpha in [0, 1] (bisection) with cost(alpha) <= budget [J]; cost(0) = 0, rising in alpha.
+
+    ``cost(alpha)``: what going the part alpha of a jump (of a target, of a stiffness) puts into
+    the springs at the present posture [J].
+    """
+    if cost(1.0) <= budget:
+        return 1.0
+    low, high = 0.0, 1.0
+    for _ in range(iterations):
+        mid = 0.5 * (low + high)
+        low, high = (mid, high) if cost(mid) <= budget else (low, mid)
+    return low
