@@ -173,11 +173,9 @@ def test_dragging_a_target_moves_the_controllers_target_and_the_arm_follows(brow
         f"drop {away:.3f} m away; within 1 cm {result.t[near[0]] - t_drop:.2f} s later" if near.size else ""
     )
     assert near.size and result.t[near[0]] - t_drop <= 5.0, f"closest {error[result.t >= t_drop].min():.4f} m"
-    summary = result.summary()
-    assert (
-        summary.certified is False
-        and "the target of 'hand' was moved by hand" in summary.not_certified_because
-    )
+    summary = result.summary()  # the drag paid from the energy tank: the recording is certified with it
+    assert summary.certified is True and summary.tank is not None, summary.not_certified_because
+    assert result.H.max() <= result.H[0] + result.meta["tank_initial_J"] + 1e-9 * result.H[0]
 
 
 def info_bound(path) -> float:
@@ -214,7 +212,11 @@ def test_an_obstacle_dragged_into_the_arm_keeps_the_clearance_info_prints(browse
     print(f"clearance: smallest {clearance.min():.4f} m, bound {bound:.4f} m")
     assert clearance.min() > bound > 0, (clearance.min(), bound)
     assert clearance.min() < 0.1, "the ball never came near the arm: the test tests nothing"
-    assert "obstacle 'ball' was moved by hand" in result.summary().not_certified_because
+    summary = result.summary()  # a moved obstacle is paid from the tank, or the tank says it ran dry
+    assert (
+        summary.tank is not None and "obstacle 'ball' was moved by hand" not in summary.not_certified_because
+    )
+    assert summary.certified or summary.not_certified_because[0].startswith("the energy tank ran dry")
     assert np.allclose(final, [0.40, -0.30, 0.66])
     # the replay poses the ball where it was at each sample: at the start, and where it was dropped
     scene = ObstacleReport.scene(result, result.robot())
@@ -324,7 +326,7 @@ def test_an_oriented_target_dropped_sets_its_orientation_and_reset_puts_the_scen
     scenario = Scenario.load(scenario_file(tmp_path, ORIENTED))
     with LiveSession(scenario, record_dir=tmp_path, **LIGHT) as session:
         handle = session.handle("hand")
-        certified = "certified so far: H's largest rise in a step"
+        certified = "certified so far, with a tank of"
         assert session.wait_for(lambda: session.last["certificate"].startswith(certified), 30), session.last
         assert handle.disable_rotations is False  # rings to turn it
         assert session.handle("elbow").disable_rotations is True
@@ -337,8 +339,8 @@ def test_an_oriented_target_dropped_sets_its_orientation_and_reset_puts_the_scen
         session.page._dropped("hand", handle, "target", oriented=True)(Dropped())  # as the page's drop
         session.send(("record", str(tmp_path / "turned.npz")))
         assert session.wait_for(lambda: session.last["t"] > 3.0, 30)
-        moved = "not certified: the target of 'hand' was moved by hand"
-        assert session.last["certificate"] == moved and moved in session.page.status.content
+        held = session.last["certificate"]  # the turn paid from the tank, as the page says
+        assert held.startswith(certified) and held in session.page.status.content, held
         session.send(("record", None))
         assert session.wait_for(lambda: bool(session.recorded), 30), session.errors
         session.send(("reset",))

@@ -15,7 +15,10 @@ from virtualarm_pin import native
 from virtualarm_pin.cli import main
 from virtualarm_pin.io.result import Result
 from virtualarm_pin.law.paths import PATHS, Circle, Waypoints
+from virtualarm_pin.law.tank import TankSpec
 from virtualarm_pin.scenario import Scenario
+
+BACKENDS = ["native", "python"] if native.available() else ["python"]
 
 Q0 = [0.0, -0.5, 0.0, -2.0, 0.0, 1.6, 0.8]
 CIRCLE = {"center": [0.4, 0.0, 0.5], "radius": 0.1, "normal": [1.0, 0.0, 0.0], "frequency": 0.5, "start": 2.0}
@@ -128,8 +131,9 @@ def test_compiled_and_python_runs_follow_the_same_paths(kind, integrator):
         assert np.ptp(runs["python"].X_target[:, 0], axis=0).max() > 0.01
 
 
-def test_the_result_follows_the_path_and_says_it_is_no_certificate(capsys):
+def test_the_result_follows_the_path_and_says_it_is_no_certificate_without_a_tank(capsys):
     scenario = circle_scenario(duration=3.0)
+    scenario.data["passivity"] = {"tank": False}
     result = scenario.run()
     path = scenario.build().resolved[0].task_for("position").path
     for k in (0, 1500, 2500, 3000):
@@ -137,8 +141,24 @@ def test_the_result_follows_the_path_and_says_it_is_no_certificate(capsys):
     summary = result.summary()
     assert not summary.certified and set(summary.tracking) == {"hand"}
     assert result.meta["not_certified_because"] == ["a target moves"]
+    assert "tank" not in result.arrays and "clock" not in result.arrays
     lines = "\n".join(summary.lines())
     assert "tracking a moving target: RMS" in lines and "H is no certificate" in lines
+
+
+@pytest.mark.parametrize("backend", BACKENDS)
+def test_with_the_default_tank_the_target_follows_the_path_on_its_clock_and_is_certified(backend):
+    scenario = circle_scenario(duration=3.0, backend=backend)
+    result = scenario.run()
+    path = scenario.build().resolved[0].task_for("position").path
+    clock = result.arrays["clock"]
+    assert np.all(np.diff(clock) >= 0) and np.all(clock <= result.t + 1e-9)
+    for k in (0, 1500, 2500, 3000):
+        assert np.allclose(result.X_target[k, 0], path.position(clock[k])[0], atol=1e-12)
+    assert result.meta["certified"] and result.meta["certified_with_tank_J"] > 0
+    assert result.meta["tank_lowest_J"] >= 0
+    H, T = result.H, result.arrays["tank"]
+    assert np.max(np.diff(H + T)) <= 1e-9 * abs(H[0])  # H + T never rises
 
 
 def test_the_hand_tracks_a_circle_and_the_feedforward_takes_out_most_of_the_error():
@@ -159,7 +179,7 @@ def test_a_target_set_live_jumps_without_an_impulse(backend):
     if backend == "native" and not native.available():
         pytest.skip("compiled loop not built")
     system = circle_scenario().build()
-    ctrl = system.controller(backend=backend)
+    ctrl = system.controller(backend=backend, tank=TankSpec(0.0, 0.0))  # the jump at once (no tank)
     q, v = np.array(Q0), np.zeros(7)
     for _ in range(2500):  # into the moving part, the feedforward at work
         ctrl.step(q, v, 1e-3)
@@ -169,7 +189,7 @@ def test_a_target_set_live_jumps_without_an_impulse(backend):
     fixed = Scenario.from_dict(
         circle_scenario().data | {"arms": [circle_scenario().data["arms"][0] | {"target": [0.45, 0.1, 0.55]}]}
     ).build()
-    reference = fixed.controller(backend=backend)
+    reference = fixed.controller(backend=backend, tank=TankSpec(0.0, 0.0))
     reference._s = ctrl.s  # the same multiplier state, the Python way
     if reference._loop is not None:
         reference._loop.s = ctrl.s
@@ -238,8 +258,8 @@ def test_the_circle_sweep_example_is_valid():
 
 
 def test_a_moving_orientation_alone_gets_a_tracking_figure_and_the_reasons_as_found():
-    """Q2 and a moving orientation only: the summary says "a target moves", not "maximised"."""
-    scenario = moving_arm_scenario("fixed")
+    """Q2 and a moving orientation only, no tank: the summary says "a target moves", not "maximised"."""
+    scenario = without_tank(moving_arm_scenario("fixed"))
     scenario.data["potential"] = {"kind": "joint_displacement"}
     result = scenario.run()
     summary = result.summary()
@@ -285,10 +305,19 @@ def approaching(backend: str = "native", **approach) -> Scenario:
     )
 
 
+def without_tank(scenario: Scenario) -> Scenario:
+    scenario.data["passivity"] = {"tank": False}
+    return scenario
+
+
 def test_an_approach_moves_the_target_at_its_peak_speed_and_certifies_from_its_arrival():
+    """Without a tank H certifies it from the arrival on; with the default one, all of it."""
     if not native.available():
         pytest.skip("compiled loop not built")
-    compiled, python = (approaching(b, speed=0.5).run() for b in ("native", "python"))
+    tanked = approaching(speed=0.5).run()
+    assert tanked.meta["certified"] and "certified_from_s" not in tanked.meta
+    assert abs(tanked.meta["tank_clock_lag_s"]) < 1e-9  # the tank held what the approach put in: never slowed
+    compiled, python = (without_tank(approaching(b, speed=0.5)).run() for b in ("native", "python"))
     for key, want in python.arrays.items():
         assert close(compiled.arrays[key], want, 1e-9), key
     start, goal = compiled.X_target[0, 0], compiled.X_target[-1, 0]

@@ -70,8 +70,8 @@ def test_the_planned_approach_reaches_the_pose_the_straight_one_cannot_within_th
     assert np.all(planned.q >= lower) and np.all(planned.q <= upper)  # never past a limit
     plan = system.resolved[0].task_for("position").path  # the plan's waypoints
     assert plan is not None and plan.points.shape == (101, 3)
-    arrival = planned.meta["certified_from_s"]
-    assert arrival == pytest.approx(plan.times[-1]) and arrival < 9.0
+    assert plan.times[-1] < 9.0 and planned.meta["certified"]  # with the default tank: the whole run
+    assert planned.meta["tank_lowest_J"] >= 0 and planned.meta["tank_clock_lag_s"] < 0.1 * plan.times[-1]
 
 
 def test_the_plan_runs_the_same_on_both_loops():

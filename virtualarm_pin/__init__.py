@@ -30,6 +30,7 @@ from virtualarm_pin.exceptions import (
 from virtualarm_pin.io.result import Result, Summary
 from virtualarm_pin.law.multiplier import Multiplier
 from virtualarm_pin.law.subsystem import ResolvedArm, Subsystem, SubsystemSum
+from virtualarm_pin.law.tank import Tank, TankSpec
 from virtualarm_pin.model.arms import VirtualArm, arms_mid_link, arms_per_joint, fig5b_layout
 from virtualarm_pin.model.robot import Robot, load_robot
 from virtualarm_pin.scenario import Scenario
@@ -58,6 +59,8 @@ __all__ = [
     "Subsystem",
     "SubsystemSum",
     "Summary",
+    "Tank",
+    "TankSpec",
     "VirtualArm",
     "VirtualArmError",
     "VirtualArmSystem",

@@ -64,7 +64,9 @@ class Controller:
 
     """
 
-    def __init__(self, system: VirtualArmSystem, *, backend: str = "auto", tank: TankSpec | None = None) -> None:
+    def __init__(
+        self, system: VirtualArmSystem, *, backend: str = "auto", tank: TankSpec | None = None
+    ) -> None:
         if backend not in BACKENDS:
             raise ParameterError("backend", f"unknown backend {backend!r}; valid: {', '.join(BACKENDS)}")
         self.system = system
@@ -317,7 +319,12 @@ class Controller:
         size = len(task.weight)
         if values is not None and values.shape == ():
             values = np.full(size, float(values))
-        if values is None or values.shape != (size,) or not np.all(np.isfinite(values)) or np.any(values <= 0):
+        if (
+            values is None
+            or values.shape != (size,)
+            or not np.all(np.isfinite(values))
+            or np.any(values <= 0)
+        ):
             raise ParameterError(where, f"needs 1 or {size} finite numbers > 0 [N/m], got {stiffness!r}")
         self._change(index, "stiffness", values)
 
@@ -368,12 +375,22 @@ class Controller:
                 self._bound = recorder.arrays
             self._loop.record(k, t, q_config, v)
             recorder.arrays["tank"][k] = float("nan") if self.tank is None else self.tank.level
+            recorder.arrays["clock"][k] = self._last_t
             recorder.count = k + 1
             return
         kinetic = pin.computeKineticEnergy(self.system.model, self._data, q_config, v)  # (12)
         level = float("nan") if self.tank is None else self.tank.level
         recorder.write_output(  # lambda of the last step: s has moved on since
-            k, t=t, q=q_config, v=v, out=self._last, lam=self._last_lam, kinetic=kinetic, alive=True, tank=level
+            k,
+            t=t,
+            q=q_config,
+            v=v,
+            out=self._last,
+            lam=self._last_lam,
+            kinetic=kinetic,
+            alive=True,
+            tank=level,
+            clock=self._last_t,
         )
 
     # -- helpers ------------------------------------------------------------------------------

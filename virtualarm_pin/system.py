@@ -375,14 +375,16 @@ class VirtualArmSystem:
         brake = VelocityBrake(self.model, velocity_limits(self.model)) if self.limits.velocity else None
         return Actuators(self.model, self.torque_limiter(), brake, self.gravity_compensation == "plant")
 
-    def controller(self, *, backend: str = "auto") -> Controller:
+    def controller(self, *, backend: str = "auto", tank: TankSpec | None = None) -> Controller:
         """The controller for any plant (the step API, docs/python.md): ``tau = ctrl.step(q, v, dt)``.
 
         Args:
             backend: "auto" (compiled where it can run), "native" or "python".
+            tank: its energy tank (``TankSpec(initial, max)`` [J]; ``TankSpec(0, 0)``: none);
+                None: ``[passivity]``'s, else the default rule for targets moved by hand.
 
         """
-        return Controller(self, backend=backend)
+        return Controller(self, backend=backend, tank=tank)
 
     def tank_spec(self, horizon: float, *, by_hand: bool) -> TankSpec:
         """The tank a run of ``horizon`` [s] starts with: the scenario's, else the default rule's.

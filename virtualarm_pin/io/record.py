@@ -43,7 +43,15 @@ ENERGY: tuple[Field, ...] = (
     Field("manipulability", (), "sqrt(det(J J^T)) of the actual arm over its axes"),
     Field("E_arms", ("n",), "each arm's term of E [J]", contract=False),
     Field("alive", ("n",), "which arms contributed to tau", contract=False, dtype=bool),
-    Field("tank", (), "the energy tank's level T [J] (docs/stability.md; only where a tank ran)", contract=False),
+    Field(
+        "tank", (), "the energy tank's level T [J] (docs/stability.md; only where a tank ran)", contract=False
+    ),
+    Field(
+        "clock",
+        (),
+        "the moving targets' clock [s] (behind t where the tank slowed them; with a tank)",
+        contract=False,
+    ),
 )
 #: Every recorded array: the state, the tasks' fields, the energies, the other kinds' fields
 #: (each once: kinds may share a field, as the relative task the point task's X_target).
@@ -105,6 +113,7 @@ class Recorder:
         kinetic: float,
         alive: Any,
         tank: float = float("nan"),
+        clock: float = float("nan"),
     ) -> None:
         """Sample ``k`` from the law's output at (q, v) (a ControlOutput), with H of eq. (11) and T [J]."""
         self.write(
@@ -124,6 +133,7 @@ class Recorder:
             E_arms=out.E_arms,
             alive=alive,
             tank=tank,
+            clock=clock,
             **out.records,  # the kinds' fields
         )
 
@@ -187,6 +197,18 @@ class EnergyWatch:
             out |= {"tank_initial_J": self.tank.initial, "tank_max_J": self.tank.cap}
             out |= {"tank_lowest_J": self.tank_lowest}
         return out
+
+    def tank_level(self, spec: Any, level: float) -> None:
+        """The tank's level [J] at this step, for a watch that starts when the session is under way.
+
+        Its tank (``spec``, a TankSpec) is what it held at the watch's first step (a live
+        recording's: its bound is H at its start plus that).
+        """
+        if self.tank is None:
+            self.tank = type(spec)(level, spec.cap, spec.given)
+            self.tank_lowest = level
+        elif level < self.tank_lowest:
+            self.tank_lowest, self.tank_lowest_step = level, self.steps
 
     def took(self, tank: Any) -> None:
         """What a run's tank (a :class:`~virtualarm_pin.law.tank.Tank`, or None) held at its lowest."""

@@ -157,6 +157,14 @@ class Result:
             return float("nan")
         return float(len(self.arm_names) * self.lam[-1] * self.Q[-1])
 
+    def _tank(self) -> tuple[float, float, float] | None:
+        """(T(0), its lowest [J], the clock's lag at the end [s]) where an energy tank ran, else None."""
+        if "tank_initial_J" not in self.meta:
+            return None
+        meta = self.meta
+        lag = float(meta.get("tank_clock_lag_s", 0.0))
+        return float(meta["tank_initial_J"]), float(meta.get("tank_lowest_J", float("nan"))), lag
+
     def summary(self) -> Summary:
         """Final errors, H at start and end, largest single-step rise of H relative to H(0)."""
         H = self.H
@@ -184,6 +192,7 @@ class Result:
             backend_reason=str(self.meta.get("backend_reason", "")),
             plant=str(self.meta.get("plant", "pinocchio")),
             final_rotation_error=tuple(self.R_err[-1].tolist()) if "R_err" in self.arrays else (),
+            tank=self._tank(),
             tracking=tracking,
             clamped=clamped,
             beyond_limits=self.beyond_limits(),

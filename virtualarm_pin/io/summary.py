@@ -44,6 +44,8 @@ class Summary:
         H_constant_end: with the potential "none" (Q1 = epsilon, a constant), its part of H at the
             end, n lambda Q1 [J]: it pushes nothing, and is what stays in H of a run at rest (NaN
             with another potential, whose n lambda Q is the redundancy's energy).
+        tank: where an energy tank ran (docs/stability.md), (its initial level, its lowest) [J]
+            and how far the moving targets' clock ended behind t [s]; None: no tank.
 
     """
 
@@ -69,13 +71,21 @@ class Summary:
     certified_from: tuple[float, float] | None = None
     tracking_rotation: dict[str, tuple[float, float]] = field(default_factory=dict)
     H_constant_end: float = float("nan")
+    tank: tuple[float, float, float] | None = None
 
     def _certificate_lines(self) -> list[str]:
         """Why H is no certificate of the run, with the reasons as the run found them."""
         if self.certified is None:
             return ["  (whether H certifies this run is unknown: its result file does not say)"]
         if self.certified:
-            return []
+            if self.tank is None:
+                return []
+            initial, lowest, lag = self.tank
+            slowed = f"; the moving targets' clock ended {lag:.3g} s behind" if lag > 1e-9 else ""
+            return [
+                f"  certified, with a tank of {initial:.4g} J: H + T never rose and T stayed >= 0 "
+                f"(its lowest {lowest:.4g} J), so H <= H(0) + {initial:.4g} J{slowed}"
+            ]
         reasons = "; ".join(self.not_certified_because) or "the reason is not recorded"
         if self.certified_from is not None:
             when, rise = self.certified_from
@@ -116,6 +126,8 @@ class Summary:
             )
         for kind in REPORTS:
             out += kind.summary_lines(self.kinds)
+        if self.tank is not None and not self.certified:
+            out.append(f"  energy tank: {self.tank[0]:.4g} J at the start, its lowest {self.tank[1]:.4g} J")
         if self.beyond_limits:
             listing = ", ".join(f"{name} {count}" for name, count in self.beyond_limits.items())
             out.append(f"  samples beyond a joint limit: {listing}")

@@ -13,7 +13,8 @@ integrator's own error too). The tank then acts on what injects, never on the da
 
 - the moving targets (paths, moving obstacles) run on a clock of their own, whose rate, the
   *pace* :math:`\sigma = \min(1, T / (\rho\, T_{\max}))` (``RESERVE`` rho), falls from 1 to 0 as
-  the tank empties below its reserve; their feedforward follows the slowed motion (its velocity
+  the tank empties below its reserve (the larger of rho T_max and ``LEAD`` steps of what the
+  last steps put in at full pace); their feedforward follows the slowed motion (its velocity
   times sigma, its acceleration times sigma^2), so the robot slows instead of gaining energy;
 - a jump of a target or a raise of a stiffness (the step API's ``set_target`` and
   ``set_stiffness``, the live page's handles) costs :math:`\Delta E` at once: it goes only as far
@@ -46,6 +47,10 @@ from virtualarm_pin.exceptions import ParameterError
 
 #: The part of the cap below which the pace falls from 1 to 0 and jumps wait.
 RESERVE = 0.1
+#: The steps of injection at full pace the reserve holds at least (the valve acts two steps late).
+LEAD = 4.0
+#: How fast the measured injection of a step fades from the reserve, per step.
+FADE = 0.99
 #: The jump of every arm's position target a hand-driven session's default tank pays for [m].
 DRAG_REACH = 0.1
 #: The multiple of the moving points' peak kinetic energy a default tank holds (the spring's lag).
@@ -75,8 +80,35 @@ class TankSpec:
         return f"a tank of {self.initial:.3g} J{cap}"
 
 
+class TargetClock:
+    """The moving targets' clock of a run: t where no tank runs, else at the tank's pace.
+
+    Attributes:
+        clock: its value at the start of the step under way [s]; start: that step's time [s];
+        pace: its rate over that step (the tank's, when the step began).
+
+    """
+
+    def __init__(self, tank: Tank | None, dt: float) -> None:
+        self.tank, self.dt = tank, dt
+        self.clock = self.start = 0.0
+        self.pace = 1.0 if tank is None else tank.pace
+
+    def at(self, t: float) -> float:
+        """The clock at time t [s] of the step under way (an RK4 stage's too)."""
+        return self.clock + self.pace * (t - self.start)
+
+    def tick(self, step: int) -> None:
+        """Step ``step`` done: the clock moved at its pace; the next one's is what the tank holds now."""
+        self.start = step * self.dt
+        if self.tank is None:
+            self.clock = self.start
+        else:
+            self.clock, self.pace = self.clock + self.pace * self.dt, self.tank.pace
+
+
 def checked_spec(table: object, where: str = "passivity.tank") -> TankSpec | None:
-    """A TankSpec from ``true`` / ``false`` / ``{ initial = J, max = J }`` (None: the default rule; False: off).
+    """The TankSpec of ``true``, ``false`` or ``{ initial = J, max = J }`` (None: the default rule).
 
     Raises:
         ParameterError: a key that is not ``initial`` or ``max``, a value not finite or negative,
@@ -88,7 +120,9 @@ def checked_spec(table: object, where: str = "passivity.tank") -> TankSpec | Non
     if table is False:
         return TankSpec(0.0, 0.0, given=True)
     if not isinstance(table, dict):
-        raise ParameterError(where, f"must be true, false or a table {{ initial = J, max = J }}, got {table!r}")
+        raise ParameterError(
+            where, f"must be true, false or a table {{ initial = J, max = J }}, got {table!r}"
+        )
     for key in table.keys() - {"initial", "max"}:
         raise ParameterError(f"{where}.{key}", "unknown key; valid: initial, max")
     values = {}
@@ -96,7 +130,12 @@ def checked_spec(table: object, where: str = "passivity.tank") -> TankSpec | Non
         value = table.get(key)
         if value is None:
             continue
-        if isinstance(value, bool) or not isinstance(value, (int, float)) or not math.isfinite(value) or value < 0:
+        if (
+            isinstance(value, bool)
+            or not isinstance(value, (int, float))
+            or not math.isfinite(value)
+            or value < 0
+        ):
             raise ParameterError(f"{where}.{key}", f"must be a finite energy >= 0 [J], got {value!r}")
         values[key] = float(value)
     if not values:
@@ -132,19 +171,30 @@ class Tank:
     def reset(self) -> None:
         """Full again at its initial level; no H seen yet."""
         self.level = self.lowest = self.spec.initial
-        self.pace = self._pace()
+        self._injection = 0.0  # what a step at full pace puts in, lately [J]
+        self.pace = self._used = self._pace()  # the next step's, the one that ran
         self.steps = self.lowest_step = 0
         self._last = float("nan")
 
     def account(self, H: float) -> float:
-        """The next step's H [J]: its rise paid from T, its fall back into T (up to the cap); returns T."""
+        """The next step's H [J]: its rise paid from T, its fall back into T (up to the cap); returns T.
+
+        And the pace (:meth:`_pace`): T over the reserve, where the reserve is the larger of its
+        part of the cap and ``LEAD`` steps of what a step at full pace puts in, as the steps
+        measure it (their rise over their pace; the largest of late, fading by ``FADE`` a step).
+        The loops evaluate a state before its H is known: the valve acts two steps late, and a
+        reserve of one step's rise would let the tank overdraw.
+        """
         if self._last == self._last:  # not the first
             self.steps += 1
-            self.level = min(self.spec.cap, self.level - (H - self._last))
+            rise = H - self._last
+            self.level = min(self.spec.cap, self.level - rise)
             if self.level < self.lowest:
                 self.lowest, self.lowest_step = self.level, self.steps
+            per_pace = rise / self._used if rise > 0 and self._used > 0 else 0.0
+            self._injection = max(per_pace, FADE * self._injection)
         self._last = H
-        self.pace = self._pace()
+        self._used, self.pace = self.pace, self._pace()
         return self.level
 
     @property
@@ -153,16 +203,19 @@ class Tank:
         return max(0.0, self.level - RESERVE * self.spec.cap)
 
     def _pace(self) -> float:
-        """Sigma = min(1, T / (RESERVE T_max)), 0 where T <= 0."""
-        reserve = RESERVE * self.spec.cap
+        """Sigma = min(1, T / reserve), 0 where T <= 0 (the reserve: :meth:`account`)."""
+        reserve = max(RESERVE * self.spec.cap, LEAD * self._injection)
         return float(min(1.0, max(0.0, self.level / reserve))) if reserve > 0 else 1.0
 
 
-def default_tank(model: pin.Model, q0: np.ndarray, arms: Sequence[Any], horizon: float, by_hand: bool) -> TankSpec:
+def default_tank(
+    model: pin.Model, q0: np.ndarray, arms: Sequence[Any], horizon: float, by_hand: bool
+) -> TankSpec:
     """The default rule (the module's text): the moving targets' kinetic energy and, by hand, 10 cm jumps.
 
     Args:
-        model: the system's model; q0: its start configuration (nq,).
+        model: the system's model.
+        q0: its start configuration (nq,).
         arms: the resolved arms (their tasks' ``moving``, ``rate``, ``jacobian``, ``weight``).
         horizon: how long the paths are sampled for their peak speed [s] (the run's duration).
         by_hand: a session whose targets are moved by hand (the step API, the live page).

@@ -232,11 +232,15 @@ class LiveLoop:
         else:
             tau = self.nodes_step(q, v)
         latency = time.perf_counter() - began
-        H = self.ctrl.energy(q, v)
+        H, tank = self.ctrl.energy(q, v), self.ctrl.tank
         self.watch.add(H, q)
+        if tank is not None:  # what it paid for what was moved by hand
+            self.watch.tank_level(tank.spec, tank.level)
         recording = self.recording
         if recording is not None:
             recording.watch.add(H, q)
+            if tank is not None:
+                recording.watch.tank_level(tank.spec, tank.level)
             if self.step_count % self.config.record_every == 0:
                 recording.add(self.ctrl, self.t, q, v, tau=tau, alive=self._alive())
         self.plant.step(tau)

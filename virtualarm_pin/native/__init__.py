@@ -215,7 +215,7 @@ def loop_spec(system: VirtualArmSystem, config: SimConfig, arms: list[ResolvedAr
 
 
 def _sim_spec(system: VirtualArmSystem, config: SimConfig) -> Any:
-    """The compiled ``SimSpec``: integrator, dt [s], duration [s], steps, recording, gravity mode, tank [J]."""
+    """The compiled ``SimSpec``: integrator, dt [s], duration [s], steps, recording, gravity, tank [J]."""
     spec = _native.SimSpec()
     spec.integrator = _native.Integrator.__members__[config.integrator]
     spec.dt, spec.duration, spec.steps = config.dt, config.duration, config.steps

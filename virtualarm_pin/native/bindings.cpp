@@ -56,6 +56,7 @@ Record record_of(py::dict rec, const Loop &loop) {
   c.t = column(rec, "t", 1), c.H = column(rec, "H", 1), c.V = column(rec, "V", 1), c.E = column(rec, "E", 1);
   c.lam = column(rec, "lam", 1), c.Q = column(rec, "Q", 1), c.U = column(rec, "U", 1);
   c.w = column(rec, "manipulability", 1), c.tank = column(rec, "tank", 1);
+  c.clock = column(rec, "clock", 1);
   c.q = column(rec, "q", c.nq), c.v = column(rec, "v", c.m), c.tau = column(rec, "tau", c.m);
   c.E_arms = column(rec, "E_arms", c.n), c.X = column(rec, "X", 3 * c.n);
   for (const FieldSpec &f : record_kind_fields())  // the kinds' fields, by name

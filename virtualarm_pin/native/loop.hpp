@@ -222,24 +222,11 @@ class Loop {
       const double clock = time_;
       advance(q, v, s, out, q_next);
       if (!std::isfinite(v.squaredNorm() + q.squaredNorm() + s)) return {k + 1, step};
-      if (tank_.on()) {  // the clock moved at the step's pace; the next step's is what the tank holds
-        time_ = clock + pace_ * dt;
-        pace_ = tank_.pace();
-      } else {
-        time_ = step * dt;
-      }
+      tick_clock(clock, step);
       const bool keep = step % sim_.record_every == 0 || step == sim_.steps;
       lam = dynamics(q, v, s, out, keep);
       kinetic = pinocchio::computeKineticEnergy(model_, data_);  // at (q, v), as above
-      const double H_next = energy(out, kinetic, lam);
-      if (H_next - H > H_max_rise_) {
-        H_max_rise_ = H_next - H;
-        worst_step_ = step;
-        worst_q_ = q;
-      }
-      H_cumulative_rise_ += std::max(H_next - H, 0.0);
-      H = H_next;
-      if (tank_.on()) tank_.account(H);  // its rise paid from the tank
+      H = watch(H, energy(out, kinetic, lam), step, q);
       if (keep) record(++k, step * dt);
       if (clamp_->rate_work() > std::abs(H_start_)) {  // the clamp fed the loop more than H(0)
         if (!keep) record(++k, step * dt);
@@ -255,6 +242,29 @@ class Loop {
   }
 
  private:
+  // The moving targets' clock after step ``step`` from ``clock``: t, or at the pace of the step
+  // where a tank runs; the next step's pace is then what the tank holds (tank.hpp).
+  void tick_clock(double clock, long step) {
+    if (!tank_.on()) {
+      time_ = step * sim_.dt;
+      return;
+    }
+    time_ = clock + pace_ * sim_.dt;
+    pace_ = tank_.pace();
+  }
+  // H of step ``step`` at configuration q after H_last [J]: its largest single-step rise, the sum
+  // of its rises and the tank's account of it; returns H.
+  double watch(double H_last, double H, long step, const VectorXd &q) {
+    if (H - H_last > H_max_rise_) {
+      H_max_rise_ = H - H_last;
+      worst_step_ = step;
+      worst_q_ = q;
+    }
+    H_cumulative_rise_ += std::max(H - H_last, 0.0);
+    if (tank_.on()) tank_.account(H);  // its rise paid from the tank
+    return H;
+  }
+
   // The chain from its joints, in Pinocchio's order (every parent before its children).
   void build_model(const LoopSpec &spec) {
     int previous = 0;
@@ -332,6 +342,7 @@ class Loop {
     c.w[row] = out.manipulability;
     c.H[row] = energy(out, kinetic, lam);  // (11) + U
     c.tank[row] = tank_.on() ? tank_.level() : NAN;
+    c.clock[row] = time_;
     for (int i = 0; i < n; ++i) c.alive[row * n + i] = alive_[i] != 0;
     samples_ = row + 1;
   }

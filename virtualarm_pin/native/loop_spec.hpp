@@ -21,7 +21,7 @@ inline const std::vector<const char *> INTEGRATOR_NAMES = {"semi_implicit_euler"
 inline std::vector<std::string> recorded() {
   std::vector<std::string> names = {"t", "q", "v", "tau", "X"};
   for (const FieldSpec &f : kind_fields(true)) names.push_back(f.name);
-  for (const char *name : {"H", "V", "E", "lam", "Q", "U", "manipulability", "E_arms", "alive", "tank"})
+  for (const char *name : {"H", "V", "E", "lam", "Q", "U", "manipulability", "E_arms", "alive", "tank", "clock"})
     names.push_back(name);
   for (const FieldSpec &f : kind_fields(false)) names.push_back(f.name);
   return names;
@@ -63,7 +63,7 @@ struct Record {
   long capacity = 0;
   int n = 0, m = 0, nq = 0;  // arms, joints, configuration size
   bool *alive = nullptr;
-  double *t = nullptr, *H, *V, *E, *lam, *Q, *U, *w, *q, *v, *tau, *E_arms, *X, *tank;
+  double *t = nullptr, *H, *V, *E, *lam, *Q, *U, *w, *q, *v, *tau, *E_arms, *X, *tank, *clock;
   std::vector<double *> kinds;  // the kinds' fields, in the order of record_kind_fields()
 };
 

@@ -51,8 +51,11 @@ def recorded_result(
     if late is not None:  # not certified from the arrival on either
         info.pop("certified_from_s")
         info["not_certified_because"] = [*info["not_certified_because"], late]
-    if watch.tank is None:  # no tank ran: no level to keep
+    if watch.tank is None:  # no tank ran: no level to keep, the clock is t
         arrays.pop("tank", None)
+        arrays.pop("clock", None)
+    elif len(arrays["t"]):
+        info["tank_clock_lag_s"] = float(arrays["t"][-1] - arrays["clock"][-1])
     if not_certified and watch.tank is None:  # (with a tank, it paid for what was moved by hand)
         info["certified"] = False
         info["not_certified_because"] = [*info["not_certified_because"], *not_certified]
@@ -151,12 +154,18 @@ def predicted(system: VirtualArmSystem, config: SimConfig) -> dict[str, Any]:
 def running(system: VirtualArmSystem, config: SimConfig, watch: EnergyWatch, moved: Sequence[str]) -> str:
     """One line of the certificate so far, for the live page: its assumptions, what was moved, H's rises.
 
-    (The stiffest term is not looked for: the line is made between steps of a paced loop.)
+    With the controller's energy tank, what was moved by hand is paid from it: the line says how
+    low it went. (The stiffest term is not looked for: the line is made between steps of a paced
+    loop.)
     """
-    why = [*_certificate(system, {})["not_certified_because"], *moved]
+    tank = {} if watch.tank is None else {"tank_initial_J": watch.tank.initial}
+    why = [*_certificate(system, tank)["not_certified_because"], *([] if tank else moved)]
     why += _measured(system, config, watch, not why, name_term=False).get("not_certified_because", [])
     if why:
         return "not certified: " + "; ".join(why)
+    if tank:
+        size, lowest = f"{watch.tank.initial:.3g} J", f"{watch.tank_lowest:.3g} J"
+        return f"certified so far, with a tank of {size}: its lowest {lowest}, H <= H(0) + {size}"
     scale = abs(watch.start) if watch.start else 1.0
     return f"certified so far: H's largest rise in a step {watch.max_rise / scale:.2g} x H(0)"
 
@@ -206,7 +215,9 @@ def _tank_held(config: SimConfig, watch: EnergyWatch, assumed: bool) -> dict[str
     something put in more than it held before the valve closed, and the bound is void.
     """
     spec, lowest = watch.tank, watch.tank_lowest
-    floor = -RISE_TOLERANCE * max(abs(watch.start) if watch.start == watch.start else 0.0, spec.initial, 1e-300)
+    floor = -RISE_TOLERANCE * max(
+        abs(watch.start) if watch.start == watch.start else 0.0, spec.initial, 1e-300
+    )
     out: dict[str, Any] = {"tank_lowest_t": watch.tank_lowest_step * config.dt}
     if not assumed:
         return out

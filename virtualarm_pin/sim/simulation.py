@@ -38,6 +38,7 @@ from virtualarm_pin.io.result import Result
 from virtualarm_pin.law.actuators import Actuators
 from virtualarm_pin.law.clamps import TorqueLimiter, counts_meta
 from virtualarm_pin.law.subsystem import ControlOutput
+from virtualarm_pin.law.tank import TargetClock
 from virtualarm_pin.sim.gain import fit_gain
 from virtualarm_pin.sim.integrators import INTEGRATORS
 from virtualarm_pin.sim.outcome import recorded_result
@@ -78,7 +79,9 @@ def _loop_or_controller(system: VirtualArmSystem, config: SimConfig) -> tuple[An
         from virtualarm_pin.plants import mujoco as mujoco_plant
 
         mujoco_plant.load_mujoco()  # a clear error before anything else when it is missing
-        ctrl = Controller(system, backend=config.backend, tank=system.tank_spec(config.duration, by_hand=False))
+        ctrl = Controller(
+            system, backend=config.backend, tank=system.tank_spec(config.duration, by_hand=False)
+        )
         return None, ctrl, ctrl.backend_reason
     loop, why_python = _native_loop(system, config)
     return loop, None, why_python
@@ -279,76 +282,107 @@ def _python_loop(
     actuators: Actuators,
 ) -> tuple[int, int]:
     """The reference loop; returns (samples written, step at which the state became non-finite or -1)."""
-    model, multiplier, n = system.model, system.multiplier, system.n_arms
-    data = model.createData()
-    controller = system.subsystem_sum()
+    loop = _Reference(system, config, recorder, torques, watch, actuators)
+    model, dt = system.model, config.dt
     step_of = INTEGRATORS[config.integrator]
-    alive = np.ones(n, dtype=bool)
-    plant_gravity = system.gravity_compensation == "plant"  # the plant adds g(theta) to tau
-    step = 0
-    last: dict[str, Any] = {}
-    new_step = True  # the evaluation at a step's start (not an RK4 stage): the clamp moves on
-    tank = system.tank(config.duration, by_hand=False)
-    # the moving targets' clock at the step's start [s], the step's start [s], its pace (law/tank.py)
-    clock, start, pace = 0.0, 0.0, 1.0 if tank is None else tank.pace
-
-    def dynamics(t: float, q: np.ndarray, v: np.ndarray, s: float) -> tuple[np.ndarray, float]:
-        nonlocal alive
-        lam = multiplier.value(s)
-        out = controller.evaluate(q, v, lam, clock + pace * (t - start), pace)
-        if torques is not None:
-            tau, delta, alive = torques(step, step * config.dt, q, v, lam)
-            out = dataclasses.replace(out, tau=tau, delta=delta)
-        if actuators.on:  # the clamps and the brake act on what the motors give
-            out = dataclasses.replace(out, tau=actuators.apply(out.tau, q, v, config.dt, new_step))
-        motor = out.tau + pin.computeGeneralizedGravity(model, data, q) if plant_gravity else out.tau
-        last.update(out=out, lam=lam)
-        return pin.aba(model, data, q, v, motor), multiplier.rate(s, float(np.linalg.norm(out.delta)), out.Q)
-
-    def watch_step(q: np.ndarray, out: ControlOutput, lam: float) -> float:
-        # (12) at the state dynamics() was just evaluated at: its ABA left the bodies' velocities
-        # in data, as the forward kinematics of computeKineticEnergy(model, data, q, v) would
-        kinetic = pin.computeKineticEnergy(model, data)
-        H = out.energy(kinetic, lam)  # (11) + U, at every step
-        watch.add(H, q)
-        if tank is not None:  # its rise paid from the tank (law/tank.py)
-            tank.account(H)
-            watch.took(tank)
-        return kinetic
-
-    def record(k: int, q: np.ndarray, v: np.ndarray, out: ControlOutput, lam: float, kinetic: float) -> None:
-        level = float("nan") if tank is None else tank.level
-        recorder.write_output(
-            k, t=step * config.dt, q=q, v=v, out=out, lam=lam, kinetic=kinetic, alive=alive, tank=level
-        )
-
-    q, v, s = system.q0.copy(), np.zeros(model.nv), float(multiplier.s0)
-    accel, s_rate = dynamics(0.0, q, v, s)
-    record(0, q, v, last["out"], last["lam"], watch_step(q, last["out"], last["lam"]))
+    q, v, s = system.q0.copy(), np.zeros(model.nv), float(system.multiplier.s0)
+    accel, s_rate = loop.dynamics(0.0, q, v, s)
+    loop.record(0, q, v, loop.watch_step(q))
     k = 0
     for step in range(1, config.steps + 1):
-        new_step = False
-        q, v, s = step_of(model, dynamics, (step - 1) * config.dt, q, v, s, accel, s_rate, config.dt)
+        loop.new_step = False
+        q, v, s = step_of(model, loop.dynamics, (step - 1) * dt, q, v, s, accel, s_rate, dt)
         if not math.isfinite(float(v @ v) + float(q @ q) + s):  # any NaN or inf in the state
             return k + 1, step
-        new_step = True
-        start = step * config.dt
-        if tank is None:
-            clock = start
-        else:  # the clock moved at the step's pace; the next step's pace is what the tank holds now
-            clock, pace = clock + pace * config.dt, tank.pace
-        accel, s_rate = dynamics(step * config.dt, q, v, s)
-        kinetic = watch_step(q, last["out"], last["lam"])
+        loop.step, loop.new_step = step, True
+        loop.clock.tick(step)
+        accel, s_rate = loop.dynamics(step * dt, q, v, s)
+        kinetic = loop.watch_step(q)
         limiter = actuators.limiter
         fed = limiter is not None and limiter.rate_work > abs(watch.start)  # more than H(0): stop
         if step % config.record_every == 0 or step == config.steps or fed:
             k += 1
-            record(k, q, v, last["out"], last["lam"], kinetic)
+            loop.record(k, q, v, kinetic)
         if fed:
             return k + 1, step
         if progress is not None and step % report_every == 0:
-            progress(step * config.dt, config.duration)
+            progress(step * dt, config.duration)
     return k + 1, -1
+
+
+class _Reference:
+    """The reference loop's law at each state: its evaluation, H and the tank, the record.
+
+    ``step``: the step whose state is evaluated; ``new_step``: the evaluation at a step's start
+    (not an RK4 stage), where the clamp moves on; ``clock``: the moving targets' (law/tank.py).
+    """
+
+    def __init__(
+        self,
+        system: VirtualArmSystem,
+        config: SimConfig,
+        recorder: Recorder,
+        torques: TorqueSource | None,
+        watch: EnergyWatch,
+        actuators: Actuators,
+    ) -> None:
+        self.system, self.config, self.recorder, self.torques = system, config, recorder, torques
+        self.watch, self.actuators = watch, actuators
+        self.data = system.model.createData()
+        self.controller = system.subsystem_sum()
+        self.alive = np.ones(system.n_arms, dtype=bool)
+        self.plant_gravity = system.gravity_compensation == "plant"  # the plant adds g(theta) to tau
+        self.step, self.new_step = 0, True
+        self.tank = system.tank(config.duration, by_hand=False)
+        self.clock = TargetClock(self.tank, config.dt)
+        self.out: ControlOutput | None = None
+        self.lam = 0.0
+
+    def dynamics(self, t: float, q: np.ndarray, v: np.ndarray, s: float) -> tuple[np.ndarray, float]:
+        """(theta_ddot, s_dot) at (q, v, s), time t [s]: the law, the nodes' torques, the actuators, ABA."""
+        model, config, multiplier = self.system.model, self.config, self.system.multiplier
+        lam = multiplier.value(s)
+        out = self.controller.evaluate(q, v, lam, self.clock.at(t), self.clock.pace)
+        if self.torques is not None:
+            tau, delta, self.alive = self.torques(self.step, self.step * config.dt, q, v, lam)
+            out = dataclasses.replace(out, tau=tau, delta=delta)
+        if self.actuators.on:  # the clamps and the brake act on what the motors give
+            tau = self.actuators.apply(out.tau, q, v, config.dt, self.new_step)
+            out = dataclasses.replace(out, tau=tau)
+        motor = (
+            out.tau + pin.computeGeneralizedGravity(model, self.data, q) if self.plant_gravity else out.tau
+        )
+        self.out, self.lam = out, lam
+        return pin.aba(model, self.data, q, v, motor), multiplier.rate(
+            s, float(np.linalg.norm(out.delta)), out.Q
+        )
+
+    def watch_step(self, q: np.ndarray) -> float:
+        """V [J] at the state just evaluated, and H there into the watch and the tank."""
+        # (12): dynamics()' ABA left the bodies' velocities in data, as the forward kinematics of
+        # computeKineticEnergy(model, data, q, v) would
+        kinetic = pin.computeKineticEnergy(self.system.model, self.data)
+        H = self.out.energy(kinetic, self.lam)  # type: ignore[union-attr]  # (11) + U, at every step
+        self.watch.add(H, q)
+        if self.tank is not None:  # its rise paid from the tank (law/tank.py)
+            self.tank.account(H)
+            self.watch.took(self.tank)
+        return kinetic
+
+    def record(self, k: int, q: np.ndarray, v: np.ndarray, kinetic: float) -> None:
+        """Sample ``k``: the state just evaluated, V = ``kinetic`` [J]."""
+        self.recorder.write_output(
+            k,
+            t=self.step * self.config.dt,
+            q=q,
+            v=v,
+            out=self.out,
+            lam=self.lam,
+            kinetic=kinetic,
+            alive=self.alive,
+            tank=float("nan") if self.tank is None else self.tank.level,
+            clock=self.clock.clock,
+        )
 
 
 def _diverged(system: VirtualArmSystem, config: SimConfig, step: int, result: Result) -> str:
