@@ -53,6 +53,8 @@ def test_grid_on_two_local_workers_equals_the_runs_one_by_one(tmp_path, grid):
         "certified",
         "not_certified_because",
         "H_worst_step_t",
+        "tank_lowest_J",
+        "tank_clock_lag_s",
         "wall_s",
         "time_to_1cm_s",
     } <= set(table.columns)

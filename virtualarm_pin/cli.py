@@ -325,7 +325,10 @@ def _info(args: argparse.Namespace) -> int:
     print(f"closed loop: {loop}")
     certificate = info["certificate"]
     why = "; ".join(certificate["not_certified_because"])
-    print("certificate: expected" if certificate["certified"] else f"certificate: not expected ({why})")
+    tank = f", with {certificate['tank']}" if "tank" in certificate else ""
+    print(
+        f"certificate: expected{tank}" if certificate["certified"] else f"certificate: not expected ({why})"
+    )
     return 0
 
 

@@ -44,8 +44,6 @@ from virtualarm_pin.law.terms import Kinematics
 #: A :class:`~virtualarm_pin.system.VirtualArmSystem`, read by its attributes: system.py is the layer
 #: above, which makes controllers (docs/architecture.md), so this module does not import it.
 VirtualArmSystem = Any
-#: How long a step API session's moving targets are sampled for the default tank [s].
-HAND_HORIZON = 60.0
 
 
 class Controller:
@@ -92,7 +90,7 @@ class Controller:
         self._placements = [pin.SE3(o.placement) for o in avoidance.obstacles] if avoidance else []
         #: the obstacles moved since the last reset (set_obstacle): H is no certificate then
         self.moved: set[str] = set()
-        spec = tank if tank is not None else system.tank_spec(HAND_HORIZON, by_hand=True)
+        spec = tank if tank is not None else system.tank_spec(by_hand=True)
         self.tank = Tank(spec) if spec.cap > 0 else None
         #: the jumps that wait for the tank: (arm, "position" | "rotation" | "stiffness") -> the goal
         self.pending: dict[tuple[int, str], np.ndarray] = {}
@@ -260,7 +258,9 @@ class Controller:
                 unchanged); only for an arm that has an orientation target.
 
         A target set this way is fixed from then on (a path it followed ends), and its jump
-        gets no velocity feedforward: no impulse.
+        gets no velocity feedforward: no impulse. With the energy tank, a jump that costs more
+        than it holds goes part of the way at the next step and the rest as it fills
+        (``pending``; :mod:`~virtualarm_pin.law.tank`).
 
         Raises:
             NameNotFound: no arm of that name.

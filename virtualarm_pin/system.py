@@ -327,8 +327,17 @@ class VirtualArmSystem:
         context = PotentialContext(q_start, tuple((frame_ids[i], arms[i].axis_indices) for i in at_tips))
         q_potential = make_potential(potential, context, epsilon=epsilon, maximize=maximize)
         names, options = tuple(a.name for a in arms), {"limits": limits, **kind_options}
+        start_tank = passivity or default_tank(model, q_start, resolved, by_hand=False)  # a run's T(0)
         build = Build(
-            model, robot, data, tuple(frame_ids), names, options, q_start, multiplier.value(multiplier.s0)
+            model,
+            robot,
+            data,
+            tuple(frame_ids),
+            names,
+            options,
+            q_start,
+            multiplier.value(multiplier.s0),
+            tank=start_tank.initial,
         )
         parts, resolved = _kinds_built(build, resolved, q_potential)
         _warn_undamped(model, resolved)
@@ -386,18 +395,18 @@ class VirtualArmSystem:
         """
         return Controller(self, backend=backend, tank=tank)
 
-    def tank_spec(self, horizon: float, *, by_hand: bool) -> TankSpec:
-        """The tank a run of ``horizon`` [s] starts with: the scenario's, else the default rule's.
+    def tank_spec(self, *, by_hand: bool = False) -> TankSpec:
+        """The tank a run starts with: the scenario's ``[passivity]``, else the default rule's.
 
         ``by_hand``: its targets are moved by hand (the step API, the live page).
         """
         if self.passivity is not None:
             return self.passivity
-        return default_tank(self.model, self.q0, self.resolved, horizon, by_hand)
+        return default_tank(self.model, self.q0, self.resolved, by_hand)
 
-    def tank(self, horizon: float, *, by_hand: bool) -> Tank | None:
+    def tank(self, *, by_hand: bool = False) -> Tank | None:
         """A fresh energy tank for a run (:meth:`tank_spec`), or None where it holds nothing."""
-        spec = self.tank_spec(horizon, by_hand=by_hand)
+        spec = self.tank_spec(by_hand=by_hand)
         return Tank(spec) if spec.cap > 0 else None
 
     @property

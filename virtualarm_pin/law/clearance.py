@@ -12,7 +12,7 @@ from __future__ import annotations
 import dataclasses
 import math
 import warnings
-from collections.abc import Sequence
+from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
 from typing import Any
 
@@ -101,6 +101,12 @@ def clearance_bound(config: AvoidanceConfig, energy: float) -> float:
     return xc + (-slope - math.sqrt(slope * slope - 2.0 * curvature * (value - energy))) / curvature
 
 
+def tank_words(section: Mapping[str, Any]) -> str:
+    """The words of an info section's energy tank (``tank_J`` [J]), "" where it has none."""
+    tank = section.get("tank_J") or 0.0
+    return f" with a tank of {tank:.4g} J (H may reach H(0) + T(0); the bound holds for that)" if tank else ""
+
+
 def certify(avoidance: Any, config: AvoidanceConfig, build: Build, terms: Sequence[Sequence[Term]]) -> None:
     """Choose the gain that guarantees ``config.wanted`` (none given), or warn that the given one cannot.
 
@@ -108,7 +114,8 @@ def certify(avoidance: Any, config: AvoidanceConfig, build: Build, terms: Sequen
     whose config the self pairs share); its ``config`` gets the gain chosen.
 
     ``terms`` are the terms (per arm) whose energy scales with the gain (read from ``avoidance``);
-    every other term of ``build`` counts as the rest of H(0).
+    every other term of ``build`` counts as the rest of H(0), and the energy tank's T(0) with it
+    (H may rise to H(0) + T(0) where targets move).
 
     Where neither gain nor clearance is given and the start is too close for d0/4, the clearance
     asked is halved until it can be guaranteed (to d0/1000; then the gain is PROVISIONAL_GAIN).
@@ -119,7 +126,7 @@ def certify(avoidance: Any, config: AvoidanceConfig, build: Build, terms: Sequen
     """
     kinematics = Kinematics(build.model, build.model.createData(), build.q0)
     mine = {id(t) for arm in terms for t in arm}
-    rest = float(
+    rest = build.tank + float(  # the energy a run may reach besides the gain's: H(0)'s rest, T(0)
         sum(t.evaluate(kinematics, build.lam)[1] for arm in build.terms for t in arm if id(t) not in mine)
     )
     measured = avoidance.config.gain  # the gain the terms were built with
@@ -146,7 +153,7 @@ def certify(avoidance: Any, config: AvoidanceConfig, build: Build, terms: Sequen
     elif needed is not None and config.gain < needed:
         warnings.warn(
             f"avoidance.gain = {config.gain:g} J cannot guarantee the clearance {wanted:g} m from "
-            f"this start (H(0) = {rest + unit * config.gain:.4g} J): a gain of {needed:.4g} J would",
+            f"this start (H(0) + T(0) = {rest + unit * config.gain:.4g} J): a gain of {needed:.4g} J would",
             stacklevel=3,
         )
 

@@ -10,7 +10,7 @@ import numpy as np
 import pinocchio as pin
 
 from virtualarm_pin.checks import rotation_of
-from virtualarm_pin.law.clearance import AvoidanceConfig, clearance_bound
+from virtualarm_pin.law.clearance import AvoidanceConfig, clearance_bound, tank_words
 from virtualarm_pin.law.clearance_report import ClearanceReport, capped_info, capped_lines
 from virtualarm_pin.law.obstacles import Avoidance, watched_bodies
 from virtualarm_pin.law.paths import Path, parse_path
@@ -107,7 +107,8 @@ class ObstacleReport(ClearanceReport):
                 for i, body in enumerate(avoidance.bodies)
             ],
             "H0_J": start_energy,
-            "clearance_bound": clearance_bound(avoidance.config, start_energy),
+            "tank_J": system.tank_spec().initial,  # H may rise to H(0) + T(0)
+            "clearance_bound": clearance_bound(avoidance.config, start_energy + system.tank_spec().initial),
             **capped_info(avoidance),
         }
 
@@ -131,7 +132,8 @@ class ObstacleReport(ClearanceReport):
                 f"  {body['name']:<24s} on {body['joint']:<16s} {body['start_clearance']:9.4f}  ({who})"
             )
         lines.append(
-            f"  H(0) {section['H0_J']:.4g} J: while H does not rise, no body comes closer than "
+            f"  H(0) {section['H0_J']:.4g} J{tank_words(section)}: while H does not rise, "
+            f"no body comes closer than "
             f"{section['clearance_bound']:.4g} m to an obstacle"
         )
         return lines + capped_lines(section)

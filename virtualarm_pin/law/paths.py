@@ -61,6 +61,11 @@ class Path:
         """Whether the target ever moves."""
         return False
 
+    @property
+    def span(self) -> tuple[float, float]:
+        """The times [s] between which it moves (a periodic path: its first period)."""
+        return 0.0, 0.0
+
     def position(self, t: float) -> tuple[np.ndarray, np.ndarray]:
         """(X*(t) [m], dX*/dt [m/s]) of a position path."""
         raise TypeError(f"a {self.kind} path has no positions")
@@ -110,6 +115,11 @@ class Waypoints(Path):
     def moving(self) -> bool:
         """True when two waypoints differ."""
         return bool(np.ptp(self.points, axis=0).max() > 0)
+
+    @property
+    def span(self) -> tuple[float, float]:
+        """From its first time to its last [s]."""
+        return float(self.times[0]), float(self.times[-1])
 
     def _segment(self, t: float) -> tuple[int, float, float, float]:
         """(segment i, sigma, d sigma/dt, d2 sigma/dt2) at t, held before the start and after the end."""
@@ -177,6 +187,11 @@ class Circle(Path):
     def moving(self) -> bool:
         """Always."""
         return True
+
+    @property
+    def span(self) -> tuple[float, float]:
+        """Its first turn [s]."""
+        return self.start, self.start + 1.0 / self.frequency
 
     @property
     def axes(self) -> tuple[np.ndarray, np.ndarray]:

@@ -7,7 +7,7 @@ from typing import Any, ClassVar
 import numpy as np
 import pinocchio as pin
 
-from virtualarm_pin.law.clearance import clearance_bound
+from virtualarm_pin.law.clearance import clearance_bound, tank_words
 from virtualarm_pin.law.clearance_report import ClearanceReport, capped_info, capped_lines
 from virtualarm_pin.law.self_collision import SelfRepulsion
 
@@ -58,7 +58,8 @@ class SelfCollisionReport(ClearanceReport):
             "nearest": [{"pair": pairs_of.name(int(k)), "start_clearance": float(start[k])} for k in order],
             "watched": watched,
             "H0_J": start_energy,
-            "clearance_bound": clearance_bound(pairs_of.config, start_energy),
+            "tank_J": system.tank_spec().initial,  # H may rise to H(0) + T(0)
+            "clearance_bound": clearance_bound(pairs_of.config, start_energy + system.tank_spec().initial),
             **(
                 capped_info(pairs_of.avoidance) if system.avoidance is None else {}
             ),  # else the obstacles say it
@@ -84,7 +85,8 @@ class SelfCollisionReport(ClearanceReport):
         lines += [f"    {p['pair']:<48s} {p['start_clearance']:9.4f}" for p in section["nearest"]]
         lines.append("  watched: " + ", ".join(f"{arm} {n}" for arm, n in section["watched"].items()))
         lines.append(
-            f"  H(0) {section['H0_J']:.4g} J: while H does not rise, no self pair comes closer than "
+            f"  H(0) {section['H0_J']:.4g} J{tank_words(section)}: while H does not rise, "
+            f"no self pair comes closer than "
             f"{section['clearance_bound']:.4g} m"
         )
         return lines + capped_lines(section)

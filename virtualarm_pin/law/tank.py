@@ -55,7 +55,7 @@ FADE = 0.99
 DRAG_REACH = 0.1
 #: The multiple of the moving points' peak kinetic energy a default tank holds (the spring's lag).
 PATH_MARGIN = 2.0
-#: How many times along the run a path's speed is sampled for its peak.
+#: How many times along its span a path's speed is sampled for its peak.
 PATH_SAMPLES = 400
 
 
@@ -208,16 +208,14 @@ class Tank:
         return float(min(1.0, max(0.0, self.level / reserve))) if reserve > 0 else 1.0
 
 
-def default_tank(
-    model: pin.Model, q0: np.ndarray, arms: Sequence[Any], horizon: float, by_hand: bool
-) -> TankSpec:
+def default_tank(model: pin.Model, q0: np.ndarray, arms: Sequence[Any], by_hand: bool) -> TankSpec:
     """The default rule (the module's text): the moving targets' kinetic energy and, by hand, 10 cm jumps.
 
     Args:
         model: the system's model.
         q0: its start configuration (nq,).
-        arms: the resolved arms (their tasks' ``moving``, ``rate``, ``jacobian``, ``weight``).
-        horizon: how long the paths are sampled for their peak speed [s] (the run's duration).
+        arms: the resolved arms (their tasks' ``moving``, ``path``, ``rate``, ``jacobian``,
+            ``weight``); each arm's paths are sampled over their spans for their peak speed.
         by_hand: a session whose targets are moved by hand (the step API, the live page).
 
     """
@@ -226,7 +224,6 @@ def default_tank(
     pin.framesForwardKinematics(model, data, q0)
     mass = pin.crba(model, data, q0)
     inverse = np.linalg.inv(np.triu(mass) + np.triu(mass, 1).T)
-    times = np.linspace(0.0, horizon, PATH_SAMPLES)
     level = 0.0
     for arm in arms:
         if by_hand:
@@ -236,6 +233,8 @@ def default_tank(
         moving = [t for t in arm.tasks if t.moving]
         if not moving:
             continue
+        spans = np.array([t.path.span for t in moving])
+        times = np.linspace(spans[:, 0].min(), spans[:, 1].max(), PATH_SAMPLES)
         jacobian = np.vstack([t.jacobian(model, data) for t in moving])
         inertia = np.linalg.pinv(jacobian @ inverse @ jacobian.T, rcond=1e-9)  # Lambda of its rows
         rates = np.array([np.concatenate([t.rate(model, data, float(s)) for t in moving]) for s in times])

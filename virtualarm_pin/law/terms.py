@@ -128,6 +128,8 @@ class Build:
         options: the keywords of ``VirtualArmSystem.build`` that the kinds take (``limits``, ...).
         q0: the start configuration (nq,); lam: the multiplier there.
         terms: each arm's terms built so far (its tasks, its use of Q, the kinds built before).
+        tank: the energy tank's T(0) [J] (:mod:`~virtualarm_pin.law.tank`): a run may raise H
+            to H(0) + T(0), and a guarantee resting on H holds for that.
 
     """
 
@@ -140,6 +142,7 @@ class Build:
     q0: np.ndarray
     lam: float
     terms: tuple[tuple[Term, ...], ...] = ()
+    tank: float = 0.0
 
 
 @dataclass

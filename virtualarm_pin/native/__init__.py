@@ -221,7 +221,7 @@ def _sim_spec(system: VirtualArmSystem, config: SimConfig) -> Any:
     spec.dt, spec.duration, spec.steps = config.dt, config.duration, config.steps
     spec.record_every = config.record_every
     spec.plant_gravity = system.gravity_compensation == "plant"
-    tank = system.tank_spec(config.duration, by_hand=False)  # the run's energy tank (law/tank.py)
+    tank = system.tank_spec()  # the run's energy tank (law/tank.py)
     spec.tank_initial, spec.tank_cap = tank.initial, tank.cap
     return spec
 

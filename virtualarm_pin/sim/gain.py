@@ -70,7 +70,7 @@ def fit_gain(system: VirtualArmSystem, dt: float, integrator: str = "semi_implic
         lo, hi = (mid, hi) if ok(float(np.exp(mid))) else (lo, mid)
     fitted = float(np.exp(lo))
     config = dataclasses.replace(chosen, gain=fitted, clearance=None)
-    bound = clearance_bound(config, H0 + fitted * energy_slope)
+    bound = clearance_bound(config, H0 + fitted * energy_slope + system.tank_spec().initial)  # H(0) + T(0)
     avoidance.config, avoidance.capped = config, (dt, fitted, bound)
     asked = f"{clearance:g} m" if clearance is not None else "no clearance"
     warnings.warn(

@@ -133,7 +133,7 @@ def predicted(system: VirtualArmSystem, config: SimConfig) -> dict[str, Any]:
     known only once run) and the step check at the start posture: where dt lets H rise there, the
     run is expected to measure it, and the stiffest term is named.
     """
-    spec = system.tank_spec(config.duration, by_hand=False)
+    spec = system.tank_spec()
     out = _certificate(system, {"tank_initial_J": spec.initial} if spec.cap > 0 else {})
     if spec.cap > 0:
         out["tank"] = spec.describe() + (" (the scenario's)" if spec.given else " (the default rule's)")

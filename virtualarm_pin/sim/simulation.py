@@ -79,9 +79,7 @@ def _loop_or_controller(system: VirtualArmSystem, config: SimConfig) -> tuple[An
         from virtualarm_pin.plants import mujoco as mujoco_plant
 
         mujoco_plant.load_mujoco()  # a clear error before anything else when it is missing
-        ctrl = Controller(
-            system, backend=config.backend, tank=system.tank_spec(config.duration, by_hand=False)
-        )
+        ctrl = Controller(system, backend=config.backend, tank=system.tank_spec())
         return None, ctrl, ctrl.backend_reason
     loop, why_python = _native_loop(system, config)
     return loop, None, why_python
@@ -204,7 +202,7 @@ def _run(
             return loop.run(system.q0, recorder.arrays, progress, report_every, torques)
         finally:
             watch.start, watch.max_rise, watch.cumulative, watch.worst_step, watch.worst_q = loop.rises
-            tank = system.tank_spec(config.duration, by_hand=False)
+            tank = system.tank_spec()
             if tank.cap > 0:
                 watch.tank, (watch.tank_lowest, watch.tank_lowest_step) = tank, loop.tank_low
     return _python_loop(system, config, recorder, progress, report_every, torques, watch, actuators)
@@ -333,7 +331,7 @@ class _Reference:
         self.alive = np.ones(system.n_arms, dtype=bool)
         self.plant_gravity = system.gravity_compensation == "plant"  # the plant adds g(theta) to tau
         self.step, self.new_step = 0, True
-        self.tank = system.tank(config.duration, by_hand=False)
+        self.tank = system.tank()
         self.clock = TargetClock(self.tank, config.dt)
         self.out: ControlOutput | None = None
         self.lam = 0.0

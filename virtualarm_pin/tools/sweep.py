@@ -244,6 +244,8 @@ def run_variant(
             certified=summary.certified,
             not_certified_because="; ".join(summary.not_certified_because),
             H_worst_step_t=result.meta.get("H_worst_step_t") or float("nan"),
+            tank_lowest_J=summary.tank[1] if summary.tank is not None else float("nan"),
+            tank_clock_lag_s=summary.tank[2] if summary.tank is not None else float("nan"),
             beyond_limits=sum(summary.beyond_limits.values()),
             clamped_steps=sum(e + r for e, r in summary.clamped.values()),
             tracking_rms=max((rms for rms, _ in summary.tracking.values()), default=float("nan")),
