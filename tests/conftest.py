@@ -22,6 +22,16 @@ ROBOTS = {
     "ur5": ("erd:ur5", None),
 }
 
+#: The Panda of the scenario tests, hand at its tip, from the examples' start posture (TOML).
+PANDA_SCENARIO = """
+[robot]
+urdf = "erd:panda"
+tip = "panda_hand"
+
+[initial]
+q = [0.0, -0.5, 0.0, -2.0, 0.0, 1.6, 0.8]
+"""
+
 
 @functools.cache
 def robot(name: str) -> Robot:

@@ -14,7 +14,7 @@ import warnings
 import numpy as np
 import pinocchio as pin
 import pytest
-from conftest import close, runs_agree
+from conftest import PANDA_SCENARIO, close, runs_agree
 
 from virtualarm_pin import native
 from virtualarm_pin.cli import main
@@ -240,12 +240,8 @@ def test_the_limiter_clamps_stages_about_their_steps_reference():
 def write(tmp_path, limits: str) -> str:
     path = tmp_path / "limits.toml"
     path.write_text(
-        f"""
-[robot]
-urdf = "erd:panda"
-tip = "panda_hand"
-[initial]
-q = [0.0, -0.5, 0.0, -2.0, 0.0, 1.6, 0.8]
+        PANDA_SCENARIO
+        + f"""
 [[arms]]
 at = "panda_hand"
 target = [0.4, 0.3, 0.5]

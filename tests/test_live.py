@@ -15,6 +15,7 @@ import time
 import numpy as np
 import pinocchio as pin
 import pytest
+from conftest import PANDA_SCENARIO
 
 from virtualarm_pin.cli import main
 from virtualarm_pin.io.result import Result
@@ -35,14 +36,9 @@ WIDTH, HEIGHT = 640, 480
 #: visual meshes; ~25 ms for its collision bodies). The loop sleeps between steps (the browser needs
 #: the cores) and the page is redrawn a few times a second.
 LIGHT = {"spin": False, "fps": 5, "geometry": "collision", "announce": lambda line: None}
-PANDA = """
-[robot]
-urdf = "erd:panda"
-tip = "panda_hand"
-
-[initial]
-q = [0.0, -0.5, 0.0, -2.0, 0.0, 1.6, 0.8]
-
+PANDA = (
+    PANDA_SCENARIO
+    + """
 [[arms]]
 name = "elbow"
 at = "joint:panda_joint4"
@@ -57,6 +53,7 @@ target = "initial"
 stiffness = 300.0
 damping = { ratio = 1.0 }
 """
+)
 BALL = """
 [[obstacles]]
 name = "ball"

@@ -21,7 +21,7 @@ from conftest import system_for as shared_system_for
 
 from virtualarm_pin import config, native
 from virtualarm_pin.exceptions import ParameterError, SimulationDiverged
-from virtualarm_pin.io.record import FIELDS
+from virtualarm_pin.io.record import FIELDS, TANK_FIELDS
 from virtualarm_pin.law.damping import DAMPINGS
 from virtualarm_pin.law.multiplier import Multiplier
 from virtualarm_pin.law.paths import PATHS
@@ -185,7 +185,9 @@ def test_compiled_run_equals_the_python_run(name, potential, integrator, times_g
     python, compiled = runs["python"], runs["native"]
     assert compiled.meta["backend"] == "native" and python.meta["backend"] == "python"
     optional = {f.name for f in KIND_FIELDS.values() if not f.always}  # only where their kind is on
-    assert set(python.arrays) == set(compiled.arrays) == {f.name for f in FIELDS} - optional
+    assert (
+        set(python.arrays) == set(compiled.arrays) == {f.name for f in FIELDS} - optional - set(TANK_FIELDS)
+    )
     for key, want in python.arrays.items():
         got = compiled.arrays[key]
         assert got.shape == want.shape, key

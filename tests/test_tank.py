@@ -5,7 +5,7 @@ from __future__ import annotations
 import numpy as np
 import pinocchio as pin
 import pytest
-from conftest import close
+from conftest import PANDA_SCENARIO, close
 
 from virtualarm_pin import native
 from virtualarm_pin.cli import main
@@ -14,14 +14,9 @@ from virtualarm_pin.law.tank import FADE, LEAD, RESERVE, Tank, TankSpec, checked
 from virtualarm_pin.scenario import Scenario
 
 BACKENDS = ["native", "python"] if native.available() else ["python"]
-HAND = """
-[robot]
-urdf = "erd:panda"
-tip = "panda_hand"
-
-[initial]
-q = [0.0, -0.5, 0.0, -2.0, 0.0, 1.6, 0.8]
-
+HAND = (
+    PANDA_SCENARIO
+    + """
 [[arms]]
 name = "hand"
 at = "panda_hand"
@@ -29,6 +24,7 @@ target = "initial"
 stiffness = 500.0
 damping = 2.0
 """
+)
 CIRCLE = "examples/panda_circle.toml"
 
 

@@ -53,6 +53,8 @@ ENERGY: tuple[Field, ...] = (
         contract=False,
     ),
 )
+#: The arrays a result keeps only where an energy tank ran (law/tank.py).
+TANK_FIELDS = ("tank", "clock")
 #: Every recorded array: the state, the tasks' fields, the energies, the other kinds' fields
 #: (each once: kinds may share a field, as the relative task the point task's X_target).
 FIELDS: tuple[Field, ...] = (

@@ -16,7 +16,7 @@ from typing import Any
 import numpy as np
 
 from virtualarm_pin.config import SimConfig
-from virtualarm_pin.io.record import EnergyWatch
+from virtualarm_pin.io.record import TANK_FIELDS, EnergyWatch
 from virtualarm_pin.io.result import Result
 from virtualarm_pin.law.subsystem import REPORTS, TERM_KINDS
 from virtualarm_pin.sim.stability import RISE_TOLERANCE, check_step, stiffest_term
@@ -52,8 +52,8 @@ def recorded_result(
         info.pop("certified_from_s")
         info["not_certified_because"] = [*info["not_certified_because"], late]
     if watch.tank is None:  # no tank ran: no level to keep, the clock is t
-        arrays.pop("tank", None)
-        arrays.pop("clock", None)
+        for name in TANK_FIELDS:
+            arrays.pop(name, None)
     elif len(arrays["t"]):
         info["tank_clock_lag_s"] = float(arrays["t"][-1] - arrays["clock"][-1])
     if not_certified and watch.tank is None:  # (with a tank, it paid for what was moved by hand)
