@@ -64,6 +64,8 @@ def test_a_run_whose_H_rises_is_not_certified_and_names_its_worst_step(stiffness
     assert why.startswith(f"H rose {meta['H_step_max_rise']:.3g} x H(0) in one step, at t = ")
     assert 0 < meta["H_worst_step_t"] <= 0.3 and meta["H_worst_step_term"] == "arm 'hand': point"
     assert "the stiffest term there: arm 'hand': point" in why
+    # the ratio's light wrist: no term's check fails there, and the reason says the motion raised H
+    assert ("so no term explains it: the motion does (panda_joint" in why) == (stiffness == 2e4), why
     lines = "\n".join(result.summary().lines())
     assert "H is no certificate of this run: H rose" in lines
 

@@ -46,7 +46,7 @@ def recorded_result(
     info = _run_meta(system, config, status=status, backend=backend, why_python=why_python, wall=wall)
     info |= watch.meta() | clamps
     info |= _certificate(system, info)
-    info |= _measured(system, config, watch, info["certified"])
+    info |= _measured(system, config, watch, info["certified"], arrays=arrays)
     late = _rise_since_arrival(config, arrays, info.get("certified_from_s"))
     if late is not None:  # not certified from the arrival on either
         info.pop("certified_from_s")
@@ -171,14 +171,21 @@ def running(system: VirtualArmSystem, config: SimConfig, watch: EnergyWatch, mov
 
 
 def _measured(
-    system: VirtualArmSystem, config: SimConfig, watch: EnergyWatch, assumed: bool, *, name_term: bool = True
+    system: VirtualArmSystem,
+    config: SimConfig,
+    watch: EnergyWatch,
+    assumed: bool,
+    *,
+    name_term: bool = True,
+    arrays: dict[str, np.ndarray] | None = None,
 ) -> dict[str, Any]:
     """What H measured says of the certificate: the worst step's time, and whether it rose too much.
 
     Where the law's assumptions hold (``assumed``) a single step's rise of H above the tolerance
     (:data:`RISE_TOLERANCE`), or of all its rises together, voids the certificate; the reason
     names the step, the rise and the term stiffest there against the damping (the step check's
-    ratio; ``name_term`` False: not looked for).
+    ratio; ``name_term`` False: not looked for) and, where no term explains it, the fastest
+    joint at the recorded sample nearest (from ``arrays``).
     """
     tolerance = RISE_TOLERANCE
     scale = abs(watch.start) if watch.start else 1.0
@@ -204,8 +211,29 @@ def _measured(
             f"; the stiffest term there: {term}, dt * lambda_max(B^-1 K) = {config.dt * ratio:.3g} "
             "(H can rise beyond 2)"
         )
+        if config.dt * ratio < 2 and arrays is not None:
+            why += _motion(system, config, arrays, watch.worst_step)
     out |= {"certified": False, "not_certified_because": [why]}
     return out
+
+
+def _motion(system: VirtualArmSystem, config: SimConfig, arrays: dict[str, np.ndarray], step: int) -> str:
+    """Words for a rise no term explains: the fastest joint at the recorded sample nearest ``step``.
+
+    The step check linearises at a posture at rest; a joint turning a good part of a radian a step
+    (a light wrist) raises H through the motion's own terms, which it does not describe.
+    """
+    t, v = arrays["t"], arrays["v"]
+    if len(t) == 0:
+        return ""
+    k = int(np.argmin(np.abs(t - step * config.dt)))
+    j = int(np.argmax(np.abs(v[k])))
+    speed = float(abs(v[k, j]))
+    return (
+        f", so no term explains it: the motion does ({system.robot.joint_names[j]} at {speed:.3g} rad/s, "
+        f"{speed * config.dt:.2g} rad a step, beyond what the check's linearisation at rest describes; "
+        "a shorter dt keeps H from rising)"
+    )
 
 
 def _tank_held(config: SimConfig, watch: EnergyWatch, assumed: bool) -> dict[str, Any]:
