@@ -109,6 +109,19 @@ def test_nodes_with_limits_give_the_in_process_trajectory(tmp_path):
     assert sum(local.meta["clamp_rate_steps"]) > 0
 
 
+def test_nodes_with_an_energy_tank_account_it_as_the_in_process_run(tmp_path):
+    """The plant's loop pays from the tank what the nodes' torques raise H by, as it does in process."""
+    data = scenario(tmp_path, duration=0.5).data
+    data["passivity"] = {"tank": {"initial": 1.0}}
+    path = tmp_path / "tank.toml"
+    path.write_text(Scenario.from_dict(data).to_toml())
+    s = Scenario.load(path)
+    distributed, local = run_distributed(s, s.build()), s.run()
+    assert np.max(np.abs(distributed.arrays["tank"] - local.arrays["tank"])) <= 1e-9
+    assert distributed.meta["certified"] and local.meta["certified_with_tank_J"] == 1.0
+    assert distributed.meta["tank_lowest_J"] == pytest.approx(local.meta["tank_lowest_J"], abs=1e-9)
+
+
 def test_a_node_that_cannot_start_ends_the_wait_at_once(tmp_path):
     from virtualarm_pin.distributed.plant import NodesLost
 
