@@ -25,12 +25,13 @@ Where T stays >= 0 the run is *certified with a tank*: :math:`H(t) \le H(0) + T(
 energy bound that stability and the clearance rest on. A tank that runs dry (T < 0 beyond the
 rise tolerance: something put in more than it held faster than the valve closed) voids it.
 
-Sizing (:func:`default_tank`): the initial level and the cap are the larger of the energy the
-moving targets' fastest motion gives the robot (twice the kinetic energy of each moving point at
-its path's peak speed with the arm's own inertia, :math:`\tfrac12\dot x^{*\top}\Lambda\dot x^*`,
-doubled for the spring's lag) and, for a session that moves targets by hand (the step API and the
-live page), the energy of a 10 cm jump of every arm's position target (:data:`DRAG_REACH`). A run
-whose targets stand still needs none: its certificate is H's own.
+Sizing (:func:`default_tank`): the initial level and the cap are the energy the moving targets'
+fastest motion gives the robot, the kinetic energy :math:`\tfrac12\dot x^{*\top}\Lambda\dot x^*` of
+each moving point at its path's peak speed with the arm's own inertia at the start, doubled for
+the spring's lag (``PATH_MARGIN``); a session that moves targets by hand (the step API and the
+live page) adds the energy of a 10 cm jump of every arm's position target (:data:`DRAG_REACH`).
+A run whose targets stand still needs none: its certificate is H's own. The clearance a gain
+guarantees (:mod:`~virtualarm_pin.law.clearance`) is for H(0) + T(0).
 """
 
 from __future__ import annotations
