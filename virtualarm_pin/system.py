@@ -341,7 +341,7 @@ class VirtualArmSystem:
         )
         parts, resolved = _kinds_built(build, resolved, q_potential)
         _warn_undamped(model, resolved)
-        return cls(
+        system = cls(
             robot=robot,
             model=model,
             arms=tuple(arms),
@@ -355,6 +355,8 @@ class VirtualArmSystem:
             parts=parts,
             passivity=passivity,
         )
+        system.__dict__["_tanks"] = {False: start_tank}  # (tank_spec: the rule's, sized once)
+        return system
 
     @property
     def controller_gravity(self) -> float:
@@ -402,7 +404,10 @@ class VirtualArmSystem:
         """
         if self.passivity is not None:
             return self.passivity
-        return default_tank(self.model, self.q0, self.resolved, by_hand)
+        sized = self.__dict__.setdefault("_tanks", {})  # the rule samples paths: once per system
+        if by_hand not in sized:
+            sized[by_hand] = default_tank(self.model, self.q0, self.resolved, by_hand)
+        return sized[by_hand]
 
     def tank(self, *, by_hand: bool = False) -> Tank | None:
         """A fresh energy tank for a run (:meth:`tank_spec`), or None where it holds nothing."""
