@@ -200,19 +200,16 @@ class EnergyWatch:
             out |= {"tank_lowest_J": self.tank_lowest}
         return out
 
-    def tank_level(self, spec: Any, level: float) -> None:
-        """The tank's level [J] at this step, for a watch that starts when the session is under way.
+    def tank_level(self, tank: Any) -> None:
+        """The energy tank's level at this step (a :class:`~virtualarm_pin.law.tank.Tank`; None: none).
 
-        Its tank (``spec``, a TankSpec) is what it held at the watch's first step (a live
-        recording's: its bound is H at its start plus that).
+        The tank the watch reports is what it held at the watch's first step: a run's T(0), or a
+        live recording's level at its start (its bound is H then plus that).
         """
+        if tank is None:
+            return
         if self.tank is None:
-            self.tank = type(spec)(level, spec.cap, spec.given)
-            self.tank_lowest = level
-        elif level < self.tank_lowest:
-            self.tank_lowest, self.tank_lowest_step = level, self.steps
-
-    def took(self, tank: Any) -> None:
-        """What a run's tank (a :class:`~virtualarm_pin.law.tank.Tank`, or None) held at its lowest."""
-        if tank is not None:
-            self.tank, self.tank_lowest, self.tank_lowest_step = tank.spec, tank.lowest, tank.lowest_step
+            self.tank = type(tank.spec)(tank.level, tank.spec.cap, tank.spec.given)
+            self.tank_lowest = tank.level
+        elif tank.level < self.tank_lowest:
+            self.tank_lowest, self.tank_lowest_step = tank.level, self.steps

@@ -164,11 +164,6 @@ class Tank:
         self.spec = spec
         self.reset()
 
-    @property
-    def on(self) -> bool:
-        """Whether it holds anything (a cap of 0 is no tank)."""
-        return self.spec.cap > 0
-
     def reset(self) -> None:
         """Full again at its initial level; no H seen yet."""
         self.level = self.lowest = self.spec.initial

@@ -232,15 +232,13 @@ class LiveLoop:
         else:
             tau = self.nodes_step(q, v)
         latency = time.perf_counter() - began
-        H, tank = self.ctrl.energy(q, v), self.ctrl.tank
+        H = self.ctrl.energy(q, v)
         self.watch.add(H, q)
-        if tank is not None:  # what it paid for what was moved by hand
-            self.watch.tank_level(tank.spec, tank.level)
+        self.watch.tank_level(self.ctrl.tank)  # what it paid for what was moved by hand
         recording = self.recording
         if recording is not None:
             recording.watch.add(H, q)
-            if tank is not None:
-                recording.watch.tank_level(tank.spec, tank.level)
+            recording.watch.tank_level(self.ctrl.tank)
             if self.step_count % self.config.record_every == 0:
                 recording.add(self.ctrl, self.t, q, v, tau=tau, alive=self._alive())
         self.plant.step(tau)

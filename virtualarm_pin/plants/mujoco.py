@@ -211,7 +211,7 @@ def run(
                 return k, step
             tau = ctrl.step(q, v, dt)  # the state's tau; lambda held over the step, s advanced (Euler)
             watch.add(ctrl.energy(q, v), q)  # H at every step
-            watch.took(ctrl.tank)  # (the controller's tank paid its rise)
+            watch.tank_level(ctrl.tank)  # (the controller's tank paid its rise)
             fed = ctrl.clamp_work > abs(watch.start)  # the rate clamp fed the loop more than H(0)
             if step % every == 0 or step == steps or fed:
                 ctrl.record(recorder, k, step * dt, q, v)

@@ -364,7 +364,7 @@ class _Reference:
         self.watch.add(H, q)
         if self.tank is not None:  # its rise paid from the tank (law/tank.py)
             self.tank.account(H)
-            self.watch.took(self.tank)
+            self.watch.tank_level(self.tank)
         return kinetic
 
     def record(self, k: int, q: np.ndarray, v: np.ndarray, kinetic: float) -> None:
