@@ -8,6 +8,7 @@ there), on both loops and on MuJoCo, and ``info`` expects as much before the run
 
 from __future__ import annotations
 
+import re
 import subprocess
 import sys
 import warnings
@@ -24,7 +25,13 @@ Q0 = [0.0, -0.3, 0.0, -2.0, 0.0, 1.8, 0.8]
 
 
 def panda(
-    stiffness: float, damping, *, plant: str = "pinocchio", backend: str = "auto", target=(0.5, -0.3, 0.3)
+    stiffness: float,
+    damping,
+    *,
+    plant: str = "pinocchio",
+    backend: str = "auto",
+    target=(0.5, -0.3, 0.3),
+    dt: float = 1e-3,
 ) -> Scenario:
     return Scenario.from_dict(
         {
@@ -39,7 +46,7 @@ def panda(
                     "damping": damping,
                 }
             ],
-            "sim": {"duration": 0.3, "dt": 1e-3, "plant": plant, "backend": backend},
+            "sim": {"duration": 0.3, "dt": dt, "plant": plant, "backend": backend},
         }
     )
 
@@ -68,6 +75,40 @@ def test_a_run_whose_H_rises_is_not_certified_and_names_its_worst_step(stiffness
     assert ("so no term explains it: the motion does (panda_joint" in why) == (stiffness == 2e4), why
     lines = "\n".join(result.summary().lines())
     assert "H is no certificate of this run: H rose" in lines
+
+
+def advised_dt(why: str) -> float:
+    found = re.search(r"use dt <= ([0-9.e+-]+) s: one step replayed from the run's fastest states", why)
+    assert found, why
+    return float(found.group(1))
+
+
+@pytest.mark.parametrize("backend", ["python", "native"])
+def test_the_dt_the_motion_asks_for_certifies_the_run(backend):
+    """The ratio's run: no term's check fails, the reason's replayed dt does, and a re-run at it
+    is certified with no step rising."""
+    result = quiet_run(panda(*STIFF[1][:2], backend=backend, target=STIFF[1][2]))
+    dt = advised_dt(result.meta["not_certified_because"][0])
+    assert 1e-4 < dt < 1e-3 / 2
+    again = quiet_run(panda(*STIFF[1][:2], backend=backend, target=STIFF[1][2], dt=dt))
+    assert again.meta["certified"] is True, again.meta["not_certified_because"]
+    assert again.meta["H_step_max_rise"] <= RISE_TOLERANCE
+
+
+def test_a_replayed_step_gives_back_the_recorded_rise_of_H():
+    """One step replayed from sample k - 1 at the run's dt is the run's step k: its H rise is the
+    recorded H[k] - H[k-1] (the worst step's, 1.1 % of H(0)), to rounding."""
+    from virtualarm_pin.sim.replayed_step import _one_step
+
+    scenario = panda(*STIFF[1][:2], backend="python", target=STIFF[1][2])
+    result = quiet_run(scenario)
+    a, system = result.arrays, scenario.build()
+    rise = _one_step(system, "semi_implicit_euler")
+    k = round(result.meta["H_worst_step_t"] / 1e-3)
+    replayed = rise(a["q"][k - 1], a["v"][k - 1], float(a["lam"][k - 1]), float(a["t"][k - 1]), 1e-3)
+    assert replayed == pytest.approx(a["H"][k] - a["H"][k - 1], rel=1e-6)
+    assert replayed > 1e-3 * a["H"][0]
+    assert rise(a["q"][k - 1], a["v"][k - 1], float(a["lam"][k - 1]), float(a["t"][k - 1]), 1e-4) < 0
 
 
 def test_the_same_on_mujoco():

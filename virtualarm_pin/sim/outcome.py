@@ -19,6 +19,7 @@ from virtualarm_pin.config import SimConfig
 from virtualarm_pin.io.record import TANK_FIELDS, EnergyWatch
 from virtualarm_pin.io.result import Result
 from virtualarm_pin.law.subsystem import REPORTS, TERM_KINDS
+from virtualarm_pin.sim.replayed_step import replayed_safe_dt
 from virtualarm_pin.sim.stability import RISE_TOLERANCE, check_step, stiffest_term
 from virtualarm_pin.system import VirtualArmSystem
 
@@ -218,10 +219,13 @@ def _measured(
 
 
 def _motion(system: VirtualArmSystem, config: SimConfig, arrays: dict[str, np.ndarray], step: int) -> str:
-    """Words for a rise no term explains: the fastest joint at the recorded sample nearest ``step``.
+    """Words for a rise no term explains: the fastest joint near ``step``, and the dt the motion needs.
 
-    The step check linearises at a posture at rest; a joint turning a good part of a radian a step
-    (a light wrist) raises H through the motion's own terms, which it does not describe.
+    The fastest joint is that of the recorded sample nearest ``step``; the dt is the one at which
+    one step replayed from the run's fastest states does not raise H. The step check linearises
+    at a posture at rest; a joint turning a good part of a radian a step (a light wrist) raises H
+    through the motion's own terms, which it does not describe; the replayed step does
+    (:mod:`~virtualarm_pin.sim.replayed_step`; MuJoCo's integrator is not replayed).
     """
     t, v = arrays["t"], arrays["v"]
     if len(t) == 0:
@@ -229,10 +233,20 @@ def _motion(system: VirtualArmSystem, config: SimConfig, arrays: dict[str, np.nd
     k = int(np.argmin(np.abs(t - step * config.dt)))
     j = int(np.argmax(np.abs(v[k])))
     speed = float(abs(v[k, j]))
+    safe = (
+        replayed_safe_dt(system, config.integrator, config.dt, arrays, step)
+        if config.plant == "pinocchio"
+        else None
+    )
+    advice = (
+        f"use dt <= {safe:.3g} s: one step replayed from the run's fastest states does not raise H there"
+        if safe is not None
+        else "a shorter dt keeps H from rising"
+    )
     return (
         f", so no term explains it: the motion does ({system.robot.joint_names[j]} at {speed:.3g} rad/s, "
         f"{speed * config.dt:.2g} rad a step, beyond what the check's linearisation at rest describes; "
-        "a shorter dt keeps H from rising)"
+        f"{advice})"
     )
 
 
