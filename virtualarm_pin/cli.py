@@ -343,6 +343,12 @@ def _print_arms(system: VirtualArmSystem, info: dict[str, Any]) -> None:
         )
         if robot.is_tree:
             print(f"    on the chain of {', '.join(arm['chains']) or 'no tip (the base)'}")
+        if "bandwidth" in arm:
+            weights = "; ".join(f"{kind} {_fmt(w)}" for kind, w in arm["bandwidth_weights"].items())
+            print(
+                f"    bandwidth {arm['bandwidth']:g} rad/s: stiffness {weights} (N/m, N m/rad); "
+                f"its modes at the start {_fmt(arm['modes_rad_s'])} rad/s"
+            )
         if arm["damping_ratio"] is not None:
             print(
                 f"    damping ratio {arm['damping_ratio']:g}: B^i at the start, diagonal "

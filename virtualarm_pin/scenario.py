@@ -26,7 +26,7 @@ from virtualarm_pin.law.multiplier import Multiplier
 from virtualarm_pin.law.subsystem import TASKS, TERM_KINDS
 from virtualarm_pin.model.arms import VirtualArm
 from virtualarm_pin.model.robot import Robot, load_robot
-from virtualarm_pin.sim.gain import fit_gain
+from virtualarm_pin.sim.gain import check_springs, fit_gain
 from virtualarm_pin.sim.simulation import Progress, TorqueSource, simulate
 from virtualarm_pin.system import VirtualArmSystem
 
@@ -87,6 +87,7 @@ SCHEMA: dict[str, dict[str, Check]] = {
         "target": (is_target, "a list of numbers, a string or a path table"),
         "axes": (_string, "a string"),
         "stiffness": (is_number_or_numbers, "a number or a list of numbers"),
+        "bandwidth": (is_number, "a number [rad/s]"),
         "damping": (is_damping, "a number, a list of numbers or a table { ratio = … }"),
         "gravity_share": (is_number, "a number"),
         "feedforward": (_boolean, "true or false"),
@@ -115,7 +116,7 @@ SCHEMA: dict[str, dict[str, Check]] = {
     "passivity": {"tank": (_tank, "true, false or a table { initial = J, max = J }")},
 }
 SCHEMA |= {section: keys for kind in TERM_KINDS for section, keys in kind.sections.items()}  # the kinds' own
-REQUIRED = {"arms": ("at", "target", "stiffness", "damping")} | {
+REQUIRED = {"arms": ("at", "target")} | {
     section: keys for kind in TERM_KINDS for section, keys in kind.arrays.items()
 }
 #: The sections that are arrays of tables ([[arms]] and the kinds' own).
@@ -143,6 +144,12 @@ def _check_table(table: Any, section: str, where: str) -> dict[str, Any]:
     for key in REQUIRED.get(section, ()):
         if key not in table:
             raise ScenarioError(where, f"missing required key {key!r}")
+    if section == "arms":  # the gains: a stiffness and a damping, or a bandwidth
+        for key in ("stiffness", "damping") if "bandwidth" not in table else ():
+            if key not in table:
+                raise ScenarioError(where, f"missing required key {key!r} (or give a bandwidth [rad/s])")
+        if "bandwidth" in table and "stiffness" in table:
+            raise ScenarioError(f"{where}.bandwidth", "give a bandwidth or a stiffness, not both")
     return table
 
 
@@ -310,8 +317,9 @@ class Scenario:
                 at=arm["at"],
                 target=arm["target"],
                 axes=arm.get("axes", "xyz"),
-                stiffness=arm["stiffness"],
-                damping=arm["damping"],
+                stiffness=arm.get("stiffness"),
+                damping=arm.get("damping"),
+                bandwidth=arm.get("bandwidth"),
                 gravity_share=arm.get("gravity_share"),
                 feedforward=arm.get("feedforward", True),
                 **{key: arm[key] for kind in TASKS.values() for key in kind.keys if key in arm},
@@ -342,6 +350,7 @@ class Scenario:
                 raise
             raise ParameterError(f"{self.source}: {exc.where}", exc.message) from None
         fit_gain(system, self.sim.dt, self.sim.integrator)  # a chosen gain within what dt allows
+        check_springs(system, self.sim.dt, self.sim.integrator)  # an arm stiffer than dt allows, named
         return system
 
     @property

@@ -20,6 +20,7 @@ from virtualarm_pin.checks import axis_indices, unique
 from virtualarm_pin.controller import Controller
 from virtualarm_pin.exceptions import ParameterError, StabilityWarning
 from virtualarm_pin.law.actuators import Actuators
+from virtualarm_pin.law.bandwidth import with_bandwidth
 from virtualarm_pin.law.brake import VelocityBrake
 from virtualarm_pin.law.clamps import TorqueLimiter
 from virtualarm_pin.law.damping import damping_of
@@ -320,6 +321,7 @@ class VirtualArmSystem:
         multiplier = (multiplier or Multiplier()).checked()
         q_start = _start_posture(robot, q0)
         model, data, frame_ids = _framed(robot, arms, places, q_start)
+        arms = [with_bandwidth(a, model, q_start, f, p) for a, f, p in zip(arms, frame_ids, places)]
         bounds = _plan_bounds(model, limits)
         resolved = _sited(robot, model, data, arms, places, frame_ids, q_start, bounds)
         actual = _actual(model, robot.tip, frame_ids)

@@ -124,7 +124,7 @@ class FlatTask(Task):
             raise ParameterError(f"{where}.{cls.vector}", f"must not be zero, got {vector.tolist()}")
         if arm.approach:
             raise ParameterError(f"{site.place}.approach", f"is for a point target: this one is a {key}")
-        stiffness = as_vector(arm.stiffness, 1)
+        stiffness = as_vector(arm.spring_stiffness, 1)
         weight = positive(stiffness, 1, f"{site.place}.stiffness", "stiffness", "N/m")
         normals = cls.basis(vector / length)
         return cls(

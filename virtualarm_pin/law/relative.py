@@ -137,7 +137,9 @@ class RelativeTask(PointTask):
         elif not (isinstance(offset, (list, tuple)) and len(offset) == 3):
             raise ParameterError(f"{where}.offset", f'must be [x, y, z] [m] or "initial", got {offset!r}')
         size = len(arm.axes)
-        weight = positive(as_vector(arm.stiffness, size), size, f"{site.place}.stiffness", "stiffness", "N/m")
+        weight = positive(
+            as_vector(arm.spring_stiffness, size), size, f"{site.place}.stiffness", "stiffness", "N/m"
+        )
         return cls(
             frame_id=site.frame_id,
             axes=arm.axis_indices,

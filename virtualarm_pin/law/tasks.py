@@ -246,7 +246,9 @@ class PointTask(Task):
             gap = float(np.linalg.norm((target - start)[list(arm.axis_indices)]))
             path, arrival = approach_path(start, target, gap, speed)
         size = len(arm.axes)
-        weight = positive(as_vector(arm.stiffness, size), size, f"{place}.stiffness", "stiffness", "N/m")
+        weight = positive(
+            as_vector(arm.spring_stiffness, size), size, f"{place}.stiffness", "stiffness", "N/m"
+        )
         return cls(
             frame_id=site.frame_id,
             axes=arm.axis_indices,

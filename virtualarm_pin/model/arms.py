@@ -21,6 +21,7 @@ from dataclasses import dataclass
 from typing import Any
 
 from virtualarm_pin.checks import AXES
+from virtualarm_pin.exceptions import ParameterError
 from virtualarm_pin.model.robot import Robot
 
 
@@ -33,10 +34,10 @@ class VirtualArm:
         at: where the virtual end-effector sits (see the module docstring).
         target: world position [m], ``"initial"``, or an ``at`` form.
         axes: controlled world coordinates, a subset of "xyz" in that order.
-        stiffness: W^i, one value per axis or one for all [N/m].
+        stiffness: W^i, one value per axis or one for all [N/m] (None: from ``bandwidth``).
         damping: B^i diagonal, one value per chain joint or one for all [N m s/rad]; or a table
             ``{"ratio": zeta, "floor": f}``: B^i(theta) from that damping ratio
-            (:mod:`virtualarm_pin.law.damping`).
+            (:mod:`virtualarm_pin.law.damping`); None with a bandwidth: a ratio of 1.
         gravity_share: share of the gravity compensation; None: equal shares.
         orientation: target orientation of the arm's frame in the world, a unit quaternion
             (x, y, z, w), or "initial" (hold the start orientation); None: position only. Only
@@ -47,6 +48,9 @@ class VirtualArm:
         approach: ``{"speed": v}`` [m/s] and/or ``{"angular_speed": w}`` [rad/s]: the target is
             reached along a min-jerk path from the start at that peak speed instead of at once
             (a planned target; H certifies the run from its arrival on).
+        bandwidth: omega [rad/s] instead of ``stiffness`` and ``rotational_stiffness``: each
+            axis's stiffness is omega^2 times the point's operational-space inertia there at the
+            start posture (:mod:`virtualarm_pin.law.bandwidth`), the same response on any robot.
 
     A moving target is a path table (docs/scenarios.md) as ``target`` (or ``orientation``):
     ``{"waypoints": [...], "times": [...], "interpolation": "min_jerk"}`` or ``{"circle": {...}}``.
@@ -56,8 +60,8 @@ class VirtualArm:
     name: str
     at: str
     target: str | Sequence[float] | Mapping[str, Any]
-    stiffness: float | Sequence[float]
-    damping: float | Sequence[float] | Mapping[str, float]
+    stiffness: float | Sequence[float] | None = None
+    damping: float | Sequence[float] | Mapping[str, float] | None = None
     axes: str = "xyz"
     gravity_share: float | None = None
     orientation: str | Sequence[float] | Mapping[str, Any] | None = None
@@ -65,6 +69,21 @@ class VirtualArm:
     rotation_axes: str = "xyz"
     feedforward: bool = True
     approach: Mapping[str, float] | None = None
+    bandwidth: float | None = None
+
+    @property
+    def spring_stiffness(self) -> float | Sequence[float]:
+        """Its stiffness [N/m], given or chosen from its bandwidth when the system is built.
+
+        Raises:
+            ParameterError: neither was given.
+
+        """
+        if self.stiffness is None:
+            raise ParameterError(
+                f"{self.name}.stiffness", "missing: give a stiffness [N/m] or a bandwidth [rad/s]"
+            )
+        return self.stiffness
 
     @property
     def axis_indices(self) -> tuple[int, ...]:

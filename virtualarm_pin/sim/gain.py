@@ -1,4 +1,12 @@
-r"""The avoidance's chosen gain fitted to the step: never stiffer than dt allows at the start.
+r"""Gains against the step: the avoidance's chosen gain fitted to dt, the arms' springs checked.
+
+:func:`check_springs`: where the step check rejects dt at the start posture, each arm whose own
+springs are the cause is named when the system is built (``Scenario.build``, a controller's
+first step), with the largest scale of its stiffness that dt allows: its tasks' weights times s,
+the rest as it is, and its damping as its piece makes it of the scaled tasks (a damping ratio's
+grows as sqrt(s), a diagonal's not), bisected on log s.
+
+The avoidance's gain: never stiffer than dt allows at the start.
 
 Where ``[avoidance]`` sets neither gain nor clearance, the gain is the smallest that guarantees
 d0/4 (:func:`~virtualarm_pin.law.clearance.certify`). A body that
@@ -22,13 +30,16 @@ import pinocchio as pin
 from virtualarm_pin.exceptions import StabilityWarning
 from virtualarm_pin.law.clearance import MIN_GAIN, clearance_bound
 from virtualarm_pin.law.clearance_report import guaranteed as in_words
-from virtualarm_pin.sim.stability import check_matrices, stiffness, total_damping
+from virtualarm_pin.law.terms import Kinematics
+from virtualarm_pin.sim.stability import check_matrices, check_step, positive_part, stiffness, total_damping
 
 if TYPE_CHECKING:
     from virtualarm_pin.system import VirtualArmSystem
 
 #: Bisection steps on log(gain) between MIN_GAIN and the gain chosen.
 STEPS = 40
+#: The smallest scale of an arm's stiffness searched: below it, its springs are not the cause.
+MIN_SCALE = 1e-6
 
 
 def shared_avoidance(system: VirtualArmSystem) -> Any:
@@ -88,3 +99,85 @@ def _at(system: VirtualArmSystem, avoidance: Any, config: Any, gain: float) -> t
     lam = system.multiplier.value(system.multiplier.s0)
     energy = system.subsystem_sum().evaluate(system.q0, np.zeros(system.model.nv), lam).energy(0.0, lam)
     return stiffness(system, system.q0), float(energy)
+
+
+def check_springs(system: VirtualArmSystem, dt: float, integrator: str = "semi_implicit_euler") -> list[str]:
+    """Warn of each arm whose springs are stiffer than dt [s] allows at the start; the warnings' texts.
+
+    Each names the arm, its stiffness, the largest scale s of it that passes the step check (the
+    other arms and terms as they are) and that stiffness, or a dt that passes as it is. A system
+    is checked once for a (dt, integrator): ``Scenario.build`` and ``simulate`` both ask.
+    """
+    checked = system.__dict__.setdefault("_springs_checked", {})
+    if (dt, integrator) in checked:
+        return checked[dt, integrator]
+    checked[dt, integrator] = said = _stiff_springs(system, dt, integrator)
+    for text in said:
+        warnings.warn(text, StabilityWarning, stacklevel=3)
+    return said
+
+
+def _stiff_springs(system: VirtualArmSystem, dt: float, integrator: str) -> list[str]:
+    """The texts of :func:`check_springs` (none where the step check passes at the start)."""
+    check = check_step(system, dt, integrator=integrator)
+    if check.ok:
+        return []
+    said = []
+    for index, arm in enumerate(system.resolved):
+        scale = _largest_scale(system, arm, dt, integrator) if arm.tasks else None
+        if scale is None:
+            continue
+        gains = "; ".join(
+            f"{t.kind} {_values(t.weight)} -> {_values(scale * t.weight)} {_unit(t)}" for t in arm.tasks
+        )
+        said.append(
+            f"arm {system.arms[index].name!r}: its stiffness is more than dt = {dt:g} s allows at the start "
+            f"posture ({check.describe()}): at most {scale:.3g} x it ({gains}), "
+            f"or use dt <= {check.safe_dt:.3g} s"
+        )
+    return said
+
+
+def _largest_scale(system: VirtualArmSystem, arm: Any, dt: float, integrator: str) -> float | None:
+    """The largest s <= 1 (three digits) at which the arm's tasks' weights times s pass the step check.
+
+    None where s = 1 passes, or where even MIN_SCALE does not (the rest is too stiff already).
+    """
+    model, q = system.model, system.q0
+    kinematics = Kinematics(model, model.createData(), q)
+    mass = pin.crba(model, kinematics.data, q)
+    mass = np.triu(mass) + np.triu(mass, 1).T
+    lam = system.multiplier.gmax
+    others = [t.curvature(kinematics, lam) for a in system.resolved for t in a.terms if t not in arm.tasks]
+    K_rest = sum((c for c in others if c is not None), np.zeros((model.nv, model.nv)))
+    B_rest = sum((a.damping_at(kinematics) for a in system.resolved if a is not arm), np.zeros_like(K_rest))
+
+    def ok(scale: float) -> bool:
+        tasks = [dataclasses.replace(t, weight=scale * t.weight) for t in arm.tasks]
+        K = K_rest + sum(t.curvature(kinematics, lam) for t in tasks)
+        B = B_rest + arm.damping.matrix(kinematics, arm.frame_id, tasks)
+        return check_matrices(mass, positive_part(K), B, dt, integrator).ok
+
+    if ok(1.0) or not ok(MIN_SCALE):
+        return None
+    lo, hi = np.log(MIN_SCALE), 0.0
+    for _ in range(STEPS):
+        mid = 0.5 * (lo + hi)
+        lo, hi = (mid, hi) if ok(float(np.exp(mid))) else (lo, mid)
+    scale = float(np.exp(lo))
+    digits = 10.0 ** (np.floor(np.log10(scale)) - 2)
+    return float(np.floor(scale / digits) * digits)  # three digits, rounded down: what is said passes
+
+
+def _values(weight: np.ndarray) -> str:
+    """A task's weights in words: one number where they are all one, else the list."""
+    return (
+        f"{weight[0]:.4g}"
+        if np.all(weight == weight[0])
+        else "(" + ", ".join(f"{w:.4g}" for w in weight) + ")"
+    )
+
+
+def _unit(task: Any) -> str:
+    """The unit of a task's weights: N/m on positions, N m/rad on rotations."""
+    return "N m/rad" if task.target_key == "rotation" else "N/m"

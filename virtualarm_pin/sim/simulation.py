@@ -39,7 +39,7 @@ from virtualarm_pin.law.actuators import Actuators
 from virtualarm_pin.law.clamps import TorqueLimiter, counts_meta
 from virtualarm_pin.law.subsystem import ControlOutput
 from virtualarm_pin.law.tank import TargetClock
-from virtualarm_pin.sim.gain import fit_gain
+from virtualarm_pin.sim.gain import check_springs, fit_gain
 from virtualarm_pin.sim.integrators import INTEGRATORS
 from virtualarm_pin.sim.outcome import recorded_result
 from virtualarm_pin.sim.rate_limit import fed_message, limit_of, warn_if_below
@@ -131,8 +131,9 @@ def simulate(
     )
     _check_config(system, config, nodes=torques is not None)
     fit_gain(system, config.dt, config.integrator)  # a chosen gain within what dt allows
+    named = check_springs(system, config.dt, config.integrator)  # an arm stiffer than dt allows
     loop, ctrl, why_python = _loop_or_controller(system, config)
-    _warn_if_unstable(system, config)
+    _warn_if_unstable(system, config, named=bool(named))
     model = system.model
     recorder = Recorder(config.samples, nq=model.nq, m=model.nv, n=system.n_arms)
     watch = EnergyWatch()
@@ -256,10 +257,14 @@ class _Clamp:
         return self.limiter.rate_work if self.limiter is not None else 0.0
 
 
-def _warn_if_unstable(system: VirtualArmSystem, config: SimConfig) -> None:
-    """A StabilityWarning where dt or the torque-rate limit do not suit the loop at the start posture."""
+def _warn_if_unstable(system: VirtualArmSystem, config: SimConfig, *, named: bool = False) -> None:
+    """A StabilityWarning where dt or the torque-rate limit do not suit the loop at the start posture.
+
+    ``named``: an arm's springs were named as the cause already (:func:`check_springs`, which
+    gives the same check and its dt): not said twice.
+    """
     check = check_step(system, config.dt, integrator=config.integrator)
-    if not check.ok:
+    if not check.ok and not named:
         warnings.warn(
             f"dt = {config.dt:g} s is too long for this loop at the start posture: {check.describe()}; "
             f"use dt <= {check.safe_dt:.3g} s",

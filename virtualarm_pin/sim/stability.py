@@ -136,6 +136,11 @@ def stiffness(system: VirtualArmSystem, q: np.ndarray) -> np.ndarray:
             curvature = term.curvature(kinematics, lam)
             if curvature is not None:
                 K += curvature
+    return positive_part(K)
+
+
+def positive_part(K: np.ndarray) -> np.ndarray:
+    """The positive semi-definite part of K's symmetric part (nv, nv)."""
     values, vectors = np.linalg.eigh(0.5 * (K + K.T))
     return (vectors * np.maximum(values, 0.0)) @ vectors.T
 
@@ -212,8 +217,7 @@ def stiffest_term(system: VirtualArmSystem, q: np.ndarray) -> tuple[str, float]:
             curvature = term.curvature(kinematics, system.multiplier.gmax)
             if curvature is None:
                 continue
-            values, vectors = np.linalg.eigh(0.5 * (curvature + curvature.T))
-            ratio = _damped_stiffness((vectors * np.maximum(values, 0.0)) @ vectors.T, damping)
+            ratio = _damped_stiffness(positive_part(curvature), damping)
             if ratio > best[1]:
                 best = (f"arm {arm.name!r}: {term.kind}", ratio)
     return best

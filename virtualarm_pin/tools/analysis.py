@@ -26,6 +26,7 @@ import pinocchio as pin
 
 import virtualarm_pin.native as native
 from virtualarm_pin.config import SimConfig
+from virtualarm_pin.law.bandwidth import modes
 from virtualarm_pin.law.subsystem import REPORTS
 from virtualarm_pin.law.terms import Kinematics
 from virtualarm_pin.sim.outcome import predicted
@@ -227,6 +228,7 @@ def _arms(system: VirtualArmSystem) -> list[dict[str, Any]]:
                 "target": _target(resolved.task_for("position"), model, data),
                 "stiffness": _stiffness(resolved.task_for("position")),
                 "gravity_share": resolved.gravity_share,
+                **_bandwidth(arm, system, resolved),
                 "damping": np.diag(damping).tolist(),  # its diagonal; with a ratio, B^i(q0) is full
                 **resolved.damping.describe(),
             }
@@ -285,6 +287,17 @@ def faults(result) -> list[Fault]:
 def _target(task: Any, model: pin.Model, data: pin.Data) -> list[float] | None:
     """An arm's position target at the start [m] (None: it has no position task)."""
     return None if task is None else np.asarray(task.goal(model, data, 0.0)).tolist()
+
+
+def _bandwidth(arm: Any, system: VirtualArmSystem, resolved: Any) -> dict[str, Any]:
+    """Where the arm's gains come from its bandwidth [rad/s]: it, each task's chosen weights, the modes."""
+    if arm.bandwidth is None:
+        return {}
+    return {
+        "bandwidth": arm.bandwidth,
+        "bandwidth_weights": {task.kind: task.weight.tolist() for task in resolved.tasks},
+        "modes_rad_s": [round(w, 4) for w in modes(arm, system.model, system.q0, resolved.frame_id)],
+    }
 
 
 def _stiffness(task: Any) -> list[float] | None:

@@ -1,0 +1,128 @@
+r"""One bandwidth for any arm: an arm's gains from ``bandwidth = omega`` [rad/s].
+
+An arm's spring pulls its point with W (N/m) against the point's operational-space inertia
+
+.. math::
+    \Lambda = (J M^{-1} J^\top)^{-1}
+
+(J the rows the arm controls at the start posture: its position axes, and its rotation axes
+where it holds an orientation; M the mass matrix), so one stiffness gives a light wrist and a
+heavy hand very different speeds. With ``bandwidth = omega`` the arm's stiffness along each of
+its axes is
+
+.. math::
+    W_a = \omega^2 \Lambda_{aa} \quad [\mathrm{N/m}], \qquad
+    K_r = \omega^2 \Lambda_{rr} \quad [\mathrm{N\,m/rad}]
+
+(the diagonal of Lambda at the start posture, in world axes: where Lambda is diagonal every mode
+of the spring is at omega exactly; its off-diagonal coupling spreads them, which ``info``
+reports as ``modes_rad_s``), and its damping a damping ratio (``damping = { ratio = 1 }`` unless
+the arm gives one). The gains are chosen once, at the start posture, and held: a stiffness that
+followed Lambda along the motion would put energy in (a stiffness change is paid from the energy
+tank, :mod:`.tank`), so the bandwidth is the start's; as the posture changes the modes drift with
+Lambda (``info`` gives them at the start only).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from collections.abc import Mapping
+from typing import TYPE_CHECKING
+
+import numpy as np
+import pinocchio as pin
+
+from virtualarm_pin.checks import AXES
+from virtualarm_pin.exceptions import ParameterError
+from virtualarm_pin.law.paths import is_path_table
+
+if TYPE_CHECKING:
+    from virtualarm_pin.model.arms import VirtualArm
+
+LWA = pin.ReferenceFrame.LOCAL_WORLD_ALIGNED
+#: The damping of an arm that gives a bandwidth and no damping.
+DEFAULT_DAMPING = {"ratio": 1.0}
+#: J M^-1 J^T's eigenvalues below this part of its largest count as singular (Lambda capped there).
+SINGULAR = 1e-6
+
+
+def _rows(arm: VirtualArm) -> list[int]:
+    """The rows of the frame's (6, nv) Jacobian the arm controls: position axes, then rotation axes."""
+    rows = list(arm.axis_indices)
+    if arm.orientation is not None:
+        rows += [3 + AXES.index(a) for a in arm.rotation_axes]
+    return rows
+
+
+def operational_inertia(model: pin.Model, q: np.ndarray, frame_id: int, rows: list[int]) -> np.ndarray:
+    """Lambda = (J M^-1 J^T)^-1 (k, k) [kg, kg m^2] of ``rows`` of the frame's world-aligned Jacobian at q.
+
+    Near a singular posture J M^-1 J^T's small eigenvalues are held at SINGULAR x its largest, so
+    Lambda stays finite (its largest entries are then the posture's, not infinite).
+    """
+    data = model.createData()
+    jacobian = pin.computeFrameJacobian(model, data, q, frame_id, LWA)[rows]
+    mass = pin.crba(model, data, q)
+    mass = np.triu(mass) + np.triu(mass, 1).T
+    mobility = jacobian @ np.linalg.solve(mass, jacobian.T)
+    values, vectors = np.linalg.eigh(0.5 * (mobility + mobility.T))
+    values = np.maximum(values, SINGULAR * max(float(values[-1]), np.finfo(float).tiny))
+    return (vectors / values) @ vectors.T
+
+
+def with_bandwidth(arm: VirtualArm, model: pin.Model, q: np.ndarray, frame_id: int, place: str) -> VirtualArm:
+    """The arm with its stiffness (and rotational stiffness, and damping) from its bandwidth.
+
+    An arm without ``bandwidth`` is returned as it is (its ``stiffness`` required then).
+
+    Raises:
+        ParameterError: a bandwidth that is not a positive number, given with a stiffness, or on
+            an arm whose target is no point (a plane, a line, a relative target: give their
+            stiffness); an arm with neither.
+
+    """
+    if arm.bandwidth is None:
+        for key in ("stiffness", "damping"):
+            if getattr(arm, key) is None:
+                raise ParameterError(f"{place}.{key}", f"missing: give a {key}, or a bandwidth [rad/s]")
+        return arm
+    omega = arm.bandwidth
+    if not isinstance(omega, (int, float)) or isinstance(omega, bool) or not 0 < omega < np.inf:
+        raise ParameterError(f"{place}.bandwidth", f"must be a positive finite number [rad/s], got {omega!r}")
+    if arm.stiffness is not None:
+        raise ParameterError(f"{place}.bandwidth", "give a bandwidth or a stiffness, not both")
+    if isinstance(arm.target, Mapping) and not is_path_table(arm.target):
+        raise ParameterError(
+            f"{place}.bandwidth",
+            "only for a point target (a position, a path; with or without an orientation): "
+            "give a plane's, a line's or a relative target's stiffness [N/m]",
+        )
+    rows = _rows(arm)
+    diagonal = omega**2 * np.diag(operational_inertia(model, q, frame_id, rows))
+    position, rotation = diagonal[: len(arm.axes)], diagonal[len(arm.axes) :]
+    return dataclasses.replace(
+        arm,
+        stiffness=position.tolist(),
+        rotational_stiffness=rotation.tolist() if rotation.size else arm.rotational_stiffness,
+        damping=DEFAULT_DAMPING if arm.damping is None else arm.damping,
+    )
+
+
+def modes(arm: VirtualArm, model: pin.Model, q: np.ndarray, frame_id: int) -> list[float]:
+    """The arm's spring modes at q [rad/s], slowest first: sqrt(eig(W^1/2 J M^-1 J^T W^1/2)).
+
+    With gains from a bandwidth they are at the bandwidth where Lambda is diagonal.
+    """
+    rows = _rows(arm)
+    weights = np.concatenate(
+        [np.broadcast_to(np.asarray(arm.stiffness, dtype=float), (len(arm.axes),))]
+        + (
+            [np.broadcast_to(np.asarray(arm.rotational_stiffness, dtype=float), (len(arm.rotation_axes),))]
+            if arm.orientation is not None
+            else []
+        )
+    )
+    mobility = np.linalg.inv(operational_inertia(model, q, frame_id, rows))
+    root = np.sqrt(weights)
+    values = np.linalg.eigvalsh(root[:, None] * mobility * root[None, :])
+    return np.sqrt(np.maximum(values, 0.0)).tolist()
