@@ -47,10 +47,21 @@ from virtualarm_pin import VirtualArm, VirtualArmSystem, load_robot
 from virtualarm_pin.law.limits import LimitsConfig
 from virtualarm_pin.law.paths import Fixed, parse_path
 
-Q0 = [0.0, -0.3, 0.0, -2.0, 0.0, 1.8, 0.8]
+Q0 = [0.0, -0.3, 0.0, -2.0, 0.0, 1.8, 0.8]  # the start posture (the Panda's; --robot sets it)
 DT = 1e-3  # [s]
 STIFFNESS = 1200.0  # [N/m]: the hand's spring, about 20 rad/s on the Panda's hand
-KP = 400.0  # [1/s^2]: OSC's gain, (20 rad/s)^2
+BANDWIDTH = 20.0  # [rad/s]: every controller's (--bandwidth): OSC's kp = BANDWIDTH^2, our bandwidth
+PANDA = "erd:panda"
+ROBOT = PANDA  # --robot: an example-robot-data name or a URDF path
+#: Start postures away from the singular ones, by robot (another robot: --q0, or its ranges' middle).
+START = {
+    PANDA: Q0,
+    "erd:ur5": [0.0, -1.2, 1.6, -1.8, -1.6, 0.0],
+    "erd:xarm7": [0.0, 0.3, 0.0, 0.9, 0.0, 0.6, 0.0],
+    "erd:z1": [0.0, 1.2, -1.2, 0.0, 0.0, 0.0],
+}
+#: Their hands, where the robot's own tip is not the hand.
+TIPS = {PANDA: "panda_hand", "erd:ur5": "tool0", "erd:xarm7": "link7", "erd:z1": "link06"}
 JOINT_DAMPING = [16.4, 16.4, 13.1, 13.1, 4.1, 3.3, 1.6]  # [N m s/rad]: the circle example's, scaled
 LWA = pin.ReferenceFrame.LOCAL_WORLD_ALIGNED
 Controller = Callable[[np.ndarray, np.ndarray, float], np.ndarray]
@@ -107,24 +118,36 @@ def virtual_arms(
     approach: dict[str, float] | None = None,
     damping: Any = None,
     feedforward: bool = True,
+    bandwidth: float | None = None,
 ) -> Controller:
-    """This library's law through the step API (a path target with its feedforward)."""
+    """This library's law through the step API (a path target with its feedforward).
+
+    ``bandwidth`` [rad/s]: the arm's gains from it (``bandwidth = omega``, a damping ratio of 1
+    unless ``damping`` says), on any robot; else the Panda's hand-tuned 1200 N/m and 60 N m/rad.
+    """
     moving = isinstance(target.spec, dict) and feedforward
     orientation = None
     if target.rotation is not None:
         orientation = pin.Quaternion(target.rotation).coeffs().tolist()
     if approach is not None and orientation is not None:
         approach = {**approach, "angular_speed": 1.0}
+    gains: dict[str, Any] = (
+        {"bandwidth": bandwidth, "damping": damping}
+        if bandwidth is not None
+        else {
+            "stiffness": STIFFNESS,
+            "damping": JOINT_DAMPING if damping is None else damping,
+            "rotational_stiffness": ROTATIONAL_STIFFNESS,
+        }
+    )
     arm = VirtualArm(
         "hand",
-        at="panda_hand",
+        at=robot.tip,
         target=target.spec,
-        stiffness=STIFFNESS,
-        damping=JOINT_DAMPING if damping is None else damping,
         feedforward=moving,
         approach=None if moving else approach,
         orientation=orientation,
-        rotational_stiffness=ROTATIONAL_STIFFNESS,
+        **gains,
     )
     limits = LimitsConfig(joints=True, velocity=True) if LIMITS else None
     with warnings.catch_warnings():
@@ -138,8 +161,9 @@ def osc(robot, target: Target) -> Controller:
     """Operational space control (position) with the target's acceleration and velocity fed
     forward, and a posture PD in the null space."""
     model, data = robot.model, robot.model.createData()
-    frame = model.getFrameId("panda_hand")
-    kd, null_kp = 2.0 * math.sqrt(KP), 10.0
+    frame = model.getFrameId(robot.tip)
+    kp = BANDWIDTH**2
+    kd, null_kp = 2.0 * BANDWIDTH, 10.0
     posture = np.array(Q0)
 
     def control(q: np.ndarray, v: np.ndarray, t: float) -> np.ndarray:
@@ -148,11 +172,11 @@ def osc(robot, target: Target) -> Controller:
         M = pin.crba(model, data, q)
         M = np.triu(M) + np.triu(M, 1).T
         Minv = np.linalg.inv(M)
-        wanted = acceleration + KP * (goal - x) + kd * (rate - J @ v)
+        wanted = acceleration + kp * (goal - x) + kd * (rate - J @ v)
         if target.rotation is not None:  # the pose: the hand's angular rows too
             angular = pin.getFrameJacobian(model, data, frame, LWA)[3:]
             error = -pin.log3(data.oMf[frame].rotation @ target.rotation.T)
-            wanted = np.concatenate([wanted, KP * error - kd * angular @ v])
+            wanted = np.concatenate([wanted, kp * error - kd * angular @ v])
             J = np.vstack([J, angular])
         Lambda = np.linalg.pinv(J @ Minv @ J.T)
         force = Lambda @ wanted
@@ -165,17 +189,32 @@ def osc(robot, target: Target) -> Controller:
 
 
 def jt_pd(robot, target: Target) -> Controller:
-    """Plain Jacobian-transpose PD (on the error and its rate) with gravity compensation."""
+    """Plain Jacobian-transpose PD (on the error and its rate) with gravity compensation.
+
+    On the Panda the hand-tuned 1200 N/m and 70 N s/m; elsewhere K = omega^2 m and D = 2 omega m,
+    m the mean of the hand's operational inertia's diagonal at the start [kg].
+    """
     model, data = robot.model, robot.model.createData()
-    frame = model.getFrameId("panda_hand")
+    frame = model.getFrameId(robot.tip)
+    stiffness, damping = (STIFFNESS, 70.0) if ROBOT == PANDA else _bandwidth_gains(robot, frame)
 
     def control(q: np.ndarray, v: np.ndarray, t: float) -> np.ndarray:
         x, J = hand_jacobian(model, data, frame, q)
         goal, rate, _ = target.at(t)
-        spring = STIFFNESS * (goal - x) + 70.0 * (rate - J @ v)
+        spring = stiffness * (goal - x) + damping * (rate - J @ v)
         return J.T @ spring + pin.computeGeneralizedGravity(model, data, q)
 
     return control
+
+
+def _bandwidth_gains(robot, frame: int) -> tuple[float, float]:
+    """(omega^2 m [N/m], 2 omega m [N s/m]), m the mean diagonal of the hand's Lambda at Q0 [kg]."""
+    model, data = robot.model, robot.model.createData()
+    _, J = hand_jacobian(model, data, frame, np.array(Q0))
+    M = pin.crba(model, data, np.array(Q0))
+    M = np.triu(M) + np.triu(M, 1).T
+    mass = float(np.mean(np.diag(np.linalg.inv(J @ np.linalg.solve(M, J.T)))))
+    return BANDWIDTH**2 * mass, 2.0 * BANDWIDTH * mass
 
 
 def virtual_arms_approaching(robot, target: Target) -> Controller:
@@ -233,7 +272,7 @@ def pink_pd(robot, target: Target) -> Controller:
     model = robot.model
     configuration = pink.Configuration(model, model.createData(), np.array(Q0))
     frame = FrameTask(
-        "panda_hand",
+        robot.tip,
         position_cost=1.0,
         orientation_cost=0.0 if target.rotation is None else 0.5,
         gain=IK_GAIN,
@@ -263,13 +302,13 @@ def mujoco_twin(robot) -> Any:
     lower, upper = robot.limits()
     for j, name in enumerate(model.names[1:]):
         text = text.replace(f'<joint name="{name}"', f'<joint name="{name}" range="{lower[j]} {upper[j]}"', 1)
-    frame = model.frames[model.getFrameId("panda_hand")]
+    frame = model.frames[model.getFrameId(robot.tip)]
     body = f'<body name="{model.names[frame.parentJoint]}"'
     head, tail = text.split(body, 1)
     tag_end = tail.index(">") + 1
     quat = pin.Quaternion(frame.placement.rotation)
     site = (
-        f'<site name="panda_hand" pos="{" ".join(map(str, frame.placement.translation))}" '
+        f'<site name="{robot.tip}" pos="{" ".join(map(str, frame.placement.translation))}" '
         f'quat="{quat.w} {quat.x} {quat.y} {quat.z}"/>'
     )
     return mujoco.MjModel.from_xml_string(head + body + tail[:tag_end] + site + tail[tag_end:])
@@ -284,7 +323,7 @@ def mink_pd(robot, target: Target) -> Controller:
     configuration = mink.Configuration(twin)
     configuration.update(np.array(Q0))
     frame = mink.FrameTask(
-        "panda_hand",
+        robot.tip,
         "site",
         position_cost=1.0,
         orientation_cost=0.0 if target.rotation is None else 0.5,
@@ -313,7 +352,19 @@ def virtual_arms_ratio_planned(robot, target: Target) -> Controller:
     return virtual_arms(robot, target, {"speed": 0.5, "plan": "joints"}, damping={"ratio": 1.0})
 
 
+def virtual_arms_bandwidth(robot, target: Target) -> Controller:
+    """One bandwidth (``bandwidth = 20``): the gains from the hand's operational inertia, ratio 1."""
+    return virtual_arms(robot, target, bandwidth=BANDWIDTH)
+
+
+def virtual_arms_bandwidth_planned(robot, target: Target) -> Controller:
+    """One bandwidth, the approach planned through the joints (``plan = "joints"``)."""
+    return virtual_arms(robot, target, {"speed": 0.5, "plan": "joints"}, bandwidth=BANDWIDTH)
+
+
 CONTROLLERS = {
+    "virtual-arms-bandwidth": virtual_arms_bandwidth,
+    "virtual-arms-bandwidth-approach-plan": virtual_arms_bandwidth_planned,
     "virtual-arms": virtual_arms,
     "virtual-arms-approach": virtual_arms_approaching,
     "virtual-arms-ratio": virtual_arms_ratio,
@@ -326,8 +377,14 @@ CONTROLLERS = {
 }
 #: The controllers that need a package this project does not depend on.
 OPTIONAL = {"pink": "pink", "mink": "mink"}
+#: Our variants with the Panda's hand-tuned gains (1200 N/m, 60 N m/rad; the diagonal damping's
+#: seven values): on another robot only the bandwidth's run.
+PANDA_TUNED = [n for n in CONTROLLERS if n.startswith("virtual-arms") and "bandwidth" not in n]
 #: How long each position run lasts [s]: an approach spends its first second or so on the way.
-POSITION_S = {f"virtual-arms-{v}": 6.0 for v in ("approach", "ratio-approach", "ratio-approach-plan")}
+POSITION_S = {
+    f"virtual-arms-{v}": 6.0
+    for v in ("approach", "ratio-approach", "ratio-approach-plan", "bandwidth-approach-plan")
+}
 
 
 def run(
@@ -336,7 +393,7 @@ def run(
     """One run on the plant: the hand's error (T,) [m], |tau| peak per step (T,), speed (T,), and
     the farthest past a position limit [rad] and the largest |v_j| / its velocity limit [-]."""
     model, data = robot.model, robot.model.createData()
-    frame = model.getFrameId("panda_hand")
+    frame = model.getFrameId(robot.tip)
     control = make(robot, target)
     q, v = np.array(Q0), np.zeros(model.nv)
     steps = round(duration / DT)
@@ -367,7 +424,7 @@ def run(
 def targets(robot, count: int, seed: int = 0, rotations: bool = False) -> list[Any]:
     """Hand positions (or poses) of postures drawn within 20-80 % of the joint ranges (seeded)."""
     model, data = robot.model, robot.model.createData()
-    frame = model.getFrameId("panda_hand")
+    frame = model.getFrameId(robot.tip)
     lower, upper = robot.limits()
     rng = np.random.default_rng(seed)
     out = []
@@ -475,11 +532,14 @@ def far_circle_task(robot, names: list[str]) -> list[dict]:
         if not name.startswith("virtual-arms") or "approach" in name:
             continue
         damping = {"ratio": 1.0} if "ratio" in name else None
+        bandwidth = BANDWIDTH if "bandwidth" in name else None
         peaks = {}
         for feedforward in (True, False):
 
             def make(robot, target, feedforward=feedforward):
-                return virtual_arms(robot, target, damping=damping, feedforward=feedforward)
+                return virtual_arms(
+                    robot, target, damping=damping, feedforward=feedforward, bandwidth=bandwidth
+                )
 
             out = run(robot, make, Target({"circle": FAR_CIRCLE}), 8.0)
             peaks[feedforward] = float(np.nanmax(out["peak"][round(FAR_CIRCLE["start"] / DT) :]))
@@ -531,6 +591,32 @@ def compute_task(robot, names: list[str], calls: int = 2000) -> list[dict]:
     return rows
 
 
+def robot_circles(robot) -> None:
+    """CIRCLE and FAR_CIRCLE about another robot's hand: the 10 cm circle centred on its start, the
+    25 cm one 0.3 m further out (horizontally), so its far side passes beyond where it starts."""
+    global CIRCLE, FAR_CIRCLE
+    model, data = robot.model, robot.model.createData()
+    pin.framesForwardKinematics(model, data, np.array(Q0))
+    start = data.oMf[model.getFrameId(robot.tip)].translation.copy()
+    out = np.array([start[0], start[1], 0.0])
+    out = out / (np.linalg.norm(out) or 1.0)
+    CIRCLE = {**CIRCLE, "center": start.tolist()}
+    FAR_CIRCLE = {**FAR_CIRCLE, "center": (start + 0.3 * out).tolist()}
+
+
+def load(args: argparse.Namespace):
+    """The robot of --robot with its hand and start posture (Q0); the circles about it."""
+    global ROBOT, Q0
+    ROBOT = args.robot
+    robot = load_robot(ROBOT, tip=args.tip or TIPS.get(ROBOT))
+    lower, upper = robot.limits()
+    middle = np.where(np.isfinite(lower) & np.isfinite(upper), 0.5 * (lower + upper), 0.0)
+    Q0 = args.q0 or START.get(ROBOT, middle.tolist())
+    if ROBOT != PANDA:
+        robot_circles(robot)
+    return robot
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     parser.add_argument(
@@ -538,16 +624,20 @@ def main() -> None:
         action="append",
         choices=["position", "pose", "unreachable", "circle", "far-circle", "compute"],
     )
+    parser.add_argument("--robot", default=PANDA, help="an example-robot-data name (erd:ur5) or a URDF path")
+    parser.add_argument("--tip", help="the hand's frame (default: the robot's hand in TIPS, else its tip)")
+    parser.add_argument("--q0", type=float, nargs="+", help="the start posture [rad] (default: START's)")
+    parser.add_argument("--bandwidth", type=float, default=20.0, help="[rad/s] every controller's (default 20)")
     parser.add_argument("--limits", action="store_true", help="our law with [limits] joints and velocity on")
     parser.add_argument("--targets", type=int, default=20)
     parser.add_argument("--seed", type=int, default=0, help="the targets' draw (0: the documented tables)")
     parser.add_argument("--backend", choices=["auto", "native", "python"], default="auto")
     parser.add_argument("--controller", action="append", choices=list(CONTROLLERS))
     args = parser.parse_args()
-    global BACKEND, LIMITS, SEED
-    BACKEND, LIMITS, SEED = args.backend, args.limits, args.seed
-    robot = load_robot("erd:panda", tip="panda_hand")
-    names = args.controller or list(CONTROLLERS)
+    global BACKEND, LIMITS, SEED, BANDWIDTH
+    BACKEND, LIMITS, SEED, BANDWIDTH = args.backend, args.limits, args.seed, args.bandwidth
+    robot = load(args)
+    names = args.controller or [n for n in CONTROLLERS if ROBOT == PANDA or n not in PANDA_TUNED]
     for name, package in OPTIONAL.items():
         try:
             __import__(package)
@@ -556,24 +646,29 @@ def main() -> None:
                 names.remove(name)
                 print(f"({package} is not installed: its rows are left out; pip install pin-pink mink daqp)")
     tasks = args.task or ["position", "pose", "unreachable", "circle", "far-circle", "compute"]
+    print(f"{ROBOT}, hand {robot.tip!r}, q0 = {np.round(Q0, 3).tolist()}, bandwidth {BANDWIDTH:g} rad/s")
     for task in tasks:
-        if task in ("position", "pose"):
-            rows = position_task(robot, names, args.targets, pose=task == "pose")
-        elif task == "unreachable":
-            rows = unreachable_task(robot, names)
-        elif task == "circle":
-            rows = circle_task(robot, names)
-        elif task == "far-circle":
-            rows = far_circle_task(robot, names)
-        else:
-            rows = compute_task(robot, names)
+        rows = run_task(task, robot, names, args.targets)
         keys = [k for k in rows[0] if k != "task"]
         print(f"\n{task}:")
         print(" | ".join(keys))
         for row in rows:
             print(" | ".join(str(row[k]) for k in keys))
         for row in rows:
-            print(json.dumps(row))
+            print(json.dumps({"robot": ROBOT, "limits": LIMITS, "seed": SEED} | row))
+
+
+def run_task(task: str, robot, names: list[str], targets: int) -> list[dict]:
+    """One task's rows, one per controller."""
+    if task in ("position", "pose"):
+        return position_task(robot, names, targets, pose=task == "pose")
+    if task == "unreachable":
+        return unreachable_task(robot, names)
+    if task == "circle":
+        return circle_task(robot, names)
+    if task == "far-circle":
+        return far_circle_task(robot, names)
+    return compute_task(robot, names)
 
 
 if __name__ == "__main__":

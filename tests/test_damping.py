@@ -155,3 +155,61 @@ def test_the_ratio_is_held_while_the_posture_stays_within_hold_on_both_loops():
         held = damping_of(evaluate, near)
         assert np.allclose(held, exact(q0), rtol=1e-9) and not np.allclose(held, exact(near), rtol=1e-6), name
         assert np.allclose(damping_of(evaluate, far), exact(far), rtol=1e-9), name  # computed anew there
+
+
+def light_wrist(backend: str = "auto", duration: float = 0.3) -> Scenario:
+    """erd:xarm7 with the Panda's gains (1200 N/m, 60 N m/rad): its wrist's rotation modes are
+    tens of times faster than its hand's translation."""
+    arm = {
+        "name": "hand",
+        "at": "link7",
+        "target": [0.3, 0.2, 0.3],
+        "orientation": "initial",
+        "stiffness": 1200.0,
+        "rotational_stiffness": 60.0,
+        "damping": {"ratio": 1.0},
+    }
+    return Scenario.from_dict(
+        {
+            "robot": {"urdf": "erd:xarm7", "tip": "link7"},
+            "initial": {"q": [0.0, 0.3, 0.0, 0.9, 0.0, 0.6, 0.0]},
+            "arms": [arm],
+            "sim": {"duration": duration, "dt": 5e-4, "backend": backend},
+        }
+    )
+
+
+def test_each_mode_is_floored_by_the_fastest_of_its_own_task():
+    """Independently: the modes of K = K_point + K_orientation against M; each belongs to the
+    task holding most of its energy phi^T K_t phi; B damps it at 2 zeta max(omega, 0.1 x its
+    task's fastest). The hand's translation is damped at its own omega, not at 0.1 x the wrist's."""
+    system = light_wrist().build()
+    model, q = system.model, system.q0
+    mass = pin.crba(model, model.createData(), q)
+    mass = np.triu(mass) + np.triu(mass, 1).T
+    kinematics = Kinematics(model, model.createData(), q)
+    parts = [t.curvature(kinematics, 0.0) for t in system.resolved[0].tasks]
+    B = system.resolved[0].damping_at(kinematics)
+    inverse = np.linalg.inv(np.linalg.cholesky(mass))
+    values, vectors = np.linalg.eigh(inverse @ sum(parts) @ inverse.T)
+    phi = inverse.T @ vectors
+    omega = np.sqrt(np.maximum(values, 0.0))
+    spring = omega > 1e-6 * omega.max()
+    owner = np.argmax([[p @ K @ p for K in parts] for p in phi.T], axis=1)
+    tops = {g: omega[spring & (owner == g)].max() for g in set(owner[spring])}
+    assert tops[1] > 10 * tops[0]  # the wrist's rotation far faster than the hand's translation
+    want = np.where(
+        spring, np.maximum(omega, [SPRING_FLOOR * tops.get(g, 0.0) for g in owner]), 0.5 * omega.max()
+    )
+    assert np.allclose(np.diag(phi.T @ B @ phi), 2.0 * want, rtol=1e-7, atol=1e-9 * want.max())
+    slowest = np.argmin(np.where(spring, omega, np.inf))
+    assert owner[slowest] == 0 and SPRING_FLOOR * omega.max() > omega[slowest]  # the old floor overdamped it
+
+
+@pytest.mark.parametrize("integrator", ["semi_implicit_euler", "rk4"])
+def test_the_compiled_loop_floors_each_task_as_the_python_loop(integrator):
+    if not native.available():
+        pytest.skip(f"compiled loop not built ({native.IMPORT_ERROR})")
+    system = light_wrist().build()
+    python, compiled = runs_agree(system, duration=0.3, dt=5e-4, integrator=integrator)
+    assert compiled.meta["backend"] == "native" and np.ptp(python.q, axis=0).max() > 1e-2

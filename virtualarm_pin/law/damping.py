@@ -11,10 +11,15 @@ A damping ratio. OSC users write kd = 2 sqrt(kp). Here the arm's joint damping B
 posture: with :math:`K_i = J^\top W J` the stiffness of its tasks (J the k stacked rows of its
 tasks, W their weights) and M(theta) the mass matrix, the generalized eigenproblem
 :math:`K_i \phi = \omega^2 M \phi` gives the modes of its springs (M-orthonormal), and B^i damps
-each at the ratio :math:`\zeta`: a spring mode at :math:`2\zeta\max(\omega_k, c_s)`, a mode the
+each at the ratio :math:`\zeta`: a spring mode at :math:`2\zeta\max(\omega_k, c_{s,k})`, a mode the
 springs leave free (the null space, :math:`\omega = 0`) at :math:`2\zeta c_n`, with
-:math:`c_s = 0.1\,\omega_{\max}` (``SPRING_FLOOR``: a mode near a singularity stays damped) and
-:math:`c_n = f\,\omega_{\max}` (f the ``floor``). The linearised loop of that arm alone has the
+:math:`c_{s,k} = 0.1\,\omega_{\max,g(k)}` (``SPRING_FLOOR``: a mode near a singularity stays damped),
+:math:`\omega_{\max,g}` the fastest mode of task g and g(k) the task whose rows hold most of the
+mode's eigenvector :math:`v_k` (so a light wrist's rotation, at 236 rad/s on erd:xarm7 with the
+Panda's 60 N m/rad, does not lift the floor of the hand's translation, at 6-10.6 rad/s, to
+23.6 rad/s and overdamp it), and :math:`c_n = f\,\omega_{\max}` (f the ``floor``, of the fastest
+mode of all: the null space's damping does not slow the tasks, whose modes are M-orthogonal to it,
+and holds its drift). The linearised loop of that arm alone has the
 ratio exactly. Only k modes are springs: the eigenpairs :math:`(\omega_k^2, v_k)` of the k x k
 matrix :math:`W^{1/2} J M^{-1} J^\top W^{1/2}` give them (:math:`M\phi_k = J^\top W^{1/2} v_k/\omega_k`),
 so
@@ -209,26 +214,34 @@ class Ratio(Damping):
         mass = kinematics.once("mass", mass_matrix, model, kinematics.q)
         jacobian = np.vstack([task.jacobian(model, data, t) for task in tasks])
         weights = np.concatenate([task.weight for task in tasks])
+        groups = np.concatenate([np.full(len(task.weight), i) for i, task in enumerate(tasks)])
         point = pin.getFrameJacobian(model, data, frame_id, LWA)[:3] if self.own is not None else None
-        return self.block(mass, jacobian, weights, point)
+        return self.block(mass, jacobian, weights, point, groups)
 
     def block(
-        self, mass: np.ndarray, jacobian: np.ndarray, weights: np.ndarray, point: np.ndarray | None = None
+        self,
+        mass: np.ndarray,
+        jacobian: np.ndarray,
+        weights: np.ndarray,
+        point: np.ndarray | None = None,
+        groups: np.ndarray | None = None,
     ) -> np.ndarray:
         """B (nv, nv) [N m s/rad] for the mass matrix M (nv, nv) and the arm's tasks.
 
         ``jacobian`` J (k, nv) and ``weights`` W (k,) are its tasks' stacked rows, K = J^T W J
-        (the module's text), M and J taken on its ``branch``. With ``own``, ``point`` is its own
-        point's Jacobian J_a (3, nv): the relation's free modes are left undamped and the floor
-        damps its own branch's self-motion instead (:func:`self_motion`).
+        (the module's text), M and J taken on its ``branch``; ``groups`` (k,) the task of each row
+        (None: one task), whose modes share a floor. With ``own``, ``point`` is its own point's
+        Jacobian J_a (3, nv): the relation's free modes are left undamped and the floor damps its
+        own branch's self-motion instead (:func:`self_motion`).
         """
+        groups = np.zeros(len(weights), dtype=int) if groups is None else np.asarray(groups, dtype=int)
         if self.branch is None and self.own is None:  # a chain's arm: the whole of M
-            return self._springs(mass, jacobian, weights, self.floor)[0]
+            return self._springs(mass, jacobian, weights, self.floor, groups)[0]
         every = tuple(range(len(mass))) if self.branch is None else self.branch
         at = np.ix_(every, every)
         out = np.zeros_like(mass)
         floor = self.floor if self.own is None else 0.0
-        out[at], top = self._springs(mass[at], jacobian[:, every], weights, floor)
+        out[at], top = self._springs(mass[at], jacobian[:, every], weights, floor, groups)
         if self.own is not None and point is not None:
             near = np.ix_(self.own, self.own)
             motion = self_motion(mass[near], point[:, self.own])
@@ -236,17 +249,23 @@ class Ratio(Damping):
         return out
 
     def _springs(
-        self, mass: np.ndarray, jacobian: np.ndarray, weights: np.ndarray, floor: float
+        self, mass: np.ndarray, jacobian: np.ndarray, weights: np.ndarray, floor: float, groups: np.ndarray
     ) -> tuple[np.ndarray, float]:
-        """B with the free modes at ``floor`` omega_max (the module's formula), and omega_max [rad/s]."""
+        """B with the free modes at ``floor`` omega_max (the module's formula), and omega_max [rad/s].
+
+        A spring mode's floor c_s is SPRING_FLOOR times the fastest mode of its own task (the task
+        whose rows hold most of its eigenvector v_k): a light wrist's rotation does not raise the
+        hand's translation floor.
+        """
         root = np.sqrt(weights)[:, None] * jacobian  # W^1/2 J
         values, vectors = np.linalg.eigh(root @ np.linalg.solve(mass, root.T))  # omega^2, v_k
         omega = np.sqrt(np.maximum(values, 0.0))
         top = float(omega.max(initial=0.0))
-        free, least = floor * top, SPRING_FLOOR * top  # c_n, c_s
+        free = floor * top  # c_n
         spring = omega > FREE * top
+        least = SPRING_FLOOR * _group_tops(omega, vectors, groups)  # c_s of each mode
         modes = root.T @ vectors[:, spring]  # M phi_k omega_k = J^T W^1/2 v_k
-        weight = (np.maximum(omega[spring], least) - free) / omega[spring] ** 2
+        weight = (np.maximum(omega[spring], least[spring]) - free) / omega[spring] ** 2
         return 2.0 * self.ratio * (free * mass + (modes * weight) @ modes.T), top
 
     def damped(self, nv: int) -> np.ndarray:
@@ -281,6 +300,20 @@ def damping_of(value: Any, dof: int, where: str) -> Damping:
     if isinstance(value, Mapping):
         return Ratio.from_table(value, where)
     return Diagonal(positive(as_vector(value, dof), dof, where, "damping", "N m s/rad"))
+
+
+def _group_tops(omega: np.ndarray, vectors: np.ndarray, groups: np.ndarray) -> np.ndarray:
+    """For each mode k, the fastest omega among the modes of its group (k,) [rad/s].
+
+    A mode's group is the one whose rows hold most of its eigenvector (the sum of v_k's squares
+    over them); ties go to the first.
+    """
+    share = np.zeros((int(groups.max(initial=0)) + 1, len(omega)))
+    np.add.at(share, groups, vectors**2)
+    owner = np.argmax(share, axis=0)
+    tops = np.zeros(len(share))
+    np.maximum.at(tops, owner, omega)
+    return tops[owner]
 
 
 def branch_of(model: pin.Model, frames: list[int]) -> tuple[int, ...]:

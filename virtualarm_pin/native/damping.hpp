@@ -48,21 +48,40 @@ inline std::pair<VectorXd, MatrixXd> gram_eigen(const MatrixXd &G, bool vectors)
   return {solver.eigenvalues(), vectors ? solver.eigenvectors() : MatrixXd()};
 }
 
-// B = 2 zeta (c_n M + sum_k (max(omega_k, c_s) - c_n) / omega_k^2 m_k m_k^T), m_k = J^T W^1/2 v_k,
-// (omega_k^2, v_k) the eigenpairs of W^1/2 J M^-1 J^T W^1/2, c_n = floor omega_max, c_s = 0.1
-// omega_max (damping.py's DampingRatio._springs); `top` gets omega_max.
+// For each mode k (a column of `vectors`), the fastest omega among the modes of its group: the
+// group (the task, groups[row]) whose rows hold most of v_k, ties to the first (damping._group_tops).
+inline VectorXd group_tops(const VectorXd &omega, const MatrixXd &vectors, const Eigen::VectorXi &groups) {
+  const int count = groups.size() ? groups.maxCoeff() + 1 : 1;
+  Eigen::VectorXi owner(omega.size());
+  VectorXd tops = VectorXd::Zero(count);
+  for (int k = 0; k < omega.size(); ++k) {
+    VectorXd share = VectorXd::Zero(count);
+    for (int r = 0; r < groups.size(); ++r) share[groups[r]] += vectors(r, k) * vectors(r, k);
+    share.maxCoeff(&owner[k]);
+    tops[owner[k]] = std::max(tops[owner[k]], omega[k]);
+  }
+  VectorXd out(omega.size());
+  for (int k = 0; k < omega.size(); ++k) out[k] = tops[owner[k]];
+  return out;
+}
+
+// B = 2 zeta (c_n M + sum_k (max(omega_k, c_s,k) - c_n) / omega_k^2 m_k m_k^T), m_k = J^T W^1/2 v_k,
+// (omega_k^2, v_k) the eigenpairs of W^1/2 J M^-1 J^T W^1/2, c_n = floor omega_max, c_s,k = 0.1
+// times the fastest mode of k's own task (damping.py's Ratio._springs); `top` gets omega_max.
 inline MatrixXd ratio_damping(double ratio, double floor, const MatrixXd &M, const Eigen::LLT<MatrixXd> &mass,
-                              const MatrixXd &J, const VectorXd &weights, double &top) {
+                              const MatrixXd &J, const VectorXd &weights, const Eigen::VectorXi &groups,
+                              double &top) {
   const MatrixXd root = weights.cwiseSqrt().asDiagonal() * J;  // W^1/2 J
   const auto [values, vectors] = gram_eigen(root * mass.solve(root.transpose()), true);
   const VectorXd omega = values.cwiseMax(0.0).cwiseSqrt();
   top = omega.maxCoeff();
-  const double free = floor * top, least = SPRING_FLOOR * top;
+  const double free = floor * top;
+  const VectorXd least = SPRING_FLOOR * group_tops(omega, vectors, groups);
   MatrixXd B = free * M;
   for (int k = 0; k < omega.size(); ++k) {
     if (!(omega[k] > FREE_MODE * top)) continue;
     const VectorXd m = root.transpose() * vectors.col(k);
-    B.noalias() += ((std::max(omega[k], least) - free) / (omega[k] * omega[k])) * m * m.transpose();
+    B.noalias() += ((std::max(omega[k], least[k]) - free) / (omega[k] * omega[k])) * m * m.transpose();
   }
   return 2.0 * ratio * B;
 }
@@ -127,17 +146,19 @@ inline MatrixXd self_motion(const MatrixXd &M, const MatrixXd &J) {
 // zero elsewhere) where it has one; with a relative task (`own` given, `point` its point's
 // Jacobian), the relation's free modes undamped and its own branch's self-motion at the floor.
 inline MatrixXd branch_damping(const DampingSpec &spec, const MatrixXd &M, const Eigen::LLT<MatrixXd> &mass,
-                               const MatrixXd &J, const VectorXd &weights, const MatrixXd &point) {
+                               const MatrixXd &J, const VectorXd &weights, const Eigen::VectorXi &groups,
+                               const MatrixXd &point) {
   const auto all = Eigen::placeholders::all;
   const double floor = spec.own.empty() ? spec.floor : 0.0;
   double top = 0;
   MatrixXd B;
   if (spec.branch.empty()) {
-    B = ratio_damping(spec.ratio, floor, M, mass, J, weights, top);
+    B = ratio_damping(spec.ratio, floor, M, mass, J, weights, groups, top);
   } else {
     const MatrixXd M_S = M(spec.branch, spec.branch), J_S = J(all, spec.branch);
     B = MatrixXd::Zero(M.rows(), M.cols());
-    B(spec.branch, spec.branch) = ratio_damping(spec.ratio, floor, M_S, Eigen::LLT<MatrixXd>(M_S), J_S, weights, top);
+    B(spec.branch, spec.branch) =
+        ratio_damping(spec.ratio, floor, M_S, Eigen::LLT<MatrixXd>(M_S), J_S, weights, groups, top);
   }
   if (!spec.own.empty()) {
     const MatrixXd M_A = M(spec.own, spec.own), J_A = point(all, spec.own);
@@ -156,12 +177,13 @@ inline double velocity_scale(const VectorXd &v, const VectorXd &limit) {
 }
 
 // B^i of one kind (law/damping.py's Damping): from the mass matrix M (mass: its factor), its
-// tasks' stacked rows J and weights W, and its point's Jacobian (3 x nv, where needs_point()).
+// tasks' stacked rows J and weights W (`groups`: each row's task), and its point's Jacobian (3 x nv,
+// where needs_point()).
 class Damping {
  public:
   virtual ~Damping() = default;
   virtual MatrixXd matrix(const MatrixXd &M, const Eigen::LLT<MatrixXd> &mass, const MatrixXd &J, const VectorXd &W,
-                          const MatrixXd &point) const = 0;
+                          const Eigen::VectorXi &groups, const MatrixXd &point) const = 0;
   // Where B^i is the same diagonal at every posture: it (the loop sums it once); else nullptr.
   virtual const VectorXd *constant() const { return nullptr; }
   virtual bool needs_point() const { return false; }
@@ -176,7 +198,7 @@ class DiagonalDamping : public Damping {  // damping.Diagonal
  public:
   explicit DiagonalDamping(const DampingSpec &spec) : diagonal_(spec.diagonal) {}
   MatrixXd matrix(const MatrixXd &, const Eigen::LLT<MatrixXd> &, const MatrixXd &, const VectorXd &,
-                  const MatrixXd &) const override {
+                  const Eigen::VectorXi &, const MatrixXd &) const override {
     return diagonal_.asDiagonal();
   }
   const VectorXd *constant() const override { return &diagonal_; }
@@ -194,8 +216,8 @@ class RatioDamping : public Damping {  // damping.Ratio
     if (!(spec.ratio > 0)) throw std::invalid_argument("a damping ratio must be positive");
   }
   MatrixXd matrix(const MatrixXd &M, const Eigen::LLT<MatrixXd> &mass, const MatrixXd &J, const VectorXd &W,
-                  const MatrixXd &point) const override {
-    return branch_damping(spec_, M, mass, J, W, point);
+                  const Eigen::VectorXi &groups, const MatrixXd &point) const override {
+    return branch_damping(spec_, M, mass, J, W, groups, point);
   }
   bool needs_point() const override { return !spec_.own.empty(); }
   bool reference_in_damping() const override { return false; }
@@ -244,9 +266,14 @@ class ArmDamping {
   void hold(const State &state, const MatrixXd &M, const Eigen::LLT<MatrixXd> &mass, const MatrixXd &point) {
     MatrixXd J(rows_, state.model.nv);
     VectorXd r(rows_), weights(rows_);
-    int row = 0;
-    for (const Task *task : tasks_) task->rows(state, J, r, row), task->weights(weights, row), row += task->size();
-    B_ = damping_->matrix(M, mass, J, weights, point);
+    Eigen::VectorXi groups(rows_);
+    int row = 0, group = 0;
+    for (const Task *task : tasks_) {
+      task->rows(state, J, r, row), task->weights(weights, row);
+      groups.segment(row, task->size()).setConstant(group++);
+      row += task->size();
+    }
+    B_ = damping_->matrix(M, mass, J, weights, groups, point);
     if (feedforward_) {
       inverse_ = branch_inverse(B_, damping_->branch()), M_ = M;
       metric_ = damping_->reference_in_damping() ? inverse_ : MatrixXd(mass.solve(MatrixXd::Identity(M.rows(), M.cols())));
