@@ -130,7 +130,7 @@ def virtual_arms(
     if target.rotation is not None:
         orientation = pin.Quaternion(target.rotation).coeffs().tolist()
     if approach is not None and orientation is not None:
-        approach = {**approach, "angular_speed": 1.0}
+        approach = {**approach, "angular_speed": 1.0} if "speed" in approach else approach
     gains: dict[str, Any] = (
         {"bandwidth": bandwidth, "damping": damping}
         if bandwidth is not None
@@ -358,8 +358,9 @@ def virtual_arms_bandwidth(robot, target: Target) -> Controller:
 
 
 def virtual_arms_bandwidth_planned(robot, target: Target) -> Controller:
-    """One bandwidth, the approach planned through the joints (``plan = "joints"``)."""
-    return virtual_arms(robot, target, {"speed": 0.5, "plan": "joints"}, bandwidth=BANDWIDTH)
+    """One bandwidth, the approach planned through the joints (``plan = "joints"``), as fast as
+    half the joints' velocity and acceleration limits allow (no point speed given)."""
+    return virtual_arms(robot, target, {"plan": "joints"}, bandwidth=BANDWIDTH)
 
 
 CONTROLLERS = {
@@ -390,15 +391,16 @@ POSITION_S = {
 def run(
     robot, make: Callable, target: Callable[[float], np.ndarray], duration: float
 ) -> dict[str, np.ndarray]:
-    """One run on the plant: the hand's error (T,) [m], |tau| peak per step (T,), speed (T,), and
-    the farthest past a position limit [rad] and the largest |v_j| / its velocity limit [-]."""
+    """One run on the plant: the hand's error (T,) [m], |tau| peak per step (T,), speed (T,), the
+    joints' travel per step (T,) [rad], and the farthest past a position limit [rad] and the
+    largest |v_j| / its velocity limit [-]."""
     model, data = robot.model, robot.model.createData()
     frame = model.getFrameId(robot.tip)
     control = make(robot, target)
     q, v = np.array(Q0), np.zeros(model.nv)
     steps = round(duration / DT)
     lower, upper = robot.limits()
-    error, angle, peak, speed = (np.empty(steps) for _ in range(4))
+    error, angle, peak, speed, travel = (np.empty(steps) for _ in range(5))
     past = 0.0  # the farthest any joint went past a position limit [rad]
     fastest = 0.0  # the largest |v_j| / v_max,j
     for k in range(steps):
@@ -408,9 +410,9 @@ def run(
         error[k] = np.linalg.norm(data.oMf[frame].translation - target.at(t)[0])
         if target.rotation is not None:
             angle[k] = np.linalg.norm(pin.log3(data.oMf[frame].rotation @ target.rotation.T))
-        peak[k], speed[k] = np.abs(tau).max(), np.abs(v).max()
+        peak[k], speed[k], travel[k] = np.abs(tau).max(), np.abs(v).max(), DT * np.abs(v).sum()
         if not np.all(np.isfinite(tau)) or not np.all(np.isfinite(q)) or speed[k] > 1e3:
-            error[k:], angle[k:], peak[k:], speed[k:] = np.nan, np.nan, np.nan, np.nan
+            error[k:], angle[k:], peak[k:], speed[k:], travel[k:] = np.nan, np.nan, np.nan, np.nan, np.nan
             break
         past = max(past, float(np.max(np.maximum(lower - q, q - upper))))
         fastest = max(fastest, float(np.max(np.abs(v) / model.velocityLimit)))
@@ -418,7 +420,15 @@ def run(
         q = pin.integrate(model, q, DT * v)
     if target.rotation is None:
         angle[:] = 0.0
-    return {"error": error, "angle": angle, "peak": peak, "speed": speed, "past": past, "fastest": fastest}
+    return {
+        "error": error,
+        "angle": angle,
+        "peak": peak,
+        "speed": speed,
+        "travel": travel,  # sum_j |v_j| dt of each step [rad]
+        "past": past,
+        "fastest": fastest,
+    }
 
 
 def targets(robot, count: int, seed: int = 0, rotations: bool = False) -> list[Any]:
@@ -513,13 +523,17 @@ def circle_task(robot, names: list[str]) -> list[dict]:
     rows = []
     for name in names:
         out = run(robot, CONTROLLERS[name], Target({"circle": CIRCLE}), 12.0)
-        tracking = out["error"][round(2.0 / DT) :]
+        turning = round(2.0 / DT)
+        tracking = out["error"][turning:]
         rows.append(
             {
                 "task": "circle",
                 "controller": name,
+                "frequency_hz": CIRCLE["frequency"],
                 "rms_mm": round(float(np.sqrt(np.nanmean(tracking**2))) * 1000, 3),
                 "max_mm": round(float(np.nanmax(tracking)) * 1000, 3),
+                "joint_travel_rad": round(float(np.nansum(out["travel"][turning:])), 2),  # in the 10 s
+                "past_a_limit": int(out["past"] > 1e-6),
             }
         )
     return rows
@@ -627,7 +641,10 @@ def main() -> None:
     parser.add_argument("--robot", default=PANDA, help="an example-robot-data name (erd:ur5) or a URDF path")
     parser.add_argument("--tip", help="the hand's frame (default: the robot's hand in TIPS, else its tip)")
     parser.add_argument("--q0", type=float, nargs="+", help="the start posture [rad] (default: START's)")
-    parser.add_argument("--bandwidth", type=float, default=20.0, help="[rad/s] every controller's (default 20)")
+    parser.add_argument(
+        "--bandwidth", type=float, default=20.0, help="[rad/s] every controller's (default 20)"
+    )
+    parser.add_argument("--frequency", type=float, default=0.5, help="the 10 cm circle's [Hz] (default 0.5)")
     parser.add_argument("--limits", action="store_true", help="our law with [limits] joints and velocity on")
     parser.add_argument("--targets", type=int, default=20)
     parser.add_argument("--seed", type=int, default=0, help="the targets' draw (0: the documented tables)")
@@ -637,6 +654,8 @@ def main() -> None:
     global BACKEND, LIMITS, SEED, BANDWIDTH
     BACKEND, LIMITS, SEED, BANDWIDTH = args.backend, args.limits, args.seed, args.bandwidth
     robot = load(args)
+    global CIRCLE
+    CIRCLE = {**CIRCLE, "frequency": args.frequency}
     names = args.controller or [n for n in CONTROLLERS if ROBOT == PANDA or n not in PANDA_TUNED]
     for name, package in OPTIONAL.items():
         try:

@@ -37,7 +37,7 @@ def pose_scenario(approach, target=(0.4, 0.0, 0.5), orientation=(1.0, 0.0, 0.0, 
         "stiffness": 1200.0,
         "rotational_stiffness": 60.0,
         "damping": {"ratio": 1.0},
-        "approach": {**approach, "angular_speed": 1.0},
+        "approach": {**approach, "angular_speed": 1.0} if approach else {"plan": "joints"},
     }
     return Scenario.from_dict(
         {
@@ -143,3 +143,31 @@ def test_the_planned_approach_reaches_the_pose_on_mujoco_too():
     assert position < 1e-3 and angle < 0.01, (position, angle)
     lower, upper = scenario.build().robot.limits()
     assert np.all(result.q >= lower) and np.all(result.q <= upper)
+
+
+def test_the_plan_is_timed_at_the_joints_caps_and_no_faster():
+    """``plan = "joints"`` alone: the waypoints' joint speeds and accelerations, by finite
+    differences of the straight path's times, stay within SHARE of the velocity limits and of
+    effort / M_jj, and one of the two caps is met (the profile is time-optimal within them)."""
+    from virtualarm_pin.law.plan import SHARE, goal_posture, joint_caps, joint_plan
+
+    target, orientation = goal_pose()
+    system = pose_scenario({}, target, orientation).build()
+    model, q0 = system.model, system.q0
+    bounds = system.robot.limits()
+    frame = system.resolved[0].frame_id
+    goal = goal_posture(model, frame, q0, bounds, np.array(target), None, [0, 1, 2], "here")
+    plan = joint_plan(model, frame, q0, goal, None, None)
+    s = np.linspace(0.0, 1.0, len(plan.times))
+    rate = np.diff(s) / np.diff(plan.times)  # s_dot on each segment
+    speeds = np.abs(goal - q0)[None, :] * rate[:, None]
+    assert np.all(speeds <= SHARE * model.velocityLimit * (1 + 1e-9))
+    cap_rate, cap_acceleration = joint_caps(model, q0, goal)
+    middle = 0.5 * (plan.times[1:] + plan.times[:-1])
+    acceleration = np.abs(np.diff(rate) / np.diff(middle))
+    assert acceleration.max() <= cap_acceleration * 1.05  # (finite differences of a trapezoid)
+    assert rate.max() >= 0.98 * min(cap_rate, np.sqrt(cap_acceleration))  # it reaches a cap
+    with_speed = joint_plan(model, frame, q0, goal, 0.05, None)  # a slow point caps it further
+    assert with_speed.times[-1] > plan.times[-1]
+    steps = np.linalg.norm(np.diff(with_speed.positions, axis=0), axis=1) / np.diff(with_speed.times)
+    assert steps.max() <= 0.05 * (1 + 1e-9)

@@ -11,13 +11,17 @@ long way round; pink and mink miss the same three).
 joint limits (and outside the joint-limit barrier's band where it is on) that puts the arm's
 point on its goal, found by damped least squares from the start posture and from seeded random
 postures (:data:`SEEDS`), the one nearest the start taken; then the straight joint-space path
-:math:`\theta(t) = \theta_0 + \sigma(t/T)(\theta_g - \theta_0)`, min-jerk in time, whose forward
-kinematics the target follows (:data:`SAMPLES` waypoints, linear in between: the feedforward
-follows its velocity). The joint box is convex, so the path stays inside the limits; T is set so
-that the point's speed and turn rate peak at ``speed`` and ``angular_speed`` (15/8 of their mean
-over the path). It is a planned target, as the paper's references plan virtual end-effector
-motions: the run is certified from its arrival on, as for any approach. Only the arm's own goal
-is planned for; the other arms' tasks are not consulted.
+:math:`\theta(s) = \theta_0 + s(\theta_g - \theta_0)`, whose forward kinematics the target
+follows (:data:`SAMPLES` waypoints, linear in between: the feedforward follows its velocity). The
+joint box is convex, so the path stays inside the limits. It is timed time-optimally within caps
+(:func:`trapezoid_times`: accelerate, cruise, brake in s): :math:`\dot s` within :data:`SHARE` of
+every joint's velocity limit over :math:`|\Delta\theta_j|`, :math:`\ddot s` within SHARE of the
+acceleration each joint's effort limit gives its largest inertia M_jj along the path
+(:func:`joint_caps`), and, where ``speed`` or ``angular_speed`` is given, the point's speed and
+turn rate within them: ``approach = { plan = "joints" }``
+alone arrives as fast as the joints allow. It is a planned target, as the paper's references
+plan virtual end-effector motions: the run is certified from its arrival on, as for any
+approach. Only the arm's own goal is planned for; the other arms' tasks are not consulted.
 """
 
 from __future__ import annotations
@@ -29,7 +33,6 @@ import numpy as np
 import pinocchio as pin
 
 from virtualarm_pin.exceptions import ParameterError
-from virtualarm_pin.law.paths import MIN_JERK_PEAK, scaling
 
 #: The postures the search starts from: the start posture, then seeded random ones in the limits.
 SEEDS = 40
@@ -39,6 +42,9 @@ ITERATIONS, DAMPING, REACHED = 300, 1e-4, 1e-6  # [-], [m^2], [m or rad]
 SAMPLES = 100
 #: How far inside its limits a planned posture stays where the joint-limit barrier is off [rad or m].
 INSIDE = 0.02
+#: The share of each joint's velocity limit, and of the acceleration its effort limit allows,
+#: that a planned path peaks at.
+SHARE = 0.8
 LWA = pin.ReferenceFrame.LOCAL_WORLD_ALIGNED
 
 
@@ -111,19 +117,78 @@ def joint_plan(
     goal: np.ndarray,
     speed: float | None,
     angular_speed: float | None,
+    share: float = SHARE,
 ) -> JointPlan:
-    """The min-jerk joint path from q0 to ``goal`` as the frame's waypoints, timed by the peak speeds."""
+    """The straight joint path from q0 to ``goal``, time-optimal within the caps, as the frame's waypoints.
+
+    The path theta(s) = q0 + s (goal - q0), s in [0, 1], is timed by a trapezoid in s (the fastest
+    profile with |s_dot| and |s_ddot| capped): s_dot within ``share`` of every joint's velocity
+    limit over |dtheta_j| and, where given, the point's ``speed`` [m/s] and turn rate
+    ``angular_speed`` [rad/s] over their largest rates along the path; s_ddot within ``share`` of
+    the acceleration each joint's effort limit gives its largest inertia M_jj along the path.
+    """
     data = model.createData()
     s = np.linspace(0.0, 1.0, SAMPLES + 1)
-    sigma = scaling("min_jerk", s, 1.0)[0]
     positions, rotations = [], []
-    for q in q0 + sigma[:, None] * (goal - q0):
+    for q in q0 + s[:, None] * (goal - q0):
         pin.framesForwardKinematics(model, data, q)
         positions.append(data.oMf[frame].translation.copy())
         rotations.append(data.oMf[frame].rotation.copy())
     positions_, rotations_ = np.array(positions), np.array(rotations)
-    length = float(np.linalg.norm(np.diff(positions_, axis=0), axis=1).sum())
-    turn = float(sum(np.linalg.norm(pin.log3(b @ a.T)) for a, b in itertools.pairwise(rotations_)))
-    mean_speeds = [length / speed if speed else 0.0, turn / angular_speed if angular_speed else 0.0]
-    duration = max(MIN_JERK_PEAK * max(mean_speeds), 1e-3)
-    return JointPlan(duration * s, positions_, rotations_)
+    rate_cap, acceleration_cap = joint_caps(model, q0, goal, share)
+    ds = 1.0 / SAMPLES
+    if speed:  # the point's speed |dx/ds| s_dot <= speed
+        steps = np.linalg.norm(np.diff(positions_, axis=0), axis=1)
+        rate_cap = min(rate_cap, speed * ds / max(float(steps.max()), 1e-12))
+    if angular_speed:
+        turns = [np.linalg.norm(pin.log3(b @ a.T)) for a, b in itertools.pairwise(rotations_)]
+        rate_cap = min(rate_cap, angular_speed * ds / max(float(max(turns)), 1e-12))
+    return JointPlan(trapezoid_times(s, rate_cap, acceleration_cap), positions_, rotations_)
+
+
+def joint_caps(
+    model: pin.Model, q0: np.ndarray, goal: np.ndarray, share: float = SHARE
+) -> tuple[float, float]:
+    """The caps of s_dot [1/s] and s_ddot [1/s^2] on the path q0 -> goal (inf: nothing bounds).
+
+    They keep every joint within ``share`` of its velocity limit and of its effort limit over its
+    largest inertia M_jj along the path (infinite or zero limits bound nothing).
+    """
+    data = model.createData()
+    step = np.abs(goal - q0)
+    inertia = np.zeros(model.nv)
+    for sigma in np.linspace(0.0, 1.0, 11):
+        inertia = np.maximum(inertia, np.diag(pin.crba(model, data, q0 + sigma * (goal - q0))))
+    speed, effort = np.asarray(model.velocityLimit, float), np.asarray(model.effortLimit, float)
+    moving = step > 0
+    bounded = moving & np.isfinite(speed) & (speed > 0)
+    rate = float(np.min(share * speed[bounded] / step[bounded], initial=np.inf))
+    bounded = moving & np.isfinite(effort) & (effort > 0) & (inertia > 0)
+    acceleration = float(np.min(share * effort[bounded] / inertia[bounded] / step[bounded], initial=np.inf))
+    return rate, acceleration
+
+
+def trapezoid_times(s: np.ndarray, rate: float, acceleration: float) -> np.ndarray:
+    """The times [s] at which the fastest profile from rest to rest reaches each s in [0, 1].
+
+    |s_dot| <= rate, |s_ddot| <= acceleration: accelerate, cruise at ``rate``, brake (a triangle
+    where 1 is too short to reach it). Without a bound, a path of a millisecond.
+    """
+    if not np.isfinite(acceleration):
+        acceleration = 1e6
+    if not np.isfinite(rate):
+        rate = 1e3
+    rate = min(rate, float(np.sqrt(acceleration)))  # a triangle's peak where the cruise vanishes
+    ramp, ramp_s = rate / acceleration, 0.5 * rate**2 / acceleration
+    duration = 2.0 * ramp + (1.0 - 2.0 * ramp_s) / rate
+    out = np.where(
+        s <= ramp_s,
+        np.sqrt(2.0 * s / acceleration),
+        np.where(
+            s <= 1.0 - ramp_s,
+            ramp + (s - ramp_s) / rate,
+            duration - np.sqrt(2.0 * np.maximum(1.0 - s, 0.0) / acceleration),
+        ),
+    )
+    out[0], out[-1] = 0.0, duration
+    return np.maximum.accumulate(out)

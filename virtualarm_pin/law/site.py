@@ -111,9 +111,7 @@ def planned(arm: VirtualArm, site: ArmSite) -> JointPlan | None:
         raise ParameterError(f"{where}.plan", "needs the model: build the arm through VirtualArmSystem.build")
     if model.nq != model.nv:
         raise ParameterError(f"{where}.plan", "plans revolute and prismatic joints only (this has others)")
-    speed, turn = (approach_speed(arm, key, site.place, False) for key in APPROACH_KEYS)
-    if speed is None and turn is None:
-        raise ParameterError(where, "a plan needs speed [m/s] and/or angular_speed [rad/s]")
+    speed, turn = (approach_speed(arm, key, site.place, False) for key in APPROACH_KEYS)  # None: the joints'
     position = None if isinstance(arm.target, Mapping) else target_position(arm, site, f"{site.place}.target")
     rotation, given = None, arm.orientation  # (a bad one is refused by its task, in one line)
     if given == "initial":
