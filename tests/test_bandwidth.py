@@ -1,4 +1,4 @@
-"""One bandwidth for any arm (issue 35): ``bandwidth = omega`` gives each axis omega^2 Lambda_aa.
+"""One bandwidth for any arm (issue 35): ``bandwidth = omega`` gives each task omega^2 lambda_max(Lambda).
 
 Lambda is re-computed here from Pinocchio's own Jacobian and mass matrix; a single-axis arm's
 spring mode is at omega exactly; the same relative step settles to 1 mm in about the same time
@@ -54,14 +54,21 @@ def inertia(name: str, rows: list[int]) -> np.ndarray:
 
 
 @pytest.mark.parametrize("name", ["xarm7", "ur5"])
-def test_each_axis_gets_omega_squared_times_its_operational_inertia(name):
+def test_each_task_gets_omega_squared_times_its_largest_operational_inertia(name):
+    largest = [float(np.linalg.eigvalsh(inertia(name, rows))[-1]) for rows in ([0, 1, 2], [3, 4, 5])]
     position = scenario(name, "initial").build().arms[0]
-    assert position.stiffness == pytest.approx(400.0 * np.diag(inertia(name, [0, 1, 2])), rel=1e-9)
-    pose = scenario(name, "initial", orientation="initial").build().arms[0]
-    expected = 400.0 * np.diag(inertia(name, [0, 1, 2, 3, 4, 5]))
-    assert pose.stiffness == pytest.approx(expected[:3], rel=1e-9)
-    assert pose.rotational_stiffness == pytest.approx(expected[3:], rel=1e-9)
-    assert pose.damping == {"ratio": 1.0}  # a ratio of 1 unless the arm gives one
+    assert position.stiffness == pytest.approx(400.0 * largest[0], rel=1e-9)
+    pose = scenario(name, "initial", orientation="initial").build()
+    arm = pose.arms[0]
+    assert arm.stiffness == pytest.approx(400.0 * largest[0], rel=1e-9)
+    assert arm.rotational_stiffness == pytest.approx(400.0 * largest[1], rel=1e-9)
+    assert arm.damping == {"ratio": 1.0}  # a ratio of 1 unless the arm gives one
+    for task, rows in zip(pose.resolved[0].tasks, ([0, 1, 2], [3, 4, 5])):  # each task alone: omega and up
+        weight = np.diag(task.weight)
+        modes = np.sqrt(
+            np.linalg.eigvalsh(np.sqrt(weight) @ np.linalg.inv(inertia(name, rows)) @ np.sqrt(weight))
+        )
+        assert modes[0] == pytest.approx(20.0, rel=1e-9)
 
 
 def test_a_single_axis_arm_has_its_mode_at_the_bandwidth():

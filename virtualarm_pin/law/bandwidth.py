@@ -5,22 +5,25 @@ An arm's spring pulls its point with W (N/m) against the point's operational-spa
 .. math::
     \Lambda = (J M^{-1} J^\top)^{-1}
 
-(J the rows the arm controls at the start posture: its position axes, and its rotation axes
+(J the rows of one of its tasks at the start posture: its position axes, or its rotation axes
 where it holds an orientation; M the mass matrix), so one stiffness gives a light wrist and a
-heavy hand very different speeds. With ``bandwidth = omega`` the arm's stiffness along each of
-its axes is
+heavy hand very different speeds. With ``bandwidth = omega`` each task's stiffness is the same on
+all its axes,
 
 .. math::
-    W_a = \omega^2 \Lambda_{aa} \quad [\mathrm{N/m}], \qquad
-    K_r = \omega^2 \Lambda_{rr} \quad [\mathrm{N\,m/rad}]
+    W = \omega^2 \lambda_{\max}(\Lambda_p) \quad [\mathrm{N/m}], \qquad
+    K = \omega^2 \lambda_{\max}(\Lambda_r) \quad [\mathrm{N\,m/rad}],
 
-(the diagonal of Lambda at the start posture, in world axes: where Lambda is diagonal every mode
-of the spring is at omega exactly; its off-diagonal coupling spreads them, which ``info``
-reports as ``modes_rad_s``), and its damping a damping ratio (``damping = { ratio = 1 }`` unless
-the arm gives one). The gains are chosen once, at the start posture, and held: a stiffness that
-followed Lambda along the motion would put energy in (a stiffness change is paid from the energy
-tank, :mod:`.tank`), so the bandwidth is the start's; as the posture changes the modes drift with
-Lambda (``info`` gives them at the start only).
+so the task's slowest mode at the start is at omega and its lighter directions are faster (each
+damped at its own frequency by the damping ratio, ``damping = { ratio = 1 }`` unless the arm gives
+one: :mod:`.damping` floors each task's modes by its own fastest). One value for all axes keeps
+the gains the same whichever way the robot turns about its base; a gain per world axis from the
+diagonal of Lambda fitted the start exactly and failed where the posture turned: on erd:xarm7 the
+spin of the last joint, along world z at the start, got 0.056 N m/rad, and 0 of 20 poses were
+reached (8 of 10 with these gains). The coupling of a position and an orientation task spreads the
+arm's modes, which ``info`` reports (``modes_rad_s``). The gains are chosen once, at the start
+posture, and held: a stiffness that followed Lambda along the motion would put energy in (a
+stiffness change is paid from the energy tank, :mod:`.tank`), so the bandwidth is the start's.
 """
 
 from __future__ import annotations
@@ -48,10 +51,15 @@ SINGULAR = 1e-6
 
 def _rows(arm: VirtualArm) -> list[int]:
     """The rows of the frame's (6, nv) Jacobian the arm controls: position axes, then rotation axes."""
-    rows = list(arm.axis_indices)
-    if arm.orientation is not None:
-        rows += [3 + AXES.index(a) for a in arm.rotation_axes]
-    return rows
+    return _position_rows(arm) + _rotation_rows(arm)
+
+
+def _position_rows(arm: VirtualArm) -> list[int]:
+    return list(arm.axis_indices)
+
+
+def _rotation_rows(arm: VirtualArm) -> list[int]:
+    return [3 + AXES.index(a) for a in arm.rotation_axes] if arm.orientation is not None else []
 
 
 def operational_inertia(model: pin.Model, q: np.ndarray, frame_id: int, rows: list[int]) -> np.ndarray:
@@ -97,13 +105,16 @@ def with_bandwidth(arm: VirtualArm, model: pin.Model, q: np.ndarray, frame_id: i
             "only for a point target (a position, a path; with or without an orientation): "
             "give a plane's, a line's or a relative target's stiffness [N/m]",
         )
-    rows = _rows(arm)
-    diagonal = omega**2 * np.diag(operational_inertia(model, q, frame_id, rows))
-    position, rotation = diagonal[: len(arm.axes)], diagonal[len(arm.axes) :]
+
+    def stiffness(rows: list[int]) -> float:
+        """omega^2 lambda_max(Lambda) of these rows [N/m or N m/rad]."""
+        return omega**2 * float(np.linalg.eigvalsh(operational_inertia(model, q, frame_id, rows))[-1])
+
+    rotation = _rotation_rows(arm)
     return dataclasses.replace(
         arm,
-        stiffness=position.tolist(),
-        rotational_stiffness=rotation.tolist() if rotation.size else arm.rotational_stiffness,
+        stiffness=stiffness(_position_rows(arm)),
+        rotational_stiffness=stiffness(rotation) if rotation else arm.rotational_stiffness,
         damping=DEFAULT_DAMPING if arm.damping is None else arm.damping,
     )
 
@@ -111,7 +122,7 @@ def with_bandwidth(arm: VirtualArm, model: pin.Model, q: np.ndarray, frame_id: i
 def modes(arm: VirtualArm, model: pin.Model, q: np.ndarray, frame_id: int) -> list[float]:
     """The arm's spring modes at q [rad/s], slowest first: sqrt(eig(W^1/2 J M^-1 J^T W^1/2)).
 
-    With gains from a bandwidth they are at the bandwidth where Lambda is diagonal.
+    With gains from a bandwidth, each task's alone are at the bandwidth and above.
     """
     rows = _rows(arm)
     weights = np.concatenate(

@@ -38,6 +38,8 @@ from virtualarm_pin.exceptions import ParameterError
 SEEDS = 40
 #: Damped least squares iterations per start, its damping mu^2, and when a posture counts as on the goal.
 ITERATIONS, DAMPING, REACHED = 300, 1e-4, 1e-6  # [-], [m^2], [m or rad]
+#: A start that ends this near the goal is polished with a 10^4 times smaller damping [m or rad].
+POLISH = 1e-3
 #: Waypoints of the planned path.
 SAMPLES = 100
 #: How far inside its limits a planned posture stays where the joint-limit barrier is off [rad or m].
@@ -92,15 +94,23 @@ def goal_posture(
     data, (lower, upper) = model.createData(), bounds
     rng = np.random.default_rng(0)
     found, nearest = [], np.inf
-    for k in range(SEEDS):
-        q = np.clip(q0, lower, upper) if k == 0 else rng.uniform(lower, upper)
-        for _ in range(ITERATIONS):
+
+    def descend(q: np.ndarray, damping: float, iterations: int) -> tuple[np.ndarray, float]:
+        """Damped least squares from q within the bounds: the posture and its miss [m and rad]."""
+        for _ in range(iterations):
             error, jacobian = _error(model, data, frame, q, position, rotation, rows)
             if np.linalg.norm(error) < REACHED:
                 break
-            gram = jacobian @ jacobian.T + DAMPING * np.eye(len(error))
+            gram = jacobian @ jacobian.T + damping * np.eye(len(error))
             q = np.clip(q + jacobian.T @ np.linalg.solve(gram, error), lower, upper)
-        miss = float(np.linalg.norm(_error(model, data, frame, q, position, rotation, rows)[0]))
+        return q, float(np.linalg.norm(_error(model, data, frame, q, position, rotation, rows)[0]))
+
+    for k in range(SEEDS):
+        q, miss = descend(
+            np.clip(q0, lower, upper) if k == 0 else rng.uniform(lower, upper), DAMPING, ITERATIONS
+        )
+        if REACHED <= miss < POLISH:  # near: the damping's bias is what is left
+            q, miss = descend(q, DAMPING * 1e-4, ITERATIONS // 6)
         nearest = min(nearest, miss)
         if miss < REACHED:
             found.append(q)
