@@ -44,6 +44,7 @@ import numpy as np
 import pinocchio as pin
 
 from virtualarm_pin import VirtualArm, VirtualArmSystem, load_robot
+from virtualarm_pin.exceptions import ParameterError
 from virtualarm_pin.law.limits import LimitsConfig
 from virtualarm_pin.law.paths import Fixed, parse_path
 
@@ -470,10 +471,18 @@ def position_task(robot, names: list[str], count: int, pose: bool = False) -> li
     goals = targets(robot, count, seed=SEED, rotations=pose)
     for name in names:
         times, peaks, successes, past, diverged, missed, fastest = [], [], 0, 0, 0, [], 0.0
+        refused = []  # the targets whose system was refused when built (a plan that finds no posture)
         for index, goal in enumerate(goals):
             target = Target(goal[0].tolist(), goal[1]) if pose else Target(goal.tolist())
             duration = POSITION_S.get(name, 5.0) + (3.0 if pose else 0.0)
-            out = run(robot, CONTROLLERS[name], target, duration)
+            try:
+                out = run(robot, CONTROLLERS[name], target, duration)
+            except ParameterError as exc:
+                refused.append(index)
+                missed.append(index)
+                times.append(math.nan)
+                print(f"({name}, target {index}: refused when built: {exc})")
+                continue
             when = settled_at(out["error"], angle=out["angle"] if pose else None)
             successes += when == when
             if when != when:
@@ -484,6 +493,7 @@ def position_task(robot, names: list[str], count: int, pose: bool = False) -> li
             fastest = max(fastest, out["fastest"])
             diverged += bool(np.isnan(out["error"][-1]))
         finite = [t for t in times if t == t]
+        peaks = peaks or [math.nan]
         rows.append(
             {
                 "task": "pose" if pose else "position",
@@ -497,6 +507,7 @@ def position_task(robot, names: list[str], count: int, pose: bool = False) -> li
                 "velocity_over_limit_max": round(fastest, 3),  # the largest |v_j| / v_max,j of all runs
                 "diverged": diverged,
                 "missed": missed,  # which targets (their index among the 20)
+                **({"refused": refused} if refused else {}),
             }
         )
     return rows

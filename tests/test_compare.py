@@ -46,37 +46,15 @@ def test_pink_and_mink_followed_by_the_joint_pd_reach_and_agree():
 def test_the_comparison_runs_on_another_robot_with_one_bandwidth(tmp_path):
     """``--robot erd:ur5``: its hand and start from the script's table, every gain from 20 rad/s;
     our bandwidth arm and OSC both reach; the same robot as a URDF file gives the same rows."""
-    rows = rows_of(
-        "--robot",
-        "erd:ur5",
-        "--task",
-        "position",
-        "--targets",
-        "2",
-        "--controller",
-        "virtual-arms-bandwidth",
-        "--controller",
-        "osc",
-    )
+    from virtualarm_pin import load_robot
+
+    reach = ("--task", "position", "--targets", "2", "--controller", "virtual-arms-bandwidth")
+    rows = rows_of("--robot", "erd:ur5", *reach, "--controller", "osc")
     assert rows["position", "virtual-arms-bandwidth"]["success"] == "2/2"
     assert rows["position", "osc"]["success"] == "2/2"
     assert {r["robot"] for r in rows.values()} == {"erd:ur5"}
-
-    from virtualarm_pin import load_robot
-
     path = tmp_path / "ur5.urdf"
     path.write_text(load_robot("erd:ur5").urdf_text)
-    start = ["--q0", "0", "-1.2", "1.6", "-1.8", "-1.6", "0", "--tip", "tool0"]
-    again = rows_of(
-        "--robot",
-        str(path),
-        *start,
-        "--task",
-        "position",
-        "--targets",
-        "2",
-        "--controller",
-        "virtual-arms-bandwidth",
-    )
-    mine = again["position", "virtual-arms-bandwidth"]
-    assert mine["time_median_s"] == rows["position", "virtual-arms-bandwidth"]["time_median_s"]
+    start = ("--q0", "0", "-1.2", "1.6", "-1.8", "-1.6", "0", "--tip", "tool0")
+    again = rows_of("--robot", str(path), *start, *reach)["position", "virtual-arms-bandwidth"]
+    assert again["time_median_s"] == rows["position", "virtual-arms-bandwidth"]["time_median_s"]

@@ -1,8 +1,8 @@
 r"""Gains against the step: the avoidance's chosen gain fitted to dt, the arms' springs checked.
 
 :func:`check_springs`: where the step check rejects dt at the start posture, each arm whose own
-springs are the cause is named when the system is built (``Scenario.build``, a controller's
-first step), with the largest scale of its stiffness that dt allows: its tasks' weights times s,
+springs are the cause is named when the system is built (``Scenario.build``; ``simulate`` asks
+too), with the largest scale of its stiffness that dt allows: its tasks' weights times s,
 the rest as it is, and its damping as its piece makes it of the scaled tasks (a damping ratio's
 grows as sqrt(s), a diagonal's not), bisected on log s.
 
@@ -148,7 +148,8 @@ def _largest_scale(system: VirtualArmSystem, arm: Any, dt: float, integrator: st
     mass = pin.crba(model, kinematics.data, q)
     mass = np.triu(mass) + np.triu(mass, 1).T
     lam = system.multiplier.gmax
-    others = [t.curvature(kinematics, lam) for a in system.resolved for t in a.terms if t not in arm.tasks]
+    own = {id(t) for t in arm.tasks}
+    others = [t.curvature(kinematics, lam) for a in system.resolved for t in a.terms if id(t) not in own]
     K_rest = sum((c for c in others if c is not None), np.zeros((model.nv, model.nv)))
     B_rest = sum((a.damping_at(kinematics) for a in system.resolved if a is not arm), np.zeros_like(K_rest))
 
