@@ -1,29 +1,36 @@
 """Control quality on one plant: virtual arms against operational space control and JT-PD.
 
 Every controller drives the same plant (Pinocchio's ABA, semi-implicit Euler, dt = 1 ms) on the
-same tasks, with gains aimed at one closed-loop bandwidth (about 20 rad/s on the hand):
+same tasks, with gains aimed at one closed-loop bandwidth (``--bandwidth``, 20 rad/s), on any
+robot (``--robot erd:xarm7`` or a URDF path, ``--tip``, ``--q0``; START and TIPS hold four):
 
-- ``virtual-arms``: this library through the step API (one hand arm at 1200 N/m, the joint
+- ``virtual-arms-bandwidth``: one hand arm with ``bandwidth = 20`` (each task omega^2
+  lambda_max(Lambda), a damping ratio of 1), on any robot; ``virtual-arms-bandwidth-approach-plan``
+  the same reaching its target along ``approach = { plan = "joints" }`` at the joints' pace;
+- on erd:panda also its hand-tuned variants: ``virtual-arms``: this library through the step API (one hand arm at 1200 N/m, the joint
   damping written below, no potential: the joint damping settles the null space), compiled;
   ``virtual-arms-approach`` the same with the target reached along a min-jerk approach at
   0.5 m/s peak (given 6 s on the position task); ``virtual-arms-ratio`` with its joint damping
   from a damping ratio of 1 (``damping = { ratio = 1.0 }``); ``virtual-arms-ratio-approach`` both;
 - ``osc``: operational space control (Khatib; robosuite's form with the target's motion fed
-  forward): F = Lambda (xddot* + kp e + kd (xdot* - xdot)), kp = 400 1/s^2, kd = 2 sqrt(kp),
+  forward): F = Lambda (xddot* + kp e + kd (xdot* - xdot)), kp = omega^2, kd = 2 omega,
   tau = J^T F + g + a posture PD in the null space, projected by (I - J^T Jbar^T);
 - ``jt-pd``: plain Jacobian-transpose PD, tau = J^T (K e + D (xdot* - xdot)) + g, K = 1200 N/m,
-  D = 70 N s/m;
+  D = 70 N s/m on the Panda, else omega^2 and 2 omega times the hand's mean operational inertia;
 - ``pink``, ``mink``: differential IK followed by a joint PD, where importable (a line says so
   otherwise).
 
 Tasks: ``position`` (20 hand targets, FK of postures drawn within 20-80 % of the joint ranges,
 seeded; 5 s each: success within 1 mm, time to 1 mm for good, peak |tau|), ``unreachable`` (a
-target 1.5 m away: peak |tau|, final speed) and ``circle`` (10 cm at 0.5 Hz: RMS over 10 s after
-2 s of settling). Compute: wall time per controller call against Pinocchio's floor of a step in
+target 1.5 m away: peak |tau|, final speed), ``circle`` (10 cm at 0.5 Hz, ``--frequency``: RMS
+over 10 s after 2 s of settling, joint travel) and ``far-circle`` (25 cm, partly out of reach:
+peak |tau| with the feedforward and without); off the Panda both circles are placed about the
+hand's start. Compute: wall time per controller call against Pinocchio's floor of a step in
 the same process.
 
-    python scripts/compare.py                 # every task
+    python scripts/compare.py                 # every task, erd:panda
     python scripts/compare.py --task position --targets 5
+    python scripts/compare.py --robot erd:ur5 --limits --task pose
 
 Prints one table per task and one JSON line per controller and task.
 """
