@@ -7,8 +7,9 @@ robot (``--robot erd:xarm7`` or a URDF path, ``--tip``, ``--q0``; START and TIPS
 - ``virtual-arms-bandwidth``: one hand arm with ``bandwidth = 20`` (each task omega^2
   lambda_max(Lambda), a damping ratio of 1), on any robot; ``virtual-arms-bandwidth-approach-plan``
   the same reaching its target along ``approach = { plan = "joints" }`` at the joints' pace;
-- on erd:panda also its hand-tuned variants: ``virtual-arms``: this library through the step API (one hand arm at 1200 N/m, the joint
-  damping written below, no potential: the joint damping settles the null space), compiled;
+- on erd:panda also its hand-tuned variants: ``virtual-arms``, this library through the step
+  API (one hand arm at 1200 N/m, the joint damping written below, no potential: the joint
+  damping settles the null space), compiled;
   ``virtual-arms-approach`` the same with the target reached along a min-jerk approach at
   0.5 m/s peak (given 6 s on the position task); ``virtual-arms-ratio`` with its joint damping
   from a damping ratio of 1 (``damping = { ratio = 1.0 }``); ``virtual-arms-ratio-approach`` both;
