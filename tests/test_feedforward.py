@@ -92,6 +92,55 @@ def test_the_reference_velocity_keeps_within_the_velocity_limits_and_is_bounded_
     assert np.all(np.isfinite(out)) and np.linalg.norm(out) < 10.0
 
 
+def test_the_reference_velocity_moves_to_the_joints_with_room():
+    """One row, three joints: the plain solve asks joint 0 for 2x its limit; weighted away from
+    it, the row's rate is still met exactly and joint 0 is asked for less (the others more)."""
+    J, rate = np.array([[1.0, 1.0, 1.0]]), np.array([3.0])
+    limit = np.array([0.5, 10.0, 10.0])
+    plain, _ = feedforward.weighted_solve(J, np.eye(3), rate, np.ones(1))
+    assert abs(plain[0]) == pytest.approx(1.0)  # 2x its limit
+    spread, _, weights = feedforward.spread_solve(J, np.eye(3), rate, np.ones(1), limit)
+    assert weights is not None and weights[0] > 1.0 and np.all(weights[1:] == 1.0)
+    assert J @ spread == pytest.approx(rate, rel=1e-6)  # the rate still met (the damping is tiny here)
+    assert abs(spread[0]) < 0.55 and np.all(np.abs(spread[1:]) > np.abs(plain[1:]))
+    within, _, none = feedforward.spread_solve(J, np.eye(3), rate, np.ones(1), np.full(3, 10.0))
+    assert none is None and np.allclose(within, plain)  # no joint over: the plain solve itself
+
+
+def fast_circle(backend: str, far: bool = False, feedforward: bool = True) -> Scenario:
+    """The 10 cm circle at 1 Hz (or the 25 cm one partly out of reach) with the bandwidth's gains:
+    the plain reference asks some of the Panda's joints for more than their velocity limits."""
+    scenario = circling({"ratio": 1.0}, duration=4.0, backend=backend)
+    arm = scenario.data["arms"][0]
+    arm.pop("stiffness")
+    arm["bandwidth"], arm["feedforward"] = 20.0, feedforward
+    path = {"center": [0.7, 0.0, 0.4], "radius": 0.25, "normal": [0.0, 0.0, 1.0]} if far else {}
+    arm["target"] = {"circle": CIRCLE | {"frequency": 1.0 if not far else 0.5, "start": 1.0} | path}
+    return Scenario.from_dict(scenario.data)
+
+
+def test_a_fast_circle_is_tracked_with_the_reference_spread_over_the_joints():
+    """Scaled down as a whole, the reference made the 1 Hz circle track at 4.3 mm RMS (OSC 1.75 in
+    scripts/compare.py); spread away from the limits first, within 1 mm. Both loops alike."""
+    runs = {b: fast_circle(b).run() for b in ("python", "native") if b == "python" or native.available()}
+    if "native" in runs:
+        assert np.allclose(runs["python"].q, runs["native"].q, atol=1e-7)
+    result = runs["python"]
+    after = result.t >= 2.0
+    error = np.linalg.norm(result.X[after, 0] - result.X_target[after, 0], axis=1)
+    assert np.sqrt(np.mean(error**2)) < 1e-3
+
+
+def test_out_of_reach_the_spread_reference_stays_bounded():
+    """The 25 cm circle whose far side is out of reach: peak |tau| with the feedforward within
+    1.5x of the run without (issue 35's floor)."""
+    peaks = []
+    for fed in (True, False):
+        result = fast_circle("auto", far=True, feedforward=fed).run()
+        peaks.append(float(np.abs(result.tau[result.t >= 1.0]).max()))
+    assert peaks[0] <= 1.5 * peaks[1], peaks
+
+
 @pytest.mark.parametrize("backend", ["native", "python"])
 def test_the_circle_is_tracked_within_a_millimetre_with_a_damping_ratio(backend):
     """Issue 24's figure (0.53 mm on this machine; OSC 0.66 in scripts/compare.py)."""

@@ -10,8 +10,10 @@ with J_i the stacked rows of its tasks, r_i their targets' rates (de/dt = r - J 
 
 - **velocity**, the B-weighted inverse :math:`\dot\theta^* = B^{-1}J^\top(JB^{-1}J^\top + \mu_B^2)^{-1} r`,
   so that :math:`B\dot\theta^* = J^\top(\dots)^{-1} r` lies in the range of :math:`J^\top` and pushes
-  nothing in the null space; scaled down as a whole (by c <= 1) where a joint would pass its
-  velocity limit (the model's, where it has one);
+  nothing in the null space; where it would ask a joint for more than its velocity limit (the
+  model's, where it has one), solved again with that joint weighted by how far over it is
+  (:func:`spread_solve`: the motion moves to the joints with room), and what is still over
+  scaled down as a whole (by c <= 1);
 - **acceleration**,
   :math:`\ddot\theta^* = A^{-1}J^\top(JA^{-1}J^\top + \mu_A^2)^{-1}(c^2 \dot r - \dot J\dot\theta^*)`
   (the target's acceleration as OSC feeds a*, less the drift of the reference motion), in the
@@ -126,6 +128,33 @@ def weighted_inverse(
 ) -> tuple[np.ndarray, np.ndarray]:
     """:func:`weighted_solve` for the weight A (nv, nv) itself (its inverse on ``branch``)."""
     return weighted_solve(jacobian, branch_inverse(weight, branch), rhs, stiffness)
+
+
+#: Passes of the reference velocity's solve that weight the joints away from their velocity limits.
+SPREAD_PASSES = 3
+
+
+def spread_solve(
+    jacobian: np.ndarray, inverse: np.ndarray, rhs: np.ndarray, stiffness: np.ndarray, limit: np.ndarray
+) -> tuple[np.ndarray, np.ndarray, np.ndarray | None]:
+    """:func:`weighted_solve` (velocity, J^T u) with the joints weighted away from their limits; the weights.
+
+    Where the solve asks joint j for more than its velocity limit, its metric is weighted by
+    d_j = |theta_dot*_j| / limit_j (D A D, d_j >= 1, products over :data:`SPREAD_PASSES` passes)
+    and the rows solved again, so the motion moves to the joints with room (a weighted
+    least-norm, as Chan and Dubey weight joints near their limits): J theta_dot* still equals
+    the rate where the redundancy allows. Returns the weights d (None: no joint was over, the
+    plain solve).
+    """
+    velocity, push = weighted_solve(jacobian, inverse, rhs, stiffness)
+    weights = None
+    for _ in range(SPREAD_PASSES):
+        over = np.abs(velocity) / limit
+        if not over.max(initial=0.0) > 1.0:
+            break
+        weights = np.maximum(over, 1.0) * (1.0 if weights is None else weights)
+        velocity, push = weighted_solve(jacobian, inverse / np.outer(weights, weights), rhs, stiffness)
+    return velocity, push, weights
 
 
 def velocity_scale(velocity: np.ndarray, limit: np.ndarray) -> float:

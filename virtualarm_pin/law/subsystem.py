@@ -31,7 +31,13 @@ import pinocchio as pin
 
 from virtualarm_pin.law import flats, limits, obstacles, orientation, relative, self_collision, tasks
 from virtualarm_pin.law.damping import Damping, mass_matrix
-from virtualarm_pin.law.feedforward import branch_inverse, velocity_limits, velocity_scale, weighted_solve
+from virtualarm_pin.law.feedforward import (
+    branch_inverse,
+    spread_solve,
+    velocity_limits,
+    velocity_scale,
+    weighted_solve,
+)
 from virtualarm_pin.law.hold import Held
 from virtualarm_pin.law.limit_report import LimitsReport
 from virtualarm_pin.law.obstacle_report import ObstacleReport
@@ -252,7 +258,10 @@ class Subsystem:
         jacobian = np.vstack([task.jacobian(model, data, t) for task in self._tasks])
         stiffness = np.concatenate([task.weight for task in self._tasks])
         rate = kinematics.pace * np.concatenate([task.rate(model, data, t) for task in self._tasks])
-        velocity, push = weighted_solve(jacobian, held.inverse, rate, stiffness)  # type: ignore[arg-type]
+        velocity, push, spread = spread_solve(jacobian, held.inverse, rate, stiffness, self._velocity_limit)  # type: ignore[arg-type]
+        metric = held.metric
+        if spread is not None:  # weighted away from the limits: B theta_dot* is no longer J^T u
+            push, metric = held.damping @ velocity, metric / np.outer(spread, spread)  # type: ignore[operator]
         c = velocity_scale(velocity, self._velocity_limit)
         velocity, push = c * velocity, c * push
         c *= kinematics.pace  # the path's acceleration on the tank's clock: times pace^2
@@ -262,7 +271,7 @@ class Subsystem:
         drift = np.concatenate(
             [task.acceleration(model, data, t, self._motion, c * c) for task in self._tasks]
         )
-        acceleration = weighted_solve(jacobian, held.metric, drift, stiffness)[0]  # type: ignore[arg-type]
+        acceleration = weighted_solve(jacobian, metric, drift, stiffness)[0]  # type: ignore[arg-type]
         coriolis = pin.rnea(model, self._motion, q, velocity, np.zeros(model.nv)) - kinematics.gravity()
         return push + held.mass @ acceleration + coriolis  # type: ignore[operator]
 

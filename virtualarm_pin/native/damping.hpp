@@ -136,6 +136,28 @@ inline std::pair<VectorXd, VectorXd> weighted_solve(const MatrixXd &J, const Mat
   return {spread * u, J.transpose() * u};
 }
 
+// feedforward.SPREAD_PASSES: the passes that weight the joints away from their velocity limits.
+constexpr int SPREAD_PASSES = 3;
+
+// feedforward.spread_solve: weighted_solve, solved again with each joint j that is asked for more
+// than limit_j weighted by d_j = |v_j| / limit_j (products over the passes; the metric D A D, its
+// inverse D^-1 A^+ D^-1). `weights` gets d (empty: no joint was over).
+inline std::pair<VectorXd, VectorXd> spread_solve(const MatrixXd &J, const MatrixXd &inverse, const VectorXd &rhs,
+                                                  const VectorXd &stiffness, const VectorXd &limit,
+                                                  VectorXd &weights) {
+  auto out = weighted_solve(J, inverse, rhs, stiffness);
+  weights.resize(0);
+  for (int pass = 0; pass < SPREAD_PASSES; ++pass) {
+    const VectorXd over = out.first.cwiseAbs().cwiseQuotient(limit);
+    if (!(over.maxCoeff() > 1.0)) break;
+    const VectorXd step = over.cwiseMax(1.0);
+    weights = weights.size() ? VectorXd(weights.cwiseProduct(step)) : step;
+    const VectorXd scale = weights.cwiseInverse();
+    out = weighted_solve(J, scale.asDiagonal() * inverse * scale.asDiagonal(), rhs, stiffness);
+  }
+  return out;
+}
+
 // damping.self_motion: N = M - J^T (J M^-1 J^T + mu^2)^-1 J, zero on every motion of the point.
 inline MatrixXd self_motion(const MatrixXd &M, const MatrixXd &J) {
   const MatrixXd spread = Eigen::LLT<MatrixXd>(M).solve(J.transpose());
@@ -288,14 +310,20 @@ class ArmDamping {
     int row = 0;
     for (const Task *task : tasks_) task->rows(state, J_, r_, row), task->weights(w_, row), row += task->size();
     r_ *= state.pace;  // the target's rate on the tank's clock
-    std::tie(v_ref_, f_) = weighted_solve(J_, inverse_, r_, w_);
+    std::tie(v_ref_, f_) = spread_solve(J_, inverse_, r_, w_, limit, spread_);
+    if (spread_.size()) f_ = B_ * v_ref_;  // weighted away from the limits: B theta_dot* is no longer J^T u
     const double c = velocity_scale(v_ref_, limit), paced = c * state.pace;
     v_ref_ *= c;
     const VectorXd &coriolis = dynamics.reference_motion(state.model, state.data, v_ref_);
     row = 0;
     for (const Task *task : tasks_)
       task->accelerations(state, dynamics.motion(), paced * paced, a_, row), row += task->size();
-    tau.noalias() += M_ * weighted_solve(J_, metric_, a_, w_).first;
+    if (spread_.size()) {
+      const VectorXd scale = spread_.cwiseInverse();
+      tau.noalias() += M_ * weighted_solve(J_, scale.asDiagonal() * metric_ * scale.asDiagonal(), a_, w_).first;
+    } else {
+      tau.noalias() += M_ * weighted_solve(J_, metric_, a_, w_).first;
+    }
     tau += c * f_ + coriolis;
   }
 
@@ -304,6 +332,7 @@ class ArmDamping {
   std::unique_ptr<Damping> damping_;
   std::vector<const Task *> tasks_;  // its tasks, in the loop's order
   bool feedforward_ = false;          // a moving target it follows
+  VectorXd spread_;                   // the joints' weights away from their velocity limits (empty: none)
   bool held_ = false;
   VectorXd q_;
   MatrixXd B_, inverse_, M_, metric_;  // B, B^+ on its branch, M, B^+ or M^-1 (law/hold.py)
