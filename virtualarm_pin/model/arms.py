@@ -49,8 +49,9 @@ class VirtualArm:
             reached along a min-jerk path from the start at that peak speed instead of at once
             (a planned target; H certifies the run from its arrival on).
         bandwidth: omega [rad/s] instead of ``stiffness`` and ``rotational_stiffness``: each
-            axis's stiffness is omega^2 times the point's operational-space inertia there at the
-            start posture (:mod:`virtualarm_pin.law.bandwidth`), the same response on any robot.
+            task's stiffness is omega^2 times the largest eigenvalue of the point's operational-
+            space inertia over its rows at the start posture, one value on all its axes
+            (:mod:`virtualarm_pin.law.bandwidth`), the same response on any robot.
 
     A moving target is a path table (docs/scenarios.md) as ``target`` (or ``orientation``):
     ``{"waypoints": [...], "times": [...], "interpolation": "min_jerk"}`` or ``{"circle": {...}}``.
