@@ -76,6 +76,7 @@ LWA = pin.ReferenceFrame.LOCAL_WORLD_ALIGNED
 Controller = Callable[[np.ndarray, np.ndarray, float], np.ndarray]
 BACKEND = "auto"  # the step API's backend (--backend)
 LIMITS = False  # the joint limits (position and velocity) on our law (--limits)
+HOLD = 0.0  # the posture hold's bandwidth [rad/s] on our law (--hold; 0: off)
 SEED = 0  # the targets' draw (--seed): another seed, other targets
 ROTATIONAL_STIFFNESS = 60.0  # [N m/rad]: the hand's rotational spring on the pose task
 CIRCLE = {"center": [0.4, 0.0, 0.5], "radius": 0.1, "normal": [1.0, 0.0, 0.0], "frequency": 0.5, "start": 2.0}
@@ -161,7 +162,7 @@ def virtual_arms(
     limits = LimitsConfig(joints=True, velocity=True) if LIMITS else None
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")
-        system = VirtualArmSystem.build(robot, [arm], q0=Q0, limits=limits)
+        system = VirtualArmSystem.build(robot, [arm], q0=Q0, limits=limits, hold=HOLD)
     ctrl = system.controller(backend=BACKEND)
     return lambda q, v, t: ctrl.step(q, v, DT)
 
@@ -553,6 +554,7 @@ def circle_task(robot, names: list[str]) -> list[dict]:
                 "max_mm": round(float(np.nanmax(tracking)) * 1000, 3),
                 "joint_travel_rad": round(float(np.nansum(out["travel"][turning:])), 2),  # in the 10 s
                 "past_a_limit": int(out["past"] > 1e-6),
+                "fastest_per_limit": round(out["fastest"], 3),  # the largest |v_j| / v_max,j
             }
         )
     return rows
@@ -665,13 +667,15 @@ def main() -> None:
     )
     parser.add_argument("--frequency", type=float, default=0.5, help="the 10 cm circle's [Hz] (default 0.5)")
     parser.add_argument("--limits", action="store_true", help="our law with [limits] joints and velocity on")
+    parser.add_argument("--hold", type=float, default=0.0, help="[rad/s] our posture hold's (0: off)")
     parser.add_argument("--targets", type=int, default=20)
     parser.add_argument("--seed", type=int, default=0, help="the targets' draw (0: the documented tables)")
     parser.add_argument("--backend", choices=["auto", "native", "python"], default="auto")
     parser.add_argument("--controller", action="append", choices=list(CONTROLLERS))
     args = parser.parse_args()
-    global BACKEND, LIMITS, SEED, BANDWIDTH
+    global BACKEND, LIMITS, SEED, BANDWIDTH, HOLD
     BACKEND, LIMITS, SEED, BANDWIDTH = args.backend, args.limits, args.seed, args.bandwidth
+    HOLD = args.hold
     robot = load(args)
     global CIRCLE
     CIRCLE = {**CIRCLE, "frequency": args.frequency}

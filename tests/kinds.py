@@ -81,6 +81,11 @@ CASES: dict[str, dict[str, Any]] = {
         avoidance={"distance": 0.12},
     ),
     "self_collision": _panda({**HAND, "target": [0.3, 0.0, 0.3]}, avoidance={"self": True, "distance": 0.03}),
+    "posture_hold": _panda(
+        {**HAND, "target": [0.4, 0.3, 0.5]},
+        {"name": "elbow", "at": "joint:panda_joint4", "target": "initial", "stiffness": 40.0, "damping": 1.0},
+        posture={"hold": 4.0},
+    ),
     "diagonal": _panda({**HAND, "target": [0.4, 0.3, 0.5]}),
     "ratio": _panda({**HAND, "target": [0.4, 0.3, 0.5], "damping": {"ratio": 1.0}}),
 }

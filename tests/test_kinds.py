@@ -4,8 +4,11 @@
 - the compiled law equals the Python one at random states, every recorded field;
 - a short whole run is the same on both loops, array by array;
 - each of its terms' forces is minus the gradient of its energy (central finite differences on
-  the joint manifold, at rest);
-- its system's H never rises over the run.
+  the joint manifold, at rest), or, for a kind that is not conservative, its terms say they move
+  (their work is a tank's);
+- its system's H never rises over the run, or, where a kind's work is a tank's, H never rises
+  above H(0) + T(0) and the tank never runs dry;
+- a kind the compiled loop refuses is refused by name (its runs take the Python path).
 """
 
 from __future__ import annotations
@@ -43,6 +46,12 @@ def built(kind: str):
         return scenario(kind).build()
 
 
+def refusal(kind: str) -> str | None:
+    """Why the compiled loop refuses ``kind`` (None: it runs it)."""
+    classes = {k.kind: k for k in TERM_KINDS}
+    return classes[kind].compiled_refusal(native._native) if kind in classes else None
+
+
 def kind_of(system, kind: str) -> list:
     """The terms of that kind in ``system`` (for a damping kind: the arms that hold one)."""
     if kind in DAMPINGS:
@@ -70,6 +79,9 @@ def test_the_compiled_law_equals_the_python_law_at_random_states(kind):
     needs_native()
     system = built(kind)
     loop, reason = native.compile_loop(system)
+    if refusal(kind) is not None:
+        assert loop is None and refusal(kind) in reason, reason
+        return
     assert loop is not None, reason
     reference = system.subsystem_sum()
     rng = np.random.default_rng(zlib.crc32(kind.encode()))
@@ -86,8 +98,17 @@ def test_the_compiled_law_equals_the_python_law_at_random_states(kind):
 def test_a_run_is_the_same_on_both_loops(kind):
     needs_native()
     system = built(kind)
-    python, _ = runs_agree(system, 1e-8, duration=0.2, dt=5e-4)
-    assert np.all(np.diff(python.H) <= 1e-9 * max(1.0, abs(python.H[0]))), "H rose"
+    if refusal(kind) is not None:
+        python = simulate(system, duration=0.2, dt=5e-4, backend="python")
+    else:
+        python, _ = runs_agree(system, 1e-8, duration=0.2, dt=5e-4)
+    tol = 1e-9 * max(1.0, abs(python.H[0]))
+    if all(t.conservative for a in system.resolved for t in a.terms):
+        assert np.all(np.diff(python.H) <= tol), "H rose"
+    else:  # what the tank paid: H within H(0) + T(0), the tank never dry
+        initial = system.tank_spec().initial
+        assert initial > 0 and np.nanmin(python.tank) >= 0
+        assert np.all(python.H <= python.H[0] + initial + tol), "H rose above H(0) + T(0)"
 
 
 def states(system, rng, count: int = 8) -> list[np.ndarray]:
@@ -106,6 +127,10 @@ def test_each_force_is_minus_the_gradient_of_its_energy(kind):
     rng = np.random.default_rng(zlib.crc32(kind.encode()) + 1)
     lam, h, acting = 2.0, 1e-6, 0
     for term in kind_of(system, kind):
+        if not term.conservative:  # no gradient: it must say that its work is a tank's
+            assert term.moving and term.evaluate(Kinematics(model, data, system.q0), lam)[1] == 0.0
+            acting += bool(np.any(term.evaluate(Kinematics(model, data, random_q(system.robot, rng)), lam)[0]))
+            continue
 
         def energy(q):
             return term.evaluate(Kinematics(model, data, q), lam)[1]

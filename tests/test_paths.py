@@ -245,7 +245,7 @@ def test_nodes_refuse_moving_targets(tmp_path, capsys):
     path = tmp_path / "s.toml"
     path.write_text(circle_scenario(duration=0.01).to_toml())
     assert main(["simulate", str(path), "--out", str(tmp_path / "r.npz"), "--nodes", "spawn", "--quiet"]) == 2
-    assert "subsystem nodes do not follow moving targets or obstacles yet" in capsys.readouterr().err
+    assert "subsystem nodes run no energy tank yet, and on arm" in capsys.readouterr().err
 
 
 def test_the_circle_sweep_example_is_valid():

@@ -329,7 +329,8 @@ class VirtualArmSystem:
         context = PotentialContext(q_start, tuple((frame_ids[i], arms[i].axis_indices) for i in at_tips))
         q_potential = make_potential(potential, context, epsilon=epsilon, maximize=maximize)
         names, options = tuple(a.name for a in arms), {"limits": limits, **kind_options}
-        start_tank = passivity or default_tank(model, q_start, resolved, by_hand=False)  # a run's T(0)
+        need = sum(kind.tank_need(model, q_start, options) for kind in TERM_KINDS)  # the kinds' work
+        start_tank = passivity or default_tank(model, q_start, resolved, by_hand=False, extra=need)  # T(0)
         build = Build(
             model,
             robot,
@@ -358,6 +359,7 @@ class VirtualArmSystem:
             passivity=passivity,
         )
         system.__dict__["_tanks"] = {False: start_tank}  # (tank_spec: the rule's, sized once)
+        system.__dict__["_tank_need"] = need
         return system
 
     @property
@@ -408,7 +410,8 @@ class VirtualArmSystem:
             return self.passivity
         sized = self.__dict__.setdefault("_tanks", {})  # the rule samples paths: once per system
         if by_hand not in sized:
-            sized[by_hand] = default_tank(self.model, self.q0, self.resolved, by_hand)
+            need = self.__dict__.get("_tank_need", 0.0)
+            sized[by_hand] = default_tank(self.model, self.q0, self.resolved, by_hand, extra=need)
         return sized[by_hand]
 
     def tank(self, *, by_hand: bool = False) -> Tank | None:

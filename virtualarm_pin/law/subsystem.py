@@ -29,7 +29,7 @@ from typing import Any, NamedTuple
 import numpy as np
 import pinocchio as pin
 
-from virtualarm_pin.law import flats, limits, obstacles, orientation, relative, self_collision, tasks
+from virtualarm_pin.law import flats, limits, obstacles, orientation, posture, relative, self_collision, tasks
 from virtualarm_pin.law.damping import Damping, mass_matrix
 from virtualarm_pin.law.feedforward import (
     branch_inverse,
@@ -57,6 +57,7 @@ TERM_KINDS: tuple[type[Term], ...] = (
     *limits.KINDS,
     *obstacles.KINDS,
     *self_collision.KINDS,
+    *posture.KINDS,
 )
 #: What the kinds report beside their law (info, meta, replay, summary, sweep), in TERM_KINDS order.
 REPORTS: tuple[type[Report], ...] = (flats.FlatReport, LimitsReport, ObstacleReport, SelfCollisionReport)

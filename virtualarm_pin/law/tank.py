@@ -204,7 +204,9 @@ class Tank:
         return float(min(1.0, max(0.0, self.level / reserve))) if reserve > 0 else 1.0
 
 
-def default_tank(model: pin.Model, q0: np.ndarray, arms: Sequence[Any], by_hand: bool) -> TankSpec:
+def default_tank(
+    model: pin.Model, q0: np.ndarray, arms: Sequence[Any], by_hand: bool, extra: float = 0.0
+) -> TankSpec:
     """The default rule (the module's text): the moving targets' kinetic energy and, by hand, 10 cm jumps.
 
     Args:
@@ -213,6 +215,7 @@ def default_tank(model: pin.Model, q0: np.ndarray, arms: Sequence[Any], by_hand:
         arms: the resolved arms (their tasks' ``moving``, ``path``, ``rate``, ``jacobian``,
             ``weight``); each arm's paths are sampled over their spans for their peak speed.
         by_hand: a session whose targets are moved by hand (the step API, the live page).
+        extra: what the term kinds' own work needs [J] (``Term.tank_need``: the posture hold's).
 
     """
     data = model.createData()
@@ -220,7 +223,7 @@ def default_tank(model: pin.Model, q0: np.ndarray, arms: Sequence[Any], by_hand:
     pin.framesForwardKinematics(model, data, q0)
     mass = pin.crba(model, data, q0)
     inverse = np.linalg.inv(np.triu(mass) + np.triu(mass, 1).T)
-    level = 0.0
+    level = extra
     for arm in arms:
         if by_hand:
             position = next((t for t in arm.tasks if t.target_key == "position"), None)

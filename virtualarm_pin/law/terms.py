@@ -190,6 +190,9 @@ class Term(ABC):
     #: (a joint limit: every subsystem carries 1/n of one U); else the plant applies a
     #: dropped subsystem's guard itself (the repulsion of the bodies it watched)
     spread: ClassVar[bool] = False
+    #: whether its force is minus the gradient of its energy; a kind that is not (the posture
+    #: hold) is ``moving``: its work is an energy tank's, and H alone certifies nothing
+    conservative: ClassVar[bool] = True
     #: the keywords of ``VirtualArmSystem.build`` it takes, beyond the system's own
     keywords: ClassVar[tuple[str, ...]] = ()
     #: the system's parts its ``build`` makes, read as attributes of the system (None while off)
@@ -256,6 +259,11 @@ class Term(ABC):
     def world_geoms(cls, system: Any) -> list[WorldGeom]:
         """What a plant with contacts adds to its world for this kind: static geoms."""
         return []
+
+    @classmethod
+    def tank_need(cls, model: pin.Model, q0: np.ndarray, options: Mapping[str, Any]) -> float:
+        """What the default energy tank holds for this kind's work [J] (``options``: the build's keywords)."""
+        return 0.0
 
     @classmethod
     def compiled_refusal(cls, extension: Any) -> str | None:

@@ -36,11 +36,11 @@ class LiveNodes:
 
     def __init__(self, source: str, system: VirtualArmSystem) -> None:
         self.names = [a.name for a in system.resolved]
-        moving = [a.name for a in system.resolved if a.moving]
+        moving = [(a.name, t.moving_reason) for a in system.resolved for t in a.terms if t.moving]
         if moving:
             raise ParameterError(
                 "--nodes",
-                f"subsystem nodes do not follow moving targets or obstacles yet (arm {moving[0]!r})",
+                f"subsystem nodes run no energy tank yet, and on arm {moving[0][0]!r} {moving[0][1]}",
             )
         self.source = source
         self.folder = tempfile.mkdtemp(prefix="virtualarm-nodes-")  # mode 0700: this user's only
