@@ -540,6 +540,7 @@ def unreachable_task(robot, names: list[str]) -> list[dict]:
 
 
 def circle_task(robot, names: list[str]) -> list[dict]:
+    own = least_norm_travel(robot, Target({"circle": CIRCLE}))
     rows = []
     for name in names:
         out = run(robot, CONTROLLERS[name], Target({"circle": CIRCLE}), 12.0)
@@ -553,11 +554,29 @@ def circle_task(robot, names: list[str]) -> list[dict]:
                 "rms_mm": round(float(np.sqrt(np.nanmean(tracking**2))) * 1000, 3),
                 "max_mm": round(float(np.nanmax(tracking)) * 1000, 3),
                 "joint_travel_rad": round(float(np.nansum(out["travel"][turning:])), 2),  # in the 10 s
+                "travel_per_own": round(float(np.nansum(out["travel"][turning:])) / own, 2),
                 "past_a_limit": int(out["past"] > 1e-6),
                 "fastest_per_limit": round(out["fastest"], 3),  # the largest |v_j| / v_max,j
             }
         )
     return rows
+
+
+def least_norm_travel(robot, target: Target, duration: float = 12.0, settle: float = 2.0) -> float:
+    """The task's own joint travel [rad]: the hand kept on the path kinematically by the least-norm
+    rates, theta_dot = J^+ (x_dot* + 10 (x* - x)), from the start posture; sum_j |theta_dot_j| dt
+    after ``settle`` s (the circle rows' window)."""
+    model, data = robot.model, robot.model.createData()
+    frame = model.getFrameId(robot.tip)
+    q, travel = np.array(Q0), 0.0
+    for k in range(round(duration / DT)):
+        x, jacobian = hand_jacobian(model, data, frame, q)
+        goal, rate, _ = target.at(k * DT)
+        velocity = np.linalg.pinv(jacobian, rcond=1e-6) @ (rate + 10.0 * (goal - x))
+        if k * DT >= settle:
+            travel += DT * float(np.abs(velocity).sum())
+        q = pin.integrate(model, q, DT * velocity)
+    return travel
 
 
 def far_circle_task(robot, names: list[str]) -> list[dict]:

@@ -129,7 +129,8 @@ def test_each_force_is_minus_the_gradient_of_its_energy(kind):
     for term in kind_of(system, kind):
         if not term.conservative:  # no gradient: it must say that its work is a tank's
             assert term.moving and term.evaluate(Kinematics(model, data, system.q0), lam)[1] == 0.0
-            acting += bool(np.any(term.evaluate(Kinematics(model, data, random_q(system.robot, rng)), lam)[0]))
+            somewhere = Kinematics(model, data, random_q(system.robot, rng))
+            acting += bool(np.any(term.evaluate(somewhere, lam)[0]))
             continue
 
         def energy(q):

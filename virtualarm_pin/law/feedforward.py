@@ -8,12 +8,15 @@ about a reference motion instead of about rest, and feeds that motion's inertia 
 
 with J_i the stacked rows of its tasks, r_i their targets' rates (de/dt = r - J theta_dot):
 
-- **velocity**, the B-weighted inverse :math:`\dot\theta^* = B^{-1}J^\top(JB^{-1}J^\top + \mu_B^2)^{-1} r`,
-  so that :math:`B\dot\theta^* = J^\top(\dots)^{-1} r` lies in the range of :math:`J^\top` and pushes
-  nothing in the null space; where it would ask a joint for more than its velocity limit (the
-  model's, where it has one), solved again with that joint weighted by how far over it is
-  (:func:`spread_solve`: the motion moves to the joints with room), and what is still over
-  scaled down as a whole (by c <= 1);
+- **velocity**, the least-norm joint rates on the arm's branch,
+  :math:`\dot\theta^* = J^\top(JJ^\top + \mu^2)^{-1} r` (issue 35: B's inverse, used before,
+  moves the light wrist joints most; on the Panda's and the xarm7's 10 cm circle with the limits
+  on it cost 2.8x and 5.0x the joints' travel of the least-norm rates, tracked at 0.33 and 0.84 mm
+  RMS; the least-norm reference, 1.1x and 1.1x, at 0.31 and 0.18 mm), and :math:`B\dot\theta^*`
+  pushes the self-motion along with the task; where it would ask a joint for more than its
+  velocity limit (the model's, where it has one), solved again with that joint weighted by how far
+  over it is (:func:`spread_solve`: the motion moves to the joints with room), and what is still
+  over scaled down as a whole (by c <= 1);
 - **acceleration**,
   :math:`\ddot\theta^* = A^{-1}J^\top(JA^{-1}J^\top + \mu_A^2)^{-1}(c^2 \dot r - \dot J\dot\theta^*)`
   (the target's acceleration as OSC feeds a*, less the drift of the reference motion), in the
@@ -27,7 +30,7 @@ with J_i the stacked rows of its tasks, r_i their targets' rates (de/dt = r - J 
   actual posture, rnea(theta, theta_dot*, theta_ddot*) - g(theta).
 
 The inverses are damped more as the posture nears a singularity: with :math:`\lambda_{\min},
-\lambda_{\max}` the extreme eigenvalues of the Gram matrix :math:`G = S J A^{-1} J^\top S` (A = B
+\lambda_{\max}` the extreme eigenvalues of the Gram matrix :math:`G = S J A^{-1} J^\top S` (A = I
 for the velocity) of the rows weighted by their springs (S = diag(sqrt W), so that rows in metres
 and in radians count as the springs feel them: unweighted, an orientation held along a 20 cm path
 switched the extra damping on where nothing is singular and tracked at 9.3 mm RMS instead of 0.19,
@@ -44,9 +47,9 @@ of its own reference motion: two arms whose moving targets pull on the same join
 (turn ``feedforward`` off on one of them).
 
 B may be singular: a damping ratio leaves a relation's free modes undamped, and a point that
-cannot move (a joint on the base's axis) has no spring mode at all. :math:`B^{-1}` is then its
-pseudo-inverse (:func:`psd_solve`): the reference velocity takes no part along what B does not
-damp, and is zero where B is zero.
+cannot move (a joint on the base's axis) has no spring mode at all. :math:`B^{-1}` (the
+acceleration's metric A = B) is then its pseudo-inverse (:func:`psd_solve`), and the push
+:math:`B\dot\theta^*` is zero along what B does not damp.
 """
 
 from __future__ import annotations

@@ -14,7 +14,8 @@ rest, never. What it holds:
   recomputations), so H certifies the run as with a B recomputed every step;
 - for the feedforward, B's pseudo-inverse :math:`B^+` (on the arm's branch), M and the inverse
   of the reference acceleration's metric (B^+ or M^-1, as the damping's kind says). The inverses
-  of the tasks' rows, :math:`B^+J^\top(JB^+J^\top + \mu^2)^{-1}` (k x k, k <= 6 per task), are
+  of the tasks' rows, :math:`J^\top(JJ^\top + \mu^2)^{-1}` for the rates and
+  :math:`A^{-1}J^\top(JA^{-1}J^\top + \mu^2)^{-1}` for the acceleration (k x k, k <= 6 per task), are
   computed at every evaluation from the Jacobian there, with the rates, accelerations, the
   drift and the Coriolis terms of the reference motion: held too, a Jacobian 0.01 rad old
   tracked a 20 cm path at 0.20 mm RMS where a fresh one does at 0.05 mm.

@@ -78,14 +78,18 @@ class Hold:
     q_ref: np.ndarray
     tasks: tuple[Any, ...]
 
-    def pull(self, kinematics: Kinematics) -> np.ndarray:
-        """omega^2 (M - J^T Lambda J)(theta(0) - theta) (nv,) [N m], before the valve."""
+    def inertia(self, kinematics: Kinematics) -> np.ndarray:
+        """M - J^T Lambda J (nv, nv) [kg m^2] at the state of ``kinematics``, J every task's rows."""
         model, data, q, t = kinematics.model, kinematics.data, kinematics.q, kinematics.t
         mass = kinematics.once("mass", mass_matrix, model, q)
         pin.updateFramePlacements(model, data)  # every arm's frame, not only those placed so far
         jacobian = np.vstack([task.jacobian(model, data, t) for task in self.tasks])
-        offset = pin.difference(model, q, self.q_ref)
-        return self.omega**2 * (null_inertia(mass, jacobian) @ offset)
+        return null_inertia(mass, jacobian)
+
+    def pull(self, kinematics: Kinematics) -> np.ndarray:
+        """omega^2 (M - J^T Lambda J)(theta(0) - theta) (nv,) [N m], before the valve."""
+        offset = pin.difference(kinematics.model, kinematics.q, self.q_ref)
+        return self.omega**2 * (self.inertia(kinematics) @ offset)
 
 
 @dataclass(frozen=True)
@@ -110,7 +114,7 @@ class PostureHold(Term):
         return True
 
     def evaluate(self, kinematics: Kinematics, lam: float) -> TermOutput:
-        """share sigma tau_h [N m]; no energy of its own (its work is the tank's)."""
+        """Share times sigma tau_h [N m]; no energy of its own (its work is the tank's)."""
         pull = kinematics.once(id(self.hold), self.hold.pull, kinematics)
         return self.share * kinematics.pace * pull, 0.0, {}
 
@@ -141,12 +145,8 @@ class PostureHold(Term):
         return 0.5 * omega**2 * float(diagonal.sum()) * RESERVE**2
 
     def curvature(self, kinematics: Kinematics, lam: float) -> np.ndarray:
-        """share omega^2 (M - J^T Lambda J) [N m/rad]: the stiffness the step check sees."""
-        model, data, q, t = kinematics.model, kinematics.data, kinematics.q, kinematics.t
-        mass = kinematics.once("mass", mass_matrix, model, q)
-        pin.updateFramePlacements(model, data)
-        jacobian = np.vstack([task.jacobian(model, data, t) for task in self.hold.tasks])
-        return self.share * self.hold.omega**2 * null_inertia(mass, jacobian)
+        """Share times omega^2 (M - J^T Lambda J) [N m/rad]: the stiffness the step check sees."""
+        return self.share * self.hold.omega**2 * self.hold.inertia(kinematics)
 
     @classmethod
     def compiled_refusal(cls, extension: Any) -> str | None:

@@ -144,6 +144,8 @@ class Subsystem:
         # fixed for the arm's life: one of its targets moves (its obstacles' paths need none)
         self._feedforward = arm.feedforward and any(t.moving for t in arm.tasks)
         self._velocity_limit = velocity_limits(model)
+        # the reference velocity's metric: least-norm joint rates on the arm's branch (feedforward.py)
+        self._rate_metric = branch_inverse(np.eye(model.nv), arm.damping.branch)
         self._motion: pin.Data | None = None  # the reference motion's kinematics (feedforward)
         self._held: Held | None = None  # its damping and inverses while the posture stays put
         # B^i where it is the same at every posture (no mass matrix, nothing to hold)
@@ -259,10 +261,10 @@ class Subsystem:
         jacobian = np.vstack([task.jacobian(model, data, t) for task in self._tasks])
         stiffness = np.concatenate([task.weight for task in self._tasks])
         rate = kinematics.pace * np.concatenate([task.rate(model, data, t) for task in self._tasks])
-        velocity, push, spread = spread_solve(jacobian, held.inverse, rate, stiffness, self._velocity_limit)  # type: ignore[arg-type]
-        metric = held.metric
-        if spread is not None:  # weighted away from the limits: B theta_dot* is no longer J^T u
-            push, metric = held.damping @ velocity, metric / np.outer(spread, spread)  # type: ignore[operator]
+        velocity, _, spread = spread_solve(jacobian, self._rate_metric, rate, stiffness, self._velocity_limit)
+        push, metric = held.damping @ velocity, held.metric
+        if spread is not None:  # weighted away from the limits
+            metric = metric / np.outer(spread, spread)  # type: ignore[operator]
         c = velocity_scale(velocity, self._velocity_limit)
         velocity, push = c * velocity, c * push
         c *= kinematics.pace  # the path's acceleration on the tank's clock: times pace^2

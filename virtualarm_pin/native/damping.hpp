@@ -298,6 +298,7 @@ class ArmDamping {
     B_ = damping_->matrix(M, mass, J, weights, groups, point);
     if (feedforward_) {
       inverse_ = branch_inverse(B_, damping_->branch()), M_ = M;
+      rates_ = branch_inverse(MatrixXd::Identity(M.rows(), M.cols()), damping_->branch());
       metric_ = damping_->reference_in_damping() ? inverse_ : MatrixXd(mass.solve(MatrixXd::Identity(M.rows(), M.cols())));
     }
     q_ = state.q, held_ = true;
@@ -310,8 +311,8 @@ class ArmDamping {
     int row = 0;
     for (const Task *task : tasks_) task->rows(state, J_, r_, row), task->weights(w_, row), row += task->size();
     r_ *= state.pace;  // the target's rate on the tank's clock
-    std::tie(v_ref_, f_) = spread_solve(J_, inverse_, r_, w_, limit, spread_);
-    if (spread_.size()) f_ = B_ * v_ref_;  // weighted away from the limits: B theta_dot* is no longer J^T u
+    v_ref_ = spread_solve(J_, rates_, r_, w_, limit, spread_).first;  // least-norm rates on the branch
+    f_ = B_ * v_ref_;
     const double c = velocity_scale(v_ref_, limit), paced = c * state.pace;
     v_ref_ *= c;
     const VectorXd &coriolis = dynamics.reference_motion(state.model, state.data, v_ref_);
@@ -335,7 +336,7 @@ class ArmDamping {
   VectorXd spread_;                   // the joints' weights away from their velocity limits (empty: none)
   bool held_ = false;
   VectorXd q_;
-  MatrixXd B_, inverse_, M_, metric_;  // B, B^+ on its branch, M, B^+ or M^-1 (law/hold.py)
+  MatrixXd B_, inverse_, M_, metric_, rates_;  // B, B^+ on its branch, M, B^+ or M^-1 (law/hold.py), the rates' metric (I on the branch)
   MatrixXd J_;                // scratch: its tasks' rows
   VectorXd r_, a_, w_, v_ref_, f_;  // scratch: rates, reference acceleration, weights, theta_dot*, B theta_dot*
 };
