@@ -203,7 +203,7 @@ def test_each_mode_is_floored_by_the_fastest_of_its_own_task():
     )
     assert np.allclose(np.diag(phi.T @ B @ phi), 2.0 * want, rtol=1e-7, atol=1e-9 * want.max())
     slowest = np.argmin(np.where(spring, omega, np.inf))
-    assert owner[slowest] == 0 and SPRING_FLOOR * omega.max() > omega[slowest]  # the old floor overdamped it
+    assert owner[slowest] == 0 and 0.1 * omega.max() > omega[slowest]  # the floor of all overdamped it
 
 
 @pytest.mark.parametrize("integrator", ["semi_implicit_euler", "rk4"])

@@ -13,7 +13,10 @@ tasks, W their weights) and M(theta) the mass matrix, the generalized eigenprobl
 :math:`K_i \phi = \omega^2 M \phi` gives the modes of its springs (M-orthonormal), and B^i damps
 each at the ratio :math:`\zeta`: a spring mode at :math:`2\zeta\max(\omega_k, c_{s,k})`, a mode the
 springs leave free (the null space, :math:`\omega = 0`) at :math:`2\zeta c_n`, with
-:math:`c_{s,k} = 0.1\,\omega_{\max,g(k)}` (``SPRING_FLOOR``: a mode near a singularity stays damped),
+:math:`c_{s,k} = 0.01\,\omega_{\max,g(k)}` (``SPRING_FLOOR``: a mode near a singularity stays damped;
+0.1, before issue 35, overdamped the modes a wrist near its singular posture leaves slow: on
+erd:xarm7 a rotation mode at 0.63 rad/s damped as one at 19 rad/s crept toward 4 of scripts/compare.py's
+20 poses for longer than the run, 15/20 reached with the limits on where 0.01 reaches 20/20),
 :math:`\omega_{\max,g}` the fastest mode of task g and g(k) the task whose rows hold most of the
 mode's eigenvector :math:`v_k` (so a light wrist's rotation, at 236 rad/s on erd:xarm7 with the
 Panda's 60 N m/rad, does not lift the floor of the hand's translation, at 6-10.6 rad/s, to
@@ -67,7 +70,7 @@ if TYPE_CHECKING:
     from virtualarm_pin.law.tasks import Task
 
 #: c_s / omega_max: the least damping of a spring mode, relative to the fastest one.
-SPRING_FLOOR = 0.1
+SPRING_FLOOR = 0.01
 #: A spring mode slower than this part of omega_max counts as free (the null space's damping).
 FREE = 1e-6
 #: The keys of a damping table, with their defaults.

@@ -33,7 +33,7 @@ inline const std::vector<const char *> DAMPING_NAMES = {"diagonal", "ratio"};
 
 // damping.py's SPRING_FLOOR and FREE: the least damping of a spring mode, and the slowest spring
 // mode, as parts of the fastest.
-constexpr double SPRING_FLOOR = 0.1, FREE_MODE = 1e-6;
+constexpr double SPRING_FLOOR = 0.01, FREE_MODE = 1e-6;
 
 // A symmetric G's eigenvalues, ascending, and its eigenvectors where ``vectors`` (else empty):
 // a point's 3 x 3 Gram matrix by the closed form (6x faster than the iterative solver).
