@@ -55,6 +55,7 @@ from virtualarm_pin import VirtualArm, VirtualArmSystem, load_robot
 from virtualarm_pin.exceptions import ParameterError
 from virtualarm_pin.law.limits import LimitsConfig
 from virtualarm_pin.law.paths import Fixed, parse_path
+from virtualarm_pin.law.plan import goal_posture, joint_caps, trapezoid_times
 
 Q0 = [0.0, -0.3, 0.0, -2.0, 0.0, 1.8, 0.8]  # the start posture (the Panda's; --robot sets it)
 DT = 1e-3  # [s]
@@ -474,10 +475,29 @@ def settled_at(error: np.ndarray, within: float = 1e-3, angle=None, within_angle
     return float((above[-1] + 1) * DT)
 
 
+def limit_bound(robot, goals: list[Any]) -> float:
+    """The median time [s] the straight joint path to each pose's nearest posture found (our plan's
+    goal posture) takes at the joints' full velocity and effort limits: what a run within the
+    limits cannot beat along that path (another posture might be nearer; none of 40 seeds was)."""
+    model, frame, q0 = robot.model, robot.model.getFrameId(robot.tip), np.array(Q0)
+    lower, upper = robot.limits()
+    bounds = (np.maximum(lower, -2 * np.pi), np.minimum(upper, 2 * np.pi))
+    times = []
+    for position, rotation in goals:
+        try:
+            goal = goal_posture(model, frame, q0, bounds, position, rotation, [0, 1, 2], "goal")
+        except ParameterError:
+            continue
+        rate, acceleration = joint_caps(model, q0, goal, 1.0)
+        times.append(float(trapezoid_times(np.array([1.0]), rate, acceleration)[0]))
+    return round(float(np.median(times)), 3) if times else math.nan
+
+
 def position_task(robot, names: list[str], count: int, pose: bool = False) -> list[dict]:
     """Step targets (positions, or poses within 1 mm and 0.01 rad): success, time, peak |tau|."""
     rows = []
     goals = targets(robot, count, seed=SEED, rotations=pose)
+    bound = {"limit_bound_median_s": limit_bound(robot, goals)} if pose else {}
     for name in names:
         times, peaks, successes, past, diverged, missed, fastest = [], [], 0, 0, 0, [], 0.0
         refused = []  # the targets whose system was refused when built (a plan that finds no posture)
@@ -516,6 +536,7 @@ def position_task(robot, names: list[str], count: int, pose: bool = False) -> li
                 "velocity_over_limit_max": round(fastest, 3),  # the largest |v_j| / v_max,j of all runs
                 "diverged": diverged,
                 "missed": missed,  # which targets (their index among the 20)
+                **bound,
                 **({"refused": refused} if refused else {}),
             }
         )
