@@ -476,7 +476,7 @@ def settled_at(error: np.ndarray, within: float = 1e-3, angle=None, within_angle
 
 
 def limit_bound(robot, goals: list[Any]) -> float:
-    """The median time [s] the straight joint path to each pose's nearest posture found (our plan's
+    """The median time [s] the straight joint path to each goal's nearest posture found (our plan's
     goal posture) takes at the joints' full velocity and effort limits: what a run within the
     limits cannot beat along that path (another posture might be nearer; none of 40 seeds was)."""
     model, frame, q0 = robot.model, robot.model.getFrameId(robot.tip), np.array(Q0)
@@ -497,7 +497,7 @@ def position_task(robot, names: list[str], count: int, pose: bool = False) -> li
     """Step targets (positions, or poses within 1 mm and 0.01 rad): success, time, peak |tau|."""
     rows = []
     goals = targets(robot, count, seed=SEED, rotations=pose)
-    bound = {"limit_bound_median_s": limit_bound(robot, goals)} if pose else {}
+    bound = {"limit_bound_median_s": limit_bound(robot, goals if pose else [(g, None) for g in goals])}
     for name in names:
         times, peaks, successes, past, diverged, missed, fastest = [], [], 0, 0, 0, [], 0.0
         refused = []  # the targets whose system was refused when built (a plan that finds no posture)
