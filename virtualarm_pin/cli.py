@@ -26,6 +26,7 @@ from virtualarm_pin.exceptions import (
 )
 from virtualarm_pin.io.result import Result, check_writable
 from virtualarm_pin.law.subsystem import REPORTS
+from virtualarm_pin.model.survey import survey, survey_lines
 from virtualarm_pin.scenario import Scenario
 from virtualarm_pin.system import VirtualArmSystem
 from virtualarm_pin.tools.analysis import describe
@@ -285,7 +286,16 @@ def _live(args: argparse.Namespace) -> int:
     return 0
 
 
+def _is_scenario(argument: str) -> bool:
+    """A scenario (a .toml file, paper:<name>) rather than a bare robot (URDF, MJCF, erd:<name>)."""
+    return argument.startswith("paper:") or Path(argument).suffix.lower() == ".toml"
+
+
 def _info(args: argparse.Namespace) -> int:
+    if not _is_scenario(args.scenario):  # a bare robot: what its file holds
+        facts = survey(args.scenario)
+        print(json.dumps(facts, indent=2) if args.json else "\n".join(survey_lines(facts)))
+        return 0
     scenario = Scenario.load(args.scenario)
     system = scenario.build()
     info = describe(system, scenario.sim)

@@ -96,6 +96,20 @@ def _add_live(commands: Any, handlers: Handlers) -> None:
     live.set_defaults(handler=handlers["live"])
 
 
+def _add_info(commands: Any, handlers: Handlers) -> None:
+    """``virtualarm info``: of a scenario, or of a bare robot."""
+    info = commands.add_parser(
+        "info",
+        help="the chain, its frames, the arms and the rank of J_v; or a bare robot's joints and frames",
+    )
+    info.add_argument(
+        "scenario",
+        help="scenario file (TOML) or paper:<name>; or a robot: a URDF or MJCF file, erd:<name>, planar5",
+    )
+    info.add_argument("--json", action="store_true", help="one JSON object on stdout")
+    info.set_defaults(handler=handlers["info"])
+
+
 def build_parser(handlers: Handlers) -> argparse.ArgumentParser:
     """The argument parser of ``virtualarm``, each command run by its handler in ``handlers``."""
     parser = _Parser(
@@ -105,10 +119,7 @@ def build_parser(handlers: Handlers) -> argparse.ArgumentParser:
     )
     commands = parser.add_subparsers(dest="command", required=True, parser_class=_Parser)
     _add_simulate(commands, handlers)
-    info = commands.add_parser("info", help="the chain, its frames, the arms and the rank of J_v")
-    info.add_argument("scenario", help="scenario file (TOML) or paper:<name>")
-    info.add_argument("--json", action="store_true", help="one JSON object on stdout")
-    info.set_defaults(handler=handlers["info"])
+    _add_info(commands, handlers)
     node = commands.add_parser("node", help="run one subsystem for a plant (see simulate --nodes)")
     node.add_argument("scenario", help="scenario file (TOML) or paper:<name>")
     node.add_argument("--arm", required=True, help="the arm this node computes")

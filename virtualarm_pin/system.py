@@ -34,6 +34,7 @@ from virtualarm_pin.law.subsystem import TASKS, TERM_KINDS, ResolvedArm, Subsyst
 from virtualarm_pin.law.tank import Tank, TankSpec, checked_spec, default_tank
 from virtualarm_pin.law.terms import Build, Term
 from virtualarm_pin.model.arms import VirtualArm
+from virtualarm_pin.model.frames import frame_named
 from virtualarm_pin.model.placement import add_arm_frame, point_on_chain
 from virtualarm_pin.model.robot import Robot
 
@@ -93,7 +94,7 @@ def _start_posture(robot: Robot, q0: Sequence[float] | None) -> np.ndarray:
 
 def _at_tip(model: pin.Model, tip: str, frame_ids: Sequence[int]) -> int | None:
     """The index of the (last) arm whose point is the frame ``tip``; None where no arm is there."""
-    tip_frame = model.frames[model.getFrameId(tip)]
+    tip_frame = model.frames[frame_named(model, tip)]
     found = None
     for i, frame_id in enumerate(frame_ids):
         frame = model.frames[frame_id]

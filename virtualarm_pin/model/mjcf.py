@@ -332,7 +332,9 @@ def compare_with_mujoco(robot: Robot, model: Any, *, postures: int = 3) -> str:
         pin.framesForwardKinematics(pmodel, pdata, q)
         for body_name, body in bodies:
             if body > 0:
-                gap = np.abs(pdata.oMf[pmodel.getFrameId(body_name)].translation - data.xpos[body]).max()
+                gap = np.abs(
+                    pdata.oMf[pmodel.getFrameId(body_name, pin.FrameType.BODY)].translation - data.xpos[body]
+                ).max()
                 if gap > TOLERANCE:
                     return f"the placement of body {body_name!r}, by {gap:.3g} m"
     return ""

@@ -12,6 +12,7 @@ import numpy as np
 import pinocchio as pin
 
 from virtualarm_pin.exceptions import NameNotFound, PlacementError
+from virtualarm_pin.model.frames import frame_named
 
 FRAME_PREFIX = "virtual_arm:"
 
@@ -60,8 +61,8 @@ def point_on_chain(
         return joint, body, pin.SE3(np.eye(3), fraction * end)
     if not model.existFrame(at):
         raise NameNotFound("frame", at, [f.name for f in model.frames], where=where)
-    frame = model.frames[model.getFrameId(at)]
-    return frame.parentJoint, model.getFrameId(at), frame.placement
+    frame = model.frames[frame_named(model, at)]
+    return frame.parentJoint, frame_named(model, at), frame.placement
 
 
 def _link_end(model: pin.Model, joint: int, tips: tuple[str, ...], prefix: str, link: str) -> np.ndarray:
@@ -80,10 +81,10 @@ def _link_end(model: pin.Model, joint: int, tips: tuple[str, ...], prefix: str, 
             "joint form instead"
         )
     for tip in tips:
-        frame = model.frames[model.getFrameId(tip)]
+        frame = model.frames[frame_named(model, tip)]
         if frame.parentJoint == joint:
             return np.asarray(frame.placement.translation)
-    return np.asarray(model.frames[model.getFrameId(tips[0])].placement.translation)
+    return np.asarray(model.frames[frame_named(model, tips[0])].placement.translation)
 
 
 def add_arm_frame(

@@ -69,7 +69,8 @@ class Geometry:
         if self._models is None:
             geometries = self._build()
             if self._to_lock:
-                _, geometries = pin.buildReducedModel(self._full, geometries, self._to_lock, self._q_ref)
+                kept = reduced(self._full, self._to_lock, self._q_ref, geometries)[1]  # type: ignore[arg-type]
+                geometries = kept if kept is not None else geometries
             self._models = (geometries[0], geometries[1])
         return self._models
 
@@ -277,6 +278,37 @@ def load_robot(
     return robot if chosen is None else dataclasses.replace(robot, srdf=chosen)
 
 
+#: What a frame's name carries while Pinocchio reduces a model whose frames share names.
+_SHARED = "\x1fshared-"
+
+
+def reduced(
+    full: pin.Model, to_lock: list[int], q_ref: np.ndarray, geometries: list[pin.GeometryModel] | None = None
+) -> tuple[pin.Model, list[pin.GeometryModel] | None]:
+    """``pin.buildReducedModel`` (with ``geometries`` where given), for frames that share names too.
+
+    Pinocchio looks frames up by name as it reduces and refuses a name several frames carry (an
+    MJCF names a body, its joint and its site alike): those are told apart for the reduction
+    and given their names back after it.
+    """
+    model, counts = pin.Model(full), dict[str, int]()
+    for frame in model.frames:
+        counts[frame.name] = counts.get(frame.name, 0) + 1
+    for i, frame in enumerate(model.frames):
+        if counts[frame.name] > 1 and frame.type != pin.FrameType.JOINT:  # (it finds joints by name)
+            frame.name = f"{frame.name}{_SHARED}{i}"
+            model.frames[i] = frame
+    if geometries is None:
+        out, kept = pin.buildReducedModel(model, to_lock, q_ref), None
+    else:
+        out, kept = pin.buildReducedModel(model, geometries, to_lock, q_ref)
+    for i, frame in enumerate(out.frames):
+        if _SHARED in frame.name:
+            frame.name = frame.name.split(_SHARED)[0]
+            out.frames[i] = frame
+    return out, kept
+
+
 def build_geometries(
     build: Callable[[pin.GeometryType], pin.GeometryModel], name: str
 ) -> list[pin.GeometryModel]:
@@ -330,8 +362,8 @@ def reduce_to_chain(
             joint = full.parents[joint]
     to_lock, q_ref, locked = _locking(full, chain, dict(lock or {}), fixed_base, name)
     try:
-        model = pin.buildReducedModel(full, to_lock, q_ref) if to_lock else full
-    except ValueError as exc:  # e.g. a joint and a link of the same name (Pinocchio's lookup)
+        model = reduced(full, to_lock, q_ref)[0] if to_lock else full
+    except ValueError as exc:
         raise RobotLoadError(f"{name}: Pinocchio cannot lock the joints off the chain: {exc}") from None
     if model.nv == 0:
         raise ChainError(f"{name}: no movable joint is left in the chain")

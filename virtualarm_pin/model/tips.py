@@ -8,16 +8,24 @@ import numpy as np
 import pinocchio as pin
 
 from virtualarm_pin.exceptions import ChainError, NameNotFound
+from virtualarm_pin.model.frames import frame_named
 
 
-def _leaf_frames(model: pin.Model) -> list[str]:
-    """Body frames (links) that no other frame hangs from."""
-    parents = {f.parentFrame for f in model.frames}
-    return [
-        f.name
-        for i, f in enumerate(model.frames)
-        if i > 0 and f.type == pin.FrameType.BODY and i not in parents
-    ]
+def leaf_frame_ids(model: pin.Model) -> list[int]:
+    """Body frames (links) that no other body frame hangs from (a site or a joint frame may)."""
+    bodies = [i for i, f in enumerate(model.frames) if i > 0 and f.type == pin.FrameType.BODY]
+    inner = set()
+    for i in bodies:  # the nearest body frame above each body frame has one hanging from it
+        up = model.frames[i].parentFrame
+        while up > 0 and model.frames[up].type != pin.FrameType.BODY:
+            up = model.frames[up].parentFrame
+        inner.add(up)
+    return [i for i in bodies if i not in inner]
+
+
+def leaf_frames(model: pin.Model) -> list[str]:
+    """The names of :func:`leaf_frame_ids`."""
+    return [model.frames[i].name for i in leaf_frame_ids(model)]
 
 
 def _frame_depth(model: pin.Model, frame_id: int) -> int:
@@ -44,8 +52,8 @@ def pick_tip(model: pin.Model, tip: str | None, source: str) -> int:
     if tip is not None:
         if not model.existFrame(tip):
             raise NameNotFound("frame", tip, [f.name for f in model.frames], where=f"{source}: tip")
-        return model.getFrameId(tip)
-    leaves = _leaf_frames(model)
+        return frame_named(model, tip)
+    leaves = leaf_frames(model)
     children = np.bincount(np.array(model.parents[1:], dtype=int), minlength=model.njoints)
     if np.any(children > 1):
         raise ChainError(
@@ -54,5 +62,5 @@ def pick_tip(model: pin.Model, tip: str | None, source: str) -> int:
         )
     if not leaves:
         raise ChainError(f"{source}: the robot has no link to end a chain")
-    deepest = max(leaves, key=lambda name: _frame_depth(model, model.getFrameId(name)))
-    return model.getFrameId(deepest)
+    deepest = max(leaf_frame_ids(model), key=lambda i: _frame_depth(model, i))
+    return deepest

@@ -29,6 +29,7 @@ from virtualarm_pin.config import SimConfig
 from virtualarm_pin.law.bandwidth import modes
 from virtualarm_pin.law.subsystem import REPORTS
 from virtualarm_pin.law.terms import Kinematics
+from virtualarm_pin.model.frames import frame_named
 from virtualarm_pin.sim.outcome import predicted
 from virtualarm_pin.system import VirtualArmSystem
 
@@ -127,7 +128,7 @@ def chains(system: VirtualArmSystem) -> dict[str, list[int]]:
     """Each tip's chain: the joints (indices 1..) from the base to it."""
     model = system.model
     return {
-        tip: [j for j in model.supports[model.frames[model.getFrameId(tip)].parentJoint] if j > 0]
+        tip: [j for j in model.supports[model.frames[frame_named(model, tip)].parentJoint] if j > 0]
         for tip in system.robot.tips
     }
 

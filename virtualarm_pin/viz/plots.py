@@ -22,6 +22,7 @@ from matplotlib.axes import Axes
 from matplotlib.figure import Figure
 
 from virtualarm_pin.io.result import Result
+from virtualarm_pin.model.frames import frame_named
 from virtualarm_pin.model.robot import Robot
 
 #: size of every figure [inch] and its resolution [dpi]: 6.4 x 4.8 in at 100 dpi = 640 x 480 px
@@ -32,7 +33,7 @@ def chain_points(robot: Robot, angles: np.ndarray) -> np.ndarray:
     """World positions (samples, m + 2, 3) of the base, every joint and the tip [m]."""
     model = robot.model
     data = model.createData()
-    tip = model.getFrameId(robot.tip)
+    tip = frame_named(model, robot.tip)
     out = np.empty((len(angles), model.njoints + 1, 3))
     for k, theta in enumerate(angles):
         pin.framesForwardKinematics(model, data, robot.to_q(theta))

@@ -29,6 +29,7 @@ import pinocchio as pin
 from virtualarm_pin.exceptions import VirtualArmError
 from virtualarm_pin.io.result import Result
 from virtualarm_pin.law.subsystem import REPORTS
+from virtualarm_pin.model.frames import frame_named
 
 FPS = 30
 #: Repetitions of the looping animation (meshcat plays it that many times, then stops).
@@ -234,7 +235,7 @@ def _oriented_frames(result: Result, robot) -> dict[int, int]:
         at = str(arms[i].get("at", "")) if i < len(arms) else ""
         name = at.removeprefix("joint:")
         if name and robot.model.existFrame(name):
-            frames[int(i)] = robot.model.getFrameId(name)
+            frames[int(i)] = frame_named(robot.model, name)
     return frames
 
 
