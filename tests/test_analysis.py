@@ -79,3 +79,16 @@ def test_info_text(capsys):
     assert main(["info", "paper:fig5b"]) == 0
     out = capsys.readouterr().out
     assert "over-constrained" in out and "joint5" in out and "mid:link3" in out
+
+
+def test_a_singular_start_posture_is_named_as_such_not_blamed_on_the_layout():
+    """planar3 stretched straight (q = 0): the tip's two rows lose rank there only."""
+    stretched = VirtualArmSystem.build(robot("planar3"), [arm("end", "tip")], q0=[0.0, 0.0, 0.0])
+    analysis = rank_analysis(stretched)
+    assert analysis.case == "singular" and analysis.posture
+    text = analysis.explanation
+    assert "at the start posture only" in text and "where the arms sit" in text
+    assert analysis.to_json()["singular_posture"] is True
+    name, arms, _ = LAYOUTS["singular"]  # the layout's: every posture
+    layout = rank_analysis(VirtualArmSystem.build(robot(name), arms, q0=[0.3, 0.5, 0.4, 0.2, 0.1]))
+    assert layout.case == "singular" and not layout.posture and "where the" in layout.explanation

@@ -147,3 +147,15 @@ def test_a_tip_whose_name_a_body_its_joint_and_a_site_share_loads_and_reaches(tm
     assert len(visual.geometryObjects) == len(collision.geometryObjects) == 4
     result = simulate(system, duration=4.0, dt=5e-4, record_every=100)
     assert np.linalg.norm(result.X[-1, 0] - goal) < 2e-3
+
+
+def test_loading_a_robot_with_a_massless_link_names_the_link_and_the_way_out(tmp_path):
+    from virtualarm_pin import load_robot
+
+    path = tmp_path / "massless.urdf"
+    path.write_text(MASSLESS)
+    with pytest.raises(RobotLoadError) as caught:
+        load_robot(str(path))
+    message = str(caught.value)
+    assert "mass matrix is singular" in message and "the links of elbow have no mass" in message
+    assert "[robot] lock" in message

@@ -321,6 +321,11 @@ def _info(args: argparse.Namespace) -> int:
         f"{info['case']}"
     )
     print(f"  {info['explanation']}")
+    for part in info["out_of_reach"]:
+        print(
+            f"  but arm {part['arm']!r}'s target is out of reach by {part['beyond_m']:.3g} m (the chain "
+            f"reaches {part['reach_m']:.3g} m from its first joint)"
+        )
     print("  singular values: " + ", ".join(f"{v:.4g}" for v in info["singular_values"]))
     for part in info["tip_ranks"]:
         print(

@@ -8,6 +8,7 @@ position at the start posture, and validates every gain, with errors that name t
 from __future__ import annotations
 
 import dataclasses
+import functools
 import warnings
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
@@ -29,6 +30,7 @@ from virtualarm_pin.law.limits import LimitsConfig
 from virtualarm_pin.law.multiplier import Multiplier
 from virtualarm_pin.law.plan import INSIDE
 from virtualarm_pin.law.potentials import Potential, PotentialContext, PotentialTerm, make_potential
+from virtualarm_pin.law.reach import out_of_reach, reach_lines
 from virtualarm_pin.law.site import ArmSite
 from virtualarm_pin.law.subsystem import TASKS, TERM_KINDS, ResolvedArm, SubsystemSum
 from virtualarm_pin.law.tank import Tank, TankSpec, checked_spec, default_tank
@@ -361,7 +363,14 @@ class VirtualArmSystem:
         )
         system.__dict__["_tanks"] = {False: start_tank}  # (tank_spec: the rule's, sized once)
         system.__dict__["_tank_need"] = need
+        for line in reach_lines(system.beyond_reach):
+            warnings.warn(line, stacklevel=2)
         return system
+
+    @functools.cached_property
+    def beyond_reach(self) -> dict[str, tuple[float, float]]:
+        """Per arm whose target lies beyond its chain's reach: (how far, the reach) [m] (law/reach.py)."""
+        return out_of_reach(self.model, self.resolved, self.q0)
 
     @property
     def controller_gravity(self) -> float:

@@ -193,6 +193,7 @@ class Result:
             plant=str(self.meta.get("plant", "pinocchio")),
             final_rotation_error=tuple(self.R_err[-1].tolist()) if "R_err" in self.arrays else (),
             tank=self._tank(),
+            out_of_reach={str(k): float(v) for k, v in dict(self.meta.get("out_of_reach_m", {})).items()},
             tracking=tracking,
             clamped=clamped,
             beyond_limits=self.beyond_limits(),

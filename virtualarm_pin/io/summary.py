@@ -46,6 +46,8 @@ class Summary:
             with another potential, whose n lambda Q is the redundancy's energy).
         tank: where an energy tank ran (docs/stability.md), (its initial level, its lowest) [J]
             and how far the moving targets' clock ended behind t [s]; None: no tank.
+        out_of_reach: per arm whose target lies beyond its chain's reach, how far [m]
+            (:mod:`~virtualarm_pin.law.reach`).
 
     """
 
@@ -72,6 +74,7 @@ class Summary:
     tracking_rotation: dict[str, tuple[float, float]] = field(default_factory=dict)
     H_constant_end: float = float("nan")
     tank: tuple[float, float, float] | None = None
+    out_of_reach: dict[str, float] = field(default_factory=dict)
 
     def _certificate_lines(self) -> list[str]:
         """Why H is no certificate of the run, with the reasons as the run found them."""
@@ -106,6 +109,11 @@ class Summary:
         out = [
             f"  {name:<24s} final error {err * 1000:10.3f} mm"
             + (f", {angle:.4f} rad" if angle == angle else "")
+            + (
+                f" (its target out of reach by {self.out_of_reach[name]:.3g} m)"
+                if name in self.out_of_reach
+                else ""
+            )
             for name, err, angle in zip(self.arm_names, self.final_error, rotation)
         ]
         for name, (rms, worst) in self.tracking.items():

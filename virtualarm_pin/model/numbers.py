@@ -45,4 +45,11 @@ def check_numbers(model: pin.Model, name: str) -> None:
         raise RobotLoadError(f"{name}: the mass matrix is not finite (an inertia or a placement too large)")
     if np.linalg.eigvalsh(mass).min() <= 1e-12 * max(np.abs(mass).max(), 1e-300):
         weakest = model.names[int(np.argmin(np.diag(mass))) + 1]
-        raise RobotLoadError(f"{name}: the mass matrix is singular (joint {weakest!r} moves no inertia)")
+        massless = [model.names[j] for j in range(1, model.njoints) if model.inertias[j].mass <= 0]
+        why = (
+            f"; the links of {', '.join(massless)} have no mass (no <inertial> in the file?): give them "
+            "one, or lock those joints ([robot] lock)"
+            if massless
+            else ""
+        )
+        raise RobotLoadError(f"{name}: the mass matrix is singular (joint {weakest!r} moves no inertia){why}")

@@ -92,6 +92,7 @@ def _run_meta(
         "backend": backend,
         "backend_reason": why_python,
         "wall_s": wall,
+        "out_of_reach_m": {name: over for name, (over, _) in system.beyond_reach.items()},
     }
 
 

@@ -399,9 +399,24 @@ def _diverged(system: VirtualArmSystem, config: SimConfig, step: int, result: Re
         start = check_step(system, config.dt, integrator=config.integrator)
         if not start.ok:
             check, where = start, "the start posture"
+    head = f"the run diverged at t = {step * config.dt:.6g} s (step {step}): non-finite state; "
+    if not check.ok:
+        return head + f"at {where} {check.describe()}: use dt <= {check.safe_dt:.3g} s"
+    return head + _not_the_step(system, config, check.safe_dt, result)
+
+
+def _not_the_step(system: VirtualArmSystem, config: SimConfig, safe: float, result: Result) -> str:
+    """Why a run diverged that the step check passes: not dt, but what the last state asked for."""
+    speed, torque = float(np.abs(result.v[-1]).max()), float(np.abs(result.tau[-1]).max())
+    far = "; ".join(
+        f"arm {name!r}'s target is {over:.3g} m beyond its reach (a target in mm, or another unit?)"
+        for name, (over, _) in system.beyond_reach.items()
+    )
     return (
-        f"the run diverged at t = {step * config.dt:.6g} s (step {step}): non-finite state; at {where} "
-        f"{check.describe()}: use dt <= {check.safe_dt:.3g} s"
+        f"dt = {config.dt:g} s passes the step check (the linearised loop is stable up to {safe:.3g} s), "
+        f"so the step is not the cause: the last recorded state moved joints at up to {speed:.3g} rad/s "
+        f"under up to {torque:.3g} N m"
+        + (f"; {far}" if far else " (a target, a gain or a mass far out of scale?)")
     )
 
 

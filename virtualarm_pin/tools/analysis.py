@@ -18,6 +18,7 @@ how the energy function of the remaining arms behaved after it.
 
 from __future__ import annotations
 
+import dataclasses
 from dataclasses import dataclass
 from typing import Any
 
@@ -44,7 +45,15 @@ CONSEQUENCE = {
         "end-effectors sit (e.g. no joint between two of them): not every target can be reached "
         "independently; the arms settle at the W-weighted least-squares point."
     ),
+    "singular posture": (
+        "J_v has rank {rank} < {rows} at the start posture only (elsewhere it has rank {rows}): the "
+        "start posture is singular (a chain stretched out or two axes aligned), not where the arms "
+        "sit; start elsewhere ([initial] q): the springs pull the arm off it, but slowly along "
+        "the lost direction."
+    ),
 }
+#: How many postures drawn within the limits tell a singular posture from a singular layout.
+POSTURES = 8
 
 
 @dataclass(frozen=True)
@@ -58,6 +67,7 @@ class RankAnalysis:
         case: "redundant", "over-constrained" or "singular".
         singular_values: of J_v, largest first [m/rad or -].
         explanation: one sentence on what the case means for the user.
+        posture: a "singular" case of the posture alone (full rank at other postures).
 
     """
 
@@ -67,6 +77,7 @@ class RankAnalysis:
     case: str
     singular_values: tuple[float, ...]
     explanation: str
+    posture: bool = False
 
     def to_json(self) -> dict[str, object]:
         """Plain data for ``virtualarm info --json``."""
@@ -77,6 +88,7 @@ class RankAnalysis:
             "case": self.case,
             "singular_values": list(self.singular_values),
             "explanation": self.explanation,
+            "singular_posture": self.posture,
         }
 
 
@@ -99,7 +111,18 @@ def rank_analysis(
         tol: singular values below ``tol`` times the largest count as zero.
 
     """
-    return classify(stacked_jacobian(system, q), tol)
+    analysis = classify(stacked_jacobian(system, q), tol)
+    if analysis.case != "singular":
+        return analysis
+    lower, upper = system.robot.limits()
+    lower, upper = np.maximum(lower, -np.pi), np.minimum(upper, np.pi)
+    rng = np.random.default_rng(0)
+    for _ in range(POSTURES):  # full rank elsewhere: the posture's, not the layout's
+        elsewhere = system.robot.to_q(rng.uniform(lower, upper))
+        if classify(stacked_jacobian(system, elsewhere), tol).case == "redundant":
+            sentence = CONSEQUENCE["singular posture"].format(rank=analysis.rank, rows=analysis.rows)
+            return dataclasses.replace(analysis, explanation=sentence, posture=True)
+    return analysis
 
 
 def classify(jacobian: np.ndarray, tol: float = 1e-9) -> RankAnalysis:
@@ -183,6 +206,10 @@ def describe(system: VirtualArmSystem, config: SimConfig | None = None) -> dict[
         **rank_analysis(system).to_json(),
         "tip_ranks": tip_analyses(system) if robot.is_tree else [],
         "certificate": predicted(system, config or SimConfig()),
+        "out_of_reach": [
+            {"arm": name, "beyond_m": over, "reach_m": reach}
+            for name, (over, reach) in system.beyond_reach.items()
+        ],
     }
 
 
