@@ -302,6 +302,26 @@ def _info(args: argparse.Namespace) -> int:
     if args.json:
         print(json.dumps(info, indent=2))
         return 0
+    _print_chain(system, info)
+    _print_arms(system, info)
+    _print_rank(info)
+    for kind in REPORTS:  # each kind's own section
+        for line in kind.info_lines(info[kind.info_key]) if kind.info_key else ():
+            print(line)
+    loop = "compiled (native)" if info["loop"] == "native" else f"python loop: {info['loop_reason']}"
+    print(f"plant: {info['plant']} (gravity compensated by the {info['gravity_compensation']})")
+    print(f"closed loop: {loop}")
+    certificate = info["certificate"]
+    why = "; ".join(certificate["not_certified_because"])
+    tank = f", with {certificate['tank']}" if "tank" in certificate else ""
+    print(
+        f"certificate: expected{tank}" if certificate["certified"] else f"certificate: not expected ({why})"
+    )
+    return 0
+
+
+def _print_chain(system: VirtualArmSystem, info: dict[str, Any]) -> None:
+    """``info``'s lines of the robot: its joints, locked joints and frames."""
     robot = system.robot
     if robot.is_tree:
         print(f"robot {robot.source}: {robot.dof} joints in a tree, tip frames {', '.join(robot.tips)}")
@@ -315,7 +335,10 @@ def _info(args: argparse.Namespace) -> int:
     if robot.locked:
         print("  locked: " + ", ".join(f"{k} = {v:g}" for k, v in robot.locked.items()))
     print("frames: " + ", ".join(info["frames"]))
-    _print_arms(system, info)
+
+
+def _print_rank(info: dict[str, Any]) -> None:
+    """``info``'s lines of the rank analysis of J_v, and of the targets out of reach."""
     print(
         f"J_v at the start posture: rank {info['rank']} of {info['rows']} rows, {info['dof']} joints: "
         f"{info['case']}"
@@ -332,19 +355,6 @@ def _info(args: argparse.Namespace) -> int:
             f"  the chain of {part['tip']} ({part['dof']} joints): rank {part['rank']} of {part['rows']} "
             f"rows, {part['case']}"
         )
-    for kind in REPORTS:  # each kind's own section
-        for line in kind.info_lines(info[kind.info_key]) if kind.info_key else ():
-            print(line)
-    loop = "compiled (native)" if info["loop"] == "native" else f"python loop: {info['loop_reason']}"
-    print(f"plant: {info['plant']} (gravity compensated by the {info['gravity_compensation']})")
-    print(f"closed loop: {loop}")
-    certificate = info["certificate"]
-    why = "; ".join(certificate["not_certified_because"])
-    tank = f", with {certificate['tank']}" if "tank" in certificate else ""
-    print(
-        f"certificate: expected{tank}" if certificate["certified"] else f"certificate: not expected ({why})"
-    )
-    return 0
 
 
 def _print_arms(system: VirtualArmSystem, info: dict[str, Any]) -> None:

@@ -103,8 +103,8 @@ class Summary:
         )
         return [f"  (H is no certificate of this run: {reasons}{measure})"]
 
-    def lines(self) -> list[str]:
-        """Human-readable lines of the summary."""
+    def _arm_lines(self) -> list[str]:
+        """Each arm's final error (and why it stays, where its target is out of reach), its tracking."""
         rotation = self.final_rotation_error or (float("nan"),) * len(self.arm_names)
         out = [
             f"  {name:<24s} final error {err * 1000:10.3f} mm"
@@ -122,6 +122,11 @@ class Summary:
             )
         for name, (rms, worst) in self.tracking_rotation.items():
             out.append(f"  {name:<24s} tracking a moving orientation: RMS {rms:.4f} rad, max {worst:.4f} rad")
+        return out
+
+    def lines(self) -> list[str]:
+        """Human-readable lines of the summary."""
+        out = self._arm_lines()
         out.append(
             f"  H: start {self.H_start:.6g} J, end {self.H_end:.6g} J, "
             f"largest single-step rise {self.H_max_rise:.3g} x H(0), "
