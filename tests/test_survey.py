@@ -159,3 +159,19 @@ def test_loading_a_robot_with_a_massless_link_names_the_link_and_the_way_out(tmp
     message = str(caught.value)
     assert "mass matrix is singular" in message and "the links of elbow have no mass" in message
     assert "[robot] lock" in message
+
+
+def test_the_python_api_exports_its_classes_and_shows_the_kinds_keywords():
+    import inspect
+    import pydoc
+
+    import virtualarm_pin
+    from virtualarm_pin.system import KIND_KEYWORDS
+
+    for name in ("Obstacle", "LimitsConfig", "AvoidanceConfig", "LiveSession", "VirtualArmSystem"):
+        assert name in virtualarm_pin.__all__ and getattr(virtualarm_pin, name).__name__ == name
+    parameters = inspect.signature(virtualarm_pin.VirtualArmSystem.build).parameters
+    assert KIND_KEYWORDS <= set(parameters) and {"obstacles", "avoidance", "hold"} <= set(parameters)
+    assert "hold=None" in pydoc.render_doc(virtualarm_pin.VirtualArmSystem.build)
+    with pytest.raises(AttributeError, match="no attribute 'Nonesuch'"):
+        virtualarm_pin.Nonesuch  # noqa: B018

@@ -28,7 +28,10 @@ from virtualarm_pin.exceptions import (
     VirtualArmError,
 )
 from virtualarm_pin.io.result import Result, Summary
+from virtualarm_pin.law.clearance import AvoidanceConfig
+from virtualarm_pin.law.limits import LimitsConfig
 from virtualarm_pin.law.multiplier import Multiplier
+from virtualarm_pin.law.shapes import Obstacle
 from virtualarm_pin.law.subsystem import ResolvedArm, Subsystem, SubsystemSum
 from virtualarm_pin.law.tank import Tank, TankSpec
 from virtualarm_pin.model.arms import VirtualArm, arms_mid_link, arms_per_joint, fig5b_layout
@@ -40,11 +43,25 @@ from virtualarm_pin.system import VirtualArmSystem
 
 __version__ = "0.1.0"
 
+
+def __getattr__(name: str) -> object:
+    """``LiveSession`` on first use: the live page's viewer is an extra (``pip install ".[live]"``)."""
+    if name == "LiveSession":
+        from virtualarm_pin.live.session import LiveSession
+
+        return LiveSession
+    raise AttributeError(f"module 'virtualarm_pin' has no attribute {name!r}")
+
+
 __all__ = [
+    "AvoidanceConfig",
     "ChainError",
     "Controller",
+    "LimitsConfig",
+    "LiveSession",
     "Multiplier",
     "NameNotFound",
+    "Obstacle",
     "ParameterError",
     "PlacementError",
     "ResolvedArm",

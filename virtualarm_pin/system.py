@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import dataclasses
 import functools
+import inspect
 import warnings
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
@@ -433,3 +434,19 @@ class VirtualArmSystem:
     def n_arms(self) -> int:
         """Number n of arms."""
         return len(self.resolved)
+
+
+def _build_signature() -> inspect.Signature:
+    """``build``'s signature with each kind's keywords (``Term.keywords``) for ``**kind_options``.
+
+    So that ``help()`` and completion show ``obstacles``, ``avoidance``, ``hold``, ... (default None:
+    the kind's own default), while the kinds stay the registry's, not named here.
+    """
+    signature = inspect.signature(VirtualArmSystem.build.__func__)  # type: ignore[attr-defined]
+    fixed = [p for p in signature.parameters.values() if p.kind != inspect.Parameter.VAR_KEYWORD]
+    keyword = inspect.Parameter.KEYWORD_ONLY
+    kinds = [inspect.Parameter(word, keyword, default=None) for word in sorted(KIND_KEYWORDS)]
+    return signature.replace(parameters=[*fixed, *kinds])
+
+
+VirtualArmSystem.build.__func__.__signature__ = _build_signature()  # type: ignore[attr-defined]
