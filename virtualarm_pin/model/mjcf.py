@@ -36,8 +36,8 @@ from lxml import etree
 
 from virtualarm_pin.config import SimConfig
 from virtualarm_pin.exceptions import ChainError, ParameterError, RobotLoadError
+from virtualarm_pin.model.mjcf_include import inlined_root, parseable
 from virtualarm_pin.model.robot import Robot, build_geometries, reduce_to_chain
-from virtualarm_pin.model.sources import parse_xml
 
 #: A static geom of a plant's world: name, MuJoCo geom type, size (half extents) [m], position
 #: [m], quaternion (w, x, y, z) (what a term kind adds to the world, ``Term.world_geoms``).
@@ -96,18 +96,24 @@ def load_mjcf(
     file = Path(path).expanduser()
     if not file.is_file():
         raise RobotLoadError(f"MJCF file {str(path)!r} does not exist")
-    root = parse_xml(file.read_bytes(), str(path), kind="MJCF", root_tag="mujoco", article="an")
     name = str(path)
+    root = inlined_root(file, name)[0]
     ends: list[str | None] = list(tips) if tips else [tip]
     for end in ends:
         _refuse_floating_chain(root, end, name)
     try:
-        full = pin.buildModelFromMJCF(str(file))
+        with parseable(file, name) as readable:
+            full = pin.buildModelFromMJCF(str(readable))
     except (ValueError, RuntimeError) as exc:
         raise RobotLoadError(f"{name}: Pinocchio cannot build the model: {exc}") from None
+
+    def geometry(kind: pin.GeometryType) -> pin.GeometryModel:
+        with parseable(file, name) as readable:
+            return pin.buildGeomFromMJCF(full, str(readable), kind)
+
     robot = reduce_to_chain(
         full,
-        lambda: build_geometries(lambda kind: pin.buildGeomFromMJCF(full, str(file), kind), name),
+        lambda: build_geometries(geometry, name),
         tip=tip,
         tips=tips,
         lock=lock,

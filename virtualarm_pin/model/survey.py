@@ -17,8 +17,9 @@ import numpy as np
 import pinocchio as pin
 
 from virtualarm_pin.exceptions import RobotLoadError
+from virtualarm_pin.model.mjcf_include import parseable
 from virtualarm_pin.model.robot import joint_kind
-from virtualarm_pin.model.sources import parse_xml, read_source, validate_urdf
+from virtualarm_pin.model.sources import read_source, validate_urdf
 from virtualarm_pin.model.tips import leaf_frame_ids
 
 #: File endings read as MJCF (anything else is a URDF source).
@@ -32,18 +33,16 @@ def full_model(source: str) -> tuple[pin.Model, str]:
         RobotLoadError: a missing or malformed file, a model Pinocchio cannot build.
 
     """
-    if Path(source).suffix.lower() in MJCF_SUFFIXES:
+    try:
+        if Path(source).suffix.lower() not in MJCF_SUFFIXES:
+            text, _, _, source = read_source(source)
+            validate_urdf(text, source)
+            return pin.buildModelFromXML(text), source
         file = Path(source).expanduser()
         if not file.is_file():
             raise RobotLoadError(f"MJCF file {source!r} does not exist")
-        parse_xml(file.read_bytes(), source, kind="MJCF", root_tag="mujoco", article="an")
-        build, argument = pin.buildModelFromMJCF, str(file)
-    else:
-        text, _, _, source = read_source(source)
-        validate_urdf(text, source)
-        build, argument = pin.buildModelFromXML, text
-    try:
-        return build(argument), source
+        with parseable(file, source) as readable:
+            return pin.buildModelFromMJCF(str(readable)), source
     except (ValueError, RuntimeError) as exc:
         raise RobotLoadError(f"{source}: Pinocchio cannot build the model: {exc}") from None
 
