@@ -174,4 +174,4 @@ def test_the_python_api_exports_its_classes_and_shows_the_kinds_keywords():
     assert KIND_KEYWORDS <= set(parameters) and {"obstacles", "avoidance", "hold"} <= set(parameters)
     assert "hold=None" in pydoc.render_doc(virtualarm_pin.VirtualArmSystem.build)
     with pytest.raises(AttributeError, match="no attribute 'Nonesuch'"):
-        virtualarm_pin.Nonesuch  # noqa: B018
+        virtualarm_pin.Nonesuch

@@ -439,8 +439,8 @@ class VirtualArmSystem:
 def _build_signature() -> inspect.Signature:
     """``build``'s signature with each kind's keywords (``Term.keywords``) for ``**kind_options``.
 
-    So that ``help()`` and completion show ``obstacles``, ``avoidance``, ``hold``, ... (default None:
-    the kind's own default), while the kinds stay the registry's, not named here.
+    So that ``help()`` and completion show them (default None: the kind's own default), while the
+    kinds stay the registry's, not named here.
     """
     signature = inspect.signature(VirtualArmSystem.build.__func__)  # type: ignore[attr-defined]
     fixed = [p for p in signature.parameters.values() if p.kind != inspect.Parameter.VAR_KEYWORD]
