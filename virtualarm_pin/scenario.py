@@ -75,6 +75,7 @@ SCHEMA: dict[str, dict[str, Check]] = {
         "tip": (_string, "a string"),
         "tips": (_strings, "a list of frame names"),
         "fixed_base": (_boolean, "true or false"),
+        "package_dirs": (_strings, "a list of folders"),
         "srdf": (_string, 'a string (an SRDF file, "erd" or "none")'),
         "lock": (_lock, "a table of joint name = position"),
         "gravity": (is_numbers, "a list of 3 numbers"),
@@ -304,6 +305,7 @@ class Scenario:
                 fixed_base=robot_table.get("fixed_base", False),
                 gravity=robot_table.get("gravity"),
                 srdf=self._path(robot_table["srdf"]) if "srdf" in robot_table else None,
+                package_dirs=[self._path(d) for d in robot_table.get("package_dirs", [])],
             )
         except VirtualArmError as exc:
             raise exc.within(f"{self.source}: robot") from None

@@ -18,6 +18,7 @@ import functools
 import warnings
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
+from pathlib import Path
 
 import numpy as np
 import pinocchio as pin
@@ -225,6 +226,7 @@ def load_robot(
     gravity: np.ndarray | None = None,
     fixed_base: bool = False,
     srdf: str | None = None,
+    package_dirs: Sequence[str | Path] | None = None,
 ) -> Robot:
     """Load a fixed-base serial chain, or a tree of chains.
 
@@ -242,6 +244,9 @@ def load_robot(
         srdf: an SRDF file (its ``disable_collisions`` are the pairs self-collision avoidance
             leaves out); ``"erd"``: an example-robot-data model's own, which is also the default
             for such a model; ``"none"``: none.
+        package_dirs: folders ``package://<package>/...`` mesh names are looked for in, first
+            (each holding packages, or being one); then ``ROS_PACKAGE_PATH``'s, the URDF's folder
+            and its parents.
 
     Raises:
         RobotLoadError: missing file, malformed or invalid URDF, unknown model.
@@ -249,7 +254,8 @@ def load_robot(
         ChainError: branching without ``tip``, a floating base or a multi-DoF joint in the chain.
 
     """
-    text, base_dir, package_dirs, name = read_source(source, fixed_base)
+    text, base_dir, found, name = read_source(source, fixed_base)
+    package_dirs = [*(Path(d).expanduser().resolve() for d in package_dirs or ()), *found]
     root = validate_urdf(text, name)
     try:
         full = pin.buildModelFromXML(text)

@@ -8,6 +8,7 @@ makes its mesh paths absolute; an SRDF is found beside an example-robot-data mod
 from __future__ import annotations
 
 import importlib.resources
+import os
 import warnings
 from pathlib import Path
 
@@ -59,12 +60,16 @@ def _erd_urdf(name: str, fixed_base: bool = False) -> tuple[Path, list[Path]]:
 
 
 def _resolve_mesh(filename: str, base_dir: Path | None, package_dirs: list[Path]) -> Path | None:
-    """Absolute path of a URDF mesh file name, or None when no such file exists."""
+    """Absolute path of a URDF mesh file name, or None when no such file exists.
+
+    ``package://<package>/<inner>``: ``<dir>/<package>/<inner>`` for each package folder, then
+    ``<dir>/<inner>`` (the folder is the package under another name: rtb-data's ``kuka_kr16``
+    holds ``package://kuka_kr16_support/...``).
+    """
     if filename.startswith("package://"):
         rest = filename[len("package://") :]
-        candidates = [d / rest for d in package_dirs]
-        package, _, inner = rest.partition("/")
-        candidates += [d / package / inner for d in package_dirs]
+        _, _, inner = rest.partition("/")
+        candidates = [d / rest for d in package_dirs] + [d / inner for d in package_dirs]
     elif filename.startswith("file://"):
         candidates = [Path(filename[len("file://") :])]
     else:
@@ -132,13 +137,22 @@ def validate_urdf(text: str, source: str) -> etree._Element:
     return root
 
 
+def ros_package_path() -> list[Path]:
+    """The folders of ``ROS_PACKAGE_PATH`` (colon-separated; empty entries left out)."""
+    return [Path(p).expanduser() for p in os.environ.get("ROS_PACKAGE_PATH", "").split(os.pathsep) if p]
+
+
 def read_source(source: str, fixed_base: bool = False) -> tuple[str, Path | None, list[Path], str]:
-    """URDF text, its folder, package folders and a display name for a robot source."""
+    """URDF text, its folder, package folders and a display name for a robot source.
+
+    The package folders ``package://`` names are looked for in: ``ROS_PACKAGE_PATH``'s, then the
+    URDF's folder and its parents (an ``erd:`` model: its package's).
+    """
     if source.lstrip().startswith("<"):
         return source, None, [], "<urdf string>"
     if source.startswith("erd:"):
         path, package_dirs = _erd_urdf(source[4:], fixed_base)
-        return path.read_text(), path.parent, package_dirs, source
+        return path.read_text(), path.parent, [*package_dirs, *ros_package_path()], source
     if source in BUNDLED:
         path = bundled_urdf_dir() / f"{source}.urdf"
     else:
@@ -155,7 +169,7 @@ def read_source(source: str, fixed_base: bool = False) -> tuple[str, Path | None
     except (OSError, UnicodeDecodeError) as exc:
         raise RobotLoadError(f"{source}: cannot read URDF file: {exc}") from None
     parents = [path.parent.resolve(), *path.parent.resolve().parents]
-    return text, path.parent.resolve(), parents, source
+    return text, path.parent.resolve(), [*ros_package_path(), *parents], source
 
 
 def srdf_path(srdf: str | None, source: str) -> str | None:
