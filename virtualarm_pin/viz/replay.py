@@ -19,6 +19,7 @@ from __future__ import annotations
 
 import contextlib
 import io
+import tempfile
 import time
 from pathlib import Path
 from typing import Any
@@ -30,6 +31,7 @@ from virtualarm_pin.exceptions import VirtualArmError
 from virtualarm_pin.io.result import Result
 from virtualarm_pin.law.subsystem import REPORTS
 from virtualarm_pin.model.frames import frame_named
+from virtualarm_pin.viz.meshes import drawable
 
 FPS = 30
 #: Repetitions of the looping animation (meshcat plays it that many times, then stops).
@@ -121,9 +123,11 @@ def build_scene(vis, result: Result) -> dict[str, object]:
     from pinocchio.visualize import MeshcatVisualizer
 
     robot = result.robot()
-    viz = MeshcatVisualizer(robot.model, robot.collision_model, robot.visual_model)
-    viz.initViewer(viewer=vis)
-    viz.loadViewerModel(rootNodeName="robot")
+    with tempfile.TemporaryDirectory(prefix="virtualarm-meshes-") as folder:  # sent, then gone
+        visual = drawable(robot.visual_model, Path(folder))
+        viz = MeshcatVisualizer(robot.model, robot.collision_model, visual)
+        viz.initViewer(viewer=vis)
+        viz.loadViewerModel(rootNodeName="robot")
 
     X, targets = result.X, result.X_target
     points = np.concatenate([X.reshape(-1, 3), targets.reshape(-1, 3), np.zeros((1, 3))])
