@@ -119,7 +119,8 @@ MESHY = """<robot name="meshy">
     <visual><origin xyz="0.3 0 0"/><geometry><mesh filename="meshes/box.stl"/></geometry></visual>
   </link>
   <link name="hand">
-    <inertial><mass value="0.5"/><inertia ixx="0.01" iyy="0.01" izz="0.01" ixy="0" ixz="0" iyz="0"/></inertial>
+    <inertial><mass value="0.5"/>
+      <inertia ixx="0.01" iyy="0.01" izz="0.01" ixy="0" ixz="0" iyz="0"/></inertial>
   </link>
   <joint name="j1" type="revolute"><parent link="base"/><child link="arm"/><axis xyz="0 0 1"/>
     <limit lower="-1" upper="1" effort="10" velocity="1"/></joint>
