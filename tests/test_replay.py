@@ -243,6 +243,17 @@ def test_the_replay_draws_the_obstacles_and_tints_the_bodies_near_them(browser, 
         "() => viewer.scene_tree.find(['meshcat', 'obstacles', 'ball']).object.position.toArray()"
     )
     assert np.allclose(position, data["obstacles"][0]["position"])
+    # the controls open (play, pause, the time slider), the ball in the camera's view
+    assert page.evaluate("() => !viewer.gui.closed && !viewer.animator.folder.closed")
+    seen = page.evaluate(
+        """() => {
+        viewer.camera.updateMatrixWorld();
+        const o = viewer.scene_tree.find(['meshcat', 'obstacles', 'ball']).object;
+        const v = o.getWorldPosition(o.position.clone()).project(viewer.camera);
+        return [v.x, v.y, v.z];
+    }"""
+    )
+    assert all(-1 < c < 1 for c in seen), seen
     # which bodies are tinted, by our own distances at the closest sample and at the end
     import pinocchio as pin
 

@@ -82,15 +82,16 @@ def _draw_markers(vis, n: int, frames: dict[int, int], radius: float) -> None:
         vis[f"target_triads/{i}"].set_object(_triad(g, 6 * radius, opacity=0.35))
 
 
-def _set_camera(vis, points: np.ndarray) -> bool:
-    """Place the camera to see every point (k, 3) [m]; return whether the motion is planar.
+def _set_camera(vis, points: np.ndarray, shapes: np.ndarray) -> bool:
+    """Place the camera to see every point (k, 3) [m] and shape corner; return whether the motion is planar.
 
     Meshcat 0.3.2 orbits the world origin (the base) and lives in a y-up frame, world (x, y, z)
-    being (x, z, -y) there: far enough for the whole motion, planar arms from above.
+    being (x, z, -y) there: 1.3 times the farthest distance away, the view's half-angle being
+    37.5 degrees (plus 0.2 m), planar arms from above.
     """
     planar = bool(np.ptp(points[:, 2]) < 1e-9)
-    reach = float(np.max(np.linalg.norm(points, axis=1)))
-    distance = 1.7 * reach + 0.3
+    reach = float(np.max(np.linalg.norm(np.concatenate([points, shapes]), axis=1)))
+    distance = 1.3 * reach + 0.2
     offset = [0.0, distance, 1e-3] if planar else [0.8 * distance, 0.6 * distance, 0.8 * distance]
     vis["/Cameras/default/rotated/<object>"].set_property("position", offset)
     return planar
@@ -140,14 +141,14 @@ def build_scene(vis, result: Result) -> dict[str, object]:
     vis["path"].set_object(g.Line(g.PointsGeometry(path), g.LineBasicMaterial(color=0xFF7F0E, linewidth=2)))
     vis["base_frame"].set_object(g.triad(0.15 * size))
 
-    planar = _set_camera(vis, points)
+    scenes = _Scenes(vis, result, robot)
+    planar = _set_camera(vis, points, scenes.extent())
     centre = (low + high) / 2
 
     def place(frame_vis, i: int) -> None:
         _place_markers(frame_vis, result, robot, data, frames, i)
 
     samples = frame_samples(result.t)
-    scenes = _Scenes(vis, result, robot)
     animation = meshcat.animation.Animation(default_framerate=FPS)
     for frame, i in enumerate(samples):
         with animation.at_frame(vis, frame) as frame_vis:
@@ -194,6 +195,16 @@ class _Scenes:
                     node.set_property("visible", "boolean", shown)
                 else:
                     node.set_property("visible", shown)
+
+    def extent(self) -> np.ndarray:
+        """The points (k, 3) [m] the camera must see of the fixed shapes: each one's bounding box corners."""
+        corners = [np.zeros(3)]
+        for scene in self.scenes:
+            for _, solid, _, _ in scene.fixed:
+                centre, radius = solid.bound()
+                middle = solid.placement.act(np.asarray(centre, dtype=float))
+                corners += [middle + radius * (2.0 * np.array(s) - 1.0) for s in np.ndindex(2, 2, 2)]
+        return np.array(corners)
 
     def facts(self) -> dict[str, object]:
         """What the kinds report of their scenes."""
@@ -253,6 +264,11 @@ def _triad(g, length: float, *, opacity: float):
     return g.LineSegments(g.PointsGeometry(points.T, color=colours.T), material)
 
 
+#: What an exported replay runs once loaded: its controls open, the animation's (play, pause, the
+#: time slider) among them; Meshcat's page starts them closed under "Open Controls".
+OPEN_CONTROLS = "<script>viewer.gui.open(); viewer.animator.folder.open();</script>"
+
+
 def export_html(result: Result, path: str | Path) -> Path:
     """Write one self-contained HTML file that replays ``result`` offline (no server needed).
 
@@ -265,7 +281,7 @@ def export_html(result: Result, path: str | Path) -> Path:
     with MeshcatServer() as server:
         vis = _connect(server.zmq_url)
         build_scene(vis, result)
-        path.write_text(vis.static_html())
+        path.write_text(vis.static_html().replace("</body>", f"{OPEN_CONTROLS}</body>", 1))
     return path
 
 
