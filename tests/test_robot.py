@@ -216,3 +216,44 @@ def test_a_mesh_outside_the_robots_folder_is_loaded_with_a_warning_naming_it(tmp
             _ = load_robot(str(folder / "arm.urdf")).visual_model  # the meshes load here
         named = [str(w.message) for w in caught if "outside the robot's folder" in str(w.message)]
         assert named and str(box) in named[0], (filename, [str(w.message) for w in caught])
+
+
+ONE_JOINT = """<robot name="one">
+  <link name="base"/>
+  <link name="arm"><inertial><origin xyz="0.15 0 0"/><mass value="1"/>
+    <inertia ixx="0.001" iyy="0.01" izz="0.01" ixy="0" ixz="0" iyz="0"/></inertial></link>
+  <joint name="j1" type="revolute"><parent link="base"/><child link="arm"/><axis xyz="0 0 1"/>
+    <limit lower="-2" upper="2" effort="10" velocity="3"/></joint>
+  <link name="tip"/>
+  <joint name="tip_joint" type="fixed"><parent link="arm"/><child link="tip"/><origin xyz="0.3 0 0"/></joint>
+</robot>
+"""
+
+
+def test_a_one_joint_robot_reaches_on_both_loops(tmp_path):
+    """Pinocchio gives a one-joint robot's Jacobians as (6,) vectors: the law reads them as (6, 1)."""
+    from virtualarm_pin.scenario import Scenario
+
+    path = tmp_path / "one.urdf"
+    path.write_text(ONE_JOINT)
+    runs = {}
+    for backend in ("python", "native"):
+        arm = {"name": "hand", "at": "tip", "target": [0.0, 0.3, 0.0], "axes": "xy", "stiffness": 20.0}
+        scenario = Scenario.from_dict(
+            {
+                "robot": {"urdf": str(path)},
+                "initial": {"q": [0.2]},
+                "arms": [{**arm, "damping": {"ratio": 1.0}}],
+                "sim": {"duration": 3.0, "dt": 1e-3, "backend": backend, "record_every": 100},
+            },
+            source="<one joint>",
+        )
+        runs[backend] = scenario.run()
+    python = runs["python"]
+    assert np.linalg.norm(python.X[-1, 0] - [0.0, 0.3, 0.0]) < 1e-4 and python.summary().certified
+    from virtualarm_pin import native
+
+    if not native.available():
+        pytest.skip(f"compiled loop not built ({native.IMPORT_ERROR}): the Python run alone checked")
+    assert runs["native"].meta["backend"] == "native"
+    assert np.allclose(runs["native"].q, python.q, atol=1e-8)

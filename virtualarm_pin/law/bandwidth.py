@@ -69,7 +69,7 @@ def operational_inertia(model: pin.Model, q: np.ndarray, frame_id: int, rows: li
     Lambda stays finite (its largest entries are then the posture's, not infinite).
     """
     data = model.createData()
-    jacobian = pin.computeFrameJacobian(model, data, q, frame_id, LWA)[rows]
+    jacobian = np.reshape(pin.computeFrameJacobian(model, data, q, frame_id, LWA), (6, model.nv))[rows]
     mass = pin.crba(model, data, q)
     mass = np.triu(mass) + np.triu(mass, 1).T
     mobility = jacobian @ np.linalg.solve(mass, jacobian.T)

@@ -65,6 +65,7 @@ from virtualarm_pin.checks import as_vector, positive
 from virtualarm_pin.exceptions import ParameterError
 from virtualarm_pin.law.feedforward import damped_solve
 from virtualarm_pin.law.terms import Kinematics
+from virtualarm_pin.model.frames import frame_jacobian
 
 if TYPE_CHECKING:
     from virtualarm_pin.law.tasks import Task
@@ -218,7 +219,7 @@ class Ratio(Damping):
         jacobian = np.vstack([task.jacobian(model, data, t) for task in tasks])
         weights = np.concatenate([task.weight for task in tasks])
         groups = np.concatenate([np.full(len(task.weight), i) for i, task in enumerate(tasks)])
-        point = pin.getFrameJacobian(model, data, frame_id, LWA)[:3] if self.own is not None else None
+        point = frame_jacobian(model, data, frame_id, LWA)[:3] if self.own is not None else None
         return self.block(mass, jacobian, weights, point, groups)
 
     def block(

@@ -33,6 +33,7 @@ from virtualarm_pin.exceptions import ParameterError
 from virtualarm_pin.law.site import ArmSite
 from virtualarm_pin.law.tasks import LWA, Task
 from virtualarm_pin.law.terms import Field, Report, Scene
+from virtualarm_pin.model.frames import frame_jacobian
 
 if TYPE_CHECKING:
     from virtualarm_pin.model.arms import VirtualArm
@@ -64,7 +65,7 @@ class FlatTask(Task):
 
     def jacobian(self, model: pin.Model, data: pin.Data, t: float = 0.0) -> np.ndarray:
         """N J_X [m/rad or -]."""
-        return self.normals @ pin.getFrameJacobian(model, data, self.frame_id, LWA)[:3]
+        return self.normals @ frame_jacobian(model, data, self.frame_id, LWA)[:3]
 
     def rate(self, model: pin.Model, data: pin.Data, t: float) -> np.ndarray:
         """Zero: the flat is fixed."""

@@ -49,6 +49,7 @@ from virtualarm_pin.exceptions import ParameterError
 from virtualarm_pin.law.clearance import PROVISIONAL_GAIN, AvoidanceConfig, certify
 from virtualarm_pin.law.shapes import GJK_TOLERANCE, Body, Obstacle, is_position, robot_bodies
 from virtualarm_pin.law.terms import Build, Field, Kinematics, Term, TermOutput
+from virtualarm_pin.model.frames import joint_jacobian
 
 if TYPE_CHECKING:
     from virtualarm_pin.model.mjcf import WorldGeom
@@ -423,7 +424,7 @@ def watched_bodies(terms: Sequence[Term]) -> tuple[int, ...]:
 
 def point_jacobian(model: pin.Model, data: pin.Data, joint: int, p: np.ndarray) -> np.ndarray:
     """The linear Jacobian (3, nv) of the world point p moving with ``joint`` [m/rad or -]."""
-    J = pin.getJointJacobian(model, data, joint, LWA)
+    J = joint_jacobian(model, data, joint, LWA)
     return J[:3] - pin.skew(p - data.oMi[joint].translation) @ J[3:]  # v_p = v_o + omega x r
 
 

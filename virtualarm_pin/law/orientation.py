@@ -25,6 +25,7 @@ from virtualarm_pin.law.paths import Path, Waypoints, parse_path
 from virtualarm_pin.law.site import ArmSite, approach_path, approach_speed, planned
 from virtualarm_pin.law.tasks import LWA, Task
 from virtualarm_pin.law.terms import Field
+from virtualarm_pin.model.frames import frame_jacobian
 
 if TYPE_CHECKING:
     from virtualarm_pin.model.arms import VirtualArm
@@ -96,7 +97,7 @@ class OrientationTask(Task):
     def jacobian(self, model: pin.Model, data: pin.Data, t: float = 0.0) -> np.ndarray:
         """Jlog3(R R*^T)^T J_omega over the controlled axes [-]."""
         _, difference = self.rotation_error(model, data, t)
-        angular = pin.getFrameJacobian(model, data, self.frame_id, LWA)[3:]
+        angular = frame_jacobian(model, data, self.frame_id, LWA)[3:]
         return (pin.Jlog3(difference).T @ angular)[self._rows]  # type: ignore[attr-defined]
 
     def rate(self, model: pin.Model, data: pin.Data, t: float) -> np.ndarray:

@@ -66,7 +66,7 @@ def _error(model: pin.Model, data: pin.Data, frame: int, q: np.ndarray, position
     """The goal's error (stacked position rows, then the rotation's) and its Jacobian at q."""
     pin.framesForwardKinematics(model, data, q)
     placement = data.oMf[frame]
-    jacobian = pin.computeFrameJacobian(model, data, q, frame, LWA)
+    jacobian = np.reshape(pin.computeFrameJacobian(model, data, q, frame, LWA), (6, model.nv))
     error = [(position - placement.translation)[rows]] if position is not None else []
     blocks = [jacobian[:3][rows]] if position is not None else []
     if rotation is not None:

@@ -27,6 +27,7 @@ import pinocchio as pin
 
 from virtualarm_pin.exceptions import ParameterError
 from virtualarm_pin.law.terms import Kinematics, Term, TermOutput
+from virtualarm_pin.model.frames import frame_jacobian
 
 LWA = pin.ReferenceFrame.LOCAL_WORLD_ALIGNED
 
@@ -189,7 +190,7 @@ class Manipulability(Potential):
         model: pin.Model, data: pin.Data, frame_id: int, axes_: tuple[int, ...]
     ) -> tuple[float, np.ndarray]:
         """One point's sqrt(det(J J^T)) over its axes and its gradient."""
-        full = pin.getFrameJacobian(model, data, frame_id, LWA)
+        full = frame_jacobian(model, data, frame_id, LWA)
         axes = list(axes_)
         w, weights = manipulability_weights(full[axes])
         m = model.nv

@@ -18,6 +18,7 @@ from virtualarm_pin.checks import (
 from virtualarm_pin.exceptions import ParameterError
 from virtualarm_pin.law.site import ArmSite
 from virtualarm_pin.law.tasks import LWA, PointTask
+from virtualarm_pin.model.frames import frame_jacobian
 
 if TYPE_CHECKING:
     from virtualarm_pin.model.arms import VirtualArm
@@ -58,8 +59,8 @@ class RelativeTask(PointTask):
 
     def jacobian(self, model: pin.Model, data: pin.Data, t: float = 0.0) -> np.ndarray:
         """J_a - J_b' over the controlled axes [m/rad or -]."""
-        mine = pin.getFrameJacobian(model, data, self.frame_id, LWA)[:3]
-        theirs = pin.getFrameJacobian(model, data, self.other, LWA)
+        mine = frame_jacobian(model, data, self.frame_id, LWA)[:3]
+        theirs = frame_jacobian(model, data, self.other, LWA)
         lever = data.oMf[self.other].rotation @ self.offset  # b' - X_b
         shifted = theirs[:3] - pin.skew(lever) @ theirs[3:]  # the linear Jacobian of b'
         return (mine - shifted)[self._rows]  # type: ignore[attr-defined]

@@ -45,6 +45,7 @@ from virtualarm_pin.law.potentials import Potential, PotentialTerm, manipulabili
 from virtualarm_pin.law.self_collision_report import SelfCollisionReport
 from virtualarm_pin.law.tasks import Task
 from virtualarm_pin.law.terms import Combiner, Field, Kinematics, Report, Term, term_fields
+from virtualarm_pin.model.frames import frame_jacobian
 
 #: Every task kind by its name (the compiled side knows the same names or refuses them).
 TASKS: dict[str, type[Task]] = {
@@ -391,7 +392,7 @@ class SubsystemSum:
         for o in outputs[1:]:  # (8), in arm order
             tau, delta = tau + o.tau, delta + o.delta
         actual = self.arms[self.actual]
-        jacobian = pin.getFrameJacobian(model, data, actual.frame_id, LWA)[list(actual.axes)]
+        jacobian = frame_jacobian(model, data, actual.frame_id, LWA)[list(actual.axes)]
         return ControlOutput(
             tau=tau,
             delta=delta,

@@ -41,6 +41,7 @@ from virtualarm_pin.checks import (
 from virtualarm_pin.law.paths import Path, Waypoints, is_path_table, parse_path
 from virtualarm_pin.law.site import ArmSite, approach_path, approach_speed, planned, target_position
 from virtualarm_pin.law.terms import Field, Kinematics, Term, TermOutput
+from virtualarm_pin.model.frames import frame_jacobian
 
 if TYPE_CHECKING:
     from virtualarm_pin.model.arms import VirtualArm
@@ -194,7 +195,7 @@ class PointTask(Task):
 
     def jacobian(self, model: pin.Model, data: pin.Data, t: float = 0.0) -> np.ndarray:
         """The point's world-axis Jacobian over the controlled axes [m/rad or -]."""
-        return pin.getFrameJacobian(model, data, self.frame_id, LWA)[self._rows]  # type: ignore[attr-defined]
+        return frame_jacobian(model, data, self.frame_id, LWA)[self._rows]  # type: ignore[attr-defined]
 
     def rate(self, model: pin.Model, data: pin.Data, t: float) -> np.ndarray:
         """DX*/dt over the controlled axes [m/s]."""

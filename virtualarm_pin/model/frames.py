@@ -8,6 +8,7 @@ fixed joint's frame, a joint's frame.
 
 from __future__ import annotations
 
+import numpy as np
 import pinocchio as pin
 
 #: The frame types a shared name resolves to, first the most wanted.
@@ -26,3 +27,16 @@ def frame_named(model: pin.Model, name: str) -> int:
     if len(ids) <= 1:
         return ids[0] if ids else model.nframes
     return min(ids, key=lambda i: PREFERENCE.index(model.frames[i].type))
+
+
+def frame_jacobian(model: pin.Model, data: pin.Data, frame: int, reference: pin.ReferenceFrame) -> np.ndarray:
+    """``pin.getFrameJacobian`` as a (6, nv) matrix (on a one-joint robot Pinocchio gives a (6,) vector).
+
+    The kinematics in ``data`` are those of ``computeJointJacobians``.
+    """
+    return np.reshape(pin.getFrameJacobian(model, data, frame, reference), (6, model.nv))
+
+
+def joint_jacobian(model: pin.Model, data: pin.Data, joint: int, reference: pin.ReferenceFrame) -> np.ndarray:
+    """``pin.getJointJacobian`` as a (6, nv) matrix (see :func:`frame_jacobian`)."""
+    return np.reshape(pin.getJointJacobian(model, data, joint, reference), (6, model.nv))
