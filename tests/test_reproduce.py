@@ -73,7 +73,7 @@ def test_plot_command_planar_and_spatial(tmp_path, reproduced, capsys):
     out, _ = reproduced
     planar = tmp_path / "fig5b.png"
     assert main(["plot", str(out / "runs" / "fig5b.npz"), "--out", str(planar)]) == 0
-    assert mpimg.imread(planar).shape[:2] == (480, 1280)  # stick diagram beside the histories
+    assert mpimg.imread(planar).shape[:2] == (640, 1600)  # stick diagram beside the panels
     # a spatial robot: histories only
     scenario = tmp_path / "panda.toml"
     scenario.write_text(
@@ -86,7 +86,38 @@ def test_plot_command_planar_and_spatial(tmp_path, reproduced, capsys):
     assert main(["simulate", str(scenario), "--out", str(run)]) == 0
     spatial = tmp_path / "panda.png"
     assert main(["plot", str(run), "--out", str(spatial)]) == 0
-    assert mpimg.imread(spatial).shape[:2] == (480, 640)
+    assert mpimg.imread(spatial).shape[:2] == (640, 1100)
+    page = tmp_path / "panda.html"
+    assert main(["plot", str(run), "--out", str(page)]) == 0
+    text = page.read_text()
+    assert "data:image/png;base64," in text and "final error" in text
+
+
+def test_the_panels_of_any_robot_with_readable_axes(tmp_path):
+    """Errors per arm, torques over their limits, H and its parts, lambda: no axis offset text."""
+    import matplotlib.pyplot as plt
+
+    from virtualarm_pin.scenario import Scenario
+    from virtualarm_pin.viz.plots import run_panels
+
+    data = {
+        "robot": {"urdf": "erd:panda", "tip": "panda_hand"},
+        "initial": {"q": [0, -0.5, 0, -2, 0, 1.6, 0.8]},
+        "arms": [{"name": "hand", "at": "panda_hand", "target": [0.4, 0.2, 0.5], "bandwidth": 10.0}],
+        "sim": {"duration": 0.3, "dt": 1e-3},
+    }
+    result = Scenario.from_dict(data, source="<panels>").run()
+    fig = plt.figure()
+    run_panels(fig, result, result.robot())
+    fig.canvas.draw()
+    axes = fig.axes
+    labels = [ax.get_ylabel() for ax in axes]
+    assert labels == ["error [mm]", "|τ| / effort limit", "energy [J]", "λ"]
+    torques = axes[1].get_lines()
+    assert len(torques) == 7 + 1  # a line per joint, and the limit
+    assert np.allclose(torques[0].get_ydata(), np.abs(result.tau[:, 0]) / 87.0)
+    assert all(ax.yaxis.get_offset_text().get_text() == "" for ax in axes)  # λ is near-constant here
+    plt.close(fig)
 
 
 def test_plot_of_a_missing_or_corrupt_file(tmp_path, capsys):

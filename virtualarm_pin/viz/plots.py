@@ -4,13 +4,20 @@
   base, the goal, the path of the end-effector and the virtual end-effectors and their targets;
   equal axis scales, metres (Fig. 3 and Fig. 5 of the paper).
 - :func:`energy_histories`: H, V, E and lambda over time, the stability certificate drawn.
-- :func:`plot_result`: both for any result file (the stick diagram only where the arm is planar).
+- :func:`run_panels`: for any robot, each arm's error [mm], the torques against their effort
+  limits, H and its parts (and the tank), lambda and the clearance, over time, axes without offsets.
+- :func:`plot_result`: a result file's panels as a PNG or an HTML page (with the summary), beside
+  the stick diagram of a planar arm.
 """
 
 from __future__ import annotations
 
+import base64
+import html
+import io
 from collections.abc import Sequence
 from pathlib import Path
+from typing import Any
 
 import matplotlib
 
@@ -189,15 +196,98 @@ def fig4(results: dict[str, Result]) -> Figure:
     return fig
 
 
+def _errors(ax: Axes, result: Result) -> None:
+    """Each arm's position error over its axes [mm], on a log scale."""
+    for i, (name, axes) in enumerate(zip(result.arm_names, result.axes)):
+        rows = ["xyz".index(a) for a in axes]
+        error = np.linalg.norm(result.X[:, i, rows] - result.X_target[:, i, rows], axis=1)
+        ax.semilogy(result.t, np.maximum(error * 1000, 1e-6), lw=1.0, label=name)
+    ax.set_ylabel("error [mm]")
+    ax.legend(fontsize=7, ncols=2)
+
+
+def _torques(ax: Axes, result: Result, robot: Robot) -> None:
+    """|tau_j| over the joint's effort limit [-] where the model sets one, else |tau_j| [N m]."""
+    effort = np.asarray(robot.model.effortLimit, dtype=float)
+    limited = bool(np.all(np.isfinite(effort) & (effort > 0)))
+    scale = effort if limited else np.ones_like(effort)
+    for j, name in enumerate(robot.joint_names):
+        ax.plot(result.t, np.abs(result.tau[:, j]) / scale[j], lw=0.8, label=name)
+    if limited:
+        ax.axhline(1.0, color="k", lw=0.8, ls="--")
+    ax.set_ylabel("|τ| / effort limit" if limited else "|τ| [N m]")
+    ax.legend(fontsize=6, ncols=3)
+
+
+def _energies(ax: Axes, result: Result) -> None:
+    """H and its parts [J]; the tank's level where one ran."""
+    n = len(result.arm_names)
+    ax.plot(result.t, result.H, color="k", lw=1.6, label="H (11)")
+    ax.plot(result.t, result.V, lw=1.0, label="V (12)")
+    ax.plot(result.t, result.E, lw=1.0, label="E (13)")
+    ax.plot(result.t, n * result.lam * result.Q, lw=1.0, ls="--", label="n λ Q")
+    if np.any(result.U):
+        ax.plot(result.t, result.U, lw=1.0, label="U (guards)")
+    if "tank" in result.arrays:
+        ax.plot(result.t, result.arrays["tank"], lw=1.0, ls=":", label="tank T")
+    ax.set_ylabel("energy [J]")
+    ax.legend(fontsize=7, ncols=2)
+
+
+def _multiplier(ax: Axes, result: Result) -> None:
+    """Lambda, and the smallest clearance [m] where obstacles or self pairs were watched."""
+    ax.plot(result.t, result.lam, color="tab:purple", label="λ")
+    ax.set_ylabel("λ")
+    if "clearance" in result.arrays and np.any(np.isfinite(result.arrays["clearance"])):
+        other = ax.twinx()
+        other.plot(result.t, result.arrays["clearance"], color="tab:red", lw=1.0)
+        other.set_ylabel("clearance [m]", color="tab:red")
+        other.ticklabel_format(useOffset=False)
+
+
+def run_panels(fig: Figure | Any, result: Result, robot: Robot, title: str = "") -> None:
+    """Errors per arm, torques against their limits, H and its parts, λ and the clearance over time."""
+    axes = fig.subplots(2, 2, sharex=True)
+    _errors(axes[0, 0], result)
+    _torques(axes[0, 1], result, robot)
+    _energies(axes[1, 0], result)
+    _multiplier(axes[1, 1], result)
+    for ax in axes.flat:
+        ax.grid(True, lw=0.3)
+        if ax.get_yscale() == "linear":
+            ax.ticklabel_format(axis="y", useOffset=False)  # no "1e-5 + 2.3" over the axis
+    for ax in axes[1]:
+        ax.set_xlabel("t [s]")
+    if title:
+        fig.suptitle(title, fontsize=10)
+
+
 def plot_result(result: Result, robot: Robot, path: str | Path, title: str = "") -> Path:
-    """The drawings of any run in one PNG: stick diagram (planar arms) beside the histories."""
+    """The drawings of any run: its panels (:func:`run_panels`), beside the stick diagram of a planar arm.
+
+    A ``.html`` path gets a page with the PNG inline and the run's summary; anything else a PNG.
+    """
     points = sampled_points(result, robot)
     planar = is_planar(points)
-    fig = plt.figure(figsize=(12.8, 4.8) if planar else FIGSIZE, layout="constrained")
+    fig = plt.figure(figsize=(16.0, 6.4) if planar else (11.0, 6.4), layout="constrained")
     if planar:
-        left, right = fig.subfigures(1, 2)  # type: ignore[misc]
+        left, right = fig.subfigures(1, 2, width_ratios=[1, 1.6])  # type: ignore[misc]
         stick_diagram(left.subplots(), result, points, title=title)
-        energy_histories(right.subplots(2, 1, sharex=True), result)
+        run_panels(right, result, robot)
     else:
-        energy_histories(fig.subplots(2, 1, sharex=True), result, title=title)
-    return save(fig, path)
+        run_panels(fig, result, robot, title=title)
+    path = Path(path)
+    if path.suffix.lower() != ".html":
+        return save(fig, path)
+    buffer = io.BytesIO()
+    fig.savefig(buffer, dpi=DPI, format="png")
+    plt.close(fig)
+    image = base64.b64encode(buffer.getvalue()).decode()
+    lines = html.escape("\n".join(result.summary().lines()))
+    path.parent.mkdir(parents=True, exist_ok=True)
+    path.write_text(
+        f"<!doctype html><meta charset='utf-8'><title>{html.escape(title or path.stem)}</title>"
+        f"<h3>{html.escape(title or path.stem)}</h3><img src='data:image/png;base64,{image}' "
+        f"style='max-width:100%'><pre>{lines}</pre>"
+    )
+    return path
