@@ -68,14 +68,33 @@ def operational_inertia(model: pin.Model, q: np.ndarray, frame_id: int, rows: li
     Near a singular posture J M^-1 J^T's small eigenvalues are held at SINGULAR x its largest, so
     Lambda stays finite (its largest entries are then the posture's, not infinite).
     """
+    values, vectors = _mobility(model, q, frame_id, rows)
+    values = np.maximum(values, SINGULAR * max(float(values[-1]), np.finfo(float).tiny))
+    return (vectors / values) @ vectors.T
+
+
+def _mobility(
+    model: pin.Model, q: np.ndarray, frame_id: int, rows: list[int]
+) -> tuple[np.ndarray, np.ndarray]:
+    """The eigenvalues (ascending) and eigenvectors of J M^-1 J^T of ``rows`` at q [1/kg or 1/(kg m^2)]."""
     data = model.createData()
     jacobian = np.reshape(pin.computeFrameJacobian(model, data, q, frame_id, LWA), (6, model.nv))[rows]
     mass = pin.crba(model, data, q)
     mass = np.triu(mass) + np.triu(mass, 1).T
     mobility = jacobian @ np.linalg.solve(mass, jacobian.T)
-    values, vectors = np.linalg.eigh(0.5 * (mobility + mobility.T))
-    values = np.maximum(values, SINGULAR * max(float(values[-1]), np.finfo(float).tiny))
-    return (vectors / values) @ vectors.T
+    return np.linalg.eigh(0.5 * (mobility + mobility.T))
+
+
+def largest_inertia(model: pin.Model, q: np.ndarray, frame_id: int, rows: list[int]) -> float:
+    """lambda_max(Lambda) [kg or kg m^2] over the directions the rows move: 1 / the least mobility there.
+
+    A direction the joints cannot move at all (a planar arm's axis out of its plane; J M^-1 J^T's
+    eigenvalue below SINGULAR x its largest) sets no gain: floored as in
+    :func:`operational_inertia`, it made erd:double_pendulum's gain a million times too stiff.
+    """
+    values = _mobility(model, q, frame_id, rows)[0]
+    moving = values[values > SINGULAR * max(float(values[-1]), np.finfo(float).tiny)]
+    return 1.0 / float(moving[0]) if moving.size else 0.0
 
 
 def with_bandwidth(arm: VirtualArm, model: pin.Model, q: np.ndarray, frame_id: int, place: str) -> VirtualArm:
@@ -107,8 +126,8 @@ def with_bandwidth(arm: VirtualArm, model: pin.Model, q: np.ndarray, frame_id: i
         )
 
     def stiffness(rows: list[int]) -> float:
-        """omega^2 lambda_max(Lambda) of these rows [N/m or N m/rad]."""
-        return omega**2 * float(np.linalg.eigvalsh(operational_inertia(model, q, frame_id, rows))[-1])
+        """omega^2 lambda_max(Lambda) of these rows [N/m or N m/rad], over the directions the arm moves."""
+        return omega**2 * largest_inertia(model, q, frame_id, rows)
 
     rotation = _rotation_rows(arm)
     return dataclasses.replace(
