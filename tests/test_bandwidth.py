@@ -193,3 +193,32 @@ def test_a_stiffness_dt_rejects_is_named_at_build_with_the_largest_it_allows(nam
     with warnings.catch_warnings():
         warnings.simplefilter("ignore", StabilityWarning)
         assert not check_step(Scenario.from_dict(data).build(), 1e-3).ok
+
+
+def test_a_direction_the_joints_cannot_move_sets_no_gain():
+    """erd:double_pendulum swings in a plane: its point cannot leave it; the gain is that of the plane."""
+    from virtualarm_pin import load_robot
+    from virtualarm_pin.law.bandwidth import largest_inertia
+
+    robot = load_robot("erd:double_pendulum", tip="link2")
+    model, q = robot.model, robot.to_q(np.array([0.4, 0.7]))
+    frame = model.getFrameId("link2")
+    data = model.createData()
+    J = pin.computeFrameJacobian(model, data, q, frame, pin.LOCAL_WORLD_ALIGNED)[:3]
+    M = pin.crba(model, data, q)
+    M = np.triu(M) + np.triu(M, 1).T
+    values = np.linalg.eigvalsh(J @ np.linalg.solve(M, J.T))
+    moving = values[values > 1e-6 * values[-1]]
+    assert 0 < len(moving) < 3  # an axis it cannot move along
+    assert largest_inertia(model, q, frame, [0, 1, 2]) == pytest.approx(1.0 / moving[0])
+    arm = {"name": "hand", "at": "link2", "target": [0.0, 0.0, 0.0], "bandwidth": 20.0}
+    with warnings.catch_warnings():
+        warnings.simplefilter("error", StabilityWarning)  # nothing stiffer than dt allows
+        Scenario.from_dict(
+            {
+                "robot": {"urdf": "erd:double_pendulum", "tip": "link2"},
+                "initial": {"q": [0.4, 0.7]},
+                "arms": [arm],
+            },
+            source="<pendulum>",
+        ).build()

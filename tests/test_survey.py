@@ -175,3 +175,14 @@ def test_the_python_api_exports_its_classes_and_shows_the_kinds_keywords():
     assert "hold=None" in pydoc.render_doc(virtualarm_pin.VirtualArmSystem.build)
     with pytest.raises(AttributeError, match="no attribute 'Nonesuch'"):
         virtualarm_pin.Nonesuch
+
+
+def test_zero_range_limits_are_named_and_taken_as_unbounded():
+    """erd:double_pendulum's URDF leaves lower and upper out: URDF's default is [0, 0]."""
+    from virtualarm_pin import load_robot
+
+    assert any("joint2 has the limits [0, 0]" in line for line in survey("erd:double_pendulum")["mistakes"])
+    with pytest.warns(UserWarning, match=r"joints joint1, joint2 have the limits \[0, 0\].*taken as unbounded"):
+        robot = load_robot("erd:double_pendulum", tip="link2")
+    lower, upper = robot.limits()
+    assert np.all(np.isneginf(lower)) and np.all(np.isposinf(upper))

@@ -315,6 +315,26 @@ def reduced(
     return out, kept
 
 
+def _unbounded_zero_ranges(model: pin.Model, kinds: list[str], name: str) -> None:
+    """A revolute or prismatic chain joint whose limits are both 0 gets none, with one warning.
+
+    URDF's ``<limit>`` defaults lower and upper to 0: a file that leaves them out (erd's
+    double_pendulum, many hand-written ones) means a joint that cannot move, which nobody means.
+    """
+    zero = []
+    for j, kind in enumerate(kinds, start=1):
+        iq = model.joints[j].idx_q
+        if kind != "continuous" and model.lowerPositionLimit[iq] == model.upperPositionLimit[iq] == 0.0:
+            model.lowerPositionLimit[iq], model.upperPositionLimit[iq] = -np.inf, np.inf
+            zero.append(model.names[j])
+    if zero:
+        warnings.warn(
+            f"{name}: joints {', '.join(zero)} have the limits [0, 0] (no lower and upper in the file?): "
+            "taken as unbounded",
+            stacklevel=4,
+        )
+
+
 def build_geometries(
     build: Callable[[pin.GeometryType], pin.GeometryModel], name: str
 ) -> list[pin.GeometryModel]:
@@ -389,6 +409,7 @@ def reduce_to_chain(
         if model.parents[j] != j - 1 and len(tip_ids) == 1:
             raise ChainError(f"{name}: joints do not form a serial chain at {model.names[j]!r}")
         kinds.append(kind)
+    _unbounded_zero_ranges(model, kinds, name)
     if gravity is not None:
         model.gravity.linear = np.asarray(gravity, dtype=float)
     return Robot(

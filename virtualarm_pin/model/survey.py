@@ -100,6 +100,8 @@ def _mistakes(joints: list[dict[str, Any]]) -> list[str]:
             )
         if joint["type"] in ("revolute", "prismatic") and (joint["lower"] is None or joint["upper"] is None):
             out.append(f"joint {name} has no position limits: [limits] joints cannot guard it")
+        elif joint["type"] in ("revolute", "prismatic") and joint["lower"] == joint["upper"] == 0.0:
+            out.append(f"joint {name} has the limits [0, 0] (none in the file?): taken as unbounded")
         if joint["type"] in ("revolute", "continuous", "prismatic"):
             if not joint["velocity"]:
                 out.append(f"joint {name} has no velocity limit: [limits] velocity cannot hold it")
