@@ -182,7 +182,9 @@ def test_zero_range_limits_are_named_and_taken_as_unbounded():
     from virtualarm_pin import load_robot
 
     assert any("joint2 has the limits [0, 0]" in line for line in survey("erd:double_pendulum")["mistakes"])
-    with pytest.warns(UserWarning, match=r"joints joint1, joint2 have the limits \[0, 0\].*taken as unbounded"):
+    with pytest.warns(
+        UserWarning, match=r"joints joint1, joint2 have the limits \[0, 0\].*taken as unbounded"
+    ):
         robot = load_robot("erd:double_pendulum", tip="link2")
     lower, upper = robot.limits()
     assert np.all(np.isneginf(lower)) and np.all(np.isposinf(upper))
