@@ -5,6 +5,8 @@ from __future__ import annotations
 import functools
 import os
 import shutil
+import subprocess
+import sys
 
 import numpy as np
 import pinocchio as pin
@@ -96,6 +98,12 @@ def system_for(name: str, potential: str, rng: np.random.Generator, *, multiplie
         multiplier=multiplier,
         **options,
     )
+
+
+def virtualarm(*args: str) -> subprocess.CompletedProcess:
+    """``virtualarm ARGS`` in a child process: its exit status, stdout and stderr (text)."""
+    command = [sys.executable, "-m", "virtualarm_pin.cli", *args]
+    return subprocess.run(command, capture_output=True, text=True, timeout=120)
 
 
 def close(a, b, tol: float = 1e-12) -> bool:

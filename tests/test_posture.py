@@ -10,14 +10,12 @@ and the hand on the circle, with the tank it needs and no more.
 from __future__ import annotations
 
 import copy
-import subprocess
-import sys
 import warnings
 
 import numpy as np
 import pinocchio as pin
 import pytest
-from conftest import random_q
+from conftest import random_q, virtualarm
 
 from virtualarm_pin.config import SimConfig
 from virtualarm_pin.exceptions import ParameterError, StabilityWarning
@@ -125,12 +123,7 @@ def test_a_bad_hold_on_the_cli_exits_2(tmp_path):
         '[robot]\nurdf = "erd:panda"\ntip = "panda_hand"\n[[arms]]\nname = "hand"\nat = "panda_hand"\n'
         "target = [0.4, 0.2, 0.5]\nbandwidth = 20\n[posture]\nhold = -2\n"
     )
-    out = subprocess.run(
-        [sys.executable, "-m", "virtualarm_pin.cli", "info", str(path)],
-        capture_output=True,
-        text=True,
-        timeout=120,
-    )
+    out = virtualarm("info", str(path))
     assert out.returncode == 2 and "posture.hold" in out.stderr and "Traceback" not in out.stderr, out.stderr
 
 

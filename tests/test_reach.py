@@ -8,13 +8,12 @@ line; one within reach is not.
 from __future__ import annotations
 
 import itertools
-import subprocess
-import sys
 import warnings
 
 import numpy as np
 import pinocchio as pin
 import pytest
+from conftest import virtualarm
 
 from virtualarm_pin.law.reach import chain_reach
 from virtualarm_pin.scenario import Scenario
@@ -79,12 +78,7 @@ def test_info_names_it(tmp_path):
         '[[arms]]\nname = "hand"\nat = "panda_hand"\n'
         "target = [0.0, 2.0, 0.5]\nstiffness = 100\ndamping = 5\n"
     )
-    out = subprocess.run(
-        [sys.executable, "-m", "virtualarm_pin.cli", "info", str(path)],
-        capture_output=True,
-        text=True,
-        timeout=120,
-    )
+    out = virtualarm("info", str(path))
     assert out.returncode == 0 and "arm 'hand''s target is out of reach by" in out.stdout, out.stderr
 
 
