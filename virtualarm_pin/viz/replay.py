@@ -201,14 +201,27 @@ class _Scenes:
         corners = [np.zeros(3)]
         for scene in self.scenes:
             for _, solid, _, _ in scene.fixed:
-                centre, radius = solid.bound()
-                middle = solid.placement.act(np.asarray(centre, dtype=float))
+                middle, radius = np.asarray(solid.placement.translation), _radius(solid)
                 corners += [middle + radius * (2.0 * np.array(s) - 1.0) for s in np.ndindex(2, 2, 2)]
         return np.array(corners)
 
     def facts(self) -> dict[str, object]:
         """What the kinds report of their scenes."""
         return {key: value for scene in self.scenes for key, value in scene.facts().items()}
+
+
+def _radius(solid: Any) -> float:
+    """How far a solid reaches from its placement's origin [m] (a scene's solid: shape, dimensions)."""
+    shape, d = solid.shape, solid.dimensions
+    if shape == "sphere":
+        return float(d[0])
+    if shape == "box":
+        return 0.5 * float(np.linalg.norm(d))
+    if shape == "capsule":
+        return float(d[0] + 0.5 * d[1])
+    if shape == "cylinder":
+        return float(np.hypot(d[0], 0.5 * d[1]))
+    return float(np.max(np.linalg.norm(np.array(solid.geometry().points(), dtype=float), axis=1)))
 
 
 #: Meshcat's cylinders lie along y; ours (coal's, MuJoCo's) along z: a quarter turn about x.
