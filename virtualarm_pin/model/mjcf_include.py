@@ -51,10 +51,9 @@ def _inline(root: etree._Element, folder: Path, seen: tuple[Path, ...], name: st
 
 def _absolute_assets(root: etree._Element, folder: Path) -> None:
     """Point ``<compiler>``'s mesh and texture folders at the original's, made absolute."""
-    compilers = root.findall("compiler")
-    compiler = compilers[0] if compilers else etree.SubElement(root, "compiler")
-    if not compilers:
-        root.remove(compiler)
+    compiler = root.find("compiler")
+    if compiler is None:
+        compiler = etree.Element("compiler")
         root.insert(0, compiler)
     assets = compiler.get("assetdir")
     for key in ("meshdir", "texturedir"):
