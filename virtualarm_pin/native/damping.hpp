@@ -298,7 +298,8 @@ class ArmDamping {
     B_ = damping_->matrix(M, mass, J, weights, groups, point);
     if (feedforward_) {
       inverse_ = branch_inverse(B_, damping_->branch()), M_ = M;
-      rates_ = branch_inverse(MatrixXd::Identity(M.rows(), M.cols()), damping_->branch());
+      if (rates_.rows() != M.rows())  // the rates' metric, a constant: once
+        rates_ = branch_inverse(MatrixXd::Identity(M.rows(), M.cols()), damping_->branch());
       metric_ = damping_->reference_in_damping() ? inverse_ : MatrixXd(mass.solve(MatrixXd::Identity(M.rows(), M.cols())));
     }
     q_ = state.q, held_ = true;
