@@ -222,3 +222,25 @@ def test_a_direction_the_joints_cannot_move_sets_no_gain():
             },
             source="<pendulum>",
         ).build()
+
+
+@pytest.mark.parametrize("name", ["panda", "z1"])
+def test_a_bandwidth_dt_cannot_hold_is_fitted_to_it_at_build(name):
+    """The gains of a bandwidth are the library's: too fast for dt, they are slowed until it holds them.
+
+    (dm_control's Jaco, stretched up at the middle of its ranges, made modes of 2,700 rad/s from 20 rad/s
+    and diverged at step 20.)
+    """
+    fast = scenario(name, "initial", bandwidth=600.0)
+    with pytest.warns(StabilityWarning) as caught:
+        system = fast.build()
+    (said,) = [str(w.message) for w in caught if "bandwidth = 600 rad/s" in str(w.message)]
+    slower = float(re.search(r"it runs at ([0-9.e+-]+) rad/s", said).group(1))
+    assert 0 < slower < 600.0
+    assert check_step(system, 1e-3).ok
+    assert system.arms[0].bandwidth == pytest.approx(slower, rel=1e-2)
+    assert not any("its stiffness is more than dt" in str(w.message) for w in caught)  # fitted, not named
+    too_fast = scenario(name, "initial", bandwidth=slower * 1.05)
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", StabilityWarning)
+        assert too_fast.build().arms[0].bandwidth < slower * 1.05  # a little more is fitted again

@@ -26,7 +26,7 @@ from virtualarm_pin.law.multiplier import Multiplier
 from virtualarm_pin.law.subsystem import TASKS, TERM_KINDS
 from virtualarm_pin.model.arms import VirtualArm
 from virtualarm_pin.model.robot import Robot, load_robot
-from virtualarm_pin.sim.gain import check_springs, fit_gain
+from virtualarm_pin.sim.gain import check_springs, fit_gain, fitted_bandwidths
 from virtualarm_pin.sim.simulation import Progress, TorqueSource, simulate
 from virtualarm_pin.system import VirtualArmSystem
 
@@ -328,13 +328,25 @@ class Scenario:
             )
             for i, arm in enumerate(self.data["arms"])
         ]
+        system = self._system(robot, arms)
+        fit_gain(system, self.sim.dt, self.sim.integrator)  # a chosen gain within what dt allows
+        slower = fitted_bandwidths(system, self.sim.dt, self.sim.integrator)  # our gains within dt
+        if slower:
+            arms = [dataclasses.replace(a, bandwidth=slower.get(i, a.bandwidth)) for i, a in enumerate(arms)]
+            system = self._system(robot, arms)
+            fit_gain(system, self.sim.dt, self.sim.integrator)
+        check_springs(system, self.sim.dt, self.sim.integrator)  # an arm stiffer than dt allows, named
+        return system
+
+    def _system(self, robot: Robot, arms: list[VirtualArm]) -> VirtualArmSystem:
+        """The system of these arms on the robot with the scenario's other sections."""
         potential = self.data.get("potential", {})
         multiplier = Multiplier(**self.data.get("multiplier", {}))
         try:
             options: dict[str, Any] = {}
             for kind in TERM_KINDS:  # what the kinds' own sections give
                 options |= kind.options(self.data, self.source)
-            system = VirtualArmSystem.build(
+            return VirtualArmSystem.build(
                 robot,
                 arms,
                 q0=self.data.get("initial", {}).get("q"),
@@ -351,9 +363,6 @@ class Scenario:
             if exc.where.startswith(self.source):
                 raise
             raise ParameterError(f"{self.source}: {exc.where}", exc.message) from None
-        fit_gain(system, self.sim.dt, self.sim.integrator)  # a chosen gain within what dt allows
-        check_springs(system, self.sim.dt, self.sim.integrator)  # an arm stiffer than dt allows, named
-        return system
 
     @property
     def sim(self) -> SimConfig:

@@ -73,10 +73,37 @@ def _plan_bounds(model: pin.Model, limits: LimitsConfig | None) -> tuple[np.ndar
     return model.lowerPositionLimit + inside, model.upperPositionLimit - inside
 
 
-def _start_posture(robot: Robot, q0: Sequence[float] | None) -> np.ndarray:
-    """The start configuration (nq,) from one value per chain joint (default 0), within the limits."""
+def _default_posture(robot: Robot, limits: LimitsConfig | None) -> np.ndarray:
+    """Zero for every joint, or, for a joint whose limits leave zero out, the nearest posture inside.
+
+    "Inside": past the joint-limit barrier's band where it is on (and never past a quarter of the
+    range); the joints so placed are named in a warning.
+    """
+    lower, upper = robot.limits()
+    band = np.minimum(
+        (limits.margin if limits is not None and limits.joints else 0.0) + INSIDE, (upper - lower) / 4
+    )
+    angles = np.clip(np.zeros(robot.dof), lower + band, upper - band)
+    angles[(lower <= 0.0) & (upper >= 0.0)] = 0.0
+    moved = [f"{n} = {a:g}" for n, a in zip(robot.joint_names, angles) if a != 0.0]
+    if moved:
+        warnings.warn(
+            f"{robot.source}: zero is outside the limits of {len(moved)} joint(s); the default start "
+            f"posture puts them nearest to it inside: {', '.join(moved)} (set [initial] q to choose)",
+            stacklevel=4,
+        )
+    return angles
+
+
+def _start_posture(
+    robot: Robot, q0: Sequence[float] | None, limits: LimitsConfig | None = None
+) -> np.ndarray:
+    """The start configuration (nq,) from one value per chain joint, within the limits.
+
+    The default (``q0`` None) is :func:`_default_posture`.
+    """
     m = robot.dof
-    angles = np.zeros(m) if q0 is None else np.asarray(q0, dtype=float)
+    angles = _default_posture(robot, limits) if q0 is None else np.asarray(q0, dtype=float)
     if angles.shape != (m,):
         raise ParameterError(
             "initial.q",
@@ -87,10 +114,8 @@ def _start_posture(robot: Robot, q0: Sequence[float] | None) -> np.ndarray:
         if not np.isfinite(value):
             raise ParameterError("initial.q", f"value {j} ({robot.joint_names[j]}) is not finite")
         if value < lo - 1e-12 or value > hi + 1e-12:
-            hint = " (the default start posture is zero: set [initial] q)" if q0 is None else ""
             raise ParameterError(
-                "initial.q",
-                f"{robot.joint_names[j]} = {value:g} is outside its limits [{lo:g}, {hi:g}]{hint}",
+                "initial.q", f"{robot.joint_names[j]} = {value:g} is outside its limits [{lo:g}, {hi:g}]"
             )
     return robot.to_q(angles)
 
@@ -323,7 +348,7 @@ class VirtualArmSystem:
         places = _checked_call(arms, where, gravity_compensation, kind_options)
         passivity = checked_spec(tank)
         multiplier = (multiplier or Multiplier()).checked()
-        q_start = _start_posture(robot, q0)
+        q_start = _start_posture(robot, q0, limits)
         model, data, frame_ids = _framed(robot, arms, places, q_start)
         arms = [with_bandwidth(a, model, q_start, f, p) for a, f, p in zip(arms, frame_ids, places)]
         bounds = _plan_bounds(model, limits)

@@ -26,7 +26,9 @@ armature (:func:`adopt_mujoco_inertias`) and is compared again.
 
 from __future__ import annotations
 
+import warnings
 from collections.abc import Sequence
+from collections.abc import Set as AbstractSet
 from pathlib import Path
 from typing import Any
 
@@ -36,7 +38,7 @@ from lxml import etree
 
 from virtualarm_pin.config import SimConfig
 from virtualarm_pin.exceptions import ChainError, ParameterError, RobotLoadError
-from virtualarm_pin.model.mjcf_include import inlined_root, parseable
+from virtualarm_pin.model.mjcf_include import inlined_root, parseable, pinocchio_reads
 from virtualarm_pin.model.robot import Robot, build_geometries, reduce_to_chain
 
 #: A static geom of a plant's world: name, MuJoCo geom type, size (half extents) [m], position
@@ -59,6 +61,20 @@ def _coupled_joints(root: etree._Element) -> dict[str, str]:
                 if joint.get(key):
                     coupled[joint.get(key, "")] = "an equality constraint"
     return coupled
+
+
+def joined_joints(root: etree._Element) -> dict[str, tuple[str, ...]]:
+    """The bodies with several (named, 1-DoF) joints, which Pinocchio joins into one joint.
+
+    Keyed by the name Pinocchio gives the joined joint (``Composite_`` and the first part's name),
+    the parts in the file's order (as Pinocchio's configuration orders them).
+    """
+    joined = {}
+    for body in root.iter("body"):
+        parts = [j.get("name") for j in body.findall("joint") if j.get("type", "hinge") in ("hinge", "slide")]
+        if len(parts) > 1 and all(parts):
+            joined[f"Composite_{parts[0]}"] = tuple(str(p) for p in parts)
+    return joined
 
 
 def _file_gravity(root: etree._Element, name: str) -> np.ndarray:
@@ -101,14 +117,10 @@ def load_mjcf(
     ends: list[str | None] = list(tips) if tips else [tip]
     for end in ends:
         _refuse_floating_chain(root, end, name)
-    try:
-        with parseable(file, name) as readable:
-            full = pin.buildModelFromMJCF(str(readable))
-    except (ValueError, RuntimeError) as exc:
-        raise RobotLoadError(f"{name}: Pinocchio cannot build the model: {exc}") from None
+    full, flattened = pinocchio_reads(file, name, pin.buildModelFromMJCF)
 
     def geometry(kind: pin.GeometryType) -> pin.GeometryModel:
-        with parseable(file, name) as readable:
+        with parseable(file, name, flattened=flattened) as readable:
             return pin.buildGeomFromMJCF(full, str(readable), kind)
 
     robot = reduce_to_chain(
@@ -122,6 +134,7 @@ def load_mjcf(
         source=name,
         text=file.read_text(),
         mjcf_path=str(file.resolve()),
+        parts=joined_joints(root),
     )
     coupled = _coupled_joints(root)
     for joint in robot.joint_names:
@@ -134,15 +147,37 @@ def load_mjcf(
     except ImportError:
         return robot  # nothing to compare with; the pinocchio plant runs the parsed model
     plant = plant_model(robot, SimConfig())
-    difference = compare_with_mujoco(robot, plant)
+    _warn_held(plant, robot, name)
+    skip = props(root, set(robot.joint_names))
+    difference = compare_with_mujoco(robot, plant, skip=skip)
     if difference:  # Pinocchio's parser computes no inertia from some geoms: take MuJoCo's
         adopt_mujoco_inertias(robot, plant)
-        difference = compare_with_mujoco(robot, plant)
+        difference = compare_with_mujoco(robot, plant, skip=skip)
     if difference:
         raise RobotLoadError(
             f"{name}: Pinocchio's model of the file differs from MuJoCo's (its inertias taken): {difference}"
         )
     return robot
+
+
+def _warn_held(plant: Any, robot: Robot, name: str) -> None:
+    """One warning naming the file's constraints on the chain that the plant leaves off."""
+    import mujoco
+
+    held = []
+    for i in holding_equalities(plant, set(robot.joint_names)):
+        kind = "weld" if int(plant.eq_type[i]) == int(mujoco.mjtEq.mjEQ_WELD) else "connect"
+        one, two = (
+            mujoco.mj_id2name(plant, mujoco.mjtObj.mjOBJ_BODY, plant.eq_obj1id[i]),
+            mujoco.mj_id2name(plant, mujoco.mjtObj.mjOBJ_BODY, plant.eq_obj2id[i]),
+        )
+        held.append(f"<{kind}> {one} - {two}")
+    if held:
+        warnings.warn(
+            f"{name}: the MuJoCo plant leaves off {', '.join(held)} (each holds a body of the chain, "
+            "which the controller's torques drive)",
+            stacklevel=3,
+        )
 
 
 def adopt_mujoco_inertias(robot: Robot, model: Any) -> None:
@@ -222,9 +257,10 @@ def plant_model(
         raise RobotLoadError(f"{robot.source}: not an MJCF robot")
     try:
         spec = mujoco.MjSpec.from_file(robot.mjcf_path)
-        compiled = spec.compile() if robot.locked else None
-        for joint_name, value in robot.locked.items():
-            _weld(spec, compiled, joint_name, value)
+        if robot.locked:
+            compiled = spec.compile()
+            _drop_tendons_of(spec, compiled, set(robot.locked))
+            _weld_all(spec, compiled, robot.locked)
         chain = set(robot.joint_names)
         for body in spec.bodies:  # MuJoCo's own gravity compensation only in the "plant" mode
             if not _floating(body):
@@ -241,6 +277,8 @@ def plant_model(
             model.dof_damping[model.jnt_dofadr[j]] = 0.0
             model.dof_frictionloss[model.jnt_dofadr[j]] = 0.0
             model.jnt_stiffness[j] = 0.0  # the file's joint springs
+    for i in holding_equalities(model, chain):
+        model.eq_active0[i] = False  # a mocap weld (Fetch's): the controller's torques drive the chain
     model.opt.disableflags |= int(mujoco.mjtDisableBit.mjDSBL_LIMIT)
     model.opt.disableflags |= int(mujoco.mjtDisableBit.mjDSBL_ACTUATION)  # our torques drive the chain
     model.opt.density = model.opt.viscosity = 0.0  # no fluid forces
@@ -254,6 +292,46 @@ def plant_model(
     return model
 
 
+def holding_equalities(model: Any, chain: set[str]) -> list[int]:
+    """The weld and connect constraints of a compiled model that hold a body the chain moves."""
+    import mujoco
+
+    chain_joints = {mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_JOINT, n) for n in chain}
+
+    def moved(body: int) -> bool:
+        while body > 0:
+            start, count = model.body_jntadr[body], model.body_jntnum[body]
+            if any(j in chain_joints for j in range(start, start + count)):
+                return True
+            body = int(model.body_parentid[body])
+        return False
+
+    kinds = {int(mujoco.mjtEq.mjEQ_WELD), int(mujoco.mjtEq.mjEQ_CONNECT)}
+    return [
+        i
+        for i in range(model.neq)
+        if int(model.eq_type[i]) in kinds
+        and int(model.eq_objtype[i]) == int(mujoco.mjtObj.mjOBJ_BODY)
+        and (moved(int(model.eq_obj1id[i])) or moved(int(model.eq_obj2id[i])))
+    ]
+
+
+def props(root: etree._Element, chain: set[str]) -> set[str]:
+    """The file's props: bodies moved by joints of their own, none of the chain's.
+
+    Objects on free or slide joints (dm_control's ball and peg) are no part of the robot: the
+    load-time check leaves their placements out (Pinocchio's parser and MuJoCo read a ``ref`` of
+    theirs differently).
+    """
+    found = set()
+    for body in root.iter("body"):
+        line = [body, *body.iterancestors("body")]
+        joints = [j for b in line for j in b if j.tag in ("joint", "freejoint")]
+        if joints and not any(j.get("name") in chain for j in joints):
+            found.add(body.get("name", ""))
+    return found
+
+
 def _floating(body: Any) -> bool:
     """Whether a body (of an MjSpec) or one of its ancestors has a free joint."""
     import mujoco
@@ -265,40 +343,86 @@ def _floating(body: Any) -> bool:
     return False
 
 
-def _weld(spec: Any, compiled: Any, joint_name: str, value: float) -> None:
-    """Lock a hinge or slide joint of an MjSpec at ``value`` [rad or m]: its body welded there.
+def _drop_tendons_of(spec: Any, compiled: Any, joints: set[str]) -> None:
+    """Delete the tendons through any of ``joints`` (about to be welded), with what uses them.
 
-    The body's frame and the joint's axis, pivot and reference are read from ``compiled`` (the
-    spec compiled as the file is), where orientations given as Euler angles or axes and the
-    default classes are already resolved.
+    A gripper's coupled fingers (dm_control's manipulator): welded, they need no tendon, and a
+    tendon through a deleted joint would not compile. The actuators, equality constraints and
+    sensors on such a tendon go with it.
     """
     import mujoco
 
-    joint = spec.joint(joint_name)
-    if joint is None:
-        return
-    j = mujoco.mj_name2id(compiled, mujoco.mjtObj.mjOBJ_JOINT, joint_name)
-    b = compiled.jnt_bodyid[j]
+    def named(kind: Any, index: int) -> str:
+        return mujoco.mj_id2name(compiled, kind, index) or ""
+
+    ids = {mujoco.mj_name2id(compiled, mujoco.mjtObj.mjOBJ_JOINT, n) for n in joints}
+    gone = set()
+    for t in range(compiled.ntendon):
+        wraps = range(compiled.tendon_adr[t], compiled.tendon_adr[t] + compiled.tendon_num[t])
+        if any(
+            int(compiled.wrap_type[w]) == int(mujoco.mjtWrap.mjWRAP_JOINT) and compiled.wrap_objid[w] in ids
+            for w in wraps
+        ):
+            gone.add(named(mujoco.mjtObj.mjOBJ_TENDON, t))
+    users = [a for a in spec.actuators if a.trntype == mujoco.mjtTrn.mjTRN_TENDON and a.target in gone]
+    users += [e for e in spec.equalities if e.type == mujoco.mjtEq.mjEQ_TENDON and {e.name1, e.name2} & gone]
+    users += [x for x in spec.sensors if x.objtype == mujoco.mjtObj.mjOBJ_TENDON and x.objname in gone]
+    users += [x for x in spec.tendons if x.name in gone]
+    for element in users:
+        spec.delete(element)
+
+
+def _turn(compiled: Any, j: int, value: float) -> pin.SE3:
+    """Joint ``j``'s motion (hinge or slide) at ``value`` [rad or m] from the file's pose, in its body."""
+    import mujoco
+
     axis = np.array(compiled.jnt_axis[j], dtype=float)
     offset = value - float(compiled.qpos0[compiled.jnt_qposadr[j]])
     if compiled.jnt_type[j] == mujoco.mjtJoint.mjJNT_HINGE:
         pivot = np.array(compiled.jnt_pos[j], dtype=float)
         rotation = pin.exp3(axis * offset)
-        turn = pin.SE3(rotation, pivot - rotation @ pivot)
-    else:
-        turn = pin.SE3(np.eye(3), axis * offset)
-    w, x, y, z = compiled.body_quat[b]
-    frame = pin.SE3(pin.Quaternion(w, x, y, z).normalized().matrix(), np.array(compiled.body_pos[b])) * turn
-    quat = pin.Quaternion(frame.rotation)
-    body = joint.parent
-    body.pos = frame.translation
-    body.alt.type = mujoco.mjtOrientation.mjORIENTATION_QUAT
-    body.quat = [quat.w, quat.x, quat.y, quat.z]
-    spec.delete(joint)
+        return pin.SE3(rotation, pivot - rotation @ pivot)
+    return pin.SE3(np.eye(3), axis * offset)
 
 
-def compare_with_mujoco(robot: Robot, model: Any, *, postures: int = 3) -> str:
-    """What differs between the chain's M, g and body placements and MuJoCo's ("" when nothing)."""
+def _weld_all(spec: Any, compiled: Any, locked: dict[str, float]) -> None:
+    """Lock hinge and slide joints of an MjSpec at their values [rad or m]: their bodies welded there.
+
+    A body's frame and its joints' axes, pivots and references are read from ``compiled`` (the
+    spec compiled as the file is), where orientations given as Euler angles or axes and the
+    default classes are already resolved. A body with several locked joints (dm_control's props,
+    Fetch's base) composes their motions in the file's order, as MuJoCo does.
+    """
+    import mujoco
+
+    by_body: dict[int, list[int]] = {}
+    for joint_name in locked:
+        j = mujoco.mj_name2id(compiled, mujoco.mjtObj.mjOBJ_JOINT, joint_name)
+        if j >= 0:
+            by_body.setdefault(int(compiled.jnt_bodyid[j]), []).append(j)
+    for b, joints in by_body.items():
+        w, x, y, z = compiled.body_quat[b]
+        frame = pin.SE3(pin.Quaternion(w, x, y, z).normalized().matrix(), np.array(compiled.body_pos[b]))
+        for j in sorted(joints):
+            frame = frame * _turn(
+                compiled, j, locked[mujoco.mj_id2name(compiled, mujoco.mjtObj.mjOBJ_JOINT, j)]
+            )
+        quat = pin.Quaternion(frame.rotation)
+        body = spec.body(mujoco.mj_id2name(compiled, mujoco.mjtObj.mjOBJ_BODY, b))
+        body.pos = frame.translation
+        body.alt.type = mujoco.mjtOrientation.mjORIENTATION_QUAT
+        body.quat = [quat.w, quat.x, quat.y, quat.z]
+        for j in joints:
+            spec.delete(spec.joint(mujoco.mj_id2name(compiled, mujoco.mjtObj.mjOBJ_JOINT, j)))
+
+
+def compare_with_mujoco(
+    robot: Robot, model: Any, *, postures: int = 3, skip: AbstractSet[str] = frozenset()
+) -> str:
+    """What differs between the chain's M, g and body placements and MuJoCo's ("" when nothing).
+
+    ``skip``: bodies whose placement is not compared (the file's :func:`props`).
+    """
     import mujoco
 
     data = mujoco.MjData(model)
@@ -306,9 +430,11 @@ def compare_with_mujoco(robot: Robot, model: Any, *, postures: int = 3) -> str:
     pmodel = robot.model
     pdata = pmodel.createData()
     bodies = [
-        (f.name, mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_BODY, f.name))
+        (f.name, body)
         for f in pmodel.frames
         if f.type == pin.FrameType.BODY
+        and (body := mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_BODY, f.name)) > 0
+        and f.name not in skip
     ]
     rng = np.random.default_rng(0)
     lower, upper = robot.limits()
@@ -337,12 +463,11 @@ def compare_with_mujoco(robot: Robot, model: Any, *, postures: int = 3) -> str:
             return f"forces of the file's own on the chain (passive and actuator), by {extra:.3g}"
         pin.framesForwardKinematics(pmodel, pdata, q)
         for body_name, body in bodies:
-            if body > 0:
-                gap = np.abs(
-                    pdata.oMf[pmodel.getFrameId(body_name, pin.FrameType.BODY)].translation - data.xpos[body]
-                ).max()
-                if gap > TOLERANCE:
-                    return f"the placement of body {body_name!r}, by {gap:.3g} m"
+            gap = np.abs(
+                pdata.oMf[pmodel.getFrameId(body_name, pin.FrameType.BODY)].translation - data.xpos[body]
+            ).max()
+            if gap > TOLERANCE:
+                return f"the placement of body {body_name!r}, by {gap:.3g} m"
     return ""
 
 

@@ -25,7 +25,7 @@ import pinocchio as pin
 
 from virtualarm_pin.exceptions import ChainError, NameNotFound, RobotLoadError
 from virtualarm_pin.model.numbers import check_numbers
-from virtualarm_pin.model.sources import absolute_meshes, read_source, srdf_path, validate_urdf
+from virtualarm_pin.model.sources import absolute_meshes, in_one_line, read_source, srdf_path, validate_urdf
 from virtualarm_pin.model.tips import pick_tips
 
 #: The 1-DoF joint types a chain may hold (Pinocchio's short names, less "JointModel"), with what
@@ -188,32 +188,53 @@ class Robot:
 
 
 def _locking(
-    full: pin.Model, chain: set[int], lock: dict[str, float], fixed_base: bool, name: str
+    full: pin.Model,
+    chain: set[int],
+    lock: dict[str, float],
+    fixed_base: bool,
+    name: str,
+    parts: dict[str, tuple[str, ...]],
 ) -> tuple[list[int], np.ndarray, dict[str, float]]:
     """What to lock: the joint ids, the configuration they are locked at, and the locked joints.
 
     Locked: the joints off the kept chains, those named in ``lock`` and, with ``fixed_base``, a
-    floating base (at the origin; it is not listed among the locked joints).
+    floating base (at the origin; it is not listed among the locked joints). A joint of ``parts``
+    (one that Pinocchio joins from several of the file's: ``Composite_...``) is locked by naming
+    all its parts (or itself: every part at that value), and its parts are the locked joints.
     """
     joint_names = list(full.names)
+    part_names = [p for group in parts.values() for p in group]
     for joint_name in lock:
-        if joint_name not in joint_names[1:]:
-            raise NameNotFound("joint", joint_name, joint_names[1:], where=f"{name}: lock")
+        if joint_name not in joint_names[1:] and joint_name not in part_names:
+            raise NameNotFound("joint", joint_name, joint_names[1:] + part_names, where=f"{name}: lock")
+    for joined, group in parts.items():
+        named = [p for p in group if p in lock]
+        if named and len(named) < len(group):
+            raise ChainError(
+                f"{name}: joints {', '.join(group)} move one body, which Pinocchio makes one joint "
+                f"{joined!r}: lock all of them, not only {', '.join(named)}"
+            )
+        if named:
+            lock[joined] = 0.0
     floating = [j for j in range(1, full.njoints) if "FreeFlyer" in full.joints[j].shortname()]
     fixed = set(floating) if fixed_base else set()
     to_lock = [j for j in range(1, full.njoints) if j not in chain or full.names[j] in lock or j in fixed]
     q_ref = pin.neutral(full)  # a free flyer's neutral: the origin
     locked: dict[str, float] = {}
     for j in to_lock:
-        joint_model = full.joints[j]
-        value = float(lock.get(full.names[j], 0.0))
+        joint_model, joint_name = full.joints[j], full.names[j]
+        value = float(lock.get(joint_name, 0.0))
         kind = joint_kind(joint_model)
         if kind == "continuous":
             q_ref[joint_model.idx_q : joint_model.idx_q + 2] = np.cos(value), np.sin(value)
         elif kind is not None:
             q_ref[joint_model.idx_q] = value
-        if j not in fixed:
-            locked[full.names[j]] = value
+        if joint_name in parts and joint_model.nq == len(parts[joint_name]):
+            values = {p: float(lock.get(p, value)) for p in parts[joint_name]}
+            q_ref[joint_model.idx_q : joint_model.idx_q + joint_model.nq] = list(values.values())
+            locked.update(values)
+        elif j not in fixed:
+            locked[joint_name] = value
     return to_lock, q_ref, locked
 
 
@@ -260,7 +281,7 @@ def load_robot(
     try:
         full = pin.buildModelFromXML(text)
     except (ValueError, RuntimeError) as exc:
-        raise RobotLoadError(f"{name}: Pinocchio cannot build the model: {exc}") from None
+        raise RobotLoadError(f"{name}: Pinocchio cannot build the model: {in_one_line(exc)}") from None
 
     def geometries() -> list[pin.GeometryModel]:
         xml = absolute_meshes(root, base_dir, package_dirs, name)
@@ -343,10 +364,28 @@ def build_geometries(
     for kind in (pin.GeometryType.VISUAL, pin.GeometryType.COLLISION):
         try:
             out.append(build(kind))
-        except (ValueError, RuntimeError) as exc:
-            warnings.warn(f"{name}: geometry left out: {exc}", stacklevel=3)
+        except (ValueError, RuntimeError, IndexError, KeyError) as exc:  # Pinocchio's parsers
+            warnings.warn(f"{name}: geometry left out: {in_one_line(exc)}", stacklevel=3)
             out.append(pin.GeometryModel())
     return out
+
+
+def _multi_dof(model: pin.Model, j: int, name: str, parts: dict[str, tuple[str, ...]]) -> str:
+    """The line refusing joint ``j`` of the chain, which moves more than one degree of freedom."""
+    joint, shape = model.names[j], model.joints[j].shortname()
+    if "FreeFlyer" in shape:
+        return (
+            f"{name}: joint {joint!r} is a floating base ({shape}); fixed_base = true fixes it at the origin"
+        )
+    if joint in parts:
+        group = parts[joint]
+        locks = ", ".join(f"{p!r} = 0.0" for p in group)
+        return (
+            f"{name}: joints {', '.join(group)} move one body, which Pinocchio makes one joint {joint!r}; "
+            f"lock them ([robot] lock = {{ {locks} }}) or name a tip before them"
+        )
+    only = "only revolute, continuous and prismatic joints are supported"
+    return f"{name}: joint {joint!r} is a multi-DoF joint ({shape}); {only}"
 
 
 def reduce_to_chain(
@@ -362,6 +401,7 @@ def reduce_to_chain(
     mjcf_path: str | None = None,
     tips: Sequence[str] | None = None,
     fixed_base: bool = False,
+    parts: dict[str, tuple[str, ...]] | None = None,
 ) -> Robot:
     """The base-to-tip chain(s) of a full model (URDF or MJCF): the rest locked, the joints checked.
 
@@ -377,6 +417,7 @@ def reduce_to_chain(
         source: what it was loaded from.
         text: the file's text (result files carry it).
         mjcf_path: the file of an MJCF robot.
+        parts: the file's joints that Pinocchio joined into one, by the joined joint's name.
 
     """
     tip_ids = pick_tips(full, tip, tips, name)
@@ -386,7 +427,8 @@ def reduce_to_chain(
         while joint > 0:
             chain.add(joint)
             joint = full.parents[joint]
-    to_lock, q_ref, locked = _locking(full, chain, dict(lock or {}), fixed_base, name)
+    parts = parts or {}
+    to_lock, q_ref, locked = _locking(full, chain, dict(lock or {}), fixed_base, name, parts)
     try:
         model = reduced(full, to_lock, q_ref)[0] if to_lock else full
     except ValueError as exc:
@@ -399,13 +441,7 @@ def reduce_to_chain(
     for j in range(1, model.njoints):
         kind = joint_kind(model.joints[j])
         if kind is None:
-            floats = "FreeFlyer" in model.joints[j].shortname()
-            what = "a floating base" if floats else "a multi-DoF joint"
-            raise ChainError(
-                f"{name}: joint {model.names[j]!r} is {what} ({model.joints[j].shortname()}); "
-                "only revolute, continuous and prismatic joints are supported"
-                + ("; fixed_base = true fixes it at the origin" if floats else "")
-            )
+            raise ChainError(_multi_dof(model, j, name, parts))
         if model.parents[j] != j - 1 and len(tip_ids) == 1:
             raise ChainError(f"{name}: joints do not form a serial chain at {model.names[j]!r}")
         kinds.append(kind)

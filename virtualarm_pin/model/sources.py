@@ -109,9 +109,11 @@ def absolute_meshes(
 
 
 def parse_xml(
-    text: str | bytes, source: str, *, kind: str, root_tag: str, article: str = "a"
+    text: str | bytes, source: str, *, kind: str, root_tag: str | tuple[str, ...], article: str = "a"
 ) -> etree._Element:
     """The XML root of a robot file of ``kind`` ("URDF", "MJCF"), checked; RobotLoadError if not.
+
+    ``root_tag``: the root element's tag, or the tags it may have.
 
     Parsed with entity resolution, DTD loading and network access off (lxml's own defaults since
     version 5, set here explicitly), and a file with a DOCTYPE is refused: a robot file needs none.
@@ -123,9 +125,11 @@ def parse_xml(
         raise RobotLoadError(f"{source}: malformed {kind} XML: {exc}") from None
     if root.getroottree().docinfo.doctype:
         raise RobotLoadError(f"{source}: {kind} files with a DOCTYPE are refused (a robot file needs none)")
-    if root.tag != root_tag:
+    tags = (root_tag,) if isinstance(root_tag, str) else root_tag
+    if root.tag not in tags:
+        expected = " or ".join(f"<{t}>" for t in tags)
         raise RobotLoadError(
-            f"{source}: not {article} {kind} file (root element <{root.tag}>, not <{root_tag}>)"
+            f"{source}: not {article} {kind} file (root element <{root.tag}>, not {expected})"
         )
     return root
 
@@ -203,3 +207,11 @@ def srdf_path(srdf: str | None, source: str) -> str | None:
     if not Path(srdf).is_file():
         raise RobotLoadError(f"SRDF file {srdf!r} does not exist")
     return srdf
+
+
+def in_one_line(exc: Exception) -> str:
+    """Pinocchio's C++ error in one line: its ``message:`` part (not the file and function it came from)."""
+    text = str(exc)
+    if "message:" in text:
+        text = text.split("message:", 1)[1]
+    return " ".join(text.split())

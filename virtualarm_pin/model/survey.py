@@ -17,9 +17,9 @@ import numpy as np
 import pinocchio as pin
 
 from virtualarm_pin.exceptions import RobotLoadError
-from virtualarm_pin.model.mjcf_include import parseable
+from virtualarm_pin.model.mjcf_include import pinocchio_reads
 from virtualarm_pin.model.robot import joint_kind
-from virtualarm_pin.model.sources import read_source, validate_urdf
+from virtualarm_pin.model.sources import in_one_line, read_source, validate_urdf
 from virtualarm_pin.model.tips import leaf_frame_ids
 
 #: File endings read as MJCF (anything else is a URDF source).
@@ -41,10 +41,9 @@ def full_model(source: str) -> tuple[pin.Model, str]:
         file = Path(source).expanduser()
         if not file.is_file():
             raise RobotLoadError(f"MJCF file {source!r} does not exist")
-        with parseable(file, source) as readable:
-            return pin.buildModelFromMJCF(str(readable)), source
+        return pinocchio_reads(file, source, pin.buildModelFromMJCF)[0], source
     except (ValueError, RuntimeError) as exc:
-        raise RobotLoadError(f"{source}: Pinocchio cannot build the model: {exc}") from None
+        raise RobotLoadError(f"{source}: Pinocchio cannot build the model: {in_one_line(exc)}") from None
 
 
 def _limit(value: float) -> float | None:

@@ -117,6 +117,37 @@ def check_springs(system: VirtualArmSystem, dt: float, integrator: str = "semi_i
     return said
 
 
+def fitted_bandwidths(
+    system: VirtualArmSystem, dt: float, integrator: str = "semi_implicit_euler"
+) -> dict[int, float]:
+    """The bandwidths [rad/s] that dt [s] allows at the start, for the arms whose own it does not.
+
+    By arm index, for the arms whose gains came from a bandwidth; a StabilityWarning names each.
+    Those gains are the library's choice, so they are fitted as the avoidance's are: the largest
+    scale s of the arm's stiffness that passes the step check (:func:`_largest_scale`) is the
+    bandwidth times sqrt(s) (W grows as omega^2). A bandwidth is omega for the arm's heaviest
+    direction; near a singular start (dm_control's Jaco stretched up) its lightest directions are
+    then a hundred times faster, beyond what a 1 ms step holds.
+    """
+    check = check_step(system, dt, integrator=integrator)
+    if check.ok:
+        return {}
+    slower = {}
+    for index, (given, arm) in enumerate(zip(system.arms, system.resolved)):
+        scale = _largest_scale(system, arm, dt, integrator) if given.bandwidth and arm.tasks else None
+        if scale is None:
+            continue
+        slower[index] = float(given.bandwidth) * np.sqrt(scale)
+        warnings.warn(
+            f"arm {given.name!r}: bandwidth = {given.bandwidth:g} rad/s makes springs stiffer than "
+            f"dt = {dt:g} s allows at the start posture ({check.describe()}); "
+            f"it runs at {slower[index]:.3g} rad/s (or use dt <= {check.safe_dt:.3g} s)",
+            StabilityWarning,
+            stacklevel=3,
+        )
+    return slower
+
+
 def _stiff_springs(system: VirtualArmSystem, dt: float, integrator: str) -> list[str]:
     """The texts of :func:`check_springs` (none where the step check passes at the start)."""
     check = check_step(system, dt, integrator=integrator)
