@@ -134,12 +134,13 @@ def fitted_bandwidths(
         return {}
     slower = {}
     for index, (given, arm) in enumerate(zip(system.arms, system.resolved)):
-        scale = _largest_scale(system, arm, dt, integrator) if given.bandwidth and arm.tasks else None
-        if scale is None:
+        omega = given.bandwidth
+        scale = _largest_scale(system, arm, dt, integrator) if omega and arm.tasks else None
+        if omega is None or scale is None:
             continue
-        slower[index] = float(given.bandwidth) * np.sqrt(scale)
+        slower[index] = float(omega) * np.sqrt(scale)
         warnings.warn(
-            f"arm {given.name!r}: bandwidth = {given.bandwidth:g} rad/s makes springs stiffer than "
+            f"arm {given.name!r}: bandwidth = {omega:g} rad/s makes springs stiffer than "
             f"dt = {dt:g} s allows at the start posture ({check.describe()}); "
             f"it runs at {slower[index]:.3g} rad/s (or use dt <= {check.safe_dt:.3g} s)",
             StabilityWarning,
