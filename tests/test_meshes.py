@@ -53,7 +53,10 @@ def test_package_dirs_and_ros_package_path_are_where_packages_are(tmp_path, monk
     path = tmp_path / "robot" / "boxy.urdf"
     path.write_text(URDF.format(package="boxy_description"))
     monkeypatch.delenv("ROS_PACKAGE_PATH", raising=False)
-    with pytest.warns(UserWarning, match=r"mesh 'package://boxy_description/meshes/box.stl' not found"):
+    with pytest.warns(
+        UserWarning,
+        match=r"not found: 'package://boxy_description/meshes/box.stl' \(visual of arm: left out\)",
+    ):
         assert meshes_of(load_robot(str(path))) == []
     want = [str(tmp_path / "elsewhere" / "boxy_description" / "meshes" / "box.stl")]
     assert meshes_of(load_robot(str(path), package_dirs=[tmp_path / "elsewhere"])) == want
@@ -186,3 +189,27 @@ def test_the_replay_draws_every_visual_mesh_of_the_urdf(browser, tmp_path):
     drawn = dict(page.evaluate(SCENE)["robot"])
     assert errors == []
     assert len(drawn) == MESHY.count("<visual>") and all(count >= 1 for count in drawn.values()), drawn
+
+
+def test_a_missing_visual_mesh_is_drawn_as_its_collision_geometry(tmp_path):
+    """rtb-data's URDFs with a mesh folder left out: the links vanished from the replay, one warning each."""
+    write_mesh(tmp_path / "meshes")
+    text = MESHY.replace(
+        '<visual><geometry><mesh filename="meshes/two.obj"/></geometry></visual>',
+        '<visual><geometry><mesh filename="meshes/gone.obj"/></geometry></visual>'
+        '<collision><origin xyz="0.1 0 0"/><geometry><box size="0.2 0.04 0.04"/></geometry></collision>'
+        '<collision><geometry><mesh filename="meshes/lost.stl"/></geometry></collision>',
+    ).replace("meshes/flat.stl", "meshes/box.stl")
+    (tmp_path / "gone.urdf").write_text(text)
+    with pytest.warns(UserWarning) as caught:
+        robot = load_robot(str(tmp_path / "gone.urdf"))
+        visual = robot.visual_model
+    (said,) = [str(w.message) for w in caught if "not found" in str(w.message)]
+    assert "2 mesh(es) not found" in said
+    assert "'meshes/gone.obj' (visual of arm: drawn as its collision geometry)" in said
+    assert "'meshes/lost.stl' (collision of arm: left out)" in said
+    kinds = [(g.meshPath if g.meshPath.endswith(".stl") else "primitive") for g in visual.geometryObjects]
+    assert kinds == ["primitive", str(tmp_path / "meshes" / "box.stl"), str(tmp_path / "meshes" / "box.stl")]
+    stand_in = visual.geometryObjects[0]
+    assert np.allclose(stand_in.placement.translation, [0.1, 0, 0])  # where the collision box is
+    assert len(robot.collision_model.geometryObjects) == 1

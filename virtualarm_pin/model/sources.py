@@ -86,26 +86,47 @@ def absolute_meshes(
 ) -> str:
     """URDF text for Pinocchio's geometry parser, mesh paths made absolute.
 
-    A missing mesh is dropped with a warning: it must not stop the dynamics.
+    A missing mesh must not stop the dynamics: a visual one is drawn as its link's collision
+    geometry (where that is found), any other left out, all named in one warning.
     """
     root = etree.fromstring(etree.tostring(root))
+    missing = []
     for mesh in root.iter("mesh"):
         filename = mesh.get("filename", "")
         resolved = _resolve_mesh(filename, base_dir, package_dirs)
         if resolved is None:
-            element = mesh.getparent().getparent()  # <visual> or <collision>
-            warnings.warn(f"{source}: mesh {filename!r} not found; that geometry is left out", stacklevel=4)
-            element.getparent().remove(element)
-        else:
-            outside = base_dir is not None and not resolved.is_relative_to(base_dir.resolve())
-            if outside and not filename.startswith("package://"):  # a package:// name is a package's
-                warnings.warn(
-                    f"{source}: mesh {filename!r} lies outside the robot's folder: "
-                    f"{resolved} (loaded, and embedded in --html replays)",
-                    stacklevel=4,
-                )
-            mesh.set("filename", str(resolved))
+            missing.append((mesh.getparent().getparent(), filename))  # its <visual> or <collision>
+            continue
+        outside = base_dir is not None and not resolved.is_relative_to(base_dir.resolve())
+        if outside and not filename.startswith("package://"):  # a package:// name is a package's
+            warnings.warn(
+                f"{source}: mesh {filename!r} lies outside the robot's folder: "
+                f"{resolved} (loaded, and embedded in --html replays)",
+                stacklevel=4,
+            )
+        mesh.set("filename", str(resolved))
+    gone = [element for element, _ in missing]
+    said = [_stand_in(element, filename, gone) for element, filename in missing]
+    if said:
+        warnings.warn(f"{source}: {len(said)} mesh(es) not found: {'; '.join(said)}", stacklevel=4)
     return etree.tostring(root, encoding="unicode")
+
+
+def _stand_in(element: etree._Element, filename: str, gone: list[etree._Element]) -> str:
+    """Replace a <visual> or <collision> whose mesh is missing; what became of it, in words.
+
+    A visual is replaced by copies of its link's collision elements that are not ``gone``.
+    """
+    link = element.getparent()
+    found = [c for c in link.findall("collision") if c not in gone] if element.tag == "visual" else []
+    index = link.index(element)
+    for offset, collision in enumerate(found):
+        copy = etree.fromstring(etree.tostring(collision))
+        copy.tag = "visual"
+        link.insert(index + offset, copy)
+    link.remove(element)
+    done = "drawn as its collision geometry" if found else "left out"
+    return f"{filename!r} ({element.tag} of {link.get('name')}: {done})"
 
 
 def parse_xml(
