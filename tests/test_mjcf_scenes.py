@@ -2,7 +2,8 @@
 
 Scenes whose first body is a floor or a mocap target, a second ``<asset>`` section, free objects
 beside the arm, a body with several joints (Fetch's base: one Pinocchio "Composite" joint), a
-mocap weld holding the hand, a tendon coupling fingers that are locked, ``<mujocoinclude>``, and a
+mocap weld holding the hand, a tendon, a joint equality and a sensor on fingers that are locked
+(welded, deleted: what referred to them would not compile), ``<mujocoinclude>``, and a
 file Pinocchio's parser cannot read at all: each loads, or ends in one line naming the way out.
 The zoo (tests/test_zoo.py) runs the real files where their packages are installed.
 """
@@ -60,7 +61,8 @@ SCENE = """<mujoco model="scene">
     {arm}
     <body name="cube" pos="0.4 0.4 0.05"><freejoint/><geom type="box" size="0.02 0.02 0.02"/></body>
   </worldbody>
-  <equality><weld body1="mocap" body2="link2"/></equality>
+  <equality><weld body1="mocap" body2="link2"/><joint joint1="f1" joint2="f2"/></equality>
+  <sensor><jointpos joint="f1"/></sensor>
   <tendon><fixed name="grasp"><joint joint="f1" coef="0.5"/><joint joint="f2" coef="0.5"/></fixed></tendon>
   <actuator><general name="grip" tendon="grasp"/></actuator>
 </mujoco>

@@ -47,6 +47,10 @@ WorldGeom = tuple[str, str, list[float], np.ndarray, np.ndarray]
 
 #: Largest difference allowed between the control model and MuJoCo's at the load-time check.
 TOLERANCE = 1e-9
+#: ... once the chain took MuJoCo's compiled inertias (they are recombined per joint, at a
+#: posture): on gymnasium's kitchen Franka M then differed by 9e-8 (of 1) and a body's placement by
+#: 2e-8 m at random postures (its quaternions are written to four digits).
+ADOPTED_TOLERANCE = 1e-6
 
 
 def _coupled_joints(root: etree._Element) -> dict[str, str]:
@@ -152,7 +156,7 @@ def load_mjcf(
     difference = compare_with_mujoco(robot, plant, skip=skip)
     if difference:  # Pinocchio's parser computes no inertia from some geoms: take MuJoCo's
         adopt_mujoco_inertias(robot, plant)
-        difference = compare_with_mujoco(robot, plant, skip=skip)
+        difference = compare_with_mujoco(robot, plant, skip=skip, tolerance=ADOPTED_TOLERANCE)
     if difference:
         raise RobotLoadError(
             f"{name}: Pinocchio's model of the file differs from MuJoCo's (its inertias taken): {difference}"
@@ -259,7 +263,7 @@ def plant_model(
         spec = mujoco.MjSpec.from_file(robot.mjcf_path)
         if robot.locked:
             compiled = spec.compile()
-            _drop_tendons_of(spec, compiled, set(robot.locked))
+            _drop_users_of(spec, compiled, set(robot.locked))
             _weld_all(spec, compiled, robot.locked)
         chain = set(robot.joint_names)
         for body in spec.bodies:  # MuJoCo's own gravity compensation only in the "plant" mode
@@ -343,31 +347,32 @@ def _floating(body: Any) -> bool:
     return False
 
 
-def _drop_tendons_of(spec: Any, compiled: Any, joints: set[str]) -> None:
-    """Delete the tendons through any of ``joints`` (about to be welded), with what uses them.
+def _drop_users_of(spec: Any, compiled: Any, joints: set[str]) -> None:
+    """Delete what refers to ``joints`` (about to be welded): tendons through them, and what uses those.
 
-    A gripper's coupled fingers (dm_control's manipulator): welded, they need no tendon, and a
-    tendon through a deleted joint would not compile. The actuators, equality constraints and
-    sensors on such a tendon go with it.
+    A gripper's coupled fingers (dm_control's manipulator: a tendon; gymnasium's kitchen: a knob
+    coupled to its burner by a joint equality): welded, they need no coupling, and a reference to
+    a deleted joint would not compile. The actuators, equality constraints and sensors on the
+    joints or on such a tendon go with them.
     """
     import mujoco
 
-    def named(kind: Any, index: int) -> str:
-        return mujoco.mj_id2name(compiled, kind, index) or ""
-
     ids = {mujoco.mj_name2id(compiled, mujoco.mjtObj.mjOBJ_JOINT, n) for n in joints}
-    gone = set()
+    tendons = set()
     for t in range(compiled.ntendon):
         wraps = range(compiled.tendon_adr[t], compiled.tendon_adr[t] + compiled.tendon_num[t])
         if any(
             int(compiled.wrap_type[w]) == int(mujoco.mjtWrap.mjWRAP_JOINT) and compiled.wrap_objid[w] in ids
             for w in wraps
         ):
-            gone.add(named(mujoco.mjtObj.mjOBJ_TENDON, t))
-    users = [a for a in spec.actuators if a.trntype == mujoco.mjtTrn.mjTRN_TENDON and a.target in gone]
-    users += [e for e in spec.equalities if e.type == mujoco.mjtEq.mjEQ_TENDON and {e.name1, e.name2} & gone]
-    users += [x for x in spec.sensors if x.objtype == mujoco.mjtObj.mjOBJ_TENDON and x.objname in gone]
-    users += [x for x in spec.tendons if x.name in gone]
+            tendons.add(mujoco.mj_id2name(compiled, mujoco.mjtObj.mjOBJ_TENDON, t) or "")
+    on = {mujoco.mjtTrn.mjTRN_JOINT: joints, mujoco.mjtTrn.mjTRN_TENDON: tendons}
+    coupled = {mujoco.mjtEq.mjEQ_JOINT: joints, mujoco.mjtEq.mjEQ_TENDON: tendons}
+    measured = {mujoco.mjtObj.mjOBJ_JOINT: joints, mujoco.mjtObj.mjOBJ_TENDON: tendons}
+    users = [a for a in spec.actuators if a.target in on.get(a.trntype, ())]
+    users += [e for e in spec.equalities if {e.name1, e.name2} & set(coupled.get(e.type, ()))]
+    users += [x for x in spec.sensors if x.objname in measured.get(x.objtype, ())]
+    users += [x for x in spec.tendons if x.name in tendons]
     for element in users:
         spec.delete(element)
 
@@ -417,11 +422,17 @@ def _weld_all(spec: Any, compiled: Any, locked: dict[str, float]) -> None:
 
 
 def compare_with_mujoco(
-    robot: Robot, model: Any, *, postures: int = 3, skip: AbstractSet[str] = frozenset()
+    robot: Robot,
+    model: Any,
+    *,
+    postures: int = 3,
+    skip: AbstractSet[str] = frozenset(),
+    tolerance: float = TOLERANCE,
 ) -> str:
     """What differs between the chain's M, g and body placements and MuJoCo's ("" when nothing).
 
-    ``skip``: bodies whose placement is not compared (the file's :func:`props`).
+    ``skip``: bodies whose placement is not compared (the file's :func:`props`); ``tolerance``: of M
+    and g relative to their largest entries, of the placements in m.
     """
     import mujoco
 
@@ -450,10 +461,10 @@ def compare_with_mujoco(
         mass = np.triu(mass) + np.triu(mass, 1).T
         theirs = full_mass_matrix(model, data)[np.ix_(dof, dof)]
         scale = max(1.0, float(np.abs(theirs).max()))
-        if np.abs(mass - theirs).max() > TOLERANCE * scale:
+        if np.abs(mass - theirs).max() > tolerance * scale:
             return f"the mass matrix, by {np.abs(mass - theirs).max():.3g}"
         gravity = pin.computeGeneralizedGravity(pmodel, pdata, q)
-        if np.abs(gravity - data.qfrc_bias[dof]).max() > TOLERANCE * max(1.0, float(np.abs(gravity).max())):
+        if np.abs(gravity - data.qfrc_bias[dof]).max() > tolerance * max(1.0, float(np.abs(gravity).max())):
             return f"the gravity torques, by {np.abs(gravity - data.qfrc_bias[dof]).max():.3g}"
         data.qvel[dof] = rng.uniform(-1.0, 1.0, len(dof))  # [rad/s or m/s]
         data.ctrl[:] = rng.uniform(-1.0, 1.0, model.nu)
@@ -466,7 +477,7 @@ def compare_with_mujoco(
             gap = np.abs(
                 pdata.oMf[pmodel.getFrameId(body_name, pin.FrameType.BODY)].translation - data.xpos[body]
             ).max()
-            if gap > TOLERANCE:
+            if gap > tolerance:
                 return f"the placement of body {body_name!r}, by {gap:.3g} m"
     return ""
 
