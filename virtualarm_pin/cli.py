@@ -260,9 +260,11 @@ def _live(args: argparse.Namespace) -> int:
     from virtualarm_pin.live.session import LiveSession
 
     scenario = Scenario.load(args.scenario)
-    # as for replay: Ctrl-C and a terminate (kill PID) end the session, also in a background job
+    # as for replay: Ctrl-C, a terminate (kill PID) and a closed terminal end the session (its
+    # recording written), also in a background job
     signal.signal(signal.SIGINT, signal.default_int_handler)
-    signal.signal(signal.SIGTERM, lambda *_: (_ for _ in ()).throw(KeyboardInterrupt()))
+    for number in (signal.SIGTERM, signal.SIGHUP):
+        signal.signal(number, lambda *_: (_ for _ in ()).throw(KeyboardInterrupt()))
     session = LiveSession(
         scenario,
         port=args.port,
@@ -277,11 +279,15 @@ def _live(args: argparse.Namespace) -> int:
     with session:
         facts = session.facts
         print(
-            f"live: {args.scenario} at {session.url} (127.0.0.1 only), {facts['plant']} plant, "
+            f"live: {args.scenario} at {session.url} (127.0.0.1 only; the address carries its token), "
+            f"{facts['plant']} plant, "
             f"{facts['backend']} law, dt = {facts['dt']:g} s; Ctrl-C to stop",
             flush=True,
         )
         session.serve(args.seconds)
+    if session.failure is not None:
+        print(f"virtualarm: error: live: {session.failure}", file=sys.stderr)
+        return 1
     print("live session stopped")
     return 0
 

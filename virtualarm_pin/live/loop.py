@@ -11,12 +11,16 @@ quaternion | None)``, ``("pause", bool)``, ``("reset",)``, ``("record", path | N
 recording into ``path``; None: stop and write it; a reset also ends it), ``("kill", arm)``,
 ``("restart", arm)`` (with nodes), ``("stop",)``. Messages back: ``("ready", facts)`` (then it
 waits for ``("start",)``), ``("state", snapshot)``, ``("recorded", path, line)``,
-``("error", line)``.
+``("error", line)``, ``("note", line)`` (a command carried out otherwise than asked: a target
+beyond the reach moved onto it). They go through an :class:`~.outbox.Outbox`: the loop never
+waits on the pipe. A move's position and quaternion are checked (:func:`checked_move`) before
+they reach the controller.
 """
 
 from __future__ import annotations
 
 import gc
+import signal
 import time
 from dataclasses import dataclass
 from pathlib import Path
@@ -28,7 +32,9 @@ import pinocchio as pin
 from virtualarm_pin.distributed.plant import NodesLost
 from virtualarm_pin.exceptions import ParameterError, VirtualArmError
 from virtualarm_pin.io.record import EnergyWatch
+from virtualarm_pin.law.reach import chain_reach
 from virtualarm_pin.live.nodes import LiveNodes
+from virtualarm_pin.live.outbox import Outbox
 from virtualarm_pin.live.pacing import SPIN, Pacer
 from virtualarm_pin.live.plant import PLANTS
 from virtualarm_pin.live.recording import Recording
@@ -38,6 +44,8 @@ from virtualarm_pin.sim.simulation import clamp_meta
 
 #: How many snapshots the loop sends a second, by default [Hz].
 FPS = 30.0
+#: How long the loop waits at its end for its last messages to reach the page [s].
+FLUSH = 10.0
 
 
 @dataclass
@@ -60,7 +68,7 @@ class LiveLoop:
     """The loop's state: the system, its controller, the plant, the pacer, the recording."""
 
     def __init__(self, scenario: Scenario, options: Options, conn: Any) -> None:
-        self.scenario, self.conn = scenario, conn
+        self.scenario, self.conn, self.outbox = scenario, conn, Outbox(conn)
         self.system = scenario.build()
         self.config = scenario.sim.replace(plant=options.plant)
         self.ctrl = self.system.controller(backend=options.backend)
@@ -76,6 +84,9 @@ class LiveLoop:
         self.nodes = LiveNodes(scenario_file(scenario), self.system) if options.nodes else None
         self.s = self.ctrl.s  # with nodes: the multiplier's state, from the nodes' delta
         self._data = self.system.model.createData()
+        self._reach = {
+            a.name: chain_reach(self.system.model, a.frame_id, self.system.q0) for a in self.system.resolved
+        }
 
     # -- commands -----------------------------------------------------------------------------
 
@@ -94,11 +105,11 @@ class LiveLoop:
             elif kind == "restart":
                 self.nodes.restart(args[0])  # type: ignore[union-attr]
             elif kind == "target":
-                name, xyz, quaternion = args
-                self.ctrl.set_target(name, xyz, orientation=quaternion)
+                name, xyz, quaternion = checked_move(kind, args)
+                self.ctrl.set_target(name, self._within_reach(name, xyz), orientation=quaternion)
                 self._moved(f"the target of {name!r} was moved by hand")
             elif kind == "obstacle":
-                name, xyz, quaternion = args
+                name, xyz, quaternion = checked_move(kind, args)
                 before = self._obstacles()[name]
                 self.ctrl.set_obstacle(name, xyz, quaternion)
                 self._moved(f"obstacle {name!r} was moved by hand")
@@ -115,7 +126,24 @@ class LiveLoop:
             elif kind == "stop":
                 self.running = False
         except VirtualArmError as exc:
-            self.conn.send(("error", str(exc)))
+            self.outbox.send(("error", str(exc)))
+
+    def _within_reach(self, name: str, xyz: np.ndarray) -> np.ndarray:
+        """A target moved onto the arm's reach where it lies beyond (``law/reach.py``), said on the page."""
+        if name not in self._reach:
+            return xyz  # the controller names the unknown arm
+        origin, reach = self._reach[name]
+        far = float(np.linalg.norm(xyz - origin))
+        if far <= reach:
+            return xyz
+        self.outbox.send(
+            (
+                "note",
+                f"the target of {name!r} is {far:.3g} m from its chain's first joint: "
+                f"moved to its reach, {reach:.3g} m",
+            )
+        )
+        return origin + (xyz - origin) * (reach / far)
 
     def _moved(self, reason: str) -> None:
         """Something was moved by hand: neither the session's H nor its recording's is a certificate."""
@@ -141,7 +169,7 @@ class LiveLoop:
             return
         recording, self.recording = self.recording, None
         if recording is None or recording.samples == 0:
-            self.conn.send(("error", "nothing recorded: press record first"))
+            self.outbox.send(("error", "nothing recorded: press record first"))
             return
         result = recorded_result(
             self.system,
@@ -163,9 +191,9 @@ class LiveLoop:
         try:
             written = result.save(Path(recording.path))
         except OSError as exc:  # a full disk, a folder taken away: the session goes on
-            self.conn.send(("error", f"could not write {recording.path}: {exc.strerror or exc}"))
+            self.outbox.send(("error", f"could not write {recording.path}: {exc.strerror or exc}"))
             return
-        self.conn.send(
+        self.outbox.send(
             (
                 "recorded",
                 str(written),
@@ -265,14 +293,14 @@ class LiveLoop:
 
     def run(self) -> None:
         """Until the page says stop (or goes away)."""
-        self.conn.send(("ready", self.facts()))
+        self.outbox.send(("ready", self.facts()))
         while self.conn.recv()[0] != "start":  # the page is up: the clock starts
             pass
         gc.collect()
         gc.freeze()
         self.pacer.restart()
         published = 0.0
-        while self.running:
+        while self.running and not self.outbox.closed:
             while self.conn.poll():
                 self.command(self.conn.recv())
             if self.paused:
@@ -284,11 +312,43 @@ class LiveLoop:
                     self.tick()
                 except NodesLost as exc:  # no arm is controlled: hold still until a node is back
                     self.paused = True
-                    self.conn.send(("error", f"{exc}: paused (restart a node, then resume)"))
+                    self.outbox.send(("error", f"{exc}: paused (restart a node, then resume)"))
             now = time.perf_counter()
             if now - published >= self.publish:
-                self.conn.send(("state", self.snapshot()))
+                self.outbox.state(self.snapshot())
                 published = now
+
+    def finish(self) -> None:
+        """The end of the session, however it came: a recording in progress written, the page told."""
+        if self.recording is not None:
+            self.record(None)
+        self.outbox.flush(FLUSH)
+
+
+def checked_move(kind: str, args: list) -> tuple[str, np.ndarray, list[float] | None]:
+    """A move command's arm or obstacle, position (3,) [m] and quaternion [x, y, z, w] (or None), checked.
+
+    Raises:
+        ParameterError: not 3 finite numbers, or a quaternion that is not 4 finite numbers of length > 0.
+
+    """
+    if len(args) != 3 or not isinstance(args[0], str):
+        raise ParameterError(kind, "a move is (name, [x, y, z], quaternion or None)")
+    name, xyz, quaternion = args
+    try:
+        position = np.asarray(xyz, dtype=float)
+        turn = None if quaternion is None else np.asarray(quaternion, dtype=float)
+    except (TypeError, ValueError):
+        position, turn = np.full(1, np.nan), None
+    if position.shape != (3,) or not np.all(np.isfinite(position)):
+        raise ParameterError(kind, f"{name!r}: a position must be 3 finite numbers [m], got {xyz!r}")
+    if turn is not None and (
+        turn.shape != (4,) or not np.all(np.isfinite(turn)) or np.linalg.norm(turn) < 1e-6
+    ):
+        raise ParameterError(
+            kind, f"{name!r}: a quaternion must be 4 finite numbers, not all 0, got {quaternion!r}"
+        )
+    return name, position, None if turn is None else (turn / np.linalg.norm(turn)).tolist()
 
 
 def scenario_file(scenario: Scenario) -> str:
@@ -305,7 +365,14 @@ def scenario_file(scenario: Scenario) -> str:
 
 
 def main(scenario: Scenario, options: Options, conn: Any) -> None:
-    """The loop process's entry point."""
+    """The loop process's entry point.
+
+    Ctrl-C and a closed terminal reach the whole process group: here they are ignored, and the
+    page's process, which takes them, says stop (or its pipe closes); either way the loop ends in
+    :meth:`LiveLoop.finish`, its recording written.
+    """
+    for number in (signal.SIGINT, signal.SIGHUP):
+        signal.signal(number, signal.SIG_IGN)
     try:
         loop = LiveLoop(scenario, options, conn)
     except VirtualArmError as exc:
@@ -315,8 +382,9 @@ def main(scenario: Scenario, options: Options, conn: Any) -> None:
         loop.run()
     except (EOFError, BrokenPipeError, KeyboardInterrupt):  # the page's process went away
         pass
-    except VirtualArmError as exc:  # no node left, say
-        conn.send(("error", f"the loop stopped: {exc}"))
+    except VirtualArmError as exc:  # no node left, a diverged run
+        loop.outbox.send(("error", f"the loop stopped: {exc}"))
     finally:
+        loop.finish()
         if loop.nodes is not None:
             loop.nodes.close()

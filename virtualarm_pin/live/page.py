@@ -26,6 +26,7 @@ import pinocchio as pin
 
 from virtualarm_pin.exceptions import ParameterError
 from virtualarm_pin.law.subsystem import REPORTS
+from virtualarm_pin.live.guard import KEY, Guard, guarded
 from virtualarm_pin.system import VirtualArmSystem
 
 #: How many snapshots the plots keep (about 10 s at 30 a second).
@@ -94,6 +95,26 @@ def screen_ray(
     return np.asarray(camera.position, dtype=float), direction / np.linalg.norm(direction)
 
 
+def _near(shown: Any, wanted: Any, tolerance: float) -> bool:
+    """Whether what a node shows is ``wanted`` (False where the browser left it malformed)."""
+    try:
+        return bool(np.allclose(np.asarray(shown, dtype=float), wanted, rtol=0, atol=tolerance))
+    except (TypeError, ValueError):
+        return False
+
+
+def checked_pose(position: Any, wxyz: Any) -> tuple[np.ndarray, np.ndarray] | None:
+    """A pose from the browser: position (3,) [m] and unit quaternion (w, x, y, z); None if malformed."""
+    try:
+        xyz, quaternion = np.asarray(position, dtype=float), np.asarray(wxyz, dtype=float)
+    except (TypeError, ValueError):
+        return None
+    if xyz.shape != (3,) or quaternion.shape != (4,) or not np.all(np.isfinite([*xyz, *quaternion])):
+        return None
+    length = float(np.linalg.norm(quaternion))
+    return (xyz, quaternion / length) if length > 1e-6 else None
+
+
 class LivePage:
     """The page of a live session.
 
@@ -120,12 +141,15 @@ class LivePage:
     ) -> None:
         viser = load_viser()
         self.system, self.send, self.record_path = system, send, record_path
-        with contextlib.redirect_stdout(io.StringIO()):  # viser's banner: we print the address
+        self.guard = Guard()  # the token and the Origin every request is checked against
+        with contextlib.redirect_stdout(io.StringIO()), guarded(self.guard):  # viser's banner: ours
             self.server = viser.ViserServer(host="127.0.0.1", port=port, verbose=False)
-        self.port = self.server.get_port()
+        self.port = self.guard.port = self.server.get_port()
+        self.url = f"http://127.0.0.1:{self.port}/?{KEY}={self.guard.token}"
         self.lock = threading.Lock()
         self.held: set[str] = set()  # the handles being dragged
         self.dropped: dict[str, np.ndarray] = {}  # where each handle was last dropped [m]
+        self.poses: dict[str, tuple] = {}  # each handle's last valid pose from the browser
         self.recordings = 0
         self.last: dict[str, Any] = {}
         self.shown: np.ndarray | None = None  # the posture drawn last
@@ -251,7 +275,11 @@ class LivePage:
         scene.add_mesh_simple(path, mesh.vertices, mesh.faces, **style)
 
     def _dropped(self, name: str, handle: Any, kind: str, *, oriented: bool) -> Callable[[Any], None]:
-        """The handle's callback: held while dragged, its pose sent to the loop where it is dropped."""
+        """The handle's callback: held while dragged, its pose sent to the loop where it is dropped.
+
+        What the browser sent is checked first (a position of 3 finite numbers, an orientation of 4
+        with a length): a malformed update puts the handle back and is named on the page.
+        """
         key = f"{kind}:{name}"
 
         def update(event: Any) -> None:
@@ -259,14 +287,37 @@ class LivePage:
             if phase == "start":
                 self.held.add(key)
                 return
+            pose = checked_pose(handle.position, handle.wxyz)
+            if pose is None:
+                self.note(f"refused a malformed move of {kind} {name!r}: put back")
+                self.held.discard(key)
+                self._put_back(handle, key)
+                return
+            position, wxyz = pose
+            self.poses[key] = (position, wxyz)
             if phase == "end" or kind == "obstacle":  # obstacles follow the hand, targets are dropped
-                position = np.array(handle.position, dtype=float)
-                self.send((kind, name, position.tolist(), _xyzw(handle.wxyz) if oriented else None))
+                self.send((kind, name, position.tolist(), _xyzw(wxyz) if oriented else None))
             if phase == "end":
                 self.dropped[key] = position
                 self.held.discard(key)
 
         return update
+
+    def _put_back(self, handle: Any, key: str) -> None:
+        """A handle back to its last valid pose (where the last snapshot had it, before any)."""
+        kind, name = key.split(":", 1)
+        # viser stored the message's values as they came: made valid here, so that its setters,
+        # which compare with them, work again (NaN: the values set below always differ)
+        handle._impl.position, handle._impl.wxyz = np.full(3, np.nan), np.full(4, np.nan)
+        position, wxyz = self.poses.get(key, (None, (1.0, 0.0, 0.0, 0.0)))
+        if position is None and self.last:
+            if kind == "target":
+                position = self.last["targets"][[a.name for a in self.system.resolved].index(name)]
+            else:
+                position, wxyz = self.last["obstacles"][name]
+        if position is not None:
+            handle.position = tuple(float(c) for c in position)
+        handle.wxyz = tuple(float(c) for c in wxyz)
 
     # -- the panel ----------------------------------------------------------------------------
 
@@ -373,9 +424,9 @@ class LivePage:
     @staticmethod
     def _place(node: Any, position: Any, wxyz: Any = None) -> None:
         """Move a handle where it moved (a handle moved is redrawn by the browser: only then)."""
-        if not np.allclose(node.position, position, rtol=0, atol=STILL):
+        if not _near(node.position, position, STILL):
             node.position = tuple(float(c) for c in position)
-        if wxyz is not None and not np.allclose(node.wxyz, wxyz, rtol=0, atol=1e-9):
+        if wxyz is not None and not _near(node.wxyz, wxyz, 1e-9):
             node.wxyz = tuple(float(c) for c in wxyz)
 
     @staticmethod

@@ -7,10 +7,12 @@ the loop sends. Stopping the session stops both and waits for the loop's process
 
 from __future__ import annotations
 
+import contextlib
 import multiprocessing
+import signal
 import threading
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Iterator
 from pathlib import Path
 from typing import Any
 
@@ -23,6 +25,26 @@ from virtualarm_pin.scenario import Scenario
 GEOMETRIES = ("visual", "collision")
 #: How long the loop's process may take to build the system [s].
 START_TIMEOUT = 120.0
+#: How long the loop's process may take to write its recording and end [s].
+STOP_TIMEOUT = 120.0
+#: The signals that end a session (a closed terminal as a Ctrl-C).
+ENDING = (signal.SIGINT, signal.SIGTERM, signal.SIGHUP)
+
+
+@contextlib.contextmanager
+def patient(said: Callable[[], None]) -> Iterator[None]:
+    """While open, the ending signals call ``said`` instead of ending the process (main thread only)."""
+    if threading.current_thread() is not threading.main_thread():
+        yield
+        return
+    before = {number: signal.getsignal(number) for number in ENDING}
+    for number in ENDING:
+        signal.signal(number, lambda *_: said())
+    try:
+        yield
+    finally:
+        for number, handler in before.items():
+            signal.signal(number, handler)
 
 
 class LiveSession:
@@ -85,6 +107,7 @@ class LiveSession:
         self.announce = announce
         self.recorded: list[Path] = []
         self.errors: list[str] = []
+        self.failure: str | None = None  # why the session ended by itself (the page, the loop)
         self.changed = threading.Condition()
         self._lock = threading.Lock()
         context = multiprocessing.get_context("spawn")
@@ -112,7 +135,7 @@ class LiveSession:
             nodes=self.facts["nodes"],
         )
         self.page.H0 = self.facts["H0"]
-        self.url = f"http://127.0.0.1:{self.page.port}"
+        self.url = self.page.url  # with the token (live/guard.py)
         self._reader = threading.Thread(target=self._read, name="live-snapshots", daemon=True)
         self._reader.start()
         self.send(("start",))
@@ -145,29 +168,49 @@ class LiveSession:
         return self.page.handles.get(name) or self.page.obstacles[name]
 
     def send(self, message: tuple) -> None:
-        """A command to the loop (see :mod:`.loop`)."""
+        """A command to the loop (see :mod:`.loop`); none once the loop has ended (the page says so)."""
         with self._lock:
-            self.conn.send(message)
+            try:
+                self.conn.send(message)
+            except (OSError, ValueError):  # a broken or closed pipe: the loop's process is gone
+                self.page.note("the loop has ended: nothing more is carried out")
 
     def _read(self) -> None:
+        """The loop's messages, drawn and said; a failure of the page's own ends the session."""
         while True:
             try:
                 kind, *args = self.conn.recv()
             except (EOFError, OSError):
                 break
-            if kind == "state":
-                self.page.show(args[0])
-            elif kind == "recorded":
-                path, line = args
-                self.recorded.append(Path(path))
-                self.page.note(f"written: {path} ({line})")
-                self.announce(f"recorded {path}: {line}")
-            elif kind == "error":
-                self.errors.append(args[0])
-                self.page.note(f"refused: {args[0]}")
-                self.announce(f"live: {args[0]}")
+            try:
+                self._take(kind, args)
+            except Exception as exc:  # a bug of the page's: the session ends, its recording written
+                self.failure = f"the page failed: {type(exc).__name__}: {exc}"
+                self.send(("stop",))
             with self.changed:
                 self.changed.notify_all()
+
+    def _take(self, kind: str, args: list) -> None:
+        if kind == "state":
+            self.page.show(args[0])
+        elif kind == "recorded":
+            path, line = args
+            self.recorded.append(Path(path))
+            self.page.note(f"written: {path} ({line})")
+            self._say(f"recorded {path}: {line}")
+        elif kind in ("error", "note"):
+            if kind == "error":
+                self.errors.append(args[0])
+            if args[0].startswith("the loop stopped"):
+                self.failure = args[0]
+            self.page.note(f"{'refused' if kind == 'error' else 'note'}: {args[0]}")
+            self._say(f"live: {args[0]}")
+
+    def _say(self, line: str) -> None:
+        try:
+            self.announce(line)
+        except OSError:  # the terminal is gone (a closed ssh session): the page and files remain
+            pass
 
     def wait_for(self, check: Callable[[], bool], timeout: float) -> bool:
         """Wait until ``check()`` holds (asked at each message of the loop), at most ``timeout`` [s]."""
@@ -184,18 +227,22 @@ class LiveSession:
         """Until Ctrl-C, the loop's process ending, or ``seconds`` [s] of wall time."""
         end = time.monotonic() + (seconds if seconds is not None else float("inf"))
         try:
-            while self.process.is_alive() and time.monotonic() < end:
+            while self.process.is_alive() and self.failure is None and time.monotonic() < end:
                 self.process.join(min(0.5, max(end - time.monotonic(), 0.0)))
         except KeyboardInterrupt:
             pass
 
     def stop(self) -> None:
-        """Stop the loop's process and the page."""
+        """Stop the loop's process (it writes a recording in progress first) and the page.
+
+        Signals that come meanwhile (a second Ctrl-C) wait for it: they are said, not obeyed.
+        """
         try:
             self.send(("stop",))
         except (OSError, ValueError):
             pass
-        self.process.join(5)
+        with patient(lambda: self._say("live: writing the recording and stopping; a moment")):
+            self.process.join(STOP_TIMEOUT)
         if self.process.is_alive():
             self.process.kill()
             self.process.join()
