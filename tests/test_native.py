@@ -140,13 +140,13 @@ def test_a_nodes_compiled_answer_equals_its_python_answer(monkeypatch):
     state = q.tobytes() + v.tobytes()
     asks = [(1.0,), (2.5,)]  # the spread scale: as sent without faults, and after some
     compiled = [
-        [node._subsystem_answer(system, i)(state, 3.0, 0.2, *ask) for ask in asks]
+        [node.subsystem_answer(system, i)(state, 3.0, 0.2, *ask) for ask in asks]
         for i in range(system.n_arms)
     ]
     monkeypatch.setattr(native, "_native", None)
     for i, answers in enumerate(compiled):
         for ask, got in zip(asks, answers):
-            want = node._subsystem_answer(system, i)(state, 3.0, 0.2, *ask)
+            want = node.subsystem_answer(system, i)(state, 3.0, 0.2, *ask)
             assert close(np.frombuffer(got), np.frombuffer(want)), (i, ask)
         assert not close(np.frombuffer(answers[0]), np.frombuffer(answers[1]))  # the barrier acts
 

@@ -11,6 +11,7 @@ import zmq
 
 from virtualarm_pin.cli import main
 from virtualarm_pin.distributed import run_distributed, spawn_nodes, stop_processes
+from virtualarm_pin.distributed.node import subsystem_answer
 from virtualarm_pin.distributed.protocol import (
     ANSWER,
     ASK,
@@ -106,6 +107,7 @@ def test_nodes_with_limits_give_the_in_process_trajectory(tmp_path):
     assert np.max(np.abs(distributed.q - local.q)) <= 1e-12
     assert np.max(np.abs(distributed.H - local.H)) <= 1e-9 * local.H[0]
     assert distributed.meta["clamp_rate_steps"] == local.meta["clamp_rate_steps"]
+    assert distributed.meta["node_faults"] == {"count": 0, "named": []}  # each sum was the law's
     assert sum(local.meta["clamp_rate_steps"]) > 0
 
 
@@ -201,12 +203,31 @@ def test_killing_every_node_exits_3_with_the_partial_result(tmp_path, capsys):
     assert 0.15 < partial.t[-1] < 0.25
 
 
+#: What a node holding a key sends (tau^i, then delta^i) that is no law's: issue 37's probe.
+LIES = {
+    "huge_tau": [1e12, 0, 0, 0, 0, 0],
+    "huge_delta": [0, 0, 0, 1e200, 0, 0],
+    "constant": [0, 0, 30.0, 0, 0, 0],  # within the 1000 N m effort limits, finite, small
+}
+
+
 class FakeNode(threading.Thread):
     """A node for arm ``name`` that joins as a node does, then answers with garbage (or stalls)."""
 
-    def __init__(self, endpoint: str, name: str, mode: str) -> None:
+    def __init__(self, endpoint: str, name: str, mode: str, system=None) -> None:
         super().__init__(daemon=True)
         self.endpoint, self.name, self.mode, self.steps = endpoint, name, mode, 0
+        self.names = [a.name for a in system.resolved] if system is not None else []
+        self.law = subsystem_answer(system, self.names.index(name)) if system is not None else None
+
+    def lawful(self, message: bytes) -> bytes:
+        """What a real node answers (the plant audits one node a step): its law at the state sent."""
+        _, _, _, lam, scale = ASK.unpack_from(message)
+        n = len(self.names)
+        share = np.frombuffer(message[ASK.size : ASK.size + 8 * n], dtype=np.float64)[
+            self.names.index(self.name)
+        ]
+        return self.law(message[ASK.size + 8 * n :], lam, float(share), scale)
 
     def run(self) -> None:
         context = zmq.Context.instance()
@@ -236,11 +257,13 @@ class FakeNode(threading.Thread):
                     if self.mode == "sneak":  # then ready again, without the hello a dropped node owes,
                         socket.send(READY)  # and well-formed answers from then on
                 elif self.mode == "sneak":
-                    socket.send(header + np.zeros(6).tobytes())
+                    socket.send(header + self.lawful(frames[0]))
+                elif self.mode in LIES:  # well-formed, finite: a command beyond its bounds, or a push
+                    socket.send(header + np.array(LIES[self.mode], dtype=float).tobytes())
                 elif self.mode in ("late", "slow"):  # one answer 3 (slow: 1.4) deadlines late
                     if self.steps == 100:
                         time.sleep(0.15 if self.mode == "late" else 0.07)
-                    socket.send(header + np.zeros(6).tobytes())
+                    socket.send(header + self.lawful(frames[0]))
                 # "stall": never answer
         finally:
             socket.close()
@@ -251,7 +274,7 @@ def run_with_a_fake_elbow(tmp_path, mode: str):
     """A 1 s run whose elbow is a FakeNode in ``mode`` and whose end is a real node; (result, fake)."""
     s = scenario(tmp_path, duration=1.0)
     endpoint = f"tcp://127.0.0.1:{free_port()}"
-    fake = FakeNode(endpoint, "elbow", mode)
+    fake = FakeNode(endpoint, "elbow", mode, s.build())
     real = spawn_nodes(str(s.source), ["end"], endpoint, insecure=True)
     fake.start()
     try:
@@ -270,6 +293,26 @@ def test_a_node_that_sends_garbage_or_stalls_is_dropped(tmp_path, mode):
     assert fake.steps >= 1000  # it hears every broadcast, and is never counted in again
 
 
+@pytest.mark.parametrize("mode", sorted(LIES))
+def test_a_node_whose_command_is_no_law_is_dropped_named_and_voids_the_certificate(tmp_path, mode):
+    """tau = 1e12 diverged at step 6, delta = 1e200 at step 1, a constant 30 N m ran certified (H x 59.6)."""
+    result, _ = run_with_a_fake_elbow(tmp_path, mode)
+    first = int(np.flatnonzero(~result.alive[:, 0])[0])
+    assert first <= 3 and not result.alive[first:, 0].any() and result.alive[:, 1].all()
+    assert np.all(np.isfinite(result.q)) and result.t[-1] == pytest.approx(1.0)
+    faults = result.meta["node_faults"]["named"]
+    assert (
+        result.meta["node_faults"]["count"] == 1
+        and len(faults) == 1
+        and "'elbow'" in faults[0]
+        and faults[0].endswith("dropped")
+    )
+    assert "N m off its law" in faults[0]
+    assert result.meta["certified"] is False
+    assert any("node command(s) refused" in why for why in result.meta["not_certified_because"])
+    assert any(line.startswith("  node faults: 1 command(s) refused") for line in result.summary().lines())
+
+
 def test_a_node_that_was_only_late_is_taken_in_again(tmp_path):
     result, _ = run_with_a_fake_elbow(tmp_path, "late")
     out = np.flatnonzero(~result.alive[:, 0])
@@ -283,7 +326,7 @@ def test_a_node_that_was_only_late_is_taken_in_again(tmp_path):
 def test_when_every_node_is_late_once_the_plant_waits_a_deadline_more_and_runs_on(tmp_path):
     s = scenario(tmp_path, duration=1.0)
     endpoint = f"tcp://127.0.0.1:{free_port()}"
-    fakes = [FakeNode(endpoint, name, "slow") for name in ("elbow", "end")]
+    fakes = [FakeNode(endpoint, name, "slow", s.build()) for name in ("elbow", "end")]
     for fake in fakes:
         fake.start()
     result = run_distributed(s, s.build(), spawn=False, endpoint=endpoint, deadline=0.05, insecure=True)

@@ -59,7 +59,7 @@ def run_node(
     if arm not in names:
         raise NameNotFound("arm", arm, names, where="--arm")
     index = names.index(arm)
-    answer = _subsystem_answer(system, index)
+    answer = subsystem_answer(system, index)
     n, nq, nv = len(names), system.model.nq, system.model.nv
     size = ASK.size + 8 * (n + nq + nv)
     share_at = ASK.size + 8 * index
@@ -105,7 +105,7 @@ def run_node(
         link.close()
 
 
-def _subsystem_answer(system: VirtualArmSystem, index: int) -> Callable[[bytes, float, float, float], bytes]:
+def subsystem_answer(system: VirtualArmSystem, index: int) -> Callable[[bytes, float, float, float], bytes]:
     """``answer(q|v bytes, lam, share, scale) -> tau^i|delta^i bytes`` of arm ``index`` (float64).
 
     ``scale``: what its spread guards are multiplied by (:meth:`Subsystem.torque`).

@@ -10,6 +10,17 @@ says hello again is welcomed and taken in at the first step after it is ready (i
 broadcasts); one that was only late is taken in again at the step after its late answer arrives,
 and where no node answered a step in time the plant waits one more deadline for a late answer
 before it gives up (NodesLost).
+
+Commands are held to the law, as a robot's reflexes hold its commands (libfranka's model): a
+node's tau^i and delta^i must be finite, and what the nodes send must be what their laws give.
+Where the run computes the law at the plant anyway (``simulate``: for H, at every step), the
+nodes' sums are held against it (:data:`AUDIT_TOLERANCE`) at no cost; where they differ, or
+some node is out (the shares sent then differ from the law's), the plant recomputes answers
+itself: every node's at a step whose sums differ, else one node's in turn. A node whose answer
+is not its law's (tau = 1e12, delta = 1e200, a constant 30 N m within every limit) is dropped
+at that step (not trusted until it says hello again), the step asked again of the others, and it
+is counted and named in :attr:`Plant.faults`, which the result's meta carries (``node_faults``:
+``{"count": n, "named": [...]}``) and which voids its certificate.
 """
 
 from __future__ import annotations
@@ -19,10 +30,12 @@ import secrets
 import time
 from collections.abc import Callable
 from dataclasses import dataclass, field
+from typing import Any
 
 import numpy as np
 
 from virtualarm_pin.distributed.keys import KeySet
+from virtualarm_pin.distributed.node import subsystem_answer
 from virtualarm_pin.distributed.protocol import ANSWER, ASK, HELLO, READY, STOP, SYNC, WELCOME, is_stale
 from virtualarm_pin.distributed.transport import plant_link
 from virtualarm_pin.exceptions import StepFailed
@@ -38,6 +51,18 @@ HELLO_INTERVAL = 0.05
 EVER = 2**62
 #: How often the plant publishes its sync while it waits for nodes [s].
 SYNC_EVERY = 0.01
+#: How many faults are named (the rest counted).
+FAULTS_NAMED = 20
+#: How far an answer (or the nodes' sum) may lie from the plant's own, relative to its largest
+#: entry (1 N m at least): the nodes run the same law on the same state.
+AUDIT_TOLERANCE = 1e-9
+
+
+def _close(answer: np.ndarray, law: np.ndarray) -> bool:
+    """Whether an answer is the law's, to AUDIT_TOLERANCE of the law's largest entry (1 N m at least)."""
+    return bool(
+        np.max(np.abs(answer - law), initial=0.0) <= AUDIT_TOLERANCE * max(1.0, float(np.max(np.abs(law))))
+    )
 
 
 class NodesLost(StepFailed):
@@ -87,6 +112,16 @@ class Plant:
         guarded = any(t.channel == "guard" for a in self.system.resolved for t in a.terms)
         self._safety = self.system.subsystem_sum().subsystems() if guarded else []
         self._data = self.system.model.createData()
+        self.faults: dict[str, Any] = {"count": 0, "named": []}  # refused commands (the first named)
+        self.step_now = 0
+        self._audits: dict[int, Callable[[bytes, float, float, float], bytes]] = {}
+        self._sent: tuple[np.ndarray, float] = (np.zeros(len(self.names)), 1.0)  # shares, scale
+
+    def fault(self, line: str) -> None:
+        """Name a refused command (the first :data:`FAULTS_NAMED`; the rest counted)."""
+        self.faults["count"] += 1
+        if len(self.faults["named"]) < FAULTS_NAMED:
+            self.faults["named"].append(line)
 
     def _take(self, frames: list[bytes]) -> tuple[int, bytes] | None:
         """(arm index, answer) of a message, after handling hellos and readys; else None."""
@@ -137,22 +172,34 @@ class Plant:
                     self._take(self.link.receive())
 
     def step(
-        self, step: int, q: np.ndarray, v: np.ndarray, lam: float, round_: int = 0
+        self,
+        step: int,
+        q: np.ndarray,
+        v: np.ndarray,
+        lam: float,
+        round_: int = 0,
+        law: tuple[np.ndarray, np.ndarray] | None = None,
     ) -> tuple[np.ndarray, np.ndarray]:
-        """Tau and delta summed over the nodes that answer in time (in arm order)."""
+        """Tau and delta summed over the nodes that answer in time (in arm order).
+
+        ``law``: (tau, delta) of the whole law at this state, computed by the caller, which the
+        nodes' sums are held to while every node answers (module docstring).
+        """
         live = [i for i, joined in enumerate(self.joined) if joined]
+        self.step_now = step
         self._ask(step, round_, q, v, lam, live)
         payloads, waiting = self._collect(step, round_, live)
         answered, both = self._accepted(payloads, waiting)
         if not answered:
             if self._late_answer_within(self.deadline):  # all were only slow: ask them again
-                return self.step(step, q, v, lam, round_ + 1)
+                return self.step(step, q, v, lam, round_ + 1, law)
             raise NodesLost(f"no subsystem answered step {step}")
-        if len(answered) < len(live):
+        rows = {arm: both[k] for k, arm in enumerate(sorted(payloads))}
+        if len(answered) < len(live) or not self._held_to_law(step, answered, rows, q, v, lam, law):
             # the shares sent assumed every joined node: ask the live ones again with their shares
-            return self.step(step, q, v, lam, round_ + 1)
+            return self.step(step, q, v, lam, round_ + 1, law)
         nv = self.system.model.nv
-        total = np.add.reduce(both, axis=0)  # row by row in arm order: the same sums every run
+        total = np.add.reduce([rows[arm] for arm in answered], axis=0)  # in arm order: the same sums
         tau = total[:nv]
         if self._safety and not self.alive.all():  # a silent node's guard terms
             kinematics = Kinematics(self.system.model, self._data, q, v=v)
@@ -168,6 +215,7 @@ class Plant:
         if total > 0:
             shares[live] = self.shares[live] / total
         scale = len(self.names) / max(len(live), 1)  # the live nodes take over the spread guards
+        self._sent = (shares, scale)
         self.link.broadcast(
             ASK.pack(self.session, step, round_, lam, scale) + shares.tobytes() + q.tobytes() + v.tobytes()
         )
@@ -209,7 +257,7 @@ class Plant:
         size = ANSWER.size + 16 * self.system.model.nv
         rows = np.frombuffer(b"".join(payloads[i] for i in order), dtype=np.uint8).reshape(len(order), size)
         both = rows[:, ANSWER.size :].copy().view(np.float64)
-        finite: list[bool] = np.isfinite(both).all(axis=1).tolist()  # type: ignore[assignment]
+        finite: list[bool] = [self._within(arm, row) for arm, row in zip(order, both)]
         for arm, ok in zip(order, finite):
             if not ok:
                 self.joined[arm] = False
@@ -220,6 +268,50 @@ class Plant:
         self.alive = np.zeros(len(self.names), dtype=bool)
         self.alive[answered] = True
         return answered, both
+
+    def _held_to_law(
+        self,
+        step: int,
+        answered: list[int],
+        rows: dict[int, np.ndarray],
+        q: np.ndarray,
+        v: np.ndarray,
+        lam: float,
+        law: tuple[np.ndarray, np.ndarray] | None,
+    ) -> bool:
+        """Whether the answers are their laws' (module docstring); the nodes that lied are dropped."""
+        if law is not None and len(answered) == len(self.names):
+            total = np.add.reduce([rows[arm] for arm in answered], axis=0)
+            if _close(total, np.concatenate(law)):
+                return True
+            audited = answered  # the sums differ: find who lies
+        else:
+            audited = [answered[step % len(answered)]]
+        honest = True
+        for arm in audited:
+            gap = self._gap(arm, rows[arm], q, v, lam)
+            if gap is not None:
+                self.joined[arm] = False
+                self.fault(
+                    f"step {step}: {self.names[arm]!r}'s node answered {gap:.3g} N m off its law: dropped"
+                )
+                honest = False
+        return honest
+
+    def _gap(self, arm: int, row: np.ndarray, q: np.ndarray, v: np.ndarray, lam: float) -> float | None:
+        """How far an answer lies from the arm's law at the shares sent [N m]; None where it is the law's."""
+        if arm not in self._audits:
+            self._audits[arm] = subsystem_answer(self.system, arm)
+        shares, scale = self._sent
+        own = np.frombuffer(self._audits[arm](q.tobytes() + v.tobytes(), lam, shares[arm], scale), np.float64)
+        return None if _close(row, own) else float(np.max(np.abs(row - own)))
+
+    def _within(self, arm: int, row: np.ndarray) -> bool:
+        """Whether an answer (tau^i, delta^i) is finite; a fault named if not."""
+        if np.all(np.isfinite(row)):
+            return True
+        self.fault(f"step {self.step_now}: {self.names[arm]!r}'s node sent non-finite numbers: dropped")
+        return False
 
     def _late_answer_within(self, seconds: float) -> bool:
         """Wait up to ``seconds`` [s] for a late node's answer (it is taken in again); whether one came."""

@@ -136,17 +136,19 @@ def run_distributed(
     try:
         plant.wait_for_nodes(join_timeout, give_up=lambda: ended_early(processes, plant))
 
-        def source(step: int, t: float, q: np.ndarray, v: np.ndarray, lam: float):
+        def source(step: int, t: float, q: np.ndarray, v: np.ndarray, lam: float, law: tuple):
             for name in [n for n, at in kills.items() if t >= at - 1e-12]:
                 process = processes.get(name)
                 if process is not None and process.poll() is None:
                     process.kill()
                     process.wait()
                 del kills[name]
-            tau, delta = plant.step(step, q, v, lam)
+            tau, delta = plant.step(step, q, v, lam, law=law)
             return tau, delta, plant.alive.copy()
 
-        meta = {"nodes_open": True} if is_open else None
+        meta: dict[str, object] = {"node_faults": plant.faults}  # filled as it runs
+        if is_open:
+            meta["nodes_open"] = True
         return scenario.run(system=system, progress=progress, torques=source, meta=meta)
     finally:
         plant.close()

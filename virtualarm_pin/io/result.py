@@ -185,6 +185,10 @@ class Result:
             not_certified_because=tuple(self.meta.get("not_certified_because", ())),
             clamp_rate_work=float(self.meta.get("clamp_rate_work_J", float("nan"))),
             nodes_open=bool(self.meta.get("nodes_open", False)),
+            node_faults=(
+                tuple((self.meta.get("node_faults") or {}).get("named", ())),
+                int((self.meta.get("node_faults") or {}).get("count", 0)),
+            ),
             certified_from=self._certified_from(),
             tracking_rotation=self.tracking_rotation(),
             wall_s=float(self.meta.get("wall_s", 0.0)),

@@ -37,6 +37,7 @@ class Summary:
         clamped: per joint where a torque clamp acted, (effort steps, rate steps).
         clamp_rate_work: the energy the rate clamp fed into the loop [J] (NaN: no rate limit).
         nodes_open: the run's TCP nodes joined without keys (``--insecure``).
+        node_faults: the nodes' commands the plant refused (the first named), and how many.
         certified_from: where H certifies the run from a time on (its approaches arrived): that
             time [s] and the largest single-step rise of H since, relative to |H| then [-].
         beyond_limits: per joint that went beyond a position limit, how many samples did.
@@ -70,6 +71,7 @@ class Summary:
     not_certified_because: tuple[str, ...] = ()
     clamp_rate_work: float = float("nan")
     nodes_open: bool = False
+    node_faults: tuple[tuple[str, ...], int] = ((), 0)
     certified_from: tuple[float, float] | None = None
     tracking_rotation: dict[str, tuple[float, float]] = field(default_factory=dict)
     H_constant_end: float = float("nan")
@@ -152,6 +154,11 @@ class Summary:
                     f"  the rate clamp fed {self.clamp_rate_work:.4g} J into the loop "
                     f"(H(0) {self.H_start:.4g} J)"
                 )
+        named, count = self.node_faults
+        if count:
+            out.append(
+                f"  node faults: {count} command(s) refused (dropped that step), the first: {named[0]}"
+            )
         out += self._certificate_lines()
         if self.nodes_open:
             out.append("  (the nodes' TCP endpoint was open, --insecure: anyone who reached it could join)")

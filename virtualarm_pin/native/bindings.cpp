@@ -100,8 +100,9 @@ py::bytes answer(Loop &loop, py::bytes state, double lam, double gravity_total, 
   return py::bytes(reply);
 }
 
-// A whole run into rec; progress(t, duration) and torques(step, t, q, v, lam) -> (tau, delta,
-// alive) are Python callables or None; Ctrl-C stops it (checked with the progress).
+// A whole run into rec; progress(t, duration) and torques(step, t, q, v, lam, law) -> (tau, delta,
+// alive) are Python callables or None (law: the in-process law's (tau, delta) at that state);
+// Ctrl-C stops it (checked with the progress).
 std::pair<long, long> run(Loop &loop, const VectorXd &q0, py::dict rec, py::object progress, long report_every,
                           py::object torques) {
   const Record columns = record_of(rec, loop);
@@ -114,7 +115,8 @@ std::pair<long, long> run(Loop &loop, const VectorXd &q0, py::dict rec, py::obje
   if (!torques.is_none())
     hooks.torques = [&](long step, double t, const VectorXd &q, const VectorXd &v, double lam, VectorXd &tau,
                         VectorXd &delta, std::vector<char> &alive) {
-      const py::tuple out = torques(step, t, q, v, lam);
+      // tau and delta hold the in-process law's on entry: the plant holds the nodes' sums to them
+      const py::tuple out = torques(step, t, q, v, lam, py::make_tuple(tau, delta));
       tau = out[0].cast<VectorXd>();
       delta = out[1].cast<VectorXd>();
       const auto flags = out[2].cast<py::array_t<bool, py::array::c_style | py::array::forcecast>>();

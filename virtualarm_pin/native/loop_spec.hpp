@@ -68,7 +68,8 @@ struct Record {
 };
 
 // What a run asks of its caller: progress, interruption (throws to stop) and, for the subsystem
-// nodes, the torques: (step, t, q, v, lam) -> tau, delta and which arms answered (alive).
+// nodes, the torques: (step, t, q, v, lam) -> tau, delta (the law's on entry) and which arms
+// answered (alive).
 struct RunHooks {
   long report_every = 1;
   std::function<void(double t, double duration)> progress;

@@ -61,6 +61,14 @@ def recorded_result(
         info["certified"] = False
         info["not_certified_because"] = [*info["not_certified_because"], *not_certified]
         info.pop("certified_from_s", None)
+    faults: Any = (meta or {}).get("node_faults") or {"count": 0}
+    if faults["count"]:  # a node's command refused: what moved the arm is not the law (distributed/plant.py)
+        info["certified"] = False
+        info["not_certified_because"] = [
+            *info["not_certified_because"],
+            f"{faults['count']} node command(s) refused, the first: {faults['named'][0]}",
+        ]
+        info.pop("certified_from_s", None)
     return _result(system, arrays, info | (meta or {}))
 
 

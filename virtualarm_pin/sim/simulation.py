@@ -48,8 +48,11 @@ from virtualarm_pin.system import VirtualArmSystem
 
 Progress = Callable[[float, float], None]
 #: ``source(step, t, q, v, lam) -> (tau, delta, alive)``: torques computed elsewhere (nodes).
+#: ``torques(step, t, q, v, lam, law)`` -> (tau, delta, alive): ``law`` is (tau, delta) of the
+#: in-process law at that state (computed for H anyway), which the plant holds the nodes' sum to.
 TorqueSource = Callable[
-    [int, float, np.ndarray, np.ndarray, float], tuple[np.ndarray, np.ndarray, np.ndarray]
+    [int, float, np.ndarray, np.ndarray, float, tuple[np.ndarray, np.ndarray]],
+    tuple[np.ndarray, np.ndarray, np.ndarray],
 ]
 
 
@@ -347,7 +350,8 @@ class _Reference:
         lam = multiplier.value(s)
         out = self.controller.evaluate(q, v, lam, self.clock.at(t), self.clock.pace)
         if self.torques is not None:
-            tau, delta, self.alive = self.torques(self.step, self.step * config.dt, q, v, lam)
+            law = (out.tau, out.delta)
+            tau, delta, self.alive = self.torques(self.step, self.step * config.dt, q, v, lam, law)
             out = dataclasses.replace(out, tau=tau, delta=delta)
         if self.actuators.on:  # the clamps and the brake act on what the motors give
             tau = self.actuators.apply(out.tau, q, v, config.dt, self.new_step)
