@@ -161,3 +161,89 @@ def test_hellos_are_rate_limited(tmp_path):
     finally:
         socket.close()
         plant.close()
+
+
+def test_a_key_per_arm_serves_that_arm_alone(tmp_path, capsys):
+    """`virtualarm keys DIR --arms ...`: a pair per arm; one arm's key is refused for another arm."""
+    from virtualarm_pin.distributed.protocol import REFUSED
+
+    keys = tmp_path / "keys"
+    assert main(["keys", str(keys), "--arms", "elbow", "end"]) == 0
+    assert "nodes/<arm>.key" in capsys.readouterr().out
+    for arm in ("elbow", "end"):
+        assert stat.S_IMODE(os.stat(keys / "nodes" / f"{arm}.key_secret").st_mode) == 0o600
+        assert (keys / "authorized" / f"{arm}.key").is_file()
+    assert not (keys / "node.key").exists()
+    elbow = load_keys(keys, "node", arm="elbow")
+    assert elbow.node_public == zmq.auth.load_certificate(keys / "nodes" / "elbow.key")[0]
+    impostor = Rogue("", "end", curve=(elbow.node_public, elbow.node_secret, elbow.plant_public))
+    result, local = run_with(tmp_path, [impostor], keys=keys)
+    refused = [frames for frames in impostor.heard if frames[0] == REFUSED]
+    assert refused and b"authorized for elbow, not for 'end'" in refused[0][1]
+    assert not any(frames[0] == b"welcome" for frames in impostor.heard)
+    assert result.alive.all() and np.max(np.abs(result.q - local.q)) <= 1e-12  # the real nodes ran it
+    assert result.meta["node_refusals"]["count"] >= 1
+    assert any(line.startswith("  nodes refused: ") for line in result.summary().lines())
+
+
+@pytest.mark.parametrize(
+    ("damage", "message"),
+    [
+        (lambda keys: os.chmod(keys / "authorized", 0o777), "can be written by others"),
+        (
+            lambda keys: (keys / "authorized" / "junk.key").write_text("not a key"),
+            "junk.key is not a public key",
+        ),
+        (lambda keys: [p.unlink() for p in (keys / "authorized").iterdir()], "holds no key"),
+    ],
+    ids=["writable", "garbage", "empty"],
+)
+def test_the_plant_refuses_an_authorized_folder_it_cannot_trust(tmp_path, damage, message):
+    keys = tmp_path / "keys"
+    write_keys(keys, ["elbow", "end"])
+    damage(keys)
+    with pytest.raises(Exception, match=message):
+        load_keys(keys, "plant")
+
+
+def test_a_node_whose_key_the_plant_refuses_ends_saying_so(tmp_path):
+    from virtualarm_pin.distributed import run_node
+    from virtualarm_pin.distributed.keys import KeySet
+    from virtualarm_pin.exceptions import NodeNotJoined
+
+    keys = tmp_path / "keys"
+    write_keys(keys, ["elbow", "end"])
+    s = scenario(tmp_path, duration=0.1)
+    plant = Plant(s.build(), f"tcp://127.0.0.1:{free_port()}", keys=load_keys(keys, "plant"))
+    public, secret = zmq.curve_keypair()  # a pair the plant does not know (a tampered key)
+    stranger = KeySet(keys, load_keys(keys, "node", arm="end").plant_public, None, public, secret)
+    try:
+        with pytest.raises(NodeNotJoined, match="refused this node's key"):
+            run_node(s.build(), "end", plant.endpoint, keys=stranger)
+        with pytest.raises(NodeNotJoined, match=r"no plant at .* welcomed this node .* within 1 s"):
+            run_node(s.build(), "end", f"tcp://127.0.0.1:{free_port()}", keys=stranger, join_wait=1.0)
+    finally:
+        plant.close()
+
+
+def test_a_key_holder_that_joins_first_and_lies_is_dropped_and_the_real_node_serves_the_arm(tmp_path):
+    """Every node shared one pair, and one NaN from whoever joined first left the arm dead all run."""
+    from test_nodes import FakeNode
+
+    keys = tmp_path / "keys"
+    write_keys(keys, ["elbow", "end"])
+    s = scenario(tmp_path, duration=5.0)  # long enough for the real node's next hello (0.5 s)
+    endpoint = f"tcp://127.0.0.1:{free_port()}"
+    own = load_keys(keys, "node", arm="elbow")
+    liar = FakeNode(endpoint, "elbow", "garbage", curve=(own.node_public, own.node_secret, own.plant_public))
+    liar.start()  # first at the port: it is welcomed for the elbow
+    nodes = spawn_nodes(str(s.source), ["elbow", "end"], endpoint, keys)
+    try:
+        result = run_distributed(s, s.build(), spawn=False, endpoint=endpoint, keys=keys)
+    finally:
+        stop_processes(nodes)
+    liar.join(timeout=5)
+    assert not result.alive[0, 0] or not result.alive[1, 0]  # the liar's step
+    back = np.flatnonzero(result.alive[:, 0])
+    assert back.size > 0 and result.alive[back[0] :, 0].all() and back[0] < len(result.t) - 100
+    assert result.meta["node_faults"]["count"] >= 1 and result.meta["certified"] is False

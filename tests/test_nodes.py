@@ -214,9 +214,9 @@ LIES = {
 class FakeNode(threading.Thread):
     """A node for arm ``name`` that joins as a node does, then answers with garbage (or stalls)."""
 
-    def __init__(self, endpoint: str, name: str, mode: str, system=None) -> None:
+    def __init__(self, endpoint: str, name: str, mode: str, system=None, *, curve=None) -> None:
         super().__init__(daemon=True)
-        self.endpoint, self.name, self.mode, self.steps = endpoint, name, mode, 0
+        self.endpoint, self.name, self.mode, self.steps, self.curve = endpoint, name, mode, 0, curve
         self.names = [a.name for a in system.resolved] if system is not None else []
         self.law = subsystem_answer(system, self.names.index(name)) if system is not None else None
 
@@ -235,6 +235,8 @@ class FakeNode(threading.Thread):
         socket.setsockopt(zmq.IDENTITY, self.name.encode())
         for s in (socket, broadcast):
             s.setsockopt(zmq.LINGER, 0)
+            if self.curve is not None:  # (public, secret, the plant's public)
+                s.curve_publickey, s.curve_secretkey, s.curve_serverkey = self.curve
         broadcast.setsockopt(zmq.SUBSCRIBE, b"")
         socket.connect(self.endpoint)
         socket.send_multipart([HELLO, self.name.encode()])
@@ -393,8 +395,10 @@ def test_a_node_answers_only_the_plant_it_joined(tmp_path):
     pub.bind("tcp://127.0.0.1:*")
     processes = spawn_nodes(str(s.source), ["end"], endpoint, insecure=True)
     try:
-        assert router.poll(60_000) and router.recv_multipart()[1] == HELLO
-        router.send_multipart([b"end", WELCOME, b"first-->", pub.getsockopt(zmq.LAST_ENDPOINT)])
+        assert router.poll(60_000)
+        peer, hello, *_ = router.recv_multipart()
+        assert hello == HELLO and peer.startswith(b"end#")  # its arm, and a name of its own
+        router.send_multipart([peer, WELCOME, b"first-->", pub.getsockopt(zmq.LAST_ENDPOINT)])
         while not router.poll(10):
             pub.send(SYNC + b"first-->")
         assert router.recv_multipart()[1] == READY

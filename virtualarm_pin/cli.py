@@ -163,22 +163,32 @@ def _node(args: argparse.Namespace) -> int:
     from virtualarm_pin.distributed.processes import open_tcp
 
     open_tcp(args.connect, args.keys, args.insecure, "--connect")
-    keys = load_keys(args.keys, "node") if args.keys is not None else None
+    keys = load_keys(args.keys, "node", arm=args.arm) if args.keys is not None else None
     system = Scenario.load(args.scenario).build()
-    run_node(system, args.arm, args.connect, keys=keys)
+    try:
+        run_node(system, args.arm, args.connect, keys=keys)
+    except KeyboardInterrupt:
+        print(f"node {args.arm}: stopped (interrupted)", file=sys.stderr)
+        return 130
     return 0
 
 
 def _keys(args: argparse.Namespace) -> int:
-    from virtualarm_pin.distributed.keys import write_keys
+    from virtualarm_pin.distributed.keys import NODE, NODES, write_keys
 
-    written = write_keys(args.folder)
+    if args.arms and args.scenario:
+        raise ParameterError("keys", "give --arms or --scenario, not both")
+    arms = args.arms or (
+        [a["name"] for a in Scenario.load(args.scenario).data["arms"]] if args.scenario else []
+    )
+    written = write_keys(args.folder, arms)
     print(f"keys: wrote {len(written)} files in {args.folder} (owner only):")
     for path in written:
         print(f"  {path}")
+    own = f"its own pair {NODES}/<arm>.key and .key_secret" if arms else f"{NODE}.key and {NODE}.key_secret"
     print(
-        "the plant: --keys with this folder; a node elsewhere: a copy holding plant.key, node.key "
-        "and node.key_secret (never plant.key_secret)"
+        f"the plant: --keys with this folder; a node elsewhere: a copy holding plant.key and {own} "
+        "(never plant.key_secret)"
     )
     return 0
 

@@ -131,6 +131,10 @@ def build_parser(handlers: Handlers) -> argparse.ArgumentParser:
     node.set_defaults(handler=handlers["node"])
     keys = commands.add_parser("keys", help="write a key set for nodes over TCP (CURVE)")
     keys.add_argument("folder", help="a new folder (or one without a key set)")
+    keys.add_argument(
+        "--arms", nargs="+", metavar="NAME", help="a key pair per arm, each authorized for its arm alone"
+    )
+    keys.add_argument("--scenario", help="a key pair per arm of this scenario (as --arms with its arm names)")
     keys.set_defaults(handler=handlers["keys"])
     replay = commands.add_parser("replay", help="replay a result in the browser (Meshcat)")
     replay.add_argument("run", help="result file (.npz)")

@@ -90,5 +90,9 @@ class StepFailed(VirtualArmError):
     result: object = None
 
 
+class NodeNotJoined(VirtualArmError):
+    """A subsystem node that no plant takes in: its key refused, or no welcome in time."""
+
+
 class StabilityWarning(UserWarning):
     """The time step is too large for the linearised loop (its springs or damping): see sim.stability."""

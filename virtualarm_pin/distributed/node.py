@@ -10,6 +10,7 @@ the plant it joined (the first session it hears); anything else is ignored.
 from __future__ import annotations
 
 import struct
+import time
 from collections.abc import Callable
 from typing import TYPE_CHECKING
 
@@ -21,12 +22,13 @@ from virtualarm_pin.distributed.protocol import (
     ASK,
     HELLO,
     READY,
+    REFUSED,
     STOP,
     SYNC,
     WELCOME,
 )
 from virtualarm_pin.distributed.transport import node_link
-from virtualarm_pin.exceptions import NameNotFound
+from virtualarm_pin.exceptions import NameNotFound, NodeNotJoined
 from virtualarm_pin.system import VirtualArmSystem
 
 if TYPE_CHECKING:
@@ -36,16 +38,30 @@ if TYPE_CHECKING:
 HELLO_AGAIN = 0.5
 #: How long a node that joined hears nothing from its plant before it takes it for gone [s].
 PLANT_SILENCE = 10.0
+#: How long a node waits to be welcomed before it gives up [s] (no plant, its key refused, its
+#: arm served by another node all along).
+JOIN_WAIT = 60.0
 
 
 def run_node(
-    system: VirtualArmSystem, arm: str, connect: str, *, linger_s: float = 0.0, keys: KeySet | None = None
+    system: VirtualArmSystem,
+    arm: str,
+    connect: str,
+    *,
+    linger_s: float = 0.0,
+    keys: KeySet | None = None,
+    join_wait: float = JOIN_WAIT,
 ) -> int:
     """Serve one subsystem until the plant says stop; return the number of steps answered.
 
     Until the plant welcomes it, the node says hello again every HELLO_AGAIN seconds (the plant
-    takes a node in again only once it has dropped the one before); once it joined, a plant
-    silent for PLANT_SILENCE seconds is taken for gone and the node ends.
+    takes a node in again only once it has dropped the one before), for ``join_wait`` seconds at
+    most; once it joined, a plant silent for PLANT_SILENCE seconds is taken for gone and the node
+    ends.
+
+    Raises:
+        NodeNotJoined: the plant refused its key (CURVE's authentication, or a key of another
+            arm), or no plant welcomed it within ``join_wait`` [s].
 
     Args:
         system: the scenario's system, built by this process.
@@ -53,6 +69,7 @@ def run_node(
         connect: the plant's endpoint, e.g. ``tcp://127.0.0.1:5555`` or ``ipc:///tmp/plant``.
         linger_s: how long to keep unsent answers when closing [s].
         keys: the key set over TCP (:mod:`.keys`); None for a Unix-socket folder or an open plant.
+        join_wait: how long to wait for the plant's welcome [s].
 
     """
     names = [a.name for a in system.resolved]
@@ -68,13 +85,27 @@ def run_node(
     ready, answered = False, 0
     unpack_share = struct.Struct("<d").unpack_from
     try:
+        give_up = time.monotonic() + join_wait
         while session is None:  # the plant's welcome: its session and where it broadcasts
+            if link.refused():
+                raise NodeNotJoined(
+                    f"the plant at {connect} refused this node's key (it is not in its authorized/)"
+                )
+            if time.monotonic() > give_up:
+                raise NodeNotJoined(
+                    f"no plant at {connect} welcomed this node for arm {arm!r} within {join_wait:g} s "
+                    "(no plant there, or another node serves the arm)"
+                )
             link.send(HELLO, arm.encode())
             if not link.wait(HELLO_AGAIN):
                 continue
             frames = link.receive()
             if frames[:1] == [STOP]:
                 return answered
+            if frames[:1] == [REFUSED] and len(frames) == 2:
+                raise NodeNotJoined(
+                    f"the plant at {connect} refused this node for arm {arm!r}: {frames[1].decode()}"
+                )
             if frames[:1] == [WELCOME] and len(frames) == 3:
                 session = frames[1]
                 link.subscribe(frames[2].decode())

@@ -36,7 +36,17 @@ import numpy as np
 
 from virtualarm_pin.distributed.keys import KeySet
 from virtualarm_pin.distributed.node import subsystem_answer
-from virtualarm_pin.distributed.protocol import ANSWER, ASK, HELLO, READY, STOP, SYNC, WELCOME, is_stale
+from virtualarm_pin.distributed.protocol import (
+    ANSWER,
+    ASK,
+    HELLO,
+    READY,
+    REFUSED,
+    STOP,
+    SYNC,
+    WELCOME,
+    is_stale,
+)
 from virtualarm_pin.distributed.transport import plant_link
 from virtualarm_pin.exceptions import StepFailed
 from virtualarm_pin.law.terms import Kinematics
@@ -113,6 +123,8 @@ class Plant:
         self._safety = self.system.subsystem_sum().subsystems() if guarded else []
         self._data = self.system.model.createData()
         self.faults: dict[str, Any] = {"count": 0, "named": []}  # refused commands (the first named)
+        self.refusals: dict[str, Any] = {"count": 0, "named": []}  # refused hellos (a key of another arm)
+        self.peers: list[bytes | None] = [None] * len(self.names)  # the peer welcomed for each arm
         self.step_now = 0
         self._audits: dict[int, Callable[[bytes, float, float, float], bytes]] = {}
         self._sent: tuple[np.ndarray, float] = (np.zeros(len(self.names)), 1.0)  # shares, scale
@@ -124,21 +136,19 @@ class Plant:
             self.faults["named"].append(line)
 
     def _take(self, frames: list[bytes]) -> tuple[int, bytes] | None:
-        """(arm index, answer) of a message, after handling hellos and readys; else None."""
-        index = self.index.get(frames[0])
+        """(arm index, answer) of a message, after handling hellos and readys; else None.
+
+        A peer's name is its arm's, then ``#`` and its own (over ZeroMQ): only the peer welcomed
+        for an arm speaks for it, and once that one is dropped another may be welcomed.
+        """
+        index = self.index.get(frames[0].split(b"#", 1)[0])
         if index is None or len(frames) < 2:
             return None
         if frames[1] == HELLO:
-            now = time.monotonic()
-            if self.joined[index] or now - self._hello_at[index] < HELLO_INTERVAL:
-                return None  # an arm already served is not handed over; hellos are rate-limited
-            self._hello_at[index] = now
-            self.joined[index] = False  # until its SUB socket is ready
-            self.late.discard(index)
-            self.heard.add(index)
-            self.welcomed.add(index)
-            self.link.send(frames[0], WELCOME, self.session, self.published.encode())
+            self._hello(index, frames[0])
             return None
+        if frames[0] != self.peers[index]:
+            return None  # not the peer welcomed for this arm
         if frames[1] == READY:
             if index in self.welcomed:  # a dropped node says hello again first
                 self.welcomed.discard(index)
@@ -150,6 +160,30 @@ class Plant:
             self.late.discard(index)  # (anything else: not trusted until it says hello again)
             self.joined[index] = is_stale(answer, self.session, EVER, 0, self.system.model.nv)
         return index, answer
+
+    def _hello(self, index: int, peer: bytes) -> None:
+        """A node's hello for arm ``index``: welcomed, unless the arm is served or its key may not."""
+        now = time.monotonic()
+        if self.joined[index] or now - self._hello_at[index] < HELLO_INTERVAL:
+            return  # an arm already served is not handed over; hellos are rate-limited
+        self._hello_at[index] = now
+        why = self.keys.may_serve(self.link.sender, self.names[index]) if self.keys is not None else None
+        if why is not None:
+            self.refuse(f"a node's hello for arm {self.names[index]!r} refused: {why}")
+            self.link.send(peer, REFUSED, why.encode())
+            return
+        self.peers[index] = peer
+        self.joined[index] = False  # until its SUB socket is ready
+        self.late.discard(index)
+        self.heard.add(index)
+        self.welcomed.add(index)
+        self.link.send(peer, WELCOME, self.session, self.published.encode())
+
+    def refuse(self, line: str) -> None:
+        """Name a refused hello (the first :data:`FAULTS_NAMED`; the rest counted)."""
+        self.refusals["count"] += 1
+        if len(self.refusals["named"]) < FAULTS_NAMED:
+            self.refusals["named"].append(line)
 
     def wait_for_nodes(self, timeout: float, give_up: Callable[[], str | None] | None = None) -> None:
         """Block until every arm has a ready node, or raise NodesLost after ``timeout`` [s].
@@ -245,6 +279,7 @@ class Plant:
             elif not is_stale(message, self.session, step, round_, nv):  # stale: this one still due
                 self.joined[arm] = False
                 waiting.discard(arm)
+                self.fault(f"step {step}: {self.names[arm]!r}'s node sent a malformed answer: dropped")
         return payloads, waiting
 
     def _accepted(self, payloads: dict[int, bytes], waiting: set[int]) -> tuple[list[int], np.ndarray]:
@@ -327,6 +362,7 @@ class Plant:
     def close(self) -> None:
         """Tell the nodes to stop and close the sockets."""
         self.link.broadcast(STOP)
-        for identity in self.identities:
-            self.link.send(identity, STOP)
+        for peer in self.peers:
+            if peer is not None:
+                self.link.send(peer, STOP)
         self.link.close()

@@ -127,7 +127,7 @@ def run_distributed(
     endpoint = endpoint or f"tcp://127.0.0.1:{free_port()}"
     if spawn and keys is None and not insecure and endpoint.startswith("tcp://"):
         folder = tempfile.mkdtemp(prefix="virtualarm-keys-")  # a key set for this run's nodes
-        write_keys(folder)
+        write_keys(folder, names)  # a pair per arm: one node's key serves no other arm
         keys = folder
     is_open = open_tcp(endpoint, keys, insecure, "--bind")
     key_set = load_keys(keys, "plant") if keys is not None else None
@@ -146,7 +146,7 @@ def run_distributed(
             tau, delta = plant.step(step, q, v, lam, law=law)
             return tau, delta, plant.alive.copy()
 
-        meta: dict[str, object] = {"node_faults": plant.faults}  # filled as it runs
+        meta: dict[str, object] = {"node_faults": plant.faults, "node_refusals": plant.refusals}  # as it runs
         if is_open:
             meta["nodes_open"] = True
         return scenario.run(system=system, progress=progress, torques=source, meta=meta)

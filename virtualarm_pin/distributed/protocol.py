@@ -8,7 +8,8 @@ Pinocchio is built for):
 
 - node -> plant ``[b"hello", arm]``: the node is up (sent again when it comes back).
 - plant -> node ``[b"welcome", session, pub]``: the plant's session (8 bytes) and where its PUB
-  socket is (for TCP the node connects to that port on the host it already reaches).
+  socket is (for TCP the node connects to that port on the host it already reaches); or
+  ``[b"refused", why]``: its key may not serve that arm (the node ends, saying why).
 - plant -> every node ``[b"sync" + session]``, while the run waits for its nodes; a node answers
   ``[b"ready"]`` over its DEALER once its SUB socket receives (a PUB drops what it sends before a
   subscriber is connected: counting a node in only when it is ready loses no step).
@@ -29,6 +30,7 @@ from __future__ import annotations
 import struct
 
 HELLO, WELCOME, READY, SYNC, STOP = b"hello", b"welcome", b"ready", b"sync", b"stop"
+REFUSED = b"refused"
 ASK = struct.Struct("<8sqqdd")  # session, step, round, lambda, spread scale (then shares, q, v)
 ANSWER = struct.Struct("<8sqq")  # session, step, round (then tau, delta)
 #: Plain-int socket flags and options: pyzmq's enum arithmetic costs microseconds per call.

@@ -71,6 +71,7 @@ class ZmqPlantLink:
 
         context: zmq.Context = zmq.Context.instance()
         self.authenticator = None
+        self.sender: bytes | None = None  # the public key of the last message's sender (with keys)
         if keys is not None:
             from zmq.auth.thread import ThreadAuthenticator
 
@@ -110,12 +111,17 @@ class ZmqPlantLink:
         return bool(self.socket.poll(max(1, int(timeout * 1000))))
 
     def receive(self) -> list[bytes]:
-        """One whole message, the sender's identity first (frame by frame: ``more`` is cheap)."""
+        """One whole message, the sender's identity first (frame by frame: ``more`` is cheap).
+
+        With keys, :attr:`sender` is then the sender's public key (Z85), as CURVE authenticated it.
+        """
         frame = self.socket.recv(NOBLOCK, copy=False)
         frames = [frame.bytes]
         while frame.more:
             frame = self.socket.recv(copy=False)
             frames.append(frame.bytes)
+        if self.authenticator is not None:
+            self.sender = str(frame.get("User-Id")).encode()
         return frames
 
     def close(self) -> None:
@@ -142,6 +148,7 @@ class DatagramPlantLink:
         self.published = endpoint
         self.addresses: dict[bytes, str] = {}  # arm -> the node's address, from its hello
         self.senders: dict[str, bytes] = {}  # and back
+        self.sender: bytes | None = None  # no keys here: the folder's owner is trusted
         self._next: list[bytes] | None = None
 
     def broadcast(self, message: bytes) -> None:
@@ -224,8 +231,11 @@ class ZmqNodeLink:
             if keys is not None:
                 sock.curve_secretkey, sock.curve_publickey = keys.node_secret, keys.node_public
                 sock.curve_serverkey = keys.plant_public
-        self.socket.setsockopt(zmq.IDENTITY, arm.encode())
+        # the arm, and a name of this process's own: a node that comes back after a faulty one
+        # (its connection still open) is another peer, which the plant can welcome
+        self.socket.setsockopt(zmq.IDENTITY, f"{arm}#{secrets.token_hex(4)}".encode())
         self.socket.setsockopt(zmq.LINGER, int(linger_s * 1000))
+        self.monitor = self.socket.get_monitor_socket(zmq.EVENT_HANDSHAKE_FAILED_AUTH) if keys else None
         self.socket.connect(connect)
         self.broadcasts.setsockopt(zmq.LINGER, 0)
         self.broadcasts.setsockopt(zmq.SUBSCRIBE, b"")
@@ -256,8 +266,15 @@ class ZmqNodeLink:
         """Whether a broadcast arrives within ``timeout`` [s]."""
         return bool(self.broadcasts.poll(max(1, int(timeout * 1000))))
 
+    def refused(self) -> bool:
+        """Whether the plant refused this node's key (CURVE's handshake failed its authentication)."""
+        return self.monitor is not None and bool(self.monitor.poll(0))
+
     def close(self) -> None:
-        """Close both sockets."""
+        """Close both sockets (and the monitor)."""
+        if self.monitor is not None:
+            self.socket.disable_monitor()
+            self.monitor.close()
         self.socket.close()
         self.broadcasts.close()
 
@@ -298,6 +315,10 @@ class DatagramNodeLink:
     def heard(self, timeout: float) -> bool:
         """Whether a broadcast arrives within ``timeout`` [s]."""
         return self.wait(timeout)
+
+    def refused(self) -> bool:
+        """Never: the folder has no keys."""
+        return False
 
     def close(self) -> None:
         """Close the socket and remove its file."""

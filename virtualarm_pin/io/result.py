@@ -165,6 +165,11 @@ class Result:
         lag = float(meta.get("tank_clock_lag_s", 0.0))
         return float(meta["tank_initial_J"]), float(meta.get("tank_lowest_J", float("nan"))), lag
 
+    def _counted(self, key: str) -> tuple[tuple[str, ...], int]:
+        """A meta entry ``{"count": n, "named": [...]}`` as (named, count) (none: ((), 0))."""
+        entry = self.meta.get(key) or {}
+        return tuple(entry.get("named", ())), int(entry.get("count", 0))
+
     def summary(self) -> Summary:
         """Final errors, H at start and end, largest single-step rise of H relative to H(0)."""
         H = self.H
@@ -185,10 +190,8 @@ class Result:
             not_certified_because=tuple(self.meta.get("not_certified_because", ())),
             clamp_rate_work=float(self.meta.get("clamp_rate_work_J", float("nan"))),
             nodes_open=bool(self.meta.get("nodes_open", False)),
-            node_faults=(
-                tuple((self.meta.get("node_faults") or {}).get("named", ())),
-                int((self.meta.get("node_faults") or {}).get("count", 0)),
-            ),
+            node_faults=self._counted("node_faults"),
+            node_refusals=self._counted("node_refusals"),
             certified_from=self._certified_from(),
             tracking_rotation=self.tracking_rotation(),
             wall_s=float(self.meta.get("wall_s", 0.0)),

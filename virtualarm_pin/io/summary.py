@@ -38,6 +38,7 @@ class Summary:
         clamp_rate_work: the energy the rate clamp fed into the loop [J] (NaN: no rate limit).
         nodes_open: the run's TCP nodes joined without keys (``--insecure``).
         node_faults: the nodes' commands the plant refused (the first named), and how many.
+        node_refusals: the nodes' hellos the plant refused (a key of another arm), and how many.
         certified_from: where H certifies the run from a time on (its approaches arrived): that
             time [s] and the largest single-step rise of H since, relative to |H| then [-].
         beyond_limits: per joint that went beyond a position limit, how many samples did.
@@ -72,6 +73,7 @@ class Summary:
     clamp_rate_work: float = float("nan")
     nodes_open: bool = False
     node_faults: tuple[tuple[str, ...], int] = ((), 0)
+    node_refusals: tuple[tuple[str, ...], int] = ((), 0)
     certified_from: tuple[float, float] | None = None
     tracking_rotation: dict[str, tuple[float, float]] = field(default_factory=dict)
     H_constant_end: float = float("nan")
@@ -126,6 +128,18 @@ class Summary:
             out.append(f"  {name:<24s} tracking a moving orientation: RMS {rms:.4f} rad, max {worst:.4f} rad")
         return out
 
+    def _node_lines(self) -> list[str]:
+        """What the plant refused of its nodes: commands that were no law's, hellos of another arm's key."""
+        out = []
+        (faults, faulted), (refusals, refused) = self.node_faults, self.node_refusals
+        if faulted:
+            out.append(
+                f"  node faults: {faulted} command(s) refused (dropped that step), the first: {faults[0]}"
+            )
+        if refused:
+            out.append(f"  nodes refused: {refused} hello(s), the first: {refusals[0]}")
+        return out
+
     def lines(self) -> list[str]:
         """Human-readable lines of the summary."""
         out = self._arm_lines()
@@ -154,11 +168,7 @@ class Summary:
                     f"  the rate clamp fed {self.clamp_rate_work:.4g} J into the loop "
                     f"(H(0) {self.H_start:.4g} J)"
                 )
-        named, count = self.node_faults
-        if count:
-            out.append(
-                f"  node faults: {count} command(s) refused (dropped that step), the first: {named[0]}"
-            )
+        out += self._node_lines()
         out += self._certificate_lines()
         if self.nodes_open:
             out.append("  (the nodes' TCP endpoint was open, --insecure: anyone who reached it could join)")
