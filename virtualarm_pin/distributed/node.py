@@ -12,7 +12,7 @@ from __future__ import annotations
 import struct
 import time
 from collections.abc import Callable
-from typing import TYPE_CHECKING
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
@@ -81,35 +81,11 @@ def run_node(
     size = ASK.size + 8 * (n + nq + nv)
     share_at = ASK.size + 8 * index
     link = node_link(connect, arm, linger_s, keys)  # ZeroMQ, or datagrams (:mod:`.transport`)
-    session = None
     ready, answered = False, 0
     unpack_share = struct.Struct("<d").unpack_from
     try:
-        give_up = time.monotonic() + join_wait
-        while session is None:  # the plant's welcome: its session and where it broadcasts
-            if link.refused():
-                raise NodeNotJoined(
-                    f"the plant at {connect} refused this node's key (it is not in its authorized/)"
-                )
-            if time.monotonic() > give_up:
-                raise NodeNotJoined(
-                    f"no plant at {connect} welcomed this node for arm {arm!r} within {join_wait:g} s "
-                    "(no plant there, or another node serves the arm)"
-                )
-            link.send(HELLO, arm.encode())
-            if not link.wait(HELLO_AGAIN):
-                continue
-            frames = link.receive()
-            if frames[:1] == [STOP]:
-                return answered
-            if frames[:1] == [REFUSED] and len(frames) == 2:
-                raise NodeNotJoined(
-                    f"the plant at {connect} refused this node for arm {arm!r}: {frames[1].decode()}"
-                )
-            if frames[:1] == [WELCOME] and len(frames) == 3:
-                session = frames[1]
-                link.subscribe(frames[2].decode())
-        while True:
+        session = _joined(link, arm, connect, join_wait)
+        while session is not None:
             if not link.heard(PLANT_SILENCE):  # a plant sends every step, and syncs while it waits
                 return answered  # its plant is gone (killed): end rather than wait for good
             message = link.broadcast()
@@ -132,8 +108,42 @@ def run_node(
                 reply = answer(state, lam, unpack_share(message, share_at)[0], scale)
                 link.send(ANSWER.pack(session, step, round_) + reply)
                 answered += 1
+        return answered
     finally:
         link.close()
+
+
+def _joined(link: Any, arm: str, connect: str, join_wait: float) -> bytes | None:
+    """The session of the plant that welcomed this node (subscribed to its broadcasts); None: it said stop.
+
+    Raises:
+        NodeNotJoined: as :func:`run_node`.
+
+    """
+    give_up = time.monotonic() + join_wait
+    while True:
+        if link.refused():
+            raise NodeNotJoined(
+                f"the plant at {connect} refused this node's key (it is not in its authorized/)"
+            )
+        if time.monotonic() > give_up:
+            raise NodeNotJoined(
+                f"no plant at {connect} welcomed this node for arm {arm!r} within {join_wait:g} s "
+                "(no plant there, or another node serves the arm)"
+            )
+        link.send(HELLO, arm.encode())
+        if not link.wait(HELLO_AGAIN):
+            continue
+        frames = link.receive()
+        if frames[:1] == [STOP]:
+            return None
+        if frames[:1] == [REFUSED] and len(frames) == 2:
+            raise NodeNotJoined(
+                f"the plant at {connect} refused this node for arm {arm!r}: {frames[1].decode()}"
+            )
+        if frames[:1] == [WELCOME] and len(frames) == 3:
+            link.subscribe(frames[2].decode())
+            return frames[1]
 
 
 def subsystem_answer(system: VirtualArmSystem, index: int) -> Callable[[bytes, float, float, float], bytes]:

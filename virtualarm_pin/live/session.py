@@ -47,6 +47,23 @@ def patient(said: Callable[[], None]) -> Iterator[None]:
             signal.signal(number, handler)
 
 
+def _check_options(record_dir: str | Path, fps: float, geometry: str, plant: str) -> None:
+    """The session's options, checked (ParameterError naming the option); viser and MuJoCo there."""
+    load_viser()
+    if not Path(record_dir).is_dir():
+        raise ParameterError("--record-dir", f"{record_dir} is not a folder")
+    if not 0 < fps <= 120:
+        raise ParameterError("--fps", f"must be in (0, 120] [Hz], got {fps!r}")
+    if geometry not in GEOMETRIES:
+        raise ParameterError("--geometry", f"unknown geometry {geometry!r}; valid: {', '.join(GEOMETRIES)}")
+    if plant not in loop.PLANTS:
+        raise ParameterError("--plant", f"unknown plant {plant!r}; valid: {', '.join(loop.PLANTS)}")
+    if plant == "mujoco":
+        from virtualarm_pin.model.mjcf import load_mujoco
+
+        load_mujoco()
+
+
 class LiveSession:
     """A live session of ``scenario`` served on 127.0.0.1.
 
@@ -88,21 +105,7 @@ class LiveSession:
         nodes: bool = False,
         announce: Callable[[str], None] = print,
     ) -> None:
-        load_viser()
-        if not Path(record_dir).is_dir():
-            raise ParameterError("--record-dir", f"{record_dir} is not a folder")
-        if not 0 < fps <= 120:
-            raise ParameterError("--fps", f"must be in (0, 120] [Hz], got {fps!r}")
-        if geometry not in GEOMETRIES:
-            raise ParameterError(
-                "--geometry", f"unknown geometry {geometry!r}; valid: {', '.join(GEOMETRIES)}"
-            )
-        if plant not in loop.PLANTS:
-            raise ParameterError("--plant", f"unknown plant {plant!r}; valid: {', '.join(loop.PLANTS)}")
-        if plant == "mujoco":
-            from virtualarm_pin.model.mjcf import load_mujoco
-
-            load_mujoco()
+        _check_options(record_dir, fps, geometry, plant)
         system = scenario.build()
         self.announce = announce
         self.recorded: list[Path] = []
