@@ -108,7 +108,7 @@ def test_the_same_bandwidth_settles_alike_on_four_robots():
     ("change", "error", "message"),
     [
         ({"stiffness": 100.0}, ScenarioError, "arms[0].bandwidth: give a bandwidth or a stiffness, not both"),
-        ({"bandwidth": -3.0}, ParameterError, "arms[0].bandwidth: must be a positive finite number [rad/s]"),
+        ({"bandwidth": -3.0}, ParameterError, "arms[0].bandwidth: must be a number in (0, 100000] [rad/s]"),
         (
             {"bandwidth": None},
             ScenarioError,
@@ -151,7 +151,7 @@ def test_info_prints_what_the_bandwidth_chose(tmp_path):
         [sys.executable, "-m", "virtualarm_pin.cli", "info", str(path)], capture_output=True, text=True
     )
     assert bad.returncode == 2 and len(bad.stderr.strip().splitlines()) == 1, bad.stderr
-    assert "arms[0].bandwidth: must be a positive finite number [rad/s], got 0.0" in bad.stderr
+    assert "arms[0].bandwidth: must be a number in (0, 100000] [rad/s], got 0.0" in bad.stderr
 
 
 STIFF = [  # an arm too stiff for 1 ms at its start: a diagonal damping, a ratio (its B grows with sqrt(s))

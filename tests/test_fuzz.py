@@ -175,6 +175,75 @@ def test_a_broken_scenario_ends_in_one_line_or_a_valid_run(tmp_path_factory, cap
         assert all(np.all(np.isfinite(a)) for k, a in result.arrays.items() if k not in ("R_err", "R_target"))
 
 
+#: The keys and tables added since the first fuzz (issue 37's probe: 5 of 494 mutated scenarios
+#: ended in a traceback: a relative target's ``offset``, a ``compose`` position that is a table).
+NEWEST = {
+    "robot": {
+        "compose": [
+            {"urdf": "planar3", "prefix": "a_", "position": [0.0, 0.0, 0.0]},
+            {"urdf": "planar3", "prefix": "b_", "position": [0.0, 2.0, 0.0], "orientation": [0, 0, 0, 1]},
+        ],
+        "tips": ["a_tip", "b_tip"],
+    },
+    "arms": [
+        {"name": "a", "at": "a_tip", "target": [1.0, 1.0, 0.0], "axes": "xy", "bandwidth": 10.0,
+         "approach": {"speed": 1.0}, "feedforward": True},
+        {"name": "b", "at": "b_tip", "target": {"relative_to": "a", "offset": [0.1, 0.0, 0.0]}, "axes": "xy",
+         "stiffness": 20.0, "damping": {"ratio": 1.0}},
+        {"name": "c", "at": "a_link2", "target": {"plane": {"point": [0.0, 0.5, 0.0], "normal": [0, 1, 0]}},
+         "stiffness": 10.0, "damping": 1.0},
+    ],
+    "posture": {"hold": 2.0},
+    "passivity": {"tank": {"initial": 2.0, "max": 4.0}},
+    "sim": {"duration": 0.02, "dt": 0.001},
+}  # fmt: skip
+NEWEST_PATHS = list(paths(NEWEST))
+
+
+@st.composite
+def mutated_newest(draw):
+    data = copy.deepcopy(NEWEST)
+    for _ in range(draw(st.integers(1, 2))):
+        path = draw(st.sampled_from(NEWEST_PATHS))
+        node = data
+        try:
+            for key in path[:-1]:
+                node = node[key]
+            if draw(st.booleans()):
+                del node[path[-1]]
+            else:
+                node[path[-1]] = draw(BAD_VALUES)
+        except (KeyError, IndexError, TypeError):
+            pass
+    return data
+
+
+def test_the_newest_keys_base_runs(tmp_path, capsys):
+    path = tmp_path / "s.toml"
+    path.write_text(toml_of(NEWEST))
+    assert main(["simulate", str(path), "--out", str(tmp_path / "r.npz"), "--quiet"]) == 0, (
+        capsys.readouterr().err
+    )
+
+
+@FUZZ(max_examples=150)
+@given(mutated_newest())
+def test_the_newest_keys_broken_end_in_one_line_or_a_valid_run(tmp_path_factory, capsys, data):
+    folder = tmp_path_factory.mktemp("fuzz")
+    path, out = folder / "s.toml", folder / "r.npz"
+    path.write_text(toml_of(data))
+    code = main(["simulate", str(path), "--out", str(out), "--quiet"])
+    err = capsys.readouterr().err.strip().splitlines()
+    errors = [line for line in err if not line.startswith("virtualarm: warning:")]
+    assert "Traceback" not in "\n".join(err)
+    if code == 2:
+        assert len(errors) == 1 and errors[0].startswith("virtualarm: error: "), (json.dumps(data), err)
+    elif code == 1:
+        assert len(errors) == 1 and "diverged" in errors[0], err
+    else:
+        assert code == 0, (code, err)
+
+
 URDF = planar_urdf("fuzz", lengths=[0.5, 0.4], masses=[1.0, 0.8])
 MJCF = """<mujoco model="fuzz">
   <option gravity="0 0 -9.81"/>

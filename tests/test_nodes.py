@@ -462,3 +462,27 @@ def test_after_a_fault_the_live_nodes_carry_the_whole_barrier(tmp_path):
         assert np.allclose(result.tau[k], alone, rtol=1e-9, atol=1e-9), k
         both = end.torque(q, v, result.lam[k], gravity_share=gravity * 1.0).tau
         assert not np.allclose(both, alone, atol=1e-6) or result.U[k] == 0  # the scale carries weight
+
+
+@pytest.mark.parametrize(
+    ("option", "message"),
+    [
+        (["--deadline", "nan"], "--deadline: must be in (0, 60] [s], got nan"),
+        (["--deadline", "1e300"], "--deadline: must be in (0, 60] [s]"),
+        (["--kill", "end@nan"], "--kill: end@nan: the time must be a finite number >= 0 [s]"),
+        (["--kill", "end@-1"], "--kill: end@-1"),
+        (["--bind", "TCP://127.0.0.1:5555"], "is no endpoint of ours: give tcp://HOST:PORT"),
+        (["--bind", "udp://127.0.0.1:5555"], "is no endpoint of ours"),
+        (["--bind", "tcp://[::1]:5555"], "is no endpoint of ours"),
+        (["--bind", "tcp://127.0.0.1:99999"], "is no endpoint of ours"),
+        (["--bind", "ipc:///tmp/" + "x" * 200], "is no endpoint of ours"),
+    ],
+)
+def test_the_node_options_are_checked_in_one_line(tmp_path, capsys, option, message):
+    """--deadline nan and 1e300, --bind TCP://, udp://, [::1], :99999 and ipc:// ended in tracebacks
+    or bound another port silently; --kill end@nan never killed."""
+    s = scenario(tmp_path, duration=0.1)
+    command = ["simulate", str(s.source), "--out", str(tmp_path / "r.npz"), "--nodes", "spawn", "--quiet"]
+    assert main([*command, *option]) == 2
+    err = [line for line in capsys.readouterr().err.strip().splitlines() if "warning" not in line]
+    assert len(err) == 1 and message in err[0], err

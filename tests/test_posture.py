@@ -109,7 +109,12 @@ def test_the_tanks_pace_is_its_valve_and_no_tank_is_no_certificate():
 
 @pytest.mark.parametrize(
     "value, words",
-    [(-1.0, "must be a bandwidth >= 0 [rad/s]"), ("fast", "posture.hold"), (float("nan"), "bandwidth >= 0")],
+    [
+        (-1.0, "must be a bandwidth in [0, 100000] [rad/s]"),
+        ("fast", "posture.hold"),
+        (float("nan"), "bandwidth in"),
+        (1e300, "bandwidth in"),
+    ],
 )
 def test_a_bad_hold_gets_one_line(value, words):
     with pytest.raises(ParameterError, match=r"posture\.hold") as caught:

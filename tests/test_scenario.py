@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import copy
+import re
 import subprocess
 import sys
 
@@ -274,3 +276,29 @@ def test_to_toml_reads_back_to_the_same_data():
         assert Scenario.from_text(scenario.to_toml()).data == scenario.data
     locked = Scenario.from_text(GOOD.replace('urdf = "planar3"', 'urdf = "planar3"\nlock = { joint2 = 0.5 }'))
     assert Scenario.from_text(locked.to_toml()).data == locked.data
+
+
+@pytest.mark.parametrize(
+    ("change", "message"),
+    [
+        (lambda d: d["arms"][0].update(approach={}), "approach: an empty table does nothing"),
+        (
+            lambda d: d["arms"][1].update(target={"relative_to": "a", "offset": ["x", 0, 0]}),
+            "target.offset: must be [x, y, z], 3 finite numbers [m]",
+        ),
+        (
+            lambda d: d["arms"][1].update(target={"relative_to": "a", "offset": [[0.1], 0, 0]}),
+            "target.offset: must be [x, y, z]",
+        ),
+        (lambda d: d["robot"]["compose"][1].update(position={"x": 1}), "position: must be 3 finite"),
+        (lambda d: d["robot"]["compose"][1].update(orientation="up"), "orientation: must be a quaternion"),
+    ],
+)
+def test_the_newest_keys_are_checked_in_one_line(change, message):
+    """Issue 37's fuzz: a relative offset, a compose position, an empty approach (ignored before)."""
+    from test_fuzz import NEWEST
+
+    data = copy.deepcopy(NEWEST)
+    change(data)
+    with pytest.raises(ParameterError, match=re.escape(message)):
+        Scenario.from_dict(data).build()

@@ -59,6 +59,9 @@ def floats(value: Any) -> np.ndarray | None:
         return None
 
 
+#: The largest bandwidth taken [rad/s]: beyond it omega^2 of any inertia is no stiffness a step holds.
+MAX_BANDWIDTH = 1e5
+
 #: A scenario key's type check and the type's name for messages ("must be <name>, got ...").
 Check = tuple[Callable[[Any], bool], str]
 
@@ -105,10 +108,10 @@ def is_target(value: Any) -> bool:
 
 def rotation_of(quaternion: Sequence[float], where: str) -> np.ndarray:
     """The rotation matrix of a unit quaternion (x, y, z, w); ParameterError unless it is one."""
-    values = np.asarray(quaternion, dtype=float).ravel()
-    if values.shape != (4,) or not np.all(np.isfinite(values)):
+    values = floats(quaternion) if is_numbers(quaternion) else None  # (a string, a table: none)
+    if values is None or values.shape != (4,) or not np.all(np.isfinite(values)):
         raise ParameterError(
-            where, f"must be a quaternion of 4 finite numbers [x, y, z, w], got {values.tolist()}"
+            where, f"must be a quaternion of 4 finite numbers [x, y, z, w], got {quaternion!r}"
         )
     if abs(np.linalg.norm(values) - 1.0) > 1e-6:
         raise ParameterError(

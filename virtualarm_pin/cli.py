@@ -160,9 +160,9 @@ def _kills(items: list[str] | None) -> dict[str, float]:
 def _node(args: argparse.Namespace) -> int:
     from virtualarm_pin.distributed import run_node
     from virtualarm_pin.distributed.keys import load_keys
-    from virtualarm_pin.distributed.processes import open_tcp
+    from virtualarm_pin.distributed.processes import checked_endpoint, open_tcp
 
-    open_tcp(args.connect, args.keys, args.insecure, "--connect")
+    open_tcp(checked_endpoint(args.connect, "--connect"), args.keys, args.insecure, "--connect")
     keys = load_keys(args.keys, "node", arm=args.arm) if args.keys is not None else None
     system = Scenario.load(args.scenario).build()
     try:

@@ -66,7 +66,7 @@ def run_node(
     Args:
         system: the scenario's system, built by this process.
         arm: the name of the arm this node computes.
-        connect: the plant's endpoint, e.g. ``tcp://127.0.0.1:5555`` or ``ipc:///tmp/plant``.
+        connect: the plant's endpoint, e.g. ``tcp://127.0.0.1:5555`` or ``unix:///FOLDER``.
         linger_s: how long to keep unsent answers when closing [s].
         keys: the key set over TCP (:mod:`.keys`); None for a Unix-socket folder or an open plant.
         join_wait: how long to wait for the plant's welcome [s].

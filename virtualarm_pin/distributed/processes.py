@@ -75,6 +75,24 @@ def ended_early(processes: dict[str, subprocess.Popen], plant: Plant) -> str | N
     return None
 
 
+#: The longest step deadline [s]: a step that waits longer for its nodes stops a run in all but name.
+MAX_DEADLINE = 60.0
+#: The endpoints a plant binds and a node connects to, in words.
+ENDPOINTS = "tcp://HOST:PORT (an IPv4 address or a name; PORT 1-65535) or unix:///FOLDER"
+
+
+def checked_endpoint(endpoint: str, where: str) -> str:
+    """``endpoint`` where it is one of ENDPOINTS (ParameterError naming what is allowed otherwise)."""
+    if endpoint.startswith(UNIX) and len(endpoint) > len(UNIX):
+        return endpoint
+    host, sep, port = (
+        endpoint[len("tcp://") :].rpartition(":") if endpoint.startswith("tcp://") else ("", "", "")
+    )
+    if sep and host and "[" not in host and ":" not in host and port.isdigit() and 1 <= int(port) <= 65535:
+        return endpoint
+    raise ParameterError(where, f"{endpoint!r} is no endpoint of ours: give {ENDPOINTS}")
+
+
 def run_distributed(
     scenario,
     system: VirtualArmSystem,
@@ -117,9 +135,15 @@ def run_distributed(
             "--nodes", f"subsystem nodes run no energy tank yet, and on arm {moving[0][0]!r} {moving[0][1]}"
         )
     kills = dict(kills or {})
-    for name in kills:
+    for name, at in kills.items():
         if name not in names:
             raise NameNotFound("arm", name, names, where="--kill")
+        if not (np.isfinite(at) and at >= 0):
+            raise ParameterError("--kill", f"{name}@{at:g}: the time must be a finite number >= 0 [s]")
+    if not (np.isfinite(deadline) and 0 < deadline <= MAX_DEADLINE):
+        raise ParameterError("--deadline", f"must be in (0, {MAX_DEADLINE:g}] [s], got {deadline:g}")
+    if endpoint is not None:
+        checked_endpoint(endpoint, "--bind")
     folder = None
     if endpoint is None and spawn and hasattr(socket, "AF_UNIX"):
         folder = tempfile.mkdtemp(prefix="virtualarm-nodes-")  # mode 0700: this user's only

@@ -2,7 +2,7 @@
 
 The messages (:mod:`.protocol`) are the same on both; the endpoint's scheme picks the transport.
 
-- ``tcp://HOST:PORT`` (and ``ipc://``): ZeroMQ. The plant binds a ROUTER (one conversation per
+- ``tcp://HOST:PORT``: ZeroMQ. The plant binds a ROUTER (one conversation per
   node, named after its arm) and a PUB beside it (each step's state, once, to every node); a node
   connects a DEALER and a SUB. Nodes on other machines use this.
 - ``unix:///FOLDER``: Unix datagram sockets in a private folder, for nodes on the plant's
@@ -59,7 +59,7 @@ def unpack(datagram: bytes) -> list[bytes]:
 
 
 class ZmqPlantLink:
-    """The plant's ROUTER and PUB sockets (``tcp://`` and ``ipc://`` endpoints).
+    """The plant's ROUTER and PUB sockets (``tcp://``; ``ipc://``, which has no keys, is refused).
 
     With ``keys`` both are CURVE servers that admit only the authorized nodes' public keys
     (:mod:`.keys`). A name already connected is not handed over to a second peer, and a message

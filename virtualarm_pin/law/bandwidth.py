@@ -35,7 +35,7 @@ from typing import TYPE_CHECKING
 import numpy as np
 import pinocchio as pin
 
-from virtualarm_pin.checks import AXES
+from virtualarm_pin.checks import AXES, MAX_BANDWIDTH, is_number
 from virtualarm_pin.exceptions import ParameterError
 from virtualarm_pin.law.paths import is_path_table
 
@@ -114,8 +114,10 @@ def with_bandwidth(arm: VirtualArm, model: pin.Model, q: np.ndarray, frame_id: i
                 raise ParameterError(f"{place}.{key}", f"missing: give a {key}, or a bandwidth [rad/s]")
         return arm
     omega = arm.bandwidth
-    if not isinstance(omega, (int, float)) or isinstance(omega, bool) or not 0 < omega < np.inf:
-        raise ParameterError(f"{place}.bandwidth", f"must be a positive finite number [rad/s], got {omega!r}")
+    if not is_number(omega) or not 0 < omega <= MAX_BANDWIDTH:
+        raise ParameterError(
+            f"{place}.bandwidth", f"must be a number in (0, {MAX_BANDWIDTH:g}] [rad/s], got {omega!r}"
+        )
     if arm.stiffness is not None:
         raise ParameterError(f"{place}.bandwidth", "give a bandwidth or a stiffness, not both")
     if isinstance(arm.target, Mapping) and not is_path_table(arm.target):

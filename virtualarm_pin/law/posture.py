@@ -42,7 +42,7 @@ from typing import Any, ClassVar
 import numpy as np
 import pinocchio as pin
 
-from virtualarm_pin.checks import Check, is_number
+from virtualarm_pin.checks import MAX_BANDWIDTH, Check, is_number
 from virtualarm_pin.exceptions import ParameterError
 from virtualarm_pin.law.damping import mass_matrix
 from virtualarm_pin.law.terms import Build, Kinematics, Term, TermOutput
@@ -158,11 +158,13 @@ def checked_hold(value: Any, where: str) -> float:
     """``hold`` as a bandwidth >= 0 [rad/s].
 
     Raises:
-        ParameterError: not a finite number >= 0.
+        ParameterError: not a number in [0, MAX_BANDWIDTH].
 
     """
-    if isinstance(value, bool) or not isinstance(value, (int, float)) or not np.isfinite(value) or value < 0:
-        raise ParameterError(where, f"must be a bandwidth >= 0 [rad/s] (0: off), got {value!r}")
+    if not is_number(value) or not 0 <= value <= MAX_BANDWIDTH:
+        raise ParameterError(
+            where, f"must be a bandwidth in [0, {MAX_BANDWIDTH:g}] [rad/s] (0: off), got {value!r}"
+        )
     return float(value)
 
 

@@ -10,11 +10,7 @@ from typing import TYPE_CHECKING, Any, ClassVar
 import numpy as np
 import pinocchio as pin
 
-from virtualarm_pin.checks import (
-    Check,
-    as_vector,
-    positive,
-)
+from virtualarm_pin.checks import Check, as_vector, is_number, positive
 from virtualarm_pin.exceptions import ParameterError
 from virtualarm_pin.law.site import ArmSite
 from virtualarm_pin.law.tasks import LWA, PointTask
@@ -135,8 +131,14 @@ class RelativeTask(PointTask):
         offset = table.get("offset", "initial")
         if offset == "initial":  # where this arm's point is in the other's frame at the start
             offset = start.actInv(site.start.translation)
-        elif not (isinstance(offset, (list, tuple)) and len(offset) == 3):
-            raise ParameterError(f"{where}.offset", f'must be [x, y, z] [m] or "initial", got {offset!r}')
+        elif not (
+            isinstance(offset, (list, tuple))
+            and len(offset) == 3
+            and all(is_number(x) and np.isfinite(x) for x in offset)
+        ):
+            raise ParameterError(
+                f"{where}.offset", f'must be [x, y, z], 3 finite numbers [m], or "initial", got {offset!r}'
+            )
         size = len(arm.axes)
         weight = positive(
             as_vector(arm.spring_stiffness, size), size, f"{site.place}.stiffness", "stiffness", "N/m"

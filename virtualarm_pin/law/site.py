@@ -70,6 +70,10 @@ def approach_speed(arm: VirtualArm, key: str, place: str, moving: bool) -> float
 
     """
     table = arm.approach or {}
+    if arm.approach is not None and not table:
+        raise ParameterError(
+            f"{place}.approach", f"an empty table does nothing: give {', '.join(APPROACH_KEYS)} or plan"
+        )
     unknown = sorted(set(table) - {*APPROACH_KEYS, "plan"})
     if unknown:
         raise ParameterError(

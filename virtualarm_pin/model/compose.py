@@ -16,7 +16,7 @@ import numpy as np
 import pinocchio as pin
 from lxml import etree
 
-from virtualarm_pin.checks import rotation_of
+from virtualarm_pin.checks import floats, is_numbers, rotation_of
 from virtualarm_pin.exceptions import ParameterError, RobotLoadError
 from virtualarm_pin.model.sources import absolute_meshes, read_source, validate_urdf
 
@@ -57,8 +57,9 @@ class Part:
             raise ParameterError(
                 f"{where}.{unknown[0]}", "unknown key (valid: urdf, prefix, position, orientation)"
             )
-        position = np.asarray(table.get("position", [0.0, 0.0, 0.0]), dtype=float).ravel()
-        if position.shape != (3,) or not np.all(np.isfinite(position)):
+        given = table.get("position", [0.0, 0.0, 0.0])
+        position = floats(given) if is_numbers(given) else None  # (a table, a nested list: no position)
+        if position is None or position.shape != (3,) or not np.all(np.isfinite(position)):
             raise ParameterError(
                 f"{where}.position", f"must be 3 finite numbers [m], got {table.get('position')!r}"
             )
