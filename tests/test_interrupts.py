@@ -7,7 +7,9 @@ import resource
 import signal
 import subprocess
 import sys
+import tempfile
 import time
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -55,8 +57,17 @@ def started(out) -> subprocess.Popen:
     return process
 
 
-@pytest.mark.parametrize(("number", "name"), [(signal.SIGINT, "SIGINT"), (signal.SIGTERM, "SIGTERM")])
+@pytest.mark.parametrize(
+    ("number", "name"),
+    [
+        (signal.SIGINT, "SIGINT"),
+        (signal.SIGTERM, "SIGTERM"),
+        (signal.SIGHUP, "SIGHUP"),
+        (signal.SIGUSR1, "SIGUSR1"),
+    ],
+)
 def test_a_signal_saves_the_partial_run_in_one_line(tmp_path, number, name):
+    """SIGHUP (a closed terminal) killed the run silently, exit 129, nothing saved."""
     out = tmp_path / "run.npz"
     process = started(out)
     process.send_signal(number)
@@ -69,8 +80,11 @@ def test_a_signal_saves_the_partial_run_in_one_line(tmp_path, number, name):
     assert np.all(np.isfinite(partial.q))
 
 
-def test_sigterm_with_spawned_nodes_stops_every_node(tmp_path):
+@pytest.mark.parametrize("number", [signal.SIGTERM, signal.SIGHUP])
+def test_a_signal_with_spawned_nodes_stops_every_node(tmp_path, number):
+    """With --nodes spawn a SIGHUP left the nodes running as orphans, and their socket folder."""
     out = tmp_path / "run.npz"
+    earlier = set(Path(tempfile.gettempdir()).glob("virtualarm-nodes-*"))
     command = [*SIMULATE, "paper:fig5b", "--out", str(out), "--nodes", "spawn", "--quiet"]
     process = subprocess.Popen(
         command, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, preexec_fn=default_signals
@@ -84,12 +98,15 @@ def test_sigterm_with_spawned_nodes_stops_every_node(tmp_path):
 
         wait_for(ten_nodes, 60, "ten nodes")
         into_run(process, nodes)
-        process.send_signal(signal.SIGTERM)
+        folders = set(Path(tempfile.gettempdir()).glob("virtualarm-nodes-*")) - earlier
+        assert len(folders) == 1  # this run's
+        process.send_signal(number)
         process.communicate(timeout=60)
     finally:
         if process.poll() is None:
             process.kill()
-    assert process.returncode == 128 + signal.SIGTERM
+    assert process.returncode == 128 + number
+    assert not any(f.exists() for f in folders)  # the socket folders went with the run
     assert Result.load(out).meta["status"] == "interrupted"
     assert gone(nodes, 10.0), [pid for pid in nodes if os.path.exists(f"/proc/{pid}")]
 
@@ -102,6 +119,52 @@ def into_run(process: subprocess.Popen, nodes: list[str]) -> None:
         120,
         "the nodes to join and the run to go on",
     )
+
+
+def test_a_second_signal_waits_for_the_save(tmp_path, monkeypatch, capsys):
+    """A second Ctrl-C during the save: a 30-line traceback (KeyboardInterrupt in os.fsync), no file."""
+    import virtualarm_pin.io.result as result_module
+
+    calls = []
+    real = result_module.os.fsync
+
+    def fsync_and_a_second_ctrl_c(fd):
+        calls.append(fd)
+        os.kill(os.getpid(), signal.SIGINT)  # arrives while the file is being written
+        time.sleep(0.1)
+        real(fd)
+
+    monkeypatch.setattr(result_module.os, "fsync", fsync_and_a_second_ctrl_c)
+    out = tmp_path / "run.npz"
+    assert main(["simulate", "paper:fig3b", "--out", str(out), "--quiet"]) == 0
+    assert calls and Result.load(out).t[-1] > 0
+    assert "writing" in capsys.readouterr().err  # said, not obeyed
+
+
+def test_an_html_replay_into_a_folder_that_cannot_be_written_is_refused_before_the_run(capsys):
+    start = time.monotonic()
+    assert (
+        main(["simulate", "paper:fig3b", "--out", "/tmp/r.npz", "--html", "/proc/self/r.html", "--quiet"])
+        == 2
+    )
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "--html: cannot write" in err[0]
+    assert time.monotonic() - start < 5  # before, not after, the run
+
+
+def test_a_plot_under_a_file_size_limit_leaves_the_earlier_one_whole(tmp_path):
+    run, png = tmp_path / "run.npz", tmp_path / "run.png"
+    assert main(["simulate", "paper:fig3b", "--out", str(run), "--quiet"]) == 0
+    assert main(["plot", str(run), "--out", str(png)]) == 0
+    before = png.read_bytes()
+
+    def small_files() -> None:
+        resource.setrlimit(resource.RLIMIT_FSIZE, (len(before) // 4, len(before) // 4))
+
+    command = [sys.executable, "-m", "virtualarm_pin.cli", "plot", str(run), "--out", str(png)]
+    done = subprocess.run(command, capture_output=True, text=True, preexec_fn=small_files, timeout=120)
+    assert done.returncode != 0 and "Traceback" not in done.stderr, done.stderr
+    assert png.read_bytes() == before and sorted(p.name for p in tmp_path.iterdir()) == ["run.npz", "run.png"]
 
 
 def test_an_output_that_cannot_be_written_is_refused_before_the_run(capsys):
@@ -242,3 +305,33 @@ def test_running_out_of_memory_is_one_line_and_exit_2(tmp_path, capsys, monkeypa
     assert main(["simulate", "paper:fig3b", "--out", str(tmp_path / "r.npz"), "--quiet"]) == 2
     err = capsys.readouterr().err.strip().splitlines()
     assert len(err) == 1 and "out of memory" in err[0]
+
+
+def test_a_node_ends_in_one_line_on_ctrl_c():
+    """`virtualarm node` on Ctrl-C: a 20-line traceback before."""
+    import zmq
+
+    from virtualarm_pin.net import free_port
+
+    endpoint = f"tcp://127.0.0.1:{free_port()}"
+    router = zmq.Context.instance().socket(zmq.ROUTER)  # a plant that never welcomes: it hears hellos
+    router.setsockopt(zmq.LINGER, 0)
+    router.bind(endpoint)
+    command = [sys.executable, "-m", "virtualarm_pin.cli", "node", "paper:fig3a", "--arm", "end"]
+    process = subprocess.Popen(
+        [*command, "--connect", endpoint, "--insecure"],
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        text=True,
+        preexec_fn=default_signals,
+    )
+    try:
+        assert router.poll(60_000), "no hello"  # the node is up, saying hello
+        process.send_signal(signal.SIGINT)
+        _, stderr = process.communicate(timeout=30)
+    finally:
+        router.close()
+        if process.poll() is None:
+            process.kill()
+    assert process.returncode == 130
+    assert stderr.strip().splitlines() == ["node end: stopped (interrupted)"], stderr

@@ -17,6 +17,7 @@ from pathlib import Path
 from typing import Any
 
 from virtualarm_pin.cli_args import EXIT_USAGE, build_parser
+from virtualarm_pin.ending import patient
 from virtualarm_pin.exceptions import (
     Interrupted,
     ParameterError,
@@ -63,25 +64,22 @@ def _simulate(args: argparse.Namespace) -> int:
     system = scenario.build()
     out = Path(args.out)
     check_writable(out, "--out")
+    if args.html:
+        check_writable(args.html, "--html")  # before the run, not after it
     progress = None if args.quiet else _progress_printer("simulate")
     received: list[int] = []
-
-    def terminate(number: int, _frame: object) -> None:  # SIGTERM ends the run as Ctrl-C does
-        received.append(number)
-        raise KeyboardInterrupt
-
-    signal.signal(signal.SIGTERM, terminate)
+    _terminating(received)
     try:
         result = _run(args, scenario, system, progress)
     except SimulationDiverged as exc:
-        exc.result.save(out, compress=args.compress)  # type: ignore[attr-defined]
+        _save(exc.result, out, args.compress)
         print(f"virtualarm: {exc}; the samples before it are in {out}", file=sys.stderr)
         return 1
     except (Interrupted, KeyboardInterrupt) as exc:  # a KeyboardInterrupt: before the loop began
         number = received[0] if received else signal.SIGINT
         partial = getattr(exc, "result", None)
         if partial is not None:
-            partial.save(out, compress=args.compress)
+            _save(partial, out, args.compress)
         said = (
             f"{exc}; the samples before it are in {out}"
             if partial is not None
@@ -94,12 +92,32 @@ def _simulate(args: argparse.Namespace) -> int:
         if partial is None:
             print(f"virtualarm: {exc}", file=sys.stderr)
             return EXIT_NO_NODES
-        partial.save(out, compress=args.compress)  # type: ignore[attr-defined]
+        _save(partial, out, args.compress)
         print(f"virtualarm: {exc}; the run up to then is in {out}", file=sys.stderr)
         return EXIT_NO_NODES
-    result.save(out, compress=args.compress)
+    _save(result, out, args.compress)
     _report(args, scenario, system, result, out)
     return 0
+
+
+def _terminating(received: list[int]) -> None:
+    """SIGTERM, SIGHUP (a closed terminal), SIGQUIT and SIGUSR1/2 end a run as Ctrl-C does.
+
+    The signal's number is appended to ``received`` (the exit status says which).
+    """
+
+    def terminate(number: int, _frame: object) -> None:
+        received.append(number)
+        raise KeyboardInterrupt
+
+    for ending in (signal.SIGTERM, signal.SIGHUP, signal.SIGQUIT, signal.SIGUSR1, signal.SIGUSR2):
+        signal.signal(ending, terminate)
+
+
+def _save(result: Any, out: Path, compress: bool) -> None:
+    """The result written (beside, then renamed), a signal meanwhile waiting for it."""
+    with patient(lambda: print(f"virtualarm: writing {out}; a moment", file=sys.stderr)):
+        result.save(out, compress=compress)
 
 
 def _report(args: argparse.Namespace, scenario: Scenario, system: Any, result: Result, out: Path) -> None:
@@ -208,15 +226,25 @@ def _sweep(args: argparse.Namespace) -> int:
             sys.stderr.write(f"\r{line}   ")
             sys.stderr.flush()
 
-    rows = run_sweep(
-        sweep,
-        args.out,
-        scheduler=args.scheduler,
-        workers=args.workers,
-        resume=args.resume,
-        report=report,
-        overwrite=args.overwrite,
-    )
+    for ending in (signal.SIGTERM, signal.SIGHUP):  # as a Ctrl-C: the rows done are written
+        signal.signal(ending, lambda *_: (_ for _ in ()).throw(KeyboardInterrupt()))
+    try:
+        rows = run_sweep(
+            sweep,
+            args.out,
+            scheduler=args.scheduler,
+            workers=args.workers,
+            resume=args.resume,
+            report=report,
+            overwrite=args.overwrite,
+        )
+    except KeyboardInterrupt:
+        print(
+            f"\nvirtualarm: sweep interrupted; the runs done are in {Path(args.out) / 'results.parquet'} "
+            "(--resume goes on from them)",
+            file=sys.stderr,
+        )
+        return 130
     if terminal:
         sys.stderr.write("\n")
     ok = [r for r in rows if r["status"] == "ok"]

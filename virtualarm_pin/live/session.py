@@ -7,15 +7,14 @@ the loop sends. Stopping the session stops both and waits for the loop's process
 
 from __future__ import annotations
 
-import contextlib
 import multiprocessing
-import signal
 import threading
 import time
-from collections.abc import Callable, Iterator
+from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
+from virtualarm_pin.ending import patient
 from virtualarm_pin.exceptions import ParameterError
 from virtualarm_pin.live import loop
 from virtualarm_pin.live.page import LivePage, load_viser
@@ -27,24 +26,6 @@ GEOMETRIES = ("visual", "collision")
 START_TIMEOUT = 120.0
 #: How long the loop's process may take to write its recording and end [s].
 STOP_TIMEOUT = 120.0
-#: The signals that end a session (a closed terminal as a Ctrl-C).
-ENDING = (signal.SIGINT, signal.SIGTERM, signal.SIGHUP)
-
-
-@contextlib.contextmanager
-def patient(said: Callable[[], None]) -> Iterator[None]:
-    """While open, the ending signals call ``said`` instead of ending the process (main thread only)."""
-    if threading.current_thread() is not threading.main_thread():
-        yield
-        return
-    before = {number: signal.getsignal(number) for number in ENDING}
-    for number in ENDING:
-        signal.signal(number, lambda *_: said())
-    try:
-        yield
-    finally:
-        for number, handler in before.items():
-            signal.signal(number, handler)
 
 
 def _check_options(record_dir: str | Path, fps: float, geometry: str, plant: str) -> None:

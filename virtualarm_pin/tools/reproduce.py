@@ -28,6 +28,7 @@ from typing import Any
 
 import numpy as np
 
+from virtualarm_pin.io.atomic import write_text
 from virtualarm_pin.io.result import Result
 from virtualarm_pin.scenario import Scenario
 from virtualarm_pin.viz import plots
@@ -199,7 +200,7 @@ def reproduce(
     plots.save(plots.fig4({k: results[k] for k in ("fig3a", "fig3b", "fig3c")}), out / "fig4.png")
     all_checks += [asdict(c) for c in fig4_checks(results)]
     summary = {"runs": runs, "checks": all_checks}
-    (out / "summary.json").write_text(json.dumps(summary, indent=2))
+    write_text(out / "summary.json", json.dumps(summary, indent=2))
     return summary
 
 

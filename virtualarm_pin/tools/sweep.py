@@ -29,6 +29,7 @@ from typing import Any
 
 import numpy as np
 
+from virtualarm_pin.ending import patient
 from virtualarm_pin.exceptions import ParameterError, ScenarioError, VirtualArmError
 from virtualarm_pin.law.subsystem import REPORTS
 from virtualarm_pin.scenario import Scenario, tomllib
@@ -325,11 +326,12 @@ def run_sweep(
         try:
             _gather(client, sweep, params, todo, rows, path, exit_runs, report)
         finally:
-            if rows:
-                write_results(rows, path)
-            client.close()
-            if cluster is not None:
-                cluster.close()
+            with patient(lambda: None):  # a second Ctrl-C waits for the rows and the cluster
+                if rows:
+                    write_results(rows, path)
+                client.close()
+                if cluster is not None:
+                    cluster.close()
     return sorted(rows, key=lambda r: r["run"])
 
 

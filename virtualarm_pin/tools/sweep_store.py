@@ -14,6 +14,7 @@ from pathlib import Path
 from typing import Any
 
 from virtualarm_pin.exceptions import ParameterError
+from virtualarm_pin.io.atomic import replacing, write_text
 
 RESULTS = "results.parquet"
 MARKER = "sweep.json"
@@ -48,9 +49,8 @@ def write_results(rows: list[dict[str, Any]], path: Path) -> None:
     import pandas as pd
 
     frame = pd.DataFrame(sorted(rows, key=lambda r: r["run"]))
-    temporary = path.with_suffix(".tmp")
-    frame.to_parquet(temporary, index=False)
-    temporary.replace(path)
+    with replacing(path) as part:
+        frame.to_parquet(part, index=False)
 
 
 def open_folder(
@@ -77,7 +77,7 @@ def open_folder(
         for name in (RESULTS, MARKER):
             (out / name).unlink(missing_ok=True)
     out.mkdir(parents=True, exist_ok=True)
-    (out / MARKER).write_text(json.dumps({"fingerprint": stamp, "runs": len(params)}) + "\n")
+    write_text(out / MARKER, json.dumps({"fingerprint": stamp, "runs": len(params)}) + "\n")
     return rows
 
 

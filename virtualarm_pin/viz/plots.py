@@ -28,6 +28,7 @@ import pinocchio as pin
 from matplotlib.axes import Axes
 from matplotlib.figure import Figure
 
+from virtualarm_pin.io.atomic import replacing, write_text
 from virtualarm_pin.io.result import Result
 from virtualarm_pin.model.frames import frame_named
 from virtualarm_pin.model.robot import Robot
@@ -159,8 +160,8 @@ def energy_histories(axes: Sequence[Axes], result: Result, title: str = "") -> N
 def save(fig: Figure, path: str | Path) -> Path:
     """Write a figure as PNG and close it."""
     path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fig.savefig(path, dpi=DPI)
+    with replacing(path) as part:
+        fig.savefig(part, dpi=DPI, format="png")
     plt.close(fig)
     return path
 
@@ -284,10 +285,10 @@ def plot_result(result: Result, robot: Robot, path: str | Path, title: str = "")
     plt.close(fig)
     image = base64.b64encode(buffer.getvalue()).decode()
     lines = html.escape("\n".join(result.summary().lines()))
-    path.parent.mkdir(parents=True, exist_ok=True)
-    path.write_text(
+    write_text(
+        path,
         f"<!doctype html><meta charset='utf-8'><title>{html.escape(title or path.stem)}</title>"
         f"<h3>{html.escape(title or path.stem)}</h3><img src='data:image/png;base64,{image}' "
-        f"style='max-width:100%'><pre>{lines}</pre>"
+        f"style='max-width:100%'><pre>{lines}</pre>",
     )
     return path

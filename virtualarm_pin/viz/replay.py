@@ -28,6 +28,7 @@ import numpy as np
 import pinocchio as pin
 
 from virtualarm_pin.exceptions import VirtualArmError
+from virtualarm_pin.io.atomic import write_text
 from virtualarm_pin.io.result import Result
 from virtualarm_pin.law.subsystem import REPORTS
 from virtualarm_pin.model.frames import frame_named
@@ -294,7 +295,7 @@ def export_html(result: Result, path: str | Path) -> Path:
     with MeshcatServer() as server:
         vis = _connect(server.zmq_url)
         build_scene(vis, result)
-        path.write_text(vis.static_html().replace("</body>", f"{OPEN_CONTROLS}</body>", 1))
+        write_text(path, vis.static_html().replace("</body>", f"{OPEN_CONTROLS}</body>", 1))
     return path
 
 
