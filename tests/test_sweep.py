@@ -271,3 +271,54 @@ def test_a_tree_scenario_sweeps_unchanged_with_its_self_pairs(tmp_path):
     for row in rows:
         assert np.array_equal(row["final_q"], expected[row["run"]])
         assert 0 < row["self_clearance_min"] < np.inf
+
+
+def test_a_resume_after_the_robots_file_changed_is_refused(tmp_path, capsys):
+    """A link of the URDF the base names edited 0.5 -> 0.9 m: the resume mixed rows of two robots."""
+    from virtualarm_pin.model.planar import planar_urdf
+
+    urdf = tmp_path / "arm.urdf"
+    urdf.write_text(planar_urdf("arm", lengths=[0.5, 0.4], masses=[1.0, 0.8]))
+    base = tmp_path / "base.toml"
+    base.write_text(
+        '[robot]\nurdf = "arm.urdf"\n[[arms]]\nname = "end"\nat = "tip"\ntarget = [0.3, 0.5, 0.0]\n'
+        'axes = "xy"\nstiffness = 50.0\ndamping = 5.0\n[sim]\nduration = 0.1\n'
+    )
+    path, out = tmp_path / "s.toml", tmp_path / "out"
+    path.write_text(f'base = "{base}"\n[grid]\n"arms.0.stiffness" = [50.0, 60.0]\n')
+    assert main(["sweep", str(path), "--out", str(out), "--workers", "1"]) == 0
+    before = (out / RESULTS).read_bytes()
+    urdf.write_text(planar_urdf("arm", lengths=[0.9, 0.4], masses=[1.0, 0.8]))
+    capsys.readouterr()
+    assert main(["sweep", str(path), "--out", str(out), "--workers", "1", "--resume"]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "the sweep changed since" in err[0]
+    (out / "sweep.json").unlink()  # the check skipped before
+    assert main(["sweep", str(path), "--out", str(out), "--workers", "1", "--resume"]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "has runs but no sweep.json" in err[0]
+    assert (out / RESULTS).read_bytes() == before
+
+
+@pytest.mark.parametrize(
+    ("damage", "message"),
+    [
+        (lambda f: f.drop(columns=["run"]), "has no run number"),
+        (lambda f: f.drop(columns=["status"]), "has no status"),
+        (lambda f: f.assign(status=1.5), "has no status"),
+        (lambda f: f.assign(params="{not json"), "keeps no parameters as JSON"),
+        (lambda f: f.assign(run=f["run"].astype(float)), "has no run number"),
+        (lambda f: pd.concat([f, f]), "repeats run 0"),
+    ],
+    ids=["no-run", "no-status", "status-type", "params", "run-type", "duplicates"],
+)
+def test_a_results_file_that_is_no_sweeps_is_one_line(tmp_path, capsys, damage, message):
+    """Tracebacks in 7 of 16 damaged variants; duplicated rows gave exit 0 and "24 ok" for 12 runs."""
+    path, out = tmp_path / "s.toml", tmp_path / "out"
+    path.write_text(SMALL.format(seed=1))
+    assert main(["sweep", str(path), "--out", str(out), "--workers", "1"]) == 0
+    damage(pd.read_parquet(out / RESULTS)).to_parquet(out / RESULTS, index=False)
+    capsys.readouterr()
+    assert main(["sweep", str(path), "--out", str(out), "--workers", "1", "--resume"]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "is no sweep's results" in err[0] and message in err[0], err

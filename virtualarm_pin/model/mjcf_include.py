@@ -50,6 +50,18 @@ INCLUDED_ROOTS = ("mujoco", "mujocoinclude")
 WORLD_BODY = "virtualarm_world"
 
 
+def included_files(file: Path) -> list[Path]:
+    """``file`` and every file it includes, nested (resolved paths; what its robot is read from)."""
+    found = [file.resolve()]
+    for include in parse_xml(file.read_bytes(), str(file), kind="MJCF", root_tag=INCLUDED_ROOTS).iter(
+        "include"
+    ):
+        path = (file.parent / include.get("file", "")).resolve()
+        if path.is_file() and path not in found:
+            found += [p for p in included_files(path) if p not in found]
+    return found
+
+
 def _inline(root: etree._Element, folder: Path, seen: tuple[Path, ...], name: str) -> bool:
     """Replace every ``<include>`` under ``root`` by its file's children; whether any was there."""
     found = False

@@ -33,7 +33,7 @@ from virtualarm_pin.ending import patient
 from virtualarm_pin.exceptions import ParameterError, ScenarioError, VirtualArmError
 from virtualarm_pin.law.subsystem import REPORTS
 from virtualarm_pin.scenario import Scenario, tomllib
-from virtualarm_pin.tools.sweep_store import RESULTS, fingerprint, open_folder, write_results
+from virtualarm_pin.tools.sweep_store import RESULTS, fingerprint, open_folder, robot_files, write_results
 
 REACHED = 0.01  # [m]: "reached" means within 1 cm
 
@@ -141,9 +141,9 @@ class Sweep:
         return sweep
 
     def fingerprint(self) -> str:
-        """A hash of what makes its runs: the base scenario, the grid, the draws and their seed."""
+        """A hash of what makes its runs: the base and its robot's files, the grid, the draws, their seed."""
         spec = {"base": self.base.data, "grid": self.grid, "random": self.random, "count": self.count}
-        return fingerprint(spec | {"seed": self.seed})
+        return fingerprint(spec | {"seed": self.seed, "files": robot_files(self._robot())})
 
     def variants(self) -> list[tuple[int, dict[str, Any]]]:
         """(run, overrides) of every run: each random draw with each grid point."""

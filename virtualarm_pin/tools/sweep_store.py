@@ -1,8 +1,12 @@
 """A sweep's folder: its rows (``results.parquet``) and what they were run from (``sweep.json``).
 
 Every row keeps the parameters it ran with (``params``, JSON), and ``sweep.json`` the sweep's
-fingerprint (a hash of its base scenario and of what it varies). A resume is refused where the
-sweep changed since, naming the first difference; a folder that holds anything is refused without
+fingerprint (a hash of its base scenario, of what it varies, and of the files its robot is read
+from: the URDF or MJCF and its includes, the SRDF, every mesh; :func:`robot_files`). A resume is
+refused where the sweep changed since, naming the first difference (before, a URDF edited from
+0.5 to 0.9 m resumed and mixed rows of two robots), where rows are there without ``sweep.json``,
+and where the results file is not the one a sweep writes (columns ``run``, ``status`` and
+``params`` of their types, each run once); a folder that holds anything is refused without
 ``--resume`` or ``--overwrite``; a damaged results file is one line.
 """
 
@@ -12,6 +16,8 @@ import hashlib
 import json
 from pathlib import Path
 from typing import Any
+
+import numpy as np
 
 from virtualarm_pin.exceptions import ParameterError
 from virtualarm_pin.io.atomic import replacing, write_text
@@ -25,11 +31,32 @@ def fingerprint(description: dict[str, Any]) -> str:
     return hashlib.sha256(json.dumps(description, sort_keys=True, default=str).encode()).hexdigest()
 
 
+def robot_files(robot: Any) -> dict[str, str]:
+    """What a robot was read from, each file by its path and content hash (SHA-256).
+
+    The URDF (by its text, which a robot keeps) or the MJCF file and the files it includes, the
+    SRDF, and every mesh of its visual and collision geometry that is a file.
+    """
+    from virtualarm_pin.model.mjcf_include import included_files
+
+    files: dict[str, str] = {"urdf_text": hashlib.sha256(robot.urdf_text.encode()).hexdigest()}
+    paths = [*included_files(Path(robot.mjcf_path))] if robot.mjcf_path else []
+    paths += [Path(robot.srdf)] if robot.srdf else []
+    for model in (robot.visual_model, robot.collision_model):
+        paths += [
+            Path(g.meshPath) for g in model.geometryObjects if g.meshPath and Path(g.meshPath).is_file()
+        ]
+    for path in sorted(set(paths)):
+        files[str(path)] = hashlib.sha256(path.read_bytes()).hexdigest()
+    return files
+
+
 def read_results(out_dir: str | Path) -> list[dict[str, Any]]:
-    """Rows already in ``DIR/results.parquet`` (none when absent).
+    """Rows already in ``DIR/results.parquet`` (none when absent), checked against what a sweep writes.
 
     Raises:
-        ParameterError: the file is there but cannot be read (damaged, not a parquet file).
+        ParameterError: the file is there but cannot be read (damaged, not a parquet file), or is
+            not a sweep's (a column missing or of another type, a run twice).
 
     """
     path = Path(out_dir) / RESULTS
@@ -38,10 +65,34 @@ def read_results(out_dir: str | Path) -> list[dict[str, Any]]:
     import pandas as pd
 
     try:
-        return pd.read_parquet(path).to_dict("records")
+        rows = pd.read_parquet(path).to_dict("records")
     except Exception as exc:  # pyarrow's errors have no common base worth naming
         reason = str(exc).strip().splitlines()[0] if str(exc).strip() else type(exc).__name__
         raise ParameterError("--out", f"{path} is damaged: {reason}") from None
+    seen: set[int] = set()
+    for k, row in enumerate(rows):
+        why = _not_a_row(row, seen)
+        if why is not None:
+            raise ParameterError("--resume", f"{path} is no sweep's results: row {k} {why}: --overwrite")
+    return rows
+
+
+def _not_a_row(row: dict[str, Any], seen: set[int]) -> str | None:
+    """Why a row is not one a sweep writes (``seen``: the runs before it, this one added); None if it is."""
+    run, status, params = row.get("run"), row.get("status"), row.get("params")
+    if isinstance(run, bool) or not isinstance(run, (int, np.integer)) or run < 0:
+        return f"has no run number (run = {run!r})"
+    if int(run) in seen:
+        return f"repeats run {run}"
+    seen.add(int(run))
+    if not isinstance(status, str):
+        return f"has no status (status = {status!r})"
+    try:
+        if not isinstance(params, str) or not isinstance(json.loads(params), dict):
+            raise ValueError
+    except ValueError:
+        return f"keeps no parameters as JSON (params = {params!r})"
+    return None
 
 
 def write_results(rows: list[dict[str, Any]], path: Path) -> None:
@@ -105,6 +156,10 @@ def _check_unchanged(
                     f"is now {now.get(key)!r}",
                 )
     marker = out / MARKER
+    if rows and not marker.is_file():
+        raise ParameterError(
+            "--resume", f"{out} has runs but no {MARKER}: what they were run from is unknown: --overwrite"
+        )
     if rows and marker.is_file():
         try:
             recorded = json.loads(marker.read_text()).get("fingerprint")
