@@ -302,3 +302,25 @@ def test_the_newest_keys_are_checked_in_one_line(change, message):
     change(data)
     with pytest.raises(ParameterError, match=re.escape(message)):
         Scenario.from_dict(data).build()
+
+
+def test_a_summary_claims_no_arrival_the_run_did_not_reach():
+    """A 3 s run whose approach arrives at 13.58 s was "certified from t = 13.58 s on", and its
+    final error (to the moving reference) read as if the hand were at its goal."""
+    data = {
+        "robot": {"urdf": "planar3"},
+        "initial": {"q": [0.3, 0.4, 0.2]},
+        "arms": [
+            {"name": "end", "at": "tip", "target": [1.0, 1.5, 0.0], "axes": "xy", "bandwidth": 10.0,
+             "approach": {"speed": 0.05}},
+        ],
+        "passivity": {"tank": False},
+        "sim": {"duration": 1.0},
+    }  # fmt: skip
+    result = Scenario.from_dict(data).run()
+    arrival = result.meta["approaches"]["end"]["arrival_s"]
+    assert arrival > 1.0 and "certified_from_s" not in result.meta
+    assert any("after the run's end" in why for why in result.meta["not_certified_because"])
+    (line,) = [x for x in result.summary().lines() if "final error" in x]
+    gap = np.linalg.norm(result.X[-1, 0, :2] - np.array([1.0, 1.5]))
+    assert f"its approach arrives at t = {arrival:.4g} s, the goal still {gap * 1000:.1f} mm away" in line

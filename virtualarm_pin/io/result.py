@@ -165,6 +165,18 @@ class Result:
         lag = float(meta.get("tank_clock_lag_s", 0.0))
         return float(meta["tank_initial_J"]), float(meta.get("tank_lowest_J", float("nan"))), lag
 
+    def _approaching(self) -> dict[str, tuple[float, float]]:
+        """Each arm whose approach had not arrived at the end: (its arrival [s], its gap to the goal [m])."""
+        out = {}
+        end = float(self.t[-1]) if len(self.t) else 0.0
+        for name, approach in (self.meta.get("approaches") or {}).items():
+            if name in self.arm_names and approach["arrival_s"] > end + 1e-12:
+                i = self.arm_names.index(name)
+                idx = ["xyz".index(a) for a in self.axes[i]]
+                gap = float(np.linalg.norm(self.X[-1, i, idx] - np.asarray(approach["goal"])[idx]))
+                out[name] = (float(approach["arrival_s"]), gap)
+        return out
+
     def _counted(self, key: str) -> tuple[tuple[str, ...], int]:
         """A meta entry ``{"count": n, "named": [...]}`` as (named, count) (none: ((), 0))."""
         entry = self.meta.get(key) or {}
@@ -190,11 +202,14 @@ class Result:
             not_certified_because=tuple(self.meta.get("not_certified_because", ())),
             clamp_rate_work=float(self.meta.get("clamp_rate_work_J", float("nan"))),
             nodes_open=bool(self.meta.get("nodes_open", False)),
+            approaching=self._approaching(),
             node_faults=self._counted("node_faults"),
             node_refusals=self._counted("node_refusals"),
             certified_from=self._certified_from(),
             tracking_rotation=self.tracking_rotation(),
             wall_s=float(self.meta.get("wall_s", 0.0)),
+            status=str(self.meta.get("status", "ok")),
+            t_end=float(self.t[-1]) if len(self.t) else 0.0,
             backend=str(self.meta.get("backend", "")),
             backend_reason=str(self.meta.get("backend_reason", "")),
             plant=str(self.meta.get("plant", "pinocchio")),

@@ -50,6 +50,10 @@ class Summary:
             and how far the moving targets' clock ended behind t [s]; None: no tank.
         out_of_reach: per arm whose target lies beyond its chain's reach, how far [m]
             (:mod:`~virtualarm_pin.law.reach`).
+        approaching: per arm whose approach had not arrived at the end: its arrival [s] and how far
+            its point still was from the goal [m] (its final error is then to the moving reference).
+        status: how the run ended ("ok", "diverged", "stopped", "interrupted"); t_end: its last
+            recorded sample [s].
 
     """
 
@@ -79,6 +83,9 @@ class Summary:
     H_constant_end: float = float("nan")
     tank: tuple[float, float, float] | None = None
     out_of_reach: dict[str, float] = field(default_factory=dict)
+    approaching: dict[str, tuple[float, float]] = field(default_factory=dict)
+    status: str = "ok"
+    t_end: float = 0.0
 
     def _certificate_lines(self) -> list[str]:
         """Why H is no certificate of the run, with the reasons as the run found them."""
@@ -110,12 +117,20 @@ class Summary:
     def _arm_lines(self) -> list[str]:
         """Each arm's final error (and why it stays, where its target is out of reach), its tracking."""
         rotation = self.final_rotation_error or (float("nan"),) * len(self.arm_names)
-        out = [
+        ended = f"  (the run {self.status} at t = {self.t_end:.4g} s: what follows is its last sample's)"
+        out = [ended] if self.status != "ok" else []
+        out += [
             f"  {name:<24s} final error {err * 1000:10.3f} mm"
             + (f", {angle:.4f} rad" if angle == angle else "")
             + (
                 f" (its target out of reach by {self.out_of_reach[name]:.3g} m)"
                 if name in self.out_of_reach
+                else ""
+            )
+            + (
+                f" to its moving reference: its approach arrives at t = {self.approaching[name][0]:.4g} s, "
+                f"the goal still {self.approaching[name][1] * 1000:.1f} mm away"
+                if name in self.approaching
                 else ""
             )
             for name, err, angle in zip(self.arm_names, self.final_error, rotation)

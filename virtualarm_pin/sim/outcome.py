@@ -48,7 +48,9 @@ def recorded_result(
     info |= watch.meta() | clamps
     info |= _certificate(system, info)
     info |= _measured(system, config, watch, info["certified"], arrays=arrays)
-    late = _rise_since_arrival(config, arrays, info.get("certified_from_s"))
+    late = _not_arrived(arrays, info.get("certified_from_s")) or _rise_since_arrival(
+        config, arrays, info.get("certified_from_s")
+    )
     if late is not None:  # not certified from the arrival on either
         info.pop("certified_from_s")
         info["not_certified_because"] = [*info["not_certified_because"], late]
@@ -101,6 +103,7 @@ def _run_meta(
         "backend_reason": why_python,
         "wall_s": wall,
         "out_of_reach_m": {name: over for name, (over, _) in system.beyond_reach.items()},
+        "approaches": _approaches(system),
     }
 
 
@@ -294,6 +297,24 @@ def _rise_since_arrival(config: SimConfig, arrays: dict[str, np.ndarray], when: 
     if not rise > RISE_TOLERANCE * config.record_every:
         return None
     return f"H rose {rise:.3g} x H in one sample after the approach arrived (t = {when:.4g} s)"
+
+
+def _approaches(system: VirtualArmSystem) -> dict[str, dict[str, Any]]:
+    """Each arm whose target is reached by an approach: when it arrives [s] and its goal [m]."""
+    out = {}
+    for arm in system.resolved:
+        task: Any = arm.task_for("position")
+        if task is not None and getattr(task, "arrival", None) is not None:
+            out[arm.name] = {"arrival_s": float(task.arrival), "goal": np.asarray(task.target).tolist()}
+    return out
+
+
+def _not_arrived(arrays: dict[str, np.ndarray], when: float | None) -> str | None:
+    """Why an approach's arrival at ``when`` [s] certifies nothing: the run ended before it; else None."""
+    end = float(arrays["t"][-1]) if len(arrays["t"]) else 0.0
+    if when is None or when <= end + 1e-12:
+        return None
+    return f"the approach arrives at t = {when:.4g} s, after the run's end (t = {end:.4g} s)"
 
 
 def _result(system: VirtualArmSystem, arrays: dict[str, np.ndarray], info: dict[str, Any]) -> Result:

@@ -404,8 +404,13 @@ def _diverged(system: VirtualArmSystem, config: SimConfig, step: int, result: Re
         if not start.ok:
             check, where = start, "the start posture"
     head = f"the run diverged at t = {step * config.dt:.6g} s (step {step}): non-finite state; "
-    if not check.ok:
+    if not check.ok and check.safe_dt > 0 and np.isfinite(check.safe_dt):
         return head + f"at {where} {check.describe()}: use dt <= {check.safe_dt:.3g} s"
+    if not check.ok:  # no step holds it (the state, or a gain, out of any scale): no dt to advise
+        return (
+            head
+            + f"at {where} {check.describe()}: no step holds it (a target, a gain or a mass out of scale?)"
+        )
     return head + _not_the_step(system, config, check.safe_dt, result)
 
 
