@@ -247,3 +247,17 @@ def test_a_key_holder_that_joins_first_and_lies_is_dropped_and_the_real_node_ser
     back = np.flatnonzero(result.alive[:, 0])
     assert back.size > 0 and result.alive[back[0] :, 0].all() and back[0] < len(result.t) - 100
     assert result.meta["node_faults"]["count"] >= 1 and result.meta["certified"] is False
+
+
+def test_a_damaged_secret_key_is_one_line(tmp_path):
+    """A truncated secret key gave a traceback; one that lost its secret line went on silently."""
+    keys = tmp_path / "keys"
+    write_keys(keys, ["end"])
+    node_secret = keys / "nodes" / "end.key_secret"
+    node_secret.write_text(node_secret.read_text()[:40])
+    with pytest.raises(Exception, match=r"end\.key_secret is not a key file"):
+        load_keys(keys, "node", arm="end")
+    plant_secret = keys / "plant.key_secret"
+    plant_secret.write_text(plant_secret.read_text().replace("secret-key", "secret-kex"))
+    with pytest.raises(Exception, match=r"plant\.key_secret holds no secret key"):
+        load_keys(keys, "plant")

@@ -158,9 +158,14 @@ def load_keys(folder: str | Path, role: str, arm: str | None = None) -> KeySet:
         if secret and path.stat().st_mode & 0o077:
             raise ParameterError("--keys", f"{path} can be read by others: chmod 600 it")
         try:
-            return zmq.auth.load_certificate(path)
+            public, private = zmq.auth.load_certificate(path)
         except (OSError, ValueError) as exc:
             raise ParameterError("--keys", f"{path} is not a key file: {exc}") from None
+        if secret and private is None:
+            raise ParameterError(
+                "--keys", f"{path} holds no secret key (damaged?): virtualarm keys writes a new set"
+            )
+        return public, private
 
     if role == PLANT:
         public, secret = read(root / f"{PLANT}.key_secret", True)

@@ -241,8 +241,13 @@ class ZmqNodeLink:
         self.broadcasts.setsockopt(zmq.SUBSCRIBE, b"")
 
     def send(self, *frames: bytes) -> None:
-        """To the plant."""
-        self.socket.send_multipart(list(frames))
+        """To the plant; dropped where its queue is full (a cut request path must not hold the node)."""
+        import zmq
+
+        try:
+            self.socket.send_multipart(list(frames), flags=zmq.NOBLOCK)
+        except zmq.Again:
+            pass  # the plant misses this answer's deadline, and the node still hears whether it is there
 
     def receive(self) -> list[bytes]:
         """A message sent to this node alone (the welcome)."""
