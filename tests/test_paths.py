@@ -299,7 +299,7 @@ def approaching(backend: str = "native", **approach) -> Scenario:
         {
             "robot": {"urdf": "erd:panda", "tip": "panda_hand"},
             "initial": {"q": [0.0, -0.3, 0.0, -2.0, 0.0, 1.8, 0.8]},
-            "arms": [arm | {"approach": approach}],
+            "arms": [arm | ({"approach": approach} if approach else {})],  # an empty one is refused
             "sim": {"duration": 4.0, "backend": backend},
         }
     )
@@ -326,9 +326,7 @@ def test_an_approach_moves_the_target_at_its_peak_speed_and_certifies_from_its_a
     arrival = 1.875 * np.linalg.norm(goal - start) / 0.5
     assert compiled.meta["certified_from_s"] == pytest.approx(arrival)
     assert np.allclose(goal, [0.4, 0.3, 0.5]) and compiled.final_errors()[0] < 1e-4
-    jumped = Scenario.from_dict(
-        {**approaching().data, "arms": [approaching().data["arms"][0] | {"approach": {}}]}
-    ).run()
+    jumped = approaching().run()  # the same target, without an approach
     assert np.abs(compiled.tau).max() < 0.25 * np.abs(jumped.tau).max()  # no step of the target, no kick
     lines = "\n".join(compiled.summary().lines())
     assert f"H certifies the run from t = {arrival:.4g} s on, once the approach arrived" in lines

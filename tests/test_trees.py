@@ -312,7 +312,7 @@ def test_the_compiled_loop_runs_a_relative_task_as_the_python_loop():
         ({"relative_to": "left"}, "arms[1].target.relative_to: must name another arm (right), got 'left'"),
         (
             {"relative_to": "right", "offset": [1, 2]},
-            'arms[1].target.offset: must be [x, y, z] [m] or "initial"',
+            'arms[1].target.offset: must be [x, y, z], 3 finite numbers [m], or "initial"',
         ),
         ({"relative_to": "right", "ofset": [0, 0, 0]}, "arms[1].target: unknown key 'ofset'"),
     ],

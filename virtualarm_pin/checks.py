@@ -108,7 +108,8 @@ def is_target(value: Any) -> bool:
 
 def rotation_of(quaternion: Sequence[float], where: str) -> np.ndarray:
     """The rotation matrix of a unit quaternion (x, y, z, w); ParameterError unless it is one."""
-    values = floats(quaternion) if is_numbers(quaternion) else None  # (a string, a table: none)
+    values = floats(quaternion)  # (a string, a table: none)
+    values = None if values is None or values.dtype.kind not in "fiu" else values.ravel()
     if values is None or values.shape != (4,) or not np.all(np.isfinite(values)):
         raise ParameterError(
             where, f"must be a quaternion of 4 finite numbers [x, y, z, w], got {quaternion!r}"
