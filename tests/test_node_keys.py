@@ -261,3 +261,42 @@ def test_a_damaged_secret_key_is_one_line(tmp_path):
     plant_secret.write_text(plant_secret.read_text().replace("secret-key", "secret-kex"))
     with pytest.raises(Exception, match=r"plant\.key_secret holds no secret key"):
         load_keys(keys, "plant")
+
+
+class Flood(Rogue):
+    """Keyless connection attempts at the plant's port, each handshake held 5 ms, until told to stop."""
+
+    def run(self) -> None:
+        context = zmq.Context()
+        public, secret = zmq.curve_keypair()
+        server = self.curve[2] if self.curve else zmq.curve_keypair()[0]
+        try:
+            for _ in range(20_000):  # bounded: at most some 100 s
+                if self.done.is_set():
+                    return
+                socket = context.socket(zmq.DEALER)
+                socket.setsockopt(zmq.LINGER, 0)
+                socket.curve_publickey, socket.curve_secretkey, socket.curve_serverkey = (
+                    public,
+                    secret,
+                    server,
+                )
+                socket.connect(self.endpoint)
+                self.done.wait(0.005)
+                socket.close()
+                self.heard.append([])
+        finally:
+            context.term()
+
+
+def test_a_flood_of_keyless_connections_does_not_stop_the_run(tmp_path):
+    """~620 keyless attempts a second ended a run ("no subsystem answered step 104", 3 of 3)."""
+    keys = tmp_path / "keys"
+    write_keys(keys, ["elbow", "end"])
+    plant_public = load_keys(keys, "node", arm="end").plant_public
+    floods = [Flood("", "x", curve=(b"", b"", plant_public)) for _ in range(2)] + [
+        Flood("", "y") for _ in range(2)
+    ]
+    result, local = run_with(tmp_path, floods, early=False, keys=keys)
+    assert sum(len(f.heard) for f in floods) > 100  # the flood ran while the run did
+    assert result.alive.all() and np.max(np.abs(result.q - local.q)) <= 1e-12
