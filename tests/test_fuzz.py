@@ -101,10 +101,11 @@ def FUZZ(max_examples: int):
 
 
 @st.composite
-def mutated(draw):
-    data = copy.deepcopy(BASE)
-    for _ in range(draw(st.integers(1, 3))):
-        path = draw(st.sampled_from(PATHS))
+def mutated(draw, base=BASE, paths_of=PATHS, most: int = 3):
+    """``base`` with 1 to ``most`` of its values deleted or replaced by a bad one (or an arm twice)."""
+    data = copy.deepcopy(base)
+    for _ in range(draw(st.integers(1, most))):
+        path = draw(st.sampled_from(paths_of))
         node = data
         try:
             for key in path[:-1]:
@@ -155,6 +156,11 @@ def toml_of(data) -> str:
 @FUZZ(max_examples=300)
 @given(mutated())
 def test_a_broken_scenario_ends_in_one_line_or_a_valid_run(tmp_path_factory, capsys, data):
+    one_line_or_a_run(tmp_path_factory, capsys, data)
+
+
+def one_line_or_a_run(tmp_path_factory, capsys, data) -> None:
+    """``virtualarm simulate`` on the scenario ``data``: exit 2 and one line, or a run (the module's text)."""
     folder = tmp_path_factory.mktemp("fuzz")
     path, out = folder / "s.toml", folder / "r.npz"
     path.write_text(toml_of(data))
@@ -200,24 +206,6 @@ NEWEST = {
 NEWEST_PATHS = list(paths(NEWEST))
 
 
-@st.composite
-def mutated_newest(draw):
-    data = copy.deepcopy(NEWEST)
-    for _ in range(draw(st.integers(1, 2))):
-        path = draw(st.sampled_from(NEWEST_PATHS))
-        node = data
-        try:
-            for key in path[:-1]:
-                node = node[key]
-            if draw(st.booleans()):
-                del node[path[-1]]
-            else:
-                node[path[-1]] = draw(BAD_VALUES)
-        except (KeyError, IndexError, TypeError):
-            pass
-    return data
-
-
 def test_the_newest_keys_base_runs(tmp_path, capsys):
     path = tmp_path / "s.toml"
     path.write_text(toml_of(NEWEST))
@@ -227,21 +215,11 @@ def test_the_newest_keys_base_runs(tmp_path, capsys):
 
 
 @FUZZ(max_examples=150)
-@given(mutated_newest())
+@given(mutated(NEWEST, NEWEST_PATHS, 2))
 def test_the_newest_keys_broken_end_in_one_line_or_a_valid_run(tmp_path_factory, capsys, data):
-    folder = tmp_path_factory.mktemp("fuzz")
-    path, out = folder / "s.toml", folder / "r.npz"
-    path.write_text(toml_of(data))
-    code = main(["simulate", str(path), "--out", str(out), "--quiet"])
-    err = capsys.readouterr().err.strip().splitlines()
-    errors = [line for line in err if not line.startswith("virtualarm: warning:")]
-    assert "Traceback" not in "\n".join(err)
-    if code == 2:
-        assert len(errors) == 1 and errors[0].startswith("virtualarm: error: "), (json.dumps(data), err)
-    elif code == 1:
-        assert len(errors) == 1 and "diverged" in errors[0], err
-    else:
-        assert code == 0, (code, err)
+    test_a_broken_scenario_ends_in_one_line_or_a_valid_run.hypothesis.inner_test(
+        tmp_path_factory, capsys, data
+    )
 
 
 URDF = planar_urdf("fuzz", lengths=[0.5, 0.4], masses=[1.0, 0.8])
