@@ -486,3 +486,36 @@ def test_the_node_options_are_checked_in_one_line(tmp_path, capsys, option, mess
     assert main([*command, *option]) == 2
     err = [line for line in capsys.readouterr().err.strip().splitlines() if "warning" not in line]
     assert len(err) == 1 and message in err[0], err
+
+
+def test_a_node_whose_answers_cannot_leave_still_ends_when_its_plant_is_gone(tmp_path):
+    """Its request path cut (the plant's ROUTER gone) while the broadcasts still came, a node was
+    still running 75 s after its plant ended: its sends blocked once their queue was full."""
+    from virtualarm_pin.distributed.node import PLANT_SILENCE
+
+    s = scenario(tmp_path, duration=1.0)
+    endpoint = f"tcp://127.0.0.1:{free_port()}"
+    context = zmq.Context.instance()
+    router, pub = context.socket(zmq.ROUTER), context.socket(zmq.PUB)
+    for socket in (router, pub):
+        socket.setsockopt(zmq.LINGER, 0)
+    router.bind(endpoint)
+    pub.bind("tcp://127.0.0.1:*")
+    processes = spawn_nodes(str(s.source), ["end"], endpoint, insecure=True)
+    try:
+        assert router.poll(60_000)
+        peer, _ = router.recv_multipart()[:2]
+        router.send_multipart([peer, WELCOME, b"session!", pub.getsockopt(zmq.LAST_ENDPOINT)])
+        while not router.poll(10):
+            pub.send(SYNC + b"session!")
+        router.recv_multipart()  # ready
+        router.close()  # the request path cut: the node's answers go nowhere
+        q, v, shares = s.build().q0.tobytes(), np.zeros(3).tobytes(), np.array([0.5, 0.5]).tobytes()
+        for step in range(3000):  # more answers than a DEALER queues (1000)
+            pub.send(ASK.pack(b"session!", step, 0, 1.0, 1.0) + shares + q + v)
+            time.sleep(0.001)
+        ended = processes["end"].wait(timeout=PLANT_SILENCE + 30)  # the plant's silence, then the end
+        assert ended == 0
+    finally:
+        stop_processes(processes)
+        pub.close()
