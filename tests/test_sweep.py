@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import shutil
+import signal
 import subprocess
 
 import numpy as np
@@ -322,3 +323,34 @@ def test_a_results_file_that_is_no_sweeps_is_one_line(tmp_path, capsys, damage, 
     assert main(["sweep", str(path), "--out", str(out), "--workers", "1", "--resume"]) == 2
     err = capsys.readouterr().err.strip().splitlines()
     assert len(err) == 1 and "is no sweep's results" in err[0] and message in err[0], err
+
+
+@pytest.mark.parametrize("number", [signal.SIGINT, signal.SIGTERM])
+def test_a_sweep_ends_in_one_line_on_a_signal(tmp_path, number):
+    """Ctrl-C: a 20-line traceback; SIGTERM: a leaked-semaphore warning. Now one line, the rows kept."""
+    import sys
+    import time
+
+    path, out = tmp_path / "s.toml", tmp_path / "out"
+    path.write_text(GRID.replace("[0.3, 0.6]", "[30.0, 60.0]"))  # some 10 s of runs: a signal mid-way
+    process = subprocess.Popen(
+        [sys.executable, "-m", "virtualarm_pin.cli", "sweep", str(path), "--out", str(out), "--workers", "1"],
+        stdout=subprocess.DEVNULL,
+        stderr=subprocess.PIPE,
+        text=True,
+        preexec_fn=lambda: [signal.signal(s, signal.SIG_DFL) for s in (signal.SIGINT, signal.SIGTERM)],
+    )
+    try:
+        deadline = time.monotonic() + 120
+        while not (out / "results.parquet").exists() and time.monotonic() < deadline:  # runs are done
+            time.sleep(0.2)
+        process.send_signal(number)
+        _, stderr = process.communicate(timeout=120)
+    finally:
+        if process.poll() is None:
+            process.kill()
+    assert process.returncode == 130, stderr
+    lines = [line for line in stderr.strip().splitlines() if line.strip()]
+    assert "Traceback" not in stderr and "leaked" not in stderr, stderr
+    assert lines[-1].startswith("virtualarm: sweep interrupted; the runs done are in"), stderr
+    assert 0 < len(read_results(out)) < 12
