@@ -72,3 +72,18 @@ def test_the_bundled_scenarios_pass_their_check():
         scenario = Scenario.load(f"paper:{name}")
         config = scenario.sim
         assert check_step(scenario.build(), config.dt, integrator=config.integrator).ok, name
+
+
+def test_a_divergence_no_step_holds_advises_no_dt(monkeypatch):
+    """A diverged run whose last state no step holds was told "use dt <= 0 s"."""
+    from types import SimpleNamespace
+
+    import virtualarm_pin.sim.simulation as simulation
+
+    scenario = Scenario.load("paper:fig3a")
+    scenario.data["sim"]["duration"] = 0.01
+    result, system = scenario.run(), scenario.build()
+    hopeless = SimpleNamespace(ok=False, safe_dt=0.0, describe=lambda: "springs dt*omega = inf")
+    monkeypatch.setattr(simulation, "check_step", lambda *a, **k: hopeless)
+    said = simulation._diverged(system, scenario.sim, 5, result)
+    assert "dt <=" not in said and "no step holds it" in said, said
