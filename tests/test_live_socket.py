@@ -158,3 +158,33 @@ def test_the_outbox_never_waits_for_a_reader():
     kinds = [m[0] for m in received]
     assert kinds.count("recorded") == 1 and kinds.count("state") < 100
     assert [m[1]["t"] for m in received if m[0] == "state"][-1] == 19999  # the newest is drawn
+
+
+def test_the_handles_are_labelled_on_top_and_a_ball_only_moves(tmp_path):
+    """The ball's handle showed rotation rings (its first drag only turned it) and no handle had a name."""
+    data = Scenario.load("paper:fig3a").data
+    data["obstacles"] = [{"name": "ball", "shape": "sphere", "radius": 0.1, "position": [1.5, 1.5, 0.0]}]
+    data["avoidance"] = {"distance": 0.1}
+    path = tmp_path / "ball.toml"
+    path.write_text(Scenario.from_dict(data).to_toml())
+    with LiveSession(
+        Scenario.load(path), spin=False, fps=5, geometry="collision", announce=lambda _: None
+    ) as live:
+        ball, end = live.page.obstacles["ball"], live.page.handles["end"]
+        assert ball.disable_rotations and not ball.depth_test and not end.depth_test
+        labels = {
+            n: h.text for n, h in live.page.server.scene._handle_from_node_name.items() if hasattr(h, "text")
+        }
+        assert labels.get("/targets/end/label") == "end" and labels.get("/obstacles/ball/label") == "ball"
+
+
+def test_missed_deadlines_are_a_warning_with_their_reason():
+    """ "missed 594,653" stood beside "rate 1000 Hz" with no word on it."""
+    from virtualarm_pin.live.page import LivePage
+
+    figures = {"rate_hz": 1000.0, "p50_us": 40.0, "p99_us": 90.0, "p999_us": 300.0, "max_us": 2000.0,
+               "misses": 600, "slips": 0, "ticks": 10_000, "speed": 1.0, "dt_us": 1000.0}  # fmt: skip
+    text = LivePage._figures(figures)
+    assert "**6% of the steps ended after the next was due (dt = 1000 µs): the machine is busy" in text
+    assert "step itself takes longer" in LivePage._figures(figures | {"p99_us": 1500.0})
+    assert "**" not in LivePage._figures(figures | {"misses": 50})  # 0.5%: no warning

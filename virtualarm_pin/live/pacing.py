@@ -101,4 +101,5 @@ class Pacer:
             "misses": self.misses,
             "slips": self.slips,
             "ticks": self.ticks,
+            "dt_us": round(self.period * 1e6, 1),
         }

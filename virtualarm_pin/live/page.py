@@ -39,6 +39,8 @@ GREY = (170, 170, 170)
 HOLD = 0.5
 #: A motion the page does not draw [rad or m].
 STILL = 1e-5
+#: The share of missed deadlines beyond which the page warns of them.
+MISSED = 0.01
 #: Every how many snapshots the panel's text and plots are redrawn.
 TEXT_EVERY = 6
 INSTALL = 'the live session needs viser: pip install "virtualarm_pin[live]"'
@@ -159,6 +161,7 @@ class LivePage:
         self.server.scene.configure_default_lights(cast_shadow=False)  # a shadow pass per frame: no
         self._robot(geometry)
         self._start()
+        self._ground()
         self._camera()
         self._targets()
         self._obstacles()
@@ -193,6 +196,14 @@ class LivePage:
         low, high = points.min(axis=0), points.max(axis=0)
         self.centre, self.size = (low + high) / 2, float(max(np.max(high - low), 0.3))
 
+    def _ground(self) -> None:
+        """A grid on the ground (z = 0) under what the page shows, a cell a tenth of its size."""
+        cell = float(10.0 ** np.floor(np.log10(self.size / 2)))
+        self.server.scene.add_grid(
+            "/ground", width=4 * self.size, height=4 * self.size, cell_size=cell, section_size=5 * cell,
+            position=(float(self.centre[0]), float(self.centre[1]), 0.0),
+        )  # fmt: skip
+
     def _camera(self) -> None:
         camera = self.server.initial_camera
         camera.look_at = tuple(self.centre)
@@ -217,6 +228,7 @@ class LivePage:
                 f"/targets/{arm.name}",
                 scale=self.scale * (HOLD if holding else 1.0),
                 disable_rotations=rotation is None,
+                depth_test=False,  # drawn over the meshes it sits in
                 position=tuple(target),
                 **(
                     {"wxyz": _wxyz(rotation.goal(self.system.model, self.start_data, 0.0))}
@@ -227,6 +239,7 @@ class LivePage:
             scene.add_icosphere(
                 f"/targets/{arm.name}/ball", radius=0.06 * self.scale, color=colour, opacity=0.5
             )
+            scene.add_label(f"/targets/{arm.name}/label", arm.name, position=(0.0, 0.0, 0.3 * self.scale))
             handle.on_update(self._dropped(arm.name, handle, "target", oriented=rotation is not None))
             self.handles[arm.name] = handle
             for report in REPORTS:  # what a kind draws with the handle (a plane's sheet)
@@ -242,10 +255,16 @@ class LivePage:
             pose = {"position": tuple(obstacle.position), "wxyz": _wxyz(obstacle.rotation)}
             if obstacle.path is None:
                 _, radius = obstacle.bound()  # the arrows reach out of the shape
+                round_ = obstacle.shape == "sphere"  # turning a ball means nothing: arrows only
                 node = self.server.scene.add_transform_controls(
-                    path, scale=max(self.scale, 2 * radius), **pose
+                    path,
+                    scale=max(self.scale, 2 * radius),
+                    disable_rotations=round_,
+                    depth_test=False,
+                    **pose,
                 )
-                node.on_update(self._dropped(obstacle.name, node, "obstacle", oriented=True))
+                node.on_update(self._dropped(obstacle.name, node, "obstacle", oriented=not round_))
+                self.server.scene.add_label(f"{path}/label", obstacle.name, position=(0.0, 0.0, 1.2 * radius))
             else:
                 node = self.server.scene.add_frame(path, show_axes=False, **pose)
             self._shape(f"{path}/shape", obstacle)
@@ -452,6 +471,15 @@ class LivePage:
         )
         if f["speed"] < 0.98 and f["ticks"] > 1000:
             text += f"\n\n**cannot keep real time: running at {f['speed']:.2f}× (slowed {f['slips']}×)**"
+        if f["misses"] > MISSED * max(f["ticks"], 1):
+            why = (
+                "the step itself takes longer than dt"
+                if f["p99_us"] > f["dt_us"]
+                else "the machine is busy between steps (a page drawn in software, other processes)"
+            )
+            share = f["misses"] / max(f["ticks"], 1)
+            late = f"{share:.0%} of the steps ended after the next was due (dt = {f['dt_us']:.0f} µs)"
+            text += f"\n\n**{late}: {why}**"
         return text
 
     def _plots(self) -> None:
