@@ -365,3 +365,32 @@ def test_an_approach_to_a_moving_target_is_refused():
     data["arms"][0]["approach"] = {"speed": 0.5}
     with pytest.raises(Exception, match="approach: is for a fixed target"):
         Scenario.from_dict(data).build()
+
+
+def test_a_jump_of_the_target_is_no_tracking():
+    """A live session's 131 mm target jump was summed into its "tracking RMS"."""
+    scenario = Scenario.from_dict(
+        {
+            "robot": {"urdf": "planar3"},
+            "initial": {"q": [0.3, 0.4, 0.2]},
+            "arms": [
+                {"name": "end", "at": "tip", "axes": "xy", "stiffness": 100.0, "damping": {"ratio": 1.0},
+                 "target": {"waypoints": [[0.5, 1.6, 0.0], [0.6, 1.5, 0.0]], "times": [0.0, 2.0]}},
+            ],
+            "passivity": {"tank": False},
+            "sim": {"duration": 2.0, "backend": "python"},
+        }
+    )  # fmt: skip
+    smooth = scenario.run()
+    assert "end" in smooth.tracking()
+    X_target = smooth.X_target.copy()
+    X_target[1000:, 0, 0] += 0.131  # a dropped handle, half way
+    jumped = dataclasses.replace(smooth, arrays={**smooth.arrays, "X_target": X_target})
+    kept = jumped._tracked(X_target[:, 0, :2])
+    assert not kept[1000:1500].any() and kept[1500:].all() and kept[1:1000].all()  # the step's 0.5 s out
+    only_jumps = X_target.copy()
+    only_jumps[:, 0] = X_target[0, 0]
+    only_jumps[1000:, 0, 0] += 0.131
+    assert (
+        "end" not in dataclasses.replace(smooth, arrays={**smooth.arrays, "X_target": only_jumps}).tracking()
+    )

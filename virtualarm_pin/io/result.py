@@ -79,6 +79,12 @@ def check_writable(path: str | Path, where: str) -> None:
         raise ParameterError(where, f"cannot write {str(path)!r}: {exc.strerror or exc}") from None
 
 
+#: A target that moves faster than this between two samples jumped (a handle dropped) [m/s].
+JUMP_SPEED = 10.0
+#: How long after a jump the error is the step's response, not tracking [s].
+SETTLE = 0.5
+
+
 @dataclass(frozen=True)
 class Result:
     """A closed-loop run: T samples, m chain joints, n arms (arrays read-only).
@@ -240,20 +246,36 @@ class Result:
     def tracking(self) -> dict[str, tuple[float, float]]:
         """For each arm whose target moves: (RMS, max) of its position error while it moves [m].
 
-        "While it moves": from the first sample whose target differs from the one before to the
-        last such sample.
+        "While it moves": from the first sample whose target moved along a path (no faster than
+        JUMP_SPEED) to the last such sample, leaving out the SETTLE seconds after each jump (a
+        dropped handle, ``set_target``): the error then is a step's response, not tracking (a live
+        session's 131 mm jump was called a tracking RMS). A target that only jumps is not tracked.
         """
         out = {}
         for i, (name, axes) in enumerate(zip(self.arm_names, self.axes)):
             idx = ["xyz".index(a) for a in axes]
             target = self.X_target[:, i, idx]
-            changes = np.flatnonzero(np.any(np.diff(target, axis=0) != 0, axis=1))
-            if changes.size == 0:
+            kept = self._tracked(target)
+            if not kept.any():
                 continue
-            span = slice(changes[0] + 1, changes[-1] + 2)
-            error = np.linalg.norm(self.X[span, i, idx] - target[span], axis=1)
+            error = np.linalg.norm(self.X[kept, i][:, idx] - target[kept], axis=1)
             out[name] = (float(np.sqrt(np.mean(error**2))), float(error.max()))
         return out
+
+    def _tracked(self, target: np.ndarray) -> np.ndarray:
+        """Which samples (T,) count as tracking a target (T, k) [m] that moves (:meth:`tracking`)."""
+        kept = np.zeros(len(target), dtype=bool)
+        if len(target) < 2:
+            return kept
+        step = np.linalg.norm(np.diff(target, axis=0), axis=1)
+        jump = step > JUMP_SPEED * np.maximum(np.diff(self.t), 1e-12)
+        along = np.flatnonzero((step > 0) & ~jump)
+        if along.size == 0:
+            return kept
+        kept[along[0] + 1 : along[-1] + 2] = True
+        for when in self.t[1:][jump]:
+            kept[(self.t >= when) & (self.t < when + SETTLE)] = False
+        return kept
 
     def _certified_from(self) -> tuple[float, float] | None:
         """(arrival [s], largest single-step rise of H since, relative to |H| then) where the meta says."""
