@@ -134,7 +134,10 @@ def test_stopping_writes_the_recording_in_progress(session, tmp_path):
     assert session.wait_for(lambda: (session.last.get("recording") or 0) > 100, 20)
     session.stop()
     assert session.recorded == [tmp_path / "stopped.npz"]
-    assert len(Result.load(tmp_path / "stopped.npz").t) > 100
+    recorded = Result.load(tmp_path / "stopped.npz")
+    assert len(recorded.t) > 100
+    # 100 samples a second (a 90 s session at 1 kHz was 91.7 MB); H still watched at every step
+    assert recorded.meta["record_every"] == 10 and np.allclose(np.diff(recorded.t), 0.01)
 
 
 def test_the_outbox_never_waits_for_a_reader():

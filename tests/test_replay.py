@@ -17,7 +17,7 @@ from virtualarm_pin.cli import main
 from virtualarm_pin.io.result import Result
 from virtualarm_pin.net import free_port
 from virtualarm_pin.scenario import Scenario
-from virtualarm_pin.viz.replay import FPS, export_html
+from virtualarm_pin.viz.replay import export_html, replay_fps
 
 
 def short_run(name: str, **sim) -> Result:
@@ -112,7 +112,7 @@ def test_exported_html_replays_the_run(browser, runs, label):
     assert len(scene["robot"]) >= (4 if label == "planar" else 8)
     assert all(meshes > 0 for _, meshes in scene["robot"]), scene["robot"]
     assert scene["markers"] == n and scene["targets"] == n and scene["path"] and scene["base"]
-    assert abs(scene["duration"] - result.t[-1]) <= 1.0 / FPS + 1e-9
+    assert abs(scene["duration"] - result.t[-1]) <= 1.0 / replay_fps(result.t) + 1e-9
     oriented = 1 if label == "panda" else 0  # the hand has a target orientation
     assert scene["triads"] == scene["target_triads"] == oriented
     # the robot is really drawn: hiding it changes the rendered image
@@ -166,7 +166,7 @@ def test_live_server_serves_the_same_scene_and_stops(browser, runs):
         page, errors = open_page(browser, f"http://127.0.0.1:{port}/static/")
         scene = page.evaluate(SCENE)
         assert errors == [] and scene["markers"] == len(result.arm_names)
-        assert abs(scene["duration"] - result.t[-1]) <= 1.0 / FPS + 1e-9
+        assert abs(scene["duration"] - result.t[-1]) <= 1.0 / replay_fps(result.t) + 1e-9
         page.close()
     finally:
         proc.send_signal(signal.SIGINT)
@@ -274,3 +274,14 @@ def test_the_replay_draws_the_obstacles_and_tints_the_bodies_near_them(browser, 
         assert shown == near, (result.t[k], shown, near)
         assert (k == closest) == bool(near)  # something is near at the closest sample, nothing at the end
     page.close()
+
+
+def test_a_long_run_replays_at_fewer_frames_a_second():
+    """A 90 s recording's HTML replay was 101 MB and took 152 s to write (2,700 frames)."""
+    from virtualarm_pin.viz.replay import FPS, MAX_FRAMES, frame_samples
+
+    assert replay_fps(np.linspace(0.0, 10.0, 10_001)) == FPS
+    t = np.linspace(0.0, 90.0, 90_001)
+    fps = replay_fps(t)
+    assert fps == 5 and len(frame_samples(t, fps)) <= MAX_FRAMES + 1
+    assert np.all(np.diff(t[frame_samples(t, fps)]) == pytest.approx(1.0 / fps))

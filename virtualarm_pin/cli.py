@@ -313,6 +313,7 @@ def _live(args: argparse.Namespace) -> int:
         fps=args.fps,
         geometry=args.geometry,
         nodes=args.nodes == "spawn",
+        record_full=args.record_full,
     )
     with session:
         facts = session.facts

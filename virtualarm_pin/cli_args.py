@@ -76,6 +76,11 @@ def _add_live(commands: Any, handlers: Handlers) -> None:
     live.add_argument("--port", type=int, default=0, help="web port on 127.0.0.1 (default: a free one)")
     live.add_argument("--record-dir", default=".", help="where recordings are written (default: here)")
     live.add_argument(
+        "--record-full",
+        action="store_true",
+        help="record every [sim] record_every-th step (default: 100 a second)",
+    )
+    live.add_argument(
         "--sleep",
         action="store_true",
         help="sleep between steps instead of spinning (a core less, more misses)",

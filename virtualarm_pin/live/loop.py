@@ -44,6 +44,9 @@ from virtualarm_pin.sim.simulation import clamp_meta
 
 #: How many snapshots the loop sends a second, by default [Hz].
 FPS = 30.0
+#: How many samples a second a recording keeps, by default [Hz] (H is watched at every step): a
+#: 90 s session at 1 kHz made a 91.7 MB file; the replay shows at most 30 frames a second.
+RECORD_RATE = 100.0
 #: How long the loop waits at its end for its last messages to reach the page [s].
 FLUSH = 10.0
 
@@ -55,6 +58,7 @@ class Options:
     ``spin``: spin through the whole wait for each step (else sleep until ``SPIN`` before it).
     ``fps``: snapshots sent to the page per second [Hz] (each one redraws the browser's scene).
     ``nodes``: the arms' torques from a node process each (:mod:`.nodes`).
+    ``record_full``: recordings keep every ``[sim] record_every``-th step, not RECORD_RATE a second.
     """
 
     plant: str = "pinocchio"
@@ -62,6 +66,7 @@ class Options:
     spin: bool = True
     fps: float = FPS
     nodes: bool = False
+    record_full: bool = False
 
 
 class LiveLoop:
@@ -74,6 +79,10 @@ class LiveLoop:
         self.ctrl = self.system.controller(backend=options.backend)
         self.plant = PLANTS[options.plant](self.system, self.config)
         self.dt = self.config.dt
+        every = self.config.record_every
+        if not options.record_full:  # RECORD_RATE samples a second, or what [sim] asks where fewer
+            every = max(every, round(1.0 / (RECORD_RATE * self.dt)))
+        self.record_config = self.config.replace(record_every=every)
         self.pacer = Pacer(self.dt, spin=self.dt if options.spin else SPIN)
         self.publish = 1.0 / options.fps  # [s] between snapshots
         self.t, self.step_count, self.paused, self.running = 0.0, 0, False, True
@@ -173,7 +182,7 @@ class LiveLoop:
             return
         result = recorded_result(
             self.system,
-            self.config,
+            self.record_config,
             recording.arrays(),
             backend=self.ctrl.backend,
             why_python=self.ctrl.backend_reason,
@@ -267,7 +276,7 @@ class LiveLoop:
         if recording is not None:
             recording.watch.add(H, q)
             recording.watch.tank_level(self.ctrl.tank)
-            if self.step_count % self.config.record_every == 0:
+            if self.step_count % self.record_config.record_every == 0:
                 recording.add(self.ctrl, self.t, q, v, tau=tau, alive=self._alive())
         self.plant.step(tau)
         self.t += self.dt

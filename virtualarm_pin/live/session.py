@@ -60,6 +60,7 @@ class LiveSession:
         geometry: "visual" or "collision": what the page draws of the robot.
         nodes: each arm's torque from a node process of its own, which the page can kill and
             restart (:mod:`.nodes`).
+        record_full: recordings keep every ``[sim] record_every``-th step (default: 100 a second).
         announce: where the session's lines go (the terminal).
 
     Attributes:
@@ -84,6 +85,7 @@ class LiveSession:
         fps: float = loop.FPS,
         geometry: str = "visual",
         nodes: bool = False,
+        record_full: bool = False,
         announce: Callable[[str], None] = print,
     ) -> None:
         _check_options(record_dir, fps, geometry, plant)
@@ -100,7 +102,9 @@ class LiveSession:
             target=loop.main,
             args=(
                 scenario,
-                loop.Options(plant=plant, backend=backend, spin=spin, fps=fps, nodes=nodes),
+                loop.Options(
+                    plant=plant, backend=backend, spin=spin, fps=fps, nodes=nodes, record_full=record_full
+                ),
                 child,
             ),
             daemon=True,

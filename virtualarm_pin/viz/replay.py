@@ -6,8 +6,10 @@ sphere of the same colour, the path of the actual end-effector as a line and the
 and what each kind of term shows of itself (:meth:`~virtualarm_pin.law.terms.Term.scene`: the
 shapes it keeps the robot clear of, the bodies near them).
 The run plays as a Meshcat animation at 30 frames per second of simulated time (decimated from
-the samples). The camera starts where the whole motion is in view; for planar arms it looks
-down on the x-y plane.
+the samples), fewer for a long run: at most MAX_FRAMES frames (three.js moves between them), so
+that a 90 s run's HTML stays small and quick to write (the Panda's: 32 MB at 30 fps; at 5 fps
+18 MB, 15 MB of them its meshes, in 7 s). The camera starts where the whole motion is in view;
+for planar arms it looks down on the x-y plane.
 
 Scene paths (what a test or a notebook can look up in ``viewer.scene_tree``):
 ``/meshcat/robot/visuals/<geometry>``, ``/meshcat/markers/<i>``, ``/meshcat/targets/<i>``,
@@ -35,6 +37,8 @@ from virtualarm_pin.model.frames import frame_named
 from virtualarm_pin.viz.meshes import drawable
 
 FPS = 30
+#: The most frames a replay holds (a long run plays at fewer frames a second: :func:`replay_fps`).
+MAX_FRAMES = 450
 #: Repetitions of the looping animation (meshcat plays it that many times, then stops).
 LOOPS = 100_000
 PALETTE = (0x1F77B4, 0xFF7F0E, 0x2CA02C, 0xD62728, 0x9467BD, 0x8C564B, 0xE377C2, 0x7F7F7F, 0xBCBD22, 0x17BECF)
@@ -60,6 +64,12 @@ def _connect(zmq_url: str):
     meshcat = _meshcat()
     with contextlib.redirect_stdout(io.StringIO()):
         return meshcat.Visualizer(zmq_url=zmq_url)
+
+
+def replay_fps(t: np.ndarray) -> int:
+    """The frames per second of simulated time a replay of samples at times ``t`` [s] plays at."""
+    duration = float(t[-1]) if len(t) else 0.0
+    return int(max(1, min(FPS, np.floor(MAX_FRAMES / max(duration, 1e-9)))))
 
 
 def frame_samples(t: np.ndarray, fps: int = FPS) -> np.ndarray:
@@ -149,8 +159,9 @@ def build_scene(vis, result: Result) -> dict[str, object]:
     def place(frame_vis, i: int) -> None:
         _place_markers(frame_vis, result, robot, data, frames, i)
 
-    samples = frame_samples(result.t)
-    animation = meshcat.animation.Animation(default_framerate=FPS)
+    fps = replay_fps(result.t)
+    samples = frame_samples(result.t, fps)
+    animation = meshcat.animation.Animation(default_framerate=fps)
     for frame, i in enumerate(samples):
         with animation.at_frame(vis, frame) as frame_vis:
             viz.viewer = frame_vis
@@ -164,6 +175,7 @@ def build_scene(vis, result: Result) -> dict[str, object]:
     vis.set_animation(animation, play=True, repetitions=LOOPS)
     return {
         "frames": len(samples),
+        "fps": fps,
         "planar": planar,
         "centre": centre.tolist(),
         "size": size,
