@@ -75,6 +75,13 @@ def _close(answer: np.ndarray, law: np.ndarray) -> bool:
     )
 
 
+def _tally(tally: dict[str, Any], line: str) -> None:
+    """Count one more in ``tally`` (``{"count": n, "named": [...]}``), naming the first FAULTS_NAMED."""
+    tally["count"] += 1
+    if len(tally["named"]) < FAULTS_NAMED:
+        tally["named"].append(line)
+
+
 class NodesLost(StepFailed):
     """No subsystem is left to control the arm."""
 
@@ -131,9 +138,7 @@ class Plant:
 
     def fault(self, line: str) -> None:
         """Name a refused command (the first :data:`FAULTS_NAMED`; the rest counted)."""
-        self.faults["count"] += 1
-        if len(self.faults["named"]) < FAULTS_NAMED:
-            self.faults["named"].append(line)
+        _tally(self.faults, line)
 
     def _take(self, frames: list[bytes]) -> tuple[int, bytes] | None:
         """(arm index, answer) of a message, after handling hellos and readys; else None.
@@ -181,9 +186,7 @@ class Plant:
 
     def refuse(self, line: str) -> None:
         """Name a refused hello (the first :data:`FAULTS_NAMED`; the rest counted)."""
-        self.refusals["count"] += 1
-        if len(self.refusals["named"]) < FAULTS_NAMED:
-            self.refusals["named"].append(line)
+        _tally(self.refusals, line)
 
     def wait_for_nodes(self, timeout: float, give_up: Callable[[], str | None] | None = None) -> None:
         """Block until every arm has a ready node, or raise NodesLost after ``timeout`` [s].
