@@ -50,15 +50,15 @@ INCLUDED_ROOTS = ("mujoco", "mujocoinclude")
 WORLD_BODY = "virtualarm_world"
 
 
-def included_files(file: Path) -> list[Path]:
+def included_files(file: Path, found: list[Path] | None = None) -> list[Path]:
     """``file`` and every file it includes, nested (resolved paths; what its robot is read from)."""
-    found = [file.resolve()]
-    for include in parse_xml(file.read_bytes(), str(file), kind="MJCF", root_tag=INCLUDED_ROOTS).iter(
-        "include"
-    ):
+    found = found if found is not None else []
+    found.append(file.resolve())
+    root = parse_xml(file.read_bytes(), str(file), kind="MJCF", root_tag=INCLUDED_ROOTS)
+    for include in root.iter("include"):
         path = (file.parent / include.get("file", "")).resolve()
         if path.is_file() and path not in found:
-            found += [p for p in included_files(path) if p not in found]
+            included_files(path, found)
     return found
 
 
@@ -112,6 +112,11 @@ def _free(body: etree._Element) -> bool:
     return body.find("freejoint") is not None or any(j.get("type") == "free" for j in body.findall("joint"))
 
 
+def _moves(body: etree._Element) -> bool:
+    """Whether a body has a joint of its own."""
+    return body.find("joint") is not None or body.find("freejoint") is not None
+
+
 def _one_root_body(root: etree._Element) -> bool:
     """One ``<asset>``, one ``<worldbody>``, its bodies under :data:`WORLD_BODY`; whether anything moved.
 
@@ -128,9 +133,7 @@ def _one_root_body(root: etree._Element) -> bool:
         for body in objects:  # free objects beside a robot: the plant keeps them, the control model not
             world.remove(body)
         bodies, moved = [b for b in bodies if b not in objects], True
-    if len(bodies) < 2 and not (
-        bodies and bodies[0].find("joint") is None and bodies[0].find("freejoint") is None
-    ):
+    if not bodies or (len(bodies) == 1 and _moves(bodies[0])):
         return moved or more  # one body that moves: the parser places it right
     holder = etree.SubElement(world, "body", name=WORLD_BODY)
     holder.extend(bodies)
