@@ -162,7 +162,12 @@ def test_a_plot_under_a_file_size_limit_leaves_the_earlier_one_whole(tmp_path):
         resource.setrlimit(resource.RLIMIT_FSIZE, (len(before) // 4, len(before) // 4))
 
     command = [sys.executable, "-m", "virtualarm_pin.cli", "plot", str(run), "--out", str(png)]
-    done = subprocess.run(command, capture_output=True, text=True, preexec_fn=small_files, timeout=120)
+    quiet = {
+        k: v for k, v in os.environ.items() if not k.startswith(("COV_CORE", "COVERAGE_PROCESS"))
+    }  # no db
+    done = subprocess.run(
+        command, capture_output=True, text=True, preexec_fn=small_files, timeout=120, env=quiet
+    )
     assert done.returncode != 0 and "Traceback" not in done.stderr, done.stderr
     assert png.read_bytes() == before and sorted(p.name for p in tmp_path.iterdir()) == ["run.npz", "run.png"]
 

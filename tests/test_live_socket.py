@@ -159,7 +159,7 @@ def test_the_outbox_never_waits_for_a_reader():
     while reading.poll(2):
         received.append(reading.recv())
     kinds = [m[0] for m in received]
-    assert kinds.count("recorded") == 1 and kinds.count("state") < 100
+    assert kinds.count("recorded") == 1 and kinds.count("state") < 500  # what the pipe's 64 kB held
     assert [m[1]["t"] for m in received if m[0] == "state"][-1] == 19999  # the newest is drawn
 
 
