@@ -133,6 +133,7 @@ def test_the_plant_holds_no_message_longer_than_the_protocols(tmp_path):
     try:
         largest = plant.link.socket.getsockopt(zmq.MAXMSGSIZE)
         assert ANSWER.size + 16 * 3 <= largest <= 2048
+        assert plant.link.socket.getsockopt(zmq.HANDSHAKE_IVL) == 2000  # half-open handshakes dropped soon
     finally:
         plant.close()
 

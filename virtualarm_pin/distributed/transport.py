@@ -33,6 +33,9 @@ if TYPE_CHECKING:
     from virtualarm_pin.distributed.keys import KeySet
 
 UNIX = "unix://"
+#: How long the plant waits for a peer's handshake to complete [ms] (ZeroMQ's default is 30 s): a
+#: flood of connections that never finish their handshake holds at most this much of them open.
+HANDSHAKE_MS = 2000
 #: The longest path a Unix socket takes (Linux: 108 bytes with its terminating zero).
 MAX_PATH = 107
 #: The largest datagram taken [bytes]: an ask of 80 arms and 40 joints is 1.3 kB.
@@ -83,6 +86,7 @@ class ZmqPlantLink:
         for sock, largest in ((self.socket, max_message), (self.pub, 1024)):  # a PUB hears subscriptions
             sock.setsockopt(zmq.LINGER, 0)
             sock.setsockopt(zmq.MAXMSGSIZE, largest)
+            sock.setsockopt(zmq.HANDSHAKE_IVL, HANDSHAKE_MS)  # a handshake left open is dropped soon
             if keys is not None:
                 sock.curve_secretkey, sock.curve_publickey = keys.plant_secret, keys.plant_public
                 sock.curve_server = True
