@@ -383,9 +383,8 @@ def test_a_node_that_comes_back_is_taken_in_again(tmp_path, transport):
         stop_processes(processes)
 
 
-def test_a_node_answers_only_the_plant_it_joined(tmp_path):
-    """A hand-made plant: welcome, sync until ready, then asks of its session and of another's."""
-    s = scenario(tmp_path, duration=1.0)
+def hand_made_plant(s: Scenario) -> tuple:
+    """A plant's ROUTER and PUB made by hand on loopback, and an ``end`` node spawned for them."""
     endpoint = f"tcp://127.0.0.1:{free_port()}"
     context = zmq.Context.instance()
     router, pub = context.socket(zmq.ROUTER), context.socket(zmq.PUB)
@@ -393,7 +392,13 @@ def test_a_node_answers_only_the_plant_it_joined(tmp_path):
         socket.setsockopt(zmq.LINGER, 0)
     router.bind(endpoint)
     pub.bind("tcp://127.0.0.1:*")
-    processes = spawn_nodes(str(s.source), ["end"], endpoint, insecure=True)
+    return router, pub, spawn_nodes(str(s.source), ["end"], endpoint, insecure=True)
+
+
+def test_a_node_answers_only_the_plant_it_joined(tmp_path):
+    """A hand-made plant: welcome, sync until ready, then asks of its session and of another's."""
+    s = scenario(tmp_path, duration=1.0)
+    router, pub, processes = hand_made_plant(s)
     try:
         assert router.poll(60_000)
         peer, hello, *_ = router.recv_multipart()
@@ -494,14 +499,7 @@ def test_a_node_whose_answers_cannot_leave_still_ends_when_its_plant_is_gone(tmp
     from virtualarm_pin.distributed.node import PLANT_SILENCE
 
     s = scenario(tmp_path, duration=1.0)
-    endpoint = f"tcp://127.0.0.1:{free_port()}"
-    context = zmq.Context.instance()
-    router, pub = context.socket(zmq.ROUTER), context.socket(zmq.PUB)
-    for socket in (router, pub):
-        socket.setsockopt(zmq.LINGER, 0)
-    router.bind(endpoint)
-    pub.bind("tcp://127.0.0.1:*")
-    processes = spawn_nodes(str(s.source), ["end"], endpoint, insecure=True)
+    router, pub, processes = hand_made_plant(s)
     try:
         assert router.poll(60_000)
         peer, _ = router.recv_multipart()[:2]
