@@ -123,10 +123,10 @@ def into_run(process: subprocess.Popen, nodes: list[str]) -> None:
 
 def test_a_second_signal_waits_for_the_save(tmp_path, monkeypatch, capsys):
     """A second Ctrl-C during the save: a 30-line traceback (KeyboardInterrupt in os.fsync), no file."""
-    import virtualarm_pin.io.result as result_module
+    import virtualarm_pin.io.atomic as atomic_module
 
     calls = []
-    real = result_module.os.fsync
+    real = atomic_module.os.fsync
 
     def fsync_and_a_second_ctrl_c(fd):
         calls.append(fd)
@@ -134,7 +134,7 @@ def test_a_second_signal_waits_for_the_save(tmp_path, monkeypatch, capsys):
         time.sleep(0.1)
         real(fd)
 
-    monkeypatch.setattr(result_module.os, "fsync", fsync_and_a_second_ctrl_c)
+    monkeypatch.setattr(atomic_module.os, "fsync", fsync_and_a_second_ctrl_c)
     out = tmp_path / "run.npz"
     assert main(["simulate", "paper:fig3b", "--out", str(out), "--quiet"]) == 0
     assert calls and Result.load(out).t[-1] > 0

@@ -7,7 +7,6 @@ The summary is the run's stability certificate: the energy function H = V + E + 
 from __future__ import annotations
 
 import json
-import os
 import tempfile
 import zipfile
 from dataclasses import dataclass, field
@@ -18,6 +17,7 @@ import numpy as np
 
 from virtualarm_pin.checks import available_memory
 from virtualarm_pin.exceptions import ParameterError, VirtualArmError
+from virtualarm_pin.io.atomic import replacing
 from virtualarm_pin.io.record import CONTRACT as ARRAYS
 from virtualarm_pin.io.record import OPTIONAL
 from virtualarm_pin.io.summary import Summary
@@ -309,29 +309,17 @@ class Result:
         typically a half to a third the size); :meth:`load` reads both.
         """
         path = Path(path) if str(path).endswith(".npz") else Path(f"{path}.npz")  # as numpy names it
-        if path.parent and not path.parent.exists():
-            path.parent.mkdir(parents=True)
-        # written beside it, then renamed over it: a full disk or a file-size limit leaves any
-        # earlier file at that path whole, and no truncated one
-        part = tempfile.NamedTemporaryFile(
-            dir=path.parent, prefix=f".{path.name}.", suffix=".part", delete=False
-        )
-        try:
-            with part:
-                (np.savez_compressed if compress else np.savez)(
-                    part,
-                    **self.arrays,  # type: ignore[arg-type]
-                    arm_names=np.array(self.arm_names),
-                    joint_names=np.array(self.joint_names),
-                    axes=np.array(self.axes),
-                    meta=np.array(json.dumps(self.meta)),
-                )
-                part.flush()
-                os.fsync(part.fileno())
-            os.replace(part.name, path)
-        except BaseException:
-            Path(part.name).unlink(missing_ok=True)
-            raise
+        # written beside it, then renamed over it (io/atomic.py): a full disk or a file-size limit
+        # leaves any earlier file at that path whole, and no truncated one
+        with replacing(path) as part, part.open("wb") as file:
+            (np.savez_compressed if compress else np.savez)(
+                file,
+                **self.arrays,  # type: ignore[arg-type]
+                arm_names=np.array(self.arm_names),
+                joint_names=np.array(self.joint_names),
+                axes=np.array(self.axes),
+                meta=np.array(json.dumps(self.meta)),
+            )
         return path
 
     @classmethod

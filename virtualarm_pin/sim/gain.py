@@ -22,6 +22,7 @@ from __future__ import annotations
 
 import dataclasses
 import warnings
+from collections.abc import Callable
 from typing import TYPE_CHECKING, Any
 
 import numpy as np
@@ -129,16 +130,12 @@ def fitted_bandwidths(
     direction; near a singular start (dm_control's Jaco stretched up) its lightest directions are
     then a hundred times faster, beyond what a 1 ms step holds.
     """
-    check = check_step(system, dt, integrator=integrator)
-    if check.ok:
-        return {}
+    check, scales = _scales(system, dt, integrator, lambda index: bool(system.arms[index].bandwidth))
     slower = {}
-    for index, (given, arm) in enumerate(zip(system.arms, system.resolved)):
-        omega = given.bandwidth
-        scale = _largest_scale(system, arm, dt, integrator) if omega and arm.tasks else None
-        if omega is None or scale is None:
-            continue
-        slower[index] = float(omega) * np.sqrt(scale)
+    for index, scale in scales.items():
+        given = system.arms[index]
+        omega = float(given.bandwidth)  # type: ignore[arg-type]
+        slower[index] = omega * np.sqrt(scale)
         warnings.warn(
             f"arm {given.name!r}: bandwidth = {omega:g} rad/s makes springs stiffer than "
             f"dt = {dt:g} s allows at the start posture ({check.describe()}); "
@@ -151,14 +148,10 @@ def fitted_bandwidths(
 
 def _stiff_springs(system: VirtualArmSystem, dt: float, integrator: str) -> list[str]:
     """The texts of :func:`check_springs` (none where the step check passes at the start)."""
-    check = check_step(system, dt, integrator=integrator)
-    if check.ok:
-        return []
+    check, scales = _scales(system, dt, integrator, lambda index: True)
     said = []
-    for index, arm in enumerate(system.resolved):
-        scale = _largest_scale(system, arm, dt, integrator) if arm.tasks else None
-        if scale is None:
-            continue
+    for index, scale in scales.items():
+        arm = system.resolved[index]
         gains = "; ".join(
             f"{t.kind} {_values(t.weight)} -> {_values(scale * t.weight)} {_unit(t)}" for t in arm.tasks
         )
@@ -168,6 +161,24 @@ def _stiff_springs(system: VirtualArmSystem, dt: float, integrator: str) -> list
             f"or use dt <= {check.safe_dt:.3g} s"
         )
     return said
+
+
+def _scales(
+    system: VirtualArmSystem, dt: float, integrator: str, asked: Callable[[int], bool]
+) -> tuple[Any, dict[int, float]]:
+    """The step check at the start, and by arm index the largest stiffness scale dt allows.
+
+    Only the ``asked`` arms whose own springs the check rejects (none where it passes).
+    """
+    check = check_step(system, dt, integrator=integrator)
+    if check.ok:
+        return check, {}
+    scales = {}
+    for index, arm in enumerate(system.resolved):
+        scale = _largest_scale(system, arm, dt, integrator) if arm.tasks and asked(index) else None
+        if scale is not None:
+            scales[index] = scale
+    return check, scales
 
 
 def _largest_scale(system: VirtualArmSystem, arm: Any, dt: float, integrator: str) -> float | None:
