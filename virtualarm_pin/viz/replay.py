@@ -8,7 +8,7 @@ shapes it keeps the robot clear of, the bodies near them).
 The run plays as a Meshcat animation at 30 frames per second of simulated time (decimated from
 the samples), fewer for a long run: at most MAX_FRAMES frames (three.js moves between them), so
 that a 90 s run's HTML stays small and quick to write (the Panda's: 32 MB at 30 fps; at 5 fps
-18 MB, 15 MB of them its meshes, in 7 s). The camera starts where the whole motion is in view;
+19 MB, 15 MB of them its meshes, in 8 s). The camera starts where the whole motion is in view;
 for planar arms it looks down on the x-y plane.
 
 Scene paths (what a test or a notebook can look up in ``viewer.scene_tree``):
